@@ -1,0 +1,61 @@
+"""Plugin lookup through entry-point groups (ROS2's pluginlib, without ROS).
+
+============================  ===============================================================
+group                         what registers there
+============================  ===============================================================
+``plem.hardware``             hardware interfaces named in the URDF's ``<plugin>`` tag
+``plem.kinematics``           IK solvers named in kinematics.yaml ``kinematics_solver``
+``plem.policies``             AI server policies
+``plem.backends``             RT driver robot backends (simulated arm, EtherCAT, vendor SDKs)
+============================  ===============================================================
+
+A plugin is registered by the package that provides it, in its ``pyproject.toml``::
+
+    [project.entry-points."plem.hardware"]
+    "my_package/MyHardwareInterface" = "my_package.hardware:MyHardwareInterface"
+
+The runtime's own plugins are registered the same way, so "installed" lists them too.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+
+from .errors import ComponentError
+
+HARDWARE_GROUP = "plem.hardware"
+KINEMATICS_GROUP = "plem.kinematics"
+POLICIES_GROUP = "plem.policies"
+BACKENDS_GROUP = "plem.backends"
+
+#: Legacy plugin names real vendor packages still use -> the name they stand for.
+DEPRECATED_ALIASES = {"fake_components/GenericSystem": "mock_components/GenericSystem"}
+
+
+def installed(group: str) -> dict[str, importlib.metadata.EntryPoint]:
+    """Every entry point registered in ``group``, by name."""
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=group)}
+
+
+def load(group: str, name: str, kind: str):
+    """Load the object registered as ``name`` in ``group``; a WHAT/WHY/HOW error names the
+    plugin and the installed ones when it is missing or fails to import."""
+    eps = installed(group)
+    available = ", ".join(sorted(eps)) or "none"
+    if name not in eps:
+        raise ComponentError(
+            f"{kind} plugin '{name}' is not installed",
+            what=f"A {kind} registered under the entry-point group '{group}'",
+            why=f"Installed {kind} plugins: {available}",
+            how=f"Install the package that provides '{name}', or register it in its "
+                f"pyproject.toml under [project.entry-points.\"{group}\"]",
+        )
+    try:
+        return eps[name].load()
+    except Exception as exc:  # a plugin's import error is the plugin author's to fix
+        raise ComponentError(
+            f"{kind} plugin '{name}' failed to load",
+            what=f"'{eps[name].value}' imports and defines the {kind}",
+            why=f"{type(exc).__name__}: {exc}",
+            how=f"Fix or reinstall the package providing '{name}'. Installed: {available}",
+        ) from None

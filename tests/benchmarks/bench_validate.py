@@ -1,0 +1,62 @@
+"""Benchmark: `plem validate-description` on a built-in robot (not a test; prints figures).
+
+    python tests/benchmarks/bench_validate.py [package] [runs]
+
+Prints the median and p95 wall time of the command as a process, the in-process time of the
+check (inspect), and what the imports cost. Targets: process < 0.5 s, in-process < 50 ms.
+"""
+
+from __future__ import annotations
+
+import statistics
+import subprocess
+import sys
+import time
+
+
+def pct(values, q):
+    values = sorted(values)
+    return values[min(len(values) - 1, int(round(q * (len(values) - 1))))]
+
+
+def main() -> int:
+    package = sys.argv[1] if len(sys.argv) > 1 else "wim_description"
+    runs = int(sys.argv[2]) if len(sys.argv) > 2 else 30
+    cmd = [sys.executable, "-m", "plem_runtime", "validate-description", package]
+    walls = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        walls.append(time.perf_counter() - t)
+    from plem_runtime.description import inspect  # noqa: E402  (timed separately below)
+    inspect(package)
+    inproc = []
+    for _ in range(runs * 3):
+        t = time.perf_counter()
+        inspect(package)
+        inproc.append(time.perf_counter() - t)
+    no_probe = []
+    for _ in range(runs * 3):
+        t = time.perf_counter()
+        inspect(package, prefix_probe=False)
+        no_probe.append(time.perf_counter() - t)
+
+    def imp(module):
+        out = subprocess.run([sys.executable, "-c", f"import time;t=time.perf_counter();"
+                              f"import {module};print(time.perf_counter()-t)"],
+                             capture_output=True, text=True, check=True)
+        return float(out.stdout)
+
+    print(f"package: {package}, {runs} process runs")
+    print(f"process    median {statistics.median(walls) * 1e3:7.1f} ms   "
+          f"p95 {pct(walls, .95) * 1e3:7.1f} ms   (target < 500 ms)")
+    print(f"in-process median {statistics.median(inproc) * 1e3:7.1f} ms   "
+          f"p95 {pct(inproc, .95) * 1e3:7.1f} ms   (target < 50 ms)")
+    print(f"  without the prefix probe: median {statistics.median(no_probe) * 1e3:.1f} ms")
+    for module in ("plem_runtime.description", "xacro", "msgspec", "yaml", "yourdfpy"):
+        print(f"import {module:<26} {imp(module) * 1e3:7.1f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

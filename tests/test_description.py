@@ -1,0 +1,235 @@
+"""URDF, ros2_control, DOF and prefix checks, and the cross-file checks (controllers, SRDF,
+kinematics), each on a rendered package with one thing broken."""
+
+import pytest
+
+from plem_runtime.description import inspect, load
+from plem_runtime.errors import DescriptionError
+
+
+def codes(rep):
+    return [f.code for f in rep.findings]
+
+
+def edit(pkg, rel, old, new, count=1):
+    path = pkg / rel
+    text = path.read_text()
+    assert old in text, f"{old!r} not in {rel}"
+    path.write_text(text.replace(old, new, count))
+
+
+RC = "urdf/testbot.ros2_control.xacro"
+URDF = "urdf/testbot.urdf.xacro"
+
+
+def test_model_has_chain_order_dof_and_ros2_control(make_pkg):
+    d, warnings = load(str(make_pkg(robot_type="indyrp2_v2")))
+    assert d.model.actuated == tuple(f"joint{i}" for i in range(7)) and d.model.dof == 7
+    block, = d.model.ros2_control
+    assert block.plugin == "hardware/HardwareInterface"
+    j = block.joints[0]
+    assert j.command_names() == ["position", "velocity", "acceleration", "effort"]
+    assert j.state_names() == ["position", "velocity", "effort"]
+    assert d.robot_name == "testbot" and warnings == []
+
+
+def test_missing_ros2_control_tag(make_pkg):
+    pkg = make_pkg()
+    edit(pkg, URDF, '<xacro:testbot_ros2_control prefix="$(arg prefix)"/>', "")
+    assert "PLEM205" in codes(inspect(str(pkg)))
+
+
+def test_unknown_plugin_names_both(make_pkg):
+    pkg = make_pkg()
+    edit(pkg, RC, "<plugin>hardware/HardwareInterface", "<plugin>acme/Driver")
+    f = next(f for f in inspect(str(pkg)).findings if f.code == "PLEM206")
+    assert "acme/Driver" in f.title and "hardware/HardwareInterface" in f.why
+
+
+def test_legacy_fake_components_is_a_warning(make_pkg):
+    pkg = make_pkg()
+    edit(pkg, RC, "<plugin>hardware/HardwareInterface", "<plugin>fake_components/GenericSystem")
+    rep = inspect(str(pkg))
+    assert codes(rep) == ["PLEM207"] and rep.ok
+
+
+def test_undeclared_and_unknown_joints(make_pkg):
+    pkg = make_pkg()
+    edit(pkg, RC, '<joint name="${prefix}joint5">', '<joint name="${prefix}joint9">')
+    rep = inspect(str(pkg))
+    assert "PLEM208" in codes(rep) and "PLEM209" in codes(rep)
+
+
+def test_joint_in_two_blocks(make_pkg):
+    pkg = make_pkg()
+    edit(pkg, URDF, '<xacro:testbot_ros2_control prefix="$(arg prefix)"/>',
+         '<xacro:testbot_ros2_control prefix="$(arg prefix)"/>'
+         '<xacro:testbot_ros2_control prefix="$(arg prefix)"/>')
+    assert "PLEM214" in codes(inspect(str(pkg)))
+
+
+def test_dof_8_needs_a_custom_build(make_pkg):
+    pkg = make_pkg()
+    extra = ('<link name="${prefix}extra"/><joint name="${prefix}joint_x" type="prismatic">'
+             '<parent link="${prefix}tcp"/><child link="${prefix}extra"/>'
+             '<limit lower="0" upper="0.1" velocity="0.1" effort="10"/></joint>'
+             '<link name="${prefix}extra2"/><joint name="${prefix}joint_y" type="continuous">'
+             '<parent link="${prefix}extra"/><child link="${prefix}extra2"/>'
+             '<limit velocity="1" effort="1"/></joint>')
+    edit(pkg, URDF, '  <xacro:include', extra + '\n  <xacro:include')
+    rep = inspect(str(pkg))
+    f = next(f for f in rep.findings if f.code == "PLEM211")
+    assert "8 DOF" in f.title and "custom build" in f.how
+
+
+def test_mimic_joints_are_not_counted(make_pkg):
+    pkg = make_pkg()
+    extra = ('<link name="${prefix}finger"/><joint name="${prefix}finger_joint" '
+             'type="prismatic"><parent link="${prefix}tcp"/><child link="${prefix}finger"/>'
+             '<mimic joint="${prefix}joint5"/>'
+             '<limit lower="0" upper="0.04" velocity="0.1" effort="10"/></joint>')
+    edit(pkg, URDF, '  <xacro:include', extra + '\n  <xacro:include')
+    rep = inspect(str(pkg))
+    assert rep.ok, codes(rep)
+    assert rep.description.model.dof == 6
+
+
+def test_no_prefix_support_is_a_warning(make_pkg):
+    pkg = make_pkg()
+    edit(pkg, URDF, '<xacro:property name="prefix" value="$(arg prefix)"/>',
+         '<xacro:property name="prefix" value=""/>')
+    rep = inspect(str(pkg))
+    assert rep.ok and "PLEM210" in codes(rep)
+
+
+def test_partially_prefixed_names(make_pkg):
+    pkg = make_pkg()
+    edit(pkg, URDF, '<joint name="${prefix}tcp_joint"', '<joint name="tcp_joint"')
+    edit(pkg, RC, '<ros2_control name="${prefix}testbot_hardware"',
+         '<ros2_control name="testbot_hardware"')
+    found = [f for f in inspect(str(pkg)).findings if f.code == "PLEM210"]
+    assert any("tcp_joint" in f.why for f in found)
+    assert any("testbot_hardware" in f.why for f in found)
+
+
+def test_load_raises_with_every_error(make_pkg):
+    pkg = make_pkg(drop=("PLEM_COMPAT_VERSION", "config/joint_limits.yaml"))
+    with pytest.raises(DescriptionError) as info:
+        load(str(pkg))
+    assert {f.code for f in info.value.findings} == {"PLEM106", "PLEM109"}
+    text = info.value.render()
+    assert text.count("ERROR:") == 2
+
+
+# controllers.yaml -------------------------------------------------------------------------
+CONTROLLERS = """controller_manager:
+  ros__parameters:
+    update_rate: 500
+arm_controller:
+  ros__parameters:
+    type: joint_trajectory_controller/JointTrajectoryController
+    joints: [joint0, joint1, joint2, joint3, joint4, joint5]
+    command_interfaces: [position]
+    state_interfaces: [position, velocity]
+    constraints:
+      stopped_velocity_tolerance: 0.02
+      goal_time: 0.5
+      joint0: {trajectory: 0.2, goal: 0.05}
+"""
+
+
+def test_controllers_yaml_is_read(make_pkg):
+    rep = inspect(str(make_pkg(files={"config/controllers.yaml": CONTROLLERS})))
+    assert rep.ok and not rep.findings
+    cfg = rep.description.controllers
+    assert cfg.update_rate == 500
+    arm = cfg.controllers["arm_controller"]
+    assert arm.constraints.goal_time == 0.5
+    assert arm.constraints.joints["joint0"].goal == 0.05
+
+
+def test_humble_layout_with_type_under_controller_manager(make_pkg):
+    text = CONTROLLERS.replace(
+        "    update_rate: 500\n",
+        "    update_rate: 500\n    arm_controller:\n      type: "
+        "joint_trajectory_controller/JointTrajectoryController\n    jsb:\n      type: "
+        "joint_state_broadcaster/JointStateBroadcaster\n").replace(
+        "    type: joint_trajectory_controller/JointTrajectoryController\n    joints", "    joints")
+    rep = inspect(str(make_pkg(files={"config/controllers.yaml": text})))
+    assert rep.ok and not rep.findings, [f.title for f in rep.findings]
+    assert list(rep.description.controllers.controllers) == ["arm_controller"]
+
+
+def test_controller_joint_and_interface_errors(make_pkg):
+    text = CONTROLLERS.replace("joint5]", "joint7]").replace("[position, velocity]",
+                                                           "[position, temperature]")
+    rep = inspect(str(make_pkg(files={"config/controllers.yaml": text})))
+    assert "PLEM402" in codes(rep)
+    f = next(f for f in rep.findings if f.code == "PLEM403")
+    assert "temperature" in f.title and f.line == 9
+
+
+def test_unknown_controller_type_is_a_warning(make_pkg):
+    text = CONTROLLERS + "gripper:\n  ros__parameters:\n    type: acme/Gripper\n"
+    rep = inspect(str(make_pkg(files={"config/controllers.yaml": text})))
+    assert rep.ok and codes(rep) == ["PLEM404"]
+
+
+@pytest.mark.parametrize("text", ["[1, 2]", "arm: {}", "controller_manager: {ros__parameters: "
+                                  "{update_rate: -1}}", "x: [unclosed"])
+def test_broken_controllers_yaml(make_pkg, text):
+    rep = inspect(str(make_pkg(files={"config/controllers.yaml": text})))
+    assert "PLEM401" in codes(rep) and not rep.ok
+
+
+# SRDF --------------------------------------------------------------------------------------
+SRDF = "srdf/testbot.srdf"
+
+
+@pytest.mark.parametrize("old,new,code", [
+    ('tip_link="tcp"', 'tip_link="flange"', "PLEM502"),
+    ('<chain base_link="link0" tip_link="tcp"/>', '<chain base_link="tcp" tip_link="link0"/>',
+     "PLEM502"),
+    ('<joint name="joint2" value="-1.57"/>', '<joint name="joint2" value="4.0"/>', "PLEM503"),
+    ('<joint name="joint2" value="-1.57"/>', '<joint name="jointX" value="0"/>', "PLEM503"),
+    ('group="arm"', 'group="manipulator"', "PLEM503"),
+    ('link1="link0" link2="link1"', 'link1="link0" link2="base"', "PLEM504"),
+    ('<robot name="testbot">', '<robot name="other">', "PLEM506"),
+    ('</robot>', '<sensor_frame name="x"/></robot>', "PLEM505"),
+])
+def test_srdf_checks(make_pkg, old, new, code):
+    pkg = make_pkg()
+    edit(pkg, SRDF, old, new)
+    rep = inspect(str(pkg))
+    f = next((f for f in rep.findings if f.code == code), None)
+    assert f is not None, codes(rep)
+    if f.severity.value == "error":
+        assert f.line is not None and f.file == SRDF
+
+
+def test_srdf_not_xml(make_pkg):
+    rep = inspect(str(make_pkg(files={SRDF: "<robot><group></robot>"})))
+    f = next(f for f in rep.findings if f.code == "PLEM501")
+    assert f.line == 1
+
+
+def test_kinematics_groups_must_match_srdf(make_pkg):
+    rep = inspect(str(make_pkg(files={"config/kinematics.yaml": "manipulator:\n"
+                                      "  kinematics_solver: kdl_kinematics_plugin/"
+                                      "KDLKinematicsPlugin\n"})))
+    f = next(f for f in rep.findings if f.code == "PLEM602")
+    assert "manipulator" in f.title and f.line == 1
+
+
+def test_kinematics_without_srdf_is_a_warning(make_pkg):
+    pkg = make_pkg(srdf=False, files={"config/kinematics.yaml": "arm: {}\n"})
+    rep = inspect(str(pkg))
+    assert rep.ok and codes(rep) == ["PLEM603"]
+
+
+def test_kinematics_bad_values_and_moveit2_wrapper(make_pkg):
+    text = ("/**:\n  ros__parameters:\n    robot_description_kinematics:\n      arm:\n"
+            "        kinematics_solver_timeout: -1\n")
+    rep = inspect(str(make_pkg(files={"config/kinematics.yaml": text})))
+    f = next(f for f in rep.findings if f.code == "PLEM604")
+    assert f.line == 5

@@ -1,0 +1,134 @@
+import math
+
+import pytest
+
+from plem_runtime.description import inspect
+
+SPEC_FORM = """joint_limits:
+""" + "".join(f"""  joint{i}:
+    has_position_limits: true
+    min_position: -3.0
+    max_position: 3.0
+    max_velocity: 2.0
+    max_acceleration: 5.0
+    max_jerk: 50.0
+""" for i in range(6))
+
+ROS2_FORM = """joint_limits:
+""" + "".join(f"""  joint{i}:
+    has_position_limits: true
+    has_velocity_limits: true
+    has_acceleration_limits: true
+    has_jerk_limits: true
+    has_effort_limits: true
+    min_position: !degrees -170.0
+    max_position: !degrees 170.0
+    max_velocity: !degrees 120
+    max_acceleration: 4.0
+    max_jerk: 40.0
+    max_effort: 100.0
+""" for i in range(6))
+
+
+def report(make_pkg, text, **kw):
+    return inspect(str(make_pkg(files={"config/joint_limits.yaml": text}, **kw)))
+
+
+def find(rep, code):
+    return [f for f in rep.findings if f.code == code]
+
+
+def test_spec_form_is_accepted(make_pkg):
+    rep = report(make_pkg, SPEC_FORM)
+    assert rep.ok and not rep.findings
+    lim = rep.description.limits["joint0"]
+    assert (lim.min_position, lim.max_position, lim.max_velocity, lim.max_jerk) == \
+        (-3.0, 3.0, 2.0, 50.0)
+
+
+def test_ros2_form_with_degrees(make_pkg):
+    rep = report(make_pkg, ROS2_FORM)
+    assert rep.ok and not rep.findings, [f.title for f in rep.findings]
+    lim = rep.description.limits["joint3"]
+    assert math.isclose(lim.max_position, math.radians(170))
+    assert math.isclose(lim.max_velocity, math.radians(120))
+    assert lim.max_effort == 100.0
+
+
+def test_a_false_flag_ignores_the_value_and_warns(make_pkg):
+    text = SPEC_FORM.replace("    max_velocity: 2.0\n",
+                             "    has_velocity_limits: false\n    max_velocity: 0.5\n", 1)
+    rep = report(make_pkg, text)
+    warn = find(rep, "PLEM307")
+    assert len(warn) == 1 and "joint0" in warn[0].title and warn[0].line == 7
+    # ROS2's rule: the URDF's velocity stands (150 deg/s on the Indy7 joint0)
+    assert math.isclose(rep.description.limits["joint0"].max_velocity, math.radians(150),
+                        rel_tol=1e-6)
+
+
+def test_missing_and_extra_entries(make_pkg):
+    text = SPEC_FORM.replace("  joint5:", "  joint9:")
+    rep = report(make_pkg, text)
+    assert [f.title for f in find(rep, "PLEM302")] == \
+        ["joint_limits.yaml has no entry for joint 'joint5'"]
+    extra = find(rep, "PLEM303")
+    assert len(extra) == 1 and "joint9" in extra[0].title and "joint5" in extra[0].how
+
+
+def test_entry_for_a_fixed_joint_is_extra(make_pkg):
+    rep = report(make_pkg, SPEC_FORM + "  tcp_joint:\n    max_velocity: 1.0\n")
+    assert "fixed joint" in find(rep, "PLEM303")[0].why
+
+
+@pytest.mark.parametrize("bad", ["max_velocity: 0", "max_velocity: -1.0", "max_jerk: -5",
+                                 "max_acceleration: fast", "max_velocity: .nan",
+                                 "max_velocity: true"])
+def test_limits_must_be_positive_numbers(make_pkg, bad):
+    key = bad.split(":")[0]
+    text = SPEC_FORM.replace(f"    {key}: ", f"    {bad}\n    _old_{key}: ", 1)
+    rep = report(make_pkg, text)
+    assert find(rep, "PLEM304"), [f.code for f in rep.findings]
+    assert not rep.ok
+
+
+def test_min_must_be_below_max(make_pkg):
+    text = SPEC_FORM.replace("    min_position: -3.0\n", "    min_position: 3.0\n", 1)
+    rep = report(make_pkg, text)
+    f = find(rep, "PLEM305")
+    assert f and "joint0" in f[0].title and f[0].line == 4
+
+
+def test_wider_than_urdf_warns(make_pkg):
+    text = SPEC_FORM.replace("min_position: -3.0", "min_position: -3.5", 1)
+    rep = report(make_pkg, text)
+    assert rep.ok and find(rep, "PLEM306")
+
+
+def test_missing_acceleration_and_jerk_are_derived_with_a_warning(make_pkg):
+    text = SPEC_FORM.replace("    max_acceleration: 5.0\n    max_jerk: 50.0\n", "", 1)
+    rep = report(make_pkg, text)
+    assert rep.ok
+    assert find(rep, "PLEM309")
+    lim = rep.description.limits["joint0"]
+    assert lim.max_acceleration == 4.0 and lim.max_jerk == 40.0
+    assert lim.derived == ("max_acceleration", "max_jerk")
+
+
+def test_typo_keys_are_reported_with_a_suggestion(make_pkg):
+    text = SPEC_FORM.replace("max_velocity: 2.0", "max_velocty: 2.0", 1)
+    rep = report(make_pkg, text)
+    f = find(rep, "PLEM310")
+    assert f and "max_velocity" in f[0].how
+
+
+def test_vendor_format_gets_a_conversion_hint(make_pkg):
+    rep = report(make_pkg, "joint0:\n  limit:\n    lower: -1\n    upper: 1\n")
+    f = find(rep, "PLEM301")
+    assert f and "min_position: <lower>" in f[0].how
+
+
+@pytest.mark.parametrize("text", ["", "just a string", "joint_limits: [1, 2]",
+                                  "joint_limits:\n  joint0: 5\n", "a: [unclosed"])
+def test_malformed_yaml_is_a_finding(make_pkg, text):
+    rep = report(make_pkg, text)
+    assert find(rep, "PLEM301") and not rep.ok

@@ -1,0 +1,160 @@
+"""`plem validate-description` as a real process: output format, JSON, exit codes, and
+hostile input that must never produce a traceback."""
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from conftest import clean_env, run_plem
+
+BUILTINS = ["wim_description", "indy7_v2_description", "indy12_v2_description",
+            "indyrp2_description", "indyrp2_v2_description"]
+
+
+def no_traceback(proc):
+    assert "Traceback" not in proc.stderr + proc.stdout, proc.stderr
+
+
+def test_version():
+    proc = run_plem("--version")
+    assert proc.returncode == 0
+    assert "plem-runtime 0.1.0" in proc.stdout and "Protocol 1.0.0" in proc.stdout
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtins_validate_with_zero_findings(name):
+    proc = run_plem("validate-description", name)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert f"{name}: 0 errors, 0 warnings" in proc.stdout
+
+
+def test_json_output_has_stable_codes(make_pkg):
+    pkg = make_pkg(drop=("PLEM_COMPAT_VERSION",))
+    proc = run_plem("validate-description", str(pkg), "--json")
+    assert proc.returncode == 1
+    doc = json.loads(proc.stdout)
+    assert doc["ok"] is False and doc["errors"] == 1
+    f, = doc["findings"]
+    assert f["code"] == "PLEM106" and f["severity"] == "error"
+    assert set(f) >= {"title", "what", "why", "how", "file", "line"}
+    assert doc["model"]["dof"] == 6
+
+
+def test_human_output_is_the_spec_format(make_pkg):
+    pkg = make_pkg(drop=("urdf/testbot.urdf.xacro",))
+    proc = run_plem("validate-description", str(pkg))
+    assert proc.returncode == 1
+    lines = proc.stdout.splitlines()
+    assert lines[0] == "ERROR: No URDF file found in package 'testbot_description'"
+    assert lines[1].startswith("  WHAT: ") and lines[2].startswith("  WHY: ")
+    assert lines[3].startswith("  HOW: ")
+    assert lines[-1].startswith("testbot_description: 1 error, 0 warnings")
+
+
+def test_every_finding_is_reported_not_only_the_first(make_pkg):
+    pkg = make_pkg(drop=("PLEM_COMPAT_VERSION",),
+                   files={"config/controllers.yaml": "[1]", "config/kinematics.yaml": "x: 1"})
+    proc = run_plem("validate-description", str(pkg), "--json")
+    got = {f["code"] for f in json.loads(proc.stdout)["findings"]}
+    assert {"PLEM106", "PLEM401", "PLEM601"} <= got
+
+
+def test_warnings_pass_unless_strict(make_pkg):
+    pkg = make_pkg(files={"config/kinematics.yaml": "arm: {}\nother: {}\n"})
+    assert run_plem("validate-description", str(pkg)).returncode == 1
+    pkg2 = make_pkg(name="warn", srdf=False, files={"config/kinematics.yaml": "arm: {}\n"})
+    assert run_plem("validate-description", str(pkg2)).returncode == 0
+    assert run_plem("validate-description", str(pkg2), "--strict").returncode == 1
+
+
+def test_ros_style_overrides_and_bad_usage(make_pkg):
+    pkg = make_pkg()
+    urdf = pkg / "urdf" / "testbot.urdf.xacro"
+    assert run_plem("validate-description", str(pkg), f"urdf_file:={urdf}").returncode == 0
+    for args in (["--nope"], [str(pkg), "urdf_fil:=x"], [], [str(pkg), "stray"]):
+        proc = run_plem("validate-description", *args)
+        assert proc.returncode == 2, args
+        assert "WHAT:" in proc.stderr and "HOW:" in proc.stderr
+        no_traceback(proc)
+    assert "urdf_file:=" in run_plem("validate-description", str(pkg), "urdf_fil:=x").stderr
+
+
+def test_unknown_package_suggests(tmp_path):
+    proc = run_plem("validate-description", "wim_descripton")
+    assert proc.returncode == 1 and "wim_description" in proc.stdout
+    no_traceback(proc)
+
+
+def test_list_codes():
+    proc = run_plem("validate-description", "--list-codes")
+    assert proc.returncode == 0 and "PLEM101  error" in proc.stdout
+
+
+HOSTILE = {
+    "malformed xml": {"urdf/testbot.urdf.xacro": "<robot><link></robot"},
+    "binary urdf": {"urdf/testbot.urdf.xacro": "\x00\x01\x02\xff" * 100},
+    "empty urdf": {"urdf/testbot.urdf.xacro": ""},
+    "not a robot": {"urdf/testbot.urdf.xacro": "<html/>"},
+    "empty limits": {"config/joint_limits.yaml": ""},
+    "binary limits": {"config/joint_limits.yaml": "\x00\x89PNG\x1a" * 50},
+    "yaml bomb": {"config/joint_limits.yaml":
+                  'a: &a ["x","x","x","x","x","x","x","x","x"]\n' + "".join(
+                      f'{c}: &{c} [*{p},*{p},*{p},*{p},*{p},*{p},*{p},*{p},*{p}]\n'
+                      for p, c in zip("abcdefgh", "bcdefghi")) + "joint_limits: *i\n"},
+    "xml bomb srdf": {"srdf/testbot.srdf":
+                      '<?xml version="1.0"?><!DOCTYPE r [<!ENTITY a "aaaaaaaaaa">'
+                      + "".join(f'<!ENTITY {c} "{("&" + p + ";") * 10}">'
+                                for p, c in zip("abcdefgh", "bcdefghi"))
+                      + ']><robot name="testbot">&i;</robot>'},
+    "empty srdf": {"srdf/testbot.srdf": ""},
+    "empty version": {"PLEM_COMPAT_VERSION": ""},
+    "binary version": {"PLEM_COMPAT_VERSION": "\xff\xfe\x00"},
+    "bad package.xml": {"package.xml": "<package><name>"},
+    "recursive macro": {"urdf/testbot.urdf.xacro":
+                        '<robot name="r" xmlns:xacro="http://www.ros.org/wiki/xacro">'
+                        '<xacro:macro name="m"><xacro:m/></xacro:macro><xacro:m/></robot>'},
+    "eval junk": {"urdf/testbot.urdf.xacro":
+                  '<robot name="r" xmlns:xacro="http://www.ros.org/wiki/xacro">'
+                  '<link name="${__import__(\'os\')}"/></robot>'},
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE))
+def test_hostile_input_never_tracebacks(make_pkg, case):
+    pkg = make_pkg(files=HOSTILE[case])
+    proc = run_plem("validate-description", str(pkg), "--json", timeout=60)
+    no_traceback(proc)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert json.loads(proc.stdout)["errors"] >= 1 or "ERROR" in proc.stderr
+
+
+def test_symlink_loops(make_pkg):
+    pkg = make_pkg()
+    (pkg / "config" / "joint_limits.yaml").unlink()
+    (pkg / "config" / "joint_limits.yaml").symlink_to(pkg / "config" / "joint_limits.yaml")
+    (pkg / "urdf" / "loop").symlink_to(pkg / "urdf")
+    (pkg / "srdf").rename(pkg / "srdf_real")
+    (pkg / "srdf").symlink_to(pkg / "srdf")
+    proc = run_plem("validate-description", str(pkg))
+    no_traceback(proc)
+    assert proc.returncode == 1
+
+
+def test_unreadable_file(make_pkg):
+    """A file that exists but cannot be read. As root, chmod does not stop reads, so the
+    files are links to /proc/self/mem, which every read fails on (EIO) even for root."""
+    pkg = make_pkg()
+    for rel in ("config/joint_limits.yaml", "srdf/testbot.srdf", "PLEM_COMPAT_VERSION"):
+        path = pkg / rel
+        if os.geteuid() == 0:
+            path.unlink()
+            path.symlink_to("/proc/self/mem")
+        else:
+            path.chmod(0)
+    proc = run_plem("validate-description", str(pkg))
+    no_traceback(proc)
+    assert proc.returncode == 1
+    for rel in ("config/joint_limits.yaml", "srdf/testbot.srdf", "PLEM_COMPAT_VERSION"):
+        assert f"WHERE: {rel}" in proc.stdout, proc.stdout
