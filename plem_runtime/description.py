@@ -122,15 +122,46 @@ def load(ref: str, **kw) -> tuple[Description, list[Finding]]:
     return report.description, report.warnings
 
 
+class _Locator:
+    """Where a name is written in the xacro sources that went into the expanded URDF.
+
+    Expanded URDF has no useful line numbers, so a finding about joint ``joint3`` searches the
+    sources for ``"joint3"`` (or ``}joint3"`` after a ``${prefix}``). Names built from other
+    expressions are not found, and the finding then names only the file."""
+
+    def __init__(self, files: PackageFiles, sources: list[Path]) -> None:
+        self.files = files
+        self.sources = [p for p in dict.fromkeys(sources) if p.name.endswith(".xacro")
+                        or p.name.endswith(".urdf")]
+        self._text: dict[Path, list[str]] = {}
+
+    def __call__(self, needle: str, default: str | None) -> tuple[str | None, int | None]:
+        patterns = (f'"{needle}"', f'}}{needle}"', f">{needle}<")
+        for path in self.sources:
+            if path not in self._text:
+                try:
+                    self._text[path] = path.read_text(errors="replace").splitlines()
+                except OSError:
+                    self._text[path] = []
+            for number, line in enumerate(self._text[path], 1):
+                if any(p in line for p in patterns):
+                    return self.files.display(path), number
+        return default, None
+
+
 class _Checker:
     """The checks that need the expanded URDF; each appends to ``findings``."""
 
     def __init__(self, pp: PackagePath, pkg: Package, files: PackageFiles,
                  findings: list[Finding]) -> None:
         self.pp, self.pkg, self.files, self.findings = pp, pkg, files, findings
+        self.locate = _Locator(files, [])
 
     def add(self, code: str, title: str, what: str, why: str, how: str, file=None,
-            line=None) -> None:
+            line=None, at: str | None = None) -> None:
+        """Add a finding; ``at`` is a name to look up in the URDF sources for file:line."""
+        if at is not None:
+            file, line = self.locate(at, file)
         self.findings.append(finding(code, title, what=what, why=why, how=how, file=file,
                                      line=line))
 
@@ -163,6 +194,7 @@ class _Checker:
             self.findings.extend(exc.findings)
             return None, ""
         self.findings += found
+        self.locate = _Locator(files, [files.urdf, *expansion.includes])
         included = set(expansion.includes)
         for rc_file in files.ros2_control:
             if rc_file.resolve() not in included:
@@ -199,7 +231,8 @@ class _Checker:
                          f"A current plugin name ({DEPRECATED_ALIASES[plugin]})",
                          f"<plugin>{plugin}</plugin> is a legacy alias",
                          f"Replace it with {DEPRECATED_ALIASES[plugin]}, or with "
-                         f"{BUILTIN_HARDWARE} to drive the RT driver", file=shown)
+                         f"{BUILTIN_HARDWARE} to drive the RT driver", file=shown,
+                         at=plugin)
                 continue
             if plugin in registered:
                 continue
@@ -211,7 +244,7 @@ class _Checker:
                      f"<plugin>{plugin or '(empty)'}</plugin> is neither; installed: {known}",
                      f"Use <plugin>{BUILTIN_HARDWARE}</plugin>, or install the Python package "
                      f"that registers '{plugin}' in [project.entry-points.\"{HARDWARE_GROUP}\"]",
-                     file=shown)
+                     file=shown, at=plugin or "plugin")
         declared = {}
         for block in model.ros2_control:
             for j in block.joints:
@@ -231,7 +264,7 @@ class _Checker:
                          "All actuated joints are declared in the ros2_control block",
                          f"Declared: {', '.join(declared) or 'none'}",
                          f"Add <joint name=\"${{prefix}}{name}\"> with its command and state "
-                         "interfaces to the ros2_control xacro", file=shown)
+                         "interfaces to the ros2_control xacro", file=shown, at=name)
         for name, joint in declared.items():
             if name not in model.joints:
                 self.add("PLEM209", f"<ros2_control> declares joint '{name}', which is not a "
@@ -239,14 +272,14 @@ class _Checker:
                          "ros2_control joints are URDF joints",
                          f"URDF actuated joints: {', '.join(model.actuated)}",
                          "Fix the joint name, or remove it from the ros2_control xacro",
-                         file=shown)
+                         file=shown, at=name)
             elif not joint.command_interfaces or not joint.state_interfaces:
                 missing = "command" if not joint.command_interfaces else "state"
                 self.add("PLEM213", f"ros2_control joint '{name}' declares no {missing} "
                                     "interface",
                          "Each joint declares command and state interfaces",
                          f"No <{missing}_interface> for '{name}'",
-                         f"Add <{missing}_interface name=\"position\"/>", file=shown)
+                         f"Add <{missing}_interface name=\"position\"/>", file=shown, at=name)
 
     def _dof(self, model: RobotModel, shown: str) -> None:
         if model.dof in SUPPORTED_DOFS:
@@ -294,7 +327,7 @@ class _Checker:
                      "different prefixes can share one description",
                      f"Not prefixed with prefix:={PREFIX_PROBE}: {', '.join(bad)}",
                      "Name those joints \"${prefix}...\" (a single robot runs as it is)",
-                     file=shown)
+                     file=shown, at=bad[0])
         if bad_rc:
             self.add("PLEM210", "Some ros2_control names do not take the prefix",
                      "With prefix:=<p>, the ros2_control block and its joints start with <p>",

@@ -58,6 +58,12 @@ def test_undeclared_and_unknown_joints(make_pkg):
     edit(pkg, RC, '<joint name="${prefix}joint5">', '<joint name="${prefix}joint9">')
     rep = inspect(str(pkg))
     assert "PLEM208" in codes(rep) and "PLEM209" in codes(rep)
+    unknown = next(f for f in rep.findings if f.code == "PLEM209")
+    lines = (pkg / RC).read_text().splitlines()
+    assert unknown.file == RC and "joint9" in lines[unknown.line - 1]
+    undeclared = next(f for f in rep.findings if f.code == "PLEM208")
+    assert undeclared.file == URDF and "joint5" in \
+        (pkg / URDF).read_text().splitlines()[undeclared.line - 1]
 
 
 def test_joint_in_two_blocks(make_pkg):
