@@ -3,6 +3,7 @@
     plem --version
     plem validate-description wim_description
     plem validate-description ./my_robot_description --json
+    plem create-description --name my_robot --dof 6 --with-moveit
 
 Entry points are thin: they parse arguments and call the library. Every error a user can
 cause is printed as WHAT/WHY/HOW with a non-zero exit code; set ``PLEM_DEBUG=1`` to see the
@@ -37,12 +38,12 @@ def version_string() -> str:
 
 
 def build_parser() -> ArgumentParser:
-    from .commands import validate_description
+    from .commands import create_description, validate_description
 
     parser = ArgumentParser(prog="plem", description="PLEM Runtime tools.")
     parser.add_argument("--version", action="version", version=version_string())
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=ArgumentParser)
-    for module in (validate_description,):
+    for module in (validate_description, create_description):
         module.add_parser(sub)
     return parser
 

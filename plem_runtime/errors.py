@@ -38,6 +38,8 @@ class ExitCode(enum.IntEnum):
     FAILURE = 1
     #: The command line or an argument was wrong; nothing was done.
     USAGE = 2
+    #: Done, but some files were kept because they differ (plem create-description).
+    SKIPPED = 3
     #: Interrupted by SIGINT (128 + 2), as a shell reports it.
     INTERRUPTED = 130
 

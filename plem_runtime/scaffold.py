@@ -69,7 +69,7 @@ def _vec(values) -> str:
     return " ".join(_fmt(v) for v in values)
 
 
-def _segment(xyz: tuple[float, float, float], radius: float) -> tuple[str, str, float]:
+def _segment(xyz: tuple[float, float, float]) -> tuple[str, str, float]:
     """(origin xyz, origin rpy, length) of a cylinder from the link origin to ``xyz``."""
     x, y, z = xyz
     length = math.sqrt(x * x + y * y + z * z)
@@ -81,7 +81,7 @@ def _segment(xyz: tuple[float, float, float], radius: float) -> tuple[str, str, 
 
 
 def _link(name_expr: str, xyz_next: tuple[float, float, float], radius: float) -> str:
-    origin, rpy, length = _segment(xyz_next, radius)
+    origin, rpy, length = _segment(xyz_next)
     if length == 0.0:
         length = 2 * radius
     mass = 1.0 + 6.0 * length
@@ -324,3 +324,38 @@ def render(spec: ArmSpec) -> dict[str, str]:
         files["launch/bringup.launch.py"] = spec.launch_file
     files.update(spec.extra_files)
     return files
+
+
+# Generic arms for `plem create-description`: the kinematics of the Indy7 v2 (6 DOF) and
+# IndyRP2 v2 (7 DOF), a proven non-degenerate serial layout, with generic names and limits.
+_H, _PI = math.pi / 2, math.pi
+GENERIC_ORIGINS = {
+    6: [((0, 0, .0775), (0, 0, 0)), ((0, -.109, .222), (_H, 0, 0)),
+        ((0, .45, -.0305), (0, 0, _PI)), ((0, -.267, -.075), (-_H, 0, _PI)),
+        ((0, -.114, .0835), (_H, 0, 0)), ((0, .052, .085), (-_H, 0, 0))],
+    7: [((0, 0, .0775), (0, 0, 0)), ((0, -.109, .222), (_H, 0, 0)),
+        ((0, .361, .0845), (-_H, 0, 0)), ((0, .1153, .0885), (-_H, 0, _PI)),
+        ((0, -.267, -.075), (-_H, 0, _PI)), ((0, -.114, .0835), (_H, 0, 0)),
+        ((0, .052, .085), (-_H, 0, 0))],
+}
+GENERIC_HOME = {6: (0.0, 0.0, -1.57, 0.0, -1.57, 0.0), 7: (0.0, 0.0, 0.0, -1.57, 0.0, -1.57, 0.0)}
+
+
+def generic_arm(name: str, dof: int, *, with_srdf: bool, launch_file: str | None) -> ArmSpec:
+    """The arm `plem create-description --name NAME --dof DOF` writes."""
+    joints = []
+    for i, (xyz, rpy) in enumerate(GENERIC_ORIGINS[dof]):
+        wrist = i >= dof - 3
+        vel = 2.5 if wrist else 2.0  # rad/s
+        joints.append(JointSpec(
+            xyz=tuple(float(v) for v in xyz), rpy=tuple(float(v) for v in rpy),
+            lower=-170 * DEG, upper=170 * DEG, velocity=vel,
+            effort=30.0 if wrist else 150.0, acceleration=2 * vel, jerk=20 * vel))
+    return ArmSpec(
+        robot=name, package=f"{name}_description", joints=tuple(joints),
+        joint_names=tuple(f"joint{i}" for i in range(1, dof + 1)),
+        link_names=("base_link", *(f"link{i}" for i in range(1, dof + 1))),
+        home=GENERIC_HOME[dof],
+        description=f"{name}: a {dof}-DOF arm description package for PLEM Runtime",
+        with_srdf=with_srdf, with_launch=launch_file is not None, launch_file=launch_file,
+    )
