@@ -1,0 +1,209 @@
+"""Zenoh sessions the runtime's way: explicit endpoints, multicast scouting off, a short lease.
+
+Facts measured with zenoh-python 1.10 that shape these defaults:
+
+- with no ``listen`` key a session listens on every interface: endpoints are always set;
+- multicast scouting is on by default: it is turned off unless a user config turns it on;
+- the scouting delay would make ``open()`` wait: it is set to 0;
+- peers do not forward for each other: components are clients of one router (a star);
+- a crashed process's liveliness token disappears at once, a hung one's only when its lease
+  expires (10 s by default): the lease is 1 s, so a hung component is noticed quickly.
+
+``Bus`` wraps a session with typed helpers: every put declares its encoding, and every
+queryable decodes its request into the declared msgspec type and replies with a typed error
+when it cannot.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from pathlib import Path
+from typing import Any, Callable, Iterable, TypeVar
+
+import msgspec
+
+from . import messages as m
+from .errors import ZenohError
+from .keys import KeySpec, key
+
+log = logging.getLogger("plem.bus")
+T = TypeVar("T")
+
+DEFAULT_PORT = 7447
+DEFAULT_ROUTER = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+LEASE_MS = 1000
+
+
+def make_config(mode: str = "client", *, listen: Iterable[str] = (),
+                connect: Iterable[str] = (), user_config: str | Path | None = None):
+    """A zenoh.Config for ``mode`` ("client", "peer" or "router")."""
+    import zenoh
+
+    if user_config is not None:
+        try:
+            conf = zenoh.Config.from_file(str(user_config))
+        except Exception as exc:
+            raise ZenohError(
+                f"Cannot read the Zenoh config {user_config}",
+                what="A Zenoh JSON5 config file", why=str(exc),
+                how="Fix the file (see the zenoh DEFAULT_CONFIG.json5 for the keys)") from None
+        if not _has(conf, "scouting/multicast/enabled"):
+            conf.insert_json5("scouting/multicast/enabled", "false")
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    try:
+        conf.insert_json5("mode", json.dumps(mode))
+        conf.insert_json5("scouting/delay", "0")
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        connect = list(connect)
+        if connect or user_config is None:
+            conf.insert_json5("connect/endpoints", json.dumps(connect))
+        conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+        conf.insert_json5("transport/link/tx/keep_alive", "4")
+    except Exception as exc:
+        raise ZenohError(
+            "Invalid Zenoh endpoint or setting", what="Endpoints such as tcp/127.0.0.1:7447",
+            why=str(exc), how="Check zenoh_listen:= and zenoh_connect:=") from None
+    return conf
+
+
+def _has(conf, path: str) -> bool:
+    try:
+        return json.loads(conf.get_json(path)) is not None
+    except Exception:
+        return False
+
+
+def open_session(mode: str = "client", *, listen: Iterable[str] = (),
+                 connect: Iterable[str] = (), user_config: str | Path | None = None):
+    import zenoh
+
+    conf = make_config(mode, listen=listen, connect=connect, user_config=user_config)
+    try:
+        return zenoh.open(conf)
+    except Exception as exc:
+        raise ZenohError(
+            f"Cannot open a Zenoh {mode} session",
+            what=f"listen {list(listen) or 'nothing'}, connect {list(connect) or 'nothing'}",
+            why=str(exc),
+            how="Is the port already in use (another plem-launch?) or the router down? "
+                "Choose another zenoh_listen:= port, or start the robot's plem-launch") from None
+
+
+class Bus:
+    """A session plus typed publish/query helpers for one robot."""
+
+    def __init__(self, session, robot: str) -> None:
+        self.session = session
+        self.robot = robot
+        self._publishers: dict[str, Any] = {}
+        self._declared: list[Any] = []
+        self._lock = threading.Lock()
+
+    @classmethod
+    def open(cls, robot: str, *, connect: Iterable[str] = (), listen: Iterable[str] = (),
+             mode: str = "client", user_config: str | Path | None = None) -> "Bus":
+        return cls(open_session(mode, listen=listen, connect=connect, user_config=user_config),
+                   robot)
+
+    def key(self, spec: KeySpec, **fields: str) -> str:
+        return key(spec, self.robot, **fields)
+
+    # publishing ----------------------------------------------------------------------------
+    def publisher(self, spec: KeySpec, **fields: str):
+        import zenoh
+
+        k = self.key(spec, **fields)
+        with self._lock:
+            pub = self._publishers.get(k)
+            if pub is None:
+                pub = self.session.declare_publisher(
+                    k, encoding=zenoh.Encoding(spec.encoding),
+                    congestion_control=(zenoh.CongestionControl.DROP
+                                        if spec.congestion == "drop"
+                                        else zenoh.CongestionControl.BLOCK))
+                self._publishers[k] = pub
+        return pub
+
+    def publish(self, spec: KeySpec, msg: Any, **fields: str) -> None:
+        self.publisher(spec, **fields).put(m.encode(msg, spec.encoding))
+
+    # queryables ----------------------------------------------------------------------------
+    def serve(self, spec: KeySpec, handler: Callable[[Any], Any], **fields: str):
+        """Declare a queryable for ``spec``: ``handler(request) -> reply``. A request that
+        does not decode gets an error reply naming the problem; handler exceptions too."""
+        import zenoh
+
+        k = self.key(spec, **fields)
+        enc = zenoh.Encoding(spec.encoding)
+
+        def on_query(query) -> None:
+            try:
+                payload = query.payload
+                raw = payload.to_bytes() if payload is not None else b""
+                request = m.decode(raw or b"{}", spec.message, spec.encoding) \
+                    if spec.message is not None else None
+            except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+                query.reply_err(m.encode(m.Ack(ok=False, reason=f"bad request: {exc}")),
+                                encoding=zenoh.Encoding(m.JSON))
+                return
+            try:
+                reply = handler(request)
+            except Exception as exc:  # the node stays up; the caller gets the reason
+                log.exception("handler for %s failed", k)
+                query.reply_err(m.encode(m.Ack(ok=False, reason=f"{type(exc).__name__}: {exc}")),
+                                encoding=zenoh.Encoding(m.JSON))
+                return
+            query.reply(k, m.encode(reply, spec.encoding), encoding=enc)
+
+        q = self.session.declare_queryable(k, on_query)
+        self._declared.append(q)
+        return q
+
+    def request(self, spec: KeySpec, req: Any, *, timeout: float = 5.0, **fields: str):
+        """``get`` a queryable with a typed request; returns the typed reply. Raises
+        ZenohError when nothing answers (denied, or no such service) or on an error reply."""
+        k = self.key(spec, **fields)
+        payload = m.encode(req, spec.encoding) if req is not None else None
+        replies = self.session.get(k, payload=payload, timeout=timeout)
+        for reply in replies:
+            if reply.ok is not None:
+                return m.decode(reply.ok.payload.to_bytes(), spec.reply, spec.encoding)
+            err = reply.err
+            try:
+                reason = m.decode(err.payload.to_bytes(), m.Ack).reason
+            except Exception:
+                reason = err.payload.to_bytes().decode(errors="replace")
+            raise ZenohError(f"{k} refused the request", what="A reply from the service",
+                             why=reason, how="See the reason")
+        raise ZenohError(
+            f"No reply from {k}", what=f"A running component answering {k}",
+            why=f"Nothing answered within {timeout:g} s (denied, or no such service)",
+            how="Check that the robot is up (`plem list`) and that you may send commands")
+
+    def token(self, spec: KeySpec, **fields: str):
+        tok = self.session.liveliness().declare_token(self.key(spec, **fields))
+        self._declared.append(tok)
+        return tok
+
+    def close(self) -> None:
+        for obj in [*self._publishers.values(), *reversed(self._declared)]:
+            try:
+                obj.undeclare()
+            except Exception:
+                pass
+        self._publishers.clear()
+        self._declared.clear()
+        try:
+            self.session.close()
+        except Exception:
+            pass
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

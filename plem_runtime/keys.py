@@ -1,0 +1,76 @@
+"""The Zenoh key catalogue: every key the runtime uses, in one place.
+
+Every node, tool and test builds keys with :func:`key` from the entries below, and the
+security profile generates its access rules from the same list (``role``), so a key cannot be
+used without being documented here. ``{robot}`` is the robot name; other ``{fields}`` are
+filled by the caller.
+
+Kinds: ``pub`` a stream (subscribe to it), ``query`` a queryable (``get`` it with a payload),
+``token`` a liveliness token. Roles: ``read`` is what a monitor may see, ``command`` needs an
+operator. Congestion: ``drop`` for state streams (the latest sample wins), ``block`` for
+anything that must not be lost (goals, results, feedback, mode changes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from . import messages as m
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    template: str
+    kind: str  # pub | query | token
+    message: type | None  # the payload type (a query's request type for queryables)
+    reply: type | None = None  # a queryable's reply type
+    role: str = "read"  # read | command
+    congestion: str = "drop"  # drop | block
+    encoding: str = m.JSON
+    rate: str = ""
+    doc: str = ""
+
+    def format(self, **fields: str) -> str:
+        return self.template.format(**fields)
+
+
+JOINT_STATES = KeySpec(
+    "plem/{robot}/joint_states", "pub", m.JointState, rate="100 Hz (joint_states_hz)",
+    doc="names, position, velocity and effort, with a stamp")
+ROBOT_STATE = KeySpec(
+    "plem/{robot}/robot_state", "pub", m.RobotState, congestion="block",
+    rate="on change and 10 Hz", doc="mode, fault, accepting commands")
+RT_DIAGNOSTICS = KeySpec(
+    "plem/{robot}/diagnostics/rt_driver", "pub", m.LoopStats, rate="1 Hz",
+    doc="RT loop period statistics, overruns, safety counters")
+SET_MODE = KeySpec(
+    "plem/{robot}/rt_driver/set_mode", "query", m.SetModeRequest, m.SetModeReply,
+    role="command", congestion="block", doc="request a robot mode change")
+SIM_FAULT = KeySpec(
+    "plem/{robot}/rt_driver/sim/inject_fault", "query", m.FaultRequest, m.Ack,
+    role="command", congestion="block", doc="simulated backend only: inject a fault")
+ALIVE = KeySpec(
+    "plem/{robot}/alive/{component}", "token", None,
+    doc="liveliness token of a running component (rt_driver once its loop runs)")
+
+CATALOGUE: tuple[KeySpec, ...] = (
+    JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, ALIVE,
+)
+
+
+def key(spec: KeySpec, robot: str, **fields: str) -> str:
+    """The concrete key of ``spec`` for ``robot``."""
+    return spec.format(robot=robot, **fields)
+
+
+def markdown_table() -> str:
+    """The catalogue as a Markdown table (for the README)."""
+    rows = ["| key | kind | message | role | congestion | rate | what |",
+            "|---|---|---|---|---|---|---|"]
+    for spec in CATALOGUE:
+        msg = spec.message.__name__ if spec.message else ""
+        if spec.reply:
+            msg += f" -> {spec.reply.__name__}"
+        rows.append(f"| `{spec.template}` | {spec.kind} | {msg} | {spec.role} | "
+                    f"{spec.congestion} | {spec.rate} | {spec.doc} |")
+    return "\n".join(rows)
