@@ -7,7 +7,9 @@ Facts measured with zenoh-python 1.10 that shape these defaults:
 - the scouting delay would make ``open()`` wait: it is set to 0;
 - peers do not forward for each other: components are clients of one router (a star);
 - a crashed process's liveliness token disappears at once, a hung one's only when its lease
-  expires (10 s by default): the lease is 1 s, so a hung component is noticed quickly.
+  expires (10 s by default): the lease is 1 s, so a hung component is noticed quickly;
+- zenoh's shared-memory transport leaves ``/dev/shm/<n>.zenoh`` files when a process is
+  killed: it is turned off (loopback TCP does not need it).
 
 ``Bus`` wraps a session with typed helpers: every put declares its encoding, and every
 queryable decodes its request into the declared msgspec type and replies with a typed error
@@ -61,6 +63,9 @@ def make_config(mode: str = "client", *, listen: Iterable[str] = (),
         connect = list(connect)
         if connect or user_config is None:
             conf.insert_json5("connect/endpoints", json.dumps(connect))
+        # zenoh's shared-memory transport leaves /dev/shm/<n>.zenoh behind when a process is
+        # killed; loopback TCP needs none of it
+        conf.insert_json5("transport/shared_memory/enabled", "false")
         conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
         conf.insert_json5("transport/link/tx/keep_alive", "4")
     except Exception as exc:

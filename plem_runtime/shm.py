@@ -240,7 +240,7 @@ class CommandBlock(_Block):
         return True
 
 
-def _dof_error(robot: str, dof: int) -> IpcError:
+def dof_error(robot: str, dof: int) -> IpcError:
     supported = ", ".join(map(str, SUPPORTED_DOFS))
     return IpcError(
         f"The RT driver is not built for {dof} DOF",
@@ -313,7 +313,7 @@ class Segment:
         """Create the robot's segment (the RT driver). Reclaims a stale one; refuses when a
         live driver owns it."""
         if dof not in SUPPORTED_DOFS:
-            raise _dof_error(robot, dof)
+            raise dof_error(robot, dof)
         name = segment_name(robot)
         path = SHM_DIR / name
         layout = Layout(dof)

@@ -66,3 +66,122 @@ def corpus() -> Path:
     if not CORPUS.is_dir():
         pytest.skip("the vendor corpus (../shared/corpus) is not on this machine")
     return CORPUS
+
+
+# --- Zenoh and processes ---------------------------------------------------------------------
+import socket
+import threading
+import time as _time
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def router():
+    """A Zenoh router in the test process on an ephemeral loopback port; yields its endpoint."""
+    from plem_runtime.bus import open_session
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    session = open_session("router", listen=[endpoint])
+    try:
+        yield endpoint
+    finally:
+        session.close()
+
+
+def wait_for(condition, timeout: float = 15.0, interval: float = 0.02, what: str = "condition"):
+    """Poll ``condition()`` until it returns a truthy value; fail after ``timeout``."""
+    deadline = _time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if _time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        _time.sleep(interval)
+
+
+class Collector:
+    """Subscribes to a key expression and keeps every sample (key, encoding, bytes)."""
+
+    def __init__(self, session, key_expr: str) -> None:
+        self.samples: list[tuple[str, str, bytes]] = []
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(key_expr, self._on)
+
+    def _on(self, sample) -> None:
+        with self._lock:
+            self.samples.append((str(sample.key_expr), str(sample.encoding),
+                                 sample.payload.to_bytes()))
+
+    def of(self, key: str) -> list[tuple[str, str, bytes]]:
+        with self._lock:
+            return [s for s in self.samples if s[0] == key]
+
+    def latest(self, key: str, type_):
+        from plem_runtime import messages as m
+
+        items = self.of(key)
+        return m.decode(items[-1][2], type_) if items else None
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class Node:
+    """A component started as a real process (python -m plem_runtime.nodes.<name>)."""
+
+    def __init__(self, name: str, *args: str, env: dict | None = None) -> None:
+        import subprocess as sp
+
+        self.name = name
+        self.proc = sp.Popen([sys.executable, "-m", f"plem_runtime.nodes.{name}", *args],
+                             stdout=sp.PIPE, stderr=sp.STDOUT, text=True,
+                             env=env or clean_env())
+        self.output: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.output.append(line.rstrip("\n"))
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.output)
+
+    def wait_line(self, fragment: str, timeout: float = 20.0) -> str:
+        return wait_for(lambda: next((ln for ln in self.output if fragment in ln), None),
+                        timeout, what=f"{fragment!r} in the output of {self.name}:\n{self.text}")
+
+    def stop(self, sig=None, timeout: float = 15.0) -> int:
+        import signal as _signal
+
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig or _signal.SIGTERM)
+        try:
+            code = self.proc.wait(timeout)
+        except Exception:
+            self.proc.kill()
+            code = self.proc.wait(5)
+        self._reader.join(5)
+        return code
+
+    def __enter__(self) -> "Node":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+        if self.proc.poll() is None:
+            self.proc.kill()
+
+
+def robot_name(request) -> str:
+    """A robot name unique to the test (segments and keys never collide between tests)."""
+    import hashlib
+
+    return "t" + hashlib.sha1(request.node.nodeid.encode()).hexdigest()[:10]

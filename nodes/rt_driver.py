@@ -1,0 +1,190 @@
+"""The RT driver process: owns the robot backend and the shared-memory segment, runs the
+fixed-rate loop, and is the arm's last line of safety.
+
+    python -m plem_runtime.nodes.rt_driver --plan /tmp/wim_launch_<ts>/plan.json
+    python -m plem_runtime.nodes.rt_driver --package wim_description --connect tcp/127.0.0.1:7447
+    plem-rt-driver --package indyrp2_v2_description --param rate=500
+
+Threads: the loop runs in the main thread (SCHED_FIFO when permitted). One publisher thread
+reads the state block, like any other reader would, and puts joint_states, robot_state and
+diagnostics on Zenoh; Zenoh's own threads serve the mode queryable, which hands requests to
+the loop through a queue. The loop itself never calls Zenoh after start-up. The GIL switch
+interval is lowered (``switch_interval_us``) so the publisher cannot hold the loop up for the
+default 5 ms. Measured trade-offs are in tests/benchmarks/bench_rt_loop.py.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import sys
+import threading
+import time
+
+from plem_runtime import keys
+from plem_runtime import messages as m
+from plem_runtime.bus import Bus
+from plem_runtime.node import NodeContext, run_node
+from plem_runtime.plan import RtDriverConfig, load_config
+from plem_runtime.plugins import BACKENDS_GROUP, load as load_plugin
+from plem_runtime.rt_driver import RtDriver
+from plem_runtime.rt_loop import LoopTimer, apply_realtime
+from plem_runtime.rt_build import SUPPORTED_DOFS
+from plem_runtime.shm import MODE_CODES, Segment, StateSample, dof_error
+
+NAME = "rt_driver"
+
+
+class Publisher(threading.Thread):
+    """Publishes what the state block says, off the loop's critical path."""
+
+    def __init__(self, bus: Bus, driver: RtDriver, timer: LoopTimer, config: RtDriverConfig,
+                 realtime: dict, stop: threading.Event) -> None:
+        super().__init__(name="rt-publisher", daemon=False)
+        self.bus, self.driver, self.timer, self.config = bus, driver, timer, config
+        self.realtime, self.stop_event = realtime, stop
+        self.names = [j.name for j in driver.joints]
+        self.sample = StateSample(len(self.names))
+        self._last_state: tuple | None = None
+
+    def run(self) -> None:
+        period = 1.0 / self.config.joint_states_hz
+        state_every = max(1, round(self.config.joint_states_hz / self.config.robot_state_hz))
+        diag_every = max(1, round(self.config.joint_states_hz / self.config.diagnostics_hz))
+        deadline = time.monotonic()
+        k = 0
+        while not self.stop_event.is_set():
+            deadline += period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                if self.stop_event.wait(delay):
+                    break
+            else:
+                deadline = time.monotonic()
+            k += 1
+            try:
+                self.publish(joint_states=True, robot_state=(k % state_every == 0),
+                             diagnostics=(k % diag_every == 0))
+            except Exception as exc:  # a publish failure must not kill the driver
+                self.driver_log(f"publish failed: {exc}")
+
+    def driver_log(self, text: str) -> None:
+        import logging
+
+        logging.getLogger("plem.rt_driver").warning(text)
+
+    def publish(self, *, joint_states: bool, robot_state: bool, diagnostics: bool) -> None:
+        s = self.sample
+        if not self.driver.segment.state.read(s) or s.cycle == 0:
+            return
+        if joint_states:
+            self.bus.publish(keys.JOINT_STATES, m.JointState(
+                stamp=s.wall_time, name=self.names, position=list(s.position),
+                velocity=list(s.velocity), effort=list(s.effort), cycle=s.cycle))
+        changed = self.driver.changed.is_set()
+        if changed:
+            self.driver.changed.clear()
+        state = (s.mode, s.fault, s.flags)
+        if robot_state or changed or state != self._last_state:
+            self._last_state = state
+            modes = self.driver.modes
+            self.bus.publish(keys.ROBOT_STATE, m.RobotState(
+                stamp=time.time(), mode=m.RobotMode(MODE_CODES[s.mode]),
+                fault=m.FaultCode(s.fault), fault_text=modes.fault_text,
+                accepting_commands=bool(s.flags & 1), watchdog_holding=bool(s.flags & 2)))
+        if diagnostics:
+            p50, p99, mx = self.timer.percentiles()
+            t = self.timer
+            self.bus.publish(keys.RT_DIAGNOSTICS, m.LoopStats(
+                stamp=time.time(), rate_hz=self.config.rate, cycles=t.cycles,
+                window_cycles=min(t.cycles, len(t.errors)), period_error_p50_us=p50,
+                period_error_p99_us=p99, period_error_max_us=max(mx, t.max_error_ns / 1000),
+                overruns=t.overruns, skipped_cycles=t.skipped, stalls=t.stalls,
+                realtime=self.realtime, safety=self.driver.safety_counts(),
+                watchdog_trips=self.driver.watchdog_trips))
+
+
+def work(ctx: NodeContext) -> int:
+    plan, log = ctx.plan, ctx.log
+    config = load_config(RtDriverConfig, ctx.params, where=NAME)
+    if plan.dof not in SUPPORTED_DOFS:
+        raise dof_error(plan.robot_name, plan.dof)
+    sys.setswitchinterval(config.switch_interval_us / 1e6)
+    backend_cls = load_plugin(BACKENDS_GROUP, config.backend, "robot backend")
+    with contextlib.ExitStack() as stack:
+        segment = stack.enter_context(Segment.create(plan.robot_name, plan.dof, config.rate,
+                                                     log=log))
+        backend = backend_cls(plan.joints, {"period": 1.0 / config.rate,
+                                            **config.backend_params})
+        backend.connect()
+        stack.callback(backend.disconnect)
+        driver = RtDriver(config, plan.joints, segment, backend)
+        bus = stack.enter_context(Bus.open(plan.robot_name, connect=plan.zenoh.connect))
+        timer = LoopTimer(config.rate, mode=config.timing, spin_us=config.spin_us,
+                          keep_all=config.period_log is not None)
+
+        def set_mode(req: m.SetModeRequest) -> m.SetModeReply:
+            accepted, reason = driver.request_mode(req.mode, req.reset)
+            if not accepted:
+                log.info("refused mode %s: %s", req.mode.value, reason)
+            return m.SetModeReply(accepted=accepted, mode=driver.modes.mode, reason=reason)
+
+        bus.serve(keys.SET_MODE, set_mode)
+        inject = getattr(backend, "inject", None)
+        if inject is not None:
+            def on_fault(req: m.FaultRequest) -> m.Ack:
+                try:
+                    inject(req.kind, req.joint, req.amount)
+                except (ValueError, IndexError) as exc:
+                    return m.Ack(ok=False, reason=str(exc))
+                log.warning("simulated fault injected: %s (joint %d)", req.kind, req.joint)
+                return m.Ack(ok=True)
+            bus.serve(keys.SIM_FAULT, on_fault)
+
+        realtime = apply_realtime(config.sched_priority, config.lock_memory, config.cpu)
+        publisher = Publisher(bus, driver, timer, config, realtime, ctx.stop)
+        stack.callback(publisher.join)
+        publisher.start()
+        log.info("loop %g Hz, %s timing; %s", config.rate, config.timing,
+                 ", ".join(f"{k} {v}" for k, v in realtime.items()))
+        now = timer.start()
+        driver.cycle(now, time.time())
+        token = bus.token(keys.ALIVE, component=NAME)
+        log.info("RT driver running for robot '%s' (%d DOF, segment %s); mode BRAKED",
+                 plan.robot_name, plan.dof, segment.path)
+        stop = ctx.stop
+        cycle = driver.cycle
+        wait = timer.wait
+        if config.gc == "manual":
+            # the loop makes no reference cycles: refcounting frees its garbage, and the
+            # collector's pauses stay out of the loop except for a young-generation pass
+            gc.freeze()
+            gc.disable()
+        collect_every = 1000
+        k = 0
+        while not stop.is_set():
+            now = wait()
+            cycle(now, time.time())
+            k += 1
+            if k == collect_every:
+                k = 0
+                if config.gc == "manual":
+                    gc.collect(0)
+        token.undeclare()
+        # brakes on before letting go of the robot
+        with contextlib.suppress(Exception):
+            backend.write_command(driver.output, True)
+        log.info("RT driver stopped after %d cycles (overruns %d, skipped %d, stalls %d)",
+                 timer.cycles, timer.overruns, timer.skipped, timer.stalls)
+        if config.period_log and timer.all_errors is not None:
+            with open(config.period_log, "wb") as f:
+                timer.all_errors.tofile(f)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(NAME, argv, work)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,45 @@
+"""Robot backends: what the RT driver drives. Not the hardware-interface plugins of the
+controller manager (those talk to the RT driver); a backend talks to the robot itself.
+
+A backend has four calls, made from the RT loop only::
+
+    connect()                       before the first cycle
+    read_state(now) -> BackendState the measured joint state (raises BackendError)
+    write_command(position, hold)   the safe command of this cycle; hold=True means brakes on
+    disconnect()                    on every exit path
+
+Backends register under the entry-point group ``plem.backends``; ``sim`` is the simulated
+arm shipped here. A real robot (EtherCAT, a vendor SDK) plugs in the same way::
+
+    [project.entry-points."plem.backends"]
+    acme_ethercat = "acme_plem.backend:EthercatBackend"
+
+and is selected with the RT driver parameter ``backend: acme_ethercat``. Its constructor
+receives ``(joints, params)``: the launch plan's joints and the backend's own parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+
+class BackendError(Exception):
+    """The backend cannot read or write (communication lost, driver fault)."""
+
+
+@dataclass
+class BackendState:
+    position: list[float]
+    velocity: list[float]
+    effort: list[float]
+
+
+class Backend(Protocol):
+    def connect(self) -> None: ...
+
+    def read_state(self, now: float) -> BackendState: ...
+
+    def write_command(self, position: Sequence[float], hold: bool) -> None: ...
+
+    def disconnect(self) -> None: ...

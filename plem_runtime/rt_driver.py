@@ -1,0 +1,230 @@
+"""The RT driver's cycle: backend -> state block -> command block -> safety -> backend.
+
+:class:`RtDriver` holds no threads and does no waiting; the node (``nodes/rt_driver``) calls
+:meth:`RtDriver.cycle` at the loop rate and runs the Zenoh side elsewhere. Each cycle:
+
+1. read the backend (a BackendError is a COMMUNICATION_LOSS fault);
+2. detect faults: an encoder jump, a joint that does not follow;
+3. write the state block (and the driver's heartbeat);
+4. apply mode requests queued by other threads (they wait for the reply);
+5. read the command block, and decide what to send:
+
+   - TRAJECTORY with fresh commands: the command's position (or velocity, integrated)
+     through the safety :class:`~plem_runtime.safety.Limiter`;
+   - TRAJECTORY with stale commands (no controller heartbeat or no new command for
+     ``watchdog_ms``): the watchdog brakes to rest within the limits and holds;
+   - a NaN or inf in a command: never sent; FAULT, then brake and hold;
+   - any other mode: brake to rest and hold (brakes on once at rest);
+
+6. write the backend.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+from .backends import BackendError
+from .messages import FaultCode, RobotMode
+from .plan import JointPlan, RtDriverConfig
+from .robot_modes import ModeMachine
+from .safety import AxisLimits, Limiter
+from .shm import (FLAG_ACCEPTING, FLAG_WATCHDOG, IF_POSITION, IF_VELOCITY, MODE_CODES,
+                  CommandSample, Segment)
+
+log = logging.getLogger("plem.rt_driver")
+
+
+@dataclass
+class ModeRequest:
+    mode: RobotMode
+    reset: bool
+    done: threading.Event = field(default_factory=threading.Event)
+    accepted: bool = False
+    reason: str = ""
+
+
+class RtDriver:
+    def __init__(self, config: RtDriverConfig, joints: list[JointPlan], segment: Segment,
+                 backend) -> None:
+        self.config = config
+        self.joints = joints
+        self.segment = segment
+        self.backend = backend
+        self.dt = 1.0 / config.rate
+        self.limiter = Limiter([AxisLimits(
+            lo=j.min_position if j.min_position is not None else -math.inf,
+            hi=j.max_position if j.max_position is not None else math.inf,
+            v=j.max_velocity, a=j.max_acceleration, j=j.max_jerk) for j in joints], self.dt)
+        self.modes = ModeMachine()
+        self.requests: queue.SimpleQueue[ModeRequest] = queue.SimpleQueue()
+        n = len(joints)
+        self.cmd = CommandSample(n)
+        self.measured = [j.initial for j in joints]
+        self.velocity = [0.0] * n
+        self.effort = [0.0] * n
+        self.output = list(self.measured)
+        self.cycle_count = 0
+        self.watchdog_holding = False
+        self.watchdog_trips = 0
+        self.rejected_nonfinite = 0
+        self._last_seq = 0
+        self._last_seq_ns = 0
+        self._follow_since = [0] * n
+        self._prev_measured: list[float] | None = None
+        self._comm_ok = True
+        self._jump = [j.max_velocity * self.dt + config.encoder_jump for j in joints]
+        self._watchdog_ns = int(config.watchdog_ms * 1e6)
+        self._follow_ns = int(config.following_error_ms * 1e6)
+        self.changed = threading.Event()  # set when mode/fault/acceptance changes
+
+    # faults ---------------------------------------------------------------------------------
+    def _fault(self, code: FaultCode, text: str) -> None:
+        if self.modes.set_fault(code, text):
+            log.error("FAULT %s: %s", code.name, text)
+            self.changed.set()
+
+    def _detect(self, now_ns: int) -> None:
+        prev = self._prev_measured
+        if prev is not None:
+            for i, (p, q) in enumerate(zip(self.measured, prev)):
+                if abs(p - q) > self._jump[i]:
+                    self._fault(FaultCode.ENCODER_JUMP,
+                                f"{self.joints[i].name} jumped {p - q:+.4f} rad in one cycle")
+        self._prev_measured = list(self.measured)
+        if self.modes.mode is RobotMode.TRAJECTORY:
+            for i, (p, c) in enumerate(zip(self.measured, self.output)):
+                if abs(p - c) > self.config.following_error:
+                    if not self._follow_since[i]:
+                        self._follow_since[i] = now_ns
+                    elif now_ns - self._follow_since[i] > self._follow_ns:
+                        self._fault(FaultCode.FOLLOWING_ERROR,
+                                    f"{self.joints[i].name} is {p - c:+.3f} rad from its "
+                                    f"command for {self.config.following_error_ms:g} ms")
+                else:
+                    self._follow_since[i] = 0
+
+    # mode requests (from other threads) -------------------------------------------------------
+    def request_mode(self, mode: RobotMode, reset: bool, timeout: float = 2.0
+                     ) -> tuple[bool, str]:
+        req = ModeRequest(mode, reset)
+        self.requests.put(req)
+        if not req.done.wait(timeout):
+            return False, "the RT loop did not answer in time"
+        return req.accepted, req.reason
+
+    def _apply_requests(self) -> None:
+        while True:
+            try:
+                req = self.requests.get_nowait()
+            except queue.Empty:
+                return
+            before = self.modes.mode
+            stopped = self.limiter.at_rest and all(abs(v) < 1e-3 for v in self.velocity)
+            req.accepted, req.reason = self.modes.request(req.mode, reset=req.reset,
+                                                          stopped=stopped)
+            after = self.modes.mode
+            if after is not before:
+                log.info("mode %s -> %s", before.value, after.value)
+                if after is RobotMode.TRAJECTORY:
+                    # commands start from where the arm is; older commands are stale
+                    self.limiter.reset(self.measured)
+                    self.output = list(self.measured)
+                    self._last_seq = self.cmd.sequence
+                    self._last_seq_ns = 0
+                self.changed.set()
+            req.done.set()
+
+    # the cycle ------------------------------------------------------------------------------
+    def cycle(self, now_ns: int, wall: float) -> None:
+        self.cycle_count += 1
+        try:
+            state = self.backend.read_state(now_ns / 1e9)
+            self.measured, self.velocity, self.effort = \
+                state.position, state.velocity, state.effort
+            if not self._comm_ok:
+                log.warning("backend communication restored")
+            self._comm_ok = True
+        except BackendError as exc:
+            if self._comm_ok:
+                self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
+            self._comm_ok = False
+        if self._comm_ok:
+            self._detect(now_ns)
+        mode = self.modes.mode
+        accepting = mode is RobotMode.TRAJECTORY
+        flags = (FLAG_ACCEPTING if accepting and not self.watchdog_holding else 0) | \
+            (FLAG_WATCHDOG if self.watchdog_holding else 0)
+        seg = self.segment
+        seg.state.write(now_ns, wall, self.cycle_count, MODE_CODES.index(mode.value),
+                        int(self.modes.fault), flags, self.measured, self.velocity, self.effort)
+        seg.beat_driver(self.cycle_count, now_ns)
+        self._apply_requests()
+        mode = self.modes.mode
+        hold = True
+        if mode is RobotMode.TRAJECTORY:
+            out = self._trajectory(now_ns)
+            hold = False
+        elif mode is RobotMode.BRAKED and self.limiter.at_rest:
+            out = self.output
+        else:  # BRAKED while still moving, FREEDRIVE, FAULT, ESTOP: brake to rest, hold
+            out = self.limiter.step_stop()
+            hold = self.limiter.at_rest and mode is not RobotMode.FREEDRIVE
+        self.output = out
+        if self._comm_ok:
+            try:
+                self.backend.write_command(out, hold)
+            except BackendError as exc:
+                self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
+                self._comm_ok = False
+
+    def _trajectory(self, now_ns: int) -> list[float]:
+        seg = self.segment
+        fresh = False
+        if seg.command.read(self.cmd):
+            if self.cmd.sequence != self._last_seq:
+                self._last_seq = self.cmd.sequence
+                self._last_seq_ns = now_ns
+            hb_age = now_ns - seg.controller_heartbeat_ns
+            seq_age = now_ns - self._last_seq_ns if self._last_seq_ns else None
+            fresh = seq_age is not None and seq_age <= self._watchdog_ns and \
+                hb_age <= self._watchdog_ns
+        if not fresh:
+            if not self.watchdog_holding and self._last_seq_ns:
+                self.watchdog_trips += 1
+                log.warning("watchdog: no fresh command for %g ms; stopping and holding",
+                            self.config.watchdog_ms)
+            if not self.watchdog_holding:
+                self.watchdog_holding = True
+                self.changed.set()
+            return self.limiter.step_stop()
+        if self.watchdog_holding:
+            log.info("commands resumed")
+            self.watchdog_holding = False
+            self.changed.set()
+        cmd = self.cmd
+        if cmd.interfaces & IF_POSITION:
+            target = cmd.position
+        elif cmd.interfaces & IF_VELOCITY:
+            target = [p + v * self.dt for p, v in zip(self.limiter.p, cmd.velocity)]
+        else:
+            target = None
+        if target is None or not all(math.isfinite(x) for x in target):
+            self.rejected_nonfinite += 1
+            self._fault(FaultCode.INVALID_COMMAND,
+                        "a command had no position/velocity interface or a NaN/inf value; "
+                        "it was not sent")
+            return self.limiter.step_stop()
+        return self.limiter.step(target)
+
+    def safety_counts(self) -> dict[str, int]:
+        counts = dict(self.limiter.counts)
+        counts["nonfinite_rejected"] = self.rejected_nonfinite
+        return counts
+
+    def now(self) -> tuple[int, float]:
+        return time.monotonic_ns(), time.time()

@@ -1,0 +1,142 @@
+"""Fixed-rate loop timing: absolute deadlines, sleep or hybrid sleep-then-spin, and the
+real-time settings a process can ask Linux for.
+
+Deadlines are absolute (``t0 + k * period``), so errors never accumulate into drift.
+``sleep`` mode sleeps to each deadline (``time.sleep`` wakes about 50-100 us late here);
+``hybrid`` sleeps until ``spin_us`` before it and spins the rest, trading CPU for accuracy.
+
+After a stall (the VM here shows multi-millisecond stalls even in a pure spin loop) the loop
+**skips** the missed cycles: it runs one cycle at once, with fresh state, and realigns to the
+grid. It never replays a burst of stale cycles at the hardware. Skipped cycles, overruns
+(a period above 1.5x nominal) and stalls (above 5 ms) are counted and reported.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import time
+from array import array
+
+STALL_NS = 5_000_000
+WINDOW = 2000  # periods kept for percentiles
+
+
+class LoopTimer:
+    def __init__(self, rate_hz: float, *, mode: str = "hybrid", spin_us: float = 150.0,
+                 keep_all: bool = False) -> None:
+        self.period_ns = int(round(1e9 / rate_hz))
+        self.mode = mode
+        self.spin_ns = int(spin_us * 1000)
+        self.next_deadline = 0
+        self.last_wake = 0
+        self.cycles = 0
+        self.overruns = 0
+        self.skipped = 0
+        self.stalls = 0
+        self.max_error_ns = 0
+        self.errors = array("d", [0.0] * WINDOW)  # |period - nominal| in us, ring buffer
+        self._idx = 0
+        self._filled = 0
+        #: every period error (us), for benchmarks (keep_all), capped at 10 minutes of cycles
+        self.all_errors = array("f") if keep_all else None
+        self._cap = int(600 * rate_hz)
+
+    def start(self) -> int:
+        now = time.monotonic_ns()
+        self.next_deadline = now + self.period_ns
+        self.last_wake = now
+        return now
+
+    def wait(self) -> int:
+        """Wait for the next deadline; returns the wake-up time (monotonic ns)."""
+        deadline = self.next_deadline
+        now = time.monotonic_ns()
+        if deadline - now > 0:
+            if self.mode == "hybrid":
+                sleep_ns = deadline - now - self.spin_ns
+                if sleep_ns > 0:
+                    time.sleep(sleep_ns / 1e9)
+                while time.monotonic_ns() < deadline:
+                    pass
+            else:
+                time.sleep((deadline - now) / 1e9)
+            now = time.monotonic_ns()
+        period = now - self.last_wake
+        self.last_wake = now
+        err = abs(period - self.period_ns)
+        self.errors[self._idx] = err / 1000.0
+        self._idx = (self._idx + 1) % WINDOW
+        if self._filled < WINDOW:
+            self._filled += 1
+        if err > self.max_error_ns:
+            self.max_error_ns = err
+        if self.all_errors is not None and len(self.all_errors) < self._cap:
+            self.all_errors.append(err / 1000.0)
+        if period > 1.5 * self.period_ns:
+            self.overruns += 1
+        if period > STALL_NS:
+            self.stalls += 1
+        self.cycles += 1
+        # next deadline; after a stall, skip the missed cycles and realign to the grid
+        nxt = deadline + self.period_ns
+        if now >= nxt:
+            missed = (now - deadline) // self.period_ns
+            self.skipped += missed
+            nxt = deadline + (missed + 1) * self.period_ns
+        self.next_deadline = nxt
+        return now
+
+    def percentiles(self) -> tuple[float, float, float]:
+        """(p50, p99, max) of the period error in us over the window."""
+        n = self._filled
+        if n == 0:
+            return 0.0, 0.0, 0.0
+        values = sorted(self.errors[:n]) if n < WINDOW else sorted(self.errors)
+        return values[n // 2], values[min(n - 1, int(n * 0.99))], values[-1]
+
+
+# --- real-time settings ---------------------------------------------------------------------
+_PR_SET_TIMERSLACK = 29
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+def _libc():
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
+def apply_realtime(priority: int, lock_memory: bool, cpu: int | None) -> dict[str, str]:
+    """Ask for SCHED_FIFO, mlockall, a 1 ns timer slack and a CPU; returns what was got
+    (every entry says 'ok ...' or why not). Call it from the loop's thread, after the other
+    threads exist: threads created later inherit SCHED_FIFO."""
+    got: dict[str, str] = {}
+    libc = _libc()
+    if libc.prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0:
+        got["timer_slack"] = "ok 1 ns"
+    else:
+        got["timer_slack"] = f"refused: {os.strerror(ctypes.get_errno())}"
+    if lock_memory:
+        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+            got["mlock"] = "ok mlockall"
+        else:
+            got["mlock"] = f"refused: {os.strerror(ctypes.get_errno())} (LimitMEMLOCK?)"
+    else:
+        got["mlock"] = "off"
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            got["sched"] = f"ok SCHED_FIFO {priority}"
+        except (PermissionError, OSError) as exc:
+            got["sched"] = f"refused: {exc.strerror or exc} (needs root or LimitRTPRIO)"
+    else:
+        got["sched"] = "off (SCHED_OTHER)"
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            got["cpu"] = f"ok pinned to {cpu}"
+        except OSError as exc:
+            got["cpu"] = f"refused: {exc.strerror or exc}"
+    else:
+        got["cpu"] = "any"
+    return got

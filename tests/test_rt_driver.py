@@ -1,0 +1,224 @@
+"""The RT driver's cycle, in process: a real segment, the simulated arm, and a test acting as
+the controller. Time is driven by the test (no sleeps): one call to cycle() is one cycle."""
+
+import math
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from plem_runtime.backends.sim import SimulatedArm
+from plem_runtime.description import load
+from plem_runtime.messages import FaultCode, RobotMode
+from plem_runtime.plan import RtDriverConfig, joints_from
+from plem_runtime.rt_driver import RtDriver
+from plem_runtime.shm import IF_POSITION, Segment, StateSample
+from conftest import robot_name
+
+JOINTS = joints_from(load("indy7_v2_description")[0])
+PERIOD_NS = 1_000_000
+
+
+class Recording(SimulatedArm):
+    """The simulated arm, recording every command that reaches it."""
+
+    def __init__(self, joints, params=None):
+        super().__init__(joints, params)
+        self.sent: list[tuple[list[float], bool]] = []
+
+    def write_command(self, position, hold):
+        self.sent.append((list(position), hold))
+        super().write_command(position, hold)
+
+
+class Rig:
+    def __init__(self, name, **config):
+        self.seg = Segment.create(name, 6, 1000.0)
+        self.client = Segment.attach(name, 6)
+        self.backend = Recording(JOINTS)
+        self.driver = RtDriver(RtDriverConfig(**config), JOINTS, self.seg, self.backend)
+        self.t = 1_000_000_000
+        self.seq = 0
+
+    def cycle(self, n=1, command=None, heartbeat=True):
+        for _ in range(n):
+            self.t += PERIOD_NS
+            if command is not None:
+                self.seq += 1
+                pos = command(self) if callable(command) else command
+                self.client.command.write(self.t, self.seq, IF_POSITION, pos, [0.0] * 6,
+                                          [0.0] * 6, [0.0] * 6)
+            if heartbeat:
+                self.client.beat_controller(self.t)
+            self.driver.cycle(self.t, self.t / 1e9)
+
+    def mode(self, mode, reset=False):
+        import threading
+        result = {}
+        th = threading.Thread(target=lambda: result.update(
+            r=self.driver.request_mode(mode, reset)))
+        th.start()
+        while th.is_alive():
+            self.cycle()
+            th.join(0.001)
+        return result["r"]
+
+    def close(self):
+        self.client.close()
+        self.seg.close()
+
+
+@pytest.fixture
+def rig(request):
+    rigs = []
+
+    def make(**config):
+        r = Rig(robot_name(request) + str(len(rigs)), **config)
+        rigs.append(r)
+        return r
+    yield make
+    for r in rigs:
+        r.close()
+
+
+def home():
+    return [j.initial for j in JOINTS]
+
+
+def test_starts_braked_and_ignores_commands(rig):
+    r = rig()
+    r.cycle(50, command=[0.5] * 6)
+    assert r.driver.modes.mode is RobotMode.BRAKED
+    assert all(hold for _, hold in r.backend.sent)
+    assert r.backend.sent[-1][0] == home()
+
+
+def test_trajectory_follows_commands_and_state_block_reports_it(rig):
+    r = rig()
+    assert r.mode(RobotMode.TRAJECTORY) == (True, "")
+    target = list(home())
+    target[0] = 0.2
+
+    def ramp(rig_):  # a gentle feasible ramp from home
+        k = rig_.seq
+        out = list(home())
+        out[0] = min(0.2, 0.2 * (k / 1000) ** 2 * (3 - 2 * k / 1000)) if k < 1000 else 0.2
+        return out
+    r.cycle(1600, command=ramp)
+    assert abs(r.backend.sent[-1][0][0] - 0.2) < 1e-6
+    s = StateSample(6)
+    assert r.client.state.read(s)
+    assert s.mode == 1 and s.flags & 1 and abs(s.position[0] - 0.2) < 1e-3
+    assert r.seg.driver_cycle == r.driver.cycle_count
+
+
+def test_watchdog_stops_and_holds_then_resumes(rig):
+    r = rig(watchdog_ms=50)
+    r.mode(RobotMode.TRAJECTORY)
+    moving = lambda rig_: [h + 0.0005 * rig_.seq for h in home()]  # 0.5 rad/s
+    r.cycle(600, command=moving)
+    assert not r.driver.watchdog_holding
+    r.cycle(49)  # commands stop; within the watchdog time nothing happens yet
+    assert not r.driver.watchdog_holding
+    r.cycle(2)
+    assert r.driver.watchdog_holding and r.driver.watchdog_trips == 1
+    r.cycle(1500)
+    last = [p for p, _ in r.backend.sent[-20:]]
+    assert all(x == last[-1] for x in last)  # holding
+    assert r.driver.limiter.at_rest
+    s = StateSample(6)
+    r.client.state.read(s)
+    assert s.flags & 2 and not s.flags & 1
+    held = last[-1]
+    r.cycle(10, command=held)
+    assert not r.driver.watchdog_holding
+
+
+def test_heartbeat_loss_alone_trips_the_watchdog(rig):
+    r = rig(watchdog_ms=50)
+    r.mode(RobotMode.TRAJECTORY)
+    r.cycle(100, command=home(), heartbeat=False)
+    assert r.driver.watchdog_holding
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_command_is_never_sent(rig, bad):
+    r = rig()
+    r.mode(RobotMode.TRAJECTORY)
+    r.cycle(20, command=home())
+    cmd = home()
+    cmd[3] = bad
+    r.cycle(1, command=cmd)
+    assert r.driver.modes.mode is RobotMode.FAULT
+    assert r.driver.modes.fault is FaultCode.INVALID_COMMAND
+    r.cycle(200, command=cmd)
+    assert all(math.isfinite(x) for p, _ in r.backend.sent for x in p)
+    assert r.backend.sent[-1][1]  # braked once at rest
+    assert r.driver.safety_counts()["nonfinite_rejected"] == 1
+    # leaving FAULT needs a reset
+    assert not r.mode(RobotMode.TRAJECTORY)[0]
+    assert r.mode(RobotMode.BRAKED, reset=True) == (True, "")
+
+
+def test_encoder_jump_and_stuck_joint_and_comm_loss_are_faults(rig):
+    r = rig()
+    r.cycle(5)
+    r.backend.inject("encoder_jump", 2, 0.5)
+    r.cycle(2)
+    assert r.driver.modes.fault is FaultCode.ENCODER_JUMP
+    r2 = rig(following_error=0.05, following_error_ms=50)
+    r2.mode(RobotMode.TRAJECTORY)
+    r2.backend.inject("stuck_joint", 1)
+    r2.cycle(800, command=lambda rig_: [h + 0.0005 * rig_.seq for h in home()])
+    assert r2.driver.modes.fault is FaultCode.FOLLOWING_ERROR
+    r3 = rig()
+    r3.backend.inject("communication_loss")
+    r3.cycle(3)
+    assert r3.driver.modes.fault is FaultCode.COMMUNICATION_LOSS
+    r3.backend.inject("clear")
+    r3.cycle(3)
+    assert r3.mode(RobotMode.BRAKED, reset=True)[0]
+
+
+def test_estop_brakes_within_limits(rig):
+    r = rig()
+    r.mode(RobotMode.TRAJECTORY)
+    r.cycle(600, command=lambda rig_: [h + 0.001 * rig_.seq for h in home()])
+    assert r.mode(RobotMode.ESTOP) == (True, "")
+    r.cycle(2000)
+    assert r.driver.limiter.at_rest and r.backend.sent[-1][1]
+    assert r.mode(RobotMode.BRAKED, reset=True)[0]
+
+
+def finite_differences_within_limits(sent, dt=0.001):
+    rows = [p for p, _ in sent]
+    for i, j in enumerate(JOINTS):
+        p0 = rows[0][i]
+        v0 = a0 = 0.0
+        for row in rows[1:]:
+            p = row[i]
+            v = (p - p0) / dt
+            a = (v - v0) / dt
+            jerk = (a - a0) / dt
+            assert j.min_position - 1e-12 <= p <= j.max_position + 1e-12
+            assert abs(v) <= j.max_velocity * (1 + 1e-6)
+            assert abs(a) <= j.max_acceleration * (1 + 1e-6) + 1e-6
+            assert abs(jerk) <= j.max_jerk * (1 + 1e-6) + 1e-3
+            p0, v0, a0 = p, v, a
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(stream=st.lists(st.lists(st.floats(-7, 7, allow_nan=False), min_size=6, max_size=6),
+                       min_size=5, max_size=40),
+       repeat=st.integers(1, 30), gap=st.integers(0, 120))
+def test_hostile_command_streams_reach_the_backend_within_limits(rig, stream, repeat, gap):
+    r = rig()
+    r.mode(RobotMode.TRAJECTORY)
+    start = len(r.backend.sent) - 1
+    for cmd in stream:
+        r.cycle(repeat, command=cmd)
+        if gap:
+            r.cycle(gap)  # silence: the watchdog steps in, then commands come back
+    finite_differences_within_limits(r.backend.sent[start:])
+    assert r.driver.limiter.counts["position_hard_clamp"] == 0
