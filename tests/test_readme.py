@@ -1,0 +1,29 @@
+"""The README is a promise: its first block holds the two commands CI runs, and its key table
+is the catalogue's."""
+
+import re
+
+from plem_runtime.keys import markdown_table
+from conftest import ROOT
+
+README = (ROOT / "README.md").read_text()
+
+
+def first_block() -> list[str]:
+    block = re.search(r"```sh\n(.*?)```", README, re.S).group(1)
+    return [line for line in block.splitlines() if line.strip()]
+
+
+def test_first_block_has_exactly_the_two_commands():
+    install_and_run, tests = first_block()
+    assert "pip install" in install_and_run and "plem" in install_and_run.split("&&")[-1]
+    assert "pytest" in tests
+
+
+def test_ci_runs_the_readme_test_command():
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert first_block()[1] in ci
+
+
+def test_key_table_is_the_catalogue():
+    assert markdown_table() in README
