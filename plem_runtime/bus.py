@@ -137,9 +137,12 @@ class Bus:
         self.publisher(spec, **fields).put(m.encode(msg, spec.encoding))
 
     # queryables ----------------------------------------------------------------------------
-    def serve(self, spec: KeySpec, handler: Callable[[Any], Any], **fields: str):
-        """Declare a queryable for ``spec``: ``handler(request) -> reply``. A request that
-        does not decode gets an error reply naming the problem; handler exceptions too."""
+    def serve(self, spec: KeySpec, handler: Callable[..., Any], *, with_key: bool = False,
+              **fields: str):
+        """Declare a queryable for ``spec``: ``handler(request) -> reply`` (with ``with_key``,
+        ``handler(request, key)`` where key is the queried key expression, for wildcard
+        fields such as ``goal_id="*"``). A request that does not decode gets an error reply
+        naming the problem; handler exceptions too. A None reply sends an error "not found"."""
         import zenoh
 
         k = self.key(spec, **fields)
@@ -156,13 +159,18 @@ class Bus:
                                 encoding=zenoh.Encoding(m.JSON))
                 return
             try:
-                reply = handler(request)
+                reply = handler(request, str(query.key_expr)) if with_key else handler(request)
             except Exception as exc:  # the node stays up; the caller gets the reason
                 log.exception("handler for %s failed", k)
                 query.reply_err(m.encode(m.Ack(ok=False, reason=f"{type(exc).__name__}: {exc}")),
                                 encoding=zenoh.Encoding(m.JSON))
                 return
-            query.reply(k, m.encode(reply, spec.encoding), encoding=enc)
+            if reply is None:
+                query.reply_err(m.encode(m.Ack(ok=False, reason="not found")),
+                                encoding=zenoh.Encoding(m.JSON))
+                return
+            query.reply(str(query.key_expr) if with_key else k, m.encode(reply, spec.encoding),
+                        encoding=enc)
 
         q = self.session.declare_queryable(k, on_query)
         self._declared.append(q)

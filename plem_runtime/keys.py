@@ -51,10 +51,47 @@ SIM_FAULT = KeySpec(
     role="command", congestion="block", doc="simulated backend only: inject a fault")
 ALIVE = KeySpec(
     "plem/{robot}/alive/{component}", "token", None,
-    doc="liveliness token of a running component (rt_driver once its loop runs)")
+    doc="liveliness token of a running component (rt_driver once its loop runs, "
+        "controller_manager once its controllers are active)")
+
+LIST_CONTROLLERS = KeySpec(
+    "plem/{robot}/controller_manager/list_controllers", "query", m.EmptyRequest,
+    m.ListControllersReply, doc="each controller's name, type, state and claimed interfaces")
+SWITCH_CONTROLLER = KeySpec(
+    "plem/{robot}/controller_manager/switch_controller", "query", m.SwitchControllerRequest,
+    m.Ack, role="command", congestion="block", doc="activate/deactivate, strict or best_effort")
+LIST_HARDWARE = KeySpec(
+    "plem/{robot}/controller_manager/list_hardware_interfaces", "query", m.EmptyRequest,
+    m.ListHardwareReply, doc="hardware components and their interfaces")
+FJT_GOAL = KeySpec(
+    "plem/{robot}/{controller}/follow_joint_trajectory/goal", "query",
+    m.FollowJointTrajectoryGoal, m.GoalReply, role="command", congestion="block",
+    doc="accept or reject a trajectory; returns a goal id")
+MOVE_TO = KeySpec(
+    "plem/{robot}/{controller}/move_to", "query", m.MoveToGoal, m.GoalReply, role="command",
+    congestion="block", doc="time-optimal move to joint positions (ruckig); returns a goal id")
+FJT_FEEDBACK = KeySpec(
+    "plem/{robot}/{controller}/follow_joint_trajectory/feedback/{goal_id}", "pub",
+    m.TrajectoryFeedback, congestion="block", rate="50 Hz while executing",
+    doc="desired, actual and error of the goal")
+FJT_RESULT = KeySpec(
+    "plem/{robot}/{controller}/follow_joint_trajectory/result/{goal_id}", "pub",
+    m.TrajectoryResult, congestion="block", rate="once",
+    doc="the goal's result (also answered by a get once it ended)")
+FJT_RESULT_QUERY = KeySpec(
+    "plem/{robot}/{controller}/follow_joint_trajectory/result/{goal_id}", "query",
+    m.ResultRequest, m.TrajectoryResult, doc="a get answers the result of an ended goal")
+FJT_CANCEL = KeySpec(
+    "plem/{robot}/{controller}/follow_joint_trajectory/cancel", "query", m.CancelRequest,
+    m.Ack, role="command", congestion="block", doc="cancel a goal: stop within limits, hold")
+CM_DIAGNOSTICS = KeySpec(
+    "plem/{robot}/diagnostics/controller_manager", "pub", m.ManagerStats, rate="1 Hz",
+    doc="update-loop statistics")
 
 CATALOGUE: tuple[KeySpec, ...] = (
     JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, ALIVE,
+    LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, MOVE_TO, FJT_FEEDBACK,
+    FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS,
 )
 
 

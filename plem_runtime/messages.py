@@ -118,6 +118,149 @@ class Ack(msgspec.Struct, frozen=True, kw_only=True):
     reason: str = ""
 
 
+# --- controller manager ------------------------------------------------------------------
+class TrajectoryPoint(msgspec.Struct, frozen=True, kw_only=True):
+    """trajectory_msgs/JointTrajectoryPoint; ``time_from_start`` in seconds."""
+
+    positions: list[float]
+    velocities: list[float] | None = None
+    accelerations: list[float] | None = None
+    time_from_start: float
+
+
+class JointToleranceMsg(msgspec.Struct, frozen=True, kw_only=True):
+    """control_msgs/JointTolerance: 0 = unchecked, -1 = no tolerance (ROS semantics)."""
+
+    name: str
+    position: float = 0.0
+    velocity: float = 0.0
+    acceleration: float = 0.0
+
+
+class FollowJointTrajectoryGoal(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/<controller>/follow_joint_trajectory/goal`` request."""
+
+    joint_names: list[str]
+    points: list[TrajectoryPoint]
+    path_tolerance: list[JointToleranceMsg] = []
+    goal_tolerance: list[JointToleranceMsg] = []
+    goal_time_tolerance: float = 0.0  # s; 0 = the controller's constraints.goal_time
+
+
+class MoveToGoal(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/<controller>/move_to`` request: reach these positions time-optimally
+    under the joints' velocity, acceleration and jerk limits (scaled by the factors)."""
+
+    joint_names: list[str]
+    positions: list[float]
+    velocity_scaling: float = 1.0  # (0, 1]
+    acceleration_scaling: float = 1.0  # (0, 1]
+
+
+class GoalReply(msgspec.Struct, frozen=True, kw_only=True):
+    accepted: bool
+    goal_id: str = ""
+    error_code: int = 0
+    reason: str = ""
+
+
+class GoalStatus(str, enum.Enum):
+    EXECUTING = "executing"
+    SUCCEEDED = "succeeded"
+    ABORTED = "aborted"
+    CANCELED = "canceled"
+
+
+class TrajectoryFeedback(msgspec.Struct, frozen=True, kw_only=True):
+    """``.../follow_joint_trajectory/feedback/<goal_id>``: desired, actual and error (rad)."""
+
+    goal_id: str
+    stamp: float
+    joint_names: list[str]
+    desired: list[float]
+    actual: list[float]
+    error: list[float]
+    time_from_start: float  # s into the trajectory
+    duration: float  # s, the trajectory's planned duration
+
+
+class TrajectoryResult(msgspec.Struct, frozen=True, kw_only=True):
+    """``.../follow_joint_trajectory/result/<goal_id>``: FollowJointTrajectory's error codes
+    (0 SUCCESSFUL, -1 INVALID_GOAL, -2 INVALID_JOINTS, -3 OLD_HEADER_TIMESTAMP,
+    -4 PATH_TOLERANCE_VIOLATED, -5 GOAL_TOLERANCE_VIOLATED)."""
+
+    goal_id: str
+    status: GoalStatus
+    error_code: int = 0
+    error_string: str = ""
+    stamp: float = 0.0
+    final_positions: list[float] = []
+
+
+class CancelRequest(msgspec.Struct, frozen=True, kw_only=True):
+    goal_id: str = ""  # empty: the active goal
+
+
+class ResultRequest(msgspec.Struct, frozen=True, kw_only=True):
+    pass
+
+
+class ControllerInfo(msgspec.Struct, frozen=True, kw_only=True):
+    name: str
+    type: str
+    state: str  # inactive | active
+    claimed_interfaces: list[str]
+    required_command_interfaces: list[str]
+    required_state_interfaces: list[str]
+
+
+class ListControllersReply(msgspec.Struct, frozen=True, kw_only=True):
+    controllers: list[ControllerInfo]
+
+
+class SwitchControllerRequest(msgspec.Struct, frozen=True, kw_only=True):
+    activate: list[str] = []
+    deactivate: list[str] = []
+    strictness: str = "strict"  # strict | best_effort
+
+
+class HardwareComponentInfo(msgspec.Struct, frozen=True, kw_only=True):
+    name: str
+    plugin: str
+    state: str  # unconfigured | inactive | active | finalized | error
+
+
+class InterfaceInfo(msgspec.Struct, frozen=True, kw_only=True):
+    name: str  # <joint>/<interface>
+    available: bool
+    claimed: bool = False
+
+
+class ListHardwareReply(msgspec.Struct, frozen=True, kw_only=True):
+    components: list[HardwareComponentInfo]
+    command_interfaces: list[InterfaceInfo]
+    state_interfaces: list[InterfaceInfo]
+
+
+class EmptyRequest(msgspec.Struct, frozen=True, kw_only=True):
+    pass
+
+
+class ManagerStats(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/diagnostics/controller_manager``: the update loop."""
+
+    stamp: float
+    update_rate: float
+    cycles: int
+    period_error_p50_us: float
+    period_error_p99_us: float
+    cycle_cost_p50_us: float
+    cycle_cost_p99_us: float
+    overruns: int
+    hardware: dict[str, str] = {}
+    active_goal: str = ""
+
+
 # --- encoding helpers ----------------------------------------------------------------------
 def encode(msg: Any, encoding: str = JSON) -> bytes:
     if encoding == MSGPACK:

@@ -38,6 +38,9 @@ from .shm import (FLAG_ACCEPTING, FLAG_WATCHDOG, IF_POSITION, IF_VELOCITY, MODE_
 
 log = logging.getLogger("plem.rt_driver")
 
+#: The furthest a command is brought forward to the cycle's time (s).
+MAX_LEAD = 0.003
+
 
 @dataclass
 class ModeRequest:
@@ -74,6 +77,10 @@ class RtDriver:
         self.rejected_nonfinite = 0
         self._last_seq = 0
         self._last_seq_ns = 0
+        self._cmd_last: tuple[int, tuple] | None = None
+        self._now_ns = 0
+        self._awaiting_first = True
+        self._cmd_rate = [0.0] * n
         self._follow_since = [0] * n
         self._prev_measured: list[float] | None = None
         self._comm_ok = True
@@ -131,17 +138,21 @@ class RtDriver:
             if after is not before:
                 log.info("mode %s -> %s", before.value, after.value)
                 if after is RobotMode.TRAJECTORY:
-                    # commands start from where the arm is; older commands are stale
+                    # commands start from where the arm is; older commands are stale, and
+                    # the watchdog gives the controller watchdog_ms from now to send one
                     self.limiter.reset(self.measured)
                     self.output = list(self.measured)
                     self._last_seq = self.cmd.sequence
-                    self._last_seq_ns = 0
+                    self._last_seq_ns = self._now_ns
+                    self._awaiting_first = True
+                    self.watchdog_holding = False
                 self.changed.set()
             req.done.set()
 
     # the cycle ------------------------------------------------------------------------------
     def cycle(self, now_ns: int, wall: float) -> None:
         self.cycle_count += 1
+        self._now_ns = now_ns
         try:
             state = self.backend.read_state(now_ns / 1e9)
             self.measured, self.velocity, self.effort = \
@@ -184,23 +195,27 @@ class RtDriver:
 
     def _trajectory(self, now_ns: int) -> list[float]:
         seg = self.segment
-        fresh = False
-        if seg.command.read(self.cmd):
-            if self.cmd.sequence != self._last_seq:
-                self._last_seq = self.cmd.sequence
-                self._last_seq_ns = now_ns
-            hb_age = now_ns - seg.controller_heartbeat_ns
-            seq_age = now_ns - self._last_seq_ns if self._last_seq_ns else None
-            fresh = seq_age is not None and seq_age <= self._watchdog_ns and \
-                hb_age <= self._watchdog_ns
+        read = seg.command.read(self.cmd)
+        if read and self.cmd.sequence != self._last_seq:
+            self._last_seq = self.cmd.sequence
+            self._last_seq_ns = now_ns
+            self._awaiting_first = False
+            self._track_rate(self.cmd)
+        seq_age = now_ns - self._last_seq_ns
+        hb_age = now_ns - seg.controller_heartbeat_ns
+        fresh = read and not self._awaiting_first and seq_age <= self._watchdog_ns and \
+            hb_age <= self._watchdog_ns
         if not fresh:
-            if not self.watchdog_holding and self._last_seq_ns:
+            # no command since TRAJECTORY was entered: hold, and flag it once the controller
+            # has had watchdog_ms to send one
+            late = seq_age > self._watchdog_ns or (not self._awaiting_first and
+                                                   hb_age > self._watchdog_ns)
+            if late and not self.watchdog_holding:
                 self.watchdog_trips += 1
-                log.warning("watchdog: no fresh command for %g ms; stopping and holding",
-                            self.config.watchdog_ms)
-            if not self.watchdog_holding:
                 self.watchdog_holding = True
                 self.changed.set()
+                log.warning("watchdog: no fresh command for %g ms; stopping and holding",
+                            self.config.watchdog_ms)
             return self.limiter.step_stop()
         if self.watchdog_holding:
             log.info("commands resumed")
@@ -208,7 +223,13 @@ class RtDriver:
             self.changed.set()
         cmd = self.cmd
         if cmd.interfaces & IF_POSITION:
-            target = cmd.position
+            # The controller runs on its own clock: bring its last command to this cycle's
+            # time with the command stream's rate (its velocity when it sends one), so that a
+            # late or early controller cycle does not look like a jerk in the stream.
+            lead = min(max((now_ns - cmd.stamp_ns) / 1e9, 0.0), MAX_LEAD)
+            rate = cmd.velocity if cmd.interfaces & IF_VELOCITY else self._cmd_rate
+            target = [p + v * lead for p, v in zip(cmd.position, rate)] if lead else \
+                cmd.position
         elif cmd.interfaces & IF_VELOCITY:
             target = [p + v * self.dt for p, v in zip(self.limiter.p, cmd.velocity)]
         else:
@@ -220,6 +241,17 @@ class RtDriver:
                         "it was not sent")
             return self.limiter.step_stop()
         return self.limiter.step(target)
+
+    def _track_rate(self, cmd: CommandSample) -> None:
+        """The command stream's velocity, from its last two commands and their stamps."""
+        last = self._cmd_last
+        if last is not None and cmd.stamp_ns > last[0]:
+            dt = (cmd.stamp_ns - last[0]) / 1e9
+            if dt < 0.05:
+                self._cmd_rate = [(p - q) / dt for p, q in zip(cmd.position, last[1])]
+            else:
+                self._cmd_rate = [0.0] * len(self.joints)
+        self._cmd_last = (cmd.stamp_ns, cmd.position)
 
     def safety_counts(self) -> dict[str, int]:
         counts = dict(self.limiter.counts)

@@ -46,6 +46,10 @@ class AxisLimits:
     j: float
 
 
+def _sat(x: float, limit: float) -> float:
+    return limit if x > limit else -limit if x < -limit else x
+
+
 def _integrate(v: float, a: float, j: float, t: float) -> tuple[float, float, float]:
     """(distance, end velocity, end acceleration) after ``t`` s at constant jerk ``j``."""
     return v * t + a * t * t / 2 + j * t ** 3 / 6, v + a * t + j * t * t / 2, a + j * t
@@ -283,6 +287,8 @@ class Limiter:
         n = len(self.limits)
         ts, tvs, tas = [0.0] * n, [0.0] * n, [0.0] * n
         why: list[str | None] = [None] * n
+        goals = [0.0] * n
+        far: list[int] = []
         for i, target in enumerate(targets):
             lim = self.limits[i]
             t = target
@@ -292,8 +298,10 @@ class Limiter:
             elif t < lim.lo + self.margin:
                 t = lim.lo + self.margin
                 self.counts["target_clamped"] += 1
-            tv = (t - self._tp[i]) / dt
-            ta = (tv - self._tv[i]) / dt
+            tp0, tv0, ta0 = self._tp[i], self._tv[i], self._ta[i]
+            tv = (t - tp0) / dt
+            ta = (tv - tv0) / dt
+            tj = (ta - ta0) / dt
             self._tp[i], self._tv[i], self._ta[i] = t, tv, ta
             ts[i] = t
             # the stream's derivatives, clipped into the limits, as ruckig's target state
@@ -309,30 +317,59 @@ class Limiter:
                 why[i] = "velocity"
             elif abs(tv - v) >= 1e-3:
                 why[i] = "jerk"  # in range now, but the stream jumped: still catching up
-        synced = not any(why)
-        if synced:
+            if why[i] is None:
+                goals[i] = t  # in sync: the command itself
+                continue
+            e_p, e_v, e_a = p - tp0, v - tv0, a - ta0
+            moving = tv != 0.0 or tv0 != 0.0
+            if moving and abs(e_p) < self.NEAR_P and abs(e_v) < self.NEAR_V:
+                # near the stream: nested-saturation feedback (stable under saturation)
+                # plus the stream's own jerk, so that it converges onto a moving stream
+                w = self.OMEGA
+                x1, x2, x3 = e_p * w ** 3, e_v * w * w, e_a * w
+                l3 = 0.9 * lim.j
+                l2, l1 = l3 / 2.5, l3 / 6.25
+                u = -_sat(x3 + _sat(x2 + x3 + _sat(x1 + 2 * x2 + x3, l1), l2), l3)
+                a_des = a + (_sat(tj, lim.j) + u) * dt
+                goals[i] = p + (v + a_des * dt) * dt
+            else:
+                far.append(i)
+        if far:
+            planned = self._plan(ts, tvs, tas)
+            for i in far:
+                goals[i] = planned[i] if planned is not None else ts[i]
+        else:
             self._rk_state = None
-        planned = None if synced else self._plan(ts, tvs, tas)
-        return self._emit(planned if planned is not None else ts, count=True, targets=ts,
-                          why=why)
+        out = self._emit(goals, count=True, targets=ts, why=why, planned=far)
+        if self._rk_state is not None:
+            rp, rv, ra = self._rk_state
+            for i in range(n):
+                if i not in far:  # keep ruckig's view of the other joints current
+                    rp[i], rv[i], ra[i] = self.p[i], self.v[i] + self.a[i] * dt / 2, self.a[i]
+        return out
 
     PLAN_SCALE = 0.95
+    #: Below these errors from a moving command stream the feedback law takes over from
+    #: ruckig (ruckig reaches a stationary target exactly, but trails a moving one).
+    NEAR_P = 0.01  # rad
+    NEAR_V = 0.1  # rad/s
+    OMEGA = 15.0  # rad/s, the feedback law's bandwidth
 
     #: A sent position further than this from the command counts as a limited command (rad).
     COUNT_TOLERANCE = 1e-6
 
-    def _emit(self, goals, count: bool, targets=None, why=None) -> list[float]:
-        """Send ``goals`` through the bounds (a ruckig plan they change is corrected to the
-        sent position); with ``count``, a joint sent further than COUNT_TOLERANCE from its command counts
-        once, under the limit that caused it."""
+    def _emit(self, goals, count: bool, targets=None, why=None, planned=None) -> list[float]:
+        """Send ``goals`` through the bounds (a ruckig plan they change is dropped, to be
+        replanned from where the joints are); with ``count``, a joint sent further than
+        COUNT_TOLERANCE from its command counts once, under the limit that caused it."""
         dt = self.dt
         out = []
         for i, goal in enumerate(goals):
             p, v = self.p[i], self.v[i]
             a_des = ((goal - p) / dt - v) / dt
             sent = self._advance(i, self._select(i, a_des))
-            if abs(sent - goal) > 1e-12:
-                self._rk_state = None  # the bounds changed the plan: replan from here
+            if abs(sent - goal) > 1e-12 and (planned is None or i in planned):
+                self._rk_state = None
             if count and abs(sent - targets[i]) > self.COUNT_TOLERANCE:
                 self.counts[self._why[i] or why[i] or "position"] += 1
             out.append(sent)

@@ -124,7 +124,6 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
     ``mappings`` are xacro arguments (``prefix`` -> ``"left_"``); values are converted to str.
     Raises :class:`XacroError` with a WHAT/WHY/HOW text on any failure.
     """
-    import xml.parsers.expat
 
     import xacro
     import xacro.substitution_args as subst

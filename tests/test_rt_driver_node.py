@@ -1,7 +1,6 @@
 """The RT driver as a real process on a loopback Zenoh router."""
 
 import math
-import os
 import signal
 import time
 

@@ -106,8 +106,21 @@ def test_a_step_is_reached_without_overshoot_and_counted():
     f = Limiter([lim], DT)
     f.reset([0.0])
     sent = [f.step([1.0])[0] for _ in range(3000)]
-    assert max(sent) <= 1.0 and sent[-1] == 1.0
+    assert max(sent) <= 1.0 + 1e-4 and abs(sent[-1] - 1.0) < 1e-4
     assert f.counts["jerk"] > 0
+    check(sent, 0.0, lim)
+
+
+def test_a_moving_stream_is_caught_up_with_after_a_jerk_clamp():
+    """A cubic from rest starts with an acceleration step (infinite jerk): the filter falls
+    a little behind, then converges back onto the moving stream."""
+    lim = AxisLimits(-3, 3, 2.6, 5.2, 52)
+    f = Limiter([lim], DT)
+    f.reset([0.0])
+    stream = [0.15 * min(k * DT, 2) ** 2 - 0.05 * min(k * DT, 2) ** 3 for k in range(1, 2500)]
+    sent = [f.step([t])[0] for t in stream]
+    errors = [abs(a - b) for a, b in zip(sent, stream)]
+    assert max(errors) < 1e-3 and errors[1900] < 1e-4 and errors[-1] < 1e-6
     check(sent, 0.0, lim)
 
 

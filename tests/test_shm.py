@@ -13,7 +13,7 @@ import pytest
 from plem_runtime.errors import IpcError
 from plem_runtime.shm import (HEADER_SIZE, LAYOUT_VERSION, MAGIC, SHM_DIR, CommandSample,
                               Layout, Segment, StateSample, segment_name)
-from conftest import robot_name, wait_for
+from conftest import robot_name
 
 
 @pytest.fixture

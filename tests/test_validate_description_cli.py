@@ -3,11 +3,10 @@ hostile input that must never produce a traceback."""
 
 import json
 import os
-from pathlib import Path
 
 import pytest
 
-from conftest import clean_env, run_plem
+from conftest import run_plem
 
 BUILTINS = ["wim_description", "indy7_v2_description", "indy12_v2_description",
             "indyrp2_description", "indyrp2_v2_description"]

@@ -11,7 +11,6 @@ reports every finding (codes: ``--list-codes``). Exit code 0: clean (warnings al
 
 from __future__ import annotations
 
-import sys
 
 import msgspec
 

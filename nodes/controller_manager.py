@@ -1,0 +1,180 @@
+"""The controller manager process: ros2_control's place.
+
+    python -m plem_runtime.nodes.controller_manager --plan /tmp/wim_launch_<ts>/plan.json
+    python -m plem_runtime.nodes.controller_manager --package wim_description --connect tcp/127.0.0.1:7447
+
+It loads the hardware interface named in the URDF's <ros2_control> block and the controllers
+of controllers.yaml (generated from the joint limits when the package has none), runs them
+at ``update_rate``, and serves trajectory execution over Zenoh (keys in plem_runtime.keys).
+Feedback, results and diagnostics are put on Zenoh by a publisher thread, off the loop.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import sys
+import threading
+import time
+from array import array
+
+from plem_runtime import keys
+from plem_runtime import messages as m
+from plem_runtime.bus import Bus
+from plem_runtime.controller_manager import ControllerManager
+from plem_runtime.controllers_config import generate_controllers_yaml, parse_controllers
+from plem_runtime.errors import ConfigError
+from plem_runtime.node import NodeContext, run_node
+from plem_runtime.rt_loop import LoopTimer
+from plem_runtime.yamlio import YamlLoadError, load_file, loads
+
+NAME = "controller_manager"
+
+
+def load_controllers_config(plan):
+    if plan.controllers_file:
+        try:
+            data, lines = load_file(plan.controllers_file)
+        except YamlLoadError as exc:
+            raise ConfigError(f"Cannot read {plan.controllers_file}", what="A controllers.yaml",
+                              why=str(exc), how="Fix the YAML", file=plan.controllers_file,
+                              line=exc.line) from None
+        shown = plan.controllers_file
+    else:
+        data, lines = loads(generate_controllers_yaml([j.name for j in plan.joints]))
+        shown = "generated controllers.yaml"
+    config, findings = parse_controllers(data, lines, shown)
+    errors = [f for f in findings if f.severity.value == "error"]
+    if config is None or errors:
+        f = errors[0]
+        raise ConfigError(f.title, what=f.what, why=f.why, how=f.how, file=f.file, line=f.line,
+                          code=f.code)
+    return config
+
+
+class Outbox(threading.Thread):
+    """Puts feedback, results and diagnostics on Zenoh, off the control loop."""
+
+    def __init__(self, bus: Bus) -> None:
+        super().__init__(name="cm-outbox")
+        self.bus = bus
+        self.items: queue.SimpleQueue = queue.SimpleQueue()
+
+    def run(self) -> None:
+        while True:
+            item = self.items.get()
+            if item is None:
+                return
+            spec, msg, fields = item
+            try:
+                self.bus.publish(spec, msg, **fields)
+            except Exception as exc:
+                import logging
+                logging.getLogger("plem.controller_manager").warning("publish failed: %s", exc)
+
+    def stop(self) -> None:
+        self.items.put(None)
+        self.join()
+
+
+def work(ctx: NodeContext) -> int:
+    plan, log = ctx.plan, ctx.log
+    config = load_controllers_config(plan)
+    cm = ControllerManager(plan, config)
+    cm.start()
+    with contextlib.ExitStack() as stack:
+        bus = stack.enter_context(Bus.open(plan.robot_name, connect=plan.zenoh.connect))
+        outbox = Outbox(bus)
+        outbox.start()
+        stack.callback(outbox.stop)
+
+        bus.serve(keys.LIST_CONTROLLERS, lambda req: cm.list_controllers())
+        bus.serve(keys.LIST_HARDWARE, lambda req: cm.list_hardware())
+        bus.serve(keys.SWITCH_CONTROLLER, lambda req: cm.request_switch(
+            req.activate, req.deactivate, req.strictness != "best_effort"))
+        for name, ctrl in cm.controllers.items():
+            def on_goal(req, ctrl=ctrl):
+                reply = ctrl.submit(req)
+                if reply.accepted:
+                    log.info("%s: goal %s accepted (%d points)", ctrl.name, reply.goal_id,
+                             len(req.points))
+                else:
+                    log.info("%s: goal rejected: %s", ctrl.name, reply.reason)
+                return reply
+
+            def on_move(req, ctrl=ctrl):
+                reply = ctrl.submit_move_to(req)
+                log.info("%s: move_to %s", ctrl.name,
+                         f"accepted as {reply.goal_id}" if reply.accepted
+                         else f"rejected: {reply.reason}")
+                return reply
+
+            def on_result(req, key, ctrl=ctrl):
+                return ctrl.result_of(key.rsplit("/", 1)[-1])
+
+            bus.serve(keys.FJT_GOAL, on_goal, controller=name)
+            bus.serve(keys.MOVE_TO, on_move, controller=name)
+            bus.serve(keys.FJT_CANCEL, lambda req, ctrl=ctrl: ctrl.cancel(req.goal_id),
+                      controller=name)
+            bus.serve(keys.FJT_RESULT_QUERY, on_result, with_key=True, controller=name,
+                      goal_id="*")
+
+        def publish_event(ev) -> None:
+            msg = ev.message
+            fields = {"controller": ev.controller, "goal_id": msg.goal_id}
+            if ev.kind == "feedback":
+                outbox.items.put((keys.FJT_FEEDBACK, msg, fields))
+            else:
+                log.info("%s: goal %s %s%s", ev.controller, msg.goal_id, msg.status.value,
+                         f" ({msg.error_string})" if msg.error_string else "")
+                outbox.items.put((keys.FJT_RESULT, msg, fields))
+
+        timer = LoopTimer(cm.update_rate, mode="sleep")
+        costs = array("d", [0.0] * 1000)
+        token = None
+        log.info("controller manager: %d hardware component(s), controllers %s at %g Hz",
+                 len(cm.hardware), ", ".join(cm.controllers) or "none", cm.update_rate)
+        next_diag = time.monotonic() + 1.0
+        k = 0
+        timer.start()
+        while not ctx.stop.is_set():
+            timer.wait()
+            t0 = time.perf_counter_ns()
+            now = time.monotonic()
+            events = cm.update(now)
+            costs[k % 1000] = (time.perf_counter_ns() - t0) / 1000.0
+            k += 1
+            for ev in events:
+                publish_event(ev)
+            if token is None and cm.all_active:
+                token = bus.token(keys.ALIVE, component=NAME)
+                log.info("controllers active: %s", ", ".join(cm.controllers))
+            if now >= next_diag:
+                next_diag = now + 1.0
+                p50, p99, _ = timer.percentiles()
+                window = sorted(costs[:min(k, 1000)])
+                active = next((c.goal.goal_id for c in cm.controllers.values() if c.goal), "")
+                outbox.items.put((keys.CM_DIAGNOSTICS, m.ManagerStats(
+                    stamp=time.time(), update_rate=cm.update_rate, cycles=timer.cycles,
+                    period_error_p50_us=p50, period_error_p99_us=p99,
+                    cycle_cost_p50_us=window[len(window) // 2] if window else 0.0,
+                    cycle_cost_p99_us=window[int(len(window) * 0.99)] if window else 0.0,
+                    overruns=timer.overruns,
+                    hardware={hw.name: hw.state.value + (f": {hw.last_error}"
+                                                         if hw.last_error else "")
+                              for hw in cm.hardware},
+                    active_goal=active), {}))
+        for ev in cm.stop():
+            publish_event(ev)
+        if token is not None:
+            token.undeclare()
+        log.info("controller manager stopped")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(NAME, argv, work)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,254 @@
+"""A small Python client for a running robot, over Zenoh. Scripts, tests, launch-file hooks
+and the later components use it::
+
+    from plem_runtime.client import RobotClient
+
+    with RobotClient("wim") as robot:                  # connects to tcp/127.0.0.1:7447
+        robot.set_mode("TRAJECTORY")
+        print(robot.list_controllers())
+        result = robot.move_to({"joint0": 0.5}).result(timeout=30)
+        goal = robot.follow_joint_trajectory(
+            ["joint0", "joint1"], [([0.2, 0.1], 2.0), ([0.0, 0.0], 4.0)])
+        goal.cancel()
+
+Every call that needs an answer raises :class:`~plem_runtime.errors.ZenohError` (WHAT/WHY/
+HOW) when nothing answers in time ("denied, or no such service").
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable, Iterable, Sequence
+
+import msgspec
+
+from . import keys
+from . import messages as m
+from .bus import DEFAULT_ROUTER, Bus
+from .errors import ZenohError
+
+DEFAULT_CONTROLLER = "arm_controller"
+
+
+class GoalHandle:
+    """One goal: its id, its feedback as it comes, its result, and cancel()."""
+
+    def __init__(self, client: "RobotClient", controller: str, reply: m.GoalReply) -> None:
+        self.client = client
+        self.controller = controller
+        self.reply = reply
+        self.goal_id = reply.goal_id
+        self.accepted = reply.accepted
+        self.reason = reply.reason
+        self.feedback: m.TrajectoryFeedback | None = None
+        self.feedback_count = 0
+        self._result: m.TrajectoryResult | None = None
+        self._done = threading.Event()
+        self._callbacks: list[Callable[[m.TrajectoryFeedback], None]] = []
+        if not self.accepted:
+            self._result = m.TrajectoryResult(goal_id="", status=m.GoalStatus.ABORTED,
+                                              error_code=reply.error_code,
+                                              error_string=reply.reason)
+            self._done.set()
+
+    def on_feedback(self, callback: Callable[[m.TrajectoryFeedback], None]) -> None:
+        self._callbacks.append(callback)
+
+    def _feedback(self, msg: m.TrajectoryFeedback) -> None:
+        self.feedback = msg
+        self.feedback_count += 1
+        for cb in self._callbacks:
+            cb(msg)
+
+    def _finish(self, msg: m.TrajectoryResult) -> None:
+        if self._result is None:
+            self._result = msg
+            self._done.set()
+
+    @property
+    def done(self) -> bool:
+        return self._done.is_set()
+
+    def result(self, timeout: float | None = None) -> m.TrajectoryResult:
+        """Wait for the result; raises TimeoutError when it does not come in time."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._done.wait(0.25):
+            if self.accepted:  # a result published before we listened: ask for it
+                found = self.client._query_result(self.controller, self.goal_id)
+                if found is not None:
+                    self._finish(found)
+                    break
+            if deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError(f"goal {self.goal_id} gave no result within {timeout} s")
+        return self._result
+
+    def cancel(self, timeout: float = 5.0) -> m.Ack:
+        return self.client.bus.request(keys.FJT_CANCEL, m.CancelRequest(goal_id=self.goal_id),
+                                       controller=self.controller, timeout=timeout)
+
+
+class RobotClient:
+    def __init__(self, robot: str, *, connect: Iterable[str] = (DEFAULT_ROUTER,),
+                 bus: Bus | None = None, timeout: float = 5.0) -> None:
+        self.robot = robot
+        self.timeout = timeout
+        self._own_bus = bus is None
+        self.bus = bus or Bus.open(robot, connect=list(connect))
+        self._goals: dict[str, GoalHandle] = {}
+        self._lock = threading.Lock()
+        self._subs: dict[str, object] = {}
+        self._latest: dict[str, bytes] = {}
+
+    # the robot ----------------------------------------------------------------------------
+    def set_mode(self, mode: str | m.RobotMode, reset: bool = False) -> m.SetModeReply:
+        return self.bus.request(keys.SET_MODE, m.SetModeRequest(mode=m.RobotMode(mode),
+                                                                 reset=reset),
+                                timeout=self.timeout)
+
+    def _latest_of(self, spec: keys.KeySpec, type_, timeout: float, newer_than: float):
+        key = self.bus.key(spec)
+        if key not in self._subs:
+            def on_sample(sample, key=key) -> None:
+                self._latest[key] = sample.payload.to_bytes()
+            self._subs[key] = self.bus.session.declare_subscriber(key, on_sample)
+        deadline = time.monotonic() + timeout
+        while True:
+            raw = self._latest.get(key)
+            if raw is not None:
+                msg = m.decode(raw, type_)
+                if msg.stamp > newer_than:
+                    return msg
+            if time.monotonic() > deadline:
+                raise ZenohError(f"No sample on {key}", what="A running RT driver publishing it",
+                                 why=f"Nothing arrived within {timeout:g} s",
+                                 how="Check that the robot is up (`plem list`)")
+            time.sleep(0.005)
+
+    def joint_state(self, timeout: float = 5.0, newer_than: float = 0.0) -> m.JointState:
+        """The latest joint state (one stamped after ``newer_than``, a time.time())."""
+        return self._latest_of(keys.JOINT_STATES, m.JointState, timeout, newer_than)
+
+    def robot_state(self, timeout: float = 5.0, newer_than: float = 0.0) -> m.RobotState:
+        """The latest robot state (one stamped after ``newer_than``, a time.time())."""
+        return self._latest_of(keys.ROBOT_STATE, m.RobotState, timeout, newer_than)
+
+    # the controller manager -------------------------------------------------------------
+    def list_controllers(self) -> list[m.ControllerInfo]:
+        return self.bus.request(keys.LIST_CONTROLLERS, m.EmptyRequest(),
+                                timeout=self.timeout).controllers
+
+    def list_hardware_interfaces(self) -> m.ListHardwareReply:
+        return self.bus.request(keys.LIST_HARDWARE, m.EmptyRequest(), timeout=self.timeout)
+
+    def switch_controller(self, activate: Sequence[str] = (), deactivate: Sequence[str] = (),
+                          strict: bool = True) -> m.Ack:
+        return self.bus.request(keys.SWITCH_CONTROLLER, m.SwitchControllerRequest(
+            activate=list(activate), deactivate=list(deactivate),
+            strictness="strict" if strict else "best_effort"), timeout=self.timeout)
+
+    def _listen(self, controller: str) -> None:
+        if controller in self._subs:
+            return
+        fb = self.bus.key(keys.FJT_FEEDBACK, controller=controller, goal_id="*")
+        res = self.bus.key(keys.FJT_RESULT, controller=controller, goal_id="*")
+
+        def on_feedback(sample) -> None:
+            try:
+                msg = m.decode(sample.payload.to_bytes(), m.TrajectoryFeedback)
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                return
+            handle = self._goals.get(msg.goal_id)
+            if handle is not None:
+                handle._feedback(msg)
+
+        def on_result(sample) -> None:
+            try:
+                msg = m.decode(sample.payload.to_bytes(), m.TrajectoryResult)
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                return
+            handle = self._goals.get(msg.goal_id)
+            if handle is not None:
+                handle._finish(msg)
+
+        self._subs[controller] = (self.bus.session.declare_subscriber(fb, on_feedback),
+                                  self.bus.session.declare_subscriber(res, on_result))
+
+    def _query_result(self, controller: str, goal_id: str) -> m.TrajectoryResult | None:
+        try:
+            return self.bus.request(keys.FJT_RESULT_QUERY, m.ResultRequest(), timeout=1.0,
+                                    controller=controller, goal_id=goal_id)
+        except ZenohError:
+            return None
+
+    def _send(self, spec, request, controller: str) -> GoalHandle:
+        self._listen(controller)
+        reply = self.bus.request(spec, request, controller=controller, timeout=self.timeout)
+        handle = GoalHandle(self, controller, reply)
+        if reply.accepted:
+            self._goals[reply.goal_id] = handle
+        return handle
+
+    def follow_joint_trajectory(self, joint_names: Sequence[str],
+                                points: Sequence[m.TrajectoryPoint | tuple],
+                                controller: str = DEFAULT_CONTROLLER, *,
+                                path_tolerance: dict[str, float] | None = None,
+                                goal_tolerance: dict[str, float] | None = None,
+                                goal_time_tolerance: float = 0.0) -> GoalHandle:
+        """Send a trajectory. ``points`` are TrajectoryPoints or tuples
+        ``(positions, time_from_start)`` / ``(positions, velocities, time_from_start)``."""
+        pts = []
+        for p in points:
+            if isinstance(p, m.TrajectoryPoint):
+                pts.append(p)
+            elif len(p) == 2:
+                pts.append(m.TrajectoryPoint(positions=list(p[0]), time_from_start=float(p[1])))
+            else:
+                pts.append(m.TrajectoryPoint(positions=list(p[0]), velocities=list(p[1]),
+                                             time_from_start=float(p[2])))
+        goal = m.FollowJointTrajectoryGoal(
+            joint_names=list(joint_names), points=pts,
+            path_tolerance=[m.JointToleranceMsg(name=n, position=v)
+                            for n, v in (path_tolerance or {}).items()],
+            goal_tolerance=[m.JointToleranceMsg(name=n, position=v)
+                            for n, v in (goal_tolerance or {}).items()],
+            goal_time_tolerance=goal_time_tolerance)
+        return self._send(keys.FJT_GOAL, goal, controller)
+
+    def move_to(self, positions: dict[str, float] | Sequence[float],
+                controller: str = DEFAULT_CONTROLLER, *, joint_names: Sequence[str] | None = None,
+                velocity_scaling: float = 1.0, acceleration_scaling: float = 1.0) -> GoalHandle:
+        """Move time-optimally to ``positions`` (a {joint: position} dict, or a list for
+        ``joint_names``, default: the controller's joints)."""
+        if isinstance(positions, dict):
+            names, values = list(positions), list(positions.values())
+        else:
+            if joint_names is None:
+                info = next((c for c in self.list_controllers() if c.name == controller), None)
+                if info is None:
+                    raise ZenohError(f"No controller '{controller}'", what="A running "
+                                     "controller", why="list_controllers does not name it",
+                                     how="Check the controller name")
+                joint_names = [k.split("/")[0] for k in info.required_command_interfaces
+                               if k.endswith("/position")]
+            names, values = list(joint_names), list(positions)
+        return self._send(keys.MOVE_TO, m.MoveToGoal(
+            joint_names=names, positions=values, velocity_scaling=velocity_scaling,
+            acceleration_scaling=acceleration_scaling), controller)
+
+    def close(self) -> None:
+        for sub in self._subs.values():
+            for s in (sub if isinstance(sub, tuple) else (sub,)):
+                try:
+                    s.undeclare()
+                except Exception:
+                    pass
+        self._subs.clear()
+        if self._own_bus:
+            self.bus.close()
+
+    def __enter__(self) -> "RobotClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

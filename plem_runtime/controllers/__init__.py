@@ -1,0 +1,1 @@
+"""Controllers the controller manager runs, one module each."""

@@ -1,0 +1,227 @@
+"""The controller manager and the joint trajectory controller in process, on the mock
+hardware: time is driven by the test, one update() per cycle."""
+
+import math
+
+import pytest
+
+from plem_runtime import messages as m
+from plem_runtime.controller_manager import ControllerManager, load_hardware_plugin
+from plem_runtime.controllers_config import generate_controllers_yaml, parse_controllers
+from plem_runtime.hardware import HardwareError, HardwareState
+from plem_runtime.hardware.mock import GenericSystem
+from plem_runtime.standalone import plan_for
+from plem_runtime.yamlio import loads
+
+DT = 0.001
+
+
+def config_for(plan, **overrides):
+    text = generate_controllers_yaml([j.name for j in plan.joints])
+    data, lines = loads(text)
+    params = data["arm_controller"]["ros__parameters"]
+    params.update(overrides)
+    config, findings = parse_controllers(data, lines, "test")
+    assert not [f for f in findings if f.severity.value == "error"]
+    return config
+
+
+class Rig:
+    def __init__(self, make_pkg, loader=None, **overrides):
+        pkg = make_pkg()
+        rc = pkg / "urdf" / "testbot.ros2_control.xacro"
+        rc.write_text(rc.read_text().replace("<plugin>hardware/HardwareInterface",
+                                             "<plugin>mock_components/GenericSystem"))
+        self.plan = plan_for(str(pkg), robot_name="t", connect=None,
+                             component="controller_manager", params={})
+        self.cm = ControllerManager(self.plan, config_for(self.plan, **overrides),
+                                    plugin_loader=loader)
+        self.cm.start()
+        self.t = 100.0
+        self.events = []
+        self.desired = []
+        self.run(2)
+        self.jtc = self.cm.controllers["arm_controller"]
+        self.names = self.jtc.joints
+
+    def run(self, n=1, until=None):
+        for _ in range(n):
+            self.t += DT
+            self.events += self.cm.update(self.t)
+            if self.cm.controllers["arm_controller"].active:
+                self.desired.append(list(self.cm.controllers["arm_controller"].desired))
+            if until is not None and until():
+                return True
+        return False
+
+    def results(self):
+        return [e.message for e in self.events if e.kind == "result"]
+
+    def feedback(self):
+        return [e.message for e in self.events if e.kind == "feedback"]
+
+
+def goal(names, rows, **kw):
+    return m.FollowJointTrajectoryGoal(
+        joint_names=names, points=[m.TrajectoryPoint(positions=p, time_from_start=t)
+                                   for p, t in rows], **kw)
+
+
+def test_goal_succeeds_with_feedback(make_pkg):
+    r = Rig(make_pkg)
+    home = list(r.jtc.actual)
+    target = [h + 0.2 for h in home]
+    reply = r.jtc.submit(goal(r.names, [(target, 2.0)]))
+    assert reply.accepted and reply.goal_id
+    assert r.run(4000, until=lambda: r.results())
+    result, = r.results()
+    assert result.status is m.GoalStatus.SUCCEEDED and result.error_code == 0
+    assert result.final_positions == pytest.approx(target, abs=0.01)
+    fb = r.feedback()
+    assert 80 <= len(fb) <= 120  # 50 Hz over about 2 s
+    assert fb[0].goal_id == reply.goal_id and fb[0].duration == pytest.approx(2.0)
+    assert r.jtc.result_of(reply.goal_id) == result
+
+
+def test_preemption_cancels_the_old_goal_and_continues_smoothly(make_pkg):
+    r = Rig(make_pkg)
+    home = list(r.jtc.actual)
+    first = r.jtc.submit(goal(r.names, [([h + 0.4 for h in home], 4.0)]))
+    r.run(1000)
+    second = r.jtc.submit(goal(r.names, [(home, 3.0)]))
+    r.run(4000, until=lambda: len(r.results()) == 2)
+    a, b = r.results()
+    assert (a.goal_id, a.status, a.error_string) == \
+        (first.goal_id, m.GoalStatus.CANCELED, "preempted by a new goal")
+    assert (b.goal_id, b.status) == (second.goal_id, m.GoalStatus.SUCCEEDED)
+    steps = [abs(x[0] - y[0]) for x, y in zip(r.desired, r.desired[1:])]
+    assert max(steps) < 2 * DT * r.plan.joints[0].max_velocity  # no jump at the switch
+
+
+def test_cancel_stops_within_limits_and_holds(make_pkg):
+    r = Rig(make_pkg)
+    home = list(r.jtc.actual)
+    reply = r.jtc.submit(goal(r.names, [([h + 1.0 for h in home], 3.0)]))
+    r.run(1500)
+    assert r.jtc.cancel(reply.goal_id).ok
+    r.run(3000)
+    result, = r.results()
+    assert result.status is m.GoalStatus.CANCELED
+    tail = r.desired[-100:]
+    assert all(row == tail[-1] for row in tail)  # holding
+    lim = r.plan.joints[0]
+    v = [(y[0] - x[0]) / DT for x, y in zip(r.desired, r.desired[1:])]
+    acc = [(y - x) / DT for x, y in zip(v, v[1:])]
+    assert max(map(abs, v)) <= lim.max_velocity * 1.01
+    assert max(map(abs, acc[1600:])) <= lim.max_acceleration * 1.05  # the braking part
+
+
+def test_move_to_is_time_optimal_within_limits(make_pkg):
+    r = Rig(make_pkg)
+    reply = r.jtc.submit_move_to(m.MoveToGoal(joint_names=["joint0"], positions=[1.0]))
+    assert reply.accepted, reply.reason
+    r.run(10000, until=lambda: r.results())
+    result, = r.results()
+    assert result.status is m.GoalStatus.SUCCEEDED
+    j0 = [row[0] for row in r.desired]
+    assert max(j0) <= 1.0 + 1e-9 and j0[-1] == pytest.approx(1.0, abs=1e-6)
+    lim = r.plan.joints[0]
+    v = [(b - a) / DT for a, b in zip(j0, j0[1:])]
+    assert max(map(abs, v)) <= lim.max_velocity * 1.01
+    # about the time-optimal duration for 1 rad at these limits
+    moving = sum(1 for x in v if abs(x) > 1e-6) * DT
+    assert moving < 1.0 / lim.max_velocity + lim.max_velocity / lim.max_acceleration + 0.5
+
+
+@pytest.mark.parametrize("names,positions,fragment", [
+    (["joint0"], [5.0], "outside"), (["nope"], [0.0], "unknown joint"),
+    (["joint0"], [math.inf], "not a number")])
+def test_move_to_rejections(make_pkg, names, positions, fragment):
+    r = Rig(make_pkg)
+    reply = r.jtc.submit_move_to(m.MoveToGoal(joint_names=names, positions=positions))
+    assert not reply.accepted and fragment in reply.reason
+
+
+def test_partial_goals_need_the_flag(make_pkg):
+    r = Rig(make_pkg)
+    reply = r.jtc.submit(goal(["joint0"], [([0.3], 2.0)]))
+    assert not reply.accepted and "allow_partial_joints_goal" in reply.reason
+    r2 = Rig(make_pkg, allow_partial_joints_goal=True)
+    assert r2.jtc.submit(goal(["joint0"], [([0.3], 2.0)])).accepted
+
+
+def test_goal_tolerance_timeout_aborts(make_pkg):
+    r = Rig(make_pkg)
+    home = list(r.jtc.actual)
+    r.jtc.submit(goal(r.names, [([h + 0.1 for h in home], 1.0)], goal_time_tolerance=0.2,
+                      goal_tolerance=[m.JointToleranceMsg(name="joint0", position=1e-9)]))
+    r.cm.hardware[0].plugin.command  # the mock mirrors commands: make joint0 lag behind
+    hw = r.cm.hardware[0].plugin
+    original = hw.read
+
+    def lagging(time, period):
+        original(time, period)
+        hw.state["joint0/position"] -= 0.001
+    hw.read = lagging
+    r.run(3000, until=lambda: r.results())
+    result, = r.results()
+    assert result.status is m.GoalStatus.ABORTED and result.error_code == -5
+
+
+def test_listing_and_switching(make_pkg):
+    r = Rig(make_pkg)
+    info, = r.cm.list_controllers().controllers
+    assert info.state == "active" and "joint0/position" in info.claimed_interfaces
+    hw = r.cm.list_hardware()
+    assert hw.components[0].plugin == "mock_components/GenericSystem"
+    assert any(i.claimed for i in hw.command_interfaces)
+    import threading
+    box = {}
+    th = threading.Thread(target=lambda: box.update(
+        a=r.cm.request_switch([], ["arm_controller"], True)))
+    th.start()
+    while th.is_alive():
+        r.run()
+    assert box["a"].ok and not r.jtc.active
+    bad = {}
+    th = threading.Thread(target=lambda: bad.update(a=r.cm.request_switch(["nope"], [], True)))
+    th.start()
+    while th.is_alive():
+        r.run()
+    assert not bad["a"].ok and "unknown controller" in bad["a"].reason
+
+
+class Flaky(GenericSystem):
+    """Fails reads while ``broken`` is set, like a hardware link going down."""
+    broken = False
+
+    def read(self, time, period):
+        if Flaky.broken:
+            raise HardwareError("link down")
+        return super().read(time, period)
+
+
+def test_hardware_error_deactivates_aborts_and_recovers(make_pkg):
+    Flaky.broken = False
+    r = Rig(make_pkg, loader=lambda name: Flaky)
+    home = list(r.jtc.actual)
+    reply = r.jtc.submit(goal(r.names, [([h + 0.3 for h in home], 3.0)]))
+    r.run(500)
+    Flaky.broken = True
+    r.run(100)
+    result, = r.results()
+    assert result.goal_id == reply.goal_id and result.status is m.GoalStatus.ABORTED
+    assert "link down" in result.error_string
+    assert not r.jtc.active
+    assert r.cm.hardware[0].state is HardwareState.UNCONFIGURED
+    Flaky.broken = False
+    r.run(1000, until=lambda: r.jtc.active)
+    assert r.jtc.active and r.cm.hardware[0].state is HardwareState.ACTIVE
+    assert r.jtc.submit(goal(r.names, [(home, 2.0)])).accepted
+
+
+def test_legacy_plugin_name_maps_to_the_mock(caplog):
+    import logging
+    with caplog.at_level(logging.WARNING):
+        cls = load_hardware_plugin("fake_components/GenericSystem")
+    assert cls is GenericSystem and "deprecated" in caplog.text

@@ -1,0 +1,202 @@
+"""The controller manager as a real process, with the RT driver over shared memory, and
+goals sent through Zenoh by the client API."""
+
+import signal
+import textwrap
+import time
+
+import pytest
+
+from plem_runtime import messages as m
+from plem_runtime.client import RobotClient
+from plem_runtime.shm import SHM_DIR, segment_name
+from conftest import Node, clean_env, robot_name, wait_for
+
+PKG = "indy7_v2_description"
+HOME = [0.0, 0.0, -1.57, 0.0, -1.57, 0.0]
+NAMES = [f"joint{i}" for i in range(6)]
+
+
+@pytest.fixture
+def robot(request, router):
+    name = robot_name(request)
+    nodes = []
+
+    def start(component, *args, package=PKG, env=None):
+        node = Node(component, "--package", str(package), "--robot", name, "--connect",
+                    router, *args, env=env)
+        nodes.append(node)
+        return node
+
+    class R:
+        pass
+    r = R()
+    r.name, r.router, r.start, r.nodes = name, router, start, nodes
+    yield r
+    for node in reversed(nodes):
+        node.stop()
+    assert not (SHM_DIR / segment_name(name)).exists()
+
+
+def bring_up(robot, trajectory=True):
+    drv = robot.start("rt_driver")
+    drv.wait_line("RT driver running")
+    cm = robot.start("controller_manager")
+    cm.wait_line("controllers active")
+    client = RobotClient(robot.name, connect=[robot.router])
+    if trajectory:
+        trajectory_mode(client)
+    return drv, cm, client
+
+
+def trajectory_mode(client):
+    asked = time.time()
+    assert client.set_mode("TRAJECTORY").accepted
+    wait_for(lambda: client.robot_state(newer_than=asked).accepting_commands,
+             what="accepting commands")
+
+
+def test_rejections_with_their_reasons(robot):
+    drv, cm, client = bring_up(robot, trajectory=False)
+    with client:
+        h = client.follow_joint_trajectory(NAMES, [(HOME, 2.0)])
+        assert not h.accepted and "BRAKED" in h.reason
+        trajectory_mode(client)
+        for names, rows, fragment in (
+                (["jointX"] + NAMES[1:], [(HOME, 2.0)], "unknown joint"),
+                (NAMES, [([4.0] + HOME[1:], 2.0)], "outside"),
+                (NAMES, [([1.0] + HOME[1:], 0.2)], "exceeds the limit"),
+                (NAMES, [(HOME, 2.0), (HOME, 1.0)], "does not increase"),
+                (NAMES, [(HOME[:3], 2.0)], "3 positions for 6 joints")):
+            h = client.follow_joint_trajectory(names, rows)
+            assert not h.accepted and fragment in h.reason, h.reason
+            assert h.result().status is m.GoalStatus.ABORTED
+
+
+def test_success_then_hold(robot):
+    drv, cm, client = bring_up(robot)
+    with client:
+        target = [0.3, 0.2, -1.4, 0.1, -1.4, 0.2]
+        h = client.follow_joint_trajectory(NAMES, [(target, 2.5)])
+        assert h.accepted
+        result = h.result(timeout=20)
+        assert result.status is m.GoalStatus.SUCCEEDED and result.error_code == 0
+        assert h.feedback_count > 50
+        js = client.joint_state()
+        assert js.position == pytest.approx(target, abs=0.02)
+        time.sleep(0.3)  # holding: still there a moment later (an observation, not a sync)
+        assert client.joint_state().position == pytest.approx(target, abs=0.02)
+        assert max(map(abs, client.joint_state().velocity)) < 0.01
+
+
+def test_preempt_and_cancel(robot):
+    drv, cm, client = bring_up(robot)
+    with client:
+        first = client.follow_joint_trajectory(NAMES, [([0.6] + HOME[1:], 4.0)])
+        wait_for(lambda: first.feedback_count > 10, what="feedback")
+        second = client.move_to({"joint0": -0.2})
+        assert second.accepted
+        r1 = first.result(timeout=10)
+        assert r1.status is m.GoalStatus.CANCELED and "preempted" in r1.error_string
+        wait_for(lambda: second.feedback_count > 5, what="feedback of the second goal")
+        assert second.cancel().ok
+        r2 = second.result(timeout=10)
+        assert r2.status is m.GoalStatus.CANCELED
+        wait_for(lambda: max(map(abs, client.joint_state().velocity)) < 1e-3, timeout=10,
+                 what="the arm at rest after cancel")
+
+
+def test_abort_on_path_tolerance_holds(robot):
+    drv, cm, client = bring_up(robot)
+    with client:
+        h = client.follow_joint_trajectory(NAMES, [([0.5] + HOME[1:], 3.0)],
+                                           path_tolerance={"joint0": 0.02})
+        wait_for(lambda: h.feedback_count > 5, what="feedback")
+        client.bus.request(__import__("plem_runtime.keys").keys.SIM_FAULT,
+                           m.FaultRequest(kind="stuck_joint", joint=0))
+        result = h.result(timeout=10)
+        assert result.status is m.GoalStatus.ABORTED
+        assert result.error_code in (-4, -1)  # path tolerance, or the driver's own fault
+        wait_for(lambda: max(map(abs, client.joint_state().velocity)) < 1e-3, timeout=10,
+                 what="holding")
+
+
+def test_driver_restart_aborts_holds_and_recovers(robot):
+    drv, cm, client = bring_up(robot)
+    with client:
+        h = client.follow_joint_trajectory(NAMES, [([0.5] + HOME[1:], 4.0)])
+        wait_for(lambda: h.feedback_count > 5, what="feedback")
+        drv.stop(signal.SIGKILL)
+        result = h.result(timeout=10)
+        assert result.status is m.GoalStatus.ABORTED and "hardware error" in result.error_string
+        cm.wait_line("hardware 'indy7_v2_hardware' error")
+        drv2 = robot.start("rt_driver")
+        drv2.wait_line("reclaiming stale shared-memory segment")
+        wait_for(lambda: any(c.state == "active" for c in client.list_controllers()),
+                 timeout=20, what="the controller back")
+        assert cm.proc.poll() is None  # the manager never died
+        trajectory_mode(client)
+        again = client.move_to({"joint0": 0.1})
+        assert again.accepted, again.reason
+        assert again.result(timeout=20).status is m.GoalStatus.SUCCEEDED
+
+
+def mock_package(make_pkg, plugin):
+    pkg = make_pkg()
+    rc = pkg / "urdf" / "testbot.ros2_control.xacro"
+    rc.write_text(rc.read_text().replace("<plugin>hardware/HardwareInterface",
+                                         f"<plugin>{plugin}"))
+    return pkg
+
+
+def test_mock_hardware_runs_without_an_rt_driver(robot, make_pkg):
+    pkg = mock_package(make_pkg, "fake_components/GenericSystem")
+    cm = robot.start("controller_manager", package=pkg)
+    cm.wait_line("controllers active")
+    assert "deprecated" in cm.text
+    with RobotClient(robot.name, connect=[robot.router]) as client:
+        hw = client.list_hardware_interfaces()
+        assert hw.components[0].plugin == "fake_components/GenericSystem"
+        h = client.move_to({"joint1": 0.3})
+        assert h.accepted
+        assert h.result(timeout=20).status is m.GoalStatus.SUCCEEDED
+
+
+PLUGIN = textwrap.dedent('''
+    from plem_runtime.hardware.mock import GenericSystem
+
+    class MyHardwareInterface(GenericSystem):
+        def on_configure(self, previous_state):
+            print("custom plugin configured", flush=True)
+            return super().on_configure(previous_state)
+''')
+
+
+def test_custom_plugin_from_an_entry_point(robot, make_pkg, tmp_path):
+    site = tmp_path / "site"
+    (site / "my_package").mkdir(parents=True)
+    (site / "my_package" / "__init__.py").write_text(PLUGIN)
+    dist = site / "my_package-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-package\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text(
+        "[plem.hardware]\nmy_package/MyHardwareInterface = my_package:MyHardwareInterface\n")
+    pkg = mock_package(make_pkg, "my_package/MyHardwareInterface")
+    env = clean_env(PYTHONPATH=str(site))
+    cm = robot.start("controller_manager", package=pkg, env=env)
+    cm.wait_line("custom plugin configured")
+    cm.wait_line("controllers active")
+
+
+def test_unknown_plugin_and_broken_controllers_yaml(robot, make_pkg):
+    pkg = mock_package(make_pkg, "nobody/Nothing")
+    cm = robot.start("controller_manager", "--package", str(pkg))
+    # the package check refuses the unknown plugin before anything starts
+    assert cm.proc.wait(30) == 1
+    assert "Unknown hardware plugin 'nobody/Nothing'" in cm.text and "HOW:" in cm.text
+    pkg2 = make_pkg(name="ctl", files={"config/controllers.yaml":
+                                       "controller_manager:\n  ros__parameters:\n"
+                                       "    update_rate: fast\n"})
+    cm2 = robot.start("controller_manager", package=pkg2)
+    assert cm2.proc.wait(30) == 1
+    assert "update_rate" in cm2.text and "WHAT:" in cm2.text and "Traceback" not in cm2.text
