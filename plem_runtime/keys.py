@@ -88,10 +88,14 @@ CM_DIAGNOSTICS = KeySpec(
     "plem/{robot}/diagnostics/controller_manager", "pub", m.ManagerStats, rate="1 Hz",
     doc="update-loop statistics")
 
+SUPERVISOR_STATUS = KeySpec(
+    "plem/{robot}/supervisor/status", "pub", m.SupervisorStatus, congestion="block",
+    rate="on change and 1 Hz", doc="pid, state, restarts and uptime of every component")
+
 CATALOGUE: tuple[KeySpec, ...] = (
     JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, ALIVE,
     LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, MOVE_TO, FJT_FEEDBACK,
-    FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS,
+    FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS, SUPERVISOR_STATUS,
 )
 
 

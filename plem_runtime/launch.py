@@ -50,6 +50,9 @@ class Bringup:
     ai_server: bool = True
     #: Per-component parameters: {"rt_driver": {"rate": 500}, ...}.
     parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: Per-component restart policy overrides: {"bridge": {"mode": "always"}, ...}; the keys
+    #: of plem_runtime.supervisor.RestartPolicy.
+    restart: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: Robot-specific start-up logic, called once every enabled component is ready.
     on_ready: Callable[..., Any] | None = None
 

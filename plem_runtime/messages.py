@@ -261,6 +261,29 @@ class ManagerStats(msgspec.Struct, frozen=True, kw_only=True):
     active_goal: str = ""
 
 
+# --- supervisor ---------------------------------------------------------------------------
+class ComponentStatus(msgspec.Struct, frozen=True, kw_only=True):
+    name: str
+    enabled: bool
+    state: str  # starting | running | backoff | stopping | stopped | failed | unavailable
+    pid: int | None = None
+    restarts: int = 0
+    uptime: float = 0.0  # s in the current run
+    exit_code: int | None = None
+    reason: str = ""
+
+
+class SupervisorStatus(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/supervisor/status``: on every change and at 1 Hz."""
+
+    stamp: float
+    robot: str
+    host: str = ""  # <hostname>:<supervisor pid>; several hosts may run parts of one robot
+    ready: bool  # every enabled, available component is running
+    launch_dir: str | None
+    components: list[ComponentStatus]
+
+
 # --- encoding helpers ----------------------------------------------------------------------
 def encode(msg: Any, encoding: str = JSON) -> bytes:
     if encoding == MSGPACK:

@@ -59,6 +59,8 @@ class ZenohPlan(msgspec.Struct, frozen=True, kw_only=True):
     connect: list[str]
     #: What the supervisor's router listens on (empty when no router runs here).
     listen: list[str] = []
+    #: Other hosts' routers this host's router (or, without one, the components) join.
+    remote: list[str] = []
     user_config: str | None = None
 
 
@@ -67,6 +69,7 @@ class ComponentPlan(msgspec.Struct, frozen=True, kw_only=True):
     enabled: bool
     reason: str = ""  # why it is on or off, for --print and the logs
     params: dict[str, Any] = {}
+    restart: dict[str, Any] = {}  # restart policy overrides (supervisor.RestartPolicy keys)
 
 
 class LaunchPlan(msgspec.Struct, frozen=True, kw_only=True):

@@ -185,3 +185,79 @@ def robot_name(request) -> str:
     import hashlib
 
     return "t" + hashlib.sha1(request.node.nodeid.encode()).hexdigest()[:10]
+
+
+class Launch:
+    """``plem-launch`` as a real process, on its own loopback port and launch root."""
+
+    def __init__(self, tmp_path: Path, *args: str, env: dict | None = None,
+                 port: int | None = None, listen: bool = True) -> None:
+        import subprocess as sp
+
+        self.port = port or free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.root = tmp_path / f"launch-{self.port}"
+        extra = [f"zenoh_listen:={self.endpoint}"] if listen else []
+        self.env = clean_env(PLEM_LAUNCH_ROOT=str(self.root), **(env or {}))
+        self.proc = sp.Popen([sys.executable, "-m", "plem_runtime.commands.launch", *args,
+                              *extra], stdout=sp.PIPE, stderr=sp.STDOUT, text=True,
+                             env=self.env)
+        self.output: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.output.append(line.rstrip("\n"))
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.output)
+
+    def wait_line(self, fragment: str, timeout: float = 30.0) -> str:
+        return wait_for(lambda: next((ln for ln in self.output if fragment in ln), None)
+                        or (self.proc.poll() is not None and fragment in self.text and
+                            fragment), timeout,
+                        what=f"{fragment!r} in plem-launch's output:\n{self.text}")
+
+    def ready(self, timeout: float = 30.0) -> None:
+        self.wait_line("all components running", timeout)
+
+    def launch_dir(self) -> Path:
+        dirs = sorted(self.root.glob("wim_launch_*"))
+        assert dirs, f"no launch folder under {self.root}"
+        return dirs[-1]
+
+    def stop(self, sig=None, timeout: float = 30.0) -> int:
+        import signal as _signal
+
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig or _signal.SIGTERM)
+        try:
+            code = self.proc.wait(timeout)
+        except Exception:
+            self.proc.kill()
+            code = self.proc.wait(5)
+        self._reader.join(5)
+        return code
+
+    def __enter__(self) -> "Launch":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def node_pids(fragment: str) -> list[int]:
+    """Pids of running processes whose command line contains ``fragment``."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if fragment in cmd and "plem_runtime" in cmd:
+            out.append(int(entry.name))
+    return out

@@ -1,0 +1,171 @@
+"""``plem-launch``: bring a robot up from its description package.
+
+    plem-launch                                          # the default robot, simulated
+    plem-launch description_package:=my_robot_description
+    plem-launch robot_type:=indyrp2_v2 bridge:=false ai_server:=false
+    plem-launch my_robot_description bringup.launch.py   # a package's launch file
+    plem-launch --print description_package:=my_robot_description
+
+It resolves and checks the package, generates what it lacks into a new launch folder
+(/tmp/wim_launch_<timestamp>/), hosts this host's Zenoh router, starts and supervises the
+components, and stops them all, in reverse order, on SIGINT or SIGTERM. Exit code 0: a
+requested shutdown in which every component stopped cleanly; 1: a launch error or a
+component that failed or had to be killed; 2: bad usage.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from .. import PROTOCOL_VERSION, __version__
+from .. import sd_notify
+from ..bus import Bus, open_session
+from ..cli import run_main
+from ..errors import ExitCode, UsageError
+from ..launch import load_launch_file
+from ..launch_args import ARGUMENTS, LaunchArgs, from_bringup, parse
+from ..package_path import PackagePath
+from ..resolve import describe, resolve
+from ..supervisor import Output, Supervisor
+
+USAGE = """usage: plem-launch [--print] [PACKAGE LAUNCH_FILE] [name:=value ...]
+
+Bring a robot up from its description package. Arguments:
+""" + "\n".join(f"  {name + ':=':<22}{help}" for name, help in ARGUMENTS.items())
+
+LOOPBACK = ("127.", "localhost", "[::1]", "::1")
+
+
+def _is_loopback(endpoint: str) -> bool:
+    host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+    return host.startswith(LOOPBACK) or host in ("localhost", "::1")
+
+
+def _split(argv: list[str]):
+    flags = [a for a in argv if a.startswith("--")]
+    ros = [a for a in argv if ":=" in a and not a.startswith("--")]
+    positional = [a for a in argv if a not in flags and a not in ros]
+    for f in flags:
+        if f not in ("--print", "--help", "--version"):
+            raise UsageError(f"plem-launch: unknown option {f}",
+                             what="--print, --help, --version, or name:=value arguments",
+                             why=f"'{f}' is not one of them",
+                             how="Run `plem-launch --help`")
+    if len(positional) not in (0, 2):
+        raise UsageError(
+            "plem-launch: a launch file needs its package",
+            what="plem-launch <package> <launch_file> [name:=value ...] or only arguments",
+            why=f"Got {len(positional)} positional argument(s): {' '.join(positional)}",
+            how="For example: plem-launch my_robot_description bringup.launch.py, or "
+                "plem-launch description_package:=my_robot_description")
+    return flags, ros, positional
+
+
+def _launch_file(package: str, name: str):
+    pkg = PackagePath().resolve(package)
+    path = Path(name)
+    if not path.is_absolute():
+        path = pkg.path / "launch" / name
+    return load_launch_file(path)
+
+
+def main_inner(argv: list[str]) -> int:
+    flags, ros, positional = _split(argv)
+    if "--help" in flags:
+        print(USAGE)
+        return int(ExitCode.OK)
+    if "--version" in flags:
+        print(f"plem-runtime {__version__} (Description Package Protocol {PROTOCOL_VERSION})")
+        return int(ExitCode.OK)
+    bringup = None
+    args = LaunchArgs()
+    if positional:
+        bringup = _launch_file(*positional)
+        args = from_bringup(bringup)
+    args = parse(ros, args)
+    out = Output()
+    res = resolve(args)
+    plan = res.plan
+    for line in res.info:
+        out("plem_launch", f"INFO: {line}")
+    for warning in res.warnings:
+        for line in warning.render().splitlines():
+            out("plem_launch", line)
+    router_here = bool(plan.zenoh.listen)
+    if "--print" in flags:
+        print(describe(res, router_here))
+        return int(ExitCode.OK)
+    for ep in plan.zenoh.listen:
+        if not _is_loopback(ep):
+            out("plem_launch", f"WARNING: the router listens on {ep}, beyond loopback, without "
+                               "the security profile: anyone who reaches it can command the "
+                               "robot (see plem security init)")
+    for line in describe(res, router_here).splitlines():
+        out("plem_launch", f"INFO: {line}")
+    stop = threading.Event()
+
+    def on_signal(signum, frame) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    if router_here:
+        session = open_session("router", listen=plan.zenoh.listen, connect=plan.zenoh.remote,
+                               user_config=plan.zenoh.user_config)
+    else:
+        session = open_session("client", connect=plan.zenoh.connect,
+                               user_config=plan.zenoh.user_config)
+    bus = Bus(session, plan.robot_name)
+    hook = bringup.on_ready if bringup is not None else None
+
+    def ready() -> None:
+        out("plem_launch", f"INFO: all components running for robot '{plan.robot_name}'")
+        sd_notify.notify("READY=1", f"STATUS=robot {plan.robot_name}: all components running")
+        if hook is not None:
+            threading.Thread(target=_run_hook, args=(hook, plan, out), daemon=True).start()
+
+    supervisor = Supervisor(plan, Path(plan.launch_dir) / "plan.json", bus=bus, out=out,
+                            on_ready=ready)
+    supervisor.stop_event = stop
+    interval = sd_notify.watchdog_interval()
+    last_ping = [0.0]
+
+    def watchdog(healthy: bool) -> None:
+        if interval is None or not healthy:
+            return
+        now = time.monotonic()
+        if now - last_ping[0] >= interval:
+            last_ping[0] = now
+            sd_notify.notify("WATCHDOG=1")
+
+    try:
+        code = supervisor.run(watchdog=watchdog)
+    finally:
+        sd_notify.notify("STOPPING=1")
+        bus.close()
+    out("plem_launch", f"INFO: stopped (exit code {code}); logs in {plan.launch_dir}/logs")
+    return code
+
+
+def _run_hook(hook, plan, out) -> None:
+    from ..client import RobotClient
+
+    try:
+        with RobotClient(plan.robot_name, connect=plan.zenoh.connect) as robot:
+            hook(robot)
+        out("plem_launch", "INFO: on_ready hook finished")
+    except Exception as exc:  # a robot-specific hook failing must not take the robot down
+        out("plem_launch", f"ERROR: the launch file's on_ready hook failed: "
+                           f"{type(exc).__name__}: {exc}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_main(main_inner, sys.argv[1:] if argv is None else argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""Benchmark: plem-launch to all components ready, and shutdown to everything gone.
+
+    python tests/benchmarks/bench_launch.py [runs]
+
+Beside it, in the same run, a baseline: the same number of bare Python processes that each
+`import zenoh`, open a client session to a router and declare a liveliness token, measured
+from spawn to the last token. Targets: ready in under 1 s; shutdown in under 1 s.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+BARE = """
+import sys, zenoh, json, time
+c = zenoh.Config()
+c.insert_json5("mode", '"client"')
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+s = zenoh.open(c)
+t = s.liveliness().declare_token(f"bench/alive/{sys.argv[2]}")
+time.sleep(30)
+"""
+
+
+def baseline(n: int, port: int) -> float:
+    from plem_runtime.bus import open_session
+
+    router = f"tcp/127.0.0.1:{port}"
+    session = open_session("router", listen=[router])
+    seen = set()
+    sub = session.liveliness().declare_subscriber("bench/alive/*",
+                                                  lambda s: seen.add(str(s.key_expr)))
+    t0 = time.monotonic()
+    procs = [subprocess.Popen([sys.executable, "-c", BARE, router, str(i)]) for i in range(n)]
+    while len(seen) < n:
+        time.sleep(0.001)
+    elapsed = time.monotonic() - t0
+    for p in procs:
+        p.kill()
+        p.wait()
+    sub.undeclare()
+    session.close()
+    return elapsed
+
+
+def launch_once(port: int, root: str) -> tuple[float, float, int]:
+    env = dict(os.environ, PLEM_LAUNCH_ROOT=root)
+    t0 = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-m", "plem_runtime.commands.launch",
+                             f"zenoh_listen:=tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env)
+    ready = None
+    components = 0
+    for line in proc.stdout:
+        if "started, pid" in line:
+            components += 1
+        if "all components running" in line:
+            ready = time.monotonic() - t0
+            break
+    t1 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=30)
+    while any(root in open(f"/proc/{p}/cmdline", "rb").read().decode(errors="replace")
+              for p in os.listdir("/proc") if p.isdigit() and _readable(p)):
+        time.sleep(0.001)
+    return ready, time.monotonic() - t1, components
+
+
+def _readable(pid: str) -> bool:
+    try:
+        open(f"/proc/{pid}/cmdline", "rb").close()
+        return True
+    except OSError:
+        return False
+
+
+def main() -> int:
+    runs = int(sys.argv[1]) if len(sys.argv) > 1 else 5
+    port = 17300 + os.getpid() % 500
+    readies, downs = [], []
+    with tempfile.TemporaryDirectory() as root:
+        for _ in range(runs):
+            r, d, n = launch_once(port, root)
+            readies.append(r)
+            downs.append(d)
+    bases = [baseline(n, port + 1) for _ in range(runs)]
+    r, b, d = statistics.median(readies), statistics.median(bases), statistics.median(downs)
+    print(f"plem-launch (default robot, {n} components started) to all ready: median "
+          f"{r * 1000:.0f} ms, max {max(readies) * 1000:.0f} ms (target < 1000 ms)")
+    print(f"baseline ({n} bare processes: import zenoh, open, declare a token): median "
+          f"{b * 1000:.0f} ms; ratio {r / b:.1f}x")
+    print(f"shutdown to every process gone: median {d * 1000:.0f} ms, max "
+          f"{max(downs) * 1000:.0f} ms (target < 1000 ms)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

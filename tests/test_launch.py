@@ -1,0 +1,307 @@
+"""`plem-launch` end to end: the real supervisor and nodes as processes on loopback."""
+
+import hashlib
+import json
+import os
+import signal
+import socket
+import time
+from pathlib import Path
+
+import pytest
+
+from plem_runtime import keys
+from plem_runtime import messages as m
+from plem_runtime.bus import Bus
+from plem_runtime.client import RobotClient
+from plem_runtime.shm import SHM_DIR, segment_name
+from conftest import Collector, Launch, clean_env, node_pids, run_plem, wait_for
+
+
+def gone(launch: Launch, robot: str) -> None:
+    """Nothing of the launch is left: no process, no segment."""
+    wait_for(lambda: not node_pids(str(launch.root)), timeout=15,
+             what=f"the processes of {launch.root} to exit")
+    assert not (SHM_DIR / segment_name(robot)).exists()
+
+
+def states(launch: Launch, robot: str) -> dict[str, str]:
+    with Bus.open(robot, connect=[launch.endpoint]) as bus:
+        col = Collector(bus.session, keys.key(keys.SUPERVISOR_STATUS, robot))
+        wait_for(lambda: col.of(keys.key(keys.SUPERVISOR_STATUS, robot)), timeout=5,
+                 what="supervisor status")
+        status = col.latest(keys.key(keys.SUPERVISOR_STATUS, robot), m.SupervisorStatus)
+        col.close()
+    return {c.name: c.state for c in status.components}
+
+
+def test_default_robot_comes_up_and_goes_away(tmp_path):
+    with Launch(tmp_path) as launch:
+        launch.ready()
+        st = states(launch, "wim")
+        assert st["rt_driver"] == st["controller_manager"] == "running"
+        assert st["bridge"] in ("running", "unavailable")
+        folder = launch.launch_dir()
+        for name in ("robot.urdf", "robot.srdf", "controllers.yaml", "plan.json"):
+            assert (folder / name).is_file(), name
+        plan = json.loads((folder / "plan.json").read_text())
+        assert plan["robot_name"] == "wim" and plan["dof"] == 6
+        assert "[rt_driver] INFO: RT driver running" in launch.text
+        assert (folder / "logs" / "rt_driver.log").read_text().count("RT driver running") == 1
+        assert launch.stop(signal.SIGTERM) == 0
+    gone(launch, "wim")
+    text = launch.text
+    assert text.index("controller_manager: running -> stopping") < \
+        text.index("rt_driver: running -> stopping")  # reverse order
+
+
+@pytest.mark.parametrize("robot_type,dof", [("indy7_v2", 6), ("indy12_v2", 6),
+                                            ("indyrp2", 7), ("indyrp2_v2", 7)])
+def test_each_builtin_robot(tmp_path, robot_type, dof):
+    with Launch(tmp_path, f"robot_type:={robot_type}") as launch:
+        launch.ready()
+        with RobotClient(robot_type, connect=[launch.endpoint]) as client:
+            assert len(client.joint_state().position) == dof
+    gone(launch, robot_type)
+
+
+def tree_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(path.rglob("*")):
+        if p.is_file():
+            h.update(str(p.relative_to(path)).encode() + p.read_bytes())
+    return h.hexdigest()
+
+
+def test_without_srdf_the_planner_is_gated_off(tmp_path, make_pkg):
+    pkg = make_pkg(srdf=False)
+    with Launch(tmp_path, f"description_package:={pkg}") as launch:
+        launch.ready()
+        assert "[plem_launch] INFO: SRDF not found - MoveIt will not be started" in launch.text
+        assert states(launch, "testbot")["planner"] == "stopped"
+    gone(launch, "testbot")
+
+
+def test_missing_controllers_yaml_is_generated_and_the_package_untouched(tmp_path, make_pkg):
+    pkg = make_pkg()
+    before = tree_digest(pkg)
+    with Launch(tmp_path, f"description_package:={pkg}") as launch:
+        launch.ready()
+        generated = launch.launch_dir() / "controllers.yaml"
+        assert "arm_controller" in generated.read_text()
+        assert "[plem_launch] INFO: Auto-generating controllers.yaml" in launch.text
+    assert tree_digest(pkg) == before
+    assert not (pkg / "config" / "controllers.yaml").exists()
+
+
+def test_print_starts_nothing(tmp_path):
+    env = clean_env(PLEM_LAUNCH_ROOT=str(tmp_path / "root"))
+    proc = run_plem_launch("--print", "robot_type:=indyrp2", env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for fragment in ("robot:        indyrp2 (7 DOF", "components:", "rt_driver", "launch dir:",
+                     "zenoh:        router listening on tcp/127.0.0.1:7447"):
+        assert fragment in proc.stdout
+    assert not node_pids("indyrp2")
+    assert not (SHM_DIR / segment_name("indyrp2")).exists()
+
+
+def run_plem_launch(*args, env=None, timeout=60):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "plem_runtime.commands.launch", *args],
+                          capture_output=True, text=True, env=env or clean_env(),
+                          timeout=timeout)
+
+
+@pytest.mark.parametrize("args,fragment", [
+    (["nonsense:=1"], "unknown argument 'nonsense'"),
+    (["rate_hz:=5"], "Did you mean 'rate:='"),
+    (["rt_driver:=maybe"], "is not true or false"),
+    (["planner:=sometimes"], "is not auto, true or false"),
+    (["rate:=0"], "is not a rate"),
+    (["only_one_positional"], "a launch file needs its package"),
+    (["--frobnicate"], "unknown option"),
+    (["description_package:=no_such_description"], "Package 'no_such_description' not found"),
+    (["rt_driver:=false"], "needs the RT driver on this host"),
+])
+def test_bad_arguments_start_nothing(tmp_path, args, fragment):
+    env = clean_env(PLEM_LAUNCH_ROOT=str(tmp_path / "root"))
+    proc = run_plem_launch(*args, env=env)
+    assert proc.returncode in (1, 2), proc.stdout
+    assert fragment in proc.stderr + proc.stdout
+    assert "WHAT:" in proc.stderr and "HOW:" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not node_pids(str(tmp_path))
+
+
+def test_a_broken_package_starts_nothing(tmp_path, make_pkg):
+    pkg = make_pkg(drop=("config/joint_limits.yaml",))
+    env = clean_env(PLEM_LAUNCH_ROOT=str(tmp_path / "root"))
+    proc = run_plem_launch(f"description_package:={pkg}", env=env)
+    assert proc.returncode == 1 and "No config/joint_limits.yaml" in proc.stderr
+    assert not (tmp_path / "root").exists() or not list((tmp_path / "root").iterdir())
+
+
+def test_planner_true_without_srdf_is_an_error(tmp_path, make_pkg):
+    pkg = make_pkg(srdf=False)
+    proc = run_plem_launch(f"description_package:={pkg}", "planner:=true",
+                           env=clean_env(PLEM_LAUNCH_ROOT=str(tmp_path)))
+    assert proc.returncode == 1 and "planner:=true but the package has no SRDF" in proc.stderr
+
+
+def test_switches(tmp_path):
+    with Launch(tmp_path, "controller_manager:=false", "planner:=false", "bridge:=false",
+                "ai_server:=false") as launch:
+        launch.ready()
+        st = states(launch, "wim")
+        assert st == {"rt_driver": "running", "controller_manager": "stopped",
+                      "planner": "stopped", "bridge": "stopped", "ai_server": "stopped"}
+        assert "controller_manager:=false" in launch.text
+
+
+def test_sigkill_of_a_component_restarts_it(tmp_path):
+    with Launch(tmp_path) as launch:
+        launch.ready()
+        with Bus.open("wim", connect=[launch.endpoint]) as bus:
+            pid = next(p for p in node_pids(str(launch.root)) if "controller_manager" in
+                       Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace"))
+            os.kill(pid, signal.SIGKILL)
+            launch.wait_line("controller_manager: running -> backoff (killed by SIGKILL")
+            launch.wait_line("controller_manager: starting -> running", timeout=30)
+            wait_for(lambda: any(r.ok for r in bus.session.liveliness().get(
+                "plem/wim/alive/controller_manager", timeout=1)), what="the token back")
+        st = states(launch, "wim")
+        assert st["controller_manager"] == "running"
+
+
+def test_sigstop_hang_is_detected_and_restarted(tmp_path):
+    with Launch(tmp_path) as launch:
+        launch.ready()
+        pid = next(p for p in node_pids(str(launch.root)) if "controller_manager" in
+                   Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace"))
+        os.kill(pid, signal.SIGSTOP)
+        launch.wait_line("vanished while the process lives", timeout=20)
+        launch.wait_line("controller_manager: starting -> running", timeout=30)
+
+
+CRASH_LOOP = '''
+from plem_runtime.launch import Bringup
+
+def generate_bringup():
+    return Bringup(description_package="wim_description", controller_manager=False,
+                   bridge=False, ai_server=False,
+                   parameters={"rt_driver": {"backend": "no_such_backend"}},
+                   restart={"rt_driver": {"max_restarts": 2, "backoff_initial": 0.1}})
+'''
+
+
+def test_a_crash_loop_backs_off_and_ends_failed(tmp_path, make_pkg):
+    pkg = make_pkg(files={"launch/crash.launch.py": CRASH_LOOP})
+    with Launch(tmp_path, str(pkg), "crash.launch.py") as launch:
+        launch.wait_line("rt_driver: backoff -> starting")
+        launch.wait_line("restart 2 in 0.2 s")
+        launch.wait_line("2 restarts within 60 s, giving up")
+        assert launch.proc.wait(30) == 1
+        assert "robot backend plugin 'no_such_backend' is not installed" in launch.text
+
+
+HOOKED = '''
+from plem_runtime.launch import Bringup
+
+def on_ready(robot):
+    robot.set_mode("TRAJECTORY")
+
+def generate_bringup():
+    return Bringup(description_package="testbot_description", bridge=False, ai_server=False,
+                   parameters={"rt_driver": {"joint_states_hz": 50}}, on_ready=on_ready)
+'''
+
+
+def test_a_launch_file_with_its_hook_and_command_line_overrides(tmp_path, make_pkg):
+    pkg = make_pkg(files={"launch/bringup.launch.py": HOOKED})
+    env = {"PLEM_PACKAGE_PATH": str(pkg.parent)}
+    with Launch(tmp_path, "testbot_description", "bringup.launch.py", "rate:=500",
+                env=env) as launch:
+        launch.ready()
+        launch.wait_line("on_ready hook finished")
+        plan = json.loads((launch.launch_dir() / "plan.json").read_text())
+        assert plan["components"]["rt_driver"]["params"] == {"joint_states_hz": 50,
+                                                             "rate": 500.0}
+        with RobotClient("testbot", connect=[launch.endpoint]) as client:
+            assert client.robot_state().mode is m.RobotMode.TRAJECTORY
+
+
+def test_the_scaffolds_launch_file_runs(tmp_path):
+    proc = run_plem("create-description", "--name", "scaffbot", "--dof", "7", "--output",
+                    str(tmp_path / "ws"))
+    assert proc.returncode == 0
+    env = {"PLEM_PACKAGE_PATH": str(tmp_path / "ws")}
+    with Launch(tmp_path, "scaffbot_description", "bringup.launch.py", env=env) as launch:
+        launch.ready()
+        assert "ai_server:=false" in launch.text
+
+
+def test_sigkill_of_the_supervisor_takes_the_children(tmp_path):
+    launch = Launch(tmp_path)
+    launch.ready()
+    assert node_pids(str(launch.root))
+    launch.stop(signal.SIGKILL)
+    gone(launch, "wim")
+
+
+def test_two_robots_on_one_host(tmp_path, make_pkg):
+    with Launch(tmp_path, "robot_name:=left") as a, \
+            Launch(tmp_path, "robot_name:=right", "robot_type:=indyrp2") as b:
+        a.ready()
+        b.ready()
+        assert (SHM_DIR / segment_name("left")).exists()
+        assert (SHM_DIR / segment_name("right")).exists()
+        with RobotClient("right", connect=[b.endpoint]) as client:
+            assert len(client.joint_state().position) == 7
+    gone(a, "left")
+    gone(b, "right")
+
+
+def test_second_host_joins_the_robots_router(tmp_path):
+    with Launch(tmp_path) as robot_pc:
+        robot_pc.ready()
+        with Launch(tmp_path, "rt_driver:=false", "controller_manager:=false",
+                    "planner:=false", "bridge:=false",
+                    f"zenoh_connect:={robot_pc.endpoint}") as gpu_box:
+            gpu_box.ready()
+            # a client of the second host's router sees the robot on the first
+            with RobotClient("wim", connect=[gpu_box.endpoint]) as client:
+                assert len(client.joint_state().position) == 6
+                assert client.list_controllers()[0].name == "arm_controller"
+
+
+class NotifySocket:
+    def __init__(self, path: Path) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.2)
+        self.messages: list[tuple[float, str]] = []
+
+    def drain(self) -> list[tuple[float, str]]:
+        try:
+            while True:
+                self.messages.append((time.monotonic(), self.sock.recv(4096).decode()))
+        except socket.timeout:
+            pass
+        return self.messages
+
+
+def test_sd_notify_ready_status_and_watchdog(tmp_path):
+    notify = NotifySocket(tmp_path / "notify.sock")
+    env = {"NOTIFY_SOCKET": str(tmp_path / "notify.sock"), "WATCHDOG_USEC": "1000000"}
+    with Launch(tmp_path, env=env) as launch:
+        launch.ready()
+        wait_for(lambda: any("READY=1" in msg for _, msg in notify.drain()), timeout=10,
+                 what="READY=1")
+        wait_for(lambda: sum("WATCHDOG=1" in msg for _, msg in notify.drain()) >= 4,
+                 timeout=10, what="watchdog pings")
+    pings = [t for t, msg in notify.drain() if msg == "WATCHDOG=1"]
+    gaps = [b - a for a, b in zip(pings, pings[1:])]
+    assert all(0.3 < g < 0.9 for g in gaps[:3]), gaps  # about every 0.5 s
+    ready = next(msg for _, msg in notify.messages if "READY=1" in msg)
+    assert "STATUS=" in ready
