@@ -261,3 +261,14 @@ def node_pids(fragment: str) -> list[int]:
         if fragment in cmd and "plem_runtime" in cmd:
             out.append(int(entry.name))
     return out
+
+
+@pytest.fixture(scope="session", autouse=True)
+def nothing_left_in_dev_shm():
+    """No test may leave a shared-memory segment behind (ours or zenoh's)."""
+    shm = Path("/dev/shm")
+    before = set(shm.iterdir()) if shm.is_dir() else set()
+    yield
+    after = set(shm.iterdir()) if shm.is_dir() else set()
+    leaked = sorted(str(p) for p in after - before)
+    assert not leaked, f"left in /dev/shm: {leaked}"
