@@ -107,6 +107,7 @@ class Bus:
         self._publishers: dict[str, Any] = {}
         self._declared: list[Any] = []
         self._lock = threading.Lock()
+        self._executor = None
 
     @classmethod
     def open(cls, robot: str, *, connect: Iterable[str] = (), listen: Iterable[str] = (),
@@ -138,17 +139,25 @@ class Bus:
 
     # queryables ----------------------------------------------------------------------------
     def serve(self, spec: KeySpec, handler: Callable[..., Any], *, with_key: bool = False,
-              **fields: str):
+              threaded: bool = False, **fields: str):
         """Declare a queryable for ``spec``: ``handler(request) -> reply`` (with ``with_key``,
         ``handler(request, key)`` where key is the queried key expression, for wildcard
         fields such as ``goal_id="*"``). A request that does not decode gets an error reply
-        naming the problem; handler exceptions too. A None reply sends an error "not found"."""
+        naming the problem; handler exceptions too. A None reply sends an error "not found".
+        With ``threaded``, the handler runs in a worker thread (for long calls such as
+        executing a motion), so Zenoh's own threads are never held up."""
         import zenoh
 
         k = self.key(spec, **fields)
         enc = zenoh.Encoding(spec.encoding)
 
         def on_query(query) -> None:
+            if threaded:
+                self._pool().submit(handle, query)
+            else:
+                handle(query)
+
+        def handle(query) -> None:
             try:
                 payload = query.payload
                 raw = payload.to_bytes() if payload is not None else b""
@@ -160,21 +169,30 @@ class Bus:
                 return
             try:
                 reply = handler(request, str(query.key_expr)) if with_key else handler(request)
+                payload = None if reply is None else m.encode(reply, spec.encoding)
             except Exception as exc:  # the node stays up; the caller gets the reason
                 log.exception("handler for %s failed", k)
                 query.reply_err(m.encode(m.Ack(ok=False, reason=f"{type(exc).__name__}: {exc}")),
                                 encoding=zenoh.Encoding(m.JSON))
                 return
-            if reply is None:
+            if payload is None:
                 query.reply_err(m.encode(m.Ack(ok=False, reason="not found")),
                                 encoding=zenoh.Encoding(m.JSON))
                 return
-            query.reply(str(query.key_expr) if with_key else k, m.encode(reply, spec.encoding),
-                        encoding=enc)
+            query.reply(str(query.key_expr) if with_key else k, payload, encoding=enc)
 
         q = self.session.declare_queryable(k, on_query)
         self._declared.append(q)
         return q
+
+    def _pool(self):
+        with self._lock:
+            if self._executor is None:
+                from concurrent.futures import ThreadPoolExecutor
+
+                self._executor = ThreadPoolExecutor(max_workers=4,
+                                                    thread_name_prefix="bus-worker")
+            return self._executor
 
     def request(self, spec: KeySpec, req: Any, *, timeout: float = 5.0, **fields: str):
         """``get`` a queryable with a typed request; returns the typed reply. Raises
@@ -203,6 +221,9 @@ class Bus:
         return tok
 
     def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
         for obj in [*self._publishers.values(), *reversed(self._declared)]:
             try:
                 obj.undeclare()

@@ -236,6 +236,46 @@ class RobotClient:
             joint_names=names, positions=values, velocity_scaling=velocity_scaling,
             acceleration_scaling=acceleration_scaling), controller)
 
+    # the planner ------------------------------------------------------------------------
+    def _planner(self, spec, request, timeout: float | None = None):
+        return self.bus.request(spec, request, timeout=timeout or self.timeout)
+
+    def named_states(self) -> dict[str, dict[str, dict[str, float]]]:
+        return self._planner(keys.NAMED_STATES, m.EmptyRequest()).groups
+
+    def plan(self, *, group: str = "arm", named_state: str | None = None,
+             joint_positions: dict[str, float] | None = None, pose: m.PoseGoal | None = None,
+             start_state: dict[str, float] | None = None, velocity_scaling: float = 1.0,
+             acceleration_scaling: float = 1.0) -> m.PlanReply:
+        """Plan to one goal (a named state, joint positions, or a tip pose)."""
+        return self._planner(keys.PLAN, m.PlanRequest(
+            group=group, named_state=named_state, joint_positions=joint_positions, pose=pose,
+            start_state=start_state, max_velocity_scaling_factor=velocity_scaling,
+            max_acceleration_scaling_factor=acceleration_scaling), timeout=30.0)
+
+    def execute(self, *, group: str = "arm", named_state: str | None = None,
+                joint_positions: dict[str, float] | None = None, pose: m.PoseGoal | None = None,
+                velocity_scaling: float = 1.0, acceleration_scaling: float = 1.0,
+                controller: str = DEFAULT_CONTROLLER, timeout: float = 120.0) -> m.PlanReply:
+        """Plan, then execute through the controller; returns when the motion ended."""
+        return self._planner(keys.EXECUTE, m.PlanRequest(
+            group=group, named_state=named_state, joint_positions=joint_positions, pose=pose,
+            max_velocity_scaling_factor=velocity_scaling,
+            max_acceleration_scaling_factor=acceleration_scaling, controller=controller),
+            timeout=timeout)
+
+    def ik(self, position: Sequence[float], orientation: Sequence[float] | None = None, *,
+           group: str = "arm", seed: dict[str, float] | None = None,
+           timeout: float | None = None, avoid_collisions: bool = True) -> m.IkReply:
+        return self._planner(keys.IK, m.IkRequest(
+            group=group, pose=m.PoseGoal(position=list(position),
+                                         orientation=list(orientation) if orientation else None),
+            seed=seed, timeout=timeout, avoid_collisions=avoid_collisions), timeout=10.0)
+
+    def fk(self, positions: dict[str, float] | None = None, *, group: str = "arm"
+           ) -> m.FkReply:
+        return self._planner(keys.FK, m.FkRequest(group=group, positions=positions))
+
     def close(self) -> None:
         for sub in self._subs.values():
             for s in (sub if isinstance(sub, tuple) else (sub,)):

@@ -88,6 +88,18 @@ CM_DIAGNOSTICS = KeySpec(
     "plem/{robot}/diagnostics/controller_manager", "pub", m.ManagerStats, rate="1 Hz",
     doc="update-loop statistics")
 
+PLAN = KeySpec("plem/{robot}/planner/plan", "query", m.PlanRequest, m.PlanReply,
+               doc="goal and options in, trajectory or failure reason out")
+EXECUTE = KeySpec("plem/{robot}/planner/execute", "query", m.PlanRequest, m.PlanReply,
+                  role="command", congestion="block",
+                  doc="plans, executes through the controller, returns the result")
+IK = KeySpec("plem/{robot}/planner/ik", "query", m.IkRequest, m.IkReply,
+             doc="inverse kinematics of a group's tip")
+FK = KeySpec("plem/{robot}/planner/fk", "query", m.FkRequest, m.FkReply,
+             doc="forward kinematics of a group's tip")
+NAMED_STATES = KeySpec("plem/{robot}/planner/named_states", "query", m.EmptyRequest,
+                       m.NamedStatesReply, doc="the SRDF group_states")
+
 SUPERVISOR_STATUS = KeySpec(
     "plem/{robot}/supervisor/status", "pub", m.SupervisorStatus, congestion="block",
     rate="on change and 1 Hz", doc="pid, state, restarts and uptime of every component")
@@ -95,7 +107,8 @@ SUPERVISOR_STATUS = KeySpec(
 CATALOGUE: tuple[KeySpec, ...] = (
     JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, ALIVE,
     LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, MOVE_TO, FJT_FEEDBACK,
-    FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS, SUPERVISOR_STATUS,
+    FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS, PLAN, EXECUTE, IK, FK,
+    NAMED_STATES, SUPERVISOR_STATUS,
 )
 
 

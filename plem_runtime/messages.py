@@ -261,6 +261,78 @@ class ManagerStats(msgspec.Struct, frozen=True, kw_only=True):
     active_goal: str = ""
 
 
+# --- planner ------------------------------------------------------------------------------
+class PoseGoal(msgspec.Struct, frozen=True, kw_only=True):
+    """A pose of the group's tip link in its base frame: metres, and an optional unit
+    quaternion (x, y, z, w); without it the orientation is free."""
+
+    position: list[float]
+    orientation: list[float] | None = None
+
+
+class PlanRequest(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/planner/plan`` and ``.../execute``: one goal of the three."""
+
+    group: str = "arm"
+    named_state: str | None = None
+    joint_positions: dict[str, float] | None = None
+    pose: PoseGoal | None = None
+    start_state: dict[str, float] | None = None  # default: the current joint_states
+    max_velocity_scaling_factor: float = 1.0  # (0, 1]
+    max_acceleration_scaling_factor: float = 1.0  # (0, 1], also scales the jerk
+    controller: str = "arm_controller"  # execute: the joint trajectory controller to use
+
+
+class PlanReply(msgspec.Struct, frozen=True, kw_only=True):
+    """``error_code``: NO_IK_SOLUTION, GOAL_OUT_OF_LIMITS, GOAL_IN_COLLISION,
+    PATH_IN_COLLISION, START_IN_COLLISION, UNKNOWN_GROUP, UNKNOWN_STATE, INVALID_REQUEST,
+    CONTROLLER_REFUSED, EXECUTION_FAILED."""
+
+    ok: bool
+    error_code: str = ""
+    reason: str = ""
+    joint_names: list[str] = []
+    points: list[TrajectoryPoint] = []
+    duration: float = 0.0  # s
+    planning_time: float = 0.0  # s
+    goal_id: str = ""  # execute: the controller's goal
+    result: TrajectoryResult | None = None  # execute: how it ended
+
+
+class IkRequest(msgspec.Struct, frozen=True, kw_only=True):
+    group: str = "arm"
+    pose: PoseGoal
+    seed: dict[str, float] | None = None  # default: the current joint_states
+    timeout: float | None = None  # s; default kinematics_solver_timeout
+    avoid_collisions: bool = True
+
+
+class IkReply(msgspec.Struct, frozen=True, kw_only=True):
+    ok: bool
+    error_code: str = ""
+    reason: str = ""
+    positions: dict[str, float] = {}
+    solve_time: float = 0.0
+
+
+class FkRequest(msgspec.Struct, frozen=True, kw_only=True):
+    group: str = "arm"
+    positions: dict[str, float] | None = None  # default: the current joint_states
+
+
+class FkReply(msgspec.Struct, frozen=True, kw_only=True):
+    ok: bool
+    reason: str = ""
+    frame: str = ""  # the group's base link
+    link: str = ""  # its tip link
+    position: list[float] = []
+    orientation: list[float] = []  # x, y, z, w
+
+
+class NamedStatesReply(msgspec.Struct, frozen=True, kw_only=True):
+    groups: dict[str, dict[str, dict[str, float]]]
+
+
 # --- supervisor ---------------------------------------------------------------------------
 class ComponentStatus(msgspec.Struct, frozen=True, kw_only=True):
     name: str

@@ -33,7 +33,8 @@ from .messages import FaultCode, RobotMode
 from .plan import JointPlan, RtDriverConfig
 from .robot_modes import ModeMachine
 from .safety import AxisLimits, Limiter
-from .shm import (FLAG_ACCEPTING, FLAG_WATCHDOG, IF_POSITION, IF_VELOCITY, MODE_CODES,
+from .shm import (FLAG_ACCEPTING, FLAG_WATCHDOG, IF_ACCELERATION, IF_POSITION, IF_VELOCITY,
+                  MODE_CODES,
                   CommandSample, Segment)
 
 log = logging.getLogger("plem.rt_driver")
@@ -81,6 +82,7 @@ class RtDriver:
         self._now_ns = 0
         self._awaiting_first = True
         self._cmd_rate = [0.0] * n
+        self._cmd_jerk = [0.0] * n
         self._follow_since = [0] * n
         self._prev_measured: list[float] | None = None
         self._comm_ok = True
@@ -227,31 +229,59 @@ class RtDriver:
             # time with the command stream's rate (its velocity when it sends one), so that a
             # late or early controller cycle does not look like a jerk in the stream.
             lead = min(max((now_ns - cmd.stamp_ns) / 1e9, 0.0), MAX_LEAD)
-            rate = cmd.velocity if cmd.interfaces & IF_VELOCITY else self._cmd_rate
-            target = [p + v * lead for p, v in zip(cmd.position, rate)] if lead else \
-                cmd.position
+            if cmd.interfaces & IF_VELOCITY:
+                # the controller's own velocity (and acceleration): second order, clean
+                acc = cmd.acceleration if cmd.interfaces & IF_ACCELERATION else None
+                half = lead * lead / 2
+                if acc is not None:
+                    # third order: the jerk from the last two commanded accelerations
+                    jerk = self._cmd_jerk
+                    sixth = lead * half / 3
+                    target = [p + v * lead + a * half + j * sixth for p, v, a, j in
+                              zip(cmd.position, cmd.velocity, acc, jerk)]
+                    ff_v = [v + a * lead + j * half for v, a, j in
+                            zip(cmd.velocity, acc, jerk)]
+                    acc = [a + j * lead for a, j in zip(acc, jerk)]
+                else:
+                    target = [p + v * lead for p, v in zip(cmd.position, cmd.velocity)]
+                    ff_v = cmd.velocity
+                if all(math.isfinite(x) for x in ff_v):
+                    return self._limited(target, ff_v, acc)
+            elif lead:
+                target = [p + v * lead for p, v in zip(cmd.position, self._cmd_rate)]
+            else:
+                target = cmd.position
         elif cmd.interfaces & IF_VELOCITY:
             target = [p + v * self.dt for p, v in zip(self.limiter.p, cmd.velocity)]
         else:
             target = None
-        if target is None or not all(math.isfinite(x) for x in target):
+        return self._limited(target)
+
+    def _limited(self, target, velocities=None, accelerations=None) -> list[float]:
+        if target is None or not all(math.isfinite(x) for x in target) or \
+                (accelerations is not None and not all(math.isfinite(x) for x in accelerations)):
             self.rejected_nonfinite += 1
             self._fault(FaultCode.INVALID_COMMAND,
                         "a command had no position/velocity interface or a NaN/inf value; "
                         "it was not sent")
             return self.limiter.step_stop()
-        return self.limiter.step(target)
+        return self.limiter.step(target, velocities, accelerations)
 
     def _track_rate(self, cmd: CommandSample) -> None:
-        """The command stream's velocity, from its last two commands and their stamps."""
+        """The command stream's velocity (and, with accelerations given, its jerk), from
+        its last two commands and their stamps."""
         last = self._cmd_last
+        n = len(self.joints)
         if last is not None and cmd.stamp_ns > last[0]:
             dt = (cmd.stamp_ns - last[0]) / 1e9
             if dt < 0.05:
                 self._cmd_rate = [(p - q) / dt for p, q in zip(cmd.position, last[1])]
+                self._cmd_jerk = [(a - b) / dt for a, b in zip(cmd.acceleration, last[2])] \
+                    if cmd.interfaces & IF_ACCELERATION else [0.0] * n
             else:
-                self._cmd_rate = [0.0] * len(self.joints)
-        self._cmd_last = (cmd.stamp_ns, cmd.position)
+                self._cmd_rate = [0.0] * n
+                self._cmd_jerk = [0.0] * n
+        self._cmd_last = (cmd.stamp_ns, cmd.position, cmd.acceleration)
 
     def safety_counts(self) -> dict[str, int]:
         counts = dict(self.limiter.counts)

@@ -122,7 +122,9 @@ class Limiter:
         self.a = [0.0] * n
         self._tp = list(self.p)  # last target
         self._tv = [0.0] * n  # its finite-difference velocity
-        self._ta = [0.0] * n  # and acceleration
+        self._taf = [0.0] * n  # the acceleration, smoothed
+        self._gv = [0.0] * n  # the stream's given velocity and acceleration, last cycle
+        self._ga = [0.0] * n
         self._rk_state = None
 
     # the bounds on a' ----------------------------------------------------------------------
@@ -280,9 +282,11 @@ class Limiter:
         self._rk_state = (planned, list(out.new_velocity), list(out.new_acceleration))
         return planned
 
-    def step(self, targets) -> list[float]:
+    def step(self, targets, velocities=None, accelerations=None) -> list[float]:
         """Follow ``targets`` (finite positions) as closely as the limits allow; returns the
-        positions to send this cycle."""
+        positions to send this cycle. ``velocities`` and ``accelerations``, when the
+        controller sends them, are the stream's own derivatives at ``targets``: cleaner
+        than differencing positions that come from another process's clock."""
         dt = self.dt
         n = len(self.limits)
         ts, tvs, tas = [0.0] * n, [0.0] * n, [0.0] * n
@@ -298,15 +302,28 @@ class Limiter:
             elif t < lim.lo + self.margin:
                 t = lim.lo + self.margin
                 self.counts["target_clamped"] += 1
-            tp0, tv0, ta0 = self._tp[i], self._tv[i], self._ta[i]
-            tv = (t - tp0) / dt
-            ta = (tv - tv0) / dt
-            tj = (ta - ta0) / dt
-            self._tp[i], self._tv[i], self._ta[i] = t, tv, ta
+            tp0, tv0 = self._tp[i], self._tv[i]
+            taf0 = self._taf[i]
+            tj = 0.0
+            if velocities is not None:
+                gv = velocities[i]
+                ga = accelerations[i] if accelerations is not None else (gv - self._gv[i]) / dt
+                tj = (ga - self._ga[i]) / dt
+                self._gv[i], self._ga[i] = gv, ga
+                tv = gv - ga * dt / 2  # the finite-difference velocity of the last step
+                ta = taf = ga
+            else:
+                tv = (t - tp0) / dt
+                ta = (tv - tv0) / dt
+                # a smoothed acceleration of the stream for the feedback law: a stream from
+                # another process carries timing noise that its second difference blows up
+                taf = taf0 + self.SMOOTHING * (ta - taf0)
+            self._taf[i] = taf
+            self._tp[i], self._tv[i] = t, tv
             ts[i] = t
             # the stream's derivatives, clipped into the limits, as ruckig's target state
             tvs[i] = max(-self.PLAN_SCALE * lim.v, min(self.PLAN_SCALE * lim.v, tv))
-            tas[i] = max(-self.PLAN_SCALE * lim.a, min(self.PLAN_SCALE * lim.a, ta))
+            tas[i] = max(-self.PLAN_SCALE * lim.a, min(self.PLAN_SCALE * lim.a, taf))
             p, v, a = self.p[i], self.v[i], self.a[i]
             a_need = ((t - p) / dt - v) / dt
             if abs(a_need - a) > lim.j * dt:
@@ -320,11 +337,12 @@ class Limiter:
             if why[i] is None:
                 goals[i] = t  # in sync: the command itself
                 continue
-            e_p, e_v, e_a = p - tp0, v - tv0, a - ta0
-            moving = tv != 0.0 or tv0 != 0.0
-            if moving and abs(e_p) < self.NEAR_P and abs(e_v) < self.NEAR_V:
+            e_p, e_v, e_a = p - tp0, v - tv0, a - taf0
+            stationary = tv == 0.0 and tv0 == 0.0
+            if not stationary and abs(e_p) < self.NEAR_P and abs(e_v) < self.NEAR_V:
                 # near the stream: nested-saturation feedback (stable under saturation)
-                # plus the stream's own jerk, so that it converges onto a moving stream
+                # plus the stream's own jerk when it is known cleanly (given derivatives),
+                # so that it converges onto a moving stream
                 w = self.OMEGA
                 x1, x2, x3 = e_p * w ** 3, e_v * w * w, e_a * w
                 l3 = 0.9 * lim.j
@@ -350,13 +368,17 @@ class Limiter:
 
     PLAN_SCALE = 0.95
     #: Below these errors from a moving command stream the feedback law takes over from
-    #: ruckig (ruckig reaches a stationary target exactly, but trails a moving one).
+    #: ruckig (ruckig trails a moving target; the feedback law converges onto it, and copes
+    #: with the timing noise of a stream from another process, far above what the
+    #: finite-difference jerk bound lets through: 1e-7 rad in a cycle is 100 rad/s^3). A
+    #: stationary target is always ruckig's: it reaches it exactly, without overshoot.
     NEAR_P = 0.01  # rad
     NEAR_V = 0.1  # rad/s
     OMEGA = 15.0  # rad/s, the feedback law's bandwidth
+    SMOOTHING = 0.1  # per cycle, of the stream's acceleration estimate
 
     #: A sent position further than this from the command counts as a limited command (rad).
-    COUNT_TOLERANCE = 1e-6
+    COUNT_TOLERANCE = 1e-4
 
     def _emit(self, goals, count: bool, targets=None, why=None, planned=None) -> list[float]:
         """Send ``goals`` through the bounds (a ruckig plan they change is dropped, to be
@@ -379,7 +401,7 @@ class Limiter:
         """Brake every joint to rest within the limits, then hold."""
         n = len(self.limits)
         for i in range(n):
-            self._tp[i], self._tv[i], self._ta[i] = self.p[i], 0.0, 0.0
+            self._tp[i], self._tv[i], self._taf[i] = self.p[i], 0.0, 0.0
         if self.at_rest:
             self._rk_state = None
             return self._emit(list(self.p), count=False)

@@ -26,4 +26,4 @@ def test_ci_runs_the_readme_test_command():
 
 
 def test_key_table_is_the_catalogue():
-    assert markdown_table() in README
+    assert markdown_table() in README, "run: python tests/update_readme.py"

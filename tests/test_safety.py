@@ -120,7 +120,7 @@ def test_a_moving_stream_is_caught_up_with_after_a_jerk_clamp():
     stream = [0.15 * min(k * DT, 2) ** 2 - 0.05 * min(k * DT, 2) ** 3 for k in range(1, 2500)]
     sent = [f.step([t])[0] for t in stream]
     errors = [abs(a - b) for a, b in zip(sent, stream)]
-    assert max(errors) < 1e-3 and errors[1900] < 1e-4 and errors[-1] < 1e-6
+    assert max(errors) < 1e-3 and errors[1900] < 2e-4 and errors[-1] < 1e-6
     check(sent, 0.0, lim)
 
 

@@ -39,6 +39,7 @@ from ..trajectory import (GOAL_TOLERANCE_VIOLATED, INVALID_GOAL, INVALID_JOINTS,
                           TrajectoryError, validate)
 
 FEEDBACK_HZ = 50.0
+MOTION_MARGIN = 0.9  # move_to and braking run at 90% of the joint limits
 
 
 @dataclass
@@ -259,9 +260,12 @@ class JointTrajectoryController:
             otg = Ruckig(n, self.dt)
             inp, out = InputParameter(n), OutputParameter(n)
             lims = [self.limits[j] for j in self.joints]
-            inp.max_velocity = [lim.max_velocity * scaling[0] for lim in lims]
-            inp.max_acceleration = [lim.max_acceleration * scaling[1] for lim in lims]
-            inp.max_jerk = [lim.max_jerk for lim in lims]
+            # 90% of the limits: the RT driver enforces the limits themselves and needs
+            # headroom for the timing noise between the two processes
+            inp.max_velocity = [lim.max_velocity * scaling[0] * MOTION_MARGIN for lim in lims]
+            inp.max_acceleration = [lim.max_acceleration * scaling[1] * MOTION_MARGIN
+                                    for lim in lims]
+            inp.max_jerk = [lim.max_jerk * scaling[1] * MOTION_MARGIN for lim in lims]
             inp.current_position = list(self.desired)
             inp.current_velocity = [max(-v, min(v, x)) for v, x in
                                     zip(inp.max_velocity, self.desired_v)]
@@ -367,10 +371,12 @@ class JointTrajectoryController:
                 self.desired_a = [0.0] * len(self.joints)
         for i, j in enumerate(self.joints):
             command[f"{j}/position"] = self.desired[i]
-            if f"{j}/velocity" in command and "velocity" in self.config.command_interfaces:
+            # the desired velocity and acceleration go along as feedforward when the
+            # hardware offers those interfaces: the RT driver uses them to bring the
+            # command to its own cycle time without the timing noise of differencing
+            if f"{j}/velocity" in command:
                 command[f"{j}/velocity"] = self.desired_v[i]
-            if f"{j}/acceleration" in command and \
-                    "acceleration" in self.config.command_interfaces:
+            if f"{j}/acceleration" in command:
                 command[f"{j}/acceleration"] = self.desired_a[i]
         return events
 

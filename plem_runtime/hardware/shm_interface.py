@@ -102,6 +102,7 @@ class ShmHardwareInterface(SystemInterface):
         cmd, st = self.command, self.state
         pos, vel, acc, eff = [], [], [], []
         bits = 0
+        given = IF_VELOCITY | IF_ACCELERATION
         for name in self.names:
             p = cmd.get(f"{name}/position", math.nan)
             if math.isfinite(p):
@@ -109,9 +110,17 @@ class ShmHardwareInterface(SystemInterface):
             else:
                 p = st[f"{name}/position"]  # nothing commanded yet: hold where it is
             pos.append(p)
-            for out, itf in ((vel, "velocity"), (acc, "acceleration"), (eff, "effort")):
+            for out, itf, bit in ((vel, "velocity", IF_VELOCITY),
+                                  (acc, "acceleration", IF_ACCELERATION),
+                                  (eff, "effort", 0)):
                 x = cmd.get(f"{name}/{itf}", math.nan)
-                out.append(x if math.isfinite(x) else 0.0)
+                if math.isfinite(x):
+                    out.append(x)
+                else:
+                    out.append(0.0)
+                    given &= ~bit
+        if bits & IF_POSITION:
+            bits |= given  # velocity/acceleration given for every joint: feedforward
         self.sequence += 1
         # stamped with the controller's time (when the positions were sampled), on the same
         # monotonic clock as the RT driver, which brings them to its own cycle time

@@ -1,0 +1,159 @@
+"""The planner process: MoveIt's place, started only when the package has an SRDF.
+
+    python -m plem_runtime.nodes.planner --plan /tmp/wim_launch_<ts>/plan.json
+    python -m plem_runtime.nodes.planner --package wim_description --connect tcp/127.0.0.1:7447
+
+It reads the URDF, the SRDF and kinematics.yaml named in the plan, and serves plan, execute,
+ik, fk and named_states over Zenoh (plem_runtime.keys). Execution goes through the
+controller manager with the client API; the current state comes from joint_states.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from plem_runtime import keys
+from plem_runtime import messages as m
+from plem_runtime.bus import Bus
+from plem_runtime.client import RobotClient
+from plem_runtime.errors import ComponentError, ZenohError
+from plem_runtime.kinematics_config import load_kinematics
+from plem_runtime.node import NodeContext, run_node
+from plem_runtime.planner import PlanError, Planner
+from plem_runtime.srdf import SrdfError, parse_srdf
+from plem_runtime.urdf_model import UrdfError, parse_urdf
+
+NAME = "planner"
+
+
+def load_planner(plan) -> Planner:
+    if not plan.srdf_file:
+        raise ComponentError("The planner needs an SRDF", what="An SRDF in the launch plan",
+                             why="The plan names none", how="Add srdf/*.srdf to the package")
+    try:
+        model, _ = parse_urdf(Path(plan.urdf_file).read_text(), file=plan.urdf_file)
+        srdf, _ = parse_srdf(Path(plan.srdf_file).read_text(), file=plan.srdf_file)
+    except (UrdfError, SrdfError) as exc:
+        f = exc.findings[0]
+        raise ComponentError(f.title, what=f.what, why=f.why, how=f.how, file=f.file) from None
+    except OSError as exc:
+        raise ComponentError("Cannot read the robot description", what="The plan's URDF and "
+                             "SRDF", why=str(exc), how="Re-run plem-launch") from None
+    kinematics = None
+    if plan.kinematics_file:
+        kinematics, _, findings = load_kinematics(Path(plan.kinematics_file))
+        errors = [f for f in findings if f.severity.value == "error"]
+        if errors:
+            f = errors[0]
+            raise ComponentError(f.title, what=f.what, why=f.why, how=f.how, file=f.file,
+                                 line=f.line)
+    return Planner(model, srdf, plan.joints, kinematics)
+
+
+def work(ctx: NodeContext) -> int:
+    plan, log = ctx.plan, ctx.log
+    planner = load_planner(plan)
+    for warning in planner.warnings:
+        log.warning(warning)
+    with Bus.open(plan.robot_name, connect=plan.zenoh.connect) as bus:
+        client = RobotClient(plan.robot_name, bus=bus)
+
+        def current() -> dict[str, float]:
+            try:
+                js = client.joint_state(timeout=2.0)
+            except ZenohError:
+                return {}
+            return dict(zip(js.name, js.position))
+
+        def fail(exc: PlanError) -> m.PlanReply:
+            log.info("plan failed: %s: %s", exc.code, exc.reason)
+            return m.PlanReply(ok=False, error_code=exc.code, reason=exc.reason)
+
+        def on_plan(req: m.PlanRequest) -> m.PlanReply:
+            try:
+                reply = planner.plan(req, current())
+            except PlanError as exc:
+                return fail(exc)
+            log.info("planned %d points, %.2f s, in %.1f ms", len(reply.points),
+                     reply.duration, reply.planning_time * 1000)
+            return reply
+
+        def settle(timeout: float = 3.0) -> None:
+            """Wait (bounded) for the arm to come to rest: a plan starts where the arm is,
+            and the controller refuses one that does not start there."""
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                try:
+                    js = client.joint_state(timeout=1.0, newer_than=time.time() - 0.05)
+                except ZenohError:
+                    return
+                if max(map(abs, js.velocity), default=0.0) < 1e-3:
+                    return
+                time.sleep(0.01)
+
+        def on_execute(req: m.PlanRequest) -> m.PlanReply:
+            if not req.start_state:
+                settle()
+            reply = on_plan(req)
+            if not reply.ok:
+                return reply
+            goal = client.follow_joint_trajectory(reply.joint_names, reply.points,
+                                                  req.controller)
+            if not goal.accepted:
+                return m.PlanReply(ok=False, error_code="CONTROLLER_REFUSED",
+                                   reason=f"controller '{req.controller}' refused the plan: "
+                                          f"{goal.reason}", joint_names=reply.joint_names,
+                                   points=reply.points, duration=reply.duration)
+            result = goal.result(timeout=reply.duration + 30.0)
+            ok = result.status is m.GoalStatus.SUCCEEDED
+            log.info("executed goal %s: %s", goal.goal_id, result.status.value)
+            return m.PlanReply(
+                ok=ok, error_code="" if ok else "EXECUTION_FAILED",
+                reason="" if ok else f"{result.status.value}: {result.error_string}",
+                joint_names=reply.joint_names, points=reply.points, duration=reply.duration,
+                planning_time=reply.planning_time, goal_id=goal.goal_id, result=result)
+
+        def on_ik(req: m.IkRequest) -> m.IkReply:
+            t0 = time.perf_counter()
+            try:
+                q = planner.ik(req.group, req.pose.position, req.pose.orientation,
+                               req.seed or current(), timeout=req.timeout,
+                               avoid_collisions=req.avoid_collisions)
+            except PlanError as exc:
+                return m.IkReply(ok=False, error_code=exc.code, reason=exc.reason,
+                                 solve_time=time.perf_counter() - t0)
+            return m.IkReply(ok=True, positions=q, solve_time=time.perf_counter() - t0)
+
+        def on_fk(req: m.FkRequest) -> m.FkReply:
+            try:
+                pos, quat = planner.fk(req.group, req.positions or current())
+                g = planner.group(req.group)
+            except PlanError as exc:
+                return m.FkReply(ok=False, reason=exc.reason)
+            return m.FkReply(ok=True, frame=g.chain.base, link=g.chain.tip, position=pos,
+                             orientation=quat)
+
+        bus.serve(keys.PLAN, on_plan, threaded=True)
+        bus.serve(keys.EXECUTE, on_execute, threaded=True)
+        bus.serve(keys.IK, on_ik, threaded=True)
+        bus.serve(keys.FK, on_fk)
+        bus.serve(keys.NAMED_STATES, lambda req: m.NamedStatesReply(
+            groups=planner.named_states()))
+        token = bus.token(keys.ALIVE, component=NAME)
+        log.info("planner ready: groups %s", ", ".join(
+            f"{g.name} ({len(g.joints)} joints)" for g in planner.groups.values()))
+        ctx.stop.wait()
+        token.undeclare()
+        client.close()
+    log.info("planner stopped")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(NAME, argv, work)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
