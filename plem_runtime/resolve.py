@@ -152,6 +152,21 @@ def _components(args: LaunchArgs, description, res: Resolution) -> dict[str, Com
             reason += "; not available in this version of plem-runtime"
         out[name] = ComponentPlan(name=name, enabled=bool(enabled), reason=reason,
                                   params=params, restart=dict(args.restart.get(name, {})))
+    if out["planner"].enabled and description.kinematics is not None:
+        from .kinematics_config import KDL_SOLVER
+        from .plugins import KINEMATICS_GROUP, installed
+
+        solvers = {KDL_SOLVER, *installed(KINEMATICS_GROUP)}
+        for group, params in description.kinematics.groups.items():
+            if params.kinematics_solver not in solvers:
+                raise PlemError(
+                    f"Kinematics solver '{params.kinematics_solver}' (group '{group}') is not "
+                    "installed",
+                    what="A solver plugin that is installed and loadable (spec: Custom "
+                         "Kinematics Solver)",
+                    why=f"Installed solvers: {', '.join(sorted(solvers))}",
+                    how=f"Install the package that provides it (entry-point group "
+                        f"'{KINEMATICS_GROUP}'), use {KDL_SOLVER}, or planner:=false")
     cm, drv = out["controller_manager"], out["rt_driver"]
     if cm.enabled and not drv.enabled:
         plugins = {hw.plugin for hw in description.model.ros2_control}

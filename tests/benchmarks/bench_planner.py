@@ -1,0 +1,74 @@
+"""Benchmark: IK success and solve time on random reachable poses, and plan time.
+
+    python tests/benchmarks/bench_planner.py [poses]
+
+For each built-in robot: 1,000 random reachable poses (FK of random joint positions inside
+the limits), solved from the SRDF home with the default kinematics.yaml (timeout 0.05 s, 3
+attempts) and collision checking on, as the planner does. Then the plan time of random joint
+goals. Targets: IK success >= 99%, median IK < 5 ms, plan time for a joint goal < 20 ms.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from plem_runtime import messages as m
+from plem_runtime.description import load
+from plem_runtime.plan import joints_from
+from plem_runtime.planner import PlanError, Planner
+
+
+def pct(values, q):
+    values = sorted(values)
+    return values[min(len(values) - 1, int(q * len(values)))]
+
+
+def main() -> int:
+    poses = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
+    for pkg in ("indy7_v2_description", "indy12_v2_description", "indyrp2_description",
+                "indyrp2_v2_description"):
+        d, _ = load(pkg)
+        joints = joints_from(d)
+        planner = Planner(d.model, d.srdf, joints, d.kinematics)
+        chain = planner.groups["arm"].chain
+        home = {j.name: j.initial for j in joints}
+        rng = np.random.default_rng(42)
+        ok, times = 0, []
+        n = 0
+        while n < poses:
+            q = chain.random(rng)
+            state = dict(zip(chain.names, q))
+            if planner.collision.in_collision(state):
+                continue  # not a reachable (collision-free) pose
+            n += 1
+            t = chain.fk(q)
+            from plem_runtime.kinematics import matrix_quaternion
+            t0 = time.perf_counter()
+            try:
+                planner.ik("arm", t[:3, 3], matrix_quaternion(t[:3, :3]), home)
+                ok += 1
+            except PlanError:
+                pass
+            times.append(time.perf_counter() - t0)
+        plan_times = []
+        for _ in range(100):
+            goal = dict(zip(chain.names, chain.random(rng)))
+            t0 = time.perf_counter()
+            try:
+                planner.plan(m.PlanRequest(joint_positions=goal), home)
+            except PlanError:
+                continue
+            plan_times.append(time.perf_counter() - t0)
+        print(f"{pkg:<24} IK {ok / poses * 100:5.1f}% of {poses} poses, median "
+              f"{statistics.median(times) * 1000:.2f} ms, p95 {pct(times, .95) * 1000:.2f} ms; "
+              f"plan median {statistics.median(plan_times) * 1000:.1f} ms, p95 "
+              f"{pct(plan_times, .95) * 1000:.1f} ms ({len(plan_times)} collision-free goals)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

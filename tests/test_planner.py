@@ -1,0 +1,173 @@
+"""The planner in process: goals, failures, collision, time parameterisation within the
+limits (property-tested), and solver plugin errors."""
+
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from plem_runtime import messages as m
+from plem_runtime.collision import SelfCollision, segment_distance
+from plem_runtime.description import load
+from plem_runtime.errors import ComponentError
+from plem_runtime.kinematics_config import GroupKinematics, KinematicsConfig
+from plem_runtime.plan import joints_from
+from plem_runtime.planner import LIMIT_MARGIN, PlanError, Planner
+
+
+@pytest.fixture(scope="module")
+def setup():
+    d, _ = load("indy7_v2_description")
+    joints = joints_from(d)
+    planner = Planner(d.model, d.srdf, joints, d.kinematics)
+    home = {j.name: j.initial for j in joints}
+    return planner, home, {j.name: j for j in joints}
+
+
+def colliding_state(planner, home, seed=0):
+    rng = np.random.default_rng(seed)
+    lim = planner.limits
+    for _ in range(20000):
+        q = {n: float(rng.uniform(lim[n].min_position, lim[n].max_position)) for n in home}
+        if planner.collision.in_collision(q):
+            return q
+    raise AssertionError("no colliding state found")
+
+
+def within_limits(reply, limits, vscale=1.0, ascale=1.0):
+    for p in reply.points:
+        for name, x, v, a in zip(reply.joint_names, p.positions, p.velocities,
+                                 p.accelerations):
+            lim = limits[name]
+            assert lim.min_position - 1e-9 <= x <= lim.max_position + 1e-9
+            assert abs(v) <= lim.max_velocity * vscale * LIMIT_MARGIN * 1.001
+            assert abs(a) <= lim.max_acceleration * ascale * LIMIT_MARGIN * 1.001
+    times = [p.time_from_start for p in reply.points]
+    assert all(b > a for a, b in zip(times, times[1:])) and times[0] > 0
+
+
+def test_segment_distance():
+    assert segment_distance((0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0)) == pytest.approx(1)
+    assert segment_distance((0, 0, 0), (1, 0, 0), (0.5, -1, 1), (0.5, 1, 1)) == pytest.approx(1)
+    assert segment_distance((0, 0, 0), (0, 0, 0), (3, 4, 0), (3, 4, 0)) == pytest.approx(5)
+
+
+def test_named_joint_and_pose_goals(setup):
+    planner, home, limits = setup
+    r = planner.plan(m.PlanRequest(named_state="zero"), home)
+    assert r.ok and r.joint_names == list(home) and r.duration > 0
+    assert r.points[-1].positions == pytest.approx([0.0] * 6)
+    within_limits(r, limits)
+    r = planner.plan(m.PlanRequest(joint_positions={"joint0": 0.8}), home)
+    assert r.points[-1].positions[0] == pytest.approx(0.8)
+    assert r.points[-1].positions[1:] == pytest.approx(list(home.values())[1:])
+    pose = m.PoseGoal(position=[0.4, 0.1, 0.6])
+    r = planner.plan(m.PlanRequest(pose=pose), home)
+    final = dict(zip(r.joint_names, r.points[-1].positions))
+    pos, _ = planner.fk("arm", final)
+    assert pos == pytest.approx([0.4, 0.1, 0.6], abs=1e-3)
+
+
+def test_scaling_slows_the_plan(setup):
+    planner, home, limits = setup
+    fast = planner.plan(m.PlanRequest(named_state="zero"), home)
+    slow = planner.plan(m.PlanRequest(named_state="zero", max_velocity_scaling_factor=0.3,
+                                      max_acceleration_scaling_factor=0.3), home)
+    assert slow.duration > 2 * fast.duration
+    within_limits(slow, limits, 0.3, 0.3)
+
+
+@pytest.mark.parametrize("req,code", [
+    (m.PlanRequest(group="legs", named_state="home"), "UNKNOWN_GROUP"),
+    (m.PlanRequest(named_state="dance"), "UNKNOWN_STATE"),
+    (m.PlanRequest(joint_positions={"joint0": 4.0}), "GOAL_OUT_OF_LIMITS"),
+    (m.PlanRequest(joint_positions={"jointX": 0.0}), "INVALID_REQUEST"),
+    (m.PlanRequest(), "INVALID_REQUEST"),
+    (m.PlanRequest(named_state="home", max_velocity_scaling_factor=0.0), "INVALID_REQUEST"),
+    (m.PlanRequest(pose=m.PoseGoal(position=[3.0, 0, 0])), "NO_IK_SOLUTION"),
+])
+def test_specific_failures(setup, req, code):
+    planner, home, _ = setup
+    with pytest.raises(PlanError) as info:
+        planner.plan(req, home)
+    assert info.value.code == code and info.value.reason
+
+
+def test_goal_in_collision_is_rejected_naming_the_pair(setup):
+    planner, home, _ = setup
+    bad = colliding_state(planner, home)
+    with pytest.raises(PlanError) as info:
+        planner.plan(m.PlanRequest(joint_positions=bad), home)
+    assert info.value.code == "GOAL_IN_COLLISION" and " and " in info.value.reason
+
+
+def test_a_path_through_collision_is_detoured_or_refused(setup):
+    planner, home, _ = setup
+    rng = np.random.default_rng(5)
+    lim = planner.limits
+    names = list(home)
+    for _ in range(5000):  # two free states whose straight line collides
+        a = {n: float(rng.uniform(lim[n].min_position, lim[n].max_position)) for n in names}
+        b = {n: float(rng.uniform(lim[n].min_position, lim[n].max_position)) for n in names}
+        if planner._collides(a) or planner._collides(b):
+            continue
+        if planner._segment_free(np.array(list(a.values())), np.array(list(b.values())),
+                                 a, names):
+            break
+    else:
+        pytest.skip("no colliding straight line found")
+    try:
+        r = planner.plan(m.PlanRequest(joint_positions=b), a)
+    except PlanError as exc:
+        assert exc.code == "PATH_IN_COLLISION"
+        return
+    # a detour: every point of the plan is collision-free
+    for p in r.points:
+        assert planner._collides(dict(zip(r.joint_names, p.positions))) is None
+
+
+def test_disabled_pairs_are_not_checked(setup):
+    planner, home, _ = setup
+    bad = colliding_state(planner, home)
+    pair = planner.collision.in_collision(bad)
+    everything = {frozenset((a, b)) for a in planner.model.links for b in planner.model.links}
+    free = SelfCollision(planner.model, everything)
+    assert pair is not None and free.in_collision(bad) is None
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.floats(-2.9, 2.9), min_size=6, max_size=6), st.floats(0.1, 1.0),
+       st.floats(0.1, 1.0))
+def test_planned_trajectories_stay_within_every_limit(setup, goal, vs, acs):
+    planner, home, limits = setup
+    try:
+        r = planner.plan(m.PlanRequest(joint_positions=dict(zip(home, goal)),
+                                       max_velocity_scaling_factor=vs,
+                                       max_acceleration_scaling_factor=acs), home)
+    except PlanError as exc:
+        assert exc.code in ("GOAL_IN_COLLISION", "PATH_IN_COLLISION", "GOAL_OUT_OF_LIMITS")
+        return
+    within_limits(r, limits, vs, acs)
+    assert r.points[-1].positions == pytest.approx(goal, abs=1e-6)
+
+
+def test_ik_and_fk_round_trip(setup):
+    planner, home, _ = setup
+    pos, quat = planner.fk("arm", home)
+    q = planner.ik("arm", pos, quat, home)
+    assert planner.fk("arm", q)[0] == pytest.approx(pos, abs=2e-4)
+
+
+def test_an_unknown_solver_is_a_startup_error():
+    d, _ = load("indy7_v2_description")
+    cfg = KinematicsConfig({"arm": GroupKinematics(kinematics_solver="trac_ik/TRAC_IK")})
+    with pytest.raises(ComponentError) as info:
+        Planner(d.model, d.srdf, joints_from(d), cfg)
+    err = info.value
+    assert "trac_ik/TRAC_IK" in err.title and "kdl_kinematics_plugin" in err.why
+
+
+def test_a_missing_collision_geometry_is_warned(setup):
+    planner, _, _ = setup
+    assert any("tcp" in w for w in planner.warnings)

@@ -1,0 +1,95 @@
+"""The planner end to end through plem-launch: gating, named states, IK/FK, failures over
+Zenoh, and reaching home on the simulated arm."""
+
+import json
+import time
+
+import pytest
+
+from plem_runtime import messages as m
+from plem_runtime.client import RobotClient
+from conftest import Launch, clean_env, wait_for
+from test_launch import run_plem_launch, states
+
+
+def trajectory_mode(client):
+    asked = time.time()
+    assert client.set_mode("TRAJECTORY").accepted
+    wait_for(lambda: client.robot_state(newer_than=asked).accepting_commands,
+             what="accepting commands")
+
+
+def test_the_planner_reaches_home_on_the_simulated_arm(tmp_path):
+    with Launch(tmp_path, "bridge:=false", "ai_server:=false") as launch:
+        launch.ready()
+        assert states(launch, "wim")["planner"] == "running"
+        with RobotClient("wim", connect=[launch.endpoint]) as client:
+            assert client.named_states()["arm"]["home"]["joint2"] == -1.57
+            trajectory_mode(client)
+            away = client.execute(joint_positions={"joint0": 0.7, "joint1": 0.3})
+            assert away.ok, away.reason
+            assert away.result.status is m.GoalStatus.SUCCEEDED
+            back = client.execute(named_state="home", velocity_scaling=0.5)
+            assert back.ok and back.goal_id, back.reason
+            js = client.joint_state(newer_than=time.time())
+            assert js.position == pytest.approx([0, 0, -1.57, 0, -1.57, 0], abs=0.01)
+            fk = client.fk()
+            assert fk.ok and fk.frame == "link0" and fk.link == "tcp"
+            ik = client.ik(fk.position, fk.orientation)
+            assert ik.ok and ik.positions["joint2"] == pytest.approx(-1.57, abs=1e-2)
+            pose = client.execute(pose=m.PoseGoal(position=[0.4, 0.1, 0.6]))
+            assert pose.ok, pose.reason
+            for kwargs, code in ((dict(named_state="dance"), "UNKNOWN_STATE"),
+                                 (dict(group="legs", named_state="home"), "UNKNOWN_GROUP"),
+                                 (dict(joint_positions={"joint0": 9.0}), "GOAL_OUT_OF_LIMITS"),
+                                 (dict(pose=m.PoseGoal(position=[4.0, 0, 0])),
+                                  "NO_IK_SOLUTION")):
+                r = client.plan(**kwargs)
+                assert not r.ok and r.error_code == code, (kwargs, r)
+
+
+def test_a_refusing_controller_is_reported(tmp_path):
+    with Launch(tmp_path, "bridge:=false", "ai_server:=false") as launch:
+        launch.ready()
+        with RobotClient("wim", connect=[launch.endpoint]) as client:
+            r = client.execute(named_state="zero")  # still BRAKED
+            assert not r.ok and r.error_code == "CONTROLLER_REFUSED" and "BRAKED" in r.reason
+
+
+def test_no_srdf_no_planner(tmp_path, make_pkg):
+    pkg = make_pkg(srdf=False)
+    with Launch(tmp_path, f"description_package:={pkg}") as launch:
+        launch.ready()
+        assert states(launch, "testbot")["planner"] == "stopped"
+        plan = json.loads((launch.launch_dir() / "plan.json").read_text())
+        assert plan["components"]["planner"]["enabled"] is False
+        assert plan["components"]["planner"]["reason"] == "planner:=auto and no SRDF was found"
+
+
+def test_srdf_override_turns_it_on(tmp_path, make_pkg):
+    with_srdf = make_pkg(name="donor")
+    pkg = make_pkg(name="bare", srdf=False)
+    srdf = with_srdf / "srdf" / "donor.srdf"
+    srdf.write_text(srdf.read_text().replace('name="donor"', 'name="bare"'))
+    with Launch(tmp_path, f"description_package:={pkg}", f"srdf_file:={srdf}",
+                "bridge:=false", "ai_server:=false") as launch:
+        launch.ready()
+        assert states(launch, "bare")["planner"] == "running"
+        assert "Auto-generating kinematics.yaml (KDL solver)" in launch.text
+
+
+def test_an_unknown_solver_stops_the_launch(tmp_path, make_pkg):
+    pkg = make_pkg(files={"config/kinematics.yaml":
+                          "arm:\n  kinematics_solver: trac_ik_kinematics_plugin/TRAC_IK\n"})
+    proc = run_plem_launch(f"description_package:={pkg}",
+                           env=clean_env(PLEM_LAUNCH_ROOT=str(tmp_path)))
+    assert proc.returncode == 1
+    assert "Kinematics solver 'trac_ik_kinematics_plugin/TRAC_IK'" in proc.stderr
+    assert "Installed solvers: kdl_kinematics_plugin/KDLKinematicsPlugin" in proc.stderr
+
+
+def test_a_broken_srdf_stops_the_launch(tmp_path, make_pkg):
+    pkg = make_pkg(files={"srdf/testbot.srdf": "<robot name='testbot'><group></robot>"})
+    proc = run_plem_launch(f"description_package:={pkg}",
+                           env=clean_env(PLEM_LAUNCH_ROOT=str(tmp_path)))
+    assert proc.returncode == 1 and "The SRDF is not valid XML" in proc.stderr
