@@ -114,6 +114,7 @@ def work(ctx: NodeContext) -> int:
     with contextlib.ExitStack() as stack:
         segment = stack.enter_context(Segment.create(plan.robot_name, plan.dof, config.rate,
                                                      log=log))
+        ctx.last_resort.append(segment.unlink_if_ours)
         backend = backend_cls(plan.joints, {"period": 1.0 / config.rate,
                                             **config.backend_params})
         backend.connect()

@@ -20,6 +20,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -30,6 +31,11 @@ from .plan import LaunchPlan, read_plan
 _PR_SET_PDEATHSIG = 1
 
 
+#: Seconds a node may take to shut down once asked before it is forced out (os._exit):
+#: with its supervisor gone nobody would escalate to SIGKILL.
+SHUTDOWN_GRACE = 10.0
+
+
 @dataclass
 class NodeContext:
     name: str
@@ -38,10 +44,47 @@ class NodeContext:
     log: logging.Logger
     params: dict = field(default_factory=dict)
     args: argparse.Namespace | None = None
+    #: Last-resort cleanups (e.g. removing a shared-memory segment) run before a forced exit.
+    last_resort: list = field(default_factory=list)
+
+
+def _shutdown_guard(ctx: "NodeContext") -> None:
+    """Once stop is set, force the process out if it has not exited in SHUTDOWN_GRACE."""
+    def guard() -> None:
+        ctx.stop.wait()
+        time.sleep(SHUTDOWN_GRACE)
+        print(f"ERROR: {ctx.name} did not shut down within {SHUTDOWN_GRACE:g} s; forcing "
+              "it out", file=sys.stderr, flush=True)
+        for cleanup in ctx.last_resort:
+            try:
+                cleanup()
+            except Exception:
+                pass
+        os._exit(1)
+
+    threading.Thread(target=guard, name="shutdown-guard", daemon=True).start()
 
     @property
     def robot(self) -> str:
         return self.plan.robot_name
+
+
+def install_stop_handlers(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop``, once. Python runs handlers in the main thread between
+    bytecodes, so a second signal can arrive while the first handler is inside
+    ``Event.set()`` holding its lock; calling set() again there deadlocks the process (seen
+    when a supervisor's death delivered SIGTERM twice). The guard makes later signals
+    no-ops."""
+    fired = []
+
+    def on_signal(signum, frame) -> None:
+        if fired:
+            return
+        fired.append(signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
 
 
 def setup_logging(name: str, level: str = "info") -> logging.Logger:
@@ -110,12 +153,7 @@ def run_node(name: str, argv: list[str] | None, work: Callable[[NodeContext], in
         extra_args(parser)
     args = parser.parse_args(argv)
     stop = threading.Event()
-
-    def on_signal(signum, frame) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    install_stop_handlers(stop)
     parent = os.environ.get("PLEM_SUPERVISOR_PID")
     if parent:
         _watch_parent(stop, int(parent))
@@ -126,6 +164,7 @@ def run_node(name: str, argv: list[str] | None, work: Callable[[NodeContext], in
             setup_logging(name, plan.log_level)
         ctx = NodeContext(name=name, plan=plan, stop=stop, log=log,
                           params=dict(plan.component(name).params), args=args)
+        _shutdown_guard(ctx)
         return int(work(ctx))
     except PlemError as err:
         print(err.render(), file=sys.stderr, flush=True)

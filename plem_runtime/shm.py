@@ -444,6 +444,16 @@ class Segment:
         finally:
             os.close(self._fd)
 
+    def unlink_if_ours(self) -> None:
+        """Remove the file without touching the mapping (a last resort before a forced
+        exit: other threads may still hold views)."""
+        if self.owner:
+            try:
+                if os.stat(self.path).st_ino == self._ino:
+                    self.path.unlink()
+            except OSError:
+                pass
+
     def __enter__(self) -> "Segment":
         return self
 

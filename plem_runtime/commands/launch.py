@@ -15,7 +15,6 @@ component that failed or had to be killed; 2: bad usage.
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 import time
@@ -28,6 +27,7 @@ from ..cli import run_main
 from ..errors import ExitCode, UsageError
 from ..launch import load_launch_file
 from ..launch_args import ARGUMENTS, LaunchArgs, from_bringup, parse
+from ..node import install_stop_handlers
 from ..package_path import PackagePath
 from ..resolve import describe, resolve
 from ..supervisor import Output, Supervisor
@@ -107,12 +107,7 @@ def main_inner(argv: list[str]) -> int:
     for line in describe(res, router_here).splitlines():
         out("plem_launch", f"INFO: {line}")
     stop = threading.Event()
-
-    def on_signal(signum, frame) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    install_stop_handlers(stop)
     if router_here:
         session = open_session("router", listen=plan.zenoh.listen, connect=plan.zenoh.remote,
                                user_config=plan.zenoh.user_config)
