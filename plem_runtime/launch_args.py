@@ -29,6 +29,8 @@ ARGUMENTS: dict[str, str] = {
     "zenoh_connect": "endpoint(s) of another host's router to join, comma-separated",
     "zenoh_config": "a Zenoh JSON5 config file for the router",
     "rate": "RT loop rate in Hz (default 1000)",
+    "bridge_host": "address the bridge binds (default 127.0.0.1; others need a token)",
+    "bridge_port": "the bridge's port (default 9090)",
     "log_level": "debug|info|warning|error (default info)",
 }
 
@@ -51,6 +53,8 @@ class LaunchArgs:
     zenoh_connect: list[str] = field(default_factory=list)
     zenoh_config: str | None = None
     rate: float | None = None
+    bridge_host: str | None = None
+    bridge_port: int | None = None
     log_level: str = "info"
     #: Per-component parameters and restart policies (from a launch file).
     parameters: dict[str, dict] = field(default_factory=dict)
@@ -95,6 +99,16 @@ def apply(args: LaunchArgs, values: dict[str, str]) -> LaunchArgs:
                                  what="rate:=<Hz>, from 1 to 10000", why=f"Got '{value}'",
                                  how="For example rate:=500")
             args.rate = rate
+        elif name == "bridge_port":
+            try:
+                port = int(value)
+            except ValueError:
+                port = -1
+            if not 0 <= port <= 65535:
+                raise UsageError(f"plem-launch: bridge_port:={value} is not a port",
+                                 what="bridge_port:=<0..65535>", why=f"Got '{value}'",
+                                 how="For example bridge_port:=9091")
+            args.bridge_port = port
         elif name == "log_level":
             v = value.strip().lower()
             if v not in ("debug", "info", "warning", "error"):

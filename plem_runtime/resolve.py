@@ -148,6 +148,11 @@ def _components(args: LaunchArgs, description, res: Resolution) -> dict[str, Com
                 ("" if name in args.given else " (default)")
         if name == "rt_driver" and args.rate is not None:
             params["rate"] = args.rate
+        if name == "bridge":
+            if args.bridge_host is not None:
+                params["host"] = args.bridge_host
+            if args.bridge_port is not None:
+                params["port"] = args.bridge_port
         if enabled and not node_available(name):
             reason += "; not available in this version of plem-runtime"
         out[name] = ComponentPlan(name=name, enabled=bool(enabled), reason=reason,

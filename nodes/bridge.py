@@ -1,0 +1,160 @@
+"""The bridge process: rosbridge v2 over WebSocket plus the dashboard, on one port.
+
+    python -m plem_runtime.nodes.bridge --plan /tmp/wim_launch_<ts>/plan.json
+    python -m plem_runtime.nodes.bridge --package wim_description --connect tcp/127.0.0.1:7447
+
+Parameters (plem-launch: bridge_host:=, bridge_port:=, or a launch file's parameters):
+``host`` (127.0.0.1), ``port`` (9090), ``token_file`` (lines "<token> [operator|monitor]"),
+``origins`` (allowed browser origins). Environment: PLEM_BRIDGE_TOKEN (an operator token),
+PLEM_BRIDGE_READONLY_TOKEN (a monitor token). Binding anything but loopback requires a
+token. Name mapping: plem_runtime/bridge/__init__.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import ipaddress
+import os
+import sys
+import threading
+from pathlib import Path
+
+import msgspec
+
+from plem_runtime import keys
+from plem_runtime.bridge.server import Bridge, BridgeConfig, serve
+from plem_runtime.bus import Bus
+from plem_runtime.controllers_config import DEFAULT_CONTROLLER
+from plem_runtime.errors import ComponentError, ConfigError
+from plem_runtime.node import NodeContext, run_node
+
+NAME = "bridge"
+
+
+class BridgeParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    host: str = "127.0.0.1"  # address to bind; anything but loopback needs a token
+    port: int = 9090  # rosbridge's default port
+    token_file: str | None = None  # lines "<token> [operator|monitor]"
+    origins: list[str] = []  # allowed browser Origin headers; empty: any
+    max_message_bytes: int = 4 * 1024 * 1024  # a bigger frame closes that client
+    rate_limit: float = 200.0  # messages per second per client (sustained)
+    rate_burst: float = 400.0
+
+
+def load_tokens(params: BridgeParams) -> dict[str, str]:
+    tokens: dict[str, str] = {}
+    if params.token_file:
+        try:
+            lines = Path(params.token_file).read_text().splitlines()
+        except OSError as exc:
+            raise ConfigError(f"Cannot read the bridge token file {params.token_file}",
+                              what="A readable file of '<token> [operator|monitor]' lines",
+                              why=exc.strerror or str(exc), how="Fix token_file") from None
+        for n, line in enumerate(lines, 1):
+            parts = line.split()
+            if not parts or parts[0].startswith("#"):
+                continue
+            role = parts[1] if len(parts) > 1 else "operator"
+            if role not in ("operator", "monitor"):
+                raise ConfigError(f"Bad role '{role}' in {params.token_file}",
+                                  what="operator or monitor", why=f"line {n}: {line}",
+                                  how="Fix the line", file=params.token_file, line=n)
+            tokens[parts[0]] = role
+    if os.environ.get("PLEM_BRIDGE_TOKEN"):
+        tokens[os.environ["PLEM_BRIDGE_TOKEN"]] = "operator"
+    if os.environ.get("PLEM_BRIDGE_READONLY_TOKEN"):
+        tokens[os.environ["PLEM_BRIDGE_READONLY_TOKEN"]] = "monitor"
+    return tokens
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def work(ctx: NodeContext) -> int:
+    plan, log = ctx.plan, ctx.log
+    import logging
+
+    logging.getLogger("websockets").setLevel(logging.WARNING)  # one line per connection
+    try:
+        params = msgspec.convert(ctx.params, BridgeParams)
+    except msgspec.ValidationError as exc:
+        raise ConfigError("Invalid parameter for bridge", what="host, port, token_file, "
+                          "origins, max_message_bytes, rate_limit, rate_burst", why=str(exc),
+                          how="Fix the bridge parameters") from None
+    tokens = load_tokens(params)
+    if not is_loopback(params.host) and not tokens:
+        raise ComponentError(
+            f"The bridge refuses to listen on {params.host} without authentication",
+            what="A token (PLEM_BRIDGE_TOKEN or token_file) for any address beyond loopback",
+            why="No token is configured, so anyone on the network could command the robot",
+            how="Set PLEM_BRIDGE_TOKEN (and give clients the token), or keep "
+                "bridge_host:=127.0.0.1")
+    config = BridgeConfig(host=params.host, port=params.port, tokens=tokens,
+                          origins=list(params.origins),
+                          max_message_bytes=params.max_message_bytes,
+                          rate_limit=params.rate_limit, rate_burst=params.rate_burst)
+    controllers = [DEFAULT_CONTROLLER]
+    if plan.controllers_file:
+        from plem_runtime.nodes.controller_manager import load_controllers_config
+        try:
+            controllers = list(load_controllers_config(plan).controllers) or controllers
+        except ConfigError:
+            pass
+    with Bus.open(plan.robot_name, connect=plan.zenoh.connect) as bus:
+        loop = asyncio.new_event_loop()
+        bridge = Bridge(bus, plan.robot_name, controllers, plan.joints, loop, config)
+        stop = asyncio.Event()
+        threading.Thread(target=lambda: (ctx.stop.wait(), loop.call_soon_threadsafe(stop.set)),
+                         name="stop-relay", daemon=True).start()
+
+        async def main() -> None:
+            task = asyncio.ensure_future(serve(bridge, stop))
+            await asyncio.sleep(0)
+            while not task.done() and not bridge_listening(config):
+                await asyncio.sleep(0.01)
+            if task.done():
+                task.result()
+            token = bus.token(keys.ALIVE, component=NAME)
+            log.info("bridge ready for robot '%s'%s", plan.robot_name,
+                     " (token required)" if tokens else "")
+            await task
+            token.undeclare()
+
+        try:
+            loop.run_until_complete(main())
+        except OSError as exc:
+            raise ComponentError(
+                f"The bridge cannot listen on {params.host}:{params.port}",
+                what="A free TCP port for the bridge", why=exc.strerror or str(exc),
+                how="Choose another port with bridge_port:= (another robot's bridge may hold "
+                    "it)") from None
+        finally:
+            bridge.close()
+            loop.close()
+    log.info("bridge stopped")
+    return 0
+
+
+def bridge_listening(config: BridgeConfig) -> bool:
+    import socket
+
+    host = "127.0.0.1" if config.host in ("0.0.0.0", "") else config.host
+    try:
+        with socket.create_connection((host, config.port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(NAME, argv, work)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

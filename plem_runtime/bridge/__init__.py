@@ -1,0 +1,25 @@
+"""The bridge: rosbridge v2 (JSON over WebSocket) for clients that do not speak Zenoh, such as
+roslib in a browser and roslibpy in Python, plus the robot dashboard on the same port.
+
+ROS-style names and what they map to (``<robot>`` is the robot name; a leading ``/`` is
+optional; names are echoed back exactly as the client wrote them):
+
+=========================================================  ====================================  ===========================================
+name                                                       type                                  maps to
+=========================================================  ====================================  ===========================================
+``/<robot>/joint_states``                                  sensor_msgs/msg/JointState            ``plem/<robot>/joint_states``
+``/<robot>/robot_state``                                   plem_msgs/msg/RobotState              ``plem/<robot>/robot_state``
+``/<robot>/diagnostics/rt_driver``                         plem_msgs/msg/LoopStats               ``plem/<robot>/diagnostics/rt_driver``
+``/<robot>/supervisor/status``                             plem_msgs/msg/SupervisorStatus        ``plem/<robot>/supervisor/status``
+``/<robot>/robot_mode_command`` (publish)                  plem_msgs/msg/ModeCommand             the RT driver's set_mode queryable
+``/<robot>/<controller>/joint_trajectory`` (publish)       trajectory_msgs/msg/JointTrajectory   a goal to the controller (fire and forget)
+``/<robot>/<controller>/follow_joint_trajectory``          control_msgs/action/FollowJoint...    the controller's goal/feedback/result/cancel
+``/<robot>/controller_manager/list_controllers``           controller_manager_msgs/srv/List...   its queryable
+``/<robot>/controller_manager/switch_controller``          controller_manager_msgs/srv/Switch... its queryable
+``/<robot>/controller_manager/list_hardware_interfaces``   controller_manager_msgs/srv/List...   its queryable
+``/<robot>/set_mode``                                      plem_msgs/srv/SetMode                 ``plem/<robot>/rt_driver/set_mode``
+``/<robot>/joint_limits``                                  plem_msgs/srv/JointLimits             the launch plan's joints (for UIs)
+``/<robot>/planner/{plan,execute,ik,fk,named_states}``     plem_msgs/srv/...                     the planner's queryables, when it runs
+``/rosapi/{topics,services,topic_type,service_type,...}``  rosapi/srv/...                        answered by the bridge itself
+=========================================================  ====================================  ===========================================
+"""

@@ -1,0 +1,156 @@
+"""Benchmark: the bridge. Joint-state latency from the RT driver to a roslibpy subscriber,
+the message rate one client sustains, and the bridge's CPU with 10 clients at 100 Hz.
+
+    python tests/benchmarks/bench_bridge.py
+
+Latency is receive wall time minus the sample's stamp (taken by the RT driver in its cycle).
+Targets: p99 under 5 ms on loopback; 10 clients at 100 Hz under 25% of one core.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import threading
+import time
+
+LATENCY = textwrap.dedent("""
+    import json, sys, time
+    import roslibpy
+    ros = roslibpy.Ros(host="127.0.0.1", port=int(sys.argv[1])); ros.run(timeout=10)
+    lat = []
+    def on(m):
+        st = m["header"]["stamp"]
+        lat.append(time.time() - (st["sec"] + st["nanosec"] / 1e9))
+    roslibpy.Topic(ros, "/wim/joint_states", "sensor_msgs/msg/JointState").subscribe(on)
+    time.sleep(float(sys.argv[2]))
+    print(json.dumps(lat[50:]))
+    ros.terminate()
+""")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def bridge_pid(root: str) -> int:
+    for p in os.listdir("/proc"):
+        if p.isdigit():
+            try:
+                cmd = open(f"/proc/{p}/cmdline", "rb").read().decode(errors="replace")
+            except OSError:
+                continue
+            if "nodes.bridge" in cmd and root in cmd:
+                return int(p)
+    raise RuntimeError("no bridge process")
+
+
+def clients(port: int, n: int, seconds: float, counts: list[int]) -> None:
+    import websockets.sync.client as wsc
+
+    def one(i: int) -> None:
+        with wsc.connect(f"ws://127.0.0.1:{port}/") as ws:
+            ws.send(json.dumps({"op": "subscribe", "topic": "/wim/joint_states"}))
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                try:
+                    ws.recv(1)
+                    counts[i] += 1
+                except TimeoutError:
+                    pass
+    threads = [threading.Thread(target=one, args=(i,)) for i in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+
+
+def launch(root: str, port: int, bridge: int, hz: int) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "plem_runtime.commands.launch",
+         f"zenoh_listen:=tcp/127.0.0.1:{port}", f"bridge_port:={bridge}", "planner:=false",
+         "ai_server:=false"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
+    for line in proc.stdout:
+        if "all components running" in line:
+            break
+    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+    return proc
+
+
+def main() -> int:
+    with tempfile.TemporaryDirectory() as root:
+        bport = free_port()
+        proc = launch(root, free_port(), bport, 100)
+        try:
+            out = subprocess.run([sys.executable, "-c", LATENCY, str(bport), "10"],
+                                 capture_output=True, text=True, timeout=60)
+            lat = sorted(json.loads(out.stdout.strip().splitlines()[-1]))
+            p50, p99 = lat[len(lat) // 2] * 1e3, lat[int(len(lat) * 0.99)] * 1e3
+            print(f"joint_states latency RT driver -> roslibpy: p50 {p50:.2f} ms, p99 "
+                  f"{p99:.2f} ms over {len(lat)} samples (target p99 < 5 ms)")
+            pid = bridge_pid(root)
+            counts = [0] * 10
+            c0, t0 = cpu_seconds(pid), time.monotonic()
+            clients(bport, 10, 10.0, counts)
+            cpu = (cpu_seconds(pid) - c0) / (time.monotonic() - t0)
+            print(f"10 clients x 100 Hz joint_states: bridge CPU {cpu * 100:.1f}% of one core "
+                  f"(target < 25%); {statistics.mean(counts) / 10:.0f} msgs/s per client")
+        finally:
+            proc.terminate()
+            proc.wait(30)
+        # the rate one client sustains: the driver publishing joint_states at 1000 Hz
+        launch_file = os.path.join(root, "fast.launch.py")
+        with open(launch_file, "w") as f:
+            f.write("from plem_runtime.launch import Bringup\n"
+                    "def generate_bringup():\n"
+                    "    return Bringup(planner=False, ai_server=False,\n"
+                    "                   parameters={'rt_driver': {'joint_states_hz': 1000}})\n")
+        bport = free_port()
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "plem_runtime.commands.launch", "wim_description",
+             launch_file, f"zenoh_listen:=tcp/127.0.0.1:{free_port()}",
+             f"bridge_port:={bport}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True, env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
+        for line in proc.stdout:
+            if "all components running" in line:
+                break
+        threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+        try:
+            counts = [0]
+            clients(bport, 1, 5.0, counts)
+            print(f"one client, joint_states published at 1000 Hz: {counts[0] / 5.0:.0f} "
+                  "msgs/s received")
+            import websockets.sync.client as wsc
+            with wsc.connect(f"ws://127.0.0.1:{bport}/") as ws:
+                rtt = []
+                for _ in range(150):  # paced under the per-client rate limit (200/s)
+                    t0 = time.perf_counter()
+                    ws.send('{"op":"call_service","id":"t","service":"rosapi/get_time"}')
+                    ws.recv(5)
+                    rtt.append(time.perf_counter() - t0)
+                    time.sleep(0.01)
+            rtt.sort()
+            print(f"service round trip (rosapi/get_time): p50 {rtt[75] * 1e3:.2f} ms, p99 "
+                  f"{rtt[148] * 1e3:.2f} ms (requests per client are rate-limited to 200/s)")
+        finally:
+            proc.terminate()
+            proc.wait(30)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
