@@ -100,6 +100,18 @@ FK = KeySpec("plem/{robot}/planner/fk", "query", m.FkRequest, m.FkReply,
 NAMED_STATES = KeySpec("plem/{robot}/planner/named_states", "query", m.EmptyRequest,
                        m.NamedStatesReply, doc="the SRDF group_states")
 
+AI_INFER = KeySpec("plem/{robot}/ai/infer", "query", m.InferRequest, m.ActionChunk,
+                   encoding=m.MSGPACK, doc="observation in, action chunk out (hosted policy)")
+AI_POLICY_INFER = KeySpec("plem/{robot}/ai/policy/{name}/infer", "query", m.InferRequest,
+                          m.ActionChunk, encoding=m.MSGPACK,
+                          doc="a remote policy process answers here (remote_zenoh)")
+AI_START = KeySpec("plem/{robot}/ai/start", "query", m.AiStartRequest, m.Ack, role="command",
+                   congestion="block", doc="run a policy on the robot")
+AI_STOP = KeySpec("plem/{robot}/ai/stop", "query", m.EmptyRequest, m.Ack, role="command",
+                  congestion="block", doc="stop the running policy (the arm holds)")
+AI_STATUS = KeySpec("plem/{robot}/ai/status", "pub", m.AiStatus, congestion="block",
+                    rate="2 Hz and on change", doc="state, rates, latencies, rejections")
+
 SUPERVISOR_STATUS = KeySpec(
     "plem/{robot}/supervisor/status", "pub", m.SupervisorStatus, congestion="block",
     rate="on change and 1 Hz", doc="pid, state, restarts and uptime of every component")
@@ -108,7 +120,7 @@ CATALOGUE: tuple[KeySpec, ...] = (
     JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, ALIVE,
     LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, MOVE_TO, FJT_FEEDBACK,
     FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS, PLAN, EXECUTE, IK, FK,
-    NAMED_STATES, SUPERVISOR_STATUS,
+    NAMED_STATES, AI_INFER, AI_POLICY_INFER, AI_START, AI_STOP, AI_STATUS, SUPERVISOR_STATUS,
 )
 
 

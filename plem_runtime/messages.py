@@ -145,6 +145,11 @@ class FollowJointTrajectoryGoal(msgspec.Struct, frozen=True, kw_only=True):
     path_tolerance: list[JointToleranceMsg] = []
     goal_tolerance: list[JointToleranceMsg] = []
     goal_time_tolerance: float = 0.0  # s; 0 = the controller's constraints.goal_time
+    # header.stamp: wall time (s) of time_from_start 0. 0 means "when the controller takes
+    # the goal". A stamp in the past skips the points already due, and the rest keep their
+    # absolute times (how a streaming client joins trajectories without a seam). Future
+    # stamps are treated as now.
+    stamp: float = 0.0
 
 
 class MoveToGoal(msgspec.Struct, frozen=True, kw_only=True):
@@ -331,6 +336,73 @@ class FkReply(msgspec.Struct, frozen=True, kw_only=True):
 
 class NamedStatesReply(msgspec.Struct, frozen=True, kw_only=True):
     groups: dict[str, dict[str, dict[str, float]]]
+
+
+# --- AI server (msgpack on the wire: observations may carry camera frames) -------------------
+class Array(msgspec.Struct, frozen=True, kw_only=True):
+    """A typed n-d array: numpy dtype string (``<f4``), shape, and the raw bytes (C order)."""
+
+    dtype: str
+    shape: list[int]
+    data: bytes
+
+
+class Observation(msgspec.Struct, frozen=True, kw_only=True):
+    stamp: float  # wall time of the joint state it was built from
+    joint_names: list[str]
+    positions: list[float]  # rad or m
+    velocities: list[float]
+    efforts: list[float]
+    mode: str = ""  # the robot mode
+    extras: dict[str, Array] = {}  # camera frames, force, ... by name
+    prompt: str | None = None
+
+
+class ActionChunk(msgspec.Struct, frozen=True, kw_only=True):
+    """The next N joint targets: ``positions[i]`` is for ``observation_stamp + (i+1) * dt``."""
+
+    joint_names: list[str]
+    positions: list[list[float]]  # N x DOF
+    dt: float  # s between actions
+    observation_stamp: float
+    timing: dict[str, float] = {}  # ms: infer_ms, ...
+
+
+class InferRequest(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/ai/infer`` and ``plem/<robot>/ai/policy/<name>/infer``."""
+
+    observation: Observation
+    policy: str = ""  # a hosted policy; empty: the server's default
+
+
+class AiStartRequest(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/ai/start``: run a policy on the robot in closed loop."""
+
+    policy: str
+    params: dict[str, Any] = {}
+    fps: float = 30.0  # observations per second
+    chunk_size_threshold: float = 0.5  # request a chunk when this fraction is left
+    aggregate: str = "latest_only"  # latest_only | weighted_average (0.3 old + 0.7 new)
+    max_relative_target: float | None = 0.25  # rad: first target at most this far
+    max_staleness: float = 0.5  # s: reject a chunk answering an older observation
+    controller: str = "arm_controller"
+
+
+class AiStatus(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/ai/status`` at 2 Hz and on every change of state."""
+
+    stamp: float
+    state: str  # idle | running | starved | waiting_mode | stopped | error
+    policy: str = ""
+    chunks: int = 0
+    actions_executed: int = 0
+    inference_hz: float = 0.0
+    infer_ms_p50: float = 0.0
+    infer_ms_p99: float = 0.0
+    latency_ms_p50: float = 0.0  # observation -> trajectory sent to the controller
+    latency_ms_p99: float = 0.0
+    rejected: dict[str, int] = {}
+    last_error: str = ""
 
 
 # --- supervisor ---------------------------------------------------------------------------

@@ -202,29 +202,52 @@ def validate(joint_names: Sequence[str], points: Sequence[Point], known: dict[st
                   tuple(start_velocities) if start_velocities is not None else zeros,
                   tuple(start_accelerations) if start_accelerations is not None else zeros)
     traj = Trajectory(start, [p for p in points if p.time > 0] or list(points))
-    # every segment within the velocity and acceleration limits (sampled)
-    for k in range(len(traj.times) - 1):
-        t0, t1 = traj.times[k], traj.times[k + 1]
-        for s in range(samples_per_segment + 1):
-            t = t0 + (t1 - t0) * s / samples_per_segment
-            pos, vel, acc = traj.sample(min(t, t1 - 1e-12) if s == samples_per_segment else t)
-            for j, name in enumerate(joint_names):
-                lim = known[name]
-                seg = "the current state to point 0" if k == 0 else f"point {k - 1} to {k}"
-                if abs(vel[j]) > lim.max_velocity * 1.001:
-                    raise TrajectoryError(
-                        f"segment {seg}, joint '{name}': velocity {abs(vel[j]):.3f} exceeds "
-                        f"the limit {lim.max_velocity:.3f} (slow the trajectory down)",
-                        INVALID_GOAL)
-                if abs(acc[j]) > lim.max_acceleration * 1.001:
-                    raise TrajectoryError(
-                        f"segment {seg}, joint '{name}': acceleration {abs(acc[j]):.3f} "
-                        f"exceeds the limit {lim.max_acceleration:.3f} (slow the trajectory "
-                        "down)", INVALID_GOAL)
-                if lim.min_position is not None and not \
-                        lim.min_position - 1e-6 <= pos[j] <= lim.max_position + 1e-6:
-                    raise TrajectoryError(
-                        f"segment {seg}, joint '{name}': the interpolated position "
-                        f"{pos[j]:.4f} leaves [{lim.min_position:.4f}, "
-                        f"{lim.max_position:.4f}]", INVALID_GOAL)
+    # every segment within the velocity and acceleration limits, sampled (vectorised: a
+    # streamed goal of 50 points is checked in well under a millisecond)
+    _check_sampled(traj, joint_names, known, samples_per_segment)
     return traj
+
+
+def _check_sampled(traj: Trajectory, joint_names: Sequence[str], known: dict[str, JointPlan],
+                   samples: int) -> None:
+    import numpy as np
+
+    if len(traj.times) < 2:
+        return
+    coeffs = np.array(traj.coeffs, dtype=float)  # [segment, joint, 6]
+    durations = np.diff(np.array(traj.times, dtype=float))  # [segment]
+    frac = np.linspace(0.0, 1.0, samples + 1)
+    tau = durations[:, None] * frac[None, :]  # [segment, sample]
+    tau[:, -1] = np.maximum(durations - 1e-12, 0.0)
+    powers = tau[..., None] ** np.arange(6)  # [segment, sample, 6]
+    c = coeffs  # c0..c5
+    pos = np.einsum("ski,sji->skj", powers, c)
+    dc = c[..., 1:] * np.arange(1, 6)  # velocity coefficients
+    vel = np.einsum("ski,sji->skj", powers[..., :5], dc)
+    ddc = dc[..., 1:] * np.arange(1, 5)
+    acc = np.einsum("ski,sji->skj", powers[..., :4], ddc)
+    vmax = np.array([known[n].max_velocity for n in joint_names]) * 1.001
+    amax = np.array([known[n].max_acceleration for n in joint_names]) * 1.001
+    lo = np.array([known[n].min_position if known[n].min_position is not None else -np.inf
+                   for n in joint_names]) - 1e-6
+    hi = np.array([known[n].max_position if known[n].max_position is not None else np.inf
+                   for n in joint_names]) + 1e-6
+    bad = (np.abs(vel) > vmax) | (np.abs(acc) > amax) | (pos < lo) | (pos > hi)
+    if not bad.any():
+        return
+    # the first violation in time order, with the same message as a sample-by-sample check
+    k, s_, j = (int(x) for x in np.argwhere(bad)[0])
+    name, lim = joint_names[j], known[joint_names[j]]
+    seg = "the current state to point 0" if k == 0 else f"point {k - 1} to {k}"
+    v, a, x = float(vel[k, s_, j]), float(acc[k, s_, j]), float(pos[k, s_, j])
+    if abs(v) > vmax[j]:
+        raise TrajectoryError(
+            f"segment {seg}, joint '{name}': velocity {abs(v):.3f} exceeds the limit "
+            f"{lim.max_velocity:.3f} (slow the trajectory down)", INVALID_GOAL)
+    if abs(a) > amax[j]:
+        raise TrajectoryError(
+            f"segment {seg}, joint '{name}': acceleration {abs(a):.3f} exceeds the limit "
+            f"{lim.max_acceleration:.3f} (slow the trajectory down)", INVALID_GOAL)
+    raise TrajectoryError(
+        f"segment {seg}, joint '{name}': the interpolated position {x:.4f} leaves "
+        f"[{lim.min_position:.4f}, {lim.max_position:.4f}]", INVALID_GOAL)

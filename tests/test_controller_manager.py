@@ -225,3 +225,23 @@ def test_legacy_plugin_name_maps_to_the_mock(caplog):
     with caplog.at_level(logging.WARNING):
         cls = load_hardware_plugin("fake_components/GenericSystem")
     assert cls is GenericSystem and "deprecated" in caplog.text
+
+
+def test_header_stamp_in_the_past_skips_due_points(make_pkg):
+    """ROS2's trajectory.header.stamp: time 0 of the trajectory. Points already due are
+    skipped and the rest keep their absolute times; all in the past is OLD_HEADER_TIMESTAMP."""
+    import time
+
+    r = Rig(make_pkg)
+    home = list(r.jtc.actual)
+    rows = [([h + 0.0002 * k for h in home], 0.1 * k) for k in range(1, 31)]
+    old = r.jtc.submit(goal(r.names, rows[:5], stamp=time.time() - 10.0))
+    assert not old.accepted and old.error_code == -3 and "in the past" in old.reason
+    stamped = time.time() - 1.0  # the first 10 points (1 s) are due already
+    reply = r.jtc.submit(goal(r.names, rows, stamp=stamped))
+    assert reply.accepted, reply.reason
+    r.run(2)
+    traj = r.cm.controllers["arm_controller"].goal.trajectory
+    remaining = traj.duration
+    assert 1.9 < remaining < 2.0 + 1e-6  # 3 s of points, 1 s of which had passed
+    assert len(traj.points) - 1 == 20  # start + the 20 points still due

@@ -146,14 +146,25 @@ def trajectory_goal(args: dict) -> m.FollowJointTrajectoryGoal:
         path_tolerance=tolerances(args.get("path_tolerance", []), "goal.path_tolerance"),
         goal_tolerance=tolerances(args.get("goal_tolerance", []), "goal.goal_tolerance"),
         goal_time_tolerance=duration_of(args.get("goal_time_tolerance", 0.0),
-                                        "goal.goal_time_tolerance"))
+                                        "goal.goal_time_tolerance"),
+        stamp=stamp_of(traj.get("header"), "goal.trajectory.header"))
 
 
 def joint_trajectory(msg: dict) -> m.FollowJointTrajectoryGoal:
     """trajectory_msgs/msg/JointTrajectory (the JTC's topic interface)."""
     _check(msg, {"header", "joint_names", "points"}, "msg")
     return m.FollowJointTrajectoryGoal(joint_names=list(msg.get("joint_names", [])),
-                                       points=points(msg.get("points", []), "msg.points"))
+                                       points=points(msg.get("points", []), "msg.points"),
+                                       stamp=stamp_of(msg.get("header"), "msg.header"))
+
+
+def stamp_of(hdr: Any, where: str) -> float:
+    """header.stamp as wall time; a zero stamp (ROS2's "start now") gives 0."""
+    if not hdr:
+        return 0.0
+    if not isinstance(hdr, dict) or not isinstance(hdr.get("stamp", {}), dict):
+        raise ConversionError(f"{where}: expected {{stamp: {{sec, nanosec}}, frame_id}}")
+    return duration_of(hdr.get("stamp", {}), f"{where}.stamp")
 
 
 def points(raw: Any, where: str) -> list[m.TrajectoryPoint]:

@@ -11,6 +11,10 @@ loop) picks them up, so the loop is the only writer of the controller's state.
 - A new goal preempts the active one (its result: CANCELED, "preempted"). It starts from the
   current desired state when a trajectory is moving (continuity), else from the measured
   state (or the last command with ``open_loop_control``).
+- ``stamp`` (header.stamp) sets the wall time of time_from_start 0: points already due are
+  skipped and the rest keep their absolute times, so a streaming client (the AI server)
+  joins trajectories without a seam; a goal whose points are all past is rejected
+  (OLD_HEADER_TIMESTAMP). A future stamp counts as now.
 - While executing: feedback (desired, actual, error) at :data:`FEEDBACK_HZ`; a path tolerance
   violation aborts (PATH_TOLERANCE_VIOLATED). After the last point it succeeds once every
   joint is within its goal tolerance and slower than ``stopped_velocity_tolerance``; with
@@ -35,11 +39,19 @@ from .. import messages as m
 from ..controllers_config import JTC_TYPE, ControllerConfig
 from ..plan import JointPlan
 from ..trajectory import (GOAL_TOLERANCE_VIOLATED, INVALID_GOAL, INVALID_JOINTS,
-                          PATH_TOLERANCE_VIOLATED, SUCCESSFUL, Point, Trajectory,
-                          TrajectoryError, validate)
+                          OLD_HEADER_TIMESTAMP, PATH_TOLERANCE_VIOLATED, SUCCESSFUL, Point,
+                          Trajectory, TrajectoryError, validate)
 
 FEEDBACK_HZ = 50.0
 MOTION_MARGIN = 0.9  # move_to and braking run at 90% of the joint limits
+
+
+def _shift(points: list[Point], stamp: float) -> list[Point]:
+    """The points still due, with times from now, for a trajectory whose time 0 was ``stamp``
+    (wall time). A future stamp counts as now."""
+    offset = max(0.0, time.time() - stamp)
+    return [Point(p.time - offset, p.positions, p.velocities, p.accelerations)
+            for p in points if p.time - offset > 1e-4]
 
 
 @dataclass
@@ -52,6 +64,7 @@ class Goal:
     goal_time: float
     target: list[float] | None = None  # move_to
     scaling: tuple[float, float] = (1.0, 1.0)
+    stamp: float = 0.0  # header.stamp (wall time of time_from_start 0), 0: when taken
     trajectory: Trajectory | None = None
     started: float = 0.0
     accepted_at: float = field(default_factory=time.monotonic)
@@ -152,8 +165,14 @@ class JointTrajectoryController:
                   for p in msg.points]
         index = [self.joints.index(n) for n in msg.joint_names]
         start_p, start_v, start_a = self._start_state()
+        if msg.stamp:
+            due = _shift(points, msg.stamp)
+            if not due:
+                return self._reject(f"every point is in the past (header stamp "
+                                    f"{time.time() - msg.stamp:.3f} s ago)", OLD_HEADER_TIMESTAMP)
         try:
-            validate(msg.joint_names, points, self.limits, [start_p[i] for i in index],
+            validate(msg.joint_names, _shift(points, msg.stamp) if msg.stamp else points,
+                     self.limits, [start_p[i] for i in index],
                      start_velocities=[start_v[i] for i in index],
                      start_accelerations=[start_a[i] for i in index],
                      allow_nonzero_end_velocity=self.config.allow_nonzero_velocity_at_trajectory_end)
@@ -166,7 +185,8 @@ class JointTrajectoryController:
                     tol[t.name] = 0.0 if t.position < 0 else t.position
         goal = Goal(goal_id=uuid.uuid4().hex[:12], joint_names=list(msg.joint_names),
                     points=points, path_tol=path_tol, goal_tol=goal_tol,
-                    goal_time=msg.goal_time_tolerance or self.config.constraints.goal_time)
+                    goal_time=msg.goal_time_tolerance or self.config.constraints.goal_time,
+                    stamp=msg.stamp)
         self.inbox.put(("goal", goal))
         return m.GoalReply(accepted=True, goal_id=goal.goal_id)
 
@@ -324,7 +344,8 @@ class JointTrajectoryController:
                 start = Point(0.0, tuple(start_p[i] for i in index),
                               tuple(start_v[i] for i in index),
                               tuple(start_a[i] for i in index))
-                pts = [p for p in goal.points if p.time > 0] or goal.points
+                pts = _shift(goal.points, goal.stamp) if goal.stamp else goal.points
+                pts = [p for p in pts if p.time > 0] or goal.points[-1:]
                 goal.trajectory = Trajectory(start, pts)
             else:
                 self.desired, self.desired_v, self.desired_a = start_p, start_v, start_a
