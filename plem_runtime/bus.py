@@ -98,6 +98,10 @@ def open_session(mode: str = "client", *, listen: Iterable[str] = (),
                 "Choose another zenoh_listen:= port, or start the robot's plem-launch") from None
 
 
+#: A queryable handler returns this to stay silent (another process answers the key).
+NO_REPLY = object()
+
+
 class Bus:
     """A session plus typed publish/query helpers for one robot."""
 
@@ -137,13 +141,30 @@ class Bus:
     def publish(self, spec: KeySpec, msg: Any, **fields: str) -> None:
         self.publisher(spec, **fields).put(m.encode(msg, spec.encoding))
 
+    def subscribe(self, spec: KeySpec, callback: Callable[[Any], None], **fields: str):
+        """Subscribe to ``spec``: ``callback(message)`` for every sample that decodes (others
+        are dropped). Returns the subscriber; ``undeclare()`` it when done (or close)."""
+        k = self.key(spec, **fields)
+
+        def on_sample(sample) -> None:
+            try:
+                msg = m.decode(sample.payload.to_bytes(), spec.message, spec.encoding)
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                return
+            callback(msg)
+
+        sub = self.session.declare_subscriber(k, on_sample)
+        self._declared.append(sub)
+        return sub
+
     # queryables ----------------------------------------------------------------------------
     def serve(self, spec: KeySpec, handler: Callable[..., Any], *, with_key: bool = False,
               threaded: bool = False, **fields: str):
         """Declare a queryable for ``spec``: ``handler(request) -> reply`` (with ``with_key``,
         ``handler(request, key)`` where key is the queried key expression, for wildcard
         fields such as ``goal_id="*"``). A request that does not decode gets an error reply
-        naming the problem; handler exceptions too. A None reply sends an error "not found".
+        naming the problem; handler exceptions too. A None reply sends an error "not found";
+        :data:`NO_REPLY` sends nothing (several processes serve the key, each its own part).
         With ``threaded``, the handler runs in a worker thread (for long calls such as
         executing a motion), so Zenoh's own threads are never held up."""
         import zenoh
@@ -169,12 +190,15 @@ class Bus:
                 return
             try:
                 reply = handler(request, str(query.key_expr)) if with_key else handler(request)
-                payload = None if reply is None else m.encode(reply, spec.encoding)
+                payload = None if reply is None or reply is NO_REPLY else \
+                    m.encode(reply, spec.encoding)
             except Exception as exc:  # the node stays up; the caller gets the reason
                 log.exception("handler for %s failed", k)
                 query.reply_err(m.encode(m.Ack(ok=False, reason=f"{type(exc).__name__}: {exc}")),
                                 encoding=zenoh.Encoding(m.JSON))
                 return
+            if reply is NO_REPLY:
+                return  # not ours to answer: another queryable on the key will
             if payload is None:
                 query.reply_err(m.encode(m.Ack(ok=False, reason="not found")),
                                 encoding=zenoh.Encoding(m.JSON))

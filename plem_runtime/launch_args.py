@@ -31,6 +31,9 @@ ARGUMENTS: dict[str, str] = {
     "rate": "RT loop rate in Hz (default 1000)",
     "bridge_host": "address the bridge binds (default 127.0.0.1; others need a token)",
     "bridge_port": "the bridge's port (default 9090)",
+    "ai_host": "address the AI server's openpi port binds (default 127.0.0.1; others need "
+               "an API key)",
+    "ai_port": "the AI server's openpi port (default 8000)",
     "log_level": "debug|info|warning|error (default info)",
 }
 
@@ -55,6 +58,8 @@ class LaunchArgs:
     rate: float | None = None
     bridge_host: str | None = None
     bridge_port: int | None = None
+    ai_host: str | None = None
+    ai_port: int | None = None
     log_level: str = "info"
     #: Per-component parameters and restart policies (from a launch file).
     parameters: dict[str, dict] = field(default_factory=dict)
@@ -99,16 +104,17 @@ def apply(args: LaunchArgs, values: dict[str, str]) -> LaunchArgs:
                                  what="rate:=<Hz>, from 1 to 10000", why=f"Got '{value}'",
                                  how="For example rate:=500")
             args.rate = rate
-        elif name == "bridge_port":
+        elif name in ("bridge_port", "ai_port"):
             try:
                 port = int(value)
             except ValueError:
                 port = -1
             if not 0 <= port <= 65535:
-                raise UsageError(f"plem-launch: bridge_port:={value} is not a port",
-                                 what="bridge_port:=<0..65535>", why=f"Got '{value}'",
-                                 how="For example bridge_port:=9091")
-            args.bridge_port = port
+                example = "bridge_port:=9091" if name == "bridge_port" else "ai_port:=8001"
+                raise UsageError(f"plem-launch: {name}:={value} is not a port",
+                                 what=f"{name}:=<0..65535>", why=f"Got '{value}'",
+                                 how=f"For example {example}")
+            setattr(args, name, port)
         elif name == "log_level":
             v = value.strip().lower()
             if v not in ("debug", "info", "warning", "error"):

@@ -147,8 +147,8 @@ class FollowJointTrajectoryGoal(msgspec.Struct, frozen=True, kw_only=True):
     goal_time_tolerance: float = 0.0  # s; 0 = the controller's constraints.goal_time
     # header.stamp: wall time (s) of time_from_start 0. 0 means "when the controller takes
     # the goal". A stamp in the past skips the points already due, and the rest keep their
-    # absolute times (how a streaming client joins trajectories without a seam). Future
-    # stamps are treated as now.
+    # absolute times (how a streaming client joins trajectories without a seam). With a
+    # future stamp the first segment runs from the current state to the first point's time.
     stamp: float = 0.0
 
 
@@ -365,7 +365,7 @@ class ActionChunk(msgspec.Struct, frozen=True, kw_only=True):
     positions: list[list[float]]  # N x DOF
     dt: float  # s between actions
     observation_stamp: float
-    timing: dict[str, float] = {}  # ms: infer_ms, ...
+    server_timing: dict[str, float] = {}  # ms: infer_ms (as openpi replies carry)
 
 
 class InferRequest(msgspec.Struct, frozen=True, kw_only=True):
@@ -386,6 +386,7 @@ class AiStartRequest(msgspec.Struct, frozen=True, kw_only=True):
     max_relative_target: float | None = 0.25  # rad: first target at most this far
     max_staleness: float = 0.5  # s: reject a chunk answering an older observation
     controller: str = "arm_controller"
+    prompt: str | None = None  # passed to the policy in every observation
 
 
 class AiStatus(msgspec.Struct, frozen=True, kw_only=True):
@@ -401,7 +402,9 @@ class AiStatus(msgspec.Struct, frozen=True, kw_only=True):
     infer_ms_p99: float = 0.0
     latency_ms_p50: float = 0.0  # observation -> trajectory sent to the controller
     latency_ms_p99: float = 0.0
-    rejected: dict[str, int] = {}
+    rejected: dict[str, int] = {}  # actions rejected, by reason (see safety_filter)
+    policy_errors: int = 0  # infer calls that failed (remote gone, timeout, exception)
+    starvations: int = 0  # times the stream ran dry and the arm came to rest
     last_error: str = ""
 
 

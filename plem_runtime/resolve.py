@@ -153,6 +153,11 @@ def _components(args: LaunchArgs, description, res: Resolution) -> dict[str, Com
                 params["host"] = args.bridge_host
             if args.bridge_port is not None:
                 params["port"] = args.bridge_port
+        if name == "ai_server":
+            if args.ai_host is not None:
+                params["host"] = args.ai_host
+            if args.ai_port is not None:
+                params["port"] = args.ai_port
         if enabled and not node_available(name):
             reason += "; not available in this version of plem-runtime"
         out[name] = ComponentPlan(name=name, enabled=bool(enabled), reason=reason,

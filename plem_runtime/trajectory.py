@@ -21,6 +21,8 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
+import numpy as np
+
 from .plan import JointPlan
 
 
@@ -210,8 +212,6 @@ def validate(joint_names: Sequence[str], points: Sequence[Point], known: dict[st
 
 def _check_sampled(traj: Trajectory, joint_names: Sequence[str], known: dict[str, JointPlan],
                    samples: int) -> None:
-    import numpy as np
-
     if len(traj.times) < 2:
         return
     coeffs = np.array(traj.coeffs, dtype=float)  # [segment, joint, 6]

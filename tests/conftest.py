@@ -198,6 +198,11 @@ class Launch:
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.root = tmp_path / f"launch-{self.port}"
         extra = [f"zenoh_listen:={self.endpoint}"] if listen else []
+        if not any(a.startswith("ai_port:=") for a in args):
+            self.ai_port = free_port()  # not openpi's 8000: tests never clash with a server
+            extra.append(f"ai_port:={self.ai_port}")
+        else:
+            self.ai_port = int(next(a for a in args if a.startswith("ai_port:="))[9:])
         self.env = clean_env(PLEM_LAUNCH_ROOT=str(self.root), **(env or {}))
         self.proc = sp.Popen([sys.executable, "-m", "plem_runtime.commands.launch", *args,
                               *extra], stdout=sp.PIPE, stderr=sp.STDOUT, text=True,

@@ -96,6 +96,10 @@ def test_preemption_cancels_the_old_goal_and_continues_smoothly(make_pkg):
     assert (b.goal_id, b.status) == (second.goal_id, m.GoalStatus.SUCCEEDED)
     steps = [abs(x[0] - y[0]) for x, y in zip(r.desired, r.desired[1:])]
     assert max(steps) < 2 * DT * r.plan.joints[0].max_velocity  # no jump at the switch
+    # nor in velocity: the new goal starts from the commanded state at its velocity
+    v = [(y[0] - x[0]) / DT for x, y in zip(r.desired, r.desired[1:])]
+    dv = [abs(b - a) for a, b in zip(v, v[1:])]
+    assert max(dv) <= DT * r.plan.joints[0].max_acceleration * 1.05
 
 
 def test_cancel_stops_within_limits_and_holds(make_pkg):
@@ -237,11 +241,13 @@ def test_header_stamp_in_the_past_skips_due_points(make_pkg):
     rows = [([h + 0.0002 * k for h in home], 0.1 * k) for k in range(1, 31)]
     old = r.jtc.submit(goal(r.names, rows[:5], stamp=time.time() - 10.0))
     assert not old.accepted and old.error_code == -3 and "in the past" in old.reason
-    stamped = time.time() - 1.0  # the first 10 points (1 s) are due already
+    stamped = time.time() - 1.05  # the first 10 points (1.05 s) are due already
     reply = r.jtc.submit(goal(r.names, rows, stamp=stamped))
     assert reply.accepted, reply.reason
     r.run(2)
     traj = r.cm.controllers["arm_controller"].goal.trajectory
-    remaining = traj.duration
-    assert 1.9 < remaining < 2.0 + 1e-6  # 3 s of points, 1 s of which had passed
-    assert len(traj.points) - 1 == 20  # start + the 20 points still due
+    offset = 3.0 - traj.duration  # how long ago (wall) the trajectory's time 0 was
+    assert 1.05 - 2e-3 <= offset < 1.5
+    due = [t - offset for _, t in rows if t - offset > 1e-4]
+    assert [p.time for p in traj.points[1:]] == pytest.approx(due)
+    assert len(due) < len(rows) - 9  # the first 10 points were skipped

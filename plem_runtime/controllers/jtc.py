@@ -14,7 +14,8 @@ loop) picks them up, so the loop is the only writer of the controller's state.
 - ``stamp`` (header.stamp) sets the wall time of time_from_start 0: points already due are
   skipped and the rest keep their absolute times, so a streaming client (the AI server)
   joins trajectories without a seam; a goal whose points are all past is rejected
-  (OLD_HEADER_TIMESTAMP). A future stamp counts as now.
+  (OLD_HEADER_TIMESTAMP). With a future stamp the arm moves from where it is to the first
+  point at that point's absolute time, as ros2_controllers does.
 - While executing: feedback (desired, actual, error) at :data:`FEEDBACK_HZ`; a path tolerance
   violation aborts (PATH_TOLERANCE_VIOLATED). After the last point it succeeds once every
   joint is within its goal tolerance and slower than ``stopped_velocity_tolerance``; with
@@ -46,10 +47,10 @@ FEEDBACK_HZ = 50.0
 MOTION_MARGIN = 0.9  # move_to and braking run at 90% of the joint limits
 
 
-def _shift(points: list[Point], stamp: float) -> list[Point]:
-    """The points still due, with times from now, for a trajectory whose time 0 was ``stamp``
-    (wall time). A future stamp counts as now."""
-    offset = max(0.0, time.time() - stamp)
+def _shift(points: list[Point], stamp: float, at: float | None = None) -> list[Point]:
+    """The points still due, with times from ``at`` (default now), for a trajectory whose
+    time 0 is ``stamp`` (wall time; in the future, every point moves later)."""
+    offset = (time.time() if at is None else at) - stamp
     return [Point(p.time - offset, p.positions, p.velocities, p.accelerations)
             for p in points if p.time - offset > 1e-4]
 
@@ -329,6 +330,9 @@ class JointTrajectoryController:
                 self.goal = goal
                 events.append(self._finish(m.GoalStatus.CANCELED, SUCCESSFUL, "canceled"))
                 continue
+            # the state to start from, taken before the old goal goes: a preempted motion
+            # continues from where it is commanded to be, at its velocity
+            start_p, start_v, start_a = self._start_state()
             if self.goal is not None:
                 old = self.goal
                 self.goal = None
@@ -338,20 +342,22 @@ class JointTrajectoryController:
                     final_positions=list(self.actual))
                 self.results[old.goal_id] = result
                 events.append(Event("result", result, self.name))
-            start_p, start_v, start_a = self._start_state()
             if goal.points is not None:
                 index = [self.joints.index(n) for n in goal.joint_names]
                 start = Point(0.0, tuple(start_p[i] for i in index),
                               tuple(start_v[i] for i in index),
                               tuple(start_a[i] for i in index))
-                pts = _shift(goal.points, goal.stamp) if goal.stamp else goal.points
+                # the start state is the one commanded last cycle: the trajectory's time 0
+                # is one cycle ago, so this cycle already moves on (no one-cycle stall)
+                pts = _shift(goal.points, goal.stamp, time.time() - self.dt) if goal.stamp \
+                    else goal.points
                 pts = [p for p in pts if p.time > 0] or goal.points[-1:]
                 goal.trajectory = Trajectory(start, pts)
             else:
                 self.desired, self.desired_v, self.desired_a = start_p, start_v, start_a
                 self._otg_reset()
             self.braking = False
-            goal.started = now
+            goal.started = now - self.dt
             self.goal = goal
             self._next_feedback = now
 

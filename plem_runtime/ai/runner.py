@@ -1,0 +1,381 @@
+"""Running a policy on the robot in closed loop (``plem/<robot>/ai/start``).
+
+Every 1/``fps`` s the runner takes the latest joint state and robot mode, drops the queued
+actions whose time has passed, and when the queue is down to ``chunk_size_threshold`` of a
+chunk (and no request is in flight: never two at once) asks the policy for a new chunk, in a
+worker thread. A chunk that comes back goes through the :mod:`safety filter
+<plem_runtime.ai.safety_filter>`, is merged with the queue (``latest_only``: the new chunk
+wins where they overlap; ``weighted_average``: 0.3 old + 0.7 new, as LeRobot's async
+inference), and the queue is streamed to the joint trajectory controller as one goal planned
+by the :mod:`streamer <plem_runtime.ai.streamer>`: jerk-limited, joined to the previous goal
+without a seam, and ending at rest. So when the stream starves (a slow policy, a remote host
+gone) the arm decelerates within its limits and holds at the last action, and the next
+chunk starts from there.
+
+Outside TRAJECTORY mode nothing is requested (``waiting_mode``); the controller itself
+aborts its goal when the robot stops accepting commands. ``stop()`` cancels the goal: the
+controller brakes within the limits and holds.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable
+
+from .. import keys
+from .. import messages as m
+from ..errors import PlemError
+from ..plan import JointPlan
+from .safety_filter import SafetyFilter
+from .streamer import Streamer, StreamPlan
+
+log = logging.getLogger("plem.ai.runner")
+
+LEAD = 0.005  # s: a goal's time 0 is this far ahead of planning (it reaches the controller)
+OLD_WEIGHT, NEW_WEIGHT = 0.3, 0.7
+STATUS_HZ = 2.0
+
+
+def percentile(values, q: float) -> float:
+    if not values:
+        return 0.0
+    s = sorted(values)
+    return float(s[min(len(s) - 1, int(round(q / 100.0 * (len(s) - 1))))])
+
+
+def merge(queue: list[tuple[float, list[float]]], times: list[float],
+          positions: list[list[float]], dt: float, how: str):
+    """Merge a chunk's actions (times, positions) into the queue of actions not yet due."""
+    if not times:
+        return list(queue)
+    first = times[0] - dt / 2
+    kept = [a for a in queue if a[0] < first]
+    if how == "latest_only":
+        return kept + list(zip(times, positions))
+    overlap = [a for a in queue if a[0] >= first]
+    out = kept
+    for t, q in zip(times, positions):
+        old = min(overlap, key=lambda a: abs(a[0] - t), default=None)
+        if old is not None and abs(old[0] - t) < dt / 2:
+            q = [OLD_WEIGHT * o + NEW_WEIGHT * n for o, n in zip(old[1], q)]
+        out.append((t, q))
+    return out
+
+
+class Runner:
+    def __init__(self, bus, joints: list[JointPlan], policy, policy_name: str,
+                 request: m.AiStartRequest,
+                 on_status: Callable[[m.AiStatus], None] | None = None) -> None:
+        if request.aggregate not in ("latest_only", "weighted_average"):
+            raise PlemError(f"Unknown aggregate '{request.aggregate}'",
+                            what="latest_only or weighted_average",
+                            why=f"ai/start asked for '{request.aggregate}'",
+                            how="Use one of those")
+        if not (0 < request.fps <= 1000) or not (0 <= request.chunk_size_threshold <= 1):
+            raise PlemError("Bad ai/start timing", what="0 < fps <= 1000 and 0 <= "
+                            "chunk_size_threshold <= 1",
+                            why=f"fps {request.fps}, threshold {request.chunk_size_threshold}",
+                            how="Fix the request")
+        self.bus = bus
+        self.joints = list(joints)
+        self.names = [j.name for j in joints]
+        self.policy = policy
+        self.policy_name = policy_name
+        self.req = request
+        self.on_status = on_status
+        self.filter = SafetyFilter(joints, max_relative_target=request.max_relative_target,
+                                   max_staleness=request.max_staleness)
+        self.streamer = Streamer(joints)
+        self.lock = threading.RLock()
+        self.queue: list[tuple[float, list[float]]] = []  # actions not yet due
+        self.history: deque[tuple[float, list[float]]] = deque(maxlen=8)  # the last due
+        self.chunk_len = 0
+        self.plan: StreamPlan | None = None
+        self.goal_id = ""
+        self.goal_done = True
+        self.in_flight = False
+        self.state = "starting"
+        self.js: m.JointState | None = None
+        self.rs: m.RobotState | None = None
+        self.chunks = 0
+        self.actions_executed = 0
+        self.rejected: dict[str, int] = {}
+        self.policy_errors = 0
+        self.starvations = 0
+        self.last_error = ""
+        self.infer_ms: deque[float] = deque(maxlen=300)
+        self.latency_ms: deque[float] = deque(maxlen=300)
+        self.chunk_times: deque[float] = deque(maxlen=300)
+        self.goal_replies = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ai-infer")
+        self._subs: list = []
+
+    # --- life cycle ---------------------------------------------------------------------
+    def start(self, timeout: float = 3.0) -> None:
+        self._subs = [
+            self.bus.subscribe(keys.JOINT_STATES, self._on_joint_state),
+            self.bus.subscribe(keys.ROBOT_STATE, self._on_robot_state),
+            self.bus.subscribe(keys.FJT_RESULT, self._on_result, controller=self.req.controller,
+                               goal_id="*"),
+        ]
+        deadline = time.monotonic() + timeout
+        while (self.js is None or self.rs is None) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if self.js is None or self.rs is None:
+            self._unsubscribe()
+            missing = "joint_states" if self.js is None else "robot_state"
+            raise PlemError(f"No {missing} from robot '{self.bus.robot}'",
+                            what="A running RT driver on the Zenoh network",
+                            why=f"Nothing arrived on {self.bus.key(keys.JOINT_STATES)} within "
+                                f"{timeout:g} s",
+                            how="Start the robot (plem-launch), or point the AI server at its "
+                                "router with zenoh_connect:=")
+        self.policy.reset()
+        self._thread = threading.Thread(target=self._loop, name="ai-runner", daemon=True)
+        self._thread.start()
+
+    def stop(self, final_state: str = "stopped") -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        self._worker.shutdown(wait=True, cancel_futures=True)
+        with self.lock:
+            if self.goal_id and not self.goal_done:
+                try:
+                    self.bus.request(keys.FJT_CANCEL, m.CancelRequest(goal_id=self.goal_id),
+                                     controller=self.req.controller, timeout=2.0)
+                except PlemError as exc:
+                    log.warning("could not cancel the AI goal: %s", exc.title)
+            self.goal_done = True
+            self.state = final_state
+        self._unsubscribe()
+        close = getattr(self.policy, "close", None)
+        if close is not None:
+            close()
+        self._publish()
+
+    def _unsubscribe(self) -> None:
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
+        self._subs = []
+
+    # --- inputs -------------------------------------------------------------------------
+    def _on_joint_state(self, msg: m.JointState) -> None:
+        self.js = msg
+
+    def _on_robot_state(self, msg: m.RobotState) -> None:
+        self.rs = msg
+
+    def _on_result(self, msg: m.TrajectoryResult) -> None:
+        with self.lock:
+            if msg.goal_id != self.goal_id:
+                return
+            self.goal_done = True
+            if msg.status is m.GoalStatus.ABORTED:
+                self.plan = None
+                self.last_error = f"the controller aborted the stream: {msg.error_string}"
+            elif msg.status is m.GoalStatus.CANCELED and "preempted" not in msg.error_string:
+                self.plan = None  # someone else took over the controller
+
+    # --- the loop -----------------------------------------------------------------------
+    def _loop(self) -> None:
+        period = 1.0 / self.req.fps
+        next_tick = time.monotonic()
+        next_status = 0.0
+        while not self._stop.is_set():
+            try:
+                changed = self._tick()
+            except Exception as exc:  # keep running; the reason goes to the status
+                log.exception("AI runner tick failed")
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                changed = True
+            now = time.monotonic()
+            if changed or now >= next_status:
+                next_status = now + 1.0 / STATUS_HZ
+                self._publish()
+            next_tick += period
+            if next_tick < now:  # fell behind: skip, do not burst
+                next_tick = now + period
+            self._stop.wait(max(0.0, next_tick - time.monotonic()))
+
+    def _set_state(self, state: str) -> bool:
+        if state == self.state:
+            return False
+        if state == "starved":
+            self.starvations += 1
+        log.info("AI runner: %s -> %s", self.state, state)
+        self.state = state
+        return True
+
+    def _tick(self) -> bool:
+        js, rs = self.js, self.rs
+        now = time.time()
+        with self.lock:
+            if not (rs.mode is m.RobotMode.TRAJECTORY and rs.accepting_commands):
+                self.queue.clear()
+                self.history.clear()
+                self.plan = None
+                return self._set_state("waiting_mode")
+            due = [a for a in self.queue if a[0] <= now]
+            if due:
+                self.actions_executed += len(due)
+                self.history.extend(due)
+                self.queue = [a for a in self.queue if a[0] > now]
+            changed = False
+            if not self.queue and self.state in ("running", "waiting_mode") and self.chunks:
+                changed = self._set_state("starved")
+            elif self.state == "waiting_mode":
+                changed = self._set_state("starting")
+            wanted = not self.queue or len(self.queue) <= self.req.chunk_size_threshold * \
+                max(self.chunk_len, 1)
+            if wanted and not self.in_flight:
+                self.in_flight = True
+                obs = self._observation(js, rs)
+                self._worker.submit(self._infer, obs, time.time())
+            return changed
+
+    def _observation(self, js: m.JointState, rs: m.RobotState) -> m.Observation:
+        index = {n: i for i, n in enumerate(js.name)}
+        pick = [index[n] for n in self.names]
+        return m.Observation(stamp=js.stamp, joint_names=list(self.names),
+                             positions=[js.position[i] for i in pick],
+                             velocities=[js.velocity[i] for i in pick] if js.velocity else
+                             [0.0] * len(pick),
+                             efforts=[js.effort[i] for i in pick] if js.effort else
+                             [0.0] * len(pick),
+                             mode=rs.mode.value, prompt=self.req.prompt)
+
+    def _infer(self, obs: m.Observation, built: float) -> None:
+        try:
+            t0 = time.perf_counter()
+            try:
+                chunk = self.policy.infer(obs)
+            except Exception as exc:
+                with self.lock:
+                    self.policy_errors += 1
+                    self.last_error = f"policy: {exc}"
+                log.warning("policy '%s' failed: %s", self.policy_name, exc)
+                self._stop.wait(0.1)  # do not spin on a dead remote
+                return
+            self.infer_ms.append((time.perf_counter() - t0) * 1000.0)
+            if self._stop.is_set():
+                return
+            self._take(chunk, obs, built)
+        except Exception as exc:
+            log.exception("AI runner failed on a chunk")
+            self.last_error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self.in_flight = False
+
+    def _take(self, chunk: m.ActionChunk, obs: m.Observation, built: float) -> None:
+        with self.lock:
+            rs, js = self.rs, self.js
+            current = dict(zip(js.name, js.position))
+            ref_p, ref_v = self._reference(chunk, obs)
+            res = self.filter.check(
+                chunk, now=time.time(), mode=rs.mode, accepting=rs.accepting_commands,
+                reference_positions=ref_p, reference_velocities=ref_v,
+                current_positions=[current[n] for n in self.names])
+            for reason, count in res.rejected.items():
+                self.rejected[reason] = self.rejected.get(reason, 0) + count
+            if res.reason:
+                self.last_error = f"rejected ({res.reason}): {res.detail}"
+            if not res.positions:
+                return
+            self.chunks += 1
+            self.chunk_times.append(time.monotonic())
+            self.chunk_len = len(chunk.positions)
+            now = time.time()
+            merged = merge(self.queue, res.times, res.positions, chunk.dt, self.req.aggregate)
+            self.history.extend(a for a in merged if a[0] <= now)
+            self.queue = [a for a in merged if a[0] > now]
+            if not self.queue:
+                return
+            if self._send(now):
+                self.latency_ms.append((time.time() - built) * 1000.0)
+                self._set_state("running")
+
+    def _reference(self, chunk: m.ActionChunk, obs: m.Observation):
+        """The step reference for a chunk, at the time of the observation it answers (one
+        action before its first): the action stream itself where it covers that time (the
+        chunk is checked as the continuation it will be; the commanded motion lags the
+        actions by the tracking error, which over dt squared would read as acceleration),
+        else the commanded stream, else the observed state."""
+        t = obs.stamp
+        stream = [*self.history, *self.queue]
+        for (ta, qa), (tb, qb) in zip(stream, stream[1:]):
+            if ta <= t <= tb and tb > ta:
+                u = (t - ta) / (tb - ta)
+                return ([a + u * (b - a) for a, b in zip(qa, qb)],
+                        [(b - a) / (tb - ta) for a, b in zip(qa, qb)])
+        plan = self.plan
+        if plan is not None and not self.goal_done:
+            p, v, _ = plan.state_at(t)
+            return p, v
+        return list(obs.positions), list(obs.velocities)
+
+    def _send(self, now: float) -> bool:
+        plan = self.plan
+        if plan is not None and not self.goal_done and now + LEAD < plan.end:
+            t0 = plan.grid_time(now + LEAD)
+            start = plan.state_at(t0)
+        elif plan is not None and not self.goal_done:  # resting at the end of the last goal
+            t0 = now + LEAD
+            start = (plan.state_at(plan.end)[0], [0.0] * len(self.names),
+                     [0.0] * len(self.names))
+        else:
+            js = self.js
+            current = dict(zip(js.name, js.position))
+            t0 = now + LEAD
+            start = ([current[n] for n in self.names], [0.0] * len(self.names),
+                     [0.0] * len(self.names))
+        new = self.streamer.plan(t0, start, self.queue)
+        goal = m.FollowJointTrajectoryGoal(joint_names=list(self.names), points=new.points,
+                                           stamp=t0)
+        try:
+            reply = self.bus.request(keys.FJT_GOAL, goal, controller=self.req.controller,
+                                     timeout=1.0)
+        except PlemError as exc:
+            self.last_error = f"controller: {exc.title}: {exc.why}"
+            self.rejected["controller"] = self.rejected.get("controller", 0) + len(self.queue)
+            return False
+        self.goal_replies += 1
+        if not reply.accepted:
+            self.last_error = f"the controller rejected the stream: {reply.reason}"
+            self.rejected["controller"] = self.rejected.get("controller", 0) + len(self.queue)
+            self.plan, self.goal_done = None, True
+            return False
+        self.plan, self.goal_id, self.goal_done = new, reply.goal_id, False
+        return True
+
+    # --- status -------------------------------------------------------------------------
+    def status(self) -> m.AiStatus:
+        now = time.monotonic()
+        recent = [t for t in self.chunk_times if now - t <= 5.0]
+        hz = (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 1 and \
+            recent[-1] > recent[0] else 0.0
+        infer, lat = list(self.infer_ms), list(self.latency_ms)
+        return m.AiStatus(stamp=time.time(), state=self.state, policy=self.policy_name,
+                          chunks=self.chunks, actions_executed=self.actions_executed,
+                          inference_hz=hz, infer_ms_p50=percentile(infer, 50),
+                          infer_ms_p99=percentile(infer, 99),
+                          latency_ms_p50=percentile(lat, 50),
+                          latency_ms_p99=percentile(lat, 99), rejected=dict(self.rejected),
+                          policy_errors=self.policy_errors, starvations=self.starvations,
+                          last_error=self.last_error)
+
+    def _publish(self) -> None:
+        if self.on_status is not None:
+            try:
+                self.on_status(self.status())
+            except Exception:
+                log.exception("publishing the AI status failed")

@@ -1,0 +1,230 @@
+"""The AI server's parts in process: the safety filter (a property test), the streamer, the
+chunk merge, the replay policy's files, and the openpi msgpack-numpy codec."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from plem_runtime import messages as m
+from plem_runtime.ai.openpi import packb, unpackb
+from plem_runtime.ai.policies import PolicyContext, ReplayPolicy, make_policy
+from plem_runtime.ai.runner import merge
+from plem_runtime.ai.safety_filter import SafetyFilter
+from plem_runtime.ai.streamer import Streamer
+from plem_runtime.errors import ConfigError
+from plem_runtime.plan import JointPlan
+from plem_runtime.trajectory import Point, validate
+
+JOINTS = [JointPlan(name=f"j{i}", type="revolute", min_position=-2.0, max_position=2.0,
+                    max_velocity=2.0, max_acceleration=5.0, max_jerk=50.0) for i in range(3)]
+NAMES = [j.name for j in JOINTS]
+DT = 1 / 30
+
+
+def chunk(rows, dt=DT, stamp=100.0, names=NAMES):
+    return m.ActionChunk(joint_names=list(names), positions=[list(r) for r in rows], dt=dt,
+                         observation_stamp=stamp)
+
+
+def check(f, c, now=100.01, mode="TRAJECTORY", accepting=True, ref=None, current=None):
+    ref = ref or ([0.0] * 3, [0.0] * 3)
+    return f.check(c, now=now, mode=mode, accepting=accepting, reference_positions=ref[0],
+                   reference_velocities=ref[1], current_positions=current or ref[0])
+
+
+# --- the safety filter ---------------------------------------------------------------------
+values = st.one_of(st.floats(-3.0, 3.0), st.sampled_from([math.nan, math.inf, -math.inf,
+                                                          1e9, 2.0001, -2.5]))
+smooth = st.floats(-0.004, 0.004)
+
+
+@st.composite
+def hostile_chunks(draw):
+    n = draw(st.integers(1, 12))
+    start = [draw(st.floats(-1.9, 1.9)) for _ in range(3)]
+    rows, q = [], list(start)
+    for _ in range(n):
+        if draw(st.booleans()):
+            q = [x + draw(smooth) for x in q]  # plausible steps
+            rows.append(list(q))
+        else:
+            rows.append([draw(values) for _ in range(3)])  # NaN, jumps, out of range
+    return start, rows
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(hostile_chunks(), st.sampled_from([None, 0.05, 0.25]))
+def test_no_violation_gets_past_the_filter(case, mrt):
+    """Whatever a hostile policy sends, the accepted actions are an unmodified prefix that is
+    finite, in range, and steps within the velocity and acceleration limits from the
+    reference, the first within max_relative_target of the current state."""
+    start, rows = case
+    f = SafetyFilter(JOINTS, max_relative_target=mrt, max_staleness=0.5)
+    res = check(f, chunk(rows), ref=(start, [0.0] * 3))
+    k = len(res.positions)
+    assert res.positions == rows[:k]
+    assert sum(res.rejected.values()) == len(rows) - k
+    assert res.times == pytest.approx([100.0 + (i + 1) * DT for i in range(k)])
+    prev, prev_v = start, [0.0] * 3
+    for i, q in enumerate(res.positions):
+        for j, (x, joint) in enumerate(zip(q, JOINTS)):
+            assert math.isfinite(x) and joint.min_position <= x <= joint.max_position
+            v = (x - prev[j]) / DT
+            assert abs(v) <= joint.max_velocity
+            assert abs(v - prev_v[j]) / DT <= joint.max_acceleration
+            if i == 0 and mrt is not None:
+                assert abs(x - start[j]) <= mrt
+        prev_v = [(x - p) / DT for x, p in zip(q, prev)]
+        prev = q
+
+
+def test_each_rejection_is_counted_with_its_reason():
+    f = SafetyFilter(JOINTS, max_relative_target=0.1, max_staleness=0.5)
+    ok = [[0.001 * k] * 3 for k in range(1, 4)]
+    assert check(f, chunk(ok)).positions == ok
+    cases = {
+        "joint_names": chunk(ok, names=["j0", "j1", "x"]),
+        "size": chunk([[0.0, 0.0]] * 3),
+        "bad_dt": chunk(ok, dt=0.0),
+        "stale": chunk(ok, stamp=99.0),
+        "empty": chunk([]),
+    }
+    for reason, c in cases.items():
+        res = check(f, c)
+        assert res.reason == reason and not res.positions, reason
+    assert check(f, chunk(ok), mode="HOLD").reason == "mode"
+    assert check(f, chunk(ok), accepting=False).reason == "mode"
+    assert check(f, chunk(ok), current=[0.5, 0, 0]).reason == "max_relative_target"
+    res = check(f, chunk(ok[:1] + [[math.nan, 0, 0]] + ok[1:]))
+    assert res.reason == "not_finite" and len(res.positions) == 1
+    assert res.rejected == {"not_finite": 1, "truncated": 2}
+    assert check(f, chunk([[0.0, 0.0, 2.5]])).reason == "position_limit"
+    assert check(f, chunk([[0.0, 0.0, 0.0], [0.0, 0.0, 0.09]])).reason == "velocity_limit"
+    assert check(f, chunk([[0.0, 0.0, 0.01]])).reason == "acceleration_limit"
+    # names in another order are reordered, not rejected
+    res = check(f, chunk([[0.003, 0.001, 0.002]], names=["j2", "j0", "j1"]))
+    assert res.positions == [[0.001, 0.002, 0.003]]
+
+
+# --- the streamer --------------------------------------------------------------------------
+def accepted_by_controller(plan, start):
+    pts = [Point(p.time_from_start, tuple(p.positions), tuple(p.velocities),
+                 tuple(p.accelerations)) for p in plan.points]
+    validate(NAMES, pts, {j.name: j for j in JOINTS}, start[0], start_velocities=start[1],
+             start_accelerations=start[2], allow_nonzero_end_velocity=False)
+
+
+def sine(t):
+    return [0.3 * math.sin(1.5 * t), 0.2 * math.sin(t), -0.1 * math.sin(2 * t)]
+
+
+def test_stream_tracks_chains_and_ends_at_rest():
+    s = Streamer(JOINTS)
+    start = ([0.0] * 3, [0.0] * 3, [0.0] * 3)
+    plan = s.plan(0.0, start, [((k + 1) * DT, sine((k + 1) * DT)) for k in range(10)])
+    accepted_by_controller(plan, start)
+    errors = []
+    for _ in range(40):  # a new chunk every ~0.17 s, each planned from the last plan
+        now = plan.t0 + 0.17
+        t0 = plan.grid_time(now + 0.005)
+        state = plan.state_at(t0)
+        obs = now - 0.01
+        new = s.plan(t0, state, [(obs + (k + 1) * DT, sine(obs + (k + 1) * DT))
+                                 for k in range(10)])
+        accepted_by_controller(new, state)
+        assert new.samples[0][1] == state[0]  # starts exactly where the old one was
+        errors += [abs(p[j] - sine(new.t0 + t)[j]) for t, p, _, _ in new.samples[:8]
+                   for j in range(3)]
+        plan = new
+    assert max(errors[60:]) < 2e-3  # after the start-up transient: within 2 mrad
+    last = plan.samples[-1]
+    assert last[2] == [0.0] * 3 and last[3] == [0.0] * 3  # at rest: a starved stream holds
+
+
+def test_stream_that_would_leave_the_range_brakes_inside_it():
+    s = Streamer(JOINTS)
+    start = ([1.9, 0.0, 0.0], [1.5, 0.0, 0.0], [0.0] * 3)
+    plan = s.plan(0.0, start, [(0.5, [1.999, 0.0, 0.0])])
+    assert plan.truncated
+    assert plan.samples[-1][2] == [0.0] * 3
+    # it brakes as hard as the limits allow; ruckig has no position limits, so the plan
+    # stops at the first sample that would leave the range and brakes from there
+    assert all(abs(v) <= 2.0 for _, _, vs, _ in plan.samples for v in vs)
+
+
+def test_merge_latest_only_and_weighted_average():
+    q = [(1.0, [0.0]), (2.0, [0.0]), (3.0, [0.0])]
+    assert merge(q, [2.0, 3.0, 4.0], [[1.0]] * 3, 1.0, "latest_only") == \
+        [(1.0, [0.0]), (2.0, [1.0]), (3.0, [1.0]), (4.0, [1.0])]
+    out = merge(q, [2.0, 3.0, 4.0], [[1.0]] * 3, 1.0, "weighted_average")
+    assert out == [(1.0, [0.0]), (2.0, [pytest.approx(0.7)]), (3.0, [pytest.approx(0.7)]),
+                   (4.0, [1.0])]
+
+
+# --- policies ------------------------------------------------------------------------------
+def obs_at(stamp, q=(0.0, 0.0, 0.0)):
+    return m.Observation(stamp=stamp, joint_names=NAMES, positions=list(q),
+                         velocities=[0.0] * 3, efforts=[0.0] * 3)
+
+
+def test_replay_plays_csv_and_json_at_their_rate(tmp_path):
+    ctx = PolicyContext("t", JOINTS)
+    csv = tmp_path / "rec.csv"
+    csv.write_text("time,j2,j0,j1\n" + "".join(f"{0.1 * k},{k},{-k},{2 * k}\n"
+                                                for k in range(11)))
+    p = ReplayPolicy({"file": str(csv), "chunk_size": 3}, ctx)
+    assert p.dt == pytest.approx(0.1)
+    c = p.infer(obs_at(50.0))
+    assert c.positions == [pytest.approx([-k, 2 * k, k]) for k in (1, 2, 3)]
+    c = p.infer(obs_at(50.25))  # between samples: interpolated at the action's own time
+    assert c.positions[0] == pytest.approx([-3.5, 7.0, 3.5])
+    assert p.infer(obs_at(52.0)).positions[-1] == pytest.approx([-10, 20, 10])  # holds
+    js = tmp_path / "rec.json"
+    js.write_text(json.dumps({"joint_names": NAMES, "dt": 0.05,
+                              "positions": [[0.01 * k] * 3 for k in range(5)]}))
+    p = make_policy("replay", {"file": str(js), "chunk_size": 2, "loop": True}, ctx)
+    assert p.infer(obs_at(7.0)).positions == [pytest.approx([0.01] * 3),
+                                              pytest.approx([0.02] * 3)]
+
+
+@pytest.mark.parametrize("text,why", [
+    ("time,j0,j1\n0,1,2\n", "lacks joints"),
+    ("time,j0,j1,j2\n0,1,2\n", "3 values for 4 columns"),
+    ("time,j0,j1,j2\n0,1,2,x\n", "not all numbers"),
+    ("time,j0,j1,j2\n0,1,2,3\n0,1,2,3\n", "increase strictly"),
+])
+def test_replay_file_errors_say_what_to_fix(tmp_path, text, why):
+    f = tmp_path / "bad.csv"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        ReplayPolicy({"file": str(f)}, PolicyContext("t", JOINTS))
+    assert why in info.value.title + info.value.why
+
+
+def test_policy_parameters_are_typed():
+    with pytest.raises(ConfigError) as info:
+        make_policy("hold", {"chunk_sise": 3}, PolicyContext("t", JOINTS))
+    assert "chunk_size" in info.value.what
+    with pytest.raises(Exception) as info:
+        make_policy("no_such_policy", {}, PolicyContext("t", JOINTS))
+    assert "hold" in str(getattr(info.value, "why", info.value))
+
+
+def test_msgpack_numpy_matches_openpi():
+    obs = {"observation/state": np.arange(6, dtype=np.float32),
+           "observation/image": np.zeros((4, 5, 3), dtype=np.uint8), "prompt": "pick",
+           "n": np.int64(3)}
+    back = unpackb(packb(obs))
+    assert back["observation/state"].dtype == np.float32
+    assert back["observation/state"].tolist() == list(range(6))
+    assert back["observation/image"].shape == (4, 5, 3)
+    assert back["prompt"] == "pick" and back["n"] == 3
+    raw = packb({"a": np.ones(2, dtype="<f4")})
+    import msgpack
+    plain = msgpack.unpackb(raw)  # the wire format openpi-client reads
+    assert plain["a"][b"__ndarray__"] is True and plain["a"][b"dtype"] == "<f4"
+    assert plain["a"][b"shape"] == [2]
