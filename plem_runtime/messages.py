@@ -400,7 +400,9 @@ class AiStatus(msgspec.Struct, frozen=True, kw_only=True):
     inference_hz: float = 0.0
     infer_ms_p50: float = 0.0
     infer_ms_p99: float = 0.0
-    latency_ms_p50: float = 0.0  # observation -> trajectory sent to the controller
+    command_ms_p50: float = 0.0  # observation -> the trajectory command sent
+    command_ms_p99: float = 0.0
+    latency_ms_p50: float = 0.0  # observation -> the controller has accepted it
     latency_ms_p99: float = 0.0
     rejected: dict[str, int] = {}  # actions rejected, by reason (see safety_filter)
     policy_errors: int = 0  # infer calls that failed (remote gone, timeout, exception)

@@ -109,6 +109,8 @@ class Runner:
         self.last_error = ""
         self.infer_ms: deque[float] = deque(maxlen=300)
         self.latency_ms: deque[float] = deque(maxlen=300)
+        self.command_ms: deque[float] = deque(maxlen=300)
+        self._sent_at = 0.0
         self.chunk_times: deque[float] = deque(maxlen=300)
         self.goal_replies = 0
         self._stop = threading.Event()
@@ -137,6 +139,9 @@ class Runner:
                             how="Start the robot (plem-launch), or point the AI server at its "
                                 "router with zenoh_connect:=")
         self.policy.reset()
+        zeros = [0.0] * len(self.names)
+        self.streamer.plan(time.time(), (list(self.js.position)[:len(zeros)], zeros, zeros),
+                           [])  # warm up (imports, first allocations) off the latency path
         self._thread = threading.Thread(target=self._loop, name="ai-runner", daemon=True)
         self._thread.start()
 
@@ -301,6 +306,7 @@ class Runner:
             if not self.queue:
                 return
             if self._send(now):
+                self.command_ms.append((self._sent_at - built) * 1000.0)
                 self.latency_ms.append((time.time() - built) * 1000.0)
                 self._set_state("running")
 
@@ -341,6 +347,7 @@ class Runner:
         new = self.streamer.plan(t0, start, self.queue)
         goal = m.FollowJointTrajectoryGoal(joint_names=list(self.names), points=new.points,
                                            stamp=t0)
+        self._sent_at = time.time()
         try:
             reply = self.bus.request(keys.FJT_GOAL, goal, controller=self.req.controller,
                                      timeout=1.0)
@@ -363,11 +370,13 @@ class Runner:
         recent = [t for t in self.chunk_times if now - t <= 5.0]
         hz = (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 1 and \
             recent[-1] > recent[0] else 0.0
-        infer, lat = list(self.infer_ms), list(self.latency_ms)
+        infer, lat, cmd = list(self.infer_ms), list(self.latency_ms), list(self.command_ms)
         return m.AiStatus(stamp=time.time(), state=self.state, policy=self.policy_name,
                           chunks=self.chunks, actions_executed=self.actions_executed,
                           inference_hz=hz, infer_ms_p50=percentile(infer, 50),
                           infer_ms_p99=percentile(infer, 99),
+                          command_ms_p50=percentile(cmd, 50),
+                          command_ms_p99=percentile(cmd, 99),
                           latency_ms_p50=percentile(lat, 50),
                           latency_ms_p99=percentile(lat, 99), rejected=dict(self.rejected),
                           policy_errors=self.policy_errors, starvations=self.starvations,

@@ -105,6 +105,9 @@ class JointTrajectoryController:
         self._next_feedback = 0.0
         self._otg = None
         self._cancelled_early: set[str] = set()  # cancels that overtook their goal
+        # (wall time, desired p, v, a, moving, loop clock) after the last cycle: one tuple,
+        # replaced whole
+        self._snapshot: tuple | None = None
         c = config.constraints
         self.default_path_tol = {j: c.joints[j].trajectory if j in c.joints else 0.0
                                  for j in self.joints}
@@ -165,14 +168,14 @@ class JointTrajectoryController:
                         tuple(p.accelerations) if p.accelerations is not None else None)
                   for p in msg.points]
         index = [self.joints.index(n) for n in msg.joint_names]
-        start_p, start_v, start_a = self._start_state()
+        start_p, start_v, start_a, start_wall, _ = self._start_state()
         if msg.stamp:
-            due = _shift(points, msg.stamp)
+            due = _shift(points, msg.stamp, start_wall)
             if not due:
                 return self._reject(f"every point is in the past (header stamp "
                                     f"{time.time() - msg.stamp:.3f} s ago)", OLD_HEADER_TIMESTAMP)
         try:
-            validate(msg.joint_names, _shift(points, msg.stamp) if msg.stamp else points,
+            validate(msg.joint_names, due if msg.stamp else points,
                      self.limits, [start_p[i] for i in index],
                      start_velocities=[start_v[i] for i in index],
                      start_accelerations=[start_a[i] for i in index],
@@ -240,11 +243,16 @@ class JointTrajectoryController:
 
     # the loop ---------------------------------------------------------------------------------
     def _start_state(self):
-        moving = self.goal is not None or self.braking
-        if moving or self.config.open_loop_control:
-            return list(self.desired), list(self.desired_v), list(self.desired_a)
+        """(positions, velocities, accelerations, wall time they are for) a new trajectory
+        starts from: the last commanded state while moving (the snapshot the control loop
+        left after its last cycle, consistent even when read from another thread), else
+        the measured one at rest."""
+        snap = self._snapshot
+        if snap is not None and (snap[4] or self.config.open_loop_control):
+            return list(snap[1]), list(snap[2]), list(snap[3]), snap[0], snap[5]
         n = len(self.joints)
-        return list(self.actual), [0.0] * n, [0.0] * n
+        clock = snap[5] if snap is not None else None
+        return list(self.actual), [0.0] * n, [0.0] * n, time.time() - self.dt, clock
 
     def _read(self, state: dict[str, float]) -> None:
         self.actual = [state[f"{j}/position"] for j in self.joints]
@@ -332,7 +340,7 @@ class JointTrajectoryController:
                 continue
             # the state to start from, taken before the old goal goes: a preempted motion
             # continues from where it is commanded to be, at its velocity
-            start_p, start_v, start_a = self._start_state()
+            start_p, start_v, start_a, start_wall, start_clock = self._start_state()
             if self.goal is not None:
                 old = self.goal
                 self.goal = None
@@ -348,8 +356,8 @@ class JointTrajectoryController:
                               tuple(start_v[i] for i in index),
                               tuple(start_a[i] for i in index))
                 # the start state is the one commanded last cycle: the trajectory's time 0
-                # is one cycle ago, so this cycle already moves on (no one-cycle stall)
-                pts = _shift(goal.points, goal.stamp, time.time() - self.dt) if goal.stamp \
+                # is when that was, so this cycle already moves on (no one-cycle stall)
+                pts = _shift(goal.points, goal.stamp, start_wall) if goal.stamp \
                     else goal.points
                 pts = [p for p in pts if p.time > 0] or goal.points[-1:]
                 goal.trajectory = Trajectory(start, pts)
@@ -357,7 +365,9 @@ class JointTrajectoryController:
                 self.desired, self.desired_v, self.desired_a = start_p, start_v, start_a
                 self._otg_reset()
             self.braking = False
-            goal.started = now - self.dt
+            # time 0 is the cycle the start state was commanded in (the last one)
+            goal.started = start_clock if start_clock is not None and \
+                now - 0.1 < start_clock <= now else now - self.dt
             self.goal = goal
             self._next_feedback = now
 
@@ -405,6 +415,8 @@ class JointTrajectoryController:
                 command[f"{j}/velocity"] = self.desired_v[i]
             if f"{j}/acceleration" in command:
                 command[f"{j}/acceleration"] = self.desired_a[i]
+        self._snapshot = (time.time(), list(self.desired), list(self.desired_v),
+                          list(self.desired_a), self.goal is not None or self.braking, now)
         return events
 
     def _advance_goal(self, now: float, goal: Goal, events: list[Event]) -> None:
