@@ -228,7 +228,7 @@ def work(ctx: NodeContext) -> int:
                                "'plem.policies'",
                           why=f"Available: {', '.join(available())}",
                           how="Install the package providing it, or use a built-in")
-    with Bus.open(plan.robot_name, connect=plan.zenoh.connect) as bus:
+    with Bus.for_plan(plan, NAME) as bus:
         server = AiServer(ctx, bus, params)
         bus.serve(keys.AI_INFER, server.infer, threaded=True)
         for name in server.hosted:

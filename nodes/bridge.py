@@ -106,7 +106,7 @@ def work(ctx: NodeContext) -> int:
             controllers = list(load_controllers_config(plan).controllers) or controllers
         except ConfigError:
             pass
-    with Bus.open(plan.robot_name, connect=plan.zenoh.connect) as bus:
+    with Bus.for_plan(plan, NAME) as bus:
         loop = asyncio.new_event_loop()
         bridge = Bridge(bus, plan.robot_name, controllers, plan.joints, loop, config)
         stop = asyncio.Event()

@@ -83,7 +83,7 @@ def work(ctx: NodeContext) -> int:
     cm = ControllerManager(plan, config)
     cm.start()
     with contextlib.ExitStack() as stack:
-        bus = stack.enter_context(Bus.open(plan.robot_name, connect=plan.zenoh.connect))
+        bus = stack.enter_context(Bus.for_plan(plan, NAME))
         outbox = Outbox(bus)
         outbox.start()
         stack.callback(outbox.stop)

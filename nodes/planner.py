@@ -57,7 +57,7 @@ def work(ctx: NodeContext) -> int:
     planner = load_planner(plan)
     for warning in planner.warnings:
         log.warning(warning)
-    with Bus.open(plan.robot_name, connect=plan.zenoh.connect) as bus:
+    with Bus.for_plan(plan, NAME) as bus:
         client = RobotClient(plan.robot_name, bus=bus)
 
         def current() -> dict[str, float]:

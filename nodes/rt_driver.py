@@ -120,7 +120,7 @@ def work(ctx: NodeContext) -> int:
         backend.connect()
         stack.callback(backend.disconnect)
         driver = RtDriver(config, plan.joints, segment, backend)
-        bus = stack.enter_context(Bus.open(plan.robot_name, connect=plan.zenoh.connect))
+        bus = stack.enter_context(Bus.for_plan(plan, NAME))
         timer = LoopTimer(config.rate, mode=config.timing, spin_us=config.spin_us,
                           keep_all=config.period_log is not None)
 
@@ -131,6 +131,12 @@ def work(ctx: NodeContext) -> int:
             return m.SetModeReply(accepted=accepted, mode=driver.modes.mode, reason=reason)
 
         bus.serve(keys.SET_MODE, set_mode)
+        limits = m.JointLimitsReply(robot=plan.robot_name, joints=[
+            m.JointLimit(name=j.name, type=j.type, min_position=j.min_position,
+                         max_position=j.max_position, max_velocity=j.max_velocity,
+                         max_acceleration=j.max_acceleration, max_jerk=j.max_jerk,
+                         max_effort=j.max_effort) for j in plan.joints])
+        bus.serve(keys.JOINT_LIMITS, lambda req: limits)
         inject = getattr(backend, "inject", None)
         if inject is not None:
             def on_fault(req: m.FaultRequest) -> m.Ack:

@@ -18,6 +18,8 @@ when it cannot.
 
 from __future__ import annotations
 
+import re
+
 import json
 import logging
 import threading
@@ -93,7 +95,7 @@ def open_session(mode: str = "client", *, listen: Iterable[str] = (),
         raise ZenohError(
             f"Cannot open a Zenoh {mode} session",
             what=f"listen {list(listen) or 'nothing'}, connect {list(connect) or 'nothing'}",
-            why=str(exc),
+            why=re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc)).strip(),
             how="Is the port already in use (another plem-launch?) or the router down? "
                 "Choose another zenoh_listen:= port, or start the robot's plem-launch") from None
 
@@ -118,6 +120,18 @@ class Bus:
              mode: str = "client", user_config: str | Path | None = None) -> "Bus":
         return cls(open_session(mode, listen=listen, connect=connect, user_config=user_config),
                    robot)
+
+    @classmethod
+    def for_plan(cls, plan, component: str | None = None) -> "Bus":
+        """The session a component of ``plan`` uses (its client config under the security
+        profile); with ``component``, its log records (INFO and up) are published on
+        ``plem/<robot>/log/<component>`` too, rate-limited."""
+        bus = cls.open(plan.robot_name, connect=plan.zenoh.connect,
+                       user_config=plan.zenoh.client_config)
+        if component:
+            bus._log_handler = ZenohLogHandler(bus, component)
+            logging.getLogger().addHandler(bus._log_handler)
+        return bus
 
     def key(self, spec: KeySpec, **fields: str) -> str:
         return key(spec, self.robot, **fields)
@@ -245,6 +259,10 @@ class Bus:
         return tok
 
     def close(self) -> None:
+        handler = getattr(self, "_log_handler", None)
+        if handler is not None:
+            logging.getLogger().removeHandler(handler)
+            self._log_handler = None
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
@@ -265,3 +283,45 @@ class Bus:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class ZenohLogHandler(logging.Handler):
+    """Publishes log records on ``plem/<robot>/log/<component>``: a token bucket (20 records/s,
+    bursts of 50) so that a log storm cannot flood the network; what it drops is counted in
+    the next record that goes out. Never raises, never blocks (congestion: drop)."""
+
+    RATE, BURST = 20.0, 50.0
+
+    def __init__(self, bus: "Bus", component: str, level: int = logging.INFO) -> None:
+        super().__init__(level)
+        self.bus, self.component = bus, component
+        self.tokens, self.last = self.BURST, None
+        self.dropped = 0
+        self._emitting = threading.local()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        import time
+
+        if getattr(self._emitting, "busy", False) or record.name.startswith("zenoh"):
+            return  # a record logged while publishing one (zenoh's own) must not recurse
+        now = time.monotonic()
+        if self.last is not None:
+            self.tokens = min(self.BURST, self.tokens + (now - self.last) * self.RATE)
+        self.last = now
+        if self.tokens < 1.0:
+            self.dropped += 1
+            return
+        self.tokens -= 1.0
+        self._emitting.busy = True
+        try:
+            from .keys import LOG
+
+            self.bus.publish(LOG, m.LogMessage(
+                stamp=record.created, component=self.component, level=record.levelname,
+                message=record.getMessage()[:2000], logger=record.name,
+                dropped=self.dropped), component=self.component)
+            self.dropped = 0
+        except Exception:
+            pass
+        finally:
+            self._emitting.busy = False

@@ -112,6 +112,12 @@ AI_STOP = KeySpec("plem/{robot}/ai/stop", "query", m.EmptyRequest, m.Ack, role="
 AI_STATUS = KeySpec("plem/{robot}/ai/status", "pub", m.AiStatus, congestion="block",
                     rate="2 Hz and on change", doc="state, rates, latencies, rejections")
 
+LOG = KeySpec("plem/{robot}/log/{component}", "pub", m.LogMessage,
+              rate="at most 20/s per component (bursts of 50), then dropped and counted",
+              doc="a component's log records (INFO and up)")
+JOINT_LIMITS = KeySpec("plem/{robot}/rt_driver/joint_limits", "query", m.EmptyRequest,
+                       m.JointLimitsReply, doc="the joint limits the RT driver enforces")
+
 SUPERVISOR_STATUS = KeySpec(
     "plem/{robot}/supervisor/status", "pub", m.SupervisorStatus, congestion="block",
     rate="on change and 1 Hz", doc="pid, state, restarts and uptime of every component")
@@ -120,7 +126,8 @@ CATALOGUE: tuple[KeySpec, ...] = (
     JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, ALIVE,
     LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, MOVE_TO, FJT_FEEDBACK,
     FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS, PLAN, EXECUTE, IK, FK,
-    NAMED_STATES, AI_INFER, AI_POLICY_INFER, AI_START, AI_STOP, AI_STATUS, SUPERVISOR_STATUS,
+    NAMED_STATES, AI_INFER, AI_POLICY_INFER, AI_START, AI_STOP, AI_STATUS, LOG, JOINT_LIMITS,
+    SUPERVISOR_STATUS,
 )
 
 
@@ -140,3 +147,29 @@ def markdown_table() -> str:
         rows.append(f"| `{spec.template}` | {spec.kind} | {msg} | {spec.role} | "
                     f"{spec.congestion} | {spec.rate} | {spec.doc} |")
     return "\n".join(rows)
+
+
+def _pattern(template: str):
+    import re
+
+    parts = re.split(r"(\{[a-z_]+\})", template)
+    regex = "".join(f"(?P<{p[1:-1]}>[^/]+)" if p.startswith("{") else re.escape(p)
+                    for p in parts)
+    return re.compile(f"^{regex}$")
+
+
+def match(key_expr: str, kind: str | None = None) -> tuple[KeySpec, dict[str, str]] | None:
+    """The catalogue entry a concrete key belongs to, and its fields (``robot``, ...);
+    ``kind`` prefers one kind where a key is both (a result is a pub and a query)."""
+    found = []
+    for spec in CATALOGUE:
+        hit = _pattern(spec.template).match(key_expr)
+        if hit:
+            found.append((spec, hit.groupdict()))
+    if kind is not None:
+        found.sort(key=lambda item: item[0].kind != kind)
+    # the most specific template first (fewer {fields})
+    found.sort(key=lambda item: item[0].template.count("{"))
+    if kind is not None:
+        found.sort(key=lambda item: item[0].kind != kind)
+    return found[0] if found else None

@@ -410,6 +410,36 @@ class AiStatus(msgspec.Struct, frozen=True, kw_only=True):
     last_error: str = ""
 
 
+# --- logs and the robot's limits -----------------------------------------------------------
+class LogMessage(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/log/<component>``: one log record of a component."""
+
+    stamp: float
+    component: str
+    level: str  # DEBUG | INFO | WARNING | ERROR | CRITICAL
+    message: str
+    logger: str = ""
+    dropped: int = 0  # records dropped by the rate limit since the previous one
+
+
+class JointLimit(msgspec.Struct, frozen=True, kw_only=True):
+    name: str
+    type: str
+    min_position: float | None
+    max_position: float | None
+    max_velocity: float
+    max_acceleration: float
+    max_jerk: float
+    max_effort: float | None = None
+
+
+class JointLimitsReply(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/rt_driver/joint_limits``: the limits the driver enforces."""
+
+    robot: str
+    joints: list[JointLimit]
+
+
 # --- supervisor ---------------------------------------------------------------------------
 class ComponentStatus(msgspec.Struct, frozen=True, kw_only=True):
     name: str

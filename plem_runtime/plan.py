@@ -61,7 +61,12 @@ class ZenohPlan(msgspec.Struct, frozen=True, kw_only=True):
     listen: list[str] = []
     #: Other hosts' routers this host's router (or, without one, the components) join.
     remote: list[str] = []
+    #: The router's Zenoh config file (zenoh_config:=, or the security profile's).
     user_config: str | None = None
+    #: The components' client config (the security profile's robot role: TLS, mTLS).
+    client_config: str | None = None
+    #: The security profile folder (zenoh_security:=), when one is used.
+    security: str | None = None
 
 
 class ComponentPlan(msgspec.Struct, frozen=True, kw_only=True):

@@ -338,7 +338,7 @@ class Limiter:
                 goals[i] = t  # in sync: the command itself
                 continue
             e_p, e_v, e_a = p - tp0, v - tv0, a - taf0
-            stationary = tv == 0.0 and tv0 == 0.0
+            stationary = abs(tv) < 1e-12 and abs(tv0) < 1e-12  # floating-point residue
             if not stationary and abs(e_p) < self.NEAR_P and abs(e_v) < self.NEAR_V:
                 # near the stream: nested-saturation feedback (stable under saturation)
                 # plus the stream's own jerk when it is known cleanly (given derivatives),

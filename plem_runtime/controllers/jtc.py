@@ -448,6 +448,13 @@ class JointTrajectoryController:
             duration = t if not done else t - 1e-9
             in_motion = not done
         idx = [self.joints.index(n) for n in goal.joint_names]
+        if not in_motion:
+            # past the end the goal holds its last point at rest, exactly: a residue such as
+            # -3e-17 rad/s (ruckig's, a spline's) kept the RT driver from ever seeing a
+            # stationary command, so the arm dithered and could not be braked
+            for i in idx:
+                self.desired_v[i] = 0.0
+                self.desired_a[i] = 0.0
         errors = [self.desired[i] - self.actual[i] for i in idx]
         if in_motion:
             for k, name in enumerate(goal.joint_names):

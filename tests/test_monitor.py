@@ -1,0 +1,200 @@
+"""The operator tools (`plem list`, `monitor`, `echo`, `hz`, `record`, `plot`) against a
+robot brought up by `plem-launch`, an independent Zenoh client, and remote logs."""
+
+import json
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from plem_runtime import messages as m
+from plem_runtime.client import RobotClient
+from conftest import Launch, run_plem, wait_for
+
+@pytest.fixture(scope="module")
+def robot(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("monitor")
+    with Launch(tmp, "robot_name:=monmon", "bridge:=false", "ai_server:=false") as launch:
+        launch.ready(60)
+        launch.robot = "monmon"
+        yield launch
+    assert launch.proc.returncode == 0, launch.text
+
+
+def plem(robot, *args, timeout=60):
+    return run_plem(*args, "--connect", robot.endpoint, timeout=timeout)
+
+
+def test_monitor_once_json_has_every_part(robot):
+    r = plem(robot, "monitor", robot.robot, "--once", "--json")
+    assert r.returncode == 0, r.stderr
+    snap = json.loads(r.stdout)
+    assert snap["connected"] and snap["robot"] == robot.robot and robot.robot in snap["robots"]
+    comps = {c["name"]: c for c in snap["components"]}
+    for name in ("rt_driver", "controller_manager", "planner"):
+        assert comps[name]["alive"] and comps[name]["state"] == "running"
+        assert comps[name]["pid"] > 0 and comps[name]["uptime"] > 0
+        assert comps[name]["restarts"] == 0
+    assert comps["bridge"]["state"] == "stopped" and not comps["bridge"]["alive"]
+    assert snap["robot_state"]["mode"] == "BRAKED" and snap["robot_state"]["fault"] == "NONE"
+    joints = snap["joints"]
+    assert [j["name"] for j in joints] == [f"joint{i}" for i in range(6)]
+    for j in joints:  # positions with the limits the RT driver enforces, for the bars
+        assert j["min"] < j["position"] < j["max"] and j["max_velocity"] > 0
+    assert snap["rt"]["rate_hz"] == 1000.0 and snap["rt"]["period_error_p99_us"] >= 0
+    assert "overruns" in snap["rt"]
+    assert snap["controller"]["update_rate"] > 0 and snap["controller"]["active_goal"] is None
+
+
+def test_monitor_once_text_and_list(robot):
+    r = plem(robot, "monitor", "--once")
+    assert r.returncode == 0, r.stderr
+    assert f"robot: {robot.robot}" in r.stdout and "connected" in r.stdout
+    assert "rt_driver" in r.stdout and "joint5" in r.stdout and "rt loop: 1000 Hz" in r.stdout
+    r = plem(robot, "list")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith(robot.robot)
+    assert any("controller_manager" in ln and "running" in ln and "alive" in ln for ln in lines)
+
+
+def test_nothing_to_watch_says_so(tmp_path):
+    from conftest import free_port
+
+    r = run_plem("monitor", "--once", "--wait", "0.5", "--connect",
+                 f"tcp/127.0.0.1:{free_port()}")
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "Cannot open a Zenoh client session" in r.stderr and "HOW:" in r.stderr
+
+
+def test_echo_decodes_streams_and_queries(robot):
+    r = plem(robot, "echo", f"plem/{robot.robot}/joint_states", "--json", "--count", "3")
+    assert r.returncode == 0, r.stderr
+    rows = [json.loads(ln) for ln in r.stdout.splitlines()]
+    assert len(rows) == 3 and all(len(x["data"]["position"]) == 6 for x in rows)
+    r = plem(robot, "echo", f"plem/{robot.robot}/controller_manager/list_controllers",
+             "--json")
+    assert r.returncode == 0, r.stderr
+    names = [c["name"] for c in json.loads(r.stdout.splitlines()[0])["controllers"]]
+    assert "arm_controller" in names
+    r = plem(robot, "echo", "plem/nosuch/thing")
+    assert r.returncode != 0 and "not a runtime key" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_hz_measures_the_joint_state_rate(robot):
+    r = plem(robot, "hz", f"plem/{robot.robot}/joint_states", "--duration", "1.5")
+    assert r.returncode == 0, r.stderr
+    rate = float(r.stdout.split("rate ")[1].split(" Hz")[0])
+    assert 50 < rate < 150, r.stdout  # joint_states_hz is 100
+
+
+def test_an_independent_zenoh_client_decodes_joint_states(robot):
+    """A client that knows only zenoh and JSON: the declared encoding is all it needs."""
+    script = textwrap.dedent(f"""
+        import json, sys, threading, zenoh
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("connect/endpoints", '["{robot.endpoint}"]')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        got = threading.Event()
+        out = {{}}
+        def on(sample):
+            out["encoding"] = str(sample.encoding)
+            out["msg"] = json.loads(sample.payload.to_bytes())
+            got.set()
+        with zenoh.open(conf) as s:
+            sub = s.declare_subscriber("plem/{robot.robot}/joint_states", on)
+            ok = got.wait(10)
+            sub.undeclare()
+        assert not any(k.startswith("plem_runtime") for k in sys.modules)
+        print(json.dumps(out))
+        sys.exit(0 if ok else 1)
+    """)
+    r = subprocess.run([sys.executable, "-I", "-c", script], capture_output=True, text=True,
+                       timeout=60, cwd="/")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["encoding"].startswith("application/json")
+    assert out["msg"]["name"] == [f"joint{i}" for i in range(6)]
+    assert len(out["msg"]["position"]) == 6 and out["msg"]["stamp"] > 0
+
+
+def test_component_logs_are_published_and_shown(robot):
+    from conftest import Collector
+    from plem_runtime.bus import open_session
+    from plem_runtime.monitor import Watch, render_text
+
+    session = open_session("client", connect=[robot.endpoint])
+    logs = Collector(session, f"plem/{robot.robot}/log/**")
+    watch = Watch(session, robot.robot)
+    try:
+        with RobotClient(robot.robot, connect=[robot.endpoint]) as client:
+            assert client.set_mode("FREEDRIVE").accepted
+            wait_for(lambda: client.set_mode("BRAKED").accepted, timeout=5,
+                     interval=0.2, what="BRAKED again once the arm is still")
+        key = f"plem/{robot.robot}/log/rt_driver"
+        msgs = wait_for(lambda: [m.decode(s[2], m.LogMessage) for s in logs.of(key)],
+                        what="rt_driver log records")
+        assert any("mode BRAKED -> FREEDRIVE" in x.message for x in msgs), msgs
+        assert all(x.component == "rt_driver" and x.level == "INFO" for x in msgs)
+        shown = wait_for(lambda: [r for r in watch.snapshot()["logs"]
+                                  if "FREEDRIVE -> BRAKED" in r["message"]],
+                         what="the log line in the monitor's snapshot")
+        assert shown[0]["component"] == "rt_driver"
+        assert "FREEDRIVE -> BRAKED" in render_text(watch.snapshot())
+    finally:
+        watch.close()
+        logs.close()
+        session.close()
+
+
+def test_record_and_plot_a_move(robot, tmp_path):
+    from PIL import Image, ImageStat
+
+    out = tmp_path / "run.jsonl"
+    rec = subprocess.Popen([sys.executable, "-m", "plem_runtime", "record", robot.robot,
+                            "--connect", robot.endpoint, "--out", str(out), "--duration", "4"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with RobotClient(robot.robot, connect=[robot.endpoint]) as client:
+        wait_for(lambda: (tmp_path / "run.jsonl.part").exists(), what="the recording to start")
+        asked = time.time()
+        assert client.set_mode("TRAJECTORY").accepted
+        wait_for(lambda: client.robot_state(newer_than=asked).accepting_commands,
+                 what="accepting commands")
+        start = client.joint_state().position
+        goal = client.move_to([p + 0.2 for p in start])
+        assert goal.result(timeout=15).error_code == 0
+        # once the move is over the arm is at rest, so it can be braked again
+        wait_for(lambda: client.set_mode("BRAKED").accepted, timeout=5,
+                 interval=0.2, what="the arm to be braked after the move")
+    stdout, stderr = rec.communicate(timeout=30)
+    assert rec.returncode == 0, stderr
+    assert out.exists() and not (tmp_path / "run.jsonl.part").exists()
+    kinds = {json.loads(ln)["kind"] for ln in out.read_text().splitlines()}
+    assert {"header", "joint_states", "command", "robot_state", "rt"} <= kinds
+    png = tmp_path / "run.png"
+    r = run_plem("plot", str(out), "--out", str(png))
+    assert r.returncode == 0, r.stderr
+    for title in ("joint0: commanded vs actual", "joint5: commanded vs actual",
+                  "tracking error", "RT period jitter"):
+        assert title in r.stdout
+    with Image.open(png) as img:
+        assert img.format == "PNG"
+        w, h = img.size
+        assert w >= 600 and h >= 8 * 150  # six joint panels, the error, the histogram
+        stat = ImageStat.Stat(img.convert("L"))
+        assert stat.stddev[0] > 5  # not blank
+
+
+def test_record_nothing_leaves_no_file_and_bad_plot_input(robot, tmp_path):
+    out = tmp_path / "none.jsonl"
+    r = plem(robot, "record", "nosuchrobot", "--out", str(out), "--duration", "0.5")
+    assert r.returncode != 0 and "Nothing recorded" in r.stderr and "Traceback" not in r.stderr
+    assert list(tmp_path.iterdir()) == []
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("not json\n")
+    r = run_plem("plot", str(bad), "--out", str(tmp_path / "x.png"))
+    assert r.returncode != 0 and "not a plem recording" in r.stderr
+    assert not (tmp_path / "x.png").exists()
