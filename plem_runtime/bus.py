@@ -96,8 +96,11 @@ def open_session(mode: str = "client", *, listen: Iterable[str] = (),
             f"Cannot open a Zenoh {mode} session",
             what=f"listen {list(listen) or 'nothing'}, connect {list(connect) or 'nothing'}",
             why=re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc)).strip(),
-            how="Is the port already in use (another plem-launch?) or the router down? "
-                "Choose another zenoh_listen:= port, or start the robot's plem-launch") from None
+            how=("Is the port already in use (another plem-launch)? Choose another "
+                 "zenoh_listen:= port" if mode == "router" else
+                 "Is the robot's router up and reachable? Check --connect (or the config's "
+                 "connect endpoints); with a security profile, use one of its configs "
+                 "(a certificate of its CA, tls/ endpoints)")) from None
 
 
 #: A queryable handler returns this to stay silent (another process answers the key).

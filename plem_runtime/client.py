@@ -90,11 +90,16 @@ class GoalHandle:
 
 class RobotClient:
     def __init__(self, robot: str, *, connect: Iterable[str] = (DEFAULT_ROUTER,),
-                 bus: Bus | None = None, timeout: float = 5.0) -> None:
+                 bus: Bus | None = None, timeout: float = 5.0,
+                 config: str | None = None) -> None:
+        """``config``: a Zenoh client config (e.g. a security profile's operator.json5); its
+        own connect endpoints are used unless ``connect`` is given explicitly."""
         self.robot = robot
         self.timeout = timeout
         self._own_bus = bus is None
-        self.bus = bus or Bus.open(robot, connect=list(connect))
+        if config is not None and tuple(connect) == (DEFAULT_ROUTER,):
+            connect = ()
+        self.bus = bus or Bus.open(robot, connect=list(connect), user_config=config)
         self._goals: dict[str, GoalHandle] = {}
         self._lock = threading.Lock()
         self._subs: dict[str, object] = {}

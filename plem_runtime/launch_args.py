@@ -28,6 +28,8 @@ ARGUMENTS: dict[str, str] = {
                     "(default tcp/127.0.0.1:7447)",
     "zenoh_connect": "endpoint(s) of another host's router to join, comma-separated",
     "zenoh_config": "a Zenoh JSON5 config file for the router",
+    "zenoh_security": "a security profile folder (plem security init): TLS, mTLS and the "
+                      "router's access control; components connect as the robot role",
     "rate": "RT loop rate in Hz (default 1000)",
     "bridge_host": "address the bridge binds (default 127.0.0.1; others need a token)",
     "bridge_port": "the bridge's port (default 9090)",
@@ -55,6 +57,7 @@ class LaunchArgs:
     zenoh_listen: list[str] = field(default_factory=list)
     zenoh_connect: list[str] = field(default_factory=list)
     zenoh_config: str | None = None
+    zenoh_security: str | None = None
     rate: float | None = None
     bridge_host: str | None = None
     bridge_port: int | None = None

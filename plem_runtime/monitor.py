@@ -39,15 +39,18 @@ class Watch:
         self.limits: dict[str, m.JointLimitsReply] = {}
         self._limits_retry: dict[str, float] = {}
         self._subs = []
+        # a named robot is watched on its own keys: a security profile made for one robot
+        # allows only those (a subscription on plem/*/... would be denied as a whole)
+        self._expr_robot = robot or "*"
         self._watch_tokens()
         streams = [("joint_states", keys.JOINT_STATES), ("robot_state", keys.ROBOT_STATE),
                    ("rt", keys.RT_DIAGNOSTICS), ("cm", keys.CM_DIAGNOSTICS),
                    ("ai", keys.AI_STATUS), ("supervisor", keys.SUPERVISOR_STATUS)]
         for what, spec in streams:
-            self._sub(spec.format(robot="*"), spec, what)
-        self._sub(keys.FJT_FEEDBACK.format(robot="*", controller="*", goal_id="*"),
-                  keys.FJT_FEEDBACK, "feedback")
-        self._sub(keys.LOG.format(robot="*", component="*"), keys.LOG, "log")
+            self._sub(spec.format(robot=self._expr_robot), spec, what)
+        self._sub(keys.FJT_FEEDBACK.format(robot=self._expr_robot, controller="*",
+                                           goal_id="*"), keys.FJT_FEEDBACK, "feedback")
+        self._sub(keys.LOG.format(robot=self._expr_robot, component="*"), keys.LOG, "log")
 
     def _robot_of(self, key_expr: str) -> str:
         return str(key_expr).split("/")[1]
@@ -70,7 +73,7 @@ class Watch:
         self._subs.append(self.session.declare_subscriber(expr, on_sample))
 
     def _watch_tokens(self) -> None:
-        expr = keys.ALIVE.format(robot="*", component="*")
+        expr = keys.ALIVE.format(robot=self._expr_robot, component="*")
 
         def on_token(sample) -> None:
             import zenoh

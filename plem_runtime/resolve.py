@@ -59,6 +59,26 @@ def _connect_from_listen(listen: list[str]) -> list[str]:
     return out
 
 
+def _security(args: LaunchArgs) -> tuple[str, str, str, list[str]]:
+    """The security profile's router and robot configs, and where the router listens."""
+    from .security import check_profile, router_listen
+
+    if args.zenoh_config:
+        raise UsageError("plem-launch: zenoh_config:= and zenoh_security:= both given",
+                         what="One Zenoh configuration for the router",
+                         why="The security profile brings its own router config",
+                         how="Keep zenoh_security:= (edit its router.json5 for other settings)")
+    folder = check_profile(args.zenoh_security)
+    listen = list(args.zenoh_listen) or router_listen(folder)
+    for ep in listen:
+        if not ep.startswith("tls/"):
+            raise UsageError(f"plem-launch: zenoh_listen:={ep} with the security profile",
+                             what="A tls/<host>:<port> endpoint",
+                             why="The secure profile listens on TLS only (with mTLS)",
+                             how="For example zenoh_listen:=tls/127.0.0.1:7447")
+    return (str(folder), str(folder / "router.json5"), str(folder / "robot.json5"), listen)
+
+
 def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
     package = args.description_package
     if args.robot_type:
@@ -105,6 +125,9 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
 
     components = _components(args, description, res)
     listen = list(args.zenoh_listen)
+    router_config, client_config, security_dir = args.zenoh_config, None, None
+    if args.zenoh_security:
+        security_dir, router_config, client_config, listen = _security(args)
     if not listen and not args.zenoh_connect:
         listen = [DEFAULT_ROUTER]
     connect = _connect_from_listen(listen) if listen else list(args.zenoh_connect)
@@ -116,7 +139,8 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
         hardware=hardware_from(description), controllers_file=controllers,
         kinematics_file=kinematics, components=components,
         zenoh=ZenohPlan(connect=connect, listen=listen,
-                        user_config=args.zenoh_config, remote=list(args.zenoh_connect)),
+                        user_config=router_config, remote=list(args.zenoh_connect),
+                        client_config=client_config, security=security_dir),
         log_level=args.log_level)
     res.plan = plan
     if folder is not None:
@@ -204,7 +228,9 @@ def describe(res: Resolution, router: bool) -> str:
              f"kinematics:   {p.kinematics_file or '(none)'}",
              f"launch dir:   {p.launch_dir}",
              f"zenoh:        {'router listening on ' + ', '.join(p.zenoh.listen) if router else 'no local router'}"
-             f"; components connect to {', '.join(p.zenoh.connect)}",
+             f"; components connect to {', '.join(p.zenoh.connect)}"
+             + (f"; security profile {p.zenoh.security} (TLS, mTLS, ACL)"
+                if p.zenoh.security else ""),
              "components:"]
     for c in p.components.values():
         state = "start" if c.enabled and node_available(c.name) else \

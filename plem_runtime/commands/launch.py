@@ -96,14 +96,14 @@ def main_inner(argv: list[str]) -> int:
         for line in warning.render().splitlines():
             out("plem_launch", line)
     router_here = bool(plan.zenoh.listen)
-    if "--print" in flags:
-        print(describe(res, router_here))
-        return int(ExitCode.OK)
-    for ep in plan.zenoh.listen:
+    for ep in plan.zenoh.listen if not plan.zenoh.security else ():
         if not _is_loopback(ep):
             out("plem_launch", f"WARNING: the router listens on {ep}, beyond loopback, without "
                                "the security profile: anyone who reaches it can command the "
-                               "robot (see plem security init)")
+                               "robot (see plem security init, then zenoh_security:=DIR)")
+    if "--print" in flags:
+        print(describe(res, router_here))
+        return int(ExitCode.OK)
     for line in describe(res, router_here).splitlines():
         out("plem_launch", f"INFO: {line}")
     stop = threading.Event()

@@ -19,6 +19,7 @@ from .. import keys
 from .. import messages as m
 from ..bus import DEFAULT_ROUTER, open_session
 from ..errors import PlemError, UsageError, ZenohError
+from ..security import profile_robot
 
 
 def _common(p, robot: bool = False) -> None:
@@ -95,7 +96,7 @@ def run_list(args) -> int:
 
     session = _session(args)
     try:
-        watch = Watch(session)
+        watch = Watch(session, profile_robot(args.config))
         time.sleep(args.wait)
         robots = {}
         for r in watch.robots():
@@ -230,7 +231,7 @@ def run_monitor(args) -> int:
     from ..monitor import Watch, render_rich, render_text
 
     session = _session(args)
-    watch = Watch(session, args.robot)
+    watch = Watch(session, args.robot or profile_robot(args.config))
     try:
         if args.once or not sys.stdout.isatty():
             deadline = time.monotonic() + max(args.wait, 0.1)
