@@ -38,12 +38,14 @@ def version_string() -> str:
 
 
 def build_parser() -> ArgumentParser:
-    from .commands import create_description, security_cmd, tools, validate_description
+    from .commands import (create_description, security_cmd, systemd_cmd, tools,
+                           validate_description)
 
     parser = ArgumentParser(prog="plem", description="PLEM Runtime tools.")
     parser.add_argument("--version", action="version", version=version_string())
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=ArgumentParser)
-    for module in (validate_description, create_description, tools, security_cmd):
+    for module in (validate_description, create_description, tools, security_cmd,
+                   systemd_cmd):
         module.add_parser(sub)
     return parser
 

@@ -219,8 +219,11 @@ class Output:
 class Supervisor:
     def __init__(self, plan: LaunchPlan, plan_file: Path, *, bus, out: Output | None = None,
                  policies: dict[str, RestartPolicy] | None = None,
-                 on_ready: Callable[[], None] | None = None) -> None:
+                 on_ready: Callable[[], None] | None = None,
+                 publish_status: bool = True) -> None:
         self.plan = plan
+        #: Off for a supervisor of one part (plem-launch --only=...): several would disagree
+        self.publish_status = publish_status
         self.plan_file = plan_file
         self.bus = bus
         self.out = out or Output()
@@ -284,6 +287,8 @@ class Supervisor:
                 exit_code=c.exit_code, reason=c.reason) for c in self.components])
 
     def publish(self) -> None:
+        if not self.publish_status:
+            return
         try:
             self.bus.publish(keys.SUPERVISOR_STATUS, self.status())
         except Exception as exc:  # the bus is best effort; supervision goes on

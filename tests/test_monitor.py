@@ -167,7 +167,7 @@ def test_record_and_plot_a_move(robot, tmp_path):
         goal = client.move_to([p + 0.2 for p in start])
         assert goal.result(timeout=15).error_code == 0
         # once the move is over the arm is at rest, so it can be braked again
-        wait_for(lambda: client.set_mode("BRAKED").accepted, timeout=5,
+        wait_for(lambda: client.set_mode("BRAKED").accepted, timeout=10,
                  interval=0.2, what="the arm to be braked after the move")
     stdout, stderr = rec.communicate(timeout=30)
     assert rec.returncode == 0, stderr

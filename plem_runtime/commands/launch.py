@@ -30,12 +30,18 @@ from ..launch_args import ARGUMENTS, LaunchArgs, from_bringup, parse
 from ..node import install_stop_handlers
 from ..package_path import PackagePath
 from ..resolve import describe, resolve
-from ..supervisor import Output, Supervisor
+from ..atomicio import write_atomic
+from ..launch import COMPONENTS
+from ..supervisor import Output, RestartPolicy, Supervisor
 
-USAGE = """usage: plem-launch [--print] [PACKAGE LAUNCH_FILE] [name:=value ...]
+USAGE = """usage: plem-launch [--print] [--only=PART] [PACKAGE LAUNCH_FILE] [name:=value ...]
 
-Bring a robot up from its description package. Arguments:
+Bring a robot up from its description package. --only=router runs only this host's Zenoh
+router, --only=<component> only that component (connecting to the router, and exiting when
+it fails so that systemd restarts it): the per-component systemd layout. Arguments:
 """ + "\n".join(f"  {name + ':=':<22}{help}" for name, help in ARGUMENTS.items())
+
+ONLY = ("router", *COMPONENTS)
 
 LOOPBACK = ("127.", "localhost", "[::1]", "::1")
 
@@ -50,9 +56,16 @@ def _split(argv: list[str]):
     ros = [a for a in argv if ":=" in a and not a.startswith("--")]
     positional = [a for a in argv if a not in flags and a not in ros]
     for f in flags:
+        if f.startswith("--only="):
+            if f[7:] not in ONLY:
+                raise UsageError(f"plem-launch: {f} names no part of the robot",
+                                 what=f"--only= one of {', '.join(ONLY)}",
+                                 why=f"Got '{f[7:]}'", how="For example --only=rt_driver")
+            continue
         if f not in ("--print", "--help", "--version"):
             raise UsageError(f"plem-launch: unknown option {f}",
-                             what="--print, --help, --version, or name:=value arguments",
+                             what="--print, --help, --version, --only=PART, or name:=value "
+                                  "arguments",
                              why=f"'{f}' is not one of them",
                              how="Run `plem-launch --help`")
     if len(positional) not in (0, 2):
@@ -63,6 +76,31 @@ def _split(argv: list[str]):
             how="For example: plem-launch my_robot_description bringup.launch.py, or "
                 "plem-launch description_package:=my_robot_description")
     return flags, ros, positional
+
+
+def _only(plan, part: str):
+    """The plan with only ``part`` enabled (the others run in their own units)."""
+    import msgspec
+
+    if part == "router" and not plan.zenoh.listen:
+        raise UsageError("plem-launch: --only=router, but no router runs on this host",
+                         what="zenoh_listen:= (this host's router endpoints)",
+                         why="zenoh_connect:= alone joins another host's router",
+                         how="Give zenoh_listen:=, or run the router unit on that host")
+    comps = {}
+    for name, c in plan.components.items():
+        keep = name == part and c.enabled
+        if name == part and not c.enabled:
+            raise UsageError(f"plem-launch: --only={part}, but {part} is off",
+                             what=f"{part} enabled in these arguments",
+                             why=f"{c.reason}", how=f"Drop {part}:=false, or the unit")
+        comps[name] = msgspec.structs.replace(
+            c, enabled=keep, reason=c.reason if keep else "runs in its own unit")
+    plan = msgspec.structs.replace(plan, components=comps)
+    if plan.launch_dir:
+        write_atomic(Path(plan.launch_dir) / "plan.json",
+                     msgspec.json.format(msgspec.json.encode(plan).decode(), indent=2) + "\n")
+    return plan
 
 
 def _launch_file(package: str, name: str):
@@ -88,14 +126,18 @@ def main_inner(argv: list[str]) -> int:
         args = from_bringup(bringup)
     args = parse(ros, args)
     out = Output()
+    only = next((f[7:] for f in flags if f.startswith("--only=")), None)
     res = resolve(args)
+    enabled = [c for c in COMPONENTS if res.plan.component(c).enabled]
+    if only is not None:
+        res.plan = _only(res.plan, only)
     plan = res.plan
     for line in res.info:
         out("plem_launch", f"INFO: {line}")
     for warning in res.warnings:
         for line in warning.render().splitlines():
             out("plem_launch", line)
-    router_here = bool(plan.zenoh.listen)
+    router_here = bool(plan.zenoh.listen) and only in (None, "router")
     for ep in plan.zenoh.listen if not plan.zenoh.security else ():
         if not _is_loopback(ep):
             out("plem_launch", f"WARNING: the router listens on {ep}, beyond loopback, without "
@@ -116,15 +158,22 @@ def main_inner(argv: list[str]) -> int:
                                user_config=plan.zenoh.user_config)
     bus = Bus(session, plan.robot_name)
     hook = bringup.on_ready if bringup is not None else None
+    if only is not None and (not enabled or only != enabled[-1]):
+        hook = None  # per-component units: the launch file's hook runs once, in the last
 
     def ready() -> None:
-        out("plem_launch", f"INFO: all components running for robot '{plan.robot_name}'")
-        sd_notify.notify("READY=1", f"STATUS=robot {plan.robot_name}: all components running")
+        what = "all components" if only is None else only
+        out("plem_launch", f"INFO: {what} running for robot '{plan.robot_name}'")
+        sd_notify.notify("READY=1", f"STATUS=robot {plan.robot_name}: {what} running")
         if hook is not None:
             threading.Thread(target=_run_hook, args=(hook, plan, out), daemon=True).start()
 
+    policies = None
+    if only is not None and only != "router":
+        # systemd restarts this unit (Restart=on-failure): the supervisor does not retry
+        policies = {name: RestartPolicy(mode="never") for name in COMPONENTS}
     supervisor = Supervisor(plan, Path(plan.launch_dir) / "plan.json", bus=bus, out=out,
-                            on_ready=ready)
+                            on_ready=ready, policies=policies, publish_status=only is None)
     supervisor.stop_event = stop
     interval = sd_notify.watchdog_interval()
     last_ping = [0.0]
