@@ -176,9 +176,10 @@ class Watch:
                     "progress": min(1.0, f.time_from_start / f.duration) if f.duration else
                     None,
                     "max_error": max((abs(e) for e in f.error), default=0.0)}
-        out["controller"] = None if cm is None else {
-            "update_rate": cm[1].update_rate, "active_goal": cm[1].active_goal or None,
-            "goal": goal, "age": now - cm[0]}
+        out["controller"] = None if cm is None and goal is None else {
+            "update_rate": cm[1].update_rate if cm else None,
+            "active_goal": (cm[1].active_goal or None) if cm else (goal or {}).get("goal_id"),
+            "goal": goal, "age": now - cm[0] if cm else None}
         ai = latest.get("ai")
         out["ai"] = None if ai is None or ai[1].state in ("idle",) and not ai[1].chunks else {
             "state": ai[1].state, "policy": ai[1].policy, "chunks": ai[1].chunks,
@@ -247,7 +248,7 @@ def render_text(snap: dict) -> str:
             lines.append(f"controller: goal {g['goal_id']} {prog} ({g['time_from_start']:.2f} /"
                          f" {g['duration']:.2f} s), max error {g['max_error'] * 1e3:.2f} mrad")
         else:
-            lines.append(f"controller: {ctl['update_rate']:.0f} Hz, no active goal")
+            lines.append(f"controller: {ctl['update_rate'] or 0:.0f} Hz, no active goal")
     ai = snap.get("ai")
     if ai:
         rej = ", ".join(f"{k} {v}" for k, v in sorted(ai["rejected"].items())) or "none"

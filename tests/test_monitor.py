@@ -16,7 +16,7 @@ from conftest import Launch, run_plem, wait_for
 @pytest.fixture(scope="module")
 def robot(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("monitor")
-    with Launch(tmp, "robot_name:=monmon", "bridge:=false", "ai_server:=false") as launch:
+    with Launch(tmp, "robot_name:=monmon", "bridge:=false") as launch:
         launch.ready(60)
         launch.robot = "monmon"
         yield launch
@@ -38,6 +38,8 @@ def test_monitor_once_json_has_every_part(robot):
         assert comps[name]["pid"] > 0 and comps[name]["uptime"] > 0
         assert comps[name]["restarts"] == 0
     assert comps["bridge"]["state"] == "stopped" and not comps["bridge"]["alive"]
+    assert comps["ai_server"]["alive"]
+    assert snap["ai"] is None  # idle: shown once a policy runs
     assert snap["robot_state"]["mode"] == "BRAKED" and snap["robot_state"]["fault"] == "NONE"
     joints = snap["joints"]
     assert [j["name"] for j in joints] == [f"joint{i}" for i in range(6)]
@@ -198,3 +200,79 @@ def test_record_nothing_leaves_no_file_and_bad_plot_input(robot, tmp_path):
     r = run_plem("plot", str(bad), "--out", str(tmp_path / "x.png"))
     assert r.returncode != 0 and "not a plem recording" in r.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def test_the_monitor_shows_a_running_policy_and_a_goal(robot):
+    from plem_runtime import keys
+    from plem_runtime.bus import open_session
+    from plem_runtime.monitor import Watch, render_text
+
+    session = open_session("client", connect=[robot.endpoint])
+    watch = Watch(session, robot.robot)
+    try:
+        with RobotClient(robot.robot, connect=[robot.endpoint]) as client:
+            asked = time.time()
+            assert client.set_mode("TRAJECTORY").accepted
+            wait_for(lambda: client.robot_state(newer_than=asked).accepting_commands,
+                     what="accepting commands")
+            start = client.joint_state().position
+            goal = client.move_to([p + 0.3 for p in start], velocity_scaling=0.1)
+            ctrl = wait_for(lambda: watch.snapshot()["controller"].get("goal"),
+                            what="the goal's feedback in the snapshot")
+            assert ctrl["goal_id"] == goal.goal_id and ctrl["duration"] > 1.0
+            assert 0.0 <= ctrl["progress"] <= 1.0
+            wait_for(lambda: watch.snapshot()["controller"]["active_goal"] == goal.goal_id,
+                     what="the active goal in the controller's diagnostics")
+            assert f"controller: goal {goal.goal_id}" in render_text(watch.snapshot())
+            assert goal.result(timeout=30).error_code == 0
+            ack = client.bus.request(keys.AI_START, m.AiStartRequest(policy="hold"),
+                                     timeout=10)
+            assert ack.ok, ack
+            ai = wait_for(lambda: (watch.snapshot()["ai"] or {}).get("state") == "running"
+                          and watch.snapshot()["ai"], what="the running policy")
+            assert ai["policy"] == "hold" and isinstance(ai["rejected"], dict)
+            assert "ai: running policy hold" in render_text(watch.snapshot())
+            assert client.bus.request(keys.AI_STOP, m.EmptyRequest(), timeout=10).ok
+            wait_for(lambda: client.set_mode("BRAKED").accepted, timeout=10, interval=0.2,
+                     what="BRAKED after the policy stopped")
+    finally:
+        watch.close()
+        session.close()
+
+
+def test_a_log_storm_is_rate_limited_and_counted():
+    import logging
+
+    from plem_runtime.bus import ZenohLogHandler
+
+    class FakeBus:
+        def __init__(self):
+            self.sent = []
+
+        def publish(self, spec, msg, **fields):
+            self.sent.append((fields["component"], msg))
+
+    bus = FakeBus()
+    handler = ZenohLogHandler(bus, "rt_driver")
+    logger = logging.getLogger("plem.test.storm")
+    logger.propagate = False
+    logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG)
+    try:
+        start = time.monotonic()
+        for i in range(2000):
+            logger.info("storm %d", i)
+        elapsed = time.monotonic() - start
+        logger.debug("below INFO: never sent")
+        sent = len(bus.sent)
+        assert sent <= ZenohLogHandler.BURST + ZenohLogHandler.RATE * elapsed + 1
+        assert sent >= ZenohLogHandler.BURST  # the burst goes out whole
+        # after a pause the next record goes out, with what was dropped
+        handler.last -= 1.0  # as if a second had passed
+        logger.warning("after the storm")
+        last = bus.sent[-1][1]
+        assert last.message == "after the storm" and last.level == "WARNING"
+        assert last.dropped == 2000 - sent
+        assert all(c == "rt_driver" for c, _ in bus.sent)
+    finally:
+        logger.removeHandler(handler)

@@ -79,6 +79,12 @@ def test_a_launch_file_and_path_arguments(tmp_path, make_pkg):
     assert f"description_package:={pkg}" in service["ExecStart"][0]
     env = dict(e.split("=", 1) for e in service["Environment"])
     assert str(pkg.parent) in env["PLEM_PACKAGE_PATH"].split(":")
+    # a relative path argument becomes absolute: the unit has its own working directory
+    assert run_plem("security", "init", "--out", str(tmp_path / "prof")).returncode == 0
+    r = generate(tmp_path / "w", "zenoh_security:=prof", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    service = unit(tmp_path / "w" / "plem-wim.service")
+    assert f"zenoh_security:={tmp_path / 'prof'}" in service["ExecStart"][0]
 
 
 def test_a_broken_unit_fails_verify(tmp_path):

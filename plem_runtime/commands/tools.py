@@ -146,17 +146,24 @@ def run_echo(args) -> int:
         if spec.kind == "query":
             return _echo_query(session, spec, args)
 
+        import threading
+
+        lock = threading.Lock()
+
         def on_sample(sample) -> None:
             try:
                 msg = m.decode(sample.payload.to_bytes(), spec.message, spec.encoding)
                 data = msgspec.to_builtins(msg)
             except (msgspec.DecodeError, msgspec.ValidationError) as exc:
                 data = {"undecodable": str(exc)}
-            seen["n"] += 1
-            seen["last"] = time.monotonic()
             line = json.dumps({"key": str(sample.key_expr), "data": data}) if args.json \
                 else f"{sample.key_expr}: {json.dumps(data)}"
-            print(line, file=out, flush=True)
+            with lock:  # exactly --count lines, even while the subscription winds down
+                if args.count and seen["n"] >= args.count:
+                    return
+                seen["n"] += 1
+                seen["last"] = time.monotonic()
+                print(line, file=out, flush=True)
 
         sub = session.declare_subscriber(args.key, on_sample)
         stop = _stop_on_signals()

@@ -315,6 +315,8 @@ class JointTrajectoryController:
         except RuckigError as exc:
             raise TrajectoryError(f"ruckig: {exc}", INVALID_GOAL) from None
         out.pass_to_input(inp)
+        #: what is left of the current ruckig move (s), for the feedback's duration
+        self.otg_remaining = max(0.0, out.trajectory.duration - out.time)
         return list(out.new_position), list(out.new_velocity), list(out.new_acceleration), \
             res == Result.Finished
 
@@ -487,4 +489,5 @@ class JointTrajectoryController:
                 goal_id=goal.goal_id, stamp=time.time(), joint_names=list(goal.joint_names),
                 desired=[self.desired[i] for i in idx], actual=[self.actual[i] for i in idx],
                 error=errors, time_from_start=t,
-                duration=goal.trajectory.duration if goal.trajectory else 0.0)))
+                duration=goal.trajectory.duration if goal.trajectory else
+                t + getattr(self, "otg_remaining", 0.0))))
