@@ -131,11 +131,7 @@ def work(ctx: NodeContext) -> int:
             return m.SetModeReply(accepted=accepted, mode=driver.modes.mode, reason=reason)
 
         bus.serve(keys.SET_MODE, set_mode)
-        limits = m.JointLimitsReply(robot=plan.robot_name, joints=[
-            m.JointLimit(name=j.name, type=j.type, min_position=j.min_position,
-                         max_position=j.max_position, max_velocity=j.max_velocity,
-                         max_acceleration=j.max_acceleration, max_jerk=j.max_jerk,
-                         max_effort=j.max_effort) for j in plan.joints])
+        limits = m.JointLimitsReply(robot=plan.robot_name, joints=list(plan.joints))
         bus.serve(keys.JOINT_LIMITS, lambda req: limits)
         inject = getattr(backend, "inject", None)
         if inject is not None:

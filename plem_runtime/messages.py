@@ -422,15 +422,8 @@ class LogMessage(msgspec.Struct, frozen=True, kw_only=True):
     dropped: int = 0  # records dropped by the rate limit since the previous one
 
 
-class JointLimit(msgspec.Struct, frozen=True, kw_only=True):
-    name: str
-    type: str
-    min_position: float | None
-    max_position: float | None
-    max_velocity: float
-    max_acceleration: float
-    max_jerk: float
-    max_effort: float | None = None
+#: A joint with its effective limits: the launch plan's own record (and its start position).
+from .plan import JointPlan as JointLimit  # noqa: E402
 
 
 class JointLimitsReply(msgspec.Struct, frozen=True, kw_only=True):
