@@ -276,3 +276,59 @@ def test_a_log_storm_is_rate_limited_and_counted():
         assert all(c == "rt_driver" for c, _ in bus.sent)
     finally:
         logger.removeHandler(handler)
+
+
+def test_the_live_view_survives_a_robot_restart(tmp_path):
+    """On a terminal (a pty here) the live view says when the router is gone, and picks the
+    robot up again when it comes back on the same endpoint."""
+    import os
+    import pty
+    import re
+    import threading
+
+    from conftest import free_port
+
+    port = free_port()
+    args = ("robot_name:=livebot", "bridge:=false", "ai_server:=false", "planner:=false")
+    first = Launch(tmp_path, *args, port=port)
+    first.ready(60)
+    pid = re.search(r"rt_driver: started, pid (\d+)", first.text).group(1)
+    master, slave = pty.openpty()
+    view = subprocess.Popen([sys.executable, "-m", "plem_runtime", "monitor", "livebot",
+                             "--connect", first.endpoint, "--rate", "4"],
+                            stdin=slave, stdout=slave, stderr=slave, close_fds=True)
+    os.close(slave)
+    screen: list[str] = []
+
+    def read() -> None:
+        while True:
+            try:
+                data = os.read(master, 65536)
+            except OSError:
+                return
+            if not data:
+                return
+            screen.append(re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", data.decode(errors="replace")))
+
+    threading.Thread(target=read, daemon=True).start()
+    second = None
+    try:
+        wait_for(lambda: pid in "".join(screen), what="the robot in the live view")
+        first.stop()
+        mark = len(screen)
+        wait_for(lambda: "DISCONNECTED" in "".join(screen[mark:]), what="DISCONNECTED")
+        second = Launch(tmp_path, *args, port=port)
+        second.ready(60)
+        new_pid = re.search(r"rt_driver: started, pid (\d+)", second.text).group(1)
+        mark = len(screen)
+        wait_for(lambda: new_pid in "".join(screen[mark:]) and
+                 "connected" in "".join(screen[mark:]), timeout=30,
+                 what="the restarted robot in the live view")
+        assert view.poll() is None  # it kept running throughout
+    finally:
+        view.terminate()
+        view.wait(15)
+        os.close(master)
+        if second is not None:
+            second.stop()
+        first.stop()
