@@ -419,3 +419,131 @@ def test_openpi_client_unchanged_against_the_ai_server(tmp_path, make_pkg, openp
     assert "Traceback" in seen["error"] and "this robot has 6 joints" in seen["error"]
     assert seen["close_code"] == 1011
     assert seen["healthz"] == "OK\n"
+
+
+# --- a cut link ----------------------------------------------------------------------------
+class CuttableLink:
+    """A TCP relay on loopback between a remote party and the robot's router: ``cut()``
+    silences it (bytes are swallowed, as on a pulled cable: no FIN, no RST), ``restore()``
+    lets new connections through again."""
+
+    def __init__(self, target_port: int) -> None:
+        import socket
+
+        self.target = ("127.0.0.1", target_port)
+        self.server = socket.socket()
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", 0))
+        self.server.listen(16)
+        self.port = self.server.getsockname()[1]
+        self.up = threading.Event()
+        self.up.set()
+        self.generation = 0
+        self.closed = False
+        self.sockets: list = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        import socket
+
+        while not self.closed:
+            try:
+                client, _ = self.server.accept()
+            except OSError:
+                return
+            upstream = socket.create_connection(self.target)
+            self.sockets += [client, upstream]
+            gen = self.generation
+            for a, b in ((client, upstream), (upstream, client)):
+                threading.Thread(target=self._pump, args=(a, b, gen), daemon=True).start()
+
+    def _pump(self, src, dst, gen: int) -> None:
+        while not self.closed:
+            try:
+                data = src.recv(65536)
+            except OSError:
+                return
+            if not data:
+                return
+            if self.up.is_set() and gen == self.generation:
+                try:
+                    dst.sendall(data)
+                except OSError:
+                    return
+            # cut, or a connection from before the cut: swallowed
+
+    def cut(self) -> None:
+        self.up.clear()
+        self.generation += 1  # connections from before stay silent for good
+
+    def restore(self) -> None:
+        self.up.set()
+
+    def close(self) -> None:
+        self.closed = True
+        self.server.close()
+        for s in self.sockets:
+            try:
+                s.close()
+            except OSError:
+                pass
+
+
+REMOTE_POLICY = """
+import math, sys, time
+from plem_runtime import keys, messages as m
+from plem_runtime.bus import Bus
+robot, endpoint, goal = sys.argv[1], sys.argv[2], float(sys.argv[3])
+DT = 1 / 30
+def infer(req):
+    obs = req.observation
+    q, v = list(obs.positions), obs.velocities[0]
+    rows = []
+    for _ in range(10):  # accelerate at 2 rad/s^2 toward 0.3 rad/s, brake into the goal
+        dist = goal - q[0]
+        want = math.copysign(min(0.3, math.sqrt(2 * 2.0 * abs(dist)) * 0.9), dist)
+        v += max(-2.0 * DT, min(2.0 * DT, want - v))
+        q[0] += v * DT
+        rows.append(list(q))
+    return m.ActionChunk(joint_names=list(obs.joint_names), positions=rows, dt=DT,
+                         observation_stamp=obs.stamp)
+with Bus.open(robot, connect=[endpoint]) as bus:
+    bus.serve(keys.AI_POLICY_INFER, infer, threaded=True, name="far")
+    print("serving", flush=True)
+    sys.stdin.read()
+"""
+
+
+def test_a_cut_link_to_a_remote_policy_holds_the_arm_and_resumes(robot):
+    import subprocess
+    import sys
+
+    link = CuttableLink(robot.launch.port)
+    home = robot.position()
+    goal = home[0] + 0.5
+    remote = subprocess.Popen([sys.executable, "-c", REMOTE_POLICY, "testbot",
+                               f"tcp/127.0.0.1:{link.port}", str(goal)],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert remote.stdout.readline().strip() == "serving"
+        since = len(robot.states)
+        assert robot.start("remote_zenoh", params={"name": "far", "timeout": 0.3}).ok
+        robot.wait(lambda: robot.position()[0] > home[0] + 0.08, 15, what="moving")
+        link.cut()
+        robot.status(lambda s: s.state == "starved" and s.policy_errors > 0, what="starved")
+        robot.wait(lambda: all(abs(v) < 1e-4 for v in robot.states[-1].velocity), 10,
+                   what="the arm at rest")
+        held = robot.position()
+        assert held[0] < goal - 0.02  # stopped on the way
+        robot.wait(lambda: robot.states[-1].stamp > robot.states[-30].stamp + 0.25, 5,
+                   what="a quarter second of joint states while cut")
+        assert max(abs(a - b) for a, b in zip(robot.position(), held)) < 1e-4  # holding
+        link.restore()  # the remote's Zenoh session reconnects by itself
+        robot.status(lambda s: s.state == "running", timeout=30, what="running again")
+        robot.wait(lambda: abs(robot.position()[0] - goal) < 5e-3, 30, what="the goal")
+        robot.assert_motion_within_limits(since)
+        assert robot.stop().ok
+    finally:
+        remote.stdin.close()
+        remote.wait(15)
+        link.close()
