@@ -257,6 +257,8 @@ class Bus:
             how="Check that the robot is up (`plem list`) and that you may send commands")
 
     def token(self, spec: KeySpec, **fields: str):
+        if "{instance}" in spec.template:
+            fields.setdefault("instance", instance_id())
         tok = self.session.liveliness().declare_token(self.key(spec, **fields))
         self._declared.append(tok)
         return tok
@@ -286,6 +288,15 @@ class Bus:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def instance_id(pid: int | None = None) -> str:
+    """``<host>-<pid>``: which process holds a liveliness token (key-safe characters)."""
+    import os
+    import socket
+
+    host = re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname()) or "host"
+    return f"{host}-{pid if pid is not None else os.getpid()}"
 
 
 class ZenohLogHandler(logging.Handler):

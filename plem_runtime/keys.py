@@ -50,9 +50,10 @@ SIM_FAULT = KeySpec(
     "plem/{robot}/rt_driver/sim/inject_fault", "query", m.FaultRequest, m.Ack,
     role="command", congestion="block", doc="simulated backend only: inject a fault")
 ALIVE = KeySpec(
-    "plem/{robot}/alive/{component}", "token", None,
+    "plem/{robot}/alive/{component}/{instance}", "token", None,
     doc="liveliness token of a running component (rt_driver once its loop runs, "
-        "controller_manager once its controllers are active)")
+        "controller_manager once its controllers are active); instance is <host>-<pid>, so "
+        "a supervisor tells its own child from the same component on another host")
 
 LIST_CONTROLLERS = KeySpec(
     "plem/{robot}/controller_manager/list_controllers", "query", m.EmptyRequest,

@@ -32,7 +32,9 @@ class Watch:
         self.session = session
         self.robot = robot
         self.lock = threading.Lock()
-        self.alive: dict[str, set[str]] = {}  # robot -> components with a token
+        #: robot -> (component, instance) of every token: one component may run on several
+        #: hosts (an AI server hosting a policy on a GPU box)
+        self.alive: dict[str, set[tuple[str, str]]] = {}
         self.latest: dict[tuple[str, str], tuple[float, Any]] = {}  # (robot, what) -> msg
         self.feedback: dict[str, tuple[float, m.TrajectoryFeedback]] = {}
         self.logs: dict[str, deque] = {}
@@ -73,18 +75,18 @@ class Watch:
         self._subs.append(self.session.declare_subscriber(expr, on_sample))
 
     def _watch_tokens(self) -> None:
-        expr = keys.ALIVE.format(robot=self._expr_robot, component="*")
+        expr = keys.ALIVE.format(robot=self._expr_robot, component="*", instance="*")
 
         def on_token(sample) -> None:
             import zenoh
 
             parts = str(sample.key_expr).split("/")
-            robot, comp = parts[1], parts[3]
+            robot, comp, inst = parts[1], parts[3], "/".join(parts[4:])
             with self.lock:
                 if sample.kind == zenoh.SampleKind.PUT:
-                    self.alive.setdefault(robot, set()).add(comp)
+                    self.alive.setdefault(robot, set()).add((comp, inst))
                 else:
-                    self.alive.get(robot, set()).discard(comp)
+                    self.alive.get(robot, set()).discard((comp, inst))
 
         liveliness = self.session.liveliness()
         self._subs.append(liveliness.declare_subscriber(expr, on_token, history=True))
@@ -126,7 +128,9 @@ class Watch:
         now = time.time()
         with self.lock:
             latest = {w: v for (r, w), v in self.latest.items() if r == robot}
-            alive = set(self.alive.get(robot, set()))
+            tokens = list(self.alive.get(robot, set()))
+        alive = {c for c, _ in tokens}
+        with self.lock:
             fb = self.feedback.get(robot)
             logs = list(self.logs.get(robot, ()))
         sup = latest.get("supervisor", (0, None))[1]
@@ -135,6 +139,7 @@ class Watch:
         for name in names:
             c = next((c for c in sup.components if c.name == name), None) if sup else None
             comps.append({"name": name, "alive": name in alive,
+                          "instances": sorted(i for n, i in tokens if n == name),
                           "state": c.state if c else ("running" if name in alive else "?"),
                           "enabled": c.enabled if c else True,
                           "pid": c.pid if c else None, "uptime": c.uptime if c else None,

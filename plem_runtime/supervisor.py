@@ -46,6 +46,7 @@ from typing import Callable, TextIO
 
 from . import keys
 from . import messages as m
+from .bus import instance_id
 from .launch import COMPONENTS
 from .plan import LaunchPlan
 
@@ -242,7 +243,7 @@ class Supervisor:
                 comp.transition(State.UNAVAILABLE, "not available in this version",
                                 self._quiet)
             self.components.append(comp)
-        self.alive: set[str] = set()
+        self.alive: set[tuple[str, str]] = set()  # (component, instance) of every token
         self._alive_lock = threading.Lock()
         self._changed = threading.Event()
         self.ready = False
@@ -259,19 +260,26 @@ class Supervisor:
         pass
 
     def _on_token(self, sample) -> None:
-        name = str(sample.key_expr).rsplit("/", 1)[-1]
         import zenoh
 
+        parts = str(sample.key_expr).split("/")
+        if len(parts) < 5:
+            return
+        token = (parts[3], "/".join(parts[4:]))
         with self._alive_lock:
             if sample.kind == zenoh.SampleKind.PUT:
-                self.alive.add(name)
+                self.alive.add(token)
             else:
-                self.alive.discard(name)
+                self.alive.discard(token)
         self._changed.set()
 
-    def _has_token(self, name: str) -> bool:
+    def _has_token(self, comp: "Component") -> bool:
+        """Does this supervisor's own child hold its token? The same component on another
+        host (a policy host's AI server) has a token of its own, which must not count."""
+        if comp.proc is None:
+            return False
         with self._alive_lock:
-            return name in self.alive
+            return (comp.name, instance_id(comp.proc.pid)) in self.alive
 
     def status(self) -> m.SupervisorStatus:
         now = time.monotonic()
@@ -396,7 +404,7 @@ class Supervisor:
                 self._failure(comp, what, now)
                 changed = True
                 continue
-            token = self._has_token(comp.name)
+            token = self._has_token(comp)
             if comp.state is State.STARTING:
                 if token:
                     comp.ready_at = now
@@ -431,7 +439,7 @@ class Supervisor:
         """Supervise until stop_event; returns the exit code."""
         bus = self.bus
         sub = bus.session.liveliness().declare_subscriber(
-            bus.key(keys.ALIVE, component="*"), self._on_token, history=True)
+            bus.key(keys.ALIVE, component="*", instance="*"), self._on_token, history=True)
         try:
             next_status = 0.0
             while not self.stop_event.is_set():

@@ -369,6 +369,17 @@ def test_policy_on_a_second_host_over_zenoh(tmp_path, make_pkg):
                 st = robot.status(lambda s: s.chunks > 3, what="chunks")
                 assert st.rejected == {} and st.policy_errors == 0
                 assert robot.stop().ok
+                # two AI servers hold tokens for this robot; the robot's supervisor still
+                # sees its own child hang (the other host's token does not mask it)
+                import os
+                import re
+                import signal
+
+                pid = int(re.search(r"ai_server: started, pid (\d+)", first.text).group(1))
+                os.kill(pid, signal.SIGSTOP)
+                first.wait_line("ai_server: running -> backoff (its liveliness token vanished")
+                wait_for(lambda: first.text.count("ai_server: starting -> running") >= 2,
+                         timeout=30, what="the robot's AI server restarted")
         finally:
             robot.close()
 

@@ -169,7 +169,7 @@ def test_sigkill_of_a_component_restarts_it(tmp_path):
             launch.wait_line("controller_manager: running -> backoff (killed by SIGKILL")
             launch.wait_line("controller_manager: starting -> running", timeout=30)
             wait_for(lambda: any(r.ok for r in bus.session.liveliness().get(
-                "plem/wim/alive/controller_manager", timeout=1)), what="the token back")
+                "plem/wim/alive/controller_manager/*", timeout=1)), what="the token back")
         st = states(launch, "wim")
         assert st["controller_manager"] == "running"
 

@@ -27,7 +27,7 @@ def driver(robot, router, *extra):
 
 
 def alive(bus, robot, component="rt_driver"):
-    key = f"plem/{robot}/alive/{component}"
+    key = f"plem/{robot}/alive/{component}/*"
     return any(r.ok is not None for r in bus.session.liveliness().get(key, timeout=0.5))
 
 

@@ -114,8 +114,8 @@ def test_rules_come_from_the_key_catalogue(monkeypatch):
     assert {goal, mode, listing} <= exprs("operator", "query", "ingress")
     assert "plem/r/joint_states" in exprs("monitor", "put", "egress")
     assert "plem/r/joint_states" in exprs("monitor", "declare_subscriber", "ingress")
-    assert "plem/r/alive/*" in exprs("monitor", "liveliness_token", "egress")
-    assert "plem/r/alive/*" in exprs("robot", "liveliness_token", "ingress")
+    assert "plem/r/alive/*/*" in exprs("monitor", "liveliness_token", "egress")
+    assert "plem/r/alive/*/*" in exprs("robot", "liveliness_token", "ingress")
     # nobody but the robot may publish state or serve
     assert not exprs("monitor", "put", "ingress") and not exprs("operator", "put", "ingress")
     everything = {security.key_expr(s, "r") for s in keys.CATALOGUE}
