@@ -123,12 +123,16 @@ SUPERVISOR_STATUS = KeySpec(
     "plem/{robot}/supervisor/status", "pub", m.SupervisorStatus, congestion="block",
     rate="on change and 1 Hz", doc="pid, state, restarts and uptime of every component")
 
+SUPERVISOR_RESTART = KeySpec(
+    "plem/{robot}/supervisor/restart", "query", m.RestartRequest, m.Ack, role="command",
+    congestion="block", doc="restart one component: stop it in order, start it again")
+
 CATALOGUE: tuple[KeySpec, ...] = (
     JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, ALIVE,
     LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, MOVE_TO, FJT_FEEDBACK,
     FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS, PLAN, EXECUTE, IK, FK,
     NAMED_STATES, AI_INFER, AI_POLICY_INFER, AI_START, AI_STOP, AI_STATUS, LOG, JOINT_LIMITS,
-    SUPERVISOR_STATUS,
+    SUPERVISOR_STATUS, SUPERVISOR_RESTART,
 )
 
 

@@ -434,6 +434,12 @@ class JointLimitsReply(msgspec.Struct, frozen=True, kw_only=True):
 
 
 # --- supervisor ---------------------------------------------------------------------------
+class RestartRequest(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/supervisor/restart``: the component to restart."""
+
+    component: str
+
+
 class ComponentStatus(msgspec.Struct, frozen=True, kw_only=True):
     name: str
     enabled: bool

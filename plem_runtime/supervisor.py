@@ -34,6 +34,7 @@ from __future__ import annotations
 import collections
 import enum
 import os
+import queue
 import re
 import signal
 import subprocess
@@ -244,6 +245,7 @@ class Supervisor:
                                 self._quiet)
             self.components.append(comp)
         self.alive: set[tuple[str, str]] = set()  # (component, instance) of every token
+        self._requests: queue.Queue = queue.Queue()
         self._alive_lock = threading.Lock()
         self._changed = threading.Event()
         self.ready = False
@@ -440,9 +442,13 @@ class Supervisor:
         bus = self.bus
         sub = bus.session.liveliness().declare_subscriber(
             bus.key(keys.ALIVE, component="*", instance="*"), self._on_token, history=True)
+        restart = bus.serve(keys.SUPERVISOR_RESTART,
+                            lambda req: self.request_restart(req.component), threaded=True) \
+            if self.publish_status else None
         try:
             next_status = 0.0
             while not self.stop_event.is_set():
+                self._apply_requests()
                 now = time.monotonic()
                 changed = self.step(now)
                 if changed or now >= next_status:
@@ -459,6 +465,12 @@ class Supervisor:
                     self.exit_code = 1
                     break
         finally:
+            if restart is not None:
+                restart.undeclare()
+            while not self._requests.empty():  # nobody waits out a shutdown
+                _comp, done, result = self._requests.get_nowait()
+                result.append(m.Ack(ok=False, reason="the robot is shutting down"))
+                done.set()
             self.shutdown()
             sub.undeclare()
         return self.exit_code
@@ -477,25 +489,68 @@ class Supervisor:
                 continue
             comp.transition(State.STOPPING, "shutdown", self.log)
             self.publish()
-            proc = comp.proc
-            code = None
-            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-                if proc.poll() is not None:
-                    break
-                try:
-                    os.killpg(proc.pid, sig) if sig is signal.SIGKILL else proc.send_signal(sig)
-                except ProcessLookupError:
-                    break
-                try:
-                    code = proc.wait(comp.policy.stop_timeout)
-                    break
-                except subprocess.TimeoutExpired:
-                    self.log("plem_launch", f"WARNING: {comp.name} did not stop after "
-                                            f"{sig.name}")
-                    self.exit_code = 1
-            code = proc.wait()
-            comp.exit_code = code
-            if code != 0:
+            code, forced = self._stop_process(comp)
+            if code != 0 or forced:
                 self.exit_code = 1
             comp.transition(State.STOPPED, f"exit code {code}", self.log)
         self.publish()
+
+    def _stop_process(self, comp: Component) -> tuple[int, bool]:
+        """SIGINT, then SIGTERM, then SIGKILL, ``stop_timeout`` apart; returns the exit code
+        and whether a signal had to follow SIGINT."""
+        proc = comp.proc
+        forced = False
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if proc.poll() is not None:
+                break
+            try:
+                os.killpg(proc.pid, sig) if sig is signal.SIGKILL else proc.send_signal(sig)
+            except ProcessLookupError:
+                break
+            try:
+                proc.wait(comp.policy.stop_timeout)
+                break
+            except subprocess.TimeoutExpired:
+                self.log("plem_launch", f"WARNING: {comp.name} did not stop after {sig.name}")
+                forced = True
+        code = proc.wait()
+        comp.exit_code = code
+        return code, forced
+
+    # operator requests (plem/<robot>/supervisor/restart) ------------------------------------
+    def request_restart(self, name: str, timeout: float = 30.0) -> m.Ack:
+        """From a Zenoh thread: have the supervision loop restart ``name``; waits for it."""
+        comp = next((c for c in self.components if c.name == name), None)
+        if comp is None:
+            return m.Ack(ok=False, reason=f"no component '{name}'; components: "
+                                          f"{', '.join(c.name for c in self.components)}")
+        if not comp.enabled or comp.state is State.UNAVAILABLE:
+            return m.Ack(ok=False, reason=f"{name} is not part of this launch ({comp.reason})")
+        done = threading.Event()
+        result: list[m.Ack] = []
+        self._requests.put((comp, done, result))
+        self._changed.set()
+        if not done.wait(timeout):
+            return m.Ack(ok=False, reason="the supervisor did not answer in time")
+        return result[0]
+
+    def _apply_requests(self) -> None:
+        while True:
+            try:
+                comp, done, result = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            was = comp.state
+            if was in (State.STARTING, State.RUNNING):
+                comp.transition(State.STOPPING, "restart requested", self.log)
+                self.publish()
+                self._stop_process(comp)
+                comp.transition(State.STOPPED, f"exit code {comp.exit_code}; restarting",
+                                self.log)
+            elif was in (State.BACKOFF, State.FAILED):
+                comp.transition(State.STOPPED, "restart requested", self.log)
+            comp.restart_times.clear()  # an operator's restart starts the give-up count anew
+            comp.restarts += 1
+            result.append(m.Ack(ok=True, reason=f"{comp.name} was {was.value}; it starts again "
+                                                "once its dependencies run"))
+            done.set()

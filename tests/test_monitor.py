@@ -217,11 +217,12 @@ def test_the_monitor_shows_a_running_policy_and_a_goal(robot):
                      what="accepting commands")
             start = client.joint_state().position
             goal = client.move_to([p + 0.3 for p in start], velocity_scaling=0.1)
-            ctrl = wait_for(lambda: watch.snapshot()["controller"].get("goal"),
+            ctrl = wait_for(lambda: (watch.snapshot()["controller"] or {}).get("goal"),
                             what="the goal's feedback in the snapshot")
             assert ctrl["goal_id"] == goal.goal_id and ctrl["duration"] > 1.0
             assert 0.0 <= ctrl["progress"] <= 1.0
-            wait_for(lambda: watch.snapshot()["controller"]["active_goal"] == goal.goal_id,
+            wait_for(lambda: (watch.snapshot()["controller"] or {}).get("active_goal") ==
+                     goal.goal_id,
                      what="the active goal in the controller's diagnostics")
             assert f"controller: goal {goal.goal_id}" in render_text(watch.snapshot())
             assert goal.result(timeout=30).error_code == 0
@@ -332,3 +333,25 @@ def test_the_live_view_survives_a_robot_restart(tmp_path):
         if second is not None:
             second.stop()
         first.stop()
+
+
+def test_an_operator_restarts_one_component(robot):
+    import re
+
+    before = robot.text.count("planner: starting -> running")
+    old = re.findall(r"planner: started, pid (\d+)", robot.text)[-1]
+    r = plem(robot, "restart", robot.robot, "planner")
+    assert r.returncode == 0, r.stderr
+    assert "planner was running" in r.stdout
+    wait_for(lambda: robot.text.count("planner: starting -> running") > before,
+             timeout=30, what="the planner running again")
+    assert "planner: running -> stopping (restart requested)" in robot.text
+    new = re.findall(r"planner: started, pid (\d+)", robot.text)[-1]
+    assert new != old
+    snap = json.loads(plem(robot, "monitor", "--once", "--json").stdout)
+    planner = next(c for c in snap["components"] if c["name"] == "planner")
+    assert planner["restarts"] >= 1
+    r = plem(robot, "restart", robot.robot, "bridge")  # off in this launch
+    assert r.returncode != 0 and "not part of this launch" in r.stderr
+    r = plem(robot, "restart", robot.robot, "nosuch")
+    assert r.returncode != 0 and "no component 'nosuch'" in r.stderr

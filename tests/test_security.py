@@ -237,3 +237,16 @@ def test_binding_beyond_loopback_without_the_profile_warns(profile):
     r = run_launch("--print", f"zenoh_security:={profile}",
                    "zenoh_listen:=tls/0.0.0.0:7447")
     assert r.returncode == 0 and "beyond loopback" not in r.stdout + r.stderr
+
+
+def test_only_an_operator_restarts_a_component(robot, profile):
+    here = ["--connect", f"tls/localhost:{port(profile)}"]
+    r = run_plem("restart", ROBOT, "planner", "--config", str(profile / "monitor.json5"),
+                 *here)
+    assert r.returncode != 0 and "denied, or no such service" in r.stderr
+    assert "planner: running -> stopping" not in robot.text
+    r = run_plem("restart", ROBOT, "planner", "--config", str(profile / "operator.json5"),
+                 *here)
+    assert r.returncode == 0, r.stderr
+    wait_for(lambda: robot.text.count("planner: starting -> running") >= 2, timeout=30,
+             what="the planner restarted")

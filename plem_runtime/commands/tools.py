@@ -88,6 +88,7 @@ def add_parser(sub) -> None:
     p.add_argument("file", help="a `plem record` file")
     p.add_argument("--out", required=True, help="the PNG to write")
     p.set_defaults(run=run_plot)
+    add_restart_parser(sub)
 
 
 # --- list ----------------------------------------------------------------------------------
@@ -421,3 +422,31 @@ def plot_recording(rec: dict, out: Path, plt) -> list[str]:
     plt.close(fig)
     os.replace(tmp, out)
     return titles
+
+
+# --- restart -------------------------------------------------------------------------------
+def add_restart_parser(sub) -> None:
+    p = sub.add_parser("restart", help="restart one component of a robot (operator role)")
+    p.add_argument("robot")
+    p.add_argument("component", help="rt_driver, controller_manager, planner, bridge or "
+                                     "ai_server")
+    _common(p)
+    p.set_defaults(run=run_restart)
+
+
+def run_restart(args) -> int:
+    from ..bus import Bus
+
+    session = _session(args)
+    bus = Bus(session, args.robot)
+    try:
+        ack = bus.request(keys.SUPERVISOR_RESTART, m.RestartRequest(component=args.component),
+                          timeout=40.0)
+    finally:
+        bus.close()
+    if not ack.ok:
+        raise UsageError(f"{args.robot}: {args.component} was not restarted",
+                         what="A component of this launch", why=ack.reason,
+                         how="See `plem list` for the components")
+    print(f"{args.robot}: {ack.reason}")
+    return 0
