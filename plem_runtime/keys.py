@@ -110,6 +110,9 @@ AI_START = KeySpec("plem/{robot}/ai/start", "query", m.AiStartRequest, m.Ack, ro
                    congestion="block", doc="run a policy on the robot")
 AI_STOP = KeySpec("plem/{robot}/ai/stop", "query", m.EmptyRequest, m.Ack, role="command",
                   congestion="block", doc="stop the running policy (the arm holds)")
+SENSOR = KeySpec("plem/{robot}/sensors/{name}", "pub", m.SensorSample, encoding=m.MSGPACK,
+                 rate="the sensor's", doc="a sensor's reading as a typed array (camera frames, "
+                                           "force), for the observations of a running policy")
 AI_STATUS = KeySpec("plem/{robot}/ai/status", "pub", m.AiStatus, congestion="block",
                     rate="2 Hz and on change", doc="state, rates, latencies, rejections")
 
@@ -131,7 +134,7 @@ CATALOGUE: tuple[KeySpec, ...] = (
     JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, ALIVE,
     LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, MOVE_TO, FJT_FEEDBACK,
     FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS, PLAN, EXECUTE, IK, FK,
-    NAMED_STATES, AI_INFER, AI_POLICY_INFER, AI_START, AI_STOP, AI_STATUS, LOG, JOINT_LIMITS,
+    NAMED_STATES, AI_INFER, AI_POLICY_INFER, AI_START, AI_STOP, AI_STATUS, SENSOR, LOG, JOINT_LIMITS,
     SUPERVISOR_STATUS, SUPERVISOR_RESTART,
 )
 

@@ -347,6 +347,13 @@ class Array(msgspec.Struct, frozen=True, kw_only=True):
     data: bytes
 
 
+class SensorSample(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/sensors/<name>``: one reading of a sensor (a camera frame, a wrench)."""
+
+    stamp: float  # wall time of the reading
+    data: Array
+
+
 class Observation(msgspec.Struct, frozen=True, kw_only=True):
     stamp: float  # wall time of the joint state it was built from
     joint_names: list[str]
@@ -387,6 +394,10 @@ class AiStartRequest(msgspec.Struct, frozen=True, kw_only=True):
     max_staleness: float = 0.5  # s: reject a chunk answering an older observation
     controller: str = "arm_controller"
     prompt: str | None = None  # passed to the policy in every observation
+    #: Sensors whose latest reading goes into every observation's extras, by name
+    #: (``plem/<robot>/sensors/<name>``). No chunk is asked for while one has no reading
+    #: newer than ``max_staleness``: the arm comes to rest and holds.
+    sensors: list[str] = []
 
 
 class AiStatus(msgspec.Struct, frozen=True, kw_only=True):

@@ -546,7 +546,8 @@ def test_a_cut_link_to_a_remote_policy_holds_the_arm_and_resumes(robot):
                    what="the arm at rest")
         held = robot.position()
         assert held[0] < goal - 0.02  # stopped on the way
-        robot.wait(lambda: robot.states[-1].stamp > robot.states[-30].stamp + 0.25, 5,
+        cut_stamp = robot.states[-1].stamp
+        robot.wait(lambda: robot.states[-1].stamp > cut_stamp + 0.25, 5,
                    what="a quarter second of joint states while cut")
         assert max(abs(a - b) for a, b in zip(robot.position(), held)) < 1e-4  # holding
         link.restore()  # the remote's Zenoh session reconnects by itself
@@ -558,3 +559,54 @@ def test_a_cut_link_to_a_remote_policy_holds_the_arm_and_resumes(robot):
         remote.stdin.close()
         remote.wait(15)
         link.close()
+
+
+def test_sensor_readings_reach_the_policy_and_a_stale_sensor_holds_the_arm(robot):
+    """A camera (here a thread publishing 3x4 float32 frames) feeds every observation; when
+    it goes quiet no chunk is asked for and the arm comes to rest."""
+    publishing = threading.Event()
+    publishing.set()
+    done = threading.Event()
+    frame = np.arange(12, dtype="<f4").reshape(3, 4)
+
+    def camera() -> None:
+        while not done.is_set():
+            if publishing.is_set():
+                robot.bus.publish(keys.SENSOR, m.SensorSample(
+                    stamp=time.time(), data=m.Array(dtype="<f4", shape=[3, 4],
+                                                    data=frame.tobytes())), name="wrist")
+            time.sleep(1 / 30)
+
+    seen: list[m.Observation] = []
+    home = robot.position()
+    goal = list(home)
+    goal[0] += 0.5
+
+    def looker(obs):
+        seen.append(obs)
+        return m.ActionChunk(joint_names=list(obs.joint_names), positions=ramp_rows(obs, goal),
+                             dt=DT, observation_stamp=obs.stamp)
+
+    threading.Thread(target=camera, daemon=True).start()
+    try:
+        serve_policy(robot.bus, "looker", looker)
+        assert robot.start("remote_zenoh", params={"name": "looker"}, sensors=["wrist"]).ok
+        robot.wait(lambda: robot.position()[0] > home[0] + 0.08, 15, what="moving")
+        extra = seen[-1].extras["wrist"]
+        got = np.frombuffer(extra.data, dtype=extra.dtype).reshape(extra.shape)
+        assert extra.shape == [3, 4] and np.array_equal(got, frame)
+        publishing.clear()
+        st = robot.status(lambda s: "sensor(s) wrist" in s.last_error, what="the stale sensor")
+        assert "plem/testbot/sensors/wrist" in st.last_error
+        robot.wait(lambda: all(abs(v) < 1e-4 for v in robot.states[-1].velocity), 10,
+                   what="the arm at rest")
+        asked, since_stamp = len(seen), robot.states[-1].stamp
+        robot.wait(lambda: robot.states[-1].stamp > since_stamp + 0.3, 5,
+                   what="a while without the camera")
+        assert len(seen) == asked  # nothing was asked for without a fresh frame
+        assert robot.position()[0] < goal[0] - 0.02
+        publishing.set()
+        robot.wait(lambda: abs(robot.position()[0] - goal[0]) < 5e-3, 20, what="the goal")
+        assert robot.stop().ok
+    finally:
+        done.set()

@@ -117,6 +117,7 @@ class Runner:
         self._thread: threading.Thread | None = None
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ai-infer")
         self._subs: list = []
+        self.sensors: dict[str, m.SensorSample] = {}
 
     # --- life cycle ---------------------------------------------------------------------
     def start(self, timeout: float = 3.0) -> None:
@@ -126,6 +127,10 @@ class Runner:
             self.bus.subscribe(keys.FJT_RESULT, self._on_result, controller=self.req.controller,
                                goal_id="*"),
         ]
+        for name in self.req.sensors:
+            self._subs.append(self.bus.subscribe(
+                keys.SENSOR, lambda msg, name=name: self.sensors.__setitem__(name, msg),
+                name=name))
         deadline = time.monotonic() + timeout
         while (self.js is None or self.rs is None) and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -242,11 +247,21 @@ class Runner:
                 changed = self._set_state("starting")
             wanted = not self.queue or len(self.queue) <= self.req.chunk_size_threshold * \
                 max(self.chunk_len, 1)
-            if wanted and not self.in_flight:
+            stale = self._stale_sensors(now)
+            if stale and wanted and not self.in_flight:
+                error = f"no reading newer than {self.req.max_staleness:g} s from sensor(s) " \
+                        f"{', '.join(stale)} ({self.bus.key(keys.SENSOR, name=stale[0])})"
+                changed = changed or error != self.last_error
+                self.last_error = error
+            if wanted and not self.in_flight and not stale:
                 self.in_flight = True
                 obs = self._observation(js, rs)
                 self._worker.submit(self._infer, obs, time.time())
             return changed
+
+    def _stale_sensors(self, now: float) -> list[str]:
+        return [n for n in self.req.sensors if n not in self.sensors or
+                now - self.sensors[n].stamp > self.req.max_staleness]
 
     def _observation(self, js: m.JointState, rs: m.RobotState) -> m.Observation:
         index = {n: i for i, n in enumerate(js.name)}
@@ -257,7 +272,8 @@ class Runner:
                              [0.0] * len(pick),
                              efforts=[js.effort[i] for i in pick] if js.effort else
                              [0.0] * len(pick),
-                             mode=rs.mode.value, prompt=self.req.prompt)
+                             mode=rs.mode.value, prompt=self.req.prompt,
+                             extras={n: self.sensors[n].data for n in self.req.sensors})
 
     def _infer(self, obs: m.Observation, built: float) -> None:
         try:
