@@ -28,7 +28,7 @@ class Page:
         targets = wait_for(lambda: [t for t in self._targets(debug_port)
                                     if t.get("type") == "page"], timeout=20,
                            what="the Chromium page target")
-        self.ws = wsc.connect(targets[0]["webSocketDebuggerUrl"], max_size=None)
+        self.ws = wsc.connect(targets[0]["webSocketDebuggerUrl"], max_size=None).__enter__()
         self.n = 0
 
     @staticmethod
