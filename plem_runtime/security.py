@@ -313,10 +313,55 @@ def check_profile(folder: str | Path) -> Path:
                          what="A folder made by `plem security init --out DIR`",
                          why=f"Missing: {', '.join(missing)}",
                          how=f"Run `plem security init --out {folder}`")
+    try:
+        stale = stale_rules(path)
+    except (OSError, ValueError, KeyError) as exc:
+        raise UsageError(f"zenoh_security:={folder}: router.json5 cannot be read",
+                         what="The router config `plem security init` wrote",
+                         why=f"{type(exc).__name__}: {exc}",
+                         how=f"Run `plem security init --out {folder} --force`") from None
+    if stale:
+        raise UsageError(f"zenoh_security:={folder} has the access rules of an older version",
+                         what="Rules for every key of this version's catalogue",
+                         why=f"Its router would deny {', '.join(stale[:4])}"
+                             f"{' and more' if len(stale) > 4 else ''}",
+                         how=f"Run `plem security update --out {folder}` (rewrites the "
+                             "router's rules, keeps the certificates)")
     return path
 
 
+def _read(path: Path) -> tuple[str, dict]:
+    """A generated config: its comment header and its JSON body."""
+    text = path.read_text()
+    start = text.index("{")
+    return text[:start], json.loads(text[start:])
+
+
 def router_listen(folder: Path) -> list[str]:
-    text = (folder / "router.json5").read_text()
-    body = text[text.index("{"):]
-    return list(json.loads(body)["listen"]["endpoints"])
+    return list(_read(folder / "router.json5")[1]["listen"]["endpoints"])
+
+
+def stale_rules(folder: Path) -> list[str]:
+    """Key expressions the current catalogue needs that the profile's rules lack (a profile
+    made by an older version: its router would deny them)."""
+    _, conf = _read(folder / "router.json5")
+    robot = profile_robot(folder / "router.json5") or "*"
+    have = {e for r in conf.get("access_control", {}).get("rules", []) for e in r["key_exprs"]}
+    want = {e for r in access_control(robot)["rules"] for e in r["key_exprs"]}
+    if conf.get("access_control") == access_control(robot):
+        return []
+    return sorted(want - have) or ["keys whose allowed messages or roles changed"]
+
+
+def update_rules(folder: Path) -> bool:
+    """Rewrite the router's access control from the current catalogue, keeping the
+    certificates, the listeners and everything else; returns whether anything changed."""
+    path = folder / "router.json5"
+    header, conf = _read(path)
+    robot = profile_robot(path) or "*"
+    rules = access_control(robot)
+    if conf.get("access_control") == rules:
+        return False
+    conf["access_control"] = rules
+    write_atomic(path, header + json.dumps(conf, indent=2), mode=0o600)
+    return True

@@ -250,3 +250,26 @@ def test_only_an_operator_restarts_a_component(robot, profile):
     assert r.returncode == 0, r.stderr
     wait_for(lambda: robot.text.count("planner: starting -> running") >= 2, timeout=30,
              what="the planner restarted")
+
+
+def test_a_profile_from_an_older_version_is_caught_and_updated(tmp_path):
+    out = tmp_path / "old"
+    assert init(out, "--robot", "r").returncode == 0
+    path = out / "router.json5"
+    text = path.read_text()
+    start = text.index("{")
+    conf = json.loads(text[start:])
+    # an older catalogue: the supervisor's restart key did not exist
+    for rule in conf["access_control"]["rules"]:
+        rule["key_exprs"] = [e for e in rule["key_exprs"] if "restart" not in e]
+    path.write_text(text[:start] + json.dumps(conf, indent=2))
+    certs = (out / "operator.json5").read_text()
+    r = run_launch("--print", f"zenoh_security:={out}")
+    assert r.returncode == 2 and "access rules of an older version" in r.stderr
+    assert "plem/r/supervisor/restart" in r.stderr and "plem security update" in r.stderr
+    r = run_plem("security", "update", "--out", str(out))
+    assert r.returncode == 0 and "updated" in r.stdout, r.stderr
+    assert run_launch("--print", f"zenoh_security:={out}").returncode == 0
+    assert (out / "operator.json5").read_text() == certs  # the certificates are kept
+    r = run_plem("security", "update", "--out", str(out))
+    assert "the rules are current" in r.stdout

@@ -27,6 +27,23 @@ def add_parser(sub) -> None:
                            "tls/0.0.0.0:7447 for the network)")
     init.add_argument("--force", action="store_true", help="replace an existing profile")
     init.set_defaults(run=run_init)
+    up = actions.add_parser(
+        "update", help="rewrite a profile's router rules from this version's key catalogue",
+        description="After an upgrade that added keys: the certificates and client configs "
+                    "stay as they are.")
+    up.add_argument("--out", required=True, help="the profile folder")
+    up.set_defaults(run=run_update)
+
+
+def run_update(args) -> int:
+    folder = Path(args.out).expanduser().resolve()
+    if not (folder / "router.json5").is_file():
+        security.check_profile(folder)  # names what is missing
+    if security.update_rules(folder):
+        print(f"updated the router's rules in {args.out}/router.json5; restart the robot")
+    else:
+        print(f"{args.out}: the rules are current")
+    return 0
 
 
 def run_init(args) -> int:
