@@ -267,6 +267,8 @@ class Bus:
         handler = getattr(self, "_log_handler", None)
         if handler is not None:
             logging.getLogger().removeHandler(handler)
+            handler.flush()
+            handler.close()
             self._log_handler = None
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
@@ -302,22 +304,31 @@ def instance_id(pid: int | None = None) -> str:
 class ZenohLogHandler(logging.Handler):
     """Publishes log records on ``plem/<robot>/log/<component>``: a token bucket (20 records/s,
     bursts of 50) so that a log storm cannot flood the network; what it drops is counted in
-    the next record that goes out. Never raises, never blocks (congestion: drop)."""
+    the next record that goes out. ``emit`` never raises and never blocks: it only queues the
+    record, and a thread of its own publishes it (a record logged in the RT loop costs that
+    loop no Zenoh call)."""
 
     RATE, BURST = 20.0, 50.0
+    QUEUE = 100  # records waiting for the publisher thread; beyond, dropped and counted
 
     def __init__(self, bus: "Bus", component: str, level: int = logging.INFO) -> None:
+        import queue
+
         super().__init__(level)
         self.bus, self.component = bus, component
         self.tokens, self.last = self.BURST, None
         self.dropped = 0
-        self._emitting = threading.local()
+        self._queue: queue.Queue = queue.Queue(self.QUEUE)
+        self._thread = threading.Thread(target=self._publish, name="log-publisher",
+                                        daemon=True)
+        self._thread.start()
 
     def emit(self, record: logging.LogRecord) -> None:
+        import queue
         import time
 
-        if getattr(self._emitting, "busy", False) or record.name.startswith("zenoh"):
-            return  # a record logged while publishing one (zenoh's own) must not recurse
+        if record.name.startswith("zenoh") or threading.current_thread() is self._thread:
+            return  # zenoh's own records, or one logged while publishing: no recursion
         now = time.monotonic()
         if self.last is not None:
             self.tokens = min(self.BURST, self.tokens + (now - self.last) * self.RATE)
@@ -325,17 +336,46 @@ class ZenohLogHandler(logging.Handler):
         if self.tokens < 1.0:
             self.dropped += 1
             return
-        self.tokens -= 1.0
-        self._emitting.busy = True
         try:
-            from .keys import LOG
+            msg = m.LogMessage(stamp=record.created, component=self.component,
+                               level=record.levelname, message=record.getMessage()[:2000],
+                               logger=record.name, dropped=self.dropped)
+            self._queue.put_nowait(msg)
+        except queue.Full:
+            self.dropped += 1
+            return
+        except Exception:
+            return
+        self.tokens -= 1.0
+        self.dropped = 0
 
-            self.bus.publish(LOG, m.LogMessage(
-                stamp=record.created, component=self.component, level=record.levelname,
-                message=record.getMessage()[:2000], logger=record.name,
-                dropped=self.dropped), component=self.component)
-            self.dropped = 0
+    def _publish(self) -> None:
+        from .keys import LOG
+
+        while True:
+            msg = self._queue.get()
+            if msg is None:
+                return
+            try:
+                self.bus.publish(LOG, msg, component=self.component)
+            except Exception:
+                pass
+            finally:
+                self._queue.task_done()
+
+    def flush(self, timeout: float = 2.0) -> None:
+        """Wait (at most ``timeout``) until every queued record has been published."""
+        import time
+
+        deadline = time.monotonic() + timeout
+        while self._queue.unfinished_tasks and time.monotonic() < deadline and \
+                self._thread.is_alive():
+            time.sleep(0.005)
+
+    def close(self) -> None:
+        try:
+            self._queue.put(None, timeout=1.0)
         except Exception:
             pass
-        finally:
-            self._emitting.busy = False
+        self._thread.join(2.0)
+        super().close()

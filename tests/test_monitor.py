@@ -265,18 +265,21 @@ def test_a_log_storm_is_rate_limited_and_counted():
             logger.info("storm %d", i)
         elapsed = time.monotonic() - start
         logger.debug("below INFO: never sent")
+        handler.flush()
         sent = len(bus.sent)
         assert sent <= ZenohLogHandler.BURST + ZenohLogHandler.RATE * elapsed + 1
         assert sent >= ZenohLogHandler.BURST  # the burst goes out whole
         # after a pause the next record goes out, with what was dropped
         handler.last -= 1.0  # as if a second had passed
         logger.warning("after the storm")
+        handler.flush()
         last = bus.sent[-1][1]
         assert last.message == "after the storm" and last.level == "WARNING"
         assert last.dropped == 2000 - sent
         assert all(c == "rt_driver" for c, _ in bus.sent)
     finally:
         logger.removeHandler(handler)
+        handler.close()
 
 
 def test_the_live_view_survives_a_robot_restart(tmp_path):
