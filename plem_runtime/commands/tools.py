@@ -361,7 +361,7 @@ def run_plot(args) -> int:
         import matplotlib.pyplot as plt
     except ImportError:
         raise PlemError("plem plot needs matplotlib", what="matplotlib installed",
-                        why="It is an optional extra", how="pip install 'plem-runtime[plot]'"
+                        why="It is an optional extra", how="pip install matplotlib (the plot extra: pip install '.[plot]' in a checkout)"
                         ) from None
     rec = load_recording(Path(args.file))
     panels = plot_recording(rec, Path(args.out), plt)
