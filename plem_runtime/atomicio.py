@@ -45,22 +45,37 @@ def remove_stale_temporaries(folder: Path) -> list[Path]:
     return removed
 
 
+def _write_file(path: Path, text: str, mode: int) -> None:
+    """Write and fsync ``path`` (a temporary name: the caller renames it into place)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
+    try:
+        view = memoryview(text.encode("utf-8"))
+        while view:
+            view = view[os.write(fd, view):]
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make the renames in ``folder`` durable (best effort)."""
+    try:
+        dfd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
+
+
 def write_atomic(path: Path, text: str, mode: int = 0o644) -> None:
     """Replace ``path`` with ``text`` atomically. Raises OSError; the target is untouched
     on failure."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.plem-tmp-{os.getpid()}")
-    data = text.encode("utf-8")
     try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
-        try:
-            view = memoryview(data)
-            while view:
-                written = os.write(fd, view)
-                view = view[written:]
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        _write_file(tmp, text, mode)
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -68,11 +83,51 @@ def write_atomic(path: Path, text: str, mode: int = 0o644) -> None:
         except OSError:
             pass
         raise
+    _fsync_dir(path.parent)
+
+
+def write_all(files: dict[str, tuple[str, int]], folder: Path) -> list[Path]:
+    """Write every file (name -> (text, mode)) into ``folder``, or none of them. Each goes to
+    a temporary name first (as :func:`write_atomic`); only then does each replace its target,
+    the old file kept aside until all are in place. Any failure puts the old files back and
+    removes the new ones, and raises the OSError: the folder is as it was."""
+    folder.mkdir(parents=True, exist_ok=True)
+    pid = os.getpid()
+    staged: list[tuple[Path, Path]] = []
+    done: list[tuple[Path, Path | None]] = []  # (target, its old file aside, or None)
     try:
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
+        for name, (text, mode) in files.items():
+            part = folder / f".{name}.plem-tmp-{pid}"
+            staged.append((part, folder / name))
+            _write_file(part, text, mode)
+            os.chmod(part, mode)  # not narrowed by the umask
+        for part, target in staged:
+            old = None
+            if target.exists() or target.is_symlink():
+                old = folder / f".{target.name}.plem-old-{pid}"
+                os.replace(target, old)
+            done.append((target, old))
+            os.replace(part, target)
+    except BaseException:
+        for target, old in reversed(done):
+            try:
+                if old is not None:
+                    os.replace(old, target)
+                elif target.exists():
+                    target.unlink()
+            except OSError:
+                pass
+        for part, _ in staged:
+            try:
+                part.unlink()
+            except FileNotFoundError:
+                pass
+        raise
+    for _, old in done:
+        if old is not None:
+            try:
+                old.unlink()
+            except FileNotFoundError:
+                pass
+    _fsync_dir(folder)
+    return [target for _, target in staged]

@@ -18,11 +18,15 @@ when it cannot.
 
 from __future__ import annotations
 
-import re
-
+import functools
 import json
 import logging
+import os
+import queue
+import re
+import socket
 import threading
+import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, TypeVar
 
@@ -30,7 +34,7 @@ import msgspec
 
 from . import messages as m
 from .errors import ZenohError
-from .keys import KeySpec, key
+from .keys import LOG, KeySpec, key
 
 log = logging.getLogger("plem.bus")
 T = TypeVar("T")
@@ -164,11 +168,9 @@ class Bus:
         k = self.key(spec, **fields)
 
         def on_sample(sample) -> None:
-            try:
-                msg = m.decode(sample.payload.to_bytes(), spec.message, spec.encoding)
-            except (msgspec.DecodeError, msgspec.ValidationError):
-                return
-            callback(msg)
+            msg = decode_sample(sample, spec)
+            if msg is not None:
+                callback(msg)
 
         sub = self.session.declare_subscriber(k, on_sample)
         self._declared.append(sub)
@@ -292,13 +294,30 @@ class Bus:
         self.close()
 
 
+@functools.cache
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname()) or "host"
+
+
 def instance_id(pid: int | None = None) -> str:
     """``<host>-<pid>``: which process holds a liveliness token (key-safe characters)."""
-    import os
-    import socket
+    return f"{_host()}-{pid if pid is not None else os.getpid()}"
 
-    host = re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname()) or "host"
-    return f"{host}-{pid if pid is not None else os.getpid()}"
+
+def client_connect(connect: Iterable[str] | None, config: str | Path | None) -> list[str]:
+    """Where a client connects: ``connect`` when given; else the config's own endpoints
+    (a security profile's client config names its router); else the default router."""
+    if connect:
+        return list(connect)
+    return [] if config else [DEFAULT_ROUTER]
+
+
+def decode_sample(sample, spec: KeySpec):
+    """A sample's payload as ``spec``'s message, or None when it does not decode."""
+    try:
+        return m.decode(sample.payload.to_bytes(), spec.message, spec.encoding)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
 
 
 class ZenohLogHandler(logging.Handler):
@@ -312,8 +331,6 @@ class ZenohLogHandler(logging.Handler):
     QUEUE = 100  # records waiting for the publisher thread; beyond, dropped and counted
 
     def __init__(self, bus: "Bus", component: str, level: int = logging.INFO) -> None:
-        import queue
-
         super().__init__(level)
         self.bus, self.component = bus, component
         self.tokens, self.last = self.BURST, None
@@ -324,9 +341,6 @@ class ZenohLogHandler(logging.Handler):
         self._thread.start()
 
     def emit(self, record: logging.LogRecord) -> None:
-        import queue
-        import time
-
         if record.name.startswith("zenoh") or threading.current_thread() is self._thread:
             return  # zenoh's own records, or one logged while publishing: no recursion
         now = time.monotonic()
@@ -350,8 +364,6 @@ class ZenohLogHandler(logging.Handler):
         self.dropped = 0
 
     def _publish(self) -> None:
-        from .keys import LOG
-
         while True:
             msg = self._queue.get()
             if msg is None:
@@ -365,8 +377,6 @@ class ZenohLogHandler(logging.Handler):
 
     def flush(self, timeout: float = 2.0) -> None:
         """Wait (at most ``timeout``) until every queued record has been published."""
-        import time
-
         deadline = time.monotonic() + timeout
         while self._queue.unfinished_tasks and time.monotonic() < deadline and \
                 self._thread.is_alive():

@@ -25,7 +25,7 @@ import msgspec
 
 from . import keys
 from . import messages as m
-from .bus import DEFAULT_ROUTER, Bus
+from .bus import Bus, client_connect
 from .errors import ZenohError
 
 DEFAULT_CONTROLLER = "arm_controller"
@@ -89,17 +89,17 @@ class GoalHandle:
 
 
 class RobotClient:
-    def __init__(self, robot: str, *, connect: Iterable[str] = (DEFAULT_ROUTER,),
+    def __init__(self, robot: str, *, connect: Iterable[str] | None = None,
                  bus: Bus | None = None, timeout: float = 5.0,
                  config: str | None = None) -> None:
-        """``config``: a Zenoh client config (e.g. a security profile's operator.json5); its
-        own connect endpoints are used unless ``connect`` is given explicitly."""
+        """``connect``: the router (default tcp/127.0.0.1:7447). ``config``: a Zenoh client
+        config (e.g. a security profile's operator.json5), whose own connect endpoints are
+        used unless ``connect`` is given."""
         self.robot = robot
         self.timeout = timeout
         self._own_bus = bus is None
-        if config is not None and tuple(connect) == (DEFAULT_ROUTER,):
-            connect = ()
-        self.bus = bus or Bus.open(robot, connect=list(connect), user_config=config)
+        self.bus = bus or Bus.open(robot, connect=client_connect(connect, config),
+                                   user_config=config)
         self._goals: dict[str, GoalHandle] = {}
         self._lock = threading.Lock()
         self._subs: dict[str, object] = {}

@@ -13,6 +13,8 @@ anything that must not be lost (goals, results, feedback, mode changes).
 
 from __future__ import annotations
 
+import functools
+import re
 from dataclasses import dataclass
 
 from . import messages as m
@@ -157,27 +159,24 @@ def markdown_table() -> str:
     return "\n".join(rows)
 
 
-def _pattern(template: str):
-    import re
-
+@functools.cache
+def _pattern(template: str) -> re.Pattern:
+    """A template as a regex: each ``{field}`` one chunk of a concrete key."""
     parts = re.split(r"(\{[a-z_]+\})", template)
-    regex = "".join(f"(?P<{p[1:-1]}>[^/]+)" if p.startswith("{") else re.escape(p)
-                    for p in parts)
-    return re.compile(f"^{regex}$")
+    return re.compile("^" + "".join(f"(?P<{p[1:-1]}>[^/]+)" if p.startswith("{")
+                                    else re.escape(p) for p in parts) + "$")
+
+
+def fields(spec: KeySpec, key_expr: str) -> dict[str, str] | None:
+    """The fields of a concrete key of ``spec`` (``robot``, ``component``, ...), or None."""
+    hit = _pattern(spec.template).match(str(key_expr))
+    return hit.groupdict() if hit else None
 
 
 def match(key_expr: str, kind: str | None = None) -> tuple[KeySpec, dict[str, str]] | None:
-    """The catalogue entry a concrete key belongs to, and its fields (``robot``, ...);
-    ``kind`` prefers one kind where a key is both (a result is a pub and a query)."""
-    found = []
-    for spec in CATALOGUE:
-        hit = _pattern(spec.template).match(key_expr)
-        if hit:
-            found.append((spec, hit.groupdict()))
-    if kind is not None:
-        found.sort(key=lambda item: item[0].kind != kind)
-    # the most specific template first (fewer {fields})
-    found.sort(key=lambda item: item[0].template.count("{"))
-    if kind is not None:
-        found.sort(key=lambda item: item[0].kind != kind)
+    """The catalogue entry a concrete key belongs to, and its fields: ``kind`` first where a
+    key is both (a result is a pub and a query), then the most specific template."""
+    found = [(spec, f) for spec in CATALOGUE if (f := fields(spec, key_expr)) is not None]
+    found.sort(key=lambda item: (kind is not None and item[0].kind != kind,
+                                 item[0].template.count("{")))
     return found[0] if found else None

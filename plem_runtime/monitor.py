@@ -12,19 +12,11 @@ import time
 from collections import deque
 from typing import Any
 
-import msgspec
-
 from . import keys
 from . import messages as m
+from .bus import decode_sample
 
 STALE_S = 2.0  # a stream older than this shows as stale
-
-
-def _decode(sample, spec):
-    try:
-        return m.decode(sample.payload.to_bytes(), spec.message, spec.encoding)
-    except (msgspec.DecodeError, msgspec.ValidationError):
-        return None
 
 
 class Watch:
@@ -59,7 +51,7 @@ class Watch:
 
     def _sub(self, expr: str, spec, what: str) -> None:
         def on_sample(sample) -> None:
-            msg = _decode(sample, spec)
+            msg = decode_sample(sample, spec)
             if msg is None:
                 return
             robot = self._robot_of(sample.key_expr)
@@ -80,8 +72,10 @@ class Watch:
         def on_token(sample) -> None:
             import zenoh
 
-            parts = str(sample.key_expr).split("/")
-            robot, comp, inst = parts[1], parts[3], "/".join(parts[4:])
+            f = keys.fields(keys.ALIVE, sample.key_expr)
+            if f is None:
+                return
+            robot, comp, inst = f["robot"], f["component"], f["instance"]
             with self.lock:
                 if sample.kind == zenoh.SampleKind.PUT:
                     self.alive.setdefault(robot, set()).add((comp, inst))
@@ -129,10 +123,9 @@ class Watch:
         with self.lock:
             latest = {w: v for (r, w), v in self.latest.items() if r == robot}
             tokens = list(self.alive.get(robot, set()))
-        alive = {c for c, _ in tokens}
-        with self.lock:
             fb = self.feedback.get(robot)
             logs = list(self.logs.get(robot, ()))
+        alive = {c for c, _ in tokens}
         sup = latest.get("supervisor", (0, None))[1]
         comps = []
         names = [c.name for c in sup.components] if sup else sorted(alive)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import importlib.util
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import msgspec
 
@@ -143,10 +144,15 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
                         client_config=client_config, security=security_dir),
         log_level=args.log_level)
     res.plan = plan
-    if folder is not None:
-        write_atomic(folder / "plan.json",
-                     msgspec.json.format(msgspec.json.encode(plan).decode(), indent=2) + "\n")
+    write_plan(plan)
     return res
+
+
+def write_plan(plan: LaunchPlan) -> None:
+    """``<launch folder>/plan.json``, the file every component reads (none without a folder)."""
+    if plan.launch_dir:
+        write_atomic(Path(plan.launch_dir) / "plan.json",
+                     msgspec.json.format(msgspec.json.encode(plan).decode(), indent=2) + "\n")
 
 
 def _components(args: LaunchArgs, description, res: Resolution) -> dict[str, ComponentPlan]:

@@ -43,7 +43,7 @@ import re
 from pathlib import Path
 
 from . import keys
-from .atomicio import write_atomic
+from .atomicio import write_all, write_atomic
 from .errors import PlemError, UsageError
 
 ROLES = ("robot", "operator", "monitor")
@@ -289,19 +289,14 @@ def init_profile(out: Path, *, robot: str | None, hosts: list[str], listen: list
         k, c = issue(ca_key, ca, role, server=False)
         connect = [f"tls/localhost:{port}"] if role == "robot" else \
             [f"tls/{remote_host}:{port}"]
-        text = _header(role, robot_expr) + json.dumps(client_config(ca_pem, _pem_cert(c), _pem_key(k),
-                                                        connect), indent=2)
-        files[f"{role}.json5"] = (text, 0o600)
-    written = []
+        conf = client_config(ca_pem, _pem_cert(c), _pem_key(k), connect)
+        files[f"{role}.json5"] = (_header(role, robot_expr) + json.dumps(conf, indent=2), 0o600)
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        return write_all(files, out)  # the whole profile, or nothing
     except OSError as exc:
-        raise PlemError(f"Cannot create {out}", what="A writable --out folder",
-                        why=exc.strerror or str(exc), how="Choose another --out") from None
-    for name, (text, mode) in files.items():
-        write_atomic(out / name, text, mode=mode)
-        written.append(out / name)
-    return written
+        raise PlemError(f"Cannot write the profile into {out}", what="A writable --out folder",
+                        why=exc.strerror or str(exc),
+                        how="Choose another --out; nothing was written") from None
 
 
 def check_profile(folder: str | Path) -> Path:
@@ -346,10 +341,11 @@ def stale_rules(folder: Path) -> list[str]:
     made by an older version: its router would deny them)."""
     _, conf = _read(folder / "router.json5")
     robot = profile_robot(folder / "router.json5") or "*"
-    have = {e for r in conf.get("access_control", {}).get("rules", []) for e in r["key_exprs"]}
-    want = {e for r in access_control(robot)["rules"] for e in r["key_exprs"]}
-    if conf.get("access_control") == access_control(robot):
+    current = access_control(robot)
+    if conf.get("access_control") == current:
         return []
+    have = {e for r in conf.get("access_control", {}).get("rules", []) for e in r["key_exprs"]}
+    want = {e for r in current["rules"] for e in r["key_exprs"]}
     return sorted(want - have) or ["keys whose allowed messages or roles changed"]
 
 

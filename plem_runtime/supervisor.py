@@ -250,9 +250,7 @@ class Supervisor:
         self._changed = threading.Event()
         self.ready = False
         self.exit_code = 0
-        import socket
-
-        self.host = f"{socket.gethostname()}:{os.getpid()}"
+        self.host = instance_id()  # the <host>-<pid> its children's tokens also carry
 
     # helpers ------------------------------------------------------------------------------
     def log(self, component: str, line: str) -> None:
@@ -264,10 +262,10 @@ class Supervisor:
     def _on_token(self, sample) -> None:
         import zenoh
 
-        parts = str(sample.key_expr).split("/")
-        if len(parts) < 5:
+        f = keys.fields(keys.ALIVE, sample.key_expr)
+        if f is None:
             return
-        token = (parts[3], "/".join(parts[4:]))
+        token = (f["component"], f["instance"])
         with self._alive_lock:
             if sample.kind == zenoh.SampleKind.PUT:
                 self.alive.add(token)

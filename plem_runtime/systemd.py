@@ -27,6 +27,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from . import atomicio
 from .errors import PlemError, UsageError
 from .launch import COMPONENTS
 
@@ -54,7 +55,9 @@ class Options:
     working_directory: str | None = None
     cpu_affinity: str | None = None
     rt_priority: int = 80
-    stop_timeout: float = 5.0  # per signal, per component (the supervisor's stop_timeout)
+    #: Per component: the supervisor's stop_timeout (s, waited after SIGINT and again after
+    #: SIGTERM), from its restart policy and the launch file's overrides.
+    stop_timeouts: dict[str, float] = field(default_factory=dict)
     watchdog_sec: int = WATCHDOG_SEC
     environment: dict[str, str] = field(default_factory=dict)
 
@@ -85,7 +88,13 @@ def _exec(opts: Options, only: str | None) -> str:
     return " ".join(_quote(w) for w in words)
 
 
-def _common_service(opts: Options, lines: list[str], *, rt: bool, stop_parts: int) -> None:
+def _stop_sec(opts: Options, parts: list[str]) -> int:
+    """Long enough for the ordered shutdown of ``parts``: each may take its stop_timeout
+    after SIGINT and again after SIGTERM; 15 s for the router and the rest."""
+    return int(sum(2 * opts.stop_timeouts.get(p, 5.0) for p in parts) + 15)
+
+
+def _common_service(opts: Options, lines: list[str], *, rt: bool, parts: list[str]) -> None:
     lines += ["[Service]",
               "Type=notify",
               "# only the supervisor (plem-launch) may notify; the components never do",
@@ -96,7 +105,7 @@ def _common_service(opts: Options, lines: list[str], *, rt: bool, stop_parts: in
               "TimeoutStartSec=120",
               "# the supervisor stops its components in reverse order, each SIGINT, SIGTERM "
               "and SIGKILL",
-              f"TimeoutStopSec={int(stop_parts * 2 * opts.stop_timeout + 15)}",
+              f"TimeoutStopSec={_stop_sec(opts, parts)}",
               "# SIGTERM to the supervisor only, so its shutdown order holds; SIGKILL to what "
               "is left",
               "KillMode=mixed"]
@@ -182,8 +191,7 @@ def single_unit(opts: Options) -> dict[str, str]:
     lines = _head(opts, f"PLEM Runtime: robot {opts.robot} "
                         f"({', '.join(opts.components) or 'router only'})")
     lines.append("")
-    _common_service(opts, lines, rt="rt_driver" in opts.components,
-                    stop_parts=max(1, len(opts.components)))
+    _common_service(opts, lines, rt="rt_driver" in opts.components, parts=opts.components)
     lines += [f"ExecStart={_exec(opts, None)}",
               f"SyslogIdentifier=plem-{opts.robot}"]
     _install(opts, lines)
@@ -206,7 +214,7 @@ def per_component_units(opts: Options) -> dict[str, str]:
         f"WantedBy={'default.target' if opts.user_mode else 'multi-user.target'}"]) + "\n"
     lines = _head(opts, f"PLEM Runtime: robot {r}, Zenoh router")
     lines += [f"PartOf={target}", ""]
-    _common_service(opts, lines, rt=False, stop_parts=1)
+    _common_service(opts, lines, rt=False, parts=[])
     lines += [f"ExecStart={_exec(opts, 'router')}", f"SyslogIdentifier=plem-{r}-router"]
     _install(opts, lines, target)
     units[router] = "\n".join(lines) + "\n"
@@ -223,7 +231,7 @@ def per_component_units(opts: Options) -> dict[str, str]:
                       "# the controller manager holds and re-attaches when the driver restarts",
                       f"Wants={' '.join(deps)}"]
         lines.append("")
-        _common_service(opts, lines, rt=comp == "rt_driver", stop_parts=1)
+        _common_service(opts, lines, rt=comp == "rt_driver", parts=[comp])
         lines += [f"ExecStart={_exec(opts, comp)}", f"SyslogIdentifier=plem-{r}-{comp}"]
         _install(opts, lines, target)
         units[f"plem-{r}-{comp}.service"] = "\n".join(lines) + "\n"
@@ -245,67 +253,15 @@ def unit_dir(user_mode: bool, root: Path | None = None) -> Path:
 
 
 def write_all(units: dict[str, str], folder: Path) -> list[Path]:
-    """Write every unit or none. All go to temporary names first; then each replaces its
-    target, the old file kept aside until all are in place. Any failure puts the old files
-    back and removes the new ones, so the folder is as it was."""
+    """Write every unit or none (:func:`plem_runtime.atomicio.write_all`)."""
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        return atomicio.write_all({name: (text, 0o644) for name, text in units.items()},
+                                  folder)
     except OSError as exc:
-        raise PlemError(f"Cannot create {folder}", what="A writable unit folder",
-                        why=exc.strerror or str(exc),
-                        how="Run as root for /etc/systemd/system, or use --user") from None
-    pid = os.getpid()
-    staged: list[tuple[Path, Path]] = []
-    done: list[tuple[Path, Path | None]] = []  # (target, its old file aside, or None)
-    try:
-        for name, text in units.items():
-            part = folder / f".{name}.plem-tmp-{pid}"
-            with open(part, "w") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.chmod(part, 0o644)
-            staged.append((part, folder / name))
-        for part, target in staged:
-            old = None
-            if target.exists() or target.is_symlink():
-                old = folder / f".{target.name}.plem-old-{pid}"
-                os.replace(target, old)
-            done.append((target, old))
-            os.replace(part, target)
-    except OSError as exc:
-        for target, old in reversed(done):
-            try:
-                if old is not None:
-                    os.replace(old, target)
-                elif target.exists():
-                    target.unlink()
-            except OSError:
-                pass
-        for part, _ in staged:
-            try:
-                part.unlink()
-            except FileNotFoundError:
-                pass
         raise PlemError(f"Cannot write the units into {folder}", what="A writable unit folder",
                         why=exc.strerror or str(exc),
                         how="Run as root for /etc/systemd/system, or use --user; nothing "
                             "was changed") from None
-    for _, old in done:
-        if old is not None:
-            try:
-                old.unlink()
-            except FileNotFoundError:
-                pass
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
-    return [target for _, target in staged]
 
 
 def systemd_running() -> bool:

@@ -52,6 +52,10 @@ class Robot:
             raise AssertionError(f"{exc}; position {self.position()}; last status "
                                  f"{self.statuses[-1] if self.statuses else None}") from None
 
+    def wait_at_rest(self, timeout: float = 10.0) -> None:
+        self.wait(lambda: all(abs(v) < 1e-4 for v in self.states[-1].velocity), timeout,
+                  what="the arm at rest")
+
     def position(self) -> list[float]:
         return list(self.states[-1].position)
 
@@ -211,8 +215,7 @@ def test_starved_stream_brakes_holds_and_resumes_without_a_jump(robot):
     robot.wait(lambda: robot.position()[0] > home[0] + 0.08, 15, what="moving")
     paused.set()
     robot.status(lambda s: s.state == "starved" and s.policy_errors > 0, what="starved")
-    robot.wait(lambda: all(abs(v) < 1e-4 for v in robot.states[-1].velocity), 10,
-             what="the arm at rest")
+    robot.wait_at_rest()
     held = robot.position()
     assert held[0] < goal[0] - 0.02  # it stopped on the way, not at the goal
     time.sleep(0.3)
@@ -242,8 +245,7 @@ def test_mode_change_mid_run_waits_then_resumes(robot):
     # an emergency stop mid-run (the one mode change allowed while moving)
     assert robot.client.set_mode("ESTOP").accepted
     robot.status(lambda s: s.state == "waiting_mode", what="waiting for TRAJECTORY")
-    robot.wait(lambda: all(abs(v) < 1e-4 for v in robot.states[-1].velocity), 10,
-             what="the arm stopped")
+    robot.wait_at_rest()
     stopped_at = robot.position()[0]
     time.sleep(0.3)
     assert abs(robot.position()[0] - stopped_at) < 1e-4  # nothing moves in ESTOP
@@ -542,8 +544,7 @@ def test_a_cut_link_to_a_remote_policy_holds_the_arm_and_resumes(robot):
         robot.wait(lambda: robot.position()[0] > home[0] + 0.08, 15, what="moving")
         link.cut()
         robot.status(lambda s: s.state == "starved" and s.policy_errors > 0, what="starved")
-        robot.wait(lambda: all(abs(v) < 1e-4 for v in robot.states[-1].velocity), 10,
-                   what="the arm at rest")
+        robot.wait_at_rest()
         held = robot.position()
         assert held[0] < goal - 0.02  # stopped on the way
         cut_stamp = robot.states[-1].stamp
@@ -598,8 +599,7 @@ def test_sensor_readings_reach_the_policy_and_a_stale_sensor_holds_the_arm(robot
         publishing.clear()
         st = robot.status(lambda s: "sensor(s) wrist" in s.last_error, what="the stale sensor")
         assert "plem/testbot/sensors/wrist" in st.last_error
-        robot.wait(lambda: all(abs(v) < 1e-4 for v in robot.states[-1].velocity), 10,
-                   what="the arm at rest")
+        robot.wait_at_rest()
         asked, since_stamp = len(seen), robot.states[-1].stamp
         robot.wait(lambda: robot.states[-1].stamp > since_stamp + 0.3, 5,
                    what="a while without the camera")

@@ -199,7 +199,16 @@ def test_record_nothing_leaves_no_file_and_bad_plot_input(robot, tmp_path):
     bad.write_text("not json\n")
     r = run_plem("plot", str(bad), "--out", str(tmp_path / "x.png"))
     assert r.returncode != 0 and "not a plem recording" in r.stderr
+    # JSON, but not what `plem record` writes: named, never an internal error
+    bad.write_text('{"kind": "header"}\n{"kind": "joint_states", "msg": {"name": []}}\n')
+    r = run_plem("plot", str(bad), "--out", str(tmp_path / "x.png"))
+    assert r.returncode != 0 and "line 2" in r.stderr and "stamp" in r.stderr
+    assert "Internal error" not in r.stderr
     assert not (tmp_path / "x.png").exists()
+    r = plem(robot, "echo", "plem/w*m/joint_states", "--count", "1")
+    assert r.returncode == 2 and "is not a valid key" in r.stderr
+    r = plem(robot, "record", "a*b", "--out", str(out), "--duration", "0.5")
+    assert r.returncode == 2 and "is not a valid key" in r.stderr
 
 
 def test_the_monitor_shows_a_running_policy_and_a_goal(robot):

@@ -273,3 +273,38 @@ def test_a_profile_from_an_older_version_is_caught_and_updated(tmp_path):
     assert (out / "operator.json5").read_text() == certs  # the certificates are kept
     r = run_plem("security", "update", "--out", str(out))
     assert "the rules are current" in r.stdout
+
+
+HOOKED = '''
+from plem_runtime.launch import Bringup
+
+def on_ready(robot):
+    robot.set_mode("TRAJECTORY")
+
+def generate_bringup():
+    return Bringup(description_package="testbot_description", bridge=False, ai_server=False,
+                   planner="false", on_ready=on_ready)
+'''
+
+
+def test_a_launch_files_hook_runs_under_the_profile(tmp_path, make_pkg):
+    """The on_ready hook talks to the robot as the components do: with the robot role."""
+    pkg = make_pkg(files={"launch/bringup.launch.py": HOOKED})
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    profile = tmp_path / "anyrobot"  # rules for any robot: this one is not the module's
+    assert init(profile, "--listen", endpoint).returncode == 0
+    with Launch(tmp_path, "testbot_description", "bringup.launch.py",
+                f"zenoh_security:={profile}", env={"PLEM_PACKAGE_PATH": str(pkg.parent)},
+                listen=False) as launch:
+        launch.ready(60)
+        launch.wait_line("on_ready hook finished")
+        assert "hook failed" not in launch.text
+        with RobotClient("testbot", config=str(profile / "monitor.json5")) as mon:
+            assert mon.robot_state().mode.value == "TRAJECTORY"
+
+
+def test_init_into_a_place_it_cannot_write_is_an_error(tmp_path):
+    (tmp_path / "file").write_text("")
+    r = init(tmp_path / "file" / "profile")
+    assert r.returncode != 0 and "Cannot write the profile" in r.stderr
+    assert "Traceback" not in r.stderr and "Internal error" not in r.stderr

@@ -229,13 +229,13 @@ def _ports() -> list[str]:
 def test_the_single_unit_runs_notifies_and_its_watchdog_follows_health(tmp_path):
     r = generate(tmp_path / "u", "robot_name:=sdbot", *_ports())
     assert r.returncode == 0, r.stderr
-    svc = Service(tmp_path / "u" / "plem-sdbot.service", tmp_path)
+    svc = Service(tmp_path / "u" / "plem-sdbot.service", tmp_path, watchdog_usec=400_000)
     try:
         wait_for(lambda: svc.notify.has("READY=1"), timeout=60, what="READY=1")
         wait_for(lambda: len(svc.notify.pings()) >= 4, timeout=10, what="watchdog pings")
         pings = svc.notify.pings()
         gaps = [b - a for a, b in zip(pings, pings[1:])]
-        assert all(0.3 < g < 0.9 for g in gaps[:3]), gaps  # half of WATCHDOG_USEC
+        assert all(0.1 < g < 0.4 for g in gaps[:3]), gaps  # half of WATCHDOG_USEC
         # journald: no colours, syslog priorities, the component as a prefix
         assert "\x1b[" not in svc.text
         assert any(ln.startswith("<6>[rt_driver] INFO:") for _, ln in svc.lines)
@@ -247,6 +247,8 @@ def test_the_single_unit_runs_notifies_and_its_watchdog_follows_health(tmp_path)
         back = wait_for(lambda: next((t for t, ln in list(svc.lines) if t > hung and
                                       "planner: starting -> running" in ln), None),
                         timeout=30, what="the planner back")
+        # the window is several ping intervals long, so pinging through it could not hide
+        assert back - hung > 0.45, (hung, back)
         during = [t for t in svc.notify.pings() if hung + 0.05 < t < back - 0.05]
         assert not during, (hung, back, during)
         wait_for(lambda: any(t > back for t in svc.notify.pings()), timeout=5,
@@ -320,7 +322,7 @@ def test_install_is_all_or_nothing(tmp_path, monkeypatch):
             raise OSError(28, "No space left on device")
         return real(src, dst)
 
-    monkeypatch.setattr(systemd.os, "replace", failing)
+    monkeypatch.setattr(os, "replace", failing)  # atomicio.write_all's renames
     with pytest.raises(PlemError) as err:
         systemd.write_all({"a.service": "new a\n", "b.service": "new b\n",
                            "c.service": "new c\n"}, folder)

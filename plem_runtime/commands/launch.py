@@ -29,8 +29,7 @@ from ..launch import load_launch_file
 from ..launch_args import ARGUMENTS, LaunchArgs, from_bringup, parse
 from ..node import install_stop_handlers
 from ..package_path import PackagePath
-from ..resolve import describe, resolve
-from ..atomicio import write_atomic
+from ..resolve import describe, resolve, write_plan
 from ..launch import COMPONENTS
 from ..supervisor import Output, RestartPolicy, Supervisor
 
@@ -97,9 +96,7 @@ def _only(plan, part: str):
         comps[name] = msgspec.structs.replace(
             c, enabled=keep, reason=c.reason if keep else "runs in its own unit")
     plan = msgspec.structs.replace(plan, components=comps)
-    if plan.launch_dir:
-        write_atomic(Path(plan.launch_dir) / "plan.json",
-                     msgspec.json.format(msgspec.json.encode(plan).decode(), indent=2) + "\n")
+    write_plan(plan)
     return plan
 
 
@@ -199,7 +196,9 @@ def _run_hook(hook, plan, out) -> None:
     from ..client import RobotClient
 
     try:
-        with RobotClient(plan.robot_name, connect=plan.zenoh.connect) as robot:
+        # the components' own identity: under the security profile, the robot role's config
+        with RobotClient(plan.robot_name, connect=plan.zenoh.connect,
+                         config=plan.zenoh.client_config) as robot:
             hook(robot)
         out("plem_launch", "INFO: on_ready hook finished")
     except Exception as exc:  # a robot-specific hook failing must not take the robot down

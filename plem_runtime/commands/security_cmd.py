@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import security
+from ..errors import UsageError
 
 
 def add_parser(sub) -> None:
@@ -39,7 +40,14 @@ def run_update(args) -> int:
     folder = Path(args.out).expanduser().resolve()
     if not (folder / "router.json5").is_file():
         security.check_profile(folder)  # names what is missing
-    if security.update_rules(folder):
+    try:
+        changed = security.update_rules(folder)
+    except (OSError, ValueError, KeyError) as exc:
+        raise UsageError(f"Cannot update {args.out}/router.json5",
+                         what="The router config `plem security init` wrote, writable",
+                         why=f"{type(exc).__name__}: {exc}",
+                         how=f"Run `plem security init --out {args.out} --force`") from None
+    if changed:
         print(f"updated the router's rules in {args.out}/router.json5; restart the robot")
     else:
         print(f"{args.out}: the rules are current")

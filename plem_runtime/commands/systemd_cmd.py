@@ -100,14 +100,17 @@ def options(args) -> systemd.Options:
         builtin = False
     if not builtin and str(pkg_dir.parent) not in package_path:
         package_path.insert(0, str(pkg_dir.parent))
-    from ..plan import RtDriverConfig
+    from ..plan import RtDriverConfig, load_config
+    from ..supervisor import DEFAULT_POLICIES, policy_from
 
-    rt = RtDriverConfig(**{k: v for k, v in plan.component("rt_driver").params.items()
-                           if k in RtDriverConfig.__struct_fields__}) \
-        if plan.component("rt_driver").params else RtDriverConfig()
+    rt = load_config(RtDriverConfig, plan.component("rt_driver").params, where="rt_driver")
+    components = [c for c in systemd.COMPONENTS if plan.component(c).enabled]
+    # the supervisor's own policies, with the launch file's overrides (policy_from checks)
+    stops = {c: policy_from(DEFAULT_POLICIES[c], plan.component(c).restart or {},
+                            c).stop_timeout for c in components}
     return systemd.Options(
         robot=plan.robot_name, launch=systemd.find_launch(), argv=argv,
-        components=[c for c in systemd.COMPONENTS if plan.component(c).enabled],
+        components=components, stop_timeouts=stops,
         package_path=[_absolute(p) for p in package_path], user_mode=args.user,
         per_component=args.per_component, user=args.user_name, group=args.group,
         working_directory=_absolute(args.working_directory) if args.working_directory

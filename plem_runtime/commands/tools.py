@@ -10,6 +10,7 @@ import os
 import signal
 import statistics
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -17,12 +18,12 @@ import msgspec
 
 from .. import keys
 from .. import messages as m
-from ..bus import DEFAULT_ROUTER, open_session
+from ..bus import DEFAULT_ROUTER, client_connect, decode_sample, open_session
 from ..errors import PlemError, UsageError, ZenohError
 from ..security import profile_robot
 
 
-def _common(p, robot: bool = False) -> None:
+def _common(p) -> None:
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help=f"a router to connect to (default {DEFAULT_ROUTER}); repeatable")
     p.add_argument("--config", metavar="FILE",
@@ -31,8 +32,8 @@ def _common(p, robot: bool = False) -> None:
 
 
 def _session(args):
-    connect = args.connect or ([] if args.config else [DEFAULT_ROUTER])
-    return open_session("client", connect=connect, user_config=args.config)
+    return open_session("client", connect=client_connect(args.connect, args.config),
+                        user_config=args.config)
 
 
 def _stop_on_signals():
@@ -123,8 +124,23 @@ def run_list(args) -> int:
 
 
 # --- echo / hz -----------------------------------------------------------------------------
+def _valid(expr: str, what: str) -> str:
+    """``expr`` if Zenoh takes it as a key expression, else a usage error (not a traceback)."""
+    import zenoh
+
+    try:
+        zenoh.KeyExpr(expr)
+    except Exception as exc:
+        raise UsageError(f"'{expr}' is not a valid key", what=what,
+                         why=str(exc).split(" at ")[0],
+                         how="Use chunks separated by '/', with '*' or '**' only as whole "
+                             "chunks, e.g. plem/wim/joint_states") from None
+    return expr
+
+
 def _resolve(expr: str):
     """The catalogue entry for a key (expression): wildcards match on the template."""
+    _valid(expr, "A key from the catalogue (plem_runtime/keys.py)")
     hit = keys.match(expr, kind="pub")
     if hit is None:
         probe = expr.replace("**", "x").replace("*", "x")
@@ -146,8 +162,6 @@ def run_echo(args) -> int:
     try:
         if spec.kind == "query":
             return _echo_query(session, spec, args)
-
-        import threading
 
         lock = threading.Lock()
 
@@ -270,6 +284,7 @@ def run_monitor(args) -> int:
 def run_record(args) -> int:
     out = Path(args.out)
     part = out.with_name(out.name + ".part")
+    _valid(keys.JOINT_STATES.format(robot=args.robot), "A robot name (one key chunk)")
     streams = [("joint_states", keys.JOINT_STATES.format(robot=args.robot), keys.JOINT_STATES),
                ("robot_state", keys.ROBOT_STATE.format(robot=args.robot), keys.ROBOT_STATE),
                ("rt", keys.RT_DIAGNOSTICS.format(robot=args.robot), keys.RT_DIAGNOSTICS),
@@ -283,17 +298,14 @@ def run_record(args) -> int:
         except OSError as exc:
             raise PlemError(f"Cannot write {part}", what="A writable --out file",
                             why=exc.strerror or str(exc), how="Choose another path") from None
-        import threading
-
         lock = threading.Lock()
         f.write(json.dumps({"kind": "header", "robot": args.robot, "start": time.time(),
                             "version": 1}) + "\n")
         subs = []
         for name, expr, spec in streams:
             def on_sample(sample, name=name, spec=spec) -> None:
-                try:
-                    msg = m.decode(sample.payload.to_bytes(), spec.message, spec.encoding)
-                except (msgspec.DecodeError, msgspec.ValidationError):
+                msg = decode_sample(sample, spec)
+                if msg is None:
                     return
                 line = json.dumps({"kind": name, "t": time.time(),
                                    "msg": msgspec.to_builtins(msg)})
@@ -312,6 +324,8 @@ def run_record(args) -> int:
         for s in subs:
             s.undeclare()
         with lock:
+            f.flush()
+            os.fsync(f.fileno())
             f.close()
         if counts["joint_states"] == 0:
             part.unlink(missing_ok=True)
@@ -335,18 +349,24 @@ def load_recording(path: Path) -> dict:
     except OSError as exc:
         raise PlemError(f"Cannot read {path}", what="A `plem record` file",
                         why=exc.strerror or str(exc), how="Check the path") from None
+    types = {"joint_states": m.JointState, "command": m.TrajectoryFeedback,
+             "robot_state": m.RobotState, "rt": m.LoopStats}  # as `plem record` wrote them
     header = None
     for n, line in enumerate(lines, 1):
         try:
             item = json.loads(line)
-        except json.JSONDecodeError as exc:
+            kind = item.get("kind") if isinstance(item, dict) else None
+            if kind in types:
+                msgspec.convert(item.get("msg"), types[kind])  # every field the plot reads
+        except (json.JSONDecodeError, msgspec.ValidationError) as exc:
+            why = exc.msg if isinstance(exc, json.JSONDecodeError) else str(exc)
             raise PlemError(f"{path} is not a plem recording", what="JSON lines from "
-                            "`plem record`", why=f"line {n}: {exc.msg}",
+                            "`plem record`", why=f"line {n}: {why}",
                             how="Record again with plem record", file=str(path), line=n) from None
-        if item.get("kind") == "header":
+        if kind == "header":
             header = item
-        elif item.get("kind") in rows:
-            rows[item["kind"]].append(item)
+        elif kind in rows:
+            rows[kind].append(item)
     if header is None or not rows["joint_states"]:
         raise PlemError(f"{path} holds no joint states", what="A `plem record` file",
                         why="No header or no joint_states lines", how="Record again")

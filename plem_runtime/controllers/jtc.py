@@ -104,6 +104,7 @@ class JointTrajectoryController:
         self.accepting = (False, "the controller is not active")
         self._next_feedback = 0.0
         self._otg = None
+        self.otg_remaining = 0.0  # s left of the current ruckig move (feedback)
         self._cancelled_early: set[str] = set()  # cancels that overtook their goal
         # (wall time, desired p, v, a, moving, loop clock) after the last cycle: one tuple,
         # replaced whole
@@ -315,7 +316,6 @@ class JointTrajectoryController:
         except RuckigError as exc:
             raise TrajectoryError(f"ruckig: {exc}", INVALID_GOAL) from None
         out.pass_to_input(inp)
-        #: what is left of the current ruckig move (s), for the feedback's duration
         self.otg_remaining = max(0.0, out.trajectory.duration - out.time)
         return list(out.new_position), list(out.new_velocity), list(out.new_acceleration), \
             res == Result.Finished
@@ -490,4 +490,4 @@ class JointTrajectoryController:
                 desired=[self.desired[i] for i in idx], actual=[self.actual[i] for i in idx],
                 error=errors, time_from_start=t,
                 duration=goal.trajectory.duration if goal.trajectory else
-                t + getattr(self, "otg_remaining", 0.0))))
+                t + self.otg_remaining)))
