@@ -115,7 +115,7 @@ class RtDriverConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     lock_memory: bool = True  # mlockall when permitted
     following_error: float = 0.3  # rad; further from the command than this ...
     following_error_ms: float = 100.0  # ... for this long -> FAULT
-    encoder_jump: float = 0.05  # rad beyond what a joint can move in one cycle -> FAULT
+    encoder_jump: float = 0.05  # rad beyond what a joint can move between two reads -> FAULT
     switch_interval_us: float = 200.0  # sys.setswitchinterval: GIL hand-over for the loop
     #: "manual": freeze start-up objects, disable the cyclic collector and run a young-
     #: generation pass once a second between cycles; "auto": Python's default.

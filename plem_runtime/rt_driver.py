@@ -86,7 +86,8 @@ class RtDriver:
         self._follow_since = [0] * n
         self._prev_measured: list[float] | None = None
         self._comm_ok = True
-        self._jump = [j.max_velocity * self.dt + config.encoder_jump for j in joints]
+        self._jump_margin = config.encoder_jump
+        self._prev_read_ns = 0
         self._watchdog_ns = int(config.watchdog_ms * 1e6)
         self._follow_ns = int(config.following_error_ms * 1e6)
         self.changed = threading.Event()  # set when mode/fault/acceptance changes
@@ -100,11 +101,17 @@ class RtDriver:
     def _detect(self, now_ns: int) -> None:
         prev = self._prev_measured
         if prev is not None:
+            # what a joint can move between two reads: a stall (the loop skips the missed
+            # cycles) lets the arm move for longer than one cycle, and that is no jump
+            elapsed = max(self.dt, (now_ns - self._prev_read_ns) / 1e9)
             for i, (p, q) in enumerate(zip(self.measured, prev)):
-                if abs(p - q) > self._jump[i]:
+                if abs(p - q) > self.joints[i].max_velocity * elapsed + self._jump_margin:
                     self._fault(FaultCode.ENCODER_JUMP,
-                                f"{self.joints[i].name} jumped {p - q:+.4f} rad in one cycle")
+                                f"{self.joints[i].name} jumped {p - q:+.4f} rad in "
+                                f"{elapsed * 1e3:.1f} ms (at most "
+                                f"{self.joints[i].max_velocity:g} rad/s)")
         self._prev_measured = list(self.measured)
+        self._prev_read_ns = now_ns
         if self.modes.mode is RobotMode.TRAJECTORY:
             for i, (p, c) in enumerate(zip(self.measured, self.output)):
                 if abs(p - c) > self.config.following_error:

@@ -101,6 +101,8 @@ def wait_for(condition, timeout: float = 15.0, interval: float = 0.02, what: str
         if value:
             return value
         if _time.monotonic() > deadline:
+            if callable(what):  # a description made when it fails (the state it found)
+                what = what()
             raise AssertionError(f"timed out after {timeout} s waiting for {what}")
         _time.sleep(interval)
 

@@ -243,8 +243,11 @@ def test_the_monitor_shows_a_running_policy_and_a_goal(robot):
             assert ai["policy"] == "hold" and isinstance(ai["rejected"], dict)
             assert "ai: running policy hold" in render_text(watch.snapshot())
             assert client.bus.request(keys.AI_STOP, m.EmptyRequest(), timeout=10).ok
-            wait_for(lambda: client.set_mode("BRAKED").accepted, timeout=10, interval=0.2,
-                     what="BRAKED after the policy stopped")
+            replies = []
+            wait_for(lambda: replies.append(client.set_mode("BRAKED")) or replies[-1].accepted,
+                     timeout=10, interval=0.2,
+                     what=lambda: f"BRAKED after the policy stopped: {replies[-1]} "
+                                  f"{client.robot_state()}")
     finally:
         watch.close()
         session.close()
@@ -284,7 +287,10 @@ def test_a_log_storm_is_rate_limited_and_counted():
         handler.flush()
         last = bus.sent[-1][1]
         assert last.message == "after the storm" and last.level == "WARNING"
-        assert last.dropped == 2000 - sent
+        # every dropped record is counted once, in the next record that went out (under
+        # load the bucket refills during the storm, and records go out in between)
+        assert sum(msg.dropped for _, msg in bus.sent) == 2000 - sent
+        assert last.dropped > 0
         assert all(c == "rt_driver" for c, _ in bus.sent)
     finally:
         logger.removeHandler(handler)

@@ -27,7 +27,7 @@ def test_the_planner_reaches_home_on_the_simulated_arm(tmp_path):
             assert client.named_states()["arm"]["home"]["joint2"] == -1.57
             trajectory_mode(client)
             away = client.execute(joint_positions={"joint0": 0.7, "joint1": 0.3})
-            assert away.ok, away.reason
+            assert away.ok, (away.reason, client.robot_state())
             assert away.result.status is m.GoalStatus.SUCCEEDED
             back = client.execute(named_state="home", velocity_scaling=0.5)
             assert back.ok and back.goal_id, back.reason

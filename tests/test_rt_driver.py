@@ -180,6 +180,23 @@ def test_encoder_jump_and_stuck_joint_and_comm_loss_are_faults(rig):
     assert r3.mode(RobotMode.BRAKED, reset=True)[0]
 
 
+def test_a_stall_while_moving_is_no_encoder_jump(rig):
+    """The loop skips the cycles a stall costs; the arm moved for the whole stall, and the
+    jump check allows for the time between the reads (it used to fault here)."""
+    r = rig()
+    r.mode(RobotMode.TRAJECTORY)
+    moving = lambda rig_: [h + 0.002 * rig_.seq for h in home()]  # 2 rad/s
+    r.cycle(1500, command=moving)
+    moved = r.backend.p[0]
+    r.t += 80 * PERIOD_NS  # an 80 ms stall: the arm moves ~0.16 rad meanwhile
+    r.cycle(50, command=moving)
+    assert r.backend.p[0] - moved > 0.1
+    assert r.driver.modes.fault is FaultCode.NONE, r.driver.modes.fault_text
+    r.backend.inject("encoder_jump", 0, 0.5)  # a real jump still is one
+    r.cycle(2, command=moving)
+    assert r.driver.modes.fault is FaultCode.ENCODER_JUMP
+
+
 def test_estop_brakes_within_limits(rig):
     r = rig()
     r.mode(RobotMode.TRAJECTORY)

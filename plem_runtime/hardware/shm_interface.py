@@ -17,6 +17,7 @@ import os
 import time
 
 from ..errors import IpcError
+from ..messages import FaultCode
 from ..shm import (IF_ACCELERATION, IF_EFFORT, IF_POSITION, IF_VELOCITY, MODE_CODES, Segment,
                    StateSample, owner_alive)
 from . import CallbackReturn, HardwareError, HardwareState, Return, SystemInterface
@@ -34,6 +35,7 @@ class ShmHardwareInterface(SystemInterface):
         self.names: list[str] = []
         self.sequence = 0
         self.mode = "BRAKED"
+        self.fault = 0
         self.flags = 0
         self.last_error = ""
         self._owner = (0, 0)
@@ -92,6 +94,7 @@ class ShmHardwareInterface(SystemInterface):
             st[f"{name}/velocity"] = s.velocity[i]
             st[f"{name}/effort"] = s.effort[i]
         self.mode = MODE_CODES[s.mode]
+        self.fault = s.fault
         self.flags = s.flags
         return Return.OK
 
@@ -134,6 +137,14 @@ class ShmHardwareInterface(SystemInterface):
             return False, "the hardware interface is not attached to the RT driver"
         if not self.flags & 1:
             reason = f"the robot is in {self.mode} mode"
+            if self.mode == "FAULT":
+                try:
+                    name = FaultCode(self.fault).name
+                except ValueError:
+                    name = f"code {self.fault}"
+                reason = f"the robot is in FAULT mode ({name}; its text is in robot_state)"
+                return False, reason + "; reset it to BRAKED (RobotClient.set_mode('BRAKED', " \
+                                       "reset=True)) once stopped, then request TRAJECTORY"
             if self.mode == "TRAJECTORY":
                 reason = "the RT driver's watchdog is holding"
             return False, reason + "; request TRAJECTORY mode (plem_runtime.client " \
