@@ -4,7 +4,11 @@
 :meth:`RtDriver.cycle` at the loop rate and runs the Zenoh side elsewhere. Each cycle:
 
 1. read the backend (a BackendError is a COMMUNICATION_LOSS fault);
-2. detect faults: an encoder jump, a joint that does not follow;
+2. detect faults: an encoder jump (further than the joint can move in the time since the
+   last read), a joint that does not follow; after a stall of the loop (over 5 ms) while
+   moving, the safety filter's stream restarts from the measured state: the servo held the
+   last command meanwhile; when the arm is over 0.02 rad from it, the old stream would chase
+   it into a following error;
 3. write the state block (and the driver's heartbeat);
 4. apply mode requests queued by other threads (they wait for the reply);
 5. read the command block, and decide what to send:
@@ -32,6 +36,7 @@ from .backends import BackendError
 from .messages import FaultCode, RobotMode
 from .plan import JointPlan, RtDriverConfig
 from .robot_modes import ModeMachine
+from .rt_loop import STALL_NS  # a gap between two cycles longer than this is a stall
 from .safety import AxisLimits, Limiter
 from .shm import (FLAG_ACCEPTING, FLAG_WATCHDOG, IF_ACCELERATION, IF_POSITION, IF_VELOCITY,
                   MODE_CODES,
@@ -41,6 +46,8 @@ log = logging.getLogger("plem.rt_driver")
 
 #: The furthest a command is brought forward to the cycle's time (s).
 MAX_LEAD = 0.003
+#: After a stall, a joint this far from the last command sent restarts the stream (rad).
+RESUME_GAP = 0.02
 
 
 @dataclass
@@ -76,6 +83,7 @@ class RtDriver:
         self.watchdog_holding = False
         self.watchdog_trips = 0
         self.rejected_nonfinite = 0
+        self.stall_resumes = 0  # stalls after which the stream restarted from the arm
         self._last_seq = 0
         self._last_seq_ns = 0
         self._cmd_last: tuple[int, tuple] | None = None
@@ -161,6 +169,7 @@ class RtDriver:
     # the cycle ------------------------------------------------------------------------------
     def cycle(self, now_ns: int, wall: float) -> None:
         self.cycle_count += 1
+        gap = now_ns - self._now_ns if self._now_ns else 0
         self._now_ns = now_ns
         try:
             state = self.backend.read_state(now_ns / 1e9)
@@ -175,6 +184,15 @@ class RtDriver:
             self._comm_ok = False
         if self._comm_ok:
             self._detect(now_ns)
+            if gap > STALL_NS and not self.limiter.at_rest and any(
+                    abs(p - c) > RESUME_GAP for p, c in zip(self.measured, self.output)):
+                # the loop stalled while the arm moved: the servo held the last command
+                # meanwhile, and the arm is no longer where the stream left it; go on from
+                # where it is (continuing the stream, the arm and the stream chase each
+                # other: a following error). A short stall is bridged by the stream itself.
+                self.limiter.resume_from(self.measured, self.velocity)
+                self.output = list(self.measured)
+                self.stall_resumes += 1
         mode = self.modes.mode
         accepting = mode is RobotMode.TRAJECTORY
         flags = (FLAG_ACCEPTING if accepting and not self.watchdog_holding else 0) | \
@@ -293,6 +311,7 @@ class RtDriver:
     def safety_counts(self) -> dict[str, int]:
         counts = dict(self.limiter.counts)
         counts["nonfinite_rejected"] = self.rejected_nonfinite
+        counts["stall_resumes"] = self.stall_resumes
         return counts
 
     def now(self) -> tuple[int, float]:

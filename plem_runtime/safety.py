@@ -126,6 +126,21 @@ class Limiter:
         self._gv = [0.0] * n  # the stream's given velocity and acceleration, last cycle
         self._ga = [0.0] * n
         self._rk_state = None
+        self._resync = False  # the next sample of the stream is not one cycle after the last
+
+    def resume_from(self, positions, velocities) -> None:
+        """Restart the stream from the arm's measured state (after a stall of the loop: the
+        arm moved, or stopped, while nothing was sent, and a stream continued from the last
+        sent state would ask it for motion it no longer has). Velocities are taken within
+        the limits and the acceleration from zero; every bound holds again from here on."""
+        self.p = [float(x) for x in positions]
+        self.v = [_sat(float(v), lim.v) if math.isfinite(v) else 0.0
+                  for v, lim in zip(velocities, self.limits)]
+        self.a = [0.0] * len(self.limits)
+        self._rk_state = None
+        # the command stream's own estimates (velocity, acceleration) stay: it ran on through
+        # the stall, and its next sample is not one cycle after its last (no differencing)
+        self._resync = True
 
     # the bounds on a' ----------------------------------------------------------------------
     def _velocity_bound(self, v: float, lim: AxisLimits) -> float:
@@ -293,6 +308,7 @@ class Limiter:
         why: list[str | None] = [None] * n
         goals = [0.0] * n
         far: list[int] = []
+        resync, self._resync = self._resync, False
         for i, target in enumerate(targets):
             lim = self.limits[i]
             t = target
@@ -307,11 +323,14 @@ class Limiter:
             tj = 0.0
             if velocities is not None:
                 gv = velocities[i]
-                ga = accelerations[i] if accelerations is not None else (gv - self._gv[i]) / dt
-                tj = (ga - self._ga[i]) / dt
+                ga = accelerations[i] if accelerations is not None else \
+                    self._ga[i] if resync else (gv - self._gv[i]) / dt
+                tj = 0.0 if resync else (ga - self._ga[i]) / dt
                 self._gv[i], self._ga[i] = gv, ga
                 tv = gv - ga * dt / 2  # the finite-difference velocity of the last step
                 ta = taf = ga
+            elif resync:  # after a stall: keep the stream's estimates for this sample
+                tv, taf = tv0, taf0
             else:
                 tv = (t - tp0) / dt
                 ta = (tv - tv0) / dt

@@ -305,3 +305,34 @@ def test_sd_notify_ready_status_and_watchdog(tmp_path):
     assert all(0.3 < g < 0.9 for g in gaps[:3]), gaps  # about every 0.5 s
     ready = next(msg for _, msg in notify.messages if "READY=1" in msg)
     assert "STATUS=" in ready
+
+
+def test_a_short_stall_of_the_rt_driver_mid_move_is_no_fault(tmp_path):
+    """This VM stalls (issue 4); a stall of the RT driver shorter than the
+    controller's driver timeout, while the arm moves fast, must not read as an encoder jump:
+    the arm moved for the whole stall. The move goes on and the robot stays in TRAJECTORY."""
+    from plem_runtime.client import RobotClient
+
+    with Launch(tmp_path, "bridge:=false", "ai_server:=false", "planner:=false") as launch:
+        launch.ready()
+        pid = next(p for p in node_pids(str(launch.root)) if "rt_driver" in
+                   Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace"))
+        with RobotClient("wim", connect=[launch.endpoint]) as client:
+            asked = time.time()
+            assert client.set_mode("TRAJECTORY").accepted
+            wait_for(lambda: client.robot_state(newer_than=asked).accepting_commands,
+                     what="accepting commands")
+            start = client.joint_state().position
+            goal = client.move_to([start[0] + 2.5] + list(start[1:]))
+            wait_for(lambda: abs(client.joint_state().velocity[0]) > 1.5,
+                     what="joint0 moving fast")
+            stopped = time.monotonic()
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(0.04)  # the stimulus: a 40 ms stall (not a wait on a condition)
+            os.kill(pid, signal.SIGCONT)
+            stall = time.monotonic() - stopped
+            result = goal.result(timeout=30)
+            state = client.robot_state(newer_than=time.time())
+            assert state.fault is m.FaultCode.NONE, (stall, state, result, launch.text)
+            if stall < 0.09:  # within the controller's driver timeout (0.1 s): no hiccup
+                assert result.error_code == 0, (stall, result)

@@ -197,6 +197,33 @@ def test_a_stall_while_moving_is_no_encoder_jump(rig):
     assert r.driver.modes.fault is FaultCode.ENCODER_JUMP
 
 
+def test_after_a_stall_the_stream_goes_on_from_where_the_arm_is(rig):
+    """During a stall the servo holds the last command: the arm stops, and the controller's
+    trajectory runs on. Continued from where it left off, the stream would outrun the arm (a
+    following error of 0.4 rad, a FAULT, seen over processes); restarted from the measured
+    state, the arm catches up within its limits."""
+    r = rig()
+    r.mode(RobotMode.TRAJECTORY)
+    t0 = r.t
+
+    def cruise(rig_):  # 4 rad/s^2 up to 2 rad/s, then on at 2 rad/s
+        t = (rig_.t - t0) / 1e9
+        s = 2 * t * t if t < 0.5 else 0.5 + 2 * (t - 0.5)
+        return [h + (s if i == 0 else 0.0) for i, h in enumerate(home())]
+    r.cycle(700, command=cruise)
+    lag = cruise(r)[0] - r.driver.output[0]  # (the stream's start is beyond the jerk limit)
+    r.t += 40 * PERIOD_NS  # a 40 ms stall, the controller's trajectory runs on
+    worst = 0.0
+    for _ in range(600):
+        r.cycle(command=cruise)
+        worst = max(worst, abs(r.backend.p[0] - r.driver.output[0]))
+    assert r.driver.modes.fault is FaultCode.NONE, r.driver.modes.fault_text
+    assert worst < 0.02  # continued instead, the stream is 0.08 rad from the arm
+    # it gains on the stream again: no further behind than before, plus the stall's 0.08 rad
+    assert cruise(r)[0] - r.driver.output[0] < lag + 0.08
+    assert r.driver.stall_resumes == 1
+
+
 def test_estop_brakes_within_limits(rig):
     r = rig()
     r.mode(RobotMode.TRAJECTORY)
