@@ -25,10 +25,11 @@ from plem_runtime.controller_manager import ControllerManager
 from plem_runtime.controllers_config import generate_controllers_yaml, parse_controllers
 from plem_runtime.errors import ConfigError
 from plem_runtime.node import NodeContext, run_node
-from plem_runtime.rt_loop import LoopTimer
+from plem_runtime.rt_loop import LoopTimer, apply_realtime
 from plem_runtime.yamlio import YamlLoadError, load_file, loads
 
 NAME = "controller_manager"
+SWITCH_INTERVAL = 0.0005  # s, sys.setswitchinterval for the loop's sake
 
 
 def load_controllers_config(plan):
@@ -132,8 +133,16 @@ def work(ctx: NodeContext) -> int:
         timer = LoopTimer(cm.update_rate, mode="sleep")
         costs = array("d", [0.0] * 1000)
         token = None
-        log.info("controller manager: %d hardware component(s), controllers %s at %g Hz",
-                 len(cm.hardware), ", ".join(cm.controllers) or "none", cm.update_rate)
+        # as ros2_control_node: the loop asks for SCHED_FIFO (50, below the RT driver), and
+        # the GIL is handed over often, so that the publisher and Zenoh's callbacks cannot
+        # hold the loop up for a whole default switch interval (5 ms). The other threads
+        # exist by now and keep SCHED_OTHER.
+        sys.setswitchinterval(SWITCH_INTERVAL)
+        realtime = apply_realtime(config.thread_priority, config.lock_memory,
+                                  config.cpu_affinity)
+        log.info("controller manager: %d hardware component(s), controllers %s at %g Hz; %s",
+                 len(cm.hardware), ", ".join(cm.controllers) or "none", cm.update_rate,
+                 ", ".join(f"{k} {v}" for k, v in realtime.items()))
         next_diag = time.monotonic() + 1.0
         k = 0
         timer.start()

@@ -9,6 +9,11 @@ Joint trajectory controller parameters follow ros2_controllers: ``joints``,
 ``open_loop_control``, ``allow_nonzero_velocity_at_trajectory_end`` and ``constraints``
 (``stopped_velocity_tolerance``, ``goal_time`` where 0 means no limit, and per joint
 ``<joint>: {trajectory: .., goal: ..}`` position tolerances, 0 meaning unchecked).
+
+The controller manager's own parameters follow ros2_control_node: ``update_rate``,
+``thread_priority`` (SCHED_FIFO priority of the loop, 50 by default as in ros2_control, below
+the RT driver's 80; 0 keeps SCHED_OTHER), ``lock_memory`` (mlockall, off by default) and
+``cpu_affinity`` (a CPU or a list of CPUs; by default any).
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ COVERED_TYPES = {
 }
 RUNNABLE_TYPES = {JTC_TYPE}
 DEFAULT_UPDATE_RATE = 1000
+DEFAULT_THREAD_PRIORITY = 50  # ros2_control_node's default
 DEFAULT_CONTROLLER = "arm_controller"
 DEFAULT_STOPPED_VELOCITY_TOLERANCE = 0.01  # rad/s
 #: Default per-joint path tolerance written into a generated controllers.yaml (rad or m).
@@ -67,6 +73,9 @@ class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True):
 
 class ControllersConfig(msgspec.Struct, frozen=True, kw_only=True):
     update_rate: int = DEFAULT_UPDATE_RATE  # Hz of the controller manager's loop
+    thread_priority: int = DEFAULT_THREAD_PRIORITY  # SCHED_FIFO for the loop; 0: SCHED_OTHER
+    lock_memory: bool = False  # mlockall
+    cpu_affinity: tuple[int, ...] = ()  # the CPUs of the loop; () is any
     controllers: dict[str, ControllerConfig] = {}
 
 
@@ -106,6 +115,28 @@ def parse_controllers(data: Any, lines: LineMap, file: str
             "Set update_rate, e.g. 1000",
             "controller_manager", "ros__parameters", "update_rate")
         rate = DEFAULT_UPDATE_RATE
+    priority = cm.get("thread_priority", DEFAULT_THREAD_PRIORITY)
+    if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
+        add("PLEM401", "thread_priority is not an integer from 0 to 99",
+            "thread_priority: <SCHED_FIFO priority>, 0 to 99 (0 keeps SCHED_OTHER)",
+            f"thread_priority: {priority!r}", "Set thread_priority, e.g. 50 (ros2_control's)",
+            "controller_manager", "ros__parameters", "thread_priority")
+        priority = DEFAULT_THREAD_PRIORITY
+    lock = cm.get("lock_memory", False)
+    if not isinstance(lock, bool):
+        add("PLEM401", "lock_memory is not true or false", "lock_memory: true|false",
+            f"lock_memory: {lock!r}", "Set lock_memory to true or false",
+            "controller_manager", "ros__parameters", "lock_memory")
+        lock = False
+    cpus = cm.get("cpu_affinity", [])
+    cpus = [cpus] if isinstance(cpus, int) and not isinstance(cpus, bool) else cpus
+    if not isinstance(cpus, list) or not all(
+            isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in cpus):
+        add("PLEM401", "cpu_affinity is not a CPU number or a list of them",
+            "cpu_affinity: <cpu> or [<cpu>, ...], numbers from 0",
+            f"cpu_affinity: {cm.get('cpu_affinity')!r}", "Set cpu_affinity, e.g. 1 or [0, 1]",
+            "controller_manager", "ros__parameters", "cpu_affinity")
+        cpus = []
     types: dict[str, tuple[str, tuple]] = {}
     for key, value in cm.items():
         if isinstance(value, dict) and isinstance(value.get("type"), str):
@@ -136,7 +167,8 @@ def parse_controllers(data: Any, lines: LineMap, file: str
         cfg = _jtc(name, ctype, params, add)
         if cfg is not None:
             controllers[name] = cfg
-    return ControllersConfig(update_rate=rate, controllers=controllers), findings
+    return ControllersConfig(update_rate=rate, thread_priority=priority, lock_memory=lock,
+                             cpu_affinity=tuple(cpus), controllers=controllers), findings
 
 
 def _str_list(value: Any) -> tuple[str, ...] | None:

@@ -106,10 +106,10 @@ def _libc():
     return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
 
 
-def apply_realtime(priority: int, lock_memory: bool, cpu: int | None) -> dict[str, str]:
-    """Ask for SCHED_FIFO, mlockall, a 1 ns timer slack and a CPU; returns what was got
-    (every entry says 'ok ...' or why not). Call it from the loop's thread, after the other
-    threads exist: threads created later inherit SCHED_FIFO."""
+def apply_realtime(priority: int, lock_memory: bool, cpu) -> dict[str, str]:
+    """Ask for SCHED_FIFO, mlockall, a 1 ns timer slack and a CPU (an int, several, or None
+    for any); returns what was got (every entry says 'ok ...' or why not). Call it from the
+    loop's thread, after the other threads exist: threads created later inherit SCHED_FIFO."""
     got: dict[str, str] = {}
     libc = _libc()
     if libc.prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0:
@@ -131,10 +131,11 @@ def apply_realtime(priority: int, lock_memory: bool, cpu: int | None) -> dict[st
             got["sched"] = f"refused: {exc.strerror or exc} (needs root or LimitRTPRIO)"
     else:
         got["sched"] = "off (SCHED_OTHER)"
-    if cpu is not None:
+    cpus = {cpu} if isinstance(cpu, int) else set(cpu or ())  # a CPU, or several
+    if cpus:
         try:
-            os.sched_setaffinity(0, {cpu})
-            got["cpu"] = f"ok pinned to {cpu}"
+            os.sched_setaffinity(0, cpus)
+            got["cpu"] = f"ok pinned to {','.join(map(str, sorted(cpus)))}"
         except OSError as exc:
             got["cpu"] = f"refused: {exc.strerror or exc}"
     else:

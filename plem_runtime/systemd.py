@@ -17,6 +17,8 @@ Two layouts:
 
 The RT driver's unit (or the single unit) gets ``LimitRTPRIO`` and ``LimitMEMLOCK=infinity``
 so that the loop can take SCHED_FIFO and lock its memory, and ``CPUAffinity`` when given.
+The controller manager's own unit gets ``LimitRTPRIO`` too (its loop asks for SCHED_FIFO 50,
+as ros2_control_node does), but not the RT driver's CPU.
 """
 
 from __future__ import annotations
@@ -127,6 +129,9 @@ def _common_service(opts: Options, lines: list[str], *, rt: bool, parts: list[st
                   "LimitMEMLOCK=infinity"]
         if opts.cpu_affinity:
             lines.append(f"CPUAffinity={opts.cpu_affinity}")
+    elif parts == ["controller_manager"]:
+        lines += ["# the controller manager's loop asks for SCHED_FIFO 50 (thread_priority)",
+                  f"LimitRTPRIO={opts.rt_priority}"]
     lines += HARDENING_USER if opts.user_mode else HARDENING
 
 

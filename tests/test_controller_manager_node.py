@@ -56,6 +56,28 @@ def trajectory_mode(client):
              what="accepting commands")
 
 
+def test_the_loop_asks_for_sched_fifo_like_ros2_control(robot):
+    """thread_priority 50 (ros2_control_node's default) for the loop thread only; the log
+    says what it got. As root (CI) it is granted; otherwise it says why not."""
+    import os
+
+    drv, cm, client = bring_up(robot, trajectory=False)
+    client.close()
+    line = next(ln for ln in cm.text.splitlines() if "controller manager:" in ln)
+    if os.geteuid() != 0:
+        assert "sched refused" in line
+        return
+    assert "sched ok SCHED_FIFO 50" in line
+    policies = {}
+    for tid in os.listdir(f"/proc/{cm.proc.pid}/task"):
+        with open(f"/proc/{cm.proc.pid}/task/{tid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        policies[int(tid)] = (int(fields[38]), int(fields[37]))  # policy, rt_priority
+    fifo = [tid for tid, (policy, _) in policies.items() if policy == os.SCHED_FIFO]
+    assert fifo == [cm.proc.pid], policies  # the main thread runs the loop
+    assert policies[cm.proc.pid][1] == 50
+
+
 def test_rejections_with_their_reasons(robot):
     drv, cm, client = bring_up(robot, trajectory=False)
     with client:

@@ -181,6 +181,24 @@ def test_unknown_controller_type_is_a_warning(make_pkg):
     assert rep.ok and codes(rep) == ["PLEM404"]
 
 
+def test_controller_manager_realtime_parameters(make_pkg):
+    """ros2_control_node's thread_priority (50 by default), lock_memory and cpu_affinity."""
+    rep = inspect(str(make_pkg(files={"config/controllers.yaml": CONTROLLERS})))
+    cfg = rep.description.controllers
+    assert (cfg.thread_priority, cfg.lock_memory, cfg.cpu_affinity) == (50, False, ())
+    text = CONTROLLERS.replace("    update_rate: 500\n", "    update_rate: 500\n"
+                               "    thread_priority: 0\n    lock_memory: true\n"
+                               "    cpu_affinity: [0, 1]\n")
+    cfg = inspect(str(make_pkg(files={"config/controllers.yaml": text}))).description.controllers
+    assert (cfg.thread_priority, cfg.lock_memory, cfg.cpu_affinity) == (0, True, (0, 1))
+    for i, bad in enumerate(("thread_priority: 120", "lock_memory: maybe",
+                             "cpu_affinity: [a]")):
+        text = CONTROLLERS.replace("    update_rate: 500\n", f"    update_rate: 500\n    {bad}\n")
+        rep = inspect(str(make_pkg(name=f"rt{i}", files={"config/controllers.yaml": text})))
+        f = next(f for f in rep.findings if f.code == "PLEM401")
+        assert bad.split(":")[0] in f.title and f.line == 4 and not rep.ok
+
+
 @pytest.mark.parametrize("text", ["[1, 2]", "arm: {}", "controller_manager: {ros__parameters: "
                                   "{update_rate: -1}}", "x: [unclosed"])
 def test_broken_controllers_yaml(make_pkg, text):

@@ -134,8 +134,11 @@ def test_per_component_ordering(tmp_path):
         set(planner["After"][-1].split())
     assert "--only=planner" in planner["ExecStart"][0]
     assert "--only=router" in unit(u / "plem-pc-router.service")["ExecStart"][0]
-    assert "LimitRTPRIO" in unit(u / "plem-pc-rt_driver.service")
-    assert "LimitRTPRIO" not in cm
+    rt = unit(u / "plem-pc-rt_driver.service")
+    assert "LimitRTPRIO" in rt and rt["LimitMEMLOCK"] == ["infinity"]
+    # the controller manager's loop asks for SCHED_FIFO too, but locks no memory
+    assert "LimitRTPRIO" in cm and "LimitMEMLOCK" not in cm
+    assert "LimitRTPRIO" not in planner
 
 
 def test_bad_arguments_write_nothing(tmp_path):
