@@ -145,6 +145,36 @@ def test_stream_tracks_chains_and_ends_at_rest():
     assert last[2] == [0.0] * 3 and last[3] == [0.0] * 3  # at rest: a starved stream holds
 
 
+@pytest.mark.parametrize("late", [-0.019, -0.01, -0.002, 0.0, 0.004, 0.011])
+def test_a_joining_goal_is_accepted_by_the_controller_early_or_late(late):
+    """A streamed goal joins the running one at one of its samples (its header stamp, LEAD
+    ahead); when it reaches the controller ``late`` s after that (negative: before), the
+    controller starts it from where the running goal has got to. A start just short of the
+    next point made a segment of a fraction of a millisecond, and the goal was rejected for
+    acceleration (bench_ai: 120 rejections in a run). Later than about a step is not
+    always joinable within the limits: hence the runner's LEAD."""
+    from plem_runtime.controllers.jtc import _shift
+    from plem_runtime.trajectory import Trajectory
+
+    s = Streamer(JOINTS)
+    rest = ([0.0] * 3, [0.0] * 3, [0.0] * 3)
+    old = s.plan(0.0, rest, [((k + 1) * DT, sine((k + 1) * DT)) for k in range(10)])
+    running = Trajectory(Point(0.0, *(tuple(x) for x in rest)),
+                         [Point(p.time_from_start, tuple(p.positions), tuple(p.velocities),
+                                tuple(p.accelerations)) for p in old.points])
+    t0 = old.grid_time(0.2 + 0.005)
+    new = s.plan(t0, old.state_at(t0), [(0.19 + (k + 1) * DT, [x + 0.05 for x in
+                                                                sine(0.19 + (k + 1) * DT)])
+                                         for k in range(10)])
+    arrived = t0 + late
+    due = _shift([Point(p.time_from_start, tuple(p.positions), tuple(p.velocities),
+                        tuple(p.accelerations)) for p in new.points], new.t0, at=arrived)
+    assert due and due[0].time >= 0.01 - 1e-9
+    start = running.sample(arrived - old.t0)
+    validate(NAMES, due, {j.name: j for j in JOINTS}, start[0], start_velocities=start[1],
+             start_accelerations=start[2], allow_nonzero_end_velocity=False)
+
+
 def test_stream_that_would_leave_the_range_brakes_inside_it():
     s = Streamer(JOINTS)
     start = ([1.9, 0.0, 0.0], [1.5, 0.0, 0.0], [0.0] * 3)

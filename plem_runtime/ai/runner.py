@@ -35,7 +35,12 @@ from .streamer import Streamer, StreamPlan
 
 log = logging.getLogger("plem.ai.runner")
 
-LEAD = 0.005  # s: a goal's time 0 is this far ahead of planning (it reaches the controller)
+#: s: a goal's time 0 (where it joins the running one) is this far ahead of planning.
+#: Planning to acceptance takes about 5 ms at p50 and 10 ms at p99 here (bench_ai), so many
+#: goals arrive after their join point, and the controller joins them on (JOIN_MIN in the
+#: controller). 20 ms was tried: the tracking got worse (30-77 mrad, stop-and-go), as a plan
+#: ending within the lead is taken as at rest.
+LEAD = 0.005
 OLD_WEIGHT, NEW_WEIGHT = 0.3, 0.7
 STATUS_HZ = 2.0
 
@@ -373,9 +378,11 @@ class Runner:
             return False
         self.goal_replies += 1
         if not reply.accepted:
+            # the goal running (if any) goes on: the next plan still starts on its path.
+            # (Planned from the measured state at rest instead, while the arm moved, every
+            # next goal was rejected too until the running one had stopped.)
             self.last_error = f"the controller rejected the stream: {reply.reason}"
             self.rejected["controller"] = self.rejected.get("controller", 0) + len(self.queue)
-            self.plan, self.goal_done = None, True
             return False
         self.plan, self.goal_id, self.goal_done = new, reply.goal_id, False
         return True

@@ -47,12 +47,25 @@ FEEDBACK_HZ = 50.0
 MOTION_MARGIN = 0.9  # move_to and braking run at 90% of the joint limits
 
 
+#: A stamped goal's first point closer than this to the start state is passed over, when
+#: a later one follows (s). A goal streamed to join the running one (the AI server's) that
+#: arrives late starts on that one's path just short of its next point; a segment of a
+#: millisecond or so to it reads the smallest mismatch as a huge acceleration, and the goal
+#: was rejected ("acceleration 10.3 exceeds the limit 5.236").
+JOIN_MIN = 0.01
+
+
 def _shift(points: list[Point], stamp: float, at: float | None = None) -> list[Point]:
     """The points still due, with times from ``at`` (default now), for a trajectory whose
-    time 0 is ``stamp`` (wall time; in the future, every point moves later)."""
+    time 0 is ``stamp`` (wall time; in the future, every point moves later). Leading points
+    within :data:`JOIN_MIN` are passed over while a later one follows."""
     offset = (time.time() if at is None else at) - stamp
-    return [Point(p.time - offset, p.positions, p.velocities, p.accelerations)
-            for p in points if p.time - offset > 1e-4]
+    due = [Point(p.time - offset, p.positions, p.velocities, p.accelerations)
+           for p in points if p.time - offset > 1e-4]
+    first = 0
+    while first < len(due) - 1 and due[first].time < JOIN_MIN:
+        first += 1
+    return due[first:]
 
 
 @dataclass
