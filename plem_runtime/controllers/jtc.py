@@ -12,8 +12,9 @@ loop) picks them up, so the loop is the only writer of the controller's state.
   current desired state when a trajectory is moving (continuity), else from the measured
   state (or the last command with ``open_loop_control``).
 - ``stamp`` (header.stamp) sets the wall time of time_from_start 0: points already due are
-  skipped and the rest keep their absolute times, so a streaming client (the AI server)
-  joins trajectories without a seam; a goal whose points are all past is rejected
+  skipped (and one due within :data:`JOIN_MIN`, while a later one follows) and the rest
+  keep their absolute times, so a streaming client (the AI server) joins trajectories
+  without a seam; a goal whose points are all past is rejected
   (OLD_HEADER_TIMESTAMP). With a future stamp the arm moves from where it is to the first
   point at that point's absolute time, as ros2_controllers does.
 - While executing: feedback (desired, actual, error) at :data:`FEEDBACK_HZ`; a path tolerance
