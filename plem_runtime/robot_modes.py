@@ -8,7 +8,9 @@
     any    ──> FAULT                                    (detected by the driver, never requested)
     FAULT | ESTOP ──> BRAKED                            (only with reset, and only when stopped)
 
-The driver starts BRAKED. Every refusal carries a reason a user can act on.
+The driver starts BRAKED. Every refusal carries a reason a user can act on. "Stopped" is
+the driver's judgement (``rt_driver.STOPPED_VELOCITY``: under 0.01 rad/s, commanded and
+measured).
 """
 
 from __future__ import annotations

@@ -48,6 +48,9 @@ log = logging.getLogger("plem.rt_driver")
 MAX_LEAD = 0.003
 #: After a stall, a joint this far from the last command sent restarts the stream (rad).
 RESUME_GAP = 0.02
+#: Below this (rad/s or m/s, commanded and measured) the arm counts as stopped for a mode
+#: change: the JTC's default stopped_velocity_tolerance.
+STOPPED_VELOCITY = 0.01
 
 
 @dataclass
@@ -148,7 +151,13 @@ class RtDriver:
             except queue.Empty:
                 return
             before = self.modes.mode
-            stopped = self.limiter.at_rest and all(abs(v) < 1e-3 for v in self.velocity)
+            # stopped as the JTC's stopped_velocity_tolerance has it: the commanded stream
+            # and the arm both under STOPPED_VELOCITY. (Exactly at rest, as it was, refused
+            # the first BRAKED after every move while the last micro-radians settled, and
+            # now and then for over 10 s under load.) BRAKED brakes whatever is left within
+            # the limits, then puts the brakes on.
+            stopped = all(abs(v) < STOPPED_VELOCITY for v in self.limiter.v) and \
+                all(abs(v) < STOPPED_VELOCITY for v in self.velocity)
             req.accepted, req.reason = self.modes.request(req.mode, reset=req.reset,
                                                           stopped=stopped)
             after = self.modes.mode

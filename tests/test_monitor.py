@@ -169,8 +169,11 @@ def test_record_and_plot_a_move(robot, tmp_path):
         goal = client.move_to([p + 0.2 for p in start])
         assert goal.result(timeout=15).error_code == 0
         # once the move is over the arm is at rest, so it can be braked again
-        wait_for(lambda: client.set_mode("BRAKED").accepted, timeout=10,
-                 interval=0.2, what="the arm to be braked after the move")
+        replies = []
+        wait_for(lambda: replies.append(client.set_mode("BRAKED")) or replies[-1].accepted,
+                 timeout=10, interval=0.2,
+                 what=lambda: f"the arm to be braked after the move: {replies[-1]} "
+                              f"{client.robot_state()} {client.joint_state()}")
     stdout, stderr = rec.communicate(timeout=30)
     assert rec.returncode == 0, stderr
     assert out.exists() and not (tmp_path / "run.jsonl.part").exists()

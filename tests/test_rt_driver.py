@@ -224,6 +224,28 @@ def test_after_a_stall_the_stream_goes_on_from_where_the_arm_is(rig):
     assert r.driver.stall_resumes == 1
 
 
+def test_braked_is_granted_once_nearly_stopped_and_brakes_the_rest(rig):
+    """Stopped means under 0.01 rad/s (the JTC's stopped_velocity_tolerance), commanded and
+    measured: a creeping arm is braked within the limits and the brakes go on; a moving one
+    is refused with the reason."""
+    r = rig()
+    r.mode(RobotMode.TRAJECTORY)
+    fast = lambda rig_: [h + 0.0005 * rig_.seq for h in home()]  # 0.5 rad/s
+    r.cycle(800, command=fast)
+    assert r.mode(RobotMode.BRAKED) == (False, "the robot must be stopped to leave TRAJECTORY")
+    base = r.seq
+    held = list(r.driver.output)
+    creep = lambda rig_: [p + 0.000005 * (rig_.seq - base) for p in held]  # 5 mrad/s
+    r.seq = base
+    r.cycle(1500, command=creep)  # (the stream slows to the creep within its limits)
+    assert not r.driver.limiter.at_rest
+    assert r.mode(RobotMode.BRAKED) == (True, "")
+    at = list(r.driver.output)
+    r.cycle(200)
+    assert r.driver.limiter.at_rest and r.backend.sent[-1][1]  # at rest, brakes on
+    assert max(abs(a - b) for a, b in zip(r.driver.output, at)) < 1e-4
+
+
 def test_estop_brakes_within_limits(rig):
     r = rig()
     r.mode(RobotMode.TRAJECTORY)
