@@ -328,8 +328,10 @@ def test_a_short_stall_of_the_rt_driver_mid_move_is_no_fault(tmp_path):
                      what="joint0 moving fast")
             stopped = time.monotonic()
             os.kill(pid, signal.SIGSTOP)
-            time.sleep(0.04)  # the stimulus: a 40 ms stall (not a wait on a condition)
-            os.kill(pid, signal.SIGCONT)
+            try:
+                time.sleep(0.04)  # the stimulus: a 40 ms stall (not a wait on a condition)
+            finally:
+                os.kill(pid, signal.SIGCONT)
             stall = time.monotonic() - stopped
             result = goal.result(timeout=30)
             state = client.robot_state(newer_than=time.time())
