@@ -26,6 +26,7 @@ import msgspec
 import yaml
 
 from .findings import Finding, finding
+from .robot_modes import STOPPED_VELOCITY
 from .urdf_model import RobotModel
 from .yamlio import LineMap, YamlLoadError, load_file
 
@@ -39,7 +40,7 @@ RUNNABLE_TYPES = {JTC_TYPE}
 DEFAULT_UPDATE_RATE = 1000
 DEFAULT_THREAD_PRIORITY = 50  # ros2_control_node's default
 DEFAULT_CONTROLLER = "arm_controller"
-DEFAULT_STOPPED_VELOCITY_TOLERANCE = 0.01  # rad/s
+DEFAULT_STOPPED_VELOCITY_TOLERANCE = STOPPED_VELOCITY  # rad/s, the RT driver's "stopped"
 #: Default per-joint path tolerance written into a generated controllers.yaml (rad or m).
 DEFAULT_TRAJECTORY_TOLERANCE = 0.1
 #: Default per-joint goal tolerance written into a generated controllers.yaml (rad or m).

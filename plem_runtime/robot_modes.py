@@ -9,13 +9,16 @@
     FAULT | ESTOP ──> BRAKED                            (only with reset, and only when stopped)
 
 The driver starts BRAKED. Every refusal carries a reason a user can act on. "Stopped" is
-the driver's judgement (``rt_driver.STOPPED_VELOCITY``: under 0.01 rad/s, commanded and
-measured).
+the driver's judgement: under :data:`STOPPED_VELOCITY`, commanded and measured.
 """
 
 from __future__ import annotations
 
 from .messages import FaultCode, RobotMode
+
+#: rad/s (m/s): below this, commanded and measured, the arm counts as stopped for a mode
+#: change. The joint trajectory controller's default stopped_velocity_tolerance is the same.
+STOPPED_VELOCITY = 0.01
 
 B, T, F, X, E = (RobotMode.BRAKED, RobotMode.TRAJECTORY, RobotMode.FREEDRIVE,
                  RobotMode.FAULT, RobotMode.ESTOP)

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from .backends import BackendError
 from .messages import FaultCode, RobotMode
 from .plan import JointPlan, RtDriverConfig
-from .robot_modes import ModeMachine
+from .robot_modes import STOPPED_VELOCITY, ModeMachine
 from .rt_loop import STALL_NS  # a gap between two cycles longer than this is a stall
 from .safety import AxisLimits, Limiter
 from .shm import (FLAG_ACCEPTING, FLAG_WATCHDOG, IF_ACCELERATION, IF_POSITION, IF_VELOCITY,
@@ -48,9 +48,6 @@ log = logging.getLogger("plem.rt_driver")
 MAX_LEAD = 0.003
 #: After a stall, a joint this far from the last command sent restarts the stream (rad).
 RESUME_GAP = 0.02
-#: Below this (rad/s or m/s, commanded and measured) the arm counts as stopped for a mode
-#: change: the JTC's default stopped_velocity_tolerance.
-STOPPED_VELOCITY = 0.01
 
 
 @dataclass
@@ -97,6 +94,7 @@ class RtDriver:
         self._follow_since = [0] * n
         self._prev_measured: list[float] | None = None
         self._comm_ok = True
+        self._vmax = [j.max_velocity for j in joints]
         self._jump_margin = config.encoder_jump
         self._prev_read_ns = 0
         self._watchdog_ns = int(config.watchdog_ms * 1e6)
@@ -115,12 +113,12 @@ class RtDriver:
             # what a joint can move between two reads: a stall (the loop skips the missed
             # cycles) lets the arm move for longer than one cycle, and that is no jump
             elapsed = max(self.dt, (now_ns - self._prev_read_ns) / 1e9)
-            for i, (p, q) in enumerate(zip(self.measured, prev)):
-                if abs(p - q) > self.joints[i].max_velocity * elapsed + self._jump_margin:
+            margin = self._jump_margin
+            for i, (p, q, vmax) in enumerate(zip(self.measured, prev, self._vmax)):
+                if abs(p - q) > vmax * elapsed + margin:
                     self._fault(FaultCode.ENCODER_JUMP,
                                 f"{self.joints[i].name} jumped {p - q:+.4f} rad in "
-                                f"{elapsed * 1e3:.1f} ms (at most "
-                                f"{self.joints[i].max_velocity:g} rad/s)")
+                                f"{elapsed * 1e3:.1f} ms (at most {vmax:g} rad/s)")
         self._prev_measured = list(self.measured)
         self._prev_read_ns = now_ns
         if self.modes.mode is RobotMode.TRAJECTORY:
@@ -151,11 +149,9 @@ class RtDriver:
             except queue.Empty:
                 return
             before = self.modes.mode
-            # stopped as the JTC's stopped_velocity_tolerance has it: the commanded stream
-            # and the arm both under STOPPED_VELOCITY. (Exactly at rest, as it was, refused
-            # the first BRAKED after every move while the last micro-radians settled, and
-            # now and then for over 10 s under load.) BRAKED brakes whatever is left within
-            # the limits, then puts the brakes on.
+            # the commanded stream and the arm both under STOPPED_VELOCITY (exactly at rest
+            # refused the first BRAKED after every move while the last micro-radians
+            # settled); BRAKED brakes what is left within the limits, then the brakes go on
             stopped = all(abs(v) < STOPPED_VELOCITY for v in self.limiter.v) and \
                 all(abs(v) < STOPPED_VELOCITY for v in self.velocity)
             req.accepted, req.reason = self.modes.request(req.mode, reset=req.reset,

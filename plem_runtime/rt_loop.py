@@ -18,6 +18,7 @@ import ctypes.util
 import os
 import time
 from array import array
+from typing import Iterable
 
 STALL_NS = 5_000_000
 WINDOW = 2000  # periods kept for percentiles
@@ -106,7 +107,8 @@ def _libc():
     return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
 
 
-def apply_realtime(priority: int, lock_memory: bool, cpu) -> dict[str, str]:
+def apply_realtime(priority: int, lock_memory: bool,
+                   cpu: int | Iterable[int] | None) -> dict[str, str]:
     """Ask for SCHED_FIFO, mlockall, a 1 ns timer slack and a CPU (an int, several, or None
     for any); returns what was got (every entry says 'ok ...' or why not). Call it from the
     loop's thread, after the other threads exist: threads created later inherit SCHED_FIFO."""

@@ -299,6 +299,18 @@ def init_profile(out: Path, *, robot: str | None, hosts: list[str], listen: list
                         how="Choose another --out; nothing was written") from None
 
 
+#: What reading a profile's router.json5 can raise.
+UNREADABLE = (OSError, ValueError, KeyError)
+
+
+def router_unreadable(title: str, folder, exc: Exception) -> UsageError:
+    """The error for a profile whose router.json5 cannot be read or rewritten."""
+    return UsageError(title, what="The router config `plem security init` wrote, readable "
+                                  "and writable",
+                      why=f"{type(exc).__name__}: {exc}",
+                      how=f"Run `plem security init --out {folder} --force`")
+
+
 def check_profile(folder: str | Path) -> Path:
     """The profile folder, or a WHAT/WHY/HOW error naming what is missing."""
     path = Path(folder).expanduser().resolve()
@@ -310,11 +322,9 @@ def check_profile(folder: str | Path) -> Path:
                          how=f"Run `plem security init --out {folder}`")
     try:
         stale = stale_rules(path)
-    except (OSError, ValueError, KeyError) as exc:
-        raise UsageError(f"zenoh_security:={folder}: router.json5 cannot be read",
-                         what="The router config `plem security init` wrote",
-                         why=f"{type(exc).__name__}: {exc}",
-                         how=f"Run `plem security init --out {folder} --force`") from None
+    except UNREADABLE as exc:
+        raise router_unreadable(f"zenoh_security:={folder}: router.json5 cannot be read",
+                                folder, exc) from None
     if stale:
         raise UsageError(f"zenoh_security:={folder} has the access rules of an older version",
                          what="Rules for every key of this version's catalogue",

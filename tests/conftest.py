@@ -107,6 +107,25 @@ def wait_for(condition, timeout: float = 15.0, interval: float = 0.02, what: str
         _time.sleep(interval)
 
 
+def trajectory_mode(client):
+    """Request TRAJECTORY and wait until the driver accepts commands."""
+    import time
+
+    asked = time.time()
+    assert client.set_mode("TRAJECTORY").accepted
+    wait_for(lambda: client.robot_state(newer_than=asked).accepting_commands,
+             what="accepting commands")
+
+
+def brake(client, what: str, timeout: float = 10.0):
+    """Request BRAKED until the driver grants it (once the arm is stopped); on a timeout the
+    failure shows the last refusal and the robot state."""
+    replies = []
+    wait_for(lambda: replies.append(client.set_mode("BRAKED")) or replies[-1].accepted,
+             timeout=timeout, interval=0.2,
+             what=lambda: f"{what}: {replies[-1]} {client.robot_state()}")
+
+
 class Collector:
     """Subscribes to a key expression and keeps every sample (key, encoding, bytes)."""
 

@@ -175,6 +175,45 @@ def test_a_joining_goal_is_accepted_by_the_controller_early_or_late(late):
              start_accelerations=start[2], allow_nonzero_end_velocity=False)
 
 
+def test_after_a_rejected_goal_the_next_starts_on_the_running_one():
+    """A rejected goal leaves the running one running: the next plan starts on its path, at
+    its velocity. (It started from the measured state at rest instead, while the arm moved,
+    and every next goal was rejected too: 120 in a bench_ai run.)"""
+    import time
+
+    from plem_runtime.ai.runner import Runner
+
+    class Controller:  # the joint trajectory controller's goal key, in process
+        def __init__(self):
+            self.goals, self.accept = [], True
+
+        def request(self, spec, goal, **fields):
+            self.goals.append(goal)
+            return m.GoalReply(accepted=self.accept, goal_id=f"g{len(self.goals)}",
+                               reason="" if self.accept else "refused for the test")
+
+    bus = Controller()
+    r = Runner(bus, JOINTS, policy=None, policy_name="t", request=m.AiStartRequest(policy="t"))
+    try:
+        now = time.time()
+        r.js = m.JointState(stamp=now, name=NAMES, position=[0.0] * 3, velocity=[0.0] * 3,
+                            effort=[0.0] * 3)
+        r.queue = [(now + (k + 1) * DT, [0.02 * (k + 1)] * 3) for k in range(20)]
+        assert r._send(now)
+        running = r.plan
+        bus.accept = False
+        assert not r._send(now + 0.1)
+        assert r.plan is running and not r.goal_done and r.rejected["controller"] > 0
+        bus.accept = True
+        assert r._send(now + 0.12)
+        t0 = bus.goals[-1].stamp
+        p, v, _ = running.state_at(t0)
+        assert r.plan.samples[0][1] == p and r.plan.samples[0][2] == v
+        assert min(v) > 0.1  # joined in motion, not from rest
+    finally:
+        r._worker.shutdown()
+
+
 def test_stream_that_would_leave_the_range_brakes_inside_it():
     s = Streamer(JOINTS)
     start = ([1.9, 0.0, 0.0], [1.5, 0.0, 0.0], [0.0] * 3)

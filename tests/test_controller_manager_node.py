@@ -10,7 +10,7 @@ import pytest
 from plem_runtime import messages as m
 from plem_runtime.client import RobotClient
 from plem_runtime.shm import SHM_DIR, segment_name
-from conftest import Node, clean_env, robot_name, wait_for
+from conftest import Node, clean_env, robot_name, trajectory_mode, wait_for
 
 PKG = "indy7_v2_description"
 HOME = [0.0, 0.0, -1.57, 0.0, -1.57, 0.0]
@@ -47,13 +47,6 @@ def bring_up(robot, trajectory=True):
     if trajectory:
         trajectory_mode(client)
     return drv, cm, client
-
-
-def trajectory_mode(client):
-    asked = time.time()
-    assert client.set_mode("TRAJECTORY").accepted
-    wait_for(lambda: client.robot_state(newer_than=asked).accepting_commands,
-             what="accepting commands")
 
 
 def test_the_loop_asks_for_sched_fifo_like_ros2_control(robot):

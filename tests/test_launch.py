@@ -15,7 +15,8 @@ from plem_runtime import messages as m
 from plem_runtime.bus import Bus
 from plem_runtime.client import RobotClient
 from plem_runtime.shm import SHM_DIR, segment_name
-from conftest import Collector, Launch, clean_env, node_pids, run_plem, wait_for
+from conftest import (Collector, Launch, clean_env, node_pids, run_plem, trajectory_mode,
+                      wait_for)
 
 
 def gone(launch: Launch, robot: str) -> None:
@@ -318,10 +319,7 @@ def test_a_short_stall_of_the_rt_driver_mid_move_is_no_fault(tmp_path):
         pid = next(p for p in node_pids(str(launch.root)) if "rt_driver" in
                    Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace"))
         with RobotClient("wim", connect=[launch.endpoint]) as client:
-            asked = time.time()
-            assert client.set_mode("TRAJECTORY").accepted
-            wait_for(lambda: client.robot_state(newer_than=asked).accepting_commands,
-                     what="accepting commands")
+            trajectory_mode(client)
             start = client.joint_state().position
             goal = client.move_to([start[0] + 2.5] + list(start[1:]))
             wait_for(lambda: abs(client.joint_state().velocity[0]) > 1.5,

@@ -11,7 +11,7 @@ import pytest
 
 from plem_runtime import messages as m
 from plem_runtime.client import RobotClient
-from conftest import Launch, run_plem, wait_for
+from conftest import Launch, brake, run_plem, trajectory_mode, wait_for
 
 @pytest.fixture(scope="module")
 def robot(tmp_path_factory):
@@ -134,8 +134,7 @@ def test_component_logs_are_published_and_shown(robot):
     try:
         with RobotClient(robot.robot, connect=[robot.endpoint]) as client:
             assert client.set_mode("FREEDRIVE").accepted
-            wait_for(lambda: client.set_mode("BRAKED").accepted, timeout=5,
-                     interval=0.2, what="BRAKED again once the arm is still")
+            brake(client, "BRAKED again once the arm is still", timeout=5)
         key = f"plem/{robot.robot}/log/rt_driver"
         msgs = wait_for(lambda: [m.decode(s[2], m.LogMessage) for s in logs.of(key)],
                         what="rt_driver log records")
@@ -161,19 +160,12 @@ def test_record_and_plot_a_move(robot, tmp_path):
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     with RobotClient(robot.robot, connect=[robot.endpoint]) as client:
         wait_for(lambda: (tmp_path / "run.jsonl.part").exists(), what="the recording to start")
-        asked = time.time()
-        assert client.set_mode("TRAJECTORY").accepted
-        wait_for(lambda: client.robot_state(newer_than=asked).accepting_commands,
-                 what="accepting commands")
+        trajectory_mode(client)
         start = client.joint_state().position
         goal = client.move_to([p + 0.2 for p in start])
         assert goal.result(timeout=15).error_code == 0
         # once the move is over the arm is at rest, so it can be braked again
-        replies = []
-        wait_for(lambda: replies.append(client.set_mode("BRAKED")) or replies[-1].accepted,
-                 timeout=10, interval=0.2,
-                 what=lambda: f"the arm to be braked after the move: {replies[-1]} "
-                              f"{client.robot_state()} {client.joint_state()}")
+        brake(client, "the arm to be braked after the move")
     stdout, stderr = rec.communicate(timeout=30)
     assert rec.returncode == 0, stderr
     assert out.exists() and not (tmp_path / "run.jsonl.part").exists()
@@ -223,10 +215,7 @@ def test_the_monitor_shows_a_running_policy_and_a_goal(robot):
     watch = Watch(session, robot.robot)
     try:
         with RobotClient(robot.robot, connect=[robot.endpoint]) as client:
-            asked = time.time()
-            assert client.set_mode("TRAJECTORY").accepted
-            wait_for(lambda: client.robot_state(newer_than=asked).accepting_commands,
-                     what="accepting commands")
+            trajectory_mode(client)
             start = client.joint_state().position
             goal = client.move_to([p + 0.3 for p in start], velocity_scaling=0.1)
             ctrl = wait_for(lambda: (watch.snapshot()["controller"] or {}).get("goal"),
@@ -246,11 +235,7 @@ def test_the_monitor_shows_a_running_policy_and_a_goal(robot):
             assert ai["policy"] == "hold" and isinstance(ai["rejected"], dict)
             assert "ai: running policy hold" in render_text(watch.snapshot())
             assert client.bus.request(keys.AI_STOP, m.EmptyRequest(), timeout=10).ok
-            replies = []
-            wait_for(lambda: replies.append(client.set_mode("BRAKED")) or replies[-1].accepted,
-                     timeout=10, interval=0.2,
-                     what=lambda: f"BRAKED after the policy stopped: {replies[-1]} "
-                                  f"{client.robot_state()}")
+            brake(client, "BRAKED after the policy stopped")
     finally:
         watch.close()
         session.close()

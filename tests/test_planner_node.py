@@ -8,15 +8,8 @@ import pytest
 
 from plem_runtime import messages as m
 from plem_runtime.client import RobotClient
-from conftest import Launch, clean_env, wait_for
+from conftest import Launch, clean_env, trajectory_mode
 from test_launch import run_plem_launch, states
-
-
-def trajectory_mode(client):
-    asked = time.time()
-    assert client.set_mode("TRAJECTORY").accepted
-    wait_for(lambda: client.robot_state(newer_than=asked).accepting_commands,
-             what="accepting commands")
 
 
 def test_the_planner_reaches_home_on_the_simulated_arm(tmp_path):

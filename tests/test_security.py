@@ -275,6 +275,17 @@ def test_a_profile_from_an_older_version_is_caught_and_updated(tmp_path):
     assert "the rules are current" in r.stdout
 
 
+def test_an_unreadable_profile_is_a_user_error(tmp_path):
+    out = tmp_path / "broken"
+    assert init(out, "--robot", "r").returncode == 0
+    (out / "router.json5").write_text("{ not json")
+    for r in (run_launch("--print", f"zenoh_security:={out}"),
+              run_plem("security", "update", "--out", str(out))):
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert "router.json5" in r.stderr and "--force" in r.stderr and "HOW:" in r.stderr
+    assert (out / "router.json5").read_text() == "{ not json"  # nothing rewritten
+
+
 HOOKED = '''
 from plem_runtime.launch import Bringup
 

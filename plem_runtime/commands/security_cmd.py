@@ -7,7 +7,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import security
-from ..errors import UsageError
 
 
 def add_parser(sub) -> None:
@@ -42,11 +41,9 @@ def run_update(args) -> int:
         security.check_profile(folder)  # names what is missing
     try:
         changed = security.update_rules(folder)
-    except (OSError, ValueError, KeyError) as exc:
-        raise UsageError(f"Cannot update {args.out}/router.json5",
-                         what="The router config `plem security init` wrote, writable",
-                         why=f"{type(exc).__name__}: {exc}",
-                         how=f"Run `plem security init --out {args.out} --force`") from None
+    except security.UNREADABLE as exc:
+        raise security.router_unreadable(f"Cannot update {args.out}/router.json5", args.out,
+                                         exc) from None
     if changed:
         print(f"updated the router's rules in {args.out}/router.json5; restart the robot")
     else:
