@@ -1,7 +1,7 @@
 """The AI server process: hosts learned policies and runs one on the robot, safety-filtered.
 
-    python -m plem_runtime.nodes.ai_server --plan /tmp/wim_launch_<ts>/plan.json
-    python -m plem_runtime.nodes.ai_server --package wim_description --connect tcp/127.0.0.1:7447
+    python -m nodes.ai_server --plan /tmp/wim_launch_<ts>/plan.json
+    python -m nodes.ai_server --package wim_description --connect tcp/127.0.0.1:7447
 
 Serving (every hosted policy): ``plem/<robot>/ai/infer`` (an InferRequest naming the policy,
 default ``default_policy``), ``plem/<robot>/ai/policy/<name>/infer``, and the openpi
@@ -28,14 +28,14 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from plem_runtime import keys
-from plem_runtime import messages as m
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
 from plem_runtime.ai.openpi import PREFIX, STATE_KEY, OpenpiServer
 from plem_runtime.ai.policies import PolicyContext, available, make_policy, to_array
 from plem_runtime.ai.runner import STATUS_HZ, Runner
-from plem_runtime.bus import NO_REPLY, Bus
+from plem_runtime.bus.session import NO_REPLY, Bus
 from plem_runtime.errors import ComponentError, ConfigError, PlemError
-from plem_runtime.node import NodeContext, run_node
+from plem_runtime.launch.node_runtime import NodeContext, run_node
 
 NAME = "ai_server"
 

@@ -1,7 +1,7 @@
 """The bridge process: rosbridge v2 over WebSocket plus the dashboard, on one port.
 
-    python -m plem_runtime.nodes.bridge --plan /tmp/wim_launch_<ts>/plan.json
-    python -m plem_runtime.nodes.bridge --package wim_description --connect tcp/127.0.0.1:7447
+    python -m nodes.bridge --plan /tmp/wim_launch_<ts>/plan.json
+    python -m nodes.bridge --package wim_description --connect tcp/127.0.0.1:7447
 
 Parameters (plem-launch: bridge_host:=, bridge_port:=, or a launch file's parameters):
 ``host`` (127.0.0.1), ``port`` (9090), ``token_file`` (lines "<token> [operator|monitor]"),
@@ -21,12 +21,12 @@ from pathlib import Path
 
 import msgspec
 
-from plem_runtime import keys
+from plem_runtime.bus import keys
 from plem_runtime.bridge.server import Bridge, BridgeConfig, serve
-from plem_runtime.bus import Bus
-from plem_runtime.controllers_config import DEFAULT_CONTROLLER
+from plem_runtime.bus.session import Bus
+from plem_runtime.description.controllers_config import DEFAULT_CONTROLLER, load_controllers_config
 from plem_runtime.errors import ComponentError, ConfigError
-from plem_runtime.node import NodeContext, run_node
+from plem_runtime.launch.node_runtime import NodeContext, run_node
 
 NAME = "bridge"
 
@@ -101,7 +101,6 @@ def work(ctx: NodeContext) -> int:
                           rate_limit=params.rate_limit, rate_burst=params.rate_burst)
     controllers = [DEFAULT_CONTROLLER]
     if plan.controllers_file:
-        from plem_runtime.nodes.controller_manager import load_controllers_config
         try:
             controllers = list(load_controllers_config(plan).controllers) or controllers
         except ConfigError:

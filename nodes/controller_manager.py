@@ -1,11 +1,11 @@
 """The controller manager process: ros2_control's place.
 
-    python -m plem_runtime.nodes.controller_manager --plan /tmp/wim_launch_<ts>/plan.json
-    python -m plem_runtime.nodes.controller_manager --package wim_description --connect tcp/127.0.0.1:7447
+    python -m nodes.controller_manager --plan /tmp/wim_launch_<ts>/plan.json
+    python -m nodes.controller_manager --package wim_description --connect tcp/127.0.0.1:7447
 
 It loads the hardware interface named in the URDF's <ros2_control> block and the controllers
 of controllers.yaml (generated from the joint limits when the package has none), runs them
-at ``update_rate``, and serves trajectory execution over Zenoh (keys in plem_runtime.keys).
+at ``update_rate``, and serves trajectory execution over Zenoh (keys in plem_runtime.bus.keys).
 Feedback, results and diagnostics are put on Zenoh by a publisher thread, off the loop.
 """
 
@@ -18,39 +18,19 @@ import threading
 import time
 from array import array
 
-from plem_runtime import keys
-from plem_runtime import messages as m
-from plem_runtime.bus import Bus
-from plem_runtime.controller_manager import ControllerManager
-from plem_runtime.controllers_config import generate_controllers_yaml, parse_controllers
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import Bus
+from plem_runtime.control.manager import ControllerManager
+from plem_runtime.description.controllers_config import load_controllers_config
 from plem_runtime.errors import ConfigError
-from plem_runtime.node import NodeContext, run_node
-from plem_runtime.rt_loop import LoopTimer, apply_realtime
-from plem_runtime.yamlio import YamlLoadError, load_file, loads
+from plem_runtime.launch.node_runtime import NodeContext, run_node
+from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
 
 NAME = "controller_manager"
 SWITCH_INTERVAL = 0.0005  # s, sys.setswitchinterval for the loop's sake
 
 
-def load_controllers_config(plan):
-    if plan.controllers_file:
-        try:
-            data, lines = load_file(plan.controllers_file)
-        except YamlLoadError as exc:
-            raise ConfigError(f"Cannot read {plan.controllers_file}", what="A controllers.yaml",
-                              why=str(exc), how="Fix the YAML", file=plan.controllers_file,
-                              line=exc.line) from None
-        shown = plan.controllers_file
-    else:
-        data, lines = loads(generate_controllers_yaml([j.name for j in plan.joints]))
-        shown = "generated controllers.yaml"
-    config, findings = parse_controllers(data, lines, shown)
-    errors = [f for f in findings if f.severity.value == "error"]
-    if config is None or errors:
-        f = errors[0]
-        raise ConfigError(f.title, what=f.what, why=f.why, how=f.how, file=f.file, line=f.line,
-                          code=f.code)
-    return config
 
 
 class Outbox(threading.Thread):

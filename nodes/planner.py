@@ -1,10 +1,10 @@
 """The planner process: MoveIt's place, started only when the package has an SRDF.
 
-    python -m plem_runtime.nodes.planner --plan /tmp/wim_launch_<ts>/plan.json
-    python -m plem_runtime.nodes.planner --package wim_description --connect tcp/127.0.0.1:7447
+    python -m nodes.planner --plan /tmp/wim_launch_<ts>/plan.json
+    python -m nodes.planner --package wim_description --connect tcp/127.0.0.1:7447
 
 It reads the URDF, the SRDF and kinematics.yaml named in the plan, and serves plan, execute,
-ik, fk and named_states over Zenoh (plem_runtime.keys). Execution goes through the
+ik, fk and named_states over Zenoh (plem_runtime.bus.keys). Execution goes through the
 controller manager with the client API; the current state comes from joint_states.
 """
 
@@ -14,16 +14,16 @@ import sys
 import time
 from pathlib import Path
 
-from plem_runtime import keys
-from plem_runtime import messages as m
-from plem_runtime.bus import Bus
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import Bus
 from plem_runtime.client import RobotClient
 from plem_runtime.errors import ComponentError, ZenohError
-from plem_runtime.kinematics_config import load_kinematics
-from plem_runtime.node import NodeContext, run_node
-from plem_runtime.planner import PlanError, Planner
-from plem_runtime.srdf import SrdfError, parse_srdf
-from plem_runtime.urdf_model import UrdfError, parse_urdf
+from plem_runtime.description.kinematics_config import load_kinematics
+from plem_runtime.launch.node_runtime import NodeContext, run_node
+from plem_runtime.motion.planning import PlanError, Planner
+from plem_runtime.description.srdf import SrdfError, parse_srdf
+from plem_runtime.description.urdf_model import UrdfError, parse_urdf
 
 NAME = "planner"
 

@@ -1,8 +1,8 @@
 """The RT driver process: owns the robot backend and the shared-memory segment, runs the
 fixed-rate loop, and is the arm's last line of safety.
 
-    python -m plem_runtime.nodes.rt_driver --plan /tmp/wim_launch_<ts>/plan.json
-    python -m plem_runtime.nodes.rt_driver --package wim_description --connect tcp/127.0.0.1:7447
+    python -m nodes.rt_driver --plan /tmp/wim_launch_<ts>/plan.json
+    python -m nodes.rt_driver --package wim_description --connect tcp/127.0.0.1:7447
     plem-rt-driver --package indyrp2_v2_description --param rate=500
 
 Threads: the loop runs in the main thread (SCHED_FIFO when permitted). One publisher thread
@@ -21,16 +21,17 @@ import sys
 import threading
 import time
 
-from plem_runtime import keys
-from plem_runtime import messages as m
-from plem_runtime.bus import Bus
-from plem_runtime.node import NodeContext, run_node
-from plem_runtime.plan import RtDriverConfig, load_config
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import Bus
+from plem_runtime.launch.node_runtime import NodeContext, run_node
+from plem_runtime.plan import load_config
+from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.plugins import BACKENDS_GROUP, load as load_plugin
-from plem_runtime.rt_driver import RtDriver
-from plem_runtime.rt_loop import LoopTimer, apply_realtime
-from plem_runtime.rt_build import SUPPORTED_DOFS
-from plem_runtime.shm import MODE_CODES, Segment, StateSample, dof_error
+from plem_runtime.rt.driver import RtDriver
+from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
+from plem_runtime.supported_dofs import SUPPORTED_DOFS
+from plem_runtime.rt.shm import MODE_CODES, Segment, StateSample, dof_error
 
 NAME = "rt_driver"
 

@@ -23,10 +23,10 @@ from typing import Callable, Iterable, Sequence
 
 import msgspec
 
-from . import keys
-from . import messages as m
-from .bus import Bus, client_connect
-from .errors import ZenohError
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import Bus, client_connect
+from plem_runtime.errors import ZenohError
 
 DEFAULT_CONTROLLER = "arm_controller"
 

@@ -8,7 +8,7 @@ user never sees a traceback for something they can fix.
      ├── UsageError                a bad command line or argument (exit 2)
      ├── PackageNotFoundError      a package name the package path does not know
      ├── DescriptionError          a description package that cannot be loaded
-     │    └── (carries the findings of plem_runtime.findings)
+     │    └── (carries the findings of plem_runtime.description.findings)
      ├── ConfigError               a config file with a bad key or value (file, key path, value)
      ├── IpcError                  shared memory: DOF or layout mismatch, a segment in use
      ├── ComponentError            a component that cannot start (missing node, bad plugin)
@@ -128,9 +128,9 @@ class DescriptionError(PlemError):
         self.findings = list(findings)
 
     def render(self) -> str:
-        from .findings import Severity  # local: findings imports this module
-
-        errors = [f for f in self.findings if f.severity is Severity.ERROR]
+        # a finding's severity is an Enum of plem_runtime.description.findings, which
+        # imports this module: compared by name, so the core imports no part
+        errors = [f for f in self.findings if f.severity.name == "ERROR"]
         if not errors:
             return super().render()
         return "\n".join(f.render() for f in errors)

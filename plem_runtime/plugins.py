@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import importlib.metadata
 
-from .errors import ComponentError
+from plem_runtime.errors import ComponentError
 
 HARDWARE_GROUP = "plem.hardware"
 KINEMATICS_GROUP = "plem.kinematics"

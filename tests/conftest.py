@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from plem_runtime.builtin_robots import arm_spec
-from plem_runtime.scaffold import render
+from plem_runtime.description.builtin_robots import arm_spec
+from plem_runtime.description.scaffold import render
 
 ROOT = Path(__file__).resolve().parent.parent
 CORPUS = ROOT.parent / "shared" / "corpus"
@@ -83,7 +83,7 @@ def free_port() -> int:
 @pytest.fixture
 def router():
     """A Zenoh router in the test process on an ephemeral loopback port; yields its endpoint."""
-    from plem_runtime.bus import open_session
+    from plem_runtime.bus.session import open_session
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     session = open_session("router", listen=[endpoint])
@@ -144,7 +144,7 @@ class Collector:
             return [s for s in self.samples if s[0] == key]
 
     def latest(self, key: str, type_):
-        from plem_runtime import messages as m
+        from plem_runtime.bus import messages as m
 
         items = self.of(key)
         return m.decode(items[-1][2], type_) if items else None
@@ -154,13 +154,13 @@ class Collector:
 
 
 class Node:
-    """A component started as a real process (python -m plem_runtime.nodes.<name>)."""
+    """A component started as a real process (python -m nodes.<name>)."""
 
     def __init__(self, name: str, *args: str, env: dict | None = None) -> None:
         import subprocess as sp
 
         self.name = name
-        self.proc = sp.Popen([sys.executable, "-m", f"plem_runtime.nodes.{name}", *args],
+        self.proc = sp.Popen([sys.executable, "-m", f"nodes.{name}", *args],
                              stdout=sp.PIPE, stderr=sp.STDOUT, text=True,
                              env=env or clean_env())
         self.output: list[str] = []
@@ -212,7 +212,8 @@ class Launch:
     """``plem-launch`` as a real process, on its own loopback port and launch root."""
 
     def __init__(self, tmp_path: Path, *args: str, env: dict | None = None,
-                 port: int | None = None, listen: bool = True) -> None:
+                 port: int | None = None, listen: bool = True,
+                 command: list[str] | None = None, cwd: Path | None = None) -> None:
         import subprocess as sp
 
         self.port = port or free_port()
@@ -225,9 +226,9 @@ class Launch:
         else:
             self.ai_port = int(next(a for a in args if a.startswith("ai_port:="))[9:])
         self.env = clean_env(PLEM_LAUNCH_ROOT=str(self.root), **(env or {}))
-        self.proc = sp.Popen([sys.executable, "-m", "plem_runtime.commands.launch", *args,
-                              *extra], stdout=sp.PIPE, stderr=sp.STDOUT, text=True,
-                             env=self.env)
+        command = command or [sys.executable, "-m", "plem_runtime.cli.launch_command"]
+        self.proc = sp.Popen([*command, *args, *extra], stdout=sp.PIPE, stderr=sp.STDOUT,
+                             text=True, env=self.env, cwd=cwd)
         self.output: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -284,7 +285,7 @@ def node_pids(fragment: str) -> list[int]:
             cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
         except OSError:
             continue
-        if fragment in cmd and "plem_runtime" in cmd:
+        if fragment in cmd and ("plem_runtime" in cmd or " nodes." in cmd):
             out.append(int(entry.name))
     return out
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from plem_runtime import messages as m
+from plem_runtime.bus import messages as m
 from plem_runtime.ai.openpi import packb, unpackb
 from plem_runtime.ai.policies import PolicyContext, ReplayPolicy, make_policy
 from plem_runtime.ai.runner import merge
@@ -17,7 +17,7 @@ from plem_runtime.ai.safety_filter import SafetyFilter
 from plem_runtime.ai.streamer import Streamer
 from plem_runtime.errors import ConfigError
 from plem_runtime.plan import JointPlan
-from plem_runtime.trajectory import Point, validate
+from plem_runtime.control.trajectory import Point, validate
 
 JOINTS = [JointPlan(name=f"j{i}", type="revolute", min_position=-2.0, max_position=2.0,
                     max_velocity=2.0, max_acceleration=5.0, max_jerk=50.0) for i in range(3)]
@@ -153,8 +153,8 @@ def test_a_joining_goal_is_accepted_by_the_controller_early_or_late(late):
     next point made a segment of a fraction of a millisecond, and the goal was rejected for
     acceleration (bench_ai: 120 rejections in a run). Later than about a step is not
     always joinable within the limits: hence the runner's LEAD."""
-    from plem_runtime.controllers.jtc import _shift
-    from plem_runtime.trajectory import Trajectory
+    from plem_runtime.control.joint_trajectory_controller import _shift
+    from plem_runtime.control.trajectory import Trajectory
 
     s = Streamer(JOINTS)
     rest = ([0.0] * 3, [0.0] * 3, [0.0] * 3)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from conftest import Launch, free_port, wait_for
-from plem_runtime import keys
-from plem_runtime import messages as m
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
 from plem_runtime.ai.openpi import OpenpiClient, OpenpiError, OpenpiServer
 from plem_runtime.client import RobotClient
 
@@ -504,8 +504,8 @@ class CuttableLink:
 
 REMOTE_POLICY = """
 import math, sys, time
-from plem_runtime import keys, messages as m
-from plem_runtime.bus import Bus
+from plem_runtime.bus import keys, messages as m
+from plem_runtime.bus.session import Bus
 robot, endpoint, goal = sys.argv[1], sys.argv[2], float(sys.argv[3])
 DT = 1 / 30
 def infer(req):

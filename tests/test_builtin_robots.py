@@ -1,14 +1,14 @@
-"""The built-in packages: rendered from plem_runtime.builtin_robots, shipped in configs/,
+"""The built-in packages: rendered from plem_runtime.description.builtin_robots, shipped in configs/,
 clean under validation, and read the same way by yourdfpy as by our own parser."""
 
 import math
 
 import pytest
 
-from plem_runtime.builtin_robots import ROBOT_TYPES, builtin_specs
-from plem_runtime.description import load
-from plem_runtime.package_path import builtin_root
-from plem_runtime.scaffold import render
+from plem_runtime.description.builtin_robots import ROBOT_TYPES, builtin_specs
+from plem_runtime.description.loader import load
+from plem_runtime.description.package_path import builtin_root
+from plem_runtime.description.scaffold import render
 
 
 @pytest.mark.parametrize("package", sorted(builtin_specs()))
@@ -16,7 +16,7 @@ def test_committed_files_match_the_specs(package):
     root = builtin_root() / package
     rendered = render(builtin_specs()[package])
     on_disk = {str(p.relative_to(root)) for p in root.rglob("*") if p.is_file()}
-    assert on_disk == set(rendered), "run: python -m plem_runtime.builtin_robots configs"
+    assert on_disk == set(rendered), "run: python -m plem_runtime.description.builtin_robots configs"
     for rel, text in rendered.items():
         assert (root / rel).read_text() == text, rel
 

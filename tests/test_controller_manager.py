@@ -5,13 +5,16 @@ import math
 
 import pytest
 
-from plem_runtime import messages as m
-from plem_runtime.controller_manager import ControllerManager, load_hardware_plugin
-from plem_runtime.controllers_config import generate_controllers_yaml, parse_controllers
-from plem_runtime.hardware import HardwareError, HardwareState
-from plem_runtime.hardware.mock import GenericSystem
-from plem_runtime.standalone import plan_for
-from plem_runtime.yamlio import loads
+from plem_runtime.bus import messages as m
+from plem_runtime.control.manager import ControllerManager, load_hardware_plugin
+from plem_runtime.description.controllers_config import (
+    generate_controllers_yaml,
+    parse_controllers,
+)
+from plem_runtime.control.hardware import HardwareError, HardwareState
+from plem_runtime.control.hardware.mock import GenericSystem
+from plem_runtime.launch.standalone import plan_for
+from plem_runtime.description.yamlio import loads
 
 DT = 0.001
 

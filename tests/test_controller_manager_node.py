@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from plem_runtime import messages as m
+from plem_runtime.bus import keys, messages as m
 from plem_runtime.client import RobotClient
-from plem_runtime.shm import SHM_DIR, segment_name
+from plem_runtime.rt.shm import SHM_DIR, segment_name
 from conftest import Node, clean_env, robot_name, trajectory_mode, wait_for
 
 PKG = "indy7_v2_description"
@@ -127,7 +127,7 @@ def test_abort_on_path_tolerance_holds(robot):
         h = client.follow_joint_trajectory(NAMES, [([0.5] + HOME[1:], 3.0)],
                                            path_tolerance={"joint0": 0.02})
         wait_for(lambda: h.feedback_count > 5, what="feedback")
-        client.bus.request(__import__("plem_runtime.keys").keys.SIM_FAULT,
+        client.bus.request(keys.SIM_FAULT,
                            m.FaultRequest(kind="stuck_joint", joint=0))
         result = h.result(timeout=10)
         assert result.status is m.GoalStatus.ABORTED
@@ -178,7 +178,7 @@ def test_mock_hardware_runs_without_an_rt_driver(robot, make_pkg):
 
 
 PLUGIN = textwrap.dedent('''
-    from plem_runtime.hardware.mock import GenericSystem
+    from plem_runtime.control.hardware.mock import GenericSystem
 
     class MyHardwareInterface(GenericSystem):
         def on_configure(self, previous_state):

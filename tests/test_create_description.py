@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from plem_runtime.description import inspect
+from plem_runtime.description.loader import inspect
 from plem_runtime.launch import Bringup, load_launch_file
 from conftest import clean_env, run_plem
 
@@ -127,7 +127,7 @@ def test_a_users_edit_survives_a_rerun(tmp_path):
 def test_force_overwrites_only_generated_files(tmp_path):
     create(tmp_path, "--name", "bot", "--dof", "6")
     pkg = tmp_path / "bot_description"
-    from plem_runtime.controllers_config import generate_controllers_yaml
+    from plem_runtime.description.controllers_config import generate_controllers_yaml
     mine = "# mine\n" + generate_controllers_yaml([f"joint{i}" for i in range(1, 7)])
     user_files = {"meshes/link1.stl": "solid x", "config/controllers.yaml": mine,
                   "launch/other.launch.py": "# mine\n"}

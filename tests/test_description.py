@@ -3,7 +3,7 @@ kinematics), each on a rendered package with one thing broken."""
 
 import pytest
 
-from plem_runtime.description import inspect, load
+from plem_runtime.description.loader import inspect, load
 from plem_runtime.errors import DescriptionError
 
 

@@ -1,8 +1,8 @@
 import pytest
 
-from plem_runtime.description import inspect
-from plem_runtime.discovery import discover
-from plem_runtime.package_path import package_at
+from plem_runtime.description.loader import inspect
+from plem_runtime.description.discovery import discover
+from plem_runtime.description.package_path import package_at
 
 
 def codes(report):

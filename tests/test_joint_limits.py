@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from plem_runtime.description import inspect
+from plem_runtime.description.loader import inspect
 
 SPEC_FORM = """joint_limits:
 """ + "".join(f"""  joint{i}:

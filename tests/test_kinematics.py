@@ -8,11 +8,12 @@ import time
 import numpy as np
 import pytest
 
-from plem_runtime.description import load
-from plem_runtime.kinematics import Chain, NumericalIK, matrix_quaternion, quaternion_matrix
-from plem_runtime.kinematics_config import GroupKinematics
-from plem_runtime.plan import JointPlan, joints_from
-from plem_runtime.urdf_model import parse_urdf
+from plem_runtime.description.loader import load
+from plem_runtime.motion.kinematics import Chain, NumericalIK, matrix_quaternion, quaternion_matrix
+from plem_runtime.description.kinematics_config import GroupKinematics
+from plem_runtime.plan import JointPlan
+from plem_runtime.launch.description_to_plan import joints_from
+from plem_runtime.description.urdf_model import parse_urdf
 
 PLANAR = """<robot name="planar">
   <link name="base"/><link name="l1"/><link name="l2"/><link name="tip"/><link name="slide"/>

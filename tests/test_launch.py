@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from plem_runtime import keys
-from plem_runtime import messages as m
-from plem_runtime.bus import Bus
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import Bus
 from plem_runtime.client import RobotClient
-from plem_runtime.shm import SHM_DIR, segment_name
+from plem_runtime.rt.shm import SHM_DIR, segment_name
 from conftest import (Collector, Launch, clean_env, node_pids, run_plem, trajectory_mode,
                       wait_for)
 
@@ -109,7 +109,7 @@ def test_print_starts_nothing(tmp_path):
 def run_plem_launch(*args, env=None, timeout=60):
     import subprocess
     import sys
-    return subprocess.run([sys.executable, "-m", "plem_runtime.commands.launch", *args],
+    return subprocess.run([sys.executable, "-m", "plem_runtime.cli.launch_command", *args],
                           capture_output=True, text=True, env=env or clean_env(),
                           timeout=timeout)
 

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from plem_runtime import messages as m
+from plem_runtime.bus import messages as m
 from plem_runtime.client import RobotClient
 from conftest import Launch, brake, run_plem, trajectory_mode, wait_for
 
@@ -125,8 +125,8 @@ def test_an_independent_zenoh_client_decodes_joint_states(robot):
 
 def test_component_logs_are_published_and_shown(robot):
     from conftest import Collector
-    from plem_runtime.bus import open_session
-    from plem_runtime.monitor import Watch, render_text
+    from plem_runtime.bus.session import open_session
+    from plem_runtime.cli.monitor import Watch, render_text
 
     session = open_session("client", connect=[robot.endpoint])
     logs = Collector(session, f"plem/{robot.robot}/log/**")
@@ -207,9 +207,9 @@ def test_record_nothing_leaves_no_file_and_bad_plot_input(robot, tmp_path):
 
 
 def test_the_monitor_shows_a_running_policy_and_a_goal(robot):
-    from plem_runtime import keys
-    from plem_runtime.bus import open_session
-    from plem_runtime.monitor import Watch, render_text
+    from plem_runtime.bus import keys
+    from plem_runtime.bus.session import open_session
+    from plem_runtime.cli.monitor import Watch, render_text
 
     session = open_session("client", connect=[robot.endpoint])
     watch = Watch(session, robot.robot)
@@ -244,7 +244,7 @@ def test_the_monitor_shows_a_running_policy_and_a_goal(robot):
 def test_a_log_storm_is_rate_limited_and_counted():
     import logging
 
-    from plem_runtime.bus import ZenohLogHandler
+    from plem_runtime.bus.session import ZenohLogHandler
 
     class FakeBus:
         def __init__(self):

@@ -3,7 +3,7 @@ from pathlib import Path
 import pytest
 
 from plem_runtime.errors import PackageNotFoundError
-from plem_runtime.package_path import PackagePath, builtin_root
+from plem_runtime.description.package_path import PackagePath, builtin_root
 from conftest import write_package
 
 XML = "<package format='3'><name>{}</name></package>"

@@ -7,13 +7,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from plem_runtime import messages as m
-from plem_runtime.collision import SelfCollision, segment_distance
-from plem_runtime.description import load
+from plem_runtime.bus import messages as m
+from plem_runtime.motion.collision import SelfCollision, segment_distance
+from plem_runtime.description.loader import load
 from plem_runtime.errors import ComponentError
-from plem_runtime.kinematics_config import GroupKinematics, KinematicsConfig
-from plem_runtime.plan import joints_from
-from plem_runtime.planner import LIMIT_MARGIN, PlanError, Planner
+from plem_runtime.description.kinematics_config import GroupKinematics, KinematicsConfig
+from plem_runtime.launch.description_to_plan import joints_from
+from plem_runtime.motion.planning import LIMIT_MARGIN, PlanError, Planner
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from plem_runtime import messages as m
+from plem_runtime.bus import messages as m
 from plem_runtime.client import RobotClient
 from conftest import Launch, clean_env, trajectory_mode
 from test_launch import run_plem_launch, states

@@ -3,7 +3,7 @@ is the catalogue's."""
 
 import re
 
-from plem_runtime.keys import markdown_table
+from plem_runtime.bus.keys import markdown_table
 from conftest import ROOT
 
 README = (ROOT / "README.md").read_text()

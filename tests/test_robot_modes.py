@@ -1,7 +1,7 @@
 import pytest
 
-from plem_runtime.messages import FaultCode, RobotMode as M
-from plem_runtime.robot_modes import ModeMachine
+from plem_runtime.bus.messages import FaultCode, RobotMode as M
+from plem_runtime.rt.modes import ModeMachine
 
 
 def machine(mode=M.BRAKED):

@@ -7,12 +7,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from plem_runtime.backends.sim import SimulatedArm
-from plem_runtime.description import load
-from plem_runtime.messages import FaultCode, RobotMode
-from plem_runtime.plan import RtDriverConfig, joints_from
-from plem_runtime.rt_driver import RtDriver
-from plem_runtime.shm import IF_POSITION, Segment, StateSample
+from plem_runtime.rt.backends.sim import SimulatedArm
+from plem_runtime.description.loader import load
+from plem_runtime.bus.messages import FaultCode, RobotMode
+from plem_runtime.rt.driver_config import RtDriverConfig
+from plem_runtime.launch.description_to_plan import joints_from
+from plem_runtime.rt.driver import RtDriver
+from plem_runtime.rt.shm import IF_POSITION, Segment, StateSample
 from conftest import robot_name
 
 JOINTS = joints_from(load("indy7_v2_description")[0])

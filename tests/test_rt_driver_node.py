@@ -6,11 +6,11 @@ import time
 
 import pytest
 
-from plem_runtime import keys
-from plem_runtime import messages as m
-from plem_runtime.bus import Bus
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import Bus
 from plem_runtime.errors import IpcError
-from plem_runtime.shm import IF_POSITION, SHM_DIR, Segment, segment_name
+from plem_runtime.rt.shm import IF_POSITION, SHM_DIR, Segment, segment_name
 from conftest import Collector, Node, robot_name, wait_for
 
 

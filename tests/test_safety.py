@@ -7,7 +7,7 @@ import math
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from plem_runtime.safety import AxisLimits, Limiter, stop_distance
+from plem_runtime.rt.safety import AxisLimits, Limiter, stop_distance
 
 DT = 0.001
 REL = 1e-6  # floating-point slack of finite differences

@@ -7,8 +7,8 @@ import stat
 
 import pytest
 
-from plem_runtime import keys
-from plem_runtime import security
+from plem_runtime.bus import keys
+from plem_runtime.bus import security
 from plem_runtime.client import RobotClient
 from plem_runtime.errors import ZenohError
 from conftest import Launch, free_port, run_plem, wait_for
@@ -173,7 +173,7 @@ def test_tokens_and_the_monitor_snapshot_through_the_acl(robot, profile):
 
 
 def _open(config, connect):
-    from plem_runtime.bus import open_session
+    from plem_runtime.bus.session import open_session
 
     return open_session("client", connect=connect, user_config=config)
 
@@ -210,7 +210,7 @@ def run_launch(*args):
 
     from conftest import clean_env
 
-    return subprocess.run([sys.executable, "-m", "plem_runtime.commands.launch", *args],
+    return subprocess.run([sys.executable, "-m", "plem_runtime.cli.launch_command", *args],
                           capture_output=True, text=True, timeout=60, env=clean_env())
 
 

@@ -11,8 +11,17 @@ import textwrap
 import pytest
 
 from plem_runtime.errors import IpcError
-from plem_runtime.shm import (HEADER_SIZE, LAYOUT_VERSION, MAGIC, SHM_DIR, CommandSample,
-                              Layout, Segment, StateSample, segment_name)
+from plem_runtime.rt.shm import (
+    HEADER_SIZE,
+    LAYOUT_VERSION,
+    MAGIC,
+    SHM_DIR,
+    CommandSample,
+    Layout,
+    Segment,
+    StateSample,
+    segment_name,
+)
 from conftest import robot_name
 
 
@@ -53,7 +62,7 @@ def test_header_and_blocks_are_where_the_docstring_says(robot):
 
 WRITER = textwrap.dedent("""
     import sys, time
-    from plem_runtime.shm import Segment
+    from plem_runtime.rt.shm import Segment
     seg = Segment.attach(sys.argv[1], 7)
     i = 0
     deadline = time.monotonic() + float(sys.argv[2])
@@ -134,7 +143,7 @@ def test_a_live_owner_is_never_taken_over(robot):
 
 OWNER = textwrap.dedent("""
     import sys, time
-    from plem_runtime.shm import Segment
+    from plem_runtime.rt.shm import Segment
     seg = Segment.create(sys.argv[1], 6, 1000.0)
     print("ready", flush=True)
     time.sleep(60)

@@ -310,7 +310,7 @@ def test_install_into_a_root(tmp_path):
 
 
 def test_install_is_all_or_nothing(tmp_path, monkeypatch):
-    from plem_runtime import systemd
+    from plem_runtime.launch import systemd_units as systemd
     from plem_runtime.errors import PlemError
 
     folder = tmp_path / "units"

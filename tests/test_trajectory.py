@@ -6,10 +6,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plem_runtime.description import load
-from plem_runtime.plan import joints_from
-from plem_runtime.trajectory import (INVALID_GOAL, INVALID_JOINTS, Point, Trajectory,
-                                     TrajectoryError, validate)
+from plem_runtime.description.loader import load
+from plem_runtime.launch.description_to_plan import joints_from
+from plem_runtime.control.trajectory import (
+    INVALID_GOAL,
+    INVALID_JOINTS,
+    Point,
+    Trajectory,
+    TrajectoryError,
+    validate,
+)
 
 JOINTS = {j.name: j for j in joints_from(load("indy7_v2_description")[0])}
 NAMES = list(JOINTS)

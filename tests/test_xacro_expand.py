@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from plem_runtime.package_path import PackagePath
-from plem_runtime.xacro_expand import XacroError, expand
+from plem_runtime.description.package_path import PackagePath
+from plem_runtime.description.xacro_expand import XacroError, expand
 from conftest import write_package
 
 HEAD = '<?xml version="1.0"?>\n<robot name="r" xmlns:xacro="http://www.ros.org/wiki/xacro">\n'

@@ -1,8 +1,8 @@
-"""Regenerate the README's key table from plem_runtime.keys: python tests/update_readme.py"""
+"""Regenerate the README's key table from plem_runtime.bus.keys: python tests/update_readme.py"""
 
 from pathlib import Path
 
-from plem_runtime.keys import markdown_table
+from plem_runtime.bus.keys import markdown_table
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 

@@ -27,11 +27,11 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from .. import keys
-from .. import messages as m
-from ..errors import ConfigError
-from ..plan import JointPlan
-from ..plugins import POLICIES_GROUP, installed, load
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.errors import ConfigError
+from plem_runtime.plan import JointPlan
+from plem_runtime.plugins import POLICIES_GROUP, installed, load
 
 
 class PolicyError(RuntimeError):
@@ -42,7 +42,7 @@ class PolicyError(RuntimeError):
 class PolicyContext:
     robot: str
     joints: list[JointPlan]
-    bus: Any = None  # plem_runtime.bus.Bus, for policies that talk over Zenoh
+    bus: Any = None  # plem_runtime.bus.session.Bus, for policies that talk over Zenoh
     extra: dict = field(default_factory=dict)
 
     @property
@@ -229,7 +229,7 @@ class RemoteZenohPolicy:
         pass
 
     def infer(self, obs: m.Observation) -> m.ActionChunk:
-        from ..errors import ZenohError
+        from plem_runtime.errors import ZenohError
 
         try:
             return self.bus.request(keys.AI_POLICY_INFER,
@@ -264,7 +264,7 @@ class RemoteOpenpiPolicy:
         timeout: float = 2.0
 
     def __init__(self, params: dict, context: PolicyContext) -> None:
-        from .openpi import OpenpiClient
+        from plem_runtime.ai.openpi import OpenpiClient
 
         self.p = params_of(self.Params, params, "remote_openpi")
         uri = self.p.uri or f"ws://{self.p.host}:{self.p.port}"
@@ -276,7 +276,7 @@ class RemoteOpenpiPolicy:
         pass
 
     def infer(self, obs: m.Observation) -> m.ActionChunk:
-        from .openpi import OpenpiError
+        from plem_runtime.ai.openpi import OpenpiError
 
         try:
             reply = self.client.infer(observation_dict(obs))

@@ -26,12 +26,12 @@ from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
-from .. import keys
-from .. import messages as m
-from ..errors import PlemError
-from ..plan import JointPlan
-from .safety_filter import SafetyFilter
-from .streamer import Streamer, StreamPlan
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.errors import PlemError
+from plem_runtime.plan import JointPlan
+from plem_runtime.ai.safety_filter import SafetyFilter
+from plem_runtime.ai.streamer import Streamer, StreamPlan
 
 log = logging.getLogger("plem.ai.runner")
 

@@ -26,8 +26,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from .. import messages as m
-from ..plan import JointPlan
+from plem_runtime.bus import messages as m
+from plem_runtime.plan import JointPlan
 
 REASONS = ("joint_names", "size", "bad_dt", "mode", "stale", "not_finite", "position_limit",
            "velocity_limit", "acceleration_limit", "max_relative_target", "truncated",

@@ -26,8 +26,8 @@ from __future__ import annotations
 import bisect
 from dataclasses import dataclass
 
-from .. import messages as m
-from ..plan import JointPlan
+from plem_runtime.bus import messages as m
+from plem_runtime.plan import JointPlan
 
 STEP = 0.02  # s between trajectory points
 LOOKAHEAD = 0.1  # s: the reference point each step aims at

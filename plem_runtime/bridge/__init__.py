@@ -22,4 +22,6 @@ name                                                       type                 
 ``/<robot>/planner/{plan,execute,ik,fk,named_states}``     plem_msgs/srv/...                     the planner's queryables, when it runs
 ``/rosapi/{topics,services,topic_type,service_type,...}``  rosapi/srv/...                        answered by the bridge itself
 =========================================================  ====================================  ===========================================
+
+May import: client, bus, description and the core. The process is ``nodes/bridge.py``.
 """

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from .. import messages as m
+from plem_runtime.bus import messages as m
 
 
 class ConversionError(ValueError):

@@ -29,10 +29,10 @@ from typing import Any, Callable
 
 import msgspec
 
-from .. import keys
-from .. import messages as m
-from ..errors import ZenohError
-from . import conversions as conv
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.errors import ZenohError
+from plem_runtime.bridge import conversions as conv
 
 log = logging.getLogger("plem.bridge")
 LEVELS = {"info": 0, "warning": 1, "error": 2, "none": 3}
@@ -86,7 +86,7 @@ class Bridge:
         self.sessions: set[Session] = set()
         self._zsubs: dict[str, Any] = {}
         self._listeners: dict[str, set[Session]] = collections.defaultdict(set)
-        from ..client import RobotClient
+        from plem_runtime.client import RobotClient
 
         self.client = RobotClient(robot, bus=bus, timeout=5.0)
         r = robot

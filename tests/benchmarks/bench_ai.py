@@ -27,8 +27,8 @@ import time
 
 import numpy as np
 
-from plem_runtime import keys
-from plem_runtime import messages as m
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
 from plem_runtime.ai.openpi import OpenpiServer
 from plem_runtime.client import RobotClient
 
@@ -43,7 +43,7 @@ def free_port() -> int:
 
 def launch(root: str, port: int) -> subprocess.Popen:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "plem_runtime.commands.launch",
+        [sys.executable, "-m", "plem_runtime.cli.launch_command",
          f"zenoh_listen:=tcp/127.0.0.1:{port}", f"ai_port:={free_port()}", "planner:=false",
          "bridge:=false"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env=dict(os.environ, PLEM_LAUNCH_ROOT=root))

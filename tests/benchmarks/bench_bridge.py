@@ -80,7 +80,7 @@ def clients(port: int, n: int, seconds: float, counts: list[int]) -> None:
 
 def launch(root: str, port: int, bridge: int, hz: int) -> subprocess.Popen:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "plem_runtime.commands.launch",
+        [sys.executable, "-m", "plem_runtime.cli.launch_command",
          f"zenoh_listen:=tcp/127.0.0.1:{port}", f"bridge_port:={bridge}", "planner:=false",
          "ai_server:=false"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
@@ -121,7 +121,7 @@ def main() -> int:
                     "                   parameters={'rt_driver': {'joint_states_hz': 1000}})\n")
         bport = free_port()
         proc = subprocess.Popen(
-            [sys.executable, "-m", "plem_runtime.commands.launch", "wim_description",
+            [sys.executable, "-m", "plem_runtime.cli.launch_command", "wim_description",
              launch_file, f"zenoh_listen:=tcp/127.0.0.1:{free_port()}",
              f"bridge_port:={bport}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             text=True, env=dict(os.environ, PLEM_LAUNCH_ROOT=root))

@@ -19,15 +19,18 @@ import subprocess
 import sys
 import time
 
-from plem_runtime import messages as m
+from plem_runtime.bus import messages as m
 
 
 def cycle_costs(package: str, robot: str) -> dict[str, float]:
-    from plem_runtime.controller_manager import ControllerManager
-    from plem_runtime.controllers_config import generate_controllers_yaml, parse_controllers
-    from plem_runtime.shm import Segment
-    from plem_runtime.standalone import plan_for
-    from plem_runtime.yamlio import loads
+    from plem_runtime.control.manager import ControllerManager
+    from plem_runtime.description.controllers_config import (
+        generate_controllers_yaml,
+        parse_controllers,
+    )
+    from plem_runtime.rt.shm import Segment
+    from plem_runtime.launch.standalone import plan_for
+    from plem_runtime.description.yamlio import loads
 
     plan = plan_for(package, robot_name=robot, connect=None, component="controller_manager",
                     params={})
@@ -74,7 +77,7 @@ def cycle_costs(package: str, robot: str) -> dict[str, float]:
 
 
 def tracking() -> dict[str, float]:
-    from plem_runtime.bus import open_session
+    from plem_runtime.bus.session import open_session
     from plem_runtime.client import RobotClient
 
     router = f"tcp/127.0.0.1:{17000 + os.getpid() % 900}"
@@ -84,7 +87,7 @@ def tracking() -> dict[str, float]:
     try:
         for node in ("rt_driver", "controller_manager"):
             procs.append(subprocess.Popen(
-                [sys.executable, "-m", f"plem_runtime.nodes.{node}", "--package",
+                [sys.executable, "-m", f"nodes.{node}", "--package",
                  "indy7_v2_description", "--robot", robot, "--connect", router],
                 stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT))
             time.sleep(1.5)  # a benchmark script may wait; tests wait on conditions

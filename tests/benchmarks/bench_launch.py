@@ -31,7 +31,7 @@ time.sleep(30)
 
 
 def baseline(n: int, port: int) -> float:
-    from plem_runtime.bus import open_session
+    from plem_runtime.bus.session import open_session
 
     router = f"tcp/127.0.0.1:{port}"
     session = open_session("router", listen=[router])
@@ -54,7 +54,7 @@ def baseline(n: int, port: int) -> float:
 def launch_once(port: int, root: str) -> tuple[float, float, int]:
     env = dict(os.environ, PLEM_LAUNCH_ROOT=root)
     t0 = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "plem_runtime.commands.launch",
+    proc = subprocess.Popen([sys.executable, "-m", "plem_runtime.cli.launch_command",
                              f"zenoh_listen:=tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=env)
     ready = None

@@ -16,10 +16,10 @@ import time
 
 import numpy as np
 
-from plem_runtime import messages as m
-from plem_runtime.description import load
-from plem_runtime.plan import joints_from
-from plem_runtime.planner import PlanError, Planner
+from plem_runtime.bus import messages as m
+from plem_runtime.description.loader import load
+from plem_runtime.launch.description_to_plan import joints_from
+from plem_runtime.motion.planning import PlanError, Planner
 
 
 def pct(values, q):
@@ -46,7 +46,7 @@ def main() -> int:
                 continue  # not a reachable (collision-free) pose
             n += 1
             t = chain.fk(q)
-            from plem_runtime.kinematics import matrix_quaternion
+            from plem_runtime.motion.kinematics import matrix_quaternion
             t0 = time.perf_counter()
             try:
                 planner.ik("arm", t[:3, 3], matrix_quaternion(t[:3, :3]), home)

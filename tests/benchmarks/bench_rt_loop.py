@@ -27,7 +27,7 @@ from pathlib import Path
 
 BARE = textwrap.dedent("""
     import sys, time
-    from plem_runtime.rt_loop import LoopTimer, apply_realtime
+    from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
     seconds, mode, cpu, out = float(sys.argv[1]), sys.argv[2], int(sys.argv[3]), sys.argv[4]
     got = apply_realtime(80, True, cpu)
     t = LoopTimer(1000, mode=mode, keep_all=True)
@@ -73,7 +73,7 @@ def driver(seconds: float, mode: str, tmp: Path, tag: str, router: str) -> tuple
     out = tmp / f"driver-{tag}.bin"
     robot = f"bench{os.getpid()}{tag}"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "plem_runtime.nodes.rt_driver", "--package",
+        [sys.executable, "-m", "nodes.rt_driver", "--package",
          "indyrp2_v2_description", "--robot", robot, "--connect", router,
          "--param", f"timing={mode}", "--param", "cpu=0", "--param", f"period_log={out}"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -88,14 +88,14 @@ def driver(seconds: float, mode: str, tmp: Path, tag: str, router: str) -> tuple
 
 def latency(router: str, samples: int = 200) -> list[int]:
     """Cycles from a command write to the first state sample that moved in response."""
-    from plem_runtime import keys
-    from plem_runtime import messages as m
-    from plem_runtime.bus import Bus
-    from plem_runtime.shm import IF_POSITION, Segment, StateSample
+    from plem_runtime.bus import keys
+    from plem_runtime.bus import messages as m
+    from plem_runtime.bus.session import Bus
+    from plem_runtime.rt.shm import IF_POSITION, Segment, StateSample
 
     robot = f"benchlat{os.getpid()}"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "plem_runtime.nodes.rt_driver", "--package",
+        [sys.executable, "-m", "nodes.rt_driver", "--package",
          "indy7_v2_description", "--robot", robot, "--connect", router],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -143,7 +143,7 @@ def latency(router: str, samples: int = 200) -> list[int]:
 
 
 def shm_cost() -> tuple[float, float]:
-    from plem_runtime.shm import Segment, StateSample
+    from plem_runtime.rt.shm import Segment, StateSample
 
     with Segment.create(f"benchshm{os.getpid()}", 7, 1000.0) as seg:
         v = [0.1] * 7
@@ -160,7 +160,7 @@ def main() -> int:
     ap.add_argument("--timing", default="hybrid")
     ap.add_argument("--chunk", type=float, default=5.0, help="seconds per alternating run")
     args = ap.parse_args()
-    from plem_runtime.bus import open_session
+    from plem_runtime.bus.session import open_session
 
     port = 17000 + os.getpid() % 1000
     router = f"tcp/127.0.0.1:{port}"

@@ -22,14 +22,14 @@ from pathlib import Path
 
 import msgspec
 
-from plem_runtime import messages as m
-from plem_runtime import security
-from plem_runtime.bus import open_session
+from plem_runtime.bus import messages as m
+from plem_runtime.bus import security
+from plem_runtime.bus.session import open_session
 
 ROBOT = "bench"
 ECHO = textwrap.dedent("""
     import sys, threading
-    from plem_runtime.bus import open_session
+    from plem_runtime.bus.session import open_session
     s = open_session("client", connect=[sys.argv[1]], user_config=sys.argv[2] or None)
     pub = s.declare_publisher("plem/bench/robot_state")
     sub = s.declare_subscriber("plem/bench/joint_states", lambda x: pub.put(x.payload))

@@ -28,7 +28,7 @@ def main() -> int:
         t = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         walls.append(time.perf_counter() - t)
-    from plem_runtime.description import inspect  # noqa: E402  (timed separately below)
+    from plem_runtime.description.loader import inspect  # noqa: E402  (timed separately below)
     inspect(package)
     inproc = []
     for _ in range(runs * 3):
@@ -53,7 +53,7 @@ def main() -> int:
     print(f"in-process median {statistics.median(inproc) * 1e3:7.1f} ms   "
           f"p95 {pct(inproc, .95) * 1e3:7.1f} ms   (target < 50 ms)")
     print(f"  without the prefix probe: median {statistics.median(no_probe) * 1e3:.1f} ms")
-    for module in ("plem_runtime.description", "xacro", "msgspec", "yaml", "yourdfpy"):
+    for module in ("plem_runtime.description.loader", "xacro", "msgspec", "yaml", "yourdfpy"):
         print(f"import {module:<26} {imp(module) * 1e3:7.1f} ms")
     return 0
 

@@ -1,0 +1,5 @@
+"""The commands: ``plem`` (main: validate-description, create-description, the operator tools,
+the monitor, security, systemd) and ``plem-launch`` (launch_command).
+
+May import: every part of the library. Never nodes: components run as their own processes.
+"""

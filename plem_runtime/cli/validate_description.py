@@ -1,0 +1,92 @@
+"""``plem validate-description <package_name|path>``: check a description package.
+
+    plem validate-description wim_description
+    plem validate-description ./my_robot_description --json
+    plem validate-description my_robot_description urdf_file:=/path/to/robot.urdf.xacro
+
+It runs every check of the spec's Validation Rules and Cross-File Consistency sections and
+reports every finding (codes: ``--list-codes``). Exit code 0: clean (warnings allowed unless
+``--strict``); 1: errors found; 2: bad usage.
+"""
+
+from __future__ import annotations
+
+
+import msgspec
+
+from plem_runtime.description.loader import Report, inspect
+from plem_runtime.errors import ExitCode
+from plem_runtime.description.findings import CODES
+from plem_runtime.launch.rosargs import parse_ros_args
+
+ROS_ARGS = {"urdf_file": "URDF path override", "srdf_file": "SRDF path override"}
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "validate-description", help="check a description package against the protocol",
+        description="Check a description package: discovery, URDF and ros2_control, DOF, "
+                    "joint limits, controllers, SRDF and kinematics. Accepts urdf_file:= "
+                    "and srdf_file:= overrides.")
+    p.add_argument("package", nargs="?", help="package name (found on the package path) or path")
+    p.add_argument("--urdf-file", help="URDF override (same as urdf_file:=)")
+    p.add_argument("--srdf-file", help="SRDF override (same as srdf_file:=)")
+    p.add_argument("--json", action="store_true", help="print the findings as JSON")
+    p.add_argument("--strict", action="store_true", help="treat warnings as errors")
+    p.add_argument("--list-codes", action="store_true", help="print every finding code")
+    p.set_defaults(run=run, accepts_ros_args=True)
+
+
+def render_human(report: Report) -> str:
+    out = []
+    d = report.description
+    for f in report.findings:
+        out.append(f.render())
+    n_err, n_warn = len(report.errors), len(report.warnings)
+    summary = f"{report.package}: {n_err} error{'s' * (n_err != 1)}, " \
+              f"{n_warn} warning{'s' * (n_warn != 1)}"
+    if d is not None:
+        summary += f" ({d.model.dof} DOF: {', '.join(d.model.actuated)}"
+        summary += "; SRDF" if d.srdf is not None else "; no SRDF"
+        summary += ")"
+    out.append(summary)
+    return "\n".join(out)
+
+
+def render_json(report: Report) -> str:
+    d = report.description
+    doc = {
+        "package": report.package,
+        "path": str(d.package.path) if d else None,
+        "ok": report.ok,
+        "errors": len(report.errors),
+        "warnings": len(report.warnings),
+        "findings": report.findings,
+        "model": None if d is None else {
+            "robot": d.model.name, "dof": d.model.dof, "joints": list(d.model.actuated),
+            "srdf": d.srdf is not None,
+        },
+    }
+    return msgspec.json.format(msgspec.json.encode(doc).decode(), indent=2)
+
+
+def run(args) -> int:
+    from plem_runtime.errors import UsageError
+
+    if args.list_codes:
+        for code, (severity, meaning) in CODES.items():
+            print(f"{code}  {severity.value:<7}  {meaning}")
+        return int(ExitCode.OK)
+    overrides = parse_ros_args(args.extra, ROS_ARGS, prog="plem validate-description")
+    if not args.package:
+        raise UsageError(
+            "plem validate-description: no package given",
+            what="A package name or path: plem validate-description <package_name|path>",
+            why="No package argument", how="For the default robot: "
+                                           "plem validate-description wim_description")
+    report = inspect(args.package,
+                     urdf_file=args.urdf_file or overrides.get("urdf_file"),
+                     srdf_file=args.srdf_file or overrides.get("srdf_file"))
+    print(render_json(report) if args.json else render_human(report))
+    failed = not report.ok or (args.strict and report.warnings)
+    return int(ExitCode.FAILURE if failed else ExitCode.OK)

@@ -1,2 +1,0 @@
-"""The `plem` subcommands, one module each: each has ``add_parser(subparsers)`` and
-``run(args) -> int``."""

@@ -1,0 +1,166 @@
+"""``hardware/HardwareInterface``: the client of the RT driver's shared memory.
+
+on_configure attaches to the robot's segment with the URDF's DOF (a DOF or layout mismatch
+is refused there, before any motion). read() takes the state block; write() writes the
+command block and the controller's heartbeat every cycle. A joint whose position command is
+still NaN (nothing commanded) is sent its measured position: the driver then holds.
+
+The driver going away is a hardware error: its heartbeat stops (older than
+:data:`DRIVER_TIMEOUT`), or the segment's owner is gone. After on_error the controller manager
+configures the interface again, which re-attaches once a driver (a restarted one) is back.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+from plem_runtime.errors import IpcError
+from plem_runtime.bus.messages import FaultCode
+from plem_runtime.rt.shm import (
+    IF_ACCELERATION,
+    IF_EFFORT,
+    IF_POSITION,
+    IF_VELOCITY,
+    MODE_CODES,
+    Segment,
+    StateSample,
+    owner_alive,
+)
+from plem_runtime.control.hardware import (
+    CallbackReturn,
+    HardwareError,
+    HardwareState,
+    Return,
+    SystemInterface,
+)
+
+DRIVER_TIMEOUT = 0.1  # s without a driver heartbeat -> hardware error
+_IF_BITS = {"position": IF_POSITION, "velocity": IF_VELOCITY, "acceleration": IF_ACCELERATION,
+            "effort": IF_EFFORT}
+
+
+class ShmHardwareInterface(SystemInterface):
+    def __init__(self) -> None:
+        super().__init__()
+        self.segment: Segment | None = None
+        self.sample: StateSample | None = None
+        self.names: list[str] = []
+        self.sequence = 0
+        self.mode = "BRAKED"
+        self.fault = 0
+        self.flags = 0
+        self.last_error = ""
+        self._owner = (0, 0)
+
+    def on_init(self, info) -> CallbackReturn:
+        result = super().on_init(info)
+        self.names = [j.name for j in info.joints]
+        return result
+
+    def on_configure(self, previous_state: HardwareState) -> CallbackReturn:
+        try:
+            self.segment = Segment.attach(self.info.robot_name, len(self.names))
+        except IpcError as exc:
+            self.last_error = exc.render()
+            return CallbackReturn.ERROR
+        self.segment.set_controller_pid(os.getpid())
+        self._owner = (self.segment.header()[3], self.segment.header()[10])
+        self.sample = StateSample(len(self.names))
+        self.sequence = 0
+        return CallbackReturn.SUCCESS
+
+    def on_cleanup(self, previous_state: HardwareState) -> CallbackReturn:
+        self._detach()
+        return CallbackReturn.SUCCESS
+
+    def on_shutdown(self, previous_state: HardwareState) -> CallbackReturn:
+        self._detach()
+        return CallbackReturn.SUCCESS
+
+    def on_error(self, previous_state: HardwareState) -> CallbackReturn:
+        self._detach()
+        for key in self.command:
+            self.command[key] = math.nan
+        return CallbackReturn.SUCCESS
+
+    def _detach(self) -> None:
+        if self.segment is not None:
+            self.segment.close()
+            self.segment = None
+
+    def read(self, time_: float, period: float) -> Return:
+        seg = self.segment
+        if seg is None:
+            raise HardwareError("not attached to the RT driver")
+        age = time.monotonic_ns() - seg.driver_heartbeat_ns
+        if age > DRIVER_TIMEOUT * 1e9:
+            if not owner_alive(*self._owner):
+                raise HardwareError("the RT driver is gone (its process exited)")
+            raise HardwareError(f"the RT driver stopped beating ({age / 1e6:.0f} ms)")
+        s = self.sample
+        if not seg.state.read(s):
+            return Return.OK  # the writer was busy: keep the last state this cycle
+        st = self.state
+        for i, name in enumerate(self.names):
+            st[f"{name}/position"] = s.position[i]
+            st[f"{name}/velocity"] = s.velocity[i]
+            st[f"{name}/effort"] = s.effort[i]
+        self.mode = MODE_CODES[s.mode]
+        self.fault = s.fault
+        self.flags = s.flags
+        return Return.OK
+
+    def write(self, time_: float, period: float) -> Return:
+        seg = self.segment
+        if seg is None:
+            raise HardwareError("not attached to the RT driver")
+        cmd, st = self.command, self.state
+        pos, vel, acc, eff = [], [], [], []
+        bits = 0
+        given = IF_VELOCITY | IF_ACCELERATION
+        for name in self.names:
+            p = cmd.get(f"{name}/position", math.nan)
+            if math.isfinite(p):
+                bits |= IF_POSITION
+            else:
+                p = st[f"{name}/position"]  # nothing commanded yet: hold where it is
+            pos.append(p)
+            for out, itf, bit in ((vel, "velocity", IF_VELOCITY),
+                                  (acc, "acceleration", IF_ACCELERATION),
+                                  (eff, "effort", 0)):
+                x = cmd.get(f"{name}/{itf}", math.nan)
+                if math.isfinite(x):
+                    out.append(x)
+                else:
+                    out.append(0.0)
+                    given &= ~bit
+        if bits & IF_POSITION:
+            bits |= given  # velocity/acceleration given for every joint: feedforward
+        self.sequence += 1
+        # stamped with the controller's time (when the positions were sampled), on the same
+        # monotonic clock as the RT driver, which brings them to its own cycle time
+        stamp = int(time_ * 1e9) if time_ > 0 else time.monotonic_ns()
+        seg.command.write(stamp, self.sequence, bits or IF_POSITION, pos, vel, acc, eff)
+        seg.beat_controller(time.monotonic_ns())
+        return Return.OK
+
+    def accepting_commands(self) -> tuple[bool, str]:
+        if self.segment is None:
+            return False, "the hardware interface is not attached to the RT driver"
+        if not self.flags & 1:
+            reason = f"the robot is in {self.mode} mode"
+            if self.mode == "FAULT":
+                try:
+                    name = FaultCode(self.fault).name
+                except ValueError:
+                    name = f"code {self.fault}"
+                reason = f"the robot is in FAULT mode ({name}; its text is in robot_state)"
+                return False, reason + "; reset it to BRAKED (RobotClient.set_mode('BRAKED', " \
+                                       "reset=True)) once stopped, then request TRAJECTORY"
+            if self.mode == "TRAJECTORY":
+                reason = "the RT driver's watchdog is holding"
+            return False, reason + "; request TRAJECTORY mode (plem_runtime.client " \
+                                   "RobotClient.set_mode) first"
+        return True, ""

@@ -1,0 +1,516 @@
+"""``joint_trajectory_controller/JointTrajectoryController``, with ros2_controllers' semantics.
+
+Goals arrive from other threads (:meth:`submit`, :meth:`submit_move_to`, :meth:`cancel`):
+they are validated there against the latest state and queued; :meth:`update` (the control
+loop) picks them up, so the loop is the only writer of the controller's state.
+
+- A goal is checked before it is accepted (:func:`plem_runtime.control.trajectory.validate`): known
+  joints, strictly increasing times, consistent sizes, every point within the position limits,
+  every segment within the velocity and acceleration limits, and the robot accepting commands.
+  A rejection names the point and the joint.
+- A new goal preempts the active one (its result: CANCELED, "preempted"). It starts from the
+  current desired state when a trajectory is moving (continuity), else from the measured
+  state (or the last command with ``open_loop_control``).
+- ``stamp`` (header.stamp) sets the wall time of time_from_start 0: points already due are
+  skipped (and one due within :data:`JOIN_MIN`, while a later one follows) and the rest
+  keep their absolute times, so a streaming client (the AI server) joins trajectories
+  without a seam; a goal whose points are all past is rejected
+  (OLD_HEADER_TIMESTAMP). With a future stamp the arm moves from where it is to the first
+  point at that point's absolute time, as ros2_controllers does.
+- While executing: feedback (desired, actual, error) at :data:`FEEDBACK_HZ`; a path tolerance
+  violation aborts (PATH_TOLERANCE_VIOLATED). After the last point it succeeds once every
+  joint is within its goal tolerance and slower than ``stopped_velocity_tolerance``; with
+  ``goal_time`` > 0 it aborts (GOAL_TOLERANCE_VIOLATED) when that takes longer.
+- Cancel, abort and a robot that stops accepting commands all brake within the limits
+  (jerk-limited, ruckig) and hold.
+- ``move_to``: a time-optimal move to joint positions (any subset of the joints; the others
+  hold) under the velocity, acceleration and jerk limits, generated online by ruckig every cycle (no waypoints: the community build sends
+  those to a cloud service). Ruckig ignores position limits, so targets are clamped into the
+  range and every generated sample is checked.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import time
+import uuid
+from dataclasses import dataclass, field
+
+from plem_runtime.bus import messages as m
+from plem_runtime.description.controllers_config import JTC_TYPE, ControllerConfig
+from plem_runtime.plan import JointPlan
+from plem_runtime.control.trajectory import (
+    GOAL_TOLERANCE_VIOLATED,
+    INVALID_GOAL,
+    INVALID_JOINTS,
+    OLD_HEADER_TIMESTAMP,
+    PATH_TOLERANCE_VIOLATED,
+    SUCCESSFUL,
+    Point,
+    Trajectory,
+    TrajectoryError,
+    validate,
+)
+
+FEEDBACK_HZ = 50.0
+MOTION_MARGIN = 0.9  # move_to and braking run at 90% of the joint limits
+
+
+#: A stamped goal's first point closer than this to the start state is passed over, when
+#: a later one follows (s). A goal streamed to join the running one (the AI server's) that
+#: arrives late starts on that one's path just short of its next point; a segment of a
+#: millisecond or so to it reads the smallest mismatch as a huge acceleration, and the goal
+#: was rejected ("acceleration 10.3 exceeds the limit 5.236").
+JOIN_MIN = 0.01
+
+
+def _shift(points: list[Point], stamp: float, at: float | None = None) -> list[Point]:
+    """The points still due, with times from ``at`` (default now), for a trajectory whose
+    time 0 is ``stamp`` (wall time; in the future, every point moves later). Leading points
+    within :data:`JOIN_MIN` are passed over while a later one follows."""
+    offset = (time.time() if at is None else at) - stamp
+    due = [Point(p.time - offset, p.positions, p.velocities, p.accelerations)
+           for p in points if p.time - offset > 1e-4]
+    first = 0
+    while first < len(due) - 1 and due[first].time < JOIN_MIN:
+        first += 1
+    return due[first:]
+
+
+@dataclass
+class Goal:
+    goal_id: str
+    joint_names: list[str]  # the goal's joints (a subset with allow_partial_joints_goal)
+    points: list[Point] | None  # None for move_to
+    path_tol: dict[str, float]
+    goal_tol: dict[str, float]
+    goal_time: float
+    target: list[float] | None = None  # move_to
+    scaling: tuple[float, float] = (1.0, 1.0)
+    stamp: float = 0.0  # header.stamp (wall time of time_from_start 0), 0: when taken
+    trajectory: Trajectory | None = None
+    started: float = 0.0
+    accepted_at: float = field(default_factory=time.monotonic)
+
+
+@dataclass
+class Event:
+    """Something for the node to publish: feedback or a result."""
+
+    kind: str  # feedback | result
+    message: object
+    controller: str = ""
+
+
+class JointTrajectoryController:
+    type = JTC_TYPE
+
+    def __init__(self, config: ControllerConfig, joints: dict[str, JointPlan],
+                 update_rate: float) -> None:
+        self.name = config.name
+        self.config = config
+        self.joints = list(config.joints)
+        self.limits = {j: joints[j] for j in self.joints}
+        self.dt = 1.0 / update_rate
+        n = len(self.joints)
+        self.active = False
+        self.desired = [0.0] * n
+        self.desired_v = [0.0] * n
+        self.desired_a = [0.0] * n
+        self.actual = [0.0] * n
+        self.actual_v = [0.0] * n
+        self.goal: Goal | None = None
+        self.braking = False
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.results: dict[str, m.TrajectoryResult] = {}
+        self.accepting = (False, "the controller is not active")
+        self._next_feedback = 0.0
+        self._otg = None
+        self.otg_remaining = 0.0  # s left of the current ruckig move (feedback)
+        self._cancelled_early: set[str] = set()  # cancels that overtook their goal
+        # (wall time, desired p, v, a, moving, loop clock) after the last cycle: one tuple,
+        # replaced whole
+        self._snapshot: tuple | None = None
+        c = config.constraints
+        self.default_path_tol = {j: c.joints[j].trajectory if j in c.joints else 0.0
+                                 for j in self.joints}
+        self.default_goal_tol = {j: c.joints[j].goal if j in c.joints else 0.0
+                                 for j in self.joints}
+
+    # interfaces ------------------------------------------------------------------------------
+    @property
+    def command_interfaces(self) -> list[str]:
+        return [f"{j}/{i}" for j in self.joints for i in self.config.command_interfaces]
+
+    @property
+    def state_interfaces(self) -> list[str]:
+        return [f"{j}/{i}" for j in self.joints for i in self.config.state_interfaces]
+
+    # lifecycle ------------------------------------------------------------------------------
+    def activate(self, state: dict[str, float]) -> None:
+        self._read(state)
+        self.desired = list(self.actual)
+        self.desired_v = [0.0] * len(self.joints)
+        self.desired_a = [0.0] * len(self.joints)
+        self.braking = False
+        self.active = True  # INACTIVE -> ACTIVE
+
+    def deactivate(self, reason: str) -> list[Event]:
+        events = []
+        if self.goal is not None:
+            events.append(self._finish(m.GoalStatus.ABORTED, -1, reason))
+        self.active = False  # ACTIVE -> INACTIVE
+        return events
+
+    # goals (other threads) ------------------------------------------------------------------
+    def _reject(self, reason: str, code: int = INVALID_GOAL) -> m.GoalReply:
+        return m.GoalReply(accepted=False, error_code=code, reason=reason)
+
+    def _check_joints(self, names: list[str]) -> str | None:
+        unknown = [n for n in names if n not in self.limits]
+        if unknown:
+            return f"unknown joint(s) {', '.join(unknown)} (this controller has " \
+                   f"{', '.join(self.joints)})"
+        if not self.config.allow_partial_joints_goal and set(names) != set(self.joints):
+            missing = [j for j in self.joints if j not in names]
+            return f"the goal leaves out {', '.join(missing)} and allow_partial_joints_goal " \
+                   "is false"
+        return None
+
+    def submit(self, msg: m.FollowJointTrajectoryGoal) -> m.GoalReply:
+        if not self.active:
+            return self._reject(f"controller '{self.name}' is not active")
+        ok, why = self.accepting
+        if not ok:
+            return self._reject(why)
+        problem = self._check_joints(msg.joint_names)
+        if problem:
+            return self._reject(problem, INVALID_JOINTS)
+        points = [Point(p.time_from_start, tuple(p.positions),
+                        tuple(p.velocities) if p.velocities is not None else None,
+                        tuple(p.accelerations) if p.accelerations is not None else None)
+                  for p in msg.points]
+        index = [self.joints.index(n) for n in msg.joint_names]
+        start_p, start_v, start_a, start_wall, _ = self._start_state()
+        if msg.stamp:
+            due = _shift(points, msg.stamp, start_wall)
+            if not due:
+                return self._reject(f"every point is in the past (header stamp "
+                                    f"{time.time() - msg.stamp:.3f} s ago)", OLD_HEADER_TIMESTAMP)
+        try:
+            validate(msg.joint_names, due if msg.stamp else points,
+                     self.limits, [start_p[i] for i in index],
+                     start_velocities=[start_v[i] for i in index],
+                     start_accelerations=[start_a[i] for i in index],
+                     allow_nonzero_end_velocity=self.config.allow_nonzero_velocity_at_trajectory_end)
+        except TrajectoryError as exc:
+            return self._reject(str(exc), exc.code)
+        path_tol, goal_tol = dict(self.default_path_tol), dict(self.default_goal_tol)
+        for tol, override in ((path_tol, msg.path_tolerance), (goal_tol, msg.goal_tolerance)):
+            for t in override:
+                if t.name in tol and t.position != 0:
+                    tol[t.name] = 0.0 if t.position < 0 else t.position
+        goal = Goal(goal_id=uuid.uuid4().hex[:12], joint_names=list(msg.joint_names),
+                    points=points, path_tol=path_tol, goal_tol=goal_tol,
+                    goal_time=msg.goal_time_tolerance or self.config.constraints.goal_time,
+                    stamp=msg.stamp)
+        self.inbox.put(("goal", goal))
+        return m.GoalReply(accepted=True, goal_id=goal.goal_id)
+
+    def submit_move_to(self, msg: m.MoveToGoal) -> m.GoalReply:
+        if not self.active:
+            return self._reject(f"controller '{self.name}' is not active")
+        ok, why = self.accepting
+        if not ok:
+            return self._reject(why)
+        if len(msg.joint_names) != len(msg.positions):
+            return self._reject(f"{len(msg.positions)} positions for {len(msg.joint_names)} "
+                                "joints")
+        unknown = [n for n in msg.joint_names if n not in self.limits]
+        if unknown:  # move_to may name a subset: the other joints stay where they are
+            return self._reject(f"unknown joint(s) {', '.join(unknown)} (this controller has "
+                                f"{', '.join(self.joints)})", INVALID_JOINTS)
+        for name, x in zip(msg.joint_names, msg.positions):
+            lim = self.limits[name]
+            if not math.isfinite(x):
+                return self._reject(f"joint '{name}': target {x} is not a number")
+            if lim.min_position is not None and not lim.min_position <= x <= lim.max_position:
+                return self._reject(f"joint '{name}': target {x:.4f} is outside "
+                                    f"[{lim.min_position:.4f}, {lim.max_position:.4f}]")
+        for s in (msg.velocity_scaling, msg.acceleration_scaling):
+            if not 0 < s <= 1:
+                return self._reject(f"scaling factors are in (0, 1], got {s}")
+        start = self._start_state()[0]
+        target = list(start)
+        for name, x in zip(msg.joint_names, msg.positions):
+            target[self.joints.index(name)] = x
+        goal = Goal(goal_id=uuid.uuid4().hex[:12], joint_names=list(self.joints), points=None,
+                    path_tol={}, goal_tol=dict(self.default_goal_tol),
+                    goal_time=self.config.constraints.goal_time, target=target,
+                    scaling=(msg.velocity_scaling, msg.acceleration_scaling))
+        self.inbox.put(("goal", goal))
+        return m.GoalReply(accepted=True, goal_id=goal.goal_id)
+
+    def cancel(self, goal_id: str) -> m.Ack:
+        goal = self.goal
+        if goal_id and (goal is None or goal.goal_id != goal_id):
+            if goal_id in self.results:
+                return m.Ack(ok=False, reason=f"goal {goal_id} already ended "
+                             f"({self.results[goal_id].status.value})")
+            # it may still be in the inbox: cancel it there when it arrives
+        self.inbox.put(("cancel", goal_id))
+        return m.Ack(ok=True)
+
+    def result_of(self, goal_id: str) -> m.TrajectoryResult | None:
+        return self.results.get(goal_id)
+
+    # the loop ---------------------------------------------------------------------------------
+    def _start_state(self):
+        """(positions, velocities, accelerations, wall time they are for) a new trajectory
+        starts from: the last commanded state while moving (the snapshot the control loop
+        left after its last cycle, consistent even when read from another thread), else
+        the measured one at rest."""
+        snap = self._snapshot
+        if snap is not None and (snap[4] or self.config.open_loop_control):
+            return list(snap[1]), list(snap[2]), list(snap[3]), snap[0], snap[5]
+        n = len(self.joints)
+        clock = snap[5] if snap is not None else None
+        return list(self.actual), [0.0] * n, [0.0] * n, time.time() - self.dt, clock
+
+    def _read(self, state: dict[str, float]) -> None:
+        self.actual = [state[f"{j}/position"] for j in self.joints]
+        self.actual_v = [state.get(f"{j}/velocity", 0.0) for j in self.joints]
+
+    def _finish(self, status: m.GoalStatus, code: int, text: str) -> Event:
+        goal = self.goal
+        self.goal = None
+        result = m.TrajectoryResult(goal_id=goal.goal_id, status=status, error_code=code,
+                                    error_string=text, stamp=time.time(),
+                                    final_positions=list(self.actual))
+        self.results[goal.goal_id] = result
+        if len(self.results) > 200:
+            self.results.pop(next(iter(self.results)))
+        if status is not m.GoalStatus.SUCCEEDED:
+            self._brake()
+        return Event("result", result, self.name)
+
+    def _brake(self) -> None:
+        self.braking = True
+        self._otg_reset()
+
+    def _otg_reset(self) -> None:
+        self._otg = None
+
+    def _otg_step(self, target: list[float] | None, scaling=(1.0, 1.0)):
+        """One ruckig step from the desired state: toward ``target`` (position control) or,
+        with None, to rest (velocity control). Returns (p, v, a, finished)."""
+        from ruckig import (ControlInterface, InputParameter, OutputParameter, Result, Ruckig,
+                            RuckigError)
+
+        n = len(self.joints)
+        if self._otg is None:
+            otg = Ruckig(n, self.dt)
+            inp, out = InputParameter(n), OutputParameter(n)
+            lims = [self.limits[j] for j in self.joints]
+            # 90% of the limits: the RT driver enforces the limits themselves and needs
+            # headroom for the timing noise between the two processes
+            inp.max_velocity = [lim.max_velocity * scaling[0] * MOTION_MARGIN for lim in lims]
+            inp.max_acceleration = [lim.max_acceleration * scaling[1] * MOTION_MARGIN
+                                    for lim in lims]
+            inp.max_jerk = [lim.max_jerk * scaling[1] * MOTION_MARGIN for lim in lims]
+            inp.current_position = list(self.desired)
+            inp.current_velocity = [max(-v, min(v, x)) for v, x in
+                                    zip(inp.max_velocity, self.desired_v)]
+            inp.current_acceleration = [max(-a, min(a, x)) for a, x in
+                                        zip(inp.max_acceleration, self.desired_a)]
+            if target is None:
+                inp.control_interface = ControlInterface.Velocity
+                inp.target_velocity = [0.0] * n
+                inp.target_acceleration = [0.0] * n
+            else:
+                inp.target_position = list(target)
+                inp.target_velocity = [0.0] * n
+                inp.target_acceleration = [0.0] * n
+            self._otg = (otg, inp, out)
+        otg, inp, out = self._otg
+        try:
+            res = otg.update(inp, out)
+        except RuckigError as exc:
+            raise TrajectoryError(f"ruckig: {exc}", INVALID_GOAL) from None
+        out.pass_to_input(inp)
+        self.otg_remaining = max(0.0, out.trajectory.duration - out.time)
+        return list(out.new_position), list(out.new_velocity), list(out.new_acceleration), \
+            res == Result.Finished
+
+    def _take_inbox(self, now: float, events: list[Event]) -> None:
+        while True:
+            try:
+                kind, item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            if kind == "cancel":
+                goal_id = item
+                if self.goal is not None and (not goal_id or goal_id == self.goal.goal_id):
+                    events.append(self._finish(m.GoalStatus.CANCELED, SUCCESSFUL,
+                                               "canceled"))
+                elif goal_id:
+                    self._cancelled_early.add(goal_id)
+                continue
+            goal: Goal = item
+            if goal.goal_id in self._cancelled_early:
+                self._cancelled_early.discard(goal.goal_id)
+                self.goal = goal
+                events.append(self._finish(m.GoalStatus.CANCELED, SUCCESSFUL, "canceled"))
+                continue
+            # the state to start from, taken before the old goal goes: a preempted motion
+            # continues from where it is commanded to be, at its velocity
+            start_p, start_v, start_a, start_wall, start_clock = self._start_state()
+            if self.goal is not None:
+                old = self.goal
+                self.goal = None
+                result = m.TrajectoryResult(
+                    goal_id=old.goal_id, status=m.GoalStatus.CANCELED, error_code=SUCCESSFUL,
+                    error_string="preempted by a new goal", stamp=time.time(),
+                    final_positions=list(self.actual))
+                self.results[old.goal_id] = result
+                events.append(Event("result", result, self.name))
+            if goal.points is not None:
+                index = [self.joints.index(n) for n in goal.joint_names]
+                start = Point(0.0, tuple(start_p[i] for i in index),
+                              tuple(start_v[i] for i in index),
+                              tuple(start_a[i] for i in index))
+                # the start state is the one commanded last cycle: the trajectory's time 0
+                # is when that was, so this cycle already moves on (no one-cycle stall)
+                pts = _shift(goal.points, goal.stamp, start_wall) if goal.stamp \
+                    else goal.points
+                pts = [p for p in pts if p.time > 0] or goal.points[-1:]
+                goal.trajectory = Trajectory(start, pts)
+            else:
+                self.desired, self.desired_v, self.desired_a = start_p, start_v, start_a
+                self._otg_reset()
+            self.braking = False
+            # time 0 is the cycle the start state was commanded in (the last one)
+            goal.started = start_clock if start_clock is not None and \
+                now - 0.1 < start_clock <= now else now - self.dt
+            self.goal = goal
+            self._next_feedback = now
+
+    def update(self, now: float, state: dict[str, float], command: dict[str, float],
+               accepting: tuple[bool, str]) -> list[Event]:
+        """One control cycle: read the state, advance the goal, write the commands."""
+        events: list[Event] = []
+        self._read(state)
+        was_ok = self.accepting[0]
+        self.accepting = accepting
+        if not accepting[0]:
+            if self.goal is not None:
+                events.append(self._finish(m.GoalStatus.ABORTED, -1,
+                                           f"the robot stopped accepting commands: "
+                                           f"{accepting[1]}"))
+            # the driver holds the arm; follow where it really is, so that commands resume
+            # from there
+            self.desired = list(self.actual)
+            self.desired_v = [0.0] * len(self.joints)
+            self.desired_a = [0.0] * len(self.joints)
+            self.braking = False
+        elif not was_ok:
+            self.desired = list(self.actual)
+        self._take_inbox(now, events)
+        goal = self.goal
+        if goal is not None and accepting[0]:
+            self._advance_goal(now, goal, events)
+        elif self.braking:
+            n = len(self.joints)
+            try:
+                p, v, a, done = self._otg_step(None)
+            except TrajectoryError:
+                p, v, a, done = list(self.desired), [0.0] * n, [0.0] * n, True
+            self.desired, self.desired_v, self.desired_a = p, v, a
+            if done:
+                self.braking = False
+                self.desired_v = [0.0] * len(self.joints)
+                self.desired_a = [0.0] * len(self.joints)
+        for i, j in enumerate(self.joints):
+            command[f"{j}/position"] = self.desired[i]
+            # the desired velocity and acceleration go along as feedforward when the
+            # hardware offers those interfaces: the RT driver uses them to bring the
+            # command to its own cycle time without the timing noise of differencing
+            if f"{j}/velocity" in command:
+                command[f"{j}/velocity"] = self.desired_v[i]
+            if f"{j}/acceleration" in command:
+                command[f"{j}/acceleration"] = self.desired_a[i]
+        self._snapshot = (time.time(), list(self.desired), list(self.desired_v),
+                          list(self.desired_a), self.goal is not None or self.braking, now)
+        return events
+
+    def _advance_goal(self, now: float, goal: Goal, events: list[Event]) -> None:
+        t = now - goal.started
+        if goal.trajectory is not None:
+            traj = goal.trajectory
+            p, v, a = traj.sample(t)
+            for k, name in enumerate(goal.joint_names):
+                i = self.joints.index(name)
+                self.desired[i], self.desired_v[i], self.desired_a[i] = p[k], v[k], a[k]
+            duration = traj.duration
+            in_motion = t <= duration
+        else:
+            try:
+                p, v, a, done = self._otg_step(goal.target, goal.scaling)
+            except TrajectoryError as exc:
+                events.append(self._finish(m.GoalStatus.ABORTED, INVALID_GOAL, str(exc)))
+                return
+            for i, name in enumerate(self.joints):
+                lim = self.limits[name]
+                if lim.min_position is not None and not \
+                        lim.min_position - 1e-9 <= p[i] <= lim.max_position + 1e-9:
+                    events.append(self._finish(
+                        m.GoalStatus.ABORTED, INVALID_GOAL,
+                        f"joint '{name}': the move would pass its position limit "
+                        f"({p[i]:.4f}); stopped"))
+                    return
+            self.desired, self.desired_v, self.desired_a = p, v, a
+            duration = t if not done else t - 1e-9
+            in_motion = not done
+        idx = [self.joints.index(n) for n in goal.joint_names]
+        if not in_motion:
+            # past the end the goal holds its last point at rest, exactly: a residue such as
+            # -3e-17 rad/s (ruckig's, a spline's) kept the RT driver from ever seeing a
+            # stationary command, so the arm dithered and could not be braked
+            for i in idx:
+                self.desired_v[i] = 0.0
+                self.desired_a[i] = 0.0
+        errors = [self.desired[i] - self.actual[i] for i in idx]
+        if in_motion:
+            for k, name in enumerate(goal.joint_names):
+                tol = goal.path_tol.get(name, 0.0)
+                if tol > 0 and abs(errors[k]) > tol:
+                    events.append(self._finish(
+                        m.GoalStatus.ABORTED, PATH_TOLERANCE_VIOLATED,
+                        f"joint '{name}' is {errors[k]:+.4f} rad off the path (tolerance "
+                        f"{tol:g}) at t={t:.3f} s"))
+                    return
+        else:
+            svt = self.config.constraints.stopped_velocity_tolerance
+            within = all(goal.goal_tol.get(name, 0.0) <= 0 or
+                         abs(errors[k]) <= goal.goal_tol[name]
+                         for k, name in enumerate(goal.joint_names))
+            stopped = svt <= 0 or all(abs(self.actual_v[i]) <= svt for i in idx)
+            if within and stopped:
+                events.append(self._finish(m.GoalStatus.SUCCEEDED, SUCCESSFUL, ""))
+                return
+            if goal.goal_time > 0 and t > duration + goal.goal_time:
+                worst = max(range(len(idx)), key=lambda k: abs(errors[k]))
+                events.append(self._finish(
+                    m.GoalStatus.ABORTED, GOAL_TOLERANCE_VIOLATED,
+                    f"joint '{goal.joint_names[worst]}' is {errors[worst]:+.4f} rad from the "
+                    f"goal {goal.goal_time:g} s after the end"))
+                return
+        if now >= self._next_feedback:
+            self._next_feedback = now + 1.0 / FEEDBACK_HZ
+            events.append(Event("feedback", controller=self.name, message=m.TrajectoryFeedback(
+                goal_id=goal.goal_id, stamp=time.time(), joint_names=list(goal.joint_names),
+                desired=[self.desired[i] for i in idx], actual=[self.actual[i] for i in idx],
+                error=errors, time_from_start=t,
+                duration=goal.trajectory.duration if goal.trajectory else
+                t + self.otg_remaining)))

@@ -1,0 +1,326 @@
+"""The controller manager: ros2_control's place. Hardware components with their lifecycle,
+controllers with claimed interfaces, and the update loop read -> update -> write.
+
+Pure of I/O except through the hardware plugins: the node (``nodes/controller_manager``)
+owns the loop's timing and Zenoh; tests drive :meth:`ControllerManager.update` directly.
+
+Hardware errors never kill the manager: a failing read or write puts the component through
+on_error, the controllers using it are deactivated (their goals abort), the RT driver holds
+the arm (its watchdog sees no more commands), and every :data:`RECOVERY_PERIOD` the component
+is configured and activated again. When that succeeds (a restarted RT driver), the
+controllers that were active come back, holding where the arm is.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+from dataclasses import dataclass, field
+
+from plem_runtime.bus import messages as m
+from plem_runtime.control.joint_trajectory_controller import Event, JointTrajectoryController
+from plem_runtime.description.controllers_config import JTC_TYPE, ControllersConfig
+from plem_runtime.errors import ComponentError
+from plem_runtime.control.hardware import (
+    CallbackReturn,
+    HardwareError,
+    HardwareInfo,
+    HardwareState,
+    Return,
+    SystemInterface,
+)
+from plem_runtime.plan import LaunchPlan
+from plem_runtime.plugins import DEPRECATED_ALIASES, HARDWARE_GROUP, load as load_plugin
+
+log = logging.getLogger("plem.controller_manager")
+RECOVERY_PERIOD = 0.5  # s between attempts to bring a failed hardware component back
+
+
+class HardwareComponent:
+    """One plugin instance and its lifecycle state machine (transitions commented)."""
+
+    def __init__(self, info: HardwareInfo, plugin: SystemInterface) -> None:
+        self.info = info
+        self.plugin = plugin
+        self.state = HardwareState.UNCONFIGURED
+        self.last_error = ""
+        self.next_attempt = 0.0
+
+    @property
+    def name(self) -> str:
+        return self.info.name
+
+    def _call(self, method: str, *args) -> bool:
+        try:
+            result = getattr(self.plugin, method)(*args)
+        except Exception as exc:  # a plugin's bug is an error of that component only
+            self.last_error = f"{method} raised {type(exc).__name__}: {exc}"
+            return False
+        if result is CallbackReturn.SUCCESS or result is None:
+            return True
+        self.last_error = getattr(self.plugin, "last_error", "") or f"{method} returned {result}"
+        return False
+
+    def init(self) -> bool:
+        if self._call("on_init", self.info):
+            return True
+        self.state = HardwareState.FINALIZED  # UNCONFIGURED -> FINALIZED (init failed)
+        return False
+
+    def bring_up(self) -> bool:
+        """UNCONFIGURED -> INACTIVE -> ACTIVE; False (state kept) when a step fails."""
+        if self.state is HardwareState.UNCONFIGURED:
+            if not self._call("on_configure", self.state):
+                return False
+            self.state = HardwareState.INACTIVE  # UNCONFIGURED -> INACTIVE
+        if self.state is HardwareState.INACTIVE:
+            if not self._call("on_activate", self.state):
+                return False
+            self.state = HardwareState.ACTIVE  # INACTIVE -> ACTIVE
+        return self.state is HardwareState.ACTIVE
+
+    def fail(self, reason: str) -> None:
+        """ACTIVE -> (on_error) -> UNCONFIGURED, or FINALIZED if on_error fails."""
+        self.last_error = reason
+        previous = self.state
+        self.state = HardwareState.ERROR
+        if self._call("on_error", previous):
+            self.state = HardwareState.UNCONFIGURED  # ERROR -> UNCONFIGURED
+        else:
+            self.state = HardwareState.FINALIZED  # ERROR -> FINALIZED
+
+    def shutdown(self) -> None:
+        if self.state is HardwareState.ACTIVE:
+            self._call("on_deactivate", self.state)
+            self.state = HardwareState.INACTIVE  # ACTIVE -> INACTIVE
+        if self.state is not HardwareState.FINALIZED:
+            self._call("on_shutdown", self.state)
+            self.state = HardwareState.FINALIZED  # <any> -> FINALIZED
+
+
+def load_hardware_plugin(name: str):
+    if name in DEPRECATED_ALIASES:
+        new = DEPRECATED_ALIASES[name]
+        log.warning("hardware plugin %s is deprecated; using %s", name, new)
+        name = new
+    cls = load_plugin(HARDWARE_GROUP, name, "hardware")
+    return cls
+
+
+@dataclass
+class Switch:
+    activate: list[str]
+    deactivate: list[str]
+    strict: bool
+    reply: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
+
+
+class ControllerManager:
+    def __init__(self, plan: LaunchPlan, config: ControllersConfig, *,
+                 plugin_loader=None) -> None:
+        """``plugin_loader(name) -> class`` finds hardware plugins (the plem.hardware entry
+        points by default; tests hand in their own)."""
+        self.plan = plan
+        self.config = config
+        self.update_rate = float(config.update_rate)
+        joints = {j.name: j for j in plan.joints}
+        self.hardware: list[HardwareComponent] = []
+        loader = plugin_loader or load_hardware_plugin
+        for hw in plan.hardware:
+            cls = loader(hw.plugin)
+            self.hardware.append(HardwareComponent(
+                HardwareInfo.from_plan(hw, plan.robot_name, plan.joints), cls()))
+        self.controllers: dict[str, JointTrajectoryController] = {}
+        for name, cfg in config.controllers.items():
+            if cfg.type != JTC_TYPE:
+                continue
+            missing = [j for j in cfg.joints if j not in joints]
+            if missing:
+                raise ComponentError(
+                    f"Controller '{name}' names joints the robot does not have",
+                    what="controllers.yaml joints are URDF joints",
+                    why=f"Unknown: {', '.join(missing)}", how="Fix controllers.yaml")
+            self.controllers[name] = JointTrajectoryController(cfg, joints, self.update_rate)
+        self.want_active: set[str] = set(self.controllers)  # what should run when possible
+        self.switches: queue.SimpleQueue[Switch] = queue.SimpleQueue()
+        self.state: dict[str, float] = {}
+        self.command: dict[str, float] = {}
+        self.owner: dict[str, HardwareComponent] = {}
+
+    # start / stop ----------------------------------------------------------------------------
+    def start(self) -> None:
+        for hw in self.hardware:
+            if not hw.init():
+                raise ComponentError(
+                    f"Hardware '{hw.name}' ({hw.info.plugin}) failed to initialise",
+                    what="on_init of the hardware plugin succeeds", why=hw.last_error,
+                    how="Check the <ros2_control> block and the plugin")
+            self.state.update(hw.plugin.state)
+            self.command.update(hw.plugin.command)
+            for key in list(hw.plugin.state) + list(hw.plugin.command):
+                self.owner[key] = hw
+        for name, ctrl in self.controllers.items():
+            missing = [k for k in ctrl.command_interfaces + ctrl.state_interfaces
+                       if k not in self.owner]
+            if missing:
+                raise ComponentError(
+                    f"Controller '{name}' needs interfaces the hardware does not offer",
+                    what="Its command_interfaces and state_interfaces exist in <ros2_control>",
+                    why=f"Missing: {', '.join(missing)}",
+                    how="Add them to the ros2_control xacro or change controllers.yaml")
+
+    def stop(self) -> list[Event]:
+        events = []
+        for ctrl in self.controllers.values():
+            if ctrl.active:
+                events += ctrl.deactivate("the controller manager is shutting down")
+        for hw in self.hardware:
+            hw.shutdown()
+        return events
+
+    @property
+    def all_active(self) -> bool:
+        return all(hw.state is HardwareState.ACTIVE for hw in self.hardware) and \
+            all(self.controllers[n].active for n in self.want_active)
+
+    # the loop --------------------------------------------------------------------------------
+    def _hardware_of(self, ctrl: JointTrajectoryController) -> set[HardwareComponent]:
+        return {self.owner[k] for k in ctrl.command_interfaces + ctrl.state_interfaces}
+
+    def _recover(self, now: float, events: list[Event]) -> None:
+        for hw in self.hardware:
+            if hw.state is HardwareState.ACTIVE or hw.state is HardwareState.FINALIZED:
+                continue
+            if now < hw.next_attempt:
+                continue
+            hw.next_attempt = now + RECOVERY_PERIOD
+            if hw.bring_up():
+                log.info("hardware '%s' active", hw.name)
+                hw.last_error = ""
+                try:
+                    hw.plugin.read(now, 0.0)
+                    self.state.update(hw.plugin.state)
+                except HardwareError:
+                    pass
+
+    def _fail(self, hw: HardwareComponent, reason: str, events: list[Event], now: float) -> None:
+        log.error("hardware '%s' error: %s; deactivating its controllers and holding",
+                  hw.name, reason)
+        for ctrl in self.controllers.values():
+            if ctrl.active and hw in self._hardware_of(ctrl):
+                events += ctrl.deactivate(f"hardware error: {reason}")
+        hw.fail(reason)
+        hw.next_attempt = now + RECOVERY_PERIOD
+
+    def update(self, now: float) -> list[Event]:
+        events: list[Event] = []
+        period = 1.0 / self.update_rate
+        self._recover(now, events)
+        for hw in self.hardware:
+            if hw.state is not HardwareState.ACTIVE:
+                continue
+            try:
+                ok = hw.plugin.read(now, period)
+            except HardwareError as exc:
+                self._fail(hw, str(exc), events, now)
+                continue
+            if ok is Return.ERROR:
+                self._fail(hw, "read returned ERROR", events, now)
+                continue
+            self.state.update(hw.plugin.state)
+        self._apply_switches(events)
+        for name, ctrl in self.controllers.items():
+            hws = self._hardware_of(ctrl)
+            ready = all(hw.state is HardwareState.ACTIVE for hw in hws)
+            if not ctrl.active:
+                if name in self.want_active and ready:
+                    ctrl.activate(self.state)
+                    log.info("controller '%s' active", name)
+                continue
+            reasons = [hw.plugin.accepting_commands() for hw in hws]
+            accepting = next((r for r in reasons if not r[0]), (True, ""))
+            events += ctrl.update(now, self.state, self.command, accepting)
+        for hw in self.hardware:
+            if hw.state is not HardwareState.ACTIVE:
+                continue
+            plugin_cmd = hw.plugin.command
+            for key in plugin_cmd:
+                plugin_cmd[key] = self.command[key]
+            try:
+                ok = hw.plugin.write(now, period)
+            except HardwareError as exc:
+                self._fail(hw, str(exc), events, now)
+                continue
+            if ok is Return.ERROR:
+                self._fail(hw, "write returned ERROR", events, now)
+        return events
+
+    # switching (other threads ask, the loop applies) --------------------------------------
+    def request_switch(self, activate: list[str], deactivate: list[str], strict: bool,
+                       timeout: float = 2.0) -> m.Ack:
+        sw = Switch(activate, deactivate, strict)
+        self.switches.put(sw)
+        try:
+            return sw.reply.get(timeout=timeout)
+        except queue.Empty:
+            return m.Ack(ok=False, reason="the control loop did not answer in time")
+
+    def _apply_switches(self, events: list[Event]) -> None:
+        while True:
+            try:
+                sw = self.switches.get_nowait()
+            except queue.Empty:
+                return
+            unknown = [n for n in sw.activate + sw.deactivate if n not in self.controllers]
+            if unknown and sw.strict:
+                sw.reply.put(m.Ack(ok=False, reason=f"unknown controller(s): "
+                                                    f"{', '.join(unknown)}"))
+                continue
+            claimed = {k for n, c in self.controllers.items()
+                       if c.active and n not in sw.deactivate for k in c.command_interfaces}
+            conflicts, blocked = [], set()
+            for name in sw.activate:
+                ctrl = self.controllers.get(name)
+                if ctrl is None or ctrl.active:
+                    continue
+                clash = claimed.intersection(ctrl.command_interfaces)
+                if clash:
+                    blocked.add(name)
+                    conflicts.append(f"{name} needs {', '.join(sorted(clash))}, claimed by "
+                                     "an active controller")
+                else:
+                    claimed.update(ctrl.command_interfaces)
+            if conflicts and sw.strict:
+                sw.reply.put(m.Ack(ok=False, reason="; ".join(conflicts)))
+                continue
+            for name in sw.deactivate:
+                if name in self.controllers:
+                    self.want_active.discard(name)
+                    if self.controllers[name].active:
+                        events += self.controllers[name].deactivate("deactivated by a switch")
+                        log.info("controller '%s' inactive", name)
+            for name in sw.activate:
+                if name in self.controllers and name not in blocked:
+                    self.want_active.add(name)
+            sw.reply.put(m.Ack(ok=True, reason="; ".join(conflicts)))
+
+    # listings ------------------------------------------------------------------------------
+    def list_controllers(self) -> m.ListControllersReply:
+        return m.ListControllersReply(controllers=[
+            m.ControllerInfo(name=n, type=c.type, state="active" if c.active else "inactive",
+                             claimed_interfaces=c.command_interfaces if c.active else [],
+                             required_command_interfaces=c.command_interfaces,
+                             required_state_interfaces=c.state_interfaces)
+            for n, c in self.controllers.items()])
+
+    def list_hardware(self) -> m.ListHardwareReply:
+        claimed = {k for c in self.controllers.values() if c.active
+                   for k in c.command_interfaces}
+        comps = [m.HardwareComponentInfo(name=hw.name, plugin=hw.info.plugin,
+                                         state=hw.state.value) for hw in self.hardware]
+        cmds = [m.InterfaceInfo(name=k, available=self.owner[k].state is HardwareState.ACTIVE,
+                                claimed=k in claimed) for k in self.command]
+        states = [m.InterfaceInfo(name=k, available=self.owner[k].state is HardwareState.ACTIVE)
+                  for k in self.state]
+        return m.ListHardwareReply(components=comps, command_interfaces=cmds,
+                                   state_interfaces=states)

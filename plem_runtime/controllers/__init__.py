@@ -1,1 +1,0 @@
-"""Controllers the controller manager runs, one module each."""

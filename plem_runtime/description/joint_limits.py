@@ -1,0 +1,287 @@
+"""``config/joint_limits.yaml``: read it, check it, and merge it with the URDF ``<limit>``s.
+
+Two forms are accepted, both under a top-level ``joint_limits:`` mapping:
+
+- the spec's form: ``min_position``, ``max_position``, ``max_velocity``,
+  ``max_acceleration``, ``max_jerk`` (``has_position_limits`` optional);
+- the ROS2 form with ``has_<kind>_limits`` flags (``!degrees`` values included).
+
+The effective limits follow ros2_control's rule: start from the URDF ``<limit>`` (position
+range for revolute and prismatic joints, velocity, effort), then apply each YAML value whose
+flag is not ``false``. A value whose flag is ``false`` is ignored, as ROS2 ignores it, and
+PLEM307 warns, because in the spec's flagless form a user expects it to apply. One exception,
+for safety: ``has_position_limits: false`` on a revolute or prismatic joint does not remove
+the URDF's position range; only a continuous joint has no position limits.
+
+Acceleration and jerk limits are needed by the RT driver's safety layer. When a joint has
+none, the runtime derives conservative ones (full speed reached in
+:data:`DERIVED_ACCEL_TIME` s, full acceleration in :data:`DERIVED_JERK_TIME` s) and PLEM309
+warns. Velocity has no such default: a joint without any velocity limit is an error (PLEM308).
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from plem_runtime.description.findings import Finding, finding
+from plem_runtime.description.urdf_model import RobotModel
+from plem_runtime.description.yamlio import LineMap, YamlLoadError, load_file
+
+DERIVED_ACCEL_TIME = 0.5  # s from standstill to max_velocity
+DERIVED_JERK_TIME = 0.1  # s from zero to max_acceleration
+
+KINDS = ("position", "velocity", "acceleration", "deceleration", "jerk", "effort")
+VALUE_KEYS = {
+    "min_position": "position", "max_position": "position", "max_velocity": "velocity",
+    "max_acceleration": "acceleration", "max_deceleration": "deceleration",
+    "max_jerk": "jerk", "max_effort": "effort",
+}
+FLAG_KEYS = {f"has_{k}_limits": k for k in KINDS}
+#: Keys ROS2 allows that this runtime reads but does not use.
+OTHER_KEYS = {"has_soft_limits", "k_position", "k_velocity", "soft_lower_limit",
+              "soft_upper_limit", "angle_wraparound"}
+KNOWN_KEYS = set(VALUE_KEYS) | set(FLAG_KEYS) | OTHER_KEYS
+TOP_LEVEL_OTHER = {"default_velocity_scaling_factor", "default_acceleration_scaling_factor"}
+
+
+class JointLimits(msgspec.Struct, frozen=True, kw_only=True):
+    """The effective limits of one joint, in rad (or m for prismatic joints) and seconds.
+
+    ``min_position``/``max_position`` are None only for a continuous joint. ``derived``
+    names the limits the runtime filled in (PLEM309) rather than the package giving them.
+    """
+
+    name: str
+    min_position: float | None
+    max_position: float | None
+    max_velocity: float
+    max_acceleration: float
+    max_jerk: float
+    max_effort: float | None = None
+    derived: tuple[str, ...] = ()
+
+    @property
+    def has_position_limits(self) -> bool:
+        return self.min_position is not None and self.max_position is not None
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and \
+        math.isfinite(value)
+
+
+def load_joint_limits(path: Path, model: RobotModel, *, display: str | None = None
+                      ) -> tuple[dict[str, JointLimits], list[Finding]]:
+    """Read ``path`` against ``model``. Returns the effective limits of every actuated joint
+    that could be computed, and all findings."""
+    file = display or str(path)
+    findings: list[Finding] = []
+
+    def add(code: str, title: str, what: str, why: str, how: str, *key_path) -> None:
+        findings.append(finding(code, title, what=what, why=why, how=how, file=file,
+                                line=lines.line(*key_path) if key_path else None))
+
+    lines = LineMap()
+    try:
+        data, lines = load_file(path)
+    except YamlLoadError as exc:
+        findings.append(finding(
+            "PLEM301", "config/joint_limits.yaml is not valid YAML",
+            what="A YAML mapping with a top-level joint_limits: key", why=str(exc),
+            how="Fix the YAML (indentation, a missing colon, tabs); `plem create-description` "
+                "writes a valid example", file=file, line=exc.line))
+        return {}, findings
+    entries = _entries(data, add)
+    if entries is None:
+        return {}, findings
+
+    actuated = set(model.actuated)
+    for name in entries:
+        if name not in actuated:
+            joint = model.joints.get(name)
+            if joint is None:
+                close = difflib.get_close_matches(str(name), model.actuated, n=1)
+                why = f"'{name}' is not a joint of the URDF"
+                how = (f"Did you mean '{close[0]}'? " if close else "") + \
+                    "Remove the entry or rename it to the URDF joint name"
+            else:
+                kind = "a mimic joint" if joint.mimic else f"a {joint.type} joint"
+                why = f"'{name}' is {kind}, which is not actuated"
+                how = "Remove the entry; only actuated joints take limits here"
+            add("PLEM303", f"joint_limits.yaml has an entry for '{name}', which is not an "
+                           "actuated joint",
+                "One entry per actuated URDF joint, and no others", why, how,
+                "joint_limits", name)
+
+    result: dict[str, JointLimits] = {}
+    for name in model.actuated:
+        if name not in entries:
+            add("PLEM302", f"joint_limits.yaml has no entry for joint '{name}'",
+                "An entry under joint_limits: for every actuated URDF joint",
+                f"Entries found: {', '.join(map(str, entries)) or 'none'}",
+                f"Add joint_limits:\n        {name}:\n          min_position: ...\n"
+                "          max_position: ...\n          max_velocity: ...\n"
+                "          max_acceleration: ...\n          max_jerk: ...", "joint_limits")
+            continue
+        limits = _joint(name, entries[name], model, add)
+        if limits is not None:
+            result[name] = limits
+    return result, findings
+
+
+def _entries(data: Any, add) -> dict | None:
+    if data is None:
+        add("PLEM301", "config/joint_limits.yaml is empty",
+            "A YAML mapping with a top-level joint_limits: key", "The file has no content",
+            "Add a joint_limits: entry per actuated joint")
+        return None
+    if not isinstance(data, dict):
+        add("PLEM301", "config/joint_limits.yaml is not a mapping",
+            "A YAML mapping with a top-level joint_limits: key",
+            f"The document is a {type(data).__name__}", "Start the file with `joint_limits:`")
+        return None
+    if "joint_limits" not in data:
+        vendor = [k for k, v in data.items() if isinstance(v, dict) and "limit" in v]
+        if vendor:
+            how = ("This looks like a vendor format (<joint>: limit: {lower, upper, "
+                   "velocity}). Rewrite it as joint_limits:\n        <joint>:\n"
+                   "          min_position: <lower>\n          max_position: <upper>\n"
+                   "          max_velocity: <velocity>\n          max_acceleration: ...\n"
+                   "          max_jerk: ...")
+        else:
+            how = "Put the per-joint entries under a top-level `joint_limits:` key"
+        add("PLEM301", "config/joint_limits.yaml has no joint_limits: key",
+            "A YAML mapping with a top-level joint_limits: key (spec, joint_limits.yaml)",
+            f"Top-level keys: {', '.join(map(str, data)) or 'none'}", how)
+        return None
+    entries = data["joint_limits"]
+    if not isinstance(entries, dict):
+        add("PLEM301", "joint_limits: is not a mapping of joints",
+            "joint_limits: <joint name>: {limits}",
+            f"joint_limits holds a {type(entries).__name__}",
+            "Indent one entry per joint under joint_limits:", "joint_limits")
+        return None
+    return entries
+
+
+def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
+    urdf = model.joints[name]
+    path = ("joint_limits", name)
+    if not isinstance(entry, dict):
+        add("PLEM301", f"joint_limits entry for '{name}' is not a mapping",
+            "<joint>: {min_position: ..., max_velocity: ...}",
+            f"The entry is {entry!r}", "Give the limits as a mapping", *path)
+        return None
+    ok = True
+    for key in entry:
+        if key not in KNOWN_KEYS:
+            close = difflib.get_close_matches(str(key), sorted(KNOWN_KEYS), n=1)
+            add("PLEM310", f"Unknown key '{key}' in the limits of joint '{name}'",
+                "Keys of the spec or of ROS2's joint_limits",
+                f"'{key}' is not one of them, so it is ignored",
+                f"Did you mean '{close[0]}'?" if close else "Remove the key", *path, key)
+    flags: dict[str, bool] = {}
+    for key, kind in FLAG_KEYS.items():
+        if key in entry:
+            if not isinstance(entry[key], bool):
+                add("PLEM304", f"{key} of joint '{name}' is not true or false",
+                    f"{key}: true|false", f"{key}: {entry[key]!r}",
+                    "Use true or false", *path, key)
+                ok = False
+            else:
+                flags[kind] = entry[key]
+    values: dict[str, float] = {}
+    for key, kind in VALUE_KEYS.items():
+        if key not in entry:
+            continue
+        value = entry[key]
+        if not _is_number(value):
+            add("PLEM304", f"{key} of joint '{name}' is not a number",
+                "Limits are finite numbers (rad, rad/s, ... ; !degrees allowed)",
+                f"{key}: {value!r}", f"Give {key} as a number", *path, key)
+            ok = False
+            continue
+        if flags.get(kind) is False:
+            add("PLEM307", f"{key} of joint '{name}' is ignored: has_{kind}_limits is false",
+                f"A limit applies only when its has_{kind}_limits flag is not false "
+                "(ROS2's rule)",
+                f"has_{kind}_limits: false and {key}: {value}",
+                f"Set has_{kind}_limits: true to apply it, or remove {key}", *path, key)
+            continue
+        if key not in ("min_position", "max_position") and value <= 0:
+            add("PLEM304", f"{key} of joint '{name}' is not positive",
+                "All limits are positive (except position min/max)", f"{key}: {value}",
+                f"Set {key} to a positive value", *path, key)
+            ok = False
+            continue
+        values[key] = float(value)
+    if not ok:
+        return None
+
+    lo, hi = urdf.lower, urdf.upper
+    if urdf.type == "continuous":
+        lo = hi = None
+    if "min_position" in values or "max_position" in values:
+        if urdf.type == "continuous":
+            lo = values.get("min_position")
+            hi = values.get("max_position")
+            if lo is None or hi is None:
+                lo = hi = None
+        else:
+            ylo = values.get("min_position", lo)
+            yhi = values.get("max_position", hi)
+            if urdf.lower is not None and urdf.upper is not None and ylo is not None and \
+                    yhi is not None and (ylo < urdf.lower - 1e-9 or yhi > urdf.upper + 1e-9):
+                add("PLEM306", f"Position range of '{name}' is wider than the URDF <limit>",
+                    "joint_limits.yaml narrows the URDF range, it should not widen it",
+                    f"joint_limits [{ylo:.4f}, {yhi:.4f}] vs URDF "
+                    f"[{urdf.lower:.4f}, {urdf.upper:.4f}]",
+                    "Check which is right; the runtime uses joint_limits.yaml", *path)
+            lo, hi = ylo, yhi
+    if urdf.type != "continuous" and (lo is None or hi is None):
+        add("PLEM305", f"Joint '{name}' has no position range",
+            "A revolute or prismatic joint has min_position and max_position "
+            "(here or in the URDF <limit lower upper>)",
+            "Neither joint_limits.yaml nor the URDF gives both",
+            "Add min_position and max_position", *path)
+        return None
+    if lo is not None and hi is not None and not lo < hi:
+        add("PLEM305", f"min_position is not below max_position for joint '{name}'",
+            "min_position < max_position", f"min_position: {lo}, max_position: {hi}",
+            "Swap or fix the two values", *path, "min_position")
+        return None
+
+    velocity = values.get("max_velocity", urdf.velocity)
+    if velocity is None or velocity <= 0:
+        add("PLEM308", f"Joint '{name}' has no velocity limit",
+            "max_velocity in joint_limits.yaml (or velocity= in the URDF <limit>)",
+            "Neither gives a positive velocity limit",
+            "Add max_velocity (rad/s, or m/s for a prismatic joint)", *path)
+        return None
+    derived = []
+    accel = values.get("max_acceleration")
+    if accel is None:
+        accel = velocity / DERIVED_ACCEL_TIME
+        derived.append("max_acceleration")
+    jerk = values.get("max_jerk")
+    if jerk is None:
+        jerk = accel / DERIVED_JERK_TIME
+        derived.append("max_jerk")
+    if derived:
+        add("PLEM309", f"Joint '{name}' has no {' or '.join(derived)}",
+            "Acceleration and jerk limits for the RT driver's safety layer",
+            f"Not given; the runtime derives max_acceleration = max_velocity / "
+            f"{DERIVED_ACCEL_TIME} s and max_jerk = max_acceleration / {DERIVED_JERK_TIME} s "
+            f"({accel:.3g} and {jerk:.3g})",
+            "Set them from the vendor's data sheet", *path)
+    effort = values.get("max_effort", urdf.effort)
+    return JointLimits(
+        name=name, min_position=lo, max_position=hi, max_velocity=velocity,
+        max_acceleration=accel, max_jerk=jerk,
+        max_effort=effort if effort and effort > 0 else None, derived=tuple(derived),
+    )

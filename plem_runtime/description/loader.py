@@ -1,0 +1,518 @@
+"""A description package, loaded and checked: the model every later part stands on.
+
+:func:`inspect` runs every check of the spec's "Validation Rules" and "Cross-File
+Consistency" sections and collects all findings, never stopping at the first one.
+:func:`load` does the same and raises :class:`~plem_runtime.errors.DescriptionError` when any
+finding is an error; ``plem-launch`` uses it, ``plem validate-description`` prints the report.
+
+    >>> report = inspect("wim_description")
+    >>> report.ok, report.description.model.dof
+    (True, 6)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from plem_runtime.description.controllers_config import ControllersConfig, load_controllers
+from plem_runtime.description.discovery import PackageFiles, discover
+from plem_runtime.errors import DescriptionError, PackageNotFoundError
+from plem_runtime.description.findings import Finding, Severity, finding, has_errors
+from plem_runtime.description.joint_limits import JointLimits, load_joint_limits
+from plem_runtime.description.kinematics_config import KinematicsConfig, load_kinematics
+from plem_runtime.description.package_path import Package, PackagePath
+from plem_runtime.plugins import DEPRECATED_ALIASES, HARDWARE_GROUP, installed
+from plem_runtime.supported_dofs import SUPPORTED_DOFS
+from plem_runtime.description.srdf import Srdf, SrdfError, parse_srdf
+from plem_runtime.description.urdf_model import RobotModel, UrdfError, parse_urdf
+from plem_runtime.description.xacro_expand import XacroError, expand, root_arg_default
+
+#: The hardware interface built into the runtime (the RT driver's shared-memory client).
+BUILTIN_HARDWARE = "hardware/HardwareInterface"
+#: The prefix used to check prefix support: the URDF is expanded once more with it.
+PREFIX_PROBE = "plemprobe_"
+
+
+@dataclass
+class Description:
+    """Everything read from a package. Fields after ``model`` are None when absent."""
+
+    package: Package
+    files: PackageFiles
+    urdf_xml: str
+    model: RobotModel
+    limits: dict[str, JointLimits]
+    srdf: Srdf | None = None
+    srdf_xml: str | None = None
+    controllers: ControllersConfig | None = None
+    kinematics: KinematicsConfig | None = None
+
+    @property
+    def robot_name(self) -> str:
+        """The default robot name: the package name without ``_description``."""
+        return self.package.name.removesuffix("_description")
+
+
+@dataclass
+class Report:
+    """The result of :func:`inspect`. ``description`` is None when the package could not be
+    read far enough to build a model."""
+
+    package: str
+    findings: list[Finding] = field(default_factory=list)
+    description: Description | None = None
+
+    @property
+    def ok(self) -> bool:
+        return not has_errors(self.findings)
+
+    @property
+    def errors(self) -> list[Finding]:
+        return [f for f in self.findings if f.severity is Severity.ERROR]
+
+    @property
+    def warnings(self) -> list[Finding]:
+        return [f for f in self.findings if f.severity is Severity.WARNING]
+
+
+def inspect(ref: str, *, urdf_file: str | None = None, srdf_file: str | None = None,
+            package_path: PackagePath | None = None, prefix_probe: bool = True) -> Report:
+    """Resolve, discover, expand and check a package; every finding is collected."""
+    pp = package_path or PackagePath()
+    report = Report(package=ref)
+    try:
+        pkg = pp.resolve(ref)
+    except PackageNotFoundError as exc:
+        report.findings.append(finding(exc.code or "PLEM001", exc.title, what=exc.what,
+                                       why=exc.why, how=exc.how, file=exc.file))
+        return report
+    report.package = pkg.name
+    files, found = discover(pkg, urdf_file=urdf_file, srdf_file=srdf_file)
+    report.findings += found
+    if files.urdf is None:
+        return report
+    checker = _Checker(pp, pkg, files, report.findings)
+    model, urdf_xml = checker.urdf(prefix_probe)
+    if model is None:
+        return report
+    limits = checker.joint_limits(model)
+    controllers = checker.controllers(model)
+    srdf, srdf_xml = checker.srdf(model, limits)
+    kinematics = checker.kinematics(srdf)
+    report.description = Description(
+        package=pkg, files=files, urdf_xml=urdf_xml, model=model, limits=limits,
+        srdf=srdf, srdf_xml=srdf_xml, controllers=controllers, kinematics=kinematics)
+    return report
+
+
+def load(ref: str, **kw) -> tuple[Description, list[Finding]]:
+    """Like :func:`inspect`, but raise DescriptionError (with every error) when the package
+    has errors. Returns the description and the warnings."""
+    report = inspect(ref, **kw)
+    if not report.ok or report.description is None:
+        errors = report.errors
+        first = errors[0] if errors else None
+        raise DescriptionError(
+            first.title if first else f"Package '{ref}' cannot be loaded",
+            what=first.what if first else "", why=first.why if first else "",
+            how=first.how if first else "", file=first.file if first else None,
+            code=first.code if first else None, findings=errors)
+    return report.description, report.warnings
+
+
+class _Locator:
+    """Where a name is written in the xacro sources that went into the expanded URDF.
+
+    Expanded URDF has no useful line numbers, so a finding about joint ``joint3`` searches the
+    sources for ``"joint3"`` (or ``}joint3"`` after a ``${prefix}``). Names built from other
+    expressions are not found, and the finding then names only the file."""
+
+    def __init__(self, files: PackageFiles, sources: list[Path]) -> None:
+        self.files = files
+        self.sources = [p for p in dict.fromkeys(sources) if p.name.endswith(".xacro")
+                        or p.name.endswith(".urdf")]
+        self._text: dict[Path, list[str]] = {}
+
+    def __call__(self, needle: str, default: str | None) -> tuple[str | None, int | None]:
+        patterns = (f'"{needle}"', f'}}{needle}"', f">{needle}<")
+        for path in self.sources:
+            if path not in self._text:
+                try:
+                    self._text[path] = path.read_text(errors="replace").splitlines()
+                except OSError:
+                    self._text[path] = []
+            for number, line in enumerate(self._text[path], 1):
+                if any(p in line for p in patterns):
+                    return self.files.display(path), number
+        return default, None
+
+
+class _Checker:
+    """The checks that need the expanded URDF; each appends to ``findings``."""
+
+    def __init__(self, pp: PackagePath, pkg: Package, files: PackageFiles,
+                 findings: list[Finding]) -> None:
+        self.pp, self.pkg, self.files, self.findings = pp, pkg, files, findings
+        self.locate = _Locator(files, [])
+
+    def add(self, code: str, title: str, what: str, why: str, how: str, file=None,
+            line=None, at: str | None = None) -> None:
+        """Add a finding; ``at`` is a name to look up in the URDF sources for file:line."""
+        if at is not None:
+            file, line = self.locate(at, file)
+        self.findings.append(finding(code, title, what=what, why=why, how=how, file=file,
+                                     line=line))
+
+    def _from_error(self, exc) -> None:
+        self.findings.append(finding(exc.code or "PLEM201", exc.title, what=exc.what,
+                                     why=exc.why, how=exc.how, file=exc.file, line=exc.line))
+
+    # URDF and ros2_control ----------------------------------------------------------------
+    def urdf(self, prefix_probe: bool) -> tuple[RobotModel | None, str]:
+        files = self.files
+        shown = files.display(files.urdf)
+        self.mappings: dict[str, str] = {}
+        while True:
+            try:
+                expansion = expand(files.urdf, self.pp, self.mappings, display_name=shown)
+                break
+            except XacroError as exc:
+                if not any(f.title == exc.title for f in self.findings):
+                    self._from_error(exc)
+                default = root_arg_default(files.urdf, exc.missing_arg) \
+                    if exc.missing_arg and exc.missing_arg not in self.mappings else None
+                if default is None:
+                    return None, ""
+                # Go on with the declared default, so the report covers the rest of the
+                # package too; the PLEM202 error above still fails the validation.
+                self.mappings[exc.missing_arg] = default
+        try:
+            model, found = parse_urdf(expansion.xml, file=shown)
+        except UrdfError as exc:
+            self.findings.extend(exc.findings)
+            return None, ""
+        self.findings += found
+        self.locate = _Locator(files, [files.urdf, *expansion.includes])
+        included = set(expansion.includes)
+        for rc_file in files.ros2_control:
+            if rc_file.resolve() not in included:
+                self.add("PLEM105", f"{files.display(rc_file)} is not included by the URDF",
+                         "The URDF includes the ros2_control xacro and calls its macro",
+                         f"{shown} never includes {files.display(rc_file)}",
+                         f"Add <xacro:include filename=\"$(find {self.pkg.name})/"
+                         f"{files.display(rc_file)}\"/> and call its macro with "
+                         "prefix=\"$(arg prefix)\"", file=shown)
+        self._ros2_control(model, shown)
+        self._dof(model, shown)
+        if prefix_probe:
+            self._prefix(model, shown)
+        return model, expansion.xml
+
+    def _ros2_control(self, model: RobotModel, shown: str) -> None:
+        if not model.ros2_control:
+            self.add("PLEM205", "No <ros2_control> tag in the URDF",
+                     "A <ros2_control name=... type=\"system\"> block declaring every actuated "
+                     "joint", f"The expanded {shown} has none",
+                     "Include urdf/<name>.ros2_control.xacro and call its macro (see the "
+                     "spec's ros2_control.xacro pattern)", file=shown)
+            return
+        registered: dict | None = None
+        for block in model.ros2_control:
+            plugin = block.plugin
+            if plugin == BUILTIN_HARDWARE:
+                continue
+            if registered is None:
+                registered = installed(HARDWARE_GROUP)
+            if plugin in DEPRECATED_ALIASES:
+                self.add("PLEM207", f"ros2_control '{block.name}' uses the deprecated plugin "
+                                    f"{plugin}",
+                         f"A current plugin name ({DEPRECATED_ALIASES[plugin]})",
+                         f"<plugin>{plugin}</plugin> is a legacy alias",
+                         f"Replace it with {DEPRECATED_ALIASES[plugin]}, or with "
+                         f"{BUILTIN_HARDWARE} to drive the RT driver", file=shown,
+                         at=plugin)
+                continue
+            if plugin in registered:
+                continue
+            known = ", ".join(sorted({BUILTIN_HARDWARE, *registered}))
+            self.add("PLEM206", f"Unknown hardware plugin '{plugin}' in ros2_control "
+                                f"'{block.name}'",
+                     f"The plugin is {BUILTIN_HARDWARE} (the RT driver) or registered under "
+                     f"the entry-point group '{HARDWARE_GROUP}'",
+                     f"<plugin>{plugin or '(empty)'}</plugin> is neither; installed: {known}",
+                     f"Use <plugin>{BUILTIN_HARDWARE}</plugin>, or install the Python package "
+                     f"that registers '{plugin}' in [project.entry-points.\"{HARDWARE_GROUP}\"]",
+                     file=shown, at=plugin or "plugin")
+        declared = {}
+        for block in model.ros2_control:
+            for j in block.joints:
+                if j.name in declared:
+                    self.add("PLEM214", f"Joint '{j.name}' is declared in more than one "
+                                        "<ros2_control> block",
+                             "Each joint belongs to one hardware interface",
+                             f"'{j.name}' appears in "
+                             f"{', '.join(b.name for b in model.ros2_control if j.name in {x.name for x in b.joints})}",
+                             "Keep one block (a vendor macro that always emits its own block "
+                             "can be overridden by redefining that macro in your "
+                             "ros2_control xacro)", file=shown)
+                declared.setdefault(j.name, j)
+        for name in model.actuated:
+            if name not in declared:
+                self.add("PLEM208", f"Actuated joint '{name}' is not declared in <ros2_control>",
+                         "All actuated joints are declared in the ros2_control block",
+                         f"Declared: {', '.join(declared) or 'none'}",
+                         f"Add <joint name=\"${{prefix}}{name}\"> with its command and state "
+                         "interfaces to the ros2_control xacro", file=shown, at=name)
+        for name, joint in declared.items():
+            if name not in model.joints:
+                self.add("PLEM209", f"<ros2_control> declares joint '{name}', which is not a "
+                                    "URDF joint",
+                         "ros2_control joints are URDF joints",
+                         f"URDF actuated joints: {', '.join(model.actuated)}",
+                         "Fix the joint name, or remove it from the ros2_control xacro",
+                         file=shown, at=name)
+            elif not joint.command_interfaces or not joint.state_interfaces:
+                missing = "command" if not joint.command_interfaces else "state"
+                self.add("PLEM213", f"ros2_control joint '{name}' declares no {missing} "
+                                    "interface",
+                         "Each joint declares command and state interfaces",
+                         f"No <{missing}_interface> for '{name}'",
+                         f"Add <{missing}_interface name=\"position\"/>", file=shown, at=name)
+
+    def _dof(self, model: RobotModel, shown: str) -> None:
+        if model.dof in SUPPORTED_DOFS:
+            return
+        supported = ", ".join(map(str, SUPPORTED_DOFS))
+        if model.dof > max(SUPPORTED_DOFS):
+            how = ("Robots with 8+ DOF require a custom build of the RT driver (add the DOF to "
+                   "SUPPORTED_DOFS in plem_runtime/supported_dofs.py; spec: IPC Compatibility). If "
+                   "extra joints are a gripper or an external axis, describe the arm alone")
+        else:
+            how = "Check that no arm joint is modelled as fixed or as a mimic joint"
+        self.add("PLEM211", f"The robot has {model.dof} DOF; the RT driver supports {supported}",
+                 f"DOF = {supported} (actuated revolute, prismatic or continuous joints)",
+                 f"Actuated joints ({model.dof}): {', '.join(model.actuated) or 'none'}",
+                 how, file=shown)
+
+    def _prefix(self, model: RobotModel, shown: str) -> None:
+        try:
+            probe = expand(self.files.urdf, self.pp, {**self.mappings, "prefix": PREFIX_PROBE},
+                           display_name=shown)
+            pmodel, _ = parse_urdf(probe.xml, file=shown)
+        except (XacroError, UrdfError) as exc:
+            self.add("PLEM210", "The URDF fails with prefix:=...",
+                     "The URDF expands with a prefix argument (multi-robot support)",
+                     f"Expanding with prefix:={PREFIX_PROBE} failed: "
+                     f"{getattr(exc, 'title', exc)}",
+                     "Make every name use ${prefix}", file=shown)
+            return
+        if set(pmodel.joints) == set(model.joints):
+            self.add("PLEM210", "The URDF does not support the prefix parameter",
+                     "A `prefix` xacro arg (default \"\") that prefixes every joint, link and "
+                     "ros2_control name",
+                     f"Expanding with prefix:={PREFIX_PROBE} changed no joint name",
+                     "Add <xacro:arg name=\"prefix\" default=\"\"/>, name joints and links "
+                     "\"${prefix}...\", and pass prefix=\"$(arg prefix)\" to the ros2_control "
+                     "macro", file=shown)
+            return
+        bad = sorted(j for j in pmodel.joints if not j.startswith(PREFIX_PROBE))
+        rc_names = [b.name for b in pmodel.ros2_control] + \
+                   [j.name for b in pmodel.ros2_control for j in b.joints]
+        bad_rc = sorted(n for n in rc_names if not n.startswith(PREFIX_PROBE))
+        if bad:
+            self.add("PLEM210", "Some joints do not take the prefix",
+                     "With prefix:=<p>, every joint name starts with <p>, so two robots with "
+                     "different prefixes can share one description",
+                     f"Not prefixed with prefix:={PREFIX_PROBE}: {', '.join(bad)}",
+                     "Name those joints \"${prefix}...\" (a single robot runs as it is)",
+                     file=shown, at=bad[0])
+        if bad_rc:
+            self.add("PLEM210", "Some ros2_control names do not take the prefix",
+                     "With prefix:=<p>, the ros2_control block and its joints start with <p>",
+                     f"Not prefixed with prefix:={PREFIX_PROBE}: {', '.join(bad_rc)}",
+                     "Use name=\"${prefix}...\" in the ros2_control macro and pass "
+                     "prefix=\"$(arg prefix)\" to it", file=shown)
+
+    # configs ------------------------------------------------------------------------------
+    def joint_limits(self, model: RobotModel) -> dict[str, JointLimits]:
+        if self.files.joint_limits is None:
+            return {}
+        limits, found = load_joint_limits(self.files.joint_limits, model,
+                                          display=self.files.display(self.files.joint_limits))
+        self.findings += found
+        return limits
+
+    def controllers(self, model: RobotModel) -> ControllersConfig | None:
+        if self.files.controllers is None:
+            return None
+        config, found = load_controllers(self.files.controllers, model,
+                                         display=self.files.display(self.files.controllers))
+        self.findings += found
+        return config
+
+    def srdf(self, model: RobotModel, limits: dict[str, JointLimits]
+             ) -> tuple[Srdf | None, str | None]:
+        path = self.files.srdf
+        if path is None:
+            return None, None
+        shown = self.files.display(path)
+        is_xacro = path.name.endswith(".xacro")
+        if is_xacro:
+            try:
+                text = expand(path, self.pp, display_name=shown).xml
+            except XacroError as exc:
+                self._from_error(exc)
+                return None, None
+        else:
+            try:
+                raw = path.read_bytes()
+            except OSError as exc:
+                self.add("PLEM004", f"Cannot read {shown}", "A readable SRDF file",
+                         exc.strerror or str(exc), "Fix the file's permissions", file=shown)
+                return None, None
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                self.add("PLEM501", f"{shown} is not text", "A UTF-8 XML SRDF file",
+                         "The file has bytes that are not UTF-8 (binary?)",
+                         "Point srdf/ at the right file", file=shown)
+                return None, None
+        try:
+            srdf, found = parse_srdf(text, file=shown)
+        except SrdfError as exc:
+            self.findings.extend(exc.findings)
+            return None, None
+        if is_xacro:  # line numbers of expanded text would mislead
+            found = [f if f.line is None else _without_line(f) for f in found]
+        self.findings += found
+        _check_srdf(srdf, model, limits, shown, None if is_xacro else srdf, self.add)
+        return srdf, text
+
+    def kinematics(self, srdf: Srdf | None) -> KinematicsConfig | None:
+        path = self.files.kinematics
+        if path is None:
+            return None
+        shown = self.files.display(path)
+        config, lines, found = load_kinematics(path, display=shown)
+        self.findings += found
+        if config is None:
+            return None
+        if srdf is None:
+            if self.files.srdf is None:
+                self.add("PLEM603", "kinematics.yaml is present but there is no SRDF",
+                         "kinematics.yaml configures the planner, which needs an SRDF",
+                         "No srdf/*.srdf: the planner will not start and the file is unused",
+                         "Add an SRDF, or remove kinematics.yaml", file=shown)
+            return config
+        groups = {g.name for g in srdf.groups}
+        for group in config.groups:
+            if group not in groups:
+                self.add("PLEM602", f"kinematics.yaml configures group '{group}', which is not "
+                                    "an SRDF group",
+                         "All kinematic groups match SRDF groups",
+                         f"SRDF groups: {', '.join(sorted(groups)) or 'none'}",
+                         "Rename the group to match the SRDF", file=shown,
+                         line=lines.line(group))
+        return config
+
+
+def _without_line(f: Finding) -> Finding:
+    import msgspec
+
+    return msgspec.structs.replace(f, line=None)
+
+
+def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], shown: str,
+                with_lines: Srdf | None, add) -> None:
+    def line(obj) -> int | None:
+        return getattr(obj, "line", None) if with_lines is not None else None
+
+    links, joints = model.links, model.joints
+    groups = {g.name: g for g in srdf.groups}
+    if srdf.robot and model.name and srdf.robot != model.name:
+        add("PLEM506", f"The SRDF is for robot '{srdf.robot}', the URDF is '{model.name}'",
+            "<robot name> is the same in the SRDF and the URDF",
+            f"SRDF '{srdf.robot}', URDF '{model.name}'", "Make the names match", shown)
+    for g in srdf.groups:
+        where = f"group '{g.name}'"
+        for base, tip in g.chains:
+            missing = [lk for lk in (base, tip) if lk not in links]
+            if missing:
+                add("PLEM502", f"SRDF {where} chain names link '{missing[0]}', which is not in "
+                               "the URDF",
+                    "Chain base_link and tip_link are URDF links",
+                    f"URDF links: {', '.join(links)}", "Fix the link name", shown, line(g))
+            elif model.chain(base, tip) is None:
+                add("PLEM502", f"SRDF {where} chain {base} -> {tip} is not a chain",
+                    "tip_link is a descendant of base_link",
+                    f"'{tip}' is not below '{base}' in the URDF tree",
+                    "Swap or fix base_link and tip_link", shown, line(g))
+        for j in g.joints:
+            if j not in joints:
+                add("PLEM502", f"SRDF {where} names joint '{j}', which is not in the URDF",
+                    "Group joints are URDF joints",
+                    f"URDF actuated joints: {', '.join(model.actuated)}",
+                    "Fix the joint name", shown, line(g))
+        for lk in g.links:
+            if lk not in links:
+                add("PLEM502", f"SRDF {where} names link '{lk}', which is not in the URDF",
+                    "Group links are URDF links", f"URDF links: {', '.join(links)}",
+                    "Fix the link name", shown, line(g))
+        for sub in g.subgroups:
+            if sub not in groups:
+                add("PLEM502", f"SRDF {where} names subgroup '{sub}', which is not defined",
+                    "Subgroups are groups defined in the SRDF",
+                    f"SRDF groups: {', '.join(groups)}", "Define the group or fix the name",
+                    shown, line(g))
+    for s in srdf.group_states:
+        where = f"group_state '{s.name}'"
+        if s.group not in groups:
+            add("PLEM503", f"SRDF {where} is for group '{s.group}', which is not defined",
+                "group_state group= names an SRDF group", f"SRDF groups: {', '.join(groups)}",
+                "Fix the group name", shown, line(s))
+        for j, value in s.values.items():
+            if j not in joints:
+                add("PLEM503", f"SRDF {where} sets joint '{j}', which is not in the URDF",
+                    "group_state joints are URDF joints",
+                    f"URDF actuated joints: {', '.join(model.actuated)}",
+                    "Fix the joint name", shown, line(s))
+                continue
+            lim = limits.get(j)
+            if lim is None or not lim.has_position_limits:
+                continue
+            if not math.isfinite(value) or not lim.min_position - 1e-9 <= value <= \
+                    lim.max_position + 1e-9:
+                add("PLEM503", f"SRDF {where} puts joint '{j}' at {value}, outside its limits",
+                    "group_state values are within the joint limits",
+                    f"'{j}' is limited to [{lim.min_position:.4f}, {lim.max_position:.4f}]",
+                    "Change the value, or the limits in joint_limits.yaml", shown, line(s))
+    for p in srdf.disable_collisions:
+        for lk in (p.link1, p.link2):
+            if lk not in links:
+                add("PLEM504", f"SRDF disable_collisions names link '{lk}', which is not in "
+                               "the URDF",
+                    "disable_collisions link1/link2 are URDF links",
+                    f"URDF links: {', '.join(links)}", "Fix or remove the entry", shown,
+                    line(p))
+    for v in srdf.virtual_joints:
+        if v.child_link not in links:
+            add("PLEM502", f"SRDF virtual_joint '{v.name}' child_link '{v.child_link}' is not "
+                           "in the URDF", "virtual_joint child_link is a URDF link",
+                f"URDF root link: {model.root_link}", "Use the URDF's root link", shown)
+    for e in srdf.end_effectors:
+        if e.parent_link not in links:
+            add("PLEM502", f"SRDF end_effector '{e.name}' parent_link '{e.parent_link}' is not "
+                           "in the URDF", "end_effector parent_link is a URDF link",
+                f"URDF links: {', '.join(links)}", "Fix the link name", shown)
+        for grp in (e.group, e.parent_group):
+            if grp and grp not in groups:
+                add("PLEM502", f"SRDF end_effector '{e.name}' names group '{grp}', which is "
+                               "not defined", "end_effector groups are SRDF groups",
+                    f"SRDF groups: {', '.join(groups)}", "Fix the group name", shown)
+    for j in srdf.passive_joints:
+        if j not in joints:
+            add("PLEM502", f"SRDF passive_joint '{j}' is not in the URDF",
+                "passive_joint names a URDF joint", f"URDF joints: {', '.join(joints)}",
+                "Fix or remove it", shown)

@@ -1,0 +1,255 @@
+"""Expand a xacro file in process, with ``$(find pkg)`` resolved through the package path.
+
+The PyPI ``xacro`` (2.1.x) resolves ``$(find)`` with ``ament_index_python``, which needs a ROS
+install prefix. Here :func:`expand` points it at :class:`~plem_runtime.description.package_path.PackagePath`
+instead. The traps measured in xacro 2.1.1, and what this module does about each:
+
+- ``xacro.process()`` raises SystemExit and leaves ``sys.stdout`` replaced: we call
+  ``process_file`` and catch its exceptions.
+- every mapping value must be a string: :func:`expand` converts them.
+- ``$(arg x)`` in the root element's attributes fails even when ``x`` is declared, because the
+  root's attributes are evaluated before its ``<xacro:arg>`` children: the error says so.
+- ``$(dirname)`` needs ``substitution_args_context['filename']``: set to the file.
+- relative includes resolve against a module-level file stack: ``process_file`` calls
+  ``init_stacks`` for us.
+- the module-level state is not thread-safe: one lock serialises every expansion.
+
+xacro writes its warnings to stderr; they are captured and returned, never mixed into output.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import re
+import threading
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
+
+from plem_runtime.errors import DescriptionError, PackageNotFoundError
+from plem_runtime.description.package_path import PackagePath
+
+_LOCK = threading.Lock()
+_XACRO_NS = ("http://www.ros.org/wiki/xacro", "http://wiki.ros.org/xacro",
+             "http://ros.org/wiki/xacro")
+_ARG_RE = re.compile(r"\$\(arg\s+([^\s)]+)\s*\)")
+
+#: The file size above which a xacro input is refused (a description is a few hundred kB).
+MAX_INPUT_BYTES = 8 * 1024 * 1024
+
+
+class XacroError(DescriptionError):
+    """xacro could not expand a file. ``missing_arg`` names an argument the file needs."""
+
+    def __init__(self, title: str, *, missing_arg: str | None = None, **kw) -> None:
+        super().__init__(title, **kw)
+        self.missing_arg = missing_arg
+
+
+@dataclass
+class Expansion:
+    """The expanded XML and what went into it."""
+
+    xml: str
+    #: Every file xacro opened (includes and load_yaml), resolved.
+    includes: list[Path] = field(default_factory=list)
+    #: xacro's own warnings (deprecations, redefinitions), one per line.
+    warnings: list[str] = field(default_factory=list)
+
+
+def _root_arg_uses(path: Path) -> tuple[set[str], dict[str, str | None]]:
+    """($(arg) names used in the root element's attributes, {declared arg: its default})."""
+    try:
+        root = ET.parse(path).getroot()
+    except (OSError, ET.ParseError):
+        return set(), {}
+    used = {m for v in root.attrib.values() for m in _ARG_RE.findall(v)}
+    declared = {
+        el.get("name", ""): el.get("default")
+        for ns in _XACRO_NS for el in root.iter(f"{{{ns}}}arg")
+    }
+    return used, declared
+
+
+def root_arg_default(path: Path, name: str) -> str | None:
+    """The literal default of ``name`` when the file uses $(arg name) in its root element's
+    attributes and declares it (the xacro trap above); None otherwise. Callers use it to
+    expand such a file anyway and report everything else it lacks."""
+    used, declared = _root_arg_uses(path)
+    default = declared.get(name)
+    if name in used and default is not None and "$(" not in default:
+        return default
+    return None
+
+
+def _exception_chain(exc: BaseException):
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        yield exc
+        exc = getattr(exc, "exc", None) or exc.__cause__ or exc.__context__
+
+
+def _needs_arg_error(path: Path, name: str, file_rel: str) -> XacroError:
+    used_in_root, declared = _root_arg_uses(path)
+    if name in used_in_root and name in declared:
+        why = (f"$(arg {name}) is used in the attributes of the root <robot> element; xacro "
+               f"evaluates those before the <xacro:arg name=\"{name}\"> declaration, so its "
+               "default never applies and the file only works with "
+               f"{name}:=... on the command line")
+    else:
+        why = f"$(arg {name}) is used but no value is given and no default is declared"
+    return XacroError(
+        f"{file_rel} needs the argument '{name}'",
+        what="xacro files must be independently executable without arguments "
+             "(`xacro my_robot.urdf.xacro` works as it is)",
+        why=why,
+        how=("Write a wrapper xacro that gives every argument a value, and make it the "
+             "package's urdf/*.urdf.xacro, for example:\n"
+             "        <robot name=\"my_robot\" xmlns:xacro=\"http://www.ros.org/wiki/xacro\">\n"
+             "          <xacro:include filename=\"base_robot.urdf.xacro\"/>\n"
+             f"          <xacro:base_robot {name}=\"...\" prefix=\"\"/>\n"
+             "        </robot>\n"
+             "      (and use a literal robot name, not $(arg ...), in <robot name=...>)"),
+        file=file_rel, code="PLEM202", missing_arg=name,
+    )
+
+
+def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object] | None = None,
+           *, display_name: str | None = None) -> Expansion:
+    """Expand ``path`` and return the XML text.
+
+    ``mappings`` are xacro arguments (``prefix`` -> ``"left_"``); values are converted to str.
+    Raises :class:`XacroError` with a WHAT/WHY/HOW text on any failure.
+    """
+
+    import xacro
+    import xacro.substitution_args as subst
+
+    file_rel = display_name or str(path)
+    path = path.absolute()
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise XacroError(
+            f"Cannot read {file_rel}",
+            what="A readable xacro file", why=f"{type(exc).__name__}: {exc.strerror or exc}",
+            how="Check that the file exists and is readable (permissions, broken symlink)",
+            file=file_rel, code="PLEM004",
+        ) from None
+    if size > MAX_INPUT_BYTES:
+        raise XacroError(
+            f"{file_rel} is too large to be a robot description",
+            what=f"A xacro file under {MAX_INPUT_BYTES // (1024 * 1024)} MiB",
+            why=f"The file is {size} bytes", how="Point the package at the right file",
+            file=file_rel, code="PLEM201",
+        )
+    args = {str(k): str(v) for k, v in (mappings or {}).items()}
+    missing_packages: list[str] = []
+
+    def find(pkg: str) -> str:
+        try:
+            return package_path.find_path(pkg)
+        except PackageNotFoundError:
+            missing_packages.append(pkg)
+            raise
+
+    stderr = io.StringIO()
+    with _LOCK:
+        saved_find, saved_dict_find = subst._eval_find, subst._eval_dict.get("find")
+        subst._eval_find = find
+        subst._eval_dict["find"] = find
+        xacro.all_includes = []
+        xacro.substitution_args_context.clear()
+        xacro.substitution_args_context["filename"] = str(path)
+        xacro.verbosity = 0
+        try:
+            with contextlib.redirect_stderr(stderr):
+                doc = xacro.process_file(str(path), mappings=args)
+                text = doc.toprettyxml(indent="  ")
+            includes = [Path(p).resolve() for p in xacro.all_includes]
+            where = None
+        except Exception as exc:  # xacro raises anything from eval(); all are user errors
+            where = list(xacro.filestack or [])
+            error = exc
+        else:
+            error = None
+        finally:
+            subst._eval_find = saved_find
+            if saved_dict_find is not None:
+                subst._eval_dict["find"] = saved_dict_find
+            xacro.substitution_args_context.clear()
+            xacro.all_includes = []
+    warnings = [ln for ln in stderr.getvalue().splitlines() if ln.strip()]
+    if error is None:
+        return Expansion(text, includes, warnings)
+    raise _translate(error, path, file_rel, where or [], missing_packages) from None
+
+
+def _translate(error: BaseException, path: Path, file_rel: str, stack: list,
+               missing_packages: list[str]) -> XacroError:
+    import xml.parsers.expat
+
+    import xacro.substitution_args as subst
+
+    chain = list(_exception_chain(error))
+    in_file = next((str(f) for f in reversed(stack) if f), file_rel)
+    if Path(in_file).absolute() == path:
+        in_file = file_rel
+    for exc in chain:
+        if isinstance(exc, subst.ArgException):
+            return _needs_arg_error(path, str(exc.args[0]) if exc.args else "?", file_rel)
+    if missing_packages:
+        pkg = missing_packages[-1]
+        return XacroError(
+            f"{file_rel} includes from package '{pkg}', which is not on the package path",
+            what=f"$(find {pkg}) resolves through the package path",
+            why=f"No package named '{pkg}' in PLEM_PACKAGE_PATH, AMENT_PREFIX_PATH, "
+                "ROS_PACKAGE_PATH or the built-ins",
+            how=f"Add the folder holding '{pkg}' (the vendor package) to PLEM_PACKAGE_PATH",
+            file=in_file, code="PLEM201",
+        )
+    for exc in chain:
+        if isinstance(exc, xml.parsers.expat.ExpatError):
+            return XacroError(
+                f"{Path(in_file).name} is not valid XML",
+                what="A well-formed XML (xacro) file",
+                why=f"XML parse error: {xml.parsers.expat.ErrorString(exc.code)} "
+                    f"at line {exc.lineno}, column {exc.offset}",
+                how="Fix the XML at that line (an unclosed tag, a stray '&' or '<', "
+                    "a missing quote)",
+                file=in_file, line=exc.lineno, code="PLEM203",
+            )
+    missing = next((e.filename for e in chain
+                    if isinstance(e, FileNotFoundError) and e.filename), None)
+    if missing is None:
+        missing = next((" ".join(str(e).split()) for e in chain if "No such file" in str(e)),
+                       None)
+    if missing is not None:
+        how = ("Fix the include path. A $(find pkg)/... path points into the package's "
+               "source folder here; a package whose install layout differs from its "
+               "source layout needs a wrapper package")
+        _, declared = _root_arg_uses(path)
+        for arg, default in declared.items():
+            if default and "$(" not in default and len(default) > 1 and \
+                    re.search(rf"[/\\]{re.escape(default)}([/\\.]|$)", str(missing)):
+                how = (f"The default of the argument '{arg}' ({default!r}) selects this file: "
+                       f"write a wrapper xacro that sets {arg} to a real value")
+                break
+        return XacroError(
+            f"{file_rel} includes a file that does not exist",
+            what="Every <xacro:include> and xacro.load_yaml() file exists",
+            why=f"Not found: {missing}", how=how, file=in_file, code="PLEM201",
+        )
+    message = " ".join(str(error).split()) or type(error).__name__
+    if isinstance(error, RecursionError):
+        message = "macro recursion too deep (a macro that calls itself?)"
+    return XacroError(
+        f"xacro failed on {file_rel}",
+        what="A xacro file that expands without arguments",
+        why=message[:600],
+        how="Run `xacro <file>` to see the failing macro, then fix the file",
+        file=in_file, code="PLEM201",
+    )

@@ -1,0 +1,180 @@
+"""What every component process shares: logging, signals, the parent's death, the plan.
+
+A node's ``main(argv) -> int`` calls :func:`run_node` with a function that does the work;
+it gets a :class:`NodeContext` with the plan, a stop event set by SIGINT/SIGTERM (or by the
+supervisor's death), and the component's logger. User errors print WHAT/WHY/HOW and exit 1;
+the process exits with a meaningful code on every path.
+
+Parent death: when started by ``plem-launch`` (``PLEM_SUPERVISOR_PID`` set), the node asks
+the kernel for SIGTERM when its parent dies (``PR_SET_PDEATHSIG``) and also watches the
+parent pid, so no node outlives a SIGKILLed supervisor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import ctypes.util
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from plem_runtime.errors import PlemError, format_block
+from plem_runtime.plan import LaunchPlan, read_plan
+
+_PR_SET_PDEATHSIG = 1
+
+
+#: Seconds a node may take to shut down once asked before it is forced out (os._exit):
+#: with its supervisor gone nobody would escalate to SIGKILL.
+SHUTDOWN_GRACE = 10.0
+
+
+@dataclass
+class NodeContext:
+    name: str
+    plan: LaunchPlan
+    stop: threading.Event
+    log: logging.Logger
+    params: dict = field(default_factory=dict)
+    args: argparse.Namespace | None = None
+    #: Last-resort cleanups (e.g. removing a shared-memory segment) run before a forced exit.
+    last_resort: list = field(default_factory=list)
+
+
+def _shutdown_guard(ctx: "NodeContext") -> None:
+    """Once stop is set, force the process out if it has not exited in SHUTDOWN_GRACE."""
+    def guard() -> None:
+        ctx.stop.wait()
+        time.sleep(SHUTDOWN_GRACE)
+        print(f"ERROR: {ctx.name} did not shut down within {SHUTDOWN_GRACE:g} s; forcing "
+              "it out", file=sys.stderr, flush=True)
+        for cleanup in ctx.last_resort:
+            try:
+                cleanup()
+            except Exception:
+                pass
+        os._exit(1)
+
+    threading.Thread(target=guard, name="shutdown-guard", daemon=True).start()
+
+    @property
+    def robot(self) -> str:
+        return self.plan.robot_name
+
+
+def install_stop_handlers(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop``, once. Python runs handlers in the main thread between
+    bytecodes, so a second signal can arrive while the first handler is inside
+    ``Event.set()`` holding its lock; calling set() again there deadlocks the process (seen
+    when a supervisor's death delivered SIGTERM twice). The guard makes later signals
+    no-ops."""
+    fired = []
+
+    def on_signal(signum, frame) -> None:
+        if fired:
+            return
+        fired.append(signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+
+def setup_logging(name: str, level: str = "info") -> logging.Logger:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(getattr(logging, level.upper(), logging.INFO))
+    return logging.getLogger(f"plem.{name}")
+
+
+def _watch_parent(stop: threading.Event, parent: int) -> None:
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        stop.set()
+        return
+
+    def watch() -> None:
+        while not stop.wait(0.2):
+            if os.getppid() != parent:
+                stop.set()
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def common_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--plan", help="launch plan (plan.json written by plem-launch)")
+    parser.add_argument("--package", help="standalone: description package name or path")
+    parser.add_argument("--robot", help="standalone: robot name (default: from the package)")
+    parser.add_argument("--connect", action="append", default=[],
+                        help="standalone: Zenoh router endpoint (repeatable)")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="standalone: a component parameter (YAML value)")
+    parser.add_argument("--log-level", default=None)
+
+
+def load_plan(args, component: str) -> LaunchPlan:
+    if args.plan:
+        return read_plan(Path(args.plan))
+    from plem_runtime.launch.standalone import plan_for
+
+    return plan_for(args.package or "wim_description", robot_name=args.robot,
+                    connect=args.connect or None, component=component,
+                    params=_parse_params(args.param))
+
+
+def _parse_params(items: list[str]) -> dict:
+    import yaml
+
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise PlemError(f"Bad --param '{item}'", what="--param NAME=VALUE",
+                            why="no '=' in it", how="For example --param rate=500")
+        out[name] = yaml.safe_load(value)
+    return out
+
+
+def run_node(name: str, argv: list[str] | None, work: Callable[[NodeContext], int],
+             extra_args: Callable[[argparse.ArgumentParser], None] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=f"plem-{name.replace('_', '-')}")
+    common_arguments(parser)
+    if extra_args:
+        extra_args(parser)
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    parent = os.environ.get("PLEM_SUPERVISOR_PID")
+    if parent:
+        _watch_parent(stop, int(parent))
+    log = setup_logging(name, args.log_level or "info")
+    try:
+        plan = load_plan(args, name)
+        if args.log_level is None:
+            setup_logging(name, plan.log_level)
+        ctx = NodeContext(name=name, plan=plan, stop=stop, log=log,
+                          params=dict(plan.component(name).params), args=args)
+        _shutdown_guard(ctx)
+        return int(work(ctx))
+    except PlemError as err:
+        print(err.render(), file=sys.stderr, flush=True)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:
+        log.exception("%s crashed", name)
+        print(format_block("ERROR", f"{name} crashed", what=f"{name} to keep running",
+                           why=f"{type(exc).__name__}: {exc}",
+                           how="See the traceback above; report it as a bug"),
+              file=sys.stderr, flush=True)
+        return 1

@@ -1,0 +1,252 @@
+"""Resolve a bringup: arguments -> package -> checks -> generated files -> LaunchPlan.
+
+The pipeline of ``plem-launch`` before any process starts (STYLE: a bringup is data before
+it is processes):
+
+1. **Resolve** the package through the package path (``robot_type:=X`` means
+   ``X_description``) and apply the ``urdf_file:=``/``srdf_file:=`` overrides.
+2. **Check** it as the spec's Validation Timing says for launch time and node startup (file
+   existence, YAML and XML syntax, ros2_control tags, joint count and types): every error
+   stops the launch with WHAT/WHY/HOW before any process starts; warnings are logged.
+3. **Generate** into a new launch folder: the expanded URDF (and SRDF), ``controllers.yaml``
+   when the package has none, ``kinematics.yaml`` when there is an SRDF and none, and the
+   plan. The package is never written to.
+4. **Decide** which components start, and why.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgspec
+
+from plem_runtime.atomicio import write_atomic
+from plem_runtime.bus.session import DEFAULT_ROUTER
+from plem_runtime.description.controllers_config import generate_controllers_yaml
+from plem_runtime.description.loader import BUILTIN_HARDWARE, load
+from plem_runtime.errors import PlemError, UsageError
+from plem_runtime.description.findings import Finding
+from plem_runtime.description.kinematics_config import generate_kinematics_yaml
+from plem_runtime.launch.launch_file import COMPONENTS
+from plem_runtime.launch.arguments import LaunchArgs
+from plem_runtime.plan import ComponentPlan, LaunchPlan, ZenohPlan
+from plem_runtime.launch.description_to_plan import hardware_from, joints_from
+from plem_runtime.launch import launch_folder
+
+LOG = "[plem_launch]"
+
+
+@dataclass
+class Resolution:
+    plan: LaunchPlan
+    info: list[str] = field(default_factory=list)  # the spec's INFO lines, in order
+    warnings: list[Finding] = field(default_factory=list)
+
+
+def node_module(component: str) -> str:
+    """The module the supervisor runs for ``component`` (``python -P -m <module>``)."""
+    return f"nodes.{component}"
+
+
+def node_available(component: str) -> bool:
+    return importlib.util.find_spec(node_module(component)) is not None
+
+
+def _connect_from_listen(listen: list[str]) -> list[str]:
+    """Where local components connect: the router's listen endpoints (0.0.0.0 -> loopback)."""
+    out = []
+    for ep in listen:
+        proto, _, rest = ep.partition("/")
+        host, _, port = rest.rpartition(":")
+        if host in ("0.0.0.0", "[::]", "::"):
+            host = "127.0.0.1"
+        out.append(f"{proto}/{host}:{port}")
+    return out
+
+
+def _security(args: LaunchArgs) -> tuple[str, str, str, list[str]]:
+    """The security profile's router and robot configs, and where the router listens."""
+    from plem_runtime.bus.security import check_profile, router_listen
+
+    if args.zenoh_config:
+        raise UsageError("plem-launch: zenoh_config:= and zenoh_security:= both given",
+                         what="One Zenoh configuration for the router",
+                         why="The security profile brings its own router config",
+                         how="Keep zenoh_security:= (edit its router.json5 for other settings)")
+    folder = check_profile(args.zenoh_security)
+    listen = list(args.zenoh_listen) or router_listen(folder)
+    for ep in listen:
+        if not ep.startswith("tls/"):
+            raise UsageError(f"plem-launch: zenoh_listen:={ep} with the security profile",
+                             what="A tls/<host>:<port> endpoint",
+                             why="The secure profile listens on TLS only (with mTLS)",
+                             how="For example zenoh_listen:=tls/127.0.0.1:7447")
+    return (str(folder), str(folder / "router.json5"), str(folder / "robot.json5"), listen)
+
+
+def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
+    package = args.description_package
+    if args.robot_type:
+        if "description_package" in args.given:
+            raise UsageError(
+                "plem-launch: robot_type:= and description_package:= both given",
+                what="One way of naming the robot",
+                why=f"robot_type:={args.robot_type} and "
+                    f"description_package:={args.description_package}",
+                how="Keep description_package:= (robot_type:= is the legacy form)")
+        package = f"{args.robot_type}_description"
+    description, warnings = load(package, urdf_file=args.urdf_file, srdf_file=args.srdf_file)
+    res = Resolution(plan=None, warnings=list(warnings))  # type: ignore[arg-type]
+    robot = args.robot_name or description.robot_name
+    folder = launch_folder.create() if create_folder else None
+
+    def put(name: str, text: str) -> str | None:
+        if folder is None:
+            return None
+        write_atomic(folder / name, text)
+        return str(folder / name)
+
+    urdf_path = put("robot.urdf", description.urdf_xml) or str(description.files.urdf)
+    srdf_path = None
+    if description.srdf is not None:
+        srdf_path = put("robot.srdf", description.srdf_xml) or str(description.files.srdf)
+    if description.files.controllers is not None:
+        controllers = str(description.files.controllers)
+    else:
+        res.info.append("Auto-generating controllers.yaml (joint trajectory controller, from "
+                        "joint_limits.yaml)")
+        controllers = put("controllers.yaml",
+                          generate_controllers_yaml(list(description.model.actuated)))
+    kinematics = None
+    if description.srdf is not None:
+        if description.files.kinematics is not None:
+            kinematics = str(description.files.kinematics)
+        else:
+            res.info.append("Auto-generating kinematics.yaml (KDL solver)")
+            kinematics = put("kinematics.yaml",
+                             generate_kinematics_yaml([g.name for g in description.srdf.groups]))
+    else:
+        res.info.append("SRDF not found - MoveIt will not be started")
+
+    components = _components(args, description, res)
+    listen = list(args.zenoh_listen)
+    router_config, client_config, security_dir = args.zenoh_config, None, None
+    if args.zenoh_security:
+        security_dir, router_config, client_config, listen = _security(args)
+    if not listen and not args.zenoh_connect:
+        listen = [DEFAULT_ROUTER]
+    connect = _connect_from_listen(listen) if listen else list(args.zenoh_connect)
+    plan = LaunchPlan(
+        robot_name=robot, package=description.package.name,
+        package_path=str(description.package.path),
+        launch_dir=str(folder) if folder else None, urdf_file=urdf_path, srdf_file=srdf_path,
+        dof=description.model.dof, joints=joints_from(description),
+        hardware=hardware_from(description), controllers_file=controllers,
+        kinematics_file=kinematics, components=components,
+        zenoh=ZenohPlan(connect=connect, listen=listen,
+                        user_config=router_config, remote=list(args.zenoh_connect),
+                        client_config=client_config, security=security_dir),
+        log_level=args.log_level)
+    res.plan = plan
+    write_plan(plan)
+    return res
+
+
+def write_plan(plan: LaunchPlan) -> None:
+    """``<launch folder>/plan.json``, the file every component reads (none without a folder)."""
+    if plan.launch_dir:
+        write_atomic(Path(plan.launch_dir) / "plan.json",
+                     msgspec.json.format(msgspec.json.encode(plan).decode(), indent=2) + "\n")
+
+
+def _components(args: LaunchArgs, description, res: Resolution) -> dict[str, ComponentPlan]:
+    has_srdf = description.srdf is not None
+    out: dict[str, ComponentPlan] = {}
+    for name in COMPONENTS:
+        params = dict(args.parameters.get(name, {}))
+        if name == "planner":
+            if args.planner == "true" and not has_srdf:
+                raise PlemError(
+                    "planner:=true but the package has no SRDF",
+                    what="An SRDF (srdf/*.srdf or srdf_file:=) for the planner",
+                    why=f"Package '{description.package.name}' has no SRDF",
+                    how="Add an SRDF (plem create-description --with-moveit writes one), pass "
+                        "srdf_file:=/path, or use planner:=auto|false")
+            enabled = has_srdf if args.planner == "auto" else args.planner == "true"
+            reason = {("auto", True): "planner:=auto and an SRDF was found",
+                      ("auto", False): "planner:=auto and no SRDF was found"}.get(
+                (args.planner, enabled), f"planner:={args.planner}")
+        else:
+            enabled = getattr(args, name)
+            reason = f"{name}:={str(enabled).lower()}" + \
+                ("" if name in args.given else " (default)")
+        if name == "rt_driver" and args.rate is not None:
+            params["rate"] = args.rate
+        if name == "bridge":
+            if args.bridge_host is not None:
+                params["host"] = args.bridge_host
+            if args.bridge_port is not None:
+                params["port"] = args.bridge_port
+        if name == "ai_server":
+            if args.ai_host is not None:
+                params["host"] = args.ai_host
+            if args.ai_port is not None:
+                params["port"] = args.ai_port
+        if enabled and not node_available(name):
+            reason += "; not available in this version of plem-runtime"
+        out[name] = ComponentPlan(name=name, enabled=bool(enabled), reason=reason,
+                                  params=params, restart=dict(args.restart.get(name, {})))
+    if out["planner"].enabled and description.kinematics is not None:
+        from plem_runtime.description.kinematics_config import KDL_SOLVER
+        from plem_runtime.plugins import KINEMATICS_GROUP, installed
+
+        solvers = {KDL_SOLVER, *installed(KINEMATICS_GROUP)}
+        for group, params in description.kinematics.groups.items():
+            if params.kinematics_solver not in solvers:
+                raise PlemError(
+                    f"Kinematics solver '{params.kinematics_solver}' (group '{group}') is not "
+                    "installed",
+                    what="A solver plugin that is installed and loadable (spec: Custom "
+                         "Kinematics Solver)",
+                    why=f"Installed solvers: {', '.join(sorted(solvers))}",
+                    how=f"Install the package that provides it (entry-point group "
+                        f"'{KINEMATICS_GROUP}'), use {KDL_SOLVER}, or planner:=false")
+    cm, drv = out["controller_manager"], out["rt_driver"]
+    if cm.enabled and not drv.enabled:
+        plugins = {hw.plugin for hw in description.model.ros2_control}
+        if BUILTIN_HARDWARE in plugins:
+            raise PlemError(
+                "controller_manager:=true needs the RT driver on this host",
+                what=f"The {BUILTIN_HARDWARE} plugin talks to the RT driver through shared "
+                     "memory, so both run on the same host",
+                why="rt_driver:=false and the URDF's hardware plugin is "
+                    f"{BUILTIN_HARDWARE}",
+                how="Start rt_driver here too, or use controller_manager:=false on this host, "
+                    "or switch the plugin to mock_components/GenericSystem (or your own) to run "
+                    "without the RT driver")
+    return out
+
+
+def describe(res: Resolution, router: bool) -> str:
+    """The plan as text, for ``plem-launch --print`` and the start-up log."""
+    p = res.plan
+    lines = [f"robot:        {p.robot_name} ({p.dof} DOF: {', '.join(j.name for j in p.joints)})",
+             f"package:      {p.package} ({p.package_path})",
+             f"urdf:         {p.urdf_file}",
+             f"srdf:         {p.srdf_file or '(none)'}",
+             f"controllers:  {p.controllers_file}",
+             f"kinematics:   {p.kinematics_file or '(none)'}",
+             f"launch dir:   {p.launch_dir}",
+             f"zenoh:        {'router listening on ' + ', '.join(p.zenoh.listen) if router else 'no local router'}"
+             f"; components connect to {', '.join(p.zenoh.connect)}"
+             + (f"; security profile {p.zenoh.security} (TLS, mTLS, ACL)"
+                if p.zenoh.security else ""),
+             "components:"]
+    for c in p.components.values():
+        state = "start" if c.enabled and node_available(c.name) else \
+            "not available" if c.enabled else "off"
+        params = f" {c.params}" if c.params else ""
+        lines.append(f"  {c.name:<19} {state:<14} ({c.reason}){params}")
+    return "\n".join(lines)

@@ -1,0 +1,558 @@
+"""The supervisor: turns a LaunchPlan into processes and keeps them up.
+
+It hosts this host's Zenoh router, starts the components in dependency order (rt_driver,
+then controller_manager, then planner, bridge and ai_server), and counts a component ready
+when its liveliness token ``plem/<robot>/alive/<component>`` appears.
+
+Each component is an explicit state machine::
+
+    stopped --start--> starting --token--> running --exit/hang--> backoff --delay--> starting
+    starting|running --exit, policy spent--> failed;  any --shutdown--> stopping --> stopped
+    unavailable: enabled, but this version has no such node (reported, never started)
+
+Restart policies, as supervisord's and dora's: ``never``, ``on-failure`` (a non-zero exit, a
+crash, a hang or a start that never got ready) or ``always``; at most ``max_restarts`` in
+``window`` seconds, then ``failed``; exponential back-off from ``backoff_initial`` to
+``backoff_max``. Defaults (:data:`DEFAULT_POLICIES`): every component ``on-failure``, 5
+restarts in 60 s, back-off 0.5 s doubling to 8 s, 20 s to get ready.
+
+A crash of one component does not stop the others. The declared dependency: when rt_driver
+dies, the controller manager's hardware interface sees it go (heartbeat) and holds; the
+supervisor logs it and restarts the driver, and the controller manager re-attaches.
+
+A hung component (SIGSTOP, a deadlock) loses its token when its Zenoh lease expires (1 s);
+the supervisor then kills it and restarts it like a crash.
+
+Shutdown (SIGINT/SIGTERM): components stop in reverse order, each SIGINT, then SIGTERM after
+``stop_timeout``, then SIGKILL. Children run in their own process groups (a terminal's Ctrl-C
+reaches only the supervisor, which keeps the order) and die with it if it is killed
+(PR_SET_PDEATHSIG and a parent watch, see plem_runtime.launch.node_runtime).
+"""
+
+from __future__ import annotations
+
+import collections
+import enum
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, TextIO
+
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import instance_id
+from plem_runtime.launch.launch_file import COMPONENTS
+from plem_runtime.plan import LaunchPlan
+from plem_runtime.launch.resolve import node_available, node_module
+
+ANSI_RE = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+COLOURS = {"rt_driver": "\x1b[36m", "controller_manager": "\x1b[32m", "planner": "\x1b[35m",
+           "bridge": "\x1b[34m", "ai_server": "\x1b[33m", "plem_launch": "\x1b[1m"}
+
+
+class State(enum.Enum):
+    STOPPED = "stopped"
+    STARTING = "starting"
+    RUNNING = "running"
+    BACKOFF = "backoff"
+    STOPPING = "stopping"
+    FAILED = "failed"
+    UNAVAILABLE = "unavailable"
+
+
+EDGES = {
+    State.STOPPED: {State.STARTING, State.UNAVAILABLE},
+    State.STARTING: {State.RUNNING, State.BACKOFF, State.FAILED, State.STOPPING, State.STOPPED},
+    State.RUNNING: {State.BACKOFF, State.FAILED, State.STOPPING, State.STOPPED},
+    State.BACKOFF: {State.STARTING, State.STOPPED, State.FAILED},
+    State.STOPPING: {State.STOPPED, State.FAILED},
+    State.FAILED: {State.STOPPED},
+    State.UNAVAILABLE: set(),
+}
+
+
+class TransitionError(RuntimeError):
+    pass
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    mode: str = "on-failure"  # never | on-failure | always
+    max_restarts: int = 5  # within window
+    window: float = 60.0  # s
+    backoff_initial: float = 0.5  # s before the first restart
+    backoff_max: float = 8.0  # s
+    ready_timeout: float = 20.0  # s from start to the liveliness token
+    stop_timeout: float = 5.0  # s after SIGINT before SIGTERM, and again before SIGKILL
+
+
+DEFAULT_POLICIES = {name: RestartPolicy() for name in COMPONENTS}
+
+
+def policy_from(base: RestartPolicy, overrides: dict, component: str) -> RestartPolicy:
+    """``base`` with a launch file's overrides; a ConfigError names a bad key or value."""
+    import dataclasses
+
+    from plem_runtime.errors import ConfigError
+
+    known = {f.name: f.type for f in dataclasses.fields(RestartPolicy)}
+    for key, value in overrides.items():
+        if key not in known:
+            raise ConfigError(f"Unknown restart policy key '{key}' for {component}",
+                              what=f"One of {', '.join(known)}", why=f"Got '{key}'",
+                              how="Fix the launch file's restart= entry")
+    mode = overrides.get("mode", base.mode)
+    if mode not in ("never", "on-failure", "always"):
+        raise ConfigError(f"Unknown restart mode '{mode}' for {component}",
+                          what="never, on-failure or always", why=f"Got '{mode}'",
+                          how="Fix the launch file's restart= entry")
+    try:
+        return dataclasses.replace(base, **{k: (type(getattr(base, k))(v)) for k, v in
+                                            overrides.items()})
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"Invalid restart policy for {component}", what="numbers for the "
+                          "counts and times", why=str(exc), how="Fix the launch file") from None
+
+
+def backoff_delay(policy: RestartPolicy, attempt: int) -> float:
+    """The wait before restart number ``attempt`` (1-based): initial * 2^(attempt-1)."""
+    return min(policy.backoff_max, policy.backoff_initial * (2 ** max(0, attempt - 1)))
+
+
+@dataclass
+class Component:
+    name: str
+    policy: RestartPolicy
+    enabled: bool = True
+    state: State = State.STOPPED
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    started_at: float = 0.0
+    ready_at: float = 0.0
+    retry_at: float = 0.0
+    exit_code: int | None = None
+    reason: str = ""
+    restart_times: collections.deque = field(default_factory=collections.deque)
+    lost_token_at: float = 0.0
+
+    def transition(self, new: State, reason: str, log: Callable[[str, str], None]) -> None:
+        if new not in EDGES[self.state]:
+            raise TransitionError(
+                f"component {self.name}: {self.state.value} -> {new.value} is not a "
+                f"transition; from {self.state.value} it can go to "
+                f"{', '.join(s.value for s in EDGES[self.state]) or 'nothing'}")
+        old = self.state
+        self.state = new
+        self.reason = reason
+        log("plem_launch", f"{'ERROR' if new is State.FAILED else 'INFO'}: {self.name}: "
+                           f"{old.value} -> {new.value} ({reason})")
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc is not None else None
+
+
+class LogPump(threading.Thread):
+    """Copies a child's output line by line: prefixed (coloured on a terminal) to the
+    supervisor's output, and plain to logs/<component>.log in the launch folder."""
+
+    def __init__(self, name: str, stream: TextIO, out, logfile: Path | None) -> None:
+        super().__init__(name=f"log-{name}", daemon=True)
+        self.component, self.stream, self.out, self.logfile = name, stream, out, logfile
+
+    def run(self) -> None:
+        f = open(self.logfile, "a", buffering=1) if self.logfile else None
+        try:
+            for line in self.stream:
+                line = line.rstrip("\n")
+                if f is not None:
+                    f.write(ANSI_RE.sub("", line) + "\n")
+                self.out(self.component, line)
+        except ValueError:
+            pass  # the stream closed under us at shutdown
+        finally:
+            if f is not None:
+                f.close()
+
+
+class Output:
+    """The supervisor's own output: ``[component] line``, coloured on a terminal; under
+    systemd (JOURNAL_STREAM or INVOCATION_ID) plain with syslog priority prefixes."""
+
+    def __init__(self, stream=None) -> None:
+        self.stream = stream or sys.stdout
+        self.journal = bool(os.environ.get("JOURNAL_STREAM") or os.environ.get("INVOCATION_ID"))
+        self.colour = not self.journal and hasattr(self.stream, "isatty") and \
+            self.stream.isatty() and not os.environ.get("NO_COLOR")
+        self.lock = threading.Lock()
+
+    @staticmethod
+    def priority(line: str) -> int:
+        head = line.lstrip()[:16].upper()
+        if head.startswith(("ERROR", "CRITICAL", "FATAL", "TRACEBACK")):
+            return 3
+        if head.startswith("WARNING"):
+            return 4
+        if head.startswith("DEBUG"):
+            return 7
+        return 6
+
+    def __call__(self, component: str, line: str) -> None:
+        if self.journal:
+            text = f"<{self.priority(line)}>[{component}] {ANSI_RE.sub('', line)}"
+        elif self.colour:
+            text = f"{COLOURS.get(component, '')}[{component}]\x1b[0m {line}"
+        else:
+            text = f"[{component}] {ANSI_RE.sub('', line)}"
+        with self.lock:
+            try:
+                self.stream.write(text + "\n")
+                self.stream.flush()
+            except (BrokenPipeError, ValueError):
+                pass
+
+
+class Supervisor:
+    def __init__(self, plan: LaunchPlan, plan_file: Path, *, bus, out: Output | None = None,
+                 policies: dict[str, RestartPolicy] | None = None,
+                 on_ready: Callable[[], None] | None = None,
+                 publish_status: bool = True) -> None:
+        self.plan = plan
+        #: Off for a supervisor of one part (plem-launch --only=...): several would disagree
+        self.publish_status = publish_status
+        self.plan_file = plan_file
+        self.bus = bus
+        self.out = out or Output()
+        self.on_ready = on_ready
+        self.stop_event = threading.Event()
+        self.components: list[Component] = []
+
+        for name in COMPONENTS:
+            cp = plan.component(name)
+            policy = (policies or DEFAULT_POLICIES).get(name, RestartPolicy())
+            if cp.restart:
+                policy = policy_from(policy, cp.restart, name)
+            comp = Component(name, policy, enabled=cp.enabled, reason=cp.reason)
+            if cp.enabled and not node_available(name):
+                comp.transition(State.UNAVAILABLE, "not available in this version",
+                                self._quiet)
+            self.components.append(comp)
+        self.alive: set[tuple[str, str]] = set()  # (component, instance) of every token
+        self._requests: queue.Queue = queue.Queue()
+        self._alive_lock = threading.Lock()
+        self._changed = threading.Event()
+        self.ready = False
+        self.exit_code = 0
+        self.host = instance_id()  # the <host>-<pid> its children's tokens also carry
+
+    # helpers ------------------------------------------------------------------------------
+    def log(self, component: str, line: str) -> None:
+        self.out(component, line)
+
+    def _quiet(self, component: str, line: str) -> None:
+        pass
+
+    def _on_token(self, sample) -> None:
+        import zenoh
+
+        f = keys.fields(keys.ALIVE, sample.key_expr)
+        if f is None:
+            return
+        token = (f["component"], f["instance"])
+        with self._alive_lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(token)
+            else:
+                self.alive.discard(token)
+        self._changed.set()
+
+    def _has_token(self, comp: "Component") -> bool:
+        """Does this supervisor's own child hold its token? The same component on another
+        host (a policy host's AI server) has a token of its own, which must not count."""
+        if comp.proc is None:
+            return False
+        with self._alive_lock:
+            return (comp.name, instance_id(comp.proc.pid)) in self.alive
+
+    def status(self) -> m.SupervisorStatus:
+        now = time.monotonic()
+        return m.SupervisorStatus(
+            stamp=time.time(), robot=self.plan.robot_name, ready=self.ready,
+            host=self.host,
+            launch_dir=self.plan.launch_dir,
+            components=[m.ComponentStatus(
+                name=c.name, enabled=c.enabled, state=c.state.value, pid=c.pid
+                if c.state in (State.STARTING, State.RUNNING, State.STOPPING) else None,
+                restarts=c.restarts,
+                uptime=now - c.ready_at if c.state is State.RUNNING else 0.0,
+                exit_code=c.exit_code, reason=c.reason) for c in self.components])
+
+    def publish(self) -> None:
+        if not self.publish_status:
+            return
+        try:
+            self.bus.publish(keys.SUPERVISOR_STATUS, self.status())
+        except Exception as exc:  # the bus is best effort; supervision goes on
+            self.log("plem_launch", f"WARNING: could not publish the status: {exc}")
+
+    # processes ------------------------------------------------------------------------------
+    def _spawn(self, comp: Component) -> None:
+        env = dict(os.environ)
+        env["PLEM_SUPERVISOR_PID"] = str(os.getpid())
+        env["PYTHONUNBUFFERED"] = "1"
+        env.pop("NOTIFY_SOCKET", None)  # only the supervisor speaks to systemd
+        # -P: the working directory is never on sys.path, so a checkout or any folder the
+        # user started plem-launch in cannot shadow the installed code; the child works in
+        # the launch folder, so a relative path in the user's shell changes nothing either.
+        cmd = [sys.executable, "-P", "-m", node_module(comp.name), "--plan",
+               str(self.plan_file)]
+        comp.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, text=True, env=env,
+                                     start_new_session=True,
+                                     cwd=self.plan.launch_dir or self.plan_file.parent)
+        logdir = Path(self.plan.launch_dir) / "logs" if self.plan.launch_dir else None
+        LogPump(comp.name, comp.proc.stdout, self.out,
+                logdir / f"{comp.name}.log" if logdir else None).start()
+        comp.started_at = time.monotonic()
+        comp.exit_code = None
+        comp.lost_token_at = 0.0
+
+    def _start(self, comp: Component, reason: str) -> None:
+        comp.transition(State.STARTING, reason, self.log)
+        self._spawn(comp)
+        self.log("plem_launch", f"INFO: {comp.name}: started, pid {comp.pid}")
+
+    def _kill(self, comp: Component) -> None:
+        if comp.proc is not None and comp.proc.poll() is None:
+            try:
+                os.killpg(comp.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            comp.proc.wait()
+
+    def _failure(self, comp: Component, why: str, now: float) -> None:
+        """A start that failed, a crash or a hang: back off and restart, or give up."""
+        self._kill(comp)
+        policy = comp.policy
+        while comp.restart_times and now - comp.restart_times[0] > policy.window:
+            comp.restart_times.popleft()
+        clean_exit = comp.exit_code == 0
+        wants = policy.mode == "always" or (policy.mode == "on-failure" and not clean_exit)
+        if not wants:
+            if not clean_exit:
+                self.exit_code = 1
+            comp.transition(State.STOPPED if clean_exit else State.FAILED,
+                            f"{why}; restart policy '{policy.mode}'", self.log)
+            return
+        if len(comp.restart_times) >= policy.max_restarts:
+            comp.transition(State.FAILED, f"{why}; {policy.max_restarts} restarts within "
+                                          f"{policy.window:g} s, giving up", self.log)
+            self.exit_code = 1
+            return
+        comp.restart_times.append(now)
+        comp.restarts += 1
+        delay = backoff_delay(policy, len(comp.restart_times))
+        comp.retry_at = now + delay
+        comp.transition(State.BACKOFF, f"{why}; restart {comp.restarts} in {delay:g} s",
+                        self.log)
+        if comp.name == "rt_driver":
+            cm = self.get("controller_manager")
+            if cm.state is State.RUNNING:
+                self.log("plem_launch", "WARNING: rt_driver is down: controller_manager "
+                                        "holds (its hardware interface lost the driver) until "
+                                        "it is back")
+
+    def get(self, name: str) -> Component:
+        return next(c for c in self.components if c.name == name)
+
+    def _may_start(self, comp: Component) -> bool:
+        """Dependency order: each component waits for the enabled ones before it."""
+        deps = {"rt_driver": [], "controller_manager": ["rt_driver"]}.get(
+            comp.name, ["rt_driver", "controller_manager"])
+        for dep in deps:
+            d = self.get(dep)
+            if d.enabled and d.state is not State.UNAVAILABLE and d.state is not State.RUNNING:
+                return False
+        return True
+
+    def step(self, now: float) -> bool:
+        """One supervision pass; returns True when something changed."""
+        changed = False
+        for comp in self.components:
+            if not comp.enabled or comp.state in (State.UNAVAILABLE, State.FAILED,
+                                                  State.STOPPING):
+                continue
+            if comp.state is State.STOPPED:
+                if self._may_start(comp):
+                    self._start(comp, "dependencies running" if comp.name != "rt_driver"
+                                else "launch")
+                    changed = True
+                continue
+            if comp.state is State.BACKOFF:
+                if now >= comp.retry_at:
+                    self._start(comp, "back-off elapsed")
+                    changed = True
+                continue
+            code = comp.proc.poll()
+            if code is not None:
+                comp.exit_code = code
+                what = f"exited with code {code}" if code >= 0 else \
+                    f"killed by {signal.Signals(-code).name}"
+                self._failure(comp, what, now)
+                changed = True
+                continue
+            token = self._has_token(comp)
+            if comp.state is State.STARTING:
+                if token:
+                    comp.ready_at = now
+                    comp.transition(State.RUNNING, f"token plem/{self.plan.robot_name}/alive/"
+                                                   f"{comp.name} appeared after "
+                                                   f"{now - comp.started_at:.2f} s", self.log)
+                    changed = True
+                elif now - comp.started_at > comp.policy.ready_timeout:
+                    comp.exit_code = None
+                    self._failure(comp, f"not ready after {comp.policy.ready_timeout:g} s", now)
+                    changed = True
+            elif comp.state is State.RUNNING and not token:
+                if not comp.lost_token_at:
+                    comp.lost_token_at = now
+                elif now - comp.lost_token_at > 0.3:
+                    comp.exit_code = None
+                    self._failure(comp, "its liveliness token vanished while the process "
+                                        "lives (hung?); killed", now)
+                    changed = True
+            elif token:
+                comp.lost_token_at = 0.0
+        was_ready = self.ready
+        self.ready = all(c.state is State.RUNNING for c in self.components
+                         if c.enabled and c.state is not State.UNAVAILABLE)
+        if self.ready and not was_ready:
+            changed = True
+            if self.on_ready:
+                self.on_ready()
+        return changed
+
+    def run(self, watchdog: Callable[[bool], None] | None = None) -> int:
+        """Supervise until stop_event; returns the exit code."""
+        bus = self.bus
+        sub = bus.session.liveliness().declare_subscriber(
+            bus.key(keys.ALIVE, component="*", instance="*"), self._on_token, history=True)
+        restart = bus.serve(keys.SUPERVISOR_RESTART,
+                            lambda req: self.request_restart(req.component), threaded=True) \
+            if self.publish_status else None
+        try:
+            next_status = 0.0
+            while not self.stop_event.is_set():
+                self._apply_requests()
+                now = time.monotonic()
+                changed = self.step(now)
+                if changed or now >= next_status:
+                    self.publish()
+                    next_status = now + 1.0
+                if watchdog is not None:
+                    watchdog(self.healthy)
+                self._changed.wait(0.02)
+                self._changed.clear()
+                if all(c.state in (State.FAILED, State.UNAVAILABLE, State.STOPPED)
+                       or not c.enabled for c in self.components) and \
+                        any(c.state is State.FAILED for c in self.components):
+                    self.log("plem_launch", "ERROR: no component is left running")
+                    self.exit_code = 1
+                    break
+        finally:
+            if restart is not None:
+                restart.undeclare()
+            while not self._requests.empty():  # nobody waits out a shutdown
+                _comp, done, result = self._requests.get_nowait()
+                result.append(m.Ack(ok=False, reason="the robot is shutting down"))
+                done.set()
+            self.shutdown()
+            sub.undeclare()
+        return self.exit_code
+
+    @property
+    def healthy(self) -> bool:
+        return self.ready
+
+    def shutdown(self) -> None:
+        """Stop every component in reverse order: SIGINT, SIGTERM, SIGKILL."""
+        for comp in reversed(self.components):
+            if comp.state is State.BACKOFF:
+                comp.transition(State.STOPPED, "shutdown", self.log)
+                continue
+            if comp.state not in (State.STARTING, State.RUNNING):
+                continue
+            comp.transition(State.STOPPING, "shutdown", self.log)
+            self.publish()
+            code, forced = self._stop_process(comp)
+            if code != 0 or forced:
+                self.exit_code = 1
+            comp.transition(State.STOPPED, f"exit code {code}", self.log)
+        self.publish()
+
+    def _stop_process(self, comp: Component) -> tuple[int, bool]:
+        """SIGINT, then SIGTERM, then SIGKILL, ``stop_timeout`` apart; returns the exit code
+        and whether a signal had to follow SIGINT."""
+        proc = comp.proc
+        forced = False
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if proc.poll() is not None:
+                break
+            try:
+                os.killpg(proc.pid, sig) if sig is signal.SIGKILL else proc.send_signal(sig)
+            except ProcessLookupError:
+                break
+            try:
+                proc.wait(comp.policy.stop_timeout)
+                break
+            except subprocess.TimeoutExpired:
+                self.log("plem_launch", f"WARNING: {comp.name} did not stop after {sig.name}")
+                forced = True
+        code = proc.wait()
+        comp.exit_code = code
+        return code, forced
+
+    # operator requests (plem/<robot>/supervisor/restart) ------------------------------------
+    def request_restart(self, name: str, timeout: float = 30.0) -> m.Ack:
+        """From a Zenoh thread: have the supervision loop restart ``name``; waits for it."""
+        comp = next((c for c in self.components if c.name == name), None)
+        if comp is None:
+            return m.Ack(ok=False, reason=f"no component '{name}'; components: "
+                                          f"{', '.join(c.name for c in self.components)}")
+        if not comp.enabled or comp.state is State.UNAVAILABLE:
+            return m.Ack(ok=False, reason=f"{name} is not part of this launch ({comp.reason})")
+        done = threading.Event()
+        result: list[m.Ack] = []
+        self._requests.put((comp, done, result))
+        self._changed.set()
+        if not done.wait(timeout):
+            return m.Ack(ok=False, reason="the supervisor did not answer in time")
+        return result[0]
+
+    def _apply_requests(self) -> None:
+        while True:
+            try:
+                comp, done, result = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            was = comp.state
+            if was in (State.STARTING, State.RUNNING):
+                comp.transition(State.STOPPING, "restart requested", self.log)
+                self.publish()
+                self._stop_process(comp)
+                comp.transition(State.STOPPED, f"exit code {comp.exit_code}; restarting",
+                                self.log)
+            elif was in (State.BACKOFF, State.FAILED):
+                comp.transition(State.STOPPED, "restart requested", self.log)
+            comp.restart_times.clear()  # an operator's restart starts the give-up count anew
+            comp.restarts += 1
+            result.append(m.Ack(ok=True, reason=f"{comp.name} was {was.value}; it starts again "
+                                                "once its dependencies run"))
+            done.set()

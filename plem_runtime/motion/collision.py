@@ -1,0 +1,215 @@
+"""Self-collision checking from the URDF's collision geometry, as capsules.
+
+Every ``<collision>`` shape becomes a capsule (a segment swept by a sphere) that contains it:
+a cylinder keeps its radius and axis, a sphere is a capsule of length 0, a box becomes a
+capsule along its longest side whose radius covers the other two. Meshes have no simple
+shape: :attr:`SelfCollision.without_geometry` lists those links (and links with no collision
+geometry at all), and the planner warns about them at start-up; they are not checked.
+
+Pairs are checked unless the SRDF disables them (``disable_collisions``) or a joint connects
+the two links directly (adjacent links always touch at their joint). Two capsules collide
+when the distance between their segments is below the sum of their radii minus
+:data:`CONTACT_SLACK` (so shapes that merely touch are not a collision).
+
+:func:`generate_disabled_pairs` is the SRDF generator's (MoveIt Setup Assistant's) rule:
+adjacent pairs, pairs in collision in the default (zero) state, and pairs in collision in
+almost every random state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from plem_runtime.motion.kinematics import transform
+from plem_runtime.description.urdf_model import RobotModel
+
+CONTACT_SLACK = 1e-3  # m
+
+
+@dataclass(frozen=True)
+class Capsule:
+    link: str
+    a: tuple[float, float, float]  # segment end points in the link frame (m)
+    b: tuple[float, float, float]
+    radius: float
+
+
+def capsules_of(model: RobotModel) -> tuple[dict[str, list[Capsule]], list[str]]:
+    """Capsules per link, and the links that have no usable collision geometry."""
+    out: dict[str, list[Capsule]] = {}
+    missing: list[str] = []
+    for name, link in model.links.items():
+        caps = []
+        meshes = False
+        for g in link.collisions:
+            t = transform(g.xyz, g.rpy)
+            if g.kind in ("cylinder", "capsule") and g.radius and g.length is not None:
+                half = g.length / 2
+                ends = [t @ np.array([0, 0, -half, 1]), t @ np.array([0, 0, half, 1])]
+                caps.append(Capsule(name, tuple(ends[0][:3]), tuple(ends[1][:3]), g.radius))
+            elif g.kind == "sphere" and g.radius:
+                c = tuple(t[:3, 3])
+                caps.append(Capsule(name, c, c, g.radius))
+            elif g.kind == "box" and g.size:
+                order = sorted(range(3), key=lambda i: g.size[i])
+                long_axis = order[2]
+                radius = math.hypot(g.size[order[0]], g.size[order[1]]) / 2
+                half = max(g.size[long_axis] / 2 - radius, 0.0)
+                e0 = np.zeros(4)
+                e1 = np.zeros(4)
+                e0[3] = e1[3] = 1
+                e0[long_axis], e1[long_axis] = -half, half
+                caps.append(Capsule(name, tuple((t @ e0)[:3]), tuple((t @ e1)[:3]), radius))
+            else:
+                meshes = True
+        if caps:
+            out[name] = caps
+        elif meshes or not link.collisions:
+            missing.append(name)
+    return out, missing
+
+
+def segment_distance(p1, q1, p2, q2) -> float:
+    """The distance between segments p1-q1 and p2-q2 (Ericson, Real-Time Collision
+    Detection, 5.1.9), in pure Python for speed on 3-vectors."""
+    d1 = (q1[0] - p1[0], q1[1] - p1[1], q1[2] - p1[2])
+    d2 = (q2[0] - p2[0], q2[1] - p2[1], q2[2] - p2[2])
+    r = (p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2])
+    a = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
+    e = d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2]
+    f = d2[0] * r[0] + d2[1] * r[1] + d2[2] * r[2]
+    eps = 1e-12
+    if a <= eps and e <= eps:
+        s = t = 0.0
+    elif a <= eps:
+        s, t = 0.0, min(max(f / e, 0.0), 1.0)
+    else:
+        c = d1[0] * r[0] + d1[1] * r[1] + d1[2] * r[2]
+        if e <= eps:
+            t, s = 0.0, min(max(-c / a, 0.0), 1.0)
+        else:
+            b = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2]
+            denom = a * e - b * b
+            s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > eps else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                t, s = 0.0, min(max(-c / a, 0.0), 1.0)
+            elif t > 1.0:
+                t, s = 1.0, min(max((b - c) / a, 0.0), 1.0)
+    dx = (p1[0] + d1[0] * s) - (p2[0] + d2[0] * t)
+    dy = (p1[1] + d1[1] * s) - (p2[1] + d2[1] * t)
+    dz = (p1[2] + d1[2] * s) - (p2[2] + d2[2] * t)
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+class TreeFK:
+    """Every link's frame (in the root link's frame) for a set of joint values."""
+
+    def __init__(self, model: RobotModel) -> None:
+        self.model = model
+        self.origins = {j.name: transform(j.xyz, j.rpy) for j in model.joints.values()}
+        children: dict[str, list] = {}
+        for j in model.joints.values():
+            children.setdefault(j.parent, []).append(j)
+        order = []
+        stack = [model.root_link]
+        while stack:
+            link = stack.pop()
+            for j in children.get(link, []):
+                order.append(j)
+                stack.append(j.child)
+        self.order = order
+
+    def frames(self, values: dict[str, float]) -> dict[str, np.ndarray]:
+        from plem_runtime.motion.kinematics import axis_rotation
+
+        out = {self.model.root_link: np.eye(4)}
+        for j in self.order:
+            t = out[j.parent] @ self.origins[j.name]
+            if j.type in ("revolute", "continuous", "prismatic"):
+                v = values.get(j.name, 0.0)
+                if j.mimic is not None:
+                    v = 0.0
+                axis = np.array(j.axis) / np.linalg.norm(j.axis)
+                m = np.eye(4)
+                if j.type == "prismatic":
+                    m[:3, 3] = axis * v
+                else:
+                    m[:3, :3] = axis_rotation(axis, v)
+                t = t @ m
+            out[j.child] = t
+        return out
+
+
+class SelfCollision:
+    def __init__(self, model: RobotModel, disabled: set[frozenset[str]]) -> None:
+        self.model = model
+        self.caps, self.without_geometry = capsules_of(model)
+        self.fk = TreeFK(model)
+        adjacent = {frozenset((j.parent, j.child)) for j in model.joints.values()}
+        links = sorted(self.caps)
+        self.pairs = [(a, b) for i, a in enumerate(links) for b in links[i + 1:]
+                      if frozenset((a, b)) not in disabled and frozenset((a, b)) not in adjacent]
+
+    def _world(self, frames) -> dict[str, list[tuple]]:
+        out = {}
+        for link, caps in self.caps.items():
+            t = frames[link]
+            r, p = t[:3, :3], t[:3, 3]
+            out[link] = [(tuple(r @ np.array(c.a) + p), tuple(r @ np.array(c.b) + p), c.radius)
+                         for c in caps]
+        return out
+
+    def colliding_pairs(self, values: dict[str, float], first_only: bool = False
+                        ) -> list[tuple[str, str]]:
+        world = self._world(self.fk.frames(values))
+        hits = []
+        for a, b in self.pairs:
+            for pa, qa, ra in world[a]:
+                hit = False
+                for pb, qb, rb in world[b]:
+                    if segment_distance(pa, qa, pb, qb) < ra + rb - CONTACT_SLACK:
+                        hit = True
+                        break
+                if hit:
+                    hits.append((a, b))
+                    if first_only:
+                        return hits
+                    break
+        return hits
+
+    def in_collision(self, values: dict[str, float]) -> tuple[str, str] | None:
+        hits = self.colliding_pairs(values, first_only=True)
+        return hits[0] if hits else None
+
+
+def generate_disabled_pairs(model: RobotModel, limits: dict, samples: int = 1000,
+                            seed: int = 0) -> list[tuple[str, str, str]]:
+    """(link1, link2, reason) to write as SRDF disable_collisions: Adjacent, Default (in
+    collision at all zeros), Always (in collision in >= 95% of random states)."""
+    adjacent = sorted({tuple(sorted((j.parent, j.child))) for j in model.joints.values()})
+    checker = SelfCollision(model, set())
+    out = [(a, b, "Adjacent") for a, b in adjacent]
+    done = {frozenset(p) for p in adjacent}
+    for a, b in checker.colliding_pairs({}):
+        out.append((a, b, "Default"))
+        done.add(frozenset((a, b)))
+    rng = np.random.default_rng(seed)
+    names = list(model.actuated)
+    counts: dict[tuple[str, str], int] = {}
+    for _ in range(samples):
+        values = {}
+        for n in names:
+            lim = limits.get(n)
+            lo = lim.min_position if lim is not None and lim.min_position is not None else -math.pi
+            hi = lim.max_position if lim is not None and lim.max_position is not None else math.pi
+            values[n] = float(rng.uniform(lo, hi))
+        for pair in checker.colliding_pairs(values):
+            counts[pair] = counts.get(pair, 0) + 1
+    for pair, n in sorted(counts.items()):
+        if frozenset(pair) not in done and n >= 0.95 * samples:
+            out.append((pair[0], pair[1], "Always"))
+    return out

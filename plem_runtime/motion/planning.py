@@ -1,0 +1,336 @@
+"""The planner: MoveIt's place. Named states, joint and pose goals, IK, self-collision and a
+limit-aware time parameterisation. Pure of I/O; ``nodes/planner`` serves it over Zenoh.
+
+Planning, for a group of the SRDF:
+
+1. the goal: an SRDF ``group_state``, joint positions, or a pose of the group's tip link in
+   its base frame (position, optional orientation as a quaternion x, y, z, w) through IK;
+2. checks: the goal inside the joint limits and free of self-collision (the pair is named);
+3. the path: a straight line in joint space from the start (the current state, or a given
+   one), checked for self-collision every :data:`PATH_RESOLUTION` rad of the largest joint
+   motion. When the line collides, up to :data:`DETOURS` random collision-free via-points
+   are tried (each half checked the same way); otherwise the plan fails;
+4. time: every segment is a time-optimal, jerk-limited ruckig profile (offline: no
+   waypoints) under the joints' velocity, acceleration and jerk limits scaled by
+   ``max_velocity_scaling_factor`` and ``max_acceleration_scaling_factor`` (also applied to
+   the jerk), phase-synchronised so that it follows the line, sampled every
+   :data:`SAMPLE_PERIOD` s with positions, velocities and accelerations (so the joint
+   trajectory controller interpolates it quintically). Every sample is checked against the
+   limits before the plan is returned.
+
+Failures say which: NO_IK_SOLUTION, GOAL_OUT_OF_LIMITS, GOAL_IN_COLLISION,
+PATH_IN_COLLISION, START_IN_COLLISION, UNKNOWN_GROUP, UNKNOWN_STATE, INVALID_REQUEST (and,
+when executing, CONTROLLER_REFUSED, EXECUTION_FAILED).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from plem_runtime.bus import messages as m
+from plem_runtime.motion.collision import SelfCollision
+from plem_runtime.errors import ComponentError
+from plem_runtime.motion.kinematics import Chain, NumericalIK, matrix_quaternion, quaternion_matrix
+from plem_runtime.description.kinematics_config import (
+    KDL_SOLVER,
+    GroupKinematics,
+    KinematicsConfig,
+)
+from plem_runtime.plan import JointPlan
+from plem_runtime.plugins import KINEMATICS_GROUP, installed, load as load_plugin
+from plem_runtime.description.srdf import Srdf
+from plem_runtime.description.urdf_model import RobotModel
+
+log = logging.getLogger("plem.planner")
+
+PATH_RESOLUTION = 0.05  # rad (or m) of the largest joint motion between collision checks
+DETOURS = 30  # random via-points tried when the straight line collides
+SAMPLE_PERIOD = 0.02  # s between trajectory points
+#: Plans run at 90% of the joint limits: the RT driver's safety filter enforces the limits
+#: themselves, and needs headroom to absorb the timing noise between two processes.
+LIMIT_MARGIN = 0.9
+
+
+class PlanError(Exception):
+    def __init__(self, code: str, reason: str) -> None:
+        super().__init__(reason)
+        self.code = code
+        self.reason = reason
+
+
+@dataclass
+class Group:
+    name: str
+    joints: list[str]
+    chain: Chain | None
+    solver: object | None
+    params: GroupKinematics
+
+
+def _group_joints(srdf: Srdf, model: RobotModel, name: str, seen=()) -> list[str]:
+    g = srdf.group(name)
+    out: list[str] = []
+    for base, tip in g.chains:
+        out += [j.name for j in model.chain(base, tip) or [] if j.actuated]
+    out += [j for j in g.joints if model.joints.get(j) and model.joints[j].actuated]
+    for sub in g.subgroups:
+        if sub not in seen:
+            out += _group_joints(srdf, model, sub, seen + (name,))
+    return list(dict.fromkeys(out))
+
+
+def make_solver(name: str, chain: Chain, params: GroupKinematics, group: str):
+    if name == KDL_SOLVER:
+        return NumericalIK(chain, params)
+    available = sorted({KDL_SOLVER, *installed(KINEMATICS_GROUP)})
+    if name not in installed(KINEMATICS_GROUP):
+        raise ComponentError(
+            f"Kinematics solver '{name}' (group '{group}') is not installed",
+            what="A solver plugin that is installed and loadable (spec: Custom Kinematics "
+                 "Solver)",
+            why=f"Installed solvers: {', '.join(available)}",
+            how=f"Install the package that provides '{name}' (entry-point group "
+                f"'{KINEMATICS_GROUP}'), or use {KDL_SOLVER} in kinematics.yaml")
+    cls = load_plugin(KINEMATICS_GROUP, name, "kinematics solver")
+    return cls(chain, params)
+
+
+class Planner:
+    def __init__(self, model: RobotModel, srdf: Srdf, joints: list[JointPlan],
+                 kinematics: KinematicsConfig | None) -> None:
+        self.model = model
+        self.srdf = srdf
+        self.limits = {j.name: j for j in joints}
+        self.warnings: list[str] = []
+        disabled = {frozenset((p.link1, p.link2)) for p in srdf.disable_collisions}
+        self.collision = SelfCollision(model, disabled)
+        if self.collision.without_geometry:
+            self.warnings.append(
+                "no collision geometry for link(s) " + ", ".join(self.collision.without_geometry)
+                + ": they are not checked for self-collision")
+        for tag in srdf.unknown:
+            self.warnings.append(f"SRDF element <{tag}> is kept and ignored")
+        self.groups: dict[str, Group] = {}
+        for g in srdf.groups:
+            params = (kinematics.groups.get(g.name) if kinematics else None) or GroupKinematics()
+            chain = solver = None
+            if g.chains:
+                base, tip = g.chains[0]
+                chain = Chain(model, base, tip, self.limits)
+                solver = make_solver(params.kinematics_solver, chain, params, g.name)
+            self.groups[g.name] = Group(g.name, _group_joints(srdf, model, g.name), chain,
+                                        solver, params)
+        self.rng = np.random.default_rng()
+
+    # helpers ----------------------------------------------------------------------------
+    def group(self, name: str) -> Group:
+        g = self.groups.get(name)
+        if g is None:
+            raise PlanError("UNKNOWN_GROUP", f"no group '{name}' (groups: "
+                                             f"{', '.join(self.groups) or 'none'})")
+        return g
+
+    def named_states(self) -> dict[str, dict[str, dict[str, float]]]:
+        out: dict[str, dict[str, dict[str, float]]] = {}
+        for s in self.srdf.group_states:
+            out.setdefault(s.group, {})[s.name] = dict(s.values)
+        return out
+
+    def _check_limits(self, names, values, what: str) -> None:
+        for n, v in zip(names, values):
+            lim = self.limits[n]
+            if not math.isfinite(v):
+                raise PlanError("INVALID_REQUEST", f"{what}: joint '{n}' is {v}")
+            if lim.min_position is not None and not \
+                    lim.min_position - 1e-9 <= v <= lim.max_position + 1e-9:
+                raise PlanError("GOAL_OUT_OF_LIMITS",
+                                f"{what}: joint '{n}' at {v:.4f} is outside "
+                                f"[{lim.min_position:.4f}, {lim.max_position:.4f}]")
+
+    def _collides(self, state: dict[str, float]):
+        return self.collision.in_collision(state)
+
+    # kinematics -------------------------------------------------------------------------
+    def fk(self, group: str, positions: dict[str, float]) -> tuple[list[float], list[float]]:
+        g = self.group(group)
+        if g.chain is None:
+            raise PlanError("INVALID_REQUEST", f"group '{group}' has no chain, so no tip pose")
+        q = np.array([positions.get(n, 0.0) for n in g.chain.names])
+        t = g.chain.fk(q)
+        return [float(x) for x in t[:3, 3]], matrix_quaternion(t[:3, :3])
+
+    def ik(self, group: str, position, orientation, seed: dict[str, float], *,
+           timeout: float | None = None, avoid_collisions: bool = True) -> dict[str, float]:
+        g = self.group(group)
+        if g.chain is None or g.solver is None:
+            raise PlanError("INVALID_REQUEST", f"group '{group}' has no chain to solve IK for")
+        target = np.eye(4)
+        try:
+            target[:3, 3] = [float(x) for x in position]
+            if orientation is not None:
+                target[:3, :3] = quaternion_matrix([float(x) for x in orientation])
+        except (TypeError, ValueError) as exc:
+            raise PlanError("INVALID_REQUEST", f"bad pose: {exc}") from None
+        names = g.chain.names
+        q0 = np.array([seed.get(n, self.limits[n].initial) for n in names])
+
+        def accept(q) -> bool:
+            return not avoid_collisions or self._collides({**seed, **dict(zip(names, q))}) \
+                is None
+
+        t0 = time.perf_counter()
+        q = g.solver.solve(target, q0, orientation=orientation is not None, timeout=timeout,
+                           accept=accept, rng=self.rng)
+        if q is None:
+            budget = g.params.kinematics_solver_timeout if timeout is None else timeout
+            raise PlanError("NO_IK_SOLUTION",
+                            f"no IK solution for group '{group}' within {budget:g} s "
+                            f"({time.perf_counter() - t0:.3f} s tried"
+                            + (", collision-free" if avoid_collisions else "") + ")")
+        return dict(zip(names, (float(x) for x in q)))
+
+    # planning ---------------------------------------------------------------------------
+    def goal_of(self, req: m.PlanRequest, start: dict[str, float]) -> dict[str, float]:
+        g = self.group(req.group)
+        kinds = sum(x is not None for x in (req.named_state, req.joint_positions, req.pose))
+        if kinds != 1:
+            raise PlanError("INVALID_REQUEST", "give exactly one goal: named_state, "
+                                               "joint_positions or pose")
+        if req.named_state is not None:
+            state = self.srdf.state(req.group, req.named_state)
+            if state is None:
+                names = [s.name for s in self.srdf.group_states if s.group == req.group]
+                raise PlanError("UNKNOWN_STATE", f"group '{req.group}' has no state "
+                                                 f"'{req.named_state}' (states: "
+                                                 f"{', '.join(names) or 'none'})")
+            goal = dict(state.values)
+        elif req.joint_positions is not None:
+            unknown = [n for n in req.joint_positions if n not in g.joints]
+            if unknown:
+                raise PlanError("INVALID_REQUEST", f"joint(s) {', '.join(unknown)} are not in "
+                                                   f"group '{req.group}'")
+            goal = dict(req.joint_positions)
+        else:
+            goal = self.ik(req.group, req.pose.position, req.pose.orientation, start)
+        full = {n: goal.get(n, start[n]) for n in g.joints}
+        self._check_limits(list(full), list(full.values()), "goal")
+        return full
+
+    def plan(self, req: m.PlanRequest, current: dict[str, float]) -> m.PlanReply:
+        t0 = time.perf_counter()
+        for name, value in (("max_velocity_scaling_factor", req.max_velocity_scaling_factor),
+                            ("max_acceleration_scaling_factor",
+                             req.max_acceleration_scaling_factor)):
+            if not 0 < value <= 1:
+                raise PlanError("INVALID_REQUEST", f"{name} is in (0, 1], got {value}")
+        g = self.group(req.group)
+        start = dict(current)
+        if req.start_state:
+            start.update(req.start_state)
+        missing = [n for n in g.joints if n not in start]
+        if missing:
+            raise PlanError("INVALID_REQUEST", f"no start position for {', '.join(missing)} "
+                                               "(is the robot publishing joint_states?)")
+        self._check_limits(g.joints, [start[n] for n in g.joints], "start state")
+        pair = self._collides(start)
+        if pair:
+            raise PlanError("START_IN_COLLISION",
+                            f"the start state is in self-collision ({pair[0]} and {pair[1]})")
+        goal = self.goal_of(req, start)
+        pair = self._collides({**start, **goal})
+        if pair:
+            raise PlanError("GOAL_IN_COLLISION",
+                            f"the goal is in self-collision ({pair[0]} and {pair[1]})")
+        names = g.joints
+        a = np.array([start[n] for n in names])
+        b = np.array([goal[n] for n in names])
+        waypoints = self._path(a, b, start, names)
+        points, duration = self._time(names, waypoints, req.max_velocity_scaling_factor,
+                                      req.max_acceleration_scaling_factor)
+        return m.PlanReply(ok=True, joint_names=names, points=points, duration=duration,
+                           planning_time=time.perf_counter() - t0)
+
+    def _segment_free(self, a: np.ndarray, b: np.ndarray, base: dict[str, float],
+                      names: list[str]):
+        steps = max(1, int(math.ceil(float(np.max(np.abs(b - a))) / PATH_RESOLUTION)))
+        for k in range(1, steps + 1):
+            q = a + (b - a) * (k / steps)
+            pair = self._collides({**base, **dict(zip(names, q))})
+            if pair:
+                return pair
+        return None
+
+    def _path(self, a, b, base, names) -> list[np.ndarray]:
+        pair = self._segment_free(a, b, base, names)
+        if pair is None:
+            return [a, b]
+        lo = np.array([self.limits[n].min_position if self.limits[n].min_position is not None
+                       else -math.pi for n in names])
+        hi = np.array([self.limits[n].max_position if self.limits[n].max_position is not None
+                       else math.pi for n in names])
+        for _ in range(DETOURS):
+            # a via-point near the middle of the line, spread more with each try
+            mid = (a + b) / 2 + self.rng.normal(0, 0.6, len(names))
+            mid = np.clip(mid, lo, hi)
+            if self._collides({**base, **dict(zip(names, mid))}):
+                continue
+            if self._segment_free(a, mid, base, names) is None and \
+                    self._segment_free(mid, b, base, names) is None:
+                return [a, mid, b]
+        raise PlanError("PATH_IN_COLLISION",
+                        f"the straight path collides ({pair[0]} and {pair[1]}) and none of "
+                        f"{DETOURS} detours is free")
+
+    def _time(self, names, waypoints, vscale: float, ascale: float):
+        from ruckig import InputParameter, Ruckig, Synchronization, Trajectory
+
+        n = len(names)
+        lims = [self.limits[x] for x in names]
+        otg = Ruckig(n)
+        inp = InputParameter(n)
+        inp.max_velocity = [l.max_velocity * vscale * LIMIT_MARGIN for l in lims]
+        inp.max_acceleration = [l.max_acceleration * ascale * LIMIT_MARGIN for l in lims]
+        inp.max_jerk = [l.max_jerk * ascale * LIMIT_MARGIN for l in lims]
+        inp.synchronization = Synchronization.Phase
+        points: list[m.TrajectoryPoint] = []
+        t_offset = 0.0
+        for a, b in zip(waypoints, waypoints[1:]):
+            inp.current_position = [float(x) for x in a]
+            inp.current_velocity = [0.0] * n
+            inp.current_acceleration = [0.0] * n
+            inp.target_position = [float(x) for x in b]
+            inp.target_velocity = [0.0] * n
+            inp.target_acceleration = [0.0] * n
+            traj = Trajectory(n)
+            otg.calculate(inp, traj)
+            d = traj.duration
+            if d <= 0.0:
+                continue  # no motion in this segment
+            k = 1
+            while True:
+                t = min(k * SAMPLE_PERIOD, d)
+                p, v, acc = traj.at_time(t)
+                for j, lim in enumerate(lims):
+                    if lim.min_position is not None and not \
+                            lim.min_position - 1e-9 <= p[j] <= lim.max_position + 1e-9:
+                        raise PlanError("GOAL_OUT_OF_LIMITS",
+                                        f"the time-parameterised path leaves the limits of "
+                                        f"'{names[j]}'")
+                points.append(m.TrajectoryPoint(
+                    positions=list(p), velocities=list(v) if t < d else [0.0] * n,
+                    accelerations=list(acc) if t < d else [0.0] * n,
+                    time_from_start=t_offset + t))
+                if t >= d:
+                    break
+                k += 1
+            t_offset += d
+        if not points:
+            points.append(m.TrajectoryPoint(positions=[float(x) for x in waypoints[-1]],
+                                            velocities=[0.0] * n, accelerations=[0.0] * n,
+                                            time_from_start=SAMPLE_PERIOD))
+        return points, t_offset

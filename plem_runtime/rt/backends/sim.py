@@ -1,0 +1,111 @@
+"""The simulated arm: the default backend, good enough to run controllers against.
+
+Each joint follows its position command like a stiff position-controlled servo: a
+critically damped second-order response (natural frequency :data:`OMEGA`) with the command's
+velocity as feedforward, its velocity and acceleration saturated at the joint's limits. The
+effort is an estimate, ``inertia * acceleration + damping * velocity``. With ``hold`` (brakes
+on) the joints stop where they are.
+
+Faults can be injected for tests (``inject``): a joint that stops following (``stuck_joint``),
+an encoder jump (``encoder_jump``), or a communication loss (``communication_loss``: every
+read and write raises BackendError until ``clear``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+from plem_runtime.rt.backends import BackendError, BackendState
+
+OMEGA = 60.0  # rad/s, servo bandwidth
+SUBSTEP = 0.001  # s, integration step (one per 1 kHz cycle)
+
+
+class SimulatedArm:
+    def __init__(self, joints, params: dict | None = None) -> None:
+        self.names = [j.name for j in joints]
+        self.vmax = [j.max_velocity for j in joints]
+        self.amax = [j.max_acceleration for j in joints]
+        self.lo = [j.min_position if j.min_position is not None else -math.inf for j in joints]
+        self.hi = [j.max_position if j.max_position is not None else math.inf for j in joints]
+        self.effort_max = [j.max_effort or math.inf for j in joints]
+        n = len(self.names)
+        self.p = [float(j.initial) for j in joints]
+        self.v = [0.0] * n
+        self.acc = [0.0] * n
+        self.cmd = list(self.p)
+        self.cmd_v = [0.0] * n
+        self.hold = True
+        self.t = None
+        self.inertia = [max(0.2, 1.5 - 0.2 * i) for i in range(n)]
+        self.damping = 2.0
+        self.stuck: set[int] = set()
+        self.offset = [0.0] * n
+        self.comm_lost = False
+        self.connected = False
+        #: The driver's cycle (s): commands are one cycle apart, for the velocity feedforward.
+        self.period = float((params or {}).get("period", 0.001))
+
+    def connect(self) -> None:
+        self.connected = True
+
+    def disconnect(self) -> None:
+        self.connected = False
+
+    # faults ---------------------------------------------------------------------------------
+    def inject(self, kind: str, joint: int = 0, amount: float = 0.5) -> str:
+        if kind == "stuck_joint":
+            self.stuck.add(joint)
+        elif kind == "encoder_jump":
+            self.offset[joint] += amount
+        elif kind == "communication_loss":
+            self.comm_lost = True
+        elif kind == "clear":
+            self.stuck.clear()
+            self.offset = [0.0] * len(self.offset)
+            self.comm_lost = False
+        else:
+            raise ValueError(f"unknown fault kind {kind!r} (stuck_joint, encoder_jump, "
+                             "communication_loss, clear)")
+        return kind
+
+    # the loop's calls -----------------------------------------------------------------------
+    def _advance(self, now: float) -> None:
+        if self.t is None:
+            self.t = now
+            return
+        elapsed = min(now - self.t, 0.1)
+        self.t = now
+        steps = max(1, int(math.ceil(elapsed / SUBSTEP)))
+        h = elapsed / steps
+        kp, kd = OMEGA * OMEGA, 2 * OMEGA
+        for _ in range(steps):
+            for i in range(len(self.p)):
+                if self.hold or i in self.stuck:
+                    self.v[i] = self.acc[i] = 0.0
+                    continue
+                a = kp * (self.cmd[i] - self.p[i]) + kd * (self.cmd_v[i] - self.v[i])
+                a = max(-self.amax[i], min(self.amax[i], a))
+                v = max(-self.vmax[i], min(self.vmax[i], self.v[i] + a * h))
+                self.acc[i] = (v - self.v[i]) / h if h > 0 else 0.0
+                self.v[i] = v
+                self.p[i] = min(max(self.p[i] + v * h, self.lo[i]), self.hi[i])
+
+    def read_state(self, now: float) -> BackendState:
+        if self.comm_lost:
+            raise BackendError("simulated communication loss")
+        self._advance(now)
+        effort = [max(-e, min(e, self.inertia[i] * self.acc[i] + self.damping * self.v[i]))
+                  for i, e in enumerate(self.effort_max)]
+        return BackendState([p + o for p, o in zip(self.p, self.offset)], list(self.v), effort)
+
+    def write_command(self, position: Sequence[float], hold: bool) -> None:
+        if self.comm_lost:
+            raise BackendError("simulated communication loss")
+        dt = self.period
+        self.cmd_v = [(p - c) / dt for p, c in zip(position, self.cmd)]
+        self.cmd = list(position)
+        if hold and not self.hold:
+            self.cmd_v = [0.0] * len(self.cmd)
+        self.hold = hold

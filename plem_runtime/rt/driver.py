@@ -1,0 +1,331 @@
+"""The RT driver's cycle: backend -> state block -> command block -> safety -> backend.
+
+:class:`RtDriver` holds no threads and does no waiting; the node (``nodes/rt_driver``) calls
+:meth:`RtDriver.cycle` at the loop rate and runs the Zenoh side elsewhere. Each cycle:
+
+1. read the backend (a BackendError is a COMMUNICATION_LOSS fault);
+2. detect faults: an encoder jump (further than the joint can move in the time since the
+   last read), a joint that does not follow; after a stall of the loop (over 5 ms) while
+   moving, the safety filter's stream restarts from the measured state: the servo held the
+   last command meanwhile; when the arm is over 0.02 rad from it, the old stream would chase
+   it into a following error;
+3. write the state block (and the driver's heartbeat);
+4. apply mode requests queued by other threads (they wait for the reply);
+5. read the command block, and decide what to send:
+
+   - TRAJECTORY with fresh commands: the command's position (or velocity, integrated)
+     through the safety :class:`~plem_runtime.rt.safety.Limiter`;
+   - TRAJECTORY with stale commands (no controller heartbeat or no new command for
+     ``watchdog_ms``): the watchdog brakes to rest within the limits and holds;
+   - a NaN or inf in a command: never sent; FAULT, then brake and hold;
+   - any other mode: brake to rest and hold (brakes on once at rest);
+
+6. write the backend.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+from plem_runtime.rt.backends import BackendError
+from plem_runtime.bus.messages import FaultCode, RobotMode
+from plem_runtime.plan import JointPlan
+from plem_runtime.rt.driver_config import RtDriverConfig
+from plem_runtime.rt.modes import STOPPED_VELOCITY, ModeMachine
+from plem_runtime.rt.loop_timer import STALL_NS  # a gap between two cycles longer than this is a stall
+from plem_runtime.rt.safety import AxisLimits, Limiter
+from plem_runtime.rt.shm import (
+    FLAG_ACCEPTING,
+    FLAG_WATCHDOG,
+    IF_ACCELERATION,
+    IF_POSITION,
+    IF_VELOCITY,
+    MODE_CODES,
+    CommandSample,
+    Segment,
+)
+
+log = logging.getLogger("plem.rt_driver")
+
+#: The furthest a command is brought forward to the cycle's time (s).
+MAX_LEAD = 0.003
+#: After a stall, a joint this far from the last command sent restarts the stream (rad).
+RESUME_GAP = 0.02
+
+
+@dataclass
+class ModeRequest:
+    mode: RobotMode
+    reset: bool
+    done: threading.Event = field(default_factory=threading.Event)
+    accepted: bool = False
+    reason: str = ""
+
+
+class RtDriver:
+    def __init__(self, config: RtDriverConfig, joints: list[JointPlan], segment: Segment,
+                 backend) -> None:
+        self.config = config
+        self.joints = joints
+        self.segment = segment
+        self.backend = backend
+        self.dt = 1.0 / config.rate
+        self.limiter = Limiter([AxisLimits(
+            lo=j.min_position if j.min_position is not None else -math.inf,
+            hi=j.max_position if j.max_position is not None else math.inf,
+            v=j.max_velocity, a=j.max_acceleration, j=j.max_jerk) for j in joints], self.dt)
+        self.modes = ModeMachine()
+        self.requests: queue.SimpleQueue[ModeRequest] = queue.SimpleQueue()
+        n = len(joints)
+        self.cmd = CommandSample(n)
+        self.measured = [j.initial for j in joints]
+        self.velocity = [0.0] * n
+        self.effort = [0.0] * n
+        self.output = list(self.measured)
+        self.cycle_count = 0
+        self.watchdog_holding = False
+        self.watchdog_trips = 0
+        self.rejected_nonfinite = 0
+        self.stall_resumes = 0  # stalls after which the stream restarted from the arm
+        self._last_seq = 0
+        self._last_seq_ns = 0
+        self._cmd_last: tuple[int, tuple] | None = None
+        self._now_ns = 0
+        self._awaiting_first = True
+        self._cmd_rate = [0.0] * n
+        self._cmd_jerk = [0.0] * n
+        self._follow_since = [0] * n
+        self._prev_measured: list[float] | None = None
+        self._comm_ok = True
+        self._vmax = [j.max_velocity for j in joints]
+        self._jump_margin = config.encoder_jump
+        self._prev_read_ns = 0
+        self._watchdog_ns = int(config.watchdog_ms * 1e6)
+        self._follow_ns = int(config.following_error_ms * 1e6)
+        self.changed = threading.Event()  # set when mode/fault/acceptance changes
+
+    # faults ---------------------------------------------------------------------------------
+    def _fault(self, code: FaultCode, text: str) -> None:
+        if self.modes.set_fault(code, text):
+            log.error("FAULT %s: %s", code.name, text)
+            self.changed.set()
+
+    def _detect(self, now_ns: int) -> None:
+        prev = self._prev_measured
+        if prev is not None:
+            # what a joint can move between two reads: a stall (the loop skips the missed
+            # cycles) lets the arm move for longer than one cycle, and that is no jump
+            elapsed = max(self.dt, (now_ns - self._prev_read_ns) / 1e9)
+            margin = self._jump_margin
+            for i, (p, q, vmax) in enumerate(zip(self.measured, prev, self._vmax)):
+                if abs(p - q) > vmax * elapsed + margin:
+                    self._fault(FaultCode.ENCODER_JUMP,
+                                f"{self.joints[i].name} jumped {p - q:+.4f} rad in "
+                                f"{elapsed * 1e3:.1f} ms (at most {vmax:g} rad/s)")
+        self._prev_measured = list(self.measured)
+        self._prev_read_ns = now_ns
+        if self.modes.mode is RobotMode.TRAJECTORY:
+            for i, (p, c) in enumerate(zip(self.measured, self.output)):
+                if abs(p - c) > self.config.following_error:
+                    if not self._follow_since[i]:
+                        self._follow_since[i] = now_ns
+                    elif now_ns - self._follow_since[i] > self._follow_ns:
+                        self._fault(FaultCode.FOLLOWING_ERROR,
+                                    f"{self.joints[i].name} is {p - c:+.3f} rad from its "
+                                    f"command for {self.config.following_error_ms:g} ms")
+                else:
+                    self._follow_since[i] = 0
+
+    # mode requests (from other threads) -------------------------------------------------------
+    def request_mode(self, mode: RobotMode, reset: bool, timeout: float = 2.0
+                     ) -> tuple[bool, str]:
+        req = ModeRequest(mode, reset)
+        self.requests.put(req)
+        if not req.done.wait(timeout):
+            return False, "the RT loop did not answer in time"
+        return req.accepted, req.reason
+
+    def _apply_requests(self) -> None:
+        while True:
+            try:
+                req = self.requests.get_nowait()
+            except queue.Empty:
+                return
+            before = self.modes.mode
+            # the commanded stream and the arm both under STOPPED_VELOCITY (exactly at rest
+            # refused the first BRAKED after every move while the last micro-radians
+            # settled); BRAKED brakes what is left within the limits, then the brakes go on
+            stopped = all(abs(v) < STOPPED_VELOCITY for v in self.limiter.v) and \
+                all(abs(v) < STOPPED_VELOCITY for v in self.velocity)
+            req.accepted, req.reason = self.modes.request(req.mode, reset=req.reset,
+                                                          stopped=stopped)
+            after = self.modes.mode
+            if after is not before:
+                log.info("mode %s -> %s", before.value, after.value)
+                if after is RobotMode.TRAJECTORY:
+                    # commands start from where the arm is; older commands are stale, and
+                    # the watchdog gives the controller watchdog_ms from now to send one
+                    self.limiter.reset(self.measured)
+                    self.output = list(self.measured)
+                    self._last_seq = self.cmd.sequence
+                    self._last_seq_ns = self._now_ns
+                    self._awaiting_first = True
+                    self.watchdog_holding = False
+                self.changed.set()
+            req.done.set()
+
+    # the cycle ------------------------------------------------------------------------------
+    def cycle(self, now_ns: int, wall: float) -> None:
+        self.cycle_count += 1
+        gap = now_ns - self._now_ns if self._now_ns else 0
+        self._now_ns = now_ns
+        try:
+            state = self.backend.read_state(now_ns / 1e9)
+            self.measured, self.velocity, self.effort = \
+                state.position, state.velocity, state.effort
+            if not self._comm_ok:
+                log.warning("backend communication restored")
+            self._comm_ok = True
+        except BackendError as exc:
+            if self._comm_ok:
+                self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
+            self._comm_ok = False
+        if self._comm_ok:
+            self._detect(now_ns)
+            if gap > STALL_NS and not self.limiter.at_rest and any(
+                    abs(p - c) > RESUME_GAP for p, c in zip(self.measured, self.output)):
+                # the loop stalled while the arm moved: the servo held the last command
+                # meanwhile, and the arm is no longer where the stream left it; go on from
+                # where it is (continuing the stream, the arm and the stream chase each
+                # other: a following error). A short stall is bridged by the stream itself.
+                self.limiter.resume_from(self.measured, self.velocity)
+                self.output = list(self.measured)
+                self.stall_resumes += 1
+        mode = self.modes.mode
+        accepting = mode is RobotMode.TRAJECTORY
+        flags = (FLAG_ACCEPTING if accepting and not self.watchdog_holding else 0) | \
+            (FLAG_WATCHDOG if self.watchdog_holding else 0)
+        seg = self.segment
+        seg.state.write(now_ns, wall, self.cycle_count, MODE_CODES.index(mode.value),
+                        int(self.modes.fault), flags, self.measured, self.velocity, self.effort)
+        seg.beat_driver(self.cycle_count, now_ns)
+        self._apply_requests()
+        mode = self.modes.mode
+        hold = True
+        if mode is RobotMode.TRAJECTORY:
+            out = self._trajectory(now_ns)
+            hold = False
+        elif mode is RobotMode.BRAKED and self.limiter.at_rest:
+            out = self.output
+        else:  # BRAKED while still moving, FREEDRIVE, FAULT, ESTOP: brake to rest, hold
+            out = self.limiter.step_stop()
+            hold = self.limiter.at_rest and mode is not RobotMode.FREEDRIVE
+        self.output = out
+        if self._comm_ok:
+            try:
+                self.backend.write_command(out, hold)
+            except BackendError as exc:
+                self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
+                self._comm_ok = False
+
+    def _trajectory(self, now_ns: int) -> list[float]:
+        seg = self.segment
+        read = seg.command.read(self.cmd)
+        if read and self.cmd.sequence != self._last_seq:
+            self._last_seq = self.cmd.sequence
+            self._last_seq_ns = now_ns
+            self._awaiting_first = False
+            self._track_rate(self.cmd)
+        seq_age = now_ns - self._last_seq_ns
+        hb_age = now_ns - seg.controller_heartbeat_ns
+        fresh = read and not self._awaiting_first and seq_age <= self._watchdog_ns and \
+            hb_age <= self._watchdog_ns
+        if not fresh:
+            # no command since TRAJECTORY was entered: hold, and flag it once the controller
+            # has had watchdog_ms to send one
+            late = seq_age > self._watchdog_ns or (not self._awaiting_first and
+                                                   hb_age > self._watchdog_ns)
+            if late and not self.watchdog_holding:
+                self.watchdog_trips += 1
+                self.watchdog_holding = True
+                self.changed.set()
+                log.warning("watchdog: no fresh command for %g ms; stopping and holding",
+                            self.config.watchdog_ms)
+            return self.limiter.step_stop()
+        if self.watchdog_holding:
+            log.info("commands resumed")
+            self.watchdog_holding = False
+            self.changed.set()
+        cmd = self.cmd
+        if cmd.interfaces & IF_POSITION:
+            # The controller runs on its own clock: bring its last command to this cycle's
+            # time with the command stream's rate (its velocity when it sends one), so that a
+            # late or early controller cycle does not look like a jerk in the stream.
+            lead = min(max((now_ns - cmd.stamp_ns) / 1e9, 0.0), MAX_LEAD)
+            if cmd.interfaces & IF_VELOCITY:
+                # the controller's own velocity (and acceleration): second order, clean
+                acc = cmd.acceleration if cmd.interfaces & IF_ACCELERATION else None
+                half = lead * lead / 2
+                if acc is not None:
+                    # third order: the jerk from the last two commanded accelerations
+                    jerk = self._cmd_jerk
+                    sixth = lead * half / 3
+                    target = [p + v * lead + a * half + j * sixth for p, v, a, j in
+                              zip(cmd.position, cmd.velocity, acc, jerk)]
+                    ff_v = [v + a * lead + j * half for v, a, j in
+                            zip(cmd.velocity, acc, jerk)]
+                    acc = [a + j * lead for a, j in zip(acc, jerk)]
+                else:
+                    target = [p + v * lead for p, v in zip(cmd.position, cmd.velocity)]
+                    ff_v = cmd.velocity
+                if all(math.isfinite(x) for x in ff_v):
+                    return self._limited(target, ff_v, acc)
+            elif lead:
+                target = [p + v * lead for p, v in zip(cmd.position, self._cmd_rate)]
+            else:
+                target = cmd.position
+        elif cmd.interfaces & IF_VELOCITY:
+            target = [p + v * self.dt for p, v in zip(self.limiter.p, cmd.velocity)]
+        else:
+            target = None
+        return self._limited(target)
+
+    def _limited(self, target, velocities=None, accelerations=None) -> list[float]:
+        if target is None or not all(math.isfinite(x) for x in target) or \
+                (accelerations is not None and not all(math.isfinite(x) for x in accelerations)):
+            self.rejected_nonfinite += 1
+            self._fault(FaultCode.INVALID_COMMAND,
+                        "a command had no position/velocity interface or a NaN/inf value; "
+                        "it was not sent")
+            return self.limiter.step_stop()
+        return self.limiter.step(target, velocities, accelerations)
+
+    def _track_rate(self, cmd: CommandSample) -> None:
+        """The command stream's velocity (and, with accelerations given, its jerk), from
+        its last two commands and their stamps."""
+        last = self._cmd_last
+        n = len(self.joints)
+        if last is not None and cmd.stamp_ns > last[0]:
+            dt = (cmd.stamp_ns - last[0]) / 1e9
+            if dt < 0.05:
+                self._cmd_rate = [(p - q) / dt for p, q in zip(cmd.position, last[1])]
+                self._cmd_jerk = [(a - b) / dt for a, b in zip(cmd.acceleration, last[2])] \
+                    if cmd.interfaces & IF_ACCELERATION else [0.0] * n
+            else:
+                self._cmd_rate = [0.0] * n
+                self._cmd_jerk = [0.0] * n
+        self._cmd_last = (cmd.stamp_ns, cmd.position, cmd.acceleration)
+
+    def safety_counts(self) -> dict[str, int]:
+        counts = dict(self.limiter.counts)
+        counts["nonfinite_rejected"] = self.rejected_nonfinite
+        counts["stall_resumes"] = self.stall_resumes
+        return counts
+
+    def now(self) -> tuple[int, float]:
+        return time.monotonic_ns(), time.time()

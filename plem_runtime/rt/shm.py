@@ -1,0 +1,484 @@
+"""The shared-memory block between the RT driver and the controller manager.
+
+One POSIX shared-memory segment per robot, ``/dev/shm/plem_<robot>`` (``shm_open`` name
+``/plem_<robot>``), created and removed by the RT driver. The layout is fixed for a DOF ``n``;
+every field is little-endian at the offset below, float64 unless noted. A C or C++ client can
+be written from this table alone.
+
+Header (offset 0, 128 bytes)::
+
+    off  type  field
+      0  u64   magic = 0x004D48534D454C50 ("PLEMSHM\\0")
+      8  u32   layout_version = 1
+     12  u32   dof (n)
+     16  u64   owner_pid (the RT driver)
+     24  u64   driver_cycle (incremented every loop cycle)
+     32  u64   driver_heartbeat_ns (CLOCK_MONOTONIC of the last cycle)
+     40  u64   controller_heartbeat_ns (CLOCK_MONOTONIC; written by the controller only)
+     48  u64   controller_pid
+     56  u64   segment_size (bytes)
+     64  f64   rate_hz (the driver's loop rate)
+     72  u64   owner_start_ticks (field 22 of /proc/<owner_pid>/stat; detects pid reuse)
+     80  ...   reserved (zero) up to 128
+
+State block (offset 128; written by the RT driver only)::
+
+     +0  u64   seq (sequence lock)
+     +8  u64   stamp_ns (CLOCK_MONOTONIC)
+    +16  f64   wall_time (seconds since the epoch)
+    +24  u64   cycle
+    +32  u32   mode (0 BRAKED, 1 TRAJECTORY, 2 FREEDRIVE, 3 FAULT, 4 ESTOP)
+    +36  u32   fault_code (plem_runtime.bus.messages.FaultCode)
+    +40  u32   flags (bit 0: accepting commands, bit 1: watchdog holding)
+    +44  u32   reserved
+    +48  f64[n] position (rad or m), then f64[n] velocity, then f64[n] effort
+    size 48 + 24 n, rounded up to a multiple of 64
+
+Command block (offset 128 + state block size; written by the controller only)::
+
+     +0  u64   seq (sequence lock)
+     +8  u64   stamp_ns (CLOCK_MONOTONIC)
+    +16  u64   sequence (incremented by the writer on every command)
+    +24  u32   interfaces (bit 0 position, 1 velocity, 2 acceleration, 3 effort)
+    +28  u32   reserved
+    +32  f64[n] position, then velocity, acceleration, effort
+    size 32 + 32 n, rounded up to a multiple of 64
+
+Sequence lock, one writer per block: the writer stores ``seq + 1`` (odd), writes the body,
+then stores ``seq + 2`` (even). A reader reads ``seq``, retries while it is odd, reads the
+body, and accepts it when ``seq`` is unchanged; it gives up after :data:`MAX_RETRIES`. The
+``seq`` store is one aligned 8-byte store (a ``memoryview.cast('Q')`` item): ``struct.pack_into``
+would zero the bytes first and make a torn read look valid. x86-64 keeps stores in order; on
+weakly ordered CPUs a C client needs release/acquire fences around the body.
+
+Lifecycle: the driver creates the segment atomically (it is filled under a temporary name and
+hard-linked into place, so no reader ever sees a half-made header) and removes it on every exit
+path. A segment whose owner is dead (its pid gone, or reused by another process) is reported and
+reclaimed; one whose owner is alive is never taken over. Clients attach with their DOF and are
+refused on a DOF or layout-version mismatch.
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+import re
+import struct
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from plem_runtime.errors import IpcError
+from plem_runtime.supported_dofs import SUPPORTED_DOFS
+
+MAGIC = int.from_bytes(b"PLEMSHM\0", "little")
+LAYOUT_VERSION = 1
+HEADER_SIZE = 128
+SHM_DIR = Path("/dev/shm")
+MAX_RETRIES = 64
+
+MODE_CODES = ("BRAKED", "TRAJECTORY", "FREEDRIVE", "FAULT", "ESTOP")
+IF_POSITION, IF_VELOCITY, IF_ACCELERATION, IF_EFFORT = 1, 2, 4, 8
+FLAG_ACCEPTING, FLAG_WATCHDOG = 1, 2
+
+_HEADER = struct.Struct("<QIIQQQQQQdQ")  # up to offset 80
+
+
+def _round64(n: int) -> int:
+    return (n + 63) // 64 * 64
+
+
+def segment_name(robot: str) -> str:
+    """The shm name (file under /dev/shm) of a robot's segment."""
+    safe = re.sub(r"[^A-Za-z0-9_.-]", "_", robot)
+    return f"plem_{safe}"
+
+
+def process_start_ticks(pid: int) -> int | None:
+    """Field 22 of /proc/<pid>/stat (start time in clock ticks), None if no such process."""
+    try:
+        raw = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return int(raw.rsplit(")", 1)[1].split()[19])
+
+
+def owner_alive(pid: int, start_ticks: int) -> bool:
+    if pid <= 0:
+        return False
+    ticks = process_start_ticks(pid)
+    return ticks is not None and (start_ticks == 0 or ticks == start_ticks)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Offsets and sizes for a DOF."""
+
+    dof: int
+
+    @property
+    def state_offset(self) -> int:
+        return HEADER_SIZE
+
+    @property
+    def state_size(self) -> int:
+        return _round64(48 + 24 * self.dof)
+
+    @property
+    def command_offset(self) -> int:
+        return HEADER_SIZE + self.state_size
+
+    @property
+    def command_size(self) -> int:
+        return _round64(32 + 32 * self.dof)
+
+    @property
+    def size(self) -> int:
+        return self.command_offset + self.command_size
+
+
+class StateSample:
+    """One read of the state block (preallocated; :meth:`StateBlock.read` fills it)."""
+
+    __slots__ = ("stamp_ns", "wall_time", "cycle", "mode", "fault", "flags", "position",
+                 "velocity", "effort")
+
+    def __init__(self, dof: int) -> None:
+        self.stamp_ns = 0
+        self.wall_time = 0.0
+        self.cycle = 0
+        self.mode = 0
+        self.fault = 0
+        self.flags = 0
+        self.position: tuple[float, ...] = (0.0,) * dof
+        self.velocity: tuple[float, ...] = (0.0,) * dof
+        self.effort: tuple[float, ...] = (0.0,) * dof
+
+
+class CommandSample:
+    __slots__ = ("stamp_ns", "sequence", "interfaces", "position", "velocity", "acceleration",
+                 "effort")
+
+    def __init__(self, dof: int) -> None:
+        self.stamp_ns = 0
+        self.sequence = 0
+        self.interfaces = 0
+        self.position: tuple[float, ...] = (0.0,) * dof
+        self.velocity: tuple[float, ...] = (0.0,) * dof
+        self.acceleration: tuple[float, ...] = (0.0,) * dof
+        self.effort: tuple[float, ...] = (0.0,) * dof
+
+
+class _Block:
+    def __init__(self, buf: memoryview, words: memoryview, offset: int, fmt: struct.Struct,
+                 dof: int) -> None:
+        self._buf = buf
+        self._words = words
+        self._seq = offset // 8
+        self._body = offset + 8
+        self._fmt = fmt
+        self.dof = dof
+
+    def _write(self, values: tuple) -> None:
+        words, i = self._words, self._seq
+        seq = words[i]
+        words[i] = seq + 1  # odd: a write is in progress (one aligned 8-byte store)
+        self._fmt.pack_into(self._buf, self._body, *values)
+        words[i] = seq + 2
+
+    def _read(self) -> tuple | None:
+        words, i = self._words, self._seq
+        for _ in range(MAX_RETRIES):
+            s1 = words[i]
+            if s1 & 1:
+                continue
+            values = self._fmt.unpack_from(self._buf, self._body)
+            if words[i] == s1:
+                return values
+        return None
+
+    @property
+    def seq(self) -> int:
+        return self._words[self._seq]
+
+
+class StateBlock(_Block):
+    def write(self, stamp_ns: int, wall_time: float, cycle: int, mode: int, fault: int,
+              flags: int, position, velocity, effort) -> None:
+        self._write((stamp_ns, wall_time, cycle, mode, fault, flags, 0,
+                     *position, *velocity, *effort))
+
+    def read(self, out: StateSample) -> bool:
+        """Fill ``out``; False when no consistent read was possible (writer too busy)."""
+        v = self._read()
+        if v is None:
+            return False
+        n = self.dof
+        out.stamp_ns, out.wall_time, out.cycle, out.mode, out.fault, out.flags = v[:6]
+        out.position = v[7:7 + n]
+        out.velocity = v[7 + n:7 + 2 * n]
+        out.effort = v[7 + 2 * n:7 + 3 * n]
+        return True
+
+
+class CommandBlock(_Block):
+    def write(self, stamp_ns: int, sequence: int, interfaces: int, position, velocity,
+              acceleration, effort) -> None:
+        self._write((stamp_ns, sequence, interfaces, 0,
+                     *position, *velocity, *acceleration, *effort))
+
+    def read(self, out: CommandSample) -> bool:
+        v = self._read()
+        if v is None:
+            return False
+        n = self.dof
+        out.stamp_ns, out.sequence, out.interfaces = v[:3]
+        out.position = v[4:4 + n]
+        out.velocity = v[4 + n:4 + 2 * n]
+        out.acceleration = v[4 + 2 * n:4 + 3 * n]
+        out.effort = v[4 + 3 * n:4 + 4 * n]
+        return True
+
+
+def dof_error(robot: str, dof: int) -> IpcError:
+    supported = ", ".join(map(str, SUPPORTED_DOFS))
+    return IpcError(
+        f"The RT driver is not built for {dof} DOF",
+        what=f"A robot whose DOF is one the RT driver is built for ({supported})",
+        why=f"Robot '{robot}' has {dof} actuated joints",
+        how="Robots with 8+ DOF require a custom build of the RT driver: add the DOF to "
+            "SUPPORTED_DOFS in plem_runtime/supported_dofs.py (spec: IPC Compatibility)",
+    )
+
+
+class Segment:
+    """A mapped segment. Use :meth:`create` (the driver) or :meth:`attach` (a client), as a
+    context manager; leaving it releases every view and, for the creator, removes the file."""
+
+    def __init__(self, robot: str, path: Path, fd: int, mm: mmap.mmap, layout: Layout,
+                 owner: bool) -> None:
+        self.robot, self.path, self.layout, self.owner = robot, path, layout, owner
+        self._fd, self._mm = fd, mm
+        self._ino = os.fstat(fd).st_ino
+        self.buf = memoryview(mm)
+        self.words = self.buf.cast("Q")
+        n = layout.dof
+        self.state = StateBlock(self.buf, self.words, layout.state_offset,
+                                struct.Struct(f"<QdQIIII{3 * n}d"), n)
+        self.command = CommandBlock(self.buf, self.words, layout.command_offset,
+                                    struct.Struct(f"<QQII{4 * n}d"), n)
+        self._closed = False
+
+    # header fields ----------------------------------------------------------------------
+    @property
+    def dof(self) -> int:
+        return self.layout.dof
+
+    def header(self) -> tuple:
+        return _HEADER.unpack_from(self.buf, 0)
+
+    @property
+    def owner_pid(self) -> int:
+        return self.words[2]
+
+    @property
+    def driver_cycle(self) -> int:
+        return self.words[3]
+
+    @property
+    def driver_heartbeat_ns(self) -> int:
+        return self.words[4]
+
+    def beat_driver(self, cycle: int, now_ns: int) -> None:
+        self.words[3] = cycle
+        self.words[4] = now_ns
+
+    @property
+    def controller_heartbeat_ns(self) -> int:
+        return self.words[5]
+
+    def beat_controller(self, now_ns: int) -> None:
+        self.words[5] = now_ns
+
+    def set_controller_pid(self, pid: int) -> None:
+        self.words[6] = pid
+
+    @property
+    def rate_hz(self) -> float:
+        return struct.unpack_from("<d", self.buf, 64)[0]
+
+    # lifecycle --------------------------------------------------------------------------
+    @classmethod
+    def create(cls, robot: str, dof: int, rate_hz: float, *, log=None) -> "Segment":
+        """Create the robot's segment (the RT driver). Reclaims a stale one; refuses when a
+        live driver owns it."""
+        if dof not in SUPPORTED_DOFS:
+            raise dof_error(robot, dof)
+        name = segment_name(robot)
+        path = SHM_DIR / name
+        layout = Layout(dof)
+        for _ in range(3):
+            existing = inspect_segment(path)
+            if existing is not None:
+                pid, ticks, alive = existing
+                if alive:
+                    raise IpcError(
+                        f"Robot '{robot}' already has a running RT driver",
+                        what="One RT driver per robot (one shared-memory segment)",
+                        why=f"{path} is owned by the live process {pid}",
+                        how="Stop that driver first, or give this robot another robot_name:=",
+                    )
+                if log is not None:
+                    log.warning("reclaiming stale shared-memory segment %s left by pid %s "
+                                "(no longer running)", path, pid)
+                try:
+                    path.unlink()
+                except FileNotFoundError:
+                    pass
+            tmp = SHM_DIR / f".{name}.tmp-{os.getpid()}"
+            fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o660)
+            try:
+                os.ftruncate(fd, layout.size)
+                mm = mmap.mmap(fd, layout.size)
+                ticks = process_start_ticks(os.getpid()) or 0
+                _HEADER.pack_into(mm, 0, MAGIC, LAYOUT_VERSION, dof, os.getpid(), 0, 0, 0, 0,
+                                  layout.size, float(rate_hz), ticks)
+                try:
+                    os.link(tmp, path)  # atomic: fails if another driver got there first
+                except FileExistsError:
+                    mm.close()
+                    os.close(fd)
+                    continue
+                finally:
+                    tmp.unlink()
+            except BaseException:
+                try:
+                    tmp.unlink()
+                except OSError:
+                    pass
+                raise
+            return cls(robot, path, fd, mm, layout, owner=True)
+        raise IpcError(f"Could not create the segment of robot '{robot}'",
+                       what="Exclusive creation of the shared-memory segment",
+                       why=f"{path} kept being recreated by another process",
+                       how="Check for another RT driver for this robot")
+
+    @classmethod
+    def attach(cls, robot: str, dof: int) -> "Segment":
+        """Attach to a running driver's segment with the client's DOF."""
+        path = SHM_DIR / segment_name(robot)
+        try:
+            fd = os.open(path, os.O_RDWR)
+        except FileNotFoundError:
+            raise IpcError(
+                f"No RT driver is running for robot '{robot}'",
+                what=f"The shared-memory segment {path} of a running RT driver",
+                why="The segment does not exist",
+                how="Start the RT driver (plem-launch starts it), or use the mock hardware "
+                    "(mock_components/GenericSystem) to run without it") from None
+        try:
+            size = os.fstat(fd).st_size
+            if size < HEADER_SIZE:
+                raise IpcError(f"The segment of robot '{robot}' is not a PLEM segment",
+                               what="A PLEM shared-memory header", why=f"{path} has {size} bytes",
+                               how="Remove the file and restart the RT driver")
+            mm = mmap.mmap(fd, size)
+        except BaseException:
+            os.close(fd)
+            raise
+        magic, version, seg_dof, pid = _HEADER.unpack_from(mm, 0)[:4]
+        ticks = _HEADER.unpack_from(mm, 0)[10]
+        problem = None
+        if magic != MAGIC:
+            problem = IpcError(f"The segment of robot '{robot}' is not a PLEM segment",
+                               what="The PLEM magic number", why=f"{path} has magic {magic:#x}",
+                               how="Remove the file and restart the RT driver")
+        elif version != LAYOUT_VERSION:
+            problem = IpcError(
+                "Shared-memory layout version mismatch",
+                what=f"Layout version {LAYOUT_VERSION} (this client)",
+                why=f"The RT driver's segment has layout version {version}",
+                how="Run the RT driver and the controller manager from the same plem-runtime "
+                    "version")
+        elif seg_dof != dof:
+            problem = IpcError(
+                "DOF mismatch between the URDF and the RT driver",
+                what=f"The RT driver's DOF equals the URDF's ({dof})",
+                why=f"The RT driver's segment is laid out for {seg_dof} DOF",
+                how="Launch the RT driver and the controller manager from the same "
+                    "description package (IPC DOF must match URDF DOF)")
+        elif size < Layout(dof).size:
+            problem = IpcError(f"The segment of robot '{robot}' is truncated",
+                               what=f"{Layout(dof).size} bytes", why=f"{size} bytes",
+                               how="Restart the RT driver")
+        elif not owner_alive(pid, ticks):
+            problem = IpcError(
+                f"The RT driver of robot '{robot}' is not running",
+                what="A segment owned by a live RT driver",
+                why=f"{path} was left by pid {pid}, which is gone",
+                how="Start the RT driver; it reclaims the stale segment")
+        if problem is not None:
+            mm.close()
+            os.close(fd)
+            raise problem
+        return cls(robot, path, fd, mm, Layout(dof), owner=False)
+
+    def close(self) -> None:
+        """Release the views and the mapping; the creator also removes the file (only if it
+        is still this segment, never a newer driver's)."""
+        if self._closed:
+            return
+        self._closed = True
+        for block in (self.state, self.command):
+            block._buf = block._words = None
+        self.words.release()
+        self.buf.release()
+        self._mm.close()
+        try:
+            if self.owner:
+                try:
+                    if os.stat(self.path).st_ino == self._ino:
+                        self.path.unlink()
+                except FileNotFoundError:
+                    pass
+        finally:
+            os.close(self._fd)
+
+    def unlink_if_ours(self) -> None:
+        """Remove the file without touching the mapping (a last resort before a forced
+        exit: other threads may still hold views)."""
+        if self.owner:
+            try:
+                if os.stat(self.path).st_ino == self._ino:
+                    self.path.unlink()
+            except OSError:
+                pass
+
+    def __enter__(self) -> "Segment":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def inspect_segment(path: Path) -> tuple[int, int, bool] | None:
+    """(owner pid, owner start ticks, owner alive) of an existing segment, None if absent.
+    A file too short or without the magic counts as owned by nobody (stale)."""
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(HEADER_SIZE)
+    except FileNotFoundError:
+        return None
+    except OSError:
+        return (0, 0, False)
+    if len(raw) < _HEADER.size:
+        return (0, 0, False)
+    fields = _HEADER.unpack_from(raw, 0)
+    if fields[0] != MAGIC:
+        return (0, 0, False)
+    pid, ticks = fields[3], fields[10]
+    return pid, ticks, owner_alive(pid, ticks)
+
+
+def monotonic_ns() -> int:
+    return time.monotonic_ns()

@@ -1,0 +1,61 @@
+"""The architecture, checked: the import contracts of pyproject.toml (import-linter), one
+name per module, and every part saying what it owns and may import."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PARTS = ("ai", "bridge", "bus", "cli", "control", "description", "launch", "motion", "rt")
+
+
+def lint_imports() -> Path:
+    script = Path(sys.executable).parent / "lint-imports"
+    assert script.is_file(), "import-linter is part of the test extra: pip install -e '.[test]'"
+    return script
+
+
+def test_import_contracts_hold():
+    proc = subprocess.run([str(lint_imports()), "--no-cache"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "0 broken" in proc.stdout
+    # every contract the design names is declared (a deleted one would pass silently)
+    for name in ("never imports the component processes", "Nodes never import each other",
+                 "never import zenoh", "never import zenoh, subprocess or the supervisor",
+                 "Layers"):
+        assert name in proc.stdout, name
+
+
+def test_no_two_modules_share_a_name():
+    seen: dict[str, Path] = {}
+    clashes = []
+    for tree in ("plem_runtime", "nodes"):
+        for path in (ROOT / tree).rglob("*.py"):
+            if path.name in ("__init__.py", "__main__.py"):
+                continue
+            if path.stem in seen:
+                clashes.append(f"{seen[path.stem].relative_to(ROOT)} and {path.relative_to(ROOT)}")
+            seen[path.stem] = path
+    assert not clashes, clashes
+
+
+def test_every_part_says_what_it_owns_and_may_import():
+    for part in PARTS:
+        init = ROOT / "plem_runtime" / part / "__init__.py"
+        doc = ast.get_docstring(ast.parse(init.read_text())) or ""
+        assert "May import" in doc, f"{init.relative_to(ROOT)} names no imports it may make"
+
+
+def test_the_source_tree_is_the_import_tree():
+    """No install-time remapping: what a checkout holds at a path is what Python imports."""
+    import configs
+    import nodes
+    import bringup
+    import plem_runtime
+
+    for module, folder in ((plem_runtime, "plem_runtime"), (nodes, "nodes"),
+                           (configs, "configs"), (bringup, "bringup")):
+        assert Path(module.__file__).resolve().parent == ROOT / folder
+    assert "package-dir" not in (ROOT / "pyproject.toml").read_text()
