@@ -39,6 +39,7 @@ class BridgeParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     max_message_bytes: int = 4 * 1024 * 1024  # a bigger frame closes that client
     rate_limit: float = 200.0  # messages per second per client (sustained)
     rate_burst: float = 400.0
+    read_only: bool = False  # no client may command the robot, whatever its token
 
 
 def load_tokens(params: BridgeParams) -> dict[str, str]:
@@ -84,7 +85,7 @@ def work(ctx: NodeContext) -> int:
     try:
         params = msgspec.convert(ctx.params, BridgeParams)
     except msgspec.ValidationError as exc:
-        raise ConfigError("Invalid parameter for bridge", what="host, port, token_file, "
+        raise ConfigError("Invalid parameter for bridge", what="host, port, token_file, read_only, "
                           "origins, max_message_bytes, rate_limit, rate_burst", why=str(exc),
                           how="Fix the bridge parameters") from None
     tokens = load_tokens(params)
@@ -98,6 +99,7 @@ def work(ctx: NodeContext) -> int:
     config = BridgeConfig(host=params.host, port=params.port, tokens=tokens,
                           origins=list(params.origins),
                           max_message_bytes=params.max_message_bytes,
+                          read_only=params.read_only, components=list(plan.components),
                           rate_limit=params.rate_limit, rate_burst=params.rate_burst)
     controllers = [DEFAULT_CONTROLLER]
     if plan.controllers_file:

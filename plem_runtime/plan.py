@@ -72,11 +72,18 @@ class ZenohPlan(msgspec.Struct, frozen=True, kw_only=True):
 
 
 class ComponentPlan(msgspec.Struct, frozen=True, kw_only=True):
+    """One component of the registry, as this launch runs it (plem_runtime.launch.Component)."""
+
     name: str
     enabled: bool
     reason: str = ""  # why it is on or off, for --print and the logs
+    node: str = ""  # the module the supervisor runs (python -P -m <node>)
+    after: list[str] = []  # started after these, when they are enabled
     params: dict[str, Any] = {}
-    restart: dict[str, Any] = {}  # restart policy overrides (supervisor.RestartPolicy keys)
+    #: Its restart policy: the registry's with the launch file's overrides (the keys of
+    #: plem_runtime.launch.restart_policy.RestartPolicy).
+    restart: dict[str, Any] = {}
+    realtime: str = ""  # what its systemd unit allows: "loop", "priority" or ""
 
 
 class LaunchPlan(msgspec.Struct, frozen=True, kw_only=True):
@@ -95,6 +102,8 @@ class LaunchPlan(msgspec.Struct, frozen=True, kw_only=True):
     components: dict[str, ComponentPlan] = {}
     zenoh: ZenohPlan
     log_level: str = "info"
+    #: The bringup file this plan came from (the integrated launcher, a profile, a package's).
+    bringup: str | None = None
 
     def component(self, name: str) -> ComponentPlan:
         return self.components.get(name) or ComponentPlan(name=name, enabled=False)

@@ -87,7 +87,7 @@ def test_launch_file_builds_the_plan_data(tmp_path):
     path = tmp_path / "bot_description" / "launch" / "bringup.launch.py"
     bringup = load_launch_file(path)
     assert isinstance(bringup, Bringup)
-    assert bringup.arguments() == {
+    assert bringup.arguments_as_given() == {
         "description_package": "bot_description", "rt_driver": "true",
         "controller_manager": "true", "planner": "auto", "bridge": "true",
         "ai_server": "false"}

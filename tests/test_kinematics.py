@@ -94,7 +94,8 @@ def test_ik_round_trips(indy):
     solved = 0
     for _ in range(60):
         target = chain.fk(chain.random(rng))
-        q = ik.solve(target, home, rng=rng)
+        # a restart budget, not the 50 ms timeout: the count never depends on machine load
+        q = ik.solve(target, home, rng=rng, timeout=math.inf, restarts=200)
         if q is not None:
             solved += 1
             got = chain.fk(q)

@@ -20,9 +20,18 @@ def test_first_block_has_exactly_the_two_commands():
     assert "pytest" in tests
 
 
-def test_ci_runs_the_readme_test_command():
+def test_ci_runs_the_readme_commands_as_written():
+    """.ci/run reads both commands from the README's first sh block and runs them as they
+    are, from the checkout root (no cd elsewhere)."""
+    import subprocess
+
     ci = (ROOT / ".ci" / "run").read_text()
-    assert first_block()[1] in ci
+    extract = re.search(r"mapfile -t commands < <\((awk .*?)\)\n", ci).group(1)
+    got = subprocess.run(["bash", "-c", extract], cwd=ROOT, capture_output=True, text=True,
+                         timeout=30).stdout.splitlines()
+    assert got == first_block()
+    assert 'bash -c "$run_robot"' in ci and 'bash -c "$run_tests"' in ci
+    assert not re.search(r"^\s*cd (?!\"\$\(dirname)", ci, re.M), "CI must not cd elsewhere"
 
 
 def test_key_table_is_the_catalogue():

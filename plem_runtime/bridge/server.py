@@ -48,6 +48,10 @@ class BridgeConfig:
     max_message_bytes: int = 4 * 1024 * 1024
     rate_limit: float = 200.0  # messages per second a client may send (sustained)
     rate_burst: float = 400.0
+    #: A read-only bridge (a monitoring station): no client may command, whatever its token.
+    read_only: bool = False
+    #: The robot's components, for rosapi/nodes (the plan's, in start order).
+    components: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -138,8 +142,7 @@ class Bridge:
             "rosapi/service_type": ("rosapi/srv/ServiceType", self._service_type, False),
             "rosapi/get_time": ("rosapi/srv/GetTime", self._get_time, False),
             "rosapi/nodes": ("rosapi/srv/Nodes", lambda a: {"nodes": [
-                f"/{r}/{n}" for n in ("rt_driver", "controller_manager", "planner", "bridge",
-                                      "ai_server")]}, False),
+                f"/{r}/{n}" for n in self.config.components]}, False),
             "rosapi/action_servers": ("rosapi/srv/GetActionServers", lambda a: {
                 "action_servers": ["/" + x for x in self.actions]}, False),
         }
@@ -397,7 +400,13 @@ class Session:
         self.role = role
 
     def _may_command(self) -> bool:
+        if self.bridge.config.read_only:
+            return False
         return not self.auth_required or self.role == "operator"
+
+    @property
+    def refusal(self) -> str:
+        return "read-only bridge" if self.bridge.config.read_only else "read-only token"
 
     async def set_level(self, msg: dict) -> None:
         level = str(msg.get("level", "error"))
@@ -471,7 +480,7 @@ class Session:
             await self.status("error", f"topic '{name}' cannot be published to", msg.get("id"))
             return
         if not self._may_command():
-            await self.status("error", f"publish to '{name}' refused: read-only token",
+            await self.status("error", f"publish to '{name}' refused: {self.refusal}",
                               msg.get("id"))
             return
         body = msg.get("msg", {})
@@ -498,7 +507,7 @@ class Session:
             return
         _, handler, changes = svc
         if changes and not self._may_command():
-            await self.send({**reply, "values": "refused: read-only token", "result": False})
+            await self.send({**reply, "values": f"refused: {self.refusal}", "result": False})
             return
         args = msg.get("args") or {}
         if isinstance(args, list):
@@ -533,7 +542,7 @@ class Session:
             return
         if not self._may_command():
             await self.send({"op": "action_result", **base, "values": {
-                "error_code": -1, "error_string": "refused: read-only token"},
+                "error_code": -1, "error_string": f"refused: {self.refusal}"},
                 "status": conv.STATUS_ABORTED, "result": False})
             return
         try:
@@ -589,7 +598,7 @@ class Session:
             await self.status("warning", f"no active goal '{id_}' to cancel", id_)
             return
         if not self._may_command():
-            await self.status("error", "cancel refused: read-only token", id_)
+            await self.status("error", f"cancel refused: {self.refusal}", id_)
             return
         await asyncio.to_thread(handle.cancel)
 

@@ -29,7 +29,7 @@ from pathlib import Path
 from plem_runtime.atomicio import remove_stale_temporaries, write_atomic
 from plem_runtime.description.builtin_robots import builtin_specs
 from plem_runtime.errors import ExitCode, PlemError, UsageError
-from plem_runtime.launch.launch_file import render_launch_file
+from plem_runtime.launch.bringups import render_template
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
 from plem_runtime.description.scaffold import generic_arm, render
 
@@ -251,8 +251,9 @@ def run(args) -> int:
     dof = check_dof(str(args.dof))
     output = Path(args.output).expanduser()
     package = f"{name}_description"
-    spec = generic_arm(name, dof, with_srdf=bool(args.with_moveit),
-                       launch_file=None if args.no_launch else render_launch_file(package))
+    launch_file = None if args.no_launch else \
+        render_template("bringup.launch.py.in", package=package)
+    spec = generic_arm(name, dof, with_srdf=bool(args.with_moveit), launch_file=launch_file)
     files = render(spec)
     root = output / package
     status = classify(root, files)

@@ -4,9 +4,11 @@
     plem-launch description_package:=my_robot_description
     plem-launch robot_type:=indyrp2_v2 bridge:=false ai_server:=false
     plem-launch my_robot_description bringup.launch.py   # a package's launch file
+    plem-launch policy_host zenoh_connect:=tcp/robot-pc:7447   # a profile of bringup/
     plem-launch --print description_package:=my_robot_description
 
-It resolves and checks the package, generates what it lacks into a new launch folder
+With no launch file it runs the integrated launcher, ``bringup/plem_launch.py``. It
+resolves and checks the package, generates what it lacks into a new launch folder
 (/tmp/wim_launch_<timestamp>/), hosts this host's Zenoh router, starts and supervises the
 components, and stops them all, in reverse order, on SIGINT or SIGTERM. Exit code 0: a
 requested shutdown in which every component stopped cleanly; 1: a launch error or a
@@ -25,22 +27,32 @@ from plem_runtime.launch import sd_notify
 from plem_runtime.bus.session import Bus, open_session
 from plem_runtime.cli.main import run_main
 from plem_runtime.errors import ExitCode, UsageError
+from plem_runtime.launch.bringups import integrated, profile, profiles, registry
 from plem_runtime.launch.launch_file import load_launch_file
-from plem_runtime.launch.arguments import ARGUMENTS, LaunchArgs, from_bringup, parse
+from plem_runtime.launch.arguments import LaunchArgs, arguments_help, from_bringup, parse
 from plem_runtime.launch.node_runtime import install_stop_handlers
 from plem_runtime.description.package_path import PackagePath
 from plem_runtime.launch.resolve import describe, resolve, write_plan
-from plem_runtime.launch.launch_file import COMPONENTS
-from plem_runtime.launch.supervisor import Output, RestartPolicy, Supervisor
+from plem_runtime.launch.supervisor import Output, Supervisor
 
-USAGE = """usage: plem-launch [--print] [--only=PART] [PACKAGE LAUNCH_FILE] [name:=value ...]
+USAGE = """usage: plem-launch [--print] [--only=PART] [PROFILE | PACKAGE LAUNCH_FILE] [name:=value ...]
 
-Bring a robot up from its description package. --only=router runs only this host's Zenoh
-router, --only=<component> only that component (connecting to the router, and exiting when
-it fails so that systemd restarts it): the per-component systemd layout. Arguments:
-""" + "\n".join(f"  {name + ':=':<22}{help}" for name, help in ARGUMENTS.items())
+Bring a robot up from its description package: with no launch file, the integrated
+launcher (bringup/plem_launch.py); PROFILE is one of bringup/profiles/ ({profiles}) or a
+launch file's path. --only=router runs only this host's Zenoh router, --only=<component>
+only that component (connecting to the router, and exiting when it fails so that systemd
+restarts it): the per-component systemd layout. Arguments:
+"""
 
-ONLY = ("router", *COMPONENTS)
+
+def usage() -> str:
+    return USAGE.format(profiles=", ".join(profiles())) + "\n".join(
+        f"  {name + ':=':<22}{help}" for name, help in arguments_help(registry()).items())
+
+
+def only_parts() -> tuple[str, ...]:
+    return ("router", *(c.name for c in registry()))
+
 
 LOOPBACK = ("127.", "localhost", "[::1]", "::1")
 
@@ -56,9 +68,9 @@ def _split(argv: list[str]):
     positional = [a for a in argv if a not in flags and a not in ros]
     for f in flags:
         if f.startswith("--only="):
-            if f[7:] not in ONLY:
+            if f[7:] not in only_parts():
                 raise UsageError(f"plem-launch: {f} names no part of the robot",
-                                 what=f"--only= one of {', '.join(ONLY)}",
+                                 what=f"--only= one of {', '.join(only_parts())}",
                                  why=f"Got '{f[7:]}'", how="For example --only=rt_driver")
             continue
         if f not in ("--print", "--help", "--version"):
@@ -67,10 +79,10 @@ def _split(argv: list[str]):
                                   "arguments",
                              why=f"'{f}' is not one of them",
                              how="Run `plem-launch --help`")
-    if len(positional) not in (0, 2):
+    if len(positional) > 2:
         raise UsageError(
-            "plem-launch: a launch file needs its package",
-            what="plem-launch <package> <launch_file> [name:=value ...] or only arguments",
+            "plem-launch: too many positional arguments",
+            what="plem-launch [<profile> | <package> <launch_file>] [name:=value ...]",
             why=f"Got {len(positional)} positional argument(s): {' '.join(positional)}",
             how="For example: plem-launch my_robot_description bringup.launch.py, or "
                 "plem-launch description_package:=my_robot_description")
@@ -108,24 +120,38 @@ def _launch_file(package: str, name: str):
     return load_launch_file(path)
 
 
+def bringup_for(positional: list[str]):
+    """The Bringup a command line names: none (the integrated launcher), a profile or a
+    launch file's path, or a package and its launch file."""
+    if not positional:
+        return integrated()
+    if len(positional) == 2:
+        return _launch_file(*positional)
+    name = positional[0]
+    if name.endswith(".py") or "/" in name:
+        return load_launch_file(Path(name).expanduser().resolve())
+    return profile(name)
+
+
+def launch_args(positional: list[str], ros: list[str]) -> LaunchArgs:
+    """The arguments of a launch: its bringup's, with the command line's over them."""
+    return parse(ros, from_bringup(bringup_for(positional), registry()))
+
+
 def main_inner(argv: list[str]) -> int:
     flags, ros, positional = _split(argv)
     if "--help" in flags:
-        print(USAGE)
+        print(usage())
         return int(ExitCode.OK)
     if "--version" in flags:
         print(f"plem-runtime {__version__} (Description Package Protocol {PROTOCOL_VERSION})")
         return int(ExitCode.OK)
-    bringup = None
-    args = LaunchArgs()
-    if positional:
-        bringup = _launch_file(*positional)
-        args = from_bringup(bringup)
-    args = parse(ros, args)
+    bringup = bringup_for(positional)
+    args = parse(ros, from_bringup(bringup, registry()))
     out = Output()
     only = next((f[7:] for f in flags if f.startswith("--only=")), None)
     res = resolve(args)
-    enabled = [c for c in COMPONENTS if res.plan.component(c).enabled]
+    enabled = [name for name, c in res.plan.components.items() if c.enabled]
     if only is not None:
         res.plan = _only(res.plan, only)
     plan = res.plan
@@ -154,7 +180,7 @@ def main_inner(argv: list[str]) -> int:
         session = open_session("client", connect=plan.zenoh.connect,
                                user_config=plan.zenoh.user_config)
     bus = Bus(session, plan.robot_name)
-    hook = bringup.on_ready if bringup is not None else None
+    hook = bringup.on_ready
     if only is not None and (not enabled or only != enabled[-1]):
         hook = None  # per-component units: the launch file's hook runs once, in the last
 
@@ -165,12 +191,11 @@ def main_inner(argv: list[str]) -> int:
         if hook is not None:
             threading.Thread(target=_run_hook, args=(hook, plan, out), daemon=True).start()
 
-    policies = None
-    if only is not None and only != "router":
-        # systemd restarts this unit (Restart=on-failure): the supervisor does not retry
-        policies = {name: RestartPolicy(mode="never") for name in COMPONENTS}
+    # --only: systemd restarts this unit (Restart=on-failure): the supervisor does not retry
+    restart_mode = "never" if only is not None and only != "router" else None
     supervisor = Supervisor(plan, Path(plan.launch_dir) / "plan.json", bus=bus, out=out,
-                            on_ready=ready, policies=policies, publish_status=only is None)
+                            on_ready=ready, restart_mode=restart_mode,
+                            publish_status=only is None)
     supervisor.stop_event = stop
     interval = sd_notify.watchdog_interval()
     last_ping = [0.0]

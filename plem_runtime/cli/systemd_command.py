@@ -64,9 +64,10 @@ def _absolute(value: str) -> str:
 
 def options(args) -> systemd.Options:
     from plem_runtime.description.package_path import builtin_root
-    from plem_runtime.launch.arguments import LaunchArgs, from_bringup, parse
+    from plem_runtime.launch.arguments import from_bringup, parse
+    from plem_runtime.launch.bringups import registry
     from plem_runtime.launch.resolve import resolve
-    from plem_runtime.cli.launch_command import _launch_file, _split
+    from plem_runtime.cli.launch_command import _split, bringup_for
 
     flags, ros, positional = _split(list(args.extra))
     if flags:
@@ -74,16 +75,10 @@ def options(args) -> systemd.Options:
                          what="plem-launch's name:=value arguments and the unit options",
                          why=f"'{flags[0]}' is a plem-launch option",
                          how="Drop it; run `plem systemd generate --help`")
-    argv: list[str] = []
-    if positional:
-        package, launch_file = positional
-        if Path(launch_file).exists():
-            launch_file = _absolute(launch_file)
-        bringup = _launch_file(package, launch_file)
-        base = from_bringup(bringup)
-        argv += [package, launch_file]
-    else:
-        base = LaunchArgs()
+    if positional and Path(positional[-1]).exists():  # a unit has its own working directory
+        positional = [*positional[:-1], _absolute(positional[-1])]
+    base = from_bringup(bringup_for(positional), registry())
+    argv: list[str] = list(positional)
     for token in ros:
         name, _, value = token.partition(":=")
         if name in systemd.PATH_ARGS or (name == "description_package" and "/" in value):
@@ -102,16 +97,19 @@ def options(args) -> systemd.Options:
         package_path.insert(0, str(pkg_dir.parent))
     from plem_runtime.plan import load_config
     from plem_runtime.rt.driver_config import RtDriverConfig
-    from plem_runtime.launch.supervisor import DEFAULT_POLICIES, policy_from
+    from plem_runtime.launch.restart_policy import RestartPolicy, policy_from
 
     rt = load_config(RtDriverConfig, plan.component("rt_driver").params, where="rt_driver")
-    components = [c for c in systemd.COMPONENTS if plan.component(c).enabled]
-    # the supervisor's own policies, with the launch file's overrides (policy_from checks)
-    stops = {c: policy_from(DEFAULT_POLICIES[c], plan.component(c).restart or {},
-                            c).stop_timeout for c in components}
+    enabled = [c for c in plan.components.values() if c.enabled]
+    components = [c.name for c in enabled]
+    # the supervisor's own policies: the registry's, with the launch file's overrides
+    stops = {c.name: policy_from(RestartPolicy(), c.restart, c.name).stop_timeout
+             for c in enabled}
     return systemd.Options(
         robot=plan.robot_name, launch=systemd.find_launch(), argv=argv,
         components=components, stop_timeouts=stops,
+        after={c.name: [d for d in c.after if d in components] for c in enabled},
+        realtime={c.name: c.realtime for c in enabled},
         package_path=[_absolute(p) for p in package_path], user_mode=args.user,
         per_component=args.per_component, user=args.user_name, group=args.group,
         working_directory=_absolute(args.working_directory) if args.working_directory

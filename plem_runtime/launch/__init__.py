@@ -1,16 +1,18 @@
-"""Bringing a robot up: launch files (launch_file, the public ``Bringup``), the component
-registry (components, read from ``bringup/plem_launch.py``), ``plem-launch`` arguments,
-resolution into a plan (resolve), the launch folder, the supervisor and its restart policy,
-sd_notify, systemd units, and the process side of every node (node_runtime).
+"""Bringing a robot up: launch files (launch_file: ``Bringup``, ``Component``), the bringups
+shipped in ``bringup/`` (bringups: the integrated launcher and its component registry, the
+profiles, the templates), ``plem-launch`` arguments, resolution into a plan (resolve,
+description_to_plan), the launch folder, the supervisor and its restart policy, sd_notify,
+systemd units, and the process side of every node (node_runtime).
 
 May import: ai, bridge, motion, client, control, rt, bus, description and the core. Never
 nodes: the supervisor starts them as processes, by module name.
 
-A launch file imports its one name from here::
+A launch file imports its names from here::
 
-    from plem_runtime.launch import Bringup
+    from plem_runtime.launch import Bringup, profile
 """
 
-from plem_runtime.launch.launch_file import Bringup, load_launch_file
+from plem_runtime.launch.bringups import profile
+from plem_runtime.launch.launch_file import Bringup, Component, load_launch_file
 
-__all__ = ["Bringup", "load_launch_file"]
+__all__ = ["Bringup", "Component", "load_launch_file", "profile"]

@@ -1,29 +1,30 @@
 """``plem-launch`` arguments: the spec's Launch Argument Reference plus the runtime's own,
 parsed the ROS way (``name:=value``) into one typed :class:`LaunchArgs`.
 
-Precedence: defaults < a launch file's Bringup < the command line.
+Component switches (``rt_driver:=false``, ``planner:=auto``) come from the component
+registry (``bringup/plem_launch.py``), so a new component type brings its own switch.
+
+Precedence: the component's default < a launch file's Bringup < the command line.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 from plem_runtime.errors import UsageError
+from plem_runtime.launch.launch_file import Bringup, Component, switch_value
 from plem_runtime.launch.rosargs import parse_ros_args
 
-#: name -> help. The spec's arguments first.
-ARGUMENTS: dict[str, str] = {
+#: name -> help, for the arguments that are not component switches. The spec's first.
+PACKAGE_ARGUMENTS: dict[str, str] = {
     "description_package": "description package name or path (default wim_description)",
     "robot_name": "robot identifier for the key namespace (default: the package name "
                   "without _description)",
     "urdf_file": "URDF path override (default: auto-discovered)",
     "srdf_file": "SRDF path override (default: auto-discovered)",
     "robot_type": "legacy built-in robot: indy7_v2, indy12_v2, indyrp2, indyrp2_v2",
-    "rt_driver": "true|false: start the RT driver (default true)",
-    "controller_manager": "true|false: start the controller manager (default true)",
-    "planner": "auto|true|false: start the planner (auto: only with an SRDF)",
-    "bridge": "true|false: start the rosbridge gateway (default true)",
-    "ai_server": "true|false: start the AI server (default true)",
+}
+RUNTIME_ARGUMENTS: dict[str, str] = {
     "zenoh_listen": "endpoint(s) of this host's router, comma-separated "
                     "(default tcp/127.0.0.1:7447)",
     "zenoh_connect": "endpoint(s) of another host's router to join, comma-separated",
@@ -39,21 +40,29 @@ ARGUMENTS: dict[str, str] = {
     "log_level": "debug|info|warning|error (default info)",
 }
 
-BOOL_COMPONENTS = ("rt_driver", "controller_manager", "bridge", "ai_server")
+
+def switch_help(component: Component) -> str:
+    choices = "auto|true|false" if component.needs_srdf else "true|false"
+    return f"{choices}: {component.summary} (default {switch_value(component.enabled)})"
+
+
+def arguments_help(components: tuple[Component, ...]) -> dict[str, str]:
+    """Every argument a launch with these components takes, name -> help."""
+    return {**PACKAGE_ARGUMENTS, **{c.name: switch_help(c) for c in components},
+            **RUNTIME_ARGUMENTS}
 
 
 @dataclass
 class LaunchArgs:
+    #: The component registry of this launch (the integrated launcher's, or a launch file's).
+    components: tuple[Component, ...]
     description_package: str = "wim_description"
     robot_name: str | None = None
     urdf_file: str | None = None
     srdf_file: str | None = None
     robot_type: str | None = None
-    rt_driver: bool = True
-    controller_manager: bool = True
-    planner: str = "auto"  # auto | true | false
-    bridge: bool = True
-    ai_server: bool = True
+    #: Component switches given (component -> true | false | auto); the rest keep defaults.
+    switches: dict[str, str] = field(default_factory=dict)
     zenoh_listen: list[str] = field(default_factory=list)
     zenoh_connect: list[str] = field(default_factory=list)
     zenoh_config: str | None = None
@@ -69,14 +78,35 @@ class LaunchArgs:
     restart: dict[str, dict] = field(default_factory=dict)
     #: Which arguments were given explicitly (for the plan's "why").
     given: set[str] = field(default_factory=set)
+    #: Arguments the launch file requires on the command line (a profile's zenoh_connect).
+    requires: tuple[str, ...] = ()
+    #: The bringup file this launch runs (for --print and the plan).
+    bringup: str | None = None
+
+    def switch(self, name: str) -> str:
+        """The switch of component ``name``: given, else the component's default."""
+        if name in self.switches:
+            return self.switches[name]
+        comp = next(c for c in self.components if c.name == name)
+        return switch_value(comp.enabled)
 
 
-def _bool(name: str, value: str) -> bool:
+_TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+
+
+def _switch(component: Component, value: str) -> str:
     v = value.strip().lower()
-    if v in ("true", "1", "yes", "on"):
-        return True
-    if v in ("false", "0", "no", "off"):
-        return False
+    if v in _TRUE:
+        return "true"
+    if v in _FALSE:
+        return "false"
+    if v == "auto" and component.needs_srdf:
+        return "auto"
+    name = component.name
+    if component.needs_srdf:
+        raise UsageError(f"plem-launch: {name}:={value} is not auto, true or false",
+                         what=f"{name}:=auto|true|false", why=f"Got '{value}'",
+                         how=f"auto starts the {name} only when an SRDF exists")
     raise UsageError(f"plem-launch: {name}:={value} is not true or false",
                      what=f"{name}:=true or {name}:=false", why=f"Got '{value}'",
                      how=f"Use {name}:=true or {name}:=false")
@@ -84,17 +114,11 @@ def _bool(name: str, value: str) -> bool:
 
 def apply(args: LaunchArgs, values: dict[str, str]) -> LaunchArgs:
     """Apply ``name -> string`` values (already checked to be known names)."""
+    components = {c.name: c for c in args.components}
     for name, value in values.items():
         args.given.add(name)
-        if name in BOOL_COMPONENTS:
-            setattr(args, name, _bool(name, value))
-        elif name == "planner":
-            v = value.strip().lower()
-            if v not in ("auto", "true", "false"):
-                raise UsageError(f"plem-launch: planner:={value} is not auto, true or false",
-                                 what="planner:=auto|true|false", why=f"Got '{value}'",
-                                 how="auto starts the planner only when an SRDF exists")
-            args.planner = v
+        if name in components:
+            args.switches[name] = _switch(components[name], value)
         elif name in ("zenoh_listen", "zenoh_connect"):
             setattr(args, name, [e.strip() for e in value.split(",") if e.strip()])
         elif name == "rate":
@@ -130,21 +154,41 @@ def apply(args: LaunchArgs, values: dict[str, str]) -> LaunchArgs:
     return args
 
 
-def parse(tokens: list[str], base: LaunchArgs | None = None) -> LaunchArgs:
-    values = parse_ros_args(tokens, ARGUMENTS, prog="plem-launch")
-    return apply(base or LaunchArgs(), values)
-
-
-def from_bringup(bringup) -> LaunchArgs:
-    """The LaunchArgs a launch file's Bringup stands for."""
-    args = LaunchArgs()
-    apply(args, bringup.arguments())
-    args.given = set()  # a launch file's values are defaults, not explicit arguments
-    args.parameters = {k: dict(v) for k, v in bringup.parameters.items()}
-    args.restart = {k: dict(v) for k, v in bringup.restart.items()}
+def parse(tokens: list[str], base: LaunchArgs) -> LaunchArgs:
+    """Command-line ``name:=value`` tokens over ``base``; then the launch file's required
+    arguments must all have been given."""
+    values = parse_ros_args(tokens, arguments_help(base.components), prog="plem-launch")
+    args = apply(base, values)
+    missing = [name for name in args.requires if name not in values]
+    if missing:
+        shown = " ".join(f"{name}:=..." for name in missing)
+        raise UsageError(f"plem-launch: {args.bringup} needs {shown}",
+                         what=f"{', '.join(n + ':=' for n in missing)} on the command line",
+                         why="The bringup requires it and has no value of its own",
+                         how=f"For example: plem-launch ... {missing[0]}:="
+                             + ("tcp/<robot-pc>:7447" if missing[0] == "zenoh_connect"
+                                else "<value>"))
     return args
 
 
-def names() -> list[str]:
-    return [f.name for f in fields(LaunchArgs)
-            if f.name not in ("parameters", "restart", "given")]
+def from_bringup(bringup: Bringup, registry: tuple[Component, ...]) -> LaunchArgs:
+    """The LaunchArgs a launch file's Bringup stands for (its values are defaults, not
+    explicit arguments; its components, when it names none, are the registry)."""
+    args = LaunchArgs(components=bringup.components or registry, bringup=bringup.source,
+                      requires=bringup.requires)
+    prog = f"launch file {bringup.source}" if bringup.source else "plem-launch"
+    values = parse_ros_args([f"{k}:={v}" for k, v in bringup.arguments_as_given().items()],
+                            arguments_help(args.components), prog=prog)
+    apply(args, values)
+    args.given = set()
+    names = {c.name for c in args.components}
+    for what, table in (("parameters", bringup.parameters), ("restart", bringup.restart)):
+        for comp in table:
+            if comp not in names:
+                raise UsageError(f"{prog}: {what}= names no component '{comp}'",
+                                 what=f"One of: {', '.join(sorted(names))}",
+                                 why=f"'{comp}' is not a component of this bringup",
+                                 how=f"Fix the {what}= entry")
+    args.parameters = {k: dict(v) for k, v in bringup.parameters.items()}
+    args.restart = {k: dict(v) for k, v in bringup.restart.items()}
+    return args

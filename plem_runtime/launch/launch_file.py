@@ -1,9 +1,9 @@
 """Launch files: a declarative description of a bringup, as data (ROS2's LaunchDescription).
 
-A package's ``launch/bringup.launch.py`` defines ``generate_bringup()`` returning a
-:class:`Bringup`: which description package, which components start, their parameters, and
-an optional ``on_ready`` hook for robot-specific start-up logic. ``plem-launch <package>
-<launch_file>`` loads it, applies the command-line arguments over it (they win), resolves it
+A launch file defines ``generate_bringup()`` returning a :class:`Bringup`: which description
+package, which components start, their parameters, and an optional ``on_ready`` hook for
+robot-specific start-up logic. ``plem-launch <package> <launch_file>`` (or ``plem-launch
+<profile>``) loads it, applies the command-line arguments over it (they win), resolves it
 into a plan and runs it::
 
     from plem_runtime.launch import Bringup
@@ -11,7 +11,17 @@ into a plan and runs it::
     def generate_bringup() -> Bringup:
         return Bringup(description_package="my_robot_description", ai_server=False)
 
-A launch file only builds data: it starts nothing and never calls the supervisor.
+A launch file may start from a shipped profile (``bringup/profiles/``)::
+
+    from plem_runtime.launch import profile
+
+    def generate_bringup():
+        return profile("robot_pc").replace(description_package="my_robot_description")
+
+The component types themselves are :class:`Component` entries of the integrated launcher,
+``bringup/plem_launch.py``: the component registry. A launch file that names no
+``components`` runs those. A launch file only builds data: it starts nothing and never calls
+the supervisor.
 """
 
 from __future__ import annotations
@@ -20,52 +30,138 @@ import importlib.util
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Literal
+from typing import Any, Callable, Literal, Mapping
 
 from plem_runtime.errors import UsageError
 
-#: Components in start order (dependencies first).
-COMPONENTS = ("rt_driver", "controller_manager", "planner", "bridge", "ai_server")
-
-PlannerSwitch = Literal["auto", "true", "false"]
+Switch = Literal["auto", "true", "false"]
 
 
 @dataclass(frozen=True)
+class Component:
+    """One component type: a process the supervisor starts, as one entry of the registry.
+
+    Adding a component type is one such entry in ``bringup/plem_launch.py`` (and its node
+    module): the launch arguments, the plan, the supervisor and the systemd units read it."""
+
+    #: The name: its ``name:=true|false`` switch, its key segment and its liveliness token.
+    name: str
+    #: The module the supervisor runs as ``python -P -m <node> --plan <plan.json>``.
+    node: str
+    #: One line for ``plem-launch --help``.
+    summary: str
+    #: The default of its switch. "auto" starts it only when the package has an SRDF.
+    enabled: bool | Literal["auto"] = True
+    #: Components it starts after (once those that are enabled run) and stops before.
+    after: tuple[str, ...] = ()
+    #: Its restart policy (the keys of plem_runtime.launch.restart_policy.RestartPolicy);
+    #: a launch file's ``restart=`` overrides single keys.
+    restart: Mapping[str, Any] = field(default_factory=dict)
+    #: plem-launch arguments that set one of its parameters: {"bridge_port": "port"}.
+    arguments: Mapping[str, str] = field(default_factory=dict)
+    #: What its systemd unit allows: "loop" (SCHED_FIFO, mlockall, the CPU affinity),
+    #: "priority" (SCHED_FIFO only) or "" (neither).
+    realtime: Literal["", "loop", "priority"] = ""
+    #: Needs an SRDF: "auto" means "when there is one"; "true" without one is an error.
+    needs_srdf: bool = False
+
+
+def switch_value(value: bool | str) -> Switch:
+    """A switch as plem-launch spells it: true, false or auto."""
+    return str(value).lower() if isinstance(value, bool) else str(value)  # type: ignore
+
+
 class Bringup:
-    """What to bring up. Every field mirrors a ``plem-launch`` argument of the same name."""
+    """What to bring up. Every field mirrors a ``plem-launch`` argument of the same name;
+    component switches are keywords named after the component (``ai_server=False``)."""
 
-    description_package: str = "wim_description"
-    robot_name: str | None = None  # default: the package name without _description
-    urdf_file: str | None = None
-    srdf_file: str | None = None
-    #: The RT driver: shared memory, the fixed-rate loop, the safety last line.
-    rt_driver: bool = True
-    #: ros2_control's place: hardware interface and joint trajectory controller.
-    controller_manager: bool = True
-    #: MoveIt's place; "auto" starts it only when the package has an SRDF.
-    planner: bool | PlannerSwitch = "auto"
-    #: rosbridge-compatible WebSocket gateway and dashboard.
-    bridge: bool = True
-    #: Learned-policy server.
-    ai_server: bool = True
-    #: Per-component parameters: {"rt_driver": {"rate": 500}, ...}.
-    parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
-    #: Per-component restart policy overrides: {"bridge": {"mode": "always"}, ...}; the keys
-    #: of plem_runtime.launch.supervisor.RestartPolicy.
-    restart: dict[str, dict[str, Any]] = field(default_factory=dict)
-    #: Robot-specific start-up logic, called once every enabled component is ready.
-    on_ready: Callable[..., Any] | None = None
+    __slots__ = ("description_package", "robot_name", "urdf_file", "srdf_file", "switches",
+                 "parameters", "restart", "arguments", "requires", "components", "on_ready",
+                 "source")
 
-    def arguments(self) -> dict[str, str]:
+    def __init__(self, description_package: str = "wim_description",
+                 robot_name: str | None = None, urdf_file: str | None = None,
+                 srdf_file: str | None = None, *,
+                 parameters: Mapping[str, Mapping[str, Any]] | None = None,
+                 restart: Mapping[str, Mapping[str, Any]] | None = None,
+                 arguments: Mapping[str, str] | None = None,
+                 requires: tuple[str, ...] = (),
+                 components: tuple[Component, ...] | None = None,
+                 on_ready: Callable[..., Any] | None = None,
+                 source: str | None = None,
+                 **switches: bool | str) -> None:
+        put = object.__setattr__
+        put(self, "description_package", description_package)
+        #: default: the package name without _description
+        put(self, "robot_name", robot_name)
+        put(self, "urdf_file", urdf_file)
+        put(self, "srdf_file", srdf_file)
+        #: Component switches: {"ai_server": False, "planner": "auto"}; checked against the
+        #: components when the bringup is resolved.
+        put(self, "switches", dict(switches))
+        #: Per-component parameters: {"rt_driver": {"rate": 500}, ...}.
+        put(self, "parameters", {k: dict(v) for k, v in (parameters or {}).items()})
+        #: Per-component restart policy overrides: {"bridge": {"mode": "always"}}.
+        put(self, "restart", {k: dict(v) for k, v in (restart or {}).items()})
+        #: Any other plem-launch argument, as on the command line: {"zenoh_connect": "..."}.
+        put(self, "arguments", dict(arguments or {}))
+        #: Arguments the user must give on the command line (a profile's zenoh_connect).
+        put(self, "requires", tuple(requires))
+        #: The component registry this bringup runs; None: the integrated launcher's.
+        put(self, "components", tuple(components) if components is not None else None)
+        #: Robot-specific start-up logic, called once every enabled component is ready.
+        put(self, "on_ready", on_ready)
+        #: The file it was loaded from (set by load_launch_file), for --print.
+        put(self, "source", source)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("a Bringup is immutable; use .replace(...)")
+
+    def __getattr__(self, name: str) -> Any:  # bringup.ai_server: a component switch
+        switches = object.__getattribute__(self, "switches")
+        if name in switches:
+            return switches[name]
+        raise AttributeError(name)
+
+    def _fields(self) -> dict[str, Any]:
+        out = {name: getattr(self, name) for name in self.__slots__ if name != "switches"}
+        out.update(self.switches)
+        return out
+
+    def replace(self, **changes: Any) -> "Bringup":
+        """A copy with ``changes`` (fields or switches); parameters, restart and arguments
+        are merged per key, so a launch file adds to a profile rather than resetting it."""
+        fields = self._fields()
+        for merged in ("parameters", "restart"):
+            if merged in changes:
+                both = {k: dict(v) for k, v in fields[merged].items()}
+                for comp, values in changes.pop(merged).items():
+                    both.setdefault(comp, {}).update(values)
+                fields[merged] = both
+        if "arguments" in changes:
+            fields["arguments"] = {**fields["arguments"], **changes.pop("arguments")}
+        fields.update(changes)
+        fields["source"] = changes.get("source")
+        return Bringup(**fields)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Bringup) and self._fields() == other._fields()
+
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{k}={v!r}" for k, v in self._fields().items()
+                          if v not in (None, {}, ()) and k != "source")
+        return f"Bringup({shown})"
+
+    def arguments_as_given(self) -> dict[str, str]:
         """The bringup as ``plem-launch`` arguments (name -> string value)."""
-        out: dict[str, str] = {"description_package": self.description_package}
+        out: dict[str, str] = dict(self.arguments)
+        out["description_package"] = self.description_package
         for name in ("robot_name", "urdf_file", "srdf_file"):
             value = getattr(self, name)
             if value is not None:
                 out[name] = str(value)
-        for name in COMPONENTS:
-            value = getattr(self, name)
-            out[name] = str(value).lower() if isinstance(value, bool) else str(value)
+        for name, value in self.switches.items():
+            out[name] = switch_value(value)
         return out
 
 
@@ -119,43 +215,4 @@ def load_launch_file(path: Path) -> Bringup:
             why=f"It returned {type(bringup).__name__}", how="Return a Bringup", file=shown,
         )
     sys.modules.pop(spec.name, None)
-    return bringup
-
-
-def render_launch_file(package: str) -> str:
-    """The launch file `plem create-description` writes into a new package."""
-    return f'''"""bringup.launch.py: the production launcher of {package}.
-
-Spec: launch/ (optional; the scaffold generates it). Run it with
-    plem-launch {package} bringup.launch.py
-Command-line arguments override what this file says (plem-launch ... ai_server:=true).
-Typical edits: switch components on or off, set their parameters, and put robot-specific
-start-up logic in on_ready(). Keep this file declarative: it builds data, it starts nothing.
-"""
-
-from plem_runtime.launch import Bringup
-
-
-def on_ready(robot):
-    """Robot-specific start-up logic. Runs once, after every enabled component is ready.
-
-    ``robot`` is a plem_runtime.client.RobotClient connected to this robot."""
-    # --- robot-specific start-up logic goes here -------------------------------------
-    # Example: robot.set_mode("TRAJECTORY"); robot.move_to({{"joint1": 0.0}})
-    pass
-
-
-def generate_bringup() -> Bringup:
-    return Bringup(
-        description_package="{package}",
-        rt_driver=True,           # RT driver: shared memory, 1 kHz loop, safety limits
-        controller_manager=True,  # ros2_control: hardware interface + trajectory controller
-        planner="auto",           # MoveIt's place: "auto" = only when srdf/ has an SRDF
-        bridge=True,              # rosbridge WebSocket gateway + dashboard (127.0.0.1:9090)
-        ai_server=False,          # learned-policy server (openpi protocol on 127.0.0.1:8000)
-        parameters={{
-            "rt_driver": {{"rate": 1000}},  # Hz
-        }},
-        on_ready=on_ready,
-    )
-'''
+    return bringup.replace(source=shown)

@@ -29,7 +29,6 @@ from plem_runtime.description.loader import BUILTIN_HARDWARE, load
 from plem_runtime.errors import PlemError, UsageError
 from plem_runtime.description.findings import Finding
 from plem_runtime.description.kinematics_config import generate_kinematics_yaml
-from plem_runtime.launch.launch_file import COMPONENTS
 from plem_runtime.launch.arguments import LaunchArgs
 from plem_runtime.plan import ComponentPlan, LaunchPlan, ZenohPlan
 from plem_runtime.launch.description_to_plan import hardware_from, joints_from
@@ -45,13 +44,9 @@ class Resolution:
     warnings: list[Finding] = field(default_factory=list)
 
 
-def node_module(component: str) -> str:
-    """The module the supervisor runs for ``component`` (``python -P -m <module>``)."""
-    return f"nodes.{component}"
-
-
-def node_available(component: str) -> bool:
-    return importlib.util.find_spec(node_module(component)) is not None
+def node_available(node: str) -> bool:
+    """Is the component's node module installed (``nodes.<name>``)?"""
+    return importlib.util.find_spec(node) is not None
 
 
 def _connect_from_listen(listen: list[str]) -> list[str]:
@@ -148,7 +143,7 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
         zenoh=ZenohPlan(connect=connect, listen=listen,
                         user_config=router_config, remote=list(args.zenoh_connect),
                         client_config=client_config, security=security_dir),
-        log_level=args.log_level)
+        log_level=args.log_level, bringup=args.bringup)
     res.plan = plan
     write_plan(plan)
     return res
@@ -164,41 +159,35 @@ def write_plan(plan: LaunchPlan) -> None:
 def _components(args: LaunchArgs, description, res: Resolution) -> dict[str, ComponentPlan]:
     has_srdf = description.srdf is not None
     out: dict[str, ComponentPlan] = {}
-    for name in COMPONENTS:
+    for comp in args.components:
+        name, value = comp.name, args.switch(comp.name)
         params = dict(args.parameters.get(name, {}))
-        if name == "planner":
-            if args.planner == "true" and not has_srdf:
+        if comp.needs_srdf:
+            if value == "true" and not has_srdf:
                 raise PlemError(
-                    "planner:=true but the package has no SRDF",
-                    what="An SRDF (srdf/*.srdf or srdf_file:=) for the planner",
+                    f"{name}:=true but the package has no SRDF",
+                    what=f"An SRDF (srdf/*.srdf or srdf_file:=) for the {name}",
                     why=f"Package '{description.package.name}' has no SRDF",
                     how="Add an SRDF (plem create-description --with-moveit writes one), pass "
-                        "srdf_file:=/path, or use planner:=auto|false")
-            enabled = has_srdf if args.planner == "auto" else args.planner == "true"
-            reason = {("auto", True): "planner:=auto and an SRDF was found",
-                      ("auto", False): "planner:=auto and no SRDF was found"}.get(
-                (args.planner, enabled), f"planner:={args.planner}")
+                        f"srdf_file:=/path, or use {name}:=auto|false")
+            enabled = has_srdf if value == "auto" else value == "true"
+            reason = {("auto", True): f"{name}:=auto and an SRDF was found",
+                      ("auto", False): f"{name}:=auto and no SRDF was found"}.get(
+                (value, enabled), f"{name}:={value}")
         else:
-            enabled = getattr(args, name)
-            reason = f"{name}:={str(enabled).lower()}" + \
-                ("" if name in args.given else " (default)")
-        if name == "rt_driver" and args.rate is not None:
-            params["rate"] = args.rate
-        if name == "bridge":
-            if args.bridge_host is not None:
-                params["host"] = args.bridge_host
-            if args.bridge_port is not None:
-                params["port"] = args.bridge_port
-        if name == "ai_server":
-            if args.ai_host is not None:
-                params["host"] = args.ai_host
-            if args.ai_port is not None:
-                params["port"] = args.ai_port
-        if enabled and not node_available(name):
+            enabled = value == "true"
+            reason = f"{name}:={value}" + ("" if name in args.given else " (default)")
+        for argument, param in comp.arguments.items():
+            if getattr(args, argument) is not None:
+                params[param] = getattr(args, argument)
+        if enabled and not node_available(comp.node):
             reason += "; not available in this version of plem-runtime"
-        out[name] = ComponentPlan(name=name, enabled=bool(enabled), reason=reason,
-                                  params=params, restart=dict(args.restart.get(name, {})))
-    if out["planner"].enabled and description.kinematics is not None:
+        out[name] = ComponentPlan(name=name, enabled=enabled, reason=reason, node=comp.node,
+                                  after=list(comp.after), params=params,
+                                  restart={**comp.restart, **args.restart.get(name, {})},
+                                  realtime=comp.realtime)
+    if any(c.needs_srdf and out[c.name].enabled for c in args.components) and \
+            description.kinematics is not None:
         from plem_runtime.description.kinematics_config import KDL_SOLVER
         from plem_runtime.plugins import KINEMATICS_GROUP, installed
 
@@ -213,8 +202,8 @@ def _components(args: LaunchArgs, description, res: Resolution) -> dict[str, Com
                     why=f"Installed solvers: {', '.join(sorted(solvers))}",
                     how=f"Install the package that provides it (entry-point group "
                         f"'{KINEMATICS_GROUP}'), use {KDL_SOLVER}, or planner:=false")
-    cm, drv = out["controller_manager"], out["rt_driver"]
-    if cm.enabled and not drv.enabled:
+    cm, drv = out.get("controller_manager"), out.get("rt_driver")
+    if cm is not None and cm.enabled and not (drv is not None and drv.enabled):
         plugins = {hw.plugin for hw in description.model.ros2_control}
         if BUILTIN_HARDWARE in plugins:
             raise PlemError(
@@ -232,7 +221,8 @@ def _components(args: LaunchArgs, description, res: Resolution) -> dict[str, Com
 def describe(res: Resolution, router: bool) -> str:
     """The plan as text, for ``plem-launch --print`` and the start-up log."""
     p = res.plan
-    lines = [f"robot:        {p.robot_name} ({p.dof} DOF: {', '.join(j.name for j in p.joints)})",
+    lines = [f"bringup:      {p.bringup}",
+             f"robot:        {p.robot_name} ({p.dof} DOF: {', '.join(j.name for j in p.joints)})",
              f"package:      {p.package} ({p.package_path})",
              f"urdf:         {p.urdf_file}",
              f"srdf:         {p.srdf_file or '(none)'}",
@@ -245,7 +235,7 @@ def describe(res: Resolution, router: bool) -> str:
                 if p.zenoh.security else ""),
              "components:"]
     for c in p.components.values():
-        state = "start" if c.enabled and node_available(c.name) else \
+        state = "start" if c.enabled and node_available(c.node) else \
             "not available" if c.enabled else "off"
         params = f" {c.params}" if c.params else ""
         lines.append(f"  {c.name:<19} {state:<14} ({c.reason}){params}")

@@ -1,6 +1,7 @@
 """The supervisor: turns a LaunchPlan into processes and keeps them up.
 
-It hosts this host's Zenoh router, starts the components in dependency order (rt_driver,
+It hosts this host's Zenoh router, starts the plan's components in dependency order (each
+after the enabled components its registry entry names in ``after``: by default rt_driver,
 then controller_manager, then planner, bridge and ai_server), and counts a component ready
 when its liveliness token ``plem/<robot>/alive/<component>`` appears.
 
@@ -10,11 +11,9 @@ Each component is an explicit state machine::
     starting|running --exit, policy spent--> failed;  any --shutdown--> stopping --> stopped
     unavailable: enabled, but this version has no such node (reported, never started)
 
-Restart policies, as supervisord's and dora's: ``never``, ``on-failure`` (a non-zero exit, a
-crash, a hang or a start that never got ready) or ``always``; at most ``max_restarts`` in
-``window`` seconds, then ``failed``; exponential back-off from ``backoff_initial`` to
-``backoff_max``. Defaults (:data:`DEFAULT_POLICIES`): every component ``on-failure``, 5
-restarts in 60 s, back-off 0.5 s doubling to 8 s, 20 s to get ready.
+Each component's restart policy (plem_runtime.launch.restart_policy) comes from the plan:
+its entry in the integrated launcher (``bringup/plem_launch.py``: ``on-failure``, 5 restarts
+in 60 s, back-off 0.5 s doubling to 8 s, 20 s to get ready) with a launch file's overrides.
 
 A crash of one component does not stop the others. The declared dependency: when rt_driver
 dies, the controller manager's hardware interface sees it go (heartbeat) and holds; the
@@ -32,6 +31,8 @@ reaches only the supervisor, which keeps the order) and die with it if it is kil
 from __future__ import annotations
 
 import collections
+import dataclasses
+import importlib.util
 import enum
 import os
 import queue
@@ -41,6 +42,7 @@ import subprocess
 import sys
 import threading
 import time
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
@@ -48,13 +50,18 @@ from typing import Callable, TextIO
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import instance_id
-from plem_runtime.launch.launch_file import COMPONENTS
 from plem_runtime.plan import LaunchPlan
-from plem_runtime.launch.resolve import node_available, node_module
+from plem_runtime.launch.restart_policy import RestartPolicy, backoff_delay, policy_from
 
 ANSI_RE = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
-COLOURS = {"rt_driver": "\x1b[36m", "controller_manager": "\x1b[32m", "planner": "\x1b[35m",
-           "bridge": "\x1b[34m", "ai_server": "\x1b[33m", "plem_launch": "\x1b[1m"}
+#: A component's colour on a terminal: picked from its name, so it never changes.
+PALETTE = ("\x1b[36m", "\x1b[32m", "\x1b[35m", "\x1b[34m", "\x1b[33m", "\x1b[31m", "\x1b[96m")
+
+
+def colour(component: str) -> str:
+    if component == "plem_launch":
+        return "\x1b[1m"
+    return PALETTE[zlib.crc32(component.encode()) % len(PALETTE)]
 
 
 class State(enum.Enum):
@@ -82,54 +89,12 @@ class TransitionError(RuntimeError):
     pass
 
 
-@dataclass(frozen=True)
-class RestartPolicy:
-    mode: str = "on-failure"  # never | on-failure | always
-    max_restarts: int = 5  # within window
-    window: float = 60.0  # s
-    backoff_initial: float = 0.5  # s before the first restart
-    backoff_max: float = 8.0  # s
-    ready_timeout: float = 20.0  # s from start to the liveliness token
-    stop_timeout: float = 5.0  # s after SIGINT before SIGTERM, and again before SIGKILL
-
-
-DEFAULT_POLICIES = {name: RestartPolicy() for name in COMPONENTS}
-
-
-def policy_from(base: RestartPolicy, overrides: dict, component: str) -> RestartPolicy:
-    """``base`` with a launch file's overrides; a ConfigError names a bad key or value."""
-    import dataclasses
-
-    from plem_runtime.errors import ConfigError
-
-    known = {f.name: f.type for f in dataclasses.fields(RestartPolicy)}
-    for key, value in overrides.items():
-        if key not in known:
-            raise ConfigError(f"Unknown restart policy key '{key}' for {component}",
-                              what=f"One of {', '.join(known)}", why=f"Got '{key}'",
-                              how="Fix the launch file's restart= entry")
-    mode = overrides.get("mode", base.mode)
-    if mode not in ("never", "on-failure", "always"):
-        raise ConfigError(f"Unknown restart mode '{mode}' for {component}",
-                          what="never, on-failure or always", why=f"Got '{mode}'",
-                          how="Fix the launch file's restart= entry")
-    try:
-        return dataclasses.replace(base, **{k: (type(getattr(base, k))(v)) for k, v in
-                                            overrides.items()})
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"Invalid restart policy for {component}", what="numbers for the "
-                          "counts and times", why=str(exc), how="Fix the launch file") from None
-
-
-def backoff_delay(policy: RestartPolicy, attempt: int) -> float:
-    """The wait before restart number ``attempt`` (1-based): initial * 2^(attempt-1)."""
-    return min(policy.backoff_max, policy.backoff_initial * (2 ** max(0, attempt - 1)))
-
-
 @dataclass
 class Component:
     name: str
     policy: RestartPolicy
+    node: str = ""  # the module run as python -P -m <node>
+    after: tuple[str, ...] = ()  # started once these (when enabled) run
     enabled: bool = True
     state: State = State.STOPPED
     proc: subprocess.Popen | None = None
@@ -208,7 +173,7 @@ class Output:
         if self.journal:
             text = f"<{self.priority(line)}>[{component}] {ANSI_RE.sub('', line)}"
         elif self.colour:
-            text = f"{COLOURS.get(component, '')}[{component}]\x1b[0m {line}"
+            text = f"{colour(component)}[{component}]\x1b[0m {line}"
         else:
             text = f"[{component}] {ANSI_RE.sub('', line)}"
         with self.lock:
@@ -221,7 +186,7 @@ class Output:
 
 class Supervisor:
     def __init__(self, plan: LaunchPlan, plan_file: Path, *, bus, out: Output | None = None,
-                 policies: dict[str, RestartPolicy] | None = None,
+                 restart_mode: str | None = None,
                  on_ready: Callable[[], None] | None = None,
                  publish_status: bool = True) -> None:
         self.plan = plan
@@ -233,14 +198,16 @@ class Supervisor:
         self.on_ready = on_ready
         self.stop_event = threading.Event()
         self.components: list[Component] = []
-
-        for name in COMPONENTS:
-            cp = plan.component(name)
-            policy = (policies or DEFAULT_POLICIES).get(name, RestartPolicy())
-            if cp.restart:
-                policy = policy_from(policy, cp.restart, name)
-            comp = Component(name, policy, enabled=cp.enabled, reason=cp.reason)
-            if cp.enabled and not node_available(name):
+        # the plan's components, in start order, each with its policy from the plan (the
+        # registry's, with the launch file's overrides); restart_mode overrides the mode
+        # (never: under systemd, which restarts the unit itself)
+        for cp in plan.components.values():
+            policy = policy_from(RestartPolicy(), cp.restart, cp.name)
+            if restart_mode is not None:
+                policy = dataclasses.replace(policy, mode=restart_mode)
+            comp = Component(cp.name, policy, node=cp.node, after=tuple(cp.after),
+                             enabled=cp.enabled, reason=cp.reason)
+            if cp.enabled and importlib.util.find_spec(cp.node) is None:
                 comp.transition(State.UNAVAILABLE, "not available in this version",
                                 self._quiet)
             self.components.append(comp)
@@ -311,7 +278,7 @@ class Supervisor:
         # -P: the working directory is never on sys.path, so a checkout or any folder the
         # user started plem-launch in cannot shadow the installed code; the child works in
         # the launch folder, so a relative path in the user's shell changes nothing either.
-        cmd = [sys.executable, "-P", "-m", node_module(comp.name), "--plan",
+        cmd = [sys.executable, "-P", "-m", comp.node, "--plan",
                str(self.plan_file)]
         comp.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, text=True, env=env,
@@ -363,8 +330,8 @@ class Supervisor:
         comp.transition(State.BACKOFF, f"{why}; restart {comp.restarts} in {delay:g} s",
                         self.log)
         if comp.name == "rt_driver":
-            cm = self.get("controller_manager")
-            if cm.state is State.RUNNING:
+            cm = self.find("controller_manager")
+            if cm is not None and cm.state is State.RUNNING:
                 self.log("plem_launch", "WARNING: rt_driver is down: controller_manager "
                                         "holds (its hardware interface lost the driver) until "
                                         "it is back")
@@ -372,11 +339,12 @@ class Supervisor:
     def get(self, name: str) -> Component:
         return next(c for c in self.components if c.name == name)
 
+    def find(self, name: str) -> Component | None:
+        return next((c for c in self.components if c.name == name), None)
+
     def _may_start(self, comp: Component) -> bool:
-        """Dependency order: each component waits for the enabled ones before it."""
-        deps = {"rt_driver": [], "controller_manager": ["rt_driver"]}.get(
-            comp.name, ["rt_driver", "controller_manager"])
-        for dep in deps:
+        """Dependency order: each component waits for the enabled ones it starts after."""
+        for dep in comp.after:
             d = self.get(dep)
             if d.enabled and d.state is not State.UNAVAILABLE and d.state is not State.RUNNING:
                 return False
@@ -391,8 +359,7 @@ class Supervisor:
                 continue
             if comp.state is State.STOPPED:
                 if self._may_start(comp):
-                    self._start(comp, "dependencies running" if comp.name != "rt_driver"
-                                else "launch")
+                    self._start(comp, "dependencies running" if comp.after else "launch")
                     changed = True
                 continue
             if comp.state is State.BACKOFF:

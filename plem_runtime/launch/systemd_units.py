@@ -1,6 +1,8 @@
 """systemd units for a robot: what ``plem-launch`` would start with the same arguments.
 
-Two layouts:
+The units are rendered from the templates in ``bringup/templates/`` (``plem.service.in``,
+``plem.target.in``, and the hardening blocks ``hardening.conf`` and ``hardening-user.conf``);
+this module fills in what depends on the robot and the options. Two layouts:
 
 * **one unit** (default), ``plem-<robot>.service``: ``Type=notify`` running ``plem-launch``.
   The supervisor keeps the components up (restarts, back-off, ordered shutdown) and tells
@@ -31,16 +33,11 @@ from pathlib import Path
 
 from plem_runtime import atomicio
 from plem_runtime.errors import PlemError, UsageError
-from plem_runtime.launch.launch_file import COMPONENTS
+from plem_runtime.launch.bringups import render_template
 
 #: Launch arguments whose values are paths: made absolute, since a unit has its own cwd.
 PATH_ARGS = ("urdf_file", "srdf_file", "zenoh_config", "zenoh_security")
 WATCHDOG_SEC = 20  # the supervisor pings every 10 s while every component is running
-#: Per component: what it needs before it (After= and Wants=).
-DEPENDS = {"rt_driver": [], "controller_manager": ["rt_driver"],
-           "planner": ["rt_driver", "controller_manager"],
-           "bridge": ["rt_driver", "controller_manager"],
-           "ai_server": ["rt_driver", "controller_manager"]}
 
 
 @dataclass
@@ -62,6 +59,12 @@ class Options:
     stop_timeouts: dict[str, float] = field(default_factory=dict)
     watchdog_sec: int = WATCHDOG_SEC
     environment: dict[str, str] = field(default_factory=dict)
+    #: Per component: the enabled components it starts after (After= and Wants=), from the
+    #: component registry through the plan.
+    after: dict[str, list[str]] = field(default_factory=dict)
+    #: Per component: "loop" (LimitRTPRIO, LimitMEMLOCK, CPUAffinity), "priority"
+    #: (LimitRTPRIO) or "".
+    realtime: dict[str, str] = field(default_factory=dict)
 
 
 def find_launch() -> str:
@@ -96,21 +99,10 @@ def _stop_sec(opts: Options, parts: list[str]) -> int:
     return int(sum(2 * opts.stop_timeouts.get(p, 5.0) for p in parts) + 15)
 
 
-def _common_service(opts: Options, lines: list[str], *, rt: bool, parts: list[str]) -> None:
-    lines += ["[Service]",
-              "Type=notify",
-              "# only the supervisor (plem-launch) may notify; the components never do",
-              "NotifyAccess=main",
-              f"WatchdogSec={opts.watchdog_sec}",
-              "Restart=on-failure",
-              "RestartSec=2",
-              "TimeoutStartSec=120",
-              "# the supervisor stops its components in reverse order, each SIGINT, SIGTERM "
-              "and SIGKILL",
-              f"TimeoutStopSec={_stop_sec(opts, parts)}",
-              "# SIGTERM to the supervisor only, so its shutdown order holds; SIGKILL to what "
-              "is left",
-              "KillMode=mixed"]
+def _service_extra(opts: Options, parts: list[str]) -> str:
+    """The [Service] lines that depend on the options: environment, user, limits."""
+    kinds = {opts.realtime.get(p, "") for p in parts}
+    lines = []
     env = dict(opts.environment)
     env.setdefault("PYTHONUNBUFFERED", "1")
     if opts.package_path:
@@ -123,123 +115,71 @@ def _common_service(opts: Options, lines: list[str], *, rt: bool, parts: list[st
         lines.append(f"User={opts.user}")
     if opts.group and not opts.user_mode:
         lines.append(f"Group={opts.group}")
-    if rt:
+    if "loop" in kinds:
         lines += ["# the RT driver: SCHED_FIFO and mlockall",
                   f"LimitRTPRIO={opts.rt_priority}",
                   "LimitMEMLOCK=infinity"]
         if opts.cpu_affinity:
             lines.append(f"CPUAffinity={opts.cpu_affinity}")
-    elif parts == ["controller_manager"]:
+    elif "priority" in kinds:
         lines += ["# the controller manager's loop asks for SCHED_FIFO 50 (thread_priority)",
                   f"LimitRTPRIO={opts.rt_priority}"]
-    lines += HARDENING_USER if opts.user_mode else HARDENING
+    return "".join(line + "\n" for line in lines)
 
 
-#: Hardening that keeps shared memory (/dev/shm) and real-time scheduling working.
-HARDENING = [
-    "# hardening",
-    "NoNewPrivileges=yes",
-    "ProtectSystem=full",
-    "ProtectHome=read-only",
-    "ProtectKernelTunables=yes",
-    "ProtectKernelModules=yes",
-    "ProtectKernelLogs=yes",
-    "ProtectControlGroups=yes",
-    "ProtectClock=yes",
-    "ProtectHostname=yes",
-    "RestrictSUIDSGID=yes",
-    "RestrictNamespaces=yes",
-    "LockPersonality=yes",
-    "UMask=0027",
-    "# left out on purpose:",
-    "#  PrivateTmp=      the launch folder /tmp/wim_launch_<ts>/ is for people to read",
-    "#  PrivateDevices=  a private /dev has its own /dev/shm (units could not share the",
-    "#                   robot's segment) and hides the devices of real hardware",
-    "#  RestrictRealtime= the RT driver needs SCHED_FIFO",
-    "#  MemoryDenyWriteExecute= breaks Python extension modules that map code (cffi)",
-    "#  SystemCallFilter= @system-service lacks sched_setscheduler and mlockall",
-    "#  RestrictAddressFamilies= fieldbus backends may need AF_PACKET or AF_CAN",
-    "#  ProtectSystem=strict  needs ReadWritePaths for every backend's files; full",
-    "#                   keeps /usr, /boot and /etc read-only",
-]
-#: A user manager cannot set up most mount namespaces without privileges.
-HARDENING_USER = [
-    "# hardening (a user unit: only what a user manager can apply)",
-    "NoNewPrivileges=yes",
-    "RestrictSUIDSGID=yes",
-    "LockPersonality=yes",
-    "UMask=0027",
-    "# left out: ProtectSystem=, ProtectHome=, ProtectKernel*= need a mount namespace,",
-    "# which a user manager sets up only with unprivileged user namespaces; RestrictRealtime=",
-    "# and PrivateDevices= as in system units (SCHED_FIFO, /dev/shm)",
-]
+def _wanted_by(opts: Options) -> str:
+    return "default.target" if opts.user_mode else "multi-user.target"
 
 
-def _install(opts: Options, lines: list[str], wanted_by: str | None = None) -> None:
-    lines += ["", "[Install]",
-              f"WantedBy={wanted_by or ('default.target' if opts.user_mode else 'multi-user.target')}"]
-
-
-def _head(opts: Options, description: str) -> list[str]:
-    return [f"# Generated by `plem systemd generate` for robot '{opts.robot}'; regenerate "
-            f"rather than edit (drop-ins go in <unit>.d/).",
-            "[Unit]",
-            f"Description={description}",
-            "Documentation=https://pypi.org/project/plem-runtime/",
-            *([] if opts.user_mode else  # a user manager has no network-online.target
-              ["After=network-online.target", "Wants=network-online.target"]),
-            "StartLimitIntervalSec=300",
-            "StartLimitBurst=5"]
+def _service(opts: Options, *, description: str, parts: list[str], only: str | None,
+             identifier: str, unit_extra: list[str] = (), wanted_by: str | None = None) -> str:
+    """One service unit from bringup/templates/plem.service.in."""
+    return render_template(
+        "plem.service.in", robot=opts.robot, description=description,
+        # a user manager has no network-online.target
+        network="" if opts.user_mode else
+        "After=network-online.target\nWants=network-online.target\n",
+        unit_extra="".join(line + "\n" for line in unit_extra),
+        watchdog_sec=str(opts.watchdog_sec), stop_sec=str(_stop_sec(opts, parts)),
+        service_extra=_service_extra(opts, parts),
+        hardening=render_template("hardening-user.conf" if opts.user_mode
+                                  else "hardening.conf"),
+        exec_start=_exec(opts, only), identifier=identifier,
+        wanted_by=wanted_by or _wanted_by(opts))
 
 
 def single_unit(opts: Options) -> dict[str, str]:
-    lines = _head(opts, f"PLEM Runtime: robot {opts.robot} "
-                        f"({', '.join(opts.components) or 'router only'})")
-    lines.append("")
-    _common_service(opts, lines, rt="rt_driver" in opts.components, parts=opts.components)
-    lines += [f"ExecStart={_exec(opts, None)}",
-              f"SyslogIdentifier=plem-{opts.robot}"]
-    _install(opts, lines)
-    return {f"plem-{opts.robot}.service": "\n".join(lines) + "\n"}
+    text = _service(opts, description=f"PLEM Runtime: robot {opts.robot} "
+                                      f"({', '.join(opts.components) or 'router only'})",
+                    parts=opts.components, only=None, identifier=f"plem-{opts.robot}")
+    return {f"plem-{opts.robot}.service": text}
 
 
 def per_component_units(opts: Options) -> dict[str, str]:
     r = opts.robot
     target = f"plem-{r}.target"
     router = f"plem-{r}-router.service"
-    units: dict[str, str] = {}
     names = [router] + [f"plem-{r}-{c}.service" for c in opts.components]
-    units[target] = "\n".join([
-        f"# Generated by `plem systemd generate --per-component` for robot '{r}'.",
-        "[Unit]",
-        f"Description=PLEM Runtime: robot {r} (one unit per component)",
-        f"Wants={' '.join(names)}",
-        f"After={' '.join(names)}",
-        "", "[Install]",
-        f"WantedBy={'default.target' if opts.user_mode else 'multi-user.target'}"]) + "\n"
-    lines = _head(opts, f"PLEM Runtime: robot {r}, Zenoh router")
-    lines += [f"PartOf={target}", ""]
-    _common_service(opts, lines, rt=False, parts=[])
-    lines += [f"ExecStart={_exec(opts, 'router')}", f"SyslogIdentifier=plem-{r}-router"]
-    _install(opts, lines, target)
-    units[router] = "\n".join(lines) + "\n"
+    units = {target: render_template("plem.target.in", robot=r, units=" ".join(names),
+                                     wanted_by=_wanted_by(opts))}
+    units[router] = _service(opts, description=f"PLEM Runtime: robot {r}, Zenoh router",
+                             parts=[], only="router", identifier=f"plem-{r}-router",
+                             unit_extra=[f"PartOf={target}"], wanted_by=target)
     for comp in opts.components:
-        deps = [f"plem-{r}-{d}.service" for d in DEPENDS[comp] if d in opts.components]
-        lines = _head(opts, f"PLEM Runtime: robot {r}, {comp}")
-        lines += [f"PartOf={target}",
-                  "# every component talks through the router: it stops and starts with it",
-                  f"Requires={router}",
-                  f"After={' '.join([router, *deps])}"]
+        deps = [f"plem-{r}-{d}.service" for d in opts.after.get(comp, [])
+                if d in opts.components]
+        extra = [f"PartOf={target}",
+                 "# every component talks through the router: it stops and starts with it",
+                 f"Requires={router}",
+                 f"After={' '.join([router, *deps])}"]
         if deps:
-            lines += ["# start after these (Type=notify: once they are ready), but do not stop "
+            extra += ["# start after these (Type=notify: once they are ready), but do not stop "
                       "with them:",
                       "# the controller manager holds and re-attaches when the driver restarts",
                       f"Wants={' '.join(deps)}"]
-        lines.append("")
-        _common_service(opts, lines, rt=comp == "rt_driver", parts=[comp])
-        lines += [f"ExecStart={_exec(opts, comp)}", f"SyslogIdentifier=plem-{r}-{comp}"]
-        _install(opts, lines, target)
-        units[f"plem-{r}-{comp}.service"] = "\n".join(lines) + "\n"
+        units[f"plem-{r}-{comp}.service"] = _service(
+            opts, description=f"PLEM Runtime: robot {r}, {comp}", parts=[comp], only=comp,
+            identifier=f"plem-{r}-{comp}", unit_extra=extra, wanted_by=target)
     return units
 
 
@@ -280,4 +220,4 @@ def check_names(robot: str) -> None:
                          why="It becomes plem-<robot>.service", how="Give robot_name:=")
 
 
-__all__ = ["Options", "generate", "write_all", "find_launch", "unit_dir", "COMPONENTS"]
+__all__ = ["Options", "generate", "write_all", "find_launch", "unit_dir"]

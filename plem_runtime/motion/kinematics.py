@@ -327,14 +327,17 @@ class NumericalIK:
 
     def solve(self, target: np.ndarray, seed: np.ndarray, *, orientation: bool = True,
               timeout: float | None = None, attempts: int | None = None,
-              rng: np.random.Generator | None = None, accept=None) -> np.ndarray | None:
+              rng: np.random.Generator | None = None, accept=None,
+              restarts: int | None = None) -> np.ndarray | None:
         """Joint positions reaching ``target`` (4x4, base frame), or None.
 
         Restarts (the seed first, then random positions inside the limits) go on until
         ``timeout`` (kinematics_solver_timeout) has passed or ``attempts``
         (kinematics_solver_attempts) solutions were found; the solution closest to the seed
         wins, and one reached from the seed itself is returned at once. ``accept(q)`` can
-        veto a solution (a collision check)."""
+        veto a solution (a collision check). ``restarts`` bounds the random restarts by
+        count, for a result that does not depend on how busy the machine is (pass
+        ``timeout=math.inf`` with it)."""
         timeout = self.params.kinematics_solver_timeout if timeout is None else timeout
         attempts = self.params.kinematics_solver_attempts if attempts is None else attempts
         rng = rng or np.random.default_rng()
@@ -342,7 +345,11 @@ class NumericalIK:
         seed = self.chain.clamp(np.asarray(seed, dtype=float))
         found: list[np.ndarray] = []
         first = True
+        tries = 0
         while len(found) < max(1, attempts) and time.perf_counter() < deadline:
+            if restarts is not None and tries > restarts:
+                break
+            tries += 1
             start = seed if first else self.chain.random(rng)
             q = self._converge(target, start.copy(), orientation, deadline)
             if q is not None and (accept is None or accept(q)):

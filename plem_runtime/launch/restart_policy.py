@@ -1,0 +1,57 @@
+"""The restart policy of a component, as supervisord's and dora's: ``never``, ``on-failure``
+(a non-zero exit, a crash, a hang or a start that never got ready) or ``always``; at most
+``max_restarts`` in ``window`` seconds, then ``failed``; exponential back-off from
+``backoff_initial`` to ``backoff_max``.
+
+Each component's policy is data: its entry in the integrated launcher
+(``bringup/plem_launch.py``), with a launch file's ``restart=`` overrides, carried in the
+plan. Pure logic: the supervisor applies it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from plem_runtime.errors import ConfigError
+
+MODES = ("never", "on-failure", "always")
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    mode: str = "on-failure"  # never | on-failure | always
+    max_restarts: int = 5  # within window
+    window: float = 60.0  # s
+    backoff_initial: float = 0.5  # s before the first restart
+    backoff_max: float = 8.0  # s
+    ready_timeout: float = 20.0  # s from start to the liveliness token
+    stop_timeout: float = 5.0  # s after SIGINT before SIGTERM, and again before SIGKILL
+
+
+def policy_from(base: RestartPolicy, overrides: Mapping[str, Any], component: str
+                ) -> RestartPolicy:
+    """``base`` with ``overrides``; a ConfigError names a bad key or value."""
+    known = {f.name for f in dataclasses.fields(RestartPolicy)}
+    for key in overrides:
+        if key not in known:
+            raise ConfigError(f"Unknown restart policy key '{key}' for {component}",
+                              what=f"One of {', '.join(sorted(known))}", why=f"Got '{key}'",
+                              how="Fix the launch file's restart= entry")
+    mode = overrides.get("mode", base.mode)
+    if mode not in MODES:
+        raise ConfigError(f"Unknown restart mode '{mode}' for {component}",
+                          what="never, on-failure or always", why=f"Got '{mode}'",
+                          how="Fix the launch file's restart= entry")
+    try:
+        return dataclasses.replace(base, **{k: type(getattr(base, k))(v)
+                                            for k, v in overrides.items()})
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"Invalid restart policy for {component}", what="numbers for the "
+                          "counts and times", why=str(exc), how="Fix the launch file") from None
+
+
+def backoff_delay(policy: RestartPolicy, attempt: int) -> float:
+    """The wait before restart number ``attempt`` (1-based): initial * 2^(attempt-1)."""
+    return min(policy.backoff_max, policy.backoff_initial * (2 ** max(0, attempt - 1)))
