@@ -15,13 +15,15 @@ RESTART = {"mode": "on-failure", "max_restarts": 5, "window": 60.0, "backoff_ini
            "backoff_max": 8.0, "ready_timeout": 20.0, "stop_timeout": 5.0}
 
 COMPONENTS = (
-    Component("rt_driver", node="nodes.rt_driver",
-              summary="start the RT driver: shared memory, the 1 kHz loop, the safety limits",
-              restart=RESTART, arguments={"rate": "rate"}, realtime="loop"),
+    Component("rt_driver", node="nodes.rt_driver", enabled="auto", auto_when="rt_hardware",
+              summary="start the RT driver: shared memory, the 1 kHz loop, the safety limits "
+                      "(auto: when the hardware plugin is hardware/HardwareInterface)",
+              restart=RESTART, arguments={"rate": "rate"}, realtime="loop",
+              mock_params={"backend": "sim", "backend_params": {}}),
     Component("controller_manager", node="nodes.controller_manager",
               summary="start the controller manager (ros2_control's place)",
               after=("rt_driver",), restart=RESTART, realtime="priority"),
-    Component("planner", node="nodes.planner", enabled="auto", needs_srdf=True,
+    Component("planner", node="nodes.planner", enabled="auto", auto_when="srdf",
               summary="start the planner (MoveIt's place; auto: only with an SRDF)",
               after=("rt_driver", "controller_manager"), restart=RESTART),
     Component("bridge", node="nodes.bridge",

@@ -6,12 +6,17 @@
 It loads the hardware interface named in the URDF's <ros2_control> block and the controllers
 of controllers.yaml (generated from the joint limits when the package has none), runs them
 at ``update_rate``, and serves trajectory execution over Zenoh (keys in plem_runtime.bus.keys).
+When no block uses the RT driver's plugin (mock hardware, a vendor's plugin), the hardware's
+state interfaces are the measured state and this process publishes ``joint_states`` from
+them at JOINT_STATES_HZ, as ros2_control's joint_state_broadcaster does; otherwise the RT
+driver publishes what it measures.
 Feedback, results and diagnostics are put on Zenoh by a publisher thread, off the loop.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import queue
 import sys
 import threading
@@ -24,10 +29,12 @@ from plem_runtime.bus.session import Bus
 from plem_runtime.control.manager import ControllerManager
 from plem_runtime.description.controllers_config import load_controllers_config
 from plem_runtime.errors import ConfigError
+from plem_runtime.plugins import BUILTIN_HARDWARE
 from plem_runtime.launch.node_runtime import NodeContext, run_node
 from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
 
 NAME = "controller_manager"
+JOINT_STATES_HZ = 100.0  # Hz, joint_states from the hardware's state (the RT driver's rate)
 SWITCH_INTERVAL = 0.0005  # s, sys.setswitchinterval for the loop's sake
 
 
@@ -110,6 +117,11 @@ def work(ctx: NodeContext) -> int:
                          f" ({msg.error_string})" if msg.error_string else "")
                 outbox.items.put((keys.FJT_RESULT, msg, fields))
 
+        # who owns the measured state: the RT driver (its plugin), else this process
+        names = [j.name for j in plan.joints]
+        state_every = 0 if any(hw.plugin == BUILTIN_HARDWARE for hw in plan.hardware) else \
+            max(1, round(cm.update_rate / JOINT_STATES_HZ))
+
         timer = LoopTimer(cm.update_rate, mode="sleep")
         costs = array("d", [0.0] * 1000)
         token = None
@@ -135,6 +147,13 @@ def work(ctx: NodeContext) -> int:
             k += 1
             for ev in events:
                 publish_event(ev)
+            if state_every and k % state_every == 0:
+                s = cm.state
+                outbox.items.put((keys.JOINT_STATES, m.JointState(
+                    stamp=time.time(), name=names,
+                    position=[s.get(f"{n}/position", math.nan) for n in names],
+                    velocity=[s.get(f"{n}/velocity", 0.0) for n in names],
+                    effort=[s.get(f"{n}/effort", 0.0) for n in names], cycle=k), {}))
             if token is None and cm.all_active:
                 token = bus.token(keys.ALIVE, component=NAME)
                 log.info("controllers active: %s", ", ".join(cm.controllers))

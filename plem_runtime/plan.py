@@ -104,6 +104,8 @@ class LaunchPlan(msgspec.Struct, frozen=True, kw_only=True):
     log_level: str = "info"
     #: The bringup file this plan came from (the integrated launcher, a profile, a package's).
     bringup: str | None = None
+    #: use_mock_hardware:=true: each <ros2_control> block that runs in simulation instead.
+    simulated: list[str] = []
 
     def component(self, name: str) -> ComponentPlan:
         return self.components.get(name) or ComponentPlan(name=name, enabled=False)

@@ -28,6 +28,11 @@ KINEMATICS_GROUP = "plem.kinematics"
 POLICIES_GROUP = "plem.policies"
 BACKENDS_GROUP = "plem.backends"
 
+#: The hardware plugin that talks to the RT driver through shared memory: with it the RT
+#: driver owns the measured joint state; with any other (mock or a vendor's), the controller
+#: manager does.
+BUILTIN_HARDWARE = "hardware/HardwareInterface"
+
 #: Legacy plugin names real vendor packages still use -> the name they stand for.
 DEPRECATED_ALIASES = {"fake_components/GenericSystem": "mock_components/GenericSystem"}
 

@@ -88,7 +88,7 @@ def test_launch_file_builds_the_plan_data(tmp_path):
     bringup = load_launch_file(path)
     assert isinstance(bringup, Bringup)
     assert bringup.arguments_as_given() == {
-        "description_package": "bot_description", "rt_driver": "true",
+        "description_package": "bot_description", "rt_driver": "auto",
         "controller_manager": "true", "planner": "auto", "bridge": "true",
         "ai_server": "false"}
     assert bringup.parameters == {"rt_driver": {"rate": 1000}}

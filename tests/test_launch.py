@@ -117,7 +117,8 @@ def run_plem_launch(*args, env=None, timeout=60):
 @pytest.mark.parametrize("args,fragment", [
     (["nonsense:=1"], "unknown argument 'nonsense'"),
     (["rate_hz:=5"], "Did you mean 'rate:='"),
-    (["rt_driver:=maybe"], "is not true or false"),
+    (["rt_driver:=maybe"], "is not auto, true or false"),
+    (["bridge:=maybe"], "is not true or false"),
     (["planner:=sometimes"], "is not auto, true or false"),
     (["rate:=0"], "is not a rate"),
     (["only_one_positional"], "No bringup profile named 'only_one_positional'"),
@@ -338,3 +339,84 @@ def test_a_short_stall_of_the_rt_driver_mid_move_is_no_fault(tmp_path):
             assert state.fault is m.FaultCode.NONE, (stall, state, result, launch.text)
             if stall < 0.09:  # within the controller's driver timeout (0.1 s): no hiccup
                 assert result.error_code == 0, (stall, result)
+
+
+def _mock(make_pkg, plugin="mock_components/GenericSystem"):
+    pkg = make_pkg()
+    rc = pkg / "urdf" / "testbot.ros2_control.xacro"
+    rc.write_text(rc.read_text().replace("<plugin>hardware/HardwareInterface",
+                                         f"<plugin>{plugin}"))
+    return pkg
+
+
+def test_mock_hardware_moves_and_joint_states_show_it(tmp_path, make_pkg):
+    """One source of truth: with ros2_control's mock hardware the RT driver stays off (auto),
+    the controller manager publishes joint_states from the mock's state interfaces, and a
+    goal succeeds when that measured state is at the goal."""
+    pkg = _mock(make_pkg)
+    with Launch(tmp_path, f"description_package:={pkg}", "planner:=false", "bridge:=false",
+                "ai_server:=false") as launch:
+        launch.ready()
+        assert "rt_driver           off            (rt_driver:=auto and the hardware plugin " \
+               "is mock_components/GenericSystem" in launch.text
+        with RobotClient("testbot", connect=[launch.endpoint]) as client:
+            before = client.joint_state()
+            names = before.name
+            h = client.move_to({names[1]: 0.4})
+            assert h.accepted, h.reason
+            moving = wait_for(lambda: (s := client.joint_state()) and
+                              0.01 < s.position[1] < 0.39 and s, timeout=20,
+                              what="joint_states between start and goal")
+            assert moving.velocity[1] > 0
+            result = h.result(timeout=30)
+            assert result.status is m.GoalStatus.SUCCEEDED, result
+            after = client.joint_state(newer_than=time.time())
+            assert abs(after.position[1] - 0.4) < 0.01
+            assert after.position[0] == pytest.approx(before.position[0], abs=1e-9)
+    assert launch.proc.returncode == 0, launch.text
+
+
+def test_rt_driver_true_with_mock_hardware_is_refused(tmp_path, make_pkg):
+    pkg = _mock(make_pkg)
+    proc = run_plem_launch(f"description_package:={pkg}", "rt_driver:=true",
+                           env=clean_env(PLEM_LAUNCH_ROOT=str(tmp_path)))
+    assert proc.returncode == 1
+    assert "rt_driver:=true but no <ros2_control> block uses the RT driver" in proc.stderr
+    assert "two components would publish joint_states" in proc.stderr
+
+
+def test_use_mock_hardware_simulates_a_vendor_plugin(tmp_path, make_pkg):
+    """UR's use_mock_hardware:=true (and the older use_fake_hardware): a package whose plugin
+    is not installed validates and runs on the RT driver's simulated arm, never silently."""
+    pkg = _mock(make_pkg, "vendor_driver/VendorHardwareInterface")
+    plain = run_plem("validate-description", str(pkg))
+    assert plain.returncode == 1 and "PLEM206" in plain.stdout
+    mocked = run_plem("validate-description", str(pkg), "use_fake_hardware:=true")
+    assert mocked.returncode == 0, mocked.stdout
+    assert "vendor_driver/VendorHardwareInterface) runs on the RT driver's simulated arm" \
+        in mocked.stdout
+    printed = run_plem_launch("--print", f"description_package:={pkg}",
+                              "use_mock_hardware:=true",
+                              env=clean_env(PLEM_LAUNCH_ROOT=str(tmp_path / "p")))
+    assert printed.returncode == 0, printed.stderr
+    assert "simulation:   use_mock_hardware:=true: ros2_control 'testbot_hardware': " \
+           "vendor_driver/VendorHardwareInterface replaced by hardware/HardwareInterface" \
+        in printed.stdout
+    assert "rt_driver           start" in printed.stdout
+    with Launch(tmp_path, f"description_package:={pkg}", "use_mock_hardware:=true",
+                "planner:=false", "bridge:=false", "ai_server:=false") as launch:
+        launch.ready()
+        assert "WARNING: use_mock_hardware:=true: ros2_control 'testbot_hardware'" in launch.text
+        with RobotClient("testbot", connect=[launch.endpoint]) as client:
+            status_key = keys.key(keys.SUPERVISOR_STATUS, "testbot")
+            status = Collector(client.bus.session, status_key)
+            trajectory_mode(client)
+            names = client.joint_state().name
+            h = client.move_to({names[0]: 0.3})
+            assert h.accepted, h.reason
+            assert h.result(timeout=30).status is m.GoalStatus.SUCCEEDED
+            assert abs(client.joint_state(newer_than=time.time()).position[0] - 0.3) < 0.01
+            latest = wait_for(lambda: status.latest(status_key, m.SupervisorStatus),
+                              what="a supervisor status")
+            assert latest.simulated and "vendor_driver/VendorHardwareInterface" in \
+                latest.simulated[0]

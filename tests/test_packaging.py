@@ -2,6 +2,7 @@
 the names it has in the checkout: every package, the built-in description packages and the
 bringups; and nothing else (no tests)."""
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -12,8 +13,12 @@ TOPS = ("plem_runtime", "nodes", "configs", "bringup")
 
 
 def test_the_wheel_holds_the_source_tree_as_it_is(tmp_path):
+    # built from a copy: a build/ folder left in the checkout cannot add stale files
+    src = tmp_path / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "build", "*.egg-info", "__pycache__", "artifacts", ".pytest_cache"))
     proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
-                           "-q", "-w", str(tmp_path), str(ROOT)], capture_output=True, text=True,
+                           "-q", "-w", str(tmp_path), str(src)], capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
     wheel = next(tmp_path.glob("plem_runtime-*.whl"))

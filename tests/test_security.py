@@ -4,6 +4,7 @@ a party without the profile's certificate does not get in."""
 
 import json
 import stat
+import time
 
 import pytest
 
@@ -146,8 +147,10 @@ def test_a_monitor_watches_but_cannot_command(robot, profile):
             # an operator moves the arm
             goal = op.move_to([p + 0.1 for p in js.position])
             assert goal.result(timeout=15).error_code == 0
-            moved = mon.joint_state(newer_than=js.stamp)
-            assert abs(moved.position[0] - js.position[0] - 0.1) < 1e-3
+            # the monitor reads the arm at the goal (a sample after the result: the one
+            # cached from before it may be a millisecond short of the end)
+            wait_for(lambda: abs(mon.joint_state(newer_than=time.time()).position[0]
+                                 - js.position[0] - 0.1) < 1e-3, what="the arm at the goal")
     # what the monitor sent never reached the robot: one mode change, one move, both the
     # operator's
     mode_lines = [ln for ln in robot.output if "[rt_driver]" in ln and

@@ -471,6 +471,8 @@ class SupervisorStatus(msgspec.Struct, frozen=True, kw_only=True):
     ready: bool  # every enabled, available component is running
     launch_dir: str | None
     components: list[ComponentStatus]
+    #: use_mock_hardware:=true: what runs in simulation instead of the declared hardware.
+    simulated: list[str] = []
 
 
 # --- encoding helpers ----------------------------------------------------------------------

@@ -157,6 +157,9 @@ def main_inner(argv: list[str]) -> int:
     plan = res.plan
     for line in res.info:
         out("plem_launch", f"INFO: {line}")
+    for line in res.simulated:
+        out("plem_launch", f"WARNING: use_mock_hardware:=true: {line}: nothing drives the "
+                           "real hardware")
     for warning in res.warnings:
         for line in warning.render().splitlines():
             out("plem_launch", line)

@@ -17,9 +17,12 @@ import msgspec
 from plem_runtime.description.loader import Report, inspect
 from plem_runtime.errors import ExitCode
 from plem_runtime.description.findings import CODES
+from plem_runtime.launch.arguments import MOCK_SWITCHES, parse_bool
 from plem_runtime.launch.rosargs import parse_ros_args
 
-ROS_ARGS = {"urdf_file": "URDF path override", "srdf_file": "SRDF path override"}
+ROS_ARGS = {"urdf_file": "URDF path override", "srdf_file": "SRDF path override",
+            **{name: "true|false: validate as plem-launch would run it in simulation (the "
+                     "plugin need not be installed)" for name in MOCK_SWITCHES}}
 
 
 def add_parser(sub) -> None:
@@ -84,9 +87,15 @@ def run(args) -> int:
             what="A package name or path: plem validate-description <package_name|path>",
             why="No package argument", how="For the default robot: "
                                            "plem validate-description wim_description")
+    mock = any(parse_bool(name, overrides[name]) for name in MOCK_SWITCHES if name in overrides)
     report = inspect(args.package,
                      urdf_file=args.urdf_file or overrides.get("urdf_file"),
-                     srdf_file=args.srdf_file or overrides.get("srdf_file"))
+                     srdf_file=args.srdf_file or overrides.get("srdf_file"),
+                     mock_hardware=mock)
     print(render_json(report) if args.json else render_human(report))
+    if mock and not args.json and report.description is not None:
+        for block in report.description.model.ros2_control:
+            print(f"use_mock_hardware:=true: ros2_control '{block.name}' ({block.plugin}) "
+                  "runs on the RT driver's simulated arm")
     failed = not report.ok or (args.strict and report.warnings)
     return int(ExitCode.FAILURE if failed else ExitCode.OK)

@@ -23,14 +23,13 @@ from plem_runtime.description.findings import Finding, Severity, finding, has_er
 from plem_runtime.description.joint_limits import JointLimits, load_joint_limits
 from plem_runtime.description.kinematics_config import KinematicsConfig, load_kinematics
 from plem_runtime.description.package_path import Package, PackagePath
-from plem_runtime.plugins import DEPRECATED_ALIASES, HARDWARE_GROUP, installed
+from plem_runtime.plugins import BUILTIN_HARDWARE, DEPRECATED_ALIASES, HARDWARE_GROUP, installed
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
 from plem_runtime.description.srdf import Srdf, SrdfError, parse_srdf
 from plem_runtime.description.urdf_model import RobotModel, UrdfError, parse_urdf
 from plem_runtime.description.xacro_expand import XacroError, expand, root_arg_default
 
 #: The hardware interface built into the runtime (the RT driver's shared-memory client).
-BUILTIN_HARDWARE = "hardware/HardwareInterface"
 #: The prefix used to check prefix support: the URDF is expanded once more with it.
 PREFIX_PROBE = "plemprobe_"
 
@@ -78,8 +77,12 @@ class Report:
 
 
 def inspect(ref: str, *, urdf_file: str | None = None, srdf_file: str | None = None,
-            package_path: PackagePath | None = None, prefix_probe: bool = True) -> Report:
-    """Resolve, discover, expand and check a package; every finding is collected."""
+            package_path: PackagePath | None = None, prefix_probe: bool = True,
+            mock_hardware: bool = False) -> Report:
+    """Resolve, discover, expand and check a package; every finding is collected.
+
+    ``mock_hardware`` (``use_mock_hardware:=true``): every <ros2_control> block will run on
+    the RT driver's simulated arm, so its plugin need not be installed."""
     pp = package_path or PackagePath()
     report = Report(package=ref)
     try:
@@ -93,7 +96,7 @@ def inspect(ref: str, *, urdf_file: str | None = None, srdf_file: str | None = N
     report.findings += found
     if files.urdf is None:
         return report
-    checker = _Checker(pp, pkg, files, report.findings)
+    checker = _Checker(pp, pkg, files, report.findings, mock_hardware=mock_hardware)
     model, urdf_xml = checker.urdf(prefix_probe)
     if model is None:
         return report
@@ -153,8 +156,9 @@ class _Checker:
     """The checks that need the expanded URDF; each appends to ``findings``."""
 
     def __init__(self, pp: PackagePath, pkg: Package, files: PackageFiles,
-                 findings: list[Finding]) -> None:
+                 findings: list[Finding], *, mock_hardware: bool = False) -> None:
         self.pp, self.pkg, self.files, self.findings = pp, pkg, files, findings
+        self.mock_hardware = mock_hardware
         self.locate = _Locator(files, [])
 
     def add(self, code: str, title: str, what: str, why: str, how: str, file=None,
@@ -221,8 +225,8 @@ class _Checker:
         registered: dict | None = None
         for block in model.ros2_control:
             plugin = block.plugin
-            if plugin == BUILTIN_HARDWARE:
-                continue
+            if plugin == BUILTIN_HARDWARE or self.mock_hardware:
+                continue  # with mock hardware, every block runs on the simulated arm
             if registered is None:
                 registered = installed(HARDWARE_GROUP)
             if plugin in DEPRECATED_ALIASES:
@@ -243,7 +247,8 @@ class _Checker:
                      f"the entry-point group '{HARDWARE_GROUP}'",
                      f"<plugin>{plugin or '(empty)'}</plugin> is neither; installed: {known}",
                      f"Use <plugin>{BUILTIN_HARDWARE}</plugin>, or install the Python package "
-                     f"that registers '{plugin}' in [project.entry-points.\"{HARDWARE_GROUP}\"]",
+                     f"that registers '{plugin}' in [project.entry-points.\"{HARDWARE_GROUP}\"]"
+                     ", or run it in simulation with use_mock_hardware:=true",
                      file=shown, at=plugin or "plugin")
         declared = {}
         for block in model.ros2_control:

@@ -31,6 +31,10 @@ RUNTIME_ARGUMENTS: dict[str, str] = {
     "zenoh_config": "a Zenoh JSON5 config file for the router",
     "zenoh_security": "a security profile folder (plem security init): TLS, mTLS and the "
                       "router's access control; components connect as the robot role",
+    "use_mock_hardware": "true|false: run the package in simulation, whatever plugin its "
+                         "<ros2_control> names: the RT driver's simulated arm stands in "
+                         "(default false; logged as a WARNING and in the supervisor's status)",
+    "use_fake_hardware": "the older name of use_mock_hardware",
     "rate": "RT loop rate in Hz (default 1000)",
     "bridge_host": "address the bridge binds (default 127.0.0.1; others need a token)",
     "bridge_port": "the bridge's port (default 9090)",
@@ -42,7 +46,7 @@ RUNTIME_ARGUMENTS: dict[str, str] = {
 
 
 def switch_help(component: Component) -> str:
-    choices = "auto|true|false" if component.needs_srdf else "true|false"
+    choices = "auto|true|false" if component.auto_when else "true|false"
     return f"{choices}: {component.summary} (default {switch_value(component.enabled)})"
 
 
@@ -67,6 +71,9 @@ class LaunchArgs:
     zenoh_connect: list[str] = field(default_factory=list)
     zenoh_config: str | None = None
     zenoh_security: str | None = None
+    #: use_mock_hardware:= (or use_fake_hardware:=): every <ros2_control> block runs on the
+    #: RT driver's simulated arm.
+    use_mock_hardware: bool = False
     rate: float | None = None
     bridge_host: str | None = None
     bridge_port: int | None = None
@@ -92,6 +99,20 @@ class LaunchArgs:
 
 
 _TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+#: The simulation switch, under UR's name and the older one.
+MOCK_SWITCHES = ("use_mock_hardware", "use_fake_hardware")
+
+
+def parse_bool(name: str, value: str) -> bool:
+    v = value.strip().lower()
+    if v in _TRUE or v in _FALSE:
+        return v in _TRUE
+    raise UsageError(f"{name}:={value} is not true or false",
+                     what=f"{name}:=true or {name}:=false", why=f"Got '{value}'",
+                     how=f"Use {name}:=true or {name}:=false")
+#: What each auto condition means, for the messages.
+AUTO_WHEN = {"srdf": "an SRDF exists",
+             "rt_hardware": "a <ros2_control> block uses hardware/HardwareInterface"}
 
 
 def _switch(component: Component, value: str) -> str:
@@ -100,13 +121,13 @@ def _switch(component: Component, value: str) -> str:
         return "true"
     if v in _FALSE:
         return "false"
-    if v == "auto" and component.needs_srdf:
+    if v == "auto" and component.auto_when:
         return "auto"
     name = component.name
-    if component.needs_srdf:
+    if component.auto_when:
         raise UsageError(f"plem-launch: {name}:={value} is not auto, true or false",
                          what=f"{name}:=auto|true|false", why=f"Got '{value}'",
-                         how=f"auto starts the {name} only when an SRDF exists")
+                         how=f"auto starts the {name} only when {AUTO_WHEN[component.auto_when]}")
     raise UsageError(f"plem-launch: {name}:={value} is not true or false",
                      what=f"{name}:=true or {name}:=false", why=f"Got '{value}'",
                      how=f"Use {name}:=true or {name}:=false")
@@ -119,6 +140,8 @@ def apply(args: LaunchArgs, values: dict[str, str]) -> LaunchArgs:
         args.given.add(name)
         if name in components:
             args.switches[name] = _switch(components[name], value)
+        elif name in MOCK_SWITCHES:
+            args.use_mock_hardware = parse_bool(name, value)
         elif name in ("zenoh_listen", "zenoh_connect"):
             setattr(args, name, [e.strip() for e in value.split(",") if e.strip()])
         elif name == "rate":

@@ -50,7 +50,7 @@ class Component:
     node: str
     #: One line for ``plem-launch --help``.
     summary: str
-    #: The default of its switch. "auto" starts it only when the package has an SRDF.
+    #: The default of its switch; "auto" starts it only when ``auto_when`` holds.
     enabled: bool | Literal["auto"] = True
     #: Components it starts after (once those that are enabled run) and stops before.
     after: tuple[str, ...] = ()
@@ -62,8 +62,14 @@ class Component:
     #: What its systemd unit allows: "loop" (SCHED_FIFO, mlockall, the CPU affinity),
     #: "priority" (SCHED_FIFO only) or "" (neither).
     realtime: Literal["", "loop", "priority"] = ""
-    #: Needs an SRDF: "auto" means "when there is one"; "true" without one is an error.
-    needs_srdf: bool = False
+    #: What "auto" waits for, and what "true" needs (else an error): "srdf", the package
+    #: has an SRDF (the planner); "rt_hardware", a <ros2_control> block uses the RT driver's
+    #: plugin hardware/HardwareInterface (with only mock or vendor hardware, the controller
+    #: manager owns and publishes the joint state, as ros2_control's joint_state_broadcaster).
+    #: "": the switch is true or false.
+    auto_when: Literal["", "srdf", "rt_hardware"] = ""
+    #: Parameters set under use_mock_hardware:=true (the RT driver: the simulated backend).
+    mock_params: Mapping[str, Any] = field(default_factory=dict)
 
 
 def switch_value(value: bool | str) -> Switch:

@@ -42,6 +42,8 @@ class Resolution:
     plan: LaunchPlan
     info: list[str] = field(default_factory=list)  # the spec's INFO lines, in order
     warnings: list[Finding] = field(default_factory=list)
+    #: use_mock_hardware:=true: what runs in simulation instead (logged at WARNING).
+    simulated: list[str] = field(default_factory=list)
 
 
 def node_available(node: str) -> bool:
@@ -92,8 +94,21 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
                     f"description_package:={args.description_package}",
                 how="Keep description_package:= (robot_type:= is the legacy form)")
         package = f"{args.robot_type}_description"
-    description, warnings = load(package, urdf_file=args.urdf_file, srdf_file=args.srdf_file)
+    description, warnings = load(package, urdf_file=args.urdf_file, srdf_file=args.srdf_file,
+                                 mock_hardware=args.use_mock_hardware)
     res = Resolution(plan=None, warnings=list(warnings))  # type: ignore[arg-type]
+    hardware = hardware_from(description)
+    if args.use_mock_hardware:
+        # every block runs on the RT driver's simulated arm; never silent (a real robot must
+        # not be switched into simulation unnoticed): logged at WARNING, kept in the plan and
+        # published in the supervisor's status
+        for hw in hardware:
+            res.simulated.append(
+                f"ros2_control '{hw.name}': {hw.plugin} runs on the RT driver's simulated arm"
+                if hw.plugin == BUILTIN_HARDWARE else
+                f"ros2_control '{hw.name}': {hw.plugin or '(no plugin)'} replaced by "
+                f"{BUILTIN_HARDWARE} on the RT driver's simulated arm")
+        hardware = [msgspec.structs.replace(hw, plugin=BUILTIN_HARDWARE) for hw in hardware]
     robot = args.robot_name or description.robot_name
     folder = launch_folder.create() if create_folder else None
 
@@ -125,7 +140,7 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
     else:
         res.info.append("SRDF not found - MoveIt will not be started")
 
-    components = _components(args, description, res)
+    components = _components(args, description, res, [hw.plugin for hw in hardware])
     listen = list(args.zenoh_listen)
     router_config, client_config, security_dir = args.zenoh_config, None, None
     if args.zenoh_security:
@@ -138,7 +153,7 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
         package_path=str(description.package.path),
         launch_dir=str(folder) if folder else None, urdf_file=urdf_path, srdf_file=srdf_path,
         dof=description.model.dof, joints=joints_from(description),
-        hardware=hardware_from(description), controllers_file=controllers,
+        hardware=hardware, controllers_file=controllers, simulated=list(res.simulated),
         kinematics_file=kinematics, components=components,
         zenoh=ZenohPlan(connect=connect, listen=listen,
                         user_config=router_config, remote=list(args.zenoh_connect),
@@ -156,37 +171,67 @@ def write_plan(plan: LaunchPlan) -> None:
                      msgspec.json.format(msgspec.json.encode(plan).decode(), indent=2) + "\n")
 
 
-def _components(args: LaunchArgs, description, res: Resolution) -> dict[str, ComponentPlan]:
+def _auto_conditions(description, plugins: list[str]) -> dict[str, tuple[bool, str, PlemError]]:
+    """Per auto condition: does it hold, the reason shown, and the error for "true" without
+    it. ``plugins``: the hardware plugins the plan runs (after use_mock_hardware)."""
     has_srdf = description.srdf is not None
+    plugins = sorted({p or "(none)" for p in plugins})
+    rt_hardware = BUILTIN_HARDWARE in plugins
+    package = description.package.name
+    return {
+        "srdf": (has_srdf, "an SRDF was found" if has_srdf else "no SRDF was found", PlemError(
+            "{name}:=true but the package has no SRDF",
+            what="An SRDF (srdf/*.srdf or srdf_file:=) for the {name}",
+            why=f"Package '{package}' has no SRDF",
+            how="Add an SRDF (plem create-description --with-moveit writes one), pass "
+                "srdf_file:=/path, or use {name}:=auto|false")),
+        "rt_hardware": (
+            rt_hardware,
+            f"the hardware plugin is {BUILTIN_HARDWARE}" if rt_hardware else
+            f"the hardware plugin is {', '.join(plugins)}: the controller manager owns the "
+            "joint state", PlemError(
+                "{name}:=true but no <ros2_control> block uses the RT driver",
+                what=f"A <ros2_control> block with the {BUILTIN_HARDWARE} plugin, which talks "
+                     "to the RT driver through shared memory",
+                why=f"Package '{package}' uses {', '.join(plugins)}: the RT driver would "
+                    "simulate an arm that nothing commands, beside the hardware the controller "
+                    "manager drives, and two components would publish joint_states",
+                how="Drop {name}:=true (auto leaves it off), or switch the plugin to "
+                    f"{BUILTIN_HARDWARE}")),
+    }
+
+
+def _components(args: LaunchArgs, description, res: Resolution,
+                plugins: list[str]) -> dict[str, ComponentPlan]:
+    conditions = _auto_conditions(description, plugins)
     out: dict[str, ComponentPlan] = {}
     for comp in args.components:
         name, value = comp.name, args.switch(comp.name)
         params = dict(args.parameters.get(name, {}))
-        if comp.needs_srdf:
-            if value == "true" and not has_srdf:
-                raise PlemError(
-                    f"{name}:=true but the package has no SRDF",
-                    what=f"An SRDF (srdf/*.srdf or srdf_file:=) for the {name}",
-                    why=f"Package '{description.package.name}' has no SRDF",
-                    how="Add an SRDF (plem create-description --with-moveit writes one), pass "
-                        f"srdf_file:=/path, or use {name}:=auto|false")
-            enabled = has_srdf if value == "auto" else value == "true"
-            reason = {("auto", True): f"{name}:=auto and an SRDF was found",
-                      ("auto", False): f"{name}:=auto and no SRDF was found"}.get(
-                (value, enabled), f"{name}:={value}")
+        if comp.auto_when:
+            holds, why, error = conditions[comp.auto_when]
+            if value == "true" and not holds:
+                raise PlemError(error.title.format(name=name), what=error.what.format(name=name),
+                                why=error.why, how=error.how.format(name=name))
+            enabled = holds if value == "auto" else value == "true"
+            reason = f"{name}:=auto and {why}" if value == "auto" else f"{name}:={value}"
+            if name not in args.given and value != "auto":
+                reason += " (default)"
         else:
             enabled = value == "true"
             reason = f"{name}:={value}" + ("" if name in args.given else " (default)")
         for argument, param in comp.arguments.items():
             if getattr(args, argument) is not None:
                 params[param] = getattr(args, argument)
+        if args.use_mock_hardware:
+            params.update(comp.mock_params)
         if enabled and not node_available(comp.node):
             reason += "; not available in this version of plem-runtime"
         out[name] = ComponentPlan(name=name, enabled=enabled, reason=reason, node=comp.node,
                                   after=list(comp.after), params=params,
                                   restart={**comp.restart, **args.restart.get(name, {})},
                                   realtime=comp.realtime)
-    if any(c.needs_srdf and out[c.name].enabled for c in args.components) and \
+    if any(c.auto_when == "srdf" and out[c.name].enabled for c in args.components) and \
             description.kinematics is not None:
         from plem_runtime.description.kinematics_config import KDL_SOLVER
         from plem_runtime.plugins import KINEMATICS_GROUP, installed
@@ -204,7 +249,6 @@ def _components(args: LaunchArgs, description, res: Resolution) -> dict[str, Com
                         f"'{KINEMATICS_GROUP}'), use {KDL_SOLVER}, or planner:=false")
     cm, drv = out.get("controller_manager"), out.get("rt_driver")
     if cm is not None and cm.enabled and not (drv is not None and drv.enabled):
-        plugins = {hw.plugin for hw in description.model.ros2_control}
         if BUILTIN_HARDWARE in plugins:
             raise PlemError(
                 "controller_manager:=true needs the RT driver on this host",
@@ -228,6 +272,9 @@ def describe(res: Resolution, router: bool) -> str:
              f"srdf:         {p.srdf_file or '(none)'}",
              f"controllers:  {p.controllers_file}",
              f"kinematics:   {p.kinematics_file or '(none)'}",
+             "hardware:     " + (", ".join(f"{hw.name} ({hw.plugin})" for hw in p.hardware)
+                                 or "(none)"),
+             *(f"simulation:   use_mock_hardware:=true: {s}" for s in p.simulated),
              f"launch dir:   {p.launch_dir}",
              f"zenoh:        {'router listening on ' + ', '.join(p.zenoh.listen) if router else 'no local router'}"
              f"; components connect to {', '.join(p.zenoh.connect)}"

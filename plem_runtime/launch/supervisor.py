@@ -253,7 +253,7 @@ class Supervisor:
         return m.SupervisorStatus(
             stamp=time.time(), robot=self.plan.robot_name, ready=self.ready,
             host=self.host,
-            launch_dir=self.plan.launch_dir,
+            launch_dir=self.plan.launch_dir, simulated=list(self.plan.simulated),
             components=[m.ComponentStatus(
                 name=c.name, enabled=c.enabled, state=c.state.value, pid=c.pid
                 if c.state in (State.STARTING, State.RUNNING, State.STOPPING) else None,
