@@ -132,3 +132,21 @@ def test_vendor_format_gets_a_conversion_hint(make_pkg):
 def test_malformed_yaml_is_a_finding(make_pkg, text):
     rep = report(make_pkg, text)
     assert find(rep, "PLEM301") and not rep.ok
+
+
+def test_only_a_missing_jerk_says_only_jerk_was_derived(make_pkg):
+    text = SPEC_FORM.replace("    max_jerk: 50.0\n", "", 1)
+    rep = report(make_pkg, text)
+    f, = [x for x in find(rep, "PLEM309") if "joint0" in x.title]
+    assert f.title == "Joint 'joint0' has no max_jerk"
+    assert "max_jerk = the given max_acceleration / 0.1 s = 50" in f.why
+    assert "max_acceleration =" not in f.why  # it was given, not derived
+
+
+def test_extra_joint_suggests_only_a_joint_without_an_entry(make_pkg):
+    extra = SPEC_FORM + "  joint6:\n    max_velocity: 1.0\n"
+    f, = find(report(make_pkg, extra), "PLEM303")
+    assert "Did you mean" not in f.how  # joint0..joint5 all have their own entries
+    renamed = SPEC_FORM.replace("  joint5:", "  joint_5:", 1)
+    f, = find(report(make_pkg, renamed), "PLEM303")
+    assert "Did you mean 'joint5'?" in f.how  # joint5 has none: the likely typo

@@ -81,6 +81,11 @@ def test_without_srdf_the_planner_is_gated_off(tmp_path, make_pkg):
         assert "[plem_launch] INFO: SRDF not found - MoveIt will not be started" in launch.text
         assert states(launch, "testbot")["planner"] == "stopped"
     gone(launch, "testbot")
+    # with planner:=false nobody asked for MoveIt: nothing to say about it
+    quiet = run_plem_launch("--print", f"description_package:={pkg}", "planner:=false",
+                            env=clean_env(PLEM_LAUNCH_ROOT=str(tmp_path / "q")))
+    assert quiet.returncode == 0, quiet.stderr
+    assert "MoveIt will not be started" not in quiet.stdout + quiet.stderr
 
 
 def test_missing_controllers_yaml_is_generated_and_the_package_untouched(tmp_path, make_pkg):

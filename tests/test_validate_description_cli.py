@@ -41,6 +41,13 @@ def test_json_output_has_stable_codes(make_pkg):
     assert doc["model"]["dof"] == 6
 
 
+def test_json_names_the_package_path_when_the_urdf_fails(make_pkg):
+    pkg = make_pkg(files={"urdf/testbot.urdf.xacro": "<robot name='x'><link></robot>"})
+    doc = json.loads(run_plem("validate-description", str(pkg), "--json").stdout)
+    assert doc["ok"] is False and doc["model"] is None
+    assert doc["path"] == str(pkg)
+
+
 def test_human_output_is_the_spec_format(make_pkg):
     pkg = make_pkg(drop=("urdf/testbot.urdf.xacro",))
     proc = run_plem("validate-description", str(pkg))

@@ -60,7 +60,7 @@ def render_json(report: Report) -> str:
     d = report.description
     doc = {
         "package": report.package,
-        "path": str(d.package.path) if d else None,
+        "path": str(report.path) if report.path else None,  # found, even when it fails
         "ok": report.ok,
         "errors": len(report.errors),
         "warnings": len(report.warnings),

@@ -105,7 +105,9 @@ def load_joint_limits(path: Path, model: RobotModel, *, display: str | None = No
         if name not in actuated:
             joint = model.joints.get(name)
             if joint is None:
-                close = difflib.get_close_matches(str(name), model.actuated, n=1)
+                # suggest only a joint that has no entry of its own yet: the likely typo
+                free = [j for j in model.actuated if j not in entries]
+                close = difflib.get_close_matches(str(name), free, n=1)
                 why = f"'{name}' is not a joint of the URDF"
                 how = (f"Did you mean '{close[0]}'? " if close else "") + \
                     "Remove the entry or rename it to the URDF joint name"
@@ -264,20 +266,24 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
             "Add max_velocity (rad/s, or m/s for a prismatic joint)", *path)
         return None
     derived = []
+    how_derived = []  # what the runtime derived, and from what: only what it did
     accel = values.get("max_acceleration")
     if accel is None:
         accel = velocity / DERIVED_ACCEL_TIME
         derived.append("max_acceleration")
+        how_derived.append(f"max_acceleration = max_velocity / {DERIVED_ACCEL_TIME} s "
+                           f"= {accel:.3g}")
     jerk = values.get("max_jerk")
     if jerk is None:
         jerk = accel / DERIVED_JERK_TIME
         derived.append("max_jerk")
+        source = "the derived" if "max_acceleration" in derived else "the given"
+        how_derived.append(f"max_jerk = {source} max_acceleration / {DERIVED_JERK_TIME} s "
+                           f"= {jerk:.3g}")
     if derived:
         add("PLEM309", f"Joint '{name}' has no {' or '.join(derived)}",
             "Acceleration and jerk limits for the RT driver's safety layer",
-            f"Not given; the runtime derives max_acceleration = max_velocity / "
-            f"{DERIVED_ACCEL_TIME} s and max_jerk = max_acceleration / {DERIVED_JERK_TIME} s "
-            f"({accel:.3g} and {jerk:.3g})",
+            f"Not given; the runtime derives {' and '.join(how_derived)}",
             "Set them from the vendor's data sheet", *path)
     effort = values.get("max_effort", urdf.effort)
     return JointLimits(

@@ -62,6 +62,8 @@ class Report:
     package: str
     findings: list[Finding] = field(default_factory=list)
     description: Description | None = None
+    #: Where the package was found (None only when it was not found at all).
+    path: Path | None = None
 
     @property
     def ok(self) -> bool:
@@ -92,6 +94,7 @@ def inspect(ref: str, *, urdf_file: str | None = None, srdf_file: str | None = N
                                        why=exc.why, how=exc.how, file=exc.file))
         return report
     report.package = pkg.name
+    report.path = pkg.path
     files, found = discover(pkg, urdf_file=urdf_file, srdf_file=srdf_file)
     report.findings += found
     if files.urdf is None:

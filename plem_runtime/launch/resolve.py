@@ -137,7 +137,8 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
             res.info.append("Auto-generating kinematics.yaml (KDL solver)")
             kinematics = put("kinematics.yaml",
                              generate_kinematics_yaml([g.name for g in description.srdf.groups]))
-    else:
+    elif any(c.auto_when == "srdf" and args.switch(c.name) != "false"
+             for c in args.components):  # said only where a planner was asked for
         res.info.append("SRDF not found - MoveIt will not be started")
 
     components = _components(args, description, res, [hw.plugin for hw in hardware])
