@@ -92,3 +92,30 @@ def test_an_accepted_trajectory_stays_within_the_limits(target, duration):
             assert lim.min_position - 1e-6 <= p[j] <= lim.max_position + 1e-6
             assert abs(v[j]) <= lim.max_velocity * 1.01
             assert abs(a[j]) <= lim.max_acceleration * 1.01
+
+
+def test_the_join_to_the_first_point_may_exceed_the_acceleration_by_the_slack_only():
+    """A streamed goal meets the arm some milliseconds after it was planned: its join may need
+    a few percent more acceleration (JOIN_SLACK); more than that is still refused, and later
+    segments get no slack."""
+    from plem_runtime.control.trajectory import JOIN_SLACK
+
+    amax = JOINTS[NAMES[0]].max_acceleration
+    peak = 10 / math.sqrt(3)  # rest-to-rest quintic over 1 s: peak acceleration per rad
+
+    def move(ratio, rows_after=()):
+        target = list(HOME)
+        target[0] += ratio * amax / peak
+        rows = [(1.0, target, [0.0] * 6, [0.0] * 6), *rows_after]
+        return validate(NAMES, pts(*rows), JOINTS, HOME, allow_nonzero_end_velocity=False)
+
+    move(1.0 + (JOIN_SLACK - 1) / 2)  # within the slack: accepted
+    with pytest.raises(TrajectoryError) as err:
+        move(JOIN_SLACK + 0.05)
+    assert "the current state to point 0" in str(err.value)
+    over = list(HOME)
+    over[0] += 1.02 * amax / peak
+    with pytest.raises(TrajectoryError) as err:  # the same 2 % on a later segment: refused
+        validate(NAMES, pts((1.0, HOME, [0.0] * 6, [0.0] * 6), (2.0, over, [0.0] * 6, [0.0] * 6)),
+                 JOINTS, HOME, allow_nonzero_end_velocity=False)
+    assert "point 0 to 1" in str(err.value)

@@ -50,6 +50,11 @@ OLD_HEADER_TIMESTAMP = -3
 PATH_TOLERANCE_VIOLATED = -4
 GOAL_TOLERANCE_VIOLATED = -5
 
+#: How far the joining segment of a goal (the current state to its first point) may exceed
+#: the acceleration limit before the goal is refused: 5 %, for the arrival jitter of streamed
+#: goals (seen: 5.260 against 5.236 rad/s^2, 0.5 % over). The RT driver enforces the limit.
+JOIN_SLACK = 1.05
+
 
 def _quintic(p0, v0, a0, p1, v1, a1, T):
     """Coefficients c0..c5 of p(t) on [0, T]."""
@@ -228,11 +233,17 @@ def _check_sampled(traj: Trajectory, joint_names: Sequence[str], known: dict[str
     acc = np.einsum("ski,sji->skj", powers[..., :4], ddc)
     vmax = np.array([known[n].max_velocity for n in joint_names]) * 1.001
     amax = np.array([known[n].max_acceleration for n in joint_names]) * 1.001
+    # the joining segment (the current state to point 0) depends on when the goal arrived: a
+    # streamed goal planned within the limits meets a state some milliseconds later, and its
+    # join may need a few percent more acceleration. JOIN_SLACK lets that through (the RT
+    # driver's limiter enforces the limits themselves); anything more is still refused.
+    amax = np.broadcast_to(amax, (len(durations), len(joint_names))).copy()
+    amax[0] *= JOIN_SLACK
     lo = np.array([known[n].min_position if known[n].min_position is not None else -np.inf
                    for n in joint_names]) - 1e-6
     hi = np.array([known[n].max_position if known[n].max_position is not None else np.inf
                    for n in joint_names]) + 1e-6
-    bad = (np.abs(vel) > vmax) | (np.abs(acc) > amax) | (pos < lo) | (pos > hi)
+    bad = (np.abs(vel) > vmax) | (np.abs(acc) > amax[:, None, :]) | (pos < lo) | (pos > hi)
     if not bad.any():
         return
     # the first violation in time order, with the same message as a sample-by-sample check
@@ -244,7 +255,7 @@ def _check_sampled(traj: Trajectory, joint_names: Sequence[str], known: dict[str
         raise TrajectoryError(
             f"segment {seg}, joint '{name}': velocity {abs(v):.3f} exceeds the limit "
             f"{lim.max_velocity:.3f} (slow the trajectory down)", INVALID_GOAL)
-    if abs(a) > amax[j]:
+    if abs(a) > amax[k, j]:
         raise TrajectoryError(
             f"segment {seg}, joint '{name}': acceleration {abs(a):.3f} exceeds the limit "
             f"{lim.max_acceleration:.3f} (slow the trajectory down)", INVALID_GOAL)
