@@ -119,6 +119,10 @@ def work(ctx: NodeContext) -> int:
 
         # who owns the measured state: the RT driver (its plugin), else this process
         names = [j.name for j in plan.joints]
+        # the state interfaces' keys, built once: the loop only looks them up
+        position_keys = [f"{n}/position" for n in names]
+        velocity_keys = [f"{n}/velocity" for n in names]
+        effort_keys = [f"{n}/effort" for n in names]
         state_every = 0 if any(hw.plugin == BUILTIN_HARDWARE for hw in plan.hardware) else \
             max(1, round(cm.update_rate / JOINT_STATES_HZ))
 
@@ -151,9 +155,9 @@ def work(ctx: NodeContext) -> int:
                 s = cm.state
                 outbox.items.put((keys.JOINT_STATES, m.JointState(
                     stamp=time.time(), name=names,
-                    position=[s.get(f"{n}/position", math.nan) for n in names],
-                    velocity=[s.get(f"{n}/velocity", 0.0) for n in names],
-                    effort=[s.get(f"{n}/effort", 0.0) for n in names], cycle=k), {}))
+                    position=[s.get(key, math.nan) for key in position_keys],
+                    velocity=[s.get(key, 0.0) for key in velocity_keys],
+                    effort=[s.get(key, 0.0) for key in effort_keys], cycle=k), {}))
             if token is None and cm.all_active:
                 token = bus.token(keys.ALIVE, component=NAME)
                 log.info("controllers active: %s", ", ".join(cm.controllers))

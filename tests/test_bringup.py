@@ -91,9 +91,17 @@ def test_a_users_launch_file_starts_from_a_profile(tmp_path):
     assert "ai_server           off" in proc.stdout  # the profile's
     assert "planner             off" in proc.stdout  # the file's
     assert "{'rate': 500}" in proc.stdout
-    # the profile's restart policy is kept beside the file's parameters
-    plan = run_launch("--print", str(mine), "bridge:=false").stdout
-    assert "bridge              off" in plan
+    # the profile's restart policy is kept beside the file's parameters, in the plan itself
+    import json
+
+    root = tmp_path / "root"
+    proc = run_launch("--print", str(mine), "bridge:=false",
+                      env=clean_env(PLEM_LAUNCH_ROOT=str(root)))
+    assert "bridge              off" in proc.stdout
+    plan = json.loads(next(root.glob("*/plan.json")).read_text())
+    driver = plan["components"]["rt_driver"]
+    assert driver["restart"]["mode"] == "always" and driver["params"] == {"rate": 500}
+    assert plan["bringup"] == str(mine)
 
 
 def test_a_new_component_type_is_one_entry(tmp_path):

@@ -29,7 +29,7 @@ from plem_runtime.cli.main import run_main
 from plem_runtime.errors import ExitCode, UsageError
 from plem_runtime.launch.bringups import integrated, profile, profiles, registry
 from plem_runtime.launch.launch_file import load_launch_file
-from plem_runtime.launch.arguments import LaunchArgs, arguments_help, from_bringup, parse
+from plem_runtime.launch.arguments import arguments_help, from_bringup, parse
 from plem_runtime.launch.node_runtime import install_stop_handlers
 from plem_runtime.description.package_path import PackagePath
 from plem_runtime.launch.resolve import describe, resolve, write_plan
@@ -131,11 +131,6 @@ def bringup_for(positional: list[str]):
     if name.endswith(".py") or "/" in name:
         return load_launch_file(Path(name).expanduser().resolve())
     return profile(name)
-
-
-def launch_args(positional: list[str], ros: list[str]) -> LaunchArgs:
-    """The arguments of a launch: its bringup's, with the command line's over them."""
-    return parse(ros, from_bringup(bringup_for(positional), registry()))
 
 
 def main_inner(argv: list[str]) -> int:
