@@ -46,6 +46,25 @@ def make_pkg(tmp_path):
     return make
 
 
+def make_continuous(pkg: Path, joint: str = "joint5") -> Path:
+    """Turn a rendered package's ``joint`` into a continuous joint (URDF type, and no
+    position range in joint_limits.yaml)."""
+    import re
+
+    urdf = next((pkg / "urdf").glob("*.urdf.xacro"))
+    text = urdf.read_text()
+    old = f'<joint name="${{prefix}}{joint}" type="revolute">'
+    assert old in text
+    urdf.write_text(text.replace(old, f'<joint name="${{prefix}}{joint}" type="continuous">'))
+    limits = pkg / "config" / "joint_limits.yaml"
+    head, _, rest = limits.read_text().partition(f"  {joint}:\n")
+    entry, nl, tail = rest.partition("\n  joint")
+    entry = re.sub(r"    (min|max)_position:.*\n", "", entry + "\n")
+    entry = entry.replace("has_position_limits: true", "has_position_limits: false")
+    limits.write_text(head + f"  {joint}:\n" + entry.rstrip("\n") + nl + tail)
+    return pkg
+
+
 def clean_env(**extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items()
            if k not in ("PLEM_PACKAGE_PATH", "AMENT_PREFIX_PATH", "ROS_PACKAGE_PATH")}
@@ -177,7 +196,8 @@ class Node:
 
     def wait_line(self, fragment: str, timeout: float = 20.0) -> str:
         return wait_for(lambda: next((ln for ln in self.output if fragment in ln), None),
-                        timeout, what=f"{fragment!r} in the output of {self.name}:\n{self.text}")
+                        timeout,
+                        what=lambda: f"{fragment!r} in the output of {self.name}:\n{self.text}")
 
     def stop(self, sig=None, timeout: float = 15.0) -> int:
         import signal as _signal
@@ -245,7 +265,7 @@ class Launch:
         return wait_for(lambda: next((ln for ln in self.output if fragment in ln), None)
                         or (self.proc.poll() is not None and fragment in self.text and
                             fragment), timeout,
-                        what=f"{fragment!r} in plem-launch's output:\n{self.text}")
+                        what=lambda: f"{fragment!r} in plem-launch's output:\n{self.text}")
 
     def ready(self, timeout: float = 30.0) -> None:
         self.wait_line("all components running", timeout)

@@ -15,6 +15,7 @@ from plem_runtime.control.hardware import HardwareError, HardwareState
 from plem_runtime.control.hardware.mock import GenericSystem
 from plem_runtime.launch.standalone import plan_for
 from plem_runtime.description.yamlio import loads
+from conftest import make_continuous
 
 DT = 0.001
 
@@ -30,8 +31,10 @@ def config_for(plan, **overrides):
 
 
 class Rig:
-    def __init__(self, make_pkg, loader=None, **overrides):
+    def __init__(self, make_pkg, loader=None, continuous=(), **overrides):
         pkg = make_pkg()
+        for joint in continuous:
+            make_continuous(pkg, joint)
         rc = pkg / "urdf" / "testbot.ros2_control.xacro"
         rc.write_text(rc.read_text().replace("<plugin>hardware/HardwareInterface",
                                              "<plugin>mock_components/GenericSystem"))
@@ -254,3 +257,57 @@ def test_header_stamp_in_the_past_skips_due_points(make_pkg):
     due = [t - offset for _, t in rows if t - offset > 1e-4]
     assert [p.time for p in traj.points[1:]] == pytest.approx(due)
     assert len(due) < len(rows) - 9  # the first 10 points were skipped
+
+
+def _move_and_record(r, joint, x, budget):
+    i = r.names.index(joint)
+    start = len(r.desired)
+    reply = r.jtc.submit_move_to(m.MoveToGoal(joint_names=[joint], positions=[x]))
+    assert reply.accepted, reply.reason
+    n = len(r.results())
+    assert r.run(budget, until=lambda: len(r.results()) > n)
+    return r.results()[-1], [row[i] for row in r.desired[start:]]
+
+
+def test_continuous_joint_move_to_takes_the_short_way(make_pkg):
+    """ros2_controllers (Jazzy) wraps continuous joints: 3.0 -> -3.0 is +0.283 rad, not -6
+    rad (about 10 s at these limits). The state stays unwrapped: the arm ends at 3.283."""
+    r = Rig(make_pkg, continuous=("joint5",))
+    assert r.jtc.wrap == [n == "joint5" for n in r.names]
+    result, _ = _move_and_record(r, "joint5", 3.0, 20000)
+    assert result.status is m.GoalStatus.SUCCEEDED
+    lim = r.plan.joints[r.names.index("joint5")]
+    short = 2 * math.pi - 6.0
+    # budget: a few times the time-optimal duration of the short way, far below the long way
+    budget = int((short / lim.max_velocity + 3 * lim.max_velocity / lim.max_acceleration)
+                 / DT)
+    assert budget * DT < 6.0 / lim.max_velocity
+    result, path = _move_and_record(r, "joint5", -3.0, budget)
+    assert result.status is m.GoalStatus.SUCCEEDED, result
+    assert min(path) >= 3.0 - 1e-9 and max(path) == pytest.approx(3.0 + short, abs=1e-6)
+    assert r.jtc.actual[r.names.index("joint5")] == pytest.approx(3.0 + short, abs=0.01)
+
+
+def test_continuous_joint_trajectory_across_pi_is_accepted_and_short(make_pkg):
+    """A 1 s trajectory from 3.0 to -3.0 was rejected ("acceleration 36.004 exceeds the
+    limit"); wrapped, it is a 0.283 rad move within the limits."""
+    r = Rig(make_pkg, continuous=("joint5",))
+    _move_and_record(r, "joint5", 3.0, 20000)
+    i = r.names.index("joint5")
+    target = list(r.jtc.actual)
+    target[i] = -3.0
+    reply = r.jtc.submit(goal(r.names, [(target, 1.0)]))
+    assert reply.accepted, reply.reason
+    start = len(r.desired)
+    n = len(r.results())
+    assert r.run(4000, until=lambda: len(r.results()) > n)
+    assert r.results()[-1].status is m.GoalStatus.SUCCEEDED, r.results()[-1]
+    path = [row[i] for row in r.desired[start:]]
+    assert min(path) >= 3.0 - 1e-3 and max(path) <= 2 * math.pi - 3.0 + 1e-3
+    # the same trajectory on a revolute joint is still the long way, and rejected
+    plain = Rig(make_pkg)
+    _move_and_record(plain, "joint5", 3.0, 20000)
+    target = list(plain.jtc.actual)
+    target[i] = -3.0
+    refused = plain.jtc.submit(goal(plain.names, [(target, 1.0)]))
+    assert not refused.accepted and "exceeds the limit" in refused.reason

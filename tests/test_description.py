@@ -257,3 +257,43 @@ def test_kinematics_bad_values_and_moveit2_wrapper(make_pkg):
     rep = inspect(str(make_pkg(files={"config/kinematics.yaml": text})))
     f = next(f for f in rep.findings if f.code == "PLEM604")
     assert f.line == 5
+
+
+def test_generated_controllers_use_only_the_offered_state_interfaces(make_pkg):
+    """A block whose joints offer no velocity state (KUKA's) gets a generated JTC reading
+    position alone, as ros2_controllers allows, not a controller that cannot start."""
+    from plem_runtime.description.controllers_config import generated_state_interfaces
+
+    pkg = make_pkg()
+    assert generated_state_interfaces(inspect(str(pkg)).description.model) == \
+        ["position", "velocity"]
+    rc = pkg / RC
+    rc.write_text(rc.read_text().replace('<state_interface name="velocity"/>', ""))
+    assert generated_state_interfaces(inspect(str(pkg)).description.model) == ["position"]
+
+
+def test_a_controller_parameter_not_implemented_is_a_finding(make_pkg):
+    """angle_wraparound was accepted silently and ignored: now every parameter the runtime
+    does not implement is named, with what happens instead."""
+    text = CONTROLLERS.replace("    constraints:\n", "    angle_wraparound: true\n"
+                               "    interpolation_method: splines\n    constraints:\n")
+    rep = inspect(str(make_pkg(files={"config/controllers.yaml": text})))
+    assert rep.ok  # warnings
+    got = {f.title: f for f in rep.findings if f.code == "PLEM405"}
+    wrap = got["Controller 'arm_controller': parameter 'angle_wraparound' is ignored"]
+    assert "from the URDF joint type" in wrap.why and wrap.line == 10
+    assert "Controller 'arm_controller': parameter 'interpolation_method' is ignored" in got
+
+
+def test_continuous_joint_position_range_is_ignored_with_a_warning(make_pkg):
+    from conftest import make_continuous
+
+    pkg = make_pkg()
+    urdf = pkg / "urdf" / "testbot.urdf.xacro"
+    urdf.write_text(urdf.read_text().replace('<joint name="${prefix}joint5" type="revolute">',
+                                             '<joint name="${prefix}joint5" type="continuous">'))
+    rep = inspect(str(pkg))  # joint_limits.yaml still gives joint5 a range
+    assert rep.ok and "PLEM311" in codes(rep)
+    lim = rep.description.limits["joint5"]
+    assert lim.min_position is None and lim.max_position is None
+    assert not inspect(str(make_continuous(make_pkg(name="two")))).findings

@@ -104,15 +104,31 @@ def test_joint_limits_required_and_near_miss_names(make_pkg):
     assert "PLEM109" in got and "PLEM111" in got
 
 
-def test_ros2_control_xacro_required_and_included(make_pkg):
+def test_ros2_control_is_checked_in_the_expanded_urdf_not_by_file_name(make_pkg):
+    # the block comes from another file (a vendor macro that emits it): a warning that names
+    # the Recommended Pattern and where the block came from, not an error
     pkg = make_pkg()
     (pkg / "urdf" / "testbot.ros2_control.xacro").rename(pkg / "urdf" / "inc.xacro")
     urdf = pkg / "urdf" / "testbot.urdf.xacro"
     urdf.write_text(urdf.read_text().replace("testbot.ros2_control.xacro", "inc.xacro"))
-    assert "PLEM104" in codes(check(pkg))
+    report = check(pkg)
+    assert report.ok and codes(report) == ["PLEM104"]
+    f = report.findings[0]
+    assert f.severity.value == "warning" and "Recommended Pattern" in f.title
+    assert "urdf/inc.xacro:" in f.why
+    # an empty file of the right name satisfies nothing: the expanded URDF has no block
     pkg2 = make_pkg(name="two")
-    (pkg2 / "urdf" / "two.ros2_control.xacro").rename(pkg2 / "urdf" / "inc.xacro")
     (pkg2 / "urdf" / "two.ros2_control.xacro").write_text("<robot/>")
     urdf2 = pkg2 / "urdf" / "two.urdf.xacro"
-    urdf2.write_text(urdf2.read_text().replace("two.ros2_control.xacro", "inc.xacro"))
-    assert "PLEM105" in codes(check(pkg2))
+    text = urdf2.read_text()
+    urdf2.write_text(text[:text.index("  <xacro:two_ros2_control")] + "</robot>\n"
+                     if "<xacro:two_ros2_control" in text else text)
+    got = check(pkg2)
+    assert not got.ok and "PLEM205" in codes(got)
+    # a ros2_control xacro that the URDF never includes
+    pkg3 = make_pkg(name="three")
+    (pkg3 / "urdf" / "three.ros2_control.xacro").rename(pkg3 / "urdf" / "inc.xacro")
+    (pkg3 / "urdf" / "three.ros2_control.xacro").write_text("<robot/>")
+    urdf3 = pkg3 / "urdf" / "three.urdf.xacro"
+    urdf3.write_text(urdf3.read_text().replace("three.ros2_control.xacro", "inc.xacro"))
+    assert "PLEM105" in codes(check(pkg3))

@@ -1,6 +1,7 @@
 """`plem-launch` end to end: the real supervisor and nodes as processes on loopback."""
 
 import hashlib
+import math
 import json
 import os
 import signal
@@ -425,3 +426,33 @@ def test_use_mock_hardware_simulates_a_vendor_plugin(tmp_path, make_pkg):
                               what="a supervisor status")
             assert latest.simulated and "vendor_driver/VendorHardwareInterface" in \
                 latest.simulated[0]
+
+
+def test_continuous_joint_crosses_pi_the_short_way_on_real_processes(tmp_path, make_pkg):
+    """RT driver, controller manager, JTC: a continuous joint moved from 3.0 to -3.0 goes
+    +0.283 rad. joint_states is unwrapped (the hardware's multi-turn position, as
+    ros2_control passes it on): it reads 3.283 at the goal, never anything below 3.0."""
+    from conftest import make_continuous
+
+    pkg = make_continuous(make_pkg())
+    with Launch(tmp_path, f"description_package:={pkg}", "planner:=false", "bridge:=false",
+                "ai_server:=false") as launch:
+        launch.ready()
+        with RobotClient("testbot", connect=[launch.endpoint]) as client:
+            trajectory_mode(client)
+            i = client.joint_state().name.index("joint5")
+            first = client.move_to({"joint5": 3.0})
+            assert first.accepted and first.result(timeout=60).status is \
+                m.GoalStatus.SUCCEEDED
+            js_key = keys.key(keys.JOINT_STATES, "testbot")
+            states = Collector(client.bus.session, js_key)
+            second = client.move_to({"joint5": -3.0})
+            assert second.accepted, second.reason
+            result = second.result(timeout=30)
+            states.close()
+            seen = [m.decode(raw, m.JointState).position[i] for _, _, raw in states.of(js_key)]
+            assert result.status is m.GoalStatus.SUCCEEDED, result
+            assert seen and min(seen) > 3.0 - 0.01, min(seen)
+            end = client.joint_state(newer_than=time.time()).position[i]
+            assert end == pytest.approx(2 * math.pi - 3.0, abs=0.01)
+    assert launch.proc.returncode == 0, launch.text

@@ -289,3 +289,27 @@ def test_hostile_command_streams_reach_the_backend_within_limits(rig, stream, re
             r.cycle(gap)  # silence: the watchdog steps in, then commands come back
     finite_differences_within_limits(r.backend.sent[start:])
     assert r.driver.limiter.counts["position_hard_clamp"] == 0
+
+
+def test_simulated_servo_settles_on_a_jumped_command_without_a_limit_cycle():
+    """A command that jumps (the stream restarting after a stall of the loop) is a large
+    error for the simulated servo. A PD saturated at the acceleration limit overshot it into
+    a limit cycle of about v^2/a (seen: +-0.65 rad on an FR3 joint, for ever, so a goal
+    never succeeded). It must settle: bounded overshoot, then at rest on the command."""
+    from plem_runtime.plan import JointPlan
+
+    joint = JointPlan(name="j", type="revolute", min_position=-3.0, max_position=3.0, max_velocity=2.62,
+                      max_acceleration=5.24, max_jerk=52.4)
+    arm = SimulatedArm([joint])
+    arm.connect()
+    t = 0.0
+    arm.read_state(t)
+    arm.write_command([0.0], hold=False)
+    peak = 0.0
+    for cycle in range(8000):  # 8 s of 1 kHz cycles
+        t += 0.001
+        state = arm.read_state(t)
+        peak = max(peak, state.position[0])
+        arm.write_command([0.3], hold=False)
+    assert peak < 0.3 + 0.05, peak
+    assert abs(state.position[0] - 0.3) < 1e-4 and abs(state.velocity[0]) < 1e-3, state

@@ -155,3 +155,50 @@ def test_stop_distance_bounds_a_simulated_braking():
             f.step_stop()
         scale = Limiter.PLAN_SCALE  # braking plans run a little inside the limits
         assert f.p[0] <= stop_distance(v, a, 5 * scale, 50 * scale) + 4 * v * DT + 5e-4
+
+
+def test_a_joint_held_at_a_bound_through_stalls_does_not_move_the_others():
+    """Measured on an FR3 in simulation: two joints start at a position bound (the range
+    excludes 0), the loop stalls now and then and the stream restarts from the measured
+    state. Restarting every joint's plan whenever a bound shaped one joint made a joint with
+    a stationary target wander +-0.2 rad about it, for ever. Seeded; a budget of cycles."""
+    import random
+
+    from plem_runtime.plan import JointPlan
+    from plem_runtime.rt.backends.sim import SimulatedArm
+
+    ranges = [(-2.74, 2.74, 2.62), (-1.78, 1.78, 2.62), (-2.9, 2.9, 2.62),
+              (-3.04, -0.1518, 2.62), (-2.8, 2.8, 5.26), (0.5445, 4.52, 4.18),
+              (-3.0, 3.0, 5.26)]
+    joints = [JointPlan(name=f"j{i}", type="revolute", min_position=lo, max_position=hi,
+                        max_velocity=v, max_acceleration=2 * v, max_jerk=20 * v,
+                        initial=min(max(0.0, lo), hi))
+              for i, (lo, hi, v) in enumerate(ranges)]
+    limiter = Limiter([AxisLimits(j.min_position, j.max_position, j.max_velocity,
+                                  j.max_acceleration, j.max_jerk) for j in joints], 0.001)
+    arm = SimulatedArm(joints)
+    arm.connect()
+    rnd = random.Random(1)
+    t = 0.0
+    state = arm.read_state(t)
+    limiter.reset(state.position)
+    out = list(state.position)
+    start = list(state.position)
+    late = []
+    for k in range(8000):
+        stall = rnd.random() < 0.01
+        t += rnd.uniform(0.006, 0.02) if stall else 0.001
+        state = arm.read_state(t)
+        if stall and not limiter.at_rest and any(
+                abs(p - c) > 0.001 for p, c in zip(state.position, out)):
+            limiter.resume_from(state.position, state.velocity)  # as the RT driver does
+            out = list(state.position)
+        s = min(t / 1.5, 1.0)
+        target = list(start)
+        target[0] = 0.3 * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+        out = limiter.step(target)
+        arm.write_command(out, False)
+        if t > 3.0:
+            late.append(state.position[0])
+    assert late and max(abs(p - 0.3) for p in late) < 1e-3, (min(late), max(late))
+    assert limiter.counts["position_hard_clamp"] == 0, limiter.counts

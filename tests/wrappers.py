@@ -1,9 +1,20 @@
 """Thin wrapper packages around vendor description packages (the README's migration path).
 
-Each wrapper is what an integrator writes: an argument-free urdf/*.urdf.xacro that includes the
-vendor macro with its arguments, a ros2_control xacro, config/joint_limits.yaml in the spec's
-form, PLEM_COMPAT_VERSION and package.xml. The vendor package itself is found through
-PLEM_PACKAGE_PATH and left untouched.
+Each wrapper is what an integrator writes, and no more than four files: ``package.xml``,
+``PLEM_COMPAT_VERSION``, one argument-free ``urdf/<robot>.urdf.xacro`` that gives every vendor
+argument a value, and ``config/joint_limits.yaml`` in the spec's form. No Python package, no
+stub file and no copy of a vendor file. The vendor package is found through PLEM_PACKAGE_PATH
+and left untouched.
+
+Two ways to get a <ros2_control> block, both in the one xacro:
+- the vendor macro has an argument that leaves its block out (UR's
+  ``generate_ros2_control_tag``, Franka's ``ros2_control``): the wrapper writes its own block
+  with ``hardware/HardwareInterface``, and the robot runs on the RT driver as it is;
+- the vendor always emits its block (Indy, KUKA, ABB): the wrapper keeps it. A mock plugin
+  runs in the controller manager as it is; a vendor plugin runs with use_mock_hardware:=true.
+
+``WRAPPERS`` maps each corpus vendor package to (its wrapper writer, the launch arguments that
+bring it up in simulation).
 """
 
 from __future__ import annotations
@@ -21,39 +32,42 @@ PACKAGE_XML = """<?xml version="1.0"?>
 </package>
 """
 
-ROS2_CONTROL = """<?xml version="1.0"?>
-<robot xmlns:xacro="http://www.ros.org/wiki/xacro">
-  <xacro:macro name="{macro}" params="prefix:=''">
-    <ros2_control name="{name_expr}" type="system">
-      <hardware><plugin>hardware/HardwareInterface</plugin></hardware>
+BLOCK = """  <ros2_control name="{name}" type="system">
+    <hardware><plugin>hardware/HardwareInterface</plugin></hardware>
 {joints}
-    </ros2_control>
-  </xacro:macro>
-</robot>
-"""
+  </ros2_control>"""
 
-JOINT = """      <joint name="{expr}">
-        <command_interface name="position"/>
-        <command_interface name="velocity"/>
-        <state_interface name="position"/>
-        <state_interface name="velocity"/>
-        <state_interface name="effort"/>
-      </joint>"""
+JOINT = """    <joint name="{expr}">
+      <command_interface name="position"/>
+      <command_interface name="velocity"/>
+      <state_interface name="position"/>
+      <state_interface name="velocity"/>
+    </joint>"""
 
 
-def limits_yaml(joints: dict[str, tuple[float, float, float]]) -> str:
-    """joints: name -> (min, max, max_velocity); acceleration and jerk from the velocity."""
+def block(name: str, joint_exprs: list[str]) -> str:
+    """An inline <ros2_control> block driving the RT driver."""
+    return BLOCK.format(name=name, joints="\n".join(JOINT.format(expr=e) for e in joint_exprs))
+
+
+def limits_yaml(joints: dict[str, tuple[float | None, float | None, float]]) -> str:
+    """joints: name -> (min, max, max_velocity), None for a continuous joint's range;
+    acceleration and jerk from the velocity."""
     out = ["joint_limits:"]
     for name, (lo, hi, vel) in joints.items():
-        out += [f"  {name}:", "    has_position_limits: true", f"    min_position: {lo}",
-                f"    max_position: {hi}", f"    max_velocity: {vel}",
-                f"    max_acceleration: {2 * vel}", f"    max_jerk: {20 * vel}"]
+        out.append(f"  {name}:")
+        if lo is None:
+            out.append("    has_position_limits: false")
+        else:
+            out += [f"    min_position: {lo}", f"    max_position: {hi}"]
+        out += [f"    max_velocity: {vel}", f"    max_acceleration: {2 * vel}",
+                f"    max_jerk: {20 * vel}"]
     return "\n".join(out) + "\n"
 
 
 def write_wrapper(root: Path, name: str, robot: str, urdf_body: str,
-                  joint_exprs: list[str], ros2_control_name: str,
-                  limits: dict[str, tuple[float, float, float]]) -> Path:
+                  limits: dict[str, tuple[float | None, float | None, float]]) -> Path:
+    """The four files. ``urdf_body`` is everything inside <robot> after the prefix arg."""
     pkg = root / name
     (pkg / "urdf").mkdir(parents=True)
     (pkg / "config").mkdir()
@@ -62,12 +76,7 @@ def write_wrapper(root: Path, name: str, robot: str, urdf_body: str,
     (pkg / "urdf" / f"{robot}.urdf.xacro").write_text(
         f'<?xml version="1.0"?>\n<robot name="{robot}" '
         f'xmlns:xacro="http://www.ros.org/wiki/xacro">\n'
-        f'  <xacro:arg name="prefix" default=""/>\n{urdf_body}\n'
-        f'  <xacro:include filename="$(find {name})/urdf/{robot}.ros2_control.xacro"/>\n'
-        f'  <xacro:{robot}_ros2_control prefix="$(arg prefix)"/>\n</robot>\n')
-    (pkg / "urdf" / f"{robot}.ros2_control.xacro").write_text(ROS2_CONTROL.format(
-        macro=f"{robot}_ros2_control", name_expr=ros2_control_name,
-        joints="\n".join(JOINT.format(expr=e) for e in joint_exprs)))
+        f'  <xacro:arg name="prefix" default=""/>\n{urdf_body}\n</robot>\n')
     (pkg / "config" / "joint_limits.yaml").write_text(limits_yaml(limits))
     return pkg
 
@@ -77,7 +86,7 @@ UR_JOINTS = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_
 
 
 def ur5e_wrapper(root: Path) -> Path:
-    """The README's migration example: UR5e from ur_description."""
+    """The README's migration example: UR5e from ur_description, with its own block."""
     body = """  <xacro:include filename="$(find ur_description)/urdf/ur_macro.xacro"/>
   <link name="$(arg prefix)world"/>
   <xacro:ur_robot name="ur5e" tf_prefix="$(arg prefix)" parent="$(arg prefix)world"
@@ -87,20 +96,20 @@ def ur5e_wrapper(root: Path) -> Path:
       visual_parameters_file="$(find ur_description)/config/ur5e/visual_parameters.yaml"
       generate_ros2_control_tag="false">
     <origin xyz="0 0 0" rpy="0 0 0"/>
-  </xacro:ur_robot>"""
+  </xacro:ur_robot>
+""" + block("$(arg prefix)ur5e_hardware", ["$(arg prefix)" + j for j in UR_JOINTS])
     lim = {j: (-6.283, 6.283, 3.14) for j in UR_JOINTS}
     lim["elbow_joint"] = (-3.141, 3.141, 3.14)
-    return write_wrapper(root, "ur5e_plem_description", "ur5e", body,
-                         ["${prefix}" + j for j in UR_JOINTS], "${prefix}ur5e_hardware", lim)
+    return write_wrapper(root, "ur5e_plem_description", "ur5e", body, lim)
 
 
 def indy7_wrapper(root: Path) -> Path:
-    """indy_macro always instantiates its own ros2_control block (fake_components). The
-    wrapper's ros2_control xacro redefines that macro (same name and parameters), so the
-    vendor macro emits the wrapper's block instead: no vendor file is edited."""
+    """indy_macro always emits its own block (the legacy fake_components/GenericSystem, a
+    mock): the wrapper keeps it, so the controller manager runs the mock (PLEM207 warns about
+    the legacy name)."""
     body = """  <xacro:include filename="$(find indy_description)/urdf/indy_macro.xacro"/>
-  <link name="$(arg prefix)world"/>"""
-    call = """  <xacro:indy_robot name="$(arg prefix)indy7_hardware" indy_type="indy7_v2" indy_eye="false"
+  <link name="$(arg prefix)world"/>
+  <xacro:indy_robot name="$(arg prefix)indy7_hardware" indy_type="indy7_v2" indy_eye="false"
       prefix="$(arg prefix)" parent="$(arg prefix)world"
       joint_limits_parameters_file="$(find indy_description)/urdf/config/indy7_v2/joint_limits.yaml"
       kinematics_parameters_file="$(find indy_description)/urdf/config/indy7_v2/kinematics.yaml"
@@ -109,30 +118,11 @@ def indy7_wrapper(root: Path) -> Path:
       initial_positions_file="$(find indy_description)/urdf/config/initial_positions.yaml">
     <origin xyz="0 0 0" rpy="0 0 0"/>
   </xacro:indy_robot>"""
-    joints = [f"joint{i}" for i in range(6)]
-    lim = {j: (-3.0543, 3.0543, 2.618) for j in joints}
+    lim = {f"joint{i}": (-3.0543, 3.0543, 2.618) for i in range(6)}
     lim["joint5"] = (-3.7524, 3.7524, 3.1416)
     for j in ("joint3", "joint4"):
         lim[j] = (-3.0543, 3.0543, 3.1416)
-    pkg = write_wrapper(root, "indy7_plem_description", "indy7", body, [], "", lim)
-    urdf = pkg / "urdf" / "indy7.urdf.xacro"
-    text = urdf.read_text()
-    # include the override after the vendor macro, then call the vendor macro
-    text = text.replace(
-        '  <xacro:indy7_ros2_control prefix="$(arg prefix)"/>\n', call + "\n")
-    urdf.write_text(text)
-    (pkg / "urdf" / "indy7.ros2_control.xacro").write_text(
-        """<?xml version="1.0"?>
-<robot xmlns:xacro="http://www.ros.org/wiki/xacro">
-  <xacro:macro name="indy_ros2_control" params="name indy_type prefix initial_positions sim_gazebo:=false">
-    <ros2_control name="${name}" type="system">
-      <hardware><plugin>hardware/HardwareInterface</plugin></hardware>
-""" + "\n".join(JOINT.format(expr="${prefix}" + j) for j in joints) + """
-    </ros2_control>
-  </xacro:macro>
-</robot>
-""")
-    return pkg
+    return write_wrapper(root, "indy7_plem_description", "indy7", body, lim)
 
 
 def fr3_wrapper(root: Path) -> Path:
@@ -142,26 +132,71 @@ def fr3_wrapper(root: Path) -> Path:
       inertials="${xacro.load_yaml('$(find franka_description)/robots/fr3/inertials.yaml')}"
       kinematics="${xacro.load_yaml('$(find franka_description)/robots/fr3/kinematics.yaml')}"
       dynamics="${xacro.load_yaml('$(find franka_description)/robots/fr3/dynamics.yaml')}"
-      hand="false" ros2_control="false" arm_prefix="$(arg prefix)" connected_to="base"/>"""
+      hand="false" ros2_control="false" arm_prefix="$(arg prefix)" connected_to="base"/>
+  <xacro:property name="p" value="${'$(arg prefix)' + '_' if '$(arg prefix)' else ''}"/>
+""" + block("${p}fr3_hardware", [f"${{p}}fr3_joint{i}" for i in range(1, 8)])
     joints = [f"fr3_joint{i}" for i in range(1, 8)]
-    pre = "${prefix + '_' if prefix else ''}"
     ranges = [(-2.7437, 2.7437, 2.62), (-1.7837, 1.7837, 2.62), (-2.9007, 2.9007, 2.62),
               (-3.0421, -0.1518, 2.62), (-2.8065, 2.8065, 5.26), (0.5445, 4.5169, 4.18),
               (-3.0159, 3.0159, 5.26)]
-    lim = dict(zip(joints, ranges))
-    return write_wrapper(root, "fr3_plem_description", "fr3", body,
-                         [pre + j for j in joints], pre + "fr3_hardware", lim)
+    return write_wrapper(root, "fr3_plem_description", "fr3", body, dict(zip(joints, ranges)))
 
 
 def r6bot_wrapper(root: Path) -> Path:
+    joints = [f"joint_{i}" for i in range(1, 7)]
     body = """  <xacro:include filename="$(find ros2_control_demo_description)/r6bot/urdf/r6bot_description.urdf.xacro"/>
   <link name="world"/>
-  <xacro:r6bot_description/>"""
-    joints = [f"joint_{i}" for i in range(1, 7)]
-    lim = {j: (-3.14, 3.14, 3.0) for j in joints}
+  <xacro:r6bot_description/>
+""" + block("$(arg prefix)r6bot_hardware", joints)
     return write_wrapper(root, "r6bot_plem_description", "r6bot", body,
-                         ["${prefix}" + j for j in joints], "${prefix}r6bot_hardware", lim)
+                         {j: (-3.14, 3.14, 3.0) for j in joints})
 
 
-WRAPPERS = {"ur_description": ur5e_wrapper, "indy_description": indy7_wrapper,
-            "franka_description": fr3_wrapper, "ros2_control_demo_description": r6bot_wrapper}
+def iiwa_wrapper(root: Path) -> Path:
+    """KUKA's top xacro defines no macro and expands as it is: the wrapper declares the
+    argument it sets (mode: KUKA's own mock) before including it. The block names a KUKA
+    plugin either way, so it runs with use_mock_hardware:=true."""
+    body = """  <xacro:arg name="mode" default="mock"/>
+  <xacro:include filename="$(find kuka_lbr_iiwa_support)/urdf/lbr_iiwa14_r820.urdf.xacro"/>"""
+    vel = [1.71, 1.71, 1.75, 2.27, 2.44, 3.14, 3.14]
+    rng = [2.967, 2.094, 2.967, 2.094, 2.967, 2.094, 3.054]
+    lim = {f"joint_{i + 1}": (-rng[i], rng[i], vel[i]) for i in range(7)}
+    return write_wrapper(root, "iiwa14_plem_description", "iiwa14", body, lim)
+
+
+def m0609_wrapper(root: Path) -> Path:
+    """Doosan: a top xacro with no macro and no <ros2_control> at all; the wrapper includes
+    it and writes the block."""
+    joints = [f"joint{i}" for i in range(1, 7)]
+    body = """  <xacro:arg name="color" default="white"/>
+  <xacro:arg name="gripper" default="none"/>
+  <xacro:include filename="$(find dsr_description2)/xacro/m0609.urdf.xacro"/>
+""" + block("m0609_hardware", joints)
+    lim = {j: (-6.2832, 6.2832, 2.0) for j in joints}
+    lim["joint3"] = (-2.618, 2.618, 2.0)
+    return write_wrapper(root, "m0609_plem_description", "m0609", body, lim)
+
+
+def irb1200_wrapper(root: Path) -> Path:
+    """ABB: the top xacro gives mock_components/GenericSystem by default; kept as it is."""
+    body = """  <xacro:arg name="use_fake_hardware" default="true"/>
+  <xacro:include filename="$(find abb_irb1200_support)/urdf/irb1200_5_90.xacro"/>"""
+    ranges = [2.967, (-1.745, 2.269), (-3.491, 1.222), 4.712, 2.269, 6.283]
+    vel = [5.027, 4.189, 5.236, 6.981, 7.069, 10.472]
+    lim = {}
+    for i, r in enumerate(ranges):
+        lo, hi = r if isinstance(r, tuple) else (-r, r)
+        lim[f"joint_{i + 1}"] = (lo, hi, vel[i])
+    return write_wrapper(root, "irb1200_plem_description", "irb1200", body, lim)
+
+
+MOCK = ("use_mock_hardware:=true",)
+WRAPPERS = {
+    "ur_description": (ur5e_wrapper, ()),
+    "indy_description": (indy7_wrapper, ()),
+    "franka_description": (fr3_wrapper, ()),
+    "ros2_control_demo_description": (r6bot_wrapper, ()),
+    "kuka_lbr_iiwa_support": (iiwa_wrapper, MOCK),
+    "dsr_description2": (m0609_wrapper, ()),
+    "abb_irb1200_support": (irb1200_wrapper, ()),
+}

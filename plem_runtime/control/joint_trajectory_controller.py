@@ -50,7 +50,9 @@ from plem_runtime.control.trajectory import (
     Point,
     Trajectory,
     TrajectoryError,
+    shortest_angle,
     validate,
+    wrap_points,
 )
 
 FEEDBACK_HZ = 50.0
@@ -112,6 +114,9 @@ class JointTrajectoryController:
         self.config = config
         self.joints = list(config.joints)
         self.limits = {j: joints[j] for j in self.joints}
+        #: continuous joints: wrapped the short way, as ros2_controllers (Jazzy) does from
+        #: the URDF joint type (its angle_wraparound parameter is gone)
+        self.wrap = [self.limits[j].type == "continuous" for j in self.joints]
         self.dt = 1.0 / update_rate
         n = len(self.joints)
         self.active = False
@@ -193,6 +198,7 @@ class JointTrajectoryController:
                   for p in msg.points]
         index = [self.joints.index(n) for n in msg.joint_names]
         start_p, start_v, start_a, start_wall, _ = self._start_state()
+        points = wrap_points(points, [start_p[i] for i in index], [self.wrap[i] for i in index])
         if msg.stamp:
             due = _shift(points, msg.stamp, start_wall)
             if not due:
@@ -244,7 +250,9 @@ class JointTrajectoryController:
         start = self._start_state()[0]
         target = list(start)
         for name, x in zip(msg.joint_names, msg.positions):
-            target[self.joints.index(name)] = x
+            i = self.joints.index(name)
+            # a continuous joint goes the short way: 3.0 -> -3.0 is +0.283 rad, not -6
+            target[i] = start[i] + shortest_angle(start[i], x) if self.wrap[i] else x
         goal = Goal(goal_id=uuid.uuid4().hex[:12], joint_names=list(self.joints), points=None,
                     path_tol={}, goal_tol=dict(self.default_goal_tol),
                     goal_time=self.config.constraints.goal_time, target=target,
@@ -377,6 +385,9 @@ class JointTrajectoryController:
                 events.append(Event("result", result, self.name))
             if goal.points is not None:
                 index = [self.joints.index(n) for n in goal.joint_names]
+                # the start may have moved since submit(): wrap against it again
+                goal.points = wrap_points(goal.points, [start_p[i] for i in index],
+                                          [self.wrap[i] for i in index])
                 start = Point(0.0, tuple(start_p[i] for i in index),
                               tuple(start_v[i] for i in index),
                               tuple(start_a[i] for i in index))
@@ -480,7 +491,8 @@ class JointTrajectoryController:
             for i in idx:
                 self.desired_v[i] = 0.0
                 self.desired_a[i] = 0.0
-        errors = [self.desired[i] - self.actual[i] for i in idx]
+        errors = [shortest_angle(self.actual[i], self.desired[i]) if self.wrap[i]
+                  else self.desired[i] - self.actual[i] for i in idx]
         if in_motion:
             for k, name in enumerate(goal.joint_names):
                 tol = goal.path_tol.get(name, 0.0)

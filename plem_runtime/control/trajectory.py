@@ -34,6 +34,31 @@ class Point:
     accelerations: tuple[float, ...] | None = None
 
 
+def shortest_angle(a: float, b: float) -> float:
+    """The angle from ``a`` to ``b`` the short way, in [-pi, pi) (angles'
+    shortest_angular_distance, as ros2_controllers uses for continuous joints)."""
+    return (b - a + math.pi) % (2 * math.pi) - math.pi
+
+
+def wrap_points(points: list[Point], start: Sequence[float], wrap: Sequence[bool]
+                ) -> list[Point]:
+    """``points`` with each continuous joint (``wrap``) shifted by a whole number of turns so
+    that the first point is within half a turn of ``start``: the trajectory then goes the
+    short way, and stays in the hardware's (unwrapped) frame, so the command never jumps by
+    a turn. The points after the first keep their own differences, as ros2_controllers'
+    wraparound does for the segment into the first point."""
+    if not points or not any(wrap):
+        return points
+    first = points[0].positions
+    turn = 2 * math.pi
+    shift = [round((start[i] + shortest_angle(start[i], first[i]) - first[i]) / turn) * turn
+             if w else 0.0 for i, w in enumerate(wrap)]
+    if not any(shift):
+        return points
+    return [Point(p.time, tuple(x + d for x, d in zip(p.positions, shift)), p.velocities,
+                  p.accelerations) for p in points]
+
+
 class TrajectoryError(ValueError):
     """A trajectory that cannot be accepted; ``code`` is a FollowJointTrajectory error code."""
 

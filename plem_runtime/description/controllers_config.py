@@ -187,8 +187,30 @@ def _number(value: Any) -> float | None:
     return None
 
 
+#: The joint trajectory controller parameters this runtime implements.
+JTC_PARAMETERS = {"type", "joints", "command_interfaces", "state_interfaces",
+                  "allow_partial_joints_goal", "open_loop_control",
+                  "allow_nonzero_velocity_at_trajectory_end", "constraints"}
+#: Why a known ros2_controllers parameter is not needed here.
+JTC_NOT_NEEDED = {
+    "angle_wraparound": "continuous joints are wrapped the short way from the URDF joint "
+                        "type, as ros2_controllers does since Jazzy (which removed this "
+                        "parameter)",
+}
+
+
 def _jtc(name: str, ctype: str, params: dict, add) -> ControllerConfig | None:
     base = (name, "ros__parameters")
+    for key in params:
+        if key in JTC_PARAMETERS:
+            continue
+        why = JTC_NOT_NEEDED.get(str(key), "this runtime's joint trajectory controller does "
+                                           "not implement it")
+        add("PLEM405", f"Controller '{name}': parameter '{key}' is ignored",
+            f"Parameters this runtime implements: {', '.join(sorted(JTC_PARAMETERS))}",
+            f"'{key}' is ignored: {why}",
+            f"Remove '{key}', or check that the behaviour above is what you need",
+            *base, key)
     lists = {}
     for key, default in (("joints", None), ("command_interfaces", ("position",)),
                          ("state_interfaces", ("position", "velocity"))):
@@ -314,7 +336,19 @@ def load_controllers(path: Path, model: RobotModel | None, *, display: str | Non
     return config, findings
 
 
-def generate_controllers_yaml(joints: list[str]) -> str:
+def generated_state_interfaces(model: RobotModel) -> list[str]:
+    """The JTC's state interfaces for a generated controllers.yaml: position and velocity
+    when every actuated joint's <ros2_control> entry offers velocity, else position alone
+    (ros2_controllers accepts both; KUKA's block, for one, has no velocity state)."""
+    for name in model.actuated:
+        rc = model.ros2_control_joint(name)
+        if rc is not None and "velocity" not in rc.state_names():
+            return ["position"]
+    return ["position", "velocity"]
+
+
+def generate_controllers_yaml(joints: list[str],
+                              state_interfaces: list[str] | None = None) -> str:
     """The controllers.yaml generated at launch when a package has none: one joint
     trajectory controller over every actuated joint, with default tolerances."""
     doc = {
@@ -323,7 +357,7 @@ def generate_controllers_yaml(joints: list[str]) -> str:
             "type": JTC_TYPE,
             "joints": list(joints),
             "command_interfaces": ["position"],
-            "state_interfaces": ["position", "velocity"],
+            "state_interfaces": list(state_interfaces or ("position", "velocity")),
             "allow_partial_joints_goal": False,
             "open_loop_control": False,
             "allow_nonzero_velocity_at_trajectory_end": False,

@@ -3,7 +3,8 @@ Rules"), with no rule loosened.
 
 - URDF: exactly one ``urdf/*.urdf.xacro`` (top level of ``urdf/`` only; ``urdf/inc/`` is for
   included files), or the ``urdf_file:=`` override.
-- ros2_control: at least one ``urdf/*.ros2_control.xacro`` (required by the spec's table).
+- ros2_control: ``urdf/*.ros2_control.xacro``, the spec's Recommended Pattern. The block is
+  checked where it ends up, in the expanded URDF; a package without the file gets a warning.
 - SRDF: at most one ``srdf/*.srdf`` or ``srdf/*.srdf.xacro``, or ``srdf_file:=``.
 - configs: the exact names ``config/joint_limits.yaml`` (required), ``controllers.yaml`` and
   ``kinematics.yaml``.
@@ -118,19 +119,9 @@ def discover(pkg: Package, *, urdf_file: str | None = None, srdf_file: str | Non
         else:
             findings.append(_no_urdf(pkg, root, urdf_listing))
 
-    # ros2_control xacro ---------------------------------------------------------------------
+    # ros2_control xacro: the Recommended Pattern; the block itself is checked in the expanded
+    # URDF (PLEM205), so a missing file is only a warning (see loader.recommended_pattern).
     files.ros2_control = tuple(p for p in urdf_listing if p.name.endswith(".ros2_control.xacro"))
-    if not files.ros2_control and not files.urdf_overridden:
-        elsewhere = sorted(str(p.relative_to(root)) for p in _walk(root, ".ros2_control.xacro"))
-        hint = f" (found {', '.join(elsewhere)}: move or wrap it in urdf/)" if elsewhere else ""
-        findings.append(finding(
-            "PLEM104", f"No ros2_control xacro in package '{pkg.name}'",
-            what="urdf/<name>.ros2_control.xacro defines the hardware interface (a macro with "
-                 "a prefix parameter) and is included by the URDF",
-            why="Found no urdf/*.ros2_control.xacro" + hint,
-            how="Create urdf/<name>.ros2_control.xacro with the spec's macro "
-                "(`plem create-description` writes one) and include it from the URDF",
-            file="urdf/"))
 
     # SRDF ----------------------------------------------------------------------------------
     if srdf_file:
@@ -177,21 +168,21 @@ def discover(pkg: Package, *, urdf_file: str | None = None, srdf_file: str | Non
                 why=f"Found config/{near[0]}", how=f"Rename it to config/{name}",
                 file=f"config/{near[0]}"))
     if files.joint_limits is None:
-        elsewhere = sorted(str(p.relative_to(root)) for p in _walk(root, "joint_limits.yaml"))
+        elsewhere = sorted(str(p.relative_to(root)) for p in walk(root, "joint_limits.yaml"))
         hint = f"; found {', '.join(elsewhere[:4])} elsewhere in the package" if elsewhere else ""
         findings.append(finding(
             "PLEM109", f"No config/joint_limits.yaml in package '{pkg.name}'",
             what="config/joint_limits.yaml holds the safety limits of every actuated joint",
             why="The file does not exist" + hint,
-            how="Create config/joint_limits.yaml in the spec's format (or copy the right "
-                "vendor file there)", file="config/"))
+            how="Write config/joint_limits.yaml in the spec's form (the report of the full "
+                "check shows it, with this robot's joints)", file="config/"))
 
     # PLEM_COMPAT_VERSION -----------------------------------------------------------------------
     findings += _compat(root, pkg, files)
     return files, findings
 
 
-def _walk(root: Path, suffix: str, limit: int = 2000) -> list[Path]:
+def walk(root: Path, suffix: str, limit: int = 2000) -> list[Path]:
     """Files under ``root`` ending in ``suffix`` (bounded, symlink-loop safe)."""
     out: list[Path] = []
     seen = 0
@@ -213,21 +204,23 @@ def _no_urdf(pkg: Package, root: Path, listing: list[Path]) -> Finding:
               and not p.name.endswith(".ros2_control.xacro")]
     title = f"No URDF file found in package '{pkg.name}'"
     what = "Auto-discovery expected exactly one .urdf.xacro file in urdf/ directory"
+    tops = [p for p in xacros if _is_top_level(p)]
+    if not plain and len(xacros) > 1 and len(tops) == 1:
+        xacros = tops  # the others only define macros: the one that builds a robot is the top
     if len(plain) == 1 or (not plain and len(xacros) == 1):
         wrong = (plain or xacros)[0]
         stem = wrong.name[: -len(".urdf")] if wrong in plain else wrong.name[: -len(".xacro")]
         return finding(
             "PLEM101", title, what=what,
             why=f"Found 0 matching files, but found urdf/{wrong.name} (wrong extension)",
-            how=f"Rename it to urdf/{stem}.urdf.xacro (a plain URDF is valid xacro), or use "
-                "urdf_file:=/path launch argument", file=f"urdf/{wrong.name}")
+            how=f"Rename it to urdf/{stem}.urdf.xacro"
+                + (" (a plain URDF is valid xacro)" if wrong in plain else "")
+                + ", or use urdf_file:=/path launch argument", file=f"urdf/{wrong.name}")
     # The likeliest vendor top-level file first: one under a robots/ or urdf/ folder.
-    elsewhere = sorted((str(p.relative_to(root)) for p in _walk(root, ".urdf.xacro")),
+    elsewhere = sorted((str(p.relative_to(root)) for p in walk(root, ".urdf.xacro")),
                        key=lambda s: ("robot" not in s and "urdf" not in s, len(s), s))
     if elsewhere:
-        how = ("Create urdf/<name>.urdf.xacro as an argument-free wrapper that includes "
-               f"{elsewhere[0]} and calls its macro with every argument set, or use "
-               "urdf_file:=/path launch argument")
+        how = _wrapper_advice(pkg, root / elsewhere[0], elsewhere[0])
         why = f"Found 0 matching files in urdf/; found {', '.join(elsewhere[:4])} elsewhere"
     else:
         others = ", ".join(f"urdf/{p.name}" for p in plain + xacros)
@@ -275,3 +268,62 @@ def _compat(root: Path, pkg: Package, files: PackageFiles) -> list[Finding]:
             how=f"Upgrade plem-runtime, or, if the package does not need newer features, set "
                 f"PLEM_COMPAT_VERSION to {PROTOCOL_VERSION}", file="PLEM_COMPAT_VERSION", line=1)]
     return []
+
+
+_XACRO_NAMESPACES = ("http://www.ros.org/wiki/xacro", "http://wiki.ros.org/xacro",
+                     "http://ros.org/wiki/xacro")
+
+
+def _wrapper_advice(pkg: Package, path: Path, shown: str) -> str:
+    """PLEM101's HOW for a top-level xacro found outside urdf/: only what the file supports.
+    A file that defines a macro is included and the macro called; a file that defines none is
+    included after the wrapper declares the arguments it reads (xacro keeps an argument's
+    first declaration, so the wrapper's values win)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except (OSError, ET.ParseError):
+        root = None
+    macros, args = [], []
+    for ns in _XACRO_NAMESPACES:
+        if root is not None:
+            macros += [el.get("name", "") for el in root.iter(f"{{{ns}}}macro")]
+            args += [(el.get("name", ""), el.get("default")) for el in root.iter(f"{{{ns}}}arg")]
+    include = f'<xacro:include filename="$(find {pkg.name})/{shown}"/>'
+    if macros:
+        return (f"Create urdf/<name>.urdf.xacro as an argument-free wrapper that includes "
+                f"{shown} and calls its macro '{macros[0]}' with every argument set:\n"
+                f"        {include}\n        <xacro:{macros[0]} .../>\n"
+                "      or use urdf_file:=/path launch argument")
+    shown_args = "\n".join(f'        <xacro:arg name="{n}" default="{d if d is not None else "..."}"/>'
+                           for n, d in args[:6])
+    more = f"\n        <!-- and {', '.join(n for n, _ in args[6:])} -->" if len(args) > 6 else ""
+    return (f"Create urdf/<name>.urdf.xacro as an argument-free wrapper. {shown} defines no "
+            "macro to call: declare the arguments it reads first, with your values (xacro "
+            "keeps an argument's first declaration), then include it:\n"
+            + (shown_args + more + "\n" if args else "")
+            + f"        {include}\n      or use urdf_file:=/path launch argument")
+
+
+#: xacro elements that only define things; a file with nothing else builds no robot itself.
+_DEFINITIONS = {"macro", "include", "property", "arg", "if", "unless"}
+
+
+def _is_top_level(path: Path) -> bool:
+    """Whether a xacro builds a robot (links, joints or macro calls at the top level), rather
+    than only defining macros for others to call."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except (OSError, ET.ParseError):
+        return False
+    for child in root:
+        if not isinstance(child.tag, str):
+            continue
+        ns, _, local = child.tag.rpartition("}")
+        if ns.lstrip("{") in _XACRO_NAMESPACES and local in _DEFINITIONS:
+            continue
+        return True
+    return False

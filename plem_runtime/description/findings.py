@@ -15,7 +15,7 @@ PLEM004    error     a file or folder cannot be read (permissions, symlink loop,
 PLEM101    error     no urdf/*.urdf.xacro (with a rename hint for *.urdf / *.xacro)
 PLEM102    error     more than one urdf/*.urdf.xacro
 PLEM103    error     more than one SRDF in srdf/
-PLEM104    error     no urdf/*.ros2_control.xacro
+PLEM104    warning   no urdf/*.ros2_control.xacro (the Recommended Pattern; the block is checked in the expanded URDF)
 PLEM105    error     the ros2_control xacro is not included by the URDF
 PLEM106    error     PLEM_COMPAT_VERSION missing
 PLEM107    error     PLEM_COMPAT_VERSION is not SemVer
@@ -47,10 +47,12 @@ PLEM307    warning   a limit is given but its has_*_limits flag is false (ROS2 i
 PLEM308    error     no velocity limit in joint_limits.yaml nor the URDF
 PLEM309    warning   no acceleration or jerk limit: the runtime uses a derived default
 PLEM310    warning   an unknown key in a joint's entry (a typo such as max_velocty)
+PLEM311    warning   a position range for a continuous joint (ignored: it turns freely)
 PLEM401    error     controllers.yaml is not valid YAML or not in the ros2_control format
 PLEM402    error     a controller names a joint that is not in the URDF
 PLEM403    error     a controller uses an interface the ros2_control block does not offer
 PLEM404    warning   a controller type this runtime does not run
+PLEM405    warning   a controller parameter this runtime does not implement (ignored)
 PLEM501    error     SRDF is not valid XML, or not a <robot>
 PLEM502    error     an SRDF group references a link, joint, chain or subgroup that does not exist
 PLEM503    error     a group_state is out of the joint limits or names an unknown joint/group

@@ -230,10 +230,16 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
         lo = hi = None
     if "min_position" in values or "max_position" in values:
         if urdf.type == "continuous":
-            lo = values.get("min_position")
-            hi = values.get("max_position")
-            if lo is None or hi is None:
-                lo = hi = None
+            # as ros2_controllers treats it: a continuous joint has no position range, and
+            # the RT driver never clamps it into one
+            add("PLEM311", f"Joint '{name}' is continuous: its position range is ignored",
+                "A continuous joint turns freely; the joint trajectory controller wraps it "
+                "the short way and the RT driver never clamps its position",
+                f"joint_limits.yaml gives min_position/max_position for '{name}', a "
+                "continuous joint in the URDF",
+                "Remove min_position/max_position, or make the joint revolute in the URDF "
+                "if it really has a range", *path)
+            lo = hi = None
         else:
             ylo = values.get("min_position", lo)
             yhi = values.get("max_position", hi)
@@ -291,3 +297,70 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
         max_acceleration=accel, max_jerk=jerk,
         max_effort=effort if effort and effort > 0 else None, derived=tuple(derived),
     )
+
+
+def example_entries(model: RobotModel | None, shown: int = 2) -> str:
+    """The spec's form of config/joint_limits.yaml, filled from the URDF <limit>s where the
+    model is known (acceleration and jerk as the derived defaults), for a finding's HOW."""
+    out = ["joint_limits:"]
+    joints = [model.joints[j] for j in model.actuated] if model is not None else []
+    for j in joints[:shown]:
+        vel = j.velocity if j.velocity else 1.0
+        out.append(f"  {j.name}:")
+        if j.type != "continuous" and j.lower is not None and j.upper is not None:
+            out += [f"    min_position: {j.lower:.4g}", f"    max_position: {j.upper:.4g}"]
+        else:
+            out.append("    has_position_limits: false   # continuous")
+        out += [f"    max_velocity: {vel:.4g}",
+                f"    max_acceleration: {vel / DERIVED_ACCEL_TIME:.4g}",
+                f"    max_jerk: {vel / DERIVED_ACCEL_TIME / DERIVED_JERK_TIME:.4g}"]
+    if not joints:
+        out += ["  <joint>:", "    min_position: <rad>", "    max_position: <rad>",
+                "    max_velocity: <rad/s>", "    max_acceleration: <rad/s^2>",
+                "    max_jerk: <rad/s^3>"]
+    elif len(joints) > shown:
+        out.append(f"  # ... and {', '.join(j.name for j in joints[shown:])}")
+    return "\n".join("        " + line for line in out)
+
+
+def missing_file_advice(candidates: list[tuple[str, Path]], model: RobotModel | None,
+                        used: set[Path] = frozenset()) -> tuple[str, str]:
+    """(WHY, HOW) for PLEM109 (no config/joint_limits.yaml): point at a file found elsewhere
+    in the package only when the runtime reads it as it is; otherwise say to write one, with
+    the expected form inline. ``candidates`` are (display name, path); one in ``used`` (the
+    files the URDF's xacro read) comes first: it is the robot's own."""
+    candidates = sorted(candidates, key=lambda c: c[1].resolve() not in used)
+    readable, other = [], []
+    for shown, path in candidates:
+        if model is None:  # the URDF did not expand: judge the form alone
+            try:
+                data, _ = load_file(path)
+            except YamlLoadError:
+                data = None
+            ok = isinstance(data, dict) and isinstance(data.get("joint_limits"), dict)
+            (readable if ok else other).append(shown)
+            continue
+        _, found = load_joint_limits(path, model, display=shown)
+        if any(f.severity.value == "error" for f in found):
+            other.append(shown)
+        else:
+            readable.append(shown)
+    why = "The file does not exist"
+    if readable:
+        first = readable[0]
+        own = dict(candidates)[first].resolve() in used
+        why += (f"; {first} elsewhere in the package is in a form the runtime reads"
+                + (" (the URDF's xacro reads it)" if own else "")
+                + (f"; so are {', '.join(readable[1:4])}" if len(readable) > 1 else ""))
+        pick = "" if own or len(readable) == 1 else "the one for your robot, e.g. "
+        return why, (f"Copy {pick}{first} to config/joint_limits.yaml and check its values "
+                     "(acceleration and jerk too: the RT driver enforces them)")
+    if other:
+        reason = "in another format or for other joints" if model is not None else \
+            "in another format: no top-level joint_limits: mapping"
+        why += f"; found {', '.join(other[:3])} ({reason}): copying it will not do"
+    how = ("Write config/joint_limits.yaml in the spec's form, one entry per actuated joint"
+           + (" (these values are the URDF <limit>s; acceleration and jerk are only the "
+              "derived defaults, set your robot's):\n" if model is not None else ":\n")
+           + example_entries(model))
+    return why, how

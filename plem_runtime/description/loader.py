@@ -16,13 +16,17 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
+
 from plem_runtime.description.controllers_config import ControllersConfig, load_controllers
-from plem_runtime.description.discovery import PackageFiles, discover
+from plem_runtime.description.discovery import PackageFiles, discover, walk
 from plem_runtime.errors import DescriptionError, PackageNotFoundError
 from plem_runtime.description.findings import Finding, Severity, finding, has_errors
-from plem_runtime.description.joint_limits import JointLimits, load_joint_limits
+from plem_runtime.description.joint_limits import (
+    JointLimits, load_joint_limits, missing_file_advice)
 from plem_runtime.description.kinematics_config import KinematicsConfig, load_kinematics
-from plem_runtime.description.package_path import Package, PackagePath
+from plem_runtime.description.macro_origin import explain as explain_macro_origin
+from plem_runtime.description.package_path import Package, PackagePath, read_package_name
 from plem_runtime.plugins import BUILTIN_HARDWARE, DEPRECATED_ALIASES, HARDWARE_GROUP, installed
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
 from plem_runtime.description.srdf import Srdf, SrdfError, parse_srdf
@@ -97,10 +101,13 @@ def inspect(ref: str, *, urdf_file: str | None = None, srdf_file: str | None = N
     report.path = pkg.path
     files, found = discover(pkg, urdf_file=urdf_file, srdf_file=srdf_file)
     report.findings += found
-    if files.urdf is None:
-        return report
     checker = _Checker(pp, pkg, files, report.findings, mock_hardware=mock_hardware)
+    if files.urdf is None:
+        checker.missing_joint_limits(None)
+        return report
     model, urdf_xml = checker.urdf(prefix_probe)
+    checker.recommended_pattern(model)
+    checker.missing_joint_limits(model)
     if model is None:
         return report
     limits = checker.joint_limits(model)
@@ -135,8 +142,9 @@ class _Locator:
     sources for ``"joint3"`` (or ``}joint3"`` after a ``${prefix}``). Names built from other
     expressions are not found, and the finding then names only the file."""
 
-    def __init__(self, files: PackageFiles, sources: list[Path]) -> None:
+    def __init__(self, files: PackageFiles, sources: list[Path], show=None) -> None:
         self.files = files
+        self.show = show or files.display
         self.sources = [p for p in dict.fromkeys(sources) if p.name.endswith(".xacro")
                         or p.name.endswith(".urdf")]
         self._text: dict[Path, list[str]] = {}
@@ -151,7 +159,7 @@ class _Locator:
                     self._text[path] = []
             for number, line in enumerate(self._text[path], 1):
                 if any(p in line for p in patterns):
-                    return self.files.display(path), number
+                    return self.show(path), number
         return default, None
 
 
@@ -163,6 +171,20 @@ class _Checker:
         self.pp, self.pkg, self.files, self.findings = pp, pkg, files, findings
         self.mock_hardware = mock_hardware
         self.locate = _Locator(files, [])
+        self.expansion = None
+
+    def show(self, path: Path) -> str:
+        """A file for a message: package-relative in this package, ``<package>/<path>`` in
+        another package, else as it is."""
+        try:
+            return str(path.relative_to(self.files.root))
+        except ValueError:
+            pass
+        for parent in path.parents:
+            if (parent / "package.xml").is_file():
+                name = read_package_name(parent / "package.xml") or parent.name
+                return f"{name}/{path.relative_to(parent)}"
+        return str(path)
 
     def add(self, code: str, title: str, what: str, why: str, how: str, file=None,
             line=None, at: str | None = None) -> None:
@@ -201,7 +223,8 @@ class _Checker:
             self.findings.extend(exc.findings)
             return None, ""
         self.findings += found
-        self.locate = _Locator(files, [files.urdf, *expansion.includes])
+        self.expansion = expansion
+        self.locate = _Locator(files, [files.urdf, *expansion.includes], self.show)
         included = set(expansion.includes)
         for rc_file in files.ros2_control:
             if rc_file.resolve() not in included:
@@ -216,6 +239,51 @@ class _Checker:
         if prefix_probe:
             self._prefix(model, shown)
         return model, expansion.xml
+
+    def missing_joint_limits(self, model: RobotModel | None) -> None:
+        """Rewrite discovery's PLEM109 with advice that fits what the package holds."""
+        at = next((i for i, f in enumerate(self.findings) if f.code == "PLEM109"), None)
+        if at is None:
+            return
+        root = self.files.root
+        candidates = [(str(p.relative_to(root)), p)
+                      for p in sorted(walk(root, "joint_limits.yaml"))]
+        used = set(self.expansion.includes) if self.expansion else set()
+        why, how = missing_file_advice(candidates, model, used)
+        self.findings[at] = msgspec.structs.replace(self.findings[at], why=why, how=how)
+
+    def recommended_pattern(self, model: RobotModel | None) -> None:
+        """PLEM104: no urdf/*.ros2_control.xacro. The spec recommends the separate file, but
+        what matters is the block in the expanded URDF (checked by PLEM205-PLEM214), so a
+        vendor macro that emits a valid block passes with this warning."""
+        files = self.files
+        if files.ros2_control or files.urdf_overridden:
+            return
+        if model is not None and model.ros2_control:
+            block = model.ros2_control[0]
+            emitted = self.expansion.ros2_control_macros if self.expansion else []
+            sources = [emitted[0][1]] if emitted else self.locate.sources
+            where = files.display(files.urdf)
+            for path in sources:
+                line = _first_line(path, "<ros2_control")
+                if line:
+                    where = f"{self.show(path)}:{line}"
+                    break
+            why = (f"Found no urdf/*.ros2_control.xacro; the expanded URDF's <ros2_control "
+                   f"name=\"{block.name}\"> comes from {where}, and is checked as it is")
+        elif model is not None:
+            why = "Found no urdf/*.ros2_control.xacro, and the expanded URDF has no " \
+                  "<ros2_control> block (PLEM205)"
+        else:
+            why = "Found no urdf/*.ros2_control.xacro"
+        self.add("PLEM104", f"No urdf/*.ros2_control.xacro in package '{self.pkg.name}' "
+                            "(the spec's Recommended Pattern)",
+                 "Recommended Pattern: the hardware interface is a macro with a prefix "
+                 "parameter in its own urdf/<name>.ros2_control.xacro, included by the URDF",
+                 why,
+                 "Nothing is required when the block above is right. To follow the pattern, "
+                 "move the block into urdf/<name>.ros2_control.xacro (`plem create-description` "
+                 "writes one) and include it from the URDF", file="urdf/")
 
     def _ros2_control(self, model: RobotModel, shown: str) -> None:
         if not model.ros2_control:
@@ -244,14 +312,23 @@ class _Checker:
             if plugin in registered:
                 continue
             known = ", ".join(sorted({BUILTIN_HARDWARE, *registered}))
+            why = f"<plugin>{plugin or '(empty)'}</plugin> is neither; installed: {known}"
+            how = (f"Use <plugin>{BUILTIN_HARDWARE}</plugin>, or install the Python package "
+                   f"that registers '{plugin}' in [project.entry-points.\"{HARDWARE_GROUP}\"]"
+                   ", or run it in simulation with use_mock_hardware:=true")
+            origin = explain_macro_origin(self.expansion, self.show)
+            if origin:
+                why += f". {origin}"
+                how = ("A redefinition cannot replace a macro that the vendor defines inside "
+                       "another macro's body. Keep the vendor's block: run it in simulation "
+                       "with use_mock_hardware:=true (any plugin), set the vendor macro's "
+                       "argument that leaves its block out and write your own block, or "
+                       f"install the Python package that registers '{plugin}' under "
+                       f"'{HARDWARE_GROUP}' (README: Migrating a vendor package)")
             self.add("PLEM206", f"Unknown hardware plugin '{plugin}' in ros2_control "
                                 f"'{block.name}'",
                      f"The plugin is {BUILTIN_HARDWARE} (the RT driver) or registered under "
-                     f"the entry-point group '{HARDWARE_GROUP}'",
-                     f"<plugin>{plugin or '(empty)'}</plugin> is neither; installed: {known}",
-                     f"Use <plugin>{BUILTIN_HARDWARE}</plugin>, or install the Python package "
-                     f"that registers '{plugin}' in [project.entry-points.\"{HARDWARE_GROUP}\"]"
-                     ", or run it in simulation with use_mock_hardware:=true",
+                     f"the entry-point group '{HARDWARE_GROUP}'", why, how,
                      file=shown, at=plugin or "plugin")
         declared = {}
         for block in model.ros2_control:
@@ -262,9 +339,10 @@ class _Checker:
                              "Each joint belongs to one hardware interface",
                              f"'{j.name}' appears in "
                              f"{', '.join(b.name for b in model.ros2_control if j.name in {x.name for x in b.joints})}",
-                             "Keep one block (a vendor macro that always emits its own block "
-                             "can be overridden by redefining that macro in your "
-                             "ros2_control xacro)", file=shown)
+                             "Keep one block: set the vendor macro's argument that leaves its "
+                             "block out (generate_ros2_control_tag, ros2_control, ...), or drop "
+                             "your own block and keep the vendor's (use_mock_hardware:=true "
+                             "simulates any plugin)", file=shown)
                 declared.setdefault(j.name, j)
         for name in model.actuated:
             if name not in declared:
@@ -426,9 +504,16 @@ class _Checker:
         return config
 
 
-def _without_line(f: Finding) -> Finding:
-    import msgspec
+def _first_line(path: Path, needle: str) -> int | None:
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return None
+    at = text.find(needle)
+    return text.count("\n", 0, at) + 1 if at >= 0 else None
 
+
+def _without_line(f: Finding) -> Finding:
     return msgspec.structs.replace(f, line=None)
 
 

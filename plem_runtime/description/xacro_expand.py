@@ -48,6 +48,18 @@ class XacroError(DescriptionError):
         self.missing_arg = missing_arg
 
 
+@dataclass(frozen=True)
+class MacroDefinition:
+    """One ``<xacro:macro name=...>`` that xacro read, and where."""
+
+    name: str
+    file: Path
+    #: The macros being expanded when it was read (innermost last): a definition read inside
+    #: a macro body (an include there) is local to each call of that macro and shadows any
+    #: definition of the same name outside it.
+    inside: tuple[str, ...] = ()
+
+
 @dataclass
 class Expansion:
     """The expanded XML and what went into it."""
@@ -57,6 +69,49 @@ class Expansion:
     includes: list[Path] = field(default_factory=list)
     #: xacro's own warnings (deprecations, redefinitions), one per line.
     warnings: list[str] = field(default_factory=list)
+    #: Every macro definition xacro read, by name, in reading order.
+    macros: dict[str, list[MacroDefinition]] = field(default_factory=dict)
+    #: The macro calls whose body holds a <ros2_control> element: (name, the definition used).
+    ros2_control_macros: list[tuple[str, Path]] = field(default_factory=list)
+
+
+class _Trace:
+    """Records what xacro did that its output does not show: which macro definitions it read
+    (and inside which macro body), and which definition each <ros2_control>-emitting call
+    used. Installed around one ``process_file`` under the lock, by wrapping xacro's
+    ``grab_macro`` and ``resolve_macro``."""
+
+    def __init__(self, xacro) -> None:
+        self.xacro = xacro
+        self.macros: dict[str, list[MacroDefinition]] = {}
+        self.ros2_control: list[tuple[str, Path]] = []
+
+    def __enter__(self) -> "_Trace":
+        x = self.xacro
+        self._grab, self._resolve = x.grab_macro, x.resolve_macro
+
+        def grab_macro(elt, macros):
+            stack = [f for f in (x.filestack or []) if f]
+            inside = tuple(m.body.getAttribute("name") for m in (x.macrostack or []))
+            name = elt.getAttribute("name")
+            if stack:
+                self.macros.setdefault(name, []).append(
+                    MacroDefinition(name, Path(stack[-1]).resolve(), inside))
+            return self._grab(elt, macros)
+
+        def resolve_macro(fullname, macros, symbols):
+            found = self._resolve(fullname, macros, symbols)
+            macro = found[2]
+            history = [f for f in (macro.history[-1] if macro.history else []) if f]
+            if history and macro.body.getElementsByTagName("ros2_control"):
+                self.ros2_control.append((fullname, Path(history[-1]).resolve()))
+            return found
+
+        x.grab_macro, x.resolve_macro = grab_macro, resolve_macro
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.xacro.grab_macro, self.xacro.resolve_macro = self._grab, self._resolve
 
 
 def _root_arg_uses(path: Path) -> tuple[set[str], dict[str, str | None]]:
@@ -165,8 +220,9 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
         xacro.substitution_args_context.clear()
         xacro.substitution_args_context["filename"] = str(path)
         xacro.verbosity = 0
+        trace = _Trace(xacro)
         try:
-            with contextlib.redirect_stderr(stderr):
+            with contextlib.redirect_stderr(stderr), trace:
                 doc = xacro.process_file(str(path), mappings=args)
                 text = doc.toprettyxml(indent="  ")
             includes = [Path(p).resolve() for p in xacro.all_includes]
@@ -184,7 +240,7 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
             xacro.all_includes = []
     warnings = [ln for ln in stderr.getvalue().splitlines() if ln.strip()]
     if error is None:
-        return Expansion(text, includes, warnings)
+        return Expansion(text, includes, warnings, trace.macros, trace.ros2_control)
     raise _translate(error, path, file_rel, where or [], missing_packages) from None
 
 

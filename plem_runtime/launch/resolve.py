@@ -24,7 +24,8 @@ import msgspec
 
 from plem_runtime.atomicio import write_atomic
 from plem_runtime.bus.session import DEFAULT_ROUTER
-from plem_runtime.description.controllers_config import generate_controllers_yaml
+from plem_runtime.description.controllers_config import (
+    generate_controllers_yaml, generated_state_interfaces)
 from plem_runtime.description.loader import BUILTIN_HARDWARE, load
 from plem_runtime.errors import PlemError, UsageError
 from plem_runtime.description.findings import Finding
@@ -128,7 +129,9 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
         res.info.append("Auto-generating controllers.yaml (joint trajectory controller, from "
                         "joint_limits.yaml)")
         controllers = put("controllers.yaml",
-                          generate_controllers_yaml(list(description.model.actuated)))
+                          generate_controllers_yaml(
+                              list(description.model.actuated),
+                              generated_state_interfaces(description.model)))
     kinematics = None
     if description.srdf is not None:
         if description.files.kinematics is not None:

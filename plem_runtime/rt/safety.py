@@ -136,6 +136,12 @@ class Limiter:
         self.p = [float(x) for x in positions]
         self.v = [_sat(float(v), lim.v) if math.isfinite(v) else 0.0
                   for v, lim in zip(velocities, self.limits)]
+        for i, lim in enumerate(self.limits):
+            # a joint measured at a bound, still moving outwards (a servo's settling there):
+            # no stream can stop it inside the range, so it restarts at rest
+            if (self.p[i] >= lim.hi - self.margin and self.v[i] > 0) or \
+                    (self.p[i] <= lim.lo + self.margin and self.v[i] < 0):
+                self.v[i] = 0.0
         self.a = [0.0] * len(self.limits)
         self._rk_state = None
         # the command stream's own estimates (velocity, acceleration) stay: it ran on through
@@ -405,15 +411,25 @@ class Limiter:
         COUNT_TOLERANCE from its command counts once, under the limit that caused it."""
         dt = self.dt
         out = []
+        dropped = []
         for i, goal in enumerate(goals):
             p, v = self.p[i], self.v[i]
             a_des = ((goal - p) / dt - v) / dt
             sent = self._advance(i, self._select(i, a_des))
             if abs(sent - goal) > 1e-12 and (planned is None or i in planned):
-                self._rk_state = None
+                dropped.append(i)
             if count and abs(sent - targets[i]) > self.COUNT_TOLERANCE:
                 self.counts[self._why[i] or why[i] or "position"] += 1
             out.append(sent)
+        if dropped and self._rk_state is not None:
+            # replan only the joints the bounds changed, from where they are: the joints are
+            # independent in ruckig (no synchronization), and restarting every joint's plan
+            # from the finite-difference state each cycle made the others wander (measured:
+            # a joint held at a position bound, with stalls, kept a stationary joint moving
+            # +-0.2 rad about its target)
+            rp, rv, ra = self._rk_state
+            for i in dropped:
+                rp[i], rv[i], ra[i] = self.p[i], self.v[i] + self.a[i] * dt / 2, self.a[i]
         return out
 
     def step_stop(self) -> list[float]:

@@ -3,6 +3,11 @@
 Each joint follows its position command like a stiff position-controlled servo: a
 critically damped second-order response (natural frequency :data:`OMEGA`) with the command's
 velocity as feedforward, its velocity and acceleration saturated at the joint's limits. The
+loop is written as a velocity loop around a position term that never asks for more speed
+than the acceleration limit can take back before the command (``sqrt(2 a e)``): a plain PD
+saturated at the acceleration limit overshoots a large error (a command that jumped after a
+stall of the loop) and settles into a limit cycle of about ``v^2 / a`` (measured: +-0.65 rad
+on an FR3 joint, forever). For small errors the two laws are the same. The
 effort is an estimate, ``inertia * acceleration + damping * velocity``. With ``hold`` (brakes
 on) the joints stop where they are.
 
@@ -20,6 +25,7 @@ from plem_runtime.rt.backends import BackendError, BackendState
 
 OMEGA = 60.0  # rad/s, servo bandwidth
 SUBSTEP = 0.001  # s, integration step (one per 1 kHz cycle)
+BRAKE_SHARE = 0.5  # of the acceleration limit the position term may plan to brake with
 
 
 class SimulatedArm:
@@ -79,13 +85,19 @@ class SimulatedArm:
         self.t = now
         steps = max(1, int(math.ceil(elapsed / SUBSTEP)))
         h = elapsed / steps
-        kp, kd = OMEGA * OMEGA, 2 * OMEGA
+        kd = 2 * OMEGA
         for _ in range(steps):
             for i in range(len(self.p)):
                 if self.hold or i in self.stuck:
                     self.v[i] = self.acc[i] = 0.0
                     continue
-                a = kp * (self.cmd[i] - self.p[i]) + kd * (self.cmd_v[i] - self.v[i])
+                e = self.cmd[i] - self.p[i]
+                # kp e + kd (cv - v) = kd (v_ref - v) with v_ref = cv + (kp / kd) e; the
+                # position term is capped at the speed that can still brake onto the command
+                reach = min(OMEGA / 2 * abs(e),
+                            math.sqrt(BRAKE_SHARE * 2 * self.amax[i] * abs(e)))
+                v_ref = self.cmd_v[i] + math.copysign(reach, e)
+                a = kd * (v_ref - self.v[i])
                 a = max(-self.amax[i], min(self.amax[i], a))
                 v = max(-self.vmax[i], min(self.vmax[i], self.v[i] + a * h))
                 self.acc[i] = (v - self.v[i]) / h if h > 0 else 0.0
