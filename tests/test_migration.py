@@ -347,3 +347,24 @@ def test_vendor_findings_suggest_only_what_the_files_support(corpus):
     # Indy: of four readable files, the one the URDF's xacro reads comes first
     indy = _by_code(run_plem("validate-description", "indy_description", "--json", env=env))
     assert "the URDF's xacro reads it" in indy["PLEM109"]["why"]
+
+
+def test_doosan_joint_list_group_plans_ik_and_fk(corpus, tmp_path, monkeypatch):
+    """Doosan's SRDF gives group 'arm' as a list of joints: its chain is derived, so IK and
+    FK work (they failed with "group 'arm' has no chain")."""
+    from plem_runtime.description.loader import load
+    from plem_runtime.launch.description_to_plan import joints_from
+    from plem_runtime.motion.planning import Planner
+
+    write, _ = WRAPPERS["dsr_description2"]
+    pkg = write(tmp_path)
+    srdf = corpus / "doosan-robot2" / "moveit_config_m0609" / "config" / "m0609.srdf"
+    monkeypatch.setenv("PLEM_PACKAGE_PATH", str(corpus))
+    d, warnings = load(str(pkg), srdf_file=str(srdf))
+    assert d.srdf.group("arm").joints and not d.srdf.group("arm").chains
+    assert "PLEM507" not in {w.code for w in warnings}
+    planner = Planner(d.model, d.srdf, joints_from(d), d.kinematics)
+    q = {f"joint{i}": 0.2 * i - 0.5 for i in range(1, 7)}
+    pos, quat = planner.fk("arm", q)
+    solved = planner.ik("arm", pos, quat, {n: 0.0 for n in q})
+    assert planner.fk("arm", solved)[0] == pytest.approx(pos, abs=2e-4)

@@ -171,3 +171,60 @@ def test_an_unknown_solver_is_a_startup_error():
 def test_a_missing_collision_geometry_is_warned(setup):
     planner, _, _ = setup
     assert any("tcp" in w for w in planner.warnings)
+
+
+def _with_groups(d, *groups):
+    import msgspec
+
+    return msgspec.structs.replace(d.srdf, groups=tuple(groups))
+
+
+@pytest.mark.parametrize("how", ["joints", "links", "subgroup"])
+def test_groups_given_as_joints_links_or_subgroups_get_their_chain(how):
+    """MoveIt derives a group's chain from its joints, links or subgroups; a joint-list group
+    (Doosan's SRDF) planned named states but failed IK and FK ("has no chain")."""
+    from plem_runtime.description.srdf import Group, group_chain
+
+    d, _ = load("indy7_v2_description")
+    joints = tuple(f"joint{i}" for i in range(6))
+    if how == "joints":
+        groups = [Group(name="arm", joints=joints + ("tcp_joint",))]
+    elif how == "links":
+        groups = [Group(name="arm", links=tuple(f"link{i}" for i in range(1, 7)) + ("tcp",))]
+    else:
+        groups = [Group(name="lower", joints=joints[:3]),
+                  Group(name="upper", joints=joints[3:] + ("tcp_joint",)),
+                  Group(name="arm", subgroups=("lower", "upper"))]
+    srdf = _with_groups(d, *groups)
+    assert group_chain(srdf, d.model, "arm") == ("link0", "tcp")
+    planner = Planner(d.model, srdf, joints_from(d), d.kinematics)
+    reference = Planner(d.model, d.srdf, joints_from(d), d.kinematics)
+    home = {f"joint{i}": 0.3 * (i % 3) - 0.2 for i in range(6)}
+    pos, quat = planner.fk("arm", home)
+    assert pos == pytest.approx(reference.fk("arm", home)[0], abs=1e-9)
+    q = planner.ik("arm", pos, quat, {n: 0.0 for n in home})
+    assert planner.fk("arm", q)[0] == pytest.approx(pos, abs=2e-4)
+
+
+def test_a_group_that_is_not_a_serial_chain_says_why(make_pkg):
+    from plem_runtime.description.loader import inspect
+    from plem_runtime.description.srdf import Group, group_chain
+
+    d, _ = load("indy7_v2_description")
+    gap = _with_groups(d, Group(name="arm", joints=("joint0", "joint2")))
+    assert "leaves out joint 'joint1'" in group_chain(gap, d.model, "arm")
+    planner = Planner(d.model, gap, joints_from(d), d.kinematics)
+    with pytest.raises(PlanError) as info:
+        planner.fk("arm", {})
+    assert "leaves out joint 'joint1'" in info.value.reason
+    # the validator says it too (PLEM507, a warning: named states still plan)
+    pkg = make_pkg()
+    srdf = next((pkg / "srdf").glob("*.srdf"))
+    text = srdf.read_text()
+    start = text.index("<group name=")
+    end = text.index("</group>", start) + len("</group>")
+    srdf.write_text(text[:start] + '<group name="arm"><joint name="joint0"/>'
+                    '<joint name="joint2"/></group>' + text[end:])
+    report = inspect(str(pkg))
+    f = next(f for f in report.findings if f.code == "PLEM507")
+    assert report.ok and "leaves out joint 'joint1'" in f.why and f.line

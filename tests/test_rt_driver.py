@@ -298,7 +298,8 @@ def test_simulated_servo_settles_on_a_jumped_command_without_a_limit_cycle():
     never succeeded). It must settle: bounded overshoot, then at rest on the command."""
     from plem_runtime.plan import JointPlan
 
-    joint = JointPlan(name="j", type="revolute", min_position=-3.0, max_position=3.0, max_velocity=2.62,
+    joint = JointPlan(name="j", type="revolute", min_position=-3.0, max_position=3.0,
+                      max_velocity=2.62,
                       max_acceleration=5.24, max_jerk=52.4)
     arm = SimulatedArm([joint])
     arm.connect()

@@ -296,8 +296,9 @@ def _wrapper_advice(pkg: Package, path: Path, shown: str) -> str:
                 f"{shown} and calls its macro '{macros[0]}' with every argument set:\n"
                 f"        {include}\n        <xacro:{macros[0]} .../>\n"
                 "      or use urdf_file:=/path launch argument")
-    shown_args = "\n".join(f'        <xacro:arg name="{n}" default="{d if d is not None else "..."}"/>'
-                           for n, d in args[:6])
+    shown_args = "\n".join(
+        f'        <xacro:arg name="{n}" default="{d if d is not None else "..."}"/>'
+        for n, d in args[:6])
     more = f"\n        <!-- and {', '.join(n for n, _ in args[6:])} -->" if len(args) > 6 else ""
     return (f"Create urdf/<name>.urdf.xacro as an argument-free wrapper. {shown} defines no "
             "macro to call: declare the arguments it reads first, with your values (xacro "

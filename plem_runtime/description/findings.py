@@ -15,7 +15,7 @@ PLEM004    error     a file or folder cannot be read (permissions, symlink loop,
 PLEM101    error     no urdf/*.urdf.xacro (with a rename hint for *.urdf / *.xacro)
 PLEM102    error     more than one urdf/*.urdf.xacro
 PLEM103    error     more than one SRDF in srdf/
-PLEM104    warning   no urdf/*.ros2_control.xacro (the Recommended Pattern; the block is checked in the expanded URDF)
+PLEM104    warning   no urdf/*.ros2_control.xacro (Recommended Pattern; the expanded URDF is checked)
 PLEM105    error     the ros2_control xacro is not included by the URDF
 PLEM106    error     PLEM_COMPAT_VERSION missing
 PLEM107    error     PLEM_COMPAT_VERSION is not SemVer
@@ -59,6 +59,7 @@ PLEM503    error     a group_state is out of the joint limits or names an unknow
 PLEM504    error     disable_collisions names a link that does not exist
 PLEM505    warning   an SRDF element this runtime does not use (kept, ignored)
 PLEM506    warning   the SRDF names a different robot than the URDF
+PLEM507    warning   an SRDF group is not a serial chain (no IK or pose goals for it)
 PLEM601    error     kinematics.yaml is not valid YAML or not a mapping of groups
 PLEM602    error     a kinematics group that is not an SRDF group
 PLEM603    warning   kinematics.yaml without an SRDF (it is not used)

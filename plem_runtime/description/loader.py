@@ -29,7 +29,7 @@ from plem_runtime.description.macro_origin import explain as explain_macro_origi
 from plem_runtime.description.package_path import Package, PackagePath, read_package_name
 from plem_runtime.plugins import BUILTIN_HARDWARE, DEPRECATED_ALIASES, HARDWARE_GROUP, installed
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
-from plem_runtime.description.srdf import Srdf, SrdfError, parse_srdf
+from plem_runtime.description.srdf import Srdf, SrdfError, group_chain, parse_srdf
 from plem_runtime.description.urdf_model import RobotModel, UrdfError, parse_urdf
 from plem_runtime.description.xacro_expand import XacroError, expand, root_arg_default
 
@@ -559,6 +559,19 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
                     "Subgroups are groups defined in the SRDF",
                     f"SRDF groups: {', '.join(groups)}", "Define the group or fix the name",
                     shown, line(g))
+    for g in srdf.groups:
+        if g.chains:
+            continue
+        derived = group_chain(srdf, model, g.name)
+        if isinstance(derived, str) and all(
+                lk in links for lk in g.links) and all(j in joints for j in g.joints):
+            add("PLEM507", f"SRDF group '{g.name}' is not a serial chain",
+                "IK, FK and pose goals need a group that is one serial chain (a <chain>, or "
+                "joints/links along one branch), as MoveIt's KDL plugin does",
+                derived[:1].upper() + derived[1:],
+                "Named states and joint goals still plan for it; for IK, give the group a "
+                "<chain base_link=... tip_link=...> or list the joints of one branch",
+                shown, line(g))
     for s in srdf.group_states:
         where = f"group_state '{s.name}'"
         if s.group not in groups:

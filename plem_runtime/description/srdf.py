@@ -150,3 +150,72 @@ def parse_srdf(text: str, *, file: str | None = None) -> tuple[Srdf, list[Findin
                 disable_collisions=tuple(pairs), passive_joints=tuple(passive),
                 unknown=tuple(unknown))
     return srdf, findings
+
+
+def group_chain(srdf: Srdf, model, name: str) -> tuple[str, str] | str:
+    """The serial chain (base_link, tip_link) of SRDF group ``name``, the way MoveIt derives
+    it: from its <chain>, or from the joints its <joint>s, <link>s (a link brings its parent
+    joint) and <group>s name. The base is the parent link of the first actuated joint, the
+    tip the deepest group link below the last one. Returns the reason (a str) when the group
+    is not a serial chain: no actuated joint, or two on different branches."""
+    g = srdf.group(name)
+    if g is None:
+        return f"there is no group '{name}'"
+    if g.chains:
+        return g.chains[0]
+    by_child = {j.child: j for j in model.joints.values()}
+    joints: dict[str, object] = {}
+    links: set[str] = set()
+
+    def collect(group, seen: tuple[str, ...]) -> None:
+        for base, tip in group.chains:
+            for j in model.chain(base, tip) or []:
+                joints[j.name] = j
+            links.add(tip)
+        for jn in group.joints:
+            if jn in model.joints:
+                joints[jn] = model.joints[jn]
+        for ln in group.links:
+            links.add(ln)
+            if ln in by_child:
+                joints[by_child[ln].name] = by_child[ln]
+        for sub in group.subgroups:
+            sg = srdf.group(sub)
+            if sg is not None and sub not in seen:
+                collect(sg, seen + (group.name,))
+
+    collect(g, ())
+    actuated = [j for j in joints.values() if j.actuated]
+    if not actuated:
+        return f"group '{name}' has no actuated joint"
+
+    def ancestors(link: str) -> list[str]:  # joints from the root down to ``link``
+        out = []
+        while link in by_child:
+            out.append(by_child[link].name)
+            link = by_child[link].parent
+        return out[::-1]
+
+    paths = {j.name: ancestors(j.child) for j in actuated}
+    ordered = sorted(actuated, key=lambda j: len(paths[j.name]))
+    deepest = ordered[-1]
+    line = paths[deepest.name]
+    off = [j.name for j in ordered if j.name not in line]
+    if off:
+        return (f"group '{name}' is not a serial chain: joints '{off[0]}' and "
+                f"'{deepest.name}' are on different branches of the URDF tree")
+    first = ordered[0]
+    span = line[line.index(first.name):]
+    skipped = [jn for jn in span if model.joints[jn].actuated and jn not in joints]
+    if skipped:
+        return (f"group '{name}' is not a serial chain: it leaves out joint "
+                f"'{skipped[0]}' between '{first.name}' and '{deepest.name}'")
+    tip = deepest.child
+    below = [ln for ln in links | {j.child for j in joints.values()}
+             if ln != tip and deepest.name in ancestors(ln)]
+    for ln in sorted(below, key=lambda x: -len(ancestors(x))):
+        path = ancestors(ln)
+        if all(not model.joints[jn].actuated for jn in path[path.index(deepest.name) + 1:]):
+            tip = ln  # the deepest group link fixed below the last joint (a tool flange)
+            break
+    return first.parent, tip

@@ -43,7 +43,7 @@ from plem_runtime.description.kinematics_config import (
 )
 from plem_runtime.plan import JointPlan
 from plem_runtime.plugins import KINEMATICS_GROUP, installed, load as load_plugin
-from plem_runtime.description.srdf import Srdf
+from plem_runtime.description.srdf import Srdf, group_chain
 from plem_runtime.description.urdf_model import RobotModel
 
 log = logging.getLogger("plem.planner")
@@ -70,6 +70,7 @@ class Group:
     chain: Chain | None
     solver: object | None
     params: GroupKinematics
+    no_chain: str | None = None  # why the group is not a serial chain
 
 
 def _group_joints(srdf: Srdf, model: RobotModel, name: str, seen=()) -> list[str]:
@@ -119,12 +120,14 @@ class Planner:
         for g in srdf.groups:
             params = (kinematics.groups.get(g.name) if kinematics else None) or GroupKinematics()
             chain = solver = None
-            if g.chains:
-                base, tip = g.chains[0]
+            derived = group_chain(srdf, model, g.name)  # MoveIt's way: chain, joints, links
+            if isinstance(derived, tuple):
+                base, tip = derived
                 chain = Chain(model, base, tip, self.limits)
                 solver = make_solver(params.kinematics_solver, chain, params, g.name)
             self.groups[g.name] = Group(g.name, _group_joints(srdf, model, g.name), chain,
-                                        solver, params)
+                                        solver, params,
+                                        None if isinstance(derived, tuple) else derived)
         self.rng = np.random.default_rng()
 
     # helpers ----------------------------------------------------------------------------
@@ -159,7 +162,7 @@ class Planner:
     def fk(self, group: str, positions: dict[str, float]) -> tuple[list[float], list[float]]:
         g = self.group(group)
         if g.chain is None:
-            raise PlanError("INVALID_REQUEST", f"group '{group}' has no chain, so no tip pose")
+            raise PlanError("INVALID_REQUEST", f"{g.no_chain}, so it has no tip pose")
         q = np.array([positions.get(n, 0.0) for n in g.chain.names])
         t = g.chain.fk(q)
         return [float(x) for x in t[:3, 3]], matrix_quaternion(t[:3, :3])
@@ -168,7 +171,8 @@ class Planner:
            timeout: float | None = None, avoid_collisions: bool = True) -> dict[str, float]:
         g = self.group(group)
         if g.chain is None or g.solver is None:
-            raise PlanError("INVALID_REQUEST", f"group '{group}' has no chain to solve IK for")
+            raise PlanError("INVALID_REQUEST", f"{g.no_chain or 'no solver'}: no IK for group "
+                                               f"'{group}'")
         target = np.eye(4)
         try:
             target[:3, 3] = [float(x) for x in position]
