@@ -176,7 +176,7 @@ def work(ctx: NodeContext) -> int:
                                                          if hw.last_error else "")
                               for hw in cm.hardware},
                     active_goal=active), {}))
-        for ev in cm.stop():
+        for ev in cm.stop():  # also releases the controllers' ruckig objects
             publish_event(ev)
         if token is not None:
             token.undeclare()

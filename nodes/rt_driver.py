@@ -178,6 +178,7 @@ def work(ctx: NodeContext) -> int:
         # brakes on before letting go of the robot
         with contextlib.suppress(Exception):
             backend.write_command(driver.output, True)
+        driver.limiter.release()
         log.info("RT driver stopped after %d cycles (overruns %d, skipped %d, stalls %d)",
                  timer.cycles, timer.overruns, timer.skipped, timer.stalls)
         if config.period_log and timer.all_errors is not None:

@@ -311,3 +311,23 @@ def test_continuous_joint_trajectory_across_pi_is_accepted_and_short(make_pkg):
     target[i] = -3.0
     refused = plain.jtc.submit(goal(plain.names, [(target, 1.0)]))
     assert not refused.accepted and "exceeds the limit" in refused.reason
+
+
+def test_stop_releases_the_ruckig_objects(make_pkg):
+    """nanobind printed "leaked 3 instances ... ruckig.Ruckig" at some shutdowns: objects
+    still alive when the interpreter exits. stop() lets go of them."""
+    import ruckig
+
+    r = Rig(make_pkg)
+    reply = r.jtc.submit_move_to(m.MoveToGoal(joint_names=["joint0"], positions=[0.2]))
+    assert reply.accepted
+    r.run(50)
+
+    def held():
+        return [v for c in r.cm.controllers.values() for v in vars(c).values()
+                if isinstance(v, tuple) and any(isinstance(x, ruckig.Ruckig) for x in v)
+                or isinstance(v, ruckig.Ruckig)]
+
+    assert held()  # a move in progress holds its generator
+    r.cm.stop()
+    assert held() == []

@@ -202,7 +202,8 @@ def test_vendor_that_needs_arguments_gets_a_precise_report(zeta):
     env = clean_env(PLEM_PACKAGE_PATH=str(zeta))
     got = _by_code(run_plem("validate-description", "zeta_description", "--json", env=env))
     assert {"PLEM106", "PLEM109", "PLEM202"} <= set(got)
-    assert "no default is declared" in got["PLEM202"]["why"]
+    assert "no <xacro:arg name=\"zeta_type\"> declaration came before it" in \
+        got["PLEM202"]["why"]
 
 
 def test_a_redefinition_shadowed_by_a_macro_body_include_is_explained(zeta, tmp_path):

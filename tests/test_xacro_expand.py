@@ -106,3 +106,39 @@ def test_expansion_is_safe_from_several_threads(tmp_path):
         t.join()
     for i in range(4):
         assert f'name="l{i}"' in results[i]
+
+
+def test_where_is_the_innermost_file_and_line_xacro_reached(tmp_path):
+    """A failing $(find) inside a macro body in an included file: WHERE names that file and
+    line, not the top file."""
+    inc = HEAD + ('<xacro:macro name="arm">\n  <link name="base"/>\n'
+                  '  <xacro:include filename="$(find gone_description)/parts.xacro"/>\n'
+                  '</xacro:macro>\n</robot>\n')
+    top = make(tmp_path, '<xacro:include filename="$(find p_description)/urdf/inc/arm.xacro"/>'
+                         '<xacro:arm/>', {"urdf/inc/arm.xacro": inc})
+    with pytest.raises(XacroError) as info:
+        expand(top, pp_for(tmp_path), display_name="urdf/r.urdf.xacro")
+    err = info.value
+    assert err.file.endswith("urdf/inc/arm.xacro") and err.line == 5, (err.file, err.line)
+    # an unknown macro, called in the macro body of an included file
+    inc2 = HEAD + '<xacro:macro name="arm">\n  <xacro:no_such_macro/>\n</xacro:macro>\n</robot>\n'
+    top2 = make(tmp_path / "b", '<xacro:include filename="$(find p_description)/urdf/a.xacro"/>'
+                                 '<xacro:arm/>', {"urdf/a.xacro": inc2})
+    with pytest.raises(XacroError) as info:
+        expand(top2, pp_for(tmp_path / "b"), display_name="urdf/r.urdf.xacro")
+    assert info.value.file.endswith("urdf/a.xacro") and info.value.line == 4
+
+
+def test_an_argument_declared_after_its_first_use_says_so(tmp_path):
+    """PLEM202 said "no default is declared" when the default was declared, in a file
+    included after the first use: xacro reads declarations in document order."""
+    top = make(tmp_path, '<link name="$(arg name)_world"/>\n'
+                         '<xacro:include filename="$(find p_description)/urdf/inc/args.xacro"/>',
+               {"urdf/inc/args.xacro": HEAD + '<xacro:arg name="name" default="vbot"/></robot>'})
+    with pytest.raises(XacroError) as info:
+        expand(top, pp_for(tmp_path), display_name="urdf/r.urdf.xacro")
+    err = info.value
+    assert err.code == "PLEM202" and (err.file, err.line) == ("urdf/r.urdf.xacro", 3)
+    assert "before xacro reads its declaration <xacro:arg name=\"name\" default=\"vbot\"> " \
+           "at urdf/inc/args.xacro:3" in err.why
+    assert '<xacro:arg name="name" default="vbot"/> above the include' in err.how

@@ -310,6 +310,12 @@ class JointTrajectoryController:
     def _otg_reset(self) -> None:
         self._otg = None
 
+    def release(self) -> None:
+        """Drop the ruckig objects (at shutdown). nanobind reports instances still alive when
+        the interpreter exits ("nanobind: leaked 3 instances ... ruckig.Ruckig", about 20
+        lines, seen in 2 of 15 shutdowns): they go before it does."""
+        self._otg = None
+
     def _otg_step(self, target: list[float] | None, scaling=(1.0, 1.0)):
         """One ruckig step from the desired state: toward ``target`` (position control) or,
         with None, to rest (velocity control). Returns (p, v, a, finished)."""

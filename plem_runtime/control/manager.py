@@ -176,6 +176,8 @@ class ControllerManager:
                 events += ctrl.deactivate("the controller manager is shutting down")
         for hw in self.hardware:
             hw.shutdown()
+        for ctrl in self.controllers.values():
+            ctrl.release()
         return events
 
     @property

@@ -195,8 +195,11 @@ class _Checker:
                                      line=line))
 
     def _from_error(self, exc) -> None:
+        file = exc.file
+        if file and Path(file).is_absolute():
+            file = self.show(Path(file))  # a vendor file: <package>/<path>
         self.findings.append(finding(exc.code or "PLEM201", exc.title, what=exc.what,
-                                     why=exc.why, how=exc.how, file=exc.file, line=exc.line))
+                                     why=exc.why, how=exc.how, file=file, line=exc.line))
 
     # URDF and ros2_control ----------------------------------------------------------------
     def urdf(self, prefix_probe: bool) -> tuple[RobotModel | None, str]:

@@ -147,28 +147,82 @@ def _exception_chain(exc: BaseException):
         exc = getattr(exc, "exc", None) or exc.__cause__ or exc.__context__
 
 
-def _needs_arg_error(path: Path, name: str, file_rel: str) -> XacroError:
+def _declared_later(name: str, stack: list, used_at: str) -> tuple[Path, int, str] | None:
+    """A ``<xacro:arg name=...>`` declaration of ``name`` in the packages of the files xacro
+    was reading, which it had not reached when the argument was used: (file, line, default)."""
+    roots = []
+    for f in stack:
+        for parent in Path(f).parents:
+            if (parent / "package.xml").is_file():
+                roots.append(parent)
+                break
+    needle = re.compile(rf"<xacro:arg\s+name=[\"']{re.escape(name)}[\"']"
+                        rf"(?:\s+default=[\"']([^\"']*)[\"'])?")
+    for root in dict.fromkeys(roots):
+        for seen, candidate in enumerate(sorted(root.rglob("*.xacro"))):
+            if seen > 500:
+                break
+            try:
+                lines = candidate.read_text(errors="replace").splitlines()
+            except OSError:
+                continue
+            for number, text in enumerate(lines, 1):
+                found = needle.search(text)
+                if found:
+                    return candidate, number, found.group(1) or ""
+    return None
+
+
+def _package_relative(file: Path, top: Path) -> str:
+    """``file`` for a message: relative to its package, prefixed with the package folder's
+    name when that is not the top file's package."""
+    for parent in file.parents:
+        if (parent / "package.xml").is_file():
+            rel = str(file.relative_to(parent))
+            return rel if parent in top.absolute().parents else f"{parent.name}/{rel}"
+    return str(file)
+
+
+def _needs_arg_error(path: Path, name: str, file_rel: str, where: str | None = None,
+                     line: int | None = None, stack: list = ()) -> XacroError:
     used_in_root, declared = _root_arg_uses(path)
+    at = f"{where}:{line}" if where and line else (where or file_rel)
+    later = None if name in used_in_root and name in declared else \
+        _declared_later(name, stack, at)
     if name in used_in_root and name in declared:
         why = (f"$(arg {name}) is used in the attributes of the root <robot> element; xacro "
                f"evaluates those before the <xacro:arg name=\"{name}\"> declaration, so its "
                "default never applies and the file only works with "
                f"{name}:=... on the command line")
+    elif later is not None:
+        decl, decl_line, default = later
+        decl = _package_relative(decl, path)
+        why = (f"$(arg {name}) is used at {at} before xacro reads its declaration "
+               f"<xacro:arg name=\"{name}\" default=\"{default}\"> at {decl}:{decl_line}: "
+               "xacro reads declarations in document order, so a default declared after "
+               "the first use (in a file included later) does not apply to it")
     else:
-        why = f"$(arg {name}) is used but no value is given and no default is declared"
+        why = (f"$(arg {name}) is used at {at}, and no value is given and no "
+               f"<xacro:arg name=\"{name}\"> declaration came before it")
+    how = None
+    if later is not None:
+        how = (f"Declare the argument before its first use, with the value you want: in a "
+               f"wrapper urdf/*.urdf.xacro, put <xacro:arg name=\"{name}\" "
+               f"default=\"{later[2] or '...'}\"/> above the include of {file_rel} (xacro "
+               "keeps an argument's first declaration)")
     return XacroError(
         f"{file_rel} needs the argument '{name}'",
         what="xacro files must be independently executable without arguments "
              "(`xacro my_robot.urdf.xacro` works as it is)",
         why=why,
-        how=("Write a wrapper xacro that gives every argument a value, and make it the "
+        how=how or ("Write a wrapper xacro that gives every argument a value, and make it the "
              "package's urdf/*.urdf.xacro, for example:\n"
              "        <robot name=\"my_robot\" xmlns:xacro=\"http://www.ros.org/wiki/xacro\">\n"
              "          <xacro:include filename=\"base_robot.urdf.xacro\"/>\n"
              f"          <xacro:base_robot {name}=\"...\" prefix=\"\"/>\n"
              "        </robot>\n"
              "      (and use a literal robot name, not $(arg ...), in <robot name=...>)"),
-        file=file_rel, code="PLEM202", missing_arg=name,
+        file=where or file_rel, line=line, code="PLEM202", missing_arg=name,
     )
 
 
@@ -228,7 +282,11 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
             includes = [Path(p).resolve() for p in xacro.all_includes]
             where = None
         except Exception as exc:  # xacro raises anything from eval(); all are user errors
-            where = list(xacro.filestack or [])
+            # innermost last: the files being read, then the files whose macro bodies were
+            # being expanded (a macro's body is in the file that defined it)
+            where = [f for f in (xacro.filestack or []) if f]
+            where += [m.history[-1][-1] for m in (xacro.macrostack or [])
+                      if m.history and m.history[-1] and m.history[-1][-1]]
             error = exc
         else:
             error = None
@@ -244,6 +302,56 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
     raise _translate(error, path, file_rel, where or [], missing_packages) from None
 
 
+def _line_of(path: Path, needles: list[str]) -> int | None:
+    """The first line of ``path`` holding one of ``needles`` outside an XML comment."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return None
+    text = re.sub(r"<!--.*?-->", lambda c: "\n" * c.group(0).count("\n"), text,
+                  flags=re.DOTALL)
+    for number, line in enumerate(text.splitlines(), 1):
+        if any(n in line for n in needles):
+            return number
+    return None
+
+
+def _innermost(stack: list, needles: list[str], path: Path, file_rel: str
+               ) -> tuple[str, int | None]:
+    """The innermost file xacro reached that holds one of ``needles`` (the text that
+    failed), and the line; else the innermost file, with no line."""
+    candidates = list(dict.fromkeys(str(f) for f in reversed(stack) if f)) or [str(path)]
+    for cand in candidates if needles else []:
+        line = _line_of(Path(cand), needles)
+        if line:
+            return _shown(cand, path, file_rel), line
+    return _shown(candidates[0], path, file_rel), None
+
+
+def _shown(file: str, path: Path, file_rel: str) -> str:
+    return file_rel if Path(file).absolute() == path else file
+
+
+def _needles(chain: list, missing_packages: list[str], missing: str | None) -> list[str]:
+    """The source text each kind of failure comes from, to find its line."""
+    import xacro.substitution_args as subst
+
+    for exc in chain:
+        if isinstance(exc, subst.ArgException) and exc.args:
+            return [f"$(arg {exc.args[0]})"]
+    if missing_packages:
+        return [f"$(find {missing_packages[-1]})"]
+    if missing:
+        return [Path(str(missing).split(": ")[-1]).name]
+    text = " ".join(str(e) for e in chain)
+    for pattern in (r"unknown macro name: (\S+)", r"name '(\w+)' is not defined",
+                    r"Undefined parameters \[(\w+)", r"Invalid parameter \"(\w+)\""):
+        found = re.search(pattern, text)
+        if found:
+            return [found.group(1)]
+    return []
+
+
 def _translate(error: BaseException, path: Path, file_rel: str, stack: list,
                missing_packages: list[str]) -> XacroError:
     import xml.parsers.expat
@@ -251,12 +359,18 @@ def _translate(error: BaseException, path: Path, file_rel: str, stack: list,
     import xacro.substitution_args as subst
 
     chain = list(_exception_chain(error))
-    in_file = next((str(f) for f in reversed(stack) if f), file_rel)
+    files_on_stack = [f for f in stack if f]
+    in_file = next((str(f) for f in reversed(files_on_stack)), file_rel)
     if Path(in_file).absolute() == path:
         in_file = file_rel
+    missing_file = next((e.filename for e in chain
+                         if isinstance(e, FileNotFoundError) and e.filename), None)
+    where, line = _innermost(stack, _needles(chain, missing_packages, missing_file), path,
+                             file_rel)
     for exc in chain:
         if isinstance(exc, subst.ArgException):
-            return _needs_arg_error(path, str(exc.args[0]) if exc.args else "?", file_rel)
+            return _needs_arg_error(path, str(exc.args[0]) if exc.args else "?", file_rel,
+                                    where, line, stack)
     if missing_packages:
         pkg = missing_packages[-1]
         return XacroError(
@@ -265,7 +379,7 @@ def _translate(error: BaseException, path: Path, file_rel: str, stack: list,
             why=f"No package named '{pkg}' in PLEM_PACKAGE_PATH, AMENT_PREFIX_PATH, "
                 "ROS_PACKAGE_PATH or the built-ins",
             how=f"Add the folder holding '{pkg}' (the vendor package) to PLEM_PACKAGE_PATH",
-            file=in_file, code="PLEM201",
+            file=where, line=line, code="PLEM201",
         )
     for exc in chain:
         if isinstance(exc, xml.parsers.expat.ExpatError):
@@ -297,7 +411,7 @@ def _translate(error: BaseException, path: Path, file_rel: str, stack: list,
         return XacroError(
             f"{file_rel} includes a file that does not exist",
             what="Every <xacro:include> and xacro.load_yaml() file exists",
-            why=f"Not found: {missing}", how=how, file=in_file, code="PLEM201",
+            why=f"Not found: {missing}", how=how, file=where, line=line, code="PLEM201",
         )
     message = " ".join(str(error).split()) or type(error).__name__
     if isinstance(error, RecursionError):
@@ -307,5 +421,5 @@ def _translate(error: BaseException, path: Path, file_rel: str, stack: list,
         what="A xacro file that expands without arguments",
         why=message[:600],
         how="Run `xacro <file>` to see the failing macro, then fix the file",
-        file=in_file, code="PLEM201",
+        file=where, line=line, code="PLEM201",
     )

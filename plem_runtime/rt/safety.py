@@ -452,6 +452,13 @@ class Limiter:
         # braking is not the clamp of a command: not counted
         return self._emit(planned, count=False)
 
+    def release(self) -> None:
+        """Drop the ruckig objects (at shutdown, before the interpreter exits: nanobind
+        reports the instances still alive then). A later step creates them again."""
+        self._ruckig = None
+        self._inp = self._out = None
+        self._rk_state = None
+
     @property
     def at_rest(self) -> bool:
         return all(abs(v) < 1e-9 for v in self.v) and all(abs(a) < 1e-6 for a in self.a)
