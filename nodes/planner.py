@@ -10,6 +10,7 @@ controller manager with the client API; the current state comes from joint_state
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from pathlib import Path
@@ -21,6 +22,8 @@ from plem_runtime.client import RobotClient
 from plem_runtime.errors import ComponentError, ZenohError
 from plem_runtime.description.kinematics_config import load_kinematics
 from plem_runtime.launch.node_runtime import NodeContext, run_node
+from plem_runtime.description.package_path import PackagePath
+from plem_runtime.motion.mesh_capsules import mesh_capsules
 from plem_runtime.motion.planning import PlanError, Planner
 from plem_runtime.description.srdf import SrdfError, parse_srdf
 from plem_runtime.description.urdf_model import UrdfError, parse_urdf
@@ -49,7 +52,16 @@ def load_planner(plan) -> Planner:
             f = errors[0]
             raise ComponentError(f.title, what=f.what, why=f.why, how=f.how, file=f.file,
                                  line=f.line)
-    return Planner(model, srdf, plan.joints, kinematics)
+    # collision meshes -> capsules, from the cache when this model was seen before
+    started = time.monotonic()
+    urdf_xml = Path(plan.urdf_file).read_text()
+    launch_dir = Path(plan.launch_dir) if plan.launch_dir else None
+    meshes, problems, source = mesh_capsules(model, urdf_xml, PackagePath(), launch_dir)
+    if source != "none":
+        logging.getLogger("plem.planner").info(
+            "collision meshes: %d capsule(s) from %s in %.2f s", len(meshes), source,
+            time.monotonic() - started)
+    return Planner(model, srdf, plan.joints, kinematics, meshes, problems)
 
 
 def work(ctx: NodeContext) -> int:

@@ -168,9 +168,9 @@ def test_an_unknown_solver_is_a_startup_error():
     assert "trac_ik/TRAC_IK" in err.title and "kdl_kinematics_plugin" in err.why
 
 
-def test_a_missing_collision_geometry_is_warned(setup):
-    planner, _, _ = setup
-    assert any("tcp" in w for w in planner.warnings)
+def test_a_frame_link_without_collision_geometry_is_not_warned_about(setup):
+    planner, _, _ = setup  # tcp has no <collision>: nothing to check, as in MoveIt
+    assert not any("no collision geometry" in w for w in planner.warnings), planner.warnings
 
 
 def _with_groups(d, *groups):

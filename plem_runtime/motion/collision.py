@@ -2,9 +2,12 @@
 
 Every ``<collision>`` shape becomes a capsule (a segment swept by a sphere) that contains it:
 a cylinder keeps its radius and axis, a sphere is a capsule of length 0, a box becomes a
-capsule along its longest side whose radius covers the other two. Meshes have no simple
-shape: :attr:`SelfCollision.without_geometry` lists those links (and links with no collision
-geometry at all), and the planner warns about them at start-up; they are not checked.
+capsule along its longest side whose radius covers the other two, and a mesh gets the
+capsule fitted to its vertices (:mod:`plem_runtime.motion.mesh_capsules`, given as
+``meshes``). :attr:`SelfCollision.without_geometry` lists the links whose collision geometry could
+not be used (a mesh that could not be found or read), and the planner warns about them at
+start-up; they are not checked. A link with no ``<collision>`` at all (a frame such as
+``tcp``) has nothing to check, as in MoveIt, and is not warned about.
 
 Pairs are checked unless the SRDF disables them (``disable_collisions``) or a joint connects
 the two links directly (adjacent links always touch at their joint). Two capsules collide
@@ -37,15 +40,23 @@ class Capsule:
     radius: float
 
 
-def capsules_of(model: RobotModel) -> tuple[dict[str, list[Capsule]], list[str]]:
-    """Capsules per link, and the links that have no usable collision geometry."""
+def capsules_of(model: RobotModel, meshes: dict | None = None
+                ) -> tuple[dict[str, list[Capsule]], list[str]]:
+    """Capsules per link, and the links that have no usable collision geometry. ``meshes``
+    maps (link, index of the <collision>) to the capsule fitted to that mesh."""
     out: dict[str, list[Capsule]] = {}
     missing: list[str] = []
+    fitted = meshes or {}
     for name, link in model.links.items():
         caps = []
-        meshes = False
-        for g in link.collisions:
+        meshes_left = False
+        for index, g in enumerate(link.collisions):
             t = transform(g.xyz, g.rpy)
+            if g.kind == "mesh" and (name, index) in fitted:
+                c = fitted[(name, index)]
+                ends = [t @ np.array([*c.a, 1.0]), t @ np.array([*c.b, 1.0])]
+                caps.append(Capsule(name, tuple(ends[0][:3]), tuple(ends[1][:3]), c.radius))
+                continue
             if g.kind in ("cylinder", "capsule") and g.radius and g.length is not None:
                 half = g.length / 2
                 ends = [t @ np.array([0, 0, -half, 1]), t @ np.array([0, 0, half, 1])]
@@ -64,11 +75,11 @@ def capsules_of(model: RobotModel) -> tuple[dict[str, list[Capsule]], list[str]]
                 e0[long_axis], e1[long_axis] = -half, half
                 caps.append(Capsule(name, tuple((t @ e0)[:3]), tuple((t @ e1)[:3]), radius))
             else:
-                meshes = True
+                meshes_left = True
         if caps:
             out[name] = caps
-        elif meshes or not link.collisions:
-            missing.append(name)
+        elif meshes_left:  # a link with no <collision> (a frame: tcp, world) has nothing
+            missing.append(name)  # to check, as in MoveIt; one whose mesh failed does
     return out, missing
 
 
@@ -145,9 +156,10 @@ class TreeFK:
 
 
 class SelfCollision:
-    def __init__(self, model: RobotModel, disabled: set[frozenset[str]]) -> None:
+    def __init__(self, model: RobotModel, disabled: set[frozenset[str]],
+                 meshes: dict | None = None) -> None:
         self.model = model
-        self.caps, self.without_geometry = capsules_of(model)
+        self.caps, self.without_geometry = capsules_of(model, meshes)
         self.fk = TreeFK(model)
         adjacent = {frozenset((j.parent, j.child)) for j in model.joints.values()}
         links = sorted(self.caps)

@@ -103,16 +103,20 @@ def make_solver(name: str, chain: Chain, params: GroupKinematics, group: str):
 
 class Planner:
     def __init__(self, model: RobotModel, srdf: Srdf, joints: list[JointPlan],
-                 kinematics: KinematicsConfig | None) -> None:
+                 kinematics: KinematicsConfig | None, meshes: dict | None = None,
+                 mesh_problems: dict[str, str] | None = None) -> None:
         self.model = model
         self.srdf = srdf
         self.limits = {j.name: j for j in joints}
         self.warnings: list[str] = []
         disabled = {frozenset((p.link1, p.link2)) for p in srdf.disable_collisions}
-        self.collision = SelfCollision(model, disabled)
+        self.collision = SelfCollision(model, disabled, meshes)
         if self.collision.without_geometry:
+            problems = mesh_problems or {}
             self.warnings.append(
-                "no collision geometry for link(s) " + ", ".join(self.collision.without_geometry)
+                "no collision geometry for link(s) " + ", ".join(
+                    f"{lk} ({problems[lk]})" if lk in problems else lk
+                    for lk in self.collision.without_geometry)
                 + ": they are not checked for self-collision")
         for tag in srdf.unknown:
             self.warnings.append(f"SRDF element <{tag}> is kept and ignored")
