@@ -101,3 +101,29 @@ def test_a_broken_srdf_stops_the_launch(tmp_path, make_pkg):
     proc = run_plem_launch(f"description_package:={pkg}",
                            env=clean_env(PLEM_LAUNCH_ROOT=str(tmp_path)))
     assert proc.returncode == 1 and "The SRDF is not valid XML" in proc.stderr
+
+
+def test_a_joint_list_group_serves_fk_and_ik(tmp_path, make_pkg):
+    """An SRDF group given as a list of joints (Doosan's form) gets its chain derived: the
+    planner process answers FK and IK for it (it answered "group 'arm' has no chain")."""
+    pkg = make_pkg(name="jlist")
+    srdf = pkg / "srdf" / "jlist.srdf"
+    text = srdf.read_text()
+    start = text.index("<group name=")
+    end = text.index("</group>", start) + len("</group>")
+    srdf.write_text(text[:start] + '<group name="arm">' + "".join(
+        f'<joint name="joint{i}"/>' for i in range(6)) + '<joint name="tcp_joint"/></group>'
+        + text[end:])
+    with Launch(tmp_path, f"description_package:={pkg}", "bridge:=false",
+                "ai_server:=false") as launch:
+        launch.wait_line("planner ready", timeout=60)
+        with RobotClient("jlist", connect=[launch.endpoint]) as client:
+            q = {f"joint{i}": 0.2 * i - 0.4 for i in range(6)}
+            fk = client.fk(q)
+            assert fk.ok, fk.reason
+            assert (fk.frame, fk.link) == ("link0", "tcp")
+            ik = client.ik(fk.position, fk.orientation, seed={n: 0.0 for n in q})
+            assert ik.ok, ik.reason
+            again = client.fk(ik.positions)
+            assert again.position == pytest.approx(fk.position, abs=2e-4)
+    assert launch.proc.returncode == 0, launch.text

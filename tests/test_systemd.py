@@ -242,7 +242,12 @@ def test_the_single_unit_runs_notifies_and_its_watchdog_follows_health(tmp_path)
         # journald: no colours, syslog priorities, the component as a prefix
         assert "\x1b[" not in svc.text
         assert any(ln.startswith("<6>[rt_driver] INFO:") for _, ln in svc.lines)
-        assert any(ln.startswith("<4>[planner] WARNING:") for _, ln in svc.lines)
+        # (the planner's start-up warning about tcp, a frame with no collision geometry,
+        # is gone: as in MoveIt, such a link is not warned about) every level maps
+        levels = [(ln.split("] ", 1)[1].split(":", 1)[0], ln[:3]) for _, ln in svc.lines
+                  if re.match(r"<\d>\[\w+\] [A-Z]+:", ln)]
+        assert levels and all({"INFO": "<6>", "WARNING": "<4>", "ERROR": "<3>"}.get(lv, p) == p
+                              for lv, p in levels), levels
         # a hung component: no ping until the supervisor has it running again
         pid = int(re.search(r"planner: started, pid (\d+)", svc.text).group(1))
         os.kill(pid, signal.SIGSTOP)
