@@ -21,8 +21,12 @@ def execute(client, **kwargs) -> m.PlanReply:
     lags the controller's command. Alone, and beside two CPU hogs, it passed 6 of 6. This test is about reaching the goals through the planner; path
     tracking has its own tests. Any other failure, or the same one twice, still fails."""
     reply = client.execute(**kwargs)
-    if not reply.ok and "off the path" in reply.reason:
-        print(f"path tolerance abort, retried once: {reply.reason}")
+    # the same lag, seen once in a clean CI run (issue 17): a plan of 0.15 s made from the
+    # measured state, refused because the controller's own start state (its last command)
+    # was elsewhere: "segment the current state to point 0 ... acceleration 5.6"
+    if not reply.ok and ("off the path" in reply.reason or
+                         "segment the current state to point 0" in reply.reason):
+        print(f"lag abort, retried once: {reply.reason}")
         reply = client.execute(**kwargs)
     return reply
 
