@@ -29,6 +29,7 @@ import msgspec
 import numpy as np
 
 from plem_runtime.bus import keys
+from plem_runtime.bus.addresses import is_loopback_host
 from plem_runtime.bus import messages as m
 from plem_runtime.ai.openpi import PREFIX, STATE_KEY, OpenpiServer
 from plem_runtime.ai.policies import PolicyContext, available, make_policy, to_array
@@ -57,17 +58,6 @@ class AiServerParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     # serve ai/start and ai/stop (run policies on the robot); default: when this launch
     # runs the controller manager. A policy host on another machine only hosts policies.
     run_policies: bool | None = None
-
-
-def is_loopback(host: str) -> bool:
-    import ipaddress
-
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 class Hosted:
@@ -213,7 +203,7 @@ def work(ctx: NodeContext) -> int:
                           "api_key, policies ({name: {type, params}}), default_policy",
                           why=str(exc), how="Fix the ai_server parameters") from None
     api_key = params.api_key or os.environ.get("PLEM_AI_API_KEY") or None
-    if params.openpi and not is_loopback(params.host) and not api_key:
+    if params.openpi and not is_loopback_host(params.host) and not api_key:
         raise ComponentError(
             f"The AI server refuses to listen on {params.host} without an API key",
             what="An API key (PLEM_AI_API_KEY or the api_key parameter) for any address "

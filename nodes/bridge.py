@@ -13,7 +13,6 @@ token. Name mapping: plem_runtime/bridge/__init__.py.
 from __future__ import annotations
 
 import asyncio
-import ipaddress
 import os
 import sys
 import threading
@@ -22,6 +21,7 @@ from pathlib import Path
 import msgspec
 
 from plem_runtime.bus import keys
+from plem_runtime.bus.addresses import is_loopback_host
 from plem_runtime.bridge.server import Bridge, BridgeConfig, serve
 from plem_runtime.bus.session import Bus
 from plem_runtime.description.controllers_config import DEFAULT_CONTROLLER, load_controllers_config
@@ -68,15 +68,6 @@ def load_tokens(params: BridgeParams) -> dict[str, str]:
     return tokens
 
 
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def work(ctx: NodeContext) -> int:
     plan, log = ctx.plan, ctx.log
     import logging
@@ -89,7 +80,7 @@ def work(ctx: NodeContext) -> int:
                           "origins, max_message_bytes, rate_limit, rate_burst", why=str(exc),
                           how="Fix the bridge parameters") from None
     tokens = load_tokens(params)
-    if not is_loopback(params.host) and not tokens:
+    if not is_loopback_host(params.host) and not tokens:
         raise ComponentError(
             f"The bridge refuses to listen on {params.host} without authentication",
             what="A token (PLEM_BRIDGE_TOKEN or token_file) for any address beyond loopback",

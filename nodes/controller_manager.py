@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import contextlib
 import math
-import queue
 import sys
-import threading
 import time
 from array import array
 
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
+from plem_runtime.bus.outbox import Outbox
 from plem_runtime.bus.session import Bus
 from plem_runtime.control.manager import ControllerManager
 from plem_runtime.description.controllers_config import load_controllers_config
@@ -40,31 +39,6 @@ SWITCH_INTERVAL = 0.0005  # s, sys.setswitchinterval for the loop's sake
 
 
 
-class Outbox(threading.Thread):
-    """Puts feedback, results and diagnostics on Zenoh, off the control loop."""
-
-    def __init__(self, bus: Bus) -> None:
-        super().__init__(name="cm-outbox")
-        self.bus = bus
-        self.items: queue.SimpleQueue = queue.SimpleQueue()
-
-    def run(self) -> None:
-        while True:
-            item = self.items.get()
-            if item is None:
-                return
-            spec, msg, fields = item
-            try:
-                self.bus.publish(spec, msg, **fields)
-            except Exception as exc:
-                import logging
-                logging.getLogger("plem.controller_manager").warning("publish failed: %s", exc)
-
-    def stop(self) -> None:
-        self.items.put(None)
-        self.join()
-
-
 def work(ctx: NodeContext) -> int:
     plan, log = ctx.plan, ctx.log
     config = load_controllers_config(plan)
@@ -72,7 +46,7 @@ def work(ctx: NodeContext) -> int:
     cm.start()
     with contextlib.ExitStack() as stack:
         bus = stack.enter_context(Bus.for_plan(plan, NAME))
-        outbox = Outbox(bus)
+        outbox = Outbox(bus, name="cm-outbox")
         outbox.start()
         stack.callback(outbox.stop)
 
@@ -111,11 +85,11 @@ def work(ctx: NodeContext) -> int:
             msg = ev.message
             fields = {"controller": ev.controller, "goal_id": msg.goal_id}
             if ev.kind == "feedback":
-                outbox.items.put((keys.FJT_FEEDBACK, msg, fields))
+                outbox.put(keys.FJT_FEEDBACK, msg, fields)
             else:
                 log.info("%s: goal %s %s%s", ev.controller, msg.goal_id, msg.status.value,
                          f" ({msg.error_string})" if msg.error_string else "")
-                outbox.items.put((keys.FJT_RESULT, msg, fields))
+                outbox.put(keys.FJT_RESULT, msg, fields, keep=True)
 
         # who owns the measured state: the RT driver (its plugin), else this process
         names = [j.name for j in plan.joints]
@@ -153,11 +127,11 @@ def work(ctx: NodeContext) -> int:
                 publish_event(ev)
             if state_every and k % state_every == 0:
                 s = cm.state
-                outbox.items.put((keys.JOINT_STATES, m.JointState(
+                outbox.put(keys.JOINT_STATES, m.JointState(
                     stamp=time.time(), name=names,
                     position=[s.get(key, math.nan) for key in position_keys],
                     velocity=[s.get(key, 0.0) for key in velocity_keys],
-                    effort=[s.get(key, 0.0) for key in effort_keys], cycle=k), {}))
+                    effort=[s.get(key, 0.0) for key in effort_keys], cycle=k))
             if token is None and cm.all_active:
                 token = bus.token(keys.ALIVE, component=NAME)
                 log.info("controllers active: %s", ", ".join(cm.controllers))
@@ -166,7 +140,7 @@ def work(ctx: NodeContext) -> int:
                 p50, p99, _ = timer.percentiles()
                 window = sorted(costs[:min(k, 1000)])
                 active = next((c.goal.goal_id for c in cm.controllers.values() if c.goal), "")
-                outbox.items.put((keys.CM_DIAGNOSTICS, m.ManagerStats(
+                outbox.put(keys.CM_DIAGNOSTICS, m.ManagerStats(
                     stamp=time.time(), update_rate=cm.update_rate, cycles=timer.cycles,
                     period_error_p50_us=p50, period_error_p99_us=p99,
                     cycle_cost_p50_us=window[len(window) // 2] if window else 0.0,
@@ -175,7 +149,7 @@ def work(ctx: NodeContext) -> int:
                     hardware={hw.name: hw.state.value + (f": {hw.last_error}"
                                                          if hw.last_error else "")
                               for hw in cm.hardware},
-                    active_goal=active), {}))
+                    active_goal=active))
         for ev in cm.stop():  # also releases the controllers' ruckig objects
             publish_event(ev)
         if token is not None:

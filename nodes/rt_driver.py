@@ -29,7 +29,7 @@ from plem_runtime.plan import load_config
 from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.plugins import BACKENDS_GROUP, load as load_plugin
 from plem_runtime.rt.driver import RtDriver
-from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
+from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime, keep_other_threads_off
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
 from plem_runtime.rt.shm import MODE_CODES, Segment, StateSample, dof_error
 
@@ -145,10 +145,14 @@ def work(ctx: NodeContext) -> int:
                 return m.Ack(ok=True)
             bus.serve(keys.SIM_FAULT, on_fault)
 
-        realtime = apply_realtime(config.sched_priority, config.lock_memory, config.cpu)
+        # every other thread exists before the loop's real-time settings: a thread started
+        # later from this one would inherit SCHED_FIFO (the publisher ran at FIFO 80)
+        realtime: dict[str, str] = {}
         publisher = Publisher(bus, driver, timer, config, realtime, ctx.stop)
         stack.callback(publisher.join)
         publisher.start()
+        realtime.update(apply_realtime(config.sched_priority, config.lock_memory, config.cpu))
+        keep_other_threads_off(config.cpu)
         log.info("loop %g Hz, %s timing; %s", config.rate, config.timing,
                  ", ".join(f"{k} {v}" for k, v in realtime.items()))
         now = timer.start()
@@ -174,8 +178,16 @@ def work(ctx: NodeContext) -> int:
                 k = 0
                 if config.gc == "manual":
                     gc.collect(0)
+        # a requested stop is a category-1 stop: brake to rest within the limits, bounded in
+        # time, and only then put the brakes on (before letting go of the robot)
+        braking_started = time.monotonic()
+        deadline = braking_started + driver.stop_time_bound()
+        while time.monotonic() < deadline and not driver.stop_cycle(wait(), time.time()):
+            pass
+        if not driver.limiter.at_rest:
+            log.warning("stop: not at rest after %.2f s; brakes on", time.monotonic() -
+                        braking_started)
         token.undeclare()
-        # brakes on before letting go of the robot
         with contextlib.suppress(Exception):
             backend.write_command(driver.output, True)
         driver.limiter.release()

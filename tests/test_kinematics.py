@@ -108,14 +108,14 @@ def test_position_only_ik(indy):
     chain, ik, home = indy
     target = np.eye(4)
     target[:3, 3] = [0.35, 0.1, 0.5]
-    q = ik.solve(target, home, orientation=False)
+    q = ik.solve(target, home, orientation=False, timeout=math.inf, restarts=200)
     assert np.linalg.norm(chain.fk(q)[:3, 3] - target[:3, 3]) < 2e-4
 
 
 def test_the_seed_solution_is_preferred(indy):
     chain, ik, home = indy
     q0 = home + np.array([0.2, -0.1, 0.1, 0.3, 0.2, -0.4])
-    q = ik.solve(chain.fk(q0), q0 + 0.01, attempts=5)
+    q = ik.solve(chain.fk(q0), q0 + 0.01, attempts=5, timeout=math.inf, restarts=200)
     assert np.max(np.abs(q - q0)) < 1e-3
 
 

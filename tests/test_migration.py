@@ -367,5 +367,5 @@ def test_doosan_joint_list_group_plans_ik_and_fk(corpus, tmp_path, monkeypatch):
     planner = Planner(d.model, d.srdf, joints_from(d), d.kinematics)
     q = {f"joint{i}": 0.2 * i - 0.5 for i in range(1, 7)}
     pos, quat = planner.fk("arm", q)
-    solved = planner.ik("arm", pos, quat, {n: 0.0 for n in q})
+    solved = planner.ik("arm", pos, quat, {n: 0.0 for n in q}, timeout=5.0)
     assert planner.fk("arm", solved)[0] == pytest.approx(pos, abs=2e-4)

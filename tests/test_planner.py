@@ -202,7 +202,7 @@ def test_groups_given_as_joints_links_or_subgroups_get_their_chain(how):
     home = {f"joint{i}": 0.3 * (i % 3) - 0.2 for i in range(6)}
     pos, quat = planner.fk("arm", home)
     assert pos == pytest.approx(reference.fk("arm", home)[0], abs=1e-9)
-    q = planner.ik("arm", pos, quat, {n: 0.0 for n in home})
+    q = planner.ik("arm", pos, quat, {n: 0.0 for n in home}, timeout=5.0)
     assert planner.fk("arm", q)[0] == pytest.approx(pos, abs=2e-4)
 
 

@@ -314,3 +314,86 @@ def test_simulated_servo_settles_on_a_jumped_command_without_a_limit_cycle():
         arm.write_command([0.3], hold=False)
     assert peak < 0.3 + 0.05, peak
     assert abs(state.position[0] - 0.3) < 1e-4 and abs(state.velocity[0]) < 1e-3, state
+
+
+def test_a_torn_command_read_holds_the_last_good_command(rig):
+    """A failed seqlock read made the command "not fresh": step_stop() ran, braking and
+    re-planning mid-trajectory although the last good command was valid. Only the watchdog
+    may start a stop; a missed read holds the last good command."""
+    r = rig()
+    assert r.mode(RobotMode.TRAJECTORY) == (True, "")
+
+    def ramp(rig_):
+        out = list(home())
+        out[0] = 0.0005 * rig_.seq  # 0.5 rad/s, well within the limits
+        return out
+    r.cycle(300, command=ramp)
+    read = r.driver.segment.command.read
+    fails = {"n": 0}
+
+    def torn(out):  # every read fails for 5 cycles, as a writer caught mid-update would
+        if fails["n"] < 5:
+            fails["n"] += 1
+            return False
+        return read(out)
+    r.driver.segment.command.read = torn
+    stops = {"n": 0}
+    step_stop = r.driver.limiter.step_stop
+
+    def counting_stop():
+        stops["n"] += 1
+        return step_stop()
+    r.driver.limiter.step_stop = counting_stop
+    r.cycle(20, command=ramp)
+    assert stops["n"] == 0, "a torn read started a stop"
+    assert r.driver.missed_reads == 5 and not r.driver.watchdog_holding
+    sent = [p[0] for p, _ in r.backend.sent[-25:]]
+    steps = [b - a for a, b in zip(sent, sent[1:])]
+    assert min(steps) > 0, steps  # it kept moving, no braking step
+
+
+def test_a_requested_stop_brakes_to_rest_within_the_limits_before_the_brakes(rig):
+    """SIGTERM mid-move engaged the brakes at once (a category-0 stop). A requested stop is
+    a category-1 stop: the commanded stream decelerates within the acceleration and jerk
+    limits to rest, and only then are the brakes put on."""
+    r = rig()
+    assert r.mode(RobotMode.TRAJECTORY) == (True, "")
+    lim = JOINTS[0]
+    v_cruise = 0.8 * lim.max_velocity
+
+    def fast(rig_):
+        out = list(home())
+        t = rig_.seq / 1000
+        ramp = v_cruise / lim.max_acceleration * 2
+        out[0] = v_cruise * (t * t / (2 * ramp) if t < ramp else t - ramp / 2)
+        return out
+    r.cycle(1500, command=fast)
+    assert abs(r.backend.v[0]) > 0.5 * v_cruise  # moving fast
+    sent_before = len(r.backend.sent)
+    bound = r.driver.stop_time_bound()
+    cycles = 0
+    while not r.driver.stop_cycle(r.t, r.t / 1e9):
+        r.t += PERIOD_NS
+        cycles += 1
+        assert cycles * 1e-3 < bound, "no rest within the stop bound"
+    stream = [p[0] for p, hold in r.backend.sent[sent_before - 3:]]
+    assert not any(hold for _, hold in r.backend.sent[sent_before:])  # brakes still off
+    dt = 1e-3
+    v = [(b - a) / dt for a, b in zip(stream, stream[1:])]
+    a = [(y - x) / dt for x, y in zip(v, v[1:])]
+    j = [(y - x) / dt for x, y in zip(a, a[1:])]
+    assert max(map(abs, a)) <= lim.max_acceleration * 1.01
+    assert max(map(abs, j)) <= lim.max_jerk * 1.01
+    assert abs(v[-1]) < 1e-6 and r.driver.limiter.at_rest
+
+
+def test_a_mode_request_that_timed_out_never_applies_later(rig):
+    """set_mode timed out after 2 s but stayed queued, and changed the mode later: a caller
+    told "failed" would find the robot in TRAJECTORY."""
+    r = rig()
+    r.cycle(5)
+    accepted, reason = r.driver.request_mode(RobotMode.TRAJECTORY, False, timeout=0.05)
+    assert not accepted and "withdrawn" in reason
+    r.cycle(50)  # the loop runs again: the withdrawn request is dropped
+    assert r.driver.modes.mode is RobotMode.BRAKED
+    assert r.mode(RobotMode.TRAJECTORY) == (True, "")  # a live request still works

@@ -184,3 +184,125 @@ def test_injected_sim_fault(robot, router):
         assert bus.request(keys.SIM_FAULT, m.FaultRequest(kind="encoder_jump", joint=1)).ok
         assert not bus.request(keys.SIM_FAULT, m.FaultRequest(kind="bogus")).ok
         node.wait_line("FAULT ENCODER_JUMP")
+
+
+def test_sigterm_mid_move_is_a_category_1_stop(robot, router):
+    """SIGTERM during a fast move: the arm decelerates within the acceleration limit to rest
+    before the brakes go on (they went on at once: a category-0 stop)."""
+    from plem_runtime.description.loader import load
+    from plem_runtime.launch.description_to_plan import joints_from
+    from plem_runtime.rt.shm import StateSample
+
+    lim = joints_from(load("indy7_v2_description")[0])[0]
+    with Bus.open(robot, connect=[router]) as bus, driver(robot, router) as node:
+        node.wait_line("RT driver running")
+        assert bus.request(keys.SET_MODE,
+                           m.SetModeRequest(mode=m.RobotMode.TRAJECTORY)).accepted
+        ctl = Controller(robot)
+        home = [0, 0, -1.57, 0, -1.57, 0]
+        speed = 0.6 * lim.max_velocity
+        s = StateSample(6)
+        t0 = time.monotonic()
+        samples = []
+        stopped_at = None
+        while node.proc.poll() is None and time.monotonic() - t0 < 20:
+            t = time.monotonic() - t0
+            ctl.send([home[0] + speed * t] + home[1:])
+            if stopped_at is None and t > 1.5:
+                node.proc.send_signal(signal.SIGTERM)
+                stopped_at = t
+            if ctl.seg.state.read(s) and (not samples or s.cycle != samples[-1][0]):
+                samples.append((s.cycle, s.stamp_ns / 1e9, s.velocity[0]))
+            time.sleep(0.0005)
+        ctl.close()
+        assert node.proc.wait(10) == 0, node.text
+    after = [x for x in samples if x[1] - samples[0][1] > stopped_at - 0.2]
+    fast = max(abs(v) for _, _, v in after)
+    assert fast > 0.5 * speed, "not moving fast when stopped"
+    # the measured velocity never drops faster than the acceleration limit allows (the
+    # simulated arm's brakes stop it dead: a jump to 0 in one sample)
+    for (c0, t0_, v0), (c1, t1, v1) in zip(after, after[1:]):
+        assert abs(v1 - v0) <= lim.max_acceleration * (t1 - t0_) * 1.5 + 0.02, \
+            (c0, v0, c1, v1)
+    assert abs(after[-1][2]) < 0.05, after[-5:]
+    assert "RT driver stopped" in node.text
+
+
+def _policies(pid: int) -> dict[int, int]:
+    """{thread id: scheduling policy} (0 SCHED_OTHER, 1 SCHED_FIFO), from /proc."""
+    from pathlib import Path
+
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        out[int(task.name)] = int(fields[38])  # field 41: policy
+    return out
+
+
+def test_only_the_loop_thread_runs_at_real_time_priority(robot, router):
+    """The publisher thread was started after the loop got SCHED_FIFO 80 and inherited it."""
+    with driver(robot, router) as node:
+        line = node.wait_line("loop 1000 Hz")
+        if "SCHED_FIFO" not in line:
+            pytest.skip(f"SCHED_FIFO not granted here: {line}")
+        node.wait_line("RT driver running")
+        policies = _policies(node.proc.pid)
+        fifo = [tid for tid, policy in policies.items() if policy == 1]
+        assert len(fifo) == 1, policies
+        assert len(policies) > 2  # the publisher, zenoh's threads, the log writer
+
+
+def test_a_stopped_log_reader_never_stops_the_loop(robot, router):
+    """The loop logged synchronously to stderr, a pipe: with its reader stopped, the pipe
+    filled and the loop blocked on its next mode or watchdog line. Records now go through a
+    queue that drops when full; the loop keeps its period."""
+    import fcntl
+    import subprocess
+    import sys
+
+    from conftest import clean_env
+    from plem_runtime.rt.shm import StateSample
+
+    proc = subprocess.Popen([sys.executable, "-m", "nodes.rt_driver", "--package",
+                             "indy7_v2_description", "--robot", robot, "--connect", router],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=clean_env())
+    try:
+        fcntl.fcntl(proc.stdout.fileno(), 1031, 4096)  # F_SETPIPE_SZ: a small pipe, never read
+        seg = wait_for(lambda: _attach(robot), timeout=20, what="the segment")
+        with Bus.open(robot, connect=[router]) as bus:
+            wait_for(lambda: alive(bus, robot), timeout=20, what="the driver's token")
+            toggles = 0
+            for toggles in range(1, 400):  # each one logs a line: the pipe fills early
+                mode = m.RobotMode.TRAJECTORY if toggles % 2 else m.RobotMode.BRAKED
+                try:
+                    bus.request(keys.SET_MODE, m.SetModeRequest(mode=mode), timeout=3.0)
+                except Exception:
+                    break  # a blocked loop stops answering
+            s = StateSample(6)
+            assert seg.state.read(s)
+            first = s.cycle
+            time.sleep(0.5)
+            assert seg.state.read(s)
+            assert s.cycle - first > 250, (toggles, first, s.cycle)
+        seg.close()
+        # and with its log reader stalled it still exits when asked: at worst the shutdown
+        # guard forces it out after SHUTDOWN_GRACE (exit code 1), its last words written
+        # without blocking (they blocked on the full pipe before)
+        proc.terminate()
+        assert proc.wait(15) in (0, 1)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+        proc.stdout.close()
+
+
+def _attach(robot):
+    try:
+        return Segment.attach(robot, 6)
+    except IpcError:
+        return None

@@ -322,3 +322,17 @@ def test_init_into_a_place_it_cannot_write_is_an_error(tmp_path):
     r = init(tmp_path / "file" / "profile")
     assert r.returncode != 0 and "Cannot write the profile" in r.stderr
     assert "Traceback" not in r.stderr and "Internal error" not in r.stderr
+
+
+def test_one_loopback_test_built_on_addresses():
+    """A prefix test took 127.example.com for loopback (and hid the security warning)."""
+    from plem_runtime.bus.addresses import is_loopback_endpoint, is_loopback_host
+
+    for host in ("127.0.0.1", "127.3.4.5", "::1", "[::1]", "localhost"):
+        assert is_loopback_host(host), host
+    for host in ("127.example.com", "10.0.0.1", "0.0.0.0", "", "robot-pc.invalid"):
+        assert not is_loopback_host(host), host
+    assert is_loopback_endpoint("tcp/127.0.0.1:7447")
+    assert is_loopback_endpoint("tcp/[::1]:7447")
+    assert not is_loopback_endpoint("tcp/127.example.com:7447")
+    assert not is_loopback_endpoint("tcp/0.0.0.0:7447")

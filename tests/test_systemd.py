@@ -248,16 +248,29 @@ def test_the_single_unit_runs_notifies_and_its_watchdog_follows_health(tmp_path)
                   if re.match(r"<\d>\[\w+\] [A-Z]+:", ln)]
         assert levels and all({"INFO": "<6>", "WARNING": "<4>", "ERROR": "<3>"}.get(lv, p) == p
                               for lv, p in levels), levels
-        # a hung component: no ping until the supervisor has it running again
+        # a hung optional component (the planner): restarted, and the pings go on (a slow
+        # one outlasting WatchdogSec had systemd restart the RT driver too)
         pid = int(re.search(r"planner: started, pid (\d+)", svc.text).group(1))
         os.kill(pid, signal.SIGSTOP)
         hung = svc.line("planner: running -> ")
         back = wait_for(lambda: next((t for t, ln in list(svc.lines) if t > hung and
                                       "planner: starting -> running" in ln), None),
                         timeout=30, what="the planner back")
-        # the window is several ping intervals long, so pinging through it could not hide
         assert back - hung > 0.45, (hung, back)
         during = [t for t in svc.notify.pings() if hung + 0.05 < t < back - 0.05]
+        assert during, (hung, back)
+        # a hung core component (the controller manager): no ping until it runs again
+        pid = int(re.findall(r"controller_manager: started, pid (\d+)", svc.text)[-1])
+        os.kill(pid, signal.SIGSTOP)
+        hung = svc.line("controller_manager: running -> ")
+        back = wait_for(lambda: next((t for t, ln in list(svc.lines) if t > hung and
+                                      "controller_manager: starting -> running" in ln), None),
+                        timeout=30, what="the controller manager back")
+        # the window is several ping intervals long, so pinging through it could not hide
+        assert back - hung > 0.45, (hung, back)
+        # (the line saying it runs again reaches us through a pipe, the ping as a datagram:
+        # the first ping once healthy can come up to a few tens of ms before the line)
+        during = [t for t in svc.notify.pings() if hung + 0.05 < t < back - 0.2]
         assert not during, (hung, back, during)
         wait_for(lambda: any(t > back for t in svc.notify.pings()), timeout=5,
                  what="pings again once healthy")

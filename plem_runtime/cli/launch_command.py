@@ -24,6 +24,7 @@ from pathlib import Path
 
 from plem_runtime import PROTOCOL_VERSION, __version__
 from plem_runtime.launch import sd_notify
+from plem_runtime.bus.addresses import is_loopback_endpoint
 from plem_runtime.bus.session import Bus, open_session
 from plem_runtime.cli.main import run_main
 from plem_runtime.errors import ExitCode, UsageError
@@ -52,14 +53,6 @@ def usage() -> str:
 
 def only_parts() -> tuple[str, ...]:
     return ("router", *(c.name for c in registry()))
-
-
-LOOPBACK = ("127.", "localhost", "[::1]", "::1")
-
-
-def _is_loopback(endpoint: str) -> bool:
-    host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
-    return host.startswith(LOOPBACK) or host in ("localhost", "::1")
 
 
 def _split(argv: list[str]):
@@ -160,7 +153,7 @@ def main_inner(argv: list[str]) -> int:
             out("plem_launch", line)
     router_here = bool(plan.zenoh.listen) and only in (None, "router")
     for ep in plan.zenoh.listen if not plan.zenoh.security else ():
-        if not _is_loopback(ep):
+        if not is_loopback_endpoint(ep):
             out("plem_launch", f"WARNING: the router listens on {ep}, beyond loopback, without "
                                "the security profile: anyone who reaches it can command the "
                                "robot (see plem security init, then zenoh_security:=DIR)")

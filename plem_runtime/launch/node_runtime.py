@@ -13,10 +13,14 @@ parent pid, so no node outlives a SIGKILLed supervisor.
 from __future__ import annotations
 
 import argparse
+import atexit
+import contextlib
 import ctypes
 import ctypes.util
 import logging
+import logging.handlers
 import os
+import queue
 import signal
 import sys
 import threading
@@ -48,13 +52,27 @@ class NodeContext:
     last_resort: list = field(default_factory=list)
 
 
+def _write_without_blocking(text: str) -> None:
+    """The last words of a process whose stderr reader may have stopped reading: a full
+    pipe must not keep it from exiting."""
+    import fcntl
+
+    try:
+        fd = sys.stderr.fileno()
+        flags = fcntl.fcntl(fd, fcntl.F_GETFL)
+        fcntl.fcntl(fd, fcntl.F_SETFL, flags | os.O_NONBLOCK)
+        os.write(fd, text.encode(errors="replace"))
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
 def _shutdown_guard(ctx: "NodeContext") -> None:
     """Once stop is set, force the process out if it has not exited in SHUTDOWN_GRACE."""
     def guard() -> None:
         ctx.stop.wait()
         time.sleep(SHUTDOWN_GRACE)
-        print(f"ERROR: {ctx.name} did not shut down within {SHUTDOWN_GRACE:g} s; forcing "
-              "it out", file=sys.stderr, flush=True)
+        _write_without_blocking(f"ERROR: {ctx.name} did not shut down within "
+                                f"{SHUTDOWN_GRACE:g} s; forcing it out\n")
         for cleanup in ctx.last_resort:
             try:
                 cleanup()
@@ -87,13 +105,98 @@ def install_stop_handlers(stop: threading.Event) -> None:
     signal.signal(signal.SIGTERM, on_signal)
 
 
+class _DroppingQueueHandler(logging.handlers.QueueHandler):
+    """Never blocks the thread that logs (the 1 kHz loop among them): a record goes into a
+    bounded queue, or is dropped and counted when the queue is full."""
+
+    def __init__(self, q: queue.Queue) -> None:
+        super().__init__(q)
+        self.dropped = 0
+
+    def enqueue(self, record: logging.LogRecord) -> None:
+        try:
+            self.queue.put_nowait(record)
+        except queue.Full:
+            self.dropped += 1
+
+
+#: Records waiting for the writer thread; beyond this many, new ones are dropped.
+LOG_QUEUE_SIZE = 10_000
+
+
 def setup_logging(name: str, level: str = "info") -> logging.Logger:
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+    """Log records are queued without blocking and written to stderr by a thread of their
+    own. stderr is a pipe the supervisor drains: when that reader is slow or gone, only the
+    writer thread waits, never the thread that logged (the RT loop's watchdog and mode lines
+    blocked the loop before)."""
+    global _LOG_LISTENER, _LOG_HANDLER
+    stream = logging.StreamHandler(sys.stderr)
+    stream.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+    _flush_logs()
+    q: queue.Queue = queue.Queue(LOG_QUEUE_SIZE)
+    _LOG_HANDLER = _DroppingQueueHandler(q)
+    _LOG_LISTENER = _LogWriter(q, stream)
+    _LOG_LISTENER.start()
+    atexit.register(_flush_logs)
     root = logging.getLogger()
-    root.handlers[:] = [handler]
+    root.handlers[:] = [_LOG_HANDLER]
     root.setLevel(getattr(logging, level.upper(), logging.INFO))
     return logging.getLogger(f"plem.{name}")
+
+
+class _LogWriter(threading.Thread):
+    """Writes the queued records. A daemon: when stderr's reader is gone and a write blocks
+    for ever, the process can still exit (the flush at exit waits a bounded time)."""
+
+    def __init__(self, q: queue.Queue, handler: logging.Handler) -> None:
+        super().__init__(name="log-writer", daemon=True)
+        self.queue, self.handler = q, handler
+
+    def run(self) -> None:
+        while True:
+            record = self.queue.get()
+            try:
+                if record is None:
+                    return
+                self.handler.handle(record)
+            except Exception:  # noqa: BLE001 - a record that cannot be written is lost
+                pass
+            finally:
+                self.queue.task_done()
+
+    def close(self, timeout: float) -> None:
+        with contextlib.suppress(queue.Full):
+            self.queue.put(None, timeout=timeout)
+        self.join(timeout)
+
+
+_LOG_LISTENER: _LogWriter | None = None
+_LOG_HANDLER: _DroppingQueueHandler | None = None
+
+
+def drain_logs(timeout: float = 1.0) -> None:
+    """Wait (bounded) until the queued records are written: before text printed straight to
+    stderr (an error block), so that the two keep their order."""
+    handler = _LOG_HANDLER
+    if handler is None or _LOG_LISTENER is None:
+        return
+    deadline = time.monotonic() + timeout
+    while handler.queue.unfinished_tasks and time.monotonic() < deadline:
+        time.sleep(0.005)
+
+
+def _flush_logs() -> None:
+    """At exit: write what is queued, and say how many records were dropped."""
+    global _LOG_LISTENER
+    listener, _LOG_LISTENER = _LOG_LISTENER, None
+    if listener is None:
+        return
+    listener.close(timeout=2.0)
+    if _LOG_HANDLER is not None and _LOG_HANDLER.dropped:
+        with contextlib.suppress(OSError, ValueError):
+            sys.stderr.write(f"WARNING: {_LOG_HANDLER.dropped} log records dropped (the "
+                             "log reader was too slow)\n")
+            sys.stderr.flush()
 
 
 def _watch_parent(stop: threading.Event, parent: int) -> None:
@@ -167,12 +270,14 @@ def run_node(name: str, argv: list[str] | None, work: Callable[[NodeContext], in
         _shutdown_guard(ctx)
         return int(work(ctx))
     except PlemError as err:
+        drain_logs()
         print(err.render(), file=sys.stderr, flush=True)
         return 1
     except KeyboardInterrupt:
         return 130
     except Exception as exc:
         log.exception("%s crashed", name)
+        drain_logs()
         print(format_block("ERROR", f"{name} crashed", what=f"{name} to keep running",
                            why=f"{type(exc).__name__}: {exc}",
                            how="See the traceback above; report it as a bug"),

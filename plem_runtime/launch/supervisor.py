@@ -106,6 +106,10 @@ class Component:
     reason: str = ""
     restart_times: collections.deque = field(default_factory=collections.deque)
     lost_token_at: float = 0.0
+    #: an operator's restart in progress: the signal sent last (SIGINT, SIGTERM, SIGKILL)
+    #: and when to send the next; the supervision loop advances it, never waits on it
+    stop_signal: int = 0
+    stop_deadline: float = 0.0
 
     def transition(self, new: State, reason: str, log: Callable[[str, str], None]) -> None:
         if new not in EDGES[self.state]:
@@ -124,6 +128,18 @@ class Component:
         return self.proc.pid if self.proc is not None else None
 
 
+def signal_name(number: int) -> str:
+    """SIGTERM, SIGRTMIN+1, or 'signal 99': never raises (signal.Signals does for real-time
+    signals, which crashed the supervisor when a component was killed by one)."""
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        rtmin, rtmax = getattr(signal, "SIGRTMIN", 0), getattr(signal, "SIGRTMAX", -1)
+        if rtmin <= number <= rtmax:
+            return f"SIGRTMIN+{number - rtmin}"
+        return f"signal {number}"
+
+
 class LogPump(threading.Thread):
     """Copies a child's output line by line: prefixed (coloured on a terminal) to the
     supervisor's output, and plain to logs/<component>.log in the launch folder."""
@@ -133,15 +149,33 @@ class LogPump(threading.Thread):
         self.component, self.stream, self.out, self.logfile = name, stream, out, logfile
 
     def run(self) -> None:
-        f = open(self.logfile, "a", buffering=1) if self.logfile else None
+        """Never stops before the stream ends: a pump that died would leave the child's pipe
+        to fill and its writes (the RT loop's too) to block. Bytes that are not UTF-8 (a
+        vendor plugin echoing a serial port) are replaced, and a line that cannot be
+        written is counted and skipped."""
         try:
-            for line in self.stream:
+            f = open(self.logfile, "a", buffering=1, errors="replace") if self.logfile else None
+        except OSError:
+            f = None
+        self.dropped = 0
+        try:
+            while True:
+                try:
+                    raw = self.stream.readline()
+                except ValueError:
+                    return  # the stream closed under us at shutdown
+                except OSError:
+                    return
+                if not raw:
+                    return
+                line = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else raw
                 line = line.rstrip("\n")
-                if f is not None:
-                    f.write(ANSI_RE.sub("", line) + "\n")
-                self.out(self.component, line)
-        except ValueError:
-            pass  # the stream closed under us at shutdown
+                try:
+                    if f is not None:
+                        f.write(ANSI_RE.sub("", line) + "\n")
+                    self.out(self.component, line)
+                except Exception:  # noqa: BLE001 - the pump must outlive any one line
+                    self.dropped += 1
         finally:
             if f is not None:
                 f.close()
@@ -196,6 +230,8 @@ class Supervisor:
         self.bus = bus
         self.out = out or Output()
         self.on_ready = on_ready
+        self._on_ready_done = False
+        self._was_ready = False  # every component ran at least once
         self.stop_event = threading.Event()
         self.components: list[Component] = []
         # the plan's components, in start order, each with its policy from the plan (the
@@ -281,7 +317,7 @@ class Supervisor:
         cmd = [sys.executable, "-P", "-m", comp.node, "--plan",
                str(self.plan_file)]
         comp.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, text=True, env=env,
+                                     stdin=subprocess.DEVNULL, env=env,
                                      start_new_session=True,
                                      cwd=self.plan.launch_dir or self.plan_file.parent)
         logdir = Path(self.plan.launch_dir) / "logs" if self.plan.launch_dir else None
@@ -354,6 +390,9 @@ class Supervisor:
         """One supervision pass; returns True when something changed."""
         changed = False
         for comp in self.components:
+            if comp.state is State.STOPPING and comp.stop_signal:
+                changed |= self._advance_restart(comp, now)
+                continue
             if not comp.enabled or comp.state in (State.UNAVAILABLE, State.FAILED,
                                                   State.STOPPING):
                 continue
@@ -371,7 +410,7 @@ class Supervisor:
             if code is not None:
                 comp.exit_code = code
                 what = f"exited with code {code}" if code >= 0 else \
-                    f"killed by {signal.Signals(-code).name}"
+                    f"killed by {signal_name(-code)}"
                 self._failure(comp, what, now)
                 changed = True
                 continue
@@ -401,8 +440,10 @@ class Supervisor:
         self.ready = all(c.state is State.RUNNING for c in self.components
                          if c.enabled and c.state is not State.UNAVAILABLE)
         if self.ready and not was_ready:
+            self._was_ready = True
             changed = True
-            if self.on_ready:
+            if self.on_ready and not self._on_ready_done:
+                self._on_ready_done = True  # once per launch: a recovery never replays it
                 self.on_ready()
         return changed
 
@@ -444,15 +485,33 @@ class Supervisor:
             sub.undeclare()
         return self.exit_code
 
+    #: The components the robot cannot do without: while they run, the robot is healthy
+    #: (systemd's watchdog is pinged) even when an optional one restarts or has failed.
+    CORE = ("rt_driver", "controller_manager")
+
     @property
     def healthy(self) -> bool:
-        return self.ready
+        """Ready once, and every enabled core component running. An optional component
+        (planner, bridge, AI server) restarting or failed does not stop the pings (a slow
+        one outlasting WatchdogSec had systemd restart the RT driver too); a core one does."""
+        if self.ready:
+            return True
+        if not self._was_ready:
+            return False
+        core = [c for c in self.components if c.name in self.CORE and c.enabled
+                and c.state is not State.UNAVAILABLE]
+        return all(c.state is State.RUNNING for c in core)
 
     def shutdown(self) -> None:
         """Stop every component in reverse order: SIGINT, SIGTERM, SIGKILL."""
         for comp in reversed(self.components):
             if comp.state is State.BACKOFF:
                 comp.transition(State.STOPPED, "shutdown", self.log)
+                continue
+            if comp.state is State.STOPPING and comp.proc is not None:  # mid-restart
+                code, forced = self._stop_process(comp)
+                comp.stop_signal = 0
+                comp.transition(State.STOPPED, f"exit code {code} (shutdown)", self.log)
                 continue
             if comp.state not in (State.STARTING, State.RUNNING):
                 continue
@@ -503,6 +562,34 @@ class Supervisor:
             return m.Ack(ok=False, reason="the supervisor did not answer in time")
         return result[0]
 
+    def _signal(self, comp: Component, sig: int, now: float) -> None:
+        comp.stop_signal = sig
+        comp.stop_deadline = now + comp.policy.stop_timeout
+        try:
+            if sig == signal.SIGKILL:
+                os.killpg(comp.proc.pid, sig)
+            else:
+                comp.proc.send_signal(sig)
+        except ProcessLookupError:
+            pass
+
+    def _advance_restart(self, comp: Component, now: float) -> bool:
+        """One step of an operator's restart: stopped -> STOPPED (step() then starts it);
+        still running past its deadline -> the next signal."""
+        code = comp.proc.poll() if comp.proc is not None else 0
+        if code is not None:
+            comp.exit_code = code
+            comp.stop_signal = 0
+            comp.transition(State.STOPPED, f"exit code {code}; restarting", self.log)
+            return True
+        if now >= comp.stop_deadline:
+            nxt = {signal.SIGINT: signal.SIGTERM, signal.SIGTERM: signal.SIGKILL}.get(
+                comp.stop_signal, signal.SIGKILL)
+            self.log("plem_launch", f"WARNING: {comp.name} did not stop after "
+                                    f"{signal_name(comp.stop_signal)}")
+            self._signal(comp, nxt, now)
+        return False
+
     def _apply_requests(self) -> None:
         while True:
             try:
@@ -510,12 +597,16 @@ class Supervisor:
             except queue.Empty:
                 return
             was = comp.state
+            if was is State.STOPPING:
+                result.append(m.Ack(ok=True, reason=f"{comp.name} is already restarting"))
+                done.set()
+                continue
             if was in (State.STARTING, State.RUNNING):
+                # as state, not as a wait: the loop goes on supervising (and pinging the
+                # watchdog) while the process stops; step() escalates and restarts it
                 comp.transition(State.STOPPING, "restart requested", self.log)
+                self._signal(comp, signal.SIGINT, time.monotonic())
                 self.publish()
-                self._stop_process(comp)
-                comp.transition(State.STOPPED, f"exit code {comp.exit_code}; restarting",
-                                self.log)
             elif was in (State.BACKOFF, State.FAILED):
                 comp.transition(State.STOPPED, "restart requested", self.log)
             comp.restart_times.clear()  # an operator's restart starts the give-up count anew

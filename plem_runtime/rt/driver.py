@@ -65,6 +65,10 @@ class ModeRequest:
     done: threading.Event = field(default_factory=threading.Event)
     accepted: bool = False
     reason: str = ""
+    #: queued -> claimed (the loop applies it) or withdrawn (its caller gave up first): a
+    #: request whose failure was reported never applies later
+    state: str = "queued"
+    lock: threading.Lock = field(default_factory=threading.Lock)
 
 
 class RtDriver:
@@ -92,6 +96,7 @@ class RtDriver:
         self.watchdog_trips = 0
         self.rejected_nonfinite = 0
         self.stall_resumes = 0  # stalls after which the stream restarted from the arm
+        self.missed_reads = 0  # torn command reads, bridged by the last good command
         self._last_seq = 0
         self._last_seq_ns = 0
         self._cmd_last: tuple[int, tuple] | None = None
@@ -147,7 +152,13 @@ class RtDriver:
         req = ModeRequest(mode, reset)
         self.requests.put(req)
         if not req.done.wait(timeout):
-            return False, "the RT loop did not answer in time"
+            with req.lock:
+                if req.state == "queued":
+                    req.state = "withdrawn"
+                    return False, "the RT loop did not answer in time (request withdrawn)"
+            # the loop claimed it just now: its answer is the truth, and it is one cycle away
+            if not req.done.wait(1.0):
+                return False, "the RT loop did not answer in time"
         return req.accepted, req.reason
 
     def _apply_requests(self) -> None:
@@ -156,6 +167,10 @@ class RtDriver:
                 req = self.requests.get_nowait()
             except queue.Empty:
                 return
+            with req.lock:
+                if req.state == "withdrawn":
+                    continue  # its caller was told it failed
+                req.state = "claimed"
             before = self.modes.mode
             # the commanded stream and the arm both under STOPPED_VELOCITY (exactly at rest
             # refused the first BRAKED after every move while the last micro-radians
@@ -233,9 +248,54 @@ class RtDriver:
                 self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
                 self._comm_ok = False
 
+    def stop_cycle(self, now_ns: int, wall: float) -> bool:
+        """One cycle of a requested stop (SIGTERM, SIGINT, the parent gone): whatever the
+        mode, brake to rest within the acceleration and jerk limits (a category-1 stop),
+        publishing the state as usual. Returns True once at rest: the caller then puts the
+        brakes on. Never engages them at speed."""
+        self.cycle_count += 1
+        try:
+            state = self.backend.read_state(now_ns / 1e9)
+            self.measured, self.velocity, self.effort = \
+                state.position, state.velocity, state.effort
+        except BackendError as exc:
+            if self._comm_ok:
+                self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
+            self._comm_ok = False
+            return True  # nothing to brake with: the hardware's own stop takes over
+        seg = self.segment
+        seg.state.write(now_ns, wall, self.cycle_count, MODE_CODES.index(self.modes.mode.value),
+                        int(self.modes.fault), FLAG_WATCHDOG if self.watchdog_holding else 0,
+                        self.measured, self.velocity, self.effort)
+        seg.beat_driver(self.cycle_count, now_ns)
+        if self.limiter.at_rest:
+            return True
+        out = self.limiter.step_stop()
+        self.output = out
+        try:
+            self.backend.write_command(out, False)
+        except BackendError as exc:
+            self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
+            self._comm_ok = False
+            return True
+        return self.limiter.at_rest
+
+    def stop_time_bound(self) -> float:
+        """Seconds a category-1 stop can take from any state the limits allow (with margin):
+        the systemd stop timeout must cover it."""
+        worst = 0.0
+        for lim in self.limiter.limits:
+            worst = max(worst, lim.v / lim.a + 2 * lim.a / lim.j)
+        return 2 * worst + 0.05
+
     def _trajectory(self, now_ns: int) -> list[float]:
         seg = self.segment
         read = seg.command.read(self.cmd)
+        if not read:
+            # a torn read (the writer was mid-update, the seqlock said so): self.cmd still
+            # holds the last good command, which stays valid; only the watchdog (no fresh
+            # command for watchdog_ms) may start a stop
+            self.missed_reads += 1
         if read and self.cmd.sequence != self._last_seq:
             self._last_seq = self.cmd.sequence
             self._last_seq_ns = now_ns
@@ -243,7 +303,7 @@ class RtDriver:
             self._track_rate(self.cmd)
         seq_age = now_ns - self._last_seq_ns
         hb_age = now_ns - seg.controller_heartbeat_ns
-        fresh = read and not self._awaiting_first and seq_age <= self._watchdog_ns and \
+        fresh = not self._awaiting_first and seq_age <= self._watchdog_ns and \
             hb_age <= self._watchdog_ns
         if not fresh:
             # no command since TRAJECTORY was entered: hold, and flag it once the controller
@@ -325,6 +385,7 @@ class RtDriver:
         counts = dict(self.limiter.counts)
         counts["nonfinite_rejected"] = self.rejected_nonfinite
         counts["stall_resumes"] = self.stall_resumes
+        counts["missed_reads"] = self.missed_reads
         return counts
 
     def now(self) -> tuple[int, float]:

@@ -107,6 +107,39 @@ def _libc():
     return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
 
 
+def keep_other_threads_off(cpu: int | Iterable[int] | None) -> list[int]:
+    """With the loop pinned to ``cpu``: move every other thread of the process off it (onto
+    the other CPUs), so that none competes with the loop there. Returns the threads moved;
+    none when nothing is pinned or no other CPU is left."""
+    import threading
+
+    pinned = {cpu} if isinstance(cpu, int) else set(cpu or ())
+    if not pinned:
+        return []
+    try:
+        allowed = set(os.sched_getaffinity(0)) | set(range(os.cpu_count() or 1))
+    except OSError:
+        return []
+    others = allowed - pinned
+    if not others:
+        return []
+    me = threading.get_native_id()
+    moved = []
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return []
+    for tid in tids:
+        if tid == me:
+            continue
+        try:
+            os.sched_setaffinity(tid, others)
+            moved.append(tid)
+        except OSError:
+            pass
+    return moved
+
+
 def apply_realtime(priority: int, lock_memory: bool,
                    cpu: int | Iterable[int] | None) -> dict[str, str]:
     """Ask for SCHED_FIFO, mlockall, a 1 ns timer slack and a CPU (an int, several, or None

@@ -1,0 +1,161 @@
+"""The supervisor under faults (issue 17): a component's log pump survives bytes that are not
+UTF-8 and a flood of lines; a component killed by a real-time signal is restarted, not a
+crash of the supervisor; the launch file's on_ready hook runs once per launch, never again
+after a recovery."""
+
+import os
+import signal
+
+from conftest import Launch, wait_for
+
+#: A component that prints invalid UTF-8, then 1 MB of lines, and only then gets ready: a
+#: pump that died on the bad bytes would leave it blocked on a full pipe, never ready.
+NOISY_NODE = r'''
+import os
+import sys
+
+from plem_runtime.bus import keys
+from plem_runtime.bus.session import Bus
+from plem_runtime.launch.node_runtime import run_node
+
+
+def work(ctx):
+    out = sys.stdout.buffer
+    out.write(b"raw serial: \xff\xfe\x80 end\n")
+    line = b"x" * 100
+    for i in range(10_000):  # about 1 MB
+        out.write(b"flood %05d " % i + line + b"\n")
+    out.flush()
+    with Bus.for_plan(ctx.plan, "noisy") as bus:
+        token = bus.token(keys.ALIVE, component="noisy")
+        ctx.log.info("noisy up, pid %d", os.getpid())
+        ctx.stop.wait()
+        token.undeclare()
+    return 0
+
+
+sys.exit(run_node("noisy", None, work))
+'''
+
+NOISY_LAUNCH = '''
+from plem_runtime.launch import Bringup, Component
+from plem_runtime.launch.bringups import registry
+
+
+def on_ready(robot):
+    pass
+
+
+def generate_bringup():
+    noisy = Component("noisy", node="my_noisy", summary="prints anything",
+                      restart={"mode": "on-failure"})
+    return Bringup(description_package="wim_description", planner=False, bridge=False,
+                   ai_server=False, components=(*registry(), noisy), on_ready=on_ready)
+'''
+
+
+def test_log_pump_rt_signal_and_on_ready_once(tmp_path):
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "my_noisy.py").write_text(NOISY_NODE)
+    launch_file = tmp_path / "noisy.launch.py"
+    launch_file.write_text(NOISY_LAUNCH)
+    with Launch(tmp_path, str(launch_file), env={"PYTHONPATH": str(site)}) as launch:
+        launch.ready(60)
+        launch.wait_line("on_ready hook finished")
+        log = (launch.launch_dir() / "logs" / "noisy.log").read_text()
+        assert "raw serial: \ufffd\ufffd\ufffd end" in log
+        assert "flood 09999" in log and log.count("flood ") == 10_000
+        # a real-time signal (SIGRTMIN+1 = 35 on Linux): restarted, named, no crash
+        pid = int(launch.wait_line("noisy up, pid").rsplit(" ", 1)[1])
+        os.kill(pid, signal.SIGRTMIN + 1)
+        launch.wait_line("killed by SIGRTMIN+1")
+        wait_for(lambda: launch.text.count("noisy up, pid") >= 2, timeout=60,
+                 what=lambda: f"noisy restarted:\n{launch.text}")
+        wait_for(lambda: launch.text.count("all components running") >= 2 or
+                 launch.text.count("noisy: starting -> running") >= 2, timeout=30,
+                 what=lambda: f"noisy running again:\n{launch.text}")
+        assert launch.proc.poll() is None, launch.text
+        # the hook ran once: a recovery never replays the start-up motion
+        assert launch.text.count("on_ready hook finished") == 1, launch.text
+        code = launch.stop(signal.SIGINT)
+    assert code == 0, launch.text
+
+
+#: A component that ignores SIGINT and SIGTERM: stopping it takes the whole escalation.
+STUBBORN_NODE = r'''
+import signal
+import sys
+
+from plem_runtime.bus import keys
+from plem_runtime.bus.session import Bus
+from plem_runtime.launch.node_runtime import run_node
+
+
+def work(ctx):
+    with Bus.for_plan(ctx.plan, "stubborn") as bus:
+        token = bus.token(keys.ALIVE, component="stubborn")
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        ctx.log.info("stubborn up")
+        ctx.stop.wait()
+        token.undeclare()
+    return 0
+
+
+sys.exit(run_node("stubborn", None, work))
+'''
+
+STUBBORN_LAUNCH = '''
+from plem_runtime.launch import Bringup, Component
+from plem_runtime.launch.bringups import registry
+
+
+def generate_bringup():
+    stubborn = Component("stubborn", node="my_stubborn", summary="slow to stop",
+                         restart={"mode": "always", "stop_timeout": 1.5})
+    return Bringup(description_package="wim_description", planner=False, bridge=False,
+                   ai_server=False, components=(*registry(), stubborn))
+'''
+
+
+def test_an_operator_restart_never_blocks_supervision(tmp_path):
+    """A restart waited on the process (up to 3 x stop_timeout) inside the supervision loop:
+    no status, no watchdog ping meanwhile. It is state now: the request is answered at
+    once, the loop escalates SIGINT -> SIGTERM -> SIGKILL and keeps publishing."""
+    import time
+
+    from conftest import Collector, run_plem
+    from plem_runtime.bus import keys
+    from plem_runtime.bus import messages as m
+    from plem_runtime.client import RobotClient
+
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "my_stubborn.py").write_text(STUBBORN_NODE)
+    launch_file = tmp_path / "stubborn.launch.py"
+    launch_file.write_text(STUBBORN_LAUNCH)
+    with Launch(tmp_path, str(launch_file), env={"PYTHONPATH": str(site)}) as launch:
+        launch.ready(60)
+        with RobotClient("wim", connect=[launch.endpoint]) as client:
+            key = keys.key(keys.SUPERVISOR_STATUS, "wim")
+            status = Collector(client.bus.session, key)
+            t0, wall0 = time.monotonic(), time.time()
+            r = run_plem("restart", "wim", "stubborn", "--connect", launch.endpoint)
+            answered = time.monotonic() - t0
+            assert r.returncode == 0, r.stderr
+            launch.wait_line("stubborn did not stop after SIGTERM", timeout=30)
+            killed, wall1 = time.monotonic(), time.time()
+            wait_for(lambda: launch.text.count("stubborn up") >= 2, timeout=30,
+                     what=lambda: f"stubborn back:\n{launch.text}")
+            # answered before the escalation was over (3 s of it), and statuses went on
+            assert answered < killed - t0, (answered, killed - t0)
+            states = [m.decode(raw, m.SupervisorStatus) for _, _, raw in status.of(key)]
+            stopping = [s for s in states if wall0 < s.stamp < wall1 and any(
+                c.name == "stubborn" and c.state == "stopping" for c in s.components)]
+            # the loop published through the escalation (1 Hz, and on every change): it
+            # published once and then waited before
+            assert len(stopping) >= 2, [(s.stamp - wall0) for s in states]
+            status.close()
+        launch.stop(signal.SIGINT)
+    assert launch.proc.returncode is not None
