@@ -94,6 +94,7 @@ class Soak:
         self.rss: dict[tuple[str, int], list[tuple[float, float]]] = {}
         self.bridge_messages = 0
         self.plans = [0, 0]  # ok, failed
+        self.rt_windows: list = []  # RT loop statistics sampled during the load
 
     # the stack -----------------------------------------------------------------------------
     def launch(self) -> None:
@@ -200,6 +201,10 @@ class Soak:
         t0 = time.monotonic()
         while not self.stop.wait(5.0):
             try:
+                self.rt_windows.append(self.rt_stats(client))
+            except Exception:
+                pass
+            try:
                 st = self.status(client)
             except Exception:
                 continue
@@ -272,22 +277,32 @@ class Soak:
               + (f" (first: {self.violations[:3]})" if self.violations else ""))
         ok &= beyond["position_hard_clamp"] == 0 and not self.violations
         window_quiet = quiet.cycles - start.cycles
+        p99s = sorted(w.period_error_p99_us for w in self.rt_windows) or [float("nan")]
+        loaded_rate = (loaded.overruns - quiet.overruns) / max(loaded.cycles - quiet.cycles, 1)
         print(f"RT loop: quiet p99 {quiet.period_error_p99_us:.0f} us, overruns "
-              f"{quiet.overruns - start.overruns} in {window_quiet} cycles | load p99 "
-              f"{loaded.period_error_p99_us:.0f} us, overruns "
-              f"{loaded.overruns - quiet.overruns} in {loaded.cycles - quiet.cycles} cycles, "
-              f"stalls {loaded.stalls - quiet.stalls}")
+              f"{quiet.overruns - start.overruns} in {window_quiet} cycles "
+              f"({(quiet.overruns - start.overruns) / max(window_quiet, 1) * 100:.2f}%) | load "
+              f"p99 of {len(p99s)} 2-s windows: median {p99s[len(p99s) // 2]:.0f} us, worst "
+              f"{p99s[-1]:.0f} us; overruns {loaded.overruns - quiet.overruns} in "
+              f"{loaded.cycles - quiet.cycles} cycles "
+              f"({loaded_rate * 100:.2f}%), stalls {loaded.stalls - quiet.stalls}")
         print("components:")
         for c in st.components:
             print(f"  {c.name:<20} {c.state:<10} restarts {c.restarts}")
             ok &= c.state in ("running", "stopped") or not c.enabled
-        print("RSS slope (MB/min, longest-lived process of each component):")
+        print("RSS slope (MB/min, longest-lived process of each component, its first 60 s "
+              "of start-up left out):")
         best: dict[str, list] = {}
         for (name, _pid), pts in self.rss.items():
+            pts = [p for p in pts if p[0] - pts[0][0] >= 60] if name != "rt_driver" and \
+                name != "plem_launch" else pts
             if len(pts) > len(best.get(name, [])):
                 best[name] = pts
         for name, pts in sorted(best.items()):
-            span = (pts[-1][0] - pts[0][0]) / 60 if pts else 0
+            if not pts:
+                print(f"  {name:<20} no process lived past 60 s")
+                continue
+            span = (pts[-1][0] - pts[0][0]) / 60
             print(f"  {name:<20} {slope(pts):+.3f} over {span:.1f} min "
                   f"({pts[0][1]:.0f} -> {pts[-1][1]:.0f} MB)")
         leftovers = []
@@ -302,8 +317,12 @@ class Soak:
                 if str(self.root) in cmd:
                     leftovers.append(f"pid {entry.name}")
         with socket.socket() as s:
+            # a socket in TIME_WAIT is no open port: nobody listens; SO_REUSEADDR binds
+            # past it, never past a listener
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             try:
                 s.bind(("127.0.0.1", self.port))
+                s.listen()
             except OSError:
                 leftovers.append(f"port {self.port}")
         print(f"plem-launch exit code {code}; left behind: {leftovers or 'nothing'}")
