@@ -36,7 +36,8 @@ def load_planner(plan) -> Planner:
         raise ComponentError("The planner needs an SRDF", what="An SRDF in the launch plan",
                              why="The plan names none", how="Add srdf/*.srdf to the package")
     try:
-        model, _ = parse_urdf(Path(plan.urdf_file).read_text(), file=plan.urdf_file)
+        urdf_xml = Path(plan.urdf_file).read_text()
+        model, _ = parse_urdf(urdf_xml, file=plan.urdf_file)
         srdf, _ = parse_srdf(Path(plan.srdf_file).read_text(), file=plan.srdf_file)
     except (UrdfError, SrdfError) as exc:
         f = exc.findings[0]
@@ -54,7 +55,6 @@ def load_planner(plan) -> Planner:
                                  line=f.line)
     # collision meshes -> capsules, from the cache when this model was seen before
     started = time.monotonic()
-    urdf_xml = Path(plan.urdf_file).read_text()
     launch_dir = Path(plan.launch_dir) if plan.launch_dir else None
     meshes, problems, source = mesh_capsules(model, urdf_xml, PackagePath(), launch_dir)
     if source != "none":

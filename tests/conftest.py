@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -46,6 +47,16 @@ def make_pkg(tmp_path):
     return make
 
 
+def with_plugin(pkg: Path, plugin: str = "mock_components/GenericSystem") -> Path:
+    """A rendered package whose ros2_control block names ``plugin`` instead of the RT
+    driver's."""
+    rc = next((pkg / "urdf").glob("*.ros2_control.xacro"))
+    text = rc.read_text()
+    assert "<plugin>hardware/HardwareInterface" in text
+    rc.write_text(text.replace("<plugin>hardware/HardwareInterface", f"<plugin>{plugin}"))
+    return pkg
+
+
 def make_continuous(pkg: Path, joint: str = "joint5") -> Path:
     """Turn a rendered package's ``joint`` into a continuous joint (URDF type, and no
     position range in joint_limits.yaml)."""
@@ -63,6 +74,36 @@ def make_continuous(pkg: Path, joint: str = "joint5") -> Path:
     entry = entry.replace("has_position_limits: true", "has_position_limits: false")
     limits.write_text(head + f"  {joint}:\n" + entry.rstrip("\n") + nl + tail)
     return pkg
+
+
+def component_node(name: str, *, before: str = "", ready: str = "") -> str:
+    """The source of a component type of a user's own: it runs ``before``, opens its bus,
+    declares its liveliness token, runs ``ready`` and waits to be stopped. ``before`` and
+    ``ready`` are statements, written at the left margin; ``ctx`` is in scope."""
+    def indent(code: str, n: int) -> str:
+        return textwrap.indent(textwrap.dedent(code).strip("\n"), " " * n) + "\n" if code else ""
+    return ("import os\nimport signal\nimport sys\n\n"
+            "from plem_runtime.bus import keys\n"
+            "from plem_runtime.bus.session import Bus\n"
+            "from plem_runtime.launch.node_runtime import run_node\n\n\n"
+            "def work(ctx):\n" + indent(before, 4)
+            + f"    with Bus.for_plan(ctx.plan, {name!r}) as bus:\n"
+            f"        token = bus.token(keys.ALIVE, component={name!r})\n"
+            + indent(ready, 8)
+            + "        ctx.stop.wait()\n        token.undeclare()\n    return 0\n\n\n"
+            f"sys.exit(run_node({name!r}, None, work))\n")
+
+
+def user_component(tmp_path: Path, module: str, source: str, launch_source: str,
+                   launch_name: str = "user.launch.py") -> tuple[Path, dict[str, str]]:
+    """A component module on its own PYTHONPATH and the launch file that uses it: (launch
+    file, the environment plem-launch needs)."""
+    site = tmp_path / "site"
+    site.mkdir(exist_ok=True)
+    (site / f"{module}.py").write_text(source)
+    launch_file = tmp_path / launch_name
+    launch_file.write_text(launch_source)
+    return launch_file, {"PYTHONPATH": str(site)}
 
 
 def clean_env(**extra: str) -> dict[str, str]:

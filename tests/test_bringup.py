@@ -6,28 +6,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import ROOT, Launch, clean_env, run_plem
+from conftest import ROOT, Launch, clean_env, component_node, run_plem, user_component
 
 #: A component type of a user's own: one node module and one registry entry.
-EXTRA_NODE = '''
-import sys
-
-from plem_runtime.bus import keys
-from plem_runtime.bus.session import Bus
-from plem_runtime.launch.node_runtime import run_node
-
-
-def work(ctx):
-    with Bus.for_plan(ctx.plan, "heartbeat") as bus:
-        token = bus.token(keys.ALIVE, component="heartbeat")
-        ctx.log.info("heartbeat up, greeting %s", ctx.params.get("greeting"))
-        ctx.stop.wait()
-        token.undeclare()
-    return 0
-
-
-sys.exit(run_node("heartbeat", None, work))
-'''
+EXTRA_NODE = component_node(
+    "heartbeat", ready='ctx.log.info("heartbeat up, greeting %s", ctx.params.get("greeting"))')
 
 EXTRA_LAUNCH = '''
 from plem_runtime.launch import Bringup, Component
@@ -105,12 +88,8 @@ def test_a_users_launch_file_starts_from_a_profile(tmp_path):
 
 
 def test_a_new_component_type_is_one_entry(tmp_path):
-    site = tmp_path / "site"
-    site.mkdir()
-    (site / "my_heartbeat.py").write_text(EXTRA_NODE)
-    launch_file = tmp_path / "extra.launch.py"
-    launch_file.write_text(EXTRA_LAUNCH)
-    env = {"PYTHONPATH": str(site)}
+    launch_file, env = user_component(tmp_path, "my_heartbeat", EXTRA_NODE, EXTRA_LAUNCH,
+                                      "extra.launch.py")
     proc = run_launch("--print", str(launch_file), env=clean_env(**env))
     assert proc.returncode == 0, proc.stderr
     assert "heartbeat           start" in proc.stdout

@@ -15,7 +15,7 @@ from plem_runtime.control.hardware import HardwareError, HardwareState
 from plem_runtime.control.hardware.mock import GenericSystem
 from plem_runtime.launch.standalone import plan_for
 from plem_runtime.description.yamlio import loads
-from conftest import make_continuous
+from conftest import make_continuous, with_plugin
 
 DT = 0.001
 
@@ -35,9 +35,7 @@ class Rig:
         pkg = make_pkg()
         for joint in continuous:
             make_continuous(pkg, joint)
-        rc = pkg / "urdf" / "testbot.ros2_control.xacro"
-        rc.write_text(rc.read_text().replace("<plugin>hardware/HardwareInterface",
-                                             "<plugin>mock_components/GenericSystem"))
+        with_plugin(pkg)
         self.plan = plan_for(str(pkg), robot_name="t", connect=None,
                              component="controller_manager", params={})
         self.cm = ControllerManager(self.plan, config_for(self.plan, **overrides),

@@ -10,7 +10,7 @@ import pytest
 from plem_runtime.bus import keys, messages as m
 from plem_runtime.client import RobotClient
 from plem_runtime.rt.shm import SHM_DIR, segment_name
-from conftest import Node, clean_env, robot_name, trajectory_mode, wait_for
+from conftest import Node, clean_env, robot_name, trajectory_mode, wait_for, with_plugin
 
 PKG = "indy7_v2_description"
 HOME = [0.0, 0.0, -1.57, 0.0, -1.57, 0.0]
@@ -157,11 +157,7 @@ def test_driver_restart_aborts_holds_and_recovers(robot):
 
 
 def mock_package(make_pkg, plugin):
-    pkg = make_pkg()
-    rc = pkg / "urdf" / "testbot.ros2_control.xacro"
-    rc.write_text(rc.read_text().replace("<plugin>hardware/HardwareInterface",
-                                         f"<plugin>{plugin}"))
-    return pkg
+    return with_plugin(make_pkg(), plugin)
 
 
 def test_mock_hardware_runs_without_an_rt_driver(robot, make_pkg):

@@ -17,7 +17,7 @@ from plem_runtime.bus.session import Bus
 from plem_runtime.client import RobotClient
 from plem_runtime.rt.shm import SHM_DIR, segment_name
 from conftest import (Collector, Launch, clean_env, node_pids, run_plem, trajectory_mode,
-                      wait_for)
+                      wait_for, with_plugin)
 
 
 def gone(launch: Launch, robot: str) -> None:
@@ -348,11 +348,7 @@ def test_a_short_stall_of_the_rt_driver_mid_move_is_no_fault(tmp_path):
 
 
 def _mock(make_pkg, plugin="mock_components/GenericSystem"):
-    pkg = make_pkg()
-    rc = pkg / "urdf" / "testbot.ros2_control.xacro"
-    rc.write_text(rc.read_text().replace("<plugin>hardware/HardwareInterface",
-                                         f"<plugin>{plugin}"))
-    return pkg
+    return with_plugin(make_pkg(), plugin)
 
 
 def test_mock_hardware_moves_and_joint_states_show_it(tmp_path, make_pkg):

@@ -91,6 +91,16 @@ def test_the_planner_checks_mesh_links_and_caches_them(mesh_robot, make_pkg, tmp
     assert _planner(d, second_dir)[1] == "cache"
 
 
+def test_a_damaged_cache_is_fitted_again(mesh_robot, tmp_path):
+    d, links = mesh_robot
+    _, source = _planner(d, tmp_path)
+    cache = next(tmp_path.glob("collision_*.json"))
+    cache.write_text('{"version": 1, "capsules": [{"link": 3}]}')  # damaged, valid JSON
+    planner, source = _planner(d, tmp_path)
+    assert source == "meshes" and set(links) <= set(planner.collision.caps)
+    assert _planner(d, tmp_path)[1] == "cache"  # and written again, whole
+
+
 def test_a_mesh_that_cannot_be_found_is_named(mesh_robot, tmp_path):
     d, links = mesh_robot
     (d.package.path / "meshes" / "collision" / f"{links[0]}.stl").unlink()
@@ -100,16 +110,20 @@ def test_a_mesh_that_cannot_be_found_is_named(mesh_robot, tmp_path):
 
 
 def test_validate_description_does_not_import_trimesh(mesh_robot):
+    import os
     import subprocess
     import sys
 
     d, _ = mesh_robot
     code = ("import sys; from plem_runtime.cli.main import main\n"
-            "try:\n    main(['validate-description', sys.argv[1]])\nexcept SystemExit:\n    pass\n"
-            "print('TRIMESH' if 'trimesh' in sys.modules else 'CLEAN')")
+            "try:\n    code = main(['validate-description', sys.argv[1]])\n"
+            "except SystemExit as e:\n    code = e.code\n"
+            "print('EXIT', code, 'TRIMESH' if 'trimesh' in sys.modules else 'CLEAN')")
     out = subprocess.run([sys.executable, "-c", code, str(d.package.path)],
-                         capture_output=True, text=True, timeout=60)
-    assert out.stdout.strip().endswith("CLEAN"), out.stdout + out.stderr
+                         capture_output=True, text=True, timeout=60,
+                         env={**os.environ, "PLEM_PACKAGE_PATH": str(d.package.path.parent)})
+    # the package with mesh collisions validated (exit 0) and trimesh was never imported
+    assert out.stdout.strip().endswith("EXIT 0 CLEAN"), out.stdout + out.stderr
 
 
 def test_a_relaunch_reads_the_collision_cache_on_real_processes(make_pkg, tmp_path):

@@ -6,36 +6,17 @@ after a recovery."""
 import os
 import signal
 
-from conftest import Launch, wait_for
+from conftest import Launch, component_node, user_component, wait_for
 
 #: A component that prints invalid UTF-8, then 1 MB of lines, and only then gets ready: a
 #: pump that died on the bad bytes would leave it blocked on a full pipe, never ready.
-NOISY_NODE = r'''
-import os
-import sys
-
-from plem_runtime.bus import keys
-from plem_runtime.bus.session import Bus
-from plem_runtime.launch.node_runtime import run_node
-
-
-def work(ctx):
+NOISY_NODE = component_node("noisy", before=r'''
     out = sys.stdout.buffer
     out.write(b"raw serial: \xff\xfe\x80 end\n")
-    line = b"x" * 100
     for i in range(10_000):  # about 1 MB
-        out.write(b"flood %05d " % i + line + b"\n")
+        out.write(b"flood %05d " % i + b"x" * 100 + b"\n")
     out.flush()
-    with Bus.for_plan(ctx.plan, "noisy") as bus:
-        token = bus.token(keys.ALIVE, component="noisy")
-        ctx.log.info("noisy up, pid %d", os.getpid())
-        ctx.stop.wait()
-        token.undeclare()
-    return 0
-
-
-sys.exit(run_node("noisy", None, work))
-'''
+''', ready='ctx.log.info("noisy up, pid %d", os.getpid())')
 
 NOISY_LAUNCH = '''
 from plem_runtime.launch import Bringup, Component
@@ -55,12 +36,8 @@ def generate_bringup():
 
 
 def test_log_pump_rt_signal_and_on_ready_once(tmp_path):
-    site = tmp_path / "site"
-    site.mkdir()
-    (site / "my_noisy.py").write_text(NOISY_NODE)
-    launch_file = tmp_path / "noisy.launch.py"
-    launch_file.write_text(NOISY_LAUNCH)
-    with Launch(tmp_path, str(launch_file), env={"PYTHONPATH": str(site)}) as launch:
+    launch_file, env = user_component(tmp_path, "my_noisy", NOISY_NODE, NOISY_LAUNCH)
+    with Launch(tmp_path, str(launch_file), env=env) as launch:
         launch.ready(60)
         launch.wait_line("on_ready hook finished")
         log = (launch.launch_dir() / "logs" / "noisy.log").read_text()
@@ -83,28 +60,11 @@ def test_log_pump_rt_signal_and_on_ready_once(tmp_path):
 
 
 #: A component that ignores SIGINT and SIGTERM: stopping it takes the whole escalation.
-STUBBORN_NODE = r'''
-import signal
-import sys
-
-from plem_runtime.bus import keys
-from plem_runtime.bus.session import Bus
-from plem_runtime.launch.node_runtime import run_node
-
-
-def work(ctx):
-    with Bus.for_plan(ctx.plan, "stubborn") as bus:
-        token = bus.token(keys.ALIVE, component="stubborn")
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        ctx.log.info("stubborn up")
-        ctx.stop.wait()
-        token.undeclare()
-    return 0
-
-
-sys.exit(run_node("stubborn", None, work))
-'''
+STUBBORN_NODE = component_node("stubborn", ready='''
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    ctx.log.info("stubborn up")
+''')
 
 STUBBORN_LAUNCH = '''
 from plem_runtime.launch import Bringup, Component
@@ -130,12 +90,9 @@ def test_an_operator_restart_never_blocks_supervision(tmp_path):
     from plem_runtime.bus import messages as m
     from plem_runtime.client import RobotClient
 
-    site = tmp_path / "site"
-    site.mkdir()
-    (site / "my_stubborn.py").write_text(STUBBORN_NODE)
-    launch_file = tmp_path / "stubborn.launch.py"
-    launch_file.write_text(STUBBORN_LAUNCH)
-    with Launch(tmp_path, str(launch_file), env={"PYTHONPATH": str(site)}) as launch:
+    launch_file, env = user_component(tmp_path, "my_stubborn", STUBBORN_NODE,
+                                      STUBBORN_LAUNCH)
+    with Launch(tmp_path, str(launch_file), env=env) as launch:
         launch.ready(60)
         with RobotClient("wim", connect=[launch.endpoint]) as client:
             key = keys.key(keys.SUPERVISOR_STATUS, "wim")

@@ -229,6 +229,25 @@ def _ports() -> list[str]:
             f"bridge_port:={free_port()}"]
 
 
+def _pings_while_hung(svc: "Service", component: str) -> tuple[list[float], float]:
+    """SIGSTOP the component's process; (the watchdog pings between the supervisor noticing
+    and the component running again, when it ran again)."""
+    pid = int(re.findall(rf"{component}: started, pid (\d+)", svc.text)[-1])
+    since = time.monotonic()
+    os.kill(pid, signal.SIGSTOP)
+    hung = wait_for(lambda: next((t for t, ln in list(svc.lines) if t > since and
+                                  f"{component}: running -> " in ln), None), timeout=30,
+                    what=f"{component} seen hung")
+    back = wait_for(lambda: next((t for t, ln in list(svc.lines) if t > hung and
+                                  f"{component}: starting -> running" in ln), None),
+                    timeout=30, what=f"{component} back")
+    # the window is several ping intervals long, so pinging through it could not hide;
+    # the line saying it runs again reaches us through a pipe, the ping as a datagram, so
+    # the first ping once healthy can come a few tens of ms before the line
+    assert back - hung > 0.45, (hung, back)
+    return [t for t in svc.notify.pings() if hung + 0.05 < t < back - 0.2], back
+
+
 def test_the_single_unit_runs_notifies_and_its_watchdog_follows_health(tmp_path):
     r = generate(tmp_path / "u", "robot_name:=sdbot", *_ports())
     assert r.returncode == 0, r.stderr
@@ -250,28 +269,11 @@ def test_the_single_unit_runs_notifies_and_its_watchdog_follows_health(tmp_path)
                               for lv, p in levels), levels
         # a hung optional component (the planner): restarted, and the pings go on (a slow
         # one outlasting WatchdogSec had systemd restart the RT driver too)
-        pid = int(re.search(r"planner: started, pid (\d+)", svc.text).group(1))
-        os.kill(pid, signal.SIGSTOP)
-        hung = svc.line("planner: running -> ")
-        back = wait_for(lambda: next((t for t, ln in list(svc.lines) if t > hung and
-                                      "planner: starting -> running" in ln), None),
-                        timeout=30, what="the planner back")
-        assert back - hung > 0.45, (hung, back)
-        during = [t for t in svc.notify.pings() if hung + 0.05 < t < back - 0.05]
-        assert during, (hung, back)
+        during, _ = _pings_while_hung(svc, "planner")
+        assert during
         # a hung core component (the controller manager): no ping until it runs again
-        pid = int(re.findall(r"controller_manager: started, pid (\d+)", svc.text)[-1])
-        os.kill(pid, signal.SIGSTOP)
-        hung = svc.line("controller_manager: running -> ")
-        back = wait_for(lambda: next((t for t, ln in list(svc.lines) if t > hung and
-                                      "controller_manager: starting -> running" in ln), None),
-                        timeout=30, what="the controller manager back")
-        # the window is several ping intervals long, so pinging through it could not hide
-        assert back - hung > 0.45, (hung, back)
-        # (the line saying it runs again reaches us through a pipe, the ping as a datagram:
-        # the first ping once healthy can come up to a few tens of ms before the line)
-        during = [t for t in svc.notify.pings() if hung + 0.05 < t < back - 0.2]
-        assert not during, (hung, back, during)
+        during, back = _pings_while_hung(svc, "controller_manager")
+        assert not during, during
         wait_for(lambda: any(t > back for t in svc.notify.pings()), timeout=5,
                  what="pings again once healthy")
     finally:

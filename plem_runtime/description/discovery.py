@@ -24,6 +24,7 @@ from plem_runtime import PROTOCOL_VERSION
 from plem_runtime.description.compat import is_compatible, parse_semver
 from plem_runtime.description.findings import Finding, finding
 from plem_runtime.description.package_path import Package
+from plem_runtime.description.xacro_expand import XACRO_NAMESPACES
 
 CONFIG_NAMES = ("joint_limits.yaml", "controllers.yaml", "kinematics.yaml")
 
@@ -168,14 +169,13 @@ def discover(pkg: Package, *, urdf_file: str | None = None, srdf_file: str | Non
                 why=f"Found config/{near[0]}", how=f"Rename it to config/{name}",
                 file=f"config/{near[0]}"))
     if files.joint_limits is None:
-        elsewhere = sorted(str(p.relative_to(root)) for p in walk(root, "joint_limits.yaml"))
-        hint = f"; found {', '.join(elsewhere[:4])} elsewhere in the package" if elsewhere else ""
+        # the WHY and HOW depend on what the package holds and on the expanded URDF: the
+        # loader fills them in (loader._Checker.missing_joint_limits)
         findings.append(finding(
             "PLEM109", f"No config/joint_limits.yaml in package '{pkg.name}'",
             what="config/joint_limits.yaml holds the safety limits of every actuated joint",
-            why="The file does not exist" + hint,
-            how="Write config/joint_limits.yaml in the spec's form (the report of the full "
-                "check shows it, with this robot's joints)", file="config/"))
+            why="The file does not exist",
+            how="Write config/joint_limits.yaml in the spec's form", file="config/"))
 
     # PLEM_COMPAT_VERSION -----------------------------------------------------------------------
     findings += _compat(root, pkg, files)
@@ -270,8 +270,6 @@ def _compat(root: Path, pkg: Package, files: PackageFiles) -> list[Finding]:
     return []
 
 
-_XACRO_NAMESPACES = ("http://www.ros.org/wiki/xacro", "http://wiki.ros.org/xacro",
-                     "http://ros.org/wiki/xacro")
 
 
 def _wrapper_advice(pkg: Package, path: Path, shown: str) -> str:
@@ -286,7 +284,7 @@ def _wrapper_advice(pkg: Package, path: Path, shown: str) -> str:
     except (OSError, ET.ParseError):
         root = None
     macros, args = [], []
-    for ns in _XACRO_NAMESPACES:
+    for ns in XACRO_NAMESPACES:
         if root is not None:
             macros += [el.get("name", "") for el in root.iter(f"{{{ns}}}macro")]
             args += [(el.get("name", ""), el.get("default")) for el in root.iter(f"{{{ns}}}arg")]
@@ -324,7 +322,7 @@ def _is_top_level(path: Path) -> bool:
         if not isinstance(child.tag, str):
             continue
         ns, _, local = child.tag.rpartition("}")
-        if ns.lstrip("{") in _XACRO_NAMESPACES and local in _DEFINITIONS:
+        if ns.lstrip("{") in XACRO_NAMESPACES and local in _DEFINITIONS:
             continue
         return True
     return False

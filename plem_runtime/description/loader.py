@@ -26,12 +26,13 @@ from plem_runtime.description.joint_limits import (
     JointLimits, load_joint_limits, missing_file_advice)
 from plem_runtime.description.kinematics_config import KinematicsConfig, load_kinematics
 from plem_runtime.description.macro_origin import explain as explain_macro_origin
-from plem_runtime.description.package_path import Package, PackagePath, read_package_name
+from plem_runtime.description.package_path import Package, PackagePath
 from plem_runtime.plugins import BUILTIN_HARDWARE, DEPRECATED_ALIASES, HARDWARE_GROUP, installed
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
 from plem_runtime.description.srdf import Srdf, SrdfError, group_chain, parse_srdf
 from plem_runtime.description.urdf_model import RobotModel, UrdfError, parse_urdf
-from plem_runtime.description.xacro_expand import XacroError, expand, root_arg_default
+from plem_runtime.description.xacro_expand import (
+    XacroError, expand, line_of, package_relative, root_arg_default)
 
 #: The hardware interface built into the runtime (the RT driver's shared-memory client).
 #: The prefix used to check prefix support: the URDF is expanded once more with it.
@@ -176,15 +177,7 @@ class _Checker:
     def show(self, path: Path) -> str:
         """A file for a message: package-relative in this package, ``<package>/<path>`` in
         another package, else as it is."""
-        try:
-            return str(path.relative_to(self.files.root))
-        except ValueError:
-            pass
-        for parent in path.parents:
-            if (parent / "package.xml").is_file():
-                name = read_package_name(parent / "package.xml") or parent.name
-                return f"{name}/{path.relative_to(parent)}"
-        return str(path)
+        return package_relative(path, self.files.root)
 
     def add(self, code: str, title: str, what: str, why: str, how: str, file=None,
             line=None, at: str | None = None) -> None:
@@ -268,7 +261,7 @@ class _Checker:
             sources = [emitted[0][1]] if emitted else self.locate.sources
             where = files.display(files.urdf)
             for path in sources:
-                line = _first_line(path, "<ros2_control")
+                line = line_of(path, ("<ros2_control",))
                 if line:
                     where = f"{self.show(path)}:{line}"
                     break
@@ -505,15 +498,6 @@ class _Checker:
                          "Rename the group to match the SRDF", file=shown,
                          line=lines.line(group))
         return config
-
-
-def _first_line(path: Path, needle: str) -> int | None:
-    try:
-        text = path.read_text(errors="replace")
-    except OSError:
-        return None
-    at = text.find(needle)
-    return text.count("\n", 0, at) + 1 if at >= 0 else None
 
 
 def _without_line(f: Finding) -> Finding:

@@ -14,23 +14,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
-from plem_runtime.description.xacro_expand import Expansion, MacroDefinition
-
-
-def _line_of(path: Path, needles: tuple[str, ...]) -> int | None:
-    try:
-        lines = path.read_text(errors="replace").splitlines()
-    except OSError:
-        return None
-    for number, line in enumerate(lines, 1):
-        if all(n in line for n in needles):
-            return number
-    return None
+from plem_runtime.description.xacro_expand import Expansion, MacroDefinition, line_of
 
 
 def _where_defined(d: MacroDefinition, show: Callable[[Path], str]) -> str:
-    line = _line_of(d.file, ("xacro:macro", f'"{d.name}"')) or \
-        _line_of(d.file, ("xacro:macro", f"'{d.name}'"))
+    line = line_of(d.file, ("xacro:macro", f'"{d.name}"'), every=True) or \
+        line_of(d.file, ("xacro:macro", f"'{d.name}'"), every=True)
     return f"{show(d.file)}:{line}" if line else show(d.file)
 
 
@@ -51,7 +40,7 @@ def explain(expansion: Expansion, show: Callable[[Path], str]) -> str | None:
             outer_def = expansion.macros.get(outer, [])
             include_at = ""
             if outer_def:
-                line = _line_of(outer_def[-1].file, ("xacro:include", winner.file.name))
+                line = line_of(outer_def[-1].file, ("xacro:include", winner.file.name), every=True)
                 include_at = f" ({show(outer_def[-1].file)}:{line})" if line else \
                     f" ({show(outer_def[-1].file)})"
             text += (f", which is included inside the body of macro '{outer}'{include_at}: "

@@ -164,6 +164,14 @@ def group_chain(srdf: Srdf, model, name: str) -> tuple[str, str] | str:
     if g.chains:
         return g.chains[0]
     by_child = {j.child: j for j in model.joints.values()}
+    joints, links = group_members(srdf, model, name)
+    return _serial_chain(model, by_child, joints, links, name)
+
+
+def group_members(srdf: Srdf, model, name: str) -> tuple[dict, set[str]]:
+    """The URDF joints (by name, in MoveIt's order: chains, joints, the parent joints of
+    links, subgroups) and the links of SRDF group ``name``."""
+    by_child = {j.child: j for j in model.joints.values()}
     joints: dict[str, object] = {}
     links: set[str] = set()
 
@@ -184,7 +192,13 @@ def group_chain(srdf: Srdf, model, name: str) -> tuple[str, str] | str:
             if sg is not None and sub not in seen:
                 collect(sg, seen + (group.name,))
 
-    collect(g, ())
+    g = srdf.group(name)
+    if g is not None:
+        collect(g, ())
+    return joints, links
+
+
+def _serial_chain(model, by_child, joints, links, name) -> tuple[str, str] | str:
     actuated = [j for j in joints.values() if j.actuated]
     if not actuated:
         return f"group '{name}' has no actuated joint"

@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import Mapping
 
 from plem_runtime.errors import DescriptionError, PackageNotFoundError
-from plem_runtime.description.package_path import PackagePath
+from plem_runtime.description.package_path import PackagePath, read_package_name
 
 _LOCK = threading.Lock()
-_XACRO_NS = ("http://www.ros.org/wiki/xacro", "http://wiki.ros.org/xacro",
+XACRO_NAMESPACES = ("http://www.ros.org/wiki/xacro", "http://wiki.ros.org/xacro",
              "http://ros.org/wiki/xacro")
 _ARG_RE = re.compile(r"\$\(arg\s+([^\s)]+)\s*\)")
 
@@ -123,7 +123,7 @@ def _root_arg_uses(path: Path) -> tuple[set[str], dict[str, str | None]]:
     used = {m for v in root.attrib.values() for m in _ARG_RE.findall(v)}
     declared = {
         el.get("name", ""): el.get("default")
-        for ns in _XACRO_NS for el in root.iter(f"{{{ns}}}arg")
+        for ns in XACRO_NAMESPACES for el in root.iter(f"{{{ns}}}arg")
     }
     return used, declared
 
@@ -173,14 +173,24 @@ def _declared_later(name: str, stack: list, used_at: str) -> tuple[Path, int, st
     return None
 
 
-def _package_relative(file: Path, top: Path) -> str:
-    """``file`` for a message: relative to its package, prefixed with the package folder's
-    name when that is not the top file's package."""
+def package_relative(file: Path, own_root: Path | None) -> str:
+    """``file`` for a message: relative to ``own_root`` (the package being checked) when
+    inside it, ``<package>/<path>`` when inside another package, else as it is."""
+    file = Path(file)
+    if own_root is not None:
+        try:
+            return str(file.relative_to(own_root))
+        except ValueError:
+            pass
     for parent in file.parents:
         if (parent / "package.xml").is_file():
-            rel = str(file.relative_to(parent))
-            return rel if parent in top.absolute().parents else f"{parent.name}/{rel}"
+            name = read_package_name(parent / "package.xml") or parent.name
+            return f"{name}/{file.relative_to(parent)}"
     return str(file)
+
+
+def _own_root(top: Path) -> Path | None:
+    return next((p for p in top.absolute().parents if (p / "package.xml").is_file()), None)
 
 
 def _needs_arg_error(path: Path, name: str, file_rel: str, where: str | None = None,
@@ -196,7 +206,7 @@ def _needs_arg_error(path: Path, name: str, file_rel: str, where: str | None = N
                f"{name}:=... on the command line")
     elif later is not None:
         decl, decl_line, default = later
-        decl = _package_relative(decl, path)
+        decl = package_relative(decl, _own_root(path))
         why = (f"$(arg {name}) is used at {at} before xacro reads its declaration "
                f"<xacro:arg name=\"{name}\" default=\"{default}\"> at {decl}:{decl_line}: "
                "xacro reads declarations in document order, so a default declared after "
@@ -302,8 +312,9 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
     raise _translate(error, path, file_rel, where or [], missing_packages) from None
 
 
-def _line_of(path: Path, needles: list[str]) -> int | None:
-    """The first line of ``path`` holding one of ``needles`` outside an XML comment."""
+def line_of(path: Path, needles, *, every: bool = False) -> int | None:
+    """The first line of ``path`` holding one of ``needles`` (with ``every``: all of them)
+    outside an XML comment; None when there is none or the file cannot be read."""
     try:
         text = path.read_text(errors="replace")
     except OSError:
@@ -311,7 +322,7 @@ def _line_of(path: Path, needles: list[str]) -> int | None:
     text = re.sub(r"<!--.*?-->", lambda c: "\n" * c.group(0).count("\n"), text,
                   flags=re.DOTALL)
     for number, line in enumerate(text.splitlines(), 1):
-        if any(n in line for n in needles):
+        if (all if every else any)(n in line for n in needles):
             return number
     return None
 
@@ -322,7 +333,7 @@ def _innermost(stack: list, needles: list[str], path: Path, file_rel: str
     failed), and the line; else the innermost file, with no line."""
     candidates = list(dict.fromkeys(str(f) for f in reversed(stack) if f)) or [str(path)]
     for cand in candidates if needles else []:
-        line = _line_of(Path(cand), needles)
+        line = line_of(Path(cand), needles)
         if line:
             return _shown(cand, path, file_rel), line
     return _shown(candidates[0], path, file_rel), None

@@ -7,8 +7,9 @@ largest distance of a vertex from that axis, and its end points as far inwards a
 hemispherical caps still cover the vertices beyond them. A capsule is a conservative hull:
 it never misses a contact of the mesh, and may report one a few millimetres early.
 
-Meshes are found through the package path (``package://``, ``file://``, or a path relative
-to the URDF's package) and loaded with trimesh, imported only here and only when a mesh is
+Meshes are found through the package path (``package://``) or as absolute ``file://`` /
+plain paths; a relative path has no base once the URDF is expanded, so it is named as not
+found. They are loaded with trimesh, imported only here and only when a mesh is
 not already in the cache: ``plem validate-description`` and the other components never pay
 for it. The cache (``collision_<hash>.json``, the hash of the URDF and of every mesh file's
 bytes) is written atomically into the launch folder; a relaunch finds it in the previous
@@ -20,7 +21,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,9 +53,8 @@ def resolve_mesh(uri: str, package_path: PackagePath) -> Path | None:
             return Path(package_path.find_path(pkg)) / rel
         except PackageNotFoundError:
             return None
-    if uri.startswith("file://"):
-        return Path(uri[len("file://"):])
-    return Path(uri)
+    path = Path(uri[len("file://"):] if uri.startswith("file://") else uri)
+    return path if path.is_absolute() else None
 
 
 def fit_capsule(vertices: np.ndarray) -> MeshCapsule:
@@ -143,12 +142,21 @@ def mesh_capsules(model: RobotModel, urdf_xml: str, package_path: PackagePath,
                 break
             except (OSError, ValueError):
                 cached = None
-    if cached is not None and cached.get("version") == CACHE_VERSION:
-        caps = {(c["link"], c["index"]): MeshCapsule(tuple(c["a"]), tuple(c["b"]), c["radius"])
+    try:
+        if not isinstance(cached, dict) or cached.get("version") != CACHE_VERSION:
+            raise ValueError("no cache of this version")
+        caps = {(c["link"], int(c["index"])): MeshCapsule(tuple(c["a"]), tuple(c["b"]),
+                                                          float(c["radius"]))
                 for c in cached["capsules"]}
         problems = dict(cached.get("problems", {}))
+    except (KeyError, TypeError, ValueError):
+        source = "meshes"  # absent, older or damaged: fit again (and overwrite it)
+    else:
         if source == "previous launch" and launch_dir is not None:
-            write_atomic(launch_dir / cache_name, json.dumps(cached))
+            try:
+                write_atomic(launch_dir / cache_name, json.dumps(cached))
+            except OSError as exc:
+                log.warning("cannot copy the collision cache into %s: %s", launch_dir, exc)
         return caps, problems, source
     caps, problems = {}, {}
     for name, i, g in wanted:
@@ -169,9 +177,3 @@ def mesh_capsules(model: RobotModel, urdf_xml: str, package_path: PackagePath,
         except OSError as exc:
             log.warning("cannot write the collision cache in %s: %s", launch_dir, exc)
     return caps, problems, source
-
-
-def capsule_volume_ratio(c: MeshCapsule) -> float:
-    """Length over radius, for reports."""
-    length = math.dist(c.a, c.b)
-    return length / c.radius if c.radius else math.inf

@@ -43,7 +43,7 @@ from plem_runtime.description.kinematics_config import (
 )
 from plem_runtime.plan import JointPlan
 from plem_runtime.plugins import KINEMATICS_GROUP, installed, load as load_plugin
-from plem_runtime.description.srdf import Srdf, group_chain
+from plem_runtime.description.srdf import Srdf, group_chain, group_members
 from plem_runtime.description.urdf_model import RobotModel
 
 log = logging.getLogger("plem.planner")
@@ -71,18 +71,6 @@ class Group:
     solver: object | None
     params: GroupKinematics
     no_chain: str | None = None  # why the group is not a serial chain
-
-
-def _group_joints(srdf: Srdf, model: RobotModel, name: str, seen=()) -> list[str]:
-    g = srdf.group(name)
-    out: list[str] = []
-    for base, tip in g.chains:
-        out += [j.name for j in model.chain(base, tip) or [] if j.actuated]
-    out += [j for j in g.joints if model.joints.get(j) and model.joints[j].actuated]
-    for sub in g.subgroups:
-        if sub not in seen:
-            out += _group_joints(srdf, model, sub, seen + (name,))
-    return list(dict.fromkeys(out))
 
 
 def make_solver(name: str, chain: Chain, params: GroupKinematics, group: str):
@@ -129,8 +117,9 @@ class Planner:
                 base, tip = derived
                 chain = Chain(model, base, tip, self.limits)
                 solver = make_solver(params.kinematics_solver, chain, params, g.name)
-            self.groups[g.name] = Group(g.name, _group_joints(srdf, model, g.name), chain,
-                                        solver, params,
+            members, _ = group_members(srdf, model, g.name)
+            self.groups[g.name] = Group(g.name, [n for n, j in members.items() if j.actuated],
+                                        chain, solver, params,
                                         None if isinstance(derived, tuple) else derived)
         self.rng = np.random.default_rng()
 

@@ -195,10 +195,8 @@ class RtDriver:
             req.done.set()
 
     # the cycle ------------------------------------------------------------------------------
-    def cycle(self, now_ns: int, wall: float) -> None:
-        self.cycle_count += 1
-        gap = now_ns - self._now_ns if self._now_ns else 0
-        self._now_ns = now_ns
+    def _read_backend(self, now_ns: int) -> bool:
+        """Read the measured state; a BackendError is a COMMUNICATION_LOSS fault."""
         try:
             state = self.backend.read_state(now_ns / 1e9)
             self.measured, self.velocity, self.effort = \
@@ -210,7 +208,19 @@ class RtDriver:
             if self._comm_ok:
                 self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
             self._comm_ok = False
-        if self._comm_ok:
+        return self._comm_ok
+
+    def _write_state(self, now_ns: int, wall: float, flags: int) -> None:
+        seg = self.segment
+        seg.state.write(now_ns, wall, self.cycle_count, MODE_CODES.index(self.modes.mode.value),
+                        int(self.modes.fault), flags, self.measured, self.velocity, self.effort)
+        seg.beat_driver(self.cycle_count, now_ns)
+
+    def cycle(self, now_ns: int, wall: float) -> None:
+        self.cycle_count += 1
+        gap = now_ns - self._now_ns if self._now_ns else 0
+        self._now_ns = now_ns
+        if self._read_backend(now_ns):
             self._detect(now_ns)
             if gap > STALL_NS and not self.limiter.at_rest and any(
                     abs(p - c) > RESUME_GAP for p, c in zip(self.measured, self.output)):
@@ -225,10 +235,7 @@ class RtDriver:
         accepting = mode is RobotMode.TRAJECTORY
         flags = (FLAG_ACCEPTING if accepting and not self.watchdog_holding else 0) | \
             (FLAG_WATCHDOG if self.watchdog_holding else 0)
-        seg = self.segment
-        seg.state.write(now_ns, wall, self.cycle_count, MODE_CODES.index(mode.value),
-                        int(self.modes.fault), flags, self.measured, self.velocity, self.effort)
-        seg.beat_driver(self.cycle_count, now_ns)
+        self._write_state(now_ns, wall, flags)
         self._apply_requests()
         mode = self.modes.mode
         hold = True
@@ -254,20 +261,9 @@ class RtDriver:
         publishing the state as usual. Returns True once at rest: the caller then puts the
         brakes on. Never engages them at speed."""
         self.cycle_count += 1
-        try:
-            state = self.backend.read_state(now_ns / 1e9)
-            self.measured, self.velocity, self.effort = \
-                state.position, state.velocity, state.effort
-        except BackendError as exc:
-            if self._comm_ok:
-                self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
-            self._comm_ok = False
+        if not self._read_backend(now_ns):
             return True  # nothing to brake with: the hardware's own stop takes over
-        seg = self.segment
-        seg.state.write(now_ns, wall, self.cycle_count, MODE_CODES.index(self.modes.mode.value),
-                        int(self.modes.fault), FLAG_WATCHDOG if self.watchdog_holding else 0,
-                        self.measured, self.velocity, self.effort)
-        seg.beat_driver(self.cycle_count, now_ns)
+        self._write_state(now_ns, wall, FLAG_WATCHDOG if self.watchdog_holding else 0)
         if self.limiter.at_rest:
             return True
         out = self.limiter.step_stop()

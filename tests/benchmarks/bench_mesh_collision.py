@@ -75,11 +75,6 @@ def ready(pkg: str, srdf: str, launch_dir: str, env: dict) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def pct(values, q):
-    values = sorted(values)
-    return values[min(len(values) - 1, int(q * len(values)))]
-
-
 def planner_for(pkg: str, srdf: str | None, launch_dir: Path | None):
     from plem_runtime.description.loader import load
     from plem_runtime.description.package_path import PackagePath
@@ -104,49 +99,13 @@ def per_state_cost(planner, group: str, n: int = 2000) -> float:
     return (time.perf_counter() - t0) / n
 
 
-def ik_and_plan(planner, group: str, poses: int):
-    import numpy as np
-
-    from plem_runtime.bus import messages as m
-    from plem_runtime.motion.kinematics import matrix_quaternion
-    from plem_runtime.motion.planning import PlanError
-
-    chain = planner.groups[group].chain
-    home = {n: 0.0 for n in chain.names}
-    rng = np.random.default_rng(42)
-    ok, times, n = 0, [], 0
-    while n < poses:
-        q = chain.random(rng)
-        if planner.collision.in_collision(dict(zip(chain.names, q))):
-            continue
-        n += 1
-        t = chain.fk(q)
-        t0 = time.perf_counter()
-        try:
-            planner.ik(group, t[:3, 3], matrix_quaternion(t[:3, :3]), home)
-            ok += 1
-        except PlanError:
-            pass
-        times.append(time.perf_counter() - t0)
-    plans = []
-    for _ in range(50):
-        goal = dict(zip(chain.names, chain.random(rng)))
-        t0 = time.perf_counter()
-        try:
-            planner.plan(m.PlanRequest(group=group, joint_positions=goal), home)
-        except PlanError:
-            continue
-        plans.append(time.perf_counter() - t0)
-    return ok / poses, statistics.median(times), (statistics.median(plans) if plans else
-                                                  float("nan")), len(plans)
-
-
 def main() -> int:
     poses = int(sys.argv[1]) if len(sys.argv) > 1 else 300
     if not CORPUS.is_dir():
         print("needs ../shared/corpus (the UR5e collision meshes)")
         return 2
     sys.path.insert(0, str(HERE.parent))
+    sys.path.insert(0, str(HERE))
     from wrappers import ur5e_wrapper
 
     work = Path(tempfile.mkdtemp(prefix="plem_bench_mesh_"))
@@ -181,10 +140,15 @@ def main() -> int:
     print(f"self-collision check per state: Indy7 {ci * 1e6:.0f} us "
           f"({len(indy.collision.pairs)} pairs) | UR5e {cu * 1e6:.0f} us "
           f"({len(ur.collision.pairs)} pairs) = {cu / ci:.2f}x")
+    from bench_planner import ik_and_plan
+
     for name, planner, group in (("Indy7", indy, "arm"), ("UR5e", ur, "manipulator")):
-        rate, ik, plan, n = ik_and_plan(planner, group, poses)
-        print(f"{name:<6} IK {rate * 100:5.1f}% of {poses} poses, median {ik * 1000:.2f} ms; "
-              f"plan median {plan * 1000:.1f} ms ({n} collision-free joint goals)")
+        home = {n: 0.0 for n in planner.groups[group].chain.names}
+        rate, ik, plans = ik_and_plan(planner, group, poses, home, plans=50)
+        plan = statistics.median(plans) if plans else float("nan")
+        print(f"{name:<6} IK {rate * 100:5.1f}% of {poses} poses, median "
+              f"{statistics.median(ik) * 1000:.2f} ms; plan median {plan * 1000:.1f} ms "
+              f"({len(plans)} collision-free joint goals)")
     return 0
 
 

@@ -27,6 +27,40 @@ def pct(values, q):
     return values[min(len(values) - 1, int(q * len(values)))]
 
 
+def ik_and_plan(planner, group: str, poses: int, home: dict[str, float], plans: int = 100):
+    """IK on ``poses`` random reachable (collision-free) poses from ``home``, then the plan
+    time of ``plans`` random joint goals: (success rate, IK times, plan times)."""
+    from plem_runtime.motion.kinematics import matrix_quaternion
+
+    chain = planner.groups[group].chain
+    rng = np.random.default_rng(42)
+    ok, times = 0, []
+    n = 0
+    while n < poses:
+        q = chain.random(rng)
+        if planner.collision.in_collision(dict(zip(chain.names, q))):
+            continue  # not a reachable (collision-free) pose
+        n += 1
+        t = chain.fk(q)
+        t0 = time.perf_counter()
+        try:
+            planner.ik(group, t[:3, 3], matrix_quaternion(t[:3, :3]), home)
+            ok += 1
+        except PlanError:
+            pass
+        times.append(time.perf_counter() - t0)
+    plan_times = []
+    for _ in range(plans):
+        goal = dict(zip(chain.names, chain.random(rng)))
+        t0 = time.perf_counter()
+        try:
+            planner.plan(m.PlanRequest(group=group, joint_positions=goal), home)
+        except PlanError:
+            continue
+        plan_times.append(time.perf_counter() - t0)
+    return ok / poses, times, plan_times
+
+
 def main() -> int:
     poses = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
     for pkg in ("indy7_v2_description", "indy12_v2_description", "indyrp2_description",
@@ -34,36 +68,9 @@ def main() -> int:
         d, _ = load(pkg)
         joints = joints_from(d)
         planner = Planner(d.model, d.srdf, joints, d.kinematics)
-        chain = planner.groups["arm"].chain
         home = {j.name: j.initial for j in joints}
-        rng = np.random.default_rng(42)
-        ok, times = 0, []
-        n = 0
-        while n < poses:
-            q = chain.random(rng)
-            state = dict(zip(chain.names, q))
-            if planner.collision.in_collision(state):
-                continue  # not a reachable (collision-free) pose
-            n += 1
-            t = chain.fk(q)
-            from plem_runtime.motion.kinematics import matrix_quaternion
-            t0 = time.perf_counter()
-            try:
-                planner.ik("arm", t[:3, 3], matrix_quaternion(t[:3, :3]), home)
-                ok += 1
-            except PlanError:
-                pass
-            times.append(time.perf_counter() - t0)
-        plan_times = []
-        for _ in range(100):
-            goal = dict(zip(chain.names, chain.random(rng)))
-            t0 = time.perf_counter()
-            try:
-                planner.plan(m.PlanRequest(joint_positions=goal), home)
-            except PlanError:
-                continue
-            plan_times.append(time.perf_counter() - t0)
-        print(f"{pkg:<24} IK {ok / poses * 100:5.1f}% of {poses} poses, median "
+        rate, times, plan_times = ik_and_plan(planner, "arm", poses, home)
+        print(f"{pkg:<24} IK {rate * 100:5.1f}% of {poses} poses, median "
               f"{statistics.median(times) * 1000:.2f} ms, p95 {pct(times, .95) * 1000:.2f} ms; "
               f"plan median {statistics.median(plan_times) * 1000:.1f} ms, p95 "
               f"{pct(plan_times, .95) * 1000:.1f} ms ({len(plan_times)} collision-free goals)")
