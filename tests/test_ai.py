@@ -68,17 +68,25 @@ def test_no_violation_gets_past_the_filter(case, mrt):
     k = len(res.positions)
     assert res.positions == rows[:k]
     assert sum(res.rejected.values()) == len(rows) - k
-    assert res.times == pytest.approx([100.0 + (i + 1) * DT for i in range(k)])
+    # one delay for all (a late chunk, re-timed), never earlier than asked
+    assert res.delay >= 0
+    assert res.times == pytest.approx([100.0 + (i + 1) * DT + res.delay for i in range(k)])
     prev, prev_v = start, [0.0] * 3
     for i, q in enumerate(res.positions):
+        joined = i == 0 and res.delay > 0
         for j, (x, joint) in enumerate(zip(q, JOINTS)):
             assert math.isfinite(x) and joint.min_position <= x <= joint.max_position
-            v = (x - prev[j]) / DT
-            assert abs(v) <= joint.max_velocity
-            assert abs(v - prev_v[j]) / DT <= joint.max_acceleration
+            if joined:  # reached within the limits in DT + delay
+                assert abs(x - prev[j]) / (DT + res.delay) <= joint.max_velocity
+            else:
+                v = (x - prev[j]) / DT
+                assert abs(v) <= joint.max_velocity
+                assert abs(v - prev_v[j]) / DT <= joint.max_acceleration
             if i == 0 and mrt is not None:
                 assert abs(x - start[j]) <= mrt
-        prev_v = [(x - p) / DT for x, p in zip(q, prev)]
+        nxt = res.positions[1] if joined and k > 1 else q
+        prev_v = [(b - a) / DT for a, b in zip(q, nxt)] if joined else \
+            [(x - p) / DT for x, p in zip(q, prev)]
         prev = q
 
 
@@ -104,10 +112,34 @@ def test_each_rejection_is_counted_with_its_reason():
     assert res.rejected == {"not_finite": 1, "truncated": 2}
     assert check(f, chunk([[0.0, 0.0, 2.5]])).reason == "position_limit"
     assert check(f, chunk([[0.0, 0.0, 0.0], [0.0, 0.0, 0.09]])).reason == "velocity_limit"
-    assert check(f, chunk([[0.0, 0.0, 0.01]])).reason == "acceleration_limit"
+    # a step inside the chunk beyond the limits is the policy's: it truncates
+    res = check(f, chunk([[0.0, 0.0, 0.0], [0.0, 0.0, 0.001], [0.0, 0.0, 0.03]]))
+    assert res.reason == "acceleration_limit" and len(res.positions) == 2
     # names in another order are reordered, not rejected
     res = check(f, chunk([[0.003, 0.001, 0.002]], names=["j2", "j0", "j1"]))
     assert res.positions == [[0.001, 0.002, 0.003]]
+
+
+def test_a_late_chunk_is_re_timed_not_rejected():
+    """The stream fell behind (the machine was busy): the chunk's first action is further
+    from the reference than one dt allows. It keeps every position and its spacing, and is
+    delayed by the time-optimal join within the limits."""
+    f = SafetyFilter(JOINTS, max_relative_target=0.25, max_staleness=0.5)
+    rows = [[0.1 + 0.004 * k, 0.0, 0.0] for k in range(10)]  # 0.1 rad ahead, at 0.12 rad/s
+    res = check(f, chunk(rows))
+    assert res.reason == "" and res.rejected == {} and res.positions == rows
+    assert res.delay > 0.1  # 0.1 rad cannot be covered in one dt
+    assert res.times == pytest.approx([100.0 + (k + 1) * DT + res.delay for k in range(10)])
+    # the join is the time-optimal one, and nothing faster is within the limits
+    vmax = JOINTS[0].max_velocity
+    assert 0.1 / vmax <= DT + res.delay <= f.join_time([0] * 3, [0] * 3, rows[0], rows[1],
+                                                        DT) + 1e-9
+    # a join that must swing back to meet the chunk's speed is not lateness: the chunk asks
+    # to be at full speed where the arm stands still
+    fast = [[0.001 + 0.05 * k, 0.0, 0.0] for k in range(3)]  # 1.5 rad/s from action 0
+    res = check(f, chunk(fast))
+    assert res.delay == 0 and res.reason == "acceleration_limit"
+    assert res.positions == fast[:1]
 
 
 # --- the streamer --------------------------------------------------------------------------

@@ -1,14 +1,20 @@
 """The AI server end to end: real plem-launch processes on loopback, a simulated arm, and
 policies in the server, in this test process (over Zenoh) and behind the openpi protocol."""
 
+import contextlib
 import math
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import Launch, free_port, wait_for
+from conftest import Launch, free_port, node_pids, wait_for
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.ai.openpi import OpenpiClient, OpenpiError, OpenpiServer
@@ -157,6 +163,66 @@ def test_replay_plays_a_recording_on_the_arm(robot, tmp_path):
                abs(robot.position()[1] - home[1]) < 2e-3, 15, what="the end of the recording")
     st = robot.status(lambda s: s.chunks > 5, what="chunks")
     assert st.rejected == {} and st.policy_errors == 0, st
+    robot.assert_motion_within_limits(since)
+    assert robot.stop().ok
+
+
+def stalls(pids: list[int], stop: threading.Event, pause: float = 0.25, run: float = 0.3):
+    """A busy machine, for the processes ``pids``: stopped for ``pause`` s every
+    ``pause + run`` s (SIGSTOP, SIGCONT), until ``stop``."""
+    try:
+        while not stop.is_set():
+            for pid in pids:
+                os.kill(pid, signal.SIGSTOP)
+            stop.wait(pause)
+            for pid in pids:
+                os.kill(pid, signal.SIGCONT)
+            stop.wait(run)
+    finally:
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
+
+
+def test_replay_under_load_is_late_not_lost(robot, tmp_path):
+    """Slow cycles cost smoothness, not the run: the AI server stalled again and again mid
+    replay (its chunks and goals late), the recording still plays to its end, within the
+    limits, with late chunks re-timed instead of rejected."""
+    home = robot.position()
+    csv = tmp_path / "wave.csv"
+    lines = ["time," + ",".join(robot.names)]
+    for k in range(151):  # 3 s at 50 Hz: joint 0 +0.3 rad, joint 1 out and back
+        t = 0.02 * k
+        q = list(home)
+        q[0] += 0.3 * (1 - math.cos(math.pi * t / 3)) / 2
+        q[1] += 0.1 * (1 - math.cos(2 * math.pi * t / 3)) / 2
+        lines.append(f"{t}," + ",".join(f"{x:.6f}" for x in q))
+    csv.write_text("\n".join(lines) + "\n")
+    pids = [p for p in node_pids(str(robot.launch.root)) if
+            "ai_server" in Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace")]
+    assert len(pids) == 1, pids
+    since = len(robot.states)
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])  # and a busy CPU
+    try:
+        assert robot.start("replay", params={"file": str(csv)}).ok
+        done = threading.Event()
+        load = threading.Thread(target=stalls, args=(pids, done), daemon=True)
+        load.start()
+        try:
+            robot.wait(lambda: robot.statuses and robot.statuses[-1].actions_executed > 60,
+                       20, what="the replay under load")
+        finally:
+            done.set()
+            load.join()
+    finally:
+        hog.kill()
+        hog.wait()
+    robot.wait(lambda: abs(robot.position()[0] - (home[0] + 0.3)) < 2e-3 and
+               abs(robot.position()[1] - home[1]) < 2e-3, 20, what="the end of the recording")
+    st = robot.status(lambda s: s.chunks > 5, what="chunks")
+    assert st.policy_errors == 0, st
+    for reason in ("velocity_limit", "acceleration_limit", "truncated", "controller"):
+        assert st.rejected.get(reason, 0) == 0, st
     robot.assert_motion_within_limits(since)
     assert robot.stop().ok
 

@@ -45,6 +45,11 @@ OLD_WEIGHT, NEW_WEIGHT = 0.3, 0.7
 STATUS_HZ = 2.0
 
 
+def _late_join(reason: str) -> bool:
+    """A refusal that says the goal came too late to join, not that it is wrong."""
+    return "the current state to point 0" in reason or "in the past" in reason
+
+
 def percentile(values, q: float) -> float:
     if not values:
         return 0.0
@@ -111,6 +116,10 @@ class Runner:
         self.rejected: dict[str, int] = {}
         self.policy_errors = 0
         self.starvations = 0
+        self.retimed = 0  # late chunks delayed to be reachable within the limits
+        self.retime_ms_max = 0.0
+        self.late_goals = 0  # goals planned again because they came too late to join
+        self._planned_at = 0.0
         self.last_error = ""
         self.infer_ms: deque[float] = deque(maxlen=300)
         self.latency_ms: deque[float] = deque(maxlen=300)
@@ -321,7 +330,12 @@ class Runner:
             self.chunk_times.append(time.monotonic())
             self.chunk_len = len(chunk.positions)
             now = time.time()
-            merged = merge(self.queue, res.times, res.positions, chunk.dt, self.req.aggregate)
+            queue = self.queue
+            if res.delay > 0:  # late: re-timed to join the stream where its reference was
+                self.retimed += 1
+                self.retime_ms_max = max(self.retime_ms_max, res.delay * 1000.0)
+                queue = [a for a in queue if a[0] <= obs.stamp]
+            merged = merge(queue, res.times, res.positions, chunk.dt, self.req.aggregate)
             self.history.extend(a for a in merged if a[0] <= now)
             self.queue = [a for a in merged if a[0] > now]
             if not self.queue:
@@ -351,6 +365,26 @@ class Runner:
         return list(obs.positions), list(obs.velocities)
 
     def _send(self, now: float) -> bool:
+        """Stream the queue as one goal joined to the running one. A goal the controller
+        refuses because it came too late to join (its points already past, or the joining
+        segment from where the controller now is too steep: this process was held up
+        between planning and the reply) is planned again from a fresh time, twice at most."""
+        for attempt in range(3):
+            reply = self._send_once(now if attempt == 0 else time.time())
+            if reply is None:
+                return False
+            if reply.accepted:
+                return True
+            if not _late_join(reply.reason):
+                break
+            self.late_goals += 1
+            log.info("a stream goal came %.3f s after it was planned, too late to join "
+                     "(%s): planned again", time.time() - self._planned_at, reply.reason)
+        self.last_error = f"the controller rejected the stream: {reply.reason}"
+        self.rejected["controller"] = self.rejected.get("controller", 0) + len(self.queue)
+        return False
+
+    def _send_once(self, now: float) -> m.GoalReply | None:
         plan = self.plan
         if plan is not None and not self.goal_done and now + LEAD < plan.end:
             t0 = plan.grid_time(now + LEAD)
@@ -365,6 +399,7 @@ class Runner:
             t0 = now + LEAD
             start = ([current[n] for n in self.names], [0.0] * len(self.names),
                      [0.0] * len(self.names))
+        self._planned_at = time.time()
         new = self.streamer.plan(t0, start, self.queue)
         goal = m.FollowJointTrajectoryGoal(joint_names=list(self.names), points=new.points,
                                            stamp=t0)
@@ -375,17 +410,14 @@ class Runner:
         except PlemError as exc:
             self.last_error = f"controller: {exc.title}: {exc.why}"
             self.rejected["controller"] = self.rejected.get("controller", 0) + len(self.queue)
-            return False
+            return None
         self.goal_replies += 1
-        if not reply.accepted:
-            # the goal running (if any) goes on: the next plan still starts on its path.
-            # (Planned from the measured state at rest instead, while the arm moved, every
-            # next goal was rejected too until the running one had stopped.)
-            self.last_error = f"the controller rejected the stream: {reply.reason}"
-            self.rejected["controller"] = self.rejected.get("controller", 0) + len(self.queue)
-            return False
-        self.plan, self.goal_id, self.goal_done = new, reply.goal_id, False
-        return True
+        if reply.accepted:
+            self.plan, self.goal_id, self.goal_done = new, reply.goal_id, False
+        # else the goal running (if any) goes on: the next plan still starts on its path.
+        # (Planned from the measured state at rest instead, while the arm moved, every next
+        # goal was rejected too until the running one had stopped.)
+        return reply
 
     # --- status -------------------------------------------------------------------------
     def status(self) -> m.AiStatus:
@@ -403,7 +435,8 @@ class Runner:
                           latency_ms_p50=percentile(lat, 50),
                           latency_ms_p99=percentile(lat, 99), rejected=dict(self.rejected),
                           policy_errors=self.policy_errors, starvations=self.starvations,
-                          last_error=self.last_error)
+                          retimed=self.retimed, retime_ms_max=self.retime_ms_max,
+                          late_goals=self.late_goals, last_error=self.last_error)
 
     def _publish(self) -> None:
         if self.on_status is not None:

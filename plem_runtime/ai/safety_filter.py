@@ -18,7 +18,19 @@ command by the control loop's delay.
 A chunk-level failure rejects every action of the chunk. An action that fails truncates the
 chunk there: the actions before it go on, it is counted under its reason and those after it
 under ``truncated`` (a later action cannot be trusted to join an earlier one it skipped).
-The accepted actions are never modified, only cut.
+The accepted actions' positions are never modified, only cut.
+
+A late chunk is re-timed, not rejected. When the first action cannot be reached from the
+step reference at the chunk's own dt (the machine was busy: the inference, the goal or the
+stream came late, and a policy that keeps time by the wall clock, such as a replay, has
+moved on), that join is not the policy's fault. The chunk keeps its positions and its
+spacing, and is delayed by what reaching its first action within the limits takes
+(time-optimal, ruckig, at the streamer's margin: ``FilterResult.delay``); the runner then
+joins it to the stream at the reference time. So a slow cycle costs smoothness, not the
+run. Only the join is re-timed: a step *inside* a chunk beyond the limits is still the
+policy asking for it, and truncates. ``max_relative_target`` (where it would start) and
+``max_staleness`` (how old the observation is) still reject: they are about where the arm
+is, not when.
 """
 
 from __future__ import annotations
@@ -26,6 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from plem_runtime.ai.streamer import MARGIN
 from plem_runtime.bus import messages as m
 from plem_runtime.plan import JointPlan
 
@@ -41,6 +54,7 @@ class FilterResult:
     rejected: dict[str, int] = field(default_factory=dict)
     reason: str = ""  # the first failure ("" when every action passed)
     detail: str = ""
+    delay: float = 0.0  # s every action was moved later by (a late chunk, re-timed)
 
     def reject(self, reason: str, count: int, detail: str = "") -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + max(count, 0)
@@ -50,11 +64,12 @@ class FilterResult:
 
 class SafetyFilter:
     def __init__(self, joints: list[JointPlan], *, max_relative_target: float | None = 0.25,
-                 max_staleness: float = 0.5) -> None:
+                 max_staleness: float = 0.5, margin: float = MARGIN) -> None:
         self.joints = list(joints)
         self.names = [j.name for j in joints]
         self.max_relative_target = max_relative_target
         self.max_staleness = max_staleness
+        self.margin = margin
 
     def check(self, chunk: m.ActionChunk, *, now: float, mode: m.RobotMode | str,
               accepting: bool, reference_positions: list[float],
@@ -93,23 +108,91 @@ class SafetyFilter:
                        f"(max_staleness {self.max_staleness:g} s)")
             return res
         order = [chunk.joint_names.index(name) for name in self.names]
+        rows = [[raw[i] for i in order] for raw in chunk.positions]
         prev = list(reference_positions)
         prev_v = list(reference_velocities)
-        for k, raw in enumerate(chunk.positions):
-            q = [raw[i] for i in order]
-            why = self._action_problem(k, q, prev, prev_v, dt, current_positions)
+        late = False
+        if self._late(rows, prev, prev_v, dt):
+            # reach the first action within the limits, then go on at the chunk's pace; only
+            # a join that goes straight there is a late chunk (one that must swing back or
+            # overshoot to meet the chunk's speed is the policy's own step, and is checked)
+            join = self.join_time(prev, prev_v, rows[0], rows[1 % len(rows)], dt)
+            if join is not None:
+                late, res.delay = True, max(0.0, join - dt)
+        for k, q in enumerate(rows):
+            joined = late and k == 0
+            why = self._action_problem(k, q, prev, prev_v, dt, current_positions,
+                                       steps=not joined)
+            if joined:  # the velocity it joins at: the chunk's own
+                v = [(b - a) / dt for a, b in zip(q, rows[1 % len(rows)])]
+            else:
+                v = [(a - b) / dt for a, b in zip(q, prev)]
             if why is not None:
                 reason, detail = why
                 res.reject(reason, 1, f"action {k}: {detail}")
                 res.reject("truncated", n_actions - k - 1)
                 break
-            v = [(a - b) / dt for a, b in zip(q, prev)]
-            res.times.append(chunk.observation_stamp + (k + 1) * dt)
+            res.times.append(chunk.observation_stamp + (k + 1) * dt + res.delay)
             res.positions.append(q)
             prev, prev_v = q, v
         return res
 
-    def _action_problem(self, k, q, prev, prev_v, dt, current):
+    def _late(self, rows, ref, ref_v, dt: float) -> bool:
+        """Whether the steps that involve the reference (to the first action, and the
+        change of speed into the second) exceed the limits: a join the stream cannot make
+        at the chunk's own dt."""
+        v0 = [(a - b) / dt for a, b in zip(rows[0], ref)]
+        accels = [[(a - b) / dt for a, b in zip(v0, ref_v)]]
+        if len(rows) > 1:
+            v1 = [(a - b) / dt for a, b in zip(rows[1], rows[0])]
+            accels.append([(a - b) / dt for a, b in zip(v1, v0)])
+        for j, joint in enumerate(self.joints):
+            if not all(isinstance(x[j], (int, float)) and math.isfinite(x[j])
+                       for x in rows[:2]):
+                return False  # not_finite is the policy's fault, and says so
+            if abs(v0[j]) > joint.max_velocity or \
+                    any(abs(a[j]) > joint.max_acceleration for a in accels):
+                return True
+        return False
+
+    def join_time(self, p, v, q, q_next, dt: float) -> float | None:
+        """The shortest time (s) from the state (p, v) at rest in acceleration to the
+        action ``q``, arriving at the chunk's own velocity toward ``q_next``, within the
+        velocity, acceleration and jerk limits times ``margin``; None when that motion
+        leaves the span from ``p`` to ``q`` (widened by the braking distance of ``v`` and
+        1 mrad): not a straight join."""
+        from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+        n = len(self.joints)
+        vmax = [j.max_velocity * self.margin for j in self.joints]
+        amax = [j.max_acceleration * self.margin for j in self.joints]
+        inp = InputParameter(n)
+        inp.max_velocity, inp.max_acceleration = vmax, amax
+        inp.max_jerk = [j.max_jerk * self.margin for j in self.joints]
+        inp.current_position = [float(x) for x in p]
+        inp.current_velocity = [max(-m_, min(m_, float(x))) for m_, x in zip(vmax, v)]
+        inp.current_acceleration = [0.0] * n
+        inp.target_position = [float(x) for x in q]
+        inp.target_velocity = [max(-m_, min(m_, (b - a) / dt))
+                               for m_, a, b in zip(vmax, q, q_next)]
+        inp.target_acceleration = [0.0] * n
+        trajectory = Trajectory(n)
+        try:
+            result = Ruckig(n).calculate(inp, trajectory)
+        except Exception:  # RuckigError
+            return None
+        if result not in (Result.Working, Result.Finished):
+            return None
+        for e, a, b, w, am in zip(trajectory.position_extrema, inp.current_position,
+                                  inp.target_position, inp.current_velocity, amax):
+            brake = w * abs(w) / (2 * am)  # where the current speed alone carries it
+            lo = min(a, b, a + brake) - 1e-3
+            hi = max(a, b, a + brake) + 1e-3
+            if e.min < lo or e.max > hi:
+                return None
+        return float(trajectory.duration)
+
+    def _action_problem(self, k, q, prev, prev_v, dt, current, steps: bool = True):
         for j, (x, joint) in enumerate(zip(q, self.joints)):
             if not isinstance(x, (int, float)) or not math.isfinite(x):
                 return "not_finite", f"joint '{joint.name}' is {x}"
@@ -125,6 +208,8 @@ class SafetyFilter:
                     return "max_relative_target", (
                         f"joint '{joint.name}' would start {x - c:+.4f} from where it is "
                         f"(max_relative_target {self.max_relative_target:g})")
+        if not steps:
+            return None
         for x, p, pv, joint in zip(q, prev, prev_v, self.joints):
             v = (x - p) / dt
             if abs(v) > joint.max_velocity:

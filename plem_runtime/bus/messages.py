@@ -418,6 +418,9 @@ class AiStatus(msgspec.Struct, frozen=True, kw_only=True):
     rejected: dict[str, int] = {}  # actions rejected, by reason (see safety_filter)
     policy_errors: int = 0  # infer calls that failed (remote gone, timeout, exception)
     starvations: int = 0  # times the stream ran dry and the arm came to rest
+    retimed: int = 0  # late chunks delayed to join within the limits (see safety_filter)
+    retime_ms_max: float = 0.0  # the longest such delay
+    late_goals: int = 0  # stream goals planned again: too late to join the running one
     last_error: str = ""
 
 
