@@ -16,7 +16,6 @@ default 5 ms. Measured trade-offs are in tests/benchmarks/bench_rt_loop.py.
 from __future__ import annotations
 
 import contextlib
-import gc
 import sys
 import threading
 import time
@@ -28,6 +27,7 @@ from plem_runtime.launch.node_runtime import NodeContext, run_node
 from plem_runtime.plan import load_config
 from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.plugins import BACKENDS_GROUP, load as load_plugin
+from plem_runtime.rt.collector import Collector
 from plem_runtime.rt.driver import RtDriver
 from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime, keep_other_threads_off
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
@@ -155,6 +155,11 @@ def work(ctx: NodeContext) -> int:
         keep_other_threads_off(config.cpu)
         log.info("loop %g Hz, %s timing; %s", config.rate, config.timing,
                  ", ".join(f"{k} {v}" for k, v in realtime.items()))
+        # before the clock starts: the start-up objects are collected once and frozen
+        collector = Collector() if config.gc == "manual" else None
+        if collector is not None:
+            collector.start()
+            stack.callback(collector.stop)
         now = timer.start()
         driver.cycle(now, time.time())
         token = bus.token(keys.ALIVE, component=NAME)
@@ -163,21 +168,16 @@ def work(ctx: NodeContext) -> int:
         stop = ctx.stop
         cycle = driver.cycle
         wait = timer.wait
-        if config.gc == "manual":
-            # the loop makes no reference cycles: refcounting frees its garbage, and the
-            # collector's pauses stay out of the loop except for a young-generation pass
-            gc.freeze()
-            gc.disable()
-        collect_every = 1000
-        k = 0
-        while not stop.is_set():
-            now = wait()
-            cycle(now, time.time())
-            k += 1
-            if k == collect_every:
-                k = 0
-                if config.gc == "manual":
-                    gc.collect(0)
+        if collector is not None:  # the collector runs between cycles, on the loop's clock
+            collect = collector.cycle
+            while not stop.is_set():
+                now = wait()
+                cycle(now, time.time())
+                collect()
+        else:
+            while not stop.is_set():
+                now = wait()
+                cycle(now, time.time())
         # a requested stop is a category-1 stop: brake to rest within the limits, bounded in
         # time, and only then put the brakes on (before letting go of the robot)
         braking_started = time.monotonic()
@@ -193,6 +193,8 @@ def work(ctx: NodeContext) -> int:
         driver.limiter.release()
         log.info("RT driver stopped after %d cycles (overruns %d, skipped %d, stalls %d)",
                  timer.cycles, timer.overruns, timer.skipped, timer.stalls)
+        if collector is not None:
+            log.info("garbage collection: %s", collector.summary())
         if config.period_log and timer.all_errors is not None:
             with open(config.period_log, "wb") as f:
                 timer.all_errors.tofile(f)

@@ -26,7 +26,8 @@ import msgspec
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus, client_connect
-from plem_runtime.errors import ZenohError
+from plem_runtime.control.goal_joints import ambiguous_joints
+from plem_runtime.errors import PlemError, ZenohError
 
 DEFAULT_CONTROLLER = "arm_controller"
 
@@ -237,6 +238,12 @@ class RobotClient:
                 joint_names = [k.split("/")[0] for k in info.required_command_interfaces
                                if k.endswith("/position")]
             names, values = list(joint_names), list(positions)
+        problem = ambiguous_joints(names) or (
+            None if len(names) == len(values) else
+            f"{len(values)} positions for {len(names)} joints")
+        if problem:
+            raise PlemError("move_to: an ambiguous goal", what="Each joint once, with one "
+                            "position", why=problem, how="Fix joint_names and positions")
         return self._send(keys.MOVE_TO, m.MoveToGoal(
             joint_names=names, positions=values, velocity_scaling=velocity_scaling,
             acceleration_scaling=acceleration_scaling), controller)

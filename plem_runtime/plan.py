@@ -38,6 +38,7 @@ class JointPlan(msgspec.Struct, frozen=True, kw_only=True):
     max_jerk: float
     max_effort: float | None = None
     initial: float = 0.0  # the SRDF "home" when there is one, else 0 (clamped into range)
+    sources: dict[str, str] = {}  # limit kind -> the file it came from (JointLimits.sources)
 
 
 class InterfacePlan(msgspec.Struct, frozen=True, kw_only=True):

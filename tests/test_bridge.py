@@ -10,6 +10,7 @@ import time
 import pytest
 
 from conftest import Launch, free_port
+from plem_runtime.client import RobotClient
 
 roslibpy = pytest.importorskip("roslibpy")
 NAMES = [f"joint{i}" for i in range(6)]
@@ -147,6 +148,34 @@ def test_wrong_type_and_unknown_topic_get_a_status_error(robot):
         msg = json.loads(ws.recv(5))
         assert msg["result"] and set(msg["values"]["time"]) == {"sec", "nanosec", "secs",
                                                                 "nsecs"}
+
+
+def test_an_ambiguous_goal_through_the_bridge_is_rejected_with_a_reason(robot):
+    import websockets.sync.client as wsc
+
+    from plem_runtime.errors import PlemError
+
+    with wsc.connect(f"ws://127.0.0.1:{robot.bridge_port}/") as ws:
+        for gid, names in (("dup", [NAMES[0], NAMES[0]]), ("empty", [])):
+            ws.send(json.dumps({"op": "send_action_goal", "id": gid,
+                                "action": "/wim/arm_controller/follow_joint_trajectory",
+                                "args": {"trajectory": {"joint_names": names, "points": [
+                                    {"positions": [0.1] * len(names),
+                                     "time_from_start": {"sec": 1, "nanosec": 0}}]}}}))
+            result = next(m for m in (json.loads(ws.recv(5)) for _ in range(3))
+                          if m["op"] == "action_result")
+            assert result["id"] == gid and result["result"] is False, result
+            text = json.dumps(result)
+            assert "more than once" in text or "names no joints" in text, result
+    # and in the Python client, before anything is sent
+    client = RobotClient("wim", connect=[robot.endpoint])
+    try:
+        with pytest.raises(PlemError, match="more than once"):
+            client.move_to([0.5, -0.5], joint_names=[NAMES[0], NAMES[0]])
+        with pytest.raises(PlemError, match="names no joints"):
+            client.move_to({})
+    finally:
+        client.close()
 
 
 def test_status_level_and_names_echoed_as_written(robot):

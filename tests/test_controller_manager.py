@@ -150,6 +150,23 @@ def test_move_to_rejections(make_pkg, names, positions, fragment):
     assert not reply.accepted and fragment in reply.reason
 
 
+def test_an_ambiguous_goal_is_rejected_and_preempts_nothing(make_pkg):
+    """move_to([0.5, -0.5], joint_names=[joint0, joint0]) was accepted (the last value won),
+    and an empty move_to preempted the running goal to move nothing (issue 18)."""
+    r = Rig(make_pkg, allow_partial_joints_goal=True)
+    assert r.jtc.submit_move_to(m.MoveToGoal(joint_names=["joint1"], positions=[0.4])).accepted
+    r.run(50)
+    for names, positions, fragment in [(["joint0", "joint0"], [0.5, -0.5], "more than once"),
+                                       ([], [], "names no joints")]:
+        reply = r.jtc.submit_move_to(m.MoveToGoal(joint_names=names, positions=positions))
+        assert not reply.accepted and fragment in reply.reason, reply
+        reply = r.jtc.submit(goal(names, [([0.1] * len(names), 1.0)]))
+        assert not reply.accepted and fragment in reply.reason, reply
+    r.run(10000, until=lambda: r.results())
+    result, = r.results()  # the running goal was never preempted
+    assert result.status is m.GoalStatus.SUCCEEDED
+
+
 def test_partial_goals_need_the_flag(make_pkg):
     r = Rig(make_pkg)
     reply = r.jtc.submit(goal(["joint0"], [([0.3], 2.0)]))

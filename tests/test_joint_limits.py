@@ -26,7 +26,7 @@ ROS2_FORM = """joint_limits:
     max_velocity: !degrees 120
     max_acceleration: 4.0
     max_jerk: 40.0
-    max_effort: 100.0
+    max_effort: 50.0
 """ for i in range(6))
 
 
@@ -52,7 +52,7 @@ def test_ros2_form_with_degrees(make_pkg):
     lim = rep.description.limits["joint3"]
     assert math.isclose(lim.max_position, math.radians(170))
     assert math.isclose(lim.max_velocity, math.radians(120))
-    assert lim.max_effort == 100.0
+    assert lim.max_effort == 50.0
 
 
 def test_a_false_flag_ignores_the_value_and_warns(make_pkg):
@@ -150,3 +150,68 @@ def test_extra_joint_suggests_only_a_joint_without_an_entry(make_pkg):
     renamed = SPEC_FORM.replace("  joint5:", "  joint_5:", 1)
     f, = find(report(make_pkg, renamed), "PLEM303")
     assert "Did you mean 'joint5'?" in f.how  # joint5 has none: the likely typo
+
+
+def test_a_duplicate_joint_entry_is_an_error_naming_both_lines(make_pkg):
+    """PyYAML keeps the last of two equal keys: a second joint0 entry loosened its velocity
+    to 100 with 0 findings (issue 18)."""
+    text = SPEC_FORM + "  joint0:\n    max_velocity: 100.0\n"
+    rep = report(make_pkg, text)
+    assert not rep.ok
+    f = find(rep, "PLEM301")
+    assert f and f[0].line == 44 and "lines 2 and 44" in f[0].render(), f[0].render()
+
+
+def test_a_duplicate_key_anywhere_in_a_config_is_an_error(make_pkg):
+    text = SPEC_FORM.replace("    max_velocity: 2.0\n", "    max_velocity: 2.0\n"
+                             "    max_velocity: 9.0\n", 1)
+    rep = report(make_pkg, text)
+    f = find(rep, "PLEM301")
+    assert f and "'max_velocity' is given twice" in f[0].render() and f[0].line == 7
+    pkg = make_pkg(files={"config/kinematics.yaml": "arm:\n  kinematics_solver_timeout: "
+                                                    "0.05\n  kinematics_solver_timeout: 5\n"})
+    rep = inspect(str(pkg))
+    assert [f.line for f in rep.findings if f.code == "PLEM601"] == [3]
+
+
+def test_a_looser_yaml_limit_is_a_finding_and_the_stricter_applies(make_pkg):
+    # the fixture's URDF: velocity 2.617994 (150 deg/s), range [-3.0543, 3.0543]
+    text = SPEC_FORM.replace("    max_velocity: 2.0\n", "    max_velocity: 100.0\n", 1) \
+        .replace("    min_position: -3.0\n", "    min_position: -3.5\n", 1)
+    rep = report(make_pkg, text)
+    assert rep.ok  # warnings: the package still runs, on the stricter limits
+    lim = rep.description.limits["joint0"]
+    urdf = rep.description.model.joints["joint0"]
+    assert lim.max_velocity == urdf.velocity < 100.0
+    assert lim.min_position == urdf.lower and lim.max_position == 3.0
+    assert lim.sources["velocity"] == "urdf"
+    assert lim.sources["position"] == "urdf+joint_limits.yaml"
+    assert lim.sources["acceleration"] == "joint_limits.yaml"
+    f = find(rep, "PLEM312")
+    assert f and f[0].line == 6 and "100" in f[0].render() and "stricter" in f[0].render()
+    assert find(rep, "PLEM306")
+    # a tighter YAML value wins, as before
+    assert rep.description.limits["joint1"].max_velocity == 2.0
+    assert rep.description.limits["joint1"].sources["velocity"] == "joint_limits.yaml"
+
+
+@pytest.mark.parametrize("config", ["joint_limits.yaml", "kinematics.yaml"])
+def test_a_control_character_is_a_finding_with_its_line(make_pkg, config):
+    import json
+
+    from conftest import run_plem
+
+    pkg = make_pkg()
+    path = pkg / "config" / config
+    if not path.exists():
+        path.write_text("arm:\n  kinematics_solver_timeout: 0.05\n")
+    path.write_bytes(path.read_bytes() + b"\x07")
+    lines = path.read_text().count("\n") + 1
+    proc = run_plem("validate-description", str(pkg), "--json")
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    doc = json.loads(proc.stdout)
+    bad = [f for f in doc["findings"] if f["severity"] == "error"]
+    assert bad and "#x0007" in bad[0]["why"] and bad[0]["line"] == lines, bad
+    human = run_plem("validate-description", str(pkg))
+    assert human.returncode == 1 and "Internal error" not in human.stdout + human.stderr
+    assert "control character" in human.stdout + human.stderr

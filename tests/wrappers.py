@@ -149,7 +149,7 @@ def r6bot_wrapper(root: Path) -> Path:
   <xacro:r6bot_description/>
 """ + block("$(arg prefix)r6bot_hardware", joints)
     return write_wrapper(root, "r6bot_plem_description", "r6bot", body,
-                         {j: (-3.14, 3.14, 3.0) for j in joints})
+                         {j: (-3.14, 3.14, 2.5) for j in joints})
 
 
 def iiwa_wrapper(root: Path) -> Path:
@@ -158,7 +158,7 @@ def iiwa_wrapper(root: Path) -> Path:
     plugin either way, so it runs with use_mock_hardware:=true."""
     body = """  <xacro:arg name="mode" default="mock"/>
   <xacro:include filename="$(find kuka_lbr_iiwa_support)/urdf/lbr_iiwa14_r820.urdf.xacro"/>"""
-    vel = [1.71, 1.71, 1.75, 2.27, 2.44, 3.14, 3.14]
+    vel = [1.483, 1.483, 1.745, 1.309, 2.268, 2.356, 2.356]  # the URDF's (PLEM312)
     rng = [2.967, 2.094, 2.967, 2.094, 2.967, 2.094, 3.054]
     lim = {f"joint_{i + 1}": (-rng[i], rng[i], vel[i]) for i in range(7)}
     return write_wrapper(root, "iiwa14_plem_description", "iiwa14", body, lim)

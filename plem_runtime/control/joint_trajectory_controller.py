@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from plem_runtime.bus import messages as m
 from plem_runtime.description.controllers_config import JTC_TYPE, ControllerConfig
 from plem_runtime.plan import JointPlan
+from plem_runtime.control.goal_joints import ambiguous_joints
 from plem_runtime.control.trajectory import (
     GOAL_TOLERANCE_VIOLATED,
     INVALID_GOAL,
@@ -173,6 +174,9 @@ class JointTrajectoryController:
         return m.GoalReply(accepted=False, error_code=code, reason=reason)
 
     def _check_joints(self, names: list[str]) -> str | None:
+        problem = ambiguous_joints(names)
+        if problem:
+            return problem
         unknown = [n for n in names if n not in self.limits]
         if unknown:
             return f"unknown joint(s) {', '.join(unknown)} (this controller has " \
@@ -186,12 +190,12 @@ class JointTrajectoryController:
     def submit(self, msg: m.FollowJointTrajectoryGoal) -> m.GoalReply:
         if not self.active:
             return self._reject(f"controller '{self.name}' is not active")
+        problem = self._check_joints(msg.joint_names)  # what is wrong with the goal first
+        if problem:
+            return self._reject(problem, INVALID_JOINTS)
         ok, why = self.accepting
         if not ok:
             return self._reject(why)
-        problem = self._check_joints(msg.joint_names)
-        if problem:
-            return self._reject(problem, INVALID_JOINTS)
         points = [Point(p.time_from_start, tuple(p.positions),
                         tuple(p.velocities) if p.velocities is not None else None,
                         tuple(p.accelerations) if p.accelerations is not None else None)
@@ -227,6 +231,9 @@ class JointTrajectoryController:
     def submit_move_to(self, msg: m.MoveToGoal) -> m.GoalReply:
         if not self.active:
             return self._reject(f"controller '{self.name}' is not active")
+        problem = ambiguous_joints(msg.joint_names)  # it must not preempt the running goal
+        if problem:
+            return self._reject(problem, INVALID_JOINTS)
         ok, why = self.accepting
         if not ok:
             return self._reject(why)

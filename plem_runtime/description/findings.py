@@ -42,12 +42,13 @@ PLEM302    error     joint_limits.yaml has no entry for an actuated joint
 PLEM303    error     joint_limits.yaml has an entry for a joint that is not actuated
 PLEM304    error     a limit is not a positive number (or not a number)
 PLEM305    error     min_position is not below max_position
-PLEM306    warning   joint_limits position range is wider than the URDF <limit>
+PLEM306    warning   joint_limits position range is wider than the URDF <limit> (stricter used)
 PLEM307    warning   a limit is given but its has_*_limits flag is false (ROS2 ignores it)
 PLEM308    error     no velocity limit in joint_limits.yaml nor the URDF
 PLEM309    warning   no acceleration or jerk limit: the runtime uses a derived default
 PLEM310    warning   an unknown key in a joint's entry (a typo such as max_velocty)
 PLEM311    warning   a position range for a continuous joint (ignored: it turns freely)
+PLEM312    warning   a velocity or effort limit looser than the URDF <limit> (stricter used)
 PLEM401    error     controllers.yaml is not valid YAML or not in the ros2_control format
 PLEM402    error     a controller names a joint that is not in the URDF
 PLEM403    error     a controller uses an interface the ros2_control block does not offer

@@ -6,9 +6,13 @@ Two forms are accepted, both under a top-level ``joint_limits:`` mapping:
   ``max_acceleration``, ``max_jerk`` (``has_position_limits`` optional);
 - the ROS2 form with ``has_<kind>_limits`` flags (``!degrees`` values included).
 
-The effective limits follow ros2_control's rule: start from the URDF ``<limit>`` (position
-range for revolute and prismatic joints, velocity, effort), then apply each YAML value whose
-flag is not ``false``. A value whose flag is ``false`` is ignored, as ROS2 ignores it, and
+The effective limits start from ros2_control's rule: the URDF ``<limit>`` (position range
+for revolute and prismatic joints, velocity, effort), then each YAML value whose flag is not
+``false``. Where both give a limit, the stricter one applies, unlike ROS2 (where the YAML
+wins): a YAML value looser than the URDF's is a finding (PLEM306 for the range, PLEM312 for
+velocity and effort), so that a typo in a config file can never loosen what the robot's own
+description promises. ``JointLimits.sources`` says which file each limit came from, and
+``plem-launch --print`` shows it. A value whose flag is ``false`` is ignored, as ROS2 ignores it, and
 PLEM307 warns, because in the spec's flagless form a user expects it to apply. One exception,
 for safety: ``has_position_limits: false`` on a revolute or prismatic joint does not remove
 the URDF's position range; only a continuous joint has no position limits.
@@ -34,6 +38,9 @@ from plem_runtime.description.yamlio import LineMap, YamlLoadError, load_file
 
 DERIVED_ACCEL_TIME = 0.5  # s from standstill to max_velocity
 DERIVED_JERK_TIME = 0.1  # s from zero to max_acceleration
+#: A YAML limit this much (relative) above the URDF's is the same value rounded (2.618 for
+#: 2.61799): the stricter still applies, without a finding.
+LOOSER_TOLERANCE = 1e-3
 
 KINDS = ("position", "velocity", "acceleration", "deceleration", "jerk", "effort")
 VALUE_KEYS = {
@@ -64,6 +71,10 @@ class JointLimits(msgspec.Struct, frozen=True, kw_only=True):
     max_jerk: float
     max_effort: float | None = None
     derived: tuple[str, ...] = ()
+    #: kind (position, velocity, acceleration, jerk, effort) -> where the effective value came
+    #: from: "urdf", "joint_limits.yaml", "urdf+joint_limits.yaml" (each bound from another)
+    #: or "derived"
+    sources: dict[str, str] = {}
 
     @property
     def has_position_limits(self) -> bool:
@@ -226,8 +237,11 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
         return None
 
     lo, hi = urdf.lower, urdf.upper
+    sources: dict[str, str] = {}
     if urdf.type == "continuous":
         lo = hi = None
+    else:
+        sources["position"] = "urdf"
     if "min_position" in values or "max_position" in values:
         if urdf.type == "continuous":
             # as ros2_controllers treats it: a continuous joint has no position range, and
@@ -240,6 +254,7 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
                 "Remove min_position/max_position, or make the joint revolute in the URDF "
                 "if it really has a range", *path)
             lo = hi = None
+            sources.pop("position", None)
         else:
             ylo = values.get("min_position", lo)
             yhi = values.get("max_position", hi)
@@ -249,7 +264,19 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
                     "joint_limits.yaml narrows the URDF range, it should not widen it",
                     f"joint_limits [{ylo:.4f}, {yhi:.4f}] vs URDF "
                     f"[{urdf.lower:.4f}, {urdf.upper:.4f}]",
-                    "Check which is right; the runtime uses joint_limits.yaml", *path)
+                    f"Check which is right; the runtime uses the stricter of each bound: "
+                    f"[{max(ylo, urdf.lower):.4f}, {min(yhi, urdf.upper):.4f}]", *path)
+            bounds = []
+            if ylo is not None and urdf.lower is not None and urdf.lower > ylo:
+                ylo, bounds = urdf.lower, bounds + ["urdf"]
+            else:
+                bounds.append("joint_limits.yaml" if "min_position" in values else "urdf")
+            if yhi is not None and urdf.upper is not None and urdf.upper < yhi:
+                yhi, bounds = urdf.upper, bounds + ["urdf"]
+            else:
+                bounds.append("joint_limits.yaml" if "max_position" in values else "urdf")
+            sources["position"] = bounds[0] if bounds[0] == bounds[1] else \
+                "urdf+joint_limits.yaml"
             lo, hi = ylo, yhi
     if urdf.type != "continuous" and (lo is None or hi is None):
         add("PLEM305", f"Joint '{name}' has no position range",
@@ -264,7 +291,8 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
             "Swap or fix the two values", *path, "min_position")
         return None
 
-    velocity = values.get("max_velocity", urdf.velocity)
+    velocity = _stricter(name, "velocity", values.get("max_velocity"), urdf.velocity,
+                         sources, add, path)
     if velocity is None or velocity <= 0:
         add("PLEM308", f"Joint '{name}' has no velocity limit",
             "max_velocity in joint_limits.yaml (or velocity= in the URDF <limit>)",
@@ -274,13 +302,17 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
     derived = []
     how_derived = []  # what the runtime derived, and from what: only what it did
     accel = values.get("max_acceleration")
+    sources["acceleration"] = "joint_limits.yaml"
+    sources["jerk"] = "joint_limits.yaml"
     if accel is None:
+        sources["acceleration"] = "derived"
         accel = velocity / DERIVED_ACCEL_TIME
         derived.append("max_acceleration")
         how_derived.append(f"max_acceleration = max_velocity / {DERIVED_ACCEL_TIME} s "
                            f"= {accel:.3g}")
     jerk = values.get("max_jerk")
     if jerk is None:
+        sources["jerk"] = "derived"
         jerk = accel / DERIVED_JERK_TIME
         derived.append("max_jerk")
         source = "the derived" if "max_acceleration" in derived else "the given"
@@ -291,12 +323,37 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
             "Acceleration and jerk limits for the RT driver's safety layer",
             f"Not given; the runtime derives {' and '.join(how_derived)}",
             "Set them from the vendor's data sheet", *path)
-    effort = values.get("max_effort", urdf.effort)
+    effort = _stricter(name, "effort", values.get("max_effort"),
+                       urdf.effort if urdf.effort and urdf.effort > 0 else None, sources, add,
+                       path)
     return JointLimits(
         name=name, min_position=lo, max_position=hi, max_velocity=velocity,
         max_acceleration=accel, max_jerk=jerk,
         max_effort=effort if effort and effort > 0 else None, derived=tuple(derived),
+        sources=sources,
     )
+
+
+def _stricter(name: str, kind: str, yaml_value: float | None, urdf_value: float | None,
+              sources: dict[str, str], add, path) -> float | None:
+    """The stricter of a YAML and a URDF limit (PLEM312 when the YAML's is looser)."""
+    if yaml_value is None:
+        if urdf_value is not None:
+            sources[kind] = "urdf"
+        return urdf_value
+    if urdf_value is None or urdf_value <= 0 or yaml_value <= urdf_value:
+        sources[kind] = "joint_limits.yaml"
+        return yaml_value
+    sources[kind] = "urdf"
+    if yaml_value <= urdf_value * (1 + LOOSER_TOLERANCE):  # the same value, rounded
+        return urdf_value
+    add("PLEM312", f"max_{kind} of '{name}' is looser than the URDF <limit {kind}=>",
+        "joint_limits.yaml may tighten the URDF's limits, never loosen them",
+        f"joint_limits.yaml gives max_{kind}: {yaml_value:g}, the URDF {kind}="
+        f"\"{urdf_value:g}\"",
+        f"The runtime uses the stricter, the URDF's {urdf_value:g}; fix whichever is wrong",
+        *path, f"max_{kind}")
+    return urdf_value
 
 
 def example_entries(model: RobotModel | None, shown: int = 2) -> str:

@@ -5,7 +5,11 @@
   same set xacro knows), whose value is a number or a small arithmetic expression with ``pi``.
 - A file over :data:`MAX_BYTES`, binary content, or an alias bomb (a document whose expanded
   size passes :data:`MAX_NODES`) is refused with :class:`YamlLoadError`, never a traceback
-  or an exhausted machine.
+  or an exhausted machine. So is a control character YAML does not allow (0x07, 0x1a),
+  with its line.
+- A key given twice in one mapping is an error that names both lines. PyYAML (and ROS2's
+  parameter files through it) silently keeps the last, so a second ``joint0:`` entry could
+  loosen a limit unseen.
 """
 
 from __future__ import annotations
@@ -129,15 +133,42 @@ def _expanded_size(node: yaml.Node, memo: dict[int, int]) -> int:
     return size
 
 
+def _duplicate_keys(node: yaml.Node, seen: set[int]) -> None:
+    """Raise YamlLoadError at the second of two equal keys in any one mapping."""
+    if id(node) in seen:
+        return
+    seen.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        first: dict[str, int] = {}
+        for key, value in node.value:
+            if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
+                line = key.start_mark.line + 1
+                if key.value in first:
+                    raise YamlLoadError(f"the key '{key.value}' is given twice in one "
+                                        f"mapping, at lines {first[key.value]} and {line} "
+                                        "(YAML loaders silently keep the last)", line)
+                first[key.value] = line
+            _duplicate_keys(value, seen)
+    elif isinstance(node, yaml.SequenceNode):
+        for value in node.value:
+            _duplicate_keys(value, seen)
+
+
 def loads(text: str) -> tuple[Any, LineMap]:
     """Parse YAML text; returns (data, line map). Raises YamlLoadError."""
-    loader = _Loader(text)
+    try:
+        loader = _Loader(text)
+    except yaml.reader.ReaderError as exc:  # a character YAML does not allow
+        line = text.count("\n", 0, max(exc.position, 0)) + 1
+        raise YamlLoadError(f"the character #x{exc.character:04x} is not allowed in YAML "
+                            "(a control character)", line) from None
     try:
         node = loader.get_single_node()
         lines = LineMap()
         if node is None:
             return None, lines
         _expanded_size(node, {})
+        _duplicate_keys(node, set())
         data = loader.construct_document(node)
         lines._walk(node, (), set())
         return data, lines

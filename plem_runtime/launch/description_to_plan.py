@@ -22,7 +22,8 @@ def joints_from(description) -> list[JointPlan]:
             name=name, type=description.model.joints[name].type,
             min_position=lim.min_position, max_position=lim.max_position,
             max_velocity=lim.max_velocity, max_acceleration=lim.max_acceleration,
-            max_jerk=lim.max_jerk, max_effort=lim.max_effort, initial=initial))
+            max_jerk=lim.max_jerk, max_effort=lim.max_effort, initial=initial,
+            sources=dict(lim.sources)))
     return out
 
 

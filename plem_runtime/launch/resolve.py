@@ -284,7 +284,16 @@ def describe(res: Resolution, router: bool) -> str:
              f"; components connect to {', '.join(p.zenoh.connect)}"
              + (f"; security profile {p.zenoh.security} (TLS, mTLS, ACL)"
                 if p.zenoh.security else ""),
-             "components:"]
+             "limits:       (effective: the stricter of the URDF and joint_limits.yaml)"]
+    for j in p.joints:
+        src = j.sources
+        rng = "continuous" if j.min_position is None else \
+            f"[{j.min_position:.4f}, {j.max_position:.4f}] ({src.get('position', '?')})"
+        lines.append(f"  {j.name:<19} position {rng}, velocity {j.max_velocity:g} "
+                     f"({src.get('velocity', '?')}), acceleration {j.max_acceleration:g} "
+                     f"({src.get('acceleration', '?')}), jerk {j.max_jerk:g} "
+                     f"({src.get('jerk', '?')})")
+    lines.append("components:")
     for c in p.components.values():
         state = "start" if c.enabled and node_available(c.node) else \
             "not available" if c.enabled else "off"

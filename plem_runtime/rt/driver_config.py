@@ -28,8 +28,9 @@ class RtDriverConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     following_error_ms: float = 100.0  # ... for this long -> FAULT
     encoder_jump: float = 0.05  # rad beyond what a joint can move between two reads -> FAULT
     switch_interval_us: float = 200.0  # sys.setswitchinterval: GIL hand-over for the loop
-    #: "manual": freeze start-up objects, disable the cyclic collector and run a young-
-    #: generation pass once a second between cycles; "auto": Python's default.
+    #: "manual": freeze start-up objects and run the cyclic collector from the loop, between
+    #: cycles (every generation, on CPython's schedule: plem_runtime.rt.collector);
+    #: "auto": Python's default (a pass can land inside a cycle).
     gc: Literal["manual", "auto"] = "manual"
     #: Benchmarks: write every period error (us, float32, at most 10 min of cycles) here at
     #: exit. None: off.
