@@ -104,7 +104,9 @@ class RobotClient:
         self._goals: dict[str, GoalHandle] = {}
         self._lock = threading.Lock()
         self._subs: dict[str, object] = {}
-        self._latest: dict[str, bytes] = {}
+        self._latest: dict[str, object] = {}  # key -> the latest sample that decoded
+        #: key -> samples skipped because they did not decode (someone else's bytes)
+        self.undecodable: dict[str, int] = {}
 
     # the robot ----------------------------------------------------------------------------
     def set_mode(self, mode: str | m.RobotMode, reset: bool = False) -> m.SetModeReply:
@@ -116,15 +118,18 @@ class RobotClient:
         key = self.bus.key(spec)
         if key not in self._subs:
             def on_sample(sample, key=key) -> None:
-                self._latest[key] = sample.payload.to_bytes()
+                # anyone on the network can put on the key: a sample that does not decode
+                # is skipped and counted, never raised to the caller
+                try:
+                    self._latest[key] = m.decode(sample.payload.to_bytes(), type_)
+                except (msgspec.DecodeError, msgspec.ValidationError):
+                    self.undecodable[key] = self.undecodable.get(key, 0) + 1
             self._subs[key] = self.bus.session.declare_subscriber(key, on_sample)
         deadline = time.monotonic() + timeout
         while True:
-            raw = self._latest.get(key)
-            if raw is not None:
-                msg = m.decode(raw, type_)
-                if msg.stamp > newer_than:
-                    return msg
+            msg = self._latest.get(key)
+            if msg is not None and msg.stamp > newer_than:
+                return msg
             if time.monotonic() > deadline:
                 raise ZenohError(f"No sample on {key}", what="A running RT driver publishing it",
                                  why=f"Nothing arrived within {timeout:g} s",

@@ -132,14 +132,14 @@ def test_a_late_chunk_is_re_timed_not_rejected():
     assert res.times == pytest.approx([100.0 + (k + 1) * DT + res.delay for k in range(10)])
     # the join is the time-optimal one, and nothing faster is within the limits
     vmax = JOINTS[0].max_velocity
-    assert 0.1 / vmax <= DT + res.delay <= f.join_time([0] * 3, [0] * 3, rows[0], rows[1],
-                                                        DT) + 1e-9
-    # a join that must swing back to meet the chunk's speed is not lateness: the chunk asks
-    # to be at full speed where the arm stands still
+    duration, arrival = f.join([0] * 3, [0] * 3, rows[0], rows[1], DT)
+    assert 0.1 / vmax <= DT + res.delay <= duration + 1e-9
+    assert arrival == pytest.approx([0.004 / DT, 0.0, 0.0])  # at the chunk's own pace
+    # meeting the chunk's speed would swing back: the join arrives at rest, and a chunk that
+    # asks for full speed where the arm stands still is truncated there
     fast = [[0.001 + 0.05 * k, 0.0, 0.0] for k in range(3)]  # 1.5 rad/s from action 0
     res = check(f, chunk(fast))
-    assert res.delay == 0 and res.reason == "acceleration_limit"
-    assert res.positions == fast[:1]
+    assert res.reason == "acceleration_limit" and res.positions == fast[:1]
 
 
 # --- the streamer --------------------------------------------------------------------------
@@ -304,6 +304,32 @@ def test_replay_file_errors_say_what_to_fix(tmp_path, text, why):
     with pytest.raises(ConfigError) as info:
         ReplayPolicy({"file": str(f)}, PolicyContext("t", JOINTS))
     assert why in info.value.title + info.value.why
+
+
+def test_replay_reads_only_a_bounded_regular_file(tmp_path):
+    """ai/start with params {"file": "/dev/zero"} got no reply, and the AI server grew to
+    3 GB in 6 s (issue 18)."""
+    import os
+
+    from plem_runtime.ai.policies import MAX_RECORDING_BYTES
+
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)  # opening it to read would block until a writer came
+    big = tmp_path / "big.csv"
+    with open(big, "wb") as f:
+        f.truncate(MAX_RECORDING_BYTES + 1)
+    for path, why in [("/dev/zero", "not a regular file"), (fifo, "not a regular file"),
+                      (tmp_path, "not a regular file"), (big, "MiB"),
+                      (tmp_path / "none.csv", "No such file")]:
+        with pytest.raises(ConfigError) as info:
+            ReplayPolicy({"file": str(path)}, PolicyContext("t", JOINTS))
+        assert why in info.value.why, (path, info.value.why)
+    bad_json = tmp_path / "bad.json"
+    for text in ['{"joint_names": ["j0"], "points": 5}', '{"joint_names": ["j0"], '
+                 '"points": [{"positions": [1]}]}', "[" * 100000]:
+        bad_json.write_text(text)
+        with pytest.raises(ConfigError):
+            ReplayPolicy({"file": str(bad_json)}, PolicyContext("t", JOINTS))
 
 
 def test_policy_parameters_are_typed():

@@ -178,6 +178,39 @@ def test_an_ambiguous_goal_through_the_bridge_is_rejected_with_a_reason(robot):
         client.close()
 
 
+def test_a_rejected_published_trajectory_gets_a_status_error(robot):
+    """A trajectory_msgs/JointTrajectory published and rejected was silent: the reason was
+    only in the controller's log (issue 18)."""
+    import websockets.sync.client as wsc
+
+    topic = "/wim/arm_controller/joint_trajectory"
+    cases = [("huge", NAMES, [1e9] * 6, "outside"),
+             ("seven", NAMES + ["joint6"], [0.0] * 7, "joint6"),
+             ("names", [f"nope{i}" for i in range(6)], [0.0] * 6, "nope0")]
+    client = RobotClient("wim", connect=[robot.endpoint])
+    try:
+        assert client.set_mode("TRAJECTORY").accepted
+        with wsc.connect(f"ws://127.0.0.1:{robot.bridge_port}/") as ws:
+            for id_, names, positions, fragment in cases:
+                ws.send(json.dumps({"op": "publish", "topic": topic, "id": id_, "msg": {
+                    "joint_names": names, "points": [{
+                        "positions": positions,
+                        "time_from_start": {"sec": 2, "nanosec": 0}}]}}))
+                msg = json.loads(ws.recv(5))
+                assert msg["op"] == "status" and msg["level"] == "error", msg
+                assert msg["id"] == id_ and fragment in msg["msg"] and "rejected" in msg["msg"]
+            # an accepted one is silent, as rosbridge is
+            ws.send(json.dumps({"op": "publish", "topic": topic, "id": "ok", "msg": {
+                "joint_names": NAMES, "points": [{
+                    "positions": client.joint_state().position,
+                    "time_from_start": {"sec": 1, "nanosec": 0}}]}}))
+            with pytest.raises(TimeoutError):
+                ws.recv(1.5)
+    finally:
+        client.set_mode("BRAKED")
+        client.close()
+
+
 def test_status_level_and_names_echoed_as_written(robot):
     import websockets.sync.client as wsc
 

@@ -167,6 +167,23 @@ def test_an_ambiguous_goal_is_rejected_and_preempts_nothing(make_pkg):
     assert result.status is m.GoalStatus.SUCCEEDED
 
 
+@pytest.mark.parametrize("kw,fragment", [
+    ({"rows_time": 1e308}, "time_from_start"), ({"rows_time": math.nan}, "time_from_start"),
+    ({"goal_time_tolerance": 1e308}, "goal_time_tolerance"),
+    ({"goal_time_tolerance": -1.0}, "goal_time_tolerance"),
+    ({"stamp": 1e308}, "header stamp"), ({"stamp": -5.0}, "header stamp"),
+    ({"path_tolerance": [m.JointToleranceMsg(name="joint0", position=math.inf)]},
+     "path tolerance")])
+def test_unbounded_times_are_an_invalid_goal(make_pkg, kw, fragment):
+    """time_from_start 1e308 logged a traceback in the controller manager and replied
+    OverflowError (issue 18): every time is bounded, and the goal is INVALID_GOAL."""
+    r = Rig(make_pkg)
+    t = kw.pop("rows_time", 2.0)
+    reply = r.jtc.submit(goal(r.names, [([x + 0.1 for x in r.jtc.actual], t)], **kw))
+    assert not reply.accepted and fragment in reply.reason, reply
+    assert reply.error_code == -1  # INVALID_GOAL
+
+
 def test_partial_goals_need_the_flag(make_pkg):
     r = Rig(make_pkg)
     reply = r.jtc.submit(goal(["joint0"], [([0.3], 2.0)]))
@@ -346,3 +363,18 @@ def test_stop_releases_the_ruckig_objects(make_pkg):
     assert held()  # a move in progress holds its generator
     r.cm.stop()
     assert held() == []
+
+
+def test_a_watchdog_hold_in_trajectory_mode_says_so_and_how_it_clears():
+    """Goals were refused with "the RT driver's watchdog is holding; request TRAJECTORY mode
+    ... first" although the mode already was TRAJECTORY (issue 18)."""
+    from plem_runtime.control.hardware.shm_interface import ShmHardwareInterface
+
+    hw = ShmHardwareInterface()
+    hw.segment = object()  # attached
+    hw.mode, hw.flags = "TRAJECTORY", 2  # FLAG_WATCHDOG, not accepting
+    ok, why = hw.accepting_commands()
+    assert not ok and "request TRAJECTORY mode" not in why
+    assert "watchdog" in why and "TRAJECTORY mode" in why and "clears by itself" in why
+    hw.mode, hw.flags = "BRAKED", 0
+    assert "request TRAJECTORY mode" in hw.accepting_commands()[1]

@@ -151,6 +151,39 @@ class ReplayPolicy:
                              dt=self.dt, observation_stamp=obs.stamp)
 
 
+#: bytes: the largest recording the replay policy reads (10 min of 7 joints at 100 Hz as
+#: CSV is about 4 MB). ``/dev/zero`` once took the AI server from 53 MB to 3 GB in 6 s.
+MAX_RECORDING_BYTES = 16 * 1024 * 1024
+
+
+def read_recording_text(path: Path, bad) -> str:
+    """A recording's text: a regular file (never a device, a FIFO or a directory, which
+    would block or never end), at most :data:`MAX_RECORDING_BYTES`, UTF-8."""
+    import os
+    import stat
+
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO must not block the open
+    except OSError as exc:
+        raise bad(exc.strerror or str(exc)) from None
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode):
+        os.close(fd)
+        raise bad("it is not a regular file (a device, a pipe or a directory)")
+    with os.fdopen(fd, "rb") as f:
+        if info.st_size > MAX_RECORDING_BYTES:
+            raise bad(f"it is {info.st_size / 2 ** 20:.1f} MiB, more than the "
+                      f"{MAX_RECORDING_BYTES // 2 ** 20} MiB a recording may be (resample "
+                      "it: the replay interpolates at its own dt anyway)")
+        raw = f.read(MAX_RECORDING_BYTES + 1)
+    if len(raw) > MAX_RECORDING_BYTES:
+        raise bad(f"it grew past {MAX_RECORDING_BYTES // 2 ** 20} MiB while it was read")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise bad(f"it is not UTF-8 text (byte {exc.start})") from None
+
+
 def load_recording(path: Path, rate: float) -> tuple[list[str], np.ndarray, np.ndarray]:
     def bad(why: str, line: int | None = None):
         return ConfigError(f"Cannot read the recording {path}",
@@ -158,26 +191,29 @@ def load_recording(path: Path, rate: float) -> tuple[list[str], np.ndarray, np.n
                                 "'time'), or JSON {joint_names, points|positions}",
                            why=why, how="Fix the file", file=str(path), line=line)
 
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise bad(exc.strerror or str(exc)) from None
+    text = read_recording_text(path, bad)
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise bad(str(exc), exc.lineno) from None
+        except RecursionError:
+            raise bad("the JSON nests too deeply") from None
         if not isinstance(data, dict) or not isinstance(data.get("joint_names"), list):
             raise bad("no 'joint_names' list")
         names = [str(n) for n in data["joint_names"]]
-        if "points" in data:
-            pts = data["points"]
-            times = [float(p["time_from_start"]) for p in pts]
-            rows = [p["positions"] for p in pts]
-        else:
-            rows = data.get("positions") or []
-            step = float(data.get("dt", 1.0 / rate))
-            times = [k * step for k in range(len(rows))]
+        try:
+            if "points" in data:
+                pts = data["points"]
+                times = [float(p["time_from_start"]) for p in pts]
+                rows = [p["positions"] for p in pts]
+            else:
+                rows = data.get("positions") or []
+                step = float(data.get("dt", 1.0 / rate))
+                times = [k * step for k in range(len(rows))]
+        except (TypeError, KeyError, ValueError, AttributeError) as exc:
+            raise bad(f"points need a number time_from_start and a positions list ({exc})") \
+                from None
     else:
         reader = list(csv.reader(line for line in text.splitlines() if line.strip()))
         if len(reader) < 2:

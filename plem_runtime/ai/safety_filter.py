@@ -111,20 +111,21 @@ class SafetyFilter:
         rows = [[raw[i] for i in order] for raw in chunk.positions]
         prev = list(reference_positions)
         prev_v = list(reference_velocities)
-        late = False
+        late, arrival = False, []
         if self._late(rows, prev, prev_v, dt):
-            # reach the first action within the limits, then go on at the chunk's pace; only
-            # a join that goes straight there is a late chunk (one that must swing back or
-            # overshoot to meet the chunk's speed is the policy's own step, and is checked)
-            join = self.join_time(prev, prev_v, rows[0], rows[1 % len(rows)], dt)
+            # reach the first action within the limits, then go on at the chunk's pace (or,
+            # when meeting its pace would swing back or overshoot, from rest there: the steps
+            # after it are then checked from rest, and a chunk that asks for full speed where
+            # the arm stands is still truncated)
+            join = self.join(prev, prev_v, rows[0], rows[1 % len(rows)], dt)
             if join is not None:
-                late, res.delay = True, max(0.0, join - dt)
+                late, res.delay, arrival = True, max(0.0, join[0] - dt), join[1]
         for k, q in enumerate(rows):
             joined = late and k == 0
             why = self._action_problem(k, q, prev, prev_v, dt, current_positions,
                                        steps=not joined)
-            if joined:  # the velocity it joins at: the chunk's own
-                v = [(b - a) / dt for a, b in zip(q, rows[1 % len(rows)])]
+            if joined:  # the velocity it arrives at: the chunk's own, or at rest
+                v = arrival
             else:
                 v = [(a - b) / dt for a, b in zip(q, prev)]
             if why is not None:
@@ -155,42 +156,50 @@ class SafetyFilter:
                 return True
         return False
 
-    def join_time(self, p, v, q, q_next, dt: float) -> float | None:
-        """The shortest time (s) from the state (p, v) at rest in acceleration to the
-        action ``q``, arriving at the chunk's own velocity toward ``q_next``, within the
-        velocity, acceleration and jerk limits times ``margin``; None when that motion
-        leaves the span from ``p`` to ``q`` (widened by the braking distance of ``v`` and
-        1 mrad): not a straight join."""
+    def join(self, p, v, q, q_next, dt: float) -> tuple[float, list[float]] | None:
+        """The shortest straight join from the state (p, v) (at rest in acceleration) to the
+        action ``q`` within the velocity, acceleration and jerk limits times ``margin``: its
+        duration (s) and the velocity it arrives at. It arrives at the chunk's own velocity
+        toward ``q_next`` when that motion stays within the span from ``p`` to ``q``
+        (widened by where the current speed alone carries the arm, and 1 mrad), else at
+        rest; None when neither can be planned."""
         from ruckig import InputParameter, Result, Ruckig, Trajectory
 
         n = len(self.joints)
         vmax = [j.max_velocity * self.margin for j in self.joints]
         amax = [j.max_acceleration * self.margin for j in self.joints]
+        jmax = [j.max_jerk * self.margin for j in self.joints]
         inp = InputParameter(n)
-        inp.max_velocity, inp.max_acceleration = vmax, amax
-        inp.max_jerk = [j.max_jerk * self.margin for j in self.joints]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = vmax, amax, jmax
         inp.current_position = [float(x) for x in p]
         inp.current_velocity = [max(-m_, min(m_, float(x))) for m_, x in zip(vmax, v)]
         inp.current_acceleration = [0.0] * n
         inp.target_position = [float(x) for x in q]
-        inp.target_velocity = [max(-m_, min(m_, (b - a) / dt))
-                               for m_, a, b in zip(vmax, q, q_next)]
         inp.target_acceleration = [0.0] * n
-        trajectory = Trajectory(n)
-        try:
-            result = Ruckig(n).calculate(inp, trajectory)
-        except Exception:  # RuckigError
-            return None
-        if result not in (Result.Working, Result.Finished):
-            return None
-        for e, a, b, w, am in zip(trajectory.position_extrema, inp.current_position,
-                                  inp.target_position, inp.current_velocity, amax):
-            brake = w * abs(w) / (2 * am)  # where the current speed alone carries it
-            lo = min(a, b, a + brake) - 1e-3
-            hi = max(a, b, a + brake) + 1e-3
-            if e.min < lo or e.max > hi:
-                return None
-        return float(trajectory.duration)
+        own = [max(-m_, min(m_, (b - a) / dt)) for m_, a, b in zip(vmax, q, q_next)]
+        for arrive in (own, [0.0] * n):
+            inp.target_velocity = arrive
+            trajectory = Trajectory(n)
+            try:
+                result = Ruckig(n).calculate(inp, trajectory)
+            except Exception:  # RuckigError
+                continue
+            if result not in (Result.Working, Result.Finished):
+                continue
+            straight = True
+            for e, a, b, w, am, jm in zip(trajectory.position_extrema, inp.current_position,
+                                          inp.target_position, inp.current_velocity, amax,
+                                          jmax):
+                # where the current speed alone carries it (with the jerk-limited ramp)
+                brake = w * abs(w) / (2 * am) + w * am / jm
+                lo = min(a, b, a + brake) - 1e-3
+                hi = max(a, b, a + brake) + 1e-3
+                if e.min < lo or e.max > hi:
+                    straight = False
+                    break
+            if straight:
+                return float(trajectory.duration), list(arrive)
+        return None
 
     def _action_problem(self, k, q, prev, prev_v, dt, current, steps: bool = True):
         for j, (x, joint) in enumerate(zip(q, self.joints)):

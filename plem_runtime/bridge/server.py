@@ -195,12 +195,18 @@ class Bridge:
         self.client.close()
 
     # handlers (run in worker threads) -------------------------------------------------------
-    def _mode_command(self, msg: dict) -> None:
-        self.bus.request(keys.SET_MODE, conv.mode_command(msg))
+    # a published command has no reply in rosbridge: a refusal is returned here, and the
+    # publisher gets it as a status message at level error (the controller's log was the only
+    # place it appeared)
+    def _mode_command(self, msg: dict) -> str | None:
+        reply = self.bus.request(keys.SET_MODE, conv.mode_command(msg))
+        return None if reply.accepted else f"the RT driver refused the mode: {reply.reason}"
 
-    def _trajectory_command(self, controller: str, msg: dict) -> None:
+    def _trajectory_command(self, controller: str, msg: dict) -> str | None:
         goal = conv.joint_trajectory(msg)
-        self.bus.request(keys.FJT_GOAL, goal, controller=controller)
+        reply = self.bus.request(keys.FJT_GOAL, goal, controller=controller)
+        return None if reply.accepted else \
+            f"controller '{controller}' rejected the trajectory: {reply.reason}"
 
     def _switch(self, args: dict) -> dict:
         conv._check(args, {"activate_controllers", "deactivate_controllers", "strictness",
@@ -485,13 +491,20 @@ class Session:
             return
         body = msg.get("msg", {})
 
+        id_ = msg.get("id")
+
         def run() -> None:
             try:
-                topic.command(body)
+                refused = topic.command(body)
             except conv.ConversionError as exc:
-                self.post({"op": "status", "level": "error", "msg": f"{name}: {exc}"})
+                refused = str(exc)
             except ZenohError as exc:
-                self.post({"op": "status", "level": "error", "msg": f"{name}: {exc.title}"})
+                refused = exc.title
+            if refused and LEVELS["error"] >= self.level:
+                status = {"op": "status", "level": "error", "msg": f"{name}: {refused}"}
+                if id_ is not None:
+                    status["id"] = id_
+                self.post(status)
         await asyncio.to_thread(run)
 
     async def call_service(self, msg: dict) -> None:

@@ -46,11 +46,13 @@ from plem_runtime.control.trajectory import (
     INVALID_GOAL,
     INVALID_JOINTS,
     OLD_HEADER_TIMESTAMP,
+    MAX_DURATION,
     PATH_TOLERANCE_VIOLATED,
     SUCCESSFUL,
     Point,
     Trajectory,
     TrajectoryError,
+    duration_problem,
     shortest_angle,
     validate,
     wrap_points,
@@ -66,6 +68,25 @@ MOTION_MARGIN = 0.9  # move_to and braking run at 90% of the joint limits
 #: millisecond or so to it reads the smallest mismatch as a huge acceleration, and the goal
 #: was rejected ("acceleration 10.3 exceeds the limit 5.236").
 JOIN_MIN = 0.01
+
+
+def _times_problem(msg: m.FollowJointTrajectoryGoal) -> str | None:
+    """Every time of a goal bounded, before any arithmetic on it."""
+    problem = duration_problem("goal_time_tolerance", msg.goal_time_tolerance)
+    if problem:
+        return problem
+    stamp = msg.stamp
+    if isinstance(stamp, bool) or not isinstance(stamp, (int, float)) or \
+            not math.isfinite(stamp) or stamp < 0 or stamp > time.time() + MAX_DURATION:
+        return f"the header stamp is {stamp!r}: 0 (now) or a wall time in s, at most " \
+               f"{MAX_DURATION:g} s ahead"
+    for kind, tolerances in (("path", msg.path_tolerance), ("goal", msg.goal_tolerance)):
+        for t in tolerances:
+            for field in ("position", "velocity", "acceleration"):
+                x = getattr(t, field)
+                if not math.isfinite(x):
+                    return f"the {kind} tolerance {field} of '{t.name}' is {x}"
+    return None
 
 
 def _shift(points: list[Point], stamp: float, at: float | None = None) -> list[Point]:
@@ -193,6 +214,9 @@ class JointTrajectoryController:
         problem = self._check_joints(msg.joint_names)  # what is wrong with the goal first
         if problem:
             return self._reject(problem, INVALID_JOINTS)
+        problem = _times_problem(msg)
+        if problem:
+            return self._reject(problem, INVALID_GOAL)
         ok, why = self.accepting
         if not ok:
             return self._reject(why)

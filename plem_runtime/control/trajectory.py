@@ -167,6 +167,21 @@ class Trajectory:
         return pos, vel, acc
 
 
+#: s: the longest a trajectory (and a goal's time tolerance, or how far ahead its header
+#: stamp may lie) can be. A day: longer is a unit mistake, and 1e308 overflowed the
+#: interpolation (OverflowError, a traceback in the controller manager).
+MAX_DURATION = 86400.0
+
+
+def duration_problem(what: str, value, allow_zero: bool = True) -> str | None:
+    """Why ``value`` is not a usable duration in seconds, or None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+            not math.isfinite(value) or not (0 <= value <= MAX_DURATION) or \
+            (value == 0 and not allow_zero):
+        return f"{what} is {value!r}: a duration in s within [0, {MAX_DURATION:g}]"
+    return None
+
+
 def validate(joint_names: Sequence[str], points: Sequence[Point], known: dict[str, JointPlan],
              start_positions: Sequence[float], *, allow_nonzero_end_velocity: bool,
              start_velocities: Sequence[float] | None = None,
@@ -202,7 +217,10 @@ def validate(joint_names: Sequence[str], points: Sequence[Point], known: dict[st
         if p.accelerations is not None and p.velocities is None:
             raise TrajectoryError(f"point {k}: accelerations without velocities",
                                   INVALID_GOAL)
-        if not math.isfinite(p.time) or p.time < 0 or (k > 0 and p.time <= last):
+        if not math.isfinite(p.time) or not 0 <= p.time <= MAX_DURATION:
+            raise TrajectoryError(f"point {k}: time_from_start {p.time} s is outside [0, "
+                                  f"{MAX_DURATION:g}] s", INVALID_GOAL)
+        if k > 0 and p.time <= last:
             raise TrajectoryError(f"point {k}: time_from_start {p.time} s does not increase "
                                   f"strictly (previous {last} s)", INVALID_GOAL)
         last = p.time

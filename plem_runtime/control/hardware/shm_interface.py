@@ -160,7 +160,13 @@ class ShmHardwareInterface(SystemInterface):
                 return False, reason + "; reset it to BRAKED (RobotClient.set_mode('BRAKED', " \
                                        "reset=True)) once stopped, then request TRAJECTORY"
             if self.mode == "TRAJECTORY":
-                reason = "the RT driver's watchdog is holding"
+                # the mode is right: saying "request TRAJECTORY mode" here misled (issue 18)
+                return False, (
+                    "the robot is in TRAJECTORY mode, but the RT driver's watchdog is holding "
+                    "the arm: no fresh command from the controller manager within its "
+                    "watchdog_ms (a stalled or overloaded controller manager). It clears by "
+                    "itself once commands come again; retry the goal, and if it persists "
+                    "check the controller manager (`plem list`, its log)")
             return False, reason + "; request TRAJECTORY mode (plem_runtime.client " \
                                    "RobotClient.set_mode) first"
         return True, ""
