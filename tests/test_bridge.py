@@ -211,6 +211,78 @@ def test_a_rejected_published_trajectory_gets_a_status_error(robot):
         client.close()
 
 
+GOAL = "/wim/arm_controller/follow_joint_trajectory"
+
+
+def action(args: dict, id_: str = "bad") -> dict:
+    return {"op": "send_action_goal", "id": id_, "action": GOAL, "args": args}
+
+
+def traj(**point) -> dict:
+    return {"trajectory": {"joint_names": NAMES, "points": [
+        {"positions": HOME, "time_from_start": {"sec": 1, "nanosec": 0}, **point}]}}
+
+
+WRONG_TYPES = [
+    ("nested", '{"op": "publish", "topic": "/wim/robot_mode_command", "msg": ' +
+     "[" * 50000 + "]" * 50000 + "}"),
+    ("type 5", {"op": "subscribe", "topic": "/wim/joint_states", "type": 5}),
+    ("topic_type str", {"op": "call_service", "service": "/rosapi/topic_type", "args": "x"}),
+    ("topic_type num", {"op": "call_service", "service": "/rosapi/topic_type", "args": 5}),
+    ("service_type", {"op": "call_service", "service": "/rosapi/service_type",
+                      "args": {"service": 5}}),
+    ("joint_names 5", action({"trajectory": {"joint_names": 5, "points": []}})),
+    ("time str", action(traj(time_from_start="1"))),
+    ("time list", action(traj(time_from_start=[1, 0]))),
+    ("stamp str", action({"trajectory": {"header": {"stamp": "now"}, "joint_names": NAMES,
+                                         "points": []}})),
+    ("tolerance str", action({**traj(), "path_tolerance": [{"name": "joint0",
+                                                            "position": "0.1"}]})),
+    ("goal_time list", action({**traj(), "goal_time_tolerance": [1]})),
+    ("publish msg list", {"op": "publish", "topic": "/wim/arm_controller/joint_trajectory",
+                          "msg": [1, 2]}),
+    ("switch str", {"op": "call_service", "service":
+                    "/wim/controller_manager/switch_controller",
+                    "args": {"activate_controllers": "arm_controller"}}),
+    ("throttle str", {"op": "subscribe", "topic": "/wim/joint_states", "throttle_rate": "x"}),
+]
+
+
+@pytest.mark.parametrize("case,message", WRONG_TYPES, ids=[c for c, _ in WRONG_TYPES])
+def test_wrong_types_get_a_status_and_the_connection_lives(robot, case, message):
+    """Each of these closed the connection with 1011 and logged a traceback (issue 18)."""
+    import websockets.sync.client as wsc
+
+    with wsc.connect(f"ws://127.0.0.1:{robot.bridge_port}/", max_size=None) as ws:
+        ws.send(message if isinstance(message, str) else json.dumps(message))
+        replies = []
+        while not any(r["op"] == "status" for r in replies):
+            replies.append(json.loads(ws.recv(5)))
+        status = next(r for r in replies if r["op"] == "status")
+        assert status["level"] == "error" and "Traceback" not in status["msg"], status
+        ws.send(json.dumps({"op": "call_service", "id": "alive",
+                            "service": "/rosapi/get_time"}))
+        reply = next(r for r in (json.loads(ws.recv(5)) for _ in range(4))
+                     if r.get("id") == "alive")
+        assert reply["result"] is True
+    assert "connection handler failed" not in robot.text
+    assert "Traceback" not in robot.text
+
+
+def test_fragments_are_capped_across_ids(robot):
+    import websockets.sync.client as wsc
+    from websockets.exceptions import ConnectionClosed
+
+    part = "x" * (1024 * 1024)
+    with wsc.connect(f"ws://127.0.0.1:{robot.bridge_port}/", max_size=None) as ws:
+        with pytest.raises(ConnectionClosed) as info:
+            for n in range(40):  # never completed: each id holds its first part
+                ws.send(json.dumps({"op": "fragment", "id": f"f{n}", "num": 0, "total": 2,
+                                    "data": part}))
+            ws.recv(5)
+        assert info.value.rcvd.code == 1009, info.value
+
+
 def test_status_level_and_names_echoed_as_written(robot):
     import websockets.sync.client as wsc
 

@@ -12,7 +12,7 @@ name                                                       type                 
 ``/<robot>/diagnostics/rt_driver``                         plem_msgs/msg/LoopStats               ``plem/<robot>/diagnostics/rt_driver``
 ``/<robot>/supervisor/status``                             plem_msgs/msg/SupervisorStatus        ``plem/<robot>/supervisor/status``
 ``/<robot>/robot_mode_command`` (publish)                  plem_msgs/msg/ModeCommand             the RT driver's set_mode queryable
-``/<robot>/<controller>/joint_trajectory`` (publish)       trajectory_msgs/msg/JointTrajectory   a goal to the controller (fire and forget)
+``/<robot>/<controller>/joint_trajectory`` (publish)       trajectory_msgs/msg/JointTrajectory   a goal to the controller (a refusal: status)
 ``/<robot>/<controller>/follow_joint_trajectory``          control_msgs/action/FollowJoint...    the controller's goal/feedback/result/cancel
 ``/<robot>/controller_manager/list_controllers``           controller_manager_msgs/srv/List...   its queryable
 ``/<robot>/controller_manager/switch_controller``          controller_manager_msgs/srv/Switch... its queryable
@@ -22,6 +22,11 @@ name                                                       type                 
 ``/<robot>/planner/{plan,execute,ik,fk,named_states}``     plem_msgs/srv/...                     the planner's queryables, when it runs
 ``/rosapi/{topics,services,topic_type,service_type,...}``  rosapi/srv/...                        answered by the bridge itself
 =========================================================  ====================================  ===========================================
+
+Everything a client sends is typed first (``ros_messages``: the op envelopes and the ROS
+messages, through msgspec): a wrong field gets a status message at level error, and the
+connection lives. ``conversions`` maps the typed messages to the runtime's and back; the
+server (``server``) runs the protocol.
 
 May import: client, bus, description and the core. The process is ``nodes/bridge.py``.
 """

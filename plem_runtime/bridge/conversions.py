@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from plem_runtime.bridge import ros_messages as ros
 from plem_runtime.bus import messages as m
 
 
@@ -21,20 +22,6 @@ class ConversionError(ValueError):
 def stamp(t: float) -> dict[str, int]:
     sec = int(math.floor(t))
     return {"sec": sec, "nanosec": int(round((t - sec) * 1e9)) % 1_000_000_000}
-
-
-def duration_of(value: Any, field: str) -> float:
-    """A builtin_interfaces/Duration ({sec, nanosec}; ROS1's {secs, nsecs}) or seconds."""
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        return float(value)
-    if isinstance(value, dict):
-        unknown = set(value) - {"sec", "nanosec", "secs", "nsecs"}
-        if unknown:
-            raise ConversionError(f"{field}: unknown field(s) {', '.join(sorted(unknown))}")
-        sec = value.get("sec", value.get("secs", 0))
-        nsec = value.get("nanosec", value.get("nsecs", 0))
-        return float(sec) + float(nsec) / 1e9
-    raise ConversionError(f"{field}: expected a Duration {{sec, nanosec}}")
 
 
 def header(t: float, frame: str = "") -> dict:
@@ -110,96 +97,46 @@ def list_hardware(reply: m.ListHardwareReply) -> dict:
                                   "is_claimed": False} for i in reply.state_interfaces]}
 
 
-# --- incoming (ROS -> runtime) -------------------------------------------------------------------
-def _check(obj: Any, allowed: set[str], where: str) -> dict:
-    if not isinstance(obj, dict):
-        raise ConversionError(f"{where}: expected an object")
-    unknown = set(obj) - allowed
-    if unknown:
-        raise ConversionError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}")
-    return obj
+# --- incoming (ROS -> runtime): through the typed path of ros_messages -------------------------
+def _points(raw: list[ros.JointTrajectoryPoint]) -> list[m.TrajectoryPoint]:
+    return [m.TrajectoryPoint(positions=list(p.positions),
+                              velocities=list(p.velocities) or None,
+                              accelerations=list(p.accelerations) or None,
+                              time_from_start=ros.seconds(p.time_from_start)) for p in raw]
 
 
-def _floats(values: Any, where: str) -> list[float] | None:
-    if values is None or values == []:
-        return None
-    if not isinstance(values, list) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-        raise ConversionError(f"{where}: expected a list of numbers")
-    return [float(v) for v in values]
+def _tolerances(raw: list[ros.JointTolerance]) -> list[m.JointToleranceMsg]:
+    return [m.JointToleranceMsg(name=t.name, position=t.position, velocity=t.velocity,
+                                acceleration=t.acceleration) for t in raw]
 
 
-POINT_FIELDS = {"positions", "velocities", "accelerations", "effort", "time_from_start"}
-TOLERANCE_FIELDS = {"name", "position", "velocity", "acceleration"}
-
-
-def trajectory_goal(args: dict) -> m.FollowJointTrajectoryGoal:
-    """control_msgs/action/FollowJointTrajectory Goal."""
-    _check(args, {"trajectory", "multi_dof_trajectory", "path_tolerance", "goal_tolerance",
-                  "component_path_tolerance", "component_goal_tolerance",
-                  "goal_time_tolerance"}, "goal")
-    traj = _check(args.get("trajectory", {}), {"header", "joint_names", "points"},
-                  "goal.trajectory")
-    return m.FollowJointTrajectoryGoal(
-        joint_names=list(traj.get("joint_names", [])),
-        points=points(traj.get("points", []), "goal.trajectory.points"),
-        path_tolerance=tolerances(args.get("path_tolerance", []), "goal.path_tolerance"),
-        goal_tolerance=tolerances(args.get("goal_tolerance", []), "goal.goal_tolerance"),
-        goal_time_tolerance=duration_of(args.get("goal_time_tolerance", 0.0),
-                                        "goal.goal_time_tolerance"),
-        stamp=stamp_of(traj.get("header"), "goal.trajectory.header"))
-
-
-def joint_trajectory(msg: dict) -> m.FollowJointTrajectoryGoal:
-    """trajectory_msgs/msg/JointTrajectory (the JTC's topic interface)."""
-    _check(msg, {"header", "joint_names", "points"}, "msg")
-    return m.FollowJointTrajectoryGoal(joint_names=list(msg.get("joint_names", [])),
-                                       points=points(msg.get("points", []), "msg.points"),
-                                       stamp=stamp_of(msg.get("header"), "msg.header"))
-
-
-def stamp_of(hdr: Any, where: str) -> float:
+def _stamp(hdr: ros.Header | None) -> float:
     """header.stamp as wall time; a zero stamp (ROS2's "start now") gives 0."""
-    if not hdr:
-        return 0.0
-    if not isinstance(hdr, dict) or not isinstance(hdr.get("stamp", {}), dict):
-        raise ConversionError(f"{where}: expected {{stamp: {{sec, nanosec}}, frame_id}}")
-    return duration_of(hdr.get("stamp", {}), f"{where}.stamp")
+    return ros.seconds(hdr.stamp) if hdr is not None else 0.0
 
 
-def points(raw: Any, where: str) -> list[m.TrajectoryPoint]:
-    if not isinstance(raw, list):
-        raise ConversionError(f"{where}: expected a list")
-    out = []
-    for k, p in enumerate(raw):
-        _check(p, POINT_FIELDS, f"{where}[{k}]")
-        out.append(m.TrajectoryPoint(
-            positions=_floats(p.get("positions"), f"{where}[{k}].positions") or [],
-            velocities=_floats(p.get("velocities"), f"{where}[{k}].velocities"),
-            accelerations=_floats(p.get("accelerations"), f"{where}[{k}].accelerations"),
-            time_from_start=duration_of(p.get("time_from_start", 0.0),
-                                        f"{where}[{k}].time_from_start")))
-    return out
+def trajectory_goal(args: Any) -> m.FollowJointTrajectoryGoal:
+    """control_msgs/action/FollowJointTrajectory Goal."""
+    goal = ros.parse(args, ros.FollowJointTrajectoryGoal, "goal")
+    return m.FollowJointTrajectoryGoal(
+        joint_names=list(goal.trajectory.joint_names), points=_points(goal.trajectory.points),
+        path_tolerance=_tolerances(goal.path_tolerance),
+        goal_tolerance=_tolerances(goal.goal_tolerance),
+        goal_time_tolerance=ros.seconds(goal.goal_time_tolerance),
+        stamp=_stamp(goal.trajectory.header))
 
 
-def tolerances(raw: Any, where: str) -> list[m.JointToleranceMsg]:
-    if not isinstance(raw, list):
-        raise ConversionError(f"{where}: expected a list")
-    out = []
-    for k, t in enumerate(raw):
-        _check(t, TOLERANCE_FIELDS, f"{where}[{k}]")
-        out.append(m.JointToleranceMsg(name=str(t.get("name", "")),
-                                       position=float(t.get("position", 0.0)),
-                                       velocity=float(t.get("velocity", 0.0)),
-                                       acceleration=float(t.get("acceleration", 0.0))))
-    return out
+def joint_trajectory(msg: Any) -> m.FollowJointTrajectoryGoal:
+    """trajectory_msgs/msg/JointTrajectory (the JTC's topic interface)."""
+    traj = ros.parse(msg, ros.JointTrajectory, "msg")
+    return m.FollowJointTrajectoryGoal(joint_names=list(traj.joint_names),
+                                       points=_points(traj.points), stamp=_stamp(traj.header))
 
 
-def mode_command(msg: dict) -> m.SetModeRequest:
-    _check(msg, {"mode", "reset"}, "msg")
+def mode_command(msg: Any) -> m.SetModeRequest:
+    cmd = ros.parse(msg, ros.ModeCommand, "msg")
     try:
-        return m.SetModeRequest(mode=m.RobotMode(str(msg.get("mode", "")).upper()),
-                                reset=bool(msg.get("reset", False)))
+        return m.SetModeRequest(mode=m.RobotMode(cmd.mode.upper()), reset=cmd.reset)
     except ValueError:
-        raise ConversionError(f"msg.mode: unknown mode {msg.get('mode')!r} (one of "
+        raise ConversionError(f"msg.mode: unknown mode {cmd.mode!r} (one of "
                               f"{', '.join(x.value for x in m.RobotMode)})") from None

@@ -22,6 +22,7 @@ import asyncio
 import collections
 import hmac
 import logging
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +34,7 @@ from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.errors import ZenohError
 from plem_runtime.bridge import conversions as conv
+from plem_runtime.bridge import ros_messages as ros
 
 log = logging.getLogger("plem.bridge")
 LEVELS = {"info": 0, "warning": 1, "error": 2, "none": 3}
@@ -209,14 +211,11 @@ class Bridge:
             f"controller '{controller}' rejected the trajectory: {reply.reason}"
 
     def _switch(self, args: dict) -> dict:
-        conv._check(args, {"activate_controllers", "deactivate_controllers", "strictness",
-                           "activate_asap", "timeout", "start_controllers",
-                           "stop_controllers"}, "args")
+        req = ros.parse(args, ros.SwitchController, "args")
         reply = self.bus.request(keys.SWITCH_CONTROLLER, m.SwitchControllerRequest(
-            activate=list(args.get("activate_controllers", args.get("start_controllers", []))),
-            deactivate=list(args.get("deactivate_controllers",
-                                     args.get("stop_controllers", []))),
-            strictness="best_effort" if args.get("strictness", 2) == 1 else "strict"))
+            activate=list(req.activate_controllers or req.start_controllers),
+            deactivate=list(req.deactivate_controllers or req.stop_controllers),
+            strictness="best_effort" if req.strictness == 1 else "strict"))
         return {"ok": reply.ok, "message": reply.reason}
 
     def _set_mode(self, args: dict) -> dict:
@@ -238,17 +237,27 @@ class Bridge:
         return {"topics": ["/" + n for n in names], "types": [self.topics[n].type for n in names]}
 
     def _topic_type(self, args: dict) -> dict:
-        topic = self.topics.get(_norm(str(args.get("topic", ""))))
+        topic = self.topics.get(_norm(ros.parse(args, ros.TopicArgs, "args").topic))
         return {"type": topic.type if topic else ""}
 
     def _service_type(self, args: dict) -> dict:
-        svc = self.services.get(_norm(str(args.get("service", ""))))
+        svc = self.services.get(_norm(ros.parse(args, ros.ServiceArgs, "args").service))
         return {"type": svc[0] if svc else ""}
 
     def _get_time(self, args: dict) -> dict:
         t = conv.stamp(time.time())
         return {"time": {"sec": t["sec"], "nanosec": t["nanosec"], "secs": t["sec"],
                          "nsecs": t["nanosec"]}}
+
+
+#: fragmented messages one connection may have open at once
+MAX_PENDING_FRAGMENTED = 16
+
+
+def _id(msg: dict) -> str | None:
+    """A message's id as rosbridge echoes it (a string), or None."""
+    id_ = msg.get("id")
+    return None if id_ is None else str(id_)
 
 
 class ClientError(Exception):
@@ -269,6 +278,7 @@ class Session:
         self.subs: dict[str, list[Subscription]] = collections.defaultdict(list)
         self.goals: dict[str, Any] = {}  # rosbridge goal id -> GoalHandle
         self.fragments: dict[str, dict[int, str]] = {}
+        self.fragment_bytes = 0  # held by self.fragments, across all ids
         self.wakeup = asyncio.Event()
         self.tokens = bridge.config.rate_burst
         self.last_refill = time.monotonic()
@@ -362,13 +372,46 @@ class Session:
             msg = msgspec.json.decode(text)
         except msgspec.DecodeError as exc:
             raise ClientError(1007, f"malformed JSON: {exc}") from None
+        except RecursionError:  # deeply nested: valid JSON, but not a message
+            await self.status("error", f"the message nests deeper than {sys.getrecursionlimit()}"
+                                       " levels: not a rosbridge message")
+            return
         if not isinstance(msg, dict) or not isinstance(msg.get("op"), str):
             raise ClientError(1007, "a message must be a JSON object with an 'op'")
-        await self.dispatch(msg)
+        try:
+            await self.dispatch(msg)
+        except (ClientError, asyncio.CancelledError):
+            raise
+        except conv.ConversionError as exc:
+            await self.status("error", f"{msg['op']}: {exc}", _id(msg))
+        except Exception as exc:  # the last net: this connection lives, the reason is sent
+            if type(exc).__name__.startswith("ConnectionClosed"):
+                raise
+            log.warning("op '%s' failed: %s: %s", msg["op"], type(exc).__name__, exc)
+            await self.status("error", f"{msg['op']} failed: {type(exc).__name__}: {exc}",
+                              _id(msg))
 
     async def dispatch(self, msg: dict) -> None:
         op = msg["op"]
-        id_ = msg.get("id")
+        id_ = _id(msg)
+        envelope = ros.ENVELOPES.get(op)
+        if envelope is not None:  # every field the handlers read, typed, before they run
+            try:
+                ros.parse(msg, envelope, "$")
+            except conv.ConversionError as exc:
+                await self.status("error", f"{op}: {exc}", id_)
+                if op == "send_action_goal":
+                    await self.send({"op": "action_result", "action": str(msg.get("action")),
+                                     "id": id_, "values": {"error_code": -1,
+                                                           "error_string": str(exc)},
+                                     "status": conv.STATUS_ABORTED, "result": False})
+                elif op == "call_service":
+                    await self.send({"op": "service_response", "service":
+                                     str(msg.get("service")), "id": id_, "values": str(exc),
+                                     "result": False})
+                elif op == "fragment" or op == "auth":
+                    raise ClientError(1007, str(exc)) from None
+                return
         if op == "auth":
             return await self.auth(msg)
         if self.auth_required and self.role is None:
@@ -429,12 +472,20 @@ class Session:
             raise ClientError(1007, "a fragment needs id, num, total and data") from None
         if not 0 <= num < total <= 10000:
             raise ClientError(1007, "fragment numbers out of range")
+        if fid not in self.fragments and len(self.fragments) >= MAX_PENDING_FRAGMENTED:
+            raise ClientError(1009, f"more than {MAX_PENDING_FRAGMENTED} fragmented messages "
+                                    "pending at once")
         parts = self.fragments.setdefault(fid, {})
+        self.fragment_bytes += len(data) - len(parts.get(num, ""))
         parts[num] = data
-        if sum(len(p) for p in parts.values()) > self.bridge.config.max_message_bytes:
-            raise ClientError(1009, "fragmented message too large")
+        # the cap holds across every fragment id of the connection (40 ids of 3 MiB each
+        # once took the bridge from 75 to 199 MB)
+        if self.fragment_bytes > self.bridge.config.max_message_bytes:
+            raise ClientError(1009, "fragmented messages too large: more than "
+                                    f"{self.bridge.config.max_message_bytes} bytes pending")
         if len(parts) == total:
             del self.fragments[fid]
+            self.fragment_bytes -= sum(len(x) for x in parts.values())
             await self.handle("".join(parts[i] for i in range(total)))
 
     async def subscribe(self, msg: dict) -> None:
