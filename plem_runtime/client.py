@@ -32,6 +32,11 @@ from plem_runtime.errors import PlemError, ZenohError
 DEFAULT_CONTROLLER = "arm_controller"
 
 
+#: error_code of a goal whose controller manager vanished before it ended (not one of
+#: control_msgs' codes, which all come from a live server)
+SERVER_LOST = -100
+
+
 class GoalHandle:
     """One goal: its id, its feedback as it comes, its result, and cancel()."""
 
@@ -47,6 +52,8 @@ class GoalHandle:
         self._result: m.TrajectoryResult | None = None
         self._done = threading.Event()
         self._callbacks: list[Callable[[m.TrajectoryFeedback], None]] = []
+        #: the controller managers alive when it was accepted (liveliness token keys)
+        self.servers: set[str] = set()
         if not self.accepted:
             self._result = m.TrajectoryResult(goal_id="", status=m.GoalStatus.ABORTED,
                                               error_code=reply.error_code,
@@ -107,6 +114,7 @@ class RobotClient:
         self._latest: dict[str, object] = {}  # key -> the latest sample that decoded
         #: key -> samples skipped because they did not decode (someone else's bytes)
         self.undecodable: dict[str, int] = {}
+        self._servers: set[str] = set()  # the controller managers' liveliness token keys
 
     # the robot ----------------------------------------------------------------------------
     def set_mode(self, mode: str | m.RobotMode, reset: bool = False) -> m.SetModeReply:
@@ -192,12 +200,51 @@ class RobotClient:
         except ZenohError:
             return None
 
+    def _watch_servers(self) -> set[str]:
+        """The controller managers alive now (their liveliness token keys), watched from
+        here on: when one's token disappears (a crash at once; a hang once the supervisor
+        has killed it), every goal it held ends ABORTED, for its result is lost."""
+        import zenoh
+
+        spec = self.bus.key(keys.ALIVE, component="controller_manager", instance="*")
+        if "__servers__" not in self._subs:
+            def on_token(sample) -> None:
+                key = str(sample.key_expr)
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._servers.add(key)
+                    return
+                self._servers.discard(key)
+                for handle in list(self._goals.values()):
+                    if handle.servers and not handle.servers & self._servers:
+                        handle._finish(m.TrajectoryResult(
+                            goal_id=handle.goal_id, status=m.GoalStatus.ABORTED,
+                            error_code=SERVER_LOST,
+                            error_string=f"the controller manager that accepted the goal "
+                                         f"went away ({key.rsplit('/', 1)[-1]}: its "
+                                         "liveliness token disappeared) before the goal "
+                                         "ended; its result is lost, and the RT driver's "
+                                         "watchdog has stopped and holds the arm"))
+                        self._goals.pop(handle.goal_id, None)
+            self._subs["__servers__"] = self.bus.session.liveliness().declare_subscriber(
+                spec, on_token)
+            for reply in self.bus.session.liveliness().get(spec, timeout=1.0):
+                if reply.ok is not None:
+                    self._servers.add(str(reply.ok.key_expr))
+        return set(self._servers)
+
     def _send(self, spec, request, controller: str) -> GoalHandle:
         self._listen(controller)
+        servers = self._watch_servers()
         reply = self.bus.request(spec, request, controller=controller, timeout=self.timeout)
         handle = GoalHandle(self, controller, reply)
         if reply.accepted:
+            handle.servers = servers & self._servers or servers
             self._goals[reply.goal_id] = handle
+            if handle.servers and not handle.servers & self._servers:  # gone meanwhile
+                handle._finish(m.TrajectoryResult(
+                    goal_id=handle.goal_id, status=m.GoalStatus.ABORTED,
+                    error_code=SERVER_LOST, error_string="the controller manager went away "
+                                                         "just after accepting the goal"))
         return handle
 
     def follow_joint_trajectory(self, joint_names: Sequence[str],
@@ -294,7 +341,7 @@ class RobotClient:
         return self._planner(keys.FK, m.FkRequest(group=group, positions=positions))
 
     def close(self) -> None:
-        for sub in self._subs.values():
+        for sub in list(self._subs.values()):
             for s in (sub if isinstance(sub, tuple) else (sub,)):
                 try:
                     s.undeclare()
