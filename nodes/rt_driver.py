@@ -16,9 +16,13 @@ default 5 ms. Measured trade-offs are in tests/benchmarks/bench_rt_loop.py.
 from __future__ import annotations
 
 import contextlib
+import json
+import math
+import os
 import sys
 import threading
 import time
+from pathlib import Path
 
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
@@ -105,6 +109,47 @@ class Publisher(threading.Thread):
                 watchdog_trips=self.driver.watchdog_trips))
 
 
+SIM_STATE = "sim_state.json"  # in the launch folder: where a simulated arm stood
+
+
+def resume_simulation(backend, segment: Segment, plan, log) -> None:
+    """A simulated arm restarted with its RT driver resumes where it was, as a real arm's
+    encoders would report it (it reset to the start pose: a 0.8-1.2 rad step). Where it
+    was: the stale segment of a driver that died (SIGKILL, a hang), else the state the last
+    driver of this launch left at its stop. A new launch starts at the start pose."""
+    restore = getattr(backend, "restore", None)
+    if restore is None:
+        return
+    positions, source = segment.inherited_positions, "the stale segment"
+    if positions is None and plan.launch_dir:
+        try:
+            data = json.loads((Path(plan.launch_dir) / SIM_STATE).read_text())
+            if data.get("joints") == [j.name for j in plan.joints]:
+                positions, source = data["positions"], SIM_STATE
+        except (OSError, ValueError, KeyError, AttributeError):
+            positions = None
+    if positions is not None and len(positions) == plan.dof and \
+            all(isinstance(x, (int, float)) and math.isfinite(x) for x in positions):
+        restore(positions)
+        log.info("the simulated arm resumes where it was (from %s)", source)
+
+
+def keep_simulation(backend, plan, log) -> None:
+    """At the driver's stop: write where the simulated arm stands, for the next driver of
+    this launch (atomically: a half-written file is never read)."""
+    positions = getattr(backend, "positions", None)
+    if positions is None or getattr(backend, "restore", None) is None or not plan.launch_dir:
+        return
+    path = Path(plan.launch_dir) / SIM_STATE
+    tmp = path.with_suffix(".tmp")
+    try:
+        tmp.write_text(json.dumps({"joints": [j.name for j in plan.joints],
+                                   "positions": positions()}))
+        os.replace(tmp, path)
+    except OSError as exc:
+        log.warning("could not keep the simulated arm's state in %s: %s", path, exc)
+
+
 def work(ctx: NodeContext) -> int:
     plan, log = ctx.plan, ctx.log
     config = load_config(RtDriverConfig, ctx.params, where=NAME)
@@ -118,8 +163,10 @@ def work(ctx: NodeContext) -> int:
         ctx.last_resort.append(segment.unlink_if_ours)
         backend = backend_cls(plan.joints, {"period": 1.0 / config.rate,
                                             **config.backend_params})
+        resume_simulation(backend, segment, plan, log)
         backend.connect()
         stack.callback(backend.disconnect)
+        stack.callback(keep_simulation, backend, plan, log)
         driver = RtDriver(config, plan.joints, segment, backend)
         bus = stack.enter_context(Bus.for_plan(plan, NAME))
         timer = LoopTimer(config.rate, mode=config.timing, spin_us=config.spin_us,

@@ -60,6 +60,7 @@ refused on a DOF or layout-version mismatch.
 
 from __future__ import annotations
 
+import math
 import mmap
 import os
 import re
@@ -268,6 +269,9 @@ class Segment:
         self.command = CommandBlock(self.buf, self.words, layout.command_offset,
                                     struct.Struct(f"<QQII{4 * n}d"), n)
         self._closed = False
+        #: the last measured positions in a stale segment this one replaced (a driver that
+        #: died without cleaning up): where the arm was, for a simulated backend to resume
+        self.inherited_positions: tuple[float, ...] | None = None
 
     # header fields ----------------------------------------------------------------------
     @property
@@ -317,6 +321,7 @@ class Segment:
         name = segment_name(robot)
         path = SHM_DIR / name
         layout = Layout(dof)
+        inherited = None
         for _ in range(3):
             existing = inspect_segment(path)
             if existing is not None:
@@ -331,6 +336,8 @@ class Segment:
                 if log is not None:
                     log.warning("reclaiming stale shared-memory segment %s left by pid %s "
                                 "(no longer running)", path, pid)
+                left = last_positions(path, dof)
+                inherited = left if left is not None else inherited
                 try:
                     path.unlink()
                 except FileNotFoundError:
@@ -357,7 +364,9 @@ class Segment:
                 except OSError:
                     pass
                 raise
-            return cls(robot, path, fd, mm, layout, owner=True)
+            seg = cls(robot, path, fd, mm, layout, owner=True)
+            seg.inherited_positions = inherited
+            return seg
         raise IpcError(f"Could not create the segment of robot '{robot}'",
                        what="Exclusive creation of the shared-memory segment",
                        why=f"{path} kept being recreated by another process",
@@ -478,6 +487,28 @@ def inspect_segment(path: Path) -> tuple[int, int, bool] | None:
         return (0, 0, False)
     pid, ticks = fields[3], fields[10]
     return pid, ticks, owner_alive(pid, ticks)
+
+
+def last_positions(path: Path, dof: int) -> tuple[float, ...] | None:
+    """The measured positions in a (stale) segment's state block: None when the file is not
+    a segment of this layout and DOF, or its last write was torn (the writer died in it)."""
+    layout = Layout(dof)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(layout.size)
+    except OSError:
+        return None
+    if len(raw) < layout.size or len(raw) < _HEADER.size:
+        return None
+    fields = _HEADER.unpack_from(raw, 0)
+    if fields[0] != MAGIC or fields[1] != LAYOUT_VERSION or fields[2] != dof:
+        return None
+    seq = struct.unpack_from("<Q", raw, layout.state_offset)[0]
+    if seq == 0 or seq & 1:
+        return None
+    values = struct.unpack_from(f"<QdQIIII{3 * dof}d", raw, layout.state_offset + 8)
+    positions = tuple(values[7:7 + dof])
+    return positions if all(math.isfinite(x) for x in positions) else None
 
 
 def monotonic_ns() -> int:

@@ -53,6 +53,16 @@ class SimulatedArm:
         #: The driver's cycle (s): commands are one cycle apart, for the velocity feedforward.
         self.period = float((params or {}).get("period", 0.001))
 
+    def restore(self, positions: Sequence[float]) -> None:
+        """Resume at ``positions`` (at rest): where the arm was when the previous RT driver
+        stopped or died, as a real arm's encoders would report it after a restart."""
+        for i, x in enumerate(list(positions)[:len(self.p)]):
+            self.p[i] = self.cmd[i] = min(max(float(x), self.lo[i]), self.hi[i])
+            self.v[i] = self.acc[i] = self.cmd_v[i] = 0.0
+
+    def positions(self) -> list[float]:
+        return list(self.p)
+
     def connect(self) -> None:
         self.connected = True
 

@@ -1,15 +1,17 @@
-"""No request without an answer: a goal whose controller manager dies ends ABORTED, in the
+"""Honest answers across restarts: a goal whose controller manager dies ends ABORTED, in the
 Python client and through the bridge (issue 18: it waited for ever, and GoalHandle.result
-raised TimeoutError after its timeout)."""
+raised TimeoutError after its timeout); a restarted RT driver finds the simulated arm where
+it was."""
 
 import json
 import os
 import signal
+import time
 from pathlib import Path
 
 import pytest
 
-from conftest import Launch, free_port, node_pids, trajectory_mode
+from conftest import Launch, free_port, node_pids, trajectory_mode, wait_for
 from plem_runtime.bus import messages as m
 from plem_runtime.client import SERVER_LOST, RobotClient
 
@@ -72,4 +74,32 @@ def test_a_goal_whose_controller_manager_dies_ends_aborted(tmp_path, via, sig):
                     os.kill(cm, signal.SIGCONT)
                 except ProcessLookupError:
                     pass
+            client.close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_a_restarted_rt_driver_keeps_the_simulated_arm_where_it_was(tmp_path, sig):
+    """After an RT driver restart the simulated joints reset to the start pose, a 0.8-1.2 rad
+    step (issue 18). A crash leaves its stale segment, a stop its state in the launch
+    folder: the next driver resumes there."""
+    with Launch(tmp_path, "ai_server:=false", "planner:=false", "bridge:=false") as launch:
+        launch.ready()
+        client = RobotClient("wim", connect=[launch.endpoint])
+        try:
+            trajectory_mode(client)
+            start = client.joint_state().position
+            target = list(start)
+            target[0] += 0.6
+            target[1] -= 0.4
+            assert client.move_to(target).result(timeout=20).status is \
+                m.GoalStatus.SUCCEEDED
+            rt = component_pid(launch, "rt_driver")
+            os.kill(rt, sig)
+            wait_for(lambda: [p for p in node_pids(str(launch.root)) if p != rt and
+                              "nodes.rt_driver" in Path(f"/proc/{p}/cmdline").read_bytes()
+                              .decode(errors="replace")], 30, what="a new RT driver")
+            launch.wait_line("the simulated arm resumes where it was", 30)
+            after = client.joint_state(newer_than=time.time() + 0.5).position
+            assert max(abs(a - b) for a, b in zip(after, target)) < 1e-3, (after, target)
+        finally:
             client.close()
