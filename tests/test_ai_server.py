@@ -362,7 +362,7 @@ def test_zenoh_infer_and_two_openpi_clients_at_once(robot):
     bad = OpenpiClient(uri)
     with pytest.raises(OpenpiError) as info:
         bad.infer({"observation/state": np.zeros(2, dtype=np.float32)})
-    assert "Traceback" in str(info.value) and "this robot has" in str(info.value)
+    assert "Traceback" not in str(info.value) and "this robot has" in str(info.value)
 
 
 def test_remote_openpi_policy_against_a_test_server(robot):
@@ -495,7 +495,8 @@ def test_openpi_client_unchanged_against_the_ai_server(tmp_path, make_pkg, openp
     assert seen["shape"] == [10, 6] and seen["dtype"] == "float32"
     assert seen["first"] == pytest.approx([0.1] * 6)
     assert "infer_ms" in seen["timing"]
-    assert "Traceback" in seen["error"] and "this robot has 6 joints" in seen["error"]
+    # openpi's way (a text frame, then close 1011), with the reason and not our traceback
+    assert "Traceback" not in seen["error"] and "this robot has 6 joints" in seen["error"]
     assert seen["close_code"] == 1011
     assert seen["healthz"] == "OK\n"
 

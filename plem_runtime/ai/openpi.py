@@ -24,7 +24,6 @@ import hmac
 import http
 import logging
 import time
-import traceback
 from typing import Any, Callable
 
 import msgpack
@@ -130,14 +129,17 @@ class OpenpiServer:
                     prev_total = time.monotonic() - start
                 except websockets.ConnectionClosed:
                     return
-                except Exception:
+                except Exception as exc:
+                    # as openpi's server: a text frame with the error, then close (its client
+                    # raises on a text frame). The text says what was wrong with the request,
+                    # not the server's traceback (which told a stranger our internals).
                     self.errors += 1
-                    text = traceback.format_exc()
-                    log.warning("openpi request failed: %s", text.strip().splitlines()[-1])
+                    text = f"openpi request failed: {type(exc).__name__}: {exc}"[:2000]
+                    log.warning("%s", text)
                     try:
                         await ws.send(text)
-                        await ws.close(code=1011, reason="Internal server error. Traceback "
-                                                         "included in previous frame.")
+                        await ws.close(code=1011, reason="Request failed. The reason is in "
+                                                         "the previous frame.")
                     except websockets.ConnectionClosed:
                         pass
                     return

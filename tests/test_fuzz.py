@@ -1,0 +1,416 @@
+"""Seeded mutation fuzzing of every external surface, as an attacker and a careless user
+would try it (issue 18): the validator, the bridge, openpi and the Zenoh keys of a running
+robot. Asserted: 0 tracebacks, 0 hangs (every request answered in time), 0 components
+restarted, and 0 joint states beyond the limits while it runs.
+
+The seeds are fixed, so a failure replays; ``PLEM_FUZZ_SEED`` picks another run. Each test
+prints its counts (``pytest -s`` shows them)."""
+
+import copy
+import json
+import math
+import os
+import random
+import shutil
+import signal
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from conftest import Launch, free_port, run_plem, wait_for, write_package
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import Bus
+from plem_runtime.description.builtin_robots import arm_spec
+from plem_runtime.description.scaffold import render
+from plem_runtime.description.loader import inspect
+
+SEED = int(os.environ.get("PLEM_FUZZ_SEED", "18"))
+ODD = [5, -1, 0, 1e308, -1e308, "x", "", "NaN", [], {}, None, True, [1] * 50,
+       {"a": {"b": [1, "2"]}}, "\x07\x1a", "é" * 10, 2 ** 70]
+
+
+def mutate_value(rng: random.Random, value):
+    choice = rng.random()
+    if choice < 0.7:
+        return copy.deepcopy(rng.choice(ODD))
+    if choice < 0.8 and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return value * rng.choice([1e6, -1, 1e-9])
+    if choice < 0.9:
+        nested = value
+        for _ in range(rng.randint(2, 40)):
+            nested = [nested]
+        return nested
+    return {"unknown_field": value}
+
+
+def paths(obj, prefix=()):
+    yield prefix
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from paths(v, prefix + (k,))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield from paths(v, prefix + (i,))
+
+
+def mutate(rng: random.Random, obj):
+    """A copy of a JSON-like ``obj`` with one to three fields changed, removed or added."""
+    obj = json.loads(json.dumps(obj))
+    for _ in range(rng.randint(1, 3)):
+        where = rng.choice([p for p in paths(obj) if p])
+        parent = obj
+        for k in where[:-1]:
+            parent = parent[k]
+        last = where[-1]
+        action = rng.random()
+        if action < 0.15 and isinstance(parent, dict):
+            del parent[last]
+            if not parent:
+                break
+        elif action < 0.25 and isinstance(parent, dict):
+            parent[f"bogus{rng.randint(0, 9)}"] = rng.choice(ODD)
+        else:
+            parent[last] = mutate_value(rng, parent[last])
+    return obj
+
+
+def mutate_bytes(rng: random.Random, raw: bytes) -> bytes:
+    data = bytearray(raw)
+    for _ in range(rng.randint(1, 4)):
+        k = rng.random()
+        pos = rng.randrange(len(data) + 1)
+        if k < 0.3 and data:
+            data[min(pos, len(data) - 1)] = rng.randrange(256)
+        elif k < 0.5:
+            data[pos:pos] = bytes([rng.choice([0x07, 0x1a, 0x00, 0xff, 0x0c])])
+        elif k < 0.7:
+            data = data[:pos]
+        else:
+            data[pos:pos] = rng.choice([b"{", b"]", b"\"", b"\\u0000", b"1e999", b"-"])
+    return bytes(data)
+
+
+def mutate_text(rng: random.Random, text: str) -> str:
+    """Line-level damage a careless edit makes: a line duplicated, dropped, re-indented, a
+    number replaced, a byte that is no text."""
+    lines = text.splitlines()
+    for _ in range(rng.randint(1, 3)):
+        if not lines:
+            break
+        i = rng.randrange(len(lines))
+        k = rng.random()
+        if k < 0.2:
+            lines.insert(i, lines[i])  # a duplicated key, often
+        elif k < 0.35:
+            del lines[i]
+        elif k < 0.5:
+            lines[i] = "\t" + lines[i]
+        elif k < 0.7:
+            lines[i] = "".join(c if not c.isdigit() else rng.choice("x-9.e")
+                               for c in lines[i])
+        elif k < 0.8:
+            lines[i] = lines[i] + rng.choice(["\x07", "\x1a", " &a", " *a", ": :", " !!python/"
+                                              "object:os.system"])
+        else:
+            lines[i] = lines[i][:rng.randrange(len(lines[i]) + 1)]
+    return "\n".join(lines) + "\n"
+
+
+class Deadline(Exception):
+    pass
+
+
+def with_deadline(seconds: float, fn, *args):
+    """``fn(*args)``, or Deadline when it runs longer (a hang, in process)."""
+    def on_alarm(signum, frame):
+        raise Deadline(f"still running after {seconds} s")
+    old = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        return fn(*args)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+# --- the validator -----------------------------------------------------------------------------
+MUTATED_FILES = ("config/joint_limits.yaml", "config/kinematics.yaml",
+                 "urdf/fuzzbot.urdf.xacro", "urdf/fuzzbot.ros2_control.xacro",
+                 "srdf/fuzzbot.srdf", "package.xml", "PLEM_COMPAT_VERSION")
+
+
+def test_the_validator_never_tracebacks_or_hangs(tmp_path):
+    rng = random.Random(SEED)
+    files = render(arm_spec("indy7_v2", robot="fuzzbot", package="fuzzbot_description"))
+    targets = [f for f in MUTATED_FILES if f in files]
+    counts = {"cases": 0, "errors": 0, "warnings only": 0, "clean": 0}
+    failures = []
+    for case in range(120):
+        pkg = tmp_path / f"case{case}" / "fuzzbot_description"
+        changed = dict(files)
+        for rel in rng.sample(targets, rng.randint(1, 2)):
+            text = changed[rel]
+            changed[rel] = mutate_text(rng, text) if rng.random() < 0.6 else \
+                mutate_bytes(rng, text.encode()).decode("utf-8", errors="surrogateescape")
+        for rel, text in changed.items():
+            path = pkg / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(text.encode("utf-8", errors="surrogateescape"))
+        try:
+            report = with_deadline(20.0, inspect, str(pkg))
+        except Exception as exc:  # a traceback a user would see, or a hang
+            failures.append((case, f"{type(exc).__name__}: {exc}"))
+            continue
+        counts["cases"] += 1
+        errors = [f for f in report.findings if f.severity.value == "error"]
+        counts["errors" if errors else "warnings only" if report.findings else "clean"] += 1
+        for f in report.findings:  # every finding is the WHAT/WHY/HOW format
+            assert f.render().strip() and f.code.startswith("PLEM"), f
+        shutil.rmtree(pkg.parent)
+    print(f"\nvalidator fuzz: {counts}")
+    assert not failures, failures[:5]
+    assert counts["errors"] > 30  # the mutations do break packages (not a test of nothing)
+    # and through the command line, as users run it: valid JSON, exit 0 or 1, no traceback
+    for case in range(6):
+        pkg = tmp_path / f"cli{case}" / "fuzzbot_description"
+        changed = dict(files)
+        rel = targets[case % len(targets)]
+        changed[rel] = mutate_text(rng, changed[rel])
+        write_package(pkg, changed)
+        proc = run_plem("validate-description", str(pkg), "--json", timeout=60)
+        assert proc.returncode in (0, 1) and "Traceback" not in proc.stdout + proc.stderr, \
+            proc.stderr
+        json.loads(proc.stdout)
+
+
+# --- a running robot: the bridge, openpi, the Zenoh keys ----------------------------------------
+@pytest.fixture(scope="module")
+def robot(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("fuzz")
+    port = free_port()
+    launch = Launch(tmp, f"bridge_port:={port}", env={"PLEM_BRIDGE_READONLY_TOKEN": ""})
+    launch.ready(60)
+    launch.bridge_port = port
+    bus = Bus.open("wim", connect=[launch.endpoint])
+    launch.limits = {j.name: j for j in bus.request(keys.JOINT_LIMITS,
+                                                    m.EmptyRequest()).joints}
+    launch.beyond = []  # joint states beyond the limits, as they came
+    launch.states = 0
+
+    def on_state(msg: m.JointState) -> None:
+        launch.states += 1
+        for name, x, v in zip(msg.name, msg.position, msg.velocity):
+            lim = launch.limits[name]
+            if not math.isfinite(x) or (lim.min_position is not None and not
+                                        lim.min_position - 1e-6 <= x <= lim.max_position + 1e-6) \
+                    or abs(v) > lim.max_velocity * 1.02:
+                launch.beyond.append((name, x, v))
+    bus.subscribe(keys.JOINT_STATES, on_state)
+    assert bus.request(keys.SET_MODE, m.SetModeRequest(mode=m.RobotMode.TRAJECTORY)).accepted
+    launch.bus = bus
+    yield launch
+    bus.close()
+    launch.stop()
+
+
+def assert_robot_unharmed(robot, since_line: int) -> None:
+    out = robot.output[since_line:]
+    text = "\n".join(out)
+    assert "Traceback" not in text, text[-3000:]
+    assert not [ln for ln in out if "restarting" in ln or "not ready" in ln], text[-3000:]
+    assert not robot.beyond, robot.beyond[:5]
+    assert robot.proc.poll() is None
+
+
+VALID_BRIDGE = [
+    {"op": "subscribe", "topic": "/wim/joint_states", "type": "sensor_msgs/msg/JointState",
+     "throttle_rate": 100, "queue_length": 1},
+    {"op": "call_service", "service": "/rosapi/topic_type", "args": {"topic": "/wim/joint_states"}},
+    {"op": "call_service", "service": "/wim/controller_manager/switch_controller",
+     "args": {"activate_controllers": [], "deactivate_controllers": [], "strictness": 2}},
+    {"op": "publish", "topic": "/wim/arm_controller/joint_trajectory",
+     "msg": {"joint_names": [f"joint{i}" for i in range(6)], "points": [
+         {"positions": [0.0, 0.0, -1.57, 0.0, -1.57, 0.0],
+          "time_from_start": {"sec": 2, "nanosec": 0}}]}},
+    {"op": "send_action_goal", "action": "/wim/arm_controller/follow_joint_trajectory",
+     "feedback": False,
+     "args": {"trajectory": {"joint_names": [f"joint{i}" for i in range(6)],
+                             "points": [{"positions": [0.1, 0.0, -1.57, 0.0, -1.57, 0.0],
+                                         "time_from_start": {"sec": 2, "nanosec": 0}}]},
+              "goal_time_tolerance": {"sec": 1, "nanosec": 0},
+              "path_tolerance": [{"name": "joint0", "position": 0.5}]}},
+    {"op": "cancel_action_goal", "action": "/wim/arm_controller/follow_joint_trajectory"},
+    {"op": "call_service", "service": "/wim/planner/fk",
+     "args": {"joint_positions": {"joint0": 0.1}}},
+    {"op": "fragment", "id": "f", "num": 0, "total": 2, "data": "{\"op\":"},
+    {"op": "set_level", "level": "warning"},
+]
+
+
+def test_the_bridge_answers_every_hostile_message_and_lives(robot):
+    import websockets.sync.client as wsc
+    from websockets.exceptions import ConnectionClosed
+
+    rng = random.Random(SEED + 1)
+    since = len(robot.output)
+    counts = {"sent": 0, "status": 0, "closed by policy": 0}
+    uri = f"ws://127.0.0.1:{robot.bridge_port}/"
+    cases = iter(range(150))
+    more = True
+    while more:
+        with wsc.connect(uri, max_size=None) as ws:
+            for case in cases:
+                base = rng.choice(VALID_BRIDGE)
+                msg = dict(mutate(rng, base), id=f"c{case}")
+                if not isinstance(msg.get("op"), str) or msg.get("op") == "set_level":
+                    msg["op"] = base["op"]
+                raw = json.dumps(msg)
+                if rng.random() < 0.15:
+                    raw = mutate_bytes(rng, raw.encode()).decode("utf-8", errors="replace")
+                try:
+                    ws.send(raw)
+                    counts["sent"] += 1
+                    # every message is answered or ignored; the connection must still serve
+                    ws.send(json.dumps({"op": "call_service", "id": f"alive{case}",
+                                        "service": "/rosapi/get_time"}))
+                    while True:
+                        reply = json.loads(ws.recv(10))
+                        counts["status"] += reply.get("op") == "status"
+                        if reply.get("id") == f"alive{case}":
+                            assert reply["result"] is True
+                            break
+                except ConnectionClosed as exc:
+                    # closing is the documented answer to malformed JSON, an oversized or
+                    # fragmented-too-large message and a rate beyond the limit: never 1011
+                    code = exc.rcvd.code if exc.rcvd else None
+                    assert code in (1007, 1008, 1009), (code, raw[:300])
+                    counts["closed by policy"] += 1
+                    break
+            else:
+                more = False
+    print(f"\nbridge fuzz: {counts}")
+    assert counts["status"] > 20
+    assert_robot_unharmed(robot, since)
+
+
+def test_openpi_answers_every_hostile_frame_and_lives(robot):
+    import numpy as np
+    import websockets.sync.client as wsc
+    from websockets.exceptions import ConnectionClosed
+
+    from plem_runtime.ai.openpi import OpenpiClient, packb
+
+    rng = random.Random(SEED + 2)
+    since = len(robot.output)
+    uri = f"ws://127.0.0.1:{robot.ai_port}"
+    state = np.zeros(6, dtype=np.float32)
+    counts = {"frames": 0, "answered": 0, "refused": 0}
+    for case in range(60):
+        frame_kind = rng.random()
+        if frame_kind < 0.25:
+            frame = bytes(rng.randrange(256) for _ in range(rng.randint(0, 64)))
+        elif frame_kind < 0.35:
+            frame = "a text frame"
+        else:
+            obs = {"observation/state": rng.choice([
+                state, state[:3], np.full(6, np.nan, dtype=np.float32), "x", 5, [1, 2],
+                np.zeros((6, 6)), np.zeros(6, dtype=np.complex64).real]),
+                   "prompt": rng.choice(["wave", 5, None, "é" * 100])}
+            if rng.random() < 0.3:
+                obs = rng.choice([[1, 2], "x", {b"\x00": 1}, {"observation/state": {}}])
+            frame = packb(obs)
+            if rng.random() < 0.3:
+                frame = mutate_bytes(rng, frame)
+        with wsc.connect(uri, max_size=None) as ws:
+            ws.recv(5)  # the metadata
+            ws.send(frame)
+            counts["frames"] += 1
+            try:
+                reply = ws.recv(10)
+                if isinstance(reply, str):
+                    assert "Traceback" not in reply, reply
+                    counts["refused"] += 1
+                else:
+                    counts["answered"] += 1
+            except ConnectionClosed:
+                counts["refused"] += 1
+    client = OpenpiClient(uri)  # and it still serves
+    try:
+        assert client.infer({"observation/state": state})["actions"].shape[1] == 6
+    finally:
+        client.close()
+    print(f"\nopenpi fuzz: {counts}")
+    assert counts["refused"] > 10 and counts["answered"] > 0
+    assert_robot_unharmed(robot, since)
+
+
+def valid_requests(robot) -> list[tuple[keys.KeySpec, dict, dict]]:
+    names = list(robot.limits)
+    home = [0.0, 0.0, -1.57, 0.0, -1.57, 0.0]
+    obs = {"stamp": time.time(), "joint_names": names, "positions": home,
+           "velocities": [0.0] * 6, "efforts": [0.0] * 6}
+    c = {"controller": "arm_controller"}
+    return [
+        (keys.SET_MODE, {"mode": "TRAJECTORY", "reset": False}, {}),
+        (keys.MOVE_TO, {"joint_names": names[:2], "positions": [0.1, 0.0],
+                        "velocity_scaling": 0.5, "acceleration_scaling": 0.5}, c),
+        (keys.FJT_GOAL, {"joint_names": names, "points": [
+            {"positions": home, "velocities": [0.0] * 6, "time_from_start": 2.0}],
+            "goal_time_tolerance": 1.0, "stamp": 0.0}, c),
+        (keys.FJT_CANCEL, {"goal_id": "nope"}, c),
+        (keys.FJT_RESULT_QUERY, {}, {**c, "goal_id": "nope"}),
+        (keys.SWITCH_CONTROLLER, {"activate": [], "deactivate": [], "strictness": "strict"},
+         {}),
+        (keys.LIST_CONTROLLERS, {}, {}),
+        (keys.FK, {"joint_positions": {"joint0": 0.1}}, {}),
+        (keys.IK, {"group": "arm", "pose": {"position": [0.3, 0.0, 0.5],
+                                            "orientation": [0, 0, 0, 1]}}, {}),
+        (keys.PLAN, {"group": "arm", "joint_positions": {"joint0": 0.2}}, {}),
+        (keys.AI_INFER, {"observation": obs}, {}),
+        (keys.AI_START, {"policy": "replay", "params": {"file": "/dev/zero"}}, {}),
+        (keys.AI_STOP, {}, {}),
+        (keys.JOINT_LIMITS, {}, {}),
+    ]
+
+
+def test_the_zenoh_keys_answer_every_hostile_request(robot):
+    rng = random.Random(SEED + 3)
+    since = len(robot.output)
+    session = robot.bus.session
+    requests = valid_requests(robot)
+    counts = {"queries": 0, "ok replies": 0, "error replies": 0, "puts": 0}
+    unanswered = []
+    for case in range(200):
+        spec, body, fields = rng.choice(requests)
+        payload = json.dumps(mutate(rng, body) if body and rng.random() < 0.85 else body)
+        raw = payload.encode()
+        if rng.random() < 0.2:
+            raw = mutate_bytes(rng, raw)
+        key = robot.bus.key(spec, **fields)
+        replies = list(session.get(key, payload=raw, timeout=5.0))
+        counts["queries"] += 1
+        if not replies:
+            unanswered.append((key, raw[:200]))
+        for reply in replies:
+            counts["ok replies" if reply.ok is not None else "error replies"] += 1
+    # puts, where anyone may put: the state keys others read, and the query keys themselves
+    for case in range(120):
+        spec = rng.choice([keys.JOINT_STATES, keys.ROBOT_STATE, keys.AI_STATUS,
+                           keys.SUPERVISOR_STATUS, keys.SET_MODE, keys.FJT_GOAL])
+        key = robot.bus.key(spec, controller="arm_controller")
+        body = msgspec.json.encode({"stamp": time.time(), "name": ["joint0"],
+                                    "position": [1e308], "mode": "TRAJECTORY"})
+        session.put(key, mutate_bytes(rng, body) if rng.random() < 0.5 else body)
+        counts["puts"] += 1
+    robot.bus.request(keys.AI_STOP, m.EmptyRequest(), timeout=10)
+    # still serving, and every state seen in the meantime within the limits
+    seen = robot.states
+    wait_for(lambda: robot.states > seen + 10, 10, what="joint states after the fuzz")
+    print(f"\nzenoh fuzz: {counts}")
+    assert not unanswered, unanswered[:5]
+    assert counts["error replies"] > 50
+    assert_robot_unharmed(robot, since)
