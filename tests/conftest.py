@@ -18,6 +18,21 @@ CORPUS = ROOT.parent / "shared" / "corpus"
 sys.path.insert(0, str(Path(__file__).parent))
 
 
+#: The start of a roslibpy script run as its own process (roslibpy's twisted reactor runs
+#: once per process): imports and a wait_for of its own.
+ROSLIBPY_PRELUDE = textwrap.dedent("""
+    import json, sys, time
+    import roslibpy
+
+    def wait_for(cond, timeout=20):
+        end = time.monotonic() + timeout
+        while not cond():
+            if time.monotonic() > end:
+                raise SystemExit("timed out")
+            time.sleep(0.02)
+""")
+
+
 def write_package(root: Path, files: dict[str, str]) -> None:
     for rel, text in files.items():
         path = root / rel

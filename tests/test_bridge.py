@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from conftest import Launch, free_port
+from conftest import ROSLIBPY_PRELUDE, Launch, free_port
 from plem_runtime.client import RobotClient
 
 roslibpy = pytest.importorskip("roslibpy")
@@ -29,16 +29,7 @@ def robot(tmp_path_factory):
     launch.stop()
 
 
-ROSLIBPY_SCRIPT = textwrap.dedent("""
-    import json, sys, time
-    import roslibpy
-
-    def wait_for(cond, timeout=20):
-        end = time.monotonic() + timeout
-        while not cond():
-            if time.monotonic() > end:
-                raise SystemExit("timed out")
-            time.sleep(0.02)
+ROSLIBPY_SCRIPT = ROSLIBPY_PRELUDE + textwrap.dedent("""
 
     port, robot = int(sys.argv[1]), sys.argv[2]
     names = [f"joint{i}" for i in range(6)]

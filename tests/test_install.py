@@ -13,7 +13,8 @@ import pytest
 
 from conftest import ROOT, Launch, clean_env, node_pids
 
-COMPONENTS = ("rt_driver", "controller_manager", "planner", "bridge", "ai_server")
+COMPONENTS = ("rt_driver", "controller_manager", "planner", "robot_state_publisher", "bridge",
+              "ai_server")
 
 
 @pytest.fixture(scope="module")

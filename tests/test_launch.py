@@ -161,11 +161,12 @@ def test_planner_true_without_srdf_is_an_error(tmp_path, make_pkg):
 
 def test_switches(tmp_path):
     with Launch(tmp_path, "controller_manager:=false", "planner:=false", "bridge:=false",
-                "ai_server:=false") as launch:
+                "ai_server:=false", "robot_state_publisher:=false") as launch:
         launch.ready()
         st = states(launch, "wim")
         assert st == {"rt_driver": "running", "controller_manager": "stopped",
-                      "planner": "stopped", "bridge": "stopped", "ai_server": "stopped"}
+                      "planner": "stopped", "robot_state_publisher": "stopped",
+                      "bridge": "stopped", "ai_server": "stopped"}
         assert "controller_manager:=false" in launch.text
 
 

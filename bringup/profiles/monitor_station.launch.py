@@ -15,7 +15,7 @@ def generate_bringup() -> Bringup:
     return Bringup(
         description_package="wim_description",
         rt_driver=False, controller_manager=False, planner=False, bridge=True,
-        ai_server=False,
+        robot_state_publisher=False, ai_server=False,
         parameters={"bridge": {"read_only": True}},
         requires=("zenoh_connect",),
     )

@@ -14,6 +14,6 @@ def generate_bringup() -> Bringup:
     return Bringup(
         description_package="wim_description",
         rt_driver=False, controller_manager=False, planner=False, bridge=False,
-        ai_server=True,
+        robot_state_publisher=False, ai_server=True,
         requires=("zenoh_connect",),
     )

@@ -15,6 +15,6 @@ def generate_bringup() -> Bringup:
     return Bringup(
         description_package="wim_description",
         rt_driver=True, controller_manager=True, planner="auto", bridge=True,
-        ai_server=False,
+        robot_state_publisher=True, ai_server=False,
         restart={"rt_driver": {"mode": "always"}, "controller_manager": {"mode": "always"}},
     )

@@ -20,6 +20,9 @@ name                                                       type                 
 ``/<robot>/set_mode``                                      plem_msgs/srv/SetMode                 ``plem/<robot>/rt_driver/set_mode``
 ``/<robot>/joint_limits``                                  plem_msgs/srv/JointLimits             the launch plan's joints (for UIs)
 ``/<robot>/planner/{plan,execute,ik,fk,named_states}``     plem_msgs/srv/...                     the planner's queryables, when it runs
+``/robot_description`` (latched)                           std_msgs/msg/String                   ``plem/<robot>/robot_description``
+``/tf``                                                    tf2_msgs/msg/TFMessage                ``plem/<robot>/tf``
+``/tf_static`` (latched)                                   tf2_msgs/msg/TFMessage                ``plem/<robot>/tf_static``
 ``/rosapi/{topics,services,topic_type,service_type,...}``  rosapi/srv/...                        answered by the bridge itself
 =========================================================  ====================================  ===========================================
 

@@ -56,6 +56,21 @@ def supervisor_status(msg: m.SupervisorStatus) -> dict:
     return out
 
 
+def robot_description(msg: m.RobotDescription) -> dict:
+    """std_msgs/msg/String."""
+    return {"data": msg.urdf}
+
+
+def tf_message(msg: m.TfMessage) -> dict:
+    """tf2_msgs/msg/TFMessage: geometry_msgs/msg/TransformStamped, one stamp for all."""
+    hdr_stamp = stamp(msg.stamp)
+    return {"transforms": [
+        {"header": {"stamp": hdr_stamp, "frame_id": t.parent}, "child_frame_id": t.child,
+         "transform": {"translation": dict(zip("xyz", t.translation)),
+                       "rotation": dict(zip("xyzw", t.rotation))}}
+        for t in msg.transforms]}
+
+
 def feedback(msg: m.TrajectoryFeedback) -> dict:
     """control_msgs/action/FollowJointTrajectory Feedback."""
     def point(values):

@@ -23,6 +23,7 @@ import collections
 import hmac
 import logging
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,6 +64,9 @@ class Topic:
     decode: type | None
     convert: Callable[[Any], dict] | None
     command: Callable[[dict], None] | None = None  # for topics clients publish to
+    #: a latched topic's queryable (transient local in ROS2 terms): a new subscriber gets
+    #: the latest message at once, even one published before it subscribed
+    latched: keys.KeySpec | None = None
 
 
 @dataclass
@@ -109,6 +113,16 @@ class Bridge:
             f"{r}/robot_mode_command": Topic("plem_msgs/msg/ModeCommand", None, None, None,
                                              command=self._mode_command),
         }
+        # robot_state_publisher's topics, under their global ROS names (as ROS2 has them)
+        self.topics.update({
+            "robot_description": Topic("std_msgs/msg/String", keys.ROBOT_DESCRIPTION,
+                                       m.RobotDescription, conv.robot_description,
+                                       latched=keys.ROBOT_DESCRIPTION_QUERY),
+            "tf": Topic("tf2_msgs/msg/TFMessage", keys.TF, m.TfMessage, conv.tf_message),
+            "tf_static": Topic("tf2_msgs/msg/TFMessage", keys.TF_STATIC, m.TfMessage,
+                               conv.tf_message, latched=keys.TF_STATIC_QUERY),
+        })
+        self._latched: dict[str, bytes] = {}
         for c in controllers:
             self.topics[f"{r}/{c}/joint_trajectory"] = Topic(
                 "trajectory_msgs/msg/JointTrajectory", None, None, None,
@@ -163,6 +177,8 @@ class Bridge:
         topic = self.topics[ros_name]
         key = self.bus.key(topic.spec)
         self._listeners[key].add(session)
+        if topic.latched is not None:
+            self._send_latched(ros_name, topic, session)
         if key in self._zsubs:
             return
 
@@ -172,9 +188,29 @@ class Bridge:
             except (msgspec.DecodeError, msgspec.ValidationError):
                 return
             data = msgspec.json.encode(msg)  # encoded once for every client
+            if topic.latched is not None:
+                self._latched[ros_name] = data
             self.loop.call_soon_threadsafe(self._fan_out, ros_name, data)
 
         self._zsubs[key] = self.bus.session.declare_subscriber(key, on_sample)
+
+    def _send_latched(self, ros_name: str, topic: Topic, session: "Session") -> None:
+        """The latest message of a latched topic to a new subscriber: the bridge's copy, or
+        (the first time) its publisher's queryable, asked off the event loop."""
+        data = self._latched.get(ros_name)
+        if data is not None:
+            session.deliver(ros_name, data)
+            return
+
+        def fetch() -> None:
+            try:
+                msg = self.bus.request(topic.latched, m.EmptyRequest(), timeout=5.0)
+            except ZenohError:
+                return  # not running (yet): the first sample it publishes comes through
+            data = msgspec.json.encode(topic.convert(msg))
+            self._latched.setdefault(ros_name, data)
+            self.loop.call_soon_threadsafe(session.deliver, ros_name, data)
+        threading.Thread(target=fetch, name="latched", daemon=True).start()
 
     def unlisten(self, ros_name: str, session: "Session") -> None:
         key = self.bus.key(self.topics[ros_name].spec)

@@ -124,6 +124,23 @@ LOG = KeySpec("plem/{robot}/log/{component}", "pub", m.LogMessage,
 JOINT_LIMITS = KeySpec("plem/{robot}/rt_driver/joint_limits", "query", m.EmptyRequest,
                        m.JointLimitsReply, doc="the joint limits the RT driver enforces")
 
+ROBOT_DESCRIPTION = KeySpec(
+    "plem/{robot}/robot_description", "pub", m.RobotDescription, congestion="block",
+    rate="once at start (latched: get ROBOT_DESCRIPTION_QUERY)",
+    doc="robot_state_publisher: the expanded URDF")
+ROBOT_DESCRIPTION_QUERY = KeySpec(
+    "plem/{robot}/robot_description", "query", m.EmptyRequest, m.RobotDescription,
+    doc="the latched robot_description, for a late subscriber")
+TF = KeySpec("plem/{robot}/tf", "pub", m.TfMessage,
+             rate="publish_frequency (20 Hz) at most, from joint_states",
+             doc="robot_state_publisher: the moving joints' transforms (tf2_msgs/TFMessage)")
+TF_STATIC = KeySpec(
+    "plem/{robot}/tf_static", "pub", m.TfMessage, congestion="block",
+    rate="once at start (latched: get TF_STATIC_QUERY)",
+    doc="robot_state_publisher: the fixed joints' transforms")
+TF_STATIC_QUERY = KeySpec("plem/{robot}/tf_static", "query", m.EmptyRequest, m.TfMessage,
+                          doc="the latched tf_static, for a late subscriber")
+
 SUPERVISOR_STATUS = KeySpec(
     "plem/{robot}/supervisor/status", "pub", m.SupervisorStatus, congestion="block",
     rate="on change and 1 Hz", doc="pid, state, restarts and uptime of every component")
@@ -137,6 +154,7 @@ CATALOGUE: tuple[KeySpec, ...] = (
     LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, MOVE_TO, FJT_FEEDBACK,
     FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS, PLAN, EXECUTE, IK, FK,
     NAMED_STATES, AI_INFER, AI_POLICY_INFER, AI_START, AI_STOP, AI_STATUS, SENSOR, LOG, JOINT_LIMITS,
+    ROBOT_DESCRIPTION, ROBOT_DESCRIPTION_QUERY, TF, TF_STATIC, TF_STATIC_QUERY,
     SUPERVISOR_STATUS, SUPERVISOR_RESTART,
 )
 

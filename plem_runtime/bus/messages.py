@@ -424,6 +424,31 @@ class AiStatus(msgspec.Struct, frozen=True, kw_only=True):
     last_error: str = ""
 
 
+# --- robot_state_publisher ------------------------------------------------------------------
+class Transform(msgspec.Struct, frozen=True, kw_only=True):
+    """One geometry_msgs/TransformStamped without its stamp: ``child`` in ``parent``'s frame
+    (m; the rotation as a quaternion x, y, z, w)."""
+
+    parent: str
+    child: str
+    translation: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+
+
+class TfMessage(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/tf`` and ``tf_static``: tf2_msgs/TFMessage, one stamp for all."""
+
+    stamp: float
+    transforms: list[Transform]
+
+
+class RobotDescription(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/robot_description``: the expanded URDF (std_msgs/String's data)."""
+
+    stamp: float
+    urdf: str
+
+
 # --- logs and the robot's limits -----------------------------------------------------------
 class LogMessage(msgspec.Struct, frozen=True, kw_only=True):
     """``plem/<robot>/log/<component>``: one log record of a component."""

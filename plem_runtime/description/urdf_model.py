@@ -60,6 +60,8 @@ class Joint(msgspec.Struct, frozen=True, kw_only=True):
     velocity: float | None = None
     effort: float | None = None
     mimic: str | None = None
+    mimic_multiplier: float = 1.0  # position = multiplier * mimicked + offset
+    mimic_offset: float = 0.0
 
     @property
     def actuated(self) -> bool:
@@ -310,6 +312,10 @@ def parse_urdf(text: str, *, file: str | None = None) -> tuple[RobotModel, list[
                 lower=_opt_float(limit, "lower"), upper=_opt_float(limit, "upper"),
                 velocity=_opt_float(limit, "velocity"), effort=_opt_float(limit, "effort"),
                 mimic=mimic.get("joint") if mimic is not None else None,
+                mimic_multiplier=_opt_float(mimic, "multiplier") if mimic is not None and
+                mimic.get("multiplier") is not None else 1.0,
+                mimic_offset=_opt_float(mimic, "offset") if mimic is not None and
+                mimic.get("offset") is not None else 0.0,
             )
         except (ValueError, TypeError) as exc:
             findings.append(finding(

@@ -1,0 +1,105 @@
+"""The robot_state_publisher process: ROS2's ``robot_state_publisher``, over Zenoh.
+
+    python -m nodes.robot_state_publisher --plan /tmp/wim_launch_<ts>/plan.json
+
+It reads the expanded URDF named in the plan and publishes, with the key catalogue's types:
+
+- ``robot_description``: the URDF, once, and latched (a queryable answers a late
+  subscriber, as a transient-local topic would);
+- ``tf_static``: the fixed joints' transforms, once, latched the same way;
+- ``tf``: the moving joints' transforms, computed from every ``joint_states`` sample, at
+  most ``publish_frequency`` times a second (ROS2's parameter and its default, 20 Hz; 0:
+  every sample).
+
+It is a component of its own, so that it can be switched off (``robot_state_publisher:=
+false``) and so that it costs the RT path nothing: it only subscribes to joint_states, as
+any monitor does. The bridge carries the three to ROS tools as ``/robot_description``,
+``/tf`` and ``/tf_static``.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import Bus
+from plem_runtime.description.urdf_model import UrdfError, parse_urdf
+from plem_runtime.errors import ComponentError, ConfigError
+from plem_runtime.launch.node_runtime import NodeContext, run_node
+from plem_runtime.motion.robot_state import RobotStateModel
+
+NAME = "robot_state_publisher"
+
+
+class Params(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    publish_frequency: float = 20.0  # Hz, at most (0: every joint_states sample)
+
+
+def work(ctx: NodeContext) -> int:
+    plan, log = ctx.plan, ctx.log
+    try:
+        params = msgspec.convert(ctx.params, Params)
+    except msgspec.ValidationError as exc:
+        raise ConfigError("Invalid parameter for robot_state_publisher",
+                          what="publish_frequency (Hz, 0: every joint state)", why=str(exc),
+                          how="Fix the robot_state_publisher parameters") from None
+    if not params.publish_frequency >= 0:
+        raise ConfigError("Invalid publish_frequency", what="A rate in Hz, 0 or more",
+                          why=f"publish_frequency is {params.publish_frequency}",
+                          how="Set publish_frequency to 20 (ROS2's default) or 0")
+    try:
+        urdf = Path(plan.urdf_file).read_text()
+        model, _ = parse_urdf(urdf, file=plan.urdf_file)
+    except UrdfError as exc:
+        f = exc.findings[0]
+        raise ComponentError(f.title, what=f.what, why=f.why, how=f.how, file=f.file) from None
+    except OSError as exc:
+        raise ComponentError("Cannot read the robot description", what="The plan's URDF",
+                             why=str(exc), how="Re-run plem-launch") from None
+    robot = RobotStateModel(model)
+    started = time.time()
+    description = m.RobotDescription(stamp=started, urdf=urdf)
+    static = m.TfMessage(stamp=started, transforms=robot.static)
+    period = 1.0 / params.publish_frequency if params.publish_frequency > 0 else 0.0
+    with Bus.for_plan(plan, NAME) as bus:
+        bus.serve(keys.ROBOT_DESCRIPTION_QUERY, lambda req: description)
+        bus.serve(keys.TF_STATIC_QUERY, lambda req: static)
+        bus.publish(keys.ROBOT_DESCRIPTION, description)
+        bus.publish(keys.TF_STATIC, static)
+        tf = bus.publisher(keys.TF)
+        last = [0.0]
+        lock = threading.Lock()
+
+        def on_state(msg: m.JointState) -> None:
+            now = time.monotonic()
+            with lock:  # one sample at a time, at most publish_frequency a second
+                if period and now - last[0] < period * 0.95:
+                    return
+                last[0] = now
+                positions = dict(zip(msg.name, msg.position))
+                tf.put(m.encode(m.TfMessage(stamp=msg.stamp,
+                                            transforms=robot.transforms(positions))))
+
+        bus.subscribe(keys.JOINT_STATES, on_state)
+        token = bus.token(keys.ALIVE, component=NAME)
+        log.info("robot_state_publisher for '%s': %d fixed, %d moving joints (%s), tf at "
+                 "most %s", model.name, len(robot.static), len(robot.moving),
+                 ", ".join(robot.moving_joints),
+                 f"{params.publish_frequency:g} Hz" if period else "every joint state")
+        ctx.stop.wait()
+        token.undeclare()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(NAME, argv, work)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,180 @@
+"""robot_state_publisher's place (issue 19): the URDF latched, tf from joint_states, tf_static
+for fixed joints, over Zenoh and through the bridge in ROS2 shapes."""
+
+import json
+import math
+import random
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import ROSLIBPY_PRELUDE, Launch, free_port, trajectory_mode, wait_for
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.client import RobotClient
+from plem_runtime.description.urdf_model import parse_urdf
+from plem_runtime.motion.kinematics import quaternion_matrix, rpy_matrix
+from plem_runtime.motion.robot_state import RobotStateModel, rpy_quaternion
+
+URDF = """<robot name="rs">
+  <link name="world"/><link name="base_link"/><link name="a"/><link name="b"/>
+  <link name="c"/><link name="tool0"/>
+  <joint name="world_joint" type="fixed"><parent link="world"/><child link="base_link"/>
+    <origin xyz="0.1 0.2 0.3" rpy="0.1 -0.2 0.3"/></joint>
+  <joint name="j1" type="revolute"><parent link="base_link"/><child link="a"/>
+    <origin xyz="0 0 0.5" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" velocity="1" effort="1"/></joint>
+  <joint name="slide" type="prismatic"><parent link="a"/><child link="b"/>
+    <origin xyz="0.2 0 0" rpy="0 1.5707963 0"/><axis xyz="1 0 0"/>
+    <limit lower="0" upper="0.5" velocity="1" effort="1"/></joint>
+  <joint name="twin" type="revolute"><parent link="b"/><child link="c"/>
+    <mimic joint="j1" multiplier="-2" offset="0.1"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" velocity="1" effort="1"/></joint>
+  <joint name="flange" type="fixed"><parent link="c"/><child link="tool0"/>
+    <origin xyz="0 0 0.1"/></joint>
+</robot>"""
+
+
+def matrix(t: m.Transform) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = quaternion_matrix(t.rotation)
+    out[:3, 3] = t.translation
+    return out
+
+
+def test_transforms_are_robot_state_publishers():
+    model, _ = parse_urdf(URDF)
+    rs = RobotStateModel(model)
+    assert {(t.parent, t.child) for t in rs.static} == {("world", "base_link"), ("c", "tool0")}
+    assert rs.moving_joints == ["j1", "slide", "twin"]
+    # rpy as the URDF (and kinematics) reads it
+    rng = random.Random(19)
+    for _ in range(20):
+        rpy = [rng.uniform(-3, 3) for _ in range(3)]
+        assert np.allclose(quaternion_matrix(rpy_quaternion(*rpy)), rpy_matrix(*rpy),
+                           atol=1e-12)
+    out = {t.child: t for t in rs.transforms({"j1": math.pi / 2, "slide": 0.25})}
+    # a revolute joint about z by 90 degrees turns the child's x into the parent's y
+    assert np.allclose(matrix(out["a"])[:3, 0], [0, 1, 0], atol=1e-12)
+    assert np.allclose(out["a"].translation, [0, 0, 0.5])
+    # prismatic: the origin, then 0.25 along the axis in the origin's frame (x -> -z)
+    assert np.allclose(out["b"].translation, [0.2, 0, -0.25], atol=1e-6)
+    # mimic: -2 * q + 0.1 about y
+    twin = matrix(out["c"])[:3, :3]
+    angle = -2 * math.pi / 2 + 0.1
+    assert np.allclose(twin, [[math.cos(angle), 0, math.sin(angle)], [0, 1, 0],
+                              [-math.sin(angle), 0, math.cos(angle)]], atol=1e-12)
+    # a joint missing from the state is left out, as robot_state_publisher does
+    assert {t.child for t in rs.transforms({"slide": 0.1})} == {"b"}
+
+
+def test_the_tree_composes_to_the_planners_forward_kinematics():
+    from plem_runtime.description.loader import inspect
+    from plem_runtime.motion.kinematics import Chain
+
+    description = inspect("wim_description").description
+    model, limits = description.model, description.limits
+    rs = RobotStateModel(model)
+    parents = {j.parent for j in model.joints.values()}
+    leaves = [link for link in model.links if link not in parents]
+    rng = random.Random(7)
+    for tip in leaves:
+        chain = Chain(model, model.root_link, tip, limits)
+        for _ in range(5):
+            q = {n: rng.uniform(lim.min_position, lim.max_position) for n, lim in limits.items()}
+            by_child = {t.child: t for t in rs.static + rs.transforms(q)}
+            frame, link = np.eye(4), tip
+            while link != model.root_link:
+                t = by_child[link]
+                frame = matrix(t) @ frame
+                link = t.parent
+            expected = chain.frames([q[n] for n in chain.names])[tip]
+            assert np.allclose(frame, expected, atol=1e-9), tip
+
+
+ROSLIBPY = ROSLIBPY_PRELUDE + textwrap.dedent("""
+
+    ros = roslibpy.Ros(host="127.0.0.1", port=int(sys.argv[1]))
+    ros.run(timeout=10)
+    got = {"robot_description": [], "tf": [], "tf_static": []}
+    types = {"robot_description": "std_msgs/msg/String", "tf": "tf2_msgs/msg/TFMessage",
+             "tf_static": "tf2_msgs/msg/TFMessage"}
+    for name, kind in types.items():
+        roslibpy.Topic(ros, "/" + name, kind).subscribe(got[name].append)
+    wait_for(lambda: got["robot_description"] and got["tf_static"] and len(got["tf"]) > 3)
+    out = {k: v[0] for k, v in got.items()}
+    out["types"] = {t: ros.get_topic_type("/" + t) for t in types}
+    print(json.dumps(out))
+    ros.terminate()
+""")
+
+
+def shape_of_transform(t: dict) -> None:
+    """geometry_msgs/msg/TransformStamped, as ROS2 defines it."""
+    assert set(t) == {"header", "child_frame_id", "transform"}
+    assert set(t["header"]) == {"stamp", "frame_id"}
+    assert set(t["header"]["stamp"]) == {"sec", "nanosec"}
+    assert set(t["transform"]) == {"translation", "rotation"}
+    assert set(t["transform"]["translation"]) == {"x", "y", "z"}
+    assert set(t["transform"]["rotation"]) == {"x", "y", "z", "w"}
+    q = t["transform"]["rotation"]
+    assert math.isclose(sum(v * v for v in q.values()), 1.0, rel_tol=1e-9)
+
+
+def test_description_and_transforms_reach_ros_tools(tmp_path):
+    pytest.importorskip("roslibpy")
+    port = free_port()
+    with Launch(tmp_path, f"bridge_port:={port}", "ai_server:=false", "planner:=false",
+                env={"PLEM_BRIDGE_READONLY_TOKEN": ""}) as launch:
+        launch.ready()
+        urdf = launch.launch_dir() / "robot.urdf"
+        client = RobotClient("wim", connect=[launch.endpoint])
+        try:
+            # over Zenoh: latched, for a subscriber that came after it was published
+            desc = client.bus.request(keys.ROBOT_DESCRIPTION_QUERY, m.EmptyRequest())
+            assert desc.urdf == urdf.read_text()
+            static = client.bus.request(keys.TF_STATIC_QUERY, m.EmptyRequest())
+            model, _ = parse_urdf(desc.urdf)
+            fixed = {(j.parent, j.child) for j in model.joints.values() if j.type == "fixed"}
+            assert {(t.parent, t.child) for t in static.transforms} == fixed
+            tfs = []
+            client.bus.subscribe(keys.TF, tfs.append)
+            wait_for(lambda: len(tfs) > 5, 10, what="tf")
+            moving = {(j.parent, j.child) for j in model.joints.values() if j.type != "fixed"}
+            assert {(t.parent, t.child) for t in tfs[-1].transforms} == moving
+            # tf follows the arm
+            trajectory_mode(client)
+            target = list(client.joint_state().position)
+            target[0] += 0.3
+            assert client.move_to(target).result(timeout=20).status is \
+                m.GoalStatus.SUCCEEDED
+            wait_for(lambda: tfs[-1].stamp > time.time() - 0.5, 5, what="a fresh tf")
+            first = next(t for t in tfs[-1].transforms if t.child ==
+                         model.joints[model.actuated[0]].child)
+            expected = RobotStateModel(model).transforms(
+                dict(zip(client.joint_state().name, client.joint_state().position)))
+            want = next(t for t in expected if t.child == first.child)
+            assert np.allclose(first.rotation, want.rotation, atol=1e-3)
+            # through the bridge, to roslibpy, in ROS2 shapes
+            proc = subprocess.run([sys.executable, "-c", ROSLIBPY, str(port)],
+                                  capture_output=True, text=True, timeout=90)
+            assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+            out = json.loads(proc.stdout.strip().splitlines()[-1])
+        finally:
+            client.close()
+    assert out["types"] == {"robot_description": "std_msgs/msg/String",
+                            "tf": "tf2_msgs/msg/TFMessage",
+                            "tf_static": "tf2_msgs/msg/TFMessage"}
+    assert set(out["robot_description"]) == {"data"}
+    assert out["robot_description"]["data"].lstrip().startswith("<")
+    for name in ("tf", "tf_static"):
+        assert set(out[name]) == {"transforms"} and out[name]["transforms"]
+        for t in out[name]["transforms"]:
+            shape_of_transform(t)
+    assert {t["child_frame_id"] for t in out["tf_static"]["transforms"]} == \
+        {c for _, c in fixed}
