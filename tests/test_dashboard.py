@@ -72,7 +72,7 @@ def test_dashboard_bars_move_while_a_goal_executes(tmp_path):
             wait_for(lambda: page.js("document.getElementById('conn').textContent")
                      == "connected", what="the page connected")
             wait_for(lambda: (page.js("document.querySelectorAll('[data-component]').length")
-                              or 0) == 5, what="the component table")
+                              or 0) == 6, what="the component table")
             assert "running" in page.js(
                 "document.querySelector('[data-component=\"rt_driver\"]').textContent")
             before = page.js(bar)

@@ -225,7 +225,7 @@ def render_text(snap: dict) -> str:
     lines.append("components:")
     for c in snap.get("components", []):
         up = f"{c['uptime']:.0f}s" if c.get("uptime") is not None else "-"
-        lines.append(f"  {c['name']:<22} {c['state']:<11} {'alive' if c['alive'] else 'no token':<9}"
+        lines.append(f"  {c['name']:<19} {c['state']:<11} {'alive' if c['alive'] else 'no token':<9}"
                      f" pid {c['pid'] or '-':<7} up {up:<7} restarts {c['restarts']}")
     if snap.get("joints"):
         lines.append(f"joints ({_age(snap.get('joint_states_age'))}):")

@@ -118,7 +118,7 @@ def run_list(args) -> int:
         print(f"{robot}" + (f"  (supervisor {sup['host']}, "
                             f"{'ready' if sup['ready'] else 'not ready'})" if sup else ""))
         for c in snap.get("components", []):
-            print(f"  {c['name']:<22} {c['state']:<11} "
+            print(f"  {c['name']:<19} {c['state']:<11} "
                   f"{'alive' if c['alive'] else 'no token'}")
     return 0
 

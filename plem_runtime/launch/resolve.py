@@ -298,5 +298,5 @@ def describe(res: Resolution, router: bool) -> str:
         state = "start" if c.enabled and node_available(c.node) else \
             "not available" if c.enabled else "off"
         params = f" {c.params}" if c.params else ""
-        lines.append(f"  {c.name:<22} {state:<7} ({c.reason}){params}")
+        lines.append(f"  {c.name:<19} {state:<14} ({c.reason}){params}")
     return "\n".join(lines)
