@@ -28,7 +28,7 @@ import msgspec
 
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
-from plem_runtime.bus.session import Bus
+from plem_runtime.bus.session import Bus, decode_sample
 from plem_runtime.description.urdf_model import UrdfError, parse_urdf
 from plem_runtime.errors import ComponentError, ConfigError
 from plem_runtime.launch.node_runtime import NodeContext, run_node
@@ -76,17 +76,20 @@ def work(ctx: NodeContext) -> int:
         last = [0.0]
         lock = threading.Lock()
 
-        def on_state(msg: m.JointState) -> None:
+        def on_sample(sample) -> None:
             now = time.monotonic()
             with lock:  # one sample at a time, at most publish_frequency a second
                 if period and now - last[0] < period * 0.95:
-                    return
+                    return  # before decoding: most of 100 Hz cost nothing
+                msg = decode_sample(sample, keys.JOINT_STATES)
+                if msg is None:
+                    return  # someone else's bytes
                 last[0] = now
                 positions = dict(zip(msg.name, msg.position))
                 tf.put(m.encode(m.TfMessage(stamp=msg.stamp,
                                             transforms=robot.transforms(positions))))
 
-        bus.subscribe(keys.JOINT_STATES, on_state)
+        bus.session.declare_subscriber(bus.key(keys.JOINT_STATES), on_sample)
         token = bus.token(keys.ALIVE, component=NAME)
         log.info("robot_state_publisher for '%s': %d fixed, %d moving joints (%s), tf at "
                  "most %s", model.name, len(robot.static), len(robot.moving),
