@@ -215,16 +215,16 @@ def work(ctx: NodeContext) -> int:
         stop = ctx.stop
         cycle = driver.cycle
         wait = timer.wait
-        if collector is not None:  # the collector runs between cycles, on the loop's clock
-            collect = collector.cycle
-            while not stop.is_set():
-                now = wait()
-                cycle(now, time.time())
-                collect()
-        else:
-            while not stop.is_set():
-                now = wait()
-                cycle(now, time.time())
+        # the collector's passes run between cycles, on the loop's clock
+        every = collector.every if collector is not None else 0
+        k = 0
+        while not stop.is_set():
+            now = wait()
+            cycle(now, time.time())
+            k += 1
+            if k == every:
+                k = 0
+                collector.due()
         # a requested stop is a category-1 stop: brake to rest within the limits, bounded in
         # time, and only then put the brakes on (before letting go of the robot)
         braking_started = time.monotonic()

@@ -215,16 +215,7 @@ class RobotClient:
                     return
                 self._servers.discard(key)
                 for handle in list(self._goals.values()):
-                    if handle.servers and not handle.servers & self._servers:
-                        handle._finish(m.TrajectoryResult(
-                            goal_id=handle.goal_id, status=m.GoalStatus.ABORTED,
-                            error_code=SERVER_LOST,
-                            error_string=f"the controller manager that accepted the goal "
-                                         f"went away ({key.rsplit('/', 1)[-1]}: its "
-                                         "liveliness token disappeared) before the goal "
-                                         "ended; its result is lost, and the RT driver's "
-                                         "watchdog has stopped and holds the arm"))
-                        self._goals.pop(handle.goal_id, None)
+                    self._lost_if_orphaned(handle, key.rsplit("/", 1)[-1])
             self._subs["__servers__"] = self.bus.session.liveliness().declare_subscriber(
                 spec, on_token)
             for reply in self.bus.session.liveliness().get(spec, timeout=1.0):
@@ -238,14 +229,22 @@ class RobotClient:
         reply = self.bus.request(spec, request, controller=controller, timeout=self.timeout)
         handle = GoalHandle(self, controller, reply)
         if reply.accepted:
-            handle.servers = servers & self._servers or servers
+            handle.servers = servers
             self._goals[reply.goal_id] = handle
-            if handle.servers and not handle.servers & self._servers:  # gone meanwhile
-                handle._finish(m.TrajectoryResult(
-                    goal_id=handle.goal_id, status=m.GoalStatus.ABORTED,
-                    error_code=SERVER_LOST, error_string="the controller manager went away "
-                                                         "just after accepting the goal"))
+            self._lost_if_orphaned(handle, "while the goal was being accepted")
         return handle
+
+    def _lost_if_orphaned(self, handle: GoalHandle, which: str) -> None:
+        """End ``handle`` ABORTED (SERVER_LOST) when none of the controller managers alive
+        at its acceptance is alive any more: its result will never come."""
+        if not handle.servers or handle.servers & self._servers:
+            return
+        self._goals.pop(handle.goal_id, None)
+        handle._finish(m.TrajectoryResult(
+            goal_id=handle.goal_id, status=m.GoalStatus.ABORTED, error_code=SERVER_LOST,
+            error_string=f"the controller manager that accepted the goal went away ({which}: "
+                         "its liveliness token disappeared) before the goal ended; its result "
+                         "is lost"))
 
     def follow_joint_trajectory(self, joint_names: Sequence[str],
                                 points: Sequence[m.TrajectoryPoint | tuple],

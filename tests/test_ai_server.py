@@ -146,17 +146,22 @@ def test_hold_runs_stops_and_keeps_the_arm_still(robot):
     assert goal.result(timeout=15).status is m.GoalStatus.SUCCEEDED
 
 
-def test_replay_plays_a_recording_on_the_arm(robot, tmp_path):
-    home = robot.position()
-    csv = tmp_path / "wave.csv"
-    lines = ["time," + ",".join(robot.names)]
-    for k in range(101):  # 2 s at 50 Hz: joint 0 +0.2 rad, joint 1 out and back
+def wave_csv(path: Path, names, home, *, seconds: float, reach: float) -> Path:
+    """A recording at 50 Hz: joint 0 eases out by ``reach`` rad, joint 1 out 0.1 and back."""
+    lines = ["time," + ",".join(names)]
+    for k in range(int(round(seconds / 0.02)) + 1):
         t = 0.02 * k
         q = list(home)
-        q[0] += 0.2 * (1 - math.cos(math.pi * t / 2)) / 2
-        q[1] += 0.1 * (1 - math.cos(2 * math.pi * t / 2)) / 2
+        q[0] += reach * (1 - math.cos(math.pi * t / seconds)) / 2
+        q[1] += 0.1 * (1 - math.cos(2 * math.pi * t / seconds)) / 2
         lines.append(f"{t}," + ",".join(f"{x:.6f}" for x in q))
-    csv.write_text("\n".join(lines) + "\n")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_replay_plays_a_recording_on_the_arm(robot, tmp_path):
+    home = robot.position()
+    csv = wave_csv(tmp_path / "wave.csv", robot.names, home, seconds=2.0, reach=0.2)
     since = len(robot.states)
     assert robot.start("replay", params={"file": str(csv)}).ok
     robot.wait(lambda: abs(robot.position()[0] - (home[0] + 0.2)) < 2e-3 and
@@ -189,15 +194,7 @@ def test_replay_under_load_is_late_not_lost(robot, tmp_path):
     replay (its chunks and goals late), the recording still plays to its end, within the
     limits, with late chunks re-timed instead of rejected."""
     home = robot.position()
-    csv = tmp_path / "wave.csv"
-    lines = ["time," + ",".join(robot.names)]
-    for k in range(151):  # 3 s at 50 Hz: joint 0 +0.3 rad, joint 1 out and back
-        t = 0.02 * k
-        q = list(home)
-        q[0] += 0.3 * (1 - math.cos(math.pi * t / 3)) / 2
-        q[1] += 0.1 * (1 - math.cos(2 * math.pi * t / 3)) / 2
-        lines.append(f"{t}," + ",".join(f"{x:.6f}" for x in q))
-    csv.write_text("\n".join(lines) + "\n")
+    csv = wave_csv(tmp_path / "wave.csv", robot.names, home, seconds=3.0, reach=0.3)
     pids = [p for p in node_pids(str(robot.launch.root)) if
             "ai_server" in Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace")]
     assert len(pids) == 1, pids

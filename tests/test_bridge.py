@@ -251,13 +251,15 @@ def test_wrong_types_get_a_status_and_the_connection_lives(robot, case, message)
             replies.append(json.loads(ws.recv(5)))
         status = next(r for r in replies if r["op"] == "status")
         assert status["level"] == "error" and "Traceback" not in status["msg"], status
+        # answered by the typed path (naming the field), not by the last net
+        assert " failed: " not in status["msg"], status
         ws.send(json.dumps({"op": "call_service", "id": "alive",
                             "service": "/rosapi/get_time"}))
         reply = next(r for r in (json.loads(ws.recv(5)) for _ in range(4))
                      if r.get("id") == "alive")
         assert reply["result"] is True
     assert "connection handler failed" not in robot.text
-    assert "Traceback" not in robot.text
+    assert "Traceback" not in robot.text and "' failed: " not in robot.text
 
 
 def test_fragments_are_capped_across_ids(robot):

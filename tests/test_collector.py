@@ -29,22 +29,22 @@ def aged_cycle(young_passes: int, collector: Collector) -> weakref.ref:
     t = threading.Thread(target=other_thread)
     t.start()
     made.wait()
-    for _ in range(young_passes * collector.young_every):
-        collector.cycle()
+    for _ in range(young_passes):
+        collector.due()
     drop.set()
     t.join()
     return ref["r"]
 
 
 def test_a_cycle_that_outlived_the_young_pass_is_still_freed():
-    collector = Collector(young_every=10, middle_every=3, old_every=2)
+    collector = Collector(middle_every=3, old_every=2)
     collector.start()
     try:
         assert not gc.isenabled()
         ref = aged_cycle(12, collector)  # promoted to the oldest generation by now
         assert ref() is not None
-        for _ in range(3 * 2 * collector.young_every):  # one full schedule
-            collector.cycle()
+        for _ in range(3 * 2):  # one full schedule
+            collector.due()
         assert ref() is None
         assert collector.count[2] >= 1 and collector.freed >= 1
         assert "gen2" in collector.summary()
@@ -57,12 +57,12 @@ def test_a_cycle_that_outlived_the_young_pass_is_still_freed():
 def test_young_passes_alone_would_leak_it():
     """The schedule before: generation 0 only, once a second. The same cycle is never
     freed (the test that the one above is not vacuous)."""
-    collector = Collector(young_every=10, middle_every=10 ** 9, old_every=10 ** 9)
+    collector = Collector(middle_every=10 ** 9, old_every=10 ** 9)
     collector.start()
     try:
         ref = aged_cycle(2, collector)
-        for _ in range(100 * collector.young_every):
-            collector.cycle()
+        for _ in range(100):
+            collector.due()
         assert ref() is not None
         assert collector.count == [102, 0, 0]
     finally:

@@ -27,6 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
 from plem_runtime.bus import keys
+from plem_runtime.control.trajectory import JOIN_SEGMENT, OLD_HEADER_TIMESTAMP
 from plem_runtime.bus import messages as m
 from plem_runtime.errors import PlemError
 from plem_runtime.plan import JointPlan
@@ -45,9 +46,11 @@ OLD_WEIGHT, NEW_WEIGHT = 0.3, 0.7
 STATUS_HZ = 2.0
 
 
-def _late_join(reason: str) -> bool:
-    """A refusal that says the goal came too late to join, not that it is wrong."""
-    return "the current state to point 0" in reason or "in the past" in reason
+def _late_join(reply: m.GoalReply) -> bool:
+    """A refusal that says the goal came too late to join, not that it is wrong: every
+    point already past, or a joining segment too steep from where the controller now is."""
+    return reply.error_code == OLD_HEADER_TIMESTAMP or f"segment {JOIN_SEGMENT}," in \
+        reply.reason
 
 
 def percentile(values, q: float) -> float:
@@ -375,7 +378,7 @@ class Runner:
                 return False
             if reply.accepted:
                 return True
-            if not _late_join(reply.reason):
+            if not _late_join(reply):
                 break
             self.late_goals += 1
             log.info("a stream goal came %.3f s after it was planned, too late to join "

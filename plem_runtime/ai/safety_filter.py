@@ -69,7 +69,10 @@ class SafetyFilter:
         self.names = [j.name for j in joints]
         self.max_relative_target = max_relative_target
         self.max_staleness = max_staleness
-        self.margin = margin
+        # the join is planned within the streamer's limits (it is the streamer that runs it)
+        self.vmax = [j.max_velocity * margin for j in joints]
+        self.amax = [j.max_acceleration * margin for j in joints]
+        self.jmax = [j.max_jerk * margin for j in joints]
 
     def check(self, chunk: m.ActionChunk, *, now: float, mode: m.RobotMode | str,
               accepting: bool, reference_positions: list[float],
@@ -117,7 +120,8 @@ class SafetyFilter:
             # when meeting its pace would swing back or overshoot, from rest there: the steps
             # after it are then checked from rest, and a chunk that asks for full speed where
             # the arm stands is still truncated)
-            join = self.join(prev, prev_v, rows[0], rows[1 % len(rows)], dt)
+            join = self.join(prev, prev_v, rows[0], rows[1] if len(rows) > 1 else rows[0],
+                             dt)
             if join is not None:
                 late, res.delay, arrival = True, max(0.0, join[0] - dt), join[1]
         for k, q in enumerate(rows):
@@ -166,9 +170,7 @@ class SafetyFilter:
         from ruckig import InputParameter, Result, Ruckig, Trajectory
 
         n = len(self.joints)
-        vmax = [j.max_velocity * self.margin for j in self.joints]
-        amax = [j.max_acceleration * self.margin for j in self.joints]
-        jmax = [j.max_jerk * self.margin for j in self.joints]
+        vmax, amax, jmax = self.vmax, self.amax, self.jmax
         inp = InputParameter(n)
         inp.max_velocity, inp.max_acceleration, inp.max_jerk = vmax, amax, jmax
         inp.current_position = [float(x) for x in p]

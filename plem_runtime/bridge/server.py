@@ -421,7 +421,9 @@ class Session:
         except conv.ConversionError as exc:
             await self.status("error", f"{msg['op']}: {exc}", _id(msg))
         except Exception as exc:  # the last net: this connection lives, the reason is sent
-            if type(exc).__name__.startswith("ConnectionClosed"):
+            from websockets.exceptions import ConnectionClosed
+
+            if isinstance(exc, ConnectionClosed):
                 raise
             log.warning("op '%s' failed: %s: %s", msg["op"], type(exc).__name__, exc)
             await self.status("error", f"{msg['op']} failed: {type(exc).__name__}: {exc}",
@@ -437,10 +439,8 @@ class Session:
             except conv.ConversionError as exc:
                 await self.status("error", f"{op}: {exc}", id_)
                 if op == "send_action_goal":
-                    await self.send({"op": "action_result", "action": str(msg.get("action")),
-                                     "id": id_, "values": {"error_code": -1,
-                                                           "error_string": str(exc)},
-                                     "status": conv.STATUS_ABORTED, "result": False})
+                    await self._aborted({"action": str(msg.get("action")), "id": id_},
+                                        str(exc))
                 elif op == "call_service":
                     await self.send({"op": "service_response", "service":
                                      str(msg.get("service")), "id": id_, "values": str(exc),
@@ -621,6 +621,12 @@ class Session:
         except ZenohError as exc:
             await self.send({**reply, "values": f"{exc.title}: {exc.why}", "result": False})
 
+    async def _aborted(self, base: dict, why: str, code: int = -1) -> None:
+        """An action goal's result, ABORTED before it ran."""
+        await self.send({"op": "action_result", **base, "values": {
+            "error_code": code, "error_string": why}, "status": conv.STATUS_ABORTED,
+            "result": False})
+
     async def send_action_goal(self, msg: dict) -> None:
         name = str(msg.get("action", ""))
         id_ = str(msg.get("id", ""))
@@ -628,30 +634,22 @@ class Session:
         base = {"action": name, "id": id_}
         if controller is None:
             await self.status("error", f"unknown action '{name}'", id_)
-            await self.send({"op": "action_result", **base, "values": {
-                "error_code": -1, "error_string": f"unknown action '{name}'"},
-                "status": conv.STATUS_ABORTED, "result": False})
+            await self._aborted(base, f"unknown action '{name}'")
             return
         wanted = msg.get("action_type")
         if wanted and _type_matches(wanted, self.bridge.action_type) is False:
             await self.status("error", f"action '{name}' has type {self.bridge.action_type}, "
                                        f"not {wanted}", id_)
-            await self.send({"op": "action_result", **base, "values": {
-                "error_code": -1, "error_string": "wrong action type"},
-                "status": conv.STATUS_ABORTED, "result": False})
+            await self._aborted(base, "wrong action type")
             return
         if not self._may_command():
-            await self.send({"op": "action_result", **base, "values": {
-                "error_code": -1, "error_string": f"refused: {self.refusal}"},
-                "status": conv.STATUS_ABORTED, "result": False})
+            await self._aborted(base, f"refused: {self.refusal}")
             return
         try:
             goal_msg = conv.trajectory_goal(msg.get("args") or {})
         except conv.ConversionError as exc:
             await self.status("error", f"{name}: {exc}", id_)
-            await self.send({"op": "action_result", **base, "values": {
-                "error_code": -1, "error_string": str(exc)}, "status": conv.STATUS_ABORTED,
-                "result": False})
+            await self._aborted(base, str(exc))
             return
         want_feedback = bool(msg.get("feedback", True))
 
@@ -669,14 +667,10 @@ class Session:
         try:
             handle = await asyncio.to_thread(run)
         except ZenohError as exc:
-            await self.send({"op": "action_result", **base, "values": {
-                "error_code": -1, "error_string": f"{exc.title}: {exc.why}"},
-                "status": conv.STATUS_ABORTED, "result": False})
+            await self._aborted(base, f"{exc.title}: {exc.why}")
             return
         if not handle.accepted:
-            await self.send({"op": "action_result", **base, "values": {
-                "error_code": handle.reply.error_code, "error_string": handle.reason},
-                "status": conv.STATUS_ABORTED, "result": False})
+            await self._aborted(base, handle.reason, handle.reply.error_code)
             return
         self.goals[id_] = handle
         if want_feedback:

@@ -167,6 +167,10 @@ class Trajectory:
         return pos, vel, acc
 
 
+#: How a refusal names the joining segment (the current state to a goal's first point): a
+#: streaming client tells "came too late to join" from "wrong" by it.
+JOIN_SEGMENT = "the current state to point 0"
+
 #: s: the longest a trajectory (and a goal's time tolerance, or how far ahead its header
 #: stamp may lie) can be. A day: longer is a unit mistake, and 1e308 overflowed the
 #: interpolation (OverflowError, a traceback in the controller manager).
@@ -292,7 +296,7 @@ def _check_sampled(traj: Trajectory, joint_names: Sequence[str], known: dict[str
     # the first violation in time order, with the same message as a sample-by-sample check
     k, s_, j = (int(x) for x in np.argwhere(bad)[0])
     name, lim = joint_names[j], known[joint_names[j]]
-    seg = "the current state to point 0" if k == 0 else f"point {k - 1} to {k}"
+    seg = JOIN_SEGMENT if k == 0 else f"point {k - 1} to {k}"
     v, a, x = float(vel[k, s_, j]), float(acc[k, s_, j]), float(pos[k, s_, j])
     if abs(v) > vmax[j]:
         raise TrajectoryError(

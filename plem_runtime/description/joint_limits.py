@@ -266,17 +266,13 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
                     f"[{urdf.lower:.4f}, {urdf.upper:.4f}]",
                     f"Check which is right; the runtime uses the stricter of each bound: "
                     f"[{max(ylo, urdf.lower):.4f}, {min(yhi, urdf.upper):.4f}]", *path)
-            bounds = []
+            lo_from = "joint_limits.yaml" if "min_position" in values else "urdf"
+            hi_from = "joint_limits.yaml" if "max_position" in values else "urdf"
             if ylo is not None and urdf.lower is not None and urdf.lower > ylo:
-                ylo, bounds = urdf.lower, bounds + ["urdf"]
-            else:
-                bounds.append("joint_limits.yaml" if "min_position" in values else "urdf")
+                ylo, lo_from = urdf.lower, "urdf"
             if yhi is not None and urdf.upper is not None and urdf.upper < yhi:
-                yhi, bounds = urdf.upper, bounds + ["urdf"]
-            else:
-                bounds.append("joint_limits.yaml" if "max_position" in values else "urdf")
-            sources["position"] = bounds[0] if bounds[0] == bounds[1] else \
-                "urdf+joint_limits.yaml"
+                yhi, hi_from = urdf.upper, "urdf"
+            sources["position"] = lo_from if lo_from == hi_from else "urdf+joint_limits.yaml"
             lo, hi = ylo, yhi
     if urdf.type != "continuous" and (lo is None or hi is None):
         add("PLEM305", f"Joint '{name}' has no position range",
@@ -302,17 +298,15 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
     derived = []
     how_derived = []  # what the runtime derived, and from what: only what it did
     accel = values.get("max_acceleration")
-    sources["acceleration"] = "joint_limits.yaml"
-    sources["jerk"] = "joint_limits.yaml"
+    jerk = values.get("max_jerk")
+    sources["acceleration"] = "derived" if accel is None else "joint_limits.yaml"
+    sources["jerk"] = "derived" if jerk is None else "joint_limits.yaml"
     if accel is None:
-        sources["acceleration"] = "derived"
         accel = velocity / DERIVED_ACCEL_TIME
         derived.append("max_acceleration")
         how_derived.append(f"max_acceleration = max_velocity / {DERIVED_ACCEL_TIME} s "
                            f"= {accel:.3g}")
-    jerk = values.get("max_jerk")
     if jerk is None:
-        sources["jerk"] = "derived"
         jerk = accel / DERIVED_JERK_TIME
         derived.append("max_jerk")
         source = "the derived" if "max_acceleration" in derived else "the given"
@@ -323,8 +317,7 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
             "Acceleration and jerk limits for the RT driver's safety layer",
             f"Not given; the runtime derives {' and '.join(how_derived)}",
             "Set them from the vendor's data sheet", *path)
-    effort = _stricter(name, "effort", values.get("max_effort"),
-                       urdf.effort if urdf.effort and urdf.effort > 0 else None, sources, add,
+    effort = _stricter(name, "effort", values.get("max_effort"), urdf.effort, sources, add,
                        path)
     return JointLimits(
         name=name, min_position=lo, max_position=hi, max_velocity=velocity,
@@ -337,11 +330,13 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
 def _stricter(name: str, kind: str, yaml_value: float | None, urdf_value: float | None,
               sources: dict[str, str], add, path) -> float | None:
     """The stricter of a YAML and a URDF limit (PLEM312 when the YAML's is looser)."""
+    if urdf_value is not None and urdf_value <= 0:
+        urdf_value = None  # no limit given (URDFs write effort="0")
     if yaml_value is None:
         if urdf_value is not None:
             sources[kind] = "urdf"
         return urdf_value
-    if urdf_value is None or urdf_value <= 0 or yaml_value <= urdf_value:
+    if urdf_value is None or yaml_value <= urdf_value:
         sources[kind] = "joint_limits.yaml"
         return yaml_value
     sources[kind] = "urdf"

@@ -155,9 +155,10 @@ def _floats(text: str | None, n: int, default: tuple) -> tuple:
     return values
 
 
-def _opt_float(el: ET.Element | None, attr: str) -> float | None:
+def _opt_float(el: ET.Element | None, attr: str,
+               default: float | None = None) -> float | None:
     if el is None or el.get(attr) is None:
-        return None
+        return default
     value = float(el.get(attr))
     if not math.isfinite(value):
         raise ValueError(f"{attr}={el.get(attr)!r} is not finite")
@@ -312,10 +313,8 @@ def parse_urdf(text: str, *, file: str | None = None) -> tuple[RobotModel, list[
                 lower=_opt_float(limit, "lower"), upper=_opt_float(limit, "upper"),
                 velocity=_opt_float(limit, "velocity"), effort=_opt_float(limit, "effort"),
                 mimic=mimic.get("joint") if mimic is not None else None,
-                mimic_multiplier=_opt_float(mimic, "multiplier") if mimic is not None and
-                mimic.get("multiplier") is not None else 1.0,
-                mimic_offset=_opt_float(mimic, "offset") if mimic is not None and
-                mimic.get("offset") is not None else 0.0,
+                mimic_multiplier=_opt_float(mimic, "multiplier", 1.0),
+                mimic_offset=_opt_float(mimic, "offset", 0.0),
             )
         except (ValueError, TypeError) as exc:
             findings.append(finding(

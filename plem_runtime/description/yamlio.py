@@ -102,10 +102,18 @@ class LineMap:
             return
         seen.add(id(node))
         if isinstance(node, yaml.MappingNode):
+            first: dict[str, int] = {}  # this mapping's keys: a second one is an error
             for key, value in node.value:
                 if isinstance(key, yaml.ScalarNode):
+                    line = key.start_mark.line + 1
+                    if key.value in first and key.tag != "tag:yaml.org,2002:merge":
+                        raise YamlLoadError(f"the key '{key.value}' is given twice in one "
+                                            f"mapping, at lines {first[key.value]} and "
+                                            f"{line} (YAML loaders silently keep the last)",
+                                            line)
+                    first.setdefault(key.value, line)
                     p = path + (key.value,)
-                    self._lines.setdefault(p, key.start_mark.line + 1)
+                    self._lines.setdefault(p, line)
                     self._walk(value, p, seen)
         elif isinstance(node, yaml.SequenceNode):
             for i, value in enumerate(node.value):
@@ -133,27 +141,6 @@ def _expanded_size(node: yaml.Node, memo: dict[int, int]) -> int:
     return size
 
 
-def _duplicate_keys(node: yaml.Node, seen: set[int]) -> None:
-    """Raise YamlLoadError at the second of two equal keys in any one mapping."""
-    if id(node) in seen:
-        return
-    seen.add(id(node))
-    if isinstance(node, yaml.MappingNode):
-        first: dict[str, int] = {}
-        for key, value in node.value:
-            if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
-                line = key.start_mark.line + 1
-                if key.value in first:
-                    raise YamlLoadError(f"the key '{key.value}' is given twice in one "
-                                        f"mapping, at lines {first[key.value]} and {line} "
-                                        "(YAML loaders silently keep the last)", line)
-                first[key.value] = line
-            _duplicate_keys(value, seen)
-    elif isinstance(node, yaml.SequenceNode):
-        for value in node.value:
-            _duplicate_keys(value, seen)
-
-
 def loads(text: str) -> tuple[Any, LineMap]:
     """Parse YAML text; returns (data, line map). Raises YamlLoadError."""
     try:
@@ -168,9 +155,8 @@ def loads(text: str) -> tuple[Any, LineMap]:
         if node is None:
             return None, lines
         _expanded_size(node, {})
-        _duplicate_keys(node, set())
+        lines._walk(node, (), set())  # raises on a duplicate key, before anything is built
         data = loader.construct_document(node)
-        lines._walk(node, (), set())
         return data, lines
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark

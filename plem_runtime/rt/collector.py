@@ -27,12 +27,14 @@ OLD_EVERY = 10  # middle passes
 
 
 class Collector:
-    def __init__(self, young_every: int = YOUNG_EVERY, middle_every: int = MIDDLE_EVERY,
+    """The loop counts its own cycles (one increment, as before) and calls :meth:`due`
+    every :attr:`every` cycles; :meth:`due` picks the generation."""
+
+    def __init__(self, every: int = YOUNG_EVERY, middle_every: int = MIDDLE_EVERY,
                  old_every: int = OLD_EVERY) -> None:
-        self.young_every = young_every
+        self.every = every  # cycles between passes
         self.middle_every = middle_every
         self.old_every = old_every
-        self._cycles = 0
         self._passes = 0
         self.count = [0, 0, 0]  # passes of each generation
         self.max_us = [0.0, 0.0, 0.0]
@@ -50,12 +52,9 @@ class Collector:
         if self._was_enabled:
             gc.enable()
 
-    def cycle(self) -> None:
-        """Call once per loop cycle, after its work: collects when a pass is due."""
-        self._cycles += 1
-        if self._cycles < self.young_every:
-            return
-        self._cycles = 0
+    def due(self) -> None:
+        """The pass due now: young, or every ``middle_every`` passes the middle generation,
+        or every ``middle_every * old_every`` the old one."""
         self._passes += 1
         generation = 0
         if self._passes % self.middle_every == 0:
