@@ -23,6 +23,7 @@ import msgspec
 from plem_runtime.bus import keys
 from plem_runtime.bus.addresses import is_loopback_host
 from plem_runtime.bridge.server import Bridge, BridgeConfig, serve
+from plem_runtime.bridge.web_files import WebFiles
 from plem_runtime.bus.session import Bus
 from plem_runtime.description.controllers_config import DEFAULT_CONTROLLER, load_controllers_config
 from plem_runtime.errors import ComponentError, ConfigError
@@ -101,6 +102,7 @@ def work(ctx: NodeContext) -> int:
     with Bus.for_plan(plan, NAME) as bus:
         loop = asyncio.new_event_loop()
         bridge = Bridge(bus, plan.robot_name, controllers, plan.joints, loop, config)
+        bridge.web = view_files(plan, log)
         stop = asyncio.Event()
         threading.Thread(target=lambda: (ctx.stop.wait(), loop.call_soon_threadsafe(stop.set)),
                          name="stop-relay", daemon=True).start()
@@ -142,6 +144,20 @@ def bridge_listening(config: BridgeConfig) -> bool:
             return True
     except OSError:
         return False
+
+
+def view_files(plan, log) -> WebFiles:
+    """The 3D view's files: the vendored scripts and the meshes the robot description names
+    (resolved once, here; a mesh that cannot be found is drawn as nothing, and said once)."""
+    try:
+        urdf = Path(plan.urdf_file).read_text()
+    except OSError:
+        urdf = ""
+    web = WebFiles(urdf, own={plan.package: Path(plan.package_path)})
+    if web.missing:
+        log.warning("3D view: %d mesh(es) not found, drawn as nothing: %s", len(web.missing),
+                    ", ".join(web.missing[:3]) + (" ..." if len(web.missing) > 3 else ""))
+    return web
 
 
 def main(argv: list[str] | None = None) -> int:

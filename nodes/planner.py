@@ -90,6 +90,10 @@ def work(ctx: NodeContext) -> int:
                 return fail(exc)
             log.info("planned %d points, %.2f s, in %.1f ms", len(reply.points),
                      reply.duration, reply.planning_time * 1000)
+            if reply.points:
+                bus.publish(keys.PLANNER_GOAL, m.PlannedGoal(
+                    stamp=time.time(), group=req.group, joint_names=reply.joint_names,
+                    positions=list(reply.points[-1].positions), duration=reply.duration))
             return reply
 
         def settle(timeout: float = 3.0) -> None:

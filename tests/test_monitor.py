@@ -1,4 +1,4 @@
-"""The operator tools (`plem list`, `monitor`, `echo`, `hz`, `record`, `plot`) against a
+"""The operator tools (`plem list`, `monitor`, `echo`, `hz`; recordings: test_recordings) against a
 robot brought up by `plem-launch`, an independent Zenoh client, and remote logs."""
 
 import json
@@ -151,58 +151,8 @@ def test_component_logs_are_published_and_shown(robot):
         session.close()
 
 
-def test_record_and_plot_a_move(robot, tmp_path):
-    from PIL import Image, ImageStat
-
-    out = tmp_path / "run.jsonl"
-    rec = subprocess.Popen([sys.executable, "-m", "plem_runtime", "record", robot.robot,
-                            "--connect", robot.endpoint, "--out", str(out), "--duration", "4"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    with RobotClient(robot.robot, connect=[robot.endpoint]) as client:
-        wait_for(lambda: (tmp_path / "run.jsonl.part").exists(), what="the recording to start")
-        trajectory_mode(client)
-        start = client.joint_state().position
-        goal = client.move_to([p + 0.2 for p in start])
-        assert goal.result(timeout=15).error_code == 0
-        # once the move is over the arm is at rest, so it can be braked again
-        brake(client, "the arm to be braked after the move")
-    stdout, stderr = rec.communicate(timeout=30)
-    assert rec.returncode == 0, stderr
-    assert out.exists() and not (tmp_path / "run.jsonl.part").exists()
-    kinds = {json.loads(ln)["kind"] for ln in out.read_text().splitlines()}
-    assert {"header", "joint_states", "command", "robot_state", "rt"} <= kinds
-    png = tmp_path / "run.png"
-    r = run_plem("plot", str(out), "--out", str(png))
-    assert r.returncode == 0, r.stderr
-    for title in ("joint0: commanded vs actual", "joint5: commanded vs actual",
-                  "tracking error", "RT period jitter"):
-        assert title in r.stdout
-    with Image.open(png) as img:
-        assert img.format == "PNG"
-        w, h = img.size
-        assert w >= 600 and h >= 8 * 150  # six joint panels, the error, the histogram
-        stat = ImageStat.Stat(img.convert("L"))
-        assert stat.stddev[0] > 5  # not blank
-
-
-def test_record_nothing_leaves_no_file_and_bad_plot_input(robot, tmp_path):
-    out = tmp_path / "none.jsonl"
-    r = plem(robot, "record", "nosuchrobot", "--out", str(out), "--duration", "0.5")
-    assert r.returncode != 0 and "Nothing recorded" in r.stderr and "Traceback" not in r.stderr
-    assert list(tmp_path.iterdir()) == []
-    bad = tmp_path / "bad.jsonl"
-    bad.write_text("not json\n")
-    r = run_plem("plot", str(bad), "--out", str(tmp_path / "x.png"))
-    assert r.returncode != 0 and "not a plem recording" in r.stderr
-    # JSON, but not what `plem record` writes: named, never an internal error
-    bad.write_text('{"kind": "header"}\n{"kind": "joint_states", "msg": {"name": []}}\n')
-    r = run_plem("plot", str(bad), "--out", str(tmp_path / "x.png"))
-    assert r.returncode != 0 and "line 2" in r.stderr and "stamp" in r.stderr
-    assert "Internal error" not in r.stderr
-    assert not (tmp_path / "x.png").exists()
+def test_echo_refuses_a_key_that_is_not_one(robot):
     r = plem(robot, "echo", "plem/w*m/joint_states", "--count", "1")
-    assert r.returncode == 2 and "is not a valid key" in r.stderr
-    r = plem(robot, "record", "a*b", "--out", str(out), "--duration", "0.5")
     assert r.returncode == 2 and "is not a valid key" in r.stderr
 
 

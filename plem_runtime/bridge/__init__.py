@@ -13,6 +13,8 @@ name                                                       type                 
 ``/<robot>/supervisor/status``                             plem_msgs/msg/SupervisorStatus        ``plem/<robot>/supervisor/status``
 ``/<robot>/robot_mode_command`` (publish)                  plem_msgs/msg/ModeCommand             the RT driver's set_mode queryable
 ``/<robot>/<controller>/joint_trajectory`` (publish)       trajectory_msgs/msg/JointTrajectory   a goal to the controller (a refusal: status)
+``/<robot>/<controller>/controller_state``                 control_msgs/msg/JointTrajectory...   a goal's feedback, while one runs
+``/<robot>/planner/goal``                                  sensor_msgs/msg/JointState            ``plem/<robot>/planner/goal``
 ``/<robot>/<controller>/follow_joint_trajectory``          control_msgs/action/FollowJoint...    the controller's goal/feedback/result/cancel
 ``/<robot>/controller_manager/list_controllers``           controller_manager_msgs/srv/List...   its queryable
 ``/<robot>/controller_manager/switch_controller``          controller_manager_msgs/srv/Switch... its queryable
@@ -25,6 +27,9 @@ name                                                       type                 
 ``/tf_static`` (latched)                                   tf2_msgs/msg/TFMessage                ``plem/<robot>/tf_static``
 ``/rosapi/{topics,services,topic_type,service_type,...}``  rosapi/srv/...                        answered by the bridge itself
 =========================================================  ====================================  ===========================================
+
+The same port serves the dashboard (``/``) and its 3D view's files (``web_files``: the
+vendored three.js and urdf-loader under ``web/``, and the meshes the robot description names).
 
 Everything a client sends is typed first (``ros_messages``: the op envelopes and the ROS
 messages, through msgspec): a wrong field gets a status message at level error, and the

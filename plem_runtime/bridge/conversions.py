@@ -81,6 +81,72 @@ def feedback(msg: m.TrajectoryFeedback) -> dict:
             "error": point(msg.error)}
 
 
+def controller_state(msg: m.TrajectoryFeedback) -> dict:
+    """control_msgs/msg/JointTrajectoryControllerState (ros2_controllers' ``controller_state``)
+    from a goal's feedback: reference is the desired sample, feedback the measured one, output
+    what was commanded (the reference: the joints take position commands)."""
+    def point(values):
+        return {"positions": values, "time_from_start": stamp(msg.time_from_start)}
+    return {"header": header(msg.stamp), "joint_names": msg.joint_names,
+            "reference": point(msg.desired), "feedback": point(msg.actual),
+            "error": point(msg.error), "output": point(msg.desired)}
+
+
+def planned_goal(msg: m.PlannedGoal) -> dict:
+    """sensor_msgs/msg/JointState: where the planner's last plan ends."""
+    return {"header": header(msg.stamp), "name": msg.joint_names, "position": msg.positions,
+            "velocity": [], "effort": []}
+
+
+DIAG_OK, DIAG_WARN, DIAG_ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
+
+
+def _key_values(values: dict) -> list[dict]:
+    """DiagnosticStatus.values: every field as a string, nested dicts flattened (a.b)."""
+    out = []
+    for k, v in values.items():
+        if isinstance(v, dict):
+            out += [{"key": f"{k}.{kv['key']}", "value": kv["value"]} for kv in _key_values(v)]
+        else:
+            out.append({"key": str(k), "value": str(v)})
+    return out
+
+
+def diagnostics(robot: str, name: str, msg: Any) -> dict:
+    """diagnostic_msgs/msg/DiagnosticArray with one status for a runtime message: the RT
+    loop's or the controller manager's statistics, the robot state, or the supervisor's view of
+    the components (one status each). ``hardware_id`` is the robot's name."""
+    import msgspec
+
+    if isinstance(msg, m.SupervisorStatus):
+        statuses = [{"level": DIAG_OK if c.state == "running" or not c.enabled else DIAG_ERROR
+                     if c.state == "failed" else DIAG_WARN, "name": f"supervisor: {c.name}",
+                     "message": c.state, "hardware_id": robot,
+                     "values": _key_values(msgspec.to_builtins(c))} for c in msg.components]
+        return {"header": header(msg.stamp), "status": statuses}
+    values = msgspec.to_builtins(msg)
+    values.pop("stamp", None)
+    level, text = DIAG_OK, "ok"
+    if isinstance(msg, m.RobotState):
+        text = msg.mode.value + (f": {msg.fault_text}" if msg.fault_text else "")
+        level = DIAG_ERROR if msg.mode in (m.RobotMode.FAULT, m.RobotMode.ESTOP) else \
+            DIAG_WARN if msg.watchdog_holding else DIAG_OK
+    return {"header": header(msg.stamp), "status": [{"level": level, "name": name,
+                                                     "message": text, "hardware_id": robot,
+                                                     "values": _key_values(values)}]}
+
+
+LOG_LEVELS = {"DEBUG": 10, "INFO": 20, "WARNING": 30, "ERROR": 40, "CRITICAL": 50}
+
+
+def log(msg: m.LogMessage) -> dict:
+    """rcl_interfaces/msg/Log (``/rosout``): the component as the logger's name."""
+    text = msg.message + (f" ({msg.dropped} records dropped before this one)"
+                          if msg.dropped else "")
+    return {"stamp": stamp(msg.stamp), "level": LOG_LEVELS.get(msg.level, 20),
+            "name": msg.logger or msg.component, "msg": text}
+
+
 STATUS_SUCCEEDED, STATUS_CANCELED, STATUS_ABORTED = 4, 5, 6  # action_msgs/GoalStatus
 
 

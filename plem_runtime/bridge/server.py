@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
+from urllib.parse import unquote
 
 import msgspec
 
@@ -35,6 +36,7 @@ from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.errors import ZenohError
 from plem_runtime.bridge import conversions as conv
+from plem_runtime.bridge.web_files import WebFiles, content_type
 from plem_runtime.bridge import ros_messages as ros
 
 log = logging.getLogger("plem.bridge")
@@ -67,6 +69,8 @@ class Topic:
     #: a latched topic's queryable (transient local in ROS2 terms): a new subscriber gets
     #: the latest message at once, even one published before it subscribed
     latched: keys.KeySpec | None = None
+    #: the key's fields besides the robot (``*`` for every one), e.g. a controller's goals
+    fields: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -93,6 +97,8 @@ class Bridge:
         self.loop = loop
         self.config = config
         self.joints = joints
+        #: the 3D view's files (set by the node from the robot description), or None
+        self.web: WebFiles | None = None
         self.sessions: set[Session] = set()
         self._zsubs: dict[str, Any] = {}
         self._listeners: dict[str, set[Session]] = collections.defaultdict(set)
@@ -123,7 +129,14 @@ class Bridge:
                                conv.tf_message, latched=keys.TF_STATIC_QUERY),
         })
         self._latched: dict[str, bytes] = {}
+        self.topics[f"{r}/planner/goal"] = Topic("sensor_msgs/msg/JointState", keys.PLANNER_GOAL,
+                                                 m.PlannedGoal, conv.planned_goal)
         for c in controllers:
+            # ros2_controllers' controller_state, while a goal runs (the view's ghost)
+            self.topics[f"{r}/{c}/controller_state"] = Topic(
+                "control_msgs/msg/JointTrajectoryControllerState", keys.FJT_FEEDBACK,
+                m.TrajectoryFeedback, conv.controller_state,
+                fields={"controller": c, "goal_id": "*"})
             self.topics[f"{r}/{c}/joint_trajectory"] = Topic(
                 "trajectory_msgs/msg/JointTrajectory", None, None, None,
                 command=lambda msg, c=c: self._trajectory_command(c, msg))
@@ -175,7 +188,7 @@ class Bridge:
     # zenoh side ---------------------------------------------------------------------------
     def listen(self, ros_name: str, session: "Session") -> None:
         topic = self.topics[ros_name]
-        key = self.bus.key(topic.spec)
+        key = self.bus.key(topic.spec, **topic.fields)
         self._listeners[key].add(session)
         if topic.latched is not None:
             self._send_latched(ros_name, topic, session)
@@ -213,13 +226,15 @@ class Bridge:
         threading.Thread(target=fetch, name="latched", daemon=True).start()
 
     def unlisten(self, ros_name: str, session: "Session") -> None:
-        key = self.bus.key(self.topics[ros_name].spec)
+        topic = self.topics[ros_name]
+        key = self.bus.key(topic.spec, **topic.fields)
         self._listeners[key].discard(session)
         if not self._listeners[key] and key in self._zsubs:
             self._zsubs.pop(key).undeclare()
 
     def _fan_out(self, ros_name: str, data: bytes) -> None:
-        key = self.bus.key(self.topics[ros_name].spec)
+        topic = self.topics[ros_name]
+        key = self.bus.key(topic.spec, **topic.fields)
         for session in list(self._listeners.get(key, ())):
             session.deliver(ros_name, data)
 
@@ -733,6 +748,14 @@ async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
                 body = DASHBOARD.read_bytes().replace(b"{{ROBOT}}", bridge.robot.encode())
                 return Response(200, "OK", Headers([("Content-Type",
                                                      "text/html; charset=utf-8")]), body)
+            if path.startswith(("/web/", "/mesh/")):  # the 3D view's scripts and meshes
+                found = bridge.web.lookup(unquote(path)) if bridge.web else None
+                if found is None:
+                    return Response(404, "Not Found", Headers([("Content-Type", "text/plain")]),
+                                    b"not found\n")
+                return Response(200, "OK", Headers([("Content-Type", content_type(found)),
+                                                    ("Cache-Control", "max-age=300")]),
+                                found.read_bytes())
             if path == "/healthz":
                 return Response(200, "OK", Headers([("Content-Type", "text/plain")]), b"ok\n")
             return Response(404, "Not Found", Headers([("Content-Type", "text/plain")]),

@@ -102,6 +102,9 @@ FK = KeySpec("plem/{robot}/planner/fk", "query", m.FkRequest, m.FkReply,
              doc="forward kinematics of a group's tip")
 NAMED_STATES = KeySpec("plem/{robot}/planner/named_states", "query", m.EmptyRequest,
                        m.NamedStatesReply, doc="the SRDF group_states")
+PLANNER_GOAL = KeySpec("plem/{robot}/planner/goal", "pub", m.PlannedGoal, congestion="block",
+                       rate="on each plan", doc="the last planned goal (the end of its "
+                       "trajectory), for views")
 
 AI_INFER = KeySpec("plem/{robot}/ai/infer", "query", m.InferRequest, m.ActionChunk,
                    encoding=m.MSGPACK, doc="observation in, action chunk out (hosted policy)")
@@ -153,7 +156,7 @@ CATALOGUE: tuple[KeySpec, ...] = (
     JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, ALIVE,
     LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, MOVE_TO, FJT_FEEDBACK,
     FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS, PLAN, EXECUTE, IK, FK,
-    NAMED_STATES, AI_INFER, AI_POLICY_INFER, AI_START, AI_STOP, AI_STATUS, SENSOR, LOG, JOINT_LIMITS,
+    NAMED_STATES, PLANNER_GOAL, AI_INFER, AI_POLICY_INFER, AI_START, AI_STOP, AI_STATUS, SENSOR, LOG, JOINT_LIMITS,
     ROBOT_DESCRIPTION, ROBOT_DESCRIPTION_QUERY, TF, TF_STATIC, TF_STATIC_QUERY,
     SUPERVISOR_STATUS, SUPERVISOR_RESTART,
 )

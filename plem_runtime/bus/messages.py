@@ -288,6 +288,16 @@ class PlanRequest(msgspec.Struct, frozen=True, kw_only=True):
     controller: str = "arm_controller"  # execute: the joint trajectory controller to use
 
 
+class PlannedGoal(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/planner/goal``: where the last plan ends (MoveIt's displayed goal)."""
+
+    stamp: float
+    group: str
+    joint_names: list[str]
+    positions: list[float]
+    duration: float  # s, the planned trajectory's
+
+
 class PlanReply(msgspec.Struct, frozen=True, kw_only=True):
     """``error_code``: NO_IK_SOLUTION, GOAL_OUT_OF_LIMITS, GOAL_IN_COLLISION,
     PATH_IN_COLLISION, START_IN_COLLISION, UNKNOWN_GROUP, UNKNOWN_STATE, INVALID_REQUEST,

@@ -41,6 +41,7 @@ def build_parser() -> ArgumentParser:
     from plem_runtime.cli import (
         create_description,
         operator_tools,
+        record_play,
         security_command,
         systemd_command,
         validate_description,
@@ -49,7 +50,7 @@ def build_parser() -> ArgumentParser:
     parser = ArgumentParser(prog="plem", description="PLEM Runtime tools.")
     parser.add_argument("--version", action="version", version=version_string())
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=ArgumentParser)
-    for module in (validate_description, create_description, operator_tools,
+    for module in (validate_description, create_description, operator_tools, record_play,
                    security_command, systemd_command):
         module.add_parser(sub)
     return parser

@@ -1,25 +1,23 @@
-"""Operator tools over Zenoh: ``plem list``, ``echo``, ``hz``, ``monitor``, ``record``,
-``plot``. They connect as clients to a robot's router (``--connect``, default
+"""Operator tools over Zenoh: ``plem list``, ``echo``, ``hz``, ``monitor``, ``restart``
+(recordings: :mod:`plem_runtime.cli.record_play`). They connect as clients to a robot's router (``--connect``, default
 tcp/127.0.0.1:7447) or with a Zenoh config (``--config``, e.g. the security profile's
 monitor.json5), and read every key through :mod:`plem_runtime.bus.keys`."""
 
 from __future__ import annotations
 
 import json
-import os
 import signal
 import statistics
 import sys
 import threading
 import time
-from pathlib import Path
 
 import msgspec
 
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
-from plem_runtime.bus.session import DEFAULT_ROUTER, client_connect, decode_sample, open_session
-from plem_runtime.errors import PlemError, UsageError, ZenohError
+from plem_runtime.bus.session import DEFAULT_ROUTER, client_connect, open_session
+from plem_runtime.errors import UsageError, ZenohError
 from plem_runtime.bus.security import profile_robot
 
 
@@ -78,17 +76,6 @@ def add_parser(sub) -> None:
                    help="with --once: at most S s to collect (2.5; the 1 Hz streams)")
     p.set_defaults(run=run_monitor)
 
-    p = sub.add_parser("record", help="record joint states, commands and robot state (JSONL)")
-    p.add_argument("robot")
-    _common(p)
-    p.add_argument("--out", required=True, help="the file to write (JSONL)")
-    p.add_argument("--duration", type=float, default=0.0, help="s to record (0: until Ctrl-C)")
-    p.set_defaults(run=run_record)
-
-    p = sub.add_parser("plot", help="plot a recording: commanded vs actual, error, RT jitter")
-    p.add_argument("file", help="a `plem record` file")
-    p.add_argument("--out", required=True, help="the PNG to write")
-    p.set_defaults(run=run_plot)
     add_restart_parser(sub)
 
 
@@ -278,170 +265,6 @@ def run_monitor(args) -> int:
     finally:
         watch.close()
         session.close()
-
-
-# --- record / plot -------------------------------------------------------------------------
-def run_record(args) -> int:
-    out = Path(args.out)
-    part = out.with_name(out.name + ".part")
-    _valid(keys.JOINT_STATES.format(robot=args.robot), "A robot name (one key chunk)")
-    streams = [("joint_states", keys.JOINT_STATES.format(robot=args.robot), keys.JOINT_STATES),
-               ("robot_state", keys.ROBOT_STATE.format(robot=args.robot), keys.ROBOT_STATE),
-               ("rt", keys.RT_DIAGNOSTICS.format(robot=args.robot), keys.RT_DIAGNOSTICS),
-               ("command", keys.FJT_FEEDBACK.format(robot=args.robot, controller="*",
-                                                     goal_id="*"), keys.FJT_FEEDBACK)]
-    session = _session(args)
-    counts = {name: 0 for name, _, _ in streams}
-    try:
-        try:
-            f = part.open("w")
-        except OSError as exc:
-            raise PlemError(f"Cannot write {part}", what="A writable --out file",
-                            why=exc.strerror or str(exc), how="Choose another path") from None
-        lock = threading.Lock()
-        f.write(json.dumps({"kind": "header", "robot": args.robot, "start": time.time(),
-                            "version": 1}) + "\n")
-        subs = []
-        for name, expr, spec in streams:
-            def on_sample(sample, name=name, spec=spec) -> None:
-                msg = decode_sample(sample, spec)
-                if msg is None:
-                    return
-                line = json.dumps({"kind": name, "t": time.time(),
-                                   "msg": msgspec.to_builtins(msg)})
-                with lock:
-                    f.write(line + "\n")
-                    counts[name] += 1
-            subs.append(session.declare_subscriber(expr, on_sample))
-        stop = _stop_on_signals()
-        start = time.monotonic()
-        try:
-            while not stop["flag"] and not (args.duration and
-                                            time.monotonic() - start >= args.duration):
-                time.sleep(0.05)
-        except KeyboardInterrupt:
-            pass
-        for s in subs:
-            s.undeclare()
-        with lock:
-            f.flush()
-            os.fsync(f.fileno())
-            f.close()
-        if counts["joint_states"] == 0:
-            part.unlink(missing_ok=True)
-            raise ZenohError(f"Nothing recorded from robot '{args.robot}'",
-                             what="joint_states from a running robot",
-                             why="No sample arrived (wrong robot name, router, or role)",
-                             how="Check `plem list` and --connect")
-        os.replace(part, out)  # the file appears whole, or not at all
-    finally:
-        session.close()
-        part.unlink(missing_ok=True)
-    print(f"recorded {counts['joint_states']} joint states, {counts['command']} commands, "
-          f"{counts['robot_state']} robot states to {out}")
-    return 0
-
-
-def load_recording(path: Path) -> dict:
-    rows: dict[str, list] = {"joint_states": [], "command": [], "robot_state": [], "rt": []}
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise PlemError(f"Cannot read {path}", what="A `plem record` file",
-                        why=exc.strerror or str(exc), how="Check the path") from None
-    types = {"joint_states": m.JointState, "command": m.TrajectoryFeedback,
-             "robot_state": m.RobotState, "rt": m.LoopStats}  # as `plem record` wrote them
-    header = None
-    for n, line in enumerate(lines, 1):
-        try:
-            item = json.loads(line)
-            kind = item.get("kind") if isinstance(item, dict) else None
-            if kind in types:
-                msgspec.convert(item.get("msg"), types[kind])  # every field the plot reads
-        except (json.JSONDecodeError, msgspec.ValidationError) as exc:
-            why = exc.msg if isinstance(exc, json.JSONDecodeError) else str(exc)
-            raise PlemError(f"{path} is not a plem recording", what="JSON lines from "
-                            "`plem record`", why=f"line {n}: {why}",
-                            how="Record again with plem record", file=str(path), line=n) from None
-        if kind == "header":
-            header = item
-        elif kind in rows:
-            rows[kind].append(item)
-    if header is None or not rows["joint_states"]:
-        raise PlemError(f"{path} holds no joint states", what="A `plem record` file",
-                        why="No header or no joint_states lines", how="Record again")
-    return {"header": header, **rows}
-
-
-def run_plot(args) -> int:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise PlemError("plem plot needs matplotlib", what="matplotlib installed",
-                        why="It is an optional extra", how="pip install matplotlib (the plot extra: pip install '.[plot]' in a checkout)"
-                        ) from None
-    rec = load_recording(Path(args.file))
-    panels = plot_recording(rec, Path(args.out), plt)
-    print(f"wrote {args.out}: {', '.join(panels)}")
-    return 0
-
-
-def plot_recording(rec: dict, out: Path, plt) -> list[str]:
-    js = rec["joint_states"]
-    t0 = js[0]["msg"]["stamp"]
-    names = js[0]["msg"]["name"]
-    n = len(names)
-    fig, axes = plt.subplots(n + 2, 1, figsize=(10, 2.2 * (n + 2)), squeeze=False)
-    axes = axes[:, 0]
-    titles = []
-    cmd = rec["command"]
-    for j, name in enumerate(names):
-        ax = axes[j]
-        ax.plot([r["msg"]["stamp"] - t0 for r in js], [r["msg"]["position"][j] for r in js],
-                label="actual", lw=1.2)
-        pts = [(r["msg"]["stamp"] - t0, r["msg"]["desired"][r["msg"]["joint_names"].index(name)])
-               for r in cmd if name in r["msg"]["joint_names"]]
-        if pts:
-            ax.plot(*zip(*pts), ".", ms=2, label="commanded")
-        ax.set_title(f"{name}: commanded vs actual")
-        ax.set_ylabel("rad")
-        ax.legend(loc="upper right", fontsize=7)
-        titles.append(ax.get_title())
-    ax = axes[n]
-    ax.sharex(axes[0])  # the error on the same time axis as the joints
-    for j, name in enumerate(names):
-        pts = [(r["msg"]["stamp"] - t0,
-                1e3 * r["msg"]["error"][r["msg"]["joint_names"].index(name)])
-               for r in cmd if name in r["msg"]["joint_names"]]
-        if pts:
-            ax.plot(*zip(*pts), lw=1, label=name)
-    ax.set_title("tracking error (commanded - actual)")
-    ax.set_ylabel("mrad")
-    if cmd:
-        ax.legend(loc="upper right", fontsize=7, ncol=min(n, 6))
-    titles.append(ax.get_title())
-    ax = axes[n + 1]
-    jitter = []
-    rate = rec["rt"][-1]["msg"]["rate_hz"] if rec["rt"] else 1000.0
-    for a, b in zip(js, js[1:]):
-        dc = b["msg"].get("cycle", 0) - a["msg"].get("cycle", 0)
-        if dc > 0:
-            jitter.append((b["msg"]["stamp"] - a["msg"]["stamp"] - dc / rate) * 1e6)
-    if jitter:
-        ax.hist(jitter, bins=60)
-    ax.set_title("RT period jitter (joint_states stamps vs their cycle count)")
-    ax.set_xlabel("us")
-    titles.append(ax.get_title())
-    axes[n - 1].set_xlabel("s") if n else None
-    fig.tight_layout()
-    tmp = out.with_name(out.name + ".part.png")
-    fig.savefig(tmp, dpi=80)
-    plt.close(fig)
-    os.replace(tmp, out)
-    return titles
 
 
 # --- restart -------------------------------------------------------------------------------

@@ -224,3 +224,15 @@ def package_at(path: Path) -> Package:
             file=xml, code="PLEM003",
         )
     return Package(name, path.resolve(), "path")
+
+
+def resolve_mesh(uri: str, package_path: PackagePath) -> Path | None:
+    """The file a URDF mesh ``filename`` names, or None when it cannot be found."""
+    if uri.startswith("package://"):
+        pkg, _, rel = uri[len("package://"):].partition("/")
+        try:
+            return Path(package_path.find_path(pkg)) / rel
+        except PackageNotFoundError:
+            return None
+    path = Path(uri[len("file://"):] if uri.startswith("file://") else uri)
+    return path if path.is_absolute() else None

@@ -27,9 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from plem_runtime.atomicio import write_atomic
-from plem_runtime.description.package_path import PackagePath
+from plem_runtime.description.package_path import PackagePath, resolve_mesh
 from plem_runtime.description.urdf_model import RobotModel
-from plem_runtime.errors import PackageNotFoundError
 
 log = logging.getLogger("plem.planner")
 
@@ -43,18 +42,6 @@ class MeshCapsule:
     a: tuple[float, float, float]
     b: tuple[float, float, float]
     radius: float
-
-
-def resolve_mesh(uri: str, package_path: PackagePath) -> Path | None:
-    """The file a URDF mesh ``filename`` names, or None when it cannot be found."""
-    if uri.startswith("package://"):
-        pkg, _, rel = uri[len("package://"):].partition("/")
-        try:
-            return Path(package_path.find_path(pkg)) / rel
-        except PackageNotFoundError:
-            return None
-    path = Path(uri[len("file://"):] if uri.startswith("file://") else uri)
-    return path if path.is_absolute() else None
 
 
 def fit_capsule(vertices: np.ndarray) -> MeshCapsule:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import asyncio
 import math
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -32,13 +31,10 @@ from plem_runtime.bus import messages as m
 from plem_runtime.ai.openpi import OpenpiServer
 from plem_runtime.client import RobotClient
 
+from bench_common import free_port
+
 SECONDS = 8.0
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def launch(root: str, port: int) -> subprocess.Popen:

@@ -10,7 +10,6 @@ Measured here before: TLS adds about 30 to 45 us at p50 to a round trip.
 from __future__ import annotations
 
 import argparse
-import socket
 import statistics
 import subprocess
 import sys
@@ -26,6 +25,8 @@ from plem_runtime.bus import messages as m
 from plem_runtime.bus import security
 from plem_runtime.bus.session import open_session
 
+from bench_common import free_port
+
 ROBOT = "bench"
 ECHO = textwrap.dedent("""
     import sys, threading
@@ -38,11 +39,6 @@ ECHO = textwrap.dedent("""
     s.close()
 """)
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def payload() -> bytes:

@@ -1,0 +1,582 @@
+"""``plem record``, ``plem reindex``, ``plem plot`` and ``plem play``: recordings a robotics
+tool opens (rosbag2, MCAP storage; :mod:`plem_runtime.cli.bag_files`), and what one does with
+them here.
+
+``plem record`` subscribes to the robot's keys and writes them as the ROS2 topics
+robot_state_publisher, ros2_control and rcl would publish:
+
+============================================  ===========================================  ====================================
+topic                                         type                                         from
+============================================  ===========================================  ====================================
+``/joint_states``                             sensor_msgs/msg/JointState                   ``plem/<robot>/joint_states``
+``/<controller>/controller_state``            control_msgs/msg/JointTrajectoryControllerState  a goal's feedback (while one runs)
+``/tf``, ``/tf_static`` (latched)             tf2_msgs/msg/TFMessage                       robot_state_publisher
+``/robot_description`` (latched)              std_msgs/msg/String                          robot_state_publisher
+``/diagnostics``                              diagnostic_msgs/msg/DiagnosticArray          RT loop, controller manager, robot state, supervisor
+``/rosout``                                   rcl_interfaces/msg/Log                       every component's log
+============================================  ===========================================  ====================================
+
+Samples are queued by Zenoh's threads and written by the main thread (decode, convert,
+serialise), so a slow disk never holds up a subscriber callback. Log times are the time of
+arrival; the messages keep their own header stamps.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+import os
+import signal
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import msgspec
+
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.errors import PlemError, UsageError, ZenohError
+
+#: samples waiting for the writer; beyond this they are dropped and counted (a disk that
+#: stalls for seconds must not grow the recorder without bound)
+QUEUE = 200_000
+#: s between the points ``plem play`` sends (the recording is sampled at this spacing)
+PLAY_SPACING = 0.02
+
+
+@dataclass(frozen=True)
+class Stream:
+    spec: keys.KeySpec
+    msgtype: str
+    topic: str  # a format string over the key's fields
+    convert: object  # (robot, msg) -> the message's ROS2 shape
+    wild: tuple[str, ...] = ()  # the key's fields subscribed with '*'
+    latched: keys.KeySpec | None = None  # asked once at the start, for what came before
+
+
+def streams() -> list[Stream]:
+    from plem_runtime.bridge import conversions as conv
+    from plem_runtime.cli.bag_files import CONTROLLER_STATE
+
+    diag = "diagnostic_msgs/msg/DiagnosticArray"
+    return [
+        Stream(keys.JOINT_STATES, "sensor_msgs/msg/JointState", "/joint_states",
+               lambda r, msg: conv.joint_state(msg)),
+        Stream(keys.FJT_FEEDBACK, CONTROLLER_STATE, "/{controller}/controller_state",
+               lambda r, msg: conv.controller_state(msg), wild=("controller", "goal_id")),
+        Stream(keys.TF, "tf2_msgs/msg/TFMessage", "/tf", lambda r, msg: conv.tf_message(msg)),
+        Stream(keys.TF_STATIC, "tf2_msgs/msg/TFMessage", "/tf_static",
+               lambda r, msg: conv.tf_message(msg), latched=keys.TF_STATIC_QUERY),
+        Stream(keys.ROBOT_DESCRIPTION, "std_msgs/msg/String", "/robot_description",
+               lambda r, msg: conv.robot_description(msg),
+               latched=keys.ROBOT_DESCRIPTION_QUERY),
+        Stream(keys.RT_DIAGNOSTICS, diag, "/diagnostics",
+               lambda r, msg: conv.diagnostics(r, "rt_driver: loop", msg)),
+        Stream(keys.CM_DIAGNOSTICS, diag, "/diagnostics",
+               lambda r, msg: conv.diagnostics(r, "controller_manager: update loop", msg)),
+        Stream(keys.ROBOT_STATE, diag, "/diagnostics",
+               lambda r, msg: conv.diagnostics(r, "rt_driver: robot state", msg)),
+        Stream(keys.SUPERVISOR_STATUS, diag, "/diagnostics",
+               lambda r, msg: conv.diagnostics(r, "supervisor", msg)),
+        Stream(keys.LOG, "rcl_interfaces/msg/Log", "/rosout", lambda r, msg: conv.log(msg),
+               wild=("component",)),
+    ]
+
+
+def add_parser(sub) -> None:
+    from plem_runtime.cli.operator_tools import _common
+
+    p = sub.add_parser("record", help="record a robot to a rosbag2 (MCAP): joint states, "
+                                      "controller state, tf, diagnostics, logs")
+    p.add_argument("robot")
+    _common(p)
+    p.add_argument("--out", "-o", help="the bag folder to create (default "
+                                       "rosbag2_<date>-<time>, as ros2 bag record names it)")
+    p.add_argument("--duration", type=float, default=0.0, help="s to record (0: until Ctrl-C)")
+    p.set_defaults(run=run_record)
+
+    p = sub.add_parser("reindex", help="recover a recording that was killed (no "
+                                       "metadata.yaml): every complete record is kept")
+    p.add_argument("bag", help="the bag folder")
+    p.set_defaults(run=run_reindex)
+
+    p = sub.add_parser("plot", help="plot a recording: commanded vs actual, error, RT jitter")
+    p.add_argument("file", help="a `plem record` bag folder (or an older .jsonl recording)")
+    p.add_argument("--out", required=True, help="the PNG to write")
+    p.set_defaults(run=run_plot)
+
+    p = sub.add_parser("play", help="replay a recording's joint trajectory on a robot "
+                                    "(TRAJECTORY mode, through the controller, within limits)")
+    p.add_argument("file", help="a `plem record` bag folder (or an older .jsonl recording)")
+    p.add_argument("--robot", help="the robot (default: the one recorded)")
+    _common(p)
+    p.add_argument("--controller", default="arm_controller")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="time scale: 0.5 plays at half speed (default 1)")
+    p.set_defaults(run=run_play)
+
+
+# --- record ------------------------------------------------------------------------------------
+def _default_out() -> Path:
+    return Path(datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
+
+
+def _latched(session, robot: str, stream: Stream):
+    """What a late subscriber of a latched topic gets: the publisher's queryable's answer."""
+    try:
+        for reply in session.get(stream.latched.format(robot=robot), timeout=2.0):
+            if reply.ok is not None:
+                return m.decode(reply.ok.payload.to_bytes(), stream.spec.message,
+                                stream.spec.encoding)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        pass
+    return None
+
+
+def run_record(args) -> int:
+    from plem_runtime.cli.bag_files import BagWriter
+    from plem_runtime.cli.operator_tools import _session, _valid
+
+    _valid(keys.JOINT_STATES.format(robot=args.robot), "A robot name (one key chunk)")
+    out = Path(args.out) if args.out else _default_out()
+    if out.suffix == ".jsonl":
+        raise UsageError(f"plem record writes a rosbag2 folder, not {out.name}",
+                         what="--out naming the bag folder to create (MCAP storage)",
+                         why="Recordings are rosbag2 bags since 0.1 (JSONL ones still plot "
+                             "and play)", how=f"For example: --out {out.stem}")
+    robot = args.robot
+    plan = streams()
+    writer = BagWriter(out, robot=robot)
+    queue: collections.deque = collections.deque()
+    dropped = {"n": 0}
+    session = _session(args)
+    subs = []
+    try:
+        for s in plan:
+            def on_sample(sample, s=s) -> None:
+                if len(queue) >= QUEUE:
+                    dropped["n"] += 1
+                    return
+                queue.append((time.time_ns(), s, str(sample.key_expr),
+                              sample.payload.to_bytes()))
+            expr = s.spec.format(robot=robot, **{f: "*" for f in s.wild})
+            subs.append(session.declare_subscriber(expr, on_sample))
+        for s in plan:
+            if s.latched is not None and (msg := _latched(session, robot, s)) is not None:
+                writer.write(s.topic, s.msgtype, s.convert(robot, msg), time.time_ns())
+        stop = {"flag": False}
+
+        def on_signal(signum, frame) -> None:
+            stop["flag"] = True
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGHUP, on_signal)
+        print(f"recording robot '{robot}' to {out} (rosbag2, MCAP); Ctrl-C to stop",
+              flush=True)
+        start = time.monotonic()
+        try:
+            while not stop["flag"] and not (args.duration and
+                                            time.monotonic() - start >= args.duration):
+                _drain(queue, writer, robot)
+                time.sleep(0.02)
+        except KeyboardInterrupt:
+            pass
+        for sub in subs:
+            sub.undeclare()
+        subs = []
+        _drain(queue, writer, robot)
+        if not writer.counts.get("/joint_states"):
+            writer.discard()
+            raise ZenohError(f"Nothing recorded from robot '{robot}'",
+                             what="joint_states from a running robot",
+                             why="No sample arrived (wrong robot name, router, or role)",
+                             how="Check `plem list` and --connect")
+        writer.close()
+    except BaseException:
+        if out.exists() and not (out / "metadata.yaml").exists() and writer.writer.storage:
+            writer.close()  # an error after some messages: keep them, finalised
+        raise
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+    total = sum(writer.counts.values())
+    lost = f"; {dropped['n']} samples dropped (the writer fell behind)" if dropped["n"] else ""
+    print(f"recorded {total} messages to {out}: " + ", ".join(
+        f"{t} {n}" for t, n in sorted(writer.counts.items())) + lost)
+    return 0
+
+
+def _drain(queue, writer, robot: str) -> None:
+    """Write what the subscribers queued: decode, convert to the ROS2 shape, serialise."""
+    while queue:
+        t_ns, s, key_expr, payload = queue.popleft()
+        try:
+            msg = m.decode(payload, s.spec.message, s.spec.encoding)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            continue  # not the runtime's bytes: skipped, as every reader does
+        topic = s.topic.format(**(keys.fields(s.spec, key_expr) or {})) if s.wild else s.topic
+        writer.write(topic, s.msgtype, s.convert(robot, msg), t_ns)
+
+
+def run_reindex(args) -> int:
+    from plem_runtime.cli.bag_files import reindex
+
+    folder = Path(args.bag)
+    kept, counts, truncated = reindex(folder)
+    cut = " (the file ended where the kill cut it; every record before is kept)" if truncated \
+        else ""
+    print(f"recovered {sum(counts.values())} messages into {folder}{cut}: " + ", ".join(
+        f"{t} {n}" for t, n in sorted(counts.items())))
+    print(f"the original is kept in {kept}; remove it once you have checked the result")
+    return 0
+
+
+# --- reading a recording (bag or JSONL) for plot and play -----------------------------------------
+def load_recording(path: Path) -> dict:
+    """A recording as rows for the plot and the player: ``joint_states`` (stamp, name,
+    position, velocity, cycle when recorded), ``command`` (stamp, joint_names, desired,
+    error), ``rt`` (rate_hz) and the robot's name."""
+    from plem_runtime.cli.bag_files import is_bag
+
+    return _load_bag(path) if is_bag(path) else _load_jsonl(path)
+
+
+def _load_bag(path: Path) -> dict:
+    from plem_runtime.cli.bag_files import read_bag, seconds
+
+    want = ("/joint_states", "/diagnostics")
+    custom, messages = read_bag(path, lambda t: t in want or t.endswith("/controller_state"))
+    rows: dict[str, list] = {"joint_states": [], "command": [], "rt": []}
+    robot = custom.get("plem.robot", "")
+    for item in messages:
+        msg = item.msg
+        if item.topic == "/joint_states":
+            rows["joint_states"].append({"msg": {
+                "stamp": seconds(msg.header.stamp), "name": list(msg.name),
+                "position": msg.position.tolist(), "velocity": msg.velocity.tolist()}})
+        elif item.topic == "/diagnostics":
+            for st in msg.status:
+                robot = robot or st.hardware_id
+                if st.name == "rt_driver: loop":
+                    values = {kv.key: kv.value for kv in st.values}
+                    rows["rt"].append({"msg": {"rate_hz": float(values.get("rate_hz", 1000))}})
+        else:
+            rows["command"].append({"msg": {
+                "stamp": seconds(msg.header.stamp), "joint_names": list(msg.joint_names),
+                "desired": msg.reference.positions.tolist(),
+                "error": msg.error.positions.tolist()}})
+    if not rows["joint_states"]:
+        raise PlemError(f"{path} holds no joint states", what="A `plem record` bag",
+                        why="No /joint_states messages", how="Record again")
+    return {"header": {"robot": robot}, **rows}
+
+
+def _load_jsonl(path: Path) -> dict:
+    """A recording made by ``plem record`` before 0.1 (JSON lines)."""
+    rows: dict[str, list] = {"joint_states": [], "command": [], "robot_state": [], "rt": []}
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise PlemError(f"Cannot read {path}", what="A `plem record` file",
+                        why=exc.strerror or str(exc), how="Check the path") from None
+    except UnicodeDecodeError:
+        raise PlemError(f"{path} is not a plem recording", what="A rosbag2 folder or JSON "
+                        "lines from `plem record`", why="It is not text",
+                        how="Give the bag folder that plem record wrote") from None
+    types = {"joint_states": m.JointState, "command": m.TrajectoryFeedback,
+             "robot_state": m.RobotState, "rt": m.LoopStats}  # as `plem record` wrote them
+    header = None
+    for n, line in enumerate(lines, 1):
+        try:
+            item = json.loads(line)
+            kind = item.get("kind") if isinstance(item, dict) else None
+            if kind in types:
+                msgspec.convert(item.get("msg"), types[kind])  # every field the plot reads
+        except (json.JSONDecodeError, msgspec.ValidationError) as exc:
+            why = exc.msg if isinstance(exc, json.JSONDecodeError) else str(exc)
+            raise PlemError(f"{path} is not a plem recording", what="JSON lines from "
+                            "`plem record`", why=f"line {n}: {why}",
+                            how="Record again with plem record", file=str(path), line=n) from None
+        if kind == "header":
+            header = item
+        elif kind in rows:
+            rows[kind].append(item)
+    if header is None or not rows["joint_states"]:
+        raise PlemError(f"{path} holds no joint states", what="A `plem record` file",
+                        why="No header or no joint_states lines", how="Record again")
+    return {"header": header, **rows}
+
+
+# --- plot ----------------------------------------------------------------------------------------
+def run_plot(args) -> int:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise PlemError("plem plot needs matplotlib", what="matplotlib installed",
+                        why="It is an optional extra",
+                        how="pip install matplotlib (the plot extra: pip install '.[plot]' in "
+                            "a checkout)") from None
+    rec = load_recording(Path(args.file))
+    panels = plot_recording(rec, Path(args.out), plt)
+    print(f"wrote {args.out}: {', '.join(panels)}")
+    return 0
+
+
+def period_jitter_us(js: list[dict], rate: float) -> list[float]:
+    """Each joint_states interval minus the whole RT periods it spans, in us. A JSONL
+    recording carries the cycle count; a bag does not (JointState has no field for it), so
+    the periods are the interval rounded to whole cycles (exact while |jitter| < half a
+    period)."""
+    out = []
+    for a, b in zip(js, js[1:]):
+        dt = b["msg"]["stamp"] - a["msg"]["stamp"]
+        dc = (b["msg"]["cycle"] - a["msg"]["cycle"]) if "cycle" in b["msg"] and \
+            "cycle" in a["msg"] else round(dt * rate)
+        if dc > 0:
+            out.append((dt - dc / rate) * 1e6)
+    return out
+
+
+def plot_recording(rec: dict, out: Path, plt) -> list[str]:
+    js = rec["joint_states"]
+    t0 = js[0]["msg"]["stamp"]
+    names = js[0]["msg"]["name"]
+    n = len(names)
+    fig, axes = plt.subplots(n + 2, 1, figsize=(10, 2.2 * (n + 2)), squeeze=False)
+    axes = axes[:, 0]
+    titles = []
+    cmd = rec["command"]
+    for j, name in enumerate(names):
+        ax = axes[j]
+        ax.plot([r["msg"]["stamp"] - t0 for r in js], [r["msg"]["position"][j] for r in js],
+                label="actual", lw=1.2)
+        pts = [(r["msg"]["stamp"] - t0, r["msg"]["desired"][r["msg"]["joint_names"].index(name)])
+               for r in cmd if name in r["msg"]["joint_names"]]
+        if pts:
+            ax.plot(*zip(*pts), ".", ms=2, label="commanded")
+        ax.set_title(f"{name}: commanded vs actual")
+        ax.set_ylabel("rad")
+        ax.legend(loc="upper right", fontsize=7)
+        titles.append(ax.get_title())
+    ax = axes[n]
+    ax.sharex(axes[0])  # the error on the same time axis as the joints
+    for j, name in enumerate(names):
+        pts = [(r["msg"]["stamp"] - t0,
+                1e3 * r["msg"]["error"][r["msg"]["joint_names"].index(name)])
+               for r in cmd if name in r["msg"]["joint_names"]]
+        if pts:
+            ax.plot(*zip(*pts), lw=1, label=name)
+    ax.set_title("tracking error (commanded - actual)")
+    ax.set_ylabel("mrad")
+    if cmd:
+        ax.legend(loc="upper right", fontsize=7, ncol=min(n, 6))
+    titles.append(ax.get_title())
+    ax = axes[n + 1]
+    rate = rec["rt"][-1]["msg"]["rate_hz"] if rec["rt"] else 1000.0
+    jitter = period_jitter_us(js, rate)
+    if jitter:
+        ax.hist(jitter, bins=60)
+    ax.set_title("RT period jitter (joint_states stamps vs whole RT periods)")
+    ax.set_xlabel("us")
+    titles.append(ax.get_title())
+    axes[n - 1].set_xlabel("s") if n else None
+    fig.tight_layout()
+    tmp = out.with_name(out.name + ".part.png")
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    os.replace(tmp, out)
+    return titles
+
+
+# --- play ----------------------------------------------------------------------------------------
+def trajectory_points(js: list[dict], joints: list[str], speed: float,
+                      spacing: float = PLAY_SPACING) -> list[m.TrajectoryPoint]:
+    """The recorded joint states of ``joints`` as trajectory points at least ``spacing`` s
+    apart (and the last one), times from the first sample scaled by 1/speed, velocities by
+    speed. The first point comes :data:`PLAY_SPACING` after the start: the arm is there."""
+    index = [js[0]["msg"]["name"].index(j) for j in joints]
+    t0 = js[0]["msg"]["stamp"]
+    picked, last = [], -math.inf
+    for k, r in enumerate(js):
+        t = r["msg"]["stamp"] - t0
+        if t - last >= spacing or k == len(js) - 1:
+            if k == len(js) - 1 and picked and t - last < 1e-6:
+                continue
+            picked.append({**r["msg"], "_k": k})
+            last = t
+    # velocities as recorded, accelerations by central differences of them (a quintic per
+    # segment: acceleration continuous at every point, so the RT driver's jerk limit is not
+    # asked to follow a step at each one)
+    stamps = [r["msg"]["stamp"] for r in js]
+    has_vel = all(len(r["msg"].get("velocity") or []) == len(r["msg"]["name"]) for r in js)
+    points = []
+    for msg in picked:
+        k = msg["_k"]
+        pos = [msg["position"][i] for i in index]
+        if not has_vel:
+            points.append(m.TrajectoryPoint(positions=pos, time_from_start=PLAY_SPACING +
+                                            (msg["stamp"] - t0) / speed))
+            continue
+        lo, hi = max(k - 1, 0), min(k + 1, len(js) - 1)
+        dt = stamps[hi] - stamps[lo]
+        acc = [((js[hi]["msg"]["velocity"][i] - js[lo]["msg"]["velocity"][i]) / dt
+                if dt > 0 else 0.0) * speed * speed for i in index]
+        points.append(m.TrajectoryPoint(
+            positions=pos, velocities=[msg["velocity"][i] * speed for i in index],
+            accelerations=acc, time_from_start=PLAY_SPACING + (msg["stamp"] - t0) / speed))
+    if points and points[-1].velocities is not None:  # come to rest at the end
+        points[-1] = msgspec.structs.replace(points[-1], velocities=[0.0] * len(joints),
+                                             accelerations=[0.0] * len(joints))
+    return points
+
+
+#: The share of each limit a replay may use: the RT driver's filter follows a command within
+#: its limits exactly, and a command that rides a limit leaves it nothing to catch up with.
+PLAY_MARGIN = 0.9
+
+
+def peaks(points: list[m.TrajectoryPoint], samples: int = 40):
+    """Per joint, the largest |velocity| and |acceleration| of the controller's
+    interpolation through ``points`` (quintic with accelerations, as the controller builds
+    it: :class:`plem_runtime.control.trajectory.Trajectory`), sampled per segment."""
+    import numpy as np
+
+    from plem_runtime.control.trajectory import Point, Trajectory
+
+    def point(p):
+        return Point(p.time_from_start, tuple(p.positions),
+                     tuple(p.velocities) if p.velocities is not None else None,
+                     tuple(p.accelerations) if p.accelerations is not None else None)
+    first = points[0]
+    start = Point(0.0, tuple(first.positions), tuple(first.velocities or [0.0] * len(
+        first.positions)), tuple(first.accelerations or [0.0] * len(first.positions)))
+    traj = Trajectory(start, [point(p) for p in points])
+    c = np.array(traj.coeffs, dtype=float)  # [segment, joint, 6]
+    durations = np.diff(np.array(traj.times, dtype=float))
+    tau = durations[:, None] * np.linspace(0.0, 1.0, samples + 1)[None, :]
+    powers = tau[..., None] ** np.arange(6)
+    out = []
+    for order in (1, 2):
+        d = c.copy()
+        for _ in range(order):
+            d = d[..., 1:] * np.arange(1, d.shape[-1])
+        vals = np.einsum("ski,sji->skj", powers[..., :d.shape[-1]], d)
+        out.append(np.abs(vals).max(axis=(0, 1)))
+    return out  # velocity, acceleration: arrays over the joints
+
+
+def fit_speed(js: list[dict], joints: list[str], known: dict, speed: float
+              ) -> tuple[float, list[m.TrajectoryPoint], str]:
+    """The points at ``speed``, or at the speed that keeps the interpolation within
+    :data:`PLAY_MARGIN` of every joint's velocity and acceleration limit. Playing at speed s
+    scales velocities by s and accelerations by s^2, so the speed follows from the peaks at
+    speed 1. A recording of a time-optimal move rides its limits, and measured states carry
+    noise: such a recording is played a little slower, and says so. Jerk is left to the RT
+    driver's filter: the quintics through recorded samples have short jerk peaks at the
+    points, which it follows with a lag that the spare acceleration makes up (measured: a
+    recording played at its own speed, 0.1 % from the acceleration limit, fell 0.1 rad behind
+    and aborted; at 0.93 the largest tracking error was 0.009 rad)."""
+    pts = trajectory_points(js, joints, 1.0)
+    if len(pts) < 2:
+        raise PlemError("The recording is too short to play", what="Joint states over time",
+                        why=f"{len(pts)} point(s) once sampled every {PLAY_SPACING} s",
+                        how="Record a longer run")
+    v, a = peaks(pts)
+    fit, why = speed, ""
+    for k, name in enumerate(joints):
+        lim = known[name]
+        for peak, limit, power, kind in ((v[k], lim.max_velocity, 1, "velocity"),
+                                         (a[k], lim.max_acceleration, 2, "acceleration")):
+            if peak > 0 and limit and (PLAY_MARGIN * limit / peak) ** (1 / power) < fit:
+                fit = float(PLAY_MARGIN * limit / peak) ** (1 / power)
+                why = f"{name}'s {kind} {peak:.3g} at speed 1 against the limit {limit:.3g}"
+    note = f"; {speed:g} would leave under {100 - PLAY_MARGIN * 100:.0f} % of the limits " \
+        f"spare: {why}" if fit < speed else ""
+    if fit < 0.01:
+        raise PlemError("The recording is too fast for this robot's limits",
+                        what="A trajectory within the joints' limits at speed 0.01 or more",
+                        why=why, how="Check the robot's joint_limits.yaml against the "
+                                     "recording's robot")
+    return fit, trajectory_points(js, joints, fit), note
+
+
+def run_play(args) -> int:
+    from plem_runtime.client import RobotClient
+
+    if not (0.01 <= args.speed <= 1.0) or not math.isfinite(args.speed):
+        raise UsageError(f"--speed {args.speed} is out of range", what="A time scale in "
+                         "[0.01, 1]", why="Faster than recorded could exceed the limits the "
+                         "recording kept", how="For example --speed 0.5")
+    rec = load_recording(Path(args.file))
+    robot = args.robot or rec["header"].get("robot", "")
+    if not robot:
+        raise UsageError("Which robot?", what="--robot NAME",
+                         why=f"{args.file} does not say which robot it recorded",
+                         how="Give --robot")
+    js = rec["joint_states"]
+    client = RobotClient(robot, connect=args.connect, config=args.config)
+    goal = None
+    try:
+        info = next((c for c in client.list_controllers() if c.name == args.controller), None)
+        if info is None:
+            raise ZenohError(f"No controller '{args.controller}' on robot '{robot}'",
+                             what="A running joint trajectory controller",
+                             why="list_controllers does not name it",
+                             how="Check --controller and `plem monitor`")
+        joints = [k.split("/")[0] for k in info.required_command_interfaces
+                  if k.endswith("/position")]
+        missing = [j for j in joints if j not in js[0]["msg"]["name"]]
+        if missing:
+            raise PlemError(f"{args.file} does not fit robot '{robot}'",
+                            what=f"Joint states of {', '.join(joints)}",
+                            why=f"The recording lacks {', '.join(missing)} (it has "
+                                f"{', '.join(js[0]['msg']['name'])})",
+                            how="Play it on the robot it was recorded on (--robot)")
+        state = client.robot_state()
+        if state.mode != m.RobotMode.TRAJECTORY:
+            raise PlemError(f"Robot '{robot}' is in {state.mode.value} mode",
+                            what="TRAJECTORY mode: plem play moves the arm through the "
+                                 "controller", why="The RT driver ignores commands in any "
+                                                   "other mode",
+                            how="Switch it to TRAJECTORY (the dashboard, the bridge's "
+                                "set_mode, or RobotClient.set_mode) and run plem play again")
+        limits = client.bus.request(keys.JOINT_LIMITS, m.EmptyRequest())
+        speed, points, note = fit_speed(js, joints, {j.name: j for j in limits.joints},
+                                        args.speed)
+        duration = points[-1].time_from_start
+        print(f"playing {args.file} on '{robot}': {len(points)} points over {duration:.1f} s "
+              f"(speed {speed:.3g}{note}); moving to the start first", flush=True)
+        goal = client.move_to(dict(zip(joints, points[0].positions)), args.controller)
+        _finish(goal, "the move to the recording's start", 120.0)
+        goal = client.follow_joint_trajectory(joints, points, args.controller)
+        _finish(goal, "the trajectory", duration + 60.0, speed=args.speed)
+        goal = None
+        print(f"played {len(points)} points ({duration:.1f} s): SUCCESSFUL")
+        return 0
+    except KeyboardInterrupt:
+        if goal is not None and not goal.done:
+            goal.cancel()  # the controller brakes within the limits and holds
+        raise
+    finally:
+        client.close()
+
+
+def _finish(goal, what: str, timeout: float, speed: float = 1.0) -> None:
+    try:
+        result = goal.result(timeout=timeout)
+    except TimeoutError:
+        raise ZenohError(f"No result for {what}", what="The controller's result",
+                         why=f"None came within {timeout:.0f} s",
+                         how="Check the robot (`plem monitor`)") from None
+    if result.error_code != 0 or result.status != m.GoalStatus.SUCCEEDED:
+        slower = " or replay slower (--speed 0.5)" if "limit" in result.error_string else ""
+        raise PlemError(f"{what[0].upper()}{what[1:]} did not succeed",
+                        what="The controller accepting and finishing the goal",
+                        why=f"{result.status.value} (error_code {result.error_code}): "
+                            f"{result.error_string}",
+                        how="See the reason" + slower)

@@ -1,0 +1,143 @@
+"""Benchmark: the dashboard's 3D view while the arm moves. The bridge's CPU with the dashboard
+open against the bridge with no client (the baseline), the browser's CPU (headless Chromium,
+WebGL on SwiftShader: software rendering, the worst case; a GPU does the drawing elsewhere),
+the frames per second the view drew, and the RT loop's period error p99 in both phases.
+
+    python tests/benchmarks/bench_view.py [--seconds 15]
+
+Needs chromium (apt install chromium) and the test extra (the browser driver of the tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # tests/: the browser driver
+
+from bench_common import cpu_seconds, free_port  # noqa: E402
+
+ROBOT = "benchview"
+
+
+def pids(fragment: str) -> list[int]:
+    out = []
+    for p in os.listdir("/proc"):
+        if p.isdigit():
+            try:
+                cmd = open(f"/proc/{p}/cmdline", "rb").read().decode(errors="replace")
+            except OSError:
+                continue
+            if fragment in cmd:
+                out.append(int(p))
+    return out
+
+
+def cpu_of(fragment: str) -> float:
+    total = 0.0
+    for pid in pids(fragment):
+        try:
+            total += cpu_seconds(pid)
+        except OSError:
+            pass
+    return total
+
+
+def rt_p99(client) -> float:
+    from plem_runtime.bus import keys
+    from plem_runtime.bus import messages as m
+
+    seen = []
+    sub = client.bus.session.declare_subscriber(
+        keys.RT_DIAGNOSTICS.format(robot=ROBOT),
+        lambda s: seen.append(m.decode(s.payload.to_bytes(), m.LoopStats).period_error_p99_us))
+    while len(seen) < 3:
+        time.sleep(0.1)
+    sub.undeclare()
+    return max(seen)
+
+
+def wave(client, stop: threading.Event) -> None:
+    """The arm moving back and forth, so that every frame has something new to draw."""
+    k = 0
+    while not stop.is_set():
+        target = 0.6 * math.sin(k)
+        client.move_to({"joint0": target, "joint1": -0.4 + 0.3 * math.cos(k)},
+                       velocity_scaling=0.5).result(timeout=30)
+        k += 1
+
+
+def measure(fragment: str, seconds: float) -> float:
+    c0, t0 = cpu_of(fragment), time.monotonic()
+    time.sleep(seconds)
+    return (cpu_of(fragment) - c0) / (time.monotonic() - t0)
+
+
+def main() -> int:
+    from browser import CHROMIUM, chromium
+    from plem_runtime.client import RobotClient
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=15.0)
+    args = ap.parse_args()
+    if CHROMIUM is None:
+        raise SystemExit("chromium is not installed (apt install chromium)")
+    root = tempfile.mkdtemp()
+    endpoint, port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "plem_runtime.cli.launch_command", f"robot_name:={ROBOT}",
+         f"zenoh_listen:={endpoint}", f"bridge_port:={port}", "ai_server:=false",
+         "planner:=false"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
+    for line in proc.stdout:
+        if "all components running" in line:
+            break
+    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+    stop = threading.Event()
+    try:
+        with RobotClient(ROBOT, connect=[endpoint]) as client:
+            client.set_mode("TRAJECTORY")
+            time.sleep(0.5)
+            mover = threading.Thread(target=wave, args=(client, stop), daemon=True)
+            mover.start()
+            bridge_alone = measure("nodes.bridge", args.seconds)
+            p99_alone = rt_p99(client)
+            with chromium(f"http://127.0.0.1:{port}/", Path(root) / "profile",
+                          "1000,1300") as page:
+                while not page.js("window.plemView && plemView.loaded"):
+                    time.sleep(0.1)
+                f0, t0 = page.js("plemView.frames"), time.monotonic()
+                profile = str(Path(root) / "profile")  # on every Chromium process's line
+                c_browser, c_bridge = cpu_of(profile), cpu_of("nodes.bridge")
+                time.sleep(args.seconds)
+                dt = time.monotonic() - t0
+                fps = (page.js("plemView.frames") - f0) / dt
+                browser = (cpu_of(profile) - c_browser) / dt
+                bridge_view = (cpu_of("nodes.bridge") - c_bridge) / dt
+                p99_view = rt_p99(client)
+            stop.set()
+            mover.join(30)
+            client.set_mode("BRAKED")
+        print(f"bridge, no client (baseline): {bridge_alone * 100:.1f}% of one core")
+        print(f"bridge, the dashboard open:   {bridge_view * 100:.1f}% of one core")
+        print(f"browser (SwiftShader, software WebGL): {browser * 100:.1f}% of one core, "
+              f"{fps:.1f} frames/s drawn (the arm moving all the time; at most 30)")
+        print(f"RT loop period error p99: {p99_alone:.0f} us without the view, "
+              f"{p99_view:.0f} us with it (worst 1-s window of three)")
+    finally:
+        stop.set()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(60)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
