@@ -51,18 +51,19 @@ def cpu_of(fragment: str) -> float:
     return total
 
 
-def rt_p99(client) -> float:
+def rt_p99(client) -> tuple[float, float]:
     from plem_runtime.bus import keys
     from plem_runtime.bus import messages as m
 
     seen = []
     sub = client.bus.session.declare_subscriber(
         keys.RT_DIAGNOSTICS.format(robot=ROBOT),
-        lambda s: seen.append(m.decode(s.payload.to_bytes(), m.LoopStats).period_error_p99_us))
+        lambda s: seen.append(m.decode(s.payload.to_bytes(), m.LoopStats)))
     while len(seen) < 3:
         time.sleep(0.1)
     sub.undeclare()
-    return max(seen)
+    return (max(x.period_error_p99_us for x in seen),
+            max(x.period_error_max_us for x in seen))
 
 
 def wave(client, stop: threading.Event) -> None:
@@ -110,16 +111,26 @@ def main() -> int:
             mover.start()
             bridge_alone = measure("nodes.bridge", args.seconds)
             p99_alone = rt_p99(client)
+            profile = str(Path(root) / "profile")  # on every Chromium process's line
+            with chromium(f"http://127.0.0.1:{port}/?view=0", Path(root) / "profile",
+                          "1000,1300") as page:  # the dashboard without the 3D view
+                while not page.js("document.getElementById('conn').textContent"
+                                  " === 'connected'"):
+                    time.sleep(0.1)
+                time.sleep(1.0)
+                c0, t0 = cpu_of(profile), time.monotonic()
+                time.sleep(args.seconds)
+                browser_plain = (cpu_of(profile) - c0) / (time.monotonic() - t0)
             with chromium(f"http://127.0.0.1:{port}/", Path(root) / "profile",
                           "1000,1300") as page:
                 while not page.js("window.plemView && plemView.loaded"):
                     time.sleep(0.1)
                 f0, t0 = page.js("plemView.frames"), time.monotonic()
-                profile = str(Path(root) / "profile")  # on every Chromium process's line
                 c_browser, c_bridge = cpu_of(profile), cpu_of("nodes.bridge")
                 time.sleep(args.seconds)
                 dt = time.monotonic() - t0
                 fps = (page.js("plemView.frames") - f0) / dt
+                renderer, cap = page.js("plemView.renderer"), page.js("plemView.fps")
                 browser = (cpu_of(profile) - c_browser) / dt
                 bridge_view = (cpu_of("nodes.bridge") - c_bridge) / dt
                 p99_view = rt_p99(client)
@@ -128,10 +139,13 @@ def main() -> int:
             client.set_mode("BRAKED")
         print(f"bridge, no client (baseline): {bridge_alone * 100:.1f}% of one core")
         print(f"bridge, the dashboard open:   {bridge_view * 100:.1f}% of one core")
-        print(f"browser (SwiftShader, software WebGL): {browser * 100:.1f}% of one core, "
-              f"{fps:.1f} frames/s drawn (the arm moving all the time; at most 30)")
-        print(f"RT loop period error p99: {p99_alone:.0f} us without the view, "
-              f"{p99_view:.0f} us with it (worst 1-s window of three)")
+        print(f"browser, the dashboard without the view (?view=0): {browser_plain * 100:.1f}% "
+              "of one core")
+        print(f"browser ({renderer}): {browser * 100:.1f}% of one core, {fps:.1f} frames/s "
+              f"drawn (the arm moving all the time; at most {cap})")
+        print("RT loop period error p99 / max: {:.0f} / {:.0f} us without the view, "
+              "{:.0f} / {:.0f} us with it (worst 1-s window of three)".format(
+                  *p99_alone, *p99_view))
     finally:
         stop.set()
         proc.send_signal(signal.SIGINT)

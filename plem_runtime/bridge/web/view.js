@@ -2,12 +2,12 @@
 // beside this file), moving with joint_states. A blue ghost shows the commanded pose while a
 // goal runs (the controller's controller_state), an orange one the planner's last goal.
 // It speaks the bridge's rosbridge protocol on its own connection, renders only when
-// something changed, and at most 30 frames per second.
+// something changed, and at most 30 frames per second (10 without a GPU).
 import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 import URDFLoader from "/web/urdf-loader/URDFLoader.js";
 
-const FPS = 30;
+let FPS = 30;  // 10 when the browser renders in software (no GPU): see below
 const GHOST_HOLD_MS = 500;  // the ghost hides this long after the last controller_state
 const robot = document.getElementById("robot").textContent;
 const canvas = document.getElementById("view");
@@ -17,9 +17,30 @@ const controller = canvas.dataset.controller || "arm_controller";
 const state = window.plemView = {loaded: false, meshes: 0, meshErrors: 0, frames: 0,
                                  jointUpdates: 0, ghost: false, goal: false, error: null};
 
+// A browser without a GPU (SwiftShader, llvmpipe) renders on the CPU; on a robot PC that
+// would compete with the robot, so it draws at most 10 frames a second, without
+// antialiasing (multisampling in software costs more than the rest of the frame).
+function rendererName() {
+  const gl = document.createElement("canvas").getContext("webgl2");
+  const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+  const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+  gl?.getExtension("WEBGL_lose_context")?.loseContext();
+  return name;
+}
+// ?view=0 leaves the 3D view out (the rest of the dashboard as before)
+const off = new URLSearchParams(location.search).get("view") === "0";
+state.renderer = off ? "" : rendererName();
+const software = /swiftshader|llvmpipe|software/i.test(state.renderer);
+if (software) {
+  FPS = 10;
+  note.textContent = "(software rendering: at most 10 frames/s)";
+}
+state.fps = FPS;
 let renderer;
 try {
-  renderer = new THREE.WebGLRenderer({canvas, antialias: true, preserveDrawingBuffer: true});
+  renderer = off ? null : new THREE.WebGLRenderer({canvas, antialias: !software,
+                                                   preserveDrawingBuffer: true});
+  if (off) note.textContent = "(off: ?view=0)";
 } catch (e) {
   state.error = "no WebGL";
   note.textContent = "The 3D view needs WebGL, which this browser does not offer.";
