@@ -110,7 +110,9 @@ def work(ctx: NodeContext) -> int:
         async def main() -> None:
             task = asyncio.ensure_future(serve(bridge, stop))
             await asyncio.sleep(0)
-            while not task.done() and not bridge_listening(config):
+            # listening once serve() is inside the server (no probe connection: websockets
+            # before 17 logs a client that connects and closes as a failed handshake)
+            while not task.done() and not bridge.listening.is_set():
                 await asyncio.sleep(0.01)
             if task.done():
                 task.result()
@@ -133,17 +135,6 @@ def work(ctx: NodeContext) -> int:
             loop.close()
     log.info("bridge stopped")
     return 0
-
-
-def bridge_listening(config: BridgeConfig) -> bool:
-    import socket
-
-    host = "127.0.0.1" if config.host in ("0.0.0.0", "") else config.host
-    try:
-        with socket.create_connection((host, config.port), timeout=0.2):
-            return True
-    except OSError:
-        return False
 
 
 def view_files(plan, log) -> WebFiles:

@@ -99,6 +99,8 @@ class Bridge:
         self.joints = joints
         #: the 3D view's files (set by the node from the robot description), or None
         self.web: WebFiles | None = None
+        #: set once the server accepts connections
+        self.listening = asyncio.Event()
         self.sessions: set[Session] = set()
         self._zsubs: dict[str, Any] = {}
         self._listeners: dict[str, set[Session]] = collections.defaultdict(set)
@@ -795,4 +797,5 @@ async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
                         ping_interval=20, ping_timeout=20):
         log.info("bridge listening on ws://%s:%d (dashboard http://%s:%d/)", cfg.host,
                  cfg.port, cfg.host, cfg.port)
+        bridge.listening.set()
         await stop.wait()
