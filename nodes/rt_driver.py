@@ -33,7 +33,8 @@ from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.plugins import BACKENDS_GROUP, load as load_plugin
 from plem_runtime.rt.collector import Collector
 from plem_runtime.rt.driver import RtDriver
-from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime, keep_other_threads_off
+from plem_runtime.rt.loop_timer import (LoopTimer, apply_realtime, choose_timing,
+                                        keep_other_threads_off)
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
 from plem_runtime.rt.shm import MODE_CODES, Segment, StateSample, dof_error
 
@@ -105,7 +106,9 @@ class Publisher(threading.Thread):
                 window_cycles=min(t.cycles, len(t.errors)), period_error_p50_us=p50,
                 period_error_p99_us=p99, period_error_max_us=max(mx, t.max_error_ns / 1000),
                 overruns=t.overruns, skipped_cycles=t.skipped, stalls=t.stalls,
-                realtime=self.realtime, safety=self.driver.safety_counts(),
+                realtime={**self.realtime, **({"spin": f"{t.spin_ns / 1000:.0f} us"}
+                                              if t.mode in ("adaptive", "hybrid") else {})},
+                safety=self.driver.safety_counts(),
                 watchdog_trips=self.driver.watchdog_trips))
 
 
@@ -200,8 +203,11 @@ def work(ctx: NodeContext) -> int:
         publisher.start()
         realtime.update(apply_realtime(config.sched_priority, config.lock_memory, config.cpu))
         keep_other_threads_off(config.cpu)
-        log.info("loop %g Hz, %s timing; %s", config.rate, config.timing,
-                 ", ".join(f"{k} {v}" for k, v in realtime.items()))
+        mode, why = choose_timing(config.timing, realtime)
+        timer.set_mode(mode)
+        realtime["timing"] = f"{mode} ({why})"
+        log.info("loop %g Hz, %s timing (%s); %s", config.rate, mode, why,
+                 ", ".join(f"{k} {v}" for k, v in realtime.items() if k != "timing"))
         # before the clock starts: the start-up objects are collected once and frozen
         collector = Collector() if config.gc == "manual" else None
         if collector is not None:

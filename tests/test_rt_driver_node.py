@@ -61,7 +61,9 @@ def test_keys_arrive_with_their_encoding(robot, router):
         assert rs.mode is m.RobotMode.BRAKED and not rs.accepting_commands
         diag = col.latest(keys.key(keys.RT_DIAGNOSTICS, robot), m.LoopStats)
         assert diag.rate_hz == 1000 and diag.cycles > 500
-        assert set(diag.realtime) == {"sched", "mlock", "timer_slack", "cpu"}
+        base = {"sched", "mlock", "timer_slack", "cpu", "timing"}
+        assert base <= set(diag.realtime) <= base | {"spin"}  # spin: when it spins
+        assert diag.realtime["timing"].split()[0] in ("sleep", "adaptive")  # auto
         # 100 Hz by default: the stamps of the samples received say about 100 a second
         stamps = [m.decode(b, m.JointState).stamp for _, _, b in col.of(js_key)]
         rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])

@@ -135,6 +135,10 @@ class JointTrajectoryController:
         self.name = config.name
         self.config = config
         self.joints = list(config.joints)
+        # the interface keys, built once: the control cycle only looks them up
+        self._pos_keys = [f"{j}/position" for j in self.joints]
+        self._vel_keys = [f"{j}/velocity" for j in self.joints]
+        self._acc_keys = [f"{j}/acceleration" for j in self.joints]
         self.limits = {j: joints[j] for j in self.joints}
         #: continuous joints: wrapped the short way, as ros2_controllers (Jazzy) does from
         #: the URDF joint type (its angle_wraparound parameter is gone)
@@ -318,8 +322,8 @@ class JointTrajectoryController:
         return list(self.actual), [0.0] * n, [0.0] * n, time.time() - self.dt, clock
 
     def _read(self, state: dict[str, float]) -> None:
-        self.actual = [state[f"{j}/position"] for j in self.joints]
-        self.actual_v = [state.get(f"{j}/velocity", 0.0) for j in self.joints]
+        self.actual = [state[k] for k in self._pos_keys]
+        self.actual_v = [state.get(k, 0.0) for k in self._vel_keys]
 
     def _finish(self, status: m.GoalStatus, code: int, text: str) -> Event:
         goal = self.goal
@@ -479,15 +483,15 @@ class JointTrajectoryController:
                 self.braking = False
                 self.desired_v = [0.0] * len(self.joints)
                 self.desired_a = [0.0] * len(self.joints)
-        for i, j in enumerate(self.joints):
-            command[f"{j}/position"] = self.desired[i]
-            # the desired velocity and acceleration go along as feedforward when the
-            # hardware offers those interfaces: the RT driver uses them to bring the
-            # command to its own cycle time without the timing noise of differencing
-            if f"{j}/velocity" in command:
-                command[f"{j}/velocity"] = self.desired_v[i]
-            if f"{j}/acceleration" in command:
-                command[f"{j}/acceleration"] = self.desired_a[i]
+        # the desired velocity and acceleration go along as feedforward when the hardware
+        # offers those interfaces: the RT driver uses them to bring the command to its own
+        # cycle time without the timing noise of differencing
+        for k, x in zip(self._pos_keys, self.desired):
+            command[k] = x
+        for keys_, values in ((self._vel_keys, self.desired_v), (self._acc_keys, self.desired_a)):
+            for k, x in zip(keys_, values):
+                if k in command:
+                    command[k] = x
         self._snapshot = (time.time(), list(self.desired), list(self.desired_v),
                           list(self.desired_a), self.goal is not None or self.braking, now)
         return events

@@ -146,6 +146,7 @@ class ControllerManager:
         self.state: dict[str, float] = {}
         self.command: dict[str, float] = {}
         self.owner: dict[str, HardwareComponent] = {}
+        self._owners_of: dict[str, list[HardwareComponent]] = {}  # controller -> components
 
     # start / stop ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -186,8 +187,14 @@ class ControllerManager:
             all(self.controllers[n].active for n in self.want_active)
 
     # the loop --------------------------------------------------------------------------------
-    def _hardware_of(self, ctrl: JointTrajectoryController) -> set[HardwareComponent]:
-        return {self.owner[k] for k in ctrl.command_interfaces + ctrl.state_interfaces}
+    def _hardware_of(self, ctrl: JointTrajectoryController) -> list[HardwareComponent]:
+        """The components a controller's interfaces belong to (fixed once configured:
+        computed once per controller)."""
+        found = self._owners_of.get(ctrl.name)
+        if found is None:
+            found = self._owners_of[ctrl.name] = list(
+                {self.owner[k] for k in ctrl.command_interfaces + ctrl.state_interfaces})
+        return found
 
     def _recover(self, now: float, events: list[Event]) -> None:
         for hw in self.hardware:
@@ -268,6 +275,8 @@ class ControllerManager:
             return m.Ack(ok=False, reason="the control loop did not answer in time")
 
     def _apply_switches(self, events: list[Event]) -> None:
+        if self.switches.empty():  # the common case, without raising Empty every cycle
+            return
         while True:
             try:
                 sw = self.switches.get_nowait()

@@ -13,8 +13,12 @@ class RtDriverConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     """Parameters of ``rt_driver``."""
 
     rate: float = 1000.0  # Hz, the loop rate
-    timing: Literal["hybrid", "sleep"] = "hybrid"  # hybrid: sleep, then spin to the deadline
-    spin_us: float = 150.0  # us spun before each deadline in hybrid mode
+    #: auto: spin (adaptive) at SCHED_FIFO only on a pinned CPU (``cpu``), sleep at
+    #: SCHED_FIFO on a shared one, spin adaptively without SCHED_FIFO
+    #: (plem_runtime.rt.loop_timer.choose_timing); hybrid: sleep, then spin spin_us;
+    #: adaptive: spin as long as the measured wake-up lateness needs, at most spin_us
+    timing: Literal["auto", "adaptive", "hybrid", "sleep"] = "auto"
+    spin_us: float = 150.0  # us spun before each deadline (hybrid), the ceiling (adaptive)
     watchdog_ms: float = 50.0  # ms without controller heartbeat or new command -> stop & hold
     joint_states_hz: float = 100.0  # Hz, joint_states publication (<= rate)
     robot_state_hz: float = 10.0  # Hz, robot_state publication (also sent on every change)

@@ -2,8 +2,20 @@
 real-time settings a process can ask Linux for.
 
 Deadlines are absolute (``t0 + k * period``), so errors never accumulate into drift.
-``sleep`` mode sleeps to each deadline (``time.sleep`` wakes about 50-100 us late here);
-``hybrid`` sleeps until ``spin_us`` before it and spins the rest, trading CPU for accuracy.
+
+- ``sleep`` sleeps to each deadline. With SCHED_FIFO and a 1 ns timer slack that alone wakes
+  within tens of us here (measured p99 17 us, 1.8 % of a core); without, 50-100 us late.
+- ``hybrid`` sleeps until ``spin_us`` before the deadline and spins the rest, trading CPU for
+  accuracy (150 us of every 1 ms period: 15 % of a core).
+- ``adaptive`` is hybrid with a learned spin: it measures how late each sleep wakes, and
+  spins only as long as the p99 of that lateness plus :data:`SPIN_MARGIN_NS`, between
+  :data:`SPIN_FLOOR_NS` and ``spin_us``, re-estimated every :data:`LEARN_WINDOW` wake-ups
+  (a rarer, later wake-up is an overrun the statistics count, not a reason to spin more).
+
+:func:`choose_timing` picks one for ``auto``: spinning at real-time priority starves
+everything else on that core, so the loop spins at SCHED_FIFO only on a CPU it is pinned to
+(named in the config); at SCHED_FIFO on a shared CPU it sleeps; without SCHED_FIFO (the
+scheduler is fair, spinning starves nobody) it spins adaptively.
 
 After a stall (the VM here shows multi-millisecond stalls even in a pure spin loop) the loop
 **skips** the missed cycles: it runs one cycle at once, with fresh state, and realigns to the
@@ -22,6 +34,23 @@ from typing import Iterable
 
 STALL_NS = 5_000_000
 WINDOW = 2000  # periods kept for percentiles
+SPIN_FLOOR_NS = 20_000  # adaptive: never spin less than this before a deadline
+SPIN_MARGIN_NS = 10_000  # adaptive: spin this much beyond the p99 of the sleep's lateness
+LEARN_WINDOW = 1000  # adaptive: wake-ups per re-estimate of the spin (1 s at 1 kHz)
+
+
+def choose_timing(timing: str, realtime: dict[str, str]) -> tuple[str, str]:
+    """``timing`` resolved against what the process got from :func:`apply_realtime`: the
+    mode and why."""
+    if timing != "auto":
+        return timing, "as configured"
+    fifo = realtime.get("sched", "").startswith("ok SCHED_FIFO")
+    pinned = realtime.get("cpu", "").startswith("ok pinned")
+    if fifo and pinned:
+        return "adaptive", "SCHED_FIFO on a CPU of its own"
+    if fifo:
+        return "sleep", "SCHED_FIFO on a shared CPU: spinning would starve the others"
+    return "adaptive", "no SCHED_FIFO: a learned spin makes up the late wake-ups"
 
 
 class LoopTimer:
@@ -43,6 +72,16 @@ class LoopTimer:
         #: every period error (us), for benchmarks (keep_all), capped at 10 minutes of cycles
         self.all_errors = array("f") if keep_all else None
         self._cap = int(600 * rate_hz)
+        self.spin_ceiling_ns = self.spin_ns
+        self._late = array("d", [0.0] * LEARN_WINDOW)  # adaptive: how late sleeps woke, ns
+        self._late_idx = 0
+        if mode == "adaptive":
+            self.spin_ns = self.spin_ceiling_ns  # start safe, learn downwards
+
+    def set_mode(self, mode: str) -> None:
+        """Switch timing mode (before :meth:`start`): ``auto`` is resolved by the caller."""
+        self.mode = mode
+        self.spin_ns = self.spin_ceiling_ns
 
     def start(self) -> int:
         now = time.monotonic_ns()
@@ -55,14 +94,16 @@ class LoopTimer:
         deadline = self.next_deadline
         now = time.monotonic_ns()
         if deadline - now > 0:
-            if self.mode == "hybrid":
-                sleep_ns = deadline - now - self.spin_ns
-                if sleep_ns > 0:
-                    time.sleep(sleep_ns / 1e9)
+            if self.mode == "sleep":
+                time.sleep((deadline - now) / 1e9)
+            else:  # hybrid, adaptive
+                wake = deadline - self.spin_ns
+                if wake > now:
+                    time.sleep((wake - now) / 1e9)
+                    if self.mode == "adaptive":
+                        self._learn(time.monotonic_ns() - wake)
                 while time.monotonic_ns() < deadline:
                     pass
-            else:
-                time.sleep((deadline - now) / 1e9)
             now = time.monotonic_ns()
         period = now - self.last_wake
         self.last_wake = now
@@ -88,6 +129,16 @@ class LoopTimer:
             nxt = deadline + (missed + 1) * self.period_ns
         self.next_deadline = nxt
         return now
+
+    def _learn(self, late_ns: int) -> None:
+        """Adaptive: the spin follows the p99 of how late the sleeps wake."""
+        self._late[self._late_idx] = late_ns
+        self._late_idx += 1
+        if self._late_idx == LEARN_WINDOW:
+            self._late_idx = 0
+            p99 = sorted(self._late)[int(LEARN_WINDOW * 0.99)]
+            self.spin_ns = int(min(self.spin_ceiling_ns,
+                                   max(SPIN_FLOOR_NS, p99 + SPIN_MARGIN_NS)))
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) of the period error in us over the window."""

@@ -53,10 +53,16 @@ class ShmHardwareInterface(SystemInterface):
         self.flags = 0
         self.last_error = ""
         self._owner = (0, 0)
+        self._keys: list[tuple[str, str, str, str]] = []
+        self._accepting_key: tuple | None = None
+        self._accepting: tuple[bool, str] = (False, "")
 
     def on_init(self, info) -> CallbackReturn:
         result = super().on_init(info)
         self.names = [j.name for j in info.joints]
+        # the interface keys per joint, built once: read and write only look them up
+        self._keys = [(f"{n}/position", f"{n}/velocity", f"{n}/acceleration", f"{n}/effort")
+                      for n in self.names]
         return result
 
     def on_configure(self, previous_state: HardwareState) -> CallbackReturn:
@@ -103,10 +109,10 @@ class ShmHardwareInterface(SystemInterface):
         if not seg.state.read(s):
             return Return.OK  # the writer was busy: keep the last state this cycle
         st = self.state
-        for i, name in enumerate(self.names):
-            st[f"{name}/position"] = s.position[i]
-            st[f"{name}/velocity"] = s.velocity[i]
-            st[f"{name}/effort"] = s.effort[i]
+        for (kp, kv, _, ke), p, v, e in zip(self._keys, s.position, s.velocity, s.effort):
+            st[kp] = p
+            st[kv] = v
+            st[ke] = e
         self.mode = MODE_CODES[s.mode]
         self.fault = s.fault
         self.flags = s.flags
@@ -120,22 +126,24 @@ class ShmHardwareInterface(SystemInterface):
         pos, vel, acc, eff = [], [], [], []
         bits = 0
         given = IF_VELOCITY | IF_ACCELERATION
-        for name in self.names:
-            p = cmd.get(f"{name}/position", math.nan)
-            if math.isfinite(p):
+        nan, finite = math.nan, math.isfinite
+        for kp, kv, ka, ke in self._keys:
+            p = cmd.get(kp, nan)
+            if finite(p):
                 bits |= IF_POSITION
             else:
-                p = st[f"{name}/position"]  # nothing commanded yet: hold where it is
+                p = st[kp]  # nothing commanded yet: hold where it is
             pos.append(p)
-            for out, itf, bit in ((vel, "velocity", IF_VELOCITY),
-                                  (acc, "acceleration", IF_ACCELERATION),
-                                  (eff, "effort", 0)):
-                x = cmd.get(f"{name}/{itf}", math.nan)
-                if math.isfinite(x):
-                    out.append(x)
-                else:
-                    out.append(0.0)
-                    given &= ~bit
+            x = cmd.get(kv, nan)
+            if not finite(x):
+                x, given = 0.0, given & ~IF_VELOCITY
+            vel.append(x)
+            x = cmd.get(ka, nan)
+            if not finite(x):
+                x, given = 0.0, given & ~IF_ACCELERATION
+            acc.append(x)
+            x = cmd.get(ke, nan)
+            eff.append(x if finite(x) else 0.0)
         if bits & IF_POSITION:
             bits |= given  # velocity/acceleration given for every joint: feedforward
         self.sequence += 1
@@ -147,6 +155,14 @@ class ShmHardwareInterface(SystemInterface):
         return Return.OK
 
     def accepting_commands(self) -> tuple[bool, str]:
+        """Whether the driver takes commands, and why not: asked every cycle, so the answer
+        is kept until the mode, fault or flags change."""
+        key = (self.segment is not None, self.mode, self.fault, self.flags)
+        if key != self._accepting_key:
+            self._accepting_key, self._accepting = key, self._accepting_now()
+        return self._accepting
+
+    def _accepting_now(self) -> tuple[bool, str]:
         if self.segment is None:
             return False, "the hardware interface is not attached to the RT driver"
         if not self.flags & 1:

@@ -1,0 +1,131 @@
+"""Benchmark: the idle default stack's CPU, per component, beside the RT loop's period error in
+the same run, and a baseline: a bare 1 kHz loop that sleeps to its deadlines (LoopTimer in
+sleep mode, the same real-time settings, no work).
+
+    python tests/benchmarks/bench_idle.py [--seconds 10] [-- name:=value ...]
+
+The robot is BRAKED and nothing talks to it (the AI server, the bridge and the planner run, as
+in the default bringup). Arguments after ``--`` go to plem-launch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+from bench_common import cpu_seconds, free_port
+
+ROBOT = "benchidle"
+COMPONENTS = ("nodes.rt_driver", "nodes.controller_manager", "nodes.planner", "nodes.bridge",
+              "nodes.ai_server", "nodes.robot_state_publisher", "plem_runtime.cli.launch")
+
+BARE = textwrap.dedent("""
+    import sys, time
+    from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
+    apply_realtime(80, True, None)
+    t = LoopTimer(1000, mode="sleep")
+    t.start()
+    c0, w0 = time.process_time(), time.monotonic()
+    end = w0 + float(sys.argv[1])
+    while time.monotonic() < end:
+        t.wait()
+    print(*t.percentiles(), (time.process_time() - c0) / (time.monotonic() - w0))
+""")
+
+
+def pid_of(fragment: str, root: str) -> int | None:
+    for p in os.listdir("/proc"):
+        if p.isdigit():
+            try:
+                cmd = open(f"/proc/{p}/cmdline", "rb").read().decode(errors="replace")
+            except OSError:
+                continue
+            if fragment in cmd and (root in cmd or fragment.startswith("plem_runtime")):
+                return int(p)
+    return None
+
+
+def run_stack(seconds: float, timing: str, launch_args: list[str]) -> tuple[dict, list]:
+    """One default stack with the RT driver's ``timing``: CPU per component, loop stats."""
+    root = tempfile.mkdtemp()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    launch_file = Path(root) / "idle.launch.py"
+    launch_file.write_text(
+        "from plem_runtime.launch import Bringup\n"
+        "def generate_bringup():\n"
+        f"    return Bringup(parameters={{'rt_driver': {{'timing': {timing!r}}}}})\n")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "plem_runtime.cli.launch_command", "wim_description",
+         str(launch_file), f"robot_name:={ROBOT}", f"zenoh_listen:={endpoint}",
+         f"bridge_port:={free_port()}", f"ai_port:={free_port()}", *launch_args],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
+    for line in proc.stdout:
+        if "all components running" in line:
+            break
+    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+    try:
+        from plem_runtime.bus import keys
+        from plem_runtime.bus import messages as m
+        from plem_runtime.bus.session import open_session
+
+        time.sleep(3.0)  # past the start-up work (the planner's model, first plans)
+        pids = {c: pid_of(c, root) for c in COMPONENTS}
+        pids["plem_runtime.cli.launch"] = proc.pid
+        stats = []
+        session = open_session("client", connect=[endpoint])
+        session.declare_subscriber(keys.RT_DIAGNOSTICS.format(robot=ROBOT), lambda s: stats.append(
+            m.decode(s.payload.to_bytes(), m.LoopStats)))
+        c0 = {c: cpu_seconds(p) for c, p in pids.items() if p}
+        t0 = time.monotonic()
+        time.sleep(seconds)
+        dt = time.monotonic() - t0
+        cpu = {c: (cpu_seconds(p) - c0[c]) / dt for c, p in pids.items() if p}
+        session.close()
+        return cpu, [s for s in stats if s.window_cycles]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(60)
+
+
+def report(timing: str, cpu: dict, windows: list) -> None:
+    total = sum(cpu.values())
+    print(f"timing {timing}: the idle stack {total * 100:.1f}% of one core (target at most 10%)")
+    for c, v in sorted(cpu.items(), key=lambda kv: -kv[1]):
+        print(f"  {c.split('.')[-1]:<22} {v * 100:5.1f}%")
+    p99s = sorted(s.period_error_p99_us for s in windows)
+    print(f"  RT period error over {len(windows)} 1-s windows: p99 median "
+          f"{p99s[len(p99s) // 2]:.0f} us, worst {p99s[-1]:.0f} us; max "
+          f"{max(s.period_error_max_us for s in windows):.0f} us; "
+          f"{windows[-1].realtime.get('timing', '')} {windows[-1].realtime.get('spin', '')}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--timing", action="append",
+                    help="RT driver timings to compare (default: hybrid, the old default, "
+                         "and auto)")
+    ap.add_argument("launch_args", nargs="*")
+    args = ap.parse_args()
+    for timing in args.timing or ["hybrid", "auto"]:
+        report(timing, *run_stack(args.seconds, timing, args.launch_args))
+    bare = subprocess.run([sys.executable, "-c", BARE, str(args.seconds)],
+                          capture_output=True, text=True, timeout=args.seconds + 30)
+    bare_p50, bare_p99, bare_max, bare_cpu = map(float, bare.stdout.split())
+    print(f"baseline, a bare 1 kHz loop sleeping to its deadlines (SCHED_FIFO): "
+          f"{bare_cpu * 100:.1f}% of one core; p50 {bare_p50:.0f} us, p99 {bare_p99:.0f} us, "
+          f"max {bare_max:.0f} us")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,44 @@
+"""The RT loop's timing choices: which mode `auto` picks from what the process got, and how the
+adaptive spin follows the measured wake-up lateness (fed here, so nothing depends on this
+machine's timing)."""
+
+from plem_runtime.rt.loop_timer import (LEARN_WINDOW, SPIN_FLOOR_NS, SPIN_MARGIN_NS,
+                                        LoopTimer, choose_timing)
+
+FIFO = {"sched": "ok SCHED_FIFO 80", "cpu": "any"}
+PINNED = {"sched": "ok SCHED_FIFO 80", "cpu": "ok pinned to 1"}
+FAIR = {"sched": "refused: Operation not permitted (needs root or LimitRTPRIO)", "cpu": "any"}
+
+
+def test_auto_spins_at_realtime_priority_only_on_a_cpu_of_its_own():
+    assert choose_timing("auto", PINNED)[0] == "adaptive"
+    mode, why = choose_timing("auto", FIFO)
+    assert mode == "sleep" and "starve" in why
+    assert choose_timing("auto", FAIR)[0] == "adaptive"
+    assert choose_timing("auto", {**FAIR, "cpu": "ok pinned to 1"})[0] == "adaptive"
+    for explicit in ("hybrid", "sleep", "adaptive"):
+        assert choose_timing(explicit, FIFO) == (explicit, "as configured")
+
+
+def test_the_adaptive_spin_learns_the_p99_of_the_lateness_within_floor_and_ceiling():
+    t = LoopTimer(1000, mode="adaptive", spin_us=150)
+    assert t.spin_ns == 150_000  # starts at the ceiling: safe until it has measured
+    for k in range(LEARN_WINDOW):  # lateness 0..49 us, one in a hundred at 120 us
+        t._learn(120_000 if k % 100 == 99 else (k % 50) * 1000)
+    late = sorted(120_000 if k % 100 == 99 else (k % 50) * 1000 for k in range(LEARN_WINDOW))
+    assert t.spin_ns == late[int(LEARN_WINDOW * 0.99)] + SPIN_MARGIN_NS
+    for _ in range(LEARN_WINDOW):  # a quiet machine: down to the floor, never below
+        t._learn(1000)
+    assert t.spin_ns == SPIN_FLOOR_NS
+    for _ in range(LEARN_WINDOW):  # a loaded one: up again, never past the ceiling
+        t._learn(400_000)
+    assert t.spin_ns == 150_000
+
+
+def test_set_mode_before_start():
+    t = LoopTimer(1000, mode="hybrid", spin_us=100)
+    t.set_mode("sleep")
+    assert t.mode == "sleep"
+    t.start()
+    t.wait()
+    assert t.cycles == 1
