@@ -19,9 +19,12 @@ The runtime's own plugins are registered the same way, so "installed" lists them
 
 from __future__ import annotations
 
-import importlib.metadata
+from typing import TYPE_CHECKING
 
 from plem_runtime.errors import ComponentError
+
+if TYPE_CHECKING:
+    import importlib.metadata
 
 HARDWARE_GROUP = "plem.hardware"
 KINEMATICS_GROUP = "plem.kinematics"
@@ -39,6 +42,8 @@ DEPRECATED_ALIASES = {"fake_components/GenericSystem": "mock_components/GenericS
 
 def installed(group: str) -> dict[str, importlib.metadata.EntryPoint]:
     """Every entry point registered in ``group``, by name."""
+    import importlib.metadata  # 15-30 ms: only when a plugin is looked up
+
     return {ep.name: ep for ep in importlib.metadata.entry_points(group=group)}
 
 

@@ -2,15 +2,14 @@
 and ``bringup/`` (the bringups as launch files, and the templates).
 
 Both are top-level packages beside ``plem_runtime`` in a checkout and in site-packages alike
-(the source tree is the import tree), found with importlib.resources; this is the one
-function that finds them. Each one's ``__init__`` names itself in ``PLEM_RESOURCES``, so a
+(the source tree is the import tree), found as the imported package's folder; this is the
+one function that finds them. Each one's ``__init__`` names itself in ``PLEM_RESOURCES``, so a
 foreign package of the same name that shadows ours is reported, not read.
 """
 
 from __future__ import annotations
 
 import importlib
-import importlib.resources
 from pathlib import Path
 from typing import Literal
 
@@ -28,7 +27,9 @@ def resource_dir(name: Folder) -> Path:
     if getattr(module, "PLEM_RESOURCES", None) != name:
         where = getattr(module, "__file__", None) or list(getattr(module, "__path__", []))
         raise _missing(name, f"the '{name}' that Python finds is another package's ({where})")
-    return Path(str(importlib.resources.files(name)))
+    # a regular package's one folder (what importlib.resources.files gives for it, without
+    # importing importlib.resources: 9 ms of every validation)
+    return Path(next(iter(module.__path__)))
 
 
 def _missing(name: str, why: str) -> PlemError:

@@ -59,3 +59,16 @@ def test_the_source_tree_is_the_import_tree():
                            (configs, "configs"), (bringup, "bringup")):
         assert Path(module.__file__).resolve().parent == ROOT / folder
     assert "package-dir" not in (ROOT / "pyproject.toml").read_text()
+
+
+def test_every_plem_command_is_in_the_lazy_table():
+    """plem imports only the module of the command it runs (main.COMMANDS): the table must
+    name every command the modules add, and each in the module that adds it."""
+    from plem_runtime.cli import main
+
+    full = main.build_parser()
+    sub = next(a for a in full._actions if a.dest == "command")
+    assert set(sub.choices) == set(main.COMMANDS)
+    for command, module in main.COMMANDS.items():
+        one = main.build_parser([command])
+        assert command in next(a for a in one._actions if a.dest == "command").choices, module

@@ -37,22 +37,30 @@ def version_string() -> str:
     return f"plem-runtime {__version__} (Description Package Protocol {PROTOCOL_VERSION})"
 
 
-def build_parser() -> ArgumentParser:
-    from plem_runtime.cli import (
-        create_description,
-        operator_tools,
-        record_play,
-        security_command,
-        systemd_command,
-        validate_description,
-    )
+#: Each subcommand and the module that adds it: a command imports only its own module (plem
+#: validate-description never imports Zenoh); --help and a mistyped command import them all.
+COMMANDS = {
+    "validate-description": "validate_description", "create-description": "create_description",
+    "list": "operator_tools", "echo": "operator_tools", "hz": "operator_tools",
+    "monitor": "operator_tools", "restart": "operator_tools",
+    "record": "record_play", "reindex": "record_play", "plot": "record_play",
+    "play": "record_play", "security": "security_command", "systemd": "systemd_command",
+}
+MODULES = ("validate_description", "create_description", "operator_tools", "record_play",
+           "security_command", "systemd_command")
+
+
+def build_parser(argv: list[str] | None = None) -> ArgumentParser:
+    """The parser; with ``argv`` naming a known command, only that command's module."""
+    import importlib
 
     parser = ArgumentParser(prog="plem", description="PLEM Runtime tools.")
     parser.add_argument("--version", action="version", version=version_string())
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=ArgumentParser)
-    for module in (validate_description, create_description, operator_tools, record_play,
-                   security_command, systemd_command):
-        module.add_parser(sub)
+    first = next((a for a in argv or () if not a.startswith("-")), None)
+    wanted = [COMMANDS[first]] if first in COMMANDS else MODULES
+    for name in wanted:
+        importlib.import_module(f"plem_runtime.cli.{name}").add_parser(sub)
     return parser
 
 
@@ -80,7 +88,7 @@ def run_main(func, argv) -> int:
 
 
 def _main(argv) -> int:
-    parser = build_parser()
+    parser = build_parser(argv)
     args, extra = parser.parse_known_args(argv)
     if args.command is None:
         parser.print_help()

@@ -2,8 +2,10 @@
 
     python tests/benchmarks/bench_validate.py [package] [runs]
 
-Prints the median and p95 wall time of the command as a process, the in-process time of the
-check (inspect), and what the imports cost. Targets: process < 0.5 s, in-process < 50 ms.
+Prints the median and p95 wall time of the command as a process beside a baseline process
+(``python -c "import xacro, yaml"``, interleaved run by run), the in-process time of the check
+(inspect), and what the imports cost. Targets: the process at most 2x the baseline, in
+process at most 20 ms.
 """
 
 from __future__ import annotations
@@ -23,11 +25,15 @@ def main() -> int:
     package = sys.argv[1] if len(sys.argv) > 1 else "wim_description"
     runs = int(sys.argv[2]) if len(sys.argv) > 2 else 30
     cmd = [sys.executable, "-m", "plem_runtime", "validate-description", package]
-    walls = []
-    for _ in range(runs):
+    base_cmd = [sys.executable, "-c", "import xacro, yaml"]
+    walls, base = [], []
+    for _ in range(runs):  # interleaved: both see the same machine
         t = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         walls.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        subprocess.run(base_cmd, check=True, capture_output=True)
+        base.append(time.perf_counter() - t)
     from plem_runtime.description.loader import inspect  # noqa: E402  (timed separately below)
     inspect(package)
     inproc = []
@@ -48,10 +54,13 @@ def main() -> int:
         return float(out.stdout)
 
     print(f"package: {package}, {runs} process runs")
+    ratio = statistics.median(walls) / statistics.median(base)
     print(f"process    median {statistics.median(walls) * 1e3:7.1f} ms   "
-          f"p95 {pct(walls, .95) * 1e3:7.1f} ms   (target < 500 ms)")
+          f"p95 {pct(walls, .95) * 1e3:7.1f} ms   ({ratio:.1f}x the baseline; target 2x)")
+    print(f"baseline   median {statistics.median(base) * 1e3:7.1f} ms   "
+          f"p95 {pct(base, .95) * 1e3:7.1f} ms   (python -c \"import xacro, yaml\")")
     print(f"in-process median {statistics.median(inproc) * 1e3:7.1f} ms   "
-          f"p95 {pct(inproc, .95) * 1e3:7.1f} ms   (target < 50 ms)")
+          f"p95 {pct(inproc, .95) * 1e3:7.1f} ms   (target 20 ms)")
     print(f"  without the prefix probe: median {statistics.median(no_probe) * 1e3:.1f} ms")
     for module in ("plem_runtime.description.loader", "xacro", "msgspec", "yaml", "yourdfpy"):
         print(f"import {module:<26} {imp(module) * 1e3:7.1f} ms")
