@@ -16,8 +16,8 @@ from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus
 from plem_runtime.client import RobotClient
 from plem_runtime.rt.shm import SHM_DIR, segment_name
-from conftest import (Collector, Launch, clean_env, node_pids, run_plem, trajectory_mode,
-                      wait_for, with_plugin)
+from conftest import (Collector, Launch, clean_env, free_port, node_pids, run_plem,
+                      trajectory_mode, wait_for, with_plugin)
 
 
 def gone(launch: Launch, robot: str) -> None:
@@ -261,8 +261,11 @@ def test_sigkill_of_the_supervisor_takes_the_children(tmp_path):
 
 
 def test_two_robots_on_one_host(tmp_path, make_pkg):
-    with Launch(tmp_path, "robot_name:=left") as a, \
-            Launch(tmp_path, "robot_name:=right", "robot_type:=indyrp2") as b:
+    # each its own bridge port: the second bridge cannot listen on the first one's (it used
+    # to count itself ready by connecting to it)
+    with Launch(tmp_path, "robot_name:=left", f"bridge_port:={free_port()}") as a, \
+            Launch(tmp_path, "robot_name:=right", "robot_type:=indyrp2",
+                   f"bridge_port:={free_port()}") as b:
         a.ready()
         b.ready()
         assert (SHM_DIR / segment_name("left")).exists()
