@@ -25,9 +25,9 @@ from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.outbox import Outbox
 from plem_runtime.bus.session import Bus
+from plem_runtime.control.hardware.shm_interface import wait_for_driver
 from plem_runtime.control.manager import ControllerManager
 from plem_runtime.description.controllers_config import load_controllers_config
-from plem_runtime.errors import ConfigError
 from plem_runtime.plugins import BUILTIN_HARDWARE
 from plem_runtime.launch.node_runtime import NodeContext, run_node
 from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
@@ -35,6 +35,9 @@ from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
 NAME = "controller_manager"
 JOINT_STATES_HZ = 100.0  # Hz, joint_states from the hardware's state (the RT driver's rate)
 SWITCH_INTERVAL = 0.0005  # s, sys.setswitchinterval for the loop's sake
+#: s the controller manager waits for the RT driver it started beside (start:=parallel);
+#: below the supervisor's ready timeout (20 s), so that a driver that never comes is reported
+DRIVER_WAIT = 15.0
 
 
 
@@ -42,6 +45,11 @@ SWITCH_INTERVAL = 0.0005  # s, sys.setswitchinterval for the loop's sake
 def work(ctx: NodeContext) -> int:
     plan, log = ctx.plan, ctx.log
     config = load_controllers_config(plan)
+    if any(hw.plugin == BUILTIN_HARDWARE for hw in plan.hardware):
+        # started beside the RT driver (start:=parallel): wait for it here, not by failing
+        if not wait_for_driver(plan.robot_name, plan.dof, ctx.stop, DRIVER_WAIT):
+            log.warning("no running RT driver for '%s' after %g s; starting the hardware "
+                        "anyway (it retries)", plan.robot_name, DRIVER_WAIT)
     cm = ControllerManager(plan, config)
     cm.start()
     with contextlib.ExitStack() as stack:

@@ -103,6 +103,10 @@ class LaunchPlan(msgspec.Struct, frozen=True, kw_only=True):
     components: dict[str, ComponentPlan] = {}
     zenoh: ZenohPlan
     log_level: str = "info"
+    #: parallel: every component starts at once and waits in its own process for what it
+    #: needs (the controller manager for the RT driver's segment); ordered: each starts once
+    #: the components it starts after run. Ready is a token either way; the stop is ordered.
+    start: str = "parallel"
     #: The bringup file this plan came from (the integrated launcher, a profile, a package's).
     bringup: str | None = None
     #: use_mock_hardware:=true: each <ros2_control> block that runs in simulation instead.

@@ -98,7 +98,8 @@ def test_a_new_component_type_is_one_entry(tmp_path):
     assert "heartbeat           off" in off.stdout, off.stderr
     with Launch(tmp_path, str(launch_file), env=env) as launch:
         launch.ready(60)
-        assert "heartbeat: stopped -> starting (dependencies running)" in launch.text
+        # start:=parallel (the default): it starts at once, beside the one it starts after
+        assert "heartbeat: stopped -> starting (launch)" in launch.text
         assert "heartbeat up, greeting hello" in launch.text
         code = launch.stop(signal.SIGINT)
     assert code == 0, launch.text

@@ -6,6 +6,8 @@ import json
 import os
 import signal
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -456,3 +458,22 @@ def test_continuous_joint_crosses_pi_the_short_way_on_real_processes(tmp_path, m
             end = client.joint_state(newer_than=time.time()).position[i]
             assert end == pytest.approx(2 * math.pi - 3.0, abs=0.01)
     assert launch.proc.returncode == 0, launch.text
+
+
+def test_start_ordered_waits_for_dependencies_and_parallel_does_not(tmp_path):
+    with Launch(tmp_path, "start:=ordered", "bridge:=false", "ai_server:=false",
+                "planner:=false") as launch:
+        launch.ready(60)
+        text = launch.text
+        assert "controller_manager: stopped -> starting (dependencies running)" in text
+        assert text.index("rt_driver: starting -> running") < \
+            text.index("controller_manager: stopped -> starting")
+    with Launch(tmp_path, "bridge:=false", "ai_server:=false", "planner:=false") as launch:
+        launch.ready(60)
+        text = launch.text  # parallel: the controller manager does not wait for the token
+        assert "controller_manager: stopped -> starting (launch)" in text
+        assert text.index("controller_manager: stopped -> starting") < \
+            text.index("rt_driver: starting -> running")
+    r = subprocess.run([sys.executable, "-m", "plem_runtime.cli.launch_command", "--print",
+                        "start:=sometimes"], capture_output=True, text=True, env=clean_env())
+    assert r.returncode == 2 and "start:=parallel|ordered" in r.stderr

@@ -42,6 +42,8 @@ RUNTIME_ARGUMENTS: dict[str, str] = {
                "an API key)",
     "ai_port": "the AI server's openpi port (default 8000)",
     "log_level": "debug|info|warning|error (default info)",
+    "start": "parallel|ordered: start every component at once, each waiting in its own "
+             "process for what it needs, or one after another (default parallel)",
 }
 
 
@@ -80,6 +82,7 @@ class LaunchArgs:
     ai_host: str | None = None
     ai_port: int | None = None
     log_level: str = "info"
+    start: str = "parallel"
     #: Per-component parameters and restart policies (from a launch file).
     parameters: dict[str, dict] = field(default_factory=dict)
     restart: dict[str, dict] = field(default_factory=dict)
@@ -172,6 +175,13 @@ def apply(args: LaunchArgs, values: dict[str, str]) -> LaunchArgs:
                                  what="log_level:=debug|info|warning|error",
                                  why=f"Got '{value}'", how="Use one of them")
             args.log_level = v
+        elif name == "start":
+            v = value.strip().lower()
+            if v not in ("parallel", "ordered"):
+                raise UsageError(f"plem-launch: start:={value} is unknown",
+                                 what="start:=parallel|ordered", why=f"Got '{value}'",
+                                 how="Use one of them")
+            args.start = v
         else:
             setattr(args, name, value or None)
     return args

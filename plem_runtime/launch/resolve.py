@@ -162,7 +162,7 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
         zenoh=ZenohPlan(connect=connect, listen=listen,
                         user_config=router_config, remote=list(args.zenoh_connect),
                         client_config=client_config, security=security_dir),
-        log_level=args.log_level, bringup=args.bringup)
+        log_level=args.log_level, start=args.start, bringup=args.bringup)
     res.plan = plan
     write_plan(plan)
     return res

@@ -379,16 +379,50 @@ class Supervisor:
         return next((c for c in self.components if c.name == name), None)
 
     def _may_start(self, comp: Component) -> bool:
-        """Dependency order: each component waits for the enabled ones it starts after."""
+        """Dependency order (start:=ordered): each component waits for the enabled ones it
+        starts after. start:=parallel: at once (each waits for what it needs itself)."""
+        if self.plan.start == "parallel":
+            return self._failed_dependency(comp) is None
         for dep in comp.after:
             d = self.get(dep)
             if d.enabled and d.state is not State.UNAVAILABLE and d.state is not State.RUNNING:
                 return False
         return True
 
+    def _failed_dependency(self, comp: Component, seen: frozenset = frozenset()) -> str | None:
+        """The component ``comp`` starts after (directly or not) that has failed, or None."""
+        for dep in comp.after:
+            d = self.find(dep)
+            if d is None or dep in seen or not d.enabled:
+                continue
+            if d.state is State.FAILED:
+                return dep
+            found = self._failed_dependency(d, seen | {comp.name})
+            if found:
+                return found
+        return None
+
+    def _stop_dependents_of_failed(self) -> bool:
+        """start:=parallel: what starts after a component that gave up stops too, as it would
+        never have started one after another (a robot without its RT driver is no robot)."""
+        changed = False
+        for comp in self.components:
+            if self.plan.start != "parallel" or \
+                    comp.state not in (State.STARTING, State.RUNNING, State.BACKOFF):
+                continue
+            dep = self._failed_dependency(comp)
+            if dep is None:
+                continue
+            if comp.state is not State.BACKOFF:
+                comp.transition(State.STOPPING, f"{dep} failed", self.log)
+                self._stop_process(comp)
+            comp.transition(State.STOPPED, f"{dep} failed: it starts after {dep}", self.log)
+            changed = True
+        return changed
+
     def step(self, now: float) -> bool:
         """One supervision pass; returns True when something changed."""
-        changed = False
+        changed = self._stop_dependents_of_failed()
         for comp in self.components:
             if comp.state is State.STOPPING and comp.stop_signal:
                 changed |= self._advance_restart(comp, now)
@@ -398,7 +432,8 @@ class Supervisor:
                 continue
             if comp.state is State.STOPPED:
                 if self._may_start(comp):
-                    self._start(comp, "dependencies running" if comp.after else "launch")
+                    self._start(comp, "dependencies running"
+                                if comp.after and self.plan.start != "parallel" else "launch")
                     changed = True
                 continue
             if comp.state is State.BACKOFF:

@@ -2,9 +2,10 @@
 
     python tests/benchmarks/bench_launch.py [runs]
 
-Beside it, in the same run, a baseline: the same number of bare Python processes that each
-`import zenoh`, open a client session to a router and declare a liveliness token, measured
-from spawn to the last token. Targets: ready in under 1 s; shutdown in under 1 s.
+start:=ordered and start:=parallel, interleaved run by run. Beside them, in the same run, a
+baseline: the same number of bare Python processes that each `import zenoh`, open a client
+session to a router and declare a liveliness token, measured from spawn to the last token.
+Targets: ready within 2x the baseline; shutdown under 0.5 s.
 """
 
 from __future__ import annotations
@@ -51,11 +52,12 @@ def baseline(n: int, port: int) -> float:
     return elapsed
 
 
-def launch_once(port: int, root: str) -> tuple[float, float, int]:
+def launch_once(port: int, root: str, *extra: str) -> tuple[float, float, int]:
     env = dict(os.environ, PLEM_LAUNCH_ROOT=root)
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "plem_runtime.cli.launch_command",
-                             f"zenoh_listen:=tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE,
+                             f"zenoh_listen:=tcp/127.0.0.1:{port}", *extra],
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=env)
     ready = None
     components = 0
@@ -85,20 +87,25 @@ def _readable(pid: str) -> bool:
 def main() -> int:
     runs = int(sys.argv[1]) if len(sys.argv) > 1 else 5
     port = 17300 + os.getpid() % 500
-    readies, downs = [], []
+    results = {}
     with tempfile.TemporaryDirectory() as root:
-        for _ in range(runs):
-            r, d, n = launch_once(port, root)
-            readies.append(r)
-            downs.append(d)
+        for _ in range(runs):  # interleaved: both orders see the same machine
+            for start in ("ordered", "parallel"):
+                r, d, n = launch_once(port, root, f"start:={start}")
+                results.setdefault(start, ([], []))
+                results[start][0].append(r)
+                results[start][1].append(d)
     bases = [baseline(n, port + 1) for _ in range(runs)]
-    r, b, d = statistics.median(readies), statistics.median(bases), statistics.median(downs)
-    print(f"plem-launch (default robot, {n} components started) to all ready: median "
-          f"{r * 1000:.0f} ms, max {max(readies) * 1000:.0f} ms (target < 1000 ms)")
+    b = statistics.median(bases)
     print(f"baseline ({n} bare processes: import zenoh, open, declare a token): median "
-          f"{b * 1000:.0f} ms; ratio {r / b:.1f}x")
-    print(f"shutdown to every process gone: median {d * 1000:.0f} ms, max "
-          f"{max(downs) * 1000:.0f} ms (target < 1000 ms)")
+          f"{b * 1000:.0f} ms")
+    for start, (readies, downs) in results.items():
+        r, d = statistics.median(readies), statistics.median(downs)
+        print(f"plem-launch start:={start} (default robot, {n} components) to all ready: "
+              f"median {r * 1000:.0f} ms, max {max(readies) * 1000:.0f} ms; {r / b:.1f}x the "
+              f"baseline (target 2x)")
+        print(f"  shutdown to every process gone: median {d * 1000:.0f} ms, max "
+              f"{max(downs) * 1000:.0f} ms (target < 500 ms)")
     return 0
 
 

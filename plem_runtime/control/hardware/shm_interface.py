@@ -41,6 +41,27 @@ _IF_BITS = {"position": IF_POSITION, "velocity": IF_VELOCITY, "acceleration": IF
             "effort": IF_EFFORT}
 
 
+def wait_for_driver(robot: str, dof: int, stop, timeout: float) -> bool:
+    """Wait (at most ``timeout`` s, or until ``stop`` is set) until the RT driver of ``robot``
+    runs: its segment exists, is owned by a live process and beats. For a parallel start,
+    where the controller manager may come up before the driver; False on a timeout (the
+    hardware's own errors then say what is wrong)."""
+    deadline = time.monotonic() + timeout
+    while not stop.is_set() and time.monotonic() < deadline:
+        try:
+            seg = Segment.attach(robot, dof)
+        except IpcError:
+            seg = None
+        if seg is not None:
+            try:
+                if time.monotonic_ns() - seg.driver_heartbeat_ns < DRIVER_TIMEOUT * 1e9:
+                    return True
+            finally:
+                seg.close()
+        stop.wait(0.01)
+    return False
+
+
 class ShmHardwareInterface(SystemInterface):
     def __init__(self) -> None:
         super().__init__()
