@@ -5,7 +5,11 @@
 For each built-in robot: 1,000 random reachable poses (FK of random joint positions inside
 the limits), solved from the SRDF home with the default kinematics.yaml (timeout 0.05 s, 3
 attempts) and collision checking on, as the planner does. Then the plan time of random joint
-goals. Targets: IK success >= 99%, median IK < 5 ms, plan time for a joint goal < 20 ms.
+goals. Targets: IK success >= 99.5%, median IK <= 1 ms, plan time for a joint goal < 20 ms.
+
+Side by side, when pinocchio is importable (``pip install pin``, not a dependency): the same
+damped-least-squares loop, restarts, tolerances, seeds and collision check, with pinocchio's
+C++ forward kinematics and frame Jacobian in place of the chain's pure-Python ones.
 """
 
 from __future__ import annotations
@@ -61,6 +65,39 @@ def ik_and_plan(planner, group: str, poses: int, home: dict[str, float], plans: 
     return ok / poses, times, plan_times
 
 
+class PinocchioIK:
+    """The planner's NumericalIK with pinocchio's FK and Jacobian (for comparison only)."""
+
+    def __init__(self, urdf_xml: str, chain, params) -> None:
+        import pinocchio as pin
+
+        from plem_runtime.motion.kinematics import NumericalIK
+
+        self.pin, self.chain, self.params = pin, chain, params
+        self.model = pin.buildModelFromXML(urdf_xml)
+        self.data = self.model.createData()
+        self.frame = self.model.getFrameId(chain.tip)
+        self.idx = [self.model.joints[self.model.getJointId(n)].idx_q for n in chain.names]
+        self.q = pin.neutral(self.model)
+        ours = NumericalIK(chain, params)
+        ours.chain = self  # the same loop, with this object's fk_jacobian and clamp
+        self.solve = ours.solve
+
+    def fk_jacobian(self, q):
+        pin = self.pin
+        full = self.q
+        full[self.idx] = q
+        jac = pin.computeFrameJacobian(self.model, self.data, full, self.frame,
+                                       pin.LOCAL_WORLD_ALIGNED)
+        return self.data.oMf[self.frame].homogeneous, jac[:, self.idx]
+
+    def clamp(self, q):
+        return self.chain.clamp(q)
+
+    def random(self, rng):
+        return self.chain.random(rng)
+
+
 def main() -> int:
     poses = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
     for pkg in ("indy7_v2_description", "indy12_v2_description", "indyrp2_description",
@@ -74,6 +111,21 @@ def main() -> int:
               f"{statistics.median(times) * 1000:.2f} ms, p95 {pct(times, .95) * 1000:.2f} ms; "
               f"plan median {statistics.median(plan_times) * 1000:.1f} ms, p95 "
               f"{pct(plan_times, .95) * 1000:.1f} ms ({len(plan_times)} collision-free goals)")
+        try:
+            import pinocchio  # noqa: F401
+        except ImportError:
+            print("  pinocchio: not installed, skipped (pip install pin to compare)")
+            continue
+        group = planner.groups["arm"]
+        ours = group.solver
+        group.solver = PinocchioIK(d.urdf_xml, group.chain, group.params)
+        planner.rng = np.random.default_rng(0)
+        try:
+            rate, times, _ = ik_and_plan(planner, "arm", poses, home, plans=0)
+        finally:
+            group.solver = ours
+        print(f"  the same with pinocchio's FK and Jacobian: IK {rate * 100:5.1f}%, median "
+              f"{statistics.median(times) * 1000:.2f} ms, p95 {pct(times, .95) * 1000:.2f} ms")
     return 0
 
 
