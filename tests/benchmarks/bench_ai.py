@@ -31,23 +31,14 @@ from plem_runtime.bus import messages as m
 from plem_runtime.ai.openpi import OpenpiServer
 from plem_runtime.client import RobotClient
 
-from bench_common import free_port
+from bench_common import free_port, launch as launch_stack
 
 SECONDS = 8.0
 
 
-
 def launch(root: str, port: int) -> subprocess.Popen:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "plem_runtime.cli.launch_command",
-         f"zenoh_listen:=tcp/127.0.0.1:{port}", f"ai_port:={free_port()}", "planner:=false",
-         "bridge:=false"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
-    for line in proc.stdout:
-        if "all components running" in line:
-            break
-    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
-    return proc
+    return launch_stack(root, f"zenoh_listen:=tcp/127.0.0.1:{port}", f"ai_port:={free_port()}",
+                        "planner:=false", "bridge:=false")
 
 
 def hold_chunk(obs: m.Observation) -> m.ActionChunk:

@@ -19,7 +19,7 @@ import textwrap
 import threading
 import time
 
-from bench_common import free_port, cpu_seconds
+from bench_common import cpu_seconds, free_port, launch, pids
 
 LATENCY = textwrap.dedent("""
     import json, sys, time
@@ -39,15 +39,10 @@ LATENCY = textwrap.dedent("""
 
 
 def bridge_pid(root: str) -> int:
-    for p in os.listdir("/proc"):
-        if p.isdigit():
-            try:
-                cmd = open(f"/proc/{p}/cmdline", "rb").read().decode(errors="replace")
-            except OSError:
-                continue
-            if "nodes.bridge" in cmd and root in cmd:
-                return int(p)
-    raise RuntimeError("no bridge process")
+    found = pids("nodes.bridge", root)
+    if not found:
+        raise RuntimeError("no bridge process")
+    return found[0]
 
 
 def clients(port: int, n: int, seconds: float, counts: list[int]) -> None:
@@ -70,23 +65,11 @@ def clients(port: int, n: int, seconds: float, counts: list[int]) -> None:
         t.join()
 
 
-def launch(root: str, port: int, bridge: int, hz: int) -> subprocess.Popen:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "plem_runtime.cli.launch_command",
-         f"zenoh_listen:=tcp/127.0.0.1:{port}", f"bridge_port:={bridge}", "planner:=false",
-         "ai_server:=false"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
-    for line in proc.stdout:
-        if "all components running" in line:
-            break
-    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
-    return proc
-
-
 def main() -> int:
     with tempfile.TemporaryDirectory() as root:
         bport = free_port()
-        proc = launch(root, free_port(), bport, 100)
+        proc = launch(root, f"zenoh_listen:=tcp/127.0.0.1:{free_port()}",
+                      f"bridge_port:={bport}", "planner:=false", "ai_server:=false")
         try:
             out = subprocess.run([sys.executable, "-c", LATENCY, str(bport), "10"],
                                  capture_output=True, text=True, timeout=60)
@@ -112,15 +95,8 @@ def main() -> int:
                     "    return Bringup(planner=False, ai_server=False,\n"
                     "                   parameters={'rt_driver': {'joint_states_hz': 1000}})\n")
         bport = free_port()
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "plem_runtime.cli.launch_command", "wim_description",
-             launch_file, f"zenoh_listen:=tcp/127.0.0.1:{free_port()}",
-             f"bridge_port:={bport}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True, env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
-        for line in proc.stdout:
-            if "all components running" in line:
-                break
-        threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+        proc = launch(root, "wim_description", launch_file,
+                      f"zenoh_listen:=tcp/127.0.0.1:{free_port()}", f"bridge_port:={bport}")
         try:
             counts = [0]
             clients(bport, 1, 5.0, counts)

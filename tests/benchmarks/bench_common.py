@@ -17,3 +17,35 @@ def cpu_seconds(pid: int) -> float:
     """User plus system CPU time of a process so far, in s (from /proc)."""
     fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def pids(*fragments: str) -> list[int]:
+    """Pids of the processes whose command line contains every fragment."""
+    out = []
+    for p in os.listdir("/proc"):
+        if p.isdigit():
+            try:
+                cmd = open(f"/proc/{p}/cmdline", "rb").read().decode(errors="replace")
+            except OSError:
+                continue
+            if all(f in cmd for f in fragments):
+                out.append(int(p))
+    return out
+
+
+def launch(root: str, *args: str):
+    """plem-launch ARGS as a process (its launch folder under ``root``), once all its
+    components run; its output is drained in the background."""
+    import subprocess
+    import sys
+    import threading
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "plem_runtime.cli.launch_command", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
+    for line in proc.stdout:
+        if "all components running" in line:
+            break
+    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+    return proc

@@ -11,17 +11,15 @@ in the default bringup). Arguments after ``--`` go to plem-launch.
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import subprocess
 import sys
 import tempfile
 import textwrap
-import threading
 import time
 from pathlib import Path
 
-from bench_common import cpu_seconds, free_port
+from bench_common import cpu_seconds, free_port, launch, pids
 
 ROBOT = "benchidle"
 COMPONENTS = ("nodes.rt_driver", "nodes.controller_manager", "nodes.planner", "nodes.bridge",
@@ -41,18 +39,6 @@ BARE = textwrap.dedent("""
 """)
 
 
-def pid_of(fragment: str, root: str) -> int | None:
-    for p in os.listdir("/proc"):
-        if p.isdigit():
-            try:
-                cmd = open(f"/proc/{p}/cmdline", "rb").read().decode(errors="replace")
-            except OSError:
-                continue
-            if fragment in cmd and (root in cmd or fragment.startswith("plem_runtime")):
-                return int(p)
-    return None
-
-
 def run_stack(seconds: float, timing: str, launch_args: list[str]) -> tuple[dict, list]:
     """One default stack with the RT driver's ``timing``: CPU per component, loop stats."""
     root = tempfile.mkdtemp()
@@ -62,33 +48,27 @@ def run_stack(seconds: float, timing: str, launch_args: list[str]) -> tuple[dict
         "from plem_runtime.launch import Bringup\n"
         "def generate_bringup():\n"
         f"    return Bringup(parameters={{'rt_driver': {{'timing': {timing!r}}}}})\n")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "plem_runtime.cli.launch_command", "wim_description",
-         str(launch_file), f"robot_name:={ROBOT}", f"zenoh_listen:={endpoint}",
-         f"bridge_port:={free_port()}", f"ai_port:={free_port()}", *launch_args],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
-    for line in proc.stdout:
-        if "all components running" in line:
-            break
-    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+    proc = launch(root, "wim_description", str(launch_file), f"robot_name:={ROBOT}",
+                  f"zenoh_listen:={endpoint}", f"bridge_port:={free_port()}",
+                  f"ai_port:={free_port()}", *launch_args)
     try:
         from plem_runtime.bus import keys
         from plem_runtime.bus import messages as m
         from plem_runtime.bus.session import open_session
 
         time.sleep(3.0)  # past the start-up work (the planner's model, first plans)
-        pids = {c: pid_of(c, root) for c in COMPONENTS}
-        pids["plem_runtime.cli.launch"] = proc.pid
+        found = {c: pids(c, root) for c in COMPONENTS}
+        found = {c: p[0] for c, p in found.items() if p}
+        found["plem_runtime.cli.launch"] = proc.pid
         stats = []
         session = open_session("client", connect=[endpoint])
         session.declare_subscriber(keys.RT_DIAGNOSTICS.format(robot=ROBOT), lambda s: stats.append(
             m.decode(s.payload.to_bytes(), m.LoopStats)))
-        c0 = {c: cpu_seconds(p) for c, p in pids.items() if p}
+        c0 = {c: cpu_seconds(p) for c, p in found.items()}
         t0 = time.monotonic()
         time.sleep(seconds)
         dt = time.monotonic() - t0
-        cpu = {c: (cpu_seconds(p) - c0[c]) / dt for c, p in pids.items() if p}
+        cpu = {c: (cpu_seconds(p) - c0[c]) / dt for c, p in found.items()}
         session.close()
         return cpu, [s for s in stats if s.window_cycles]
     finally:

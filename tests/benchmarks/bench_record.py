@@ -11,7 +11,6 @@ robot_state_publisher at its default 20 Hz; the planner, bridge and AI server ar
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import signal
 import subprocess
@@ -22,7 +21,7 @@ import threading
 import time
 from pathlib import Path
 
-from bench_common import free_port, cpu_seconds
+from bench_common import cpu_seconds, free_port, launch
 
 ROBOT = "benchrec"
 
@@ -90,15 +89,8 @@ def main() -> int:
         "def generate_bringup():\n"
         "    return Bringup(planner=False, ai_server=False, bridge=False,\n"
         "                   parameters={'rt_driver': {'joint_states_hz': 1000}})\n")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "plem_runtime.cli.launch_command", "wim_description",
-         str(launch_file), f"robot_name:={ROBOT}", f"zenoh_listen:={endpoint}"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
-    for line in proc.stdout:
-        if "all components running" in line:
-            break
-    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+    proc = launch(root, "wim_description", str(launch_file), f"robot_name:={ROBOT}",
+                  f"zenoh_listen:={endpoint}")
     try:
         quiet = rt_p99(endpoint, 5.0)
         bare_cpu, bare_out = measure([sys.executable, "-c", BARE, endpoint, ROBOT,

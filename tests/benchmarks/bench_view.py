@@ -12,9 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -23,22 +21,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # tests/: the browser driver
 
-from bench_common import cpu_seconds, free_port  # noqa: E402
+from bench_common import cpu_seconds, free_port, launch, pids  # noqa: E402
 
 ROBOT = "benchview"
-
-
-def pids(fragment: str) -> list[int]:
-    out = []
-    for p in os.listdir("/proc"):
-        if p.isdigit():
-            try:
-                cmd = open(f"/proc/{p}/cmdline", "rb").read().decode(errors="replace")
-            except OSError:
-                continue
-            if fragment in cmd:
-                out.append(int(p))
-    return out
 
 
 def cpu_of(fragment: str) -> float:
@@ -93,15 +78,8 @@ def main() -> int:
         raise SystemExit("chromium is not installed (apt install chromium)")
     root = tempfile.mkdtemp()
     endpoint, port = f"tcp/127.0.0.1:{free_port()}", free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "plem_runtime.cli.launch_command", f"robot_name:={ROBOT}",
-         f"zenoh_listen:={endpoint}", f"bridge_port:={port}", "ai_server:=false",
-         "planner:=false"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
-    for line in proc.stdout:
-        if "all components running" in line:
-            break
-    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+    proc = launch(root, f"robot_name:={ROBOT}", f"zenoh_listen:={endpoint}",
+                  f"bridge_port:={port}", "ai_server:=false", "planner:=false")
     stop = threading.Event()
     try:
         with RobotClient(ROBOT, connect=[endpoint]) as client:
