@@ -7,11 +7,12 @@ import signal
 import subprocess
 import sys
 import sysconfig
+import urllib.request
 from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, Launch, clean_env, node_pids
+from conftest import ROOT, Launch, clean_env, free_port, node_pids
 
 COMPONENTS = ("rt_driver", "controller_manager", "planner", "robot_state_publisher", "bridge",
               "ai_server")
@@ -48,10 +49,17 @@ def test_the_installed_runtime_brings_the_robot_up_from_anywhere(installed, wher
     venv, env = installed
     cwd = ROOT if where == "checkout root" else tmp_path / "somewhere"
     cwd.mkdir(exist_ok=True)
-    with Launch(tmp_path, command=[str(venv / "bin/plem-launch")], cwd=cwd, env=env) as launch:
+    port = free_port()
+    with Launch(tmp_path, f"bridge_port:={port}", command=[str(venv / "bin/plem-launch")],
+                cwd=cwd, env=env) as launch:
         launch.ready(90)
         for name in COMPONENTS:
             assert f"{name}: starting -> running" in launch.text, name
+        # the dashboard's 3D view is package data: served from the installed copy
+        for path in ("/web/view.js", "/web/three/three.module.min.js",
+                     "/web/urdf-loader/URDFLoader.js"):
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=10) as r:
+                assert r.status == 200 and len(r.read()) > 1000, path
         folder = launch.launch_dir().resolve()
         pids = node_pids(str(launch.root))
         children = [p for p in pids if " nodes." in Path(f"/proc/{p}/cmdline").read_bytes()
