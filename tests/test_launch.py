@@ -477,3 +477,14 @@ def test_start_ordered_waits_for_dependencies_and_parallel_does_not(tmp_path):
     r = subprocess.run([sys.executable, "-m", "plem_runtime.cli.launch_command", "--print",
                         "start:=sometimes"], capture_output=True, text=True, env=clean_env())
     assert r.returncode == 2 and "start:=parallel|ordered" in r.stderr
+
+
+def test_ctrl_c_while_the_components_start_is_a_clean_stop(tmp_path):
+    """A SIGINT right after the components were spawned, while they import (start:=parallel
+    spawns them all at once): every one stops, quietly, and the launch exits 0."""
+    with Launch(tmp_path, "bridge:=false", "ai_server:=false") as launch:
+        launch.wait_line("planner: started, pid")
+        code = launch.stop(signal.SIGINT)
+    assert code == 0, launch.text
+    assert "Traceback" not in launch.text and "KeyboardInterrupt" not in launch.text
+    assert not node_pids(str(launch.root))

@@ -58,6 +58,21 @@ ANSI_RE = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 PALETTE = ("\x1b[36m", "\x1b[32m", "\x1b[35m", "\x1b[34m", "\x1b[33m", "\x1b[31m", "\x1b[96m")
 
 
+#: How a component process starts: ``python -m <node>``, with SIGINT blocked (see _spawn)
+#: until the node's stop handlers exist (node_runtime.install_stop_handlers unblocks it). A
+#: Ctrl-C or a shutdown right after the start therefore waits, pending, and then stops the
+#: node through its handlers: never a KeyboardInterrupt in the middle of the interpreter's or
+#: an import's start-up, where it printed a traceback, or was lost (seen: a planner that got
+#: SIGINT while starting ran on until SIGTERM, 2 runs in 5). A KeyboardInterrupt that still
+#: gets through ends the process quietly with 130.
+NODE_START = ("import runpy, sys\n"
+              "try:\n"
+              "    runpy.run_module(sys.argv.pop(1), run_name='__main__', alter_sys=True)\n"
+              "except KeyboardInterrupt:\n"
+              "    sys.exit(130)\n")
+INTERRUPTED_STARTING = 130
+
+
 def colour(component: str) -> str:
     if component == "plem_launch":
         return "\x1b[1m"
@@ -314,12 +329,18 @@ class Supervisor:
         # -P: the working directory is never on sys.path, so a checkout or any folder the
         # user started plem-launch in cannot shadow the installed code; the child works in
         # the launch folder, so a relative path in the user's shell changes nothing either.
-        cmd = [sys.executable, "-P", "-m", comp.node, "--plan",
+        cmd = [sys.executable, "-P", "-c", NODE_START, comp.node, "--plan",
                str(self.plan_file)]
-        comp.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, env=env,
-                                     start_new_session=True,
-                                     cwd=self.plan.launch_dir or self.plan_file.parent)
+        # the child inherits this thread's signal mask: SIGINT blocked until its stop
+        # handlers exist (a Ctrl-C during its start-up stays pending, never lost)
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            comp.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE,
+                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                         env=env, start_new_session=True,
+                                         cwd=self.plan.launch_dir or self.plan_file.parent)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         logdir = Path(self.plan.launch_dir) / "logs" if self.plan.launch_dir else None
         LogPump(comp.name, comp.proc.stdout, self.out,
                 logdir / f"{comp.name}.log" if logdir else None).start()
@@ -550,12 +571,17 @@ class Supervisor:
                 continue
             if comp.state not in (State.STARTING, State.RUNNING):
                 continue
+            starting = comp.state is State.STARTING
             comp.transition(State.STOPPING, "shutdown", self.log)
             self.publish()
             code, forced = self._stop_process(comp)
-            if code != 0 or forced:
+            # a component stopped while it was still starting (start:=parallel makes that
+            # likely: a Ctrl-C right after the launch) may exit 130, interrupted mid-import
+            clean = code == 0 or (starting and code == INTERRUPTED_STARTING)
+            if not clean or forced:
                 self.exit_code = 1
-            comp.transition(State.STOPPED, f"exit code {code}", self.log)
+            comp.transition(State.STOPPED, f"exit code {code}" + (
+                " (interrupted while starting)" if starting and code else ""), self.log)
         self.publish()
 
     def _stop_process(self, comp: Component) -> tuple[int, bool]:
