@@ -3,7 +3,7 @@
 import math
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from plem_runtime.description.loader import load
@@ -79,19 +79,25 @@ def test_a_feasible_trajectory_is_built():
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.floats(-2.5, 2.5), min_size=6, max_size=6), st.floats(0.2, 5.0))
+@example([0.0, 0.0, 0.0, 0.0, 1.5, 0.0], 1.6875)
 def test_an_accepted_trajectory_stays_within_the_limits(target, duration):
     try:
         traj = validate(NAMES, pts((duration, target, None, None)), JOINTS, HOME,
                         allow_nonzero_end_velocity=False)
     except TrajectoryError:
         return
+    from plem_runtime.control.trajectory import JOIN_SLACK
+
+    # one point: the whole trajectory is the join from the current state, which validate lets
+    # exceed the acceleration limit by JOIN_SLACK (found by hypothesis: joint4 to 1.5 rad in
+    # 1.6875 s peaks at 1.029x; the RT driver's limiter enforces the limit itself)
     for k in range(401):
         p, v, a = traj.sample(duration * k / 400)
         for j, n in enumerate(NAMES):
             lim = JOINTS[n]
             assert lim.min_position - 1e-6 <= p[j] <= lim.max_position + 1e-6
             assert abs(v[j]) <= lim.max_velocity * 1.01
-            assert abs(a[j]) <= lim.max_acceleration * 1.01
+            assert abs(a[j]) <= lim.max_acceleration * JOIN_SLACK * 1.01
 
 
 def test_the_join_to_the_first_point_may_exceed_the_acceleration_by_the_slack_only():
