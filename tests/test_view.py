@@ -30,16 +30,26 @@ def changed(a, b, threshold: int = 40):
     return diff.getbbox(), diff.histogram()[255]
 
 
-def drawn(page):
-    """The view with and without the arm: the arm's box and pixel count (not a blank
-    canvas)."""
+def drawn(page, share: float = 0.01):
+    """The view with and without the arm: (the view, (the arm's box, its pixel count)), once
+    the arm covers more than ``share`` of the canvas (not a blank canvas). On a loaded
+    machine a screenshot can still show the frame before the last one: it is taken again
+    until the two differ."""
     def shot(visible: bool):
         frames = page.js("plemView.frames")
         page.js(f"plemView.models.actual.visible = {str(visible).lower()}; plemView.redraw()")
         wait_for(lambda: page.js("plemView.frames") > frames, what="a new frame")
         return image(page.screenshot("#view"))
-    without, with_arm = shot(False), shot(True)
-    return with_arm, changed(without, with_arm)
+    seen = []
+
+    def measured():
+        without, with_arm = shot(False), shot(True)
+        seen[:] = [with_arm, changed(without, with_arm)]
+        box, pixels = seen[1]
+        return box is not None and pixels > share * with_arm.size[0] * with_arm.size[1]
+    wait_for(measured, timeout=30, interval=0.2,
+             what=lambda: f"the arm drawn over {share:.0%} of the view (last: {seen[1:]})")
+    return seen[0], seen[1]
 
 
 def ready(page, meshes: int = 0):
@@ -61,7 +71,6 @@ def test_the_view_draws_the_arm_moves_with_it_and_shows_the_ghosts(tmp_path):
             ready(page)
             before, (box, pixels) = drawn(page)
             w, h = before.size
-            assert box is not None and pixels > 0.01 * w * h, (box, pixels)
             with RobotClient("viewbot", connect=[launch.endpoint]) as client:
                 trajectory_mode(client)
                 # a slow move: the commanded ghost shows while it runs
@@ -132,8 +141,6 @@ def test_a_mesh_robot_is_drawn_from_package_and_file_uris(tmp_path, make_pkg):
         launch.ready(60)
         with chromium(f"http://127.0.0.1:{port}/", tmp_path / "profile", "1000,1300") as page:
             ready(page, meshes=3 * n["k"])  # the arm and its two ghosts
-            img, (box, pixels) = drawn(page)
-            w, h = img.size
-            assert box is not None and pixels > 0.01 * w * h
+            drawn(page)
             assert page.errors == [], page.errors
         assert "mesh(es) not found" not in launch.text
