@@ -30,8 +30,9 @@ from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus, decode_sample
 from plem_runtime.description.urdf_model import UrdfError, parse_urdf
-from plem_runtime.errors import ComponentError, ConfigError
+from plem_runtime.errors import ComponentError
 from plem_runtime.launch.node_runtime import NodeContext, run_node
+from plem_runtime.plan import load_config
 from plem_runtime.motion.robot_state import RobotStateModel
 
 NAME = "robot_state_publisher"
@@ -40,19 +41,15 @@ NAME = "robot_state_publisher"
 class Params(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     publish_frequency: float = 20.0  # Hz, at most (0: every joint_states sample)
 
+    def check(self) -> None:
+        if not self.publish_frequency >= 0:  # NaN too
+            raise ValueError(f"publish_frequency is {self.publish_frequency}: a rate in Hz, "
+                             "0 or more (20 is ROS2's default; 0: every joint state)")
+
 
 def work(ctx: NodeContext) -> int:
     plan, log = ctx.plan, ctx.log
-    try:
-        params = msgspec.convert(ctx.params, Params)
-    except msgspec.ValidationError as exc:
-        raise ConfigError("Invalid parameter for robot_state_publisher",
-                          what="publish_frequency (Hz, 0: every joint state)", why=str(exc),
-                          how="Fix the robot_state_publisher parameters") from None
-    if not params.publish_frequency >= 0:
-        raise ConfigError("Invalid publish_frequency", what="A rate in Hz, 0 or more",
-                          why=f"publish_frequency is {params.publish_frequency}",
-                          how="Set publish_frequency to 20 (ROS2's default) or 0")
+    params = load_config(Params, ctx.params, where=NAME)
     try:
         urdf = Path(plan.urdf_file).read_text()
         model, _ = parse_urdf(urdf, file=plan.urdf_file)

@@ -27,9 +27,8 @@ from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus, client_connect
 from plem_runtime.control.goal_joints import ambiguous_joints
+from plem_runtime.description.controllers_config import DEFAULT_CONTROLLER
 from plem_runtime.errors import PlemError, ZenohError
-
-DEFAULT_CONTROLLER = "arm_controller"
 
 
 #: error_code of a goal whose controller manager vanished before it ended (not one of

@@ -25,13 +25,18 @@ def test_the_adaptive_spin_learns_the_p99_of_the_lateness_within_floor_and_ceili
     assert t.spin_ns == 150_000  # starts at the ceiling: safe until it has measured
     for k in range(LEARN_WINDOW):  # lateness 0..49 us, one in a hundred at 120 us
         t._learn(120_000 if k % 100 == 99 else (k % 50) * 1000)
+    assert t.spin_ns == 150_000  # not yet: the next wait() retunes, outside the spin
+    t.start()
+    t.wait()
     late = sorted(120_000 if k % 100 == 99 else (k % 50) * 1000 for k in range(LEARN_WINDOW))
     assert t.spin_ns == late[int(LEARN_WINDOW * 0.99)] + SPIN_MARGIN_NS
     for _ in range(LEARN_WINDOW):  # a quiet machine: down to the floor, never below
         t._learn(1000)
+    t._retune()
     assert t.spin_ns == SPIN_FLOOR_NS
     for _ in range(LEARN_WINDOW):  # a loaded one: up again, never past the ceiling
         t._learn(400_000)
+    t._retune()
     assert t.spin_ns == 150_000
 
 

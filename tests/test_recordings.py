@@ -254,6 +254,20 @@ def test_recording_errors_say_what_to_fix(robot, tmp_path):
     assert "Traceback" not in r.stderr and not (tmp_path / "x.png").exists()
     r = run_plem("reindex", str(tmp_path / "nothing"))
     assert r.returncode == 1 and "No MCAP file" in r.stderr
+    from mcap_ros2.writer import Writer as McapWriter  # someone else's MCAP, no metadata.yaml
+
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    with open(foreign / "foreign.mcap", "wb") as f:
+        w = McapWriter(f)
+        w.write_message("/bar", w.register_msgdef("foo_msgs/msg/Bar", "int32 a"), {"a": 1},
+                        log_time=1, publish_time=1)
+        w.finish()
+    r = run_plem("reindex", str(foreign))
+    assert r.returncode == 1 and "not a plem record bag" in r.stderr
+    assert "foo_msgs/msg/Bar" in r.stderr and "Internal error" not in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+    assert (foreign / "foreign.mcap").exists()  # untouched
     jsonl = tmp_path / "bad.jsonl"
     jsonl.write_text("not json\n")
     r = run_plem("plot", str(jsonl), "--out", str(tmp_path / "x.png"))

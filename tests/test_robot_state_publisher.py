@@ -178,3 +178,16 @@ def test_description_and_transforms_reach_ros_tools(tmp_path):
             shape_of_transform(t)
     assert {t["child_frame_id"] for t in out["tf_static"]["transforms"]} == \
         {c for _, c in fixed}
+
+
+def test_a_bad_publish_frequency_is_a_config_error():
+    from nodes.robot_state_publisher import NAME, Params
+    from plem_runtime.errors import ConfigError
+    from plem_runtime.plan import load_config
+
+    assert load_config(Params, {}, where=NAME).publish_frequency == 20.0
+    for bad in ({"publish_frequency": -1}, {"publish_frequency": float("nan")},
+                {"publish_frequency": "fast"}, {"rate": 5}):
+        with pytest.raises(ConfigError) as info:
+            load_config(Params, bad, where=NAME)
+        assert NAME in info.value.title

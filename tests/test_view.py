@@ -143,4 +143,18 @@ def test_a_mesh_robot_is_drawn_from_package_and_file_uris(tmp_path, make_pkg):
             ready(page, meshes=3 * n["k"])  # the arm and its two ghosts
             drawn(page)
             assert page.errors == [], page.errors
+        # only what the description names is served: no other file, no way out of web/
+        import urllib.error
+        import urllib.request
+
+        base = f"http://127.0.0.1:{port}"
+        mesh = f"{base}/mesh/package/meshbot_description/meshes/box.stl"
+        assert urllib.request.urlopen(mesh, timeout=10).read() == box_stl()
+        for path in ("/mesh/file/etc/passwd", "/mesh/package/meshbot_description/package.xml",
+                     "/web/..%2F..%2Fbridge/server.py", "/web/../web_files.py"):
+            try:
+                urllib.request.urlopen(base + path, timeout=10)
+                raise AssertionError(f"{path} was served")
+            except urllib.error.HTTPError as exc:
+                assert exc.code == 404, path
         assert "mesh(es) not found" not in launch.text

@@ -188,9 +188,12 @@ class Bridge:
         return None
 
     # zenoh side ---------------------------------------------------------------------------
+    def _key(self, topic: Topic) -> str:
+        return self.bus.key(topic.spec, **topic.fields)
+
     def listen(self, ros_name: str, session: "Session") -> None:
         topic = self.topics[ros_name]
-        key = self.bus.key(topic.spec, **topic.fields)
+        key = self._key(topic)
         self._listeners[key].add(session)
         if topic.latched is not None:
             self._send_latched(ros_name, topic, session)
@@ -205,7 +208,7 @@ class Bridge:
             data = msgspec.json.encode(msg)  # encoded once for every client
             if topic.latched is not None:
                 self._latched[ros_name] = data
-            self.loop.call_soon_threadsafe(self._fan_out, ros_name, data)
+            self.loop.call_soon_threadsafe(self._fan_out, ros_name, key, data)
 
         self._zsubs[key] = self.bus.session.declare_subscriber(key, on_sample)
 
@@ -228,15 +231,12 @@ class Bridge:
         threading.Thread(target=fetch, name="latched", daemon=True).start()
 
     def unlisten(self, ros_name: str, session: "Session") -> None:
-        topic = self.topics[ros_name]
-        key = self.bus.key(topic.spec, **topic.fields)
+        key = self._key(self.topics[ros_name])
         self._listeners[key].discard(session)
         if not self._listeners[key] and key in self._zsubs:
             self._zsubs.pop(key).undeclare()
 
-    def _fan_out(self, ros_name: str, data: bytes) -> None:
-        topic = self.topics[ros_name]
-        key = self.bus.key(topic.spec, **topic.fields)
+    def _fan_out(self, ros_name: str, key: str, data: bytes) -> None:
         for session in list(self._listeners.get(key, ())):
             session.deliver(ros_name, data)
 
@@ -750,11 +750,9 @@ async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
                 body = DASHBOARD.read_bytes().replace(b"{{ROBOT}}", bridge.robot.encode())
                 return Response(200, "OK", Headers([("Content-Type",
                                                      "text/html; charset=utf-8")]), body)
-            if path.startswith(("/web/", "/mesh/")):  # the 3D view's scripts and meshes
-                found = bridge.web.lookup(unquote(path)) if bridge.web else None
-                if found is None:
-                    return Response(404, "Not Found", Headers([("Content-Type", "text/plain")]),
-                                    b"not found\n")
+            found = bridge.web.lookup(unquote(path)) if bridge.web and \
+                path.startswith(("/web/", "/mesh/")) else None  # the 3D view's files
+            if found is not None:
                 return Response(200, "OK", Headers([("Content-Type", content_type(found)),
                                                     ("Cache-Control", "max-age=300")]),
                                 found.read_bytes())

@@ -135,6 +135,7 @@ class BagWriter:
             raise _writer_error(path, getattr(exc, "strerror", None) or str(exc)) from None
         self.connections: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
+        self.closed = False
         self._last_ns = 0
         self._flushed = time.monotonic()
 
@@ -174,11 +175,12 @@ class BagWriter:
 
     def close(self) -> None:
         """Finalise: the MCAP summary and footer, then metadata.yaml."""
+        self.closed = True
         self.writer.close()
 
     def discard(self) -> None:
         """Remove the bag (nothing was recorded)."""
-        self.writer.close()
+        self.close()
         shutil.rmtree(self.path, ignore_errors=True)
 
 
@@ -210,7 +212,6 @@ def read_bag(path: Path, topics: Callable[[str], bool] = lambda t: True
     """The bag's custom data and its messages in log-time order (rosbags' reader, which
     decodes with the schemas the bag carries)."""
     from rosbags.highlevel import AnyReader
-    from rosbags.rosbag2 import ReaderError
 
     folder = _bag_folder(path)
     if not folder.exists():
@@ -234,9 +235,9 @@ def read_bag(path: Path, topics: Callable[[str], bool] = lambda t: True
             for conn, t, raw in reader.messages(connections=conns):
                 yield BagMessage(conn.topic, conn.msgtype, t, reader.deserialize(raw,
                                                                                 conn.msgtype))
-        except ReaderError as exc:
+        except Exception as exc:  # ReaderError, or a damaged message rosbags cannot decode
             raise PlemError(f"Cannot read the recording {folder}", what="A rosbag2 bag",
-                            why=str(exc), how="Record again") from None
+                            why=f"{type(exc).__name__}: {exc}", how="Record again") from None
         finally:
             reader.close()
     return custom, messages()
@@ -280,6 +281,14 @@ def reindex(folder: Path) -> tuple[Path, dict[str, int], bool]:
                 try:
                     for schema, channel, message in NonSeekingReader(stream).iter_messages(
                             log_time_order=False):
+                        if schema.name not in out.store.types:
+                            raise PlemError(
+                                f"{f.name} is not a plem record bag", what="A recording "
+                                "written by plem record (its message types)",
+                                why=f"topic {channel.topic} has the type {schema.name}, "
+                                    "which plem record never writes",
+                                how="Recover other MCAP files with the mcap tool "
+                                    "(mcap recover)", file=str(f))
                         out.write_raw(channel.topic, schema.name, message.data,
                                       message.log_time)
                 except (McapError, EOFError, ValueError):

@@ -37,6 +37,7 @@ import msgspec
 
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
+from plem_runtime.description.controllers_config import DEFAULT_CONTROLLER
 from plem_runtime.errors import PlemError, UsageError, ZenohError
 
 #: samples waiting for the writer; beyond this they are dropped and counted (a disk that
@@ -112,7 +113,8 @@ def add_parser(sub) -> None:
     p.add_argument("file", help="a `plem record` bag folder (or an older .jsonl recording)")
     p.add_argument("--robot", help="the robot (default: the one recorded)")
     _common(p)
-    p.add_argument("--controller", default="arm_controller")
+    p.add_argument("--controller", default=DEFAULT_CONTROLLER,
+                   help=f"the joint trajectory controller (default {DEFAULT_CONTROLLER})")
     p.add_argument("--speed", type=float, default=1.0,
                    help="time scale: 0.5 plays at half speed (default 1)")
     p.set_defaults(run=run_play)
@@ -194,7 +196,7 @@ def run_record(args) -> int:
                              how="Check `plem list` and --connect")
         writer.close()
     except BaseException:
-        if out.exists() and not (out / "metadata.yaml").exists() and writer.writer.storage:
+        if not writer.closed:
             writer.close()  # an error after some messages: keep them, finalised
         raise
     finally:
@@ -554,7 +556,7 @@ def run_play(args) -> int:
         goal = client.move_to(dict(zip(joints, points[0].positions)), args.controller)
         _finish(goal, "the move to the recording's start", 120.0)
         goal = client.follow_joint_trajectory(joints, points, args.controller)
-        _finish(goal, "the trajectory", duration + 60.0, speed=args.speed)
+        _finish(goal, "the trajectory", duration + 60.0)
         goal = None
         print(f"played {len(points)} points ({duration:.1f} s): SUCCESSFUL")
         return 0
@@ -566,7 +568,7 @@ def run_play(args) -> int:
         client.close()
 
 
-def _finish(goal, what: str, timeout: float, speed: float = 1.0) -> None:
+def _finish(goal, what: str, timeout: float) -> None:
     try:
         result = goal.result(timeout=timeout)
     except TimeoutError:

@@ -104,7 +104,7 @@ def install_stop_handlers(stop: threading.Event) -> None:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     # the supervisor starts components with SIGINT blocked, so that one sent during the
-    # imports waits for these handlers (launch.supervisor.NODE_START): now it may come
+    # imports waits for these handlers (launch.supervisor, _spawn): now it may come
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 

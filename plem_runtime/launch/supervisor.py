@@ -58,21 +58,6 @@ ANSI_RE = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 PALETTE = ("\x1b[36m", "\x1b[32m", "\x1b[35m", "\x1b[34m", "\x1b[33m", "\x1b[31m", "\x1b[96m")
 
 
-#: How a component process starts: ``python -m <node>``, with SIGINT blocked (see _spawn)
-#: until the node's stop handlers exist (node_runtime.install_stop_handlers unblocks it). A
-#: Ctrl-C or a shutdown right after the start therefore waits, pending, and then stops the
-#: node through its handlers: never a KeyboardInterrupt in the middle of the interpreter's or
-#: an import's start-up, where it printed a traceback, or was lost (seen: a planner that got
-#: SIGINT while starting ran on until SIGTERM, 2 runs in 5). A KeyboardInterrupt that still
-#: gets through ends the process quietly with 130.
-NODE_START = ("import runpy, sys\n"
-              "try:\n"
-              "    runpy.run_module(sys.argv.pop(1), run_name='__main__', alter_sys=True)\n"
-              "except KeyboardInterrupt:\n"
-              "    sys.exit(130)\n")
-INTERRUPTED_STARTING = 130
-
-
 def colour(component: str) -> str:
     if component == "plem_launch":
         return "\x1b[1m"
@@ -329,10 +314,14 @@ class Supervisor:
         # -P: the working directory is never on sys.path, so a checkout or any folder the
         # user started plem-launch in cannot shadow the installed code; the child works in
         # the launch folder, so a relative path in the user's shell changes nothing either.
-        cmd = [sys.executable, "-P", "-c", NODE_START, comp.node, "--plan",
+        cmd = [sys.executable, "-P", "-m", comp.node, "--plan",
                str(self.plan_file)]
-        # the child inherits this thread's signal mask: SIGINT blocked until its stop
-        # handlers exist (a Ctrl-C during its start-up stays pending, never lost)
+        # The child inherits this thread's signal mask: SIGINT stays blocked until its stop
+        # handlers exist (node_runtime.install_stop_handlers unblocks it). A Ctrl-C or a
+        # shutdown right after the start waits, pending, and then stops the node through
+        # them; it never lands as a KeyboardInterrupt in the interpreter's or an import's
+        # start-up, where it printed a traceback, or was lost (seen: a planner that got
+        # SIGINT while starting ran on until SIGTERM, 2 runs in 5).
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             comp.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE,
@@ -427,9 +416,10 @@ class Supervisor:
         """start:=parallel: what starts after a component that gave up stops too, as it would
         never have started one after another (a robot without its RT driver is no robot)."""
         changed = False
+        if self.plan.start != "parallel":
+            return changed
         for comp in self.components:
-            if self.plan.start != "parallel" or \
-                    comp.state not in (State.STARTING, State.RUNNING, State.BACKOFF):
+            if comp.state not in (State.STARTING, State.RUNNING, State.BACKOFF):
                 continue
             dep = self._failed_dependency(comp)
             if dep is None:
@@ -571,17 +561,12 @@ class Supervisor:
                 continue
             if comp.state not in (State.STARTING, State.RUNNING):
                 continue
-            starting = comp.state is State.STARTING
             comp.transition(State.STOPPING, "shutdown", self.log)
             self.publish()
             code, forced = self._stop_process(comp)
-            # a component stopped while it was still starting (start:=parallel makes that
-            # likely: a Ctrl-C right after the launch) may exit 130, interrupted mid-import
-            clean = code == 0 or (starting and code == INTERRUPTED_STARTING)
-            if not clean or forced:
+            if code != 0 or forced:
                 self.exit_code = 1
-            comp.transition(State.STOPPED, f"exit code {code}" + (
-                " (interrupted while starting)" if starting and code else ""), self.log)
+            comp.transition(State.STOPPED, f"exit code {code}", self.log)
         self.publish()
 
     def _stop_process(self, comp: Component) -> tuple[int, bool]:

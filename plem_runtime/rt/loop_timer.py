@@ -75,8 +75,7 @@ class LoopTimer:
         self.spin_ceiling_ns = self.spin_ns
         self._late = array("d", [0.0] * LEARN_WINDOW)  # adaptive: how late sleeps woke, ns
         self._late_idx = 0
-        if mode == "adaptive":
-            self.spin_ns = self.spin_ceiling_ns  # start safe, learn downwards
+        self._relearn = False  # adaptive: a full window waits to be turned into a spin
 
     def set_mode(self, mode: str) -> None:
         """Switch timing mode (before :meth:`start`): ``auto`` is resolved by the caller."""
@@ -91,6 +90,8 @@ class LoopTimer:
 
     def wait(self) -> int:
         """Wait for the next deadline; returns the wake-up time (monotonic ns)."""
+        if self._relearn:  # here, in the slack before the sleep, never inside the spin
+            self._retune()
         deadline = self.next_deadline
         now = time.monotonic_ns()
         if deadline - now > 0:
@@ -131,14 +132,20 @@ class LoopTimer:
         return now
 
     def _learn(self, late_ns: int) -> None:
-        """Adaptive: the spin follows the p99 of how late the sleeps wake."""
+        """Adaptive: the spin follows the p99 of how late the sleeps wake. The sort of a
+        full window (about 0.1 ms) runs at the start of the next wait, where the loop has
+        slack, not here, between the wake-up and the deadline it is spinning for."""
         self._late[self._late_idx] = late_ns
         self._late_idx += 1
         if self._late_idx == LEARN_WINDOW:
             self._late_idx = 0
-            p99 = sorted(self._late)[int(LEARN_WINDOW * 0.99)]
-            self.spin_ns = int(min(self.spin_ceiling_ns,
-                                   max(SPIN_FLOOR_NS, p99 + SPIN_MARGIN_NS)))
+            self._relearn = True
+
+    def _retune(self) -> None:
+        """The spin from a full window: its p99 plus the margin, within floor and ceiling."""
+        self._relearn = False
+        p99 = sorted(self._late)[int(LEARN_WINDOW * 0.99)]
+        self.spin_ns = int(min(self.spin_ceiling_ns, max(SPIN_FLOOR_NS, p99 + SPIN_MARGIN_NS)))
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) of the period error in us over the window."""

@@ -10,7 +10,6 @@ Targets: p99 under 5 ms on loopback; 10 clients at 100 Hz under 25% of one core.
 from __future__ import annotations
 
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -88,15 +87,11 @@ def main() -> int:
             proc.terminate()
             proc.wait(30)
         # the rate one client sustains: the driver publishing joint_states at 1000 Hz
-        launch_file = os.path.join(root, "fast.launch.py")
-        with open(launch_file, "w") as f:
-            f.write("from plem_runtime.launch import Bringup\n"
-                    "def generate_bringup():\n"
-                    "    return Bringup(planner=False, ai_server=False,\n"
-                    "                   parameters={'rt_driver': {'joint_states_hz': 1000}})\n")
         bport = free_port()
-        proc = launch(root, "wim_description", launch_file,
-                      f"zenoh_listen:=tcp/127.0.0.1:{free_port()}", f"bridge_port:={bport}")
+        proc = launch(root, f"zenoh_listen:=tcp/127.0.0.1:{free_port()}",
+                      f"bridge_port:={bport}",
+                      bringup="planner=False, ai_server=False, "
+                              "parameters={'rt_driver': {'joint_states_hz': 1000}}")
         try:
             counts = [0]
             clients(bport, 1, 5.0, counts)

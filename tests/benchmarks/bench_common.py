@@ -33,12 +33,20 @@ def pids(*fragments: str) -> list[int]:
     return out
 
 
-def launch(root: str, *args: str):
+def launch(root: str, *args: str, bringup: str | None = None):
     """plem-launch ARGS as a process (its launch folder under ``root``), once all its
-    components run; its output is drained in the background."""
+    components run; its output is drained in the background. ``bringup``: the arguments of
+    a ``Bringup(...)`` for the default robot, written as a launch file in ``root``."""
     import subprocess
     import sys
     import threading
+
+    if bringup is not None:
+        path = os.path.join(root, "bench.launch.py")
+        with open(path, "w") as f:
+            f.write("from plem_runtime.launch import Bringup\n"
+                    f"def generate_bringup():\n    return Bringup({bringup})\n")
+        args = ("wim_description", path, *args)
 
     proc = subprocess.Popen(
         [sys.executable, "-m", "plem_runtime.cli.launch_command", *args],

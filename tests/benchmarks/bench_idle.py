@@ -17,7 +17,6 @@ import sys
 import tempfile
 import textwrap
 import time
-from pathlib import Path
 
 from bench_common import cpu_seconds, free_port, launch, pids
 
@@ -43,14 +42,9 @@ def run_stack(seconds: float, timing: str, launch_args: list[str]) -> tuple[dict
     """One default stack with the RT driver's ``timing``: CPU per component, loop stats."""
     root = tempfile.mkdtemp()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    launch_file = Path(root) / "idle.launch.py"
-    launch_file.write_text(
-        "from plem_runtime.launch import Bringup\n"
-        "def generate_bringup():\n"
-        f"    return Bringup(parameters={{'rt_driver': {{'timing': {timing!r}}}}})\n")
-    proc = launch(root, "wim_description", str(launch_file), f"robot_name:={ROBOT}",
-                  f"zenoh_listen:={endpoint}", f"bridge_port:={free_port()}",
-                  f"ai_port:={free_port()}", *launch_args)
+    proc = launch(root, f"robot_name:={ROBOT}", f"zenoh_listen:={endpoint}",
+                  f"bridge_port:={free_port()}", f"ai_port:={free_port()}", *launch_args,
+                  bringup=f"parameters={{'rt_driver': {{'timing': {timing!r}}}}}")
     try:
         from plem_runtime.bus import keys
         from plem_runtime.bus import messages as m

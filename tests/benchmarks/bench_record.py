@@ -83,14 +83,9 @@ def main() -> int:
     args = ap.parse_args()
     root = tempfile.mkdtemp()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    launch_file = Path(root) / "fast.launch.py"
-    launch_file.write_text(
-        "from plem_runtime.launch import Bringup\n"
-        "def generate_bringup():\n"
-        "    return Bringup(planner=False, ai_server=False, bridge=False,\n"
-        "                   parameters={'rt_driver': {'joint_states_hz': 1000}})\n")
-    proc = launch(root, "wim_description", str(launch_file), f"robot_name:={ROBOT}",
-                  f"zenoh_listen:={endpoint}")
+    proc = launch(root, f"robot_name:={ROBOT}", f"zenoh_listen:={endpoint}",
+                  bringup="planner=False, ai_server=False, bridge=False, "
+                          "parameters={'rt_driver': {'joint_states_hz': 1000}}")
     try:
         quiet = rt_p99(endpoint, 5.0)
         bare_cpu, bare_out = measure([sys.executable, "-c", BARE, endpoint, ROBOT,
