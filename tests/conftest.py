@@ -352,13 +352,18 @@ class Launch:
 
 
 def node_pids(fragment: str) -> list[int]:
-    """Pids of running processes whose command line contains ``fragment``."""
+    """Pids of running processes whose command line contains ``fragment``; and the fork
+    servers whose environment does (a launch's PLEM_LAUNCH_ROOT: their command line names
+    no launch)."""
     out = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
             cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            if "plem_runtime.launch.fork_server" in cmd and fragment not in cmd:
+                cmd += (entry / "environ").read_bytes().replace(b"\0", b" ").decode(
+                    errors="replace")
         except OSError:
             continue
         if fragment in cmd and ("plem_runtime" in cmd or " nodes." in cmd):

@@ -88,13 +88,37 @@ def _has(conf, path: str) -> bool:
         return False
 
 
+#: Monotonic times of this process's start-up: "main" (node_runtime.run_node entered: the
+#: interpreter and the imports are done), "open" and "opened" (the first Zenoh session),
+#: "token" (the first liveliness token). With PLEM_STARTUP_TIMES=1 in the environment, the
+#: first token prints them, relative to PLEM_SPAWNED_AT (the supervisor's spawn): the
+#: breakdown tests/benchmarks/bench_launch.py prints.
+STARTUP: dict[str, float] = {}
+
+
+def _startup_mark(phase: str) -> None:
+    STARTUP.setdefault(phase, time.monotonic())
+
+
+def _print_startup() -> None:
+    spawned = os.environ.get("PLEM_SPAWNED_AT")
+    if not os.environ.get("PLEM_STARTUP_TIMES") or not spawned:
+        return
+    t0 = float(spawned)
+    logging.getLogger("plem.startup").info(
+        "startup: %s", ", ".join(f"{k} +{(v - t0) * 1000:.0f} ms" for k, v in STARTUP.items()))
+
+
 def open_session(mode: str = "client", *, listen: Iterable[str] = (),
                  connect: Iterable[str] = (), user_config: str | Path | None = None):
+    _startup_mark("open")
     import zenoh
 
     conf = make_config(mode, listen=listen, connect=connect, user_config=user_config)
     try:
-        return zenoh.open(conf)
+        session = zenoh.open(conf)
+        _startup_mark("opened")
+        return session
     except Exception as exc:
         raise ZenohError(
             f"Cannot open a Zenoh {mode} session",
@@ -263,6 +287,9 @@ class Bus:
             fields.setdefault("instance", instance_id())
         tok = self.session.liveliness().declare_token(self.key(spec, **fields))
         self._declared.append(tok)
+        if "token" not in STARTUP:
+            _startup_mark("token")
+            _print_startup()
         return tok
 
     def close(self) -> None:

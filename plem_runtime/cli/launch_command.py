@@ -18,212 +18,24 @@ component that failed or had to be killed; 2: bad usage.
 from __future__ import annotations
 
 import sys
-import threading
-import time
-from pathlib import Path
-
-from plem_runtime import PROTOCOL_VERSION, __version__
-from plem_runtime.launch import sd_notify
-from plem_runtime.bus.addresses import is_loopback_endpoint
-from plem_runtime.bus.session import Bus, open_session
-from plem_runtime.cli.main import run_main
-from plem_runtime.errors import ExitCode, UsageError
-from plem_runtime.launch.bringups import integrated, profile, profiles, registry
-from plem_runtime.launch.launch_file import load_launch_file
-from plem_runtime.launch.arguments import arguments_help, from_bringup, parse
-from plem_runtime.launch.node_runtime import install_stop_handlers
-from plem_runtime.description.package_path import PackagePath
-from plem_runtime.launch.resolve import describe, resolve, write_plan
-from plem_runtime.launch.supervisor import Output, Supervisor
-
-USAGE = """usage: plem-launch [--print] [--only=PART] [PROFILE | PACKAGE LAUNCH_FILE] [name:=value ...]
-
-Bring a robot up from its description package: with no launch file, the integrated
-launcher (bringup/plem_launch.py); PROFILE is one of bringup/profiles/ ({profiles}) or a
-launch file's path. --only=router runs only this host's Zenoh router, --only=<component>
-only that component (connecting to the router, and exiting when it fails so that systemd
-restarts it): the per-component systemd layout. Arguments:
-"""
-
-
-def usage() -> str:
-    return USAGE.format(profiles=", ".join(profiles())) + "\n".join(
-        f"  {name + ':=':<22}{help}" for name, help in arguments_help(registry()).items())
-
-
-def only_parts() -> tuple[str, ...]:
-    return ("router", *(c.name for c in registry()))
-
-
-def _split(argv: list[str]):
-    flags = [a for a in argv if a.startswith("--")]
-    ros = [a for a in argv if ":=" in a and not a.startswith("--")]
-    positional = [a for a in argv if a not in flags and a not in ros]
-    for f in flags:
-        if f.startswith("--only="):
-            if f[7:] not in only_parts():
-                raise UsageError(f"plem-launch: {f} names no part of the robot",
-                                 what=f"--only= one of {', '.join(only_parts())}",
-                                 why=f"Got '{f[7:]}'", how="For example --only=rt_driver")
-            continue
-        if f not in ("--print", "--help", "--version"):
-            raise UsageError(f"plem-launch: unknown option {f}",
-                             what="--print, --help, --version, --only=PART, or name:=value "
-                                  "arguments",
-                             why=f"'{f}' is not one of them",
-                             how="Run `plem-launch --help`")
-    if len(positional) > 2:
-        raise UsageError(
-            "plem-launch: too many positional arguments",
-            what="plem-launch [<profile> | <package> <launch_file>] [name:=value ...]",
-            why=f"Got {len(positional)} positional argument(s): {' '.join(positional)}",
-            how="For example: plem-launch my_robot_description bringup.launch.py, or "
-                "plem-launch description_package:=my_robot_description")
-    return flags, ros, positional
-
-
-def _only(plan, part: str):
-    """The plan with only ``part`` enabled (the others run in their own units)."""
-    import msgspec
-
-    if part == "router" and not plan.zenoh.listen:
-        raise UsageError("plem-launch: --only=router, but no router runs on this host",
-                         what="zenoh_listen:= (this host's router endpoints)",
-                         why="zenoh_connect:= alone joins another host's router",
-                         how="Give zenoh_listen:=, or run the router unit on that host")
-    comps = {}
-    for name, c in plan.components.items():
-        keep = name == part and c.enabled
-        if name == part and not c.enabled:
-            raise UsageError(f"plem-launch: --only={part}, but {part} is off",
-                             what=f"{part} enabled in these arguments",
-                             why=f"{c.reason}", how=f"Drop {part}:=false, or the unit")
-        comps[name] = msgspec.structs.replace(
-            c, enabled=keep, reason=c.reason if keep else "runs in its own unit")
-    plan = msgspec.structs.replace(plan, components=comps)
-    write_plan(plan)
-    return plan
-
-
-def _launch_file(package: str, name: str):
-    pkg = PackagePath().resolve(package)
-    path = Path(name)
-    if not path.is_absolute():
-        path = pkg.path / "launch" / name
-    return load_launch_file(path)
-
-
-def bringup_for(positional: list[str]):
-    """The Bringup a command line names: none (the integrated launcher), a profile or a
-    launch file's path, or a package and its launch file."""
-    if not positional:
-        return integrated()
-    if len(positional) == 2:
-        return _launch_file(*positional)
-    name = positional[0]
-    if name.endswith(".py") or "/" in name:
-        return load_launch_file(Path(name).expanduser().resolve())
-    return profile(name)
-
-
-def main_inner(argv: list[str]) -> int:
-    flags, ros, positional = _split(argv)
-    if "--help" in flags:
-        print(usage())
-        return int(ExitCode.OK)
-    if "--version" in flags:
-        print(f"plem-runtime {__version__} (Description Package Protocol {PROTOCOL_VERSION})")
-        return int(ExitCode.OK)
-    bringup = bringup_for(positional)
-    args = parse(ros, from_bringup(bringup, registry()))
-    out = Output()
-    only = next((f[7:] for f in flags if f.startswith("--only=")), None)
-    res = resolve(args)
-    enabled = [name for name, c in res.plan.components.items() if c.enabled]
-    if only is not None:
-        res.plan = _only(res.plan, only)
-    plan = res.plan
-    for line in res.info:
-        out("plem_launch", f"INFO: {line}")
-    for line in res.simulated:
-        out("plem_launch", f"WARNING: use_mock_hardware:=true: {line}: nothing drives the "
-                           "real hardware")
-    for warning in res.warnings:
-        for line in warning.render().splitlines():
-            out("plem_launch", line)
-    router_here = bool(plan.zenoh.listen) and only in (None, "router")
-    for ep in plan.zenoh.listen if not plan.zenoh.security else ():
-        if not is_loopback_endpoint(ep):
-            out("plem_launch", f"WARNING: the router listens on {ep}, beyond loopback, without "
-                               "the security profile: anyone who reaches it can command the "
-                               "robot (see plem security init, then zenoh_security:=DIR)")
-    if "--print" in flags:
-        print(describe(res, router_here))
-        return int(ExitCode.OK)
-    for line in describe(res, router_here).splitlines():
-        out("plem_launch", f"INFO: {line}")
-    stop = threading.Event()
-    install_stop_handlers(stop)
-    if router_here:
-        session = open_session("router", listen=plan.zenoh.listen, connect=plan.zenoh.remote,
-                               user_config=plan.zenoh.user_config)
-    else:
-        session = open_session("client", connect=plan.zenoh.connect,
-                               user_config=plan.zenoh.user_config)
-    bus = Bus(session, plan.robot_name)
-    hook = bringup.on_ready
-    if only is not None and (not enabled or only != enabled[-1]):
-        hook = None  # per-component units: the launch file's hook runs once, in the last
-
-    def ready() -> None:
-        what = "all components" if only is None else only
-        out("plem_launch", f"INFO: {what} running for robot '{plan.robot_name}'")
-        sd_notify.notify("READY=1", f"STATUS=robot {plan.robot_name}: {what} running")
-        if hook is not None:
-            threading.Thread(target=_run_hook, args=(hook, plan, out), daemon=True).start()
-
-    # --only: systemd restarts this unit (Restart=on-failure): the supervisor does not retry
-    restart_mode = "never" if only is not None and only != "router" else None
-    supervisor = Supervisor(plan, Path(plan.launch_dir) / "plan.json", bus=bus, out=out,
-                            on_ready=ready, restart_mode=restart_mode,
-                            publish_status=only is None)
-    supervisor.stop_event = stop
-    interval = sd_notify.watchdog_interval()
-    last_ping = [0.0]
-
-    def watchdog(healthy: bool) -> None:
-        if interval is None or not healthy:
-            return
-        now = time.monotonic()
-        if now - last_ping[0] >= interval:
-            last_ping[0] = now
-            sd_notify.notify("WATCHDOG=1")
-
-    try:
-        code = supervisor.run(watchdog=watchdog)
-    finally:
-        sd_notify.notify("STOPPING=1")
-        bus.close()
-    out("plem_launch", f"INFO: stopped (exit code {code}); logs in {plan.launch_dir}/logs")
-    return code
-
-
-def _run_hook(hook, plan, out) -> None:
-    from plem_runtime.client import RobotClient
-
-    try:
-        # the components' own identity: under the security profile, the robot role's config
-        with RobotClient(plan.robot_name, connect=plan.zenoh.connect,
-                         config=plan.zenoh.client_config) as robot:
-            hook(robot)
-        out("plem_launch", "INFO: on_ready hook finished")
-    except Exception as exc:  # a robot-specific hook failing must not take the robot down
-        out("plem_launch", f"ERROR: the launch file's on_ready hook failed: "
-                           f"{type(exc).__name__}: {exc}")
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main(main_inner, sys.argv[1:] if argv is None else argv)
+    """Start the fork server first (plem_runtime.launch.fork_server: its imports then run
+    beside this process's own imports, checks and generation), then launch."""
+    argv = sys.argv[1:] if argv is None else argv
+    from plem_runtime.launch.fork_server import ForkServers, wanted
+
+    forks = ForkServers() if wanted(argv) else None
+    try:
+        from plem_runtime.cli import launch_run
+
+        return launch_run.main(argv, forks)
+    except KeyboardInterrupt:  # a Ctrl-C before launch_run's own handling
+        return 130
+    finally:
+        if forks is not None:
+            forks.close()
 
 
 if __name__ == "__main__":

@@ -67,7 +67,7 @@ def options(args) -> systemd.Options:
     from plem_runtime.launch.arguments import from_bringup, parse
     from plem_runtime.launch.bringups import registry
     from plem_runtime.launch.resolve import resolve
-    from plem_runtime.cli.launch_command import _split, bringup_for
+    from plem_runtime.cli.launch_run import _split, bringup_for
 
     flags, ros, positional = _split(list(args.extra))
     if flags:

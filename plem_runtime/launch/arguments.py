@@ -44,6 +44,9 @@ RUNTIME_ARGUMENTS: dict[str, str] = {
     "log_level": "debug|info|warning|error (default info)",
     "start": "parallel|ordered: start every component at once, each waiting in its own "
              "process for what it needs, or one after another (default parallel)",
+    "fork_server": "true|false: start the components from one process that has imported "
+                   "what they all need, each a fork of it, instead of each a fresh Python "
+                   "(default true)",
 }
 
 
@@ -83,6 +86,9 @@ class LaunchArgs:
     ai_port: int | None = None
     log_level: str = "info"
     start: str = "parallel"
+    #: fork_server:= (plem_runtime.launch.fork_server): components start as forks of a
+    #: pre-imported process, not as fresh interpreters.
+    fork_server: bool = True
     #: Per-component parameters and restart policies (from a launch file).
     parameters: dict[str, dict] = field(default_factory=dict)
     restart: dict[str, dict] = field(default_factory=dict)
@@ -182,6 +188,8 @@ def apply(args: LaunchArgs, values: dict[str, str]) -> LaunchArgs:
                                  what="start:=parallel|ordered", why=f"Got '{value}'",
                                  how="Use one of them")
             args.start = v
+        elif name == "fork_server":
+            args.fork_server = parse_bool(name, value)
         else:
             setattr(args, name, value or None)
     return args

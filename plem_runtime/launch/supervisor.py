@@ -22,6 +22,10 @@ supervisor logs it and restarts the driver, and the controller manager re-attach
 A hung component (SIGSTOP, a deadlock) loses its token when its Zenoh lease expires (1 s);
 the supervisor then kills it and restarts it like a crash.
 
+Each component is a fork of a pre-imported fork server (plem_runtime.launch.fork_server,
+``fork_server:=true``, the default) made the supervisor's own child, or, with
+``fork_server:=false`` or once its server is gone, a fresh ``python -P -m <node>``.
+
 Shutdown (SIGINT/SIGTERM): components stop in reverse order, each SIGINT, then SIGTERM after
 ``stop_timeout``, then SIGKILL. Children run in their own process groups (a terminal's Ctrl-C
 reaches only the supervisor, which keeps the order) and die with it if it is killed
@@ -51,6 +55,7 @@ from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import instance_id
 from plem_runtime.plan import LaunchPlan
+from plem_runtime.launch.fork_server import ForkedProcess, ForkServerError, ForkServers
 from plem_runtime.launch.restart_policy import RestartPolicy, backoff_delay, policy_from
 
 ANSI_RE = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
@@ -97,7 +102,7 @@ class Component:
     after: tuple[str, ...] = ()  # started once these (when enabled) run
     enabled: bool = True
     state: State = State.STOPPED
-    proc: subprocess.Popen | None = None
+    proc: "subprocess.Popen | ForkedProcess | None" = None
     restarts: int = 0
     started_at: float = 0.0
     ready_at: float = 0.0
@@ -222,8 +227,11 @@ class Supervisor:
     def __init__(self, plan: LaunchPlan, plan_file: Path, *, bus, out: Output | None = None,
                  restart_mode: str | None = None,
                  on_ready: Callable[[], None] | None = None,
-                 publish_status: bool = True) -> None:
+                 publish_status: bool = True, forks: ForkServers | None = None) -> None:
         self.plan = plan
+        #: fork_server:=true: components start as forks of these (None: each with Popen)
+        self.forks = forks
+        self._fresh: set[str] = set()  # nodes whose fork server is gone
         #: Off for a supervisor of one part (plem-launch --only=...): several would disagree
         self.publish_status = publish_status
         self.plan_file = plan_file
@@ -310,26 +318,42 @@ class Supervisor:
         env = dict(os.environ)
         env["PLEM_SUPERVISOR_PID"] = str(os.getpid())
         env["PYTHONUNBUFFERED"] = "1"
+        env["PLEM_SPAWNED_AT"] = repr(time.monotonic())  # PLEM_STARTUP_TIMES' zero
         env.pop("NOTIFY_SOCKET", None)  # only the supervisor speaks to systemd
         # -P: the working directory is never on sys.path, so a checkout or any folder the
         # user started plem-launch in cannot shadow the installed code; the child works in
         # the launch folder, so a relative path in the user's shell changes nothing either.
         cmd = [sys.executable, "-P", "-m", comp.node, "--plan",
                str(self.plan_file)]
-        # The child inherits this thread's signal mask: SIGINT stays blocked until its stop
+        # The child inherits this thread's signal mask (or the fork server's, which was
+        # started the same way): SIGINT stays blocked until its stop
         # handlers exist (node_runtime.install_stop_handlers unblocks it). A Ctrl-C or a
         # shutdown right after the start waits, pending, and then stops the node through
         # them; it never lands as a KeyboardInterrupt in the interpreter's or an import's
         # start-up, where it printed a traceback, or was lost (seen: a planner that got
         # SIGINT while starting ran on until SIGTERM, 2 runs in 5).
-        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        try:
-            comp.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE,
-                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                         env=env, start_new_session=True,
-                                         cwd=self.plan.launch_dir or self.plan_file.parent)
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        cwd = self.plan.launch_dir or str(self.plan_file.parent)
+        comp.proc = None
+        if self.forks is not None and self.forks.alive(comp.node):
+            try:
+                comp.proc = self.forks.spawn(comp.node, cmd[4:], env, cwd,
+                                             timeout=comp.policy.ready_timeout)
+            except ForkServerError as exc:
+                self.log("plem_launch", f"WARNING: {exc}; {comp.name} starts as a fresh "
+                                        "process")
+        elif self.forks is not None and comp.node not in self._fresh:
+            self._fresh.add(comp.node)  # said once
+            self.log("plem_launch", f"WARNING: the fork server for {comp.name} is gone; "
+                                    f"{comp.name} starts as a fresh process from now on")
+        if comp.proc is None:
+            mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            try:
+                comp.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE,
+                                             stderr=subprocess.STDOUT,
+                                             stdin=subprocess.DEVNULL, env=env,
+                                             start_new_session=True, cwd=cwd)
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         logdir = Path(self.plan.launch_dir) / "logs" if self.plan.launch_dir else None
         LogPump(comp.name, comp.proc.stdout, self.out,
                 logdir / f"{comp.name}.log" if logdir else None).start()

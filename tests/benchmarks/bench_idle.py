@@ -2,10 +2,13 @@
 the same run, and a baseline: a bare 1 kHz loop that sleeps to its deadlines (LoopTimer in
 sleep mode, the same real-time settings, no work).
 
-    python tests/benchmarks/bench_idle.py [--seconds 10] [-- name:=value ...]
+    python tests/benchmarks/bench_idle.py [--seconds 10] [--timing T] [-- name:=value ...]
 
 The robot is BRAKED and nothing talks to it (the AI server, the bridge and the planner run, as
-in the default bringup). Arguments after ``--`` go to plem-launch.
+in the default bringup). Arguments after ``--`` go to plem-launch. Each stack runs twice,
+with the fork server (the default) and with fork_server:=false; beside the CPU, each
+process's proportional set size (PSS: shared pages split among the processes sharing them),
+summed, is the stack's memory.
 """
 
 from __future__ import annotations
@@ -22,7 +25,15 @@ from bench_common import cpu_seconds, free_port, launch, pids
 
 ROBOT = "benchidle"
 COMPONENTS = ("nodes.rt_driver", "nodes.controller_manager", "nodes.planner", "nodes.bridge",
-              "nodes.ai_server", "nodes.robot_state_publisher", "plem_runtime.cli.launch")
+              "nodes.ai_server", "nodes.robot_state_publisher", "plem_runtime.cli.launch",
+              "plem_runtime.launch.fork_server")
+
+
+def pss_mb(pid: int) -> float:
+    for line in open(f"/proc/{pid}/smaps_rollup"):
+        if line.startswith("Pss:"):
+            return int(line.split()[1]) / 1024
+    return 0.0
 
 BARE = textwrap.dedent("""
     import sys, time
@@ -38,12 +49,15 @@ BARE = textwrap.dedent("""
 """)
 
 
-def run_stack(seconds: float, timing: str, launch_args: list[str]) -> tuple[dict, list]:
-    """One default stack with the RT driver's ``timing``: CPU per component, loop stats."""
+def run_stack(seconds: float, timing: str, fork: str,
+              launch_args: list[str]) -> tuple[dict, list, dict]:
+    """One default stack with the RT driver's ``timing``: CPU and PSS per component, loop
+    stats."""
     root = tempfile.mkdtemp()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = launch(root, f"robot_name:={ROBOT}", f"zenoh_listen:={endpoint}",
-                  f"bridge_port:={free_port()}", f"ai_port:={free_port()}", *launch_args,
+                  f"bridge_port:={free_port()}", f"ai_port:={free_port()}",
+                  f"fork_server:={fork}", *launch_args,
                   bringup=f"parameters={{'rt_driver': {{'timing': {timing!r}}}}}")
     try:
         from plem_runtime.bus import keys
@@ -54,6 +68,11 @@ def run_stack(seconds: float, timing: str, launch_args: list[str]) -> tuple[dict
         found = {c: pids(c, root) for c in COMPONENTS}
         found = {c: p[0] for c, p in found.items() if p}
         found["plem_runtime.cli.launch"] = proc.pid
+        servers = [p for p in pids("plem_runtime.launch.fork_server")
+                   if open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[1]
+                   == str(proc.pid)]
+        for i, p in enumerate(servers):  # the RT loop's own, and the others'
+            found[f"plem_runtime.launch.fork_server_{i + 1}"] = p
         stats = []
         session = open_session("client", connect=[endpoint])
         session.declare_subscriber(keys.RT_DIAGNOSTICS.format(robot=ROBOT), lambda s: stats.append(
@@ -63,18 +82,20 @@ def run_stack(seconds: float, timing: str, launch_args: list[str]) -> tuple[dict
         time.sleep(seconds)
         dt = time.monotonic() - t0
         cpu = {c: (cpu_seconds(p) - c0[c]) / dt for c, p in found.items()}
+        pss = {c: pss_mb(p) for c, p in found.items()}
         session.close()
-        return cpu, [s for s in stats if s.window_cycles]
+        return cpu, [s for s in stats if s.window_cycles], pss
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(60)
 
 
-def report(timing: str, cpu: dict, windows: list) -> None:
+def report(label: str, cpu: dict, windows: list, pss: dict) -> None:
     total = sum(cpu.values())
-    print(f"timing {timing}: the idle stack {total * 100:.1f}% of one core (target at most 10%)")
+    print(f"{label}: the idle stack {total * 100:.1f}% of one core (target at most 10%), "
+          f"{sum(pss.values()):.0f} MB PSS")
     for c, v in sorted(cpu.items(), key=lambda kv: -kv[1]):
-        print(f"  {c.split('.')[-1]:<22} {v * 100:5.1f}%")
+        print(f"  {c.split('.')[-1]:<22} {v * 100:5.1f}%  {pss.get(c, 0):5.1f} MB")
     p99s = sorted(s.period_error_p99_us for s in windows)
     print(f"  RT period error over {len(windows)} 1-s windows: p99 median "
           f"{p99s[len(p99s) // 2]:.0f} us, worst {p99s[-1]:.0f} us; max "
@@ -86,12 +107,15 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--timing", action="append",
-                    help="RT driver timings to compare (default: hybrid, the old default, "
-                         "and auto)")
+                    help="RT driver timings to compare (default: auto)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="how many times to run each, alternating")
     ap.add_argument("launch_args", nargs="*")
     args = ap.parse_args()
-    for timing in args.timing or ["hybrid", "auto"]:
-        report(timing, *run_stack(args.seconds, timing, args.launch_args))
+    for timing in args.timing or ["auto"]:
+        for fork in ("true", "false") * args.rounds:
+            report(f"timing {timing}, fork_server:={fork}",
+                   *run_stack(args.seconds, timing, fork, args.launch_args))
     bare = subprocess.run([sys.executable, "-c", BARE, str(args.seconds)],
                           capture_output=True, text=True, timeout=args.seconds + 30)
     bare_p50, bare_p99, bare_max, bare_cpu = map(float, bare.stdout.split())

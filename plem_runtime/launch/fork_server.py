@@ -1,0 +1,443 @@
+"""A pre-imported fork server for the components (plem-launch's ``fork_server:=true``).
+
+Each component is still a process of its own, running its node module as ``python -P -m
+nodes.<name> --plan ...`` would. What changes is how it starts: instead of six fresh
+interpreters each importing numpy, msgspec, zenoh and the library (0.1-0.4 s of CPU each,
+all at once on a 2-core robot PC), one helper process imports them once, and forks a copy
+per component (and per restart).
+
+- It never opens Zenoh: a Zenoh runtime's threads do not survive a fork. Each child opens
+  its own session, as a fresh process does. The server stays single-threaded (numpy's
+  OpenBLAS gets one thread unless the user's environment says otherwise), so a fork copies
+  no lock another thread holds.
+- It preloads ``zenoh`` and what the node modules import at their top level, read from
+  their source with ``ast``: it never imports a node (the library never does), and it
+  imports nothing a fresh ``python -m`` would not. A module that fails to import is left for
+  the child, which then fails as it would have.
+- The component is made a child of plem-launch: the server forks twice, and the supervisor
+  is a child subreaper while it asks (PR_SET_CHILD_SUBREAPER), so the kernel reparents the
+  component to it when the middle process exits. Its pid, process group (its own, as with
+  ``start_new_session``), exit status (``os.waitpid``), parent-death signal and parent watch
+  are what they are under ``subprocess.Popen``: see :class:`ForkedProcess`.
+- The child's stdout and stderr are the pipe the supervisor made (passed over the socket,
+  SCM_RIGHTS), stdin is /dev/null, its environment and working folder are the supervisor's
+  choice, SIGINT stays blocked until run_node's handlers exist (as the supervisor spawns),
+  and its command line reads ``python -P -m nodes.<name> --plan ...`` (setproctitle), so
+  ``ps``, ``pgrep -f`` and ``systemctl status`` show which component it is.
+- Children share the server's hash seed (PYTHONHASHSEED): one random seed per launch, not
+  per process.
+
+Protocol (a SOCK_SEQPACKET socket pair, one message each way per spawn): the supervisor
+sends JSON ``{"node", "argv", "env", "cwd"}`` with the pipe's write end; the server answers
+``{"pid": N}`` or ``{"error": "..."}``. The server exits when the supervisor closes its end,
+or with it (PR_SET_PDEATHSIG).
+"""
+
+from __future__ import annotations
+
+import ast
+import ctypes
+import ctypes.util
+import gc
+import importlib
+import importlib.util
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+_PR_SET_PDEATHSIG = 1
+_PR_SET_NAME = 15
+_PR_SET_CHILD_SUBREAPER = 36
+#: Imported at once, while plem-launch still imports and checks: what every component
+#: imports (zenoh's import is fork-safe; a session is not, and only children open one).
+#: Not numpy: the RT driver does without it.
+BASE = ("zenoh", "msgspec", "yaml", "plem_runtime.launch.node_runtime",
+        "plem_runtime.bus.session")
+#: The largest request: the environment is most of it.
+MAX_MESSAGE = 1 << 20
+
+
+def _libc():
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
+def top_level_imports(module: str) -> list[str]:
+    """The absolute imports at the top level of ``module``'s source, without importing it
+    (nor a node: ``nodes.*`` are left out)."""
+    spec = importlib.util.find_spec(module)
+    if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+        return []
+    with open(spec.origin, encoding="utf-8") as f:
+        tree = ast.parse(f.read(), spec.origin)
+    found: list[str] = []
+    for stmt in tree.body:
+        if isinstance(stmt, ast.Import):
+            found += [a.name for a in stmt.names]
+        elif isinstance(stmt, ast.ImportFrom) and stmt.level == 0 and stmt.module:
+            found.append(stmt.module)
+    return [m for m in found if m != "__future__" and m.split(".")[0] != "nodes"]
+
+
+def wanted(argv: list[str]) -> bool:
+    """From plem-launch's arguments, before they are parsed: will it start components (not
+    --help, --version, --print, nor one component alone with --only=)? fork_server:=false
+    is known only once they are parsed, and closes the server again."""
+    return not any(a in ("--help", "--version", "--print") or a.startswith("--only=")
+                   for a in argv)
+
+
+def preload(modules: tuple[str, ...] = (), nodes: list[str] = ()) -> list[str]:
+    """Import ``modules`` and the nodes' top-level imports; returns the ones that failed
+    (each child then fails, or not, as a fresh process would)."""
+    failed = []
+    wanted = list(modules)
+    for node in nodes:
+        try:
+            wanted += top_level_imports(node)
+        except (ImportError, OSError, SyntaxError, ValueError) as exc:
+            failed.append(f"{node} ({type(exc).__name__}: {exc})")
+    for name in dict.fromkeys(wanted):
+        try:
+            importlib.import_module(name)
+        except Exception as exc:  # noqa: BLE001 - the child reports it the usual way
+            failed.append(f"{name} ({type(exc).__name__}: {exc})")
+    return failed
+
+
+# the server side ---------------------------------------------------------------------------
+def serve(sock: socket.socket) -> dict | None:
+    """Answer spawn requests until the supervisor closes the socket (returns None). Returns
+    the request in a forked child, which then runs it (:func:`run_child`)."""
+    while True:
+        try:
+            data, fds, _flags, _addr = socket.recv_fds(sock, MAX_MESSAGE, 1)
+        except (ConnectionError, OSError):
+            return None
+        if not data:
+            for fd in fds:
+                os.close(fd)
+            return None
+        try:
+            job = json.loads(data)
+            if "preload" in job and not fds:
+                t0 = time.monotonic()
+                failed = preload(nodes=job["preload"])
+                _report(job["preload"], failed, t0)
+                continue
+            if len(fds) != 1:
+                raise ValueError(f"{len(fds)} file descriptors with the request, not 1")
+            job["fd"] = fds[0]
+        except ValueError as exc:
+            for fd in fds:
+                os.close(fd)
+            sock.send(json.dumps({"error": f"bad request: {exc}"}).encode())
+            continue
+        try:
+            pid = _fork_twice(job)
+        except OSError as exc:
+            os.close(job["fd"])
+            sock.send(json.dumps({"error": f"fork failed: {exc}"}).encode())
+            continue
+        if pid == 0:  # the component, on its way out of the loop
+            return job
+        os.close(job["fd"])
+        sock.send(json.dumps({"pid": pid}).encode())
+
+
+def _fork_twice(job: dict) -> int:
+    """Fork the component through a middle process that exits at once, so that it is
+    reparented to the subreaper (the supervisor). Returns its pid in the server, 0 in it."""
+    # what the server holds moves to the permanent generation: a child's collections never
+    # walk it (nor write its objects' headers, which would copy the shared pages)
+    gc.freeze()
+    pid_r, pid_w = os.pipe()
+    go_r, go_w = os.pipe()
+    middle = os.fork()
+    if middle == 0:
+        if _middle(pid_r, pid_w, go_r, go_w) == 0:
+            return 0  # the component
+        os._exit(0)
+    os.close(pid_w)
+    os.close(go_r)
+    try:
+        os.waitpid(middle, 0)
+        raw = os.read(pid_r, 32)
+    finally:
+        os.close(pid_r)
+    if not raw:
+        os.close(go_w)
+        raise OSError("the middle process could not fork the component")
+    os.write(go_w, b"g")  # the middle process is reaped: the component is the supervisor's
+    os.close(go_w)
+    return int(raw)
+
+
+def _middle(pid_r: int, pid_w: int, go_r: int, go_w: int) -> int:
+    """The middle process: fork the component, say its pid, and (the caller) exit. Returns 0
+    in the component, which waits until the server says it has been reparented."""
+    try:
+        os.close(pid_r)
+        os.close(go_w)
+        child = os.fork()
+        if child == 0:
+            os.close(pid_w)
+            os.read(go_r, 1)  # b"g", or nothing if the server died: go on either way
+            os.close(go_r)
+            return 0
+        os.write(pid_w, str(child).encode())
+    except BaseException:  # noqa: BLE001 - the middle process only ever exits
+        os._exit(1)
+    return child
+
+
+def run_child(job: dict, sock: socket.socket) -> None:
+    """In the forked component: become what ``python -P -m <node> <argv>`` would be, and run
+    the node module as __main__ (its SystemExit ends the process the usual way)."""
+    sock.close()
+    fd = job["fd"]
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    null = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(null, 0)
+    os.close(null)
+    os.setsid()  # its own session and process group, as start_new_session=True
+    os.chdir(job["cwd"])
+    os.environ.clear()
+    os.environ.update(job["env"])
+    node, argv = job["node"], list(job["argv"])
+    title = " ".join([sys.executable, "-P", "-m", node, *argv])
+    if "setproctitle" in sys.modules:
+        sys.modules["setproctitle"].setproctitle(title)
+    _libc().prctl(_PR_SET_NAME, ctypes.c_char_p(node.rsplit(".", 1)[-1][:15].encode()),
+                  0, 0, 0)
+    import runpy
+
+    spec = importlib.util.find_spec(node)
+    sys.argv = [spec.origin if spec is not None and spec.origin else node, *argv]
+    try:
+        runpy.run_module(node, run_name="__main__", alter_sys=True)
+        code = 0
+    except SystemExit as exc:
+        code = _exit_code(exc.code)
+    except BaseException:  # noqa: BLE001 - as the interpreter would: the traceback, exit 1
+        import traceback
+
+        traceback.print_exc()
+        code = 1
+    _exit(code)
+
+
+def _exit_code(code) -> int:
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code & 0xFF
+    print(code, file=sys.stderr)
+    return 1
+
+
+def _exit(code: int) -> None:
+    """End the component as the interpreter would (its other non-daemon threads joined, the
+    atexit functions run, the standard streams flushed), but without freeing the server's
+    modules object by object: those pages are shared with the server, and freeing them
+    copied them (each component took 60-110 ms to exit, against 5-50 ms as a fresh
+    process)."""
+    import atexit
+    import threading
+
+    for thread in threading.enumerate():
+        if thread is not threading.current_thread() and not thread.daemon:
+            thread.join()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+    os._exit(code)
+
+
+def _report(nodes: list[str], failed: list[str], t0: float) -> None:
+    for what in failed:
+        print(f"WARNING: fork server: cannot preload {what}; the component imports it "
+              "itself", file=sys.stderr, flush=True)
+    names = ", ".join(n.rsplit(".", 1)[-1] for n in nodes) or "nothing"
+    print(f"INFO: fork server for {names}: {len(sys.modules)} modules imported (the last "
+          f"in {time.monotonic() - t0:.2f} s)", file=sys.stderr, flush=True)
+
+
+def main() -> int:
+    _libc().prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    sock = socket.socket(fileno=int(os.environ.pop("PLEM_FORK_SERVER_FD")))
+    os.set_inheritable(sock.fileno(), False)
+    try:  # here, with the server's own environment: it finds the command line's memory
+        import setproctitle
+
+        setproctitle.getproctitle()
+    except ImportError:
+        pass
+    for what in preload(BASE):
+        print(f"WARNING: fork server: cannot preload {what}", file=sys.stderr, flush=True)
+    job = serve(sock)  # freezes what it imported before each fork (see _fork_twice)
+    if job is None:
+        return 0
+    run_child(job, sock)
+    return 0
+
+
+# the supervisor side -----------------------------------------------------------------------
+class ForkServerError(OSError):
+    """The server is gone or refused: the supervisor starts components itself again."""
+
+
+class ForkedProcess:
+    """A component started by the fork server, with the part of ``subprocess.Popen`` the
+    supervisor uses: it is this process's child (reparented), so waitpid works as for a
+    Popen child, and the pid cannot be reused before it is reaped here."""
+
+    def __init__(self, pid: int, stdout, args: list[str]) -> None:
+        self.pid, self.stdout, self.args = pid, stdout, args
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:  # reaped elsewhere: its status is lost
+                self.returncode = 255
+                return self.returncode
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        delay = 0.0005
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(self.args, timeout)
+            time.sleep(delay)
+            delay = min(delay * 2, 0.01)
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            os.kill(self.pid, sig)
+
+
+class ForkServers:
+    """The two servers plem-launch starts. The RT loop's component (``realtime="loop"``)
+    locks all its memory, so its server preloads only its own imports: forked from the one
+    server of every component's imports, it locked 190 MB against 110 MB as a fresh
+    process, and took 120 ms to do it. The other components share the second server."""
+
+    def __init__(self) -> None:
+        self.lean, self.full = ForkServer(), ForkServer()
+        self._route: dict[str, ForkServer] = {}
+
+    def preload(self, components) -> None:
+        """Tell each server what to import: ``components`` are launch_file.Component."""
+        for c in components:
+            if c.node:
+                self._route[c.node] = self.lean if c.realtime == "loop" else self.full
+        for server in (self.lean, self.full):
+            server.preload([n for n, s in self._route.items() if s is server])
+
+    @property
+    def outputs(self) -> list:
+        return [self.lean.stdout, self.full.stdout]
+
+    def alive(self, node: str) -> bool:
+        return self._route.get(node, self.full).alive
+
+    def spawn(self, node: str, argv: list[str], env: dict, cwd: str,
+              timeout: float) -> ForkedProcess:
+        return self._route.get(node, self.full).spawn(node, argv, env, cwd, timeout)
+
+    def close(self, wait: float = 0.5) -> None:
+        self.lean.close(wait)
+        self.full.close(wait)
+
+
+class ForkServer:
+    """plem-launch's handle on one server process."""
+
+    def __init__(self) -> None:
+        self._libc = _libc()
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        env = dict(os.environ, PLEM_FORK_SERVER_FD=str(theirs.fileno()))
+        env.setdefault("OPENBLAS_NUM_THREADS", "1")  # one thread: fork-safe
+        env.pop("NOTIFY_SOCKET", None)
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:  # SIGINT stays blocked in the server and so in every child (see _spawn)
+            self.proc = subprocess.Popen(
+                [sys.executable, "-P", "-m", "plem_runtime.launch.fork_server"],
+                pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+            theirs.close()
+        self.sock = ours
+        self.stdout = self.proc.stdout
+
+    def preload(self, nodes: list[str]) -> None:
+        """Have the server import what these node modules import (it does so before it
+        answers the first spawn)."""
+        if self.sock is None:
+            return
+        try:
+            self.sock.send(json.dumps({"preload": nodes}).encode())
+        except OSError:
+            self.close()
+
+    @property
+    def alive(self) -> bool:
+        return self.sock is not None and self.proc.poll() is None
+
+    def spawn(self, node: str, argv: list[str], env: dict, cwd: str,
+              timeout: float) -> ForkedProcess:
+        """Start ``node`` with ``argv`` in ``cwd``; raises ForkServerError when the server
+        cannot (the caller starts it with Popen instead)."""
+        if not self.alive:
+            raise ForkServerError("the fork server is not running")
+        r, w = os.pipe()
+        request = json.dumps({"node": node, "argv": argv, "env": env, "cwd": cwd}).encode()
+        self._libc.prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
+        try:
+            self.sock.settimeout(timeout)
+            socket.send_fds(self.sock, [request], [w])
+            reply = json.loads(self.sock.recv(MAX_MESSAGE) or b"{}")
+        except (OSError, ValueError) as exc:
+            os.close(r)
+            self.close()
+            raise ForkServerError(f"the fork server did not answer: {exc}") from None
+        finally:
+            # only while asking: a component's own orphans go to init, as under Popen
+            self._libc.prctl(_PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
+            os.close(w)
+        if "pid" not in reply:
+            os.close(r)
+            raise ForkServerError(reply.get("error", "the fork server closed its socket"))
+        return ForkedProcess(int(reply["pid"]), os.fdopen(r, "rb"),
+                             [sys.executable, "-P", "-m", node, *argv])
+
+    def close(self, wait: float = 0.5) -> None:
+        """Ask the server to exit (closing the socket); kill it if it has not after
+        ``wait`` seconds (0: at once, when it was never used)."""
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+        try:
+            self.proc.wait(wait)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,152 @@
+"""The fork server (issue 20): components start as forks of pre-imported processes, and are
+still what a fresh ``python -P -m nodes.<name>`` would be to the supervisor, to ``ps`` and to
+the kernel: the supervisor's children, each its own process group, with its own command line;
+they restart, fall back to fresh processes when a server is gone, and leave nothing behind."""
+
+import os
+import signal
+import sys
+from pathlib import Path
+
+from conftest import Launch, component_node, node_pids, user_component, wait_for
+from plem_runtime.launch.fork_server import top_level_imports, wanted
+
+COMPONENTS = ("rt_driver", "controller_manager", "planner", "robot_state_publisher",
+              "bridge", "ai_server")
+
+
+def stat(pid: int) -> list[str]:
+    """/proc/<pid>/stat's fields after the command name: state, ppid, pgrp, session, ..."""
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+
+
+def servers_of(supervisor: int) -> list[int]:
+    return [p for p in node_pids("plem_runtime.launch.fork_server")
+            if stat(p)[1] == str(supervisor)]
+
+
+def component_pid(launch: Launch, name: str) -> int:
+    return next(p for p in node_pids(str(launch.root))
+                if f"-m nodes.{name} " in Path(f"/proc/{p}/cmdline").read_bytes()
+                .replace(b"\0", b" ").decode(errors="replace"))
+
+
+def maps(pid: int) -> str:
+    return Path(f"/proc/{pid}/maps").read_text()
+
+
+def test_components_are_forks_that_look_like_fresh_processes(tmp_path):
+    with Launch(tmp_path) as launch:
+        launch.ready()
+        supervisor = launch.proc.pid
+        servers = servers_of(supervisor)
+        assert len(servers) == 2, launch.text  # the RT loop's own, and the others'
+        assert "fork server for rt_driver:" in launch.text
+        for name in COMPONENTS:
+            pid = component_pid(launch, name)
+            _state, ppid, pgrp, session = stat(pid)[:4]
+            # the supervisor's child (reparented from the server), its own group and session
+            assert int(ppid) == supervisor, name
+            assert int(pgrp) == int(session) == pid, name
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().decode()
+            assert f"-P -m nodes.{name} --plan {launch.launch_dir()}/plan.json" in cmdline
+            assert Path(f"/proc/{pid}/comm").read_text().strip() == name[:15]
+            assert Path(f"/proc/{pid}/cwd").resolve() == launch.launch_dir().resolve()
+            # stdin is /dev/null; stdout and stderr the pipe the supervisor reads
+            assert os.readlink(f"/proc/{pid}/fd/0") == "/dev/null"
+            assert os.readlink(f"/proc/{pid}/fd/1") == os.readlink(f"/proc/{pid}/fd/2")
+            assert os.readlink(f"/proc/{pid}/fd/1").startswith("pipe:")
+            # SIGINT was held only until run_node's handlers existed
+            blocked = next(line for line in Path(f"/proc/{pid}/status").read_text()
+                           .splitlines() if line.startswith("SigBlk:"))
+            assert not int(blocked.split()[1], 16) & (1 << (signal.SIGINT - 1)), name
+        # the RT driver locks all its memory: it holds none of the others' modules
+        assert "numpy" not in maps(component_pid(launch, "rt_driver"))
+        assert "numpy" in maps(component_pid(launch, "controller_manager"))
+        assert launch.stop(signal.SIGINT) == 0, launch.text
+    wait_for(lambda: not servers_of(supervisor) and not node_pids(str(launch.root)),
+             timeout=15, what="the components and both fork servers to exit")
+
+
+def test_fork_server_false_starts_fresh_interpreters(tmp_path):
+    with Launch(tmp_path, "fork_server:=false", "planner:=false", "bridge:=false",
+                "ai_server:=false") as launch:
+        launch.ready()
+        assert not servers_of(launch.proc.pid)
+        pid = component_pid(launch, "rt_driver")
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        assert argv[1:5] == [b"-P", b"-m", b"nodes.rt_driver", b"--plan"]
+        assert "fork server" not in launch.text
+        assert launch.stop(signal.SIGINT) == 0, launch.text
+
+
+def test_a_restart_forks_again_and_without_a_server_starts_fresh(tmp_path):
+    with Launch(tmp_path, "planner:=false", "bridge:=false", "ai_server:=false") as launch:
+        launch.ready()
+        supervisor = launch.proc.pid
+        first = component_pid(launch, "controller_manager")
+        os.kill(first, signal.SIGKILL)
+        launch.wait_line("controller_manager: running -> backoff (killed by SIGKILL")
+        wait_for(lambda: launch.text.count("controller_manager: starting -> running") >= 2,
+                 timeout=30, what=lambda: f"the controller manager back:\n{launch.text}")
+        second = component_pid(launch, "controller_manager")
+        assert second != first and int(stat(second)[1]) == supervisor
+        assert b"\0" not in Path(f"/proc/{second}/cmdline").read_bytes().rstrip(b"\0")
+        # both servers gone: the supervisor starts the next one itself, and says so
+        for server in servers_of(supervisor):
+            os.kill(server, signal.SIGKILL)
+        wait_for(lambda: not servers_of(supervisor), timeout=10, what="the servers gone")
+        os.kill(second, signal.SIGKILL)
+        launch.wait_line("controller_manager starts as a fresh process from now on",
+                         timeout=30)
+        wait_for(lambda: launch.text.count("controller_manager: starting -> running") >= 3,
+                 timeout=30, what=lambda: f"the controller manager back:\n{launch.text}")
+        third = component_pid(launch, "controller_manager")
+        argv = Path(f"/proc/{third}/cmdline").read_bytes().split(b"\0")
+        assert argv[1:4] == [b"-P", b"-m", b"nodes.controller_manager"]
+        assert launch.stop(signal.SIGINT) == 0, launch.text
+
+
+#: A component of a user's own whose module cannot import: the server says it could not
+#: preload it, and the component fails as a fresh process would, with the traceback.
+BROKEN_NODE = "import no_such_module_here\n" + component_node("broken")
+
+BROKEN_LAUNCH = '''
+from plem_runtime.launch import Bringup, Component
+from plem_runtime.launch.bringups import registry
+
+
+def generate_bringup():
+    broken = Component("broken", node="my_broken", summary="cannot import",
+                       restart={"max_restarts": 1, "backoff_initial": 0.1})
+    return Bringup(description_package="wim_description", planner=False, bridge=False,
+                   ai_server=False, components=(*registry(), broken))
+'''
+
+
+def test_a_component_that_cannot_import_fails_as_a_fresh_process_would(tmp_path):
+    launch_file, env = user_component(tmp_path, "my_broken", BROKEN_NODE, BROKEN_LAUNCH)
+    with Launch(tmp_path, str(launch_file), env=env) as launch:
+        launch.wait_line("fork server: cannot preload no_such_module_here")
+        launch.wait_line("broken: starting -> backoff (exited with code 1")
+        launch.wait_line("1 restarts within 60 s, giving up", timeout=30)
+        assert "ModuleNotFoundError: No module named 'no_such_module_here'" in launch.text
+        launch.wait_line("controller_manager: starting -> running")  # the others run on
+        launch.stop(signal.SIGINT)
+
+
+def test_top_level_imports_reads_the_source_and_leaves_nodes_out(tmp_path, monkeypatch):
+    (tmp_path / "my_probe.py").write_text(
+        "from __future__ import annotations\nimport json, os.path\n"
+        "from plem_runtime.bus import keys\nfrom . import sibling\nimport nodes.bridge\n"
+        "def f():\n    import numpy\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert top_level_imports("my_probe") == ["json", "os.path", "plem_runtime.bus"]
+    assert "my_probe" not in sys.modules  # read, never imported
+    assert top_level_imports("no_such_module_at_all") == []
+
+
+def test_wanted_only_when_plem_launch_starts_several_components():
+    assert wanted([]) and wanted(["robot_type:=indyrp2", "start:=ordered"])
+    for flag in ("--print", "--help", "--version", "--only=rt_driver", "--only=router"):
+        assert not wanted([flag, "robot_type:=indyrp2"]), flag
