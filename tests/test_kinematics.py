@@ -115,7 +115,7 @@ def test_position_only_ik(indy):
 def test_the_seed_solution_is_preferred(indy):
     chain, ik, home = indy
     q0 = home + np.array([0.2, -0.1, 0.1, 0.3, 0.2, -0.4])
-    q = ik.solve(chain.fk(q0), q0 + 0.01, attempts=5, timeout=math.inf, restarts=200)
+    q = ik.solve(chain.fk(q0), q0 + 0.01, timeout=math.inf, restarts=200)
     assert np.max(np.abs(q - q0)) < 1e-3
 
 
@@ -125,18 +125,23 @@ def test_timeout_is_honoured_on_an_unreachable_pose(indy):
     far[:3, 3] = [5.0, 0, 0]
     for timeout in (0.01, 0.05):
         t0 = time.perf_counter()
-        assert ik.solve(far, home, timeout=timeout, attempts=100) is None
+        assert ik.solve(far, home, timeout=timeout) is None
         assert time.perf_counter() - t0 < timeout + 0.02
 
 
-def test_attempts_bound_the_solutions_gathered(indy):
+def test_the_first_accepted_solution_is_returned(indy):
+    """MoveIt's semantics: restarts until the timeout, the first accepted solution wins
+    (kinematics_solver_attempts gathers nothing). A vetoed solution makes it go on."""
     chain, ik, home = indy
     calls = []
     target = chain.fk(home + 0.5)
 
     def accept(q):
         calls.append(q)
-        return True
-    ik.solve(target, home - 1.0, attempts=2, timeout=1.0, accept=accept,
-             rng=np.random.default_rng(1))
-    assert 1 <= len(calls) <= 2
+        return len(calls) >= 2  # the first one is "in collision"
+    q = ik.solve(target, home - 1.0, timeout=math.inf, accept=accept, restarts=500,
+                 rng=np.random.default_rng(1))
+    assert q is not None and len(calls) == 2
+    assert np.allclose(q, calls[1])
+    assert np.allclose(chain.fk(q)[:3, 3], target[:3, 3], atol=2e-4)
+

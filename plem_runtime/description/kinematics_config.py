@@ -27,7 +27,7 @@ class GroupKinematics(msgspec.Struct, frozen=True, kw_only=True):
     kinematics_solver: str = KDL_SOLVER
     kinematics_solver_search_resolution: float = 0.005  # rad
     kinematics_solver_timeout: float = 0.05  # s per IK call
-    kinematics_solver_attempts: int = 3  # random restarts
+    kinematics_solver_attempts: int = 3  # checked, not used (MoveIt dropped it: motion.kinematics)
 
 
 class KinematicsConfig(msgspec.Struct, frozen=True):

@@ -4,10 +4,13 @@ and axes (numpy; revolute, continuous and prismatic joints; mimic joints held at
 The built-in solver (:class:`NumericalIK`, what ``kdl_kinematics_plugin/KDLKinematicsPlugin``
 maps to) is damped least squares with an adaptive damping (Levenberg-Marquardt style) on the
 6-D pose error. The first start is the seed, the others uniformly random positions inside
-the joint limits. ``kinematics_solver_timeout`` bounds a call; ``kinematics_solver_attempts``
-is how many solutions to gather (within that time) before returning the one closest to the
-seed (MoveIt 2's KDL plugin no longer uses attempts; this gives the number a meaning that
-serves "closest to the seed"). A pose goal may leave the orientation free.
+the joint limits, and the first solution found is returned, as MoveIt's KDL plugin does:
+restarts are bounded by ``kinematics_solver_timeout`` alone. ``kinematics_solver_attempts``
+is read and checked but not used: MoveIt dropped it in 1.0 (moveit/moveit#1288; MoveIt 2's
+plugin loader warns "Kinematics solver doesn't support #attempts anymore, but only a
+timeout"). Earlier versions gathered that many solutions and returned the closest to the
+seed, which cost a median 1.4-1.8 ms a solve on the built-in robots. A pose goal may leave
+the orientation free.
 
 Other solvers register under the entry-point group ``plem.kinematics`` with the same
 constructor ``(chain, params)`` and ``solve(target, seed, ...)`` method.
@@ -326,37 +329,27 @@ class NumericalIK:
         return None
 
     def solve(self, target: np.ndarray, seed: np.ndarray, *, orientation: bool = True,
-              timeout: float | None = None, attempts: int | None = None,
-              rng: np.random.Generator | None = None, accept=None,
-              restarts: int | None = None) -> np.ndarray | None:
+              timeout: float | None = None, rng: np.random.Generator | None = None,
+              accept=None, restarts: int | None = None) -> np.ndarray | None:
         """Joint positions reaching ``target`` (4x4, base frame), or None.
 
-        Restarts (the seed first, then random positions inside the limits) go on until
-        ``timeout`` (kinematics_solver_timeout) has passed or ``attempts``
-        (kinematics_solver_attempts) solutions were found; the solution closest to the seed
-        wins, and one reached from the seed itself is returned at once. ``accept(q)`` can
-        veto a solution (a collision check). ``restarts`` bounds the random restarts by
-        count, for a result that does not depend on how busy the machine is (pass
+        Starts from the seed, then from random positions inside the limits, until
+        ``timeout`` (kinematics_solver_timeout) has passed; the first solution that
+        ``accept(q)`` takes (a collision check) is returned. A solution reached from the
+        seed is the one nearest the seed there is. ``restarts`` bounds the random restarts
+        by count, for a result that does not depend on how busy the machine is (pass
         ``timeout=math.inf`` with it)."""
         timeout = self.params.kinematics_solver_timeout if timeout is None else timeout
-        attempts = self.params.kinematics_solver_attempts if attempts is None else attempts
         rng = rng or np.random.default_rng()
         deadline = time.perf_counter() + timeout
-        seed = self.chain.clamp(np.asarray(seed, dtype=float))
-        found: list[np.ndarray] = []
-        first = True
+        start = self.chain.clamp(np.asarray(seed, dtype=float))
         tries = 0
-        while len(found) < max(1, attempts) and time.perf_counter() < deadline:
+        while time.perf_counter() < deadline:
             if restarts is not None and tries > restarts:
                 break
             tries += 1
-            start = seed if first else self.chain.random(rng)
             q = self._converge(target, start.copy(), orientation, deadline)
             if q is not None and (accept is None or accept(q)):
-                if first:
-                    return q  # converged from the seed: the nearest there is
-                found.append(q)
-            first = False
-        if not found:
-            return None
-        return min(found, key=lambda q: float(np.max(np.abs(q - seed))))
+                return q
+            start = self.chain.random(rng)
+        return None

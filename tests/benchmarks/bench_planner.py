@@ -3,8 +3,9 @@
     python tests/benchmarks/bench_planner.py [poses]
 
 For each built-in robot: 1,000 random reachable poses (FK of random joint positions inside
-the limits), solved from the SRDF home with the default kinematics.yaml (timeout 0.05 s, 3
-attempts) and collision checking on, as the planner does. Then the plan time of random joint
+the limits), solved from the SRDF home with the default kinematics.yaml (timeout 0.05 s; the
+first collision-free solution wins, as in MoveIt) and collision checking on, as the planner
+does. Then the plan time of random joint
 goals. Targets: IK success >= 99.5%, median IK <= 1 ms, plan time for a joint goal < 20 ms.
 
 Side by side, when pinocchio is importable (``pip install pin``, not a dependency): the same

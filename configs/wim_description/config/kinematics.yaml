@@ -1,6 +1,7 @@
 # kinematics.yaml: the IK solver of each SRDF group (MoveIt's format).
 # Spec rule: optional; groups match the SRDF groups. KDL maps to the built-in numerical solver.
-# Typical edits: kinematics_solver_timeout (s) and attempts for hard-to-reach poses.
+# Typical edits: kinematics_solver_timeout (s), the restarts' budget, for hard-to-reach poses
+# (kinematics_solver_attempts is accepted and not used, as in MoveIt: the first solution wins).
 arm:
   kinematics_solver: kdl_kinematics_plugin/KDLKinematicsPlugin
   kinematics_solver_search_resolution: 0.005
