@@ -31,6 +31,14 @@ def component_pid(launch: Launch, name: str) -> int:
                 .replace(b"\0", b" ").decode(errors="replace"))
 
 
+def _readable(path: Path) -> bool:
+    try:
+        path.read_bytes()
+        return True
+    except OSError:
+        return False
+
+
 def maps(pid: int) -> str:
     return Path(f"/proc/{pid}/maps").read_text()
 
@@ -133,6 +141,28 @@ def test_a_component_that_cannot_import_fails_as_a_fresh_process_would(tmp_path)
         assert "ModuleNotFoundError: No module named 'no_such_module_here'" in launch.text
         launch.wait_line("controller_manager: starting -> running")  # the others run on
         launch.stop(signal.SIGINT)
+
+
+#: A library a user's component imports, which starts a thread as it is imported: the server
+#: that preloaded it has two threads, refuses to fork, and its components start fresh.
+THREADED_LIB = "import threading, time\nthreading.Thread(target=time.sleep, args=(3600,), " \
+               "daemon=True).start()\n"
+THREADED_NODE = "import my_threads_lib  # noqa\n" + component_node("threaded")
+THREADED_LAUNCH = BROKEN_LAUNCH.replace('"broken"', '"threaded"').replace(
+    "my_broken", "my_threaded").replace("cannot import", "starts a thread")
+
+
+def test_a_server_with_threads_refuses_to_fork(tmp_path):
+    launch_file, env = user_component(tmp_path, "my_threaded", THREADED_NODE, THREADED_LAUNCH)
+    (tmp_path / "site" / "my_threads_lib.py").write_text(THREADED_LIB)
+    with Launch(tmp_path, str(launch_file), env=env) as launch:
+        launch.ready(60)
+        assert "forking it is unsafe; threaded starts as a fresh process" in launch.text
+        argv = next(a for a in (p.read_bytes().split(b"\0") for p in
+                                Path("/proc").glob("[0-9]*/cmdline") if _readable(p))
+                    if b"my_threaded" in a and str(launch.root).encode() in b" ".join(a))
+        assert argv[1:4] == [b"-P", b"-m", b"my_threaded"]  # a fresh interpreter's argv
+        assert launch.stop(signal.SIGINT) == 0, launch.text
 
 
 def test_top_level_imports_reads_the_source_and_leaves_nodes_out(tmp_path, monkeypatch):

@@ -8,9 +8,10 @@ per component (and per restart).
 
 - It never opens Zenoh: a Zenoh runtime's threads do not survive a fork. Each child opens
   its own session, as a fresh process does. The server stays single-threaded (numpy's
-  OpenBLAS gets one thread unless the user's environment says otherwise), so a fork copies
-  no lock another thread holds.
-- It preloads ``zenoh`` and what the node modules import at their top level, read from
+  OpenBLAS gets one thread, so the components run BLAS single-threaded), so a fork copies
+  no lock another thread holds; a server that has threads anyway (a module it preloaded
+  started one) refuses to fork, and the supervisor starts that component fresh.
+- It preloads :data:`BASE` and what the node modules import at their top level, read from
   their source with ``ast``: it never imports a node (the library never does), and it
   imports nothing a fresh ``python -m`` would not. A module that fails to import is left for
   the child, which then fails as it would have.
@@ -135,6 +136,13 @@ def serve(sock: socket.socket) -> dict | None:
             for fd in fds:
                 os.close(fd)
             sock.send(json.dumps({"error": f"bad request: {exc}"}).encode())
+            continue
+        threads = len(os.listdir("/proc/self/task"))
+        if threads > 1:  # a preloaded module started one: a fork could inherit a held lock
+            os.close(job["fd"])
+            sock.send(json.dumps({"error": f"the fork server has {threads} threads (a "
+                                           "preloaded module started them), and forking "
+                                           "it is unsafe"}).encode())
             continue
         try:
             pid = _fork_twice(job)
@@ -371,7 +379,9 @@ class ForkServer:
         self._libc = _libc()
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         env = dict(os.environ, PLEM_FORK_SERVER_FD=str(theirs.fileno()))
-        env.setdefault("OPENBLAS_NUM_THREADS", "1")  # one thread: fork-safe
+        # numpy's OpenBLAS with one thread, whatever the environment says: a server with
+        # threads refuses to fork (serve); the components then run BLAS single-threaded
+        env["OPENBLAS_NUM_THREADS"] = "1"
         env.pop("NOTIFY_SOCKET", None)
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:  # SIGINT stays blocked in the server and so in every child (see _spawn)
