@@ -58,6 +58,9 @@ _PR_SET_CHILD_SUBREAPER = 36
 #: Not numpy: the RT driver does without it.
 BASE = ("zenoh", "msgspec", "yaml", "plem_runtime.launch.node_runtime",
         "plem_runtime.bus.session")
+#: Imported at once too by the other components' server: what all of them but the RT
+#: driver import (the trajectories, the planner's model, the AI server's observations).
+SHARED = ("numpy",)
 #: The largest request: the environment is most of it.
 MAX_MESSAGE = 1 << 20
 
@@ -289,7 +292,7 @@ def main() -> int:
         setproctitle.getproctitle()
     except ImportError:
         pass
-    for what in preload(BASE):
+    for what in preload(tuple(sys.argv[1:]) or BASE):
         print(f"WARNING: fork server: cannot preload {what}", file=sys.stderr, flush=True)
     job = serve(sock)  # freezes what it imported before each fork (see _fork_twice)
     if job is None:
@@ -345,7 +348,7 @@ class ForkServers:
     process, and took 120 ms to do it. The other components share the second server."""
 
     def __init__(self) -> None:
-        self.lean, self.full = ForkServer(), ForkServer()
+        self.lean, self.full = ForkServer(BASE), ForkServer(BASE + SHARED)
         self._route: dict[str, ForkServer] = {}
 
     def preload(self, components) -> None:
@@ -373,9 +376,9 @@ class ForkServers:
 
 
 class ForkServer:
-    """plem-launch's handle on one server process."""
+    """plem-launch's handle on one server process, which imports ``base`` at once."""
 
-    def __init__(self) -> None:
+    def __init__(self, base: tuple[str, ...] = BASE) -> None:
         self._libc = _libc()
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         env = dict(os.environ, PLEM_FORK_SERVER_FD=str(theirs.fileno()))
@@ -386,7 +389,7 @@ class ForkServer:
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:  # SIGINT stays blocked in the server and so in every child (see _spawn)
             self.proc = subprocess.Popen(
-                [sys.executable, "-P", "-m", "plem_runtime.launch.fork_server"],
+                [sys.executable, "-P", "-m", "plem_runtime.launch.fork_server", *base],
                 pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
         finally:
