@@ -1,5 +1,5 @@
 """Forward and inverse kinematics: against hand-computed poses, against yourdfpy, round
-trips, and the solver's timeout, attempts and seed."""
+trips, and the solver's timeout, first solution and seed."""
 
 import io
 import math
@@ -54,6 +54,45 @@ def test_fk_matches_hand_computation(q1, q2, d):
     pose, jac = chain.fk_jacobian(np.array([q1, q2, d]))
     assert pose == pytest.approx(t, abs=1e-12)
     assert jac[2, 2] == pytest.approx(1.0)  # the prismatic joint moves the tip along z
+
+
+SKEWED = """<robot name="skewed">
+  <link name="base"/><link name="l1"/><link name="l2"/><link name="l3"/><link name="tip"/>
+  <joint name="a" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0.1 -0.2 0.3" rpy="0.3 -0.7 1.1"/><axis xyz="0.6 0 0.8"/>
+    <limit lower="-3" upper="3" velocity="1" effort="1"/></joint>
+  <joint name="b" type="prismatic"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0 0.25 0" rpy="1.5708 0 0"/><axis xyz="0 -1 0"/>
+    <limit lower="-0.2" upper="0.2" velocity="1" effort="1"/></joint>
+  <joint name="c" type="continuous"><parent link="l2"/><child link="l3"/>
+    <origin xyz="0.2 0 0"/><axis xyz="1 1 1"/><limit velocity="1" effort="1"/></joint>
+  <joint name="t" type="fixed"><parent link="l3"/><child link="tip"/>
+    <origin xyz="0 0 0.1" rpy="0 3.14159265 0"/></joint>
+</robot>"""
+
+
+def test_the_written_fk_matches_the_reference():
+    """fk_jacobian_rows is code written for each chain, its constants folded in: it must
+    agree with the numpy reference on any origin, any axis (not only x, y, z), prismatic
+    and continuous joints, and on the built-in robots."""
+    model, _ = parse_urdf(SKEWED)
+    lim = {n: JointPlan(name=n, type=t, min_position=lo, max_position=hi, max_velocity=1,
+                        max_acceleration=1, max_jerk=1)
+           for n, t, lo, hi in (("a", "revolute", -3, 3), ("b", "prismatic", -0.2, 0.2),
+                                ("c", "continuous", None, None))}
+    chains = [Chain(model, "base", "tip", lim), planar_chain()]
+    for pkg in ("indy7_v2_description", "indyrp2_description"):
+        d, _ = load(pkg)
+        chains.append(Chain(d.model, "link0", "tcp", {j.name: j for j in joints_from(d)}))
+    rng = np.random.default_rng(5)
+    for chain in chains:
+        for _ in range(50):
+            q = chain.random(rng)
+            pose, jac = chain.fk_jacobian(q)
+            ref_pose, ref_jac = chain.fk_jacobian_reference(q)
+            assert pose == pytest.approx(ref_pose, abs=1e-9)
+            assert jac == pytest.approx(ref_jac, abs=1e-9)
+            assert pose == pytest.approx(chain.fk(q), abs=1e-9)
 
 
 def test_fk_agrees_with_yourdfpy_on_the_builtins():

@@ -1,5 +1,6 @@
 """Forward and inverse kinematics of a planning group's chain, from the URDF's joint origins
-and axes (numpy; revolute, continuous and prismatic joints; mimic joints held at 0).
+and axes (revolute, continuous and prismatic joints; mimic joints held at 0). The IK loop's
+FK and Jacobian are Python written for each chain (:func:`chain_source`), the rest numpy.
 
 The built-in solver (:class:`NumericalIK`, what ``kdl_kinematics_plugin/KDLKinematicsPlugin``
 maps to) is damped least squares with an adaptive damping (Levenberg-Marquardt style) on the
@@ -107,6 +108,138 @@ def rotation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
     return v * (angle / (2 * math.sin(angle)))
 
 
+def rotation_error_floats(t: tuple, r: tuple) -> tuple[float, float, float]:
+    """rotation_error with row-major 3x3 rotations as 9 floats (``t`` the target, ``r`` the
+    current): the IK loop's hot path."""
+    t0, t1, t2, t3, t4, t5, t6, t7, t8 = t
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = r
+    m00, m11, m22 = t0 * r0 + t1 * r1 + t2 * r2, t3 * r3 + t4 * r4 + t5 * r5, \
+        t6 * r6 + t7 * r7 + t8 * r8
+    vx = (t6 * r3 + t7 * r4 + t8 * r5) - (t3 * r6 + t4 * r7 + t5 * r8)  # m21 - m12
+    vy = (t0 * r6 + t1 * r7 + t2 * r8) - (t6 * r0 + t7 * r1 + t8 * r2)  # m02 - m20
+    vz = (t3 * r0 + t4 * r1 + t5 * r2) - (t0 * r3 + t1 * r4 + t2 * r5)  # m10 - m01
+    angle = math.acos(max(-1.0, min(1.0, (m00 + m11 + m22 - 1) / 2)))
+    if angle < 1e-9:
+        return vx / 2, vy / 2, vz / 2
+    if math.pi - angle < 1e-6:  # 180 degrees: the symmetric part decides (numpy, rare)
+        e = rotation_error(np.array(r, dtype=float).reshape(3, 3),
+                           np.array(t, dtype=float).reshape(3, 3))
+        return float(e[0]), float(e[1]), float(e[2])
+    k = angle / (2 * math.sin(angle))
+    return vx * k, vy * k, vz * k
+
+
+def _exact(x: float) -> float:
+    """URDF constants that are 0 or +-1 up to rounding (rpy 1.5708 gives 6e-17), as such."""
+    for v in (0.0, 1.0, -1.0):
+        if abs(x - v) < 1e-12:
+            return v
+    return float(x)
+
+
+def chain_source(chain: "Chain") -> str:
+    """The source of ``fk_jacobian_rows(q)`` for ``chain``: straight-line code, one joint
+    after another, with each joint's origin and axis folded in as constants. A value is a
+    float (a constant) or a name; the rotation so far is 9 values, the position 3; a
+    joint's rotation about its axis a is ``a a^T + cos (I - a a^T) + sin [a]x``, expanded
+    term by term, so that no product by a zero or a one is left."""
+    lines = ["def fk_jacobian_rows(q):"]
+    count = [0]
+
+    def emit(terms, prefix: str):
+        """The value of a sum of (coefficient, factors) terms: a float, a name it is
+        already, or a new name assigned here."""
+        const, parts = 0.0, []
+        for coef, factors in terms:
+            coef = _exact(coef)
+            if coef == 0.0:
+                continue
+            if not factors:
+                const += coef
+                continue
+            parts.append((coef, "*".join(factors)))
+        const = _exact(const)
+        if not parts:
+            return const
+        if len(parts) == 1 and parts[0][0] == 1.0 and const == 0.0 and "*" not in parts[0][1]:
+            return parts[0][1]  # a name as it is
+        text = []
+        for coef, expr in parts:
+            text.append(expr if coef == 1.0 else f"-{expr}" if coef == -1.0
+                        else f"{coef!r}*{expr}")
+        if const:
+            text.append(repr(const))
+        count[0] += 1
+        name = f"{prefix}{count[0]}"
+        lines.append(f"    {name} = " + " + ".join(text).replace("+ -", "- "))
+        return name
+
+    def times(value, coef: float, factors: tuple = ()):
+        return (coef * value, factors) if isinstance(value, float) else \
+            (coef, (value, *factors))
+
+    def product(a, b):
+        """3x3 ``a`` (values) @ ``b`` (each entry a list of (coefficient, factors))."""
+        return [[emit([times(a[i][k], coef, factors) for k in range(3)
+                       for coef, factors in b[k][j]], "r") for j in range(3)]
+                for i in range(3)]
+
+    rot = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    pos = [0.0, 0.0, 0.0]
+    cols = []
+    for j in chain.joints:
+        o = [_exact(x) for x in j.origin[:3, 3]]
+        r = [[_exact(x) for x in row] for row in j.origin[:3, :3]]
+        pos = [emit([times(pos[i], 1.0)] + [times(rot[i][k], o[k]) for k in range(3)], "p")
+               for i in range(3)]
+        if r != [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]:
+            rot = product(rot, [[[(r[k][m], ())] for m in range(3)] for k in range(3)])
+        if j.index < 0:
+            continue
+        a = [_exact(x) for x in j.axis]
+        w = [emit([times(rot[i][k], a[k]) for k in range(3)], "w") for i in range(3)]
+        cols.append((j.type == "prismatic", pos, w))
+        if j.type == "prismatic":
+            pos = [emit([times(pos[i], 1.0), times(w[i], 1.0, (f"q[{j.index}]",))], "p")
+                   for i in range(3)]
+            continue
+        count[0] += 1
+        c, sn = f"c{count[0]}", f"s{count[0]}"
+        lines.append(f"    {c} = cos(q[{j.index}])")
+        lines.append(f"    {sn} = sin(q[{j.index}])")
+        skew = [[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
+        rot = product(rot, [[[(a[i] * a[k], ()), ((1.0 if i == k else 0.0) - a[i] * a[k], (c,)),
+                              (skew[i][k], (sn,))] for k in range(3)] for i in range(3)])
+    jac = []
+    for prismatic, o, w in cols:
+        if prismatic:
+            jac.append([*w, 0.0, 0.0, 0.0])
+            continue
+        d = [emit([times(pos[i], 1.0), times(o[i], -1.0)], "d") for i in range(3)]
+
+        def cross(a1, b1, a2, b2):  # a1*b1 - a2*b2, each a value
+            return emit([_mul(a1, b1, 1.0), _mul(a2, b2, -1.0)], "v")
+        jac.append([cross(w[1], d[2], w[2], d[1]), cross(w[2], d[0], w[0], d[2]),
+                    cross(w[0], d[1], w[1], d[0]), *w])
+    pose = ", ".join(repr(v) if isinstance(v, float) else v
+                     for v in (*rot[0], *rot[1], *rot[2], *pos))
+    rows = ", ".join("(" + "".join(f"{v!r}, " if isinstance(v, float) else f"{v}, "
+                                   for v in (col[i] for col in jac)) + ")" for i in range(6))
+    lines.append(f"    return ({pose}), [{rows}]")
+    return "\n".join(lines) + "\n"
+
+
+def _mul(a, b, coef: float):
+    """The term coef * a * b of two values (floats or names)."""
+    if isinstance(a, float) and isinstance(b, float):
+        return (coef * a * b, ())
+    if isinstance(a, float):
+        return (coef * a, (b,))
+    if isinstance(b, float):
+        return (coef * b, (a,))
+    return (coef, (a, b))
+
+
 @dataclass
 class ChainJoint:
     name: str
@@ -183,73 +316,26 @@ class Chain:
                     t[:3, :3] = t[:3, :3] @ r
         return t
 
-    def _prepare_fast(self) -> None:
-        """Per-joint constants as plain floats for the pure-Python hot path (numpy's
-        per-call overhead dominates 3x3 maths)."""
-        self._fast = []
-        for j in self.joints:
-            r = j.origin[:3, :3]
-            self._fast.append((
-                tuple(float(x) for x in j.origin[:3, 3]),
-                tuple(float(x) for x in r.reshape(-1)),
-                tuple(float(x) for x in j.axis), j.index,
-                0 if j.index < 0 else (2 if j.type == "prismatic" else 1)))
-
     def fk_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
         """(tip pose, 6xn geometric Jacobian in the base frame)."""
-        if not hasattr(self, "_fast"):
-            self._prepare_fast()
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
-        px = py = pz = 0.0
-        cols = []
-        for (ox, oy, oz), c, (ax, ay, az), index, kind in self._fast:
-            px += r00 * ox + r01 * oy + r02 * oz
-            py += r10 * ox + r11 * oy + r12 * oz
-            pz += r20 * ox + r21 * oy + r22 * oz
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
-                r00 * c[0] + r01 * c[3] + r02 * c[6], r00 * c[1] + r01 * c[4] + r02 * c[7],
-                r00 * c[2] + r01 * c[5] + r02 * c[8],
-                r10 * c[0] + r11 * c[3] + r12 * c[6], r10 * c[1] + r11 * c[4] + r12 * c[7],
-                r10 * c[2] + r11 * c[5] + r12 * c[8],
-                r20 * c[0] + r21 * c[3] + r22 * c[6], r20 * c[1] + r21 * c[4] + r22 * c[7],
-                r20 * c[2] + r21 * c[5] + r22 * c[8])
-            if kind == 0:
-                continue
-            wx = r00 * ax + r01 * ay + r02 * az
-            wy = r10 * ax + r11 * ay + r12 * az
-            wz = r20 * ax + r21 * ay + r22 * az
-            cols.append((kind, px, py, pz, wx, wy, wz))
-            v = q[index]
-            if kind == 2:
-                px += wx * v
-                py += wy * v
-                pz += wz * v
-                continue
-            cs, sn = math.cos(v), math.sin(v)
-            k = 1 - cs
-            m00, m01, m02 = cs + ax * ax * k, ax * ay * k - az * sn, ax * az * k + ay * sn
-            m10, m11, m12 = ay * ax * k + az * sn, cs + ay * ay * k, ay * az * k - ax * sn
-            m20, m21, m22 = az * ax * k - ay * sn, az * ay * k + ax * sn, cs + az * az * k
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
-                r00 * m00 + r01 * m10 + r02 * m20, r00 * m01 + r01 * m11 + r02 * m21,
-                r00 * m02 + r01 * m12 + r02 * m22,
-                r10 * m00 + r11 * m10 + r12 * m20, r10 * m01 + r11 * m11 + r12 * m21,
-                r10 * m02 + r11 * m12 + r12 * m22,
-                r20 * m00 + r21 * m10 + r22 * m20, r20 * m01 + r21 * m11 + r22 * m21,
-                r20 * m02 + r21 * m12 + r22 * m22)
+        (r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz), rows = \
+            self.fk_jacobian_rows(q)
         pose = np.array([[r00, r01, r02, px], [r10, r11, r12, py], [r20, r21, r22, pz],
                          [0.0, 0.0, 0.0, 1.0]])
-        jac = np.zeros((6, self.dof))
-        for i, (kind, ox, oy, oz, wx, wy, wz) in enumerate(cols):
-            if kind == 2:
-                jac[0, i], jac[1, i], jac[2, i] = wx, wy, wz
-            else:
-                dx, dy, dz = px - ox, py - oy, pz - oz
-                jac[0, i] = wy * dz - wz * dy
-                jac[1, i] = wz * dx - wx * dz
-                jac[2, i] = wx * dy - wy * dx
-                jac[3, i], jac[4, i], jac[5, i] = wx, wy, wz
-        return pose, jac
+        return pose, np.array(rows, dtype=float).reshape(6, self.dof)
+
+    def fk_jacobian_rows(self, q) -> tuple[tuple, list]:
+        """fk_jacobian as plain floats, the IK loop's hot path: ((r00, r01, ..., r22, px,
+        py, pz), the Jacobian's 6 rows). A function written for this chain (see
+        :func:`chain_source`): its joints' constants folded in, no product by a zero or a
+        one (most URDF origins and axes are made of them)."""
+        fast = self.__dict__.get("_fast")
+        if fast is None:
+            namespace = {"cos": math.cos, "sin": math.sin}
+            exec(compile(chain_source(self), f"<fk {self.base} -> {self.tip}>", "exec"),
+                 namespace)
+            fast = self._fast = namespace["fk_jacobian_rows"]
+        return fast(q)
 
     def fk_jacobian_reference(self, q) -> tuple[np.ndarray, np.ndarray]:
         """The same with numpy matrices (for tests of the fast path)."""
@@ -292,41 +378,76 @@ class Chain:
 class NumericalIK:
     """Damped least squares with random restarts (see the module docstring)."""
 
+    #: The largest joint move of one iteration, rad (or m).
+    STEP = 1.0
+
     def __init__(self, chain: Chain, params: GroupKinematics) -> None:
         self.chain = chain
         self.params = params
 
     def _converge(self, target: np.ndarray, q: np.ndarray, orientation: bool,
                   deadline: float) -> np.ndarray | None:
+        """Damped least squares from ``q``: the solution, or None (stagnating, 100
+        iterations, or past the deadline). Plain floats but for the damped solve, and the
+        chain's own written FK (:func:`chain_source`): numpy's per-call cost dominated
+        6-element maths (40 us an iteration, 24 of them FK; now about 20, 6 of them FK).
+        An iteration moves no joint more than STEP (0.5 took a median 1.7 ms a solve on
+        the built-in robots, 1.0 took 1.1 ms, at the same success rate)."""
         chain = self.chain
+        rows_of = chain.fk_jacobian_rows
+        lower, upper, wrap = self._limits()
+        tx, ty, tz = float(target[0, 3]), float(target[1, 3]), float(target[2, 3])
+        trot = tuple(float(x) for x in target[:3, :3].reshape(-1))
+        n = 6 if orientation else 3
+        diagonal = slice(None, None, n + 1)
+        qs = [float(x) for x in q]
+        dof = len(qs)
         lam = 0.05
-        rows = 6 if orientation else 3
-        eye = np.eye(rows)
         last = math.inf
         for it in range(100):
-            pose, jac = chain.fk_jacobian(q)
-            e = np.empty(rows)
-            e[:3] = target[:3, 3] - pose[:3, 3]
+            pose, jrows = rows_of(qs)
+            ex, ey, ez = tx - pose[9], ty - pose[10], tz - pose[11]
+            ep = math.sqrt(ex * ex + ey * ey + ez * ez)
             if orientation:
-                e[3:] = rotation_error(pose[:3, :3], target[:3, :3])
-            ep = float(np.linalg.norm(e[:3]))
-            eo = float(np.linalg.norm(e[3:])) if orientation else 0.0
+                wx, wy, wz = rotation_error_floats(trot, pose[:9])
+                eo = math.sqrt(wx * wx + wy * wy + wz * wz)
+                e = (ex, ey, ez, wx, wy, wz)
+            else:
+                eo = 0.0
+                e = (ex, ey, ez)
             if ep < POSITION_TOLERANCE and eo < ORIENTATION_TOLERANCE:
-                return q
+                return np.array(qs)
             err = ep + 0.2 * eo
             if it == 30 and err > 0.02:
                 return None  # stagnating far from the goal: a fresh start is cheaper
             lam = max(1e-4, lam * 0.5) if err < last else min(1.0, lam * 4)
             last = min(err, last)
-            j = jac[:rows]
-            dq = j.T @ np.linalg.solve(j @ j.T + (lam * lam) * eye, e)
-            step = float(np.max(np.abs(dq)))
-            if step > 0.5:
-                dq *= 0.5 / step
-            q = chain.clamp(q + dq)
+            j = np.array(jrows[:n])
+            a = j @ j.T
+            a.flat[diagonal] += lam * lam
+            dq = (j.T @ np.linalg.solve(a, e)).tolist()
+            step = max(map(abs, dq))
+            scale = self.STEP / step if step > self.STEP else 1.0
+            for i in range(dof):
+                v = qs[i] + dq[i] * scale
+                if wrap[i]:
+                    qs[i] = (v + math.pi) % (2 * math.pi) - math.pi
+                else:
+                    qs[i] = lower[i] if v < lower[i] else upper[i] if v > upper[i] else v
             if time.perf_counter() > deadline:
                 return None
         return None
+
+    def _limits(self) -> tuple[list, list, list]:
+        """The chain's limits as floats (clamp's, for the hot path)."""
+        cached = getattr(self, "_limits_cache", None)
+        if cached is None or cached[0] is not self.chain:
+            chain = self.chain
+            lower = [float(x) for x in np.broadcast_to(chain.lower, (chain.dof,))]
+            upper = [float(x) for x in np.broadcast_to(chain.upper, (chain.dof,))]
+            wrap = [bool(x) for x in np.broadcast_to(chain.continuous, (chain.dof,))]
+            cached = self._limits_cache = (chain, lower, upper, wrap)
+        return cached[1], cached[2], cached[3]
 
     def solve(self, target: np.ndarray, seed: np.ndarray, *, orientation: bool = True,
               timeout: float | None = None, rng: np.random.Generator | None = None,

@@ -92,6 +92,26 @@ class PinocchioIK:
                                        pin.LOCAL_WORLD_ALIGNED)
         return self.data.oMf[self.frame].homogeneous, jac[:, self.idx]
 
+    def fk_jacobian_rows(self, q):
+        pose, jac = self.fk_jacobian(np.asarray(q))
+        return (*pose[:3, :3].reshape(-1).tolist(), *pose[:3, 3].tolist()), jac.tolist()
+
+    @property
+    def lower(self):
+        return self.chain.lower
+
+    @property
+    def upper(self):
+        return self.chain.upper
+
+    @property
+    def continuous(self):
+        return self.chain.continuous
+
+    @property
+    def dof(self):
+        return self.chain.dof
+
     def clamp(self, q):
         return self.chain.clamp(q)
 
