@@ -370,7 +370,7 @@ class ForkServers:
               timeout: float) -> ForkedProcess:
         return self._route.get(node, self.full).spawn(node, argv, env, cwd, timeout)
 
-    def close(self, wait: float = 0.5) -> None:
+    def close(self, wait: float | None = None) -> None:
         self.lean.close(wait)
         self.full.close(wait)
 
@@ -397,6 +397,7 @@ class ForkServer:
             theirs.close()
         self.sock = ours
         self.stdout = self.proc.stdout
+        self.used = False  # it has forked a component
 
     def preload(self, nodes: list[str]) -> None:
         """Have the server import what these node modules import (it does so before it
@@ -436,12 +437,16 @@ class ForkServer:
         if "pid" not in reply:
             os.close(r)
             raise ForkServerError(reply.get("error", "the fork server closed its socket"))
+        self.used = True
         return ForkedProcess(int(reply["pid"]), os.fdopen(r, "rb"),
                              [sys.executable, "-P", "-m", node, *argv])
 
-    def close(self, wait: float = 0.5) -> None:
+    def close(self, wait: float | None = None) -> None:
         """Ask the server to exit (closing the socket); kill it if it has not after
-        ``wait`` seconds (0: at once, when it was never used)."""
+        ``wait`` seconds (default: 0.5 s once it has forked a component, at once before:
+        a launch that ends in a usage error must not wait for its imports)."""
+        if wait is None:
+            wait = 0.5 if self.used else 0.0
         if self.sock is not None:
             self.sock.close()
             self.sock = None
