@@ -53,6 +53,37 @@ def test_segment_distance():
     assert segment_distance((0, 0, 0), (0, 0, 0), (3, 4, 0), (3, 4, 0)) == pytest.approx(5)
 
 
+def test_the_collision_checks_frames_match_the_chains(setup):
+    """TreeFK (plain floats, every link) against the chain's numpy frames, on every link of
+    the arm, and a prismatic and a mimic joint of a URDF of its own."""
+    from plem_runtime.description.urdf_model import parse_urdf
+    from plem_runtime.motion.collision import TreeFK
+    from plem_runtime.motion.kinematics import Chain
+
+    planner, home, limits = setup
+    chain = planner.groups["arm"].chain
+    tree = TreeFK(planner.collision.model)
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        q = chain.random(rng)
+        frames = tree.frames(dict(zip(chain.names, q)))
+        for link, t in chain.frames(q).items():
+            assert frames[link] == pytest.approx(t, abs=1e-12), link
+    model, _ = parse_urdf("""<robot name="pm">
+      <link name="a"/><link name="b"/><link name="c"/>
+      <joint name="slide" type="prismatic"><parent link="a"/><child link="b"/>
+        <origin xyz="0 0 0.2" rpy="0 1.5707963 0"/><axis xyz="0 3 4"/>
+        <limit lower="0" upper="1" velocity="1" effort="1"/></joint>
+      <joint name="twin" type="revolute"><parent link="b"/><child link="c"/>
+        <origin xyz="0.1 0 0"/><mimic joint="slide"/><axis xyz="0 0 1"/>
+        <limit lower="-1" upper="1" velocity="1" effort="1"/></joint>
+    </robot>""")
+    frames = TreeFK(model).frames({"slide": 0.5, "twin": 0.9})
+    assert frames["b"][:3, 3] == pytest.approx(
+        [0.0, 0.0, 0.2] + frames["b"][:3, :3] @ np.array([0, 0.6, 0.8]) * 0.5)
+    assert frames["c"][:3, :3] == pytest.approx(frames["b"][:3, :3])  # a mimic: held at 0
+
+
 def test_named_joint_and_pose_goals(setup):
     planner, home, limits = setup
     r = planner.plan(m.PlanRequest(named_state="zero"), home)

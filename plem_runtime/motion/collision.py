@@ -117,11 +117,14 @@ def segment_distance(p1, q1, p2, q2) -> float:
 
 
 class TreeFK:
-    """Every link's frame (in the root link's frame) for a set of joint values."""
+    """Every link's frame (in the root link's frame) for a set of joint values.
+
+    In plain floats, each frame a 12-tuple (the rotation row by row, then the position):
+    with numpy 4x4 products a collision check spent 200 us here, most of an IK solve's
+    check and of a plan's waypoint checks."""
 
     def __init__(self, model: RobotModel) -> None:
         self.model = model
-        self.origins = {j.name: transform(j.xyz, j.rpy) for j in model.joints.values()}
         children: dict[str, list] = {}
         for j in model.joints.values():
             children.setdefault(j.parent, []).append(j)
@@ -133,26 +136,69 @@ class TreeFK:
                 order.append(j)
                 stack.append(j.child)
         self.order = order
+        #: per joint: (name, parent, child, origin 12-tuple, kind, unit axis); kind 0: the
+        #: joint does not move (fixed, or a mimic joint, held at 0), 1 revolute or
+        #: continuous, 2 prismatic
+        self._steps = []
+        for j in order:
+            o = transform(j.xyz, j.rpy)
+            origin = (*(float(x) for x in o[:3, :3].reshape(-1)),
+                      *(float(x) for x in o[:3, 3]))
+            kind = 0
+            axis = (0.0, 0.0, 1.0)
+            if j.type in ("revolute", "continuous", "prismatic") and j.mimic is None:
+                kind = 2 if j.type == "prismatic" else 1
+                a = np.array(j.axis, dtype=float)
+                axis = tuple(float(x) for x in a / np.linalg.norm(a))
+            self._steps.append((j.name, j.parent, j.child, origin, kind, axis))
+
+    def frames_floats(self, values: dict[str, float]) -> dict[str, tuple]:
+        out = {self.model.root_link: _IDENTITY}
+        get = values.get
+        for name, parent, child, origin, kind, (ax, ay, az) in self._steps:
+            t = _compose(out[parent], origin)
+            if kind:
+                v = get(name, 0.0)
+                if kind == 2:
+                    r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz = t
+                    t = (r00, r01, r02, r10, r11, r12, r20, r21, r22,
+                         px + (r00 * ax + r01 * ay + r02 * az) * v,
+                         py + (r10 * ax + r11 * ay + r12 * az) * v,
+                         pz + (r20 * ax + r21 * ay + r22 * az) * v)
+                else:
+                    c, sn = math.cos(v), math.sin(v)
+                    k = 1.0 - c
+                    t = _compose(t, (c + ax * ax * k, ax * ay * k - az * sn,
+                                     ax * az * k + ay * sn,
+                                     ay * ax * k + az * sn, c + ay * ay * k,
+                                     ay * az * k - ax * sn,
+                                     az * ax * k - ay * sn, az * ay * k + ax * sn,
+                                     c + az * az * k, 0.0, 0.0, 0.0))
+            out[child] = t
+        return out
 
     def frames(self, values: dict[str, float]) -> dict[str, np.ndarray]:
-        from plem_runtime.motion.kinematics import axis_rotation
+        """The same as 4x4 matrices."""
+        return {link: np.array([[t[0], t[1], t[2], t[9]], [t[3], t[4], t[5], t[10]],
+                                [t[6], t[7], t[8], t[11]], [0.0, 0.0, 0.0, 1.0]])
+                for link, t in self.frames_floats(values).items()}
 
-        out = {self.model.root_link: np.eye(4)}
-        for j in self.order:
-            t = out[j.parent] @ self.origins[j.name]
-            if j.type in ("revolute", "continuous", "prismatic"):
-                v = values.get(j.name, 0.0)
-                if j.mimic is not None:
-                    v = 0.0
-                axis = np.array(j.axis) / np.linalg.norm(j.axis)
-                m = np.eye(4)
-                if j.type == "prismatic":
-                    m[:3, 3] = axis * v
-                else:
-                    m[:3, :3] = axis_rotation(axis, v)
-                t = t @ m
-            out[j.child] = t
-        return out
+
+_IDENTITY = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+
+
+def _compose(a: tuple, b: tuple) -> tuple:
+    """The frame a * b, each a 12-tuple (rotation row by row, then position)."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8, ax, ay, az = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8, bx, by, bz = b
+    return (a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7,
+            a0 * b2 + a1 * b5 + a2 * b8,
+            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7,
+            a3 * b2 + a4 * b5 + a5 * b8,
+            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7,
+            a6 * b2 + a7 * b5 + a8 * b8,
+            a0 * bx + a1 * by + a2 * bz + ax, a3 * bx + a4 * by + a5 * bz + ay,
+            a6 * bx + a7 * by + a8 * bz + az)
 
 
 class SelfCollision:
@@ -166,18 +212,21 @@ class SelfCollision:
         self.pairs = [(a, b) for i, a in enumerate(links) for b in links[i + 1:]
                       if frozenset((a, b)) not in disabled and frozenset((a, b)) not in adjacent]
 
-    def _world(self, frames) -> dict[str, list[tuple]]:
+    def _world(self, frames: dict[str, tuple]) -> dict[str, list[tuple]]:
+        """Each link's capsules in the root frame (``frames`` from frames_floats)."""
         out = {}
         for link, caps in self.caps.items():
-            t = frames[link]
-            r, p = t[:3, :3], t[:3, 3]
-            out[link] = [(tuple(r @ np.array(c.a) + p), tuple(r @ np.array(c.b) + p), c.radius)
-                         for c in caps]
+            r0, r1, r2, r3, r4, r5, r6, r7, r8, px, py, pz = frames[link]
+            out[link] = [((r0 * a0 + r1 * a1 + r2 * a2 + px, r3 * a0 + r4 * a1 + r5 * a2 + py,
+                           r6 * a0 + r7 * a1 + r8 * a2 + pz),
+                          (r0 * b0 + r1 * b1 + r2 * b2 + px, r3 * b0 + r4 * b1 + r5 * b2 + py,
+                           r6 * b0 + r7 * b1 + r8 * b2 + pz), c.radius)
+                         for c in caps for (a0, a1, a2), (b0, b1, b2) in ((c.a, c.b),)]
         return out
 
     def colliding_pairs(self, values: dict[str, float], first_only: bool = False
                         ) -> list[tuple[str, str]]:
-        world = self._world(self.fk.frames(values))
+        world = self._world(self.fk.frames_floats(values))
         hits = []
         for a, b in self.pairs:
             for pa, qa, ra in world[a]:
