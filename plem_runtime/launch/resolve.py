@@ -240,7 +240,11 @@ def _components(args: LaunchArgs, description, res: Resolution,
         from plem_runtime.description.kinematics_config import KDL_SOLVER
         from plem_runtime.plugins import KINEMATICS_GROUP, installed
 
-        solvers = {KDL_SOLVER, *installed(KINEMATICS_GROUP)}
+        named = {p.kinematics_solver for p in description.kinematics.groups.values()}
+        # the entry points only for a solver of a plugin's (their scan took 40 ms of every
+        # launch of a package that names KDL, as nearly all do)
+        solvers = {KDL_SOLVER, *installed(KINEMATICS_GROUP)} if named - {KDL_SOLVER} else \
+            {KDL_SOLVER}
         for group, params in description.kinematics.groups.items():
             if params.kinematics_solver not in solvers:
                 raise PlemError(
