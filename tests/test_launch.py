@@ -103,6 +103,20 @@ def test_missing_controllers_yaml_is_generated_and_the_package_untouched(tmp_pat
     assert not (pkg / "config" / "controllers.yaml").exists()
 
 
+def test_a_kinematics_solver_that_is_not_installed_stops_the_launch(tmp_path, make_pkg):
+    """KDL needs no entry-point scan; any other solver is looked up, and one that is not
+    installed is a WHAT/WHY/HOW before anything starts."""
+    pkg = make_pkg(files={"config/kinematics.yaml": (
+        "arm:\n  kinematics_solver: my_ik/NoSuchPlugin\n  kinematics_solver_timeout: 0.05\n")})
+    proc = run_plem_launch("--print", f"description_package:={pkg}",
+                           env=clean_env(PLEM_LAUNCH_ROOT=str(tmp_path / "root")))
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "Kinematics solver 'my_ik/NoSuchPlugin' (group 'arm') is not installed" in \
+        proc.stderr
+    assert "kdl_kinematics_plugin/KDLKinematicsPlugin" in proc.stderr  # the installed one
+    assert "Traceback" not in proc.stderr
+
+
 def test_print_starts_nothing(tmp_path):
     env = clean_env(PLEM_LAUNCH_ROOT=str(tmp_path / "root"))
     proc = run_plem_launch("--print", "robot_type:=indyrp2", env=env)
