@@ -165,6 +165,32 @@ def test_a_server_with_threads_refuses_to_fork(tmp_path):
         assert launch.stop(signal.SIGINT) == 0, launch.text
 
 
+#: A library that hangs as it is imported (a vendor SDK waiting for its hardware): the
+#: server preloading it never answers the spawns behind it.
+HANGING_LIB = "import time\ntime.sleep(3600)\n"
+HANGING_NODE = "import my_hanging_lib  # noqa\n" + component_node("hanging")
+HANGING_LAUNCH = BROKEN_LAUNCH.replace('"broken"', '"hanging"').replace(
+    "my_broken", "my_hanging").replace("cannot import", "hangs in its imports")
+
+
+def test_a_stop_while_a_server_hangs_in_an_import_is_prompt(tmp_path):
+    """The supervisor waits for a spawn's answer in slices, watching for the stop: a Ctrl-C
+    ends the wait (the reason says so, not the 20 s timeout's "no answer"), the component
+    is never started, and nothing is left behind."""
+    launch_file, env = user_component(tmp_path, "my_hanging", HANGING_NODE, HANGING_LAUNCH)
+    (tmp_path / "site" / "my_hanging_lib.py").write_text(HANGING_LIB)
+    launch = Launch(tmp_path, str(launch_file), env=env)
+    launch.wait_line("controller_manager: stopped -> starting")  # waiting on the server
+    supervisor = launch.proc.pid
+    code = launch.stop(signal.SIGINT)
+    assert "not started: the fork server did not answer: plem-launch is stopping" in \
+        launch.text
+    assert "Traceback" not in launch.text
+    assert code == 0, launch.text
+    wait_for(lambda: not servers_of(supervisor) and not node_pids(str(launch.root)),
+             timeout=15, what="the components and both fork servers to exit")
+
+
 def test_top_level_imports_reads_the_source_and_leaves_nodes_out(tmp_path, monkeypatch):
     (tmp_path / "my_probe.py").write_text(
         "from __future__ import annotations\nimport json, os.path\n"

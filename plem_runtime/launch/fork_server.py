@@ -44,6 +44,7 @@ import importlib
 import importlib.util
 import json
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -366,9 +367,9 @@ class ForkServers:
     def alive(self, node: str) -> bool:
         return self._route.get(node, self.full).alive
 
-    def spawn(self, node: str, argv: list[str], env: dict, cwd: str,
-              timeout: float) -> ForkedProcess:
-        return self._route.get(node, self.full).spawn(node, argv, env, cwd, timeout)
+    def spawn(self, node: str, argv: list[str], env: dict, cwd: str, timeout: float,
+              cancel=None) -> ForkedProcess:
+        return self._route.get(node, self.full).spawn(node, argv, env, cwd, timeout, cancel)
 
     def close(self, wait: float | None = None) -> None:
         self.lean.close(wait)
@@ -413,10 +414,13 @@ class ForkServer:
     def alive(self) -> bool:
         return self.sock is not None and self.proc.poll() is None
 
-    def spawn(self, node: str, argv: list[str], env: dict, cwd: str,
-              timeout: float) -> ForkedProcess:
+    def spawn(self, node: str, argv: list[str], env: dict, cwd: str, timeout: float,
+              cancel=None) -> ForkedProcess:
         """Start ``node`` with ``argv`` in ``cwd``; raises ForkServerError when the server
-        cannot (the caller starts it with Popen instead)."""
+        cannot, or does not answer within ``timeout`` (it may still be importing: a
+        module that hangs as it is imported), or when ``cancel`` (an Event: the launch is
+        stopping) is set meanwhile. The server is then closed, and the caller starts the
+        component with Popen instead."""
         if not self.alive:
             raise ForkServerError("the fork server is not running")
         r, w = os.pipe()
@@ -425,10 +429,16 @@ class ForkServer:
         try:
             self.sock.settimeout(timeout)
             socket.send_fds(self.sock, [request], [w])
+            deadline = time.monotonic() + timeout
+            while not select.select([self.sock], [], [], 0.1)[0]:
+                if cancel is not None and cancel.is_set():
+                    raise TimeoutError("plem-launch is stopping")
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"no answer in {timeout:g} s (still importing?)")
             reply = json.loads(self.sock.recv(MAX_MESSAGE) or b"{}")
         except (OSError, ValueError) as exc:
             os.close(r)
-            self.close()
+            self.close(wait=0)
             raise ForkServerError(f"the fork server did not answer: {exc}") from None
         finally:
             # only while asking: a component's own orphans go to init, as under Popen

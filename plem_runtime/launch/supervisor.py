@@ -90,6 +90,10 @@ EDGES = {
 }
 
 
+class _Stopping(Exception):
+    """A component's start given up because the launch is stopping."""
+
+
 class TransitionError(RuntimeError):
     pass
 
@@ -337,8 +341,11 @@ class Supervisor:
         if self.forks is not None and self.forks.alive(comp.node):
             try:
                 comp.proc = self.forks.spawn(comp.node, cmd[4:], env, cwd,
-                                             timeout=comp.policy.ready_timeout)
+                                             timeout=comp.policy.ready_timeout,
+                                             cancel=self.stop_event)
             except ForkServerError as exc:
+                if self.stop_event.is_set():
+                    raise _Stopping(str(exc)) from None  # no fresh process to stop at once
                 self.log("plem_launch", f"WARNING: {exc}; {comp.name} starts as a fresh "
                                         "process")
         elif self.forks is not None and comp.node not in self._fresh:
@@ -363,7 +370,12 @@ class Supervisor:
 
     def _start(self, comp: Component, reason: str) -> None:
         comp.transition(State.STARTING, reason, self.log)
-        self._spawn(comp)
+        try:
+            self._spawn(comp)
+        except _Stopping as why:
+            comp.proc = None
+            comp.transition(State.STOPPED, f"not started: {why}", self.log)
+            return
         self.log("plem_launch", f"INFO: {comp.name}: started, pid {comp.pid}")
 
     def _kill(self, comp: Component) -> None:
@@ -465,6 +477,8 @@ class Supervisor:
             if not comp.enabled or comp.state in (State.UNAVAILABLE, State.FAILED,
                                                   State.STOPPING):
                 continue
+            if comp.state in (State.STOPPED, State.BACKOFF) and self.stop_event.is_set():
+                continue  # stopping: nothing starts any more
             if comp.state is State.STOPPED:
                 if self._may_start(comp):
                     self._start(comp, "dependencies running"
