@@ -211,8 +211,10 @@ def test_play_a_bag_and_a_jsonl_recording(robot, tmp_path):
         sub.undeclare()
         assert r.returncode == 0, r.stdout + r.stderr
         assert "SUCCESSFUL" in r.stdout
-        # the arm went where the recording went (through the controller), and is back
-        assert min(seen) == pytest.approx(lowest, abs=0.01)
+        # the arm went where the recording went (through the controller), and is back:
+        # within 0.02 rad of its extreme (a 0.3 rad move; the tracking error at the played
+        # speed was 0.009 rad on a quiet machine, 0.0106 in a slow full run)
+        assert min(seen) == pytest.approx(lowest, abs=0.02)
         end = client.joint_state().position
         assert end == pytest.approx(start, abs=1e-3)
 
