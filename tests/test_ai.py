@@ -246,49 +246,6 @@ def test_after_a_rejected_goal_the_next_starts_on_the_running_one():
         r._worker.shutdown()
 
 
-def test_a_goal_too_late_to_join_is_planned_again_further_ahead(monkeypatch):
-    """The controller refuses a goal whose joining segment came too late; each new plan
-    joins further ahead (LEAD, 4x, 16x), so that a round trip slower than the lead again
-    does not lose the chunk: three refusals in a row lost ten actions beside a CPU hog."""
-    import time
-    import types
-
-    import plem_runtime.ai.runner as runner
-    from plem_runtime.ai.runner import LEAD, Runner
-    from plem_runtime.control.trajectory import JOIN_SEGMENT
-
-    frozen = time.time()  # the runner's clock stands still: the leads are exact
-    clock = types.SimpleNamespace(**{k: getattr(time, k) for k in dir(time)
-                                     if not k.startswith("_")})
-    clock.time = lambda: frozen
-    monkeypatch.setattr(runner, "time", clock)
-
-    class Controller:  # refuses the first two as too late to join
-        def __init__(self):
-            self.stamps = []
-
-        def request(self, spec, goal, **fields):
-            self.stamps.append(goal.stamp)
-            if len(self.stamps) < 3:
-                return m.GoalReply(accepted=False, goal_id="", reason=(
-                    f"segment {JOIN_SEGMENT}, joint 'j0': acceleration 5.8 exceeds the "
-                    "limit 5.2 (slow the trajectory down)"))
-            return m.GoalReply(accepted=True, goal_id="g", reason="")
-
-    bus = Controller()
-    r = Runner(bus, JOINTS, policy=None, policy_name="t", request=m.AiStartRequest(policy="t"))
-    try:
-        r.js = m.JointState(stamp=frozen, name=NAMES, position=[0.0] * 3, velocity=[0.0] * 3,
-                            effort=[0.0] * 3)
-        r.queue = [(frozen + (k + 1) * DT, [0.02 * (k + 1)] * 3) for k in range(20)]
-        assert r._send(frozen)
-        assert r.late_goals == 2 and r.rejected == {}
-        assert [s - frozen for s in bus.stamps] == pytest.approx([LEAD, 4 * LEAD, 16 * LEAD],
-                                                            abs=1e-6)
-    finally:
-        r._worker.shutdown()
-
-
 def test_stream_that_would_leave_the_range_brakes_inside_it():
     s = Streamer(JOINTS)
     start = ([1.9, 0.0, 0.0], [1.5, 0.0, 0.0], [0.0] * 3)

@@ -371,13 +371,9 @@ class Runner:
         """Stream the queue as one goal joined to the running one. A goal the controller
         refuses because it came too late to join (its points already past, or the joining
         segment from where the controller now is too steep: this process was held up
-        between planning and the reply) is planned again from a fresh time, twice at most,
-        each time joining further ahead (LEAD, then 4x and 16x it): on a busy machine the
-        round trip to the controller can outlast the lead again and again (seen: three
-        refusals in a row beside a CPU hog, the whole chunk lost)."""
+        between planning and the reply) is planned again from a fresh time, twice at most."""
         for attempt in range(3):
-            reply = self._send_once(now if attempt == 0 else time.time(),
-                                    LEAD * 4 ** attempt)
+            reply = self._send_once(now if attempt == 0 else time.time())
             if reply is None:
                 return False
             if reply.accepted:
@@ -391,19 +387,19 @@ class Runner:
         self.rejected["controller"] = self.rejected.get("controller", 0) + len(self.queue)
         return False
 
-    def _send_once(self, now: float, lead: float = LEAD) -> m.GoalReply | None:
+    def _send_once(self, now: float) -> m.GoalReply | None:
         plan = self.plan
-        if plan is not None and not self.goal_done and now + lead < plan.end:
-            t0 = plan.grid_time(now + lead)
+        if plan is not None and not self.goal_done and now + LEAD < plan.end:
+            t0 = plan.grid_time(now + LEAD)
             start = plan.state_at(t0)
         elif plan is not None and not self.goal_done:  # resting at the end of the last goal
-            t0 = now + lead
+            t0 = now + LEAD
             start = (plan.state_at(plan.end)[0], [0.0] * len(self.names),
                      [0.0] * len(self.names))
         else:
             js = self.js
             current = dict(zip(js.name, js.position))
-            t0 = now + lead
+            t0 = now + LEAD
             start = ([current[n] for n in self.names], [0.0] * len(self.names),
                      [0.0] * len(self.names))
         self._planned_at = time.time()
