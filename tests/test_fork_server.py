@@ -206,3 +206,18 @@ def test_wanted_only_when_plem_launch_starts_several_components():
     assert wanted([]) and wanted(["robot_type:=indyrp2", "start:=ordered"])
     for flag in ("--print", "--help", "--version", "--only=rt_driver", "--only=router"):
         assert not wanted([flag, "robot_type:=indyrp2"]), flag
+
+
+def test_no_fork_server_to_be_had_is_no_traceback(monkeypatch, capsys):
+    """When the servers cannot start (no process or socket to spare), plem-launch goes on
+    without them; here it reaches the usage error, WHAT/WHY/HOW and exit 2."""
+    import plem_runtime.launch.fork_server as fork_server
+    from plem_runtime.cli import launch_command
+
+    def refuse():
+        raise OSError(24, "Too many open files")
+
+    monkeypatch.setattr(fork_server, "ForkServers", refuse)
+    assert launch_command.main(["no_such_argument:=1"]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_argument" in err and "Traceback" not in err

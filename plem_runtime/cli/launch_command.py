@@ -26,7 +26,12 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     from plem_runtime.launch.fork_server import ForkServers, wanted
 
-    forks = ForkServers() if wanted(argv) else None
+    forks = None
+    if wanted(argv):
+        try:
+            forks = ForkServers()
+        except OSError:  # no process or socket to spare: every component starts fresh
+            forks = None
     try:
         from plem_runtime.cli import launch_run
 

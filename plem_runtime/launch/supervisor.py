@@ -327,8 +327,8 @@ class Supervisor:
         # -P: the working directory is never on sys.path, so a checkout or any folder the
         # user started plem-launch in cannot shadow the installed code; the child works in
         # the launch folder, so a relative path in the user's shell changes nothing either.
-        cmd = [sys.executable, "-P", "-m", comp.node, "--plan",
-               str(self.plan_file)]
+        argv = ["--plan", str(self.plan_file)]
+        cmd = [sys.executable, "-P", "-m", comp.node, *argv]
         # The child inherits this thread's signal mask (or the fork server's, which was
         # started the same way): SIGINT stays blocked until its stop
         # handlers exist (node_runtime.install_stop_handlers unblocks it). A Ctrl-C or a
@@ -340,7 +340,7 @@ class Supervisor:
         comp.proc = None
         if self.forks is not None and self.forks.alive(comp.node):
             try:
-                comp.proc = self.forks.spawn(comp.node, cmd[4:], env, cwd,
+                comp.proc = self.forks.spawn(comp.node, argv, env, cwd,
                                              timeout=comp.policy.ready_timeout,
                                              cancel=self.stop_event)
             except ForkServerError as exc:

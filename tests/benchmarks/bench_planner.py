@@ -96,21 +96,10 @@ class PinocchioIK:
         pose, jac = self.fk_jacobian(np.asarray(q))
         return (*pose[:3, :3].reshape(-1).tolist(), *pose[:3, 3].tolist()), jac.tolist()
 
-    @property
-    def lower(self):
-        return self.chain.lower
-
-    @property
-    def upper(self):
-        return self.chain.upper
-
-    @property
-    def continuous(self):
-        return self.chain.continuous
-
-    @property
-    def dof(self):
-        return self.chain.dof
+    def __getattr__(self, name):  # lower, upper, continuous, dof: the chain's
+        if name == "chain":
+            raise AttributeError(name)
+        return getattr(self.chain, name)
 
     def clamp(self, q):
         return self.chain.clamp(q)
