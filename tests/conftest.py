@@ -278,10 +278,12 @@ class Node:
 
 
 def robot_name(request) -> str:
-    """A robot name unique to the test (segments and keys never collide between tests)."""
+    """A robot name unique to the test (segments and keys never collide between tests).
+    PLEM_TEST_SALT gives two checkouts that run the suite at once their own names."""
     import hashlib
 
-    return "t" + hashlib.sha1(request.node.nodeid.encode()).hexdigest()[:10]
+    salt = os.environ.get("PLEM_TEST_SALT", "")
+    return "t" + hashlib.sha1((salt + request.node.nodeid).encode()).hexdigest()[:10]
 
 
 class Launch:
