@@ -33,13 +33,20 @@ class Recording(SimulatedArm):
 
 
 class Rig:
-    def __init__(self, name, **config):
+    """``restore``: the simulated arm stands there before the driver starts (a driver
+    restarted on an arm that is not at the start pose)."""
+
+    def __init__(self, name, restore=None, **config):
         self.seg = Segment.create(name, 6, 1000.0)
         self.client = Segment.attach(name, 6)
         self.backend = Recording(JOINTS)
+        if restore is not None:
+            self.backend.restore(restore)
         self.driver = RtDriver(RtDriverConfig(**config), JOINTS, self.seg, self.backend)
         self.t = 1_000_000_000
         self.seq = 0
+        self.path: list[list[float]] = []  # where the arm was after each cycle
+        self.hand: list[float] | None = None  # rad per cycle a hand moves each joint by
 
     def cycle(self, n=1, command=None, heartbeat=True):
         for _ in range(n):
@@ -51,7 +58,11 @@ class Rig:
                                           [0.0] * 6, [0.0] * 6)
             if heartbeat:
                 self.client.beat_controller(self.t)
+            if self.hand is not None:
+                for i, step in enumerate(self.hand):
+                    self.backend.p[i] += step
             self.driver.cycle(self.t, self.t / 1e9)
+            self.path.append(list(self.backend.p))
 
     def mode(self, mode, reset=False):
         import threading
@@ -73,8 +84,8 @@ class Rig:
 def rig(request):
     rigs = []
 
-    def make(**config):
-        r = Rig(robot_name(request) + str(len(rigs)), **config)
+    def make(restore=None, **config):
+        r = Rig(robot_name(request) + str(len(rigs)), restore, **config)
         rigs.append(r)
         return r
     yield make
@@ -397,3 +408,107 @@ def test_a_mode_request_that_timed_out_never_applies_later(rig):
     r.cycle(50)  # the loop runs again: the withdrawn request is dropped
     assert r.driver.modes.mode is RobotMode.BRAKED
     assert r.mode(RobotMode.TRAJECTORY) == (True, "")  # a live request still works
+
+
+# --- no mode entry moves the arm ----------------------------------------------------------
+POSE = [0.4, -0.5, -1.1, 0.3, -1.2, 0.6]  # not the start pose, not zero
+B, T, F, E = RobotMode.BRAKED, RobotMode.TRAJECTORY, RobotMode.FREEDRIVE, RobotMode.ESTOP
+NAN_FAULT, COMM_FAULT = "nan", "comm"
+CHAINS = {
+    "B>T>B": [T, B],
+    "B>F>B": [F, B],
+    "B>T>F>T>B": [T, F, T, B],
+    "B>F>T>F>B": [F, T, F, B],
+    "B>E>reset": [E, (B, True)],
+    "T>E>reset>T": [T, E, (B, True), T],
+    "F>E>reset>F": [F, E, (B, True), F],
+    "T>fault>reset>T>B": [T, NAN_FAULT, (B, True), T, B],
+    "F>comm lost>reset>F": [F, COMM_FAULT, (B, True), F],
+}
+
+
+def arm(rig, kind):
+    """A driver on a fresh arm (at the start pose), a restarted one (the arm elsewhere),
+    or one whose arm a hand moved in FREEDRIVE (then BRAKED); returns it and where the arm
+    is now."""
+    if kind == "restarted":
+        r = rig(restore=POSE)
+    else:
+        r = rig()
+    r.cycle(20)
+    if kind == "moved":
+        assert r.mode(F)[0]
+        r.hand = [0.0, 0.0003, 0.0, -0.0003, 0.0, 0.0]  # 0.3 rad/s on joints 1 and 3
+        r.cycle(1000)
+        r.hand = None
+        r.cycle(200)
+        assert r.mode(B)[0]
+        r.cycle(200)
+    return r, list(r.backend.p)
+
+
+def assert_stayed(r, where, since=0):
+    worst = max(abs(p - w) for row in r.path[since:] for p, w in zip(row, where))
+    assert worst < 1e-3, f"the arm moved {worst:.4f} rad"
+    for sent, hold in r.backend.sent[since:]:
+        if not hold:
+            assert max(abs(p - w) for p, w in zip(sent, where)) < 1e-3, (sent, where)
+
+
+@pytest.mark.parametrize("chain", list(CHAINS))
+@pytest.mark.parametrize("kind", ["fresh", "restarted", "moved"])
+def test_no_mode_entry_moves_the_arm(rig, kind, chain):
+    """A mode switch once drove joints 2 and 4 of a fresh arm from -1.57 rad to 0 in 1.5 s
+    (set_mode FREEDRIVE from BRAKED): the limiter started at zero and was seeded from the
+    measured state only on entering TRAJECTORY. Every entry, from every mode, on a fresh,
+    restarted and moved arm: the arm stays within 1e-3 rad of where it was."""
+    r, where = arm(rig, kind)
+    since = len(r.path)
+    sent_since = len(r.backend.sent)
+    for step in CHAINS[chain]:
+        if step == NAN_FAULT:
+            r.cycle(1, command=[math.nan] * 6)
+            assert r.driver.modes.mode is RobotMode.FAULT
+        elif step == COMM_FAULT:
+            r.backend.inject("communication_loss")
+            r.cycle(5)
+            assert r.driver.modes.fault is FaultCode.COMMUNICATION_LOSS
+            r.backend.inject("clear")
+        else:
+            mode, reset = step if isinstance(step, tuple) else (step, False)
+            assert r.mode(mode, reset) == (True, ""), (step, r.driver.modes.fault_text)
+        r.cycle(400)
+    assert r.driver.modes.fault is FaultCode.NONE or chain.endswith("reset"), \
+        r.driver.modes.fault_text
+    r.path, r.backend.sent = r.path[since:], r.backend.sent[sent_since:]
+    assert_stayed(r, where)
+
+
+def test_freedrive_follows_the_hand_and_never_pulls_back(rig):
+    """In FREEDRIVE the arm is moved by hand: the command follows the measured arm, never a
+    stale target, and where the hand lets go the arm stays."""
+    r = rig(restore=POSE)
+    r.cycle(20)
+    assert r.mode(F)[0]
+    r.hand = [0.0004, 0.0, 0.0, 0.0, 0.0, -0.0004]
+    r.cycle(500)
+    r.hand = None
+    where = list(r.backend.p)
+    assert abs(where[0] - POSE[0] - 0.2) < 0.01  # the hand moved it 0.2 rad
+    r.path, r.backend.sent = [], []
+    r.cycle(1000)
+    assert_stayed(r, where)
+    assert not r.backend.sent[-1][1]  # brakes off: still free to move by hand
+    assert r.driver.modes.fault is FaultCode.NONE
+
+
+def test_a_braked_joint_that_moves_is_a_following_error(rig):
+    """The following-error check watches the output in every mode, not only in TRAJECTORY:
+    a joint that slips while the brakes hold it (pushed slowly, no encoder jump) faults."""
+    r = rig(following_error=0.05, following_error_ms=50)
+    r.cycle(50)
+    assert r.driver.modes.mode is B and r.backend.sent[-1][1]
+    r.hand = [0.0, 0.0002, 0.0, 0.0, 0.0, 0.0]  # 0.2 rad/s past the brakes
+    r.cycle(600)
+    assert r.driver.modes.fault is FaultCode.FOLLOWING_ERROR, r.driver.modes.fault_text
+    assert "joint1" in r.driver.modes.fault_text or JOINTS[1].name in r.driver.modes.fault_text

@@ -308,3 +308,27 @@ def _attach(robot):
         return Segment.attach(robot, 6)
     except IpcError:
         return None
+
+
+def test_freedrive_on_a_fresh_driver_leaves_the_arm_where_it_is(robot, router):
+    """On a fresh driver, set_mode FREEDRIVE from BRAKED drove joints 2 and 4 from -1.57 rad
+    to 0 within 1.5 s (the limiter started at zero). Over processes: the arm stays put while
+    the driver runs 1.5 s of FREEDRIVE, then BRAKED again."""
+    with Bus.open(robot, connect=[router]) as bus, driver(robot, router) as node:
+        node.wait_line("RT driver running")
+        col = Collector(bus.session, keys.key(keys.JOINT_STATES, robot))
+        js_key = keys.key(keys.JOINT_STATES, robot)
+        wait_for(lambda: col.of(js_key), what="joint_states")
+        start = col.latest(js_key, m.JointState)
+        reply = bus.request(keys.SET_MODE, m.SetModeRequest(mode=m.RobotMode.FREEDRIVE))
+        assert reply.accepted, reply.reason
+        after = len(col.of(js_key))
+        first = start.cycle
+        wait_for(lambda: (s := col.latest(js_key, m.JointState)) and s.cycle > first + 1500,
+                 what="1.5 s of FREEDRIVE")
+        samples = [m.decode(b, m.JointState) for _, _, b in col.of(js_key)[after:]]
+        worst = max(abs(p - q) for s in samples for p, q in zip(s.position, start.position))
+        assert worst < 1e-3, f"the arm moved {worst:.4f} rad in FREEDRIVE"
+        reply = bus.request(keys.SET_MODE, m.SetModeRequest(mode=m.RobotMode.BRAKED))
+        assert reply.accepted, reply.reason
+        col.close()

@@ -91,6 +91,10 @@ class RtDriver:
         self.velocity = [0.0] * n
         self.effort = [0.0] * n
         self.output = list(self.measured)
+        #: the stream sent last did not drive the arm (brakes on, FREEDRIVE, the start, a
+        #: communication loss): the next one that does starts from the measured state
+        self._from_arm = True
+        self._seeded = False  # the limiter and output have met the measured state once
         self.cycle_count = 0
         self.watchdog_holding = False
         self.watchdog_trips = 0
@@ -113,6 +117,8 @@ class RtDriver:
         self._watchdog_ns = int(config.watchdog_ms * 1e6)
         self._follow_ns = int(config.following_error_ms * 1e6)
         self.changed = threading.Event()  # set when mode/fault/acceptance changes
+        self._set_compliant = getattr(backend, "set_compliant", None)
+        self._compliant = False
 
     # faults ---------------------------------------------------------------------------------
     def _fault(self, code: FaultCode, text: str) -> None:
@@ -134,17 +140,41 @@ class RtDriver:
                                 f"{elapsed * 1e3:.1f} ms (at most {vmax:g} rad/s)")
         self._prev_measured = list(self.measured)
         self._prev_read_ns = now_ns
-        if self.modes.mode is RobotMode.TRAJECTORY:
-            for i, (p, c) in enumerate(zip(self.measured, self.output)):
-                if abs(p - c) > self.config.following_error:
-                    if not self._follow_since[i]:
-                        self._follow_since[i] = now_ns
-                    elif now_ns - self._follow_since[i] > self._follow_ns:
-                        self._fault(FaultCode.FOLLOWING_ERROR,
-                                    f"{self.joints[i].name} is {p - c:+.3f} rad from its "
-                                    f"command for {self.config.following_error_ms:g} ms")
-                else:
-                    self._follow_since[i] = 0
+        # in every mode: a joint that leaves its command (a stuck joint, a brake that slips)
+        # is a fault; in FREEDRIVE the command is the arm itself
+        limit = self.config.following_error
+        for i, (p, c) in enumerate(zip(self.measured, self.output)):
+            if abs(p - c) > limit:
+                if not self._follow_since[i]:
+                    self._follow_since[i] = now_ns
+                elif now_ns - self._follow_since[i] > self._follow_ns:
+                    self._fault(FaultCode.FOLLOWING_ERROR,
+                                f"{self.joints[i].name} is {p - c:+.3f} rad from its "
+                                f"command for {self.config.following_error_ms:g} ms "
+                                f"(in {self.modes.mode.value})")
+            else:
+                self._follow_since[i] = 0
+
+    def _compliance(self, on: bool) -> None:
+        """Tell the backend to let go (FREEDRIVE) or to servo again. A backend that fails
+        to is a COMMUNICATION_LOSS fault: FREEDRIVE ends, and the arm is braked."""
+        self._compliant = on
+        if self._set_compliant is None or not self._comm_ok:
+            return
+        try:
+            self._set_compliant(on)
+        except BackendError as exc:
+            self._fault(FaultCode.COMMUNICATION_LOSS, f"set_compliant({on}): {exc}")
+            self._comm_ok = False
+
+    def _seed(self) -> None:
+        """Start the stream at rest where the arm is: at the first read, after a
+        communication loss, and whenever the brakes come off or FREEDRIVE ends (so that no
+        mode entry, on a fresh, restarted or hand-moved arm, moves it)."""
+        self.limiter.reset(self.measured)
+        self.output = list(self.measured)
+        self._follow_since = [0] * len(self.joints)
+        self._seeded = True
 
     # mode requests (from other threads) -------------------------------------------------------
     def request_mode(self, mode: RobotMode, reset: bool, timeout: float = 2.0
@@ -177,16 +207,22 @@ class RtDriver:
             # settled); BRAKED brakes what is left within the limits, then the brakes go on
             stopped = all(abs(v) < STOPPED_VELOCITY for v in self.limiter.v) and \
                 all(abs(v) < STOPPED_VELOCITY for v in self.velocity)
+            if req.mode is RobotMode.FREEDRIVE and self._set_compliant is None and \
+                    before is not RobotMode.FREEDRIVE:
+                req.accepted, req.reason = False, (
+                    f"the backend {type(self.backend).__name__} has no compliant mode "
+                    "(set_compliant): FREEDRIVE needs an arm that can be moved by hand")
+                req.done.set()
+                continue
             req.accepted, req.reason = self.modes.request(req.mode, reset=req.reset,
                                                           stopped=stopped)
             after = self.modes.mode
             if after is not before:
                 log.info("mode %s -> %s", before.value, after.value)
                 if after is RobotMode.TRAJECTORY:
-                    # commands start from where the arm is; older commands are stale, and
-                    # the watchdog gives the controller watchdog_ms from now to send one
-                    self.limiter.reset(self.measured)
-                    self.output = list(self.measured)
+                    # older commands are stale, and the watchdog gives the controller
+                    # watchdog_ms from now to send one (the stream itself starts from the
+                    # arm: see cycle)
                     self._last_seq = self.cmd.sequence
                     self._last_seq_ns = self._now_ns
                     self._awaiting_first = True
@@ -202,7 +238,11 @@ class RtDriver:
             self.measured, self.velocity, self.effort = \
                 state.position, state.velocity, state.effort
             if not self._comm_ok:
+                # the stream ran on without the arm meanwhile: it means nothing now
                 log.warning("backend communication restored")
+                self._seed()
+            elif not self._seeded:
+                self._seed()  # the driver's first read: the arm is wherever it is
             self._comm_ok = True
         except BackendError as exc:
             if self._comm_ok:
@@ -238,15 +278,25 @@ class RtDriver:
         self._write_state(now_ns, wall, flags)
         self._apply_requests()
         mode = self.modes.mode
-        hold = True
-        if mode is RobotMode.TRAJECTORY:
-            out = self._trajectory(now_ns)
-            hold = False
-        elif mode is RobotMode.BRAKED and self.limiter.at_rest:
-            out = self.output
-        else:  # BRAKED while still moving, FREEDRIVE, FAULT, ESTOP: brake to rest, hold
-            out = self.limiter.step_stop()
-            hold = self.limiter.at_rest and mode is not RobotMode.FREEDRIVE
+        if (mode is RobotMode.FREEDRIVE) is not self._compliant:
+            self._compliance(mode is RobotMode.FREEDRIVE)
+        if mode is RobotMode.FREEDRIVE:
+            # a compliant arm moved by hand: the command is the arm, never a stale target
+            if not self._from_arm:
+                self.limiter.reset(self.measured)
+            out, hold = list(self.measured), False
+            self._from_arm = True
+        else:
+            if self._from_arm and (mode is RobotMode.TRAJECTORY or not self.limiter.at_rest):
+                self._seed()  # the brakes come off (or FREEDRIVE ends): from where it is
+            if mode is RobotMode.TRAJECTORY:
+                out, hold = self._trajectory(now_ns), False
+            elif self.limiter.at_rest:  # BRAKED, FAULT, ESTOP at rest: brakes on
+                out, hold = self.output, True
+            else:  # BRAKED while still moving, FAULT, ESTOP: brake to rest, then hold
+                out = self.limiter.step_stop()
+                hold = self.limiter.at_rest
+            self._from_arm = hold
         self.output = out
         if self._comm_ok:
             try:

@@ -8,6 +8,15 @@ A backend has four calls, made from the RT loop only::
     write_command(position, hold)   the safe command of this cycle; hold=True means brakes on
     disconnect()                    on every exit path
 
+and one optional call, for FREEDRIVE (hand-guiding)::
+
+    set_compliant(on)               True: let the arm be moved by hand (gravity
+                                    compensated, no position servo); False: servo again
+
+A backend without ``set_compliant`` refuses FREEDRIVE (the driver says why): a stiff position
+servo commanded its own measured position cannot be moved by hand, and one with velocity
+feedforward runs away with the hand.
+
 Backends register under the entry-point group ``plem.backends``; ``sim`` is the simulated
 arm shipped here. A real robot (EtherCAT, a vendor SDK) plugs in the same way::
 

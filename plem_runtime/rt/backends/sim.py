@@ -9,7 +9,11 @@ saturated at the acceleration limit overshoots a large error (a command that jum
 stall of the loop) and settles into a limit cycle of about ``v^2 / a`` (measured: +-0.65 rad
 on an FR3 joint, forever). For small errors the two laws are the same. The
 effort is an estimate, ``inertia * acceleration + damping * velocity``. With ``hold`` (brakes
-on) the joints stop where they are.
+on) the joints stop where they are. Compliant (``set_compliant(True)``, FREEDRIVE) the
+servo lets go: the arm is gravity-compensated and moved only from outside (a hand; tests move
+``p``), its velocity measured from the position change between reads. A servo that kept its
+velocity feedforward while commanded its own measured position would run away with the hand
+(measured: a 0.2 rad push became 0.85 rad and kept going).
 
 Faults can be injected for tests (``inject``): a joint that stops following (``stuck_joint``),
 an encoder jump (``encoder_jump``), or a communication loss (``communication_loss``: every
@@ -43,6 +47,8 @@ class SimulatedArm:
         self.cmd = list(self.p)
         self.cmd_v = [0.0] * n
         self.hold = True
+        self.compliant = False
+        self._read_p = list(self.p)  # positions at the last read (compliant velocity)
         self.t = None
         self.inertia = [max(0.2, 1.5 - 0.2 * i) for i in range(n)]
         self.damping = 2.0
@@ -52,6 +58,13 @@ class SimulatedArm:
         self.connected = False
         #: The driver's cycle (s): commands are one cycle apart, for the velocity feedforward.
         self.period = float((params or {}).get("period", 0.001))
+
+    def set_compliant(self, on: bool) -> None:
+        """FREEDRIVE: let the arm be moved by hand (True), or servo again (False, from
+        wherever the hand left it: the driver's next command is that position)."""
+        self.compliant = bool(on)
+        self.cmd = list(self.p)
+        self.cmd_v = [0.0] * len(self.p)
 
     def restore(self, positions: Sequence[float]) -> None:
         """Resume at ``positions`` (at rest): where the arm was when the previous RT driver
@@ -93,6 +106,11 @@ class SimulatedArm:
             return
         elapsed = min(now - self.t, 0.1)
         self.t = now
+        if self.compliant:
+            for i, (p, q) in enumerate(zip(self.p, self._read_p)):
+                self.v[i] = (p - q) / elapsed if elapsed > 0 else 0.0
+                self.acc[i] = 0.0
+            return
         steps = max(1, int(math.ceil(elapsed / SUBSTEP)))
         h = elapsed / steps
         kd = 2 * OMEGA
@@ -118,6 +136,7 @@ class SimulatedArm:
         if self.comm_lost:
             raise BackendError("simulated communication loss")
         self._advance(now)
+        self._read_p = list(self.p)
         effort = [max(-e, min(e, self.inertia[i] * self.acc[i] + self.damping * self.v[i]))
                   for i, e in enumerate(self.effort_max)]
         return BackendState([p + o for p, o in zip(self.p, self.offset)], list(self.v), effort)
