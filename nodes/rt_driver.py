@@ -224,18 +224,28 @@ def work(ctx: NodeContext) -> int:
         # the collector's passes run between cycles, on the loop's clock
         every = collector.every if collector is not None else 0
         k = 0
-        while not stop.is_set():
-            now = wait()
-            cycle(now, time.time())
-            k += 1
-            if k == every:
-                k = 0
-                collector.due()
+        try:
+            while not stop.is_set():
+                now = wait()
+                cycle(now, time.time())  # never raises: a FAULT instead
+                k += 1
+                if k == every:
+                    k = 0
+                    collector.due()
+        except Exception:  # the timer or the collector: stop the arm as for any stop
+            log.exception("the RT loop raised; stopping the arm")
         # a requested stop is a category-1 stop: brake to rest within the limits, bounded in
         # time, and only then put the brakes on (before letting go of the robot)
         braking_started = time.monotonic()
         deadline = braking_started + driver.stop_time_bound()
-        while time.monotonic() < deadline and not driver.stop_cycle(wait(), time.time()):
+
+        def next_cycle() -> int:
+            try:
+                return wait()
+            except Exception:  # a broken timer: the stop goes on, paced by sleep (each
+                time.sleep(driver.dt)  # stop cycle is one period of the braking stream)
+                return time.monotonic_ns()
+        while time.monotonic() < deadline and not driver.stop_cycle(next_cycle(), time.time()):
             pass
         if not driver.limiter.at_rest:
             log.warning("stop: not at rest after %.2f s; brakes on", time.monotonic() -

@@ -378,3 +378,66 @@ def test_a_watchdog_hold_in_trajectory_mode_says_so_and_how_it_clears():
     assert "watchdog" in why and "TRAJECTORY mode" in why and "clears by itself" in why
     hw.mode, hw.flags = "BRAKED", 0
     assert "request TRAJECTORY mode" in hw.accepting_commands()[1]
+
+
+@pytest.mark.parametrize("kw", [{"velocity_scaling": 1e-5}, {"acceleration_scaling": 0.001},
+                                {"velocity_scaling": 0.0}, {"velocity_scaling": math.nan}])
+def test_move_to_scaling_has_a_lower_bound(make_pkg, kw):
+    """velocity_scaling=1e-5 passed the (0, 1] check, then ruckig's -101 (ValueError, not
+    RuckigError) crashed the controller manager."""
+    r = Rig(make_pkg)
+    target = [x + 1.0 for x in r.jtc.actual]
+    reply = r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names, positions=target, **kw))
+    assert not reply.accepted and "[0.01, 1]" in reply.reason, reply.reason
+
+
+def test_a_ruckig_result_its_enum_lacks_aborts_the_goal_not_the_loop(make_pkg):
+    """The lower bound keeps 1e-5 out; a trajectory ruckig still cannot plan (here: the
+    bound lowered past it) aborts the goal with ruckig's reason, and the loop goes on."""
+    import plem_runtime.control.trajectory as trajectory
+
+    r = Rig(make_pkg)
+    target = [x + 1.0 for x in r.jtc.actual]
+    old = trajectory.MIN_SCALING
+    trajectory.MIN_SCALING = 1e-9
+    try:
+        reply = r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names, positions=target,
+                                                  velocity_scaling=1e-5,
+                                                  acceleration_scaling=1e-5))
+    finally:
+        trajectory.MIN_SCALING = old
+    assert reply.accepted
+    assert r.run(50, until=lambda: r.results())
+    result = r.results()[-1]
+    assert result.status is m.GoalStatus.ABORTED and "-101" in result.error_string
+
+
+def test_a_controller_that_raises_aborts_its_goal_and_brakes(make_pkg, caplog):
+    """No exception leaves the controller manager's cycle: the goal ends ABORTED with the
+    reason, the controller brakes within its limits, and the loop runs on."""
+    r = Rig(make_pkg)
+    target = [x + 0.5 for x in r.jtc.actual]
+    assert r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names, positions=target)).accepted
+    r.run(300)
+    advance = r.jtc._advance_goal
+    r.jtc._advance_goal = lambda *a: 1 / 0
+    r.run(1)  # no exception here
+    r.jtc._advance_goal = advance
+    result = r.results()[-1]
+    assert result.status is m.GoalStatus.ABORTED
+    assert "internal error: ZeroDivisionError" in result.error_string
+    assert r.jtc.braking
+    assert r.run(3000, until=lambda: not r.jtc.braking)
+    before = list(r.jtc.desired)
+    r.run(100)
+    assert r.jtc.desired == before  # at rest, holding
+    # braking itself raising: it holds its last command (the RT driver stops the arm there)
+    assert r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names, positions=target)).accepted
+    r.run(300)
+    r.jtc._advance_goal = lambda *a: 1 / 0
+    r.jtc._otg_step = lambda *a: 1 / 0
+    r.run(5)
+    assert not r.jtc.braking and r.jtc.goal is None
+    assert all(v == 0.0 for v in r.jtc.desired_v)
+    # the same reason is logged once, with its traceback
+    assert sum("raised in its cycle" in rec.message for rec in caplog.records) == 1

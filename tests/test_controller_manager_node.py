@@ -211,3 +211,19 @@ def test_unknown_plugin_and_broken_controllers_yaml(robot, make_pkg):
     cm2 = robot.start("controller_manager", package=pkg2)
     assert cm2.proc.wait(30) == 1
     assert "update_rate" in cm2.text and "WHAT:" in cm2.text and "Traceback" not in cm2.text
+
+
+def test_a_tiny_scaling_is_refused_and_the_controller_manager_runs_on(robot):
+    """move_to(velocity_scaling=1e-5) crashed the controller manager (ruckig's -101 raised
+    ValueError); repeated, its restarts ran out. Now it is refused with the bound, and the
+    same process then moves the arm."""
+    drv, cm, client = bring_up(robot)
+    with client:
+        for _ in range(3):
+            h = client.move_to(HOME, joint_names=NAMES, velocity_scaling=1e-5)
+            assert not h.accepted and "[0.01, 1]" in h.reason, h.reason
+        target = [0.2] + HOME[1:]
+        h = client.move_to(target, joint_names=NAMES, velocity_scaling=0.5)
+        assert h.accepted, h.reason
+        assert h.result(timeout=20).status is m.GoalStatus.SUCCEEDED
+    assert cm.proc.poll() is None and "Traceback" not in cm.text

@@ -268,12 +268,18 @@ def test_estop_brakes_within_limits(rig):
     assert r.mode(RobotMode.BRAKED, reset=True)[0]
 
 
-def finite_differences_within_limits(sent, dt=0.001):
+def finite_differences_within_limits(sent, dt=0.001, moving=False):
+    """The sent stream's velocity, acceleration and jerk within the limits; from rest at
+    its first row, or (``moving``) from the state its first three rows give."""
     rows = [p for p, _ in sent]
     for i, j in enumerate(JOINTS):
         p0 = rows[0][i]
         v0 = a0 = 0.0
-        for row in rows[1:]:
+        if moving:
+            (p_, q_, p0) = rows[0][i], rows[1][i], rows[2][i]
+            v0 = (p0 - q_) / dt
+            a0 = (v0 - (q_ - p_) / dt) / dt
+        for row in rows[3 if moving else 1:]:
             p = row[i]
             v = (p - p0) / dt
             a = (v - v0) / dt
@@ -512,3 +518,86 @@ def test_a_braked_joint_that_moves_is_a_following_error(rig):
     r.cycle(600)
     assert r.driver.modes.fault is FaultCode.FOLLOWING_ERROR, r.driver.modes.fault_text
     assert "joint1" in r.driver.modes.fault_text or JOINTS[1].name in r.driver.modes.fault_text
+
+
+# --- no exception leaves the cycle -----------------------------------------------------------
+def moving_fast(rig_):
+    return [h + (0.001 * rig_.seq if i == 0 else 0.0) for i, h in enumerate(home())]
+
+
+def test_an_exception_in_the_cycle_is_a_fault_then_a_category_1_stop(rig):
+    """Any exception in a cycle is a FAULT with its reason, then a stop within the limits,
+    then the brakes (it raised out of RtDriver.cycle, and the loop exited without braking)."""
+    r = rig()
+    r.mode(T)
+    r.cycle(600, command=moving_fast)  # 1 rad/s on joint 0
+    start = len(r.backend.sent) - 3
+    trajectory = r.driver._trajectory
+    r.driver._trajectory = lambda now: 1 / 0
+    r.cycle(1, command=moving_fast)  # no exception here
+    assert r.driver.modes.fault is FaultCode.INTERNAL_ERROR
+    assert "ZeroDivisionError" in r.driver.modes.fault_text
+    r.driver._trajectory = trajectory
+    r.cycle(1500, command=moving_fast)
+    holds = [hold for _, hold in r.backend.sent[start:]]
+    assert holds[-1] and not any(holds[:5])  # braked first, brakes on at rest
+    finite_differences_within_limits(r.backend.sent[start:], moving=True)
+
+
+def test_when_braking_itself_raises_the_brakes_go_on(rig):
+    r = rig()
+    r.mode(T)
+    r.cycle(300, command=moving_fast)
+    r.driver._trajectory = lambda now: 1 / 0
+    r.driver.limiter.step_stop = lambda: 1 / 0
+    r.cycle(3, command=moving_fast)
+    assert r.driver.modes.fault is FaultCode.INTERNAL_ERROR
+    assert r.backend.sent[-1][1]  # the only stop left that does not need the failed code
+
+
+def test_a_stop_cycle_that_raises_ends_the_stop(rig):
+    r = rig()
+    r.cycle(10)
+    r.driver.limiter.step_stop = lambda: 1 / 0
+    r.driver._read_backend = lambda now: 1 / 0
+    assert r.driver.stop_cycle(r.t, r.t / 1e9) is True  # the caller puts the brakes on
+    assert r.driver.modes.fault is FaultCode.INTERNAL_ERROR
+
+
+def continuous_joints():
+    import msgspec
+
+    joints = list(JOINTS)
+    joints[5] = msgspec.structs.replace(joints[5], type="continuous", min_position=None,
+                                        max_position=None)
+    return joints
+
+
+@pytest.mark.parametrize("far", [1e7, 1e12, 1e300])
+def test_a_far_target_for_a_continuous_joint_is_refused_not_a_crash(request, far):
+    """ruckig 0.19.4 raises ValueError ("-101 is not a valid Result") for a trajectory
+    longer than ~7600 s, and RuckigError for others: they raised out of the cycle."""
+    name = robot_name(request)
+    joints = continuous_joints()
+    seg = Segment.create(name, 6, 1000.0)
+    client = Segment.attach(name, 6)
+    backend = Recording(joints)
+    try:
+        r = Rig.__new__(Rig)
+        r.seg, r.client, r.backend = seg, client, backend
+        r.driver = RtDriver(RtDriverConfig(), joints, seg, backend)
+        r.t, r.seq, r.path, r.hand = 1_000_000_000, 0, [], None
+        r.cycle(5)
+        assert r.mode(T)[0]
+        target = home()
+        target[5] = far
+        r.cycle(100, command=target)
+        assert r.driver.modes.fault is FaultCode.INVALID_COMMAND, r.driver.modes.fault_text
+        assert "could not be planned" in r.driver.modes.fault_text
+        assert r.driver.safety_counts()["unplannable_rejected"] == 1
+        r.cycle(500, command=target)
+        assert r.backend.sent[-1][1] and max(abs(p - h) for p, h in
+                                             zip(r.backend.sent[-1][0], home())) < 1e-3
+    finally:
+        client.close()
+        seg.close()

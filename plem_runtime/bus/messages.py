@@ -42,6 +42,7 @@ class FaultCode(enum.IntEnum):
     ENCODER_JUMP = 3  # a position reading jumped further than the joint can move
     COMMUNICATION_LOSS = 4  # the backend stopped answering
     BACKEND_ERROR = 5  # the backend reported an error
+    INTERNAL_ERROR = 6  # the driver's own cycle raised: a defect, braked like any fault
 
 
 # --- RT driver ---------------------------------------------------------------------------

@@ -53,10 +53,12 @@ from plem_runtime.control.trajectory import (
     Trajectory,
     TrajectoryError,
     duration_problem,
+    scaling_problem,
     shortest_angle,
     validate,
     wrap_points,
 )
+from plem_runtime.rt.otg import OtgError, update as otg_update
 
 FEEDBACK_HZ = 50.0
 MOTION_MARGIN = 0.9  # move_to and braking run at 90% of the joint limits
@@ -279,9 +281,11 @@ class JointTrajectoryController:
             if lim.min_position is not None and not lim.min_position <= x <= lim.max_position:
                 return self._reject(f"joint '{name}': target {x:.4f} is outside "
                                     f"[{lim.min_position:.4f}, {lim.max_position:.4f}]")
-        for s in (msg.velocity_scaling, msg.acceleration_scaling):
-            if not 0 < s <= 1:
-                return self._reject(f"scaling factors are in (0, 1], got {s}")
+        for what, s in (("velocity_scaling", msg.velocity_scaling),
+                        ("acceleration_scaling", msg.acceleration_scaling)):
+            problem = scaling_problem(what, s)
+            if problem:
+                return self._reject(problem)
         start = self._start_state()[0]
         target = list(start)
         for name, x in zip(msg.joint_names, msg.positions):
@@ -338,6 +342,21 @@ class JointTrajectoryController:
             self._brake()
         return Event("result", result, self.name)
 
+    def fail(self, reason: str) -> list[Event]:
+        """The cycle raised (a defect: the manager catches it). The goal ends ABORTED with
+        the reason and the controller brakes to rest within its limits; when braking is
+        what raised, it holds its last command, which the RT driver's limiter reaches at
+        rest within the joint limits."""
+        events = []
+        if self.goal is not None:
+            events.append(self._finish(m.GoalStatus.ABORTED, -1, f"internal error: {reason}"))
+        elif self.braking:
+            self.braking = False
+            self._otg_reset()
+            n = len(self.joints)
+            self.desired_v, self.desired_a = [0.0] * n, [0.0] * n
+        return events
+
     def _brake(self) -> None:
         self.braking = True
         self._otg_reset()
@@ -354,8 +373,7 @@ class JointTrajectoryController:
     def _otg_step(self, target: list[float] | None, scaling=(1.0, 1.0)):
         """One ruckig step from the desired state: toward ``target`` (position control) or,
         with None, to rest (velocity control). Returns (p, v, a, finished)."""
-        from ruckig import (ControlInterface, InputParameter, OutputParameter, Result, Ruckig,
-                            RuckigError)
+        from ruckig import ControlInterface, InputParameter, OutputParameter, Ruckig
 
         n = len(self.joints)
         if self._otg is None:
@@ -384,13 +402,13 @@ class JointTrajectoryController:
             self._otg = (otg, inp, out)
         otg, inp, out = self._otg
         try:
-            res = otg.update(inp, out)
-        except RuckigError as exc:
-            raise TrajectoryError(f"ruckig: {exc}", INVALID_GOAL) from None
+            finished = otg_update(otg, inp, out)  # every ruckig result mapped
+        except OtgError as exc:
+            raise TrajectoryError(str(exc), INVALID_GOAL) from None
         out.pass_to_input(inp)
         self.otg_remaining = max(0.0, out.trajectory.duration - out.time)
         return list(out.new_position), list(out.new_velocity), list(out.new_acceleration), \
-            res == Result.Finished
+            finished
 
     def _take_inbox(self, now: float, events: list[Event]) -> None:
         while True:

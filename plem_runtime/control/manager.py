@@ -4,6 +4,9 @@ controllers with claimed interfaces, and the update loop read -> update -> write
 Pure of I/O except through the hardware plugins: the node (``nodes/controller_manager``)
 owns the loop's timing and Zenoh; tests drive :meth:`ControllerManager.update` directly.
 
+No exception leaves :meth:`ControllerManager.update`: a controller whose cycle raises ends
+its goal ABORTED with the reason and brakes (``fail``); the loop goes on.
+
 Hardware errors never kill the manager: a failing read or write puts the component through
 on_error, the controllers using it are deactivated (their goals abort), the RT driver holds
 the arm (its watchdog sees no more commands), and every :data:`RECOVERY_PERIOD` the component
@@ -147,6 +150,7 @@ class ControllerManager:
         self.command: dict[str, float] = {}
         self.owner: dict[str, HardwareComponent] = {}
         self._owners_of: dict[str, list[HardwareComponent]] = {}  # controller -> components
+        self._last_crash: dict[str, str] = {}  # controller -> the last exception, logged once
 
     # start / stop ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -246,9 +250,16 @@ class ControllerManager:
                     ctrl.activate(self.state)
                     log.info("controller '%s' active", name)
                 continue
-            reasons = [hw.plugin.accepting_commands() for hw in hws]
-            accepting = next((r for r in reasons if not r[0]), (True, ""))
-            events += ctrl.update(now, self.state, self.command, accepting)
+            try:
+                reasons = [hw.plugin.accepting_commands() for hw in hws]
+                accepting = next((r for r in reasons if not r[0]), (True, ""))
+                events += ctrl.update(now, self.state, self.command, accepting)
+            except Exception as exc:  # a defect: never out of the loop (see fail)
+                reason = f"{type(exc).__name__}: {exc}"
+                if reason != self._last_crash.get(name):
+                    log.exception("controller '%s' raised in its cycle", name)
+                self._last_crash[name] = reason
+                events += ctrl.fail(reason)
         for hw in self.hardware:
             if hw.state is not HardwareState.ACTIVE:
                 continue

@@ -177,6 +177,22 @@ JOIN_SEGMENT = "the current state to point 0"
 MAX_DURATION = 86400.0
 
 
+#: The smallest velocity or acceleration scaling factor a move may ask for: 1 %, a teach
+#: pendant's slowest override. Ruckig plans no trajectory longer than about 7600 s, which a
+#: 6 rad move reaches at 0.03 %; 1e-5 passed the old (0, 1] check and crashed the controller
+#: manager (ruckig's -101, which its Python enum lacks, raised ValueError).
+MIN_SCALING = 0.01
+
+
+def scaling_problem(what: str, value) -> str | None:
+    """Why ``value`` is not a usable scaling factor, or None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+            not math.isfinite(value) or not MIN_SCALING <= value <= 1:
+        return f"{what} is {value!r}: a factor in [{MIN_SCALING:g}, 1] (the slowest move " \
+               f"is {MIN_SCALING:.0%} of the joint limits)"
+    return None
+
+
 def duration_problem(what: str, value, allow_zero: bool = True) -> str | None:
     """Why ``value`` is not a usable duration in seconds, or None."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or \

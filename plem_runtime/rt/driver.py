@@ -99,6 +99,7 @@ class RtDriver:
         self.watchdog_holding = False
         self.watchdog_trips = 0
         self.rejected_nonfinite = 0
+        self.rejected_unplannable = 0  # commands ruckig could not plan towards
         self.stall_resumes = 0  # stalls after which the stream restarted from the arm
         self.missed_reads = 0  # torn command reads, bridged by the last good command
         self._last_seq = 0
@@ -257,6 +258,36 @@ class RtDriver:
         seg.beat_driver(self.cycle_count, now_ns)
 
     def cycle(self, now_ns: int, wall: float) -> None:
+        """One cycle. Nothing raises out of it: an exception anywhere in it is a FAULT
+        (INTERNAL_ERROR, with its reason), and the arm is braked as for any fault."""
+        try:
+            self._cycle(now_ns, wall)
+        except Exception as exc:
+            self._crashed(exc)
+
+    def _crashed(self, exc: Exception) -> None:
+        """The cycle raised: FAULT, then a category-1 stop (the limiter brakes within the
+        limits, then the brakes go on); if braking itself raises, the brakes at once (a
+        category-0 stop: the only one left that does not depend on the code that failed)."""
+        if self.modes.mode is not RobotMode.FAULT:
+            log.exception("the RT cycle raised; faulting and braking")
+        self._fault(FaultCode.INTERNAL_ERROR, f"the RT cycle raised {type(exc).__name__}: "
+                                              f"{exc}")
+        try:
+            out = self.limiter.step_stop()
+            hold = self.limiter.at_rest
+        except Exception:
+            out, hold = self.output, True
+        self.output = out
+        self._from_arm = hold
+        try:
+            self.backend.write_command(out, hold)
+        except Exception as exc2:  # the hardware's own stop takes over
+            if self._comm_ok:
+                self._fault(FaultCode.COMMUNICATION_LOSS, f"write_command: {exc2}")
+            self._comm_ok = False
+
+    def _cycle(self, now_ns: int, wall: float) -> None:
         self.cycle_count += 1
         gap = now_ns - self._now_ns if self._now_ns else 0
         self._now_ns = now_ns
@@ -291,6 +322,15 @@ class RtDriver:
                 self._seed()  # the brakes come off (or FREEDRIVE ends): from where it is
             if mode is RobotMode.TRAJECTORY:
                 out, hold = self._trajectory(now_ns), False
+                if self.limiter.plan_error is not None:
+                    # a command the limiter cannot plan towards (a continuous joint sent
+                    # 1e12 rad away: ruckig's -101): this step stayed within the limits;
+                    # the next ones brake
+                    self.rejected_unplannable += 1
+                    self._fault(FaultCode.INVALID_COMMAND,
+                                f"a command could not be planned within the limits "
+                                f"({self.limiter.plan_error}); it was not followed")
+                    self.limiter.plan_error = None
             elif self.limiter.at_rest:  # BRAKED, FAULT, ESTOP at rest: brakes on
                 out, hold = self.output, True
             else:  # BRAKED while still moving, FAULT, ESTOP: brake to rest, then hold
@@ -309,7 +349,17 @@ class RtDriver:
         """One cycle of a requested stop (SIGTERM, SIGINT, the parent gone): whatever the
         mode, brake to rest within the acceleration and jerk limits (a category-1 stop),
         publishing the state as usual. Returns True once at rest: the caller then puts the
-        brakes on. Never engages them at speed."""
+        brakes on. Never engages them at speed, unless braking itself raised (then True at
+        once: the brakes are the stop left)."""
+        try:
+            return self._stop_cycle(now_ns, wall)
+        except Exception as exc:
+            log.exception("the RT stop cycle raised; brakes on")
+            self._fault(FaultCode.INTERNAL_ERROR, f"the RT stop cycle raised "
+                                                  f"{type(exc).__name__}: {exc}")
+            return True
+
+    def _stop_cycle(self, now_ns: int, wall: float) -> bool:
         self.cycle_count += 1
         if not self._read_backend(now_ns):
             return True  # nothing to brake with: the hardware's own stop takes over
@@ -430,6 +480,7 @@ class RtDriver:
     def safety_counts(self) -> dict[str, int]:
         counts = dict(self.limiter.counts)
         counts["nonfinite_rejected"] = self.rejected_nonfinite
+        counts["unplannable_rejected"] = self.rejected_unplannable
         counts["stall_resumes"] = self.stall_resumes
         counts["missed_reads"] = self.missed_reads
         return counts

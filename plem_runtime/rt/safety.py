@@ -31,6 +31,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from plem_runtime.rt.otg import OtgError, update
+
 INF = math.inf
 
 
@@ -111,6 +113,8 @@ class Limiter:
         self._ruckig = None
         self._rk_state = None  # ruckig's state while a plan is being followed
         self._why: list[str | None] = [None] * n  # the bound that shaped the last step
+        #: why ruckig could not plan the last step (None: it could); the driver faults on it
+        self.plan_error: str | None = None
         self.reset([0.0] * n)
 
     def reset(self, positions) -> None:
@@ -272,7 +276,7 @@ class Limiter:
     def _plan(self, targets_p, targets_v, targets_a, velocity_interface: bool = False):
         """One ruckig step from the filter's state; returns the next positions, or None when
         ruckig refuses the input (the caller falls back to braking)."""
-        from ruckig import ControlInterface, RuckigError
+        from ruckig import ControlInterface
 
         otg, inp, out = self._otg()
         inp.control_interface = (ControlInterface.Velocity if velocity_interface
@@ -295,9 +299,10 @@ class Limiter:
         inp.target_velocity = targets_v
         inp.target_acceleration = targets_a
         try:
-            otg.update(inp, out)
-        except RuckigError:
+            update(otg, inp, out)
+        except OtgError as exc:  # every failure, known to the binding or not
             self._rk_state = None
+            self.plan_error = str(exc)
             return None
         planned = list(out.new_position)
         self._rk_state = (planned, list(out.new_velocity), list(out.new_acceleration))
