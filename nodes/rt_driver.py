@@ -97,7 +97,8 @@ class Publisher(threading.Thread):
             self.bus.publish(keys.ROBOT_STATE, m.RobotState(
                 stamp=time.time(), mode=m.RobotMode(MODE_CODES[s.mode]),
                 fault=m.FaultCode(s.fault), fault_text=modes.fault_text,
-                accepting_commands=bool(s.flags & 1), watchdog_holding=bool(s.flags & 2)))
+                accepting_commands=bool(s.flags & 1), watchdog_holding=bool(s.flags & 2),
+                watchdog_reason=self.driver.watchdog_reason if s.flags & 2 else ""))
         if diagnostics:
             p50, p99, mx = self.timer.percentiles()
             t = self.timer

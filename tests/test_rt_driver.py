@@ -601,3 +601,25 @@ def test_a_far_target_for_a_continuous_joint_is_refused_not_a_crash(request, far
     finally:
         client.close()
         seg.close()
+
+
+def test_a_stuck_command_lock_is_reported_as_what_it_is(rig):
+    """The heartbeat beats, but every command read fails (the lock is odd: its writer died
+    mid-write). The watchdog holds, and says why; a writer that attaches heals it."""
+    r = rig(watchdog_ms=50)
+    r.mode(T)
+    r.cycle(300, command=moving_fast)
+    words, i = r.client.words, r.client.command._seq
+    words[i] = words[i] + 1  # a writer gone between its two stores
+    r.cycle(100)  # heartbeat only: nothing can be read
+    assert r.driver.watchdog_holding and r.driver.safety_counts()["command_lock_stuck"] == 1
+    assert "sequence lock" in r.driver.watchdog_reason and "mid-write" in \
+        r.driver.watchdog_reason
+    held = list(r.driver.output)
+    r.cycle(10, command=held)  # the restarted writer: its first write heals the lock
+    assert not r.driver.watchdog_holding and r.driver.watchdog_reason == ""
+    r2 = rig(watchdog_ms=50)  # a controller that simply stopped is told apart
+    r2.mode(T)
+    r2.cycle(100, command=home())
+    r2.cycle(60, heartbeat=False)
+    assert r2.driver.watchdog_holding and "no fresh command" in r2.driver.watchdog_reason

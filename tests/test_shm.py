@@ -183,3 +183,34 @@ def test_close_releases_everything_and_is_idempotent(robot):
     seg.close()
     seg.close()
     assert not seg.path.exists()
+
+
+DIES_MID_WRITE = textwrap.dedent("""
+    import os, sys
+    from plem_runtime.rt.shm import Segment
+    seg = Segment.attach(sys.argv[1], 6)
+    seg.command.write(1, 1, 1, [0.1] * 6, [0.0] * 6, [0.0] * 6, [0.0] * 6)
+    i = seg.command._seq
+    seg.words[i] = seg.words[i] + 1  # the first of the two stores of a write, then killed
+    os.kill(os.getpid(), 9)
+""")
+
+
+def test_a_writer_killed_mid_write_leaves_no_trap(robot):
+    """A controller manager killed between its two stores left seq odd, and the next writer
+    continued from it: every later write ended odd, 0 of 1000 reads were accepted and the
+    watchdog held the arm until the driver restarted. The next writer's first write heals
+    the lock: it ends even, and every read after it is accepted and consistent."""
+    with Segment.create(robot, 6, 1000.0) as seg:
+        proc = subprocess.run([sys.executable, "-c", DIES_MID_WRITE, robot])
+        assert proc.returncode == -signal.SIGKILL
+        assert seg.command.seq & 1
+        sample = CommandSample(6)
+        assert not seg.command.read(sample)  # held by a dead writer
+        with Segment.attach(robot, 6) as restarted:
+            for k in range(2, 1002):
+                restarted.command.write(k, k, 1, [k / 1e4] * 6, [0.0] * 6, [0.0] * 6,
+                                        [0.0] * 6)
+                assert seg.command.seq % 2 == 0
+                assert seg.command.read(sample) and sample.sequence == k
+                assert sample.position == (k / 1e4,) * 6

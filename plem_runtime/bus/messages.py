@@ -68,6 +68,8 @@ class RobotState(msgspec.Struct, frozen=True, kw_only=True):
     accepting_commands: bool = False
     #: True while the watchdog holds the arm because commands stopped arriving.
     watchdog_holding: bool = False
+    #: Why it holds: no fresh command, or the command block's lock stuck by a dead writer.
+    watchdog_reason: str = ""
 
 
 class SetModeRequest(msgspec.Struct, frozen=True, kw_only=True):

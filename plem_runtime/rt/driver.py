@@ -98,6 +98,9 @@ class RtDriver:
         self.cycle_count = 0
         self.watchdog_holding = False
         self.watchdog_trips = 0
+        self.watchdog_reason = ""  # why the watchdog holds, for robot_state
+        self.lock_stuck = 0  # watchdog trips with the command lock stuck odd
+        self._torn_since = 0  # since when every command read has failed (ns), 0: none
         self.rejected_nonfinite = 0
         self.rejected_unplannable = 0  # commands ruckig could not plan towards
         self.stall_resumes = 0  # stalls after which the stream restarted from the arm
@@ -392,6 +395,10 @@ class RtDriver:
             # holds the last good command, which stays valid; only the watchdog (no fresh
             # command for watchdog_ms) may start a stop
             self.missed_reads += 1
+            if not self._torn_since:
+                self._torn_since = now_ns
+        elif self._torn_since:
+            self._torn_since = 0
         if read and self.cmd.sequence != self._last_seq:
             self._last_seq = self.cmd.sequence
             self._last_seq_ns = now_ns
@@ -409,13 +416,25 @@ class RtDriver:
             if late and not self.watchdog_holding:
                 self.watchdog_trips += 1
                 self.watchdog_holding = True
+                if self._torn_since and now_ns - self._torn_since >= self._watchdog_ns // 2:
+                    # every read for half the window failed: the heartbeat may beat, but the
+                    # writer died (or hangs) between its two stores of the sequence lock
+                    self.lock_stuck += 1
+                    self.watchdog_reason = (
+                        f"the command block's sequence lock has been held (odd) for "
+                        f"{(now_ns - self._torn_since) / 1e6:.0f} ms: its writer died or "
+                        "hangs mid-write; restart the controller manager (a writer that "
+                        "attaches clears the lock)")
+                else:
+                    self.watchdog_reason = (f"no fresh command from the controller for "
+                                            f"{self.config.watchdog_ms:g} ms")
                 self.changed.set()
-                log.warning("watchdog: no fresh command for %g ms; stopping and holding",
-                            self.config.watchdog_ms)
+                log.warning("watchdog: %s; stopping and holding", self.watchdog_reason)
             return self.limiter.step_stop()
         if self.watchdog_holding:
             log.info("commands resumed")
             self.watchdog_holding = False
+            self.watchdog_reason = ""
             self.changed.set()
         cmd = self.cmd
         if cmd.interfaces & IF_POSITION:
@@ -483,6 +502,7 @@ class RtDriver:
         counts["unplannable_rejected"] = self.rejected_unplannable
         counts["stall_resumes"] = self.stall_resumes
         counts["missed_reads"] = self.missed_reads
+        counts["command_lock_stuck"] = self.lock_stuck
         return counts
 
     def now(self) -> tuple[int, float]:

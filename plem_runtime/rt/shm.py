@@ -46,7 +46,9 @@ Command block (offset 128 + state block size; written by the controller only)::
 
 Sequence lock, one writer per block: the writer stores ``seq + 1`` (odd), writes the body,
 then stores ``seq + 2`` (even). A reader reads ``seq``, retries while it is odd, reads the
-body, and accepts it when ``seq`` is unchanged; it gives up after :data:`MAX_RETRIES`. The
+body, and accepts it when ``seq`` is unchanged; it gives up after :data:`MAX_RETRIES`. A writer
+that finds ``seq`` odd (the last writer died between its two stores) writes the body under
+that odd value and ends it even: the lock heals with the next writer's first write. The
 ``seq`` store is one aligned 8-byte store (a ``memoryview.cast('Q')`` item): ``struct.pack_into``
 would zero the bytes first and make a torn read look valid. x86-64 keeps stores in order; on
 weakly ordered CPUs a C client needs release/acquire fences around the body.
@@ -183,9 +185,14 @@ class _Block:
     def _write(self, values: tuple) -> None:
         words, i = self._words, self._seq
         seq = words[i]
-        words[i] = seq + 1  # odd: a write is in progress (one aligned 8-byte store)
+        if not seq & 1:
+            seq += 1
+            words[i] = seq  # odd: a write is in progress (one aligned 8-byte store)
+        # else the last writer died between its two stores: the lock is odd already, and
+        # this write ends it even (continuing from odd, every later write ended odd: 0 of
+        # 1000 reads were accepted, and the body was read while being written)
         self._fmt.pack_into(self._buf, self._body, *values)
-        words[i] = seq + 2
+        words[i] = seq + 1
 
     def _read(self) -> tuple | None:
         words, i = self._words, self._seq
