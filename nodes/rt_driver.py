@@ -27,7 +27,7 @@ from pathlib import Path
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus
-from plem_runtime.launch.node_runtime import NodeContext, run_node
+from plem_runtime.launch.node_runtime import SHUTDOWN_GRACE, NodeContext, run_node
 from plem_runtime.plan import load_config
 from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.plugins import BACKENDS_GROUP, load as load_plugin
@@ -172,6 +172,10 @@ def work(ctx: NodeContext) -> int:
         stack.callback(backend.disconnect)
         stack.callback(keep_simulation, backend, plan, log)
         driver = RtDriver(config, plan.joints, segment, backend)
+        # a forced exit (the stop hung) puts the brakes on first, and never cuts the
+        # category-1 stop short
+        ctx.shutdown_grace = SHUTDOWN_GRACE + driver.stop_time_bound()
+        ctx.last_resort.insert(0, lambda: backend.write_command(driver.output, True))
         bus = stack.enter_context(Bus.for_plan(plan, NAME))
         timer = LoopTimer(config.rate, mode=config.timing, spin_us=config.spin_us,
                           keep_all=config.period_log is not None)
@@ -199,8 +203,11 @@ def work(ctx: NodeContext) -> int:
         # every other thread exists before the loop's real-time settings: a thread started
         # later from this one would inherit SCHED_FIFO (the publisher ran at FIFO 80)
         realtime: dict[str, str] = {}
-        publisher = Publisher(bus, driver, timer, config, realtime, ctx.stop)
+        # the publisher outlives the loop: the arm's category-1 stop is published too
+        publishing = threading.Event()
+        publisher = Publisher(bus, driver, timer, config, realtime, publishing)
         stack.callback(publisher.join)
+        stack.callback(publishing.set)
         publisher.start()
         realtime.update(apply_realtime(config.sched_priority, config.lock_memory, config.cpu))
         keep_other_threads_off(config.cpu)
@@ -251,6 +258,8 @@ def work(ctx: NodeContext) -> int:
         if not driver.limiter.at_rest:
             log.warning("stop: not at rest after %.2f s; brakes on", time.monotonic() -
                         braking_started)
+        publisher.publish(joint_states=True, robot_state=True, diagnostics=False)
+        publishing.set()
         token.undeclare()
         with contextlib.suppress(Exception):
             backend.write_command(driver.output, True)

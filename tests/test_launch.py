@@ -18,7 +18,7 @@ from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus
 from plem_runtime.client import RobotClient
 from plem_runtime.rt.shm import SHM_DIR, segment_name
-from conftest import (Collector, Launch, clean_env, free_port, node_pids, run_plem,
+from conftest import (Collector, Launch, clean_env, free_port, node_pids, robot_name, run_plem,
                       trajectory_mode, wait_for, with_plugin)
 
 
@@ -502,3 +502,74 @@ def test_ctrl_c_while_the_components_start_is_a_clean_stop(tmp_path):
     assert code == 0, launch.text
     assert "Traceback" not in launch.text and "KeyboardInterrupt" not in launch.text
     assert not node_pids(str(launch.root))
+
+
+def test_ctrl_c_stops_the_arm_first_whatever_else_hangs(tmp_path, request):
+    """The components stopped one after another in reverse order, and the arm last: with a
+    hung AI server (SIGSTOP: it ignores SIGINT and SIGTERM until SIGKILL, 2 x stop_timeout
+    later) the arm was still moving 10 s after Ctrl-C. Now the supervisor tells the RT
+    driver first, and the others stop in parallel: the arm is at rest within the RT
+    driver's stop_time_bound of the signal. (The bound is the safety promise under test,
+    not a speed target; the margin covers a loaded machine's late cycles.)"""
+    from plem_runtime.client import RobotClient
+    from plem_runtime.launch.description_to_plan import joints_from
+    from plem_runtime.description.loader import load
+    from plem_runtime.rt.modes import STOPPED_VELOCITY
+    from plem_runtime.rt.safety import stop_time_bound
+
+    robot = robot_name(request)
+    bound = stop_time_bound(joints_from(load("wim_description")[0]))
+    with Launch(tmp_path, f"robot_name:={robot}", "bridge:=false") as launch:
+        launch.ready()
+        hung = next(p for p in node_pids(str(launch.root)) if "ai_server" in
+                    Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace"))
+        with Bus.open(robot, connect=[launch.endpoint]) as bus, \
+                RobotClient(robot, connect=[launch.endpoint]) as client:
+            col = Collector(bus.session, keys.key(keys.JOINT_STATES, robot))
+            trajectory_mode(client)
+            start = client.joint_state().position
+            names = [f"joint{i}" for i in range(6)]
+            # 30 s of joint0 swinging 2 rad at up to 1.6 rad/s: it moves when the signal comes
+            rows = [([start[0] + 1 - math.cos(math.pi * k / 20)] + list(start[1:]), 1 + k / 10)
+                    for k in range(301)]  # ends at a turning point, at rest
+            goal = client.follow_joint_trajectory(names, rows)
+            assert goal.accepted, goal.reason
+            wait_for(lambda: abs(client.joint_state().velocity[0]) > 0.5,
+                     what="joint0 moving")
+            os.kill(hung, signal.SIGSTOP)
+            signalled = time.time()
+            launch.proc.send_signal(signal.SIGINT)
+            launch.wait_line("rt_driver: stopping -> stopped", timeout=30)
+            states = [m.decode(b, m.JointState) for _, _, b in
+                      col.of(keys.key(keys.JOINT_STATES, robot))]
+            col.close()
+        before = [s for s in states if s.stamp <= signalled]
+        assert abs(before[-1].velocity[0]) > 0.3, "the arm was not moving at the signal"
+        # at rest: under the stopped velocity (the brakes go on there, not at speed)
+        assert max(map(abs, states[-1].velocity)) < STOPPED_VELOCITY, "braked at speed"
+        moving = [s.stamp for s in states if max(map(abs, s.velocity)) >= STOPPED_VELOCITY]
+        assert moving[-1] - signalled < bound + 0.5, \
+            f"moving {moving[-1] - signalled:.2f} s after SIGINT (bound {bound:.2f} s)"
+        assert launch.proc.wait(60) in (0, 1)
+
+
+FORCED_EXIT = """
+import sys, threading, time
+import plem_runtime.launch.node_runtime as nr
+nr.SHUTDOWN_GRACE = 0.2
+ctx = nr.NodeContext(name="slow_stop", plan=None, stop=threading.Event(), log=None)
+ctx.shutdown_grace = 5.0  # what the RT driver sets: its category-1 stop takes this long
+nr._shutdown_guard(ctx)
+ctx.stop.set()
+time.sleep(1.0)  # the stop in progress, longer than SHUTDOWN_GRACE
+sys.exit(0)
+"""
+
+
+def test_a_nodes_forced_exit_waits_out_its_own_stop():
+    """SHUTDOWN_GRACE (10 s, then os._exit, which skips the brakes) ignored the RT driver's
+    stop_time_bound: a slow arm's category-1 stop was cut short. The node's own grace wins."""
+    proc = subprocess.run([sys.executable, "-c", FORCED_EXIT], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "forcing it out" not in proc.stderr

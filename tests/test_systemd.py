@@ -111,7 +111,9 @@ def test_the_single_unit_has_what_production_needs(tmp_path):
     for key in ("WatchdogSec", "RestartSec", "StartLimitIntervalSec", "StartLimitBurst",
                 "TimeoutStopSec"):
         assert int(s[key][0]) > 0, key
-    assert int(s["TimeoutStopSec"][0]) >= 5 * 2 * 5  # five components, SIGINT then SIGTERM
+    # the components stop at once: the longest SIGINT-then-SIGTERM escalation, and the RT
+    # driver's covers its category-1 stop
+    assert int(s["TimeoutStopSec"][0]) >= 2 * 5
     exe = shlex.split(s["ExecStart"][0])[0]
     assert os.path.isabs(exe) and exe.endswith("plem-launch") and os.access(exe, os.X_OK)
     text = (tmp_path / "u" / "plem-wim.service").read_text()
@@ -127,11 +129,15 @@ def test_per_component_ordering(tmp_path):
     assert "plem-pc-router.service" in target["Wants"][0]
     cm = unit(u / "plem-pc-controller_manager.service")
     assert cm["Requires"] == ["plem-pc-router.service"]
-    assert "plem-pc-rt_driver.service" in cm["After"][-1]
+    # started with the RT driver, but not After= it: systemd stops in the reverse order of
+    # After=, and the driver's category-1 stop must not wait for the others' stops
+    assert cm["After"][-1] == "plem-pc-router.service"
+    assert "plem-pc-rt_driver.service" in cm["Wants"][-1]
     assert cm["PartOf"] == ["plem-pc.target"]
     planner = unit(u / "plem-pc-planner.service")
+    assert planner["After"][-1] == "plem-pc-router.service"
     assert {"plem-pc-rt_driver.service", "plem-pc-controller_manager.service"} <= \
-        set(planner["After"][-1].split())
+        set(planner["Wants"][-1].split())
     assert "--only=planner" in planner["ExecStart"][0]
     assert "--only=router" in unit(u / "plem-pc-router.service")["ExecStart"][0]
     rt = unit(u / "plem-pc-rt_driver.service")
@@ -352,3 +358,31 @@ def test_install_is_all_or_nothing(tmp_path, monkeypatch):
     assert "nothing was changed" in str(err.value)
     assert sorted(p.name for p in folder.iterdir()) == ["b.service"]
     assert (folder / "b.service").read_text() == "old b\n"
+
+
+def test_a_slow_arms_stop_is_never_cut_short(tmp_path, make_pkg):
+    """stop_time_bound() existed, but the supervisor's stop_timeout (5 s) and the units'
+    TimeoutStopSec ignored it: an arm that needs 21 s to brake from full speed would be
+    SIGTERMed (then SIGKILLed, which skips the brakes) mid-stop."""
+    import re as re_
+
+    from plem_runtime.launch.restart_policy import plan_policy
+    from plem_runtime.launch.standalone import plan_for
+    from plem_runtime.rt.safety import stop_time_bound
+
+    pkg = make_pkg("slowbot")
+    limits = pkg / "config" / "joint_limits.yaml"
+    text = re_.sub(r"max_acceleration: [0-9.]+", "max_acceleration: 0.2", limits.read_text())
+    limits.write_text(re_.sub(r"max_jerk: [0-9.]+", "max_jerk: 1.0", text))
+    plan = plan_for(str(pkg), robot_name="slowbot", connect=None, component="rt_driver",
+                    params={})
+    bound = stop_time_bound(plan.joints)
+    assert bound > 20
+    assert plan_policy(plan, "rt_driver").stop_timeout >= bound
+    for layout, name in (([], "plem-slowbot.service"),
+                         (["--per-component"], "plem-slowbot-rt_driver.service")):
+        out = tmp_path / f"u{len(layout)}"
+        r = generate(out, f"description_package:={pkg}", *layout)
+        assert r.returncode == 0, r.stderr
+        # SIGINT, stop_timeout (covering the stop), SIGTERM, stop_timeout again
+        assert int(unit(out / name)["TimeoutStopSec"][0]) >= 2 * bound, layout

@@ -10,7 +10,8 @@
 With no launch file it runs the integrated launcher, ``bringup/plem_launch.py``. It
 resolves and checks the package, generates what it lacks into a new launch folder
 (/tmp/wim_launch_<timestamp>/), hosts this host's Zenoh router, starts and supervises the
-components, and stops them all, in reverse order, on SIGINT or SIGTERM. Exit code 0: a
+components, and on SIGINT or SIGTERM stops the arm first (the RT driver's category-1 stop),
+then every other component at once. Exit code 0: a
 requested shutdown in which every component stopped cleanly; 1: a launch error or a
 component that failed or had to be killed; 2: bad usage.
 """

@@ -161,7 +161,8 @@ def _launch(args, bringup, flags, only, out, forks) -> int:
     for line in describe(res, router_here).splitlines():
         out("plem_launch", f"INFO: {line}")
     stop = threading.Event()
-    install_stop_handlers(stop)
+    supervisors: list[Supervisor] = []  # the handler stops the arm first, once it runs
+    install_stop_handlers(stop, first=lambda: supervisors and supervisors[0].stop_the_arm())
     if router_here:
         session = open_session("router", listen=plan.zenoh.listen, connect=plan.zenoh.remote,
                                user_config=plan.zenoh.user_config)
@@ -186,6 +187,7 @@ def _launch(args, bringup, flags, only, out, forks) -> int:
                             on_ready=ready, restart_mode=restart_mode,
                             publish_status=only is None, forks=forks)
     supervisor.stop_event = stop
+    supervisors.append(supervisor)
     interval = sd_notify.watchdog_interval()
     last_ping = [0.0]
 

@@ -97,14 +97,13 @@ def options(args) -> systemd.Options:
         package_path.insert(0, str(pkg_dir.parent))
     from plem_runtime.plan import load_config
     from plem_runtime.rt.driver_config import RtDriverConfig
-    from plem_runtime.launch.restart_policy import RestartPolicy, policy_from
+    from plem_runtime.launch.restart_policy import plan_policy
 
     rt = load_config(RtDriverConfig, plan.component("rt_driver").params, where="rt_driver")
     enabled = [c for c in plan.components.values() if c.enabled]
     components = [c.name for c in enabled]
-    # the supervisor's own policies: the registry's, with the launch file's overrides
-    stops = {c.name: policy_from(RestartPolicy(), c.restart, c.name).stop_timeout
-             for c in enabled}
+    # the supervisor's own policies (the RT driver's stop timeout covers its category-1 stop)
+    stops = {c.name: plan_policy(plan, c.name).stop_timeout for c in enabled}
     return systemd.Options(
         robot=plan.robot_name, launch=systemd.find_launch(), argv=argv,
         components=components, stop_timeouts=stops,

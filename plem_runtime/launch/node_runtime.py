@@ -50,6 +50,8 @@ class NodeContext:
     args: argparse.Namespace | None = None
     #: Last-resort cleanups (e.g. removing a shared-memory segment) run before a forced exit.
     last_resort: list = field(default_factory=list)
+    #: s from the stop request to a forced exit; the RT driver's covers its category-1 stop
+    shutdown_grace: float = 0.0  # 0: SHUTDOWN_GRACE
 
 
 def _write_without_blocking(text: str) -> None:
@@ -70,9 +72,10 @@ def _shutdown_guard(ctx: "NodeContext") -> None:
     """Once stop is set, force the process out if it has not exited in SHUTDOWN_GRACE."""
     def guard() -> None:
         ctx.stop.wait()
-        time.sleep(SHUTDOWN_GRACE)
+        grace = max(SHUTDOWN_GRACE, ctx.shutdown_grace)
+        time.sleep(grace)
         _write_without_blocking(f"ERROR: {ctx.name} did not shut down within "
-                                f"{SHUTDOWN_GRACE:g} s; forcing it out\n")
+                                f"{grace:g} s; forcing it out\n")
         for cleanup in ctx.last_resort:
             try:
                 cleanup()
@@ -87,18 +90,25 @@ def _shutdown_guard(ctx: "NodeContext") -> None:
         return self.plan.robot_name
 
 
-def install_stop_handlers(stop: threading.Event) -> None:
+def install_stop_handlers(stop: threading.Event,
+                          first: Callable[[], None] | None = None) -> None:
     """SIGINT and SIGTERM set ``stop``, once. Python runs handlers in the main thread between
     bytecodes, so a second signal can arrive while the first handler is inside
     ``Event.set()`` holding its lock; calling set() again there deadlocks the process (seen
     when a supervisor's death delivered SIGTERM twice). The guard makes later signals
-    no-ops."""
+    no-ops. ``first`` runs in the handler before ``stop`` is set (the supervisor stops the
+    arm there); it must not block."""
     fired = []
 
     def on_signal(signum, frame) -> None:
         if fired:
             return
         fired.append(signum)
+        if first is not None:
+            try:
+                first()
+            except Exception:  # the stop itself must still happen
+                pass
         stop.set()
 
     signal.signal(signal.SIGINT, on_signal)

@@ -30,6 +30,30 @@ class RestartPolicy:
     stop_timeout: float = 5.0  # s after SIGINT before SIGTERM, and again before SIGKILL
 
 
+#: The component whose stop is the arm's: the RT driver.
+ARM = "rt_driver"
+#: s the RT driver's stop timeout allows beyond its stop_time_bound: the loop's last cycle,
+#: the brakes, releasing the segment and the exit.
+ARM_STOP_MARGIN = 2.0
+
+
+def plan_policy(plan, name: str) -> RestartPolicy:
+    """Component ``name``'s policy in ``plan`` (a LaunchPlan), as the supervisor and the
+    systemd units use it: the registry's, with the launch file's overrides; for the RT
+    driver (:data:`ARM`) a ``stop_timeout`` (SIGINT to SIGTERM) that never cuts its
+    category-1 stop short, which takes up to its stop_time_bound (a slow arm's can exceed
+    the default 5 s)."""
+    from plem_runtime.rt.safety import stop_time_bound
+
+    component = plan.components[name]
+    policy = policy_from(RestartPolicy(), component.restart, name)
+    if name == ARM:
+        bound = stop_time_bound(plan.joints)
+        policy = dataclasses.replace(policy, stop_timeout=max(policy.stop_timeout,
+                                                              bound + ARM_STOP_MARGIN))
+    return policy
+
+
 def policy_from(base: RestartPolicy, overrides: Mapping[str, Any], component: str
                 ) -> RestartPolicy:
     """``base`` with ``overrides``; a ConfigError names a bad key or value."""

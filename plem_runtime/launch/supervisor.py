@@ -26,10 +26,14 @@ Each component is a fork of a pre-imported fork server (plem_runtime.launch.fork
 ``fork_server:=true``, the default) made the supervisor's own child, or, with
 ``fork_server:=false`` or once its server is gone, a fresh ``python -P -m <node>``.
 
-Shutdown (SIGINT/SIGTERM): components stop in reverse order, each SIGINT, then SIGTERM after
-``stop_timeout``, then SIGKILL. Children run in their own process groups (a terminal's Ctrl-C
-reaches only the supervisor, which keeps the order) and die with it if it is killed
-(PR_SET_PDEATHSIG and a parent watch, see plem_runtime.launch.node_runtime).
+Shutdown (SIGINT/SIGTERM): the arm first. The signal handler itself sends SIGINT to the RT
+driver (:meth:`Supervisor.stop_the_arm`), so its category-1 stop starts at once, whatever the
+supervision loop is doing; then every other component gets SIGINT at the same time, and each
+escalates on its own clock (SIGTERM after ``stop_timeout``, then SIGKILL) in one loop that
+never waits on a single process. A busy or hung component delays nothing but its own exit.
+The RT driver's ``stop_timeout`` covers its stop_time_bound. Children run in their own
+process groups (a terminal's Ctrl-C reaches only the supervisor) and die with it if it is
+killed (PR_SET_PDEATHSIG and a parent watch, see plem_runtime.launch.node_runtime).
 """
 
 from __future__ import annotations
@@ -56,7 +60,7 @@ from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import instance_id
 from plem_runtime.plan import LaunchPlan
 from plem_runtime.launch.fork_server import ForkedProcess, ForkServerError, ForkServers
-from plem_runtime.launch.restart_policy import RestartPolicy, backoff_delay, policy_from
+from plem_runtime.launch.restart_policy import ARM, RestartPolicy, backoff_delay, plan_policy
 
 ANSI_RE = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 #: A component's colour on a terminal: picked from its name, so it never changes.
@@ -119,6 +123,7 @@ class Component:
     #: and when to send the next; the supervision loop advances it, never waits on it
     stop_signal: int = 0
     stop_deadline: float = 0.0
+    forced: bool = False  # a signal had to follow SIGINT at the shutdown
 
     def transition(self, new: State, reason: str, log: Callable[[str, str], None]) -> None:
         if new not in EDGES[self.state]:
@@ -250,7 +255,7 @@ class Supervisor:
         # registry's, with the launch file's overrides); restart_mode overrides the mode
         # (never: under systemd, which restarts the unit itself)
         for cp in plan.components.values():
-            policy = policy_from(RestartPolicy(), cp.restart, cp.name)
+            policy = plan_policy(plan, cp.name)
             if restart_mode is not None:
                 policy = dataclasses.replace(policy, mode=restart_mode)
             comp = Component(cp.name, policy, node=cp.node, after=tuple(cp.after),
@@ -468,7 +473,11 @@ class Supervisor:
         return changed
 
     def step(self, now: float) -> bool:
-        """One supervision pass; returns True when something changed."""
+        """One supervision pass; returns True when something changed. Nothing once the
+        launch is stopping: shutdown() owns the processes then (an RT driver that exits
+        after stop_the_arm is no failure to restart)."""
+        if self.stop_event.is_set():
+            return False
         changed = self._stop_dependents_of_failed()
         for comp in self.components:
             if comp.state is State.STOPPING and comp.stop_signal:
@@ -586,25 +595,75 @@ class Supervisor:
                 and c.state is not State.UNAVAILABLE]
         return all(c.state is State.RUNNING for c in core)
 
+    def _arm(self) -> Component | None:
+        """The component whose stop is the arm's: the RT driver."""
+        return self.find(ARM)
+
+    def stop_the_arm(self) -> None:
+        """SIGINT to the RT driver, now: its category-1 stop (within the limits, then the
+        brakes) begins before anything else stops. Safe from a signal handler: one
+        kill(2), no lock, no wait."""
+        arm = self._arm()
+        proc = arm.proc if arm is not None else None
+        if proc is None or arm.state not in (State.STARTING, State.RUNNING, State.STOPPING):
+            return
+        try:
+            proc.send_signal(signal.SIGINT)
+        except (ProcessLookupError, OSError):
+            pass
+        self._arm_stop_sent = time.monotonic()
+
+    _arm_stop_sent = 0.0
+
     def shutdown(self) -> None:
-        """Stop every component in reverse order: SIGINT, SIGTERM, SIGKILL."""
-        for comp in reversed(self.components):
+        """Stop the arm first, then the rest at once; each component escalates SIGINT,
+        SIGTERM, SIGKILL on its own ``stop_timeout``, and the loop waits on none of them."""
+        now = time.monotonic()
+        arm = self._arm()
+        order = sorted(self.components, key=lambda c: c is not arm)
+        stopping: list[tuple[Component, bool]] = []  # (component, its exit code counts)
+        for comp in order:
             if comp.state is State.BACKOFF:
                 comp.transition(State.STOPPED, "shutdown", self.log)
-                continue
-            if comp.state is State.STOPPING and comp.proc is not None:  # mid-restart
-                code, forced = self._stop_process(comp)
+            elif comp.state is State.STOPPING and comp.proc is not None:  # mid-restart
+                stopping.append((comp, False))  # its escalation goes on from where it is
+            elif comp.state in (State.STARTING, State.RUNNING):
+                comp.transition(State.STOPPING, "shutdown", self.log)
+                if comp is arm and self._arm_stop_sent:  # the handler sent SIGINT already
+                    comp.stop_signal = signal.SIGINT
+                    comp.stop_deadline = self._arm_stop_sent + comp.policy.stop_timeout
+                else:
+                    self._signal(comp, signal.SIGINT, now)
+                comp.forced = False
+                stopping.append((comp, True))
+        self.publish()
+        next_status = time.monotonic() + 1.0
+        while stopping:
+            now = time.monotonic()
+            for entry in list(stopping):
+                comp, counts = entry
+                code = comp.proc.poll()
+                if code is None:
+                    if now >= comp.stop_deadline:
+                        nxt = signal.SIGTERM if comp.stop_signal == signal.SIGINT else \
+                            signal.SIGKILL
+                        self.log("plem_launch", f"WARNING: {comp.name} did not stop after "
+                                                f"{signal_name(comp.stop_signal)}")
+                        comp.forced = True
+                        self._signal(comp, nxt, now)
+                    continue
+                stopping.remove(entry)
+                comp.exit_code = code
                 comp.stop_signal = 0
-                comp.transition(State.STOPPED, f"exit code {code} (shutdown)", self.log)
-                continue
-            if comp.state not in (State.STARTING, State.RUNNING):
-                continue
-            comp.transition(State.STOPPING, "shutdown", self.log)
-            self.publish()
-            code, forced = self._stop_process(comp)
-            if code != 0 or forced:
-                self.exit_code = 1
-            comp.transition(State.STOPPED, f"exit code {code}", self.log)
+                if counts and (code != 0 or comp.forced):
+                    self.exit_code = 1
+                comp.transition(State.STOPPED, f"exit code {code}" if counts else
+                                f"exit code {code} (shutdown)", self.log)
+            if now >= next_status:  # the status keeps its rate while things stop
+                self.publish()
+                next_status = now + 1.0
+            if stopping:
+                time.sleep(0.01)
         self.publish()
 
     def _stop_process(self, comp: Component) -> tuple[int, bool]:

@@ -94,9 +94,10 @@ def _exec(opts: Options, only: str | None) -> str:
 
 
 def _stop_sec(opts: Options, parts: list[str]) -> int:
-    """Long enough for the ordered shutdown of ``parts``: each may take its stop_timeout
-    after SIGINT and again after SIGTERM; 15 s for the router and the rest."""
-    return int(sum(2 * opts.stop_timeouts.get(p, 5.0) for p in parts) + 15)
+    """Long enough for the shutdown of ``parts``, which stop at once (the RT driver's
+    category-1 stop first): each may take its stop_timeout after SIGINT and again after
+    SIGTERM (the RT driver's covers its stop_time_bound); 15 s for the router and the rest."""
+    return int(max((2 * opts.stop_timeouts.get(p, 5.0) for p in parts), default=0) + 15)
 
 
 def _service_extra(opts: Options, parts: list[str]) -> str:
@@ -171,11 +172,15 @@ def per_component_units(opts: Options) -> dict[str, str]:
         extra = [f"PartOf={target}",
                  "# every component talks through the router: it stops and starts with it",
                  f"Requires={router}",
-                 f"After={' '.join([router, *deps])}"]
+                 f"After={router}"]
         if deps:
-            extra += ["# start after these (Type=notify: once they are ready), but do not stop "
-                      "with them:",
-                      "# the controller manager holds and re-attaches when the driver restarts",
+            extra += ["# started with these, and waits for them in its own process (as "
+                      "start:=parallel). No After=:",
+                      "# systemd stops in the reverse of After=, and the RT driver's "
+                      "category-1 stop must not wait",
+                      "# for a busy or hung component. Not Requires=: the controller manager "
+                      "holds and",
+                      "# re-attaches when the driver restarts",
                       f"Wants={' '.join(deps)}"]
         units[f"plem-{r}-{comp}.service"] = _service(
             opts, description=f"PLEM Runtime: robot {r}, {comp}", parts=[comp], only=comp,

@@ -38,7 +38,7 @@ from plem_runtime.plan import JointPlan
 from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.rt.modes import STOPPED_VELOCITY, ModeMachine
 from plem_runtime.rt.loop_timer import STALL_NS  # a gap between two cycles longer than this is a stall
-from plem_runtime.rt.safety import AxisLimits, Limiter
+from plem_runtime.rt.safety import AxisLimits, Limiter, stop_time_bound
 from plem_runtime.rt.shm import (
     FLAG_ACCEPTING,
     FLAG_WATCHDOG,
@@ -56,6 +56,8 @@ log = logging.getLogger("plem.rt_driver")
 MAX_LEAD = 0.003
 #: After a stall, a joint this far from the last command sent restarts the stream (rad).
 RESUME_GAP = 0.02
+#: The longest the brakes wait, once the command is at rest, for the arm to settle (ns).
+SETTLE_NS = 200_000_000
 
 
 @dataclass
@@ -95,6 +97,7 @@ class RtDriver:
         #: communication loss): the next one that does starts from the measured state
         self._from_arm = True
         self._seeded = False  # the limiter and output have met the measured state once
+        self._rest_since = 0  # when the command came to rest (ns), 0: it moves
         self.cycle_count = 0
         self.watchdog_holding = False
         self.watchdog_trips = 0
@@ -324,6 +327,7 @@ class RtDriver:
             if self._from_arm and (mode is RobotMode.TRAJECTORY or not self.limiter.at_rest):
                 self._seed()  # the brakes come off (or FREEDRIVE ends): from where it is
             if mode is RobotMode.TRAJECTORY:
+                self._rest_since = 0
                 out, hold = self._trajectory(now_ns), False
                 if self.limiter.plan_error is not None:
                     # a command the limiter cannot plan towards (a continuous joint sent
@@ -334,11 +338,11 @@ class RtDriver:
                                 f"a command could not be planned within the limits "
                                 f"({self.limiter.plan_error}); it was not followed")
                     self.limiter.plan_error = None
-            elif self.limiter.at_rest:  # BRAKED, FAULT, ESTOP at rest: brakes on
-                out, hold = self.output, True
+            elif self.limiter.at_rest:  # BRAKED, FAULT, ESTOP at rest: brakes on, settled
+                out, hold = self.output, self._settled(now_ns)
             else:  # BRAKED while still moving, FAULT, ESTOP: brake to rest, then hold
-                out = self.limiter.step_stop()
-                hold = self.limiter.at_rest
+                self._rest_since = 0
+                out, hold = self.limiter.step_stop(), False
             self._from_arm = hold
         self.output = out
         if self._comm_ok:
@@ -368,8 +372,12 @@ class RtDriver:
             return True  # nothing to brake with: the hardware's own stop takes over
         self._write_state(now_ns, wall, FLAG_WATCHDOG if self.watchdog_holding else 0)
         if self.limiter.at_rest:
-            return True
-        out = self.limiter.step_stop()
+            if self._settled(now_ns):
+                return True
+            out = self.output  # the command is at rest: the arm settles onto it
+        else:
+            self._rest_since = 0
+            out = self.limiter.step_stop()
         self.output = out
         try:
             self.backend.write_command(out, False)
@@ -377,15 +385,23 @@ class RtDriver:
             self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
             self._comm_ok = False
             return True
-        return self.limiter.at_rest
+        return False
+
+    def _settled(self, now_ns: int) -> bool:
+        """With the command at rest: may the brakes go on? Once the arm, too, is under
+        STOPPED_VELOCITY, or SETTLE_NS after the command came to rest (a noisy or stuck
+        encoder cannot keep the brakes off). The servo lags its command: at the cycle the
+        command reached rest, the simulated arm still moved at 0.014 rad/s."""
+        if not self._rest_since:
+            self._rest_since = now_ns
+        if now_ns - self._rest_since >= SETTLE_NS:
+            return True
+        return all(abs(v) < STOPPED_VELOCITY for v in self.velocity)
 
     def stop_time_bound(self) -> float:
-        """Seconds a category-1 stop can take from any state the limits allow (with margin):
-        the systemd stop timeout must cover it."""
-        worst = 0.0
-        for lim in self.limiter.limits:
-            worst = max(worst, lim.v / lim.a + 2 * lim.a / lim.j)
-        return 2 * worst + 0.05
+        """Seconds a category-1 stop can take from any state the limits allow (with
+        margin): :func:`plem_runtime.rt.safety.stop_time_bound` of this driver's joints."""
+        return stop_time_bound(self.joints)
 
     def _trajectory(self, now_ns: int) -> list[float]:
         seg = self.segment

@@ -57,6 +57,17 @@ def _integrate(v: float, a: float, j: float, t: float) -> tuple[float, float, fl
     return v * t + a * t * t / 2 + j * t ** 3 / 6, v + a * t + j * t * t / 2, a + j * t
 
 
+def stop_time_bound(joints) -> float:
+    """Seconds a category-1 stop can take from any state the limits allow, with margin:
+    twice the slowest joint's braking time from full speed and acceleration, plus 50 ms.
+    ``joints`` have ``max_velocity``, ``max_acceleration`` and ``max_jerk`` (the plan's
+    JointPlans). Every stop timeout (the supervisor's, the node's forced exit, systemd's
+    TimeoutStopSec) covers it."""
+    worst = max((j.max_velocity / j.max_acceleration + 2 * j.max_acceleration / j.max_jerk
+                 for j in joints), default=0.0)
+    return 2 * worst + 0.05
+
+
 def stop_distance(v: float, a: float, A: float, J: float) -> float:
     """Upper bound of the distance travelled in the + direction while braking to rest as hard
     as the limits allow, from velocity ``v`` and acceleration ``a`` (continuous time)."""
