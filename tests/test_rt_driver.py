@@ -623,3 +623,22 @@ def test_a_stuck_command_lock_is_reported_as_what_it_is(rig):
     r2.cycle(100, command=home())
     r2.cycle(60, heartbeat=False)
     assert r2.driver.watchdog_holding and "no fresh command" in r2.driver.watchdog_reason
+
+
+def test_a_command_left_in_the_block_is_stale_on_entering_trajectory(rig):
+    """Found by the state machine (tests/rt_machine.py): a command written before TRAJECTORY
+    was entered (by a controller before the driver restarted, or while BRAKED) was taken as
+    fresh on entry, and the arm moved towards it until the watchdog (15 mrad). Only a
+    command sent after the entry moves it."""
+    r = rig()
+    r.cycle(20)
+    target = home()
+    target[5] += 1.0
+    r.cycle(30, command=target)  # BRAKED: not read, but left in the block
+    where = list(r.backend.p)
+    since = len(r.path)
+    assert r.mode(T) == (True, "")
+    r.cycle(300)  # the controller silent, heartbeat on
+    r.path = r.path[since:]
+    assert max(abs(p - w) for row in r.path for p, w in zip(row, where)) < 1e-3
+    assert r.driver.watchdog_holding

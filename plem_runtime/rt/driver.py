@@ -108,7 +108,7 @@ class RtDriver:
         self.rejected_unplannable = 0  # commands ruckig could not plan towards
         self.stall_resumes = 0  # stalls after which the stream restarted from the arm
         self.missed_reads = 0  # torn command reads, bridged by the last good command
-        self._last_seq = 0
+        self._last_seq: int | None = 0
         self._last_seq_ns = 0
         self._cmd_last: tuple[int, tuple] | None = None
         self._now_ns = 0
@@ -229,8 +229,12 @@ class RtDriver:
                 if after is RobotMode.TRAJECTORY:
                     # older commands are stale, and the watchdog gives the controller
                     # watchdog_ms from now to send one (the stream itself starts from the
-                    # arm: see cycle)
-                    self._last_seq = self.cmd.sequence
+                    # arm: see cycle). What the block holds now is older: it was written
+                    # while nothing read it (it moved the arm towards a target left by a
+                    # controller before the driver restarted). None: a torn read; the next
+                    # good one is adopted as the entry's, not as fresh
+                    self._last_seq = self.cmd.sequence if self.segment.command.read(
+                        self.cmd) else None
                     self._last_seq_ns = self._now_ns
                     self._awaiting_first = True
                     self.watchdog_holding = False
@@ -415,7 +419,9 @@ class RtDriver:
                 self._torn_since = now_ns
         elif self._torn_since:
             self._torn_since = 0
-        if read and self.cmd.sequence != self._last_seq:
+        if read and self._last_seq is None:
+            self._last_seq = self.cmd.sequence  # the command at the entry: stale
+        elif read and self.cmd.sequence != self._last_seq:
             self._last_seq = self.cmd.sequence
             self._last_seq_ns = now_ns
             self._awaiting_first = False
