@@ -13,14 +13,22 @@
 4. apply mode requests queued by other threads (they wait for the reply);
 5. read the command block, and decide what to send:
 
-   - TRAJECTORY with fresh commands: the command's position (or velocity, integrated)
-     through the safety :class:`~plem_runtime.rt.safety.Limiter`;
+   - TRAJECTORY with fresh commands (sent after TRAJECTORY was entered): the command's
+     position (or velocity, integrated) through the safety
+     :class:`~plem_runtime.rt.safety.Limiter`;
    - TRAJECTORY with stale commands (no controller heartbeat or no new command for
      ``watchdog_ms``): the watchdog brakes to rest within the limits and holds;
-   - a NaN or inf in a command: never sent; FAULT, then brake and hold;
-   - any other mode: brake to rest and hold (brakes on once at rest);
+   - a NaN or inf in a command, or one the limiter cannot plan towards: never sent; FAULT,
+     then brake and hold;
+   - FREEDRIVE: the measured arm, with the backend compliant (moved by hand);
+   - any other mode: brake to rest and hold (brakes on once the arm is at rest too);
 
 6. write the backend.
+
+No mode entry moves the arm: whenever the stream did not drive the arm (brakes on, FREEDRIVE,
+the start, a communication loss) the next one that does starts at rest where the arm is.
+Nothing raises out of :meth:`RtDriver.cycle`: an exception is a FAULT and a category-1 stop
+(docs/safety.md, the hazard log, has each hazard and its test).
 """
 
 from __future__ import annotations
