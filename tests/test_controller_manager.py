@@ -441,3 +441,30 @@ def test_a_controller_that_raises_aborts_its_goal_and_brakes(make_pkg, caplog):
     assert all(v == 0.0 for v in r.jtc.desired_v)
     # the same reason is logged once, with its traceback
     assert sum("raised in its cycle" in rec.message for rec in caplog.records) == 1
+
+
+class Buggy(GenericSystem):
+    """A vendor plugin with a defect: its write raises something other than HardwareError."""
+    broken = False
+
+    def write(self, time, period):
+        if Buggy.broken:
+            raise KeyError("joint9/position")
+        return super().write(time, period)
+
+
+def test_a_plugin_that_raises_anything_is_a_hardware_error_not_a_crash(make_pkg):
+    """Only HardwareError was caught: a plugin's KeyError left the controller manager's
+    loop. Any exception of a plugin is that component's error, handled as one."""
+    Buggy.broken = False
+    r = Rig(make_pkg, loader=lambda name: Buggy)
+    home = list(r.jtc.actual)
+    assert r.jtc.submit(goal(r.names, [([h + 0.3 for h in home], 3.0)])).accepted
+    r.run(300)
+    Buggy.broken = True
+    r.run(50)  # no exception here
+    result, = r.results()
+    assert result.status is m.GoalStatus.ABORTED and "KeyError" in result.error_string
+    assert not r.jtc.active
+    Buggy.broken = False
+    assert r.run(2000, until=lambda: r.jtc.active)

@@ -101,6 +101,11 @@ class HardwareComponent:
             self.state = HardwareState.FINALIZED  # <any> -> FINALIZED
 
 
+def _reason(exc: Exception) -> str:
+    """A hardware error's text; another exception (a plugin's defect) says what it was."""
+    return str(exc) if isinstance(exc, HardwareError) else f"{type(exc).__name__}: {exc}"
+
+
 def load_hardware_plugin(name: str):
     if name in DEPRECATED_ALIASES:
         new = DEPRECATED_ALIASES[name]
@@ -213,7 +218,7 @@ class ControllerManager:
                 try:
                     hw.plugin.read(now, 0.0)
                     self.state.update(hw.plugin.state)
-                except HardwareError:
+                except Exception:  # HardwareError, or a plugin's defect: read() says next
                     pass
 
     def _fail(self, hw: HardwareComponent, reason: str, events: list[Event], now: float) -> None:
@@ -234,8 +239,8 @@ class ControllerManager:
                 continue
             try:
                 ok = hw.plugin.read(now, period)
-            except HardwareError as exc:
-                self._fail(hw, str(exc), events, now)
+            except Exception as exc:  # HardwareError, or a plugin's defect: its error alone
+                self._fail(hw, _reason(exc), events, now)
                 continue
             if ok is Return.ERROR:
                 self._fail(hw, "read returned ERROR", events, now)
@@ -268,8 +273,8 @@ class ControllerManager:
                 plugin_cmd[key] = self.command[key]
             try:
                 ok = hw.plugin.write(now, period)
-            except HardwareError as exc:
-                self._fail(hw, str(exc), events, now)
+            except Exception as exc:
+                self._fail(hw, _reason(exc), events, now)
                 continue
             if ok is Return.ERROR:
                 self._fail(hw, "write returned ERROR", events, now)
