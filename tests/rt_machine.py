@@ -90,7 +90,7 @@ class RtDriverMachine(RuleBasedStateMachine):
         self.comm_lost = 0  # cycles left without communication
         self.checked = 0  # index into arm.sent up to which the stream was checked
         self.prev: Sent | None = None  # the last command checked
-        self.run: list[list[float]] = []  # the positions of the current driving run
+        self.driving: list[list[float]] = []  # the positions of the current driving run
         self.run_after_gap = False  # it began after cycles that did not run (a stall)
         self.run_last_resort = False  # the limiter's last resort acted in it
         self.last_resort: set[int] = set()  # cycles (t) in which it did
@@ -267,7 +267,7 @@ class RtDriverMachine(RuleBasedStateMachine):
             adjacent = prev is not None and prev.driver == r.driver and \
                 r.t - prev.t == PERIOD_NS
             if not adjacent or r.hold or r.compliant:
-                self.run = []
+                self.driving = []
                 self.run_after_gap = prev is not None and prev.driver == r.driver and \
                     r.t - prev.t > PERIOD_NS
                 self.run_last_resort = False
@@ -290,10 +290,10 @@ class RtDriverMachine(RuleBasedStateMachine):
                 self.run_last_resort = True
                 seen("last resort after a stall")
             if not (r.hold or r.compliant):
-                self.run.append(r.p)
-                _within_limits(self.run, velocity_only=self.run_last_resort)
-                if len(self.run) >= 4 and max(map(abs, (a - b for a, b in zip(
-                        self.run[-1], self.run[-2])))) > 1e-4:  # over 0.1 rad/s
+                self.driving.append(r.p)
+                _within_limits(self.driving, velocity_only=self.run_last_resort)
+                if len(self.driving) >= 4 and max(map(abs, (a - b for a, b in zip(
+                        self.driving[-1], self.driving[-2])))) > 1e-4:  # over 0.1 rad/s
                     seen("moving cycle checked")
         self.checked = len(sent)
 

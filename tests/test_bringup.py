@@ -104,18 +104,19 @@ def test_a_new_component_type_is_one_entry(tmp_path):
         code = launch.stop(signal.SIGINT)
     assert code == 0, launch.text
     lines = launch.text.splitlines()
-    stopped = [ln for ln in lines if "-> stopped" in ln]
-    # the new component stops before the one it started after
-    assert stopped.index(next(ln for ln in stopped if "heartbeat:" in ln)) < \
-        stopped.index(next(ln for ln in stopped if "rt_driver:" in ln))
-    # and its systemd unit starts after the RT driver's
+    stopping = [ln for ln in lines if "-> stopping" in ln]
+    # the arm first, then the rest at once (the new component among them)
+    assert "rt_driver:" in stopping[0] and any("heartbeat:" in ln for ln in stopping)
+    # its systemd unit wants the RT driver's, and is not After= it (systemd stops in the
+    # reverse order of After=: the driver's stop would wait for this one's)
     units = tmp_path / "units"
     gen = run_plem("systemd", "generate", "--per-component", "--output", str(units),
                    str(launch_file), env=clean_env(**env))
     assert gen.returncode == 0, gen.stderr
     unit = (units / "plem-wim-heartbeat.service").read_text()
-    after = [ln for ln in unit.splitlines() if ln.startswith("After=plem-wim-router")]
-    assert after and "plem-wim-rt_driver.service" in after[0], unit
+    wants = [ln for ln in unit.splitlines() if ln.startswith("Wants=plem-wim-")]
+    assert wants and "plem-wim-rt_driver.service" in wants[0], unit
+    assert "After=plem-wim-router.service" in unit.splitlines(), unit
 
 
 def test_a_monitor_station_watches_the_robot_and_cannot_command_it(tmp_path):

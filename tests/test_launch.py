@@ -55,8 +55,9 @@ def test_default_robot_comes_up_and_goes_away(tmp_path):
         assert launch.stop(signal.SIGTERM) == 0
     gone(launch, "wim")
     text = launch.text
-    assert text.index("controller_manager: running -> stopping") < \
-        text.index("rt_driver: running -> stopping")  # reverse order
+    # the arm first: the RT driver's category-1 stop begins before anything else stops
+    assert text.index("rt_driver: running -> stopping") < \
+        text.index("controller_manager: running -> stopping")
 
 
 @pytest.mark.parametrize("robot_type,dof", [("indy7_v2", 6), ("indy12_v2", 6),

@@ -593,7 +593,7 @@ def test_a_far_target_for_a_continuous_joint_is_refused_not_a_crash(request, far
         target[5] = far
         r.cycle(100, command=target)
         assert r.driver.modes.fault is FaultCode.INVALID_COMMAND, r.driver.modes.fault_text
-        assert "could not be planned" in r.driver.modes.fault_text
+        assert "at most 100 rad ahead" in r.driver.modes.fault_text
         assert r.driver.safety_counts()["unplannable_rejected"] == 1
         r.cycle(500, command=target)
         assert r.backend.sent[-1][1] and max(abs(p - h) for p, h in

@@ -202,3 +202,22 @@ def test_a_joint_held_at_a_bound_through_stalls_does_not_move_the_others():
             late.append(state.position[0])
     assert late and max(abs(p - 0.3) for p in late) < 1e-3, (min(late), max(late))
     assert limiter.counts["position_hard_clamp"] == 0, limiter.counts
+
+
+def test_after_the_last_resort_the_stream_never_runs_away():
+    """Found by the state machine: after a stall left a joint moving fast just short of a
+    bound, the hard clamp's finite differences (-416 rad/s^2) became the stream's state,
+    its jerk window kept that acceleration, and the braking stream ran inwards to -13 rad/s
+    (the limit was 3.14). After the last resort the stream goes on from rest at the bound."""
+    lim = AxisLimits(lo=-3.054, hi=3.054, v=3.14, a=6.28, j=62.8)
+    f = Limiter([lim], DT)
+    f.resume_from([3.04], [2.5])  # 14 mrad from the bound at 2.5 rad/s: no stop can make it
+    sent = [f.step_stop()[0] for _ in range(3000)]
+    assert f.counts["position_hard_clamp"] >= 1
+    velocities = [(b - a) / DT for a, b in zip(sent, sent[1:])]
+    assert max(map(abs, velocities)) <= lim.v * (1 + REL), max(map(abs, velocities))
+    assert all(abs(v) <= lim.v for v in f.v) and f.at_rest
+    assert lim.lo <= sent[-1] <= lim.hi
+    # once back inside its envelope, the stream keeps the limits again
+    clamp = max(k for k, p in enumerate(sent) if p == lim.hi)
+    check(sent[clamp + 1:], sent[clamp], lim)

@@ -66,6 +66,8 @@ MAX_LEAD = 0.003
 RESUME_GAP = 0.02
 #: The longest the brakes wait, once the command is at rest, for the arm to settle (ns).
 SETTLE_NS = 200_000_000
+#: The furthest (rad) a continuous joint's command may lie ahead of the stream: 16 turns.
+MAX_AHEAD = 100.0
 
 
 @dataclass
@@ -113,7 +115,10 @@ class RtDriver:
         self.lock_stuck = 0  # watchdog trips with the command lock stuck odd
         self._torn_since = 0  # since when every command read has failed (ns), 0: none
         self.rejected_nonfinite = 0
-        self.rejected_unplannable = 0  # commands ruckig could not plan towards
+        self.rejected_unplannable = 0  # commands the limiter could not plan towards
+        self._plan_failing_since = 0  # since when ruckig has failed every step (ns)
+        self._unbounded = [i for i, j in enumerate(joints)
+                           if j.min_position is None or j.max_position is None]
         self.stall_resumes = 0  # stalls after which the stream restarted from the arm
         self.missed_reads = 0  # torn command reads, bridged by the last good command
         self._last_seq: int | None = 0
@@ -341,15 +346,7 @@ class RtDriver:
             if mode is RobotMode.TRAJECTORY:
                 self._rest_since = 0
                 out, hold = self._trajectory(now_ns), False
-                if self.limiter.plan_error is not None:
-                    # a command the limiter cannot plan towards (a continuous joint sent
-                    # 1e12 rad away: ruckig's -101): this step stayed within the limits;
-                    # the next ones brake
-                    self.rejected_unplannable += 1
-                    self._fault(FaultCode.INVALID_COMMAND,
-                                f"a command could not be planned within the limits "
-                                f"({self.limiter.plan_error}); it was not followed")
-                    self.limiter.plan_error = None
+                self._plan_failures(now_ns)
             elif self.limiter.at_rest:  # BRAKED, FAULT, ESTOP at rest: brakes on, settled
                 out, hold = self.output, self._settled(now_ns)
             else:  # BRAKED while still moving, FAULT, ESTOP: brake to rest, then hold
@@ -508,7 +505,36 @@ class RtDriver:
                         "a command had no position/velocity interface or a NaN/inf value; "
                         "it was not sent")
             return self.limiter.step_stop()
+        for i in self._unbounded:
+            # a joint with a range has its target clamped into it; one without (continuous)
+            # could be sent 1e12 rad away, hours of turning at full speed
+            ahead = target[i] - self.limiter.p[i]
+            if abs(ahead) > MAX_AHEAD:
+                self.rejected_unplannable += 1
+                self._fault(FaultCode.INVALID_COMMAND,
+                            f"{self.joints[i].name}'s command is {ahead:+.4g} rad from where "
+                            f"it is commanded now (a continuous joint's at most {MAX_AHEAD:g} "
+                            "rad ahead); it was not followed")
+                return self.limiter.step_stop()
         return self.limiter.step(target, velocities, accelerations)
+
+    def _plan_failures(self, now_ns: int) -> None:
+        """Ruckig could not plan the limiter's step (the step itself was kept within the
+        limits by the bounds alone): a command it fails on for ``watchdog_ms`` on end is one
+        the arm cannot follow, a FAULT. A single failure (seen after a stall of the loop,
+        result -101 for a target 0.2 rad away) is not."""
+        error = self.limiter.plan_error
+        if error is None:
+            self._plan_failing_since = 0
+            return
+        self.limiter.plan_error = None
+        if not self._plan_failing_since:
+            self._plan_failing_since = now_ns
+        elif now_ns - self._plan_failing_since >= self._watchdog_ns:
+            self.rejected_unplannable += 1
+            self._fault(FaultCode.INVALID_COMMAND,
+                        f"the command could not be planned within the limits for "
+                        f"{self.config.watchdog_ms:g} ms ({error}); it is not followed")
 
     def _track_rate(self, cmd: CommandSample) -> None:
         """The command stream's velocity (and, with accelerations given, its jerk), from

@@ -214,6 +214,10 @@ class Limiter:
             hi_a = lim.a
         if lo_a < -lim.a:
             lo_a = -lim.a
+        if lo_a > hi_a:
+            # the state's acceleration is beyond the limit (never from a state the filter
+            # made): back inside it at once, rather than a jerk window that keeps it out
+            lo_a = hi_a = max(-lim.a, min(lim.a, a))
         if limiter is None and not lo_a <= a_des <= hi_a:
             limiter = "acceleration"
         vb_hi = self._velocity_bound(v, lim)
@@ -260,10 +264,13 @@ class Limiter:
         v_new = self.v[i] + a_new * self.dt
         p_new = self.p[i] + v_new * self.dt
         if p_new > lim.hi or p_new < lim.lo:
+            # the last resort: the stream stops at the bound. It goes on from rest there:
+            # the finite differences of the clamp (-416 rad/s^2 seen, after a stall) made the
+            # next cycles' jerk window keep that acceleration, and the stream ran away
+            # inwards at -13 rad/s
             self.counts["position_hard_clamp"] += 1
             p_new = min(max(p_new, lim.lo), lim.hi)
-            v_new = (p_new - self.p[i]) / self.dt
-            a_new = (v_new - self.v[i]) / self.dt
+            v_new = a_new = 0.0
         self.p[i], self.v[i], self.a[i] = p_new, v_new, a_new
         return p_new
 
