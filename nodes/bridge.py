@@ -57,10 +57,14 @@ def load_tokens(params: BridgeParams) -> dict[str, str]:
             if not parts or parts[0].startswith("#"):
                 continue
             role = parts[1] if len(parts) > 1 else "operator"
-            if role not in ("operator", "monitor"):
-                raise ConfigError(f"Bad role '{role}' in {params.token_file}",
-                                  what="operator or monitor", why=f"line {n}: {line}",
-                                  how="Fix the line", file=params.token_file, line=n)
+            if role not in ("operator", "monitor"):  # never shown: it may be a token
+                raise ConfigError(f"Bad role in {params.token_file}, line {n}",
+                                  what="Lines '<token> [operator|monitor]'",
+                                  why=f"line {n}: the word after the token is neither operator "
+                                      "nor monitor (not shown: a line of this file may hold "
+                                      "a token)",
+                                  how="Fix the line: the token first, then its role",
+                                  file=params.token_file, line=n)
             tokens[parts[0]] = role
     if os.environ.get("PLEM_BRIDGE_TOKEN"):
         tokens[os.environ["PLEM_BRIDGE_TOKEN"]] = "operator"

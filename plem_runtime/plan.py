@@ -16,10 +16,11 @@ plem_runtime.rt.driver_config, ...): every field has its unit and safety meaning
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Mapping, TypeVar
 
 import msgspec
 
+from plem_runtime import secrets
 from plem_runtime.errors import ConfigError
 
 T = TypeVar("T")
@@ -85,6 +86,23 @@ class ComponentPlan(msgspec.Struct, frozen=True, kw_only=True):
     #: plem_runtime.launch.restart_policy.RestartPolicy).
     restart: dict[str, Any] = {}
     realtime: str = ""  # what its systemd unit allows: "loop", "priority" or ""
+    #: Its parameters that are secret besides those named like one (plem_runtime.secrets).
+    secret_params: list[str] = []
+    #: The secret environment variables it gets, and no other component does.
+    secret_env: list[str] = []
+
+    @property
+    def holds_secrets(self) -> bool:
+        """Has it secret parameters (so that it reads a plan of its own)?"""
+        return secrets.strip(self.params, self.secret_params) != self.params
+
+    def shown_params(self) -> dict[str, Any]:
+        """Its parameters as logs and ``--print`` show them: secrets redacted."""
+        return secrets.redact(self.params, self.secret_params)
+
+    def secret_values(self) -> list[str]:
+        """Its secret parameters' values, to mask them in output."""
+        return secrets.values(self.params, self.secret_params)
 
 
 class LaunchPlan(msgspec.Struct, frozen=True, kw_only=True):
@@ -115,6 +133,25 @@ class LaunchPlan(msgspec.Struct, frozen=True, kw_only=True):
     def component(self, name: str) -> ComponentPlan:
         return self.components.get(name) or ComponentPlan(name=name, enabled=False)
 
+    def secret_env(self) -> dict[str, list[str]]:
+        """Each component's secret environment variables (plem_runtime.secrets)."""
+        return {name: c.secret_env for name, c in self.components.items()}
+
+    def secret_values(self, environ: Mapping[str, str]) -> list[str]:
+        """Every secret this launch holds: the components' secret parameters and the secret
+        variables of ``environ`` (to mask them wherever they would be printed)."""
+        names = secrets.secret_env_names(environ, (n for c in self.components.values()
+                                                   for n in c.secret_env))
+        return [v for c in self.components.values() for v in c.secret_values()] + \
+            [environ[k] for k in names]
+
+    def for_component(self, owner: str | None = None) -> "LaunchPlan":
+        """The plan as ``owner`` may read it: every other component's secret parameters
+        left out (None: everyone's, the shared ``plan.json``)."""
+        return msgspec.structs.replace(self, components={
+            name: c if name == owner else msgspec.structs.replace(
+                c, params=secrets.strip(c.params, c.secret_params))
+            for name, c in self.components.items()})
 
 
 def load_config(cls: type[T], params: dict[str, Any], *, where: str) -> T:
@@ -128,10 +165,11 @@ def load_config(cls: type[T], params: dict[str, Any], *, where: str) -> T:
     except msgspec.ValidationError as exc:
         text = str(exc)
         key = text.rsplit("`$.", 1)[-1].rstrip("`") if "`$." in text else "?"
+        value = secrets.redact(params).get(key.split(".")[0], "?")
         raise ConfigError(
             f"Invalid parameter for {where}",
             what=f"Parameters of {where} as documented in {cls.__module__}.{cls.__name__}",
-            why=f"{text} (key: {key}, value: {params.get(key.split('.')[0], '?')!r})",
+            why=f"{text} (key: {key}, value: {value!r})",
             how=f"Fix or remove the parameter '{key}'") from None
     except ValueError as exc:
         raise ConfigError(
