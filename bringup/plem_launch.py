@@ -7,6 +7,9 @@ what it starts after and its restart policy. Adding a component type is one entr
 Restart policy (every component): restarted on a failure (a crash, a hang, a start that
 never got ready), at most 5 times in 60 s, then failed; back-off 0.5 s doubling to 8 s;
 20 s to get ready; 5 s between SIGINT, SIGTERM and SIGKILL at shutdown.
+
+Secrets (plem_runtime.secrets): the bridge alone gets its tokens, the AI server alone its API
+key, whether a parameter or the environment.
 """
 
 from plem_runtime.launch import Bringup, Component
@@ -32,11 +35,13 @@ COMPONENTS = (
     Component("bridge", node="nodes.bridge",
               summary="start the rosbridge gateway and the dashboard",
               after=("rt_driver", "controller_manager"), restart=RESTART,
-              arguments={"bridge_host": "host", "bridge_port": "port"}),
+              arguments={"bridge_host": "host", "bridge_port": "port"},
+              secret_env=("PLEM_BRIDGE_TOKEN", "PLEM_BRIDGE_READONLY_TOKEN")),
     Component("ai_server", node="nodes.ai_server",
               summary="start the AI server (learned policies, openpi)",
               after=("rt_driver", "controller_manager"), restart=RESTART,
-              arguments={"ai_host": "host", "ai_port": "port"}),
+              arguments={"ai_host": "host", "ai_port": "port"},
+              secret_params=("api_key",), secret_env=("PLEM_AI_API_KEY",)),
 )
 
 

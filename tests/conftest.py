@@ -291,12 +291,13 @@ class Launch:
 
     def __init__(self, tmp_path: Path, *args: str, env: dict | None = None,
                  port: int | None = None, listen: bool = True,
-                 command: list[str] | None = None, cwd: Path | None = None) -> None:
+                 command: list[str] | None = None, cwd: Path | None = None,
+                 root: Path | None = None) -> None:
         import subprocess as sp
 
         self.port = port or free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.root = tmp_path / f"launch-{self.port}"
+        self.root = root or tmp_path / f"launch-{self.port}"
         extra = [f"zenoh_listen:={self.endpoint}"] if listen else []
         if not any(a.startswith("ai_port:=") for a in args):
             self.ai_port = free_port()  # not openpi's 8000: tests never clash with a server

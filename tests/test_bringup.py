@@ -76,16 +76,17 @@ def test_a_users_launch_file_starts_from_a_profile(tmp_path):
     assert "planner             off" in proc.stdout  # the file's
     assert "{'rate': 500}" in proc.stdout
     # the profile's restart policy is kept beside the file's parameters, in the plan itself
-    import json
+    # (resolved here: --print writes no plan)
+    from plem_runtime.cli.launch_run import bringup_for
+    from plem_runtime.launch.arguments import from_bringup, parse
+    from plem_runtime.launch.bringups import registry
+    from plem_runtime.launch.resolve import resolve
 
-    root = tmp_path / "root"
-    proc = run_launch("--print", str(mine), "bridge:=false",
-                      env=clean_env(PLEM_LAUNCH_ROOT=str(root)))
-    assert "bridge              off" in proc.stdout
-    plan = json.loads(next(root.glob("*/plan.json")).read_text())
-    driver = plan["components"]["rt_driver"]
-    assert driver["restart"]["mode"] == "always" and driver["params"] == {"rate": 500}
-    assert plan["bringup"] == str(mine)
+    args = parse(["bridge:=false"], from_bringup(bringup_for([str(mine)]), registry()))
+    plan = resolve(args, create_folder=False).plan
+    driver = plan.components["rt_driver"]
+    assert driver.restart["mode"] == "always" and driver.params == {"rate": 500}
+    assert plan.bringup == str(mine) and not plan.components["bridge"].enabled
 
 
 def test_a_new_component_type_is_one_entry(tmp_path):

@@ -3,13 +3,14 @@ server before it imports this module and all it needs)."""
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
 from pathlib import Path
 
 from plem_runtime import PROTOCOL_VERSION, __version__
-from plem_runtime.launch import sd_notify
+from plem_runtime.launch import launch_folder, sd_notify
 from plem_runtime.bus.addresses import is_loopback_endpoint
 from plem_runtime.bus.session import Bus, open_session
 from plem_runtime.cli.main import run_main
@@ -21,6 +22,7 @@ from plem_runtime.launch.node_runtime import install_stop_handlers
 from plem_runtime.description.package_path import PackagePath
 from plem_runtime.launch.resolve import describe, resolve, write_plan
 from plem_runtime.launch.supervisor import LogPump, Output, Supervisor
+from plem_runtime.secrets import Masker
 
 USAGE = """usage: plem-launch [--print] [--only=PART] [PROFILE | PACKAGE LAUNCH_FILE] [name:=value ...]
 
@@ -136,11 +138,12 @@ def main_inner(argv: list[str], forks=None) -> int:
 
 
 def _launch(args, bringup, flags, only, out, forks) -> int:
-    res = resolve(args)
+    res = resolve(args, create_folder="--print" not in flags)  # --print writes nothing
     enabled = [name for name, c in res.plan.components.items() if c.enabled]
     if only is not None:
         res.plan = _only(res.plan, only)
     plan = res.plan
+    out.mask = Masker(plan.secret_values(os.environ))
     for line in res.info:
         out("plem_launch", f"INFO: {line}")
     for line in res.simulated:
@@ -160,6 +163,13 @@ def _launch(args, bringup, flags, only, out, forks) -> int:
         return int(ExitCode.OK)
     for line in describe(res, router_here).splitlines():
         out("plem_launch", f"INFO: {line}")
+    try:
+        return _supervise(plan, bringup, only, enabled, router_here, out, forks)
+    finally:  # whatever ended the launch: the private plans' secrets are where the user keeps them
+        launch_folder.remove_private_plans(plan)
+
+
+def _supervise(plan, bringup, only, enabled, router_here, out, forks) -> int:
     stop = threading.Event()
     supervisors: list[Supervisor] = []  # the handler stops the arm first, once it runs
     install_stop_handlers(stop, first=lambda: supervisors and supervisors[0].stop_the_arm())
@@ -183,8 +193,8 @@ def _launch(args, bringup, flags, only, out, forks) -> int:
 
     # --only: systemd restarts this unit (Restart=on-failure): the supervisor does not retry
     restart_mode = "never" if only is not None and only != "router" else None
-    supervisor = Supervisor(plan, Path(plan.launch_dir) / "plan.json", bus=bus, out=out,
-                            on_ready=ready, restart_mode=restart_mode,
+    supervisor = Supervisor(plan, launch_folder.plan_file(Path(plan.launch_dir)), bus=bus,
+                            out=out, on_ready=ready, restart_mode=restart_mode,
                             publish_status=only is None, forks=forks)
     supervisor.stop_event = stop
     supervisors.append(supervisor)

@@ -27,11 +27,17 @@ per component (and per restart).
   ``ps``, ``pgrep -f`` and ``systemctl status`` show which component it is.
 - Children share the server's hash seed (PYTHONHASHSEED): one random seed per launch, not
   per process.
+- Secrets (plem_runtime.secrets) never pass through a server. It starts without any variable
+  named like a secret, and a component's own secret variables come in a second pipe, which
+  the server hands to the child unread: the server's memory, which every later fork copies,
+  never holds one, and neither does the environment ``/proc/<pid>/environ`` shows for a
+  forked child (the server's, as it was when the server started).
 
 Protocol (a SOCK_SEQPACKET socket pair, one message each way per spawn): the supervisor
-sends JSON ``{"node", "argv", "env", "cwd"}`` with the pipe's write end; the server answers
-``{"pid": N}`` or ``{"error": "..."}``. The server exits when the supervisor closes its end,
-or with it (PR_SET_PDEATHSIG).
+sends JSON ``{"node", "argv", "env", "cwd"}`` with the pipe's write end (and the secrets'
+read end, when the component has secret variables); the server answers ``{"pid": N}`` or
+``{"error": "..."}``. The server exits when the supervisor closes its end, or with it
+(PR_SET_PDEATHSIG).
 """
 
 from __future__ import annotations
@@ -50,6 +56,8 @@ import socket
 import subprocess
 import sys
 import time
+
+from plem_runtime.secrets import looks_secret
 
 _PR_SET_PDEATHSIG = 1
 _PR_SET_NAME = 15
@@ -119,7 +127,7 @@ def serve(sock: socket.socket) -> dict | None:
     the request in a forked child, which then runs it (:func:`run_child`)."""
     while True:
         try:
-            data, fds, _flags, _addr = socket.recv_fds(sock, MAX_MESSAGE, 1)
+            data, fds, _flags, _addr = socket.recv_fds(sock, MAX_MESSAGE, 2)
         except (ConnectionError, OSError):
             return None
         if not data:
@@ -133,9 +141,10 @@ def serve(sock: socket.socket) -> dict | None:
                 failed = preload(nodes=job["preload"])
                 _report(job["preload"], failed, t0)
                 continue
-            if len(fds) != 1:
-                raise ValueError(f"{len(fds)} file descriptors with the request, not 1")
+            if len(fds) not in (1, 2):
+                raise ValueError(f"{len(fds)} file descriptors with the request, not 1 or 2")
             job["fd"] = fds[0]
+            job["secrets_fd"] = fds[1] if len(fds) == 2 else None  # never read here
         except ValueError as exc:
             for fd in fds:
                 os.close(fd)
@@ -143,7 +152,8 @@ def serve(sock: socket.socket) -> dict | None:
             continue
         threads = len(os.listdir("/proc/self/task"))
         if threads > 1:  # a preloaded module started one: a fork could inherit a held lock
-            os.close(job["fd"])
+            for fd in fds:
+                os.close(fd)
             sock.send(json.dumps({"error": f"the fork server has {threads} threads (a "
                                            "preloaded module started them), and forking "
                                            "it is unsafe"}).encode())
@@ -151,12 +161,14 @@ def serve(sock: socket.socket) -> dict | None:
         try:
             pid = _fork_twice(job)
         except OSError as exc:
-            os.close(job["fd"])
+            for fd in fds:
+                os.close(fd)
             sock.send(json.dumps({"error": f"fork failed: {exc}"}).encode())
             continue
         if pid == 0:  # the component, on its way out of the loop
             return job
-        os.close(job["fd"])
+        for fd in fds:
+            os.close(fd)
         sock.send(json.dumps({"pid": pid}).encode())
 
 
@@ -221,6 +233,9 @@ def run_child(job: dict, sock: socket.socket) -> None:
     os.chdir(job["cwd"])
     os.environ.clear()
     os.environ.update(job["env"])
+    if job.get("secrets_fd") is not None:
+        with os.fdopen(job["secrets_fd"], "rb") as secrets:
+            os.environ.update(json.loads(secrets.read() or b"{}"))
     node, argv = job["node"], list(job["argv"])
     title = " ".join([sys.executable, "-P", "-m", node, *argv])
     if "setproctitle" in sys.modules:
@@ -307,6 +322,20 @@ class ForkServerError(OSError):
     """The server is gone or refused: the supervisor starts components itself again."""
 
 
+def _secrets_pipe(secret_env: dict) -> int:
+    """The read end of a pipe that holds ``secret_env`` (JSON) and is closed for writing."""
+    data = json.dumps(secret_env).encode()
+    if len(data) > select.PIPE_BUF:  # more than one write that cannot block
+        raise ForkServerError(f"{len(data)} bytes of secret variables, more than a pipe takes "
+                              "at once")
+    r, w = os.pipe()
+    try:
+        os.write(w, data)
+    finally:
+        os.close(w)
+    return r
+
+
 class ForkedProcess:
     """A component started by the fork server, with the part of ``subprocess.Popen`` the
     supervisor uses: it is this process's child (reparented), so waitpid works as for a
@@ -368,8 +397,9 @@ class ForkServers:
         return self._route.get(node, self.full).alive
 
     def spawn(self, node: str, argv: list[str], env: dict, cwd: str, timeout: float,
-              cancel=None) -> ForkedProcess:
-        return self._route.get(node, self.full).spawn(node, argv, env, cwd, timeout, cancel)
+              cancel=None, secret_env: dict | None = None) -> ForkedProcess:
+        return self._route.get(node, self.full).spawn(node, argv, env, cwd, timeout, cancel,
+                                                      secret_env)
 
     def close(self, wait: float | None = None) -> None:
         self.lean.close(wait)
@@ -382,7 +412,9 @@ class ForkServer:
     def __init__(self, base: tuple[str, ...] = BASE) -> None:
         self._libc = _libc()
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        env = dict(os.environ, PLEM_FORK_SERVER_FD=str(theirs.fileno()))
+        # no secret: the children's environments come with each request (see the docstring)
+        env = {k: v for k, v in os.environ.items() if not looks_secret(k)}
+        env["PLEM_FORK_SERVER_FD"] = str(theirs.fileno())
         # numpy's OpenBLAS with one thread, whatever the environment says: a server with
         # threads refuses to fork (serve); the components then run BLAS single-threaded
         env["OPENBLAS_NUM_THREADS"] = "1"
@@ -415,20 +447,22 @@ class ForkServer:
         return self.sock is not None and self.proc.poll() is None
 
     def spawn(self, node: str, argv: list[str], env: dict, cwd: str, timeout: float,
-              cancel=None) -> ForkedProcess:
-        """Start ``node`` with ``argv`` in ``cwd``; raises ForkServerError when the server
-        cannot, or does not answer within ``timeout`` (it may still be importing: a
-        module that hangs as it is imported), or when ``cancel`` (an Event: the launch is
+              cancel=None, secret_env: dict | None = None) -> ForkedProcess:
+        """Start ``node`` with ``argv`` in ``cwd``, with ``env`` and its own ``secret_env``
+        (in a pipe of their own, which the server never reads); raises ForkServerError when
+        the server cannot, or does not answer within ``timeout`` (it may still be importing:
+        a module that hangs as it is imported), or when ``cancel`` (an Event: the launch is
         stopping) is set meanwhile. The server is then closed, and the caller starts the
         component with Popen instead."""
         if not self.alive:
             raise ForkServerError("the fork server is not running")
+        secrets = _secrets_pipe(secret_env) if secret_env else None
         r, w = os.pipe()
         request = json.dumps({"node": node, "argv": argv, "env": env, "cwd": cwd}).encode()
         self._libc.prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
         try:
             self.sock.settimeout(timeout)
-            socket.send_fds(self.sock, [request], [w])
+            socket.send_fds(self.sock, [request], [w] if secrets is None else [w, secrets])
             deadline = time.monotonic() + timeout
             while not select.select([self.sock], [], [], 0.1)[0]:
                 if cancel is not None and cancel.is_set():
@@ -444,6 +478,8 @@ class ForkServer:
             # only while asking: a component's own orphans go to init, as under Popen
             self._libc.prctl(_PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
             os.close(w)
+            if secrets is not None:
+                os.close(secrets)
         if "pid" not in reply:
             os.close(r)
             raise ForkServerError(reply.get("error", "the fork server closed its socket"))

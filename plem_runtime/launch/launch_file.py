@@ -70,6 +70,12 @@ class Component:
     auto_when: Literal["", "srdf", "rt_hardware"] = ""
     #: Parameters set under use_mock_hardware:=true (the RT driver: the simulated backend).
     mock_params: Mapping[str, Any] = field(default_factory=dict)
+    #: Its secret parameters, beside those named like one (token, key, secret, password:
+    #: plem_runtime.secrets): redacted wherever they are shown, and only in its own plan.
+    secret_params: tuple[str, ...] = ()
+    #: The secret environment variables it reads: only it gets them (any other PLEM_* one
+    #: named like a secret reaches no component).
+    secret_env: tuple[str, ...] = ()
 
 
 def switch_value(value: bool | str) -> Switch:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import importlib.util
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import msgspec
 
@@ -116,7 +115,7 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
     def put(name: str, text: str) -> str | None:
         if folder is None:
             return None
-        write_atomic(folder / name, text)
+        write_atomic(folder / name, text, launch_folder.FILE_MODE)
         return str(folder / name)
 
     urdf_path = put("robot.urdf", description.urdf_xml) or str(description.files.urdf)
@@ -169,10 +168,9 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
 
 
 def write_plan(plan: LaunchPlan) -> None:
-    """``<launch folder>/plan.json``, the file every component reads (none without a folder)."""
-    if plan.launch_dir:
-        write_atomic(Path(plan.launch_dir) / "plan.json",
-                     msgspec.json.format(msgspec.json.encode(plan).decode(), indent=2) + "\n")
+    """``<launch folder>/plan.json``, the file every component reads, and the private plans
+    of the components with secrets (none without a folder: see launch_folder)."""
+    launch_folder.write_plans(plan)
 
 
 def _auto_conditions(description, plugins: list[str]) -> dict[str, tuple[bool, str, PlemError]]:
@@ -234,7 +232,9 @@ def _components(args: LaunchArgs, description, res: Resolution,
         out[name] = ComponentPlan(name=name, enabled=enabled, reason=reason, node=comp.node,
                                   after=list(comp.after), params=params,
                                   restart={**comp.restart, **args.restart.get(name, {})},
-                                  realtime=comp.realtime)
+                                  realtime=comp.realtime,
+                                  secret_params=list(comp.secret_params),
+                                  secret_env=list(comp.secret_env))
     if any(c.auto_when == "srdf" and out[c.name].enabled for c in args.components) and \
             description.kinematics is not None:
         from plem_runtime.description.kinematics_config import KDL_SOLVER
@@ -270,20 +270,25 @@ def _components(args: LaunchArgs, description, res: Resolution,
     return out
 
 
+#: A generated file's place in --print, which writes none.
+GENERATED = "(generated into the launch folder at launch)"
+
+
 def describe(res: Resolution, router: bool) -> str:
-    """The plan as text, for ``plem-launch --print`` and the start-up log."""
+    """The plan as text, for ``plem-launch --print`` and the start-up log: secret
+    parameters redacted (plem_runtime.secrets)."""
     p = res.plan
     lines = [f"bringup:      {p.bringup}",
              f"robot:        {p.robot_name} ({p.dof} DOF: {', '.join(j.name for j in p.joints)})",
              f"package:      {p.package} ({p.package_path})",
              f"urdf:         {p.urdf_file}",
              f"srdf:         {p.srdf_file or '(none)'}",
-             f"controllers:  {p.controllers_file}",
-             f"kinematics:   {p.kinematics_file or '(none)'}",
+             f"controllers:  {p.controllers_file or GENERATED}",
+             f"kinematics:   {p.kinematics_file or (GENERATED if p.srdf_file else '(none)')}",
              "hardware:     " + (", ".join(f"{hw.name} ({hw.plugin})" for hw in p.hardware)
                                  or "(none)"),
              *(f"simulation:   use_mock_hardware:=true: {s}" for s in p.simulated),
-             f"launch dir:   {p.launch_dir}",
+             f"launch dir:   {p.launch_dir or '(none: --print writes nothing)'}",
              f"zenoh:        {'router listening on ' + ', '.join(p.zenoh.listen) if router else 'no local router'}"
              f"; components connect to {', '.join(p.zenoh.connect)}"
              + (f"; security profile {p.zenoh.security} (TLS, mTLS, ACL)"
@@ -301,6 +306,6 @@ def describe(res: Resolution, router: bool) -> str:
     for c in p.components.values():
         state = "start" if c.enabled and node_available(c.node) else \
             "not available" if c.enabled else "off"
-        params = f" {c.params}" if c.params else ""
+        params = f" {c.shown_params()}" if c.params else ""
         lines.append(f"  {c.name:<19} {state:<14} ({c.reason}){params}")
     return "\n".join(lines)

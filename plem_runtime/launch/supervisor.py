@@ -55,11 +55,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
 
+from plem_runtime import secrets
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import instance_id
 from plem_runtime.plan import LaunchPlan
 from plem_runtime.launch.fork_server import ForkedProcess, ForkServerError, ForkServers
+from plem_runtime.launch.launch_folder import plan_file
 from plem_runtime.launch.restart_policy import ARM, RestartPolicy, backoff_delay, plan_policy
 
 ANSI_RE = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
@@ -167,8 +169,9 @@ class LogPump(threading.Thread):
         to fill and its writes (the RT loop's too) to block. Bytes that are not UTF-8 (a
         vendor plugin echoing a serial port) are replaced, and a line that cannot be
         written is counted and skipped."""
-        try:
-            f = open(self.logfile, "a", buffering=1, errors="replace") if self.logfile else None
+        try:  # private (0600): a component may print what it should not
+            f = open(os.open(self.logfile, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600), "a",
+                     buffering=1, errors="replace") if self.logfile else None
         except OSError:
             f = None
         self.dropped = 0
@@ -183,7 +186,7 @@ class LogPump(threading.Thread):
                 if not raw:
                     return
                 line = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else raw
-                line = line.rstrip("\n")
+                line = self.out.mask(line.rstrip("\n"))
                 try:
                     if f is not None:
                         f.write(ANSI_RE.sub("", line) + "\n")
@@ -205,6 +208,8 @@ class Output:
         self.colour = not self.journal and hasattr(self.stream, "isatty") and \
             self.stream.isatty() and not os.environ.get("NO_COLOR")
         self.lock = threading.Lock()
+        #: Masks the launch's secret values in every line (plem_runtime.secrets.Masker).
+        self.mask: Callable[[str], str] = lambda line: line
 
     @staticmethod
     def priority(line: str) -> int:
@@ -218,6 +223,7 @@ class Output:
         return 6
 
     def __call__(self, component: str, line: str) -> None:
+        line = self.mask(line)
         if self.journal:
             text = f"<{self.priority(line)}>[{component}] {ANSI_RE.sub('', line)}"
         elif self.colour:
@@ -324,7 +330,9 @@ class Supervisor:
 
     # processes ------------------------------------------------------------------------------
     def _spawn(self, comp: Component) -> None:
-        env = dict(os.environ)
+        # its own secret variables only, and the plan with only its own secret parameters
+        # (plem_runtime.secrets); through the fork server, the secrets go beside the request
+        env, own_secrets = secrets.component_env(os.environ, self.plan.secret_env(), comp.name)
         env["PLEM_SUPERVISOR_PID"] = str(os.getpid())
         env["PYTHONUNBUFFERED"] = "1"
         env["PLEM_SPAWNED_AT"] = repr(time.monotonic())  # PLEM_STARTUP_TIMES' zero
@@ -332,7 +340,7 @@ class Supervisor:
         # -P: the working directory is never on sys.path, so a checkout or any folder the
         # user started plem-launch in cannot shadow the installed code; the child works in
         # the launch folder, so a relative path in the user's shell changes nothing either.
-        argv = ["--plan", str(self.plan_file)]
+        argv = ["--plan", str(plan_file(self.plan_file.parent, self.plan.component(comp.name)))]
         cmd = [sys.executable, "-P", "-m", comp.node, *argv]
         # The child inherits this thread's signal mask (or the fork server's, which was
         # started the same way): SIGINT stays blocked until its stop
@@ -347,7 +355,7 @@ class Supervisor:
             try:
                 comp.proc = self.forks.spawn(comp.node, argv, env, cwd,
                                              timeout=comp.policy.ready_timeout,
-                                             cancel=self.stop_event)
+                                             cancel=self.stop_event, secret_env=own_secrets)
             except ForkServerError as exc:
                 if self.stop_event.is_set():
                     raise _Stopping(str(exc)) from None  # no fresh process to stop at once
@@ -362,7 +370,8 @@ class Supervisor:
             try:
                 comp.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE,
                                              stderr=subprocess.STDOUT,
-                                             stdin=subprocess.DEVNULL, env=env,
+                                             stdin=subprocess.DEVNULL,
+                                             env={**env, **own_secrets},
                                              start_new_session=True, cwd=cwd)
             finally:
                 signal.pthread_sigmask(signal.SIG_SETMASK, mask)
