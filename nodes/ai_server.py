@@ -31,6 +31,7 @@ import numpy as np
 from plem_runtime.bus import keys
 from plem_runtime.bus.addresses import is_loopback_host
 from plem_runtime.bus import messages as m
+from plem_runtime.ai.arrays import numeric_array
 from plem_runtime.ai.openpi import PREFIX, STATE_KEY, OpenpiServer
 from plem_runtime.ai.policies import PolicyContext, available, make_policy, to_array
 from plem_runtime.ai.runner import STATUS_HZ, Runner
@@ -79,11 +80,11 @@ class Hosted:
 def observation_from_openpi(obs: dict, names: list[str]) -> m.Observation:
     if STATE_KEY not in obs:
         raise ValueError(f"the observation has no '{STATE_KEY}' (keys: {sorted(obs)})")
-    state = np.asarray(obs[STATE_KEY], dtype=float)
+    state = numeric_array(obs[STATE_KEY], STATE_KEY).astype(float)
     if state.shape != (len(names),):
         raise ValueError(f"'{STATE_KEY}' has shape {state.shape}; this robot has "
                          f"{len(names)} joints ({', '.join(names)})")
-    extras = {k[len(PREFIX):]: to_array(np.asarray(v)) for k, v in obs.items()
+    extras = {k[len(PREFIX):]: to_array(numeric_array(v, k)) for k, v in obs.items()
               if isinstance(k, str) and k.startswith(PREFIX) and k != STATE_KEY and
               isinstance(v, (np.ndarray, np.generic, list))}
     prompt = obs.get("prompt")

@@ -1,6 +1,7 @@
 """The AI server's parts in process: the safety filter (a property test), the streamer, the
 chunk merge, the replay policy's files, and the openpi msgpack-numpy codec."""
 
+import contextlib
 import json
 import math
 
@@ -18,6 +19,7 @@ from plem_runtime.ai.streamer import Streamer
 from plem_runtime.errors import ConfigError
 from plem_runtime.plan import JointPlan
 from plem_runtime.control.trajectory import Point, validate
+from conftest import free_port
 
 JOINTS = [JointPlan(name=f"j{i}", type="revolute", min_position=-2.0, max_position=2.0,
                     max_velocity=2.0, max_acceleration=5.0, max_jerk=50.0) for i in range(3)]
@@ -355,3 +357,153 @@ def test_msgpack_numpy_matches_openpi():
     plain = msgpack.unpackb(raw)  # the wire format openpi-client reads
     assert plain["a"][b"__ndarray__"] is True and plain["a"][b"dtype"] == "<f4"
     assert plain["a"][b"shape"] == [2]
+
+
+# --- a peer's arrays: numeric only, sized by their shape (issue 27) ------------------------
+def ndarray_frame(data=b"\x00" * 8, dtype="<f4", shape=(2,)) -> bytes:
+    import msgpack
+
+    return msgpack.packb({"observation/state": {b"__ndarray__": True, b"data": data,
+                                                 b"dtype": dtype, b"shape": list(shape)
+                                                 if isinstance(shape, tuple) else shape}})
+
+
+HOSTILE_ARRAYS = [
+    ("object", dict(dtype="|O", data=b"\x01" * 16), "not allowed"),
+    ("object by name", dict(dtype="object", data=b"\x01" * 16), "not allowed"),
+    ("void", dict(dtype="|V4"), "not allowed"),
+    ("unicode", dict(dtype="<U1"), "not allowed"),
+    ("bytes", dict(dtype="|S4"), "not allowed"),
+    ("datetime", dict(dtype="<M8[s]", data=b"\x00" * 16), "not allowed"),
+    ("complex", dict(dtype="<c8", data=b"\x00" * 16), "not allowed"),
+    ("record", dict(dtype="f4,i4", data=b"\x00" * 16), "not allowed"),
+    ("sub-array", dict(dtype="(2,)f4", data=b"\x00" * 16), "not allowed"),
+    ("not a dtype", dict(dtype="nonsense"), "not a numpy dtype"),
+    ("dtype a number", dict(dtype=5), "as text"),
+    ("dtype a list", dict(dtype=[["a", "<f4"]]), "as text"),
+    ("dtype very long", dict(dtype="<f4" + " " * 100), "as text"),
+    ("too few bytes", dict(shape=(4,)), "8 bytes for shape [4]"),
+    ("too many bytes", dict(shape=(1,)), "8 bytes for shape [1]"),
+    ("negative extent", dict(shape=(-2,)), "extents"),
+    ("huge extents", dict(data=b"", shape=(2 ** 62, 2 ** 62)), "extents"),
+    ("zero with a huge one", dict(data=b"", shape=(0, 2 ** 40)), "extents"),
+    ("too many dimensions", dict(data=b"\x00" * 4, shape=(1,) * 40), "extents"),
+    ("shape a number", dict(shape=2), "extents"),
+    ("shape of text", dict(shape=["2"]), "extents"),
+    ("shape of bools", dict(shape=[True, True]), "extents"),
+    ("data text", dict(data="\x00" * 8), "bytes, not"),
+]
+
+
+@pytest.mark.parametrize("case,frame,why", HOSTILE_ARRAYS, ids=[c for c, _, _ in HOSTILE_ARRAYS])
+def test_a_peers_array_is_numeric_and_sized_by_its_shape(case, frame, why):
+    """np.ndarray(buffer=..., dtype='|O') made object pointers of a client's bytes: one
+    frame killed the AI server with SIGSEGV."""
+    from plem_runtime.ai.arrays import ArrayError
+
+    with pytest.raises(ArrayError, match=why.replace("[", r"\[").replace("]", r"\]")):
+        unpackb(ndarray_frame(**frame))
+
+
+def test_a_peers_scalar_is_numeric():
+    import msgpack
+
+    from plem_runtime.ai.arrays import ArrayError
+
+    def scalar(data, dtype):
+        return unpackb(msgpack.packb({"n": {b"__npgeneric__": True, b"data": data,
+                                            b"dtype": dtype}}))["n"]
+    assert scalar(3, "<i8") == 3 and scalar(2.5, "<f4") == np.float32(2.5)
+    for data, dtype in ((b"\x00" * 8, "|O"), ("x", "<f8"), ([1, 2], "<f8"), (300, "|i1"),
+                        (1, "<M8[s]")):
+        with pytest.raises(ArrayError):
+            scalar(data, dtype)
+
+
+def test_numeric_arrays_in_any_byte_order_are_read_and_bools_normalised():
+    big = np.arange(3, dtype=">f4")
+    back = unpackb(packb({"a": big}))["a"]
+    assert back.dtype == np.dtype(">f4") and back.tolist() == [0.0, 1.0, 2.0]
+    flags = unpackb(ndarray_frame(data=b"\x00\x01\x07", dtype="|b1", shape=(3,)))
+    assert flags["observation/state"].tolist() == [False, True, True]
+    empty = unpackb(ndarray_frame(data=b"", shape=(0, 6)))["observation/state"]
+    assert empty.shape == (0, 6)
+
+
+def test_sensor_arrays_and_extras_are_numeric_too():
+    from plem_runtime.ai.arrays import ArrayError
+    from plem_runtime.ai.policies import from_array, to_array
+
+    good = to_array(np.ones((2, 3), dtype=np.uint8))
+    assert from_array(good).shape == (2, 3)
+    for bad in (m.Array(dtype="|O", shape=[2], data=b"\x00" * 16),
+                m.Array(dtype="<f4", shape=[3], data=b"\x00" * 8)):
+        with pytest.raises(ArrayError):
+            from_array(bad)
+    with pytest.raises(ArrayError):
+        to_array(np.array(["a", 1], dtype=object))
+
+
+@contextlib.contextmanager
+def hostile_policy_server(metadata: bytes, reply: bytes):
+    """A WebSocket server in a thread that sends ``metadata`` on connect and ``reply`` to
+    every frame: a policy server that is not what it should be."""
+    import asyncio
+    import threading
+
+    from websockets.asyncio.server import serve
+
+    async def handler(ws):
+        await ws.send(metadata)
+        async for _ in ws:
+            await ws.send(reply)
+
+    loop = asyncio.new_event_loop()
+    stop = asyncio.Event()
+    started = threading.Event()
+    port = free_port()
+
+    async def main():
+        async with serve(handler, "127.0.0.1", port):
+            started.set()
+            await stop.wait()
+    thread = threading.Thread(target=lambda: loop.run_until_complete(main()), daemon=True)
+    thread.start()
+    assert started.wait(10)
+    try:
+        yield f"ws://127.0.0.1:{port}"
+    finally:
+        loop.call_soon_threadsafe(stop.set)
+        thread.join(10)
+        loop.close()
+
+
+def test_a_policy_servers_hostile_reply_is_a_policy_error():
+    """remote_openpi's client reads the server's frames with the same decoder: a malicious
+    policy server must not crash the robot's AI server either."""
+    import msgpack
+
+    from plem_runtime.ai.openpi import OpenpiClient, OpenpiError
+    from plem_runtime.ai.policies import PolicyError, RemoteOpenpiPolicy
+
+    objects = msgpack.packb({"actions": {b"__ndarray__": True, b"data": b"\x01" * 48,
+                                         b"dtype": "|O", b"shape": [6]}})
+    obs = m.Observation(stamp=1.0, joint_names=NAMES, positions=[0.0] * 3,
+                        velocities=[0.0] * 3, efforts=[0.0] * 3)
+    with hostile_policy_server(packb({"policy": "x"}), objects) as uri:
+        client = OpenpiClient(uri)
+        with pytest.raises(OpenpiError, match="not allowed"):
+            client.infer({"observation/state": np.zeros(3, dtype=np.float32)})
+        client.close()
+        policy = RemoteOpenpiPolicy({"uri": uri}, PolicyContext("t", JOINTS))
+        with pytest.raises(PolicyError):
+            policy.infer(obs)
+        policy.close()
+    with hostile_policy_server(packb({"policy": "x"}), packb({"actions": ["a", "b"]})) as uri:
+        policy = RemoteOpenpiPolicy({"uri": uri}, PolicyContext("t", JOINTS))
+        with pytest.raises(PolicyError, match="actions"):
+            policy.infer(obs)
+        policy.close()
+    with hostile_policy_server(packb([1, 2]), packb({"actions": [[0.0] * 3]})) as uri:
+        with pytest.raises(OpenpiError, match="metadata"):
+            OpenpiClient(uri).infer({"observation/state": np.zeros(3, dtype=np.float32)})

@@ -348,6 +348,85 @@ def test_openpi_answers_every_hostile_frame_and_lives(robot):
     assert_robot_unharmed(robot, since)
 
 
+def test_openpi_hostile_arrays_never_crash_the_ai_server(robot):
+    """dtype |O in one frame made object pointers of the client's bytes and killed the AI
+    server with SIGSEGV; five such frames used up its restarts (issue 27). Every hostile
+    array gets the openpi error frame naming what was wrong, and the server lives."""
+    import numpy as np
+    import websockets.sync.client as wsc
+    from websockets.exceptions import ConnectionClosed
+
+    from plem_runtime.ai.openpi import OpenpiClient
+    from test_ai import HOSTILE_ARRAYS, ndarray_frame
+
+    since = len(robot.output)
+    uri = f"ws://127.0.0.1:{robot.ai_port}"
+    for _ in range(2):  # twice over: more frames than the server has restarts
+        for case, frame, why in HOSTILE_ARRAYS:
+            with wsc.connect(uri, max_size=None) as ws:
+                ws.recv(5)  # the metadata
+                ws.send(ndarray_frame(**frame))
+                reply = ws.recv(10)
+                assert isinstance(reply, str) and why in reply, (case, reply)
+                with pytest.raises(ConnectionClosed):
+                    ws.recv(10)
+    client = OpenpiClient(uri)
+    try:
+        assert client.infer({"observation/state": np.zeros(6, dtype=np.float32)})[
+            "actions"].shape[1] == 6
+    finally:
+        client.close()
+    assert_robot_unharmed(robot, since)
+
+
+def test_the_openpi_decoder_never_builds_a_non_numeric_array():
+    """Mutated msgpack-numpy frames, in process: a frame decodes to numeric arrays only, or
+    it is refused with a ValueError; nothing else."""
+    import msgpack
+    import numpy as np
+
+    from plem_runtime.ai.openpi import unpackb
+
+    rng = random.Random(SEED + 4)
+    counts = {"decoded": 0, "refused": 0}
+    base = {"__ndarray__": True, "data": "", "dtype": "<f4", "shape": [2, 3]}
+
+    def arrays(obj):
+        if isinstance(obj, np.ndarray):
+            yield obj
+        elif isinstance(obj, dict):
+            for v in obj.values():
+                yield from arrays(v)
+        elif isinstance(obj, list):
+            for v in obj:
+                yield from arrays(v)
+
+    for case in range(3000):
+        fields = mutate(rng, base) if rng.random() < 0.8 else dict(base)
+        fields = {k.encode() if k in base else k: v for k, v in fields.items()
+                  if isinstance(k, str)}
+        fields[b"data"] = bytes(rng.randrange(256) for _ in range(rng.choice([0, 8, 24, 48])))
+        if rng.random() < 0.3:
+            fields[b"dtype"] = rng.choice(["|O", "O", "|V8", "<U2", "<c16", "f4,f4", "M8",
+                                           "(3,)f8", "<f8", "|u1", ">i4", "?"])
+        try:
+            raw = msgpack.packb({"observation/state": fields, "n": [fields]})
+        except (TypeError, ValueError, OverflowError):
+            continue  # msgpack itself cannot say it
+        if rng.random() < 0.2:
+            raw = mutate_bytes(rng, raw)
+        try:
+            out = unpackb(raw)
+        except ValueError:
+            counts["refused"] += 1
+            continue
+        counts["decoded"] += 1
+        for arr in arrays(out):
+            assert arr.dtype.kind in "biuf" and not arr.dtype.hasobject, arr.dtype
+    print(f"\nopenpi decoder fuzz: {counts}")
+    assert counts["refused"] > 500 and counts["decoded"] > 50
+
+
 def valid_requests(robot) -> list[tuple[keys.KeySpec, dict, dict]]:
     names = list(robot.limits)
     home = [0.0, 0.0, -1.57, 0.0, -1.57, 0.0]

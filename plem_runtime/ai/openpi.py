@@ -29,6 +29,8 @@ from typing import Any, Callable
 import msgpack
 import numpy as np
 
+from plem_runtime.ai.arrays import ArrayError, array_from_bytes, scalar_from
+
 log = logging.getLogger("plem.ai.openpi")
 
 STATE_KEY = "observation/state"
@@ -48,12 +50,17 @@ def _pack_default(obj: Any) -> Any:
 
 
 def _unpack_hook(obj: dict) -> Any:
+    """A peer's arrays and scalars, numeric only (:mod:`plem_runtime.ai.arrays`)."""
     if b"__ndarray__" in obj:
-        return np.ndarray(buffer=obj[b"data"], dtype=np.dtype(obj[b"dtype"]),
-                          shape=tuple(obj[b"shape"]))
+        return array_from_bytes(obj.get(b"data"), obj.get(b"dtype"), obj.get(b"shape"),
+                                "__ndarray__")
     if b"__npgeneric__" in obj:
-        return np.dtype(obj[b"dtype"]).type(obj[b"data"])
+        return scalar_from(obj.get(b"data"), obj.get(b"dtype"), "__npgeneric__")
     return obj
+
+
+def _no_ext(code: int, data: bytes) -> Any:
+    raise ValueError(f"msgpack extension type {code} is not part of the openpi protocol")
 
 
 def packb(obj: Any) -> bytes:
@@ -61,7 +68,16 @@ def packb(obj: Any) -> bytes:
 
 
 def unpackb(data: bytes) -> Any:
-    return msgpack.unpackb(data, object_hook=_unpack_hook)
+    """A frame from a peer. Anything but msgpack-numpy of numeric arrays raises ValueError
+    (:class:`~plem_runtime.ai.arrays.ArrayError` for an array), naming what was wrong."""
+    try:
+        return msgpack.unpackb(data, object_hook=_unpack_hook, ext_hook=_no_ext)
+    except ArrayError:
+        raise
+    except (ValueError, TypeError, msgpack.UnpackException) as exc:
+        # msgpack's own: truncated data, extra bytes, nesting too deep, a map key that
+        # cannot be one
+        raise ValueError(f"not a msgpack frame: {type(exc).__name__}: {exc}") from None
 
 
 # --- the server ---------------------------------------------------------------------------
@@ -186,10 +202,13 @@ class OpenpiClient:
             raise OpenpiError(f"cannot connect to {self.uri}: {exc}") from None
         ws.__enter__()  # a long-lived connection, closed by close(): enter it as a context
         try:
-            self.metadata = unpackb(ws.recv(timeout=self.timeout))
+            metadata = unpackb(ws.recv(timeout=self.timeout))
+            if not isinstance(metadata, dict):
+                raise ValueError(f"a map, not {type(metadata).__name__}")
         except Exception as exc:
             ws.close()
             raise OpenpiError(f"{self.uri} sent no metadata: {exc}") from None
+        self.metadata = metadata
         self._ws = ws
 
     def infer(self, obs: dict) -> dict:
@@ -204,7 +223,11 @@ class OpenpiClient:
         if isinstance(reply, str):
             self.close()
             raise OpenpiError(f"the policy server failed:\n{reply}")
-        out = unpackb(reply)
+        try:  # a policy server is a peer too: its arrays are read as a client's are
+            out = unpackb(reply)
+        except ValueError as exc:
+            self.close()
+            raise OpenpiError(f"{self.uri}: a bad reply: {exc}") from None
         if not isinstance(out, dict) or "actions" not in out:
             raise OpenpiError(f"{self.uri}: the reply has no 'actions'")
         return out

@@ -27,6 +27,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
+from plem_runtime.ai.arrays import array_from_bytes, numeric_array
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.errors import ConfigError
@@ -63,12 +64,14 @@ def params_of(cls_params: type, params: dict, policy: str):
 
 # --- arrays -------------------------------------------------------------------------------
 def to_array(a) -> m.Array:
-    a = np.ascontiguousarray(a)
+    """A numeric array as a message (never an object array's pointers)."""
+    a = np.ascontiguousarray(numeric_array(a))
     return m.Array(dtype=a.dtype.str, shape=list(a.shape), data=a.tobytes())
 
 
 def from_array(a: m.Array) -> np.ndarray:
-    return np.frombuffer(a.data, dtype=np.dtype(a.dtype)).reshape(a.shape)
+    """A message's array (a sensor's reading: anyone may put one), numeric only."""
+    return array_from_bytes(a.data, a.dtype, a.shape, "array")
 
 
 # --- built-ins ----------------------------------------------------------------------------
@@ -321,13 +324,17 @@ class RemoteOpenpiPolicy:
         if self.client.metadata:
             self.metadata["server"] = {str(k): v for k, v in self.client.metadata.items()
                                        if isinstance(v, (str, int, float, bool))}
-        actions = np.asarray(reply["actions"], dtype=float)
+        try:  # the server's reply is a peer's bytes: numbers, or a policy error
+            actions = numeric_array(reply["actions"], "actions").astype(float)
+        except ValueError as exc:
+            raise PolicyError(f"bad reply from the openpi server: {exc}") from None
         if actions.ndim == 1:
             actions = actions[None, :]
         if actions.ndim != 2:
             raise PolicyError(f"actions of shape {actions.shape}: expected N x DOF")
-        timing = {str(k): float(v) for k, v in dict(reply.get("server_timing", {})).items()
-                  if isinstance(v, (int, float))}
+        timing = reply.get("server_timing")
+        timing = {str(k): float(v) for k, v in timing.items()
+                  if isinstance(v, (int, float))} if isinstance(timing, dict) else {}
         return m.ActionChunk(joint_names=list(obs.joint_names), positions=actions.tolist(),
                              dt=self.p.dt, observation_stamp=obs.stamp, server_timing=timing)
 
