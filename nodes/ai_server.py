@@ -13,7 +13,9 @@ holds); ``ai/status`` at 2 Hz and on every change.
 
 Parameters: ``host``, ``port``, ``openpi`` (serve the WebSocket protocol, default true),
 ``api_key`` (or PLEM_AI_API_KEY; required to bind beyond loopback), ``policies``
-({name: {type, params}}; default {hold: {type: hold}}), ``default_policy`` (hold).
+({name: {type, params}}; default {hold: {type: hold}}), ``default_policy`` (hold);
+for openpi ``max_message_bytes`` (16 MiB), ``max_connections`` (4) and ``origins`` (the
+browser origins allowed besides its own: a web page is a stranger).
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ from plem_runtime.bus import keys
 from plem_runtime.bus.addresses import is_loopback_host
 from plem_runtime.bus import messages as m
 from plem_runtime.ai.arrays import numeric_array
-from plem_runtime.ai.openpi import PREFIX, STATE_KEY, OpenpiServer
+from plem_runtime.ai.openpi import (MAX_CONNECTIONS, MAX_FRAME_BYTES, PREFIX, STATE_KEY,
+                                    OpenpiServer)
 from plem_runtime.ai.policies import PolicyContext, available, make_policy, to_array
 from plem_runtime.ai.runner import STATUS_HZ, Runner
 from plem_runtime.bus.session import NO_REPLY, Bus
@@ -55,7 +58,11 @@ class AiServerParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     policies: dict[str, PolicySpec] = msgspec.field(
         default_factory=lambda: {"hold": PolicySpec(type="hold")})
     default_policy: str = "hold"
-    max_message_bytes: int = 64 * 1024 * 1024
+    #: openpi: the largest frame (a bigger one closes that client), the clients at once
+    #: (the one over is refused), and the browser origins allowed besides this server's own
+    max_message_bytes: int = MAX_FRAME_BYTES
+    max_connections: int = MAX_CONNECTIONS
+    origins: list[str] = []
     # serve ai/start and ai/stop (run policies on the robot); default: when this launch
     # runs the controller manager. A policy host on another machine only hosts policies.
     run_policies: bool | None = None
@@ -201,7 +208,8 @@ def work(ctx: NodeContext) -> int:
         params = msgspec.convert(ctx.params, AiServerParams)
     except msgspec.ValidationError as exc:
         raise ConfigError("Invalid parameter for ai_server", what="host, port, openpi, "
-                          "api_key, policies ({name: {type, params}}), default_policy",
+                          "api_key, policies ({name: {type, params}}), default_policy, max_message_bytes, "
+                          "max_connections, origins, run_policies",
                           why=str(exc), how="Fix the ai_server parameters") from None
     api_key = params.api_key or os.environ.get("PLEM_AI_API_KEY") or None
     if params.openpi and not is_loopback_host(params.host) and not api_key:
@@ -245,7 +253,9 @@ def work(ctx: NodeContext) -> int:
         if loop is not None:
             openpi = OpenpiServer(server.openpi_infer, server.metadata(), host=params.host,
                                   port=params.port, api_key=api_key,
-                                  max_message_bytes=params.max_message_bytes)
+                                  max_message_bytes=params.max_message_bytes,
+                                  max_connections=params.max_connections,
+                                  origins=params.origins)
 
             def run_openpi() -> None:
                 asyncio.set_event_loop(loop)

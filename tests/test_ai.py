@@ -19,7 +19,7 @@ from plem_runtime.ai.streamer import Streamer
 from plem_runtime.errors import ConfigError
 from plem_runtime.plan import JointPlan
 from plem_runtime.control.trajectory import Point, validate
-from conftest import free_port
+from conftest import free_port, wait_for
 
 JOINTS = [JointPlan(name=f"j{i}", type="revolute", min_position=-2.0, max_position=2.0,
                     max_velocity=2.0, max_acceleration=5.0, max_jerk=50.0) for i in range(3)]
@@ -507,3 +507,115 @@ def test_a_policy_servers_hostile_reply_is_a_policy_error():
     with hostile_policy_server(packb([1, 2]), packb({"actions": [[0.0] * 3]})) as uri:
         with pytest.raises(OpenpiError, match="metadata"):
             OpenpiClient(uri).infer({"observation/state": np.zeros(3, dtype=np.float32)})
+
+
+# --- the openpi server: origins, frames and connections (issue 27) -------------------------
+@contextlib.contextmanager
+def openpi_server(**kw):
+    """An OpenpiServer in a thread, answering a hold of the state it is sent."""
+    import asyncio
+    import threading
+
+    from plem_runtime.ai.openpi import OpenpiServer
+
+    def infer(obs):
+        return {"actions": np.tile(np.asarray(obs["observation/state"], np.float32), (2, 1))}
+
+    port = free_port()
+    server = OpenpiServer(infer, {"policy": "test"}, port=port, **kw)
+    loop = asyncio.new_event_loop()
+    stop = asyncio.Event()
+    started = threading.Event()
+    thread = threading.Thread(target=lambda: loop.run_until_complete(
+        server.serve(stop, started.set)), daemon=True)
+    thread.start()
+    assert started.wait(10)
+    try:
+        yield server, f"ws://127.0.0.1:{port}"
+    finally:
+        loop.call_soon_threadsafe(stop.set)
+        thread.join(10)
+        loop.close()
+
+
+def http_get(port, path, **headers):
+    """(status, body) of a plain GET to 127.0.0.1:``port`` with exactly these headers (a
+    page rebinding its name to 127.0.0.1 sends its own Host)."""
+    import http.client
+
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    try:
+        conn.putrequest("GET", path, skip_host="Host" in headers)
+        for name, value in headers.items():
+            conn.putheader(name, value)
+        conn.endheaders()
+        reply = conn.getresponse()
+        return reply.status, reply.read().decode()
+    finally:
+        conn.close()
+
+
+def refused(uri, **kw):
+    """The HTTP status and body a handshake to ``uri`` is refused with."""
+    import websockets.sync.client as wsc
+    from websockets.exceptions import InvalidStatus
+
+    with pytest.raises(InvalidStatus) as info:
+        wsc.connect(uri, **kw).close()
+    return info.value.response.status_code, info.value.response.body.decode()
+
+
+def test_the_openpi_server_refuses_a_foreign_origin():
+    """A page in a browser on the robot PC is a stranger: it may not use the policy server
+    (browsers let any page open a WebSocket anywhere; only Origin says where it came from)."""
+    import websockets.sync.client as wsc
+
+    with openpi_server() as (server, uri):
+        status, body = refused(uri, origin="http://evil.example.com")
+        assert status == 403 and "not allowed" in body and "origins" in body
+        assert http_get(server.port, "/healthz", Host="evil.example.com")[0] == 421
+        assert http_get(server.port, "/healthz") == (200, "OK\n")
+        for origin in (None, f"http://127.0.0.1:{server.port}",
+                       f"http://localhost:{server.port}"):
+            with wsc.connect(uri, origin=origin) as ws:
+                assert unpackb(ws.recv(5))["policy"] == "test"
+    with openpi_server(origins=["http://ui.example.com"]) as (server, uri):
+        with wsc.connect(uri, origin="http://ui.example.com") as ws:
+            assert unpackb(ws.recv(5))["policy"] == "test"
+
+
+def test_the_openpi_server_bounds_frames_and_connections():
+    import websockets.sync.client as wsc
+    from websockets.exceptions import ConnectionClosed
+
+    from plem_runtime.ai.openpi import MAX_FRAME_BYTES, OpenpiServer
+
+    assert OpenpiServer(dict, {}).max_message_bytes == MAX_FRAME_BYTES <= 16 * 2 ** 20
+    with openpi_server(max_connections=2, max_message_bytes=1024) as (server, uri), \
+            contextlib.ExitStack() as stack:
+        first = wsc.connect(uri).__enter__()
+        second = stack.enter_context(wsc.connect(uri))
+        status, body = refused(uri)
+        assert status == 503 and "at most 2" in body
+        first.__exit__(None, None, None)
+        third = stack.enter_context(wait_for(lambda: _connect_or_none(uri),
+                                             what="a slot given back"))
+        third.recv(5)
+        third.send(packb({"observation/state": np.zeros(1000, np.float32)}))  # 4 kB
+        with pytest.raises(ConnectionClosed) as info:
+            while True:
+                third.recv(5)
+        assert info.value.rcvd.code == 1009
+        second.recv(5)
+        second.send(packb({"observation/state": np.zeros(3, np.float32)}))
+        assert unpackb(second.recv(5))["actions"].shape == (2, 3)
+
+
+def _connect_or_none(uri):
+    import websockets.sync.client as wsc
+    from websockets.exceptions import InvalidStatus
+
+    try:
+        return wsc.connect(uri)
+    except InvalidStatus:
+        return None

@@ -11,6 +11,9 @@ What an openpi client (``openpi-client`` on PyPI, ``WebsocketClientPolicy``) exp
 - ``GET /healthz`` answers ``200 OK``; with an API key configured the upgrade request must
   carry ``Authorization: Api-Key <key>``.
 
+Beyond openpi's own server, this one refuses a browser page of a foreign origin, and bounds
+frames, queues and connections (:class:`OpenpiServer`).
+
 Observation keys follow openpi's naming: ``observation/state`` (float32, DOF),
 ``observation/<name>`` for extra arrays (camera frames, force), ``prompt`` (a string).
 This module holds both ends: :class:`OpenpiServer` (asyncio, inside the AI server) and
@@ -30,6 +33,7 @@ import msgpack
 import numpy as np
 
 from plem_runtime.ai.arrays import ArrayError, array_from_bytes, scalar_from
+from plem_runtime.bus.web_access import ConnectionSlots, WebAccess
 
 log = logging.getLogger("plem.ai.openpi")
 
@@ -81,25 +85,52 @@ def unpackb(data: bytes) -> Any:
 
 
 # --- the server ---------------------------------------------------------------------------
+#: bytes: the largest frame either end reads. An observation is a state vector, a prompt and
+#: a few camera frames (openpi's are 224 x 224 x 3 bytes; three 1280 x 720 RGB frames are
+#: 8.3 MB); a reply is N x DOF floats. 64 MiB frames times websockets' queue of 16 let one
+#: client hold a gigabyte.
+MAX_FRAME_BYTES = 16 * 1024 * 1024
+#: frames a connection buffers before the server stops reading from it (TCP pushes back):
+#: the protocol is one request, one reply, so one waiting is all a client needs
+MAX_QUEUE = 1
+#: openpi connections at once: the robot's own runner and a few clients
+MAX_CONNECTIONS = 4
+
+
 class OpenpiServer:
     """Serves ``infer(obs_dict) -> reply_dict`` to openpi clients on ``host:port``.
 
     ``infer`` runs in a worker thread (a policy may take a while) and must return a dict
-    with ``actions``; this adds ``server_timing``. ``metadata`` is sent on connect."""
+    with ``actions``; this adds ``server_timing``. ``metadata`` is sent on connect.
+
+    Bounded: frames of at most ``max_message_bytes`` (a bigger one closes that client,
+    1009), :data:`MAX_QUEUE` frame queued per client, ``max_connections`` clients (the one
+    over is refused at the handshake, 503). Browsers' pages are strangers: a request with a
+    foreign ``Origin`` is refused (403) unless ``origins`` names it
+    (:mod:`plem_runtime.bus.web_access`)."""
 
     def __init__(self, infer: Callable[[dict], dict], metadata: dict, *,
                  host: str = "127.0.0.1", port: int = 8000, api_key: str | None = None,
-                 max_message_bytes: int = 64 * 1024 * 1024) -> None:
+                 max_message_bytes: int = MAX_FRAME_BYTES,
+                 max_connections: int = MAX_CONNECTIONS,
+                 origins: list[str] | tuple[str, ...] = ()) -> None:
         self.infer = infer
         self.metadata = metadata
         self.host, self.port = host, port
         self.api_key = api_key
         self.max_message_bytes = max_message_bytes
+        self.access = WebAccess(host, port, origins)
+        self.slots = ConnectionSlots(max_connections)
         self.clients = 0
         self.requests = 0
         self.errors = 0
 
     def _process_request(self, connection, request):
+        refusal = self.access.refusal(request.headers)
+        if refusal is not None:
+            log.warning("openpi: refused a request from %s: %s", connection.remote_address,
+                        refusal[1])
+            return connection.respond(refusal[0], refusal[1] + "\n")
         if request.path == "/healthz":
             return connection.respond(http.HTTPStatus.OK, "OK\n")
         if self.api_key:
@@ -108,6 +139,11 @@ class OpenpiServer:
                 return connection.respond(http.HTTPStatus.UNAUTHORIZED,
                                           "an 'Authorization: Api-Key <key>' header is "
                                           "required\n")
+        if not self.slots.take(connection):
+            status, why = self.slots.refusal()
+            log.warning("openpi: refused a connection from %s: %s", connection.remote_address,
+                        why)
+            return connection.respond(status, why + "\n")
         return None
 
     async def _handler(self, ws) -> None:
@@ -167,7 +203,7 @@ class OpenpiServer:
         from websockets.asyncio.server import serve
 
         async with serve(self._handler, self.host, self.port, compression=None,
-                         max_size=self.max_message_bytes,
+                         max_size=self.max_message_bytes, max_queue=MAX_QUEUE,
                          process_request=self._process_request):
             if started is not None:
                 started()
@@ -196,7 +232,7 @@ class OpenpiClient:
 
         headers = {"Authorization": f"Api-Key {self.api_key}"} if self.api_key else None
         try:
-            ws = connect(self.uri, compression=None, max_size=None,
+            ws = connect(self.uri, compression=None, max_size=MAX_FRAME_BYTES,
                          additional_headers=headers, open_timeout=self.open_timeout)
         except Exception as exc:
             raise OpenpiError(f"cannot connect to {self.uri}: {exc}") from None
