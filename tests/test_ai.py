@@ -4,7 +4,9 @@ chunk merge, the replay policy's files, and the openpi msgpack-numpy codec."""
 import contextlib
 import json
 import math
+import time
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -32,10 +34,13 @@ def chunk(rows, dt=DT, stamp=100.0, names=NAMES):
                          observation_stamp=stamp)
 
 
-def check(f, c, now=100.01, mode="TRAJECTORY", accepting=True, ref=None, current=None):
+def check(f, c, now=100.01, mode="TRAJECTORY", accepting=True, ref=None, current=None,
+          sent=None):
+    """``sent``: the stamp of the observation the runner sent (default: the chunk's)."""
     ref = ref or ([0.0] * 3, [0.0] * 3)
     return f.check(c, now=now, mode=mode, accepting=accepting, reference_positions=ref[0],
-                   reference_velocities=ref[1], current_positions=current or ref[0])
+                   reference_velocities=ref[1], current_positions=current or ref[0],
+                   observation_stamp=c.observation_stamp if sent is None else sent)
 
 
 # --- the safety filter ---------------------------------------------------------------------
@@ -120,6 +125,45 @@ def test_each_rejection_is_counted_with_its_reason():
     # names in another order are reordered, not rejected
     res = check(f, chunk([[0.003, 0.001, 0.002]], names=["j2", "j0", "j1"]))
     assert res.positions == [[0.001, 0.002, 0.003]]
+
+
+def test_staleness_and_times_are_the_sent_observations_not_the_policys():
+    """A remote policy that stamped its chunk as answering a fresh observation defeated
+    max_staleness (issue 27): the filter takes the stamp of the observation the runner sent,
+    whatever the chunk says."""
+    f = SafetyFilter(JOINTS, max_relative_target=0.25, max_staleness=0.5)
+    ok = [[0.001 * k] * 3 for k in range(1, 4)]
+    res = check(f, chunk(ok, stamp=100.95), now=101.0, sent=100.0)  # claims 0.05 s old
+    assert res.reason == "stale" and "1.000 s old" in res.detail and not res.positions
+    res = check(f, chunk(ok, stamp=-1e9), sent=100.0)  # any stamp: the sent one counts
+    assert res.reason == "" and res.times == pytest.approx([100.0 + k * DT for k in (1, 2, 3)])
+
+
+class NoController:
+    """A bus for a Runner whose chunks must never reach the controller."""
+
+    robot = "t"
+
+    def request(self, *args, **kw):
+        raise AssertionError(f"sent to the controller: {args}")
+
+    def key(self, spec, **fields):
+        return spec.key
+
+
+def test_the_runner_checks_a_chunk_against_the_observation_it_sent():
+    from plem_runtime.ai.runner import Runner
+
+    runner = Runner(NoController(), JOINTS, make_policy("hold", {}, PolicyContext("t", JOINTS)),
+                    "lying", m.AiStartRequest(policy="lying", max_staleness=0.5))
+    runner.js = m.JointState(stamp=100.0, name=NAMES, position=[0.0] * 3,
+                             velocity=[0.0] * 3, effort=[0.0] * 3)
+    runner.rs = m.RobotState(stamp=100.0, mode=m.RobotMode.TRAJECTORY, accepting_commands=True)
+    sent = runner._observation(runner.js, runner.rs)
+    sent = msgspec.structs.replace(sent, stamp=time.time() - 2.0)  # answered 2 s later
+    lying = chunk([[0.001 * k] * 3 for k in range(1, 4)], stamp=time.time())
+    runner._take(lying, sent, time.time())
+    assert runner.rejected == {"stale": 3} and "stale" in runner.last_error
 
 
 def test_a_late_chunk_is_re_timed_not_rejected():

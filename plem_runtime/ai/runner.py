@@ -322,7 +322,8 @@ class Runner:
             res = self.filter.check(
                 chunk, now=time.time(), mode=rs.mode, accepting=rs.accepting_commands,
                 reference_positions=ref_p, reference_velocities=ref_v,
-                current_positions=[current[n] for n in self.names])
+                current_positions=[current[n] for n in self.names],
+                observation_stamp=obs.stamp)
             for reason, count in res.rejected.items():
                 self.rejected[reason] = self.rejected.get(reason, 0) + count
             if res.reason:

@@ -4,7 +4,8 @@ Checks, in order, for an action chunk answering an observation:
 
 - the chunk: joint names match this robot's (any order: it is reordered), every row has one
   value per joint, dt is a positive finite number, the robot is in TRAJECTORY mode and
-  accepting commands, and the observation it answers is at most ``max_staleness`` old;
+  accepting commands, and the observation it answers is at most ``max_staleness`` old
+  (the observation the runner sent, by its own stamp: never the stamp the policy returns);
 - every action in turn: finite values, within the position limits, the step from the
   previous action (the observed state for the first) within the velocity limits, and the
   change of step within the acceleration limits; the first target at most
@@ -76,10 +77,14 @@ class SafetyFilter:
 
     def check(self, chunk: m.ActionChunk, *, now: float, mode: m.RobotMode | str,
               accepting: bool, reference_positions: list[float],
-              reference_velocities: list[float], current_positions: list[float]
-              ) -> FilterResult:
+              reference_velocities: list[float], current_positions: list[float],
+              observation_stamp: float) -> FilterResult:
         """Filter ``chunk``. ``reference_*``: the state one action before the first (the
-        step reference); ``current_positions``: the state now (``max_relative_target``)."""
+        step reference); ``current_positions``: the state now (``max_relative_target``);
+        ``observation_stamp``: the stamp of the observation the chunk was asked for, as
+        the runner sent it. The chunk's own ``observation_stamp`` is the policy's word and
+        is not used: a remote policy that stamped its chunk fresh defeated
+        ``max_staleness``."""
         res = FilterResult()
         n_actions = len(chunk.positions)
         if n_actions == 0:
@@ -105,7 +110,7 @@ class SafetyFilter:
             res.reject("mode", n_actions, f"the robot is in {mode_value}"
                        f"{'' if accepting else ', not accepting commands'}")
             return res
-        age = now - chunk.observation_stamp
+        age = now - observation_stamp
         if not math.isfinite(age) or age > self.max_staleness:
             res.reject("stale", n_actions, f"it answers an observation {age:.3f} s old "
                        f"(max_staleness {self.max_staleness:g} s)")
@@ -137,7 +142,7 @@ class SafetyFilter:
                 res.reject(reason, 1, f"action {k}: {detail}")
                 res.reject("truncated", n_actions - k - 1)
                 break
-            res.times.append(chunk.observation_stamp + (k + 1) * dt + res.delay)
+            res.times.append(observation_stamp + (k + 1) * dt + res.delay)
             res.positions.append(q)
             prev, prev_v = q, v
         return res
