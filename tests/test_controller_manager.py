@@ -441,3 +441,34 @@ def test_a_controller_that_raises_aborts_its_goal_and_brakes(make_pkg, caplog):
     assert all(v == 0.0 for v in r.jtc.desired_v)
     # the same reason is logged once, with its traceback
     assert sum("raised in its cycle" in rec.message for rec in caplog.records) == 1
+
+
+def test_cancels_of_unknown_goals_are_refused_and_kept_nowhere(make_pkg):
+    """Every cancel of an unknown goal id, of any length, was kept in a set for ever
+    (issue 27): a client could grow the controller manager without bound. A cancel names
+    a goal this controller issued, as rclcpp_action's cancel does (ERROR_UNKNOWN_GOAL_ID)."""
+    import tracemalloc
+
+    r = Rig(make_pkg)
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    for n in range(2000):
+        ack = r.jtc.cancel(f"nope{n}" + "x" * 10_000)
+        assert not ack.ok and "at most" in ack.reason
+        ack = r.jtc.cancel(f"nope{n}")
+        assert not ack.ok and f"no goal 'nope{n}'" in ack.reason
+    r.run(5)
+    grown = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    assert grown < 1_000_000, grown  # 2000 ids of 10 kB were 20 MB
+    # the goals it issued are still cancelled, however the cancel and the goal meet: a
+    # goal preempted before its cancel is taken is not remembered either
+    home = list(r.jtc.actual)
+    first = r.jtc.submit(goal(r.names, [([h + 0.3 for h in home], 3.0)]))
+    second = r.jtc.submit(goal(r.names, [([h + 0.2 for h in home], 3.0)]))
+    assert r.jtc.cancel(first.goal_id).ok and r.jtc.cancel(second.goal_id).ok
+    r.run(3000, until=lambda: len(r.results()) == 2)
+    a, b = r.results()
+    assert (a.goal_id, a.status) == (first.goal_id, m.GoalStatus.CANCELED)
+    assert (b.goal_id, b.status) == (second.goal_id, m.GoalStatus.CANCELED)
+    assert not r.jtc.cancel(first.goal_id).ok  # it ended

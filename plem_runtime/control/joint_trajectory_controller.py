@@ -31,8 +31,10 @@ loop) picks them up, so the loop is the only writer of the controller's state.
 
 from __future__ import annotations
 
+import collections
 import math
 import queue
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -62,6 +64,11 @@ from plem_runtime.rt.otg import OtgError, update as otg_update
 
 FEEDBACK_HZ = 50.0
 MOTION_MARGIN = 0.9  # move_to and braking run at 90% of the joint limits
+#: characters of a goal id a cancel may name (this controller's are 12)
+MAX_GOAL_ID = 64
+#: goal ids remembered as issued (a cancel names one of them), and cancels that overtook
+#: their goal: both bounded, whatever clients send
+MAX_ISSUED = 1024
 
 
 #: A stamped goal's first point closer than this to the start state is passed over, when
@@ -161,7 +168,11 @@ class JointTrajectoryController:
         self._next_feedback = 0.0
         self._otg = None
         self.otg_remaining = 0.0  # s left of the current ruckig move (feedback)
-        self._cancelled_early: set[str] = set()  # cancels that overtook their goal
+        #: the goal ids this controller issued, the newest MAX_ISSUED (a cancel names one)
+        self._issued: collections.OrderedDict[str, None] = collections.OrderedDict()
+        self._issued_lock = threading.Lock()
+        #: cancels taken before their goal (at most MAX_ISSUED; only issued ids)
+        self._cancelled_early: collections.OrderedDict[str, None] = collections.OrderedDict()
         # (wall time, desired p, v, a, moving, loop clock) after the last cycle: one tuple,
         # replaced whole
         self._snapshot: tuple | None = None
@@ -255,6 +266,7 @@ class JointTrajectoryController:
                     points=points, path_tol=path_tol, goal_tol=goal_tol,
                     goal_time=msg.goal_time_tolerance or self.config.constraints.goal_time,
                     stamp=msg.stamp)
+        self._issue(goal)
         self.inbox.put(("goal", goal))
         return m.GoalReply(accepted=True, goal_id=goal.goal_id)
 
@@ -296,15 +308,31 @@ class JointTrajectoryController:
                     path_tol={}, goal_tol=dict(self.default_goal_tol),
                     goal_time=self.config.constraints.goal_time, target=target,
                     scaling=(msg.velocity_scaling, msg.acceleration_scaling))
+        self._issue(goal)
         self.inbox.put(("goal", goal))
         return m.GoalReply(accepted=True, goal_id=goal.goal_id)
 
+    def _issue(self, goal: Goal) -> None:
+        with self._issued_lock:
+            self._issued[goal.goal_id] = None
+            while len(self._issued) > MAX_ISSUED:
+                self._issued.popitem(last=False)
+
     def cancel(self, goal_id: str) -> m.Ack:
+        """Cancel ``goal_id`` (empty: the active goal). Only a goal this controller issued
+        can be cancelled; any other id is refused and kept nowhere (every cancel of an
+        unknown id, of any length, was once kept for ever)."""
+        if len(goal_id) > MAX_GOAL_ID:
+            return m.Ack(ok=False, reason=f"a goal id is at most {MAX_GOAL_ID} characters "
+                                          f"(this one has {len(goal_id)})")
         goal = self.goal
         if goal_id and (goal is None or goal.goal_id != goal_id):
             if goal_id in self.results:
                 return m.Ack(ok=False, reason=f"goal {goal_id} already ended "
                              f"({self.results[goal_id].status.value})")
+            if goal_id not in self._issued:
+                return m.Ack(ok=False, reason=f"no goal '{goal_id}' on controller "
+                                              f"'{self.name}'")
             # it may still be in the inbox: cancel it there when it arrives
         self.inbox.put(("cancel", goal_id))
         return m.Ack(ok=True)
@@ -421,12 +449,14 @@ class JointTrajectoryController:
                 if self.goal is not None and (not goal_id or goal_id == self.goal.goal_id):
                     events.append(self._finish(m.GoalStatus.CANCELED, SUCCESSFUL,
                                                "canceled"))
-                elif goal_id:
-                    self._cancelled_early.add(goal_id)
+                elif goal_id and goal_id not in self.results:  # not taken yet (or gone)
+                    self._cancelled_early[goal_id] = None
+                    while len(self._cancelled_early) > MAX_ISSUED:
+                        self._cancelled_early.popitem(last=False)
                 continue
             goal: Goal = item
             if goal.goal_id in self._cancelled_early:
-                self._cancelled_early.discard(goal.goal_id)
+                del self._cancelled_early[goal.goal_id]
                 self.goal = goal
                 events.append(self._finish(m.GoalStatus.CANCELED, SUCCESSFUL, "canceled"))
                 continue
