@@ -51,6 +51,8 @@ class GoalHandle:
         self._result: m.TrajectoryResult | None = None
         self._done = threading.Event()
         self._callbacks: list[Callable[[m.TrajectoryFeedback], None]] = []
+        self._done_callbacks: list[Callable[[m.TrajectoryResult], None]] = []
+        self._lock = threading.Lock()
         #: the controller managers alive when it was accepted (liveliness token keys)
         self.servers: set[str] = set()
         if not self.accepted:
@@ -68,10 +70,25 @@ class GoalHandle:
         for cb in self._callbacks:
             cb(msg)
 
+    def add_done_callback(self, callback: Callable[[m.TrajectoryResult], None]) -> None:
+        """Call ``callback(result)`` once the goal ends (at once if it has): from the thread
+        that sees the result, so it must be quick. Waiting without a thread per goal."""
+        with self._lock:
+            if self._result is None:
+                self._done_callbacks.append(callback)
+                return
+        callback(self._result)
+
     def _finish(self, msg: m.TrajectoryResult) -> None:
-        if self._result is None:
+        with self._lock:
+            if self._result is not None:
+                return
             self._result = msg
             self._done.set()
+            callbacks, self._done_callbacks = self._done_callbacks, []
+        self.client._forget(self)
+        for cb in callbacks:
+            cb(msg)
 
     @property
     def done(self) -> bool:
@@ -96,6 +113,10 @@ class GoalHandle:
 
 
 class RobotClient:
+    #: goals tracked at once (for their feedback and results); a goal is forgotten when it
+    #: ends, and past this many the oldest is (its handle still asks for its result)
+    max_tracked_goals = 1000
+
     def __init__(self, robot: str, *, connect: Iterable[str] | None = None,
                  bus: Bus | None = None, timeout: float = 5.0,
                  config: str | None = None) -> None:
@@ -229,16 +250,25 @@ class RobotClient:
         handle = GoalHandle(self, controller, reply)
         if reply.accepted:
             handle.servers = servers
-            self._goals[reply.goal_id] = handle
+            with self._lock:
+                self._goals[reply.goal_id] = handle
+                while len(self._goals) > self.max_tracked_goals:
+                    self._goals.pop(next(iter(self._goals)))
             self._lost_if_orphaned(handle, "while the goal was being accepted")
         return handle
+
+    def _forget(self, handle: GoalHandle) -> None:
+        """An ended goal is not tracked any more (the bridge and the planner are long-lived
+        clients: they kept one handle per goal for ever)."""
+        with self._lock:
+            if self._goals.get(handle.goal_id) is handle:
+                del self._goals[handle.goal_id]
 
     def _lost_if_orphaned(self, handle: GoalHandle, which: str) -> None:
         """End ``handle`` ABORTED (SERVER_LOST) when none of the controller managers alive
         at its acceptance is alive any more: its result will never come."""
         if not handle.servers or handle.servers & self._servers:
             return
-        self._goals.pop(handle.goal_id, None)
         handle._finish(m.TrajectoryResult(
             goal_id=handle.goal_id, status=m.GoalStatus.ABORTED, error_code=SERVER_LOST,
             error_string=f"the controller manager that accepted the goal went away ({which}: "

@@ -43,3 +43,42 @@ def test_garbage_on_joint_states_is_skipped_and_counted(router):
     finally:
         other.session.close()
         client.close()
+
+
+def test_finished_goals_are_not_kept(router):
+    """RobotClient kept a handle for every goal it sent, for ever: the bridge and the planner
+    (long-lived clients) grew with every goal (issue 27). A goal is forgotten when it ends;
+    its handle still has the result."""
+    import itertools
+
+    robot = "goalbot"
+    controller = Bus.open(robot, connect=[router])
+    client = RobotClient(robot, connect=[router])
+    ids = itertools.count()
+    controller.serve(keys.FJT_GOAL, lambda req: m.GoalReply(accepted=True,
+                                                            goal_id=f"g{next(ids)}"),
+                     controller="arm_controller")
+    try:
+        handles = [client.follow_joint_trajectory(["j0"], [([0.1], 1.0)]) for _ in range(50)]
+        assert all(h.accepted for h in handles) and len(client._goals) == 50
+        seen = []
+        handles[0].add_done_callback(seen.append)
+        for h in handles:
+            controller.publish(keys.FJT_RESULT, m.TrajectoryResult(
+                goal_id=h.goal_id, status=m.GoalStatus.SUCCEEDED), controller="arm_controller",
+                goal_id=h.goal_id)
+        wait_for(lambda: all(h.done for h in handles), 10, what="every result")
+        assert client._goals == {}
+        assert handles[-1].result(timeout=1).status is m.GoalStatus.SUCCEEDED
+        assert [r.goal_id for r in seen] == ["g0"]
+        late = []
+        handles[0].add_done_callback(late.append)  # after the end: called at once
+        assert late == seen
+        # goals that never end are bounded too: the oldest is no longer tracked (its handle
+        # still asks for its result)
+        client.max_tracked_goals = 5
+        more = [client.follow_joint_trajectory(["j0"], [([0.1], 1.0)]) for _ in range(8)]
+        assert list(client._goals) == [h.goal_id for h in more[-5:]]
+    finally:
+        controller.session.close()
+        client.close()
