@@ -208,8 +208,8 @@ def work(ctx: NodeContext) -> int:
         params = msgspec.convert(ctx.params, AiServerParams)
     except msgspec.ValidationError as exc:
         raise ConfigError("Invalid parameter for ai_server", what="host, port, openpi, "
-                          "api_key, policies ({name: {type, params}}), default_policy, max_message_bytes, "
-                          "max_connections, origins, run_policies",
+                          "api_key, policies ({name: {type, params}}), default_policy, "
+                          "max_message_bytes, max_connections, origins, run_policies",
                           why=str(exc), how="Fix the ai_server parameters") from None
     api_key = params.api_key or os.environ.get("PLEM_AI_API_KEY") or None
     if params.openpi and not is_loopback_host(params.host) and not api_key:

@@ -5,7 +5,10 @@
 
 Parameters (plem-launch: bridge_host:=, bridge_port:=, or a launch file's parameters):
 ``host`` (127.0.0.1), ``port`` (9090), ``token_file`` (lines "<token> [operator|monitor]"),
-``origins`` (allowed browser origins). Environment: PLEM_BRIDGE_TOKEN (an operator token),
+``origins`` (browser origins allowed besides the bridge's own: a page from anywhere else is
+refused), and the bounds ``max_connections`` (32), ``max_subscriptions`` (64 per
+connection), ``max_inflight`` (4 calls per connection and kind), ``query_timeout`` (10 s),
+``execute_timeout`` (120 s). Environment: PLEM_BRIDGE_TOKEN (an operator token),
 PLEM_BRIDGE_READONLY_TOKEN (a monitor token). Binding anything but loopback requires a
 token. Name mapping: plem_runtime/bridge/__init__.py.
 """
@@ -17,6 +20,7 @@ import os
 import sys
 import threading
 from pathlib import Path
+from typing import Annotated
 
 import msgspec
 
@@ -32,15 +36,26 @@ from plem_runtime.launch.node_runtime import NodeContext, run_node
 NAME = "bridge"
 
 
+AtLeastOne = Annotated[int, msgspec.Meta(ge=1)]
+Seconds = Annotated[float, msgspec.Meta(gt=0, le=3600)]
+
+
 class BridgeParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     host: str = "127.0.0.1"  # address to bind; anything but loopback needs a token
     port: int = 9090  # rosbridge's default port
     token_file: str | None = None  # lines "<token> [operator|monitor]"
-    origins: list[str] = []  # allowed browser Origin headers; empty: any
+    #: browser Origins allowed besides the bridge's own (http://<host>:<port>, and the
+    #: loopback names for a loopback bridge); clients that send none are always allowed
+    origins: list[str] = []
     max_message_bytes: int = 4 * 1024 * 1024  # a bigger frame closes that client
     rate_limit: float = 200.0  # messages per second per client (sustained)
     rate_burst: float = 400.0
     read_only: bool = False  # no client may command the robot, whatever its token
+    max_connections: AtLeastOne = 32  # WebSocket clients at once; the next is refused (503)
+    max_subscriptions: AtLeastOne = 64  # per connection; the next gets a status error
+    max_inflight: AtLeastOne = 4  # calls in flight per connection and kind; the next: refused
+    query_timeout: Seconds = 10.0  # s the bridge waits for a read query (plan, IK, FK, lists)
+    execute_timeout: Seconds = 120.0  # s it waits for planner/execute (plan and motion)
 
 
 def load_tokens(params: BridgeParams) -> dict[str, str]:
@@ -78,7 +93,9 @@ def work(ctx: NodeContext) -> int:
         params = msgspec.convert(ctx.params, BridgeParams)
     except msgspec.ValidationError as exc:
         raise ConfigError("Invalid parameter for bridge", what="host, port, token_file, read_only, "
-                          "origins, max_message_bytes, rate_limit, rate_burst", why=str(exc),
+                          "origins, max_message_bytes, rate_limit, rate_burst, "
+                          "max_connections, max_subscriptions, max_inflight, query_timeout, "
+                          "execute_timeout", why=str(exc),
                           how="Fix the bridge parameters") from None
     tokens = load_tokens(params)
     if not is_loopback_host(params.host) and not tokens:
@@ -92,7 +109,11 @@ def work(ctx: NodeContext) -> int:
                           origins=list(params.origins),
                           max_message_bytes=params.max_message_bytes,
                           read_only=params.read_only, components=list(plan.components),
-                          rate_limit=params.rate_limit, rate_burst=params.rate_burst)
+                          rate_limit=params.rate_limit, rate_burst=params.rate_burst,
+                          max_connections=params.max_connections,
+                          max_subscriptions=params.max_subscriptions,
+                          max_inflight=params.max_inflight, query_timeout=params.query_timeout,
+                          execute_timeout=params.execute_timeout)
     controllers = [DEFAULT_CONTROLLER]
     if plan.controllers_file:
         try:

@@ -338,6 +338,39 @@ def test_a_flood_closes_only_that_client(robot):
         assert json.loads(good.recv(5))["op"] == "publish"
 
 
+def test_a_page_from_another_site_cannot_command_the_arm(robot):
+    """A WebSocket with Origin: http://evil.example.com switched the mode to TRAJECTORY:
+    any page in a browser on the robot PC could command the arm (issue 27)."""
+    import urllib.error
+    import urllib.request
+
+    import websockets.sync.client as wsc
+    from websockets.exceptions import InvalidStatus
+
+    url = f"ws://127.0.0.1:{robot.bridge_port}/"
+
+    def mode_lines():
+        return [ln for ln in robot.output if "[rt_driver]" in ln and "mode" in ln]
+    before = mode_lines()
+    with pytest.raises(InvalidStatus) as info:
+        with wsc.connect(url, origin="http://evil.example.com") as ws:
+            ws.send(json.dumps({"op": "publish", "topic": "/wim/robot_mode_command",
+                                "msg": {"mode": "TRAJECTORY"}}))
+            ws.recv(2)
+    assert info.value.response.status_code == 403
+    assert b"origins" in info.value.response.body
+    req = urllib.request.Request(f"http://127.0.0.1:{robot.bridge_port}/",
+                                 headers={"Origin": "http://evil.example.com"})
+    with pytest.raises(urllib.error.HTTPError) as err:
+        urllib.request.urlopen(req, timeout=10)
+    assert err.value.code == 403
+    assert mode_lines() == before
+    # the bridge's own page, and clients that send no Origin, are served
+    with wsc.connect(url, origin=f"http://127.0.0.1:{robot.bridge_port}") as ws:
+        ws.send(json.dumps({"op": "call_service", "id": "t", "service": "/rosapi/get_time"}))
+        assert json.loads(ws.recv(5))["result"] is True
+
+
 def test_dashboard_page_is_served(robot):
     import urllib.request
 

@@ -10,10 +10,33 @@ messages only at or above the level the client set with ``set_level`` (default `
 incoming ``fragment`` ops reassembled. Text frames only (roslibpy has no binary frames).
 
 Security: a token (file or environment) may be required; a client authenticates with the
-``auth`` op (``mac`` or ``token``) or an ``Authorization: Bearer`` header. Read-only tokens
-may subscribe and call read services, never command. Origins can be restricted. A client that
-sends malformed JSON, a frame above ``max_message_bytes`` or more than its rate allows is
-closed, with a reason; nobody else is affected.
+``auth`` op (``mac`` or ``token``), an ``Authorization: Bearer`` header, a ``?token=`` in the
+URL or the cookie the dashboard gets when it is opened with one. With tokens, the dashboard,
+``/web/`` and the meshes need one too (``/healthz`` does not). Read-only tokens may subscribe
+and call read services, never command. A browser page is a stranger: a foreign ``Origin`` is
+refused at the handshake unless ``origins`` names it (:mod:`plem_runtime.bus.web_access`).
+A client that sends malformed JSON, a frame above ``max_message_bytes`` or more than its
+rate allows is closed, with a reason; nobody else is affected.
+
+Bounded (the numbers are :class:`BridgeConfig`'s): connections (the next is refused at the
+handshake, 503), subscriptions per connection (the next gets a ``status`` error), calls in
+flight per connection and kind (the next is answered at once with the reason). A call never
+holds up the connection's next message: each runs as a task, in a thread pool of its kind,
+so that nothing can fill what a command needs:
+
+- commands (``set_mode``, ``robot_mode_command``, ``cancel_action_goal``: the stop and
+  e-stop path) have a pool of their own;
+- goals and state changes (``send_action_goal``, ``joint_trajectory``,
+  ``switch_controller``, ``planner/execute``) have theirs;
+- reads and slow queries (the planner's plan, IK, FK, the controller manager's lists, a
+  latched topic's first message) have one per role: a monitor token's connections can fill
+  only the monitors' pool. ``rosapi`` and ``joint_limits`` are answered on the loop.
+
+Every time the bridge waits is its own, never the client's: a read query at most
+``query_timeout`` (10 s), ``planner/execute`` at most ``execute_timeout`` (120 s: the motion
+runs meanwhile), a command 5 s. The IK ``timeout`` a client gives is capped at
+:data:`IK_TIMEOUT_MAX`. Meshes and the 3D view's scripts are read off the event loop, in a
+pool of their own, at most ``web_files.MAX_FILE_BYTES`` each.
 """
 
 from __future__ import annotations
@@ -22,21 +45,23 @@ import asyncio
 import collections
 import hmac
 import logging
+import math
 import sys
-import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
-from urllib.parse import unquote
+from typing import Any, Callable, NamedTuple
+from urllib.parse import parse_qs, quote, unquote, urlsplit
 
 import msgspec
 
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
+from plem_runtime.bus.web_access import ConnectionSlots, WebAccess
 from plem_runtime.errors import ZenohError
 from plem_runtime.bridge import conversions as conv
-from plem_runtime.bridge.web_files import WebFiles, content_type
+from plem_runtime.bridge.web_files import FileTooLarge, WebFiles, content_type
 from plem_runtime.bridge import ros_messages as ros
 
 log = logging.getLogger("plem.bridge")
@@ -44,12 +69,38 @@ LEVELS = {"info": 0, "warning": 1, "error": 2, "none": 3}
 DASHBOARD = Path(__file__).with_name("dashboard.html")
 
 
+#: the kinds of call, each with its own thread pool (queries: one per role)
+COMMAND, MOTION, QUERY, LOCAL = "command", "motion", "query", "local"
+#: threads per pool. Commands are quick (one Zenoh request each) and never wait behind
+#: anything else; goals wait for their acceptance, execute for its motion; queries wait for
+#: the planner, and monitors get fewer than operators.
+POOL_THREADS = {COMMAND: 2, MOTION: 4, f"{QUERY}/operator": 4, f"{QUERY}/monitor": 2,
+                "files": 2}
+#: s: the longest IK a client may ask for (MoveIt's kinematics_solver_timeout is 5 ms by
+#: default; an unreachable pose with timeout 1e6 once held a planner worker for good)
+IK_TIMEOUT_MAX = 1.0
+#: s: the bridge's wait for a command (set_mode, cancel) and a goal's acceptance
+COMMAND_TIMEOUT = 5.0
+#: bytes: the smallest fragment_size honoured (a smaller one is raised to it): one
+#: character per fragment made every message a hundred
+MIN_FRAGMENT = 1024
+#: goals one connection has running at once (a new goal preempts the controller's last,
+#: so more are goals whose result has not come back yet)
+MAX_GOALS = 16
+#: messages waiting to be sent to a slow client before its feedback is dropped (results
+#: and status messages are never dropped)
+MAX_PENDING_POSTS = 256
+DASHBOARD_PATHS = ("/", "/index.html", "/dashboard")
+
+
 @dataclass
 class BridgeConfig:
     host: str = "127.0.0.1"
     port: int = 9090  # rosbridge's default
     tokens: dict[str, str] = field(default_factory=dict)  # token -> operator | monitor
-    origins: list[str] = field(default_factory=list)  # allowed Origin headers; [] = any
+    #: browser Origins allowed besides the bridge's own (http://<host>:<port> and its
+    #: loopback names); a request without Origin (not a browser) is always allowed
+    origins: list[str] = field(default_factory=list)
     max_message_bytes: int = 4 * 1024 * 1024
     rate_limit: float = 200.0  # messages per second a client may send (sustained)
     rate_burst: float = 400.0
@@ -57,6 +108,28 @@ class BridgeConfig:
     read_only: bool = False
     #: The robot's components, for rosapi/nodes (the plan's, in start order).
     components: list[str] = field(default_factory=list)
+    #: WebSocket connections at once (a dashboard tab holds 2); the next is refused (503)
+    max_connections: int = 32
+    #: subscriptions per connection; the next gets a status error
+    max_subscriptions: int = 64
+    #: calls in flight per connection and kind (command, motion, query); the next is
+    #: answered at once with the reason
+    max_inflight: int = 4
+    #: s the bridge waits for a read query (the planner's plan, IK, FK; the lists)
+    query_timeout: float = 10.0
+    #: s it waits for planner/execute (plan, then the motion to its end)
+    execute_timeout: float = 120.0
+
+
+class Service(NamedTuple):
+    type: str
+    handler: Callable[[dict], dict]
+    kind: str  # COMMAND, MOTION, QUERY or LOCAL
+
+    @property
+    def changes(self) -> bool:
+        """Whether it changes the robot's state (refused to a monitor)."""
+        return self.kind in (COMMAND, MOTION)
 
 
 @dataclass
@@ -66,6 +139,7 @@ class Topic:
     decode: type | None
     convert: Callable[[Any], dict] | None
     command: Callable[[dict], None] | None = None  # for topics clients publish to
+    kind: str = MOTION  # a command topic's pool (the mode command: COMMAND)
     #: a latched topic's queryable (transient local in ROS2 terms): a new subscriber gets
     #: the latest message at once, even one published before it subscribed
     latched: keys.KeySpec | None = None
@@ -104,9 +178,15 @@ class Bridge:
         self.sessions: set[Session] = set()
         self._zsubs: dict[str, Any] = {}
         self._listeners: dict[str, set[Session]] = collections.defaultdict(set)
+        self.pools = {name: ThreadPoolExecutor(n, thread_name_prefix=f"bridge-{name}")
+                      for name, n in POOL_THREADS.items()}
+        self.access = WebAccess(config.host, config.port, config.origins)
+        self.slots = ConnectionSlots(config.max_connections)
+        #: HTTP requests at once (the dashboard's files): each holds a file until it is sent
+        self.http_slots = ConnectionSlots(16)
         from plem_runtime.client import RobotClient
 
-        self.client = RobotClient(robot, bus=bus, timeout=5.0)
+        self.client = RobotClient(robot, bus=bus, timeout=COMMAND_TIMEOUT)
         r = robot
         self.topics: dict[str, Topic] = {
             f"{r}/joint_states": Topic("sensor_msgs/msg/JointState", keys.JOINT_STATES,
@@ -119,7 +199,7 @@ class Bridge:
                                             keys.SUPERVISOR_STATUS, m.SupervisorStatus,
                                             conv.supervisor_status),
             f"{r}/robot_mode_command": Topic("plem_msgs/msg/ModeCommand", None, None, None,
-                                             command=self._mode_command),
+                                             command=self._mode_command, kind=COMMAND),
         }
         # robot_state_publisher's topics, under their global ROS names (as ROS2 has them)
         self.topics.update({
@@ -131,6 +211,7 @@ class Bridge:
                                conv.tf_message, latched=keys.TF_STATIC_QUERY),
         })
         self._latched: dict[str, bytes] = {}
+        self._latched_waiting: dict[str, set[Session]] = {}
         self.topics[f"{r}/planner/goal"] = Topic("sensor_msgs/msg/JointState", keys.PLANNER_GOAL,
                                                  m.PlannedGoal, conv.planned_goal)
         for c in controllers:
@@ -143,39 +224,43 @@ class Bridge:
                 "trajectory_msgs/msg/JointTrajectory", None, None, None,
                 command=lambda msg, c=c: self._trajectory_command(c, msg))
         cm = f"{r}/controller_manager"
-        self.services: dict[str, tuple[str, Callable[[dict], dict], bool]] = {
-            # name -> (type, handler(args) -> values, changes state?)
-            f"{cm}/list_controllers": ("controller_manager_msgs/srv/ListControllers",
-                                       lambda a: conv.list_controllers(self.bus.request(
-                                           keys.LIST_CONTROLLERS, m.EmptyRequest())), False),
-            f"{cm}/list_hardware_interfaces": (
+        qt = config.query_timeout
+        self.services: dict[str, Service] = {
+            f"{cm}/list_controllers": Service(
+                "controller_manager_msgs/srv/ListControllers", lambda a: conv.list_controllers(
+                    self.bus.request(keys.LIST_CONTROLLERS, m.EmptyRequest(), timeout=qt)),
+                QUERY),
+            f"{cm}/list_hardware_interfaces": Service(
                 "controller_manager_msgs/srv/ListHardwareInterfaces",
                 lambda a: conv.list_hardware(self.bus.request(keys.LIST_HARDWARE,
-                                                              m.EmptyRequest())), False),
-            f"{cm}/switch_controller": ("controller_manager_msgs/srv/SwitchController",
-                                        self._switch, True),
-            f"{r}/set_mode": ("plem_msgs/srv/SetMode", self._set_mode, True),
-            f"{r}/joint_limits": ("plem_msgs/srv/JointLimits", self._joint_limits, False),
-            f"{r}/planner/plan": ("plem_msgs/srv/Plan", lambda a: self._planner(
-                keys.PLAN, m.PlanRequest, a), False),
-            f"{r}/planner/execute": ("plem_msgs/srv/Plan", lambda a: self._planner(
-                keys.EXECUTE, m.PlanRequest, a, timeout=120.0), True),
-            f"{r}/planner/ik": ("plem_msgs/srv/IK", lambda a: self._planner(
-                keys.IK, m.IkRequest, a), False),
-            f"{r}/planner/fk": ("plem_msgs/srv/FK", lambda a: self._planner(
-                keys.FK, m.FkRequest, a), False),
-            f"{r}/planner/named_states": ("plem_msgs/srv/NamedStates", lambda a: self._planner(
-                keys.NAMED_STATES, m.EmptyRequest, a), False),
-            "rosapi/topics": ("rosapi/srv/Topics", self._rosapi_topics, False),
-            "rosapi/services": ("rosapi/srv/Services", lambda a: {
-                "services": ["/" + s for s in self.services]}, False),
-            "rosapi/topic_type": ("rosapi/srv/TopicType", self._topic_type, False),
-            "rosapi/service_type": ("rosapi/srv/ServiceType", self._service_type, False),
-            "rosapi/get_time": ("rosapi/srv/GetTime", self._get_time, False),
-            "rosapi/nodes": ("rosapi/srv/Nodes", lambda a: {"nodes": [
-                f"/{r}/{n}" for n in self.config.components]}, False),
-            "rosapi/action_servers": ("rosapi/srv/GetActionServers", lambda a: {
-                "action_servers": ["/" + x for x in self.actions]}, False),
+                                                              m.EmptyRequest(), timeout=qt)),
+                QUERY),
+            f"{cm}/switch_controller": Service("controller_manager_msgs/srv/SwitchController",
+                                               self._switch, MOTION),
+            f"{r}/set_mode": Service("plem_msgs/srv/SetMode", self._set_mode, COMMAND),
+            f"{r}/joint_limits": Service("plem_msgs/srv/JointLimits", self._joint_limits, LOCAL),
+            f"{r}/planner/plan": Service("plem_msgs/srv/Plan", lambda a: self._planner(
+                keys.PLAN, m.PlanRequest, a), QUERY),
+            f"{r}/planner/execute": Service("plem_msgs/srv/Plan", lambda a: self._planner(
+                keys.EXECUTE, m.PlanRequest, a, timeout=config.execute_timeout), MOTION),
+            f"{r}/planner/ik": Service("plem_msgs/srv/IK", lambda a: self._planner(
+                keys.IK, m.IkRequest, a), QUERY),
+            f"{r}/planner/fk": Service("plem_msgs/srv/FK", lambda a: self._planner(
+                keys.FK, m.FkRequest, a), QUERY),
+            f"{r}/planner/named_states": Service(
+                "plem_msgs/srv/NamedStates", lambda a: self._planner(
+                    keys.NAMED_STATES, m.EmptyRequest, a), QUERY),
+            "rosapi/topics": Service("rosapi/srv/Topics", self._rosapi_topics, LOCAL),
+            "rosapi/services": Service("rosapi/srv/Services", lambda a: {
+                "services": ["/" + s for s in self.services]}, LOCAL),
+            "rosapi/topic_type": Service("rosapi/srv/TopicType", self._topic_type, LOCAL),
+            "rosapi/service_type": Service("rosapi/srv/ServiceType", self._service_type,
+                                           LOCAL),
+            "rosapi/get_time": Service("rosapi/srv/GetTime", self._get_time, LOCAL),
+            "rosapi/nodes": Service("rosapi/srv/Nodes", lambda a: {"nodes": [
+                f"/{r}/{n}" for n in self.config.components]}, LOCAL),
+            "rosapi/action_servers": Service("rosapi/srv/GetActionServers", lambda a: {
+                "action_servers": ["/" + x for x in self.actions]}, LOCAL),
         }
         self.actions = {f"{r}/{c}/follow_joint_trajectory": c for c in controllers}
         self.action_type = "control_msgs/action/FollowJointTrajectory"
@@ -186,6 +271,33 @@ class Bridge:
             if hmac.compare_digest(known.encode(), token.encode()):
                 return role
         return None
+
+    @property
+    def cookie(self) -> str:
+        """The dashboard's cookie, named after the port (cookies are not per port: two
+        robots' bridges on one host must not share one)."""
+        return f"plem_bridge_{self.config.port}"
+
+    def request_token(self, headers, query: dict[str, list[str]]) -> tuple[str | None, str]:
+        """The token a request carries and where: an ``Authorization: Bearer`` header, a
+        ``?token=`` query parameter or the dashboard's cookie; (None, "") without one."""
+        auth = headers.get("Authorization", "") or ""
+        if auth.lower().startswith("bearer "):
+            return auth[7:].strip(), "header"
+        if query.get("token"):
+            return query["token"][0], "query"
+        for part in (headers.get("Cookie", "") or "").split(";"):
+            name, _, value = part.strip().partition("=")
+            if name == self.cookie:
+                return unquote(value), "cookie"
+        return None, ""
+
+    def pool(self, kind: str, role: str | None) -> ThreadPoolExecutor:
+        """The thread pool for a call of ``kind`` by a connection of ``role`` (queries: the
+        monitors' own pool for a monitor token, the operators' for anyone else)."""
+        if kind == QUERY:
+            return self.pools[f"{QUERY}/{'monitor' if role == 'monitor' else 'operator'}"]
+        return self.pools[kind]
 
     # zenoh side ---------------------------------------------------------------------------
     def _key(self, topic: Topic) -> str:
@@ -214,21 +326,33 @@ class Bridge:
 
     def _send_latched(self, ros_name: str, topic: Topic, session: "Session") -> None:
         """The latest message of a latched topic to a new subscriber: the bridge's copy, or
-        (the first time) its publisher's queryable, asked off the event loop."""
+        (the first time) its publisher's queryable, asked off the event loop in the
+        subscriber's query pool, once however many subscribe meanwhile (a thread per
+        subscribe once, and subscribe-unsubscribe made threads without end)."""
         data = self._latched.get(ros_name)
         if data is not None:
             session.deliver(ros_name, data)
             return
+        waiting = self._latched_waiting.setdefault(ros_name, set())
+        waiting.add(session)
+        if len(waiting) > 1:
+            return  # asked already
 
-        def fetch() -> None:
+        def fetch() -> bytes | None:
             try:
                 msg = self.bus.request(topic.latched, m.EmptyRequest(), timeout=5.0)
             except ZenohError:
-                return  # not running (yet): the first sample it publishes comes through
-            data = msgspec.json.encode(topic.convert(msg))
-            self._latched.setdefault(ros_name, data)
-            self.loop.call_soon_threadsafe(session.deliver, ros_name, data)
-        threading.Thread(target=fetch, name="latched", daemon=True).start()
+                return None  # not running (yet): the first sample it publishes comes through
+            return msgspec.json.encode(topic.convert(msg))
+
+        def done(future) -> None:
+            data = None if future.cancelled() or future.exception() else future.result()
+            if data is not None:
+                self._latched.setdefault(ros_name, data)
+            for waiter in self._latched_waiting.pop(ros_name, set()):
+                if data is not None and not waiter.closed:
+                    waiter.deliver(ros_name, data)
+        self.loop.run_in_executor(self.pool(QUERY, session.role), fetch).add_done_callback(done)
 
     def unlisten(self, ros_name: str, session: "Session") -> None:
         key = self._key(self.topics[ros_name])
@@ -247,6 +371,8 @@ class Bridge:
             except Exception:
                 pass
         self._zsubs.clear()
+        for pool in self.pools.values():
+            pool.shutdown(wait=False, cancel_futures=True)
         self.client.close()
 
     # handlers (run in worker threads) -------------------------------------------------------
@@ -278,12 +404,19 @@ class Bridge:
     def _joint_limits(self, args: dict) -> dict:
         return {"joints": [msgspec.to_builtins(j) for j in self.joints]}
 
-    def _planner(self, spec, type_, args: dict, timeout: float = 30.0) -> dict:
+    def _planner(self, spec, type_, args: dict, timeout: float | None = None) -> dict:
         try:
             req = msgspec.convert(args or {}, type_)
         except msgspec.ValidationError as exc:
             raise conv.ConversionError(f"args: {exc}") from None
-        return msgspec.to_builtins(self.bus.request(spec, req, timeout=timeout))
+        if isinstance(req, m.IkRequest) and req.timeout is not None:
+            if not math.isfinite(req.timeout) or req.timeout < 0:
+                raise conv.ConversionError(f"args.timeout: seconds, at least 0 (at most "
+                                           f"{IK_TIMEOUT_MAX:g} are used), not {req.timeout}")
+            # the caller's time is capped here, whatever the planner does with it
+            req = msgspec.structs.replace(req, timeout=min(req.timeout, IK_TIMEOUT_MAX))
+        return msgspec.to_builtins(self.bus.request(
+            spec, req, timeout=self.config.query_timeout if timeout is None else timeout))
 
     def _rosapi_topics(self, args: dict) -> dict:
         names = sorted(self.topics)
@@ -295,7 +428,7 @@ class Bridge:
 
     def _service_type(self, args: dict) -> dict:
         svc = self.services.get(_norm(ros.parse(args, ros.ServiceArgs, "args").service))
-        return {"type": svc[0] if svc else ""}
+        return {"type": svc.type if svc else ""}
 
     def _get_time(self, args: dict) -> dict:
         t = conv.stamp(time.time())
@@ -322,6 +455,17 @@ class ClientError(Exception):
         self.reason = reason
 
 
+class Refused(Exception):
+    """A call over this connection's limit: answered at once with the reason."""
+
+
+class PendingGoal:
+    """A goal sent and not yet accepted: a cancel that comes meanwhile is kept here, and
+    sent once the goal has an id (a cancel used to find no goal and be lost)."""
+
+    cancel_requested = False
+
+
 class Session:
     def __init__(self, bridge: Bridge, ws, role: str | None) -> None:
         self.bridge = bridge
@@ -329,13 +473,20 @@ class Session:
         self.role = role  # None until authenticated (when auth is required)
         self.level = LEVELS["error"]
         self.subs: dict[str, list[Subscription]] = collections.defaultdict(list)
-        self.goals: dict[str, Any] = {}  # rosbridge goal id -> GoalHandle
+        self.goals: dict[str, Any] = {}  # rosbridge goal id -> GoalHandle or PendingGoal
         self.fragments: dict[str, dict[int, str]] = {}
         self.fragment_bytes = 0  # held by self.fragments, across all ids
         self.wakeup = asyncio.Event()
         self.tokens = bridge.config.rate_burst
         self.last_refill = time.monotonic()
         self.closed = False
+        self.inflight: collections.Counter[str] = collections.Counter()  # calls, by kind
+        self.tasks: set[asyncio.Task] = set()
+        #: one lock per topic: messages published to one topic reach it in order, as
+        #: through one ROS publisher
+        self.publish_order: dict[str, asyncio.Lock] = collections.defaultdict(asyncio.Lock)
+        self.pending_posts = 0
+        self.dropped_feedback = 0
 
     @property
     def auth_required(self) -> bool:
@@ -346,9 +497,14 @@ class Session:
         if not self.closed:
             await self.ws.send(msgspec.json.encode(obj).decode())
 
-    def post(self, obj: dict) -> None:
-        """Send from a worker thread or a callback."""
+    def post(self, obj: dict, droppable: bool = False) -> None:
+        """Send from a worker thread or a callback. ``droppable`` (feedback: the next one
+        says more) is dropped while :data:`MAX_PENDING_POSTS` wait for a slow client."""
         def go() -> None:
+            if droppable and self.pending_posts >= MAX_PENDING_POSTS:
+                self.dropped_feedback += 1
+                return
+            self.pending_posts += 1
             asyncio.ensure_future(self._safe_send(obj))
         self.bridge.loop.call_soon_threadsafe(go)
 
@@ -357,6 +513,51 @@ class Session:
             await self.send(obj)
         except Exception:
             pass
+        finally:
+            self.pending_posts -= 1
+
+    # calls --------------------------------------------------------------------------------
+    def _spawn(self, coro, op: str, id_: str | None) -> None:
+        """Run a call as a task of this connection: the next message is read at once."""
+        task = asyncio.ensure_future(self._guarded(coro, op, id_))
+        self.tasks.add(task)
+        task.add_done_callback(self.tasks.discard)
+
+    async def _guarded(self, coro, op: str, id_: str | None) -> None:
+        """The last net of a call's task: the reason goes to the client, nothing escapes."""
+        from websockets.exceptions import ConnectionClosed
+
+        try:
+            await coro
+        except (asyncio.CancelledError, ConnectionClosed):
+            pass
+        except conv.ConversionError as exc:
+            await self._quiet(self.status("error", f"{op}: {exc}", id_))
+        except Exception as exc:
+            log.warning("op '%s' failed: %s: %s", op, type(exc).__name__, exc)
+            await self._quiet(self.status("error", f"{op} failed: {type(exc).__name__}: "
+                                                   f"{exc}", id_))
+
+    @staticmethod
+    async def _quiet(coro) -> None:
+        try:
+            await coro
+        except Exception:
+            pass
+
+    async def _in_pool(self, kind: str, fn, *args):
+        """``fn(*args)`` in the pool of its kind; Refused over this connection's
+        ``max_inflight`` calls of that kind."""
+        limit = self.bridge.config.max_inflight
+        if self.inflight[kind] >= limit:
+            raise Refused(f"too many {kind} calls in flight on this connection (at most "
+                          f"{limit}): wait for their answers")
+        self.inflight[kind] += 1
+        try:
+            return await self.bridge.loop.run_in_executor(self.bridge.pool(kind, self.role),
+                                                          fn, *args)
+        finally:
+            self.inflight[kind] -= 1
 
     async def status(self, level: str, msg: str, id_: str | None = None) -> None:
         if LEVELS[level] >= self.level:
@@ -556,10 +757,17 @@ class Session:
         try:
             throttle = max(0.0, float(msg.get("throttle_rate") or 0) / 1000.0)
             qlen = max(1, int(msg.get("queue_length") or 1))
-            frag = int(msg["fragment_size"]) if msg.get("fragment_size") else None
+            frag = max(MIN_FRAGMENT, int(msg["fragment_size"])) if msg.get("fragment_size") \
+                else None
         except (TypeError, ValueError):
             await self.status("error", "throttle_rate, queue_length and fragment_size are "
                                        "numbers", msg.get("id"))
+            return
+        limit = self.bridge.config.max_subscriptions
+        if sum(len(subs) for subs in self.subs.values()) >= limit:
+            await self.status("error", f"subscribe to '{name}' refused: at most {limit} "
+                                       "subscriptions per connection (unsubscribe one first)",
+                              _id(msg))
             return
         self.subs[_norm(name)].append(Subscription(
             msg.get("id"), name, throttle, collections.deque(maxlen=min(qlen, 1000)), frag))
@@ -594,22 +802,23 @@ class Session:
                               msg.get("id"))
             return
         body = msg.get("msg", {})
+        self._spawn(self._publish(topic, name, body, msg.get("id")), "publish", _id(msg))
 
-        id_ = msg.get("id")
-
-        def run() -> None:
+    async def _publish(self, topic: Topic, name: str, body: dict, id_) -> None:
+        def run() -> str | None:
             try:
-                refused = topic.command(body)
+                return topic.command(body)
             except conv.ConversionError as exc:
-                refused = str(exc)
+                return str(exc)
             except ZenohError as exc:
-                refused = exc.title
-            if refused and LEVELS["error"] >= self.level:
-                status = {"op": "status", "level": "error", "msg": f"{name}: {refused}"}
-                if id_ is not None:
-                    status["id"] = id_
-                self.post(status)
-        await asyncio.to_thread(run)
+                return exc.title
+        async with self.publish_order[_norm(name)]:
+            try:
+                refused = await self._in_pool(topic.kind, run)
+            except Refused as exc:
+                refused = str(exc)
+        if refused:
+            await self.status("error", f"{name}: {refused}", None if id_ is None else id_)
 
     async def call_service(self, msg: dict) -> None:
         name = str(msg.get("service", ""))
@@ -622,17 +831,26 @@ class Session:
             await self.send({**reply, "values": f"unknown service '{name}'", "result": False})
             await self.status("error", f"unknown service '{name}' (see /rosapi/services)", id_)
             return
-        _, handler, changes = svc
-        if changes and not self._may_command():
+        if svc.changes and not self._may_command():
             await self.send({**reply, "values": f"refused: {self.refusal}", "result": False})
             return
         args = msg.get("args") or {}
         if isinstance(args, list):
             args = {}
+        if svc.kind == LOCAL:  # answered by the bridge itself, at once
+            await self._answer(svc, name, reply, args, id_)
+        else:
+            self._spawn(self._answer(svc, name, reply, args, id_), "call_service", id_)
+
+    async def _answer(self, svc: Service, name: str, reply: dict, args: dict, id_) -> None:
         try:
-            values = await asyncio.to_thread(handler, args)
+            values = svc.handler(args) if svc.kind == LOCAL else \
+                await self._in_pool(svc.kind, svc.handler, args)
             await self.send({**reply, "values": values, "result": True})
         except conv.ConversionError as exc:
+            await self.send({**reply, "values": str(exc), "result": False})
+            await self.status("error", f"{name}: {exc}", id_)
+        except Refused as exc:
             await self.send({**reply, "values": str(exc), "result": False})
             await self.status("error", f"{name}: {exc}", id_)
         except ZenohError as exc:
@@ -668,50 +886,94 @@ class Session:
             await self.status("error", f"{name}: {exc}", id_)
             await self._aborted(base, str(exc))
             return
-        want_feedback = bool(msg.get("feedback", True))
+        if len(self.goals) >= MAX_GOALS:
+            await self._aborted(base, f"refused: {len(self.goals)} goals of this connection "
+                                      f"are still running (at most {MAX_GOALS})")
+            return
+        pending = self.goals[id_] = PendingGoal()
+        self._spawn(self._goal(controller, goal_msg, base, pending,
+                               bool(msg.get("feedback", True))), "send_action_goal", id_)
+
+    async def _goal(self, controller: str, goal_msg: m.FollowJointTrajectoryGoal, base: dict,
+                    pending: PendingGoal, want_feedback: bool) -> None:
+        id_ = base["id"]
 
         def run():
-            client = self.bridge.client
-            handle = client.follow_joint_trajectory(goal_msg.joint_names, goal_msg.points,
-                                                    controller,
-                                                    goal_time_tolerance=goal_msg.goal_time_tolerance,
-                                                    path_tolerance={t.name: t.position for t in
-                                                                    goal_msg.path_tolerance},
-                                                    goal_tolerance={t.name: t.position for t in
-                                                                    goal_msg.goal_tolerance})
-            return handle
+            return self.bridge.client.follow_joint_trajectory(
+                goal_msg.joint_names, goal_msg.points, controller,
+                goal_time_tolerance=goal_msg.goal_time_tolerance,
+                path_tolerance={t.name: t.position for t in goal_msg.path_tolerance},
+                goal_tolerance={t.name: t.position for t in goal_msg.goal_tolerance})
 
         try:
-            handle = await asyncio.to_thread(run)
-        except ZenohError as exc:
-            await self._aborted(base, f"{exc.title}: {exc.why}")
+            handle = await self._in_pool(MOTION, run)
+        except (ZenohError, Refused) as exc:
+            self._forget_goal(id_, pending)
+            await self._aborted(base, f"{exc.title}: {exc.why}" if isinstance(exc, ZenohError)
+                                else f"refused: {exc}")
             return
         if not handle.accepted:
+            self._forget_goal(id_, pending)
             await self._aborted(base, handle.reason, handle.reply.error_code)
             return
-        self.goals[id_] = handle
+        if self.goals.get(id_) is pending:
+            self.goals[id_] = handle
         if want_feedback:
             handle.on_feedback(lambda fb: self.post({"op": "action_feedback", **base,
-                                                     "values": conv.feedback(fb)}))
+                                                     "values": conv.feedback(fb)},
+                                                    droppable=True))
 
-        def wait() -> None:
-            res = handle.result()
-            self.goals.pop(id_, None)
+        def ended(res: m.TrajectoryResult) -> None:  # a Zenoh thread: over to the loop
+            self.bridge.loop.call_soon_threadsafe(self._forget_goal, id_, handle)
             self.post({"op": "action_result", **base, "values": conv.result(res),
                        "status": conv.result_status(res),
                        "result": res.status is m.GoalStatus.SUCCEEDED})
-        asyncio.get_running_loop().run_in_executor(None, wait)
+        handle.add_done_callback(ended)
+        self._spawn(self._watch_result(handle), "send_action_goal", id_)
+        if pending.cancel_requested:
+            await self._cancel(handle, id_)
+
+    def _forget_goal(self, id_: str, entry) -> None:
+        if self.goals.get(id_) is entry:
+            del self.goals[id_]
+
+    async def _watch_result(self, handle) -> None:
+        """A result published before the client's subscription reached the router is
+        asked for now and then (GoalHandle.result did it in a thread per goal)."""
+        while not handle.done and not self.closed:
+            await asyncio.sleep(1.0)
+            if not handle.done:
+                try:
+                    found = await self._in_pool(QUERY, self.bridge.client._query_result,
+                                                handle.controller, handle.goal_id)
+                except Refused:
+                    continue
+                if found is not None:
+                    handle._finish(found)
 
     async def cancel_action_goal(self, msg: dict) -> None:
         id_ = str(msg.get("id", ""))
-        handle = self.goals.get(id_)
-        if handle is None:
+        entry = self.goals.get(id_)
+        if entry is None:
             await self.status("warning", f"no active goal '{id_}' to cancel", id_)
             return
         if not self._may_command():
             await self.status("error", f"cancel refused: {self.refusal}", id_)
             return
-        await asyncio.to_thread(handle.cancel)
+        if isinstance(entry, PendingGoal):  # sent once the goal is accepted
+            entry.cancel_requested = True
+            return
+        self._spawn(self._cancel(entry, id_), "cancel_action_goal", id_)
+
+    async def _cancel(self, handle, id_: str) -> None:
+        try:
+            ack = await self._in_pool(COMMAND, handle.cancel, COMMAND_TIMEOUT)
+        except (ZenohError, Refused) as exc:
+            await self.status("error", f"cancel of goal '{id_}' failed: "
+                                       f"{getattr(exc, 'title', exc)}", id_)
+            return
+        if not ack.ok:
+            await self.status("warning", f"cancel of goal '{id_}': {ack.reason}", id_)
 
     def close(self) -> None:
         self.closed = True
@@ -719,6 +981,8 @@ class Session:
             if key in self.bridge.topics and self.bridge.topics[key].spec is not None:
                 self.bridge.unlisten(key, self)
         self.subs.clear()
+        for task in list(self.tasks):
+            task.cancel()
         self.wakeup.set()
 
 
@@ -733,43 +997,67 @@ def _type_matches(wanted: str, actual: str) -> bool:
 async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
     """Run the WebSocket server (and the dashboard page) until ``stop``."""
     from websockets.asyncio.server import serve as ws_serve
-    from websockets.datastructures import Headers
     from websockets.exceptions import ConnectionClosed
-    from websockets.http11 import Response
 
     cfg = bridge.config
+    dashboard = DASHBOARD.read_bytes().replace(b"{{ROBOT}}", bridge.robot.encode())
+    loop = asyncio.get_running_loop()
 
-    def process_request(connection, request):
-        origin = request.headers.get("Origin")
-        if cfg.origins and origin is not None and origin not in cfg.origins:
-            return Response(403, "Forbidden", Headers([("Content-Type", "text/plain")]),
-                            b"origin not allowed\n")
+    async def process_request(connection, request):
+        refusal = bridge.access.refusal(request.headers)
+        if refusal is not None:
+            log.warning("refused a request from %s: %s", connection.remote_address, refusal[1])
+            return _text(*refusal)
+        url = urlsplit(request.path)
+        token, source = bridge.request_token(request.headers, parse_qs(url.query))
+        role = bridge.check_token(token) if token is not None else None
         if request.headers.get("Upgrade", "").lower() != "websocket":
-            path = request.path.split("?", 1)[0]
-            if path in ("/", "/index.html", "/dashboard"):
-                body = DASHBOARD.read_bytes().replace(b"{{ROBOT}}", bridge.robot.encode())
-                return Response(200, "OK", Headers([("Content-Type",
-                                                     "text/html; charset=utf-8")]), body)
-            found = bridge.web.lookup(unquote(path)) if bridge.web and \
-                path.startswith(("/web/", "/mesh/")) else None  # the 3D view's files
-            if found is not None:
-                return Response(200, "OK", Headers([("Content-Type", content_type(found)),
-                                                    ("Cache-Control", "max-age=300")]),
-                                found.read_bytes())
-            if path == "/healthz":
-                return Response(200, "OK", Headers([("Content-Type", "text/plain")]), b"ok\n")
-            return Response(404, "Not Found", Headers([("Content-Type", "text/plain")]),
-                            b"not found\n")
+            return await http_response(connection, unquote(url.path), role, source, token)
+        if cfg.tokens and role is None and source in ("header", "query"):
+            return _text(401, "authentication failed: the token is not one of this bridge's")
+        if not bridge.slots.take(connection):
+            status, why = bridge.slots.refusal()
+            log.warning("refused a connection from %s: %s", connection.remote_address, why)
+            return _text(status, why)
         return None
 
+    async def http_response(connection, path, role, source, token):
+        if path == "/healthz":
+            return _text(200, "ok")
+        page = path in DASHBOARD_PATHS
+        if not page and (bridge.web is None or not path.startswith(("/web/", "/mesh/"))):
+            return _text(404, "not found")
+        if cfg.tokens and role is None:
+            return _text(401, f"this bridge needs a token: open the dashboard as "
+                              f"http://<host>:{cfg.port}/?token=<token> (PLEM_BRIDGE_TOKEN, "
+                              "or PLEM_BRIDGE_READONLY_TOKEN for a read-only view), or send "
+                              "'Authorization: Bearer <token>'")
+        if not bridge.http_slots.take(connection):
+            return _text(*bridge.http_slots.refusal())
+        if page:
+            headers = [("Content-Type", "text/html; charset=utf-8"),
+                       ("Cache-Control", "no-store")]
+            if source == "query":  # the page's scripts, meshes and WebSockets carry it on
+                headers.append(("Set-Cookie", f"{bridge.cookie}={quote(token, safe='')}; "
+                                              "Path=/; HttpOnly; SameSite=Strict"))
+            return _response(200, headers, dashboard)
+        try:  # a mesh can be large, and a disk slow: never in the event loop
+            found = await loop.run_in_executor(bridge.pools["files"], bridge.web.read, path)
+        except FileTooLarge as exc:
+            log.warning("3D view: %s", exc)
+            return _text(413, str(exc))
+        except OSError as exc:
+            return _text(404, f"not found ({exc.strerror or exc})")
+        if found is None:
+            return _text(404, "not found")
+        file, data = found
+        return _response(200, [("Content-Type", content_type(file)),
+                               ("Cache-Control", "private, max-age=300")], data)
+
     async def handler(ws) -> None:
-        role = None
-        auth = ws.request.headers.get("Authorization", "") if ws.request else ""
-        if auth.lower().startswith("bearer "):
-            role = bridge.check_token(auth[7:].strip())
-            if role is None:
-                await ws.close(1008, "authentication failed")
-                return
+        token, _ = bridge.request_token(ws.request.headers,
+                                        parse_qs(urlsplit(ws.request.path).query))
+        role = bridge.check_token(token) if token is not None else None
         session = Session(bridge, ws, role)
         bridge.sessions.add(session)
         pump = asyncio.ensure_future(session.pump())
@@ -797,3 +1085,17 @@ async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
                  cfg.port, cfg.host, cfg.port)
         bridge.listening.set()
         await stop.wait()
+
+
+def _response(status: int, headers: list[tuple[str, str]], body: bytes):
+    import http
+
+    from websockets.datastructures import Headers
+    from websockets.http11 import Response
+
+    return Response(status, http.HTTPStatus(status).phrase, Headers(headers), body)
+
+
+def _text(status: int, text: str):
+    return _response(status, [("Content-Type", "text/plain; charset=utf-8")],
+                     (text + "\n").encode())

@@ -8,6 +8,10 @@ planner resolves them), or as an absolute ``file://`` path. The page asks for
 ``/mesh/package/<pkg>/<path>`` or ``/mesh/file/<absolute path>``; anything else is a 404. A
 COLLADA mesh may name textures beside it: image files in a served mesh's folder are served
 too.
+
+Files are read by :meth:`WebFiles.read`, which the bridge calls off its event loop (a slow
+disk held every client once): at most :data:`MAX_FILE_BYTES` each, and kept once read (up
+to :data:`CACHE_BYTES` in all), so that many clients of one robot share one copy.
 """
 
 from __future__ import annotations
@@ -18,6 +22,11 @@ from pathlib import Path
 
 from plem_runtime.description.package_path import PackagePath, resolve_mesh
 
+#: bytes: the largest file served (the corpus' largest visual mesh is a few MB; a mesh of
+#: more is better decimated than sent to every browser)
+MAX_FILE_BYTES = 64 * 1024 * 1024
+#: bytes: what the files kept in memory may add up to
+CACHE_BYTES = 256 * 1024 * 1024
 WEB = Path(__file__).with_name("web")
 TEXTURES = {".png", ".jpg", ".jpeg", ".tga", ".bmp"}
 TYPES = {".js": "text/javascript", ".html": "text/html; charset=utf-8",
@@ -38,9 +47,13 @@ def content_type(path: Path) -> str:
     return TYPES.get(suffix) or mimetypes.guess_type(path.name)[0] or "application/octet-stream"
 
 
+class FileTooLarge(OSError):
+    """A file above :data:`MAX_FILE_BYTES`: not served."""
+
+
 class WebFiles:
     """What the bridge serves besides the dashboard page: ``lookup(path)`` gives the file for
-    a request path, or None."""
+    a request path, or None; ``read(path)`` the file and its bytes."""
 
     def __init__(self, urdf_xml: str, package_path: PackagePath | None = None,
                  own: dict[str, Path] | None = None) -> None:
@@ -67,6 +80,29 @@ class WebFiles:
             elif uri:
                 self.missing.append(uri)
         self._texture_dirs = {p.parent for p in self.meshes.values()}
+        self._cache: dict[Path, bytes] = {}
+        self._cached_bytes = 0
+
+    def read(self, request_path: str) -> tuple[Path, bytes] | None:
+        """The file for a request path and its bytes, or None; FileTooLarge above
+        :data:`MAX_FILE_BYTES`. Blocking: call it off the event loop."""
+        path = self.lookup(request_path)
+        if path is None:
+            return None
+        data = self._cache.get(path)
+        if data is not None:
+            return path, data
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise FileTooLarge(f"{path.name} is {size / 2 ** 20:.1f} MiB, more than the "
+                               f"{MAX_FILE_BYTES // 2 ** 20} MiB the bridge serves")
+        data = path.read_bytes()
+        if len(data) > MAX_FILE_BYTES:
+            raise FileTooLarge(f"{path.name} grew past {MAX_FILE_BYTES // 2 ** 20} MiB")
+        if self._cached_bytes + len(data) <= CACHE_BYTES:
+            self._cache[path] = data
+            self._cached_bytes += len(data)
+        return path, data
 
     def lookup(self, request_path: str) -> Path | None:
         if request_path.startswith("/web/"):
