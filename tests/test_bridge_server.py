@@ -231,20 +231,24 @@ class Robotside:
         self.bus = Bus.open(robot, connect=[router])
         self.ik_bus = Bus.open(robot, connect=[router])  # its workers are held
         self.gate = threading.Event()
+        self.accept = threading.Event()  # goals are accepted once it is set
+        self.accept.set()
         self.ik_calls: list[m.IkRequest] = []
         self.cancels: list[str] = []
         self.modes: list[str] = []
-        ids = itertools.count()
         self.bus.serve(keys.SET_MODE, self._set_mode)
-        self.bus.serve(keys.FJT_GOAL, lambda req: m.GoalReply(accepted=True,
-                                                              goal_id=f"g{next(ids)}"),
-                       controller="arm_controller")
+        self.ids = itertools.count()
+        self.bus.serve(keys.FJT_GOAL, self._goal, controller="arm_controller", threaded=True)
         self.bus.serve(keys.FJT_CANCEL, self._cancel, controller="arm_controller")
         self.ik_bus.serve(keys.IK, self._ik, threaded=True)
 
     def _set_mode(self, req: m.SetModeRequest) -> m.SetModeReply:
         self.modes.append(req.mode.value)
         return m.SetModeReply(accepted=True, mode=req.mode)
+
+    def _goal(self, req: m.FollowJointTrajectoryGoal) -> m.GoalReply:
+        assert self.accept.wait(30)
+        return m.GoalReply(accepted=True, goal_id=f"g{next(self.ids)}")
 
     def _cancel(self, req: m.CancelRequest) -> m.Ack:
         self.cancels.append(req.goal_id)
@@ -370,3 +374,22 @@ def test_mesh_files_are_read_off_the_event_loop_and_bounded(local, tmp_path):
     c = local(web=WebFiles(urdf))
     status, _, body = http(f"http://127.0.0.1:{c.port}/mesh/file{big}")
     assert status == 413 and b"MiB" in body
+
+
+def test_a_cancel_sent_before_its_goal_was_accepted_is_not_lost(local, robotside):
+    """Calls run concurrently: a cancel can overtake the acceptance of its goal. It is kept
+    and sent as soon as the goal has an id."""
+    b = local()
+    side = robotside(b.robot)
+    side.accept.clear()
+    action = f"/{b.robot}/arm_controller/follow_joint_trajectory"
+    with connect(b.url) as ws:
+        ws.send(json.dumps({"op": "send_action_goal", "id": "goal", "action": action,
+                            "args": {"trajectory": {"joint_names": ["j0", "j1"], "points": [
+                                {"positions": [0.1, 0.1], "time_from_start": 1.0}]}}}))
+        ws.send(json.dumps({"op": "cancel_action_goal", "id": "goal", "action": action}))
+        ws.send(json.dumps({"op": "call_service", "id": "t", "service": "/rosapi/get_time"}))
+        assert recv_id(ws, "t")["result"] is True  # the bridge read on past the cancel
+        assert side.cancels == []
+        side.accept.set()
+        wait_for(lambda: side.cancels == ["g0"], what="the cancel sent after the acceptance")
