@@ -493,3 +493,67 @@ def test_the_zenoh_keys_answer_every_hostile_request(robot):
     assert not unanswered, unanswered[:5]
     assert counts["error replies"] > 50
     assert_robot_unharmed(robot, since)
+
+
+# --- recordings from elsewhere ----------------------------------------------------------------
+def write_bag(path: Path, topic: str = "/joint_states", msgtype: str = "sensor_msgs/msg/JointState",
+              value=None, finalise: bool = True) -> Path:
+    from plem_runtime.cli.bag_files import BagWriter
+
+    writer = BagWriter(path, robot="fuzzbot")
+    for k in range(40):
+        writer.write(topic, msgtype, value or {
+            "header": {"stamp": {"sec": 100 + k, "nanosec": 0}}, "name": ["j0", "j1"],
+            "position": [0.01 * k, 0.0], "velocity": [0.1, 0.0]}, (100 + k) * 10 ** 9)
+    if finalise:
+        writer.close()
+    else:
+        writer.flush()
+    return path
+
+
+def test_recordings_from_elsewhere_are_user_errors_never_internal_ones(tmp_path):
+    """A bag is a peer's bytes too (someone else's recording, a damaged disk): plot, play and
+    reindex read it with mcap and rosbags. Damaged bytes, a topic of another type, fields that
+    do not agree and deeply nested JSON lines each gave an internal error (ZstdError,
+    struct.error, OverflowError, AttributeError, RecursionError); each is a finding now."""
+    from plem_runtime.cli.bag_files import reindex
+    from plem_runtime.cli.record_play import load_recording
+    from plem_runtime.errors import PlemError
+
+    rng = random.Random(SEED + 5)
+    good = write_bag(tmp_path / "good")
+    assert len(load_recording(good)["joint_states"]) == 40
+    counts = {"read": 0, "refused": 0, "recovered": 0, "reindex refused": 0}
+    failures = []
+    for case in range(120):
+        bag = tmp_path / f"case{case}"
+        shutil.copytree(good, bag)
+        if case % 2:
+            (bag / "metadata.yaml").unlink()  # a killed recording: reindex reads it
+        mcap = next(bag.glob("*.mcap"))
+        mcap.write_bytes(mutate_bytes(rng, mcap.read_bytes()))
+        try:
+            if case % 2:
+                reindex(bag)
+                counts["recovered"] += 1
+            else:
+                load_recording(bag)
+                counts["read"] += 1
+        except PlemError:
+            counts["reindex refused" if case % 2 else "refused"] += 1
+        except Exception as exc:  # what a user would see as an internal error
+            failures.append((case, f"{type(exc).__name__}: {exc}"))
+    print(f"\nrecording fuzz: {counts}")
+    assert not failures, failures[:5]
+    for name, kw, why in (
+            ("wrong type", {"msgtype": "std_msgs/msg/String", "value": {"data": "x"}},
+             "std_msgs/msg/String"),
+            ("names and positions disagree", {"value": {"name": ["j0", "j1"],
+                                                        "position": [0.0]}}, "2 names")):
+        with pytest.raises(PlemError, match=why):
+            load_recording(write_bag(tmp_path / name.replace(" ", "_"), **kw))
+    deep = tmp_path / "deep.jsonl"
+    deep.write_text('{"kind": "header"}\n' + "[" * 100000 + "]" * 100000 + "\n")
+    with pytest.raises(PlemError, match="line 2"):
+        load_recording(deep)

@@ -291,8 +291,15 @@ def reindex(folder: Path) -> tuple[Path, dict[str, int], bool]:
                                     "(mcap recover)", file=str(f))
                         out.write_raw(channel.topic, schema.name, message.data,
                                       message.log_time)
+                except PlemError:
+                    raise
                 except (McapError, EOFError, ValueError):
                     truncated = True  # the record the kill cut short; all before it is kept
+                except Exception:
+                    # damaged bytes make mcap raise more than McapError: zstd's and lz4's
+                    # errors, struct.error, OverflowError, a MemoryError for a length that
+                    # lies. Everything before the damage is kept, as for a cut record.
+                    truncated = True
         out.close()
         os.rename(folder, kept)
         os.rename(work / folder.name, folder)

@@ -246,33 +246,68 @@ def load_recording(path: Path) -> dict:
 
 
 def _load_bag(path: Path) -> dict:
-    from plem_runtime.cli.bag_files import read_bag, seconds
+    from plem_runtime.cli.bag_files import read_bag
 
-    want = ("/joint_states", "/diagnostics")
+    want = {"/joint_states": "sensor_msgs/msg/JointState",
+            "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
     custom, messages = read_bag(path, lambda t: t in want or t.endswith("/controller_state"))
     rows: dict[str, list] = {"joint_states": [], "command": [], "rt": []}
     robot = custom.get("plem.robot", "")
     for item in messages:
-        msg = item.msg
-        if item.topic == "/joint_states":
-            rows["joint_states"].append({"msg": {
-                "stamp": seconds(msg.header.stamp), "name": list(msg.name),
-                "position": msg.position.tolist(), "velocity": msg.velocity.tolist()}})
-        elif item.topic == "/diagnostics":
-            for st in msg.status:
-                robot = robot or st.hardware_id
-                if st.name == "rt_driver: loop":
-                    values = {kv.key: kv.value for kv in st.values}
-                    rows["rt"].append({"msg": {"rate_hz": float(values.get("rate_hz", 1000))}})
-        else:
-            rows["command"].append({"msg": {
-                "stamp": seconds(msg.header.stamp), "joint_names": list(msg.joint_names),
-                "desired": msg.reference.positions.tolist(),
-                "error": msg.error.positions.tolist()}})
+        expected = want.get(item.topic, "control_msgs/msg/JointTrajectoryControllerState")
+        if item.msgtype != expected:  # rosbags decodes with the bag's own schema
+            raise PlemError(f"{path} is not a plem recording", what=f"{item.topic} of the "
+                            f"type {expected}, as plem record writes it",
+                            why=f"{item.topic} is {item.msgtype}",
+                            how="Give a bag that plem record wrote")
+        _add_row(rows, item)
+        if item.topic == "/diagnostics":
+            robot = robot or next((st.hardware_id for st in item.msg.status
+                                   if st.hardware_id), "")
     if not rows["joint_states"]:
         raise PlemError(f"{path} holds no joint states", what="A `plem record` bag",
                         why="No /joint_states messages", how="Record again")
+    _check_joint_states(path, rows["joint_states"])
     return {"header": {"robot": robot}, **rows}
+
+
+def _add_row(rows: dict[str, list], item) -> None:
+    from plem_runtime.cli.bag_files import seconds
+
+    msg = item.msg
+    if item.topic == "/joint_states":
+        rows["joint_states"].append({"msg": {
+            "stamp": seconds(msg.header.stamp), "name": list(msg.name),
+            "position": msg.position.tolist(), "velocity": msg.velocity.tolist()}})
+    elif item.topic == "/diagnostics":
+        for st in msg.status:
+            if st.name == "rt_driver: loop":
+                values = {kv.key: kv.value for kv in st.values}
+                try:
+                    rate = float(values.get("rate_hz", 1000))
+                except ValueError:
+                    rate = math.nan
+                rows["rt"].append({"msg": {"rate_hz": rate if math.isfinite(rate) and
+                                           rate > 0 else 1000.0}})
+    else:
+        rows["command"].append({"msg": {
+            "stamp": seconds(msg.header.stamp), "joint_names": list(msg.joint_names),
+            "desired": msg.reference.positions.tolist(),
+            "error": msg.error.positions.tolist()}})
+
+
+def _check_joint_states(path: Path, rows: list[dict]) -> None:
+    """Every joint state names as many joints as it has positions (and velocities, when it
+    has any): the plot and the player index them together."""
+    for n, row in enumerate(rows):
+        msg = row["msg"]
+        names, pos, vel = msg["name"], msg["position"], msg.get("velocity") or []
+        if len(pos) != len(names) or vel and len(vel) != len(names):
+            raise PlemError(f"{path} is not a plem recording", what="Joint states with one "
+                            "position (and velocity) per joint name",
+                            why=f"joint state {n} has {len(names)} names, {len(pos)} positions "
+                                f"and {len(vel)} velocities",
+                            how="Record again with plem record")
 
 
 def _load_jsonl(path: Path) -> dict:
@@ -296,8 +331,9 @@ def _load_jsonl(path: Path) -> dict:
             kind = item.get("kind") if isinstance(item, dict) else None
             if kind in types:
                 msgspec.convert(item.get("msg"), types[kind])  # every field the plot reads
-        except (json.JSONDecodeError, msgspec.ValidationError) as exc:
-            why = exc.msg if isinstance(exc, json.JSONDecodeError) else str(exc)
+        except (json.JSONDecodeError, msgspec.ValidationError, RecursionError) as exc:
+            why = exc.msg if isinstance(exc, json.JSONDecodeError) else \
+                "it nests too deeply" if isinstance(exc, RecursionError) else str(exc)
             raise PlemError(f"{path} is not a plem recording", what="JSON lines from "
                             "`plem record`", why=f"line {n}: {why}",
                             how="Record again with plem record", file=str(path), line=n) from None
@@ -308,6 +344,7 @@ def _load_jsonl(path: Path) -> dict:
     if header is None or not rows["joint_states"]:
         raise PlemError(f"{path} holds no joint states", what="A `plem record` file",
                         why="No header or no joint_states lines", how="Record again")
+    _check_joint_states(path, rows["joint_states"])
     return {"header": header, **rows}
 
 
