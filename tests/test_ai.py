@@ -129,14 +129,17 @@ def test_each_rejection_is_counted_with_its_reason():
 
 def test_staleness_and_times_are_the_sent_observations_not_the_policys():
     """A remote policy that stamped its chunk as answering a fresh observation defeated
-    max_staleness (issue 27): the filter takes the stamp of the observation the runner sent,
-    whatever the chunk says."""
+    max_staleness (issue 27): the filter takes the stamp of the observation the runner sent.
+    A chunk that claims an older one is taken at its word (stricter, never looser), and the
+    actions' times count from the sent observation whatever the chunk says."""
     f = SafetyFilter(JOINTS, max_relative_target=0.25, max_staleness=0.5)
     ok = [[0.001 * k] * 3 for k in range(1, 4)]
     res = check(f, chunk(ok, stamp=100.95), now=101.0, sent=100.0)  # claims 0.05 s old
     assert res.reason == "stale" and "1.000 s old" in res.detail and not res.positions
-    res = check(f, chunk(ok, stamp=-1e9), sent=100.0)  # any stamp: the sent one counts
+    res = check(f, chunk(ok, stamp=100.4), now=100.45, sent=100.0)  # claims the future
     assert res.reason == "" and res.times == pytest.approx([100.0 + k * DT for k in (1, 2, 3)])
+    for older in (99.0, -1e9, math.nan):  # claims an older one, or nonsense
+        assert check(f, chunk(ok, stamp=older), sent=100.0).reason == "stale", older
 
 
 class NoController:

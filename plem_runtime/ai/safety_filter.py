@@ -5,7 +5,8 @@ Checks, in order, for an action chunk answering an observation:
 - the chunk: joint names match this robot's (any order: it is reordered), every row has one
   value per joint, dt is a positive finite number, the robot is in TRAJECTORY mode and
   accepting commands, and the observation it answers is at most ``max_staleness`` old
-  (the observation the runner sent, by its own stamp: never the stamp the policy returns);
+  (the observation the runner sent, by its own stamp; the stamp the policy returns only
+  when it is older);
 - every action in turn: finite values, within the position limits, the step from the
   previous action (the observed state for the first) within the velocity limits, and the
   change of step within the acceleration limits; the first target at most
@@ -82,9 +83,11 @@ class SafetyFilter:
         """Filter ``chunk``. ``reference_*``: the state one action before the first (the
         step reference); ``current_positions``: the state now (``max_relative_target``);
         ``observation_stamp``: the stamp of the observation the chunk was asked for, as
-        the runner sent it. The chunk's own ``observation_stamp`` is the policy's word and
-        is not used: a remote policy that stamped its chunk fresh defeated
-        ``max_staleness``."""
+        the runner sent it. The chunk's own ``observation_stamp`` is the policy's word: a
+        remote policy that stamped its chunk fresh defeated ``max_staleness``. So the age
+        is the sent observation's, or the chunk's when it claims an older one (a policy may
+        make the check stricter, never looser), and the actions' times are always counted
+        from the sent observation."""
         res = FilterResult()
         n_actions = len(chunk.positions)
         if n_actions == 0:
@@ -110,7 +113,9 @@ class SafetyFilter:
             res.reject("mode", n_actions, f"the robot is in {mode_value}"
                        f"{'' if accepting else ', not accepting commands'}")
             return res
-        age = now - observation_stamp
+        claimed = chunk.observation_stamp
+        age = now - (claimed if isinstance(claimed, (int, float)) and
+                     not claimed >= observation_stamp else observation_stamp)
         if not math.isfinite(age) or age > self.max_staleness:
             res.reject("stale", n_actions, f"it answers an observation {age:.3f} s old "
                        f"(max_staleness {self.max_staleness:g} s)")
