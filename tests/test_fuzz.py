@@ -557,3 +557,33 @@ def test_recordings_from_elsewhere_are_user_errors_never_internal_ones(tmp_path)
     deep.write_text('{"kind": "header"}\n' + "[" * 100000 + "]" * 100000 + "\n")
     with pytest.raises(PlemError, match="line 2"):
         load_recording(deep)
+
+
+def test_a_request_nested_too_deep_gets_an_error_reply(router):
+    """msgspec raises RecursionError, not DecodeError, for JSON nested 200000 deep in a
+    field of any type (ai/start's params): the queryable's decoder let it out, and the
+    request got no answer at all."""
+    bus = Bus.open("deepbot", connect=[router])
+    try:
+        bus.serve(keys.AI_START, lambda req: m.Ack(ok=True))
+        raw = b'{"policy": "hold", "params": {"a": ' + b"[" * 200000 + b"]" * 200000 + b"}}"
+        replies = list(bus.session.get(bus.key(keys.AI_START), payload=raw, timeout=5.0))
+        assert len(replies) == 1 and replies[0].err is not None
+        assert b"nest" in replies[0].err.payload.to_bytes()
+        assert bus.request(keys.AI_START, m.AiStartRequest(policy="hold")).ok  # still serves
+    finally:
+        bus.close()
+
+
+def test_a_sensor_array_is_numeric_at_the_edge():
+    """An Array's dtype and shape are typed where the message is decoded: an object dtype
+    never reaches a policy, whatever the policy does with it."""
+    good = m.encode(m.SensorSample(stamp=1.0, data=m.Array(dtype="<f4", shape=[2],
+                                                          data=b"\x00" * 8)), m.MSGPACK)
+    assert m.decode(good, m.SensorSample, m.MSGPACK).data.dtype == "<f4"
+    for dtype, shape in (("|O", [1]), ("object", [1]), ("<U2", [1]), ("f4,i4", [1]),
+                         ("<f4", [-1]), ("<f4", [1] * 40)):
+        raw = msgspec.msgpack.encode({"stamp": 1.0, "data": {"dtype": dtype, "shape": shape,
+                                                             "data": b"\x00" * 8}})
+        with pytest.raises(msgspec.ValidationError):
+            m.decode(raw, m.SensorSample, m.MSGPACK)

@@ -12,7 +12,7 @@ other hosts); monotonic times never leave a host.
 from __future__ import annotations
 
 import enum
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import msgspec
 
@@ -352,11 +352,20 @@ class NamedStatesReply(msgspec.Struct, frozen=True, kw_only=True):
 
 
 # --- AI server (msgpack on the wire: observations may carry camera frames) -------------------
-class Array(msgspec.Struct, frozen=True, kw_only=True):
-    """A typed n-d array: numpy dtype string (``<f4``), shape, and the raw bytes (C order)."""
+#: a numeric numpy dtype: bool, int, uint or float, as ``dtype.str`` gives it (``<f4``,
+#: ``|u1``, ``|b1``, any byte order) or by name (``float32``). Anything else (an object,
+#: a string, a record) is refused where the message is decoded: object pointers made of a
+#: peer's bytes once crashed the AI server (issue 27)
+NUMERIC_DTYPE = r"^([<>|=]?[biuf][0-9]{1,2}|bool|u?int(8|16|32|64)|float(16|32|64))$"
 
-    dtype: str
-    shape: list[int]
+
+class Array(msgspec.Struct, frozen=True, kw_only=True):
+    """A typed n-d array: numpy dtype string (``<f4``), shape, and the raw bytes (C order).
+    Numeric only; the bytes must be what the shape needs (``plem_runtime.ai.arrays``
+    checks that when it makes the array)."""
+
+    dtype: Annotated[str, msgspec.Meta(pattern=NUMERIC_DTYPE)]
+    shape: Annotated[list[Annotated[int, msgspec.Meta(ge=0)]], msgspec.Meta(max_length=8)]
     data: bytes
 
 
@@ -524,7 +533,12 @@ def encode(msg: Any, encoding: str = JSON) -> bytes:
 
 
 def decode(data: bytes | bytearray | memoryview, type_: type[T], encoding: str = JSON) -> T:
-    """Decode ``data`` as ``type_``; raises msgspec.ValidationError/DecodeError on bad input."""
-    if encoding.startswith(MSGPACK):
-        return msgspec.msgpack.decode(data, type=type_)
-    return msgspec.json.decode(data, type=type_)
+    """Decode ``data`` as ``type_``; raises msgspec.ValidationError/DecodeError on bad input
+    (a field of any type nested too deeply too: msgspec raises RecursionError for it, which
+    the callers that catch DecodeError let out, and a query went unanswered)."""
+    try:
+        if encoding.startswith(MSGPACK):
+            return msgspec.msgpack.decode(data, type=type_)
+        return msgspec.json.decode(data, type=type_)
+    except RecursionError:
+        raise msgspec.DecodeError("the message nests too deeply") from None
