@@ -297,6 +297,53 @@ def test_the_bridge_answers_every_hostile_message_and_lives(robot):
     assert_robot_unharmed(robot, since)
 
 
+HOSTILE_HEADER_VALUES = ["", "null", "http://evil.example.com", "http://127.0.0.1:1",
+                         "x" * 5000, "http://[::1", "http://a:b:c", "\u00e9", "Bearer",
+                         "Bearer " + "x" * 3000, "plem_bridge_1=%zz; a", "=;=;=", "[::1]:x",
+                         "127.0.0.1:99999", "localhost", "evil.example.com:80"]
+
+
+def test_handshakes_with_hostile_headers_are_answered_and_the_servers_live(robot):
+    """Origin, Host, Cookie and Authorization are a stranger's text too: the bridge and the
+    openpi server answer every handshake with a status (never 500, never silence), and go
+    on serving."""
+    import http.client
+    import urllib.parse
+
+    rng = random.Random(SEED + 6)
+    since = len(robot.output)
+    statuses = {}
+    for case in range(120):
+        port = rng.choice([robot.bridge_port, robot.ai_port])
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        headers = {"Upgrade": "websocket", "Connection": "Upgrade", "Sec-WebSocket-Version": "13",
+                   "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ=="} if rng.random() < 0.7 else {}
+        for name in rng.sample(["Origin", "Host", "Cookie", "Authorization"], rng.randint(1, 4)):
+            headers[name] = rng.choice(HOSTILE_HEADER_VALUES)
+        try:
+            conn.putrequest("GET", rng.choice(["/", "/?token=" + urllib.parse.quote(
+                rng.choice(HOSTILE_HEADER_VALUES)), "/web/view.js", "/healthz", "/mesh/x"]),
+                            skip_host="Host" in headers)
+            for name, value in headers.items():
+                conn.putheader(name, value.encode("utf-8"))
+            if rng.random() < 0.3:  # a second one
+                conn.putheader(rng.choice(["Origin", "Host", "Cookie", "Authorization",
+                                           "Upgrade"]), "http://evil.example.com")
+            conn.endheaders()
+            status = conn.getresponse().status
+        finally:
+            conn.close()
+        statuses[status] = statuses.get(status, 0) + 1
+        assert status != 500, (port, headers)
+    print(f"\nhandshake fuzz: {statuses}")
+    import websockets.sync.client as wsc
+
+    with wsc.connect(f"ws://127.0.0.1:{robot.bridge_port}/") as ws:
+        ws.send(json.dumps({"op": "call_service", "id": "t", "service": "/rosapi/get_time"}))
+        assert json.loads(ws.recv(10))["result"] is True
+    assert_robot_unharmed(robot, since)
+
+
 def test_openpi_answers_every_hostile_frame_and_lives(robot):
     import numpy as np
     import websockets.sync.client as wsc

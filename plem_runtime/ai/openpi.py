@@ -126,6 +126,13 @@ class OpenpiServer:
         self.errors = 0
 
     def _process_request(self, connection, request):
+        try:
+            return self._answer(connection, request)
+        except LookupError:  # websockets' MultipleValuesError: which one would count?
+            return connection.respond(http.HTTPStatus.BAD_REQUEST,
+                                      "a header is given more than once\n")
+
+    def _answer(self, connection, request):
         refusal = self.access.refusal(request.headers)
         if refusal is not None:
             log.warning("openpi: refused a request from %s: %s", connection.remote_address,

@@ -1004,6 +1004,12 @@ async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
     loop = asyncio.get_running_loop()
 
     async def process_request(connection, request):
+        try:
+            return await answer(connection, request)
+        except LookupError:  # websockets' MultipleValuesError: which one would count?
+            return _text(400, "a header is given more than once")
+
+    async def answer(connection, request):
         refusal = bridge.access.refusal(request.headers)
         if refusal is not None:
             log.warning("refused a request from %s: %s", connection.remote_address, refusal[1])
