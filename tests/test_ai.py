@@ -142,6 +142,17 @@ def test_staleness_and_times_are_the_sent_observations_not_the_policys():
         assert check(f, chunk(ok, stamp=older), sent=100.0).reason == "stale", older
 
 
+def test_a_chunk_of_too_many_actions_is_rejected_whole():
+    from plem_runtime.ai.safety_filter import MAX_ACTIONS
+
+    f = SafetyFilter(JOINTS, max_relative_target=0.25, max_staleness=0.5)
+    rows = [[0.0] * 3] * (MAX_ACTIONS + 1)
+    res = check(f, chunk(rows))
+    assert res.reason == "size" and "at most" in res.detail and not res.positions
+    assert res.rejected == {"size": MAX_ACTIONS + 1}
+    assert len(check(f, chunk(rows[:MAX_ACTIONS])).positions) == MAX_ACTIONS
+
+
 class NoController:
     """A bus for a Runner whose chunks must never reach the controller."""
 

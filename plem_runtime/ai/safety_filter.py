@@ -2,8 +2,8 @@
 
 Checks, in order, for an action chunk answering an observation:
 
-- the chunk: joint names match this robot's (any order: it is reordered), every row has one
-  value per joint, dt is a positive finite number, the robot is in TRAJECTORY mode and
+- the chunk: joint names match this robot's (any order: it is reordered), at most
+  :data:`MAX_ACTIONS` actions, every row has one value per joint, dt is a positive finite number, the robot is in TRAJECTORY mode and
   accepting commands, and the observation it answers is at most ``max_staleness`` old
   (the observation the runner sent, by its own stamp; the stamp the policy returns only
   when it is older);
@@ -43,6 +43,10 @@ from dataclasses import dataclass, field
 from plem_runtime.ai.streamer import MARGIN
 from plem_runtime.bus import messages as m
 from plem_runtime.plan import JointPlan
+
+#: actions one chunk may hold (ACT's chunks are 100, pi0's 50; 1000 is 33 s at 30 Hz): a
+#: hostile policy's chunk of a million actions was checked, merged and planned row by row
+MAX_ACTIONS = 1000
 
 REASONS = ("joint_names", "size", "bad_dt", "mode", "stale", "not_finite", "position_limit",
            "velocity_limit", "acceleration_limit", "max_relative_target", "truncated",
@@ -97,6 +101,10 @@ class SafetyFilter:
                 len(set(chunk.joint_names)) != len(chunk.joint_names):
             res.reject("joint_names", n_actions,
                        f"the chunk names {chunk.joint_names}, the robot has {self.names}")
+            return res
+        if n_actions > MAX_ACTIONS:
+            res.reject("size", n_actions, f"the chunk has {n_actions} actions (at most "
+                                          f"{MAX_ACTIONS})")
             return res
         dof = len(self.names)
         bad_rows = [k for k, row in enumerate(chunk.positions) if len(row) != dof]
