@@ -399,6 +399,12 @@ def test_policy_parameters_are_typed():
     with pytest.raises(Exception) as info:
         make_policy("no_such_policy", {}, PolicyContext("t", JOINTS))
     assert "hold" in str(getattr(info.value, "why", info.value))
+    for kind in ("remote_zenoh", "remote_openpi"):  # the caller's wait is capped
+        for timeout in (1e6, 0, -1):
+            with pytest.raises(ConfigError) as info:
+                make_policy(kind, {"name": "x", "timeout": timeout} if kind == "remote_zenoh"
+                            else {"timeout": timeout}, PolicyContext("t", JOINTS))
+            assert "timeout" in info.value.why, (kind, timeout)
 
 
 def test_msgpack_numpy_matches_openpi():
@@ -677,3 +683,73 @@ def _connect_or_none(uri):
         return wsc.connect(uri)
     except InvalidStatus:
         return None
+
+
+class RecordingBus:
+    """A bus for a Runner in process: its subscriptions get nothing (the test sets the
+    states), goals are accepted, every request is recorded."""
+
+    robot = "t"
+
+    def __init__(self) -> None:
+        self.requests: list = []
+
+    def subscribe(self, spec, callback, **fields):
+        return self
+
+    def undeclare(self) -> None:
+        pass
+
+    def key(self, spec, **fields):
+        return spec.key
+
+    def request(self, spec, req, **kw):
+        from plem_runtime.bus import keys
+
+        self.requests.append(req)
+        return m.GoalReply(accepted=True, goal_id=f"g{len(self.requests)}") \
+            if spec is keys.FJT_GOAL else m.Ack(ok=True)
+
+
+def test_ai_stop_cancels_the_goal_at_once_even_while_the_policy_hangs():
+    """ai/stop waited for the inference in flight (as long as the policy's timeout, which the
+    caller chose) before it cancelled the streamed goal: the arm went on meanwhile."""
+    import threading
+
+    from plem_runtime.ai.runner import Runner
+
+    gate, calls = threading.Event(), []
+
+    class Hanging:
+        metadata: dict = {}
+
+        def reset(self):
+            pass
+
+        def infer(self, obs):
+            calls.append(obs)
+            if len(calls) > 1:
+                gate.wait(30)  # a remote policy that stopped answering
+            return m.ActionChunk(joint_names=list(obs.joint_names),
+                                 positions=[list(obs.positions)] * 10, dt=DT,
+                                 observation_stamp=obs.stamp)
+
+    bus = RecordingBus()
+    runner = Runner(bus, JOINTS, Hanging(), "hanging", m.AiStartRequest(policy="hanging"))
+    runner.js = m.JointState(stamp=time.time(), name=NAMES, position=[0.0] * 3,
+                             velocity=[0.0] * 3, effort=[0.0] * 3)
+    runner.rs = m.RobotState(stamp=time.time(), mode=m.RobotMode.TRAJECTORY,
+                             accepting_commands=True)
+    runner.start()
+    try:
+        wait_for(lambda: len(calls) > 1 and runner.goal_id, what="a goal, then a hung call")
+        goal = runner.goal_id
+        stopper = threading.Thread(target=runner.stop)
+        stopper.start()
+        wait_for(lambda: any(isinstance(r, m.CancelRequest) and r.goal_id == goal
+                             for r in bus.requests), what="the goal cancelled")
+        stopper.join(10)
+        assert not stopper.is_alive() and not gate.is_set()  # stopped, the policy still hung
+        assert runner.state == "stopped"
+    finally:
+        gate.set()

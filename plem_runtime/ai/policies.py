@@ -22,7 +22,7 @@ import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import msgspec
 import numpy as np
@@ -244,13 +244,19 @@ def load_recording(path: Path, rate: float) -> tuple[list[str], np.ndarray, np.n
     return names, t, arr
 
 
+#: s: the longest a remote policy's answer is waited for (the ``timeout`` a caller of
+#: ai/start gives is at most this: a longer one held the runner's worker)
+MAX_POLICY_TIMEOUT = 10.0
+PolicyTimeout = Annotated[float, msgspec.Meta(gt=0, le=MAX_POLICY_TIMEOUT)]
+
+
 class RemoteZenohPolicy:
     """Asks ``plem/<robot>/ai/policy/<name>/infer``: another AI server (on a GPU host) or
     any Zenoh client answering that key with an ActionChunk."""
 
     class Params(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
         name: str
-        timeout: float = 1.0  # s to wait for an answer
+        timeout: PolicyTimeout = 1.0  # s to wait for an answer
         policy: str = ""  # the remote server's hosted policy (default: ``name``)
 
     def __init__(self, params: dict, context: PolicyContext) -> None:
@@ -300,7 +306,7 @@ class RemoteOpenpiPolicy:
         uri: str = ""  # ws://host:port (overrides host and port)
         api_key: str | None = None
         dt: float = 1.0 / 30.0  # s between actions
-        timeout: float = 2.0
+        timeout: PolicyTimeout = 2.0  # s to wait for an answer
 
     def __init__(self, params: dict, context: PolicyContext) -> None:
         from plem_runtime.ai.openpi import OpenpiClient

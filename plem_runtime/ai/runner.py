@@ -168,11 +168,15 @@ class Runner:
         self._thread.start()
 
     def stop(self, final_state: str = "stopped") -> None:
+        """Stop: the streamed goal is cancelled at once (the controller brakes within the
+        limits and holds). An inference in flight is not waited for (it took as long as
+        the policy's timeout, and the arm went on meanwhile): its chunk is dropped when it
+        comes, for the stop is set."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5.0)
-        self._worker.shutdown(wait=True, cancel_futures=True)
-        with self.lock:
+        self._worker.shutdown(wait=False, cancel_futures=True)
+        with self.lock:  # after a chunk being taken: its goal is the one cancelled
             if self.goal_id and not self.goal_done:
                 try:
                     self.bus.request(keys.FJT_CANCEL, m.CancelRequest(goal_id=self.goal_id),
