@@ -233,13 +233,17 @@ class Robotside:
         self.gate = threading.Event()
         self.accept = threading.Event()  # goals are accepted once it is set
         self.accept.set()
+        self.answer_cancels = threading.Event()  # cancels are answered once it is set
+        self.answer_cancels.set()
         self.ik_calls: list[m.IkRequest] = []
         self.cancels: list[str] = []
+        self.goals: list[str] = []
         self.modes: list[str] = []
         self.bus.serve(keys.SET_MODE, self._set_mode)
         self.ids = itertools.count()
         self.bus.serve(keys.FJT_GOAL, self._goal, controller="arm_controller", threaded=True)
-        self.bus.serve(keys.FJT_CANCEL, self._cancel, controller="arm_controller")
+        self.bus.serve(keys.FJT_CANCEL, self._cancel, controller="arm_controller",
+                       threaded=True)
         self.ik_bus.serve(keys.IK, self._ik, threaded=True)
 
     def _set_mode(self, req: m.SetModeRequest) -> m.SetModeReply:
@@ -248,10 +252,12 @@ class Robotside:
 
     def _goal(self, req: m.FollowJointTrajectoryGoal) -> m.GoalReply:
         assert self.accept.wait(30)
-        return m.GoalReply(accepted=True, goal_id=f"g{next(self.ids)}")
+        self.goals.append(f"g{next(self.ids)}")
+        return m.GoalReply(accepted=True, goal_id=self.goals[-1])
 
     def _cancel(self, req: m.CancelRequest) -> m.Ack:
         self.cancels.append(req.goal_id)
+        assert self.answer_cancels.wait(30)
         return m.Ack(ok=True)
 
     def _ik(self, req: m.IkRequest) -> m.IkReply:
@@ -261,6 +267,8 @@ class Robotside:
 
     def close(self) -> None:
         self.gate.set()
+        self.accept.set()
+        self.answer_cancels.set()
         self.ik_bus.close()
         self.bus.close()
 
@@ -393,3 +401,30 @@ def test_a_cancel_sent_before_its_goal_was_accepted_is_not_lost(local, robotside
         assert side.cancels == []
         side.accept.set()
         wait_for(lambda: side.cancels == ["g0"], what="the cancel sent after the acceptance")
+
+
+def test_a_hung_controller_manager_holds_up_no_mode_change(local, robotside):
+    """Cancels wait for the controller manager, mode changes for the RT driver: cancels to a
+    controller manager that does not answer do not take the pool an e-stop needs."""
+    b = local()
+    side = robotside(b.robot)
+    side.answer_cancels.clear()
+    action = f"/{b.robot}/arm_controller/follow_joint_trajectory"
+    with connect(b.url) as ws:
+        for n in range(3):
+            ws.send(json.dumps({"op": "send_action_goal", "id": f"goal{n}", "action": action,
+                                "feedback": False, "args": {"trajectory": {
+                                    "joint_names": ["j0", "j1"], "points": [
+                                        {"positions": [0.1, 0.1], "time_from_start": 1.0}]}}}))
+        wait_for(lambda: len(side.goals) == 3, what="three goals accepted")
+        for n in range(3):
+            ws.send(json.dumps({"op": "cancel_action_goal", "id": f"goal{n}", "action": action}))
+        wait_for(lambda: len(side.cancels) >= 2, what="cancels held by the controller manager")
+        ws.send(json.dumps({"op": "call_service", "id": "mode", "service": f"/{b.robot}/set_mode",
+                            "args": {"mode": "ESTOP"}}))
+        before = []  # what came before the answer: no cancel had given up (5 s) yet
+        while (msg := json.loads(ws.recv(10))).get("id") != "mode":
+            before.append(msg)
+        assert msg["values"]["accepted"] is True and side.modes == ["ESTOP"]
+        assert not [x for x in before if "cancel" in x.get("msg", "")], before
+        side.answer_cancels.set()

@@ -24,8 +24,8 @@ flight per connection and kind (the next is answered at once with the reason). A
 holds up the connection's next message: each runs as a task, in a thread pool of its kind,
 so that nothing can fill what a command needs:
 
-- commands (``set_mode``, ``robot_mode_command``, ``cancel_action_goal``: the stop and
-  e-stop path) have a pool of their own;
+- commands (``set_mode``, ``robot_mode_command``: the e-stop path) have a pool of their
+  own, and ``cancel_action_goal`` another (a hung controller manager holds up no e-stop);
 - goals and state changes (``send_action_goal``, ``joint_trajectory``,
   ``switch_controller``, ``planner/execute``) have theirs;
 - reads and slow queries (the planner's plan, IK, FK, the controller manager's lists, a
@@ -69,13 +69,15 @@ LEVELS = {"info": 0, "warning": 1, "error": 2, "none": 3}
 DASHBOARD = Path(__file__).with_name("dashboard.html")
 
 
-#: the kinds of call, each with its own thread pool (queries: one per role)
-COMMAND, MOTION, QUERY, LOCAL = "command", "motion", "query", "local"
-#: threads per pool. Commands are quick (one Zenoh request each) and never wait behind
-#: anything else; goals wait for their acceptance, execute for its motion; queries wait for
-#: the planner, and monitors get fewer than operators.
-POOL_THREADS = {COMMAND: 2, MOTION: 4, f"{QUERY}/operator": 4, f"{QUERY}/monitor": 2,
-                "files": 2}
+#: the kinds of call, each with its own thread pool (queries: one per role). COMMAND is a
+#: mode change (the RT driver: set_mode, robot_mode_command, the e-stop); CANCEL a goal's
+#: cancel (the controller manager: a hung one must not hold up an e-stop)
+COMMAND, CANCEL, MOTION, QUERY, LOCAL = "command", "cancel", "motion", "query", "local"
+#: threads per pool. Commands and cancels are quick (one Zenoh request each) and never wait
+#: behind anything else; goals wait for their acceptance, execute for its motion; queries
+#: wait for the planner, and monitors get fewer than operators.
+POOL_THREADS = {COMMAND: 2, CANCEL: 2, MOTION: 4, f"{QUERY}/operator": 4,
+                f"{QUERY}/monitor": 2, "files": 2}
 #: s: the longest IK a client may ask for (MoveIt's kinematics_solver_timeout is 5 ms by
 #: default; an unreachable pose with timeout 1e6 once held a planner worker for good)
 IK_TIMEOUT_MAX = 1.0
@@ -967,7 +969,7 @@ class Session:
 
     async def _cancel(self, handle, id_: str) -> None:
         try:
-            ack = await self._in_pool(COMMAND, handle.cancel, COMMAND_TIMEOUT)
+            ack = await self._in_pool(CANCEL, handle.cancel, COMMAND_TIMEOUT)
         except (ZenohError, Refused) as exc:
             await self.status("error", f"cancel of goal '{id_}' failed: "
                                        f"{getattr(exc, 'title', exc)}", id_)
