@@ -1,9 +1,12 @@
 """The AI server's parts in process: the safety filter (a property test), the streamer, the
 chunk merge, the replay policy's files, and the openpi msgpack-numpy codec."""
 
+import contextlib
 import json
 import math
+import time
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -18,6 +21,7 @@ from plem_runtime.ai.streamer import Streamer
 from plem_runtime.errors import ConfigError
 from plem_runtime.plan import JointPlan
 from plem_runtime.control.trajectory import Point, validate
+from conftest import free_port, wait_for
 
 JOINTS = [JointPlan(name=f"j{i}", type="revolute", min_position=-2.0, max_position=2.0,
                     max_velocity=2.0, max_acceleration=5.0, max_jerk=50.0) for i in range(3)]
@@ -30,10 +34,13 @@ def chunk(rows, dt=DT, stamp=100.0, names=NAMES):
                          observation_stamp=stamp)
 
 
-def check(f, c, now=100.01, mode="TRAJECTORY", accepting=True, ref=None, current=None):
+def check(f, c, now=100.01, mode="TRAJECTORY", accepting=True, ref=None, current=None,
+          sent=None):
+    """``sent``: the stamp of the observation the runner sent (default: the chunk's)."""
     ref = ref or ([0.0] * 3, [0.0] * 3)
     return f.check(c, now=now, mode=mode, accepting=accepting, reference_positions=ref[0],
-                   reference_velocities=ref[1], current_positions=current or ref[0])
+                   reference_velocities=ref[1], current_positions=current or ref[0],
+                   observation_stamp=c.observation_stamp if sent is None else sent)
 
 
 # --- the safety filter ---------------------------------------------------------------------
@@ -118,6 +125,59 @@ def test_each_rejection_is_counted_with_its_reason():
     # names in another order are reordered, not rejected
     res = check(f, chunk([[0.003, 0.001, 0.002]], names=["j2", "j0", "j1"]))
     assert res.positions == [[0.001, 0.002, 0.003]]
+
+
+def test_staleness_and_times_are_the_sent_observations_not_the_policys():
+    """A remote policy that stamped its chunk as answering a fresh observation defeated
+    max_staleness (issue 27): the filter takes the stamp of the observation the runner sent.
+    A chunk that claims an older one is taken at its word (stricter, never looser), and the
+    actions' times count from the sent observation whatever the chunk says."""
+    f = SafetyFilter(JOINTS, max_relative_target=0.25, max_staleness=0.5)
+    ok = [[0.001 * k] * 3 for k in range(1, 4)]
+    res = check(f, chunk(ok, stamp=100.95), now=101.0, sent=100.0)  # claims 0.05 s old
+    assert res.reason == "stale" and "1.000 s old" in res.detail and not res.positions
+    res = check(f, chunk(ok, stamp=100.4), now=100.45, sent=100.0)  # claims the future
+    assert res.reason == "" and res.times == pytest.approx([100.0 + k * DT for k in (1, 2, 3)])
+    for older in (99.0, -1e9, math.nan):  # claims an older one, or nonsense
+        assert check(f, chunk(ok, stamp=older), sent=100.0).reason == "stale", older
+
+
+def test_a_chunk_of_too_many_actions_is_rejected_whole():
+    from plem_runtime.ai.safety_filter import MAX_ACTIONS
+
+    f = SafetyFilter(JOINTS, max_relative_target=0.25, max_staleness=0.5)
+    rows = [[0.0] * 3] * (MAX_ACTIONS + 1)
+    res = check(f, chunk(rows))
+    assert res.reason == "size" and "at most" in res.detail and not res.positions
+    assert res.rejected == {"size": MAX_ACTIONS + 1}
+    assert len(check(f, chunk(rows[:MAX_ACTIONS])).positions) == MAX_ACTIONS
+
+
+class NoController:
+    """A bus for a Runner whose chunks must never reach the controller."""
+
+    robot = "t"
+
+    def request(self, *args, **kw):
+        raise AssertionError(f"sent to the controller: {args}")
+
+    def key(self, spec, **fields):
+        return spec.key
+
+
+def test_the_runner_checks_a_chunk_against_the_observation_it_sent():
+    from plem_runtime.ai.runner import Runner
+
+    runner = Runner(NoController(), JOINTS, make_policy("hold", {}, PolicyContext("t", JOINTS)),
+                    "lying", m.AiStartRequest(policy="lying", max_staleness=0.5))
+    runner.js = m.JointState(stamp=100.0, name=NAMES, position=[0.0] * 3,
+                             velocity=[0.0] * 3, effort=[0.0] * 3)
+    runner.rs = m.RobotState(stamp=100.0, mode=m.RobotMode.TRAJECTORY, accepting_commands=True)
+    sent = runner._observation(runner.js, runner.rs)
+    sent = msgspec.structs.replace(sent, stamp=time.time() - 2.0)  # answered 2 s later
+    lying = chunk([[0.001 * k] * 3 for k in range(1, 4)], stamp=time.time())
+    runner._take(lying, sent, time.time())
+    assert runner.rejected == {"stale": 3} and "stale" in runner.last_error
 
 
 def test_a_late_chunk_is_re_timed_not_rejected():
@@ -339,6 +399,12 @@ def test_policy_parameters_are_typed():
     with pytest.raises(Exception) as info:
         make_policy("no_such_policy", {}, PolicyContext("t", JOINTS))
     assert "hold" in str(getattr(info.value, "why", info.value))
+    for kind in ("remote_zenoh", "remote_openpi"):  # the caller's wait is capped
+        for timeout in (1e6, 0, -1):
+            with pytest.raises(ConfigError) as info:
+                make_policy(kind, {"name": "x", "timeout": timeout} if kind == "remote_zenoh"
+                            else {"timeout": timeout}, PolicyContext("t", JOINTS))
+            assert "timeout" in info.value.why, (kind, timeout)
 
 
 def test_msgpack_numpy_matches_openpi():
@@ -355,3 +421,335 @@ def test_msgpack_numpy_matches_openpi():
     plain = msgpack.unpackb(raw)  # the wire format openpi-client reads
     assert plain["a"][b"__ndarray__"] is True and plain["a"][b"dtype"] == "<f4"
     assert plain["a"][b"shape"] == [2]
+
+
+# --- a peer's arrays: numeric only, sized by their shape (issue 27) ------------------------
+def ndarray_frame(data=b"\x00" * 8, dtype="<f4", shape=(2,)) -> bytes:
+    import msgpack
+
+    return msgpack.packb({"observation/state": {b"__ndarray__": True, b"data": data,
+                                                 b"dtype": dtype, b"shape": list(shape)
+                                                 if isinstance(shape, tuple) else shape}})
+
+
+HOSTILE_ARRAYS = [
+    ("object", dict(dtype="|O", data=b"\x01" * 16), "not allowed"),
+    ("object by name", dict(dtype="object", data=b"\x01" * 16), "not allowed"),
+    ("void", dict(dtype="|V4"), "not allowed"),
+    ("unicode", dict(dtype="<U1"), "not allowed"),
+    ("bytes", dict(dtype="|S4"), "not allowed"),
+    ("datetime", dict(dtype="<M8[s]", data=b"\x00" * 16), "not allowed"),
+    ("complex", dict(dtype="<c8", data=b"\x00" * 16), "not allowed"),
+    ("record", dict(dtype="f4,i4", data=b"\x00" * 16), "not allowed"),
+    ("sub-array", dict(dtype="(2,)f4", data=b"\x00" * 16), "not allowed"),
+    ("not a dtype", dict(dtype="nonsense"), "not a numpy dtype"),
+    ("dtype a number", dict(dtype=5), "as text"),
+    ("dtype a list", dict(dtype=[["a", "<f4"]]), "as text"),
+    ("dtype very long", dict(dtype="<f4" + " " * 100), "as text"),
+    ("too few bytes", dict(shape=(4,)), "8 bytes for shape [4]"),
+    ("too many bytes", dict(shape=(1,)), "8 bytes for shape [1]"),
+    ("negative extent", dict(shape=(-2,)), "extents"),
+    ("huge extents", dict(data=b"", shape=(2 ** 62, 2 ** 62)), "extents"),
+    ("zero with a huge one", dict(data=b"", shape=(0, 2 ** 40)), "extents"),
+    ("too many dimensions", dict(data=b"\x00" * 4, shape=(1,) * 40), "extents"),
+    ("shape a number", dict(shape=2), "extents"),
+    ("shape of text", dict(shape=["2"]), "extents"),
+    ("shape of bools", dict(shape=[True, True]), "extents"),
+    ("data text", dict(data="\x00" * 8), "bytes, not"),
+]
+
+
+@pytest.mark.parametrize("case,frame,why", HOSTILE_ARRAYS, ids=[c for c, _, _ in HOSTILE_ARRAYS])
+def test_a_peers_array_is_numeric_and_sized_by_its_shape(case, frame, why):
+    """np.ndarray(buffer=..., dtype='|O') made object pointers of a client's bytes: one
+    frame killed the AI server with SIGSEGV."""
+    from plem_runtime.ai.arrays import ArrayError
+
+    with pytest.raises(ArrayError, match=why.replace("[", r"\[").replace("]", r"\]")):
+        unpackb(ndarray_frame(**frame))
+
+
+def test_a_peers_scalar_is_numeric():
+    import msgpack
+
+    from plem_runtime.ai.arrays import ArrayError
+
+    def scalar(data, dtype):
+        return unpackb(msgpack.packb({"n": {b"__npgeneric__": True, b"data": data,
+                                            b"dtype": dtype}}))["n"]
+    assert scalar(3, "<i8") == 3 and scalar(2.5, "<f4") == np.float32(2.5)
+    for data, dtype in ((b"\x00" * 8, "|O"), ("x", "<f8"), ([1, 2], "<f8"), (300, "|i1"),
+                        (1, "<M8[s]")):
+        with pytest.raises(ArrayError):
+            scalar(data, dtype)
+
+
+def test_numeric_arrays_in_any_byte_order_are_read_and_bools_normalised():
+    big = np.arange(3, dtype=">f4")
+    back = unpackb(packb({"a": big}))["a"]
+    assert back.dtype == np.dtype(">f4") and back.tolist() == [0.0, 1.0, 2.0]
+    flags = unpackb(ndarray_frame(data=b"\x00\x01\x07", dtype="|b1", shape=(3,)))
+    assert flags["observation/state"].tolist() == [False, True, True]
+    empty = unpackb(ndarray_frame(data=b"", shape=(0, 6)))["observation/state"]
+    assert empty.shape == (0, 6)
+
+
+def test_sensor_arrays_and_extras_are_numeric_too():
+    from plem_runtime.ai.arrays import ArrayError
+    from plem_runtime.ai.policies import from_array, to_array
+
+    good = to_array(np.ones((2, 3), dtype=np.uint8))
+    assert from_array(good).shape == (2, 3)
+    for bad in (m.Array(dtype="|O", shape=[2], data=b"\x00" * 16),
+                m.Array(dtype="<f4", shape=[3], data=b"\x00" * 8)):
+        with pytest.raises(ArrayError):
+            from_array(bad)
+    with pytest.raises(ArrayError):
+        to_array(np.array(["a", 1], dtype=object))
+
+
+@contextlib.contextmanager
+def hostile_policy_server(metadata: bytes, reply: bytes):
+    """A WebSocket server in a thread that sends ``metadata`` on connect and ``reply`` to
+    every frame: a policy server that is not what it should be."""
+    import asyncio
+    import threading
+
+    from websockets.asyncio.server import serve
+
+    async def handler(ws):
+        await ws.send(metadata)
+        async for _ in ws:
+            await ws.send(reply)
+
+    loop = asyncio.new_event_loop()
+    stop = asyncio.Event()
+    started = threading.Event()
+    port = free_port()
+
+    async def main():
+        async with serve(handler, "127.0.0.1", port):
+            started.set()
+            await stop.wait()
+    thread = threading.Thread(target=lambda: loop.run_until_complete(main()), daemon=True)
+    thread.start()
+    assert started.wait(10)
+    try:
+        yield f"ws://127.0.0.1:{port}"
+    finally:
+        loop.call_soon_threadsafe(stop.set)
+        thread.join(10)
+        loop.close()
+
+
+def test_a_policy_servers_hostile_reply_is_a_policy_error():
+    """remote_openpi's client reads the server's frames with the same decoder: a malicious
+    policy server must not crash the robot's AI server either."""
+    import msgpack
+
+    from plem_runtime.ai.openpi import OpenpiClient, OpenpiError
+    from plem_runtime.ai.policies import PolicyError, RemoteOpenpiPolicy
+
+    objects = msgpack.packb({"actions": {b"__ndarray__": True, b"data": b"\x01" * 48,
+                                         b"dtype": "|O", b"shape": [6]}})
+    obs = m.Observation(stamp=1.0, joint_names=NAMES, positions=[0.0] * 3,
+                        velocities=[0.0] * 3, efforts=[0.0] * 3)
+    with hostile_policy_server(packb({"policy": "x"}), objects) as uri:
+        client = OpenpiClient(uri)
+        with pytest.raises(OpenpiError, match="not allowed"):
+            client.infer({"observation/state": np.zeros(3, dtype=np.float32)})
+        client.close()
+        policy = RemoteOpenpiPolicy({"uri": uri}, PolicyContext("t", JOINTS))
+        with pytest.raises(PolicyError):
+            policy.infer(obs)
+        policy.close()
+    with hostile_policy_server(packb({"policy": "x"}), packb({"actions": ["a", "b"]})) as uri:
+        policy = RemoteOpenpiPolicy({"uri": uri}, PolicyContext("t", JOINTS))
+        with pytest.raises(PolicyError, match="actions"):
+            policy.infer(obs)
+        policy.close()
+    with hostile_policy_server(packb([1, 2]), packb({"actions": [[0.0] * 3]})) as uri:
+        with pytest.raises(OpenpiError, match="metadata"):
+            OpenpiClient(uri).infer({"observation/state": np.zeros(3, dtype=np.float32)})
+
+
+# --- the openpi server: origins, frames and connections (issue 27) -------------------------
+@contextlib.contextmanager
+def openpi_server(**kw):
+    """An OpenpiServer in a thread, answering a hold of the state it is sent."""
+    import asyncio
+    import threading
+
+    from plem_runtime.ai.openpi import OpenpiServer
+
+    def infer(obs):
+        return {"actions": np.tile(np.asarray(obs["observation/state"], np.float32), (2, 1))}
+
+    port = free_port()
+    server = OpenpiServer(infer, {"policy": "test"}, port=port, **kw)
+    loop = asyncio.new_event_loop()
+    stop = asyncio.Event()
+    started = threading.Event()
+    thread = threading.Thread(target=lambda: loop.run_until_complete(
+        server.serve(stop, started.set)), daemon=True)
+    thread.start()
+    assert started.wait(10)
+    try:
+        yield server, f"ws://127.0.0.1:{port}"
+    finally:
+        loop.call_soon_threadsafe(stop.set)
+        thread.join(10)
+        loop.close()
+
+
+def http_get(port, path, **headers):
+    """(status, body) of a plain GET to 127.0.0.1:``port`` with exactly these headers (a
+    page rebinding its name to 127.0.0.1 sends its own Host)."""
+    import http.client
+
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    try:
+        conn.putrequest("GET", path, skip_host="Host" in headers)
+        for name, value in headers.items():
+            conn.putheader(name, value)
+        conn.endheaders()
+        reply = conn.getresponse()
+        return reply.status, reply.read().decode()
+    finally:
+        conn.close()
+
+
+def refused(uri, **kw):
+    """The HTTP status and body a handshake to ``uri`` is refused with."""
+    import websockets.sync.client as wsc
+    from websockets.exceptions import InvalidStatus
+
+    with pytest.raises(InvalidStatus) as info:
+        wsc.connect(uri, **kw).close()
+    return info.value.response.status_code, info.value.response.body.decode()
+
+
+def test_the_openpi_server_refuses_a_foreign_origin():
+    """A page in a browser on the robot PC is a stranger: it may not use the policy server
+    (browsers let any page open a WebSocket anywhere; only Origin says where it came from)."""
+    import websockets.sync.client as wsc
+
+    with openpi_server() as (server, uri):
+        status, body = refused(uri, origin="http://evil.example.com")
+        assert status == 403 and "not allowed" in body and "origins" in body
+        assert http_get(server.port, "/healthz", Host="evil.example.com")[0] == 421
+        assert http_get(server.port, "/healthz") == (200, "OK\n")
+        for origin in (None, f"http://127.0.0.1:{server.port}",
+                       f"http://localhost:{server.port}"):
+            with wsc.connect(uri, origin=origin) as ws:
+                assert unpackb(ws.recv(5))["policy"] == "test"
+    with openpi_server(origins=["http://ui.example.com"]) as (server, uri):
+        with wsc.connect(uri, origin="http://ui.example.com") as ws:
+            assert unpackb(ws.recv(5))["policy"] == "test"
+
+
+def test_the_openpi_server_bounds_frames_and_connections():
+    import websockets.sync.client as wsc
+    from websockets.exceptions import ConnectionClosed
+
+    from plem_runtime.ai.openpi import MAX_FRAME_BYTES, OpenpiServer
+
+    assert OpenpiServer(dict, {}).max_message_bytes == MAX_FRAME_BYTES <= 16 * 2 ** 20
+    with openpi_server(max_connections=2, max_message_bytes=1024) as (server, uri), \
+            contextlib.ExitStack() as stack:
+        first = wsc.connect(uri).__enter__()
+        second = stack.enter_context(wsc.connect(uri))
+        status, body = refused(uri)
+        assert status == 503 and "at most 2" in body
+        first.__exit__(None, None, None)
+        third = stack.enter_context(wait_for(lambda: _connect_or_none(uri),
+                                             what="a slot given back"))
+        third.recv(5)
+        third.send(packb({"observation/state": np.zeros(1000, np.float32)}))  # 4 kB
+        with pytest.raises(ConnectionClosed) as info:
+            while True:
+                third.recv(5)
+        assert info.value.rcvd.code == 1009
+        second.recv(5)
+        second.send(packb({"observation/state": np.zeros(3, np.float32)}))
+        assert unpackb(second.recv(5))["actions"].shape == (2, 3)
+
+
+def _connect_or_none(uri):
+    import websockets.sync.client as wsc
+    from websockets.exceptions import InvalidStatus
+
+    try:
+        return wsc.connect(uri)
+    except InvalidStatus:
+        return None
+
+
+class RecordingBus:
+    """A bus for a Runner in process: its subscriptions get nothing (the test sets the
+    states), goals are accepted, every request is recorded."""
+
+    robot = "t"
+
+    def __init__(self) -> None:
+        self.requests: list = []
+
+    def subscribe(self, spec, callback, **fields):
+        return self
+
+    def undeclare(self) -> None:
+        pass
+
+    def key(self, spec, **fields):
+        return spec.key
+
+    def request(self, spec, req, **kw):
+        from plem_runtime.bus import keys
+
+        self.requests.append(req)
+        return m.GoalReply(accepted=True, goal_id=f"g{len(self.requests)}") \
+            if spec is keys.FJT_GOAL else m.Ack(ok=True)
+
+
+def test_ai_stop_cancels_the_goal_at_once_even_while_the_policy_hangs():
+    """ai/stop waited for the inference in flight (as long as the policy's timeout, which the
+    caller chose) before it cancelled the streamed goal: the arm went on meanwhile."""
+    import threading
+
+    from plem_runtime.ai.runner import Runner
+
+    gate, calls = threading.Event(), []
+
+    class Hanging:
+        metadata: dict = {}
+
+        def reset(self):
+            pass
+
+        def infer(self, obs):
+            calls.append(obs)
+            if len(calls) > 1:
+                gate.wait(30)  # a remote policy that stopped answering
+            return m.ActionChunk(joint_names=list(obs.joint_names),
+                                 positions=[list(obs.positions)] * 10, dt=DT,
+                                 observation_stamp=obs.stamp)
+
+    bus = RecordingBus()
+    runner = Runner(bus, JOINTS, Hanging(), "hanging", m.AiStartRequest(policy="hanging"))
+    runner.js = m.JointState(stamp=time.time(), name=NAMES, position=[0.0] * 3,
+                             velocity=[0.0] * 3, effort=[0.0] * 3)
+    runner.rs = m.RobotState(stamp=time.time(), mode=m.RobotMode.TRAJECTORY,
+                             accepting_commands=True)
+    runner.start()
+    try:
+        wait_for(lambda: len(calls) > 1 and runner.goal_id, what="a goal, then a hung call")
+        goal = runner.goal_id
+        stopper = threading.Thread(target=runner.stop)
+        stopper.start()
+        wait_for(lambda: any(isinstance(r, m.CancelRequest) and r.goal_id == goal
+                             for r in bus.requests), what="the goal cancelled")
+        stopper.join(10)
+        assert not stopper.is_alive() and not gate.is_set()  # stopped, the policy still hung
+        assert runner.state == "stopped"
+    finally:
+        gate.set()

@@ -297,6 +297,53 @@ def test_the_bridge_answers_every_hostile_message_and_lives(robot):
     assert_robot_unharmed(robot, since)
 
 
+HOSTILE_HEADER_VALUES = ["", "null", "http://evil.example.com", "http://127.0.0.1:1",
+                         "x" * 5000, "http://[::1", "http://a:b:c", "\u00e9", "Bearer",
+                         "Bearer " + "x" * 3000, "plem_bridge_1=%zz; a", "=;=;=", "[::1]:x",
+                         "127.0.0.1:99999", "localhost", "evil.example.com:80"]
+
+
+def test_handshakes_with_hostile_headers_are_answered_and_the_servers_live(robot):
+    """Origin, Host, Cookie and Authorization are a stranger's text too: the bridge and the
+    openpi server answer every handshake with a status (never 500, never silence), and go
+    on serving."""
+    import http.client
+    import urllib.parse
+
+    rng = random.Random(SEED + 6)
+    since = len(robot.output)
+    statuses = {}
+    for case in range(120):
+        port = rng.choice([robot.bridge_port, robot.ai_port])
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        headers = {"Upgrade": "websocket", "Connection": "Upgrade", "Sec-WebSocket-Version": "13",
+                   "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ=="} if rng.random() < 0.7 else {}
+        for name in rng.sample(["Origin", "Host", "Cookie", "Authorization"], rng.randint(1, 4)):
+            headers[name] = rng.choice(HOSTILE_HEADER_VALUES)
+        try:
+            conn.putrequest("GET", rng.choice(["/", "/?token=" + urllib.parse.quote(
+                rng.choice(HOSTILE_HEADER_VALUES)), "/web/view.js", "/healthz", "/mesh/x"]),
+                            skip_host="Host" in headers)
+            for name, value in headers.items():
+                conn.putheader(name, value.encode("utf-8"))
+            if rng.random() < 0.3:  # a second one
+                conn.putheader(rng.choice(["Origin", "Host", "Cookie", "Authorization",
+                                           "Upgrade"]), "http://evil.example.com")
+            conn.endheaders()
+            status = conn.getresponse().status
+        finally:
+            conn.close()
+        statuses[status] = statuses.get(status, 0) + 1
+        assert status != 500, (port, headers)
+    print(f"\nhandshake fuzz: {statuses}")
+    import websockets.sync.client as wsc
+
+    with wsc.connect(f"ws://127.0.0.1:{robot.bridge_port}/") as ws:
+        ws.send(json.dumps({"op": "call_service", "id": "t", "service": "/rosapi/get_time"}))
+        assert json.loads(ws.recv(10))["result"] is True
+    assert_robot_unharmed(robot, since)
+
+
 def test_openpi_answers_every_hostile_frame_and_lives(robot):
     import numpy as np
     import websockets.sync.client as wsc
@@ -346,6 +393,85 @@ def test_openpi_answers_every_hostile_frame_and_lives(robot):
     print(f"\nopenpi fuzz: {counts}")
     assert counts["refused"] > 10 and counts["answered"] > 0
     assert_robot_unharmed(robot, since)
+
+
+def test_openpi_hostile_arrays_never_crash_the_ai_server(robot):
+    """dtype |O in one frame made object pointers of the client's bytes and killed the AI
+    server with SIGSEGV; five such frames used up its restarts (issue 27). Every hostile
+    array gets the openpi error frame naming what was wrong, and the server lives."""
+    import numpy as np
+    import websockets.sync.client as wsc
+    from websockets.exceptions import ConnectionClosed
+
+    from plem_runtime.ai.openpi import OpenpiClient
+    from test_ai import HOSTILE_ARRAYS, ndarray_frame
+
+    since = len(robot.output)
+    uri = f"ws://127.0.0.1:{robot.ai_port}"
+    for _ in range(2):  # twice over: more frames than the server has restarts
+        for case, frame, why in HOSTILE_ARRAYS:
+            with wsc.connect(uri, max_size=None) as ws:
+                ws.recv(5)  # the metadata
+                ws.send(ndarray_frame(**frame))
+                reply = ws.recv(10)
+                assert isinstance(reply, str) and why in reply, (case, reply)
+                with pytest.raises(ConnectionClosed):
+                    ws.recv(10)
+    client = OpenpiClient(uri)
+    try:
+        assert client.infer({"observation/state": np.zeros(6, dtype=np.float32)})[
+            "actions"].shape[1] == 6
+    finally:
+        client.close()
+    assert_robot_unharmed(robot, since)
+
+
+def test_the_openpi_decoder_never_builds_a_non_numeric_array():
+    """Mutated msgpack-numpy frames, in process: a frame decodes to numeric arrays only, or
+    it is refused with a ValueError; nothing else."""
+    import msgpack
+    import numpy as np
+
+    from plem_runtime.ai.openpi import unpackb
+
+    rng = random.Random(SEED + 4)
+    counts = {"decoded": 0, "refused": 0}
+    base = {"__ndarray__": True, "data": "", "dtype": "<f4", "shape": [2, 3]}
+
+    def arrays(obj):
+        if isinstance(obj, np.ndarray):
+            yield obj
+        elif isinstance(obj, dict):
+            for v in obj.values():
+                yield from arrays(v)
+        elif isinstance(obj, list):
+            for v in obj:
+                yield from arrays(v)
+
+    for case in range(3000):
+        fields = mutate(rng, base) if rng.random() < 0.8 else dict(base)
+        fields = {k.encode() if k in base else k: v for k, v in fields.items()
+                  if isinstance(k, str)}
+        fields[b"data"] = bytes(rng.randrange(256) for _ in range(rng.choice([0, 8, 24, 48])))
+        if rng.random() < 0.3:
+            fields[b"dtype"] = rng.choice(["|O", "O", "|V8", "<U2", "<c16", "f4,f4", "M8",
+                                           "(3,)f8", "<f8", "|u1", ">i4", "?"])
+        try:
+            raw = msgpack.packb({"observation/state": fields, "n": [fields]})
+        except (TypeError, ValueError, OverflowError):
+            continue  # msgpack itself cannot say it
+        if rng.random() < 0.2:
+            raw = mutate_bytes(rng, raw)
+        try:
+            out = unpackb(raw)
+        except ValueError:
+            counts["refused"] += 1
+            continue
+        counts["decoded"] += 1
+        for arr in arrays(out):
+            assert arr.dtype.kind in "biuf" and not arr.dtype.hasobject, arr.dtype
+    print(f"\nopenpi decoder fuzz: {counts}")
+    assert counts["refused"] > 500 and counts["decoded"] > 50
 
 
 def valid_requests(robot) -> list[tuple[keys.KeySpec, dict, dict]]:
@@ -414,3 +540,97 @@ def test_the_zenoh_keys_answer_every_hostile_request(robot):
     assert not unanswered, unanswered[:5]
     assert counts["error replies"] > 50
     assert_robot_unharmed(robot, since)
+
+
+# --- recordings from elsewhere ----------------------------------------------------------------
+def write_bag(path: Path, topic: str = "/joint_states", msgtype: str = "sensor_msgs/msg/JointState",
+              value=None, finalise: bool = True) -> Path:
+    from plem_runtime.cli.bag_files import BagWriter
+
+    writer = BagWriter(path, robot="fuzzbot")
+    for k in range(40):
+        writer.write(topic, msgtype, value or {
+            "header": {"stamp": {"sec": 100 + k, "nanosec": 0}}, "name": ["j0", "j1"],
+            "position": [0.01 * k, 0.0], "velocity": [0.1, 0.0]}, (100 + k) * 10 ** 9)
+    if finalise:
+        writer.close()
+    else:
+        writer.flush()
+    return path
+
+
+def test_recordings_from_elsewhere_are_user_errors_never_internal_ones(tmp_path):
+    """A bag is a peer's bytes too (someone else's recording, a damaged disk): plot, play and
+    reindex read it with mcap and rosbags. Damaged bytes, a topic of another type, fields that
+    do not agree and deeply nested JSON lines each gave an internal error (ZstdError,
+    struct.error, OverflowError, AttributeError, RecursionError); each is a finding now."""
+    from plem_runtime.cli.bag_files import reindex
+    from plem_runtime.cli.record_play import load_recording
+    from plem_runtime.errors import PlemError
+
+    rng = random.Random(SEED + 5)
+    good = write_bag(tmp_path / "good")
+    assert len(load_recording(good)["joint_states"]) == 40
+    counts = {"read": 0, "refused": 0, "recovered": 0, "reindex refused": 0}
+    failures = []
+    for case in range(120):
+        bag = tmp_path / f"case{case}"
+        shutil.copytree(good, bag)
+        if case % 2:
+            (bag / "metadata.yaml").unlink()  # a killed recording: reindex reads it
+        mcap = next(bag.glob("*.mcap"))
+        mcap.write_bytes(mutate_bytes(rng, mcap.read_bytes()))
+        try:
+            if case % 2:
+                reindex(bag)
+                counts["recovered"] += 1
+            else:
+                load_recording(bag)
+                counts["read"] += 1
+        except PlemError:
+            counts["reindex refused" if case % 2 else "refused"] += 1
+        except Exception as exc:  # what a user would see as an internal error
+            failures.append((case, f"{type(exc).__name__}: {exc}"))
+    print(f"\nrecording fuzz: {counts}")
+    assert not failures, failures[:5]
+    for name, kw, why in (
+            ("wrong type", {"msgtype": "std_msgs/msg/String", "value": {"data": "x"}},
+             "std_msgs/msg/String"),
+            ("names and positions disagree", {"value": {"name": ["j0", "j1"],
+                                                        "position": [0.0]}}, "2 names")):
+        with pytest.raises(PlemError, match=why):
+            load_recording(write_bag(tmp_path / name.replace(" ", "_"), **kw))
+    deep = tmp_path / "deep.jsonl"
+    deep.write_text('{"kind": "header"}\n' + "[" * 100000 + "]" * 100000 + "\n")
+    with pytest.raises(PlemError, match="line 2"):
+        load_recording(deep)
+
+
+def test_a_request_nested_too_deep_gets_an_error_reply(router):
+    """msgspec raises RecursionError, not DecodeError, for JSON nested 200000 deep in a
+    field of any type (ai/start's params): the queryable's decoder let it out, and the
+    request got no answer at all."""
+    bus = Bus.open("deepbot", connect=[router])
+    try:
+        bus.serve(keys.AI_START, lambda req: m.Ack(ok=True))
+        raw = b'{"policy": "hold", "params": {"a": ' + b"[" * 200000 + b"]" * 200000 + b"}}"
+        replies = list(bus.session.get(bus.key(keys.AI_START), payload=raw, timeout=5.0))
+        assert len(replies) == 1 and replies[0].err is not None
+        assert b"nest" in replies[0].err.payload.to_bytes()
+        assert bus.request(keys.AI_START, m.AiStartRequest(policy="hold")).ok  # still serves
+    finally:
+        bus.close()
+
+
+def test_a_sensor_array_is_numeric_at_the_edge():
+    """An Array's dtype and shape are typed where the message is decoded: an object dtype
+    never reaches a policy, whatever the policy does with it."""
+    good = m.encode(m.SensorSample(stamp=1.0, data=m.Array(dtype="<f4", shape=[2],
+                                                          data=b"\x00" * 8)), m.MSGPACK)
+    assert m.decode(good, m.SensorSample, m.MSGPACK).data.dtype == "<f4"
+    for dtype, shape in (("|O", [1]), ("object", [1]), ("<U2", [1]), ("f4,i4", [1]),
+                         ("<f4", [-1]), ("<f4", [1] * 40)):
+        raw = msgspec.msgpack.encode({"stamp": 1.0, "data": {"dtype": dtype, "shape": shape,
+                                                             "data": b"\x00" * 8}})
+        with pytest.raises(msgspec.ValidationError):
+            m.decode(raw, m.SensorSample, m.MSGPACK)

@@ -2,9 +2,11 @@
 
 Checks, in order, for an action chunk answering an observation:
 
-- the chunk: joint names match this robot's (any order: it is reordered), every row has one
-  value per joint, dt is a positive finite number, the robot is in TRAJECTORY mode and
-  accepting commands, and the observation it answers is at most ``max_staleness`` old;
+- the chunk: joint names match this robot's (any order: it is reordered), at most
+  :data:`MAX_ACTIONS` actions, every row has one value per joint, dt is a positive finite number, the robot is in TRAJECTORY mode and
+  accepting commands, and the observation it answers is at most ``max_staleness`` old
+  (the observation the runner sent, by its own stamp; the stamp the policy returns only
+  when it is older);
 - every action in turn: finite values, within the position limits, the step from the
   previous action (the observed state for the first) within the velocity limits, and the
   change of step within the acceleration limits; the first target at most
@@ -42,6 +44,10 @@ from plem_runtime.ai.streamer import MARGIN
 from plem_runtime.bus import messages as m
 from plem_runtime.plan import JointPlan
 
+#: actions one chunk may hold (ACT's chunks are 100, pi0's 50; 1000 is 33 s at 30 Hz): a
+#: hostile policy's chunk of a million actions was checked, merged and planned row by row
+MAX_ACTIONS = 1000
+
 REASONS = ("joint_names", "size", "bad_dt", "mode", "stale", "not_finite", "position_limit",
            "velocity_limit", "acceleration_limit", "max_relative_target", "truncated",
            "empty")
@@ -76,10 +82,16 @@ class SafetyFilter:
 
     def check(self, chunk: m.ActionChunk, *, now: float, mode: m.RobotMode | str,
               accepting: bool, reference_positions: list[float],
-              reference_velocities: list[float], current_positions: list[float]
-              ) -> FilterResult:
+              reference_velocities: list[float], current_positions: list[float],
+              observation_stamp: float) -> FilterResult:
         """Filter ``chunk``. ``reference_*``: the state one action before the first (the
-        step reference); ``current_positions``: the state now (``max_relative_target``)."""
+        step reference); ``current_positions``: the state now (``max_relative_target``);
+        ``observation_stamp``: the stamp of the observation the chunk was asked for, as
+        the runner sent it. The chunk's own ``observation_stamp`` is the policy's word: a
+        remote policy that stamped its chunk fresh defeated ``max_staleness``. So the age
+        is the sent observation's, or the chunk's when it claims an older one (a policy may
+        make the check stricter, never looser), and the actions' times are always counted
+        from the sent observation."""
         res = FilterResult()
         n_actions = len(chunk.positions)
         if n_actions == 0:
@@ -89,6 +101,10 @@ class SafetyFilter:
                 len(set(chunk.joint_names)) != len(chunk.joint_names):
             res.reject("joint_names", n_actions,
                        f"the chunk names {chunk.joint_names}, the robot has {self.names}")
+            return res
+        if n_actions > MAX_ACTIONS:
+            res.reject("size", n_actions, f"the chunk has {n_actions} actions (at most "
+                                          f"{MAX_ACTIONS})")
             return res
         dof = len(self.names)
         bad_rows = [k for k, row in enumerate(chunk.positions) if len(row) != dof]
@@ -105,7 +121,9 @@ class SafetyFilter:
             res.reject("mode", n_actions, f"the robot is in {mode_value}"
                        f"{'' if accepting else ', not accepting commands'}")
             return res
-        age = now - chunk.observation_stamp
+        claimed = chunk.observation_stamp
+        age = now - (claimed if isinstance(claimed, (int, float)) and
+                     not claimed >= observation_stamp else observation_stamp)
         if not math.isfinite(age) or age > self.max_staleness:
             res.reject("stale", n_actions, f"it answers an observation {age:.3f} s old "
                        f"(max_staleness {self.max_staleness:g} s)")
@@ -137,7 +155,7 @@ class SafetyFilter:
                 res.reject(reason, 1, f"action {k}: {detail}")
                 res.reject("truncated", n_actions - k - 1)
                 break
-            res.times.append(chunk.observation_stamp + (k + 1) * dt + res.delay)
+            res.times.append(observation_stamp + (k + 1) * dt + res.delay)
             res.positions.append(q)
             prev, prev_v = q, v
         return res
