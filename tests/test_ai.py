@@ -753,3 +753,21 @@ def test_ai_stop_cancels_the_goal_at_once_even_while_the_policy_hangs():
         assert runner.state == "stopped"
     finally:
         gate.set()
+
+
+def test_a_stream_ruckig_cannot_plan_is_truncated_not_a_crash():
+    """The streamer caught only RuckigError: ruckig 0.19.4 raises ValueError for a result
+    its enum lacks (-101, a trajectory longer than ~7600 s, here: limits at 1e-5 of the
+    joints'), and its braking plan caught nothing. Any ruckig failure truncates the plan
+    and brakes; the planning never raises."""
+    from plem_runtime.ai.streamer import Streamer
+    from plem_runtime.description.loader import load
+    from plem_runtime.launch.description_to_plan import joints_from
+
+    joints = joints_from(load("indy7_v2_description")[0])
+    s = Streamer(joints, margin=1e-5)
+    start = ([j.initial for j in joints], [0.0] * 6, [0.0] * 6)
+    plan = s.plan(100.0, start, [(100.5, [j.initial + 3.0 * (-1) ** i
+                                          for i, j in enumerate(joints)])])
+    assert plan.truncated
+    assert plan.samples[-1][2] == [0.0] * 6

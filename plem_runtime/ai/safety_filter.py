@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from plem_runtime.ai.streamer import MARGIN
 from plem_runtime.bus import messages as m
 from plem_runtime.plan import JointPlan
+from plem_runtime.rt.otg import OtgError, calculate as otg_calculate
 
 #: actions one chunk may hold (ACT's chunks are 100, pi0's 50; 1000 is 33 s at 30 Hz): a
 #: hostile policy's chunk of a million actions was checked, merged and planned row by row
@@ -185,7 +186,7 @@ class SafetyFilter:
         toward ``q_next`` when that motion stays within the span from ``p`` to ``q``
         (widened by where the current speed alone carries the arm, and 1 mrad), else at
         rest; None when neither can be planned."""
-        from ruckig import InputParameter, Result, Ruckig, Trajectory
+        from ruckig import InputParameter, Ruckig, Trajectory
 
         n = len(self.joints)
         vmax, amax, jmax = self.vmax, self.amax, self.jmax
@@ -201,10 +202,8 @@ class SafetyFilter:
             inp.target_velocity = arrive
             trajectory = Trajectory(n)
             try:
-                result = Ruckig(n).calculate(inp, trajectory)
-            except Exception:  # RuckigError
-                continue
-            if result not in (Result.Working, Result.Finished):
+                otg_calculate(Ruckig(n), inp, trajectory)  # every ruckig result mapped
+            except OtgError:
                 continue
             straight = True
             for e, a, b, w, am, jm in zip(trajectory.position_extrema, inp.current_position,

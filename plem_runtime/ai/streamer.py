@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 from plem_runtime.bus import messages as m
 from plem_runtime.plan import JointPlan
+from plem_runtime.rt.otg import OtgError, update as otg_update
 
 STEP = 0.02  # s between trajectory points
 LOOKAHEAD = 0.1  # s: the reference point each step aims at
@@ -131,7 +132,7 @@ class Streamer:
     def plan(self, t0: float, start, actions: list[tuple[float, list[float]]]) -> StreamPlan:
         """Plan from ``start`` = (p, v, a) at wall time ``t0`` through ``actions`` = [(wall
         time, positions)] in time order, ending at rest at the last one."""
-        from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError
+        from ruckig import InputParameter, OutputParameter, Ruckig
 
         p0, v0, a0 = (list(map(float, x)) for x in start)
         v0 = [max(-vm, min(vm, x)) for vm, x in zip(self.vmax, v0)]
@@ -161,11 +162,10 @@ class Streamer:
             inp.target_velocity = v_ref
             inp.target_acceleration = [0.0] * self.n
             try:
-                result = otg.update(inp, out)
-            except RuckigError:
-                result = None
-            if result not in (Result.Working, Result.Finished) or \
-                    not self._inside(out.new_position):
+                finished = otg_update(otg, inp, out)  # every ruckig result mapped
+            except OtgError:
+                finished = None
+            if finished is None or not self._inside(out.new_position):
                 plan.truncated = True
                 self._brake(plan, t)
                 return plan
@@ -173,7 +173,7 @@ class Streamer:
             plan.samples.append((t - t0, list(out.new_position), list(out.new_velocity),
                                  list(out.new_acceleration)))
             out.pass_to_input(inp)
-            if result == Result.Finished and aim >= t_end:
+            if finished and aim >= t_end:
                 break
             if t - t0 > MAX_HORIZON:
                 plan.truncated = True
@@ -184,9 +184,10 @@ class Streamer:
         return plan
 
     def _brake(self, plan: StreamPlan, t: float) -> None:
-        """Come to rest from the last sample as fast as the limits allow."""
-        from ruckig import (ControlInterface, InputParameter, OutputParameter, Result,
-                            Ruckig)
+        """Come to rest from the last sample as fast as the limits allow (ruckig failing
+        here ends the plan where it is: the controller and the RT driver's limiter bring the
+        arm to rest from there within the limits)."""
+        from ruckig import ControlInterface, InputParameter, OutputParameter, Ruckig
 
         otg = Ruckig(self.n, self.step)
         inp, out = InputParameter(self.n), OutputParameter(self.n)
@@ -201,12 +202,16 @@ class Streamer:
             if all(abs(x) < 1e-9 for x in inp.current_velocity) and \
                     all(abs(x) < 1e-9 for x in inp.current_acceleration):
                 break
-            result = otg.update(inp, out)
+            try:
+                finished = otg_update(otg, inp, out)
+            except OtgError:
+                plan.truncated = True
+                break
             rel += self.step
             plan.samples.append((rel, list(out.new_position), list(out.new_velocity),
                                  list(out.new_acceleration)))
             out.pass_to_input(inp)
-            if result == Result.Finished:
+            if finished:
                 break
         if len(plan.samples) == 1:  # already at rest: one short hold point
             plan.samples.append((self.step, list(p), [0.0] * self.n, [0.0] * self.n))
