@@ -26,7 +26,7 @@ from plem_runtime.description.loader import load
 from plem_runtime.launch.description_to_plan import joints_from
 from plem_runtime.rt.backends import BackendError
 from plem_runtime.rt.backends.sim import SimulatedArm
-from plem_runtime.rt.driver import SETTLE_NS, ModeRequest, RtDriver
+from plem_runtime.rt.driver import ModeRequest, RtDriver
 from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.rt.modes import STOPPED_VELOCITY
 from plem_runtime.rt.shm import IF_POSITION, Segment
@@ -42,11 +42,11 @@ TOL_V, TOL_A, TOL_J = 1e-6, 1e-6, 1e-3
 class Sent:
     """One command the arm received, and the arm's state when it did."""
 
-    __slots__ = ("t", "p", "hold", "driver", "compliant", "arm_p", "arm_v")
+    __slots__ = ("t", "p", "hold", "driver", "compliant", "arm_p", "arm_v", "fault")
 
-    def __init__(self, t, p, hold, driver, compliant, arm_p, arm_v):
+    def __init__(self, t, p, hold, driver, compliant, arm_p, arm_v, fault):
         self.t, self.p, self.hold, self.driver = t, p, hold, driver
-        self.compliant, self.arm_p, self.arm_v = compliant, arm_p, arm_v
+        self.compliant, self.arm_p, self.arm_v, self.fault = compliant, arm_p, arm_v, fault
 
 
 class Arm(SimulatedArm):
@@ -58,11 +58,28 @@ class Arm(SimulatedArm):
         self.driver_id = 0
         self.now_ns = 0
 
+        self.defect: str | None = None  # the next call of this name raises RuntimeError
+        self.fault_text = lambda: ""  # the driver's, when a command is written
+
+    def _maybe_raise(self, call: str) -> None:
+        if self.defect == call:
+            self.defect = None
+            raise RuntimeError(f"a vendor defect in {call}")
+
+    def read_state(self, now):
+        self._maybe_raise("read_state")
+        return super().read_state(now)
+
+    def set_compliant(self, on):
+        self._maybe_raise("set_compliant")
+        super().set_compliant(on)
+
     def write_command(self, position, hold):
+        self._maybe_raise("write_command")
         compliant = self.compliant
         super().write_command(position, hold)  # raises while communication is lost
         self.sent.append(Sent(self.now_ns, list(position), hold, self.driver_id, compliant,
-                              list(self.p), max(map(abs, self.v))))
+                              list(self.p), max(map(abs, self.v)), self.fault_text()))
 
 
 MODES = st.sampled_from(list(RobotMode))
@@ -88,6 +105,7 @@ class RtDriverMachine(RuleBasedStateMachine):
         self.stream = "silent"  # what the controller sends each cycle
         self.torn = 0  # cycles left with the command lock held odd
         self.comm_lost = 0  # cycles left without communication
+        self.hand: list[float] | None = None  # rad per cycle a hand moves a compliant arm
         self.checked = 0  # index into arm.sent up to which the stream was checked
         self.prev: Sent | None = None  # the last command checked
         self.driving: list[list[float]] = []  # the positions of the current driving run
@@ -98,18 +116,22 @@ class RtDriverMachine(RuleBasedStateMachine):
         self._start_driver()
 
     # the parts --------------------------------------------------------------------------
-    def _start_driver(self) -> None:
+    def _start_driver(self, hardware_stops: bool = True) -> None:
         """A new driver process: its segment (the old one's removed first, as a restarted
-        driver reclaims a stale one), over the same arm, which the hardware held meanwhile."""
+        driver reclaims a stale one), over the same arm: held by the hardware meanwhile,
+        or (a driver killed mid-move, ``hardware_stops`` False) still servoing towards the
+        last command it got, and moving when the new driver first reads it."""
         if self.seg is not None:
             self.client.close()
             self.seg.close()
-        self.arm.hold = True  # the hardware's own stop while no driver runs
-        seen("driver start")
+        if hardware_stops:
+            self.arm.hold = True
+        seen("driver start" if hardware_stops else "driver start on a moving arm")
         self.arm.driver_id += 1
         self.seg = Segment.create(self.name, N, 1000.0)
         self.client = Segment.attach(self.name, N)
         self.driver = RtDriver(RtDriverConfig(), JOINTS, self.seg, self.arm)
+        self.arm.fault_text = lambda: self.driver.modes.fault_text
         self.stopped = False
 
     def teardown(self) -> None:
@@ -148,16 +170,21 @@ class RtDriverMachine(RuleBasedStateMachine):
                 self.torn -= 1
             if heartbeat:
                 self.client.beat_controller(self.t)
+            if self.hand is not None and self.arm.compliant:
+                for i, step in enumerate(self.hand):  # a hand guides the compliant arm
+                    j = JOINTS[i]
+                    self.arm.p[i] = max(j.min_position, min(j.max_position,
+                                                            self.arm.p[i] + step))
             if self.comm_lost:
                 self.comm_lost -= 1
                 if not self.comm_lost:
                     self.arm.inject("clear")
             self.arm.now_ns = self.t
             counts = self.driver.limiter.counts
-            before = counts["brake_infeasible"] + counts["position_hard_clamp"]
+            before = counts["position_hard_clamp"]
             self.driver.cycle(self.t, self.t / 1e9)
-            if counts["brake_infeasible"] + counts["position_hard_clamp"] > before:
-                self.last_resort.add(self.t)
+            if counts["position_hard_clamp"] > before:  # (braking as hard as the jerk
+                self.last_resort.add(self.t)  # allows, brake_infeasible, keeps the limits)
         self.check_stream()
 
     # rules ------------------------------------------------------------------------------
@@ -207,7 +234,37 @@ class RtDriverMachine(RuleBasedStateMachine):
 
     @rule(n=st.integers(1, 120))
     def torn_command_lock(self, n):
+        """A writer stuck mid-write for n cycles; then commands again: they are followed."""
         self.torn = n
+        self.cycles(n)
+        if self.driver.modes.mode is RobotMode.TRAJECTORY and not self.comm_lost:
+            stream, self.stream = self.stream, "hold"
+            self.target = list(self.driver.output)
+            self.cycles(60)
+            assert not self.driver.watchdog_holding, self.driver.watchdog_reason
+            seen("torn lock recovered")
+            self.stream = stream
+
+    @rule(steps=st.lists(st.floats(-5e-4, 5e-4), min_size=N, max_size=N),
+          n=st.integers(10, 500))
+    def hand_guides(self, steps, n):
+        """FREEDRIVE (after a reset if need be), and a hand moving the arm."""
+        for mode, reset in ((RobotMode.BRAKED, True), (RobotMode.FREEDRIVE, False)):
+            if self.driver.modes.mode is not RobotMode.FREEDRIVE:
+                self.driver.requests.put(ModeRequest(mode, reset))
+                self.cycles(1)
+        self.hand = steps
+        self.cycles(n)
+        self.hand = None
+        if self.driver.modes.mode is RobotMode.FREEDRIVE:
+            seen("hand guided")
+
+    @rule(call=st.sampled_from(["read_state", "write_command", "set_compliant"]))
+    def vendor_defect(self, call):
+        """The backend raises something that is not a BackendError, once."""
+        self.arm.defect = call
+        self.cycles(3)
+        self.arm.defect = None
 
     @rule(n=st.integers(1, 50))
     def backend_error(self, n):
@@ -219,9 +276,9 @@ class RtDriverMachine(RuleBasedStateMachine):
         self.t += ms * 1_000_000  # the loop did not run; the arm did
         self.cycles(1)
 
-    @rule()
-    def driver_restarts(self):
-        self._start_driver()
+    @rule(hardware_stops=st.booleans())
+    def driver_restarts(self, hardware_stops):
+        self._start_driver(hardware_stops)
         self.cycles(5)
 
     @rule()
@@ -298,16 +355,10 @@ class RtDriverMachine(RuleBasedStateMachine):
         self.checked = len(sent)
 
     def assert_settled(self, r: Sent) -> None:
-        if r.arm_v < STOPPED_VELOCITY:
-            return
-        sent = self.arm.sent
-        k = sent.index(r)
-        resting = r.t
-        while k > 0 and sent[k - 1].p == r.p and sent[k - 1].driver == r.driver:
-            k -= 1
-            resting = sent[k].t
-        assert r.t - resting >= SETTLE_NS - PERIOD_NS, \
-            f"brakes on at {r.arm_v:.4f} rad/s after {(r.t - resting) / 1e6:.0f} ms at rest"
+        """The arm under the stopped velocity when the brakes come on; or the driver has
+        said why not (it did not settle onto its command: a FOLLOWING_ERROR)."""
+        assert r.arm_v < STOPPED_VELOCITY or "still moves" in r.fault, \
+            f"brakes on at {r.arm_v:.4f} rad/s ({r.fault or 'no fault'})"
 
 
 def _within_limits(run: list[list[float]], velocity_only: bool = False) -> None:

@@ -499,3 +499,41 @@ def test_cancels_of_unknown_goals_are_refused_and_kept_nowhere(make_pkg):
     assert (a.goal_id, a.status) == (first.goal_id, m.GoalStatus.CANCELED)
     assert (b.goal_id, b.status) == (second.goal_id, m.GoalStatus.CANCELED)
     assert not r.jtc.cancel(first.goal_id).ok  # it ended
+
+
+class Counting(GenericSystem):
+    """Counts its writes."""
+    writes = 0
+
+    def write(self, time, period):
+        Counting.writes += 1
+        return super().write(time, period)
+
+
+def test_a_controller_that_raises_every_cycle_writes_nothing(make_pkg):
+    """A controller that raises every cycle, braking included: its frozen command, with its
+    velocity feedforward, was written each cycle, and the RT driver chased a stream that did
+    not move (the arm swung +-0.2 rad for ever). Now its hardware is not written (the RT
+    driver's watchdog brakes the arm), and its feedforward is zero."""
+    Counting.writes = 0
+    r = Rig(make_pkg, loader=lambda name: Counting)
+    target = [x + 0.5 for x in r.jtc.actual]
+    assert r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names, positions=target)).accepted
+    r.run(300)
+    assert any(abs(v) > 0.01 for k, v in r.cm.command.items() if k.endswith("/velocity"))
+    r.jtc.update = lambda *a, **k: 1 / 0
+    before = Counting.writes
+    r.run(100)  # no exception here
+    assert Counting.writes == before
+    assert all(v == 0.0 for k, v in r.cm.command.items()
+               if k.endswith(("/velocity", "/acceleration")))
+
+
+def test_a_controller_whose_activation_raises_is_no_crash(make_pkg):
+    """A controller's activation ran outside the loop's guard: its exception left it."""
+    r = Rig(make_pkg)
+    r.jtc.deactivate("a test")
+    r.jtc.activate = lambda state: 1 / 0
+    r.cm.want_active.add("arm_controller")
+    r.run(20)  # no exception here
+    assert not r.jtc.active

@@ -642,3 +642,123 @@ def test_a_command_left_in_the_block_is_stale_on_entering_trajectory(rig):
     r.path = r.path[since:]
     assert max(abs(p - w) for row in r.path for p, w in zip(row, where)) < 1e-3
     assert r.driver.watchdog_holding
+
+
+# --- the hostile review of the fixes above (issue 27) -----------------------------------------
+def with_backend(r, backend, **config):
+    """The rig's driver, started anew over ``backend``."""
+    r.backend = backend
+    r.driver = RtDriver(RtDriverConfig(**config), JOINTS, r.seg, backend)
+    return r
+
+
+class Refusing(Recording):
+    """A backend whose set_compliant fails (BackendError) while ``refuse`` is set."""
+
+    def __init__(self, joints):
+        super().__init__(joints)
+        self.refuse = False
+        self.calls: list[bool] = []
+
+    def set_compliant(self, on):
+        self.calls.append(on)
+        if self.refuse:
+            from plem_runtime.rt.backends import BackendError
+            raise BackendError("the vendor's mode switch timed out")
+        super().set_compliant(on)
+
+
+def test_an_arm_not_confirmed_servoing_is_held_by_the_brakes(rig):
+    """Leaving FREEDRIVE, the backend must confirm it servos again: until it does (the call
+    failed), the arm may still be limp, so every cycle brakes it and asks again. Before,
+    the failure was a communication loss and nothing was written: a limp arm, unbraked."""
+    r = with_backend(rig(), Refusing(JOINTS))
+    r.cycle(5)
+    assert r.backend.calls[:1] == [False]  # a new driver asks first: it may be limp
+    assert r.mode(F) == (True, "")
+    r.cycle(20)
+    assert r.backend.compliant and not r.backend.sent[-1][1]
+    r.backend.refuse = True
+    r.mode(B)
+    n = len(r.backend.sent)
+    r.cycle(50)
+    assert r.driver.modes.fault is FaultCode.BACKEND_ERROR, r.driver.modes.fault_text
+    assert "set_compliant(False)" in r.driver.modes.fault_text
+    assert len(r.backend.sent) >= n + 50 and all(hold for _, hold in r.backend.sent[n:])
+    asked = len(r.backend.calls)
+    r.backend.refuse = False
+    r.cycle(5)
+    assert len(r.backend.calls) == asked + 1 and not r.backend.compliant  # asked until yes
+
+
+def test_a_stream_whose_velocity_contradicts_its_positions_is_refused(rig):
+    """Positions standing still with a velocity feedforward of 0.5 rad/s (a controller's
+    last command re-sent with its feedforward): the limiter chased the velocity and the
+    arm swung +-0.2 rad for ever; now an INVALID_COMMAND, and the arm stays."""
+    from plem_runtime.rt.shm import IF_VELOCITY
+    r = rig()
+    r.cycle(5)
+    assert r.mode(T)[0]
+    where = list(r.backend.p)
+    since = len(r.path)
+    for _ in range(600):
+        r.t += PERIOD_NS
+        r.seq += 1
+        r.client.command.write(r.t, r.seq, IF_POSITION | IF_VELOCITY, home(), [0.5] * 6,
+                               [0.0] * 6, [0.0] * 6)
+        r.client.beat_controller(r.t)
+        r.driver.cycle(r.t, r.t / 1e9)
+        r.path.append(list(r.backend.p))
+    assert r.driver.modes.fault is FaultCode.INVALID_COMMAND, r.driver.modes.fault_text
+    assert "velocities disagree with their positions" in r.driver.modes.fault_text
+    moved = max(abs(p - w) for row in r.path[since:] for p, w in zip(row, where))
+    assert moved < 0.05, moved
+
+
+class Drifting(Recording):
+    """An arm whose encoder reports it moving at 0.05 rad/s, whatever it is commanded."""
+
+    def read_state(self, now):
+        state = super().read_state(now)
+        state.velocity[:] = [0.05] * len(state.velocity)
+        return state
+
+
+def test_an_arm_that_never_settles_is_a_following_error_before_the_brakes(rig):
+    """The brakes go on at rest; an arm (or encoder) still moving SETTLE_NS after its
+    command came to rest got them silently at speed before; now a FOLLOWING_ERROR says
+    why, and the brakes are the stop left."""
+    r = with_backend(rig(), Drifting(JOINTS))
+    r.cycle(150)
+    assert not any(hold for _, hold in r.backend.sent)  # not at rest: no brakes yet
+    r.cycle(200)  # (the stream brakes its seeded 0.05 rad/s first: ~70 ms)
+    assert r.driver.modes.fault is FaultCode.FOLLOWING_ERROR, r.driver.modes.fault_text
+    assert "still moves" in r.driver.modes.fault_text
+    assert r.backend.sent[-1][1]
+
+
+class Flaky(Recording):
+    """A vendor's write_command that raises (not a BackendError) once, when ``defect``."""
+
+    defect = False
+
+    def write_command(self, position, hold):
+        if self.defect:
+            self.defect = False
+            raise RuntimeError("a vendor defect")
+        super().write_command(position, hold)
+
+
+def test_a_write_that_raises_skips_no_step_of_the_stop(rig):
+    """Found by the state machine: the cycle's write raised, and the stop's first step was
+    computed on top of the undelivered command: the arm got two steps at once (3.15 rad/s
+    on a 3.14 rad/s joint). The undelivered command is sent again, then the stop."""
+    r = with_backend(rig(), Flaky(JOINTS))
+    r.mode(T)
+    r.cycle(600, command=moving_fast)
+    start = len(r.backend.sent) - 3
+    r.backend.defect = True
+    r.cycle(1500, command=moving_fast)
+    assert r.driver.modes.fault is FaultCode.INTERNAL_ERROR
+    assert r.backend.sent[-1][1]
+    finite_differences_within_limits(r.backend.sent[start:], moving=True)

@@ -7,6 +7,8 @@ from hypothesis import HealthCheck, settings
 from rt_machine import RtDriverMachine
 
 TestRtDriverMachine = RtDriverMachine.TestCase
+# derandomized: the suite tries the same examples every run (a gate that passes or fails
+# for the code, not for the draw); bench_rt_stateful.py searches with other seeds
 TestRtDriverMachine.settings = settings(
-    max_examples=30, stateful_step_count=25, deadline=None,
+    max_examples=30, stateful_step_count=25, deadline=None, derandomize=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])

@@ -221,3 +221,20 @@ def test_after_the_last_resort_the_stream_never_runs_away():
     # once back inside its envelope, the stream keeps the limits again
     clamp = max(k for k, p in enumerate(sent) if p == lim.hi)
     check(sent[clamp + 1:], sent[clamp], lim)
+
+
+def test_a_target_ruckig_refuses_is_braked_from_not_driven_to():
+    """When ruckig refuses to plan towards a far target (a -101, an input it rejects), the
+    joint went to the raw target, shaped by the bounds alone: fast towards a bound, it
+    reached the position bound's last resort (a hard clamp). Now it brakes, within the
+    limits, and holds."""
+    lim = AxisLimits(-1, 1, 2, 5, 50)
+    f = Limiter([lim], DT)
+    f.reset([0.0])
+    sent = [f.step([0.9])[0] for _ in range(250)]  # on its way at speed
+    assert f.v[0] > 0.5
+    f._plan = lambda *a, **k: None  # ruckig refuses from now on
+    sent += [f.step([1.0])[0] for _ in range(3000)]
+    assert f.counts["position_hard_clamp"] == 0
+    assert max(sent) < 1.0 and abs(f.v[0]) < 1e-6
+    check(sent, 0.0, lim)

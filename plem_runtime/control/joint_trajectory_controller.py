@@ -385,6 +385,14 @@ class JointTrajectoryController:
             self.desired_v, self.desired_a = [0.0] * n, [0.0] * n
         return events
 
+    def hold_command(self, command: dict[str, float]) -> None:
+        """Its command without feedforward: the positions as last commanded, velocity and
+        acceleration zero (on a deactivation or a crash: a position held with a velocity
+        kept in the command makes the RT driver chase a stream that does not move)."""
+        for k in self._vel_keys + self._acc_keys:
+            if k in command:
+                command[k] = 0.0
+
     def _brake(self) -> None:
         self.braking = True
         self._otg_reset()

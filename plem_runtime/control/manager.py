@@ -102,8 +102,13 @@ class HardwareComponent:
 
 
 def _reason(exc: Exception) -> str:
-    """A hardware error's text; another exception (a plugin's defect) says what it was."""
-    return str(exc) if isinstance(exc, HardwareError) else f"{type(exc).__name__}: {exc}"
+    """A hardware error's text; another exception (a plugin's defect) says what it was,
+    even when its text itself raises."""
+    try:
+        text = str(exc)
+    except Exception:
+        text = "(its text could not be formatted)"
+    return text if isinstance(exc, HardwareError) else f"{type(exc).__name__}: {text}"
 
 
 def load_hardware_plugin(name: str):
@@ -227,6 +232,7 @@ class ControllerManager:
         for ctrl in self.controllers.values():
             if ctrl.active and hw in self._hardware_of(ctrl):
                 events += ctrl.deactivate(f"hardware error: {reason}")
+                ctrl.hold_command(self.command)
         hw.fail(reason)
         hw.next_attempt = now + RECOVERY_PERIOD
 
@@ -247,26 +253,28 @@ class ControllerManager:
                 continue
             self.state.update(hw.plugin.state)
         self._apply_switches(events)
+        silenced: set[HardwareComponent] = set()
         for name, ctrl in self.controllers.items():
             hws = self._hardware_of(ctrl)
-            ready = all(hw.state is HardwareState.ACTIVE for hw in hws)
-            if not ctrl.active:
-                if name in self.want_active and ready:
-                    ctrl.activate(self.state)
-                    log.info("controller '%s' active", name)
-                continue
             try:
+                if not ctrl.active:
+                    if name in self.want_active and \
+                            all(hw.state is HardwareState.ACTIVE for hw in hws):
+                        ctrl.activate(self.state)
+                        log.info("controller '%s' active", name)
+                    continue
                 reasons = [hw.plugin.accepting_commands() for hw in hws]
                 accepting = next((r for r in reasons if not r[0]), (True, ""))
                 events += ctrl.update(now, self.state, self.command, accepting)
-            except Exception as exc:  # a defect: never out of the loop (see fail)
-                reason = f"{type(exc).__name__}: {exc}"
-                if reason != self._last_crash.get(name):
-                    log.exception("controller '%s' raised in its cycle", name)
-                self._last_crash[name] = reason
-                events += ctrl.fail(reason)
+            except Exception as exc:  # a defect: never out of the loop
+                events += self._crashed(name, ctrl, exc)
+                # its command this cycle is not one: not written. A controller that
+                # raises every cycle so sends none, and the RT driver's watchdog brakes
+                # the arm within the limits (a frozen command with its velocity
+                # feedforward, re-sent each cycle, swung the arm +-0.2 rad for ever)
+                silenced.update(hws)
         for hw in self.hardware:
-            if hw.state is not HardwareState.ACTIVE:
+            if hw.state is not HardwareState.ACTIVE or hw in silenced:
                 continue
             plugin_cmd = hw.plugin.command
             for key in plugin_cmd:
@@ -278,6 +286,21 @@ class ControllerManager:
                 continue
             if ok is Return.ERROR:
                 self._fail(hw, "write returned ERROR", events, now)
+        return events
+
+    def _crashed(self, name: str, ctrl: JointTrajectoryController, exc: Exception
+                 ) -> list[Event]:
+        """A controller's cycle raised: its goal ends ABORTED with the reason and it brakes
+        (``fail``), its feedforward is zeroed; logged once per reason. Never raises."""
+        reason = _reason(exc)
+        if reason != self._last_crash.get(name):
+            log.error("controller '%s' raised in its cycle", name, exc_info=exc)
+        self._last_crash[name] = reason
+        try:
+            events = ctrl.fail(reason)
+        except Exception:
+            events = []
+        ctrl.hold_command(self.command)
         return events
 
     # switching (other threads ask, the loop applies) --------------------------------------
@@ -325,6 +348,7 @@ class ControllerManager:
                     self.want_active.discard(name)
                     if self.controllers[name].active:
                         events += self.controllers[name].deactivate("deactivated by a switch")
+                        self.controllers[name].hold_command(self.command)
                         log.info("controller '%s' inactive", name)
             for name in sw.activate:
                 if name in self.controllers and name not in blocked:

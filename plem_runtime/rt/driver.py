@@ -68,6 +68,18 @@ RESUME_GAP = 0.02
 SETTLE_NS = 200_000_000
 #: The furthest (rad) a continuous joint's command may lie ahead of the stream: 16 turns.
 MAX_AHEAD = 100.0
+#: rad/s a command's velocity may differ from its positions' rate, for FF_COMMANDS on end.
+FF_TOLERANCE = 0.2
+FF_COMMANDS = 20
+
+
+def describe(exc: BaseException) -> str:
+    """``Type: text`` of an exception, even one whose text itself raises."""
+    try:
+        text = str(exc)
+    except Exception:
+        text = "(its text could not be formatted)"
+    return f"{type(exc).__name__}: {text}"
 
 
 @dataclass
@@ -108,6 +120,10 @@ class RtDriver:
         self._from_arm = True
         self._seeded = False  # the limiter and output have met the measured state once
         self._rest_since = 0  # when the command came to rest (ns), 0: it moves
+        self._held = False  # the last command written had the brakes on
+        #: the command this cycle computed, while its write is in progress (cycle, out,
+        #: hold): a write that raises leaves it undelivered, and the stop goes on from it
+        self._unsent: tuple[int, list[float], bool] | None = None
         self.cycle_count = 0
         self.watchdog_holding = False
         self.watchdog_trips = 0
@@ -117,6 +133,7 @@ class RtDriver:
         self.rejected_nonfinite = 0
         self.rejected_unplannable = 0  # commands the limiter could not plan towards
         self._plan_failing_since = 0  # since when ruckig has failed every step (ns)
+        self._ff_mismatch = 0  # commands on end whose velocity disagrees with their positions
         self._unbounded = [i for i, j in enumerate(joints)
                            if j.min_position is None or j.max_position is None]
         self.stall_resumes = 0  # stalls after which the stream restarted from the arm
@@ -138,7 +155,10 @@ class RtDriver:
         self._follow_ns = int(config.following_error_ms * 1e6)
         self.changed = threading.Event()  # set when mode/fault/acceptance changes
         self._set_compliant = getattr(backend, "set_compliant", None)
-        self._compliant = False
+        #: what the backend confirmed last: True (compliant), False (servoing), None (not
+        #: known: at the start, after a failed call or a communication loss). Until it
+        #: confirms False outside FREEDRIVE the arm may be limp: the brakes hold it.
+        self._compliant: bool | None = None if self._set_compliant is not None else False
 
     # faults ---------------------------------------------------------------------------------
     def _fault(self, code: FaultCode, text: str) -> None:
@@ -175,25 +195,36 @@ class RtDriver:
             else:
                 self._follow_since[i] = 0
 
-    def _compliance(self, on: bool) -> None:
-        """Tell the backend to let go (FREEDRIVE) or to servo again. A backend that fails
-        to is a COMMUNICATION_LOSS fault: FREEDRIVE ends, and the arm is braked."""
-        self._compliant = on
+    def _compliance(self, on: bool) -> bool:
+        """Make the backend let go (FREEDRIVE) or servo again, until it confirms: the call
+        is repeated every cycle that it has not (it failed, communication was lost, the
+        driver is new). Returns whether the backend is known to be as wanted. A failure is
+        a BACKEND_ERROR fault (FREEDRIVE ends)."""
+        if self._compliant is on:
+            return True
         if self._set_compliant is None or not self._comm_ok:
-            return
+            return False
         try:
             self._set_compliant(on)
-        except BackendError as exc:
-            self._fault(FaultCode.COMMUNICATION_LOSS, f"set_compliant({on}): {exc}")
-            self._comm_ok = False
+        except Exception as exc:
+            self._compliant = None
+            self._fault(FaultCode.BACKEND_ERROR, f"set_compliant({on}) failed: {describe(exc)}")
+            return False
+        self._compliant = on
+        return True
 
     def _seed(self) -> None:
-        """Start the stream at rest where the arm is: at the first read, after a
-        communication loss, and whenever the brakes come off or FREEDRIVE ends (so that no
-        mode entry, on a fresh, restarted or hand-moved arm, moves it)."""
+        """Start the stream where the arm is, in position and velocity: at the first read,
+        after a communication loss, and whenever the brakes come off or FREEDRIVE ends (so
+        that no mode entry, on a fresh, restarted or hand-moved arm, moves it). An arm still
+        moving (a driver restarted mid-move, the end of a communication loss) is braked from
+        its own motion within the limits, never stopped dead by a stream at rest."""
         self.limiter.reset(self.measured)
+        if any(abs(v) >= STOPPED_VELOCITY for v in self.velocity):
+            self.limiter.resume_from(self.measured, self.velocity)
         self.output = list(self.measured)
         self._follow_since = [0] * len(self.joints)
+        self._rest_since = 0
         self._seeded = True
 
     # mode requests (from other threads) -------------------------------------------------------
@@ -271,8 +302,16 @@ class RtDriver:
         except BackendError as exc:
             if self._comm_ok:
                 self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
-            self._comm_ok = False
+            self._lost()
         return self._comm_ok
+
+    def _lost(self) -> None:
+        """Communication with the backend is lost: what it was told (compliant or not, the
+        brakes) is no longer known; the first cycle it answers again says it anew."""
+        self._comm_ok = False
+        self._held = False
+        if self._set_compliant is not None:
+            self._compliant = None
 
     def _write_state(self, now_ns: int, wall: float, flags: int) -> None:
         seg = self.segment
@@ -290,25 +329,45 @@ class RtDriver:
 
     def _crashed(self, exc: Exception) -> None:
         """The cycle raised: FAULT, then a category-1 stop (the limiter brakes within the
-        limits, then the brakes go on); if braking itself raises, the brakes at once (a
-        category-0 stop: the only one left that does not depend on the code that failed)."""
-        if self.modes.mode is not RobotMode.FAULT:
-            log.exception("the RT cycle raised; faulting and braking")
-        self._fault(FaultCode.INTERNAL_ERROR, f"the RT cycle raised {type(exc).__name__}: "
-                                              f"{exc}")
+        limits, from where the arm is when the stream was not driving it: FREEDRIVE, the
+        brakes on; then the brakes go on); if braking itself raises, or the backend may be
+        compliant, the brakes at once (a category-0 stop: the only one left that does not
+        depend on the code that failed). Never raises."""
+        out, hold = self.output, True
         try:
-            out = self.limiter.step_stop()
-            hold = self.limiter.at_rest
+            if self.modes.mode is not RobotMode.FAULT:
+                log.error("the RT cycle raised; faulting and braking", exc_info=exc)
+            self._fault(FaultCode.INTERNAL_ERROR, f"the RT cycle raised {describe(exc)}")
+            unsent, self._unsent = self._unsent, None
+            if not self._compliance(False):
+                pass  # the arm may be limp: the brakes
+            elif unsent is not None and unsent[0] == self.cycle_count:
+                # the write of this cycle's command raised: the stream already stands at
+                # it, so it is sent again (one more step would skip one: twice the
+                # velocity), and the stop goes on from it next cycle
+                out, hold = unsent[1], unsent[2]
+            else:
+                if self._from_arm:
+                    self._seed()
+                out = self.limiter.step_stop()
+                # at rest, the brakes once the arm has settled (the velocity of the last
+                # good read)
+                hold = self.limiter.at_rest and (self._held or self._settled(self._now_ns))
         except Exception:
             out, hold = self.output, True
-        self.output = out
-        self._from_arm = hold
         try:
+            self.output = out
+            self._from_arm = hold
             self.backend.write_command(out, hold)
+            self._held = hold
         except Exception as exc2:  # the hardware's own stop takes over
-            if self._comm_ok:
-                self._fault(FaultCode.COMMUNICATION_LOSS, f"write_command: {exc2}")
-            self._comm_ok = False
+            try:
+                if self._comm_ok:
+                    self._fault(FaultCode.COMMUNICATION_LOSS, f"write_command: "
+                                                              f"{describe(exc2)}")
+                self._lost()
+            except Exception:
+                pass
 
     def _cycle(self, now_ns: int, wall: float) -> None:
         self.cycle_count += 1
@@ -332,12 +391,16 @@ class RtDriver:
         self._write_state(now_ns, wall, flags)
         self._apply_requests()
         mode = self.modes.mode
-        if (mode is RobotMode.FREEDRIVE) is not self._compliant:
-            self._compliance(mode is RobotMode.FREEDRIVE)
-        if mode is RobotMode.FREEDRIVE:
+        freedrive = mode is RobotMode.FREEDRIVE
+        if not self._compliance(freedrive) and not freedrive:
+            # the arm may still be limp (the backend has not confirmed it servos): only the
+            # brakes hold it
+            out, hold = list(self.measured), True
+            self._from_arm = True
+        elif freedrive:
             # a compliant arm moved by hand: the command is the arm, never a stale target
             if not self._from_arm:
-                self.limiter.reset(self.measured)
+                self.limiter.reset(self.measured)  # (the stopped check reads the limiter)
             out, hold = list(self.measured), False
             self._from_arm = True
         else:
@@ -348,18 +411,21 @@ class RtDriver:
                 out, hold = self._trajectory(now_ns), False
                 self._plan_failures(now_ns)
             elif self.limiter.at_rest:  # BRAKED, FAULT, ESTOP at rest: brakes on, settled
-                out, hold = self.output, self._settled(now_ns)
+                out, hold = self.output, self._held or self._settled(now_ns)
             else:  # BRAKED while still moving, FAULT, ESTOP: brake to rest, then hold
                 self._rest_since = 0
                 out, hold = self.limiter.step_stop(), False
             self._from_arm = hold
         self.output = out
         if self._comm_ok:
+            self._unsent = (self.cycle_count, out, hold)
             try:
                 self.backend.write_command(out, hold)
+                self._held = hold
             except BackendError as exc:
                 self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
-                self._comm_ok = False
+                self._lost()
+            self._unsent = None
 
     def stop_cycle(self, now_ns: int, wall: float) -> bool:
         """One cycle of a requested stop (SIGTERM, SIGINT, the parent gone): whatever the
@@ -370,9 +436,12 @@ class RtDriver:
         try:
             return self._stop_cycle(now_ns, wall)
         except Exception as exc:
-            log.exception("the RT stop cycle raised; brakes on")
-            self._fault(FaultCode.INTERNAL_ERROR, f"the RT stop cycle raised "
-                                                  f"{type(exc).__name__}: {exc}")
+            try:
+                log.error("the RT stop cycle raised; brakes on", exc_info=exc)
+                self._fault(FaultCode.INTERNAL_ERROR, f"the RT stop cycle raised "
+                                                      f"{describe(exc)}")
+            except Exception:
+                pass
             return True
 
     def _stop_cycle(self, now_ns: int, wall: float) -> bool:
@@ -380,6 +449,11 @@ class RtDriver:
         if not self._read_backend(now_ns):
             return True  # nothing to brake with: the hardware's own stop takes over
         self._write_state(now_ns, wall, FLAG_WATCHDOG if self.watchdog_holding else 0)
+        if not self._compliance(False):
+            return True  # the arm may be limp: the brakes, now
+        if self._from_arm:
+            self._seed()  # FREEDRIVE at the stop: from where the hand left the arm
+            self._from_arm = False
         if self.limiter.at_rest:
             if self._settled(now_ns):
                 return True
@@ -392,20 +466,28 @@ class RtDriver:
             self.backend.write_command(out, False)
         except BackendError as exc:
             self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
-            self._comm_ok = False
+            self._lost()
             return True
         return False
 
     def _settled(self, now_ns: int) -> bool:
         """With the command at rest: may the brakes go on? Once the arm, too, is under
-        STOPPED_VELOCITY, or SETTLE_NS after the command came to rest (a noisy or stuck
-        encoder cannot keep the brakes off). The servo lags its command: at the cycle the
-        command reached rest, the simulated arm still moved at 0.014 rad/s."""
+        STOPPED_VELOCITY (the servo lags its command: at the cycle the command reached rest,
+        the simulated arm still moved at 0.014 rad/s). An arm that has not settled SETTLE_NS
+        after its command came to rest does not follow it (or its encoder is noisy): a
+        FOLLOWING_ERROR fault, and the brakes, the one stop left."""
+        if all(abs(v) < STOPPED_VELOCITY for v in self.velocity):
+            return True
         if not self._rest_since:
             self._rest_since = now_ns
-        if now_ns - self._rest_since >= SETTLE_NS:
-            return True
-        return all(abs(v) < STOPPED_VELOCITY for v in self.velocity)
+        if now_ns - self._rest_since < SETTLE_NS:
+            return False
+        fastest = max(range(len(self.joints)), key=lambda i: abs(self.velocity[i]))
+        self._fault(FaultCode.FOLLOWING_ERROR,
+                    f"{self.joints[fastest].name} still moves at "
+                    f"{self.velocity[fastest]:+.3f} rad/s {SETTLE_NS / 1e6:.0f} ms after its "
+                    "command came to rest; brakes on")
+        return True
 
     def stop_time_bound(self) -> float:
         """Seconds a category-1 stop can take from any state the limits allow (with
@@ -547,10 +629,30 @@ class RtDriver:
                 self._cmd_rate = [(p - q) / dt for p, q in zip(cmd.position, last[1])]
                 self._cmd_jerk = [(a - b) / dt for a, b in zip(cmd.acceleration, last[2])] \
                     if cmd.interfaces & IF_ACCELERATION else [0.0] * n
+                if cmd.interfaces & IF_VELOCITY:
+                    self._check_feedforward(cmd, last[3])
             else:
                 self._cmd_rate = [0.0] * n
                 self._cmd_jerk = [0.0] * n
-        self._cmd_last = (cmd.stamp_ns, cmd.position, cmd.acceleration)
+        self._cmd_last = (cmd.stamp_ns, cmd.position, cmd.acceleration, cmd.velocity)
+
+    def _check_feedforward(self, cmd: CommandSample, last_velocity) -> None:
+        """A command's velocity must be what its positions do: between two commands they
+        move at about the mean of the two velocities. A stream whose positions stand still
+        while its velocity says otherwise (a controller's last command re-sent with its
+        feedforward) made the limiter chase it: the arm swung +-0.2 rad, for ever. For
+        FF_COMMANDS commands on end: INVALID_COMMAND."""
+        worst = 0.0
+        for r, v, w in zip(self._cmd_rate, cmd.velocity, last_velocity):
+            worst = max(worst, abs(r - (v + w) / 2))
+        if worst <= FF_TOLERANCE:
+            self._ff_mismatch = 0
+            return
+        self._ff_mismatch += 1
+        if self._ff_mismatch >= FF_COMMANDS:
+            self._fault(FaultCode.INVALID_COMMAND,
+                        f"the commands' velocities disagree with their positions by up to "
+                        f"{worst:.3f} rad/s for {FF_COMMANDS} commands; not followed")
 
     def safety_counts(self) -> dict[str, int]:
         counts = dict(self.limiter.counts)

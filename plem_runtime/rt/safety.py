@@ -403,7 +403,9 @@ class Limiter:
         if far:
             planned = self._plan(ts, tvs, tas)
             for i in far:
-                goals[i] = planned[i] if planned is not None else ts[i]
+                # ruckig refused: brake (the raw target, steered to by the bounds alone,
+                # drove a joint into the position bound's last resort)
+                goals[i] = planned[i] if planned is not None else self._brake_goal(i)
         else:
             self._rk_state = None
         out = self._emit(goals, count=True, targets=ts, why=why, planned=far)
@@ -465,15 +467,17 @@ class Limiter:
             return self._emit(list(self.p), count=False)
         planned = self._plan(self.p, [0.0] * n, [0.0] * n, velocity_interface=True)
         if planned is None:  # ruckig refused: a jerk-aware braking law instead
-            dt = self.dt
-            planned = []
-            for i, lim in enumerate(self.limits):
-                v = self.v[i]
-                a_des = -v / dt if abs(v) < lim.j * dt * dt else \
-                    -math.copysign(math.sqrt(2 * lim.j * abs(v)), v)
-                planned.append(self.p[i] + (v + a_des * dt) * dt)
+            planned = [self._brake_goal(i) for i in range(n)]
         # braking is not the clamp of a command: not counted
         return self._emit(planned, count=False)
+
+    def _brake_goal(self, i: int) -> float:
+        """Joint i's next position under a jerk-aware braking law (without ruckig; the
+        bounds then shape it like any goal)."""
+        lim, v, dt = self.limits[i], self.v[i], self.dt
+        a_des = -v / dt if abs(v) < lim.j * dt * dt else \
+            -math.copysign(math.sqrt(2 * lim.j * abs(v)), v)
+        return self.p[i] + (v + a_des * dt) * dt
 
     def release(self) -> None:
         """Drop the ruckig objects (at shutdown, before the interpreter exits: nanobind
