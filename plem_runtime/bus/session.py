@@ -14,10 +14,22 @@ Facts measured with zenoh-python 1.10 that shape these defaults:
 ``Bus`` wraps a session with typed helpers: every put declares its encoding, and every
 queryable decodes its request into the declared msgspec type and replies with a typed error
 when it cannot.
+
+Queryables never run their handlers on Zenoh's threads, and no queryable can take another's
+turn: each has a :class:`Lane` of its own (its workers and a bounded queue). zenoh-python 1.10
+calls each declared callback from one Python thread of its own, one query after another,
+from an unbounded channel. Handlers used to run there (a slow one held every later query of
+its key, and the channel grew without bound) or, "threaded", in one pool of four that every
+threaded key shared (four IK calls with a huge timeout left no worker for a plan or an
+execute). Now the callback only hands the query to its lane, or refuses it at once with a
+"busy" error reply when the lane is full. So a flood of slow reads costs its senders answers,
+never a command its turn: a command key (``role="command"``: set_mode, cancel, a goal) has a
+lane that only its own callers fill.
 """
 
 from __future__ import annotations
 
+import collections
 import functools
 import json
 import logging
@@ -134,6 +146,108 @@ def open_session(mode: str = "client", *, listen: Iterable[str] = (),
 #: A queryable handler returns this to stay silent (another process answers the key).
 NO_REPLY = object()
 
+#: Requests a lane holds waiting beyond those it runs; one more is refused as busy.
+DEFAULT_BACKLOG = 16
+#: Workers of a ``threaded`` queryable's lane: the handler may be long (executing a motion,
+#: an inference), and four of them ran at once in the pool all threaded handlers shared.
+THREADED_WORKERS = 4
+#: s that closing a bus waits for the handlers still running (each stops on its own
+#: node's stop event) before it closes the session anyway.
+CLOSE_WAIT = 3.0
+
+
+def _normal_priority() -> None:
+    """SCHED_OTHER for the calling thread: a lane's worker never inherits the real-time
+    policy of a loop thread (the RT driver's FIFO 80, the controller manager's 50)."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
+class Lane:
+    """Where the handlers of one queryable run: ``workers`` threads of its own (started on
+    first use) and at most ``backlog`` requests waiting for them, first come first served.
+
+    :meth:`offer` never blocks and never runs the job: it queues it, or calls ``refuse``
+    with the reason at once (the lane is full, or closing). :meth:`close` refuses the jobs
+    still waiting and waits, bounded, for those running."""
+
+    def __init__(self, name: str, workers: int = 1, backlog: int = DEFAULT_BACKLOG) -> None:
+        if workers < 1 or backlog < 0:
+            raise ValueError(f"lane {name}: workers >= 1 and backlog >= 0, got {workers}, "
+                             f"{backlog}")
+        self.name, self.workers, self.backlog = name, workers, backlog
+        self._waiting: collections.deque = collections.deque()
+        self._running = 0
+        self._threads: list[threading.Thread] = []
+        self._cond = threading.Condition()
+        self._closed = False
+
+    def offer(self, job: Callable[[], None], refuse: Callable[[str], None]) -> bool:
+        """Queue ``job``; True when queued. Otherwise ``refuse(reason)`` was called."""
+        with self._cond:
+            if self._closed:
+                reason = f"stopping: {self.name} takes no more requests"
+            elif self._running + len(self._waiting) >= self.workers + self.backlog:
+                reason = (f"busy: {self.name} runs {self._running} request(s) and "
+                          f"{len(self._waiting)} wait, its most; try again later")
+            else:
+                self._waiting.append((job, refuse))
+                idle = len(self._threads) - self._running
+                if idle < len(self._waiting) and len(self._threads) < self.workers:
+                    worker = threading.Thread(target=self._work, daemon=True,
+                                              name=f"lane {self.name}")
+                    self._threads.append(worker)
+                    worker.start()
+                self._cond.notify()
+                return True
+        refuse(reason)
+        return False
+
+    def _work(self) -> None:
+        _normal_priority()
+        while True:
+            with self._cond:
+                while not self._waiting and not self._closed:
+                    self._cond.wait()
+                if not self._waiting:
+                    return
+                job = self._waiting.popleft()[0]
+                self._running += 1
+            try:
+                job()
+            except Exception:
+                log.exception("lane %s: a job failed", self.name)
+            finally:
+                # a query is answered for good (zenoh's final reply) only once the last
+                # reference to it goes: a finished job must not wait here with it
+                job = None
+                with self._cond:
+                    self._running -= 1
+                    self._cond.notify_all()
+
+    def close(self, timeout: float = CLOSE_WAIT) -> bool:
+        """Refuse what waits, then wait up to ``timeout`` for what runs; True when nothing
+        runs any more."""
+        with self._cond:
+            self._closed = True
+            waiting = list(self._waiting)
+            self._waiting.clear()
+            self._cond.notify_all()
+        for _, refuse in waiting:
+            try:
+                refuse(f"stopping: {self.name} was closed before this request ran")
+            except Exception:
+                pass
+        deadline = time.monotonic() + timeout
+        for worker in self._threads:
+            if worker is not threading.current_thread():
+                worker.join(max(0.0, deadline - time.monotonic()))
+        with self._cond:
+            return self._running == 0
+
 
 class Bus:
     """A session plus typed publish/query helpers for one robot."""
@@ -144,7 +258,7 @@ class Bus:
         self._publishers: dict[str, Any] = {}
         self._declared: list[Any] = []
         self._lock = threading.Lock()
-        self._executor = None
+        self._lanes: list[Lane] = []
 
     @classmethod
     def open(cls, robot: str, *, connect: Iterable[str] = (), listen: Iterable[str] = (),
@@ -202,24 +316,35 @@ class Bus:
 
     # queryables ----------------------------------------------------------------------------
     def serve(self, spec: KeySpec, handler: Callable[..., Any], *, with_key: bool = False,
-              threaded: bool = False, **fields: str):
+              threaded: bool = False, workers: int | None = None,
+              backlog: int = DEFAULT_BACKLOG, **fields: str):
         """Declare a queryable for ``spec``: ``handler(request) -> reply`` (with ``with_key``,
         ``handler(request, key)`` where key is the queried key expression, for wildcard
         fields such as ``goal_id="*"``). A request that does not decode gets an error reply
         naming the problem; handler exceptions too. A None reply sends an error "not found";
         :data:`NO_REPLY` sends nothing (several processes serve the key, each its own part).
-        With ``threaded``, the handler runs in a worker thread (for long calls such as
-        executing a motion), so Zenoh's own threads are never held up."""
+
+        The handler runs in the queryable's own :class:`Lane`: ``workers`` threads (1, or
+        :data:`THREADED_WORKERS` with ``threaded``, for long calls such as executing a
+        motion) and ``backlog`` requests waiting; one more gets a "busy" error reply at
+        once. Zenoh's own threads never run a handler."""
         import zenoh
 
         k = self.key(spec, **fields)
         enc = zenoh.Encoding(spec.encoding)
+        lane = Lane(k, workers or (THREADED_WORKERS if threaded else 1), backlog)
+        with self._lock:
+            self._lanes.append(lane)
 
         def on_query(query) -> None:
-            if threaded:
-                self._pool().submit(handle, query)
-            else:
-                handle(query)
+            lane.offer(lambda: handle(query), lambda reason: refuse(query, reason))
+
+        def refuse(query, reason: str) -> None:
+            try:
+                query.reply_err(m.encode(m.Ack(ok=False, reason=reason)),
+                                encoding=zenoh.Encoding(m.JSON))
+            except Exception as exc:  # the session closed under it: nobody to tell
+                log.debug("could not refuse a query on %s: %s", k, exc)
 
         def handle(query) -> None:
             try:
@@ -228,8 +353,7 @@ class Bus:
                 request = m.decode(raw or b"{}", spec.message, spec.encoding) \
                     if spec.message is not None else None
             except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-                query.reply_err(m.encode(m.Ack(ok=False, reason=f"bad request: {exc}")),
-                                encoding=zenoh.Encoding(m.JSON))
+                refuse(query, f"bad request: {exc}")
                 return
             try:
                 reply = handler(request, str(query.key_expr)) if with_key else handler(request)
@@ -237,14 +361,12 @@ class Bus:
                     m.encode(reply, spec.encoding)
             except Exception as exc:  # the node stays up; the caller gets the reason
                 log.exception("handler for %s failed", k)
-                query.reply_err(m.encode(m.Ack(ok=False, reason=f"{type(exc).__name__}: {exc}")),
-                                encoding=zenoh.Encoding(m.JSON))
+                refuse(query, f"{type(exc).__name__}: {exc}")
                 return
             if reply is NO_REPLY:
                 return  # not ours to answer: another queryable on the key will
             if payload is None:
-                query.reply_err(m.encode(m.Ack(ok=False, reason="not found")),
-                                encoding=zenoh.Encoding(m.JSON))
+                refuse(query, "not found")
                 return
             query.reply(str(query.key_expr) if with_key else k, payload, encoding=enc)
 
@@ -252,14 +374,17 @@ class Bus:
         self._declared.append(q)
         return q
 
-    def _pool(self):
+    def stop_serving(self, timeout: float = CLOSE_WAIT) -> None:
+        """Every queryable refuses new requests and those waiting ("stopping"); waits up to
+        ``timeout`` in all for the handlers still running (a node's handlers end on its
+        stop event). Named when some still run: the session closes under them."""
         with self._lock:
-            if self._executor is None:
-                from concurrent.futures import ThreadPoolExecutor
-
-                self._executor = ThreadPoolExecutor(max_workers=4,
-                                                    thread_name_prefix="bus-worker")
-            return self._executor
+            lanes, self._lanes = self._lanes, []
+        deadline = time.monotonic() + timeout
+        stuck = [lane.name for lane in lanes
+                 if not lane.close(max(0.0, deadline - time.monotonic()))]
+        if stuck:
+            log.warning("handlers still running after %g s: %s", timeout, ", ".join(stuck))
 
     def request(self, spec: KeySpec, req: Any, *, timeout: float = 5.0, **fields: str):
         """``get`` a queryable with a typed request; returns the typed reply. Raises
@@ -299,9 +424,7 @@ class Bus:
             handler.flush()
             handler.close()
             self._log_handler = None
-        if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
-            self._executor = None
+        self.stop_serving()
         for obj in [*self._publishers.values(), *reversed(self._declared)]:
             try:
                 obj.undeclare()
