@@ -6,6 +6,13 @@
 It reads the URDF, the SRDF and kinematics.yaml named in the plan, and serves plan, execute,
 ik, fk and named_states over Zenoh (plem_runtime.bus.keys). Execution goes through the
 controller manager with the client API; the current state comes from joint_states.
+
+Each key has a lane of its own (plem_runtime.bus.session.Lane), so that nobody's slow work
+holds up anybody else's: IK and plans (CPU work, capped in time by motion.planning) one
+worker each and a short queue, refusing more as busy; execute its own two workers, so an
+execute never waits behind an IK or a plan. On stop, IK and plans in flight are abandoned
+(the planner's stop event), and an execute cancels the goal it started, as move_group's
+trajectory execution manager stops its trajectory when it goes down.
 """
 
 from __future__ import annotations
@@ -29,9 +36,19 @@ from plem_runtime.description.srdf import SrdfError, parse_srdf
 from plem_runtime.description.urdf_model import UrdfError, parse_urdf
 
 NAME = "planner"
+#: IK and plan calls waiting for the one worker of their lane; more are refused as busy.
+#: Four capped IK calls wait at most 4 s, inside the client's 10 s; four plans of a
+#: median 10 ms wait a fraction of a second.
+SLOW_BACKLOG = 4
+#: executes run at once (a second one preempts the first at the controller, as a second
+#: goal does), and wait beyond those
+EXECUTE_WORKERS, EXECUTE_BACKLOG = 2, 2
+#: s an execute waits, beyond the trajectory's duration, for the controller's result
+RESULT_MARGIN = 30.0
 
 
-def load_planner(plan) -> Planner:
+def load_planner(plan, stop=None) -> Planner:
+    """The planner of ``plan``'s robot; ``stop`` (a threading.Event) abandons its work."""
     if not plan.srdf_file:
         raise ComponentError("The planner needs an SRDF", what="An SRDF in the launch plan",
                              why="The plan names none", how="Add srdf/*.srdf to the package")
@@ -61,12 +78,12 @@ def load_planner(plan) -> Planner:
         logging.getLogger("plem.planner").info(
             "collision meshes: %d capsule(s) from %s in %.2f s", len(meshes), source,
             time.monotonic() - started)
-    return Planner(model, srdf, plan.joints, kinematics, meshes, problems)
+    return Planner(model, srdf, plan.joints, kinematics, meshes, problems, stop)
 
 
 def work(ctx: NodeContext) -> int:
     plan, log = ctx.plan, ctx.log
-    planner = load_planner(plan)
+    planner = load_planner(plan, ctx.stop)
     for warning in planner.warnings:
         log.warning(warning)
     with Bus.for_plan(plan, NAME) as bus:
@@ -100,7 +117,7 @@ def work(ctx: NodeContext) -> int:
             """Wait (bounded) for the arm to come to rest: a plan starts where the arm is,
             and the controller refuses one that does not start there."""
             deadline = time.monotonic() + timeout
-            while time.monotonic() < deadline:
+            while time.monotonic() < deadline and not ctx.stop.is_set():
                 try:
                     js = client.joint_state(timeout=1.0, newer_than=time.time() - 0.05)
                 except ZenohError:
@@ -122,7 +139,13 @@ def work(ctx: NodeContext) -> int:
                                    reason=f"controller '{req.controller}' refused the plan: "
                                           f"{goal.reason}", joint_names=reply.joint_names,
                                    points=reply.points, duration=reply.duration)
-            result = goal.result(timeout=reply.duration + 30.0)
+            result = wait_result(goal, reply.duration + RESULT_MARGIN)
+            if isinstance(result, str):
+                return m.PlanReply(ok=False, error_code="PREEMPTED",
+                                   reason=f"the planner is stopping: goal {goal.goal_id} "
+                                          f"{result}", joint_names=reply.joint_names,
+                                   points=reply.points, duration=reply.duration,
+                                   goal_id=goal.goal_id)
             ok = result.status is m.GoalStatus.SUCCEEDED
             log.info("executed goal %s: %s", goal.goal_id, result.status.value)
             return m.PlanReply(
@@ -131,16 +154,39 @@ def work(ctx: NodeContext) -> int:
                 joint_names=reply.joint_names, points=reply.points, duration=reply.duration,
                 planning_time=reply.planning_time, goal_id=goal.goal_id, result=result)
 
+        def wait_result(goal, timeout: float) -> m.TrajectoryResult | str:
+            """The goal's result. When the planner stops first, it cancels the goal (the
+            controller brakes within the limits and holds) and says how that went."""
+            deadline = time.monotonic() + timeout
+            while not ctx.stop.is_set():
+                if time.monotonic() >= deadline:
+                    raise TimeoutError(f"goal {goal.goal_id} gave no result within "
+                                       f"{timeout:g} s")
+                try:
+                    return goal.result(timeout=0.5)
+                except TimeoutError:
+                    continue
+            try:
+                ack = goal.cancel(timeout=1.0)
+            except ZenohError as exc:
+                ack = m.Ack(ok=False, reason=exc.why)
+            if not ack.ok:
+                log.warning("could not cancel goal %s on stopping: %s", goal.goal_id,
+                            ack.reason)
+            return "cancelled" if ack.ok else f"not cancelled ({ack.reason})"
+
         def on_ik(req: m.IkRequest) -> m.IkReply:
             t0 = time.perf_counter()
             try:
+                _, note = planner.ik_timeout(req.group, req.timeout)
                 q = planner.ik(req.group, req.pose.position, req.pose.orientation,
                                req.seed or current(), timeout=req.timeout,
                                avoid_collisions=req.avoid_collisions)
             except PlanError as exc:
                 return m.IkReply(ok=False, error_code=exc.code, reason=exc.reason,
                                  solve_time=time.perf_counter() - t0)
-            return m.IkReply(ok=True, positions=q, solve_time=time.perf_counter() - t0)
+            return m.IkReply(ok=True, reason=note, positions=q,
+                             solve_time=time.perf_counter() - t0)
 
         def on_fk(req: m.FkRequest) -> m.FkReply:
             try:
@@ -151,9 +197,9 @@ def work(ctx: NodeContext) -> int:
             return m.FkReply(ok=True, frame=g.chain.base, link=g.chain.tip, position=pos,
                              orientation=quat)
 
-        bus.serve(keys.PLAN, on_plan, threaded=True)
-        bus.serve(keys.EXECUTE, on_execute, threaded=True)
-        bus.serve(keys.IK, on_ik, threaded=True)
+        bus.serve(keys.PLAN, on_plan, backlog=SLOW_BACKLOG)
+        bus.serve(keys.EXECUTE, on_execute, workers=EXECUTE_WORKERS, backlog=EXECUTE_BACKLOG)
+        bus.serve(keys.IK, on_ik, backlog=SLOW_BACKLOG)
         bus.serve(keys.FK, on_fk)
         bus.serve(keys.NAMED_STATES, lambda req: m.NamedStatesReply(
             groups=planner.named_states()))
@@ -162,6 +208,7 @@ def work(ctx: NodeContext) -> int:
             f"{g.name} ({len(g.joints)} joints)" for g in planner.groups.values()))
         ctx.stop.wait()
         token.undeclare()
+        bus.stop_serving()  # what runs sees ctx.stop: IK and plans end, executes cancel
         client.close()
     log.info("planner stopped")
     return 0

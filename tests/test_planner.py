@@ -1,6 +1,7 @@
 """The planner in process: goals, failures, collision, time parameterisation within the
-limits (property-tested), and solver plugin errors."""
+limits (property-tested), solver plugin errors, and the caps on the times a caller gives."""
 
+import math
 
 import numpy as np
 import pytest
@@ -13,7 +14,15 @@ from plem_runtime.description.loader import load
 from plem_runtime.errors import ComponentError
 from plem_runtime.description.kinematics_config import GroupKinematics, KinematicsConfig
 from plem_runtime.launch.description_to_plan import joints_from
-from plem_runtime.motion.planning import LIMIT_MARGIN, PlanError, Planner
+from plem_runtime.motion.kinematics import NumericalIK
+from plem_runtime.motion.planning import (
+    DEFAULT_PLANNING_TIME,
+    IK_TIMEOUT_CAP,
+    LIMIT_MARGIN,
+    PLANNING_TIME_CAP,
+    PlanError,
+    Planner,
+)
 
 
 @pytest.fixture(scope="module")
@@ -259,3 +268,124 @@ def test_a_group_that_is_not_a_serial_chain_says_why(make_pkg):
     report = inspect(str(pkg))
     f = next(f for f in report.findings if f.code == "PLEM507")
     assert report.ok and "leaves out joint 'joint1'" in f.why and f.line
+
+
+# --- caps and the stop event (issue 27.4) ----------------------------------------------------
+UNREACHABLE = [4.0, 0.0, 0.0]  # m: the arm reaches about 1 m
+
+
+def in_thread(call):
+    """Run ``call`` in a daemon thread; (thread, outcomes). An outcome is the return value
+    or the exception raised."""
+    import threading
+
+    outcomes: list = []
+
+    def run():
+        try:
+            outcomes.append(call())
+        except Exception as exc:
+            outcomes.append(exc)
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread, outcomes
+
+
+@pytest.mark.parametrize("asked,seconds,capped", [
+    (None, 0.05, False), (0, 0.05, False), (0.5, 0.5, False), (1e6, IK_TIMEOUT_CAP, True),
+    (math.inf, IK_TIMEOUT_CAP, True)])
+def test_an_ik_timeout_is_the_default_or_capped(setup, asked, seconds, capped):
+    """None or 0 is kinematics_solver_timeout (MoveIt's meaning); beyond the cap, the cap,
+    and the note says so."""
+    planner = setup[0]
+    got, note = planner.ik_timeout("arm", asked)
+    assert got == pytest.approx(seconds) and ("capped" in note) is capped, note
+
+
+@pytest.mark.parametrize("asked", [-1.0, math.nan, "1", True])
+def test_a_time_that_is_not_seconds_is_refused(setup, asked):
+    planner = setup[0]
+    with pytest.raises(PlanError) as info:
+        planner.ik_timeout("arm", asked)
+    assert info.value.code == "INVALID_REQUEST" and "timeout" in info.value.reason
+    with pytest.raises(PlanError) as info:
+        planner.planning_time(asked)
+    assert info.value.code == "INVALID_REQUEST" and "allowed_planning_time" in \
+        info.value.reason
+
+
+def test_a_longer_configured_ik_timeout_stands():
+    """The integrator's kinematics_solver_timeout is the default, and the cap when longer."""
+    d, _ = load("indy7_v2_description")
+    cfg = KinematicsConfig({"arm": GroupKinematics(kinematics_solver_timeout=3.0)})
+    planner = Planner(d.model, d.srdf, joints_from(d), cfg)
+    assert planner.ik_timeout("arm", None) == (3.0, "")
+    assert planner.ik_timeout("arm", 2.0) == (2.0, "")
+    assert planner.ik_timeout("arm", 10.0)[0] == 3.0
+
+
+def test_a_huge_ik_timeout_on_an_unreachable_pose_ends_at_the_cap(setup):
+    """timeout 1e6 s ran for 1e6 s (a worker of the planner's held for 11 days)."""
+    planner, home, _ = setup
+    thread, outcomes = in_thread(lambda: planner.ik("arm", UNREACHABLE, None, home,
+                                                    timeout=1e6))
+    thread.join(60)
+    assert outcomes, "the IK call did not end"
+    exc = outcomes[0]
+    assert isinstance(exc, PlanError) and exc.code == "NO_IK_SOLUTION", exc
+    assert f"within {IK_TIMEOUT_CAP:g} s" in exc.reason and "capped" in exc.reason, exc.reason
+
+
+def test_the_solver_abandons_on_the_stop_event(setup):
+    """An unbounded search (timeout inf) ends once stop is set, with no answer."""
+    import threading
+
+    planner = setup[0]
+    chain = planner.groups["arm"].chain
+    target = np.eye(4)
+    target[:3, 3] = UNREACHABLE
+    stop = threading.Event()
+    solver = NumericalIK(chain, GroupKinematics())
+    thread, outcomes = in_thread(lambda: solver.solve(target, np.zeros(chain.dof),
+                                                      timeout=math.inf, stop=stop))
+    stop.set()
+    thread.join(60)
+    assert outcomes == [None]
+
+
+@pytest.mark.parametrize("req", [m.PlanRequest(named_state="zero"),
+                                 m.PlanRequest(pose=m.PoseGoal(position=UNREACHABLE))])
+def test_a_stopping_planner_abandons_plans_and_ik(req):
+    import threading
+
+    d, _ = load("indy7_v2_description")
+    stop = threading.Event()
+    planner = Planner(d.model, d.srdf, joints_from(d), d.kinematics, stop=stop)
+    home = {j.name: j.initial for j in joints_from(d)}
+    stop.set()
+    with pytest.raises(PlanError) as info:
+        planner.plan(req, home)
+    assert info.value.code == "PREEMPTED" and "stopping" in info.value.reason
+    with pytest.raises(PlanError) as info:
+        planner.ik("arm", UNREACHABLE, None, home, timeout=1e6)
+    assert info.value.code == "PREEMPTED"
+
+
+def test_planning_time_is_capped_and_kept(setup):
+    planner, home, _ = setup
+    reply = planner.plan(m.PlanRequest(named_state="zero", allowed_planning_time=1e6), home)
+    assert reply.ok and f"capped at {PLANNING_TIME_CAP:g} s" in reply.reason, reply.reason
+    assert planner.planning_time(0) == (DEFAULT_PLANNING_TIME, "")
+    with pytest.raises(PlanError) as info:  # spent before the path is checked
+        planner.plan(m.PlanRequest(named_state="zero", allowed_planning_time=1e-9), home)
+    assert info.value.code == "TIMED_OUT" and "planning" in info.value.reason
+
+
+def test_a_scaling_below_one_percent_is_refused(setup):
+    """1e-5 made ruckig raise (-101, a trajectory longer than it plans); the controller's
+    move_to has the same floor."""
+    planner, home, _ = setup
+    with pytest.raises(PlanError) as info:
+        planner.plan(m.PlanRequest(named_state="zero", max_velocity_scaling_factor=1e-5),
+                     home)
+    assert info.value.code == "INVALID_REQUEST" and "[0.01, 1]" in info.value.reason

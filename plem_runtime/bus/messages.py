@@ -286,9 +286,11 @@ class PlanRequest(msgspec.Struct, frozen=True, kw_only=True):
     joint_positions: dict[str, float] | None = None
     pose: PoseGoal | None = None
     start_state: dict[str, float] | None = None  # default: the current joint_states
-    max_velocity_scaling_factor: float = 1.0  # (0, 1]
-    max_acceleration_scaling_factor: float = 1.0  # (0, 1], also scales the jerk
+    max_velocity_scaling_factor: float = 1.0  # [0.01, 1]
+    max_acceleration_scaling_factor: float = 1.0  # [0.01, 1], also scales the jerk
     controller: str = "arm_controller"  # execute: the joint trajectory controller to use
+    #: s (MoveIt's MotionPlanRequest field); 0: 5 s; at most 10 s (motion.planning)
+    allowed_planning_time: float = 0.0
 
 
 class PlannedGoal(msgspec.Struct, frozen=True, kw_only=True):
@@ -304,7 +306,8 @@ class PlannedGoal(msgspec.Struct, frozen=True, kw_only=True):
 class PlanReply(msgspec.Struct, frozen=True, kw_only=True):
     """``error_code``: NO_IK_SOLUTION, GOAL_OUT_OF_LIMITS, GOAL_IN_COLLISION,
     PATH_IN_COLLISION, START_IN_COLLISION, UNKNOWN_GROUP, UNKNOWN_STATE, INVALID_REQUEST,
-    CONTROLLER_REFUSED, EXECUTION_FAILED."""
+    TIMED_OUT, PREEMPTED, CONTROLLER_REFUSED, EXECUTION_FAILED. ``reason`` also says, on
+    success, when a time the request gave was capped."""
 
     ok: bool
     error_code: str = ""
@@ -321,7 +324,9 @@ class IkRequest(msgspec.Struct, frozen=True, kw_only=True):
     group: str = "arm"
     pose: PoseGoal
     seed: dict[str, float] | None = None  # default: the current joint_states
-    timeout: float | None = None  # s; default kinematics_solver_timeout
+    #: s; none or 0: kinematics_solver_timeout; at most 1 s, or kinematics_solver_timeout
+    #: when that is longer (motion.planning)
+    timeout: float | None = None
     avoid_collisions: bool = True
 
 

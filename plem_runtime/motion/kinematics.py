@@ -386,13 +386,13 @@ class NumericalIK:
         self.params = params
 
     def _converge(self, target: np.ndarray, q: np.ndarray, orientation: bool,
-                  deadline: float) -> np.ndarray | None:
+                  deadline: float, stop=None) -> np.ndarray | None:
         """Damped least squares from ``q``: the solution, or None (stagnating, 100
-        iterations, or past the deadline). Plain floats but for the damped solve, and the
-        chain's own written FK (:func:`chain_source`): numpy's per-call cost dominated
-        6-element maths (40 us an iteration, 24 of them FK; now about 20, 6 of them FK).
-        An iteration moves no joint more than STEP (0.5 took a median 1.7 ms a solve on
-        the built-in robots, 1.0 took 1.1 ms, at the same success rate)."""
+        iterations, past the deadline, or ``stop`` set). Plain floats but for the damped
+        solve, and the chain's own written FK (:func:`chain_source`): numpy's per-call cost
+        dominated 6-element maths (40 us an iteration, 24 of them FK; now about 20, 6 of
+        them FK). An iteration moves no joint more than STEP (0.5 took a median 1.7 ms a
+        solve on the built-in robots, 1.0 took 1.1 ms, at the same success rate)."""
         chain = self.chain
         rows_of = chain.fk_jacobian_rows
         lower, upper, wrap = self._limits()
@@ -434,7 +434,7 @@ class NumericalIK:
                     qs[i] = (v + math.pi) % (2 * math.pi) - math.pi
                 else:
                     qs[i] = lower[i] if v < lower[i] else upper[i] if v > upper[i] else v
-            if time.perf_counter() > deadline:
+            if time.perf_counter() > deadline or (stop is not None and stop.is_set()):
                 return None
         return None
 
@@ -451,7 +451,7 @@ class NumericalIK:
 
     def solve(self, target: np.ndarray, seed: np.ndarray, *, orientation: bool = True,
               timeout: float | None = None, rng: np.random.Generator | None = None,
-              accept=None, restarts: int | None = None) -> np.ndarray | None:
+              accept=None, restarts: int | None = None, stop=None) -> np.ndarray | None:
         """Joint positions reaching ``target`` (4x4, base frame), or None.
 
         Starts from the seed, then from random positions inside the limits, until
@@ -459,17 +459,19 @@ class NumericalIK:
         ``accept(q)`` takes (a collision check) is returned. A solution reached from the
         seed is the one nearest the seed there is. ``restarts`` bounds the random restarts
         by count, for a result that does not depend on how busy the machine is (pass
-        ``timeout=math.inf`` with it)."""
+        ``timeout=math.inf`` with it). ``stop`` (a threading.Event) abandons the search
+        within one iteration when set: a stopping planner never waits for a timeout."""
         timeout = self.params.kinematics_solver_timeout if timeout is None else timeout
         rng = rng or np.random.default_rng()
         deadline = time.perf_counter() + timeout
         start = self.chain.clamp(np.asarray(seed, dtype=float))
         tries = 0
         while time.perf_counter() < deadline:
-            if restarts is not None and tries > restarts:
+            if (restarts is not None and tries > restarts) or \
+                    (stop is not None and stop.is_set()):
                 break
             tries += 1
-            q = self._converge(target, start.copy(), orientation, deadline)
+            q = self._converge(target, start.copy(), orientation, deadline, stop)
             if q is not None and (accept is None or accept(q)):
                 return q
             start = self.chain.random(rng)

@@ -18,21 +18,37 @@ Planning, for a group of the SRDF:
    trajectory controller interpolates it quintically). Every sample is checked against the
    limits before the plan is returned.
 
+Times a caller gives are capped here, whoever calls (MoveIt caps none of them; these are
+the bounds that let a planner serve others while one caller asks for hours):
+
+- an IK call's ``timeout``: none or 0 is the group's ``kinematics_solver_timeout``
+  (kinematics.yaml, MoveIt's meaning); at most :data:`IK_TIMEOUT_CAP`, or the group's own
+  timeout when the integrator configured a longer one;
+- a plan's ``allowed_planning_time``: none or 0 is :data:`DEFAULT_PLANNING_TIME` (MoveIt's
+  MoveGroupInterface default); at most :data:`PLANNING_TIME_CAP`. A pose goal's IK gets what
+  is left of it. A plan past its time fails TIMED_OUT.
+
+A capped time is said in the reason (and the reply still comes). Every loop of IK and of
+planning also watches the planner's ``stop`` event: a stopping planner abandons its work
+(PREEMPTED) instead of finishing it.
+
 Failures say which: NO_IK_SOLUTION, GOAL_OUT_OF_LIMITS, GOAL_IN_COLLISION,
-PATH_IN_COLLISION, START_IN_COLLISION, UNKNOWN_GROUP, UNKNOWN_STATE, INVALID_REQUEST (and,
-when executing, CONTROLLER_REFUSED, EXECUTION_FAILED).
+PATH_IN_COLLISION, START_IN_COLLISION, UNKNOWN_GROUP, UNKNOWN_STATE, INVALID_REQUEST,
+TIMED_OUT, PREEMPTED (and, when executing, CONTROLLER_REFUSED, EXECUTION_FAILED).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from plem_runtime.bus import messages as m
+from plem_runtime.control.trajectory import scaling_problem
 from plem_runtime.motion.collision import SelfCollision
 from plem_runtime.errors import ComponentError
 from plem_runtime.motion.kinematics import Chain, NumericalIK, matrix_quaternion, quaternion_matrix
@@ -54,6 +70,16 @@ SAMPLE_PERIOD = 0.02  # s between trajectory points
 #: Plans run at 90% of the joint limits: the RT driver's safety filter enforces the limits
 #: themselves, and needs headroom to absorb the timing noise between two processes.
 LIMIT_MARGIN = 0.9
+#: s: the longest IK timeout a caller may ask for. One second is 20 times the generated
+#: kinematics_solver_timeout (0.05 s) and 200 times MoveIt Setup Assistant's (0.005 s):
+#: a pose the random restarts miss for that long is, in practice, out of reach.
+IK_TIMEOUT_CAP = 1.0
+#: s: a plan's time when the request gives none (MoveIt's MoveGroupInterface default).
+DEFAULT_PLANNING_TIME = 5.0
+#: s: the longest allowed_planning_time a request may ask for. A plan here is a line, up to
+#: DETOURS via-points and a ruckig profile (median 9-12 ms): ten seconds is a machine
+#: that is badly overloaded, not a hard problem.
+PLANNING_TIME_CAP = 10.0
 
 
 class PlanError(Exception):
@@ -61,6 +87,45 @@ class PlanError(Exception):
         super().__init__(reason)
         self.code = code
         self.reason = reason
+
+
+def capped(what: str, asked, default: float, cap: float) -> tuple[float, str]:
+    """(the seconds to use, a note saying so when ``asked`` was over ``cap``). None or 0
+    asks for ``default``; a negative, NaN or non-number time is an INVALID_REQUEST."""
+    if asked is None or (not isinstance(asked, bool) and asked == 0):
+        return min(default, cap), ""
+    if isinstance(asked, bool) or not isinstance(asked, (int, float)) or \
+            math.isnan(asked) or asked < 0:
+        raise PlanError("INVALID_REQUEST", f"{what} is {asked!r}: seconds > 0 (0 or none: "
+                                           f"the default, {default:g} s)")
+    if asked > cap:
+        return cap, f"{what} {asked:g} s is capped at {cap:g} s"
+    return float(asked), ""
+
+
+class Budget:
+    """The time one plan (or one IK call) may take, and the planner's stop event: its loops
+    call :meth:`check`, which raises PREEMPTED once the planner stops and TIMED_OUT once the
+    time is spent."""
+
+    def __init__(self, seconds: float, stop: threading.Event, what: str,
+                 note: str = "") -> None:
+        self.seconds, self.stop, self.what, self.note = seconds, stop, what, note
+        self.deadline = time.perf_counter() + seconds
+
+    def left(self) -> float:
+        return max(0.0, self.deadline - time.perf_counter())
+
+    def check_stop(self) -> None:
+        if self.stop.is_set():
+            raise PlanError("PREEMPTED", f"the planner is stopping: {self.what} abandoned")
+
+    def check(self) -> None:
+        self.check_stop()
+        if time.perf_counter() > self.deadline:
+            raise PlanError("TIMED_OUT", f"{self.what} took longer than its "
+                                         f"{self.seconds:g} s" + (f" ({self.note})"
+                                                                  if self.note else ""))
 
 
 @dataclass
@@ -92,7 +157,10 @@ def make_solver(name: str, chain: Chain, params: GroupKinematics, group: str):
 class Planner:
     def __init__(self, model: RobotModel, srdf: Srdf, joints: list[JointPlan],
                  kinematics: KinematicsConfig | None, meshes: dict | None = None,
-                 mesh_problems: dict[str, str] | None = None) -> None:
+                 mesh_problems: dict[str, str] | None = None,
+                 stop: threading.Event | None = None) -> None:
+        #: set when the planner process stops: every IK and plan in flight is abandoned
+        self.stop = stop if stop is not None else threading.Event()
         self.model = model
         self.srdf = srdf
         self.limits = {j.name: j for j in joints}
@@ -160,8 +228,17 @@ class Planner:
         t = g.chain.fk(q)
         return [float(x) for x in t[:3, 3]], matrix_quaternion(t[:3, :3])
 
+    def ik_timeout(self, group: str, asked) -> tuple[float, str]:
+        """An IK call's time (see the module docstring) and a note when ``asked`` was
+        capped."""
+        default = self.group(group).params.kinematics_solver_timeout
+        return capped("timeout", asked, default, max(IK_TIMEOUT_CAP, default))
+
     def ik(self, group: str, position, orientation, seed: dict[str, float], *,
-           timeout: float | None = None, avoid_collisions: bool = True) -> dict[str, float]:
+           timeout: float | None = None, avoid_collisions: bool = True,
+           budget: Budget | None = None) -> dict[str, float]:
+        """Joint positions putting the group's tip at the pose. ``timeout`` is capped (see
+        the module docstring); within a plan, ``budget`` bounds it too."""
         g = self.group(group)
         if g.chain is None or g.solver is None:
             raise PlanError("INVALID_REQUEST", f"{g.no_chain or 'no solver'}: no IK for group "
@@ -180,19 +257,29 @@ class Planner:
             return not avoid_collisions or self._collides({**seed, **dict(zip(names, q))}) \
                 is None
 
+        seconds, note = self.ik_timeout(group, timeout)
+        if budget is not None:
+            seconds = min(seconds, budget.left())
+        # the built-in solver stops on the planner's stop event; a plugin's solve() takes
+        # only the documented arguments, and ends at its (capped) timeout
+        extra = {"stop": self.stop} if isinstance(g.solver, NumericalIK) else {}
         t0 = time.perf_counter()
-        q = g.solver.solve(target, q0, orientation=orientation is not None, timeout=timeout,
-                           accept=accept, rng=self.rng)
+        q = g.solver.solve(target, q0, orientation=orientation is not None, timeout=seconds,
+                           accept=accept, rng=self.rng, **extra)
         if q is None:
-            budget = g.params.kinematics_solver_timeout if timeout is None else timeout
+            if budget is not None:
+                budget.check()  # the plan's own time ran out, or the planner stops
+            Budget(seconds, self.stop, "IK").check_stop()
             raise PlanError("NO_IK_SOLUTION",
-                            f"no IK solution for group '{group}' within {budget:g} s "
+                            f"no IK solution for group '{group}' within {seconds:g} s "
                             f"({time.perf_counter() - t0:.3f} s tried"
-                            + (", collision-free" if avoid_collisions else "") + ")")
+                            + (", collision-free" if avoid_collisions else "")
+                            + (f"; {note}" if note else "") + ")")
         return dict(zip(names, (float(x) for x in q)))
 
     # planning ---------------------------------------------------------------------------
-    def goal_of(self, req: m.PlanRequest, start: dict[str, float]) -> dict[str, float]:
+    def goal_of(self, req: m.PlanRequest, start: dict[str, float],
+                budget: Budget | None = None) -> dict[str, float]:
         g = self.group(req.group)
         kinds = sum(x is not None for x in (req.named_state, req.joint_positions, req.pose))
         if kinds != 1:
@@ -213,18 +300,29 @@ class Planner:
                                                    f"group '{req.group}'")
             goal = dict(req.joint_positions)
         else:
-            goal = self.ik(req.group, req.pose.position, req.pose.orientation, start)
+            goal = self.ik(req.group, req.pose.position, req.pose.orientation, start,
+                           budget=budget)
         full = {n: goal.get(n, start[n]) for n in g.joints}
         self._check_limits(list(full), list(full.values()), "goal")
         return full
 
+    def planning_time(self, asked) -> tuple[float, str]:
+        """A plan's time (see the module docstring) and a note when ``asked`` was capped."""
+        return capped("allowed_planning_time", asked, DEFAULT_PLANNING_TIME,
+                      PLANNING_TIME_CAP)
+
     def plan(self, req: m.PlanRequest, current: dict[str, float]) -> m.PlanReply:
+        """The trajectory to the request's goal; raises PlanError. A capped planning time
+        is said in the reply's reason."""
         t0 = time.perf_counter()
+        seconds, note = self.planning_time(req.allowed_planning_time)
+        budget = Budget(seconds, self.stop, "planning", note)
         for name, value in (("max_velocity_scaling_factor", req.max_velocity_scaling_factor),
                             ("max_acceleration_scaling_factor",
                              req.max_acceleration_scaling_factor)):
-            if not 0 < value <= 1:
-                raise PlanError("INVALID_REQUEST", f"{name} is in (0, 1], got {value}")
+            problem = scaling_problem(name, value)
+            if problem:
+                raise PlanError("INVALID_REQUEST", problem)
         g = self.group(req.group)
         start = dict(current)
         if req.start_state:
@@ -238,7 +336,7 @@ class Planner:
         if pair:
             raise PlanError("START_IN_COLLISION",
                             f"the start state is in self-collision ({pair[0]} and {pair[1]})")
-        goal = self.goal_of(req, start)
+        goal = self.goal_of(req, start, budget)
         pair = self._collides({**start, **goal})
         if pair:
             raise PlanError("GOAL_IN_COLLISION",
@@ -246,24 +344,26 @@ class Planner:
         names = g.joints
         a = np.array([start[n] for n in names])
         b = np.array([goal[n] for n in names])
-        waypoints = self._path(a, b, start, names)
+        waypoints = self._path(a, b, start, names, budget)
         points, duration = self._time(names, waypoints, req.max_velocity_scaling_factor,
-                                      req.max_acceleration_scaling_factor)
-        return m.PlanReply(ok=True, joint_names=names, points=points, duration=duration,
-                           planning_time=time.perf_counter() - t0)
+                                      req.max_acceleration_scaling_factor, budget)
+        return m.PlanReply(ok=True, reason=note, joint_names=names, points=points,
+                           duration=duration, planning_time=time.perf_counter() - t0)
 
     def _segment_free(self, a: np.ndarray, b: np.ndarray, base: dict[str, float],
-                      names: list[str]):
+                      names: list[str], budget: Budget | None = None):
         steps = max(1, int(math.ceil(float(np.max(np.abs(b - a))) / PATH_RESOLUTION)))
         for k in range(1, steps + 1):
+            if budget is not None:
+                budget.check()
             q = a + (b - a) * (k / steps)
             pair = self._collides({**base, **dict(zip(names, q))})
             if pair:
                 return pair
         return None
 
-    def _path(self, a, b, base, names) -> list[np.ndarray]:
-        pair = self._segment_free(a, b, base, names)
+    def _path(self, a, b, base, names, budget: Budget) -> list[np.ndarray]:
+        pair = self._segment_free(a, b, base, names, budget)
         if pair is None:
             return [a, b]
         lo = np.array([self.limits[n].min_position if self.limits[n].min_position is not None
@@ -276,14 +376,14 @@ class Planner:
             mid = np.clip(mid, lo, hi)
             if self._collides({**base, **dict(zip(names, mid))}):
                 continue
-            if self._segment_free(a, mid, base, names) is None and \
-                    self._segment_free(mid, b, base, names) is None:
+            if self._segment_free(a, mid, base, names, budget) is None and \
+                    self._segment_free(mid, b, base, names, budget) is None:
                 return [a, mid, b]
         raise PlanError("PATH_IN_COLLISION",
                         f"the straight path collides ({pair[0]} and {pair[1]}) and none of "
                         f"{DETOURS} detours is free")
 
-    def _time(self, names, waypoints, vscale: float, ascale: float):
+    def _time(self, names, waypoints, vscale: float, ascale: float, budget: Budget):
         from ruckig import InputParameter, Ruckig, Synchronization, Trajectory
 
         n = len(names)
@@ -310,6 +410,8 @@ class Planner:
                 continue  # no motion in this segment
             k = 1
             while True:
+                if k % 100 == 0:
+                    budget.check()
                 t = min(k * SAMPLE_PERIOD, d)
                 p, v, acc = traj.at_time(t)
                 for j, lim in enumerate(lims):

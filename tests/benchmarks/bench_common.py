@@ -33,10 +33,11 @@ def pids(*fragments: str) -> list[int]:
     return out
 
 
-def launch(root: str, *args: str, bringup: str | None = None):
+def launch(root: str, *args: str, bringup: str | None = None, lines: list | None = None):
     """plem-launch ARGS as a process (its launch folder under ``root``), once all its
-    components run; its output is drained in the background. ``bringup``: the arguments of
-    a ``Bringup(...)`` for the default robot, written as a launch file in ``root``."""
+    components run; its output is drained in the background (into ``lines`` when given).
+    ``bringup``: the arguments of a ``Bringup(...)`` for the default robot, written as a
+    launch file in ``root``."""
     import subprocess
     import sys
     import threading
@@ -52,8 +53,15 @@ def launch(root: str, *args: str, bringup: str | None = None):
         [sys.executable, "-m", "plem_runtime.cli.launch_command", *args],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env=dict(os.environ, PLEM_LAUNCH_ROOT=root))
+    kept = lines if lines is not None else []
     for line in proc.stdout:
+        kept.append(line.rstrip("\n"))
         if "all components running" in line:
             break
-    threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+
+    def drain() -> None:
+        for line in proc.stdout:
+            if lines is not None:
+                lines.append(line.rstrip("\n"))
+    threading.Thread(target=drain, daemon=True).start()
     return proc
