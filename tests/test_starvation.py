@@ -208,6 +208,21 @@ def buses(router):
         server.close()
 
 
+def declared(server: Bus, caller: Bus) -> None:
+    """Wait until the router knows the server's queryables: a get routed before a
+    declaration reached it ends with no answer at all. Declarations of one session arrive
+    in order, so a probe declared last and answered means the others have arrived too."""
+    server.serve(keys.ROBOT_DESCRIPTION_QUERY,
+                 lambda req: m.RobotDescription(stamp=0.0, urdf=""))
+
+    def answered() -> bool:
+        try:
+            return caller.request(keys.ROBOT_DESCRIPTION_QUERY, m.EmptyRequest()) is not None
+        except ZenohError:
+            return False
+    wait_for(answered, what="the server's queryables known to the router")
+
+
 def blocking(entered: threading.Semaphore, release: threading.Event):
     def handler(req):
         entered.release()
@@ -225,6 +240,7 @@ def test_a_slow_queryable_never_holds_up_another(buses):
     server.serve(keys.NAMED_STATES, blocking(entered, release), threaded=True)
     server.serve(keys.JOINT_LIMITS, lambda req: m.JointLimitsReply(robot="lanes", joints=[]),
                  threaded=True)
+    declared(server, caller)
     answers: list = []
     callers = [threading.Thread(target=lambda: answers.append(caller.request(
         keys.NAMED_STATES, m.EmptyRequest(), timeout=30)), daemon=True) for _ in range(6)]
@@ -249,6 +265,7 @@ def test_a_full_lane_refuses_at_once_and_says_busy(buses):
     server, caller = buses
     entered, release = threading.Semaphore(0), threading.Event()
     server.serve(keys.NAMED_STATES, blocking(entered, release), workers=1, backlog=1)
+    declared(server, caller)
     outcomes = calls(caller, 3)
     try:
         assert entered.acquire(timeout=30)  # the worker runs one
@@ -283,6 +300,7 @@ def test_closing_a_bus_refuses_what_waits(router):
     server, caller = Bus.open("lanes", connect=[router]), Bus.open("lanes", connect=[router])
     entered, release = threading.Semaphore(0), threading.Event()
     server.serve(keys.NAMED_STATES, blocking(entered, release), workers=1, backlog=4)
+    declared(server, caller)
     outcomes = calls(caller, 3)
     try:
         assert entered.acquire(timeout=30)
