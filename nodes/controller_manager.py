@@ -124,40 +124,47 @@ def work(ctx: NodeContext) -> int:
         next_diag = time.monotonic() + 1.0
         k = 0
         timer.start()
+        raised = ""  # what the loop's publications raised last: logged once
         while not ctx.stop.is_set():
             timer.wait()
             t0 = time.perf_counter_ns()
             now = time.monotonic()
-            events = cm.update(now)
+            events = cm.update(now)  # never raises
             costs[k % 1000] = (time.perf_counter_ns() - t0) / 1000.0
             k += 1
-            for ev in events:
-                publish_event(ev)
-            if state_every and k % state_every == 0:
-                s = cm.state
-                outbox.put(keys.JOINT_STATES, m.JointState(
-                    stamp=time.time(), name=names,
-                    position=[s.get(key, math.nan) for key in position_keys],
-                    velocity=[s.get(key, 0.0) for key in velocity_keys],
-                    effort=[s.get(key, 0.0) for key in effort_keys], cycle=k))
-            if token is None and cm.all_active:
-                token = bus.token(keys.ALIVE, component=NAME)
-                log.info("controllers active: %s", ", ".join(cm.controllers))
-            if now >= next_diag:
-                next_diag = now + 1.0
-                p50, p99, _ = timer.percentiles()
-                window = sorted(costs[:min(k, 1000)])
-                active = next((c.goal.goal_id for c in cm.controllers.values() if c.goal), "")
-                outbox.put(keys.CM_DIAGNOSTICS, m.ManagerStats(
-                    stamp=time.time(), update_rate=cm.update_rate, cycles=timer.cycles,
-                    period_error_p50_us=p50, period_error_p99_us=p99,
-                    cycle_cost_p50_us=window[len(window) // 2] if window else 0.0,
-                    cycle_cost_p99_us=window[int(len(window) * 0.99)] if window else 0.0,
-                    overruns=timer.overruns,
-                    hardware={hw.name: hw.state.value + (f": {hw.last_error}"
-                                                         if hw.last_error else "")
-                              for hw in cm.hardware},
-                    active_goal=active))
+            try:
+                for ev in events:
+                    publish_event(ev)
+                if state_every and k % state_every == 0:
+                    s = cm.state
+                    outbox.put(keys.JOINT_STATES, m.JointState(
+                        stamp=time.time(), name=names,
+                        position=[s.get(key, math.nan) for key in position_keys],
+                        velocity=[s.get(key, 0.0) for key in velocity_keys],
+                        effort=[s.get(key, 0.0) for key in effort_keys], cycle=k))
+                if token is None and cm.all_active:
+                    token = bus.token(keys.ALIVE, component=NAME)
+                    log.info("controllers active: %s", ", ".join(cm.controllers))
+                if now >= next_diag:
+                    next_diag = now + 1.0
+                    p50, p99, _ = timer.percentiles()
+                    window = sorted(costs[:min(k, 1000)])
+                    active = next((c.goal.goal_id for c in cm.controllers.values()
+                                   if c.goal), "")
+                    outbox.put(keys.CM_DIAGNOSTICS, m.ManagerStats(
+                        stamp=time.time(), update_rate=cm.update_rate, cycles=timer.cycles,
+                        period_error_p50_us=p50, period_error_p99_us=p99,
+                        cycle_cost_p50_us=window[len(window) // 2] if window else 0.0,
+                        cycle_cost_p99_us=window[int(len(window) * 0.99)] if window else 0.0,
+                        overruns=timer.overruns,
+                        hardware={hw.name: hw.state.value + (f": {hw.last_error}"
+                                                             if hw.last_error else "")
+                                  for hw in cm.hardware},
+                        active_goal=active))
+            except Exception as exc:  # never out of the loop: the next cycle runs
+                if repr(exc) != raised:
+                    log.exception("the controller manager's publications raised")
+                raised = repr(exc)
         for ev in cm.stop():  # also releases the controllers' ruckig objects
             publish_event(ev)
         if token is not None:

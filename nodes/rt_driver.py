@@ -28,6 +28,7 @@ from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus
 from plem_runtime.launch.node_runtime import SHUTDOWN_GRACE, NodeContext, run_node
+from plem_runtime.launch.restart_policy import ARM_FORCED_EXIT
 from plem_runtime.plan import load_config
 from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.plugins import BACKENDS_GROUP, load as load_plugin
@@ -172,9 +173,11 @@ def work(ctx: NodeContext) -> int:
         stack.callback(backend.disconnect)
         stack.callback(keep_simulation, backend, plan, log)
         driver = RtDriver(config, plan.joints, segment, backend)
-        # a forced exit (the stop hung) puts the brakes on first, and never cuts the
-        # category-1 stop short
-        ctx.shutdown_grace = SHUTDOWN_GRACE + driver.stop_time_bound()
+        # a stop that hangs (a backend's call, a Zenoh call) ends in a forced exit that puts
+        # the brakes on first: after the category-1 stop's bound, and before the
+        # supervisor's SIGKILL (its stop_timeout is bound + ARM_STOP_MARGIN), which would
+        # skip them
+        ctx.shutdown_grace = driver.stop_time_bound() + ARM_FORCED_EXIT
         ctx.last_resort.insert(0, lambda: backend.write_command(driver.output, True))
         bus = stack.enter_context(Bus.for_plan(plan, NAME))
         timer = LoopTimer(config.rate, mode=config.timing, spin_us=config.spin_us,
@@ -253,16 +256,22 @@ def work(ctx: NodeContext) -> int:
             except Exception:  # a broken timer: the stop goes on, paced by sleep (each
                 time.sleep(driver.dt)  # stop cycle is one period of the braking stream)
                 return time.monotonic_ns()
-        while time.monotonic() < deadline and not driver.stop_cycle(next_cycle(), time.time()):
-            pass
+        try:
+            while time.monotonic() < deadline and \
+                    not driver.stop_cycle(next_cycle(), time.time()):
+                pass
+        finally:
+            # the brakes, before anything that can hang or raise (the last state's
+            # publication, the token, the segment)
+            with contextlib.suppress(Exception):
+                backend.write_command(driver.output, True)
+        ctx.shutdown_grace = max(ctx.shutdown_grace, SHUTDOWN_GRACE)  # braked: no hurry
         if not driver.limiter.at_rest:
             log.warning("stop: not at rest after %.2f s; brakes on", time.monotonic() -
                         braking_started)
         publisher.publish(joint_states=True, robot_state=True, diagnostics=False)
         publishing.set()
         token.undeclare()
-        with contextlib.suppress(Exception):
-            backend.write_command(driver.output, True)
         driver.limiter.release()
         log.info("RT driver stopped after %d cycles (overruns %d, skipped %d, stalls %d)",
                  timer.cycles, timer.overruns, timer.skipped, timer.stalls)

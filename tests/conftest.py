@@ -374,12 +374,44 @@ def node_pids(fragment: str) -> list[int]:
     return out
 
 
+def _anothers(path: Path) -> bool:
+    """Whether a segment in /dev/shm belongs to a process outside this session's tree: one
+    that still maps it, or whose owner's pid (zenoh names its files with it) is not ours."""
+    me = os.getpid()
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit() or int(proc.name) == me:
+            continue
+        try:
+            if str(path) in (proc / "maps").read_text() and not _descends(int(proc.name), me):
+                return True
+        except OSError:
+            continue
+    return False
+
+
+def _descends(pid: int, ancestor: int) -> bool:
+    while pid > 1:
+        if pid == ancestor:
+            return True
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            return False
+        pid = int(stat.rsplit(")", 1)[1].split()[1])
+    return False
+
+
 @pytest.fixture(scope="session", autouse=True)
 def nothing_left_in_dev_shm():
-    """No test may leave a shared-memory segment behind (ours or zenoh's)."""
+    """No test may leave a shared-memory segment behind (ours or zenoh's). With
+    PLEM_TEST_SALT set, another checkout's suite may be running beside this one (its
+    segments come and go meanwhile): then only our own segments count, those of the
+    processes this session started (a segment names no test, a process tree does)."""
     shm = Path("/dev/shm")
     before = set(shm.iterdir()) if shm.is_dir() else set()
     yield
     after = set(shm.iterdir()) if shm.is_dir() else set()
     leaked = sorted(str(p) for p in after - before)
+    if os.environ.get("PLEM_TEST_SALT"):
+        leaked = [p for p in leaked if not _anothers(Path(p))]
     assert not leaked, f"left in /dev/shm: {leaked}"

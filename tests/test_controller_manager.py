@@ -537,3 +537,24 @@ def test_a_controller_whose_activation_raises_is_no_crash(make_pkg):
     r.cm.want_active.add("arm_controller")
     r.run(20)  # no exception here
     assert not r.jtc.active
+
+
+def test_a_defect_outside_the_controllers_guard_aborts_the_goal_not_the_loop(make_pkg):
+    """An exception in the manager's own work (a component's recovery, a switch) left
+    ControllerManager.update, and the node's loop with it (a traceback, a restart): now the
+    active goals abort with the reason, nothing is written that cycle, and it runs on."""
+    Counting.writes = 0
+    r = Rig(make_pkg, loader=lambda name: Counting)
+    target = [x + 0.5 for x in r.jtc.actual]
+    assert r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names, positions=target)).accepted
+    r.run(300)
+    recover = r.cm._recover
+    r.cm._recover = lambda now, events: {}["a defect"]
+    before = Counting.writes
+    r.run(5)  # no exception here
+    assert Counting.writes == before
+    result = r.results()[-1]
+    assert result.status is m.GoalStatus.ABORTED and "KeyError" in result.error_string
+    r.cm._recover = recover
+    r.run(5)
+    assert Counting.writes > before  # and it runs on: braking within the limits

@@ -574,3 +574,66 @@ def test_a_nodes_forced_exit_waits_out_its_own_stop():
                           timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert "forcing it out" not in proc.stderr
+
+
+HANGING_BACKEND = '''
+"""The simulated arm, whose write_command from the RT loop hangs once the file HANG exists,
+and which records a write with the brakes on from any other thread (the forced exit's last
+resort) in the file BRAKES."""
+import os
+import threading
+import time
+
+from plem_runtime.rt.backends.sim import SimulatedArm
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+class Hanging(SimulatedArm):
+    def write_command(self, position, hold):
+        if threading.current_thread() is threading.main_thread():
+            while os.path.exists(os.path.join(HERE, "HANG")):
+                time.sleep(0.05)  # a vendor call that never returns
+        elif hold:
+            with open(os.path.join(HERE, "BRAKES"), "a") as f:
+                f.write("on\\n")
+        super().write_command(position, hold)
+'''
+
+HANGING_LAUNCH = '''
+from plem_runtime.launch import Bringup
+
+def generate_bringup():
+    return Bringup(description_package="wim_description", controller_manager=False,
+                   planner=False, bridge=False, ai_server=False,
+                   parameters={"rt_driver": {"backend": "hanging_test_backend"}})
+'''
+
+
+def test_an_rt_driver_whose_stop_hangs_brakes_before_it_is_killed(tmp_path, make_pkg,
+                                                                   request):
+    """The RT driver's forced exit (its last resort: the brakes, then os._exit) came
+    SHUTDOWN_GRACE + stop_time_bound after the stop (11.x s), and the supervisor's SIGKILL,
+    which skips the brakes, at 2 x stop_timeout (10 s): a driver whose stop hung (a vendor
+    call that never returns) was killed with the brakes off. Now its grace is the bound +
+    1 s, inside the supervisor's stop_timeout: the brakes go on first."""
+    site = tmp_path / "site"
+    dist = site / "hanging_test_backend-0.0.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: hanging-test-backend\n"
+                                   "Version: 0.0\n")
+    (dist / "entry_points.txt").write_text(
+        "[plem.backends]\nhanging_test_backend = hanging_test_backend:Hanging\n")
+    (site / "hanging_test_backend.py").write_text(HANGING_BACKEND)
+    pkg = make_pkg(files={"launch/hang.launch.py": HANGING_LAUNCH})
+    robot = robot_name(request)
+    path = os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH")) if p)
+    with Launch(tmp_path, str(pkg), "hang.launch.py", f"robot_name:={robot}",
+                env={"PYTHONPATH": path}) as launch:
+        launch.ready()
+        (site / "HANG").touch()
+        launch.proc.send_signal(signal.SIGINT)
+        assert launch.proc.wait(60) in (0, 1)
+    assert "rt_driver did not shut down within" in launch.text, launch.text
+    assert (site / "BRAKES").exists(), f"killed with the brakes off:\n{launch.text}"
+    assert not any(robot in f for f in os.listdir(SHM_DIR))

@@ -389,3 +389,20 @@ def test_a_scaling_below_one_percent_is_refused(setup):
         planner.plan(m.PlanRequest(named_state="zero", max_velocity_scaling_factor=1e-5),
                      home)
     assert info.value.code == "INVALID_REQUEST" and "[0.01, 1]" in info.value.reason
+
+
+def test_a_path_ruckig_cannot_time_is_a_planning_failure(setup, monkeypatch):
+    """ruckig 0.19.4 raises ValueError for its result -101 (its Python enum lacks it): the
+    planner called it unguarded, and the plan's worker raised instead of answering."""
+    import ruckig
+
+    class Refusing(ruckig.Ruckig):
+        def calculate(self, inp, traj):
+            raise ValueError("-101 is not a valid Result")
+
+    planner, home, _ = setup
+    monkeypatch.setattr(ruckig, "Ruckig", Refusing)
+    with pytest.raises(PlanError) as info:  # (the node's answer: error_code and reason)
+        planner.plan(m.PlanRequest(joint_positions={"joint0": 0.8}), home)
+    assert info.value.code == "PLANNING_FAILED"
+    assert "-101" in info.value.reason and "ErrorTrajectoryDuration" in info.value.reason

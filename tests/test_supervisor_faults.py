@@ -116,3 +116,40 @@ def test_an_operator_restart_never_blocks_supervision(tmp_path):
             status.close()
         launch.stop(signal.SIGINT)
     assert launch.proc.returncode is not None
+
+
+def test_a_component_without_its_process_never_aborts_the_shutdown(tmp_path, request):
+    """A component left STARTING without a process (its spawn failed midway) made the
+    shutdown raise AttributeError at its first signal: the components after it were never
+    signalled, and the shutdown ended with them running. Each is now stopped on its own."""
+    import subprocess
+    import sys
+
+    import msgspec
+
+    from conftest import robot_name
+    from plem_runtime.launch.standalone import plan_for
+    from plem_runtime.launch.supervisor import State, Supervisor
+    from plem_runtime.plan import ComponentPlan
+
+    plan = plan_for("wim_description", robot_name=robot_name(request), connect=None,
+                    component="rt_driver", params={})
+    plan = msgspec.structs.replace(plan, components={
+        name: ComponentPlan(name=name, enabled=True, reason="a test", node=f"nodes.{name}")
+        for name in ("rt_driver", "bridge")})
+    sup = Supervisor(plan, tmp_path / "plan.json", bus=None, publish_status=False)
+    arm, bridge = sup.find("rt_driver"), sup.find("bridge")
+    quiet = lambda *a: None  # noqa: E731
+    arm.transition(State.STARTING, "a test", quiet)  # no process: its spawn failed midway
+    bridge.transition(State.STARTING, "a test", quiet)
+    bridge.proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"],
+                                   start_new_session=True)
+    bridge.transition(State.RUNNING, "a test", quiet)
+    try:
+        sup.shutdown()  # no exception here
+        assert bridge.proc.poll() is not None, "the bridge was never stopped"
+        assert arm.state is State.STOPPED and bridge.state is State.STOPPED
+    finally:
+        if bridge.proc.poll() is None:
+            bridge.proc.kill()
+        bridge.proc.wait()

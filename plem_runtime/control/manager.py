@@ -237,6 +237,31 @@ class ControllerManager:
         hw.next_attempt = now + RECOVERY_PERIOD
 
     def update(self, now: float) -> list[Event]:
+        """One cycle: read, update the controllers, write. Never raises: a defect outside
+        the per-controller and per-component guards (a recovery, a switch) aborts every
+        active goal with its reason, and nothing is written this cycle (the RT driver's
+        watchdog brakes the arm if it lasts)."""
+        try:
+            return self._update(now)
+        except Exception as exc:
+            return self._update_raised(exc)
+
+    def _update_raised(self, exc: Exception) -> list[Event]:
+        reason = _reason(exc)
+        if reason != self._last_crash.get(""):
+            log.error("the controller manager's cycle raised", exc_info=exc)
+        self._last_crash[""] = reason
+        events: list[Event] = []
+        for ctrl in self.controllers.values():
+            try:
+                if ctrl.active:
+                    events += ctrl.fail(f"controller manager: {reason}")
+                ctrl.hold_command(self.command)
+            except Exception:
+                pass
+        return events
+
+    def _update(self, now: float) -> list[Event]:
         events: list[Event] = []
         period = 1.0 / self.update_rate
         self._recover(now, events)

@@ -51,6 +51,7 @@ class NodeContext:
     #: Last-resort cleanups (e.g. removing a shared-memory segment) run before a forced exit.
     last_resort: list = field(default_factory=list)
     #: s from the stop request to a forced exit; the RT driver's covers its category-1 stop
+    #: (read while the guard waits: a node may extend it once its critical stop is done)
     shutdown_grace: float = 0.0  # 0: SHUTDOWN_GRACE
 
 
@@ -69,11 +70,19 @@ def _write_without_blocking(text: str) -> None:
 
 
 def _shutdown_guard(ctx: "NodeContext") -> None:
-    """Once stop is set, force the process out if it has not exited in SHUTDOWN_GRACE."""
+    """Once stop is set, force the process out (its last_resort first) if it has not exited
+    within its shutdown_grace (SHUTDOWN_GRACE when it sets none). The grace is read as it
+    waits: the RT driver's is shorter than the supervisor's SIGKILL until the brakes are
+    on, and longer after."""
     def guard() -> None:
         ctx.stop.wait()
-        grace = max(SHUTDOWN_GRACE, ctx.shutdown_grace)
-        time.sleep(grace)
+        start = time.monotonic()
+        while True:
+            grace = ctx.shutdown_grace or SHUTDOWN_GRACE
+            left = start + grace - time.monotonic()
+            if left <= 0:
+                break
+            time.sleep(min(left, 0.05))
         _write_without_blocking(f"ERROR: {ctx.name} did not shut down within "
                                 f"{grace:g} s; forcing it out\n")
         for cleanup in ctx.last_resort:

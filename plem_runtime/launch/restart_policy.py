@@ -35,6 +35,10 @@ ARM = "rt_driver"
 #: s the RT driver's stop timeout allows beyond its stop_time_bound: the loop's last cycle,
 #: the brakes, releasing the segment and the exit.
 ARM_STOP_MARGIN = 2.0
+#: s beyond its stop_time_bound after which an RT driver whose stop hangs forces itself out,
+#: the brakes first: within ARM_STOP_MARGIN, so that this comes before the supervisor's
+#: SIGTERM and SIGKILL (a SIGKILL skips the brakes)
+ARM_FORCED_EXIT = 1.0
 
 
 def plan_policy(plan, name: str) -> RestartPolicy:

@@ -39,6 +39,7 @@ killed (PR_SET_PDEATHSIG and a parent watch, see plem_runtime.launch.node_runtim
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import importlib.util
 import enum
@@ -632,35 +633,53 @@ class Supervisor:
         order = sorted(self.components, key=lambda c: c is not arm)
         stopping: list[tuple[Component, bool]] = []  # (component, its exit code counts)
         for comp in order:
-            if comp.state is State.BACKOFF:
-                comp.transition(State.STOPPED, "shutdown", self.log)
-            elif comp.state is State.STOPPING and comp.proc is not None:  # mid-restart
-                stopping.append((comp, False))  # its escalation goes on from where it is
-            elif comp.state in (State.STARTING, State.RUNNING):
-                comp.transition(State.STOPPING, "shutdown", self.log)
-                if comp is arm and self._arm_stop_sent:  # the handler sent SIGINT already
-                    comp.stop_signal = signal.SIGINT
-                    comp.stop_deadline = self._arm_stop_sent + comp.policy.stop_timeout
-                else:
-                    self._signal(comp, signal.SIGINT, now)
-                comp.forced = False
-                stopping.append((comp, True))
+            # one component's trouble (no process yet, a signal that fails) never keeps
+            # the others from stopping: each is handled on its own
+            try:
+                if comp.state is State.BACKOFF:
+                    comp.transition(State.STOPPED, "shutdown", self.log)
+                elif comp.state in (State.STARTING, State.RUNNING, State.STOPPING) and \
+                        comp.proc is None:  # (its spawn failed midway): nothing runs
+                    comp.transition(State.STOPPED, "shutdown (no process)", self.log)
+                elif comp.state is State.STOPPING:  # mid-restart
+                    stopping.append((comp, False))  # its escalation goes on from where it is
+                elif comp.state in (State.STARTING, State.RUNNING):
+                    comp.transition(State.STOPPING, "shutdown", self.log)
+                    comp.forced = False
+                    stopping.append((comp, True))
+                    if comp is arm and self._arm_stop_sent:  # the handler sent SIGINT
+                        comp.stop_signal = signal.SIGINT
+                        comp.stop_deadline = self._arm_stop_sent + comp.policy.stop_timeout
+                    else:
+                        self._signal(comp, signal.SIGINT, now)
+            except Exception as exc:
+                self.exit_code = 1
+                self.log("plem_launch", f"ERROR: stopping {comp.name}: "
+                                        f"{type(exc).__name__}: {exc}")
         self.publish()
         next_status = time.monotonic() + 1.0
         while stopping:
             now = time.monotonic()
             for entry in list(stopping):
                 comp, counts = entry
-                code = comp.proc.poll()
-                if code is None:
-                    if now >= comp.stop_deadline:
-                        nxt = signal.SIGTERM if comp.stop_signal == signal.SIGINT else \
-                            signal.SIGKILL
-                        self.log("plem_launch", f"WARNING: {comp.name} did not stop after "
-                                                f"{signal_name(comp.stop_signal)}")
-                        comp.forced = True
-                        self._signal(comp, nxt, now)
-                    continue
+                try:
+                    code = comp.proc.poll()
+                    if code is None:
+                        if now >= comp.stop_deadline:
+                            nxt = signal.SIGTERM if comp.stop_signal == signal.SIGINT else \
+                                signal.SIGKILL
+                            self.log("plem_launch", f"WARNING: {comp.name} did not stop "
+                                                    f"after {signal_name(comp.stop_signal)}")
+                            comp.forced = True
+                            self._signal(comp, nxt, now)
+                        continue
+                except Exception as exc:  # (its process object broken): SIGKILL its group
+                    self.log("plem_launch", f"ERROR: stopping {comp.name}: "
+                                            f"{type(exc).__name__}: {exc}; killing it")
+                    with contextlib.suppress(Exception):
+                        os.killpg(comp.proc.pid, signal.SIGKILL)
+                    code = -signal.SIGKILL
+                    comp.forced = True
                 stopping.remove(entry)
                 comp.exit_code = code
                 comp.stop_signal = 0

@@ -59,6 +59,7 @@ from plem_runtime.description.kinematics_config import (
 )
 from plem_runtime.plan import JointPlan
 from plem_runtime.plugins import KINEMATICS_GROUP, installed, load as load_plugin
+from plem_runtime.rt.otg import OtgError, calculate
 from plem_runtime.description.srdf import Srdf, group_chain, group_members
 from plem_runtime.description.urdf_model import RobotModel
 
@@ -404,7 +405,11 @@ class Planner:
             inp.target_velocity = [0.0] * n
             inp.target_acceleration = [0.0] * n
             traj = Trajectory(n)
-            otg.calculate(inp, traj)
+            try:
+                calculate(otg, inp, traj)
+            except OtgError as exc:  # every ruckig result, -101 (a ValueError) included
+                raise PlanError("PLANNING_FAILED", f"the path could not be timed: {exc}") \
+                    from None
             d = traj.duration
             if d <= 0.0:
                 continue  # no motion in this segment
