@@ -502,20 +502,22 @@ def test_cancels_of_unknown_goals_are_refused_and_kept_nowhere(make_pkg):
 
 
 class Counting(GenericSystem):
-    """Counts its writes."""
+    """Counts its writes, and keeps the commands written."""
     writes = 0
+    written: list = []
 
     def write(self, time, period):
         Counting.writes += 1
+        Counting.written.append(dict(self.command))
         return super().write(time, period)
 
 
-def test_a_controller_that_raises_every_cycle_writes_nothing(make_pkg):
+def test_a_controller_that_raises_every_cycle_writes_no_feedforward(make_pkg):
     """A controller that raises every cycle, braking included: its frozen command, with its
     velocity feedforward, was written each cycle, and the RT driver chased a stream that did
     not move (the arm swung +-0.2 rad for ever). Now its hardware is not written (the RT
     driver's watchdog brakes the arm), and its feedforward is zero."""
-    Counting.writes = 0
+    Counting.writes, Counting.written = 0, []
     r = Rig(make_pkg, loader=lambda name: Counting)
     target = [x + 0.5 for x in r.jtc.actual]
     assert r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names, positions=target)).accepted
@@ -523,10 +525,14 @@ def test_a_controller_that_raises_every_cycle_writes_nothing(make_pkg):
     assert any(abs(v) > 0.01 for k, v in r.cm.command.items() if k.endswith("/velocity"))
     r.jtc.update = lambda *a, **k: 1 / 0
     before = Counting.writes
-    r.run(100)  # no exception here
-    assert Counting.writes == before
-    assert all(v == 0.0 for k, v in r.cm.command.items()
-               if k.endswith(("/velocity", "/acceleration")))
+    r.run(2)  # no exception here
+    assert Counting.writes == before  # the cycle it raised and the next (still moving)
+    # the mock's arm stops where it was written last: at rest there, the controller comes
+    # back from there, and raises again; what is written holds it, with no feedforward
+    r.run(100)
+    for cmd in Counting.written[before:]:
+        assert all(v == 0.0 for k, v in cmd.items()
+                   if k.endswith(("/velocity", "/acceleration"))), cmd
 
 
 def test_a_controller_whose_activation_raises_is_no_crash(make_pkg):

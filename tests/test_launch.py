@@ -637,3 +637,39 @@ def test_an_rt_driver_whose_stop_hangs_brakes_before_it_is_killed(tmp_path, make
     assert "rt_driver did not shut down within" in launch.text, launch.text
     assert (site / "BRAKES").exists(), f"killed with the brakes off:\n{launch.text}"
     assert not any(robot in f for f in os.listdir(SHM_DIR))
+
+
+def test_a_controller_deactivated_mid_move_never_brings_the_arm_back(tmp_path, request):
+    """Deactivating the trajectory controller (switch_controller) while the arm moved left
+    its last command frozen where the arm was, velocity zeroed, and written every cycle:
+    the RT driver braked past that point within the limits and came back to it (0.68 rad in
+    the review's run). Now a controller that lets go of a moving arm has its hardware
+    written nothing: the RT driver's watchdog brakes from its own stream, and the arm stops
+    further on, never back; once at rest a controller may take over from there."""
+    robot = robot_name(request)
+    with Launch(tmp_path, f"robot_name:={robot}", "planner:=false", "bridge:=false",
+                "ai_server:=false") as launch:
+        launch.ready()
+        with Bus.open(robot, connect=[launch.endpoint]) as bus, \
+                RobotClient(robot, connect=[launch.endpoint]) as client:
+            col = Collector(bus.session, keys.key(keys.JOINT_STATES, robot))
+            trajectory_mode(client)
+            start = client.joint_state().position
+            target = list(start)
+            target[0] += 2.0
+            goal = client.move_to(target)
+            assert goal.accepted, goal.reason
+            wait_for(lambda: client.joint_state().velocity[0] > 1.0, what="joint0 fast")
+            ack = client.switch_controller(deactivate=["arm_controller"])
+            assert ack.ok, ack.reason
+            wait_for(lambda: abs(client.joint_state().velocity[0]) < 1e-3 and
+                     client.joint_state().position[0] > start[0] + 0.1, timeout=20,
+                     what="joint0 at rest")
+            result = goal.result(10)
+            states = [m.decode(b, m.JointState) for _, _, b in
+                      col.of(keys.key(keys.JOINT_STATES, robot))]
+            col.close()
+    assert result.status is m.GoalStatus.ABORTED, result
+    path = [s.position[0] for s in states]
+    peak = max(path)
+    assert peak - path[-1] < 1e-3, f"came back {peak - path[-1]:.4f} rad from {peak:.4f}"

@@ -34,6 +34,7 @@ from plem_runtime.control.hardware import (
 )
 from plem_runtime.plan import LaunchPlan
 from plem_runtime.plugins import DEPRECATED_ALIASES, HARDWARE_GROUP, load as load_plugin
+from plem_runtime.rt.modes import STOPPED_VELOCITY
 
 log = logging.getLogger("plem.controller_manager")
 RECOVERY_PERIOD = 0.5  # s between attempts to bring a failed hardware component back
@@ -161,6 +162,9 @@ class ControllerManager:
         self.owner: dict[str, HardwareComponent] = {}
         self._owners_of: dict[str, list[HardwareComponent]] = {}  # controller -> components
         self._last_crash: dict[str, str] = {}  # controller -> the last exception, logged once
+        #: hardware written nothing since a controller let go of it moving (see _let_go)
+        self._silenced: set[HardwareComponent] = set()
+        self._let_go_why: dict[str, str] = {}
 
     # start / stop ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -253,13 +257,46 @@ class ControllerManager:
         self._last_crash[""] = reason
         events: list[Event] = []
         for ctrl in self.controllers.values():
-            try:
-                if ctrl.active:
-                    events += ctrl.fail(f"controller manager: {reason}")
-                ctrl.hold_command(self.command)
-            except Exception:
-                pass
+            if ctrl.active:
+                events += self._let_go(ctrl, f"controller manager: {reason}")
         return events
+
+    def _let_go(self, ctrl: JointTrajectoryController, reason: str) -> list[Event]:
+        """``ctrl`` stops commanding while the arm may move: its goal ends ABORTED with the
+        reason, it is deactivated, and its hardware is written nothing until a controller
+        activates on it, from where the arm then rests. Meanwhile the RT driver's watchdog
+        brakes the arm within the limits from its own stream. (A command frozen where a
+        moving arm was, velocity zeroed, is reached past and back: the arm went 0.7 rad
+        back.) Never raises."""
+        try:
+            events = ctrl.deactivate(reason)
+        except Exception:
+            events = []
+        ctrl.active = False
+        for hw in self._hardware_of(ctrl):
+            self._silenced.add(hw)
+            # (mock hardware mirrors its commands: its arm stops where it was written last)
+            for key in hw.plugin.command:
+                if key.endswith(("/velocity", "/acceleration")):
+                    hw.plugin.command[key] = 0.0
+        if self._let_go_why.get(ctrl.name) != reason:  # once per reason
+            log.warning("controller '%s' let go of the arm (%s); its hardware is not "
+                        "written until a controller is active again, at rest", ctrl.name,
+                        reason)
+        self._let_go_why[ctrl.name] = reason
+        return events
+
+    def _moving(self, ctrl: JointTrajectoryController) -> bool:
+        return any(abs(v) >= STOPPED_VELOCITY for v in ctrl.desired_v) or \
+            not self._at_rest(ctrl)
+
+    def _at_rest(self, ctrl: JointTrajectoryController) -> bool:
+        """Its joints' measured velocities under the RT driver's stopped velocity: where a
+        controller may start commanding (its first command is where the arm is, at rest;
+        on a moving arm the RT driver would reach it past and back)."""
+        state = self.state
+        return all(abs(state.get(f"{j}/velocity", 0.0)) < STOPPED_VELOCITY
+                   for j in ctrl.joints)
 
     def _update(self, now: float) -> list[Event]:
         events: list[Event] = []
@@ -283,9 +320,10 @@ class ControllerManager:
             hws = self._hardware_of(ctrl)
             try:
                 if not ctrl.active:
-                    if name in self.want_active and \
+                    if name in self.want_active and self._at_rest(ctrl) and \
                             all(hw.state is HardwareState.ACTIVE for hw in hws):
                         ctrl.activate(self.state)
+                        self._silenced.difference_update(hws)
                         log.info("controller '%s' active", name)
                     continue
                 reasons = [hw.plugin.accepting_commands() for hw in hws]
@@ -299,7 +337,7 @@ class ControllerManager:
                 # feedforward, re-sent each cycle, swung the arm +-0.2 rad for ever)
                 silenced.update(hws)
         for hw in self.hardware:
-            if hw.state is not HardwareState.ACTIVE or hw in silenced:
+            if hw.state is not HardwareState.ACTIVE or hw in silenced or hw in self._silenced:
                 continue
             plugin_cmd = hw.plugin.command
             for key in plugin_cmd:
@@ -321,10 +359,13 @@ class ControllerManager:
         if reason != self._last_crash.get(name):
             log.error("controller '%s' raised in its cycle", name, exc_info=exc)
         self._last_crash[name] = reason
+        if ctrl.goal is None:
+            # braking (or holding) is what raised: it cannot stop the arm itself
+            return self._let_go(ctrl, f"internal error: {reason}")
         try:
-            events = ctrl.fail(reason)
+            events = ctrl.fail(reason)  # the goal ABORTED, and it brakes from the next cycle
         except Exception:
-            events = []
+            return self._let_go(ctrl, f"internal error: {reason}")
         ctrl.hold_command(self.command)
         return events
 
@@ -371,9 +412,12 @@ class ControllerManager:
             for name in sw.deactivate:
                 if name in self.controllers:
                     self.want_active.discard(name)
-                    if self.controllers[name].active:
-                        events += self.controllers[name].deactivate("deactivated by a switch")
-                        self.controllers[name].hold_command(self.command)
+                    ctrl = self.controllers[name]
+                    if ctrl.active and self._moving(ctrl):
+                        events += self._let_go(ctrl, "deactivated by a switch while moving")
+                    elif ctrl.active:  # at rest: its last command holds the arm there
+                        events += ctrl.deactivate("deactivated by a switch")
+                        ctrl.hold_command(self.command)
                         log.info("controller '%s' inactive", name)
             for name in sw.activate:
                 if name in self.controllers and name not in blocked:
