@@ -245,6 +245,7 @@ def work(ctx: NodeContext) -> int:
                     collector.due()
         except Exception:  # the timer or the collector: stop the arm as for any stop
             log.exception("the RT loop raised; stopping the arm")
+            stop.set()  # (the shutdown guard's clock: a stop that hangs is forced out too)
         # a requested stop is a category-1 stop: brake to rest within the limits, bounded in
         # time, and only then put the brakes on (before letting go of the robot)
         braking_started = time.monotonic()

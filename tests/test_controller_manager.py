@@ -564,3 +564,24 @@ def test_a_defect_outside_the_controllers_guard_aborts_the_goal_not_the_loop(mak
     r.cm._recover = recover
     r.run(5)
     assert Counting.writes > before  # and it runs on: braking within the limits
+
+
+def test_a_partial_goal_never_freezes_the_joints_it_leaves_out_mid_move(make_pkg):
+    """A partial goal (allow_partial_joints_goal) or a move_to of some joints, preempting a
+    moving motion, left the joints it omits at their commanded positions with their old
+    velocities (a stream contradicting itself: the arm swung; now the RT driver faults), or
+    sent them back where they were (braked past it and back). Refused while they move; once
+    at rest, accepted."""
+    r = Rig(make_pkg, allow_partial_joints_goal=True)
+    home = list(r.jtc.actual)
+    target = [x + 0.5 for x in home]
+    assert r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names, positions=target)).accepted
+    r.run(300)
+    partial = goal(r.names[:3], [([h + 0.2 for h in home[:3]], 3.0)])
+    reply = r.jtc.submit(partial)
+    assert not reply.accepted and "still move" in reply.reason, reply
+    reply = r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names[:1], positions=[0.1]))
+    assert not reply.accepted and "still move" in reply.reason, reply
+    assert r.run(5000, until=lambda: r.results())
+    assert r.results()[-1].status is m.GoalStatus.SUCCEEDED  # the running goal went on
+    assert r.jtc.submit(partial).accepted

@@ -577,9 +577,11 @@ def test_a_nodes_forced_exit_waits_out_its_own_stop():
 
 
 HANGING_BACKEND = '''
-"""The simulated arm, whose write_command from the RT loop hangs once the file HANG exists,
+"""The simulated arm, whose write_command from the RT loop blocks in C once the file HANG
+exists (a vendor SDK waiting on its own lock: Python's signal handlers never run meanwhile),
 and which records a write with the brakes on from any other thread (the forced exit's last
-resort) in the file BRAKES."""
+resort) in the file BRAKES, then hangs too (the SDK serialises its calls)."""
+import ctypes
 import os
 import threading
 import time
@@ -587,16 +589,21 @@ import time
 from plem_runtime.rt.backends.sim import SimulatedArm
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+LIBC = ctypes.CDLL(None)
+MUTEX = ctypes.create_string_buffer(64)  # PTHREAD_MUTEX_INITIALIZER is all zeros
 
 
 class Hanging(SimulatedArm):
     def write_command(self, position, hold):
         if threading.current_thread() is threading.main_thread():
-            while os.path.exists(os.path.join(HERE, "HANG")):
-                time.sleep(0.05)  # a vendor call that never returns
+            if os.path.exists(os.path.join(HERE, "HANG")):
+                LIBC.pthread_mutex_lock(MUTEX)
+                LIBC.pthread_mutex_lock(MUTEX)  # never returns
         elif hold:
             with open(os.path.join(HERE, "BRAKES"), "a") as f:
                 f.write("on\\n")
+            while True:
+                time.sleep(0.05)
         super().write_command(position, hold)
 '''
 
@@ -616,7 +623,9 @@ def test_an_rt_driver_whose_stop_hangs_brakes_before_it_is_killed(tmp_path, make
     SHUTDOWN_GRACE + stop_time_bound after the stop (11.x s), and the supervisor's SIGKILL,
     which skips the brakes, at 2 x stop_timeout (10 s): a driver whose stop hung (a vendor
     call that never returns) was killed with the brakes off. Now its grace is the bound +
-    1 s, inside the supervisor's stop_timeout: the brakes go on first."""
+    1 s, inside the supervisor's stop_timeout: the brakes go on first. Its clock starts even
+    while the main thread is blocked in C (the wakeup fd), and a brake call that hangs too
+    does not keep the exit from happening."""
     site = tmp_path / "site"
     dist = site / "hanging_test_backend-0.0.dist-info"
     dist.mkdir(parents=True)
@@ -636,6 +645,8 @@ def test_an_rt_driver_whose_stop_hangs_brakes_before_it_is_killed(tmp_path, make
         assert launch.proc.wait(60) in (0, 1)
     assert "rt_driver did not shut down within" in launch.text, launch.text
     assert (site / "BRAKES").exists(), f"killed with the brakes off:\n{launch.text}"
+    # its own exit (1), not the supervisor's SIGKILL: the hung brake call did not hold it
+    assert "rt_driver: stopping -> stopped (exit code 1)" in launch.text, launch.text
     assert not any(robot in f for f in os.listdir(SHM_DIR))
 
 

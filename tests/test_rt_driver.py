@@ -716,11 +716,23 @@ def test_a_stream_whose_velocity_contradicts_its_positions_is_refused(rig):
 
 
 class Drifting(Recording):
-    """An arm whose encoder reports it moving at 0.05 rad/s, whatever it is commanded."""
+    """An arm that creeps at 0.05 rad/s, whatever it is commanded (``noisy``: its velocity
+    reading alternates +-0.05 rad/s, and it stands still)."""
+
+    noisy = False
+
+    def __init__(self, joints):
+        super().__init__(joints)
+        self.reads = 0
 
     def read_state(self, now):
         state = super().read_state(now)
-        state.velocity[:] = [0.05] * len(state.velocity)
+        self.reads += 1
+        if self.noisy:
+            state.velocity[:] = [0.05 * (-1) ** self.reads] * len(state.velocity)
+        else:
+            state.position[:] = [p + 5e-5 * self.reads for p in state.position]
+            state.velocity[:] = [0.05] * len(state.velocity)
         return state
 
 
@@ -734,6 +746,18 @@ def test_an_arm_that_never_settles_is_a_following_error_before_the_brakes(rig):
     r.cycle(200)  # (the stream brakes its seeded 0.05 rad/s first: ~70 ms)
     assert r.driver.modes.fault is FaultCode.FOLLOWING_ERROR, r.driver.modes.fault_text
     assert "still moves" in r.driver.modes.fault_text
+    assert r.backend.sent[-1][1]
+
+
+def test_a_noisy_velocity_reading_on_an_arm_at_rest_is_no_fault(rig):
+    """A real arm's velocity reading may never get under 0.01 rad/s at rest (one encoder
+    count a millisecond is 0.012 rad/s): after the settle time, an arm whose position stood
+    still gets its brakes without a fault (the review: every stop would have faulted)."""
+    backend = Drifting(JOINTS)
+    backend.noisy = True
+    r = with_backend(rig(), backend)
+    r.cycle(400)
+    assert r.driver.modes.fault is FaultCode.NONE, r.driver.modes.fault_text
     assert r.backend.sent[-1][1]
 
 
@@ -762,3 +786,32 @@ def test_a_write_that_raises_skips_no_step_of_the_stop(rig):
     assert r.driver.modes.fault is FaultCode.INTERNAL_ERROR
     assert r.backend.sent[-1][1]
     finite_differences_within_limits(r.backend.sent[start:], moving=True)
+
+
+def test_a_write_that_raises_during_a_requested_stop_does_not_end_it(rig):
+    """In the requested stop, a write that raised (not a BackendError) ended the stop: the
+    caller put the brakes on at speed. It is sent again, and the stop goes on."""
+    r = with_backend(rig(), Flaky(JOINTS))
+    r.mode(T)
+    r.cycle(600, command=moving_fast)
+    start = len(r.backend.sent) - 3
+    r.backend.defect = True
+    for _ in range(3000):
+        r.t += PERIOD_NS
+        if r.driver.stop_cycle(r.t, r.t / 1e9):
+            break
+    assert r.driver.limiter.at_rest and abs(r.backend.v[0]) < 0.01
+    finite_differences_within_limits(r.backend.sent[start:], moving=True)
+
+
+def test_freedrive_that_the_backend_refuses_never_releases_the_brakes(rig):
+    """A failed set_compliant(True) fell through to FREEDRIVE's branch for that cycle: the
+    brakes off with the arm's compliance unknown. The brakes hold it."""
+    r = with_backend(rig(), Refusing(JOINTS))
+    r.cycle(20)
+    n = len(r.backend.sent)
+    r.backend.refuse = True
+    r.mode(F)
+    r.cycle(20)
+    assert r.driver.modes.fault is FaultCode.BACKEND_ERROR, r.driver.modes.fault_text
+    assert all(hold for _, hold in r.backend.sent[n:])

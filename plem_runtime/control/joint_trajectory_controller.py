@@ -40,6 +40,7 @@ import uuid
 from dataclasses import dataclass, field
 
 from plem_runtime.bus import messages as m
+from plem_runtime.rt.modes import STOPPED_VELOCITY as MOVING_VELOCITY
 from plem_runtime.description.controllers_config import JTC_TYPE, ControllerConfig
 from plem_runtime.plan import JointPlan
 from plem_runtime.control.goal_joints import ambiguous_joints
@@ -211,6 +212,19 @@ class JointTrajectoryController:
     def _reject(self, reason: str, code: int = INVALID_GOAL) -> m.GoalReply:
         return m.GoalReply(accepted=False, error_code=code, reason=reason)
 
+    def _omitted_moving(self, names, start_v) -> str | None:
+        """Why a goal naming only ``names`` cannot start now: the joints it leaves out
+        still move (a preempted motion). Held where they were commanded, or sent back
+        there, they would be braked past that point and come back; continuing them is
+        the goal's to say."""
+        moving = [j for j, v in zip(self.joints, start_v)
+                  if j not in names and abs(v) >= MOVING_VELOCITY]
+        if not moving:
+            return None
+        return (f"the goal leaves out {', '.join(moving)}, which still move: a goal that "
+                "names only some joints starts once the others are at rest (include them, "
+                "or wait for the running motion to end)")
+
     def _check_joints(self, names: list[str]) -> str | None:
         problem = ambiguous_joints(names)
         if problem:
@@ -237,6 +251,9 @@ class JointTrajectoryController:
         ok, why = self.accepting
         if not ok:
             return self._reject(why)
+        problem = self._omitted_moving(msg.joint_names, self._start_state()[1])
+        if problem:
+            return self._reject(problem, INVALID_JOINTS)
         points = [Point(p.time_from_start, tuple(p.positions),
                         tuple(p.velocities) if p.velocities is not None else None,
                         tuple(p.accelerations) if p.accelerations is not None else None)
@@ -298,7 +315,10 @@ class JointTrajectoryController:
             problem = scaling_problem(what, s)
             if problem:
                 return self._reject(problem)
-        start = self._start_state()[0]
+        start, start_v = self._start_state()[:2]
+        problem = self._omitted_moving(msg.joint_names, start_v)
+        if problem:
+            return self._reject(problem, INVALID_JOINTS)
         target = list(start)
         for name, x in zip(msg.joint_names, msg.positions):
             i = self.joints.index(name)
@@ -471,6 +491,14 @@ class JointTrajectoryController:
             # the state to start from, taken before the old goal goes: a preempted motion
             # continues from where it is commanded to be, at its velocity
             start_p, start_v, start_a, start_wall, start_clock = self._start_state()
+            problem = self._omitted_moving(goal.joint_names, start_v)
+            if problem:  # (they began to move after its submit): it never starts
+                result = m.TrajectoryResult(
+                    goal_id=goal.goal_id, status=m.GoalStatus.ABORTED, error_code=INVALID_JOINTS,
+                    error_string=problem, stamp=time.time(), final_positions=list(self.actual))
+                self.results[goal.goal_id] = result
+                events.append(Event("result", result, self.name))
+                continue
             if self.goal is not None:
                 old = self.goal
                 self.goal = None

@@ -38,6 +38,8 @@ _PR_SET_PDEATHSIG = 1
 #: Seconds a node may take to shut down once asked before it is forced out (os._exit):
 #: with its supervisor gone nobody would escalate to SIGKILL.
 SHUTDOWN_GRACE = 10.0
+#: s each last-resort cleanup of a forced exit may take before the exit goes on without it
+LAST_RESORT_TIMEOUT = 0.5
 
 
 @dataclass
@@ -86,13 +88,49 @@ def _shutdown_guard(ctx: "NodeContext") -> None:
         _write_without_blocking(f"ERROR: {ctx.name} did not shut down within "
                                 f"{grace:g} s; forcing it out\n")
         for cleanup in ctx.last_resort:
-            try:
-                cleanup()
-            except Exception:
-                pass
+            # each on a thread of its own, bounded: a cleanup may call into what hung (the
+            # brakes go through the backend whose call never returned)
+            worker = threading.Thread(target=_quietly, args=(cleanup,), daemon=True)
+            worker.start()
+            worker.join(LAST_RESORT_TIMEOUT)
         os._exit(1)
 
     threading.Thread(target=guard, name="shutdown-guard", daemon=True).start()
+    _watch_signals(ctx.stop)
+
+
+def _quietly(call: Callable[[], None]) -> None:
+    try:
+        call()
+    except Exception:
+        pass
+
+
+def _watch_signals(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop`` even while the main thread is blocked in C (a vendor
+    call waiting on its own lock): Python runs its handlers only once the main thread is
+    back in the interpreter, so the shutdown guard's clock would never start. The C-level
+    handler writes each signal's number to the wakeup fd at once; a thread reads it. (An
+    asyncio loop's add_signal_handler replaces the fd: the handlers alone then.)"""
+    try:
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except (OSError, ValueError):  # not the main thread: the handlers alone
+        return
+
+    def watch() -> None:
+        while True:
+            try:
+                data = os.read(r, 64)
+            except OSError:
+                return
+            if not data:
+                return
+            if signal.SIGINT in data or signal.SIGTERM in data:
+                stop.set()
+
+    threading.Thread(target=watch, name="signal-watch", daemon=True).start()
 
     @property
     def robot(self) -> str:

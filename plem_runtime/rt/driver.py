@@ -68,8 +68,10 @@ RESUME_GAP = 0.02
 SETTLE_NS = 200_000_000
 #: The furthest (rad) a continuous joint's command may lie ahead of the stream: 16 turns.
 MAX_AHEAD = 100.0
-#: rad/s a command's velocity may differ from its positions' rate, for FF_COMMANDS on end.
+#: rad/s: a command stating less is never contradicted (FF_SHARE, FF_COMMANDS)
 FF_TOLERANCE = 0.2
+#: the share of its stated velocity a command's positions must move at, at least
+FF_SHARE = 0.1
 FF_COMMANDS = 20
 
 
@@ -120,6 +122,7 @@ class RtDriver:
         self._from_arm = True
         self._seeded = False  # the limiter and output have met the measured state once
         self._rest_since = 0  # when the command came to rest (ns), 0: it moves
+        self._rest_at: list[float] = []  # where the arm was then
         self._held = False  # the last command written had the brakes on
         #: the command this cycle computed, while its write is in progress (cycle, out,
         #: hold): a write that raises leaves it undelivered, and the stop goes on from it
@@ -281,6 +284,7 @@ class RtDriver:
                         self.cmd) else None
                     self._last_seq_ns = self._now_ns
                     self._awaiting_first = True
+                    self._ff_mismatch = 0
                     self.watchdog_holding = False
                 self.changed.set()
             req.done.set()
@@ -392,9 +396,10 @@ class RtDriver:
         self._apply_requests()
         mode = self.modes.mode
         freedrive = mode is RobotMode.FREEDRIVE
-        if not self._compliance(freedrive) and not freedrive:
-            # the arm may still be limp (the backend has not confirmed it servos): only the
-            # brakes hold it
+        if not self._compliance(freedrive):
+            # not known to be as wanted: limp when it should servo, or stiff (or neither)
+            # when it should let go (a failed set_compliant(True) faults: FREEDRIVE ends);
+            # only the brakes hold it
             out, hold = list(self.measured), True
             self._from_arm = True
         elif freedrive:
@@ -462,31 +467,45 @@ class RtDriver:
             self._rest_since = 0
             out = self.limiter.step_stop()
         self.output = out
-        try:
-            self.backend.write_command(out, False)
-        except BackendError as exc:
-            self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
-            self._lost()
-            return True
-        return False
+        for _ in range(2):
+            try:
+                self.backend.write_command(out, False)
+                return False
+            except BackendError as exc:
+                self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
+                self._lost()
+                return True
+            except Exception as exc:
+                # a vendor's defect: the command is sent again (the stream stands at it; the
+                # brakes now would engage at speed), then the stop goes on; twice: the brakes
+                self._fault(FaultCode.INTERNAL_ERROR, f"write_command raised {describe(exc)}")
+        return True
 
     def _settled(self, now_ns: int) -> bool:
         """With the command at rest: may the brakes go on? Once the arm, too, is under
         STOPPED_VELOCITY (the servo lags its command: at the cycle the command reached rest,
-        the simulated arm still moved at 0.014 rad/s). An arm that has not settled SETTLE_NS
-        after its command came to rest does not follow it (or its encoder is noisy): a
-        FOLLOWING_ERROR fault, and the brakes, the one stop left."""
+        the simulated arm still moved at 0.014 rad/s). A real arm's velocity reading may
+        never get under it (one encoder count a millisecond is 0.012 rad/s on a 19-bit
+        encoder; a payload ringing by half a milliradian): SETTLE_NS after the command came
+        to rest, an arm whose position moved less than STOPPED_VELOCITY over that time is
+        settled. One that moved more does not follow its command: a FOLLOWING_ERROR fault,
+        and the brakes, the one stop left."""
         if all(abs(v) < STOPPED_VELOCITY for v in self.velocity):
             return True
         if not self._rest_since:
             self._rest_since = now_ns
-        if now_ns - self._rest_since < SETTLE_NS:
+            self._rest_at = list(self.measured)
             return False
-        fastest = max(range(len(self.joints)), key=lambda i: abs(self.velocity[i]))
+        elapsed = now_ns - self._rest_since
+        if elapsed < SETTLE_NS:
+            return False
+        moved = [abs(p - q) for p, q in zip(self.measured, self._rest_at)]
+        fastest = max(range(len(self.joints)), key=lambda i: moved[i])
+        if moved[fastest] < STOPPED_VELOCITY * elapsed / 1e9:
+            return True  # a noisy velocity: the position has settled
         self._fault(FaultCode.FOLLOWING_ERROR,
-                    f"{self.joints[fastest].name} still moves at "
-                    f"{self.velocity[fastest]:+.3f} rad/s {SETTLE_NS / 1e6:.0f} ms after its "
-                    "command came to rest; brakes on")
+                    f"{self.joints[fastest].name} still moves: {moved[fastest] * 1e3:.1f} mrad "
+                    f"in the {elapsed / 1e6:.0f} ms after its command came to rest; brakes on")
         return True
 
     def stop_time_bound(self) -> float:
@@ -634,6 +653,7 @@ class RtDriver:
             else:
                 self._cmd_rate = [0.0] * n
                 self._cmd_jerk = [0.0] * n
+                self._ff_mismatch = 0  # (a gap: the counted commands were not on end)
         self._cmd_last = (cmd.stamp_ns, cmd.position, cmd.acceleration, cmd.velocity)
 
     def _check_feedforward(self, cmd: CommandSample, last_velocity) -> None:
@@ -644,8 +664,13 @@ class RtDriver:
         FF_COMMANDS commands on end: INVALID_COMMAND."""
         worst = 0.0
         for r, v, w in zip(self._cmd_rate, cmd.velocity, last_velocity):
-            worst = max(worst, abs(r - (v + w) / 2))
-        if worst <= FF_TOLERANCE:
+            mean = (v + w) / 2
+            # contradicted: its positions stand still, or go the other way, while it says it
+            # moves (a controller that overran moves its positions less than its stamps say:
+            # a third at three times the period, which is no contradiction)
+            if abs(mean) > FF_TOLERANCE and r * mean < FF_SHARE * mean * mean:
+                worst = max(worst, abs(r - mean))
+        if not worst:
             self._ff_mismatch = 0
             return
         self._ff_mismatch += 1
