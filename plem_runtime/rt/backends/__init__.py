@@ -17,6 +17,12 @@ A backend without ``set_compliant`` refuses FREEDRIVE (the driver says why): a s
 servo commanded its own measured position cannot be moved by hand, and one with velocity
 feedforward runs away with the hand.
 
+One call may come from another thread: when the RT driver's stop hangs (a call of the loop
+never returns), its forced exit calls ``write_command(position, True)`` from its shutdown
+guard, at most 0.5 s, before the process exits. A backend that can put the brakes on then
+(a separate channel, a lock with a timeout) should; the hardware's own watchdog is left
+otherwise.
+
 Backends register under the entry-point group ``plem.backends``; ``sim`` is the simulated
 arm shipped here. A real robot (EtherCAT, a vendor SDK) plugs in the same way::
 
