@@ -431,14 +431,16 @@ def test_a_controller_that_raises_aborts_its_goal_and_brakes(make_pkg, caplog):
     before = list(r.jtc.desired)
     r.run(100)
     assert r.jtc.desired == before  # at rest, holding
-    # braking itself raising: it holds its last command (the RT driver stops the arm there)
+    # braking itself raising: it lets go of the arm (its hardware held where it is, with
+    # no velocity; the RT driver's hardware would be written nothing: it brakes itself)
     assert r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names, positions=target)).accepted
     r.run(300)
     r.jtc._advance_goal = lambda *a: 1 / 0
-    r.jtc._otg_step = lambda *a: 1 / 0
+    r.jtc._otg_step = lambda *a, **k: 1 / 0
     r.run(5)
-    assert not r.jtc.braking and r.jtc.goal is None
-    assert all(v == 0.0 for v in r.jtc.desired_v)
+    assert not r.jtc.active and r.jtc.goal is None
+    hw = r.cm.hardware[0]
+    assert all(v == 0.0 for k, v in hw.plugin.command.items() if k.endswith("/velocity"))
     # the same reason is logged once, with its traceback
     assert sum("raised in its cycle" in rec.message for rec in caplog.records) == 1
 
@@ -576,8 +578,10 @@ def test_a_partial_goal_never_freezes_the_joints_it_leaves_out_mid_move(make_pkg
     home = list(r.jtc.actual)
     target = [x + 0.5 for x in home]
     assert r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names, positions=target)).accepted
-    r.run(300)
     partial = goal(r.names[:3], [([h + 0.2 for h in home[:3]], 3.0)])
+    r.run(3)  # just started: still slow, but accelerating
+    assert not r.jtc.submit(partial).accepted
+    r.run(300)
     reply = r.jtc.submit(partial)
     assert not reply.accepted and "still move" in reply.reason, reply
     reply = r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names[:1], positions=[0.1]))
@@ -585,3 +589,22 @@ def test_a_partial_goal_never_freezes_the_joints_it_leaves_out_mid_move(make_pkg
     assert r.run(5000, until=lambda: r.results())
     assert r.results()[-1].status is m.GoalStatus.SUCCEEDED  # the running goal went on
     assert r.jtc.submit(partial).accepted
+
+
+def test_a_late_cycle_moves_the_stream_as_far_as_its_time(make_pkg):
+    """move_to stepped ruckig one period a cycle, whatever the time: a controller manager
+    running every 2 ms sent positions moving at half their stated velocity (stamped with
+    the real time), and the RT driver's limiter chased them (the arm swung +-1 rad/s on a
+    1 rad move). Its steps follow the time."""
+    r = Rig(make_pkg)
+    target = list(r.jtc.actual)
+    target[0] += 1.0
+    assert r.jtc.submit_move_to(m.MoveToGoal(joint_names=r.names, positions=target)).accepted
+    rows = []
+    for _ in range(400):  # every 2 ms
+        r.t += 2 * DT
+        r.events += r.cm.update(r.t)
+        rows.append((r.t, r.jtc.desired[0], r.jtc.desired_v[0]))
+    for (t0, p0, v0), (t1, p1, v1) in zip(rows[50:], rows[51:300]):
+        rate, mean = (p1 - p0) / (t1 - t0), (v0 + v1) / 2
+        assert abs(rate - mean) < 0.05 * max(1.0, abs(mean)), (rate, mean)

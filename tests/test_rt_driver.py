@@ -815,3 +815,79 @@ def test_freedrive_that_the_backend_refuses_never_releases_the_brakes(rig):
     r.cycle(20)
     assert r.driver.modes.fault is FaultCode.BACKEND_ERROR, r.driver.modes.fault_text
     assert all(hold for _, hold in r.backend.sent[n:])
+
+
+def test_a_stream_that_stops_while_decelerating_never_brings_the_arm_back(rig):
+    """A controller that stops sending mid-move (it let go of the arm, crashed, hangs) left
+    its last command frozen, with its velocity and acceleration feedforward, followed for
+    the watchdog's 50 ms: decelerating, the arm went past it and came back (37 mrad in the
+    review's run). After a few of the stream's intervals without a new command, the stream
+    brakes from where it is: the arm stops further on, never back."""
+    from plem_runtime.rt.shm import IF_ACCELERATION, IF_VELOCITY
+    r = rig()
+    r.cycle(5)
+    assert r.mode(T)[0]
+    h = home()
+    T_MOVE = 0.6
+
+    def sample(k):  # a quintic rest-to-rest of 0.3 rad on joint0 in 0.6 s
+        s = min(k * 0.001 / T_MOVE, 1.0)
+        p = 0.3 * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+        v = 0.3 * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / T_MOVE
+        a = 0.3 * (60 * s - 180 * s ** 2 + 120 * s ** 3) / T_MOVE ** 2
+        return p, v, a
+    for k in range(1, 511):  # stops at 0.51 s, decelerating (0.25 rad/s, -4.5 rad/s^2)
+        r.t += PERIOD_NS
+        p, v, a = sample(k)
+        r.client.command.write(r.t, k, IF_POSITION | IF_VELOCITY | IF_ACCELERATION,
+                               [h[0] + p] + h[1:], [v] + [0.0] * 5, [a] + [0.0] * 5,
+                               [0.0] * 6)
+        r.client.beat_controller(r.t)
+        r.driver.cycle(r.t, r.t / 1e9)
+        r.path.append(list(r.backend.p))
+    since = len(r.backend.sent)
+    r.cycle(1500)  # the controller silent, its heartbeat on
+    sent = [p[0] for p, _ in r.backend.sent[since - 1:]]  # what the arm is commanded
+    peak = max(sent)
+    assert peak - sent[-1] < 1e-6, f"commanded back {peak - sent[-1]:.5f} rad"
+    assert r.driver.safety_counts().get("stale_brakes") == 1
+
+
+class Ringing(Recording):
+    """An arm ringing at 5 Hz by 20 mrad about where it is commanded, whatever it is sent."""
+
+    def read_state(self, now):
+        state = super().read_state(now)
+        w = 2 * math.pi * 5
+        state.position[:] = [p + 0.02 * math.sin(w * now) for p in state.position]
+        state.velocity[:] = [v + 0.02 * w * math.cos(w * now) for v in state.velocity]
+        return state
+
+
+def test_a_ringing_arm_is_no_settled_arm(rig):
+    """The settle check compared the positions at the two ends of its window: an arm
+    ringing at 5 Hz (one period in the 200 ms) read as settled, and the brakes came on at
+    0.5 rad/s. The span over the window counts."""
+    r = with_backend(rig(), Ringing(JOINTS))
+    r.cycle(800)  # (the stream first brakes the ringing it was seeded with: ~230 ms)
+    assert r.driver.modes.fault is FaultCode.FOLLOWING_ERROR, r.driver.modes.fault_text
+    assert "still moves" in r.driver.modes.fault_text
+
+
+def test_a_stream_at_a_fifth_of_its_stated_velocity_is_refused(rig):
+    """Positions moving at 20 % of the velocity the commands state (a controller whose
+    stream and feedforward disagree): the limiter chased the velocity and the arm swung;
+    a stream under half (or over twice) its stated velocity is contradicted."""
+    from plem_runtime.rt.shm import IF_VELOCITY
+    r = rig()
+    r.cycle(5)
+    assert r.mode(T)[0]
+    h = home()
+    for k in range(1, 300):
+        r.t += PERIOD_NS
+        r.client.command.write(r.t, k, IF_POSITION | IF_VELOCITY,
+                               [h[0] + 0.1e-3 * k] + h[1:], [0.5] + [0.0] * 5,
+                               [0.0] * 6, [0.0] * 6)
+        r.client.beat_controller(r.t)
+        r.driver.cycle(r.t, r.t / 1e9)
+    assert r.driver.modes.fault is FaultCode.INVALID_COMMAND, r.driver.modes.fault_text

@@ -65,6 +65,12 @@ from plem_runtime.rt.otg import OtgError, update as otg_update
 
 FEEDBACK_HZ = 50.0
 MOTION_MARGIN = 0.9  # move_to and braking run at 90% of the joint limits
+#: the most ruckig steps one cycle catches up (a cycle 20 periods late; later than that,
+#: the stream lags its time, and the RT driver's stale-command brake acts first)
+OTG_CATCH_UP = 20
+#: rad/s^2: a joint accelerating this hard is moving (at the start of a move its velocity
+#: is still under MOVING_VELOCITY)
+MOVING_ACCELERATION = 0.05
 #: characters of a goal id a cancel may name (this controller's are 12)
 MAX_GOAL_ID = 64
 #: goal ids remembered as issued (a cancel names one of them), and cancels that overtook
@@ -168,6 +174,7 @@ class JointTrajectoryController:
         self.accepting = (False, "the controller is not active")
         self._next_feedback = 0.0
         self._otg = None
+        self._otg_clock: float | None = None  # the time ruckig's steps reached
         self.otg_remaining = 0.0  # s left of the current ruckig move (feedback)
         #: the goal ids this controller issued, the newest MAX_ISSUED (a cancel names one)
         self._issued: collections.OrderedDict[str, None] = collections.OrderedDict()
@@ -212,13 +219,15 @@ class JointTrajectoryController:
     def _reject(self, reason: str, code: int = INVALID_GOAL) -> m.GoalReply:
         return m.GoalReply(accepted=False, error_code=code, reason=reason)
 
-    def _omitted_moving(self, names, start_v) -> str | None:
+    def _omitted_moving(self, names, start_v, start_a=None) -> str | None:
         """Why a goal naming only ``names`` cannot start now: the joints it leaves out
         still move (a preempted motion). Held where they were commanded, or sent back
         there, they would be braked past that point and come back; continuing them is
         the goal's to say."""
-        moving = [j for j, v in zip(self.joints, start_v)
-                  if j not in names and abs(v) >= MOVING_VELOCITY]
+        start_a = start_a or [0.0] * len(self.joints)
+        moving = [j for j, v, a in zip(self.joints, start_v, start_a)
+                  if j not in names and (abs(v) >= MOVING_VELOCITY or
+                                         abs(a) >= MOVING_ACCELERATION)]
         if not moving:
             return None
         return (f"the goal leaves out {', '.join(moving)}, which still move: a goal that "
@@ -251,7 +260,7 @@ class JointTrajectoryController:
         ok, why = self.accepting
         if not ok:
             return self._reject(why)
-        problem = self._omitted_moving(msg.joint_names, self._start_state()[1])
+        problem = self._omitted_moving(msg.joint_names, *self._start_state()[1:3])
         if problem:
             return self._reject(problem, INVALID_JOINTS)
         points = [Point(p.time_from_start, tuple(p.positions),
@@ -315,8 +324,8 @@ class JointTrajectoryController:
             problem = scaling_problem(what, s)
             if problem:
                 return self._reject(problem)
-        start, start_v = self._start_state()[:2]
-        problem = self._omitted_moving(msg.joint_names, start_v)
+        start, start_v, start_a = self._start_state()[:3]
+        problem = self._omitted_moving(msg.joint_names, start_v, start_a)
         if problem:
             return self._reject(problem, INVALID_JOINTS)
         target = list(start)
@@ -419,6 +428,7 @@ class JointTrajectoryController:
 
     def _otg_reset(self) -> None:
         self._otg = None
+        self._otg_clock = None
 
     def release(self) -> None:
         """Drop the ruckig objects (at shutdown). nanobind reports instances still alive when
@@ -426,13 +436,20 @@ class JointTrajectoryController:
         lines, seen in 2 of 15 shutdowns): they go before it does."""
         self._otg = None
 
-    def _otg_step(self, target: list[float] | None, scaling=(1.0, 1.0)):
-        """One ruckig step from the desired state: toward ``target`` (position control) or,
-        with None, to rest (velocity control). Returns (p, v, a, finished)."""
+    def _otg_step(self, target: list[float] | None, scaling=(1.0, 1.0),
+                  now: float | None = None):
+        """Ruckig's steps from the desired state up to ``now``: toward ``target`` (position
+        control) or, with None, to rest (velocity control). As many steps of ``dt`` as the
+        time since the last (at least one, at most OTG_CATCH_UP): a cycle that came late
+        moves the positions as far as the time its command is stamped with (one step per
+        late cycle made the stream slower than its own velocities, and the RT driver's
+        limiter chased them: the arm swung by +-1 rad/s on a 1 rad move at 2 ms a cycle).
+        Returns (p, v, a, finished)."""
         from ruckig import ControlInterface, InputParameter, OutputParameter, Ruckig
 
         n = len(self.joints)
         if self._otg is None:
+            self._otg_clock = None  # a new motion: its first step is one
             otg = Ruckig(n, self.dt)
             inp, out = InputParameter(n), OutputParameter(n)
             lims = [self.limits[j] for j in self.joints]
@@ -457,11 +474,20 @@ class JointTrajectoryController:
                 inp.target_acceleration = [0.0] * n
             self._otg = (otg, inp, out)
         otg, inp, out = self._otg
-        try:
-            finished = otg_update(otg, inp, out)  # every ruckig result mapped
-        except OtgError as exc:
-            raise TrajectoryError(str(exc), INVALID_GOAL) from None
-        out.pass_to_input(inp)
+        steps = 1
+        if now is not None:
+            if self._otg_clock is None:
+                self._otg_clock = now - self.dt
+            steps = min(max(1, round((now - self._otg_clock) / self.dt)), OTG_CATCH_UP)
+            self._otg_clock = max(self._otg_clock + steps * self.dt, now - self.dt)
+        for _ in range(steps):
+            try:
+                finished = otg_update(otg, inp, out)  # every ruckig result mapped
+            except OtgError as exc:
+                raise TrajectoryError(str(exc), INVALID_GOAL) from None
+            out.pass_to_input(inp)
+            if finished:
+                break
         self.otg_remaining = max(0.0, out.trajectory.duration - out.time)
         return list(out.new_position), list(out.new_velocity), list(out.new_acceleration), \
             finished
@@ -491,7 +517,7 @@ class JointTrajectoryController:
             # the state to start from, taken before the old goal goes: a preempted motion
             # continues from where it is commanded to be, at its velocity
             start_p, start_v, start_a, start_wall, start_clock = self._start_state()
-            problem = self._omitted_moving(goal.joint_names, start_v)
+            problem = self._omitted_moving(goal.joint_names, start_v, start_a)
             if problem:  # (they began to move after its submit): it never starts
                 result = m.TrajectoryResult(
                     goal_id=goal.goal_id, status=m.GoalStatus.ABORTED, error_code=INVALID_JOINTS,
@@ -559,7 +585,7 @@ class JointTrajectoryController:
         elif self.braking:
             n = len(self.joints)
             try:
-                p, v, a, done = self._otg_step(None)
+                p, v, a, done = self._otg_step(None, now=now)
             except TrajectoryError:
                 p, v, a, done = list(self.desired), [0.0] * n, [0.0] * n, True
             self.desired, self.desired_v, self.desired_a = p, v, a
@@ -592,7 +618,7 @@ class JointTrajectoryController:
             in_motion = t <= duration
         else:
             try:
-                p, v, a, done = self._otg_step(goal.target, goal.scaling)
+                p, v, a, done = self._otg_step(goal.target, goal.scaling, now)
             except TrajectoryError as exc:
                 events.append(self._finish(m.GoalStatus.ABORTED, INVALID_GOAL, str(exc)))
                 return

@@ -11,12 +11,13 @@ Hardware errors never kill the manager: a failing read or write puts the compone
 on_error, the controllers using it are deactivated (their goals abort), the RT driver holds
 the arm (its watchdog sees no more commands), and every :data:`RECOVERY_PERIOD` the component
 is configured and activated again. When that succeeds (a restarted RT driver), the
-controllers that were active come back, holding where the arm is.
+controllers that were active come back once the arm rests, from where it is (see _let_go).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import queue
 from dataclasses import dataclass, field
 
@@ -33,11 +34,15 @@ from plem_runtime.control.hardware import (
     SystemInterface,
 )
 from plem_runtime.plan import LaunchPlan
-from plem_runtime.plugins import DEPRECATED_ALIASES, HARDWARE_GROUP, load as load_plugin
+from plem_runtime.plugins import BUILTIN_HARDWARE, DEPRECATED_ALIASES, HARDWARE_GROUP, \
+    load as load_plugin
 from plem_runtime.rt.modes import STOPPED_VELOCITY
 
 log = logging.getLogger("plem.controller_manager")
 RECOVERY_PERIOD = 0.5  # s between attempts to bring a failed hardware component back
+#: cycles on end that a silenced component's joints must read under the stopped velocity
+#: before a controller takes over there (one sample also reads zero at a turning point)
+REST_CYCLES = 100
 
 
 class HardwareComponent:
@@ -165,6 +170,8 @@ class ControllerManager:
         #: hardware written nothing since a controller let go of it moving (see _let_go)
         self._silenced: set[HardwareComponent] = set()
         self._let_go_why: dict[str, str] = {}
+        self._rest: dict[HardwareComponent, int] = {}  # cycles on end its joints at rest
+        self._prev_pos: dict[str, float] = {}  # (a joint without a velocity state)
 
     # start / stop ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -235,8 +242,10 @@ class ControllerManager:
                   hw.name, reason)
         for ctrl in self.controllers.values():
             if ctrl.active and hw in self._hardware_of(ctrl):
-                events += ctrl.deactivate(f"hardware error: {reason}")
-                ctrl.hold_command(self.command)
+                # (after its recovery, the arm may be anywhere: a controller takes over from
+                # where it then rests, never from the failure's command)
+                events += self._let_go(ctrl, f"hardware error: {reason}")
+        self._silenced.add(hw)
         hw.fail(reason)
         hw.next_attempt = now + RECOVERY_PERIOD
 
@@ -273,12 +282,19 @@ class ControllerManager:
         except Exception:
             events = []
         ctrl.active = False
-        for hw in self._hardware_of(ctrl):
+        hws = self._hardware_of(ctrl)
+        for other in self.controllers.values():  # the component is silent for them too
+            if other.active and any(hw in hws for hw in self._hardware_of(other)):
+                events += self._let_go(other, f"controller '{ctrl.name}' on the same "
+                                              f"hardware let go of the arm ({reason})")
+        for hw in hws:
             self._silenced.add(hw)
-            # (mock hardware mirrors its commands: its arm stops where it was written last)
-            for key in hw.plugin.command:
+            self._rest[hw] = 0
+            for key in hw.plugin.command:  # no feedforward left anywhere to be written
                 if key.endswith(("/velocity", "/acceleration")):
                     hw.plugin.command[key] = 0.0
+                    if key in self.command:
+                        self.command[key] = 0.0
         if self._let_go_why.get(ctrl.name) != reason:  # once per reason
             log.warning("controller '%s' let go of the arm (%s); its hardware is not "
                         "written until a controller is active again, at rest", ctrl.name,
@@ -294,9 +310,49 @@ class ControllerManager:
         """Its joints' measured velocities under the RT driver's stopped velocity: where a
         controller may start commanding (its first command is where the arm is, at rest;
         on a moving arm the RT driver would reach it past and back)."""
+        hws = self._hardware_of(ctrl)
+        if any(hw in self._silenced for hw in hws):
+            # taking over a component let go of: all its joints at rest for REST_CYCLES
+            return all(self._rest.get(hw, 0) >= REST_CYCLES for hw in hws)
         state = self.state
         return all(abs(state.get(f"{j}/velocity", 0.0)) < STOPPED_VELOCITY
                    for j in ctrl.joints)
+
+    def _track_rest(self, period: float) -> None:
+        """Count, for each silenced component, the cycles on end its joints read at rest
+        (a joint without a velocity state: from its position's change)."""
+        state = self.state
+        for hw in self._silenced:
+            still = hw.state is HardwareState.ACTIVE
+            for key in hw.plugin.command:
+                if not still:
+                    break
+                if not key.endswith("/position"):
+                    continue
+                joint = key[:-len("/position")]
+                p = state.get(key)
+                v = state.get(f"{joint}/velocity")
+                if v is None:
+                    q = self._prev_pos.get(joint)
+                    v = (p - q) / period if p is not None and q is not None else math.inf
+                    if p is not None:
+                        self._prev_pos[joint] = p
+                still = abs(v) < STOPPED_VELOCITY  # (NaN: not still)
+            self._rest[hw] = self._rest.get(hw, 0) + 1 if still else 0
+
+    def _take_over(self, hws: list[HardwareComponent]) -> None:
+        """A controller activates on silenced components: their commands start where the
+        arm rests (not where it was when they were let go of: it braked further on)."""
+        state = self.state
+        for hw in hws:
+            if hw not in self._silenced:
+                continue
+            self._silenced.discard(hw)
+            for key in hw.plugin.command:
+                if key.endswith("/position") and key in state and key in self.command:
+                    self.command[key] = state[key]
+                elif key.endswith(("/velocity", "/acceleration")) and key in self.command:
+                    self.command[key] = 0.0
 
     def _update(self, now: float) -> list[Event]:
         events: list[Event] = []
@@ -314,6 +370,7 @@ class ControllerManager:
                 self._fail(hw, "read returned ERROR", events, now)
                 continue
             self.state.update(hw.plugin.state)
+        self._track_rest(period)
         self._apply_switches(events)
         silenced: set[HardwareComponent] = set()
         for name, ctrl in self.controllers.items():
@@ -322,8 +379,8 @@ class ControllerManager:
                 if not ctrl.active:
                     if name in self.want_active and self._at_rest(ctrl) and \
                             all(hw.state is HardwareState.ACTIVE for hw in hws):
+                        self._take_over(hws)
                         ctrl.activate(self.state)
-                        self._silenced.difference_update(hws)
                         log.info("controller '%s' active", name)
                     continue
                 reasons = [hw.plugin.accepting_commands() for hw in hws]
@@ -337,7 +394,12 @@ class ControllerManager:
                 # feedforward, re-sent each cycle, swung the arm +-0.2 rad for ever)
                 silenced.update(hws)
         for hw in self.hardware:
-            if hw.state is not HardwareState.ACTIVE or hw in silenced or hw in self._silenced:
+            if hw.state is not HardwareState.ACTIVE or hw in silenced:
+                continue
+            if hw in self._silenced:
+                if hw.info.plugin == BUILTIN_HARDWARE:
+                    continue  # the RT driver brakes from its own stream (no new command)
+                self._hold_where_it_is(hw, now, period, events)
                 continue
             plugin_cmd = hw.plugin.command
             for key in plugin_cmd:
@@ -350,6 +412,27 @@ class ControllerManager:
             if ok is Return.ERROR:
                 self._fail(hw, "write returned ERROR", events, now)
         return events
+
+    def _hold_where_it_is(self, hw: HardwareComponent, now: float, period: float,
+                          events: list[Event]) -> None:
+        """A silenced component without the RT driver behind it (mock hardware, a vendor's
+        plugin): written every cycle still, as a plugin expects, with its measured
+        positions and no velocity (a velocity-mode drive would keep its last one): its own
+        drive stops it there."""
+        cmd = hw.plugin.command
+        for key in cmd:
+            if key.endswith("/position"):
+                if key in self.state:
+                    cmd[key] = self.state[key]
+            elif key.endswith(("/velocity", "/acceleration")):
+                cmd[key] = 0.0
+        try:
+            ok = hw.plugin.write(now, period)
+        except Exception as exc:
+            self._fail(hw, _reason(exc), events, now)
+            return
+        if ok is Return.ERROR:
+            self._fail(hw, "write returned ERROR", events, now)
 
     def _crashed(self, name: str, ctrl: JointTrajectoryController, exc: Exception
                  ) -> list[Event]:

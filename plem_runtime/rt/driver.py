@@ -62,16 +62,25 @@ log = logging.getLogger("plem.rt_driver")
 
 #: The furthest a command is brought forward to the cycle's time (s).
 MAX_LEAD = 0.003
+#: ns without a new command after which the stream brakes (at least; STALE_INTERVALS of the
+#: stream's own interval for a slower controller), long before the watchdog's fault. The
+#: last command frozen for longer is reached past and back: 0.65 mrad at 10 ms, 78 urad at
+#: 6 ms, 4 urad (the jerk limit's own) at 4 ms, decelerating at 4.5 rad/s^2
+STALE_NS = 4_000_000
+STALE_INTERVALS = 3
 #: After a stall, a joint this far from the last command sent restarts the stream (rad).
 RESUME_GAP = 0.02
 #: The longest the brakes wait, once the command is at rest, for the arm to settle (ns).
 SETTLE_NS = 200_000_000
+#: reads on end under the stopped velocity that make an arm at rest
+STILL_READS = 20
 #: The furthest (rad) a continuous joint's command may lie ahead of the stream: 16 turns.
 MAX_AHEAD = 100.0
 #: rad/s: a command stating less is never contradicted (FF_SHARE, FF_COMMANDS)
 FF_TOLERANCE = 0.2
-#: the share of its stated velocity a command's positions must move at, at least
-FF_SHARE = 0.1
+#: the share of its stated velocity a command's positions must move at, at least (and its
+#: inverse at most)
+FF_SHARE = 0.5
 FF_COMMANDS = 20
 
 
@@ -122,7 +131,9 @@ class RtDriver:
         self._from_arm = True
         self._seeded = False  # the limiter and output have met the measured state once
         self._rest_since = 0  # when the command came to rest (ns), 0: it moves
-        self._rest_at: list[float] = []  # where the arm was then
+        self._rest_lo: list[float] = []  # the lowest and highest positions since then
+        self._still = 0  # reads on end under the stopped velocity since then
+        self._rest_hi: list[float] = []
         self._held = False  # the last command written had the brakes on
         #: the command this cycle computed, while its write is in progress (cycle, out,
         #: hold): a write that raises leaves it undelivered, and the stop goes on from it
@@ -142,6 +153,9 @@ class RtDriver:
         self.stall_resumes = 0  # stalls after which the stream restarted from the arm
         self.missed_reads = 0  # torn command reads, bridged by the last good command
         self._last_seq: int | None = 0
+        self._cmd_interval_ns = 0  # between the last two new commands (this loop's clock)
+        self._stale_since = 0  # since when the last command is stale (ns), 0: it is not
+        self.stale_brakes = 0  # times the stream braked on a stale command
         self._last_seq_ns = 0
         self._cmd_last: tuple[int, tuple] | None = None
         self._now_ns = 0
@@ -283,6 +297,7 @@ class RtDriver:
                     self._last_seq = self.cmd.sequence if self.segment.command.read(
                         self.cmd) else None
                     self._last_seq_ns = self._now_ns
+                    self._cmd_interval_ns = 0
                     self._awaiting_first = True
                     self._ff_mismatch = 0
                     self.watchdog_holding = False
@@ -487,19 +502,31 @@ class RtDriver:
         the simulated arm still moved at 0.014 rad/s). A real arm's velocity reading may
         never get under it (one encoder count a millisecond is 0.012 rad/s on a 19-bit
         encoder; a payload ringing by half a milliradian): SETTLE_NS after the command came
-        to rest, an arm whose position moved less than STOPPED_VELOCITY over that time is
-        settled. One that moved more does not follow its command: a FOLLOWING_ERROR fault,
+        to rest, an arm whose positions spanned less than STOPPED_VELOCITY times that time
+        is settled (the span, not the two ends: a ringing joint comes back). One that moved more does not follow its command: a FOLLOWING_ERROR fault,
         and the brakes, the one stop left."""
-        if all(abs(v) < STOPPED_VELOCITY for v in self.velocity):
-            return True
         if not self._rest_since:
             self._rest_since = now_ns
-            self._rest_at = list(self.measured)
-            return False
+            self._rest_lo, self._rest_hi = list(self.measured), list(self.measured)
+            self._still = STILL_READS  # (an arm that has not moved since is at rest)
+        # once it has moved: under the stopped velocity for STILL_READS reads on end (one
+        # read is under it at every turning point of a ringing arm)
+        if all(abs(v) < STOPPED_VELOCITY for v in self.velocity):
+            self._still += 1
+            if self._still >= STILL_READS:
+                return True
+        else:
+            self._still = 0
+        lo, hi = self._rest_lo, self._rest_hi
+        for i, p in enumerate(self.measured):  # the excursion over the window, not its ends
+            if p < lo[i]:
+                lo[i] = p
+            elif p > hi[i]:
+                hi[i] = p
         elapsed = now_ns - self._rest_since
         if elapsed < SETTLE_NS:
             return False
-        moved = [abs(p - q) for p, q in zip(self.measured, self._rest_at)]
+        moved = [b - a for a, b in zip(lo, hi)]
         fastest = max(range(len(self.joints)), key=lambda i: moved[i])
         if moved[fastest] < STOPPED_VELOCITY * elapsed / 1e9:
             return True  # a noisy velocity: the position has settled
@@ -529,6 +556,8 @@ class RtDriver:
             self._last_seq = self.cmd.sequence  # the command at the entry: stale
         elif read and self.cmd.sequence != self._last_seq:
             self._last_seq = self.cmd.sequence
+            if not self._awaiting_first:  # (the entry's wait is no interval)
+                self._cmd_interval_ns = now_ns - self._last_seq_ns
             self._last_seq_ns = now_ns
             self._awaiting_first = False
             self._track_rate(self.cmd)
@@ -559,6 +588,17 @@ class RtDriver:
                 self.changed.set()
                 log.warning("watchdog: %s; stopping and holding", self.watchdog_reason)
             return self.limiter.step_stop()
+        if seq_age > max(STALE_NS, STALE_INTERVALS * self._cmd_interval_ns) and \
+                not self._torn_since:  # (torn reads: a writer mid-write; the watchdog's)
+            # no new command for several of the stream's intervals (the controller let go
+            # of the arm, crashed, hangs): its last one, frozen with its feedforward, would
+            # be reached past and back (37 mrad, in a let-go while decelerating). Brake from
+            # the stream instead; a new command is followed again, and the watchdog says so
+            # at watchdog_ms
+            self.stale_brakes += self._stale_since == 0
+            self._stale_since = self._stale_since or now_ns
+            return self.limiter.step_stop()
+        self._stale_since = 0
         if self.watchdog_holding:
             log.info("commands resumed")
             self.watchdog_holding = False
@@ -665,10 +705,12 @@ class RtDriver:
         worst = 0.0
         for r, v, w in zip(self._cmd_rate, cmd.velocity, last_velocity):
             mean = (v + w) / 2
-            # contradicted: its positions stand still, or go the other way, while it says it
-            # moves (a controller that overran moves its positions less than its stamps say:
-            # a third at three times the period, which is no contradiction)
-            if abs(mean) > FF_TOLERANCE and r * mean < FF_SHARE * mean * mean:
+            # contradicted: it says it moves, and its positions move at under half or over
+            # twice that, or stand still, or go the other way (a stream at 12-30 % of its
+            # stated velocity swung the arm +-0.2 rad; the JTC steps by the time its commands
+            # are stamped with, so that a late cycle is no contradiction)
+            if abs(mean) > FF_TOLERANCE and abs(r - mean) > FF_TOLERANCE and \
+                    not FF_SHARE * mean * mean <= r * mean <= mean * mean / FF_SHARE:
                 worst = max(worst, abs(r - mean))
         if not worst:
             self._ff_mismatch = 0
@@ -686,6 +728,7 @@ class RtDriver:
         counts["stall_resumes"] = self.stall_resumes
         counts["missed_reads"] = self.missed_reads
         counts["command_lock_stuck"] = self.lock_stuck
+        counts["stale_brakes"] = self.stale_brakes
         return counts
 
     def now(self) -> tuple[int, float]:
