@@ -385,6 +385,14 @@ class ControllerManager:
                     continue
                 reasons = [hw.plugin.accepting_commands() for hw in hws]
                 accepting = next((r for r in reasons if not r[0]), (True, ""))
+                if not accepting[0] and self._moving(ctrl):
+                    # the hardware stopped taking commands mid-move (the RT driver's
+                    # watchdog holds, a fault): it brakes the arm itself, and the
+                    # controller's next command (where the arm was) would send it back
+                    events += self._let_go(ctrl, f"the hardware stopped accepting commands "
+                                                 f"({accepting[1]})")
+                    silenced.update(hws)
+                    continue
                 events += ctrl.update(now, self.state, self.command, accepting)
             except Exception as exc:  # a defect: never out of the loop
                 events += self._crashed(name, ctrl, exc)

@@ -63,10 +63,12 @@ log = logging.getLogger("plem.rt_driver")
 #: The furthest a command is brought forward to the cycle's time (s).
 MAX_LEAD = 0.003
 #: ns without a new command after which the stream brakes (at least; STALE_INTERVALS of the
-#: stream's own interval for a slower controller), long before the watchdog's fault. The
-#: last command frozen for longer is reached past and back: 0.65 mrad at 10 ms, 78 urad at
-#: 6 ms, 4 urad (the jerk limit's own) at 4 ms, decelerating at 4.5 rad/s^2
-STALE_NS = 4_000_000
+#: stream's own mean interval for a slower controller; at most half the watchdog's), long
+#: before the watchdog's fault. Until then the last command is carried on along its own
+#: motion (it was held frozen: decelerating, the arm went past it and back, 29-37 mrad at
+#: 50 ms, 0.65 mrad at 10 ms); a controller that overran 5-10 ms was braked at 4 ms, and its
+#: goals aborted on their path tolerance
+STALE_NS = 10_000_000
 STALE_INTERVALS = 3
 #: After a stall, a joint this far from the last command sent restarts the stream (rad).
 RESUME_GAP = 0.02
@@ -82,6 +84,27 @@ FF_TOLERANCE = 0.2
 #: inverse at most)
 FF_SHARE = 0.5
 FF_COMMANDS = 20
+
+
+def _carry_on(position, velocity, acceleration, t: float):
+    """A command's state carried on ``t`` s along its own velocity and acceleration (second
+    order), never past the instant its velocity reaches zero: a decelerating command stops
+    there, it never turns back. Returns (position, velocity, acceleration)."""
+    acceleration = acceleration or [0.0] * len(position)
+    p_out, v_out, a_out = [], [], []
+    for p, v, a in zip(position, velocity, acceleration):
+        s = t
+        if a and v and (v > 0) != (a > 0):
+            s = min(t, -v / a)  # the zero crossing of a decelerating joint
+        if s < t:
+            p_out.append(p + v * s + a * s * s / 2)
+            v_out.append(0.0)
+            a_out.append(0.0)
+        else:
+            p_out.append(p + v * t + a * t * t / 2)
+            v_out.append(v + a * t)
+            a_out.append(a)
+    return p_out, v_out, a_out
 
 
 def describe(exc: BaseException) -> str:
@@ -556,8 +579,11 @@ class RtDriver:
             self._last_seq = self.cmd.sequence  # the command at the entry: stale
         elif read and self.cmd.sequence != self._last_seq:
             self._last_seq = self.cmd.sequence
-            if not self._awaiting_first:  # (the entry's wait is no interval)
-                self._cmd_interval_ns = now_ns - self._last_seq_ns
+            if not self._awaiting_first and not self._stale_since and \
+                    not self.watchdog_holding:  # (the entry's wait, a gap: no interval)
+                interval = min(now_ns - self._last_seq_ns, self._watchdog_ns)
+                self._cmd_interval_ns = interval if not self._cmd_interval_ns else \
+                    int(0.9 * self._cmd_interval_ns + 0.1 * interval)
             self._last_seq_ns = now_ns
             self._awaiting_first = False
             self._track_rate(self.cmd)
@@ -588,7 +614,9 @@ class RtDriver:
                 self.changed.set()
                 log.warning("watchdog: %s; stopping and holding", self.watchdog_reason)
             return self.limiter.step_stop()
-        if seq_age > max(STALE_NS, STALE_INTERVALS * self._cmd_interval_ns) and \
+        stale_ns = min(max(STALE_NS, STALE_INTERVALS * self._cmd_interval_ns),
+                       self._watchdog_ns // 2)
+        if seq_age > stale_ns and \
                 not self._torn_since:  # (torn reads: a writer mid-write; the watchdog's)
             # no new command for several of the stream's intervals (the controller let go
             # of the arm, crashed, hangs): its last one, frozen with its feedforward, would
@@ -609,7 +637,9 @@ class RtDriver:
             # The controller runs on its own clock: bring its last command to this cycle's
             # time with the command stream's rate (its velocity when it sends one), so that a
             # late or early controller cycle does not look like a jerk in the stream.
-            lead = min(max((now_ns - cmd.stamp_ns) / 1e9, 0.0), MAX_LEAD)
+            age = max((now_ns - cmd.stamp_ns) / 1e9, 0.0)
+            lead = min(age, MAX_LEAD)
+            later = age - lead  # (a late command: carried on along its motion, below)
             if cmd.interfaces & IF_VELOCITY:
                 # the controller's own velocity (and acceleration): second order, clean
                 acc = cmd.acceleration if cmd.interfaces & IF_ACCELERATION else None
@@ -626,10 +656,12 @@ class RtDriver:
                 else:
                     target = [p + v * lead for p, v in zip(cmd.position, cmd.velocity)]
                     ff_v = cmd.velocity
+                if later > 0:
+                    target, ff_v, acc = _carry_on(target, ff_v, acc, later)
                 if all(math.isfinite(x) for x in ff_v):
                     return self._limited(target, ff_v, acc)
             elif lead:
-                target = [p + v * lead for p, v in zip(cmd.position, self._cmd_rate)]
+                target = [p + v * (lead + later) for p, v in zip(cmd.position, self._cmd_rate)]
             else:
                 target = cmd.position
         elif cmd.interfaces & IF_VELOCITY:
