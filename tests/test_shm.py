@@ -214,3 +214,40 @@ def test_a_writer_killed_mid_write_leaves_no_trap(robot):
                 assert seg.command.seq % 2 == 0
                 assert seg.command.read(sample) and sample.sequence == k
                 assert sample.position == (k / 1e4,) * 6
+
+
+HOLDS_THE_WRITER = textwrap.dedent("""
+    import sys, time
+    from plem_runtime.rt.shm import Segment
+    seg = Segment.attach(sys.argv[1], 6)
+    seg.claim_writer()
+    print("claimed", flush=True)
+    time.sleep(60)
+""")
+
+
+def test_one_writer_per_segment_while_it_lives(robot):
+    """Issue 28, item 1: a second launch with the same robot_name (its RT driver refused)
+    attached its controller manager to the first robot's segment and wrote into its command
+    block: the first arm reversed and froze. The writer's claim is an exclusive lock the
+    kernel drops when its process dies: a second writer is refused, naming the live one,
+    and a restarted one (after a crash) claims it again."""
+    with Segment.create(robot, 6, 1000.0):
+        proc = subprocess.Popen([sys.executable, "-c", HOLDS_THE_WRITER, robot],
+                                stdout=subprocess.PIPE, text=True)
+        try:
+            assert proc.stdout.readline().strip() == "claimed"
+            with Segment.attach(robot, 6) as second:
+                with pytest.raises(IpcError) as info:
+                    second.claim_writer()
+                assert f"live process {proc.pid}" in info.value.render()
+                assert "robot_name:=" in info.value.render()
+            proc.kill()
+            proc.wait(10)
+            with Segment.attach(robot, 6) as restarted:
+                restarted.claim_writer()  # the dead writer's claim went with it
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait(10)
+            proc.stdout.close()

@@ -314,6 +314,28 @@ class Segment:
     def set_controller_pid(self, pid: int) -> None:
         self.words[6] = pid
 
+    def claim_writer(self) -> None:
+        """Become the one writer of the command block, or raise IpcError naming the live
+        writer. An exclusive lock on the segment file (flock, on this attachment's own open
+        file): the kernel releases it when the writer's process dies or detaches, so a
+        restarted controller manager claims it again, and a second launch with the same
+        robot_name never writes into this robot's commands (it drove the first robot's arm:
+        the arm reversed and froze)."""
+        import fcntl
+
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = self.words[6]
+            raise IpcError(
+                f"Robot '{self.robot}' is already commanded by another controller manager",
+                what="One writer of the robot's command block (one controller manager per "
+                     "robot)",
+                why=f"{self.path} is written by the live process {holder or '(unknown)'}",
+                how="Stop the other launch of this robot, or give this one another "
+                    "robot_name:=") from None
+        self.set_controller_pid(os.getpid())
+
     @property
     def rate_hz(self) -> float:
         return struct.unpack_from("<d", self.buf, 64)[0]

@@ -13,7 +13,6 @@ configures the interface again, which re-attaches once a driver (a restarted one
 from __future__ import annotations
 
 import math
-import os
 import time
 
 from plem_runtime.errors import IpcError
@@ -92,7 +91,12 @@ class ShmHardwareInterface(SystemInterface):
         except IpcError as exc:
             self.last_error = exc.render()
             return CallbackReturn.ERROR
-        self.segment.set_controller_pid(os.getpid())
+        try:
+            self.segment.claim_writer()  # the one writer: never a second launch's
+        except IpcError as exc:
+            self._detach()
+            self.last_error = exc.render()
+            return CallbackReturn.ERROR
         self._owner = (self.segment.header()[3], self.segment.header()[10])
         self.sample = StateSample(len(self.names))
         self.sequence = 0
