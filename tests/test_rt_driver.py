@@ -891,3 +891,26 @@ def test_a_stream_at_a_fifth_of_its_stated_velocity_is_refused(rig):
         r.client.beat_controller(r.t)
         r.driver.cycle(r.t, r.t / 1e9)
     assert r.driver.modes.fault is FaultCode.INVALID_COMMAND, r.driver.modes.fault_text
+
+
+@pytest.mark.parametrize("period_ms,watchdog_ms", [(12, 50), (20, 50), (40, 200)])
+def test_a_slow_controllers_stream_is_followed_not_braked(rig, period_ms, watchdog_ms):
+    """The stale-command brake learned a controller's interval on this loop's clock, and
+    left out the interval that arrived after a brake had begun: a controller slower than
+    about 90 Hz never had its interval learned, and its stream braked between every command
+    (at 25 Hz the arm never moved). Its period comes from its stamps."""
+    r = rig(watchdog_ms=watchdog_ms)
+    r.cycle(5)
+    assert r.mode(T)[0]
+    h = home()
+    k = 0
+    for n in range(1, 1500):
+        r.t += PERIOD_NS
+        if n % period_ms == 0:  # a 0.3 rad/s ramp on joint0, one command per period
+            k += 1
+            r.client.command.write(r.t, k, IF_POSITION, [h[0] + 0.3e-3 * n] + h[1:],
+                                   [0.0] * 6, [0.0] * 6, [0.0] * 6)
+        r.client.beat_controller(r.t)
+        r.driver.cycle(r.t, r.t / 1e9)
+    assert r.driver.safety_counts()["stale_brakes"] <= 1  # (before its second command)
+    assert abs(r.backend.p[0] - (h[0] + 0.3e-3 * 1500)) < 0.03, r.backend.p[0] - h[0]

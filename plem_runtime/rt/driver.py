@@ -579,11 +579,16 @@ class RtDriver:
             self._last_seq = self.cmd.sequence  # the command at the entry: stale
         elif read and self.cmd.sequence != self._last_seq:
             self._last_seq = self.cmd.sequence
-            if not self._awaiting_first and not self._stale_since and \
-                    not self.watchdog_holding:  # (the entry's wait, a gap: no interval)
-                interval = min(now_ns - self._last_seq_ns, self._watchdog_ns)
-                self._cmd_interval_ns = interval if not self._cmd_interval_ns else \
-                    int(0.9 * self._cmd_interval_ns + 0.1 * interval)
+            last = self._cmd_last
+            if last is not None and not self._awaiting_first:
+                # the controller's own period, from its stamps (a slow controller's first
+                # interval arrives after a stale brake has begun: this loop's clock would
+                # leave it out, and the stream braked between every command); a gap past
+                # the watchdog is no period
+                interval = self.cmd.stamp_ns - last[0]
+                if 0 < interval < self._watchdog_ns:
+                    self._cmd_interval_ns = interval if not self._cmd_interval_ns else \
+                        int(0.9 * self._cmd_interval_ns + 0.1 * interval)
             self._last_seq_ns = now_ns
             self._awaiting_first = False
             self._track_rate(self.cmd)
@@ -614,8 +619,7 @@ class RtDriver:
                 self.changed.set()
                 log.warning("watchdog: %s; stopping and holding", self.watchdog_reason)
             return self.limiter.step_stop()
-        stale_ns = min(max(STALE_NS, STALE_INTERVALS * self._cmd_interval_ns),
-                       self._watchdog_ns // 2)
+        stale_ns = self._stale_ns()
         if seq_age > stale_ns and \
                 not self._torn_since:  # (torn reads: a writer mid-write; the watchdog's)
             # no new command for several of the stream's intervals (the controller let go
@@ -639,7 +643,9 @@ class RtDriver:
             # late or early controller cycle does not look like a jerk in the stream.
             age = max((now_ns - cmd.stamp_ns) / 1e9, 0.0)
             lead = min(age, MAX_LEAD)
-            later = age - lead  # (a late command: carried on along its motion, below)
+            # a late command: carried on along its motion (below), for at most as long as
+            # the stale brake waits (its stamp may be older than its arrival)
+            later = min(age - lead, self._stale_ns() / 1e9)
             if cmd.interfaces & IF_VELOCITY:
                 # the controller's own velocity (and acceleration): second order, clean
                 acc = cmd.acceleration if cmd.interfaces & IF_ACCELERATION else None
@@ -669,6 +675,11 @@ class RtDriver:
         else:
             target = None
         return self._limited(target)
+
+    def _stale_ns(self) -> int:
+        """After how long without a new command the stream brakes (ns)."""
+        return min(max(STALE_NS, STALE_INTERVALS * self._cmd_interval_ns),
+                   self._watchdog_ns // 2)
 
     def _limited(self, target, velocities=None, accelerations=None) -> list[float]:
         if target is None or not all(math.isfinite(x) for x in target) or \
