@@ -127,18 +127,42 @@ def came_back(rows, i=0):
     return peak - min(xs[xs.index(peak):])
 
 
-def test_a_let_go_while_decelerating_never_commands_the_arm_back(lockstep):
-    sim = lockstep()
+def moving(sim, distance, cycles):
+    """The arm controller's move_to of joint0 by ``distance``, ``cycles`` into it; returns
+    the controller and the index from which the stream is checked."""
     jtc = sim.cm.controllers["arm_controller"]
     target = list(jtc.actual)
-    target[0] += 0.3
+    target[0] += distance
     assert jtc.submit_move_to(m.MoveToGoal(joint_names=sim.names, positions=target)).accepted
-    sim.step(520)  # decelerating hard onto the target
-    since = len(sim.sent)
-    sim.cm.switches.put(Switch([], ["arm_controller"], False))
-    sim.step(600)
+    sim.step(cycles)
+    return jtc, len(sim.sent)
+
+
+def never_back(sim, since):
+    """Neither the command nor (beyond the servo's overshoot) the arm went back."""
     assert came_back(sim.sent[since:]) < JERK_BACK
     assert came_back(sim.path[since:]) < SERVO_OVERSHOOT
+
+
+def fails_once(call, exc):
+    """``call``, raising ``exc`` the first time."""
+    left = [1]
+
+    def once(*args, **kw):
+        if left[0]:
+            left[0] -= 1
+            raise exc
+        return call(*args, **kw)
+    return once
+
+
+def test_a_let_go_while_decelerating_never_commands_the_arm_back(lockstep):
+    sim = lockstep()
+    jtc, since = moving(sim, 0.3, 520)  # decelerating hard onto the target
+    sim.cm.switches.put(Switch([], ["arm_controller"], False))
+    sim.step(600)
+    never_back(sim, since)
+    assert not jtc.active
 
 
 def test_after_a_hardware_error_the_arm_is_never_sent_back(lockstep):
@@ -146,25 +170,12 @@ def test_after_a_hardware_error_the_arm_is_never_sent_back(lockstep):
     component's recovery, the command frozen at the failure (0.69 rad behind) was written
     at once."""
     sim = lockstep()
-    jtc = sim.cm.controllers["arm_controller"]
-    target = list(jtc.actual)
-    target[0] += 2.0
-    assert jtc.submit_move_to(m.MoveToGoal(joint_names=sim.names, positions=target)).accepted
-    sim.step(600)
+    jtc, since = moving(sim, 2.0, 600)
     hw = sim.cm.hardware[0]
-    read, failures = hw.plugin.read, [1]
-
-    def flaky(*args):
-        if failures[0]:
-            failures[0] -= 1
-            raise HardwareError("a transient read error")
-        return read(*args)
-    hw.plugin.read = flaky
-    since = len(sim.sent)
+    hw.plugin.read = fails_once(hw.plugin.read, HardwareError("a transient read error"))
     sim.cm.want_active.discard("arm_controller")
     sim.step(2500)  # the recovery comes after 0.5 s
-    assert came_back(sim.sent[since:]) < JERK_BACK
-    assert came_back(sim.path[since:]) < SERVO_OVERSHOOT
+    never_back(sim, since)
     assert "a transient read error" in sim.results()[-1].error_string
 
 
@@ -173,24 +184,34 @@ def test_a_manager_defect_mid_move_never_swings_the_arm(lockstep):
     lets go, and came back at a turning point of the arm (one velocity sample under 0.01
     rad/s) and swung it 36 mrad; it takes over once the arm has rested REST_CYCLES."""
     sim = lockstep()
-    jtc = sim.cm.controllers["arm_controller"]
-    target = list(jtc.actual)
-    target[0] += 0.3
-    assert jtc.submit_move_to(m.MoveToGoal(joint_names=sim.names, positions=target)).accepted
-    sim.step(520)
-    apply, defects = sim.cm._apply_switches, [1]
-
-    def defect(events):
-        if defects[0]:
-            defects[0] -= 1
-            raise RuntimeError("a defect")
-        return apply(events)
-    sim.cm._apply_switches = defect
-    since = len(sim.sent)
+    jtc, since = moving(sim, 0.3, 520)
+    sim.cm._apply_switches = fails_once(sim.cm._apply_switches, RuntimeError("a defect"))
     sim.step(1000)
-    assert came_back(sim.sent[since:]) < JERK_BACK
-    assert came_back(sim.path[since:]) < SERVO_OVERSHOOT
+    never_back(sim, since)
     assert jtc.active  # back, at rest
+
+
+def test_a_controller_whose_braking_raises_lets_go_of_the_arm(lockstep):
+    """A controller that raises in its goal, then in the braking that follows: it held its
+    last command, frozen where the arm was (the RT driver braked past it and came back).
+    It lets go: its component is written nothing, and the RT driver brakes."""
+    sim = lockstep()
+    jtc, since = moving(sim, 1.0, 300)
+    jtc._advance_goal = lambda *a: 1 / 0
+    jtc._otg_step = lambda *a, **k: 1 / 0
+    sim.step(5)
+    assert not jtc.active
+    plugin = sim.cm.hardware[0].plugin
+    written = plugin.sequence
+    for _ in range(2000):  # nothing written until it takes over, the arm at rest
+        sim.step()
+        if jtc.active:
+            break
+        assert plugin.sequence == written
+    assert jtc.active and max(map(abs, sim.arm.v)) < 0.01
+    sim.step(300)
+    never_back(sim, since)
+    assert sim.driver.safety_counts()["stale_brakes"] == 1
 
 
 def test_a_second_controller_on_the_component_lets_go_and_comes_back(lockstep):
@@ -239,3 +260,25 @@ def test_a_controller_manager_stalled_past_the_watchdog_never_sends_the_arm_back
     assert came_back(sim.sent[since:]) < JERK_BACK
     assert came_back(sim.path[since:]) < SERVO_OVERSHOOT
     assert jtc.active  # back, at rest
+
+
+def test_a_second_controller_manager_is_refused_and_says_why(lockstep, caplog):
+    """Issue 28, item 1: a second controller manager of the same robot (a second launch)
+    wrote into the first one's command block. Its hardware is refused, with WHAT/WHY/HOW in
+    its log, and the first robot's commands are the first manager's alone."""
+    sim = lockstep()
+    jtc, _ = moving(sim, 0.3, 100)
+    second = ControllerManager(sim.plan, sim.cm.config,
+                               plugin_loader=lambda plugin: ShmHardwareInterface)
+    second.start()
+    try:
+        for _ in range(5):
+            second.update(sim.ns / 1e9)
+        assert second.hardware[0].plugin.segment is None
+        assert not any(c.active for c in second.controllers.values())
+        assert "already commanded by another controller manager" in caplog.text
+        assert "HOW:" in caplog.text
+        sim.step(2000)
+        assert sim.results()[-1].status is m.GoalStatus.SUCCEEDED  # undisturbed
+    finally:
+        second.stop()

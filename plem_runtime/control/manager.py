@@ -170,6 +170,7 @@ class ControllerManager:
         #: hardware written nothing since a controller let go of it moving (see _let_go)
         self._silenced: set[HardwareComponent] = set()
         self._let_go_why: dict[str, str] = {}
+        self._reported: dict[str, str] = {}  # component -> the bring-up error logged last
         self._rest: dict[HardwareComponent, int] = {}  # cycles on end its joints at rest
         self._prev_pos: dict[str, float] = {}  # (a joint without a velocity state)
 
@@ -228,9 +229,15 @@ class ControllerManager:
             if now < hw.next_attempt:
                 continue
             hw.next_attempt = now + RECOVERY_PERIOD
-            if hw.bring_up():
+            if not hw.bring_up():
+                if hw.last_error != self._reported.get(hw.name):  # once per reason
+                    log.error("hardware '%s' cannot be brought up (retried every %g s):\n%s",
+                              hw.name, RECOVERY_PERIOD, hw.last_error)
+                self._reported[hw.name] = hw.last_error
+            else:
                 log.info("hardware '%s' active", hw.name)
                 hw.last_error = ""
+                self._reported.pop(hw.name, None)
                 try:
                     hw.plugin.read(now, 0.0)
                     self.state.update(hw.plugin.state)
@@ -303,8 +310,10 @@ class ControllerManager:
         return events
 
     def _moving(self, ctrl: JointTrajectoryController) -> bool:
+        """Whether an active controller commands or sees motion (its command's velocity, or
+        the velocity it last read): no key lookups, it runs each cycle while BRAKED."""
         return any(abs(v) >= STOPPED_VELOCITY for v in ctrl.desired_v) or \
-            not self._at_rest(ctrl)
+            any(abs(v) >= STOPPED_VELOCITY for v in ctrl.actual_v)
 
     def _at_rest(self, ctrl: JointTrajectoryController) -> bool:
         """Its joints' measured velocities under the RT driver's stopped velocity: where a
@@ -412,14 +421,19 @@ class ControllerManager:
             plugin_cmd = hw.plugin.command
             for key in plugin_cmd:
                 plugin_cmd[key] = self.command[key]
-            try:
-                ok = hw.plugin.write(now, period)
-            except Exception as exc:
-                self._fail(hw, _reason(exc), events, now)
-                continue
-            if ok is Return.ERROR:
-                self._fail(hw, "write returned ERROR", events, now)
+            self._write(hw, now, period, events)
         return events
+
+    def _write(self, hw: HardwareComponent, now: float, period: float,
+               events: list[Event]) -> None:
+        """The plugin's write; any exception or ERROR is that component's error."""
+        try:
+            ok = hw.plugin.write(now, period)
+        except Exception as exc:
+            self._fail(hw, _reason(exc), events, now)
+            return
+        if ok is Return.ERROR:
+            self._fail(hw, "write returned ERROR", events, now)
 
     def _hold_where_it_is(self, hw: HardwareComponent, now: float, period: float,
                           events: list[Event]) -> None:
@@ -434,13 +448,7 @@ class ControllerManager:
                     cmd[key] = self.state[key]
             elif key.endswith(("/velocity", "/acceleration")):
                 cmd[key] = 0.0
-        try:
-            ok = hw.plugin.write(now, period)
-        except Exception as exc:
-            self._fail(hw, _reason(exc), events, now)
-            return
-        if ok is Return.ERROR:
-            self._fail(hw, "write returned ERROR", events, now)
+        self._write(hw, now, period, events)
 
     def _crashed(self, name: str, ctrl: JointTrajectoryController, exc: Exception
                  ) -> list[Event]:

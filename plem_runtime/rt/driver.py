@@ -158,9 +158,6 @@ class RtDriver:
         self._still = 0  # reads on end under the stopped velocity since then
         self._rest_hi: list[float] = []
         self._held = False  # the last command written had the brakes on
-        #: the command this cycle computed, while its write is in progress (cycle, out,
-        #: hold): a write that raises leaves it undelivered, and the stop goes on from it
-        self._unsent: tuple[int, list[float], bool] | None = None
         self.cycle_count = 0
         self.watchdog_holding = False
         self.watchdog_trips = 0
@@ -380,14 +377,8 @@ class RtDriver:
             if self.modes.mode is not RobotMode.FAULT:
                 log.error("the RT cycle raised; faulting and braking", exc_info=exc)
             self._fault(FaultCode.INTERNAL_ERROR, f"the RT cycle raised {describe(exc)}")
-            unsent, self._unsent = self._unsent, None
             if not self._compliance(False):
                 pass  # the arm may be limp: the brakes
-            elif unsent is not None and unsent[0] == self.cycle_count:
-                # the write of this cycle's command raised: the stream already stands at
-                # it, so it is sent again (one more step would skip one: twice the
-                # velocity), and the stop goes on from it next cycle
-                out, hold = unsent[1], unsent[2]
             else:
                 if self._from_arm:
                     self._seed()
@@ -461,14 +452,27 @@ class RtDriver:
             self._from_arm = hold
         self.output = out
         if self._comm_ok:
-            self._unsent = (self.cycle_count, out, hold)
+            self._send(out, hold)
+
+    def _send(self, out: list[float], hold: bool) -> bool:
+        """Write this cycle's command; False when it did not reach the backend. A
+        BackendError is a COMMUNICATION_LOSS. Anything else (a vendor's defect) is an
+        INTERNAL_ERROR, and the same command is sent once more: the stream already stands
+        at it (the stop's next step on top of an undelivered one moved the arm two steps in
+        one cycle: 3.15 rad/s on a 3.14 rad/s joint); the fault's stop goes on from it."""
+        for _ in range(2):
             try:
                 self.backend.write_command(out, hold)
                 self._held = hold
+                return True
             except BackendError as exc:
                 self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
                 self._lost()
-            self._unsent = None
+                return False
+            except Exception as exc:
+                self._fault(FaultCode.INTERNAL_ERROR, f"write_command raised {describe(exc)}")
+        self._lost()  # twice: as lost (the stream goes on from the arm once it answers)
+        return False
 
     def stop_cycle(self, now_ns: int, wall: float) -> bool:
         """One cycle of a requested stop (SIGTERM, SIGINT, the parent gone): whatever the
@@ -505,19 +509,7 @@ class RtDriver:
             self._rest_since = 0
             out = self.limiter.step_stop()
         self.output = out
-        for _ in range(2):
-            try:
-                self.backend.write_command(out, False)
-                return False
-            except BackendError as exc:
-                self._fault(FaultCode.COMMUNICATION_LOSS, str(exc))
-                self._lost()
-                return True
-            except Exception as exc:
-                # a vendor's defect: the command is sent again (the stream stands at it; the
-                # brakes now would engage at speed), then the stop goes on; twice: the brakes
-                self._fault(FaultCode.INTERNAL_ERROR, f"write_command raised {describe(exc)}")
-        return True
+        return not self._send(out, False)  # (not delivered twice: the brakes are left)
 
     def _settled(self, now_ns: int) -> bool:
         """With the command at rest: may the brakes go on? Once the arm, too, is under
@@ -645,7 +637,7 @@ class RtDriver:
             lead = min(age, MAX_LEAD)
             # a late command: carried on along its motion (below), for at most as long as
             # the stale brake waits (its stamp may be older than its arrival)
-            later = min(age - lead, self._stale_ns() / 1e9)
+            later = min(age - lead, stale_ns / 1e9)
             if cmd.interfaces & IF_VELOCITY:
                 # the controller's own velocity (and acceleration): second order, clean
                 acc = cmd.acceleration if cmd.interfaces & IF_ACCELERATION else None
