@@ -245,7 +245,7 @@ def test_a_joining_goal_is_accepted_by_the_controller_early_or_late(late):
     next point made a segment of a fraction of a millisecond, and the goal was rejected for
     acceleration (bench_ai: 120 rejections in a run). Later than about a step is not
     always joinable within the limits: hence the runner's LEAD."""
-    from plem_runtime.control.joint_trajectory_controller import _shift
+    from plem_runtime.control.joint_trajectory_controller import JointTrajectoryController
     from plem_runtime.control.trajectory import Trajectory
 
     s = Streamer(JOINTS)
@@ -259,12 +259,13 @@ def test_a_joining_goal_is_accepted_by_the_controller_early_or_late(late):
                                                                 sine(0.19 + (k + 1) * DT)])
                                          for k in range(10)])
     arrived = t0 + late
-    due = _shift([Point(p.time_from_start, tuple(p.positions), tuple(p.velocities),
-                        tuple(p.accelerations)) for p in new.points], new.t0, at=arrived)
-    assert due and due[0].time >= 0.01 - 1e-9
     start = running.sample(arrived - old.t0)
-    validate(NAMES, due, {j.name: j for j in JOINTS}, start[0], start_velocities=start[1],
-             start_accelerations=start[2], allow_nonzero_end_velocity=False)
+    joined = validate(NAMES, [Point(p.time_from_start, tuple(p.positions), tuple(p.velocities),
+                                    tuple(p.accelerations)) for p in new.points],
+                      {j.name: j for j in JOINTS}, start[0], start_velocities=start[1],
+                      start_accelerations=start[2], allow_nonzero_end_velocity=False,
+                      **JointTrajectoryController._join_args(new.t0, arrived))
+    assert joined.point_times()[0] >= 0.01 - 1e-9
 
 
 def test_after_a_rejected_goal_the_next_starts_on_the_running_one():

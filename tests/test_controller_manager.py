@@ -287,7 +287,7 @@ def test_header_stamp_in_the_past_skips_due_points(make_pkg):
     offset = 3.0 - traj.duration  # how long ago (wall) the trajectory's time 0 was
     assert 1.05 - 2e-3 <= offset < 1.5
     due = [t - offset for _, t in rows if t - offset > 1e-4]
-    assert [p.time for p in traj.points[1:]] == pytest.approx(due)
+    assert traj.point_times() == pytest.approx(due)
     assert len(due) < len(rows) - 9  # the first 10 points were skipped
 
 

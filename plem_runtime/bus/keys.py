@@ -20,6 +20,18 @@ from dataclasses import dataclass
 from plem_runtime.bus import messages as m
 
 
+#: bytes: the largest request a queryable takes, unless its KeySpec says otherwise. A
+#: request is copied out of Zenoh with the GIL held (16 MB: 15-35 ms on the robot PC, in
+#: which every thread of the process stands still, an RT loop too); a command is small.
+MAX_REQUEST_BYTES = 1024 * 1024
+#: bytes: the largest trajectory goal. A 10-minute recording at 50 Hz, 30,000 points of 7
+#: joints with positions, velocities and accelerations, is about 15 MB in JSON.
+MAX_GOAL_BYTES = 16 * 1024 * 1024
+#: bytes: the largest inference request (an observation with camera images); the same as a
+#: websocket frame of the openpi server
+MAX_INFER_BYTES = 16 * 1024 * 1024
+
+
 @dataclass(frozen=True)
 class KeySpec:
     template: str
@@ -31,6 +43,12 @@ class KeySpec:
     encoding: str = m.JSON
     rate: str = ""
     doc: str = ""
+    #: bytes: the largest request a queryable takes; a larger one gets an error reply at
+    #: once, before it is copied out of Zenoh
+    max_bytes: int = MAX_REQUEST_BYTES
+    #: a queryable's list field that a large request has decoded item by item
+    #: (:mod:`plem_runtime.bus.stepwise`), so that it never holds the process's GIL for long
+    stepwise: str = ""
 
     def format(self, **fields: str) -> str:
         return self.template.format(**fields)
@@ -69,6 +87,7 @@ LIST_HARDWARE = KeySpec(
 FJT_GOAL = KeySpec(
     "plem/{robot}/{controller}/follow_joint_trajectory/goal", "query",
     m.FollowJointTrajectoryGoal, m.GoalReply, role="command", congestion="block",
+    max_bytes=MAX_GOAL_BYTES, stepwise="points",
     doc="accept or reject a trajectory; returns a goal id")
 MOVE_TO = KeySpec(
     "plem/{robot}/{controller}/move_to", "query", m.MoveToGoal, m.GoalReply, role="command",
@@ -107,9 +126,10 @@ PLANNER_GOAL = KeySpec("plem/{robot}/planner/goal", "pub", m.PlannedGoal, conges
                        "trajectory), for views")
 
 AI_INFER = KeySpec("plem/{robot}/ai/infer", "query", m.InferRequest, m.ActionChunk,
-                   encoding=m.MSGPACK, doc="observation in, action chunk out (hosted policy)")
+                   encoding=m.MSGPACK, max_bytes=MAX_INFER_BYTES,
+                   doc="observation in, action chunk out (hosted policy)")
 AI_POLICY_INFER = KeySpec("plem/{robot}/ai/policy/{name}/infer", "query", m.InferRequest,
-                          m.ActionChunk, encoding=m.MSGPACK,
+                          m.ActionChunk, encoding=m.MSGPACK, max_bytes=MAX_INFER_BYTES,
                           doc="a remote policy process answers here (remote_zenoh)")
 AI_START = KeySpec("plem/{robot}/ai/start", "query", m.AiStartRequest, m.Ack, role="command",
                    congestion="block", doc="run a policy on the robot")

@@ -47,6 +47,7 @@ import msgspec
 from plem_runtime.bus import messages as m
 from plem_runtime.errors import ZenohError
 from plem_runtime.bus.keys import LOG, KeySpec, key
+from plem_runtime.bus.stepwise import collector_paused, decode_stepwise, release
 
 log = logging.getLogger("plem.bus")
 T = TypeVar("T")
@@ -347,14 +348,32 @@ class Bus:
                 log.debug("could not refuse a query on %s: %s", k, exc)
 
         def handle(query) -> None:
+            if not spec.stepwise:
+                answer(query)
+                return
+            # a large request is many objects: the collector waits until they are freed (a
+            # step at a time), or its passes over them would hold the GIL for tens of ms
+            with collector_paused():
+                request = answer(query)
+                if request is not None:
+                    release(getattr(request, spec.stepwise))
+
+        def answer(query):
+            """Decode, handle and reply; the request (to be freed), or None."""
             try:
                 payload = query.payload
+                if payload is not None and len(payload) > spec.max_bytes:
+                    refuse(query, f"the request is {len(payload)} bytes, more than the "
+                                  f"{spec.max_bytes} this key takes")
+                    return
                 raw = payload.to_bytes() if payload is not None else b""
-                request = m.decode(raw or b"{}", spec.message, spec.encoding) \
-                    if spec.message is not None else None
+                request = None if spec.message is None else \
+                    decode_stepwise(raw, spec.message, spec.stepwise) \
+                    if spec.stepwise and spec.encoding == m.JSON else \
+                    m.decode(raw or b"{}", spec.message, spec.encoding)
             except (msgspec.DecodeError, msgspec.ValidationError) as exc:
                 refuse(query, f"bad request: {exc}")
-                return
+                return None
             try:
                 reply = handler(request, str(query.key_expr)) if with_key else handler(request)
                 payload = None if reply is None or reply is NO_REPLY else \
@@ -362,13 +381,14 @@ class Bus:
             except Exception as exc:  # the node stays up; the caller gets the reason
                 log.exception("handler for %s failed", k)
                 refuse(query, f"{type(exc).__name__}: {exc}")
-                return
+                return request
             if reply is NO_REPLY:
-                return  # not ours to answer: another queryable on the key will
+                return request  # not ours to answer: another queryable on the key will
             if payload is None:
                 refuse(query, "not found")
-                return
+                return request
             query.reply(str(query.key_expr) if with_key else k, payload, encoding=enc)
+            return request
 
         q = self.session.declare_queryable(k, on_query)
         self._declared.append(q)

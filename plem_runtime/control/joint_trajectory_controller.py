@@ -58,8 +58,9 @@ from plem_runtime.control.trajectory import (
     duration_problem,
     scaling_problem,
     shortest_angle,
+    point_arrays,
     validate,
-    wrap_points,
+    wrap_turns,
 )
 from plem_runtime.rt.otg import OtgError, update as otg_update
 
@@ -84,6 +85,8 @@ MAX_ISSUED = 1024
 #: millisecond or so to it reads the smallest mismatch as a huge acceleration, and the goal
 #: was rejected ("acceleration 10.3 exceeds the limit 5.236").
 JOIN_MIN = 0.01
+#: s: a stamped goal's points due within this of now are passed over (already reached)
+DUE_AFTER = 1e-4
 
 
 def _times_problem(msg: m.FollowJointTrajectoryGoal) -> str | None:
@@ -105,24 +108,11 @@ def _times_problem(msg: m.FollowJointTrajectoryGoal) -> str | None:
     return None
 
 
-def _shift(points: list[Point], stamp: float, at: float | None = None) -> list[Point]:
-    """The points still due, with times from ``at`` (default now), for a trajectory whose
-    time 0 is ``stamp`` (wall time; in the future, every point moves later). Leading points
-    within :data:`JOIN_MIN` are passed over while a later one follows."""
-    offset = (time.time() if at is None else at) - stamp
-    due = [Point(p.time - offset, p.positions, p.velocities, p.accelerations)
-           for p in points if p.time - offset > 1e-4]
-    first = 0
-    while first < len(due) - 1 and due[first].time < JOIN_MIN:
-        first += 1
-    return due[first:]
-
-
 @dataclass
 class Goal:
     goal_id: str
     joint_names: list[str]  # the goal's joints (a subset with allow_partial_joints_goal)
-    points: list[Point] | None  # None for move_to
+    first: tuple[float, ...] | None  # the first point's positions (None for move_to)
     path_tol: dict[str, float]
     goal_tol: dict[str, float]
     goal_time: float
@@ -263,24 +253,26 @@ class JointTrajectoryController:
         problem = self._omitted_moving(msg.joint_names, *self._start_state()[1:3])
         if problem:
             return self._reject(problem, INVALID_JOINTS)
-        points = [Point(p.time_from_start, tuple(p.positions),
-                        tuple(p.velocities) if p.velocities is not None else None,
-                        tuple(p.accelerations) if p.accelerations is not None else None)
-                  for p in msg.points]
         index = [self.joints.index(n) for n in msg.joint_names]
         start_p, start_v, start_a, start_wall, _ = self._start_state()
-        points = wrap_points(points, [start_p[i] for i in index], [self.wrap[i] for i in index])
-        if msg.stamp:
-            due = _shift(points, msg.stamp, start_wall)
-            if not due:
-                return self._reject(f"every point is in the past (header stamp "
-                                    f"{time.time() - msg.stamp:.3f} s ago)", OLD_HEADER_TIMESTAMP)
         try:
-            validate(msg.joint_names, due if msg.stamp else points,
-                     self.limits, [start_p[i] for i in index],
-                     start_velocities=[start_v[i] for i in index],
-                     start_accelerations=[start_a[i] for i in index],
-                     allow_nonzero_end_velocity=self.config.allow_nonzero_velocity_at_trajectory_end)
+            # arrays, built and checked here in the caller's lane: the loop only joins the
+            # trajectory (O(joints)), and a goal of 30,000 points is a few objects
+            points = point_arrays(msg.points, len(index))
+            for k, i in enumerate(index):  # continuous joints: the short way to point 0
+                if self.wrap[i] and len(points):
+                    points.positions[:, k] += wrap_turns(start_p[i], points.positions[0, k])
+            if msg.stamp and len(points) and \
+                    not points.times[-1] - (start_wall - msg.stamp) > DUE_AFTER:
+                return self._reject(f"every point is in the past (header stamp "
+                                    f"{time.time() - msg.stamp:.3f} s ago)",
+                                    OLD_HEADER_TIMESTAMP)
+            trajectory = validate(
+                msg.joint_names, points, self.limits, [start_p[i] for i in index],
+                start_velocities=[start_v[i] for i in index],
+                start_accelerations=[start_a[i] for i in index],
+                allow_nonzero_end_velocity=self.config.allow_nonzero_velocity_at_trajectory_end,
+                **self._join_args(msg.stamp, start_wall))
         except TrajectoryError as exc:
             return self._reject(str(exc), exc.code)
         path_tol, goal_tol = dict(self.default_path_tol), dict(self.default_goal_tol)
@@ -289,9 +281,10 @@ class JointTrajectoryController:
                 if t.name in tol and t.position != 0:
                     tol[t.name] = 0.0 if t.position < 0 else t.position
         goal = Goal(goal_id=uuid.uuid4().hex[:12], joint_names=list(msg.joint_names),
-                    points=points, path_tol=path_tol, goal_tol=goal_tol,
+                    first=tuple(points.positions[0].tolist()), path_tol=path_tol,
+                    goal_tol=goal_tol,
                     goal_time=msg.goal_time_tolerance or self.config.constraints.goal_time,
-                    stamp=msg.stamp)
+                    stamp=msg.stamp, trajectory=trajectory)
         self._issue(goal)
         self.inbox.put(("goal", goal))
         return m.GoalReply(accepted=True, goal_id=goal.goal_id)
@@ -333,13 +326,21 @@ class JointTrajectoryController:
             i = self.joints.index(name)
             # a continuous joint goes the short way: 3.0 -> -3.0 is +0.283 rad, not -6
             target[i] = start[i] + shortest_angle(start[i], x) if self.wrap[i] else x
-        goal = Goal(goal_id=uuid.uuid4().hex[:12], joint_names=list(self.joints), points=None,
+        goal = Goal(goal_id=uuid.uuid4().hex[:12], joint_names=list(self.joints), first=None,
                     path_tol={}, goal_tol=dict(self.default_goal_tol),
                     goal_time=self.config.constraints.goal_time, target=target,
                     scaling=(msg.velocity_scaling, msg.acceleration_scaling))
         self._issue(goal)
         self.inbox.put(("goal", goal))
         return m.GoalReply(accepted=True, goal_id=goal.goal_id)
+
+    @staticmethod
+    def _join_args(stamp: float, wall: float) -> dict:
+        """How a goal with header ``stamp`` joins at wall time ``wall``: its points due by
+        then are passed over (:data:`DUE_AFTER`, :data:`JOIN_MIN`)."""
+        if not stamp:
+            return {"offset": 0.0}
+        return {"offset": wall - stamp, "skip": DUE_AFTER, "join_min": JOIN_MIN}
 
     def _issue(self, goal: Goal) -> None:
         with self._issued_lock:
@@ -534,20 +535,19 @@ class JointTrajectoryController:
                     final_positions=list(self.actual))
                 self.results[old.goal_id] = result
                 events.append(Event("result", result, self.name))
-            if goal.points is not None:
+            if goal.first is not None:
                 index = [self.joints.index(n) for n in goal.joint_names]
-                # the start may have moved since submit(): wrap against it again
-                goal.points = wrap_points(goal.points, [start_p[i] for i in index],
-                                          [self.wrap[i] for i in index])
                 start = Point(0.0, tuple(start_p[i] for i in index),
                               tuple(start_v[i] for i in index),
                               tuple(start_a[i] for i in index))
-                # the start state is the one commanded last cycle: the trajectory's time 0
-                # is when that was, so this cycle already moves on (no one-cycle stall)
-                pts = _shift(goal.points, goal.stamp, start_wall) if goal.stamp \
-                    else goal.points
-                pts = [p for p in pts if p.time > 0] or goal.points[-1:]
-                goal.trajectory = Trajectory(start, pts)
+                # the start may have moved since submit(): the turns to add to continuous
+                # joints, against it again; and the trajectory's time 0 is when the start
+                # state was commanded (last cycle), so this cycle already moves on. Both in
+                # O(joints): a goal of 30,000 points took the loop 0.6 s to rebuild here.
+                shift = [wrap_turns(start_p[i], goal.first[k]) if self.wrap[i] else 0.0
+                         for k, i in enumerate(index)]
+                goal.trajectory.join(start, shift=shift,
+                                     **self._join_args(goal.stamp, start_wall))
             else:
                 self.desired, self.desired_v, self.desired_a = start_p, start_v, start_a
                 self._otg_reset()

@@ -16,7 +16,6 @@ the point and the joint that fail.
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -40,23 +39,11 @@ def shortest_angle(a: float, b: float) -> float:
     return (b - a + math.pi) % (2 * math.pi) - math.pi
 
 
-def wrap_points(points: list[Point], start: Sequence[float], wrap: Sequence[bool]
-                ) -> list[Point]:
-    """``points`` with each continuous joint (``wrap``) shifted by a whole number of turns so
-    that the first point is within half a turn of ``start``: the trajectory then goes the
-    short way, and stays in the hardware's (unwrapped) frame, so the command never jumps by
-    a turn. The points after the first keep their own differences, as ros2_controllers'
-    wraparound does for the segment into the first point."""
-    if not points or not any(wrap):
-        return points
-    first = points[0].positions
+def wrap_turns(start: float, first: float) -> float:
+    """The whole turns to add to a continuous joint's ``first`` point to bring it within
+    half a turn of ``start``."""
     turn = 2 * math.pi
-    shift = [round((start[i] + shortest_angle(start[i], first[i]) - first[i]) / turn) * turn
-             if w else 0.0 for i, w in enumerate(wrap)]
-    if not any(shift):
-        return points
-    return [Point(p.time, tuple(x + d for x, d in zip(p.positions, shift)), p.velocities,
-                  p.accelerations) for p in points]
+    return round((start + shortest_angle(start, first) - first) / turn) * turn
 
 
 class TrajectoryError(ValueError):
@@ -82,89 +69,178 @@ JOIN_SLACK = 1.05
 
 
 def _quintic(p0, v0, a0, p1, v1, a1, T):
-    """Coefficients c0..c5 of p(t) on [0, T]."""
+    """Coefficients c0..c5 of p(t) on [0, T] (numpy arrays or floats)."""
     T2, T3, T4, T5 = T * T, T ** 3, T ** 4, T ** 5
     c3 = (20 * (p1 - p0) - (8 * v1 + 12 * v0) * T - (3 * a0 - a1) * T2) / (2 * T3)
     c4 = (30 * (p0 - p1) + (14 * v1 + 16 * v0) * T + (3 * a0 - 2 * a1) * T2) / (2 * T4)
     c5 = (12 * (p1 - p0) - 6 * (v1 + v0) * T - (a0 - a1) * T2) / (2 * T5)
-    return (p0, v0, a0 / 2, c3, c4, c5)
+    return np.stack(np.broadcast_arrays(p0, v0, a0 / 2, c3, c4, c5), axis=-1)
 
 
 def _cubic(p0, v0, p1, v1, T):
     T2, T3 = T * T, T ** 3
     c2 = (3 * (p1 - p0) - (2 * v0 + v1) * T) / T2
     c3 = (2 * (p0 - p1) + (v0 + v1) * T) / T3
-    return (p0, v0, c2, c3, 0.0, 0.0)
+    zero = np.zeros_like(c3)
+    return np.stack(np.broadcast_arrays(p0, v0, c2, c3, zero, zero), axis=-1)
 
 
-def _estimate_velocities(times, positions):
-    """Monotone-preserving velocity estimates at the points (0 at both ends)."""
-    n = len(times)
-    out = [0.0] * n
-    for k in range(1, n - 1):
-        s0 = (positions[k] - positions[k - 1]) / (times[k] - times[k - 1])
-        s1 = (positions[k + 1] - positions[k]) / (times[k + 1] - times[k])
-        out[k] = (s0 + s1) / 2 if s0 * s1 > 0 else 0.0
-    return out
+def _slope_mean(s0, s1):
+    """Monotone-preserving velocity estimate from the slopes on either side."""
+    return np.where(s0 * s1 > 0, (s0 + s1) / 2, 0.0)
+
+
+#: segments whose coefficients are computed in one numpy call (bounds each call's time and
+#: memory: a goal of 30,000 points is built without holding the GIL for long)
+CHUNK = 2048
 
 
 class Trajectory:
     """A trajectory sampled in time: ``sample(t)`` gives positions, velocities and
-    accelerations for every joint at ``t`` s after the start (held after the end)."""
+    accelerations for every joint at ``t`` s after the start (held after the end).
 
-    def __init__(self, start: Point, points: Sequence[Point]) -> None:
-        self.points = [start, *points]
-        self.dof = len(start.positions)
-        self.times = [p.time for p in self.points]
-        self.kind = "quintic" if all(p.accelerations is not None for p in points) else \
-            "cubic" if all(p.velocities is not None for p in points) else "cubic-estimated"
-        n = len(self.points)
-        vel = []
-        for j in range(self.dof):
-            if self.kind == "cubic-estimated":
-                est = _estimate_velocities(self.times, [p.positions[j] for p in self.points])
-                est[0] = start.velocities[j] if start.velocities else 0.0
-                vel.append(est)
-            else:
-                vel.append([(p.velocities[j] if p.velocities else 0.0) for p in self.points])
-        self.coeffs: list[list[tuple]] = []  # [segment][joint]
-        for k in range(n - 1):
-            a, b = self.points[k], self.points[k + 1]
-            T = b.time - a.time
-            row = []
-            for j in range(self.dof):
-                if self.kind == "quintic":
-                    a0 = a.accelerations[j] if a.accelerations else 0.0
-                    row.append(_quintic(a.positions[j], vel[j][k], a0, b.positions[j],
-                                        vel[j][k + 1], b.accelerations[j], T))
-                else:
-                    row.append(_cubic(a.positions[j], vel[j][k], b.positions[j],
-                                      vel[j][k + 1], T))
-            self.coeffs.append(row)
-        self.end_velocities = [vel[j][-1] for j in range(self.dof)]
+    Its rows are the start and the points, in numpy arrays: ``times`` [rows], ``coeffs``
+    [segments, joints, 6]. Building it costs O(points) and is done where a goal is checked,
+    off the control loop. :meth:`join` then starts it from another state at another time in
+    O(joints): the loop takes a goal of any length without stalling."""
+
+    def __init__(self, start: Point, points: Sequence[Point] | PointArrays) -> None:
+        self.dof = dof = len(start.positions)
+        pts = point_arrays(points, dof)
+        n = len(pts) + 1
+        self.kind = "quintic" if pts.accelerations is not None else \
+            "cubic" if pts.velocities is not None else "cubic-estimated"
+        zeros = (0.0,) * dof
+
+        def rows(first, rest):
+            out = np.empty((n, dof))
+            out[0] = first
+            out[1:] = rest
+            return out
+        self.times = np.concatenate(([start.time], pts.times))
+        self.positions = rows(start.positions, pts.positions)
+        if self.kind == "cubic-estimated":
+            vel = np.zeros((n, dof))
+            vel[0] = start.velocities or zeros
+            vel[1:-1] = self._estimates(self.positions, self.times, 1, n - 1)
+        else:
+            vel = rows(start.velocities or zeros, pts.velocities)
+        self.velocities = vel
+        self.accelerations = rows(start.accelerations or zeros, pts.accelerations) \
+            if self.kind == "quintic" else None
+        self.coeffs = np.empty((n - 1, dof, 6))
+        for k in range(0, n - 1, CHUNK):
+            self.coeffs[k:k + CHUNK] = self._segments(k, min(k + CHUNK, n - 1))
+        # the view that sample() reads: from row 0 at time 0 (join() moves it)
+        self.row = 1  # the first row still ahead
+        self.offset = float(self.times[0])  # the rows' time at this trajectory's time 0
+        self.shift = np.zeros(dof)  # added to every position (whole turns, continuous joints)
+        self._join = self.coeffs[0] if n > 1 else None  # the segment into self.row
+        self._next = None  # the segment out of self.row, when the join changed it
+
+    @staticmethod
+    def _estimates(pos, times, lo, hi):
+        """The estimated velocities of rows lo..hi-1 from their neighbours."""
+        dt0 = (times[lo:hi] - times[lo - 1:hi - 1])[:, None]
+        dt1 = (times[lo + 1:hi + 1] - times[lo:hi])[:, None]
+        return _slope_mean((pos[lo:hi] - pos[lo - 1:hi - 1]) / dt0,
+                           (pos[lo + 1:hi + 1] - pos[lo:hi]) / dt1)
+
+    def _segments(self, lo: int, hi: int, p0=None, v0=None, a0=None, t0=None, v1=None):
+        """The coefficients of segments lo..hi-1 (row k to k+1); the p0, v0, a0 and t0 given
+        replace row lo's, v1 row lo+1's velocity."""
+        P, V, t = self.positions, self.velocities, self.times
+        p0 = P[lo:hi] if p0 is None else p0
+        v0 = V[lo:hi] if v0 is None else v0
+        T = (t[lo + 1:hi + 1] - (t[lo:hi] if t0 is None else t0))[:, None]
+        v1 = V[lo + 1:hi + 1] if v1 is None else v1
+        if self.kind == "quintic":
+            A = self.accelerations
+            a0 = A[lo:hi] if a0 is None else a0
+            return _quintic(p0, v0, a0, P[lo + 1:hi + 1], v1, A[lo + 1:hi + 1], T)
+        return _cubic(p0, v0, P[lo + 1:hi + 1], v1, T)
+
+    def join(self, start: Point, offset: float, shift: Sequence[float] | None = None,
+             skip: float = 0.0, join_min: float = 0.0) -> None:
+        """Run from ``start`` (positions, velocities, accelerations) at the rows' time
+        ``offset`` on: the rows at most ``skip`` s after it are passed over, and so are
+        leading rows within ``join_min`` s while a later one follows. ``shift`` (whole turns
+        per joint) is added to every row. O(joints), whatever the length."""
+        t, n = self.times, len(self.times)
+        if n < 2:
+            return
+        row = 1 + int(np.searchsorted(t[1:], offset + skip, side="right"))
+        if join_min > 0:
+            row = max(row, min(int(np.searchsorted(t, offset + join_min, side="left")), n - 1))
+        row = min(row, n - 1)
+        if t[row] <= offset:  # nothing ahead: the last row, reached in a millisecond
+            offset = float(t[row]) - 1e-3
+        self.shift = np.zeros(self.dof) if shift is None else np.asarray(shift, float)
+        p0 = np.asarray(start.positions, float) - self.shift
+        zeros = np.zeros(self.dof)
+        v0 = np.asarray(start.velocities, float) if start.velocities else zeros
+        a0 = np.asarray(start.accelerations, float) if start.accelerations else zeros
+        self.row, self.offset, self._next = row, offset, None
+        if self.kind != "cubic-estimated":
+            self._join = self._segments(row - 1, row, p0[None], v0[None], a0[None], offset)[0]
+            return
+        # positions only: the estimate at the first row ahead has the start as neighbour
+        v1 = zeros[None]
+        if row < n - 1:
+            P = self.positions
+            v1 = _slope_mean((P[row] - p0) / (t[row] - offset),
+                             (P[row + 1] - P[row]) / (t[row + 1] - t[row]))[None]
+            self._next = self._segments(row, row + 1, v0=v1)[0]
+        self._join = self._segments(row - 1, row, p0[None], v0[None], None, offset, v1)[0]
 
     @property
     def duration(self) -> float:
-        return self.times[-1]
+        return float(self.times[-1]) - self.offset
+
+    @property
+    def end_velocities(self) -> list[float]:
+        return self.velocities[-1].tolist()
+
+    def point_times(self) -> list[float]:
+        """The times of the rows still ahead, from this trajectory's time 0."""
+        return (self.times[self.row:] - self.offset).tolist()
 
     def sample(self, t: float):
         """(positions, velocities, accelerations) at time t (clamped to [0, duration])."""
-        if t >= self.times[-1] or len(self.times) == 1:
-            last = self.points[-1]
-            acc = list(last.accelerations) if last.accelerations else [0.0] * self.dof
-            if t > self.times[-1]:
-                return list(last.positions), [0.0] * self.dof, [0.0] * self.dof
-            return list(last.positions), list(self.end_velocities), acc
-        if t < 0:
-            t = 0.0
-        k = max(0, bisect.bisect_right(self.times, t) - 1)
-        tau = t - self.times[k]
-        pos, vel, acc = [], [], []
-        for c0, c1, c2, c3, c4, c5 in self.coeffs[k]:
-            pos.append(c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5)))))
-            vel.append(c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5))))
-            acc.append(2 * c2 + tau * (6 * c3 + tau * (12 * c4 + tau * 20 * c5)))
-        return pos, vel, acc
+        times = self.times
+        tb = max(t, 0.0) + self.offset
+        if tb >= times[-1] or len(times) == 1:
+            pos = (self.positions[-1] + self.shift).tolist()
+            if tb > times[-1]:
+                return pos, [0.0] * self.dof, [0.0] * self.dof
+            acc = self.accelerations[-1].tolist() if self.accelerations is not None \
+                else [0.0] * self.dof
+            return pos, self.end_velocities, acc
+        row = self.row
+        if tb < times[row]:
+            c, tau = self._join, tb - self.offset
+        else:
+            k = row + int(np.searchsorted(times[row:], tb, side="right")) - 1
+            c = self._next if k == row and self._next is not None else self.coeffs[k]
+            tau = tb - times[k]
+        c0, c1, c2, c3, c4, c5 = c.T
+        pos = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5)))) + self.shift
+        vel = c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5)))
+        acc = 2 * c2 + tau * (6 * c3 + tau * (12 * c4 + tau * 20 * c5))
+        return pos.tolist(), vel.tolist(), acc.tolist()
+
+    def segments_ahead(self):
+        """(coefficients [segments, joints, 6], durations [segments]) of the segments still
+        ahead, the joining one first, in chunks of :data:`CHUNK` segments."""
+        t, row, n = self.times, self.row, len(self.times)
+        if n < 2:
+            return
+        first = [self._join] + ([self._next] if self._next is not None else [])
+        starts = [self.offset] + ([t[row]] if self._next is not None else [])
+        yield np.stack(first), np.diff(np.append(starts, t[row + len(first) - 1]))
+        for k in range(row + len(first) - 1, n - 1, CHUNK):
+            hi = min(k + CHUNK, n - 1)
+            yield self.coeffs[k:hi], t[k + 1:hi + 1] - t[k:hi]
 
 
 #: How a refusal names the joining segment (the current state to a goal's first point): a
@@ -175,6 +251,64 @@ JOIN_SEGMENT = "the current state to point 0"
 #: stamp may lie) can be. A day: longer is a unit mistake, and 1e308 overflowed the
 #: interpolation (OverflowError, a traceback in the controller manager).
 MAX_DURATION = 86400.0
+
+
+@dataclass(frozen=True)
+class PointArrays:
+    """Points as arrays: ``times`` [points], ``positions`` (and ``velocities``,
+    ``accelerations`` when given) [points, joints]. A goal of 30,000 points is a handful of
+    objects: no cost to Python's collector, and freed at once."""
+
+    times: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray | None = None
+    accelerations: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+
+#: points converted to arrays per numpy call (each call short, whatever the goal's length)
+CONVERT_CHUNK = 1024
+
+
+def point_arrays(points: Sequence, joints: int) -> PointArrays:
+    """``points`` (:class:`Point` or the message's TrajectoryPoint: ``time`` or
+    ``time_from_start``) as arrays, after the checks of their shape: each gives ``joints``
+    values of each field it has, accelerations only with velocities, and all the same
+    fields. Raises TrajectoryError naming the point."""
+    if isinstance(points, PointArrays):
+        return points
+    n = len(points)
+    kinds = set()
+    for k, p in enumerate(points):
+        for field, values in (("positions", p.positions), ("velocities", p.velocities),
+                              ("accelerations", p.accelerations)):
+            if values is not None and len(values) != joints:
+                raise TrajectoryError(f"point {k}: {len(values)} {field} for {joints} joints",
+                                      INVALID_GOAL)
+        if p.accelerations is not None and p.velocities is None:
+            raise TrajectoryError(f"point {k}: accelerations without velocities",
+                                  INVALID_GOAL)
+        kinds.add((p.velocities is not None, p.accelerations is not None))
+        if len(kinds) > 1:
+            raise TrajectoryError("points mix positions-only, velocities and accelerations",
+                                  INVALID_GOAL)
+    has_v, has_a = kinds.pop() if kinds else (False, False)
+    times = np.empty(n)
+    pos = np.empty((n, joints))
+    vel = np.empty((n, joints)) if has_v else None
+    acc = np.empty((n, joints)) if has_a else None
+    timed = "time" if n and hasattr(points[0], "time") else "time_from_start"
+    for k in range(0, n, CONVERT_CHUNK):
+        chunk = points[k:k + CONVERT_CHUNK]
+        times[k:k + len(chunk)] = [getattr(p, timed) for p in chunk]
+        pos[k:k + len(chunk)] = [p.positions for p in chunk]
+        if vel is not None:
+            vel[k:k + len(chunk)] = [p.velocities for p in chunk]
+        if acc is not None:
+            acc[k:k + len(chunk)] = [p.accelerations for p in chunk]
+    return PointArrays(times, pos, vel, acc)
 
 
 #: The smallest velocity or acceleration scaling factor a move may ask for: 1 %, a teach
@@ -206,10 +340,13 @@ def validate(joint_names: Sequence[str], points: Sequence[Point], known: dict[st
              start_positions: Sequence[float], *, allow_nonzero_end_velocity: bool,
              start_velocities: Sequence[float] | None = None,
              start_accelerations: Sequence[float] | None = None,
-             samples_per_segment: int = 40) -> Trajectory:
+             samples_per_segment: int = 40, offset: float | None = None,
+             skip: float = 0.0, join_min: float = 0.0) -> Trajectory:
     """Check a trajectory for ``joint_names`` against the joints' limits and build it,
     starting from the given state (the current one). Raises TrajectoryError naming the point
-    and joint that fail."""
+    and joint that fail. A stamped goal gives ``offset``, the time since its time 0 (and the
+    ``skip`` and ``join_min`` of :meth:`Trajectory.join`): the points already due are passed
+    over, and the segments are checked from the join on."""
     if not joint_names:
         raise TrajectoryError("the trajectory names no joints", INVALID_JOINTS)
     if len(set(joint_names)) != len(joint_names):
@@ -218,107 +355,127 @@ def validate(joint_names: Sequence[str], points: Sequence[Point], known: dict[st
         if name not in known:
             raise TrajectoryError(f"unknown joint '{name}' (this controller has "
                                   f"{', '.join(known)})", INVALID_JOINTS)
-    if not points:
+    if not len(points):
         raise TrajectoryError("the trajectory has no points", INVALID_GOAL)
-    n = len(joint_names)
-    last = 0.0
-    for k, p in enumerate(points):
-        for field, values in (("positions", p.positions), ("velocities", p.velocities),
-                              ("accelerations", p.accelerations)):
-            if values is None:
-                continue
-            if len(values) != n:
-                raise TrajectoryError(f"point {k}: {len(values)} {field} for {n} joints",
-                                      INVALID_GOAL)
-            for j, x in enumerate(values):
-                if not math.isfinite(x):
-                    raise TrajectoryError(f"point {k}, joint '{joint_names[j]}': {field} is "
-                                          f"{x}", INVALID_GOAL)
-        if p.accelerations is not None and p.velocities is None:
-            raise TrajectoryError(f"point {k}: accelerations without velocities",
-                                  INVALID_GOAL)
-        if not math.isfinite(p.time) or not 0 <= p.time <= MAX_DURATION:
-            raise TrajectoryError(f"point {k}: time_from_start {p.time} s is outside [0, "
-                                  f"{MAX_DURATION:g}] s", INVALID_GOAL)
-        if k > 0 and p.time <= last:
-            raise TrajectoryError(f"point {k}: time_from_start {p.time} s does not increase "
-                                  f"strictly (previous {last} s)", INVALID_GOAL)
-        last = p.time
-    kinds = {(p.velocities is not None, p.accelerations is not None) for p in points}
-    if len(kinds) > 1:
-        raise TrajectoryError("points mix positions-only, velocities and accelerations",
-                              INVALID_GOAL)
-    for k, p in enumerate(points):
-        for j, x in enumerate(p.positions):
-            lim = known[joint_names[j]]
-            if lim.min_position is not None and not lim.min_position <= x <= lim.max_position:
-                raise TrajectoryError(
-                    f"point {k}, joint '{joint_names[j]}': position {x:.4f} is outside "
-                    f"[{lim.min_position:.4f}, {lim.max_position:.4f}]", INVALID_GOAL)
-    if not allow_nonzero_end_velocity and points[-1].velocities is not None and \
-            any(abs(v) > 1e-9 for v in points[-1].velocities):
+    pts = point_arrays(points, len(joint_names))
+    _check_values(joint_names, pts, known)
+    if not allow_nonzero_end_velocity and pts.velocities is not None and \
+            np.any(np.abs(pts.velocities[-1]) > 1e-9):
         raise TrajectoryError("the last point has a nonzero velocity "
                               "(allow_nonzero_velocity_at_trajectory_end is false)",
                               INVALID_GOAL)
-    if points[0].time == 0:
-        for j, (x, s) in enumerate(zip(points[0].positions, start_positions)):
+    if offset is None and pts.times[0] == 0:
+        for j, (x, s) in enumerate(zip(pts.positions[0].tolist(), start_positions)):
             if abs(x - s) > 1e-3:
                 raise TrajectoryError(
                     f"point 0 is at time 0 but joint '{joint_names[j]}' is {x - s:+.4f} rad "
                     "from the current position: give it a time_from_start > 0", INVALID_GOAL)
-        points = points[1:] or points
     zeros = tuple(0.0 for _ in start_positions)
     start = Point(0.0, tuple(start_positions),
                   tuple(start_velocities) if start_velocities is not None else zeros,
                   tuple(start_accelerations) if start_accelerations is not None else zeros)
-    traj = Trajectory(start, [p for p in points if p.time > 0] or list(points))
+    traj = Trajectory(start, pts)
+    traj.join(start, offset or 0.0, skip=skip, join_min=join_min)
     # every segment within the velocity and acceleration limits, sampled (vectorised: a
     # streamed goal of 50 points is checked in well under a millisecond)
     _check_sampled(traj, joint_names, known, samples_per_segment)
     return traj
 
 
+def _first(bad: np.ndarray) -> tuple[int, ...] | None:
+    """The first index (in row-major order) where ``bad`` is true, or None."""
+    if not bad.any():
+        return None
+    return tuple(int(x) for x in np.unravel_index(int(np.argmax(bad)), bad.shape))
+
+
+def _check_values(joint_names: Sequence[str], pts: PointArrays,
+                  known: dict[str, JointPlan]) -> None:
+    """Every value finite, the times within [0, MAX_DURATION] and strictly increasing, and
+    every position within its joint's limits; the first failure named."""
+    fields = (("positions", pts.positions), ("velocities", pts.velocities),
+              ("accelerations", pts.accelerations))
+    worst = None  # (point, field order, joint)
+    for order, (field, values) in enumerate(fields):
+        where = None if values is None else _first(~np.isfinite(values))
+        if where is not None and (worst is None or (where[0], order) < worst[:2]):
+            worst = (where[0], order, where[1])
+    if worst is not None:
+        k, order, j = worst
+        field, values = fields[order]
+        raise TrajectoryError(f"point {k}, joint '{joint_names[j]}': {field} is "
+                              f"{float(values[k, j])}", INVALID_GOAL)
+    t = pts.times
+    where = _first(~np.isfinite(t) | (t < 0) | (t > MAX_DURATION))
+    if where is not None:
+        raise TrajectoryError(f"point {where[0]}: time_from_start {float(t[where[0]])} s is "
+                              f"outside [0, {MAX_DURATION:g}] s", INVALID_GOAL)
+    where = _first(np.diff(t) <= 0)
+    if where is not None:
+        k = where[0] + 1
+        raise TrajectoryError(f"point {k}: time_from_start {float(t[k])} s does not increase "
+                              f"strictly (previous {float(t[k - 1])} s)", INVALID_GOAL)
+    lo = np.array([known[n].min_position if known[n].min_position is not None else -np.inf
+                   for n in joint_names])
+    hi = np.array([known[n].max_position if known[n].max_position is not None else np.inf
+                   for n in joint_names])
+    where = _first((pts.positions < lo) | (pts.positions > hi))
+    if where is not None:
+        k, j = where
+        lim = known[joint_names[j]]
+        raise TrajectoryError(
+            f"point {k}, joint '{joint_names[j]}': position {float(pts.positions[k, j]):.4f} "
+            f"is outside [{lim.min_position:.4f}, {lim.max_position:.4f}]", INVALID_GOAL)
+
+
 def _check_sampled(traj: Trajectory, joint_names: Sequence[str], known: dict[str, JointPlan],
                    samples: int) -> None:
-    if len(traj.times) < 2:
-        return
-    coeffs = np.array(traj.coeffs, dtype=float)  # [segment, joint, 6]
-    durations = np.diff(np.array(traj.times, dtype=float))  # [segment]
-    frac = np.linspace(0.0, 1.0, samples + 1)
-    tau = durations[:, None] * frac[None, :]  # [segment, sample]
-    tau[:, -1] = np.maximum(durations - 1e-12, 0.0)
-    powers = tau[..., None] ** np.arange(6)  # [segment, sample, 6]
-    c = coeffs  # c0..c5
-    pos = np.einsum("ski,sji->skj", powers, c)
-    dc = c[..., 1:] * np.arange(1, 6)  # velocity coefficients
-    vel = np.einsum("ski,sji->skj", powers[..., :5], dc)
-    ddc = dc[..., 1:] * np.arange(1, 5)
-    acc = np.einsum("ski,sji->skj", powers[..., :4], ddc)
+    """Every segment still ahead within the velocity, acceleration and position limits,
+    sampled, in chunks (a goal of any length in bounded memory and short numpy calls)."""
     vmax = np.array([known[n].max_velocity for n in joint_names]) * 1.001
     amax = np.array([known[n].max_acceleration for n in joint_names]) * 1.001
-    # the joining segment (the current state to point 0) depends on when the goal arrived: a
-    # streamed goal planned within the limits meets a state some milliseconds later, and its
-    # join may need a few percent more acceleration. JOIN_SLACK lets that through (the RT
-    # driver's limiter enforces the limits themselves); anything more is still refused.
-    amax = np.broadcast_to(amax, (len(durations), len(joint_names))).copy()
-    amax[0] *= JOIN_SLACK
     lo = np.array([known[n].min_position if known[n].min_position is not None else -np.inf
                    for n in joint_names]) - 1e-6
     hi = np.array([known[n].max_position if known[n].max_position is not None else np.inf
                    for n in joint_names]) + 1e-6
-    bad = (np.abs(vel) > vmax) | (np.abs(acc) > amax[:, None, :]) | (pos < lo) | (pos > hi)
-    if not bad.any():
-        return
-    # the first violation in time order, with the same message as a sample-by-sample check
-    k, s_, j = (int(x) for x in np.argwhere(bad)[0])
-    name, lim = joint_names[j], known[joint_names[j]]
-    seg = JOIN_SEGMENT if k == 0 else f"point {k - 1} to {k}"
-    v, a, x = float(vel[k, s_, j]), float(acc[k, s_, j]), float(pos[k, s_, j])
-    if abs(v) > vmax[j]:
+    frac = np.linspace(0.0, 1.0, samples + 1)
+    first = 0  # the index of the chunk's first segment among those ahead
+    for c, durations in traj.segments_ahead():
+        tau = durations[:, None] * frac[None, :]  # [segment, sample]
+        tau[:, -1] = np.maximum(durations - 1e-12, 0.0)
+        powers = tau[..., None] ** np.arange(6)  # [segment, sample, 6]
+        pos = np.einsum("ski,sji->skj", powers, c) + traj.shift
+        dc = c[..., 1:] * np.arange(1, 6)  # velocity coefficients
+        vel = np.einsum("ski,sji->skj", powers[..., :5], dc)
+        ddc = dc[..., 1:] * np.arange(1, 5)
+        acc = np.einsum("ski,sji->skj", powers[..., :4], ddc)
+        # the joining segment (the current state to point 0) depends on when the goal
+        # arrived: a streamed goal planned within the limits meets a state some milliseconds
+        # later, and its join may need a few percent more acceleration. JOIN_SLACK lets that
+        # through (the RT driver's limiter enforces the limits themselves); anything more is
+        # still refused.
+        alim = np.broadcast_to(amax, (len(durations), len(joint_names))).copy()
+        if first == 0:
+            alim[0] *= JOIN_SLACK
+        bad = (np.abs(vel) > vmax) | (np.abs(acc) > alim[:, None, :]) | (pos < lo) | (pos > hi)
+        if bad.any():
+            # the first violation in time order, with the same message as a sample-by-sample
+            # check
+            k, s_, j = (int(x) for x in np.argwhere(bad)[0])
+            _refuse_sample(first + k, joint_names[j], known[joint_names[j]],
+                           float(vel[k, s_, j]), float(acc[k, s_, j]), float(pos[k, s_, j]),
+                           vmax[j], alim[k, j])
+        first += len(durations)
+
+
+def _refuse_sample(segment: int, name: str, lim: JointPlan, v: float, a: float, x: float,
+                   vmax: float, amax: float) -> None:
+    seg = JOIN_SEGMENT if segment == 0 else f"point {segment - 1} to {segment}"
+    if abs(v) > vmax:
         raise TrajectoryError(
             f"segment {seg}, joint '{name}': velocity {abs(v):.3f} exceeds the limit "
             f"{lim.max_velocity:.3f} (slow the trajectory down)", INVALID_GOAL)
-    if abs(a) > amax[k, j]:
+    if abs(a) > amax:
         raise TrajectoryError(
             f"segment {seg}, joint '{name}': acceleration {abs(a):.3f} exceeds the limit "
             f"{lim.max_acceleration:.3f} (slow the trajectory down)", INVALID_GOAL)

@@ -1,0 +1,124 @@
+"""Large trajectory goals never stall the controller manager's loop (issue 28, item 4).
+
+Real processes: the RT driver and the controller manager over shared memory, goals through
+Zenoh. The loop's health is read where it matters: the RT driver brakes its stream when no
+new command came for 10 ms (``stale_brakes``), and its watchdog holds the arm when commands
+stop (``watchdog_trips``). Before the fix, a 14 MB junk goal aborted a running move, and a
+valid 20,000-point goal took 1.17 s to accept and tripped the watchdog.
+"""
+
+import math
+import time
+
+import msgspec
+import pytest
+
+from plem_runtime.bus import keys, messages as m
+from plem_runtime.client import RobotClient
+from plem_runtime.rt.shm import SHM_DIR, segment_name
+from conftest import Node, robot_name, trajectory_mode, wait_for
+
+PKG = "indy7_v2_description"
+HOME = [0.0, 0.0, -1.57, 0.0, -1.57, 0.0]
+NAMES = [f"joint{i}" for i in range(6)]
+
+
+@pytest.fixture
+def arm(request, router):
+    name = robot_name(request)
+    nodes = [Node("rt_driver", "--package", PKG, "--robot", name, "--connect", router)]
+    nodes[0].wait_line("RT driver running")
+    nodes.append(Node("controller_manager", "--package", PKG, "--robot", name, "--connect",
+                      router))
+    nodes[1].wait_line("controllers active")
+    client = RobotClient(name, connect=[router])
+    trajectory_mode(client)
+    yield client
+    client.close()
+    for node in reversed(nodes):
+        node.stop()
+    assert not (SHM_DIR / segment_name(name)).exists()
+
+
+def rt_counts(client, since: float) -> dict[str, int]:
+    """The RT driver's safety counters, from a diagnostics sample sent after ``since``."""
+    stats = client._latest_of(keys.RT_DIAGNOSTICS, m.LoopStats, 5.0, since)
+    return {**stats.safety, "watchdog_trips": stats.watchdog_trips}
+
+
+def assert_loop_held(client, before: dict[str, int]) -> None:
+    """The watchdog never held the arm. The copy out of Zenoh of a request of several MB
+    holds the GIL (measured 15-35 ms for 14 MB), which the RT driver may meet with a stale
+    brake of its stream (reported, not asserted: the count depends on the machine's load)."""
+    after = rt_counts(client, time.time())
+    assert after["watchdog_trips"] == before["watchdog_trips"]
+    print(f"stale brakes: {after['stale_brakes'] - before['stale_brakes']}")
+
+
+def raw_goal(client, payload: bytes, timeout: float = 30.0) -> tuple[bool, str]:
+    """Send ``payload`` as it is to the controller's goal key: (accepted, reason)."""
+    k = client.bus.key(keys.FJT_GOAL, controller="arm_controller")
+    for reply in client.bus.session.get(k, payload=payload, timeout=timeout):
+        if reply.ok is not None:
+            r = m.decode(reply.ok.payload.to_bytes(), m.GoalReply)
+            return r.accepted, r.reason
+        return False, m.decode(reply.err.payload.to_bytes(), m.Ack).reason
+    return False, "no reply"
+
+
+def test_a_goal_over_the_size_cap_is_refused_unread_and_the_move_goes_on(arm):
+    before = rt_counts(arm, time.time())
+    move = arm.move_to({"joint0": 0.6}, velocity_scaling=0.2)
+    assert move.accepted
+    wait_for(lambda: move.feedback_count > 5, what="the move under way")
+    ok, reason = raw_goal(arm, b" " * (keys.MAX_GOAL_BYTES + 1))
+    assert not ok and f"more than the {keys.MAX_GOAL_BYTES}" in reason
+    done = move.result(timeout=30)
+    assert done.status is m.GoalStatus.SUCCEEDED, done.error_string
+    assert_loop_held(arm, before)
+
+
+def test_a_14_mb_junk_goal_is_refused_and_the_running_move_goes_on(arm):
+    """The junk decodes as far as its 20,000th point: only there is a position a string."""
+    point = {"positions": [0.0] * 6, "velocities": [0.0] * 6, "accelerations": [0.0] * 6,
+             "time_from_start": 1.0}
+    points = [dict(point, time_from_start=1.0 + k * 1e-3) for k in range(96_000)]
+    points[20_000]["positions"] = ["junk"] * 6
+    junk = msgspec.json.encode({"joint_names": NAMES, "points": points})
+    assert len(junk) > 14_000_000
+    before = rt_counts(arm, time.time())
+    move = arm.move_to({"joint0": 0.6}, velocity_scaling=0.2)
+    assert move.accepted
+    wait_for(lambda: move.feedback_count > 5, what="the move under way")
+    ok, reason = raw_goal(arm, junk)
+    assert not ok and "points[20000].positions[0]" in reason, reason
+    done = move.result(timeout=30)
+    assert done.status is m.GoalStatus.SUCCEEDED, done.error_string
+    assert_loop_held(arm, before)
+
+
+def test_a_30000_point_goal_preempts_a_move_without_a_stall_and_plays_to_its_end(arm):
+    """The shape ``plem play`` sends (positions, velocities and accelerations), 30,000 points
+    of 0.5 ms: 15 s of a slow swing on every joint, out and back to rest, taken while another
+    move runs."""
+    n, dt, amp, w = 30_000, 5e-4, 0.05, 2 * math.pi / 15.0
+    move = arm.move_to({"joint0": 0.3}, velocity_scaling=0.1)
+    assert move.accepted
+    wait_for(lambda: move.feedback_count > 5, what="the move under way")
+    start = arm.joint_state().position
+    points = []
+    for k in range(1, n + 1):
+        t = k * dt
+        points.append(m.TrajectoryPoint(
+            positions=[x + amp * (1 - math.cos(w * t)) for x in start],
+            velocities=[amp * w * math.sin(w * t)] * 6,
+            accelerations=[amp * w * w * math.cos(w * t)] * 6, time_from_start=0.5 + t))
+    points[-1] = msgspec.structs.replace(points[-1], velocities=[0.0] * 6,
+                                         accelerations=[0.0] * 6)
+    before = rt_counts(arm, time.time())
+    goal = arm.follow_joint_trajectory(NAMES, points)
+    assert goal.accepted, goal.reason
+    assert move.result(timeout=10).status is m.GoalStatus.CANCELED
+    result = goal.result(timeout=60)
+    assert result.status is m.GoalStatus.SUCCEEDED, result.error_string
+    assert_loop_held(arm, before)
