@@ -415,3 +415,38 @@ def nothing_left_in_dev_shm():
     if os.environ.get("PLEM_TEST_SALT"):
         leaked = [p for p in leaked if not _anothers(Path(p))]
     assert not leaked, f"left in /dev/shm: {leaked}"
+
+
+# --- a filesystem of a chosen size (issue 28, items 10 and 12) --------------------------------
+import contextlib as _contextlib
+
+
+@_contextlib.contextmanager
+def small_tmpfs(folder: Path, size: str = "64k", *, free: int = 0, read_only: bool = False):
+    """A tmpfs of ``size`` mounted on ``folder`` (root only: skips the test otherwise),
+    filled until ``free`` bytes are left, remounted read-only with ``read_only``; unmounted
+    when the block ends."""
+    folder.mkdir(parents=True, exist_ok=True)
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size},mode=700", "tmpfs",
+                              str(folder)], capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+    try:
+        fill(folder, free)
+        if read_only:
+            subprocess.run(["mount", "-o", "remount,ro", str(folder)], check=True)
+        yield folder
+    finally:
+        subprocess.run(["umount", str(folder)], check=True)
+
+
+def fill(folder: Path, free: int = 0) -> None:
+    """Write a file into ``folder`` until its filesystem has at most ``free`` bytes left."""
+    st = os.statvfs(folder)
+    room = st.f_bavail * st.f_frsize - free
+    with open(folder / "filler", "wb") as f:
+        try:
+            f.write(b"\0" * max(0, room))
+            f.flush()
+        except OSError:  # full: what was asked for
+            pass

@@ -141,7 +141,11 @@ def _launch(args, bringup, flags, only, out, forks) -> int:
     res = resolve(args, create_folder="--print" not in flags)  # --print writes nothing
     enabled = [name for name, c in res.plan.components.items() if c.enabled]
     if only is not None:
-        res.plan = _only(res.plan, only)
+        try:
+            res.plan = _only(res.plan, only)
+        except BaseException:  # nothing started in the folder: it does not stay, half-made
+            launch_folder.discard(Path(res.plan.launch_dir) if res.plan.launch_dir else None)
+            raise
     plan = res.plan
     out.mask = Masker(plan.secret_values(os.environ))
     for line in res.info:

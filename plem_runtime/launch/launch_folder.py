@@ -2,7 +2,9 @@
 
 It holds the expanded URDF (and SRDF), every auto-generated config under its spec name (so it
 can be copied into the package's ``config/`` as it is), the resolved ``plan.json``, and
-``logs/<component>.log``. ``PLEM_LAUNCH_ROOT`` moves the root (default ``/tmp``). The name is
+``logs/<component>.log``. ``PLEM_LAUNCH_ROOT`` moves the root (default ``/tmp``; empty means
+the default, and a relative one is made absolute against the working directory of
+``plem-launch``, since every component works in the launch folder). The name is
 ``wim_launch_<YYYYmmdd_HHMMSS>`` with ``_2``, ``_3``, ... when two launches start in the same
 second (the folder is created atomically, so they never share one).
 
@@ -19,11 +21,19 @@ removed when the launch ends (:func:`remove_private_plans`).
 
 Old folders do not pile up: after creating one, the oldest ``wim_launch_*`` folders of this
 user beyond the newest ``PLEM_LAUNCH_KEEP`` (default 10) are removed, except those of a
-launch still running (their ``supervisor.pid`` names a live process).
+launch still running (their ``supervisor.pid`` names a live process). ``PLEM_LAUNCH_KEEP`` is
+a whole number, 1 or more (empty means the default); anything else is refused before anything
+is made. ``plem-launch --print`` makes no folder, so it prunes none.
+
+A launch folder is whole or gone: a filesystem that is full or read-only, a root below a
+file, or a launch error found once the folder was made (:func:`discard`) leaves nothing
+behind, and each is a WHAT/WHY/HOW error (:func:`folder_error`) naming the folder and the
+cause, never an internal error.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import pwd
 import shutil
@@ -38,6 +48,7 @@ from plem_runtime.errors import PlemError
 from plem_runtime.plan import ComponentPlan, LaunchPlan
 
 PREFIX = "wim_launch_"
+DEFAULT_ROOT = "/tmp"
 DEFAULT_KEEP = 10
 #: The launch folder's and logs/' mode, and every file's in them.
 FOLDER_MODE = 0o700
@@ -46,7 +57,69 @@ PLAN = "plan.json"
 
 
 def root() -> Path:
-    return Path(os.environ.get("PLEM_LAUNCH_ROOT", "/tmp"))
+    """``PLEM_LAUNCH_ROOT``, absolute: empty means the default (``/tmp``), and a relative
+    one is taken from this process's working directory (its components work in the launch
+    folder, where it would name another place)."""
+    return Path(os.path.abspath(os.environ.get("PLEM_LAUNCH_ROOT") or DEFAULT_ROOT))
+
+
+def keep_count() -> int:
+    """``PLEM_LAUNCH_KEEP``: how many launch folders pruning keeps (this launch's among
+    them), a whole number from 1; empty means :data:`DEFAULT_KEEP`."""
+    raw = os.environ.get("PLEM_LAUNCH_KEEP", "")
+    if raw == "":
+        return DEFAULT_KEEP
+    if raw.isascii() and raw.isdigit() and int(raw) >= 1:
+        return int(raw)
+    raise PlemError(f"PLEM_LAUNCH_KEEP={raw!r} is not a count of launch folders",
+                    what="PLEM_LAUNCH_KEEP: how many launch folders to keep, a whole number "
+                         f"from 1 (this launch's counts; default {DEFAULT_KEEP})",
+                    why=f"Got {raw!r}",
+                    how=f"Set PLEM_LAUNCH_KEEP={DEFAULT_KEEP} (or unset it for the default)")
+
+
+#: What to do about an OSError of the launch folder, by errno.
+_FIXES = {
+    errno.ENOSPC: "Free space on that filesystem (df {root}; PLEM_LAUNCH_KEEP=2 keeps fewer "
+                  "old launch folders), or set PLEM_LAUNCH_ROOT to a folder on another one",
+    errno.EDQUOT: "Free space within your quota (quota -s), or set PLEM_LAUNCH_ROOT to a "
+                  "folder on another filesystem",
+    errno.EROFS: "Set PLEM_LAUNCH_ROOT to a folder on a writable filesystem (under systemd "
+                 "with ProtectSystem=strict: one of ReadWritePaths=)",
+    errno.EACCES: "Set PLEM_LAUNCH_ROOT to a folder this user may write in",
+    errno.EPERM: "Set PLEM_LAUNCH_ROOT to a folder this user may write in",
+    errno.ENOTDIR: "Set PLEM_LAUNCH_ROOT to a folder: a part of {root} is a file",
+    errno.ENAMETOOLONG: "Set PLEM_LAUNCH_ROOT to a shorter path",
+    errno.ELOOP: "Set PLEM_LAUNCH_ROOT to a path without a loop of symbolic links",
+}
+
+
+def folder_error(where: Path, action: str, exc: OSError) -> PlemError:
+    """The WHAT/WHY/HOW of an OSError while making or filling a launch folder."""
+    base = root()
+    how = _FIXES.get(exc.errno, "Check that folder, or set PLEM_LAUNCH_ROOT to a folder of "
+                                "your own (e.g. ~/.cache/plem)").format(root=base)
+    return PlemError(f"Cannot {action} in the launch root {base}",
+                     what="A launch root (PLEM_LAUNCH_ROOT, default /tmp) on a writable "
+                          "filesystem with room for the launch folder (the expanded URDF, "
+                          "the generated configs, the plan and the logs)",
+                     why=f"{where}: {exc.strerror or exc}", how=how, file=str(where))
+
+
+def discard(folder: Path | None) -> None:
+    """Remove a launch folder this launch made and cannot use (nothing has started in it)."""
+    if folder is not None:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def write(folder: Path, name: str, text: str) -> Path:
+    """``folder/name`` written atomically (0600); an OSError becomes :func:`folder_error`."""
+    path = folder / name
+    try:
+        write_atomic(path, text, FILE_MODE)
+    except OSError as exc:
+        raise folder_error(path, f"write {name}", exc) from None
+    return path
 
 
 def _owner(uid: int) -> str:
@@ -87,6 +160,9 @@ def check_root(base: Path) -> Path:
 
 
 def create(now: float | None = None) -> Path:
+    """A new launch folder, private, with ``logs/`` and ``supervisor.pid``; then the oldest
+    beyond :func:`keep_count` are pruned. Raises PlemError (nothing made) on any fault."""
+    keep = keep_count()  # before anything is made: a bad count leaves no folder behind
     try:
         check_root(root())  # before anything is made in it
         root().mkdir(mode=FOLDER_MODE, parents=True, exist_ok=True)
@@ -95,7 +171,8 @@ def create(now: float | None = None) -> Path:
         raise PlemError(f"Cannot create the launch root {root()}",
                         what="A launch root (PLEM_LAUNCH_ROOT, default /tmp) this user can "
                              "create folders in", why=exc.strerror or str(exc),
-                        how="Set PLEM_LAUNCH_ROOT to a folder of your own") from None
+                        how=_FIXES.get(exc.errno, "Set PLEM_LAUNCH_ROOT to a folder of your "
+                                                  "own").format(root=root())) from None
     stamp = time.strftime("%Y%m%d_%H%M%S", time.localtime(now))
     for n in range(1, 1000):
         path = base / (f"{PREFIX}{stamp}" + (f"_{n}" if n > 1 else ""))
@@ -103,11 +180,23 @@ def create(now: float | None = None) -> Path:
             path.mkdir(mode=FOLDER_MODE)  # private from its first instant (umask only narrows)
         except FileExistsError:  # ours from another launch, or planted: never reused
             continue
-        (path / "logs").mkdir(mode=FOLDER_MODE)
-        write_atomic(path / "supervisor.pid", f"{os.getpid()}\n", FILE_MODE)
-        prune(keep=int(os.environ.get("PLEM_LAUNCH_KEEP", DEFAULT_KEEP)), current=path)
+        except OSError as exc:
+            raise folder_error(path, "create a launch folder", exc) from None
+        try:
+            try:
+                (path / "logs").mkdir(mode=FOLDER_MODE)
+            except OSError as exc:
+                raise folder_error(path / "logs", "create a launch folder", exc) from None
+            write(path, "supervisor.pid", f"{os.getpid()}\n")
+        except BaseException:
+            discard(path)
+            raise
+        prune(keep=keep, current=path)
         return path
-    raise OSError(f"could not create a launch folder under {base}")
+    raise PlemError(f"Cannot create a launch folder in the launch root {base}",
+                    what=f"A free name {PREFIX}{stamp}[_N] for this launch",
+                    why="999 folders of that second exist already",
+                    how=f"Remove the {PREFIX}{stamp}* folders you do not need")
 
 
 def plan_file(folder: Path, component: ComponentPlan | None = None) -> Path:
@@ -127,12 +216,12 @@ def write_plans(plan: LaunchPlan) -> None:
     if not plan.launch_dir:
         return
     folder = Path(plan.launch_dir)
-    write_atomic(folder / PLAN, _encode(plan.for_component(None)), FILE_MODE)
+    write(folder, PLAN, _encode(plan.for_component(None)))
     private = set()
     for name, component in plan.components.items():
         path = plan_file(folder, component)
         if path.name != PLAN:
-            write_atomic(path, _encode(plan.for_component(name)), FILE_MODE)
+            write(folder, path.name, _encode(plan.for_component(name)))
             private.add(path)
     remove_private_plans(plan, keep=frozenset(private))  # --only= turned the others off
 

@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 
 import msgspec
 
-from plem_runtime.atomicio import write_atomic
 from plem_runtime.bus.session import DEFAULT_ROUTER
 from plem_runtime.description.controllers_config import (
     generate_controllers_yaml, generated_state_interfaces)
@@ -111,12 +110,21 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
         hardware = [msgspec.structs.replace(hw, plugin=BUILTIN_HARDWARE) for hw in hardware]
     robot = args.robot_name or description.robot_name
     folder = launch_folder.create() if create_folder else None
+    try:
+        _fill(res, args, description, hardware, robot, folder)
+    except BaseException:  # a launch error found now, a full disk: no half-made folder
+        launch_folder.discard(folder)
+        raise
+    return res
 
+
+def _fill(res: Resolution, args: LaunchArgs, description, hardware, robot: str,
+          folder) -> None:
+    """Generate into ``folder`` (None: --print, nothing written) and decide the plan."""
     def put(name: str, text: str) -> str | None:
         if folder is None:
             return None
-        write_atomic(folder / name, text, launch_folder.FILE_MODE)
-        return str(folder / name)
+        return str(launch_folder.write(folder, name, text))
 
     urdf_path = put("robot.urdf", description.urdf_xml) or str(description.files.urdf)
     srdf_path = None
@@ -164,7 +172,6 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
         log_level=args.log_level, start=args.start, bringup=args.bringup)
     res.plan = plan
     write_plan(plan)
-    return res
 
 
 def write_plan(plan: LaunchPlan) -> None:
