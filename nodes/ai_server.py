@@ -21,6 +21,7 @@ browser origins allowed besides its own: a web page is a stranger).
 from __future__ import annotations
 
 import asyncio
+import errno
 import os
 import sys
 import threading
@@ -276,7 +277,9 @@ def work(ctx: NodeContext) -> int:
                     what="A free TCP port for the openpi policy server",
                     why=getattr(exc, "strerror", None) or str(exc),
                     how="Choose another port with ai_port:= (another policy server may hold "
-                        "it), or openpi: false in the ai_server parameters") from None
+                        "it), or openpi: false in the ai_server parameters",
+                    # a port in use may be let go; any other reason stays
+                    restart_heals=getattr(exc, "errno", None) == errno.EADDRINUSE) from None
         token = bus.token(keys.ALIVE, component=NAME)
         where = f"; openpi on ws://{params.host}:{params.port}" if loop else ""
         log.info("AI server ready for robot '%s': hosting %s%s%s", plan.robot_name,

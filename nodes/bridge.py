@@ -16,6 +16,7 @@ token. Name mapping: plem_runtime/bridge/__init__.py.
 from __future__ import annotations
 
 import asyncio
+import errno
 import os
 import sys
 import threading
@@ -154,7 +155,8 @@ def work(ctx: NodeContext) -> int:
                 f"The bridge cannot listen on {params.host}:{params.port}",
                 what="A free TCP port for the bridge", why=exc.strerror or str(exc),
                 how="Choose another port with bridge_port:= (another robot's bridge may hold "
-                    "it)") from None
+                    "it)",
+                restart_heals=exc.errno == errno.EADDRINUSE) from None  # it may be let go
         finally:
             bridge.close()
             loop.close()

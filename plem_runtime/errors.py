@@ -4,6 +4,12 @@ Every error a user can reach derives from :class:`PlemError`. Command-line entry
 it, print :meth:`PlemError.render` to stderr and exit with :attr:`PlemError.exit_code`, so a
 user never sees a traceback for something they can fix.
 
+A component (plem_runtime.launch.node_runtime) that a PlemError ends exits with
+:attr:`ExitCode.CONFIG` (78, sysexits' EX_CONFIG): a restart cannot fix what the user must,
+so the supervisor fails it at once and systemd's ``RestartPreventExitStatus=78`` does not
+restart its unit. An error a restart may clear (the bus not reachable yet, a port another
+process holds) says so with ``restart_heals=True`` and ends the component with exit 1.
+
     PlemError                      base: title + WHAT/WHY/HOW + optional file/line/code
      ├── UsageError                a bad command line or argument (exit 2)
      ├── PackageNotFoundError      a package name the package path does not know
@@ -40,6 +46,9 @@ class ExitCode(enum.IntEnum):
     USAGE = 2
     #: Done, but some files were kept because they differ (plem create-description).
     SKIPPED = 3
+    #: A component stopped by a configuration error that a restart cannot fix (EX_CONFIG of
+    #: sysexits.h, systemd's RestartPreventExitStatus=): never restarted.
+    CONFIG = 78
     #: Interrupted by SIGINT (128 + 2), as a shell reports it.
     INTERRUPTED = 130
 
@@ -74,6 +83,9 @@ class PlemError(Exception):
     to fix it."""
 
     exit_code: int = ExitCode.FAILURE
+    #: Whether restarting the component it ended may clear it (the supervisor restarts it
+    #: then); otherwise it is a configuration error, and the component exits ExitCode.CONFIG.
+    restart_heals: bool = False
 
     def __init__(
         self,
@@ -85,8 +97,11 @@ class PlemError(Exception):
         file: str | Path | None = None,
         line: int | None = None,
         code: str | None = None,
+        restart_heals: bool | None = None,
     ) -> None:
         super().__init__(title)
+        if restart_heals is not None:
+            self.restart_heals = restart_heals
         self.title = title
         self.what = what
         self.why = why
@@ -149,7 +164,7 @@ class ComponentError(PlemError):
 
 
 class ZenohError(PlemError):
-    pass
+    restart_heals = True  # the router may come up, the network come back
 
 
 def report_and_exit_code(err: PlemError, stream=None) -> int:

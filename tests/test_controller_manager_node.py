@@ -203,13 +203,13 @@ def test_unknown_plugin_and_broken_controllers_yaml(robot, make_pkg):
     pkg = mock_package(make_pkg, "nobody/Nothing")
     cm = robot.start("controller_manager", "--package", str(pkg))
     # the package check refuses the unknown plugin before anything starts
-    assert cm.proc.wait(30) == 1
+    assert cm.proc.wait(30) == 78  # ExitCode.CONFIG: a restart cannot fix it
     assert "Unknown hardware plugin 'nobody/Nothing'" in cm.text and "HOW:" in cm.text
     pkg2 = make_pkg(name="ctl", files={"config/controllers.yaml":
                                        "controller_manager:\n  ros__parameters:\n"
                                        "    update_rate: fast\n"})
     cm2 = robot.start("controller_manager", package=pkg2)
-    assert cm2.proc.wait(30) == 1
+    assert cm2.proc.wait(30) == 78
     assert "update_rate" in cm2.text and "WHAT:" in cm2.text and "Traceback" not in cm2.text
 
 

@@ -18,8 +18,9 @@ from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus
 from plem_runtime.client import RobotClient
 from plem_runtime.rt.shm import SHM_DIR, segment_name
-from conftest import (Collector, Launch, clean_env, free_port, node_pids, robot_name, run_plem,
-                      trajectory_mode, wait_for, with_plugin)
+from conftest import (Collector, Launch, clean_env, component_node, free_port, node_pids,
+                      robot_name, run_plem, trajectory_mode, user_component, wait_for,
+                      with_plugin)
 
 
 def gone(launch: Launch, robot: str) -> None:
@@ -212,7 +213,34 @@ def test_sigstop_hang_is_detected_and_restarted(tmp_path):
         launch.wait_line("controller_manager: starting -> running", timeout=30)
 
 
+#: A component of a user's own that crashes as it starts (an exception, not a user error: a
+#: restart may clear it, as a vendor SDK's lost connection).
+CRASHER = component_node("crasher", before="raise RuntimeError('the vendor SDK lost its link')")
+
 CRASH_LOOP = '''
+from plem_runtime.launch import Bringup, Component
+from plem_runtime.launch.bringups import registry
+
+def generate_bringup():
+    crasher = Component("crasher", node="my_crasher", summary="crashes as it starts",
+                        restart={"max_restarts": 2, "backoff_initial": 0.1})
+    return Bringup(description_package="wim_description", rt_driver=False,
+                   controller_manager=False, planner=False, robot_state_publisher=False,
+                   bridge=False, ai_server=False, components=(*registry(), crasher))
+'''
+
+
+def test_a_crash_loop_backs_off_and_ends_failed(tmp_path):
+    launch_file, env = user_component(tmp_path, "my_crasher", CRASHER, CRASH_LOOP)
+    with Launch(tmp_path, str(launch_file), env=env) as launch:
+        launch.wait_line("crasher: backoff -> starting")
+        launch.wait_line("restart 2 in 0.2 s")
+        launch.wait_line("2 restarts within 60 s, giving up")
+        assert launch.proc.wait(30) == 1
+        assert "RuntimeError: the vendor SDK lost its link" in launch.text
+
+
+NO_BACKEND = '''
 from plem_runtime.launch import Bringup
 
 def generate_bringup():
@@ -223,14 +251,16 @@ def generate_bringup():
 '''
 
 
-def test_a_crash_loop_backs_off_and_ends_failed(tmp_path, make_pkg):
-    pkg = make_pkg(files={"launch/crash.launch.py": CRASH_LOOP})
+def test_a_configuration_error_fails_at_once_and_is_said_once(tmp_path, make_pkg):
+    """A backend plugin that is not installed is not restarted into (issue 28, item 14)."""
+    pkg = make_pkg(files={"launch/crash.launch.py": NO_BACKEND})
     with Launch(tmp_path, str(pkg), "crash.launch.py") as launch:
-        launch.wait_line("rt_driver: backoff -> starting")
-        launch.wait_line("restart 2 in 0.2 s")
-        launch.wait_line("2 restarts within 60 s, giving up")
-        assert launch.proc.wait(30) == 1
-        assert "robot backend plugin 'no_such_backend' is not installed" in launch.text
+        assert launch.proc.wait(30) == 78, launch.text
+        launch._reader.join(5)
+        assert launch.text.count("robot backend plugin 'no_such_backend' is not installed") \
+            == 1, launch.text
+        assert "rt_driver: starting -> failed (exited with code 78" in launch.text
+        assert "backoff" not in launch.text
 
 
 HOOKED = '''

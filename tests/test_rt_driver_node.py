@@ -92,7 +92,7 @@ def test_a_second_driver_is_refused(robot, router):
     with driver(robot, router) as first:
         first.wait_line("RT driver running")
         with driver(robot, router) as second:
-            assert second.proc.wait(30) == 1
+            assert second.proc.wait(30) == 78  # a configuration error: not restarted
             second.wait_line("already has a running RT driver")
             assert "WHAT:" in second.text and "HOW:" in second.text
             assert "Traceback" not in second.text
@@ -119,7 +119,7 @@ def test_dof_mismatch_is_refused(robot, router):
 
 def test_bad_parameter_is_a_user_error(robot, router):
     with driver(robot, router, "--param", "rate=0") as node:
-        assert node.proc.wait(30) == 1
+        assert node.proc.wait(30) == 78  # ExitCode.CONFIG: a restart cannot fix it
         node.wait_line("Invalid parameter for rt_driver")
         assert "Traceback" not in node.text
 

@@ -106,7 +106,7 @@ def test_the_single_unit_has_what_production_needs(tmp_path):
                        ("KillMode", "mixed"), ("LimitMEMLOCK", "infinity"),
                        ("LimitRTPRIO", "80"), ("CPUAffinity", "1"), ("User", "root"),
                        ("NoNewPrivileges", "yes"), ("ProtectSystem", "full"),
-                       ("SyslogIdentifier", "plem-wim")):
+                       ("SyslogIdentifier", "plem-wim"), ("RestartPreventExitStatus", "78")):
         assert s[key] == [value], key
     for key in ("WatchdogSec", "RestartSec", "StartLimitIntervalSec", "StartLimitBurst",
                 "TimeoutStopSec"):
@@ -145,6 +145,9 @@ def test_per_component_ordering(tmp_path):
     # the controller manager's loop asks for SCHED_FIFO too, but locks no memory
     assert "LimitRTPRIO" in cm and "LimitMEMLOCK" not in cm
     assert "LimitRTPRIO" not in planner
+    # a configuration error (exit 78) ends a unit for good: restarting cannot fix it
+    for name in ("router", "rt_driver", "controller_manager", "planner"):
+        assert unit(u / f"plem-pc-{name}.service")["RestartPreventExitStatus"] == ["78"], name
 
 
 def test_bad_arguments_write_nothing(tmp_path):

@@ -2,8 +2,11 @@
 
 A node's ``main(argv) -> int`` calls :func:`run_node` with a function that does the work;
 it gets a :class:`NodeContext` with the plan, a stop event set by SIGINT/SIGTERM (or by the
-supervisor's death), and the component's logger. User errors print WHAT/WHY/HOW and exit 1;
-the process exits with a meaningful code on every path.
+supervisor's death), and the component's logger. User errors print WHAT/WHY/HOW and exit 78
+(``ExitCode.CONFIG``: a restart cannot fix them, so neither the supervisor nor systemd
+restarts the component), or 1 when the error says a restart may clear it
+(``PlemError.restart_heals``: the bus not reachable yet, a port in use); a crash exits 1. The
+process exits with a meaningful code on every path.
 
 Parent death: when started by ``plem-launch`` (``PLEM_SUPERVISOR_PID`` set), the node asks
 the kernel for SIGTERM when its parent dies (``PR_SET_PDEATHSIG``) and also watches the
@@ -29,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from plem_runtime.errors import PlemError, format_block
+from plem_runtime.errors import ExitCode, PlemError, format_block
 from plem_runtime.plan import LaunchPlan, read_plan
 
 _PR_SET_PDEATHSIG = 1
@@ -335,7 +338,7 @@ def run_node(name: str, argv: list[str] | None, work: Callable[[NodeContext], in
     except PlemError as err:
         drain_logs()
         print(err.render(), file=sys.stderr, flush=True)
-        return 1
+        return int(ExitCode.FAILURE if err.restart_heals else ExitCode.CONFIG)
     except KeyboardInterrupt:
         return 130
     except Exception as exc:

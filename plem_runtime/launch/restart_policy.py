@@ -3,6 +3,11 @@
 ``max_restarts`` in ``window`` seconds, then ``failed``; exponential back-off from
 ``backoff_initial`` to ``backoff_max``.
 
+A component that exits with ``ExitCode.CONFIG`` (78, sysexits' EX_CONFIG: a user error that a
+restart cannot fix, plem_runtime.errors) is never restarted, whatever the mode: it fails at
+once, its WHAT/WHY/HOW shown once, as systemd's ``RestartPreventExitStatus=78`` does for a
+unit.
+
 Each component's policy is data: its entry in the integrated launcher
 (``bringup/plem_launch.py``), with a launch file's ``restart=`` overrides, carried in the
 plan. Pure logic: the supervisor applies it.
@@ -14,7 +19,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from plem_runtime.errors import ConfigError
+from plem_runtime.errors import ConfigError, ExitCode
 
 MODES = ("never", "on-failure", "always")
 
@@ -83,3 +88,13 @@ def policy_from(base: RestartPolicy, overrides: Mapping[str, Any], component: st
 def backoff_delay(policy: RestartPolicy, attempt: int) -> float:
     """The wait before restart number ``attempt`` (1-based): initial * 2^(attempt-1)."""
     return min(policy.backoff_max, policy.backoff_initial * (2 ** max(0, attempt - 1)))
+
+
+def restart_wanted(policy: RestartPolicy, exit_code: int | None) -> bool:
+    """Does ``policy`` restart a component that ended with ``exit_code`` (None: it hung, or
+    never got ready; negative: killed by that signal)? Never after a configuration error."""
+    if exit_code == ExitCode.CONFIG:
+        return False
+    if policy.mode == "always":
+        return True
+    return policy.mode == "on-failure" and exit_code != 0

@@ -14,6 +14,11 @@ Each component is an explicit state machine::
 Each component's restart policy (plem_runtime.launch.restart_policy) comes from the plan:
 its entry in the integrated launcher (``bringup/plem_launch.py``: ``on-failure``, 5 restarts
 in 60 s, back-off 0.5 s doubling to 8 s, 20 s to get ready) with a launch file's overrides.
+A component that exits 78 (``ExitCode.CONFIG``: a user error a restart cannot fix, such as a
+second RT driver for a robot that has one) fails at once, whatever its policy; when every
+component that failed did so, the launch exits 78 too (systemd: RestartPreventExitStatus=78).
+A launch stopped while a component is down after a failure (in its back-off, or restarting)
+exits 1, never 0.
 
 A crash of one component does not stop the others. The declared dependency: when rt_driver
 dies, the controller manager's hardware interface sees it go (heartbeat) and holds; the
@@ -63,7 +68,9 @@ from plem_runtime.bus.session import instance_id
 from plem_runtime.plan import LaunchPlan
 from plem_runtime.launch.fork_server import ForkedProcess, ForkServerError, ForkServers
 from plem_runtime.launch.launch_folder import plan_file
-from plem_runtime.launch.restart_policy import ARM, RestartPolicy, backoff_delay, plan_policy
+from plem_runtime.errors import ExitCode
+from plem_runtime.launch.restart_policy import (ARM, RestartPolicy, backoff_delay, plan_policy,
+                                                restart_wanted)
 
 ANSI_RE = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 #: A component's colour on a terminal: picked from its name, so it never changes.
@@ -127,6 +134,9 @@ class Component:
     stop_signal: int = 0
     stop_deadline: float = 0.0
     forced: bool = False  # a signal had to follow SIGINT at the shutdown
+    #: its last run ended in a failure, and it has not been running since (a launch that
+    #: stops then is no success)
+    failed_last: bool = False
 
     def transition(self, new: State, reason: str, log: Callable[[str, str], None]) -> None:
         if new not in EDGES[self.state]:
@@ -408,8 +418,13 @@ class Supervisor:
         while comp.restart_times and now - comp.restart_times[0] > policy.window:
             comp.restart_times.popleft()
         clean_exit = comp.exit_code == 0
-        wants = policy.mode == "always" or (policy.mode == "on-failure" and not clean_exit)
-        if not wants:
+        if comp.exit_code == ExitCode.CONFIG:  # what the user must fix: its error said once
+            comp.failed_last = True
+            self.exit_code = 1
+            comp.transition(State.FAILED, f"{why}: a configuration error, which a restart "
+                                          "cannot fix; not restarted", self.log)
+            return
+        if not restart_wanted(policy, comp.exit_code):
             if not clean_exit:
                 self.exit_code = 1
             comp.transition(State.STOPPED if clean_exit else State.FAILED,
@@ -422,6 +437,7 @@ class Supervisor:
             return
         comp.restart_times.append(now)
         comp.restarts += 1
+        comp.failed_last = True
         delay = backoff_delay(policy, len(comp.restart_times))
         comp.retry_at = now + delay
         comp.transition(State.BACKOFF, f"{why}; restart {comp.restarts} in {delay:g} s",
@@ -521,6 +537,7 @@ class Supervisor:
             if comp.state is State.STARTING:
                 if token:
                     comp.ready_at = now
+                    comp.failed_last = False
                     comp.transition(State.RUNNING, f"token plem/{self.plan.robot_name}/alive/"
                                                    f"{comp.name} appeared after "
                                                    f"{now - comp.started_at:.2f} s", self.log)
@@ -575,7 +592,11 @@ class Supervisor:
                        or not c.enabled for c in self.components) and \
                         any(c.state is State.FAILED for c in self.components):
                     self.log("plem_launch", "ERROR: no component is left running")
-                    self.exit_code = 1
+                    failed = [c for c in self.components if c.state is State.FAILED]
+                    # every one a configuration error: restarting the launch (systemd's
+                    # Restart=) cannot fix it either (RestartPreventExitStatus=78)
+                    self.exit_code = ExitCode.CONFIG if all(
+                        c.exit_code == ExitCode.CONFIG for c in failed) else 1
                     break
         finally:
             if restart is not None:
@@ -586,7 +607,7 @@ class Supervisor:
                 done.set()
             self.shutdown()
             sub.undeclare()
-        return self.exit_code
+        return int(self.exit_code)
 
     #: The components the robot cannot do without: while they run, the robot is healthy
     #: (systemd's watchdog is pinged) even when an optional one restarts or has failed.
@@ -636,6 +657,11 @@ class Supervisor:
             # one component's trouble (no process yet, a signal that fails) never keeps
             # the others from stopping: each is handled on its own
             try:
+                if comp.failed_last and comp.state in (State.BACKOFF, State.STARTING):
+                    # down after a failure, and not back: the launch did not run as asked
+                    self.exit_code = 1
+                    self.log("plem_launch", f"ERROR: {comp.name} is down after a failure "
+                                            f"({comp.reason}) as the launch stops")
                 if comp.state is State.BACKOFF:
                     comp.transition(State.STOPPED, "shutdown", self.log)
                 elif comp.state in (State.STARTING, State.RUNNING, State.STOPPING) and \

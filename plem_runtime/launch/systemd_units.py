@@ -17,6 +17,10 @@ this module fills in what depends on the robot and the options. Two layouts:
   single components, and sites can give each its own limits, CPUs and drop-ins. Choose it
   when an operations team already manages per-service restarts and alarms in systemd.
 
+Every unit has ``RestartPreventExitStatus=78``: a component (or a launch) that a
+configuration error stopped exits 78 (``ExitCode.CONFIG``, sysexits' EX_CONFIG), and systemd
+does not restart what a restart cannot fix (plem_runtime.launch.restart_policy).
+
 The RT driver's unit (or the single unit) gets ``LimitRTPRIO`` and ``LimitMEMLOCK=infinity``
 so that the loop can take SCHED_FIFO and lock its memory, and ``CPUAffinity`` when given.
 The controller manager's own unit gets ``LimitRTPRIO`` too (its loop asks for SCHED_FIFO 50,
