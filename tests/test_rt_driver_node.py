@@ -332,3 +332,104 @@ def test_freedrive_on_a_fresh_driver_leaves_the_arm_where_it_is(robot, router):
         reply = bus.request(keys.SET_MODE, m.SetModeRequest(mode=m.RobotMode.BRAKED))
         assert reply.accepted, reply.reason
         col.close()
+
+
+# --- the machine around the driver (issue 28, items 10 and 13) --------------------------------
+#: A full /dev/shm of its own (a private mount namespace: the real one is untouched), the
+#: command, and what it left there.
+FULL_SHM = r"""
+mount -t tmpfs -o size=64k,mode=1777 tmpfs /dev/shm || exit 99
+dd if=/dev/zero of=/dev/shm/filler bs=4k 2>/dev/null
+"$@"
+echo "exit code $?"
+echo "left in /dev/shm: $(ls -A /dev/shm | tr '\n' ' ')"
+"""
+
+
+def test_a_full_dev_shm_is_a_user_error_naming_the_space_and_leaves_nothing(robot, router):
+    """A full /dev/shm gave the driver a SIGBUS at its first store into the mapping, with no
+    message, and left its .plem_<robot>.tmp-<pid> file; the pages are now reserved first."""
+    import shutil
+    import subprocess
+    import sys
+
+    from conftest import clean_env
+    from plem_runtime.rt.shm import Layout
+
+    if shutil.which("unshare") is None:
+        pytest.skip("unshare is not installed")
+    proc = subprocess.run(
+        ["unshare", "--mount", "--propagation", "private", "sh", "-c", FULL_SHM, "sh",
+         sys.executable, "-m", "nodes.rt_driver", "--package", "indy7_v2_description",
+         "--robot", robot, "--connect", router],
+        capture_output=True, text=True, timeout=60, env=clean_env())
+    if proc.returncode != 0:
+        pytest.skip(f"no private mount namespace here: {proc.stderr.strip()}")
+    out = proc.stdout + proc.stderr
+    assert "exit code 78" in out, out  # a user error, not restarted (was 135: SIGBUS)
+    assert f"No room for the shared-memory segment of robot '{robot}'" in out, out
+    assert f"{Layout(6).size} bytes" in out and "WHAT:" in out and "HOW:" in out, out
+    assert "Traceback" not in out
+    assert "left in /dev/shm: filler \n" in proc.stdout, out  # no .plem_<robot>.tmp-<pid>
+
+
+def _dead_pid() -> int:
+    import subprocess
+
+    child = subprocess.Popen(["true"])
+    child.wait()
+    return child.pid
+
+
+def _planted(robot: str, kind: str) -> bytes:
+    """A segment file as another user could leave it: garbage, or a dead driver's segment
+    whose last state puts the arm somewhere else (a simulated arm resumed from it)."""
+    if kind == "garbage":
+        return b"not a segment\n" * 10
+    with Segment.create(robot + "_src", 6, 1000.0) as seg:
+        seg.state.write(1, 0.0, 1, 0, 0, 0, [2.5] * 6, [0.0] * 6, [0.0] * 6)
+        raw = bytearray(seg.buf)
+    raw[16:24] = _dead_pid().to_bytes(8, "little")  # owner_pid: gone
+    return bytes(raw)
+
+
+@pytest.mark.skipif(__import__("os").geteuid() != 0, reason="chown to another user needs root")
+@pytest.mark.parametrize("kind", ["garbage", "a dead driver's"])
+def test_another_users_stale_segment_is_named_never_used_or_removed(robot, router, kind):
+    """It read "left by pid 0 (no longer running)", which it cannot know, then (not root)
+    crashed with a PermissionError on every restart; as root it removed another user's file,
+    and a simulated arm resumed at the planted positions."""
+    import os
+    import pwd
+
+    path = SHM_DIR / segment_name(robot)
+    data = _planted(robot, kind)
+    path.write_bytes(data)
+    os.chown(path, 65534, 65534)
+    try:
+        with driver(robot, router) as node:
+            assert node.proc.wait(30) == 78, node.text
+            node.wait_line("is not this user's")
+            assert f"belongs to {pwd.getpwuid(65534).pw_name} (uid 65534)" in node.text
+            assert f"sudo rm {path}" in node.text and "WHAT:" in node.text
+            assert "pid 0" not in node.text and "reclaiming" not in node.text
+            assert "Traceback" not in node.text
+        st = os.lstat(path)
+        assert st.st_uid == 65534 and path.read_bytes() == data  # untouched
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def test_a_link_planted_as_the_segment_is_never_followed(robot, router, tmp_path):
+    target = tmp_path / "victim"
+    target.write_text("precious\n")
+    path = SHM_DIR / segment_name(robot)
+    path.symlink_to(target)
+    try:
+        with driver(robot, router) as node:
+            assert node.proc.wait(30) == 78, node.text
+            node.wait_line("is a symbolic link")
+            assert "Traceback" not in node.text
+        assert target.read_text() == "precious\n" and path.is_symlink()
+    finally:
+        path.unlink(missing_ok=True)

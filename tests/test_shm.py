@@ -251,3 +251,31 @@ def test_one_writer_per_segment_while_it_lives(robot):
                 proc.kill()
             proc.wait(10)
             proc.stdout.close()
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="chown to another user needs root")
+def test_a_segment_another_user_owns_is_never_attached(robot):
+    """Issue 28, item 13, the client's side: a file another user planted (or their own
+    driver's) is not this controller manager's to read states from or write commands into."""
+    with Segment.create(robot, 6, 1000.0) as seg:
+        os.chown(seg.path, 65534, 65534)
+        try:
+            with pytest.raises(IpcError) as info:
+                Segment.attach(robot, 6)
+            assert "uid 65534" in info.value.why and "sudo rm" in info.value.how
+        finally:
+            os.chown(seg.path, 0, 0)
+
+
+def test_a_stale_temporary_of_a_dead_driver_is_removed(robot):
+    """Issue 28, item 10: a driver that died between making its temporary file and linking
+    it left .plem_<robot>.tmp-<pid>; the next driver of the robot removes it."""
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale = SHM_DIR / f".{segment_name(robot)}.tmp-{dead.pid}"
+    stale.write_bytes(b"\0" * 64)
+    try:
+        with Segment.create(robot, 6, 1000.0):
+            assert not stale.exists()
+    finally:
+        stale.unlink(missing_ok=True)

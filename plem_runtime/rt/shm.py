@@ -55,17 +55,26 @@ weakly ordered CPUs a C client needs release/acquire fences around the body.
 
 Lifecycle: the driver creates the segment atomically (it is filled under a temporary name and
 hard-linked into place, so no reader ever sees a half-made header) and removes it on every exit
-path. A segment whose owner is dead (its pid gone, or reused by another process) is reported and
-reclaimed; one whose owner is alive is never taken over. Clients attach with their DOF and are
-refused on a DOF or layout-version mismatch.
+path. The temporary file's pages are reserved before it is mapped (``posix_fallocate``): a
+full ``/dev/shm`` is an IpcError naming the bytes needed and free, never a SIGBUS at the first
+store into the mapping, and the temporary file is removed on every failure path (as are those
+of drivers of this robot that died between the two steps). A segment whose owner is dead (its
+pid gone, or reused by another process) is reported and reclaimed; one whose owner is alive is
+never taken over. A segment file that another user owns, or that is not a regular file (a
+link, a FIFO), is never read, reused nor removed, whoever this driver runs as (root too): the
+error names its owner and how to remove it. Clients attach with their DOF and are refused on
+a DOF or layout-version mismatch, and on a segment another user owns.
 """
 
 from __future__ import annotations
 
+import errno
 import math
 import mmap
 import os
+import pwd
 import re
+import stat
 import struct
 import time
 from dataclasses import dataclass
@@ -104,6 +113,101 @@ def process_start_ticks(pid: int) -> int | None:
     except OSError:
         return None
     return int(raw.rsplit(")", 1)[1].split()[19])
+
+
+def user_name(uid: int) -> str:
+    """``name (uid N)``, or ``uid N`` for a uid without a name."""
+    try:
+        return f"{pwd.getpwuid(uid).pw_name} (uid {uid})"
+    except KeyError:
+        return f"uid {uid}"
+
+
+def foreign_file_error(robot: str, path: Path, st: os.stat_result) -> IpcError | None:
+    """The error for a segment file this process must not use (another user's, or not a
+    regular file), None when it is this user's own regular file."""
+    me = os.geteuid()
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a symbolic link" if stat.S_ISLNK(st.st_mode) else \
+            "a FIFO" if stat.S_ISFIFO(st.st_mode) else "not a regular file"
+        why = f"{path} is {kind}, owned by {user_name(st.st_uid)}: no RT driver made it"
+    elif st.st_uid != me:
+        why = f"{path} belongs to {user_name(st.st_uid)}, not to {user_name(me)}; whether " \
+              "that user's RT driver still runs cannot be told from here, and its contents " \
+              "are not to be trusted"
+    else:
+        return None
+    return IpcError(
+        f"The shared-memory segment of robot '{robot}' is not this user's",
+        what=f"{path} made by an RT driver of this user ({user_name(me)}), or no such file",
+        why=why,
+        how=f"If no RT driver of that user runs for robot '{robot}', remove it as that user "
+            f"or as root (sudo rm {path}); or give this robot another robot_name:=")
+
+
+def _reserve(fd: int, size: int) -> None:
+    """Allocate the file's pages now, so that a full tmpfs fails here (ENOSPC) and never as
+    a SIGBUS at a store into the mapping (ftruncate alone makes a sparse file)."""
+    try:
+        os.posix_fallocate(fd, 0, size)
+    except OSError as exc:
+        if exc.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+            raise
+        os.ftruncate(fd, size)  # a filesystem without fallocate: write the pages instead
+        written = os.pwrite(fd, bytes(size), 0)
+        if written != size:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)) from None
+
+
+def space_error(robot: str, directory: Path, size: int, exc: OSError) -> IpcError:
+    """The WHAT/WHY/HOW of a segment that did not fit (or could not be made) in
+    ``directory``."""
+    try:
+        st = os.statvfs(directory)
+        free, total = st.f_bavail * st.f_frsize, st.f_blocks * st.f_frsize
+        room = f"{free} bytes free of {total}"
+    except OSError:
+        room = "its free space unknown"
+    page = mmap.PAGESIZE
+    needed = (size + page - 1) // page * page
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.ENOMEM):
+        return IpcError(
+            f"No room for the shared-memory segment of robot '{robot}' in {directory}",
+            what=f"{size} bytes ({needed} bytes in {page}-byte pages) free in {directory} "
+                 "for the RT driver's segment",
+            why=f"{directory} is full: {room} ({exc.strerror or exc})",
+            how=f"Free space in {directory} (ls -la {directory}: remove what you know is "
+                f"stale), or make it larger (mount -o remount,size=64M {directory}; in a "
+                "container: --shm-size=64m)")
+    return IpcError(
+        f"Cannot create the shared-memory segment of robot '{robot}' in {directory}",
+        what=f"A {size}-byte file this user can create in {directory}",
+        why=f"{exc.strerror or exc} ({room})",
+        how=f"Check {directory}: it must be a tmpfs this user may write in (mode 1777, as "
+            "/dev/shm is by default)")
+
+
+def remove_stale_temporaries(name: str, directory: Path | None = None) -> list[Path]:
+    """Remove the temporary files (``.<name>.tmp-<pid>``) of this user's drivers of this
+    segment that died between creating and linking one."""
+    directory = directory or SHM_DIR
+    removed = []
+    pattern = re.compile(rf"^\.{re.escape(name)}\.tmp-(\d+)$")
+    try:
+        entries = list(directory.iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        m = pattern.match(entry.name)
+        if m is None or int(m.group(1)) == os.getpid() or process_start_ticks(int(m.group(1))):
+            continue
+        try:
+            if entry.lstat().st_uid == os.geteuid():
+                entry.unlink()
+                removed.append(entry)
+        except OSError:
+            pass
+    return removed
 
 
 def owner_alive(pid: int, start_ticks: int) -> bool:
@@ -352,7 +456,18 @@ class Segment:
         layout = Layout(dof)
         inherited = None
         for _ in range(3):
-            existing = inspect_segment(path)
+            try:
+                st = os.lstat(path)
+            except FileNotFoundError:
+                st = None
+            except OSError as exc:
+                raise space_error(robot, SHM_DIR, layout.size, exc) from None
+            if st is not None:
+                # another user's (or a link, a FIFO): never read, reused nor removed
+                foreign = foreign_file_error(robot, path, st)
+                if foreign is not None:
+                    raise foreign
+            existing = inspect_segment(path) if st is not None else None
             if existing is not None:
                 pid, ticks, alive = existing
                 if alive:
@@ -363,19 +478,43 @@ class Segment:
                         how="Stop that driver first, or give this robot another robot_name:=",
                     )
                 if log is not None:
-                    log.warning("reclaiming stale shared-memory segment %s left by pid %s "
-                                "(no longer running)", path, pid)
+                    if pid:
+                        log.warning("reclaiming stale shared-memory segment %s left by pid %s "
+                                    "(no longer running)", path, pid)
+                    else:
+                        log.warning("reclaiming stale shared-memory segment %s (not a PLEM "
+                                    "segment: no valid header; this user's file)", path)
                 left = last_positions(path, dof)
                 inherited = left if left is not None else inherited
                 try:
                     path.unlink()
                 except FileNotFoundError:
                     pass
+                except OSError as exc:
+                    raise IpcError(
+                        f"Cannot remove the stale segment of robot '{robot}'",
+                        what=f"A stale {path} this user may remove",
+                        why=f"{exc.strerror or exc}",
+                        how=f"Remove it as its owner or as root (sudo rm {path})") from None
+            remove_stale_temporaries(name)
             tmp = SHM_DIR / f".{name}.tmp-{os.getpid()}"
-            fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o660)
             try:
-                os.ftruncate(fd, layout.size)
-                mm = mmap.mmap(fd, layout.size)
+                tmp.unlink()  # this pid's own, from a driver of this pid that died
+            except FileNotFoundError:
+                pass
+            except OSError as exc:
+                raise space_error(robot, SHM_DIR, layout.size, exc) from None
+            try:
+                fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o660)
+            except OSError as exc:
+                raise space_error(robot, SHM_DIR, layout.size, exc) from None
+            mm = None
+            try:
+                try:
+                    _reserve(fd, layout.size)  # ENOSPC here, not a SIGBUS at the first store
+                    mm = mmap.mmap(fd, layout.size)
+                except OSError as exc:
+                    raise space_error(robot, SHM_DIR, layout.size, exc) from None
                 ticks = process_start_ticks(os.getpid()) or 0
                 _HEADER.pack_into(mm, 0, MAGIC, LAYOUT_VERSION, dof, os.getpid(), 0, 0, 0, 0,
                                   layout.size, float(rate_hz), ticks)
@@ -385,14 +524,21 @@ class Segment:
                     mm.close()
                     os.close(fd)
                     continue
-                finally:
-                    tmp.unlink()
+                except OSError as exc:
+                    raise space_error(robot, SHM_DIR, layout.size, exc) from None
             except BaseException:
+                if mm is not None and not mm.closed:
+                    mm.close()
                 try:
-                    tmp.unlink()
+                    os.close(fd)
                 except OSError:
                     pass
                 raise
+            finally:
+                try:
+                    tmp.unlink()  # on every path: linked into place, or given up
+                except OSError:
+                    pass
             seg = cls(robot, path, fd, mm, layout, owner=True)
             seg.inherited_positions = inherited
             return seg
@@ -406,8 +552,19 @@ class Segment:
         """Attach to a running driver's segment with the client's DOF."""
         path = SHM_DIR / segment_name(robot)
         try:
-            fd = os.open(path, os.O_RDWR)
-        except FileNotFoundError:
+            fd = os.open(path, os.O_RDWR | os.O_NOFOLLOW)
+        except OSError as exc:
+            if exc.errno != errno.ENOENT:  # a planted link (ELOOP), no permission
+                try:
+                    st = os.lstat(path)
+                except OSError:
+                    st = None
+                problem = foreign_file_error(robot, path, st) if st is not None else None
+                raise problem or IpcError(
+                    f"Cannot open the segment of robot '{robot}'",
+                    what=f"The shared-memory segment {path} of a running RT driver",
+                    why=exc.strerror or str(exc),
+                    how="Run the controller manager as the RT driver's user") from None
             raise IpcError(
                 f"No RT driver is running for robot '{robot}'",
                 what=f"The shared-memory segment {path} of a running RT driver",
@@ -415,7 +572,11 @@ class Segment:
                 how="Start the RT driver (plem-launch starts it), or use the mock hardware "
                     "(mock_components/GenericSystem) to run without it") from None
         try:
-            size = os.fstat(fd).st_size
+            st = os.fstat(fd)
+            foreign = foreign_file_error(robot, path, st)
+            if foreign is not None:  # another user's file: its commands are not ours to read
+                raise foreign
+            size = st.st_size
             if size < HEADER_SIZE:
                 raise IpcError(f"The segment of robot '{robot}' is not a PLEM segment",
                                what="A PLEM shared-memory header", why=f"{path} has {size} bytes",
@@ -499,11 +660,16 @@ class Segment:
         self.close()
 
 
+def _no_follow(path, flags: int) -> int:
+    """An opener that never follows a link planted in place of a segment."""
+    return os.open(path, flags | os.O_NOFOLLOW)
+
+
 def inspect_segment(path: Path) -> tuple[int, int, bool] | None:
     """(owner pid, owner start ticks, owner alive) of an existing segment, None if absent.
     A file too short or without the magic counts as owned by nobody (stale)."""
     try:
-        with open(path, "rb") as f:
+        with open(path, "rb", opener=_no_follow) as f:
             raw = f.read(HEADER_SIZE)
     except FileNotFoundError:
         return None
@@ -523,7 +689,7 @@ def last_positions(path: Path, dof: int) -> tuple[float, ...] | None:
     a segment of this layout and DOF, or its last write was torn (the writer died in it)."""
     layout = Layout(dof)
     try:
-        with open(path, "rb") as f:
+        with open(path, "rb", opener=_no_follow) as f:
             raw = f.read(layout.size)
     except OSError:
         return None
