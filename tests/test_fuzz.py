@@ -634,3 +634,163 @@ def test_a_sensor_array_is_numeric_at_the_edge():
                                                              "data": b"\x00" * 8}})
         with pytest.raises(msgspec.ValidationError):
             m.decode(raw, m.SensorSample, m.MSGPACK)
+
+
+# --- issue 28, items 10-13 and 17: the machine around the runtime ------------------------------
+# Hostile environment values (PLEM_LAUNCH_ROOT, PLEM_LAUNCH_KEEP) and hostile files where the
+# robot's segment goes (planted by another user, a link, a FIFO, garbage, a truncated or
+# foreign header): each is a user error (PlemError), never an internal one, never a hang,
+# and nothing half-made is left behind.
+KEEP_VALUES = ["", "abc", "-1", "0", "1.5", " 3", "3 ", "٣", "1e3", "0x10", "+2", "9" * 400,
+               "\x07", "é", "10\n", "None"]
+
+
+def test_hostile_keep_counts_are_user_errors():
+    from plem_runtime.errors import PlemError
+    from plem_runtime.launch import launch_folder
+
+    rng = random.Random(SEED)
+    values = KEEP_VALUES + ["".join(rng.choice("0123456789-+. xé\t") for _ in range(
+        rng.randint(1, 8))) for _ in range(200)]
+    counts = {"count": 0, "refused": 0}
+    old = os.environ.get("PLEM_LAUNCH_KEEP")
+    try:
+        for value in values:
+            os.environ["PLEM_LAUNCH_KEEP"] = value
+            try:
+                keep = launch_folder.keep_count()
+            except PlemError as err:
+                assert "PLEM_LAUNCH_KEEP" in err.render()
+                counts["refused"] += 1
+                continue
+            assert isinstance(keep, int) and keep >= 1, value
+            counts["count"] += 1
+    finally:
+        if old is None:
+            os.environ.pop("PLEM_LAUNCH_KEEP", None)
+        else:
+            os.environ["PLEM_LAUNCH_KEEP"] = old
+    print(f"keep counts: {counts}")
+    assert counts["refused"] and counts["count"]
+
+
+def test_hostile_launch_roots_make_a_whole_folder_or_a_user_error(tmp_path, monkeypatch):
+    from plem_runtime.errors import PlemError
+    from plem_runtime.launch import launch_folder
+
+    (tmp_path / "file").write_text("x")
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "loop").symlink_to(tmp_path / "loop")
+    (tmp_path / "open").mkdir(mode=0o777)
+    os.chmod(tmp_path / "open", 0o777)  # others may write, not sticky: refused
+    monkeypatch.chdir(tmp_path)
+    roots = ["", ".", "rel", "rel/../rel2", str(tmp_path / "file" / "sub"),
+             str(tmp_path / "fifo"), str(tmp_path / "fifo" / "x"), str(tmp_path / "loop"),
+             str(tmp_path / "loop" / "x"), str(tmp_path / "open"), "a" * 300,
+             str(tmp_path / ("b" * 255) / "c"), "é/ü", "new\nline", "/proc/self", "/dev/null"]
+    counts = {"made": 0, "refused": 0}
+    for value in roots:
+        monkeypatch.setenv("PLEM_LAUNCH_ROOT", value)
+        if value == "":
+            assert launch_folder.root() == Path("/tmp")  # the default: not made here
+            continue
+        try:
+            folder = launch_folder.create()
+        except PlemError as err:
+            assert err.what and err.why and err.how, value
+            counts["refused"] += 1
+            try:
+                made = [p for p in launch_folder.root().iterdir()
+                        if p.name.startswith("wim_launch_") and not p.is_symlink()]
+            except OSError:  # no such folder, not one, a name too long: nothing made in it
+                made = []
+            assert not made, value
+            continue
+        assert folder.is_absolute() and (folder / "supervisor.pid").is_file(), value
+        launch_folder.discard(folder)
+        counts["made"] += 1
+    print(f"launch roots: {counts}")
+    assert counts["refused"] >= 8 and counts["made"] >= 2
+
+
+def _segment_plants(rng: random.Random, robot: str):
+    """(name, a function that plants it at path) for hostile segment files."""
+    from plem_runtime.rt.shm import MAGIC, LAYOUT_VERSION
+
+    def raw(data: bytes, uid: int = -1):
+        def plant(path: Path):
+            path.write_bytes(data)
+            if uid >= 0:
+                os.chown(path, uid, uid)
+        return plant
+
+    def header(dof: int, pid: int, size: int = 4096, ticks: int = 0) -> bytes:
+        head = MAGIC.to_bytes(8, "little") + LAYOUT_VERSION.to_bytes(4, "little") + \
+            (dof & 0xFFFFFFFF).to_bytes(4, "little") + (pid & (2 ** 64 - 1)).to_bytes(8, "little")
+        body = head + b"\0" * 48 + ticks.to_bytes(8, "little")
+        return body + bytes(rng.randrange(256) for _ in range(max(0, size - len(body))))
+
+    plants = [("empty", raw(b"")), ("garbage", raw(bytes(rng.randrange(256) for _ in range(
+        rng.randint(1, 9000))))), ("short header", raw(MAGIC.to_bytes(8, "little") + b"\1")),
+        ("dof 2**32-1", raw(header(2 ** 32 - 1, 0))), ("dof 0", raw(header(0, 0))),
+        ("a dead owner", raw(header(6, 2 ** 22 + 12345))),
+        ("pid 2**64-1", raw(header(6, 2 ** 64 - 1)))]
+    if os.geteuid() == 0:
+        plants += [("another user's garbage", raw(b"x" * 100, 65534)),
+                   ("another user's live-looking header", raw(header(6, 1), 65534))]
+
+    def fifo(path: Path):
+        os.mkfifo(path)
+
+    def link(path: Path):
+        path.symlink_to("/etc/hostname")
+
+    def folder(path: Path):
+        path.mkdir()
+    return plants + [("a FIFO", fifo), ("a link", link), ("a folder", folder)]
+
+
+def test_hostile_segment_files_are_user_errors_never_hangs(request):
+    import hashlib
+    import shutil
+
+    from plem_runtime.errors import IpcError
+    from plem_runtime.rt.shm import SHM_DIR, Segment, segment_name
+
+    rng = random.Random(SEED)
+    salt = os.environ.get("PLEM_TEST_SALT", "")
+    robot = "fz" + hashlib.sha1((salt + request.node.nodeid).encode()).hexdigest()[:10]
+    path = SHM_DIR / segment_name(robot)
+    counts = {"reclaimed": 0, "refused": 0}
+    for name, plant in _segment_plants(rng, robot):
+        plant(path)
+        try:
+            done = threading.Event()
+            outcome: list = []
+
+            def attempt():
+                try:
+                    with Segment.create(robot, 6, 1000.0):
+                        outcome.append("created")
+                except IpcError as err:
+                    outcome.append(err)
+                except BaseException as exc:  # noqa: BLE001 - what the test is about
+                    outcome.append(exc)
+                done.set()
+            threading.Thread(target=attempt, daemon=True).start()
+            assert done.wait(10), f"{name}: Segment.create hung"
+            result = outcome[0]
+            assert result == "created" or isinstance(result, IpcError), f"{name}: {result!r}"
+            counts["reclaimed" if result == "created" else "refused"] += 1
+            if isinstance(result, IpcError):
+                assert result.what and result.why and result.how
+            leftovers = [p.name for p in SHM_DIR.iterdir()
+                         if p.name.startswith(f".{segment_name(robot)}.tmp-")]
+            assert not leftovers, f"{name}: left {leftovers}"
+        finally:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            elif path.exists() or path.is_symlink():
+                path.unlink()
+    print(f"planted segments: {counts}")
+    assert counts["refused"] >= 4 and counts["reclaimed"] >= 3

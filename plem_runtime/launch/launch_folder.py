@@ -133,7 +133,12 @@ def check_root(base: Path) -> Path:
     """``base`` resolved, once it and every folder above it are safe to create a private
     launch folder in: owned by this user or root, and not writable by others unless sticky.
     Raises PlemError naming the unsafe folder."""
-    resolved = base.resolve()
+    try:
+        resolved = base.resolve()
+    except (OSError, RuntimeError) as exc:  # a loop of links (RuntimeError before 3.13)
+        raise PlemError(f"The launch root {base} cannot be resolved",
+                        what="A launch root (PLEM_LAUNCH_ROOT, default /tmp) that names a "
+                             "folder", why=str(exc), how=_FIXES[errno.ELOOP]) from None
     me = os.geteuid()
     for folder in (resolved, *resolved.parents):
         try:
@@ -265,11 +270,11 @@ def _ours(path: Path) -> bool:
 def prune(keep: int, current: Path | None = None) -> list[Path]:
     """Remove this user's oldest launch folders beyond ``keep`` (never a running launch's,
     nor another user's: /tmp is shared)."""
-    base = root().resolve()
     try:
+        base = root().resolve()
         folders = sorted((p for p in base.iterdir() if p.name.startswith(PREFIX) and _ours(p)),
                          key=lambda p: p.stat().st_mtime, reverse=True)
-    except OSError:
+    except (OSError, RuntimeError):  # (RuntimeError: a loop of links, before Python 3.13)
         return []
     removed = []
     for path in folders[keep:]:
