@@ -303,7 +303,9 @@ def test_per_component_units_run_and_a_failed_component_ends_its_unit(tmp_path):
             services.append(svc)
             wait_for(lambda: svc.notify.has("READY=1"), timeout=60, what=f"{part} READY=1")
         cm = services[2]
-        assert "controller_manager running for robot 'pcbot'" in cm.text
+        # (the line is printed before READY=1 is sent, but read by another thread)
+        wait_for(lambda: "controller_manager running for robot 'pcbot'" in cm.text,
+                 timeout=10, what=lambda: f"the ready line in:\n{cm.text}")
         # the controller manager crashes: its unit ends non-zero, for systemd to restart it
         pid = int(re.search(r"controller_manager: started, pid (\d+)", cm.text).group(1))
         os.kill(pid, signal.SIGKILL)
