@@ -106,7 +106,7 @@ def test_the_single_unit_has_what_production_needs(tmp_path):
                        ("KillMode", "mixed"), ("LimitMEMLOCK", "infinity"),
                        ("LimitRTPRIO", "80"), ("CPUAffinity", "1"), ("User", "root"),
                        ("NoNewPrivileges", "yes"), ("ProtectSystem", "full"),
-                       ("SyslogIdentifier", "plem-wim")):
+                       ("SyslogIdentifier", "plem-wim"), ("RestartPreventExitStatus", "78")):
         assert s[key] == [value], key
     for key in ("WatchdogSec", "RestartSec", "StartLimitIntervalSec", "StartLimitBurst",
                 "TimeoutStopSec"):
@@ -145,6 +145,9 @@ def test_per_component_ordering(tmp_path):
     # the controller manager's loop asks for SCHED_FIFO too, but locks no memory
     assert "LimitRTPRIO" in cm and "LimitMEMLOCK" not in cm
     assert "LimitRTPRIO" not in planner
+    # a configuration error (exit 78) ends a unit for good: restarting cannot fix it
+    for name in ("router", "rt_driver", "controller_manager", "planner"):
+        assert unit(u / f"plem-pc-{name}.service")["RestartPreventExitStatus"] == ["78"], name
 
 
 def test_bad_arguments_write_nothing(tmp_path):
@@ -300,7 +303,9 @@ def test_per_component_units_run_and_a_failed_component_ends_its_unit(tmp_path):
             services.append(svc)
             wait_for(lambda: svc.notify.has("READY=1"), timeout=60, what=f"{part} READY=1")
         cm = services[2]
-        assert "controller_manager running for robot 'pcbot'" in cm.text
+        # (the line is printed before READY=1 is sent, but read by another thread)
+        wait_for(lambda: "controller_manager running for robot 'pcbot'" in cm.text,
+                 timeout=10, what=lambda: f"the ready line in:\n{cm.text}")
         # the controller manager crashes: its unit ends non-zero, for systemd to restart it
         pid = int(re.search(r"controller_manager: started, pid (\d+)", cm.text).group(1))
         os.kill(pid, signal.SIGKILL)
