@@ -30,7 +30,7 @@ from plem_runtime.control.manager import ControllerManager
 from plem_runtime.description.controllers_config import load_controllers_config
 from plem_runtime.plugins import BUILTIN_HARDWARE
 from plem_runtime.launch.node_runtime import NodeContext, run_node
-from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime, reserve_heap
+from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
 
 NAME = "controller_manager"
 JOINT_STATES_HZ = 100.0  # Hz, joint_states from the hardware's state (the RT driver's rate)
@@ -83,6 +83,8 @@ def work(ctx: NodeContext) -> int:
                 return ctrl.result_of(key.rsplit("/", 1)[-1])
 
             bus.serve(keys.FJT_GOAL, on_goal, controller=name)
+            bus.serve(keys.FJT_GOAL_PART, lambda req, ctrl=ctrl: ctrl.submit_part(req),
+                      controller=name)
             bus.serve(keys.MOVE_TO, on_move, controller=name)
             bus.serve(keys.FJT_CANCEL, lambda req, ctrl=ctrl: ctrl.cancel(req.goal_id),
                       controller=name)
@@ -118,8 +120,6 @@ def work(ctx: NodeContext) -> int:
         sys.setswitchinterval(SWITCH_INTERVAL)
         realtime = apply_realtime(config.thread_priority, config.lock_memory,
                                   config.cpu_affinity)
-        # the largest goal is copied out of Zenoh with the GIL held: into touched pages
-        realtime["heap"] = reserve_heap(keys.MAX_GOAL_BYTES)
         log.info("controller manager: %d hardware component(s), controllers %s at %g Hz; %s",
                  len(cm.hardware), ", ".join(cm.controllers) or "none", cm.update_rate,
                  ", ".join(f"{k} {v}" for k, v in realtime.items()))

@@ -25,6 +25,7 @@ import msgspec
 
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
+from plem_runtime.bus.goal_parts import request_goal
 from plem_runtime.bus.session import Bus, client_connect
 from plem_runtime.control.goal_joints import ambiguous_joints
 from plem_runtime.description.controllers_config import DEFAULT_CONTROLLER
@@ -246,7 +247,9 @@ class RobotClient:
     def _send(self, spec, request, controller: str) -> GoalHandle:
         self._listen(controller)
         servers = self._watch_servers()
-        reply = self.bus.request(spec, request, controller=controller, timeout=self.timeout)
+        reply = request_goal(self.bus, request, controller, self.timeout) \
+            if spec is keys.FJT_GOAL else \
+            self.bus.request(spec, request, controller=controller, timeout=self.timeout)
         handle = GoalHandle(self, controller, reply)
         if reply.accepted:
             handle.servers = servers

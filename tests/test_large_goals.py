@@ -13,7 +13,7 @@ import time
 import msgspec
 import pytest
 
-from plem_runtime.bus import keys, messages as m
+from plem_runtime.bus import goal_parts, keys, messages as m, stepwise
 from plem_runtime.client import RobotClient
 from plem_runtime.rt.shm import SHM_DIR, segment_name
 from conftest import Node, robot_name, trajectory_mode, wait_for
@@ -66,34 +66,47 @@ def raw_goal(client, payload: bytes, timeout: float = 30.0) -> tuple[bool, str]:
     return False, "no reply"
 
 
-def test_a_goal_over_the_size_cap_is_refused_unread_and_the_move_goes_on(arm):
-    before = rt_counts(arm, time.time())
+def moving(arm):
     move = arm.move_to({"joint0": 0.6}, velocity_scaling=0.2)
     assert move.accepted
     wait_for(lambda: move.feedback_count > 5, what="the move under way")
-    ok, reason = raw_goal(arm, b" " * (keys.MAX_GOAL_BYTES + 1))
-    assert not ok and f"more than the {keys.MAX_GOAL_BYTES}" in reason
-    done = move.result(timeout=30)
+    return move
+
+
+def assert_succeeded(handle) -> None:
+    done = handle.result(timeout=60)
     assert done.status is m.GoalStatus.SUCCEEDED, done.error_string
+
+
+def junk_goal(points: int, bad: int) -> bytes:
+    """A goal of ``points`` points that decodes as far as point ``bad``: its positions are
+    strings."""
+    point = {"positions": [0.0] * 6, "velocities": [0.0] * 6, "accelerations": [0.0] * 6,
+             "time_from_start": 1.0}
+    rows = [dict(point, time_from_start=1.0 + k * 1e-3) for k in range(points)]
+    rows[bad]["positions"] = ["junk"] * 6
+    return msgspec.json.encode({"joint_names": NAMES, "points": rows})
+
+
+def test_a_14_mb_goal_is_refused_unread_and_the_running_move_goes_on(arm):
+    junk = junk_goal(96_000, 20_000)
+    assert len(junk) > 14_000_000
+    before = rt_counts(arm, time.time())
+    move = moving(arm)
+    ok, reason = raw_goal(arm, junk)
+    assert not ok and f"more than the {keys.MAX_REQUEST_BYTES} this key takes" in reason
+    assert_succeeded(move)
     assert_loop_held(arm, before)
 
 
-def test_a_14_mb_junk_goal_is_refused_and_the_running_move_goes_on(arm):
-    """The junk decodes as far as its 20,000th point: only there is a position a string."""
-    point = {"positions": [0.0] * 6, "velocities": [0.0] * 6, "accelerations": [0.0] * 6,
-             "time_from_start": 1.0}
-    points = [dict(point, time_from_start=1.0 + k * 1e-3) for k in range(96_000)]
-    points[20_000]["positions"] = ["junk"] * 6
-    junk = msgspec.json.encode({"joint_names": NAMES, "points": points})
-    assert len(junk) > 14_000_000
+def test_junk_within_the_cap_is_refused_naming_the_point_and_the_move_goes_on(arm):
+    junk = junk_goal(5_800, 5_000)
+    assert stepwise.STEPWISE_FROM < len(junk) <= keys.MAX_REQUEST_BYTES
     before = rt_counts(arm, time.time())
-    move = arm.move_to({"joint0": 0.6}, velocity_scaling=0.2)
-    assert move.accepted
-    wait_for(lambda: move.feedback_count > 5, what="the move under way")
+    move = moving(arm)
     ok, reason = raw_goal(arm, junk)
-    assert not ok and "points[20000].positions[0]" in reason, reason
-    done = move.result(timeout=30)
-    assert done.status is m.GoalStatus.SUCCEEDED, done.error_string
+    assert not ok and "points[5000].positions[0]" in reason, reason
+    assert_succeeded(move)
     assert_loop_held(arm, before)
 
 
@@ -102,9 +115,6 @@ def test_a_30000_point_goal_preempts_a_move_without_a_stall_and_plays_to_its_end
     of 0.5 ms: 15 s of a slow swing on every joint, out and back to rest, taken while another
     move runs."""
     n, dt, amp, w = 30_000, 5e-4, 0.05, 2 * math.pi / 15.0
-    move = arm.move_to({"joint0": 0.3}, velocity_scaling=0.1)
-    assert move.accepted
-    wait_for(lambda: move.feedback_count > 5, what="the move under way")
     start = arm.joint_state().position
     points = []
     for k in range(1, n + 1):
@@ -112,13 +122,68 @@ def test_a_30000_point_goal_preempts_a_move_without_a_stall_and_plays_to_its_end
         points.append(m.TrajectoryPoint(
             positions=[x + amp * (1 - math.cos(w * t)) for x in start],
             velocities=[amp * w * math.sin(w * t)] * 6,
-            accelerations=[amp * w * w * math.cos(w * t)] * 6, time_from_start=0.5 + t))
+            accelerations=[amp * w * w * math.cos(w * t)] * 6, time_from_start=2.0 + t))
     points[-1] = msgspec.structs.replace(points[-1], velocities=[0.0] * 6,
                                          accelerations=[0.0] * 6)
+    assert len(m.encode(m.FollowJointTrajectoryGoal(joint_names=NAMES, points=points))) > \
+        10 * keys.MAX_REQUEST_BYTES  # so it goes in parts
     before = rt_counts(arm, time.time())
+    # a slow move of 0.03 rad, still under way when the goal is taken
+    move = arm.move_to({"joint0": start[0] + 0.03}, velocity_scaling=0.01,
+                       acceleration_scaling=0.01)
+    assert move.accepted
+    wait_for(lambda: move.feedback_count > 5, what="the move under way")
     goal = arm.follow_joint_trajectory(NAMES, points)
     assert goal.accepted, goal.reason
     assert move.result(timeout=10).status is m.GoalStatus.CANCELED
-    result = goal.result(timeout=60)
-    assert result.status is m.GoalStatus.SUCCEEDED, result.error_string
+    assert_succeeded(goal)
     assert_loop_held(arm, before)
+
+
+# --- the parts of a goal, in process ---------------------------------------------------------
+def big_goal(n: int = 12_000) -> m.FollowJointTrajectoryGoal:
+    return m.FollowJointTrajectoryGoal(joint_names=NAMES, points=[
+        m.TrajectoryPoint(positions=[0.1 * math.sin(k * 1e-3 + j) for j in range(6)],
+                          time_from_start=(k + 1) * 1e-3) for k in range(n)])
+
+
+def test_a_goal_over_one_request_is_cut_into_parts_that_each_fit():
+    goal = big_goal()
+    before, last = goal_parts.parts(goal)
+    assert len(before) >= 2 and last.upload == before[0].upload
+    assert [p.index for p in before] == list(range(len(before)))
+    for part in (*before, last):
+        assert len(m.encode(part)) <= keys.MAX_REQUEST_BYTES
+    assert [p for part in before for p in part.points] + last.points == goal.points
+    small = m.FollowJointTrajectoryGoal(joint_names=NAMES, points=goal.points[:10])
+    assert goal_parts.parts(small) == ([], small)
+
+
+def test_uploads_are_bounded_and_strict():
+    from plem_runtime.control import goal_uploads as gu
+
+    uploads = gu.Uploads()
+    part = m.GoalPart(upload="u1", index=0, joint_names=NAMES,
+                      points=big_goal(10).points)
+    assert uploads.add(part).ok
+    late = uploads.add(msgspec.structs.replace(part, index=2))  # part 1 never came
+    assert not late.ok and "after 1 parts" in late.reason
+    with pytest.raises(gu.TrajectoryError, match="no such upload"):  # the upload is gone
+        uploads.take("u1", NAMES)
+    for name in ("a", "b", "c"):  # a third upload drops the oldest
+        assert uploads.add(msgspec.structs.replace(part, upload=name)).ok
+    with pytest.raises(gu.TrajectoryError, match="no such upload"):
+        uploads.take("a", NAMES)
+    with pytest.raises(gu.TrajectoryError, match="joint_names differ"):
+        uploads.take("b", NAMES[::-1])
+    assert len(gu.joined(uploads.take("c", NAMES) * 2)) == 20
+    mixed = msgspec.structs.replace(part, upload="d", points=[
+        msgspec.structs.replace(p, velocities=[0.0] * 6) for p in part.points])
+    assert uploads.add(msgspec.structs.replace(part, upload="d")).ok
+    assert uploads.add(msgspec.structs.replace(mixed, index=1)).ok
+    with pytest.raises(gu.TrajectoryError, match="mix"):
+        gu.joined(uploads.take("d", NAMES))
+    huge = m.GoalPart(upload="e", index=0, joint_names=["joint0"], points=[
+        m.TrajectoryPoint(positions=[0.0], time_from_start=k + 1.0)
+        for k in range(gu.MAX_GOAL_POINTS + 1)])
+    assert "more than" in uploads.add(huge).reason

@@ -58,6 +58,7 @@ import msgspec
 
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
+from plem_runtime.bus.goal_parts import request_goal
 from plem_runtime.bus.web_access import ConnectionSlots, WebAccess
 from plem_runtime.errors import ZenohError
 from plem_runtime.bridge import conversions as conv
@@ -387,7 +388,7 @@ class Bridge:
 
     def _trajectory_command(self, controller: str, msg: dict) -> str | None:
         goal = conv.joint_trajectory(msg)
-        reply = self.bus.request(keys.FJT_GOAL, goal, controller=controller)
+        reply = request_goal(self.bus, goal, controller)
         return None if reply.accepted else \
             f"controller '{controller}' rejected the trajectory: {reply.reason}"
 

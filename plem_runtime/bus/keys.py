@@ -24,9 +24,6 @@ from plem_runtime.bus import messages as m
 #: request is copied out of Zenoh with the GIL held (16 MB: 15-35 ms on the robot PC, in
 #: which every thread of the process stands still, an RT loop too); a command is small.
 MAX_REQUEST_BYTES = 1024 * 1024
-#: bytes: the largest trajectory goal. A 10-minute recording at 50 Hz, 30,000 points of 7
-#: joints with positions, velocities and accelerations, is about 15 MB in JSON.
-MAX_GOAL_BYTES = 16 * 1024 * 1024
 #: bytes: the largest inference request (an observation with camera images); the same as a
 #: websocket frame of the openpi server
 MAX_INFER_BYTES = 16 * 1024 * 1024
@@ -87,8 +84,12 @@ LIST_HARDWARE = KeySpec(
 FJT_GOAL = KeySpec(
     "plem/{robot}/{controller}/follow_joint_trajectory/goal", "query",
     m.FollowJointTrajectoryGoal, m.GoalReply, role="command", congestion="block",
-    max_bytes=MAX_GOAL_BYTES, stepwise="points",
-    doc="accept or reject a trajectory; returns a goal id")
+    stepwise="points", doc="accept or reject a trajectory; returns a goal id (one over "
+    "1 MiB is sent in parts first: goal_part)")
+FJT_GOAL_PART = KeySpec(
+    "plem/{robot}/{controller}/follow_joint_trajectory/goal_part", "query", m.GoalPart, m.Ack,
+    role="command", congestion="block", stepwise="points",
+    doc="the next part of a goal too large for one request, before the goal itself")
 MOVE_TO = KeySpec(
     "plem/{robot}/{controller}/move_to", "query", m.MoveToGoal, m.GoalReply, role="command",
     congestion="block", doc="time-optimal move to joint positions (ruckig); returns a goal id")
@@ -174,7 +175,8 @@ SUPERVISOR_RESTART = KeySpec(
 
 CATALOGUE: tuple[KeySpec, ...] = (
     JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, ALIVE,
-    LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, MOVE_TO, FJT_FEEDBACK,
+    LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, FJT_GOAL_PART, MOVE_TO,
+    FJT_FEEDBACK,
     FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS, PLAN, EXECUTE, IK, FK,
     NAMED_STATES, PLANNER_GOAL, AI_INFER, AI_POLICY_INFER, AI_START, AI_STOP, AI_STATUS, SENSOR, LOG, JOINT_LIMITS,
     ROBOT_DESCRIPTION, ROBOT_DESCRIPTION_QUERY, TF, TF_STATIC, TF_STATIC_QUERY,

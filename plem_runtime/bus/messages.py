@@ -153,6 +153,20 @@ class FollowJointTrajectoryGoal(msgspec.Struct, frozen=True, kw_only=True):
     # absolute times (how a streaming client joins trajectories without a seam). With a
     # future stamp the first segment runs from the current state to the first point's time.
     stamp: float = 0.0
+    #: the id of an upload whose parts (``.../goal_part``) come before these points: a goal
+    #: larger than one request (1 MiB) is sent in parts. Empty: the goal is these points.
+    upload: str = ""
+
+
+class GoalPart(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/<controller>/follow_joint_trajectory/goal_part`` request: the next
+    points of a goal sent in parts, numbered from 0. The goal itself, with ``upload`` set to
+    the same id, carries the last points and the rest of the goal's fields."""
+
+    upload: str
+    index: int
+    joint_names: list[str]
+    points: list[TrajectoryPoint]
 
 
 class MoveToGoal(msgspec.Struct, frozen=True, kw_only=True):

@@ -44,6 +44,7 @@ from plem_runtime.rt.modes import STOPPED_VELOCITY as MOVING_VELOCITY
 from plem_runtime.description.controllers_config import JTC_TYPE, ControllerConfig
 from plem_runtime.plan import JointPlan
 from plem_runtime.control.goal_joints import ambiguous_joints
+from plem_runtime.control.goal_uploads import MAX_GOAL_POINTS, Uploads, joined
 from plem_runtime.control.trajectory import (
     GOAL_TOLERANCE_VIOLATED,
     INVALID_GOAL,
@@ -169,6 +170,7 @@ class JointTrajectoryController:
         #: the goal ids this controller issued, the newest MAX_ISSUED (a cancel names one)
         self._issued: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._issued_lock = threading.Lock()
+        self.uploads = Uploads()  # the parts of goals sent in parts
         #: cancels taken before their goal (at most MAX_ISSUED; only issued ids)
         self._cancelled_early: collections.OrderedDict[str, None] = collections.OrderedDict()
         # (wall time, desired p, v, a, moving, loop clock) after the last cycle: one tuple,
@@ -238,7 +240,21 @@ class JointTrajectoryController:
                    "is false"
         return None
 
+    def submit_part(self, part: m.GoalPart) -> m.Ack:
+        """Keep a part of a goal sent in parts (``bus.goal_parts``)."""
+        if not self.active:
+            return m.Ack(ok=False, reason=f"controller '{self.name}' is not active")
+        problem = self._check_joints(part.joint_names)
+        if problem:
+            return m.Ack(ok=False, reason=problem)
+        return self.uploads.add(part)
+
     def submit(self, msg: m.FollowJointTrajectoryGoal) -> m.GoalReply:
+        try:
+            # the parts sent before it (taken even if it is refused: nothing lingers)
+            parts = self.uploads.take(msg.upload, msg.joint_names) if msg.upload else []
+        except TrajectoryError as exc:
+            return self._reject(str(exc), exc.code)
         if not self.active:
             return self._reject(f"controller '{self.name}' is not active")
         problem = self._check_joints(msg.joint_names)  # what is wrong with the goal first
@@ -259,6 +275,11 @@ class JointTrajectoryController:
             # arrays, built and checked here in the caller's lane: the loop only joins the
             # trajectory (O(joints)), and a goal of 30,000 points is a few objects
             points = point_arrays(msg.points, len(index))
+            if parts:
+                points = joined([*parts, points])
+            if len(points) > MAX_GOAL_POINTS:
+                return self._reject(f"the goal has {len(points)} points, more than "
+                                    f"{MAX_GOAL_POINTS}")
             for k, i in enumerate(index):  # continuous joints: the short way to point 0
                 if self.wrap[i] and len(points):
                     points.positions[:, k] += wrap_turns(start_p[i], points.positions[0, k])

@@ -235,24 +235,3 @@ def apply_realtime(priority: int, lock_memory: bool,
         got["cpu"] = "any"
     return got
 
-
-#: glibc's mallopt parameters
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
-
-
-def reserve_heap(size: int) -> str:
-    """Keep ``size`` bytes of touched heap for large requests (glibc only): allocations up to
-    ``size`` come from the heap instead of fresh mmaps, freed memory is kept, and the pages
-    are touched once now. Copying a large request out of Zenoh holds the GIL; into fresh
-    pages it page-faulted all the way (14 MB: 16-26 ms, during which the control loop stood
-    still); into these it takes about 3 ms. Costs ``size`` of resident memory."""
-    try:
-        libc = _libc()
-        if not (libc.mallopt(_M_MMAP_THRESHOLD, size + (1 << 20)) and
-                libc.mallopt(_M_TRIM_THRESHOLD, 2 * size + (1 << 20))):
-            return "not kept (mallopt refused)"
-    except (OSError, AttributeError) as exc:  # not glibc
-        return f"not kept ({exc})"
-    touched = bytearray(size)
-    del touched
-    return f"{size >> 20} MiB kept"
