@@ -1,6 +1,14 @@
 """Collision meshes: capsules fitted to their vertices, found through the package path, cached
 per model in the launch folder; the planner checks them (it warned "no collision geometry")."""
 
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -143,3 +151,214 @@ def test_a_relaunch_reads_the_collision_cache_on_real_processes(make_pkg, tmp_pa
         assert "capsule(s) from previous launch" in second.text, second.text
     assert second.proc.returncode == 0, second.text
     assert len(list(first.root.glob("wim_launch_*/collision_*.json"))) == 2
+
+
+# --- issue 28, item 2: a collision cache another user planted, or one that does not fit ------
+NOBODY = 65534  # another user's uid (the tests run as root, who may give a file away)
+
+
+def _colliding_states(planner, reference, count=18, seed=28):
+    """``count`` joint states in collision for the robot with cylinders (a budget of
+    samples, not of time); every one must collide for the mesh planner too."""
+    rng = np.random.default_rng(seed)
+    lim = planner.limits
+    found = []
+    for _ in range(20000):
+        q = {n: float(rng.uniform(lim[n].min_position, lim[n].max_position)) for n in lim}
+        if reference.collision.in_collision(q):
+            found.append(q)
+            if len(found) == count:
+                return found
+    raise AssertionError(f"only {len(found)} colliding states in 20000 samples")
+
+
+@pytest.fixture
+def fitted(mesh_robot, make_pkg, tmp_path):
+    """The mesh robot, its colliding states, and the cache a first launch wrote (its name
+    and document), with that first launch folder gone."""
+    d, links = mesh_robot
+    cylinders, _ = load(str(make_pkg(name="ref")))
+    reference = Planner(cylinders.model, cylinders.srdf, joints_from(cylinders),
+                        cylinders.kinematics)
+    first = tmp_path / "launches" / "wim_launch_0"
+    first.mkdir(parents=True)
+    planner, _ = _planner(d, first)
+    states = _colliding_states(planner, reference)
+    assert all(planner.collision.in_collision(q) for q in states)
+    cache = next(first.glob("collision_*.json"))
+    name, doc = cache.name, json.loads(cache.read_text())
+    shutil.rmtree(first)
+    return d, states, name, doc
+
+
+def _zeroed(doc):
+    """The attack of issue 28: every capsule at radius 0."""
+    doc = json.loads(json.dumps(doc))
+    for c in doc["capsules"]:
+        c["radius"] = 0.0
+    return doc
+
+
+def _plant(folder: Path, name: str, doc, *, owner=None, mode=0o644, folder_owner=None,
+           folder_mode=None) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    path.write_text(json.dumps(doc))
+    os.chmod(path, mode)
+    if owner is not None:
+        os.chown(path, owner, owner)
+    if folder_mode is not None:
+        os.chmod(folder, folder_mode)
+    if folder_owner is not None:
+        os.chown(folder, folder_owner, folder_owner)
+    future = 4e9  # newer than any cache of ours
+    os.utime(path, (future, future))
+    os.utime(folder, (future, future))
+    return path
+
+
+def _plant_variant(variant: str, launches: Path, launch_dir: Path, name: str, doc) -> Path:
+    planted = _zeroed(doc)
+    if variant == "file of another user in this launch folder":
+        return _plant(launch_dir, name, planted, owner=NOBODY)
+    if variant == "file others may write in this launch folder":
+        return _plant(launch_dir, name, planted, mode=0o666)
+    if variant == "folder of another user in the launch root":
+        return _plant(launches / "wim_launch_9", name, planted, owner=NOBODY,
+                      folder_owner=NOBODY, folder_mode=0o755)
+    if variant == "folder others may write in the launch root":
+        return _plant(launches / "wim_launch_9", name, planted, folder_mode=0o777)
+    if variant == "link to another user's file":
+        target = _plant(launches / "elsewhere", name, planted, owner=NOBODY,
+                        folder_owner=NOBODY, folder_mode=0o755)
+        (launch_dir / name).symlink_to(target)
+        return launch_dir / name
+    if variant == "link to a file of this user":
+        target = _plant(launches / "wim_launch_8", "target.json", planted)
+        (launches / "wim_launch_9").mkdir(mode=0o700)
+        (launches / "wim_launch_9" / name).symlink_to(target)
+        return launches / "wim_launch_9" / name
+    raise AssertionError(variant)
+
+
+PLANTED = ["file of another user in this launch folder",
+           "file others may write in this launch folder",
+           "folder of another user in the launch root",
+           "folder others may write in the launch root",
+           "link to another user's file", "link to a file of this user"]
+
+
+@pytest.mark.parametrize("variant", PLANTED)
+def test_a_cache_another_user_could_have_written_is_never_used(fitted, tmp_path, variant,
+                                                               caplog):
+    d, states, name, doc = fitted
+    launches = tmp_path / "launches"
+    launch_dir = launches / "wim_launch_1"
+    launch_dir.mkdir(mode=0o700)
+    planted = _plant_variant(variant, launches, launch_dir, name, doc)
+    with caplog.at_level(logging.WARNING, logger="plem.planner"):
+        planner, source = _planner(d, launch_dir)
+    # refitted from the meshes: self-collision checking is on, every colliding goal refused
+    assert source == "meshes"
+    assert sum(1 for q in states if planner.collision.in_collision(q)) == len(states)
+    assert all(c.radius > 0 for caps in planner.collision.caps.values() for c in caps)
+    refused = [r.getMessage() for r in caplog.records if str(planted) in r.getMessage()]
+    assert len(refused) == 1 and "not used" in refused[0], caplog.text  # named once
+
+
+CORRUPT = {
+    "radius 0": lambda doc: _zeroed(doc),
+    "negative radius": lambda doc: {**doc, "capsules": [{**c, "radius": -c["radius"]}
+                                                        for c in doc["capsules"]]},
+    "NaN radius": lambda doc: {**doc, "capsules": [{**c, "radius": float("nan")}
+                                                   for c in doc["capsules"]]},
+    "radius too small to enclose the mesh": lambda doc: {
+        **doc, "capsules": [{**c, "radius": c["radius"] / 2} for c in doc["capsules"]]},
+    "end point moved off the mesh": lambda doc: {
+        **doc, "capsules": [{**c, "a": [x + 1.0 for x in c["a"]]} for c in doc["capsules"]]},
+    "infinite end point": lambda doc: {
+        **doc, "capsules": [{**c, "b": [float("inf"), 0, 0]} for c in doc["capsules"]]},
+    "a link left out": lambda doc: {**doc, "capsules": doc["capsules"][1:]},
+    "a link twice": lambda doc: {**doc, "capsules": doc["capsules"] + doc["capsules"][:1]},
+    "an unknown link": lambda doc: {**doc, "capsules": doc["capsules"] + [
+        {**doc["capsules"][0], "link": "elsewhere"}]},
+}
+
+
+@pytest.mark.parametrize("damage", sorted(CORRUPT))
+def test_a_cache_of_this_user_that_does_not_fit_the_meshes_is_fitted_again(
+        fitted, tmp_path, damage, caplog):
+    d, states, name, doc = fitted
+    launch_dir = tmp_path / "launches" / "wim_launch_1"
+    launch_dir.mkdir(mode=0o700)
+    (launch_dir / name).write_text(json.dumps(CORRUPT[damage](doc)))
+    with caplog.at_level(logging.WARNING, logger="plem.planner"):
+        planner, source = _planner(d, launch_dir)
+    assert source == "meshes"
+    assert all(planner.collision.in_collision(q) for q in states)
+    assert len([r for r in caplog.records if "not used" in r.getMessage()]) == 1, caplog.text
+    # and written again, whole: the next start reads it
+    again, source = _planner(d, launch_dir)
+    assert source == "cache" and all(again.collision.in_collision(q) for q in states)
+
+
+def test_a_cache_is_not_reused_for_other_mesh_bytes(mesh_robot, tmp_path):
+    """The key covers each mesh's bytes: a mesh rewritten (same URDF) is fitted again."""
+    from meshes import write_stl
+
+    d, links = mesh_robot
+    _, source = _planner(d, tmp_path)
+    assert source == "meshes" and _planner(d, tmp_path)[1] == "cache"
+    write_stl(d.package.path / "meshes" / "collision" / f"{links[0]}.stl",
+              cylinder_triangles(0.2, 0.5), 0.001)
+    planner, source = _planner(d, tmp_path)
+    assert source == "meshes"
+    radius = max(c.radius for c in planner.collision.caps[links[0]])
+    assert radius == pytest.approx(0.2, abs=1e-3)
+
+
+def test_a_planted_collision_cache_never_switches_self_collision_off(make_pkg, tmp_path,
+                                                                    request):
+    """Issue 28, item 2, on real processes: a zero-radius cache another user planted in the
+    launch root (and one given to another user in our own launch folder) switched
+    self-collision checking off: 18 of 18 colliding goals had been refused, and none were."""
+    from conftest import Launch, robot_name as unique_name
+    from plem_runtime.client import RobotClient
+
+    robot_name = unique_name(request)
+    pkg = make_pkg()
+    mesh_collisions(pkg)
+    env = {"PLEM_PACKAGE_PATH": str(pkg.parent)}
+    d, _ = load(str(pkg))
+    cylinders, _ = load(str(make_pkg(name="ref")))
+    offline = _planner(d, None)[0]
+    reference = Planner(cylinders.model, cylinders.srdf, joints_from(cylinders),
+                        cylinders.kinematics)
+    goals = _colliding_states(offline, reference)
+    start = {n: 0.0 for n in offline.limits}
+    assert offline.collision.in_collision(start) is None
+    args = (f"description_package:={pkg}", f"robot_name:={robot_name}", "bridge:=false",
+            "ai_server:=false")
+
+    def refused(launch) -> int:
+        with RobotClient(robot_name, connect=[launch.endpoint]) as client:
+            codes = [client.plan(joint_positions=q, start_state=start).error_code
+                     for q in goals]
+        return codes.count("GOAL_IN_COLLISION")
+
+    with Launch(tmp_path, *args, env=env) as first:
+        first.wait_line("planner ready", timeout=90)
+        assert refused(first) == len(goals)
+    assert first.proc.returncode == 0, first.text
+    ours = next(first.root.glob("wim_launch_*/collision_*.json"))
+    doc = json.loads(ours.read_text())
+    _plant(first.root / "wim_launch_99999999_999999", ours.name, _zeroed(doc), owner=NOBODY,
+           folder_owner=NOBODY, folder_mode=0o755)
+    ours.unlink()
+    _plant(ours.parent, ours.name, _zeroed(doc), owner=NOBODY)
+    with Launch(tmp_path, *args, env=env, port=first.port) as second:
+        second.wait_line("planner ready", timeout=90)
+        assert refused(second) == len(goals), second.text
+        assert "capsule(s) from meshes" in second.text, second.text
+        assert second.text.count("not used") == 2, second.text
+    assert second.proc.returncode == 0, second.text

@@ -26,7 +26,8 @@ from plem_runtime.description.joint_limits import (
     JointLimits, load_joint_limits, missing_file_advice)
 from plem_runtime.description.kinematics_config import KinematicsConfig, load_kinematics
 from plem_runtime.description.macro_origin import explain as explain_macro_origin
-from plem_runtime.description.package_path import Package, PackagePath
+from plem_runtime.description.mesh_files import MESH_MAX_BYTES, mesh_problem
+from plem_runtime.description.package_path import Package, PackagePath, resolve_mesh
 from plem_runtime.plugins import BUILTIN_HARDWARE, DEPRECATED_ALIASES, HARDWARE_GROUP, installed
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
 from plem_runtime.description.srdf import Srdf, SrdfError, group_chain, parse_srdf
@@ -111,6 +112,7 @@ def inspect(ref: str, *, urdf_file: str | None = None, srdf_file: str | None = N
     checker.missing_joint_limits(model)
     if model is None:
         return report
+    checker.meshes(model)
     limits = checker.joint_limits(model)
     controllers = checker.controllers(model)
     srdf, srdf_xml = checker.srdf(model, limits)
@@ -416,6 +418,40 @@ class _Checker:
                      f"Not prefixed with prefix:={PREFIX_PROBE}: {', '.join(bad_rc)}",
                      "Use name=\"${prefix}...\" in the ros2_control macro and pass "
                      "prefix=\"$(arg prefix)\" to it", file=shown)
+
+    def meshes(self, model: RobotModel) -> None:
+        """PLEM220/PLEM221: each collision mesh, checked as the planner will read it
+        (plem_runtime.description.mesh_files), with ``stat`` only: never opened here."""
+        shown = self.files.display(self.files.urdf)
+        seen: set[str] = set()
+        for name, link in model.links.items():
+            for g in link.collisions:
+                if g.kind != "mesh" or not g.mesh or g.mesh in seen:
+                    continue
+                seen.add(g.mesh)
+                path = resolve_mesh(g.mesh, self.pp)
+                found = mesh_problem(path) if path is not None else \
+                    ("missing", "it names no package on the package path, or is a relative "
+                                "path (it has no base once the URDF is expanded)")
+                if found is None:
+                    continue
+                kind, why = found
+                if kind == "missing":
+                    self.add("PLEM221", f"Collision mesh {g.mesh} of link '{name}' is not "
+                                        "found",
+                             "A collision mesh found through the package path (package://) "
+                             "or as an absolute path", why,
+                             "Fix the filename, or install the package that holds the mesh; "
+                             "until then the planner does not check this link for "
+                             "collisions", file=shown, at=g.mesh)
+                else:
+                    self.add("PLEM220", f"Collision mesh {g.mesh} of link '{name}' cannot be "
+                                        "used",
+                             "A regular mesh file (STL, OBJ, DAE, ...) of at most "
+                             f"{MESH_MAX_BYTES // 2 ** 20} MiB", why,
+                             "Point the filename at the mesh file itself (not a device, FIFO "
+                             "or socket); decimate a larger mesh (a collision mesh needs few "
+                             "triangles)", file=shown, at=g.mesh)
 
     # configs ------------------------------------------------------------------------------
     def joint_limits(self, model: RobotModel) -> dict[str, JointLimits]:

@@ -9,30 +9,49 @@ it never misses a contact of the mesh, and may report one a few millimetres earl
 
 Meshes are found through the package path (``package://``) or as absolute ``file://`` /
 plain paths; a relative path has no base once the URDF is expanded, so it is named as not
-found. They are loaded with trimesh, imported only here and only when a mesh is
-not already in the cache: ``plem validate-description`` and the other components never pay
-for it. The cache (``collision_<hash>.json``, the hash of the URDF and of every mesh file's
-bytes) is written atomically into the launch folder; a relaunch finds it in the previous
-launch folders (``PLEM_LAUNCH_KEEP`` of them are kept) and copies it.
+found. Each mesh file is read once, as ``plem validate-description`` checks it
+(:mod:`plem_runtime.description.mesh_files`: a regular file of at most 64 MiB; all of them at
+most :data:`MESHES_MAX_BYTES`), and those bytes are hashed and fitted: a mesh that is not
+read is named in the planner's "no collision geometry" warning, and its link is not checked.
+They are parsed with trimesh (from the bytes, in one of :data:`FORMATS`), imported only
+here and only when a mesh is not already in the cache: ``plem validate-description`` and
+the other components never pay for it.
+
+The cache (``collision_<key>.json``; the key hashes the fit's version, the URDF and every
+mesh's bytes) is written atomically (0600) into the launch folder; a relaunch finds it in
+the previous launch folders (``PLEM_LAUNCH_KEEP`` of them are kept) and copies it. The launch
+root is shared (``/tmp``), so a cache is read only when this user wrote it in a private
+folder (:func:`plem_runtime.trusted_files.read_private`: this user's, not writable by
+others, no symbolic link followed), and used only when it fits these meshes
+(:func:`_check_cache`: the same key, one capsule for each mesh collision, finite end points,
+a finite positive radius that encloses an evenly spread sample of :data:`SAMPLE` of the
+mesh's vertices). Any other is named in the log once, never used, and the meshes are fitted
+again. Only STL meshes (binary or ASCII) are cached, the formats whose vertices are sampled
+without trimesh; others are fitted at every start.
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import logging
+import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from plem_runtime.atomicio import write_atomic
+from plem_runtime.description.mesh_files import read_mesh
 from plem_runtime.description.package_path import PackagePath, resolve_mesh
+from plem_runtime.trusted_files import UntrustedFile, read_private, untrusted_folder
 from plem_runtime.description.urdf_model import RobotModel
 
 log = logging.getLogger("plem.planner")
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -51,7 +70,7 @@ def fit_capsule(vertices: np.ndarray) -> MeshCapsule:
     d = v - centre
     if len(v) < 2 or not np.any(d):
         c = tuple(float(x) for x in centre)
-        return MeshCapsule(c, c, 0.0)
+        return MeshCapsule(c, c, 1e-9)  # a point: positive, as every radius (a cache check)
     _, _, vt = np.linalg.svd(d, full_matrices=False)
     axis = vt[0]
     t = d @ axis
@@ -69,11 +88,75 @@ def fit_capsule(vertices: np.ndarray) -> MeshCapsule:
                        radius * (1 + 1e-9) + 1e-9)
 
 
-def _load_vertices(path: Path, scale) -> np.ndarray:
+#: the mesh formats read (from the bytes already read and hashed: trimesh is never given a
+#: path, so no file beside the mesh is opened, and no archive format is unpacked)
+FORMATS = {"stl", "obj", "dae", "ply", "off", "glb"}
+#: bytes: what the collision meshes of one robot may add up to (each is at most
+#: description.mesh_files.MESH_MAX_BYTES)
+MESHES_MAX_BYTES = 256 * 1024 * 1024
+#: bytes: the largest cache read (a capsule is about 200 bytes)
+CACHE_MAX_BYTES = 4 * 1024 * 1024
+#: vertices of each mesh a loaded cache's capsule must enclose (evenly spread over the file)
+SAMPLE = 4096
+
+
+@dataclass(frozen=True)
+class _Mesh:
+    """A mesh file as read: its bytes, their hash, and vertices to check a cached capsule
+    against (None: the format is not sampled, and its capsule is never cached)."""
+
+    data: bytes
+    digest: str
+    sample: np.ndarray | None  # unscaled
+
+
+@dataclass(frozen=True)
+class _Expected:
+    """What a cached capsule of one (link, index) must fit: its mesh's hash, and that
+    mesh's sampled vertices as this collision scales them."""
+
+    digest: str
+    sample: np.ndarray
+
+
+def _stl_vertices(data: bytes) -> np.ndarray | None:
+    """Every vertex of an STL file (binary or ASCII) without trimesh, or None."""
+    if len(data) >= 84:
+        count = int.from_bytes(data[80:84], "little")
+        if len(data) == 84 + 50 * count:  # binary: 80-byte header, count, 50-byte triangles
+            record = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+            return np.frombuffer(data, record, count, 84)["v"].reshape(-1, 3).astype(float)
+    if data.lstrip()[:5].lower() != b"solid":
+        return None
+    number = rb"([-+0-9.eE]+|[-+]?(?:nan|inf)\w*)"
+    found = re.findall(rb"vertex\s+" + number + rb"\s+" + number + rb"\s+" + number, data,
+                       re.IGNORECASE)
+    try:
+        return np.array(found, dtype=float).reshape(-1, 3)
+    except ValueError:
+        return None
+
+
+def _sample(data: bytes, suffix: str) -> np.ndarray | None:
+    """Up to SAMPLE finite vertices of the mesh (unscaled); None when the format is not
+    sampled (not STL) or no vertex could be read."""
+    if suffix != "stl":
+        return None
+    v = _stl_vertices(data)
+    if v is None or not len(v):
+        return None
+    v = v[np.isfinite(v).all(axis=1)]
+    if len(v) > SAMPLE:
+        v = v[np.linspace(0, len(v) - 1, SAMPLE).astype(int)]
+    return v if len(v) else None
+
+
+def _load_vertices(data: bytes, suffix: str, scale) -> np.ndarray:
     import trimesh  # only here: it pulls in a lot, and only the planner needs it
 
-    mesh = trimesh.load(str(path), force="mesh")
+    mesh = trimesh.load(io.BytesIO(data), file_type=suffix, force="mesh")
     vertices = np.asarray(mesh.vertices, dtype=float)
+    vertices = vertices[np.isfinite(vertices).all(axis=1)]
     if not len(vertices):
         raise ValueError("the mesh has no vertices")
     if scale is not None:
@@ -81,26 +164,148 @@ def _load_vertices(path: Path, scale) -> np.ndarray:
     return vertices
 
 
-def _cache_key(urdf_xml: str, files: list[Path]) -> str:
-    h = hashlib.sha256(f"{CACHE_VERSION}\n".encode())
+def _read_meshes(wanted, paths) -> tuple[dict[Path, _Mesh], dict[str, str]]:
+    """Each mesh file read once (regular, capped: mesh_files), and {link: why not}."""
+    read: dict[Path, _Mesh | str] = {}
+    problems: dict[str, str] = {}
+    total = 0
+    for name, i, g in wanted:
+        path = paths[(name, i)]
+        if path is None:
+            problems[name] = f"mesh {g.mesh} not found through the package path"
+            continue
+        if path not in read:
+            suffix = path.suffix.lower().lstrip(".")
+            try:
+                if suffix not in FORMATS:
+                    raise OSError(f"{path.suffix or 'no suffix'} is not a mesh format read "
+                                  f"here ({', '.join(sorted(FORMATS))})")
+                data = read_mesh(path)
+                total += len(data)
+                if total > MESHES_MAX_BYTES:
+                    raise OSError(f"the collision meshes add up to more than "
+                                  f"{MESHES_MAX_BYTES // 2 ** 20} MiB")
+                read[path] = _Mesh(data, hashlib.sha256(data).hexdigest(),
+                                   _sample(data, suffix))
+            except FileNotFoundError:
+                read[path] = "not found through the package path"
+            except OSError as exc:
+                read[path] = f"cannot be used: {exc.strerror if exc.strerror else exc}"
+        if isinstance(read[path], str):
+            problems[name] = f"mesh {g.mesh} {read[path]}"
+    meshes = {p: r for p, r in read.items() if isinstance(r, _Mesh)}
+    return meshes, problems
+
+
+def _cache_key(urdf_xml: str, entries: list[tuple[str, int, str, str]]) -> str:
+    """The hash of what the capsules are fitted from: the fit (CACHE_VERSION), the URDF
+    (origins, scales, the links) and each mesh's (link, index, URI, content hash)."""
+    h = hashlib.sha256(f"plem collision cache {CACHE_VERSION}\n".encode())
     h.update(urdf_xml.encode())
-    for path in files:
-        try:
-            h.update(path.read_bytes())
-        except OSError:
-            h.update(b"missing:" + str(path).encode())
-    return h.hexdigest()[:20]
+    for entry in sorted(entries):
+        h.update(json.dumps(entry).encode())
+    return h.hexdigest()[:32]
 
 
-def _previous(launch_dir: Path, name: str) -> Path | None:
-    """The newest copy of cache ``name`` in the launch folders next to ``launch_dir``."""
+def _vector(value) -> tuple[float, float, float]:
+    if not isinstance(value, list) or len(value) != 3 or \
+            not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
+        raise ValueError("an end point is not three numbers")
+    v = tuple(float(x) for x in value)
+    if not all(math.isfinite(x) for x in v):
+        raise ValueError("an end point is not finite")
+    return v
+
+
+def _encloses(cap: MeshCapsule, points: np.ndarray) -> bool:
+    a, b = np.array(cap.a), np.array(cap.b)
+    ab = b - a
+    denom = float(ab @ ab)
+    t = np.zeros(len(points)) if denom == 0 else np.clip((points - a) @ ab / denom, 0.0, 1.0)
+    dist = np.linalg.norm(points - (a + t[:, None] * ab), axis=1)
+    return bool((dist <= cap.radius * (1 + 1e-6) + 1e-9).all())
+
+
+def _check_cache(doc, key: str, expected: dict[tuple[str, int], _Expected]
+                 ) -> dict[tuple[str, int], MeshCapsule]:
+    """The capsules of a cache document, once it is shown to fit these meshes: this key,
+    one capsule for each (link, index) expected, finite end points, a finite positive
+    radius that encloses the mesh's sampled vertices. ValueError says why not."""
+    if not isinstance(doc, dict) or doc.get("version") != CACHE_VERSION:
+        raise ValueError(f"it is not a cache of version {CACHE_VERSION}")
+    if doc.get("key") != key:
+        raise ValueError("it was fitted to other meshes or another URDF")
+    entries = doc.get("capsules")
+    if not isinstance(entries, list):
+        raise ValueError("it has no list of capsules")
+    caps: dict[tuple[str, int], MeshCapsule] = {}
+    for c in entries:
+        if not isinstance(c, dict) or not isinstance(c.get("link"), str) or \
+                type(c.get("index")) is not int:
+            raise ValueError("a capsule names no link and index")
+        k = (c["link"], c["index"])
+        if k not in expected or k in caps:
+            raise ValueError(f"a capsule for {k[0]} (collision {k[1]}) is not expected here, "
+                             "or is there twice")
+        radius = c.get("radius")
+        if not isinstance(radius, (int, float)) or isinstance(radius, bool) or \
+                not math.isfinite(radius) or radius <= 0:
+            raise ValueError(f"the capsule of {k[0]} has radius {radius!r}, not a positive "
+                             "number")
+        cap = MeshCapsule(_vector(c.get("a")), _vector(c.get("b")), float(radius))
+        if c.get("mesh") != expected[k].digest:
+            raise ValueError(f"the capsule of {k[0]} was fitted to another mesh")
+        if not _encloses(cap, expected[k].sample):
+            raise ValueError(f"the capsule of {k[0]} does not enclose its mesh's vertices")
+        caps[k] = cap
+    missing = sorted(f"{k[0]} (collision {k[1]})" for k in expected if k not in caps)
+    if missing:
+        raise ValueError(f"it has no capsule for {', '.join(missing)}")
+    return caps
+
+
+def _candidates(launch_dir: Path, name: str) -> list[tuple[Path, str]]:
+    """Where a cache ``name`` may be, newest first: this launch folder, then the other
+    folders of the launch root (whether each may be trusted is read_private's to say)."""
+    out = [(launch_dir / name, "cache")]
     try:
-        siblings = sorted((p for p in launch_dir.parent.glob(f"*/{name}")
-                           if p.parent != launch_dir), key=lambda p: p.stat().st_mtime,
-                          reverse=True)
+        siblings = []
+        for folder in launch_dir.parent.iterdir():
+            path = folder / name
+            if folder.name == launch_dir.name:
+                continue
+            try:
+                siblings.append((path.lstat().st_mtime, path))
+            except OSError:
+                continue
     except OSError:
-        return None
-    return siblings[0] if siblings else None
+        return out
+    siblings.sort(reverse=True)
+    return out + [(p, "previous launch") for _, p in siblings]
+
+
+def _from_cache(launch_dir: Path, name: str, key: str,
+                expected: dict[tuple[str, int], _Expected]
+                ) -> tuple[dict[tuple[str, int], MeshCapsule], str] | None:
+    """The capsules of the newest cache that this user wrote in a private folder and that
+    fits these meshes, and where it was; every other one found is named in the log, once,
+    and never used."""
+    for path, label in _candidates(launch_dir, name):
+        try:
+            doc = json.loads(read_private(path, CACHE_MAX_BYTES))
+            return _check_cache(doc, key, expected), label
+        except FileNotFoundError:
+            continue
+        except UntrustedFile as exc:
+            why = f"it may have been written by another user: {exc}"
+        except OSError as exc:
+            why = f"it cannot be read: {exc.strerror or exc}"
+        except (ValueError, RecursionError) as exc:
+            why = str(exc) if not isinstance(exc, json.JSONDecodeError) else \
+                f"it is not JSON ({exc})"
+        log.warning("collision cache %s not used (%s); the meshes are fitted instead",
+                    path, why)
+    return None
 
 
 def mesh_capsules(model: RobotModel, urdf_xml: str, package_path: PackagePath,
@@ -114,53 +319,51 @@ def mesh_capsules(model: RobotModel, urdf_xml: str, package_path: PackagePath,
     if not wanted:
         return {}, {}, "none"
     paths = {(name, i): resolve_mesh(g.mesh, package_path) for name, i, g in wanted}
-    key = _cache_key(urdf_xml, sorted({p for p in paths.values() if p is not None}))
+    files, problems = _read_meshes(wanted, paths)
+    usable = {(name, i): (g, files[paths[(name, i)]]) for name, i, g in wanted
+              if paths[(name, i)] in files}
+    cacheable = {k: _Expected(mesh.digest, mesh.sample if g.scale is None else
+                              mesh.sample * np.asarray(g.scale, dtype=float))
+                 for k, (g, mesh) in usable.items() if mesh.sample is not None}
+    key = _cache_key(urdf_xml, [(k[0], k[1], g.mesh, mesh.digest)
+                                for k, (g, mesh) in usable.items()])
     cache_name = f"collision_{key}.json"
+    caps: dict[tuple[str, int], MeshCapsule] = {}
     source = "meshes"
-    cached = None
-    if launch_dir is not None:
-        for candidate, label in ((launch_dir / cache_name, "cache"),
-                                 (_previous(launch_dir, cache_name), "previous launch")):
-            if candidate is None or not candidate.is_file():
-                continue
-            try:
-                cached = json.loads(candidate.read_text())
-                source = label
-                break
-            except (OSError, ValueError):
-                cached = None
-    try:
-        if not isinstance(cached, dict) or cached.get("version") != CACHE_VERSION:
-            raise ValueError("no cache of this version")
-        caps = {(c["link"], int(c["index"])): MeshCapsule(tuple(c["a"]), tuple(c["b"]),
-                                                          float(c["radius"]))
-                for c in cached["capsules"]}
-        problems = dict(cached.get("problems", {}))
-    except (KeyError, TypeError, ValueError):
-        source = "meshes"  # absent, older or damaged: fit again (and overwrite it)
-    else:
-        if source == "previous launch" and launch_dir is not None:
-            try:
-                write_atomic(launch_dir / cache_name, json.dumps(cached))
-            except OSError as exc:
-                log.warning("cannot copy the collision cache into %s: %s", launch_dir, exc)
-        return caps, problems, source
-    caps, problems = {}, {}
-    for name, i, g in wanted:
-        path = paths[(name, i)]
-        if path is None or not path.is_file():
-            problems[name] = f"mesh {g.mesh} not found through the package path"
+    private = launch_dir is not None and untrusted_folder(launch_dir) is None
+    if launch_dir is not None and cacheable:
+        found = _from_cache(launch_dir, cache_name, key, cacheable)
+        if found is not None:
+            caps, source = found
+            if source == "previous launch" and private:
+                _write(launch_dir / cache_name, key, caps, cacheable)
+    fitted = False
+    for k, (g, mesh) in usable.items():
+        if k in caps:
             continue
         try:
-            caps[(name, i)] = fit_capsule(_load_vertices(path, g.scale))
+            caps[k] = fit_capsule(_load_vertices(mesh.data, paths[k].suffix.lower()[1:],
+                                                 g.scale))
+            fitted = fitted or k in cacheable
         except Exception as exc:  # trimesh raises many kinds for a file it cannot read
-            problems[name] = f"mesh {g.mesh} could not be read ({type(exc).__name__}: {exc})"
-    if launch_dir is not None:
-        doc = {"version": CACHE_VERSION, "problems": problems,
-               "capsules": [{"link": k[0], "index": k[1], "a": c.a, "b": c.b,
-                             "radius": c.radius} for k, c in caps.items()]}
-        try:
-            write_atomic(launch_dir / cache_name, json.dumps(doc))
-        except OSError as exc:
-            log.warning("cannot write the collision cache in %s: %s", launch_dir, exc)
+            problems[k[0]] = f"mesh {g.mesh} could not be read ({type(exc).__name__}: {exc})"
+    if len(caps) > len(cacheable) and source != "meshes":
+        source = "meshes"  # some formats are always fitted (never cached)
+    if fitted and launch_dir is not None:
+        if not private:
+            log.warning("collision cache not written: %s", untrusted_folder(launch_dir))
+        elif all(k in caps for k in cacheable):
+            _write(launch_dir / cache_name, key, caps, cacheable)
     return caps, problems, source
+
+
+def _write(path: Path, key: str, caps: dict, cacheable: dict[tuple[str, int], _Expected]
+           ) -> None:
+    doc = {"version": CACHE_VERSION, "key": key,
+           "capsules": [{"link": k[0], "index": k[1], "mesh": cacheable[k].digest,
+                         "a": caps[k].a, "b": caps[k].b, "radius": caps[k].radius}
+                        for k in cacheable]}
+    try:
+        write_atomic(path, json.dumps(doc), 0o600)
+    except OSError as exc:
+        log.warning("cannot write the collision cache in %s: %s", path.parent, exc)
