@@ -362,3 +362,81 @@ def test_a_planted_collision_cache_never_switches_self_collision_off(make_pkg, t
         assert "capsule(s) from meshes" in second.text, second.text
         assert second.text.count("not used") == 2, second.text
     assert second.proc.returncode == 0, second.text
+
+
+# --- issue 28, item 7: a collision mesh that is a device, a FIFO or too large ----------------
+HOSTILE_MESHES = ["a link to /dev/zero", "a FIFO", "larger than 64 MiB"]
+
+
+def _make_hostile(kind: str, path: Path) -> None:
+    path.unlink()
+    if kind == "a link to /dev/zero":
+        path.symlink_to("/dev/zero")
+    elif kind == "a FIFO":
+        os.mkfifo(path)
+    else:  # sparse: no disk is used
+        with open(path, "wb") as f:
+            f.truncate(64 * 2 ** 20 + 1)
+
+
+@pytest.mark.parametrize("kind", HOSTILE_MESHES)
+def test_a_collision_mesh_that_is_not_a_regular_file_is_a_validation_error(make_pkg, tmp_path,
+                                                                            kind):
+    from conftest import clean_env, run_plem
+    from test_launch import run_plem_launch
+
+    pkg = make_pkg()
+    links = mesh_collisions(pkg)
+    _make_hostile(kind, pkg / "meshes" / "collision" / f"{links[0]}.stl")
+    env = clean_env(PLEM_PACKAGE_PATH=str(pkg.parent))
+    proc = run_plem("validate-description", str(pkg), "--json", env=env, timeout=60)
+    assert proc.returncode == 1 and "Traceback" not in proc.stdout + proc.stderr, proc.stderr
+    found = [f for f in json.loads(proc.stdout)["findings"] if f["code"] == "PLEM220"]
+    assert len(found) == 1, proc.stdout
+    assert f"meshes/collision/{links[0]}.stl" in found[0]["title"]
+    assert f"'{links[0]}'" in found[0]["title"] and found[0]["file"].startswith("urdf/")
+    # and plem-launch stops with it, before any component starts
+    launch = run_plem_launch(f"description_package:={pkg}", "bridge:=false",
+                             "ai_server:=false", env={**env, "PLEM_LAUNCH_ROOT":
+                                                      str(tmp_path / "launches")})
+    out = launch.stdout + launch.stderr
+    assert launch.returncode != 0 and "Traceback" not in out, out
+    assert f"{links[0]}.stl" in out and "WHAT:" in out and "HOW:" in out, out
+
+
+@pytest.mark.parametrize("kind", HOSTILE_MESHES)
+def test_the_planner_never_reads_a_mesh_that_is_not_a_regular_file(make_pkg, tmp_path, kind):
+    """A mesh swapped after the launch was validated: the planner starts, warns about that
+    link, and checks the others. Run apart, with its memory capped (the old code read
+    /dev/zero until MemoryError, and hung on a FIFO)."""
+    pkg = make_pkg()
+    links = mesh_collisions(pkg)
+    _make_hostile(kind, pkg / "meshes" / "collision" / f"{links[0]}.stl")
+    launch_dir = tmp_path / "launches" / "wim_launch_1"
+    launch_dir.mkdir(parents=True, mode=0o700)
+    code = (
+        "import json, resource, sys\n"
+        "resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))\n"
+        "from pathlib import Path\n"
+        "from plem_runtime.description.loader import inspect\n"
+        "from plem_runtime.description.package_path import PackagePath\n"
+        "from plem_runtime.launch.description_to_plan import joints_from\n"
+        "from plem_runtime.motion.mesh_capsules import mesh_capsules\n"
+        "from plem_runtime.motion.planning import Planner\n"
+        "d = inspect(sys.argv[1]).description\n"
+        "meshes, problems, source = mesh_capsules(d.model, d.urdf_xml, PackagePath(),\n"
+        "                                         Path(sys.argv[2]))\n"
+        "p = Planner(d.model, d.srdf, joints_from(d), d.kinematics, meshes, problems)\n"
+        "print(json.dumps({'problems': problems, 'checked': sorted(p.collision.caps),\n"
+        "                  'warnings': p.warnings}))\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(pkg), str(launch_dir)],
+                          capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PLEM_PACKAGE_PATH": str(pkg.parent)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.splitlines()[-1])
+    assert set(out["problems"]) == {links[0]}
+    assert "not a regular file" in out["problems"][links[0]] or \
+        "more than the 64 MiB" in out["problems"][links[0]]
+    assert set(links[1:]) <= set(out["checked"]) and links[0] not in out["checked"]
+    warning = next(w for w in out["warnings"] if "no collision geometry" in w)
+    assert links[0] in warning
