@@ -38,7 +38,6 @@ PLEM212    error     a joint type the runtime does not support (planar, floating
 PLEM213    warning   a ros2_control joint declares no command or no state interface
 PLEM214    error     a joint is declared in more than one <ros2_control> block
 PLEM220    error     a collision mesh is not a regular file, is larger than 64 MiB, or cannot be read
-PLEM221    warning   a collision mesh is not found (the planner does not check that link)
 PLEM301    error     joint_limits.yaml is not valid YAML, is empty, or is not a mapping
 PLEM302    error     joint_limits.yaml has no entry for an actuated joint
 PLEM303    error     joint_limits.yaml has an entry for a joint that is not actuated

@@ -26,7 +26,7 @@ from plem_runtime.description.joint_limits import (
     JointLimits, load_joint_limits, missing_file_advice)
 from plem_runtime.description.kinematics_config import KinematicsConfig, load_kinematics
 from plem_runtime.description.macro_origin import explain as explain_macro_origin
-from plem_runtime.description.mesh_files import MESH_MAX_BYTES, mesh_problem
+from plem_runtime.description.mesh_files import MESH_MAX_BYTES, MESHES_MAX_BYTES, mesh_problem
 from plem_runtime.description.package_path import Package, PackagePath, resolve_mesh
 from plem_runtime.plugins import BUILTIN_HARDWARE, DEPRECATED_ALIASES, HARDWARE_GROUP, installed
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
@@ -420,35 +420,37 @@ class _Checker:
                      "prefix=\"$(arg prefix)\" to it", file=shown)
 
     def meshes(self, model: RobotModel) -> None:
-        """PLEM220/PLEM221: each collision mesh, checked as the planner will read it
-        (plem_runtime.description.mesh_files), with ``stat`` only: never opened here."""
+        """PLEM220: each collision mesh found, checked as the planner will read it
+        (plem_runtime.description.mesh_files), with ``stat`` only: never opened here. A
+        mesh that is not found is no finding: vendor packages are often validated without
+        their meshes installed, and the planner names it when it starts, as MoveIt does."""
         shown = self.files.display(self.files.urdf)
         seen: set[str] = set()
+        sizes: dict[Path, int] = {}
         for name, link in model.links.items():
             for g in link.collisions:
                 if g.kind != "mesh" or not g.mesh or g.mesh in seen:
                     continue
                 seen.add(g.mesh)
                 path = resolve_mesh(g.mesh, self.pp)
-                found = mesh_problem(path) if path is not None else \
-                    ("missing", "it names no package on the package path, or is a relative "
-                                "path (it has no base once the URDF is expanded)")
-                if found is None:
+                found = mesh_problem(path) if path is not None else None
+                if found is None or found[0] == "missing":
                     continue
-                kind, why = found
-                if kind == "missing":
-                    self.add("PLEM221", f"Collision mesh {g.mesh} of link '{name}' is not "
-                                        "found",
-                             "A collision mesh found through the package path (package://) "
-                             "or as an absolute path", why,
-                             "Fix the filename, or install the package that holds the mesh; "
-                             "until then the planner does not check this link for "
-                             "collisions", file=shown, at=g.mesh)
-                else:
+                kind, why, size = found
+                if kind == "ok":
+                    sizes[path] = size
+                    if sum(sizes.values()) <= MESHES_MAX_BYTES:
+                        continue
+                    why = f"with it, the collision meshes add up to " \
+                          f"{sum(sizes.values()) / 2 ** 20:.1f} MiB, more than the " \
+                          f"{MESHES_MAX_BYTES // 2 ** 20} MiB read for one robot"
+                    sizes[path] = 0
+                if why:
                     self.add("PLEM220", f"Collision mesh {g.mesh} of link '{name}' cannot be "
                                         "used",
                              "A regular mesh file (STL, OBJ, DAE, ...) of at most "
-                             f"{MESH_MAX_BYTES // 2 ** 20} MiB", why,
+                             f"{MESH_MAX_BYTES // 2 ** 20} MiB ({MESHES_MAX_BYTES // 2 ** 20} "
+                             "MiB for all of a robot's)", why,
                              "Point the filename at the mesh file itself (not a device, FIFO "
                              "or socket); decimate a larger mesh (a collision mesh needs few "
                              "triangles)", file=shown, at=g.mesh)

@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from plem_runtime.atomicio import write_atomic
-from plem_runtime.description.mesh_files import read_mesh
+from plem_runtime.description.mesh_files import MESHES_MAX_BYTES, read_mesh
 from plem_runtime.description.package_path import PackagePath, resolve_mesh
 from plem_runtime.trusted_files import UntrustedFile, read_private, untrusted_folder
 from plem_runtime.description.urdf_model import RobotModel
@@ -91,9 +91,6 @@ def fit_capsule(vertices: np.ndarray) -> MeshCapsule:
 #: the mesh formats read (from the bytes already read and hashed: trimesh is never given a
 #: path, so no file beside the mesh is opened, and no archive format is unpacked)
 FORMATS = {"stl", "obj", "dae", "ply", "off", "glb"}
-#: bytes: what the collision meshes of one robot may add up to (each is at most
-#: description.mesh_files.MESH_MAX_BYTES)
-MESHES_MAX_BYTES = 256 * 1024 * 1024
 #: bytes: the largest cache read (a capsule is about 200 bytes)
 CACHE_MAX_BYTES = 4 * 1024 * 1024
 #: vertices of each mesh a loaded cache's capsule must enclose (evenly spread over the file)
