@@ -21,6 +21,7 @@ so no one else can swap a link or a folder into it afterwards.
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 from pathlib import Path
@@ -71,7 +72,7 @@ def _open(path: Path, flags: int) -> int:
     try:
         return os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | flags)
     except OSError as exc:
-        if exc.errno == getattr(os, "ELOOP", None) and flags & os.O_NOFOLLOW:
+        if exc.errno == errno.ELOOP and flags & os.O_NOFOLLOW:
             raise UntrustedFile("it is a symbolic link (never followed here)") from None
         raise
 

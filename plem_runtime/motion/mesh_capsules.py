@@ -37,7 +37,9 @@ import io
 import json
 import logging
 import math
+import os
 import re
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -95,6 +97,8 @@ FORMATS = {"stl", "obj", "dae", "ply", "off", "glb"}
 CACHE_MAX_BYTES = 4 * 1024 * 1024
 #: vertices of each mesh a loaded cache's capsule must enclose (evenly spread over the file)
 SAMPLE = 4096
+#: caches of this name tried at most (PLEM_LAUNCH_KEEP launch folders are kept, 10 by default)
+MAX_CANDIDATES = 32
 
 
 @dataclass(frozen=True)
@@ -116,35 +120,37 @@ class _Expected:
     sample: np.ndarray
 
 
-def _stl_vertices(data: bytes) -> np.ndarray | None:
-    """Every vertex of an STL file (binary or ASCII) without trimesh, or None."""
-    if len(data) >= 84:
-        count = int.from_bytes(data[80:84], "little")
-        if len(data) == 84 + 50 * count:  # binary: 80-byte header, count, 50-byte triangles
-            record = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
-            return np.frombuffer(data, record, count, 84)["v"].reshape(-1, 3).astype(float)
-    if data.lstrip()[:5].lower() != b"solid":
-        return None
-    number = rb"([-+0-9.eE]+|[-+]?(?:nan|inf)\w*)"
-    found = re.findall(rb"vertex\s+" + number + rb"\s+" + number + rb"\s+" + number, data,
-                       re.IGNORECASE)
-    try:
-        return np.array(found, dtype=float).reshape(-1, 3)
-    except ValueError:
-        return None
+_NUMBER = rb"([-+]?(?:[0-9.]+(?:[eE][-+]?[0-9]+)?|nan|inf\w*))"
+_ASCII_VERTEX = re.compile(rb"vertex\s+" + rb"\s+".join([_NUMBER] * 3), re.IGNORECASE)
+_STL_TRIANGLE = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
 
 
 def _sample(data: bytes, suffix: str) -> np.ndarray | None:
-    """Up to SAMPLE finite vertices of the mesh (unscaled); None when the format is not
-    sampled (not STL) or no vertex could be read."""
+    """About SAMPLE vertices of an STL mesh (binary or ASCII), unscaled, spread evenly over
+    the file and read without trimesh, in time and memory bounded by SAMPLE (not by the
+    file); None for another format, or when none could be read."""
     if suffix != "stl":
         return None
-    v = _stl_vertices(data)
-    if v is None or not len(v):
+    count = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+    if len(data) == 84 + 50 * count:  # binary: an 80-byte header, a count, 50-byte triangles
+        triangles = np.frombuffer(data, _STL_TRIANGLE, count, 84)["v"]  # a view, no copy
+        if count > SAMPLE // 3:
+            triangles = triangles[np.linspace(0, count - 1, SAMPLE // 3).astype(int)]
+        v = triangles.reshape(-1, 3).astype(float)
+    elif data.lstrip()[:5].lower() == b"solid":
+        found = []
+        for offset in dict.fromkeys(len(data) * i // SAMPLE for i in range(SAMPLE)):
+            at = data.find(b"vertex", offset)
+            m = _ASCII_VERTEX.match(data, at) if at >= 0 else None
+            if m:
+                try:
+                    found.append([float(x) for x in m.groups()])
+                except ValueError:
+                    continue
+        v = np.array(found, dtype=float).reshape(-1, 3)
+    else:
         return None
     v = v[np.isfinite(v).all(axis=1)]
-    if len(v) > SAMPLE:
-        v = v[np.linspace(0, len(v) - 1, SAMPLE).astype(int)]
     return v if len(v) else None
 
 
@@ -262,32 +268,38 @@ def _check_cache(doc, key: str, expected: dict[tuple[str, int], _Expected]
 
 
 def _candidates(launch_dir: Path, name: str) -> list[tuple[Path, str]]:
-    """Where a cache ``name`` may be, newest first: this launch folder, then the other
-    folders of the launch root (whether each may be trusted is read_private's to say)."""
-    out = [(launch_dir / name, "cache")]
+    """Where a cache ``name`` is, to try in this order: this launch folder, then the other
+    folders of the launch root, this user's first (so that nobody else's can push ours out
+    of the MAX_CANDIDATES tried), each newest first. Whether each may be trusted is
+    read_private's to say."""
+    me = os.geteuid()
+    found = []
     try:
-        siblings = []
-        for folder in launch_dir.parent.iterdir():
-            path = folder / name
-            if folder.name == launch_dir.name:
-                continue
-            try:
-                siblings.append((path.lstat().st_mtime, path))
-            except OSError:
-                continue
+        folders = [launch_dir, *(f for f in launch_dir.parent.iterdir()
+                                 if f.name != launch_dir.name)]
     except OSError:
-        return out
-    siblings.sort(reverse=True)
-    return out + [(p, "previous launch") for _, p in siblings]
+        folders = [launch_dir]
+    for folder in folders:
+        try:
+            mtime = (folder / name).lstat().st_mtime
+            st = folder.lstat()
+        except OSError:
+            continue
+        own = folder == launch_dir
+        found.append((not own, not (stat.S_ISDIR(st.st_mode) and st.st_uid == me), -mtime,
+                      str(folder), folder / name, "cache" if own else "previous launch"))
+    found.sort()
+    return [(path, label) for *_, path, label in found]
 
 
 def _from_cache(launch_dir: Path, name: str, key: str,
                 expected: dict[tuple[str, int], _Expected]
                 ) -> tuple[dict[tuple[str, int], MeshCapsule], str] | None:
-    """The capsules of the newest cache that this user wrote in a private folder and that
-    fits these meshes, and where it was; every other one found is named in the log, once,
+    """The capsules of the first cache that this user wrote in a private folder and that
+    fits these meshes, and where it was; every other one tried is named in the log, once,
     and never used."""
-    for path, label in _candidates(launch_dir, name):
+    candidates = _candidates(launch_dir, name)
+    for path, label in candidates[:MAX_CANDIDATES]:
         try:
             doc = json.loads(read_private(path, CACHE_MAX_BYTES))
             return _check_cache(doc, key, expected), label
@@ -302,6 +314,9 @@ def _from_cache(launch_dir: Path, name: str, key: str,
                 f"it is not JSON ({exc})"
         log.warning("collision cache %s not used (%s); the meshes are fitted instead",
                     path, why)
+    if len(candidates) > MAX_CANDIDATES:
+        log.warning("%d more collision caches named %s in %s not tried",
+                    len(candidates) - MAX_CANDIDATES, name, launch_dir.parent)
     return None
 
 
