@@ -634,3 +634,168 @@ def test_a_sensor_array_is_numeric_at_the_edge():
                                                              "data": b"\x00" * 8}})
         with pytest.raises(msgspec.ValidationError):
             m.decode(raw, m.SensorSample, m.MSGPACK)
+
+
+# --- issue 28, items 2 and 7: collision caches and collision meshes from elsewhere -----------
+def _stl_points(path: Path, scale: float) -> "list":
+    """Every vertex of one of tests/meshes.py's binary STLs, scaled (no trimesh)."""
+    import numpy as np
+
+    data = path.read_bytes()
+    count = int.from_bytes(data[80:84], "little")
+    record = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    return np.frombuffer(data, record, count, 84)["v"].reshape(-1, 3).astype(float) * scale
+
+
+def _encloses_all(cap, points, slack=1e-9) -> bool:
+    import numpy as np
+
+    a, b = np.array(cap.a), np.array(cap.b)
+    ab = b - a
+    t = np.zeros(len(points)) if not ab.any() else \
+        np.clip((points - a) @ ab / (ab @ ab), 0.0, 1.0)
+    return bool((np.linalg.norm(points - (a + t[:, None] * ab), axis=1)
+                 <= cap.radius + slack).all())
+
+
+def test_hostile_collision_caches_are_used_only_when_they_fit_every_mesh(make_pkg, tmp_path,
+                                                                        monkeypatch):
+    """A collision cache of this user's, damaged every way the mutators know (fields
+    changed, removed, nested, bytes broken): the planner never raises, never hangs, and
+    every capsule it uses, cached or fitted, encloses every vertex of its mesh."""
+    from meshes import mesh_collisions
+    from plem_runtime.description.loader import load
+    from plem_runtime.description.package_path import PackagePath
+    from plem_runtime.motion.mesh_capsules import mesh_capsules
+
+    pkg = make_pkg(name="fuzzcache")
+    links = mesh_collisions(pkg)
+    monkeypatch.setenv("PLEM_PACKAGE_PATH", str(pkg.parent))
+    d, _ = load(str(pkg))
+    points = {name: _stl_points(pkg / "meshes" / "collision" / f"{name}.stl", 0.001)
+              for name in links}
+    launch_dir = tmp_path / "launches" / "wim_launch_1"
+    launch_dir.mkdir(parents=True, mode=0o700)
+    mesh_capsules(d.model, d.urdf_xml, PackagePath(), launch_dir)
+    cache = next(launch_dir.glob("collision_*.json"))
+    good = json.loads(cache.read_text())
+    rng = random.Random(SEED)
+    counts = {"cases": 0, "used": 0, "fitted again": 0}
+    failures = []
+    for case in range(150):
+        if case % 3 == 2:
+            raw = mutate_bytes(rng, json.dumps(good).encode())
+        else:
+            raw = json.dumps(mutate(rng, good)).encode()
+        cache.write_bytes(raw)
+        try:
+            caps, problems, source = with_deadline(
+                20.0, mesh_capsules, d.model, d.urdf_xml, PackagePath(), launch_dir)
+        except Exception as exc:  # a traceback, or a hang
+            failures.append((case, f"{type(exc).__name__}: {exc}"))
+            continue
+        counts["cases"] += 1
+        counts["used" if source == "cache" else "fitted again"] += 1
+        assert not problems and {k[0] for k in caps} == set(links), (case, problems)
+        for (link, _), cap in caps.items():
+            assert math.isfinite(cap.radius) and cap.radius > 0, (case, raw[:300])
+            assert _encloses_all(cap, points[link]), (case, source, raw[:300])
+    print(f"\ncollision cache fuzz: {counts}")
+    assert not failures, failures[:5]
+    assert counts["fitted again"] > 100  # the mutations do damage it (not a test of nothing)
+
+
+HOSTILE_MESH_FILES = {
+    "a link to /dev/zero": lambda p: p.symlink_to("/dev/zero"),
+    "a link to /dev/urandom": lambda p: p.symlink_to("/dev/urandom"),
+    "a FIFO": lambda p: os.mkfifo(p),
+    "a folder": lambda p: p.mkdir(),
+    "sparse, 64 MiB + 1": lambda p: os.truncate(p.write_bytes(b"") or p, 64 * 2 ** 20 + 1),
+    "a dangling link": lambda p: p.symlink_to(p.parent / "nowhere.stl"),
+    "a link loop": lambda p: p.symlink_to(p),
+    "empty": lambda p: p.write_bytes(b""),
+    "random bytes": lambda p: p.write_bytes(random.Random(SEED).randbytes(5000)),
+    "a binary STL with too many triangles": lambda p: p.write_bytes(
+        b"x" * 80 + (10 ** 9).to_bytes(4, "little") + b"\0" * 500),
+    "an STL of NaN and inf": lambda p: p.write_bytes(
+        b"x" * 80 + (2).to_bytes(4, "little") + (b"\0" * 12 + b"\x00\x00\xc0\x7f" * 9 +
+                                                 b"\0\0") + (b"\0" * 12 + b"\x00\x00\x80\x7f" * 9 + b"\0\0")),
+    "an ASCII STL of junk": lambda p: p.write_bytes(b"solid x\n vertex 1e999 nan .\n" * 100),
+    "a zip archive": lambda p: p.write_bytes(b"PK\x03\x04" + b"\0" * 200),
+}
+
+
+def test_hostile_mesh_files_never_crash_or_hang_the_validator_or_the_planner(make_pkg,
+                                                                            tmp_path):
+    """Each hostile kind of collision mesh, and mutated STLs, and a mesh of a format that
+    is not read (an archive): the validator answers in time (PLEM220 for what the planner
+    refuses), and the planner, apart with its memory capped, names the link and checks the
+    others; never a traceback, a hang or a MemoryError."""
+    from meshes import mesh_collisions
+    from plem_runtime.description.package_path import PackagePath
+
+    pkg = make_pkg(name="fuzzmesh")
+    links = mesh_collisions(pkg)
+    mesh = pkg / "meshes" / "collision" / f"{links[0]}.stl"
+    good = mesh.read_bytes()
+    rng = random.Random(SEED)
+    cases = dict(HOSTILE_MESH_FILES)
+    for n in range(12):
+        damaged = mutate_bytes(rng, good)
+        cases[f"mutated STL {n}"] = lambda p, data=damaged: p.write_bytes(data)
+    urdf = next((pkg / "urdf").glob("*.urdf.xacro"))
+    plain = urdf.read_text()
+    failures, counts = [], {"cases": 0, "PLEM220": 0, "link named by the planner": 0}
+    for case, make in [*cases.items(), ("a .3mf archive (not a format read)", None)]:
+        launch_dir = tmp_path / "launches" / f"wim_launch_{counts['cases']}"
+        launch_dir.mkdir(parents=True, mode=0o700)
+        if mesh.is_dir() and not mesh.is_symlink():
+            mesh.rmdir()
+        elif mesh.exists() or mesh.is_symlink():
+            mesh.unlink()
+        if make is None:  # the same bytes as the good mesh, named as a format not read
+            urdf.write_text(plain.replace(f"{links[0]}.stl", f"{links[0]}.3mf"))
+            (mesh.parent / f"{links[0]}.3mf").write_bytes(good)
+        else:
+            make(mesh)
+        try:
+            report = with_deadline(20.0, inspect, str(pkg))
+        except Exception as exc:
+            failures.append((case, f"validator: {type(exc).__name__}: {exc}"))
+            continue
+        counts["cases"] += 1
+        counts["PLEM220"] += any(f.code == "PLEM220" for f in report.findings)
+        code = (
+            "import json, resource, sys\n"
+            "resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))\n"
+            "from pathlib import Path\n"
+            "from plem_runtime.description.loader import inspect\n"
+            "from plem_runtime.description.package_path import PackagePath\n"
+            "from plem_runtime.motion.mesh_capsules import mesh_capsules\n"
+            "d = inspect(sys.argv[1]).description\n"
+            "caps, problems, _ = mesh_capsules(d.model, d.urdf_xml, PackagePath(),\n"
+            "                                  Path(sys.argv[2]))\n"
+            "print(json.dumps({'links': sorted({k[0] for k in caps}),\n"
+            "                  'problems': problems}))\n")
+        import subprocess
+        import sys
+
+        try:
+            proc = subprocess.run([sys.executable, "-c", code, str(pkg), str(launch_dir)],
+                                  capture_output=True, text=True, timeout=120,
+                                  env={**os.environ, "PLEM_PACKAGE_PATH": str(pkg.parent)})
+        except subprocess.TimeoutExpired:
+            failures.append((case, "planner: hung"))
+            continue
+        if proc.returncode != 0 or "Traceback" in proc.stderr:
+            failures.append((case, f"planner: {proc.stderr[-500:]}"))
+            continue
+        out = json.loads(proc.stdout.splitlines()[-1])
+        assert set(links[1:]) <= set(out["links"]), (case, out)  # the others are checked
+        if links[0] not in out["links"]:
+            assert links[0] in out["problems"], (case, out)
+            counts["link named by the planner"] += 1
+    urdf.write_text(plain)
+    print(f"\nmesh file fuzz: {counts}")
+    assert not failures, failures[:5]
+    assert counts["PLEM220"] >= 5 and counts["link named by the planner"] >= 10

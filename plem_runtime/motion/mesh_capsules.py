@@ -97,6 +97,8 @@ FORMATS = {"stl", "obj", "dae", "ply", "off", "glb"}
 CACHE_MAX_BYTES = 4 * 1024 * 1024
 #: vertices of each mesh a loaded cache's capsule must enclose (evenly spread over the file)
 SAMPLE = 4096
+#: m: no end point or radius of a cached capsule is further out (a link is not a kilometre)
+MAX_METRES = 1000.0
 #: caches of this name tried at most (PLEM_LAUNCH_KEEP launch folders are kept, 10 by default)
 MAX_CANDIDATES = 32
 
@@ -215,18 +217,20 @@ def _vector(value) -> tuple[float, float, float]:
             not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
         raise ValueError("an end point is not three numbers")
     v = tuple(float(x) for x in value)
-    if not all(math.isfinite(x) for x in v):
-        raise ValueError("an end point is not finite")
+    if not all(math.isfinite(x) and abs(x) <= MAX_METRES for x in v):
+        raise ValueError(f"an end point is not finite, or more than {MAX_METRES:g} m away")
     return v
 
 
 def _encloses(cap: MeshCapsule, points: np.ndarray) -> bool:
     a, b = np.array(cap.a), np.array(cap.b)
     ab = b - a
-    denom = float(ab @ ab)
-    t = np.zeros(len(points)) if denom == 0 else np.clip((points - a) @ ab / denom, 0.0, 1.0)
-    dist = np.linalg.norm(points - (a + t[:, None] * ab), axis=1)
-    return bool((dist <= cap.radius * (1 + 1e-6) + 1e-9).all())
+    with np.errstate(all="ignore"):  # a NaN distance is no enclosure
+        denom = float(ab @ ab)
+        t = np.zeros(len(points)) if denom == 0 else \
+            np.clip((points - a) @ ab / denom, 0.0, 1.0)
+        dist = np.linalg.norm(points - (a + t[:, None] * ab), axis=1)
+        return bool((dist <= cap.radius * (1 + 1e-6) + 1e-9).all())
 
 
 def _check_cache(doc, key: str, expected: dict[tuple[str, int], _Expected]
@@ -252,9 +256,9 @@ def _check_cache(doc, key: str, expected: dict[tuple[str, int], _Expected]
                              "or is there twice")
         radius = c.get("radius")
         if not isinstance(radius, (int, float)) or isinstance(radius, bool) or \
-                not math.isfinite(radius) or radius <= 0:
+                not math.isfinite(radius) or not 0 < radius <= MAX_METRES:
             raise ValueError(f"the capsule of {k[0]} has radius {radius!r}, not a positive "
-                             "number")
+                             f"number up to {MAX_METRES:g} m")
         cap = MeshCapsule(_vector(c.get("a")), _vector(c.get("b")), float(radius))
         if c.get("mesh") != expected[k].digest:
             raise ValueError(f"the capsule of {k[0]} was fitted to another mesh")
