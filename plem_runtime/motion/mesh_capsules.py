@@ -358,8 +358,10 @@ def mesh_capsules(model: RobotModel, urdf_xml: str, package_path: PackagePath,
         if k in caps:
             continue
         try:
-            caps[k] = fit_capsule(_load_vertices(mesh.data, paths[k].suffix.lower()[1:],
-                                                 g.scale))
+            vertices = _load_vertices(mesh.data, paths[k].suffix.lower()[1:], g.scale)
+            if k in cacheable:  # the sample a later start checks is enclosed by construction
+                vertices = np.vstack([vertices, cacheable[k].sample])
+            caps[k] = fit_capsule(vertices)
             fitted = fitted or k in cacheable
         except Exception as exc:  # trimesh raises many kinds for a file it cannot read
             problems[k[0]] = f"mesh {g.mesh} could not be read ({type(exc).__name__}: {exc})"
