@@ -440,3 +440,44 @@ def test_the_planner_never_reads_a_mesh_that_is_not_a_regular_file(make_pkg, tmp
     assert set(links[1:]) <= set(out["checked"]) and links[0] not in out["checked"]
     warning = next(w for w in out["warnings"] if "no collision geometry" in w)
     assert links[0] in warning
+
+
+def test_a_planner_started_on_a_fifo_mesh_serves_and_names_it(make_pkg, tmp_path, request):
+    """A real planner process, started from a launch's plan after a mesh became a FIFO (the
+    old planner hung in it at start, and never served): it comes up, names the link in its
+    warning, and refuses the colliding goals of the other links."""
+    from conftest import Launch, Node, clean_env, robot_name as unique_name
+    from plem_runtime.client import RobotClient
+
+    robot = unique_name(request)
+    pkg = make_pkg()
+    links = mesh_collisions(pkg)
+    env = {"PLEM_PACKAGE_PATH": str(pkg.parent)}
+    d, _ = load(str(pkg))
+    cylinders, _ = load(str(make_pkg(name="ref")))
+    offline = _planner(d, None)[0]
+    reference = Planner(cylinders.model, cylinders.srdf, joints_from(cylinders),
+                        cylinders.kinematics)
+    # colliding goals that do not need the link whose mesh goes
+    goals = [q for q in _colliding_states(offline, reference, count=60)
+             if links[0] not in reference.collision.in_collision(q)][:5]
+    assert len(goals) == 5
+    start = {n: 0.0 for n in offline.limits}
+    with Launch(tmp_path, f"description_package:={pkg}", f"robot_name:={robot}",
+                "planner:=false", "bridge:=false", "ai_server:=false", env=env) as launch:
+        launch.ready(timeout=90)
+        mesh = pkg / "meshes" / "collision" / f"{links[0]}.stl"
+        mesh.unlink()
+        os.mkfifo(mesh)
+        with Node("planner", "--plan", str(launch.launch_dir() / "plan.json"),
+                  env=clean_env(**env)) as planner:
+            planner.wait_line("planner ready", timeout=60)
+            warning = planner.wait_line("no collision geometry")
+            assert links[0] in warning and "not a regular file" in warning, planner.text
+            with RobotClient(robot, connect=[launch.endpoint]) as client:
+                codes = [client.plan(joint_positions=q, start_state=start).error_code
+                         for q in goals]
+            assert codes == ["GOAL_IN_COLLISION"] * len(goals), (codes, planner.text)
+            assert planner.proc.poll() is None and "Traceback" not in planner.text
+        assert planner.proc.returncode == 0, planner.text
+    assert launch.proc.returncode == 0, launch.text
