@@ -717,9 +717,10 @@ HOSTILE_MESH_FILES = {
     "random bytes": lambda p: p.write_bytes(random.Random(SEED).randbytes(5000)),
     "a binary STL with too many triangles": lambda p: p.write_bytes(
         b"x" * 80 + (10 ** 9).to_bytes(4, "little") + b"\0" * 500),
-    "an STL of NaN and inf": lambda p: p.write_bytes(
-        b"x" * 80 + (2).to_bytes(4, "little") + (b"\0" * 12 + b"\x00\x00\xc0\x7f" * 9 +
-                                                 b"\0\0") + (b"\0" * 12 + b"\x00\x00\x80\x7f" * 9 + b"\0\0")),
+    "an STL of NaN and inf": lambda p: p.write_bytes(  # one triangle of each
+        b"x" * 80 + (2).to_bytes(4, "little") +
+        b"\0" * 12 + b"\x00\x00\xc0\x7f" * 9 + b"\0\0" +
+        b"\0" * 12 + b"\x00\x00\x80\x7f" * 9 + b"\0\0"),
     "an ASCII STL of junk": lambda p: p.write_bytes(b"solid x\n vertex 1e999 nan .\n" * 100),
     "a zip archive": lambda p: p.write_bytes(b"PK\x03\x04" + b"\0" * 200),
 }
