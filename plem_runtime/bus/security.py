@@ -42,6 +42,7 @@ import json
 import re
 from pathlib import Path
 
+from plem_runtime import key_chunks
 from plem_runtime.bus import keys
 from plem_runtime.atomicio import write_all, write_atomic
 from plem_runtime.errors import PlemError, UsageError
@@ -271,6 +272,9 @@ def init_profile(out: Path, *, robot: str | None, hosts: list[str], listen: list
             raise UsageError(f"--listen {ep} is not a TLS endpoint",
                              what="tls/<host>:<port>", why="The profile only listens on TLS",
                              how=f"For example --listen {DEFAULT_LISTEN}")
+    if robot is not None:  # a/b or * would open the rules to other robots' keys
+        key_chunks.check(robot, "robot name", arg="--robot ", how="Give --robot <letters, digits and '_'>, or "
+                                               "leave it out for a profile of any robot")
     robot_expr = robot or "*"
     ca_key, ca = make_ca(f"PLEM profile CA ({robot_expr})")
     sans = ["localhost", "127.0.0.1", *hosts]

@@ -44,6 +44,7 @@ from typing import Any, Callable, Iterable, TypeVar
 
 import msgspec
 
+from plem_runtime import key_chunks
 from plem_runtime.bus import messages as m
 from plem_runtime.errors import ZenohError
 from plem_runtime.bus.keys import LOG, KeySpec, key
@@ -249,12 +250,22 @@ class Lane:
             return self._running == 0
 
 
+def check_robot(robot: str) -> str:
+    """``robot`` when it can be the ``{robot}`` chunk of every key; else a UsageError naming
+    the character and why (plem_runtime.key_chunks): a robot named ``*`` would serve and
+    subscribe to the keys of every robot on the router."""
+    return key_chunks.check(robot, "robot name",
+                            how="Name the robot with letters, digits and '_' only (its "
+                                "robot_name:=); a wildcard never names a robot")
+
+
 class Bus:
-    """A session plus typed publish/query helpers for one robot."""
+    """A session plus typed publish/query helpers for one robot (a name that is one key
+    chunk: :func:`check_robot`)."""
 
     def __init__(self, session, robot: str) -> None:
         self.session = session
-        self.robot = robot
+        self.robot = check_robot(robot)
         self._publishers: dict[str, Any] = {}
         self._declared: list[Any] = []
         self._lock = threading.Lock()
@@ -263,6 +274,7 @@ class Bus:
     @classmethod
     def open(cls, robot: str, *, connect: Iterable[str] = (), listen: Iterable[str] = (),
              mode: str = "client", user_config: str | Path | None = None) -> "Bus":
+        check_robot(robot)  # before a session is opened for it
         return cls(open_session(mode, listen=listen, connect=connect, user_config=user_config),
                    robot)
 

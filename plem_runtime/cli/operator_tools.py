@@ -16,7 +16,7 @@ import msgspec
 
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
-from plem_runtime.bus.session import DEFAULT_ROUTER, client_connect, open_session
+from plem_runtime.bus.session import DEFAULT_ROUTER, check_robot, client_connect, open_session
 from plem_runtime.errors import UsageError, ZenohError
 from plem_runtime.bus.security import profile_robot
 
@@ -239,6 +239,8 @@ def _hz_line(t: list[float]) -> str:
 def run_monitor(args) -> int:
     from plem_runtime.cli.monitor import Watch, render_rich, render_text
 
+    if args.robot is not None:
+        check_robot(args.robot)  # '*' is not a robot: it watched them all as one
     session = _session(args)
     watch = Watch(session, args.robot or profile_robot(args.config))
     try:
@@ -280,6 +282,7 @@ def add_restart_parser(sub) -> None:
 def run_restart(args) -> int:
     from plem_runtime.bus.session import Bus
 
+    check_robot(args.robot)  # before a session is opened
     session = _session(args)
     bus = Bus(session, args.robot)
     try:

@@ -139,9 +139,10 @@ def _latched(session, robot: str, stream: Stream):
 
 def run_record(args) -> int:
     from plem_runtime.cli.bag_files import BagWriter
-    from plem_runtime.cli.operator_tools import _session, _valid
+    from plem_runtime.bus.session import check_robot
+    from plem_runtime.cli.operator_tools import _session
 
-    _valid(keys.JOINT_STATES.format(robot=args.robot), "A robot name (one key chunk)")
+    check_robot(args.robot)  # a/b made a valid key of robot a
     out = Path(args.out) if args.out else _default_out()
     if out.suffix == ".jsonl":
         raise UsageError(f"plem record writes a rosbag2 folder, not {out.name}",

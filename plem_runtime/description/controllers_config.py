@@ -25,6 +25,7 @@ from typing import Any
 import msgspec
 import yaml
 
+from plem_runtime import key_chunks
 from plem_runtime.description.findings import Finding, finding
 from plem_runtime.description.urdf_model import RobotModel
 from plem_runtime.description.yamlio import LineMap, YamlLoadError, load_file, loads
@@ -158,6 +159,17 @@ def parse_controllers(data: Any, lines: LineMap, file: str
     controllers: dict[str, ControllerConfig] = {}
     for name, (ctype, path) in types.items():
         params = _params(data, name)
+        bad = key_chunks.problem(name if isinstance(name, str) else str(name))
+        if bad is not None:
+            # the {controller} of its goal keys: arm$x crash-looped the controller manager,
+            # and * would have served the goals of every controller
+            fixed = key_chunks.suggest(str(name)) or DEFAULT_CONTROLLER
+            add("PLEM406", f"Controller name {str(name)!r:.120} is not a valid name",
+                f"A controller name of {key_chunks.ALLOWED} (ROS2's rule for a node "
+                "name): it is one chunk of the controller's Zenoh keys",
+                bad,
+                f"Rename the controller, for example {fixed}", *path[:1])
+            continue
         if ctype not in RUNNABLE_TYPES:
             if ctype in COVERED_TYPES:
                 continue

@@ -23,6 +23,7 @@ PLEM108    error     PLEM_COMPAT_VERSION is not compatible with this runtime
 PLEM109    error     config/joint_limits.yaml missing
 PLEM110    error     an override path (urdf_file:=, srdf_file:=) does not exist
 PLEM111    warning   a config file with a near-miss name (config/joint_limits.yml, ...)
+PLEM112    error     the package name (the default robot_name) is not a key chunk [A-Za-z0-9_]
 PLEM201    error     xacro failed to expand the URDF or SRDF
 PLEM202    error     the xacro needs an argument (not independently executable)
 PLEM203    error     the expanded URDF is not valid XML or not a <robot>
@@ -54,6 +55,7 @@ PLEM402    error     a controller names a joint that is not in the URDF
 PLEM403    error     a controller uses an interface the ros2_control block does not offer
 PLEM404    warning   a controller type this runtime does not run
 PLEM405    warning   a controller parameter this runtime does not implement (ignored)
+PLEM406    error     a controller name is not a key chunk [A-Za-z0-9_]
 PLEM501    error     SRDF is not valid XML, or not a <robot>
 PLEM502    error     an SRDF group references a link, joint, chain or subgroup that does not exist
 PLEM503    error     a group_state is out of the joint limits or names an unknown joint/group

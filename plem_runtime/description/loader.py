@@ -18,6 +18,7 @@ from pathlib import Path
 
 import msgspec
 
+from plem_runtime import key_chunks
 from plem_runtime.description.controllers_config import ControllersConfig, load_controllers
 from plem_runtime.description.discovery import PackageFiles, discover, walk
 from plem_runtime.errors import DescriptionError, PackageNotFoundError
@@ -100,6 +101,7 @@ def inspect(ref: str, *, urdf_file: str | None = None, srdf_file: str | None = N
         return report
     report.package = pkg.name
     report.path = pkg.path
+    _check_package_name(pkg, report.findings)
     files, found = discover(pkg, urdf_file=urdf_file, srdf_file=srdf_file)
     report.findings += found
     checker = _Checker(pp, pkg, files, report.findings, mock_hardware=mock_hardware)
@@ -498,6 +500,23 @@ class _Checker:
                          "Rename the group to match the SRDF", file=shown,
                          line=lines.line(group))
         return config
+
+
+def _check_package_name(pkg: Package, findings: list[Finding]) -> None:
+    """PLEM112: the default robot name is the package name without ``_description``, and it
+    is the ``{robot}`` of every key (plem_runtime.key_chunks): a package named
+    ``**_description`` came up as a robot that took every robot's commands."""
+    why = key_chunks.problem(pkg.name)
+    if why is None:
+        return
+    fixed = key_chunks.suggest(pkg.name.removesuffix("_description"))
+    findings.append(finding(
+        "PLEM112", f"Package name {pkg.name!r:.120} is not a valid name",
+        what=f"A package name of {key_chunks.ALLOWED} (ROS2's rule, REP 144): without "
+             "_description it is the default robot_name, one chunk of every Zenoh key",
+        why=why,
+        how=f"Rename the package in package.xml (<name>{fixed or 'my_robot'}_description"
+            "</name>) and in its $(find ...) uses", file="package.xml"))
 
 
 def _without_line(f: Finding) -> Finding:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from plem_runtime import key_chunks
 from plem_runtime.errors import UsageError
 from plem_runtime.launch.launch_file import Bringup, Component, switch_value
 from plem_runtime.launch.rosargs import parse_ros_args
@@ -190,6 +191,14 @@ def apply(args: LaunchArgs, values: dict[str, str]) -> LaunchArgs:
             args.start = v
         elif name == "fork_server":
             args.fork_server = parse_bool(name, value)
+        elif name == "robot_name":
+            # every key of the robot is plem/<robot_name>/..., and its segment plem_<name>
+            # (robot_name:= with nothing after it keeps the default, as before)
+            args.robot_name = key_chunks.check(
+                value, "robot name", arg="robot_name:=",
+                how="Name the robot with letters, digits and '_' only, for example "
+                    "robot_name:=" + (key_chunks.suggest(value) or "my_robot")) \
+                if value else None
         else:
             setattr(args, name, value or None)
     return args

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import msgspec
 
+from plem_runtime import key_chunks
 from plem_runtime.atomicio import write_atomic
 from plem_runtime.bus.session import DEFAULT_ROUTER
 from plem_runtime.description.controllers_config import (
@@ -109,7 +110,9 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
                 f"ros2_control '{hw.name}': {hw.plugin or '(no plugin)'} replaced by "
                 f"{BUILTIN_HARDWARE} on the RT driver's simulated arm")
         hardware = [msgspec.structs.replace(hw, plugin=BUILTIN_HARDWARE) for hw in hardware]
-    robot = args.robot_name or description.robot_name
+    robot = key_chunks.check(
+        args.robot_name or description.robot_name, "robot name",
+        how="Give robot_name:=<letters, digits and '_'>, or rename the package")
     folder = launch_folder.create() if create_folder else None
 
     def put(name: str, text: str) -> str | None:

@@ -8,6 +8,7 @@ there is no launch folder, and only the named component is enabled.
 
 from __future__ import annotations
 
+from plem_runtime import key_chunks
 from plem_runtime.bus.session import DEFAULT_ROUTER
 from plem_runtime.description.loader import load
 from plem_runtime.plan import ComponentPlan, LaunchPlan, ZenohPlan
@@ -16,9 +17,12 @@ from plem_runtime.launch.description_to_plan import hardware_from, joints_from
 
 def plan_for(package: str, *, robot_name: str | None, connect: list[str] | None,
              component: str, params: dict) -> LaunchPlan:
+    if robot_name is not None:
+        key_chunks.check(robot_name, "robot name", arg="--robot ", how="Give --robot <letters, digits and '_'>")
     description, _warnings = load(package)
     return LaunchPlan(
-        robot_name=robot_name or description.robot_name,
+        robot_name=key_chunks.check(robot_name or description.robot_name, "robot name",
+                                    how="Give --robot <letters, digits and '_'>"),
         package=description.package.name, package_path=str(description.package.path),
         urdf_file=str(description.files.urdf),
         srdf_file=str(description.files.srdf) if description.files.srdf else None,

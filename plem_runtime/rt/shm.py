@@ -65,12 +65,12 @@ from __future__ import annotations
 import math
 import mmap
 import os
-import re
 import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from plem_runtime import key_chunks
 from plem_runtime.errors import IpcError
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
 
@@ -92,9 +92,14 @@ def _round64(n: int) -> int:
 
 
 def segment_name(robot: str) -> str:
-    """The shm name (file under /dev/shm) of a robot's segment."""
-    safe = re.sub(r"[^A-Za-z0-9_.-]", "_", robot)
-    return f"plem_{safe}"
+    """The shm name (file under /dev/shm) of a robot's segment: ``plem_<robot>``, the robot
+    name as it is. A name that is no key chunk (plem_runtime.key_chunks) is refused, never
+    folded into another: ``a/b``, ``a*b`` and ``a_b`` were one segment, so one robot's
+    controller wrote into another's commands. The launch, the bus and the client refuse
+    such a name first; this is the last check before a file is named after it."""
+    key_chunks.check(robot, "robot name", error=IpcError,
+                     how="Give the robot a name of letters, digits and '_' (robot_name:=)")
+    return f"plem_{robot}"
 
 
 def process_start_ticks(pid: int) -> int | None:
