@@ -204,8 +204,10 @@ def _serial_chain(model, by_child, joints, links, name) -> tuple[str, str] | str
         return f"group '{name}' has no actuated joint"
 
     def ancestors(link: str) -> list[str]:  # joints from the root down to ``link``
-        out = []
-        while link in by_child:
+        out: list[str] = []
+        seen: set[str] = set()
+        while link in by_child and link not in seen:  # bounded: a loop ends the walk
+            seen.add(link)
             out.append(by_child[link].name)
             link = by_child[link].parent
         return out[::-1]

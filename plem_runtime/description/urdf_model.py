@@ -114,14 +114,20 @@ class RobotModel(msgspec.Struct, frozen=True, kw_only=True):
         return [self.joints[n] for n in self.actuated]
 
     def chain(self, base: str, tip: str) -> list[Joint] | None:
-        """The joints from link ``base`` down to link ``tip``, or None if tip is not below."""
+        """The joints from link ``base`` down to link ``tip``, or None if tip is not below.
+
+        Bounded: a link met twice (a kinematic loop, which :func:`parse_urdf` refuses, in a
+        model built some other way) ends the walk with None, as a tip that is not below
+        (an SRDF chain over a loop hung the validator, growing 50 MB/s)."""
         by_child = {j.child: j for j in self.joints.values()}
         out: list[Joint] = []
+        seen: set[str] = set()
         link = tip
         while link != base:
             joint = by_child.get(link)
-            if joint is None:
+            if joint is None or link in seen:
                 return None
+            seen.add(link)
             out.append(joint)
             link = joint.parent
         out.reverse()
@@ -219,6 +225,23 @@ def parse_ros2_control(robot: ET.Element) -> tuple[Ros2ControlBlock, ...]:
             gpios=tuple(g.get("name", "") for g in rc.findall("gpio")),
         ))
     return tuple(blocks)
+
+
+def _loop_through(joint: Joint, joints: dict[str, Joint], child_of: dict[str, str]) -> str:
+    """", closing the loop a -> b -> a" when ``joint`` (a second parent of its child)
+    closes one: its parent link lies below its child. Bounded by the number of links."""
+    path = [joint.parent]
+    link = joint.parent
+    for _ in range(len(joints) + 1):
+        parent_joint = child_of.get(link)
+        if parent_joint is None:
+            return ""
+        link = joints[parent_joint].parent
+        path.append(link)
+        if link == joint.child:
+            loop = " -> ".join(reversed(path[:12])) + (" -> ..." if len(path) > 12 else "")
+            return f", closing the kinematic loop {loop} -> {joint.child}"
+    return ""
 
 
 def parse_urdf(text: str, *, file: str | None = None) -> tuple[RobotModel, list[Finding]]:
@@ -339,15 +362,24 @@ def parse_urdf(text: str, *, file: str | None = None) -> tuple[RobotModel, list[
                     how="Define the link or fix the joint's link name", file=file))
     children: dict[str, list[Joint]] = {}
     child_of: dict[str, str] = {}
+    closing: list[Finding] = []  # links with a second parent: not a tree
     for j in joints.values():
         if j.child in child_of:
-            findings.append(finding(
+            closing.append(finding(
                 "PLEM204", f"Link '{j.child}' has two parent joints",
-                what="A tree: every link but the root has exactly one parent joint",
+                what="A tree: every link but the root has exactly one parent joint (URDF "
+                     "describes no kinematic loops)",
                 why=f"Joints '{child_of[j.child]}' and '{j.name}' both have child "
-                    f"'{j.child}'", how="Remove one of the joints", file=file))
+                    f"'{j.child}'" + _loop_through(j, joints, child_of),
+                how="Remove one of the joints (a closed chain is modelled as a tree, with "
+                    "the closing joint left out or as a mimic joint)", file=file))
+            continue  # the first parent stays: every later walk sees one tree
         child_of[j.child] = j.name
         children.setdefault(j.parent, []).append(j)
+    if closing:
+        # no usable model: its walks (chains, ancestors, the chain order) would go round a
+        # loop, and every later check would report what the loop made of the tree
+        raise UrdfError(findings + closing)
     roots = [name for name in links if name not in child_of]
     if len(roots) != 1:
         raise UrdfError(findings + [finding(

@@ -130,8 +130,12 @@ class TreeFK:
             children.setdefault(j.parent, []).append(j)
         order = []
         stack = [model.root_link]
+        seen: set[str] = set()
         while stack:
             link = stack.pop()
+            if link in seen:  # bounded: a loop (refused by parse_urdf) is walked once
+                continue
+            seen.add(link)
             for j in children.get(link, []):
                 order.append(j)
                 stack.append(j.child)
