@@ -9,7 +9,9 @@ It reads the expanded URDF named in the plan and publishes, with the key catalog
 - ``tf_static``: the fixed joints' transforms, once, latched the same way;
 - ``tf``: the moving joints' transforms, computed from every ``joint_states`` sample, at
   most ``publish_frequency`` times a second (ROS2's parameter and its default, 20 Hz; 0:
-  every sample).
+  every sample). A joint whose position is not finite is left out of the message, the
+  others sent, and the reason logged once (a 1e308 mimic multiplier stopped all of tf with
+  a traceback 20 times a second).
 
 It is a component of its own, so that it can be switched off (``robot_state_publisher:=
 false``) and so that it costs the RT path nothing: it only subscribes to joint_states, as
@@ -72,6 +74,12 @@ def work(ctx: NodeContext) -> int:
         tf = bus.publisher(keys.TF)
         last = [0.0]
         lock = threading.Lock()
+        said: set[tuple[str, str]] = set()  # (joint or failure, why): each said once
+
+        def say_once(what: str, why: str) -> None:
+            if (what, why) not in said and len(said) < 1000:
+                said.add((what, why))
+                log.warning("%s left out of tf: %s (said once)", what, why)
 
         def on_sample(sample) -> None:
             now = time.monotonic()
@@ -83,8 +91,14 @@ def work(ctx: NodeContext) -> int:
                     return  # someone else's bytes
                 last[0] = now
                 positions = dict(zip(msg.name, msg.position))
-                tf.put(m.encode(m.TfMessage(stamp=msg.stamp,
-                                            transforms=robot.transforms(positions))))
+                try:
+                    transforms = robot.transforms(positions)
+                except Exception as exc:  # never a traceback 20 times a second
+                    say_once("this joint state", f"{type(exc).__name__}: {exc}")
+                    return
+                for joint, why in robot.left_out.items():  # one joint, not all of tf
+                    say_once(f"joint '{joint}'", why)
+                tf.put(m.encode(m.TfMessage(stamp=msg.stamp, transforms=transforms)))
 
         bus.session.declare_subscriber(bus.key(keys.JOINT_STATES), on_sample)
         token = bus.token(keys.ALIVE, component=NAME)

@@ -4,16 +4,19 @@ for fixed joints, over Zenoh and through the bridge in ROS2 shapes."""
 import json
 import math
 import random
+import signal
 import subprocess
 import sys
 import textwrap
 import time
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
-from conftest import ROSLIBPY_PRELUDE, Launch, free_port, trajectory_mode, wait_for
+from conftest import (ROSLIBPY_PRELUDE, Launch, free_port, robot_name, trajectory_mode,
+                      wait_for)
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.client import RobotClient
@@ -191,3 +194,76 @@ def test_a_bad_publish_frequency_is_a_config_error():
         with pytest.raises(ConfigError) as info:
             load_config(Params, bad, where=NAME)
         assert NAME in info.value.title
+
+
+# mimic joints and bad values (issue 28, item 8) ----------------------------------------------
+MIMICS = URDF.replace("</robot>", """
+  <link name="d"/><link name="e"/>
+  <joint name="twin_of_twin" type="revolute"><parent link="c"/><child link="d"/>
+    <mimic joint="twin" multiplier="0.5" offset="0.2"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" velocity="1" effort="1"/></joint>
+  <joint name="huge" type="revolute"><parent link="c"/><child link="e"/>
+    <mimic joint="j1" multiplier="1e308"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" velocity="1" effort="1"/></joint>
+</robot>""")
+
+
+def test_a_mimic_of_a_mimic_is_on_tf():
+    """Its frame vanished from /tf: its source, a mimic joint, is in no joint state."""
+    rs = RobotStateModel(parse_urdf(MIMICS)[0])
+    out = {t.child: t for t in rs.transforms({"j1": 0.3, "slide": 0.1})}
+    angle = 0.5 * (-2 * 0.3 + 0.1) + 0.2
+    assert np.allclose(quaternion_matrix(out["d"].rotation)[:2, :2],
+                       [[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]],
+                       atol=1e-12)
+
+
+def test_a_joint_whose_position_is_not_finite_is_left_out_alone():
+    """A multiplier of 1e308 made sin() raise a math domain error for the whole message."""
+    rs = RobotStateModel(parse_urdf(MIMICS)[0])
+    out = {t.child for t in rs.transforms({"j1": 2.0, "slide": 0.1})}
+    assert out == {"a", "b", "c", "d"}
+    assert rs.left_out == {"huge": "its position 1e+308 x j1 + 0 is not finite"}
+    out = {t.child for t in rs.transforms({"j1": 2.0, "slide": float("nan")})}
+    assert out == {"a", "c", "d"} and "slide" in rs.left_out
+
+
+def test_the_publisher_keeps_tf_going_when_one_joint_fails(tmp_path, router, request):
+    """Once joint0 >= 1, a 1e308 mimic made robot_state_publisher log a traceback 20 times a
+    second, /tf stopped for every joint, and the component still reported running."""
+    from plem_runtime.bus.session import Bus
+    from plem_runtime.launch.standalone import plan_for
+
+    robot = robot_name(request)
+    urdf = tmp_path / "robot.urdf"
+    urdf.write_text(MIMICS)
+    plan = plan_for("wim_description", robot_name=robot, connect=[router],
+                    component="robot_state_publisher", params={"publish_frequency": 0})
+    plan = msgspec.structs.replace(plan, urdf_file=str(urdf))
+    (tmp_path / "plan.json").write_bytes(msgspec.json.encode(plan))
+    log = open(tmp_path / "node.log", "w+")
+    proc = subprocess.Popen([sys.executable, "-m", "nodes.robot_state_publisher", "--plan",
+                             str(tmp_path / "plan.json")], stdout=log, stderr=subprocess.STDOUT)
+    got: list[m.TfMessage] = []
+    try:
+        with Bus.open(robot, connect=[router]) as bus:
+            bus.subscribe(keys.TF, got.append)
+            state = m.JointState(stamp=time.time(), name=["j1", "slide"], position=[2.0, 0.1],
+                                 velocity=[0.0, 0.0], effort=[0.0, 0.0])
+
+            def arrived():
+                bus.publish(keys.JOINT_STATES, state)
+                return got
+
+            wait_for(arrived, timeout=30, what="tf from a joint state with a bad mimic")
+            assert {t.child for t in got[-1].transforms} == {"a", "b", "c", "d"}
+            wait_for(lambda: "huge" in (tmp_path / "node.log").read_text(), timeout=10)
+            assert proc.poll() is None
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+        log.close()
+    text = (tmp_path / "node.log").read_text()
+    assert "Traceback" not in text and "math domain error" not in text, text
+    # said once, with why, not 20 times a second
+    assert text.count("'huge'") == 1, text

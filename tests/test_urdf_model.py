@@ -76,3 +76,70 @@ def test_a_loop_in_the_parsed_urdf_names_its_links(make_pkg):
     assert rep.description is None and not rep.ok
     f, = [f for f in rep.findings if f.code == "PLEM204"]
     assert "'joint2' and 'loop'" in f.why and f.file == URDF
+
+
+# mimic joints (item 8) ----------------------------------------------------------------------
+def mimic(name, parent, target, multiplier="1", offset="0"):
+    """A prismatic finger below ``parent``, mimicking ``target``."""
+    return (f'<link name="${{prefix}}{name}"/><joint name="${{prefix}}{name}_joint" '
+            f'type="prismatic"><parent link="${{prefix}}{parent}"/>'
+            f'<child link="${{prefix}}{name}"/><axis xyz="0 1 0"/>'
+            f'<mimic joint="${{prefix}}{target}" multiplier="{multiplier}" offset="{offset}"/>'
+            '<limit lower="0" upper="0.04" velocity="0.1" effort="10"/></joint>')
+
+
+def mimic_findings(make_pkg, *joints):
+    pkg = make_pkg()
+    edit(pkg, URDF, "  <xacro:include", "".join(joints) + "\n  <xacro:include")
+    rep = inspect(str(pkg))
+    return rep, [f for f in rep.findings if f.code in ("PLEM215", "PLEM216", "PLEM217")]
+
+
+@pytest.mark.parametrize("multiplier,offset,fragment", [
+    ("1e308", "0", "multiplier 1e+308"), ("-101", "0", "multiplier -101"),
+    ("1", "1e300", "offset 1e+300"), ("1", "-100.5", "offset -100.5"),
+])
+def test_an_absurd_mimic_multiplier_or_offset_is_an_error(make_pkg, multiplier, offset,
+                                                          fragment):
+    """1e308 passed, and robot_state_publisher's tf then failed with a math domain error."""
+    rep, found = mimic_findings(make_pkg, mimic("finger", "tcp", "joint5", multiplier, offset))
+    f, = found
+    assert f.code == "PLEM215" and not rep.ok and fragment in f.why, f.why
+    assert "finger_joint" in f.title and f.file == URDF and f.line is not None
+
+
+def test_a_sane_mimic_passes(make_pkg):
+    rep, found = mimic_findings(make_pkg, mimic("finger", "tcp", "joint5", "-100", "100"))
+    assert rep.ok and found == [], [f.title for f in rep.findings]
+
+
+def test_a_mimic_of_a_missing_or_fixed_joint_is_an_error(make_pkg):
+    rep, found = mimic_findings(make_pkg, mimic("finger", "tcp", "no_such_joint"),
+                                mimic("other", "tcp", "tcp_joint"))
+    assert not rep.ok
+    assert {(f.code, f.title) for f in found} == {
+        ("PLEM216", "Mimic joint 'finger_joint' mimics 'no_such_joint', which is not a joint"),
+        ("PLEM216", "Mimic joint 'other_joint' mimics 'tcp_joint', which does not move")}
+
+
+def test_a_mimic_cycle_is_an_error(make_pkg):
+    rep, found = mimic_findings(make_pkg, mimic("a", "tcp", "b_joint"),
+                                mimic("b", "tcp", "c_joint"), mimic("c", "tcp", "a_joint"))
+    assert not rep.ok and found and all(f.code == "PLEM216" for f in found)
+    assert any("a_joint -> b_joint -> c_joint -> a_joint" in f.why for f in found), \
+        [f.why for f in found]
+
+
+def test_a_mimic_of_a_mimic_is_resolved_with_a_warning(make_pkg):
+    """As MoveIt resolves it: the finger's position is composed down to the joint that
+    moves, so its frame is on /tf (it vanished)."""
+    rep, found = mimic_findings(make_pkg, mimic("f1", "tcp", "joint5", "2", "0.1"),
+                                mimic("f2", "tcp", "f1_joint", "-0.5", "0.01"))
+    assert rep.ok, [f.title for f in rep.errors]
+    f, = found
+    assert f.code == "PLEM217" and "f2_joint" in f.title
+    assert "-1 x joint5 + -0.04" in f.why, f.why
+    model = rep.description.model
+    assert model.mimic_source("f2_joint") == ("joint5", -1.0, pytest.approx(-0.04))
+    assert model.mimic_source("f1_joint") == ("joint5", 2.0, 0.1)
+    assert model.mimic_source("joint5") is None

@@ -31,7 +31,8 @@ from plem_runtime.description.package_path import Package, PackagePath
 from plem_runtime.plugins import BUILTIN_HARDWARE, DEPRECATED_ALIASES, HARDWARE_GROUP, installed
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
 from plem_runtime.description.srdf import Srdf, SrdfError, group_chain, parse_srdf
-from plem_runtime.description.urdf_model import RobotModel, UrdfError, parse_urdf
+from plem_runtime.description.urdf_model import (
+    ACTUATED_TYPES, MIMIC_MAX_MULTIPLIER, MIMIC_MAX_OFFSET, RobotModel, UrdfError, parse_urdf)
 from plem_runtime.description.xacro_expand import (
     XacroError, expand, line_of, package_relative, root_arg_default)
 
@@ -233,6 +234,7 @@ class _Checker:
                          f"{files.display(rc_file)}\"/> and call its macro with "
                          "prefix=\"$(arg prefix)\"", file=shown)
         self._ros2_control(model, shown)
+        self._mimics(model, shown)
         self._dof(model, shown)
         if prefix_probe:
             self._prefix(model, shown)
@@ -364,6 +366,76 @@ class _Checker:
                          "Each joint declares command and state interfaces",
                          f"No <{missing}_interface> for '{name}'",
                          f"Add <{missing}_interface name=\"position\"/>", file=shown, at=name)
+
+    def _mimics(self, model: RobotModel, shown: str) -> None:
+        """PLEM215-PLEM217: a mimic joint's numbers and what it mimics. robot_state_publisher
+        computes ``multiplier * position + offset`` for its frame on /tf: 1e308 made it
+        infinite (a math domain error for every joint's tf), and a mimic of a missing joint,
+        of a mimic cycle or of a fixed joint had its frame vanish without a word."""
+        cycles: set[frozenset] = set()
+        for j in model.joints.values():
+            if j.mimic is None or j.type not in ACTUATED_TYPES:
+                continue  # <mimic> on a fixed joint: URDF parsers ignore it
+            for what, value, bound in (("multiplier", j.mimic_multiplier, MIMIC_MAX_MULTIPLIER),
+                                       ("offset", j.mimic_offset, MIMIC_MAX_OFFSET)):
+                if abs(value) > bound:
+                    self.add("PLEM215", f"Mimic joint '{j.name}' has {what} {value:g}",
+                             f"A mimic {what} from -{bound:g} to {bound:g} (a linkage or a "
+                             "gear coupling is within a few units)",
+                             f"{what} {value:g} (its position is {j.mimic_multiplier:g} x "
+                             f"{j.mimic} + {j.mimic_offset:g}): absurd for a linkage, and "
+                             "infinite once it passes 1.8e308",
+                             f"Fix the {what} of <mimic joint=\"{j.mimic}\"> in joint "
+                             f"'{j.name}'", file=shown, at=j.name)
+            target = model.joints.get(j.mimic)
+            if target is None:
+                self.add("PLEM216", f"Mimic joint '{j.name}' mimics '{j.mimic}', which is not "
+                                    "a joint", "<mimic joint=...> names a joint of the URDF",
+                         f"No joint '{j.mimic}': the frame of '{j.child}' would never be on "
+                         "/tf", "Fix the name (with its ${prefix})", file=shown, at=j.name)
+                continue
+            if target.type not in ACTUATED_TYPES:
+                self.add("PLEM216", f"Mimic joint '{j.name}' mimics '{j.mimic}', which does "
+                                    "not move", "A mimic joint follows a revolute, prismatic "
+                                                "or continuous joint",
+                         f"'{j.mimic}' is {target.type}: no joint state moves it, so the "
+                         f"frame of '{j.child}' would never be on /tf",
+                         f"Mimic the joint that moves, or make '{j.name}' fixed", file=shown,
+                         at=j.name)
+                continue
+            if target.mimic is None:
+                continue
+            chain = model.mimic_chain(j.name)
+            last = chain[-1]
+            names = [x.name for x in chain]
+            if last.mimic is not None and last.name in names[:-1]:  # a cycle
+                start = names.index(last.name)
+                members = frozenset(names[start:])
+                if members in cycles:
+                    continue
+                cycles.add(members)
+                loop = " -> ".join(names[start:])
+                self.add("PLEM216", f"Mimic joint '{last.name}' is in a mimic cycle",
+                         "Each mimic joint follows, in the end, a joint that moves",
+                         f"The mimics go round: {loop}"
+                         + (f" ('{j.name}' leads into it)" if start else "")
+                         + "; none of their frames would be on /tf",
+                         "Make one of them mimic the joint that moves", file=shown,
+                         at=last.name)
+                continue
+            resolved = model.mimic_source(j.name)
+            if resolved is None:
+                continue  # its chain ends at a missing or fixed joint: that one's finding
+            source, multiplier, offset = resolved
+            self.add("PLEM217", f"Mimic joint '{j.name}' mimics '{j.mimic}', itself a mimic "
+                                "joint",
+                     "A mimic joint mimics the joint that moves (ROS2's robot_state_publisher "
+                     "resolves a mimic of a mimic only in some name orders)",
+                     f"Resolved as MoveIt does: {' -> '.join(names)}, so '{j.name}' = "
+                     f"{multiplier:g} x {source} + {offset:g}",
+                     f"Nothing is needed here; for ROS2 tools, write <mimic joint=\"{source}\" "
+                     f"multiplier=\"{multiplier:g}\" offset=\"{offset:g}\"/>", file=shown,
+                     at=j.name)
 
     def _dof(self, model: RobotModel, shown: str) -> None:
         if model.dof in SUPPORTED_DOFS:

@@ -22,6 +22,11 @@ from plem_runtime.description.xmlparse import XmlSyntaxError, parse
 
 ACTUATED_TYPES = frozenset({"revolute", "prismatic", "continuous"})
 KNOWN_TYPES = ACTUATED_TYPES | {"fixed", "floating", "planar"}
+#: The largest |multiplier| and |offset| (rad or m) of a mimic joint the validator accepts
+#: (PLEM215). A gripper's linkage or a gear coupling is within a few units; 1e308 passed,
+#: and made every position past 1.8 rad infinite.
+MIMIC_MAX_MULTIPLIER = 100.0
+MIMIC_MAX_OFFSET = 100.0
 
 Vec3 = tuple[float, float, float]
 
@@ -132,6 +137,38 @@ class RobotModel(msgspec.Struct, frozen=True, kw_only=True):
             link = joint.parent
         out.reverse()
         return out
+
+    def mimic_chain(self, name: str) -> list[Joint]:
+        """Joint ``name``, then the joint it mimics, and so on: up to the first joint that
+        is no mimic joint, a name that is no joint (the list ends before it), or a joint
+        met twice (a mimic cycle: the list ends with it again). Bounded by the joints."""
+        out: list[Joint] = []
+        seen: set[str] = set()
+        joint = self.joints.get(name)
+        while joint is not None:
+            out.append(joint)
+            if joint.name in seen or joint.mimic is None:
+                break
+            seen.add(joint.name)
+            joint = self.joints.get(joint.mimic)
+        return out
+
+    def mimic_source(self, name: str) -> tuple[str, float, float] | None:
+        """For a mimic joint: the moving joint it follows in the end, and the multiplier and
+        offset that give its position from that joint's (a mimic of a mimic composed, as
+        MoveIt resolves it). None for a joint that mimics nothing, or whose chain ends at no
+        joint, at a joint that does not move, or in a cycle (the validator's PLEM216)."""
+        chain = self.mimic_chain(name)
+        if len(chain) < 2 or chain[0].mimic is None:
+            return None
+        source = chain[-1]
+        if source.mimic is not None or source.type not in ACTUATED_TYPES:
+            return None  # a cycle (or a name that is no joint), or a joint that never moves
+        multiplier, offset = 1.0, 0.0
+        for joint in chain[:-1]:
+            offset += multiplier * joint.mimic_offset
+            multiplier *= joint.mimic_multiplier
+        return source.name, multiplier, offset
 
     def ros2_control_joint(self, name: str) -> Ros2ControlJoint | None:
         for block in self.ros2_control:

@@ -6,6 +6,13 @@ link, the way ROS2's ``robot_state_publisher`` publishes them.
   multiplier and offset) from a joint state, as one transform each (``tf``): the joint's
   origin, then its motion about (or along) its axis.
 
+A mimic of a mimic follows the joint that moves in the end, its multiplier and offset
+composed (as MoveIt resolves it; ROS2's robot_state_publisher resolves one only when the
+names sort the right way). A mimic joint whose chain ends at no joint, at a fixed joint or in
+a cycle is left out (the validator's PLEM216). A joint whose position is not finite (a NaN
+in a joint state, a multiplier that overflows) is left out of that message alone, with the
+reason in :attr:`RobotStateModel.left_out`: the other joints' transforms are still sent.
+
 Frames are the URDF's link names as they are (a ``prefix`` the xacro applied is part of
 them), so the tree is the URDF's: ``world`` or ``base_link`` at its root, as the file says.
 Pure Python (no numpy): a few quaternion products per joint, far from the 1 kHz loop.
@@ -68,6 +75,8 @@ class RobotStateModel:
         self.model = model
         self.static: list[m.Transform] = []
         self.moving: list[_Moving] = []
+        #: joint -> why it was left out of the last :meth:`transforms` (not finite)
+        self.left_out: dict[str, str] = {}
         for joint in model.joints.values():
             origin = rpy_quaternion(*joint.rpy)
             if joint.type == "fixed":
@@ -76,13 +85,18 @@ class RobotStateModel:
                 continue
             if joint.type not in ("revolute", "continuous", "prismatic"):
                 continue  # floating and planar: not driven by a joint state
+            source, multiplier, offset = joint.name, 1.0, 0.0
+            if joint.mimic is not None:
+                resolved = model.mimic_source(joint.name)
+                if resolved is None:
+                    continue  # follows no joint that moves: never on tf (PLEM216)
+                source, multiplier, offset = resolved
             norm = math.sqrt(sum(a * a for a in joint.axis)) or 1.0
             self.moving.append(_Moving(
                 name=joint.name, parent=joint.parent, child=joint.child, xyz=tuple(joint.xyz),
                 origin=origin, axis=tuple(a / norm for a in joint.axis),
-                prismatic=joint.type == "prismatic", source=joint.mimic or joint.name,
-                multiplier=joint.mimic_multiplier if joint.mimic else 1.0,
-                offset=joint.mimic_offset if joint.mimic else 0.0))
+                prismatic=joint.type == "prismatic", source=source, multiplier=multiplier,
+                offset=offset))
 
     @property
     def moving_joints(self) -> list[str]:
@@ -90,13 +104,20 @@ class RobotStateModel:
 
     def transforms(self, positions: dict[str, float]) -> list[m.Transform]:
         """The moving joints' transforms at ``positions`` (joint name -> rad or m); a joint
-        missing from them is left out (as robot_state_publisher does)."""
+        missing from them is left out (as robot_state_publisher does), and so is one whose
+        position is not finite (the reason in :attr:`left_out`)."""
         out = []
+        self.left_out = {}
         for j in self.moving:
             q = positions.get(j.source)
             if q is None:
                 continue
-            q = j.multiplier * q + j.offset
+            raw, q = q, j.multiplier * q + j.offset
+            if not math.isfinite(q):
+                self.left_out[j.name] = (
+                    f"its position {j.multiplier:g} x {j.source} + {j.offset:g} is not finite"
+                    if j.source != j.name else f"its position {raw!r} is not finite")
+                continue
             if j.prismatic:
                 shift = rotate(j.origin, tuple(a * q for a in j.axis))
                 out.append(m.Transform(parent=j.parent, child=j.child,
