@@ -127,13 +127,30 @@ class DescriptionError(PlemError):
         super().__init__(title, **kw)
         self.findings = list(findings)
 
+    #: Errors printed at most (a package of 10,000 joints has 20,001): the rest counted,
+    #: and ``plem validate-description`` named to see them.
+    max_shown = 20
+
     def render(self) -> str:
         # a finding's severity is an Enum of plem_runtime.description.findings, which
         # imports this module: compared by name, so the core imports no part
         errors = [f for f in self.findings if f.severity.name == "ERROR"]
         if not errors:
             return super().render()
-        return "\n".join(f.render() for f in errors)
+        first: dict = {}
+        for i, f in enumerate(errors):  # the first of each code is always shown
+            first.setdefault(f.code, i)
+        shown = set(list(first.values())[:self.max_shown])
+        for i in range(len(errors)):
+            if len(shown) >= self.max_shown:
+                break
+            shown.add(i)
+        out = [f.render() for i, f in enumerate(errors) if i in shown]
+        if len(errors) > self.max_shown:
+            more = len(errors) - self.max_shown
+            out.append(f"... and {more} more error{'s' * (more != 1)} not shown: `plem "
+                       "validate-description <package> --max-findings 0` prints them all")
+        return "\n".join(out)
 
 
 class ConfigError(PlemError):

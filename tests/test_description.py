@@ -297,3 +297,31 @@ def test_continuous_joint_position_range_is_ignored_with_a_warning(make_pkg):
     lim = rep.description.limits["joint5"]
     assert lim.min_position is None and lim.max_position is None
     assert not inspect(str(make_continuous(make_pkg(name="two")))).findings
+
+
+def test_the_locator_index_finds_what_the_scan_found(tmp_path):
+    """The file:line of a finding comes from an index of the sources (issue 28, item 9: a
+    scan per finding made 10,000 joints take 40 s); it answers as the scan did."""
+    from plem_runtime.description.loader import _Locator
+
+    src = tmp_path / "robot.urdf.xacro"
+    src.write_text('<robot name="r">\n'
+                   '  <joint name="${prefix}j1" type="revolute"/> <link name="a"/>\n'
+                   '  <joint name="j2" type="fixed"><x>j3</x></joint>\n'
+                   '  <link name="${prefix}j1"/>\n'
+                   '  <plugin>hardware/Hw</plugin> "odd\n'
+                   '  <param name="a}b">x</param>\n</robot>\n')
+
+    class Files:
+        def display(self, path):
+            return path.name
+
+    locate = _Locator(Files(), [src])
+    scan = _Locator(Files(), [src])
+    scan._SPECIAL = frozenset(map(chr, range(32, 127)))  # every name by the scan
+    for needle in ("j1", "j2", "j3", "a", "r", "revolute", "hardware/Hw", "a}b", "x",
+                   "odd", "nothing", "prefix", "${prefix}j1", ""):
+        assert locate(needle, "default") == scan(needle, "default"), needle
+    assert locate("j1", None) == ("robot.urdf.xacro", 2)
+    assert locate("j3", None) == ("robot.urdf.xacro", 3)
+    assert locate("nothing", "default") == ("default", None)

@@ -164,3 +164,71 @@ def test_unreadable_file(make_pkg):
     assert proc.returncode == 1
     for rel in ("config/joint_limits.yaml", "srdf/testbot.srdf", "PLEM_COMPAT_VERSION"):
         assert f"WHERE: {rel}" in proc.stdout, proc.stdout
+
+
+# a package of thousands of joints (issue 28, item 9) --------------------------------------
+def many_joints(make_pkg, n):
+    """A rendered package with ``n`` more actuated joints, declared nowhere else: 2n + 1
+    errors (ros2_control, joint_limits and the DOF)."""
+    pkg = make_pkg()
+    urdf = pkg / "urdf" / "testbot.urdf.xacro"
+    parent, extra = "tcp", []
+    for i in range(n):
+        extra.append(f'<link name="${{prefix}}x{i}"/><joint name="${{prefix}}xj{i}" '
+                     f'type="revolute"><parent link="${{prefix}}{parent}"/>'
+                     f'<child link="${{prefix}}x{i}"/><axis xyz="0 0 1"/>'
+                     '<limit lower="-1" upper="1" velocity="1" effort="1"/></joint>')
+        parent = f"x{i}"
+    text = urdf.read_text()
+    urdf.write_text(text.replace("  <xacro:include", "\n".join(extra) + "\n  <xacro:include", 1))
+    return pkg
+
+
+def test_thousands_of_findings_are_capped_and_counted(make_pkg):
+    """10,000 joints printed 20,001 findings (7.8 MB), every joint in the summary line."""
+    pkg = many_joints(make_pkg, 2000)
+    proc = run_plem("validate-description", str(pkg), timeout=120)
+    assert proc.returncode == 1
+    no_traceback(proc)
+    out = proc.stdout
+    assert len(out) < 40_000, len(out)
+    assert out.count("\nERROR: ") + out.startswith("ERROR: ") == 50
+    # the one DOF error is not hidden behind thousands of the others
+    assert "CODE: PLEM211" in out and "CODE: PLEM302" in out and "CODE: PLEM208" in out
+    assert "... and 3951 more findings not shown (1999 PLEM302, 1952 PLEM208): " \
+           "--max-findings 0 prints them all, --json lists them" in out
+    summary = out.strip().splitlines()[-1]
+    assert summary.startswith("testbot_description: 4001 errors, 0 warnings (2006 DOF: ")
+    assert "xj3 and 1996 more; SRDF)" in summary and len(summary) < 200
+    every = run_plem("validate-description", str(pkg), "--max-findings", "0", timeout=120)
+    assert every.stdout.count("CODE: PLEM") == 4001
+    doc = json.loads(run_plem("validate-description", str(pkg), "--json", timeout=120).stdout)
+    assert len(doc["findings"]) == 4001 and len(doc["model"]["joints"]) == 2006
+    bad = run_plem("validate-description", str(pkg), "--max-findings", "-1")
+    assert bad.returncode == 2 and "WHAT:" in bad.stderr
+
+
+def test_a_launch_of_thousands_of_errors_prints_twenty(make_pkg, tmp_path):
+    import subprocess
+    import sys
+
+    from conftest import clean_env
+
+    pkg = many_joints(make_pkg, 2000)
+    proc = subprocess.run([sys.executable, "-m", "plem_runtime.cli.launch_command",
+                           f"description_package:={pkg}", "--print"], capture_output=True,
+                          text=True, timeout=120,
+                          env=clean_env(PLEM_LAUNCH_ROOT=str(tmp_path / "root")))
+    assert proc.returncode == 1
+    no_traceback(proc)
+    assert proc.stderr.count("CODE: PLEM") == 20 and len(proc.stderr) < 20_000
+    assert "CODE: PLEM211" in proc.stderr
+    assert "... and 3981 more errors not shown: `plem validate-description <package> " \
+           "--max-findings 0` prints them all" in proc.stderr
+
+
+def test_a_finding_lists_ten_names_at_most():
+    from plem_runtime.description.findings import listed
+
+    assert listed(["a", "b"]) == "a, b"
+    assert listed(range(12)) == "0, 1, 2, 3, 4, 5, 6, 7, 8, 9 and 2 more"

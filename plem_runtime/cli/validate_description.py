@@ -7,6 +7,11 @@
 It runs every check of the spec's Validation Rules and Cross-File Consistency sections and
 reports every finding (codes: ``--list-codes``). Exit code 0: clean (warnings allowed unless
 ``--strict``); 1: errors found; 2: bad usage.
+
+The text report prints the first :data:`MAX_SHOWN` findings and says how many more there
+are, by code (a URDF of 10,000 joints printed 20,001 findings, 7.8 MB); ``--max-findings 0``
+prints every one, and ``--json`` always holds them all. Lists in a finding's text and in the
+summary line stop at ten names (plem_runtime.description.findings.listed).
 """
 
 from __future__ import annotations
@@ -16,7 +21,10 @@ import msgspec
 
 from plem_runtime.description.loader import Report, inspect
 from plem_runtime.errors import ExitCode
-from plem_runtime.description.findings import CODES
+from plem_runtime.description.findings import CODES, first_of_each, listed
+
+#: Findings the text report prints by default (--max-findings; 0 is all of them).
+MAX_SHOWN = 50
 from plem_runtime.launch.arguments import MOCK_SWITCHES, parse_bool
 from plem_runtime.launch.rosargs import parse_ros_args
 
@@ -36,20 +44,35 @@ def add_parser(sub) -> None:
     p.add_argument("--srdf-file", help="SRDF override (same as srdf_file:=)")
     p.add_argument("--json", action="store_true", help="print the findings as JSON")
     p.add_argument("--strict", action="store_true", help="treat warnings as errors")
+    p.add_argument("--max-findings", type=int, default=MAX_SHOWN, metavar="N",
+                   help=f"print at most N findings (default {MAX_SHOWN}; 0: all; --json "
+                        "always has all)")
     p.add_argument("--list-codes", action="store_true", help="print every finding code")
     p.set_defaults(run=run, accepts_ros_args=True)
 
 
-def render_human(report: Report) -> str:
+def render_human(report: Report, max_shown: int = MAX_SHOWN) -> str:
     out = []
     d = report.description
-    for f in report.findings:
+    findings = report.findings
+    shown = first_of_each(findings, max_shown)
+    for f in shown:
         out.append(f.render())
+    kept = {id(f) for f in shown}
+    hidden = [f for f in findings if id(f) not in kept]
+    if hidden:
+        by_code: dict[str, int] = {}
+        for f in hidden:
+            by_code[f.code] = by_code.get(f.code, 0) + 1
+        counts = listed([f"{n} {code}" for code, n in
+                         sorted(by_code.items(), key=lambda item: -item[1])])
+        out.append(f"... and {len(hidden)} more finding{'s' * (len(hidden) != 1)} not shown "
+                   f"({counts}): --max-findings 0 prints them all, --json lists them")
     n_err, n_warn = len(report.errors), len(report.warnings)
     summary = f"{report.package}: {n_err} error{'s' * (n_err != 1)}, " \
               f"{n_warn} warning{'s' * (n_warn != 1)}"
     if d is not None:
-        summary += f" ({d.model.dof} DOF: {', '.join(d.model.actuated)}"
+        summary += f" ({d.model.dof} DOF: {listed(d.model.actuated)}"
         summary += "; SRDF" if d.srdf is not None else "; no SRDF"
         summary += ")"
     out.append(summary)
@@ -76,6 +99,10 @@ def render_json(report: Report) -> str:
 def run(args) -> int:
     from plem_runtime.errors import UsageError
 
+    if args.max_findings < 0:
+        raise UsageError(f"--max-findings {args.max_findings} is below 0",
+                         what="--max-findings N: print at most N findings, 0 for all",
+                         why=f"Got {args.max_findings}", how="For example --max-findings 0")
     if args.list_codes:
         for code, (severity, meaning) in CODES.items():
             print(f"{code}  {severity.value:<7}  {meaning}")
@@ -92,7 +119,7 @@ def run(args) -> int:
                      urdf_file=args.urdf_file or overrides.get("urdf_file"),
                      srdf_file=args.srdf_file or overrides.get("srdf_file"),
                      mock_hardware=mock)
-    print(render_json(report) if args.json else render_human(report))
+    print(render_json(report) if args.json else render_human(report, args.max_findings))
     if mock and not args.json and report.description is not None:
         for block in report.description.model.ros2_control:
             print(f"use_mock_hardware:=true: ros2_control '{block.name}' ({block.plugin}) "

@@ -26,7 +26,7 @@ import msgspec
 import yaml
 
 from plem_runtime import key_chunks
-from plem_runtime.description.findings import Finding, finding
+from plem_runtime.description.findings import Finding, finding, listed
 from plem_runtime.description.urdf_model import RobotModel
 from plem_runtime.description.yamlio import LineMap, YamlLoadError, load_file, loads
 from plem_runtime.errors import ConfigError
@@ -109,7 +109,7 @@ def parse_controllers(data: Any, lines: LineMap, file: str
     if "controller_manager" not in data:
         add("PLEM401", "controllers.yaml has no controller_manager: section",
             "controller_manager: ros__parameters: update_rate: <Hz>",
-            f"Top-level keys: {', '.join(map(str, data))}",
+            f"Top-level keys: {listed(map(str, data))}",
             "Add the controller_manager section")
         return None, findings
     rate = cm.get("update_rate", DEFAULT_UPDATE_RATE)
@@ -303,7 +303,7 @@ def check_against_model(config: ControllersConfig, model: RobotModel, lines: Lin
                     "PLEM402", f"Controller '{ctrl.name}' names joint '{joint}', which is not "
                                "in the URDF",
                     what="All controller joints exist in the URDF",
-                    why=f"URDF actuated joints: {', '.join(model.actuated)}",
+                    why=f"URDF actuated joints: {listed(model.actuated)}",
                     how="Fix the joint name in controllers.yaml", file=file,
                     line=lines.line(ctrl.name, "ros__parameters", "joints")))
                 continue

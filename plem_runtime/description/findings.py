@@ -132,5 +132,37 @@ def finding(code: str, title: str, *, what: str, why: str, how: str,
     )
 
 
+#: Names a finding's text lists at most (the rest counted): a URDF of 10,000 joints put
+#: every one of them into each of 10,000 findings (7.8 MB of output).
+LISTED = 10
+
+
+def listed(names, limit: int = LISTED) -> str:
+    """``a, b, c`` for a message, at most ``limit`` names, then ``and N more``."""
+    names = [str(n) for n in names]
+    if len(names) <= limit:
+        return ", ".join(names)
+    return f"{', '.join(names[:limit])} and {len(names) - limit} more"
+
+
+def first_of_each(findings: list, limit: int) -> list:
+    """At most ``limit`` of ``findings`` (all when ``limit`` is 0 or less), in their order:
+    the first of each code always among them (the one DOF error of a 10,000-joint URDF is
+    not hidden behind 10,000 of another code), the rest filled in from the start."""
+    if limit <= 0 or len(findings) <= limit:
+        return list(findings)
+    keep: set[int] = set()
+    codes: set = set()
+    for i, f in enumerate(findings):
+        if f.code not in codes:
+            codes.add(f.code)
+            keep.add(i)
+    for i in range(len(findings)):
+        if len(keep) >= limit:
+            break
+        keep.add(i)
+    return [f for i, f in enumerate(findings) if i in keep]
+
+
 def has_errors(findings) -> bool:
     return any(f.severity is Severity.ERROR for f in findings)

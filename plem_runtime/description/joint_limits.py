@@ -32,7 +32,7 @@ from typing import Any
 
 import msgspec
 
-from plem_runtime.description.findings import Finding, finding
+from plem_runtime.description.findings import Finding, finding, listed
 from plem_runtime.description.urdf_model import RobotModel
 from plem_runtime.description.yamlio import LineMap, YamlLoadError, load_file
 
@@ -136,7 +136,7 @@ def load_joint_limits(path: Path, model: RobotModel, *, display: str | None = No
         if name not in entries:
             add("PLEM302", f"joint_limits.yaml has no entry for joint '{name}'",
                 "An entry under joint_limits: for every actuated URDF joint",
-                f"Entries found: {', '.join(map(str, entries)) or 'none'}",
+                f"Entries found: {listed(map(str, entries)) or 'none'}",
                 f"Add joint_limits:\n        {name}:\n          min_position: ...\n"
                 "          max_position: ...\n          max_velocity: ...\n"
                 "          max_acceleration: ...\n          max_jerk: ...", "joint_limits")
@@ -170,7 +170,7 @@ def _entries(data: Any, add) -> dict | None:
             how = "Put the per-joint entries under a top-level `joint_limits:` key"
         add("PLEM301", "config/joint_limits.yaml has no joint_limits: key",
             "A YAML mapping with a top-level joint_limits: key (spec, joint_limits.yaml)",
-            f"Top-level keys: {', '.join(map(str, data)) or 'none'}", how)
+            f"Top-level keys: {listed(map(str, data)) or 'none'}", how)
         return None
     entries = data["joint_limits"]
     if not isinstance(entries, dict):

@@ -22,7 +22,7 @@ from plem_runtime import key_chunks
 from plem_runtime.description.controllers_config import ControllersConfig, load_controllers
 from plem_runtime.description.discovery import PackageFiles, discover, walk
 from plem_runtime.errors import DescriptionError, PackageNotFoundError
-from plem_runtime.description.findings import Finding, Severity, finding, has_errors
+from plem_runtime.description.findings import Finding, Severity, finding, has_errors, listed
 from plem_runtime.description.joint_limits import (
     JointLimits, load_joint_limits, missing_file_advice)
 from plem_runtime.description.kinematics_config import KinematicsConfig, load_kinematics
@@ -143,8 +143,16 @@ class _Locator:
     """Where a name is written in the xacro sources that went into the expanded URDF.
 
     Expanded URDF has no useful line numbers, so a finding about joint ``joint3`` searches the
-    sources for ``"joint3"`` (or ``}joint3"`` after a ``${prefix}``). Names built from other
-    expressions are not found, and the finding then names only the file."""
+    sources for ``"joint3"`` (or ``}joint3"`` after a ``${prefix}``, or ``>joint3<``). Names
+    built from other expressions are not found, and the finding then names only the file.
+
+    The sources are indexed once (every text between two quotes, between a ``}`` and a
+    quote, and between ``>`` and ``<``: the first place of each), so a lookup costs the
+    same for the ten-thousandth joint as for the first: scanning every line for each
+    finding took 40 of the 47 s of a package with 10,000 joints. A name with one of those
+    characters in it is looked up by the scan, as before."""
+
+    _SPECIAL = frozenset('"}<>')
 
     def __init__(self, files: PackageFiles, sources: list[Path], show=None) -> None:
         self.files = files
@@ -152,16 +160,47 @@ class _Locator:
         self.sources = [p for p in dict.fromkeys(sources) if p.name.endswith(".xacro")
                         or p.name.endswith(".urdf")]
         self._text: dict[Path, list[str]] = {}
+        self._index: dict[str, tuple[Path, int]] | None = None
+
+    def _lines(self, path: Path) -> list[str]:
+        if path not in self._text:
+            try:
+                self._text[path] = path.read_text(errors="replace").splitlines()
+            except OSError:
+                self._text[path] = []
+        return self._text[path]
+
+    def _build_index(self) -> dict[str, tuple[Path, int]]:
+        index: dict[str, tuple[Path, int]] = {}
+        for path in self.sources:
+            for number, line in enumerate(self._lines(path), 1):
+                at = (path, number)
+                quotes = [i for i, c in enumerate(line) if c == '"']
+                for a, b in zip(quotes, quotes[1:]):  # "needle"
+                    index.setdefault(line[a + 1:b], at)
+                for b in quotes:  # }needle"
+                    brace = line.rfind("}", 0, b)
+                    if brace >= 0 and '"' not in line[brace + 1:b]:
+                        index.setdefault(line[brace + 1:b], at)
+                start = line.find(">")
+                while start >= 0:  # >needle<
+                    end = line.find("<", start + 1)
+                    if end < 0:
+                        break
+                    if ">" not in line[start + 1:end]:
+                        index.setdefault(line[start + 1:end], at)
+                    start = line.find(">", start + 1)
+        return index
 
     def __call__(self, needle: str, default: str | None) -> tuple[str | None, int | None]:
+        if not self._SPECIAL.intersection(needle):
+            if self._index is None:
+                self._index = self._build_index()
+            hit = self._index.get(needle)
+            return (self.show(hit[0]), hit[1]) if hit else (default, None)
         patterns = (f'"{needle}"', f'}}{needle}"', f">{needle}<")
         for path in self.sources:
-            if path not in self._text:
-                try:
-                    self._text[path] = path.read_text(errors="replace").splitlines()
-                except OSError:
-                    self._text[path] = []
-            for number, line in enumerate(self._text[path], 1):
+            for number, line in enumerate(self._lines(path), 1):
                 if any(p in line for p in patterns):
                     return self.show(path), number
         return default, None
@@ -348,7 +387,7 @@ class _Checker:
             if name not in declared:
                 self.add("PLEM208", f"Actuated joint '{name}' is not declared in <ros2_control>",
                          "All actuated joints are declared in the ros2_control block",
-                         f"Declared: {', '.join(declared) or 'none'}",
+                         f"Declared: {listed(declared) or 'none'}",
                          f"Add <joint name=\"${{prefix}}{name}\"> with its command and state "
                          "interfaces to the ros2_control xacro", file=shown, at=name)
         for name, joint in declared.items():
@@ -356,7 +395,7 @@ class _Checker:
                 self.add("PLEM209", f"<ros2_control> declares joint '{name}', which is not a "
                                     "URDF joint",
                          "ros2_control joints are URDF joints",
-                         f"URDF actuated joints: {', '.join(model.actuated)}",
+                         f"URDF actuated joints: {listed(model.actuated)}",
                          "Fix the joint name, or remove it from the ros2_control xacro",
                          file=shown, at=name)
             elif not joint.command_interfaces or not joint.state_interfaces:
@@ -449,7 +488,7 @@ class _Checker:
             how = "Check that no arm joint is modelled as fixed or as a mimic joint"
         self.add("PLEM211", f"The robot has {model.dof} DOF; the RT driver supports {supported}",
                  f"DOF = {supported} (actuated revolute, prismatic or continuous joints)",
-                 f"Actuated joints ({model.dof}): {', '.join(model.actuated) or 'none'}",
+                 f"Actuated joints ({model.dof}): {listed(model.actuated) or 'none'}",
                  how, file=shown)
 
     def _prefix(self, model: RobotModel, shown: str) -> None:
@@ -568,7 +607,7 @@ class _Checker:
                 self.add("PLEM602", f"kinematics.yaml configures group '{group}', which is not "
                                     "an SRDF group",
                          "All kinematic groups match SRDF groups",
-                         f"SRDF groups: {', '.join(sorted(groups)) or 'none'}",
+                         f"SRDF groups: {listed(sorted(groups)) or 'none'}",
                          "Rename the group to match the SRDF", file=shown,
                          line=lines.line(group))
         return config
@@ -614,7 +653,7 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
                 add("PLEM502", f"SRDF {where} chain names link '{missing[0]}', which is not in "
                                "the URDF",
                     "Chain base_link and tip_link are URDF links",
-                    f"URDF links: {', '.join(links)}", "Fix the link name", shown, line(g))
+                    f"URDF links: {listed(links)}", "Fix the link name", shown, line(g))
             elif model.chain(base, tip) is None:
                 add("PLEM502", f"SRDF {where} chain {base} -> {tip} is not a chain",
                     "tip_link is a descendant of base_link",
@@ -624,18 +663,18 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
             if j not in joints:
                 add("PLEM502", f"SRDF {where} names joint '{j}', which is not in the URDF",
                     "Group joints are URDF joints",
-                    f"URDF actuated joints: {', '.join(model.actuated)}",
+                    f"URDF actuated joints: {listed(model.actuated)}",
                     "Fix the joint name", shown, line(g))
         for lk in g.links:
             if lk not in links:
                 add("PLEM502", f"SRDF {where} names link '{lk}', which is not in the URDF",
-                    "Group links are URDF links", f"URDF links: {', '.join(links)}",
+                    "Group links are URDF links", f"URDF links: {listed(links)}",
                     "Fix the link name", shown, line(g))
         for sub in g.subgroups:
             if sub not in groups:
                 add("PLEM502", f"SRDF {where} names subgroup '{sub}', which is not defined",
                     "Subgroups are groups defined in the SRDF",
-                    f"SRDF groups: {', '.join(groups)}", "Define the group or fix the name",
+                    f"SRDF groups: {listed(groups)}", "Define the group or fix the name",
                     shown, line(g))
     for g in srdf.groups:
         if g.chains:
@@ -654,13 +693,13 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
         where = f"group_state '{s.name}'"
         if s.group not in groups:
             add("PLEM503", f"SRDF {where} is for group '{s.group}', which is not defined",
-                "group_state group= names an SRDF group", f"SRDF groups: {', '.join(groups)}",
+                "group_state group= names an SRDF group", f"SRDF groups: {listed(groups)}",
                 "Fix the group name", shown, line(s))
         for j, value in s.values.items():
             if j not in joints:
                 add("PLEM503", f"SRDF {where} sets joint '{j}', which is not in the URDF",
                     "group_state joints are URDF joints",
-                    f"URDF actuated joints: {', '.join(model.actuated)}",
+                    f"URDF actuated joints: {listed(model.actuated)}",
                     "Fix the joint name", shown, line(s))
                 continue
             lim = limits.get(j)
@@ -678,7 +717,7 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
                 add("PLEM504", f"SRDF disable_collisions names link '{lk}', which is not in "
                                "the URDF",
                     "disable_collisions link1/link2 are URDF links",
-                    f"URDF links: {', '.join(links)}", "Fix or remove the entry", shown,
+                    f"URDF links: {listed(links)}", "Fix or remove the entry", shown,
                     line(p))
     for v in srdf.virtual_joints:
         if v.child_link not in links:
@@ -689,14 +728,14 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
         if e.parent_link not in links:
             add("PLEM502", f"SRDF end_effector '{e.name}' parent_link '{e.parent_link}' is not "
                            "in the URDF", "end_effector parent_link is a URDF link",
-                f"URDF links: {', '.join(links)}", "Fix the link name", shown)
+                f"URDF links: {listed(links)}", "Fix the link name", shown)
         for grp in (e.group, e.parent_group):
             if grp and grp not in groups:
                 add("PLEM502", f"SRDF end_effector '{e.name}' names group '{grp}', which is "
                                "not defined", "end_effector groups are SRDF groups",
-                    f"SRDF groups: {', '.join(groups)}", "Fix the group name", shown)
+                    f"SRDF groups: {listed(groups)}", "Fix the group name", shown)
     for j in srdf.passive_joints:
         if j not in joints:
             add("PLEM502", f"SRDF passive_joint '{j}' is not in the URDF",
-                "passive_joint names a URDF joint", f"URDF joints: {', '.join(joints)}",
+                "passive_joint names a URDF joint", f"URDF joints: {listed(joints)}",
                 "Fix or remove it", shown)
