@@ -634,3 +634,183 @@ def test_a_sensor_array_is_numeric_at_the_edge():
                                                              "data": b"\x00" * 8}})
         with pytest.raises(msgspec.ValidationError):
             m.decode(raw, m.SensorSample, m.MSGPACK)
+
+
+# --- issue 28, items 3, 5, 8, 9: names as key chunks, kinematic loops, mimic joints, ---------
+# --- thousands of findings -------------------------------------------------------------------
+NAME_CHARS = "aZ09_" * 4 + "*$/?#-. é\x00\t:@{}~"
+
+
+def random_name(rng: random.Random) -> str:
+    if rng.random() < 0.1:
+        return rng.choice(["*", "**", "a/**", "$*", "", "x" * 101, "a" * 100])
+    return "".join(rng.choice(NAME_CHARS) for _ in range(rng.randint(0, 12)))
+
+
+def test_names_that_are_no_key_chunks_are_refused_everywhere(tmp_path):
+    """Item 3: robot, package and controller names: accepted exactly when they are one key
+    chunk ([A-Za-z0-9_], 1-100), else a user error naming why, from every entry point."""
+    import re
+    import subprocess
+    import sys
+
+    import yaml
+
+    from conftest import clean_env
+    from plem_runtime import key_chunks
+    from plem_runtime.description.controllers_config import parse_controllers
+    from plem_runtime.description.yamlio import loads
+    from plem_runtime.errors import IpcError, PlemError
+    from plem_runtime.launch.arguments import LaunchArgs, parse
+    from plem_runtime.rt.shm import segment_name
+
+    rng = random.Random(SEED + 28)
+    counts = {"good": 0, "bad": 0}
+    for _ in range(400):
+        name = random_name(rng)
+        good = bool(re.fullmatch(r"[A-Za-z0-9_]{1,100}", name))
+        counts["good" if good else "bad"] += 1
+        assert (key_chunks.problem(name) is None) == good, name
+        if good:
+            assert segment_name(name) == f"plem_{name}"
+        else:
+            with pytest.raises(IpcError):
+                segment_name(name)
+        try:
+            args = parse([f"robot_name:={name}"], LaunchArgs(components=()))
+            assert good or name == "", name  # robot_name:= (empty) keeps the default
+            assert args.robot_name == (name or None)
+        except PlemError as exc:
+            assert not good and exc.why and exc.how, name
+        doc = yaml.safe_dump({"controller_manager": {"ros__parameters": {"update_rate": 100}},
+                              name: {"ros__parameters": {
+                                  "type": "joint_trajectory_controller/JointTrajectoryController",
+                                  "joints": ["j1"]}}})
+        _, found = parse_controllers(*loads(doc), "config/controllers.yaml")
+        assert any(f.code == "PLEM406" for f in found) == (not good), (name, found)
+    print(f"\nname fuzz: {counts}")
+    assert counts["bad"] > 100 and counts["good"] > 20
+    for case in range(3):  # through plem-launch, as users run it
+        name = rng.choice(["*", "a$b", "a/b", "x y", "**"]) + \
+            random_name(rng)[:3].replace("\x00", "")  # argv holds no NUL
+        proc = subprocess.run([sys.executable, "-m", "plem_runtime.cli.launch_command",
+                               f"robot_name:={name}", "--print"], capture_output=True,
+                              text=True, timeout=60,
+                              env=clean_env(PLEM_LAUNCH_ROOT=str(tmp_path / "root")))
+        assert proc.returncode == 2 and "WHY:" in proc.stderr, (name, proc.stderr)
+        assert "Traceback" not in proc.stderr and "Internal error" not in proc.stderr
+
+
+MULTIPLIERS = ["1", "-2", "0", "1e308", "-1e308", "100", "1e3", "0.5", "nan", "x"]
+
+
+def random_graph_urdf(rng: random.Random) -> str:
+    """A tree of links and joints, then wired at random: loops, second parents,
+    self-parents, missing links, and mimics of anything (a missing joint, a mimic, a fixed
+    joint, a cycle), with odd multipliers and offsets."""
+    links = [f"l{i}" for i in range(rng.randint(2, 9))]
+    wiring = [(rng.randrange(i), i) for i in range(1, len(links))]
+    wired = [(links[p], links[c]) for p, c in wiring]
+    for _ in range(rng.choice([0, 0, 0, 1, 2])):  # a loop, a second parent, a self-parent
+        wired.append((rng.choice(links), rng.choice(links + ["nowhere"])))
+    names = [f"j{i}" for i in range(len(wired))]
+    out = ['<robot name="g">'] + [f'<link name="{lk}"/>' for lk in links]
+    for name, (parent, child) in zip(names, wired):
+        jtype = rng.choice(["revolute", "prismatic", "continuous", "fixed", "revolute"])
+        mimic = ""
+        if rng.random() < 0.4:
+            mimic = (f'<mimic joint="{rng.choice(names + ["ghost"])}" '
+                     f'multiplier="{rng.choice(MULTIPLIERS)}" '
+                     f'offset="{rng.choice(MULTIPLIERS[:8])}"/>')
+        out.append(f'<joint name="{name}" type="{jtype}"><parent link="{parent}"/>'
+                   f'<child link="{child}"/><axis xyz="0 0 1"/>{mimic}'
+                   '<limit lower="-1" upper="1" velocity="1" effort="1"/></joint>')
+    return "\n".join(out + ["</robot>"])
+
+
+def test_random_joint_graphs_never_hang_or_crash_a_part(tmp_path):
+    """Items 5 and 8: every walk of a URDF's graph ends (a loop hung the validator, growing
+    50 MB/s), mimic joints are findings, and robot_state_publisher's transforms never raise
+    (a 1e308 multiplier raised a math domain error for the whole message)."""
+    from plem_runtime.description import loader
+    from plem_runtime.description.srdf import group_chain, parse_srdf
+    from plem_runtime.description.urdf_model import UrdfError, parse_urdf
+    from plem_runtime.motion.collision import TreeFK
+    from plem_runtime.motion.robot_state import RobotStateModel
+
+    class Files:
+        def display(self, path):
+            return str(path)
+
+    rng = random.Random(SEED + 29)
+    counts = {"cases": 0, "refused": 0, "models": 0, "mimic findings": 0, "left out": 0}
+    odd = [0.0, 1.0, -3.0, 1e308, -1e308, float("nan"), float("inf"), 2.5]
+
+    def walk(text: str) -> None:
+        try:
+            model, _ = parse_urdf(text, file="robot.urdf")
+        except UrdfError as exc:
+            assert exc.findings and all(f.code.startswith("PLEM") for f in exc.findings)
+            counts["refused"] += 1
+            return
+        counts["models"] += 1
+        for a in model.links:
+            for b in model.links:
+                model.chain(a, b)
+        findings: list = []
+        checker = loader._Checker(None, None, Files(), findings)
+        checker._mimics(model, "robot.urdf")
+        counts["mimic findings"] += len(findings)
+        for name in model.joints:
+            model.mimic_source(name)
+        links = sorted(model.links)
+        srdf, _ = parse_srdf(f'<robot name="g"><group name="arm"><chain base_link="{links[0]}" '
+                             f'tip_link="{links[-1]}"/></group><group name="js">'
+                             + "".join(f'<joint name="{j}"/>' for j in model.joints)
+                             + "</group></robot>")
+        loader._check_srdf(srdf, model, {}, "robot.srdf", None, lambda *a, **k: None)
+        group_chain(srdf, model, "js")
+        TreeFK(model)
+        rs = RobotStateModel(model)
+        for _ in range(5):
+            positions = {j: rng.choice(odd) for j in model.joints}
+            for t in rs.transforms(positions):
+                assert all(math.isfinite(v) for v in (*t.translation, *t.rotation)), t
+            counts["left out"] += len(rs.left_out)
+
+    failures = []
+    for case in range(300):
+        text = random_graph_urdf(rng)
+        try:
+            with_deadline(5.0, walk, text)
+        except Exception as exc:  # a traceback or a hang
+            failures.append((case, f"{type(exc).__name__}: {exc}", text))
+        counts["cases"] += 1
+    print(f"\ngraph fuzz: {counts}")
+    assert not failures, failures[:2]
+    assert counts["refused"] > 30 and counts["models"] > 30 and counts["mimic findings"] > 10
+
+
+def test_thousands_of_findings_print_capped_and_counted():
+    """Item 9: the text report shows at most --max-findings, the first of each code among
+    them, and says how many it left out."""
+    from plem_runtime.cli.validate_description import render_human
+    from plem_runtime.description.findings import finding
+    from plem_runtime.description.loader import Report
+
+    rng = random.Random(SEED + 30)
+    codes = ["PLEM208", "PLEM302", "PLEM211", "PLEM104", "PLEM405"]
+    for _ in range(60):
+        n = rng.choice([0, 1, 5, 49, 50, 51, 300, 2000])
+        limit = rng.choice([0, 1, 3, 50, 100])
+        found = [finding(rng.choice(codes), f"t{i}", what="w", why="y", how="h")
+                 for i in range(n)]
+        text = render_human(Report(package="p", findings=found), limit)
+        shown = text.count("  CODE: ")
+        assert shown == (n if limit == 0 else min(n, max(limit, len({f.code for f in found})))), \
+            (n, limit, shown)
+        if shown < n:
+            assert f"... and {n - shown} more finding" in text
+        else:
+            assert "not shown" not in text
+        assert {c for c in codes if f"CODE: {c}" in text} == {f.code for f in found}
