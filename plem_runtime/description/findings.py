@@ -23,6 +23,7 @@ PLEM108    error     PLEM_COMPAT_VERSION is not compatible with this runtime
 PLEM109    error     config/joint_limits.yaml missing
 PLEM110    error     an override path (urdf_file:=, srdf_file:=) does not exist
 PLEM111    warning   a config file with a near-miss name (config/joint_limits.yml, ...)
+PLEM112    error     the package name (the default robot_name) is not a key chunk [A-Za-z0-9_]
 PLEM201    error     xacro failed to expand the URDF or SRDF
 PLEM202    error     the xacro needs an argument (not independently executable)
 PLEM203    error     the expanded URDF is not valid XML or not a <robot>
@@ -37,6 +38,9 @@ PLEM211    error     DOF outside the supported set (6, 7)
 PLEM212    error     a joint type the runtime does not support (planar, floating)
 PLEM213    warning   a ros2_control joint declares no command or no state interface
 PLEM214    error     a joint is declared in more than one <ros2_control> block
+PLEM215    error     a mimic joint's multiplier or offset is beyond 100 (absurd: inf follows)
+PLEM216    error     a mimic joint mimics no joint, a joint that does not move, or a cycle
+PLEM217    warning   a mimic joint mimics a mimic joint (resolved to the joint that moves)
 PLEM220    error     a collision mesh is not a regular file, is larger than 64 MiB, or cannot be read
 PLEM301    error     joint_limits.yaml is not valid YAML, is empty, or is not a mapping
 PLEM302    error     joint_limits.yaml has no entry for an actuated joint
@@ -55,6 +59,7 @@ PLEM402    error     a controller names a joint that is not in the URDF
 PLEM403    error     a controller uses an interface the ros2_control block does not offer
 PLEM404    warning   a controller type this runtime does not run
 PLEM405    warning   a controller parameter this runtime does not implement (ignored)
+PLEM406    error     a controller name is not a key chunk [A-Za-z0-9_]
 PLEM501    error     SRDF is not valid XML, or not a <robot>
 PLEM502    error     an SRDF group references a link, joint, chain or subgroup that does not exist
 PLEM503    error     a group_state is out of the joint limits or names an unknown joint/group
@@ -126,6 +131,38 @@ def finding(code: str, title: str, *, what: str, why: str, how: str,
         code=code, severity=severity or CODES[code][0], title=title, what=what, why=why,
         how=how, file=str(file) if file is not None else None, line=line,
     )
+
+
+#: Names a finding's text lists at most (the rest counted): a URDF of 10,000 joints put
+#: every one of them into each of 10,000 findings (7.8 MB of output).
+LISTED = 10
+
+
+def listed(names, limit: int = LISTED) -> str:
+    """``a, b, c`` for a message, at most ``limit`` names, then ``and N more``."""
+    names = [str(n) for n in names]
+    if len(names) <= limit:
+        return ", ".join(names)
+    return f"{', '.join(names[:limit])} and {len(names) - limit} more"
+
+
+def first_of_each(findings: list, limit: int) -> list:
+    """At most ``limit`` of ``findings`` (all when ``limit`` is 0 or less), in their order:
+    the first of each code always among them (the one DOF error of a 10,000-joint URDF is
+    not hidden behind 10,000 of another code), the rest filled in from the start."""
+    if limit <= 0 or len(findings) <= limit:
+        return list(findings)
+    keep: set[int] = set()
+    codes: set = set()
+    for i, f in enumerate(findings):
+        if f.code not in codes:
+            codes.add(f.code)
+            keep.add(i)
+    for i in range(len(findings)):
+        if len(keep) >= limit:
+            break
+        keep.add(i)
+    return [f for i, f in enumerate(findings) if i in keep]
 
 
 def has_errors(findings) -> bool:

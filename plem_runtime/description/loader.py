@@ -18,10 +18,11 @@ from pathlib import Path
 
 import msgspec
 
+from plem_runtime import key_chunks
 from plem_runtime.description.controllers_config import ControllersConfig, load_controllers
 from plem_runtime.description.discovery import PackageFiles, discover, walk
 from plem_runtime.errors import DescriptionError, PackageNotFoundError
-from plem_runtime.description.findings import Finding, Severity, finding, has_errors
+from plem_runtime.description.findings import Finding, Severity, finding, has_errors, listed
 from plem_runtime.description.joint_limits import (
     JointLimits, load_joint_limits, missing_file_advice)
 from plem_runtime.description.kinematics_config import KinematicsConfig, load_kinematics
@@ -31,7 +32,8 @@ from plem_runtime.description.package_path import Package, PackagePath, resolve_
 from plem_runtime.plugins import BUILTIN_HARDWARE, DEPRECATED_ALIASES, HARDWARE_GROUP, installed
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
 from plem_runtime.description.srdf import Srdf, SrdfError, group_chain, parse_srdf
-from plem_runtime.description.urdf_model import RobotModel, UrdfError, parse_urdf
+from plem_runtime.description.urdf_model import (
+    ACTUATED_TYPES, MIMIC_MAX_MULTIPLIER, MIMIC_MAX_OFFSET, RobotModel, UrdfError, parse_urdf)
 from plem_runtime.description.xacro_expand import (
     XacroError, expand, line_of, package_relative, root_arg_default)
 
@@ -101,6 +103,7 @@ def inspect(ref: str, *, urdf_file: str | None = None, srdf_file: str | None = N
         return report
     report.package = pkg.name
     report.path = pkg.path
+    _check_package_name(pkg, report.findings)
     files, found = discover(pkg, urdf_file=urdf_file, srdf_file=srdf_file)
     report.findings += found
     checker = _Checker(pp, pkg, files, report.findings, mock_hardware=mock_hardware)
@@ -142,8 +145,16 @@ class _Locator:
     """Where a name is written in the xacro sources that went into the expanded URDF.
 
     Expanded URDF has no useful line numbers, so a finding about joint ``joint3`` searches the
-    sources for ``"joint3"`` (or ``}joint3"`` after a ``${prefix}``). Names built from other
-    expressions are not found, and the finding then names only the file."""
+    sources for ``"joint3"`` (or ``}joint3"`` after a ``${prefix}``, or ``>joint3<``). Names
+    built from other expressions are not found, and the finding then names only the file.
+
+    The sources are indexed once (every text between two quotes, between a ``}`` and a
+    quote, and between ``>`` and ``<``: the first place of each), so a lookup costs the
+    same for the ten-thousandth joint as for the first: scanning every line for each
+    finding took 40 of the 47 s of a package with 10,000 joints. A name with one of those
+    characters in it is looked up by the scan, as before."""
+
+    _SPECIAL = frozenset('"}<>')
 
     def __init__(self, files: PackageFiles, sources: list[Path], show=None) -> None:
         self.files = files
@@ -151,16 +162,47 @@ class _Locator:
         self.sources = [p for p in dict.fromkeys(sources) if p.name.endswith(".xacro")
                         or p.name.endswith(".urdf")]
         self._text: dict[Path, list[str]] = {}
+        self._index: dict[str, tuple[Path, int]] | None = None
+
+    def _lines(self, path: Path) -> list[str]:
+        if path not in self._text:
+            try:
+                self._text[path] = path.read_text(errors="replace").splitlines()
+            except OSError:
+                self._text[path] = []
+        return self._text[path]
+
+    def _build_index(self) -> dict[str, tuple[Path, int]]:
+        index: dict[str, tuple[Path, int]] = {}
+        for path in self.sources:
+            for number, line in enumerate(self._lines(path), 1):
+                at = (path, number)
+                quotes = [i for i, c in enumerate(line) if c == '"']
+                for a, b in zip(quotes, quotes[1:]):  # "needle"
+                    index.setdefault(line[a + 1:b], at)
+                for b in quotes:  # }needle"
+                    brace = line.rfind("}", 0, b)
+                    if brace >= 0 and '"' not in line[brace + 1:b]:
+                        index.setdefault(line[brace + 1:b], at)
+                start = line.find(">")
+                while start >= 0:  # >needle<
+                    end = line.find("<", start + 1)
+                    if end < 0:
+                        break
+                    if ">" not in line[start + 1:end]:
+                        index.setdefault(line[start + 1:end], at)
+                    start = line.find(">", start + 1)
+        return index
 
     def __call__(self, needle: str, default: str | None) -> tuple[str | None, int | None]:
+        if not self._SPECIAL.intersection(needle):
+            if self._index is None:
+                self._index = self._build_index()
+            hit = self._index.get(needle)
+            return (self.show(hit[0]), hit[1]) if hit else (default, None)
         patterns = (f'"{needle}"', f'}}{needle}"', f">{needle}<")
         for path in self.sources:
-            if path not in self._text:
-                try:
-                    self._text[path] = path.read_text(errors="replace").splitlines()
-                except OSError:
-                    self._text[path] = []
-            for number, line in enumerate(self._text[path], 1):
+            for number, line in enumerate(self._lines(path), 1):
                 if any(p in line for p in patterns):
                     return self.show(path), number
         return default, None
@@ -233,6 +275,7 @@ class _Checker:
                          f"{files.display(rc_file)}\"/> and call its macro with "
                          "prefix=\"$(arg prefix)\"", file=shown)
         self._ros2_control(model, shown)
+        self._mimics(model, shown)
         self._dof(model, shown)
         if prefix_probe:
             self._prefix(model, shown)
@@ -346,7 +389,7 @@ class _Checker:
             if name not in declared:
                 self.add("PLEM208", f"Actuated joint '{name}' is not declared in <ros2_control>",
                          "All actuated joints are declared in the ros2_control block",
-                         f"Declared: {', '.join(declared) or 'none'}",
+                         f"Declared: {listed(declared) or 'none'}",
                          f"Add <joint name=\"${{prefix}}{name}\"> with its command and state "
                          "interfaces to the ros2_control xacro", file=shown, at=name)
         for name, joint in declared.items():
@@ -354,7 +397,7 @@ class _Checker:
                 self.add("PLEM209", f"<ros2_control> declares joint '{name}', which is not a "
                                     "URDF joint",
                          "ros2_control joints are URDF joints",
-                         f"URDF actuated joints: {', '.join(model.actuated)}",
+                         f"URDF actuated joints: {listed(model.actuated)}",
                          "Fix the joint name, or remove it from the ros2_control xacro",
                          file=shown, at=name)
             elif not joint.command_interfaces or not joint.state_interfaces:
@@ -364,6 +407,76 @@ class _Checker:
                          "Each joint declares command and state interfaces",
                          f"No <{missing}_interface> for '{name}'",
                          f"Add <{missing}_interface name=\"position\"/>", file=shown, at=name)
+
+    def _mimics(self, model: RobotModel, shown: str) -> None:
+        """PLEM215-PLEM217: a mimic joint's numbers and what it mimics. robot_state_publisher
+        computes ``multiplier * position + offset`` for its frame on /tf: 1e308 made it
+        infinite (a math domain error for every joint's tf), and a mimic of a missing joint,
+        of a mimic cycle or of a fixed joint had its frame vanish without a word."""
+        cycles: set[frozenset] = set()
+        for j in model.joints.values():
+            if j.mimic is None or j.type not in ACTUATED_TYPES:
+                continue  # <mimic> on a fixed joint: URDF parsers ignore it
+            for what, value, bound in (("multiplier", j.mimic_multiplier, MIMIC_MAX_MULTIPLIER),
+                                       ("offset", j.mimic_offset, MIMIC_MAX_OFFSET)):
+                if abs(value) > bound:
+                    self.add("PLEM215", f"Mimic joint '{j.name}' has {what} {value:g}",
+                             f"A mimic {what} from -{bound:g} to {bound:g} (a linkage or a "
+                             "gear coupling is within a few units)",
+                             f"{what} {value:g} (its position is {j.mimic_multiplier:g} x "
+                             f"{j.mimic} + {j.mimic_offset:g}): absurd for a linkage, and "
+                             "infinite once it passes 1.8e308",
+                             f"Fix the {what} of <mimic joint=\"{j.mimic}\"> in joint "
+                             f"'{j.name}'", file=shown, at=j.name)
+            target = model.joints.get(j.mimic)
+            if target is None:
+                self.add("PLEM216", f"Mimic joint '{j.name}' mimics '{j.mimic}', which is not "
+                                    "a joint", "<mimic joint=...> names a joint of the URDF",
+                         f"No joint '{j.mimic}': the frame of '{j.child}' would never be on "
+                         "/tf", "Fix the name (with its ${prefix})", file=shown, at=j.name)
+                continue
+            if target.type not in ACTUATED_TYPES:
+                self.add("PLEM216", f"Mimic joint '{j.name}' mimics '{j.mimic}', which does "
+                                    "not move", "A mimic joint follows a revolute, prismatic "
+                                                "or continuous joint",
+                         f"'{j.mimic}' is {target.type}: no joint state moves it, so the "
+                         f"frame of '{j.child}' would never be on /tf",
+                         f"Mimic the joint that moves, or make '{j.name}' fixed", file=shown,
+                         at=j.name)
+                continue
+            if target.mimic is None:
+                continue
+            chain = model.mimic_chain(j.name)
+            last = chain[-1]
+            names = [x.name for x in chain]
+            if last.mimic is not None and last.name in names[:-1]:  # a cycle
+                start = names.index(last.name)
+                members = frozenset(names[start:])
+                if members in cycles:
+                    continue
+                cycles.add(members)
+                loop = " -> ".join(names[start:])
+                self.add("PLEM216", f"Mimic joint '{last.name}' is in a mimic cycle",
+                         "Each mimic joint follows, in the end, a joint that moves",
+                         f"The mimics go round: {loop}"
+                         + (f" ('{j.name}' leads into it)" if start else "")
+                         + "; none of their frames would be on /tf",
+                         "Make one of them mimic the joint that moves", file=shown,
+                         at=last.name)
+                continue
+            resolved = model.mimic_source(j.name)
+            if resolved is None:
+                continue  # its chain ends at a missing or fixed joint: that one's finding
+            source, multiplier, offset = resolved
+            self.add("PLEM217", f"Mimic joint '{j.name}' mimics '{j.mimic}', itself a mimic "
+                                "joint",
+                     "A mimic joint mimics the joint that moves (ROS2's robot_state_publisher "
+                     "resolves a mimic of a mimic only in some name orders)",
+                     f"Resolved as MoveIt does: {' -> '.join(names)}, so '{j.name}' = "
+                     f"{multiplier:g} x {source} + {offset:g}",
+                     f"Nothing is needed here; for ROS2 tools, write <mimic joint=\"{source}\" "
+                     f"multiplier=\"{multiplier:g}\" offset=\"{offset:g}\"/>", file=shown,
+                     at=j.name)
 
     def _dof(self, model: RobotModel, shown: str) -> None:
         if model.dof in SUPPORTED_DOFS:
@@ -377,7 +490,7 @@ class _Checker:
             how = "Check that no arm joint is modelled as fixed or as a mimic joint"
         self.add("PLEM211", f"The robot has {model.dof} DOF; the RT driver supports {supported}",
                  f"DOF = {supported} (actuated revolute, prismatic or continuous joints)",
-                 f"Actuated joints ({model.dof}): {', '.join(model.actuated) or 'none'}",
+                 f"Actuated joints ({model.dof}): {listed(model.actuated) or 'none'}",
                  how, file=shown)
 
     def _prefix(self, model: RobotModel, shown: str) -> None:
@@ -532,10 +645,27 @@ class _Checker:
                 self.add("PLEM602", f"kinematics.yaml configures group '{group}', which is not "
                                     "an SRDF group",
                          "All kinematic groups match SRDF groups",
-                         f"SRDF groups: {', '.join(sorted(groups)) or 'none'}",
+                         f"SRDF groups: {listed(sorted(groups)) or 'none'}",
                          "Rename the group to match the SRDF", file=shown,
                          line=lines.line(group))
         return config
+
+
+def _check_package_name(pkg: Package, findings: list[Finding]) -> None:
+    """PLEM112: the default robot name is the package name without ``_description``, and it
+    is the ``{robot}`` of every key (plem_runtime.key_chunks): a package named
+    ``**_description`` came up as a robot that took every robot's commands."""
+    why = key_chunks.problem(pkg.name)
+    if why is None:
+        return
+    fixed = key_chunks.suggest(pkg.name.removesuffix("_description"))
+    findings.append(finding(
+        "PLEM112", f"Package name {pkg.name!r:.120} is not a valid name",
+        what=f"A package name of {key_chunks.ALLOWED} (ROS2's rule, REP 144): without "
+             "_description it is the default robot_name, one chunk of every Zenoh key",
+        why=why,
+        how=f"Rename the package in package.xml (<name>{fixed or 'my_robot'}_description"
+            "</name>) and in its $(find ...) uses", file="package.xml"))
 
 
 def _without_line(f: Finding) -> Finding:
@@ -561,7 +691,7 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
                 add("PLEM502", f"SRDF {where} chain names link '{missing[0]}', which is not in "
                                "the URDF",
                     "Chain base_link and tip_link are URDF links",
-                    f"URDF links: {', '.join(links)}", "Fix the link name", shown, line(g))
+                    f"URDF links: {listed(links)}", "Fix the link name", shown, line(g))
             elif model.chain(base, tip) is None:
                 add("PLEM502", f"SRDF {where} chain {base} -> {tip} is not a chain",
                     "tip_link is a descendant of base_link",
@@ -571,18 +701,18 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
             if j not in joints:
                 add("PLEM502", f"SRDF {where} names joint '{j}', which is not in the URDF",
                     "Group joints are URDF joints",
-                    f"URDF actuated joints: {', '.join(model.actuated)}",
+                    f"URDF actuated joints: {listed(model.actuated)}",
                     "Fix the joint name", shown, line(g))
         for lk in g.links:
             if lk not in links:
                 add("PLEM502", f"SRDF {where} names link '{lk}', which is not in the URDF",
-                    "Group links are URDF links", f"URDF links: {', '.join(links)}",
+                    "Group links are URDF links", f"URDF links: {listed(links)}",
                     "Fix the link name", shown, line(g))
         for sub in g.subgroups:
             if sub not in groups:
                 add("PLEM502", f"SRDF {where} names subgroup '{sub}', which is not defined",
                     "Subgroups are groups defined in the SRDF",
-                    f"SRDF groups: {', '.join(groups)}", "Define the group or fix the name",
+                    f"SRDF groups: {listed(groups)}", "Define the group or fix the name",
                     shown, line(g))
     for g in srdf.groups:
         if g.chains:
@@ -601,13 +731,13 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
         where = f"group_state '{s.name}'"
         if s.group not in groups:
             add("PLEM503", f"SRDF {where} is for group '{s.group}', which is not defined",
-                "group_state group= names an SRDF group", f"SRDF groups: {', '.join(groups)}",
+                "group_state group= names an SRDF group", f"SRDF groups: {listed(groups)}",
                 "Fix the group name", shown, line(s))
         for j, value in s.values.items():
             if j not in joints:
                 add("PLEM503", f"SRDF {where} sets joint '{j}', which is not in the URDF",
                     "group_state joints are URDF joints",
-                    f"URDF actuated joints: {', '.join(model.actuated)}",
+                    f"URDF actuated joints: {listed(model.actuated)}",
                     "Fix the joint name", shown, line(s))
                 continue
             lim = limits.get(j)
@@ -625,7 +755,7 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
                 add("PLEM504", f"SRDF disable_collisions names link '{lk}', which is not in "
                                "the URDF",
                     "disable_collisions link1/link2 are URDF links",
-                    f"URDF links: {', '.join(links)}", "Fix or remove the entry", shown,
+                    f"URDF links: {listed(links)}", "Fix or remove the entry", shown,
                     line(p))
     for v in srdf.virtual_joints:
         if v.child_link not in links:
@@ -636,14 +766,14 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
         if e.parent_link not in links:
             add("PLEM502", f"SRDF end_effector '{e.name}' parent_link '{e.parent_link}' is not "
                            "in the URDF", "end_effector parent_link is a URDF link",
-                f"URDF links: {', '.join(links)}", "Fix the link name", shown)
+                f"URDF links: {listed(links)}", "Fix the link name", shown)
         for grp in (e.group, e.parent_group):
             if grp and grp not in groups:
                 add("PLEM502", f"SRDF end_effector '{e.name}' names group '{grp}', which is "
                                "not defined", "end_effector groups are SRDF groups",
-                    f"SRDF groups: {', '.join(groups)}", "Fix the group name", shown)
+                    f"SRDF groups: {listed(groups)}", "Fix the group name", shown)
     for j in srdf.passive_joints:
         if j not in joints:
             add("PLEM502", f"SRDF passive_joint '{j}' is not in the URDF",
-                "passive_joint names a URDF joint", f"URDF joints: {', '.join(joints)}",
+                "passive_joint names a URDF joint", f"URDF joints: {listed(joints)}",
                 "Fix or remove it", shown)

@@ -22,6 +22,11 @@ from plem_runtime.description.xmlparse import XmlSyntaxError, parse
 
 ACTUATED_TYPES = frozenset({"revolute", "prismatic", "continuous"})
 KNOWN_TYPES = ACTUATED_TYPES | {"fixed", "floating", "planar"}
+#: The largest |multiplier| and |offset| (rad or m) of a mimic joint the validator accepts
+#: (PLEM215). A gripper's linkage or a gear coupling is within a few units; 1e308 passed,
+#: and made every position past 1.8 rad infinite.
+MIMIC_MAX_MULTIPLIER = 100.0
+MIMIC_MAX_OFFSET = 100.0
 
 Vec3 = tuple[float, float, float]
 
@@ -114,18 +119,56 @@ class RobotModel(msgspec.Struct, frozen=True, kw_only=True):
         return [self.joints[n] for n in self.actuated]
 
     def chain(self, base: str, tip: str) -> list[Joint] | None:
-        """The joints from link ``base`` down to link ``tip``, or None if tip is not below."""
+        """The joints from link ``base`` down to link ``tip``, or None if tip is not below.
+
+        Bounded: a link met twice (a kinematic loop, which :func:`parse_urdf` refuses, in a
+        model built some other way) ends the walk with None, as a tip that is not below
+        (an SRDF chain over a loop hung the validator, growing 50 MB/s)."""
         by_child = {j.child: j for j in self.joints.values()}
         out: list[Joint] = []
+        seen: set[str] = set()
         link = tip
         while link != base:
             joint = by_child.get(link)
-            if joint is None:
+            if joint is None or link in seen:
                 return None
+            seen.add(link)
             out.append(joint)
             link = joint.parent
         out.reverse()
         return out
+
+    def mimic_chain(self, name: str) -> list[Joint]:
+        """Joint ``name``, then the joint it mimics, and so on: up to the first joint that
+        is no mimic joint, a name that is no joint (the list ends before it), or a joint
+        met twice (a mimic cycle: the list ends with it again). Bounded by the joints."""
+        out: list[Joint] = []
+        seen: set[str] = set()
+        joint = self.joints.get(name)
+        while joint is not None:
+            out.append(joint)
+            if joint.name in seen or joint.mimic is None:
+                break
+            seen.add(joint.name)
+            joint = self.joints.get(joint.mimic)
+        return out
+
+    def mimic_source(self, name: str) -> tuple[str, float, float] | None:
+        """For a mimic joint: the moving joint it follows in the end, and the multiplier and
+        offset that give its position from that joint's (a mimic of a mimic composed, as
+        MoveIt resolves it). None for a joint that mimics nothing, or whose chain ends at no
+        joint, at a joint that does not move, or in a cycle (the validator's PLEM216)."""
+        chain = self.mimic_chain(name)
+        if len(chain) < 2 or chain[0].mimic is None:
+            return None
+        source = chain[-1]
+        if source.mimic is not None or source.type not in ACTUATED_TYPES:
+            return None  # a cycle (or a name that is no joint), or a joint that never moves
+        multiplier, offset = 1.0, 0.0
+        for joint in chain[:-1]:
+            offset += multiplier * joint.mimic_offset
+            multiplier *= joint.mimic_multiplier
+        return source.name, multiplier, offset
 
     def ros2_control_joint(self, name: str) -> Ros2ControlJoint | None:
         for block in self.ros2_control:
@@ -219,6 +262,23 @@ def parse_ros2_control(robot: ET.Element) -> tuple[Ros2ControlBlock, ...]:
             gpios=tuple(g.get("name", "") for g in rc.findall("gpio")),
         ))
     return tuple(blocks)
+
+
+def _loop_through(joint: Joint, joints: dict[str, Joint], child_of: dict[str, str]) -> str:
+    """", closing the loop a -> b -> a" when ``joint`` (a second parent of its child)
+    closes one: its parent link lies below its child. Bounded by the number of links."""
+    path = [joint.parent]
+    link = joint.parent
+    for _ in range(len(joints) + 1):
+        parent_joint = child_of.get(link)
+        if parent_joint is None:
+            return ""
+        link = joints[parent_joint].parent
+        path.append(link)
+        if link == joint.child:
+            loop = " -> ".join(reversed(path[:12])) + (" -> ..." if len(path) > 12 else "")
+            return f", closing the kinematic loop {loop} -> {joint.child}"
+    return ""
 
 
 def parse_urdf(text: str, *, file: str | None = None) -> tuple[RobotModel, list[Finding]]:
@@ -339,15 +399,24 @@ def parse_urdf(text: str, *, file: str | None = None) -> tuple[RobotModel, list[
                     how="Define the link or fix the joint's link name", file=file))
     children: dict[str, list[Joint]] = {}
     child_of: dict[str, str] = {}
+    closing: list[Finding] = []  # links with a second parent: not a tree
     for j in joints.values():
         if j.child in child_of:
-            findings.append(finding(
+            closing.append(finding(
                 "PLEM204", f"Link '{j.child}' has two parent joints",
-                what="A tree: every link but the root has exactly one parent joint",
+                what="A tree: every link but the root has exactly one parent joint (URDF "
+                     "describes no kinematic loops)",
                 why=f"Joints '{child_of[j.child]}' and '{j.name}' both have child "
-                    f"'{j.child}'", how="Remove one of the joints", file=file))
+                    f"'{j.child}'" + _loop_through(j, joints, child_of),
+                how="Remove one of the joints (a closed chain is modelled as a tree, with "
+                    "the closing joint left out or as a mimic joint)", file=file))
+            continue  # the first parent stays: every later walk sees one tree
         child_of[j.child] = j.name
         children.setdefault(j.parent, []).append(j)
+    if closing:
+        # no usable model: its walks (chains, ancestors, the chain order) would go round a
+        # loop, and every later check would report what the loop made of the tree
+        raise UrdfError(findings + closing)
     roots = [name for name in links if name not in child_of]
     if len(roots) != 1:
         raise UrdfError(findings + [finding(
