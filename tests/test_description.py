@@ -1,9 +1,15 @@
 """URDF, ros2_control, DOF and prefix checks, and the cross-file checks (controllers, SRDF,
 kinematics), each on a rendered package with one thing broken."""
 
+import os
+import shutil
+from pathlib import Path
+
 import pytest
 
+from conftest import run_plem
 from plem_runtime.description.loader import inspect, load
+from plem_runtime.description.package_path import PackagePath, builtin_root
 from plem_runtime.errors import DescriptionError
 
 
@@ -297,3 +303,67 @@ def test_continuous_joint_position_range_is_ignored_with_a_warning(make_pkg):
     lim = rep.description.limits["joint5"]
     assert lim.min_position is None and lim.max_position is None
     assert not inspect(str(make_continuous(make_pkg(name="two")))).findings
+
+
+# --- files a package names, bounded (issue 28, item 6) -------------------------------------
+@pytest.mark.parametrize("kind,make_file,code", [
+    ("FIFO", os.mkfifo, "PLEM004"),
+    ("character device", lambda p: p.symlink_to("/dev/zero"), "PLEM004"),
+    ("bytes, over the cap of 256 bytes", lambda p: p.write_text("1.0.0\n" + " " * 300), "PLEM107"),
+])
+def test_plem_compat_version_is_a_small_regular_file(make_pkg, kind, make_file, code):
+    """As a link to /dev/zero it took 3.7 GB; as a FIFO it hung validation and launch."""
+    pkg = make_pkg()
+    (pkg / "PLEM_COMPAT_VERSION").unlink()
+    make_file(pkg / "PLEM_COMPAT_VERSION")
+    proc = run_plem("validate-description", str(pkg), timeout=60)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1 and "Traceback" not in out, out
+    assert "PLEM_COMPAT_VERSION: it is" in out and kind in out and code in out, out
+    assert "WHERE: PLEM_COMPAT_VERSION" in out
+
+
+# --- $(find) of another package (issue 28, item 16) ----------------------------------------
+def renamed_copy(root: Path, name: str = "acme_description") -> Path:
+    """The built-in wim_description copied and renamed in package.xml only, its xacro still
+    saying $(find wim_description); its ros2_control xacro edited (a fault the copy has and
+    the built-in has not)."""
+    pkg = root / "acme"
+    shutil.copytree(builtin_root() / "wim_description", pkg)
+    xml = pkg / "package.xml"
+    xml.write_text(xml.read_text().replace("<name>wim_description</name>", f"<name>{name}</name>"))
+    rc = pkg / "urdf" / "wim.ros2_control.xacro"
+    rc.write_text(rc.read_text().replace('<joint name="${prefix}joint5">',
+                                         '<joint name="${prefix}joint_gone">'))
+    return pkg
+
+
+def test_a_renamed_package_whose_xacro_finds_the_built_in_says_so(tmp_path):
+    """It expanded the built-in wim_description's ros2_control xacro, not its own copy: the
+    copy's fault (an unknown joint) went unseen, and only a misleading PLEM105 was left."""
+    pkg = renamed_copy(tmp_path)
+    rep = inspect(str(pkg), package_path=PackagePath(environ={}))
+    found = [f for f in rep.findings if f.code == "PLEM215"]
+    assert len(found) == 1 and found[0].severity.value == "error", rep.findings
+    f = found[0]
+    assert f.title == ("$(find wim_description) resolves to the built-in package "
+                       "'wim_description', not to this package 'acme_description'")
+    assert str(builtin_root() / "wim_description") in f.why
+    assert "urdf/wim.ros2_control.xacro too" in f.why and "renamed" in f.why
+    assert (f.file, f.line) == ("urdf/wim.urdf.xacro", 179)
+    assert "$(find acme_description)" in f.how
+    assert not rep.ok
+
+
+def test_a_find_of_a_package_on_the_users_path_with_the_same_file_is_a_warning(tmp_path):
+    """ROS2 reads that package too (it is installed): said, not refused."""
+    pkg = renamed_copy(tmp_path)
+    vendor = tmp_path / "ws" / "wim_description"
+    shutil.copytree(builtin_root() / "wim_description", vendor)
+    rep = inspect(str(pkg), package_path=PackagePath(environ={"PLEM_PACKAGE_PATH":
+                                                              str(tmp_path / "ws")}))
+    found, = [f for f in rep.findings if f.code == "PLEM215"]
+    assert found.severity.value == "warning" and "PLEM_PACKAGE_PATH" in found.title
+    # and the package itself, saying its own name, has no such finding
+    rep = inspect("wim_description", package_path=PackagePath(environ={}))
+    assert "PLEM215" not in codes(rep)

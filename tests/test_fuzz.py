@@ -634,3 +634,97 @@ def test_a_sensor_array_is_numeric_at_the_edge():
                                                              "data": b"\x00" * 8}})
         with pytest.raises(msgspec.ValidationError):
             m.decode(raw, m.SensorSample, m.MSGPACK)
+
+
+# --- issue 28, items 6 and 16 (xbounds): hostile files in a xacro expansion ----------------------
+# Every class of file a package can name to hang, bloat or mislead the expansion: a FIFO, a
+# device, a folder, a file over its cap (sparse: no disk is used), a YAML alias bomb, a YAML
+# alias inside itself, an include cycle, and PLEM_COMPAT_VERSION as any of the first four.
+# Each must come back, in time, as an error finding that names the file and the cause.
+HOSTILE = ("fifo", "dev_zero", "folder", "oversize", "alias_bomb", "self_alias", "cycle",
+           "compat")
+EXPECTED = {"fifo": "is not a regular file", "dev_zero": "is not a regular file",
+            "folder": "is not a regular file", "oversize": "is too large",
+            "alias_bomb": "expands past the node limit", "self_alias": "refers to itself"}
+
+
+def plant(rng: random.Random, pkg: Path, kind: str) -> tuple[str, str]:
+    """Make ``pkg`` name a hostile file of ``kind``: (the file, as findings name it; the
+    text a finding must hold)."""
+    if kind == "compat":
+        target = pkg / "PLEM_COMPAT_VERSION"
+        target.unlink()
+        how = rng.choice(["fifo", "dev_zero", "folder", "oversize"])
+        {"fifo": lambda: os.mkfifo(target), "dev_zero": lambda: target.symlink_to("/dev/zero"),
+         "folder": target.mkdir,
+         "oversize": lambda: target.write_text("1.0.0" + " " * rng.randint(252, 5000))}[how]()
+        return "PLEM_COMPAT_VERSION", "too large" if how == "oversize" else \
+            "not a regular file"
+    host = rng.choice(["urdf/fuzzbot.urdf.xacro", "urdf/fuzzbot.ros2_control.xacro"])
+    host_path = pkg / host
+    as_yaml = kind in ("alias_bomb", "self_alias") or (
+        kind in ("fifo", "dev_zero", "oversize") and rng.random() < 0.5)
+    name = f"hostile{rng.randint(0, 999)}" + (".yaml" if as_yaml else ".xacro")
+    target = pkg / "urdf" / name
+    if kind == "cycle":
+        chain = [f"cycle{i}.xacro" for i in range(rng.randint(1, 4))]
+        for here, there in zip(chain, chain[1:] + chain[:1]):
+            (pkg / "urdf" / here).write_text(
+                '<robot xmlns:xacro="http://www.ros.org/wiki/xacro">'
+                f'<xacro:include filename="{there}"/></robot>')
+        name = chain[0]
+    elif kind == "fifo":
+        os.mkfifo(target)
+    elif kind == "dev_zero":
+        target.symlink_to("/dev/zero")
+    elif kind == "folder":
+        target.mkdir()
+    elif kind == "oversize":
+        with open(target, "wb") as f:
+            f.truncate((1 if as_yaml else 8) * 1024 * 1024 + rng.randint(1, 10 ** 6))
+    elif kind == "alias_bomb":
+        width = rng.randint(3, 9)
+        depth = math.ceil(math.log(2e5) / math.log(width)) + rng.randint(0, 2)
+        lines = [f"a0: &a0 [{', '.join(['x'] * width)}]"] + [
+            f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * width) + "]" for i in range(1, depth)]
+        target.write_text("\n".join(lines) + "\n")
+    elif kind == "self_alias":
+        target.write_text(rng.choice(["a: &a [1, *a]\n", "a: &a {b: *a}\n",
+                                      "- &a [x, [y, *a]]\n"]))
+    text = host_path.read_text()
+    use = (f'<xacro:property name="hostile" value="${{xacro.load_yaml(\'{name}\')}}"/>'
+           '<link name="h${len(hostile)}"/>' if as_yaml
+           else f'<xacro:include filename="{name}"/>')
+    at = text.rindex("</robot>")
+    host_path.write_text(text[:at] + use + "\n" + text[at:])
+    if kind == "cycle":
+        return "urdf/" + name, "cycle: " + " -> ".join(
+            ["urdf/fuzzbot.urdf.xacro"] + (["urdf/fuzzbot.ros2_control.xacro"]
+                                           if host.endswith("ros2_control.xacro") else [])
+            + [f"urdf/{c}" for c in chain + chain[:1]])
+    return "urdf/" + name, EXPECTED[kind]
+
+
+def test_hostile_files_in_a_xacro_expansion_are_named_never_hang(tmp_path):
+    rng = random.Random(SEED)
+    files = render(arm_spec("indy7_v2", robot="fuzzbot", package="fuzzbot_description"))
+    counts = {kind: 0 for kind in HOSTILE}
+    failures = []
+    for case in range(48):
+        kind = HOSTILE[case % len(HOSTILE)] if case < len(HOSTILE) else rng.choice(HOSTILE)
+        pkg = tmp_path / f"case{case}" / "fuzzbot_description"
+        write_package(pkg, files)
+        shown, expected = plant(rng, pkg, kind)
+        try:
+            report = with_deadline(20.0, inspect, str(pkg))
+        except Exception as exc:  # a traceback a user would see, or a hang
+            failures.append((case, kind, f"{type(exc).__name__}: {exc}"))
+            continue
+        named = [f for f in report.findings if f.severity.value == "error"
+                 and (f.file == shown or shown in f.title) and expected in f.title]
+        if not named:
+            failures.append((case, kind, expected, [f.title for f in report.findings]))
+        counts[kind] += 1
+        shutil.rmtree(pkg.parent)
+    print(f"\nhostile xacro files: {counts}")
+    assert not failures, failures[:5]

@@ -13,6 +13,10 @@ import re
 
 from plem_runtime import PROTOCOL_VERSION
 
+#: The most bytes a PLEM_COMPAT_VERSION file may hold: one version line, with room for a long
+#: pre-release and build metadata. A larger file (or /dev/zero behind a link) is refused unread.
+MAX_COMPAT_BYTES = 256
+
 # The regular expression published with SemVer 2.0.0.
 SEMVER_RE = re.compile(
     r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)"

@@ -21,7 +21,8 @@ from pathlib import Path
 import msgspec
 
 from plem_runtime import PROTOCOL_VERSION
-from plem_runtime.description.compat import is_compatible, parse_semver
+from plem_runtime.description.bounded_read import FileRefused, read_regular, size_text
+from plem_runtime.description.compat import MAX_COMPAT_BYTES, is_compatible, parse_semver
 from plem_runtime.description.findings import Finding, finding
 from plem_runtime.description.package_path import Package
 from plem_runtime.description.xacro_expand import XACRO_NAMESPACES
@@ -236,7 +237,20 @@ def _compat(root: Path, pkg: Package, files: PackageFiles) -> list[Finding]:
     path = root / "PLEM_COMPAT_VERSION"
     how_create = f"Create PLEM_COMPAT_VERSION holding the line {PROTOCOL_VERSION}"
     try:
-        raw = path.read_bytes()[:256]
+        raw = read_regular(path, MAX_COMPAT_BYTES)
+    except FileRefused as exc:
+        if exc.limit is not None:
+            return [finding(
+                "PLEM107", "PLEM_COMPAT_VERSION is too large to hold a version",
+                what=f"One line, MAJOR.MINOR.PATCH, e.g. 1.0.0 (at most "
+                     f"{size_text(MAX_COMPAT_BYTES)})", why=f"PLEM_COMPAT_VERSION: {exc.why}",
+                how=how_create, file="PLEM_COMPAT_VERSION")]
+        return [finding(
+            "PLEM004", "PLEM_COMPAT_VERSION is not a regular file",
+            what="A PLEM_COMPAT_VERSION file: a regular file holding one version line",
+            why=f"PLEM_COMPAT_VERSION: {exc.why}",
+            how=f"Replace it with a regular file holding the line {PROTOCOL_VERSION}",
+            file="PLEM_COMPAT_VERSION")]
     except FileNotFoundError:
         return [finding(
             "PLEM106", f"No PLEM_COMPAT_VERSION in package '{pkg.name}'",

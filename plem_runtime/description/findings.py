@@ -37,6 +37,7 @@ PLEM211    error     DOF outside the supported set (6, 7)
 PLEM212    error     a joint type the runtime does not support (planar, floating)
 PLEM213    warning   a ros2_control joint declares no command or no state interface
 PLEM214    error     a joint is declared in more than one <ros2_control> block
+PLEM215    error     $(find pkg) names another package, though this one holds the same file (renamed in package.xml?); a warning when pkg is not a built-in
 PLEM301    error     joint_limits.yaml is not valid YAML, is empty, or is not a mapping
 PLEM302    error     joint_limits.yaml has no entry for an actuated joint
 PLEM303    error     joint_limits.yaml has an entry for a joint that is not actuated

@@ -230,11 +230,58 @@ class _Checker:
                          f"Add <xacro:include filename=\"$(find {self.pkg.name})/"
                          f"{files.display(rc_file)}\"/> and call its macro with "
                          "prefix=\"$(arg prefix)\"", file=shown)
+        self._renamed(expansion)
         self._ros2_control(model, shown)
         self._dof(model, shown)
         if prefix_probe:
             self._prefix(model, shown)
         return model, expansion.xml
+
+    def _renamed(self, expansion) -> None:
+        """PLEM215: a ``$(find name)`` that resolved to another package, where this package
+        looks like the one meant: it holds the same file, or its folder is named ``name``.
+        The sign of a package renamed in package.xml whose xacro still names the old name.
+        With ROS2, such a name is not found unless that other package is installed too: an
+        error when it resolved to a built-in package (always here, never in ROS2), a warning
+        when to a package on the user's own path (ROS2 would read that one too)."""
+        own = self.pkg.path
+        for name, other in expansion.packages.items():
+            if name == self.pkg.name or other.path == own:
+                continue
+            shared = []
+            for inc in expansion.includes:
+                try:
+                    rel = inc.relative_to(other.path)
+                except ValueError:
+                    continue
+                if (own / rel).is_file():
+                    shared.append(str(rel))
+            if not shared and own.name != name:
+                continue
+            where = f"the built-in package '{name}'" if other.source == "built-in" else \
+                f"the package '{name}' found through {other.source}"
+            signs = []
+            if own.name != self.pkg.name and own.name == name:
+                signs.append(f"this package's folder is named '{name}'")
+            if shared:
+                signs.append(f"this package holds {', '.join(shared[:3])} too, and the "
+                             f"include reads the copy in {other.path} instead")
+            needle = f"$(find {name})"
+            file, line = next(((self.show(f), n) for f in [self.files.urdf, *expansion.includes]
+                               if f.is_relative_to(own) and (n := line_of(f, [needle]))),
+                              (self.show(self.files.urdf), None))
+            self.findings.append(finding(
+                "PLEM215", f"{needle} resolves to {where}, not to this package "
+                           f"'{self.pkg.name}'",
+                what=f"$(find ...) in a package's own xacro names the package itself, as its "
+                     f"package.xml does ('{self.pkg.name}')",
+                why=f"{needle} resolved to {other.path} ({other.source}); "
+                    + "; ".join(signs) + ": was the package renamed in package.xml?",
+                how=f"Write $(find {self.pkg.name}) in the xacro files of this package (or "
+                    f"give package.xml back the name '{name}'); to use {name}'s files on "
+                    "purpose, do not keep copies of them under the same paths",
+                file=file, line=line,
+                severity=None if other.source == "built-in" else Severity.WARNING))
 
     def missing_joint_limits(self, model: RobotModel | None) -> None:
         """Rewrite discovery's PLEM109 with advice that fits what the package holds."""

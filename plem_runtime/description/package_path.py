@@ -30,9 +30,13 @@ from pathlib import Path
 from typing import Iterator, Mapping
 
 from plem_runtime.errors import PackageNotFoundError
+from plem_runtime.description.bounded_read import FileRefused, read_regular
 from plem_runtime.resources import resource_dir
 
 DEFAULT_PACKAGE = "wim_description"
+
+#: A package.xml larger than this is not read (a real one is a few kB).
+MAX_PACKAGE_XML_BYTES = 1_000_000
 
 #: How deep below a PLEM_PACKAGE_PATH / ROS_PACKAGE_PATH folder packages are looked for.
 SCAN_DEPTH = 2
@@ -60,10 +64,8 @@ def builtin_root() -> Path:
 def read_package_name(package_xml: Path) -> str | None:
     """The ``<name>`` of a package.xml, or None when it cannot be read or has none."""
     try:
-        if package_xml.stat().st_size > 1_000_000:
-            return None
-        root = ET.parse(package_xml).getroot()
-    except (OSError, ET.ParseError, ValueError):
+        root = ET.fromstring(read_regular(package_xml, MAX_PACKAGE_XML_BYTES))
+    except (OSError, ET.ParseError, ValueError, FileRefused):
         return None
     name = root.findtext("name")
     return name.strip() if name and name.strip() else None

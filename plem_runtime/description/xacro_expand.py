@@ -15,21 +15,35 @@ instead. The traps measured in xacro 2.1.1, and what this module does about each
 - the module-level state is not thread-safe: one lock serialises every expansion.
 
 xacro writes its warnings to stderr; they are captured and returned, never mixed into output.
+
+Every package is an attacker's input, and xacro (2.1.1) bounds nothing: a 50 MB include never
+finished (inserting a body's nodes one by one is quadratic), an alias bomb through
+``xacro.load_yaml`` took 2.5 GB, an included FIFO blocked the open for ever. :class:`Limits`
+bounds one expansion, from hooks installed (under the lock) on what xacro opens, loads,
+evaluates and inserts (:class:`_Bounds`): regular files only, a size cap on every file read, a
+budget of bytes, elements, evaluated text and seconds for the whole expansion, and YAML aliases
+counted as they expand. Going over any of them is a :class:`XacroError` (PLEM201, or PLEM004
+for a file that is not a regular file) that names the file and the limit. What no hook can
+bound: a single ``${...}`` expression that computes for long or builds one huge value
+(``${10**10**8}``) runs until it ends, as in xacro itself.
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
+import os
 import re
 import threading
+import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
 
 from plem_runtime.errors import DescriptionError, PackageNotFoundError
-from plem_runtime.description.package_path import PackagePath, read_package_name
+from plem_runtime.description.bounded_read import FileRefused, read_regular, size_text
+from plem_runtime.description.package_path import Package, PackagePath, read_package_name
 
 _LOCK = threading.Lock()
 XACRO_NAMESPACES = ("http://www.ros.org/wiki/xacro", "http://wiki.ros.org/xacro",
@@ -38,6 +52,40 @@ _ARG_RE = re.compile(r"\$\(arg\s+([^\s)]+)\s*\)")
 
 #: The file size above which a xacro input is refused (a description is a few hundred kB).
 MAX_INPUT_BYTES = 8 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The bounds of one expansion. The defaults are far above any real description (a
+    robot arm expands to a few hundred elements from well under 1 MiB of files) and are
+    documented in the README ("Limits of a description")."""
+
+    #: Bytes of any one xacro or URDF file: the top file and every include.
+    file_bytes: int = MAX_INPUT_BYTES
+    #: Bytes of any one YAML file read through ``xacro.load_yaml``.
+    yaml_bytes: int = 1024 * 1024
+    #: Nodes of one YAML document once its aliases are expanded (an alias bomb).
+    yaml_nodes: int = 100_000
+    #: Bytes of every file read in one expansion together (an include read again and again).
+    total_bytes: int = 16 * 1024 * 1024
+    #: XML elements evaluated in one expansion (the expanded URDF's size, and memory).
+    elements: int = 50_000
+    #: Characters of evaluated text (attributes, text, expressions) in one expansion.
+    text_chars: int = 32 * 1024 * 1024
+    #: Wall-clock seconds of one expansion.
+    seconds: float = 30.0
+
+
+DEFAULT_LIMITS = Limits()
+
+
+class _OverBudget(Exception):
+    """One of the :class:`Limits` was passed: ``title``/``why``/``how`` for the error, and the
+    file being read when it happened (None: the file xacro was reading)."""
+
+    def __init__(self, title: str, why: str, how: str, file: str | None = None) -> None:
+        super().__init__(why)
+        self.title, self.why, self.how, self.file = title, why, how, file
 
 
 class XacroError(DescriptionError):
@@ -73,6 +121,8 @@ class Expansion:
     macros: dict[str, list[MacroDefinition]] = field(default_factory=dict)
     #: The macro calls whose body holds a <ros2_control> element: (name, the definition used).
     ros2_control_macros: list[tuple[str, Path]] = field(default_factory=list)
+    #: Every ``$(find name)``: the package it resolved to, by name.
+    packages: dict[str, Package] = field(default_factory=dict)
 
 
 class _Trace:
@@ -114,11 +164,275 @@ class _Trace:
         self.xacro.grab_macro, self.xacro.resolve_macro = self._grab, self._resolve
 
 
+class _Bounds:
+    """Holds one expansion to its :class:`Limits`, from inside xacro: installed around one
+    ``process_file`` under the lock, it replaces xacro's ``open`` (regular files only, each
+    under its cap), its ``xacro.load_yaml`` (the same, and aliases counted as they expand),
+    and wraps ``eval_all`` (elements), ``eval_text`` (characters) and ``replace_node`` (which
+    it makes linear: xacro's inserts a body's nodes one at a time, each a search of the
+    parent's children). Each hook checks the clock. Once a limit is passed, every later hook
+    raises again, so xacro cannot swallow it."""
+
+    def __init__(self, xacro, limits: Limits) -> None:
+        self.xacro = xacro
+        self.limits = limits
+        self.deadline = time.monotonic() + limits.seconds
+        self.bytes = self.elements = self.chars = 0
+        self.over: _OverBudget | None = None
+        self._hints: dict[int, int] = {}
+
+    # the checks ---------------------------------------------------------------------------
+    def _raise(self, over: _OverBudget):
+        self.over = over
+        raise over
+
+    def check(self) -> None:
+        if self.over is not None:
+            raise self.over
+        if time.monotonic() > self.deadline:
+            self._raise(_OverBudget(
+                "xacro took too long to expand",
+                f"The expansion ran past its time limit of {self.limits.seconds:g} s",
+                "A description expands in well under a second: look for a macro that calls "
+                "itself many times, or an include inside a macro called in a loop"))
+
+    def read(self, name: str, limit: int, what: str) -> bytes:
+        """The bytes of a file xacro reads (``what``: "xacro file", "YAML file")."""
+        self.check()
+        try:
+            data = read_regular(Path(name), limit)
+        except FileRefused as exc:
+            exc.what = what
+            raise
+        self.bytes += len(data)
+        if self.bytes > self.limits.total_bytes:
+            self._raise(_OverBudget(
+                "xacro read too much to expand",
+                f"The files read in this expansion passed {size_text(self.limits.total_bytes)} "
+                f"together (at {name})",
+                "Include each file once, outside any macro that is called many times",
+                file=name))
+        return data
+
+    # the hooks -----------------------------------------------------------------------------
+    def _open(self, name, *args, **kwargs):
+        if args[:1] not in ((), ("r",), ("rb",)) or kwargs:  # only parse()'s read is bounded
+            return open(name, *args, **kwargs)
+        return io.BytesIO(self.read(str(name), self.limits.file_bytes, "xacro file"))
+
+    def _load_yaml(self, filename):
+        x = self.xacro
+        filename = x.abs_filename_spec(filename)
+        full = os.path.join(x.root_dir, filename)
+        data = self.read(full, self.limits.yaml_bytes, "YAML file")
+        x.filestack.append(filename)
+        try:
+            return x.YamlListWrapper.wrap(self._yaml(data, full))
+        finally:
+            x.filestack.pop()
+            x.all_includes.append(filename)
+
+    def _yaml(self, data: bytes, name: str):
+        import yaml
+
+        class Loader(yaml.SafeLoader):
+            pass
+
+        for unit in self.xacro.ConstructUnits:
+            Loader.add_constructor(unit.value.tag, unit.constructor)
+        loader = Loader(data)
+        try:
+            try:
+                node = loader.get_single_node()
+            except RecursionError:
+                self._raise(_OverBudget(
+                    "A YAML file is nested too deep to load", f"{name} nests too deep",
+                    "Flatten the YAML: a configuration is a few levels deep", file=name))
+            if node is None:
+                return None
+            self._count_yaml(node, name)
+            return loader.construct_document(node)
+        finally:
+            loader.dispose()
+
+    def _count_yaml(self, root, name: str) -> None:
+        """Refuse a document whose nodes, with every alias expanded, pass the limit, or
+        whose alias refers to itself. Each distinct node is visited once."""
+        import yaml
+
+        limit = self.limits.yaml_nodes
+        sizes: dict[int, int] = {}
+        open_nodes: set[int] = set()
+        stack = [(root, False)]
+        while stack:
+            node, done = stack.pop()
+            if isinstance(node, yaml.MappingNode):
+                kids = [n for pair in node.value for n in pair]
+            elif isinstance(node, yaml.SequenceNode):
+                kids = list(node.value)
+            else:
+                kids = []
+            if done:
+                open_nodes.discard(id(node))
+                sizes[id(node)] = 1 + sum(sizes[id(k)] for k in kids)
+                if sizes[id(node)] > limit:
+                    self._raise(_OverBudget(
+                        "A YAML file expands past the node limit",
+                        f"{name}: with its aliases (*name) expanded, the document has more "
+                        f"than {limit} nodes (an alias bomb?)",
+                        "Write the values out, or use fewer nested aliases", file=name))
+                continue
+            if id(node) in sizes:
+                continue
+            open_nodes.add(id(node))
+            stack.append((node, True))
+            for kid in kids:
+                if id(kid) in open_nodes:
+                    self._raise(_OverBudget(
+                        "A YAML alias refers to itself",
+                        f"{name}: an alias (*name) is used inside the node it names, a "
+                        "structure without end", "Remove the self-reference", file=name))
+                if id(kid) not in sizes:
+                    stack.append((kid, False))
+
+    def _eval_all(self, node, macros, symbols):
+        self.elements += 1
+        if self.elements > self.limits.elements:
+            self._raise(_OverBudget(
+                "The expanded description has too many elements",
+                f"The expansion passed {self.limits.elements} XML elements",
+                "A robot description has hundreds to a few thousand elements: look for a "
+                "macro that calls itself, or a generated file that does not belong here"))
+        self.check()
+        return self._saved["eval_all"](node, macros, symbols)
+
+    def _eval_text(self, text, symbols):
+        result = self._saved["eval_text"](text, symbols)
+        if isinstance(result, str):
+            self.chars += len(result)
+            if self.chars > self.limits.text_chars:
+                self._raise(_OverBudget(
+                    "The expanded description has too much text",
+                    f"The evaluated attributes and text passed {self.limits.text_chars} "
+                    "characters", "Look for a property that builds a long string, used in a "
+                    "macro that is called many times"))
+        self.check()
+        return result
+
+    # linear tree edits ------------------------------------------------------------------
+    def _index(self, parent, node) -> int:
+        """Where ``node`` is among ``parent``'s children: near the last edit of ``parent``
+        first (xacro edits a parent's children left to right), else a search."""
+        siblings = parent.childNodes
+        hint = self._hints.get(id(parent), 0)
+        for i in range(max(hint - 2, 0), min(hint + 3, len(siblings))):
+            if siblings[i] is node:
+                return i
+        return siblings.index(node)
+
+    def _splice(self, parent, at: int, remove: int, new: list) -> None:
+        """Replace ``remove`` children of ``parent`` from ``at`` by ``new`` (already detached
+        from any other parent), keeping minidom's sibling links."""
+        from xml.dom import minidom
+
+        siblings = parent.childNodes
+        for gone in siblings[at:at + remove]:
+            gone.parentNode = gone.previousSibling = gone.nextSibling = None
+        siblings[at:at + remove] = new
+        before = siblings[at - 1] if at > 0 else None
+        for child in new:
+            child.parentNode = parent
+            child.previousSibling = before
+            if before is not None:
+                before.nextSibling = child
+            before = child
+        after = siblings[at + len(new)] if at + len(new) < len(siblings) else None
+        if before is not None:
+            before.nextSibling = after
+        if after is not None:
+            after.previousSibling = before
+        self._hints[id(parent)] = at + len(new)
+        minidom._clear_id_cache(parent)
+
+    def _detach(self, node) -> None:
+        if node.parentNode is not None:
+            self._splice(node.parentNode, self._index(node.parentNode, node), 1, [])
+
+    def _replace_node(self, node, by, content_only=False):
+        """xacro's replace_node (xmlutils), linear in the nodes moved."""
+        self.check()
+        new = []
+        for doc in ([] if by is None else by if isinstance(by, list) else [by]):
+            if content_only:
+                moved = list(doc.childNodes)
+                if doc is not node:
+                    self._splice(doc, 0, len(moved), [])
+                else:
+                    del doc.childNodes[:]
+                new.extend(moved)
+            else:
+                self._detach(doc)
+                new.append(doc)
+        parent = node.parentNode
+        self._splice(parent, self._index(parent, node), 1, new)
+
+    def _remove_previous_comments(self, node):
+        """xacro's remove_previous_comments, with the same result, on linear edits."""
+        from xml.dom import Node
+
+        empty = self.xacro._empty_text_node
+        following = node.nextSibling
+        previous = node.previousSibling
+        while previous:
+            if previous.nodeType == Node.TEXT_NODE and previous.data.isspace() and \
+                    previous.data.count("\n") <= 1:
+                previous = previous.previousSibling  # skip one empty text node
+            if previous and previous.nodeType == Node.COMMENT_NODE:
+                comment, previous = previous, previous.previousSibling
+                self._detach(comment)
+            else:
+                # xacro moves one empty text node here, to stop later calls removing comments
+                if following is not None and following is not empty:
+                    self._detach(empty)
+                    parent = following.parentNode
+                    self._splice(parent, self._index(parent, following), 0, [empty])
+                return
+
+    def __enter__(self) -> "_Bounds":
+        x = self.xacro
+        self._saved = {name: getattr(x, name) for name in (
+            "eval_all", "eval_text", "replace_node", "remove_previous_comments")}
+        namespace = x._global_symbols["xacro"]
+        self._saved_yaml = (namespace["load_yaml"], x._global_symbols.get("load_yaml"))
+        x.open = self._open
+        x.eval_all, x.eval_text, x.replace_node = \
+            self._eval_all, self._eval_text, self._replace_node
+        x.remove_previous_comments = self._remove_previous_comments
+        namespace["load_yaml"] = self._load_yaml
+
+        def deprecated_load_yaml(*args, **kwargs):
+            x.warning("Using load_yaml() directly is deprecated. Use xacro.load_yaml() instead.")
+            return self._load_yaml(*args, **kwargs)
+
+        if self._saved_yaml[1] is not None:
+            x._global_symbols["load_yaml"] = deprecated_load_yaml
+        return self
+
+    def __exit__(self, *exc) -> None:
+        x = self.xacro
+        del x.open
+        for name, saved in self._saved.items():
+            setattr(x, name, saved)
+        x._global_symbols["xacro"]["load_yaml"] = self._saved_yaml[0]
+        if self._saved_yaml[1] is not None:
+            x._global_symbols["load_yaml"] = self._saved_yaml[1]
+
+
 def _root_arg_uses(path: Path) -> tuple[set[str], dict[str, str | None]]:
     """($(arg) names used in the root element's attributes, {declared arg: its default})."""
     try:
-        root = ET.parse(path).getroot()
-    except (OSError, ET.ParseError):
+        root = ET.fromstring(read_regular(path, MAX_INPUT_BYTES))
+    except (OSError, ET.ParseError, FileRefused):
         return set(), {}
     used = {m for v in root.attrib.values() for m in _ARG_RE.findall(v)}
     declared = {
@@ -163,8 +477,9 @@ def _declared_later(name: str, stack: list, used_at: str) -> tuple[Path, int, st
             if seen > 500:
                 break
             try:
-                lines = candidate.read_text(errors="replace").splitlines()
-            except OSError:
+                lines = read_regular(candidate, MAX_INPUT_BYTES).decode(
+                    errors="replace").splitlines()
+            except (OSError, FileRefused):
                 continue
             for number, text in enumerate(lines, 1):
                 found = needle.search(text)
@@ -237,10 +552,11 @@ def _needs_arg_error(path: Path, name: str, file_rel: str, where: str | None = N
 
 
 def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object] | None = None,
-           *, display_name: str | None = None) -> Expansion:
+           *, display_name: str | None = None, limits: Limits = DEFAULT_LIMITS) -> Expansion:
     """Expand ``path`` and return the XML text.
 
     ``mappings`` are xacro arguments (``prefix`` -> ``"left_"``); values are converted to str.
+    ``limits`` bound the expansion (see :class:`Limits`).
     Raises :class:`XacroError` with a WHAT/WHY/HOW text on any failure.
     """
 
@@ -250,7 +566,10 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
     file_rel = display_name or str(path)
     path = path.absolute()
     try:
-        size = path.stat().st_size
+        read_regular(path, limits.file_bytes)
+    except FileRefused as exc:
+        exc.what = "xacro file"
+        raise _refused(exc, path, file_rel) from None
     except OSError as exc:
         raise XacroError(
             f"Cannot read {file_rel}",
@@ -258,22 +577,18 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
             how="Check that the file exists and is readable (permissions, broken symlink)",
             file=file_rel, code="PLEM004",
         ) from None
-    if size > MAX_INPUT_BYTES:
-        raise XacroError(
-            f"{file_rel} is too large to be a robot description",
-            what=f"A xacro file under {MAX_INPUT_BYTES // (1024 * 1024)} MiB",
-            why=f"The file is {size} bytes", how="Point the package at the right file",
-            file=file_rel, code="PLEM201",
-        )
     args = {str(k): str(v) for k, v in (mappings or {}).items()}
     missing_packages: list[str] = []
+    found_packages: dict[str, Package] = {}
 
     def find(pkg: str) -> str:
         try:
-            return package_path.find_path(pkg)
+            found = package_path.find(pkg)
         except PackageNotFoundError:
             missing_packages.append(pkg)
             raise
+        found_packages.setdefault(pkg, found)
+        return str(found.path)
 
     stderr = io.StringIO()
     with _LOCK:
@@ -285,9 +600,11 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
         xacro.substitution_args_context["filename"] = str(path)
         xacro.verbosity = 0
         trace = _Trace(xacro)
+        bounds = _Bounds(xacro, limits)
         try:
-            with contextlib.redirect_stderr(stderr), trace:
+            with contextlib.redirect_stderr(stderr), trace, bounds:
                 doc = xacro.process_file(str(path), mappings=args)
+                bounds.check()  # a limit passed inside a call that xacro swallowed
                 text = doc.toprettyxml(indent="  ")
             includes = [Path(p).resolve() for p in xacro.all_includes]
             where = None
@@ -297,6 +614,8 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
             where = [f for f in (xacro.filestack or []) if f]
             where += [m.history[-1][-1] for m in (xacro.macrostack or [])
                       if m.history and m.history[-1] and m.history[-1][-1]]
+            macros = [m.body.getAttribute("name") for m in (xacro.macrostack or [])]
+            files = [f for f in (xacro.filestack or []) if f]
             error = exc
         else:
             error = None
@@ -308,16 +627,97 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
             xacro.all_includes = []
     warnings = [ln for ln in stderr.getvalue().splitlines() if ln.strip()]
     if error is None:
-        return Expansion(text, includes, warnings, trace.macros, trace.ros2_control)
+        return Expansion(text, includes, warnings, trace.macros, trace.ros2_control,
+                         found_packages)
+    for exc in _exception_chain(error):
+        if isinstance(exc, FileRefused):
+            raise _refused(exc, path, file_rel) from None
+        if isinstance(exc, _OverBudget):
+            raise _over_budget(exc, path, file_rel, where or []) from None
+    if isinstance(error, RecursionError) or any(isinstance(e, RecursionError)
+                                                for e in _exception_chain(error)):
+        raise _too_deep(path, file_rel, files, macros) from None
     raise _translate(error, path, file_rel, where or [], missing_packages) from None
+
+
+def _refused(exc: FileRefused, path: Path, file_rel: str) -> XacroError:
+    """A file xacro was to read that is not a regular file, or is over its cap."""
+    shown = _named(exc.path, path, file_rel)
+    if exc.limit is not None:
+        return XacroError(
+            f"{shown} is too large to be part of a robot description",
+            what=f"Each {exc.what} of a description under {size_text(exc.limit)}",
+            why=f"{shown}: {exc.why}",
+            how="Point the include (or xacro.load_yaml) at the right file; a description "
+                "is a few hundred kB",
+            file=shown, code="PLEM201")
+    return XacroError(
+        f"{shown} is not a regular file",
+        what=f"Every {exc.what} a description reads is a regular file",
+        why=f"{shown}: {exc.why}",
+        how="Point the include (or xacro.load_yaml) at a regular file; a FIFO, a device or "
+            "a folder is never part of a description",
+        file=shown, code="PLEM004")
+
+
+def _named(file, path: Path, file_rel: str) -> str:
+    """A file for a message: as the caller shows the top file, else package-relative."""
+    if Path(file).absolute() == path:
+        return file_rel
+    return package_relative(Path(file).absolute(), _own_root(path))
+
+
+def _over_budget(exc: _OverBudget, path: Path, file_rel: str, stack: list) -> XacroError:
+    """A limit of :class:`Limits` passed: the file it happened in, and the limit."""
+    file = exc.file or next((str(f) for f in reversed(stack) if f), str(path))
+    shown = _named(file, path, file_rel)
+    why = exc.why.replace(exc.file, shown) if exc.file else exc.why
+    return XacroError(
+        f"{exc.title} ({shown})",
+        what="A xacro expansion within the limits of a description (see the README, "
+             "\"Limits of a description\")",
+        why=why, how=exc.how, file=shown, code="PLEM201")
+
+
+def _too_deep(path: Path, file_rel: str, files: list, macros: list[str]) -> XacroError:
+    """Python's recursion limit, reached by an include cycle (named: a.xacro -> b.xacro ->
+    a.xacro) or by a macro that calls itself (named, with the file)."""
+    chain = [Path(f).absolute() for f in files]
+    seen: dict[Path, int] = {}
+    for i, f in enumerate(chain):
+        if f in seen:
+            names = [_named(p, path, file_rel) for p in chain[:i + 1]]
+            cycle = " -> ".join(names)
+            return XacroError(
+                f"{file_rel} includes itself through a cycle: {cycle}",
+                what="Includes that form a tree: no file includes a file that (through its "
+                     "own includes) includes it back",
+                why=f"The include chain {cycle} comes back to {names[seen[f]]}",
+                how=(f"Remove the <xacro:include> of {names[-1]} from itself" if len(names) == 2
+                     else f"Remove the <xacro:include> of {names[-1]} from {names[-2]} (files "
+                          "whose macros use each other's are both included by the top file)"),
+                file=names[-2], code="PLEM201")
+        seen[f] = i
+    named = next((m for i, m in enumerate(macros) if m in macros[:i]), None)
+    where = _named(chain[-1], path, file_rel) if chain else file_rel
+    if named:
+        why = f"The macro '{named}' calls itself, over and over (in {where})"
+        how = (f"Give the recursion of '{named}' an end: a <xacro:if> that stops it, on a "
+               "parameter that changes at each call")
+    else:
+        why = f"Macros or includes nest too deep to expand (in {where})"
+        how = "Run `xacro <file>` to see the failing macro, then fix the file"
+    return XacroError(f"xacro failed on {file_rel}: recursion too deep",
+                      what="A xacro file that expands without arguments", why=why, how=how,
+                      file=where, code="PLEM201")
 
 
 def line_of(path: Path, needles, *, every: bool = False) -> int | None:
     """The first line of ``path`` holding one of ``needles`` (with ``every``: all of them)
     outside an XML comment; None when there is none or the file cannot be read."""
     try:
-        text = path.read_text(errors="replace")
-    except OSError:
+        text = read_regular(path, MAX_INPUT_BYTES).decode(errors="replace")
+    except (OSError, FileRefused):
         return None
     text = re.sub(r"<!--.*?-->", lambda c: "\n" * c.group(0).count("\n"), text,
                   flags=re.DOTALL)
@@ -425,8 +825,6 @@ def _translate(error: BaseException, path: Path, file_rel: str, stack: list,
             why=f"Not found: {missing}", how=how, file=where, line=line, code="PLEM201",
         )
     message = " ".join(str(error).split()) or type(error).__name__
-    if isinstance(error, RecursionError):
-        message = "macro recursion too deep (a macro that calls itself?)"
     return XacroError(
         f"xacro failed on {file_rel}",
         what="A xacro file that expands without arguments",
