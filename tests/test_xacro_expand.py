@@ -265,6 +265,11 @@ def test_an_expansion_has_an_element_and_a_text_budget(tmp_path):
     with pytest.raises(XacroError) as info:
         expand(top, pp_for(tmp_path / "t"))
     assert "too much text" in info.value.title and str(32 * 1024 * 1024) in info.value.why
+    # a list becomes text too, in an attribute: its length counts
+    top = make(tmp_path / "l", '<xacro:macro name="m"><link name="${python.list(python.range('
+                               '100000))}"/></xacro:macro>' + "<xacro:m/>" * 20)
+    with pytest.raises(XacroError, match="too much text"):
+        expand(top, pp_for(tmp_path / "l"), limits=Limits(text_chars=1_000_000))
 
 
 def test_an_expansion_has_a_time_budget(tmp_path):

@@ -242,16 +242,15 @@ class _Bounds:
             Loader.add_constructor(unit.value.tag, unit.constructor)
         loader = Loader(data)
         try:
-            try:
-                node = loader.get_single_node()
-            except RecursionError:
-                self._raise(_OverBudget(
-                    "A YAML file is nested too deep to load", f"{name} nests too deep",
-                    "Flatten the YAML: a configuration is a few levels deep", file=name))
+            node = loader.get_single_node()
             if node is None:
                 return None
             self._count_yaml(node, name)
             return loader.construct_document(node)
+        except RecursionError:
+            self._raise(_OverBudget(
+                "A YAML file is nested too deep to load", f"{name} nests too deep",
+                "Flatten the YAML: a configuration is a few levels deep", file=name))
         finally:
             loader.dispose()
 
@@ -308,7 +307,9 @@ class _Bounds:
 
     def _eval_text(self, text, symbols):
         result = self._saved["eval_text"](text, symbols)
-        if isinstance(result, str):
+        # a container becomes text too (str() of it, in an attribute): its length is a
+        # lower bound of that text
+        if isinstance(result, (str, list, tuple, dict, set, frozenset)):
             self.chars += len(result)
             if self.chars > self.limits.text_chars:
                 self._raise(_OverBudget(
@@ -705,7 +706,7 @@ def _too_deep(path: Path, file_rel: str, files: list, macros: list[str]) -> Xacr
         how = (f"Give the recursion of '{named}' an end: a <xacro:if> that stops it, on a "
                "parameter that changes at each call")
     else:
-        why = f"Macros or includes nest too deep to expand (in {where})"
+        why = f"Elements, macros or includes nest too deep to expand (in {where})"
         how = "Run `xacro <file>` to see the failing macro, then fix the file"
     return XacroError(f"xacro failed on {file_rel}: recursion too deep",
                       what="A xacro file that expands without arguments", why=why, how=how,
