@@ -168,9 +168,10 @@ class _Bounds:
     """Holds one expansion to its :class:`Limits`, from inside xacro: installed around one
     ``process_file`` under the lock, it replaces xacro's ``open`` (regular files only, each
     under its cap), its ``xacro.load_yaml`` (the same, and aliases counted as they expand),
-    and wraps ``eval_all`` (elements), ``eval_text`` (characters) and ``replace_node`` (which
-    it makes linear: xacro's inserts a body's nodes one at a time, each a search of the
-    parent's children). Each hook checks the clock. Once a limit is passed, every later hook
+    and wraps ``eval_all`` (elements) and ``eval_text`` (characters). It redoes
+    ``replace_node`` and ``remove_previous_comments`` in linear time: xacro's insert a body's
+    nodes one at a time, each a search of the parent's children, which made a 50 MB include
+    or a flat macro of 10^5 elements run for minutes. Each hook checks the clock. Once a limit is passed, every later hook
     raises again, so xacro cannot swallow it."""
 
     def __init__(self, xacro, limits: Limits) -> None:
@@ -215,9 +216,9 @@ class _Bounds:
         return data
 
     # the hooks -----------------------------------------------------------------------------
-    def _open(self, name, *args, **kwargs):
-        if args[:1] not in ((), ("r",), ("rb",)) or kwargs:  # only parse()'s read is bounded
-            return open(name, *args, **kwargs)
+    def _open(self, name, *_):
+        # xacro opens files only to read them (parse; load_yaml is replaced): every one is a
+        # bounded read, and expat decodes the bytes as the XML declaration says
         return io.BytesIO(self.read(str(name), self.limits.file_bytes, "xacro file"))
 
     def _load_yaml(self, filename):
