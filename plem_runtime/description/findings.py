@@ -41,6 +41,7 @@ PLEM214    error     a joint is declared in more than one <ros2_control> block
 PLEM215    error     a mimic joint's multiplier or offset is beyond 100 (absurd: inf follows)
 PLEM216    error     a mimic joint mimics no joint, a joint that does not move, or a cycle
 PLEM217    warning   a mimic joint mimics a mimic joint (resolved to the joint that moves)
+PLEM218    error     $(find pkg) names another package, though this one holds the same file (renamed in package.xml?); a warning when pkg is not a built-in
 PLEM220    error     a collision mesh is not a regular file, is larger than 64 MiB, or cannot be read
 PLEM301    error     joint_limits.yaml is not valid YAML, is empty, or is not a mapping
 PLEM302    error     joint_limits.yaml has no entry for an actuated joint
