@@ -238,7 +238,7 @@ def test_recording_errors_say_what_to_fix(robot, tmp_path):
     assert r.returncode == 1 and "Nothing recorded" in r.stderr and "Traceback" not in r.stderr
     assert list(tmp_path.iterdir()) == []  # nothing half-written left behind
     r = plem(robot, "record", "a*b", "--out", str(out), "--duration", "0.5")
-    assert r.returncode == 2 and "is not a valid key" in r.stderr
+    assert r.returncode == 2 and "is not a valid name" in r.stderr  # a wildcard names no robot
     r = plem(robot, "record", robot.robot, "--out", str(tmp_path / "x.jsonl"))
     assert r.returncode == 2 and "rosbag2 folder" in r.stderr
     taken = tmp_path / "taken"
