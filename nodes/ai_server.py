@@ -39,6 +39,7 @@ from plem_runtime.ai.openpi import (MAX_CONNECTIONS, MAX_FRAME_BYTES, PREFIX, ST
                                     OpenpiServer)
 from plem_runtime.ai.policies import PolicyContext, available, make_policy, to_array
 from plem_runtime.ai.runner import STATUS_HZ, Runner
+from plem_runtime import key_chunks
 from plem_runtime.bus.session import NO_REPLY, Bus
 from plem_runtime.errors import ComponentError, ConfigError, PlemError
 from plem_runtime.launch.node_runtime import NodeContext, run_node
@@ -149,6 +150,10 @@ class AiServer:
 
     # running -------------------------------------------------------------------------
     def start(self, req: m.AiStartRequest) -> m.Ack:
+        bad = key_chunks.problem(req.controller)
+        if bad is not None:  # '*' would have streamed the policy to every controller
+            return m.Ack(ok=False, reason=f"controller {req.controller!r:.120} is not a "
+                                          f"controller name: {bad}")
         spec = self.hosted[req.policy].spec if req.policy in self.hosted else None
         kind = spec.type if spec else req.policy
         params = {**(spec.params if spec else {}), **req.params}

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
+from plem_runtime import key_chunks
 from plem_runtime.bus.session import Bus
 from plem_runtime.client import RobotClient
 from plem_runtime.errors import ComponentError, ZenohError
@@ -127,6 +128,11 @@ def work(ctx: NodeContext) -> int:
                 time.sleep(0.01)
 
         def on_execute(req: m.PlanRequest) -> m.PlanReply:
+            bad = key_chunks.problem(req.controller)
+            if bad is not None:  # '*' would have sent the plan to every controller
+                return m.PlanReply(ok=False, error_code="INVALID_CONTROLLER",
+                                   reason=f"controller {req.controller!r:.120} is not a "
+                                          f"controller name: {bad}")
             if not req.start_state:
                 settle()
             reply = on_plan(req)

@@ -144,3 +144,39 @@ def test_the_cli_tools_refuse_a_bad_robot_name(argv):
     proc = run_plem(*argv, "--connect", f"tcp/127.0.0.1:{port}", timeout=60)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     user_error(proc.stderr, "is not a valid name")
+
+
+def test_a_wildcard_controller_name_moves_nothing(tmp_path, request):
+    """review23: the controller name of a goal (RobotClient's controller=, PlanRequest's
+    and AiStartRequest's controller field, sent by any client) was formatted into the goal
+    key unchecked: controller '*' or '**' reached every controller of the robot (the first
+    reply won, so a dual-arm robot could move one arm while the caller was told the goal
+    was refused). A name that is no key chunk is refused before anything is sent."""
+    import time
+
+    from plem_runtime.bus import keys, messages as m
+    from conftest import robot_name as unique_name, trajectory_mode
+
+    robot_name = unique_name(request)
+    with Launch(tmp_path, f"robot_name:={robot_name}", "bridge:=false") as launch:
+        launch.ready(timeout=90)
+        with RobotClient(robot_name, connect=[launch.endpoint]) as client:
+            trajectory_mode(client)
+            before = client.joint_state(newer_than=time.time()).position
+            for bad in ("*", "**", "arm_controller/x", "a$b"):
+                with pytest.raises(PlemError) as info:
+                    client.move_to({"joint0": 0.3}, controller=bad)
+                assert "is not a valid name" in info.value.title, info.value
+            # the planner takes its controller from the request: a raw request, as any
+            # client may send it
+            reply = client.bus.request(keys.EXECUTE, m.PlanRequest(
+                joint_positions={"joint0": 0.3}, controller="*"), timeout=60)
+            assert not reply.ok and reply.error_code == "INVALID_CONTROLLER", reply
+            assert "'*'" in reply.reason, reply.reason
+            ack = client.bus.request(keys.AI_START, m.AiStartRequest(
+                policy="hold", controller="**"), timeout=30)
+            assert not ack.ok and "'**'" in ack.reason, ack
+            time.sleep(1.0)
+            after = client.joint_state(newer_than=time.time()).position
+            assert after == pytest.approx(before, abs=1e-3), (before, after)
+    assert launch.proc.returncode == 0, launch.text

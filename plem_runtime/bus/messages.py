@@ -321,6 +321,7 @@ class PlanReply(msgspec.Struct, frozen=True, kw_only=True):
     """``error_code``: NO_IK_SOLUTION, GOAL_OUT_OF_LIMITS, GOAL_IN_COLLISION,
     PATH_IN_COLLISION, START_IN_COLLISION, UNKNOWN_GROUP, UNKNOWN_STATE, INVALID_REQUEST,
     TIMED_OUT, PREEMPTED, PLANNING_FAILED (the path could not be timed), CONTROLLER_REFUSED,
+    INVALID_CONTROLLER (the controller is no key chunk: ``*`` reached every one),
     EXECUTION_FAILED. ``reason`` also says, on
     success, when a time the request gave was capped."""
 

@@ -260,6 +260,14 @@ def check_robot(robot: str) -> str:
                                 "robot_name:=); a wildcard never names a robot")
 
 
+def check_controller(controller: str) -> str:
+    """``controller`` when it can be the ``{controller}`` chunk of a goal key; else a
+    UsageError naming the character and why: ``*`` sent one goal to every controller."""
+    return key_chunks.check(controller, "controller name",
+                            how="Name a controller of this robot (`plem monitor` lists them); "
+                                "a wildcard never names a controller")
+
+
 class Bus:
     """A session plus typed publish/query helpers for one robot (a name that is one key
     chunk: :func:`check_robot`)."""
@@ -292,6 +300,12 @@ class Bus:
         return bus
 
     def key(self, spec: KeySpec, **fields: str) -> str:
+        """The key of ``spec`` for this robot. A ``controller`` field must be one key chunk
+        (plem_runtime.key_chunks), as the robot: it comes from callers and from requests
+        (an execute's or an AI start's controller), and ``*`` or ``**`` reached every
+        controller of the robot with one goal."""
+        if "controller" in fields:
+            check_controller(fields["controller"])
         return key(spec, self.robot, **fields)
 
     # publishing ----------------------------------------------------------------------------
