@@ -481,3 +481,49 @@ def test_a_planner_started_on_a_fifo_mesh_serves_and_names_it(make_pkg, tmp_path
             assert planner.proc.poll() is None and "Traceback" not in planner.text
         assert planner.proc.returncode == 0, planner.text
     assert launch.proc.returncode == 0, launch.text
+
+
+def test_a_cache_fitted_to_the_even_sample_alone_is_never_used(mesh_robot, tmp_path):
+    """review23: a cached capsule was checked against SAMPLE vertices spread evenly over
+    the mesh file, a sample anyone who reads the mesh knows. A vendor mesh has more than
+    SAMPLE / 3 triangles, so a capsule fitted to the sampled triangles alone passed while a
+    protrusion on the others (here 0.25 m out from a 4 cm link) lay outside it: the
+    self-collision check of that link shrank to the even sample's hull."""
+    from meshes import cylinder_triangles, write_stl
+
+    d, links = mesh_robot
+    link = links[0]
+    body = cylinder_triangles(0.04, 0.3, sides=2000)  # 8000 triangles
+    count = len(body) + 900
+    sampled = set(np.linspace(0, count - 1, mc.SAMPLE // 3).astype(int).tolist())
+    free = [i for i in range(count) if i not in sampled]
+    rng = np.random.default_rng(23)
+    spike_at = set(rng.choice(free, 900, replace=False).tolist())
+    spike = [((0.25, 0.0, 0.0), (0.24, 0.01, 0.0), (0.24, -0.01, 0.01))] * 900
+    tris, it_body, it_spike = [], iter(body), iter(spike)
+    for i in range(count):
+        tris.append(next(it_spike) if i in spike_at else next(it_body))
+    path = Path(d.package.path) / "meshes" / "collision" / f"{link}.stl"
+    write_stl(path, tris, 0.001)
+    launch_dir = tmp_path / "launches" / "wim_launch_1"
+    launch_dir.mkdir(parents=True, mode=0o700)
+    planner, source = _planner(d, launch_dir)
+    assert source == "meshes"
+    tip = np.array([0.25, 0.0, 0.0])
+    fresh = planner.collision.caps[link]
+    cache = next(launch_dir.glob("collision_*.json"))
+    doc = json.loads(cache.read_text())
+    # a capsule fitted to the even sample only: it misses the spike
+    even = mc._sample(path.read_bytes(), "stl") * 0.001
+    thin = mc.fit_capsule(even)
+    assert not mc._encloses(thin, np.array([[0.25, 0.0, 0.0]])) and thin.radius < 0.06
+    for c in doc["capsules"]:
+        if c["link"] == link:
+            c["a"], c["b"], c["radius"] = list(thin.a), list(thin.b), thin.radius
+    cache.write_text(json.dumps(doc))
+    for _ in range(3):  # never, whatever the start's draw
+        caps, _, source = mc.mesh_capsules(d.model, d.urdf_xml, PackagePath(), launch_dir)
+        assert source == "meshes", "a capsule that misses the mesh was used"
+        assert mc._encloses(caps[(link, 0)], tip[None, :]), caps[(link, 0)]
+        cache.write_text(json.dumps(doc))
+    assert fresh

@@ -25,7 +25,8 @@ folder (:func:`plem_runtime.trusted_files.read_private`: this user's, not writab
 others, no symbolic link followed), and used only when it fits these meshes
 (:func:`_check_cache`: the same key, one capsule for each mesh collision, finite end points,
 a finite positive radius that encloses an evenly spread sample of :data:`SAMPLE` of the
-mesh's vertices). Any other is named in the log once, never used, and the meshes are fitted
+mesh's vertices, and as many more drawn at random at each start: the even sample is known to
+whoever reads the mesh). Any other is named in the log once, never used, and the meshes are fitted
 again. Only STL meshes (binary or ASCII) are cached, the formats whose vertices are sampled
 without trimesh; others are fitted at every start.
 """
@@ -39,6 +40,7 @@ import logging
 import math
 import os
 import re
+import secrets
 import stat
 from dataclasses import dataclass
 from pathlib import Path
@@ -120,6 +122,12 @@ class _Expected:
 
     digest: str
     sample: np.ndarray
+    #: vertices drawn at random at this start (scaled as ``sample``): a cached capsule must
+    #: enclose these too, so that it cannot be fitted to the even sample alone
+    drawn: np.ndarray | None = None
+    #: m: how far a vertex read here may lie from trimesh's (which merges vertices closer
+    #: than 1e-8 in the file's units): a fresh fit's radius grows by this much
+    slack: float = 0.0
 
 
 _NUMBER = rb"([-+]?(?:[0-9.]+(?:[eE][-+]?[0-9]+)?|nan|inf\w*))"
@@ -127,21 +135,28 @@ _ASCII_VERTEX = re.compile(rb"vertex\s+" + rb"\s+".join([_NUMBER] * 3), re.IGNOR
 _STL_TRIANGLE = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
 
 
-def _sample(data: bytes, suffix: str) -> np.ndarray | None:
-    """About SAMPLE vertices of an STL mesh (binary or ASCII), unscaled, spread evenly over
-    the file and read without trimesh, in time and memory bounded by SAMPLE (not by the
-    file); None for another format, or when none could be read."""
+def _sample(data: bytes, suffix: str, rng: np.random.Generator | None = None
+            ) -> np.ndarray | None:
+    """About SAMPLE vertices of an STL mesh (binary or ASCII), unscaled, read without
+    trimesh, in time and memory bounded by SAMPLE (not by the file); None for another
+    format, or when none could be read. Spread evenly over the file, or, with ``rng``, drawn
+    at random: the even sample is known to anyone who reads the mesh, so a capsule fitted to
+    it alone passed a check of it while it missed the rest of the mesh (a protrusion on the
+    triangles between the sampled ones); a random draw at each start is not known."""
     if suffix != "stl":
         return None
     count = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
     if len(data) == 84 + 50 * count:  # binary: an 80-byte header, a count, 50-byte triangles
         triangles = np.frombuffer(data, _STL_TRIANGLE, count, 84)["v"]  # a view, no copy
         if count > SAMPLE // 3:
-            triangles = triangles[np.linspace(0, count - 1, SAMPLE // 3).astype(int)]
+            triangles = triangles[np.linspace(0, count - 1, SAMPLE // 3).astype(int)
+                                  if rng is None else rng.integers(0, count, SAMPLE // 3)]
         v = triangles.reshape(-1, 3).astype(float)
     elif data.lstrip()[:5].lower() == b"solid":
         found = []
-        for offset in dict.fromkeys(len(data) * i // SAMPLE for i in range(SAMPLE)):
+        offsets = (len(data) * i // SAMPLE for i in range(SAMPLE)) if rng is None else \
+            (int(x) for x in rng.integers(0, len(data), SAMPLE))
+        for offset in dict.fromkeys(offsets):
             at = data.find(b"vertex", offset)
             m = _ASCII_VERTEX.match(data, at) if at >= 0 else None
             if m:
@@ -262,7 +277,9 @@ def _check_cache(doc, key: str, expected: dict[tuple[str, int], _Expected]
         cap = MeshCapsule(_vector(c.get("a")), _vector(c.get("b")), float(radius))
         if c.get("mesh") != expected[k].digest:
             raise ValueError(f"the capsule of {k[0]} was fitted to another mesh")
-        if not _encloses(cap, expected[k].sample):
+        drawn = expected[k].drawn
+        if not _encloses(cap, expected[k].sample) or \
+                (drawn is not None and not _encloses(cap, drawn)):
             raise ValueError(f"the capsule of {k[0]} does not enclose its mesh's vertices")
         caps[k] = cap
     missing = sorted(f"{k[0]} (collision {k[1]})" for k in expected if k not in caps)
@@ -338,9 +355,16 @@ def mesh_capsules(model: RobotModel, urdf_xml: str, package_path: PackagePath,
     files, problems = _read_meshes(wanted, paths)
     usable = {(name, i): (g, files[paths[(name, i)]]) for name, i, g in wanted
               if paths[(name, i)] in files}
-    cacheable = {k: _Expected(mesh.digest, mesh.sample if g.scale is None else
-                              mesh.sample * np.asarray(g.scale, dtype=float))
-                 for k, (g, mesh) in usable.items() if mesh.sample is not None}
+    rng = np.random.default_rng(secrets.randbits(128))  # unknown to whoever wrote a cache
+    cacheable: dict[tuple[str, int], _Expected] = {}
+    for k, (g, mesh) in usable.items():
+        if mesh.sample is None:
+            continue
+        scale = np.ones(3) if g.scale is None else np.asarray(g.scale, dtype=float)
+        drawn = _sample(mesh.data, paths[k].suffix.lower().lstrip("."), rng)
+        cacheable[k] = _Expected(mesh.digest, mesh.sample * scale,
+                                 None if drawn is None else drawn * scale,
+                                 1e-7 * max(1.0, float(np.abs(scale).max())))
     key = _cache_key(urdf_xml, [(k[0], k[1], g.mesh, mesh.digest)
                                 for k, (g, mesh) in usable.items()])
     cache_name = f"collision_{key}.json"
@@ -362,6 +386,8 @@ def mesh_capsules(model: RobotModel, urdf_xml: str, package_path: PackagePath,
             if k in cacheable:  # the sample a later start checks is enclosed by construction
                 vertices = np.vstack([vertices, cacheable[k].sample])
             caps[k] = fit_capsule(vertices)
+            if k in cacheable:  # a later start's random draw is enclosed, whatever trimesh merged
+                caps[k] = MeshCapsule(caps[k].a, caps[k].b, caps[k].radius + cacheable[k].slack)
             fitted = fitted or k in cacheable
         except Exception as exc:  # trimesh raises many kinds for a file it cannot read
             problems[k[0]] = f"mesh {g.mesh} could not be read ({type(exc).__name__}: {exc})"
