@@ -121,10 +121,16 @@ def untrusted_folder(folder: Path) -> str | None:
 def read_private(path: Path, max_bytes: int) -> bytes:
     """The bytes of ``path``, once it is known that only this user can have written it (see
     the module). Raises UntrustedFile with the reason, or another OSError."""
-    problem = untrusted_folder(path.parent)
+    # resolved once: the folder opened is the folder checked (a second resolve followed a
+    # link of another user's that had been swapped since the check)
+    try:
+        folder = path.parent.resolve(strict=True)
+    except (OSError, RuntimeError) as exc:
+        raise UntrustedFile(f"{path.parent} cannot be checked ({exc})") from None
+    problem = untrusted_folder(folder)
     if problem:
         raise UntrustedFile(problem)
-    fd = _open(path.parent.resolve() / path.name, os.O_NOFOLLOW)
+    fd = _open(folder / path.name, os.O_NOFOLLOW)
     try:
         st = os.fstat(fd)
         problem = file_problem(st, max_bytes)

@@ -133,3 +133,42 @@ def test_a_file_in_a_private_folder_that_someone_else_could_have_written_is_refu
             os.chmod(path, 0o666)
     with pytest.raises(UntrustedFile, match=why):
         read_private(path, 100)
+
+
+def test_a_link_swapped_after_the_folder_check_is_never_followed(tmp_path, monkeypatch):
+    """review23: read_private resolved the folder twice, once to check it and once to open
+    the file, so a link of another user's (in the shared launch root) could point at a
+    private folder for the check and at the other user's folder for the open. There a file
+    of this user's inode (a hard link, where fs.protected_hardlinks is off) was read as a
+    cache this user wrote. What is opened is what was checked."""
+    import plem_runtime.trusted_files as tf
+
+    ours = tmp_path / "ours"
+    ours.mkdir(mode=0o700)
+    (ours / "cache.json").write_bytes(b"ours")
+    os.chmod(ours / "cache.json", 0o600)
+    theirs = tmp_path / "theirs"
+    theirs.mkdir(mode=0o777)
+    (theirs / "cache.json").write_bytes(b"planted")  # this user's inode, their folder
+    os.chmod(theirs / "cache.json", 0o600)
+    os.chown(theirs, NOBODY, NOBODY)
+    root = tmp_path / "root"
+    root.mkdir(mode=0o1777)
+    link = root / "wim_launch_9"
+    link.symlink_to(ours)
+    os.lchown(link, NOBODY, NOBODY)
+    real = tf.untrusted_folder
+
+    def check_then_swap(folder):
+        problem = real(folder)
+        swap = root / ".swap"
+        swap.symlink_to(theirs)
+        os.replace(swap, link)  # theirs to swap: the link is theirs
+        return problem
+
+    monkeypatch.setattr(tf, "untrusted_folder", check_then_swap)
+    try:
+        data = read_private(link / "cache.json", 1024)
+    except UntrustedFile:
+        data = None
+    assert data != b"planted"
