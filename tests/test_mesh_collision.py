@@ -527,3 +527,40 @@ def test_a_cache_fitted_to_the_even_sample_alone_is_never_used(mesh_robot, tmp_p
         assert mc._encloses(caps[(link, 0)], tip[None, :]), caps[(link, 0)]
         cache.write_text(json.dumps(doc))
     assert fresh
+
+
+def test_a_cache_that_misses_one_spike_of_a_large_binary_mesh_is_never_used(mesh_robot,
+                                                                            tmp_path):
+    """review23: a random draw of SAMPLE vertices finds one triangle of 30,000 at about one
+    start in twenty: a capsule that leaves out a single thin spike (a bracket 0.2 m out
+    from a 4 cm link) passed nineteen times in twenty. A binary STL is checked whole (its
+    vertices are read as an array, in bounded chunks)."""
+    from meshes import cylinder_triangles, write_stl
+
+    d, links = mesh_robot
+    link = links[0]
+    body = cylinder_triangles(0.04, 0.3, sides=7500)  # 30,000 triangles
+    sampled = set(np.linspace(0, len(body), mc.SAMPLE // 3).astype(int).tolist())
+    at = next(i for i in range(len(body) // 2, len(body)) if i not in sampled)
+    spike = ((0.24, 0.0, 0.0), (0.03, 0.002, 0.0), (0.03, -0.002, 0.0))
+    tris = body[:at] + [spike] + body[at:]
+    path = Path(d.package.path) / "meshes" / "collision" / f"{link}.stl"
+    write_stl(path, tris, 0.001)
+    launch_dir = tmp_path / "launches" / "wim_launch_1"
+    launch_dir.mkdir(parents=True, mode=0o700)
+    mc.mesh_capsules(d.model, d.urdf_xml, PackagePath(), launch_dir)
+    cache = next(launch_dir.glob("collision_*.json"))
+    doc = json.loads(cache.read_text())
+    pts = np.array([v for tri in body for v in tri])  # every vertex but the spike's
+    thin = mc.fit_capsule(pts)
+    assert not mc._encloses(thin, np.array([spike[0]]))
+    for c in doc["capsules"]:
+        if c["link"] == link:
+            c["a"], c["b"], c["radius"] = list(thin.a), list(thin.b), thin.radius
+    for _ in range(5):
+        cache.write_text(json.dumps(doc))
+        caps, _, source = mc.mesh_capsules(d.model, d.urdf_xml, PackagePath(), launch_dir)
+        assert source == "meshes", "a capsule that misses the spike was used"
+        assert mc._encloses(caps[(link, 0)], np.array([spike[0]]))
+    # and a cache this user wrote of the same mesh is used
+    assert mc.mesh_capsules(d.model, d.urdf_xml, PackagePath(), launch_dir)[2] == "cache"

@@ -25,8 +25,8 @@ folder (:func:`plem_runtime.trusted_files.read_private`: this user's, not writab
 others, no symbolic link followed), and used only when it fits these meshes
 (:func:`_check_cache`: the same key, one capsule for each mesh collision, finite end points,
 a finite positive radius that encloses an evenly spread sample of :data:`SAMPLE` of the
-mesh's vertices, and as many more drawn at random at each start: the even sample is known to
-whoever reads the mesh). Any other is named in the log once, never used, and the meshes are fitted
+mesh's vertices, and every vertex of a binary STL, or as many more drawn at random at each
+start of an ASCII one: the even sample is known to whoever reads the mesh). Any other is named in the log once, never used, and the meshes are fitted
 again. Only STL meshes (binary or ASCII) are cached, the formats whose vertices are sampled
 without trimesh; others are fitted at every start.
 """
@@ -128,6 +128,33 @@ class _Expected:
     #: m: how far a vertex read here may lie from trimesh's (which merges vertices closer
     #: than 1e-8 in the file's units): a fresh fit's radius grows by this much
     slack: float = 0.0
+    #: a binary STL's bytes and this collision's scale: its every vertex is checked (read
+    #: as an array, a chunk at a time), since a random draw misses a thin spike of one
+    #: triangle of thousands at most starts
+    binary: bytes | None = None
+    scale: np.ndarray | None = None
+
+
+#: triangles of a binary STL checked at once (about 3.5 MB of vertices as floats)
+CHECK_CHUNK = 1 << 16
+
+
+def _binary_count(data: bytes) -> int | None:
+    """The triangle count of a binary STL (80-byte header, count, 50-byte triangles)."""
+    count = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+    return count if count >= 0 and len(data) == 84 + 50 * count else None
+
+
+def _encloses_binary(cap: MeshCapsule, data: bytes, scale: np.ndarray) -> bool:
+    """Whether ``cap`` encloses every finite vertex of binary STL ``data``, scaled."""
+    count = _binary_count(data) or 0
+    triangles = np.frombuffer(data, _STL_TRIANGLE, count, 84)["v"]  # a view, no copy
+    for start in range(0, count, CHECK_CHUNK):
+        v = triangles[start:start + CHECK_CHUNK].reshape(-1, 3).astype(float)
+        v = v[np.isfinite(v).all(axis=1)] * scale
+        if len(v) and not _encloses(cap, v):
+            return False
+    return True
 
 
 _NUMBER = rb"([-+]?(?:[0-9.]+(?:[eE][-+]?[0-9]+)?|nan|inf\w*))"
@@ -145,8 +172,8 @@ def _sample(data: bytes, suffix: str, rng: np.random.Generator | None = None
     triangles between the sampled ones); a random draw at each start is not known."""
     if suffix != "stl":
         return None
-    count = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
-    if len(data) == 84 + 50 * count:  # binary: an 80-byte header, a count, 50-byte triangles
+    count = _binary_count(data)
+    if count is not None:  # binary: an 80-byte header, a count, 50-byte triangles
         triangles = np.frombuffer(data, _STL_TRIANGLE, count, 84)["v"]  # a view, no copy
         if count > SAMPLE // 3:
             triangles = triangles[np.linspace(0, count - 1, SAMPLE // 3).astype(int)
@@ -278,8 +305,10 @@ def _check_cache(doc, key: str, expected: dict[tuple[str, int], _Expected]
         if c.get("mesh") != expected[k].digest:
             raise ValueError(f"the capsule of {k[0]} was fitted to another mesh")
         drawn = expected[k].drawn
+        binary = expected[k].binary
         if not _encloses(cap, expected[k].sample) or \
-                (drawn is not None and not _encloses(cap, drawn)):
+                (drawn is not None and not _encloses(cap, drawn)) or \
+                (binary is not None and not _encloses_binary(cap, binary, expected[k].scale)):
             raise ValueError(f"the capsule of {k[0]} does not enclose its mesh's vertices")
         caps[k] = cap
     missing = sorted(f"{k[0]} (collision {k[1]})" for k in expected if k not in caps)
@@ -362,9 +391,11 @@ def mesh_capsules(model: RobotModel, urdf_xml: str, package_path: PackagePath,
             continue
         scale = np.ones(3) if g.scale is None else np.asarray(g.scale, dtype=float)
         drawn = _sample(mesh.data, paths[k].suffix.lower().lstrip("."), rng)
+        binary = _binary_count(mesh.data) is not None
         cacheable[k] = _Expected(mesh.digest, mesh.sample * scale,
-                                 None if drawn is None else drawn * scale,
-                                 1e-7 * max(1.0, float(np.abs(scale).max())))
+                                 None if drawn is None or binary else drawn * scale,
+                                 1e-7 * max(1.0, float(np.abs(scale).max())),
+                                 mesh.data if binary else None, scale)
     key = _cache_key(urdf_xml, [(k[0], k[1], g.mesh, mesh.digest)
                                 for k, (g, mesh) in usable.items()])
     cache_name = f"collision_{key}.json"
