@@ -37,6 +37,13 @@ from plem_runtime.errors import PlemError, ZenohError
 SERVER_LOST = -100
 
 
+def controller_joints(info: m.ControllerInfo) -> list[str]:
+    """The joints of a controller, from its ``<joint>/position`` command interfaces (a joint
+    name may hold a '/': a prefix such as ``r1/``)."""
+    return [k.rsplit("/", 1)[0] for k in info.required_command_interfaces
+            if k.endswith("/position")]
+
+
 class GoalHandle:
     """One goal: its id, its feedback as it comes, its result, and cancel()."""
 
@@ -318,8 +325,7 @@ class RobotClient:
                     raise ZenohError(f"No controller '{controller}'", what="A running "
                                      "controller", why="list_controllers does not name it",
                                      how="Check the controller name")
-                joint_names = [k.split("/")[0] for k in info.required_command_interfaces
-                               if k.endswith("/position")]
+                joint_names = controller_joints(info)
             names, values = list(joint_names), list(positions)
         problem = ambiguous_joints(names) or (
             None if len(names) == len(values) else

@@ -3,6 +3,8 @@ people's bytes never raise out of it (issue 18)."""
 
 import time
 
+import pytest
+
 from conftest import wait_for
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
@@ -82,3 +84,37 @@ def test_finished_goals_are_not_kept(router):
     finally:
         controller.session.close()
         client.close()
+
+
+def test_a_nan_is_named_before_it_is_sent(router):
+    """JSON has no NaN: it went as null, and the controller answered "Expected `float`, got
+    `null`" (issue 28, item 16)."""
+    from plem_runtime.errors import PlemError
+
+    with RobotClient("nan_robot", connect=[router]) as client:
+        with pytest.raises(PlemError) as err:
+            client.move_to({"joint0": float("nan")})
+        assert "$.positions[0] = nan" in err.value.why
+        with pytest.raises(PlemError) as err:
+            client.follow_joint_trajectory(["joint0"], [([0.0], 1.0), ([float("inf")], 2.0)])
+        assert "$.points[1].positions[0] = inf" in err.value.why
+
+
+def test_joint_names_with_a_slash_are_one_joint_each(router, monkeypatch):
+    """A prefix such as ``r1/`` holds a '/': the controller's joints came out as 'r1' six
+    times, and move_to([...]) refused its own robot ("names r1 more than once"), as did
+    `plem play` of the robot's own bag (issue 28, item 15)."""
+    from plem_runtime.client import controller_joints
+
+    names = [f"r1/joint{i}" for i in range(6)]
+    info = m.ControllerInfo(name="arm_controller", type="joint_trajectory_controller",
+                            state="active", claimed_interfaces=[],
+                            required_command_interfaces=[f"{n}/position" for n in names],
+                            required_state_interfaces=[])
+    assert controller_joints(info) == names
+    sent = []
+    with RobotClient("slash_robot", connect=[router]) as client:
+        monkeypatch.setattr(client, "list_controllers", lambda: [info])
+        monkeypatch.setattr(client, "_send", lambda spec, goal, controller: sent.append(goal))
+        client.move_to([0.1] * 6)
+    assert sent[0].joint_names == names

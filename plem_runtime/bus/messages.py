@@ -552,6 +552,32 @@ def encode(msg: Any, encoding: str = JSON) -> bytes:
     return _json_encoder.encode(msg)
 
 
+def nonfinite(obj: Any, path: str = "$") -> str | None:
+    """Where ``obj`` (a message) holds a NaN or an infinity, as ``$.points[3].positions[0]
+    = nan``, or None. JSON has no such numbers: msgspec writes them as null, and the
+    receiver refused the request with "Expected `float`, got `null`", naming no value of the
+    sender's."""
+    if isinstance(obj, float):
+        return None if obj - obj == 0.0 else f"{path} = {obj}"
+    if isinstance(obj, msgspec.Struct):
+        for name in obj.__struct_fields__:
+            found = nonfinite(getattr(obj, name), f"{path}.{name}")
+            if found:
+                return found
+    elif isinstance(obj, (list, tuple)):
+        for i, x in enumerate(obj):
+            if not isinstance(x, (int, str)):
+                found = nonfinite(x, f"{path}[{i}]")
+                if found:
+                    return found
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            found = nonfinite(v, f"{path}.{k}")
+            if found:
+                return found
+    return None
+
+
 def decode(data: bytes | bytearray | memoryview, type_: type[T], encoding: str = JSON) -> T:
     """Decode ``data`` as ``type_``; raises msgspec.ValidationError/DecodeError on bad input
     (a field of any type nested too deeply too: msgspec raises RecursionError for it, which

@@ -46,7 +46,7 @@ import msgspec
 
 from plem_runtime import key_chunks
 from plem_runtime.bus import messages as m
-from plem_runtime.errors import ZenohError
+from plem_runtime.errors import PlemError, ZenohError
 from plem_runtime.bus.keys import LOG, KeySpec, key
 from plem_runtime.bus.stepwise import collector_paused, decode_stepwise, release
 
@@ -422,6 +422,11 @@ class Bus:
         """``get`` a queryable with a typed request; returns the typed reply. Raises
         ZenohError when nothing answers (denied, or no such service) or on an error reply."""
         k = self.key(spec, **fields)
+        problem = m.nonfinite(req) if spec.encoding == m.JSON else None
+        if problem:
+            raise PlemError(f"A request to {k} holds a number JSON cannot carry",
+                            what="Finite numbers in every field", why=problem,
+                            how="Give a number (NaN and infinity would be sent as null)")
         payload = m.encode(req, spec.encoding) if req is not None else None
         replies = self.session.get(k, payload=payload, timeout=timeout)
         for reply in replies:

@@ -546,7 +546,7 @@ def fit_speed(js: list[dict], joints: list[str], known: dict, speed: float
 
 
 def run_play(args) -> int:
-    from plem_runtime.client import RobotClient
+    from plem_runtime.client import RobotClient, controller_joints
 
     if not (0.01 <= args.speed <= 1.0) or not math.isfinite(args.speed):
         raise UsageError(f"--speed {args.speed} is out of range", what="A time scale in "
@@ -568,8 +568,7 @@ def run_play(args) -> int:
                              what="A running joint trajectory controller",
                              why="list_controllers does not name it",
                              how="Check --controller and `plem monitor`")
-        joints = [k.split("/")[0] for k in info.required_command_interfaces
-                  if k.endswith("/position")]
+        joints = controller_joints(info)
         missing = [j for j in joints if j not in js[0]["msg"]["name"]]
         if missing:
             raise PlemError(f"{args.file} does not fit robot '{robot}'",
