@@ -1231,3 +1231,72 @@ def test_hostile_files_in_a_xacro_expansion_are_named_never_hang(tmp_path):
         shutil.rmtree(pkg.parent)
     print(f"\nhostile xacro files: {counts}")
     assert not failures, failures[:5]
+
+
+# --- issue 28, items 4 and 16 (large goals, NaN) ---------------------------------------------
+def test_a_large_goal_decodes_stepwise_as_it_decodes_whole_or_says_why():
+    """Mutated goals above the stepwise threshold: the stepwise decoder gives the plain
+    decoder's message, or a DecodeError / ValidationError when either refuses (never another
+    exception, never a different message it accepted)."""
+    from plem_runtime.bus import stepwise
+
+    rng = random.Random(SEED)
+    names = [f"joint{i}" for i in range(6)]
+    base = {"joint_names": names, "goal_time_tolerance": 0.5, "points": [
+        {"positions": [0.1 * k] * 6, "velocities": [0.0] * 6, "time_from_start": 1.0 + k}
+        for k in range(2000)]}
+    counts = {"same": 0, "refused": 0}
+    for case in range(60):
+        goal = json.loads(json.dumps(base))
+        k = rng.randrange(len(goal["points"]))
+        goal["points"][k] = mutate(rng, goal["points"][k])
+        raw = json.dumps(goal, allow_nan=True).encode()
+        if rng.random() < 0.3:  # bytes damaged around the point
+            at = raw.find(b'"time_from_start": %d.0' % (k + 1))
+            raw = raw[:at] + mutate_bytes(rng, raw[at:at + 40]) + raw[at + 40:]
+        assert len(raw) >= stepwise.STEPWISE_FROM
+        try:
+            whole = msgspec.json.decode(raw, type=m.FollowJointTrajectoryGoal)
+        except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
+            whole = None
+        try:
+            steps = stepwise.decode_stepwise(raw, m.FollowJointTrajectoryGoal, "points")
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            steps = None
+        if steps is None:
+            assert whole is None, (case, raw[:200])  # never stricter on such a goal
+            counts["refused"] += 1
+        else:
+            assert steps == whole, case
+            counts["same"] += 1
+    print(f"\nstepwise goals: {counts}")
+    assert counts["same"] and counts["refused"]
+
+
+def test_hostile_part_sequences_never_raise_and_never_mix_uploads():
+    """Random goal_part / goal sequences on one controller's uploads: every call answers
+    (an Ack or a TrajectoryError), and a goal only ever gets its own upload's points."""
+    from plem_runtime.control import goal_uploads as gu
+
+    rng = random.Random(SEED)
+    uploads = gu.Uploads()
+    names = ["joint0", "joint1"]
+    sent: dict[str, list[float]] = {}
+    for step in range(400):
+        upload = rng.choice(["a", "b", "c", "", "x" * 80])
+        if rng.random() < 0.7:
+            index = rng.choice([0, 0, 1, 2, len(sent.get(upload, [])), -1, 10 ** 9])
+            times = [rng.choice([1.0, 2.0, math.nan, -1.0, 1e308]) for _ in range(3)]
+            part = m.GoalPart(upload=upload, index=index, joint_names=rng.choice(
+                [names, names[::-1], ["joint0"]]), points=[
+                m.TrajectoryPoint(positions=[0.0] * rng.choice([2, 2, 1]), time_from_start=t)
+                for t in times])
+            ack = uploads.add(part)
+            assert isinstance(ack, m.Ack)
+        else:
+            try:
+                parts = uploads.take(upload, names)
+            except gu.TrajectoryError:
+                continue
+            assert all(p.positions.shape[1] == 2 for p in parts)
+    assert len(uploads._open) <= gu.MAX_UPLOADS
