@@ -128,8 +128,9 @@ def test_a_30000_point_goal_preempts_a_move_without_a_stall_and_plays_to_its_end
     assert len(m.encode(m.FollowJointTrajectoryGoal(joint_names=NAMES, points=points))) > \
         10 * keys.MAX_REQUEST_BYTES  # so it goes in parts
     before = rt_counts(arm, time.time())
-    # a slow move of 0.03 rad, still under way when the goal is taken
-    move = arm.move_to({"joint0": start[0] + 0.03}, velocity_scaling=0.01,
+    # a slow move (0.3 rad at 1 % of the limits: about 10 s), still under way when the goal
+    # is taken
+    move = arm.move_to({"joint0": start[0] + 0.3}, velocity_scaling=0.01,
                        acceleration_scaling=0.01)
     assert move.accepted
     wait_for(lambda: move.feedback_count > 5, what="the move under way")
