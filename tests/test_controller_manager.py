@@ -608,3 +608,17 @@ def test_a_late_cycle_moves_the_stream_as_far_as_its_time(make_pkg):
     for (t0, p0, v0), (t1, p1, v1) in zip(rows[50:], rows[51:300]):
         rate, mean = (p1 - p0) / (t1 - t0), (v0 + v1) / 2
         assert abs(rate - mean) < 0.05 * max(1.0, abs(mean)), (rate, mean)
+
+
+def test_a_goal_whose_point_0_at_time_0_is_away_from_the_arm_is_refused(make_pkg):
+    """Point 0 at time 0 says where the arm is. One 0.3 rad away was refused ("give it a
+    time_from_start > 0"); with the goals built as arrays (issue 28, item 4) the check was
+    skipped for every goal, point 0 was dropped, and the arm went straight to point 1: a
+    path the client never sent (review 4)."""
+    r = Rig(make_pkg)
+    home = list(r.jtc.actual)
+    away = [home[0] + 0.3] + home[1:]
+    reply = r.jtc.submit(goal(r.names, [(away, 0.0), (home, 5.0)]))
+    assert not reply.accepted and "point 0 is at time 0 but joint" in reply.reason, reply
+    at_home = r.jtc.submit(goal(r.names, [(home, 0.0), (away, 5.0)]))  # where the arm is
+    assert at_home.accepted, at_home.reason

@@ -134,8 +134,10 @@ def test_a_30000_point_goal_preempts_a_move_without_a_stall_and_plays_to_its_end
                        acceleration_scaling=0.01)
     assert move.accepted
     wait_for(lambda: move.feedback_count > 5, what="the move under way")
+    sent = time.monotonic()
     goal = arm.follow_joint_trajectory(NAMES, points)
     assert goal.accepted, goal.reason
+    print(f"sent and accepted in {time.monotonic() - sent:.2f} s")
     assert move.result(timeout=10).status is m.GoalStatus.CANCELED
     assert_succeeded(goal)
     assert_loop_held(arm, before)
@@ -188,3 +190,63 @@ def test_uploads_are_bounded_and_strict():
         m.TrajectoryPoint(positions=[0.0], time_from_start=k + 1.0)
         for k in range(gu.MAX_GOAL_POINTS + 1)])
     assert "more than" in uploads.add(huge).reason
+
+
+# --- review 4 ---------------------------------------------------------------------------------
+def raw_request(client, spec, payload: bytes, timeout: float = 30.0, **fields) -> str:
+    """Send ``payload`` as it is to ``spec``'s key: the error reply's reason, or "" when it
+    was answered."""
+    k = client.bus.key(spec, **fields)
+    for reply in client.bus.session.get(k, payload=payload, timeout=timeout):
+        if reply.ok is not None:
+            return ""
+        return m.decode(reply.err.payload.to_bytes(), m.Ack).reason
+    return "no reply"
+
+
+@pytest.mark.parametrize("spec,payload", [
+    (keys.MOVE_TO, b'{"joint_names":["joint0"],"positions":[' +
+     b",".join([b"0"] * 500_000) + b"]}"),
+    (keys.SWITCH_CONTROLLER, b'{"activate":[' + b",".join([b'"a"'] * 250_000) + b"]}"),
+])
+def test_a_command_of_a_mib_is_refused_unread_and_the_loop_never_stalls(arm, spec, payload):
+    """A command that is not a goal (move_to, switch_controller, ...) is decoded in one C
+    call: 1 MiB of numbers held the GIL 24-50 ms, the stream braked and the watchdog (50 ms)
+    could hold the arm. A command is small: it is refused before it is copied or decoded."""
+    assert len(payload) <= keys.MAX_REQUEST_BYTES
+    before = rt_counts(arm, time.time())
+    move = moving(arm)
+    reason = raw_request(arm, spec, payload, controller="arm_controller")
+    assert_succeeded(move)  # before: aborted, the watchdog held the arm
+    assert_loop_held(arm, before)
+    assert f"more than the {spec.max_bytes} this key takes" in reason, reason
+
+
+def test_every_key_of_a_1khz_process_is_decoded_in_short_calls():
+    """The RT driver and the controller manager run a 1 kHz loop: every request they serve is
+    decoded stepwise (a goal's points) or is a command of at most MAX_COMMAND_BYTES, decoded
+    in one short call. Before, move_to, switch_controller, cancel and set_mode took 1 MiB."""
+    rt = ("plem/{robot}/rt_driver/", "plem/{robot}/controller_manager/",
+          "plem/{robot}/{controller}/")
+    served = [s for s in keys.CATALOGUE if s.kind == "query" and s.template.startswith(rt)]
+    assert keys.MOVE_TO in served and keys.SET_MODE in served
+    for spec in served:
+        assert spec.stepwise or spec.max_bytes <= keys.MAX_COMMAND_BYTES, spec.template
+
+
+def test_parts_of_points_of_unequal_sizes_each_fit_one_request():
+    """A recording at rest (0.0 everywhere), then moving (full-precision floats): parts cut
+    at the mean point size were 1.17 MB, over the cap, and the goal was refused (review 4)."""
+    rest = m.TrajectoryPoint(positions=[0.0] * 6, velocities=[0.0] * 6,
+                             accelerations=[0.0] * 6, time_from_start=1.0)
+    moving_ = [math.sin(k + 0.123456789) / 3.0 for k in range(6)]
+    full = m.TrajectoryPoint(positions=moving_, velocities=moving_, accelerations=moving_,
+                             time_from_start=1.0)
+    points = [msgspec.structs.replace(rest if k < 6000 else full, time_from_start=1.0 + k * 0.02)
+              for k in range(12_000)]
+    goal = m.FollowJointTrajectoryGoal(joint_names=NAMES, points=points)
+    before, last = goal_parts.parts(goal)
+    assert before
+    for part in (*before, last):
+        assert len(m.encode(part)) <= keys.MAX_REQUEST_BYTES
+    assert [p for part in before for p in part.points] + last.points == points

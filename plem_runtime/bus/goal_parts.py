@@ -30,11 +30,19 @@ def parts(goal: m.FollowJointTrajectoryGoal, part_bytes: int = PART_BYTES
     if size <= part_bytes or len(points) < 2:
         return [], goal
     upload = uuid.uuid4().hex[:16]
-    per_point = size / len(points)
-    step = max(1, int(part_bytes / per_point))
-    cuts = list(range(0, len(points), step))
+    # cut by each point's own size: points differ (a rest of 0.0s beside full-precision
+    # motion is a fourth of its bytes), and parts cut at the mean size overran the cap
+    # (1.17 MB of 1 MiB: the part was refused, and the goal with it)
+    cuts, total = [0], 0
+    for k, point in enumerate(points):
+        n = len(m.encode(point)) + 1  # and its comma
+        if total + n > part_bytes and k > cuts[-1]:
+            cuts.append(k)
+            total = 0
+        total += n
+    bounds = list(zip(cuts, cuts[1:]))
     out = [m.GoalPart(upload=upload, index=i, joint_names=list(goal.joint_names),
-                      points=points[a:a + step]) for i, a in enumerate(cuts[:-1])]
+                      points=points[a:b]) for i, (a, b) in enumerate(bounds)]
     return out, msgspec.structs.replace(goal, points=points[cuts[-1]:], upload=upload)
 
 

@@ -24,6 +24,12 @@ from plem_runtime.bus import messages as m
 #: request is copied out of Zenoh with the GIL held (16 MB: 15-35 ms on the robot PC, in
 #: which every thread of the process stands still, an RT loop too); a command is small.
 MAX_REQUEST_BYTES = 1024 * 1024
+#: bytes: the largest request of a key served in a process with a 1 kHz loop (the RT driver,
+#: the controller manager) that is not decoded stepwise. Such a request is decoded in one C
+#: call, which holds the GIL throughout: 1 MiB of numbers in a move_to took 50 ms, the
+#: stream braked, and the watchdog (50 ms) may hold the arm. 16 KiB is under 1 ms, and more
+#: than any command of these keys needs (a move_to of 400 joints).
+MAX_COMMAND_BYTES = 16 * 1024
 #: bytes: the largest inference request (an observation with camera images); the same as a
 #: websocket frame of the openpi server
 MAX_INFER_BYTES = 16 * 1024 * 1024
@@ -62,10 +68,12 @@ RT_DIAGNOSTICS = KeySpec(
     doc="RT loop period statistics, overruns, safety counters")
 SET_MODE = KeySpec(
     "plem/{robot}/rt_driver/set_mode", "query", m.SetModeRequest, m.SetModeReply,
-    role="command", congestion="block", doc="request a robot mode change")
+    role="command", congestion="block",
+    max_bytes=MAX_COMMAND_BYTES, doc="request a robot mode change")
 SIM_FAULT = KeySpec(
     "plem/{robot}/rt_driver/sim/inject_fault", "query", m.FaultRequest, m.Ack,
-    role="command", congestion="block", doc="simulated backend only: inject a fault")
+    role="command", congestion="block",
+    max_bytes=MAX_COMMAND_BYTES, doc="simulated backend only: inject a fault")
 ALIVE = KeySpec(
     "plem/{robot}/alive/{component}/{instance}", "token", None,
     doc="liveliness token of a running component (rt_driver once its loop runs, "
@@ -74,13 +82,16 @@ ALIVE = KeySpec(
 
 LIST_CONTROLLERS = KeySpec(
     "plem/{robot}/controller_manager/list_controllers", "query", m.EmptyRequest,
-    m.ListControllersReply, doc="each controller's name, type, state and claimed interfaces")
+    m.ListControllersReply,
+    max_bytes=MAX_COMMAND_BYTES, doc="each controller's name, type, state and claimed interfaces")
 SWITCH_CONTROLLER = KeySpec(
     "plem/{robot}/controller_manager/switch_controller", "query", m.SwitchControllerRequest,
-    m.Ack, role="command", congestion="block", doc="activate/deactivate, strict or best_effort")
+    m.Ack, role="command", congestion="block",
+    max_bytes=MAX_COMMAND_BYTES, doc="activate/deactivate, strict or best_effort")
 LIST_HARDWARE = KeySpec(
     "plem/{robot}/controller_manager/list_hardware_interfaces", "query", m.EmptyRequest,
-    m.ListHardwareReply, doc="hardware components and their interfaces")
+    m.ListHardwareReply,
+    max_bytes=MAX_COMMAND_BYTES, doc="hardware components and their interfaces")
 FJT_GOAL = KeySpec(
     "plem/{robot}/{controller}/follow_joint_trajectory/goal", "query",
     m.FollowJointTrajectoryGoal, m.GoalReply, role="command", congestion="block",
@@ -92,7 +103,9 @@ FJT_GOAL_PART = KeySpec(
     doc="the next part of a goal too large for one request, before the goal itself")
 MOVE_TO = KeySpec(
     "plem/{robot}/{controller}/move_to", "query", m.MoveToGoal, m.GoalReply, role="command",
-    congestion="block", doc="time-optimal move to joint positions (ruckig); returns a goal id")
+    congestion="block",
+    max_bytes=MAX_COMMAND_BYTES,
+    doc="time-optimal move to joint positions (ruckig); returns a goal id")
 FJT_FEEDBACK = KeySpec(
     "plem/{robot}/{controller}/follow_joint_trajectory/feedback/{goal_id}", "pub",
     m.TrajectoryFeedback, congestion="block", rate="50 Hz while executing",
@@ -103,10 +116,12 @@ FJT_RESULT = KeySpec(
     doc="the goal's result (also answered by a get once it ended)")
 FJT_RESULT_QUERY = KeySpec(
     "plem/{robot}/{controller}/follow_joint_trajectory/result/{goal_id}", "query",
-    m.ResultRequest, m.TrajectoryResult, doc="a get answers the result of an ended goal")
+    m.ResultRequest, m.TrajectoryResult,
+    max_bytes=MAX_COMMAND_BYTES, doc="a get answers the result of an ended goal")
 FJT_CANCEL = KeySpec(
     "plem/{robot}/{controller}/follow_joint_trajectory/cancel", "query", m.CancelRequest,
-    m.Ack, role="command", congestion="block", doc="cancel a goal: stop within limits, hold")
+    m.Ack, role="command", congestion="block",
+    max_bytes=MAX_COMMAND_BYTES, doc="cancel a goal: stop within limits, hold")
 CM_DIAGNOSTICS = KeySpec(
     "plem/{robot}/diagnostics/controller_manager", "pub", m.ManagerStats, rate="1 Hz",
     doc="update-loop statistics")
@@ -146,7 +161,8 @@ LOG = KeySpec("plem/{robot}/log/{component}", "pub", m.LogMessage,
               rate="at most 20/s per component (bursts of 50), then dropped and counted",
               doc="a component's log records (INFO and up)")
 JOINT_LIMITS = KeySpec("plem/{robot}/rt_driver/joint_limits", "query", m.EmptyRequest,
-                       m.JointLimitsReply, doc="the joint limits the RT driver enforces")
+                       m.JointLimitsReply,
+                       max_bytes=MAX_COMMAND_BYTES, doc="the joint limits the RT driver enforces")
 
 ROBOT_DESCRIPTION = KeySpec(
     "plem/{robot}/robot_description", "pub", m.RobotDescription, congestion="block",

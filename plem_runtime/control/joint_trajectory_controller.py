@@ -293,7 +293,9 @@ class JointTrajectoryController:
                 start_velocities=[start_v[i] for i in index],
                 start_accelerations=[start_a[i] for i in index],
                 allow_nonzero_end_velocity=self.config.allow_nonzero_velocity_at_trajectory_end,
-                **self._join_args(msg.stamp, start_wall))
+                # no offset for a goal without a stamp: its point 0 at time 0 must be where
+                # the arm is (validate checks it only then)
+                **(self._join_args(msg.stamp, start_wall) if msg.stamp else {}))
         except TrajectoryError as exc:
             return self._reject(str(exc), exc.code)
         path_tol, goal_tol = dict(self.default_path_tol), dict(self.default_goal_tol)
