@@ -250,3 +250,21 @@ def test_parts_of_points_of_unequal_sizes_each_fit_one_request():
     for part in (*before, last):
         assert len(m.encode(part)) <= keys.MAX_REQUEST_BYTES
     assert [p for part in before for p in part.points] + last.points == points
+
+
+def test_a_second_part_0_never_takes_over_an_open_upload():
+    """Part 0 again under an open upload id replaced the upload: the sender's later parts and
+    goal were joined to another's points (review 4)."""
+    from plem_runtime.control import goal_uploads as gu
+
+    uploads = gu.Uploads()
+    mine = big_goal(20).points
+    theirs = [msgspec.structs.replace(p, positions=[1.0] * 6) for p in mine[:10]]
+    assert uploads.add(m.GoalPart(upload="u", index=0, joint_names=NAMES,
+                                  points=mine[:10])).ok
+    second = uploads.add(m.GoalPart(upload="u", index=0, joint_names=NAMES, points=theirs))
+    assert not second.ok and "open already" in second.reason
+    assert uploads.add(m.GoalPart(upload="u", index=1, joint_names=NAMES,
+                                  points=mine[10:])).ok
+    whole = gu.joined(uploads.take("u", NAMES))
+    assert whole.positions.tolist() == [list(p.positions) for p in mine]

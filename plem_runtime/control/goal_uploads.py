@@ -51,6 +51,11 @@ class Uploads:
         with self._lock:
             self._expire()
             upload = self._open.get(part.upload)
+            if part.index == 0 and upload is not None:
+                # a second part 0 replaced the upload, and the parts after it were added to
+                # another's points: the goal that came was not the one its sender sent
+                return m.Ack(ok=False, reason="an upload with this id is open already: "
+                                              "each goal sent in parts takes a new id")
             if part.index == 0:
                 upload = self._open[part.upload] = _Upload(list(part.joint_names))
                 self._open.move_to_end(part.upload)
