@@ -268,3 +268,46 @@ def test_a_second_part_0_never_takes_over_an_open_upload():
                                   points=mine[10:])).ok
     whole = gu.joined(uploads.take("u", NAMES))
     assert whole.positions.tolist() == [list(p.positions) for p in mine]
+
+
+def test_no_call_of_a_stepwise_decode_reads_more_than_an_item(monkeypatch):
+    """Each call into msgspec holds the GIL for as long as it reads: a request under
+    STEPWISE_FROM (256 KiB) was decoded in one call, and so was the rest of the object (up to
+    REST_MAX, 256 KiB), 7-10 ms of dense numbers (a point of 125,000 positions, tolerances),
+    which a stepwise decode was to keep at about 1 ms (review 4)."""
+    longest = []
+
+    class Counting:
+        def __init__(self, decoder):
+            self.decoder = decoder
+
+        def decode(self, raw):
+            longest.append(len(raw))
+            return self.decoder.decode(raw)
+
+    plain = msgspec.json.decode
+
+    def counting_decode(raw, **kw):
+        longest.append(len(raw))
+        return plain(raw, **kw)
+
+    key = (m.FollowJointTrajectoryGoal, "points")
+    monkeypatch.setattr(msgspec.json, "decode", counting_decode)
+    monkeypatch.setitem(stepwise._decoders, key, (
+        Counting(msgspec.json.Decoder(m.FollowJointTrajectoryGoal)),
+        Counting(msgspec.json.Decoder(list[m.TrajectoryPoint]))))
+    zeros = b",".join([b"0"] * 120_000)
+    tolerances = b",".join([b'{"name":"joint0"}'] * 12_000)
+    point = b'{"positions":[0.5],"time_from_start":1}'
+    for raw in (
+            b'{"joint_names":["joint0"],"points":[{"positions":[' + zeros +
+            b'],"time_from_start":1}]}',
+            b'{"joint_names":["joint0"],"path_tolerance":[' + tolerances + b'],"points":[' +
+            b",".join([point] * 15_000) + b"]}"):
+        assert len(raw) <= keys.MAX_REQUEST_BYTES
+        longest.clear()
+        try:
+            stepwise.decode_stepwise(raw, m.FollowJointTrajectoryGoal, "points")
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            pass  # refused is as good: the point is how much one call read
+        assert max(longest, default=0) <= stepwise.ITEM_MAX + 2, max(longest)

@@ -34,10 +34,12 @@ BATCH = 16 * 1024
 #: bytes: the largest item (a 7-joint point with positions, velocities and accelerations is
 #: about 500 bytes)
 ITEM_MAX = 64 * 1024
-#: bytes: the largest rest of the object (joint names, tolerances: 10,000 names fit)
-REST_MAX = 256 * 1024
-#: bytes: a request smaller than this is decoded in one call (at most a few ms)
-STEPWISE_FROM = 256 * 1024
+#: bytes: the largest rest of the object, decoded in one call (joint names, tolerances:
+#: 4,000 names fit). It was 256 KiB: 7-10 ms of one call for tolerances or dense numbers
+REST_MAX = ITEM_MAX
+#: bytes: a request smaller than this is decoded in one call (no call reads more than an
+#: item may be: 256 KiB of numbers, one point of 125,000 positions, held the GIL 7 ms)
+STEPWISE_FROM = ITEM_MAX
 
 _OUTER = re.compile(rb'[\[\]{}",]')  # at the list's own depth: commas part its items
 _INNER = re.compile(rb'[\[\]{}"]')  # deeper: commas do not matter
