@@ -311,3 +311,20 @@ def test_no_call_of_a_stepwise_decode_reads_more_than_an_item(monkeypatch):
         except (msgspec.DecodeError, msgspec.ValidationError):
             pass  # refused is as good: the point is how much one call read
         assert max(longest, default=0) <= stepwise.ITEM_MAX + 2, max(longest)
+
+
+def test_an_upload_of_many_tiny_parts_is_refused_at_max_parts():
+    """100,000 parts of one point each were kept (85 MB), and joining them held the GIL
+    55 ms, more than the watchdog's 50 ms (review 4)."""
+    from plem_runtime.control import goal_uploads as gu
+
+    uploads = gu.Uploads()
+    point = big_goal(1).points
+    for k in range(gu.MAX_PARTS):
+        assert uploads.add(m.GoalPart(upload="u", index=k, joint_names=NAMES,
+                                      points=point)).ok
+    over = uploads.add(m.GoalPart(upload="u", index=gu.MAX_PARTS, joint_names=NAMES,
+                                  points=point))
+    assert not over.ok and f"more than {gu.MAX_PARTS} parts" in over.reason
+    with pytest.raises(gu.TrajectoryError, match="no such upload"):  # and it is dropped
+        uploads.take("u", NAMES)

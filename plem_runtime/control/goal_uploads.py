@@ -19,6 +19,11 @@ MAX_UPLOADS = 2
 #: points of one goal, all its parts together (a 10-minute recording at 50 Hz is 30,000;
 #: 100,000 points of 7 joints with velocities and accelerations are 17 MB of arrays)
 MAX_GOAL_POINTS = 100_000
+#: parts of one goal: joining them is one numpy call per field, which holds the GIL for as
+#: long as it takes (100,000 parts of a point each: 55 ms, more than the RT driver's
+#: watchdog), and each part is a few objects. goal_parts cuts parts of 0.75 MiB: 256 of them
+#: are 192 MB of JSON, more than 100,000 points of 20 joints
+MAX_PARTS = 256
 #: s an upload may stay open without a next part
 UPLOAD_TTL = 30.0
 #: characters of an upload id
@@ -67,6 +72,8 @@ class Uploads:
                 if part.index != len(upload.parts) else \
                 "its joint_names differ from part 0's" \
                 if list(part.joint_names) != upload.joint_names else \
+                f"the goal would have more than {MAX_PARTS} parts (send fewer, larger ones)" \
+                if part.index >= MAX_PARTS else \
                 f"the goal would have more than {MAX_GOAL_POINTS} points" \
                 if upload.points + len(arrays) > MAX_GOAL_POINTS else None
             if problem:
