@@ -35,6 +35,8 @@ JOINTS = joints_from(load("indy7_v2_description")[0])
 N = len(JOINTS)
 DT = 0.001
 PERIOD_NS = 1_000_000
+#: rad: the most a hand moves a joint in one cycle (0.5 rad/s)
+HAND_STEP = 5e-4
 #: tolerances of the finite-difference checks (rounding of positions near 3 rad)
 TOL_V, TOL_A, TOL_J = 1e-6, 1e-6, 1e-3
 
@@ -245,7 +247,7 @@ class RtDriverMachine(RuleBasedStateMachine):
             seen("torn lock recovered")
             self.stream = stream
 
-    @rule(steps=st.lists(st.floats(-5e-4, 5e-4), min_size=N, max_size=N),
+    @rule(steps=st.lists(st.floats(-HAND_STEP, HAND_STEP), min_size=N, max_size=N),
           n=st.integers(10, 500))
     def hand_guides(self, steps, n):
         """FREEDRIVE (after a reset if need be), and a hand moving the arm."""
@@ -325,13 +327,19 @@ class RtDriverMachine(RuleBasedStateMachine):
                 r.t - prev.t == PERIOD_NS
             if not adjacent or r.hold or r.compliant:
                 self.driving = []
-                self.run_after_gap = prev is not None and prev.driver == r.driver and \
-                    r.t - prev.t > PERIOD_NS
+                # after a gap: the loop stalled, or another driver took over (a restart: the
+                # arm moved meanwhile as its hardware let it, as in a stall)
+                self.run_after_gap = prev is not None and (
+                    prev.driver != r.driver or r.t - prev.t > PERIOD_NS)
                 self.run_last_resort = False
             if adjacent and (prev.hold or prev.compliant) and not (r.hold or r.compliant):
                 # released (brakes off, or FREEDRIVE over): from where the arm is
                 jump = max(abs(a - b) for a, b in zip(r.p, r.arm_p))
-                assert jump < 1e-4, f"released {jump:.5f} rad away from the arm"
+                # a read that raised in the cycle of the release leaves the driver the last
+                # read: the stop starts along its motion, up to one hand step (HAND_STEP) off
+                # an arm the hand let go of that cycle (the residual risk in docs/safety.md)
+                stale = HAND_STEP if "raised" in r.fault and "read_state" in r.fault else 0.0
+                assert jump < 1e-4 + stale, f"released {jump:.5f} rad away from the arm"
                 seen("release checked")
             if adjacent and r.hold and not prev.hold and not prev.compliant:
                 # the brakes come on: the command at rest, and the arm settled (or the
