@@ -307,6 +307,47 @@ def test_after_a_rejected_goal_the_next_starts_on_the_running_one():
         r._worker.shutdown()
 
 
+def test_a_goal_late_to_join_is_planned_again_as_far_ahead_as_it_was_late(monkeypatch):
+    """A process held up between planning and the reply (SIGSTOPped, a busy CPU) came late
+    to join three times over at the same LEAD, and lost its chunk (test_ai_server's replay
+    under load, once in a CI run). Each new attempt is planned as far ahead as the last one
+    took."""
+    from plem_runtime.ai import runner as runner_mod
+    from plem_runtime.ai.runner import LEAD, MAX_LEAD, Runner
+    from plem_runtime.control.trajectory import JOIN_SEGMENT
+
+    clock = [1000.0]
+    monkeypatch.setattr(runner_mod.time, "time", lambda: clock[0])
+    held = 0.02  # s each request takes from planning to its reply
+
+    class Controller:  # refuses a goal whose time 0 has passed when it arrives
+        def __init__(self):
+            self.leads = []
+
+        def request(self, spec, goal, **fields):
+            planned = clock[0]
+            clock[0] += held
+            self.leads.append(goal.stamp - planned)
+            if goal.stamp < clock[0]:
+                return m.GoalReply(accepted=False, error_code=-1, reason=(
+                    f"segment {JOIN_SEGMENT}, joint 'joint0': acceleration 5.571 exceeds "
+                    "the limit 5.236 (slow the trajectory down)"))
+            return m.GoalReply(accepted=True, goal_id=f"g{len(self.leads)}")
+
+    bus = Controller()
+    r = Runner(bus, JOINTS, policy=None, policy_name="t", request=m.AiStartRequest(policy="t"))
+    try:
+        now = clock[0]
+        r.js = m.JointState(stamp=now, name=NAMES, position=[0.0] * 3, velocity=[0.0] * 3,
+                            effort=[0.0] * 3)
+        r.queue = [(now + (k + 1) * DT, [0.02 * (k + 1)] * 3) for k in range(20)]
+        assert r._send(now), bus.leads
+        assert bus.leads[0] == pytest.approx(LEAD, abs=1e-9)
+        assert LEAD < bus.leads[-1] <= MAX_LEAD and "controller" not in r.rejected
+    finally:
+        r._worker.shutdown()
+
+
 def test_stream_that_would_leave_the_range_brakes_inside_it():
     s = Streamer(JOINTS)
     start = ([1.9, 0.0, 0.0], [1.5, 0.0, 0.0], [0.0] * 3)

@@ -42,6 +42,8 @@ log = logging.getLogger("plem.ai.runner")
 #: controller). 20 ms was tried: the tracking got worse (30-77 mrad, stop-and-go), as a plan
 #: ending within the lead is taken as at rest.
 LEAD = 0.005
+#: s: the most a goal planned again after a late join is planned ahead
+MAX_LEAD = 0.05
 OLD_WEIGHT, NEW_WEIGHT = 0.3, 0.7
 STATUS_HZ = 2.0
 
@@ -377,14 +379,18 @@ class Runner:
         refuses because it came too late to join (its points already past, or the joining
         segment from where the controller now is too steep: this process was held up
         between planning and the reply) is planned again from a fresh time, twice at most."""
+        lead = LEAD
         for attempt in range(3):
-            reply = self._send_once(now if attempt == 0 else time.time())
+            reply = self._send_once(now if attempt == 0 else time.time(), lead)
             if reply is None:
                 return False
             if reply.accepted:
                 return True
             if not _late_join(reply):
                 break
+            # again, as far ahead as this attempt took from planning to its reply (a process
+            # held up for longer than LEAD was late three times over and lost its chunk)
+            lead = min(MAX_LEAD, max(lead, time.time() - self._planned_at + LEAD))
             self.late_goals += 1
             log.info("a stream goal came %.3f s after it was planned, too late to join "
                      "(%s): planned again", time.time() - self._planned_at, reply.reason)
@@ -392,19 +398,19 @@ class Runner:
         self.rejected["controller"] = self.rejected.get("controller", 0) + len(self.queue)
         return False
 
-    def _send_once(self, now: float) -> m.GoalReply | None:
+    def _send_once(self, now: float, lead: float = LEAD) -> m.GoalReply | None:
         plan = self.plan
-        if plan is not None and not self.goal_done and now + LEAD < plan.end:
-            t0 = plan.grid_time(now + LEAD)
+        if plan is not None and not self.goal_done and now + lead < plan.end:
+            t0 = plan.grid_time(now + lead)
             start = plan.state_at(t0)
         elif plan is not None and not self.goal_done:  # resting at the end of the last goal
-            t0 = now + LEAD
+            t0 = now + lead
             start = (plan.state_at(plan.end)[0], [0.0] * len(self.names),
                      [0.0] * len(self.names))
         else:
             js = self.js
             current = dict(zip(js.name, js.position))
-            t0 = now + LEAD
+            t0 = now + lead
             start = ([current[n] for n in self.names], [0.0] * len(self.names),
                      [0.0] * len(self.names))
         self._planned_at = time.time()

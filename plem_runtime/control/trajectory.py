@@ -137,6 +137,7 @@ class Trajectory:
         self.shift = np.zeros(dof)  # added to every position (whole turns, continuous joints)
         self._join = self.coeffs[0] if n > 1 else None  # the segment into self.row
         self._next = None  # the segment out of self.row, when the join changed it
+        self._cache()
 
     @staticmethod
     def _estimates(pos, times, lo, hi):
@@ -183,15 +184,16 @@ class Trajectory:
         self.row, self.offset, self._next = row, offset, None
         if self.kind != "cubic-estimated":
             self._join = self._segments(row - 1, row, p0[None], v0[None], a0[None], offset)[0]
-            return
-        # positions only: the estimate at the first row ahead has the start as neighbour
-        v1 = zeros[None]
-        if row < n - 1:
-            P = self.positions
-            v1 = _slope_mean((P[row] - p0) / (t[row] - offset),
-                             (P[row + 1] - P[row]) / (t[row + 1] - t[row]))[None]
-            self._next = self._segments(row, row + 1, v0=v1)[0]
-        self._join = self._segments(row - 1, row, p0[None], v0[None], None, offset, v1)[0]
+        else:
+            # positions only: the estimate at the first row ahead has the start as neighbour
+            v1 = zeros[None]
+            if row < n - 1:
+                P = self.positions
+                v1 = _slope_mean((P[row] - p0) / (t[row] - offset),
+                                 (P[row + 1] - P[row]) / (t[row + 1] - t[row]))[None]
+                self._next = self._segments(row, row + 1, v0=v1)[0]
+            self._join = self._segments(row - 1, row, p0[None], v0[None], None, offset, v1)[0]
+        self._cache()
 
     @property
     def duration(self) -> float:
@@ -206,28 +208,47 @@ class Trajectory:
         return (self.times[self.row:] - self.offset).tolist()
 
     def sample(self, t: float):
-        """(positions, velocities, accelerations) at time t (clamped to [0, duration])."""
+        """(positions, velocities, accelerations) at time t (clamped to [0, duration]).
+        Called every control cycle: one segment's coefficients as Python floats, and plain
+        arithmetic (numpy's per-call cost made it 28 us against 5)."""
         times = self.times
         tb = max(t, 0.0) + self.offset
-        if tb >= times[-1] or len(times) == 1:
-            pos = (self.positions[-1] + self.shift).tolist()
-            if tb > times[-1]:
+        end = self._end
+        if tb >= end or len(times) == 1:
+            pos = [x + d for x, d in zip(self.positions[-1].tolist(), self._shift)]
+            if tb > end:
                 return pos, [0.0] * self.dof, [0.0] * self.dof
             acc = self.accelerations[-1].tolist() if self.accelerations is not None \
                 else [0.0] * self.dof
             return pos, self.end_velocities, acc
         row = self.row
-        if tb < times[row]:
-            c, tau = self._join, tb - self.offset
+        if tb < self._row_time:
+            rows, tau = self._join_rows, tb - self.offset
         else:
-            k = row + int(np.searchsorted(times[row:], tb, side="right")) - 1
-            c = self._next if k == row and self._next is not None else self.coeffs[k]
-            tau = tb - times[k]
-        c0, c1, c2, c3, c4, c5 = c.T
-        pos = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5)))) + self.shift
-        vel = c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5)))
-        acc = 2 * c2 + tau * (6 * c3 + tau * (12 * c4 + tau * 20 * c5))
-        return pos.tolist(), vel.tolist(), acc.tolist()
+            lo, hi, rows = self._segment
+            if not lo <= tb < hi:  # another segment than the last sample's
+                k = row + int(np.searchsorted(times[row:], tb, side="right")) - 1
+                rows = self._next_rows if k == row and self._next_rows is not None else \
+                    self.coeffs[k].tolist()
+                lo, hi = float(times[k]), float(times[k + 1])
+                self._segment = (lo, hi, rows)
+            tau = tb - lo
+        pos, vel, acc = [], [], []
+        for (c0, c1, c2, c3, c4, c5), d in zip(rows, self._shift):
+            pos.append(c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5)))) + d)
+            vel.append(c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5))))
+            acc.append(2 * c2 + tau * (6 * c3 + tau * (12 * c4 + tau * 20 * c5)))
+        return pos, vel, acc
+
+    def _cache(self) -> None:
+        """The view's values sample() reads, as Python floats (after __init__ and join)."""
+        times = self.times
+        self._end = float(times[-1])
+        self._row_time = float(times[self.row]) if len(times) > 1 else self._end
+        self._shift = self.shift.tolist()
+        self._join_rows = self._join.tolist() if self._join is not None else None
+        self._next_rows = self._next.tolist() if self._next is not None else None
+        self._segment = (0.0, -1.0, None)  # (start, end, coefficients) of the last segment
 
     def segments_ahead(self):
         """(coefficients [segments, joints, 6], durations [segments]) of the segments still
