@@ -93,6 +93,13 @@ def test_a_restarted_rt_driver_keeps_the_simulated_arm_where_it_was(tmp_path, si
             target[1] -= 0.4
             assert client.move_to(target).result(timeout=20).status is \
                 m.GoalStatus.SUCCEEDED
+            # a goal succeeds within its tolerance (0.01 rad): the arm may still settle, so
+            # "where it was" is where it rests before the kill (against the target, 8.7 mrad
+            # once failed in CI)
+            wait_for(lambda: max(map(abs, client.joint_state().velocity)) < 1e-4, 20,
+                     what="the arm at rest")
+            before = client.joint_state().position
+            assert max(abs(a - b) for a, b in zip(before, target)) < 0.01
             rt = component_pid(launch, "rt_driver")
             os.kill(rt, sig)
             wait_for(lambda: [p for p in node_pids(str(launch.root)) if p != rt and
@@ -100,6 +107,6 @@ def test_a_restarted_rt_driver_keeps_the_simulated_arm_where_it_was(tmp_path, si
                               .decode(errors="replace")], 30, what="a new RT driver")
             launch.wait_line("the simulated arm resumes where it was", 30)
             after = client.joint_state(newer_than=time.time() + 0.5).position
-            assert max(abs(a - b) for a, b in zip(after, target)) < 1e-3, (after, target)
+            assert max(abs(a - b) for a, b in zip(after, before)) < 1e-3, (after, before)
         finally:
             client.close()
