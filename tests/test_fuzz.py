@@ -1281,22 +1281,31 @@ def test_hostile_part_sequences_never_raise_and_never_mix_uploads():
     rng = random.Random(SEED)
     uploads = gu.Uploads()
     names = ["joint0", "joint1"]
-    sent: dict[str, list[float]] = {}
+    ids = ["a", "b", "c", "", "x" * 80]
+    counts = {"kept": 0, "refused": 0, "taken": 0}
     for step in range(400):
-        upload = rng.choice(["a", "b", "c", "", "x" * 80])
+        upload = rng.choice(ids)
+        mark = float(ids.index(upload))  # every position of an upload's points says whose
         if rng.random() < 0.7:
-            index = rng.choice([0, 0, 1, 2, len(sent.get(upload, [])), -1, 10 ** 9])
-            times = [rng.choice([1.0, 2.0, math.nan, -1.0, 1e308]) for _ in range(3)]
+            open_ = uploads._open.get(upload)
+            nxt = len(open_.parts) if open_ is not None else 0  # the part it expects
+            index = rng.choice([nxt, nxt, nxt, 0, 1, 2, -1, 10 ** 9])
+            times = [rng.choice([1.0, 2.0, 3.0, math.nan, -1.0, 1e308]) for _ in range(3)]
             part = m.GoalPart(upload=upload, index=index, joint_names=rng.choice(
                 [names, names[::-1], ["joint0"]]), points=[
-                m.TrajectoryPoint(positions=[0.0] * rng.choice([2, 2, 1]), time_from_start=t)
+                m.TrajectoryPoint(positions=[mark] * rng.choice([2, 2, 2, 1]), time_from_start=t)
                 for t in times])
             ack = uploads.add(part)
             assert isinstance(ack, m.Ack)
+            counts["kept" if ack.ok else "refused"] += 1
         else:
             try:
                 parts = uploads.take(upload, names)
             except gu.TrajectoryError:
                 continue
-            assert all(p.positions.shape[1] == 2 for p in parts)
-    assert len(uploads._open) <= gu.MAX_UPLOADS
+            counts["taken"] += 1
+            assert all(p.positions.shape[1] == 2 and (p.positions == mark).all()
+                       for p in parts), upload
+        assert len(uploads._open) <= gu.MAX_UPLOADS
+    print(f"\nhostile part sequences: {counts}")
+    assert counts["taken"] and counts["refused"]

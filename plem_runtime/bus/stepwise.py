@@ -201,7 +201,8 @@ def _item_type(type_: type, field: str) -> Any:
 _decoders: dict[tuple[type, str], tuple[msgspec.json.Decoder, msgspec.json.Decoder]] = {}
 
 
-_paused = 0
+_paused = 0  # blocks in collector_paused() now
+_was_enabled = True  # the collector's state before the first of them
 _paused_lock = threading.Lock()
 
 
@@ -211,24 +212,21 @@ def collector_paused():
     concurrent blocks count). Building many objects at once sets off full collections, each
     of which holds the GIL for as long as it walks every object: 20-60 ms here, on a goal of
     30,000 points. What a request builds is freed by reference counting; the collector's
-    own schedule resumes after the block."""
-    global _paused
+    own schedule resumes after the block. (Not for a process whose loop runs the collector
+    itself, rt.collector: no such process serves a stepwise key.)"""
+    global _paused, _was_enabled
     with _paused_lock:
-        _paused += 1
-        if _paused == 1:
-            was = gc.isenabled()
+        if _paused == 0:
+            _was_enabled = gc.isenabled()
             gc.disable()
-            collector_paused.was = was
+        _paused += 1
     try:
         yield
     finally:
         with _paused_lock:
             _paused -= 1
-            if _paused == 0 and collector_paused.was:
+            if _paused == 0 and _was_enabled:
                 gc.enable()
-
-
-collector_paused.was = True
 
 
 #: items freed per step (freeing 20,000 points at once held the GIL for 10-17 ms)
@@ -244,9 +242,8 @@ def release(items: list) -> None:
 
 def decode_stepwise(raw: bytes, type_: type[T], field: str) -> T:
     """``raw`` (JSON) decoded as ``type_``, its list ``field`` item by item (see above)."""
-    try:
-        with collector_paused():
-            return _decode(raw, type_, field)
+    try:  # (Bus.serve pauses the collector around the request's whole life)
+        return _decode(raw, type_, field)
     except RecursionError:  # as messages.decode: msgspec's own error for a deep nesting
         raise msgspec.DecodeError("the message nests too deeply") from None
 

@@ -66,16 +66,7 @@ class Uploads:
                 self._open.move_to_end(part.upload)
                 while len(self._open) > MAX_UPLOADS:
                     self._open.popitem(last=False)
-            problem = "no upload with this id is open (its part 0 never came, or it " \
-                "expired or was dropped)" if upload is None else \
-                f"part {part.index} came after {len(upload.parts)} parts" \
-                if part.index != len(upload.parts) else \
-                "its joint_names differ from part 0's" \
-                if list(part.joint_names) != upload.joint_names else \
-                f"the goal would have more than {MAX_PARTS} parts (send fewer, larger ones)" \
-                if part.index >= MAX_PARTS else \
-                f"the goal would have more than {MAX_GOAL_POINTS} points" \
-                if upload.points + len(arrays) > MAX_GOAL_POINTS else None
+            problem = _problem(upload, part, len(arrays))
             if problem:
                 self._open.pop(part.upload, None)
                 return m.Ack(ok=False, reason=problem)
@@ -106,6 +97,22 @@ class Uploads:
         now = time.monotonic()
         for key in [k for k, u in self._open.items() if now - u.touched > UPLOAD_TTL]:
             del self._open[key]
+
+
+def _problem(upload: _Upload | None, part: m.GoalPart, points: int) -> str | None:
+    """Why ``part`` (of ``points`` points) cannot be the next part of ``upload``, or None."""
+    if upload is None:
+        return "no upload with this id is open (its part 0 never came, or it expired or " \
+               "was dropped)"
+    if part.index != len(upload.parts):
+        return f"part {part.index} came after {len(upload.parts)} parts"
+    if list(part.joint_names) != upload.joint_names:
+        return "its joint_names differ from part 0's"
+    if part.index >= MAX_PARTS:
+        return f"the goal would have more than {MAX_PARTS} parts (send fewer, larger ones)"
+    if upload.points + points > MAX_GOAL_POINTS:
+        return f"the goal would have more than {MAX_GOAL_POINTS} points"
+    return None
 
 
 def joined(parts: list[PointArrays]) -> PointArrays:
