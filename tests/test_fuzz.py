@@ -487,6 +487,10 @@ def valid_requests(robot) -> list[tuple[keys.KeySpec, dict, dict]]:
         (keys.FJT_GOAL, {"joint_names": names, "points": [
             {"positions": home, "velocities": [0.0] * 6, "time_from_start": 2.0}],
             "goal_time_tolerance": 1.0, "stamp": 0.0}, c),
+        (keys.FJT_GOAL_PART, {"upload": "fuzz", "index": 0, "joint_names": names, "points": [
+            {"positions": home, "velocities": [0.0] * 6, "time_from_start": 1.0}]}, c),
+        (keys.FJT_GOAL, {"joint_names": names, "upload": "fuzz", "points": [
+            {"positions": home, "velocities": [0.0] * 6, "time_from_start": 2.0}]}, c),
         (keys.FJT_CANCEL, {"goal_id": "nope"}, c),
         (keys.FJT_RESULT_QUERY, {}, {**c, "goal_id": "nope"}),
         (keys.SWITCH_CONTROLLER, {"activate": [], "deactivate": [], "strictness": "strict"},
