@@ -11,8 +11,10 @@ and the later components use it::
             ["joint0", "joint1"], [([0.2, 0.1], 2.0), ([0.0, 0.0], 4.0)])
         goal.cancel()
 
-Every call that needs an answer raises :class:`~plem_runtime.errors.ZenohError` (WHAT/WHY/
-HOW) when nothing answers in time ("denied, or no such service").
+Every call that needs an answer raises a :class:`~plem_runtime.errors.ZenohError` (WHAT/WHY/
+HOW): :class:`~plem_runtime.errors.BusTimeout` when nothing answers in time ("denied, or no
+such service"), :class:`~plem_runtime.errors.RequestRefused` when the component says no.
+A controller the robot does not run is a :class:`~plem_runtime.errors.NotFoundError`.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from plem_runtime.bus.goal_parts import request_goal
 from plem_runtime.bus.session import Bus, client_connect
 from plem_runtime.control.goal_joints import ambiguous_joints
 from plem_runtime.description.controllers_config import DEFAULT_CONTROLLER
-from plem_runtime.errors import PlemError, ZenohError
+from plem_runtime.errors import BusTimeout, NotFoundError, PlemError, ZenohError
 
 
 #: error_code of a goal whose controller manager vanished before it ended (not one of
@@ -167,7 +169,7 @@ class RobotClient:
             if msg is not None and msg.stamp > newer_than:
                 return msg
             if time.monotonic() > deadline:
-                raise ZenohError(f"No sample on {key}", what="A running RT driver publishing it",
+                raise BusTimeout(f"No sample on {key}", what="A running RT driver publishing it",
                                  why=f"Nothing arrived within {timeout:g} s",
                                  how="Check that the robot is up (`plem list`)")
             time.sleep(0.005)
@@ -322,7 +324,7 @@ class RobotClient:
             if joint_names is None:
                 info = next((c for c in self.list_controllers() if c.name == controller), None)
                 if info is None:
-                    raise ZenohError(f"No controller '{controller}'", what="A running "
+                    raise NotFoundError(f"No controller '{controller}'", what="A running "
                                      "controller", why="list_controllers does not name it",
                                      how="Check the controller name")
                 joint_names = controller_joints(info)

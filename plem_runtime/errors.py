@@ -10,15 +10,47 @@ so the supervisor fails it at once and systemd's ``RestartPreventExitStatus=78``
 restart its unit. An error a restart may clear (the bus not reachable yet, a port another
 process holds) says so with ``restart_heals=True`` and ends the component with exit 1.
 
-    PlemError                      base: title + WHAT/WHY/HOW + optional file/line/code
-     ├── UsageError                a bad command line or argument (exit 2)
-     ├── PackageNotFoundError      a package name the package path does not know
-     ├── DescriptionError          a description package that cannot be loaded
-     │    └── (carries the findings of plem_runtime.description.findings)
-     ├── ConfigError               a config file with a bad key or value (file, key path, value)
-     ├── IpcError                  shared memory: DOF or layout mismatch, a segment in use
-     ├── ComponentError            a component that cannot start (missing node, bad plugin)
-     └── ZenohError                the bus cannot be opened with the given endpoints
+Every exception that leaves the module raising it derives from :class:`PlemException`,
+arranged by what the caller can do about it (as httpx arranges its errors); one that never
+leaves its module is private (``_Name``). A test walks the source and checks this tree::
+
+    PlemException                  root: everything the runtime raises on purpose
+     ├── PlemError                 WHAT/WHY/HOW for a user: printed, never a traceback
+     │    ├── UsageError           a bad command line or argument (exit 2)
+     │    ├── NotFoundError        a name nothing answers to: a controller, a robot's samples
+     │    │    └── PackageNotFoundError   a package name the package path does not know
+     │    ├── DescriptionError     a description package that cannot be loaded (its findings)
+     │    │    └── XacroError      (description.xacro_expand) xacro cannot expand it
+     │    ├── ConfigError          a config file with a bad key or value (file, key path, value)
+     │    ├── IpcError             shared memory: DOF or layout mismatch, a segment in use
+     │    ├── ComponentError       a component that cannot start (missing node, bad plugin)
+     │    └── ZenohError           the bus: it cannot be opened with the given endpoints
+     │         ├── BusTimeout      nothing answered in time: is it up, may I, retry
+     │         └── RequestRefused  the service answered no: change the request (``reason``)
+     ├── InvalidInput              a value the library refuses: the caller changes it, and
+     │    │                        turns it into a reply, a finding or a PlemError
+     │    ├── MalformedFile        a file that does not parse: becomes a finding with its line
+     │    │    ├── UrdfError (description.urdf_model), SrdfError (description.srdf)
+     │    │    └── XmlSyntaxError (description.xmlparse), YamlLoadError (description.yamlio)
+     │    ├── TrajectoryError      (control.trajectory) a goal the controller refuses (``code``)
+     │    ├── PlanError            (motion.planning) no plan for the goal (``code``, ``reason``)
+     │    ├── ArrayError           (ai.arrays) bytes that are not the array they describe
+     │    └── ConversionError      (bridge.conversions) a ROS message that has no Zenoh shape
+     ├── FileNotRead               a file refused before it was read
+     │    ├── FileRefused          (description.bounded_read) not regular, or over its cap
+     │    ├── UntrustedFile        (trusted_files) not this user's, or not private (an OSError)
+     │    └── FileTooLarge         (bridge.web_files) above the web server's cap (an OSError)
+     └── RuntimeFault              a part failed while running: log it, stop the motion, restart
+          ├── HardwareError        (control.hardware) a plugin's read or write failed
+          ├── BackendError         (rt.backends) the RT backend cannot read or write
+          ├── OtgError             (rt.otg) Ruckig could not plan (``code``)
+          ├── PolicyError          (ai.policies) a policy could not answer
+          ├── OpenpiError          (ai.openpi) an openpi server broke the protocol
+          └── ForkServerError      (launch.fork_server) the server is gone: spawn directly
+
+Each subclass of InvalidInput, FileNotRead and RuntimeFault keeps the builtin base it always
+had (``ValueError``, ``OSError``, ``RuntimeError``), so a caller's ``except ValueError`` still
+holds; only PlemError renders WHAT/WHY/HOW and ends a component with exit 78.
 
 The printed form (spec, "Error Message Format")::
 
@@ -78,7 +110,11 @@ def format_block(
     return "\n".join(lines)
 
 
-class PlemError(Exception):
+class PlemException(Exception):
+    """The root of every exception the runtime raises on purpose (the tree above)."""
+
+
+class PlemError(PlemException):
     """An error the user can fix: one line, then what was expected, what was found, and how
     to fix it."""
 
@@ -130,7 +166,12 @@ class UsageError(PlemError):
     exit_code = ExitCode.USAGE
 
 
-class PackageNotFoundError(PlemError):
+class NotFoundError(PlemError):
+    """A name that nothing answers to: a controller the robot does not run, a robot that
+    publishes nothing. The caller checks the name (``plem list``)."""
+
+
+class PackageNotFoundError(NotFoundError):
     pass
 
 
@@ -181,7 +222,42 @@ class ComponentError(PlemError):
 
 
 class ZenohError(PlemError):
+    """The bus: it cannot be opened (the endpoints, the router), or a request failed. The
+    base of the two things a request can meet, which a caller handles apart."""
+
     restart_heals = True  # the router may come up, the network come back
+
+
+class BusTimeout(ZenohError):
+    """Nothing answered in time: the component is not up, the caller may not send (denied by
+    the access rules, which look the same), or it was slower than the timeout."""
+
+
+class RequestRefused(ZenohError):
+    """The service answered with an error: the request must change. ``reason`` is its
+    answer, as sent."""
+
+    def __init__(self, title: str, *, reason: str, **kw) -> None:
+        super().__init__(title, why=reason, **kw)
+        self.reason = reason
+
+
+class InvalidInput(PlemException):
+    """A value the library refuses; the caller changes it. Library code raises it with one
+    message (``str()``); its caller turns it into a reply, a finding or a PlemError."""
+
+
+class MalformedFile(InvalidInput):
+    """A file that does not parse; its caller makes it a finding naming the file and line."""
+
+
+class FileNotRead(PlemException):
+    """A file refused before it was read (not a regular file, over a cap, not private)."""
+
+
+class RuntimeFault(PlemException):
+    """A part failed while running (the hardware, a solver, a policy, a helper process): the
+    caller logs it, stops the motion it drove, and may restart."""
 
 
 def report_and_exit_code(err: PlemError, stream=None) -> int:

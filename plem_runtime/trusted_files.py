@@ -25,9 +25,10 @@ import errno
 import os
 import stat
 from pathlib import Path
+from plem_runtime.errors import FileNotRead
 
 
-class UntrustedFile(OSError):
+class UntrustedFile(FileNotRead, OSError):
     """A file refused by :func:`read_regular` or :func:`read_private`; ``str()`` says why."""
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from plem_runtime.errors import InvalidInput
 
 #: numpy kinds a peer may send: bool, signed and unsigned integers, floats
 NUMERIC_KINDS = "biuf"
@@ -30,7 +31,7 @@ MAX_DIMS = 8
 MAX_EXTENT = 2 ** 31 - 1
 
 
-class ArrayError(ValueError):
+class ArrayError(InvalidInput, ValueError):
     """A peer's array that is not a numeric array its bytes describe."""
 
 

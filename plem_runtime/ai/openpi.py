@@ -34,6 +34,7 @@ import numpy as np
 
 from plem_runtime.ai.arrays import ArrayError, array_from_bytes, scalar_from
 from plem_runtime.bus.web_access import ConnectionSlots, WebAccess
+from plem_runtime.errors import RuntimeFault
 
 log = logging.getLogger("plem.ai.openpi")
 
@@ -218,7 +219,7 @@ class OpenpiServer:
 
 
 # --- the client ---------------------------------------------------------------------------
-class OpenpiError(RuntimeError):
+class OpenpiError(RuntimeFault, RuntimeError):
     pass
 
 

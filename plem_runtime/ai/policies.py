@@ -30,12 +30,12 @@ import numpy as np
 from plem_runtime.ai.arrays import array_from_bytes, numeric_array
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
-from plem_runtime.errors import ConfigError
+from plem_runtime.errors import ConfigError, RuntimeFault
 from plem_runtime.plan import JointPlan
 from plem_runtime.plugins import POLICIES_GROUP, installed, load
 
 
-class PolicyError(RuntimeError):
+class PolicyError(RuntimeFault, RuntimeError):
     """A policy could not answer (remote gone, timeout, bad reply)."""
 
 

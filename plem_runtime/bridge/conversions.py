@@ -13,9 +13,10 @@ from typing import Any
 
 from plem_runtime.bridge import ros_messages as ros
 from plem_runtime.bus import messages as m
+from plem_runtime.errors import InvalidInput
 
 
-class ConversionError(ValueError):
+class ConversionError(InvalidInput, ValueError):
     pass
 
 

@@ -21,6 +21,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from plem_runtime.description.package_path import PackagePath, resolve_mesh
+from plem_runtime.errors import FileNotRead
 
 #: bytes: the largest file served (the corpus' largest visual mesh is a few MB; a mesh of
 #: more is better decimated than sent to every browser)
@@ -47,7 +48,7 @@ def content_type(path: Path) -> str:
     return TYPES.get(suffix) or mimetypes.guess_type(path.name)[0] or "application/octet-stream"
 
 
-class FileTooLarge(OSError):
+class FileTooLarge(FileNotRead, OSError):
     """A file above :data:`MAX_FILE_BYTES`: not served."""
 
 

@@ -46,7 +46,7 @@ import msgspec
 
 from plem_runtime import key_chunks
 from plem_runtime.bus import messages as m
-from plem_runtime.errors import PlemError, ZenohError
+from plem_runtime.errors import BusTimeout, PlemError, RequestRefused, ZenohError
 from plem_runtime.bus.keys import LOG, KeySpec, key
 from plem_runtime.bus.stepwise import collector_paused, decode_stepwise, release
 
@@ -434,7 +434,8 @@ class Bus:
 
     def request(self, spec: KeySpec, req: Any, *, timeout: float = 5.0, **fields: str):
         """``get`` a queryable with a typed request; returns the typed reply. Raises
-        ZenohError when nothing answers (denied, or no such service) or on an error reply."""
+        BusTimeout when nothing answers (denied, or no such service), RequestRefused on an
+        error reply (both are ZenohErrors)."""
         k = self.key(spec, **fields)
         problem = m.nonfinite(req) if spec.encoding == m.JSON else None
         if problem:
@@ -451,9 +452,9 @@ class Bus:
                 reason = m.decode(err.payload.to_bytes(), m.Ack).reason
             except Exception:
                 reason = err.payload.to_bytes().decode(errors="replace")
-            raise ZenohError(f"{k} refused the request", what="A reply from the service",
-                             why=reason, how="See the reason")
-        raise ZenohError(
+            raise RequestRefused(f"{k} refused the request", what="A reply from the service",
+                                 reason=reason, how="See the reason")
+        raise BusTimeout(
             f"No reply from {k}", what=f"A running component answering {k}",
             why=f"Nothing answered within {timeout:g} s (denied, or no such service)",
             how="Check that the robot is up (`plem list`) and that you may send commands")

@@ -126,7 +126,7 @@ def check_yes_no(value: str) -> bool:
 
 
 # interactive mode ------------------------------------------------------------------------
-class NoAnswer(Exception):
+class _NoAnswer(Exception):
     pass
 
 
@@ -153,21 +153,21 @@ class Prompter:
             timeout = float(os.environ.get("PLEM_PROMPT_TIMEOUT", ANSWER_TIMEOUT))
             ready, _, _ = select.select([self.fd], [], [], timeout)
             if not ready:
-                raise NoAnswer(f"no answer on stdin within {timeout:g} s")
+                raise _NoAnswer(f"no answer on stdin within {timeout:g} s")
         line = self.stdin.readline()
         if not line:
-            raise NoAnswer("stdin ended before an answer")
+            raise _NoAnswer("stdin ended before an answer")
         return line.rstrip("\r\n")
 
     def ask(self, question: str, default: str, check, *, required: bool = True):
         """Ask until ``check`` accepts the answer. When stdin ends, an optional question
-        takes its default; a required one raises NoAnswer."""
+        takes its default; a required one raises _NoAnswer."""
         for _ in range(MAX_ATTEMPTS):
             self.stdout.write(f"{question} [{default}]: ")
             self.stdout.flush()
             try:
                 answer = self._readline().strip() or default
-            except NoAnswer:
+            except _NoAnswer:
                 if required:
                     raise
                 answer = default
@@ -177,7 +177,7 @@ class Prompter:
                 return check(answer)
             except UsageError as err:
                 self.stdout.write(f"  {err.title}. {err.why}. {err.how}.\n")
-        raise NoAnswer(f"no valid answer after {MAX_ATTEMPTS} attempts")
+        raise _NoAnswer(f"no valid answer after {MAX_ATTEMPTS} attempts")
 
 
 def _missing_flags_error(missing: list[str], reason: str) -> UsageError:
@@ -207,7 +207,7 @@ def interactive(args, stdin=None, stdout=None) -> None:
         if not args.with_moveit:
             args.with_moveit = prompter.ask("Add MoveIt (an SRDF for the planner)? (y/n)", "n",
                                             check_yes_no, required=False)
-    except NoAnswer as exc:
+    except _NoAnswer as exc:
         raise _missing_flags_error(missing, f"interactive mode stopped: {exc}") from None
 
 

@@ -17,7 +17,7 @@ import msgspec
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import DEFAULT_ROUTER, check_robot, client_connect, open_session
-from plem_runtime.errors import UsageError, ZenohError
+from plem_runtime.errors import BusTimeout, UsageError
 from plem_runtime.bus.security import profile_robot
 
 
@@ -171,7 +171,7 @@ def run_echo(args) -> int:
         stop = _stop_on_signals()
         while not stop["flag"] and not (args.count and seen["n"] >= args.count):
             if args.timeout and time.monotonic() - seen["last"] > args.timeout:
-                raise ZenohError(f"No sample on {args.key}",
+                raise BusTimeout(f"No sample on {args.key}",
                                  what="A running component publishing it",
                                  why=f"Nothing arrived within {args.timeout:g} s (denied, or "
                                      "not published)",
@@ -187,7 +187,7 @@ def _echo_query(session, spec, args) -> int:
     payload = m.encode(spec.message(), spec.encoding) if spec.message else None
     replies = list(session.get(args.key, payload=payload, timeout=args.timeout or 3.0))
     if not replies:
-        raise ZenohError(f"No reply from {args.key}", what="A component answering it",
+        raise BusTimeout(f"No reply from {args.key}", what="A component answering it",
                          why="Nothing answered (denied, or no such service)",
                          how="Check the robot (`plem list`) and your role")
     for reply in replies:

@@ -38,7 +38,7 @@ import msgspec
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.description.controllers_config import DEFAULT_CONTROLLER
-from plem_runtime.errors import PlemError, UsageError, ZenohError
+from plem_runtime.errors import BusTimeout, NotFoundError, PlemError, UsageError
 
 #: samples waiting for the writer; beyond this they are dropped and counted (a disk that
 #: stalls for seconds must not grow the recorder without bound)
@@ -191,7 +191,7 @@ def run_record(args) -> int:
         _drain(queue, writer, robot)
         if not writer.counts.get("/joint_states"):
             writer.discard()
-            raise ZenohError(f"Nothing recorded from robot '{robot}'",
+            raise NotFoundError(f"Nothing recorded from robot '{robot}'",
                              what="joint_states from a running robot",
                              why="No sample arrived (wrong robot name, router, or role)",
                              how="Check `plem list` and --connect")
@@ -564,7 +564,7 @@ def run_play(args) -> int:
     try:
         info = next((c for c in client.list_controllers() if c.name == args.controller), None)
         if info is None:
-            raise ZenohError(f"No controller '{args.controller}' on robot '{robot}'",
+            raise NotFoundError(f"No controller '{args.controller}' on robot '{robot}'",
                              what="A running joint trajectory controller",
                              why="list_controllers does not name it",
                              how="Check --controller and `plem monitor`")
@@ -609,7 +609,7 @@ def _finish(goal, what: str, timeout: float) -> None:
     try:
         result = goal.result(timeout=timeout)
     except TimeoutError:
-        raise ZenohError(f"No result for {what}", what="The controller's result",
+        raise BusTimeout(f"No result for {what}", what="The controller's result",
                          why=f"None came within {timeout:.0f} s",
                          how="Check the robot (`plem monitor`)") from None
     if result.error_code != 0 or result.status != m.GoalStatus.SUCCEEDED:

@@ -23,6 +23,7 @@ from typing import Sequence
 import numpy as np
 
 from plem_runtime.plan import JointPlan
+from plem_runtime.errors import InvalidInput
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ def wrap_turns(start: float, first: float) -> float:
     return round((start + shortest_angle(start, first) - first) / turn) * turn
 
 
-class TrajectoryError(ValueError):
+class TrajectoryError(InvalidInput, ValueError):
     """A trajectory that cannot be accepted; ``code`` is a FollowJointTrajectory error code."""
 
     def __init__(self, message: str, code: int) -> None:

@@ -16,13 +16,14 @@ from __future__ import annotations
 import os
 import stat
 from pathlib import Path
+from plem_runtime.errors import FileNotRead
 
 _KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
           (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
           (stat.S_ISSOCK, "a socket"))
 
 
-class FileRefused(Exception):
+class FileRefused(FileNotRead):
     """A file that is not a regular file, or is larger than the cap. Deliberately not an
     OSError: a caller that skips missing files (xacro's optional includes) must not skip this.
     ``why`` says what was found, ``limit`` is the cap in bytes when the file was too large."""

@@ -11,6 +11,7 @@ import msgspec
 
 from plem_runtime.description.findings import Finding, finding
 from plem_runtime.description.xmlparse import XmlSyntaxError, parse
+from plem_runtime.errors import MalformedFile
 
 
 class Group(msgspec.Struct, frozen=True, kw_only=True):
@@ -68,7 +69,7 @@ class Srdf(msgspec.Struct, frozen=True, kw_only=True):
                     None)
 
 
-class SrdfError(ValueError):
+class SrdfError(MalformedFile, ValueError):
     def __init__(self, findings: list[Finding]) -> None:
         super().__init__(findings[0].title)
         self.findings = findings

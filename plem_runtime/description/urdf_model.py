@@ -19,6 +19,7 @@ import msgspec
 
 from plem_runtime.description.findings import Finding, finding
 from plem_runtime.description.xmlparse import XmlSyntaxError, parse
+from plem_runtime.errors import MalformedFile
 
 ACTUATED_TYPES = frozenset({"revolute", "prismatic", "continuous"})
 KNOWN_TYPES = ACTUATED_TYPES | {"fixed", "floating", "planar"}
@@ -178,7 +179,7 @@ class RobotModel(msgspec.Struct, frozen=True, kw_only=True):
         return None
 
 
-class UrdfError(ValueError):
+class UrdfError(MalformedFile, ValueError):
     """The expanded URDF cannot be turned into a model; carries the findings."""
 
     def __init__(self, findings: list[Finding]) -> None:

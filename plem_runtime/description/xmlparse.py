@@ -10,9 +10,10 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 import xml.parsers.expat
 from dataclasses import dataclass, field
+from plem_runtime.errors import MalformedFile
 
 
-class XmlSyntaxError(ValueError):
+class XmlSyntaxError(MalformedFile, ValueError):
     def __init__(self, message: str, line: int | None, column: int | None) -> None:
         super().__init__(message)
         self.line = line

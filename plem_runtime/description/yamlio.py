@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from plem_runtime.errors import MalformedFile
 
 MAX_BYTES = 1024 * 1024
 MAX_NODES = 200_000
@@ -35,7 +36,7 @@ _OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
         ast.Pow: operator.pow}
 
 
-class YamlLoadError(ValueError):
+class YamlLoadError(MalformedFile, ValueError):
     def __init__(self, message: str, line: int | None = None) -> None:
         super().__init__(message)
         self.line = line

@@ -58,6 +58,7 @@ import sys
 import time
 
 from plem_runtime.secrets import looks_secret
+from plem_runtime.errors import RuntimeFault
 
 _PR_SET_PDEATHSIG = 1
 _PR_SET_NAME = 15
@@ -318,7 +319,7 @@ def main() -> int:
 
 
 # the supervisor side -----------------------------------------------------------------------
-class ForkServerError(OSError):
+class ForkServerError(RuntimeFault, OSError):
     """The server is gone or refused: the supervisor starts components itself again."""
 
 

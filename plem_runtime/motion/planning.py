@@ -50,7 +50,7 @@ import numpy as np
 from plem_runtime.bus import messages as m
 from plem_runtime.control.trajectory import scaling_problem
 from plem_runtime.motion.collision import SelfCollision
-from plem_runtime.errors import ComponentError
+from plem_runtime.errors import ComponentError, InvalidInput
 from plem_runtime.motion.kinematics import Chain, NumericalIK, matrix_quaternion, quaternion_matrix
 from plem_runtime.description.kinematics_config import (
     KDL_SOLVER,
@@ -83,7 +83,7 @@ DEFAULT_PLANNING_TIME = 5.0
 PLANNING_TIME_CAP = 10.0
 
 
-class PlanError(Exception):
+class PlanError(InvalidInput):
     def __init__(self, code: str, reason: str) -> None:
         super().__init__(reason)
         self.code = code

@@ -20,6 +20,7 @@ thing to catch. Pure logic over the ruckig binding: no I/O, safe in the RT loop.
 from __future__ import annotations
 
 import re
+from plem_runtime.errors import RuntimeFault
 
 #: ruckig's result codes (ruckig/result.hpp), including those its Python enum lacks
 RESULTS = {
@@ -36,7 +37,7 @@ RESULTS = {
 }
 
 
-class OtgError(Exception):
+class OtgError(RuntimeFault):
     """Ruckig could not plan: ``code`` is its result code when one is known."""
 
     def __init__(self, reason: str, code: int | None = None) -> None:

@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass, field
 
 from plem_runtime.plan import HardwarePlan, JointPlan
+from plem_runtime.errors import RuntimeFault
 
 
 class CallbackReturn(enum.Enum):
@@ -46,7 +47,7 @@ class HardwareState(enum.Enum):
     ERROR = "error"
 
 
-class HardwareError(Exception):
+class HardwareError(RuntimeFault):
     """Raised by a plugin's read or write when the hardware fails."""
 
 

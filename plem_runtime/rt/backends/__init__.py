@@ -37,9 +37,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Protocol, Sequence
+from plem_runtime.errors import RuntimeFault
 
 
-class BackendError(Exception):
+class BackendError(RuntimeFault):
     """The backend cannot read or write (communication lost, driver fault)."""
 
 

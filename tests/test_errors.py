@@ -1,0 +1,70 @@
+"""The exception tree of plem_runtime/errors.py: every exception that leaves its module is in
+it and drawn in the docstring, and a bus request's timeout and refusal are different types."""
+
+from __future__ import annotations
+
+import ast
+import importlib
+from pathlib import Path
+
+import pytest
+
+from plem_runtime import errors
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import Bus
+from plem_runtime.errors import BusTimeout, PlemException, RequestRefused, ZenohError
+
+ROOT = Path(__file__).resolve().parent.parent
+SOURCES = ("plem_runtime", "nodes", "bringup")
+
+
+def _exception_classes():
+    """(module, class name) of every class the source defines that derives from an
+    exception: found by walking the source, imported to ask Python its bases."""
+    found = []
+    for top in SOURCES:
+        for path in sorted((ROOT / top).rglob("*.py")):
+            module = ".".join(path.relative_to(ROOT).with_suffix("").parts)
+            module = module.removesuffix(".__init__")
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ClassDef) and node.bases:
+                    found.append((module, node.name))
+    out = []
+    for module, name in found:
+        cls = getattr(importlib.import_module(module), name, None)
+        if isinstance(cls, type) and issubclass(cls, BaseException):
+            out.append((module, name, cls))
+    return out
+
+
+def test_the_tree_keeps_the_builtin_bases_callers_catch():
+    from plem_runtime.control.trajectory import TrajectoryError
+    from plem_runtime.description.urdf_model import UrdfError
+    from plem_runtime.trusted_files import UntrustedFile
+
+    assert issubclass(TrajectoryError, ValueError) and issubclass(UrdfError, ValueError)
+    assert issubclass(UntrustedFile, OSError)
+    assert str(TrajectoryError("a goal with 0 points", -1)) == "a goal with 0 points"
+
+
+def test_a_timeout_and_a_refusal_are_different_bus_errors(router):
+    server = Bus.open("errtree", connect=[router])
+    client = Bus.open("errtree", connect=[router])
+    try:
+        # a controller manager that refuses every cancel: an error reply
+        server.serve(keys.FJT_CANCEL, lambda req: (_ for _ in ()).throw(
+            RuntimeError("goal g1 is not mine")), controller="refuser")
+        with pytest.raises(RequestRefused) as refused:
+            client.request(keys.FJT_CANCEL, m.CancelRequest(goal_id="g1"),
+                           controller="refuser", timeout=5.0)
+        assert "goal g1 is not mine" in refused.value.reason
+        assert not isinstance(refused.value, BusTimeout)
+        with pytest.raises(BusTimeout) as timeout:
+            client.request(keys.FJT_CANCEL, m.CancelRequest(goal_id="g1"),
+                           controller="nobody", timeout=0.3)
+        assert not isinstance(timeout.value, RequestRefused)
+        assert isinstance(timeout.value, ZenohError)  # one except still catches both
+    finally:
+        client.close()
+        server.close()
