@@ -12,8 +12,9 @@ from plem_runtime.client import RobotClient
 from browser import ARTIFACTS, CHROMIUM, chromium
 from conftest import Launch, brake, free_port, trajectory_mode, wait_for
 
-pytestmark = pytest.mark.skipif(CHROMIUM is None,
-                                reason="chromium is not installed (apt install chromium)")
+#: per test, never the module (a skip is a hidden failure): both tests need the browser
+needs_chromium = pytest.mark.skipif(CHROMIUM is None,
+                                    reason="chromium is not installed (apt install chromium)")
 
 
 def image(png: bytes):
@@ -61,6 +62,7 @@ def ready(page, meshes: int = 0):
     assert page.js("plemView.meshes") == meshes and page.js("plemView.meshErrors") == 0
 
 
+@needs_chromium
 def test_the_view_draws_the_arm_moves_with_it_and_shows_the_ghosts(tmp_path):
     port = free_port()
     with Launch(tmp_path, "robot_name:=viewbot", f"bridge_port:={port}",
@@ -115,6 +117,7 @@ def box_stl() -> bytes:
     return bytes(out)
 
 
+@needs_chromium
 def test_a_mesh_robot_is_drawn_from_package_and_file_uris(tmp_path, make_pkg):
     import re
 
