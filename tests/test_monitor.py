@@ -86,10 +86,24 @@ def test_echo_decodes_streams_and_queries(robot):
 
 
 def test_hz_measures_the_joint_state_rate(robot):
-    r = plem(robot, "hz", f"plem/{robot.robot}/joint_states", "--duration", "1.5")
+    """``plem hz`` against the rate the publisher's own stamps give over the same window: a
+    ratio, so a busy machine that slows the publisher slows both (joint_states_hz is 100)."""
+    from plem_runtime.bus.session import open_session
+
+    stamps: list[float] = []
+    session = open_session("peer", connect=[robot.endpoint])
+    try:
+        sub = session.declare_subscriber(
+            f"plem/{robot.robot}/joint_states",
+            lambda s: stamps.append(m.decode(s.payload.to_bytes(), m.JointState).stamp))
+        r = plem(robot, "hz", f"plem/{robot.robot}/joint_states", "--duration", "1.5")
+        sub.undeclare()
+    finally:
+        session.close()
     assert r.returncode == 0, r.stderr
     rate = float(r.stdout.split("rate ")[1].split(" Hz")[0])
-    assert 50 < rate < 150, r.stdout  # joint_states_hz is 100
+    published = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+    assert 0.75 < rate / published < 1.33, (r.stdout, published)
 
 
 def test_an_independent_zenoh_client_decodes_joint_states(robot):

@@ -263,10 +263,13 @@ def test_the_single_unit_runs_notifies_and_its_watchdog_follows_health(tmp_path)
     svc = Service(tmp_path / "u" / "plem-sdbot.service", tmp_path, watchdog_usec=400_000)
     try:
         wait_for(lambda: svc.notify.has("READY=1"), timeout=60, what="READY=1")
-        wait_for(lambda: len(svc.notify.pings()) >= 4, timeout=10, what="watchdog pings")
+        wait_for(lambda: len(svc.notify.pings()) >= 7, timeout=20, what="watchdog pings")
         pings = svc.notify.pings()
-        gaps = [b - a for a, b in zip(pings, pings[1:])]
-        assert all(0.1 < g < 0.4 for g in gaps[:3]), gaps  # half of WATCHDOG_USEC
+        # every half WATCHDOG_USEC: the mean gap as a ratio of that, over six gaps (one
+        # late wake-up of a busy machine moves it little; pinging at the watchdog's own
+        # interval, or at every loop step, would not pass)
+        mean = (pings[6] - pings[0]) / 6
+        assert 0.6 < mean / 0.2 < 1.5, [b - a for a, b in zip(pings, pings[1:])]
         # journald: no colours, syslog priorities, the component as a prefix
         assert "\x1b[" not in svc.text
         assert any(ln.startswith("<6>[rt_driver] INFO:") for _, ln in svc.lines)
