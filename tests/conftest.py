@@ -417,6 +417,22 @@ def nothing_left_in_dev_shm():
     assert not leaked, f"left in /dev/shm: {leaked}"
 
 
+#: What a run may add to the checkout: pytest's and hypothesis' caches, the saved screenshots
+RUN_FILES = {".pytest_cache", ".hypothesis", "__pycache__", "artifacts"}
+
+
+@pytest.fixture(scope="session", autouse=True)
+def nothing_left_in_the_checkout():
+    """No test may leave a file in the checkout root or tests/ (a bag folder `plem record`
+    made in the working directory was once committed)."""
+    folders = (ROOT, ROOT / "tests")
+    before = {f: set(os.listdir(f)) for f in folders}
+    yield
+    left = sorted(str((f / name).relative_to(ROOT)) for f in folders
+                  for name in set(os.listdir(f)) - before[f] if name not in RUN_FILES)
+    assert not left, f"left in the checkout: {left}"
+
+
 # --- a filesystem of a chosen size (issue 28, items 10 and 12) --------------------------------
 import contextlib as _contextlib
 
