@@ -36,3 +36,36 @@ def test_ci_runs_the_readme_commands_as_written():
 
 def test_key_table_is_the_catalogue():
     assert markdown_table() in README, "run: python tests/update_readme.py"
+
+
+def test_argument_table_is_the_declarations():
+    from plem_runtime.launch.arguments import markdown_table as argument_table
+    from plem_runtime.launch.bringups import registry
+
+    assert argument_table(registry()) in README, "run: python tests/update_readme.py"
+
+
+#: Where the README and the hazard log give RestartPolicy's numbers: a pattern, and the
+#: fields its groups are.
+RESTART_NUMBERS = [
+    (r"\(([\d.]+) s doubling to ([\d.]+) s\)", ("backoff_initial", "backoff_max")),
+    (r"at most (\d+)(?: times)? in ([\d.]+) s", ("max_restarts", "window")),
+    (r"SIGKILL, ([\d.]+) s apart", ("stop_timeout",)),
+    (r"`stop_timeout` \(([\d.]+) s\)", ("stop_timeout",)),
+]
+
+
+def test_the_restart_numbers_written_are_restart_policys():
+    """The numbers are RestartPolicy's defaults; the prose that repeats them is held to
+    them, wherever it says them."""
+    from plem_runtime.launch.restart_policy import RestartPolicy
+
+    policy = RestartPolicy()
+    texts = README + (ROOT / "docs" / "safety.md").read_text()
+    for pattern, names in RESTART_NUMBERS:
+        found = re.findall(pattern, texts)
+        assert found, pattern
+        for groups in found:
+            groups = groups if isinstance(groups, tuple) else (groups,)
+            assert [float(g) for g in groups] == [getattr(policy, n) for n in names], \
+                (pattern, groups)

@@ -1,4 +1,9 @@
-"""Regenerate the README's key table from plem_runtime.bus.keys: python tests/update_readme.py"""
+"""Regenerate the README's generated tables: python tests/update_readme.py
+
+- the key table, from plem_runtime.bus.keys;
+- the launch argument table, from the declarations in plem_runtime.launch.arguments and the
+  component registry (bringup/plem_launch.py).
+"""
 
 from pathlib import Path
 
@@ -6,8 +11,25 @@ from plem_runtime.bus.keys import markdown_table
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 
-if __name__ == "__main__":
-    text = README.read_text()
-    start = text.index("| key | kind | message |")
+
+def replace_table(text: str, header: str, table: str) -> str:
+    """``text`` with the table that starts with ``header`` (up to a blank line) replaced."""
+    start = text.index(header)
     end = text.index("\n\n", start)
-    README.write_text(text[:start] + markdown_table() + text[end:])
+    return text[:start] + table + text[end:]
+
+
+def update_key_table(text: str) -> str:
+    return replace_table(text, "| key | kind | message |", markdown_table())
+
+
+def update_argument_table(text: str) -> str:
+    from plem_runtime.launch import arguments
+    from plem_runtime.launch.bringups import registry
+
+    table = arguments.markdown_table(registry())
+    return replace_table(text, table.splitlines()[0], table)
+
+
+if __name__ == "__main__":
+    README.write_text(update_argument_table(update_key_table(README.read_text())))

@@ -1,5 +1,13 @@
 """``plem-launch`` arguments: the spec's Launch Argument Reference plus the runtime's own,
-parsed the ROS way (``name:=value``) into one typed :class:`LaunchArgs`.
+each declared once (:class:`Argument`, as ros2/launch's ``DeclareLaunchArgument``), parsed
+the ROS way (``name:=value``) into one typed :class:`LaunchArgs`.
+
+A declaration says the argument's name, type, default, choices, help and the component
+parameter it feeds. :class:`LaunchArgs`, ``plem-launch --help``, the keywords of
+:class:`~plem_runtime.launch.launch_file.Bringup`, the checks of every value and the
+README's argument table (:func:`markdown_table`) are made from the declarations, so adding
+an argument is one more :class:`Argument` in :data:`PACKAGE_ARGUMENTS` or
+:data:`RUNTIME_ARGUMENTS`.
 
 Component switches (``rt_driver:=false``, ``planner:=auto``) come from the component
 registry (``bringup/plem_launch.py``), so a new component type brings its own switch.
@@ -9,108 +17,17 @@ Precedence: the component's default < a launch file's Bringup < the command line
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, make_dataclass
+from typing import TYPE_CHECKING, Any, Callable
 
 from plem_runtime import key_chunks
 from plem_runtime.errors import UsageError
-from plem_runtime.launch.launch_file import Bringup, Component, switch_value
 from plem_runtime.launch.rosargs import parse_ros_args
 
-#: name -> help, for the arguments that are not component switches. The spec's first.
-PACKAGE_ARGUMENTS: dict[str, str] = {
-    "description_package": "description package name or path (default wim_description)",
-    "robot_name": "robot identifier for the key namespace (default: the package name "
-                  "without _description)",
-    "urdf_file": "URDF path override (default: auto-discovered)",
-    "srdf_file": "SRDF path override (default: auto-discovered)",
-    "robot_type": "legacy built-in robot: indy7_v2, indy12_v2, indyrp2, indyrp2_v2",
-}
-RUNTIME_ARGUMENTS: dict[str, str] = {
-    "zenoh_listen": "endpoint(s) of this host's router, comma-separated "
-                    "(default tcp/127.0.0.1:7447)",
-    "zenoh_connect": "endpoint(s) of another host's router to join, comma-separated",
-    "zenoh_config": "a Zenoh JSON5 config file for the router",
-    "zenoh_security": "a security profile folder (plem security init): TLS, mTLS and the "
-                      "router's access control; components connect as the robot role",
-    "use_mock_hardware": "true|false: run the package in simulation, whatever plugin its "
-                         "<ros2_control> names: the RT driver's simulated arm stands in "
-                         "(default false; logged as a WARNING and in the supervisor's status)",
-    "use_fake_hardware": "the older name of use_mock_hardware",
-    "rate": "RT loop rate in Hz (default 1000)",
-    "bridge_host": "address the bridge binds (default 127.0.0.1; others need a token)",
-    "bridge_port": "the bridge's port (default 9090)",
-    "ai_host": "address the AI server's openpi port binds (default 127.0.0.1; others need "
-               "an API key)",
-    "ai_port": "the AI server's openpi port (default 8000)",
-    "log_level": "debug|info|warning|error (default info)",
-    "start": "parallel|ordered: start every component at once, each waiting in its own "
-             "process for what it needs, or one after another (default parallel)",
-    "fork_server": "true|false: start the components from one process that has imported "
-                   "what they all need, each a fork of it, instead of each a fresh Python "
-                   "(default true)",
-}
-
-
-def switch_help(component: Component) -> str:
-    choices = "auto|true|false" if component.auto_when else "true|false"
-    return f"{choices}: {component.summary} (default {switch_value(component.enabled)})"
-
-
-def arguments_help(components: tuple[Component, ...]) -> dict[str, str]:
-    """Every argument a launch with these components takes, name -> help."""
-    return {**PACKAGE_ARGUMENTS, **{c.name: switch_help(c) for c in components},
-            **RUNTIME_ARGUMENTS}
-
-
-@dataclass
-class LaunchArgs:
-    #: The component registry of this launch (the integrated launcher's, or a launch file's).
-    components: tuple[Component, ...]
-    description_package: str = "wim_description"
-    robot_name: str | None = None
-    urdf_file: str | None = None
-    srdf_file: str | None = None
-    robot_type: str | None = None
-    #: Component switches given (component -> true | false | auto); the rest keep defaults.
-    switches: dict[str, str] = field(default_factory=dict)
-    zenoh_listen: list[str] = field(default_factory=list)
-    zenoh_connect: list[str] = field(default_factory=list)
-    zenoh_config: str | None = None
-    zenoh_security: str | None = None
-    #: use_mock_hardware:= (or use_fake_hardware:=): every <ros2_control> block runs on the
-    #: RT driver's simulated arm.
-    use_mock_hardware: bool = False
-    rate: float | None = None
-    bridge_host: str | None = None
-    bridge_port: int | None = None
-    ai_host: str | None = None
-    ai_port: int | None = None
-    log_level: str = "info"
-    start: str = "parallel"
-    #: fork_server:= (plem_runtime.launch.fork_server): components start as forks of a
-    #: pre-imported process, not as fresh interpreters.
-    fork_server: bool = True
-    #: Per-component parameters and restart policies (from a launch file).
-    parameters: dict[str, dict] = field(default_factory=dict)
-    restart: dict[str, dict] = field(default_factory=dict)
-    #: Which arguments were given explicitly (for the plan's "why").
-    given: set[str] = field(default_factory=set)
-    #: Arguments the launch file requires on the command line (a profile's zenoh_connect).
-    requires: tuple[str, ...] = ()
-    #: The bringup file this launch runs (for --print and the plan).
-    bringup: str | None = None
-
-    def switch(self, name: str) -> str:
-        """The switch of component ``name``: given, else the component's default."""
-        if name in self.switches:
-            return self.switches[name]
-        comp = next(c for c in self.components if c.name == name)
-        return switch_value(comp.enabled)
-
+if TYPE_CHECKING:
+    from plem_runtime.launch.launch_file import Bringup, Component
 
 _TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
-#: The simulation switch, under UR's name and the older one.
-MOCK_SWITCHES = ("use_mock_hardware", "use_fake_hardware")
 
 
 def parse_bool(name: str, value: str) -> bool:
@@ -120,6 +37,251 @@ def parse_bool(name: str, value: str) -> bool:
     raise UsageError(f"{name}:={value} is not true or false",
                      what=f"{name}:=true or {name}:=false", why=f"Got '{value}'",
                      how=f"Use {name}:=true or {name}:=false")
+
+
+def switch_value(value: bool | str) -> str:
+    """A switch as plem-launch spells it: true, false or auto."""
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+# the value types: how an argument's text becomes its value, each with its own error ------
+
+def _text(arg: Argument, value: str) -> str | None:
+    """Any text (empty: not given); with choices, one of them, in any case."""
+    if not arg.choices:
+        return value or None
+    v = value.strip().lower()
+    if v not in arg.choices:
+        raise UsageError(f"plem-launch: {arg.name}:={value} is unknown",
+                         what=f"{arg.name}:={'|'.join(arg.choices)}", why=f"Got '{value}'",
+                         how="Use one of them")
+    return v
+
+
+def _key_chunk(arg: Argument, value: str) -> str | None:
+    # every key of the robot is plem/<robot_name>/..., and its segment plem_<name>
+    # (robot_name:= with nothing after it keeps the default)
+    if not value:
+        return None
+    return key_chunks.check(
+        value, arg.name.replace("_", " "), arg=f"{arg.name}:=",
+        how="Name the robot with letters, digits and '_' only, for example "
+            f"{arg.name}:=" + (key_chunks.suggest(value) or "my_robot"))
+
+
+def _endpoints(arg: Argument, value: str) -> list[str]:
+    return [e.strip() for e in value.split(",") if e.strip()]
+
+
+def _hertz(arg: Argument, value: str) -> float:
+    try:
+        rate = float(value)
+    except ValueError:
+        rate = -1.0
+    if not 1.0 <= rate <= 10000.0:
+        raise UsageError(f"plem-launch: {arg.name}:={value} is not a rate in Hz",
+                         what=f"{arg.name}:=<Hz>, from 1 to 10000", why=f"Got '{value}'",
+                         how=f"For example {arg.name}:={arg.example}")
+    return rate
+
+
+def _port(arg: Argument, value: str) -> int:
+    try:
+        port = int(value)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise UsageError(f"plem-launch: {arg.name}:={value} is not a port",
+                         what=f"{arg.name}:=<0..65535>", why=f"Got '{value}'",
+                         how=f"For example {arg.name}:={arg.example}")
+    return port
+
+
+def _bool(arg: Argument, value: str) -> bool:
+    return parse_bool(arg.name, value)
+
+
+def _listed(value: Any) -> str:
+    return value if isinstance(value, str) else ",".join(value)
+
+
+@dataclass(frozen=True)
+class ValueType:
+    """What an argument's value is: its name in the README, how its text is read (raising
+    the WHAT/WHY/HOW error of a bad value) and how a launch file's value is written as text.
+    """
+
+    name: str
+    parse: Callable[["Argument", str], Any]
+    #: The type of its LaunchArgs field.
+    annotation: Any
+    #: A launch file's value (Bringup(rate=500)) as the command line writes it (rate:=500).
+    text: Callable[[Any], str] = str
+    #: The values it takes, when they are few (shown in --help).
+    choices: tuple[str, ...] = ()
+
+
+TEXT = ValueType("text", _text, str | None)
+PATH = ValueType("path", _text, str | None)
+KEY_CHUNK = ValueType("name: letters, digits and _", _key_chunk, str | None)
+ENDPOINTS = ValueType("endpoints, comma-separated", _endpoints, list[str], text=_listed)
+HERTZ = ValueType("Hz, 1 to 10000", _hertz, float | None)
+PORT = ValueType("port, 0 to 65535", _port, int | None)
+BOOL = ValueType("true or false", _bool, bool, text=switch_value, choices=("true", "false"))
+
+
+@dataclass(frozen=True)
+class Argument:
+    """One ``plem-launch`` argument, declared once: a field of :class:`LaunchArgs` and of
+    ``Bringup``, a line of ``--help``, a row of the README's table, and the check of its
+    value (its type's, or its choices)."""
+
+    name: str
+    #: One line for --help and the README (choices and default are added to it).
+    help: str
+    type: ValueType = TEXT
+    #: The value when it is not given (a list type: an empty list).
+    default: Any = None
+    #: The only values it takes (lower case), for a text.
+    choices: tuple[str, ...] = ()
+    #: (component, parameter) it sets in the plan: ("bridge", "port"); None: the plan's own.
+    feeds: tuple[str, str] | None = None
+    #: The default as --help says it, when ``default`` is None because the component's own
+    #: applies (its parameter's default) or the launch works it out ("auto-discovered").
+    shown_default: str | None = None
+    #: A good value, for the HOW of a bad one.
+    example: str = ""
+    #: Another argument this is an older name of (use_fake_hardware: use_mock_hardware).
+    alias_of: str | None = None
+
+    @property
+    def field(self) -> str:
+        """The LaunchArgs field it sets."""
+        return self.alias_of or self.name
+
+    def parse(self, value: str) -> Any:
+        return self.type.parse(self, value)
+
+    def shown_choices(self) -> tuple[str, ...]:
+        return self.choices or self.type.choices
+
+    def default_text(self) -> str | None:
+        if self.shown_default is not None:
+            return self.shown_default
+        if self.default is None or self.default == [] or self.alias_of:
+            return None
+        return self.type.text(self.default)
+
+    def help_text(self) -> str:
+        """``true|false: <help> (default false)``, as --help shows it."""
+        choices = self.shown_choices()
+        default = self.default_text()
+        return (f"{'|'.join(choices)}: " if choices else "") + self.help + \
+            (f" (default {default})" if default is not None else "")
+
+
+#: The description package's arguments (the spec's first).
+PACKAGE_ARGUMENTS: tuple[Argument, ...] = (
+    Argument("description_package", "description package name or path",
+             default="wim_description"),
+    Argument("robot_name", "robot identifier for the key namespace", type=KEY_CHUNK,
+             shown_default="the package name without _description"),
+    Argument("urdf_file", "URDF path override", type=PATH, shown_default="auto-discovered"),
+    Argument("srdf_file", "SRDF path override", type=PATH, shown_default="auto-discovered"),
+    Argument("robot_type", "legacy built-in robot: indy7_v2, indy12_v2, indyrp2, indyrp2_v2"),
+)
+#: The runtime's own: Zenoh, simulation, the components' ports, logging, start-up.
+RUNTIME_ARGUMENTS: tuple[Argument, ...] = (
+    Argument("zenoh_listen", "endpoint(s) of this host's router, comma-separated",
+             type=ENDPOINTS, default=[], shown_default="tcp/127.0.0.1:7447"),
+    Argument("zenoh_connect", "endpoint(s) of another host's router to join, comma-separated",
+             type=ENDPOINTS, default=[]),
+    Argument("zenoh_config", "a Zenoh JSON5 config file for the router", type=PATH),
+    Argument("zenoh_security", "a security profile folder (plem security init): TLS, mTLS "
+             "and the router's access control; components connect as the robot role",
+             type=PATH),
+    Argument("use_mock_hardware", "run the package in simulation, whatever plugin its "
+             "<ros2_control> names: the RT driver's simulated arm stands in, logged as a "
+             "WARNING and in the supervisor's status", type=BOOL, default=False),
+    Argument("use_fake_hardware", "the older name of use_mock_hardware", type=BOOL,
+             alias_of="use_mock_hardware"),
+    Argument("rate", "RT loop rate in Hz", type=HERTZ, feeds=("rt_driver", "rate"),
+             shown_default="1000", example="500"),
+    Argument("bridge_host", "address the bridge binds; beyond loopback it needs a token",
+             feeds=("bridge", "host"), shown_default="127.0.0.1"),
+    Argument("bridge_port", "the bridge's port", type=PORT, feeds=("bridge", "port"),
+             shown_default="9090", example="9091"),
+    Argument("ai_host", "address the AI server's openpi port binds; beyond loopback it "
+             "needs an API key", feeds=("ai_server", "host"), shown_default="127.0.0.1"),
+    Argument("ai_port", "the AI server's openpi port", type=PORT, feeds=("ai_server", "port"),
+             shown_default="8000", example="8001"),
+    Argument("log_level", "the components' log level",
+             choices=("debug", "info", "warning", "error"), default="info"),
+    Argument("start", "start every component at once, each waiting in its own process for "
+             "what it needs, or one after another", choices=("parallel", "ordered"),
+             default="parallel"),
+    Argument("fork_server", "start the components from one process that has imported what "
+             "they all need, each a fork of it, instead of each a fresh Python", type=BOOL,
+             default=True),
+)
+#: Every declared argument, by name.
+DECLARED: dict[str, Argument] = {a.name: a for a in (*PACKAGE_ARGUMENTS, *RUNTIME_ARGUMENTS)}
+#: The arguments that are fields of LaunchArgs and keywords of Bringup (not older names).
+FIELDS: tuple[Argument, ...] = tuple(a for a in DECLARED.values() if a.alias_of is None)
+#: The simulation switch, under UR's name and the older one.
+MOCK_SWITCHES = tuple(a.name for a in DECLARED.values() if a.field == "use_mock_hardware")
+
+
+def argument_field(arg: Argument):
+    """The dataclass field of a declared argument (LaunchArgs' and Bringup's)."""
+    if isinstance(arg.default, list):
+        return arg.name, arg.type.annotation, field(default_factory=list)
+    return arg.name, arg.type.annotation, field(default=arg.default)
+
+
+# the command line ---------------------------------------------------------------------
+
+def switch_help(component: Component) -> str:
+    choices = "auto|true|false" if component.auto_when else "true|false"
+    return f"{choices}: {component.summary} (default {switch_value(component.enabled)})"
+
+
+def arguments_help(components: tuple[Component, ...]) -> dict[str, str]:
+    """Every argument a launch with these components takes, name -> help."""
+    return {**{a.name: a.help_text() for a in PACKAGE_ARGUMENTS},
+            **{c.name: switch_help(c) for c in components},
+            **{a.name: a.help_text() for a in RUNTIME_ARGUMENTS}}
+
+
+def _switch_method(self, name: str) -> str:
+    """The switch of component ``name``: given, else the component's default."""
+    if name in self.switches:
+        return self.switches[name]
+    comp = next(c for c in self.components if c.name == name)
+    return switch_value(comp.enabled)
+
+
+#: What a launch is asked for: one field per declared argument, and these.
+LaunchArgs = make_dataclass("LaunchArgs", [
+    #: The component registry of this launch (the integrated launcher's, or a launch file's).
+    ("components", tuple),
+    *(argument_field(a) for a in FIELDS),
+    #: Component switches given (component -> true | false | auto); the rest keep defaults.
+    ("switches", dict, field(default_factory=dict)),
+    #: Per-component parameters and restart policies (from a launch file).
+    ("parameters", dict, field(default_factory=dict)),
+    ("restart", dict, field(default_factory=dict)),
+    #: Which arguments were given explicitly (for the plan's "why").
+    ("given", set, field(default_factory=set)),
+    #: Arguments the launch file requires on the command line (a profile's zenoh_connect).
+    ("requires", tuple, field(default=())),
+    #: The bringup file this launch runs (for --print and the plan).
+    ("bringup", str | None, field(default=None)),
+], namespace={"switch": _switch_method})
+LaunchArgs.__module__ = __name__
+LaunchArgs.__doc__ = ("What one launch is asked for: a field per declared argument (with "
+                      "its default), the component switches, and a launch file's data.")
+
 #: What each auto condition means, for the messages.
 AUTO_WHEN = {"srdf": "an SRDF exists",
              "rt_hardware": "a <ros2_control> block uses hardware/HardwareInterface"}
@@ -144,63 +306,16 @@ def _switch(component: Component, value: str) -> str:
 
 
 def apply(args: LaunchArgs, values: dict[str, str]) -> LaunchArgs:
-    """Apply ``name -> string`` values (already checked to be known names)."""
+    """Apply ``name -> string`` values (already checked to be known names): a component's
+    switch, or a declared argument, read and checked by its declaration."""
     components = {c.name: c for c in args.components}
     for name, value in values.items():
         args.given.add(name)
         if name in components:
             args.switches[name] = _switch(components[name], value)
-        elif name in MOCK_SWITCHES:
-            args.use_mock_hardware = parse_bool(name, value)
-        elif name in ("zenoh_listen", "zenoh_connect"):
-            setattr(args, name, [e.strip() for e in value.split(",") if e.strip()])
-        elif name == "rate":
-            try:
-                rate = float(value)
-            except ValueError:
-                rate = -1.0
-            if not 1.0 <= rate <= 10000.0:
-                raise UsageError(f"plem-launch: rate:={value} is not a rate in Hz",
-                                 what="rate:=<Hz>, from 1 to 10000", why=f"Got '{value}'",
-                                 how="For example rate:=500")
-            args.rate = rate
-        elif name in ("bridge_port", "ai_port"):
-            try:
-                port = int(value)
-            except ValueError:
-                port = -1
-            if not 0 <= port <= 65535:
-                example = "bridge_port:=9091" if name == "bridge_port" else "ai_port:=8001"
-                raise UsageError(f"plem-launch: {name}:={value} is not a port",
-                                 what=f"{name}:=<0..65535>", why=f"Got '{value}'",
-                                 how=f"For example {example}")
-            setattr(args, name, port)
-        elif name == "log_level":
-            v = value.strip().lower()
-            if v not in ("debug", "info", "warning", "error"):
-                raise UsageError(f"plem-launch: log_level:={value} is unknown",
-                                 what="log_level:=debug|info|warning|error",
-                                 why=f"Got '{value}'", how="Use one of them")
-            args.log_level = v
-        elif name == "start":
-            v = value.strip().lower()
-            if v not in ("parallel", "ordered"):
-                raise UsageError(f"plem-launch: start:={value} is unknown",
-                                 what="start:=parallel|ordered", why=f"Got '{value}'",
-                                 how="Use one of them")
-            args.start = v
-        elif name == "fork_server":
-            args.fork_server = parse_bool(name, value)
-        elif name == "robot_name":
-            # every key of the robot is plem/<robot_name>/..., and its segment plem_<name>
-            # (robot_name:= with nothing after it keeps the default, as before)
-            args.robot_name = key_chunks.check(
-                value, "robot name", arg="robot_name:=",
-                how="Name the robot with letters, digits and '_' only, for example "
-                    "robot_name:=" + (key_chunks.suggest(value) or "my_robot")) \
-                if value else None
         else:
-            setattr(args, name, value or None)
+            arg = DECLARED[name]
+            setattr(args, arg.field, arg.parse(value))
     return args
 
 
@@ -242,3 +357,44 @@ def from_bringup(bringup: Bringup, registry: tuple[Component, ...]) -> LaunchArg
     args.parameters = {k: dict(v) for k, v in bringup.parameters.items()}
     args.restart = {k: dict(v) for k, v in bringup.restart.items()}
     return args
+
+
+def fed_parameters(component: Component, args: LaunchArgs) -> dict[str, Any]:
+    """The parameters of ``component`` that arguments given to this launch set: the
+    declarations that feed it, and its own ``Component.arguments``."""
+    feeds = {a.name: a.feeds[1] for a in FIELDS if a.feeds and a.feeds[0] == component.name}
+    feeds.update(component.arguments)
+    return {param: getattr(args, name) for name, param in feeds.items()
+            if getattr(args, name) is not None}
+
+
+# the README ---------------------------------------------------------------------------
+
+def _row(name: str, values: str, default: str | None, feeds: str, text: str) -> str:
+    def cell(text: str) -> str:  # a | ends the cell, a <tag> would vanish
+        return text.replace("|", "\\|").replace("<", "\\<")
+
+    return (f"| `{name}:=` | {cell(values)} | {cell(default or '')} | {feeds} | "
+            f"{cell(text)} |")
+
+
+def _argument_row(a: Argument) -> str:
+    values = ", ".join(a.shown_choices()) or a.type.name
+    feeds = f"`{a.feeds[0]}.{a.feeds[1]}`" if a.feeds else ""
+    text = a.help + (f" ({a.alias_of}:=)" if a.alias_of and a.alias_of not in a.help else "")
+    return _row(a.name, values, a.default_text(), feeds, text)
+
+
+def _switch_row(c: Component) -> str:
+    values = "auto, true, false" if c.auto_when else "true, false"
+    return _row(c.name, values, switch_value(c.enabled), "", c.summary)
+
+
+def markdown_table(components: tuple[Component, ...]) -> str:
+    """The README's argument table: every declared argument and every component's switch,
+    in --help's order."""
+    rows = ["| argument | values | default | sets (component.parameter) | what it does |",
+            "|---|---|---|---|---|",
+            *map(_argument_row, PACKAGE_ARGUMENTS), *map(_switch_row, components),
+            *map(_argument_row, RUNTIME_ARGUMENTS)]
+    return "\n".join(rows)

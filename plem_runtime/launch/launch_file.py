@@ -26,15 +26,16 @@ the supervisor.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
+import inspect
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Literal, Mapping
 
 from plem_runtime.errors import UsageError
-
-Switch = Literal["auto", "true", "false"]
+from plem_runtime.launch.arguments import DECLARED, FIELDS, argument_field, switch_value
 
 
 @dataclass(frozen=True)
@@ -54,10 +55,13 @@ class Component:
     enabled: bool | Literal["auto"] = True
     #: Components it starts after (once those that are enabled run) and stops before.
     after: tuple[str, ...] = ()
-    #: Its restart policy (the keys of plem_runtime.launch.restart_policy.RestartPolicy);
-    #: a launch file's ``restart=`` overrides single keys.
+    #: Its restart policy: the keys of plem_runtime.launch.restart_policy.RestartPolicy
+    #: that differ from RestartPolicy's defaults (empty: the defaults); a launch file's
+    #: ``restart=`` overrides single keys.
     restart: Mapping[str, Any] = field(default_factory=dict)
-    #: plem-launch arguments that set one of its parameters: {"bridge_port": "port"}.
+    #: Declared plem-launch arguments that also set one of its parameters, for a component
+    #: type of your own: {"rate": "rate"}. The shipped ones are named in the argument's
+    #: declaration (``Argument(feeds=...)``, plem_runtime.launch.arguments).
     arguments: Mapping[str, str] = field(default_factory=dict)
     #: What its systemd unit allows: "loop" (SCHED_FIFO, mlockall, the CPU affinity),
     #: "priority" (SCHED_FIFO only) or "" (neither).
@@ -78,56 +82,82 @@ class Component:
     secret_env: tuple[str, ...] = ()
 
 
-def switch_value(value: bool | str) -> Switch:
-    """A switch as plem-launch spells it: true, false or auto."""
-    return str(value).lower() if isinstance(value, bool) else str(value)  # type: ignore
+#: The arguments a Bringup also takes by position, in this order.
+POSITIONAL = ("description_package", "robot_name", "urdf_file", "srdf_file")
 
 
+def _declared_arguments(cls: type) -> type:
+    """Give ``cls`` a field per declared launch argument (plem_runtime.launch.arguments),
+    with its default, before the class's own fields."""
+    annotations: dict[str, Any] = {}
+    for name, annotation, default in map(argument_field, FIELDS):
+        annotations[name] = annotation
+        setattr(cls, name, default)
+    annotations.update(cls.__dict__.get("__annotations__", {}))
+    cls.__annotations__ = annotations
+    return cls
+
+
+def _mapping_of_mappings(value: Mapping[str, Mapping[str, Any]] | None) -> dict[str, dict]:
+    return {k: dict(v) for k, v in (value or {}).items()}
+
+
+#: How each field of a Bringup is kept (copied, so the caller's dicts never change it).
+_KEPT_AS: dict[str, Callable[[Any], Any]] = {
+    "parameters": _mapping_of_mappings, "restart": _mapping_of_mappings,
+    "arguments": lambda v: dict(v or {}), "requires": tuple,
+    "components": lambda v: tuple(v) if v is not None else None,
+}
+
+
+@dataclass(frozen=True, init=False, repr=False)
+@_declared_arguments
 class Bringup:
-    """What to bring up. Every field mirrors a ``plem-launch`` argument of the same name;
-    component switches are keywords named after the component (``ai_server=False``)."""
+    """What to bring up. One keyword per ``plem-launch`` argument (declared in
+    plem_runtime.launch.arguments, with the same name and default; ``robot_name`` and the
+    three before it also by position), these fields, and a keyword per component switch,
+    named after the component (``ai_server=False``)."""
 
-    __slots__ = ("description_package", "robot_name", "urdf_file", "srdf_file", "switches",
-                 "parameters", "restart", "arguments", "requires", "components", "on_ready",
-                 "source")
+    #: Component switches: {"ai_server": False, "planner": "auto"}; checked against the
+    #: components when the bringup is resolved.
+    switches: dict[str, bool | str] = field(default_factory=dict)
+    #: Per-component parameters: {"rt_driver": {"rate": 500}, ...}.
+    parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: Per-component restart policy overrides: {"bridge": {"mode": "always"}}.
+    restart: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: Arguments as on the command line: {"zenoh_connect": "..."} (the keywords' text form).
+    arguments: dict[str, str] = field(default_factory=dict)
+    #: Arguments the user must give on the command line (a profile's zenoh_connect).
+    requires: tuple[str, ...] = ()
+    #: The component registry this bringup runs; None: the integrated launcher's.
+    components: tuple[Component, ...] | None = None
+    #: Robot-specific start-up logic, called once every enabled component is ready.
+    on_ready: Callable[..., Any] | None = None
+    #: The file it was loaded from (set by load_launch_file), for --print.
+    source: str | None = None
 
-    def __init__(self, description_package: str = "wim_description",
-                 robot_name: str | None = None, urdf_file: str | None = None,
-                 srdf_file: str | None = None, *,
-                 parameters: Mapping[str, Mapping[str, Any]] | None = None,
-                 restart: Mapping[str, Mapping[str, Any]] | None = None,
-                 arguments: Mapping[str, str] | None = None,
-                 requires: tuple[str, ...] = (),
-                 components: tuple[Component, ...] | None = None,
-                 on_ready: Callable[..., Any] | None = None,
-                 source: str | None = None,
-                 **switches: bool | str) -> None:
-        put = object.__setattr__
-        put(self, "description_package", description_package)
-        #: default: the package name without _description
-        put(self, "robot_name", robot_name)
-        put(self, "urdf_file", urdf_file)
-        put(self, "srdf_file", srdf_file)
-        #: Component switches: {"ai_server": False, "planner": "auto"}; checked against the
-        #: components when the bringup is resolved.
-        put(self, "switches", dict(switches))
-        #: Per-component parameters: {"rt_driver": {"rate": 500}, ...}.
-        put(self, "parameters", {k: dict(v) for k, v in (parameters or {}).items()})
-        #: Per-component restart policy overrides: {"bridge": {"mode": "always"}}.
-        put(self, "restart", {k: dict(v) for k, v in (restart or {}).items()})
-        #: Any other plem-launch argument, as on the command line: {"zenoh_connect": "..."}.
-        put(self, "arguments", dict(arguments or {}))
-        #: Arguments the user must give on the command line (a profile's zenoh_connect).
-        put(self, "requires", tuple(requires))
-        #: The component registry this bringup runs; None: the integrated launcher's.
-        put(self, "components", tuple(components) if components is not None else None)
-        #: Robot-specific start-up logic, called once every enabled component is ready.
-        put(self, "on_ready", on_ready)
-        #: The file it was loaded from (set by load_launch_file), for --print.
-        put(self, "source", source)
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        raise AttributeError("a Bringup is immutable; use .replace(...)")
+    def __init__(self, *positional: Any, **keywords: Any) -> None:
+        if len(positional) > len(POSITIONAL):
+            raise TypeError(f"Bringup takes at most {len(POSITIONAL)} positional arguments "
+                            f"({', '.join(POSITIONAL)}), got {len(positional)}")
+        for name, value in zip(POSITIONAL, positional):
+            if name in keywords:
+                raise TypeError(f"Bringup got two values for {name}")
+            keywords[name] = value
+        switches = dict(keywords.pop("switches", None) or {})
+        for f in dataclasses.fields(self):
+            if f.name == "switches":
+                continue
+            value = keywords.pop(f.name) if f.name in keywords else \
+                f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            object.__setattr__(self, f.name, _KEPT_AS.get(f.name, lambda v: v)(value))
+        switches.update(keywords)  # every other keyword: a component's switch
+        object.__setattr__(self, "switches", switches)
+        for arg in FIELDS:
+            if arg.name in self.arguments and getattr(self, arg.name) not in (None,
+                                                                               arg.default):
+                raise TypeError(f"Bringup got two values for {arg.name}: {arg.name}= and "
+                                f"arguments={{'{arg.name}': ...}}")
 
     def __getattr__(self, name: str) -> Any:  # bringup.ai_server: a component switch
         switches = object.__getattribute__(self, "switches")
@@ -136,13 +166,15 @@ class Bringup:
         raise AttributeError(name)
 
     def _fields(self) -> dict[str, Any]:
-        out = {name: getattr(self, name) for name in self.__slots__ if name != "switches"}
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+               if f.name != "switches"}
         out.update(self.switches)
         return out
 
     def replace(self, **changes: Any) -> "Bringup":
         """A copy with ``changes`` (fields or switches); parameters, restart and arguments
-        are merged per key, so a launch file adds to a profile rather than resetting it."""
+        are merged per key, so a launch file adds to a profile rather than resetting it. An
+        argument changed as a keyword or in ``arguments`` replaces the other form."""
         fields = self._fields()
         for merged in ("parameters", "restart"):
             if merged in changes:
@@ -150,31 +182,44 @@ class Bringup:
                 for comp, values in changes.pop(merged).items():
                     both.setdefault(comp, {}).update(values)
                 fields[merged] = both
-        if "arguments" in changes:
-            fields["arguments"] = {**fields["arguments"], **changes.pop("arguments")}
+        arguments = {k: v for k, v in fields["arguments"].items() if k not in changes}
+        for name in changes.get("arguments", {}):
+            if name in DECLARED and DECLARED[name].field in fields:
+                fields[DECLARED[name].field] = DECLARED[name].default
+        fields["arguments"] = {**arguments, **changes.pop("arguments", {})}
         fields.update(changes)
         fields["source"] = changes.get("source")
         return Bringup(**fields)
 
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, Bringup) and self._fields() == other._fields()
-
     def __repr__(self) -> str:
+        defaults = {a.name: a.default for a in FIELDS}
         shown = ", ".join(f"{k}={v!r}" for k, v in self._fields().items()
-                          if v not in (None, {}, ()) and k != "source")
+                          if v not in (None, {}, (), []) and k != "source"
+                          and not (k in defaults and v == defaults[k]))
         return f"Bringup({shown})"
 
     def arguments_as_given(self) -> dict[str, str]:
-        """The bringup as ``plem-launch`` arguments (name -> string value)."""
+        """The bringup as ``plem-launch`` arguments (name -> string value): ``arguments``,
+        every keyword that is not its default, and the switches."""
         out: dict[str, str] = dict(self.arguments)
-        out["description_package"] = self.description_package
-        for name in ("robot_name", "urdf_file", "srdf_file"):
-            value = getattr(self, name)
-            if value is not None:
-                out[name] = str(value)
+        for arg in FIELDS:
+            value = getattr(self, arg.name)
+            if value is not None and value != arg.default:
+                out[arg.name] = arg.type.text(value)
         for name, value in self.switches.items():
             out[name] = switch_value(value)
         return out
+
+
+Bringup.__signature__ = inspect.Signature([  # for help(Bringup) and editors
+    *(inspect.Parameter(a.name, inspect.Parameter.POSITIONAL_OR_KEYWORD
+                        if a.name in POSITIONAL else inspect.Parameter.KEYWORD_ONLY,
+                        default=a.default) for a in sorted(
+        FIELDS, key=lambda a: POSITIONAL.index(a.name) if a.name in POSITIONAL else 99)),
+    *(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default
+                        if f.default is not dataclasses.MISSING else f.default_factory())
+      for f in dataclasses.fields(Bringup) if f.name not in DECLARED),
+    inspect.Parameter("component_switches", inspect.Parameter.VAR_KEYWORD)])
 
 
 def load_launch_file(path: Path) -> Bringup:

@@ -16,6 +16,7 @@ it is processes):
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 from dataclasses import dataclass, field
 
@@ -29,7 +30,8 @@ from plem_runtime.description.loader import BUILTIN_HARDWARE, load
 from plem_runtime.errors import PlemError, UsageError
 from plem_runtime.description.findings import Finding
 from plem_runtime.description.kinematics_config import generate_kinematics_yaml
-from plem_runtime.launch.arguments import LaunchArgs
+from plem_runtime.launch.arguments import LaunchArgs, fed_parameters
+from plem_runtime.launch.restart_policy import RestartPolicy, policy_from
 from plem_runtime.plan import ComponentPlan, LaunchPlan, ZenohPlan
 from plem_runtime.launch.description_to_plan import hardware_from, joints_from
 from plem_runtime.launch import launch_folder
@@ -183,6 +185,14 @@ def write_plan(plan: LaunchPlan) -> None:
     launch_folder.write_plans(plan)
 
 
+def _restart(comp, args: LaunchArgs) -> dict:
+    """The component's whole restart policy, for the plan: RestartPolicy's defaults, its
+    registry entry's keys, the launch file's ``restart=`` (a bad key or value stops the
+    launch here, before any process starts)."""
+    overrides = {**comp.restart, **args.restart.get(comp.name, {})}
+    return dataclasses.asdict(policy_from(RestartPolicy(), overrides, comp.name))
+
+
 def _auto_conditions(description, plugins: list[str]) -> dict[str, tuple[bool, str, PlemError]]:
     """Per auto condition: does it hold, the reason shown, and the error for "true" without
     it. ``plugins``: the hardware plugins the plan runs (after use_mock_hardware)."""
@@ -232,16 +242,14 @@ def _components(args: LaunchArgs, description, res: Resolution,
         else:
             enabled = value == "true"
             reason = f"{name}:={value}" + ("" if name in args.given else " (default)")
-        for argument, param in comp.arguments.items():
-            if getattr(args, argument) is not None:
-                params[param] = getattr(args, argument)
+        params.update(fed_parameters(comp, args))
         if args.use_mock_hardware:
             params.update(comp.mock_params)
         if enabled and not node_available(comp.node):
             reason += "; not available in this version of plem-runtime"
         out[name] = ComponentPlan(name=name, enabled=enabled, reason=reason, node=comp.node,
                                   after=list(comp.after), params=params,
-                                  restart={**comp.restart, **args.restart.get(name, {})},
+                                  restart=_restart(comp, args),
                                   realtime=comp.realtime,
                                   secret_params=list(comp.secret_params),
                                   secret_env=list(comp.secret_env))

@@ -8,9 +8,10 @@ restart cannot fix, plem_runtime.errors) is never restarted, whatever the mode: 
 once, its WHAT/WHY/HOW shown once, as systemd's ``RestartPreventExitStatus=78`` does for a
 unit.
 
-Each component's policy is data: its entry in the integrated launcher
-(``bringup/plem_launch.py``), with a launch file's ``restart=`` overrides, carried in the
-plan. Pure logic: the supervisor applies it.
+Each component's policy is data: :class:`RestartPolicy`'s defaults (the only place its
+numbers are written; the README's are tested against them), its registry entry's
+``restart=`` keys and a launch file's ``restart=`` overrides, resolved into the plan. Pure
+logic: the supervisor applies it.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ def plan_policy(plan, name: str) -> RestartPolicy:
     systemd units use it: the registry's, with the launch file's overrides; for the RT
     driver (:data:`ARM`) a ``stop_timeout`` (SIGINT to SIGTERM) that never cuts its
     category-1 stop short, which takes up to its stop_time_bound (a slow arm's can exceed
-    the default 5 s)."""
+    the default)."""
     from plem_runtime.rt.safety import stop_time_bound
 
     component = plan.components[name]

@@ -37,10 +37,12 @@ from pathlib import Path
 
 from plem_runtime import atomicio
 from plem_runtime.errors import PlemError, UsageError
+from plem_runtime.launch.arguments import DECLARED, PATH
 from plem_runtime.launch.bringups import render_template
+from plem_runtime.launch.restart_policy import RestartPolicy
 
 #: Launch arguments whose values are paths: made absolute, since a unit has its own cwd.
-PATH_ARGS = ("urdf_file", "srdf_file", "zenoh_config", "zenoh_security")
+PATH_ARGS = tuple(a.name for a in DECLARED.values() if a.type is PATH)
 WATCHDOG_SEC = 20  # the supervisor pings every 10 s while every component is running
 
 
@@ -101,7 +103,8 @@ def _stop_sec(opts: Options, parts: list[str]) -> int:
     """Long enough for the shutdown of ``parts``, which stop at once (the RT driver's
     category-1 stop first): each may take its stop_timeout after SIGINT and again after
     SIGTERM (the RT driver's covers its stop_time_bound); 15 s for the router and the rest."""
-    return int(max((2 * opts.stop_timeouts.get(p, 5.0) for p in parts), default=0) + 15)
+    default = RestartPolicy().stop_timeout
+    return int(max((2 * opts.stop_timeouts.get(p, default) for p in parts), default=0) + 15)
 
 
 def _service_extra(opts: Options, parts: list[str]) -> str:
