@@ -73,28 +73,20 @@ def _endpoints(arg: Argument, value: str) -> list[str]:
     return [e.strip() for e in value.split(",") if e.strip()]
 
 
-def _hertz(arg: Argument, value: str) -> float:
-    try:
-        rate = float(value)
-    except ValueError:
-        rate = -1.0
-    if not 1.0 <= rate <= 10000.0:
-        raise UsageError(f"plem-launch: {arg.name}:={value} is not a rate in Hz",
-                         what=f"{arg.name}:=<Hz>, from 1 to 10000", why=f"Got '{value}'",
-                         how=f"For example {arg.name}:={arg.example}")
-    return rate
-
-
-def _port(arg: Argument, value: str) -> int:
-    try:
-        port = int(value)
-    except ValueError:
-        port = -1
-    if not 0 <= port <= 65535:
-        raise UsageError(f"plem-launch: {arg.name}:={value} is not a port",
-                         what=f"{arg.name}:=<0..65535>", why=f"Got '{value}'",
-                         how=f"For example {arg.name}:={arg.example}")
-    return port
+def _in_range(number: Callable[[str], float], low: float, high: float, noun: str,
+              what: str) -> Callable[["Argument", str], Any]:
+    """A number from ``low`` to ``high`` (``number``: int or float); else "is not <noun>"."""
+    def parse(arg: Argument, value: str) -> Any:
+        try:
+            got = number(value)
+        except ValueError:
+            got = None
+        if got is None or not low <= got <= high:
+            raise UsageError(f"plem-launch: {arg.name}:={value} is not {noun}",
+                             what=f"{arg.name}:={what}", why=f"Got '{value}'",
+                             how=f"For example {arg.name}:={arg.example}")
+        return got
+    return parse
 
 
 def _bool(arg: Argument, value: str) -> bool:
@@ -125,8 +117,11 @@ TEXT = ValueType("text", _text, str | None)
 PATH = ValueType("path", _text, str | None)
 KEY_CHUNK = ValueType("name: letters, digits and _", _key_chunk, str | None)
 ENDPOINTS = ValueType("endpoints, comma-separated", _endpoints, list[str], text=_listed)
-HERTZ = ValueType("Hz, 1 to 10000", _hertz, float | None)
-PORT = ValueType("port, 0 to 65535", _port, int | None)
+HERTZ = ValueType("Hz, 1 to 10000",
+                  _in_range(float, 1.0, 10000.0, "a rate in Hz", "<Hz>, from 1 to 10000"),
+                  float | None)
+PORT = ValueType("port, 0 to 65535", _in_range(int, 0, 65535, "a port", "<0..65535>"),
+                 int | None)
 BOOL = ValueType("true or false", _bool, bool, text=switch_value, choices=("true", "false"))
 
 
