@@ -1,9 +1,10 @@
 """plem_launch.py: the integrated launcher, what ``plem-launch`` runs with no launch file.
 
 Its component list is the component registry: every component type, in start order, with
-what it starts after. The launch arguments that set a component's parameters (``rate:=``,
-``bridge_port:=``) name it in their declarations (plem_runtime.launch.arguments). Adding a component type is one entry here
-(plus its module in nodes/). ``plem-launch --print`` names this file when it is used.
+what it starts after. Adding a component type is one entry here (plus its module in
+nodes/). The launch arguments that set a component's parameters (``rate:=``,
+``bridge_port:=``) name it in their declarations (plem_runtime.launch.arguments).
+``plem-launch --print`` names this file when it is used.
 
 Restart policy: every component keeps RestartPolicy's defaults
 (plem_runtime.launch.restart_policy), which are also what a component type of your own gets;

@@ -61,9 +61,9 @@ def test_every_declaration_has_all_its_pieces(arg):
     assert f"| `{arg.name}:=` |" in README, "run: python tests/update_readme.py"
     text, value, bad = sample(arg)
     # the command line sets its LaunchArgs field, which starts at its default
-    assert getattr(base(), arg.field) == (arg.default if not arg.alias_of else
-                                          a.DECLARED[arg.field].default)
-    assert getattr(a.parse([f"{arg.name}:={text}"], base()), arg.field) == value
+    assert getattr(base(), arg.field_name) == (arg.default if not arg.alias_of else
+                                          a.DECLARED[arg.field_name].default)
+    assert getattr(a.parse([f"{arg.name}:={text}"], base()), arg.field_name) == value
     # a launch file gives it as a keyword (an older name: as text in arguments=)
     if arg.alias_of:
         assert arg.name not in {f.name for f in dataclasses.fields(Bringup)}
@@ -71,7 +71,7 @@ def test_every_declaration_has_all_its_pieces(arg):
     else:
         assert getattr(Bringup(), arg.name) == arg.default
         got = through_a_bringup(**{arg.name: value})
-    assert getattr(got, arg.field) == value
+    assert getattr(got, arg.field_name) == value
     if bad is not None:  # its check, on the command line and in a launch file alike
         for attempt in (lambda: a.parse([f"{arg.name}:={bad}"], base()),
                         lambda: through_a_bringup(arguments={arg.name: bad})):
@@ -143,6 +143,11 @@ def test_bringup_is_a_frozen_dataclass_with_its_keywords():
         Bringup(rate=500, arguments={"rate": "250"})
     assert b.replace(arguments={"rate": "250"}).arguments_as_given()["rate"] == "250"
     assert b.replace(arguments={"rate": "250"}).replace(rate=100).arguments == {}
+    # an older name is the same argument
+    with pytest.raises(TypeError, match="two values for use_mock_hardware"):
+        Bringup(use_mock_hardware=True, arguments={"use_fake_hardware": "false"})
+    mock = Bringup(use_mock_hardware=True).replace(arguments={"use_fake_hardware": "false"})
+    assert a.from_bringup(mock, registry()).use_mock_hardware is False
 
 
 def test_the_command_line_wins_over_a_launch_files_keyword():

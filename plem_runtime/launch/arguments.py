@@ -150,7 +150,7 @@ class Argument:
     alias_of: str | None = None
 
     @property
-    def field(self) -> str:
+    def field_name(self) -> str:
         """The LaunchArgs field it sets."""
         return self.alias_of or self.name
 
@@ -224,7 +224,8 @@ DECLARED: dict[str, Argument] = {a.name: a for a in (*PACKAGE_ARGUMENTS, *RUNTIM
 #: The arguments that are fields of LaunchArgs and keywords of Bringup (not older names).
 FIELDS: tuple[Argument, ...] = tuple(a for a in DECLARED.values() if a.alias_of is None)
 #: The simulation switch, under UR's name and the older one.
-MOCK_SWITCHES = tuple(a.name for a in DECLARED.values() if a.field == "use_mock_hardware")
+MOCK_SWITCHES = tuple(a.name for a in DECLARED.values()
+                      if a.field_name == "use_mock_hardware")
 
 
 def argument_field(arg: Argument):
@@ -310,7 +311,7 @@ def apply(args: LaunchArgs, values: dict[str, str]) -> LaunchArgs:
             args.switches[name] = _switch(components[name], value)
         else:
             arg = DECLARED[name]
-            setattr(args, arg.field, arg.parse(value))
+            setattr(args, arg.field_name, arg.parse(value))
     return args
 
 

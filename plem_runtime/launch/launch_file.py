@@ -153,11 +153,11 @@ class Bringup:
             object.__setattr__(self, f.name, _KEPT_AS.get(f.name, lambda v: v)(value))
         switches.update(keywords)  # every other keyword: a component's switch
         object.__setattr__(self, "switches", switches)
-        for arg in FIELDS:
-            if arg.name in self.arguments and getattr(self, arg.name) not in (None,
-                                                                               arg.default):
-                raise TypeError(f"Bringup got two values for {arg.name}: {arg.name}= and "
-                                f"arguments={{'{arg.name}': ...}}")
+        for name in self.arguments:  # the keyword and the text form of one argument
+            target = DECLARED[DECLARED[name].field_name] if name in DECLARED else None
+            if target is not None and getattr(self, target.name) not in (None, target.default):
+                raise TypeError(f"Bringup got two values for {target.name}: {target.name}= "
+                                f"and arguments={{'{name}': ...}}")
 
     def __getattr__(self, name: str) -> Any:  # bringup.ai_server: a component switch
         switches = object.__getattribute__(self, "switches")
@@ -183,9 +183,10 @@ class Bringup:
                     both.setdefault(comp, {}).update(values)
                 fields[merged] = both
         arguments = {k: v for k, v in fields["arguments"].items() if k not in changes}
-        for name in changes.get("arguments", {}):
-            if name in DECLARED and DECLARED[name].field in fields:
-                fields[DECLARED[name].field] = DECLARED[name].default
+        for name in changes.get("arguments", {}):  # the text form wins over the keyword
+            if name in DECLARED:
+                target = DECLARED[DECLARED[name].field_name]
+                fields[target.name] = target.default
         fields["arguments"] = {**arguments, **changes.pop("arguments", {})}
         fields.update(changes)
         fields["source"] = changes.get("source")
