@@ -82,8 +82,9 @@ class ComponentPlan(msgspec.Struct, frozen=True, kw_only=True):
     node: str = ""  # the module the supervisor runs (python -P -m <node>)
     after: list[str] = []  # started after these, when they are enabled
     params: dict[str, Any] = {}
-    #: Its restart policy: the registry's with the launch file's overrides (the keys of
-    #: plem_runtime.launch.restart_policy.RestartPolicy).
+    #: Its whole restart policy as resolved: RestartPolicy's defaults with the registry's and
+    #: the launch file's overrides (every key of plem_runtime.launch.restart_policy's
+    #: RestartPolicy, so plan.json shows every number).
     restart: dict[str, Any] = {}
     realtime: str = ""  # what its systemd unit allows: "loop", "priority" or ""
     #: Its parameters that are secret besides those named like one (plem_runtime.secrets).
