@@ -98,6 +98,21 @@ def test_min_must_be_below_max(make_pkg):
     assert f and "joint0" in f[0].title and f[0].line == 4
 
 
+def test_a_joint_with_no_position_range_has_its_own_code(make_pkg):
+    """An empty range (min not below max) is PLEM305; no range at all is PLEM313."""
+    text = SPEC_FORM.replace("    min_position: -3.0\n    max_position: 3.0\n", "", 1)
+    pkg = make_pkg(files={"config/joint_limits.yaml": text})
+    urdf = next((pkg / "urdf").glob("*.urdf.xacro"))
+    old = '<limit lower="-3.054326" upper="3.054326" velocity="2.617994"'
+    assert old in urdf.read_text()
+    urdf.write_text(urdf.read_text().replace(old, '<limit velocity="2.617994"', 1))
+    rep = inspect(str(pkg))
+    f = find(rep, "PLEM313")
+    assert [x.title for x in f] == ["Joint 'joint0' has no position range"], \
+        [(x.code, x.title) for x in rep.findings]
+    assert f[0].line == 2 and not find(rep, "PLEM305") and not rep.ok
+
+
 def test_wider_than_urdf_warns(make_pkg):
     text = SPEC_FORM.replace("min_position: -3.0", "min_position: -3.5", 1)
     rep = report(make_pkg, text)

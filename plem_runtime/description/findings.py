@@ -55,6 +55,7 @@ PLEM309    warning   no acceleration or jerk limit: the runtime uses a derived d
 PLEM310    warning   an unknown key in a joint's entry (a typo such as max_velocty)
 PLEM311    warning   a position range for a continuous joint (ignored: it turns freely)
 PLEM312    warning   a velocity or effort limit looser than the URDF <limit> (stricter used)
+PLEM313    error     a revolute or prismatic joint has no position range (neither file gives both bounds)
 PLEM401    error     controllers.yaml is not valid YAML or not in the ros2_control format
 PLEM402    error     a controller names a joint that is not in the URDF
 PLEM403    error     a controller uses an interface the ros2_control block does not offer

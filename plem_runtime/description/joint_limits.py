@@ -183,8 +183,42 @@ def _entries(data: Any, add) -> dict | None:
 
 
 def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
+    """The effective limits of joint ``name`` from its entry and the URDF, in the order a
+    user fixes them: the entry's keys, the position range, velocity, acceleration and jerk,
+    effort. None when a step finds an error that leaves no usable limits."""
     urdf = model.joints[name]
     path = ("joint_limits", name)
+    values = _entry_values(name, entry, add, path)
+    if values is None:
+        return None
+    sources: dict[str, str] = {}
+    position = _position_range(name, urdf, values, sources, add, path)
+    if position is None:
+        return None
+    lo, hi = position
+    velocity = _stricter(name, "velocity", values.get("max_velocity"), urdf.velocity,
+                         sources, add, path)
+    if velocity is None or velocity <= 0:
+        add("PLEM308", f"Joint '{name}' has no velocity limit",
+            "max_velocity in joint_limits.yaml (or velocity= in the URDF <limit>)",
+            "Neither gives a positive velocity limit",
+            "Add max_velocity (rad/s, or m/s for a prismatic joint)", *path)
+        return None
+    accel, jerk, derived = _accel_and_jerk(name, velocity, values, sources, add, path)
+    effort = _stricter(name, "effort", values.get("max_effort"), urdf.effort, sources, add,
+                       path)
+    return JointLimits(
+        name=name, min_position=lo, max_position=hi, max_velocity=velocity,
+        max_acceleration=accel, max_jerk=jerk,
+        max_effort=effort if effort and effort > 0 else None, derived=tuple(derived),
+        sources=sources,
+    )
+
+
+def _entry_values(name: str, entry: Any, add, path: tuple) -> dict[str, float] | None:
+    """The numeric limits a joint's entry applies, by key (PLEM301 not a mapping, PLEM310 an
+    unknown key, PLEM304 a bad flag or value, PLEM307 a value its flag turns off). None
+    when the entry has an error."""
     if not isinstance(entry, dict):
         add("PLEM301", f"joint_limits entry for '{name}' is not a mapping",
             "<joint>: {min_position: ..., max_velocity: ...}",
@@ -233,11 +267,16 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
             ok = False
             continue
         values[key] = float(value)
-    if not ok:
-        return None
+    return values if ok else None
 
+
+def _position_range(name: str, urdf, values: dict[str, float], sources: dict[str, str],
+                    add, path: tuple) -> tuple[float | None, float | None] | None:
+    """The effective (min, max) position, (None, None) for a continuous joint: the
+    stricter of each bound of the YAML and the URDF (PLEM311 a range for a continuous
+    joint, PLEM306 a YAML range wider than the URDF's). None when a revolute or prismatic
+    joint has no range (PLEM313) or an empty one (PLEM305)."""
     lo, hi = urdf.lower, urdf.upper
-    sources: dict[str, str] = {}
     if urdf.type == "continuous":
         lo = hi = None
     else:
@@ -256,26 +295,9 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
             lo = hi = None
             sources.pop("position", None)
         else:
-            ylo = values.get("min_position", lo)
-            yhi = values.get("max_position", hi)
-            if urdf.lower is not None and urdf.upper is not None and ylo is not None and \
-                    yhi is not None and (ylo < urdf.lower - 1e-9 or yhi > urdf.upper + 1e-9):
-                add("PLEM306", f"Position range of '{name}' is wider than the URDF <limit>",
-                    "joint_limits.yaml narrows the URDF range, it should not widen it",
-                    f"joint_limits [{ylo:.4f}, {yhi:.4f}] vs URDF "
-                    f"[{urdf.lower:.4f}, {urdf.upper:.4f}]",
-                    f"Check which is right; the runtime uses the stricter of each bound: "
-                    f"[{max(ylo, urdf.lower):.4f}, {min(yhi, urdf.upper):.4f}]", *path)
-            lo_from = "joint_limits.yaml" if "min_position" in values else "urdf"
-            hi_from = "joint_limits.yaml" if "max_position" in values else "urdf"
-            if ylo is not None and urdf.lower is not None and urdf.lower > ylo:
-                ylo, lo_from = urdf.lower, "urdf"
-            if yhi is not None and urdf.upper is not None and urdf.upper < yhi:
-                yhi, hi_from = urdf.upper, "urdf"
-            sources["position"] = lo_from if lo_from == hi_from else "urdf+joint_limits.yaml"
-            lo, hi = ylo, yhi
+            lo, hi = _stricter_range(name, urdf, values, sources, add, path)
     if urdf.type != "continuous" and (lo is None or hi is None):
-        add("PLEM305", f"Joint '{name}' has no position range",
+        add("PLEM313", f"Joint '{name}' has no position range",
             "A revolute or prismatic joint has min_position and max_position "
             "(here or in the URDF <limit lower upper>)",
             "Neither joint_limits.yaml nor the URDF gives both",
@@ -286,15 +308,38 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
             "min_position < max_position", f"min_position: {lo}, max_position: {hi}",
             "Swap or fix the two values", *path, "min_position")
         return None
+    return lo, hi
 
-    velocity = _stricter(name, "velocity", values.get("max_velocity"), urdf.velocity,
-                         sources, add, path)
-    if velocity is None or velocity <= 0:
-        add("PLEM308", f"Joint '{name}' has no velocity limit",
-            "max_velocity in joint_limits.yaml (or velocity= in the URDF <limit>)",
-            "Neither gives a positive velocity limit",
-            "Add max_velocity (rad/s, or m/s for a prismatic joint)", *path)
-        return None
+
+def _stricter_range(name: str, urdf, values: dict[str, float], sources: dict[str, str],
+                    add, path: tuple) -> tuple[float | None, float | None]:
+    """Each bound of a revolute or prismatic joint: the stricter of the YAML's and the
+    URDF's (PLEM306 when the YAML's range is wider)."""
+    ylo = values.get("min_position", urdf.lower)
+    yhi = values.get("max_position", urdf.upper)
+    if urdf.lower is not None and urdf.upper is not None and ylo is not None and \
+            yhi is not None and (ylo < urdf.lower - 1e-9 or yhi > urdf.upper + 1e-9):
+        add("PLEM306", f"Position range of '{name}' is wider than the URDF <limit>",
+            "joint_limits.yaml narrows the URDF range, it should not widen it",
+            f"joint_limits [{ylo:.4f}, {yhi:.4f}] vs URDF "
+            f"[{urdf.lower:.4f}, {urdf.upper:.4f}]",
+            f"Check which is right; the runtime uses the stricter of each bound: "
+            f"[{max(ylo, urdf.lower):.4f}, {min(yhi, urdf.upper):.4f}]", *path)
+    lo_from = "joint_limits.yaml" if "min_position" in values else "urdf"
+    hi_from = "joint_limits.yaml" if "max_position" in values else "urdf"
+    if ylo is not None and urdf.lower is not None and urdf.lower > ylo:
+        ylo, lo_from = urdf.lower, "urdf"
+    if yhi is not None and urdf.upper is not None and urdf.upper < yhi:
+        yhi, hi_from = urdf.upper, "urdf"
+    sources["position"] = lo_from if lo_from == hi_from else "urdf+joint_limits.yaml"
+    return ylo, yhi
+
+
+def _accel_and_jerk(name: str, velocity: float, values: dict[str, float],
+                    sources: dict[str, str], add, path: tuple
+                    ) -> tuple[float, float, list[str]]:
+    """The acceleration and jerk limits, each given or derived (PLEM309 names what was
+    derived and from what), and the names of the derived ones."""
     derived = []
     how_derived = []  # what the runtime derived, and from what: only what it did
     accel = values.get("max_acceleration")
@@ -317,14 +362,7 @@ def _joint(name: str, entry: Any, model: RobotModel, add) -> JointLimits | None:
             "Acceleration and jerk limits for the RT driver's safety layer",
             f"Not given; the runtime derives {' and '.join(how_derived)}",
             "Set them from the vendor's data sheet", *path)
-    effort = _stricter(name, "effort", values.get("max_effort"), urdf.effort, sources, add,
-                       path)
-    return JointLimits(
-        name=name, min_position=lo, max_position=hi, max_velocity=velocity,
-        max_acceleration=accel, max_jerk=jerk,
-        max_effort=effort if effort and effort > 0 else None, derived=tuple(derived),
-        sources=sources,
-    )
+    return accel, jerk, derived
 
 
 def _stricter(name: str, kind: str, yaml_value: float | None, urdf_value: float | None,

@@ -287,25 +287,46 @@ def parse_urdf(text: str, *, file: str | None = None) -> tuple[RobotModel, list[
     Returns the model and warnings-level structural findings; raises :class:`UrdfError` when
     no usable model can be built (invalid XML, no <robot>, a broken tree).
     """
-    def fail(code: str, title: str, what: str, why: str, how: str, line=None) -> UrdfError:
-        return UrdfError([finding(code, title, what=what, why=why, how=how, file=file,
+    robot = _robot_element(text, file)
+    findings: list[Finding] = []
+    links = _links(robot, file, findings)
+    joints = _joints(robot, file, findings)
+    _check_joint_links(joints, links, file, findings)
+    root, order = _tree(links, joints, file, findings)
+    by_child = {j.child: j for j in joints.values()}
+    chain_order = [by_child[link] for link in order if link in by_child]
+    actuated = tuple(j.name for j in chain_order if j.actuated)
+    model = RobotModel(
+        name=robot.get("name", ""), links=links, joints=joints, root_link=root,
+        actuated=actuated, ros2_control=parse_ros2_control(robot),
+    )
+    return model, findings
+
+
+def _robot_element(text: str, file: str | None) -> ET.Element:
+    """PLEM203: the document's ``<robot>`` root, or a UrdfError."""
+    def fail(title: str, what: str, why: str, how: str, line=None) -> UrdfError:
+        return UrdfError([finding("PLEM203", title, what=what, why=why, how=how, file=file,
                                   line=line)])
 
     try:
         doc = parse(text)
     except XmlSyntaxError as exc:
-        raise fail("PLEM203", "The URDF is not valid XML", "A well-formed URDF document",
+        raise fail("The URDF is not valid XML", "A well-formed URDF document",
                    f"XML parse error: {exc} (line {exc.line}, column {exc.column})",
                    "Fix the XML of the URDF or the xacro it came from", exc.line) from None
     robot = doc.root
     if robot.tag != "robot":
-        raise fail("PLEM203", "The URDF has no <robot> root element",
+        raise fail("The URDF has no <robot> root element",
                    "A URDF whose root element is <robot name=...>",
                    f"The root element is <{robot.tag}>",
                    "Make <robot> the top element of the URDF")
-    findings: list[Finding] = []
+    return robot
+
+
+def _links(robot: ET.Element, file: str | None, findings: list[Finding]) -> dict[str, Link]:
+    """Every ``<link>`` by name (PLEM204 for a duplicate or a malformed geometry)."""
     links: dict[str, Link] = {}
-    joints: dict[str, Joint] = {}
     for el in robot.findall("link"):
         name = el.get("name", "")
         if name in links:
@@ -327,67 +348,87 @@ def parse_urdf(text: str, *, file: str | None = None) -> tuple[RobotModel, list[
                 why=str(exc), how="Fix the numbers in that link's <visual>/<collision>",
                 file=file))
             links[name] = Link(name=name)
+    return links
+
+
+def _joints(robot: ET.Element, file: str | None, findings: list[Finding]
+            ) -> dict[str, Joint]:
+    """Every well-formed ``<joint>`` by name; the others are findings and left out."""
+    joints: dict[str, Joint] = {}
     for el in robot.findall("joint"):
         name = el.get("name", "")
-        jtype = el.get("type", "")
-        parent = el.find("parent")
-        child = el.find("child")
         if name in joints:
             findings.append(finding(
                 "PLEM204", f"Joint '{name}' is defined twice", what="Unique joint names",
                 why=f"Two <joint name=\"{name}\"> elements", how="Rename or remove one",
                 file=file))
             continue
-        if jtype not in KNOWN_TYPES:
-            findings.append(finding(
-                "PLEM204", f"Joint '{name}' has an unknown type '{jtype}'",
-                what="type is one of " + ", ".join(sorted(KNOWN_TYPES)),
-                why=f"type=\"{jtype}\"", how="Fix the joint type", file=file))
-            continue
-        if jtype in ("floating", "planar"):
-            findings.append(finding(
-                "PLEM212", f"Joint '{name}' is {jtype}, which the runtime cannot drive",
-                what="Actuated joints are revolute, prismatic or continuous; others fixed",
-                why=f"type=\"{jtype}\"",
-                how="Make it fixed, or model it as revolute/prismatic joints", file=file))
-        if parent is None or child is None or not parent.get("link") or not child.get("link"):
-            findings.append(finding(
-                "PLEM204", f"Joint '{name}' lacks <parent link> or <child link>",
-                what="Every joint names its parent and child link",
-                why="Missing <parent link=...> or <child link=...>",
-                how="Add both elements", file=file))
-            continue
-        try:
-            origin = el.find("origin")
-            limit = el.find("limit")
-            axis = el.find("axis")
-            mimic = el.find("mimic")
-            joint = Joint(
-                name=name, type=jtype, parent=parent.get("link"), child=child.get("link"),
-                xyz=_floats(origin.get("xyz") if origin is not None else None, 3,
-                            (0.0, 0.0, 0.0)),
-                rpy=_floats(origin.get("rpy") if origin is not None else None, 3,
-                            (0.0, 0.0, 0.0)),
-                axis=_floats(axis.get("xyz") if axis is not None else None, 3,
-                             (1.0, 0.0, 0.0)),
-                lower=_opt_float(limit, "lower"), upper=_opt_float(limit, "upper"),
-                velocity=_opt_float(limit, "velocity"), effort=_opt_float(limit, "effort"),
-                mimic=mimic.get("joint") if mimic is not None else None,
-                mimic_multiplier=_opt_float(mimic, "multiplier", 1.0),
-                mimic_offset=_opt_float(mimic, "offset", 0.0),
-            )
-        except (ValueError, TypeError) as exc:
-            findings.append(finding(
-                "PLEM204", f"Joint '{name}' has malformed numbers",
-                what="<origin>, <axis> and <limit> with numeric values",
-                why=str(exc), how="Fix that joint's numbers", file=file))
-            continue
-        if joint.type != "fixed" and math.hypot(*joint.axis) < 1e-9:
-            findings.append(finding(
-                "PLEM204", f"Joint '{name}' has a zero axis", what="A non-zero <axis xyz>",
-                why=f"axis {joint.axis}", how="Set the joint axis, e.g. 0 0 1", file=file))
-        joints[name] = joint
+        joint = _joint(el, name, file, findings)
+        if joint is not None:
+            joints[name] = joint
+    return joints
 
+
+def _joint(el: ET.Element, name: str, file: str | None, findings: list[Finding]
+           ) -> Joint | None:
+    """One ``<joint>``: its type (PLEM204, PLEM212), its links and numbers (PLEM204)."""
+    jtype = el.get("type", "")
+    parent = el.find("parent")
+    child = el.find("child")
+    if jtype not in KNOWN_TYPES:
+        findings.append(finding(
+            "PLEM204", f"Joint '{name}' has an unknown type '{jtype}'",
+            what="type is one of " + ", ".join(sorted(KNOWN_TYPES)),
+            why=f"type=\"{jtype}\"", how="Fix the joint type", file=file))
+        return None
+    if jtype in ("floating", "planar"):
+        findings.append(finding(
+            "PLEM212", f"Joint '{name}' is {jtype}, which the runtime cannot drive",
+            what="Actuated joints are revolute, prismatic or continuous; others fixed",
+            why=f"type=\"{jtype}\"",
+            how="Make it fixed, or model it as revolute/prismatic joints", file=file))
+    if parent is None or child is None or not parent.get("link") or not child.get("link"):
+        findings.append(finding(
+            "PLEM204", f"Joint '{name}' lacks <parent link> or <child link>",
+            what="Every joint names its parent and child link",
+            why="Missing <parent link=...> or <child link=...>",
+            how="Add both elements", file=file))
+        return None
+    try:
+        origin = el.find("origin")
+        limit = el.find("limit")
+        axis = el.find("axis")
+        mimic = el.find("mimic")
+        joint = Joint(
+            name=name, type=jtype, parent=parent.get("link"), child=child.get("link"),
+            xyz=_floats(origin.get("xyz") if origin is not None else None, 3,
+                        (0.0, 0.0, 0.0)),
+            rpy=_floats(origin.get("rpy") if origin is not None else None, 3,
+                        (0.0, 0.0, 0.0)),
+            axis=_floats(axis.get("xyz") if axis is not None else None, 3,
+                         (1.0, 0.0, 0.0)),
+            lower=_opt_float(limit, "lower"), upper=_opt_float(limit, "upper"),
+            velocity=_opt_float(limit, "velocity"), effort=_opt_float(limit, "effort"),
+            mimic=mimic.get("joint") if mimic is not None else None,
+            mimic_multiplier=_opt_float(mimic, "multiplier", 1.0),
+            mimic_offset=_opt_float(mimic, "offset", 0.0),
+        )
+    except (ValueError, TypeError) as exc:
+        findings.append(finding(
+            "PLEM204", f"Joint '{name}' has malformed numbers",
+            what="<origin>, <axis> and <limit> with numeric values",
+            why=str(exc), how="Fix that joint's numbers", file=file))
+        return None
+    if joint.type != "fixed" and math.hypot(*joint.axis) < 1e-9:
+        findings.append(finding(
+            "PLEM204", f"Joint '{name}' has a zero axis", what="A non-zero <axis xyz>",
+            why=f"axis {joint.axis}", how="Set the joint axis, e.g. 0 0 1", file=file))
+    return joint
+
+
+def _check_joint_links(joints: dict[str, Joint], links: dict[str, Link], file: str | None,
+                       findings: list[Finding]) -> None:
+    """PLEM204: a joint's parent or child is not a link."""
     for j in joints.values():
         for role, link in (("parent", j.parent), ("child", j.child)):
             if link not in links:
@@ -397,6 +438,12 @@ def parse_urdf(text: str, *, file: str | None = None) -> tuple[RobotModel, list[
                     what="Joints connect links defined in the URDF",
                     why=f"No <link name=\"{link}\">",
                     how="Define the link or fix the joint's link name", file=file))
+
+
+def _tree(links: dict[str, Link], joints: dict[str, Joint], file: str | None,
+          findings: list[Finding]) -> tuple[str, list[str]]:
+    """The root link and every link in depth-first order (children in document order);
+    a UrdfError (with ``findings`` so far) when the links are not one tree."""
     children: dict[str, list[Joint]] = {}
     child_of: dict[str, str] = {}
     closing: list[Finding] = []  # links with a second parent: not a tree
@@ -442,11 +489,4 @@ def parse_urdf(text: str, *, file: str | None = None) -> tuple[RobotModel, list[
             what="One connected tree of links and joints",
             why="Not reachable from the root: " + ", ".join(sorted(unreachable)),
             how="Add joints connecting them (or remove a cycle)", file=file)])
-    by_child = {j.child: j for j in joints.values()}
-    chain_order = [by_child[link] for link in order if link in by_child]
-    actuated = tuple(j.name for j in chain_order if j.actuated)
-    model = RobotModel(
-        name=robot.get("name", ""), links=links, joints=joints, root_link=roots[0],
-        actuated=actuated, ros2_control=parse_ros2_control(robot),
-    )
-    return model, findings
+    return roots[0], order
