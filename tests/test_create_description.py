@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from plem_runtime.description.loader import inspect
+from plem_runtime.description.loader import validate
 from plem_runtime.launch import Bringup, load_launch_file
 from conftest import clean_env, run_plem
 
@@ -38,7 +38,7 @@ def test_generated_package_validates_with_zero_findings(tmp_path, dof, moveit):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     pkg = tmp_path / "bot_description"
     assert files_of(pkg) == EXPECTED | LAUNCH | (MOVEIT if moveit else set())
-    report = inspect(str(pkg))
+    report = validate(str(pkg))
     assert report.findings == []
     model = report.description.model
     assert model.dof == int(dof) and model.actuated[0] == "joint1"
@@ -141,7 +141,7 @@ def test_force_overwrites_only_generated_files(tmp_path):
     assert "1 overwritten" in proc.stdout
     for rel, text in user_files.items():
         assert (pkg / rel).read_text() == text
-    assert inspect(str(pkg)).ok
+    assert validate(str(pkg)).ok
 
 
 def test_adding_moveit_later_creates_only_the_new_files(tmp_path):
@@ -235,7 +235,7 @@ def test_a_crash_mid_write_leaves_old_or_new_and_the_next_run_cleans_up(tmp_path
     proc = create(tmp_path, "--name", "bot", "--dof", "6", "--force")
     assert proc.returncode == 0
     assert not list(pkg.rglob(".*plem-tmp*"))
-    assert inspect(str(pkg)).ok
+    assert validate(str(pkg)).ok
 
 
 # interactive mode --------------------------------------------------------------------------
@@ -245,7 +245,7 @@ def test_piped_answers_with_a_bad_one_reasked(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.count("Robot name") == 2
     assert proc.stdout.count("Number of joints") == 2
-    report = inspect(str(tmp_path / "bot_description"))
+    report = validate(str(tmp_path / "bot_description"))
     assert report.ok and report.description.model.dof == 7
     assert report.description.srdf is not None
 
@@ -333,5 +333,5 @@ def test_interactive_on_a_real_terminal(tmp_path):
     finally:
         proc.kill()
         os.close(master)
-    report = inspect(str(tmp_path / "tty_bot_description"))
+    report = validate(str(tmp_path / "tty_bot_description"))
     assert report.ok and report.description.model.dof == 6 and report.description.srdf

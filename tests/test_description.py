@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from conftest import run_plem
-from plem_runtime.description.loader import inspect, load
+from plem_runtime.description.loader import load, validate
 from plem_runtime.description.package_path import PackagePath, builtin_root
 from plem_runtime.errors import DescriptionError
 
@@ -42,27 +42,27 @@ def test_model_has_chain_order_dof_and_ros2_control(make_pkg):
 def test_missing_ros2_control_tag(make_pkg):
     pkg = make_pkg()
     edit(pkg, URDF, '<xacro:testbot_ros2_control prefix="$(arg prefix)"/>', "")
-    assert "PLEM205" in codes(inspect(str(pkg)))
+    assert "PLEM205" in codes(validate(str(pkg)))
 
 
 def test_unknown_plugin_names_both(make_pkg):
     pkg = make_pkg()
     edit(pkg, RC, "<plugin>hardware/HardwareInterface", "<plugin>acme/Driver")
-    f = next(f for f in inspect(str(pkg)).findings if f.code == "PLEM206")
+    f = next(f for f in validate(str(pkg)).findings if f.code == "PLEM206")
     assert "acme/Driver" in f.title and "hardware/HardwareInterface" in f.why
 
 
 def test_legacy_fake_components_is_a_warning(make_pkg):
     pkg = make_pkg()
     edit(pkg, RC, "<plugin>hardware/HardwareInterface", "<plugin>fake_components/GenericSystem")
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     assert codes(rep) == ["PLEM207"] and rep.ok
 
 
 def test_undeclared_and_unknown_joints(make_pkg):
     pkg = make_pkg()
     edit(pkg, RC, '<joint name="${prefix}joint5">', '<joint name="${prefix}joint9">')
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     assert "PLEM208" in codes(rep) and "PLEM209" in codes(rep)
     unknown = next(f for f in rep.findings if f.code == "PLEM209")
     lines = (pkg / RC).read_text().splitlines()
@@ -77,7 +77,7 @@ def test_joint_in_two_blocks(make_pkg):
     edit(pkg, URDF, '<xacro:testbot_ros2_control prefix="$(arg prefix)"/>',
          '<xacro:testbot_ros2_control prefix="$(arg prefix)"/>'
          '<xacro:testbot_ros2_control prefix="$(arg prefix)"/>')
-    assert "PLEM214" in codes(inspect(str(pkg)))
+    assert "PLEM214" in codes(validate(str(pkg)))
 
 
 def test_dof_8_needs_a_custom_build(make_pkg):
@@ -89,7 +89,7 @@ def test_dof_8_needs_a_custom_build(make_pkg):
              '<parent link="${prefix}extra"/><child link="${prefix}extra2"/>'
              '<limit velocity="1" effort="1"/></joint>')
     edit(pkg, URDF, '  <xacro:include', extra + '\n  <xacro:include')
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     f = next(f for f in rep.findings if f.code == "PLEM211")
     assert "8 DOF" in f.title and "custom build" in f.how
 
@@ -101,7 +101,7 @@ def test_mimic_joints_are_not_counted(make_pkg):
              '<mimic joint="${prefix}joint5"/>'
              '<limit lower="0" upper="0.04" velocity="0.1" effort="10"/></joint>')
     edit(pkg, URDF, '  <xacro:include', extra + '\n  <xacro:include')
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     assert rep.ok, codes(rep)
     assert rep.description.model.dof == 6
 
@@ -110,7 +110,7 @@ def test_no_prefix_support_is_a_warning(make_pkg):
     pkg = make_pkg()
     edit(pkg, URDF, '<xacro:property name="prefix" value="$(arg prefix)"/>',
          '<xacro:property name="prefix" value=""/>')
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     assert rep.ok and "PLEM210" in codes(rep)
 
 
@@ -119,7 +119,7 @@ def test_partially_prefixed_names(make_pkg):
     edit(pkg, URDF, '<joint name="${prefix}tcp_joint"', '<joint name="tcp_joint"')
     edit(pkg, RC, '<ros2_control name="${prefix}testbot_hardware"',
          '<ros2_control name="testbot_hardware"')
-    found = [f for f in inspect(str(pkg)).findings if f.code == "PLEM210"]
+    found = [f for f in validate(str(pkg)).findings if f.code == "PLEM210"]
     assert any("tcp_joint" in f.why for f in found)
     assert any("testbot_hardware" in f.why for f in found)
 
@@ -151,7 +151,7 @@ arm_controller:
 
 
 def test_controllers_yaml_is_read(make_pkg):
-    rep = inspect(str(make_pkg(files={"config/controllers.yaml": CONTROLLERS})))
+    rep = validate(str(make_pkg(files={"config/controllers.yaml": CONTROLLERS})))
     assert rep.ok and not rep.findings
     cfg = rep.description.controllers
     assert cfg.update_rate == 500
@@ -167,7 +167,7 @@ def test_humble_layout_with_type_under_controller_manager(make_pkg):
         "joint_trajectory_controller/JointTrajectoryController\n    jsb:\n      type: "
         "joint_state_broadcaster/JointStateBroadcaster\n").replace(
         "    type: joint_trajectory_controller/JointTrajectoryController\n    joints", "    joints")
-    rep = inspect(str(make_pkg(files={"config/controllers.yaml": text})))
+    rep = validate(str(make_pkg(files={"config/controllers.yaml": text})))
     assert rep.ok and not rep.findings, [f.title for f in rep.findings]
     assert list(rep.description.controllers.controllers) == ["arm_controller"]
 
@@ -175,7 +175,7 @@ def test_humble_layout_with_type_under_controller_manager(make_pkg):
 def test_controller_joint_and_interface_errors(make_pkg):
     text = CONTROLLERS.replace("joint5]", "joint7]").replace("[position, velocity]",
                                                            "[position, temperature]")
-    rep = inspect(str(make_pkg(files={"config/controllers.yaml": text})))
+    rep = validate(str(make_pkg(files={"config/controllers.yaml": text})))
     assert "PLEM402" in codes(rep)
     f = next(f for f in rep.findings if f.code == "PLEM403")
     assert "temperature" in f.title and f.line == 9
@@ -183,24 +183,24 @@ def test_controller_joint_and_interface_errors(make_pkg):
 
 def test_unknown_controller_type_is_a_warning(make_pkg):
     text = CONTROLLERS + "gripper:\n  ros__parameters:\n    type: acme/Gripper\n"
-    rep = inspect(str(make_pkg(files={"config/controllers.yaml": text})))
+    rep = validate(str(make_pkg(files={"config/controllers.yaml": text})))
     assert rep.ok and codes(rep) == ["PLEM404"]
 
 
 def test_controller_manager_realtime_parameters(make_pkg):
     """ros2_control_node's thread_priority (50 by default), lock_memory and cpu_affinity."""
-    rep = inspect(str(make_pkg(files={"config/controllers.yaml": CONTROLLERS})))
+    rep = validate(str(make_pkg(files={"config/controllers.yaml": CONTROLLERS})))
     cfg = rep.description.controllers
     assert (cfg.thread_priority, cfg.lock_memory, cfg.cpu_affinity) == (50, False, ())
     text = CONTROLLERS.replace("    update_rate: 500\n", "    update_rate: 500\n"
                                "    thread_priority: 0\n    lock_memory: true\n"
                                "    cpu_affinity: [0, 1]\n")
-    cfg = inspect(str(make_pkg(files={"config/controllers.yaml": text}))).description.controllers
+    cfg = validate(str(make_pkg(files={"config/controllers.yaml": text}))).description.controllers
     assert (cfg.thread_priority, cfg.lock_memory, cfg.cpu_affinity) == (0, True, (0, 1))
     for i, bad in enumerate(("thread_priority: 120", "lock_memory: maybe",
                              "cpu_affinity: [a]")):
         text = CONTROLLERS.replace("    update_rate: 500\n", f"    update_rate: 500\n    {bad}\n")
-        rep = inspect(str(make_pkg(name=f"rt{i}", files={"config/controllers.yaml": text})))
+        rep = validate(str(make_pkg(name=f"rt{i}", files={"config/controllers.yaml": text})))
         f = next(f for f in rep.findings if f.code == "PLEM401")
         assert bad.split(":")[0] in f.title and f.line == 4 and not rep.ok
 
@@ -208,7 +208,7 @@ def test_controller_manager_realtime_parameters(make_pkg):
 @pytest.mark.parametrize("text", ["[1, 2]", "arm: {}", "controller_manager: {ros__parameters: "
                                   "{update_rate: -1}}", "x: [unclosed"])
 def test_broken_controllers_yaml(make_pkg, text):
-    rep = inspect(str(make_pkg(files={"config/controllers.yaml": text})))
+    rep = validate(str(make_pkg(files={"config/controllers.yaml": text})))
     assert "PLEM401" in codes(rep) and not rep.ok
 
 
@@ -230,7 +230,7 @@ SRDF = "srdf/testbot.srdf"
 def test_srdf_checks(make_pkg, old, new, code):
     pkg = make_pkg()
     edit(pkg, SRDF, old, new)
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     f = next((f for f in rep.findings if f.code == code), None)
     assert f is not None, codes(rep)
     if f.severity.value == "error":
@@ -238,13 +238,13 @@ def test_srdf_checks(make_pkg, old, new, code):
 
 
 def test_srdf_not_xml(make_pkg):
-    rep = inspect(str(make_pkg(files={SRDF: "<robot><group></robot>"})))
+    rep = validate(str(make_pkg(files={SRDF: "<robot><group></robot>"})))
     f = next(f for f in rep.findings if f.code == "PLEM501")
     assert f.line == 1
 
 
 def test_kinematics_groups_must_match_srdf(make_pkg):
-    rep = inspect(str(make_pkg(files={"config/kinematics.yaml": "manipulator:\n"
+    rep = validate(str(make_pkg(files={"config/kinematics.yaml": "manipulator:\n"
                                       "  kinematics_solver: kdl_kinematics_plugin/"
                                       "KDLKinematicsPlugin\n"})))
     f = next(f for f in rep.findings if f.code == "PLEM602")
@@ -253,14 +253,14 @@ def test_kinematics_groups_must_match_srdf(make_pkg):
 
 def test_kinematics_without_srdf_is_a_warning(make_pkg):
     pkg = make_pkg(srdf=False, files={"config/kinematics.yaml": "arm: {}\n"})
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     assert rep.ok and codes(rep) == ["PLEM603"]
 
 
 def test_kinematics_bad_values_and_moveit2_wrapper(make_pkg):
     text = ("/**:\n  ros__parameters:\n    robot_description_kinematics:\n      arm:\n"
             "        kinematics_solver_timeout: -1\n")
-    rep = inspect(str(make_pkg(files={"config/kinematics.yaml": text})))
+    rep = validate(str(make_pkg(files={"config/kinematics.yaml": text})))
     f = next(f for f in rep.findings if f.code == "PLEM604")
     assert f.line == 5
 
@@ -271,11 +271,11 @@ def test_generated_controllers_use_only_the_offered_state_interfaces(make_pkg):
     from plem_runtime.description.controllers_config import generated_state_interfaces
 
     pkg = make_pkg()
-    assert generated_state_interfaces(inspect(str(pkg)).description.model) == \
+    assert generated_state_interfaces(validate(str(pkg)).description.model) == \
         ["position", "velocity"]
     rc = pkg / RC
     rc.write_text(rc.read_text().replace('<state_interface name="velocity"/>', ""))
-    assert generated_state_interfaces(inspect(str(pkg)).description.model) == ["position"]
+    assert generated_state_interfaces(validate(str(pkg)).description.model) == ["position"]
 
 
 def test_a_controller_parameter_not_implemented_is_a_finding(make_pkg):
@@ -283,7 +283,7 @@ def test_a_controller_parameter_not_implemented_is_a_finding(make_pkg):
     does not implement is named, with what happens instead."""
     text = CONTROLLERS.replace("    constraints:\n", "    angle_wraparound: true\n"
                                "    interpolation_method: splines\n    constraints:\n")
-    rep = inspect(str(make_pkg(files={"config/controllers.yaml": text})))
+    rep = validate(str(make_pkg(files={"config/controllers.yaml": text})))
     assert rep.ok  # warnings
     got = {f.title: f for f in rep.findings if f.code == "PLEM405"}
     wrap = got["Controller 'arm_controller': parameter 'angle_wraparound' is ignored"]
@@ -298,11 +298,11 @@ def test_continuous_joint_position_range_is_ignored_with_a_warning(make_pkg):
     urdf = pkg / "urdf" / "testbot.urdf.xacro"
     urdf.write_text(urdf.read_text().replace('<joint name="${prefix}joint5" type="revolute">',
                                              '<joint name="${prefix}joint5" type="continuous">'))
-    rep = inspect(str(pkg))  # joint_limits.yaml still gives joint5 a range
+    rep = validate(str(pkg))  # joint_limits.yaml still gives joint5 a range
     assert rep.ok and "PLEM311" in codes(rep)
     lim = rep.description.limits["joint5"]
     assert lim.min_position is None and lim.max_position is None
-    assert not inspect(str(make_continuous(make_pkg(name="two")))).findings
+    assert not validate(str(make_continuous(make_pkg(name="two")))).findings
 
 
 def test_the_locator_index_finds_what_the_scan_found(tmp_path):
@@ -369,7 +369,7 @@ def test_a_renamed_package_whose_xacro_finds_the_built_in_says_so(tmp_path):
     """It expanded the built-in wim_description's ros2_control xacro, not its own copy: the
     copy's fault (an unknown joint) went unseen, and only a misleading PLEM105 was left."""
     pkg = renamed_copy(tmp_path)
-    rep = inspect(str(pkg), package_path=PackagePath(environ={}))
+    rep = validate(str(pkg), package_path=PackagePath(environ={}))
     found = [f for f in rep.findings if f.code == "PLEM218"]
     assert len(found) == 1 and found[0].severity.value == "error", rep.findings
     f = found[0]
@@ -387,10 +387,10 @@ def test_a_find_of_a_package_on_the_users_path_with_the_same_file_is_a_warning(t
     pkg = renamed_copy(tmp_path)
     vendor = tmp_path / "ws" / "wim_description"
     shutil.copytree(builtin_root() / "wim_description", vendor)
-    rep = inspect(str(pkg), package_path=PackagePath(environ={"PLEM_PACKAGE_PATH":
+    rep = validate(str(pkg), package_path=PackagePath(environ={"PLEM_PACKAGE_PATH":
                                                               str(tmp_path / "ws")}))
     found, = [f for f in rep.findings if f.code == "PLEM218"]
     assert found.severity.value == "warning" and "PLEM_PACKAGE_PATH" in found.title
     # and the package itself, saying its own name, has no such finding
-    rep = inspect("wim_description", package_path=PackagePath(environ={}))
+    rep = validate("wim_description", package_path=PackagePath(environ={}))
     assert "PLEM218" not in codes(rep)

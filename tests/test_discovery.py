@@ -1,6 +1,6 @@
 import pytest
 
-from plem_runtime.description.loader import inspect
+from plem_runtime.description.loader import validate
 from plem_runtime.description.discovery import discover
 from plem_runtime.description.package_path import package_at
 
@@ -10,7 +10,7 @@ def codes(report):
 
 
 def check(pkg, **kw):
-    return inspect(str(pkg), **kw)
+    return validate(str(pkg), **kw)
 
 
 def test_a_rendered_package_is_clean(make_pkg):

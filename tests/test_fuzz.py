@@ -26,7 +26,7 @@ from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus
 from plem_runtime.description.builtin_robots import arm_spec
 from plem_runtime.description.scaffold import render
-from plem_runtime.description.loader import inspect
+from plem_runtime.description.loader import validate
 
 SEED = int(os.environ.get("PLEM_FUZZ_SEED", "18"))
 ODD = [5, -1, 0, 1e308, -1e308, "x", "", "NaN", [], {}, None, True, [1] * 50,
@@ -161,7 +161,7 @@ def test_the_validator_never_tracebacks_or_hangs(tmp_path):
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(text.encode("utf-8", errors="surrogateescape"))
         try:
-            report = with_deadline(20.0, inspect, str(pkg))
+            report = with_deadline(20.0, validate, str(pkg))
         except Exception as exc:  # a traceback a user would see, or a hang
             failures.append((case, f"{type(exc).__name__}: {exc}"))
             continue
@@ -923,7 +923,7 @@ def test_hostile_mesh_files_never_crash_or_hang_the_validator_or_the_planner(mak
         else:
             make(mesh)
         try:
-            report = with_deadline(20.0, inspect, str(pkg))
+            report = with_deadline(20.0, validate, str(pkg))
         except Exception as exc:
             failures.append((case, f"validator: {type(exc).__name__}: {exc}"))
             continue
@@ -933,10 +933,10 @@ def test_hostile_mesh_files_never_crash_or_hang_the_validator_or_the_planner(mak
             "import json, resource, sys\n"
             "resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))\n"
             "from pathlib import Path\n"
-            "from plem_runtime.description.loader import inspect\n"
+            "from plem_runtime.description.loader import validate\n"
             "from plem_runtime.description.package_path import PackagePath\n"
             "from plem_runtime.motion.mesh_capsules import mesh_capsules\n"
-            "d = inspect(sys.argv[1]).description\n"
+            "d = validate(sys.argv[1]).description\n"
             "caps, problems, _ = mesh_capsules(d.model, d.urdf_xml, PackagePath(),\n"
             "                                  Path(sys.argv[2]))\n"
             "print(json.dumps({'links': sorted({k[0] for k in caps}),\n"
@@ -1223,7 +1223,7 @@ def test_hostile_files_in_a_xacro_expansion_are_named_never_hang(tmp_path):
         write_package(pkg, files)
         shown, expected = plant(rng, pkg, kind)
         try:
-            report = with_deadline(20.0, inspect, str(pkg))
+            report = with_deadline(20.0, validate, str(pkg))
         except Exception as exc:  # a traceback a user would see, or a hang
             failures.append((case, kind, f"{type(exc).__name__}: {exc}"))
             continue

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from plem_runtime.description.loader import inspect
+from plem_runtime.description.loader import validate
 
 SPEC_FORM = """joint_limits:
 """ + "".join(f"""  joint{i}:
@@ -31,7 +31,7 @@ ROS2_FORM = """joint_limits:
 
 
 def report(make_pkg, text, **kw):
-    return inspect(str(make_pkg(files={"config/joint_limits.yaml": text}, **kw)))
+    return validate(str(make_pkg(files={"config/joint_limits.yaml": text}, **kw)))
 
 
 def find(rep, code):
@@ -106,7 +106,7 @@ def test_a_joint_with_no_position_range_has_its_own_code(make_pkg):
     old = '<limit lower="-3.054326" upper="3.054326" velocity="2.617994"'
     assert old in urdf.read_text()
     urdf.write_text(urdf.read_text().replace(old, '<limit velocity="2.617994"', 1))
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     f = find(rep, "PLEM313")
     assert [x.title for x in f] == ["Joint 'joint0' has no position range"], \
         [(x.code, x.title) for x in rep.findings]
@@ -185,7 +185,7 @@ def test_a_duplicate_key_anywhere_in_a_config_is_an_error(make_pkg):
     assert f and "'max_velocity' is given twice" in f[0].render() and f[0].line == 7
     pkg = make_pkg(files={"config/kinematics.yaml": "arm:\n  kinematics_solver_timeout: "
                                                     "0.05\n  kinematics_solver_timeout: 5\n"})
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     assert [f.line for f in rep.findings if f.code == "PLEM601"] == [3]
 
 

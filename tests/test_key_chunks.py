@@ -12,7 +12,7 @@ from conftest import Launch, clean_env, free_port, node_pids, run_plem, wait_for
 from plem_runtime import key_chunks
 from plem_runtime.bus.session import Bus
 from plem_runtime.client import RobotClient
-from plem_runtime.description.loader import inspect
+from plem_runtime.description.loader import validate
 from plem_runtime.errors import IpcError, PlemError
 from plem_runtime.rt.shm import SHM_DIR, Segment, segment_name
 
@@ -65,7 +65,7 @@ def test_a_package_whose_name_is_no_key_chunk_is_a_finding_and_a_launch_error(
     xml = pkg / "package.xml"
     xml.write_text(xml.read_text().replace("<name>testbot_description</name>",
                                            "<name>**_description</name>"))
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     f = next(f for f in rep.findings if f.code == "PLEM112")
     assert f.file == "package.xml" and "'*'" in f.why and "wildcard" in f.why
     proc = run_plem("validate-description", str(pkg))
@@ -92,7 +92,7 @@ CONTROLLERS = """controller_manager:
 def test_a_controller_name_that_is_no_key_chunk_is_a_finding(make_pkg, name, fragment):
     """arm$x validated clean, then crash-looped the controller manager; * was accepted."""
     pkg = make_pkg(files={"config/controllers.yaml": CONTROLLERS.format(name=name)})
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     f = next((f for f in rep.findings if f.code == "PLEM406"), None)
     assert f is not None, [x.code for x in rep.findings]
     assert f.file == "config/controllers.yaml" and f.line == 4 and fragment in f.why

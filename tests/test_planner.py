@@ -247,7 +247,7 @@ def test_groups_given_as_joints_links_or_subgroups_get_their_chain(how):
 
 
 def test_a_group_that_is_not_a_serial_chain_says_why(make_pkg):
-    from plem_runtime.description.loader import inspect
+    from plem_runtime.description.loader import validate
     from plem_runtime.description.srdf import Group, group_chain
 
     d, _ = load("indy7_v2_description")
@@ -265,7 +265,7 @@ def test_a_group_that_is_not_a_serial_chain_says_why(make_pkg):
     end = text.index("</group>", start) + len("</group>")
     srdf.write_text(text[:start] + '<group name="arm"><joint name="joint0"/>'
                     '<joint name="joint2"/></group>' + text[end:])
-    report = inspect(str(pkg))
+    report = validate(str(pkg))
     f = next(f for f in report.findings if f.code == "PLEM507")
     assert report.ok and "leaves out joint 'joint1'" in f.why and f.line
 

@@ -77,10 +77,10 @@ def test_transforms_are_robot_state_publishers():
 
 
 def test_the_tree_composes_to_the_planners_forward_kinematics():
-    from plem_runtime.description.loader import inspect
+    from plem_runtime.description.loader import validate
     from plem_runtime.motion.kinematics import Chain
 
-    description = inspect("wim_description").description
+    description = validate("wim_description").description
     model, limits = description.model, description.limits
     rs = RobotStateModel(model)
     parents = {j.parent for j in model.joints.values()}

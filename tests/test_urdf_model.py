@@ -9,7 +9,7 @@ import textwrap
 import pytest
 
 from conftest import clean_env, run_plem
-from plem_runtime.description.loader import inspect
+from plem_runtime.description.loader import validate
 
 URDF = "urdf/testbot.urdf.xacro"
 #: A second parent for link3: link3 -> link4 -> link5 -> link3.
@@ -72,7 +72,7 @@ def test_every_walk_of_the_tree_is_bounded():
 def test_a_loop_in_the_parsed_urdf_names_its_links(make_pkg):
     pkg = make_pkg(srdf=False)
     edit(pkg, URDF, "  <xacro:include", LOOP + "\n  <xacro:include")
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     assert rep.description is None and not rep.ok
     f, = [f for f in rep.findings if f.code == "PLEM204"]
     assert "'joint2' and 'loop'" in f.why and f.file == URDF
@@ -91,7 +91,7 @@ def mimic(name, parent, target, multiplier="1", offset="0"):
 def mimic_findings(make_pkg, *joints):
     pkg = make_pkg()
     edit(pkg, URDF, "  <xacro:include", "".join(joints) + "\n  <xacro:include")
-    rep = inspect(str(pkg))
+    rep = validate(str(pkg))
     return rep, [f for f in rep.findings if f.code in ("PLEM215", "PLEM216", "PLEM217")]
 
 

@@ -308,9 +308,9 @@ def run(args) -> int:
               (f" --output {args.output}" if args.output != "." else "")
         print(f"See the differences with: {cmd} --diff   (overwrite with --force)")
     from plem_runtime.cli.validate_description import render_human
-    from plem_runtime.description.loader import inspect
+    from plem_runtime.description.loader import validate
 
-    report = inspect(str(root))
+    report = validate(str(root))
     text = render_human(report)
     if report.findings:
         print(text)

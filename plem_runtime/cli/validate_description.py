@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import msgspec
 
-from plem_runtime.description.loader import Report, inspect
+from plem_runtime.description.loader import Report, validate
 from plem_runtime.errors import ExitCode
 from plem_runtime.description.findings import CODES, first_of_each, listed
 
@@ -115,7 +115,7 @@ def run(args) -> int:
             why="No package argument", how="For the default robot: "
                                            "plem validate-description wim_description")
     mock = any(parse_bool(name, overrides[name]) for name in MOCK_SWITCHES if name in overrides)
-    report = inspect(args.package,
+    report = validate(args.package,
                      urdf_file=args.urdf_file or overrides.get("urdf_file"),
                      srdf_file=args.srdf_file or overrides.get("srdf_file"),
                      mock_hardware=mock)

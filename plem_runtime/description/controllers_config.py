@@ -19,6 +19,8 @@ the RT driver's 80; 0 keeps SCHED_OTHER), ``lock_memory`` (mlockall, off by defa
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +94,9 @@ def _params(data: dict, name: str) -> dict:
 
 def parse_controllers(data: Any, lines: LineMap, file: str
                       ) -> tuple[ControllersConfig | None, list[Finding]]:
+    """Check a controllers.yaml document: the controller manager's section and settings,
+    then each controller's type and parameters. None when the document has no controller
+    manager section; bad settings fall back to their defaults, each a finding."""
     findings: list[Finding] = []
 
     def add(code: str, title: str, what: str, why: str, how: str, *path) -> None:
@@ -112,35 +117,69 @@ def parse_controllers(data: Any, lines: LineMap, file: str
             f"Top-level keys: {listed(map(str, data))}",
             "Add the controller_manager section")
         return None, findings
-    rate = cm.get("update_rate", DEFAULT_UPDATE_RATE)
-    if isinstance(rate, bool) or not isinstance(rate, int) or rate <= 0:
-        add("PLEM401", "update_rate is not a positive integer",
-            "update_rate: <Hz>, an integer above 0", f"update_rate: {rate!r}",
-            "Set update_rate, e.g. 1000",
-            "controller_manager", "ros__parameters", "update_rate")
-        rate = DEFAULT_UPDATE_RATE
-    priority = cm.get("thread_priority", DEFAULT_THREAD_PRIORITY)
-    if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
-        add("PLEM401", "thread_priority is not an integer from 0 to 99",
-            "thread_priority: <SCHED_FIFO priority>, 0 to 99 (0 keeps SCHED_OTHER)",
-            f"thread_priority: {priority!r}", "Set thread_priority, e.g. 50 (ros2_control's)",
-            "controller_manager", "ros__parameters", "thread_priority")
-        priority = DEFAULT_THREAD_PRIORITY
-    lock = cm.get("lock_memory", False)
-    if not isinstance(lock, bool):
-        add("PLEM401", "lock_memory is not true or false", "lock_memory: true|false",
-            f"lock_memory: {lock!r}", "Set lock_memory to true or false",
-            "controller_manager", "ros__parameters", "lock_memory")
-        lock = False
-    cpus = cm.get("cpu_affinity", [])
-    cpus = [cpus] if isinstance(cpus, int) and not isinstance(cpus, bool) else cpus
-    if not isinstance(cpus, list) or not all(
-            isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in cpus):
-        add("PLEM401", "cpu_affinity is not a CPU number or a list of them",
-            "cpu_affinity: <cpu> or [<cpu>, ...], numbers from 0",
-            f"cpu_affinity: {cm.get('cpu_affinity')!r}", "Set cpu_affinity, e.g. 1 or [0, 1]",
-            "controller_manager", "ros__parameters", "cpu_affinity")
-        cpus = []
+    settings = {s.key: _manager_setting(s, cm, add) for s in _MANAGER_SETTINGS}
+    controllers = _controllers(data, _controller_types(data, cm, add), add)
+    return ControllersConfig(update_rate=settings["update_rate"],
+                             thread_priority=settings["thread_priority"],
+                             lock_memory=settings["lock_memory"],
+                             cpu_affinity=tuple(settings["cpu_affinity"]),
+                             controllers=controllers), findings
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class _Setting:
+    """One setting of ``controller_manager.ros__parameters``: its default, the test of a
+    valid value, and the PLEM401 texts of an invalid one (its WHY is the value given)."""
+
+    key: str
+    default: Any
+    valid: Callable[[Any], bool]  # of the value after ``normal``
+    title: str
+    what: str
+    how: str
+    normal: Callable[[Any], Any] | None = None  # the written form made the checked one
+
+
+#: The controller manager's settings, as ros2_control_node reads them.
+_MANAGER_SETTINGS = (
+    _Setting("update_rate", DEFAULT_UPDATE_RATE, lambda v: _is_int(v) and v > 0,
+             "update_rate is not a positive integer",
+             "update_rate: <Hz>, an integer above 0", "Set update_rate, e.g. 1000"),
+    _Setting("thread_priority", DEFAULT_THREAD_PRIORITY,
+             lambda v: _is_int(v) and 0 <= v <= 99,
+             "thread_priority is not an integer from 0 to 99",
+             "thread_priority: <SCHED_FIFO priority>, 0 to 99 (0 keeps SCHED_OTHER)",
+             "Set thread_priority, e.g. 50 (ros2_control's)"),
+    _Setting("lock_memory", False, lambda v: isinstance(v, bool),
+             "lock_memory is not true or false", "lock_memory: true|false",
+             "Set lock_memory to true or false"),
+    _Setting("cpu_affinity", (),
+             lambda v: isinstance(v, (list, tuple)) and all(_is_int(c) and c >= 0 for c in v),
+             "cpu_affinity is not a CPU number or a list of them",
+             "cpu_affinity: <cpu> or [<cpu>, ...], numbers from 0",
+             "Set cpu_affinity, e.g. 1 or [0, 1]",
+             normal=lambda v: [v] if _is_int(v) else v),
+)
+
+
+def _manager_setting(setting: _Setting, cm: dict, add) -> Any:
+    """A setting's value, or its default with a PLEM401 finding when the value is bad."""
+    given = cm.get(setting.key, setting.default)
+    value = setting.normal(given) if setting.normal else given
+    if setting.valid(value):
+        return value
+    add("PLEM401", setting.title, setting.what, f"{setting.key}: {given!r}", setting.how,
+        "controller_manager", "ros__parameters", setting.key)
+    return setting.default
+
+
+def _controller_types(data: dict, cm: dict, add) -> dict[str, tuple[str, tuple]]:
+    """Each controller's type and where it is written, from either layout (PLEM401 for a
+    controller with no type)."""
     types: dict[str, tuple[str, tuple]] = {}
     for key, value in cm.items():
         if isinstance(value, dict) and isinstance(value.get("type"), str):
@@ -156,6 +195,13 @@ def parse_controllers(data: Any, lines: LineMap, file: str
                 "<controller>: ros__parameters: type: <package/Class>",
                 f"No type for '{key}' in its ros__parameters or under controller_manager",
                 f"Add `type: {JTC_TYPE}`", key)
+    return types
+
+
+def _controllers(data: dict, types: dict[str, tuple[str, tuple]], add
+                 ) -> dict[str, ControllerConfig]:
+    """The controllers this runtime runs (PLEM406 a name that is not a key chunk, PLEM404 a
+    type it does not run; a type another component covers is skipped without a word)."""
     controllers: dict[str, ControllerConfig] = {}
     for name, (ctype, path) in types.items():
         params = _params(data, name)
@@ -182,8 +228,7 @@ def parse_controllers(data: Any, lines: LineMap, file: str
         cfg = _jtc(name, ctype, params, add)
         if cfg is not None:
             controllers[name] = cfg
-    return ControllersConfig(update_rate=rate, thread_priority=priority, lock_memory=lock,
-                             cpu_affinity=tuple(cpus), controllers=controllers), findings
+    return controllers
 
 
 def _str_list(value: Any) -> tuple[str, ...] | None:

@@ -90,6 +90,8 @@ def _override(value: str, kind: str, arg: str) -> tuple[Path | None, Finding | N
 
 def discover(pkg: Package, *, urdf_file: str | None = None, srdf_file: str | None = None
              ) -> tuple[PackageFiles, list[Finding]]:
+    """The files of ``pkg`` that the runtime uses, and every finding about the choice: the
+    URDF and its ros2_control xacros, the SRDF, the configs and PLEM_COMPAT_VERSION."""
     root = pkg.path
     files = PackageFiles(package=pkg.name, root=root)
     findings: list[Finding] = []
@@ -98,59 +100,72 @@ def discover(pkg: Package, *, urdf_file: str | None = None, srdf_file: str | Non
     if urdf_listing is None:
         findings.append(_unreadable(urdf_dir, pkg.name))
         urdf_listing = []
+    _discover_urdf(pkg, files, urdf_listing, urdf_file, findings)
+    # ros2_control xacro: the Recommended Pattern; the block itself is checked in the expanded
+    # URDF (PLEM205), so a missing file is only a warning (see loader.recommended_pattern).
+    files.ros2_control = tuple(p for p in urdf_listing if p.name.endswith(".ros2_control.xacro"))
+    _discover_srdf(pkg, files, srdf_file, findings)
+    _discover_configs(pkg, files, findings)
+    findings += _compat(root, pkg, files)
+    return files, findings
 
-    # URDF --------------------------------------------------------------------------------
+
+def _discover_urdf(pkg: Package, files: PackageFiles, urdf_listing: list[Path],
+                   urdf_file: str | None, findings: list[Finding]) -> None:
+    """The one ``urdf/*.urdf.xacro``, or the override (PLEM110, PLEM101, PLEM102)."""
     if urdf_file:
         files.urdf, f = _override(urdf_file, "URDF", "urdf_file")
         files.urdf_overridden = True
         if f:
             findings.append(f)
+        return
+    tops = [p for p in urdf_listing if p.name.endswith(".urdf.xacro")]
+    if len(tops) == 1:
+        files.urdf = tops[0]
+    elif len(tops) > 1:
+        names = ", ".join(f"urdf/{p.name}" for p in tops)
+        findings.append(finding(
+            "PLEM102", f"Multiple URDF files found in package '{pkg.name}'",
+            what="Auto-discovery expected exactly one .urdf.xacro file in urdf/ directory",
+            why=f"Found {len(tops)} matching files: {names}",
+            how="Keep one top-level urdf/*.urdf.xacro (rename included files to *.xacro "
+                "or move them to urdf/inc/), or choose one with urdf_file:=/path",
+            file="urdf/"))
     else:
-        tops = [p for p in urdf_listing if p.name.endswith(".urdf.xacro")]
-        if len(tops) == 1:
-            files.urdf = tops[0]
-        elif len(tops) > 1:
-            names = ", ".join(f"urdf/{p.name}" for p in tops)
-            findings.append(finding(
-                "PLEM102", f"Multiple URDF files found in package '{pkg.name}'",
-                what="Auto-discovery expected exactly one .urdf.xacro file in urdf/ directory",
-                why=f"Found {len(tops)} matching files: {names}",
-                how="Keep one top-level urdf/*.urdf.xacro (rename included files to *.xacro "
-                    "or move them to urdf/inc/), or choose one with urdf_file:=/path",
-                file="urdf/"))
-        else:
-            findings.append(_no_urdf(pkg, root, urdf_listing))
+        findings.append(_no_urdf(pkg, pkg.path, urdf_listing))
 
-    # ros2_control xacro: the Recommended Pattern; the block itself is checked in the expanded
-    # URDF (PLEM205), so a missing file is only a warning (see loader.recommended_pattern).
-    files.ros2_control = tuple(p for p in urdf_listing if p.name.endswith(".ros2_control.xacro"))
 
-    # SRDF ----------------------------------------------------------------------------------
+def _discover_srdf(pkg: Package, files: PackageFiles, srdf_file: str | None,
+                   findings: list[Finding]) -> None:
+    """At most one ``srdf/*.srdf[.xacro]``, or the override (PLEM110, PLEM103, PLEM004)."""
     if srdf_file:
         files.srdf, f = _override(srdf_file, "SRDF", "srdf_file")
         files.srdf_overridden = True
         if f:
             findings.append(f)
-    else:
-        srdf_listing = _list(root / "srdf")
-        if srdf_listing is None:
-            findings.append(_unreadable(root / "srdf", pkg.name))
-            srdf_listing = []
-        srdfs = [p for p in srdf_listing if p.name.endswith((".srdf", ".srdf.xacro"))]
-        if len(srdfs) > 1:
-            findings.append(finding(
-                "PLEM103", f"Multiple SRDF files found in package '{pkg.name}'",
-                what="At most one .srdf or .srdf.xacro file in srdf/",
-                why="Found " + ", ".join(f"srdf/{p.name}" for p in srdfs),
-                how="Keep one (rename included macros to *.xacro), or choose one with "
-                    "srdf_file:=/path", file="srdf/"))
-        elif srdfs:
-            files.srdf = srdfs[0]
+        return
+    srdf_listing = _list(pkg.path / "srdf")
+    if srdf_listing is None:
+        findings.append(_unreadable(pkg.path / "srdf", pkg.name))
+        srdf_listing = []
+    srdfs = [p for p in srdf_listing if p.name.endswith((".srdf", ".srdf.xacro"))]
+    if len(srdfs) > 1:
+        findings.append(finding(
+            "PLEM103", f"Multiple SRDF files found in package '{pkg.name}'",
+            what="At most one .srdf or .srdf.xacro file in srdf/",
+            why="Found " + ", ".join(f"srdf/{p.name}" for p in srdfs),
+            how="Keep one (rename included macros to *.xacro), or choose one with "
+                "srdf_file:=/path", file="srdf/"))
+    elif srdfs:
+        files.srdf = srdfs[0]
 
-    # configs -------------------------------------------------------------------------------
-    config_listing = _list(root / "config")
+
+def _discover_configs(pkg: Package, files: PackageFiles, findings: list[Finding]) -> None:
+    """The configs under their exact names (PLEM111 a near miss, PLEM109 no joint limits,
+    PLEM004 an unreadable folder)."""
+    config_listing = _list(pkg.path / "config")
     if config_listing is None:
-        findings.append(_unreadable(root / "config", pkg.name))
+        findings.append(_unreadable(pkg.path / "config", pkg.name))
         config_listing = []
     present = {p.name: p for p in config_listing}
     files.joint_limits = present.get("joint_limits.yaml")
@@ -177,10 +192,6 @@ def discover(pkg: Package, *, urdf_file: str | None = None, srdf_file: str | Non
             what="config/joint_limits.yaml holds the safety limits of every actuated joint",
             why="The file does not exist",
             how="Write config/joint_limits.yaml in the spec's form", file="config/"))
-
-    # PLEM_COMPAT_VERSION -----------------------------------------------------------------------
-    findings += _compat(root, pkg, files)
-    return files, findings
 
 
 def walk(root: Path, suffix: str, limit: int = 2000) -> list[Path]:

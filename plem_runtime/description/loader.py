@@ -1,11 +1,11 @@
 """A description package, loaded and checked: the model every later part stands on.
 
-:func:`inspect` runs every check of the spec's "Validation Rules" and "Cross-File
+:func:`validate` runs every check of the spec's "Validation Rules" and "Cross-File
 Consistency" sections and collects all findings, never stopping at the first one.
 :func:`load` does the same and raises :class:`~plem_runtime.errors.DescriptionError` when any
 finding is an error; ``plem-launch`` uses it, ``plem validate-description`` prints the report.
 
-    >>> report = inspect("wim_description")
+    >>> report = validate("wim_description")
     >>> report.ok, report.description.model.dof
     (True, 6)
 """
@@ -37,8 +37,8 @@ from plem_runtime.description.urdf_model import (
 from plem_runtime.description.xacro_expand import (
     XacroError, expand, line_of, package_relative, root_arg_default)
 
-#: The hardware interface built into the runtime (the RT driver's shared-memory client).
-#: The prefix used to check prefix support: the URDF is expanded once more with it.
+#: The prefix used to check prefix support (PLEM210): the URDF is expanded once more with
+#: it. (``BUILTIN_HARDWARE``, the RT driver's plugin name, is plem_runtime.plugins'.)
 PREFIX_PROBE = "plemprobe_"
 
 
@@ -64,7 +64,7 @@ class Description:
 
 @dataclass
 class Report:
-    """The result of :func:`inspect`. ``description`` is None when the package could not be
+    """The result of :func:`validate`. ``description`` is None when the package could not be
     read far enough to build a model."""
 
     package: str
@@ -86,7 +86,7 @@ class Report:
         return [f for f in self.findings if f.severity is Severity.WARNING]
 
 
-def inspect(ref: str, *, urdf_file: str | None = None, srdf_file: str | None = None,
+def validate(ref: str, *, urdf_file: str | None = None, srdf_file: str | None = None,
             package_path: PackagePath | None = None, prefix_probe: bool = True,
             mock_hardware: bool = False) -> Report:
     """Resolve, discover, expand and check a package; every finding is collected.
@@ -127,9 +127,9 @@ def inspect(ref: str, *, urdf_file: str | None = None, srdf_file: str | None = N
 
 
 def load(ref: str, **kw) -> tuple[Description, list[Finding]]:
-    """Like :func:`inspect`, but raise DescriptionError (with every error) when the package
+    """Like :func:`validate`, but raise DescriptionError (with every error) when the package
     has errors. Returns the description and the warnings."""
-    report = inspect(ref, **kw)
+    report = validate(ref, **kw)
     if not report.ok or report.description is None:
         errors = report.errors
         first = errors[0] if errors else None
@@ -374,6 +374,7 @@ class _Checker:
                  "writes one) and include it from the URDF", file="urdf/")
 
     def _ros2_control(self, model: RobotModel, shown: str) -> None:
+        """PLEM205-PLEM214: the <ros2_control> blocks of the expanded URDF."""
         if not model.ros2_control:
             self.add("PLEM205", "No <ros2_control> tag in the URDF",
                      "A <ros2_control name=... type=\"system\"> block declaring every actuated "
@@ -381,6 +382,12 @@ class _Checker:
                      "Include urdf/<name>.ros2_control.xacro and call its macro (see the "
                      "spec's ros2_control.xacro pattern)", file=shown)
             return
+        self._plugins(model, shown)
+        self._declared_joints(model, shown)
+
+    def _plugins(self, model: RobotModel, shown: str) -> None:
+        """PLEM206, PLEM207: each block's plugin is the RT driver's, a registered one, or a
+        deprecated alias (none is checked with mock hardware)."""
         registered: dict | None = None
         for block in model.ros2_control:
             plugin = block.plugin
@@ -418,6 +425,10 @@ class _Checker:
                      f"The plugin is {BUILTIN_HARDWARE} (the RT driver) or registered under "
                      f"the entry-point group '{HARDWARE_GROUP}'", why, how,
                      file=shown, at=plugin or "plugin")
+
+    def _declared_joints(self, model: RobotModel, shown: str) -> None:
+        """PLEM208, PLEM209, PLEM213, PLEM214: the blocks declare each actuated joint once,
+        only URDF joints, each with a command and a state interface."""
         declared = {}
         for block in model.ros2_control:
             for j in block.joints:
@@ -719,18 +730,48 @@ def _without_line(f: Finding) -> Finding:
     return msgspec.structs.replace(f, line=None)
 
 
+@dataclass(frozen=True)
+class _SrdfCheck:
+    """What every SRDF check reads: the SRDF, the URDF model and limits, the file shown in
+    findings, and ``add`` (``_Checker.add``)."""
+
+    srdf: Srdf
+    model: RobotModel
+    limits: dict[str, JointLimits]
+    shown: str
+    with_lines: bool
+    add: object
+
+    def line(self, obj) -> int | None:
+        """An element's line, when the SRDF was not expanded from xacro."""
+        return getattr(obj, "line", None) if self.with_lines else None
+
+    @property
+    def groups(self) -> dict:
+        return {g.name: g for g in self.srdf.groups}
+
+
 def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], shown: str,
                 with_lines: Srdf | None, add) -> None:
-    def line(obj) -> int | None:
-        return getattr(obj, "line", None) if with_lines is not None else None
+    """The SRDF against the URDF and the limits: each check of :data:`_SRDF_CHECKS`."""
+    check = _SrdfCheck(srdf, model, limits, shown, with_lines is not None, add)
+    for step in _SRDF_CHECKS:
+        step(check)
 
-    links, joints = model.links, model.joints
-    groups = {g.name: g for g in srdf.groups}
+
+def _srdf_robot_name(c: _SrdfCheck) -> None:
+    """PLEM506: the SRDF is for another robot."""
+    srdf, model = c.srdf, c.model
     if srdf.robot and model.name and srdf.robot != model.name:
-        add("PLEM506", f"The SRDF is for robot '{srdf.robot}', the URDF is '{model.name}'",
-            "<robot name> is the same in the SRDF and the URDF",
-            f"SRDF '{srdf.robot}', URDF '{model.name}'", "Make the names match", shown)
-    for g in srdf.groups:
+        c.add("PLEM506", f"The SRDF is for robot '{srdf.robot}', the URDF is '{model.name}'",
+              "<robot name> is the same in the SRDF and the URDF",
+              f"SRDF '{srdf.robot}', URDF '{model.name}'", "Make the names match", c.shown)
+
+
+def _srdf_group_members(c: _SrdfCheck) -> None:
+    """PLEM502: a group's chains, joints, links and subgroups exist."""
+    links, joints, groups, add, shown = c.model.links, c.model.joints, c.groups, c.add, c.shown
+    for g in c.srdf.groups:
         where = f"group '{g.name}'"
         for base, tip in g.chains:
             missing = [lk for lk in (base, tip) if lk not in links]
@@ -738,56 +779,67 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
                 add("PLEM502", f"SRDF {where} chain names link '{missing[0]}', which is not in "
                                "the URDF",
                     "Chain base_link and tip_link are URDF links",
-                    f"URDF links: {listed(links)}", "Fix the link name", shown, line(g))
-            elif model.chain(base, tip) is None:
+                    f"URDF links: {listed(links)}", "Fix the link name", shown, c.line(g))
+            elif c.model.chain(base, tip) is None:
                 add("PLEM502", f"SRDF {where} chain {base} -> {tip} is not a chain",
                     "tip_link is a descendant of base_link",
                     f"'{tip}' is not below '{base}' in the URDF tree",
-                    "Swap or fix base_link and tip_link", shown, line(g))
+                    "Swap or fix base_link and tip_link", shown, c.line(g))
         for j in g.joints:
             if j not in joints:
                 add("PLEM502", f"SRDF {where} names joint '{j}', which is not in the URDF",
                     "Group joints are URDF joints",
-                    f"URDF actuated joints: {listed(model.actuated)}",
-                    "Fix the joint name", shown, line(g))
+                    f"URDF actuated joints: {listed(c.model.actuated)}",
+                    "Fix the joint name", shown, c.line(g))
         for lk in g.links:
             if lk not in links:
                 add("PLEM502", f"SRDF {where} names link '{lk}', which is not in the URDF",
                     "Group links are URDF links", f"URDF links: {listed(links)}",
-                    "Fix the link name", shown, line(g))
+                    "Fix the link name", shown, c.line(g))
         for sub in g.subgroups:
             if sub not in groups:
                 add("PLEM502", f"SRDF {where} names subgroup '{sub}', which is not defined",
                     "Subgroups are groups defined in the SRDF",
                     f"SRDF groups: {listed(groups)}", "Define the group or fix the name",
-                    shown, line(g))
-    for g in srdf.groups:
+                    shown, c.line(g))
+
+
+def _srdf_serial_groups(c: _SrdfCheck) -> None:
+    """PLEM507: a group without a <chain> whose joints and links are not one serial chain
+    (checked only when its members exist: PLEM502 names the others)."""
+    links, joints = c.model.links, c.model.joints
+    for g in c.srdf.groups:
         if g.chains:
             continue
-        derived = group_chain(srdf, model, g.name)
+        derived = group_chain(c.srdf, c.model, g.name)
         if isinstance(derived, str) and all(
                 lk in links for lk in g.links) and all(j in joints for j in g.joints):
-            add("PLEM507", f"SRDF group '{g.name}' is not a serial chain",
-                "IK, FK and pose goals need a group that is one serial chain (a <chain>, or "
-                "joints/links along one branch), as MoveIt's KDL plugin does",
-                derived[:1].upper() + derived[1:],
-                "Named states and joint goals still plan for it; for IK, give the group a "
-                "<chain base_link=... tip_link=...> or list the joints of one branch",
-                shown, line(g))
-    for s in srdf.group_states:
+            c.add("PLEM507", f"SRDF group '{g.name}' is not a serial chain",
+                  "IK, FK and pose goals need a group that is one serial chain (a <chain>, "
+                  "or joints/links along one branch), as MoveIt's KDL plugin does",
+                  derived[:1].upper() + derived[1:],
+                  "Named states and joint goals still plan for it; for IK, give the group a "
+                  "<chain base_link=... tip_link=...> or list the joints of one branch",
+                  c.shown, c.line(g))
+
+
+def _srdf_group_states(c: _SrdfCheck) -> None:
+    """PLEM503: a group_state's group and joints exist, and its values are in the limits."""
+    joints, groups, add, shown = c.model.joints, c.groups, c.add, c.shown
+    for s in c.srdf.group_states:
         where = f"group_state '{s.name}'"
         if s.group not in groups:
             add("PLEM503", f"SRDF {where} is for group '{s.group}', which is not defined",
                 "group_state group= names an SRDF group", f"SRDF groups: {listed(groups)}",
-                "Fix the group name", shown, line(s))
+                "Fix the group name", shown, c.line(s))
         for j, value in s.values.items():
             if j not in joints:
                 add("PLEM503", f"SRDF {where} sets joint '{j}', which is not in the URDF",
                     "group_state joints are URDF joints",
-                    f"URDF actuated joints: {listed(model.actuated)}",
-                    "Fix the joint name", shown, line(s))
+                    f"URDF actuated joints: {listed(c.model.actuated)}",
+                    "Fix the joint name", shown, c.line(s))
                 continue
-            lim = limits.get(j)
+            lim = c.limits.get(j)
             if lim is None or not lim.has_position_limits:
                 continue
             if not math.isfinite(value) or not lim.min_position - 1e-9 <= value <= \
@@ -795,21 +847,31 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
                 add("PLEM503", f"SRDF {where} puts joint '{j}' at {value}, outside its limits",
                     "group_state values are within the joint limits",
                     f"'{j}' is limited to [{lim.min_position:.4f}, {lim.max_position:.4f}]",
-                    "Change the value, or the limits in joint_limits.yaml", shown, line(s))
-    for p in srdf.disable_collisions:
+                    "Change the value, or the limits in joint_limits.yaml", shown, c.line(s))
+
+
+def _srdf_disabled_collisions(c: _SrdfCheck) -> None:
+    """PLEM504: a disable_collisions pair names links that exist."""
+    links = c.model.links
+    for p in c.srdf.disable_collisions:
         for lk in (p.link1, p.link2):
             if lk not in links:
-                add("PLEM504", f"SRDF disable_collisions names link '{lk}', which is not in "
-                               "the URDF",
-                    "disable_collisions link1/link2 are URDF links",
-                    f"URDF links: {listed(links)}", "Fix or remove the entry", shown,
-                    line(p))
-    for v in srdf.virtual_joints:
+                c.add("PLEM504", f"SRDF disable_collisions names link '{lk}', which is not "
+                                 "in the URDF",
+                      "disable_collisions link1/link2 are URDF links",
+                      f"URDF links: {listed(links)}", "Fix or remove the entry", c.shown,
+                      c.line(p))
+
+
+def _srdf_other_elements(c: _SrdfCheck) -> None:
+    """PLEM502: virtual joints, end effectors and passive joints name what exists."""
+    links, joints, groups, add, shown = c.model.links, c.model.joints, c.groups, c.add, c.shown
+    for v in c.srdf.virtual_joints:
         if v.child_link not in links:
             add("PLEM502", f"SRDF virtual_joint '{v.name}' child_link '{v.child_link}' is not "
                            "in the URDF", "virtual_joint child_link is a URDF link",
-                f"URDF root link: {model.root_link}", "Use the URDF's root link", shown)
-    for e in srdf.end_effectors:
+                f"URDF root link: {c.model.root_link}", "Use the URDF's root link", shown)
+    for e in c.srdf.end_effectors:
         if e.parent_link not in links:
             add("PLEM502", f"SRDF end_effector '{e.name}' parent_link '{e.parent_link}' is not "
                            "in the URDF", "end_effector parent_link is a URDF link",
@@ -819,8 +881,13 @@ def _check_srdf(srdf: Srdf, model: RobotModel, limits: dict[str, JointLimits], s
                 add("PLEM502", f"SRDF end_effector '{e.name}' names group '{grp}', which is "
                                "not defined", "end_effector groups are SRDF groups",
                     f"SRDF groups: {listed(groups)}", "Fix the group name", shown)
-    for j in srdf.passive_joints:
+    for j in c.srdf.passive_joints:
         if j not in joints:
             add("PLEM502", f"SRDF passive_joint '{j}' is not in the URDF",
                 "passive_joint names a URDF joint", f"URDF joints: {listed(joints)}",
                 "Fix or remove it", shown)
+
+
+#: The SRDF checks, in the order their findings are reported.
+_SRDF_CHECKS = (_srdf_robot_name, _srdf_group_members, _srdf_serial_groups,
+                _srdf_group_states, _srdf_disabled_collisions, _srdf_other_elements)

@@ -561,12 +561,30 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
     ``limits`` bound the expansion (see :class:`Limits`).
     Raises :class:`XacroError` with a WHAT/WHY/HOW text on any failure.
     """
-
-    import xacro
-    import xacro.substitution_args as subst
-
     file_rel = display_name or str(path)
     path = path.absolute()
+    _check_readable(path, file_rel, limits)
+    args = {str(k): str(v) for k, v in (mappings or {}).items()}
+    finder = _Finder(package_path)
+    run = _process(path, args, limits, finder)
+    if run.error is None:
+        return Expansion(run.text, run.includes, run.warnings, run.trace.macros,
+                         run.trace.ros2_control, finder.found)
+    error = run.error
+    for exc in _exception_chain(error):
+        if isinstance(exc, FileRefused):
+            raise _refused(exc, path, file_rel) from None
+        if isinstance(exc, _OverBudget):
+            raise _over_budget(exc, path, file_rel, run.where) from None
+    if isinstance(error, RecursionError) or any(isinstance(e, RecursionError)
+                                                for e in _exception_chain(error)):
+        raise _too_deep(path, file_rel, run.files, run.macros) from None
+    raise _translate(error, path, file_rel, run.where, finder.missing) from None
+
+
+def _check_readable(path: Path, file_rel: str, limits: Limits) -> None:
+    """The top xacro file is a regular file under its cap (PLEM201) and readable
+    (PLEM004), before xacro is given it."""
     try:
         read_regular(path, limits.file_bytes)
     except FileRefused as exc:
@@ -579,67 +597,80 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
             how="Check that the file exists and is readable (permissions, broken symlink)",
             file=file_rel, code="PLEM004",
         ) from None
-    args = {str(k): str(v) for k, v in (mappings or {}).items()}
-    missing_packages: list[str] = []
-    found_packages: dict[str, Package] = {}
 
-    def find(pkg: str) -> str:
+
+class _Finder:
+    """xacro's ``$(find pkg)`` through the package path, noting the packages it found
+    (by name) and the names it did not find."""
+
+    def __init__(self, package_path: PackagePath) -> None:
+        self.package_path = package_path
+        self.missing: list[str] = []
+        self.found: dict[str, Package] = {}
+
+    def __call__(self, pkg: str) -> str:
         try:
-            found = package_path.find(pkg)
+            found = self.package_path.find(pkg)
         except PackageNotFoundError:
-            missing_packages.append(pkg)
+            self.missing.append(pkg)
             raise
-        found_packages.setdefault(pkg, found)
+        self.found.setdefault(pkg, found)
         return str(found.path)
+
+
+@dataclass
+class _Run:
+    """One run of xacro: its output, or the error and where in the sources it was."""
+
+    trace: _Trace
+    text: str = ""
+    includes: list[Path] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    error: BaseException | None = None
+    #: innermost last: the files being read, then the files whose macro bodies were being
+    #: expanded (a macro's body is in the file that defined it)
+    where: list[str] = field(default_factory=list)
+    macros: list[str] = field(default_factory=list)  # the macro stack at the error
+    files: list[str] = field(default_factory=list)  # the file stack at the error
+
+
+def _process(path: Path, args: dict[str, str], limits: Limits, finder: _Finder) -> _Run:
+    """Run xacro on ``path`` under the lock, with ``$(find)`` through ``finder``, the
+    expansion bounded and traced, and xacro's module state put back afterwards."""
+    import xacro
+    import xacro.substitution_args as subst
 
     stderr = io.StringIO()
     with _LOCK:
         saved_find, saved_dict_find = subst._eval_find, subst._eval_dict.get("find")
-        subst._eval_find = find
-        subst._eval_dict["find"] = find
+        subst._eval_find = finder
+        subst._eval_dict["find"] = finder
         xacro.all_includes = []
         xacro.substitution_args_context.clear()
         xacro.substitution_args_context["filename"] = str(path)
         xacro.verbosity = 0
-        trace = _Trace(xacro)
+        run = _Run(trace=_Trace(xacro))
         bounds = _Bounds(xacro, limits)
         try:
-            with contextlib.redirect_stderr(stderr), trace, bounds:
+            with contextlib.redirect_stderr(stderr), run.trace, bounds:
                 doc = xacro.process_file(str(path), mappings=args)
                 bounds.check()  # a limit passed inside a call that xacro swallowed
-                text = doc.toprettyxml(indent="  ")
-            includes = [Path(p).resolve() for p in xacro.all_includes]
-            where = None
+                run.text = doc.toprettyxml(indent="  ")
+            run.includes = [Path(p).resolve() for p in xacro.all_includes]
         except Exception as exc:  # xacro raises anything from eval(); all are user errors
-            # innermost last: the files being read, then the files whose macro bodies were
-            # being expanded (a macro's body is in the file that defined it)
-            where = [f for f in (xacro.filestack or []) if f]
-            where += [m.history[-1][-1] for m in (xacro.macrostack or [])
-                      if m.history and m.history[-1] and m.history[-1][-1]]
-            macros = [m.body.getAttribute("name") for m in (xacro.macrostack or [])]
-            files = [f for f in (xacro.filestack or []) if f]
-            error = exc
-        else:
-            error = None
+            run.files = [f for f in (xacro.filestack or []) if f]
+            run.where = run.files + [m.history[-1][-1] for m in (xacro.macrostack or [])
+                                     if m.history and m.history[-1] and m.history[-1][-1]]
+            run.macros = [m.body.getAttribute("name") for m in (xacro.macrostack or [])]
+            run.error = exc
         finally:
             subst._eval_find = saved_find
             if saved_dict_find is not None:
                 subst._eval_dict["find"] = saved_dict_find
             xacro.substitution_args_context.clear()
             xacro.all_includes = []
-    warnings = [ln for ln in stderr.getvalue().splitlines() if ln.strip()]
-    if error is None:
-        return Expansion(text, includes, warnings, trace.macros, trace.ros2_control,
-                         found_packages)
-    for exc in _exception_chain(error):
-        if isinstance(exc, FileRefused):
-            raise _refused(exc, path, file_rel) from None
-        if isinstance(exc, _OverBudget):
-            raise _over_budget(exc, path, file_rel, where or []) from None
-    if isinstance(error, RecursionError) or any(isinstance(e, RecursionError)
-                                                for e in _exception_chain(error)):
-        raise _too_deep(path, file_rel, files, macros) from None
-    raise _translate(error, path, file_rel, where or [], missing_packages) from None
+    run.warnings = [ln for ln in stderr.getvalue().splitlines() if ln.strip()]
+    return run
 
 
 def _refused(exc: FileRefused, path: Path, file_rel: str) -> XacroError:

@@ -4,7 +4,7 @@
 
 Prints the median and p95 wall time of the command as a process beside a baseline process
 (``python -c "import xacro, yaml"``, interleaved run by run), the in-process time of the check
-(inspect), and what the imports cost. Targets: the process at most 2x the baseline, in
+(validate), and what the imports cost. Targets: the process at most 2x the baseline, in
 process at most 20 ms.
 """
 
@@ -34,17 +34,17 @@ def main() -> int:
         t = time.perf_counter()
         subprocess.run(base_cmd, check=True, capture_output=True)
         base.append(time.perf_counter() - t)
-    from plem_runtime.description.loader import inspect  # noqa: E402  (timed separately below)
-    inspect(package)
+    from plem_runtime.description.loader import validate  # noqa: E402  (timed separately below)
+    validate(package)
     inproc = []
     for _ in range(runs * 3):
         t = time.perf_counter()
-        inspect(package)
+        validate(package)
         inproc.append(time.perf_counter() - t)
     no_probe = []
     for _ in range(runs * 3):
         t = time.perf_counter()
-        inspect(package, prefix_probe=False)
+        validate(package, prefix_probe=False)
         no_probe.append(time.perf_counter() - t)
 
     def imp(module):

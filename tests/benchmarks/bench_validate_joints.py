@@ -4,7 +4,7 @@ nowhere else (2N + 1 findings; not a test, prints figures).
     python tests/benchmarks/bench_validate_joints.py [N ...]
 
 For each N (default 1000 2000 5000 10000): the wall time of the command as a process, the
-size of its text output, and the in-process time of the check (inspect) split into the
+size of its text output, and the in-process time of the check (validate) split into the
 xacro expansions and the rest. Issue 28, item 9: 10,000 joints took 47 s and printed 7.8 MB,
 40 s of it the file:line lookup of each finding, which scanned every source line.
 """
@@ -44,7 +44,7 @@ def main() -> int:
     from plem_runtime.description import loader
 
     sizes = [int(a) for a in sys.argv[1:]] or [1000, 2000, 5000, 10000]
-    print(f"{'joints':>7} {'process s':>10} {'output':>10} {'inspect s':>10} {'xacro s':>8}")
+    print(f"{'joints':>7} {'process s':>10} {'output':>10} {'validate s':>10} {'xacro s':>8}")
     for n in sizes:
         with tempfile.TemporaryDirectory() as tmp:
             pkg = package(Path(tmp), n)
@@ -65,7 +65,7 @@ def main() -> int:
             loader.expand = timed
             try:
                 t = time.perf_counter()
-                loader.inspect(str(pkg))
+                loader.validate(str(pkg))
                 inproc = time.perf_counter() - t
             finally:
                 loader.expand = expand
