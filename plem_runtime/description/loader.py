@@ -13,6 +13,7 @@ finding is an error; ``plem-launch`` uses it, ``plem validate-description`` prin
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -740,7 +741,7 @@ class _SrdfCheck:
     limits: dict[str, JointLimits]
     shown: str
     with_lines: bool
-    add: object
+    add: Callable[..., None]
 
     def line(self, obj) -> int | None:
         """An element's line, when the SRDF was not expanded from xacro."""
