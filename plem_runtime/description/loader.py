@@ -375,7 +375,8 @@ class _Checker:
                  "writes one) and include it from the URDF", file="urdf/")
 
     def _ros2_control(self, model: RobotModel, shown: str) -> None:
-        """PLEM205-PLEM214: the <ros2_control> blocks of the expanded URDF."""
+        """The <ros2_control> blocks of the expanded URDF: PLEM205 when there is none, then
+        their plugins and the joints they declare."""
         if not model.ros2_control:
             self.add("PLEM205", "No <ros2_control> tag in the URDF",
                      "A <ros2_control name=... type=\"system\"> block declaring every actuated "
