@@ -25,12 +25,12 @@ from plem_runtime.description.findings import CODES, first_of_each, listed
 
 #: Findings the text report prints by default (--max-findings; 0 is all of them).
 MAX_SHOWN = 50
-from plem_runtime.launch.arguments import MOCK_SWITCHES, parse_bool
+from plem_runtime.launch.arguments import DECLARED, MOCK_SWITCHES, parse_bool
 from plem_runtime.launch.rosargs import parse_ros_args
 
-ROS_ARGS = {"urdf_file": "URDF path override", "srdf_file": "SRDF path override",
-            **{name: "true|false: validate as plem-launch would run it in simulation (the "
-                     "plugin need not be installed)" for name in MOCK_SWITCHES}}
+ROS_ARGS = {name: DECLARED[name].help for name in ("urdf_file", "srdf_file")} | {
+    name: "true|false: validate as plem-launch would run it in simulation (the plugin need "
+          "not be installed)" for name in MOCK_SWITCHES}
 
 
 def add_parser(sub) -> None:
