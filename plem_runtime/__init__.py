@@ -13,8 +13,9 @@ import-linter contracts in ``pyproject.toml`` hold the code to it), from the top
     description  packages: finding, expanding, reading and validating them; scaffolding
     (core)       errors, plan (the launch plan every component reads), plugins, atomicio,
                  supported_dofs, secrets (what counts as one), key_chunks (the rule for a
-                 name that becomes a key chunk: robot, controller): imported by every part,
-                 importing none
+                 name that becomes a key chunk: robot, controller), percentiles (the one
+                 percentile every reported figure uses): imported by every part, importing
+                 none
 
 Outside the library: ``nodes/`` (one module per component process, started by the
 supervisor), ``configs/`` (the built-in description packages) and ``bringup/`` (the bringups

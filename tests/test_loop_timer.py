@@ -2,7 +2,7 @@
 adaptive spin follows the measured wake-up lateness (fed here, so nothing depends on this
 machine's timing)."""
 
-from plem_runtime.rt.loop_timer import (LEARN_WINDOW, SPIN_FLOOR_NS, SPIN_MARGIN_NS,
+from plem_runtime.rt.loop_timer import (LEARN_WINDOW, SPIN_FLOOR_NS, SPIN_MARGIN_NS, WINDOW,
                                         LoopTimer, choose_timing)
 
 FIFO = {"sched": "ok SCHED_FIFO 80", "cpu": "any"}
@@ -28,8 +28,10 @@ def test_the_adaptive_spin_learns_the_p99_of_the_lateness_within_floor_and_ceili
     assert t.spin_ns == 150_000  # not yet: the next wait() retunes, outside the spin
     t.start()
     t.wait()
-    late = sorted(120_000 if k % 100 == 99 else (k % 50) * 1000 for k in range(LEARN_WINDOW))
-    assert t.spin_ns == late[int(LEARN_WINDOW * 0.99)] + SPIN_MARGIN_NS
+    # the p99 (nearest rank, plem_runtime.percentiles) is 49 us: 99 % of the wake-ups are no
+    # later; the one in a hundred at 120 us is beyond it (the old sorted()[int(n * 0.99)]
+    # took the first of those as the p99)
+    assert t.spin_ns == 49_000 + SPIN_MARGIN_NS
     for _ in range(LEARN_WINDOW):  # a quiet machine: down to the floor, never below
         t._learn(1000)
     t._retune()
@@ -38,6 +40,20 @@ def test_the_adaptive_spin_learns_the_p99_of_the_lateness_within_floor_and_ceili
         t._learn(400_000)
     t._retune()
     assert t.spin_ns == 150_000
+
+
+def test_the_reported_period_errors_are_nearest_rank_percentiles():
+    t = LoopTimer(1000)
+    assert t.percentiles() == (0.0, 0.0, 0.0)  # nothing measured yet
+    for k, err in enumerate([7, 3, 10, 1, 5, 9, 2, 8, 4, 6]):  # 1..10 us, as wait() keeps them
+        t.errors[k] = err
+    t._filled = 10
+    # p50 is 5 us (5 of the 10 do not exceed it; n // 2 said 6), p99 and max are 10 us
+    assert t.percentiles() == (5.0, 10.0, 10.0)
+    for k in range(WINDOW):  # a full window of 1..2000 us
+        t.errors[k] = k + 1
+    t._filled = WINDOW
+    assert t.percentiles() == (1000.0, 1980.0, 2000.0)
 
 
 def test_set_mode_before_start():

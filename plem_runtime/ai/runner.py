@@ -30,6 +30,7 @@ from plem_runtime.bus import keys
 from plem_runtime.control.trajectory import JOIN_SEGMENT, OLD_HEADER_TIMESTAMP
 from plem_runtime.bus import messages as m
 from plem_runtime.errors import PlemError
+from plem_runtime.percentiles import percentile
 from plem_runtime.plan import JointPlan
 from plem_runtime.ai.safety_filter import SafetyFilter
 from plem_runtime.ai.streamer import Streamer, StreamPlan
@@ -53,13 +54,6 @@ def _late_join(reply: m.GoalReply) -> bool:
     point already past, or a joining segment too steep from where the controller now is."""
     return reply.error_code == OLD_HEADER_TIMESTAMP or f"segment {JOIN_SEGMENT}," in \
         reply.reason
-
-
-def percentile(values, q: float) -> float:
-    if not values:
-        return 0.0
-    s = sorted(values)
-    return float(s[min(len(s) - 1, int(round(q / 100.0 * (len(s) - 1))))])
 
 
 def merge(queue: list[tuple[float, list[float]]], times: list[float],

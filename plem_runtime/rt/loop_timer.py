@@ -32,6 +32,8 @@ import time
 from array import array
 from typing import Iterable
 
+from plem_runtime.percentiles import percentile, percentiles
+
 STALL_NS = 5_000_000
 WINDOW = 2000  # periods kept for percentiles
 SPIN_FLOOR_NS = 20_000  # adaptive: never spin less than this before a deadline
@@ -144,16 +146,14 @@ class LoopTimer:
     def _retune(self) -> None:
         """The spin from a full window: its p99 plus the margin, within floor and ceiling."""
         self._relearn = False
-        p99 = sorted(self._late)[int(LEARN_WINDOW * 0.99)]
+        p99 = percentile(self._late, 99)
         self.spin_ns = int(min(self.spin_ceiling_ns, max(SPIN_FLOOR_NS, p99 + SPIN_MARGIN_NS)))
 
     def percentiles(self) -> tuple[float, float, float]:
-        """(p50, p99, max) of the period error in us over the window."""
+        """(p50, p99, max) of the period error in us over the window (nearest rank:
+        plem_runtime.percentiles)."""
         n = self._filled
-        if n == 0:
-            return 0.0, 0.0, 0.0
-        values = sorted(self.errors[:n]) if n < WINDOW else sorted(self.errors)
-        return values[n // 2], values[min(n - 1, int(n * 0.99))], values[-1]
+        return percentiles(self.errors[:n] if n < WINDOW else self.errors, (50, 99, 100))
 
 
 # --- real-time settings ---------------------------------------------------------------------

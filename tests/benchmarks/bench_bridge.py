@@ -19,6 +19,7 @@ import threading
 import time
 
 from bench_common import cpu_seconds, free_port, launch, pids
+from plem_runtime.percentiles import percentiles
 
 LATENCY = textwrap.dedent("""
     import json, sys, time
@@ -72,8 +73,8 @@ def main() -> int:
         try:
             out = subprocess.run([sys.executable, "-c", LATENCY, str(bport), "10"],
                                  capture_output=True, text=True, timeout=60)
-            lat = sorted(json.loads(out.stdout.strip().splitlines()[-1]))
-            p50, p99 = lat[len(lat) // 2] * 1e3, lat[int(len(lat) * 0.99)] * 1e3
+            lat = json.loads(out.stdout.strip().splitlines()[-1])
+            p50, p99 = (p * 1e3 for p in percentiles(lat, (50, 99)))
             print(f"joint_states latency RT driver -> roslibpy: p50 {p50:.2f} ms, p99 "
                   f"{p99:.2f} ms over {len(lat)} samples (target p99 < 5 ms)")
             pid = bridge_pid(root)
@@ -106,9 +107,9 @@ def main() -> int:
                     ws.recv(5)
                     rtt.append(time.perf_counter() - t0)
                     time.sleep(0.01)
-            rtt.sort()
-            print(f"service round trip (rosapi/get_time): p50 {rtt[75] * 1e3:.2f} ms, p99 "
-                  f"{rtt[148] * 1e3:.2f} ms (requests per client are rate-limited to 200/s)")
+            r50, r99 = percentiles(rtt, (50, 99))
+            print(f"service round trip (rosapi/get_time): p50 {r50 * 1e3:.2f} ms, p99 "
+                  f"{r99 * 1e3:.2f} ms (requests per client are rate-limited to 200/s)")
         finally:
             proc.terminate()
             proc.wait(30)

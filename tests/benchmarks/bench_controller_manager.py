@@ -20,6 +20,7 @@ import sys
 import time
 
 from plem_runtime.bus import messages as m
+from plem_runtime.percentiles import percentile
 
 
 def cycle_costs(package: str, robot: str) -> dict[str, float]:
@@ -70,8 +71,7 @@ def cycle_costs(package: str, robot: str) -> dict[str, float]:
         cm.stop()
 
     def p(values, q):
-        values = sorted(values)
-        return values[int(q * (len(values) - 1))] / 1000.0
+        return percentile(values, q * 100) / 1000.0
     return {"total_p50": p(total, .5), "total_p99": p(total, .99), "read_p50": p(read, .5),
             "update_p50": p(update, .5), "write_p50": p(write, .5)}
 

@@ -25,6 +25,8 @@ import timeit
 from array import array
 from pathlib import Path
 
+from plem_runtime.percentiles import sorted_percentile
+
 BARE = textwrap.dedent("""
     import sys, time
     from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
@@ -52,9 +54,9 @@ def stats(samples) -> dict:
     if isinstance(samples, Path):
         samples = load_errors(samples)
     v = sorted(samples)
-    n = len(v)
-    return {"n": n, "p50": v[n // 2], "p99": v[int(n * 0.99)], "p999": v[int(n * 0.999)],
-            "max": v[-1], "overruns": sum(1 for x in v if x > 500.0)}
+    return {"n": len(v), "p50": sorted_percentile(v, 50), "p99": sorted_percentile(v, 99),
+            "p999": sorted_percentile(v, 99.9), "max": sorted_percentile(v, 100),
+            "overruns": sum(1 for x in v if x > 500.0)}
 
 
 def burner(cpu: int) -> subprocess.Popen:

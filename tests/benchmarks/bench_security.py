@@ -24,6 +24,7 @@ import msgspec
 from plem_runtime.bus import messages as m
 from plem_runtime.bus import security
 from plem_runtime.bus.session import open_session
+from plem_runtime.percentiles import percentile
 
 from bench_common import free_port
 
@@ -31,6 +32,7 @@ ROBOT = "bench"
 ECHO = textwrap.dedent("""
     import sys, threading
     from plem_runtime.bus.session import open_session
+from plem_runtime.percentiles import percentile
     s = open_session("client", connect=[sys.argv[1]], user_config=sys.argv[2] or None)
     pub = s.declare_publisher("plem/bench/robot_state")
     sub = s.declare_subscriber("plem/bench/joint_states", lambda x: pub.put(x.payload))
@@ -83,8 +85,8 @@ def round_trips(endpoint: str, router_conf, client_conf, n: int) -> list[float]:
 
 
 def pct(xs: list[float], q: float) -> float:
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(q * len(xs)))]
+    """The nearest-rank percentile, q as a fraction (0.99 for p99)."""
+    return percentile(xs, q * 100)
 
 
 def main() -> int:

@@ -15,10 +15,12 @@ import subprocess
 import sys
 import time
 
+from plem_runtime.percentiles import percentile
+
 
 def pct(values, q):
-    values = sorted(values)
-    return values[min(len(values) - 1, int(round(q * (len(values) - 1))))]
+    """The nearest-rank percentile, q as a fraction (0.95 for p95)."""
+    return percentile(values, q * 100)
 
 
 def main() -> int:
