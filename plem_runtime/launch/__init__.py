@@ -3,7 +3,9 @@ shipped in ``bringup/`` (bringups: the integrated launcher and its component reg
 profiles, the templates), ``plem-launch`` arguments, resolution into a plan (resolve,
 description_to_plan), the launch folder, the supervisor and its restart policy, the fork
 servers the components start from (fork_server), sd_notify, systemd units, and the process
-side of every node (node_runtime).
+side of every node (node_runtime) with the scaffold of its work (node_scope: its timers, and
+its declarations released in reverse order). The scaffold is here, beside the node runtime,
+because it holds a node's Bus: it is process wiring, not a part's logic.
 
 May import: ai, bridge, motion, client, control, rt, bus, description and the core. Never
 nodes: the supervisor starts them as processes, by module name (the fork server reads a
