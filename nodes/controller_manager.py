@@ -15,7 +15,6 @@ Feedback, results and diagnostics are put on Zenoh by a publisher thread, off th
 
 from __future__ import annotations
 
-import contextlib
 import math
 import sys
 import time
@@ -30,6 +29,8 @@ from plem_runtime.control.manager import ControllerManager
 from plem_runtime.description.controllers_config import load_controllers_config
 from plem_runtime.plugins import BUILTIN_HARDWARE
 from plem_runtime.launch.node_runtime import NodeContext, run_node
+from plem_runtime.launch.node_scope import NodeScope
+from plem_runtime.percentiles import percentiles
 from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
 
 NAME = "controller_manager"
@@ -38,140 +39,187 @@ SWITCH_INTERVAL = 0.0005  # s, sys.setswitchinterval for the loop's sake
 #: s the controller manager waits for the RT driver it started beside (start:=parallel);
 #: below the supervisor's ready timeout (20 s), so that a driver that never comes is reported
 DRIVER_WAIT = 15.0
+COST_WINDOW = 1000  # cycles whose cost the diagnostics' cycle_cost percentiles cover
 
 
+
+def rt_driver_measures(plan) -> bool:
+    """Whether the RT driver owns the measured state (a block uses its plugin): then it
+    publishes joint_states, else this process does, from the hardware's state interfaces."""
+    return any(hw.plugin == BUILTIN_HARDWARE for hw in plan.hardware)
+
+
+def start_manager(ctx: NodeContext, config) -> ControllerManager:
+    """The hardware and controllers of the plan, started."""
+    plan = ctx.plan
+    if rt_driver_measures(plan):
+        # started beside the RT driver (start:=parallel): wait for it here, not by failing
+        if not wait_for_driver(plan.robot_name, plan.dof, ctx.stop, DRIVER_WAIT):
+            ctx.log.warning("no running RT driver for '%s' after %g s; starting the hardware "
+                            "anyway (it retries)", plan.robot_name, DRIVER_WAIT)
+    cm = ControllerManager(plan, config)
+    cm.start()
+    return cm
+
+
+class ControllerService:
+    """One controller's queryables: goals (whole and in parts), move_to, cancel, results."""
+
+    def __init__(self, ctrl, log) -> None:
+        self.ctrl, self.log = ctrl, log
+
+    def goal(self, req):
+        reply = self.ctrl.submit(req)
+        if reply.accepted:
+            self.log.info("%s: goal %s accepted (%d points)", self.ctrl.name, reply.goal_id,
+                          len(req.points))
+        else:
+            self.log.info("%s: goal rejected: %s", self.ctrl.name, reply.reason)
+        return reply
+
+    def goal_part(self, req):
+        return self.ctrl.submit_part(req)
+
+    def move_to(self, req):
+        reply = self.ctrl.submit_move_to(req)
+        self.log.info("%s: move_to %s", self.ctrl.name,
+                      f"accepted as {reply.goal_id}" if reply.accepted
+                      else f"rejected: {reply.reason}")
+        return reply
+
+    def cancel(self, req):
+        return self.ctrl.cancel(req.goal_id)
+
+    def result(self, req, key):
+        return self.ctrl.result_of(key.rsplit("/", 1)[-1])
+
+
+def serve(scope: NodeScope, cm: ControllerManager, log) -> None:
+    """The manager's queryables, then each controller's under its name."""
+    scope.serve(keys.LIST_CONTROLLERS, lambda req: cm.list_controllers())
+    scope.serve(keys.LIST_HARDWARE, lambda req: cm.list_hardware())
+    scope.serve(keys.SWITCH_CONTROLLER, lambda req: cm.request_switch(
+        req.activate, req.deactivate, req.strictness != "best_effort"))
+    for name, ctrl in cm.controllers.items():
+        service = ControllerService(ctrl, log)
+        scope.serve(keys.FJT_GOAL, service.goal, controller=name)
+        scope.serve(keys.FJT_GOAL_PART, service.goal_part, controller=name)
+        scope.serve(keys.MOVE_TO, service.move_to, controller=name)
+        scope.serve(keys.FJT_CANCEL, service.cancel, controller=name)
+        scope.serve(keys.FJT_RESULT_QUERY, service.result, with_key=True, controller=name,
+                    goal_id="*")
+
+
+def event_publisher(outbox: Outbox, log):
+    """What the loop calls with each event of an update: feedback may drop, results are
+    kept (and logged)."""
+    def publish_event(ev) -> None:
+        msg = ev.message
+        fields = {"controller": ev.controller, "goal_id": msg.goal_id}
+        if ev.kind == "feedback":
+            outbox.put(keys.FJT_FEEDBACK, msg, fields)
+        else:
+            log.info("%s: goal %s %s%s", ev.controller, msg.goal_id, msg.status.value,
+                     f" ({msg.error_string})" if msg.error_string else "")
+            outbox.put(keys.FJT_RESULT, msg, fields, keep=True)
+    return publish_event
+
+
+def go_realtime(config, cm: ControllerManager, log) -> None:
+    """As ros2_control_node: the loop asks for SCHED_FIFO (50, below the RT driver), and the
+    GIL is handed over often, so that the publisher and Zenoh's callbacks cannot hold the
+    loop up for a whole default switch interval (5 ms). Called from the loop's thread once
+    the other threads exist: they keep SCHED_OTHER."""
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    realtime = apply_realtime(config.thread_priority, config.lock_memory, config.cpu_affinity)
+    log.info("controller manager: %d hardware component(s), controllers %s at %g Hz; %s",
+             len(cm.hardware), ", ".join(cm.controllers) or "none", cm.update_rate,
+             ", ".join(f"{k} {v}" for k, v in realtime.items()))
+
+
+def manager_stats(cm: ControllerManager, timer: LoopTimer, costs: array,
+                  k: int) -> m.ManagerStats:
+    """The diagnostics of the last second: period errors, the last COST_WINDOW cycles'
+    costs, the hardware's states and the goal running."""
+    p50, p99, _ = timer.percentiles()
+    cost_p50, cost_p99 = percentiles(costs[:min(k, COST_WINDOW)], (50, 99))
+    active = next((c.goal.goal_id for c in cm.controllers.values() if c.goal), "")
+    return m.ManagerStats(
+        stamp=time.time(), update_rate=cm.update_rate, cycles=timer.cycles,
+        period_error_p50_us=p50, period_error_p99_us=p99, cycle_cost_p50_us=cost_p50,
+        cycle_cost_p99_us=cost_p99, overruns=timer.overruns,
+        hardware={hw.name: hw.state.value + (f": {hw.last_error}" if hw.last_error else "")
+                  for hw in cm.hardware},
+        active_goal=active)
+
+
+def run_loop(ctx: NodeContext, cm: ControllerManager, config, scope: NodeScope,
+             outbox: Outbox, publish_event) -> None:
+    """The update loop at ``update_rate``, until stop: it declares the token once every
+    controller is active, and puts its events, joint_states (when it owns the measured
+    state) and its diagnostics (1 Hz) into the outbox, never on Zenoh itself."""
+    plan, log = ctx.plan, ctx.log
+    names = [j.name for j in plan.joints]
+    # the state interfaces' keys, built once: the loop only looks them up
+    position_keys = [f"{n}/position" for n in names]
+    velocity_keys = [f"{n}/velocity" for n in names]
+    effort_keys = [f"{n}/effort" for n in names]
+    state_every = 0 if rt_driver_measures(plan) else \
+        max(1, round(cm.update_rate / JOINT_STATES_HZ))
+    timer = LoopTimer(cm.update_rate, mode="sleep")
+    window = COST_WINDOW
+    costs = array("d", [0.0] * window)  # us, the last cycles' costs, a ring
+    token = None
+    go_realtime(config, cm, log)
+    next_diag = time.monotonic() + 1.0
+    k = 0
+    timer.start()
+    raised = ""  # what the loop's publications raised last: logged once
+    while not ctx.stop.is_set():
+        timer.wait()
+        t0 = time.perf_counter_ns()
+        now = time.monotonic()
+        events = cm.update(now)  # never raises
+        costs[k % window] = (time.perf_counter_ns() - t0) / 1000.0
+        k += 1
+        try:
+            for ev in events:
+                publish_event(ev)
+            if state_every and k % state_every == 0:
+                s = cm.state
+                outbox.put(keys.JOINT_STATES, m.JointState(
+                    stamp=time.time(), name=names,
+                    position=[s.get(key, math.nan) for key in position_keys],
+                    velocity=[s.get(key, 0.0) for key in velocity_keys],
+                    effort=[s.get(key, 0.0) for key in effort_keys], cycle=k))
+            if token is None and cm.all_active:
+                token = scope.token(keys.ALIVE, component=NAME)
+                log.info("controllers active: %s", ", ".join(cm.controllers))
+            if now >= next_diag:
+                next_diag = now + 1.0
+                outbox.put(keys.CM_DIAGNOSTICS, manager_stats(cm, timer, costs, k))
+        except Exception as exc:  # never out of the loop: the next cycle runs
+            if repr(exc) != raised:
+                log.exception("the controller manager's publications raised")
+            raised = repr(exc)
 
 
 def work(ctx: NodeContext) -> int:
     plan, log = ctx.plan, ctx.log
     config = load_controllers_config(plan)
-    if any(hw.plugin == BUILTIN_HARDWARE for hw in plan.hardware):
-        # started beside the RT driver (start:=parallel): wait for it here, not by failing
-        if not wait_for_driver(plan.robot_name, plan.dof, ctx.stop, DRIVER_WAIT):
-            log.warning("no running RT driver for '%s' after %g s; starting the hardware "
-                        "anyway (it retries)", plan.robot_name, DRIVER_WAIT)
-    cm = ControllerManager(plan, config)
-    cm.start()
-    with contextlib.ExitStack() as stack:
-        bus = stack.enter_context(Bus.for_plan(plan, NAME))
+    cm = start_manager(ctx, config)
+    # on the way out: the token, the lanes, the queryables, then the outbox (the stop's
+    # results are in it by then) and the session
+    with Bus.for_plan(plan, NAME) as bus, NodeScope(bus, log) as scope:
         outbox = Outbox(bus, name="cm-outbox")
         outbox.start()
-        stack.callback(outbox.stop)
-
-        bus.serve(keys.LIST_CONTROLLERS, lambda req: cm.list_controllers())
-        bus.serve(keys.LIST_HARDWARE, lambda req: cm.list_hardware())
-        bus.serve(keys.SWITCH_CONTROLLER, lambda req: cm.request_switch(
-            req.activate, req.deactivate, req.strictness != "best_effort"))
-        for name, ctrl in cm.controllers.items():
-            def on_goal(req, ctrl=ctrl):
-                reply = ctrl.submit(req)
-                if reply.accepted:
-                    log.info("%s: goal %s accepted (%d points)", ctrl.name, reply.goal_id,
-                             len(req.points))
-                else:
-                    log.info("%s: goal rejected: %s", ctrl.name, reply.reason)
-                return reply
-
-            def on_move(req, ctrl=ctrl):
-                reply = ctrl.submit_move_to(req)
-                log.info("%s: move_to %s", ctrl.name,
-                         f"accepted as {reply.goal_id}" if reply.accepted
-                         else f"rejected: {reply.reason}")
-                return reply
-
-            def on_result(req, key, ctrl=ctrl):
-                return ctrl.result_of(key.rsplit("/", 1)[-1])
-
-            bus.serve(keys.FJT_GOAL, on_goal, controller=name)
-            bus.serve(keys.FJT_GOAL_PART, lambda req, ctrl=ctrl: ctrl.submit_part(req),
-                      controller=name)
-            bus.serve(keys.MOVE_TO, on_move, controller=name)
-            bus.serve(keys.FJT_CANCEL, lambda req, ctrl=ctrl: ctrl.cancel(req.goal_id),
-                      controller=name)
-            bus.serve(keys.FJT_RESULT_QUERY, on_result, with_key=True, controller=name,
-                      goal_id="*")
-
-        def publish_event(ev) -> None:
-            msg = ev.message
-            fields = {"controller": ev.controller, "goal_id": msg.goal_id}
-            if ev.kind == "feedback":
-                outbox.put(keys.FJT_FEEDBACK, msg, fields)
-            else:
-                log.info("%s: goal %s %s%s", ev.controller, msg.goal_id, msg.status.value,
-                         f" ({msg.error_string})" if msg.error_string else "")
-                outbox.put(keys.FJT_RESULT, msg, fields, keep=True)
-
-        # who owns the measured state: the RT driver (its plugin), else this process
-        names = [j.name for j in plan.joints]
-        # the state interfaces' keys, built once: the loop only looks them up
-        position_keys = [f"{n}/position" for n in names]
-        velocity_keys = [f"{n}/velocity" for n in names]
-        effort_keys = [f"{n}/effort" for n in names]
-        state_every = 0 if any(hw.plugin == BUILTIN_HARDWARE for hw in plan.hardware) else \
-            max(1, round(cm.update_rate / JOINT_STATES_HZ))
-
-        timer = LoopTimer(cm.update_rate, mode="sleep")
-        costs = array("d", [0.0] * 1000)
-        token = None
-        # as ros2_control_node: the loop asks for SCHED_FIFO (50, below the RT driver), and
-        # the GIL is handed over often, so that the publisher and Zenoh's callbacks cannot
-        # hold the loop up for a whole default switch interval (5 ms). The other threads
-        # exist by now and keep SCHED_OTHER.
-        sys.setswitchinterval(SWITCH_INTERVAL)
-        realtime = apply_realtime(config.thread_priority, config.lock_memory,
-                                  config.cpu_affinity)
-        log.info("controller manager: %d hardware component(s), controllers %s at %g Hz; %s",
-                 len(cm.hardware), ", ".join(cm.controllers) or "none", cm.update_rate,
-                 ", ".join(f"{k} {v}" for k, v in realtime.items()))
-        next_diag = time.monotonic() + 1.0
-        k = 0
-        timer.start()
-        raised = ""  # what the loop's publications raised last: logged once
-        while not ctx.stop.is_set():
-            timer.wait()
-            t0 = time.perf_counter_ns()
-            now = time.monotonic()
-            events = cm.update(now)  # never raises
-            costs[k % 1000] = (time.perf_counter_ns() - t0) / 1000.0
-            k += 1
-            try:
-                for ev in events:
-                    publish_event(ev)
-                if state_every and k % state_every == 0:
-                    s = cm.state
-                    outbox.put(keys.JOINT_STATES, m.JointState(
-                        stamp=time.time(), name=names,
-                        position=[s.get(key, math.nan) for key in position_keys],
-                        velocity=[s.get(key, 0.0) for key in velocity_keys],
-                        effort=[s.get(key, 0.0) for key in effort_keys], cycle=k))
-                if token is None and cm.all_active:
-                    token = bus.token(keys.ALIVE, component=NAME)
-                    log.info("controllers active: %s", ", ".join(cm.controllers))
-                if now >= next_diag:
-                    next_diag = now + 1.0
-                    p50, p99, _ = timer.percentiles()
-                    window = sorted(costs[:min(k, 1000)])
-                    active = next((c.goal.goal_id for c in cm.controllers.values()
-                                   if c.goal), "")
-                    outbox.put(keys.CM_DIAGNOSTICS, m.ManagerStats(
-                        stamp=time.time(), update_rate=cm.update_rate, cycles=timer.cycles,
-                        period_error_p50_us=p50, period_error_p99_us=p99,
-                        cycle_cost_p50_us=window[len(window) // 2] if window else 0.0,
-                        cycle_cost_p99_us=window[int(len(window) * 0.99)] if window else 0.0,
-                        overruns=timer.overruns,
-                        hardware={hw.name: hw.state.value + (f": {hw.last_error}"
-                                                             if hw.last_error else "")
-                                  for hw in cm.hardware},
-                        active_goal=active))
-            except Exception as exc:  # never out of the loop: the next cycle runs
-                if repr(exc) != raised:
-                    log.exception("the controller manager's publications raised")
-                raised = repr(exc)
+        scope.callback(outbox.stop)
+        serve(scope, cm, log)
+        publish_event = event_publisher(outbox, log)
+        run_loop(ctx, cm, config, scope, outbox, publish_event)
         for ev in cm.stop():  # also releases the controllers' ruckig objects
             publish_event(ev)
-        if token is not None:
-            token.undeclare()
-        log.info("controller manager stopped")
+    log.info("controller manager stopped")
     return 0
 
 

@@ -30,6 +30,7 @@ from plem_runtime.client import RobotClient
 from plem_runtime.errors import ComponentError, ZenohError
 from plem_runtime.description.kinematics_config import load_kinematics
 from plem_runtime.launch.node_runtime import NodeContext, run_node
+from plem_runtime.launch.node_scope import NodeScope
 from plem_runtime.description.package_path import PackagePath
 from plem_runtime.motion.mesh_capsules import mesh_capsules
 from plem_runtime.motion.planning import PlanError, Planner
@@ -82,140 +83,158 @@ def load_planner(plan, stop=None) -> Planner:
     return Planner(model, srdf, plan.joints, kinematics, meshes, problems, stop)
 
 
+class PlannerService:
+    """The planner's queryables: plan, execute, IK, FK and named states, for the planner of
+    one robot, with the arm's state and the controllers reached through ``client``."""
+
+    def __init__(self, planner: Planner, client: RobotClient, bus: Bus, stop,
+                 log: logging.Logger) -> None:
+        self.planner, self.client, self.bus = planner, client, bus
+        self.stop, self.log = stop, log
+
+    def current(self) -> dict[str, float]:
+        """The measured joint positions, or nothing when no joint state comes."""
+        try:
+            js = self.client.joint_state(timeout=2.0)
+        except ZenohError:
+            return {}
+        return dict(zip(js.name, js.position))
+
+    def fail(self, exc: PlanError) -> m.PlanReply:
+        self.log.info("plan failed: %s: %s", exc.code, exc.reason)
+        return m.PlanReply(ok=False, error_code=exc.code, reason=exc.reason)
+
+    def plan(self, req: m.PlanRequest) -> m.PlanReply:
+        try:
+            reply = self.planner.plan(req, self.current())
+        except PlanError as exc:
+            return self.fail(exc)
+        self.log.info("planned %d points, %.2f s, in %.1f ms", len(reply.points),
+                      reply.duration, reply.planning_time * 1000)
+        if reply.points:
+            self.bus.publish(keys.PLANNER_GOAL, m.PlannedGoal(
+                stamp=time.time(), group=req.group, joint_names=reply.joint_names,
+                positions=list(reply.points[-1].positions), duration=reply.duration))
+        return reply
+
+    def settle(self, timeout: float = 3.0) -> None:
+        """Wait (bounded) for the arm to come to rest: a plan starts where the arm is, and
+        the controller refuses one that does not start there."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not self.stop.is_set():
+            try:
+                js = self.client.joint_state(timeout=1.0, newer_than=time.time() - 0.05)
+            except ZenohError:
+                return
+            if max(map(abs, js.velocity), default=0.0) < 1e-3:
+                return
+            time.sleep(0.01)
+
+    def execute(self, req: m.PlanRequest) -> m.PlanReply:
+        """Plan, send the plan to ``req.controller`` and wait for its result."""
+        bad = key_chunks.problem(req.controller)
+        if bad is not None:  # '*' would have sent the plan to every controller
+            return m.PlanReply(ok=False, error_code="INVALID_CONTROLLER",
+                               reason=f"controller {req.controller!r:.120} is not a "
+                                      f"controller name: {bad}")
+        if not req.start_state:
+            self.settle()
+        reply = self.plan(req)
+        if not reply.ok:
+            return reply
+        goal = self.client.follow_joint_trajectory(reply.joint_names, reply.points,
+                                                   req.controller)
+        if not goal.accepted:
+            return m.PlanReply(ok=False, error_code="CONTROLLER_REFUSED",
+                               reason=f"controller '{req.controller}' refused the plan: "
+                                      f"{goal.reason}", joint_names=reply.joint_names,
+                               points=reply.points, duration=reply.duration)
+        result = self.wait_result(goal, reply.duration + RESULT_MARGIN)
+        if isinstance(result, str):
+            return m.PlanReply(ok=False, error_code="PREEMPTED",
+                               reason=f"the planner is stopping: goal {goal.goal_id} "
+                                      f"{result}", joint_names=reply.joint_names,
+                               points=reply.points, duration=reply.duration,
+                               goal_id=goal.goal_id)
+        ok = result.status is m.GoalStatus.SUCCEEDED
+        self.log.info("executed goal %s: %s", goal.goal_id, result.status.value)
+        return m.PlanReply(
+            ok=ok, error_code="" if ok else "EXECUTION_FAILED",
+            reason="" if ok else f"{result.status.value}: {result.error_string}",
+            joint_names=reply.joint_names, points=reply.points, duration=reply.duration,
+            planning_time=reply.planning_time, goal_id=goal.goal_id, result=result)
+
+    def wait_result(self, goal, timeout: float) -> m.TrajectoryResult | str:
+        """The goal's result. When the planner stops first, it cancels the goal (the
+        controller brakes within the limits and holds) and says how that went."""
+        deadline = time.monotonic() + timeout
+        while not self.stop.is_set():
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"goal {goal.goal_id} gave no result within "
+                                   f"{timeout:g} s")
+            try:
+                return goal.result(timeout=0.5)
+            except TimeoutError:
+                continue
+        try:
+            ack = goal.cancel(timeout=1.0)
+        except ZenohError as exc:
+            ack = m.Ack(ok=False, reason=exc.why)
+        if not ack.ok:
+            self.log.warning("could not cancel goal %s on stopping: %s", goal.goal_id,
+                             ack.reason)
+        return "cancelled" if ack.ok else f"not cancelled ({ack.reason})"
+
+    def ik(self, req: m.IkRequest) -> m.IkReply:
+        t0 = time.perf_counter()
+        try:
+            _, note = self.planner.ik_timeout(req.group, req.timeout)
+            q = self.planner.ik(req.group, req.pose.position, req.pose.orientation,
+                                req.seed or self.current(), timeout=req.timeout,
+                                avoid_collisions=req.avoid_collisions)
+        except PlanError as exc:
+            return m.IkReply(ok=False, error_code=exc.code, reason=exc.reason,
+                             solve_time=time.perf_counter() - t0)
+        return m.IkReply(ok=True, reason=note, positions=q,
+                         solve_time=time.perf_counter() - t0)
+
+    def fk(self, req: m.FkRequest) -> m.FkReply:
+        try:
+            pos, quat = self.planner.fk(req.group, req.positions or self.current())
+            g = self.planner.group(req.group)
+        except PlanError as exc:
+            return m.FkReply(ok=False, reason=exc.reason)
+        return m.FkReply(ok=True, frame=g.chain.base, link=g.chain.tip, position=pos,
+                         orientation=quat)
+
+    def named_states(self, _req) -> m.NamedStatesReply:
+        return m.NamedStatesReply(groups=self.planner.named_states())
+
+
+def serve(scope: NodeScope, service: PlannerService) -> None:
+    """Each key in a lane of its own (see the module's docstring)."""
+    scope.serve(keys.PLAN, service.plan, backlog=SLOW_BACKLOG)
+    scope.serve(keys.EXECUTE, service.execute, workers=EXECUTE_WORKERS,
+                backlog=EXECUTE_BACKLOG)
+    scope.serve(keys.IK, service.ik, backlog=SLOW_BACKLOG)
+    scope.serve(keys.FK, service.fk)
+    scope.serve(keys.NAMED_STATES, service.named_states)
+
+
 def work(ctx: NodeContext) -> int:
     plan, log = ctx.plan, ctx.log
     planner = load_planner(plan, ctx.stop)
     for warning in planner.warnings:
         log.warning(warning)
-    with Bus.for_plan(plan, NAME) as bus:
-        client = RobotClient(plan.robot_name, bus=bus)
-
-        def current() -> dict[str, float]:
-            try:
-                js = client.joint_state(timeout=2.0)
-            except ZenohError:
-                return {}
-            return dict(zip(js.name, js.position))
-
-        def fail(exc: PlanError) -> m.PlanReply:
-            log.info("plan failed: %s: %s", exc.code, exc.reason)
-            return m.PlanReply(ok=False, error_code=exc.code, reason=exc.reason)
-
-        def on_plan(req: m.PlanRequest) -> m.PlanReply:
-            try:
-                reply = planner.plan(req, current())
-            except PlanError as exc:
-                return fail(exc)
-            log.info("planned %d points, %.2f s, in %.1f ms", len(reply.points),
-                     reply.duration, reply.planning_time * 1000)
-            if reply.points:
-                bus.publish(keys.PLANNER_GOAL, m.PlannedGoal(
-                    stamp=time.time(), group=req.group, joint_names=reply.joint_names,
-                    positions=list(reply.points[-1].positions), duration=reply.duration))
-            return reply
-
-        def settle(timeout: float = 3.0) -> None:
-            """Wait (bounded) for the arm to come to rest: a plan starts where the arm is,
-            and the controller refuses one that does not start there."""
-            deadline = time.monotonic() + timeout
-            while time.monotonic() < deadline and not ctx.stop.is_set():
-                try:
-                    js = client.joint_state(timeout=1.0, newer_than=time.time() - 0.05)
-                except ZenohError:
-                    return
-                if max(map(abs, js.velocity), default=0.0) < 1e-3:
-                    return
-                time.sleep(0.01)
-
-        def on_execute(req: m.PlanRequest) -> m.PlanReply:
-            bad = key_chunks.problem(req.controller)
-            if bad is not None:  # '*' would have sent the plan to every controller
-                return m.PlanReply(ok=False, error_code="INVALID_CONTROLLER",
-                                   reason=f"controller {req.controller!r:.120} is not a "
-                                          f"controller name: {bad}")
-            if not req.start_state:
-                settle()
-            reply = on_plan(req)
-            if not reply.ok:
-                return reply
-            goal = client.follow_joint_trajectory(reply.joint_names, reply.points,
-                                                  req.controller)
-            if not goal.accepted:
-                return m.PlanReply(ok=False, error_code="CONTROLLER_REFUSED",
-                                   reason=f"controller '{req.controller}' refused the plan: "
-                                          f"{goal.reason}", joint_names=reply.joint_names,
-                                   points=reply.points, duration=reply.duration)
-            result = wait_result(goal, reply.duration + RESULT_MARGIN)
-            if isinstance(result, str):
-                return m.PlanReply(ok=False, error_code="PREEMPTED",
-                                   reason=f"the planner is stopping: goal {goal.goal_id} "
-                                          f"{result}", joint_names=reply.joint_names,
-                                   points=reply.points, duration=reply.duration,
-                                   goal_id=goal.goal_id)
-            ok = result.status is m.GoalStatus.SUCCEEDED
-            log.info("executed goal %s: %s", goal.goal_id, result.status.value)
-            return m.PlanReply(
-                ok=ok, error_code="" if ok else "EXECUTION_FAILED",
-                reason="" if ok else f"{result.status.value}: {result.error_string}",
-                joint_names=reply.joint_names, points=reply.points, duration=reply.duration,
-                planning_time=reply.planning_time, goal_id=goal.goal_id, result=result)
-
-        def wait_result(goal, timeout: float) -> m.TrajectoryResult | str:
-            """The goal's result. When the planner stops first, it cancels the goal (the
-            controller brakes within the limits and holds) and says how that went."""
-            deadline = time.monotonic() + timeout
-            while not ctx.stop.is_set():
-                if time.monotonic() >= deadline:
-                    raise TimeoutError(f"goal {goal.goal_id} gave no result within "
-                                       f"{timeout:g} s")
-                try:
-                    return goal.result(timeout=0.5)
-                except TimeoutError:
-                    continue
-            try:
-                ack = goal.cancel(timeout=1.0)
-            except ZenohError as exc:
-                ack = m.Ack(ok=False, reason=exc.why)
-            if not ack.ok:
-                log.warning("could not cancel goal %s on stopping: %s", goal.goal_id,
-                            ack.reason)
-            return "cancelled" if ack.ok else f"not cancelled ({ack.reason})"
-
-        def on_ik(req: m.IkRequest) -> m.IkReply:
-            t0 = time.perf_counter()
-            try:
-                _, note = planner.ik_timeout(req.group, req.timeout)
-                q = planner.ik(req.group, req.pose.position, req.pose.orientation,
-                               req.seed or current(), timeout=req.timeout,
-                               avoid_collisions=req.avoid_collisions)
-            except PlanError as exc:
-                return m.IkReply(ok=False, error_code=exc.code, reason=exc.reason,
-                                 solve_time=time.perf_counter() - t0)
-            return m.IkReply(ok=True, reason=note, positions=q,
-                             solve_time=time.perf_counter() - t0)
-
-        def on_fk(req: m.FkRequest) -> m.FkReply:
-            try:
-                pos, quat = planner.fk(req.group, req.positions or current())
-                g = planner.group(req.group)
-            except PlanError as exc:
-                return m.FkReply(ok=False, reason=exc.reason)
-            return m.FkReply(ok=True, frame=g.chain.base, link=g.chain.tip, position=pos,
-                             orientation=quat)
-
-        bus.serve(keys.PLAN, on_plan, backlog=SLOW_BACKLOG)
-        bus.serve(keys.EXECUTE, on_execute, workers=EXECUTE_WORKERS, backlog=EXECUTE_BACKLOG)
-        bus.serve(keys.IK, on_ik, backlog=SLOW_BACKLOG)
-        bus.serve(keys.FK, on_fk)
-        bus.serve(keys.NAMED_STATES, lambda req: m.NamedStatesReply(
-            groups=planner.named_states()))
-        token = bus.token(keys.ALIVE, component=NAME)
+    # on the way out: the token, then the lanes (IK and plans in flight end on ctx.stop,
+    # executes cancel their goals), then the queryables and the client
+    with Bus.for_plan(plan, NAME) as bus, NodeScope(bus, log) as scope:
+        client = scope.enter_context(RobotClient(plan.robot_name, bus=bus))
+        serve(scope, PlannerService(planner, client, bus, ctx.stop, log))
+        scope.token(keys.ALIVE, component=NAME)
         log.info("planner ready: groups %s", ", ".join(
             f"{g.name} ({len(g.joints)} joints)" for g in planner.groups.values()))
         ctx.stop.wait()
-        token.undeclare()
-        bus.stop_serving()  # what runs sees ctx.stop: IK and plans end, executes cancel
-        client.close()
     log.info("planner stopped")
     return 0
 

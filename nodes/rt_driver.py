@@ -28,6 +28,7 @@ from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus
 from plem_runtime.launch.node_runtime import SHUTDOWN_GRACE, NodeContext, run_node
+from plem_runtime.launch.node_scope import NodeScope
 from plem_runtime.launch.restart_policy import ARM_FORCED_EXIT
 from plem_runtime.plan import load_config
 from plem_runtime.rt.driver_config import RtDriverConfig
@@ -42,43 +43,25 @@ from plem_runtime.rt.shm import MODE_CODES, Segment, StateSample, dof_error
 NAME = "rt_driver"
 
 
-class Publisher(threading.Thread):
-    """Publishes what the state block says, off the loop's critical path."""
+class Publisher:
+    """Publishes what the state block says, off the loop's critical path: the callback of
+    the node's publication timer (at joint_states_hz; robot_state and diagnostics every
+    n-th tick for their rates, robot_state also on every change)."""
 
     def __init__(self, bus: Bus, driver: RtDriver, timer: LoopTimer, config: RtDriverConfig,
-                 realtime: dict, stop: threading.Event) -> None:
-        super().__init__(name="rt-publisher", daemon=False)
+                 realtime: dict) -> None:
         self.bus, self.driver, self.timer, self.config = bus, driver, timer, config
-        self.realtime, self.stop_event = realtime, stop
+        self.realtime = realtime
         self.names = [j.name for j in driver.joints]
         self.sample = StateSample(len(self.names))
         self._last_state: tuple | None = None
+        self.period = 1.0 / config.joint_states_hz
+        self.state_every = max(1, round(config.joint_states_hz / config.robot_state_hz))
+        self.diag_every = max(1, round(config.joint_states_hz / config.diagnostics_hz))
 
-    def run(self) -> None:
-        period = 1.0 / self.config.joint_states_hz
-        state_every = max(1, round(self.config.joint_states_hz / self.config.robot_state_hz))
-        diag_every = max(1, round(self.config.joint_states_hz / self.config.diagnostics_hz))
-        deadline = time.monotonic()
-        k = 0
-        while not self.stop_event.is_set():
-            deadline += period
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                if self.stop_event.wait(delay):
-                    break
-            else:
-                deadline = time.monotonic()
-            k += 1
-            try:
-                self.publish(joint_states=True, robot_state=(k % state_every == 0),
-                             diagnostics=(k % diag_every == 0))
-            except Exception as exc:  # a publish failure must not kill the driver
-                self.driver_log(f"publish failed: {exc}")
-
-    def driver_log(self, text: str) -> None:
-        import logging
-
-        logging.getLogger("plem.rt_driver").warning(text)
+    def tick(self, k: int) -> None:
+        self.publish(joint_states=True, robot_state=(k % self.state_every == 0),
+                     diagnostics=(k % self.diag_every == 0))
 
     def publish(self, *, joint_states: bool, robot_state: bool, diagnostics: bool) -> None:
         s = self.sample
@@ -155,132 +138,172 @@ def keep_simulation(backend, plan, log) -> None:
         log.warning("could not keep the simulated arm's state in %s: %s", path, exc)
 
 
+def load_driver_config(ctx: NodeContext) -> RtDriverConfig:
+    """The driver's parameters, checked against what this build supports."""
+    config = load_config(RtDriverConfig, ctx.params, where=NAME)
+    if ctx.plan.dof not in SUPPORTED_DOFS:
+        raise dof_error(ctx.plan.robot_name, ctx.plan.dof)
+    return config
+
+
+def open_robot(stack: contextlib.ExitStack, ctx: NodeContext, config: RtDriverConfig):
+    """The segment, the connected backend and the driver between them, each released by
+    ``stack``; and the forced exit's last resorts: the brakes, then the segment."""
+    plan, log = ctx.plan, ctx.log
+    backend_cls = load_plugin(BACKENDS_GROUP, config.backend, "robot backend")
+    segment = stack.enter_context(Segment.create(plan.robot_name, plan.dof, config.rate,
+                                                 log=log))
+    ctx.last_resort.append(segment.unlink_if_ours)
+    backend = backend_cls(plan.joints, {"period": 1.0 / config.rate, **config.backend_params})
+    resume_simulation(backend, segment, plan, log)
+    backend.connect()
+    stack.callback(backend.disconnect)
+    stack.callback(keep_simulation, backend, plan, log)
+    driver = RtDriver(config, plan.joints, segment, backend)
+    # a stop that hangs (a backend's call, a Zenoh call) ends in a forced exit that puts the
+    # brakes on first: after the category-1 stop's bound, and before the supervisor's
+    # SIGKILL (its stop_timeout is bound + ARM_STOP_MARGIN), which would skip them
+    ctx.shutdown_grace = driver.stop_time_bound() + ARM_FORCED_EXIT
+    ctx.last_resort.insert(0, lambda: backend.write_command(driver.output, True))
+    return segment, backend, driver
+
+
+def serve(scope: NodeScope, driver: RtDriver, backend, plan, log) -> None:
+    """Mode requests (handed to the loop), the joint limits, and a simulated backend's
+    fault injection."""
+    def set_mode(req: m.SetModeRequest) -> m.SetModeReply:
+        accepted, reason = driver.request_mode(req.mode, req.reset)
+        if not accepted:
+            log.info("refused mode %s: %s", req.mode.value, reason)
+        return m.SetModeReply(accepted=accepted, mode=driver.modes.mode, reason=reason)
+
+    scope.serve(keys.SET_MODE, set_mode)
+    limits = m.JointLimitsReply(robot=plan.robot_name, joints=list(plan.joints))
+    scope.serve(keys.JOINT_LIMITS, lambda req: limits)
+    inject = getattr(backend, "inject", None)
+    if inject is not None:
+        def on_fault(req: m.FaultRequest) -> m.Ack:
+            try:
+                inject(req.kind, req.joint, req.amount)
+            except (ValueError, IndexError) as exc:
+                return m.Ack(ok=False, reason=str(exc))
+            log.warning("simulated fault injected: %s (joint %d)", req.kind, req.joint)
+            return m.Ack(ok=True)
+        scope.serve(keys.SIM_FAULT, on_fault)
+
+
+def go_realtime(config: RtDriverConfig, timer: LoopTimer, realtime: dict, log) -> None:
+    """The loop's real-time settings, asked for once every other thread exists (a thread
+    started later from this one would inherit SCHED_FIFO: the publisher ran at FIFO 80),
+    and the timing they allow; what was got goes into ``realtime`` (the diagnostics')."""
+    realtime.update(apply_realtime(config.sched_priority, config.lock_memory, config.cpu))
+    keep_other_threads_off(config.cpu)
+    mode, why = choose_timing(config.timing, realtime)
+    timer.set_mode(mode)
+    realtime["timing"] = f"{mode} ({why})"
+    log.info("loop %g Hz, %s timing (%s); %s", config.rate, mode, why,
+             ", ".join(f"{k} {v}" for k, v in realtime.items() if k != "timing"))
+
+
+def start_collector(config: RtDriverConfig, scope: NodeScope) -> Collector | None:
+    """With gc: manual, the collector whose passes run between cycles, started before the
+    clock (the start-up objects are collected once and frozen)."""
+    if config.gc != "manual":
+        return None
+    collector = Collector()
+    collector.start()
+    scope.callback(collector.stop)
+    return collector
+
+
+def run_loop(stop: threading.Event, driver: RtDriver, timer: LoopTimer,
+             collector: Collector | None, log) -> None:
+    """The fixed-rate loop, until stop: a cycle per period, and the collector's passes
+    between cycles, on the loop's clock."""
+    cycle = driver.cycle
+    wait = timer.wait
+    every = collector.every if collector is not None else 0
+    k = 0
+    try:
+        while not stop.is_set():
+            now = wait()
+            cycle(now, time.time())  # never raises: a FAULT instead
+            k += 1
+            if k == every:
+                k = 0
+                collector.due()
+    except Exception:  # the timer or the collector: stop the arm as for any stop
+        log.exception("the RT loop raised; stopping the arm")
+        stop.set()  # (the shutdown guard's clock: a stop that hangs is forced out too)
+
+
+def category_1_stop(ctx: NodeContext, driver: RtDriver, backend, timer: LoopTimer,
+                    log) -> None:
+    """A requested stop is a category-1 stop: brake to rest within the limits, bounded in
+    time, and only then put the brakes on (before letting go of the robot)."""
+    wait = timer.wait
+    braking_started = time.monotonic()
+    deadline = braking_started + driver.stop_time_bound()
+
+    def next_cycle() -> int:
+        try:
+            return wait()
+        except Exception:  # a broken timer: the stop goes on, paced by sleep (each
+            time.sleep(driver.dt)  # stop cycle is one period of the braking stream)
+            return time.monotonic_ns()
+    try:
+        while time.monotonic() < deadline and \
+                not driver.stop_cycle(next_cycle(), time.time()):
+            pass
+    finally:
+        # the brakes, before anything that can hang or raise (the last state's
+        # publication, the token, the segment)
+        with contextlib.suppress(Exception):
+            backend.write_command(driver.output, True)
+    ctx.shutdown_grace = max(ctx.shutdown_grace, SHUTDOWN_GRACE)  # braked: no hurry
+    if not driver.limiter.at_rest:
+        log.warning("stop: not at rest after %.2f s; brakes on", time.monotonic() -
+                    braking_started)
+
+
+def report(config: RtDriverConfig, timer: LoopTimer, collector: Collector | None,
+           log) -> None:
+    """The loop's counts at the stop, and every period error when period_log asks."""
+    log.info("RT driver stopped after %d cycles (overruns %d, skipped %d, stalls %d)",
+             timer.cycles, timer.overruns, timer.skipped, timer.stalls)
+    if collector is not None:
+        log.info("garbage collection: %s", collector.summary())
+    if config.period_log and timer.all_errors is not None:
+        with open(config.period_log, "wb") as f:
+            timer.all_errors.tofile(f)
+
+
 def work(ctx: NodeContext) -> int:
     plan, log = ctx.plan, ctx.log
-    config = load_config(RtDriverConfig, ctx.params, where=NAME)
-    if plan.dof not in SUPPORTED_DOFS:
-        raise dof_error(plan.robot_name, plan.dof)
+    config = load_driver_config(ctx)
     sys.setswitchinterval(config.switch_interval_us / 1e6)
-    backend_cls = load_plugin(BACKENDS_GROUP, config.backend, "robot backend")
     with contextlib.ExitStack() as stack:
-        segment = stack.enter_context(Segment.create(plan.robot_name, plan.dof, config.rate,
-                                                     log=log))
-        ctx.last_resort.append(segment.unlink_if_ours)
-        backend = backend_cls(plan.joints, {"period": 1.0 / config.rate,
-                                            **config.backend_params})
-        resume_simulation(backend, segment, plan, log)
-        backend.connect()
-        stack.callback(backend.disconnect)
-        stack.callback(keep_simulation, backend, plan, log)
-        driver = RtDriver(config, plan.joints, segment, backend)
-        # a stop that hangs (a backend's call, a Zenoh call) ends in a forced exit that puts
-        # the brakes on first: after the category-1 stop's bound, and before the
-        # supervisor's SIGKILL (its stop_timeout is bound + ARM_STOP_MARGIN), which would
-        # skip them
-        ctx.shutdown_grace = driver.stop_time_bound() + ARM_FORCED_EXIT
-        ctx.last_resort.insert(0, lambda: backend.write_command(driver.output, True))
+        segment, backend, driver = open_robot(stack, ctx, config)
         bus = stack.enter_context(Bus.for_plan(plan, NAME))
         timer = LoopTimer(config.rate, mode=config.timing, spin_us=config.spin_us,
                           keep_all=config.period_log is not None)
-
-        def set_mode(req: m.SetModeRequest) -> m.SetModeReply:
-            accepted, reason = driver.request_mode(req.mode, req.reset)
-            if not accepted:
-                log.info("refused mode %s: %s", req.mode.value, reason)
-            return m.SetModeReply(accepted=accepted, mode=driver.modes.mode, reason=reason)
-
-        bus.serve(keys.SET_MODE, set_mode)
-        limits = m.JointLimitsReply(robot=plan.robot_name, joints=list(plan.joints))
-        bus.serve(keys.JOINT_LIMITS, lambda req: limits)
-        inject = getattr(backend, "inject", None)
-        if inject is not None:
-            def on_fault(req: m.FaultRequest) -> m.Ack:
-                try:
-                    inject(req.kind, req.joint, req.amount)
-                except (ValueError, IndexError) as exc:
-                    return m.Ack(ok=False, reason=str(exc))
-                log.warning("simulated fault injected: %s (joint %d)", req.kind, req.joint)
-                return m.Ack(ok=True)
-            bus.serve(keys.SIM_FAULT, on_fault)
-
-        # every other thread exists before the loop's real-time settings: a thread started
-        # later from this one would inherit SCHED_FIFO (the publisher ran at FIFO 80)
-        realtime: dict[str, str] = {}
-        # the publisher outlives the loop: the arm's category-1 stop is published too
-        publishing = threading.Event()
-        publisher = Publisher(bus, driver, timer, config, realtime, publishing)
-        stack.callback(publisher.join)
-        stack.callback(publishing.set)
-        publisher.start()
-        realtime.update(apply_realtime(config.sched_priority, config.lock_memory, config.cpu))
-        keep_other_threads_off(config.cpu)
-        mode, why = choose_timing(config.timing, realtime)
-        timer.set_mode(mode)
-        realtime["timing"] = f"{mode} ({why})"
-        log.info("loop %g Hz, %s timing (%s); %s", config.rate, mode, why,
-                 ", ".join(f"{k} {v}" for k, v in realtime.items() if k != "timing"))
-        # before the clock starts: the start-up objects are collected once and frozen
-        collector = Collector() if config.gc == "manual" else None
-        if collector is not None:
-            collector.start()
-            stack.callback(collector.stop)
-        now = timer.start()
-        driver.cycle(now, time.time())
-        token = bus.token(keys.ALIVE, component=NAME)
-        log.info("RT driver running for robot '%s' (%d DOF, segment %s); mode BRAKED",
-                 plan.robot_name, plan.dof, segment.path)
-        stop = ctx.stop
-        cycle = driver.cycle
-        wait = timer.wait
-        # the collector's passes run between cycles, on the loop's clock
-        every = collector.every if collector is not None else 0
-        k = 0
-        try:
-            while not stop.is_set():
-                now = wait()
-                cycle(now, time.time())  # never raises: a FAULT instead
-                k += 1
-                if k == every:
-                    k = 0
-                    collector.due()
-        except Exception:  # the timer or the collector: stop the arm as for any stop
-            log.exception("the RT loop raised; stopping the arm")
-            stop.set()  # (the shutdown guard's clock: a stop that hangs is forced out too)
-        # a requested stop is a category-1 stop: brake to rest within the limits, bounded in
-        # time, and only then put the brakes on (before letting go of the robot)
-        braking_started = time.monotonic()
-        deadline = braking_started + driver.stop_time_bound()
-
-        def next_cycle() -> int:
-            try:
-                return wait()
-            except Exception:  # a broken timer: the stop goes on, paced by sleep (each
-                time.sleep(driver.dt)  # stop cycle is one period of the braking stream)
-                return time.monotonic_ns()
-        try:
-            while time.monotonic() < deadline and \
-                    not driver.stop_cycle(next_cycle(), time.time()):
-                pass
-        finally:
-            # the brakes, before anything that can hang or raise (the last state's
-            # publication, the token, the segment)
-            with contextlib.suppress(Exception):
-                backend.write_command(driver.output, True)
-        ctx.shutdown_grace = max(ctx.shutdown_grace, SHUTDOWN_GRACE)  # braked: no hurry
-        if not driver.limiter.at_rest:
-            log.warning("stop: not at rest after %.2f s; brakes on", time.monotonic() -
-                        braking_started)
-        publisher.publish(joint_states=True, robot_state=True, diagnostics=False)
-        publishing.set()
-        token.undeclare()
+        with NodeScope(bus, log) as scope:
+            serve(scope, driver, backend, plan, log)
+            # the publisher outlives the loop: the arm's category-1 stop is published too
+            publisher = Publisher(bus, driver, timer, config, realtime={})
+            publishing = scope.timer(publisher.period, publisher.tick, name="rt-publisher")
+            go_realtime(config, timer, publisher.realtime, log)
+            collector = start_collector(config, scope)
+            driver.cycle(timer.start(), time.time())
+            scope.token(keys.ALIVE, component=NAME)
+            log.info("RT driver running for robot '%s' (%d DOF, segment %s); mode BRAKED",
+                     plan.robot_name, plan.dof, segment.path)
+            run_loop(ctx.stop, driver, timer, collector, log)
+            category_1_stop(ctx, driver, backend, timer, log)
+            publishing.stop()  # then the last state, braked, from this thread
+            publisher.publish(joint_states=True, robot_state=True, diagnostics=False)
         driver.limiter.release()
-        log.info("RT driver stopped after %d cycles (overruns %d, skipped %d, stalls %d)",
-                 timer.cycles, timer.overruns, timer.skipped, timer.stalls)
-        if collector is not None:
-            log.info("garbage collection: %s", collector.summary())
-        if config.period_log and timer.all_errors is not None:
-            with open(config.period_log, "wb") as f:
-                timer.all_errors.tofile(f)
+        report(config, timer, collector, log)
     return 0
 
 
