@@ -43,6 +43,7 @@ from plem_runtime import key_chunks
 from plem_runtime.bus.session import NO_REPLY, Bus
 from plem_runtime.errors import ComponentError, ConfigError, PlemError
 from plem_runtime.launch.node_runtime import NodeContext, run_node
+from plem_runtime.launch.node_scope import NodeScope
 
 NAME = "ai_server"
 
@@ -190,11 +191,12 @@ class AiServer:
         self.last_status = status
         self.bus.publish(keys.AI_STATUS, status)
 
-    def idle_status_loop(self) -> None:
-        while not self.ctx.stop.wait(1.0 / STATUS_HZ):
-            if self.runner is None and self.runs_policies:
-                self.bus.publish(keys.AI_STATUS, msgspec.structs.replace(
-                    self.last_status, stamp=time.time()))
+    def idle_status(self, _tick: int) -> None:
+        """The status timer's tick (STATUS_HZ): while no policy runs, the last status again
+        (a running one publishes its own); nothing once the node stops."""
+        if self.runner is None and self.runs_policies and not self.ctx.stop.is_set():
+            self.bus.publish(keys.AI_STATUS, msgspec.structs.replace(
+                self.last_status, stamp=time.time()))
 
     def close(self) -> None:
         with self.lock:
@@ -205,11 +207,56 @@ class AiServer:
                 close()
 
 
-def work(ctx: NodeContext) -> int:
-    plan, log = ctx.plan, ctx.log
-    import logging
+class OpenpiThread:
+    """The openpi WebSocket server for the default policy, on an asyncio loop in a thread of
+    its own: listening once entered (or a ComponentError saying why it cannot), stopped and
+    joined on exit."""
 
-    logging.getLogger("websockets").setLevel(logging.WARNING)
+    def __init__(self, server: AiServer, params: AiServerParams, api_key: str | None) -> None:
+        self.params = params
+        self.openpi = OpenpiServer(server.openpi_infer, server.metadata(), host=params.host,
+                                   port=params.port, api_key=api_key,
+                                   max_message_bytes=params.max_message_bytes,
+                                   max_connections=params.max_connections,
+                                   origins=params.origins)
+        self.loop = asyncio.new_event_loop()
+        self.stop_async = asyncio.Event()
+        self.ready = threading.Event()
+        self.error: list[BaseException] = []
+        self.thread = threading.Thread(target=self._run, name="openpi", daemon=True)
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self.loop)
+        try:
+            self.loop.run_until_complete(self.openpi.serve(self.stop_async, self.ready.set))
+        except BaseException as exc:  # reported in the node's thread (__enter__)
+            self.error.append(exc)
+            self.ready.set()
+
+    def __enter__(self) -> "OpenpiThread":
+        self.thread.start()
+        self.ready.wait(10.0)
+        if self.error:
+            exc, params = self.error[0], self.params
+            raise ComponentError(
+                f"The AI server cannot listen on {params.host}:{params.port}",
+                what="A free TCP port for the openpi policy server",
+                why=getattr(exc, "strerror", None) or str(exc),
+                how="Choose another port with ai_port:= (another policy server may hold "
+                    "it), or openpi: false in the ai_server parameters",
+                # a port in use may be let go; any other reason stays
+                restart_heals=getattr(exc, "errno", None) == errno.EADDRINUSE) from None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.loop.call_soon_threadsafe(self.stop_async.set)
+        self.thread.join(5.0)
+        self.loop.close()
+
+
+def load_params(ctx: NodeContext) -> tuple[AiServerParams, str | None]:
+    """The AI server's parameters and its API key, checked: no openpi beyond loopback
+    without a key, and only policy types that are installed."""
     try:
         params = msgspec.convert(ctx.params, AiServerParams)
     except msgspec.ValidationError as exc:
@@ -233,72 +280,49 @@ def work(ctx: NodeContext) -> int:
                                "'plem.policies'",
                           why=f"Available: {', '.join(available())}",
                           how="Install the package providing it, or use a built-in")
-    with Bus.for_plan(plan, NAME) as bus:
+    return params, api_key
+
+
+def serve(scope: NodeScope, server: AiServer, params: AiServerParams, plan) -> None:
+    """Inference for every hosted policy; ai/start and ai/stop where this server runs
+    policies on the robot (by default: when this launch runs the controller manager)."""
+    scope.serve(keys.AI_INFER, server.infer, threaded=True)
+    for name in server.hosted:
+        scope.serve(keys.AI_POLICY_INFER,
+                    lambda req, name=name: server.hosted[name].infer(req.observation),
+                    threaded=True, name=name)
+    run_policies = params.run_policies
+    if run_policies is None:
+        cm = plan.components.get("controller_manager")
+        run_policies = bool(cm and cm.enabled)
+    server.runs_policies = run_policies
+    if run_policies:
+        scope.serve(keys.AI_START, server.start, threaded=True)
+        scope.serve(keys.AI_STOP, server.stop, threaded=True)
+
+
+def work(ctx: NodeContext) -> int:
+    plan, log = ctx.plan, ctx.log
+    import logging
+
+    logging.getLogger("websockets").setLevel(logging.WARNING)
+    params, api_key = load_params(ctx)
+    # on the way out: the running policy first (the arm brakes and holds), then the token,
+    # the lanes, openpi, the status timer, the queryables, and the policies last
+    with Bus.for_plan(plan, NAME) as bus, NodeScope(bus, log) as scope:
         server = AiServer(ctx, bus, params)
-        bus.serve(keys.AI_INFER, server.infer, threaded=True)
-        for name in server.hosted:
-            bus.serve(keys.AI_POLICY_INFER,
-                      lambda req, name=name: server.hosted[name].infer(req.observation),
-                      threaded=True, name=name)
-        run_policies = params.run_policies
-        if run_policies is None:
-            cm = plan.components.get("controller_manager")
-            run_policies = bool(cm and cm.enabled)
-        server.runs_policies = run_policies
-        if run_policies:
-            bus.serve(keys.AI_START, server.start, threaded=True)
-            bus.serve(keys.AI_STOP, server.stop, threaded=True)
-        status_thread = threading.Thread(target=server.idle_status_loop, name="ai-status",
-                                         daemon=True)
-        status_thread.start()
-        loop = asyncio.new_event_loop() if params.openpi else None
-        stop_async = asyncio.Event() if loop else None
-        openpi_error: list[BaseException] = []
-        ready = threading.Event()
-        thread = None
-        if loop is not None:
-            openpi = OpenpiServer(server.openpi_infer, server.metadata(), host=params.host,
-                                  port=params.port, api_key=api_key,
-                                  max_message_bytes=params.max_message_bytes,
-                                  max_connections=params.max_connections,
-                                  origins=params.origins)
-
-            def run_openpi() -> None:
-                asyncio.set_event_loop(loop)
-                try:
-                    loop.run_until_complete(openpi.serve(stop_async, ready.set))
-                except BaseException as exc:  # reported below, in the node's thread
-                    openpi_error.append(exc)
-                    ready.set()
-
-            thread = threading.Thread(target=run_openpi, name="openpi", daemon=True)
-            thread.start()
-            ready.wait(10.0)
-            if openpi_error:
-                exc = openpi_error[0]
-                server.close()
-                raise ComponentError(
-                    f"The AI server cannot listen on {params.host}:{params.port}",
-                    what="A free TCP port for the openpi policy server",
-                    why=getattr(exc, "strerror", None) or str(exc),
-                    how="Choose another port with ai_port:= (another policy server may hold "
-                        "it), or openpi: false in the ai_server parameters",
-                    # a port in use may be let go; any other reason stays
-                    restart_heals=getattr(exc, "errno", None) == errno.EADDRINUSE) from None
-        token = bus.token(keys.ALIVE, component=NAME)
-        where = f"; openpi on ws://{params.host}:{params.port}" if loop else ""
+        scope.callback(server.close)
+        serve(scope, server, params, plan)
+        scope.timer(1.0 / STATUS_HZ, server.idle_status, name="ai-status")
+        if params.openpi:
+            scope.enter_context(OpenpiThread(server, params, api_key))
+        scope.token(keys.ALIVE, component=NAME)
+        where = f"; openpi on ws://{params.host}:{params.port}" if params.openpi else ""
         log.info("AI server ready for robot '%s': hosting %s%s%s", plan.robot_name,
                  ", ".join(server.hosted), where,
-                 "" if run_policies else " (hosting only: no controller manager here)")
-        try:
-            ctx.stop.wait()
-        finally:
-            token.undeclare()
-            server.close()
-            if loop is not None:
-                loop.call_soon_threadsafe(stop_async.set)
-                thread.join(5.0)
-                loop.close()
+                 "" if server.runs_policies else " (hosting only: no controller manager here)")
+        ctx.stop.wait()
+        server.stop()
     log.info("AI server stopped")
     return 0
 

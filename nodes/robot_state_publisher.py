@@ -34,6 +34,7 @@ from plem_runtime.bus.session import Bus, decode_sample
 from plem_runtime.description.urdf_model import UrdfError, parse_urdf
 from plem_runtime.errors import ComponentError
 from plem_runtime.launch.node_runtime import NodeContext, run_node
+from plem_runtime.launch.node_scope import NodeScope
 from plem_runtime.plan import load_config
 from plem_runtime.motion.robot_state import RobotStateModel
 
@@ -66,9 +67,9 @@ def work(ctx: NodeContext) -> int:
     description = m.RobotDescription(stamp=started, urdf=urdf)
     static = m.TfMessage(stamp=started, transforms=robot.static)
     period = 1.0 / params.publish_frequency if params.publish_frequency > 0 else 0.0
-    with Bus.for_plan(plan, NAME) as bus:
-        bus.serve(keys.ROBOT_DESCRIPTION_QUERY, lambda req: description)
-        bus.serve(keys.TF_STATIC_QUERY, lambda req: static)
+    with Bus.for_plan(plan, NAME) as bus, NodeScope(bus, log) as scope:
+        scope.serve(keys.ROBOT_DESCRIPTION_QUERY, lambda req: description)
+        scope.serve(keys.TF_STATIC_QUERY, lambda req: static)
         bus.publish(keys.ROBOT_DESCRIPTION, description)
         bus.publish(keys.TF_STATIC, static)
         tf = bus.publisher(keys.TF)
@@ -100,14 +101,15 @@ def work(ctx: NodeContext) -> int:
                     say_once(f"joint '{joint}'", why)
                 tf.put(m.encode(m.TfMessage(stamp=msg.stamp, transforms=transforms)))
 
-        bus.session.declare_subscriber(bus.key(keys.JOINT_STATES), on_sample)
-        token = bus.token(keys.ALIVE, component=NAME)
+        # raw samples: the rate check comes before decoding
+        scope.enter_context(bus.session.declare_subscriber(bus.key(keys.JOINT_STATES),
+                                                           on_sample))
+        scope.token(keys.ALIVE, component=NAME)
         log.info("robot_state_publisher for '%s': %d fixed, %d moving joints (%s), tf at "
                  "most %s", model.name, len(robot.static), len(robot.moving),
                  ", ".join(robot.moving_joints),
                  f"{params.publish_frequency:g} Hz" if period else "every joint state")
         ctx.stop.wait()
-        token.undeclare()
     return 0
 
 

@@ -6,8 +6,8 @@ fixed-rate loop, and is the arm's last line of safety.
     plem-rt-driver --package indyrp2_v2_description --param rate=500
 
 Threads: the loop runs in the main thread (SCHED_FIFO when permitted). One publisher thread
-reads the state block, like any other reader would, and puts joint_states, robot_state and
-diagnostics on Zenoh; Zenoh's own threads serve the mode queryable, which hands requests to
+(the node's Timer, started before the loop asks for SCHED_FIFO) reads the state block, like
+any other reader would, and puts joint_states, robot_state and diagnostics on Zenoh; Zenoh's own threads serve the mode queryable, which hands requests to
 the loop through a queue. The loop itself never calls Zenoh after start-up. The GIL switch
 interval is lowered (``switch_interval_us``) so the publisher cannot hold the loop up for the
 default 5 ms. Measured trade-offs are in tests/benchmarks/bench_rt_loop.py.

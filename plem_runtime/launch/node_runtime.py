@@ -2,11 +2,12 @@
 
 A node's ``main(argv) -> int`` calls :func:`run_node` with a function that does the work;
 it gets a :class:`NodeContext` with the plan, a stop event set by SIGINT/SIGTERM (or by the
-supervisor's death), and the component's logger. User errors print WHAT/WHY/HOW and exit 78
-(``ExitCode.CONFIG``: a restart cannot fix them, so neither the supervisor nor systemd
-restarts the component), or 1 when the error says a restart may clear it
-(``PlemError.restart_heals``: the bus not reachable yet, a port in use); a crash exits 1. The
-process exits with a meaningful code on every path.
+supervisor's death), and the component's logger; what the work declares on the bus and its
+periodic work are held by the scaffold of :mod:`plem_runtime.launch.node_scope`. User errors
+print WHAT/WHY/HOW and exit 78 (``ExitCode.CONFIG``: a restart cannot fix them, so neither
+the supervisor nor systemd restarts the component), or 1 when the error says a restart may
+clear it (``PlemError.restart_heals``: the bus not reachable yet, a port in use); a crash
+exits 1. The process exits with a meaningful code on every path.
 
 Parent death: when started by ``plem-launch`` (``PLEM_SUPERVISOR_PID`` set), the node asks
 the kernel for SIGTERM when its parent dies (``PR_SET_PDEATHSIG``) and also watches the
@@ -134,10 +135,6 @@ def _watch_signals(stop: threading.Event) -> None:
                 stop.set()
 
     threading.Thread(target=watch, name="signal-watch", daemon=True).start()
-
-    @property
-    def robot(self) -> str:
-        return self.plan.robot_name
 
 
 def install_stop_handlers(stop: threading.Event,
