@@ -22,6 +22,7 @@ import textwrap
 import time
 
 from bench_common import cpu_seconds, free_port, launch, pids
+from plem_runtime.percentiles import percentile
 
 ROBOT = "benchidle"
 COMPONENTS = ("nodes.rt_driver", "nodes.controller_manager", "nodes.planner", "nodes.bridge",
@@ -98,7 +99,7 @@ def report(label: str, cpu: dict, windows: list, pss: dict) -> None:
         print(f"  {c.split('.')[-1]:<22} {v * 100:5.1f}%  {pss.get(c, 0):5.1f} MB")
     p99s = sorted(s.period_error_p99_us for s in windows)
     print(f"  RT period error over {len(windows)} 1-s windows: p99 median "
-          f"{p99s[len(p99s) // 2]:.0f} us, worst {p99s[-1]:.0f} us; max "
+          f"{percentile(p99s, 50):.0f} us, worst {percentile(p99s, 100):.0f} us; max "
           f"{max(s.period_error_max_us for s in windows):.0f} us; "
           f"{windows[-1].realtime.get('timing', '')} {windows[-1].realtime.get('spin', '')}")
 

@@ -25,7 +25,7 @@ import timeit
 from array import array
 from pathlib import Path
 
-from plem_runtime.percentiles import sorted_percentile
+from plem_runtime.percentiles import percentile, sorted_percentile
 
 BARE = textwrap.dedent("""
     import sys, time
@@ -205,7 +205,7 @@ def main() -> int:
     w, r = shm_cost()
     print(f"shared memory (7 DOF state block): write {w:.0f} ns, read {r:.0f} ns")
     lat.sort()
-    print(f"command -> state latency: median {lat[len(lat) // 2]} cycles, "
+    print(f"command -> state latency: median {percentile(lat, 50):.0f} cycles, "
           f"max {lat[-1]} cycles ({len(lat)} steps)")
     return 0
 

@@ -40,6 +40,8 @@ import threading
 import time
 from pathlib import Path
 
+from plem_runtime.percentiles import percentile
+
 ROBOT = "wim"
 STORM = r"""
 import sys, time
@@ -282,7 +284,7 @@ class Soak:
         print(f"RT loop: quiet p99 {quiet.period_error_p99_us:.0f} us, overruns "
               f"{quiet.overruns - start.overruns} in {window_quiet} cycles "
               f"({(quiet.overruns - start.overruns) / max(window_quiet, 1) * 100:.2f}%) | load "
-              f"p99 of {len(p99s)} 2-s windows: median {p99s[len(p99s) // 2]:.0f} us, worst "
+              f"p99 of {len(p99s)} 2-s windows: median {percentile(p99s, 50):.0f} us, worst "
               f"{p99s[-1]:.0f} us; overruns {loaded.overruns - quiet.overruns} in "
               f"{loaded.cycles - quiet.cycles} cycles "
               f"({loaded_rate * 100:.2f}%), stalls {loaded.stalls - quiet.stalls}")
