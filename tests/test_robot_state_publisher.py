@@ -129,14 +129,15 @@ def shape_of_transform(t: dict) -> None:
     assert math.isclose(sum(v * v for v in q.values()), 1.0, rel_tol=1e-9)
 
 
-def test_description_and_transforms_reach_ros_tools(tmp_path):
+def test_description_and_transforms_reach_ros_tools(tmp_path, request):
     pytest.importorskip("roslibpy")
     port = free_port()
+    robot = robot_name(request)  # its own segment: another checkout's suite may run "wim"
     with Launch(tmp_path, f"bridge_port:={port}", "ai_server:=false", "planner:=false",
-                env={"PLEM_BRIDGE_READONLY_TOKEN": ""}) as launch:
+                f"robot_name:={robot}", env={"PLEM_BRIDGE_READONLY_TOKEN": ""}) as launch:
         launch.ready()
         urdf = launch.launch_dir() / "robot.urdf"
-        client = RobotClient("wim", connect=[launch.endpoint])
+        client = RobotClient(robot, connect=[launch.endpoint])
         try:
             # over Zenoh: latched, for a subscriber that came after it was published
             desc = client.bus.request(keys.ROBOT_DESCRIPTION_QUERY, m.EmptyRequest())
