@@ -25,6 +25,8 @@ import timeit
 from array import array
 from pathlib import Path
 
+from plem_runtime.percentiles import percentile, sorted_percentile
+
 BARE = textwrap.dedent("""
     import sys, time
     from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
@@ -52,9 +54,9 @@ def stats(samples) -> dict:
     if isinstance(samples, Path):
         samples = load_errors(samples)
     v = sorted(samples)
-    n = len(v)
-    return {"n": n, "p50": v[n // 2], "p99": v[int(n * 0.99)], "p999": v[int(n * 0.999)],
-            "max": v[-1], "overruns": sum(1 for x in v if x > 500.0)}
+    return {"n": len(v), "p50": sorted_percentile(v, 50), "p99": sorted_percentile(v, 99),
+            "p999": sorted_percentile(v, 99.9), "max": sorted_percentile(v, 100),
+            "overruns": sum(1 for x in v if x > 500.0)}
 
 
 def burner(cpu: int) -> subprocess.Popen:
@@ -203,7 +205,7 @@ def main() -> int:
     w, r = shm_cost()
     print(f"shared memory (7 DOF state block): write {w:.0f} ns, read {r:.0f} ns")
     lat.sort()
-    print(f"command -> state latency: median {lat[len(lat) // 2]} cycles, "
+    print(f"command -> state latency: median {percentile(lat, 50):.0f} cycles, "
           f"max {lat[-1]} cycles ({len(lat)} steps)")
     return 0
 
