@@ -64,10 +64,11 @@ def test_keys_arrive_with_their_encoding(robot, router):
         base = {"sched", "mlock", "timer_slack", "cpu", "timing"}
         assert base <= set(diag.realtime) <= base | {"spin"}  # spin: when it spins
         assert diag.realtime["timing"].split()[0] in ("sleep", "adaptive")  # auto
-        # 100 Hz by default: the stamps of the samples received say about 100 a second
+        # 100 Hz by default: the median gap between the samples' own stamps, as a ratio of
+        # 10 ms (a stall of a busy machine moves a mean, not the median; 1 kHz or 10 Hz fail)
         stamps = [m.decode(b, m.JointState).stamp for _, _, b in col.of(js_key)]
-        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
-        assert 60 < rate < 140, rate
+        gaps = sorted(b - a for a, b in zip(stamps, stamps[1:]))
+        assert len(gaps) >= 10 and 0.5 < gaps[len(gaps) // 2] / 0.01 < 2, gaps
         col.close()
 
 
