@@ -153,3 +153,73 @@ def test_a_component_without_its_process_never_aborts_the_shutdown(tmp_path, req
         if bridge.proc.poll() is None:
             bridge.proc.kill()
         bridge.proc.wait()
+
+
+#: A component that runs until it is killed, and whose policy gives up at its first failure.
+GIVES_UP_NODE = component_node("gives_up", ready='ctx.log.info("gives_up up")')
+
+DEPENDENT_LAUNCH = '''
+from plem_runtime.launch import Bringup, Component
+from plem_runtime.launch.bringups import registry
+
+
+def generate_bringup():
+    gives_up = Component("gives_up", node="my_gives_up", summary="fails for good at once",
+                         restart={"max_restarts": 0})
+    stubborn = Component("stubborn", node="my_stubborn", summary="slow to stop",
+                         after=("gives_up",), restart={"stop_timeout": 3.0})
+    return Bringup(description_package="wim_description", planner=False, ai_server=False,
+                   components=(*registry(), gives_up, stubborn))
+'''
+
+
+def _pid_of(launch: Launch, component: str) -> int:
+    """The pid of the component's latest start, as the supervisor logs it."""
+    line = [ln for ln in launch.output if f"{component}: started, pid" in ln][-1]
+    return int(line.rsplit(" ", 1)[1])
+
+
+def test_stopping_the_dependent_of_a_failed_component_never_stalls_supervision(
+        tmp_path, request):
+    """start:=parallel stops what starts after a component that gave up. That stop waited on
+    the process (SIGINT, wait, SIGTERM, wait, SIGKILL) inside the supervision loop: with a
+    dependent that ignores SIGINT and SIGTERM, no status for 2 x stop_timeout, and a bridge
+    killed meanwhile was restarted only once the stubborn one had been SIGKILLed. The stop is
+    state now: the loop publishes through it, and restarts the bridge before the SIGKILL."""
+    from conftest import Collector, free_port, robot_name
+    from plem_runtime.bus import keys
+    from plem_runtime.bus import messages as m
+    from plem_runtime.bus.session import Bus
+
+    robot = robot_name(request)
+    user_component(tmp_path, "my_stubborn", STUBBORN_NODE, DEPENDENT_LAUNCH)
+    launch_file, env = user_component(tmp_path, "my_gives_up", GIVES_UP_NODE,
+                                      DEPENDENT_LAUNCH)
+    with Launch(tmp_path, str(launch_file), f"robot_name:={robot}",
+                f"bridge_port:={free_port()}", env=env) as launch:
+        launch.ready(90)
+        launch.wait_line("stubborn up")
+        with Bus.open(robot, connect=[launch.endpoint]) as bus:
+            key = keys.key(keys.SUPERVISOR_STATUS, robot)
+            status = Collector(bus.session, key)
+            os.kill(_pid_of(launch, "gives_up"), signal.SIGKILL)
+            launch.wait_line("stubborn: running -> stopping (gives_up failed)")
+            os.kill(_pid_of(launch, "bridge"), signal.SIGKILL)
+            launch.wait_line("stubborn: stopping -> stopped", timeout=30)
+            wait_for(lambda: launch.text.count("bridge: starting -> running") >= 2,
+                     timeout=60, what=lambda: f"the bridge back:\n{launch.text}")
+            text = launch.text
+            # the bridge was restarted while the stubborn one's stop still escalated
+            assert text.index("bridge: backoff -> starting") < \
+                text.index("stubborn did not stop after SIGTERM"), text
+            states = [m.decode(raw, m.SupervisorStatus) for _, _, raw in status.of(key)]
+            status.close()
+        stopping = [s.stamp for s in states if any(
+            c.name == "stubborn" and c.state == "stopping" for c in s.components)]
+        # statuses kept coming while the stop escalated (1 Hz, and on every change)
+        assert len(stopping) >= 3 and stopping == sorted(set(stopping)), stopping
+        bridge = next(c for c in states[-1].components if c.name == "bridge")
+        assert bridge.state == "running" and bridge.restarts == 1, bridge
+        launch.stop(signal.SIGINT)
+    # a launch one of whose components failed for good is no success
+    assert launch.proc.returncode == 1, launch.text

@@ -21,7 +21,8 @@ from plem_runtime.launch.arguments import arguments_help, from_bringup, parse
 from plem_runtime.launch.node_runtime import install_stop_handlers
 from plem_runtime.description.package_path import PackagePath
 from plem_runtime.launch.resolve import describe, resolve, write_plan
-from plem_runtime.launch.supervisor import LogPump, Output, Supervisor
+from plem_runtime.launch.log_output import LogPump, Output
+from plem_runtime.launch.supervisor import Supervisor
 from plem_runtime.secrets import Masker
 
 USAGE = """usage: plem-launch [--print] [--only=PART] [PROFILE | PACKAGE LAUNCH_FILE] [name:=value ...]

@@ -1,24 +1,37 @@
 """The supervisor: turns a LaunchPlan into processes and keeps them up.
 
-It hosts this host's Zenoh router, starts the plan's components in dependency order (each
-after the enabled components its registry entry names in ``after``: by default rt_driver,
-then controller_manager, then planner, bridge and ai_server), and counts a component ready
-when its liveliness token ``plem/<robot>/alive/<component>`` appears.
+It hosts this host's Zenoh router and starts the plan's components. By default
+(``start:=parallel``) every enabled component starts at once, and each waits itself for what
+it needs (the controller manager for the RT driver's shared memory); with ``start:=ordered``
+each starts once the enabled components its registry entry names in ``after`` run (the RT
+driver, then the controller manager, then the planner, bridge and AI server). A component
+counts as ready when its liveliness token ``plem/<robot>/alive/<component>`` appears.
 
-Each component is an explicit state machine::
+Each component's process is a :class:`ComponentProcess`, an explicit state machine (as
+supervisord's ``Subprocess``): it owns its state and every transition, each commented with
+its edge (:data:`EDGES`)::
 
     stopped --start--> starting --token--> running --exit/hang--> backoff --delay--> starting
-    starting|running --exit, policy spent--> failed;  any --shutdown--> stopping --> stopped
+    starting|running --exit, policy spent--> failed
+    starting|running --shutdown, restart, dependency failed--> stopping --gone--> stopped
     unavailable: enabled, but this version has no such node (reported, never started)
 
+Every stop is one escalation, driven by time in the loop: SIGINT, SIGTERM after the
+component's ``stop_timeout``, SIGKILL (to its process group) after another. Shutdown, an
+operator's restart (``plem restart``) and the stop of what starts after a component that
+gave up all use it, so the loop never waits on a process: a component that ignores SIGINT
+and SIGTERM delays nothing but its own exit, and the status keeps its rate meanwhile. A
+hung component, or one not ready in time, is SIGKILLed at once and restarted once its
+process is gone.
+
 Each component's restart policy (plem_runtime.launch.restart_policy) comes from the plan:
-its entry in the integrated launcher (``bringup/plem_launch.py``: ``on-failure``, 5 restarts
-in 60 s, back-off 0.5 s doubling to 8 s, 20 s to get ready) with a launch file's overrides.
-A component that exits 78 (``ExitCode.CONFIG``: a user error a restart cannot fix, such as a
-second RT driver for a robot that has one) fails at once, whatever its policy; when every
-component that failed did so, the launch exits 78 too (systemd: RestartPreventExitStatus=78).
-A launch stopped while a component is down after a failure (in its back-off, or restarting)
-exits 1, never 0.
+its entry in the integrated launcher (``bringup/plem_launch.py``) with a launch file's
+overrides. A component that exits 78 (``ExitCode.CONFIG``: a user error a restart cannot fix,
+such as a second RT driver for a robot that has one) fails at once, whatever its policy; when
+every component that failed did so, the launch exits 78 too (systemd:
+RestartPreventExitStatus=78). A launch stopped while a component is down after a failure (in
+its back-off, or restarting) exits 1, never 0. With ``start:=parallel``, what starts after a
+component that gave up stops too, as it would never have started one after another.
 
 A crash of one component does not stop the others. The declared dependency: when rt_driver
 dies, the controller manager's hardware interface sees it go (heartbeat) and holds; the
@@ -29,16 +42,16 @@ the supervisor then kills it and restarts it like a crash.
 
 Each component is a fork of a pre-imported fork server (plem_runtime.launch.fork_server,
 ``fork_server:=true``, the default) made the supervisor's own child, or, with
-``fork_server:=false`` or once its server is gone, a fresh ``python -P -m <node>``.
+``fork_server:=false`` or once its server is gone, a fresh ``python -P -m <node>``. Its
+output goes through plem_runtime.launch.log_output.
 
 Shutdown (SIGINT/SIGTERM): the arm first. The signal handler itself sends SIGINT to the RT
 driver (:meth:`Supervisor.stop_the_arm`), so its category-1 stop starts at once, whatever the
 supervision loop is doing; then every other component gets SIGINT at the same time, and each
-escalates on its own clock (SIGTERM after ``stop_timeout``, then SIGKILL) in one loop that
-never waits on a single process. A busy or hung component delays nothing but its own exit.
-The RT driver's ``stop_timeout`` covers its stop_time_bound. Children run in their own
-process groups (a terminal's Ctrl-C reaches only the supervisor) and die with it if it is
-killed (PR_SET_PDEATHSIG and a parent watch, see plem_runtime.launch.node_runtime).
+escalates on its own clock. The RT driver's ``stop_timeout`` covers its stop_time_bound.
+Children run in their own process groups (a terminal's Ctrl-C reaches only the supervisor)
+and die with it if it is killed (PR_SET_PDEATHSIG and a parent watch, see
+plem_runtime.launch.node_runtime).
 """
 
 from __future__ import annotations
@@ -50,16 +63,14 @@ import importlib.util
 import enum
 import os
 import queue
-import re
 import signal
 import subprocess
 import sys
 import threading
 import time
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, TextIO
+from typing import Callable
 
 from plem_runtime import secrets
 from plem_runtime.bus import keys
@@ -68,19 +79,10 @@ from plem_runtime.bus.session import instance_id
 from plem_runtime.plan import LaunchPlan
 from plem_runtime.launch.fork_server import ForkedProcess, ForkServerError, ForkServers
 from plem_runtime.launch.launch_folder import plan_file
+from plem_runtime.launch.log_output import LogPump, Output
 from plem_runtime.errors import ExitCode
 from plem_runtime.launch.restart_policy import (ARM, RestartPolicy, backoff_delay, plan_policy,
                                                 restart_wanted)
-
-ANSI_RE = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
-#: A component's colour on a terminal: picked from its name, so it never changes.
-PALETTE = ("\x1b[36m", "\x1b[32m", "\x1b[35m", "\x1b[34m", "\x1b[33m", "\x1b[31m", "\x1b[96m")
-
-
-def colour(component: str) -> str:
-    if component == "plem_launch":
-        return "\x1b[1m"
-    return PALETTE[zlib.crc32(component.encode()) % len(PALETTE)]
 
 
 class State(enum.Enum):
@@ -93,15 +95,43 @@ class State(enum.Enum):
     UNAVAILABLE = "unavailable"
 
 
+#: Every edge a component process may take, and why (ComponentProcess.transition refuses any
+#: other, naming the component and the states it could go to).
 EDGES = {
-    State.STOPPED: {State.STARTING, State.UNAVAILABLE},
-    State.STARTING: {State.RUNNING, State.BACKOFF, State.FAILED, State.STOPPING, State.STOPPED},
-    State.RUNNING: {State.BACKOFF, State.FAILED, State.STOPPING, State.STOPPED},
-    State.BACKOFF: {State.STARTING, State.STOPPED, State.FAILED},
-    State.STOPPING: {State.STOPPED, State.FAILED},
-    State.FAILED: {State.STOPPED},
+    State.STOPPED: {
+        State.STARTING,  # the launch, its dependencies running, or an operator's restart
+        State.UNAVAILABLE,  # enabled, but this version has no such node
+    },
+    State.STARTING: {
+        State.RUNNING,  # its liveliness token appeared
+        State.BACKOFF,  # it exited or was not ready in time, and its policy restarts it
+        State.FAILED,  # the same, and its policy is spent (or a configuration error)
+        State.STOPPING,  # the shutdown, an operator's restart, or a dependency failed
+        # not started (the launch stopped during its spawn), a clean exit its policy does
+        # not restart, or no process to stop at the shutdown
+        State.STOPPED,
+    },
+    State.RUNNING: {
+        State.BACKOFF,  # it exited or hung, and its policy restarts it
+        State.FAILED,  # the same, and its policy is spent (or a configuration error)
+        State.STOPPING,  # the shutdown, an operator's restart, or a dependency failed
+        State.STOPPED,  # a clean exit its policy does not restart; no process at shutdown
+    },
+    State.BACKOFF: {
+        State.STARTING,  # the back-off elapsed (and the process it killed is gone)
+        State.STOPPED,  # the shutdown, an operator's restart, or a dependency failed
+    },
+    State.STOPPING: {
+        State.STOPPED,  # its process is gone (exited, or killed by the escalation)
+    },
+    State.FAILED: {
+        State.STOPPED,  # an operator's restart: it starts again
+    },
     State.UNAVAILABLE: set(),
 }
+
+#: The one stop escalation: the signal after each, ``stop_timeout`` later.
+ESCALATION = {signal.SIGINT: signal.SIGTERM, signal.SIGTERM: signal.SIGKILL}
 
 
 class _Stopping(Exception):
@@ -112,8 +142,29 @@ class TransitionError(RuntimeError):
     pass
 
 
+def signal_name(number: int) -> str:
+    """SIGTERM, SIGRTMIN+1, or 'signal 99': never raises (signal.Signals does for real-time
+    signals, which crashed the supervisor when a component was killed by one)."""
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        rtmin, rtmax = getattr(signal, "SIGRTMIN", 0), getattr(signal, "SIGRTMAX", -1)
+        if rtmin <= number <= rtmax:
+            return f"SIGRTMIN+{number - rtmin}"
+        return f"signal {number}"
+
+
+Log = Callable[[str, str], None]
+
+
 @dataclass
-class Component:
+class ComponentProcess:
+    """One component's process as the supervisor runs it (the launch file's component type is
+    plem_runtime.launch.launch_file.Component): its state, its process, its restart count
+    and its stop in progress. Each change of state is a method here, commented with its
+    edge; the supervisor decides when (dependencies, the shutdown, an operator's request,
+    spawning), this object how. No method waits on the process."""
+
     name: str
     policy: RestartPolicy
     node: str = ""  # the module run as python -P -m <node>
@@ -129,16 +180,20 @@ class Component:
     reason: str = ""
     restart_times: collections.deque = field(default_factory=collections.deque)
     lost_token_at: float = 0.0
-    #: an operator's restart in progress: the signal sent last (SIGINT, SIGTERM, SIGKILL)
-    #: and when to send the next; the supervision loop advances it, never waits on it
+    #: a stop in progress: the signal sent last (SIGINT, SIGTERM, SIGKILL) and when to send
+    #: the next; the supervision loop advances it, never waits on it
     stop_signal: int = 0
     stop_deadline: float = 0.0
-    forced: bool = False  # a signal had to follow SIGINT at the shutdown
+    #: the reason its STOPPING -> STOPPED edge gives, with {code} for its exit code
+    stopped_reason: str = ""
+    #: its exit counts for the launch's: a stop the shutdown began (not a restart's)
+    stop_counts: bool = False
+    forced: bool = False  # a signal had to follow SIGINT
     #: its last run ended in a failure, and it has not been running since (a launch that
     #: stops then is no success)
     failed_last: bool = False
 
-    def transition(self, new: State, reason: str, log: Callable[[str, str], None]) -> None:
+    def transition(self, new: State, reason: str, log: Log) -> None:
         if new not in EDGES[self.state]:
             raise TransitionError(
                 f"component {self.name}: {self.state.value} -> {new.value} is not a "
@@ -154,102 +209,161 @@ class Component:
     def pid(self) -> int | None:
         return self.proc.pid if self.proc is not None else None
 
+    @property
+    def gone(self) -> bool:
+        """No process of its own is left (none started, or the last one reaped: polling
+        reaps it)."""
+        return self.proc is None or self.proc.poll() is not None
 
-def signal_name(number: int) -> str:
-    """SIGTERM, SIGRTMIN+1, or 'signal 99': never raises (signal.Signals does for real-time
-    signals, which crashed the supervisor when a component was killed by one)."""
-    try:
-        return signal.Signals(number).name
-    except ValueError:
-        rtmin, rtmax = getattr(signal, "SIGRTMIN", 0), getattr(signal, "SIGRTMAX", -1)
-        if rtmin <= number <= rtmax:
-            return f"SIGRTMIN+{number - rtmin}"
-        return f"signal {number}"
+    # starting -----------------------------------------------------------------------------
+    def starting(self, reason: str, log: Log) -> None:
+        # STOPPED|BACKOFF -> STARTING: the supervisor spawns its process next
+        self.transition(State.STARTING, reason, log)
+        self.proc = None
 
+    def spawned(self, proc, now: float, log: Log) -> None:
+        """Its process runs (still STARTING: ready once its token appears)."""
+        self.proc = proc
+        self.started_at = now
+        self.exit_code = None
+        self.lost_token_at = 0.0
+        log("plem_launch", f"INFO: {self.name}: started, pid {self.pid}")
 
-class LogPump(threading.Thread):
-    """Copies a child's output line by line: prefixed (coloured on a terminal) to the
-    supervisor's output, and plain to logs/<component>.log in the launch folder."""
+    def not_started(self, why: str, log: Log) -> None:
+        # STARTING -> STOPPED: the launch stopped during its spawn; no process to stop
+        self.proc = None
+        self.transition(State.STOPPED, f"not started: {why}", log)
 
-    def __init__(self, name: str, stream: TextIO, out, logfile: Path | None) -> None:
-        super().__init__(name=f"log-{name}", daemon=True)
-        self.component, self.stream, self.out, self.logfile = name, stream, out, logfile
-
-    def run(self) -> None:
-        """Never stops before the stream ends: a pump that died would leave the child's pipe
-        to fill and its writes (the RT loop's too) to block. Bytes that are not UTF-8 (a
-        vendor plugin echoing a serial port) are replaced, and a line that cannot be
-        written is counted and skipped."""
-        try:  # private (0600): a component may print what it should not
-            f = open(os.open(self.logfile, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600), "a",
-                     buffering=1, errors="replace") if self.logfile else None
-        except OSError:
-            f = None
-        self.dropped = 0
-        try:
-            while True:
-                try:
-                    raw = self.stream.readline()
-                except ValueError:
-                    return  # the stream closed under us at shutdown
-                except OSError:
-                    return
-                if not raw:
-                    return
-                line = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else raw
-                line = self.out.mask(line.rstrip("\n"))
-                try:
-                    if f is not None:
-                        f.write(ANSI_RE.sub("", line) + "\n")
-                    self.out(self.component, line)
-                except Exception:  # noqa: BLE001 - the pump must outlive any one line
-                    self.dropped += 1
-        finally:
-            if f is not None:
-                f.close()
-
-
-class Output:
-    """The supervisor's own output: ``[component] line``, coloured on a terminal; under
-    systemd (JOURNAL_STREAM or INVOCATION_ID) plain with syslog priority prefixes."""
-
-    def __init__(self, stream=None) -> None:
-        self.stream = stream or sys.stdout
-        self.journal = bool(os.environ.get("JOURNAL_STREAM") or os.environ.get("INVOCATION_ID"))
-        self.colour = not self.journal and hasattr(self.stream, "isatty") and \
-            self.stream.isatty() and not os.environ.get("NO_COLOR")
-        self.lock = threading.Lock()
-        #: Masks the launch's secret values in every line (plem_runtime.secrets.Masker).
-        self.mask: Callable[[str], str] = lambda line: line
-
-    @staticmethod
-    def priority(line: str) -> int:
-        head = line.lstrip()[:16].upper()
-        if head.startswith(("ERROR", "CRITICAL", "FATAL", "TRACEBACK")):
-            return 3
-        if head.startswith("WARNING"):
-            return 4
-        if head.startswith("DEBUG"):
-            return 7
-        return 6
-
-    def __call__(self, component: str, line: str) -> None:
-        line = self.mask(line)
-        if self.journal:
-            text = f"<{self.priority(line)}>[{component}] {ANSI_RE.sub('', line)}"
-        elif self.colour:
-            text = f"{colour(component)}[{component}]\x1b[0m {line}"
+    # watching it run ---------------------------------------------------------------------
+    def watch(self, now: float, token: bool, robot: str, log: Log) -> bool:
+        """One look at a STARTING or RUNNING process: its exit, its token, a start that
+        never got ready, a hang (the token gone while the process lives). True when its
+        state changed."""
+        code = self.proc.poll()
+        if code is not None:
+            self.exit_code = code
+            return self.fail(f"exited with code {code}" if code >= 0 else
+                             f"killed by {signal_name(-code)}", now, log)
+        if self.state is State.STARTING:
+            if token:
+                # STARTING -> RUNNING: its liveliness token appeared
+                self.ready_at = now
+                self.failed_last = False
+                self.transition(State.RUNNING, f"token plem/{robot}/alive/{self.name} "
+                                               f"appeared after {now - self.started_at:.2f} s",
+                                log)
+                return True
+            if now - self.started_at > self.policy.ready_timeout:
+                self.exit_code = None
+                return self.fail(f"not ready after {self.policy.ready_timeout:g} s", now, log)
+        elif not token:
+            if not self.lost_token_at:
+                self.lost_token_at = now
+            elif now - self.lost_token_at > 0.3:
+                self.exit_code = None
+                return self.fail("its liveliness token vanished while the process lives "
+                                 "(hung?); killed", now, log)
         else:
-            text = f"[{component}] {ANSI_RE.sub('', line)}"
-        with self.lock:
-            try:
-                self.stream.write(text + "\n")
-                self.stream.flush()
-            except (BrokenPipeError, ValueError):
-                pass
+            self.lost_token_at = 0.0
+        return False
+
+    def kill(self) -> None:
+        """SIGKILL to its process group, and no wait: the loop sees it gone (gone, and
+        BACKOFF -> STARTING waits for that)."""
+        if self.proc is not None and self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGKILL)
+
+    def fail(self, why: str, now: float, log: Log) -> bool:
+        """A start that failed, a crash or a hang: back off and restart, or give up, as its
+        policy says. A process still alive (hung, never ready) is SIGKILLed first. True
+        (its state changed)."""
+        self.kill()
+        policy = self.policy
+        while self.restart_times and now - self.restart_times[0] > policy.window:
+            self.restart_times.popleft()
+        if self.exit_code == ExitCode.CONFIG:  # what the user must fix: its error said once
+            self.failed_last = True
+            # STARTING|RUNNING -> FAILED: a configuration error, which a restart cannot fix
+            self.transition(State.FAILED, f"{why}: a configuration error, which a restart "
+                                          "cannot fix; not restarted", log)
+        elif not restart_wanted(policy, self.exit_code):
+            # STARTING|RUNNING -> STOPPED (a clean exit) or FAILED: its policy restarts
+            # neither
+            self.transition(State.STOPPED if self.exit_code == 0 else State.FAILED,
+                            f"{why}; restart policy '{policy.mode}'", log)
+        elif len(self.restart_times) >= policy.max_restarts:
+            # STARTING|RUNNING -> FAILED: its policy's restarts are spent
+            self.transition(State.FAILED, f"{why}; {policy.max_restarts} restarts within "
+                                          f"{policy.window:g} s, giving up", log)
+        else:
+            self.restart_times.append(now)
+            self.restarts += 1
+            self.failed_last = True
+            delay = backoff_delay(policy, len(self.restart_times))
+            self.retry_at = now + delay
+            # STARTING|RUNNING -> BACKOFF: restarted after its back-off
+            self.transition(State.BACKOFF, f"{why}; restart {self.restarts} in {delay:g} s",
+                            log)
+        return True
+
+    def backoff_elapsed(self, now: float) -> bool:
+        """Its back-off is over and the process it ended is gone: it may start again."""
+        return now >= self.retry_at and self.gone
+
+    # stopping ----------------------------------------------------------------------------
+    def stop(self, now: float, reason: str, stopped_reason: str, log: Log, *,
+             counts: bool = False, sent_at: float | None = None) -> None:
+        """Begin the one stop escalation: SIGINT now (or, with ``sent_at``, the SIGINT the
+        signal handler sent then); :meth:`advance_stop` does the rest. ``stopped_reason``
+        is what its STOPPING -> STOPPED edge will say ({code}: its exit code)."""
+        # STARTING|RUNNING -> STOPPING: the shutdown, an operator's restart, or a
+        # dependency that gave up
+        self.transition(State.STOPPING, reason, log)
+        self.stopped_reason, self.stop_counts, self.forced = stopped_reason, counts, False
+        if sent_at is None:
+            self._signal(signal.SIGINT, now)
+        else:
+            self.stop_signal = signal.SIGINT
+            self.stop_deadline = sent_at + self.policy.stop_timeout
+
+    def advance_stop(self, now: float, log: Log) -> bool:
+        """One step of a stop in progress, never a wait: once its process is gone, STOPPING
+        -> STOPPED (True); still running past its deadline, the next signal."""
+        code = self.proc.poll()
+        if code is None:
+            if now >= self.stop_deadline:
+                log("plem_launch", f"WARNING: {self.name} did not stop after "
+                                   f"{signal_name(self.stop_signal)}")
+                self.forced = True
+                self._signal(ESCALATION.get(self.stop_signal, signal.SIGKILL), now)
+            return False
+        self.stopped(code, log)
+        return True
+
+    def stopped(self, code: int, log: Log) -> None:
+        # STOPPING -> STOPPED: its process is gone
+        self.exit_code = code
+        self.stop_signal = 0
+        self.transition(State.STOPPED, self.stopped_reason.format(code=code), log)
+
+    def _signal(self, sig: int, now: float) -> None:
+        self.stop_signal = sig
+        self.stop_deadline = now + self.policy.stop_timeout
+        try:
+            if sig == signal.SIGKILL:
+                os.killpg(self.proc.pid, sig)  # what it started goes too
+            else:
+                self.proc.send_signal(sig)
+        except ProcessLookupError:
+            pass
 
 
 class Supervisor:
+    """Runs a plan's components: one loop (:meth:`run`) that starts each when it may, looks
+    at each process, advances every stop in progress, answers operators' restarts and
+    publishes the status, and waits on no process."""
+
     def __init__(self, plan: LaunchPlan, plan_file: Path, *, bus, out: Output | None = None,
                  restart_mode: str | None = None,
                  on_ready: Callable[[], None] | None = None,
@@ -267,7 +381,7 @@ class Supervisor:
         self._on_ready_done = False
         self._was_ready = False  # every component ran at least once
         self.stop_event = threading.Event()
-        self.components: list[Component] = []
+        self.components: list[ComponentProcess] = []
         # the plan's components, in start order, each with its policy from the plan (the
         # registry's, with the launch file's overrides); restart_mode overrides the mode
         # (never: under systemd, which restarts the unit itself)
@@ -275,9 +389,10 @@ class Supervisor:
             policy = plan_policy(plan, cp.name)
             if restart_mode is not None:
                 policy = dataclasses.replace(policy, mode=restart_mode)
-            comp = Component(cp.name, policy, node=cp.node, after=tuple(cp.after),
-                             enabled=cp.enabled, reason=cp.reason)
+            comp = ComponentProcess(cp.name, policy, node=cp.node, after=tuple(cp.after),
+                                    enabled=cp.enabled, reason=cp.reason)
             if cp.enabled and importlib.util.find_spec(cp.node) is None:
+                # STOPPED -> UNAVAILABLE: enabled, but this version has no such node
                 comp.transition(State.UNAVAILABLE, "not available in this version",
                                 self._quiet)
             self.components.append(comp)
@@ -287,6 +402,7 @@ class Supervisor:
         self._changed = threading.Event()
         self.ready = False
         self.exit_code = 0
+        self._next_status = 0.0  # when the status is due again (1 Hz, and on every change)
         self.host = instance_id()  # the <host>-<pid> its children's tokens also carry
 
     # helpers ------------------------------------------------------------------------------
@@ -310,7 +426,7 @@ class Supervisor:
                 self.alive.discard(token)
         self._changed.set()
 
-    def _has_token(self, comp: "Component") -> bool:
+    def _has_token(self, comp: ComponentProcess) -> bool:
         """Does this supervisor's own child hold its token? The same component on another
         host (a policy host's AI server) has a token of its own, which must not count."""
         if comp.proc is None:
@@ -340,7 +456,7 @@ class Supervisor:
             self.log("plem_launch", f"WARNING: could not publish the status: {exc}")
 
     # processes ------------------------------------------------------------------------------
-    def _spawn(self, comp: Component) -> None:
+    def _spawn(self, comp: ComponentProcess) -> "subprocess.Popen | ForkedProcess":
         # its own secret variables only, and the plan with only its own secret parameters
         # (plem_runtime.secrets); through the fork server, the secrets go beside the request
         env, own_secrets = secrets.component_env(os.environ, self.plan.secret_env(), comp.name)
@@ -361,10 +477,10 @@ class Supervisor:
         # start-up, where it printed a traceback, or was lost (seen: a planner that got
         # SIGINT while starting ran on until SIGTERM, 2 runs in 5).
         cwd = self.plan.launch_dir or str(self.plan_file.parent)
-        comp.proc = None
+        proc = None
         if self.forks is not None and self.forks.alive(comp.node):
             try:
-                comp.proc = self.forks.spawn(comp.node, argv, env, cwd,
+                proc = self.forks.spawn(comp.node, argv, env, cwd,
                                              timeout=comp.policy.ready_timeout,
                                              cancel=self.stop_event, secret_env=own_secrets)
             except ForkServerError as exc:
@@ -376,86 +492,35 @@ class Supervisor:
             self._fresh.add(comp.node)  # said once
             self.log("plem_launch", f"WARNING: the fork server for {comp.name} is gone; "
                                     f"{comp.name} starts as a fresh process from now on")
-        if comp.proc is None:
+        if proc is None:
             mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
             try:
-                comp.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE,
-                                             stderr=subprocess.STDOUT,
-                                             stdin=subprocess.DEVNULL,
-                                             env={**env, **own_secrets},
-                                             start_new_session=True, cwd=cwd)
+                proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                        stdin=subprocess.DEVNULL, env={**env, **own_secrets},
+                                        start_new_session=True, cwd=cwd)
             finally:
                 signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         logdir = Path(self.plan.launch_dir) / "logs" if self.plan.launch_dir else None
-        LogPump(comp.name, comp.proc.stdout, self.out,
+        LogPump(comp.name, proc.stdout, self.out,
                 logdir / f"{comp.name}.log" if logdir else None).start()
-        comp.started_at = time.monotonic()
-        comp.exit_code = None
-        comp.lost_token_at = 0.0
+        return proc
 
-    def _start(self, comp: Component, reason: str) -> None:
-        comp.transition(State.STARTING, reason, self.log)
+    def _start(self, comp: ComponentProcess, reason: str) -> None:
+        comp.starting(reason, self.log)
         try:
-            self._spawn(comp)
+            proc = self._spawn(comp)
         except _Stopping as why:
-            comp.proc = None
-            comp.transition(State.STOPPED, f"not started: {why}", self.log)
+            comp.not_started(str(why), self.log)
             return
-        self.log("plem_launch", f"INFO: {comp.name}: started, pid {comp.pid}")
+        comp.spawned(proc, time.monotonic(), self.log)
 
-    def _kill(self, comp: Component) -> None:
-        if comp.proc is not None and comp.proc.poll() is None:
-            try:
-                os.killpg(comp.proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            comp.proc.wait()
-
-    def _failure(self, comp: Component, why: str, now: float) -> None:
-        """A start that failed, a crash or a hang: back off and restart, or give up."""
-        self._kill(comp)
-        policy = comp.policy
-        while comp.restart_times and now - comp.restart_times[0] > policy.window:
-            comp.restart_times.popleft()
-        clean_exit = comp.exit_code == 0
-        if comp.exit_code == ExitCode.CONFIG:  # what the user must fix: its error said once
-            comp.failed_last = True
-            self.exit_code = 1
-            comp.transition(State.FAILED, f"{why}: a configuration error, which a restart "
-                                          "cannot fix; not restarted", self.log)
-            return
-        if not restart_wanted(policy, comp.exit_code):
-            if not clean_exit:
-                self.exit_code = 1
-            comp.transition(State.STOPPED if clean_exit else State.FAILED,
-                            f"{why}; restart policy '{policy.mode}'", self.log)
-            return
-        if len(comp.restart_times) >= policy.max_restarts:
-            comp.transition(State.FAILED, f"{why}; {policy.max_restarts} restarts within "
-                                          f"{policy.window:g} s, giving up", self.log)
-            self.exit_code = 1
-            return
-        comp.restart_times.append(now)
-        comp.restarts += 1
-        comp.failed_last = True
-        delay = backoff_delay(policy, len(comp.restart_times))
-        comp.retry_at = now + delay
-        comp.transition(State.BACKOFF, f"{why}; restart {comp.restarts} in {delay:g} s",
-                        self.log)
-        if comp.name == "rt_driver":
-            cm = self.find("controller_manager")
-            if cm is not None and cm.state is State.RUNNING:
-                self.log("plem_launch", "WARNING: rt_driver is down: controller_manager "
-                                        "holds (its hardware interface lost the driver) until "
-                                        "it is back")
-
-    def get(self, name: str) -> Component:
+    def get(self, name: str) -> ComponentProcess:
         return next(c for c in self.components if c.name == name)
 
-    def find(self, name: str) -> Component | None:
+    def find(self, name: str) -> ComponentProcess | None:
         return next((c for c in self.components if c.name == name), None)
 
-    def _may_start(self, comp: Component) -> bool:
+    def _may_start(self, comp: ComponentProcess) -> bool:
         """Dependency order (start:=ordered): each component waits for the enabled ones it
         starts after. start:=parallel: at once (each waits for what it needs itself)."""
         if self.plan.start == "parallel":
@@ -466,7 +531,8 @@ class Supervisor:
                 return False
         return True
 
-    def _failed_dependency(self, comp: Component, seen: frozenset = frozenset()) -> str | None:
+    def _failed_dependency(self, comp: ComponentProcess, seen: frozenset = frozenset()
+                           ) -> str | None:
         """The component ``comp`` starts after (directly or not) that has failed, or None."""
         for dep in comp.after:
             d = self.find(dep)
@@ -479,9 +545,10 @@ class Supervisor:
                 return found
         return None
 
-    def _stop_dependents_of_failed(self) -> bool:
+    def _stop_dependents_of_failed(self, now: float) -> bool:
         """start:=parallel: what starts after a component that gave up stops too, as it would
-        never have started one after another (a robot without its RT driver is no robot)."""
+        never have started one after another (a robot without its RT driver is no robot).
+        The stop is the one escalation: the loop goes on meanwhile."""
         changed = False
         if self.plan.start != "parallel":
             return changed
@@ -491,12 +558,47 @@ class Supervisor:
             dep = self._failed_dependency(comp)
             if dep is None:
                 continue
-            if comp.state is not State.BACKOFF:
-                comp.transition(State.STOPPING, f"{dep} failed", self.log)
-                self._stop_process(comp)
-            comp.transition(State.STOPPED, f"{dep} failed: it starts after {dep}", self.log)
+            gone = f"{dep} failed: it starts after {dep}"
+            if comp.state is State.BACKOFF:
+                # BACKOFF -> STOPPED: a dependency gave up, so it does not start again
+                comp.transition(State.STOPPED, gone, self.log)
+            else:
+                comp.stop(now, f"{dep} failed", f"{gone}; exit code {{code}}", self.log)
             changed = True
         return changed
+
+    def _look(self, comp: ComponentProcess, now: float) -> bool:
+        """One supervision pass over one component: start it when it may, advance its stop,
+        or watch its process. True when its state changed."""
+        if not comp.enabled or comp.state is State.UNAVAILABLE:
+            return False
+        if comp.state is State.FAILED:
+            comp.gone  # noqa: B018 - polls, so a process it SIGKILLed is reaped
+            return False
+        if comp.state is State.STOPPING:
+            return comp.advance_stop(now, self.log)
+        if comp.state is State.STOPPED:
+            if not self._may_start(comp):
+                return False
+            self._start(comp, "dependencies running"
+                        if comp.after and self.plan.start != "parallel" else "launch")
+            return True
+        if comp.state is State.BACKOFF:
+            if not comp.backoff_elapsed(now):
+                return False
+            self._start(comp, "back-off elapsed")  # BACKOFF -> STARTING
+            return True
+        if not comp.watch(now, self._has_token(comp), self.plan.robot_name, self.log):
+            return False
+        if comp.state is State.FAILED:
+            self.exit_code = 1  # a component given up: the launch did not run as asked
+        if comp.name == ARM and comp.state is State.BACKOFF:
+            cm = self.find("controller_manager")
+            if cm is not None and cm.state is State.RUNNING:
+                self.log("plem_launch", "WARNING: rt_driver is down: controller_manager "
+                                        "holds (its hardware interface lost the driver) until "
+                                        "it is back")
+        return True
 
     def step(self, now: float) -> bool:
         """One supervision pass; returns True when something changed. Nothing once the
@@ -504,58 +606,9 @@ class Supervisor:
         after stop_the_arm is no failure to restart)."""
         if self.stop_event.is_set():
             return False
-        changed = self._stop_dependents_of_failed()
+        changed = self._stop_dependents_of_failed(now)
         for comp in self.components:
-            if comp.state is State.STOPPING and comp.stop_signal:
-                changed |= self._advance_restart(comp, now)
-                continue
-            if not comp.enabled or comp.state in (State.UNAVAILABLE, State.FAILED,
-                                                  State.STOPPING):
-                continue
-            if comp.state in (State.STOPPED, State.BACKOFF) and self.stop_event.is_set():
-                continue  # stopping: nothing starts any more
-            if comp.state is State.STOPPED:
-                if self._may_start(comp):
-                    self._start(comp, "dependencies running"
-                                if comp.after and self.plan.start != "parallel" else "launch")
-                    changed = True
-                continue
-            if comp.state is State.BACKOFF:
-                if now >= comp.retry_at:
-                    self._start(comp, "back-off elapsed")
-                    changed = True
-                continue
-            code = comp.proc.poll()
-            if code is not None:
-                comp.exit_code = code
-                what = f"exited with code {code}" if code >= 0 else \
-                    f"killed by {signal_name(-code)}"
-                self._failure(comp, what, now)
-                changed = True
-                continue
-            token = self._has_token(comp)
-            if comp.state is State.STARTING:
-                if token:
-                    comp.ready_at = now
-                    comp.failed_last = False
-                    comp.transition(State.RUNNING, f"token plem/{self.plan.robot_name}/alive/"
-                                                   f"{comp.name} appeared after "
-                                                   f"{now - comp.started_at:.2f} s", self.log)
-                    changed = True
-                elif now - comp.started_at > comp.policy.ready_timeout:
-                    comp.exit_code = None
-                    self._failure(comp, f"not ready after {comp.policy.ready_timeout:g} s", now)
-                    changed = True
-            elif comp.state is State.RUNNING and not token:
-                if not comp.lost_token_at:
-                    comp.lost_token_at = now
-                elif now - comp.lost_token_at > 0.3:
-                    comp.exit_code = None
-                    self._failure(comp, "its liveliness token vanished while the process "
-                                        "lives (hung?); killed", now)
-                    changed = True
-            elif token:
-                comp.lost_token_at = 0.0
+            changed |= self._look(comp, now)
         was_ready = self.ready
         self.ready = all(c.state is State.RUNNING for c in self.components
                          if c.enabled and c.state is not State.UNAVAILABLE)
@@ -567,6 +620,18 @@ class Supervisor:
                 self.on_ready()
         return changed
 
+    def _publish_due(self, now: float, changed: bool) -> None:
+        """The status on every change and at 1 Hz, in the loop and through the shutdown."""
+        if changed or now >= self._next_status:
+            self.publish()
+            self._next_status = now + 1.0
+
+    def _nothing_left(self) -> bool:
+        """No component left running, and one failed: the launch ends."""
+        return all(c.state in (State.FAILED, State.UNAVAILABLE, State.STOPPED)
+                   or not c.enabled for c in self.components) and \
+            any(c.state is State.FAILED for c in self.components)
+
     def run(self, watchdog: Callable[[bool], None] | None = None) -> int:
         """Supervise until stop_event; returns the exit code."""
         bus = self.bus
@@ -576,21 +641,15 @@ class Supervisor:
                             lambda req: self.request_restart(req.component), threaded=True) \
             if self.publish_status else None
         try:
-            next_status = 0.0
             while not self.stop_event.is_set():
                 self._apply_requests()
                 now = time.monotonic()
-                changed = self.step(now)
-                if changed or now >= next_status:
-                    self.publish()
-                    next_status = now + 1.0
+                self._publish_due(now, self.step(now))
                 if watchdog is not None:
                     watchdog(self.healthy)
                 self._changed.wait(0.02)
                 self._changed.clear()
-                if all(c.state in (State.FAILED, State.UNAVAILABLE, State.STOPPED)
-                       or not c.enabled for c in self.components) and \
-                        any(c.state is State.FAILED for c in self.components):
+                if self._nothing_left():
                     self.log("plem_launch", "ERROR: no component is left running")
                     failed = [c for c in self.components if c.state is State.FAILED]
                     # every one a configuration error: restarting the launch (systemd's
@@ -626,7 +685,7 @@ class Supervisor:
                 and c.state is not State.UNAVAILABLE]
         return all(c.state is State.RUNNING for c in core)
 
-    def _arm(self) -> Component | None:
+    def _arm(self) -> ComponentProcess | None:
         """The component whose stop is the arm's: the RT driver."""
         return self.find(ARM)
 
@@ -647,100 +706,87 @@ class Supervisor:
     _arm_stop_sent = 0.0
 
     def shutdown(self) -> None:
-        """Stop the arm first, then the rest at once; each component escalates SIGINT,
-        SIGTERM, SIGKILL on its own ``stop_timeout``, and the loop waits on none of them."""
+        """Stop the arm first, then the rest at once, each with the one escalation (SIGINT,
+        SIGTERM, SIGKILL, ``stop_timeout`` apart) on its own clock; the loop waits on none
+        of them and publishes the status at its rate until the last process is gone."""
         now = time.monotonic()
         arm = self._arm()
-        order = sorted(self.components, key=lambda c: c is not arm)
-        stopping: list[tuple[Component, bool]] = []  # (component, its exit code counts)
-        for comp in order:
+        for comp in sorted(self.components, key=lambda c: c is not arm):
             # one component's trouble (no process yet, a signal that fails) never keeps
             # the others from stopping: each is handled on its own
             try:
-                if comp.failed_last and comp.state in (State.BACKOFF, State.STARTING):
-                    # down after a failure, and not back: the launch did not run as asked
-                    self.exit_code = 1
-                    self.log("plem_launch", f"ERROR: {comp.name} is down after a failure "
-                                            f"({comp.reason}) as the launch stops")
-                if comp.state is State.BACKOFF:
-                    comp.transition(State.STOPPED, "shutdown", self.log)
-                elif comp.state in (State.STARTING, State.RUNNING, State.STOPPING) and \
-                        comp.proc is None:  # (its spawn failed midway): nothing runs
-                    comp.transition(State.STOPPED, "shutdown (no process)", self.log)
-                elif comp.state is State.STOPPING:  # mid-restart
-                    stopping.append((comp, False))  # its escalation goes on from where it is
-                elif comp.state in (State.STARTING, State.RUNNING):
-                    comp.transition(State.STOPPING, "shutdown", self.log)
-                    comp.forced = False
-                    stopping.append((comp, True))
-                    if comp is arm and self._arm_stop_sent:  # the handler sent SIGINT
-                        comp.stop_signal = signal.SIGINT
-                        comp.stop_deadline = self._arm_stop_sent + comp.policy.stop_timeout
-                    else:
-                        self._signal(comp, signal.SIGINT, now)
+                self._begin_shutdown(comp, now)
             except Exception as exc:
                 self.exit_code = 1
                 self.log("plem_launch", f"ERROR: stopping {comp.name}: "
                                         f"{type(exc).__name__}: {exc}")
         self.publish()
-        next_status = time.monotonic() + 1.0
-        while stopping:
+        self._next_status = time.monotonic() + 1.0
+        while True:
             now = time.monotonic()
-            for entry in list(stopping):
-                comp, counts = entry
-                try:
-                    code = comp.proc.poll()
-                    if code is None:
-                        if now >= comp.stop_deadline:
-                            nxt = signal.SIGTERM if comp.stop_signal == signal.SIGINT else \
-                                signal.SIGKILL
-                            self.log("plem_launch", f"WARNING: {comp.name} did not stop "
-                                                    f"after {signal_name(comp.stop_signal)}")
-                            comp.forced = True
-                            self._signal(comp, nxt, now)
-                        continue
-                except Exception as exc:  # (its process object broken): SIGKILL its group
-                    self.log("plem_launch", f"ERROR: stopping {comp.name}: "
-                                            f"{type(exc).__name__}: {exc}; killing it")
-                    with contextlib.suppress(Exception):
-                        os.killpg(comp.proc.pid, signal.SIGKILL)
-                    code = -signal.SIGKILL
-                    comp.forced = True
-                stopping.remove(entry)
-                comp.exit_code = code
-                comp.stop_signal = 0
-                if counts and (code != 0 or comp.forced):
-                    self.exit_code = 1
-                comp.transition(State.STOPPED, f"exit code {code}" if counts else
-                                f"exit code {code} (shutdown)", self.log)
-            if now >= next_status:  # the status keeps its rate while things stop
-                self.publish()
-                next_status = now + 1.0
-            if stopping:
-                time.sleep(0.01)
+            changed = False
+            for comp in self.components:
+                changed |= self._advance_shutdown(comp, now)
+            if not any(self._still_stopping(c) for c in self.components):
+                break
+            self._publish_due(now, changed)
+            time.sleep(0.01)
         self.publish()
 
-    def _stop_process(self, comp: Component) -> tuple[int, bool]:
-        """SIGINT, then SIGTERM, then SIGKILL, ``stop_timeout`` apart; returns the exit code
-        and whether a signal had to follow SIGINT."""
-        proc = comp.proc
-        forced = False
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            if proc.poll() is not None:
-                break
-            try:
-                os.killpg(proc.pid, sig) if sig is signal.SIGKILL else proc.send_signal(sig)
-            except ProcessLookupError:
-                break
-            try:
-                proc.wait(comp.policy.stop_timeout)
-                break
-            except subprocess.TimeoutExpired:
-                self.log("plem_launch", f"WARNING: {comp.name} did not stop after {sig.name}")
-                forced = True
-        code = proc.wait()
-        comp.exit_code = code
-        return code, forced
+    def _begin_shutdown(self, comp: ComponentProcess, now: float) -> None:
+        if comp.failed_last and comp.state in (State.BACKOFF, State.STARTING):
+            # down after a failure, and not back: the launch did not run as asked
+            self.exit_code = 1
+            self.log("plem_launch", f"ERROR: {comp.name} is down after a failure "
+                                    f"({comp.reason}) as the launch stops")
+        if comp.state is State.BACKOFF:
+            # BACKOFF -> STOPPED: the shutdown; nothing starts any more
+            comp.transition(State.STOPPED, "shutdown", self.log)
+        elif comp.state in (State.STARTING, State.RUNNING, State.STOPPING) and \
+                comp.proc is None:
+            # STARTING|RUNNING|STOPPING -> STOPPED: its spawn failed midway, nothing runs
+            comp.transition(State.STOPPED, "shutdown (no process)", self.log)
+        elif comp.state is State.STOPPING:
+            # mid-restart, or stopping after a dependency: its escalation goes on from
+            # where it is, and its exit is not the shutdown's
+            comp.stopped_reason = "exit code {code} (shutdown)"
+        elif comp.state in (State.STARTING, State.RUNNING):
+            # the signal handler sent the arm its SIGINT already (stop_the_arm)
+            sent = self._arm_stop_sent if comp is self._arm() and self._arm_stop_sent \
+                else None
+            comp.stop(now, "shutdown", "exit code {code}", self.log, counts=True,
+                      sent_at=sent)
+
+    def _advance_shutdown(self, comp: ComponentProcess, now: float) -> bool:
+        """One step of one component's stop at the shutdown; True when it stopped."""
+        if comp.state is not State.STOPPING:
+            return False
+        try:
+            if not comp.advance_stop(now, self.log):
+                return False
+        except Exception as exc:  # (its process object broken): SIGKILL its group
+            self.log("plem_launch", f"ERROR: stopping {comp.name}: "
+                                    f"{type(exc).__name__}: {exc}; killing it")
+            with contextlib.suppress(Exception):
+                os.killpg(comp.proc.pid, signal.SIGKILL)
+            comp.forced = True
+            comp.stopped(-signal.SIGKILL, self.log)
+        if comp.stop_counts and (comp.exit_code != 0 or comp.forced):
+            self.exit_code = 1
+        return True
+
+    @staticmethod
+    def _still_stopping(comp: ComponentProcess) -> bool:
+        """Its stop goes on, or the process a failure SIGKILLed is not yet reaped (a broken
+        process object counts as reaped: the shutdown ends)."""
+        if comp.state is State.STOPPING:
+            return True
+        if comp.state not in (State.BACKOFF, State.FAILED, State.STOPPED):
+            return False
+        try:
+            return not comp.gone
+        except Exception:  # noqa: BLE001 - the shutdown must end
+            return False
 
     # operator requests (plem/<robot>/supervisor/restart) ------------------------------------
     def request_restart(self, name: str, timeout: float = 30.0) -> m.Ack:
@@ -759,55 +805,32 @@ class Supervisor:
             return m.Ack(ok=False, reason="the supervisor did not answer in time")
         return result[0]
 
-    def _signal(self, comp: Component, sig: int, now: float) -> None:
-        comp.stop_signal = sig
-        comp.stop_deadline = now + comp.policy.stop_timeout
-        try:
-            if sig == signal.SIGKILL:
-                os.killpg(comp.proc.pid, sig)
-            else:
-                comp.proc.send_signal(sig)
-        except ProcessLookupError:
-            pass
-
-    def _advance_restart(self, comp: Component, now: float) -> bool:
-        """One step of an operator's restart: stopped -> STOPPED (step() then starts it);
-        still running past its deadline -> the next signal."""
-        code = comp.proc.poll() if comp.proc is not None else 0
-        if code is not None:
-            comp.exit_code = code
-            comp.stop_signal = 0
-            comp.transition(State.STOPPED, f"exit code {code}; restarting", self.log)
-            return True
-        if now >= comp.stop_deadline:
-            nxt = {signal.SIGINT: signal.SIGTERM, signal.SIGTERM: signal.SIGKILL}.get(
-                comp.stop_signal, signal.SIGKILL)
-            self.log("plem_launch", f"WARNING: {comp.name} did not stop after "
-                                    f"{signal_name(comp.stop_signal)}")
-            self._signal(comp, nxt, now)
-        return False
-
     def _apply_requests(self) -> None:
         while True:
             try:
                 comp, done, result = self._requests.get_nowait()
             except queue.Empty:
                 return
-            was = comp.state
-            if was is State.STOPPING:
-                result.append(m.Ack(ok=True, reason=f"{comp.name} is already restarting"))
-                done.set()
-                continue
-            if was in (State.STARTING, State.RUNNING):
-                # as state, not as a wait: the loop goes on supervising (and pinging the
-                # watchdog) while the process stops; step() escalates and restarts it
-                comp.transition(State.STOPPING, "restart requested", self.log)
-                self._signal(comp, signal.SIGINT, time.monotonic())
-                self.publish()
-            elif was in (State.BACKOFF, State.FAILED):
-                comp.transition(State.STOPPED, "restart requested", self.log)
-            comp.restart_times.clear()  # an operator's restart starts the give-up count anew
-            comp.restarts += 1
-            result.append(m.Ack(ok=True, reason=f"{comp.name} was {was.value}; it starts again "
-                                                "once its dependencies run"))
+            result.append(self._restart(comp))
             done.set()
+
+    def _restart(self, comp: ComponentProcess) -> m.Ack:
+        """An operator's restart, as state and never a wait: the loop goes on supervising
+        (and pinging the watchdog) while the process stops; then it starts again."""
+        was = comp.state
+        if was is State.STOPPING:
+            return m.Ack(ok=True, reason=f"{comp.name} is already restarting"
+                         if comp.reason == "restart requested" else
+                         f"{comp.name} is stopping ({comp.reason}); it starts again once its "
+                         "dependencies run")
+        if was in (State.STARTING, State.RUNNING):
+            comp.stop(time.monotonic(), "restart requested", "exit code {code}; restarting",
+                      self.log)
+            self.publish()
+        elif was in (State.BACKOFF, State.FAILED):
+            # BACKOFF|FAILED -> STOPPED: an operator's restart; it starts once it may
+            comp.transition(State.STOPPED, "restart requested", self.log)
+        comp.restart_times.clear()  # an operator's restart starts the give-up count anew
+        comp.restarts += 1
+        return m.Ack(ok=True, reason=f"{comp.name} was {was.value}; it starts again once "
+                                     "its dependencies run")
