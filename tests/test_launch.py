@@ -208,9 +208,14 @@ def test_sigstop_hang_is_detected_and_restarted(tmp_path):
         launch.ready()
         pid = next(p for p in node_pids(str(launch.root)) if "controller_manager" in
                    Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace"))
+        running = "controller_manager: starting -> running"
+        assert launch.text.count(running) == 1, launch.text  # its first start
         os.kill(pid, signal.SIGSTOP)
         launch.wait_line("vanished while the process lives", timeout=20)
-        launch.wait_line("controller_manager: starting -> running", timeout=30)
+        # running again: a second start, not the first start's line
+        wait_for(lambda: launch.text.count(running) >= 2, timeout=30,
+                 what=lambda: f"the controller manager running again:\n{launch.text}")
+        assert launch.proc.poll() is None, launch.text
 
 
 #: A component of a user's own that crashes as it starts (an exception, not a user error: a
@@ -368,34 +373,50 @@ def test_sd_notify_ready_status_and_watchdog(tmp_path):
     assert "STATUS=" in ready
 
 
+#: The stall a test gives the RT driver (SIGSTOP, then SIGCONT), and the longest that still
+#: counts as short: within the controller's driver timeout (shm_interface.DRIVER_TIMEOUT,
+#: 0.1 s) with a margin. A loaded machine may hold the test up between the two signals; such a
+#: stall is too long to test the claim, and is tried again on a new move.
+STALL, SHORT_STALL, STALL_TRIES = 0.04, 0.09, 5
+
+
 def test_a_short_stall_of_the_rt_driver_mid_move_is_no_fault(tmp_path):
     """This VM stalls (issue 4); a stall of the RT driver shorter than the
     controller's driver timeout, while the arm moves fast, must not read as an encoder jump:
-    the arm moved for the whole stall. The move goes on and the robot stays in TRAJECTORY."""
+    the arm moved for the whole stall. The move goes on and the robot stays in TRAJECTORY.
+    Every stall is no fault; the move's success is checked on a stall that was short (each
+    try a new move, back and forth; no short stall in STALL_TRIES fails the test)."""
     from plem_runtime.client import RobotClient
 
     with Launch(tmp_path, "bridge:=false", "ai_server:=false", "planner:=false") as launch:
         launch.ready()
         pid = next(p for p in node_pids(str(launch.root)) if "rt_driver" in
                    Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace"))
+        stalls = []
         with RobotClient("wim", connect=[launch.endpoint]) as client:
-            trajectory_mode(client)
-            start = client.joint_state().position
-            goal = client.move_to([start[0] + 2.5] + list(start[1:]))
-            wait_for(lambda: abs(client.joint_state().velocity[0]) > 1.5,
-                     what="joint0 moving fast")
-            stopped = time.monotonic()
-            os.kill(pid, signal.SIGSTOP)
-            try:
-                time.sleep(0.04)  # the stimulus: a 40 ms stall (not a wait on a condition)
-            finally:
-                os.kill(pid, signal.SIGCONT)
-            stall = time.monotonic() - stopped
-            result = goal.result(timeout=30)
-            state = client.robot_state(newer_than=time.time())
-            assert state.fault is m.FaultCode.NONE, (stall, state, result, launch.text)
-            if stall < 0.09:  # within the controller's driver timeout (0.1 s): no hiccup
-                assert result.error_code == 0, (stall, result)
+            for attempt in range(STALL_TRIES):
+                trajectory_mode(client)
+                start = client.joint_state().position
+                way = 1 if attempt % 2 == 0 else -1  # back and forth: within the limits
+                goal = client.move_to([start[0] + way * 2.5] + list(start[1:]))
+                wait_for(lambda: abs(client.joint_state().velocity[0]) > 1.5,
+                         what="joint0 moving fast")
+                stopped = time.monotonic()
+                os.kill(pid, signal.SIGSTOP)
+                try:
+                    time.sleep(STALL)  # the stimulus: a stall (not a wait on a condition)
+                finally:
+                    os.kill(pid, signal.SIGCONT)
+                stalls.append(time.monotonic() - stopped)
+                result = goal.result(timeout=30)
+                state = client.robot_state(newer_than=time.time())
+                assert state.fault is m.FaultCode.NONE, (stalls, state, result, launch.text)
+                if stalls[-1] < SHORT_STALL:  # within the driver timeout: no hiccup
+                    assert result.error_code == 0, (stalls, result)
+                    assert state.mode is m.RobotMode.TRAJECTORY, (stalls, state)
+                    break
+            else:
+                raise AssertionError(f"no stall of the RT driver was short: {stalls}")
 
 
 def _mock(make_pkg, plugin="mock_components/GenericSystem"):

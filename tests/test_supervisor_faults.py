@@ -6,7 +6,7 @@ after a recovery."""
 import os
 import signal
 
-from conftest import Launch, component_node, user_component, wait_for
+from conftest import Launch, component_node, node_pids, user_component, wait_for
 
 #: A component that prints invalid UTF-8, then 1 MB of lines, and only then gets ready: a
 #: pump that died on the bad bytes would leave it blocked on a full pipe, never ready.
@@ -79,26 +79,28 @@ def generate_bringup():
 '''
 
 
-def test_an_operator_restart_never_blocks_supervision(tmp_path):
+def test_an_operator_restart_never_blocks_supervision(tmp_path, request):
     """A restart waited on the process (up to 3 x stop_timeout) inside the supervision loop:
     no status, no watchdog ping meanwhile. It is state now: the request is answered at
-    once, the loop escalates SIGINT -> SIGTERM -> SIGKILL and keeps publishing."""
+    once, the loop escalates SIGINT -> SIGTERM -> SIGKILL and keeps publishing. The shutdown
+    escalates the same way, the status at its rate until the stubborn one is gone."""
     import time
 
-    from conftest import Collector, run_plem
+    from conftest import Collector, robot_name, run_plem
     from plem_runtime.bus import keys
     from plem_runtime.bus import messages as m
     from plem_runtime.client import RobotClient
 
+    robot = robot_name(request)
     launch_file, env = user_component(tmp_path, "my_stubborn", STUBBORN_NODE,
                                       STUBBORN_LAUNCH)
-    with Launch(tmp_path, str(launch_file), env=env) as launch:
+    with Launch(tmp_path, str(launch_file), f"robot_name:={robot}", env=env) as launch:
         launch.ready(60)
-        with RobotClient("wim", connect=[launch.endpoint]) as client:
-            key = keys.key(keys.SUPERVISOR_STATUS, "wim")
+        with RobotClient(robot, connect=[launch.endpoint]) as client:
+            key = keys.key(keys.SUPERVISOR_STATUS, robot)
             status = Collector(client.bus.session, key)
             t0, wall0 = time.monotonic(), time.time()
-            r = run_plem("restart", "wim", "stubborn", "--connect", launch.endpoint)
+            r = run_plem("restart", robot, "stubborn", "--connect", launch.endpoint)
             answered = time.monotonic() - t0
             assert r.returncode == 0, r.stderr
             launch.wait_line("stubborn did not stop after SIGTERM", timeout=30)
@@ -113,9 +115,21 @@ def test_an_operator_restart_never_blocks_supervision(tmp_path):
             # the loop published through the escalation (1 Hz, and on every change): it
             # published once and then waited before
             assert len(stopping) >= 2, [(s.stamp - wall0) for s in states]
+            code = launch.stop(signal.SIGINT)
+            states = [m.decode(raw, m.SupervisorStatus) for _, _, raw in status.of(key)]
             status.close()
-        launch.stop(signal.SIGINT)
-    assert launch.proc.returncode is not None
+    # the launch stopped by itself (Launch.stop kills it after 30 s: -9): the stubborn one
+    # escalated to SIGKILL at the shutdown too, which makes it no clean stop (exit 1)
+    assert code == 1, launch.text
+    assert launch.text.count("stubborn did not stop after SIGTERM") == 2, launch.text
+    assert "stubborn: stopping -> stopped (exit code -9)" in launch.text, launch.text
+    wait_for(lambda: not node_pids(str(launch.root)), timeout=15,
+             what="every process of the launch gone")
+    # the status kept coming through the shutdown's escalation, until the stubborn one went
+    shutdown = [s.stamp for s in states if any(
+        c.name == "stubborn" and c.state == "stopping" and c.reason == "shutdown"
+        for c in s.components)]
+    assert len(shutdown) >= 2 and shutdown == sorted(set(shutdown)), shutdown
 
 
 def test_a_component_without_its_process_never_aborts_the_shutdown(tmp_path, request):

@@ -5,19 +5,40 @@ with spinning FIFO loops the second planner printed nothing for 40 s and was res
 
 import re
 
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import Bus
 from plem_runtime.client import RobotClient
-from conftest import Launch, brake, free_port, trajectory_mode, wait_for
+from conftest import (Collector, Launch, brake, free_port, robot_name, trajectory_mode,
+                      wait_for)
 
 
-def test_two_robots_share_a_machine_and_a_router(tmp_path):
-    with Launch(tmp_path / "a", "robot_name:=twina", f"bridge_port:={free_port()}") as a:
+def latest_status(robot: str, endpoint: str) -> m.SupervisorStatus:
+    """The robot's supervisor status, as one sent after this call."""
+    import time
+
+    asked = time.time()
+    with Bus.open(robot, connect=[endpoint]) as bus:
+        key = keys.key(keys.SUPERVISOR_STATUS, robot)
+        col = Collector(bus.session, key)
+        try:
+            return wait_for(lambda: (s := col.latest(key, m.SupervisorStatus)) is not None
+                            and s.stamp > asked and s, timeout=10,
+                            what=f"a status of {robot}'s supervisor")
+        finally:
+            col.close()
+
+
+def test_two_robots_share_a_machine_and_a_router(tmp_path, request):
+    twina, twinb = robot_name(request) + "a", robot_name(request) + "b"
+    with Launch(tmp_path / "a", f"robot_name:={twina}", f"bridge_port:={free_port()}") as a:
         a.ready(90)
-        with Launch(tmp_path / "b", "robot_name:=twinb", f"bridge_port:={free_port()}",
+        with Launch(tmp_path / "b", f"robot_name:={twinb}", f"bridge_port:={free_port()}",
                     f"zenoh_connect:={a.endpoint}", listen=False) as b:
             b.ready(90)
             for launch in (a, b):
                 launch.wait_line("planner ready", 60)
-            for launch, robot in ((a, "twina"), (b, "twinb")):
+            for launch, robot in ((a, twina), (b, twinb)):
                 with RobotClient(robot, connect=[a.endpoint]) as client:
                     reply = client.plan(named_state="home")
                     assert reply.ok, reply.reason
@@ -26,9 +47,15 @@ def test_two_robots_share_a_machine_and_a_router(tmp_path):
                     goal = client.move_to([p + 0.1 for p in start])
                     assert goal.result(timeout=30).error_code == 0
                     brake(client, f"{robot} braked after its move")
-            for launch in (a, b):
-                text = launch.text
-                assert "restarting" not in text and "not ready after" not in text, text
-                assert re.search(r"loop 1000 Hz, (sleep|adaptive) timing", text), text
+            for launch, robot in ((a, twina), (b, twinb)):
+                # every component of both came up once and stayed up: no restart (a crash,
+                # a hang or a start not ready in time), as the supervisor counts them
+                status = latest_status(robot, a.endpoint)
+                ran = {c.name: (c.state, c.restarts) for c in status.components
+                       if c.enabled and c.state != "unavailable"}
+                assert ran and all(v == ("running", 0) for v in ran.values()), \
+                    (robot, ran, launch.text)
+                assert re.search(r"loop 1000 Hz, (sleep|adaptive) timing", launch.text), \
+                    launch.text
         assert b.proc.returncode == 0, b.text
     assert a.proc.returncode == 0, a.text
