@@ -1,9 +1,9 @@
 """Bringing a robot up: launch files (launch_file: ``Bringup``, ``Component``), the bringups
 shipped in ``bringup/`` (bringups: the integrated launcher and its component registry, the
 profiles, the templates), ``plem-launch`` arguments, resolution into a plan (resolve,
-description_to_plan), the launch folder, the supervisor and its restart policy, the fork
-servers the components start from (fork_server), sd_notify, systemd units, and the process
-side of every node (node_runtime).
+description_to_plan), the launch folder, the supervisor, its output (log_output) and its
+restart policy, the fork servers the components start from (fork_server), sd_notify, systemd
+units, and the process side of every node (node_runtime).
 
 May import: ai, bridge, motion, client, control, rt, bus, description and the core. Never
 nodes: the supervisor starts them as processes, by module name (the fork server reads a
