@@ -209,10 +209,9 @@ class ComponentProcess:
     def pid(self) -> int | None:
         return self.proc.pid if self.proc is not None else None
 
-    @property
-    def gone(self) -> bool:
-        """No process of its own is left (none started, or the last one reaped: polling
-        reaps it)."""
+    def reap(self) -> bool:
+        """Polls its process, which reaps one that ended (a process a failure SIGKILLed is
+        never waited for); True when none of its own is left."""
         return self.proc is None or self.proc.poll() is not None
 
     # starting -----------------------------------------------------------------------------
@@ -268,8 +267,8 @@ class ComponentProcess:
         return False
 
     def kill(self) -> None:
-        """SIGKILL to its process group, and no wait: the loop sees it gone (gone, and
-        BACKOFF -> STARTING waits for that)."""
+        """SIGKILL to its process group, and no wait: the loop reaps it (:meth:`reap`), and
+        it starts again only once it is gone."""
         if self.proc is not None and self.proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.proc.pid, signal.SIGKILL)
@@ -309,7 +308,7 @@ class ComponentProcess:
 
     def backoff_elapsed(self, now: float) -> bool:
         """Its back-off is over and the process it ended is gone: it may start again."""
-        return now >= self.retry_at and self.gone
+        return now >= self.retry_at and self.reap()
 
     # stopping ----------------------------------------------------------------------------
     def stop(self, now: float, reason: str, stopped_reason: str, log: Log, *,
@@ -573,12 +572,13 @@ class Supervisor:
         if not comp.enabled or comp.state is State.UNAVAILABLE:
             return False
         if comp.state is State.FAILED:
-            comp.gone  # noqa: B018 - polls, so a process it SIGKILLed is reaped
+            comp.reap()  # a process it SIGKILLed as it failed
             return False
         if comp.state is State.STOPPING:
             return comp.advance_stop(now, self.log)
         if comp.state is State.STOPPED:
-            if not self._may_start(comp):
+            # a process a failure SIGKILLed just before is reaped before the next starts
+            if not self._may_start(comp) or not comp.reap():
                 return False
             self._start(comp, "dependencies running"
                         if comp.after and self.plan.start != "parallel" else "launch")
@@ -784,7 +784,7 @@ class Supervisor:
         if comp.state not in (State.BACKOFF, State.FAILED, State.STOPPED):
             return False
         try:
-            return not comp.gone
+            return not comp.reap()
         except Exception:  # noqa: BLE001 - the shutdown must end
             return False
 
