@@ -237,3 +237,62 @@ def test_stopping_the_dependent_of_a_failed_component_never_stalls_supervision(
         launch.stop(signal.SIGINT)
     # a launch one of whose components failed for good is no success
     assert launch.proc.returncode == 1, launch.text
+
+
+#: A process that reports each stop signal it gets and ignores it.
+IGNORES_STOPS = '''
+import signal, sys, time
+def said(sig, frame):
+    print(signal.Signals(sig).name, flush=True)
+signal.signal(signal.SIGINT, said)
+signal.signal(signal.SIGTERM, said)
+print("ready", flush=True)
+while True:
+    time.sleep(1)
+'''
+
+
+def test_the_one_stop_escalates_on_the_loops_clock_and_never_waits():
+    """ComponentProcess's stop is state the loop advances with its own clock: SIGINT at the
+    stop, SIGTERM once stop_timeout has passed, SIGKILL (to the process group) after
+    another; each call returns at once, whatever the process does."""
+    import subprocess
+    import sys
+    import threading
+
+    from plem_runtime.launch.restart_policy import RestartPolicy
+    from plem_runtime.launch.supervisor import ComponentProcess, State
+
+    child = subprocess.Popen([sys.executable, "-c", IGNORES_STOPS], stdout=subprocess.PIPE,
+                             text=True, start_new_session=True)
+    said: list[str] = []
+    threading.Thread(target=lambda: said.extend(line.strip() for line in child.stdout),
+                     daemon=True).start()
+    logged: list[str] = []
+    log = lambda component, line: logged.append(line)  # noqa: E731
+    comp = ComponentProcess("stubborn", RestartPolicy(stop_timeout=5.0))
+    try:
+        comp.starting("a test", log)
+        comp.spawned(child, 0.0, log)
+        wait_for(lambda: "ready" in said, what="the child ready")
+        comp.transition(State.RUNNING, "a test", log)
+        comp.stop(100.0, "a test", "exit code {code}", log)
+        wait_for(lambda: "SIGINT" in said, what="SIGINT at the stop")
+        assert not comp.advance_stop(104.9, log)  # its deadline not reached: nothing more
+        assert comp.state is State.STOPPING and comp.stop_signal == signal.SIGINT
+        assert not comp.advance_stop(105.0, log)
+        wait_for(lambda: "SIGTERM" in said, what="SIGTERM after stop_timeout")
+        assert not comp.advance_stop(109.9, log) and comp.stop_signal == signal.SIGTERM
+        assert not comp.advance_stop(110.0, log)  # SIGKILL: the process is not waited for
+        assert comp.stop_signal == signal.SIGKILL and comp.state is State.STOPPING
+        wait_for(lambda: comp.advance_stop(110.1, log), what="the process gone")
+        assert comp.state is State.STOPPED and comp.exit_code == -signal.SIGKILL
+        assert comp.reason == "exit code -9" and comp.forced
+        assert said == ["ready", "SIGINT", "SIGTERM"], said
+        assert [ln for ln in logged if "did not stop" in ln] == [
+            "WARNING: stubborn did not stop after SIGINT",
+            "WARNING: stubborn did not stop after SIGTERM"], logged
+    finally:
+        if child.poll() is None:
+            child.kill()
+        child.wait()
