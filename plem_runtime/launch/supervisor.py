@@ -122,7 +122,7 @@ EDGES = {
         State.STOPPED,  # the shutdown, an operator's restart, or a dependency failed
     },
     State.STOPPING: {
-        State.STOPPED,  # its process is gone (exited, or killed by the escalation)
+        State.STOPPED,  # its process is gone (exited or killed), or none ran (the shutdown)
     },
     State.FAILED: {
         State.STOPPED,  # an operator's restart: it starts again
