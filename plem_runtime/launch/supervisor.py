@@ -576,6 +576,8 @@ class Supervisor:
             return False
         if comp.state is State.STOPPING:
             return comp.advance_stop(now, self.log)
+        if comp.state in (State.STOPPED, State.BACKOFF) and self.stop_event.is_set():
+            return False  # stopping (a spawn in this pass saw it): nothing starts any more
         if comp.state is State.STOPPED:
             # a process a failure SIGKILLed just before is reaped before the next starts
             if not self._may_start(comp) or not comp.reap():
