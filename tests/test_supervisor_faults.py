@@ -6,7 +6,7 @@ after a recovery."""
 import os
 import signal
 
-from conftest import Launch, component_node, user_component, wait_for
+from conftest import Launch, component_node, node_pids, user_component, wait_for
 
 #: A component that prints invalid UTF-8, then 1 MB of lines, and only then gets ready: a
 #: pump that died on the bad bytes would leave it blocked on a full pipe, never ready.
@@ -79,26 +79,28 @@ def generate_bringup():
 '''
 
 
-def test_an_operator_restart_never_blocks_supervision(tmp_path):
+def test_an_operator_restart_never_blocks_supervision(tmp_path, request):
     """A restart waited on the process (up to 3 x stop_timeout) inside the supervision loop:
     no status, no watchdog ping meanwhile. It is state now: the request is answered at
-    once, the loop escalates SIGINT -> SIGTERM -> SIGKILL and keeps publishing."""
+    once, the loop escalates SIGINT -> SIGTERM -> SIGKILL and keeps publishing. The shutdown
+    escalates the same way, the status at its rate until the stubborn one is gone."""
     import time
 
-    from conftest import Collector, run_plem
+    from conftest import Collector, robot_name, run_plem
     from plem_runtime.bus import keys
     from plem_runtime.bus import messages as m
     from plem_runtime.client import RobotClient
 
+    robot = robot_name(request)
     launch_file, env = user_component(tmp_path, "my_stubborn", STUBBORN_NODE,
                                       STUBBORN_LAUNCH)
-    with Launch(tmp_path, str(launch_file), env=env) as launch:
+    with Launch(tmp_path, str(launch_file), f"robot_name:={robot}", env=env) as launch:
         launch.ready(60)
-        with RobotClient("wim", connect=[launch.endpoint]) as client:
-            key = keys.key(keys.SUPERVISOR_STATUS, "wim")
+        with RobotClient(robot, connect=[launch.endpoint]) as client:
+            key = keys.key(keys.SUPERVISOR_STATUS, robot)
             status = Collector(client.bus.session, key)
             t0, wall0 = time.monotonic(), time.time()
-            r = run_plem("restart", "wim", "stubborn", "--connect", launch.endpoint)
+            r = run_plem("restart", robot, "stubborn", "--connect", launch.endpoint)
             answered = time.monotonic() - t0
             assert r.returncode == 0, r.stderr
             launch.wait_line("stubborn did not stop after SIGTERM", timeout=30)
@@ -113,9 +115,21 @@ def test_an_operator_restart_never_blocks_supervision(tmp_path):
             # the loop published through the escalation (1 Hz, and on every change): it
             # published once and then waited before
             assert len(stopping) >= 2, [(s.stamp - wall0) for s in states]
+            code = launch.stop(signal.SIGINT)
+            states = [m.decode(raw, m.SupervisorStatus) for _, _, raw in status.of(key)]
             status.close()
-        launch.stop(signal.SIGINT)
-    assert launch.proc.returncode is not None
+    # the launch stopped by itself (Launch.stop kills it after 30 s: -9): the stubborn one
+    # escalated to SIGKILL at the shutdown too, which makes it no clean stop (exit 1)
+    assert code == 1, launch.text
+    assert launch.text.count("stubborn did not stop after SIGTERM") == 2, launch.text
+    assert "stubborn: stopping -> stopped (exit code -9)" in launch.text, launch.text
+    wait_for(lambda: not node_pids(str(launch.root)), timeout=15,
+             what="every process of the launch gone")
+    # the status kept coming through the shutdown's escalation, until the stubborn one went
+    shutdown = [s.stamp for s in states if any(
+        c.name == "stubborn" and c.state == "stopping" and c.reason == "shutdown"
+        for c in s.components)]
+    assert len(shutdown) >= 2 and shutdown == sorted(set(shutdown)), shutdown
 
 
 def test_a_component_without_its_process_never_aborts_the_shutdown(tmp_path, request):
@@ -153,3 +167,132 @@ def test_a_component_without_its_process_never_aborts_the_shutdown(tmp_path, req
         if bridge.proc.poll() is None:
             bridge.proc.kill()
         bridge.proc.wait()
+
+
+#: A component that runs until it is killed, and whose policy gives up at its first failure.
+GIVES_UP_NODE = component_node("gives_up", ready='ctx.log.info("gives_up up")')
+
+DEPENDENT_LAUNCH = '''
+from plem_runtime.launch import Bringup, Component
+from plem_runtime.launch.bringups import registry
+
+
+def generate_bringup():
+    gives_up = Component("gives_up", node="my_gives_up", summary="fails for good at once",
+                         restart={"max_restarts": 0})
+    stubborn = Component("stubborn", node="my_stubborn", summary="slow to stop",
+                         after=("gives_up",), restart={"stop_timeout": 3.0})
+    return Bringup(description_package="wim_description", planner=False, ai_server=False,
+                   components=(*registry(), gives_up, stubborn))
+'''
+
+
+def _pid_of(launch: Launch, component: str) -> int:
+    """The pid of the component's latest start, as the supervisor logs it."""
+    line = [ln for ln in launch.output if f"{component}: started, pid" in ln][-1]
+    return int(line.rsplit(" ", 1)[1])
+
+
+def test_stopping_the_dependent_of_a_failed_component_never_stalls_supervision(
+        tmp_path, request):
+    """start:=parallel stops what starts after a component that gave up. That stop waited on
+    the process (SIGINT, wait, SIGTERM, wait, SIGKILL) inside the supervision loop: with a
+    dependent that ignores SIGINT and SIGTERM, no status for 2 x stop_timeout, and a bridge
+    killed meanwhile was restarted only once the stubborn one had been SIGKILLed. The stop is
+    state now: the loop publishes through it, and restarts the bridge before the SIGKILL."""
+    from conftest import Collector, free_port, robot_name
+    from plem_runtime.bus import keys
+    from plem_runtime.bus import messages as m
+    from plem_runtime.bus.session import Bus
+
+    robot = robot_name(request)
+    user_component(tmp_path, "my_stubborn", STUBBORN_NODE, DEPENDENT_LAUNCH)
+    launch_file, env = user_component(tmp_path, "my_gives_up", GIVES_UP_NODE,
+                                      DEPENDENT_LAUNCH)
+    with Launch(tmp_path, str(launch_file), f"robot_name:={robot}",
+                f"bridge_port:={free_port()}", env=env) as launch:
+        launch.ready(90)
+        launch.wait_line("stubborn up")
+        with Bus.open(robot, connect=[launch.endpoint]) as bus:
+            key = keys.key(keys.SUPERVISOR_STATUS, robot)
+            status = Collector(bus.session, key)
+            os.kill(_pid_of(launch, "gives_up"), signal.SIGKILL)
+            launch.wait_line("stubborn: running -> stopping (gives_up failed)")
+            os.kill(_pid_of(launch, "bridge"), signal.SIGKILL)
+            launch.wait_line("stubborn: stopping -> stopped", timeout=30)
+            wait_for(lambda: launch.text.count("bridge: starting -> running") >= 2,
+                     timeout=60, what=lambda: f"the bridge back:\n{launch.text}")
+            text = launch.text
+            # the bridge was restarted while the stubborn one's stop still escalated
+            assert text.index("bridge: backoff -> starting") < \
+                text.index("stubborn did not stop after SIGTERM"), text
+            states = [m.decode(raw, m.SupervisorStatus) for _, _, raw in status.of(key)]
+            status.close()
+        stopping = [s.stamp for s in states if any(
+            c.name == "stubborn" and c.state == "stopping" for c in s.components)]
+        # statuses kept coming while the stop escalated (1 Hz, and on every change)
+        assert len(stopping) >= 3 and stopping == sorted(set(stopping)), stopping
+        bridge = next(c for c in states[-1].components if c.name == "bridge")
+        assert bridge.state == "running" and bridge.restarts == 1, bridge
+        launch.stop(signal.SIGINT)
+    # a launch one of whose components failed for good is no success
+    assert launch.proc.returncode == 1, launch.text
+
+
+#: A process that reports each stop signal it gets and ignores it.
+IGNORES_STOPS = '''
+import signal, sys, time
+def said(sig, frame):
+    print(signal.Signals(sig).name, flush=True)
+signal.signal(signal.SIGINT, said)
+signal.signal(signal.SIGTERM, said)
+print("ready", flush=True)
+while True:
+    time.sleep(1)
+'''
+
+
+def test_the_one_stop_escalates_on_the_loops_clock_and_never_waits():
+    """ComponentProcess's stop is state the loop advances with its own clock: SIGINT at the
+    stop, SIGTERM once stop_timeout has passed, SIGKILL (to the process group) after
+    another; each call returns at once, whatever the process does."""
+    import subprocess
+    import sys
+    import threading
+
+    from plem_runtime.launch.restart_policy import RestartPolicy
+    from plem_runtime.launch.supervisor import ComponentProcess, State
+
+    child = subprocess.Popen([sys.executable, "-c", IGNORES_STOPS], stdout=subprocess.PIPE,
+                             text=True, start_new_session=True)
+    said: list[str] = []
+    threading.Thread(target=lambda: said.extend(line.strip() for line in child.stdout),
+                     daemon=True).start()
+    logged: list[str] = []
+    log = lambda component, line: logged.append(line)  # noqa: E731
+    comp = ComponentProcess("stubborn", RestartPolicy(stop_timeout=5.0))
+    try:
+        comp.starting("a test", log)
+        comp.spawned(child, 0.0, log)
+        wait_for(lambda: "ready" in said, what="the child ready")
+        comp.transition(State.RUNNING, "a test", log)
+        comp.stop(100.0, "a test", "exit code {code}", log)
+        wait_for(lambda: "SIGINT" in said, what="SIGINT at the stop")
+        assert not comp.advance_stop(104.9, log)  # its deadline not reached: nothing more
+        assert comp.state is State.STOPPING and comp.stop_signal == signal.SIGINT
+        assert not comp.advance_stop(105.0, log)
+        wait_for(lambda: "SIGTERM" in said, what="SIGTERM after stop_timeout")
+        assert not comp.advance_stop(109.9, log) and comp.stop_signal == signal.SIGTERM
+        assert not comp.advance_stop(110.0, log)  # SIGKILL: the process is not waited for
+        assert comp.stop_signal == signal.SIGKILL and comp.state is State.STOPPING
+        wait_for(lambda: comp.advance_stop(110.1, log), what="the process gone")
+        assert comp.state is State.STOPPED and comp.exit_code == -signal.SIGKILL
+        assert comp.reason == "exit code -9" and comp.forced
+        assert said == ["ready", "SIGINT", "SIGTERM"], said
+        assert [ln for ln in logged if "did not stop" in ln] == [
+            "WARNING: stubborn did not stop after SIGINT",
+            "WARNING: stubborn did not stop after SIGTERM"], logged
+    finally:
+        if child.poll() is None:
+            child.kill()
+        child.wait()
