@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import Launch, free_port, node_pids, trajectory_mode, wait_for
+from conftest import Launch, free_port, node_pids, run_plem, trajectory_mode, wait_for
 from plem_runtime.bus import messages as m
 from plem_runtime.client import SERVER_LOST, RobotClient
 
@@ -81,7 +81,8 @@ def test_a_goal_whose_controller_manager_dies_ends_aborted(tmp_path, via, sig):
 def test_a_restarted_rt_driver_keeps_the_simulated_arm_where_it_was(tmp_path, sig):
     """After an RT driver restart the simulated joints reset to the start pose, a 0.8-1.2 rad
     step (issue 18). A crash leaves its stale segment, a stop its state in the launch
-    folder: the next driver resumes there."""
+    folder: the next driver (restarted after the crash, or by the operator after the stop)
+    resumes there."""
     with Launch(tmp_path, "ai_server:=false", "planner:=false", "bridge:=false") as launch:
         launch.ready()
         client = RobotClient("wim", connect=[launch.endpoint])
@@ -102,6 +103,12 @@ def test_a_restarted_rt_driver_keeps_the_simulated_arm_where_it_was(tmp_path, si
             assert max(abs(a - b) for a, b in zip(before, target)) < 0.01
             rt = component_pid(launch, "rt_driver")
             os.kill(rt, sig)
+            if sig == signal.SIGTERM:
+                # a stop from outside ends it cleanly (exit 0): under its on-failure policy
+                # it stays down, as systemd's clean exit, until an operator restarts it
+                launch.wait_line("rt_driver: running -> exited")
+                r = run_plem("restart", "wim", "rt_driver", "--connect", launch.endpoint)
+                assert r.returncode == 0, r.stderr
             wait_for(lambda: [p for p in node_pids(str(launch.root)) if p != rt and
                               "nodes.rt_driver" in Path(f"/proc/{p}/cmdline").read_bytes()
                               .decode(errors="replace")], 30, what="a new RT driver")

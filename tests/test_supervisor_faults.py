@@ -6,6 +6,8 @@ after a recovery."""
 import os
 import signal
 
+import pytest
+
 from conftest import Launch, component_node, node_pids, user_component, wait_for
 
 #: A component that prints invalid UTF-8, then 1 MB of lines, and only then gets ready: a
@@ -296,3 +298,81 @@ def test_the_one_stop_escalates_on_the_loops_clock_and_never_waits():
         if child.poll() is None:
             child.kill()
         child.wait()
+
+
+#: A component that ends by itself with exit 0 once the file named by QUIT_FILE exists.
+QUITTER_NODE = component_node("quitter", ready='''
+    import pathlib
+    ctx.log.info("quitter up")
+    quit_file = pathlib.Path(os.environ["QUIT_FILE"])
+    while not quit_file.exists() and not ctx.stop.wait(0.05):
+        pass
+    if quit_file.exists():
+        token.undeclare()
+        return 0
+''')
+
+QUITTER_LAUNCH = '''
+from plem_runtime.launch import Bringup, Component
+from plem_runtime.launch.bringups import registry
+
+
+def generate_bringup():
+    quitter = Component("quitter", node="my_quitter", summary="ends by itself",
+                        restart={"mode": "MODE"})
+    return Bringup(description_package="wim_description", planner=False, bridge=False,
+                   ai_server=False, components=(*registry(), quitter))
+'''
+
+
+@pytest.mark.parametrize("mode", ["on-failure", "never", "always"])
+def test_a_clean_exit_is_restarted_only_as_its_policy_says(tmp_path, request, mode):
+    """A component that ended by itself with exit 0 went STOPPED, and the next pass started
+    it again at once, whatever its policy (`never` too), with no back-off and no count: one
+    that exits at once spun. Now a clean exit is EXITED (systemd's and supervisord's clean
+    exit: on-failure and never leave it down) until an operator restarts it; `always`
+    restarts it through the counted back-off."""
+    from conftest import Collector, robot_name, run_plem
+    from plem_runtime.bus import keys
+    from plem_runtime.bus import messages as m
+    from plem_runtime.client import RobotClient
+
+    robot = robot_name(request)
+    quit_file = tmp_path / "quit"
+    launch_file, env = user_component(tmp_path, "my_quitter", QUITTER_NODE,
+                                      QUITTER_LAUNCH.replace("MODE", mode))
+    env["QUIT_FILE"] = str(quit_file)
+    with Launch(tmp_path, str(launch_file), f"robot_name:={robot}", env=env) as launch:
+        launch.ready(60)
+        with RobotClient(robot, connect=[launch.endpoint]) as client:
+            key = keys.key(keys.SUPERVISOR_STATUS, robot)
+            status = Collector(client.bus.session, key)
+
+            def quitter(raw):
+                return next(c for c in m.decode(raw, m.SupervisorStatus).components
+                            if c.name == "quitter")
+            quit_file.touch()
+            if mode == "always":
+                launch.wait_line("quitter: running -> backoff")
+                wait_for(lambda: launch.text.count("quitter up") >= 2, timeout=30,
+                         what=lambda: f"quitter back:\n{launch.text}")
+                wait_for(lambda: any(quitter(raw).restarts >= 1 for _, _, raw in
+                                     status.of(key)), what="the restart counted")
+            else:
+                launch.wait_line("quitter: running -> exited")
+                seen = len(status.of(key))
+                # three statuses later (1 Hz) it is still down, started once
+                wait_for(lambda: len(status.of(key)) >= seen + 3, timeout=30,
+                         what="three more statuses")
+                last = quitter(status.of(key)[-1][2])
+                assert (last.state, last.restarts) == ("exited", 0), last
+                assert launch.text.count("quitter up") == 1, launch.text
+                # an operator's restart brings it back (it ends again: the file is there)
+                r = run_plem("restart", robot, "quitter", "--connect", launch.endpoint)
+                assert r.returncode == 0, r.stderr
+                wait_for(lambda: launch.text.count("quitter up") == 2, timeout=30,
+                         what=lambda: f"quitter restarted:\n{launch.text}")
+            status.close()
+        assert launch.proc.poll() is None, launch.text
+        code = launch.stop(signal.SIGINT)
+    assert code == 0, launch.text

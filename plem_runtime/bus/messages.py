@@ -525,7 +525,7 @@ class RestartRequest(msgspec.Struct, frozen=True, kw_only=True):
 class ComponentStatus(msgspec.Struct, frozen=True, kw_only=True):
     name: str
     enabled: bool
-    state: str  # starting | running | backoff | stopping | stopped | failed | unavailable
+    state: str  # starting | running | backoff | stopping | stopped | failed | exited | unavailable
     pid: int | None = None
     restarts: int = 0
     uptime: float = 0.0  # s in the current run

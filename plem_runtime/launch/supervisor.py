@@ -92,6 +92,9 @@ class State(enum.Enum):
     BACKOFF = "backoff"
     STOPPING = "stopping"
     FAILED = "failed"
+    #: it ended by itself with exit 0, and its policy restarts only failures (systemd's and
+    #: supervisord's meaning of a clean exit): it stays down until an operator restarts it
+    EXITED = "exited"
     UNAVAILABLE = "unavailable"
 
 
@@ -107,15 +110,17 @@ EDGES = {
         State.BACKOFF,  # it exited or was not ready in time, and its policy restarts it
         State.FAILED,  # the same, and its policy is spent (or a configuration error)
         State.STOPPING,  # the shutdown, an operator's restart, or a dependency failed
-        # not started (the launch stopped during its spawn), a clean exit its policy does
-        # not restart, or no process to stop at the shutdown
+        # not started (the launch stopped during its spawn), or no process to stop at the
+        # shutdown
         State.STOPPED,
+        State.EXITED,  # a clean exit its policy does not restart
     },
     State.RUNNING: {
         State.BACKOFF,  # it exited or hung, and its policy restarts it
         State.FAILED,  # the same, and its policy is spent (or a configuration error)
         State.STOPPING,  # the shutdown, an operator's restart, or a dependency failed
-        State.STOPPED,  # a clean exit its policy does not restart; no process at shutdown
+        State.STOPPED,  # no process at the shutdown
+        State.EXITED,  # a clean exit its policy does not restart
     },
     State.BACKOFF: {
         State.STARTING,  # the back-off elapsed (and the process it killed is gone)
@@ -125,6 +130,9 @@ EDGES = {
         State.STOPPED,  # its process is gone (exited or killed), or none ran (the shutdown)
     },
     State.FAILED: {
+        State.STOPPED,  # an operator's restart: it starts again
+    },
+    State.EXITED: {
         State.STOPPED,  # an operator's restart: it starts again
     },
     State.UNAVAILABLE: set(),
@@ -287,9 +295,9 @@ class ComponentProcess:
             self.transition(State.FAILED, f"{why}: a configuration error, which a restart "
                                           "cannot fix; not restarted", log)
         elif not restart_wanted(policy, self.exit_code):
-            # STARTING|RUNNING -> STOPPED (a clean exit) or FAILED: its policy restarts
-            # neither
-            self.transition(State.STOPPED if self.exit_code == 0 else State.FAILED,
+            # STARTING|RUNNING -> EXITED (a clean exit) or FAILED: its policy restarts
+            # neither (a STOPPED one would start again in the next pass)
+            self.transition(State.EXITED if self.exit_code == 0 else State.FAILED,
                             f"{why}; restart policy '{policy.mode}'", log)
         elif len(self.restart_times) >= policy.max_restarts:
             # STARTING|RUNNING -> FAILED: its policy's restarts are spent
@@ -571,7 +579,7 @@ class Supervisor:
         or watch its process. True when its state changed."""
         if not comp.enabled or comp.state is State.UNAVAILABLE:
             return False
-        if comp.state is State.FAILED:
+        if comp.state in (State.FAILED, State.EXITED):
             comp.reap()  # a process it SIGKILLed as it failed
             return False
         if comp.state is State.STOPPING:
@@ -630,7 +638,7 @@ class Supervisor:
 
     def _nothing_left(self) -> bool:
         """No component left running, and one failed: the launch ends."""
-        return all(c.state in (State.FAILED, State.UNAVAILABLE, State.STOPPED)
+        return all(c.state in (State.FAILED, State.UNAVAILABLE, State.STOPPED, State.EXITED)
                    or not c.enabled for c in self.components) and \
             any(c.state is State.FAILED for c in self.components)
 
@@ -783,7 +791,7 @@ class Supervisor:
         process object counts as reaped: the shutdown ends)."""
         if comp.state is State.STOPPING:
             return True
-        if comp.state not in (State.BACKOFF, State.FAILED, State.STOPPED):
+        if comp.state not in (State.BACKOFF, State.FAILED, State.STOPPED, State.EXITED):
             return False
         try:
             return not comp.reap()
@@ -829,8 +837,8 @@ class Supervisor:
             comp.stop(time.monotonic(), "restart requested", "exit code {code}; restarting",
                       self.log)
             self.publish()
-        elif was in (State.BACKOFF, State.FAILED):
-            # BACKOFF|FAILED -> STOPPED: an operator's restart; it starts once it may
+        elif was in (State.BACKOFF, State.FAILED, State.EXITED):
+            # BACKOFF|FAILED|EXITED -> STOPPED: an operator's restart; it starts once it may
             comp.transition(State.STOPPED, "restart requested", self.log)
         comp.restart_times.clear()  # an operator's restart starts the give-up count anew
         comp.restarts += 1
