@@ -146,8 +146,9 @@ class _Stopping(Exception):
     """A component's start given up because the launch is stopping."""
 
 
-class TransitionError(RuntimeError):
-    pass
+class _TransitionError(RuntimeError):
+    """An edge EDGES does not allow: a bug of this module, never caught (private: no caller
+    can do anything about it but report it)."""
 
 
 def signal_name(number: int) -> str:
@@ -203,7 +204,7 @@ class ComponentProcess:
 
     def transition(self, new: State, reason: str, log: Log) -> None:
         if new not in EDGES[self.state]:
-            raise TransitionError(
+            raise _TransitionError(
                 f"component {self.name}: {self.state.value} -> {new.value} is not a "
                 f"transition; from {self.state.value} it can go to "
                 f"{', '.join(s.value for s in EDGES[self.state]) or 'nothing'}")
