@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from plem_runtime.client import RobotClient
-from conftest import Launch, brake, run_plem, trajectory_mode, wait_for
+from conftest import Launch, brake, free_port, run_plem, trajectory_mode, wait_for
 
 TOPICS = {"/joint_states": "sensor_msgs/msg/JointState",
           "/arm_controller/controller_state": "control_msgs/msg/JointTrajectoryControllerState",
@@ -281,3 +281,19 @@ def test_recording_errors_say_what_to_fix(robot, tmp_path):
     assert "Internal error" not in r.stderr
     r = plem(robot, "play", str(jsonl))
     assert r.returncode == 1 and "Internal error" not in r.stderr
+
+
+def test_a_record_that_cannot_start_leaves_no_bag_folder(tmp_path, router):
+    """The session is opened before the bag folder is made, and a record that ends with
+    nothing recorded removes what it made: no rosbag2_<date> folders in the current
+    directory (two, each with a 43-byte .mcap, were once left in the checkout)."""
+    unreachable = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    r = run_plem("record", "topicsbot", "--connect", unreachable, cwd=tmp_path)
+    assert r.returncode == 1 and "Cannot open a Zenoh client session" in r.stderr
+    assert "WHAT:" in r.stderr and "Traceback" not in r.stderr
+    assert list(tmp_path.iterdir()) == []
+    # a router, but no robot: nothing arrives before the end
+    r = run_plem("record", "topicsbot", "--connect", router, "--duration", "0.3",
+                 cwd=tmp_path)
+    assert r.returncode == 1 and "Nothing recorded" in r.stderr
+    assert list(tmp_path.iterdir()) == []

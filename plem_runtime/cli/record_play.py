@@ -138,7 +138,7 @@ def _latched(session, robot: str, stream: Stream):
 
 
 def run_record(args) -> int:
-    from plem_runtime.cli.bag_files import BagWriter
+    from plem_runtime.cli.bag_files import BagWriter, _writer_error
     from plem_runtime.bus.session import check_robot
     from plem_runtime.cli.operator_tools import _session
 
@@ -149,56 +149,34 @@ def run_record(args) -> int:
                          what="--out naming the bag folder to create (MCAP storage)",
                          why="Recordings are rosbag2 bags since 0.1 (JSONL ones still plot "
                              "and play)", how=f"For example: --out {out.stem}")
+    if out.exists():
+        raise _writer_error(out, "It exists already (a bag is never overwritten)")
     robot = args.robot
-    plan = streams()
-    writer = BagWriter(out, robot=robot)
     queue: collections.deque = collections.deque()
     dropped = {"n": 0}
+    # the session first: a record that cannot reach the robot leaves no bag folder behind
     session = _session(args)
-    subs = []
+    subs, writer = [], None
     try:
-        for s in plan:
-            def on_sample(sample, s=s) -> None:
-                if len(queue) >= QUEUE:
-                    dropped["n"] += 1
-                    return
-                queue.append((time.time_ns(), s, str(sample.key_expr),
-                              sample.payload.to_bytes()))
-            expr = s.spec.format(robot=robot, **{f: "*" for f in s.wild})
-            subs.append(session.declare_subscriber(expr, on_sample))
-        for s in plan:
-            if s.latched is not None and (msg := _latched(session, robot, s)) is not None:
-                writer.write(s.topic, s.msgtype, s.convert(robot, msg), time.time_ns())
-        stop = {"flag": False}
-
-        def on_signal(signum, frame) -> None:
-            stop["flag"] = True
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGHUP, on_signal)
-        print(f"recording robot '{robot}' to {out} (rosbag2, MCAP); Ctrl-C to stop",
-              flush=True)
-        start = time.monotonic()
-        try:
-            while not stop["flag"] and not (args.duration and
-                                            time.monotonic() - start >= args.duration):
-                _drain(queue, writer, robot)
-                time.sleep(0.02)
-        except KeyboardInterrupt:
-            pass
+        subs = _subscribe(session, robot, streams(), queue, dropped)
+        writer = BagWriter(out, robot=robot)
+        _record(session, robot, queue, writer, args.duration, out)
         for sub in subs:
             sub.undeclare()
         subs = []
         _drain(queue, writer, robot)
         if not writer.counts.get("/joint_states"):
-            writer.discard()
             raise ZenohError(f"Nothing recorded from robot '{robot}'",
                              what="joint_states from a running robot",
                              why="No sample arrived (wrong robot name, router, or role)",
                              how="Check `plem list` and --connect")
         writer.close()
     except BaseException:
-        if not writer.closed:
-            writer.close()  # an error after some messages: keep them, finalised
+        if writer is not None and not writer.closed:
+            if writer.counts.get("/joint_states"):
+                writer.close()  # an error after some messages: keep them, finalised
+            else:
+                writer.discard()  # nothing recorded: no folder left behind
         raise
     finally:
         for sub in subs:
@@ -209,6 +187,44 @@ def run_record(args) -> int:
     print(f"recorded {total} messages to {out}: " + ", ".join(
         f"{t} {n}" for t, n in sorted(writer.counts.items())) + lost)
     return 0
+
+
+def _subscribe(session, robot: str, plan: list[Stream], queue: collections.deque,
+               dropped: dict) -> list:
+    """A subscriber per stream that only queues (time, stream, key, bytes): the main thread
+    decodes and writes, so a slow disk never holds up Zenoh's threads."""
+    subs = []
+    for s in plan:
+        def on_sample(sample, s=s) -> None:
+            if len(queue) >= QUEUE:
+                dropped["n"] += 1
+                return
+            queue.append((time.time_ns(), s, str(sample.key_expr), sample.payload.to_bytes()))
+        expr = s.spec.format(robot=robot, **{f: "*" for f in s.wild})
+        subs.append(session.declare_subscriber(expr, on_sample))
+    return subs
+
+
+def _record(session, robot: str, queue, writer, duration: float, out: Path) -> None:
+    """The latched topics' latest messages, then what arrives until Ctrl-C, SIGTERM, SIGHUP
+    or ``duration`` s."""
+    for s in streams():
+        if s.latched is not None and (msg := _latched(session, robot, s)) is not None:
+            writer.write(s.topic, s.msgtype, s.convert(robot, msg), time.time_ns())
+    stop = {"flag": False}
+
+    def on_signal(signum, frame) -> None:
+        stop["flag"] = True
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGHUP, on_signal)
+    print(f"recording robot '{robot}' to {out} (rosbag2, MCAP); Ctrl-C to stop", flush=True)
+    start = time.monotonic()
+    try:
+        while not stop["flag"] and not (duration and time.monotonic() - start >= duration):
+            _drain(queue, writer, robot)
+            time.sleep(0.02)
+    except KeyboardInterrupt:
+        pass
 
 
 def _drain(queue, writer, robot: str) -> None:
