@@ -413,7 +413,7 @@ def test_replay_reads_only_a_bounded_regular_file(tmp_path):
     3 GB in 6 s (issue 18)."""
     import os
 
-    from plem_runtime.ai.policies import MAX_RECORDING_BYTES
+    from plem_runtime.recordings.recording import MAX_RECORDING_BYTES
 
     fifo = tmp_path / "pipe.csv"
     os.mkfifo(fifo)  # opening it to read would block until a writer came

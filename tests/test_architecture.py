@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PARTS = ("ai", "bridge", "bus", "cli", "control", "description", "launch", "motion", "rt")
+PARTS = ("ai", "bridge", "bus", "cli", "control", "description", "launch", "motion",
+         "recordings", "rt")
 
 
 def lint_imports() -> Path:

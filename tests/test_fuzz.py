@@ -549,7 +549,7 @@ def test_the_zenoh_keys_answer_every_hostile_request(robot):
 # --- recordings from elsewhere ----------------------------------------------------------------
 def write_bag(path: Path, topic: str = "/joint_states", msgtype: str = "sensor_msgs/msg/JointState",
               value=None, finalise: bool = True) -> Path:
-    from plem_runtime.cli.bag_files import BagWriter
+    from plem_runtime.recordings.bag_files import BagWriter
 
     writer = BagWriter(path, robot="fuzzbot")
     for k in range(40):
@@ -568,8 +568,8 @@ def test_recordings_from_elsewhere_are_user_errors_never_internal_ones(tmp_path)
     reindex read it with mcap and rosbags. Damaged bytes, a topic of another type, fields that
     do not agree and deeply nested JSON lines each gave an internal error (ZstdError,
     struct.error, OverflowError, AttributeError, RecursionError); each is a finding now."""
-    from plem_runtime.cli.bag_files import reindex
-    from plem_runtime.cli.record_play import load_recording
+    from plem_runtime.recordings.bag_files import reindex
+    from plem_runtime.recordings.recording import load_recording
     from plem_runtime.errors import PlemError
 
     rng = random.Random(SEED + 5)

@@ -232,6 +232,47 @@ def test_play_a_bag_and_a_jsonl_recording(robot, tmp_path):
         brake(client, "the arm braked after the replay")
 
 
+def test_a_recorded_bag_replays_as_a_policy(robot, tmp_path):
+    """The replay policy reads the bag `plem record` wrote (one recording format): its
+    actions are the recorded joint states at the times they are for."""
+    import numpy as np
+
+    from plem_runtime.ai.policies import PolicyContext, ReplayPolicy
+    from plem_runtime.bus import messages as m
+    from plem_runtime.plan import JointPlan
+
+    bag = tmp_path / "wave"
+    rec = start_record(robot, bag)
+    wait_recording(rec)
+    start = move_and_back(robot, delta=0.2)
+    rec.send_signal(signal.SIGINT)
+    assert rec.wait(30) == 0
+    _, by_topic = read_with_rosbags(bag)
+    msgs = [msg for _, msg in by_topic["/joint_states"]]
+    stamps = np.array([s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in msgs])
+    positions = np.array([s.position for s in msgs])
+    names = list(msgs[0].name)
+
+    joints = [JointPlan(name=n, type="revolute", min_position=None, max_position=None,
+                        max_velocity=1.0, max_acceleration=1.0, max_jerk=1.0)
+              for n in reversed(names)]  # in another order than the bag's
+    policy = ReplayPolicy({"file": str(bag), "chunk_size": len(msgs)},
+                          PolicyContext(robot.robot, joints))
+    assert policy.metadata["duration"] == pytest.approx(stamps[-1] - stamps[0])
+    chunk = policy.infer(m.Observation(stamp=100.0, joint_names=names[::-1],
+                                       positions=list(start[::-1]), velocities=[0.0] * 6,
+                                       efforts=[0.0] * 6))
+    assert chunk.joint_names == names[::-1]
+    t = np.minimum(policy.dt * np.arange(1, len(msgs) + 1), stamps[-1] - stamps[0])
+    once = np.concatenate([[True], np.diff(stamps) > 0])  # a state published twice: once
+    stamps, positions = stamps[once], positions[once]
+    want = np.stack([np.interp(t, stamps - stamps[0], positions[:, j])
+                     for j in range(len(names))], axis=1)[:, ::-1]
+    assert np.allclose(chunk.positions, want, atol=1e-9)
+    moved = max(abs(row[-1] - start[0]) for row in chunk.positions)
+    assert 0.15 < moved < 0.25  # the recorded move is in the replay
+
+
 def test_recording_errors_say_what_to_fix(robot, tmp_path):
     out = tmp_path / "none"
     r = plem(robot, "record", "nosuchrobot", "--out", str(out), "--duration", "0.5")

@@ -2,5 +2,5 @@
 the safety filter (:mod:`.safety_filter`), the streamer (:mod:`.streamer`) and the closed-loop
 runner (:mod:`.runner`). The process is ``nodes/ai_server.py``.
 
-May import: client, control, rt, bus, description and the core.
+May import: client, control, recordings, rt, bus, description and the core.
 """

@@ -11,15 +11,13 @@ its own typed ``Params`` struct, so a wrong parameter is a clear error) and ``co
 ``reset()`` (a new episode) and ``infer(observation) -> ActionChunk``; ``close()`` is
 optional. ``infer`` may raise :class:`PolicyError`; the runner counts it and holds.
 
-Built-ins: ``hold`` (stay where you are), ``replay`` (a recorded joint trajectory, CSV or
-JSON, at its own rate), ``remote_zenoh`` (a process answering
+Built-ins: ``hold`` (stay where you are), ``replay`` (a recorded joint trajectory: a
+``plem record`` bag, CSV or JSON, at its own rate), ``remote_zenoh`` (a process answering
 ``plem/<robot>/ai/policy/<name>/infer``), ``remote_openpi`` (an openpi policy server).
 """
 
 from __future__ import annotations
 
-import csv
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
@@ -33,6 +31,8 @@ from plem_runtime.bus import messages as m
 from plem_runtime.errors import ConfigError
 from plem_runtime.plan import JointPlan
 from plem_runtime.plugins import POLICIES_GROUP, installed, load
+from plem_runtime.recordings.recording import (DEFAULT_RATE, MAX_RECORDING_BYTES,
+                                               joint_trajectory, load_recording)
 
 
 class PolicyError(RuntimeError):
@@ -97,12 +97,10 @@ class HoldPolicy:
 
 
 class ReplayPolicy:
-    """Plays a recorded joint trajectory at its own rate, from the first ``infer`` on.
-
-    CSV: a header row naming the joints, optionally with a ``time`` column (s); without
-    one, rows are ``1/rate`` apart. JSON: ``{"joint_names": [...], "points":
-    [{"time_from_start": s, "positions": [...]}, ...]}`` or ``{"joint_names": [...], "dt": s,
-    "positions": [[...], ...]}``. Actions are ``dt`` apart (default: the recording's median
+    """Plays a recording's joint trajectory at its own rate, from the first ``infer`` on:
+    a ``plem record`` bag, or a CSV or JSON trajectory
+    (:mod:`plem_runtime.recordings.recording` says what each holds; ``rate`` spaces the rows
+    of one without times). Actions are ``dt`` apart (default: the recording's median
     spacing), interpolated in the recording at exactly the times they are for, so chunks
     answering different observations agree. After the end it holds the last point, or loops
     with ``loop``."""
@@ -110,13 +108,15 @@ class ReplayPolicy:
     class Params(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
         file: str
         chunk_size: int = 10
-        rate: float = 30.0  # Hz, for files without times
+        rate: float = DEFAULT_RATE  # Hz, for files without times
         dt: float | None = None  # resample to this spacing; default: the file's own
         loop: bool = False
 
     def __init__(self, params: dict, context: PolicyContext) -> None:
         self.p = params_of(self.Params, params, "replay")
-        names, times, rows = load_recording(Path(self.p.file), self.p.rate)
+        path = Path(self.p.file)  # named by whoever calls ai/start: a bounded read
+        names, times, rows = joint_trajectory(
+            load_recording(path, self.p.rate, max_bytes=MAX_RECORDING_BYTES), path)
         expected = context.joint_names
         missing = [n for n in expected if n not in names]
         if missing:
@@ -152,96 +152,6 @@ class ReplayPolicy:
                             for j in range(self.rows.shape[1])], axis=1)
         return m.ActionChunk(joint_names=list(self.names), positions=actions.tolist(),
                              dt=self.dt, observation_stamp=obs.stamp)
-
-
-#: bytes: the largest recording the replay policy reads (10 min of 7 joints at 100 Hz as
-#: CSV is about 4 MB). ``/dev/zero`` once took the AI server from 53 MB to 3 GB in 6 s.
-MAX_RECORDING_BYTES = 16 * 1024 * 1024
-
-
-def read_recording_text(path: Path, bad) -> str:
-    """A recording's text: a regular file (never a device, a FIFO or a directory, which
-    would block or never end), at most :data:`MAX_RECORDING_BYTES`, UTF-8."""
-    import os
-    import stat
-
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO must not block the open
-    except OSError as exc:
-        raise bad(exc.strerror or str(exc)) from None
-    info = os.fstat(fd)
-    if not stat.S_ISREG(info.st_mode):
-        os.close(fd)
-        raise bad("it is not a regular file (a device, a pipe or a directory)")
-    with os.fdopen(fd, "rb") as f:
-        if info.st_size > MAX_RECORDING_BYTES:
-            raise bad(f"it is {info.st_size / 2 ** 20:.1f} MiB, more than the "
-                      f"{MAX_RECORDING_BYTES // 2 ** 20} MiB a recording may be (resample "
-                      "it: the replay interpolates at its own dt anyway)")
-        raw = f.read(MAX_RECORDING_BYTES + 1)
-    if len(raw) > MAX_RECORDING_BYTES:
-        raise bad(f"it grew past {MAX_RECORDING_BYTES // 2 ** 20} MiB while it was read")
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise bad(f"it is not UTF-8 text (byte {exc.start})") from None
-
-
-def load_recording(path: Path, rate: float) -> tuple[list[str], np.ndarray, np.ndarray]:
-    def bad(why: str, line: int | None = None):
-        return ConfigError(f"Cannot read the recording {path}",
-                           what="CSV with a header row of joint names (and optionally "
-                                "'time'), or JSON {joint_names, points|positions}",
-                           why=why, how="Fix the file", file=str(path), line=line)
-
-    text = read_recording_text(path, bad)
-    if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise bad(str(exc), exc.lineno) from None
-        except RecursionError:
-            raise bad("the JSON nests too deeply") from None
-        if not isinstance(data, dict) or not isinstance(data.get("joint_names"), list):
-            raise bad("no 'joint_names' list")
-        names = [str(n) for n in data["joint_names"]]
-        try:
-            if "points" in data:
-                pts = data["points"]
-                times = [float(p["time_from_start"]) for p in pts]
-                rows = [p["positions"] for p in pts]
-            else:
-                rows = data.get("positions") or []
-                step = float(data.get("dt", 1.0 / rate))
-                times = [k * step for k in range(len(rows))]
-        except (TypeError, KeyError, ValueError, AttributeError) as exc:
-            raise bad(f"points need a number time_from_start and a positions list ({exc})") \
-                from None
-    else:
-        reader = list(csv.reader(line for line in text.splitlines() if line.strip()))
-        if len(reader) < 2:
-            raise bad("a header row and at least one row are needed")
-        header = [h.strip() for h in reader[0]]
-        tcol = header.index("time") if "time" in header else None
-        names = [h for k, h in enumerate(header) if k != tcol]
-        times, rows = [], []
-        for n, row in enumerate(reader[1:], 2):
-            try:
-                vals = [float(x) for x in row]
-            except ValueError:
-                raise bad(f"line {n} is not all numbers", n) from None
-            if len(vals) != len(header):
-                raise bad(f"line {n} has {len(vals)} values for {len(header)} columns", n)
-            times.append(vals[tcol] if tcol is not None else (n - 2) / rate)
-            rows.append([v for k, v in enumerate(vals) if k != tcol])
-    try:
-        arr = np.array(rows, dtype=float).reshape(len(rows), len(names))
-    except ValueError:
-        raise bad("every point needs one position per joint") from None
-    t = np.array(times, dtype=float) - (times[0] if times else 0.0)
-    if not len(t) or not np.all(np.isfinite(arr)) or np.any(np.diff(t) <= 0):
-        raise bad("times must increase strictly and positions be finite numbers")
-    return names, t, arr
 
 
 #: s: the longest a remote policy's answer is waited for (the ``timeout`` a caller of

@@ -1,5 +1,5 @@
 """``plem record``, ``plem reindex``, ``plem plot`` and ``plem play``: recordings a robotics
-tool opens (rosbag2, MCAP storage; :mod:`plem_runtime.cli.bag_files`), and what one does with
+tool opens (rosbag2, MCAP storage; :mod:`plem_runtime.recordings.bag_files`), and what one does with
 them here.
 
 ``plem record`` subscribes to the robot's keys and writes them as the ROS2 topics
@@ -24,7 +24,6 @@ arrival; the messages keep their own header stamps.
 from __future__ import annotations
 
 import collections
-import json
 import math
 import os
 import signal
@@ -59,7 +58,7 @@ class Stream:
 
 def streams() -> list[Stream]:
     from plem_runtime.bridge import conversions as conv
-    from plem_runtime.cli.bag_files import CONTROLLER_STATE
+    from plem_runtime.recordings.bag_files import CONTROLLER_STATE
 
     diag = "diagnostic_msgs/msg/DiagnosticArray"
     return [
@@ -138,7 +137,7 @@ def _latched(session, robot: str, stream: Stream):
 
 
 def run_record(args) -> int:
-    from plem_runtime.cli.bag_files import BagWriter, _writer_error
+    from plem_runtime.recordings.bag_files import BagWriter, check_new
     from plem_runtime.bus.session import check_robot
     from plem_runtime.cli.operator_tools import _session
 
@@ -149,8 +148,7 @@ def run_record(args) -> int:
                          what="--out naming the bag folder to create (MCAP storage)",
                          why="Recordings are rosbag2 bags since 0.1 (JSONL ones still plot "
                              "and play)", how=f"For example: --out {out.stem}")
-    if out.exists():
-        raise _writer_error(out, "It exists already (a bag is never overwritten)")
+    check_new(out)
     robot = args.robot
     queue: collections.deque = collections.deque()
     dropped = {"n": 0}
@@ -159,7 +157,8 @@ def run_record(args) -> int:
     subs, writer = [], None
     try:
         subs = _subscribe(session, robot, streams(), queue, dropped)
-        writer = BagWriter(out, robot=robot)
+        writer = BagWriter(out, robot=robot,
+                           latched=[s.topic for s in streams() if s.latched is not None])
         _record(session, robot, queue, writer, args.duration, out)
         for sub in subs:
             sub.undeclare()
@@ -240,7 +239,7 @@ def _drain(queue, writer, robot: str) -> None:
 
 
 def run_reindex(args) -> int:
-    from plem_runtime.cli.bag_files import reindex
+    from plem_runtime.recordings.bag_files import reindex
 
     folder = Path(args.bag)
     kept, counts, truncated = reindex(folder)
@@ -250,119 +249,6 @@ def run_reindex(args) -> int:
         f"{t} {n}" for t, n in sorted(counts.items())))
     print(f"the original is kept in {kept}; remove it once you have checked the result")
     return 0
-
-
-# --- reading a recording (bag or JSONL) for plot and play -----------------------------------------
-def load_recording(path: Path) -> dict:
-    """A recording as rows for the plot and the player: ``joint_states`` (stamp, name,
-    position, velocity, cycle when recorded), ``command`` (stamp, joint_names, desired,
-    error), ``rt`` (rate_hz) and the robot's name."""
-    from plem_runtime.cli.bag_files import is_bag
-
-    return _load_bag(path) if is_bag(path) else _load_jsonl(path)
-
-
-def _load_bag(path: Path) -> dict:
-    from plem_runtime.cli.bag_files import read_bag
-
-    want = {"/joint_states": "sensor_msgs/msg/JointState",
-            "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
-    custom, messages = read_bag(path, lambda t: t in want or t.endswith("/controller_state"))
-    rows: dict[str, list] = {"joint_states": [], "command": [], "rt": []}
-    robot = custom.get("plem.robot", "")
-    for item in messages:
-        expected = want.get(item.topic, "control_msgs/msg/JointTrajectoryControllerState")
-        if item.msgtype != expected:  # rosbags decodes with the bag's own schema
-            raise PlemError(f"{path} is not a plem recording", what=f"{item.topic} of the "
-                            f"type {expected}, as plem record writes it",
-                            why=f"{item.topic} is {item.msgtype}",
-                            how="Give a bag that plem record wrote")
-        _add_row(rows, item)
-        if item.topic == "/diagnostics":
-            robot = robot or next((st.hardware_id for st in item.msg.status
-                                   if st.hardware_id), "")
-    if not rows["joint_states"]:
-        raise PlemError(f"{path} holds no joint states", what="A `plem record` bag",
-                        why="No /joint_states messages", how="Record again")
-    _check_joint_states(path, rows["joint_states"])
-    return {"header": {"robot": robot}, **rows}
-
-
-def _add_row(rows: dict[str, list], item) -> None:
-    from plem_runtime.cli.bag_files import seconds
-
-    msg = item.msg
-    if item.topic == "/joint_states":
-        rows["joint_states"].append({"msg": {
-            "stamp": seconds(msg.header.stamp), "name": list(msg.name),
-            "position": msg.position.tolist(), "velocity": msg.velocity.tolist()}})
-    elif item.topic == "/diagnostics":
-        for st in msg.status:
-            if st.name == "rt_driver: loop":
-                values = {kv.key: kv.value for kv in st.values}
-                try:
-                    rate = float(values.get("rate_hz", 1000))
-                except ValueError:
-                    rate = math.nan
-                rows["rt"].append({"msg": {"rate_hz": rate if math.isfinite(rate) and
-                                           rate > 0 else 1000.0}})
-    else:
-        rows["command"].append({"msg": {
-            "stamp": seconds(msg.header.stamp), "joint_names": list(msg.joint_names),
-            "desired": msg.reference.positions.tolist(),
-            "error": msg.error.positions.tolist()}})
-
-
-def _check_joint_states(path: Path, rows: list[dict]) -> None:
-    """Every joint state names as many joints as it has positions (and velocities, when it
-    has any): the plot and the player index them together."""
-    for n, row in enumerate(rows):
-        msg = row["msg"]
-        names, pos, vel = msg["name"], msg["position"], msg.get("velocity") or []
-        if len(pos) != len(names) or vel and len(vel) != len(names):
-            raise PlemError(f"{path} is not a plem recording", what="Joint states with one "
-                            "position (and velocity) per joint name",
-                            why=f"joint state {n} has {len(names)} names, {len(pos)} positions "
-                                f"and {len(vel)} velocities",
-                            how="Record again with plem record")
-
-
-def _load_jsonl(path: Path) -> dict:
-    """A recording made by ``plem record`` before 0.1 (JSON lines)."""
-    rows: dict[str, list] = {"joint_states": [], "command": [], "robot_state": [], "rt": []}
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise PlemError(f"Cannot read {path}", what="A `plem record` file",
-                        why=exc.strerror or str(exc), how="Check the path") from None
-    except UnicodeDecodeError:
-        raise PlemError(f"{path} is not a plem recording", what="A rosbag2 folder or JSON "
-                        "lines from `plem record`", why="It is not text",
-                        how="Give the bag folder that plem record wrote") from None
-    types = {"joint_states": m.JointState, "command": m.TrajectoryFeedback,
-             "robot_state": m.RobotState, "rt": m.LoopStats}  # as `plem record` wrote them
-    header = None
-    for n, line in enumerate(lines, 1):
-        try:
-            item = json.loads(line)
-            kind = item.get("kind") if isinstance(item, dict) else None
-            if kind in types:
-                msgspec.convert(item.get("msg"), types[kind])  # every field the plot reads
-        except (json.JSONDecodeError, msgspec.ValidationError, RecursionError) as exc:
-            why = exc.msg if isinstance(exc, json.JSONDecodeError) else \
-                "it nests too deeply" if isinstance(exc, RecursionError) else str(exc)
-            raise PlemError(f"{path} is not a plem recording", what="JSON lines from "
-                            "`plem record`", why=f"line {n}: {why}",
-                            how="Record again with plem record", file=str(path), line=n) from None
-        if kind == "header":
-            header = item
-        elif kind in rows:
-            rows[kind].append(item)
-    if header is None or not rows["joint_states"]:
-        raise PlemError(f"{path} holds no joint states", what="A `plem record` file",
-                        why="No header or no joint_states lines", how="Record again")
-    _check_joint_states(path, rows["joint_states"])
-    return {"header": header, **rows}
 
 
 # --- plot ----------------------------------------------------------------------------------------
@@ -377,6 +263,8 @@ def run_plot(args) -> int:
                         why="It is an optional extra",
                         how="pip install matplotlib (the plot extra: pip install '.[plot]' in "
                             "a checkout)") from None
+    from plem_runtime.recordings.recording import load_recording
+
     rec = load_recording(Path(args.file))
     panels = plot_recording(rec, Path(args.out), plt)
     print(f"wrote {args.out}: {', '.join(panels)}")
@@ -568,6 +456,8 @@ def run_play(args) -> int:
         raise UsageError(f"--speed {args.speed} is out of range", what="A time scale in "
                          "[0.01, 1]", why="Faster than recorded could exceed the limits the "
                          "recording kept", how="For example --speed 0.5")
+    from plem_runtime.recordings.recording import load_recording
+
     rec = load_recording(Path(args.file))
     robot = args.robot or rec["header"].get("robot", "")
     if not robot:

@@ -1,12 +1,15 @@
 """rosbag2 recordings with MCAP storage: what ``plem record`` writes, ``plem reindex`` recovers
-and ``plem plot`` / ``plem play`` read.
+and ``plem plot``, ``plem play`` and the replay policy read (through
+:func:`plem_runtime.recordings.recording.load_recording`).
 
 - **Writing** is rosbags' (``rosbag2.Writer``): the bag folder, ``metadata.yaml`` (version 9),
   the MCAP file, CDR, and each topic's schema from rosbags' typestore of the ROS2 (Jazzy)
   message definitions. The one type that store lacks, control_msgs'
   JointTrajectoryControllerState, is registered here from its ``.msg`` definition.
-- **Messages** are built from the bridge's ROS2 shapes (:mod:`plem_runtime.bridge.conversions`),
-  so a bag and a rosbridge client see the same fields.
+- **Messages** are given in their ROS2 shapes (dicts, as the bridge sends them: ``plem
+  record`` converts with :mod:`plem_runtime.bridge.conversions`), so a bag and a rosbridge
+  client see the same fields. Which topics are latched (transient local) is the caller's
+  word: the topic catalogue's for ``plem record``, the original's QoS for :func:`reindex`.
 - **A crash loses at most the last second.** The open chunk is closed and flushed to disk
   every :data:`FLUSH_S`. A recording killed with SIGKILL has no summary and no
   ``metadata.yaml``; :func:`reindex` reads its complete records with mcap's stream reader
@@ -23,16 +26,13 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 from plem_runtime.errors import PlemError
 
 #: s between chunk flushes: what a SIGKILL can lose at most.
 FLUSH_S = 1.0
 STORE = "ROS2_JAZZY"
-#: The topics whose messages a late subscriber gets (rosbag2 records them transient_local).
-LATCHED = ("/robot_description", "/tf_static")
-
 # control_msgs/msg/JointTrajectoryControllerState (control_msgs 5.x, ROS2 Jazzy): not in
 # rosbags' store. Its fields, as ros2_controllers defines them.
 CONTROLLER_STATE = "control_msgs/msg/JointTrajectoryControllerState"
@@ -113,17 +113,25 @@ def _writer_error(path: Path, why: str) -> PlemError:
                      how="Choose another --out, or remove the old folder")
 
 
-class BagWriter:
-    """A rosbag2 bag with MCAP storage, written message by message (one thread)."""
+def check_new(path: Path) -> None:
+    """A user error unless ``path`` is free for a new bag (a bag is never overwritten)."""
+    if path.exists():
+        raise _writer_error(path, "It exists already (a bag is never overwritten)")
 
-    def __init__(self, path: Path, *, robot: str = "") -> None:
+
+class BagWriter:
+    """A rosbag2 bag with MCAP storage, written message by message (one thread).
+    ``latched``: the topics a late subscriber gets the last message of (recorded with
+    transient_local durability, as rosbag2 records them)."""
+
+    def __init__(self, path: Path, *, robot: str = "", latched: Iterable[str] = ()) -> None:
         from rosbags.rosbag2 import (CompressionFormat, CompressionMode, StoragePlugin,
                                      Writer, WriterError)
 
         self.path = path
         self.store = typestore()
-        if path.exists():
-            raise _writer_error(path, "It exists already (a bag is never overwritten)")
+        self.latched = set(latched)
+        check_new(path)
         try:
             self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
             # MCAP's own chunk compression (zstd), as rosbag2's MCAP presets have it
@@ -144,7 +152,7 @@ class BagWriter:
         if conn is None:
             conn = self.writer.add_connection(
                 topic, msgtype, typestore=self.store,
-                offered_qos_profiles=_latched_qos() if topic in LATCHED else ())
+                offered_qos_profiles=_latched_qos() if topic in self.latched else ())
             self.connections[topic] = conn
             self.counts[topic] = 0
         return conn
@@ -186,7 +194,11 @@ class BagWriter:
 
 # --- reading -----------------------------------------------------------------------------------
 def is_bag(path: Path) -> bool:
-    return path.is_dir() or path.suffix == ".mcap"
+    """A bag's folder (with its metadata.yaml or an MCAP file: a killed one has no
+    metadata) or its MCAP file."""
+    if path.suffix == ".mcap":
+        return True
+    return path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.mcap")))
 
 
 def _bag_folder(path: Path) -> Path:
@@ -226,8 +238,10 @@ def read_bag(path: Path, topics: Callable[[str], bool] = lambda t: True
         raise PlemError(f"Cannot read the recording {folder}", what="A rosbag2 bag (MCAP)",
                         why=str(exc), how="Record again, or check the folder") from None
     custom = {}
-    for r in reader.readers:
-        custom.update(getattr(r, "custom_data", None) or {})
+    for r in reader.readers:  # rosbag2 metadata's custom_data (version 6 on)
+        data = r.storage.metadata.custom
+        if isinstance(data, dict):  # metadata.yaml is anyone's text
+            custom.update({str(k): str(v) for k, v in data.items()})
 
     def messages() -> Iterator[BagMessage]:
         try:
@@ -289,6 +303,9 @@ def reindex(folder: Path) -> tuple[Path, dict[str, int], bool]:
                                     "which plem record never writes",
                                 how="Recover other MCAP files with the mcap tool "
                                     "(mcap recover)", file=str(f))
+                        if "transient_local" in channel.metadata.get(
+                                "offered_qos_profiles", ""):
+                            out.latched.add(channel.topic)  # as the original offered it
                         out.write_raw(channel.topic, schema.name, message.data,
                                       message.log_time)
                 except PlemError:
