@@ -8,7 +8,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PARTS = ("ai", "bridge", "bus", "cli", "control", "description", "launch", "motion",
-         "recordings", "rt")
+         "recordings", "ros2", "rt")
 
 
 def lint_imports() -> Path:

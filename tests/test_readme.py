@@ -36,3 +36,9 @@ def test_ci_runs_the_readme_commands_as_written():
 
 def test_key_table_is_the_catalogue():
     assert markdown_table() in README, "run: python tests/update_readme.py"
+
+
+def test_topic_table_is_the_topic_catalogue():
+    from plem_runtime.ros2.topics import markdown_table as topic_table
+
+    assert topic_table() in README, "run: python tests/update_readme.py"

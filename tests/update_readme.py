@@ -1,4 +1,4 @@
-"""Regenerate the README's key table from plem_runtime.bus.keys: python tests/update_readme.py"""
+"""Regenerate the README's tables from their catalogues: python tests/update_readme.py"""
 
 from pathlib import Path
 
@@ -6,8 +6,23 @@ from plem_runtime.bus.keys import markdown_table
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 
-if __name__ == "__main__":
-    text = README.read_text()
-    start = text.index("| key | kind | message |")
+
+def replace_table(text: str, header: str, table: str) -> str:
+    """``text`` with the Markdown table that starts with ``header`` replaced by ``table``."""
+    start = text.index(header)
     end = text.index("\n\n", start)
-    README.write_text(text[:start] + markdown_table() + text[end:])
+    return text[:start] + table + text[end:]
+
+
+def key_table(text: str) -> str:
+    return replace_table(text, "| key | kind | message |", markdown_table())
+
+
+def topic_table(text: str) -> str:
+    from plem_runtime.ros2 import topics
+
+    return replace_table(text, "| ROS2 topic (bridge) |", topics.markdown_table())
+
+
+if __name__ == "__main__":
+    README.write_text(topic_table(key_table(README.read_text())))

@@ -61,9 +61,10 @@ from plem_runtime.bus import messages as m
 from plem_runtime.bus.goal_parts import request_goal
 from plem_runtime.bus.web_access import ConnectionSlots, WebAccess
 from plem_runtime.errors import ZenohError
-from plem_runtime.bridge import conversions as conv
+from plem_runtime.ros2 import conversions as conv
 from plem_runtime.bridge.web_files import FileTooLarge, WebFiles, content_type
-from plem_runtime.bridge import ros_messages as ros
+from plem_runtime.ros2 import ros_messages as ros
+from plem_runtime.ros2 import topics
 
 log = logging.getLogger("plem.bridge")
 LEVELS = {"info": 0, "warning": 1, "error": 2, "none": 3}
@@ -136,18 +137,27 @@ class Service(NamedTuple):
 
 
 @dataclass
-class Topic:
-    type: str
-    spec: keys.KeySpec | None  # what it subscribes to (None: a command topic)
-    decode: type | None
-    convert: Callable[[Any], dict] | None
-    command: Callable[[dict], None] | None = None  # for topics clients publish to
-    kind: str = MOTION  # a command topic's pool (the mode command: COMMAND)
-    #: a latched topic's queryable (transient local in ROS2 terms): a new subscriber gets
-    #: the latest message at once, even one published before it subscribed
-    latched: keys.KeySpec | None = None
+class Route:
+    """A topic name the bridge answers: its catalogue entry with the key's fields filled in
+    and, for a topic clients publish to, the handler and the pool it runs in."""
+    topic: topics.TopicSpec
     #: the key's fields besides the robot (``*`` for every one), e.g. a controller's goals
     fields: dict[str, str] = field(default_factory=dict)
+    command: Callable[[dict], str | None] | None = None  # for topics clients publish to
+    kind: str = MOTION  # a command topic's pool (the mode command: COMMAND)
+
+    @property
+    def type(self) -> str:
+        return self.topic.type
+
+    @property
+    def spec(self) -> keys.KeySpec | None:
+        """What it subscribes to (None: a command topic)."""
+        return None if self.topic.publish else self.topic.key
+
+    @property
+    def latched(self) -> keys.KeySpec | None:
+        return self.topic.latched
 
 
 @dataclass
@@ -190,45 +200,38 @@ class Bridge:
         from plem_runtime.client import RobotClient
 
         self.client = RobotClient(robot, bus=bus, timeout=COMMAND_TIMEOUT)
-        r = robot
-        self.topics: dict[str, Topic] = {
-            f"{r}/joint_states": Topic("sensor_msgs/msg/JointState", keys.JOINT_STATES,
-                                       m.JointState, conv.joint_state),
-            f"{r}/robot_state": Topic("plem_msgs/msg/RobotState", keys.ROBOT_STATE,
-                                      m.RobotState, conv.robot_state),
-            f"{r}/diagnostics/rt_driver": Topic("plem_msgs/msg/LoopStats", keys.RT_DIAGNOSTICS,
-                                                m.LoopStats, conv.loop_stats),
-            f"{r}/supervisor/status": Topic("plem_msgs/msg/SupervisorStatus",
-                                            keys.SUPERVISOR_STATUS, m.SupervisorStatus,
-                                            conv.supervisor_status),
-            f"{r}/robot_mode_command": Topic("plem_msgs/msg/ModeCommand", None, None, None,
-                                             command=self._mode_command, kind=COMMAND),
-        }
-        # robot_state_publisher's topics, under their global ROS names (as ROS2 has them)
-        self.topics.update({
-            "robot_description": Topic("std_msgs/msg/String", keys.ROBOT_DESCRIPTION,
-                                       m.RobotDescription, conv.robot_description,
-                                       latched=keys.ROBOT_DESCRIPTION_QUERY),
-            "tf": Topic("tf2_msgs/msg/TFMessage", keys.TF, m.TfMessage, conv.tf_message),
-            "tf_static": Topic("tf2_msgs/msg/TFMessage", keys.TF_STATIC, m.TfMessage,
-                               conv.tf_message, latched=keys.TF_STATIC_QUERY),
-        })
+        self.topics: dict[str, Route] = self._routes(controllers)
         self._latched: dict[str, bytes] = {}
         self._latched_waiting: dict[str, set[Session]] = {}
-        self.topics[f"{r}/planner/goal"] = Topic("sensor_msgs/msg/JointState", keys.PLANNER_GOAL,
-                                                 m.PlannedGoal, conv.planned_goal)
-        for c in controllers:
-            # ros2_controllers' controller_state, while a goal runs (the view's ghost)
-            self.topics[f"{r}/{c}/controller_state"] = Topic(
-                "control_msgs/msg/JointTrajectoryControllerState", keys.FJT_FEEDBACK,
-                m.TrajectoryFeedback, conv.controller_state,
-                fields={"controller": c, "goal_id": "*"})
-            self.topics[f"{r}/{c}/joint_trajectory"] = Topic(
-                "trajectory_msgs/msg/JointTrajectory", None, None, None,
-                command=lambda msg, c=c: self._trajectory_command(c, msg))
+        self.services: dict[str, Service] = self._services()
+        self.actions = {f"{robot}/{c}/follow_joint_trajectory": c for c in controllers}
+        self.action_type = "control_msgs/action/FollowJointTrajectory"
+
+    def _routes(self, controllers: list[str]) -> dict[str, Route]:
+        """The catalogue's bridge topics by name (without the leading ``/``): a name with a
+        ``{controller}`` once per controller."""
+        routes: dict[str, Route] = {}
+        for t in topics.bridge_topics():
+            per = controllers if "controller" in t.name_fields(t.bridge) else [None]
+            for c in per:
+                fields = {"controller": c} if c is not None else {}
+                name = _norm(t.bridge.format(robot=self.robot, **fields))
+                routes[name] = Route(t, {**fields, **{f: "*" for f in t.wild}},
+                                     *self._command(t, c))
+        return routes
+
+    def _command(self, t: topics.TopicSpec, controller: str | None):
+        """A published topic's handler and pool (the mode command: the commands' own)."""
+        if t is topics.MODE_COMMAND:
+            return self._mode_command, COMMAND
+        if t is topics.JOINT_TRAJECTORY:
+            return (lambda msg: self._trajectory_command(controller, msg)), MOTION
+        return None, MOTION
+
+    def _services(self) -> dict[str, Service]:
+        r, qt = self.robot, self.config.query_timeout
         cm = f"{r}/controller_manager"
-        qt = config.query_timeout
-        self.services: dict[str, Service] = {
+        return {
             f"{cm}/list_controllers": Service(
                 "controller_manager_msgs/srv/ListControllers", lambda a: conv.list_controllers(
                     self.bus.request(keys.LIST_CONTROLLERS, m.EmptyRequest(), timeout=qt)),
@@ -245,7 +248,7 @@ class Bridge:
             f"{r}/planner/plan": Service("plem_msgs/srv/Plan", lambda a: self._planner(
                 keys.PLAN, m.PlanRequest, a), QUERY),
             f"{r}/planner/execute": Service("plem_msgs/srv/Plan", lambda a: self._planner(
-                keys.EXECUTE, m.PlanRequest, a, timeout=config.execute_timeout), MOTION),
+                keys.EXECUTE, m.PlanRequest, a, timeout=self.config.execute_timeout), MOTION),
             f"{r}/planner/ik": Service("plem_msgs/srv/IK", lambda a: self._planner(
                 keys.IK, m.IkRequest, a), QUERY),
             f"{r}/planner/fk": Service("plem_msgs/srv/FK", lambda a: self._planner(
@@ -265,8 +268,6 @@ class Bridge:
             "rosapi/action_servers": Service("rosapi/srv/GetActionServers", lambda a: {
                 "action_servers": ["/" + x for x in self.actions]}, LOCAL),
         }
-        self.actions = {f"{r}/{c}/follow_joint_trajectory": c for c in controllers}
-        self.action_type = "control_msgs/action/FollowJointTrajectory"
 
     def check_token(self, token: str) -> str | None:
         """The role of ``token`` (operator or monitor), or None; constant-time compare."""
@@ -303,7 +304,7 @@ class Bridge:
         return self.pools[kind]
 
     # zenoh side ---------------------------------------------------------------------------
-    def _key(self, topic: Topic) -> str:
+    def _key(self, topic: Route) -> str:
         return self.bus.key(topic.spec, **topic.fields)
 
     def listen(self, ros_name: str, session: "Session") -> None:
@@ -317,7 +318,8 @@ class Bridge:
 
         def on_sample(sample, key=key, topic=topic) -> None:
             try:
-                msg = topic.convert(m.decode(sample.payload.to_bytes(), topic.decode))
+                msg = topic.topic.convert(self.robot, m.decode(
+                    sample.payload.to_bytes(), topic.spec.message, topic.spec.encoding))
             except (msgspec.DecodeError, msgspec.ValidationError):
                 return
             data = msgspec.json.encode(msg)  # encoded once for every client
@@ -327,7 +329,7 @@ class Bridge:
 
         self._zsubs[key] = self.bus.session.declare_subscriber(key, on_sample)
 
-    def _send_latched(self, ros_name: str, topic: Topic, session: "Session") -> None:
+    def _send_latched(self, ros_name: str, topic: Route, session: "Session") -> None:
         """The latest message of a latched topic to a new subscriber: the bridge's copy, or
         (the first time) its publisher's queryable, asked off the event loop in the
         subscriber's query pool, once however many subscribe meanwhile (a thread per
@@ -346,7 +348,7 @@ class Bridge:
                 msg = self.bus.request(topic.latched, m.EmptyRequest(), timeout=5.0)
             except ZenohError:
                 return None  # not running (yet): the first sample it publishes comes through
-            return msgspec.json.encode(topic.convert(msg))
+            return msgspec.json.encode(topic.topic.convert(self.robot, msg))
 
         def done(future) -> None:
             data = None if future.cancelled() or future.exception() else future.result()
@@ -807,7 +809,7 @@ class Session:
         body = msg.get("msg", {})
         self._spawn(self._publish(topic, name, body, msg.get("id")), "publish", _id(msg))
 
-    async def _publish(self, topic: Topic, name: str, body: dict, id_) -> None:
+    async def _publish(self, topic: Route, name: str, body: dict, id_) -> None:
         def run() -> str | None:
             try:
                 return topic.command(body)

@@ -3,18 +3,8 @@ tool opens (rosbag2, MCAP storage; :mod:`plem_runtime.recordings.bag_files`), an
 them here.
 
 ``plem record`` subscribes to the robot's keys and writes them as the ROS2 topics
-robot_state_publisher, ros2_control and rcl would publish:
-
-============================================  ===========================================  ====================================
-topic                                         type                                         from
-============================================  ===========================================  ====================================
-``/joint_states``                             sensor_msgs/msg/JointState                   ``plem/<robot>/joint_states``
-``/<controller>/controller_state``            control_msgs/msg/JointTrajectoryControllerState  a goal's feedback (while one runs)
-``/tf``, ``/tf_static`` (latched)             tf2_msgs/msg/TFMessage                       robot_state_publisher
-``/robot_description`` (latched)              std_msgs/msg/String                          robot_state_publisher
-``/diagnostics``                              diagnostic_msgs/msg/DiagnosticArray          RT loop, controller manager, robot state, supervisor
-``/rosout``                                   rcl_interfaces/msg/Log                       every component's log
-============================================  ===========================================  ====================================
+robot_state_publisher, ros2_control and rcl would publish: the catalogue's topics with a bag
+name (:mod:`plem_runtime.ros2.topics`, the README's topic table).
 
 Samples are queued by Zenoh's threads and written by the main thread (decode, convert,
 serialise), so a slow disk never holds up a subscriber callback. Log times are the time of
@@ -28,7 +18,6 @@ import math
 import os
 import signal
 import time
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
@@ -44,45 +33,6 @@ from plem_runtime.errors import PlemError, UsageError, ZenohError
 QUEUE = 200_000
 #: s between the points ``plem play`` sends (the recording is sampled at this spacing)
 PLAY_SPACING = 0.02
-
-
-@dataclass(frozen=True)
-class Stream:
-    spec: keys.KeySpec
-    msgtype: str
-    topic: str  # a format string over the key's fields
-    convert: object  # (robot, msg) -> the message's ROS2 shape
-    wild: tuple[str, ...] = ()  # the key's fields subscribed with '*'
-    latched: keys.KeySpec | None = None  # asked once at the start, for what came before
-
-
-def streams() -> list[Stream]:
-    from plem_runtime.bridge import conversions as conv
-    from plem_runtime.recordings.bag_files import CONTROLLER_STATE
-
-    diag = "diagnostic_msgs/msg/DiagnosticArray"
-    return [
-        Stream(keys.JOINT_STATES, "sensor_msgs/msg/JointState", "/joint_states",
-               lambda r, msg: conv.joint_state(msg)),
-        Stream(keys.FJT_FEEDBACK, CONTROLLER_STATE, "/{controller}/controller_state",
-               lambda r, msg: conv.controller_state(msg), wild=("controller", "goal_id")),
-        Stream(keys.TF, "tf2_msgs/msg/TFMessage", "/tf", lambda r, msg: conv.tf_message(msg)),
-        Stream(keys.TF_STATIC, "tf2_msgs/msg/TFMessage", "/tf_static",
-               lambda r, msg: conv.tf_message(msg), latched=keys.TF_STATIC_QUERY),
-        Stream(keys.ROBOT_DESCRIPTION, "std_msgs/msg/String", "/robot_description",
-               lambda r, msg: conv.robot_description(msg),
-               latched=keys.ROBOT_DESCRIPTION_QUERY),
-        Stream(keys.RT_DIAGNOSTICS, diag, "/diagnostics",
-               lambda r, msg: conv.diagnostics(r, "rt_driver: loop", msg)),
-        Stream(keys.CM_DIAGNOSTICS, diag, "/diagnostics",
-               lambda r, msg: conv.diagnostics(r, "controller_manager: update loop", msg)),
-        Stream(keys.ROBOT_STATE, diag, "/diagnostics",
-               lambda r, msg: conv.diagnostics(r, "rt_driver: robot state", msg)),
-        Stream(keys.SUPERVISOR_STATUS, diag, "/diagnostics",
-               lambda r, msg: conv.diagnostics(r, "supervisor", msg)),
-        Stream(keys.LOG, "rcl_interfaces/msg/Log", "/rosout", lambda r, msg: conv.log(msg),
-               wild=("component",)),
-    ]
 
 
 def add_parser(sub) -> None:
@@ -124,19 +74,20 @@ def _default_out() -> Path:
     return Path(datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
 
 
-def _latched(session, robot: str, stream: Stream):
+def _latched(session, robot: str, topic):
     """What a late subscriber of a latched topic gets: the publisher's queryable's answer."""
     try:
-        for reply in session.get(stream.latched.format(robot=robot), timeout=2.0):
+        for reply in session.get(topic.latched.format(robot=robot), timeout=2.0):
             if reply.ok is not None:
-                return m.decode(reply.ok.payload.to_bytes(), stream.spec.message,
-                                stream.spec.encoding)
+                return m.decode(reply.ok.payload.to_bytes(), topic.key.message,
+                                topic.key.encoding)
     except (msgspec.DecodeError, msgspec.ValidationError):
         pass
     return None
 
 
 def run_record(args) -> int:
+    from plem_runtime.ros2 import topics
     from plem_runtime.recordings.bag_files import BagWriter, check_new
     from plem_runtime.bus.session import check_robot
     from plem_runtime.cli.operator_tools import _session
@@ -156,9 +107,8 @@ def run_record(args) -> int:
     session = _session(args)
     subs, writer = [], None
     try:
-        subs = _subscribe(session, robot, streams(), queue, dropped)
-        writer = BagWriter(out, robot=robot,
-                           latched=[s.topic for s in streams() if s.latched is not None])
+        subs = _subscribe(session, robot, topics.bag_topics(), queue, dropped)
+        writer = BagWriter(out, robot=robot, latched=topics.latched_bag_names())
         _record(session, robot, queue, writer, args.duration, out)
         for sub in subs:
             sub.undeclare()
@@ -188,7 +138,7 @@ def run_record(args) -> int:
     return 0
 
 
-def _subscribe(session, robot: str, plan: list[Stream], queue: collections.deque,
+def _subscribe(session, robot: str, plan: list, queue: collections.deque,
                dropped: dict) -> list:
     """A subscriber per stream that only queues (time, stream, key, bytes): the main thread
     decodes and writes, so a slow disk never holds up Zenoh's threads."""
@@ -199,17 +149,18 @@ def _subscribe(session, robot: str, plan: list[Stream], queue: collections.deque
                 dropped["n"] += 1
                 return
             queue.append((time.time_ns(), s, str(sample.key_expr), sample.payload.to_bytes()))
-        expr = s.spec.format(robot=robot, **{f: "*" for f in s.wild})
-        subs.append(session.declare_subscriber(expr, on_sample))
+        subs.append(session.declare_subscriber(s.bag_subscription(robot), on_sample))
     return subs
 
 
 def _record(session, robot: str, queue, writer, duration: float, out: Path) -> None:
     """The latched topics' latest messages, then what arrives until Ctrl-C, SIGTERM, SIGHUP
     or ``duration`` s."""
-    for s in streams():
-        if s.latched is not None and (msg := _latched(session, robot, s)) is not None:
-            writer.write(s.topic, s.msgtype, s.convert(robot, msg), time.time_ns())
+    from plem_runtime.ros2 import topics
+
+    for t in topics.bag_topics():
+        if t.latched is not None and (msg := _latched(session, robot, t)) is not None:
+            writer.write(t.bag, t.type, t.convert(robot, msg), time.time_ns())
     stop = {"flag": False}
 
     def on_signal(signum, frame) -> None:
@@ -231,11 +182,11 @@ def _drain(queue, writer, robot: str) -> None:
     while queue:
         t_ns, s, key_expr, payload = queue.popleft()
         try:
-            msg = m.decode(payload, s.spec.message, s.spec.encoding)
+            msg = m.decode(payload, s.key.message, s.key.encoding)
         except (msgspec.DecodeError, msgspec.ValidationError):
             continue  # not the runtime's bytes: skipped, as every reader does
-        topic = s.topic.format(**(keys.fields(s.spec, key_expr) or {})) if s.wild else s.topic
-        writer.write(topic, s.msgtype, s.convert(robot, msg), t_ns)
+        name = s.bag.format(**(keys.fields(s.key, key_expr) or {}))
+        writer.write(name, s.type, s.convert(robot, msg), t_ns)
 
 
 def run_reindex(args) -> int:

@@ -2,5 +2,5 @@
 and ``plem reindex`` recovers) and :func:`.recording.load_recording`, the one reader that
 ``plem plot``, ``plem play`` and the replay policy share.
 
-May import: bus and the core (never zenoh: a recording is files).
+May import: ros2, bus and the core (never zenoh: a recording is files).
 """

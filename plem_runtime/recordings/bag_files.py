@@ -7,7 +7,7 @@ and ``plem plot``, ``plem play`` and the replay policy read (through
   message definitions. The one type that store lacks, control_msgs'
   JointTrajectoryControllerState, is registered here from its ``.msg`` definition.
 - **Messages** are given in their ROS2 shapes (dicts, as the bridge sends them: ``plem
-  record`` converts with :mod:`plem_runtime.bridge.conversions`), so a bag and a rosbridge
+  record`` converts with :mod:`plem_runtime.ros2.conversions`), so a bag and a rosbridge
   client see the same fields. Which topics are latched (transient local) is the caller's
   word: the topic catalogue's for ``plem record``, the original's QoS for :func:`reindex`.
 - **A crash loses at most the last second.** The open chunk is closed and flushed to disk
@@ -29,27 +29,11 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
 from plem_runtime.errors import PlemError
+from plem_runtime.ros2.topics import CONTROLLER_STATE, CONTROLLER_STATE_MSG
 
 #: s between chunk flushes: what a SIGKILL can lose at most.
 FLUSH_S = 1.0
 STORE = "ROS2_JAZZY"
-# control_msgs/msg/JointTrajectoryControllerState (control_msgs 5.x, ROS2 Jazzy): not in
-# rosbags' store. Its fields, as ros2_controllers defines them.
-CONTROLLER_STATE = "control_msgs/msg/JointTrajectoryControllerState"
-CONTROLLER_STATE_MSG = """\
-std_msgs/Header header
-string[] joint_names
-trajectory_msgs/JointTrajectoryPoint reference
-trajectory_msgs/JointTrajectoryPoint feedback
-trajectory_msgs/JointTrajectoryPoint error
-trajectory_msgs/JointTrajectoryPoint output
-string[] multi_dof_joint_names
-trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_reference
-trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_feedback
-trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_error
-trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_output
-"""
-
 _DTYPES = {"bool": "bool", "byte": "uint8", "char": "uint8", "int8": "int8", "uint8": "uint8",
            "int16": "int16", "uint16": "uint16", "int32": "int32", "uint32": "uint32",
            "int64": "int64", "uint64": "uint64", "float32": "float32", "float64": "float64"}

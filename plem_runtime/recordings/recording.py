@@ -26,7 +26,8 @@ import numpy as np
 
 from plem_runtime.bus import messages as m
 from plem_runtime.errors import ConfigError, PlemError
-from plem_runtime.recordings.bag_files import CONTROLLER_STATE, is_bag, read_bag, seconds
+from plem_runtime.recordings.bag_files import is_bag, read_bag, seconds
+from plem_runtime.ros2 import topics
 
 #: bytes: the largest recording a caller that reads what others name (the AI server's replay
 #: policy) accepts: 10 min of 7 joints at 100 Hz as CSV is about 4 MB, a bag about 1.8 MB a
@@ -125,14 +126,20 @@ def _check_bag_size(path: Path, max_bytes: int) -> None:
 
 
 # --- rosbag2 (plem record) ---------------------------------------------------------------------
+#: the catalogue's bag topics that plot and play read
+READ = (topics.JOINT_STATES, topics.RT_LOOP_DIAGNOSTICS, topics.CONTROLLER_FEEDBACK)
+
+
+def _which(name: str) -> topics.TopicSpec | None:
+    return next((t for t in READ if t.in_bag(name)), None)
+
+
 def _load_bag(path: Path) -> dict:
-    want = {"/joint_states": "sensor_msgs/msg/JointState",
-            "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
-    custom, messages = read_bag(path, lambda t: t in want or t.endswith("/controller_state"))
+    custom, messages = read_bag(path, lambda name: _which(name) is not None)
     rows: dict[str, list] = {"joint_states": [], "command": [], "rt": []}
     robot = custom.get("plem.robot", "")
     for item in messages:
-        expected = want.get(item.topic, CONTROLLER_STATE)
+        expected = _which(item.topic).type
         if item.msgtype != expected:  # rosbags decodes with the bag's own schema
             raise PlemError(f"{path} is not a plem recording", what=f"{item.topic} of the "
                             f"type {expected}, as plem record writes it",
@@ -148,13 +155,13 @@ def _load_bag(path: Path) -> dict:
 
 def _add_row(rows: dict[str, list], item) -> None:
     msg = item.msg
-    if item.topic == "/joint_states":
+    if topics.JOINT_STATES.in_bag(item.topic):
         rows["joint_states"].append({"msg": {
             "stamp": seconds(msg.header.stamp), "name": list(msg.name),
             "position": msg.position.tolist(), "velocity": msg.velocity.tolist()}})
-    elif item.topic == "/diagnostics":
+    elif topics.RT_LOOP_DIAGNOSTICS.in_bag(item.topic):
         for st in msg.status:
-            if st.name == "rt_driver: loop":
+            if st.name == topics.RT_LOOP_STATUS:
                 values = {kv.key: kv.value for kv in st.values}
                 try:
                     rate = float(values.get("rate_hz", 1000))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from plem_runtime.bridge import ros_messages as ros
+from plem_runtime.ros2 import ros_messages as ros
 from plem_runtime.bus import messages as m
 
 

@@ -3,7 +3,7 @@ bridge reads, decoded through msgspec in one place (:func:`parse`).
 
 A field of the wrong type (``"type": 5``, ``joint_names: 5``, a time given as a string, a
 list for a tolerance), an unknown field inside a ROS message, or args that are not an
-object become one :class:`~plem_runtime.bridge.conversions.ConversionError` naming the
+object become one :class:`~plem_runtime.ros2.conversions.ConversionError` naming the
 field (``$.points[0].time_from_start``): the bridge answers it with a status message and
 the connection lives. Envelopes allow unknown fields (rosbridge clients send extras such
 as ``compression`` or ``latch``); ROS messages do not (a typo is never silently dropped).
@@ -177,7 +177,7 @@ def seconds(t: Time) -> float:
 
 def parse(obj: Any, type_: type[T], where: str) -> T:
     """``obj`` as ``type_``, or ConversionError naming the field (``where`` for ``$``)."""
-    from plem_runtime.bridge.conversions import ConversionError
+    from plem_runtime.ros2.conversions import ConversionError
 
     try:
         return msgspec.convert(obj, type_)
