@@ -330,73 +330,18 @@ def trajectory_points(js: list[dict], joints: list[str], speed: float,
     return points
 
 
-#: The share of each limit a replay may use: the RT driver's filter follows a command within
-#: its limits exactly, and a command that rides a limit leaves it nothing to catch up with.
-PLAY_MARGIN = 0.9
+def fit_points(js: list[dict], joints: list[str], known: dict, speed: float
+               ) -> tuple[float, list[m.TrajectoryPoint], str]:
+    """The recording's points at ``speed``, or slower where the limits need it
+    (:func:`plem_runtime.control.trajectory.fit_speed`), with the note saying why."""
+    from plem_runtime.control.trajectory import fit_speed
 
-
-def peaks(points: list[m.TrajectoryPoint], samples: int = 40):
-    """Per joint, the largest |velocity| and |acceleration| of the controller's
-    interpolation through ``points`` (quintic with accelerations, as the controller builds
-    it: :class:`plem_runtime.control.trajectory.Trajectory`), sampled per segment."""
-    import numpy as np
-
-    from plem_runtime.control.trajectory import Point, Trajectory
-
-    def point(p):
-        return Point(p.time_from_start, tuple(p.positions),
-                     tuple(p.velocities) if p.velocities is not None else None,
-                     tuple(p.accelerations) if p.accelerations is not None else None)
-    first = points[0]
-    start = Point(0.0, tuple(first.positions), tuple(first.velocities or [0.0] * len(
-        first.positions)), tuple(first.accelerations or [0.0] * len(first.positions)))
-    traj = Trajectory(start, [point(p) for p in points])
-    c = np.array(traj.coeffs, dtype=float)  # [segment, joint, 6]
-    durations = np.diff(np.array(traj.times, dtype=float))
-    tau = durations[:, None] * np.linspace(0.0, 1.0, samples + 1)[None, :]
-    powers = tau[..., None] ** np.arange(6)
-    out = []
-    for order in (1, 2):
-        d = c.copy()
-        for _ in range(order):
-            d = d[..., 1:] * np.arange(1, d.shape[-1])
-        vals = np.einsum("ski,sji->skj", powers[..., :d.shape[-1]], d)
-        out.append(np.abs(vals).max(axis=(0, 1)))
-    return out  # velocity, acceleration: arrays over the joints
-
-
-def fit_speed(js: list[dict], joints: list[str], known: dict, speed: float
-              ) -> tuple[float, list[m.TrajectoryPoint], str]:
-    """The points at ``speed``, or at the speed that keeps the interpolation within
-    :data:`PLAY_MARGIN` of every joint's velocity and acceleration limit. Playing at speed s
-    scales velocities by s and accelerations by s^2, so the speed follows from the peaks at
-    speed 1. A recording of a time-optimal move rides its limits, and measured states carry
-    noise: such a recording is played a little slower, and says so. Jerk is left to the RT
-    driver's filter: the quintics through recorded samples have short jerk peaks at the
-    points, which it follows with a lag that the spare acceleration makes up (measured: a
-    recording played at its own speed, 0.1 % from the acceleration limit, fell 0.1 rad behind
-    and aborted; at 0.93 the largest tracking error was 0.009 rad)."""
     pts = trajectory_points(js, joints, 1.0)
     if len(pts) < 2:
         raise PlemError("The recording is too short to play", what="Joint states over time",
                         why=f"{len(pts)} point(s) once sampled every {PLAY_SPACING} s",
                         how="Record a longer run")
-    v, a = peaks(pts)
-    fit, why = speed, ""
-    for k, name in enumerate(joints):
-        lim = known[name]
-        for peak, limit, power, kind in ((v[k], lim.max_velocity, 1, "velocity"),
-                                         (a[k], lim.max_acceleration, 2, "acceleration")):
-            if peak > 0 and limit and (PLAY_MARGIN * limit / peak) ** (1 / power) < fit:
-                fit = float(PLAY_MARGIN * limit / peak) ** (1 / power)
-                why = f"{name}'s {kind} {peak:.3g} at speed 1 against the limit {limit:.3g}"
-    note = f"; {speed:g} would leave under {100 - PLAY_MARGIN * 100:.0f} % of the limits " \
-        f"spare: {why}" if fit < speed else ""
-    if fit < 0.01:
-        raise PlemError("The recording is too fast for this robot's limits",
-                        what="A trajectory within the joints' limits at speed 0.01 or more",
-                        why=why, how="Check the robot's joint_limits.yaml against the "
-                                     "recording's robot")
+    fit, note = fit_speed(pts, joints, known, speed)
     return fit, trajectory_points(js, joints, fit), note
 
 
@@ -442,8 +387,8 @@ def run_play(args) -> int:
                             how="Switch it to TRAJECTORY (the dashboard, the bridge's "
                                 "set_mode, or RobotClient.set_mode) and run plem play again")
         limits = client.bus.request(keys.JOINT_LIMITS, m.EmptyRequest())
-        speed, points, note = fit_speed(js, joints, {j.name: j for j in limits.joints},
-                                        args.speed)
+        speed, points, note = fit_points(js, joints, {j.name: j for j in limits.joints},
+                                         args.speed)
         duration = points[-1].time_from_start
         print(f"playing {args.file} on '{robot}': {len(points)} points over {duration:.1f} s "
               f"(speed {speed:.3g}{note}); moving to the start first", flush=True)

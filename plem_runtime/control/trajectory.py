@@ -11,7 +11,8 @@ Interpolation per segment and joint, as ros2_controllers' joint trajectory contr
 
 The first segment runs from the state the trajectory starts at (the current state) to the
 first point. :func:`validate` checks what a goal must satisfy before it is accepted and names
-the point and the joint that fail.
+the point and the joint that fail. :func:`fit_speed` finds the speed at which a recorded
+trajectory keeps within the limits (``plem play``).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Sequence
 
 import numpy as np
 
+from plem_runtime.errors import PlemError
 from plem_runtime.plan import JointPlan
 
 
@@ -503,3 +505,63 @@ def _refuse_sample(segment: int, name: str, lim: JointPlan, v: float, a: float, 
     raise TrajectoryError(
         f"segment {seg}, joint '{name}': the interpolated position {x:.4f} leaves "
         f"[{lim.min_position:.4f}, {lim.max_position:.4f}]", INVALID_GOAL)
+
+
+# --- a recorded trajectory within the limits (plem play) ------------------------------------------
+#: The share of each limit a replay may use: the RT driver's filter follows a command within
+#: its limits exactly, and a command that rides a limit leaves it nothing to catch up with.
+PLAY_MARGIN = 0.9
+
+
+def peaks(points: Sequence, samples: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """Per joint, the largest |velocity| and |acceleration| of the interpolation through
+    ``points`` (goal points: ``time_from_start``, ``positions`` and optional velocities and
+    accelerations), from rest at the first point's position, as the controller builds it
+    (:class:`Trajectory`), sampled ``samples`` times per segment."""
+    def point(p) -> Point:
+        return Point(p.time_from_start, tuple(p.positions),
+                     tuple(p.velocities) if p.velocities is not None else None,
+                     tuple(p.accelerations) if p.accelerations is not None else None)
+    first = points[0]
+    start = Point(0.0, tuple(first.positions), tuple(first.velocities or [0.0] * len(
+        first.positions)), tuple(first.accelerations or [0.0] * len(first.positions)))
+    traj = Trajectory(start, [point(p) for p in points])
+    c = np.array(traj.coeffs, dtype=float)  # [segment, joint, 6]
+    durations = np.diff(np.array(traj.times, dtype=float))
+    tau = durations[:, None] * np.linspace(0.0, 1.0, samples + 1)[None, :]
+    powers = tau[..., None] ** np.arange(6)
+    out = []
+    for order in (1, 2):
+        d = c.copy()
+        for _ in range(order):
+            d = d[..., 1:] * np.arange(1, d.shape[-1])
+        vals = np.einsum("ski,sji->skj", powers[..., :d.shape[-1]], d)
+        out.append(np.abs(vals).max(axis=(0, 1)))
+    return out[0], out[1]
+
+
+def fit_speed(points: Sequence, joints: Sequence[str], known: dict[str, JointPlan],
+              speed: float) -> tuple[float, str]:
+    """The largest speed up to ``speed`` at which the interpolation through ``points``
+    (timed at speed 1) keeps within :data:`PLAY_MARGIN` of every joint's velocity and
+    acceleration limit, and a note saying why when that is slower. Speed s scales velocities
+    by s and accelerations by s^2, so it follows from the peaks at speed 1. Jerk is left to
+    the RT driver's filter: the spare acceleration lets it catch up with the short jerk
+    peaks at the points."""
+    v, a = peaks(points)
+    fit, why = speed, ""
+    for k, name in enumerate(joints):
+        lim = known[name]
+        for peak, limit, power, kind in ((v[k], lim.max_velocity, 1, "velocity"),
+                                         (a[k], lim.max_acceleration, 2, "acceleration")):
+            if peak > 0 and limit and (PLAY_MARGIN * limit / peak) ** (1 / power) < fit:
+                fit = float(PLAY_MARGIN * limit / peak) ** (1 / power)
+                why = f"{name}'s {kind} {peak:.3g} at speed 1 against the limit {limit:.3g}"
+    note = f"; {speed:g} would leave under {100 - PLAY_MARGIN * 100:.0f} % of the limits " \
+        f"spare: {why}" if fit < speed else ""
+    if fit < 0.01:
+        raise PlemError("The recording is too fast for this robot's limits",
+                        what="A trajectory within the joints' limits at speed 0.01 or more",
+                        why=why, how="Check the robot's joint_limits.yaml against the "
+                                     "recording's robot")
+    return fit, note
