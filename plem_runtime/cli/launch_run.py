@@ -43,7 +43,8 @@ def only_parts() -> tuple[str, ...]:
     return ("router", *(c.name for c in registry()))
 
 
-def _split(argv: list[str]):
+def split_arguments(argv: list[str]):
+    """A plem-launch command line as its --flags, name:=value arguments and positionals."""
     flags = [a for a in argv if a.startswith("--")]
     ros = [a for a in argv if ":=" in a and not a.startswith("--")]
     positional = [a for a in argv if a not in flags and a not in ros]
@@ -115,7 +116,7 @@ def bringup_for(positional: list[str]):
 
 
 def main_inner(argv: list[str], forks=None) -> int:
-    flags, ros, positional = _split(argv)
+    flags, ros, positional = split_arguments(argv)
     if "--help" in flags:
         print(usage())
         return int(ExitCode.OK)

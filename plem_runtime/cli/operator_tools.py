@@ -1,6 +1,6 @@
 """Operator tools over Zenoh: ``plem list``, ``echo``, ``hz``, ``monitor``, ``restart``
-(recordings: :mod:`plem_runtime.cli.record_play`). They connect as clients to a robot's router (``--connect``, default
-tcp/127.0.0.1:7447) or with a Zenoh config (``--config``, e.g. the security profile's
+(recordings: :mod:`plem_runtime.cli.record_play`). They connect as clients to a robot's
+router (``--connect``, default tcp/127.0.0.1:7447; :mod:`plem_runtime.cli.client_options`) or with a Zenoh config (``--config``, e.g. the security profile's
 monitor.json5), and read every key through :mod:`plem_runtime.bus.keys`."""
 
 from __future__ import annotations
@@ -16,22 +16,10 @@ import msgspec
 
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
-from plem_runtime.bus.session import DEFAULT_ROUTER, check_robot, client_connect, open_session
+from plem_runtime.bus.session import check_robot
+from plem_runtime.cli.client_options import add_client_options, client_session
 from plem_runtime.errors import UsageError, ZenohError
 from plem_runtime.bus.security import profile_robot
-
-
-def _common(p) -> None:
-    p.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help=f"a router to connect to (default {DEFAULT_ROUTER}); repeatable")
-    p.add_argument("--config", metavar="FILE",
-                   help="a Zenoh client config (JSON5), e.g. a security profile's "
-                        "monitor.json5")
-
-
-def _session(args):
-    return open_session("client", connect=client_connect(args.connect, args.config),
-                        user_config=args.config)
 
 
 def _stop_on_signals():
@@ -45,14 +33,14 @@ def _stop_on_signals():
 
 def add_parser(sub) -> None:
     p = sub.add_parser("list", help="the robots on the network and their components, once")
-    _common(p)
+    add_client_options(p)
     p.add_argument("--json", action="store_true")
     p.add_argument("--wait", type=float, default=1.5, help="s to listen (default 1.5)")
     p.set_defaults(run=run_list)
 
     p = sub.add_parser("echo", help="print the samples of a runtime key, decoded")
     p.add_argument("key", help="a key or key expression, e.g. plem/wim/joint_states")
-    _common(p)
+    add_client_options(p)
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p.add_argument("--count", type=int, default=0, help="stop after N samples")
     p.add_argument("--timeout", type=float, default=0.0,
@@ -61,14 +49,14 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("hz", help="the rate and jitter of a stream")
     p.add_argument("key")
-    _common(p)
+    add_client_options(p)
     p.add_argument("--duration", type=float, default=0.0,
                    help="measure S s, print a summary and exit (0: every second, forever)")
     p.set_defaults(run=run_hz)
 
     p = sub.add_parser("monitor", help="a live view of a robot (or --once)")
     p.add_argument("robot", nargs="?", help="robot name (default: the first found)")
-    _common(p)
+    add_client_options(p)
     p.add_argument("--once", action="store_true", help="print one snapshot and exit")
     p.add_argument("--json", action="store_true", help="with --once: as JSON")
     p.add_argument("--rate", type=float, default=4.0, help="refreshes per second (4)")
@@ -83,7 +71,7 @@ def add_parser(sub) -> None:
 def run_list(args) -> int:
     from plem_runtime.cli.monitor import Watch
 
-    session = _session(args)
+    session = client_session(args)
     try:
         watch = Watch(session, profile_robot(args.config))
         time.sleep(args.wait)
@@ -143,7 +131,7 @@ def _resolve(expr: str):
 
 def run_echo(args) -> int:
     spec = _resolve(args.key)
-    session = _session(args)
+    session = client_session(args)
     seen = {"n": 0, "last": time.monotonic()}
     out = sys.stdout
     try:
@@ -202,7 +190,7 @@ def _echo_query(session, spec, args) -> int:
 
 def run_hz(args) -> int:
     _resolve(args.key)
-    session = _session(args)
+    session = client_session(args)
     stamps: list[float] = []
     try:
         sub = session.declare_subscriber(args.key, lambda s: stamps.append(time.monotonic()))
@@ -241,7 +229,7 @@ def run_monitor(args) -> int:
 
     if args.robot is not None:
         check_robot(args.robot)  # '*' is not a robot: it watched them all as one
-    session = _session(args)
+    session = client_session(args)
     watch = Watch(session, args.robot or profile_robot(args.config))
     try:
         if args.once or not sys.stdout.isatty():
@@ -275,7 +263,7 @@ def add_restart_parser(sub) -> None:
     p.add_argument("robot")
     p.add_argument("component", help="rt_driver, controller_manager, planner, bridge or "
                                      "ai_server")
-    _common(p)
+    add_client_options(p)
     p.set_defaults(run=run_restart)
 
 
@@ -283,7 +271,7 @@ def run_restart(args) -> int:
     from plem_runtime.bus.session import Bus
 
     check_robot(args.robot)  # before a session is opened
-    session = _session(args)
+    session = client_session(args)
     bus = Bus(session, args.robot)
     try:
         ack = bus.request(keys.SUPERVISOR_RESTART, m.RestartRequest(component=args.component),

@@ -36,12 +36,12 @@ PLAY_SPACING = 0.02
 
 
 def add_parser(sub) -> None:
-    from plem_runtime.cli.operator_tools import _common
+    from plem_runtime.cli.client_options import add_client_options
 
     p = sub.add_parser("record", help="record a robot to a rosbag2 (MCAP): joint states, "
                                       "controller state, tf, diagnostics, logs")
     p.add_argument("robot")
-    _common(p)
+    add_client_options(p)
     p.add_argument("--out", "-o", help="the bag folder to create (default "
                                        "rosbag2_<date>-<time>, as ros2 bag record names it)")
     p.add_argument("--duration", type=float, default=0.0, help="s to record (0: until Ctrl-C)")
@@ -61,7 +61,7 @@ def add_parser(sub) -> None:
                                     "(TRAJECTORY mode, through the controller, within limits)")
     p.add_argument("file", help="a `plem record` bag folder (or an older .jsonl recording)")
     p.add_argument("--robot", help="the robot (default: the one recorded)")
-    _common(p)
+    add_client_options(p)
     p.add_argument("--controller", default=DEFAULT_CONTROLLER,
                    help=f"the joint trajectory controller (default {DEFAULT_CONTROLLER})")
     p.add_argument("--speed", type=float, default=1.0,
@@ -90,7 +90,7 @@ def run_record(args) -> int:
     from plem_runtime.ros2 import topics
     from plem_runtime.recordings.bag_files import BagWriter, check_new
     from plem_runtime.bus.session import check_robot
-    from plem_runtime.cli.operator_tools import _session
+    from plem_runtime.cli.client_options import client_session
 
     check_robot(args.robot)  # a/b made a valid key of robot a
     out = Path(args.out) if args.out else _default_out()
@@ -104,7 +104,7 @@ def run_record(args) -> int:
     queue: collections.deque = collections.deque()
     dropped = {"n": 0}
     # the session first: a record that cannot reach the robot leaves no bag folder behind
-    session = _session(args)
+    session = client_session(args)
     subs, writer = [], None
     try:
         subs = _subscribe(session, robot, topics.bag_topics(), queue, dropped)

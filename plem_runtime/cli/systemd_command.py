@@ -67,9 +67,9 @@ def options(args) -> systemd.Options:
     from plem_runtime.launch.arguments import from_bringup, parse
     from plem_runtime.launch.bringups import registry
     from plem_runtime.launch.resolve import resolve
-    from plem_runtime.cli.launch_run import _split, bringup_for
+    from plem_runtime.cli.launch_run import split_arguments, bringup_for
 
-    flags, ros, positional = _split(list(args.extra))
+    flags, ros, positional = split_arguments(list(args.extra))
     if flags:
         raise UsageError(f"plem systemd: {flags[0]} is not for the unit",
                          what="plem-launch's name:=value arguments and the unit options",
