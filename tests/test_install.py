@@ -56,8 +56,8 @@ def test_the_installed_runtime_brings_the_robot_up_from_anywhere(installed, wher
         for name in COMPONENTS:
             assert f"{name}: starting -> running" in launch.text, name
         # the dashboard's 3D view is package data: served from the installed copy
-        for path in ("/web/view.js", "/web/three/three.module.min.js",
-                     "/web/urdf-loader/URDFLoader.js"):
+        for path in ("/web/view.js", "/web/vendor/three/three.module.min.js",
+                     "/web/vendor/urdf-loader/URDFLoader.js"):
             with urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=10) as r:
                 assert r.status == 200 and len(r.read()) > 1000, path
         folder = launch.launch_dir().resolve()

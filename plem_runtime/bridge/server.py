@@ -1002,37 +1002,55 @@ def _type_matches(wanted: str, actual: str) -> bool:
 async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
     """Run the WebSocket server (and the dashboard page) until ``stop``."""
     from websockets.asyncio.server import serve as ws_serve
-    from websockets.exceptions import ConnectionClosed
 
     cfg = bridge.config
-    dashboard = DASHBOARD.read_bytes().replace(b"{{ROBOT}}", bridge.robot.encode())
-    loop = asyncio.get_running_loop()
+    pages = _Pages(bridge)
 
     async def process_request(connection, request):
         try:
-            return await answer(connection, request)
+            return await _handshake(bridge, pages, connection, request)
         except LookupError:  # websockets' MultipleValuesError: which one would count?
             return _text(400, "a header is given more than once")
 
-    async def answer(connection, request):
-        refusal = bridge.access.refusal(request.headers)
-        if refusal is not None:
-            log.warning("refused a request from %s: %s", connection.remote_address, refusal[1])
-            return _text(*refusal)
-        url = urlsplit(request.path)
-        token, source = bridge.request_token(request.headers, parse_qs(url.query))
-        role = bridge.check_token(token) if token is not None else None
-        if request.headers.get("Upgrade", "").lower() != "websocket":
-            return await http_response(connection, unquote(url.path), role, source, token)
-        if cfg.tokens and role is None and source in ("header", "query"):
-            return _text(401, "authentication failed: the token is not one of this bridge's")
-        if not bridge.slots.take(connection):
-            status, why = bridge.slots.refusal()
-            log.warning("refused a connection from %s: %s", connection.remote_address, why)
-            return _text(status, why)
-        return None
+    async with ws_serve(lambda ws: _connection(bridge, ws), cfg.host, cfg.port,
+                        process_request=process_request, max_size=cfg.max_message_bytes,
+                        compression=None, ping_interval=20, ping_timeout=20):
+        log.info("bridge listening on ws://%s:%d (dashboard http://%s:%d/)", cfg.host,
+                 cfg.port, cfg.host, cfg.port)
+        bridge.listening.set()
+        await stop.wait()
 
-    async def http_response(connection, path, role, source, token):
+
+async def _handshake(bridge: Bridge, pages: "_Pages", connection, request):
+    """Before the WebSocket upgrade: a refused Origin, an HTTP page, a wrong token or no
+    free connection slot is answered here; None lets the upgrade go on."""
+    refusal = bridge.access.refusal(request.headers)
+    if refusal is not None:
+        log.warning("refused a request from %s: %s", connection.remote_address, refusal[1])
+        return _text(*refusal)
+    url = urlsplit(request.path)
+    token, source = bridge.request_token(request.headers, parse_qs(url.query))
+    role = bridge.check_token(token) if token is not None else None
+    if request.headers.get("Upgrade", "").lower() != "websocket":
+        return await pages.answer(connection, unquote(url.path), role, source, token)
+    if bridge.config.tokens and role is None and source in ("header", "query"):
+        return _text(401, "authentication failed: the token is not one of this bridge's")
+    if not bridge.slots.take(connection):
+        status, why = bridge.slots.refusal()
+        log.warning("refused a connection from %s: %s", connection.remote_address, why)
+        return _text(status, why)
+    return None
+
+
+class _Pages:
+    """The HTTP side of the port: ``/healthz``, the dashboard, and the 3D view's files."""
+
+    def __init__(self, bridge: Bridge) -> None:
+        self.bridge = bridge
+        self.dashboard = DASHBOARD.read_bytes().replace(b"{{ROBOT}}", bridge.robot.encode())
+
+    async def answer(self, connection, path: str, role, source: str, token):
+        bridge, cfg = self.bridge, self.bridge.config
         if path == "/healthz":
             return _text(200, "ok")
         page = path in DASHBOARD_PATHS
@@ -1051,9 +1069,16 @@ async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
             if source == "query":  # the page's scripts, meshes and WebSockets carry it on
                 headers.append(("Set-Cookie", f"{bridge.cookie}={quote(token, safe='')}; "
                                               "Path=/; HttpOnly; SameSite=Strict"))
-            return _response(200, headers, dashboard)
-        try:  # a mesh can be large, and a disk slow: never in the event loop
-            found = await loop.run_in_executor(bridge.pools["files"], bridge.web.read, path)
+            return _response(200, headers, self.dashboard)
+        return await self._file(path)
+
+    async def _file(self, path: str):
+        """A file of the 3D view, read in the files' pool: a mesh can be large, and a disk
+        slow, so never in the event loop."""
+        bridge = self.bridge
+        try:
+            found = await asyncio.get_running_loop().run_in_executor(
+                bridge.pools["files"], bridge.web.read, path)
         except FileTooLarge as exc:
             log.warning("3D view: %s", exc)
             return _text(413, str(exc))
@@ -1065,37 +1090,33 @@ async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
         return _response(200, [("Content-Type", content_type(file)),
                                ("Cache-Control", "private, max-age=300")], data)
 
-    async def handler(ws) -> None:
-        token, _ = bridge.request_token(ws.request.headers,
-                                        parse_qs(urlsplit(ws.request.path).query))
-        role = bridge.check_token(token) if token is not None else None
-        session = Session(bridge, ws, role)
-        bridge.sessions.add(session)
-        pump = asyncio.ensure_future(session.pump())
-        try:
-            async for text in ws:
-                if isinstance(text, bytes):
-                    text = text.decode("utf-8", errors="replace")
-                try:
-                    await session.handle(text)
-                except ClientError as exc:
-                    log.warning("closing client %s: %s", ws.remote_address, exc.reason)
-                    await ws.close(exc.code, exc.reason[:120])
-                    break
-        except ConnectionClosed:
-            pass
-        finally:
-            session.close()
-            bridge.sessions.discard(session)
-            pump.cancel()
 
-    async with ws_serve(handler, cfg.host, cfg.port, process_request=process_request,
-                        max_size=cfg.max_message_bytes, compression=None,
-                        ping_interval=20, ping_timeout=20):
-        log.info("bridge listening on ws://%s:%d (dashboard http://%s:%d/)", cfg.host,
-                 cfg.port, cfg.host, cfg.port)
-        bridge.listening.set()
-        await stop.wait()
+async def _connection(bridge: Bridge, ws) -> None:
+    """One WebSocket client, as a :class:`Session`, until it or the bridge closes."""
+    from websockets.exceptions import ConnectionClosed
+
+    token, _ = bridge.request_token(ws.request.headers,
+                                    parse_qs(urlsplit(ws.request.path).query))
+    role = bridge.check_token(token) if token is not None else None
+    session = Session(bridge, ws, role)
+    bridge.sessions.add(session)
+    pump = asyncio.ensure_future(session.pump())
+    try:
+        async for text in ws:
+            if isinstance(text, bytes):
+                text = text.decode("utf-8", errors="replace")
+            try:
+                await session.handle(text)
+            except ClientError as exc:
+                log.warning("closing client %s: %s", ws.remote_address, exc.reason)
+                await ws.close(exc.code, exc.reason[:120])
+                break
+    except ConnectionClosed:
+        pass
+    finally:
+        session.close()
+        bridge.sessions.discard(session)
+        pump.cancel()
 
 
 def _response(status: int, headers: list[tuple[str, str]], body: bytes):

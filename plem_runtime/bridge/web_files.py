@@ -1,6 +1,6 @@
 """The files the dashboard's 3D view loads over HTTP from the bridge's port: the vendored
-scripts under ``web/`` (three.js and urdf-loader, no CDN: robots are often offline), and the
-robot's meshes.
+scripts under ``web/`` (three.js and urdf-loader in ``web/vendor/``, with their licences and
+versions: no CDN, robots are often offline), and the robot's meshes.
 
 Meshes are served only when the robot description names them: each ``<mesh filename=...>`` of
 the expanded URDF is resolved once, through the package path for ``package://`` URIs (as the

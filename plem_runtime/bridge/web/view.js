@@ -1,11 +1,11 @@
 // The dashboard's 3D view: the robot's URDF drawn with three.js and urdf-loader (vendored
-// beside this file), moving with joint_states. A blue ghost shows the commanded pose while a
+// in vendor/), moving with joint_states. A blue ghost shows the commanded pose while a
 // goal runs (the controller's controller_state), an orange one the planner's last goal.
 // It speaks the bridge's rosbridge protocol on its own connection, renders only when
 // something changed, and at most 30 frames per second (10 without a GPU).
 import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
-import URDFLoader from "/web/urdf-loader/URDFLoader.js";
+import URDFLoader from "/web/vendor/urdf-loader/URDFLoader.js";
 
 let FPS = 30;  // 10 when the browser renders in software (no GPU): see below
 const GHOST_HOLD_MS = 500;  // the ghost hides this long after the last controller_state
