@@ -1,18 +1,32 @@
 """The bridge with clients no one here wrote: roslibpy (Python) and roslib (Node), plus raw
 WebSocket clients for the protocol's edges and the security rules."""
 
+import importlib
 import json
 import shutil
 import subprocess
+import sys
 import textwrap
 import time
 
 import pytest
 
-from conftest import ROSLIBPY_PRELUDE, Launch, free_port
+from conftest import ROOT, ROSLIBPY_PRELUDE, Launch, free_port
 from plem_runtime.client import RobotClient
 
-roslibpy = pytest.importorskip("roslibpy")
+
+def _importable(module: str) -> bool:
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        return False
+    return True
+
+
+#: roslibpy (the test extra) is needed only by the tests that run it: without it the
+#: protocol's edges, fragments, floods and tokens are still tested
+needs_roslibpy = pytest.mark.skipif(not _importable("roslibpy"), reason="roslibpy is not "
+                                    "installed (the test extra: pip install -e '.[test]')")
 NAMES = [f"joint{i}" for i in range(6)]
 HOME = [0.0, 0.0, -1.57, 0.0, -1.57, 0.0]
 
@@ -96,6 +110,7 @@ def run_script(script: str, *args) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+@needs_roslibpy
 def test_roslibpy_subscribes_calls_and_moves_the_arm(robot):
     out = run_script(ROSLIBPY_SCRIPT, robot.bridge_port, "wim")
     assert "/wim/joint_states" in out["topics"]
@@ -453,8 +468,32 @@ def test_tokens_auth_and_read_only(secured):
         reply = next(m for m in (json.loads(ws.recv(5)) for _ in range(50))
                      if m.get("id") == "m")
         assert reply["result"] is False and "read-only" in reply["values"]
-    # an operator token in a header may command
+
+
+@needs_roslibpy
+def test_an_operator_token_in_a_header_may_command(secured):
     assert run_script(SECURED_SCRIPT, secured.bridge_port, "op-secret")["accepted"] is True
+
+
+def test_without_roslibpy_only_the_tests_that_run_it_are_skipped():
+    """The module was skipped whole without roslibpy, the tests of fragments, floods and
+    tokens with it, though they speak raw WebSocket."""
+    block = "import sys; sys.modules['roslibpy'] = None; import pytest; " \
+            "sys.exit(pytest.main(sys.argv[1:]))"
+    proc = subprocess.run([sys.executable, "-c", block, __file__, "--collect-only", "-q",
+                           "-p", "no:cacheprovider"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    collected = {line.split("::")[1].split("[")[0] for line in proc.stdout.splitlines()
+                 if "::" in line}
+    for name in ("test_fragments_are_reassembled", "test_a_flood_closes_only_that_client",
+                 "test_tokens_auth_and_read_only",
+                 "test_roslibpy_subscribes_calls_and_moves_the_arm"):
+        assert name in collected, proc.stdout[-2000:]
+    proc = subprocess.run([sys.executable, "-c", block, __file__, "-q", "-rs", "-p",
+                           "no:cacheprovider", "-k", "roslibpy_subscribes or operator_token"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and "2 skipped" in proc.stdout, proc.stdout[-2000:]
+    assert "roslibpy is not installed" in proc.stdout
 
 
 def test_binding_beyond_loopback_needs_a_token(tmp_path):
