@@ -813,3 +813,25 @@ def test_a_stream_ruckig_cannot_plan_is_truncated_not_a_crash():
                                           for i, j in enumerate(joints)])])
     assert plan.truncated
     assert plan.samples[-1][2] == [0.0] * 6
+
+
+def test_replay_reads_only_a_bounded_bag(tmp_path):
+    """A bag named by ai/start is a peer's choice too: a FIFO among its files, or more
+    than the bound, is refused before the bag is read."""
+    import os
+
+    from plem_runtime.recordings.recording import MAX_RECORDING_BYTES
+
+    fifo_bag = tmp_path / "fifo"
+    fifo_bag.mkdir()
+    (fifo_bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    os.mkfifo(fifo_bag / "fifo.mcap")  # reading it would block until a writer came
+    big_bag = tmp_path / "big"
+    big_bag.mkdir()
+    (big_bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    with open(big_bag / "big.mcap", "wb") as f:
+        f.truncate(MAX_RECORDING_BYTES + 1)
+    for path, why in [(fifo_bag, "not a regular file"), (big_bag, "MiB")]:
+        with pytest.raises(ConfigError) as info:
+            ReplayPolicy({"file": str(path)}, PolicyContext("t", JOINTS))
+        assert why in info.value.why, (path, info.value.why)

@@ -118,11 +118,19 @@ def _too_large(size: int, max_bytes: int) -> str:
 
 
 def _check_bag_size(path: Path, max_bytes: int) -> None:
+    """A bag whose files (metadata.yaml and the MCAP files) are regular files, of at most
+    ``max_bytes`` together: a FIFO would block the reader, a device never end."""
+    import stat
+
+    bad = _trajectory_error(path)
     folder = path.parent if path.suffix == ".mcap" else path
-    files = list(folder.glob("*.mcap")) if folder.is_dir() else []
-    size = sum(f.stat().st_size for f in files if f.is_file())
+    files = [f for f in (folder / "metadata.yaml", *folder.glob("*.mcap")) if f.exists()] \
+        if folder.is_dir() else []
+    if any(not stat.S_ISREG(f.stat().st_mode) for f in files):
+        raise bad("a file of the bag is not a regular file (a device, a pipe or a directory)")
+    size = sum(f.stat().st_size for f in files)
     if size > max_bytes:
-        raise _trajectory_error(path)(_too_large(size, max_bytes))
+        raise bad(_too_large(size, max_bytes))
 
 
 # --- rosbag2 (plem record) ---------------------------------------------------------------------
