@@ -1,7 +1,8 @@
 """Operator tools over Zenoh: ``plem list``, ``echo``, ``hz``, ``monitor``, ``restart``
 (recordings: :mod:`plem_runtime.cli.record_play`). They connect as clients to a robot's
-router (``--connect``, default tcp/127.0.0.1:7447; :mod:`plem_runtime.cli.client_options`) or with a Zenoh config (``--config``, e.g. the security profile's
-monitor.json5), and read every key through :mod:`plem_runtime.bus.keys`."""
+router (``--connect``, default tcp/127.0.0.1:7447) or with a Zenoh config (``--config``, e.g.
+the security profile's monitor.json5), through :mod:`plem_runtime.cli.client_options`, and
+read every key through :mod:`plem_runtime.bus.keys`."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """``plem record``, ``plem reindex``, ``plem plot`` and ``plem play``: recordings a robotics
-tool opens (rosbag2, MCAP storage; :mod:`plem_runtime.recordings.bag_files`), and what one does with
+tool opens (rosbag2, MCAP storage; :mod:`plem_runtime.recordings`), and what one does with
 them here.
 
 ``plem record`` subscribes to the robot's keys and writes them as the ROS2 topics
