@@ -38,7 +38,8 @@ def test_key_table_is_the_catalogue():
     assert markdown_table() in README, "run: python tests/update_readme.py"
 
 
-def test_topic_table_is_the_topic_catalogue():
-    from plem_runtime.ros2.topics import markdown_table as topic_table
+def test_topic_and_service_tables_are_the_topic_catalogue():
+    from plem_runtime.ros2 import topics
 
-    assert topic_table() in README, "run: python tests/update_readme.py"
+    assert topics.markdown_table() in README, "run: python tests/update_readme.py"
+    assert topics.services_markdown_table() in README, "run: python tests/update_readme.py"

@@ -19,9 +19,11 @@ def key_table(text: str) -> str:
 
 
 def topic_table(text: str) -> str:
+    """The bridge's and the bags' topics, and the bridge's services (the topic catalogue)."""
     from plem_runtime.ros2 import topics
 
-    return replace_table(text, "| ROS2 topic (bridge) |", topics.markdown_table())
+    text = replace_table(text, "| ROS2 topic (bridge) |", topics.markdown_table())
+    return replace_table(text, "| ROS2 service (bridge) |", topics.services_markdown_table())
 
 
 if __name__ == "__main__":

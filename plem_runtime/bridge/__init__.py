@@ -1,23 +1,10 @@
 """The bridge: rosbridge v2 (JSON over WebSocket) for clients that do not speak Zenoh, such as
 roslib in a browser and roslibpy in Python, plus the robot dashboard on the same port.
 
-Topics are the catalogue's (:mod:`plem_runtime.ros2.topics`, the README's topic table):
-``/<robot>/joint_states``, ``/<robot>/<controller>/joint_trajectory`` (publish), ``/tf``, ...
-Services and the action (``<robot>`` is the robot name; a leading ``/`` is optional; names
-are echoed back exactly as the client wrote them):
-
-=========================================================  ====================================  ===========================================
-name                                                       type                                  maps to
-=========================================================  ====================================  ===========================================
-``/<robot>/<controller>/follow_joint_trajectory``          control_msgs/action/FollowJoint...    the controller's goal/feedback/result/cancel
-``/<robot>/controller_manager/list_controllers``           controller_manager_msgs/srv/List...   its queryable
-``/<robot>/controller_manager/switch_controller``          controller_manager_msgs/srv/Switch... its queryable
-``/<robot>/controller_manager/list_hardware_interfaces``   controller_manager_msgs/srv/List...   its queryable
-``/<robot>/set_mode``                                      plem_msgs/srv/SetMode                 ``plem/<robot>/rt_driver/set_mode``
-``/<robot>/joint_limits``                                  plem_msgs/srv/JointLimits             the launch plan's joints (for UIs)
-``/<robot>/planner/{plan,execute,ik,fk,named_states}``     plem_msgs/srv/...                     the planner's queryables, when it runs
-``/rosapi/{topics,services,topic_type,service_type,...}``  rosapi/srv/...                        answered by the bridge itself
-=========================================================  ====================================  ===========================================
+Its topics, services and action are the catalogue's (:mod:`plem_runtime.ros2.topics`, the
+README's topic and service tables): ``/<robot>/joint_states``,
+``/<robot>/<controller>/follow_joint_trajectory``, ``/<robot>/set_mode``, ``/rosapi/...``
+(a leading ``/`` is optional; names are echoed back exactly as the client wrote them).
 
 The same port serves the dashboard (``/``) and its 3D view's files (``web_files``: the
 vendored three.js and urdf-loader under ``web/``, and the meshes the robot description names).

@@ -204,8 +204,10 @@ class Bridge:
         self._latched: dict[str, bytes] = {}
         self._latched_waiting: dict[str, set[Session]] = {}
         self.services: dict[str, Service] = self._services()
-        self.actions = {f"{robot}/{c}/follow_joint_trajectory": c for c in controllers}
-        self.action_type = "control_msgs/action/FollowJointTrajectory"
+        action = topics.FOLLOW_JOINT_TRAJECTORY
+        self.actions = {_norm(action.bridge.format(robot=robot, controller=c)): c
+                        for c in controllers}
+        self.action_type = action.type
 
     def _routes(self, controllers: list[str]) -> dict[str, Route]:
         """The catalogue's bridge topics by name (without the leading ``/``): a name with a
@@ -229,44 +231,42 @@ class Bridge:
         return None, MOTION
 
     def _services(self) -> dict[str, Service]:
-        r, qt = self.robot, self.config.query_timeout
-        cm = f"{r}/controller_manager"
+        """The catalogue's services by name, each with its handler and pool."""
+        handlers = self._service_handlers()
+        return {_norm(sv.bridge.format(robot=self.robot)): Service(sv.type, *handlers[sv])
+                for sv in topics.SERVICES}
+
+    def _service_handlers(self) -> dict:
+        """Each catalogue service's handler and the pool it runs in (reads in the query
+        pools, mode changes in the commands', state changes in the goals')."""
+        qt = self.config.query_timeout
+
+        def ask(sv: topics.ServiceSpec, convert):
+            return lambda a: convert(self.bus.request(sv.key, m.EmptyRequest(), timeout=qt))
+
+        def planner(sv: topics.ServiceSpec, timeout: float | None = None):
+            return lambda a: self._planner(sv.key, a, timeout)
+        t = topics
         return {
-            f"{cm}/list_controllers": Service(
-                "controller_manager_msgs/srv/ListControllers", lambda a: conv.list_controllers(
-                    self.bus.request(keys.LIST_CONTROLLERS, m.EmptyRequest(), timeout=qt)),
-                QUERY),
-            f"{cm}/list_hardware_interfaces": Service(
-                "controller_manager_msgs/srv/ListHardwareInterfaces",
-                lambda a: conv.list_hardware(self.bus.request(keys.LIST_HARDWARE,
-                                                              m.EmptyRequest(), timeout=qt)),
-                QUERY),
-            f"{cm}/switch_controller": Service("controller_manager_msgs/srv/SwitchController",
-                                               self._switch, MOTION),
-            f"{r}/set_mode": Service("plem_msgs/srv/SetMode", self._set_mode, COMMAND),
-            f"{r}/joint_limits": Service("plem_msgs/srv/JointLimits", self._joint_limits, LOCAL),
-            f"{r}/planner/plan": Service("plem_msgs/srv/Plan", lambda a: self._planner(
-                keys.PLAN, m.PlanRequest, a), QUERY),
-            f"{r}/planner/execute": Service("plem_msgs/srv/Plan", lambda a: self._planner(
-                keys.EXECUTE, m.PlanRequest, a, timeout=self.config.execute_timeout), MOTION),
-            f"{r}/planner/ik": Service("plem_msgs/srv/IK", lambda a: self._planner(
-                keys.IK, m.IkRequest, a), QUERY),
-            f"{r}/planner/fk": Service("plem_msgs/srv/FK", lambda a: self._planner(
-                keys.FK, m.FkRequest, a), QUERY),
-            f"{r}/planner/named_states": Service(
-                "plem_msgs/srv/NamedStates", lambda a: self._planner(
-                    keys.NAMED_STATES, m.EmptyRequest, a), QUERY),
-            "rosapi/topics": Service("rosapi/srv/Topics", self._rosapi_topics, LOCAL),
-            "rosapi/services": Service("rosapi/srv/Services", lambda a: {
-                "services": ["/" + s for s in self.services]}, LOCAL),
-            "rosapi/topic_type": Service("rosapi/srv/TopicType", self._topic_type, LOCAL),
-            "rosapi/service_type": Service("rosapi/srv/ServiceType", self._service_type,
-                                           LOCAL),
-            "rosapi/get_time": Service("rosapi/srv/GetTime", self._get_time, LOCAL),
-            "rosapi/nodes": Service("rosapi/srv/Nodes", lambda a: {"nodes": [
-                f"/{r}/{n}" for n in self.config.components]}, LOCAL),
-            "rosapi/action_servers": Service("rosapi/srv/GetActionServers", lambda a: {
-                "action_servers": ["/" + x for x in self.actions]}, LOCAL),
+            t.LIST_CONTROLLERS: (ask(t.LIST_CONTROLLERS, conv.list_controllers), QUERY),
+            t.LIST_HARDWARE: (ask(t.LIST_HARDWARE, conv.list_hardware), QUERY),
+            t.SWITCH_CONTROLLER: (self._switch, MOTION),
+            t.SET_MODE: (self._set_mode, COMMAND),
+            t.JOINT_LIMITS: (self._joint_limits, LOCAL),
+            t.PLAN: (planner(t.PLAN), QUERY),
+            t.EXECUTE: (planner(t.EXECUTE, self.config.execute_timeout), MOTION),
+            t.IK: (planner(t.IK), QUERY),
+            t.FK: (planner(t.FK), QUERY),
+            t.NAMED_STATES: (planner(t.NAMED_STATES), QUERY),
+            t.ROSAPI_TOPICS: (self._rosapi_topics, LOCAL),
+            t.ROSAPI_SERVICES: (lambda a: {"services": ["/" + s for s in self.services]}, LOCAL),
+            t.ROSAPI_TOPIC_TYPE: (self._topic_type, LOCAL),
+            t.ROSAPI_SERVICE_TYPE: (self._service_type, LOCAL),
+            t.ROSAPI_GET_TIME: (self._get_time, LOCAL),
+            t.ROSAPI_NODES: (lambda a: {"nodes": [f"/{self.robot}/{n}"
+                                                  for n in self.config.components]}, LOCAL),
+            t.ROSAPI_ACTION_SERVERS: (lambda a: {"action_servers": [
+                "/" + x for x in self.actions]}, LOCAL),
         }
 
     def check_token(self, token: str) -> str | None:
@@ -385,7 +385,7 @@ class Bridge:
     # publisher gets it as a status message at level error (the controller's log was the only
     # place it appeared)
     def _mode_command(self, msg: dict) -> str | None:
-        reply = self.bus.request(keys.SET_MODE, conv.mode_command(msg))
+        reply = self.bus.request(topics.MODE_COMMAND.key, conv.mode_command(msg))
         return None if reply.accepted else f"the RT driver refused the mode: {reply.reason}"
 
     def _trajectory_command(self, controller: str, msg: dict) -> str | None:
@@ -396,22 +396,22 @@ class Bridge:
 
     def _switch(self, args: dict) -> dict:
         req = ros.parse(args, ros.SwitchController, "args")
-        reply = self.bus.request(keys.SWITCH_CONTROLLER, m.SwitchControllerRequest(
+        reply = self.bus.request(topics.SWITCH_CONTROLLER.key, m.SwitchControllerRequest(
             activate=list(req.activate_controllers or req.start_controllers),
             deactivate=list(req.deactivate_controllers or req.stop_controllers),
             strictness="best_effort" if req.strictness == 1 else "strict"))
         return {"ok": reply.ok, "message": reply.reason}
 
     def _set_mode(self, args: dict) -> dict:
-        reply = self.bus.request(keys.SET_MODE, conv.mode_command(args))
+        reply = self.bus.request(topics.SET_MODE.key, conv.mode_command(args))
         return {"accepted": reply.accepted, "mode": reply.mode.value, "reason": reply.reason}
 
     def _joint_limits(self, args: dict) -> dict:
         return {"joints": [msgspec.to_builtins(j) for j in self.joints]}
 
-    def _planner(self, spec, type_, args: dict, timeout: float | None = None) -> dict:
+    def _planner(self, spec: keys.KeySpec, args: dict, timeout: float | None = None) -> dict:
         try:
-            req = msgspec.convert(args or {}, type_)
+            req = msgspec.convert(args or {}, spec.message)
         except msgspec.ValidationError as exc:
             raise conv.ConversionError(f"args: {exc}") from None
         if isinstance(req, m.IkRequest) and req.timeout is not None:

@@ -1,9 +1,11 @@
 """The topic catalogue: each ROS2 topic that a Zenoh key of the runtime appears as, with
-its ROS2 type and the conversion of the key's message to the ROS2 shape, written once.
+its ROS2 type and the conversion of the key's message to the ROS2 shape, written once; and
+the bridge's services and action, with their types and the keys they ask.
 
 The bridge serves a topic under its ``bridge`` name, ``plem record`` writes it to a bag under
-its ``bag`` name, ``plem play`` reads the bag's names back, and the README's topic table is
-:func:`markdown_table` (tests/update_readme.py writes it, tests/test_readme.py checks it). The
+its ``bag`` name, ``plem play`` reads the bag's names back, and the README's topic and service
+tables are :func:`markdown_table` and :func:`services_markdown_table` (tests/update_readme.py
+writes them, tests/test_readme.py checks them). The
 keys themselves, with their message types and encodings, are :mod:`plem_runtime.bus.keys`'.
 
 Names are templates over ``{robot}`` and the key's fields. The bridge puts a robot's topics
@@ -158,4 +160,62 @@ def markdown_table() -> str:
         rows.append(f"| {f'`{t.bridge}`' if t.bridge else ''} | "
                     f"{f'`{t.bag}`' if t.bag else ''} | {t.type} | `{t.key.template}` | "
                     f"{'; '.join(notes)} |")
+    return "\n".join(rows)
+
+
+# --- the bridge's services and action ----------------------------------------------------------
+@dataclass(frozen=True)
+class ServiceSpec:
+    type: str  # the ROS2 service (or action) type
+    bridge: str  # its name on the bridge, a template over {robot} (and {controller})
+    key: keys.KeySpec | None  # the queryable it asks (None: the bridge answers it)
+    doc: str = ""
+
+
+LIST_CONTROLLERS = ServiceSpec("controller_manager_msgs/srv/ListControllers",
+                               "/{robot}/controller_manager/list_controllers",
+                               keys.LIST_CONTROLLERS)
+LIST_HARDWARE = ServiceSpec("controller_manager_msgs/srv/ListHardwareInterfaces",
+                            "/{robot}/controller_manager/list_hardware_interfaces",
+                            keys.LIST_HARDWARE)
+SWITCH_CONTROLLER = ServiceSpec("controller_manager_msgs/srv/SwitchController",
+                                "/{robot}/controller_manager/switch_controller",
+                                keys.SWITCH_CONTROLLER)
+SET_MODE = ServiceSpec("plem_msgs/srv/SetMode", "/{robot}/set_mode", keys.SET_MODE)
+JOINT_LIMITS = ServiceSpec("plem_msgs/srv/JointLimits", "/{robot}/joint_limits", None,
+                           doc="the launch plan's joints (for UIs)")
+PLAN = ServiceSpec("plem_msgs/srv/Plan", "/{robot}/planner/plan", keys.PLAN,
+                   doc="when the planner runs")
+EXECUTE = ServiceSpec("plem_msgs/srv/Plan", "/{robot}/planner/execute", keys.EXECUTE,
+                      doc="plan, then move; when the planner runs")
+IK = ServiceSpec("plem_msgs/srv/IK", "/{robot}/planner/ik", keys.IK, doc="when the planner runs")
+FK = ServiceSpec("plem_msgs/srv/FK", "/{robot}/planner/fk", keys.FK, doc="when the planner runs")
+NAMED_STATES = ServiceSpec("plem_msgs/srv/NamedStates", "/{robot}/planner/named_states",
+                           keys.NAMED_STATES, doc="when the planner runs")
+ROSAPI_TOPICS = ServiceSpec("rosapi/srv/Topics", "/rosapi/topics", None)
+ROSAPI_SERVICES = ServiceSpec("rosapi/srv/Services", "/rosapi/services", None)
+ROSAPI_TOPIC_TYPE = ServiceSpec("rosapi/srv/TopicType", "/rosapi/topic_type", None)
+ROSAPI_SERVICE_TYPE = ServiceSpec("rosapi/srv/ServiceType", "/rosapi/service_type", None)
+ROSAPI_GET_TIME = ServiceSpec("rosapi/srv/GetTime", "/rosapi/get_time", None)
+ROSAPI_NODES = ServiceSpec("rosapi/srv/Nodes", "/rosapi/nodes", None,
+                           doc="the robot's components")
+ROSAPI_ACTION_SERVERS = ServiceSpec("rosapi/srv/GetActionServers", "/rosapi/action_servers",
+                                    None)
+#: the controllers' action: goal, feedback, result and cancel over their keys
+FOLLOW_JOINT_TRAJECTORY = ServiceSpec(
+    "control_msgs/action/FollowJointTrajectory", "/{robot}/{controller}/follow_joint_trajectory",
+    keys.FJT_GOAL, doc="an action: the controller's goal, feedback, result and cancel")
+
+SERVICES: tuple[ServiceSpec, ...] = (
+    LIST_CONTROLLERS, LIST_HARDWARE, SWITCH_CONTROLLER, SET_MODE, JOINT_LIMITS, PLAN, EXECUTE,
+    IK, FK, NAMED_STATES, ROSAPI_TOPICS, ROSAPI_SERVICES, ROSAPI_TOPIC_TYPE,
+    ROSAPI_SERVICE_TYPE, ROSAPI_GET_TIME, ROSAPI_NODES, ROSAPI_ACTION_SERVERS)
+
+
+def services_markdown_table() -> str:
+    """The bridge's services and its action as a Markdown table (for the README)."""
+    rows = ["| ROS2 service (bridge) | type | asks | notes |", "|---|---|---|---|"]
+    for sv in (*SERVICES, FOLLOW_JOINT_TRAJECTORY):
+        asks = f"`{sv.key.template}`" if sv.key else "the bridge itself"
+        rows.append(f"| `{sv.bridge}` | {sv.type} | {asks} | {sv.doc} |")
     return "\n".join(rows)
