@@ -1,8 +1,10 @@
 """`plem record` writes rosbag2 bags (MCAP) that independent readers decode: rosbags' reader
 and the mcap reader with its ROS2 decoder. A killed recording is recovered with `plem
-reindex`; `plem plot` and `plem play` read bags and the older JSONL recordings."""
+reindex`; `plem plot` and `plem play` read bags and the older JSONL recordings, and the
+replay policy plays a bag."""
 
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -338,3 +340,29 @@ def test_a_record_that_cannot_start_leaves_no_bag_folder(tmp_path, router):
                  cwd=tmp_path)
     assert r.returncode == 1 and "Nothing recorded" in r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_play_fits_a_recording_into_the_limits_by_speed():
+    """plem play's fitting (control.trajectory.fit_speed): speed s scales velocities by s and
+    accelerations by s^2, so a recording that rides a limit plays at the speed that leaves
+    PLAY_MARGIN of it, and says why; one within the limits plays as asked."""
+    from plem_runtime.bus import messages as m
+    from plem_runtime.control.trajectory import PLAY_MARGIN, fit_speed, peaks
+    from plem_runtime.errors import PlemError
+    from plem_runtime.plan import JointPlan
+
+    def limits(v, a):
+        return {"j": JointPlan(name="j", type="revolute", min_position=None,
+                               max_position=None, max_velocity=v, max_acceleration=a,
+                               max_jerk=1e3)}
+    points = [m.TrajectoryPoint(positions=[0.5 * (1 - math.cos(math.pi * k / 20)) / 2],
+                                time_from_start=0.05 * k) for k in range(1, 21)]
+    v, a = peaks(points)
+    assert v[0] > 0 and a[0] > 0
+    fit, note = fit_speed(points, ["j"], limits(v[0], 100 * a[0]), 1.0)
+    assert fit == pytest.approx(PLAY_MARGIN) and "velocity" in note
+    fit, note = fit_speed(points, ["j"], limits(100 * v[0], a[0]), 1.0)
+    assert fit == pytest.approx(math.sqrt(PLAY_MARGIN)) and "acceleration" in note
+    assert fit_speed(points, ["j"], limits(10 * v[0], 100 * a[0]), 0.5) == (0.5, "")
+    with pytest.raises(PlemError, match="too fast"):
+        fit_speed(points, ["j"], limits(v[0] / 1000, a[0]), 1.0)
