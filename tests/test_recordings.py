@@ -366,3 +366,21 @@ def test_play_fits_a_recording_into_the_limits_by_speed():
     assert fit_speed(points, ["j"], limits(10 * v[0], 100 * a[0]), 0.5) == (0.5, "")
     with pytest.raises(PlemError, match="too fast"):
         fit_speed(points, ["j"], limits(v[0] / 1000, a[0]), 1.0)
+
+
+def test_a_bag_says_which_robot_it_recorded(tmp_path):
+    """plem play finds the robot in the bag's custom data (rosbags keeps it with the
+    storage's metadata: the robot's name was read from where it never is, so play asked for
+    --robot)."""
+    from plem_runtime.recordings.bag_files import BagWriter
+    from plem_runtime.recordings.recording import load_recording
+
+    writer = BagWriter(tmp_path / "bag", robot="topicsbot")
+    for k in range(3):
+        writer.write("/joint_states", "sensor_msgs/msg/JointState", {
+            "header": {"stamp": {"sec": 100 + k, "nanosec": 0}}, "name": ["j0"],
+            "position": [0.1 * k]}, (100 + k) * 10 ** 9)
+    writer.close()
+    rec = load_recording(tmp_path / "bag")
+    assert rec["header"]["robot"] == "topicsbot"
+    assert [r["msg"]["position"] for r in rec["joint_states"]] == [[0.0], [0.1], [0.2]]
