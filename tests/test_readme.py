@@ -69,3 +69,10 @@ def test_the_restart_numbers_written_are_restart_policys():
             groups = groups if isinstance(groups, tuple) else (groups,)
             assert [float(g) for g in groups] == [getattr(policy, n) for n in names], \
                 (pattern, groups)
+
+
+def test_topic_and_service_tables_are_the_topic_catalogue():
+    from plem_runtime.ros2 import topics
+
+    assert topics.markdown_table() in README, "run: python tests/update_readme.py"
+    assert topics.services_markdown_table() in README, "run: python tests/update_readme.py"

@@ -1,8 +1,10 @@
 """`plem record` writes rosbag2 bags (MCAP) that independent readers decode: rosbags' reader
 and the mcap reader with its ROS2 decoder. A killed recording is recovered with `plem
-reindex`; `plem plot` and `plem play` read bags and the older JSONL recordings."""
+reindex`; `plem plot` and `plem play` read bags and the older JSONL recordings, and the
+replay policy plays a bag."""
 
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -10,7 +12,7 @@ import sys
 import pytest
 
 from plem_runtime.client import RobotClient
-from conftest import Launch, brake, run_plem, trajectory_mode, wait_for
+from conftest import Launch, brake, free_port, run_plem, trajectory_mode, wait_for
 
 TOPICS = {"/joint_states": "sensor_msgs/msg/JointState",
           "/arm_controller/controller_state": "control_msgs/msg/JointTrajectoryControllerState",
@@ -232,6 +234,47 @@ def test_play_a_bag_and_a_jsonl_recording(robot, tmp_path):
         brake(client, "the arm braked after the replay")
 
 
+def test_a_recorded_bag_replays_as_a_policy(robot, tmp_path):
+    """The replay policy reads the bag `plem record` wrote (one recording format): its
+    actions are the recorded joint states at the times they are for."""
+    import numpy as np
+
+    from plem_runtime.ai.policies import PolicyContext, ReplayPolicy
+    from plem_runtime.bus import messages as m
+    from plem_runtime.plan import JointPlan
+
+    bag = tmp_path / "wave"
+    rec = start_record(robot, bag)
+    wait_recording(rec)
+    start = move_and_back(robot, delta=0.2)
+    rec.send_signal(signal.SIGINT)
+    assert rec.wait(30) == 0
+    _, by_topic = read_with_rosbags(bag)
+    msgs = [msg for _, msg in by_topic["/joint_states"]]
+    stamps = np.array([s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in msgs])
+    positions = np.array([s.position for s in msgs])
+    names = list(msgs[0].name)
+
+    joints = [JointPlan(name=n, type="revolute", min_position=None, max_position=None,
+                        max_velocity=1.0, max_acceleration=1.0, max_jerk=1.0)
+              for n in reversed(names)]  # in another order than the bag's
+    policy = ReplayPolicy({"file": str(bag), "chunk_size": len(msgs)},
+                          PolicyContext(robot.robot, joints))
+    assert policy.metadata["duration"] == pytest.approx(stamps[-1] - stamps[0])
+    chunk = policy.infer(m.Observation(stamp=100.0, joint_names=names[::-1],
+                                       positions=list(start[::-1]), velocities=[0.0] * 6,
+                                       efforts=[0.0] * 6))
+    assert chunk.joint_names == names[::-1]
+    t = np.minimum(policy.dt * np.arange(1, len(msgs) + 1), stamps[-1] - stamps[0])
+    once = np.concatenate([[True], np.diff(stamps) > 0])  # a state published twice: once
+    stamps, positions = stamps[once], positions[once]
+    want = np.stack([np.interp(t, stamps - stamps[0], positions[:, j])
+                     for j in range(len(names))], axis=1)[:, ::-1]
+    assert np.allclose(chunk.positions, want, atol=1e-9)
+    moved = max(abs(row[-1] - start[0]) for row in chunk.positions)
+    assert 0.15 < moved < 0.25  # the recorded move is in the replay
+
+
 def test_recording_errors_say_what_to_fix(robot, tmp_path):
     out = tmp_path / "none"
     r = plem(robot, "record", "nosuchrobot", "--out", str(out), "--duration", "0.5")
@@ -281,3 +324,63 @@ def test_recording_errors_say_what_to_fix(robot, tmp_path):
     assert "Internal error" not in r.stderr
     r = plem(robot, "play", str(jsonl))
     assert r.returncode == 1 and "Internal error" not in r.stderr
+
+
+def test_a_record_that_cannot_start_leaves_no_bag_folder(tmp_path, router):
+    """The session is opened before the bag folder is made, and a record that ends with
+    nothing recorded removes what it made: no rosbag2_<date> folders in the current
+    directory (two, each with a 43-byte .mcap, were once left in the checkout)."""
+    unreachable = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    r = run_plem("record", "topicsbot", "--connect", unreachable, cwd=tmp_path)
+    assert r.returncode == 1 and "Cannot open a Zenoh client session" in r.stderr
+    assert "WHAT:" in r.stderr and "Traceback" not in r.stderr
+    assert list(tmp_path.iterdir()) == []
+    # a router, but no robot: nothing arrives before the end
+    r = run_plem("record", "topicsbot", "--connect", router, "--duration", "0.3",
+                 cwd=tmp_path)
+    assert r.returncode == 1 and "Nothing recorded" in r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_play_fits_a_recording_into_the_limits_by_speed():
+    """plem play's fitting (control.trajectory.fit_speed): speed s scales velocities by s and
+    accelerations by s^2, so a recording that rides a limit plays at the speed that leaves
+    PLAY_MARGIN of it, and says why; one within the limits plays as asked."""
+    from plem_runtime.bus import messages as m
+    from plem_runtime.control.trajectory import PLAY_MARGIN, fit_speed, peaks
+    from plem_runtime.errors import PlemError
+    from plem_runtime.plan import JointPlan
+
+    def limits(v, a):
+        return {"j": JointPlan(name="j", type="revolute", min_position=None,
+                               max_position=None, max_velocity=v, max_acceleration=a,
+                               max_jerk=1e3)}
+    points = [m.TrajectoryPoint(positions=[0.5 * (1 - math.cos(math.pi * k / 20)) / 2],
+                                time_from_start=0.05 * k) for k in range(1, 21)]
+    v, a = peaks(points)
+    assert v[0] > 0 and a[0] > 0
+    fit, note = fit_speed(points, ["j"], limits(v[0], 100 * a[0]), 1.0)
+    assert fit == pytest.approx(PLAY_MARGIN) and "velocity" in note
+    fit, note = fit_speed(points, ["j"], limits(100 * v[0], a[0]), 1.0)
+    assert fit == pytest.approx(math.sqrt(PLAY_MARGIN)) and "acceleration" in note
+    assert fit_speed(points, ["j"], limits(10 * v[0], 100 * a[0]), 0.5) == (0.5, "")
+    with pytest.raises(PlemError, match="too fast"):
+        fit_speed(points, ["j"], limits(v[0] / 1000, a[0]), 1.0)
+
+
+def test_a_bag_says_which_robot_it_recorded(tmp_path):
+    """plem play finds the robot in the bag's custom data (rosbags keeps it with the
+    storage's metadata: the robot's name was read from where it never is, so play asked for
+    --robot)."""
+    from plem_runtime.recordings.bag_files import BagWriter
+    from plem_runtime.recordings.recording import load_recording
+
+    writer = BagWriter(tmp_path / "bag", robot="topicsbot")
+    for k in range(3):
+        writer.write("/joint_states", "sensor_msgs/msg/JointState", {
+            "header": {"stamp": {"sec": 100 + k, "nanosec": 0}}, "name": ["j0"],
+            "position": [0.1 * k]}, (100 + k) * 10 ** 9)
+    writer.close()
+    rec = load_recording(tmp_path / "bag")
+    assert rec["header"]["robot"] == "topicsbot"
+    assert [r["msg"]["position"] for r in rec["joint_states"]] == [[0.0], [0.1], [0.2]]

@@ -2,7 +2,8 @@
 
 - the key table, from plem_runtime.bus.keys;
 - the launch argument table, from the declarations in plem_runtime.launch.arguments and the
-  component registry (bringup/plem_launch.py).
+  component registry (bringup/plem_launch.py);
+- the topic and service tables, from the topic catalogue (plem_runtime.ros2.topics).
 """
 
 from pathlib import Path
@@ -31,5 +32,14 @@ def update_argument_table(text: str) -> str:
     return replace_table(text, table.splitlines()[0], table)
 
 
+def update_topic_tables(text: str) -> str:
+    """The bridge's and the bags' topics, and the bridge's services (the topic catalogue)."""
+    from plem_runtime.ros2 import topics
+
+    text = replace_table(text, "| ROS2 topic (bridge) |", topics.markdown_table())
+    return replace_table(text, "| ROS2 service (bridge) |", topics.services_markdown_table())
+
+
 if __name__ == "__main__":
-    README.write_text(update_argument_table(update_key_table(README.read_text())))
+    README.write_text(update_topic_tables(update_argument_table(update_key_table(
+        README.read_text()))))

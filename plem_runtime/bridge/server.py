@@ -61,9 +61,10 @@ from plem_runtime.bus import messages as m
 from plem_runtime.bus.goal_parts import request_goal
 from plem_runtime.bus.web_access import ConnectionSlots, WebAccess
 from plem_runtime.errors import ZenohError
-from plem_runtime.bridge import conversions as conv
+from plem_runtime.ros2 import conversions as conv
 from plem_runtime.bridge.web_files import FileTooLarge, WebFiles, content_type
-from plem_runtime.bridge import ros_messages as ros
+from plem_runtime.ros2 import ros_messages as ros
+from plem_runtime.ros2 import topics
 
 log = logging.getLogger("plem.bridge")
 LEVELS = {"info": 0, "warning": 1, "error": 2, "none": 3}
@@ -136,18 +137,27 @@ class Service(NamedTuple):
 
 
 @dataclass
-class Topic:
-    type: str
-    spec: keys.KeySpec | None  # what it subscribes to (None: a command topic)
-    decode: type | None
-    convert: Callable[[Any], dict] | None
-    command: Callable[[dict], None] | None = None  # for topics clients publish to
-    kind: str = MOTION  # a command topic's pool (the mode command: COMMAND)
-    #: a latched topic's queryable (transient local in ROS2 terms): a new subscriber gets
-    #: the latest message at once, even one published before it subscribed
-    latched: keys.KeySpec | None = None
+class Route:
+    """A topic name the bridge answers: its catalogue entry with the key's fields filled in
+    and, for a topic clients publish to, the handler and the pool it runs in."""
+    topic: topics.TopicSpec
     #: the key's fields besides the robot (``*`` for every one), e.g. a controller's goals
     fields: dict[str, str] = field(default_factory=dict)
+    command: Callable[[dict], str | None] | None = None  # for topics clients publish to
+    kind: str = MOTION  # a command topic's pool (the mode command: COMMAND)
+
+    @property
+    def type(self) -> str:
+        return self.topic.type
+
+    @property
+    def spec(self) -> keys.KeySpec | None:
+        """What it subscribes to (None: a command topic)."""
+        return None if self.topic.publish else self.topic.key
+
+    @property
+    def latched(self) -> keys.KeySpec | None:
+        return self.topic.latched
 
 
 @dataclass
@@ -190,83 +200,74 @@ class Bridge:
         from plem_runtime.client import RobotClient
 
         self.client = RobotClient(robot, bus=bus, timeout=COMMAND_TIMEOUT)
-        r = robot
-        self.topics: dict[str, Topic] = {
-            f"{r}/joint_states": Topic("sensor_msgs/msg/JointState", keys.JOINT_STATES,
-                                       m.JointState, conv.joint_state),
-            f"{r}/robot_state": Topic("plem_msgs/msg/RobotState", keys.ROBOT_STATE,
-                                      m.RobotState, conv.robot_state),
-            f"{r}/diagnostics/rt_driver": Topic("plem_msgs/msg/LoopStats", keys.RT_DIAGNOSTICS,
-                                                m.LoopStats, conv.loop_stats),
-            f"{r}/supervisor/status": Topic("plem_msgs/msg/SupervisorStatus",
-                                            keys.SUPERVISOR_STATUS, m.SupervisorStatus,
-                                            conv.supervisor_status),
-            f"{r}/robot_mode_command": Topic("plem_msgs/msg/ModeCommand", None, None, None,
-                                             command=self._mode_command, kind=COMMAND),
-        }
-        # robot_state_publisher's topics, under their global ROS names (as ROS2 has them)
-        self.topics.update({
-            "robot_description": Topic("std_msgs/msg/String", keys.ROBOT_DESCRIPTION,
-                                       m.RobotDescription, conv.robot_description,
-                                       latched=keys.ROBOT_DESCRIPTION_QUERY),
-            "tf": Topic("tf2_msgs/msg/TFMessage", keys.TF, m.TfMessage, conv.tf_message),
-            "tf_static": Topic("tf2_msgs/msg/TFMessage", keys.TF_STATIC, m.TfMessage,
-                               conv.tf_message, latched=keys.TF_STATIC_QUERY),
-        })
+        self.topics: dict[str, Route] = self._routes(controllers)
         self._latched: dict[str, bytes] = {}
         self._latched_waiting: dict[str, set[Session]] = {}
-        self.topics[f"{r}/planner/goal"] = Topic("sensor_msgs/msg/JointState", keys.PLANNER_GOAL,
-                                                 m.PlannedGoal, conv.planned_goal)
-        for c in controllers:
-            # ros2_controllers' controller_state, while a goal runs (the view's ghost)
-            self.topics[f"{r}/{c}/controller_state"] = Topic(
-                "control_msgs/msg/JointTrajectoryControllerState", keys.FJT_FEEDBACK,
-                m.TrajectoryFeedback, conv.controller_state,
-                fields={"controller": c, "goal_id": "*"})
-            self.topics[f"{r}/{c}/joint_trajectory"] = Topic(
-                "trajectory_msgs/msg/JointTrajectory", None, None, None,
-                command=lambda msg, c=c: self._trajectory_command(c, msg))
-        cm = f"{r}/controller_manager"
-        qt = config.query_timeout
-        self.services: dict[str, Service] = {
-            f"{cm}/list_controllers": Service(
-                "controller_manager_msgs/srv/ListControllers", lambda a: conv.list_controllers(
-                    self.bus.request(keys.LIST_CONTROLLERS, m.EmptyRequest(), timeout=qt)),
-                QUERY),
-            f"{cm}/list_hardware_interfaces": Service(
-                "controller_manager_msgs/srv/ListHardwareInterfaces",
-                lambda a: conv.list_hardware(self.bus.request(keys.LIST_HARDWARE,
-                                                              m.EmptyRequest(), timeout=qt)),
-                QUERY),
-            f"{cm}/switch_controller": Service("controller_manager_msgs/srv/SwitchController",
-                                               self._switch, MOTION),
-            f"{r}/set_mode": Service("plem_msgs/srv/SetMode", self._set_mode, COMMAND),
-            f"{r}/joint_limits": Service("plem_msgs/srv/JointLimits", self._joint_limits, LOCAL),
-            f"{r}/planner/plan": Service("plem_msgs/srv/Plan", lambda a: self._planner(
-                keys.PLAN, m.PlanRequest, a), QUERY),
-            f"{r}/planner/execute": Service("plem_msgs/srv/Plan", lambda a: self._planner(
-                keys.EXECUTE, m.PlanRequest, a, timeout=config.execute_timeout), MOTION),
-            f"{r}/planner/ik": Service("plem_msgs/srv/IK", lambda a: self._planner(
-                keys.IK, m.IkRequest, a), QUERY),
-            f"{r}/planner/fk": Service("plem_msgs/srv/FK", lambda a: self._planner(
-                keys.FK, m.FkRequest, a), QUERY),
-            f"{r}/planner/named_states": Service(
-                "plem_msgs/srv/NamedStates", lambda a: self._planner(
-                    keys.NAMED_STATES, m.EmptyRequest, a), QUERY),
-            "rosapi/topics": Service("rosapi/srv/Topics", self._rosapi_topics, LOCAL),
-            "rosapi/services": Service("rosapi/srv/Services", lambda a: {
-                "services": ["/" + s for s in self.services]}, LOCAL),
-            "rosapi/topic_type": Service("rosapi/srv/TopicType", self._topic_type, LOCAL),
-            "rosapi/service_type": Service("rosapi/srv/ServiceType", self._service_type,
-                                           LOCAL),
-            "rosapi/get_time": Service("rosapi/srv/GetTime", self._get_time, LOCAL),
-            "rosapi/nodes": Service("rosapi/srv/Nodes", lambda a: {"nodes": [
-                f"/{r}/{n}" for n in self.config.components]}, LOCAL),
-            "rosapi/action_servers": Service("rosapi/srv/GetActionServers", lambda a: {
-                "action_servers": ["/" + x for x in self.actions]}, LOCAL),
+        self.services: dict[str, Service] = self._services()
+        action = topics.FOLLOW_JOINT_TRAJECTORY
+        self.actions = {_norm(action.bridge.format(robot=robot, controller=c)): c
+                        for c in controllers}
+        self.action_type = action.type
+
+    def _routes(self, controllers: list[str]) -> dict[str, Route]:
+        """The catalogue's bridge topics by name (without the leading ``/``): a name with a
+        ``{controller}`` once per controller."""
+        routes: dict[str, Route] = {}
+        for t in topics.bridge_topics():
+            per = controllers if "controller" in t.name_fields(t.bridge) else [None]
+            for c in per:
+                fields = {"controller": c} if c is not None else {}
+                name = _norm(t.bridge.format(robot=self.robot, **fields))
+                routes[name] = Route(t, {**fields, **{f: "*" for f in t.wild}},
+                                     *self._command(t, c))
+        return routes
+
+    def _command(self, t: topics.TopicSpec, controller: str | None):
+        """A published topic's handler and pool (the mode command: the commands' own)."""
+        if t is topics.MODE_COMMAND:
+            return self._mode_command, COMMAND
+        if t is topics.JOINT_TRAJECTORY:
+            return (lambda msg: self._trajectory_command(controller, msg)), MOTION
+        return None, MOTION
+
+    def _services(self) -> dict[str, Service]:
+        """The catalogue's services by name, each with its handler and pool."""
+        handlers = self._service_handlers()
+        return {_norm(sv.bridge.format(robot=self.robot)): Service(sv.type, *handlers[sv])
+                for sv in topics.SERVICES}
+
+    def _service_handlers(self) -> dict:
+        """Each catalogue service's handler and the pool it runs in (reads in the query
+        pools, mode changes in the commands', state changes in the goals')."""
+        qt = self.config.query_timeout
+
+        def ask(sv: topics.ServiceSpec, convert):
+            return lambda a: convert(self.bus.request(sv.key, m.EmptyRequest(), timeout=qt))
+
+        def planner(sv: topics.ServiceSpec, timeout: float | None = None):
+            return lambda a: self._planner(sv.key, a, timeout)
+        t = topics
+        return {
+            t.LIST_CONTROLLERS: (ask(t.LIST_CONTROLLERS, conv.list_controllers), QUERY),
+            t.LIST_HARDWARE: (ask(t.LIST_HARDWARE, conv.list_hardware), QUERY),
+            t.SWITCH_CONTROLLER: (self._switch, MOTION),
+            t.SET_MODE: (self._set_mode, COMMAND),
+            t.JOINT_LIMITS: (self._joint_limits, LOCAL),
+            t.PLAN: (planner(t.PLAN), QUERY),
+            t.EXECUTE: (planner(t.EXECUTE, self.config.execute_timeout), MOTION),
+            t.IK: (planner(t.IK), QUERY),
+            t.FK: (planner(t.FK), QUERY),
+            t.NAMED_STATES: (planner(t.NAMED_STATES), QUERY),
+            t.ROSAPI_TOPICS: (self._rosapi_topics, LOCAL),
+            t.ROSAPI_SERVICES: (lambda a: {"services": ["/" + s for s in self.services]}, LOCAL),
+            t.ROSAPI_TOPIC_TYPE: (self._topic_type, LOCAL),
+            t.ROSAPI_SERVICE_TYPE: (self._service_type, LOCAL),
+            t.ROSAPI_GET_TIME: (self._get_time, LOCAL),
+            t.ROSAPI_NODES: (lambda a: {"nodes": [f"/{self.robot}/{n}"
+                                                  for n in self.config.components]}, LOCAL),
+            t.ROSAPI_ACTION_SERVERS: (lambda a: {"action_servers": [
+                "/" + x for x in self.actions]}, LOCAL),
         }
-        self.actions = {f"{r}/{c}/follow_joint_trajectory": c for c in controllers}
-        self.action_type = "control_msgs/action/FollowJointTrajectory"
 
     def check_token(self, token: str) -> str | None:
         """The role of ``token`` (operator or monitor), or None; constant-time compare."""
@@ -303,7 +304,7 @@ class Bridge:
         return self.pools[kind]
 
     # zenoh side ---------------------------------------------------------------------------
-    def _key(self, topic: Topic) -> str:
+    def _key(self, topic: Route) -> str:
         return self.bus.key(topic.spec, **topic.fields)
 
     def listen(self, ros_name: str, session: "Session") -> None:
@@ -317,7 +318,8 @@ class Bridge:
 
         def on_sample(sample, key=key, topic=topic) -> None:
             try:
-                msg = topic.convert(m.decode(sample.payload.to_bytes(), topic.decode))
+                msg = topic.topic.convert(self.robot, m.decode(
+                    sample.payload.to_bytes(), topic.spec.message, topic.spec.encoding))
             except (msgspec.DecodeError, msgspec.ValidationError):
                 return
             data = msgspec.json.encode(msg)  # encoded once for every client
@@ -327,7 +329,7 @@ class Bridge:
 
         self._zsubs[key] = self.bus.session.declare_subscriber(key, on_sample)
 
-    def _send_latched(self, ros_name: str, topic: Topic, session: "Session") -> None:
+    def _send_latched(self, ros_name: str, topic: Route, session: "Session") -> None:
         """The latest message of a latched topic to a new subscriber: the bridge's copy, or
         (the first time) its publisher's queryable, asked off the event loop in the
         subscriber's query pool, once however many subscribe meanwhile (a thread per
@@ -346,7 +348,7 @@ class Bridge:
                 msg = self.bus.request(topic.latched, m.EmptyRequest(), timeout=5.0)
             except ZenohError:
                 return None  # not running (yet): the first sample it publishes comes through
-            return msgspec.json.encode(topic.convert(msg))
+            return msgspec.json.encode(topic.topic.convert(self.robot, msg))
 
         def done(future) -> None:
             data = None if future.cancelled() or future.exception() else future.result()
@@ -383,7 +385,7 @@ class Bridge:
     # publisher gets it as a status message at level error (the controller's log was the only
     # place it appeared)
     def _mode_command(self, msg: dict) -> str | None:
-        reply = self.bus.request(keys.SET_MODE, conv.mode_command(msg))
+        reply = self.bus.request(topics.MODE_COMMAND.key, conv.mode_command(msg))
         return None if reply.accepted else f"the RT driver refused the mode: {reply.reason}"
 
     def _trajectory_command(self, controller: str, msg: dict) -> str | None:
@@ -394,22 +396,22 @@ class Bridge:
 
     def _switch(self, args: dict) -> dict:
         req = ros.parse(args, ros.SwitchController, "args")
-        reply = self.bus.request(keys.SWITCH_CONTROLLER, m.SwitchControllerRequest(
+        reply = self.bus.request(topics.SWITCH_CONTROLLER.key, m.SwitchControllerRequest(
             activate=list(req.activate_controllers or req.start_controllers),
             deactivate=list(req.deactivate_controllers or req.stop_controllers),
             strictness="best_effort" if req.strictness == 1 else "strict"))
         return {"ok": reply.ok, "message": reply.reason}
 
     def _set_mode(self, args: dict) -> dict:
-        reply = self.bus.request(keys.SET_MODE, conv.mode_command(args))
+        reply = self.bus.request(topics.SET_MODE.key, conv.mode_command(args))
         return {"accepted": reply.accepted, "mode": reply.mode.value, "reason": reply.reason}
 
     def _joint_limits(self, args: dict) -> dict:
         return {"joints": [msgspec.to_builtins(j) for j in self.joints]}
 
-    def _planner(self, spec, type_, args: dict, timeout: float | None = None) -> dict:
+    def _planner(self, spec: keys.KeySpec, args: dict, timeout: float | None = None) -> dict:
         try:
-            req = msgspec.convert(args or {}, type_)
+            req = msgspec.convert(args or {}, spec.message)
         except msgspec.ValidationError as exc:
             raise conv.ConversionError(f"args: {exc}") from None
         if isinstance(req, m.IkRequest) and req.timeout is not None:
@@ -807,7 +809,7 @@ class Session:
         body = msg.get("msg", {})
         self._spawn(self._publish(topic, name, body, msg.get("id")), "publish", _id(msg))
 
-    async def _publish(self, topic: Topic, name: str, body: dict, id_) -> None:
+    async def _publish(self, topic: Route, name: str, body: dict, id_) -> None:
         def run() -> str | None:
             try:
                 return topic.command(body)
@@ -1000,37 +1002,55 @@ def _type_matches(wanted: str, actual: str) -> bool:
 async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
     """Run the WebSocket server (and the dashboard page) until ``stop``."""
     from websockets.asyncio.server import serve as ws_serve
-    from websockets.exceptions import ConnectionClosed
 
     cfg = bridge.config
-    dashboard = DASHBOARD.read_bytes().replace(b"{{ROBOT}}", bridge.robot.encode())
-    loop = asyncio.get_running_loop()
+    pages = _Pages(bridge)
 
     async def process_request(connection, request):
         try:
-            return await answer(connection, request)
+            return await _handshake(bridge, pages, connection, request)
         except LookupError:  # websockets' MultipleValuesError: which one would count?
             return _text(400, "a header is given more than once")
 
-    async def answer(connection, request):
-        refusal = bridge.access.refusal(request.headers)
-        if refusal is not None:
-            log.warning("refused a request from %s: %s", connection.remote_address, refusal[1])
-            return _text(*refusal)
-        url = urlsplit(request.path)
-        token, source = bridge.request_token(request.headers, parse_qs(url.query))
-        role = bridge.check_token(token) if token is not None else None
-        if request.headers.get("Upgrade", "").lower() != "websocket":
-            return await http_response(connection, unquote(url.path), role, source, token)
-        if cfg.tokens and role is None and source in ("header", "query"):
-            return _text(401, "authentication failed: the token is not one of this bridge's")
-        if not bridge.slots.take(connection):
-            status, why = bridge.slots.refusal()
-            log.warning("refused a connection from %s: %s", connection.remote_address, why)
-            return _text(status, why)
-        return None
+    async with ws_serve(lambda ws: _connection(bridge, ws), cfg.host, cfg.port,
+                        process_request=process_request, max_size=cfg.max_message_bytes,
+                        compression=None, ping_interval=20, ping_timeout=20):
+        log.info("bridge listening on ws://%s:%d (dashboard http://%s:%d/)", cfg.host,
+                 cfg.port, cfg.host, cfg.port)
+        bridge.listening.set()
+        await stop.wait()
 
-    async def http_response(connection, path, role, source, token):
+
+async def _handshake(bridge: Bridge, pages: "_Pages", connection, request):
+    """Before the WebSocket upgrade: a refused Origin, an HTTP page, a wrong token or no
+    free connection slot is answered here; None lets the upgrade go on."""
+    refusal = bridge.access.refusal(request.headers)
+    if refusal is not None:
+        log.warning("refused a request from %s: %s", connection.remote_address, refusal[1])
+        return _text(*refusal)
+    url = urlsplit(request.path)
+    token, source = bridge.request_token(request.headers, parse_qs(url.query))
+    role = bridge.check_token(token) if token is not None else None
+    if request.headers.get("Upgrade", "").lower() != "websocket":
+        return await pages.answer(connection, unquote(url.path), role, source, token)
+    if bridge.config.tokens and role is None and source in ("header", "query"):
+        return _text(401, "authentication failed: the token is not one of this bridge's")
+    if not bridge.slots.take(connection):
+        status, why = bridge.slots.refusal()
+        log.warning("refused a connection from %s: %s", connection.remote_address, why)
+        return _text(status, why)
+    return None
+
+
+class _Pages:
+    """The HTTP side of the port: ``/healthz``, the dashboard, and the 3D view's files."""
+
+    def __init__(self, bridge: Bridge) -> None:
+        self.bridge = bridge
+        self.dashboard = DASHBOARD.read_bytes().replace(b"{{ROBOT}}", bridge.robot.encode())
+
+    async def answer(self, connection, path: str, role, source: str, token):
+        bridge, cfg = self.bridge, self.bridge.config
         if path == "/healthz":
             return _text(200, "ok")
         page = path in DASHBOARD_PATHS
@@ -1049,9 +1069,16 @@ async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
             if source == "query":  # the page's scripts, meshes and WebSockets carry it on
                 headers.append(("Set-Cookie", f"{bridge.cookie}={quote(token, safe='')}; "
                                               "Path=/; HttpOnly; SameSite=Strict"))
-            return _response(200, headers, dashboard)
-        try:  # a mesh can be large, and a disk slow: never in the event loop
-            found = await loop.run_in_executor(bridge.pools["files"], bridge.web.read, path)
+            return _response(200, headers, self.dashboard)
+        return await self._file(path)
+
+    async def _file(self, path: str):
+        """A file of the 3D view, read in the files' pool: a mesh can be large, and a disk
+        slow, so never in the event loop."""
+        bridge = self.bridge
+        try:
+            found = await asyncio.get_running_loop().run_in_executor(
+                bridge.pools["files"], bridge.web.read, path)
         except FileTooLarge as exc:
             log.warning("3D view: %s", exc)
             return _text(413, str(exc))
@@ -1063,37 +1090,33 @@ async def serve(bridge: Bridge, stop: asyncio.Event) -> None:
         return _response(200, [("Content-Type", content_type(file)),
                                ("Cache-Control", "private, max-age=300")], data)
 
-    async def handler(ws) -> None:
-        token, _ = bridge.request_token(ws.request.headers,
-                                        parse_qs(urlsplit(ws.request.path).query))
-        role = bridge.check_token(token) if token is not None else None
-        session = Session(bridge, ws, role)
-        bridge.sessions.add(session)
-        pump = asyncio.ensure_future(session.pump())
-        try:
-            async for text in ws:
-                if isinstance(text, bytes):
-                    text = text.decode("utf-8", errors="replace")
-                try:
-                    await session.handle(text)
-                except ClientError as exc:
-                    log.warning("closing client %s: %s", ws.remote_address, exc.reason)
-                    await ws.close(exc.code, exc.reason[:120])
-                    break
-        except ConnectionClosed:
-            pass
-        finally:
-            session.close()
-            bridge.sessions.discard(session)
-            pump.cancel()
 
-    async with ws_serve(handler, cfg.host, cfg.port, process_request=process_request,
-                        max_size=cfg.max_message_bytes, compression=None,
-                        ping_interval=20, ping_timeout=20):
-        log.info("bridge listening on ws://%s:%d (dashboard http://%s:%d/)", cfg.host,
-                 cfg.port, cfg.host, cfg.port)
-        bridge.listening.set()
-        await stop.wait()
+async def _connection(bridge: Bridge, ws) -> None:
+    """One WebSocket client, as a :class:`Session`, until it or the bridge closes."""
+    from websockets.exceptions import ConnectionClosed
+
+    token, _ = bridge.request_token(ws.request.headers,
+                                    parse_qs(urlsplit(ws.request.path).query))
+    role = bridge.check_token(token) if token is not None else None
+    session = Session(bridge, ws, role)
+    bridge.sessions.add(session)
+    pump = asyncio.ensure_future(session.pump())
+    try:
+        async for text in ws:
+            if isinstance(text, bytes):
+                text = text.decode("utf-8", errors="replace")
+            try:
+                await session.handle(text)
+            except ClientError as exc:
+                log.warning("closing client %s: %s", ws.remote_address, exc.reason)
+                await ws.close(exc.code, exc.reason[:120])
+                break
+    except ConnectionClosed:
+        pass
+    finally:
+        session.close()
+        bridge.sessions.discard(session)
+        pump.cancel()
 
 
 def _response(status: int, headers: list[tuple[str, str]], body: bytes):

@@ -1,20 +1,10 @@
 """``plem record``, ``plem reindex``, ``plem plot`` and ``plem play``: recordings a robotics
-tool opens (rosbag2, MCAP storage; :mod:`plem_runtime.cli.bag_files`), and what one does with
+tool opens (rosbag2, MCAP storage; :mod:`plem_runtime.recordings`), and what one does with
 them here.
 
 ``plem record`` subscribes to the robot's keys and writes them as the ROS2 topics
-robot_state_publisher, ros2_control and rcl would publish:
-
-============================================  ===========================================  ====================================
-topic                                         type                                         from
-============================================  ===========================================  ====================================
-``/joint_states``                             sensor_msgs/msg/JointState                   ``plem/<robot>/joint_states``
-``/<controller>/controller_state``            control_msgs/msg/JointTrajectoryControllerState  a goal's feedback (while one runs)
-``/tf``, ``/tf_static`` (latched)             tf2_msgs/msg/TFMessage                       robot_state_publisher
-``/robot_description`` (latched)              std_msgs/msg/String                          robot_state_publisher
-``/diagnostics``                              diagnostic_msgs/msg/DiagnosticArray          RT loop, controller manager, robot state, supervisor
-``/rosout``                                   rcl_interfaces/msg/Log                       every component's log
-============================================  ===========================================  ====================================
+robot_state_publisher, ros2_control and rcl would publish: the catalogue's topics with a bag
+name (:mod:`plem_runtime.ros2.topics`, the README's topic table).
 
 Samples are queued by Zenoh's threads and written by the main thread (decode, convert,
 serialise), so a slow disk never holds up a subscriber callback. Log times are the time of
@@ -24,12 +14,10 @@ arrival; the messages keep their own header stamps.
 from __future__ import annotations
 
 import collections
-import json
 import math
 import os
 import signal
 import time
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
@@ -47,52 +35,13 @@ QUEUE = 200_000
 PLAY_SPACING = 0.02
 
 
-@dataclass(frozen=True)
-class Stream:
-    spec: keys.KeySpec
-    msgtype: str
-    topic: str  # a format string over the key's fields
-    convert: object  # (robot, msg) -> the message's ROS2 shape
-    wild: tuple[str, ...] = ()  # the key's fields subscribed with '*'
-    latched: keys.KeySpec | None = None  # asked once at the start, for what came before
-
-
-def streams() -> list[Stream]:
-    from plem_runtime.bridge import conversions as conv
-    from plem_runtime.cli.bag_files import CONTROLLER_STATE
-
-    diag = "diagnostic_msgs/msg/DiagnosticArray"
-    return [
-        Stream(keys.JOINT_STATES, "sensor_msgs/msg/JointState", "/joint_states",
-               lambda r, msg: conv.joint_state(msg)),
-        Stream(keys.FJT_FEEDBACK, CONTROLLER_STATE, "/{controller}/controller_state",
-               lambda r, msg: conv.controller_state(msg), wild=("controller", "goal_id")),
-        Stream(keys.TF, "tf2_msgs/msg/TFMessage", "/tf", lambda r, msg: conv.tf_message(msg)),
-        Stream(keys.TF_STATIC, "tf2_msgs/msg/TFMessage", "/tf_static",
-               lambda r, msg: conv.tf_message(msg), latched=keys.TF_STATIC_QUERY),
-        Stream(keys.ROBOT_DESCRIPTION, "std_msgs/msg/String", "/robot_description",
-               lambda r, msg: conv.robot_description(msg),
-               latched=keys.ROBOT_DESCRIPTION_QUERY),
-        Stream(keys.RT_DIAGNOSTICS, diag, "/diagnostics",
-               lambda r, msg: conv.diagnostics(r, "rt_driver: loop", msg)),
-        Stream(keys.CM_DIAGNOSTICS, diag, "/diagnostics",
-               lambda r, msg: conv.diagnostics(r, "controller_manager: update loop", msg)),
-        Stream(keys.ROBOT_STATE, diag, "/diagnostics",
-               lambda r, msg: conv.diagnostics(r, "rt_driver: robot state", msg)),
-        Stream(keys.SUPERVISOR_STATUS, diag, "/diagnostics",
-               lambda r, msg: conv.diagnostics(r, "supervisor", msg)),
-        Stream(keys.LOG, "rcl_interfaces/msg/Log", "/rosout", lambda r, msg: conv.log(msg),
-               wild=("component",)),
-    ]
-
-
 def add_parser(sub) -> None:
-    from plem_runtime.cli.operator_tools import _common
+    from plem_runtime.cli.client_options import add_client_options
 
     p = sub.add_parser("record", help="record a robot to a rosbag2 (MCAP): joint states, "
                                       "controller state, tf, diagnostics, logs")
     p.add_argument("robot")
-    _common(p)
+    add_client_options(p)
     p.add_argument("--out", "-o", help="the bag folder to create (default "
                                        "rosbag2_<date>-<time>, as ros2 bag record names it)")
     p.add_argument("--duration", type=float, default=0.0, help="s to record (0: until Ctrl-C)")
@@ -112,7 +61,7 @@ def add_parser(sub) -> None:
                                     "(TRAJECTORY mode, through the controller, within limits)")
     p.add_argument("file", help="a `plem record` bag folder (or an older .jsonl recording)")
     p.add_argument("--robot", help="the robot (default: the one recorded)")
-    _common(p)
+    add_client_options(p)
     p.add_argument("--controller", default=DEFAULT_CONTROLLER,
                    help=f"the joint trajectory controller (default {DEFAULT_CONTROLLER})")
     p.add_argument("--speed", type=float, default=1.0,
@@ -125,22 +74,23 @@ def _default_out() -> Path:
     return Path(datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
 
 
-def _latched(session, robot: str, stream: Stream):
+def _latched(session, robot: str, topic):
     """What a late subscriber of a latched topic gets: the publisher's queryable's answer."""
     try:
-        for reply in session.get(stream.latched.format(robot=robot), timeout=2.0):
+        for reply in session.get(topic.latched.format(robot=robot), timeout=2.0):
             if reply.ok is not None:
-                return m.decode(reply.ok.payload.to_bytes(), stream.spec.message,
-                                stream.spec.encoding)
+                return m.decode(reply.ok.payload.to_bytes(), topic.key.message,
+                                topic.key.encoding)
     except (msgspec.DecodeError, msgspec.ValidationError):
         pass
     return None
 
 
 def run_record(args) -> int:
-    from plem_runtime.cli.bag_files import BagWriter
+    from plem_runtime.ros2 import topics
+    from plem_runtime.recordings.bag_files import BagWriter, check_new
     from plem_runtime.bus.session import check_robot
-    from plem_runtime.cli.operator_tools import _session
+    from plem_runtime.cli.client_options import client_session
 
     check_robot(args.robot)  # a/b made a valid key of robot a
     out = Path(args.out) if args.out else _default_out()
@@ -149,56 +99,33 @@ def run_record(args) -> int:
                          what="--out naming the bag folder to create (MCAP storage)",
                          why="Recordings are rosbag2 bags since 0.1 (JSONL ones still plot "
                              "and play)", how=f"For example: --out {out.stem}")
+    check_new(out)
     robot = args.robot
-    plan = streams()
-    writer = BagWriter(out, robot=robot)
     queue: collections.deque = collections.deque()
     dropped = {"n": 0}
-    session = _session(args)
-    subs = []
+    # the session first: a record that cannot reach the robot leaves no bag folder behind
+    session = client_session(args)
+    subs, writer = [], None
     try:
-        for s in plan:
-            def on_sample(sample, s=s) -> None:
-                if len(queue) >= QUEUE:
-                    dropped["n"] += 1
-                    return
-                queue.append((time.time_ns(), s, str(sample.key_expr),
-                              sample.payload.to_bytes()))
-            expr = s.spec.format(robot=robot, **{f: "*" for f in s.wild})
-            subs.append(session.declare_subscriber(expr, on_sample))
-        for s in plan:
-            if s.latched is not None and (msg := _latched(session, robot, s)) is not None:
-                writer.write(s.topic, s.msgtype, s.convert(robot, msg), time.time_ns())
-        stop = {"flag": False}
-
-        def on_signal(signum, frame) -> None:
-            stop["flag"] = True
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGHUP, on_signal)
-        print(f"recording robot '{robot}' to {out} (rosbag2, MCAP); Ctrl-C to stop",
-              flush=True)
-        start = time.monotonic()
-        try:
-            while not stop["flag"] and not (args.duration and
-                                            time.monotonic() - start >= args.duration):
-                _drain(queue, writer, robot)
-                time.sleep(0.02)
-        except KeyboardInterrupt:
-            pass
+        subs = _subscribe(session, robot, topics.bag_topics(), queue, dropped)
+        writer = BagWriter(out, robot=robot, latched=topics.latched_bag_names())
+        _record(session, robot, queue, writer, args.duration, out)
         for sub in subs:
             sub.undeclare()
         subs = []
         _drain(queue, writer, robot)
         if not writer.counts.get("/joint_states"):
-            writer.discard()
             raise NotFoundError(f"Nothing recorded from robot '{robot}'",
-                             what="joint_states from a running robot",
-                             why="No sample arrived (wrong robot name, router, or role)",
-                             how="Check `plem list` and --connect")
+                                what="joint_states from a running robot",
+                                why="No sample arrived (wrong robot name, router, or role)",
+                                how="Check `plem list` and --connect")
         writer.close()
     except BaseException:
-        if not writer.closed:
-            writer.close()  # an error after some messages: keep them, finalised
+        if writer is not None and not writer.closed:
+            if writer.counts.get("/joint_states"):
+                writer.close()  # an error after some messages: keep them, finalised
+            else:
+                writer.discard()  # nothing recorded: no folder left behind
         raise
     finally:
         for sub in subs:
@@ -211,20 +138,59 @@ def run_record(args) -> int:
     return 0
 
 
+def _subscribe(session, robot: str, plan: list, queue: collections.deque,
+               dropped: dict) -> list:
+    """A subscriber per stream that only queues (time, stream, key, bytes): the main thread
+    decodes and writes, so a slow disk never holds up Zenoh's threads."""
+    subs = []
+    for s in plan:
+        def on_sample(sample, s=s) -> None:
+            if len(queue) >= QUEUE:
+                dropped["n"] += 1
+                return
+            queue.append((time.time_ns(), s, str(sample.key_expr), sample.payload.to_bytes()))
+        subs.append(session.declare_subscriber(s.bag_subscription(robot), on_sample))
+    return subs
+
+
+def _record(session, robot: str, queue, writer, duration: float, out: Path) -> None:
+    """The latched topics' latest messages, then what arrives until Ctrl-C, SIGTERM, SIGHUP
+    or ``duration`` s."""
+    from plem_runtime.ros2 import topics
+
+    for t in topics.bag_topics():
+        if t.latched is not None and (msg := _latched(session, robot, t)) is not None:
+            writer.write(t.bag, t.type, t.convert(robot, msg), time.time_ns())
+    stop = {"flag": False}
+
+    def on_signal(signum, frame) -> None:
+        stop["flag"] = True
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGHUP, on_signal)
+    print(f"recording robot '{robot}' to {out} (rosbag2, MCAP); Ctrl-C to stop", flush=True)
+    start = time.monotonic()
+    try:
+        while not stop["flag"] and not (duration and time.monotonic() - start >= duration):
+            _drain(queue, writer, robot)
+            time.sleep(0.02)
+    except KeyboardInterrupt:
+        pass
+
+
 def _drain(queue, writer, robot: str) -> None:
     """Write what the subscribers queued: decode, convert to the ROS2 shape, serialise."""
     while queue:
         t_ns, s, key_expr, payload = queue.popleft()
         try:
-            msg = m.decode(payload, s.spec.message, s.spec.encoding)
+            msg = m.decode(payload, s.key.message, s.key.encoding)
         except (msgspec.DecodeError, msgspec.ValidationError):
             continue  # not the runtime's bytes: skipped, as every reader does
-        topic = s.topic.format(**(keys.fields(s.spec, key_expr) or {})) if s.wild else s.topic
-        writer.write(topic, s.msgtype, s.convert(robot, msg), t_ns)
+        name = s.bag.format(**(keys.fields(s.key, key_expr) or {}))
+        writer.write(name, s.type, s.convert(robot, msg), t_ns)
 
 
 def run_reindex(args) -> int:
-    from plem_runtime.cli.bag_files import reindex
+    from plem_runtime.recordings.bag_files import reindex
 
     folder = Path(args.bag)
     kept, counts, truncated = reindex(folder)
@@ -234,119 +200,6 @@ def run_reindex(args) -> int:
         f"{t} {n}" for t, n in sorted(counts.items())))
     print(f"the original is kept in {kept}; remove it once you have checked the result")
     return 0
-
-
-# --- reading a recording (bag or JSONL) for plot and play -----------------------------------------
-def load_recording(path: Path) -> dict:
-    """A recording as rows for the plot and the player: ``joint_states`` (stamp, name,
-    position, velocity, cycle when recorded), ``command`` (stamp, joint_names, desired,
-    error), ``rt`` (rate_hz) and the robot's name."""
-    from plem_runtime.cli.bag_files import is_bag
-
-    return _load_bag(path) if is_bag(path) else _load_jsonl(path)
-
-
-def _load_bag(path: Path) -> dict:
-    from plem_runtime.cli.bag_files import read_bag
-
-    want = {"/joint_states": "sensor_msgs/msg/JointState",
-            "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
-    custom, messages = read_bag(path, lambda t: t in want or t.endswith("/controller_state"))
-    rows: dict[str, list] = {"joint_states": [], "command": [], "rt": []}
-    robot = custom.get("plem.robot", "")
-    for item in messages:
-        expected = want.get(item.topic, "control_msgs/msg/JointTrajectoryControllerState")
-        if item.msgtype != expected:  # rosbags decodes with the bag's own schema
-            raise PlemError(f"{path} is not a plem recording", what=f"{item.topic} of the "
-                            f"type {expected}, as plem record writes it",
-                            why=f"{item.topic} is {item.msgtype}",
-                            how="Give a bag that plem record wrote")
-        _add_row(rows, item)
-        if item.topic == "/diagnostics":
-            robot = robot or next((st.hardware_id for st in item.msg.status
-                                   if st.hardware_id), "")
-    if not rows["joint_states"]:
-        raise PlemError(f"{path} holds no joint states", what="A `plem record` bag",
-                        why="No /joint_states messages", how="Record again")
-    _check_joint_states(path, rows["joint_states"])
-    return {"header": {"robot": robot}, **rows}
-
-
-def _add_row(rows: dict[str, list], item) -> None:
-    from plem_runtime.cli.bag_files import seconds
-
-    msg = item.msg
-    if item.topic == "/joint_states":
-        rows["joint_states"].append({"msg": {
-            "stamp": seconds(msg.header.stamp), "name": list(msg.name),
-            "position": msg.position.tolist(), "velocity": msg.velocity.tolist()}})
-    elif item.topic == "/diagnostics":
-        for st in msg.status:
-            if st.name == "rt_driver: loop":
-                values = {kv.key: kv.value for kv in st.values}
-                try:
-                    rate = float(values.get("rate_hz", 1000))
-                except ValueError:
-                    rate = math.nan
-                rows["rt"].append({"msg": {"rate_hz": rate if math.isfinite(rate) and
-                                           rate > 0 else 1000.0}})
-    else:
-        rows["command"].append({"msg": {
-            "stamp": seconds(msg.header.stamp), "joint_names": list(msg.joint_names),
-            "desired": msg.reference.positions.tolist(),
-            "error": msg.error.positions.tolist()}})
-
-
-def _check_joint_states(path: Path, rows: list[dict]) -> None:
-    """Every joint state names as many joints as it has positions (and velocities, when it
-    has any): the plot and the player index them together."""
-    for n, row in enumerate(rows):
-        msg = row["msg"]
-        names, pos, vel = msg["name"], msg["position"], msg.get("velocity") or []
-        if len(pos) != len(names) or vel and len(vel) != len(names):
-            raise PlemError(f"{path} is not a plem recording", what="Joint states with one "
-                            "position (and velocity) per joint name",
-                            why=f"joint state {n} has {len(names)} names, {len(pos)} positions "
-                                f"and {len(vel)} velocities",
-                            how="Record again with plem record")
-
-
-def _load_jsonl(path: Path) -> dict:
-    """A recording made by ``plem record`` before 0.1 (JSON lines)."""
-    rows: dict[str, list] = {"joint_states": [], "command": [], "robot_state": [], "rt": []}
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise PlemError(f"Cannot read {path}", what="A `plem record` file",
-                        why=exc.strerror or str(exc), how="Check the path") from None
-    except UnicodeDecodeError:
-        raise PlemError(f"{path} is not a plem recording", what="A rosbag2 folder or JSON "
-                        "lines from `plem record`", why="It is not text",
-                        how="Give the bag folder that plem record wrote") from None
-    types = {"joint_states": m.JointState, "command": m.TrajectoryFeedback,
-             "robot_state": m.RobotState, "rt": m.LoopStats}  # as `plem record` wrote them
-    header = None
-    for n, line in enumerate(lines, 1):
-        try:
-            item = json.loads(line)
-            kind = item.get("kind") if isinstance(item, dict) else None
-            if kind in types:
-                msgspec.convert(item.get("msg"), types[kind])  # every field the plot reads
-        except (json.JSONDecodeError, msgspec.ValidationError, RecursionError) as exc:
-            why = exc.msg if isinstance(exc, json.JSONDecodeError) else \
-                "it nests too deeply" if isinstance(exc, RecursionError) else str(exc)
-            raise PlemError(f"{path} is not a plem recording", what="JSON lines from "
-                            "`plem record`", why=f"line {n}: {why}",
-                            how="Record again with plem record", file=str(path), line=n) from None
-        if kind == "header":
-            header = item
-        elif kind in rows:
-            rows[kind].append(item)
-    if header is None or not rows["joint_states"]:
-        raise PlemError(f"{path} holds no joint states", what="A `plem record` file",
-                        why="No header or no joint_states lines", how="Record again")
-    _check_joint_states(path, rows["joint_states"])
-    return {"header": header, **rows}
 
 
 # --- plot ----------------------------------------------------------------------------------------
@@ -361,6 +214,8 @@ def run_plot(args) -> int:
                         why="It is an optional extra",
                         how="pip install matplotlib (the plot extra: pip install '.[plot]' in "
                             "a checkout)") from None
+    from plem_runtime.recordings.recording import load_recording
+
     rec = load_recording(Path(args.file))
     panels = plot_recording(rec, Path(args.out), plt)
     print(f"wrote {args.out}: {', '.join(panels)}")
@@ -475,73 +330,18 @@ def trajectory_points(js: list[dict], joints: list[str], speed: float,
     return points
 
 
-#: The share of each limit a replay may use: the RT driver's filter follows a command within
-#: its limits exactly, and a command that rides a limit leaves it nothing to catch up with.
-PLAY_MARGIN = 0.9
+def fit_points(js: list[dict], joints: list[str], known: dict, speed: float
+               ) -> tuple[float, list[m.TrajectoryPoint], str]:
+    """The recording's points at ``speed``, or slower where the limits need it
+    (:func:`plem_runtime.control.trajectory.fit_speed`), with the note saying why."""
+    from plem_runtime.control.trajectory import fit_speed
 
-
-def peaks(points: list[m.TrajectoryPoint], samples: int = 40):
-    """Per joint, the largest |velocity| and |acceleration| of the controller's
-    interpolation through ``points`` (quintic with accelerations, as the controller builds
-    it: :class:`plem_runtime.control.trajectory.Trajectory`), sampled per segment."""
-    import numpy as np
-
-    from plem_runtime.control.trajectory import Point, Trajectory
-
-    def point(p):
-        return Point(p.time_from_start, tuple(p.positions),
-                     tuple(p.velocities) if p.velocities is not None else None,
-                     tuple(p.accelerations) if p.accelerations is not None else None)
-    first = points[0]
-    start = Point(0.0, tuple(first.positions), tuple(first.velocities or [0.0] * len(
-        first.positions)), tuple(first.accelerations or [0.0] * len(first.positions)))
-    traj = Trajectory(start, [point(p) for p in points])
-    c = np.array(traj.coeffs, dtype=float)  # [segment, joint, 6]
-    durations = np.diff(np.array(traj.times, dtype=float))
-    tau = durations[:, None] * np.linspace(0.0, 1.0, samples + 1)[None, :]
-    powers = tau[..., None] ** np.arange(6)
-    out = []
-    for order in (1, 2):
-        d = c.copy()
-        for _ in range(order):
-            d = d[..., 1:] * np.arange(1, d.shape[-1])
-        vals = np.einsum("ski,sji->skj", powers[..., :d.shape[-1]], d)
-        out.append(np.abs(vals).max(axis=(0, 1)))
-    return out  # velocity, acceleration: arrays over the joints
-
-
-def fit_speed(js: list[dict], joints: list[str], known: dict, speed: float
-              ) -> tuple[float, list[m.TrajectoryPoint], str]:
-    """The points at ``speed``, or at the speed that keeps the interpolation within
-    :data:`PLAY_MARGIN` of every joint's velocity and acceleration limit. Playing at speed s
-    scales velocities by s and accelerations by s^2, so the speed follows from the peaks at
-    speed 1. A recording of a time-optimal move rides its limits, and measured states carry
-    noise: such a recording is played a little slower, and says so. Jerk is left to the RT
-    driver's filter: the quintics through recorded samples have short jerk peaks at the
-    points, which it follows with a lag that the spare acceleration makes up (measured: a
-    recording played at its own speed, 0.1 % from the acceleration limit, fell 0.1 rad behind
-    and aborted; at 0.93 the largest tracking error was 0.009 rad)."""
     pts = trajectory_points(js, joints, 1.0)
     if len(pts) < 2:
         raise PlemError("The recording is too short to play", what="Joint states over time",
                         why=f"{len(pts)} point(s) once sampled every {PLAY_SPACING} s",
                         how="Record a longer run")
-    v, a = peaks(pts)
-    fit, why = speed, ""
-    for k, name in enumerate(joints):
-        lim = known[name]
-        for peak, limit, power, kind in ((v[k], lim.max_velocity, 1, "velocity"),
-                                         (a[k], lim.max_acceleration, 2, "acceleration")):
-            if peak > 0 and limit and (PLAY_MARGIN * limit / peak) ** (1 / power) < fit:
-                fit = float(PLAY_MARGIN * limit / peak) ** (1 / power)
-                why = f"{name}'s {kind} {peak:.3g} at speed 1 against the limit {limit:.3g}"
-    note = f"; {speed:g} would leave under {100 - PLAY_MARGIN * 100:.0f} % of the limits " \
-        f"spare: {why}" if fit < speed else ""
-    if fit < 0.01:
-        raise PlemError("The recording is too fast for this robot's limits",
-                        what="A trajectory within the joints' limits at speed 0.01 or more",
-                        why=why, how="Check the robot's joint_limits.yaml against the "
-                                     "recording's robot")
+    fit, note = fit_speed(pts, joints, known, speed)
     return fit, trajectory_points(js, joints, fit), note
 
 
@@ -552,6 +352,8 @@ def run_play(args) -> int:
         raise UsageError(f"--speed {args.speed} is out of range", what="A time scale in "
                          "[0.01, 1]", why="Faster than recorded could exceed the limits the "
                          "recording kept", how="For example --speed 0.5")
+    from plem_runtime.recordings.recording import load_recording
+
     rec = load_recording(Path(args.file))
     robot = args.robot or rec["header"].get("robot", "")
     if not robot:
@@ -585,8 +387,8 @@ def run_play(args) -> int:
                             how="Switch it to TRAJECTORY (the dashboard, the bridge's "
                                 "set_mode, or RobotClient.set_mode) and run plem play again")
         limits = client.bus.request(keys.JOINT_LIMITS, m.EmptyRequest())
-        speed, points, note = fit_speed(js, joints, {j.name: j for j in limits.joints},
-                                        args.speed)
+        speed, points, note = fit_points(js, joints, {j.name: j for j in limits.joints},
+                                         args.speed)
         duration = points[-1].time_from_start
         print(f"playing {args.file} on '{robot}': {len(points)} points over {duration:.1f} s "
               f"(speed {speed:.3g}{note}); moving to the start first", flush=True)
