@@ -68,3 +68,22 @@ def test_a_timeout_and_a_refusal_are_different_bus_errors(router):
     finally:
         client.close()
         server.close()
+def test_every_public_exception_is_in_the_tree_and_drawn():
+    classes = _exception_classes()
+    assert len(classes) > 20  # the walk found the source's exceptions
+    drawn = errors.__doc__
+    outside = [f"{mod}.{name}" for mod, name, cls in classes
+               if not name.startswith("_") and not issubclass(cls, PlemException)]
+    assert not outside, f"public exceptions outside the PlemException tree: {outside}"
+    undrawn = [f"{mod}.{name}" for mod, name, cls in classes
+               if not name.startswith("_") and f" {name}" not in drawn]
+    assert not undrawn, f"exceptions missing from errors.py's drawn tree: {undrawn}"
+    # where the drawing names a class's module, it is the module that defines it
+    import re
+
+    where = {name: module for name, module in re.findall(r"(\w+)\s+\(([\w.]+)\)", drawn)}
+    moved = [f"{name}: drawn in {where[name]}, defined in {mod}" for mod, name, _ in classes
+             if name in where and mod != f"plem_runtime.{where[name]}"]
+    assert not moved, moved
+
+

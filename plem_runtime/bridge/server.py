@@ -451,7 +451,7 @@ def _id(msg: dict) -> str | None:
     return None if id_ is None else str(id_)
 
 
-class ClientError(Exception):
+class _ClientError(Exception):
     """Closes the connection with a code and a reason."""
 
     def __init__(self, code: int, reason: str) -> None:
@@ -460,7 +460,7 @@ class ClientError(Exception):
         self.reason = reason
 
 
-class Refused(Exception):
+class _Refused(Exception):
     """A call over this connection's limit: answered at once with the reason."""
 
 
@@ -551,11 +551,11 @@ class Session:
             pass
 
     async def _in_pool(self, kind: str, fn, *args):
-        """``fn(*args)`` in the pool of its kind; Refused over this connection's
+        """``fn(*args)`` in the pool of its kind; _Refused over this connection's
         ``max_inflight`` calls of that kind."""
         limit = self.bridge.config.max_inflight
         if self.inflight[kind] >= limit:
-            raise Refused(f"too many {kind} calls in flight on this connection (at most "
+            raise _Refused(f"too many {kind} calls in flight on this connection (at most "
                           f"{limit}): wait for their answers")
         self.inflight[kind] += 1
         try:
@@ -625,21 +625,21 @@ class Session:
 
     async def handle(self, text: str) -> None:
         if not self._rate_ok():
-            raise ClientError(1008, f"rate limit: more than {self.bridge.config.rate_limit:g} "
+            raise _ClientError(1008, f"rate limit: more than {self.bridge.config.rate_limit:g} "
                                     "messages per second")
         try:
             msg = msgspec.json.decode(text)
         except msgspec.DecodeError as exc:
-            raise ClientError(1007, f"malformed JSON: {exc}") from None
+            raise _ClientError(1007, f"malformed JSON: {exc}") from None
         except RecursionError:  # deeply nested: valid JSON, but not a message
             await self.status("error", f"the message nests deeper than {sys.getrecursionlimit()}"
                                        " levels: not a rosbridge message")
             return
         if not isinstance(msg, dict) or not isinstance(msg.get("op"), str):
-            raise ClientError(1007, "a message must be a JSON object with an 'op'")
+            raise _ClientError(1007, "a message must be a JSON object with an 'op'")
         try:
             await self.dispatch(msg)
-        except (ClientError, asyncio.CancelledError):
+        except (_ClientError, asyncio.CancelledError):
             raise
         except conv.ConversionError as exc:
             await self.status("error", f"{msg['op']}: {exc}", _id(msg))
@@ -669,13 +669,13 @@ class Session:
                                      str(msg.get("service")), "id": id_, "values": str(exc),
                                      "result": False})
                 elif op == "fragment" or op == "auth":
-                    raise ClientError(1007, str(exc)) from None
+                    raise _ClientError(1007, str(exc)) from None
                 return
         if op == "auth":
             return await self.auth(msg)
         if self.auth_required and self.role is None:
             await self.status("error", "authentication required: send the auth op first", id_)
-            raise ClientError(1008, "not authenticated")
+            raise _ClientError(1008, "not authenticated")
         handler = {
             "subscribe": self.subscribe, "unsubscribe": self.unsubscribe,
             "advertise": self.advertise, "unadvertise": self.advertise,
@@ -704,7 +704,7 @@ class Session:
         role = self.bridge.check_token(str(token))
         if role is None:
             await self.status("error", "authentication failed", msg.get("id"))
-            raise ClientError(1008, "authentication failed")
+            raise _ClientError(1008, "authentication failed")
         self.role = role
 
     def _may_command(self) -> bool:
@@ -728,11 +728,11 @@ class Session:
             fid, num, total, data = str(msg["id"]), int(msg["num"]), int(msg["total"]), \
                 str(msg["data"])
         except (KeyError, TypeError, ValueError):
-            raise ClientError(1007, "a fragment needs id, num, total and data") from None
+            raise _ClientError(1007, "a fragment needs id, num, total and data") from None
         if not 0 <= num < total <= 10000:
-            raise ClientError(1007, "fragment numbers out of range")
+            raise _ClientError(1007, "fragment numbers out of range")
         if fid not in self.fragments and len(self.fragments) >= MAX_PENDING_FRAGMENTED:
-            raise ClientError(1009, f"more than {MAX_PENDING_FRAGMENTED} fragmented messages "
+            raise _ClientError(1009, f"more than {MAX_PENDING_FRAGMENTED} fragmented messages "
                                     "pending at once")
         parts = self.fragments.setdefault(fid, {})
         self.fragment_bytes += len(data) - len(parts.get(num, ""))
@@ -740,7 +740,7 @@ class Session:
         # the cap holds across every fragment id of the connection (40 ids of 3 MiB each
         # once took the bridge from 75 to 199 MB)
         if self.fragment_bytes > self.bridge.config.max_message_bytes:
-            raise ClientError(1009, "fragmented messages too large: more than "
+            raise _ClientError(1009, "fragmented messages too large: more than "
                                     f"{self.bridge.config.max_message_bytes} bytes pending")
         if len(parts) == total:
             del self.fragments[fid]
@@ -820,7 +820,7 @@ class Session:
         async with self.publish_order[_norm(name)]:
             try:
                 refused = await self._in_pool(topic.kind, run)
-            except Refused as exc:
+            except _Refused as exc:
                 refused = str(exc)
         if refused:
             await self.status("error", f"{name}: {refused}", None if id_ is None else id_)
@@ -855,7 +855,7 @@ class Session:
         except conv.ConversionError as exc:
             await self.send({**reply, "values": str(exc), "result": False})
             await self.status("error", f"{name}: {exc}", id_)
-        except Refused as exc:
+        except _Refused as exc:
             await self.send({**reply, "values": str(exc), "result": False})
             await self.status("error", f"{name}: {exc}", id_)
         except ZenohError as exc:
@@ -912,7 +912,7 @@ class Session:
 
         try:
             handle = await self._in_pool(MOTION, run)
-        except (ZenohError, Refused) as exc:
+        except (ZenohError, _Refused) as exc:
             self._forget_goal(id_, pending)
             await self._aborted(base, f"{exc.title}: {exc.why}" if isinstance(exc, ZenohError)
                                 else f"refused: {exc}")
@@ -951,7 +951,7 @@ class Session:
                 try:
                     found = await self._in_pool(QUERY, self.bridge.client._query_result,
                                                 handle.controller, handle.goal_id)
-                except Refused:
+                except _Refused:
                     continue
                 if found is not None:
                     handle._finish(found)
@@ -973,7 +973,7 @@ class Session:
     async def _cancel(self, handle, id_: str) -> None:
         try:
             ack = await self._in_pool(CANCEL, handle.cancel, COMMAND_TIMEOUT)
-        except (ZenohError, Refused) as exc:
+        except (ZenohError, _Refused) as exc:
             await self.status("error", f"cancel of goal '{id_}' failed: "
                                        f"{getattr(exc, 'title', exc)}", id_)
             return
@@ -1107,7 +1107,7 @@ async def _connection(bridge: Bridge, ws) -> None:
                 text = text.decode("utf-8", errors="replace")
             try:
                 await session.handle(text)
-            except ClientError as exc:
+            except _ClientError as exc:
                 log.warning("closing client %s: %s", ws.remote_address, exc.reason)
                 await ws.close(exc.code, exc.reason[:120])
                 break
