@@ -57,6 +57,16 @@ def _integrate(v: float, a: float, j: float, t: float) -> tuple[float, float, fl
     return v * t + a * t * t / 2 + j * t ** 3 / 6, v + a * t + j * t * t / 2, a + j * t
 
 
+def _feedback_jerk(e_p: float, e_v: float, e_a: float, omega: float, j: float) -> float:
+    """The jerk that brings a joint onto a command stream it is near: nested-saturation
+    feedback on its errors (position, velocity, acceleration) from the stream, at bandwidth
+    ``omega`` (rad/s), within 0.9 of the jerk limit ``j``; stable under saturation."""
+    x1, x2, x3 = e_p * omega ** 3, e_v * omega * omega, e_a * omega
+    l3 = 0.9 * j
+    l2, l1 = l3 / 2.5, l3 / 6.25
+    return -_sat(x3 + _sat(x2 + x3 + _sat(x1 + 2 * x2 + x3, l1), l2), l3)
+
+
 def stop_time_bound(joints) -> float:
     """Seconds a category-1 stop can take from any state the limits allow, with margin:
     twice the slowest joint's braking time from full speed and acceleration, plus 50 ms.
@@ -385,36 +395,33 @@ class Limiter:
             if why[i] is None:
                 goals[i] = t  # in sync: the command itself
                 continue
-            e_p, e_v, e_a = p - tp0, v - tv0, a - taf0
+            e_p, e_v = p - tp0, v - tv0
             stationary = abs(tv) < 1e-12 and abs(tv0) < 1e-12  # floating-point residue
             if not stationary and abs(e_p) < self.NEAR_P and abs(e_v) < self.NEAR_V:
-                # near the stream: nested-saturation feedback (stable under saturation)
-                # plus the stream's own jerk when it is known cleanly (given derivatives),
-                # so that it converges onto a moving stream
-                w = self.OMEGA
-                x1, x2, x3 = e_p * w ** 3, e_v * w * w, e_a * w
-                l3 = 0.9 * lim.j
-                l2, l1 = l3 / 2.5, l3 / 6.25
-                u = -_sat(x3 + _sat(x2 + x3 + _sat(x1 + 2 * x2 + x3, l1), l2), l3)
+                # near the stream: the feedback law, plus the stream's own jerk when it is
+                # known cleanly (given derivatives), so that it converges onto a moving stream
+                u = _feedback_jerk(e_p, e_v, a - taf0, self.OMEGA, lim.j)
                 a_des = a + (_sat(tj, lim.j) + u) * dt
                 goals[i] = p + (v + a_des * dt) * dt
             else:
                 far.append(i)
         if far:
-            planned = self._plan(ts, tvs, tas)
-            for i in far:
-                # ruckig refused: brake (the raw target, steered to by the bounds alone,
-                # drove a joint into the position bound's last resort)
-                goals[i] = planned[i] if planned is not None else self._brake_goal(i)
+            self._plan_far(far, goals, ts, tvs, tas)
         else:
             self._rk_state = None
         out = self._emit(goals, count=True, targets=ts, why=why, planned=far)
-        if self._rk_state is not None:
-            rp, rv, ra = self._rk_state
-            for i in range(n):
-                if i not in far:  # keep ruckig's view of the other joints current
-                    rp[i], rv[i], ra[i] = self.p[i], self.v[i] + self.a[i] * dt / 2, self.a[i]
+        if self._rk_state is not None:  # keep ruckig's view of the other joints current
+            self._replan_from_state(range(n), skip=far)
         return out
+
+    def _plan_far(self, far, goals, ts, tvs, tas) -> None:
+        """The goals of the joints far from the stream (``far``): one ruckig step towards
+        its state (``ts``, ``tvs``, ``tas``); where ruckig refuses, a braking step (the raw
+        target, steered to by the bounds alone, drove a joint into the position bound's last
+        resort)."""
+        planned = self._plan(ts, tvs, tas)
+        for i in far:
+            goals[i] = planned[i] if planned is not None else self._brake_goal(i)
 
     PLAN_SCALE = 0.95
     #: Below these errors from a moving command stream the feedback law takes over from
@@ -452,10 +459,18 @@ class Limiter:
             # from the finite-difference state each cycle made the others wander (measured:
             # a joint held at a position bound, with stalls, kept a stationary joint moving
             # +-0.2 rad about its target)
-            rp, rv, ra = self._rk_state
-            for i in dropped:
-                rp[i], rv[i], ra[i] = self.p[i], self.v[i] + self.a[i] * dt / 2, self.a[i]
+            self._replan_from_state(dropped)
         return out
+
+    def _replan_from_state(self, joints, skip=()) -> None:
+        """Set ruckig's state of ``joints`` (but those in ``skip``) to the filter's (the
+        continuous velocity of the last step is about ``v + a dt / 2``): ruckig plans them
+        again from where they are."""
+        rp, rv, ra = self._rk_state
+        dt = self.dt
+        for i in joints:
+            if i not in skip:
+                rp[i], rv[i], ra[i] = self.p[i], self.v[i] + self.a[i] * dt / 2, self.a[i]
 
     def step_stop(self) -> list[float]:
         """Brake every joint to rest within the limits, then hold."""
