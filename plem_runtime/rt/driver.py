@@ -556,8 +556,45 @@ class RtDriver:
         return stop_time_bound(self.joints)
 
     def _trajectory(self, now_ns: int) -> list[float]:
-        seg = self.segment
-        read = seg.command.read(self.cmd)
+        """TRAJECTORY's output this cycle: the latest command, brought to this cycle's time,
+        through the limiter; a stop when commands are stale (the stream's own intervals) or
+        missing (the watchdog)."""
+        self._read_command(now_ns)
+        seq_age = now_ns - self._last_seq_ns
+        hb_age = now_ns - self.segment.controller_heartbeat_ns
+        fresh = not self._awaiting_first and seq_age <= self._watchdog_ns and \
+            hb_age <= self._watchdog_ns
+        if not fresh:
+            # no command since TRAJECTORY was entered: hold, and flag it once the controller
+            # has had watchdog_ms to send one
+            late = seq_age > self._watchdog_ns or (not self._awaiting_first and
+                                                   hb_age > self._watchdog_ns)
+            if late and not self.watchdog_holding:
+                self._trip_watchdog(now_ns)
+            return self.limiter.step_stop()
+        stale_ns = self._stale_ns()
+        if seq_age > stale_ns and \
+                not self._torn_since:  # (torn reads: a writer mid-write; the watchdog's)
+            # no new command for several of the stream's intervals (the controller let go
+            # of the arm, crashed, hangs): its last one, frozen with its feedforward, would
+            # be reached past and back (37 mrad, in a let-go while decelerating). Brake from
+            # the stream instead; a new command is followed again, and the watchdog says so
+            # at watchdog_ms
+            self.stale_brakes += self._stale_since == 0
+            self._stale_since = self._stale_since or now_ns
+            return self.limiter.step_stop()
+        self._stale_since = 0
+        if self.watchdog_holding:
+            log.info("commands resumed")
+            self.watchdog_holding = False
+            self.watchdog_reason = ""
+            self.changed.set()
+        return self._follow(now_ns, stale_ns)
+
+    def _read_command(self, now_ns: int) -> None:
+        """Read the command block into ``self.cmd``; a new command (a new sequence number)
+        updates the controller's period and the stream's rate."""
+        read = self.segment.command.read(self.cmd)
         if not read:
             # a torn read (the writer was mid-update, the seqlock said so): self.cmd still
             # holds the last good command, which stays valid; only the watchdog (no fresh
@@ -584,50 +621,30 @@ class RtDriver:
             self._last_seq_ns = now_ns
             self._awaiting_first = False
             self._track_rate(self.cmd)
-        seq_age = now_ns - self._last_seq_ns
-        hb_age = now_ns - seg.controller_heartbeat_ns
-        fresh = not self._awaiting_first and seq_age <= self._watchdog_ns and \
-            hb_age <= self._watchdog_ns
-        if not fresh:
-            # no command since TRAJECTORY was entered: hold, and flag it once the controller
-            # has had watchdog_ms to send one
-            late = seq_age > self._watchdog_ns or (not self._awaiting_first and
-                                                   hb_age > self._watchdog_ns)
-            if late and not self.watchdog_holding:
-                self.watchdog_trips += 1
-                self.watchdog_holding = True
-                if self._torn_since and now_ns - self._torn_since >= self._watchdog_ns // 2:
-                    # every read for half the window failed: the heartbeat may beat, but the
-                    # writer died (or hangs) between its two stores of the sequence lock
-                    self.lock_stuck += 1
-                    self.watchdog_reason = (
-                        f"the command block's sequence lock has been held (odd) for "
-                        f"{(now_ns - self._torn_since) / 1e6:.0f} ms: its writer died or "
-                        "hangs mid-write; restart the controller manager (a writer that "
-                        "attaches clears the lock)")
-                else:
-                    self.watchdog_reason = (f"no fresh command from the controller for "
-                                            f"{self.config.watchdog_ms:g} ms")
-                self.changed.set()
-                log.warning("watchdog: %s; stopping and holding", self.watchdog_reason)
-            return self.limiter.step_stop()
-        stale_ns = self._stale_ns()
-        if seq_age > stale_ns and \
-                not self._torn_since:  # (torn reads: a writer mid-write; the watchdog's)
-            # no new command for several of the stream's intervals (the controller let go
-            # of the arm, crashed, hangs): its last one, frozen with its feedforward, would
-            # be reached past and back (37 mrad, in a let-go while decelerating). Brake from
-            # the stream instead; a new command is followed again, and the watchdog says so
-            # at watchdog_ms
-            self.stale_brakes += self._stale_since == 0
-            self._stale_since = self._stale_since or now_ns
-            return self.limiter.step_stop()
-        self._stale_since = 0
-        if self.watchdog_holding:
-            log.info("commands resumed")
-            self.watchdog_holding = False
-            self.watchdog_reason = ""
-            self.changed.set()
+
+    def _trip_watchdog(self, now_ns: int) -> None:
+        """The watchdog trips: it holds, and says why (its reason is in robot_state)."""
+        self.watchdog_trips += 1
+        self.watchdog_holding = True
+        if self._torn_since and now_ns - self._torn_since >= self._watchdog_ns // 2:
+            # every read for half the window failed: the heartbeat may beat, but the
+            # writer died (or hangs) between its two stores of the sequence lock
+            self.lock_stuck += 1
+            self.watchdog_reason = (
+                f"the command block's sequence lock has been held (odd) for "
+                f"{(now_ns - self._torn_since) / 1e6:.0f} ms: its writer died or "
+                "hangs mid-write; restart the controller manager (a writer that "
+                "attaches clears the lock)")
+        else:
+            self.watchdog_reason = (f"no fresh command from the controller for "
+                                    f"{self.config.watchdog_ms:g} ms")
+        self.changed.set()
+        log.warning("watchdog: %s; stopping and holding", self.watchdog_reason)
+
+    def _follow(self, now_ns: int, stale_ns: int) -> list[float]:
+        """A fresh command, through the limiter: its position brought to this cycle's time
+        (with its velocity and acceleration when it sends them, else the stream's rate), or
+        its velocity integrated from the stream's last position."""
         cmd = self.cmd
         if cmd.interfaces & IF_POSITION:
             # The controller runs on its own clock: bring its last command to this cycle's
