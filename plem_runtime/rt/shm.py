@@ -369,6 +369,103 @@ def dof_error(robot: str, dof: int) -> IpcError:
     )
 
 
+def _reclaim_stale(robot: str, path: Path, dof: int, layout: Layout, log) -> tuple | None:
+    """Make way for a new segment at ``path``: raise IpcError when a live driver owns it or
+    when it is not this user's regular file; remove a stale one (its owner dead), returning
+    the positions its driver last wrote (None: none, or no stale segment)."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise space_error(robot, SHM_DIR, layout.size, exc) from None
+    # another user's (or a link, a FIFO): never read, reused nor removed
+    foreign = foreign_file_error(robot, path, st)
+    if foreign is not None:
+        raise foreign
+    existing = inspect_segment(path)
+    if existing is None:
+        return None
+    pid, _, alive = existing
+    if alive:
+        raise IpcError(
+            f"Robot '{robot}' already has a running RT driver",
+            what="One RT driver per robot (one shared-memory segment)",
+            why=f"{path} is owned by the live process {pid}",
+            how="Stop that driver first, or give this robot another robot_name:=",
+        )
+    if log is not None:
+        if pid:
+            log.warning("reclaiming stale shared-memory segment %s left by pid %s "
+                        "(no longer running)", path, pid)
+        else:
+            log.warning("reclaiming stale shared-memory segment %s (not a PLEM "
+                        "segment: no valid header; this user's file)", path)
+    left = last_positions(path, dof)
+    try:
+        path.unlink()
+    except FileNotFoundError:
+        pass
+    except OSError as exc:
+        raise IpcError(
+            f"Cannot remove the stale segment of robot '{robot}'",
+            what=f"A stale {path} this user may remove",
+            why=f"{exc.strerror or exc}",
+            how=f"Remove it as its owner or as root (sudo rm {path})") from None
+    return left
+
+
+def _create_linked(robot: str, name: str, path: Path, dof: int, rate_hz: float,
+                   layout: Layout) -> tuple[int, mmap.mmap] | None:
+    """Fill a new segment under a temporary name (its pages reserved, its header written)
+    and hard-link it to ``path``; returns its (fd, mapping), or None when another driver
+    linked one there first. The temporary file is removed on every path."""
+    remove_stale_temporaries(name)
+    tmp = SHM_DIR / f".{name}.tmp-{os.getpid()}"
+    try:
+        tmp.unlink()  # this pid's own, from a driver of this pid that died
+    except FileNotFoundError:
+        pass
+    except OSError as exc:
+        raise space_error(robot, SHM_DIR, layout.size, exc) from None
+    try:
+        fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o660)
+    except OSError as exc:
+        raise space_error(robot, SHM_DIR, layout.size, exc) from None
+    mm = None
+    try:
+        try:
+            _reserve(fd, layout.size)  # ENOSPC here, not a SIGBUS at the first store
+            mm = mmap.mmap(fd, layout.size)
+        except OSError as exc:
+            raise space_error(robot, SHM_DIR, layout.size, exc) from None
+        ticks = process_start_ticks(os.getpid()) or 0
+        _HEADER.pack_into(mm, 0, MAGIC, LAYOUT_VERSION, dof, os.getpid(), 0, 0, 0, 0,
+                          layout.size, float(rate_hz), ticks)
+        try:
+            os.link(tmp, path)  # atomic: fails if another driver got there first
+        except FileExistsError:
+            mm.close()
+            os.close(fd)
+            return None
+        except OSError as exc:
+            raise space_error(robot, SHM_DIR, layout.size, exc) from None
+    except BaseException:
+        if mm is not None and not mm.closed:
+            mm.close()
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+        raise
+    finally:
+        try:
+            tmp.unlink()  # on every path: linked into place, or given up
+        except OSError:
+            pass
+    return fd, mm
+
+
 class Segment:
     """A mapped segment. Use :meth:`create` (the driver) or :meth:`attach` (a client), as a
     context manager; leaving it releases every view and, for the creator, removes the file."""
@@ -462,89 +559,12 @@ class Segment:
         layout = Layout(dof)
         inherited = None
         for _ in range(3):
-            try:
-                st = os.lstat(path)
-            except FileNotFoundError:
-                st = None
-            except OSError as exc:
-                raise space_error(robot, SHM_DIR, layout.size, exc) from None
-            if st is not None:
-                # another user's (or a link, a FIFO): never read, reused nor removed
-                foreign = foreign_file_error(robot, path, st)
-                if foreign is not None:
-                    raise foreign
-            existing = inspect_segment(path) if st is not None else None
-            if existing is not None:
-                pid, ticks, alive = existing
-                if alive:
-                    raise IpcError(
-                        f"Robot '{robot}' already has a running RT driver",
-                        what="One RT driver per robot (one shared-memory segment)",
-                        why=f"{path} is owned by the live process {pid}",
-                        how="Stop that driver first, or give this robot another robot_name:=",
-                    )
-                if log is not None:
-                    if pid:
-                        log.warning("reclaiming stale shared-memory segment %s left by pid %s "
-                                    "(no longer running)", path, pid)
-                    else:
-                        log.warning("reclaiming stale shared-memory segment %s (not a PLEM "
-                                    "segment: no valid header; this user's file)", path)
-                left = last_positions(path, dof)
-                inherited = left if left is not None else inherited
-                try:
-                    path.unlink()
-                except FileNotFoundError:
-                    pass
-                except OSError as exc:
-                    raise IpcError(
-                        f"Cannot remove the stale segment of robot '{robot}'",
-                        what=f"A stale {path} this user may remove",
-                        why=f"{exc.strerror or exc}",
-                        how=f"Remove it as its owner or as root (sudo rm {path})") from None
-            remove_stale_temporaries(name)
-            tmp = SHM_DIR / f".{name}.tmp-{os.getpid()}"
-            try:
-                tmp.unlink()  # this pid's own, from a driver of this pid that died
-            except FileNotFoundError:
-                pass
-            except OSError as exc:
-                raise space_error(robot, SHM_DIR, layout.size, exc) from None
-            try:
-                fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o660)
-            except OSError as exc:
-                raise space_error(robot, SHM_DIR, layout.size, exc) from None
-            mm = None
-            try:
-                try:
-                    _reserve(fd, layout.size)  # ENOSPC here, not a SIGBUS at the first store
-                    mm = mmap.mmap(fd, layout.size)
-                except OSError as exc:
-                    raise space_error(robot, SHM_DIR, layout.size, exc) from None
-                ticks = process_start_ticks(os.getpid()) or 0
-                _HEADER.pack_into(mm, 0, MAGIC, LAYOUT_VERSION, dof, os.getpid(), 0, 0, 0, 0,
-                                  layout.size, float(rate_hz), ticks)
-                try:
-                    os.link(tmp, path)  # atomic: fails if another driver got there first
-                except FileExistsError:
-                    mm.close()
-                    os.close(fd)
-                    continue
-                except OSError as exc:
-                    raise space_error(robot, SHM_DIR, layout.size, exc) from None
-            except BaseException:
-                if mm is not None and not mm.closed:
-                    mm.close()
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-                raise
-            finally:
-                try:
-                    tmp.unlink()  # on every path: linked into place, or given up
-                except OSError:
-                    pass
+            left = _reclaim_stale(robot, path, dof, layout, log)
+            inherited = left if left is not None else inherited
+            made = _create_linked(robot, name, path, dof, rate_hz, layout)
+            if made is None:
+                continue  # another driver got there first: look again
+            fd, mm = made
             seg = cls(robot, path, fd, mm, layout, owner=True)
             seg.inherited_positions = inherited
             return seg
