@@ -137,16 +137,40 @@ def _exact(x: float) -> float:
     return float(x)
 
 
+_IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
 def chain_source(chain: "Chain") -> str:
     """The source of ``fk_jacobian_rows(q)`` for ``chain``: straight-line code, one joint
     after another, with each joint's origin and axis folded in as constants. A value is a
     float (a constant) or a name; the rotation so far is 9 values, the position 3; a
     joint's rotation about its axis a is ``a a^T + cos (I - a a^T) + sin [a]x``, expanded
     term by term, so that no product by a zero or a one is left."""
-    lines = ["def fk_jacobian_rows(q):"]
-    count = [0]
+    code = _Source("def fk_jacobian_rows(q):")
+    rot, pos, cols = _forward(code, chain)
+    jac = _jacobian(code, cols, pos)
+    pose = ", ".join(repr(v) if isinstance(v, float) else v
+                     for v in (*rot[0], *rot[1], *rot[2], *pos))
+    rows = ", ".join("(" + "".join(f"{v!r}, " if isinstance(v, float) else f"{v}, "
+                                   for v in (col[i] for col in jac)) + ")" for i in range(6))
+    code.lines.append(f"    return ({pose}), [{rows}]")
+    return "\n".join(code.lines) + "\n"
 
-    def emit(terms, prefix: str):
+
+class _Source:
+    """The lines of a function being written, and the names its values get (numbered in
+    the order they are made)."""
+
+    def __init__(self, first_line: str) -> None:
+        self.lines = [first_line]
+        self.count = 0
+
+    def fresh(self, prefix: str) -> str:
+        """A new name starting with ``prefix``."""
+        self.count += 1
+        return f"{prefix}{self.count}"
+
+    def emit(self, terms, prefix: str):
         """The value of a sum of (coefficient, factors) terms: a float, a name it is
         already, or a new name assigned here."""
         const, parts = 0.0, []
@@ -169,64 +193,71 @@ def chain_source(chain: "Chain") -> str:
                         else f"{coef!r}*{expr}")
         if const:
             text.append(repr(const))
-        count[0] += 1
-        name = f"{prefix}{count[0]}"
-        lines.append(f"    {name} = " + " + ".join(text).replace("+ -", "- "))
+        name = self.fresh(prefix)
+        self.lines.append(f"    {name} = " + " + ".join(text).replace("+ -", "- "))
         return name
 
-    def times(value, coef: float, factors: tuple = ()):
-        return (coef * value, factors) if isinstance(value, float) else \
-            (coef, (value, *factors))
-
-    def product(a, b):
+    def product(self, a, b):
         """3x3 ``a`` (values) @ ``b`` (each entry a list of (coefficient, factors))."""
-        return [[emit([times(a[i][k], coef, factors) for k in range(3)
-                       for coef, factors in b[k][j]], "r") for j in range(3)]
+        return [[self.emit([_times(a[i][k], coef, factors) for k in range(3)
+                            for coef, factors in b[k][j]], "r") for j in range(3)]
                 for i in range(3)]
 
-    rot = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-    pos = [0.0, 0.0, 0.0]
-    cols = []
+
+def _times(value, coef: float, factors: tuple = ()):
+    """The term coef * value * factors of a value (a float or a name)."""
+    return (coef * value, factors) if isinstance(value, float) else \
+        (coef, (value, *factors))
+
+
+def _forward(code: _Source, chain: "Chain"):
+    """The tip's rotation (3x3 values) and position (3 values), joint after joint: its
+    origin, then its motion (a turn about its axis, or a slide along it); and each moving
+    joint's (prismatic, position, axis in the base frame), for the Jacobian."""
+    rot, pos, cols = _IDENTITY, [0.0, 0.0, 0.0], []
     for j in chain.joints:
         o = [_exact(x) for x in j.origin[:3, 3]]
-        r = [[_exact(x) for x in row] for row in j.origin[:3, :3]]
-        pos = [emit([times(pos[i], 1.0)] + [times(rot[i][k], o[k]) for k in range(3)], "p")
-               for i in range(3)]
-        if r != [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]:
-            rot = product(rot, [[[(r[k][m], ())] for m in range(3)] for k in range(3)])
+        r = tuple(tuple(_exact(x) for x in row) for row in j.origin[:3, :3])
+        pos = [code.emit([_times(pos[i], 1.0)] + [_times(rot[i][k], o[k]) for k in range(3)],
+                         "p") for i in range(3)]
+        if r != _IDENTITY:
+            rot = code.product(rot, [[[(r[k][m], ())] for m in range(3)] for k in range(3)])
         if j.index < 0:
             continue
         a = [_exact(x) for x in j.axis]
-        w = [emit([times(rot[i][k], a[k]) for k in range(3)], "w") for i in range(3)]
+        w = [code.emit([_times(rot[i][k], a[k]) for k in range(3)], "w") for i in range(3)]
         cols.append((j.type == "prismatic", pos, w))
         if j.type == "prismatic":
-            pos = [emit([times(pos[i], 1.0), times(w[i], 1.0, (f"q[{j.index}]",))], "p")
+            pos = [code.emit([_times(pos[i], 1.0), _times(w[i], 1.0, (f"q[{j.index}]",))], "p")
                    for i in range(3)]
             continue
-        count[0] += 1
-        c, sn = f"c{count[0]}", f"s{count[0]}"
-        lines.append(f"    {c} = cos(q[{j.index}])")
-        lines.append(f"    {sn} = sin(q[{j.index}])")
+        c = code.fresh("c")
+        sn = f"s{c[1:]}"
+        code.lines.append(f"    {c} = cos(q[{j.index}])")
+        code.lines.append(f"    {sn} = sin(q[{j.index}])")
         skew = [[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
-        rot = product(rot, [[[(a[i] * a[k], ()), ((1.0 if i == k else 0.0) - a[i] * a[k], (c,)),
-                              (skew[i][k], (sn,))] for k in range(3)] for i in range(3)])
+        rot = code.product(rot, [[[(a[i] * a[k], ()), ((1.0 if i == k else 0.0) - a[i] * a[k],
+                                                       (c,)), (skew[i][k], (sn,))]
+                                  for k in range(3)] for i in range(3)])
+    return rot, pos, cols
+
+
+def _jacobian(code: _Source, cols, tip):
+    """The geometric Jacobian's columns (6 values each): a prismatic joint moves the tip
+    along its axis ``w``; a revolute one turns it about ``w`` through its position ``o``,
+    ``w x (tip - o)``, with ``w`` its angular part."""
     jac = []
     for prismatic, o, w in cols:
         if prismatic:
             jac.append([*w, 0.0, 0.0, 0.0])
             continue
-        d = [emit([times(pos[i], 1.0), times(o[i], -1.0)], "d") for i in range(3)]
+        d = [code.emit([_times(tip[i], 1.0), _times(o[i], -1.0)], "d") for i in range(3)]
 
         def cross(a1, b1, a2, b2):  # a1*b1 - a2*b2, each a value
-            return emit([_mul(a1, b1, 1.0), _mul(a2, b2, -1.0)], "v")
+            return code.emit([_mul(a1, b1, 1.0), _mul(a2, b2, -1.0)], "v")
         jac.append([cross(w[1], d[2], w[2], d[1]), cross(w[2], d[0], w[0], d[2]),
                     cross(w[0], d[1], w[1], d[0]), *w])
-    pose = ", ".join(repr(v) if isinstance(v, float) else v
-                     for v in (*rot[0], *rot[1], *rot[2], *pos))
-    rows = ", ".join("(" + "".join(f"{v!r}, " if isinstance(v, float) else f"{v}, "
-                                   for v in (col[i] for col in jac)) + ")" for i in range(6))
-    lines.append(f"    return ({pose}), [{rows}]")
-    return "\n".join(lines) + "\n"
+    return jac
 
 
 def _mul(a, b, coef: float):
