@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from conftest import Launch, component_node, node_pids, user_component, wait_for
-from plem_runtime.launch.fork_server import top_level_imports, wanted
+from plem_runtime.launch.fork_server import starts_components, top_level_imports
 
 COMPONENTS = ("rt_driver", "controller_manager", "planner", "robot_state_publisher",
               "bridge", "ai_server")
@@ -202,10 +202,10 @@ def test_top_level_imports_reads_the_source_and_leaves_nodes_out(tmp_path, monke
     assert top_level_imports("no_such_module_at_all") == []
 
 
-def test_wanted_only_when_plem_launch_starts_several_components():
-    assert wanted([]) and wanted(["robot_type:=indyrp2", "start:=ordered"])
+def test_the_server_is_wanted_only_when_plem_launch_starts_several_components():
+    assert starts_components([]) and starts_components(["robot_type:=indyrp2", "start:=ordered"])
     for flag in ("--print", "--help", "--version", "--only=rt_driver", "--only=router"):
-        assert not wanted([flag, "robot_type:=indyrp2"]), flag
+        assert not starts_components([flag, "robot_type:=indyrp2"]), flag
 
 
 def test_no_fork_server_to_be_had_is_no_traceback(monkeypatch, capsys):

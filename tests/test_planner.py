@@ -152,8 +152,8 @@ def test_a_path_through_collision_is_detoured_or_refused(setup):
         b = {n: float(rng.uniform(lim[n].min_position, lim[n].max_position)) for n in names}
         if planner._collides(a) or planner._collides(b):
             continue
-        if planner._segment_free(np.array(list(a.values())), np.array(list(b.values())),
-                                 a, names):
+        if planner._segment_collision(np.array(list(a.values())), np.array(list(b.values())),
+                                      a, names):
             break
     else:
         pytest.skip("no colliding straight line found")

@@ -25,10 +25,10 @@ def main(argv: list[str] | None = None) -> int:
     """Start the fork server first (plem_runtime.launch.fork_server: its imports then run
     beside this process's own imports, checks and generation), then launch."""
     argv = sys.argv[1:] if argv is None else argv
-    from plem_runtime.launch.fork_server import ForkServers, wanted
+    from plem_runtime.launch.fork_server import ForkServers, starts_components
 
     forks = None
-    if wanted(argv):
+    if starts_components(argv):
         try:
             forks = ForkServers()
         except OSError:  # no process or socket to spare: every component starts fresh

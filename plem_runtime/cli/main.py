@@ -58,8 +58,8 @@ def build_parser(argv: list[str] | None = None) -> ArgumentParser:
     parser.add_argument("--version", action="version", version=version_string())
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=ArgumentParser)
     first = next((a for a in argv or () if not a.startswith("-")), None)
-    wanted = [COMMANDS[first]] if first in COMMANDS else MODULES
-    for name in wanted:
+    modules = [COMMANDS[first]] if first in COMMANDS else MODULES
+    for name in modules:
         importlib.import_module(f"plem_runtime.cli.{name}").add_parser(sub)
     return parser
 

@@ -95,7 +95,7 @@ def top_level_imports(module: str) -> list[str]:
     return [m for m in found if m != "__future__" and m.split(".")[0] != "nodes"]
 
 
-def wanted(argv: list[str]) -> bool:
+def starts_components(argv: list[str]) -> bool:
     """From plem-launch's arguments, before they are parsed: will it start components (not
     --help, --version, --print, nor one component alone with --only=)? fork_server:=false
     is known only once they are parsed, and closes the server again."""
@@ -107,13 +107,13 @@ def preload(modules: tuple[str, ...] = (), nodes: list[str] = ()) -> list[str]:
     """Import ``modules`` and the nodes' top-level imports; returns the ones that failed
     (each child then fails, or not, as a fresh process would)."""
     failed = []
-    wanted = list(modules)
+    names = list(modules)
     for node in nodes:
         try:
-            wanted += top_level_imports(node)
+            names += top_level_imports(node)
         except (ImportError, OSError, SyntaxError, ValueError) as exc:
             failed.append(f"{node} ({type(exc).__name__}: {exc})")
-    for name in dict.fromkeys(wanted):
+    for name in dict.fromkeys(names):
         try:
             importlib.import_module(name)
         except Exception as exc:  # noqa: BLE001 - the child reports it the usual way

@@ -351,8 +351,11 @@ class Planner:
         return m.PlanReply(ok=True, reason=note, joint_names=names, points=points,
                            duration=duration, planning_time=time.perf_counter() - t0)
 
-    def _segment_free(self, a: np.ndarray, b: np.ndarray, base: dict[str, float],
-                      names: list[str], budget: Budget | None = None):
+    def _segment_collision(self, a: np.ndarray, b: np.ndarray, base: dict[str, float],
+                           names: list[str], budget: Budget | None = None):
+        """The first colliding pair of links on the straight line from ``a`` to ``b``
+        (``names``' positions, the others as in ``base``), checked every PATH_RESOLUTION;
+        None when the whole line is free."""
         steps = max(1, int(math.ceil(float(np.max(np.abs(b - a))) / PATH_RESOLUTION)))
         for k in range(1, steps + 1):
             if budget is not None:
@@ -364,7 +367,7 @@ class Planner:
         return None
 
     def _path(self, a, b, base, names, budget: Budget) -> list[np.ndarray]:
-        pair = self._segment_free(a, b, base, names, budget)
+        pair = self._segment_collision(a, b, base, names, budget)
         if pair is None:
             return [a, b]
         lo = np.array([self.limits[n].min_position if self.limits[n].min_position is not None
@@ -377,8 +380,8 @@ class Planner:
             mid = np.clip(mid, lo, hi)
             if self._collides({**base, **dict(zip(names, mid))}):
                 continue
-            if self._segment_free(a, mid, base, names, budget) is None and \
-                    self._segment_free(mid, b, base, names, budget) is None:
+            if self._segment_collision(a, mid, base, names, budget) is None and \
+                    self._segment_collision(mid, b, base, names, budget) is None:
                 return [a, mid, b]
         raise PlanError("PATH_IN_COLLISION",
                         f"the straight path collides ({pair[0]} and {pair[1]}) and none of "
