@@ -134,6 +134,38 @@ def test_validate_description_does_not_import_trimesh(mesh_robot):
     assert out.stdout.strip().endswith("EXIT 0 CLEAN"), out.stdout + out.stderr
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _runtime_imports() -> set[str]:
+    """The top-level modules that the runtime's code imports (lazily too)."""
+    import ast
+
+    found = set()
+    for part in ("plem_runtime", "nodes", "bringup"):
+        for path in (ROOT / part).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.Import):
+                    found.update(a.name.split(".")[0] for a in node.names)
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    found.add(node.module.split(".")[0])
+    return found
+
+
+@pytest.mark.parametrize("library", ["trimesh", "yourdfpy"])
+def test_a_mesh_library_is_a_runtime_dependency_exactly_when_the_runtime_imports_it(library):
+    """The capsule fit parses meshes with trimesh itself (from bytes read under
+    mesh_files' caps): trimesh is declared, not left to come in through yourdfpy, which no
+    runtime code imports and so is no runtime dependency (the tests compare with it)."""
+    import re
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    declared = {re.split(r"[\s<>=!~;\[]", d, maxsplit=1)[0].lower()
+                for d in project["dependencies"]}
+    assert (library in declared) == (library in _runtime_imports()), sorted(declared)
+
+
 def test_a_relaunch_reads_the_collision_cache_on_real_processes(make_pkg, tmp_path):
     from conftest import Launch
 

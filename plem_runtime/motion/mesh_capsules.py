@@ -15,7 +15,10 @@ most :data:`MESHES_MAX_BYTES`), and those bytes are hashed and fitted: a mesh th
 read is named in the planner's "no collision geometry" warning, and its link is not checked.
 They are parsed with trimesh (from the bytes, in one of :data:`FORMATS`), imported only
 here and only when a mesh is not already in the cache: ``plem validate-description`` and
-the other components never pay for it.
+the other components never pay for it. Not through yourdfpy's mesh loading: its
+``package://`` handlers drop the package's name (the file is looked for under one folder,
+that folder's parents and the working directory, not through the package path), and it
+hands trimesh a path, which trimesh opens and reads itself, without these caps.
 
 The cache (``collision_<key>.json``; the key hashes the fit's version, the URDF and every
 mesh's bytes) is written atomically (0600) into the launch folder; a relaunch finds it in
