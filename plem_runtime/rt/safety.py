@@ -343,7 +343,6 @@ class Limiter:
         than differencing positions that come from another process's clock."""
         dt = self.dt
         n = len(self.limits)
-        ts, tvs, tas = [0.0] * n, [0.0] * n, [0.0] * n
         why: list[str | None] = [None] * n
         goals = [0.0] * n
         far: list[int] = []
@@ -377,11 +376,7 @@ class Limiter:
                 # another process carries timing noise that its second difference blows up
                 taf = taf0 + self.SMOOTHING * (ta - taf0)
             self._taf[i] = taf
-            self._tp[i], self._tv[i] = t, tv
-            ts[i] = t
-            # the stream's derivatives, clipped into the limits, as ruckig's target state
-            tvs[i] = max(-self.PLAN_SCALE * lim.v, min(self.PLAN_SCALE * lim.v, tv))
-            tas[i] = max(-self.PLAN_SCALE * lim.a, min(self.PLAN_SCALE * lim.a, taf))
+            self._tp[i], self._tv[i] = t, tv  # the stream's state (ruckig's target)
             p, v, a = self.p[i], self.v[i], self.a[i]
             a_need = ((t - p) / dt - v) / dt
             if abs(a_need - a) > lim.j * dt:
@@ -406,20 +401,26 @@ class Limiter:
             else:
                 far.append(i)
         if far:
-            self._plan_far(far, goals, ts, tvs, tas)
+            self._plan_far(far, goals)
         else:
             self._rk_state = None
-        out = self._emit(goals, count=True, targets=ts, why=why, planned=far)
+        out = self._emit(goals, count=True, targets=self._tp, why=why, planned=far)
         if self._rk_state is not None:  # keep ruckig's view of the other joints current
             self._replan_from_state(range(n), skip=far)
         return out
 
-    def _plan_far(self, far, goals, ts, tvs, tas) -> None:
+    def _plan_far(self, far, goals) -> None:
         """The goals of the joints far from the stream (``far``): one ruckig step towards
-        its state (``ts``, ``tvs``, ``tas``); where ruckig refuses, a braking step (the raw
-        target, steered to by the bounds alone, drove a joint into the position bound's last
-        resort)."""
-        planned = self._plan(ts, tvs, tas)
+        the stream's state (its velocity and acceleration clipped into the limits); where
+        ruckig refuses, a braking step (the raw target, steered to by the bounds alone,
+        drove a joint into the position bound's last resort). Built only when planning:
+        the cycles in sync never pay for it."""
+        scale = self.PLAN_SCALE
+        tvs = [max(-scale * lim.v, min(scale * lim.v, tv))
+               for tv, lim in zip(self._tv, self.limits)]
+        tas = [max(-scale * lim.a, min(scale * lim.a, taf))
+               for taf, lim in zip(self._taf, self.limits)]
+        planned = self._plan(self._tp, tvs, tas)
         for i in far:
             goals[i] = planned[i] if planned is not None else self._brake_goal(i)
 
