@@ -73,3 +73,24 @@ def test_every_plem_command_is_in_the_lazy_table():
     for command, module in main.COMMANDS.items():
         one = main.build_parser([command])
         assert command in next(a for a in one._actions if a.dest == "command").choices, module
+
+
+#: The longest a function may be (issue 29: rooms small enough to live in)
+MAX_FUNCTION_LINES = 80
+
+
+def test_no_function_is_longer_than_a_room():
+    """No function or method over MAX_FUNCTION_LINES lines (its def to its last line, the
+    docstring included) in the library, the nodes and the bringups."""
+    long, seen = [], 0
+    for top in ("plem_runtime", "nodes", "bringup"):
+        for path in sorted((ROOT / top).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    seen += 1
+                    lines = node.end_lineno - node.lineno + 1
+                    if lines > MAX_FUNCTION_LINES:
+                        long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} "
+                                    f"({lines} lines)")
+    assert seen > 500, seen  # the walk found the source's functions
+    assert not long, "functions over 80 lines:\n" + "\n".join(long)
