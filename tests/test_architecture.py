@@ -94,3 +94,18 @@ def test_no_function_is_longer_than_a_room():
                                     f"({lines} lines)")
     assert seen > 500, seen  # the walk found the source's functions
     assert not long, "functions over 80 lines:\n" + "\n".join(long)
+
+
+def test_no_module_imports_another_modules_private_names():
+    """A name with a leading underscore is its module's own: another module that needs it
+    needs it public (the CLI took operator_tools' _common, _session and _valid)."""
+    taken = []
+    for top in ("plem_runtime", "nodes", "bringup"):
+        for path in sorted((ROOT / top).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom) and node.module and \
+                        node.module.split(".")[0] in ("plem_runtime", "nodes", "bringup"):
+                    taken += [f"{path.relative_to(ROOT)}:{node.lineno} {node.module}.{a.name}"
+                              for a in node.names
+                              if a.name.startswith("_") and not a.name.startswith("__")]
+    assert not taken, taken

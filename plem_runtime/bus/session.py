@@ -110,7 +110,7 @@ def _has(conf, path: str) -> bool:
 STARTUP: dict[str, float] = {}
 
 
-def _startup_mark(phase: str) -> None:
+def startup_mark(phase: str) -> None:
     STARTUP.setdefault(phase, time.monotonic())
 
 
@@ -125,13 +125,13 @@ def _print_startup() -> None:
 
 def open_session(mode: str = "client", *, listen: Iterable[str] = (),
                  connect: Iterable[str] = (), user_config: str | Path | None = None):
-    _startup_mark("open")
+    startup_mark("open")
     import zenoh
 
     conf = make_config(mode, listen=listen, connect=connect, user_config=user_config)
     try:
         session = zenoh.open(conf)
-        _startup_mark("opened")
+        startup_mark("opened")
         return session
     except Exception as exc:
         raise ZenohError(
@@ -465,7 +465,7 @@ class Bus:
         tok = self.session.liveliness().declare_token(self.key(spec, **fields))
         self._declared.append(tok)
         if "token" not in STARTUP:
-            _startup_mark("token")
+            startup_mark("token")
             _print_startup()
         return tok
 

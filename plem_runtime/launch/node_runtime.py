@@ -310,9 +310,9 @@ def _parse_params(items: list[str]) -> dict:
 
 def run_node(name: str, argv: list[str] | None, work: Callable[[NodeContext], int],
              extra_args: Callable[[argparse.ArgumentParser], None] | None = None) -> int:
-    from plem_runtime.bus.session import _startup_mark
+    from plem_runtime.bus.session import startup_mark
 
-    _startup_mark("main")
+    startup_mark("main")
     parser = argparse.ArgumentParser(prog=f"plem-{name.replace('_', '-')}")
     common_arguments(parser)
     if extra_args:
