@@ -264,8 +264,10 @@ def test_a_stopped_log_reader_never_stops_the_loop(robot, router):
     filled and the loop blocked on its next mode or watchdog line. Records now go through a
     queue that drops when full; the loop keeps its period."""
     import fcntl
+    import struct
     import subprocess
     import sys
+    import termios
 
     from conftest import clean_env
     from plem_runtime.rt.shm import StateSample
@@ -278,19 +280,24 @@ def test_a_stopped_log_reader_never_stops_the_loop(robot, router):
         seg = wait_for(lambda: _attach(robot), timeout=20, what="the segment")
         with Bus.open(robot, connect=[router]) as bus:
             wait_for(lambda: alive(bus, robot), timeout=20, what="the driver's token")
-            toggles = 0
+            answered = 0
             for toggles in range(1, 400):  # each one logs a line: the pipe fills early
                 mode = m.RobotMode.TRAJECTORY if toggles % 2 else m.RobotMode.BRAKED
-                try:
-                    bus.request(keys.SET_MODE, m.SetModeRequest(mode=mode), timeout=3.0)
-                except Exception:
-                    break  # a blocked loop stops answering
+                bus.request(keys.SET_MODE, m.SetModeRequest(mode=mode), timeout=10.0)
+                answered += 1
+            # the pipe is full (4096 bytes unread, less than one line short): the loop's
+            # lines had nowhere to go, and every toggle was answered all the same
+            unread = struct.unpack("i", fcntl.ioctl(proc.stdout.fileno(), termios.FIONREAD,
+                                                    b"\0\0\0\0"))[0]
+            assert unread > 4096 - 200 and answered == 399, (unread, answered)
             s = StateSample(6)
             assert seg.state.read(s)
             first = s.cycle
-            time.sleep(0.5)
-            assert seg.state.read(s)
-            assert s.cycle - first > 250, (toggles, first, s.cycle)
+
+            def advanced():
+                assert seg.state.read(s)
+                return s.cycle - first > 250
+            wait_for(advanced, timeout=20, what="the loop cycling with its pipe full")
         seg.close()
         # and with its log reader stalled it still exits when asked: at worst the shutdown
         # guard forces it out after SHUTDOWN_GRACE (exit code 1), its last words written
