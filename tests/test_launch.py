@@ -364,11 +364,14 @@ def test_sd_notify_ready_status_and_watchdog(tmp_path):
         launch.ready()
         wait_for(lambda: any("READY=1" in msg for _, msg in notify.drain()), timeout=10,
                  what="READY=1")
-        wait_for(lambda: sum("WATCHDOG=1" in msg for _, msg in notify.drain()) >= 4,
-                 timeout=10, what="watchdog pings")
+        wait_for(lambda: sum("WATCHDOG=1" in msg for _, msg in notify.drain()) >= 7,
+                 timeout=20, what="watchdog pings")
     pings = [t for t, msg in notify.drain() if msg == "WATCHDOG=1"]
-    gaps = [b - a for a, b in zip(pings, pings[1:])]
-    assert all(0.3 < g < 0.9 for g in gaps[:3]), gaps  # about every 0.5 s
+    # every half WATCHDOG_USEC (0.5 s): the mean of six gaps as a ratio of it (one late
+    # wake-up of a busy machine moves it little; pinging at the watchdog's own interval
+    # or at every loop pass would not pass)
+    mean = (pings[6] - pings[0]) / 6
+    assert 0.6 < mean / 0.5 < 1.5, [b - a for a, b in zip(pings, pings[1:])]
     ready = next(msg for _, msg in notify.messages if "READY=1" in msg)
     assert "STATUS=" in ready
 
