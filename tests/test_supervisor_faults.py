@@ -376,3 +376,28 @@ def test_a_clean_exit_is_restarted_only_as_its_policy_says(tmp_path, request, mo
         assert launch.proc.poll() is None, launch.text
         code = launch.stop(signal.SIGINT)
     assert code == 0, launch.text
+
+
+def test_a_per_component_unit_whose_component_exited_ends(tmp_path, request):
+    """plem-launch --only=<part> (a per-component systemd unit) serves no restart and
+    retries nothing (systemd restarts the unit). A clean exit of its one component (here a
+    SIGTERM from outside) is EXITED, which waits for `plem restart`: nothing could ever
+    bring it back, and the unit stayed active with nothing in it, its watchdog still pinged
+    (the part is not core). The unit now ends, as systemd's own clean exit: exit 0."""
+    from conftest import robot_name
+
+    robot = robot_name(request)
+    part = "robot_state_publisher"
+    with Launch(tmp_path, f"robot_name:={robot}", "--only=router") as router:
+        router.wait_line("router running for robot")
+        with Launch(tmp_path, f"robot_name:={robot}", f"--only={part}",
+                    f"zenoh_connect:={router.endpoint}", listen=False,
+                    root=tmp_path / "unit") as unit:
+            unit.wait_line(f"{part}: starting -> running", 60)
+            os.kill(_pid_of(unit, part), signal.SIGTERM)
+            unit.wait_line(f"{part}: running -> exited")
+            wait_for(lambda: unit.proc.poll() is not None, timeout=30,
+                     what=lambda: f"the unit to end:\n{unit.text}")
+            assert unit.proc.returncode == 0, unit.text
+        assert not node_pids(str(tmp_path / "unit"))
+        assert router.stop(signal.SIGINT) == 0, router.text

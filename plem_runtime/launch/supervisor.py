@@ -638,10 +638,17 @@ class Supervisor:
             self._next_status = now + 1.0
 
     def _nothing_left(self) -> bool:
-        """No component left running, and one failed: the launch ends."""
-        return all(c.state in (State.FAILED, State.UNAVAILABLE, State.STOPPED, State.EXITED)
-                   or not c.enabled for c in self.components) and \
-            any(c.state is State.FAILED for c in self.components)
+        """No component left running, and one failed: the launch ends. A supervisor that
+        serves no restart (plem-launch --only=<part>: systemd restarts its unit) ends too
+        once every component it runs has ended, failed or exited: nothing could start one
+        again, and its unit would stay active with nothing in it."""
+        if all(c.state in (State.FAILED, State.UNAVAILABLE, State.STOPPED, State.EXITED)
+               or not c.enabled for c in self.components) and \
+                any(c.state is State.FAILED for c in self.components):
+            return True
+        ours = [c for c in self.components if c.enabled and c.state is not State.UNAVAILABLE]
+        return not self.publish_status and bool(ours) and \
+            all(c.state in (State.FAILED, State.EXITED) for c in ours)
 
     def run(self, watchdog: Callable[[bool], None] | None = None) -> int:
         """Supervise until stop_event; returns the exit code."""
@@ -661,8 +668,12 @@ class Supervisor:
                 self._changed.wait(0.02)
                 self._changed.clear()
                 if self._nothing_left():
-                    self.log("plem_launch", "ERROR: no component is left running")
                     failed = [c for c in self.components if c.state is State.FAILED]
+                    if not failed:  # every one exited by itself, cleanly (--only)
+                        self.log("plem_launch", "INFO: every component exited; nothing "
+                                                "restarts them here (systemd restarts units)")
+                        break
+                    self.log("plem_launch", "ERROR: no component is left running")
                     # every one a configuration error: restarting the launch (systemd's
                     # Restart=) cannot fix it either (RestartPreventExitStatus=78)
                     self.exit_code = ExitCode.CONFIG if all(
