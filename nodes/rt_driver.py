@@ -27,6 +27,7 @@ from pathlib import Path
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus
+from plem_runtime.errors import ExitCode
 from plem_runtime.launch.node_runtime import SHUTDOWN_GRACE, NodeContext, run_node
 from plem_runtime.launch.node_scope import NodeScope
 from plem_runtime.launch.restart_policy import ARM_FORCED_EXIT
@@ -217,9 +218,10 @@ def start_collector(config: RtDriverConfig, scope: NodeScope) -> Collector | Non
 
 
 def run_loop(stop: threading.Event, driver: RtDriver, timer: LoopTimer,
-             collector: Collector | None, log) -> None:
+             collector: Collector | None, log) -> bool:
     """The fixed-rate loop, until stop: a cycle per period, and the collector's passes
-    between cycles, on the loop's clock."""
+    between cycles, on the loop's clock. False when it raised (the driver then exits 1: a
+    crash, never a clean exit its policy leaves down)."""
     cycle = driver.cycle
     wait = timer.wait
     every = collector.every if collector is not None else 0
@@ -235,6 +237,8 @@ def run_loop(stop: threading.Event, driver: RtDriver, timer: LoopTimer,
     except Exception:  # the timer or the collector: stop the arm as for any stop
         log.exception("the RT loop raised; stopping the arm")
         stop.set()  # (the shutdown guard's clock: a stop that hangs is forced out too)
+        return False
+    return True
 
 
 def category_1_stop(ctx: NodeContext, driver: RtDriver, backend, timer: LoopTimer,
@@ -298,13 +302,13 @@ def work(ctx: NodeContext) -> int:
             scope.token(keys.ALIVE, component=NAME)
             log.info("RT driver running for robot '%s' (%d DOF, segment %s); mode BRAKED",
                      plan.robot_name, plan.dof, segment.path)
-            run_loop(ctx.stop, driver, timer, collector, log)
+            ran = run_loop(ctx.stop, driver, timer, collector, log)
             category_1_stop(ctx, driver, backend, timer, log)
             publishing.stop()  # then the last state, braked, from this thread
             publisher.publish(joint_states=True, robot_state=True, diagnostics=False)
         driver.limiter.release()
         report(config, timer, collector, log)
-    return 0
+    return int(ExitCode.OK if ran else ExitCode.FAILURE)
 
 
 def main(argv: list[str] | None = None) -> int:

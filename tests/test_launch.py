@@ -701,6 +701,74 @@ def test_an_rt_driver_whose_stop_hangs_brakes_before_it_is_killed(tmp_path, make
     assert not any(robot in f for f in os.listdir(SHM_DIR))
 
 
+RAISING_BACKEND = '''
+"""The simulated arm, in an RT driver whose loop timer raises once the file RAISE exists (a
+clock call that fails): the loop's one exception path. The file is removed as it raises, so
+that the next driver runs."""
+import os
+
+from plem_runtime.rt import loop_timer
+from plem_runtime.rt.backends.sim import SimulatedArm
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+_wait = loop_timer.LoopTimer.wait
+
+
+def wait(self):
+    trigger = os.path.join(HERE, "RAISE")
+    if os.path.exists(trigger):
+        os.unlink(trigger)
+        raise OSError(22, "clock_nanosleep failed (a test)")
+    return _wait(self)
+
+
+class Raising(SimulatedArm):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        loop_timer.LoopTimer.wait = wait
+'''
+
+RAISING_LAUNCH = '''
+from plem_runtime.launch import Bringup
+
+def generate_bringup():
+    return Bringup(description_package="wim_description", controller_manager=False,
+                   planner=False, bridge=False, ai_server=False,
+                   parameters={"rt_driver": {"backend": "raising_test_backend"}})
+'''
+
+
+def test_an_rt_loop_that_raised_is_a_failure_restarted_with_back_off(tmp_path, make_pkg,
+                                                                    request):
+    """The RT loop's exception path (its timer or its collector raised) stops the arm, and
+    the driver exited 0: a clean exit, which is EXITED now and stays down under on-failure
+    (and a launch that stops then exits 0, as if nothing had happened). A crash of the loop
+    is a failure: exit 1, restarted through the back-off."""
+    site = tmp_path / "site"
+    dist = site / "raising_test_backend-0.0.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: raising-test-backend\n"
+                                   "Version: 0.0\n")
+    (dist / "entry_points.txt").write_text(
+        "[plem.backends]\nraising_test_backend = raising_test_backend:Raising\n")
+    (site / "raising_test_backend.py").write_text(RAISING_BACKEND)
+    pkg = make_pkg(files={"launch/raise.launch.py": RAISING_LAUNCH})
+    robot = robot_name(request)
+    path = os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH")) if p)
+    with Launch(tmp_path, str(pkg), "raise.launch.py", f"robot_name:={robot}",
+                env={"PYTHONPATH": path}) as launch:
+        launch.ready()
+        (site / "RAISE").touch()
+        launch.wait_line("the RT loop raised; stopping the arm")
+        launch.wait_line("rt_driver: running -> ")
+        assert "rt_driver: running -> backoff (exited with code 1" in launch.text, launch.text
+        wait_for(lambda: launch.text.count("rt_driver: starting -> running") >= 2,
+                 timeout=30, what=lambda: f"the RT driver back:\n{launch.text}")
+        code = launch.stop(signal.SIGINT)
+    assert code == 0, launch.text
+    assert not any(robot in f for f in os.listdir(SHM_DIR))
+
+
 def test_a_controller_deactivated_mid_move_never_brings_the_arm_back(tmp_path, request):
     """Deactivating the trajectory controller (switch_controller) while the arm moved left
     its last command frozen where the arm was, velocity zeroed, and written every cycle:
