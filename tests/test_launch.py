@@ -769,6 +769,33 @@ def test_an_rt_loop_that_raised_is_a_failure_restarted_with_back_off(tmp_path, m
     assert not any(robot in f for f in os.listdir(SHM_DIR))
 
 
+def test_an_rt_driver_killed_at_the_shutdown_leaves_no_segment(tmp_path, request):
+    """An RT driver that cannot run its stop (SIGSTOPped: a debugger, a frozen VM) gets the
+    whole escalation at the shutdown, SIGKILL last; the segment it held stayed in /dev/shm
+    after the launch ended (only the next driver of that robot reclaimed it). The supervisor
+    removes it once the process is gone, when that process still owned it."""
+    robot = robot_name(request)
+    path = SHM_DIR / segment_name(robot)
+    with Launch(tmp_path, f"robot_name:={robot}", "controller_manager:=false",
+                "planner:=false", "bridge:=false", "ai_server:=false",
+                "robot_state_publisher:=false") as launch:
+        launch.ready()
+        assert path.exists()
+        pid = int([ln for ln in launch.output if "rt_driver: started, pid" in ln][-1]
+                  .rsplit(" ", 1)[1])
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            code = launch.stop(signal.SIGINT, timeout=60)
+        finally:
+            try:
+                os.kill(pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+    assert "rt_driver did not stop after SIGTERM" in launch.text, launch.text
+    assert code == 1, launch.text  # it had to be killed
+    assert not path.exists(), f"{path} left behind:\n{launch.text}"
+
+
 def test_a_controller_deactivated_mid_move_never_brings_the_arm_back(tmp_path, request):
     """Deactivating the trajectory controller (switch_controller) while the arm moved left
     its last command frozen where the arm was, velocity zeroed, and written every cycle:

@@ -753,7 +753,31 @@ class Supervisor:
                 break
             self._publish_due(now, changed)
             time.sleep(0.01)
+        self._remove_a_killed_arms_segment()
         self.publish()
+
+    def _remove_a_killed_arms_segment(self) -> None:
+        """The segment of an RT driver that was killed (a SIGKILL skips its own removal),
+        once its process is gone: removed when that process still owned it, never another
+        driver's. (While the launch runs, the next driver reclaims it.)"""
+        from plem_runtime.rt.shm import SHM_DIR, inspect_segment, segment_name
+
+        arm = self._arm()
+        if arm is None or arm.proc is None:
+            return
+        path = SHM_DIR / segment_name(self.plan.robot_name)
+        try:
+            found = inspect_segment(path)
+            if found is None or found[0] != arm.proc.pid or found[2]:
+                return
+            path.unlink()
+        except FileNotFoundError:
+            return
+        except OSError as exc:
+            self.log("plem_launch", f"WARNING: could not remove {path}, left by the killed "
+                                    f"RT driver: {exc}")
+            return
+        self.log("plem_launch", f"INFO: removed {path}, left by the killed RT driver")
 
     def _begin_shutdown(self, comp: ComponentProcess, now: float) -> None:
         if comp.failed_last and comp.state in (State.BACKOFF, State.STARTING):
