@@ -401,3 +401,24 @@ def test_a_per_component_unit_whose_component_exited_ends(tmp_path, request):
             assert unit.proc.returncode == 0, unit.text
         assert not node_pids(str(tmp_path / "unit"))
         assert router.stop(signal.SIGINT) == 0, router.text
+
+
+def test_a_clean_exit_in_its_back_off_is_no_failure_at_the_stop(tmp_path, request):
+    """Under `always`, a component that ended by itself with exit 0 is restarted through the
+    back-off. A launch stopped while it waits there exited 1 ("down after a failure"): a
+    clean exit is no failure (README: exit 1 is for a component down after a failure)."""
+    from conftest import robot_name
+
+    robot = robot_name(request)
+    quit_file = tmp_path / "quit"
+    launch_source = QUITTER_LAUNCH.replace('{"mode": "MODE"}',
+                                           '{"mode": "always", "backoff_initial": 60.0}')
+    launch_file, env = user_component(tmp_path, "my_quitter", QUITTER_NODE, launch_source)
+    env["QUIT_FILE"] = str(quit_file)
+    with Launch(tmp_path, str(launch_file), f"robot_name:={robot}", env=env) as launch:
+        launch.ready(60)
+        quit_file.touch()
+        launch.wait_line("quitter: running -> backoff (exited with code 0")
+        code = launch.stop(signal.SIGINT)
+    assert "down after a failure" not in launch.text, launch.text
+    assert code == 0, launch.text

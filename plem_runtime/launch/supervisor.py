@@ -307,7 +307,9 @@ class ComponentProcess:
         else:
             self.restart_times.append(now)
             self.restarts += 1
-            self.failed_last = True
+            # a clean exit (``always`` restarts it too) is no failure: a launch stopped in
+            # its back-off still ran as asked
+            self.failed_last = self.exit_code != 0
             delay = backoff_delay(policy, len(self.restart_times))
             self.retry_at = now + delay
             # STARTING|RUNNING -> BACKOFF: restarted after its back-off
