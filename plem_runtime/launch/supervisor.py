@@ -307,7 +307,9 @@ class ComponentProcess:
         else:
             self.restart_times.append(now)
             self.restarts += 1
-            self.failed_last = True
+            # a clean exit (``always`` restarts it too) is no failure: a launch stopped in
+            # its back-off still ran as asked
+            self.failed_last = self.exit_code != 0
             delay = backoff_delay(policy, len(self.restart_times))
             self.retry_at = now + delay
             # STARTING|RUNNING -> BACKOFF: restarted after its back-off
@@ -638,10 +640,17 @@ class Supervisor:
             self._next_status = now + 1.0
 
     def _nothing_left(self) -> bool:
-        """No component left running, and one failed: the launch ends."""
-        return all(c.state in (State.FAILED, State.UNAVAILABLE, State.STOPPED, State.EXITED)
-                   or not c.enabled for c in self.components) and \
-            any(c.state is State.FAILED for c in self.components)
+        """No component left running, and one failed: the launch ends. A supervisor that
+        serves no restart (plem-launch --only=<part>: systemd restarts its unit) ends too
+        once every component it runs has ended, failed or exited: nothing could start one
+        again, and its unit would stay active with nothing in it."""
+        if all(c.state in (State.FAILED, State.UNAVAILABLE, State.STOPPED, State.EXITED)
+               or not c.enabled for c in self.components) and \
+                any(c.state is State.FAILED for c in self.components):
+            return True
+        ours = [c for c in self.components if c.enabled and c.state is not State.UNAVAILABLE]
+        return not self.publish_status and bool(ours) and \
+            all(c.state in (State.FAILED, State.EXITED) for c in ours)
 
     def run(self, watchdog: Callable[[bool], None] | None = None) -> int:
         """Supervise until stop_event; returns the exit code."""
@@ -661,8 +670,12 @@ class Supervisor:
                 self._changed.wait(0.02)
                 self._changed.clear()
                 if self._nothing_left():
-                    self.log("plem_launch", "ERROR: no component is left running")
                     failed = [c for c in self.components if c.state is State.FAILED]
+                    if not failed:  # every one exited by itself, cleanly (--only)
+                        self.log("plem_launch", "INFO: every component exited; nothing "
+                                                "restarts them here (systemd restarts units)")
+                        break
+                    self.log("plem_launch", "ERROR: no component is left running")
                     # every one a configuration error: restarting the launch (systemd's
                     # Restart=) cannot fix it either (RestartPreventExitStatus=78)
                     self.exit_code = ExitCode.CONFIG if all(
@@ -742,7 +755,31 @@ class Supervisor:
                 break
             self._publish_due(now, changed)
             time.sleep(0.01)
+        self._remove_a_killed_arms_segment()
         self.publish()
+
+    def _remove_a_killed_arms_segment(self) -> None:
+        """The segment of an RT driver that was killed (a SIGKILL skips its own removal),
+        once its process is gone: removed when that process still owned it, never another
+        driver's. (While the launch runs, the next driver reclaims it.)"""
+        from plem_runtime.rt.shm import SHM_DIR, inspect_segment, segment_name
+
+        arm = self._arm()
+        if arm is None or arm.proc is None:
+            return
+        path = SHM_DIR / segment_name(self.plan.robot_name)
+        try:
+            found = inspect_segment(path)
+            if found is None or found[0] != arm.proc.pid or found[2]:
+                return
+            path.unlink()
+        except FileNotFoundError:
+            return
+        except OSError as exc:
+            self.log("plem_launch", f"WARNING: could not remove {path}, left by the killed "
+                                    f"RT driver: {exc}")
+            return
+        self.log("plem_launch", f"INFO: removed {path}, left by the killed RT driver")
 
     def _begin_shutdown(self, comp: ComponentProcess, now: float) -> None:
         if comp.failed_last and comp.state in (State.BACKOFF, State.STARTING):
