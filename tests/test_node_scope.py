@@ -72,6 +72,34 @@ def test_a_failing_tick_is_logged_and_the_timer_goes_on():
     assert records[0] == "nodes-flaky failed: the first one breaks"
 
 
+def test_a_timer_failing_every_tick_does_not_flood_the_log():
+    """A joint_states publisher failing at 100 Hz logged 100 warnings a second into the
+    node's bounded log queue, which drops lines: the RT driver's own fault lines among them.
+    The first failure is logged, then at most one line every REPEAT_LOG_S with the count;
+    a tick that works again says so."""
+    records, broken = [], {"on": True}
+
+    class Keep(logging.Handler):
+        def emit(self, record):
+            records.append(record.getMessage())
+
+    logger = logging.getLogger("plem.test_node_scope.flood")
+    logger.addHandler(Keep())
+    logger.setLevel(logging.INFO)
+    logger.propagate = False
+
+    def tick(n):
+        if broken["on"]:
+            raise RuntimeError("no session")
+
+    with Timer(0.001, tick, name="nodes-broken", logger=logger) as timer:
+        wait_for(lambda: timer.failures >= 200, what="200 failed ticks")
+        broken["on"] = False
+        wait_for(lambda: any("works again" in r for r in records), what="the recovery line")
+    assert records[0] == "nodes-broken failed: no session"
+    assert len(records) <= 3, records  # the first, perhaps one repeat, the recovery
+
+
 def test_a_timer_needs_a_positive_period():
     with pytest.raises(ValueError, match="positive"):
         Timer(0.0, lambda n: None, name="nodes-zero")

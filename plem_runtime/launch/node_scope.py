@@ -30,13 +30,18 @@ from plem_runtime.bus.session import Bus
 log = logging.getLogger("plem.node")
 
 
+#: How often a timer that fails every tick says so again
+REPEAT_LOG_S = 10.0
+
+
 class Timer:
     """``callback(tick)`` every ``period`` s on a thread of its own, ``tick`` counting the
     calls from 1 (so that "every n-th tick" schedules a slower publication beside a faster
     one). Deadlines are absolute, so the rate does not drift with the callback's cost; a
     tick that comes late (a slow callback, a busy machine) starts the grid again from now
-    rather than catching up in a burst. An exception in the callback is logged and the
-    timer goes on: a failed publication must not end a node's status.
+    rather than catching up in a burst. An exception in the callback is logged (once, then
+    at most every REPEAT_LOG_S while it keeps failing) and the timer goes on: a failed
+    publication must not end a node's status.
 
     The thread is not a daemon: :meth:`stop` joins it (a daemon thread still inside Zenoh
     when the interpreter exits aborts the process). A thread inherits its creator's
@@ -50,6 +55,9 @@ class Timer:
         self.log = logger or log
         self._cancelled = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=False)
+        #: ticks whose callback raised, since the start
+        self.failures = 0
+        self._failing, self._logged_at = False, 0.0
 
     def start(self) -> "Timer":
         self._thread.start()
@@ -85,7 +93,24 @@ class Timer:
             try:
                 self.callback(tick)
             except Exception as exc:  # noqa: BLE001 - the next tick runs
-                self.log.warning("%s failed: %s", self.name, exc)
+                self._failed(exc)
+            else:
+                if self._failing:
+                    self._failing = False
+                    self.log.info("%s works again after %d failed ticks", self.name,
+                                  self.failures)
+
+    def _failed(self, exc: Exception) -> None:
+        """The first failure is logged at once; a timer failing every tick says so again at
+        most every :data:`REPEAT_LOG_S` with the count, so that a 100 Hz failure never floods
+        the node's bounded log queue (which drops lines: the node's own faults among them)."""
+        self.failures += 1
+        now = time.monotonic()
+        if not self._failing or now - self._logged_at >= REPEAT_LOG_S:
+            again = f" ({self.failures} failed ticks so far)" if self._failing else ""
+            self.log.warning("%s failed: %s%s", self.name, exc, again)
+            self._logged_at = now
+        self._failing = True
 
     def __enter__(self) -> "Timer":
         return self.start()
