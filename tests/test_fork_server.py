@@ -8,7 +8,11 @@ import signal
 import sys
 from pathlib import Path
 
-from conftest import Launch, component_node, node_pids, user_component, wait_for
+from conftest import (Collector, Launch, component_node, node_pids, robot_name, user_component,
+                      wait_for)
+from plem_runtime.bus import keys
+from plem_runtime.bus import messages as m
+from plem_runtime.bus.session import Bus
 from plem_runtime.launch.fork_server import starts_components, top_level_imports
 
 COMPONENTS = ("rt_driver", "controller_manager", "planner", "robot_state_publisher",
@@ -191,6 +195,53 @@ def test_a_stop_while_a_server_hangs_in_an_import_is_prompt(tmp_path):
              timeout=15, what="the components and both fork servers to exit")
 
 
+def test_a_hung_spawn_delays_neither_the_status_nor_another_components_restart(
+        tmp_path, request):
+    """The supervision loop never waits on a fork server: while the server of every
+    component but the RT driver hangs in an import (its spawns unanswered), the status keeps
+    arriving, and the RT driver, SIGKILLed, is restarted; the launch then stops at once,
+    leaving nothing behind."""
+    robot = robot_name(request)
+    launch_file, env = user_component(tmp_path, "my_hanging", HANGING_NODE, HANGING_LAUNCH)
+    (tmp_path / "site" / "my_hanging_lib.py").write_text(HANGING_LIB)
+    fallback = "starts as a fresh process"
+    launch = Launch(tmp_path, str(launch_file), f"robot_name:={robot}", env=env)
+    supervisor = launch.proc.pid
+    try:
+        launch.wait_line("controller_manager: stopped -> starting")  # waiting on the server
+        key = keys.key(keys.SUPERVISOR_STATUS, robot)
+        with Bus.open(robot, connect=[launch.endpoint]) as bus:
+            col = Collector(bus.session, key)
+
+            def stamps() -> list[float]:
+                return [m.decode(b, m.SupervisorStatus).stamp for _, _, b in col.of(key)]
+
+            wait_for(lambda: len(stamps()) >= 3 or fallback in launch.text, timeout=60,
+                     what=lambda: f"supervisor status:\n{launch.text}")
+            assert fallback not in launch.text, "no status while the spawn hung"
+            assert stamps() == sorted(stamps()) and stamps()[0] < stamps()[-1]
+            launch.wait_line("rt_driver: starting -> running")
+            os.kill(component_pid(launch, "rt_driver"), signal.SIGKILL)
+            wait_for(lambda: launch.text.count("rt_driver: starting -> running") >= 2
+                     or fallback in launch.text, timeout=60,
+                     what=lambda: f"the RT driver back:\n{launch.text}")
+            assert fallback not in launch.text, "the restart waited for the hung spawn"
+            assert "rt_driver: running -> backoff (killed by SIGKILL" in launch.text
+            before = len(stamps())
+            wait_for(lambda: len(stamps()) >= before + 2, timeout=60,
+                     what="the status after the restart")
+            assert fallback not in launch.text
+            col.close()
+        assert launch.stop(signal.SIGINT) == 0, launch.text
+        assert "not started: the fork server did not answer: plem-launch is stopping" in \
+            launch.text
+        assert "Traceback" not in launch.text
+    finally:
+        launch.stop()
+    wait_for(lambda: not servers_of(supervisor) and not node_pids(str(launch.root)),
+             timeout=15, what="the components and both fork servers to exit")
+
+
 def test_top_level_imports_reads_the_source_and_leaves_nodes_out(tmp_path, monkeypatch):
     (tmp_path / "my_probe.py").write_text(
         "from __future__ import annotations\nimport json, os.path\n"
@@ -221,3 +272,101 @@ def test_no_fork_server_to_be_had_is_no_traceback(monkeypatch, capsys):
     assert launch_command.main(["no_such_argument:=1"]) == 2
     err = capsys.readouterr().err
     assert "no_such_argument" in err and "Traceback" not in err
+
+
+def test_outstanding_requests_are_answered_in_order_and_leave_nothing_open(tmp_path):
+    """ForkServer.request never waits; several requests on one server are matched to their
+    answers in order, poll never waits either, and once none is outstanding every fd a
+    request held is closed and this process is no subreaper any more."""
+    import ctypes
+    import select
+
+    from plem_runtime.launch.fork_server import BASE, ForkServer, ForkServerError
+
+    libc = ctypes.CDLL(None, use_errno=True)
+
+    def subreaper() -> int:
+        flag = ctypes.c_int(-1)
+        libc.prctl(37, ctypes.byref(flag), 0, 0, 0)  # PR_GET_CHILD_SUBREAPER
+        return flag.value
+
+    fds = len(os.listdir("/proc/self/fd"))
+    server = ForkServer(BASE)
+    try:
+        env = {"PATH": os.environ.get("PATH", "")}
+        first = server.request("this", [], env, str(tmp_path), timeout=60)
+        second = server.request("this", ["x"], env, str(tmp_path), timeout=60)
+        assert subreaper() == 1
+        got = {}
+        while len(got) < 2:
+            for pending in (first, second):
+                if pending not in got:
+                    proc = server.poll(pending)
+                    if proc is not None:
+                        got[pending] = proc
+            select.select([server.sock], [], [], 0.1)
+        assert subreaper() == 0
+        procs = [got[first], got[second]]
+        assert procs[0].pid != procs[1].pid
+        assert procs[0].args[-1] == "this" and procs[1].args[-1] == "x"
+        for proc in procs:
+            assert proc.wait(30) == 0
+            assert b"Beautiful is better than ugly" in proc.stdout.read()
+            proc.stdout.close()
+        try:
+            server.poll(first)  # answered already
+        except ForkServerError:
+            pass
+        else:
+            raise AssertionError("a request answered twice")
+    finally:
+        server.close()
+        server.stdout.close()  # (plem-launch's LogPump reads it)
+    assert server.proc.poll() is not None
+    assert len(os.listdir("/proc/self/fd")) == fds
+
+
+def test_a_cancelled_request_to_a_hung_server_leaves_nothing(tmp_path, monkeypatch):
+    """cancel never waits on a server hung in an import: the server is killed, nothing was
+    started, the request's fds are closed and this process is no subreaper any more."""
+    import ctypes
+
+    from plem_runtime.launch.fork_server import ForkServer
+
+    (tmp_path / "my_hanging_lib.py").write_text(HANGING_LIB)
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    libc = ctypes.CDLL(None, use_errno=True)
+    flag = ctypes.c_int(-1)
+    fds = len(os.listdir("/proc/self/fd"))
+    server = ForkServer(("my_hanging_lib",))
+    try:
+        pending = server.request("this", [], {}, str(tmp_path), timeout=60,
+                                 secret_env={"MY_TOKEN": "s3cret"})
+        assert server.poll(pending) is None  # hung: no answer, and no wait
+        assert server.cancel(pending) is None
+        libc.prctl(37, ctypes.byref(flag), 0, 0, 0)  # PR_GET_CHILD_SUBREAPER
+        assert flag.value == 0
+        assert server.proc.poll() is not None and not server.alive
+    finally:
+        server.close()
+        server.stdout.close()
+    assert len(os.listdir("/proc/self/fd")) == fds
+
+
+def test_a_request_cancelled_after_its_answer_gives_the_process_to_stop(tmp_path):
+    """The answer came before the cancel: cancel returns the process (the supervisor stops
+    it), so no component is left running unknown."""
+    import select
+
+    from plem_runtime.launch.fork_server import BASE, ForkServer
+
+    server = ForkServer(BASE)
+    try:
+        pending = server.request("this", [], {}, str(tmp_path), timeout=60)
+        assert select.select([server.sock], [], [], 60)[0], "no answer"
+        proc = server.cancel(pending)
+        assert proc is not None and proc.wait(30) == 0
+        proc.stdout.close()
+    finally:
+        server.close()
+        server.stdout.close()

@@ -36,13 +36,17 @@ per component (and per restart).
 Protocol (a SOCK_SEQPACKET socket pair, one message each way per spawn): the supervisor
 sends JSON ``{"node", "argv", "env", "cwd"}`` with the pipe's write end (and the secrets'
 read end, when the component has secret variables); the server answers ``{"pid": N}`` or
-``{"error": "..."}``. The server exits when the supervisor closes its end, or with it
+``{"error": "..."}``, in the order of the requests: several may be outstanding, and the
+supervisor sends one (:meth:`ForkServer.request`) and looks for its answer without waiting
+(:meth:`ForkServer.poll`). The server exits when the supervisor closes its end, or with it
 (PR_SET_PDEATHSIG).
 """
 
 from __future__ import annotations
 
 import ast
+import collections
+import contextlib
 import ctypes
 import ctypes.util
 import gc
@@ -56,6 +60,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 
 from plem_runtime.secrets import looks_secret
 from plem_runtime.errors import RuntimeFault
@@ -337,6 +342,39 @@ def _secrets_pipe(secret_env: dict) -> int:
     return r
 
 
+_subreaper_holds = 0
+
+
+def _subreaper(libc, delta: int) -> None:
+    """This process is a child subreaper (PR_SET_CHILD_SUBREAPER) only while a spawn is
+    outstanding on either server (the component is reparented to it as the server's middle
+    process exits): a component's own orphans go to init, as under Popen."""
+    global _subreaper_holds
+    before = _subreaper_holds
+    _subreaper_holds = max(0, before + delta)
+    if (before == 0) != (_subreaper_holds == 0):
+        libc.prctl(_PR_SET_CHILD_SUBREAPER, 1 if _subreaper_holds else 0, 0, 0, 0)
+
+
+@dataclass(eq=False)
+class PendingSpawn:
+    """A spawn request sent to a fork server and not yet answered: the component's pipe
+    (``r``: the supervisor's read end; ``w``: the write end the server got a copy of), the
+    secrets' pipe, and when it is given up (``deadline``). Its fds are closed on every path
+    (:meth:`ForkServer.poll`, :meth:`ForkServer.cancel`)."""
+
+    node: str
+    argv: list[str]
+    r: int
+    w: int
+    secrets: int | None
+    timeout: float
+    deadline: float
+    reply: dict | None = None
+    done: bool = False
+    server: "ForkServer | None" = None
+
+
 class ForkedProcess:
     """A component started by the fork server, with the part of ``subprocess.Popen`` the
     supervisor uses: it is this process's child (reparented), so waitpid works as for a
@@ -402,6 +440,20 @@ class ForkServers:
         return self._route.get(node, self.full).spawn(node, argv, env, cwd, timeout, cancel,
                                                       secret_env)
 
+    def request(self, node: str, argv: list[str], env: dict, cwd: str, timeout: float,
+                secret_env: dict | None = None) -> PendingSpawn:
+        """Send a spawn request to ``node``'s server (ForkServer.request): never waits."""
+        return self._route.get(node, self.full).request(node, argv, env, cwd, timeout,
+                                                        secret_env)
+
+    @staticmethod
+    def poll(pending: PendingSpawn, cancel=None) -> ForkedProcess | None:
+        return pending.server.poll(pending, cancel)
+
+    @staticmethod
+    def cancel(pending: PendingSpawn) -> ForkedProcess | None:
+        return pending.server.cancel(pending)
+
     def close(self, wait: float | None = None) -> None:
         self.lean.close(wait)
         self.full.close(wait)
@@ -430,8 +482,11 @@ class ForkServer:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             theirs.close()
         self.sock = ours
+        self.sock.setblocking(False)  # a request never waits (a full socket: the fallback)
         self.stdout = self.proc.stdout
         self.used = False  # it has forked a component
+        #: the requests sent and not yet answered or given up, oldest first
+        self._queue: collections.deque[PendingSpawn] = collections.deque()
 
     def preload(self, nodes: list[str]) -> None:
         """Have the server import what these node modules import (it does so before it
@@ -449,44 +504,125 @@ class ForkServer:
 
     def spawn(self, node: str, argv: list[str], env: dict, cwd: str, timeout: float,
               cancel=None, secret_env: dict | None = None) -> ForkedProcess:
-        """Start ``node`` with ``argv`` in ``cwd``, with ``env`` and its own ``secret_env``
-        (in a pipe of their own, which the server never reads); raises ForkServerError when
-        the server cannot, or does not answer within ``timeout`` (it may still be importing:
-        a module that hangs as it is imported), or when ``cancel`` (an Event: the launch is
-        stopping) is set meanwhile. The server is then closed, and the caller starts the
-        component with Popen instead."""
+        """:meth:`request` and :meth:`poll` until the answer: blocks up to ``timeout``
+        (the supervisor never calls it: its loop polls, waiting on nothing)."""
+        pending = self.request(node, argv, env, cwd, timeout, secret_env)
+        while True:
+            proc = self.poll(pending, cancel)
+            if proc is not None:
+                return proc
+            if self.sock is not None:
+                select.select([self.sock], [], [], 0.1)
+
+    def request(self, node: str, argv: list[str], env: dict, cwd: str, timeout: float,
+                secret_env: dict | None = None) -> PendingSpawn:
+        """Ask the server to start ``node`` with ``argv`` in ``cwd``, with ``env`` and its
+        own ``secret_env`` (in a pipe of their own, which the server never reads), and
+        return at once: :meth:`poll` gets the answer. Several requests may be outstanding:
+        the server answers them in order, and their answers are matched in order (FIFO).
+        Raises ForkServerError when the server is gone (the caller starts the component
+        with Popen instead)."""
         if not self.alive:
             raise ForkServerError("the fork server is not running")
         secrets = _secrets_pipe(secret_env) if secret_env else None
         r, w = os.pipe()
+        pending = PendingSpawn(node, list(argv), r, w, secrets, timeout,
+                               time.monotonic() + timeout, server=self)
         request = json.dumps({"node": node, "argv": argv, "env": env, "cwd": cwd}).encode()
-        self._libc.prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
+        _subreaper(self._libc, +1)  # before the server can fork it: it is reparented here
+        self._queue.append(pending)
         try:
-            self.sock.settimeout(timeout)
             socket.send_fds(self.sock, [request], [w] if secrets is None else [w, secrets])
-            deadline = time.monotonic() + timeout
-            while not select.select([self.sock], [], [], 0.1)[0]:
+        except OSError as exc:
+            self._fail(pending, exc)
+        return pending
+
+    def poll(self, pending: PendingSpawn, cancel=None) -> ForkedProcess | None:
+        """Never waits: the component's process once the server answered, None while it
+        has not. Raises ForkServerError when the server refused, closed its socket, did not
+        answer within the request's timeout (it may still be importing: a module that
+        hangs as it is imported), or when ``cancel`` (an Event: the launch is stopping) is
+        set. The server is then closed (but for a refusal), and the caller starts the
+        component with Popen instead."""
+        if pending.done:
+            raise ForkServerError("the request was given up")
+        try:
+            self._read_replies()
+            if pending.reply is None:
+                if self.sock is None:
+                    raise OSError("the fork server is closed")
                 if cancel is not None and cancel.is_set():
                     raise TimeoutError("plem-launch is stopping")
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"no answer in {timeout:g} s (still importing?)")
-            reply = json.loads(self.sock.recv(MAX_MESSAGE) or b"{}")
+                if time.monotonic() > pending.deadline:
+                    raise TimeoutError(f"no answer in {pending.timeout:g} s (still "
+                                       "importing?)")
+                return None
         except (OSError, ValueError) as exc:
-            os.close(r)
+            self._fail(pending, exc)
+        return self._answer(pending)
+
+    def cancel(self, pending: PendingSpawn) -> ForkedProcess | None:
+        """Give a request up (the launch is stopping), never waiting on the server: the
+        process it started, when the answer is there (the caller stops it), else None. A
+        server that has not answered is killed with its process group (a middle process,
+        a component not yet let go), so that nothing it was forking is left running."""
+        if pending.done:
+            return None
+        with contextlib.suppress(OSError, ValueError):
+            self._read_replies()
+        if pending.reply is None and self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+            with contextlib.suppress(OSError, ValueError):
+                self._read_replies()  # what it answered before it died
+        if pending.reply is None:
+            self._finish(pending)
+            os.close(pending.r)
             self.close(wait=0)
-            raise ForkServerError(f"the fork server did not answer: {exc}") from None
-        finally:
-            # only while asking: a component's own orphans go to init, as under Popen
-            self._libc.prctl(_PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
-            os.close(w)
-            if secrets is not None:
-                os.close(secrets)
+            return None
+        try:
+            return self._answer(pending)
+        except ForkServerError:
+            return None
+
+    def _read_replies(self) -> None:
+        """Every answer waiting in the socket, to the oldest requests without one (FIFO; an
+        end of file answers each: "closed its socket")."""
+        while self.sock is not None and any(p.reply is None for p in self._queue) and \
+                select.select([self.sock], [], [], 0)[0]:
+            data = self.sock.recv(MAX_MESSAGE)
+            next(p for p in self._queue if p.reply is None).reply = json.loads(data or b"{}")
+
+    def _answer(self, pending: PendingSpawn) -> ForkedProcess:
+        self._finish(pending)
+        reply = pending.reply
         if "pid" not in reply:
-            os.close(r)
+            os.close(pending.r)
             raise ForkServerError(reply.get("error", "the fork server closed its socket"))
         self.used = True
-        return ForkedProcess(int(reply["pid"]), os.fdopen(r, "rb"),
-                             [sys.executable, "-P", "-m", node, *argv])
+        return ForkedProcess(int(reply["pid"]), os.fdopen(pending.r, "rb"),
+                             [sys.executable, "-P", "-m", pending.node, *pending.argv])
+
+    def _fail(self, pending: PendingSpawn, exc: Exception):
+        """The server is broken: close it, and this request's fds; raises ForkServerError
+        (the other requests outstanding fail as they are polled: it is closed)."""
+        self._finish(pending)
+        os.close(pending.r)
+        self.close(wait=0)
+        raise ForkServerError(f"the fork server did not answer: {exc}") from None
+
+    def _finish(self, pending: PendingSpawn) -> None:
+        """A request answered or given up: the fds it sent are closed, and this process is
+        no subreaper once no request is outstanding."""
+        if pending.done:
+            return
+        pending.done = True
+        self._queue.remove(pending)
+        _subreaper(self._libc, -1)
+        os.close(pending.w)
+        if pending.secrets is not None:
+            os.close(pending.secrets)
 
     def close(self, wait: float | None = None) -> None:
         """Ask the server to exit (closing the socket); kill it if it has not after

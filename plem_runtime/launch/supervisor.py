@@ -43,7 +43,11 @@ the supervisor then kills it and restarts it like a crash.
 Each component is a fork of a pre-imported fork server (plem_runtime.launch.fork_server,
 ``fork_server:=true``, the default) made the supervisor's own child, or, with
 ``fork_server:=false`` or once its server is gone, a fresh ``python -P -m <node>``. Its
-output goes through plem_runtime.launch.log_output.
+output goes through plem_runtime.launch.log_output. A spawn through a server never waits for
+its answer (the first waits for the server's imports, and a server hung in one never
+answers): the component stays ``starting`` with no process while each pass looks for the
+answer; a server that fails or does not answer within the component's ``ready_timeout``
+leaves it to a fresh process, and the shutdown gives the request up.
 
 Shutdown (SIGINT/SIGTERM): the arm first. The signal handler itself sends SIGINT to the RT
 driver (:meth:`Supervisor.stop_the_arm`), so its category-1 stop starts at once, whatever the
@@ -77,7 +81,8 @@ from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import instance_id
 from plem_runtime.plan import LaunchPlan
-from plem_runtime.launch.fork_server import ForkedProcess, ForkServerError, ForkServers
+from plem_runtime.launch.fork_server import (ForkedProcess, ForkServerError, ForkServers,
+                                             PendingSpawn)
 from plem_runtime.launch.launch_folder import plan_file
 from plem_runtime.launch.log_output import LogPump, Output
 from plem_runtime.errors import ExitCode
@@ -110,8 +115,8 @@ EDGES = {
         State.BACKOFF,  # it exited or was not ready in time, and its policy restarts it
         State.FAILED,  # the same, and its policy is spent (or a configuration error)
         State.STOPPING,  # the shutdown, an operator's restart, or a dependency failed
-        # not started (the launch stopped during its spawn), or no process to stop at the
-        # shutdown
+        # not started (the launch stopped during its spawn, or while its fork server's
+        # answer was pending), or no process to stop at the shutdown
         State.STOPPED,
         State.EXITED,  # a clean exit its policy does not restart
     },
@@ -201,6 +206,10 @@ class ComponentProcess:
     #: its last run ended in a failure, and it has not been running since (a launch that
     #: stops then is no success)
     failed_last: bool = False
+    #: STARTING with no process yet: its fork server's answer is awaited (the loop polls
+    #: it), and how to start it fresh if the server fails
+    pending: PendingSpawn | None = None
+    fresh: "Callable[[], subprocess.Popen] | None" = None
 
     def transition(self, new: State, reason: str, log: Log) -> None:
         if new not in EDGES[self.state]:
@@ -225,9 +234,11 @@ class ComponentProcess:
 
     # starting -----------------------------------------------------------------------------
     def starting(self, reason: str, log: Log) -> None:
-        # STOPPED|BACKOFF -> STARTING: the supervisor spawns its process next
+        # STOPPED|BACKOFF -> STARTING: the supervisor spawns its process next (it may
+        # stay STARTING with no process while its fork server answers)
         self.transition(State.STARTING, reason, log)
         self.proc = None
+        self.pending = self.fresh = None
 
     def spawned(self, proc, now: float, log: Log) -> None:
         """Its process runs (still STARTING: ready once its token appears)."""
@@ -240,6 +251,7 @@ class ComponentProcess:
     def not_started(self, why: str, log: Log) -> None:
         # STARTING -> STOPPED: the launch stopped during its spawn; no process to stop
         self.proc = None
+        self.pending = self.fresh = None
         self.transition(State.STOPPED, f"not started: {why}", log)
 
     # watching it run ---------------------------------------------------------------------
@@ -466,7 +478,9 @@ class Supervisor:
             self.log("plem_launch", f"WARNING: could not publish the status: {exc}")
 
     # processes ------------------------------------------------------------------------------
-    def _spawn(self, comp: ComponentProcess) -> "subprocess.Popen | ForkedProcess":
+    def _spawn(self, comp: ComponentProcess) -> "subprocess.Popen | PendingSpawn":
+        """Its process started fresh, or its request sent to its fork server (answered
+        later: :meth:`_poll_spawn`); never waits on the server."""
         # its own secret variables only, and the plan with only its own secret parameters
         # (plem_runtime.secrets); through the fork server, the secrets go beside the request
         env, own_secrets = secrets.component_env(os.environ, self.plan.secret_env(), comp.name)
@@ -479,6 +493,32 @@ class Supervisor:
         # the launch folder, so a relative path in the user's shell changes nothing either.
         argv = ["--plan", str(plan_file(self.plan_file.parent, self.plan.component(comp.name)))]
         cmd = [sys.executable, "-P", "-m", comp.node, *argv]
+        cwd = self.plan.launch_dir or str(self.plan_file.parent)
+
+        def fresh() -> "subprocess.Popen":
+            return self._popen(cmd, {**env, **own_secrets}, cwd)
+
+        if self.forks is not None and self.forks.alive(comp.node):
+            try:
+                comp.fresh = fresh
+                return self.forks.request(comp.node, argv, env, cwd,
+                                          timeout=comp.policy.ready_timeout,
+                                          secret_env=own_secrets)
+            except ForkServerError as exc:
+                self._fork_failed(comp, exc)
+        elif self.forks is not None and comp.node not in self._fresh:
+            self._fresh.add(comp.node)  # said once
+            self.log("plem_launch", f"WARNING: the fork server for {comp.name} is gone; "
+                                    f"{comp.name} starts as a fresh process from now on")
+        return fresh()
+
+    def _fork_failed(self, comp: ComponentProcess, exc: ForkServerError) -> None:
+        if self.stop_event.is_set():
+            raise _Stopping(str(exc)) from None  # no fresh process to stop at once
+        self.log("plem_launch", f"WARNING: {exc}; {comp.name} starts as a fresh process")
+
+    @staticmethod
+    def _popen(cmd: list[str], env: dict, cwd: str) -> "subprocess.Popen":
         # The child inherits this thread's signal mask (or the fork server's, which was
         # started the same way): SIGINT stays blocked until its stop
         # handlers exist (node_runtime.install_stop_handlers unblocks it). A Ctrl-C or a
@@ -486,43 +526,67 @@ class Supervisor:
         # them; it never lands as a KeyboardInterrupt in the interpreter's or an import's
         # start-up, where it printed a traceback, or was lost (seen: a planner that got
         # SIGINT while starting ran on until SIGTERM, 2 runs in 5).
-        cwd = self.plan.launch_dir or str(self.plan_file.parent)
-        proc = None
-        if self.forks is not None and self.forks.alive(comp.node):
-            try:
-                proc = self.forks.spawn(comp.node, argv, env, cwd,
-                                             timeout=comp.policy.ready_timeout,
-                                             cancel=self.stop_event, secret_env=own_secrets)
-            except ForkServerError as exc:
-                if self.stop_event.is_set():
-                    raise _Stopping(str(exc)) from None  # no fresh process to stop at once
-                self.log("plem_launch", f"WARNING: {exc}; {comp.name} starts as a fresh "
-                                        "process")
-        elif self.forks is not None and comp.node not in self._fresh:
-            self._fresh.add(comp.node)  # said once
-            self.log("plem_launch", f"WARNING: the fork server for {comp.name} is gone; "
-                                    f"{comp.name} starts as a fresh process from now on")
-        if proc is None:
-            mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-            try:
-                proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                        stdin=subprocess.DEVNULL, env={**env, **own_secrets},
-                                        start_new_session=True, cwd=cwd)
-            finally:
-                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, env=env,
+                                    start_new_session=True, cwd=cwd)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+    def _spawned(self, comp: ComponentProcess,
+                 proc: "subprocess.Popen | ForkedProcess") -> None:
+        """Its process exists: its output is read, and its ready timeout begins."""
+        comp.pending = comp.fresh = None
         logdir = Path(self.plan.launch_dir) / "logs" if self.plan.launch_dir else None
         LogPump(comp.name, proc.stdout, self.out,
                 logdir / f"{comp.name}.log" if logdir else None).start()
-        return proc
+        comp.spawned(proc, time.monotonic(), self.log)
 
     def _start(self, comp: ComponentProcess, reason: str) -> None:
         comp.starting(reason, self.log)
         try:
-            proc = self._spawn(comp)
+            got = self._spawn(comp)
         except _Stopping as why:
             comp.not_started(str(why), self.log)
             return
-        comp.spawned(proc, time.monotonic(), self.log)
+        if isinstance(got, PendingSpawn):
+            comp.pending = got  # STARTING, no process yet: _poll_spawn looks each pass
+            return
+        self._spawned(comp, got)
+
+    def _poll_spawn(self, comp: ComponentProcess) -> bool:
+        """One look at a pending spawn, never a wait: its process once the fork server
+        answered (True), a fresh one if the server failed, nothing yet (False)."""
+        try:
+            proc = self.forks.poll(comp.pending)
+        except ForkServerError as exc:
+            try:
+                self._fork_failed(comp, exc)
+            except _Stopping as why:
+                comp.not_started(str(why), self.log)
+                return True
+            proc = comp.fresh()
+        if proc is None:
+            return False
+        self._spawned(comp, proc)
+        return True
+
+    def _cancel_spawn(self, comp: ComponentProcess) -> bool:
+        """The shutdown, during a spawn: the request given up (True: it is not started), or
+        the process its answer brought, which then stops as any (False)."""
+        try:
+            proc = self.forks.cancel(comp.pending)
+        except Exception as exc:  # noqa: BLE001 - the shutdown goes on
+            self.log("plem_launch", f"ERROR: cancelling {comp.name}'s spawn: "
+                                    f"{type(exc).__name__}: {exc}")
+            proc = None
+        if proc is None:
+            comp.not_started("the fork server did not answer: plem-launch is stopping",
+                             self.log)
+            return True
+        self._spawned(comp, proc)
+        return False
 
     def get(self, name: str) -> ComponentProcess:
         return next(c for c in self.components if c.name == name)
@@ -563,7 +627,8 @@ class Supervisor:
         if self.plan.start != "parallel":
             return changed
         for comp in self.components:
-            if comp.state not in (State.STARTING, State.RUNNING, State.BACKOFF):
+            if comp.state not in (State.STARTING, State.RUNNING, State.BACKOFF) or \
+                    comp.pending is not None:  # stopped once its spawn is answered
                 continue
             dep = self._failed_dependency(comp)
             if dep is None:
@@ -601,6 +666,8 @@ class Supervisor:
                 return False
             self._start(comp, "back-off elapsed")  # BACKOFF -> STARTING
             return True
+        if comp.pending is not None:  # STARTING, its fork server not yet answered
+            return self._poll_spawn(comp)
         if not comp.watch(now, self._has_token(comp), self.plan.robot_name, self.log):
             return False
         if comp.state is State.FAILED:
@@ -787,6 +854,9 @@ class Supervisor:
             self.exit_code = 1
             self.log("plem_launch", f"ERROR: {comp.name} is down after a failure "
                                     f"({comp.reason}) as the launch stops")
+        if comp.state is State.STARTING and comp.pending is not None and \
+                self._cancel_spawn(comp):
+            return  # STARTING -> STOPPED: not started; or its process stops as below
         if comp.state is State.BACKOFF:
             # BACKOFF -> STOPPED: the shutdown; nothing starts any more
             comp.transition(State.STOPPED, "shutdown", self.log)
@@ -871,6 +941,9 @@ class Supervisor:
                          if comp.reason == "restart requested" else
                          f"{comp.name} is stopping ({comp.reason}); it starts again once its "
                          "dependencies run")
+        if comp.pending is not None:
+            return m.Ack(ok=True, reason=f"{comp.name} is starting (its fork server has not "
+                                         "answered yet)")
         if was in (State.STARTING, State.RUNNING):
             comp.stop(time.monotonic(), "restart requested", "exit code {code}; restarting",
                       self.log)
