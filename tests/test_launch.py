@@ -671,6 +671,19 @@ def generate_bringup():
 '''
 
 
+def backend_plugin(tmp_path: Path, module: str, cls: str, source: str) -> tuple[Path, str]:
+    """An RT backend of a test's own, registered under plem.backends in a site folder of
+    its own: (the folder, the PYTHONPATH that adds it)."""
+    site = tmp_path / "site"
+    dist = site / f"{module}-0.0.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {module.replace('_', '-')}"
+                                   "\nVersion: 0.0\n")
+    (dist / "entry_points.txt").write_text(f"[plem.backends]\n{module} = {module}:{cls}\n")
+    (site / f"{module}.py").write_text(source)
+    return site, os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH")) if p)
+
+
 def test_an_rt_driver_whose_stop_hangs_brakes_before_it_is_killed(tmp_path, make_pkg,
                                                                    request):
     """The RT driver's forced exit (its last resort: the brakes, then os._exit) came
@@ -680,17 +693,9 @@ def test_an_rt_driver_whose_stop_hangs_brakes_before_it_is_killed(tmp_path, make
     1 s, inside the supervisor's stop_timeout: the brakes go on first. Its clock starts even
     while the main thread is blocked in C (the wakeup fd), and a brake call that hangs too
     does not keep the exit from happening."""
-    site = tmp_path / "site"
-    dist = site / "hanging_test_backend-0.0.dist-info"
-    dist.mkdir(parents=True)
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: hanging-test-backend\n"
-                                   "Version: 0.0\n")
-    (dist / "entry_points.txt").write_text(
-        "[plem.backends]\nhanging_test_backend = hanging_test_backend:Hanging\n")
-    (site / "hanging_test_backend.py").write_text(HANGING_BACKEND)
+    site, path = backend_plugin(tmp_path, "hanging_test_backend", "Hanging", HANGING_BACKEND)
     pkg = make_pkg(files={"launch/hang.launch.py": HANGING_LAUNCH})
     robot = robot_name(request)
-    path = os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH")) if p)
     with Launch(tmp_path, str(pkg), "hang.launch.py", f"robot_name:={robot}",
                 env={"PYTHONPATH": path}) as launch:
         launch.ready()
@@ -747,17 +752,9 @@ def test_an_rt_loop_that_raised_is_a_failure_restarted_with_back_off(tmp_path, m
     the driver exited 0: a clean exit, which is EXITED now and stays down under on-failure
     (and a launch that stops then exits 0, as if nothing had happened). A crash of the loop
     is a failure: exit 1, restarted through the back-off."""
-    site = tmp_path / "site"
-    dist = site / "raising_test_backend-0.0.dist-info"
-    dist.mkdir(parents=True)
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: raising-test-backend\n"
-                                   "Version: 0.0\n")
-    (dist / "entry_points.txt").write_text(
-        "[plem.backends]\nraising_test_backend = raising_test_backend:Raising\n")
-    (site / "raising_test_backend.py").write_text(RAISING_BACKEND)
+    site, path = backend_plugin(tmp_path, "raising_test_backend", "Raising", RAISING_BACKEND)
     pkg = make_pkg(files={"launch/raise.launch.py": RAISING_LAUNCH})
     robot = robot_name(request)
-    path = os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH")) if p)
     with Launch(tmp_path, str(pkg), "raise.launch.py", f"robot_name:={robot}",
                 env={"PYTHONPATH": path}) as launch:
         launch.ready()
