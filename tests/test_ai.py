@@ -4,6 +4,7 @@ chunk merge, the replay policy's files, and the openpi msgpack-numpy codec."""
 import contextlib
 import json
 import math
+import threading
 import time
 
 import msgspec
@@ -831,7 +832,52 @@ def test_replay_reads_only_a_bounded_bag(tmp_path):
     (big_bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
     with open(big_bag / "big.mcap", "wb") as f:
         f.truncate(MAX_RECORDING_BYTES + 1)
-    for path, why in [(fifo_bag, "not a regular file"), (big_bag, "MiB")]:
-        with pytest.raises(ConfigError) as info:
-            ReplayPolicy({"file": str(path)}, PolicyContext("t", JOINTS))
-        assert why in info.value.why, (path, info.value.why)
+    # the files the reader opens are those metadata.yaml names, whatever their suffix: a
+    # FIFO named there blocked the AI server's start (and its lock) for ever
+    named_fifo = _recorded_bag(tmp_path / "named_fifo")
+    meta = named_fifo / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("named_fifo.mcap", "pipe.db"))
+    (named_fifo / "named_fifo.mcap").unlink()
+    os.mkfifo(named_fifo / "pipe.db")
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  relative_file_paths: [../big/big.mcap]\n")
+    zero = tmp_path / "zero"
+    zero.mkdir()
+    (zero / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    (zero / "zero.mcap").symlink_to("/dev/zero")
+    for path, why in [(fifo_bag, "not a regular file"), (big_bag, "MiB"),
+                      (named_fifo, "not a regular file"), (outside, "not a file of the bag"),
+                      (zero, "not a regular file")]:
+        got: list = []
+
+        def start(path=path):
+            try:
+                ReplayPolicy({"file": str(path)}, PolicyContext("t", JOINTS))
+            except Exception as exc:  # noqa: BLE001 - judged below
+                got.append(exc)
+        reader = threading.Thread(target=start, daemon=True)  # one that blocks is a failure
+        reader.start()
+        reader.join(30)
+        assert got and isinstance(got[0], ConfigError), (path, got or "blocked")
+        assert why in got[0].why, (path, got[0].why)
+
+
+def _recorded_bag(path):
+    """A bag as plem record writes it: five joint states."""
+    import time as _time
+
+    from plem_runtime.bus import messages as msgs
+    from plem_runtime.recordings.bag_files import BagWriter
+    from plem_runtime.ros2 import topics
+
+    writer = BagWriter(path, robot="r1", latched=topics.latched_bag_names())
+    for i in range(5):
+        js = msgs.JointState(stamp=1.0 + i * 0.01, name=[j.name for j in JOINTS],
+                             position=[0.0] * len(JOINTS), velocity=[0.0] * len(JOINTS),
+                             effort=[0.0] * len(JOINTS))
+        writer.write("/joint_states", topics.JOINT_STATES.type,
+                     topics.JOINT_STATES.convert("r1", js), _time.time_ns())
+    writer.close()
+    return path

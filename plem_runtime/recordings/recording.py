@@ -117,18 +117,47 @@ def _too_large(size: int, max_bytes: int) -> str:
             "recording may be (resample it: the replay interpolates at its own dt anyway)")
 
 
+#: The most a bag's metadata.yaml may hold (plem record writes a few KiB)
+MAX_METADATA_BYTES = 1024 * 1024
+
+
 def _check_bag_size(path: Path, max_bytes: int) -> None:
-    """A bag whose files (metadata.yaml and the MCAP files) are regular files, of at most
-    ``max_bytes`` together: a FIFO would block the reader, a device never end."""
+    """A bag whose files are regular files in its own folder, of at most ``max_bytes``
+    together: a FIFO would block the reader, a device never end. The files checked are the
+    ones the reader opens, those metadata.yaml names (a name with a folder in it, a path
+    outside the bag or a symlink is refused), and the MCAP files beside it."""
     import stat
+
+    import yaml
 
     bad = _trajectory_error(path)
     folder = path.parent if path.suffix == ".mcap" else path
-    files = [f for f in (folder / "metadata.yaml", *folder.glob("*.mcap")) if f.exists()] \
-        if folder.is_dir() else []
-    if any(not stat.S_ISREG(f.stat().st_mode) for f in files):
-        raise bad("a file of the bag is not a regular file (a device, a pipe or a directory)")
-    size = sum(f.stat().st_size for f in files)
+    if not folder.is_dir():
+        return  # the reader says what is missing
+    meta = folder / "metadata.yaml"
+    names = {f.name for f in folder.glob("*.mcap")}
+    if meta.exists() or meta.is_symlink():
+        names.add(meta.name)
+        try:
+            info = yaml.safe_load(_read_text(meta, bad, MAX_METADATA_BYTES)) or {}
+            info = info.get("rosbag2_bagfile_information") or {}
+            names.update(str(n) for n in info.get("relative_file_paths") or ())
+            names.update(str(f.get("path")) for f in info.get("files") or ()
+                         if isinstance(f, dict))
+        except (yaml.YAMLError, AttributeError, TypeError):
+            raise bad("its metadata.yaml is not a rosbag2 metadata file") from None
+    size = 0
+    for name in sorted(names):
+        if Path(name).name != name or name in ("", ".", ".."):
+            raise bad(f"its metadata.yaml names '{name}', not a file of the bag's own folder")
+        mode = (folder / name).lstat().st_mode if (folder / name).is_symlink() or \
+            (folder / name).exists() else None
+        if mode is None:
+            continue  # the reader says what is missing
+        if not stat.S_ISREG(mode):
+            raise bad(f"{name} is not a regular file (a device, a pipe, a directory or a "
+                      "symlink)")
+        size += (folder / name).stat().st_size
     if size > max_bytes:
         raise bad(_too_large(size, max_bytes))
 
