@@ -843,13 +843,20 @@ def test_replay_reads_only_a_bounded_bag(tmp_path):
     outside.mkdir()
     (outside / "metadata.yaml").write_text(
         "rosbag2_bagfile_information:\n  relative_file_paths: [../big/big.mcap]\n")
+    bomb = tmp_path / "bomb"  # 1 KB of aliases that would expand to 10^9 names
+    bomb.mkdir()
+    (bomb / "metadata.yaml").write_text(
+        "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
+            f"{c}: &{c} [*{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}]\n"
+            for p, c in zip("abcdefgh", "bcdefghi"))
+        + "rosbag2_bagfile_information:\n  relative_file_paths: *i\n")
     zero = tmp_path / "zero"
     zero.mkdir()
     (zero / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
     (zero / "zero.mcap").symlink_to("/dev/zero")
     for path, why in [(fifo_bag, "not a regular file"), (big_bag, "MiB"),
                       (named_fifo, "not a regular file"), (outside, "not a file of the bag"),
-                      (zero, "not a regular file")]:
+                      (zero, "not a regular file"), (bomb, "not a rosbag2 metadata")]:
         got: list = []
 
         def start(path=path):

@@ -128,7 +128,7 @@ def _check_bag_size(path: Path, max_bytes: int) -> None:
     outside the bag or a symlink is refused), and the MCAP files beside it."""
     import stat
 
-    import yaml
+    from plem_runtime.description.yamlio import YamlLoadError, loads
 
     bad = _trajectory_error(path)
     folder = path.parent if path.suffix == ".mcap" else path
@@ -138,17 +138,19 @@ def _check_bag_size(path: Path, max_bytes: int) -> None:
     names = {f.name for f in folder.glob("*.mcap")}
     if meta.exists() or meta.is_symlink():
         names.add(meta.name)
-        try:
-            info = yaml.safe_load(_read_text(meta, bad, MAX_METADATA_BYTES)) or {}
+        try:  # the bounded loader: an alias bomb or a deep nest is refused, not expanded
+            info = loads(_read_text(meta, bad, MAX_METADATA_BYTES))[0] or {}
             info = info.get("rosbag2_bagfile_information") or {}
-            names.update(str(n) for n in info.get("relative_file_paths") or ())
-            names.update(str(f.get("path")) for f in info.get("files") or ()
-                         if isinstance(f, dict))
-        except (yaml.YAMLError, AttributeError, TypeError):
+            named = [*(info.get("relative_file_paths") or ()),
+                     *(f.get("path") for f in info.get("files") or ())]
+        except (YamlLoadError, AttributeError, TypeError):
             raise bad("its metadata.yaml is not a rosbag2 metadata file") from None
+        if not all(isinstance(n, str) for n in named):
+            raise bad("its metadata.yaml names a file by something that is not a string")
+        names.update(named)
     size = 0
     for name in sorted(names):
-        if Path(name).name != name or name in ("", ".", ".."):
+        if Path(name).name != name or name in ("", ".", "..") or "\0" in name:
             raise bad(f"its metadata.yaml names '{name}', not a file of the bag's own folder")
         mode = (folder / name).lstat().st_mode if (folder / name).is_symlink() or \
             (folder / name).exists() else None
