@@ -121,6 +121,22 @@ def resume_simulation(backend, segment: Segment, plan, log) -> None:
             all(isinstance(x, (int, float)) and math.isfinite(x) for x in positions):
         restore(positions)
         log.info("the simulated arm resumes where it was (from %s)", source)
+        _resume_scene(backend, plan, positions, log)
+
+
+def _resume_scene(backend, plan, positions, log) -> None:
+    """A physics simulation's scene (its objects) resumes too, from the state the last
+    driver kept, when the arm it kept is where the arm resumes."""
+    resume = getattr(backend, "resume_state", None)
+    if resume is None or not plan.launch_dir:
+        return
+    try:
+        data = json.loads((Path(plan.launch_dir) / SIM_STATE).read_text())
+        state = data.get("state")
+    except (OSError, ValueError, AttributeError):
+        return
+    if isinstance(state, dict) and data.get("positions") == list(positions) and resume(state):
+        log.info("the simulated scene resumes where it was (from %s)", SIM_STATE)
 
 
 def keep_simulation(backend, plan, log) -> None:
@@ -132,8 +148,10 @@ def keep_simulation(backend, plan, log) -> None:
     path = Path(plan.launch_dir) / SIM_STATE
     tmp = path.with_suffix(".tmp")
     try:
+        state = getattr(backend, "state", None)
         tmp.write_text(json.dumps({"joints": [j.name for j in plan.joints],
-                                   "positions": positions()}))
+                                   "positions": positions(),
+                                   **({"state": state()} if state is not None else {})}))
         os.replace(tmp, path)
     except OSError as exc:
         log.warning("could not keep the simulated arm's state in %s: %s", path, exc)
@@ -169,7 +187,8 @@ def open_robot(stack: contextlib.ExitStack, ctx: NodeContext, config: RtDriverCo
     return segment, backend, driver
 
 
-def serve(scope: NodeScope, driver: RtDriver, backend, plan, log) -> None:
+def serve(scope: NodeScope, driver: RtDriver, backend, plan, log,
+          sim_state_hz: float = 30.0) -> None:
     """Mode requests (handed to the loop), the joint limits, and a simulated backend's
     fault injection."""
     def set_mode(req: m.SetModeRequest) -> m.SetModeReply:
@@ -181,6 +200,7 @@ def serve(scope: NodeScope, driver: RtDriver, backend, plan, log) -> None:
     scope.serve(keys.SET_MODE, set_mode)
     limits = m.JointLimitsReply(robot=plan.robot_name, joints=list(plan.joints))
     scope.serve(keys.JOINT_LIMITS, lambda req: limits)
+    serve_simulator(scope, driver, backend, plan, log, sim_state_hz)
     inject = getattr(backend, "inject", None)
     if inject is not None:
         def on_fault(req: m.FaultRequest) -> m.Ack:
@@ -191,6 +211,29 @@ def serve(scope: NodeScope, driver: RtDriver, backend, plan, log) -> None:
             log.warning("simulated fault injected: %s (joint %d)", req.kind, req.joint)
             return m.Ack(ok=True)
         scope.serve(keys.SIM_FAULT, on_fault)
+
+
+def serve_simulator(scope: NodeScope, driver: RtDriver, backend, plan, log,
+                    hz: float = 30.0) -> None:
+    """A physics simulation's reset (through the loop, in BRAKED) and its whole state at
+    ``hz`` (the camera renders it, ``plem eval`` judges it)."""
+    if getattr(backend, "request_reset", None) is not None:
+        def on_reset(req: m.EmptyRequest) -> m.Ack:
+            ok, reason = driver.request_simulator_reset()
+            if ok:
+                log.info("the simulation was reset to its start")
+            return m.Ack(ok=ok, reason=reason)
+        scope.serve(keys.SIM_RESET, on_reset)
+    if getattr(backend, "snapshot", None) is None:
+        return
+    free = dict(getattr(backend, "free_bodies", {}))
+
+    def tick(_n: int) -> None:
+        stamp, sim_time, qpos = backend.snapshot
+        scope.bus.publish(keys.SIM_STATE, m.SimState(stamp=stamp, sim_time=sim_time, nq=len(qpos), qpos=qpos,
+                                 objects={b: qpos[a:a + 7] for b, a in free.items()},
+                                 behind_s=float(getattr(backend, "behind_s", 0.0))))
+    scope.timer(1.0 / hz, tick, name="sim-state")
 
 
 def go_realtime(config: RtDriverConfig, timer: LoopTimer, realtime: dict, log) -> None:
@@ -292,7 +335,7 @@ def work(ctx: NodeContext) -> int:
         timer = LoopTimer(config.rate, mode=config.timing, spin_us=config.spin_us,
                           keep_all=config.period_log is not None)
         with NodeScope(bus, log) as scope:
-            serve(scope, driver, backend, plan, log)
+            serve(scope, driver, backend, plan, log, config.sim_state_hz)
             # the publisher outlives the loop: the arm's category-1 stop is published too
             publisher = Publisher(bus, driver, timer, config, realtime={})
             publishing = scope.timer(publisher.period, publisher.tick, name="rt-publisher")

@@ -35,6 +35,7 @@ leaves its module is private (``_Name``). A test walks the source and checks thi
      │    ├── TrajectoryError      (control.trajectory) a goal the controller refuses (``code``)
      │    ├── PlanError            (motion.planning) no plan for the goal (``code``, ``reason``)
      │    ├── ArrayError           (ai.arrays) bytes that are not the array they describe
+ │    ├── MeshConversionError  (sim.mesh_convert) a mesh trimesh cannot convert to OBJ
      │    └── ConversionError      (ros2.conversions) a ROS message that has no Zenoh shape
      ├── FileNotRead               a file refused before it was read
      │    ├── FileRefused          (description.bounded_read) not regular, or over its cap

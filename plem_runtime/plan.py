@@ -128,8 +128,11 @@ class LaunchPlan(msgspec.Struct, frozen=True, kw_only=True):
     start: str = "parallel"
     #: The bringup file this plan came from (the integrated launcher, a profile, a package's).
     bringup: str | None = None
-    #: use_mock_hardware:=true: each <ros2_control> block that runs in simulation instead.
+    #: use_mock_hardware:=true: each <ros2_control> block that runs in simulation instead;
+    #: and which simulator runs the RT driver's arm (simulator:=), when one does.
     simulated: list[str] = []
+    #: "kinematic" or "mujoco" when the RT driver runs a simulated arm, else "".
+    simulator: str = ""
 
     def component(self, name: str) -> ComponentPlan:
         return self.components.get(name) or ComponentPlan(name=name, enabled=False)

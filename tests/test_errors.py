@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import wait_for
+
 from plem_runtime import errors
 from plem_runtime.bus import keys
 from plem_runtime.bus import messages as m
@@ -55,11 +57,19 @@ def test_a_timeout_and_a_refusal_are_different_bus_errors(router):
         # a controller manager that refuses every cancel: an error reply
         server.serve(keys.FJT_CANCEL, lambda req: (_ for _ in ()).throw(
             RuntimeError("goal g1 is not mine")), controller="refuser")
-        with pytest.raises(RequestRefused) as refused:
-            client.request(keys.FJT_CANCEL, m.CancelRequest(goal_id="g1"),
-                           controller="refuser", timeout=5.0)
-        assert "goal g1 is not mine" in refused.value.reason
-        assert not isinstance(refused.value, BusTimeout)
+        # (the queryable reaches the client through the router: until then, no answer)
+        def refusal():
+            try:
+                client.request(keys.FJT_CANCEL, m.CancelRequest(goal_id="g1"),
+                               controller="refuser", timeout=2.0)
+            except BusTimeout:
+                return None
+            except RequestRefused as exc:
+                return exc
+            raise AssertionError("the refuser accepted")
+        refused = wait_for(refusal, timeout=20, what="the refuser's answer")
+        assert "goal g1 is not mine" in refused.reason
+        assert not isinstance(refused, BusTimeout)
         with pytest.raises(BusTimeout) as timeout:
             client.request(keys.FJT_CANCEL, m.CancelRequest(goal_id="g1"),
                            controller="nobody", timeout=0.3)

@@ -74,6 +74,13 @@ SIM_FAULT = KeySpec(
     "plem/{robot}/rt_driver/sim/inject_fault", "query", m.FaultRequest, m.Ack,
     role="command", congestion="block",
     max_bytes=MAX_COMMAND_BYTES, doc="simulated backend only: inject a fault")
+SIM_RESET = KeySpec(
+    "plem/{robot}/rt_driver/sim/reset", "query", m.EmptyRequest, m.Ack,
+    role="command", congestion="block", max_bytes=MAX_COMMAND_BYTES,
+    doc="simulated backend only: put the arm and the scene back at the start (in BRAKED)")
+SIM_STATE = KeySpec(
+    "plem/{robot}/rt_driver/sim/state", "pub", m.SimState, rate="sim_state_hz (30 Hz)",
+    doc="simulator:=mujoco: the whole simulated state (the arm and the scene's objects)")
 ALIVE = KeySpec(
     "plem/{robot}/alive/{component}/{instance}", "token", None,
     doc="liveliness token of a running component (rt_driver once its loop runs, "
@@ -190,7 +197,8 @@ SUPERVISOR_RESTART = KeySpec(
     congestion="block", doc="restart one component: stop it in order, start it again")
 
 CATALOGUE: tuple[KeySpec, ...] = (
-    JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, ALIVE,
+    JOINT_STATES, ROBOT_STATE, RT_DIAGNOSTICS, SET_MODE, SIM_FAULT, SIM_RESET, SIM_STATE,
+    ALIVE,
     LIST_CONTROLLERS, SWITCH_CONTROLLER, LIST_HARDWARE, FJT_GOAL, FJT_GOAL_PART, MOVE_TO,
     FJT_FEEDBACK,
     FJT_RESULT, FJT_RESULT_QUERY, FJT_CANCEL, CM_DIAGNOSTICS, PLAN, EXECUTE, IK, FK,

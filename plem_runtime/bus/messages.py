@@ -114,6 +114,19 @@ class FaultRequest(msgspec.Struct, frozen=True, kw_only=True):
     amount: float = 0.5  # rad, for encoder_jump
 
 
+class SimState(msgspec.Struct, frozen=True, kw_only=True):
+    """``plem/<robot>/rt_driver/sim/state`` (simulator:=mujoco): the whole simulated state,
+    for the camera to render and ``plem eval`` to judge."""
+
+    stamp: float  # wall time of the simulated moment it shows
+    sim_time: float  # s of simulated time since the driver started
+    nq: int  # the model's position vector length (the camera checks its model agrees)
+    qpos: list[float]
+    #: the scene's free objects: body -> [x, y, z, qw, qx, qy, qz] in the world
+    objects: dict[str, list[float]] = {}
+    behind_s: float = 0.0  # simulated time dropped to keep up with the clock
+
+
 class Ack(msgspec.Struct, frozen=True, kw_only=True):
     """A generic reply: ``ok`` and a reason when not."""
 
@@ -542,7 +555,8 @@ class SupervisorStatus(msgspec.Struct, frozen=True, kw_only=True):
     ready: bool  # every enabled, available component is running
     launch_dir: str | None
     components: list[ComponentStatus]
-    #: use_mock_hardware:=true: what runs in simulation instead of the declared hardware.
+    #: use_mock_hardware:=true: what runs in simulation instead of the declared hardware;
+    #: and which simulator runs the RT driver's arm ("simulator: mujoco (...)").
     simulated: list[str] = []
 
 

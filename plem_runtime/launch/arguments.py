@@ -200,6 +200,12 @@ RUNTIME_ARGUMENTS: tuple[Argument, ...] = (
              "WARNING and in the supervisor's status", type=BOOL, default=False),
     Argument("use_fake_hardware", "the older name of use_mock_hardware", type=BOOL,
              alias_of="use_mock_hardware"),
+    Argument("simulator", "what the RT driver's simulated arm is: a kinematic servo, or "
+             "MuJoCo physics made from the package's URDF (gravity, inertia, effort limits, "
+             "contacts; needs the sim extra)", choices=("kinematic", "mujoco"),
+             default="kinematic"),
+    Argument("scene", "an MJCF world around the robot under simulator:=mujoco (a table, "
+             "objects)", type=PATH, shown_default="a floor and a light"),
     Argument("rate", "RT loop rate in Hz", type=HERTZ, feeds=("rt_driver", "rate"),
              shown_default="1000", example="500"),
     Argument("bridge_host", "address the bridge binds; beyond loopback it needs a token",

@@ -17,6 +17,7 @@ it is processes):
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 import importlib.util
 from dataclasses import dataclass, field
 
@@ -35,6 +36,7 @@ from plem_runtime.launch.restart_policy import RestartPolicy, policy_from
 from plem_runtime.plan import ComponentPlan, LaunchPlan, ZenohPlan
 from plem_runtime.launch.description_to_plan import hardware_from, joints_from
 from plem_runtime.launch import launch_folder
+from plem_runtime.description.package_path import builtin_root
 
 LOG = "[plem_launch]"
 
@@ -46,6 +48,8 @@ class Resolution:
     warnings: list[Finding] = field(default_factory=list)
     #: use_mock_hardware:=true: what runs in simulation instead (logged at WARNING).
     simulated: list[str] = field(default_factory=list)
+    #: Which simulator runs the RT driver's arm, and what building its model noted.
+    simulator: list[str] = field(default_factory=list)
 
 
 def node_available(node: str) -> bool:
@@ -157,6 +161,7 @@ def _fill(res: Resolution, args: LaunchArgs, description, hardware, robot: str,
         res.info.append("SRDF not found - MoveIt will not be started")
 
     components = _components(args, description, res, [hw.plugin for hw in hardware])
+    simulator = _simulator(args, description, components, folder, res)
     listen = list(args.zenoh_listen)
     router_config, client_config, security_dir = args.zenoh_config, None, None
     if args.zenoh_security:
@@ -169,7 +174,8 @@ def _fill(res: Resolution, args: LaunchArgs, description, hardware, robot: str,
         package_path=str(description.package.path),
         launch_dir=str(folder) if folder else None, urdf_file=urdf_path, srdf_file=srdf_path,
         dof=description.model.dof, joints=joints_from(description),
-        hardware=hardware, controllers_file=controllers, simulated=list(res.simulated),
+        hardware=hardware, controllers_file=controllers,
+        simulated=[*res.simulated, *res.simulator], simulator=simulator,
         kinematics_file=kinematics, components=components,
         zenoh=ZenohPlan(connect=connect, listen=listen,
                         user_config=router_config, remote=list(args.zenoh_connect),
@@ -177,6 +183,92 @@ def _fill(res: Resolution, args: LaunchArgs, description, hardware, robot: str,
         log_level=args.log_level, start=args.start, bringup=args.bringup)
     res.plan = plan
     write_plan(plan)
+
+
+def shipped_scenes() -> list[str]:
+    """The example scenes shipped in configs/scenes, by name."""
+    return sorted(p.stem for p in builtin_root().joinpath("scenes").glob("*.xml"))
+
+
+def scene_file(value: str) -> Path:
+    """``scene:=``'s file: a path, or the name of a shipped scene (``table_cube``)."""
+    if "/" not in value and not value.endswith(".xml") and value in shipped_scenes():
+        return builtin_root() / "scenes" / f"{value}.xml"
+    return Path(value).expanduser()
+
+
+def _mounts(components: dict[str, ComponentPlan]) -> dict:
+    """The cameras a launch file fixes to links: the camera component's ``mounts``
+    (``{wrist: {link: tool0, pos: [0, 0, 0.05]}}``)."""
+    cam = components.get("camera")
+    mounts = cam.params.get("mounts") if cam is not None else None
+    if mounts is not None and not (isinstance(mounts, dict) and
+                                   all(isinstance(v, dict) for v in mounts.values())):
+        raise UsageError("plem-launch: the camera's mounts are not a table of cameras",
+                         what="mounts: {<camera>: {link: <link>, pos: [x, y, z]}}",
+                         why=f"Got {mounts!r}", how="Fix the launch file's camera parameters")
+    return dict(mounts or {})
+
+
+#: The launch folder's MuJoCo model (simulator:=mujoco): the RT driver steps it, the camera
+#: renders it.
+SIM_MODEL = "sim_model.xml"
+
+
+def _simulator(args: LaunchArgs, description, components: dict[str, ComponentPlan],
+               folder, res: Resolution) -> str:
+    """Which simulator runs the RT driver's arm ("" when a real backend does). With
+    simulator:=mujoco the model is built now (its errors stop the launch before anything
+    starts) into the launch folder, and the RT driver's backend becomes ``mujoco``."""
+    drv = components.get("rt_driver")
+    if drv is None or not drv.enabled:
+        if args.simulator == "mujoco" and "simulator" in args.given:
+            raise UsageError("plem-launch: simulator:=mujoco without the RT driver",
+                             what="The RT driver, whose simulated arm MuJoCo runs",
+                             why="rt_driver is off in this launch",
+                             how="Start rt_driver (rt_driver:=true), or drop simulator:=")
+        return ""
+    backend = drv.params.get("backend", "sim")
+    if backend != "sim":
+        if args.simulator == "mujoco":
+            raise UsageError(
+                f"plem-launch: simulator:=mujoco, but the RT driver drives '{backend}'",
+                what="simulator:= chooses what runs the RT driver's simulated arm",
+                why=f"The launch gives the RT driver the backend '{backend}' (a real robot)",
+                how="Add use_mock_hardware:=true to simulate the package, or drop simulator:=")
+        return ""
+    if args.simulator == "kinematic":
+        res.simulator.append("simulator: kinematic (the RT driver's arm is a kinematic servo: "
+                             "no gravity, inertia or contact; simulator:=mujoco for physics)")
+        return "kinematic"
+    from plem_runtime.description.package_path import PackagePath
+    from plem_runtime.sim.mesh_convert import CACHE_FOLDER
+    from plem_runtime.sim.physics_model import build
+
+    scene = None
+    if args.scene:
+        scene = scene_file(args.scene)
+        if not scene.is_file():
+            raise UsageError(f"plem-launch: scene:={args.scene} is not a file",
+                             what="scene:=<an MJCF file> (a MuJoCo world: a table, objects)",
+                             why=f"{scene} does not exist or is not a file",
+                             how="Give the path of an .xml file, a scene shipped with "
+                                 f"plem-runtime ({', '.join(shipped_scenes())}), or leave "
+                                 "scene:= out")
+    rate = float(drv.params.get("rate", 1000.0))
+    model = build(description.urdf_xml, joints_from(description), PackagePath(),
+                  cache_dir=(folder / CACHE_FOLDER) if folder is not None else None,
+                  scene=scene, cameras=_mounts(components), period=1.0 / rate)
+    path = str(launch_folder.write(folder, SIM_MODEL, model.xml)) if folder is not None \
+        else GENERATED
+    components["rt_driver"] = msgspec.structs.replace(drv, params={
+        **drv.params, "backend": "mujoco",
+        "backend_params": {**drv.params.get("backend_params", {}), "model": path}})
+    res.simulator.append(
+        f"simulator: mujoco (MuJoCo physics from the URDF, scene "
+        f"{scene or 'floor and light'}; cameras {', '.join(model.cameras)})")
+    res.info.extend(f"MuJoCo model: {note}" for note in model.notes)
+    return "mujoco"
 
 
 def write_plan(plan: LaunchPlan) -> None:
@@ -305,7 +397,8 @@ def describe(res: Resolution, router: bool) -> str:
              f"kinematics:   {p.kinematics_file or (GENERATED if p.srdf_file else '(none)')}",
              "hardware:     " + (", ".join(f"{hw.name} ({hw.plugin})" for hw in p.hardware)
                                  or "(none)"),
-             *(f"simulation:   use_mock_hardware:=true: {s}" for s in p.simulated),
+             *(f"simulation:   use_mock_hardware:=true: {s}" for s in res.simulated),
+             *(f"simulation:   {s}" for s in res.simulator),
              f"launch dir:   {p.launch_dir or '(none: --print writes nothing)'}",
              f"zenoh:        {'router listening on ' + ', '.join(p.zenoh.listen) if router else 'no local router'}"
              f"; components connect to {', '.join(p.zenoh.connect)}"

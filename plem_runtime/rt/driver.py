@@ -127,6 +127,8 @@ class ModeRequest:
     #: request whose failure was reported never applies later
     state: str = "queued"
     lock: threading.Lock = field(default_factory=threading.Lock)
+    #: Not a mode: put a simulated arm and its scene back at the start (``plem eval``).
+    simulator_reset: bool = False
 
 
 class RtDriver:
@@ -158,6 +160,7 @@ class RtDriver:
         self._still = 0  # reads on end under the stopped velocity since then
         self._rest_hi: list[float] = []
         self._held = False  # the last command written had the brakes on
+        self._reseed = False  # a simulator reset: start again from the next read
         self.cycle_count = 0
         self.watchdog_holding = False
         self.watchdog_trips = 0
@@ -279,6 +282,32 @@ class RtDriver:
                 return False, "the RT loop did not answer in time"
         return req.accepted, req.reason
 
+    def request_simulator_reset(self, timeout: float = 2.0) -> tuple[bool, str]:
+        """Put a simulated arm (and its scene) back at its start pose: only BRAKED with the
+        brakes on, so that nothing the arm was doing continues from the new pose."""
+        req = ModeRequest(RobotMode.BRAKED, False, simulator_reset=True)
+        self.requests.put(req)
+        if not req.done.wait(timeout):
+            with req.lock:
+                if req.state == "queued":
+                    req.state = "withdrawn"
+                    return False, "the RT loop did not answer in time (request withdrawn)"
+            if not req.done.wait(1.0):
+                return False, "the RT loop did not answer in time"
+        return req.accepted, req.reason
+
+    def _simulator_reset(self) -> tuple[bool, str]:
+        reset = getattr(self.backend, "request_reset", None)
+        if reset is None:
+            return False, f"the backend {type(self.backend).__name__} cannot be reset " \
+                          "(only a simulated arm can)"
+        if self.modes.mode is not RobotMode.BRAKED or not self._held:
+            return False, f"the arm is in {self.modes.mode.value} without its brakes on: " \
+                          "a reset is taken in BRAKED, at rest"
+        reset()
+        self._reseed = True  # the next read is the new pose: no jump, no following error
+        return True, ""
+
     def _apply_requests(self) -> None:
         while True:
             try:
@@ -289,6 +318,10 @@ class RtDriver:
                 if req.state == "withdrawn":
                     continue  # its caller was told it failed
                 req.state = "claimed"
+            if req.simulator_reset:
+                req.accepted, req.reason = self._simulator_reset()
+                req.done.set()
+                continue
             before = self.modes.mode
             # the commanded stream and the arm both under STOPPED_VELOCITY (exactly at rest
             # refused the first BRAKED after every move while the last micro-radians
@@ -331,6 +364,10 @@ class RtDriver:
             state = self.backend.read_state(now_ns / 1e9)
             self.measured, self.velocity, self.effort = \
                 state.position, state.velocity, state.effort
+            if self._reseed:  # a simulated arm was put back at its start (in BRAKED)
+                self._reseed = False
+                self._prev_measured = None
+                self._seed()
             if not self._comm_ok:
                 # the stream ran on without the arm meanwhile: it means nothing now
                 log.warning("backend communication restored")

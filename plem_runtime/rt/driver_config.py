@@ -23,6 +23,7 @@ class RtDriverConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     joint_states_hz: float = 100.0  # Hz, joint_states publication (<= rate)
     robot_state_hz: float = 10.0  # Hz, robot_state publication (also sent on every change)
     diagnostics_hz: float = 1.0  # Hz, loop statistics
+    sim_state_hz: float = 30.0  # Hz, the simulated state (simulator:=mujoco), for cameras
     backend: str = "sim"  # entry point in plem.backends
     backend_params: dict[str, Any] = {}
     sched_priority: int = 80  # SCHED_FIFO priority when permitted; 0 = do not ask
@@ -47,7 +48,7 @@ class RtDriverConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
             raise ValueError(f"joint_states_hz {self.joint_states_hz} must be in (0, rate]")
         if self.watchdog_ms <= 1000.0 / self.rate:
             raise ValueError(f"watchdog_ms {self.watchdog_ms} must exceed one cycle")
-        for name in ("robot_state_hz", "diagnostics_hz", "following_error",
+        for name in ("robot_state_hz", "diagnostics_hz", "sim_state_hz", "following_error",
                      "following_error_ms", "encoder_jump", "switch_interval_us"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
