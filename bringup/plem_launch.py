@@ -6,6 +6,11 @@ nodes/). The launch arguments that set a component's parameters (``rate:=``,
 ``bridge_port:=``) name it in their declarations (plem_runtime.launch.arguments).
 ``plem-launch --print`` names this file when it is used.
 
+The camera is off by default (it renders, which costs a core's tens of ms a frame, and it
+needs simulator:=mujoco): ``camera:=true`` starts it with the ``scene`` camera, and
+``cameras:=scene,wrist`` alone starts it too (``enabled_by``; given from the command line or
+a launch file), unless its switch is given false, which wins.
+
 Restart policy: every component keeps RestartPolicy's defaults
 (plem_runtime.launch.restart_policy), which are also what a component type of your own gets;
 a launch file's ``restart=`` (or an entry's own ``restart=``) changes single keys.
@@ -39,6 +44,11 @@ COMPONENTS = (
               summary="start the AI server (learned policies, openpi)",
               after=("rt_driver", "controller_manager"),
               secret_params=("api_key",), secret_env=("PLEM_AI_API_KEY",)),
+    Component("camera", node="nodes.camera", enabled=False, enabled_by="cameras",
+              summary="start the simulated cameras: MuJoCo renders each on "
+                      "plem/<robot>/sensors/<camera> (needs simulator:=mujoco; cameras:= "
+                      "turns it on)",
+              after=("rt_driver",)),
 )
 
 

@@ -118,7 +118,8 @@ def work(ctx: NodeContext) -> int:
                           max_connections=params.max_connections,
                           max_subscriptions=params.max_subscriptions,
                           max_inflight=params.max_inflight, query_timeout=params.query_timeout,
-                          execute_timeout=params.execute_timeout)
+                          execute_timeout=params.execute_timeout,
+                          cameras=cameras(plan))
     controllers = [DEFAULT_CONTROLLER]
     if plan.controllers_file:
         try:
@@ -162,6 +163,15 @@ def work(ctx: NodeContext) -> int:
             loop.close()
     log.info("bridge stopped")
     return 0
+
+
+def cameras(plan) -> list[str]:
+    """The cameras the plan's camera component renders (none when it is off)."""
+    cam = plan.components.get("camera")
+    if cam is None or not cam.enabled:
+        return []
+    names = cam.params.get("cameras") or ["scene"]
+    return [n for n in names if isinstance(n, str)]
 
 
 def view_files(plan, log) -> WebFiles:

@@ -28,6 +28,8 @@ SAMPLES = {
     a.HERTZ: ("500", 500.0, "0"),
     a.PORT: ("9091", 9091, "70000"),
     a.BOOL: ("true", True, "maybe"),
+    a.NAMES: (" scene ", ["scene"], "a/b"),
+    a.SIZE: ("640X480", "640x480", "224"),
 }
 
 
@@ -98,7 +100,8 @@ def test_an_argument_sets_the_component_parameter_it_declares():
 
     fed = [arg for arg in DECLARED if arg.feeds]
     assert {arg.name for arg in fed} >= {"rate", "bridge_port", "ai_port"}
-    args = a.parse([f"{arg.name}:={sample(arg)[0]}" for arg in fed],
+    # (simulator:=mujoco: cameras:= starts the camera, which renders the physics model)
+    args = a.parse([f"{arg.name}:={sample(arg)[0]}" for arg in fed] + ["simulator:=mujoco"],
                    a.from_bringup(integrated(), registry()))
     plan = resolve(args, create_folder=False).plan
     for arg in fed:
@@ -110,16 +113,18 @@ def test_a_shown_default_is_the_components_own():
     """--help and the README say a fed argument's default: it is its parameter's."""
     from nodes.ai_server import AiServerParams
     from nodes.bridge import BridgeParams
+    from nodes.camera import Params as CameraParams
     from plem_runtime.bus.session import DEFAULT_ROUTER
     from plem_runtime.rt.driver_config import RtDriverConfig
 
     configs = {"rt_driver": RtDriverConfig, "bridge": BridgeParams,
-               "ai_server": AiServerParams}
+               "ai_server": AiServerParams, "camera": CameraParams}
     for arg in DECLARED:
         if arg.feeds:
             component, parameter = arg.feeds
             default = getattr(configs[component](), parameter)
-            shown = f"{default:g}" if isinstance(default, float) else str(default)
+            shown = f"{default:g}" if isinstance(default, float) else \
+                ",".join(default) if isinstance(default, list) else str(default)
             assert arg.shown_default == shown, arg.name
     assert a.DECLARED["zenoh_listen"].shown_default == DEFAULT_ROUTER
 

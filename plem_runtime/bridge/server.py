@@ -123,6 +123,8 @@ class BridgeConfig:
     query_timeout: float = 10.0
     #: s it waits for planner/execute (plan, then the motion to its end)
     execute_timeout: float = 120.0
+    #: The cameras the plan's camera component renders: an image topic each.
+    cameras: list[str] = field(default_factory=list)
 
 
 class Service(NamedTuple):
@@ -211,15 +213,18 @@ class Bridge:
 
     def _routes(self, controllers: list[str]) -> dict[str, Route]:
         """The catalogue's bridge topics by name (without the leading ``/``): a name with a
-        ``{controller}`` once per controller."""
+        ``{controller}`` once per controller, with a ``{name}`` (a camera's image) once per
+        camera."""
+        values = {"controller": controllers, "name": list(self.config.cameras)}
         routes: dict[str, Route] = {}
         for t in topics.bridge_topics():
-            per = controllers if "controller" in t.name_fields(t.bridge) else [None]
-            for c in per:
-                fields = {"controller": c} if c is not None else {}
+            every: list[dict[str, str]] = [{}]
+            for f in t.name_fields(t.bridge):
+                every = [{**fields, f: v} for fields in every for v in values[f]]
+            for fields in every:
                 name = _norm(t.bridge.format(robot=self.robot, **fields))
                 routes[name] = Route(t, {**fields, **{f: "*" for f in t.wild}},
-                                     *self._command(t, c))
+                                     *self._command(t, fields.get("controller")))
         return routes
 
     def _command(self, t: topics.TopicSpec, controller: str | None):
@@ -320,8 +325,8 @@ class Bridge:
             try:
                 msg = topic.topic.convert(self.robot, m.decode(
                     sample.payload.to_bytes(), topic.spec.message, topic.spec.encoding))
-            except (msgspec.DecodeError, msgspec.ValidationError):
-                return
+            except (msgspec.DecodeError, msgspec.ValidationError, conv.ConversionError):
+                return  # not the runtime's bytes, or no ROS2 shape (a reading that is no image)
             data = msgspec.json.encode(msg)  # encoded once for every client
             if topic.latched is not None:
                 self._latched[ros_name] = data

@@ -31,6 +31,9 @@ from plem_runtime.errors import BusTimeout, NotFoundError, PlemError, UsageError
 #: samples waiting for the writer; beyond this they are dropped and counted (a disk that
 #: stalls for seconds must not grow the recorder without bound)
 QUEUE = 200_000
+#: bytes waiting for the writer, the same way: camera frames are 150 KB each (224x224 rgb8),
+#: so 200,000 of them would be 30 GB
+QUEUE_BYTES = 256 << 20
 #: s between the points ``plem play`` sends (the recording is sampled at this spacing)
 PLAY_SPACING = 0.02
 
@@ -39,7 +42,7 @@ def add_parser(sub) -> None:
     from plem_runtime.cli.client_options import add_client_options
 
     p = sub.add_parser("record", help="record a robot to a rosbag2 (MCAP): joint states, "
-                                      "controller state, tf, diagnostics, logs")
+                                      "controller state, tf, camera frames, diagnostics, logs")
     p.add_argument("robot")
     add_client_options(p)
     p.add_argument("--out", "-o", help="the bag folder to create (default "
@@ -109,11 +112,11 @@ def run_record(args) -> int:
     try:
         subs = _subscribe(session, robot, topics.bag_topics(), queue, dropped)
         writer = BagWriter(out, robot=robot, latched=topics.latched_bag_names())
-        _record(session, robot, queue, writer, args.duration, out)
+        _record(session, robot, queue, writer, args.duration, out, dropped)
         for sub in subs:
             sub.undeclare()
         subs = []
-        _drain(queue, writer, robot)
+        _drain(queue, writer, robot, dropped)
         if not writer.counts.get("/joint_states"):
             raise NotFoundError(f"Nothing recorded from robot '{robot}'",
                                 what="joint_states from a running robot",
@@ -143,17 +146,21 @@ def _subscribe(session, robot: str, plan: list, queue: collections.deque,
     """A subscriber per stream that only queues (time, stream, key, bytes): the main thread
     decodes and writes, so a slow disk never holds up Zenoh's threads."""
     subs = []
+    dropped.setdefault("queued_bytes", 0)
     for s in plan:
         def on_sample(sample, s=s) -> None:
-            if len(queue) >= QUEUE:
+            if len(queue) >= QUEUE or dropped["queued_bytes"] >= QUEUE_BYTES:
                 dropped["n"] += 1
                 return
-            queue.append((time.time_ns(), s, str(sample.key_expr), sample.payload.to_bytes()))
+            payload = sample.payload.to_bytes()
+            dropped["queued_bytes"] += len(payload)  # approximate across threads: a bound
+            queue.append((time.time_ns(), s, str(sample.key_expr), payload))
         subs.append(session.declare_subscriber(s.bag_subscription(robot), on_sample))
     return subs
 
 
-def _record(session, robot: str, queue, writer, duration: float, out: Path) -> None:
+def _record(session, robot: str, queue, writer, duration: float, out: Path,
+            dropped: dict | None = None) -> None:
     """The latched topics' latest messages, then what arrives until Ctrl-C, SIGTERM, SIGHUP
     or ``duration`` s."""
     from plem_runtime.ros2 import topics
@@ -171,22 +178,29 @@ def _record(session, robot: str, queue, writer, duration: float, out: Path) -> N
     start = time.monotonic()
     try:
         while not stop["flag"] and not (duration and time.monotonic() - start >= duration):
-            _drain(queue, writer, robot)
+            _drain(queue, writer, robot, dropped)
             time.sleep(0.02)
     except KeyboardInterrupt:
         pass
 
 
-def _drain(queue, writer, robot: str) -> None:
+def _drain(queue, writer, robot: str, dropped: dict | None = None) -> None:
     """Write what the subscribers queued: decode, convert to the ROS2 shape, serialise."""
+    from plem_runtime.ros2.conversions import ConversionError
+
     while queue:
         t_ns, s, key_expr, payload = queue.popleft()
+        if dropped is not None:
+            dropped["queued_bytes"] = max(0, dropped.get("queued_bytes", 0) - len(payload))
         try:
             msg = m.decode(payload, s.key.message, s.key.encoding)
+            value = s.convert(robot, msg)
         except (msgspec.DecodeError, msgspec.ValidationError):
             continue  # not the runtime's bytes: skipped, as every reader does
+        except ConversionError:
+            continue  # no ROS2 shape (a sensor reading that is no image): not recorded
         name = s.bag.format(**(keys.fields(s.key, key_expr) or {}))
-        writer.write(name, s.type, s.convert(robot, msg), t_ns)
+        writer.write(name, s.type, value, t_ns)
 
 
 def run_reindex(args) -> int:

@@ -89,6 +89,38 @@ def _in_range(number: Callable[[str], float], low: float, high: float, noun: str
     return parse
 
 
+def _names(arg: Argument, value: str) -> list[str] | None:
+    """Comma-separated names, each a key chunk (a camera's is its key segment:
+    ``plem/<robot>/sensors/<camera>``); empty: not given."""
+    names = [n.strip() for n in value.split(",") if n.strip()]
+    for n in names:
+        key_chunks.check(n, f"{arg.name} entry", arg=f"{arg.name}:=",
+                         how=f"Name each with letters, digits and '_', for example "
+                             f"{arg.name}:={arg.example or 'scene'}")
+    if len(set(names)) != len(names):
+        raise UsageError(f"plem-launch: {arg.name}:={value} names one twice",
+                         what=f"{arg.name}:=<name>,<name> (each once)", why=f"Got '{value}'",
+                         how=f"For example {arg.name}:={arg.example or 'scene'}")
+    return names or None
+
+
+#: the largest camera image side, in pixels (MuJoCo's offscreen buffer grows to it)
+MAX_IMAGE_SIDE = 4096
+
+
+def _size(arg: Argument, value: str) -> str | None:
+    """An image size ``<width>x<height>`` in pixels; empty: not given."""
+    if not value:
+        return None
+    w, sep, h = value.strip().lower().partition("x")
+    if sep and w.isdigit() and h.isdigit() and 1 <= int(w) <= MAX_IMAGE_SIDE and \
+            1 <= int(h) <= MAX_IMAGE_SIDE:
+        return f"{int(w)}x{int(h)}"
+    raise UsageError(f"plem-launch: {arg.name}:={value} is not an image size",
+                     what=f"{arg.name}:=<width>x<height>, in pixels from 1 to {MAX_IMAGE_SIDE}",
+                     why=f"Got '{value}'", how=f"For example {arg.name}:={arg.example}")
+
+
 def _bool(arg: Argument, value: str) -> bool:
     return parse_bool(arg.name, value)
 
@@ -122,6 +154,8 @@ HERTZ = ValueType("Hz, 1 to 10000",
                   float | None)
 PORT = ValueType("port, 0 to 65535", _in_range(int, 0, 65535, "a port", "<0..65535>"),
                  int | None)
+NAMES = ValueType("names, comma-separated", _names, list[str] | None, text=_listed)
+SIZE = ValueType("WxH, pixels", _size, str | None)
 BOOL = ValueType("true or false", _bool, bool, text=switch_value, choices=("true", "false"))
 
 
@@ -206,6 +240,15 @@ RUNTIME_ARGUMENTS: tuple[Argument, ...] = (
              default="kinematic"),
     Argument("scene", "an MJCF world around the robot under simulator:=mujoco (a table, "
              "objects)", type=PATH, shown_default="a floor and a light"),
+    Argument("cameras", "the simulated cameras to render under simulator:=mujoco: the "
+             "default 'scene', a camera of the scene file, or one a launch file mounts on a "
+             "link; giving it turns the camera component on", type=NAMES,
+             feeds=("camera", "cameras"), shown_default="scene", example="scene,wrist"),
+    Argument("camera_rate", "frames a second each camera renders", type=HERTZ,
+             feeds=("camera", "rate"), shown_default="10", example="10"),
+    Argument("camera_size", "the camera images' size (openpi's input is 224x224)",
+             type=SIZE, feeds=("camera", "size"), shown_default="224x224",
+             example="224x224"),
     Argument("rate", "RT loop rate in Hz", type=HERTZ, feeds=("rt_driver", "rate"),
              shown_default="1000", example="500"),
     Argument("bridge_host", "address the bridge binds; beyond loopback it needs a token",

@@ -53,6 +53,9 @@ class Component:
     summary: str
     #: The default of its switch; "auto" starts it only when ``auto_when`` holds.
     enabled: bool | Literal["auto"] = True
+    #: A declared launch argument whose value turns it on when its own switch is not given
+    #: (the camera: ``cameras:=scene`` is enough; ``camera:=false`` still wins).
+    enabled_by: str = ""
     #: Components it starts after (once those that are enabled run) and stops before.
     after: tuple[str, ...] = ()
     #: Its restart policy: the keys of plem_runtime.launch.restart_policy.RestartPolicy

@@ -162,6 +162,7 @@ def _fill(res: Resolution, args: LaunchArgs, description, hardware, robot: str,
 
     components = _components(args, description, res, [hw.plugin for hw in hardware])
     simulator = _simulator(args, description, components, folder, res)
+    _camera_needs_physics(components, simulator)
     listen = list(args.zenoh_listen)
     router_config, client_config, security_dir = args.zenoh_config, None, None
     if args.zenoh_security:
@@ -209,6 +210,43 @@ def _mounts(components: dict[str, ComponentPlan]) -> dict:
                          why=f"Got {mounts!r}", how="Fix the launch file's camera parameters")
     return dict(mounts or {})
 
+
+def _camera_needs_physics(components: dict[str, ComponentPlan], simulator: str) -> None:
+    """The camera renders the physics simulation's model: without it, a launch error now."""
+    cam = components.get("camera")
+    if cam is None or not cam.enabled or simulator == "mujoco":
+        return
+    runs = f"simulator:={simulator}" if simulator else "a real robot (no simulator)"
+    raise UsageError("plem-launch: the camera needs simulator:=mujoco",
+                     what="The camera component renders the MuJoCo model of the simulated "
+                          "arm and its scene",
+                     why=f"This launch runs {runs} ({cam.reason}): there is no model to "
+                         "render",
+                     how="Add simulator:=mujoco (with use_mock_hardware:=true for a real "
+                         "robot's package), or drop cameras:= and camera:=true")
+
+
+def _camera_names(components: dict[str, ComponentPlan], model_cameras: list[str]) -> None:
+    """Every camera the camera component is to render is one of the model's."""
+    cam = components.get("camera")
+    if cam is None or not cam.enabled:
+        return
+    wanted = cam.params.get("cameras") or [SCENE_CAMERA_NAME]
+    unknown = [c for c in wanted if c not in model_cameras]
+    if unknown:
+        raise UsageError(
+            f"plem-launch: no camera '{unknown[0]}' in the simulation",
+            what=f"cameras:= naming the model's cameras: {', '.join(model_cameras)}",
+            why=f"The MuJoCo model (the URDF, the scene and the launch file's mounts) has "
+                f"no camera {', '.join(repr(u) for u in unknown)}",
+            how="Name one of those, add a <camera> to the scene file, or mount one on a "
+                "link with the camera's mounts parameter in a launch file "
+                "({wrist: {link: tool0, pos: [0, 0, 0.05]}})")
+
+
+#: The camera a model always has (plem_runtime.sim.physics_model.SCENE_CAMERA), without
+#: importing the model's builder for a launch that never simulates.
+SCENE_CAMERA_NAME = "scene"
 
 #: The launch folder's MuJoCo model (simulator:=mujoco): the RT driver steps it, the camera
 #: renders it.
@@ -259,6 +297,7 @@ def _simulator(args: LaunchArgs, description, components: dict[str, ComponentPla
     model = build(description.urdf_xml, joints_from(description), PackagePath(),
                   cache_dir=(folder / CACHE_FOLDER) if folder is not None else None,
                   scene=scene, cameras=_mounts(components), period=1.0 / rate)
+    _camera_names(components, model.cameras)
     path = str(launch_folder.write(folder, SIM_MODEL, model.xml)) if folder is not None \
         else GENERATED
     components["rt_driver"] = msgspec.structs.replace(drv, params={
@@ -331,6 +370,9 @@ def _components(args: LaunchArgs, description, res: Resolution,
             reason = f"{name}:=auto and {why}" if value == "auto" else f"{name}:={value}"
             if name not in args.given and value != "auto":
                 reason += " (default)"
+        elif comp.enabled_by and name not in args.switches and \
+                getattr(args, comp.enabled_by, None):
+            enabled, reason = True, f"{comp.enabled_by}:= given"
         else:
             enabled = value == "true"
             reason = f"{name}:={value}" + ("" if name in args.given else " (default)")

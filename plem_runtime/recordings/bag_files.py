@@ -65,7 +65,9 @@ def build(store, msgtype: str, value: dict | None):
             return build(store, detail, v)
         (subkind, subdetail), size = detail
         if subkind == Nodetype.BASE and subdetail[0] != "string":
-            arr = np.asarray(v if v is not None else [], dtype=_DTYPES[subdetail[0]])
+            arr = np.frombuffer(v, dtype=_DTYPES[subdetail[0]]) if \
+                isinstance(v, (bytes, bytearray, memoryview)) else \
+                np.asarray(v if v is not None else [], dtype=_DTYPES[subdetail[0]])
             if kind == Nodetype.ARRAY and arr.size != size:
                 arr = np.zeros(size, dtype=arr.dtype) if v is None else arr
             return arr

@@ -72,6 +72,30 @@ def tf_message(msg: m.TfMessage) -> dict:
         for t in msg.transforms]}
 
 
+#: The byte dtypes an image's array may name (numpy's spellings of uint8).
+_BYTE_DTYPES = {"|u1", "u1", "<u1", ">u1", "=u1", "uint8"}
+#: channels -> sensor_msgs/msg/Image encoding (the camera sends RGB, HxWx3)
+IMAGE_ENCODINGS = {3: "rgb8", 1: "mono8"}
+
+
+def image(msg: m.SensorSample) -> dict:
+    """sensor_msgs/msg/Image of a camera's frame: uint8, HxWx3 (rgb8) or HxW (mono8); the
+    data as bytes (a rosbridge client reads uint8[] as base64, as rosbridge sends it). A
+    sensor reading that is no image (a wrench) raises ConversionError: it has no topic."""
+    a = msg.data
+    shape = list(a.shape)
+    channels = shape[2] if len(shape) == 3 else 1 if len(shape) == 2 else 0
+    if a.dtype not in _BYTE_DTYPES or channels not in IMAGE_ENCODINGS:
+        raise ConversionError(f"a sensor reading of {a.dtype} {shape} is not an image "
+                              "(uint8, HxWx3 or HxW)")
+    height, width = shape[0], shape[1]
+    if len(a.data) != height * width * channels:
+        raise ConversionError(f"an image of {shape} with {len(a.data)} bytes")
+    return {"header": header(msg.stamp), "height": height, "width": width,
+            "encoding": IMAGE_ENCODINGS[channels], "is_bigendian": 0,
+            "step": width * channels, "data": bytes(a.data)}
+
+
 def feedback(msg: m.TrajectoryFeedback) -> dict:
     """control_msgs/action/FollowJointTrajectory Feedback."""
     def point(values):

@@ -129,13 +129,17 @@ ROBOT_STATE_DIAGNOSTICS = TopicSpec(DIAGNOSTIC_ARRAY, keys.ROBOT_STATE,
 SUPERVISOR_DIAGNOSTICS = TopicSpec(DIAGNOSTIC_ARRAY, keys.SUPERVISOR_STATUS,
                                    _diagnostics("supervisor"), bag="/diagnostics",
                                    doc="status 'supervisor'")
+CAMERA_IMAGE = TopicSpec("sensor_msgs/msg/Image", keys.SENSOR, _plain(conv.image),
+                        bridge="/{robot}/{name}/image_raw", bag="/{name}/image_raw",
+                        doc="a camera's frames (rgb8), one topic per camera; other sensors' "
+                            "readings have none")
 ROSOUT = TopicSpec("rcl_interfaces/msg/Log", keys.LOG, _plain(conv.log), bag="/rosout",
                    wild=("component",), doc="every component's log")
 
 CATALOGUE: tuple[TopicSpec, ...] = (
     JOINT_STATES, ROBOT_STATE, LOOP_STATS, SUPERVISOR_STATUS, MODE_COMMAND, JOINT_TRAJECTORY,
     CONTROLLER_FEEDBACK, PLANNER_GOAL, ROBOT_DESCRIPTION, TF, TF_STATIC, RT_LOOP_DIAGNOSTICS,
-    CM_DIAGNOSTICS, ROBOT_STATE_DIAGNOSTICS, SUPERVISOR_DIAGNOSTICS, ROSOUT)
+    CM_DIAGNOSTICS, ROBOT_STATE_DIAGNOSTICS, SUPERVISOR_DIAGNOSTICS, CAMERA_IMAGE, ROSOUT)
 
 
 def bridge_topics() -> list[TopicSpec]:
