@@ -48,7 +48,9 @@ class Params(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     #: cameras fixed to links, {wrist: {link: tool0, pos: [...]}}: plem-launch puts them in
     #: the model (resolve's _mounts); here only so that the parameter is known
     mounts: dict[str, dict] = {}
-    shadow_size: int = 512  # px of the shadow map (0: no shadows; MuJoCo's own is 4096)
+    #: px of the shadow map: 0, none (a third of the cost: plem_runtime.sim.render); 512
+    #: for shadows (MuJoCo's own map is 4096 px, 20 times the cost)
+    shadow_size: int = 0
 
     def check(self) -> None:
         if not self.cameras:

@@ -40,7 +40,7 @@ def test_the_integrated_launcher_is_named_and_holds_the_registry():
     assert f"bringup:      {ROOT / 'bringup' / 'plem_launch.py'}" in proc.stdout
     names = [c.name for c in registry()]
     assert names == ["rt_driver", "controller_manager", "planner", "robot_state_publisher",
-                     "bridge", "ai_server"]
+                     "bridge", "ai_server", "camera"]
     assert integrated().source.endswith("plem_launch.py")
     help_text = run_launch("--help").stdout
     for c in registry():  # every switch comes from its entry

@@ -13,11 +13,12 @@ this project's 2-core CI machine does; OSMesa is the fallback where no EGL libra
 installed. Mesa's software rasteriser gets one thread (``LP_NUM_THREADS=1`` unless set), so
 a frame costs at most one core.
 
-The shadow map is what a software frame costs most: MuJoCo's default 4096 px map took 185 ms
-per 224x224 frame on the CI machine, 512 px (:data:`SHADOW_SIZE`) 30 ms, none 10 ms
-(tests/benchmarks/bench_camera.py). The default keeps shadows (a policy trained on rendered
-images has seen them) at 512 px, which at 224x224 differ from MuJoCo's by a quarter of a grey
-level on average; ``shadow_size: 0`` turns them off.
+The shadow map is what a software frame costs most. On the CI machine (2 cores, llvmpipe),
+per 224x224 frame: MuJoCo's default 4096 px map 185 ms, a 512 px map 30 ms, no shadows 10 ms
+(idle; three times as much with the machine busy: tests/benchmarks/bench_camera.py). So the
+camera renders without shadows by default (:data:`SHADOW_SIZE` 0): a camera at 10 Hz then
+takes a tenth of a core, not a third; ``shadow_size: 512`` (a camera parameter) turns them
+on, for a policy trained on images with shadows.
 """
 
 from __future__ import annotations
@@ -39,8 +40,8 @@ logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's INFO line at
 
 #: The OpenGL platforms tried, in order, when MUJOCO_GL is not set.
 PLATFORMS = ("egl", "osmesa")
-#: px: the shadow map's side (MuJoCo's default is 4096); 0: no shadows.
-SHADOW_SIZE = 512
+#: px: the shadow map's side (MuJoCo's default is 4096); 0: no shadows (the default).
+SHADOW_SIZE = 0
 #: s a platform's probe (a fresh Python importing mujoco and rendering a frame) may take
 PROBE_TIMEOUT = 60.0
 #: The Debian packages each platform needs (what .ci/run installs).
