@@ -228,10 +228,12 @@ def _camera_needs_physics(components: dict[str, ComponentPlan], simulator: str) 
 
 def _camera_names(components: dict[str, ComponentPlan], model_cameras: list[str]) -> None:
     """Every camera the camera component is to render is one of the model's."""
+    from plem_runtime.sim.physics_model import SCENE_CAMERA
+
     cam = components.get("camera")
     if cam is None or not cam.enabled:
         return
-    wanted = cam.params.get("cameras") or [SCENE_CAMERA_NAME]
+    wanted = cam.params.get("cameras") or [SCENE_CAMERA]
     unknown = [c for c in wanted if c not in model_cameras]
     if unknown:
         raise UsageError(
@@ -243,10 +245,6 @@ def _camera_names(components: dict[str, ComponentPlan], model_cameras: list[str]
                 "link with the camera's mounts parameter in a launch file "
                 "({wrist: {link: tool0, pos: [0, 0, 0.05]}})")
 
-
-#: The camera a model always has (plem_runtime.sim.physics_model.SCENE_CAMERA), without
-#: importing the model's builder for a launch that never simulates.
-SCENE_CAMERA_NAME = "scene"
 
 #: The launch folder's MuJoCo model (simulator:=mujoco): the RT driver steps it, the camera
 #: renders it.

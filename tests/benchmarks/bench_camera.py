@@ -1,16 +1,18 @@
 """Benchmark: the camera's render cost, and whether the camera slows the RT loop.
 
-    python tests/benchmarks/bench_camera.py [--frames 30] [--seconds 15] [--no-loop]
+    python tests/benchmarks/bench_camera.py [--frames 30] [--seconds 15] [--rounds 2]
+                                            [--no-loop]
 
 1. Render cost (in this process, the platform the camera component would choose): the default
    robot in the table_cube scene, the ``scene`` camera, per frame (the state set, mj_forward,
    the render) at 224x224 and 640x480, without shadows (the camera's default), with a
    512 px shadow map, and with MuJoCo's own 4096 px map; beside the baseline measured in the
    same run, mj_forward alone (what a frame costs without the render).
-2. The RT loop: simulator:=mujoco scene:=table_cube launched twice, the camera off then on
-   (cameras:=scene, 10 Hz, 224x224), the arm BRAKED; the RT driver's diagnostics
-   (plem/<robot>/diagnostics/rt_driver, 1 Hz) give the loop's period error p99 and overruns
-   over the same span of each run. The camera process's CPU is printed beside it.
+2. The RT loop: simulator:=mujoco scene:=table_cube launched with the camera off, off with
+   the benchmark subscribed to the simulated state (what the camera costs the driver without
+   rendering: the state's delivery), and on, ``--rounds`` times (cameras:=scene, 10 Hz, 224x224), the arm BRAKED; the RT driver's
+   diagnostics (plem/<robot>/diagnostics/rt_driver, 1 Hz) give the loop's period error p99
+   and overruns over the same span of each run. The camera process's CPU is printed beside it.
 """
 
 from __future__ import annotations
@@ -82,7 +84,9 @@ def render_cost(frames: int) -> None:
                       f"(mj_forward alone) {_ms(base)}")
 
 
-def _loop_stats(endpoint: str, seconds: float) -> list:
+def _loop_stats(endpoint: str, seconds: float, sim_state: bool = False) -> list:
+    """The driver's diagnostics for ``seconds``; ``sim_state``: subscribed to the simulated
+    state too, as the camera is (what delivering it costs the driver, without a render)."""
     from plem_runtime.bus import keys
     from plem_runtime.bus import messages as m
     from plem_runtime.bus.session import Bus
@@ -90,11 +94,16 @@ def _loop_stats(endpoint: str, seconds: float) -> list:
     got: list[m.LoopStats] = []
     with Bus.open(ROBOT, connect=[endpoint]) as bus:
         bus.subscribe(keys.RT_DIAGNOSTICS, got.append)
+        if sim_state:
+            bus.subscribe(keys.SIM_STATE, lambda msg: None)
         time.sleep(seconds)
     return got
 
 
-def loop_run(camera: bool, seconds: float) -> dict:
+def loop_run(mode: str, seconds: float) -> dict:
+    """One launch: ``mode`` off (no camera), state (no camera, the sim state subscribed) or
+    camera (cameras:=scene)."""
+    camera = mode == "camera"
     with tempfile.TemporaryDirectory(prefix="bench_camera_") as root:
         port = free_port()
         endpoint = f"tcp/127.0.0.1:{port}"
@@ -107,7 +116,7 @@ def loop_run(camera: bool, seconds: float) -> dict:
             cams = pids("nodes.camera", root) if camera else []
             c0 = cpu_seconds(cams[0]) if cams else 0.0
             t0 = time.monotonic()
-            stats = _loop_stats(endpoint, seconds)
+            stats = _loop_stats(endpoint, seconds, sim_state=mode == "state")
             cpu = (cpu_seconds(cams[0]) - c0) / (time.monotonic() - t0) if cams else 0.0
         finally:
             proc.send_signal(signal.SIGINT)
@@ -121,6 +130,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--seconds", type=float, default=15.0)
+    ap.add_argument("--rounds", type=int, default=2, help="off/on pairs of launches")
     ap.add_argument("--no-loop", action="store_true", help="only the render cost")
     args = ap.parse_args()
     render_cost(args.frames)
@@ -128,16 +138,22 @@ def main() -> int:
         return 0
     print(f"RT loop (1 kHz, mujoco, BRAKED) over {args.seconds:g} s, period error p99 from "
           "the driver's 1 Hz diagnostics:")
-    for camera in (False, True):
-        r = loop_run(camera, args.seconds)
-        if not r["p99"]:
-            print(f"  camera {'on ' if camera else 'off'}: no diagnostics", file=sys.stderr)
-            return 1
-        state = "on " if camera else "off"
-        print(f"  camera {state}: p99 median {statistics.median(r['p99']):7.1f} "
-              f"us, max {max(r['p99']):7.1f} us ({r['samples']} windows), overruns "
-              f"{r['overruns']}" + (f"; camera process {r['camera_cpu'] * 100:.0f}% of a CPU"
-                                    if camera else ""))
+    labels = {"off": "camera off", "state": "camera off, sim state subscribed",
+              "camera": "camera on"}
+    every: dict[str, list[float]] = {mode: [] for mode in labels}
+    for _ in range(args.rounds):  # alternating: a busy machine's drift falls on each
+        for mode, label in labels.items():
+            r = loop_run(mode, args.seconds)
+            if not r["p99"]:
+                print(f"  {label}: no diagnostics", file=sys.stderr)
+                return 1
+            every[mode] += r["p99"]
+            print(f"  {label:<33} p99 median {statistics.median(r['p99']):7.1f} us, max "
+                  f"{max(r['p99']):7.1f} us ({r['samples']} windows), overruns "
+                  f"{r['overruns']}" + (f"; camera process {r['camera_cpu'] * 100:.0f}% of "
+                                        "a CPU" if mode == "camera" else ""))
+    print("  all rounds: p99 median " + ", ".join(
+        f"{statistics.median(every[mode]):.1f} us {label}" for mode, label in labels.items()))
     return 0
 
 
