@@ -332,3 +332,26 @@ def test_a_remote_openpi_policy_receives_the_scene_camera(sim):
         loop.call_soon_threadsafe(stop.set)
         thread.join(10)
         loop.close()
+
+
+def test_the_dashboard_shows_the_frames_beside_the_3d_view(sim, tmp_path):
+    from browser import CHROMIUM, chromium
+
+    if CHROMIUM is None:
+        pytest.skip("chromium is not installed (apt install chromium)")
+    # ?view=0: the 3D view off (its WebGL in SwiftShader costs a core); the camera's canvas
+    # is beside it either way
+    with chromium(f"http://127.0.0.1:{sim.bridge_port}/?view=0", tmp_path / "profile") as page:
+        frames = 'Number(document.querySelector(\'canvas[data-camera="scene"]\')' \
+                 '?.dataset.frames || 0)'
+        wait_for(lambda: (page.js(frames) or 0) >= 2, 60, what="two frames drawn")
+        size = page.js('(() => { const c = document.querySelector(\'canvas[data-camera="scene"]'
+                       '\'); return [c.width, c.height, c.closest(".views") !== null]; })()')
+        assert size == [224, 224, True]
+        # the drawn pixels are the frame's, not a blank canvas
+        spread = page.js('(() => { const c = document.querySelector(\'canvas[data-camera='
+                         '"scene"]\'); const d = c.getContext("2d").getImageData(0, 0, 224, '
+                         '224).data; let lo = 255, hi = 0; for (let i = 0; i < d.length; i += '
+                         '4) { lo = Math.min(lo, d[i]); hi = Math.max(hi, d[i]); } return hi - '
+                         'lo; })()')
+        assert spread > 50, spread

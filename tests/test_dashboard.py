@@ -30,7 +30,7 @@ def test_dashboard_bars_move_while_a_goal_executes(tmp_path):
         with chromium(f"http://127.0.0.1:{bridge_port}/", tmp_path / "profile") as page:
             connected(page)
             wait_for(lambda: (page.js("document.querySelectorAll('[data-component]').length")
-                              or 0) == 6, what="the component table")
+                              or 0) == 7, what="the component table")  # camera: off
             assert "running" in page.js(
                 "document.querySelector('[data-component=\"rt_driver\"]').textContent")
             before = page.js(BAR)
