@@ -230,8 +230,10 @@ def test_frames_follow_the_arm_and_the_cube(sim):
         # the arm where it was before the sweep: what changed is the cube
         assert _changed(before, after_push) > 50, "the cube moved"
         brake(client, "braked for the reset")
-        reply = client.bus.request(keys.SIM_RESET, m.EmptyRequest(), timeout=10)
-        assert reply.ok, reply.reason
+        replies: list[m.Ack] = []  # taken once the brakes are on, a moment after BRAKED
+        wait_for(lambda: replies.append(client.bus.request(
+            keys.SIM_RESET, m.EmptyRequest(), timeout=10)) or replies[-1].ok, 10,
+            interval=0.1, what=lambda: f"the reset taken: {replies[-1]}")
         back = frames.after(time.time() + 0.5)
         assert _changed(start, back) < _changed(start, turned) / 10
 
