@@ -36,6 +36,7 @@ from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.plugins import BACKENDS_GROUP, load as load_plugin
 from plem_runtime.rt.collector import Collector
 from plem_runtime.rt.driver import RtDriver
+from plem_runtime.rt.modes import RobotMode
 from plem_runtime.rt.loop_timer import (LoopTimer, apply_realtime, choose_timing,
                                         keep_other_threads_off)
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
@@ -93,9 +94,20 @@ class Publisher:
                 period_error_p99_us=p99, period_error_max_us=max(mx, t.max_error_ns / 1000),
                 overruns=t.overruns, skipped_cycles=t.skipped, stalls=t.stalls,
                 realtime={**self.realtime, **({"spin": f"{t.spin_ns / 1000:.0f} us"}
-                                              if t.mode in ("adaptive", "hybrid") else {})},
+                                              if t.mode in ("adaptive", "hybrid") else {}),
+                          **simulation_stats(self.driver.backend)},
                 safety=self.driver.safety_counts(),
                 watchdog_trips=self.driver.watchdog_trips))
+
+
+def simulation_stats(backend) -> dict[str, str]:
+    """A physics simulation's step cost and how far it fell behind real time, beside the
+    loop's own figures (a step slower than the period shows here as an overrun does)."""
+    cost = getattr(backend, "step_cost", None)
+    if cost is None:
+        return {}
+    return {"physics_step": f"{cost * 1e6:.0f} us",
+            "physics_behind": f"{getattr(backend, 'behind_s', 0.0):.3f} s"}
 
 
 SIM_STATE = "sim_state.json"  # in the launch folder: where a simulated arm stood
@@ -213,13 +225,25 @@ def serve(scope: NodeScope, driver: RtDriver, backend, plan, log,
         scope.serve(keys.SIM_FAULT, on_fault)
 
 
+#: s a simulator reset waits for the brakes of a BRAKED arm that is still settling.
+SETTLE_WAIT = 3.0
+
+
 def serve_simulator(scope: NodeScope, driver: RtDriver, backend, plan, log,
                     hz: float = 30.0) -> None:
     """A physics simulation's reset (through the loop, in BRAKED) and its whole state at
     ``hz`` (the camera renders it, ``plem eval`` judges it)."""
     if getattr(backend, "request_reset", None) is not None:
         def on_reset(req: m.EmptyRequest) -> m.Ack:
-            ok, reason = driver.request_simulator_reset()
+            # BRAKED just granted: the brakes go on once the arm has settled (at most
+            # SETTLE_WAIT); a reset asked meanwhile waits for them rather than fail
+            deadline = time.monotonic() + SETTLE_WAIT
+            while True:
+                ok, reason = driver.request_simulator_reset()
+                if ok or driver.modes.mode is not RobotMode.BRAKED or \
+                        time.monotonic() > deadline:
+                    break
+                time.sleep(0.02)
             if ok:
                 log.info("the simulation was reset to its start")
             return m.Ack(ok=ok, reason=reason)

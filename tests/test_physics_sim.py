@@ -195,6 +195,9 @@ def test_plem_launch_simulator_mujoco_moves_the_arm_in_physics(tmp_path, request
         with RobotClient(robot, connect=[launch.endpoint]) as client:
             start = client.joint_state()
             assert any(abs(e) > 0.5 for e in start.effort), start  # gravity, at rest
+            from plem_runtime.bus import keys
+            stats = client._latest_of(keys.RT_DIAGNOSTICS, m.LoopStats, 10, 0)
+            assert stats.realtime["physics_step"].endswith(" us"), stats.realtime
             trajectory_mode(client)
             target = [p + (0.3 if i == 0 else 0.0) for i, p in enumerate(start.position)]
             assert client.move_to(target).result(timeout=30).error_code == 0
@@ -250,3 +253,20 @@ def test_without_mujoco_simulator_mujoco_says_how_to_install_it(tmp_path):
     assert result.returncode != 0
     assert "pip install 'plem-runtime[sim]'" in result.stderr, result.stderr
     assert "WHAT:" in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
+def test_simulator_mujoco_never_replaces_a_real_robots_backend(tmp_path):
+    """A launch whose RT driver drives a real robot (a backend of a vendor's) is never
+    switched into simulation by simulator:=mujoco: refused before anything starts."""
+    real = tmp_path / "real_robot.launch.py"
+    real.write_text("from plem_runtime.launch import Bringup\n\n\n"
+                    "def generate_bringup():\n"
+                    "    return Bringup(parameters={'rt_driver': {'backend': 'acme_ethercat'}})\n")
+    result = _launch_print("--print", str(real), "simulator:=mujoco")
+    assert result.returncode != 0, result.stdout
+    assert "acme_ethercat" in result.stderr and "use_mock_hardware:=true" in result.stderr, \
+        result.stderr
+    assert "Traceback" not in result.stderr
+    result = _launch_print("--print", str(real))
+    assert result.returncode == 0, result.stderr
+    assert "simulator:" not in result.stdout  # a real backend: no simulator runs
