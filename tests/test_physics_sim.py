@@ -270,3 +270,27 @@ def test_simulator_mujoco_never_replaces_a_real_robots_backend(tmp_path):
     result = _launch_print("--print", str(real))
     assert result.returncode == 0, result.stderr
     assert "simulator:" not in result.stdout  # a real backend: no simulator runs
+
+
+def test_a_restarted_driver_resumes_the_arm_and_the_scene_where_they_were(tmp_path, request):
+    from plem_runtime.bus import keys
+
+    robot = robot_name(request)
+    with Launch(tmp_path, f"robot_name:={robot}", "simulator:=mujoco", "scene:=table_cube",
+                "planner:=false", "bridge:=false", "ai_server:=false") as launch:
+        launch.ready(90)
+        with RobotClient(robot, connect=[launch.endpoint]) as client:
+            start = client.joint_state()
+            trajectory_mode(client)
+            target = [p + (0.25 if i == 0 else 0.0) for i, p in enumerate(start.position)]
+            assert client.move_to(target).result(timeout=30).error_code == 0
+            brake(client, "braked after the move")
+            ack = client.bus.request(keys.SUPERVISOR_RESTART,
+                                     m.RestartRequest(component="rt_driver"), timeout=30)
+            assert ack.ok, ack.reason
+            launch.wait_line("the simulated scene resumes where it was", 60)
+            after = client.joint_state(newer_than=time.time(), timeout=30)
+            assert max(abs(a - b) for a, b in zip(after.position, target)) < 2e-3, \
+                (after.position, target)
+            kept = (launch.launch_dir() / "sim_state.json").read_text()
+            assert '"state"' in kept and '"qpos"' in kept
