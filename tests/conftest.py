@@ -466,3 +466,23 @@ def fill(folder: Path, free: int = 0) -> None:
             f.flush()
         except OSError:  # full: what was asked for
             pass
+
+
+def latest_status(robot: str, endpoint: str) -> m.SupervisorStatus:
+    """The robot's supervisor status, as one sent after this call."""
+    import time
+
+    asked = time.time()
+    from plem_runtime.bus import keys
+    from plem_runtime.bus import messages as m
+    from plem_runtime.bus.session import Bus
+
+    with Bus.open(robot, connect=[endpoint]) as bus:
+        key = keys.key(keys.SUPERVISOR_STATUS, robot)
+        col = Collector(bus.session, key)
+        try:
+            return wait_for(lambda: (s := col.latest(key, m.SupervisorStatus)) is not None
+                            and s.stamp > asked and s, timeout=10,
+                            what=f"a status of {robot}'s supervisor")
+        finally:
+            col.close()

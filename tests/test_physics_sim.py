@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from conftest import Launch, brake, free_port, robot_name, trajectory_mode, wait_for
+from conftest import (Launch, brake, free_port, latest_status, robot_name, trajectory_mode,
+                      wait_for)
 from plem_runtime.bus import messages as m
 from plem_runtime.client import RobotClient
 from plem_runtime.description.loader import load
@@ -166,29 +167,13 @@ def test_a_step_behind_the_clock_drops_time_rather_than_stall(tmp_path):
 
 # the bring-up -----------------------------------------------------------------------------
 
-def _status(robot: str, endpoint: str) -> m.SupervisorStatus:
-    from plem_runtime.bus import keys
-    from plem_runtime.bus.session import Bus
-    from conftest import Collector
-
-    asked = time.time()
-    with Bus.open(robot, connect=[endpoint]) as bus:
-        key = keys.key(keys.SUPERVISOR_STATUS, robot)
-        col = Collector(bus.session, key)
-        try:
-            return wait_for(lambda: (s := col.latest(key, m.SupervisorStatus)) is not None
-                            and s.stamp > asked and s, timeout=10, what="a status")
-        finally:
-            col.close()
-
-
 def test_plem_launch_simulator_mujoco_moves_the_arm_in_physics(tmp_path, request):
     robot = robot_name(request)
     with Launch(tmp_path, f"robot_name:={robot}", "simulator:=mujoco", "scene:=table_cube",
                 f"bridge_port:={free_port()}", "planner:=false") as launch:
         launch.ready(90)
         assert "simulator: mujoco" in launch.text, launch.text
-        status = _status(robot, launch.endpoint)
+        status = latest_status(robot, launch.endpoint)
         assert any(s.startswith("simulator: mujoco") for s in status.simulated), status
         model = launch.launch_dir() / "sim_model.xml"
         assert model.is_file() and "cube" in model.read_text()

@@ -5,28 +5,8 @@ with spinning FIFO loops the second planner printed nothing for 40 s and was res
 
 import re
 
-from plem_runtime.bus import keys
-from plem_runtime.bus import messages as m
-from plem_runtime.bus.session import Bus
 from plem_runtime.client import RobotClient
-from conftest import (Collector, Launch, brake, free_port, robot_name, trajectory_mode,
-                      wait_for)
-
-
-def latest_status(robot: str, endpoint: str) -> m.SupervisorStatus:
-    """The robot's supervisor status, as one sent after this call."""
-    import time
-
-    asked = time.time()
-    with Bus.open(robot, connect=[endpoint]) as bus:
-        key = keys.key(keys.SUPERVISOR_STATUS, robot)
-        col = Collector(bus.session, key)
-        try:
-            return wait_for(lambda: (s := col.latest(key, m.SupervisorStatus)) is not None
-                            and s.stamp > asked and s, timeout=10,
-                            what=f"a status of {robot}'s supervisor")
-        finally:
-            col.close()
+from conftest import Launch, brake, free_port, latest_status, robot_name, trajectory_mode
 
 
 def test_two_robots_share_a_machine_and_a_router(tmp_path, request):

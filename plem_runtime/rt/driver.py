@@ -270,7 +270,11 @@ class RtDriver:
     # mode requests (from other threads) -------------------------------------------------------
     def request_mode(self, mode: RobotMode, reset: bool, timeout: float = 2.0
                      ) -> tuple[bool, str]:
-        req = ModeRequest(mode, reset)
+        return self._submit(ModeRequest(mode, reset), timeout)
+
+    def _submit(self, req: ModeRequest, timeout: float) -> tuple[bool, str]:
+        """Hand ``req`` to the loop and wait for its answer (withdrawn if not claimed in
+        ``timeout``)."""
         self.requests.put(req)
         if not req.done.wait(timeout):
             with req.lock:
@@ -285,16 +289,7 @@ class RtDriver:
     def request_simulator_reset(self, timeout: float = 2.0) -> tuple[bool, str]:
         """Put a simulated arm (and its scene) back at its start pose: only BRAKED with the
         brakes on, so that nothing the arm was doing continues from the new pose."""
-        req = ModeRequest(RobotMode.BRAKED, False, simulator_reset=True)
-        self.requests.put(req)
-        if not req.done.wait(timeout):
-            with req.lock:
-                if req.state == "queued":
-                    req.state = "withdrawn"
-                    return False, "the RT loop did not answer in time (request withdrawn)"
-            if not req.done.wait(1.0):
-                return False, "the RT loop did not answer in time"
-        return req.accepted, req.reason
+        return self._submit(ModeRequest(RobotMode.BRAKED, False, simulator_reset=True), timeout)
 
     def _simulator_reset(self) -> tuple[bool, str]:
         reset = getattr(self.backend, "request_reset", None)
