@@ -321,6 +321,11 @@ class RtDriver:
             if req.simulator_reset:
                 req.accepted, req.reason = self._simulator_reset()
                 req.done.set()
+                if req.accepted:
+                    # the backend resets at the next read: a mode request queued behind it
+                    # waits for that read (taken now, TRAJECTORY released the brakes before
+                    # the reset, which then moved the arm under the stream)
+                    return
                 continue
             before = self.modes.mode
             # the commanded stream and the arm both under STOPPED_VELOCITY (exactly at rest
@@ -359,9 +364,21 @@ class RtDriver:
 
     # the cycle ------------------------------------------------------------------------------
     def _read_backend(self, now_ns: int) -> bool:
-        """Read the measured state; a BackendError is a COMMUNICATION_LOSS fault."""
+        """Read the measured state; a BackendError is a COMMUNICATION_LOSS fault, a NaN or
+        inf in the position or velocity a BACKEND_ERROR (as lost: nothing is sent)."""
         try:
             state = self.backend.read_state(now_ns / 1e9)
+            if not all(map(math.isfinite, state.position)) or \
+                    not all(map(math.isfinite, state.velocity)):
+                # no check sees a NaN (every comparison is false): the stream would be
+                # seeded from it and send it to the arm; the last good reading stays
+                if self._comm_ok:
+                    self._fault(FaultCode.BACKEND_ERROR,
+                                f"the backend read a non-finite position or velocity "
+                                f"({state.position}, {state.velocity}); nothing is sent "
+                                "until it reads finite ones")
+                self._lost()
+                return False
             self.measured, self.velocity, self.effort = \
                 state.position, state.velocity, state.effort
             if self._reseed:  # a simulated arm was put back at its start (in BRAKED)

@@ -5,8 +5,9 @@ content (SHA-256 of its bytes and its format), as the planner's capsule fit is.
 A cached conversion is used from this launch folder or, when this user wrote it in a private
 folder (trusted_files.read_private), from a previous launch's: a relaunch of the same package
 converts nothing. The source is read with the collision meshes' rules
-(description.mesh_files.read_mesh: a regular file, at most 64 MiB): a FIFO or a device named
-by a URDF is refused before a byte is read.
+(description.mesh_files.read_mesh: a regular file, at most 64 MiB), and a native one is held
+to them before MuJoCo reads it: a FIFO or a device named by a URDF is refused before a byte
+is read.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pathlib import Path
 
 from plem_runtime.atomicio import write_atomic
 from plem_runtime.errors import InvalidInput
-from plem_runtime.description.mesh_files import MESH_MAX_BYTES, read_mesh
+from plem_runtime.description.mesh_files import MESH_MAX_BYTES, mesh_problem, read_mesh
 from plem_runtime.trusted_files import UntrustedFile, read_private, untrusted_folder
 
 log = logging.getLogger("plem.sim")
@@ -76,6 +77,11 @@ def native_mesh(source: Path, cache_dir: Path | None) -> tuple[Path, str]:
     read, or is refused) or MeshConversionError."""
     suffix = source.suffix
     if suffix in NATIVE:
+        # MuJoCo reads it: the same rules, by stat alone (a FIFO hung the build, a link to
+        # /dev/zero read until memory ran out)
+        status, why, _ = mesh_problem(source)
+        if status != "ok":
+            raise UntrustedFile(why)
         return source, "native"
     data = read_mesh(source)
     digest = hashlib.sha256(suffix.lower().encode() + b"\0" + data).hexdigest()[:32]

@@ -65,6 +65,14 @@ class MujocoArm:
             raise BackendError(f"the MuJoCo model {path} cannot be loaded: {exc}") from None
         self.period = float(params.get("period", 0.001))
         self.model.opt.timestep = self.period
+        # an unstable step is ours to report (_diverged): MuJoCo's own answer resets the whole
+        # simulation to the model's qpos0 (the URDF's zero, not the start pose) and its clock
+        # to 0, which the driver reads as the arm jumping there
+        self.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        self._unstable = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS,
+                                           mujoco.mjtWarning.mjWARN_BADQVEL,
+                                           mujoco.mjtWarning.mjWARN_BADQACC)]
+        self._unstable_count = 0
         self.data = mujoco.MjData(self.model)
         m = self.model
         self.names = [j.name for j in joints]
@@ -147,6 +155,7 @@ class MujocoArm:
         self.cmd = self.positions()
         self.brake = list(self.cmd)
         self.cmd_v = [0.0] * len(self.cmd)
+        self._stuck_at = {}  # a stuck joint sticks where it now is (not back where it was)
 
     def state(self) -> dict[str, Any]:
         """The whole simulated state (the scene's objects too), for the next driver."""
@@ -184,11 +193,11 @@ class MujocoArm:
             raise IndexError(f"joint {joint} is not one of 0..{len(self.names) - 1}")
         if kind == "stuck_joint":
             self.stuck = self.stuck | {joint}  # replaced, never changed: the loop iterates it
+        elif kind in ("encoder_jump", "push") and not math.isfinite(amount):
+            raise ValueError(f"{kind} needs a finite amount (rad, or N m or N)")
         elif kind == "encoder_jump":
             self.offset[joint] += amount
         elif kind == "push":
-            if not math.isfinite(amount):
-                raise ValueError("push needs a finite amount (N m or N)")
             self.push[joint] = float(amount)
         elif kind == "communication_loss":
             self.comm_lost = True
@@ -244,18 +253,48 @@ class MujocoArm:
             self.t = now
             return
         steps = int((now - self.t) / self.period + 1e-9)
-        if steps > MAX_STEPS:
-            dropped = (steps - MAX_STEPS) * self.period
+        # at most a period's worth of stepping, as connect measured a step: 20 steps slower
+        # than the period made every cycle 20 periods long
+        cap = MAX_STEPS if self.step_cost <= self.period / MAX_STEPS else \
+            max(1, int(self.period / self.step_cost))
+        if steps > cap:
+            dropped = (steps - cap) * self.period
             self.behind_s += dropped
             self.t += dropped
-            steps = MAX_STEPS
+            steps = cap
             if now - self._warned > WARN_EVERY:
                 self._warned = now
                 log.warning("the simulation is %.3f s behind real time in all (a stall of "
                             "the loop, or a step slower than the period)", self.behind_s)
+        d = self.data
+        good = (d.qpos.copy(), d.act.copy(), d.time) if steps else None
         for _ in range(steps):
             self._step()
         self.t += steps * self.period
+        if good is not None:
+            count = sum(d.warning[w].number for w in self._unstable)
+            if count != self._unstable_count:
+                self._unstable_count = count
+                self._diverged(*good)
+
+    def _diverged(self, qpos, act, sim_time: float) -> None:
+        """An unstable step (NaN, or a huge value, in the state): the simulation goes back
+        to where it was at this read's start, at rest, the servos holding the arm there, and
+        the read is an error (the driver's COMMUNICATION_LOSS fault). A push that caused it
+        causes it again, every read, until it is cleared."""
+        d, mujoco = self.data, self.mujoco
+        # (MuJoCo's counts are kept: it logs the first of each kind only, not one a cycle)
+        said = [str(mujoco.mjtWarning(w)).rsplit(".", 1)[-1] for w in self._unstable
+                if d.warning[w].number]
+        d.qpos[:], d.act[:], d.time = qpos, act, sim_time
+        d.qvel[:] = 0.0
+        d.qacc_warmstart[:] = 0.0
+        mujoco.mj_forward(self.model, d)
+        self.cmd = self.positions()
+        self.cmd_v = [0.0] * len(self.cmd)
+        self.snapshot = (time.time(), float(d.time), d.qpos.tolist())
+        raise BackendError(f"the physics went unstable ({', '.join(said)}): the simulation "
+                           "was put back where it was one read earlier, at rest")
 
     def read_state(self, now: float) -> BackendState:
         if self.comm_lost:
