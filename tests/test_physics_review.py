@@ -275,3 +275,18 @@ def test_a_urdf_naming_a_fifo_mesh_builds_without_it(tmp_path):
         worker.join(60)
         pytest.fail("the model build hung on a FIFO named as a mesh")
     assert any("left out" in note for note in result["model"].notes), result["model"].notes
+
+
+@pytest.mark.parametrize("mount", [{"pos": "abc"}, {"fovy": "wide"}, {"pos": [1, 2]},
+                                   {"fovy": math.nan}, {"quat": [0, 0, 0, 0]}, {"link": 5}])
+def test_a_launch_files_bad_camera_mount_is_a_usage_error(mount):
+    """A mount's pose from a launch file: a string, two numbers, a NaN field of view or a
+    link that is no name raised ValueError or TypeError out of the build (a traceback at
+    resolve time), or built a camera that renders nothing."""
+    from plem_runtime.errors import PlemError
+
+    description, _ = load("wim_description")
+    mount = {"link": "tcp", **mount}
+    with pytest.raises(PlemError):
+        build(description.urdf_xml, joints_from(description), PackagePath(), cache_dir=None,
+              cameras={"wrist": mount})

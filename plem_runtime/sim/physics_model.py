@@ -269,9 +269,11 @@ def _cameras(mujoco, spec, model, data, robot_bodies: list[str],
     for name, params in extra.items():
         unknown = set(params) - CAMERA_KEYS
         link = params.get("link")
-        if unknown or not link or name in names or name == SCENE_CAMERA:
+        if unknown or not link or not isinstance(link, str) or name in names or \
+                name == SCENE_CAMERA:
             why = (f"unknown keys {sorted(unknown)}" if unknown else
-                   "no link given" if not link else "a camera of that name exists")
+                   "no link given" if not link else f"link {link!r} is not a link's name"
+                   if not isinstance(link, str) else "a camera of that name exists")
             raise model_error(f"Camera '{name}' cannot be added", why=why,
                               how=f"Give cameras: {{{name}: {{link: <a URDF link>, pos: "
                                   "[x, y, z], quat: [w, x, y, z], fovy: 60}}}}")
@@ -279,9 +281,19 @@ def _cameras(mujoco, spec, model, data, robot_bodies: list[str],
         if body is None:
             raise model_error(f"Camera '{name}' names link '{link}', which the model lacks",
                               why="No body of that name", how="Name a link of the URDF")
-        body.add_camera(name=name, pos=[float(x) for x in params.get("pos", (0, 0, 0))],
-                        quat=[float(x) for x in params.get("quat", FLANGE_VIEW)],
-                        fovy=float(params.get("fovy", 60.0)))
+        try:
+            pos = [float(x) for x in params.get("pos", (0, 0, 0))]
+            quat = [float(x) for x in params.get("quat", FLANGE_VIEW)]
+            fovy = float(params.get("fovy", 60.0))
+            if len(pos) != 3 or len(quat) != 4 or not all(map(math.isfinite, pos + quat)) \
+                    or not 0 < fovy < 180 or not any(quat):
+                raise ValueError("pos: 3 numbers, quat: 4 (not all 0), fovy: (0, 180) degrees")
+        except (TypeError, ValueError) as exc:  # a launch file's text, a list of two
+            raise model_error(f"Camera '{name}' has no usable pose or field of view",
+                              why=f"{params!r}: {exc}",
+                              how=f"Give cameras: {{{name}: {{link: {link}, pos: [x, y, z], "
+                                  "quat: [w, x, y, z], fovy: 60}}}}") from None
+        body.add_camera(name=name, pos=pos, quat=quat, fovy=fovy)
 
 
 def _servos(spec, model, data, mujoco, joints: Sequence[Any]) -> None:
