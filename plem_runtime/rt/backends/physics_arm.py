@@ -69,9 +69,9 @@ class MujocoArm:
         # simulation to the model's qpos0 (the URDF's zero, not the start pose) and its clock
         # to 0, which the driver reads as the arm jumping there
         self.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
-        self._unstable = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS,
-                                           mujoco.mjtWarning.mjWARN_BADQVEL,
-                                           mujoco.mjtWarning.mjWARN_BADQACC)]
+        self._unstable = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS,
+                                                mujoco.mjtWarning.mjWARN_BADQVEL,
+                                                mujoco.mjtWarning.mjWARN_BADQACC))
         self._unstable_count = 0
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -103,6 +103,10 @@ class MujocoArm:
         self._steps = 0
         self._reset = False
         self._initial = self.data.qpos.copy()
+        # the state at the start of the read, to go back to (copied into, every read), and
+        # MuJoCo's warning counts (a view: read live, under a microsecond)
+        self._good_qpos, self._good_act = self.data.qpos.copy(), self.data.act.copy()
+        self._warnings = self.data.warning.number
         #: the scene's free objects: body -> the address of its free joint's qpos
         self.free_bodies = {m.body(int(m.jnt_bodyid[k])).name or f"body{m.jnt_bodyid[k]}":
                             int(m.jnt_qposadr[k]) for k in range(m.njnt)
@@ -266,16 +270,17 @@ class MujocoArm:
                 self._warned = now
                 log.warning("the simulation is %.3f s behind real time in all (a stall of "
                             "the loop, or a step slower than the period)", self.behind_s)
-        d = self.data
-        good = (d.qpos.copy(), d.act.copy(), d.time) if steps else None
+        if not steps:
+            return
+        d, w, (bad_qpos, bad_qvel, bad_qacc) = self.data, self._warnings, self._unstable
+        self._good_qpos[:], self._good_act[:], good_time = d.qpos, d.act, d.time
         for _ in range(steps):
             self._step()
         self.t += steps * self.period
-        if good is not None:
-            count = sum(d.warning[w].number for w in self._unstable)
-            if count != self._unstable_count:
-                self._unstable_count = count
-                self._diverged(*good)
+        count = int(w[bad_qpos] + w[bad_qvel] + w[bad_qacc])
+        if count != self._unstable_count:
+            self._unstable_count = count
+            self._diverged(self._good_qpos, self._good_act, good_time)
 
     def _diverged(self, qpos, act, sim_time: float) -> None:
         """An unstable step (NaN, or a huge value, in the state): the simulation goes back
@@ -285,7 +290,7 @@ class MujocoArm:
         d, mujoco = self.data, self.mujoco
         # (MuJoCo's counts are kept: it logs the first of each kind only, not one a cycle)
         said = [str(mujoco.mjtWarning(w)).rsplit(".", 1)[-1] for w in self._unstable
-                if d.warning[w].number]
+                if self._warnings[w]]
         d.qpos[:], d.act[:], d.time = qpos, act, sim_time
         d.qvel[:] = 0.0
         d.qacc_warmstart[:] = 0.0
