@@ -34,6 +34,7 @@ from plem_runtime.launch.restart_policy import ARM_FORCED_EXIT
 from plem_runtime.plan import load_config
 from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.plugins import BACKENDS_GROUP, load as load_plugin
+from plem_runtime.rt.backends import simulated
 from plem_runtime.rt.collector import Collector
 from plem_runtime.rt.driver import RtDriver
 from plem_runtime.rt.modes import RobotMode
@@ -119,7 +120,7 @@ def resume_simulation(backend, segment: Segment, plan, log) -> None:
     was: the stale segment of a driver that died (SIGKILL, a hang), else the state the last
     driver of this launch left at its stop. A new launch starts at the start pose."""
     restore = getattr(backend, "restore", None)
-    if restore is None:
+    if restore is None or not simulated(backend):
         return
     positions, source = segment.inherited_positions, "the stale segment"
     if positions is None and plan.launch_dir:
@@ -155,7 +156,8 @@ def keep_simulation(backend, plan, log) -> None:
     """At the driver's stop: write where the simulated arm stands, for the next driver of
     this launch (atomically: a half-written file is never read)."""
     positions = getattr(backend, "positions", None)
-    if positions is None or getattr(backend, "restore", None) is None or not plan.launch_dir:
+    if positions is None or getattr(backend, "restore", None) is None or not plan.launch_dir \
+            or not simulated(backend):
         return
     path = Path(plan.launch_dir) / SIM_STATE
     tmp = path.with_suffix(".tmp")
@@ -214,7 +216,7 @@ def serve(scope: NodeScope, driver: RtDriver, backend, plan, log,
     scope.serve(keys.JOINT_LIMITS, lambda req: limits)
     serve_simulator(scope, driver, backend, plan, log, sim_state_hz)
     inject = getattr(backend, "inject", None)
-    if inject is not None:
+    if inject is not None and simulated(backend):
         def on_fault(req: m.FaultRequest) -> m.Ack:
             try:
                 inject(req.kind, req.joint, req.amount)
@@ -233,6 +235,8 @@ def serve_simulator(scope: NodeScope, driver: RtDriver, backend, plan, log,
                     hz: float = 30.0) -> None:
     """A physics simulation's reset (through the loop, in BRAKED) and its whole state at
     ``hz`` (the camera renders it, ``plem eval`` judges it)."""
+    if not simulated(backend):
+        return  # (a real backend's request_reset or snapshot is no simulator's)
     if getattr(backend, "request_reset", None) is not None:
         def on_reset(req: m.EmptyRequest) -> m.Ack:
             # BRAKED just granted: the brakes go on once the arm has settled (at most

@@ -290,3 +290,94 @@ def test_a_launch_files_bad_camera_mount_is_a_usage_error(mount):
     with pytest.raises(PlemError):
         build(description.urdf_xml, joints_from(description), PackagePath(), cache_dir=None,
               cameras={"wrist": mount})
+
+
+# -- a real backend's methods of a simulator's names ----------------------------------------
+
+class VendorArm:
+    """A real robot's backend (a vendor's plugin) whose methods happen to bear the names of
+    the simulator's calls: request_reset clears the drive's fault (and may move it home),
+    restore loads its settings, snapshot takes a picture."""
+
+    def __init__(self, joints, params=None):
+        self.p = [j.initial for j in joints]
+        self.calls: list[str] = []
+
+    def connect(self):
+        pass
+
+    def disconnect(self):
+        pass
+
+    def read_state(self, now):
+        from plem_runtime.rt.backends import BackendState
+        return BackendState(list(self.p), [0.0] * len(self.p), [0.0] * len(self.p))
+
+    def write_command(self, position, hold):
+        pass
+
+    def request_reset(self):
+        self.calls.append("request_reset")
+
+    def restore(self, positions):
+        self.calls.append("restore")
+
+    def positions(self):
+        return list(self.p)
+
+    def inject(self, kind, joint=0, amount=0.5):
+        self.calls.append("inject")
+
+    def snapshot(self):
+        self.calls.append("snapshot")
+
+
+class Scope:
+    """What serve/serve_simulator declare (a NodeScope's calls, recorded)."""
+
+    def __init__(self):
+        self.served: list[str] = []
+        self.timers: list[str] = []
+
+    def serve(self, spec, handler, **options):
+        self.served.append(spec.template)
+
+    def timer(self, period, callback, *, name):
+        self.timers.append(name)
+
+
+def test_a_real_backends_method_named_like_a_simulators_is_never_served(request, tmp_path):
+    """Served because a method of that name existed: a vendor's request_reset on
+    plem/<robot>/rt_driver/sim/reset for any operator (the driver then skipped its jump
+    check once, over an arm the vendor's reset may have moved), its inject on sim/
+    inject_fault, its restore called at start with a stale segment's positions."""
+    import json
+    import logging
+    import types
+
+    import nodes.rt_driver as node
+
+    joints = joints_from(load("indy7_v2_description")[0])
+    arm = VendorArm(joints)
+    rig = Rig(robot_name(request), joints, arm)
+    log = logging.getLogger("test")
+    try:
+        rig.cycle(50)
+        assert rig.driver._held
+        req = ModeRequest(RobotMode.BRAKED, False, simulator_reset=True)
+        rig.driver.requests.put(req)
+        rig.cycle(2)
+        assert req.done.is_set() and not req.accepted
+        scope = Scope()
+        plan = types.SimpleNamespace(robot_name=robot_name(request), joints=joints,
+                                     dof=len(joints), launch_dir=str(tmp_path))
+        (tmp_path / node.SIM_STATE).write_text(json.dumps(
+            {"joints": [j.name for j in joints], "positions": [0.1] * len(joints)}))
+        node.serve(scope, rig.driver, arm, plan, log)
+        node.resume_simulation(arm, rig.seg, plan, log)
+        node.keep_simulation(arm, plan, log)
+        assert not [k for k in scope.served if "/sim/" in k], scope.served
+        assert scope.timers == []
+        assert arm.calls == [], arm.calls
+    finally:
+        rig.close()

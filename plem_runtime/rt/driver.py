@@ -40,7 +40,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from plem_runtime.rt.backends import BackendError
+from plem_runtime.rt.backends import BackendError, simulated
 from plem_runtime.bus.messages import FaultCode, RobotMode
 from plem_runtime.plan import JointPlan
 from plem_runtime.rt.driver_config import RtDriverConfig
@@ -298,7 +298,7 @@ class RtDriver:
 
     def _simulator_reset(self) -> tuple[bool, str]:
         reset = getattr(self.backend, "request_reset", None)
-        if reset is None:
+        if reset is None or not simulated(self.backend):
             return False, f"the backend {type(self.backend).__name__} cannot be reset " \
                           "(only a simulated arm can)"
         if self.modes.mode is not RobotMode.BRAKED or not self._held:

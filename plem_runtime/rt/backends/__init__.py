@@ -23,6 +23,13 @@ guard, at most 0.5 s, before the process exits. A backend that can put the brake
 (a separate channel, a lock with a timeout) should; the hardware's own watchdog is left
 otherwise.
 
+A simulated arm says so with the class attribute ``simulated = True`` (:func:`simulated`):
+only then does the RT driver use its simulator calls (``inject`` for SIM_FAULT, ``restore``
+and ``positions`` at a restart, ``state``/``resume_state``, ``request_reset`` for SIM_RESET,
+``snapshot`` for SIM_STATE). A real backend's method of the same name (a drive's
+``request_reset`` that clears its fault, a ``restore`` of its settings) is never served on
+the bus nor called with a simulator's meaning.
+
 Backends register under the entry-point group ``plem.backends``; ``sim`` is the simulated
 arm shipped here. A real robot (EtherCAT, a vendor SDK) plugs in the same way::
 
@@ -42,6 +49,12 @@ from plem_runtime.errors import RuntimeFault
 
 class BackendError(RuntimeFault):
     """The backend cannot read or write (communication lost, driver fault)."""
+
+
+def simulated(backend) -> bool:
+    """Whether ``backend`` is a simulated arm (``simulated = True``, never inferred from its
+    methods' names)."""
+    return getattr(backend, "simulated", False) is True
 
 
 @dataclass

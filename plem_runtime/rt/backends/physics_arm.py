@@ -49,6 +49,8 @@ SNAPSHOT_EVERY = 10
 
 
 class MujocoArm:
+    simulated = True  # (rt.backends.simulated: its simulator calls are served)
+
     def __init__(self, joints, params: dict | None = None) -> None:
         params = dict(params or {})
         self.mujoco = mujoco = mujoco_module()

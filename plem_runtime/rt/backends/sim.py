@@ -33,6 +33,8 @@ BRAKE_SHARE = 0.5  # of the acceleration limit the position term may plan to bra
 
 
 class SimulatedArm:
+    simulated = True  # (rt.backends.simulated: its simulator calls are served)
+
     def __init__(self, joints, params: dict | None = None) -> None:
         self.names = [j.name for j in joints]
         self.vmax = [j.max_velocity for j in joints]
