@@ -381,3 +381,20 @@ def test_a_real_backends_method_named_like_a_simulators_is_never_served(request,
         assert arm.calls == [], arm.calls
     finally:
         rig.close()
+
+
+def test_the_state_after_a_reset_shows_the_reset(tmp_path):
+    """The snapshot SIM_STATE publishes was refreshed every 10th step only: for up to 10 ms
+    after the reset was applied (after its reply), plem eval and the camera saw the last
+    episode's end, the cube still in its success region."""
+    arm, joints = _arm(tmp_path)
+    arm.read_state(0.0)
+    away = [j.initial + (0.3 if i == 0 else 0.0) for i, j in enumerate(joints)]
+    _, t = _run(arm, 0.0, 500, away)
+    _, t = _run(arm, t, 20, hold=True)
+    while arm._steps % 10 != 1:
+        _, t = _run(arm, t, 1, hold=True)
+    arm.request_reset()
+    _, t = _run(arm, t, 1, hold=True)
+    shown = [arm.snapshot[2][a] for a in arm.qadr]
+    assert max(abs(a - j.initial) for a, j in zip(shown, joints)) < 1e-9, shown

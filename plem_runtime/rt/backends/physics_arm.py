@@ -192,6 +192,9 @@ class MujocoArm:
         self.data.qvel[:] = 0.0
         self.data.act[:] = 0.0
         self.restore([self._initial[a] for a in self.qadr])
+        # at once, not at the next tenth step: the state published after the reset's reply
+        # showed the last episode's end (the cube still in its success region)
+        self.snapshot = (time.time(), float(self.data.time), self.data.qpos.tolist())
 
     # faults -----------------------------------------------------------------------------
     def inject(self, kind: str, joint: int = 0, amount: float = 0.5) -> str:
