@@ -251,12 +251,14 @@ def serve_simulator(scope: NodeScope, driver: RtDriver, backend, plan, log,
     if getattr(backend, "snapshot", None) is None:
         return
     free = dict(getattr(backend, "free_bodies", {}))
+    success = {b: list(box) for b, box in getattr(backend, "success", {}).items()}
 
     def tick(_n: int) -> None:
         stamp, sim_time, qpos = backend.snapshot
         scope.bus.publish(keys.SIM_STATE, m.SimState(stamp=stamp, sim_time=sim_time, nq=len(qpos), qpos=qpos,
                                  objects={b: qpos[a:a + 7] for b, a in free.items()},
-                                 behind_s=float(getattr(backend, "behind_s", 0.0))))
+                                 behind_s=float(getattr(backend, "behind_s", 0.0)),
+                                 success=success))
     scope.timer(1.0 / hz, tick, name="sim-state")
 
 

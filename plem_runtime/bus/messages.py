@@ -125,6 +125,9 @@ class SimState(msgspec.Struct, frozen=True, kw_only=True):
     #: the scene's free objects: body -> [x, y, z, qw, qx, qy, qz] in the world
     objects: dict[str, list[float]] = {}
     behind_s: float = 0.0  # simulated time dropped to keep up with the clock
+    #: the scene's success regions: body -> [x0, y0, z0, x1, y1, z1], the box (world frame,
+    #: m) its origin must be in for ``plem eval`` to judge an episode a success
+    success: dict[str, list[float]] = {}
 
 
 class Ack(msgspec.Struct, frozen=True, kw_only=True):

@@ -44,10 +44,11 @@ COMMANDS = {
     "list": "operator_tools", "echo": "operator_tools", "hz": "operator_tools",
     "monitor": "operator_tools", "restart": "operator_tools",
     "record": "record_play", "reindex": "record_play", "plot": "record_play",
-    "play": "record_play", "security": "security_command", "systemd": "systemd_command",
+    "play": "record_play", "eval": "eval_command", "security": "security_command",
+    "systemd": "systemd_command",
 }
 MODULES = ("validate_description", "create_description", "operator_tools", "record_play",
-           "security_command", "systemd_command")
+           "eval_command", "security_command", "systemd_command")
 
 
 def build_parser(argv: list[str] | None = None) -> ArgumentParser:

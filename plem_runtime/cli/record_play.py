@@ -3,17 +3,12 @@ tool opens (rosbag2, MCAP storage; :mod:`plem_runtime.recordings`), and what one
 them here.
 
 ``plem record`` subscribes to the robot's keys and writes them as the ROS2 topics
-robot_state_publisher, ros2_control and rcl would publish: the catalogue's topics with a bag
-name (:mod:`plem_runtime.ros2.topics`, the README's topic table).
-
-Samples are queued by Zenoh's threads and written by the main thread (decode, convert,
-serialise), so a slow disk never holds up a subscriber callback. Log times are the time of
-arrival; the messages keep their own header stamps.
+robot_state_publisher, ros2_control and rcl would publish
+(:mod:`plem_runtime.recordings.bag_recorder`, which ``plem eval`` uses for its bags too).
 """
 
 from __future__ import annotations
 
-import collections
 import math
 import os
 import signal
@@ -28,9 +23,6 @@ from plem_runtime.bus import messages as m
 from plem_runtime.description.controllers_config import DEFAULT_CONTROLLER
 from plem_runtime.errors import BusTimeout, NotFoundError, PlemError, UsageError
 
-#: samples waiting for the writer; beyond this they are dropped and counted (a disk that
-#: stalls for seconds must not grow the recorder without bound)
-QUEUE = 200_000
 #: s between the points ``plem play`` sends (the recording is sampled at this spacing)
 PLAY_SPACING = 0.02
 
@@ -74,21 +66,9 @@ def _default_out() -> Path:
     return Path(datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
 
 
-def _latched(session, robot: str, topic):
-    """What a late subscriber of a latched topic gets: the publisher's queryable's answer."""
-    try:
-        for reply in session.get(topic.latched.format(robot=robot), timeout=2.0):
-            if reply.ok is not None:
-                return m.decode(reply.ok.payload.to_bytes(), topic.key.message,
-                                topic.key.encoding)
-    except (msgspec.DecodeError, msgspec.ValidationError):
-        pass
-    return None
-
-
 def run_record(args) -> int:
-    from plem_runtime.ros2 import topics
-    from plem_runtime.recordings.bag_files import BagWriter, check_new
+    from plem_runtime.recordings.bag_files import check_new
+    from plem_runtime.recordings.bag_recorder import BagRecorder
     from plem_runtime.bus.session import check_robot
     from plem_runtime.cli.client_options import client_session
 
@@ -101,92 +81,56 @@ def run_record(args) -> int:
                              "and play)", how=f"For example: --out {out.stem}")
     check_new(out)
     robot = args.robot
-    queue: collections.deque = collections.deque()
-    dropped = {"n": 0}
     # the session first: a record that cannot reach the robot leaves no bag folder behind
     session = client_session(args)
-    subs, writer = [], None
+    recorder = None
     try:
-        subs = _subscribe(session, robot, topics.bag_topics(), queue, dropped)
-        writer = BagWriter(out, robot=robot, latched=topics.latched_bag_names())
-        _record(session, robot, queue, writer, args.duration, out)
-        for sub in subs:
-            sub.undeclare()
-        subs = []
-        _drain(queue, writer, robot)
-        if not writer.counts.get("/joint_states"):
+        recorder = BagRecorder(session, robot, out)
+        _record(recorder, args.duration, out)
+        recorder.stop()
+        recorder.drain()
+        if not recorder.counts.get("/joint_states"):
             raise NotFoundError(f"Nothing recorded from robot '{robot}'",
                                 what="joint_states from a running robot",
                                 why="No sample arrived (wrong robot name, router, or role)",
                                 how="Check `plem list` and --connect")
-        writer.close()
+        recorder.close()
     except BaseException:
-        if writer is not None and not writer.closed:
-            if writer.counts.get("/joint_states"):
-                writer.close()  # an error after some messages: keep them, finalised
+        if recorder is not None and not recorder.closed:
+            if recorder.counts.get("/joint_states"):
+                recorder.close()  # an error after some messages: keep them, finalised
             else:
-                writer.discard()  # nothing recorded: no folder left behind
+                recorder.discard()  # nothing recorded: no folder left behind
         raise
     finally:
-        for sub in subs:
-            sub.undeclare()
+        if recorder is not None:
+            recorder.stop()
         session.close()
-    total = sum(writer.counts.values())
-    lost = f"; {dropped['n']} samples dropped (the writer fell behind)" if dropped["n"] else ""
+    total = sum(recorder.counts.values())
+    lost = f"; {recorder.dropped} samples dropped (the writer fell behind)" \
+        if recorder.dropped else ""
     print(f"recorded {total} messages to {out}: " + ", ".join(
-        f"{t} {n}" for t, n in sorted(writer.counts.items())) + lost)
+        f"{t} {n}" for t, n in sorted(recorder.counts.items())) + lost)
     return 0
 
 
-def _subscribe(session, robot: str, plan: list, queue: collections.deque,
-               dropped: dict) -> list:
-    """A subscriber per stream that only queues (time, stream, key, bytes): the main thread
-    decodes and writes, so a slow disk never holds up Zenoh's threads."""
-    subs = []
-    for s in plan:
-        def on_sample(sample, s=s) -> None:
-            if len(queue) >= QUEUE:
-                dropped["n"] += 1
-                return
-            queue.append((time.time_ns(), s, str(sample.key_expr), sample.payload.to_bytes()))
-        subs.append(session.declare_subscriber(s.bag_subscription(robot), on_sample))
-    return subs
-
-
-def _record(session, robot: str, queue, writer, duration: float, out: Path) -> None:
-    """The latched topics' latest messages, then what arrives until Ctrl-C, SIGTERM, SIGHUP
-    or ``duration`` s."""
-    from plem_runtime.ros2 import topics
-
-    for t in topics.bag_topics():
-        if t.latched is not None and (msg := _latched(session, robot, t)) is not None:
-            writer.write(t.bag, t.type, t.convert(robot, msg), time.time_ns())
+def _record(recorder, duration: float, out: Path) -> None:
+    """What arrives until Ctrl-C, SIGTERM, SIGHUP or ``duration`` s."""
     stop = {"flag": False}
 
     def on_signal(signum, frame) -> None:
         stop["flag"] = True
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGHUP, on_signal)
-    print(f"recording robot '{robot}' to {out} (rosbag2, MCAP); Ctrl-C to stop", flush=True)
+    print(f"recording robot '{recorder.robot}' to {out} (rosbag2, MCAP); Ctrl-C to stop",
+          flush=True)
     start = time.monotonic()
     try:
         while not stop["flag"] and not (duration and time.monotonic() - start >= duration):
-            _drain(queue, writer, robot)
+            recorder.drain()
             time.sleep(0.02)
     except KeyboardInterrupt:
         pass
-
-
-def _drain(queue, writer, robot: str) -> None:
-    """Write what the subscribers queued: decode, convert to the ROS2 shape, serialise."""
-    while queue:
-        t_ns, s, key_expr, payload = queue.popleft()
-        try:
-            msg = m.decode(payload, s.key.message, s.key.encoding)
-        except (msgspec.DecodeError, msgspec.ValidationError):
-            continue  # not the runtime's bytes: skipped, as every reader does
-        name = s.bag.format(**(keys.fields(s.key, key_expr) or {}))
-        writer.write(name, s.type, s.convert(robot, msg), t_ns)
 
 
 def run_reindex(args) -> int:

@@ -315,7 +315,7 @@ def _compile(spec, what: str):
                               "or run simulator:=kinematic") from None
 
 
-def _success(mujoco, model) -> dict[str, tuple[list[float], list[float]]]:
+def success_regions(mujoco, model) -> dict[str, tuple[list[float], list[float]]]:
     """The scene's success regions: ``<numeric name="success/<body>" data="x0 y0 z0 x1 y1
     z1"/>``, the box the body's origin must be in."""
     out = {}
@@ -330,7 +330,7 @@ def _success(mujoco, model) -> dict[str, tuple[list[float], list[float]]]:
                               why=f"{len(values)} numbers, body '{body}'",
                               how=f'Write <numeric name="success/<body>" data="x0 y0 z0 x1 '
                                   'y1 z1"/> for a body of the scene')
-        out[body] = (values[:3], values[3:])
+        out[body] = ([float(v) for v in values[:3]], [float(v) for v in values[3:]])
     return out
 
 
@@ -368,4 +368,4 @@ def build(urdf_xml: str, joints: Sequence[Any], package_path: PackagePath, *,
                      if "empty prefix" not in w)
         return SimModel(xml=xml, joints=[j.name for j in joints],
                         cameras=[model.camera(i).name for i in range(model.ncam)],
-                        notes=notes, success=_success(mujoco, model))
+                        notes=notes, success=success_regions(mujoco, model))

@@ -36,7 +36,7 @@ import time
 from typing import Any, Sequence
 
 from plem_runtime.rt.backends import BackendError, BackendState
-from plem_runtime.sim.physics_model import mujoco_module
+from plem_runtime.sim.physics_model import mujoco_module, success_regions
 
 log = logging.getLogger("plem.rt.physics")
 
@@ -99,6 +99,9 @@ class MujocoArm:
         self.free_bodies = {m.body(int(m.jnt_bodyid[k])).name or f"body{m.jnt_bodyid[k]}":
                             int(m.jnt_qposadr[k]) for k in range(m.njnt)
                             if m.jnt_type[k] == mujoco.mjtJoint.mjJNT_FREE}
+        #: the scene's success regions (body -> [x0, y0, z0, x1, y1, z1]): plem eval's check
+        self.success = {b: [float(v) for v in (*lo, *hi)]
+                        for b, (lo, hi) in success_regions(mujoco, m).items()}
         #: (wall time, simulated time, qpos): what the camera renders, refreshed by the loop
         self.snapshot: tuple[float, float, list[float]] = (time.time(), 0.0,
                                                              self.data.qpos.tolist())
