@@ -129,6 +129,37 @@ def greedy():
     return infer
 
 
+def test_the_success_check_comes_from_the_scene_and_goes_out_in_the_sim_state(tmp_path):
+    from pathlib import Path
+
+    from plem_runtime.ai.evaluation import Summary, inside
+    from plem_runtime.description.loader import load
+    from plem_runtime.description.package_path import PackagePath
+    from plem_runtime.launch.description_to_plan import joints_from
+    from plem_runtime.rt.backends.physics_arm import MujocoArm
+    from plem_runtime.sim.physics_model import build
+
+    description, _ = load("wim_description")
+    joints = joints_from(description)
+    scene = Path(__file__).resolve().parents[1] / "configs" / "scenes" / "table_cube.xml"
+    model = build(description.urdf_xml, joints, PackagePath(), cache_dir=tmp_path / "m",
+                  scene=scene)
+    path = tmp_path / "sim_model.xml"
+    path.write_text(model.xml)
+    arm = MujocoArm(joints, {"model": str(path)})
+    assert arm.success == {"cube": [0.60, -0.35, 0.44, 0.85, -0.05, 0.60]}
+    stamp, sim_time, qpos = arm.snapshot
+    state = m.SimState(stamp=stamp, sim_time=sim_time, nq=len(qpos), qpos=qpos,
+                       objects={b: qpos[a:a + 7] for b, a in arm.free_bodies.items()},
+                       success=arm.success)
+    back = m.decode(m.encode(state), m.SimState)  # plain numbers, as the driver sends them
+    assert back.success == arm.success
+    assert not inside(back.objects, back.success)  # the cube starts outside its region
+    assert inside({"cube": [0.7, -0.2, 0.47, 1, 0, 0, 0]}, back.success)
+    assert not inside({"cube": [0.7, -0.2, 0.47]}, {})  # no check: never a success
+    assert Summary("r", "p", [], {}).as_dict()["success_rate"] is None
+
+
 def _eval(launch: Launch, robot: str, *args: str, timeout: float = 240):
     return run_plem("eval", robot, "--connect", launch.endpoint, *args, timeout=timeout)
 

@@ -92,6 +92,7 @@ class Episode:
     index: int
     result: str  # success | time_limit | policy_error | fault
     time_s: float  # from ai/start to the end
+    reset_s: float = 0.0  # from the brake to ai/start: braked, reset, at the start pose
     chunks: int = 0
     actions: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
@@ -126,6 +127,7 @@ class Summary:
             "success_rate": (wins / n if n else 0.0) if self.success_check else None,
             "rejected": rejected, "rejected_total": sum(rejected.values()),
             "mean_time_s": sum(e.time_s for e in self.episodes) / n if n else 0.0,
+            "mean_reset_s": sum(e.reset_s for e in self.episodes) / n if n else 0.0,
             "per_episode": [{**asdict(e), "success": e.success} for e in self.episodes]}
 
 
@@ -322,6 +324,7 @@ class Evaluator:
         from plem_runtime.recordings.bag_recorder import BagRecorder
 
         c = self.config
+        began = time.monotonic()
         self.brake()
         start_objects = self.reset()
         self.trajectory_mode()
@@ -331,6 +334,7 @@ class Evaluator:
         try:
             asked = self.start_policy()
             t0 = time.monotonic()
+            reset_s = t0 - began
             result, detail = self._watch(asked, t0)
             elapsed = time.monotonic() - t0
             status = self.stop_policy()
@@ -344,6 +348,7 @@ class Evaluator:
         sim = self._sim_after(0.0, 1.0)
         return Episode(
             index=index, result=result, time_s=round(elapsed, 3), detail=detail,
+            reset_s=round(reset_s, 3),
             chunks=status.chunks if status else 0,
             actions=status.actions_executed if status else 0,
             rejected=dict(status.rejected) if status else {},
