@@ -130,9 +130,13 @@ def test_eval_user_errors_say_what_why_how(cube_robot, tmp_path):
     assert "refused policy 'no_such_policy'" in result.stderr, result.stderr
     assert "WHAT:" in result.stderr and "Traceback" not in result.stderr, result.stderr
     assert not (tmp_path / "none").exists()  # no folder left behind
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "episode_001").mkdir()
     for args, what in ((["-n", "100000"], "episodes is out of range"),
                        (["--time", "86400"], "out of range"),
-                       (["--params", "[1]"], "not a JSON object")):
+                       (["--params", "[1]"], "not a JSON object"),
+                       (["--out", str(used)], "is not an empty folder")):
         result = _eval(launch, robot, "--policy", "hold", *args)
         assert result.returncode == 2 and what in result.stderr, result.stderr
         assert "HOW:" in result.stderr, result.stderr
