@@ -314,7 +314,9 @@ class Evaluator:
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:
             st = self.status
-            if st is not None and st.stamp >= asked and st.state != "running":
+            # the stopped runner's own last word (a starved one's status before the stop
+            # would miss the counts of its last moments)
+            if st is not None and st.stamp >= asked and st.state == "stopped":
                 return st
             time.sleep(0.01)
         return self.status
