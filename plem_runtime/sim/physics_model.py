@@ -155,6 +155,24 @@ def _mimics(root: ET.Element) -> list[_Mimic]:
     return out
 
 
+def _no_inertial(root: ET.Element, notes: list[str]) -> None:
+    """Name the moving links without ``<inertial>`` (KUKA gives none): MuJoCo weighs such a
+    link from its collision geometry (1000 kg/m^3, its default density; visuals weigh
+    nothing), or at :data:`MIN_MASS` when it has none (KUKA's meshes are not shipped)."""
+    moving = {child.get("link") for j in root.findall("joint")
+              if j.get("type") not in (None, "fixed") and (child := j.find("child")) is not None}
+    light = [link for link in root.findall("link")
+             if link.find("inertial") is None and link.get("name") in moving]
+    solid = [link.get("name", "") for link in light if link.find("collision") is not None]
+    token = [link.get("name", "") for link in light if link.find("collision") is None]
+    if solid:
+        notes.append(f"no <inertial> on {', '.join(solid)}: weighed from the collision "
+                     "geometry at 1000 kg/m^3")
+    if token:
+        notes.append(f"no <inertial> and no collision geometry on {', '.join(token)}: each "
+                     f"weighs {MIN_MASS * 1e3:g} g (the efforts lack their gravity load)")
+
+
 def prepare_urdf(urdf_xml: str, package_path: PackagePath, cache_dir: Path,
                  notes: list[str]) -> tuple[str, list[_Mimic]]:
     """The URDF as MuJoCo's URDF compiler is to read it, and its mimic joints."""
@@ -162,6 +180,7 @@ def prepare_urdf(urdf_xml: str, package_path: PackagePath, cache_dir: Path,
     for old in root.findall("mujoco"):  # a vendor's own compiler settings: ours decide
         root.remove(old)
     _meshes(root, package_path, cache_dir, notes)
+    _no_inertial(root, notes)
     compiler = ET.Element("compiler", {
         "strippath": "false", "fusestatic": "false", "discardvisual": "false",
         "balanceinertia": "true", "boundmass": repr(MIN_MASS),
@@ -310,6 +329,28 @@ def _servos(spec, model, data, mujoco, joints: Sequence[Any]) -> None:
                           trntype=mujoco.mjtTrn.mjTRN_JOINT).set_to_velocity(kv=kv)
 
 
+def _equalities(mujoco, spec, mimics: list[_Mimic], actuated: set[str],
+                notes: list[str]) -> None:
+    """An equality per ``<mimic>`` whose two joints MuJoCo has (a mimic of a fixed joint,
+    or of a joint the URDF lacks, is left out and named, as robot_state_publisher ignores
+    it); a mimic joint that is actuated itself keeps its servo, not the equality. The leader
+    need not be actuated: a passive leader moves with whatever moves it, and the follower
+    with it."""
+    names = {j.name for j in spec.joints}
+    for mimic in mimics:
+        why = ("it is actuated itself (its servo drives it)" if mimic.joint in actuated else
+               f"MuJoCo's model has no joint '{mimic.joint}'" if mimic.joint not in names else
+               f"its leader '{mimic.leader}' is not a moving joint of the model"
+               if mimic.leader not in names else None)
+        if why:
+            notes.append(f"mimic joint {mimic.joint} left free of {mimic.leader}: {why}")
+            continue
+        spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1=mimic.joint,
+                          name2=mimic.leader,
+                          data=[mimic.offset, mimic.multiplier] + [0.0] * 10)
+        notes.append(f"mimic joint {mimic.joint} follows {mimic.leader} (an equality)")
+
+
 def _at_start(mujoco, model, joints: Sequence[Any]):
     data = mujoco.MjData(model)
     for j in joints:
@@ -364,12 +405,12 @@ def build(urdf_xml: str, joints: Sequence[Any], package_path: PackagePath, *,
         spec = _scene_spec(mujoco, scene)
         spec.option.timestep = float(period)
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        # the saved MJCF has the scene's <compiler>, not the URDF's: the bounds go there too,
+        # or a link without <inertial> (KUKA's) compiles here and fails in the driver
+        spec.compiler.boundmass, spec.compiler.boundinertia = MIN_MASS, MIN_INERTIA
+        spec.compiler.balanceinertia = True
         spec.attach(robot, frame=spec.worldbody.add_frame(), prefix="")
-        for mimic in mimics:
-            spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1=mimic.joint,
-                              name2=mimic.leader,
-                              data=[mimic.offset, mimic.multiplier] + [0.0] * 10)
-            notes.append(f"mimic joint {mimic.joint} follows {mimic.leader} (an equality)")
+        _equalities(mujoco, spec, mimics, {j.name for j in joints}, notes)
         model = _compile(spec, "robot in its scene")
         data = _at_start(mujoco, model, joints)
         _servos(spec, model, data, mujoco, joints)

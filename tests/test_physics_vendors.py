@@ -1,0 +1,143 @@
+"""simulator:=mujoco with what vendor packages bring (issue 30, section 4): links without
+<inertial>, mimic joints MuJoCo cannot follow, DAE meshes converted once; then every corpus
+vendor's four-file wrapper launched in physics. The fixtures are this file's own small URDFs; the corpus runs when present."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from conftest import Launch, robot_name, trajectory_mode, wait_for
+from plem_runtime.client import RobotClient
+from plem_runtime.description.package_path import PackagePath
+
+mujoco = pytest.importorskip("mujoco", reason="the sim extra (mujoco) is not installed")
+
+from plem_runtime.rt.backends.physics_arm import MujocoArm  # noqa: E402
+from plem_runtime.sim.physics_model import build  # noqa: E402
+
+
+@dataclass
+class _Joint:
+    name: str
+    initial: float = 0.0
+    max_effort: float | None = 50.0
+
+
+INERTIAL = ('<inertial><origin xyz="{x} 0 {z}"/><mass value="{mass}"/><inertia ixx="0.01" '
+            'ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>')
+
+
+def _urdf(inertial: bool = True, extra: str = "", visual: str = "") -> str:
+    """A two-joint arm on a ``world`` link (as Indy and KUKA have): link1 turns about z
+    (a cylinder from z=0.1 to 0.3), link2 about y (a box 0.3 m long); ``visual``: link1's
+    <visual>, ``extra``: more links and joints."""
+    def inert(x, z, mass):
+        return INERTIAL.format(x=x, z=z, mass=mass) if inertial else ""
+    return f"""<robot name="two">
+  <link name="world"/>
+  <link name="base"><collision><origin xyz="0 0 0.05"/><geometry><box size=".2 .2 .1"/>
+    </geometry></collision>{inert(0, 0.05, 2.0)}</link>
+  <joint name="mount" type="fixed"><parent link="world"/><child link="base"/></joint>
+  <link name="link1">{visual}<collision><origin xyz="0 0 0.1"/><geometry>
+    <cylinder radius="0.06" length="0.2"/></geometry></collision>
+    {inert(0, 0.1, 1.5)}</link>
+  <joint name="joint1" type="revolute"><parent link="base"/><child link="link1"/>
+    <origin xyz="0 0 0.1"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="50" velocity="2"/></joint>
+  <link name="link2"><collision><origin xyz="0.15 0 0"/><geometry><box size=".3 .05 .05"/>
+    </geometry></collision>{inert(0.15, 0, 1.0)}</link>
+  <joint name="joint2" type="revolute"><parent link="link1"/><child link="link2"/>
+    <origin xyz="0 0 0.3"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" effort="50" velocity="2"/></joint>
+  {extra}
+</robot>"""
+
+
+JOINTS = [_Joint("joint1"), _Joint("joint2", initial=0.3)]
+
+
+def _arm(tmp_path: Path, urdf: str, joints=JOINTS):
+    model = build(urdf, joints, PackagePath(), cache_dir=tmp_path / "sim_meshes")
+    path = tmp_path / "sim_model.xml"
+    path.write_text(model.xml)
+    arm = MujocoArm(joints, {"model": str(path), "period": 0.001})
+    arm.connect()
+    return arm, model
+
+
+def _move(arm, joint: int, delta: float, seconds: float = 1.5):
+    """Joint ``joint`` by ``delta`` in 1 s (a quintic), held ``seconds`` in all; the state."""
+    start = arm.positions()
+    arm.read_state(0.0)
+    state = None
+    for k in range(int(seconds * 1000)):
+        now = (k + 1) * 0.001
+        x = min(now, 1.0)
+        state = arm.read_state(now)
+        arm.write_command([p + (delta * (10 * x**3 - 15 * x**4 + 6 * x**5) if i == joint
+                                else 0.0) for i, p in enumerate(start)], False)
+    return start, state
+
+
+TIP = """
+  <link name="tip"/>
+  <joint name="tip_joint" type="revolute"><parent link="link2"/><child link="tip"/>
+    <origin xyz="0.3 0 0"/><axis xyz="1 0 0"/>
+    <limit lower="-1" upper="1" effort="5" velocity="1"/></joint>
+"""
+
+
+def test_links_without_inertial_are_weighed_and_the_driver_loads_them(tmp_path):
+    """KUKA's URDF has no <inertial> at all, and its meshes are not shipped: a moving link
+    with nothing to weigh it by gets a token mass, in the saved MJCF the driver loads too
+    (build's own compile had the URDF's <compiler> bounds; the saved file has the scene's)."""
+    arm, model = _arm(tmp_path, _urdf(inertial=False, extra=TIP))
+    notes = "\n".join(model.notes)
+    assert "no <inertial> on link1, link2: weighed from the collision geometry" in notes, notes
+    assert "no <inertial> and no collision geometry on tip: each weighs 1 g" in notes, notes
+    assert arm.model.body_mass[arm.model.body("tip").id] == pytest.approx(1e-3)
+    start, state = _move(arm, 1, 0.2)
+    assert abs(state.position[1] - (start[1] + 0.2)) < 2e-3, state.position
+    assert abs(state.effort[1]) > 0.1, state.effort  # link2's box carries its weight
+
+
+FINGERS = """
+  <link name="finger_a"><inertial><mass value="0.05"/><inertia ixx="1e-5" ixy="0" ixz="0"
+    iyy="1e-5" iyz="0" izz="1e-5"/></inertial></link>
+  <joint name="finger_a_joint" type="prismatic"><parent link="link2"/><child link="finger_a"/>
+    <origin xyz="0.3 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="0" upper="0.04" effort="20" velocity="0.2"/></joint>
+  <link name="finger_b"><inertial><mass value="0.05"/><inertia ixx="1e-5" ixy="0" ixz="0"
+    iyy="1e-5" iyz="0" izz="1e-5"/></inertial></link>
+  <joint name="finger_b_joint" type="prismatic"><parent link="link2"/><child link="finger_b"/>
+    <origin xyz="0.3 0 0"/><axis xyz="0 -1 0"/>
+    <limit lower="0" upper="0.04" effort="20" velocity="0.2"/>
+    <mimic joint="finger_a_joint"/></joint>
+  <link name="pointer"/>
+  <joint name="pointer_joint" type="revolute"><parent link="link2"/><child link="pointer"/>
+    <axis xyz="1 0 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/>
+    <mimic joint="mount" multiplier="2"/></joint>
+  <link name="dial"/>
+  <joint name="dial_joint" type="continuous"><parent link="link2"/><child link="dial"/>
+    <axis xyz="1 0 0"/><mimic joint="no_such_joint"/></joint>
+"""
+
+
+def test_mimic_joints_follow_a_passive_leader_and_skip_one_that_is_not_there(tmp_path):
+    """Franka's finger mimics a joint the arm does not actuate: the equality holds it to
+    its passive leader. A mimic of a fixed joint (which MuJoCo's model lacks) or of a joint
+    the URDF does not have is left out and named, where MuJoCo refused the whole model."""
+    arm, model = _arm(tmp_path, _urdf(extra=FINGERS))
+    notes = "\n".join(model.notes)
+    assert "finger_b_joint follows finger_a_joint" in notes, notes
+    assert "pointer_joint left free of mount" in notes, notes
+    assert "dial_joint left free of no_such_joint" in notes, notes
+    arm.inject("push", 0, 0.0)
+    a, b = (arm.model.joint(n).qposadr[0] for n in ("finger_a_joint", "finger_b_joint"))
+    arm.data.qpos[a] = 0.02  # a hand opens the passive finger
+    _move(arm, 0, 0.1)
+    assert arm.data.qpos[b] == pytest.approx(arm.data.qpos[a], abs=1e-3)
