@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from conftest import Launch, robot_name, trajectory_mode, wait_for
+from wrappers import WRAPPERS
 from plem_runtime.client import RobotClient
 from plem_runtime.description.package_path import PackagePath
 
@@ -141,3 +142,42 @@ def test_mimic_joints_follow_a_passive_leader_and_skip_one_that_is_not_there(tmp
     arm.data.qpos[a] = 0.02  # a hand opens the passive finger
     _move(arm, 0, 0.1)
     assert arm.data.qpos[b] == pytest.approx(arm.data.qpos[a], abs=1e-3)
+
+
+# the corpus vendors, launched ------------------------------------------------------------
+
+#: What a vendor needs beyond its wrapper's simulation arguments to run on the RT driver's
+#: arm (simulator:=mujoco is the RT driver's): Indy's and ABB's blocks name a mock plugin
+#: that runs in the controller manager unless use_mock_hardware:=true puts it on the driver.
+PHYSICS_ARGS = {"indy_description": ("use_mock_hardware:=true",),
+                "abb_irb1200_support": ("use_mock_hardware:=true",)}
+
+
+@pytest.mark.parametrize("vendor_pkg", sorted(WRAPPERS))
+def test_real_vendor_wrappers_move_in_physics(corpus, tmp_path, request, vendor_pkg):
+    """Each corpus robot, through its four-file wrapper, under simulator:=mujoco: its second
+    joint (a shoulder, which carries the arm's weight) moves 0.2 rad up to within 2e-3 rad
+    in joint_states, and at rest there its efforts carry gravity."""
+    write, args = WRAPPERS[vendor_pkg]
+    args = tuple(dict.fromkeys((*args, *PHYSICS_ARGS.get(vendor_pkg, ()))))
+    pkg = write(tmp_path)
+    robot = robot_name(request)
+    with Launch(tmp_path, f"description_package:={pkg}", f"robot_name:={robot}", *args,
+                "simulator:=mujoco", "planner:=false", "bridge:=false", "ai_server:=false",
+                env={"PLEM_PACKAGE_PATH": str(corpus)}) as launch:
+        launch.ready(timeout=90)
+        assert "simulator: mujoco" in launch.text, launch.text
+        with RobotClient(robot, connect=[launch.endpoint]) as client:
+            start = client.joint_state()
+            trajectory_mode(client)
+            # -0.2 rad lifts every corpus arm from its start pose (UR5e's +0.2 goes into
+            # the floor, as the real one would)
+            target = [p - (0.2 if i == 1 else 0.0) for i, p in enumerate(start.position)]
+            result = client.move_to(target).result(timeout=60)
+            assert result.error_code == 0, (result, launch.text)
+            wait_for(lambda: max(abs(a - b) for a, b in zip(
+                client.joint_state(newer_than=time.time()).position, target)) < 2e-3,
+                timeout=10, what="the arm at its target, in joint_states")
+            rest = client.joint_state(newer_than=time.time())
+            assert max(abs(e) for e in rest.effort) > 1e-3, rest  # KUKA's 1 g links: 0.01
+    assert launch.proc.returncode == 0, launch.text
