@@ -181,3 +181,56 @@ def test_real_vendor_wrappers_move_in_physics(corpus, tmp_path, request, vendor_
             rest = client.joint_state(newer_than=time.time())
             assert max(abs(e) for e in rest.effort) > 1e-3, rest  # KUKA's 1 g links: 0.01
     assert launch.proc.returncode == 0, launch.text
+
+
+# DAE meshes: converted once, cached by content ---------------------------------------------
+
+def _dae(path: Path, size: float = 0.1) -> Path:
+    """A box as COLLADA (trimesh writes it with pycollada, the sim extra's)."""
+    import trimesh
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(trimesh.creation.box(extents=(size, size, size)).export(file_type="dae"))
+    return path
+
+
+def _visual(uri: str) -> str:
+    return f'<visual><geometry><mesh filename="{uri}"/></geometry></visual>'
+
+
+def test_dae_meshes_are_converted_once_and_a_later_launch_converts_nothing(tmp_path,
+                                                                           monkeypatch):
+    """Two links show the same DAE bytes under two names: one conversion, one OBJ. A second
+    launch folder under the same root (this user's) takes the OBJ from the first."""
+    from plem_runtime.sim import mesh_convert
+
+    one = _dae(tmp_path / "meshes" / "a.dae")
+    two = tmp_path / "meshes" / "b.dae"
+    two.write_bytes(one.read_bytes())
+    extra = f'''<link name="deco">{_visual(two.as_uri())}</link>
+      <joint name="deco_joint" type="fixed"><parent link="link2"/><child link="deco"/></joint>'''
+    urdf = _urdf(visual=_visual(one.as_uri()), extra=extra)
+    root = tmp_path / "launches"
+    conversions = []
+    real = mesh_convert._convert
+    monkeypatch.setattr(mesh_convert, "_convert",
+                        lambda data, suffix: conversions.append(suffix) or real(data, suffix))
+    first_dir = root / "first" / mesh_convert.CACHE_FOLDER
+    root.joinpath("first").mkdir(parents=True, mode=0o700)
+    first = build(urdf, JOINTS, PackagePath(), cache_dir=first_dir)
+    assert conversions == [".dae"], conversions
+    objs = sorted(first_dir.glob("*.obj"))
+    assert len(objs) == 1 and str(objs[0]) in first.xml, first.xml
+    assert "a.dae" not in first.xml and "b.dae" not in first.xml
+    assert sum("converted to OBJ" in n for n in first.notes) == 1, first.notes
+    model = mujoco.MjModel.from_xml_string(first.xml)
+    assert model.nmesh >= 1 and set(model.mesh_vertnum) == {8}  # the box's corners
+    # the next launch: a new folder beside the first, nothing converted
+    monkeypatch.setattr(mesh_convert, "_convert", lambda data, suffix: pytest.fail(
+        "a previous launch's conversion was not reused"))
+    root.joinpath("second").mkdir(mode=0o700)
+    second = build(urdf, JOINTS, PackagePath(),
+                   cache_dir=root / "second" / mesh_convert.CACHE_FOLDER)
+    assert not any("converted" in n for n in second.notes), second.notes
+    again = root / "second" / mesh_convert.CACHE_FOLDER / objs[0].name
+    assert again.read_bytes() == objs[0].read_bytes() and str(again) in second.xml

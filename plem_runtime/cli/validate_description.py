@@ -3,9 +3,13 @@
     plem validate-description wim_description
     plem validate-description ./my_robot_description --json
     plem validate-description my_robot_description urdf_file:=/path/to/robot.urdf.xacro
+    plem validate-description my_robot_description simulator:=mujoco
 
 It runs every check of the spec's Validation Rules and Cross-File Consistency sections and
-reports every finding (codes: ``--list-codes``). Exit code 0: clean (warnings allowed unless
+reports every finding (codes: ``--list-codes``). With ``simulator:=mujoco`` it also builds
+the MuJoCo model plem-launch would run (in memory, DAE meshes converted into a temporary
+folder): a model MuJoCo refuses is an error (PLEM701), a part of the URDF the model leaves out
+a warning (PLEM702), and what was converted is printed as information. Exit code 0: clean (warnings allowed unless
 ``--strict``); 1: errors found; 2: bad usage.
 
 The text report prints the first :data:`MAX_SHOWN` findings and says how many more there
@@ -28,7 +32,7 @@ MAX_SHOWN = 50
 from plem_runtime.launch.arguments import DECLARED, MOCK_SWITCHES, parse_bool
 from plem_runtime.launch.rosargs import parse_ros_args
 
-ROS_ARGS = {name: DECLARED[name].help for name in ("urdf_file", "srdf_file")} | {
+ROS_ARGS = {name: DECLARED[name].help for name in ("urdf_file", "srdf_file", "simulator")} | {
     name: "true|false: validate as plem-launch would run it in simulation (the plugin need "
           "not be installed)" for name in MOCK_SWITCHES}
 
@@ -79,7 +83,47 @@ def render_human(report: Report, max_shown: int = MAX_SHOWN) -> str:
     return "\n".join(out)
 
 
-def render_json(report: Report) -> str:
+#: What to do about each kind of thing the MuJoCo model leaves out (PLEM702).
+LOSS_HOW = {
+    "mesh": "Put the mesh where its URI points through the package path (PLEM_PACKAGE_PATH), "
+            "or give a format trimesh reads",
+    "<inertial>": "Give the link an <inertial> (its mass, centre of mass and inertia)",
+    "mimic": "Mimic a joint that moves, which MuJoCo's model has",
+}
+
+
+def simulate(report: Report) -> list[str]:
+    """Build the MuJoCo model of the validated package, as ``plem-launch simulator:=mujoco``
+    does at resolve time, and add what it found to ``report``; returns the information lines
+    (meshes converted, mimic equalities). The model is thrown away: nothing is written
+    but the converted meshes, into a temporary folder."""
+    from plem_runtime.description.findings import finding
+    from plem_runtime.description.package_path import PackagePath
+    from plem_runtime.errors import PlemError
+    from plem_runtime.launch.description_to_plan import joints_from
+    from plem_runtime.sim import physics_model
+
+    d = report.description
+    if d is None or not report.ok:
+        return []  # the launch would stop at the errors above: no model to build
+    try:
+        model = physics_model.build(d.urdf_xml, joints_from(d), PackagePath(), cache_dir=None)
+    except PlemError as exc:
+        report.findings.append(finding("PLEM701", exc.title, what=exc.what, why=exc.why,
+                                       how=exc.how, file=exc.file))
+        return []
+    for note in (n for n in model.notes if physics_model.is_loss(n)):
+        how = next((h for word, h in LOSS_HOW.items() if word in note), LOSS_HOW["mimic"])
+        report.findings.append(finding(
+            "PLEM702", "The MuJoCo model leaves out part of the URDF",
+            what="simulator:=mujoco makes its model from the URDF, with every mesh, mass and "
+                 "mimic joint it has", why=note, how=how + "; the launch runs as it is"))
+    return [f"simulator:=mujoco: MuJoCo model of {len(model.joints)} joints, cameras "
+            f"{', '.join(model.cameras)}"] + [
+        f"simulator:=mujoco: {n}" for n in model.notes if not physics_model.is_loss(n)]
+
+
+def render_json(report: Report, simulator: list[str] | None = None) -> str:
     d = report.description
     doc = {
         "package": report.package,
@@ -93,6 +137,8 @@ def render_json(report: Report) -> str:
             "srdf": d.srdf is not None,
         },
     }
+    if simulator is not None:
+        doc["simulator"] = simulator
     return msgspec.json.format(msgspec.json.encode(doc).decode(), indent=2)
 
 
@@ -119,10 +165,20 @@ def run(args) -> int:
                      urdf_file=args.urdf_file or overrides.get("urdf_file"),
                      srdf_file=args.srdf_file or overrides.get("srdf_file"),
                      mock_hardware=mock)
-    print(render_json(report) if args.json else render_human(report, args.max_findings))
+    simulator = overrides.get("simulator", "kinematic")
+    if simulator not in DECLARED["simulator"].choices:
+        raise UsageError(f"plem validate-description: simulator:={simulator} is not a simulator",
+                         what="simulator:=kinematic|mujoco (mujoco also builds its model)",
+                         why=f"Got {simulator!r}", how="For example simulator:=mujoco")
+    mujoco = simulator == "mujoco"
+    info = simulate(report) if mujoco else []
+    print(render_json(report, info if mujoco else None) if args.json else render_human(report, args.max_findings))
     if mock and not args.json and report.description is not None:
         for block in report.description.model.ros2_control:
             print(f"use_mock_hardware:=true: ros2_control '{block.name}' ({block.plugin}) "
                   "runs on the RT driver's simulated arm")
+    if not args.json:
+        for line in info:
+            print(line)
     failed = not report.ok or (args.strict and report.warnings)
     return int(ExitCode.FAILURE if failed else ExitCode.OK)

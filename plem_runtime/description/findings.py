@@ -73,6 +73,8 @@ PLEM601    error     kinematics.yaml is not valid YAML or not a mapping of group
 PLEM602    error     a kinematics group that is not an SRDF group
 PLEM603    warning   kinematics.yaml without an SRDF (it is not used)
 PLEM604    error     a kinematics parameter of the wrong type or range
+PLEM701    error     simulator:=mujoco: MuJoCo cannot build the model (or is not installed)
+PLEM702    warning   simulator:=mujoco: the MuJoCo model leaves out part of the URDF (a mesh, a mimic, a mass)
 =========  ========  =====================================================================
 """
 

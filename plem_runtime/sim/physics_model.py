@@ -100,6 +100,15 @@ class SimModel:
     success: dict[str, tuple[list[float], list[float]]] = field(default_factory=dict)
 
 
+#: The words of a note that says the model lacks something the URDF has (a warning in
+#: ``plem validate-description simulator:=mujoco``); the other notes say what was converted.
+LOSSES = ("left out", "left free", "weighs")
+
+
+def is_loss(note: str) -> bool:
+    return any(word in note for word in LOSSES)
+
+
 def model_error(title: str, why: str, how: str, file: str | None = None) -> PlemError:
     return PlemError(title, what="A MuJoCo model made from the package's URDF (and the "
                                  "scene), as simulator:=mujoco runs it",
