@@ -4,6 +4,7 @@ vendor's four-file wrapper launched in physics. The fixtures are this file's own
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -234,3 +235,66 @@ def test_dae_meshes_are_converted_once_and_a_later_launch_converts_nothing(tmp_p
     assert not any("converted" in n for n in second.notes), second.notes
     again = root / "second" / mesh_convert.CACHE_FOLDER / objs[0].name
     assert again.read_bytes() == objs[0].read_bytes() and str(again) in second.xml
+
+
+# plem validate-description simulator:=mujoco ---------------------------------------------
+
+def _decorated(make_pkg, tmp_path, visuals: dict[str, str]) -> Path:
+    """The scaffold's package with a fixed link per visual mesh (file name -> URI) on link6."""
+    pkg = make_pkg()
+    urdf = next((pkg / "urdf").glob("*.urdf.xacro"))
+    extra = "".join(
+        f'<link name="${{prefix}}deco{i}">{_visual(uri)}</link><joint '
+        f'name="${{prefix}}deco{i}_joint" type="fixed"><parent link="${{prefix}}link6"/>'
+        f'<child link="${{prefix}}deco{i}"/></joint>' for i, uri in enumerate(visuals.values()))
+    urdf.write_text(urdf.read_text().replace("</robot>", extra + "</robot>"))
+    return pkg
+
+
+def test_validate_description_simulator_mujoco_builds_the_model(make_pkg, tmp_path):
+    from conftest import clean_env, run_plem
+
+    pkg = _decorated(make_pkg, tmp_path, {
+        "shell.dae": "package://testbot_description/meshes/shell.dae",
+        "gone.stl": "package://testbot_description/meshes/gone.stl"})
+    _dae(pkg / "meshes" / "shell.dae")
+    env = clean_env(PLEM_PACKAGE_PATH=str(tmp_path))
+    plain = run_plem("validate-description", str(pkg), env=env)
+    assert plain.returncode == 0 and "PLEM70" not in plain.stdout, plain.stdout
+    proc = run_plem("validate-description", str(pkg), "simulator:=mujoco", env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "PLEM702" in proc.stdout and "gone.stl left out" in proc.stdout, proc.stdout
+    assert "WHAT:" in proc.stdout and "HOW: Put the mesh where its URI points" in proc.stdout
+    assert "simulator:=mujoco: MuJoCo model of 6 joints, cameras scene" in proc.stdout
+    assert "shell.dae converted to OBJ" in proc.stdout, proc.stdout
+    doc = json.loads(run_plem("validate-description", str(pkg), "simulator:=mujoco", "--json",
+                              env=env).stdout)
+    assert [f["code"] for f in doc["findings"]] == ["PLEM702"], doc["findings"]
+    assert any("converted to OBJ" in line for line in doc["simulator"]), doc
+    assert not list(pkg.rglob("*.obj"))  # the conversion went into a temporary folder
+
+
+def test_validate_description_reports_a_model_mujoco_refuses(make_pkg, tmp_path):
+    from conftest import clean_env, run_plem
+
+    pkg = _decorated(make_pkg, tmp_path, {
+        "bad.stl": "package://testbot_description/meshes/bad.stl"})
+    (pkg / "meshes").mkdir()
+    (pkg / "meshes" / "bad.stl").write_bytes(b"solid nothing\nthis is not an STL\n")
+    env = clean_env(PLEM_PACKAGE_PATH=str(tmp_path))
+    proc = run_plem("validate-description", str(pkg), "simulator:=mujoco", env=env)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "ERROR: MuJoCo cannot" in proc.stdout and "PLEM701" in proc.stdout, proc.stdout
+    assert "WHY:" in proc.stdout and "HOW:" in proc.stdout and "Traceback" not in proc.stderr
+
+
+def test_validate_description_without_mujoco_says_how_to_install_it(tmp_path):
+    from conftest import clean_env, run_plem
+
+    fake = tmp_path / "nomujoco" / "mujoco"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('No module named mujoco')\n")
+    proc = run_plem("validate-description", "wim_description", "simulator:=mujoco",
+                    env=clean_env(PYTHONPATH=str(fake.parent)))
+    assert proc.returncode == 1 and "PLEM701" in proc.stdout, proc.stdout + proc.stderr
+    assert "pip install 'plem-runtime[sim]'" in proc.stdout and "Traceback" not in proc.stderr
