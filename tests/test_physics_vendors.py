@@ -298,3 +298,54 @@ def test_validate_description_without_mujoco_says_how_to_install_it(tmp_path):
                     env=clean_env(PYTHONPATH=str(fake.parent)))
     assert proc.returncode == 1 and "PLEM701" in proc.stdout, proc.stdout + proc.stderr
     assert "pip install 'plem-runtime[sim]'" in proc.stdout and "Traceback" not in proc.stderr
+
+
+# contact with the scene ------------------------------------------------------------------
+
+def test_an_arm_driven_into_the_table_stops_there_and_trips_the_following_error(
+        tmp_path, request):
+    """scene:=table_cube, the default robot: joint1 to -1.0 rad would put the tool 26 cm
+    below the table top (z=0.45). The arm stops on the table (the simulated state, put
+    through the launch's own model, has every link above it), the servo's effort rises to
+    hold the command it cannot reach, and the RT driver's following-error fault trips, as
+    on hardware."""
+    from plem_runtime.bus import keys
+    from plem_runtime.bus import messages as m
+    from conftest import Collector, free_port
+
+    robot = robot_name(request)
+    with Launch(tmp_path, f"robot_name:={robot}", "simulator:=mujoco", "scene:=table_cube",
+                f"bridge_port:={free_port()}", "planner:=false", "bridge:=false",
+                "ai_server:=false") as launch:
+        launch.ready(90)
+        with RobotClient(robot, connect=[launch.endpoint]) as client:
+            rest = client.joint_state()
+            trajectory_mode(client)
+            target = [p if i != 1 else -1.0 for i, p in enumerate(rest.position)]
+            handle = client.move_to(target)
+            assert handle.accepted, handle.reason
+            pressing: list[float] = []
+
+            def faulted():
+                state = client.joint_state(newer_than=time.time() - 0.005)
+                pressing.append(abs(state.effort[1]))
+                return client.robot_state().fault is m.FaultCode.FOLLOWING_ERROR
+            wait_for(faulted, timeout=30, interval=0.01, what="the following-error fault")
+            # the joint that leaves its command first: joint1, or a wrist joint the table twists
+            assert "rad from its command" in client.robot_state().fault_text
+            assert max(pressing) > 3 * abs(rest.effort[1]) + 10, (pressing, rest.effort)
+            stopped = client.joint_state(newer_than=time.time())
+            assert stopped.position[1] > -0.9, stopped  # short of its command by far
+            key = keys.key(keys.SIM_STATE, robot)
+            col = Collector(client.bus.session, key)
+            try:
+                sim = wait_for(lambda: col.latest(key, m.SimState), what="the sim state")
+            finally:
+                col.close()
+        model = mujoco.MjModel.from_xml_path(str(launch.launch_dir() / "sim_model.xml"))
+        data = mujoco.MjData(model)
+        data.qpos[:] = sim.qpos
+        mujoco.mj_kinematics(model, data)
+        lowest = min(float(data.xpos[model.body(f"link{i}").id][2]) for i in (4, 5, 6))
+        assert lowest > 0.45, lowest  # the wrist on the table top, not through it
+    assert launch.proc.returncode == 0, launch.text
