@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from conftest import Launch, robot_name, trajectory_mode, wait_for
-from wrappers import WRAPPERS
+from wrappers import PHYSICS_ARGS, WRAPPERS
 from plem_runtime.client import RobotClient
 from plem_runtime.description.package_path import PackagePath
 
@@ -146,13 +146,6 @@ def test_mimic_joints_follow_a_passive_leader_and_skip_one_that_is_not_there(tmp
 
 
 # the corpus vendors, launched ------------------------------------------------------------
-
-#: What a vendor needs beyond its wrapper's simulation arguments to run on the RT driver's
-#: arm (simulator:=mujoco is the RT driver's): Indy's and ABB's blocks name a mock plugin
-#: that runs in the controller manager unless use_mock_hardware:=true puts it on the driver.
-PHYSICS_ARGS = {"indy_description": ("use_mock_hardware:=true",),
-                "abb_irb1200_support": ("use_mock_hardware:=true",)}
-
 
 @pytest.mark.parametrize("vendor_pkg", sorted(WRAPPERS))
 def test_real_vendor_wrappers_move_in_physics(corpus, tmp_path, request, vendor_pkg):

@@ -200,3 +200,7 @@ WRAPPERS = {
     "dsr_description2": (m0609_wrapper, ()),
     "abb_irb1200_support": (irb1200_wrapper, ()),
 }
+#: What a vendor needs beyond its simulation arguments under simulator:=mujoco, which runs on
+#: the RT driver's arm: Indy's and ABB's blocks name a mock plugin that runs in the controller
+#: manager unless use_mock_hardware:=true puts it on the driver.
+PHYSICS_ARGS = {"indy_description": MOCK, "abb_irb1200_support": MOCK}
