@@ -9,7 +9,9 @@ import plem_runtime.description as description
 from plem_runtime.description.findings import CODES, finding
 
 CODE = re.compile(r"PLEM\d{3}")
-SOURCES = sorted(Path(description.__file__).parent.glob("*.py"))
+#: The checks, and the command that adds simulator:=mujoco's (PLEM701, PLEM702)
+SOURCES = sorted(Path(description.__file__).parent.glob("*.py")) + [
+    Path(description.__file__).parent.parent / "cli" / "validate_description.py"]
 
 
 def _code(node) -> str | None:
