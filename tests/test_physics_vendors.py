@@ -1,6 +1,7 @@
 """simulator:=mujoco with what vendor packages bring (issue 30, section 4): links without
 <inertial>, mimic joints MuJoCo cannot follow, DAE meshes converted once; then every corpus
-vendor's four-file wrapper launched in physics. The fixtures are this file's own small URDFs; the corpus runs when present."""
+vendor's four-file wrapper launched in physics. The fixtures are this file's own small
+URDFs; the corpus runs when present."""
 
 from __future__ import annotations
 

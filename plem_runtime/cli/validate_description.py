@@ -6,11 +6,13 @@
     plem validate-description my_robot_description simulator:=mujoco
 
 It runs every check of the spec's Validation Rules and Cross-File Consistency sections and
-reports every finding (codes: ``--list-codes``). With ``simulator:=mujoco`` it also builds
-the MuJoCo model plem-launch would run (in memory, DAE meshes converted into a temporary
-folder): a model MuJoCo refuses is an error (PLEM701), a part of the URDF the model leaves out
-a warning (PLEM702), and what was converted is printed as information. Exit code 0: clean (warnings allowed unless
+reports every finding (codes: ``--list-codes``). Exit code 0: clean (warnings allowed unless
 ``--strict``); 1: errors found; 2: bad usage.
+
+With ``simulator:=mujoco`` it also builds the MuJoCo model plem-launch would run (in memory,
+DAE meshes converted into a temporary folder): a model MuJoCo refuses, or no MuJoCo, is an
+error (PLEM701), a part of the URDF the model leaves out a warning (PLEM702), and what was
+converted is printed as information (``--json``: ``simulator``).
 
 The text report prints the first :data:`MAX_SHOWN` findings and says how many more there
 are, by code (a URDF of 10,000 joints printed 20,001 findings, 7.8 MB); ``--max-findings 0``
@@ -172,7 +174,8 @@ def run(args) -> int:
                          why=f"Got {simulator!r}", how="For example simulator:=mujoco")
     mujoco = simulator == "mujoco"
     info = simulate(report) if mujoco else []
-    print(render_json(report, info if mujoco else None) if args.json else render_human(report, args.max_findings))
+    print(render_json(report, info if mujoco else None) if args.json
+          else render_human(report, args.max_findings))
     if mock and not args.json and report.description is not None:
         for block in report.description.model.ros2_control:
             print(f"use_mock_hardware:=true: ros2_control '{block.name}' ({block.plugin}) "
