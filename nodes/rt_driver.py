@@ -34,8 +34,10 @@ from plem_runtime.launch.restart_policy import ARM_FORCED_EXIT
 from plem_runtime.plan import load_config
 from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.plugins import BACKENDS_GROUP, load as load_plugin
+from plem_runtime.rt.backends import simulated
 from plem_runtime.rt.collector import Collector
 from plem_runtime.rt.driver import RtDriver
+from plem_runtime.rt.modes import RobotMode
 from plem_runtime.rt.loop_timer import (LoopTimer, apply_realtime, choose_timing,
                                         keep_other_threads_off)
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
@@ -93,9 +95,20 @@ class Publisher:
                 period_error_p99_us=p99, period_error_max_us=max(mx, t.max_error_ns / 1000),
                 overruns=t.overruns, skipped_cycles=t.skipped, stalls=t.stalls,
                 realtime={**self.realtime, **({"spin": f"{t.spin_ns / 1000:.0f} us"}
-                                              if t.mode in ("adaptive", "hybrid") else {})},
+                                              if t.mode in ("adaptive", "hybrid") else {}),
+                          **simulation_stats(self.driver.backend)},
                 safety=self.driver.safety_counts(),
                 watchdog_trips=self.driver.watchdog_trips))
+
+
+def simulation_stats(backend) -> dict[str, str]:
+    """A physics simulation's step cost and how far it fell behind real time, beside the
+    loop's own figures (a step slower than the period shows here as an overrun does)."""
+    cost = getattr(backend, "step_cost", None)
+    if cost is None:
+        return {}
+    return {"physics_step": f"{cost * 1e6:.0f} us",
+            "physics_behind": f"{getattr(backend, 'behind_s', 0.0):.3f} s"}
 
 
 SIM_STATE = "sim_state.json"  # in the launch folder: where a simulated arm stood
@@ -107,7 +120,7 @@ def resume_simulation(backend, segment: Segment, plan, log) -> None:
     was: the stale segment of a driver that died (SIGKILL, a hang), else the state the last
     driver of this launch left at its stop. A new launch starts at the start pose."""
     restore = getattr(backend, "restore", None)
-    if restore is None:
+    if restore is None or not simulated(backend):
         return
     positions, source = segment.inherited_positions, "the stale segment"
     if positions is None and plan.launch_dir:
@@ -143,7 +156,8 @@ def keep_simulation(backend, plan, log) -> None:
     """At the driver's stop: write where the simulated arm stands, for the next driver of
     this launch (atomically: a half-written file is never read)."""
     positions = getattr(backend, "positions", None)
-    if positions is None or getattr(backend, "restore", None) is None or not plan.launch_dir:
+    if positions is None or getattr(backend, "restore", None) is None or not plan.launch_dir \
+            or not simulated(backend):
         return
     path = Path(plan.launch_dir) / SIM_STATE
     tmp = path.with_suffix(".tmp")
@@ -202,7 +216,7 @@ def serve(scope: NodeScope, driver: RtDriver, backend, plan, log,
     scope.serve(keys.JOINT_LIMITS, lambda req: limits)
     serve_simulator(scope, driver, backend, plan, log, sim_state_hz)
     inject = getattr(backend, "inject", None)
-    if inject is not None:
+    if inject is not None and simulated(backend):
         def on_fault(req: m.FaultRequest) -> m.Ack:
             try:
                 inject(req.kind, req.joint, req.amount)
@@ -213,13 +227,27 @@ def serve(scope: NodeScope, driver: RtDriver, backend, plan, log,
         scope.serve(keys.SIM_FAULT, on_fault)
 
 
+#: s a simulator reset waits for the brakes of a BRAKED arm that is still settling.
+SETTLE_WAIT = 3.0
+
+
 def serve_simulator(scope: NodeScope, driver: RtDriver, backend, plan, log,
                     hz: float = 30.0) -> None:
     """A physics simulation's reset (through the loop, in BRAKED) and its whole state at
     ``hz`` (the camera renders it, ``plem eval`` judges it)."""
+    if not simulated(backend):
+        return  # (a real backend's request_reset or snapshot is no simulator's)
     if getattr(backend, "request_reset", None) is not None:
         def on_reset(req: m.EmptyRequest) -> m.Ack:
-            ok, reason = driver.request_simulator_reset()
+            # BRAKED just granted: the brakes go on once the arm has settled (at most
+            # SETTLE_WAIT); a reset asked meanwhile waits for them rather than fail
+            deadline = time.monotonic() + SETTLE_WAIT
+            while True:
+                ok, reason = driver.request_simulator_reset()
+                if ok or driver.modes.mode is not RobotMode.BRAKED or \
+                        time.monotonic() > deadline:
+                    break
+                time.sleep(0.02)
             if ok:
                 log.info("the simulation was reset to its start")
             return m.Ack(ok=ok, reason=reason)
@@ -227,12 +255,14 @@ def serve_simulator(scope: NodeScope, driver: RtDriver, backend, plan, log,
     if getattr(backend, "snapshot", None) is None:
         return
     free = dict(getattr(backend, "free_bodies", {}))
+    success = {b: list(box) for b, box in getattr(backend, "success", {}).items()}
 
     def tick(_n: int) -> None:
         stamp, sim_time, qpos = backend.snapshot
         scope.bus.publish(keys.SIM_STATE, m.SimState(stamp=stamp, sim_time=sim_time, nq=len(qpos), qpos=qpos,
                                  objects={b: qpos[a:a + 7] for b, a in free.items()},
-                                 behind_s=float(getattr(backend, "behind_s", 0.0))))
+                                 behind_s=float(getattr(backend, "behind_s", 0.0)),
+                                 success=success))
     scope.timer(1.0 / hz, tick, name="sim-state")
 
 

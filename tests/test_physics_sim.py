@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from conftest import Launch, brake, free_port, robot_name, trajectory_mode, wait_for
+from conftest import (Launch, brake, free_port, latest_status, robot_name, trajectory_mode,
+                      wait_for)
 from plem_runtime.bus import messages as m
 from plem_runtime.client import RobotClient
 from plem_runtime.description.loader import load
@@ -166,35 +167,22 @@ def test_a_step_behind_the_clock_drops_time_rather_than_stall(tmp_path):
 
 # the bring-up -----------------------------------------------------------------------------
 
-def _status(robot: str, endpoint: str) -> m.SupervisorStatus:
-    from plem_runtime.bus import keys
-    from plem_runtime.bus.session import Bus
-    from conftest import Collector
-
-    asked = time.time()
-    with Bus.open(robot, connect=[endpoint]) as bus:
-        key = keys.key(keys.SUPERVISOR_STATUS, robot)
-        col = Collector(bus.session, key)
-        try:
-            return wait_for(lambda: (s := col.latest(key, m.SupervisorStatus)) is not None
-                            and s.stamp > asked and s, timeout=10, what="a status")
-        finally:
-            col.close()
-
-
 def test_plem_launch_simulator_mujoco_moves_the_arm_in_physics(tmp_path, request):
     robot = robot_name(request)
     with Launch(tmp_path, f"robot_name:={robot}", "simulator:=mujoco", "scene:=table_cube",
                 f"bridge_port:={free_port()}", "planner:=false") as launch:
         launch.ready(90)
         assert "simulator: mujoco" in launch.text, launch.text
-        status = _status(robot, launch.endpoint)
+        status = latest_status(robot, launch.endpoint)
         assert any(s.startswith("simulator: mujoco") for s in status.simulated), status
         model = launch.launch_dir() / "sim_model.xml"
         assert model.is_file() and "cube" in model.read_text()
         with RobotClient(robot, connect=[launch.endpoint]) as client:
             start = client.joint_state()
             assert any(abs(e) > 0.5 for e in start.effort), start  # gravity, at rest
+            from plem_runtime.bus import keys
+            stats = client._latest_of(keys.RT_DIAGNOSTICS, m.LoopStats, 10, 0)
+            assert stats.realtime["physics_step"].endswith(" us"), stats.realtime
             trajectory_mode(client)
             target = [p + (0.3 if i == 0 else 0.0) for i, p in enumerate(start.position)]
             assert client.move_to(target).result(timeout=30).error_code == 0
@@ -250,3 +238,44 @@ def test_without_mujoco_simulator_mujoco_says_how_to_install_it(tmp_path):
     assert result.returncode != 0
     assert "pip install 'plem-runtime[sim]'" in result.stderr, result.stderr
     assert "WHAT:" in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
+def test_simulator_mujoco_never_replaces_a_real_robots_backend(tmp_path):
+    """A launch whose RT driver drives a real robot (a backend of a vendor's) is never
+    switched into simulation by simulator:=mujoco: refused before anything starts."""
+    real = tmp_path / "real_robot.launch.py"
+    real.write_text("from plem_runtime.launch import Bringup\n\n\n"
+                    "def generate_bringup():\n"
+                    "    return Bringup(parameters={'rt_driver': {'backend': 'acme_ethercat'}})\n")
+    result = _launch_print("--print", str(real), "simulator:=mujoco")
+    assert result.returncode != 0, result.stdout
+    assert "acme_ethercat" in result.stderr and "use_mock_hardware:=true" in result.stderr, \
+        result.stderr
+    assert "Traceback" not in result.stderr
+    result = _launch_print("--print", str(real))
+    assert result.returncode == 0, result.stderr
+    assert "simulator:" not in result.stdout  # a real backend: no simulator runs
+
+
+def test_a_restarted_driver_resumes_the_arm_and_the_scene_where_they_were(tmp_path, request):
+    from plem_runtime.bus import keys
+
+    robot = robot_name(request)
+    with Launch(tmp_path, f"robot_name:={robot}", "simulator:=mujoco", "scene:=table_cube",
+                "planner:=false", "bridge:=false", "ai_server:=false") as launch:
+        launch.ready(90)
+        with RobotClient(robot, connect=[launch.endpoint]) as client:
+            start = client.joint_state()
+            trajectory_mode(client)
+            target = [p + (0.25 if i == 0 else 0.0) for i, p in enumerate(start.position)]
+            assert client.move_to(target).result(timeout=30).error_code == 0
+            brake(client, "braked after the move")
+            ack = client.bus.request(keys.SUPERVISOR_RESTART,
+                                     m.RestartRequest(component="rt_driver"), timeout=30)
+            assert ack.ok, ack.reason
+            launch.wait_line("the simulated scene resumes where it was", 60)
+            after = client.joint_state(newer_than=time.time(), timeout=30)
+            assert max(abs(a - b) for a, b in zip(after.position, target)) < 2e-3, \
+                (after.position, target)
+            kept = (launch.launch_dir() / "sim_state.json").read_text()
+            assert '"state"' in kept and '"qpos"' in kept

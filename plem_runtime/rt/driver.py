@@ -40,7 +40,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from plem_runtime.rt.backends import BackendError
+from plem_runtime.rt.backends import BackendError, simulated
 from plem_runtime.bus.messages import FaultCode, RobotMode
 from plem_runtime.plan import JointPlan
 from plem_runtime.rt.driver_config import RtDriverConfig
@@ -270,7 +270,11 @@ class RtDriver:
     # mode requests (from other threads) -------------------------------------------------------
     def request_mode(self, mode: RobotMode, reset: bool, timeout: float = 2.0
                      ) -> tuple[bool, str]:
-        req = ModeRequest(mode, reset)
+        return self._submit(ModeRequest(mode, reset), timeout)
+
+    def _submit(self, req: ModeRequest, timeout: float) -> tuple[bool, str]:
+        """Hand ``req`` to the loop and wait for its answer (withdrawn if not claimed in
+        ``timeout``)."""
         self.requests.put(req)
         if not req.done.wait(timeout):
             with req.lock:
@@ -285,20 +289,11 @@ class RtDriver:
     def request_simulator_reset(self, timeout: float = 2.0) -> tuple[bool, str]:
         """Put a simulated arm (and its scene) back at its start pose: only BRAKED with the
         brakes on, so that nothing the arm was doing continues from the new pose."""
-        req = ModeRequest(RobotMode.BRAKED, False, simulator_reset=True)
-        self.requests.put(req)
-        if not req.done.wait(timeout):
-            with req.lock:
-                if req.state == "queued":
-                    req.state = "withdrawn"
-                    return False, "the RT loop did not answer in time (request withdrawn)"
-            if not req.done.wait(1.0):
-                return False, "the RT loop did not answer in time"
-        return req.accepted, req.reason
+        return self._submit(ModeRequest(RobotMode.BRAKED, False, simulator_reset=True), timeout)
 
     def _simulator_reset(self) -> tuple[bool, str]:
         reset = getattr(self.backend, "request_reset", None)
-        if reset is None:
+        if reset is None or not simulated(self.backend):
             return False, f"the backend {type(self.backend).__name__} cannot be reset " \
                           "(only a simulated arm can)"
         if self.modes.mode is not RobotMode.BRAKED or not self._held:
@@ -321,6 +316,11 @@ class RtDriver:
             if req.simulator_reset:
                 req.accepted, req.reason = self._simulator_reset()
                 req.done.set()
+                if req.accepted:
+                    # the backend resets at the next read: a mode request queued behind it
+                    # waits for that read (taken now, TRAJECTORY released the brakes before
+                    # the reset, which then moved the arm under the stream)
+                    return
                 continue
             before = self.modes.mode
             # the commanded stream and the arm both under STOPPED_VELOCITY (exactly at rest
@@ -359,9 +359,21 @@ class RtDriver:
 
     # the cycle ------------------------------------------------------------------------------
     def _read_backend(self, now_ns: int) -> bool:
-        """Read the measured state; a BackendError is a COMMUNICATION_LOSS fault."""
+        """Read the measured state; a BackendError is a COMMUNICATION_LOSS fault, a NaN or
+        inf in the position or velocity a BACKEND_ERROR (as lost: nothing is sent)."""
         try:
             state = self.backend.read_state(now_ns / 1e9)
+            if not all(map(math.isfinite, state.position)) or \
+                    not all(map(math.isfinite, state.velocity)):
+                # no check sees a NaN (every comparison is false): the stream would be
+                # seeded from it and send it to the arm; the last good reading stays
+                if self._comm_ok:
+                    self._fault(FaultCode.BACKEND_ERROR,
+                                f"the backend read a non-finite position or velocity "
+                                f"({state.position}, {state.velocity}); nothing is sent "
+                                "until it reads finite ones")
+                self._lost()
+                return False
             self.measured, self.velocity, self.effort = \
                 state.position, state.velocity, state.effort
             if self._reseed:  # a simulated arm was put back at its start (in BRAKED)

@@ -100,6 +100,15 @@ class SimModel:
     success: dict[str, tuple[list[float], list[float]]] = field(default_factory=dict)
 
 
+#: The words of a note that says the model lacks something the URDF has (a warning in
+#: ``plem validate-description simulator:=mujoco``); the other notes say what was converted.
+LOSSES = ("left out", "left free", "weighs")
+
+
+def is_loss(note: str) -> bool:
+    return any(word in note for word in LOSSES)
+
+
 def model_error(title: str, why: str, how: str, file: str | None = None) -> PlemError:
     return PlemError(title, what="A MuJoCo model made from the package's URDF (and the "
                                  "scene), as simulator:=mujoco runs it",
@@ -155,6 +164,24 @@ def _mimics(root: ET.Element) -> list[_Mimic]:
     return out
 
 
+def _no_inertial(root: ET.Element, notes: list[str]) -> None:
+    """Name the moving links without ``<inertial>`` (KUKA gives none): MuJoCo weighs such a
+    link from its collision geometry (1000 kg/m^3, its default density; visuals weigh
+    nothing), or at :data:`MIN_MASS` when it has none (KUKA's meshes are not shipped)."""
+    moving = {child.get("link") for j in root.findall("joint")
+              if j.get("type") not in (None, "fixed") and (child := j.find("child")) is not None}
+    light = [link for link in root.findall("link")
+             if link.find("inertial") is None and link.get("name") in moving]
+    solid = [link.get("name", "") for link in light if link.find("collision") is not None]
+    token = [link.get("name", "") for link in light if link.find("collision") is None]
+    if solid:
+        notes.append(f"no <inertial> on {', '.join(solid)}: weighed from the collision "
+                     "geometry at 1000 kg/m^3")
+    if token:
+        notes.append(f"no <inertial> and no collision geometry on {', '.join(token)}: each "
+                     f"weighs {MIN_MASS * 1e3:g} g (the efforts lack their gravity load)")
+
+
 def prepare_urdf(urdf_xml: str, package_path: PackagePath, cache_dir: Path,
                  notes: list[str]) -> tuple[str, list[_Mimic]]:
     """The URDF as MuJoCo's URDF compiler is to read it, and its mimic joints."""
@@ -162,6 +189,7 @@ def prepare_urdf(urdf_xml: str, package_path: PackagePath, cache_dir: Path,
     for old in root.findall("mujoco"):  # a vendor's own compiler settings: ours decide
         root.remove(old)
     _meshes(root, package_path, cache_dir, notes)
+    _no_inertial(root, notes)
     compiler = ET.Element("compiler", {
         "strippath": "false", "fusestatic": "false", "discardvisual": "false",
         "balanceinertia": "true", "boundmass": repr(MIN_MASS),
@@ -269,9 +297,11 @@ def _cameras(mujoco, spec, model, data, robot_bodies: list[str],
     for name, params in extra.items():
         unknown = set(params) - CAMERA_KEYS
         link = params.get("link")
-        if unknown or not link or name in names or name == SCENE_CAMERA:
+        if unknown or not link or not isinstance(link, str) or name in names or \
+                name == SCENE_CAMERA:
             why = (f"unknown keys {sorted(unknown)}" if unknown else
-                   "no link given" if not link else "a camera of that name exists")
+                   "no link given" if not link else f"link {link!r} is not a link's name"
+                   if not isinstance(link, str) else "a camera of that name exists")
             raise model_error(f"Camera '{name}' cannot be added", why=why,
                               how=f"Give cameras: {{{name}: {{link: <a URDF link>, pos: "
                                   "[x, y, z], quat: [w, x, y, z], fovy: 60}}}}")
@@ -279,9 +309,19 @@ def _cameras(mujoco, spec, model, data, robot_bodies: list[str],
         if body is None:
             raise model_error(f"Camera '{name}' names link '{link}', which the model lacks",
                               why="No body of that name", how="Name a link of the URDF")
-        body.add_camera(name=name, pos=[float(x) for x in params.get("pos", (0, 0, 0))],
-                        quat=[float(x) for x in params.get("quat", FLANGE_VIEW)],
-                        fovy=float(params.get("fovy", 60.0)))
+        try:
+            pos = [float(x) for x in params.get("pos", (0, 0, 0))]
+            quat = [float(x) for x in params.get("quat", FLANGE_VIEW)]
+            fovy = float(params.get("fovy", 60.0))
+            if len(pos) != 3 or len(quat) != 4 or not all(map(math.isfinite, pos + quat)) \
+                    or not 0 < fovy < 180 or not any(quat):
+                raise ValueError("pos: 3 numbers, quat: 4 (not all 0), fovy: (0, 180) degrees")
+        except (TypeError, ValueError) as exc:  # a launch file's text, a list of two
+            raise model_error(f"Camera '{name}' has no usable pose or field of view",
+                              why=f"{params!r}: {exc}",
+                              how=f"Give cameras: {{{name}: {{link: {link}, pos: [x, y, z], "
+                                  "quat: [w, x, y, z], fovy: 60}}}}") from None
+        body.add_camera(name=name, pos=pos, quat=quat, fovy=fovy)
 
 
 def _servos(spec, model, data, mujoco, joints: Sequence[Any]) -> None:
@@ -296,6 +336,28 @@ def _servos(spec, model, data, mujoco, joints: Sequence[Any]) -> None:
                           trntype=mujoco.mjtTrn.mjTRN_JOINT).set_to_position(kp=kp, kv=0.0)
         spec.add_actuator(name=f"{j.name}/velocity", target=j.name,
                           trntype=mujoco.mjtTrn.mjTRN_JOINT).set_to_velocity(kv=kv)
+
+
+def _equalities(mujoco, spec, mimics: list[_Mimic], actuated: set[str],
+                notes: list[str]) -> None:
+    """An equality per ``<mimic>`` whose two joints MuJoCo has (a mimic of a fixed joint,
+    or of a joint the URDF lacks, is left out and named, as robot_state_publisher ignores
+    it); a mimic joint that is actuated itself keeps its servo, not the equality. The leader
+    need not be actuated: a passive leader moves with whatever moves it, and the follower
+    with it."""
+    names = {j.name for j in spec.joints}
+    for mimic in mimics:
+        why = ("it is actuated itself (its servo drives it)" if mimic.joint in actuated else
+               f"MuJoCo's model has no joint '{mimic.joint}'" if mimic.joint not in names else
+               f"its leader '{mimic.leader}' is not a moving joint of the model"
+               if mimic.leader not in names else None)
+        if why:
+            notes.append(f"mimic joint {mimic.joint} left free of {mimic.leader}: {why}")
+            continue
+        spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1=mimic.joint,
+                          name2=mimic.leader,
+                          data=[mimic.offset, mimic.multiplier] + [0.0] * 10)
+        notes.append(f"mimic joint {mimic.joint} follows {mimic.leader} (an equality)")
 
 
 def _at_start(mujoco, model, joints: Sequence[Any]):
@@ -315,7 +377,7 @@ def _compile(spec, what: str):
                               "or run simulator:=kinematic") from None
 
 
-def _success(mujoco, model) -> dict[str, tuple[list[float], list[float]]]:
+def success_regions(mujoco, model) -> dict[str, tuple[list[float], list[float]]]:
     """The scene's success regions: ``<numeric name="success/<body>" data="x0 y0 z0 x1 y1
     z1"/>``, the box the body's origin must be in."""
     out = {}
@@ -330,7 +392,7 @@ def _success(mujoco, model) -> dict[str, tuple[list[float], list[float]]]:
                               why=f"{len(values)} numbers, body '{body}'",
                               how=f'Write <numeric name="success/<body>" data="x0 y0 z0 x1 '
                                   'y1 z1"/> for a body of the scene')
-        out[body] = (values[:3], values[3:])
+        out[body] = ([float(v) for v in values[:3]], [float(v) for v in values[3:]])
     return out
 
 
@@ -352,12 +414,12 @@ def build(urdf_xml: str, joints: Sequence[Any], package_path: PackagePath, *,
         spec = _scene_spec(mujoco, scene)
         spec.option.timestep = float(period)
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        # the saved MJCF has the scene's <compiler>, not the URDF's: the bounds go there too,
+        # or a link without <inertial> (KUKA's) compiles here and fails in the driver
+        spec.compiler.boundmass, spec.compiler.boundinertia = MIN_MASS, MIN_INERTIA
+        spec.compiler.balanceinertia = True
         spec.attach(robot, frame=spec.worldbody.add_frame(), prefix="")
-        for mimic in mimics:
-            spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1=mimic.joint,
-                              name2=mimic.leader,
-                              data=[mimic.offset, mimic.multiplier] + [0.0] * 10)
-            notes.append(f"mimic joint {mimic.joint} follows {mimic.leader} (an equality)")
+        _equalities(mujoco, spec, mimics, {j.name for j in joints}, notes)
         model = _compile(spec, "robot in its scene")
         data = _at_start(mujoco, model, joints)
         _servos(spec, model, data, mujoco, joints)
@@ -368,4 +430,4 @@ def build(urdf_xml: str, joints: Sequence[Any], package_path: PackagePath, *,
                      if "empty prefix" not in w)
         return SimModel(xml=xml, joints=[j.name for j in joints],
                         cameras=[model.camera(i).name for i in range(model.ncam)],
-                        notes=notes, success=_success(mujoco, model))
+                        notes=notes, success=success_regions(mujoco, model))
