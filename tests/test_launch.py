@@ -184,7 +184,7 @@ def test_switches(tmp_path):
         st = states(launch, "wim")
         assert st == {"rt_driver": "running", "controller_manager": "stopped",
                       "planner": "stopped", "robot_state_publisher": "stopped",
-                      "bridge": "stopped", "ai_server": "stopped"}
+                      "bridge": "stopped", "ai_server": "stopped", "camera": "stopped"}
         assert "controller_manager:=false" in launch.text
 
 

@@ -11,6 +11,9 @@ through its four-file wrapper (tests/wrappers.py):
   (MujocoArm), beside the kinematic SimulatedArm's (median of 5 runs of 2000 cycles, a
   moving command); the driver's period is 1000 us; and mj_step alone (the backend's own
   measure at connect, which it logs and warns about when it exceeds the period);
+- render: the camera component's cost of one 224x224 frame of the default ``scene``
+  camera (CameraRenderer: set_state and render, median of 20, no shadows), beside
+  mj_forward alone in the same run;
 - ready: plem-launch to "all components running" (planner, bridge and AI server off) with
   simulator:=mujoco and with simulator:=kinematic, interleaved, median of ``launches``
   (default 1).
@@ -70,6 +73,31 @@ def _cycle_cost(arm, joints) -> float:
     return statistics.median(runs)
 
 
+def _render_cost(path: Path) -> tuple[float, float]:
+    """s per 224x224 frame of the scene camera (state set, rendered), and per mj_forward
+    alone; (nan, nan) when this machine has no OpenGL platform."""
+    from plem_runtime.errors import PlemError
+    from plem_runtime.sim.render import CameraRenderer
+
+    try:
+        renderer = CameraRenderer(str(path), ["scene"], 224, 224, shadow_size=0)
+    except PlemError:
+        return math.nan, math.nan
+    try:
+        qpos = renderer.data.qpos.tolist()
+        renders, forwards = [], []
+        for _ in range(20):
+            t0 = time.perf_counter()
+            renderer.set_state(qpos)
+            t1 = time.perf_counter()
+            renderer.render("scene")
+            renders.append(time.perf_counter() - t0)
+            forwards.append(t1 - t0)
+        return statistics.median(renders), statistics.median(forwards)
+    finally:
+        renderer.close()
+
+
 def in_process(package: str, args: tuple[str, ...], folder: Path) -> dict[str, float]:
     from plem_runtime.description.loader import load
     from plem_runtime.description.package_path import PackagePath
@@ -91,7 +119,9 @@ def in_process(package: str, args: tuple[str, ...], folder: Path) -> dict[str, f
     path.write_text(model.xml)
     physics = MujocoArm(joints, {"model": str(path), "period": 0.001})
     step = _cycle_cost(physics, joints)
+    render, forward = _render_cost(path)
     return {"build": statistics.median(builds), "step": step, "mj_step": physics.step_cost,
+            "render": render, "forward": forward,
             "step_kin": _cycle_cost(SimulatedArm(joints, {"period": 0.001}), joints),
             "dof": len(joints)}
 
@@ -109,6 +139,13 @@ def ready(package: str, args: tuple[str, ...], simulator: str, root: str) -> flo
 
 def main() -> None:
     launches = int(sys.argv[1]) if len(sys.argv) > 1 else 1
+    from plem_runtime.errors import PlemError
+    from plem_runtime.sim.render import choose_gl
+
+    try:  # before mujoco is imported: its OpenGL platform is fixed then
+        print("renderer: %s (%s)" % choose_gl(), file=sys.stderr)
+    except PlemError as exc:
+        print(f"no renderer: {exc.why}", file=sys.stderr)
     if CORPUS.is_dir():
         os.environ["PLEM_PACKAGE_PATH"] = str(CORPUS)
     with tempfile.TemporaryDirectory() as tmp:
@@ -126,12 +163,13 @@ def main() -> None:
             rows.append((name, figures, {k: statistics.median(v) for k, v in times.items()}))
             print(f"{name}: done", file=sys.stderr, flush=True)
     print("| robot | DOF | model build | mj_step | cycle, mujoco | cycle, kinematic | "
-          "ready, mujoco | ready, kinematic |")
-    print("|---|---|---|---|---|---|---|---|")
+          "render 224x224 | mj_forward | ready, mujoco | ready, kinematic |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name, f, r in rows:
         print(f"| {name} | {f['dof']} | {f['build'] * 1e3:.0f} ms | {f['mj_step'] * 1e6:.0f} us | "
-              f"{f['step'] * 1e6:.0f} us | "
-              f"{f['step_kin'] * 1e6:.0f} us | {r['mujoco']:.2f} s | {r['kinematic']:.2f} s |")
+              f"{f['step'] * 1e6:.0f} us | {f['step_kin'] * 1e6:.0f} us | "
+              f"{f['render'] * 1e3:.1f} ms | {f['forward'] * 1e6:.0f} us | "
+              f"{r['mujoco']:.2f} s | {r['kinematic']:.2f} s |")
 
 
 if __name__ == "__main__":
