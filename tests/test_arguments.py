@@ -26,6 +26,7 @@ SAMPLES = {
     a.ENDPOINTS: ("tcp/127.0.0.1:1, tcp/127.0.0.1:2", ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"],
                   None),
     a.HERTZ: ("500", 500.0, "0"),
+    a.FRAME_RATE: ("30", 30.0, "5000"),
     a.PORT: ("9091", 9091, "70000"),
     a.BOOL: ("true", True, "maybe"),
     a.NAMES: (" scene ", ["scene"], "a/b"),

@@ -152,6 +152,10 @@ ENDPOINTS = ValueType("endpoints, comma-separated", _endpoints, list[str], text=
 HERTZ = ValueType("Hz, 1 to 10000",
                   _in_range(float, 1.0, 10000.0, "a rate in Hz", "<Hz>, from 1 to 10000"),
                   float | None)
+#: A camera's frame rate: the camera node renders at most 1000 frames a second.
+FRAME_RATE = ValueType("Hz, 1 to 1000",
+                       _in_range(float, 1.0, 1000.0, "a frame rate in Hz",
+                                 "<Hz>, from 1 to 1000"), float | None)
 PORT = ValueType("port, 0 to 65535", _in_range(int, 0, 65535, "a port", "<0..65535>"),
                  int | None)
 NAMES = ValueType("names, comma-separated", _names, list[str] | None, text=_listed)
@@ -244,7 +248,7 @@ RUNTIME_ARGUMENTS: tuple[Argument, ...] = (
              "default 'scene', a camera of the scene file, or one a launch file mounts on a "
              "link; giving it turns the camera component on", type=NAMES,
              feeds=("camera", "cameras"), shown_default="scene", example="scene,wrist"),
-    Argument("camera_rate", "frames a second each camera renders", type=HERTZ,
+    Argument("camera_rate", "frames a second each camera renders", type=FRAME_RATE,
              feeds=("camera", "rate"), shown_default="10", example="10"),
     Argument("camera_size", "the camera images' size (openpi's input is 224x224)",
              type=SIZE, feeds=("camera", "size"), shown_default="224x224",
