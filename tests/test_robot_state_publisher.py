@@ -50,6 +50,23 @@ def matrix(t: m.Transform) -> np.ndarray:
     return out
 
 
+def test_an_unchanged_joint_state_costs_no_transform_maths(monkeypatch):
+    from plem_runtime.motion import robot_state
+
+    model, _ = parse_urdf(URDF)
+    rs = RobotStateModel(model)
+    calls = []
+    real = robot_state.multiply
+    monkeypatch.setattr(robot_state, "multiply", lambda a, b: calls.append(1) or real(a, b))
+    at_rest = {"j1": 0.3, "slide": 0.1}
+    first = rs.transforms(at_rest)
+    made = len(calls)
+    assert made > 0
+    assert rs.transforms(dict(at_rest)) == first and len(calls) == made  # the arm at rest
+    moved = rs.transforms({"j1": 0.31, "slide": 0.1})
+    assert len(calls) > made and moved != first
+
+
 def test_transforms_are_robot_state_publishers():
     model, _ = parse_urdf(URDF)
     rs = RobotStateModel(model)

@@ -75,6 +75,8 @@ class RobotStateModel:
         self.model = model
         self.static: list[m.Transform] = []
         self.moving: list[_Moving] = []
+        self._last_positions: dict[str, float] | None = None
+        self._last_out: list[m.Transform] = []
         #: joint -> why it was left out of the last :meth:`transforms` (not finite)
         self.left_out: dict[str, str] = {}
         for joint in model.joints.values():
@@ -105,7 +107,11 @@ class RobotStateModel:
     def transforms(self, positions: dict[str, float]) -> list[m.Transform]:
         """The moving joints' transforms at ``positions`` (joint name -> rad or m); a joint
         missing from them is left out (as robot_state_publisher does), and so is one whose
-        position is not finite (the reason in :attr:`left_out`)."""
+        position is not finite (the reason in :attr:`left_out`). The same positions as the
+        last call's give the last call's transforms, with no maths: at rest, each of the 20
+        joint states a second is the same arm."""
+        if positions == self._last_positions:
+            return self._last_out
         out = []
         self.left_out = {}
         for j in self.moving:
@@ -128,4 +134,5 @@ class RobotStateModel:
             turn = (j.axis[0] * s, j.axis[1] * s, j.axis[2] * s, math.cos(q / 2))
             out.append(m.Transform(parent=j.parent, child=j.child, translation=j.xyz,
                                    rotation=multiply(j.origin, turn)))
+        self._last_positions, self._last_out = dict(positions), out
         return out
