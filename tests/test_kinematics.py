@@ -3,13 +3,14 @@ trips, and the solver's timeout, first solution and seed."""
 
 import io
 import math
-import time
 
 import numpy as np
 import pytest
 
 from plem_runtime.description.loader import load
-from plem_runtime.motion.kinematics import Chain, NumericalIK, matrix_quaternion, quaternion_matrix
+from plem_runtime.motion.kinematics import (ORIENTATION_TOLERANCE, POSITION_TOLERANCE, Chain,
+                                            NumericalIK, matrix_quaternion,
+                                            quaternion_matrix, rotation_error)
 from plem_runtime.description.kinematics_config import GroupKinematics
 from plem_runtime.plan import JointPlan
 from plem_runtime.launch.description_to_plan import joints_from
@@ -158,14 +159,113 @@ def test_the_seed_solution_is_preferred(indy):
     assert np.max(np.abs(q - q0)) < 1e-3
 
 
-def test_timeout_is_honoured_on_an_unreachable_pose(indy):
-    chain, ik, home = indy
+class SlowClock:
+    """time.perf_counter for the solver's module, advancing ``step`` s on every read: a
+    machine as slow as we like, with no timing in the test."""
+
+    def __init__(self, step: float) -> None:
+        self.now, self.step = 0.0, step
+
+    def __call__(self) -> float:
+        self.now += self.step
+        return self.now
+
+
+def counting(chain):
+    """Count the chain's FK-and-Jacobian calls (one per solver iteration)."""
+    calls = [0]
+    fast = chain.fk_jacobian_rows
+
+    def rows(q):
+        calls[0] += 1
+        return fast(q)
+    chain.fk_jacobian_rows = rows
+    return calls
+
+
+def test_the_budget_is_iterations_the_wall_cap_a_last_resort(indy, monkeypatch):
+    """An unreachable pose spends the iterations its timeout buys (ITERATIONS_PER_SECOND),
+    however fast the clock runs, until the wall-time cap (WALL_FACTOR x the timeout)."""
+    from plem_runtime.motion import kinematics
+
+    chain, _, home = indy
     far = np.eye(4)
     far[:3, 3] = [5.0, 0, 0]
-    for timeout in (0.01, 0.05):
-        t0 = time.perf_counter()
-        assert ik.solve(far, home, timeout=timeout) is None
-        assert time.perf_counter() - t0 < timeout + 0.02
+    ik = NumericalIK(Chain.__new__(Chain), GroupKinematics())
+    ik.chain.__dict__.update(chain.__dict__)
+    calls = counting(ik.chain)
+    assert ik.solve(far, home, timeout=0.01) is None
+    assert calls[0] == 0.01 * NumericalIK.ITERATIONS_PER_SECOND
+    calls[0] = 0
+    monkeypatch.setattr(kinematics.time, "perf_counter", SlowClock(0.001))
+    assert ik.solve(far, home, timeout=0.01) is None  # a machine 50x slower: the cap
+    assert calls[0] <= 0.01 * NumericalIK.WALL_FACTOR / 0.001
+
+
+def reachable(planner, chain, count: int, seed: int):
+    """``count`` reachable poses: FK of random collision-free joint positions."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        q = chain.random(rng)
+        if planner.collision.in_collision(dict(zip(chain.names, q))) is None:
+            out.append(chain.fk(q))
+    return out
+
+
+@pytest.mark.parametrize("pkg", ["indy7_v2_description", "indy12_v2_description",
+                                 "indyrp2_description", "indyrp2_v2_description"])
+def test_reachable_poses_are_solved_within_the_budget(pkg):
+    """At least 99.9 % of 1,000 reachable poses, from the home, with collision checking (the
+    planner's check), within the default timeout's iteration budget, with no wall-time cap:
+    the figure holds on any machine. The previous solver, its budget wall time, solved
+    99.3 % on the Indy7 on a loaded machine (and 96 % under a CI run)."""
+    from plem_runtime.motion.planning import Planner
+
+    d, _ = load(pkg)
+    joints = joints_from(d)
+    planner = Planner(d.model, d.srdf, joints, d.kinematics)
+    g = planner.groups["arm"]
+    home = np.array([j.initial for j in joints])
+    seed = {j.name: j.initial for j in joints}
+
+    def accept(q):
+        return planner.collision.in_collision({**seed, **dict(zip(g.chain.names, q))}) is None
+    solved = 0
+    for target in reachable(planner, g.chain, 1000, 42):
+        q = g.solver.solve(target, home, accept=accept, wall=math.inf)
+        if q is None:
+            continue
+        solved += 1
+        got = g.chain.fk(q)
+        assert np.linalg.norm(got[:3, 3] - target[:3, 3]) < POSITION_TOLERANCE
+        assert np.linalg.norm(rotation_error(got[:3, :3], target[:3, :3])) < \
+            ORIENTATION_TOLERANCE
+        assert np.all(q >= g.chain.lower - 1e-9) and np.all(q <= g.chain.upper + 1e-9)
+    assert solved >= 999, f"{pkg}: {solved / 10:.1f} % solved"
+
+
+def test_the_same_request_gets_the_same_answer_on_a_slow_machine(indy, monkeypatch):
+    """The restarts are seeded from the request and the budget is iterations: a machine 5x
+    slower than ITERATIONS_PER_SECOND assumes (a clock advancing 100 us a read) gives the
+    same answers, to the bit, as this one; the previous solver gave up on the hard poses
+    (its budget was 50 ms of that clock) and restarted from the planner's generator."""
+    from plem_runtime.motion import kinematics
+    from plem_runtime.motion.planning import Planner
+
+    chain, ik, home = indy
+    d, _ = load("indy7_v2_description")
+    planner = Planner(d.model, d.srdf, joints_from(d), d.kinematics)
+
+    def accept(q):
+        return planner.collision.in_collision(dict(zip(chain.names, q))) is None
+    targets = reachable(planner, chain, 150, 11)
+    quick = [ik.solve(t, home, accept=accept) for t in targets]
+    monkeypatch.setattr(kinematics.time, "perf_counter", SlowClock(100e-6))
+    slow = [ik.solve(t, home, accept=accept) for t in targets]
+    assert sum(q is None for q in quick) == 0
+    for a, b in zip(quick, slow):
+        assert b is not None and np.array_equal(a, b)
 
 
 def test_the_first_accepted_solution_is_returned(indy):

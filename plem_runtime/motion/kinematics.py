@@ -5,8 +5,14 @@ FK and Jacobian are Python written for each chain (:func:`chain_source`), the re
 The built-in solver (:class:`NumericalIK`, what ``kdl_kinematics_plugin/KDLKinematicsPlugin``
 maps to) is damped least squares with an adaptive damping (Levenberg-Marquardt style) on the
 6-D pose error. The first start is the seed, the others uniformly random positions inside
-the joint limits, and the first solution found is returned, as MoveIt's KDL plugin does:
-restarts are bounded by ``kinematics_solver_timeout`` alone. ``kinematics_solver_attempts``
+the joint limits, and the first solution found is returned, as MoveIt's KDL plugin does.
+Its budget is iterations, not wall time: ``kinematics_solver_timeout`` buys
+:attr:`NumericalIK.ITERATIONS_PER_SECOND` iterations (the default 0.05 s, 2,500), about
+what a quiet 2-core PC runs in that time, and the random restarts are seeded from the
+request, so a robot PC busy with its vision model solves the same poses, with the same
+answers, only later (under a CI run beside it, the wall-time budget solved 90-97 % of the
+poses it solved at rest). A wall-time cap of :attr:`NumericalIK.WALL_FACTOR` times the
+timeout is kept only as a last resort. ``kinematics_solver_attempts``
 is read and checked but not used: MoveIt dropped it in 1.0 (moveit/moveit#1288; MoveIt 2's
 plugin loader warns "Kinematics solver doesn't support #attempts anymore, but only a
 timeout"). Earlier versions gathered that many solutions and returned the closest to the
@@ -21,6 +27,7 @@ from __future__ import annotations
 
 import math
 import time
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -271,6 +278,51 @@ def _mul(a, b, coef: float):
     return (coef, (a, b))
 
 
+def damped_source(n: int, dof: int) -> str:
+    """The source of ``damped(rows, e, lam2)``: the damped least-squares step
+    ``J^T (J J^T + lam2 I)^-1 e`` for an ``n`` x ``dof`` Jacobian (its rows, plain floats),
+    as straight-line code: ``J J^T`` (symmetric, so half of it), its Cholesky factor, the
+    two triangular solves and the product by ``J^T``, each entry a local. numpy's
+    ``linalg.solve`` spent 8-27 us a call in its Python wrapper on 6x6 (more than the
+    chain's FK); this is a third of that."""
+    ln = ["def damped(rows, e, lam2):"]
+    for i in range(n):
+        ln.append(f"    {', '.join(f'j{i}_{k}' for k in range(dof))}, = rows[{i}]")
+    ln.append(f"    {', '.join(f'e{i}' for i in range(n))}, = e")
+    for i in range(n):
+        for k in range(i + 1):
+            dot = " + ".join(f"j{i}_{c}*j{k}_{c}" for c in range(dof))
+            ln.append(f"    a{i}_{k} = {dot}" + (" + lam2" if i == k else ""))
+    for i in range(n):  # Cholesky, a = L L^T
+        for k in range(i):
+            sub = "".join(f" - l{i}_{c}*l{k}_{c}" for c in range(k))
+            ln.append(f"    l{i}_{k} = (a{i}_{k}{sub}) / l{k}_{k}")
+        sub = "".join(f" - l{i}_{c}*l{i}_{c}" for c in range(i))
+        ln.append(f"    l{i}_{i} = sqrt(a{i}_{i}{sub})")
+    for i in range(n):  # L y = e
+        sub = "".join(f" - l{i}_{c}*y{c}" for c in range(i))
+        ln.append(f"    y{i} = (e{i}{sub}) / l{i}_{i}")
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        sub = "".join(f" - l{c}_{i}*x{c}" for c in range(i + 1, n))
+        ln.append(f"    x{i} = (y{i}{sub}) / l{i}_{i}")
+    cols = ", ".join(" + ".join(f"j{i}_{k}*x{i}" for i in range(n)) for k in range(dof))
+    ln.append(f"    return [{cols}]")
+    return "\n".join(ln) + "\n"
+
+
+_DAMPED: dict[tuple[int, int], object] = {}
+
+
+def damped_step(n: int, dof: int):
+    """The compiled :func:`damped_source` for ``n`` x ``dof`` (cached)."""
+    fn = _DAMPED.get((n, dof))
+    if fn is None:
+        namespace = {"sqrt": math.sqrt}
+        exec(compile(damped_source(n, dof), f"<damped {n}x{dof}>", "exec"), namespace)
+        fn = _DAMPED[(n, dof)] = namespace["damped"]
+    return fn
+
+
 @dataclass
 class ChainJoint:
     name: str
@@ -411,31 +463,47 @@ class NumericalIK:
 
     #: The largest joint move of one iteration, rad (or m).
     STEP = 1.0
+    #: Iterations of budget per second of ``kinematics_solver_timeout``: about this loop's
+    #: rate on a quiet 2-core PC (an iteration costs about 20 us), so the default 0.05 s is
+    #: 2,500 iterations and a quiet machine ends near MoveIt's timeout; a loaded one takes
+    #: longer and solves the same poses.
+    ITERATIONS_PER_SECOND = 50_000
+    #: The wall-time cap, a multiple of the timeout: only a last resort against a machine
+    #: this much slower than the one above; never what decides a solve on a busy robot PC.
+    WALL_FACTOR = 10
+    #: Iterations from one start before a fresh one.
+    ITERATIONS_PER_START = 100
+    STALL_AT = 30
+    STALL_ERROR = 0.02
 
     def __init__(self, chain: Chain, params: GroupKinematics) -> None:
         self.chain = chain
         self.params = params
 
     def _converge(self, target: np.ndarray, q: np.ndarray, orientation: bool,
-                  deadline: float, stop=None) -> np.ndarray | None:
-        """Damped least squares from ``q``: the solution, or None (stagnating, 100
-        iterations, past the deadline, or ``stop`` set). Plain floats but for the damped
-        solve, and the chain's own written FK (:func:`chain_source`): numpy's per-call cost
-        dominated 6-element maths (40 us an iteration, 24 of them FK; now about 20, 6 of
-        them FK). An iteration moves no joint more than STEP (0.5 took a median 1.7 ms a
-        solve on the built-in robots, 1.0 took 1.1 ms, at the same success rate)."""
+                  budget: list, deadline: float, stop=None) -> np.ndarray | None:
+        """Damped least squares from ``q``: the solution, or None (stagnating,
+        ITERATIONS_PER_START iterations, ``budget[0]`` iterations spent, past the wall-time
+        ``deadline``, or ``stop`` set). Each iteration takes one from ``budget[0]``. Plain
+        floats but for the damped solve, and the chain's own written FK
+        (:func:`chain_source`): numpy's per-call cost dominated 6-element maths. An
+        iteration moves no joint more than STEP (0.5 took a median 1.7 ms a solve on the
+        built-in robots, 1.0 took 1.1 ms, at the same success rate)."""
         chain = self.chain
         rows_of = chain.fk_jacobian_rows
         lower, upper, wrap = self._limits()
         tx, ty, tz = float(target[0, 3]), float(target[1, 3]), float(target[2, 3])
         trot = tuple(float(x) for x in target[:3, :3].reshape(-1))
-        n = 6 if orientation else 3
-        diagonal = slice(None, None, n + 1)
         qs = [float(x) for x in q]
         dof = len(qs)
+        damped = damped_step(6 if orientation else 3, dof)
         lam = 0.05
         last = math.inf
-        for it in range(100):
+        clock = time.perf_counter
+        for it in range(self.ITERATIONS_PER_START):
+            if budget[0] <= 0:
+                return None
+            budget[0] -= 1
             pose, jrows = rows_of(qs)
             ex, ey, ez = tx - pose[9], ty - pose[10], tz - pose[11]
             ep = math.sqrt(ex * ex + ey * ey + ez * ez)
@@ -449,14 +517,11 @@ class NumericalIK:
             if ep < POSITION_TOLERANCE and eo < ORIENTATION_TOLERANCE:
                 return np.array(qs)
             err = ep + 0.2 * eo
-            if it == 30 and err > 0.02:
+            if it == self.STALL_AT and err > self.STALL_ERROR:
                 return None  # stagnating far from the goal: a fresh start is cheaper
             lam = max(1e-4, lam * 0.5) if err < last else min(1.0, lam * 4)
             last = min(err, last)
-            j = np.array(jrows[:n])
-            a = j @ j.T
-            a.flat[diagonal] += lam * lam
-            dq = (j.T @ np.linalg.solve(a, e)).tolist()
+            dq = damped(jrows, e, lam * lam)
             step = max(map(abs, dq))
             scale = self.STEP / step if step > self.STEP else 1.0
             for i in range(dof):
@@ -465,7 +530,7 @@ class NumericalIK:
                     qs[i] = (v + math.pi) % (2 * math.pi) - math.pi
                 else:
                     qs[i] = lower[i] if v < lower[i] else upper[i] if v > upper[i] else v
-            if time.perf_counter() > deadline or (stop is not None and stop.is_set()):
+            if clock() > deadline or (stop is not None and stop.is_set()):
                 return None
         return None
 
@@ -480,30 +545,51 @@ class NumericalIK:
             cached = self._limits_cache = (chain, lower, upper, wrap)
         return cached[1], cached[2], cached[3]
 
+    def budget(self, timeout: float | None) -> tuple[float, float]:
+        """(iterations, wall-time cap in s) of a solve given ``timeout``
+        (kinematics_solver_timeout when None): ITERATIONS_PER_SECOND and WALL_FACTOR."""
+        timeout = self.params.kinematics_solver_timeout if timeout is None else timeout
+        return math.ceil(timeout * self.ITERATIONS_PER_SECOND) if math.isfinite(timeout) \
+            else math.inf, timeout * self.WALL_FACTOR
+
     def solve(self, target: np.ndarray, seed: np.ndarray, *, orientation: bool = True,
               timeout: float | None = None, rng: np.random.Generator | None = None,
-              accept=None, restarts: int | None = None, stop=None) -> np.ndarray | None:
+              accept=None, restarts: int | None = None, stop=None,
+              wall: float | None = None) -> np.ndarray | None:
         """Joint positions reaching ``target`` (4x4, base frame), or None.
 
-        Starts from the seed, then from random positions inside the limits, until
-        ``timeout`` (kinematics_solver_timeout) has passed; the first solution that
-        ``accept(q)`` takes (a collision check) is returned. A solution reached from the
-        seed is the one nearest the seed there is. ``restarts`` bounds the random restarts
-        by count, for a result that does not depend on how busy the machine is (pass
-        ``timeout=math.inf`` with it). ``stop`` (a threading.Event) abandons the search
-        within one iteration when set: a stopping planner never waits for a timeout."""
-        timeout = self.params.kinematics_solver_timeout if timeout is None else timeout
-        rng = rng or np.random.default_rng()
-        deadline = time.perf_counter() + timeout
-        start = self.chain.clamp(np.asarray(seed, dtype=float))
+        Starts from the seed, then from random positions inside the limits, until the
+        iteration budget that ``timeout`` (kinematics_solver_timeout) buys is spent (see
+        :meth:`budget`); the first solution that ``accept(q)`` takes (a collision check) is
+        returned. A solution reached from the seed is the one nearest the seed there is.
+        The restarts come from ``rng``, by default a generator seeded from the request
+        (target and seed): the same request gets the same answer, however busy the
+        machine. ``restarts`` bounds the random restarts by count too. ``wall`` (s, default
+        WALL_FACTOR x timeout) is the last-resort wall-time cap. ``stop`` (a
+        threading.Event) abandons the search within one iteration when set: a stopping
+        planner never waits for a budget."""
+        iterations, cap = self.budget(timeout)
+        cap = cap if wall is None else wall
+        seed = np.asarray(seed, dtype=float)
+        rng = rng or np.random.default_rng(request_seed(target, seed, orientation))
+        deadline = time.perf_counter() + cap
+        start = self.chain.clamp(seed)
+        budget = [iterations]
         tries = 0
-        while time.perf_counter() < deadline:
+        while budget[0] > 0 and time.perf_counter() < deadline:
             if (restarts is not None and tries > restarts) or \
                     (stop is not None and stop.is_set()):
                 break
             tries += 1
-            q = self._converge(target, start.copy(), orientation, deadline, stop)
+            q = self._converge(target, start.copy(), orientation, budget, deadline, stop)
             if q is not None and (accept is None or accept(q)):
                 return q
             start = self.chain.random(rng)
         return None
+
+
+def request_seed(target: np.ndarray, seed: np.ndarray, orientation: bool) -> int:
+    """A seed for a request's random restarts, from its target and seed (their bytes)."""
+    data = np.ascontiguousarray(target, dtype=float).tobytes() + \
+        np.ascontiguousarray(seed, dtype=float).tobytes() + bytes([orientation])
+    return zlib.crc32(data)

@@ -261,12 +261,21 @@ class Planner:
         seconds, note = self.ik_timeout(group, timeout)
         if budget is not None:
             seconds = min(seconds, budget.left())
-        # the built-in solver stops on the planner's stop event; a plugin's solve() takes
-        # only the documented arguments, and ends at its (capped) timeout
-        extra = {"stop": self.stop} if isinstance(g.solver, NumericalIK) else {}
+        # the built-in solver stops on the planner's stop event, seeds its restarts from
+        # the request and spends an iteration budget, its wall time capped at the capped
+        # timeout's WALL_FACTOR times but never beyond the cap (nor the plan's budget); a
+        # plugin's solve() takes only the documented arguments, and ends at its timeout
+        if isinstance(g.solver, NumericalIK):
+            wall = min(seconds * g.solver.WALL_FACTOR,
+                       max(IK_TIMEOUT_CAP, g.params.kinematics_solver_timeout))
+            if budget is not None:
+                wall = min(wall, budget.left())
+            extra = {"stop": self.stop, "wall": wall}
+        else:
+            extra = {"rng": self.rng}
         t0 = time.perf_counter()
         q = g.solver.solve(target, q0, orientation=orientation is not None, timeout=seconds,
-                           accept=accept, rng=self.rng, **extra)
+                           accept=accept, **extra)
         if q is None:
             if budget is not None:
                 budget.check()  # the plan's own time ran out, or the planner stops

@@ -2,11 +2,17 @@
 
     python tests/benchmarks/bench_planner.py [poses]
 
-For each built-in robot: 1,000 random reachable poses (FK of random joint positions inside
-the limits), solved from the SRDF home with the default kinematics.yaml (timeout 0.05 s; the
-first collision-free solution wins, as in MoveIt) and collision checking on, as the planner
-does. Then the plan time of random joint
-goals. Targets: IK success >= 99.5%, median IK <= 1 ms, plan time for a joint goal < 20 ms.
+For each built-in robot, and the corpus UR5e and FR3 (../shared/corpus, through the
+four-file wrappers of tests/wrappers.py): 1,000 random reachable poses (FK of random
+collision-free joint positions inside the limits), solved from the SRDF home (the UR5e's
+``home``, the FR3's ``ready``) with the default kinematics.yaml (timeout 0.05 s, which
+buys 2,500 iterations; the first collision-free solution wins, as in MoveIt) and collision
+checking on, as the planner does. Printed per robot: solved %, median and p99 ms, beside
+the previous solver (tests/benchmarks/ik_baseline.py: a wall-time budget, numpy's solve)
+on the same poses in the same run, and TRAC-IK's published figures (its README: UR5 99.2 %,
+0.37 ms mean; Panda 99.9 %, 0.37 ms; C++, 5 ms timeout). Then the plan time of random
+joint goals on the built-in robots. Targets: IK >= 99.9 % on every robot, median <= 0.5 ms;
+plan time for a joint goal < 20 ms.
 
 Side by side, when pinocchio is importable (``pip install pin``, not a dependency): the same
 damped-least-squares loop, restarts, tolerances, seeds and collision check, with pinocchio's
@@ -15,9 +21,12 @@ C++ forward kinematics and frame Jacobian in place of the chain's pure-Python on
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -26,34 +35,47 @@ from plem_runtime.description.loader import load
 from plem_runtime.launch.description_to_plan import joints_from
 from plem_runtime.motion.planning import PlanError, Planner
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ik_baseline import OldNumericalIK  # noqa: E402
+
 
 def pct(values, q):
     values = sorted(values)
     return values[min(len(values) - 1, int(q * len(values)))]
 
 
-def ik_and_plan(planner, group: str, poses: int, home: dict[str, float], plans: int = 100):
+def ik_and_plan(planner, group: str, poses: int, home: dict[str, float], plans: int = 100,
+                solvers=(None,)):
     """IK on ``poses`` random reachable (collision-free) poses from ``home``, then the plan
-    time of ``plans`` random joint goals: (success rate, IK times, plan times)."""
+    time of ``plans`` random joint goals: (success rate, IK times, plan times), the first
+    two per solver in ``solvers`` (None: the group's own; each NumericalIK-like) when more
+    than one is given, each pose solved by each in turn so that they share the load."""
     from plem_runtime.motion.kinematics import matrix_quaternion
 
-    chain = planner.groups[group].chain
+    g = planner.groups[group]
+    own, chain = g.solver, g.chain
     rng = np.random.default_rng(42)
-    ok, times = 0, []
+    results = [[0, [], []] for _ in solvers]  # solved, wall times, CPU times
     n = 0
-    while n < poses:
-        q = chain.random(rng)
-        if planner.collision.in_collision(dict(zip(chain.names, q))):
-            continue  # not a reachable (collision-free) pose
-        n += 1
-        t = chain.fk(q)
-        t0 = time.perf_counter()
-        try:
-            planner.ik(group, t[:3, 3], matrix_quaternion(t[:3, :3]), home)
-            ok += 1
-        except PlanError:
-            pass
-        times.append(time.perf_counter() - t0)
+    try:
+        while n < poses:
+            q = chain.random(rng)
+            if planner.collision.in_collision(dict(zip(chain.names, q))):
+                continue  # not a reachable (collision-free) pose
+            n += 1
+            t = chain.fk(q)
+            for solver, out in zip(solvers, results):
+                g.solver = own if solver is None else solver
+                t0, c0 = time.perf_counter(), time.process_time()
+                try:
+                    planner.ik(group, t[:3, 3], matrix_quaternion(t[:3, :3]), home)
+                    out[0] += 1
+                except PlanError:
+                    pass
+                out[1].append(time.perf_counter() - t0)
+                out[2].append(time.process_time() - c0)
+    finally:
+        g.solver = own
     plan_times = []
     for _ in range(plans):
         goal = dict(zip(chain.names, chain.random(rng)))
@@ -63,7 +85,9 @@ def ik_and_plan(planner, group: str, poses: int, home: dict[str, float], plans: 
         except PlanError:
             continue
         plan_times.append(time.perf_counter() - t0)
-    return ok / poses, times, plan_times
+    if len(solvers) == 1:
+        return results[0][0] / poses, results[0][1], plan_times
+    return [(ok / poses, wall, cpu) for ok, wall, cpu in results], plan_times
 
 
 class PinocchioIK:
@@ -108,34 +132,89 @@ class PinocchioIK:
         return self.chain.random(rng)
 
 
-def main() -> int:
-    poses = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
+#: TRAC-IK's published figures (the trac_ik README; C++, 5 ms timeout, mean solve time).
+TRAC_IK = {"UR5": (99.2, 0.37), "Panda": (99.9, 0.37)}
+#: The FR3's SRDF: the chain, and franka's ``ready`` pose the poses are solved from (its
+#: joints' initial 0 lies outside joint4's and joint6's limits).
+FR3_SRDF = """<?xml version="1.0"?>
+<robot name="fr3">
+  <group name="arm"><chain base_link="fr3_link0" tip_link="fr3_link8"/></group>
+  <group_state name="ready" group="arm">
+    <joint name="fr3_joint1" value="0"/><joint name="fr3_joint2" value="-0.785"/>
+    <joint name="fr3_joint3" value="0"/><joint name="fr3_joint4" value="-2.356"/>
+    <joint name="fr3_joint5" value="0"/><joint name="fr3_joint6" value="1.571"/>
+    <joint name="fr3_joint7" value="0.785"/>
+  </group_state>
+</robot>
+"""
+
+
+def robots():
+    """(name, planner, group, home) for each built-in robot, then the corpus UR5e and FR3
+    when ../shared/corpus is there (their wrappers written to a temporary folder)."""
     for pkg in ("indy7_v2_description", "indy12_v2_description", "indyrp2_description",
                 "indyrp2_v2_description"):
         d, _ = load(pkg)
         joints = joints_from(d)
-        planner = Planner(d.model, d.srdf, joints, d.kinematics)
-        home = {j.name: j.initial for j in joints}
-        rate, times, plan_times = ik_and_plan(planner, "arm", poses, home)
-        print(f"{pkg:<24} IK {rate * 100:5.1f}% of {poses} poses, median "
-              f"{statistics.median(times) * 1000:.2f} ms, p95 {pct(times, .95) * 1000:.2f} ms; "
-              f"plan median {statistics.median(plan_times) * 1000:.1f} ms, p95 "
-              f"{pct(plan_times, .95) * 1000:.1f} ms ({len(plan_times)} collision-free goals)")
+        yield pkg, Planner(d.model, d.srdf, joints, d.kinematics), "arm", \
+            {j.name: j.initial for j in joints}
+    here = Path(__file__).resolve().parent
+    corpus = here.parents[2] / "shared" / "corpus"
+    if not corpus.is_dir():
+        print("corpus UR5e and FR3: skipped (needs ../shared/corpus)")
+        return
+    sys.path.insert(0, str(here.parent))
+    from bench_mesh_collision import SRDF, planner_for
+    from wrappers import fr3_wrapper, ur5e_wrapper
+
+    os.environ["PLEM_PACKAGE_PATH"] = str(corpus)
+    work = Path(tempfile.mkdtemp(prefix="plem_bench_ik_"))
+    for name, wrapper, srdf, group, state in (
+            ("ur5e (corpus)", ur5e_wrapper, SRDF, "manipulator", "home"),
+            ("fr3 (corpus)", fr3_wrapper, FR3_SRDF, "arm", "ready")):
+        pkg = wrapper(work)
+        srdf_file = work / f"{pkg.name}.srdf"
+        srdf_file.write_text(srdf)
+        (work / f"{pkg.name}_launch").mkdir()
+        planner, _ = planner_for(str(pkg), str(srdf_file), work / f"{pkg.name}_launch")
+        chain = planner.groups[group].chain
+        home = {n: 0.0 for n in chain.names} | planner.named_states()[group][state]
+        yield name, planner, group, home
+
+
+def figures(rate: float, wall: list, cpu: list | None = None) -> str:
+    return (f"{rate * 100:5.1f}%, median {statistics.median(wall) * 1000:.2f} ms, "
+            f"p99 {pct(wall, .99) * 1000:.2f} ms"
+            + (f" (CPU median {statistics.median(cpu) * 1000:.2f} ms)" if cpu else ""))
+
+
+def main() -> int:
+    poses = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
+    print(f"IK on {poses} random reachable poses per robot, collision checking on; load "
+          f"average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; each pose solved "
+          f"by this solver and the previous one (ik_baseline.py) in turn")
+    print("  TRAC-IK (C++, published, 5 ms timeout, mean): "
+          + "; ".join(f"{k} {r:.1f}%, {t:.2f} ms" for k, (r, t) in TRAC_IK.items()))
+    for name, planner, group, home in robots():
+        g = planner.groups[group]
+        builtin = name.endswith("_description")
+        (new, old), plan_times = ik_and_plan(
+            planner, group, poses, home, plans=100 if builtin else 0,
+            solvers=(None, OldNumericalIK(g.chain, g.params)))
+        print(f"{name:<22} IK {figures(*new)}\n{'':<22} previous {figures(*old)}")
+        if plan_times:
+            print(f"{'':<22} plan median {statistics.median(plan_times) * 1000:.1f} ms, p95 "
+                  f"{pct(plan_times, .95) * 1000:.1f} ms ({len(plan_times)} collision-free "
+                  f"goals)")
         try:
             import pinocchio  # noqa: F401
         except ImportError:
-            print("  pinocchio: not installed, skipped (pip install pin to compare)")
             continue
-        group = planner.groups["arm"]
-        ours = group.solver
-        group.solver = PinocchioIK(d.urdf_xml, group.chain, group.params)
-        planner.rng = np.random.default_rng(0)
-        try:
-            rate, times, _ = ik_and_plan(planner, "arm", poses, home, plans=0)
-        finally:
-            group.solver = ours
-        print(f"  the same with pinocchio's FK and Jacobian: IK {rate * 100:5.1f}%, median "
-              f"{statistics.median(times) * 1000:.2f} ms, p95 {pct(times, .95) * 1000:.2f} ms")
+        if builtin:
+            pin_ik = PinocchioIK(load(name)[0].urdf_xml, g.chain, g.params)
+            rate, wall, _ = ik_and_plan(planner, group, poses, home, plans=0,
+                                        solvers=(pin_ik,))
+            print(f"{'':<22} with pinocchio's FK and Jacobian: IK {figures(rate, wall)}")
     return 0
 
 
