@@ -471,10 +471,16 @@ class NumericalIK:
     #: The wall-time cap, a multiple of the timeout: only a last resort against a machine
     #: this much slower than the one above; never what decides a solve on a busy robot PC.
     WALL_FACTOR = 10
-    #: Iterations from one start before a fresh one.
-    ITERATIONS_PER_START = 100
-    STALL_AT = 30
-    STALL_ERROR = 0.02
+    #: Iterations from one start before a fresh one, and the stall rule: a start still
+    #: STALL_ERROR (m, plus 0.2 m a rad) away after STALL_AT iterations is given up. With
+    #: the damping's start LAMBDA0 and joints pinned at their limits (see _converge), these
+    #: halved the mean iterations a solve takes on the six benchmark robots (100, 30, 0.02,
+    #: 0.05 and no pinning before: Indy7 72 -> 39, FR3 84 -> 38; the median start, 9-11
+    #: iterations, is unchanged), so the budget's tail reaches more restarts.
+    ITERATIONS_PER_START = 40
+    STALL_AT = 15
+    STALL_ERROR = 0.05
+    LAMBDA0 = 0.2
 
     def __init__(self, chain: Chain, params: GroupKinematics) -> None:
         self.chain = chain
@@ -482,9 +488,12 @@ class NumericalIK:
 
     def _converge(self, target: np.ndarray, q: np.ndarray, orientation: bool,
                   budget: list, deadline: float, stop=None) -> np.ndarray | None:
-        """Damped least squares from ``q``: the solution, or None (stagnating,
+        """Damped least squares from ``q``: the solution, or None (stalling,
         ITERATIONS_PER_START iterations, ``budget[0]`` iterations spent, past the wall-time
-        ``deadline``, or ``stop`` set). Each iteration takes one from ``budget[0]``. Plain
+        ``deadline``, or ``stop`` set). Each iteration takes one from ``budget[0]``. A joint
+        at its limit that the step would push past it is pinned: its Jacobian column
+        zeroed and the step solved again, so the others move the tip instead of the step
+        being clamped away (the FR3's home lies on two of its limits). Plain
         floats but for the damped solve, and the chain's own written FK
         (:func:`chain_source`): numpy's per-call cost dominated 6-element maths. An
         iteration moves no joint more than STEP (0.5 took a median 1.7 ms a solve on the
@@ -497,7 +506,7 @@ class NumericalIK:
         qs = [float(x) for x in q]
         dof = len(qs)
         damped = damped_step(6 if orientation else 3, dof)
-        lam = 0.05
+        lam = self.LAMBDA0
         last = math.inf
         clock = time.perf_counter
         for it in range(self.ITERATIONS_PER_START):
@@ -518,10 +527,16 @@ class NumericalIK:
                 return np.array(qs)
             err = ep + 0.2 * eo
             if it == self.STALL_AT and err > self.STALL_ERROR:
-                return None  # stagnating far from the goal: a fresh start is cheaper
+                return None  # stalling far from the goal: a fresh start is cheaper
             lam = max(1e-4, lam * 0.5) if err < last else min(1.0, lam * 4)
             last = min(err, last)
             dq = damped(jrows, e, lam * lam)
+            pinned = [i for i in range(dof) if not wrap[i] and (
+                (qs[i] <= lower[i] and dq[i] < 0) or (qs[i] >= upper[i] and dq[i] > 0))]
+            if pinned:  # at a limit and pushed past it: the other joints do the work
+                jrows = [tuple(0.0 if k in pinned else v for k, v in enumerate(r))
+                         for r in jrows]
+                dq = damped(jrows, e, lam * lam)
             step = max(map(abs, dq))
             scale = self.STEP / step if step > self.STEP else 1.0
             for i in range(dof):
@@ -571,7 +586,6 @@ class NumericalIK:
         iterations, cap = self.budget(timeout)
         cap = cap if wall is None else wall
         seed = np.asarray(seed, dtype=float)
-        rng = rng or np.random.default_rng(request_seed(target, seed, orientation))
         deadline = time.perf_counter() + cap
         start = self.chain.clamp(seed)
         budget = [iterations]
@@ -584,6 +598,8 @@ class NumericalIK:
             q = self._converge(target, start.copy(), orientation, budget, deadline, stop)
             if q is not None and (accept is None or accept(q)):
                 return q
+            # made at the first restart: 24 us, a tenth of a solve from the seed
+            rng = rng or np.random.default_rng(request_seed(target, seed, orientation))
             start = self.chain.random(rng)
         return None
 
