@@ -195,11 +195,13 @@ def test_the_budget_is_iterations_the_wall_cap_a_last_resort(indy, monkeypatch):
     ik.chain.__dict__.update(chain.__dict__)
     calls = counting(ik.chain)
     assert ik.solve(far, home, timeout=0.01) is None
-    assert calls[0] == 0.01 * NumericalIK.ITERATIONS_PER_SECOND
+    budget = 0.01 * NumericalIK.ITERATIONS_PER_SECOND  # iterations, and FKs of restarts
+    assert budget <= calls[0] < budget + NumericalIK.CANDIDATES
     calls[0] = 0
-    monkeypatch.setattr(kinematics.time, "perf_counter", SlowClock(0.001))
-    assert ik.solve(far, home, timeout=0.01) is None  # a machine 50x slower: the cap
-    assert calls[0] <= 0.01 * NumericalIK.WALL_FACTOR / 0.001
+    clock = SlowClock(0.001)  # a machine 50x slower: the wall-time cap ends it
+    monkeypatch.setattr(kinematics.time, "perf_counter", clock)
+    assert ik.solve(far, home, timeout=0.01) is None
+    assert calls[0] < budget and clock.now < 0.01 * NumericalIK.WALL_FACTOR + 0.005
 
 
 def reachable(planner, chain, count: int, seed: int):

@@ -481,6 +481,11 @@ class NumericalIK:
     STALL_AT = 15
     STALL_ERROR = 0.05
     LAMBDA0 = 0.2
+    #: Random positions drawn for a restart, the nearest to the target taken; each one's
+    #: FK is charged to the budget as an iteration (it costs about a third of one). 4
+    #: took the Indy7's failures on 2,000 reachable poses from 1 to 0 and its mean
+    #: iterations from 44 to 36.
+    CANDIDATES = 4
 
     def __init__(self, chain: Chain, params: GroupKinematics) -> None:
         self.chain = chain
@@ -600,8 +605,27 @@ class NumericalIK:
                 return q
             # made at the first restart: 24 us, a tenth of a solve from the seed
             rng = rng or np.random.default_rng(request_seed(target, seed, orientation))
-            start = self.chain.random(rng)
+            start = self._restart(rng, target, orientation)
+            budget[0] -= self.CANDIDATES  # their FKs, each about an iteration's cost
         return None
+
+    def _restart(self, rng: np.random.Generator, target: np.ndarray,
+                 orientation: bool) -> np.ndarray:
+        """A fresh start: the nearest to ``target`` (tip error as in _converge) of
+        CANDIDATES random positions inside the limits."""
+        rows_of = self.chain.fk_jacobian_rows
+        tx, ty, tz = float(target[0, 3]), float(target[1, 3]), float(target[2, 3])
+        trot = tuple(float(x) for x in target[:3, :3].reshape(-1))
+        best, best_err = None, math.inf
+        for _ in range(self.CANDIDATES):
+            q = self.chain.random(rng)
+            pose, _ = rows_of(q.tolist())
+            err = math.dist((tx, ty, tz), pose[9:12])
+            if orientation:
+                err += 0.2 * math.hypot(*rotation_error_floats(trot, pose[:9]))
+            if err < best_err:
+                best, best_err = q, err
+        return best
 
 
 def request_seed(target: np.ndarray, seed: np.ndarray, orientation: bool) -> int:

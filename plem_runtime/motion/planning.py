@@ -23,7 +23,9 @@ the bounds that let a planner serve others while one caller asks for hours):
 
 - an IK call's ``timeout``: none or 0 is the group's ``kinematics_solver_timeout``
   (kinematics.yaml, MoveIt's meaning); at most :data:`IK_TIMEOUT_CAP`, or the group's own
-  timeout when the integrator configured a longer one;
+  timeout when the integrator configured a longer one. The built-in solver spends it as an
+  iteration budget (:attr:`NumericalIK.ITERATIONS_PER_SECOND`), its wall time capped at
+  :attr:`NumericalIK.WALL_FACTOR` times it, but never past the cap;
 - a plan's ``allowed_planning_time``: none or 0 is :data:`DEFAULT_PLANNING_TIME` (MoveIt's
   MoveGroupInterface default); at most :data:`PLANNING_TIME_CAP`. A pose goal's IK gets what
   is left of it. A plan past its time fails TIMED_OUT.
