@@ -4,20 +4,20 @@ FK and Jacobian are Python written for each chain (:func:`chain_source`), the re
 
 The built-in solver (:class:`NumericalIK`, what ``kdl_kinematics_plugin/KDLKinematicsPlugin``
 maps to) is damped least squares with an adaptive damping (Levenberg-Marquardt style) on the
-6-D pose error. The first start is the seed, the others uniformly random positions inside
-the joint limits, and the first solution found is returned, as MoveIt's KDL plugin does.
-Its budget is iterations, not wall time: ``kinematics_solver_timeout`` buys
-:attr:`NumericalIK.ITERATIONS_PER_SECOND` iterations (the default 0.05 s, 2,500), about
-what a quiet 2-core PC runs in that time, and the random restarts are seeded from the
-request, so a robot PC busy with its vision model solves the same poses, with the same
-answers, only later (under a CI run beside it, the wall-time budget solved 90-97 % of the
-poses it solved at rest). A wall-time cap of :attr:`NumericalIK.WALL_FACTOR` times the
-timeout is kept only as a last resort. ``kinematics_solver_attempts``
-is read and checked but not used: MoveIt dropped it in 1.0 (moveit/moveit#1288; MoveIt 2's
-plugin loader warns "Kinematics solver doesn't support #attempts anymore, but only a
-timeout"). Earlier versions gathered that many solutions and returned the closest to the
-seed, which cost a median 1.4-1.8 ms a solve on the built-in robots. A pose goal may leave
-the orientation free.
+6-D pose error, joints at a limit pinned. The first start is the seed, each other the
+nearest to the target of a few uniformly random positions inside the joint limits, and the
+first solution found is returned, as MoveIt's KDL plugin does. Its budget is iterations,
+not wall time: ``kinematics_solver_timeout`` buys :attr:`NumericalIK.ITERATIONS_PER_SECOND`
+iterations (the default 0.05 s, 2,500), about what a quiet 2-core PC runs in that time, and
+the random restarts are seeded from the request, so a robot PC busy with its vision model
+solves the same poses, with the same answers, only later (beside a CI run, the wall-time
+budget solved 92-99 % of 1,000 reachable poses a robot, this one 100 %). A wall-time cap
+of :attr:`NumericalIK.WALL_FACTOR` times the timeout is kept only as a last resort.
+``kinematics_solver_attempts`` is read and checked but not used: MoveIt dropped it in 1.0
+(moveit/moveit#1288; MoveIt 2's plugin loader warns "Kinematics solver doesn't support
+#attempts anymore, but only a timeout"). Earlier versions gathered that many solutions and
+returned the closest to the seed, which cost a median 1.4-1.8 ms a solve on the built-in
+robots. A pose goal may leave the orientation free.
 
 Other solvers register under the entry-point group ``plem.kinematics`` with the same
 constructor ``(chain, params)`` and ``solve(target, seed, ...)`` method.
@@ -513,6 +513,7 @@ class NumericalIK:
         damped = damped_step(6 if orientation else 3, dof)
         lam = self.LAMBDA0
         last = math.inf
+        edge = True  # a start may lie on a limit (a clamped seed)
         clock = time.perf_counter
         for it in range(self.ITERATIONS_PER_START):
             if budget[0] <= 0:
@@ -536,20 +537,26 @@ class NumericalIK:
             lam = max(1e-4, lam * 0.5) if err < last else min(1.0, lam * 4)
             last = min(err, last)
             dq = damped(jrows, e, lam * lam)
-            pinned = [i for i in range(dof) if not wrap[i] and (
-                (qs[i] <= lower[i] and dq[i] < 0) or (qs[i] >= upper[i] and dq[i] > 0))]
-            if pinned:  # at a limit and pushed past it: the other joints do the work
-                jrows = [tuple(0.0 if k in pinned else v for k, v in enumerate(r))
-                         for r in jrows]
-                dq = damped(jrows, e, lam * lam)
+            if edge:  # some joint is at a limit (the only time one can be pinned)
+                pinned = [i for i in range(dof) if not wrap[i] and (
+                    (qs[i] <= lower[i] and dq[i] < 0) or (qs[i] >= upper[i] and dq[i] > 0))]
+                if pinned:  # at a limit and pushed past it: the other joints do the work
+                    jrows = [tuple(0.0 if k in pinned else v for k, v in enumerate(r))
+                             for r in jrows]
+                    dq = damped(jrows, e, lam * lam)
+                edge = bool(pinned)  # a pinned joint stays at its limit
             step = max(map(abs, dq))
             scale = self.STEP / step if step > self.STEP else 1.0
             for i in range(dof):
                 v = qs[i] + dq[i] * scale
                 if wrap[i]:
                     qs[i] = (v + math.pi) % (2 * math.pi) - math.pi
+                elif v < lower[i]:
+                    qs[i], edge = lower[i], True
+                elif v > upper[i]:
+                    qs[i], edge = upper[i], True
                 else:
-                    qs[i] = lower[i] if v < lower[i] else upper[i] if v > upper[i] else v
+                    qs[i] = v
             if clock() > deadline or (stop is not None and stop.is_set()):
                 return None
         return None
