@@ -168,15 +168,16 @@ def robots():
     from wrappers import fr3_wrapper, ur5e_wrapper
 
     os.environ["PLEM_PACKAGE_PATH"] = str(corpus)
-    work = Path(tempfile.mkdtemp(prefix="plem_bench_ik_"))
     for name, wrapper, srdf, group, state in (
             ("ur5e (corpus)", ur5e_wrapper, SRDF, "manipulator", "home"),
             ("fr3 (corpus)", fr3_wrapper, FR3_SRDF, "arm", "ready")):
-        pkg = wrapper(work)
-        srdf_file = work / f"{pkg.name}.srdf"
-        srdf_file.write_text(srdf)
-        (work / f"{pkg.name}_launch").mkdir()
-        planner, _ = planner_for(str(pkg), str(srdf_file), work / f"{pkg.name}_launch")
+        with tempfile.TemporaryDirectory(prefix="plem_bench_ik_") as folder:
+            work = Path(folder)
+            pkg = wrapper(work)
+            srdf_file = work / f"{pkg.name}.srdf"
+            srdf_file.write_text(srdf)
+            (work / "launch").mkdir()
+            planner, _ = planner_for(str(pkg), str(srdf_file), work / "launch")
         chain = planner.groups[group].chain
         home = {n: 0.0 for n in chain.names} | planner.named_states()[group][state]
         yield name, planner, group, home
