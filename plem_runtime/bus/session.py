@@ -325,7 +325,27 @@ class Bus:
         return pub
 
     def publish(self, spec: KeySpec, msg: Any, **fields: str) -> None:
+        """Publish ``msg`` on ``spec``'s key. A key that names one goal (a ``{goal_id}``
+        field: a goal's feedback and result) is put without a declared publisher: a
+        publisher kept per goal was never undeclared, and each one a Zenoh router keeps
+        (about 3 KB each, undeclared or not: the router's key-expression state) made
+        plem-launch, the router, grow by 1.5-1.9 MB/min while a policy streamed 6 goals a
+        second, and the controller manager too (issue 31). An undeclared put on a new key
+        leaves nothing behind."""
+        if "{goal_id}" in spec.template:
+            self.put_once(spec, msg, **fields)
+            return
         self.publisher(spec, **fields).put(m.encode(msg, spec.encoding))
+
+    def put_once(self, spec: KeySpec, msg: Any, **fields: str) -> None:
+        """``msg`` on ``spec``'s key with no publisher declared (nor kept)."""
+        import zenoh
+
+        self.session.put(self.key(spec, **fields), m.encode(msg, spec.encoding),
+                         encoding=zenoh.Encoding(spec.encoding),
+                         congestion_control=(zenoh.CongestionControl.DROP
+                                             if spec.congestion == "drop"
+                                             else zenoh.CongestionControl.BLOCK))
 
     def subscribe(self, spec: KeySpec, callback: Callable[[Any], None], **fields: str):
         """Subscribe to ``spec``: ``callback(message)`` for every sample that decodes (others
