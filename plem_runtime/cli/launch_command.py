@@ -18,13 +18,36 @@ component that failed or had to be killed; 2: bad usage.
 
 from __future__ import annotations
 
+import os
 import sys
+
+
+def trace_memory() -> None:
+    """A diagnostic: with PLEM_TRACEMALLOC=<path> in the environment, trace the Python heap
+    from here on (10 frames), and on each SIGUSR2 write a snapshot to ``<path>.<n>``
+    (n = 1, 2, ...; ``tracemalloc.Snapshot.load`` reads it). Off by default: tracing costs
+    memory and time. tests/soak/restart_growth.py compares snapshots across restarts."""
+    path = os.environ.get("PLEM_TRACEMALLOC")
+    if not path:
+        return
+    import signal
+    import tracemalloc
+
+    tracemalloc.start(10)
+    taken = [0]
+
+    def dump(signum, frame) -> None:
+        taken[0] += 1
+        tracemalloc.take_snapshot().dump(f"{path}.{taken[0]}")
+
+    signal.signal(signal.SIGUSR2, dump)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Start the fork server first (plem_runtime.launch.fork_server: its imports then run
     beside this process's own imports, checks and generation), then launch."""
     argv = sys.argv[1:] if argv is None else argv
+    trace_memory()
     from plem_runtime.launch.fork_server import ForkServers, starts_components
 
     forks = None
