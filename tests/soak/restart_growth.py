@@ -11,6 +11,10 @@ after 0.05 s. plem-launch runs with PLEM_TRACEMALLOC (plem_runtime.cli.launch_co
 this script asks it for a heap snapshot (SIGUSR2) after the first ``--warmup`` restarts and
 at the end. It prints plem-launch's RSS and thread count against the restart count, and the
 heap's growth between the two snapshots by allocation site, per 100 restarts.
+
+Measured (issue 31): restarts alone keep nothing: 300 restarts, RSS flat after the first
+snapshot (74.0 MB from restart 60 to 300), threads 15, fds 25, the heap -52 KiB per 100
+restarts. The soak's growth was the policy's goals (tests/test_bus_per_goal_keys.py).
 """
 
 from __future__ import annotations

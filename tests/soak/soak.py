@@ -19,7 +19,8 @@ It reports, each beside the quiet phase where one exists:
   range or faster than the velocity limit;
 - every component's restarts and final state (back within its restart budget, none failed);
 - the RT loop's period error p99 and overruns, quiet against load;
-- the RSS slope of every process (MB/min, over the longest-lived pid of each component);
+- the RSS slope of every process (MB/min, over the longest-lived pid of each component,
+  its first minute left out);
 - at the end: no orphan process, no segment in /dev/shm, no open port.
 Exit code 0 when every check holds.
 """
@@ -104,7 +105,7 @@ class Soak:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "plem_runtime.cli.launch_command",
              f"zenoh_listen:={self.endpoint}", f"bridge_port:={self.bridge_port}",
-             f"ai_port:={self.ai_port}"],
+             f"ai_port:={self.ai_port}", f"robot_name:={ROBOT}"],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         threading.Thread(target=self._read, daemon=True).start()
         deadline = time.monotonic() + 120
@@ -296,8 +297,9 @@ class Soak:
               "of start-up left out):")
         best: dict[str, list] = {}
         for (name, _pid), pts in self.rss.items():
-            pts = [p for p in pts if p[0] - pts[0][0] >= 60] if name != "rt_driver" and \
-                name != "plem_launch" else pts
+            # every process's first minute left out, plem-launch's and the RT driver's too
+            # (the first minute of the load: its warm-up is no growth)
+            pts = [p for p in pts if p[0] - pts[0][0] >= 60]
             if len(pts) > len(best.get(name, [])):
                 best[name] = pts
         for name, pts in sorted(best.items()):
@@ -339,7 +341,10 @@ def main() -> int:
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--quiet", type=float, default=60.0, help="s of quiet baseline")
     parser.add_argument("--smoke", action="store_true", help="10 s quiet, 30 s load")
+    parser.add_argument("--robot", default=ROBOT,
+                        help="its robot name (two soaks at once need two: each its segment)")
     args = parser.parse_args()
+    globals()["ROBOT"] = args.robot
     if args.smoke:
         return Soak(10.0, 30.0).run()
     return Soak(args.quiet, args.minutes * 60).run()
