@@ -150,6 +150,8 @@ def _launch(args, bringup, flags, only, out, forks) -> int:
             raise
     plan = res.plan
     out.mask = Masker(plan.secret_values(os.environ))
+    for line in res.cache:
+        out("plem_launch", line)
     for line in res.info:
         out("plem_launch", f"INFO: {line}")
     for line in res.simulated:

@@ -31,6 +31,7 @@ bound: a single ``${...}`` expression that computes for long or builds one huge 
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import io
 import os
 import re
@@ -553,6 +554,24 @@ def _needs_arg_error(path: Path, name: str, file_rel: str, where: str | None = N
     )
 
 
+#: The recorders of :func:`recording` in force (innermost last).
+_READS: contextvars.ContextVar[tuple[list, ...]] = contextvars.ContextVar("xacro_reads",
+                                                                          default=())
+
+
+@contextlib.contextmanager
+def recording():
+    """Within it, every :func:`expand` appends (the top file, every file xacro opened, the
+    ``$(find)`` resolutions by name) to the list it yields: what a cache of the expanded
+    description must check (plem_runtime.description.description_cache)."""
+    seen: list = []
+    token = _READS.set((*_READS.get(), seen))
+    try:
+        yield seen
+    finally:
+        _READS.reset(token)
+
+
 def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object] | None = None,
            *, display_name: str | None = None, limits: Limits = DEFAULT_LIMITS) -> Expansion:
     """Expand ``path`` and return the XML text.
@@ -567,6 +586,8 @@ def expand(path: Path, package_path: PackagePath, mappings: Mapping[str, object]
     args = {str(k): str(v) for k, v in (mappings or {}).items()}
     finder = _Finder(package_path)
     run = _process(path, args, limits, finder)
+    for seen in _READS.get():  # description_cache: every file and package this expansion used
+        seen.append((path, run.includes, {n: p.path for n, p in finder.found.items()}))
     if run.error is None:
         return Expansion(run.text, run.includes, run.warnings, run.trace.macros,
                          run.trace.ros2_control, finder.found)

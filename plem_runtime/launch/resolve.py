@@ -27,7 +27,8 @@ from plem_runtime import key_chunks
 from plem_runtime.bus.session import DEFAULT_ROUTER
 from plem_runtime.description.controllers_config import (
     generate_controllers_yaml, generated_state_interfaces)
-from plem_runtime.description.loader import BUILTIN_HARDWARE, load
+from plem_runtime.description.description_cache import load_cached
+from plem_runtime.description.loader import BUILTIN_HARDWARE
 from plem_runtime.errors import PlemError, UsageError
 from plem_runtime.description.findings import Finding
 from plem_runtime.description.kinematics_config import generate_kinematics_yaml
@@ -50,6 +51,9 @@ class Resolution:
     simulated: list[str] = field(default_factory=list)
     #: Which simulator runs the RT driver's arm, and what building its model noted.
     simulator: list[str] = field(default_factory=list)
+    #: The description cache's own lines ("INFO: description cache: hit (...)"), logged
+    #: first; a hit and a miss differ only in these.
+    cache: list[str] = field(default_factory=list)
 
 
 def node_available(node: str) -> bool:
@@ -100,9 +104,10 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
                     f"description_package:={args.description_package}",
                 how="Keep description_package:= (robot_type:= is the legacy form)")
         package = f"{args.robot_type}_description"
-    description, warnings = load(package, urdf_file=args.urdf_file, srdf_file=args.srdf_file,
-                                 mock_hardware=args.use_mock_hardware)
-    res = Resolution(plan=None, warnings=list(warnings))  # type: ignore[arg-type]
+    description, warnings, cache = load_cached(
+        package, launch_folder.root(), write=create_folder, urdf_file=args.urdf_file,
+        srdf_file=args.srdf_file, mock_hardware=args.use_mock_hardware)
+    res = Resolution(plan=None, warnings=list(warnings), cache=cache)  # type: ignore[arg-type]
     hardware = hardware_from(description)
     if args.use_mock_hardware:
         # every block runs on the RT driver's simulated arm; never silent (a real robot must
