@@ -2,12 +2,20 @@
 
     python tests/benchmarks/bench_launch.py [runs]
 
-Three ways to start, interleaved run by run: the default (start:=parallel with the fork
-server), fork_server:=false (each component a fresh interpreter) and start:=ordered
-fork_server:=false (one after another, as before issue 20). Beside them, in the same run, a
-baseline: the same number of bare Python processes that each `import zenoh`, open a client
-session to a router and declare a liveliness token, measured from spawn to the last token.
-Targets: ready within 2x the baseline; shutdown under 0.5 s.
+Every row is measured once per run, interleaved run by run, so that each sees the same
+machine: plem-launch's default (start:=parallel with the fork server) with the description
+cache warm (a relaunch of the unchanged package: a hit) and cold (a new launch root: a miss,
+xacro and the checks run), the same warm with PYTHONDONTWRITEBYTECODE=1 (no bytecode cache:
+every module of an editable install compiled at each start), fork_server:=false (each
+component a fresh interpreter), start:=ordered fork_server:=false (one after another, as
+before issue 20); and two baselines: the same number of bare Python processes that each
+`import zenoh`, open a client session to a router and declare a liveliness token (spawn to
+the last token), and dora-rs (``pip install 'plem-runtime[bench]'``: the `dora` CLI and its
+Python API) with its daemon warm, from `dora start` to 6 Python nodes that each import numpy
+and construct ``dora.Node()`` (the row says so and is skipped when dora is not installed).
+The plem-launch processes run with bytecode written and read (a pip install compiles it),
+after one launch that writes it. Targets: ready within 2x the bare baseline and within 0.7x
+dora-rs; shutdown under 0.5 s.
 
 Each component's start-up is broken down with PLEM_STARTUP_TIMES=1 (bus.session.STARTUP):
 from the supervisor's spawn to run_node (interpreter and imports; with the fork server,
@@ -18,6 +26,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import signal
 import statistics
 import subprocess
@@ -62,11 +71,16 @@ def baseline(n: int, port: int) -> float:
 STARTUP = re.compile(r"^\[(\w+)\] INFO: startup: (.*)$")
 
 
-def launch_once(port: int, root: str, *extra: str) -> tuple[float, float, int, dict]:
+def launch_once(port: int, root: str, *extra: str, bytecode: bool = True
+                ) -> tuple[float, float, int, dict]:
     env = dict(os.environ, PLEM_LAUNCH_ROOT=root, PLEM_STARTUP_TIMES="1")
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    if not bytecode:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "plem_runtime.cli.launch_command",
-                             f"zenoh_listen:=tcp/127.0.0.1:{port}", *extra],
+                             f"zenoh_listen:=tcp/127.0.0.1:{port}",
+                             f"robot_name:=bench{os.getpid()}", *extra],  # not another's
                             stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=env)
     ready = None
@@ -104,34 +118,155 @@ def _readable(pid: str) -> bool:
         return False
 
 
+DORA_NODE = """
+import os, time
+import numpy  # noqa: F401  (each peer node imports numpy, as the issue measured)
+from dora import Node
+
+node = Node()
+with open(os.path.join(os.environ["BENCH_READY"], os.environ["BENCH_NAME"]), "w") as f:
+    f.write(repr(time.monotonic()))
+for event in node:
+    if event["type"] == "STOP":
+        break
+"""
+
+
+class Dora:
+    """dora-rs with its coordinator and daemon up (``dora up``, warm), a dataflow of ``n``
+    Python nodes in a folder of its own."""
+
+    def __init__(self, folder: str, n: int) -> None:
+        self.folder, self.n = folder, n
+        self.ready = os.path.join(folder, "ready")
+        os.makedirs(self.ready)
+        with open(os.path.join(folder, "node.py"), "w") as f:
+            f.write(DORA_NODE)
+        with open(os.path.join(folder, "dataflow.yml"), "w") as f:
+            f.write("nodes:\n" + "".join(
+                f"  - id: n{i}\n    path: node.py\n    inputs:\n"
+                f"      tick: dora/timer/secs/1\n    env:\n      BENCH_NAME: n{i}\n"
+                f"      BENCH_READY: {self.ready}\n" for i in range(n)))
+        bindir = os.path.dirname(sys.executable)  # the nodes run this interpreter
+        self.env = dict(os.environ, PATH=f"{bindir}:{os.environ.get('PATH', '')}")
+        self.cli = shutil.which("dora", path=self.env["PATH"])
+        subprocess.run([self.cli, "up"], cwd=folder, env=self.env, check=True,
+                       capture_output=True, timeout=60)
+
+    @staticmethod
+    def missing() -> str | None:
+        """Why the dora-rs row cannot run, or None."""
+        import importlib.util
+
+        path = f"{os.path.dirname(sys.executable)}:{os.environ.get('PATH', '')}"
+        if importlib.util.find_spec("dora") is None or shutil.which("dora", path=path) is None:
+            return "dora-rs is not installed (pip install 'plem-runtime[bench]': dora-rs " \
+                   "and dora-rs-cli)"
+        return None
+
+    def once(self) -> float:
+        for name in os.listdir(self.ready):
+            os.unlink(os.path.join(self.ready, name))
+        t0 = time.monotonic()
+        subprocess.run([self.cli, "start", "dataflow.yml", "--detach"], cwd=self.folder,
+                       env=self.env, check=True, capture_output=True, timeout=60)
+        while len(os.listdir(self.ready)) < self.n:
+            time.sleep(0.001)
+        time.sleep(0.01)  # the last file's write
+        stamps = []
+        for name in os.listdir(self.ready):
+            with open(os.path.join(self.ready, name)) as f:
+                stamps.append(float(f.read()))
+        subprocess.run([self.cli, "stop", "--all"], cwd=self.folder, env=self.env,
+                       capture_output=True, timeout=60)
+        while any(self.folder in open(f"/proc/{p}/cmdline", "rb").read().decode(
+                errors="replace") for p in os.listdir("/proc") if p.isdigit() and
+                _readable(p) and p != str(os.getpid())):
+            time.sleep(0.005)
+        return max(stamps) - t0
+
+    def close(self) -> None:
+        subprocess.run([self.cli, "destroy"], cwd=self.folder, env=self.env,
+                       capture_output=True, timeout=60)
+
+
+#: The plem-launch rows: (arguments, the launch root's kind, bytecode).
 CONFIGS = {
-    "default (start:=parallel, fork server)": (),
-    "fork_server:=false": ("fork_server:=false",),
-    "start:=ordered fork_server:=false": ("start:=ordered", "fork_server:=false"),
+    "default, description cache warm (hit)": ((), "warm", True),
+    "default, description cache cold (miss)": ((), "cold", True),
+    "default, cache warm, PYTHONDONTWRITEBYTECODE=1": ((), "warm", False),
+    "fork_server:=false": (("fork_server:=false",), "warm", True),
+    "start:=ordered fork_server:=false": (("start:=ordered", "fork_server:=false"), "warm",
+                                          True),
 }
+DORA_ROW = "dora-rs 1.1.0, daemon warm, dora start to 6 Python nodes"
+BARE_ROW = "bare Zenoh processes"
+
+
+def _load() -> str:
+    try:
+        a, b = os.getloadavg()[:2]
+        return f"load average {a:.2f} (1 min), {b:.2f} (5 min), {os.cpu_count()} cores"
+    except OSError:
+        return "load unknown"
+
+
+def _run_all(runs: int, port: int, work: str) -> tuple[dict, int]:
+    warm = os.path.join(work, "warm")
+    os.makedirs(warm)
+    first = launch_once(port, warm)  # writes the bytecode, warms the cache
+    n = first[2]
+    results: dict[str, list] = {name: [] for name in (*CONFIGS, BARE_ROW, DORA_ROW)}
+    why = Dora.missing()
+    dora = None if why else Dora(os.path.join(work, "dora"), n)
+    try:
+        if dora is not None:
+            dora.once()  # its own first start: its bytecode, its daemon's caches
+        for run in range(runs):
+            for name, (extra, kind, bytecode) in CONFIGS.items():
+                root = warm if kind == "warm" else os.path.join(work, f"cold{run}")
+                results[name].append(launch_once(port, root, *extra, bytecode=bytecode))
+            results[BARE_ROW].append(baseline(n, port + 1))
+            if dora is not None:
+                results[DORA_ROW].append(dora.once())
+    finally:
+        if dora is not None:
+            dora.close()
+    if why:
+        results[DORA_ROW] = why
+    return results, n
+
+
+def _figures(values: list[float]) -> str:
+    return (f"median {statistics.median(values) * 1000:.0f} ms, range "
+            f"{min(values) * 1000:.0f}-{max(values) * 1000:.0f} ms, n={len(values)}")
 
 
 def main() -> int:
     runs = int(sys.argv[1]) if len(sys.argv) > 1 else 5
     port = 17300 + os.getpid() % 500
-    results: dict[str, list] = {name: [] for name in CONFIGS}
-    with tempfile.TemporaryDirectory() as root:
-        for _ in range(runs):  # interleaved: every way sees the same machine
-            for name, extra in CONFIGS.items():
-                results[name].append(launch_once(port, root, *extra))
-    n = results[next(iter(CONFIGS))][0][2]
-    bases = [baseline(n, port + 1) for _ in range(runs)]
-    b = statistics.median(bases)
-    print(f"baseline ({n} bare processes: import zenoh, open, declare a token): median "
-          f"{b * 1000:.0f} ms")
-    for name, rows in results.items():
+    print(f"before: {_load()}")
+    with tempfile.TemporaryDirectory() as work:
+        results, n = _run_all(runs, port, work)
+    print(f"after: {_load()}")
+    b = statistics.median(results[BARE_ROW])
+    print(f"baseline, {n} {BARE_ROW} (import zenoh, open, declare a token): "
+          f"{_figures(results[BARE_ROW])}")
+    dora = results[DORA_ROW]
+    if isinstance(dora, str):
+        print(f"{DORA_ROW}: skipped: {dora}")
+        d = None
+    else:
+        d = statistics.median(dora)
+        print(f"{DORA_ROW}: {_figures(dora)}")
+    for name in CONFIGS:
+        rows = results[name]
         readies, downs = [r[0] for r in rows], [r[1] for r in rows]
-        r, d = statistics.median(readies), statistics.median(downs)
+        r = statistics.median(readies)
+        peer = f"; {r / d:.2f}x dora-rs (target 0.7x)" if d else ""
         print(f"plem-launch {name} (default robot, {n} components) to all ready: "
-              f"median {r * 1000:.0f} ms, max {max(readies) * 1000:.0f} ms; {r / b:.1f}x the "
-              f"baseline (target 2x)")
-        print(f"  shutdown to every process gone: median {d * 1000:.0f} ms, max "
-              f"{max(downs) * 1000:.0f} ms (target < 500 ms)")
+              f"{_figures(readies)}; {r / b:.1f}x the bare baseline (target 2x){peer}")
+        print(f"  shutdown to every process gone: {_figures(downs)} (target < 500 ms)")
         print("  median ms after the spawn: run_node / Zenoh open / opened / token")
         for comp in dict.fromkeys(c for row in rows for c in row[3]):
             cols = []
