@@ -209,7 +209,7 @@ def _read(path: Path, key: str, pp: PackagePath, kw: dict, notes: list[str]):
 
 
 def _write(where: Path, path: Path, entry: dict, notes: list[str]) -> None:
-    if not where.parent.is_dir():  # no launch root yet: the launch makes it, the next writes
+    if not where.parent.is_dir():  # (the launch folder is made in it first)
         return
     try:
         where.mkdir(mode=0o700, exist_ok=True)
@@ -223,11 +223,12 @@ def _write(where: Path, path: Path, entry: dict, notes: list[str]) -> None:
         notes.append(f"WARNING: description cache not written ({exc.strerror or exc})")
 
 
-def load_cached(ref: str, root: Path | None, *, write: bool = True, **kw):
+def load_cached(ref: str, root: Path | None, **kw):
     """:func:`~plem_runtime.description.loader.load` through the cache under ``root`` (the
-    launch root; None: no cache). Returns (description, warnings, notes): the notes are the
-    cache's own log lines (``INFO: ...``, ``WARNING: ...``). ``write=False`` (``--print``)
-    reads the cache and writes nothing."""
+    launch root; None: no cache). Returns (description, warnings, notes, save): the notes
+    are the cache's own log lines (``INFO: ...``, ``WARNING: ...``); ``save()`` writes a
+    missed entry and returns its own notes. The caller saves once its launch folder is made
+    (``--print`` never: it writes nothing), so a launch refused before that leaves nothing."""
     from plem_runtime.description.loader import load
     from plem_runtime.description.xacro_expand import recording
 
@@ -239,7 +240,7 @@ def load_cached(ref: str, root: Path | None, *, write: bool = True, **kw):
         root = None  # load reports it, with the spec's finding
     if root is None:
         description, warnings = load(ref, package_path=pp, **kw)
-        return description, warnings, notes
+        return description, warnings, notes, list
     key = _key(ref, package, kw)
     where = folder(root)
     path = where / f"description_{key[:32]}.pickle"
@@ -248,17 +249,22 @@ def load_cached(ref: str, root: Path | None, *, write: bool = True, **kw):
         STATS["hit"] += 1
         notes.append(f"INFO: description cache: hit ({path.name}): xacro and the checks "
                      "skipped")
-        return (*hit, notes)
+        return (*hit, notes, list)
     STATS["miss"] += 1
     with recording() as reads:
         description, warnings = load(ref, package_path=pp, **kw)
     inputs = _inputs(description, reads, pp, kw)
-    if inputs is None:
-        notes.append(f"INFO: description cache: not used (more than {MAX_FILES} files in "
-                     "the package)")
-    elif write:
-        _write(where, path, {"key": key, "description": description,
-                             "warnings": list(warnings), "inputs": inputs}, notes)
     if not any(n.startswith("INFO: description cache: miss") for n in notes):
         notes.append("INFO: description cache: miss (no entry): the package was checked")
-    return description, warnings, notes
+
+    def save() -> list[str]:
+        out: list[str] = []
+        if inputs is None:
+            out.append(f"INFO: description cache: not written (more than {MAX_FILES} "
+                       "files in the package)")
+        else:
+            _write(where, path, {"key": key, "description": description,
+                                 "warnings": list(warnings), "inputs": inputs}, out)
+        return out
+
+    return description, warnings, notes, save

@@ -104,9 +104,9 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
                     f"description_package:={args.description_package}",
                 how="Keep description_package:= (robot_type:= is the legacy form)")
         package = f"{args.robot_type}_description"
-    description, warnings, cache = load_cached(
-        package, launch_folder.root(), write=create_folder, urdf_file=args.urdf_file,
-        srdf_file=args.srdf_file, mock_hardware=args.use_mock_hardware)
+    description, warnings, cache, save = load_cached(
+        package, launch_folder.root(), urdf_file=args.urdf_file, srdf_file=args.srdf_file,
+        mock_hardware=args.use_mock_hardware)
     res = Resolution(plan=None, warnings=list(warnings), cache=cache)  # type: ignore[arg-type]
     hardware = hardware_from(description)
     if args.use_mock_hardware:
@@ -129,6 +129,8 @@ def resolve(args: LaunchArgs, *, create_folder: bool = True) -> Resolution:
     except BaseException:  # a launch error found now, a full disk: no half-made folder
         launch_folder.discard(folder)
         raise
+    if folder is not None:  # a launch that goes on: its description is cached for the next
+        res.cache += save()
     return res
 
 

@@ -87,6 +87,8 @@ def launch_once(port: int, root: str, *extra: str, bytecode: bool = True
     components = 0
     phases: dict[str, dict[str, float]] = {}
     for line in proc.stdout:
+        if "-> starting (launch)" in line and "first_spawn" not in phases:
+            phases["first_spawn"] = {"at": time.monotonic() - t0}
         if "started, pid" in line:
             components += 1
         found = STARTUP.match(line.rstrip())
@@ -266,9 +268,13 @@ def main() -> int:
         peer = f"; {r / d:.2f}x dora-rs (target 0.7x)" if d else ""
         print(f"plem-launch {name} (default robot, {n} components) to all ready: "
               f"{_figures(readies)}; {r / b:.1f}x the bare baseline (target 2x){peer}")
+        pre = [row[3]["first_spawn"]["at"] for row in rows if "first_spawn" in row[3]]
+        if pre:
+            print(f"  plem-launch itself before the first spawn (imports, resolve, router): "
+                  f"{_figures(pre)}")
         print(f"  shutdown to every process gone: {_figures(downs)} (target < 500 ms)")
         print("  median ms after the spawn: run_node / Zenoh open / opened / token")
-        for comp in dict.fromkeys(c for row in rows for c in row[3]):
+        for comp in dict.fromkeys(c for row in rows for c in row[3] if c != "first_spawn"):
             cols = []
             for phase in ("main", "open", "opened", "token"):
                 vals = [row[3][comp][phase] for row in rows
