@@ -180,3 +180,19 @@ def test_a_corrupt_entry_is_ignored_with_a_warning(setup):
     assert any(n.startswith("WARNING: description cache") and "corrupt" in n
                for n in res.cache), res.cache
     assert status(launch()) == "hit"  # rewritten
+
+
+def test_a_relative_srdf_file_names_the_file_in_this_working_directory(setup, tmp_path,
+                                                                       monkeypatch):
+    pkg, _, _ = setup
+    for name, note in (("a", "<!-- a -->"), ("b", "<!-- b -->")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "robot.srdf").write_text(
+            (pkg / "srdf" / "testbot.srdf").read_text() + note)
+    monkeypatch.chdir(tmp_path / "a")
+    launch("srdf_file:=robot.srdf")
+    assert status(launch("srdf_file:=robot.srdf")) == "hit"
+    monkeypatch.chdir(tmp_path / "b")
+    res = launch("srdf_file:=robot.srdf")
+    assert status(res) == "miss"
+    assert "<!-- b -->" in Path(res.plan.srdf_file).read_text()

@@ -6,8 +6,8 @@ Description and its warnings) and everything that went into it, each checked aga
 the entry is used:
 
 - the key (the file's name and its first field): plem-runtime's version and the
-  size and mtime of its description code and of xacro's (an edited checkout is another
-  version), the package as named and the folder it resolved to, ``urdf_file:=``,
+  size and mtime of its description code, its top-level modules and xacro's (an edited
+  checkout is another version), the package as named and the folder it resolved to, ``urdf_file:=``,
   ``srdf_file:=``, ``use_mock_hardware:=`` and the package path's variables;
 - every file in the package's folder (the set of names, so that a new SRDF or config is
   seen, and each file's SHA-256; a file over :data:`HASH_MAX_BYTES`, a mesh, by its size,
@@ -81,7 +81,7 @@ def _code_version() -> list:
     """plem-runtime's version, and its description code's and xacro's files by size and
     mtime: a pickle of one code is not read by another."""
     here = Path(__file__).parent
-    files = sorted(here.glob("*.py"))
+    files = sorted([*here.glob("*.py"), *here.parent.glob("*.py")])  # and plugins, dofs...
     spec = importlib.util.find_spec("xacro")
     if spec is not None and spec.origin:
         files.append(Path(spec.origin))
@@ -95,9 +95,17 @@ def _code_version() -> list:
     return out
 
 
+def _override(value: str | None) -> str | None:
+    """An override as discovery opens it: a relative one names another file in another
+    working directory."""
+    return None if value is None else str(Path(value).expanduser().absolute())
+
+
 def _key(ref: str, package: Path, kw: dict) -> str:
     material = {"code": _code_version(), "ref": ref, "package": str(package),
-                "args": {k: kw.get(k) for k in ("urdf_file", "srdf_file", "mock_hardware")},
+                "args": {"urdf_file": _override(kw.get("urdf_file")),
+                         "srdf_file": _override(kw.get("srdf_file")),
+                         "mock_hardware": bool(kw.get("mock_hardware"))},
                 "env": {v: os.environ.get(v) for v in PATH_VARIABLES}}
     return hashlib.sha256(json.dumps(material, sort_keys=True).encode()).hexdigest()
 

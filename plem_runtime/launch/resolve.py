@@ -7,7 +7,10 @@ it is processes):
    ``X_description``) and apply the ``urdf_file:=``/``srdf_file:=`` overrides.
 2. **Check** it as the spec's Validation Timing says for launch time and node startup (file
    existence, YAML and XML syntax, ros2_control tags, joint count and types): every error
-   stops the launch with WHAT/WHY/HOW before any process starts; warnings are logged.
+   stops the launch with WHAT/WHY/HOW before any process starts; warnings are logged. A
+   relaunch of an unchanged package takes the checked description from the cache
+   (plem_runtime.description.description_cache: keyed by every file and argument that went
+   into it), with the same warnings.
 3. **Generate** into a new launch folder: the expanded URDF (and SRDF), ``controllers.yaml``
    when the package has none, ``kinematics.yaml`` when there is an SRDF and none, and the
    plan. The package is never written to.
