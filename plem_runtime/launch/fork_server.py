@@ -48,7 +48,7 @@ import ast
 import collections
 import contextlib
 import ctypes
-import ctypes.util
+from plem_runtime.libc_handle import libc
 import gc
 import importlib
 import importlib.util
@@ -81,7 +81,7 @@ MAX_MESSAGE = 1 << 20
 
 
 def _libc():
-    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    return libc()
 
 
 def top_level_imports(module: str) -> list[str]:

@@ -20,7 +20,7 @@ import argparse
 import atexit
 import contextlib
 import ctypes
-import ctypes.util
+from plem_runtime.libc_handle import libc
 import logging
 import logging.handlers
 import os
@@ -260,8 +260,7 @@ def _flush_logs() -> None:
 
 
 def _watch_parent(stop: threading.Event, parent: int) -> None:
-    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    libc().prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     if os.getppid() != parent:  # the parent died before prctl took effect
         stop.set()
         return

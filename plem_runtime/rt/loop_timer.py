@@ -26,7 +26,7 @@ grid. It never replays a burst of stale cycles at the hardware. Skipped cycles, 
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
+from plem_runtime.libc_handle import libc
 import os
 import time
 from array import array
@@ -162,7 +162,7 @@ _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 
 def _libc():
-    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    return libc()
 
 
 def keep_other_threads_off(cpu: int | Iterable[int] | None) -> list[int]:

@@ -71,14 +71,16 @@ def baseline(n: int, port: int) -> float:
 STARTUP = re.compile(r"^\[(\w+)\] INFO: startup: (.*)$")
 
 
-def launch_once(port: int, root: str, *extra: str, bytecode: bool = True
-                ) -> tuple[float, float, int, dict]:
+def launch_once(port: int, root: str, *extra: str, bytecode: bool = True,
+                python: str = sys.executable) -> tuple[float, float, int, dict]:
     env = dict(os.environ, PLEM_LAUNCH_ROOT=root, PLEM_STARTUP_TIMES="1")
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     if not bytecode:
         env["PYTHONDONTWRITEBYTECODE"] = "1"
+    if python != sys.executable:  # another checkout's: its bytecode kept out of it
+        env["PYTHONPYCACHEPREFIX"] = os.path.join(root, "pycache")
     t0 = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "plem_runtime.cli.launch_command",
+    proc = subprocess.Popen([python, "-m", "plem_runtime.cli.launch_command",
                              f"zenoh_listen:=tcp/127.0.0.1:{port}",
                              f"robot_name:=bench{os.getpid()}", *extra],  # not another's
                             stdout=subprocess.PIPE,
@@ -202,6 +204,11 @@ CONFIGS = {
                                           True),
 }
 DORA_ROW = "dora-rs 1.1.0, daemon warm, dora start to 6 Python nodes"
+#: PLEM_BENCH_BASE_PYTHON=<another checkout's venv python>: its default launch as a row too
+#: (before beside after, interleaved).
+BASE_PYTHON = os.environ.get("PLEM_BENCH_BASE_PYTHON")
+if BASE_PYTHON:
+    CONFIGS["default, the base checkout (PLEM_BENCH_BASE_PYTHON)"] = ((), "base", True)
 BARE_ROW = "bare Zenoh processes"
 
 
@@ -218,6 +225,10 @@ def _run_all(runs: int, port: int, work: str) -> tuple[dict, int]:
     os.makedirs(warm)
     first = launch_once(port, warm)  # writes the bytecode, warms the cache
     n = first[2]
+    base = os.path.join(work, "base")
+    if BASE_PYTHON:
+        os.makedirs(base)
+        launch_once(port, base, python=BASE_PYTHON)
     results: dict[str, list] = {name: [] for name in (*CONFIGS, BARE_ROW, DORA_ROW)}
     why = Dora.missing()
     dora = None if why else Dora(os.path.join(work, "dora"), n)
@@ -226,8 +237,10 @@ def _run_all(runs: int, port: int, work: str) -> tuple[dict, int]:
             dora.once()  # its own first start: its bytecode, its daemon's caches
         for run in range(runs):
             for name, (extra, kind, bytecode) in CONFIGS.items():
-                root = warm if kind == "warm" else os.path.join(work, f"cold{run}")
-                results[name].append(launch_once(port, root, *extra, bytecode=bytecode))
+                root = {"warm": warm, "base": base}.get(kind, os.path.join(work, f"cold{run}"))
+                results[name].append(launch_once(
+                    port, root, *extra, bytecode=bytecode,
+                    python=BASE_PYTHON if kind == "base" else sys.executable))
             results[BARE_ROW].append(baseline(n, port + 1))
             if dora is not None:
                 results[DORA_ROW].append(dora.once())
