@@ -19,6 +19,13 @@ component that failed or had to be killed; 2: bad usage.
 from __future__ import annotations
 
 import sys
+import time
+
+#: plem-launch's own start-up, in time.monotonic() from this module's import (logged with
+#: PLEM_STARTUP_TIMES=1, as the components' phases: plem_runtime.bus.session.STARTUP).
+PHASES: dict[str, float] = {"start": time.monotonic()}
+# run as ``python -m``: this module is __main__, and its PHASES the ones launch_run reads
+sys.modules.setdefault("plem_runtime.cli.launch_command", sys.modules[__name__])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
             forks = ForkServers()
         except OSError:  # no process or socket to spare: every component starts fresh
             forks = None
+    PHASES["forks"] = time.monotonic()
     try:
         from plem_runtime.cli import launch_run
 

@@ -139,8 +139,27 @@ def main_inner(argv: list[str], forks=None) -> int:
     return _launch(args, bringup, flags, only, out, forks)
 
 
+def _phase(name: str) -> None:
+    from plem_runtime.cli.launch_command import PHASES
+
+    PHASES[name] = time.monotonic()
+
+
+def _log_phases(out) -> None:
+    """With PLEM_STARTUP_TIMES=1: plem-launch's own time before it spawns, by phase."""
+    from plem_runtime.cli.launch_command import PHASES
+
+    if os.environ.get("PLEM_STARTUP_TIMES") and "start" in PHASES:
+        t0 = PHASES["start"]
+        out("plem_launch", "INFO: startup: " + ", ".join(
+            f"{name} +{(at - t0) * 1000:.0f} ms" for name, at in PHASES.items()
+            if name != "start"))
+
+
 def _launch(args, bringup, flags, only, out, forks) -> int:
+    _phase("parsed")  # the imports, the bringup and its arguments
     res = resolve(args, create_folder="--print" not in flags)  # --print writes nothing
+    _phase("resolved")
     enabled = [name for name, c in res.plan.components.items() if c.enabled]
     if only is not None:
         try:
@@ -188,6 +207,8 @@ def _supervise(plan, bringup, only, enabled, router_here, out, forks) -> int:
         session = open_session("client", connect=plan.zenoh.connect,
                                user_config=plan.zenoh.user_config)
     bus = Bus(session, plan.robot_name)
+    _phase("router")
+    _log_phases(out)
     hook = bringup.on_ready
     if only is not None and (not enabled or only != enabled[-1]):
         hook = None  # per-component units: the launch file's hook runs once, in the last

@@ -285,9 +285,14 @@ def main() -> int:
         if pre:
             print(f"  plem-launch itself before the first spawn (imports, resolve, router): "
                   f"{_figures(pre)}")
+        own = [row[3]["plem_launch"] for row in rows if "plem_launch" in row[3]]
+        if own:  # from its start: the fork servers started, imports, resolve, router
+            print("  plem-launch's phases, median ms from its start: " + ", ".join(
+                f"{k} {statistics.median(p.get(k, 0) for p in own):.0f}" for k in own[0]))
         print(f"  shutdown to every process gone: {_figures(downs)} (target < 500 ms)")
         print("  median ms after the spawn: run_node / Zenoh open / opened / token")
-        for comp in dict.fromkeys(c for row in rows for c in row[3] if c != "first_spawn"):
+        for comp in dict.fromkeys(c for row in rows for c in row[3]
+                                  if c not in ("first_spawn", "plem_launch")):
             cols = []
             for phase in ("main", "open", "opened", "token"):
                 vals = [row[3][comp][phase] for row in rows
