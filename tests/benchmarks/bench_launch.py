@@ -83,7 +83,7 @@ def launch_once(port: int, root: str, *extra: str, bytecode: bool = True,
     proc = subprocess.Popen([python, "-m", "plem_runtime.cli.launch_command",
                              f"zenoh_listen:=tcp/127.0.0.1:{port}",
                              f"robot_name:=bench{os.getpid()}", *extra],  # not another's
-                            stdout=subprocess.PIPE,
+                            stdout=subprocess.PIPE, cwd=root,  # not this checkout's code
                             stderr=subprocess.STDOUT, text=True, env=env)
     ready = None
     components = 0
@@ -128,8 +128,11 @@ import numpy  # noqa: F401  (each peer node imports numpy, as the issue measured
 from dora import Node
 
 node = Node()
-with open(os.path.join(os.environ["BENCH_READY"], os.environ["BENCH_NAME"]), "w") as f:
-    f.write(repr(time.monotonic()))
+at = repr(time.monotonic())
+path = os.path.join(os.environ["BENCH_READY"], os.environ["BENCH_NAME"])
+with open(path + ".tmp", "w") as f:
+    f.write(at)
+os.rename(path + ".tmp", path)  # whole when seen
 for event in node:
     if event["type"] == "STOP":
         break
@@ -174,9 +177,8 @@ class Dora:
         t0 = time.monotonic()
         subprocess.run([self.cli, "start", "dataflow.yml", "--detach"], cwd=self.folder,
                        env=self.env, check=True, capture_output=True, timeout=60)
-        while len(os.listdir(self.ready)) < self.n:
+        while len([f for f in os.listdir(self.ready) if not f.endswith(".tmp")]) < self.n:
             time.sleep(0.001)
-        time.sleep(0.01)  # the last file's write
         stamps = []
         for name in os.listdir(self.ready):
             with open(os.path.join(self.ready, name)) as f:
