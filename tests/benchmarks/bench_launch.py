@@ -5,16 +5,17 @@
 Every row is measured once per run, interleaved run by run, so that each sees the same
 machine: plem-launch's default (start:=parallel with the fork server) with the description
 cache warm (a relaunch of the unchanged package: a hit) and cold (a new launch root: a miss,
-xacro and the checks run), the same warm with PYTHONDONTWRITEBYTECODE=1 (no bytecode cache:
-every module of an editable install compiled at each start), fork_server:=false (each
+xacro and the checks run), fork_server:=false (each
 component a fresh interpreter), start:=ordered fork_server:=false (one after another, as
 before issue 20); and two baselines: the same number of bare Python processes that each
 `import zenoh`, open a client session to a router and declare a liveliness token (spawn to
 the last token), and dora-rs (``pip install 'plem-runtime[bench]'``: the `dora` CLI and its
 Python API) with its daemon warm, from `dora start` to 6 Python nodes that each import numpy
 and construct ``dora.Node()`` (the row says so and is skipped when dora is not installed).
-The plem-launch processes run with bytecode written and read (a pip install compiles it),
-after one launch that writes it. Targets: ready within 2x the bare baseline and within 0.7x
+The plem-launch processes run with bytecode written and read (a pip install compiles it;
+PYTHONDONTWRITEBYTECODE=1 with an editable install compiles every module at every start),
+after one launch that writes it. PLEM_BENCH_BASE_PYTHON=<another checkout's venv python>
+adds its default launch as a row (before beside after). Targets: ready within 2x the bare baseline and within 0.7x
 dora-rs; shutdown under 0.5 s.
 
 Each component's start-up is broken down with PLEM_STARTUP_TIMES=1 (bus.session.STARTUP):
@@ -79,6 +80,7 @@ def launch_once(port: int, root: str, *extra: str, bytecode: bool = True,
         env["PYTHONDONTWRITEBYTECODE"] = "1"
     if python != sys.executable:  # another checkout's: its bytecode kept out of it
         env["PYTHONPYCACHEPREFIX"] = os.path.join(root, "pycache")
+    os.makedirs(root, exist_ok=True)
     t0 = time.monotonic()
     proc = subprocess.Popen([python, "-m", "plem_runtime.cli.launch_command",
                              f"zenoh_listen:=tcp/127.0.0.1:{port}",
@@ -200,7 +202,6 @@ class Dora:
 CONFIGS = {
     "default, description cache warm (hit)": ((), "warm", True),
     "default, description cache cold (miss)": ((), "cold", True),
-    "default, cache warm, PYTHONDONTWRITEBYTECODE=1": ((), "warm", False),
     "fork_server:=false": (("fork_server:=false",), "warm", True),
     "start:=ordered fork_server:=false": (("start:=ordered", "fork_server:=false"), "warm",
                                           True),
