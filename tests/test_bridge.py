@@ -34,13 +34,18 @@ HOME = [0.0, 0.0, -1.57, 0.0, -1.57, 0.0]
 @pytest.fixture(scope="module")
 def robot(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bridge")
+    zenoh = free_port()
     port = free_port()
+    while port == zenoh:  # a port just freed may be handed out twice
+        port = free_port()
     launch = Launch(tmp, f"bridge_port:={port}", "ai_server:=false", "planner:=false",
-                    env={"PLEM_BRIDGE_READONLY_TOKEN": ""})
-    launch.ready()
-    launch.bridge_port = port
-    yield launch
-    launch.stop()
+                    env={"PLEM_BRIDGE_READONLY_TOKEN": ""}, port=zenoh)
+    try:
+        launch.ready()
+        launch.bridge_port = port
+        yield launch
+    finally:  # a launch that never got ready is stopped too (it held robot wim's segment)
+        launch.stop()
 
 
 ROSLIBPY_SCRIPT = ROSLIBPY_PRELUDE + textwrap.dedent("""

@@ -428,3 +428,36 @@ def test_a_hung_controller_manager_holds_up_no_mode_change(local, robotside):
         assert msg["values"]["accepted"] is True and side.modes == ["ESTOP"]
         assert not [x for x in before if "cancel" in x.get("msg", "")], before
         side.answer_cancels.set()
+
+
+def test_a_slow_clients_subscription_holds_a_bounded_number_of_bytes():
+    """queue_length is the client's (up to 1000 messages): camera frames would hold 1000 x
+    200 KB per subscription; the queue keeps at most QUEUE_MAX_BYTES, the newest always."""
+    import collections
+
+    from plem_runtime.bridge import server
+
+    sub = server.Subscription("s", "/r/scene/image_raw", 0.0, collections.deque(maxlen=1000))
+    frame = b"x" * (1024 * 1024)
+    for i in range(200):
+        sub.put(frame[:-1] + bytes([i % 256]))
+    assert sub.queued <= server.QUEUE_MAX_BYTES
+    assert sub.queued == sum(len(d) for d in sub.queue)
+    assert sub.queue[-1][-1] == 199 % 256  # the newest kept
+    sub.put(b"y" * (server.QUEUE_MAX_BYTES + 1))  # one larger than the bound: it alone
+    assert list(sub.queue) == [b"y" * (server.QUEUE_MAX_BYTES + 1)]
+    assert sub.take()[:1] == b"y" and sub.queued == 0
+
+
+def test_a_strangers_huge_frame_is_no_image_served():
+    import numpy as np
+
+    from plem_runtime.ai.policies import to_array
+    from plem_runtime.bus import messages as m
+    from plem_runtime.ros2 import conversions as conv
+
+    big = np.zeros((3000, 3000, 3), dtype=np.uint8)  # 27 MB
+    with pytest.raises(conv.ConversionError):
+        conv.image(m.SensorSample(stamp=0.0, data=to_array(big)))
+    ok = conv.image(m.SensorSample(stamp=0.0, data=to_array(big[:224, :224])))
+    assert ok["height"] == 224 and len(ok["data"]) == 224 * 224 * 3

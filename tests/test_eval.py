@@ -156,3 +156,44 @@ def test_eval_against_a_robot_not_simulated_in_physics_says_so(tmp_path, request
         assert result.returncode != 0
         assert f"Robot '{robot}x' is not up" in result.stderr, result.stderr
         assert "HOW:" in result.stderr and "Traceback" not in result.stderr
+
+
+class _FakeBus:
+    def subscribe(self, *a, **k):
+        return None
+
+
+class _FakeClient:
+    """The RT driver's side of a robot in ``mode``: records each set_mode."""
+
+    def __init__(self, mode):
+        self.bus, self.mode, self.asked = _FakeBus(), mode, []
+
+    def robot_state(self):
+        return m.RobotState(stamp=0.0, mode=self.mode, fault=m.FaultCode.FOLLOWING_ERROR)
+
+    def set_mode(self, mode, reset=False):
+        self.asked.append((mode, reset))
+        return m.SetModeReply(accepted=True, mode=mode)
+
+
+@pytest.mark.parametrize("mode", [m.RobotMode.ESTOP, m.RobotMode.FAULT])
+def test_eval_never_clears_a_fault_or_an_estop_it_has_not_proven_simulated(mode):
+    """sim/state is anyone's to publish: before this run's own reset was answered, a FAULT is
+    the operator's to acknowledge, and an ESTOP always is."""
+    from plem_runtime.ai.evaluation import EvalConfig, Evaluator
+    from plem_runtime.errors import PlemError
+
+    client = _FakeClient(mode)
+    ev = Evaluator(client, EvalConfig(robot="r", policy="hold"), log=lambda *a: None)
+    with pytest.raises(PlemError) as err:
+        ev.brake(timeout=1.0)
+    assert mode.value in err.value.title and not client.asked
+    ev.proven = True  # after a reset this run made: an episode's fault is cleared, not an ESTOP
+    if mode is m.RobotMode.FAULT:
+        ev.brake(timeout=1.0)
+        assert client.asked == [(m.RobotMode.BRAKED, True)]
+    else:
+        with pytest.raises(PlemError):
+            ev.brake(timeout=1.0)
+        assert not client.asked

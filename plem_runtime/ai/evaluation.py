@@ -157,6 +157,8 @@ class Evaluator:
         self.bus.subscribe(keys.AI_STATUS, self._on_status)
         self.start_pose: dict[str, float] = {}
         self.regions: dict[str, list[float]] = {}
+        #: this run's reset was answered: the robot is a simulation (a fault may be cleared)
+        self.proven = False
 
     def _on_sim(self, msg: m.SimState) -> None:
         self.sim = msg
@@ -212,14 +214,26 @@ class Evaluator:
 
     # the arm ---------------------------------------------------------------------------
     def brake(self, timeout: float = 15.0) -> None:
-        """BRAKED, once the arm is at rest (a fault acknowledged: the next episode starts
-        from the reset)."""
+        """BRAKED, once the arm is at rest. A FAULT is acknowledged only once this run's own
+        reset has shown the robot simulated (an episode's fault: the next one starts from the
+        reset); a fault found before that, and any ESTOP, are the operator's to acknowledge:
+        a state on sim/state is anyone's to publish, and no tool clears a real arm's fault
+        or emergency stop."""
         deadline = time.monotonic() + timeout
         reply = None
         while time.monotonic() < deadline:
             state = self.client.robot_state()
-            reset = state.mode in (m.RobotMode.FAULT, m.RobotMode.ESTOP)
-            reply = self.client.set_mode(m.RobotMode.BRAKED, reset=reset)
+            if state.mode is m.RobotMode.ESTOP or (state.mode is m.RobotMode.FAULT and
+                                                   not self.proven):
+                raise PlemError(
+                    f"Robot '{self.config.robot}' is in {state.mode.value}",
+                    what="An arm that is not in FAULT or ESTOP before plem eval starts, and "
+                         "no ESTOP during it",
+                    why=f"{state.mode.value}: {state.fault_text or 'no text'}",
+                    how="Acknowledge it yourself once it is safe (RobotClient(robot)."
+                        "set_mode('BRAKED', reset=True)), then run plem eval again")
+            reply = self.client.set_mode(m.RobotMode.BRAKED,
+                                         reset=state.mode is m.RobotMode.FAULT)
             if reply.accepted:
                 return
             time.sleep(0.2)
@@ -242,7 +256,9 @@ class Evaluator:
             if reply.ok or "brakes" not in reply.reason or time.monotonic() > deadline:
                 break
             time.sleep(0.02)
-        if not reply.ok:
+        if reply.ok:
+            self.proven = True
+        else:
             raise PlemError("The simulation refused the reset", what="The arm and the "
                             "scene back at their start", why=reply.reason,
                             how="Check the robot (`plem monitor`)")

@@ -170,6 +170,33 @@ class Subscription:
     queue: collections.deque
     fragment_size: int | None = None
     last_sent: float = 0.0
+    queued: int = 0  # bytes in ``queue``
+
+    def put(self, data: bytes) -> None:
+        """Queue ``data``; the oldest go while the queue holds more than QUEUE_MAX_BYTES (the
+        newest always stays): queue_length is the client's, up to 1000 messages, and a
+        camera's frames are 200 KB each as JSON."""
+        if len(self.queue) == self.queue.maxlen:
+            self.queued -= len(self.queue[0])
+        self.queue.append(data)
+        self.queued += len(data)
+        while len(self.queue) > 1 and self.queued > QUEUE_MAX_BYTES:
+            self.queued -= len(self.queue.popleft())
+
+    def take(self) -> bytes:
+        """The next message to send: the oldest, or when throttled only the newest."""
+        if self.throttle:
+            data = self.queue.pop()
+            self.queue.clear()  # throttled: only the latest matters
+            self.queued = 0
+        else:
+            data = self.queue.popleft()
+            self.queued -= len(data)
+        return data
+
+
+#: bytes a subscription keeps queued for a slow client (its queue_length counts messages).
+QUEUE_MAX_BYTES = 32 * 1024 * 1024
 
 
 def _norm(name: str) -> str:
@@ -576,7 +603,7 @@ class Session:
 
     def deliver(self, ros_name: str, data: bytes) -> None:
         for sub in self.subs.get(ros_name, []):
-            sub.queue.append(data)
+            sub.put(data)
         self.wakeup.set()
 
     async def pump(self) -> None:
@@ -594,9 +621,7 @@ class Session:
                     if now < due:
                         next_due = due if next_due is None else min(next_due, due)
                         continue
-                    data = sub.queue.popleft() if sub.throttle == 0 else sub.queue.pop()
-                    if sub.throttle:
-                        sub.queue.clear()  # throttled: only the latest matters
+                    data = sub.take()
                     sub.last_sent = now
                     text = b'{"op":"publish","topic":' + msgspec.json.encode(sub.topic) + \
                         b',"msg":' + data + b"}"

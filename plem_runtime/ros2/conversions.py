@@ -78,6 +78,11 @@ _BYTE_DTYPES = {"|u1", "u1", "<u1", ">u1", "=u1", "uint8"}
 IMAGE_ENCODINGS = {3: "rgb8", 1: "mono8"}
 
 
+#: bytes: the largest camera frame served (a 1920x1080 rgb8 frame is 6.2 MB): a reading on
+#: the sensor key is anyone's to publish, and each frame is queued for every subscriber.
+MAX_IMAGE_BYTES = 16 * 1024 * 1024
+
+
 def image(msg: m.SensorSample) -> dict:
     """sensor_msgs/msg/Image of a camera's frame: uint8, HxWx3 (rgb8) or HxW (mono8); the
     data as bytes (a rosbridge client reads uint8[] as base64, as rosbridge sends it). A
@@ -89,6 +94,9 @@ def image(msg: m.SensorSample) -> dict:
         raise ConversionError(f"a sensor reading of {a.dtype} {shape} is not an image "
                               "(uint8, HxWx3 or HxW)")
     height, width = shape[0], shape[1]
+    if len(a.data) > MAX_IMAGE_BYTES:
+        raise ConversionError(f"an image of {len(a.data)} bytes, over the "
+                              f"{MAX_IMAGE_BYTES} served")
     if len(a.data) != height * width * channels:
         raise ConversionError(f"an image of {shape} with {len(a.data)} bytes")
     return {"header": header(msg.stamp), "height": height, "width": width,
