@@ -36,6 +36,8 @@ from __future__ import annotations
 import logging
 import math
 import queue
+from itertools import repeat
+from operator import gt, sub
 import threading
 import time
 from dataclasses import dataclass, field
@@ -84,6 +86,8 @@ FF_TOLERANCE = 0.2
 #: inverse at most)
 FF_SHARE = 0.5
 FF_COMMANDS = 20
+#: a mode's code in the state block
+_MODE_INDEX = {RobotMode(v): i for i, v in enumerate(MODE_CODES)}
 
 
 def _carry_on(position, velocity, acceleration, t: float):
@@ -208,7 +212,7 @@ class RtDriver:
 
     def _detect(self, now_ns: int) -> None:
         prev = self._prev_measured
-        if prev is not None:
+        if prev is not None and prev != self.measured:  # (an arm at rest reads the same)
             # what a joint can move between two reads: a stall (the loop skips the missed
             # cycles) lets the arm move for longer than one cycle, and that is no jump
             elapsed = max(self.dt, (now_ns - self._prev_read_ns) / 1e9)
@@ -223,6 +227,11 @@ class RtDriver:
         # in every mode: a joint that leaves its command (a stuck joint, a brake that slips)
         # is a fault; in FREEDRIVE the command is the arm itself
         limit = self.config.following_error
+        follow = self._follow_since
+        if not any(map(gt, map(abs, map(sub, self.measured, self.output)), repeat(limit))):
+            if any(follow):  # (every joint within: the per-joint loop only resets them)
+                follow[:] = [0] * len(follow)
+            return
         for i, (p, c) in enumerate(zip(self.measured, self.output)):
             if abs(p - c) > limit:
                 if not self._follow_since[i]:
@@ -304,9 +313,10 @@ class RtDriver:
         return True, ""
 
     def _apply_requests(self) -> None:
-        while True:
+        requests = self.requests
+        while not requests.empty():  # (get_nowait's Empty, raised each idle cycle, cost more)
             try:
-                req = self.requests.get_nowait()
+                req = requests.get_nowait()
             except queue.Empty:
                 return
             with req.lock:
@@ -402,9 +412,9 @@ class RtDriver:
             self._compliant = None
 
     def _write_state(self, now_ns: int, wall: float, flags: int) -> None:
-        seg = self.segment
-        seg.state.write(now_ns, wall, self.cycle_count, MODE_CODES.index(self.modes.mode.value),
-                        int(self.modes.fault), flags, self.measured, self.velocity, self.effort)
+        seg, modes = self.segment, self.modes
+        seg.state.write(now_ns, wall, self.cycle_count, _MODE_INDEX[modes.mode],
+                        int(modes.fault), flags, self.measured, self.velocity, self.effort)
         seg.beat_driver(self.cycle_count, now_ns)
 
     def cycle(self, now_ns: int, wall: float) -> None:

@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import repeat
+from operator import lt
 
 from plem_runtime.rt.otg import OtgError, update
 
@@ -504,4 +506,6 @@ class Limiter:
 
     @property
     def at_rest(self) -> bool:
-        return all(abs(v) < 1e-9 for v in self.v) and all(abs(a) < 1e-6 for a in self.a)
+        # (C-level: ``abs(v) < 1e-9`` for each, False for a NaN as the comparison is)
+        return all(map(lt, map(abs, self.v), repeat(1e-9))) and \
+            all(map(lt, map(abs, self.a), repeat(1e-6)))

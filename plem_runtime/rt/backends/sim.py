@@ -23,6 +23,7 @@ read and write raises BackendError until ``clear``).
 from __future__ import annotations
 
 import math
+from operator import add
 from typing import Sequence
 
 from plem_runtime.rt.backends import BackendError, BackendState
@@ -113,6 +114,10 @@ class SimulatedArm:
                 self.v[i] = (p - q) / elapsed if elapsed > 0 else 0.0
                 self.acc[i] = 0.0
             return
+        if self.hold:  # the brakes: every joint stands
+            n = len(self.p)
+            self.v, self.acc = [0.0] * n, [0.0] * n
+            return
         steps = max(1, int(math.ceil(elapsed / SUBSTEP)))
         h = elapsed / steps
         kd = 2 * OMEGA
@@ -139,9 +144,12 @@ class SimulatedArm:
             raise BackendError("simulated communication loss")
         self._advance(now)
         self._read_p = list(self.p)
-        effort = [max(-e, min(e, self.inertia[i] * self.acc[i] + self.damping * self.v[i]))
-                  for i, e in enumerate(self.effort_max)]
-        return BackendState([p + o for p, o in zip(self.p, self.offset)], list(self.v), effort)
+        if self.hold:  # at rest under the brakes: no effort (v and acc are 0)
+            effort = [0.0] * len(self.p)
+        else:
+            effort = [max(-e, min(e, self.inertia[i] * self.acc[i] + self.damping * self.v[i]))
+                      for i, e in enumerate(self.effort_max)]
+        return BackendState(list(map(add, self.p, self.offset)), list(self.v), effort)
 
     def write_command(self, position: Sequence[float], hold: bool) -> None:
         if self.comm_lost:
