@@ -101,16 +101,45 @@ def work(ctx: NodeContext) -> int:
                     say_once(f"joint '{joint}'", why)
                 tf.put(m.encode(m.TfMessage(stamp=msg.stamp, transforms=transforms)))
 
-        # raw samples: the rate check comes before decoding
-        scope.enter_context(bus.session.declare_subscriber(bus.key(keys.JOINT_STATES),
-                                                           on_sample))
         scope.token(keys.ALIVE, component=NAME)
         log.info("robot_state_publisher for '%s': %d fixed, %d moving joints (%s), tf at "
-                 "most %s", model.name, len(robot.static), len(robot.moving),
-                 ", ".join(robot.moving_joints),
+                 "most %s while anyone listens", model.name, len(robot.static),
+                 len(robot.moving), ", ".join(robot.moving_joints),
                  f"{params.publish_frequency:g} Hz" if period else "every joint state")
-        ctx.stop.wait()
+        follow_while_listened(ctx, bus, on_sample)
     return 0
+
+
+def follow_while_listened(ctx: NodeContext, bus: Bus, on_sample) -> None:
+    """joint_states subscribed (raw samples: the rate check comes before decoding) only
+    while a subscriber matches tf: with nobody listening, this process receives nothing
+    (it cost 2 % of a core at rest, and kept joint_states heard, so built, in the RT
+    driver). A tf subscriber that appears gets its first transform within a joint_states
+    period or two. Until the stop."""
+    wanted = threading.Event()
+    wake = threading.Event()
+
+    def on_listened(listened: bool) -> None:  # (a Zenoh thread: no declaration here)
+        if listened:
+            wanted.set()
+        else:
+            wanted.clear()
+        wake.set()
+
+    bus.on_listened(keys.TF, on_listened)
+    sub = None
+    try:
+        while not ctx.stop.is_set():
+            if wanted.is_set() and sub is None:
+                sub = bus.session.declare_subscriber(bus.key(keys.JOINT_STATES), on_sample)
+            elif not wanted.is_set() and sub is not None:
+                sub.undeclare()
+                sub = None
+            wake.wait(0.2)  # (the stop is seen within 0.2 s)
+            wake.clear()
+    finally:
+        if sub is not None:
+            sub.undeclare()
 
 
 def main(argv: list[str] | None = None) -> int:

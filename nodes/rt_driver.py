@@ -66,7 +66,19 @@ class Publisher:
         self.publish(joint_states=True, robot_state=(k % self.state_every == 0),
                      diagnostics=(k % self.diag_every == 0))
 
-    def publish(self, *, joint_states: bool, robot_state: bool, diagnostics: bool) -> None:
+    def publish(self, *, joint_states: bool, robot_state: bool, diagnostics: bool,
+                always: bool = False) -> None:
+        """What is due; what no subscriber listens to is not built (``always``: the last
+        state at the stop, whoever listens)."""
+        bus = self.bus
+        if not always:
+            joint_states = joint_states and bus.listened(keys.JOINT_STATES)
+            heard_state = bus.listened(keys.ROBOT_STATE)
+            diagnostics = diagnostics and bus.listened(keys.RT_DIAGNOSTICS)
+            if not (joint_states or heard_state or diagnostics):
+                return  # (a change of state is published at the next tick someone hears)
+        else:
+            heard_state = True
         s = self.sample
         if not self.driver.segment.state.read(s) or s.cycle == 0:
             return
@@ -78,7 +90,7 @@ class Publisher:
         if changed:
             self.driver.changed.clear()
         state = (s.mode, s.fault, s.flags)
-        if robot_state or changed or state != self._last_state:
+        if heard_state and (robot_state or changed or state != self._last_state):
             self._last_state = state
             modes = self.driver.modes
             self.bus.publish(keys.ROBOT_STATE, m.RobotState(
@@ -378,7 +390,8 @@ def work(ctx: NodeContext) -> int:
             ran = run_loop(ctx.stop, driver, timer, collector, log)
             category_1_stop(ctx, driver, backend, timer, log)
             publishing.stop()  # then the last state, braked, from this thread
-            publisher.publish(joint_states=True, robot_state=True, diagnostics=False)
+            publisher.publish(joint_states=True, robot_state=True, diagnostics=False,
+                              always=True)
         driver.limiter.release()
         report(config, timer, collector, log)
     return int(ExitCode.OK if ran else ExitCode.FAILURE)

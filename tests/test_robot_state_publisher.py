@@ -163,9 +163,13 @@ def test_description_and_transforms_reach_ros_tools(tmp_path, request):
             model, _ = parse_urdf(desc.urdf)
             fixed = {(j.parent, j.child) for j in model.joints.values() if j.type == "fixed"}
             assert {(t.parent, t.child) for t in static.transforms} == fixed
+            # with nobody on tf, robot_state_publisher takes no joint_states (issue 31)
+            wait_for(lambda: not client.bus.listened(keys.JOINT_STATES), 10,
+                     what="joint_states unheard while tf is")
             tfs = []
             client.bus.subscribe(keys.TF, tfs.append)
             wait_for(lambda: len(tfs) > 5, 10, what="tf")
+            assert client.bus.listened(keys.JOINT_STATES)
             moving = {(j.parent, j.child) for j in model.joints.values() if j.type != "fixed"}
             assert {(t.parent, t.child) for t in tfs[-1].transforms} == moving
             # tf follows the arm

@@ -441,3 +441,47 @@ def test_a_link_planted_as_the_segment_is_never_followed(robot, router, tmp_path
         assert target.read_text() == "precious\n" and path.is_symlink()
     finally:
         path.unlink(missing_ok=True)
+
+
+def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
+    """Issue 31: joint_states, robot_state and the diagnostics are built only while someone
+    subscribes to them (the idle stack's publisher thread and its Zenoh traffic); the last
+    state at the stop is published whoever listens."""
+    from nodes.rt_driver import Publisher
+    from plem_runtime.rt.backends.sim import SimulatedArm
+    from plem_runtime.rt.driver import RtDriver
+    from plem_runtime.rt.driver_config import RtDriverConfig
+    from plem_runtime.rt.loop_timer import LoopTimer
+    from rt_machine import JOINTS
+
+    class FakeBus:
+        def __init__(self):
+            self.heard, self.sent = set(), []
+
+        def listened(self, spec, **fields):
+            return spec in self.heard
+
+        def publish(self, spec, msg, **fields):
+            self.sent.append(spec)
+
+    name = f"tpub{tmp_path.name[-8:]}".replace("-", "")
+    with Segment.create(name, len(JOINTS), 1000.0) as seg:
+        arm = SimulatedArm(JOINTS, {"period": 0.001})
+        arm.connect()
+        driver = RtDriver(RtDriverConfig(), JOINTS, seg, arm)
+        driver.cycle(time.monotonic_ns(), time.time())
+        bus = FakeBus()
+        pub = Publisher(bus, driver, LoopTimer(1000), RtDriverConfig(), realtime={})
+        for k in range(200):
+            pub.tick(k)
+        assert bus.sent == []
+        bus.heard = {keys.JOINT_STATES}
+        pub.tick(1)
+        assert bus.sent == [keys.JOINT_STATES]
+        bus.heard, bus.sent = {keys.ROBOT_STATE, keys.RT_DIAGNOSTICS}, []
+        pub.tick(0)
+        assert bus.sent == [keys.ROBOT_STATE, keys.RT_DIAGNOSTICS]
+        bus.heard, bus.sent = set(), []
+        pub.publish(joint_states=True, robot_state=True, diagnostics=False, always=True)
+        assert bus.sent == [keys.JOINT_STATES, keys.ROBOT_STATE]
+        driver.limiter.release()

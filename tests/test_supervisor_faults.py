@@ -422,3 +422,34 @@ def test_a_clean_exit_in_its_back_off_is_no_failure_at_the_stop(tmp_path, reques
         code = launch.stop(signal.SIGINT)
     assert "down after a failure" not in launch.text, launch.text
     assert code == 0, launch.text
+
+
+def test_the_supervisor_polls_slowly_only_once_every_component_has_settled(tmp_path, request):
+    """Issue 31: 50 passes a second cost the idle supervisor 1.5 % of a core. It polls at
+    POLL while any component is on its way, at STEADY_POLL once all run (tokens and requests
+    wake it at once either way)."""
+    import msgspec
+
+    from conftest import robot_name
+    from plem_runtime.launch.standalone import plan_for
+    from plem_runtime.launch.supervisor import POLL, STEADY_POLL, State, Supervisor
+    from plem_runtime.plan import ComponentPlan
+
+    plan = plan_for("wim_description", robot_name=robot_name(request), connect=None,
+                    component="rt_driver", params={})
+    plan = msgspec.structs.replace(plan, components={
+        name: ComponentPlan(name=name, enabled=True, reason="a test", node=f"nodes.{name}")
+        for name in ("rt_driver", "bridge")})
+    sup = Supervisor(plan, tmp_path / "plan.json", bus=None, publish_status=False)
+    arm, bridge = sup.find("rt_driver"), sup.find("bridge")
+    quiet = lambda *a: None  # noqa: E731
+    assert sup._poll_interval() == POLL  # both still to start
+    for comp in (arm, bridge):
+        comp.transition(State.STARTING, "a test", quiet)
+    assert sup._poll_interval() == POLL
+    arm.transition(State.RUNNING, "a test", quiet)
+    assert sup._poll_interval() == POLL  # the bridge is not ready yet
+    bridge.transition(State.RUNNING, "a test", quiet)
+    assert sup._poll_interval() == STEADY_POLL > POLL
+    bridge.transition(State.BACKOFF, "a test", quiet)
+    assert sup._poll_interval() == POLL

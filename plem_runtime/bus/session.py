@@ -268,6 +268,35 @@ def check_controller(controller: str) -> str:
                                 "a wildcard never names a controller")
 
 
+class _Matching:
+    """A publisher's matching status, as Zenoh's matching listener last reported it."""
+
+    def __init__(self, pub) -> None:
+        self._lock = threading.Lock()
+        self._version = 0
+        self._callbacks: list[Callable[[bool], None]] = []
+        self.now = False
+        self.listener = pub.declare_matching_listener(self._changed)
+        status = pub.matching_status.matching  # after the listener: no change is lost
+        with self._lock:
+            if self._version == 0:  # (a change reported meanwhile is newer than this)
+                self.now = status
+
+    def _changed(self, status) -> None:
+        with self._lock:
+            self._version += 1
+            self.now = status.matching
+            callbacks = list(self._callbacks)
+        for cb in callbacks:
+            cb(status.matching)
+
+    def subscribe(self, callback: Callable[[bool], None]) -> None:
+        with self._lock:
+            self._callbacks.append(callback)
+            now = self.now
+        callback(now)
+
+
 class Bus:
     """A session plus typed publish/query helpers for one robot (a name that is one key
     chunk: :func:`check_robot`)."""
@@ -279,6 +308,7 @@ class Bus:
         self._declared: list[Any] = []
         self._lock = threading.Lock()
         self._lanes: list[Lane] = []
+        self._heard: dict[Any, _Matching] = {}
 
     @classmethod
     def open(cls, robot: str, *, connect: Iterable[str] = (), listen: Iterable[str] = (),
@@ -323,6 +353,35 @@ class Bus:
                                         else zenoh.CongestionControl.BLOCK))
                 self._publishers[k] = pub
         return pub
+
+    def listened(self, spec: KeySpec, **fields: str) -> bool:
+        """Whether any subscriber (anywhere on the network, a wildcard one too) matches
+        ``spec``'s key now: Zenoh's matching status of its publisher, kept up to date by a
+        matching listener, so a look is a dict lookup. A periodic publication nobody listens
+        to need be neither built nor serialised (issue 31: the idle stack's joint_states,
+        robot_state and tf); a subscriber that appears is matched within milliseconds
+        (measured 2 ms through the router), before the next period."""
+        matching = self._heard.get((spec, *sorted(fields.items())) if fields else spec)
+        if matching is None:
+            matching = self._matching(spec, fields)
+        return matching.now
+
+    def on_listened(self, spec: KeySpec, callback: Callable[[bool], None],
+                    **fields: str) -> None:
+        """``callback(listened)`` now and on every change of :meth:`listened` (from a Zenoh
+        thread)."""
+        self._matching(spec, fields).subscribe(callback)
+
+    def _matching(self, spec: KeySpec, fields: dict) -> "_Matching":
+        cache_key = (spec, *sorted(fields.items())) if fields else spec
+        pub = self.publisher(spec, **fields)
+        with self._lock:
+            matching = self._heard.get(cache_key)
+            if matching is None:
+                matching = _Matching(pub)
+                self._declared.append(matching.listener)
+                self._heard[cache_key] = matching
+        return matching
 
     def publish(self, spec: KeySpec, msg: Any, **fields: str) -> None:
         """Publish ``msg`` on ``spec``'s key. A key that names one goal (a ``{goal_id}``
@@ -504,6 +563,7 @@ class Bus:
                 pass
         self._publishers.clear()
         self._declared.clear()
+        self._heard.clear()
         try:
             self.session.close()
         except Exception:

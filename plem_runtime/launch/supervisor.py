@@ -144,6 +144,11 @@ EDGES = {
 }
 
 #: The one stop escalation: the signal after each, ``stop_timeout`` later.
+#: s between two supervision passes while a component is on its way, and once all settled
+POLL = 0.02
+STEADY_POLL = 0.1
+_MOVING_STATES = (State.STOPPED, State.STARTING, State.BACKOFF, State.STOPPING)
+
 ESCALATION = {signal.SIGINT: signal.SIGTERM, signal.SIGTERM: signal.SIGKILL}
 
 
@@ -719,6 +724,18 @@ class Supervisor:
         return not self.publish_status and bool(ours) and \
             all(c.state in (State.FAILED, State.EXITED) for c in ours)
 
+    def _poll_interval(self) -> float:
+        """How long the loop sleeps unless woken: POLL while a component is on its way
+        (starting, stopping, backing off), STEADY_POLL once every one has settled. A token
+        that appears or vanishes (a process that exits loses its session, so its token, at
+        once) and an operator's request wake it at once either way; a process that exits
+        while its token stays is seen within STEADY_POLL. (At 50 passes a second the idle
+        supervisor cost 1.5 % of a core: issue 31.)"""
+        if any(c.enabled and (c.pending is not None or c.state in _MOVING_STATES)
+               for c in self.components):
+            return POLL
+        return STEADY_POLL
+
     def run(self, watchdog: Callable[[bool], None] | None = None) -> int:
         """Supervise until stop_event; returns the exit code."""
         bus = self.bus
@@ -734,7 +751,7 @@ class Supervisor:
                 self._publish_due(now, self.step(now))
                 if watchdog is not None:
                     watchdog(self.healthy)
-                self._changed.wait(0.02)
+                self._changed.wait(self._poll_interval())
                 self._changed.clear()
                 if self._nothing_left():
                     failed = [c for c in self.components if c.state is State.FAILED]
