@@ -270,6 +270,8 @@ def serve_simulator(scope: NodeScope, driver: RtDriver, backend, plan, log,
     success = {b: list(box) for b, box in getattr(backend, "success", {}).items()}
 
     def tick(_n: int) -> None:
+        if not scope.bus.listened(keys.SIM_STATE):
+            return  # (no camera, no plem eval: nothing built)
         stamp, sim_time, qpos = backend.snapshot
         scope.bus.publish(keys.SIM_STATE, m.SimState(stamp=stamp, sim_time=sim_time, nq=len(qpos), qpos=qpos,
                                  objects={b: qpos[a:a + 7] for b, a in free.items()},

@@ -497,13 +497,15 @@ class RtDriver:
             out, hold = list(self.measured), False
             self._from_arm = True
         else:
-            if self._from_arm and (mode is RobotMode.TRAJECTORY or not self.limiter.at_rest):
+            at_rest = self.limiter.at_rest
+            if self._from_arm and (mode is RobotMode.TRAJECTORY or not at_rest):
                 self._seed()  # the brakes come off (or FREEDRIVE ends): from where it is
+                at_rest = self.limiter.at_rest
             if mode is RobotMode.TRAJECTORY:
                 self._rest_since = 0
                 out, hold = self._trajectory(now_ns), False
                 self._plan_failures(now_ns)
-            elif self.limiter.at_rest:  # BRAKED, FAULT, ESTOP at rest: brakes on, settled
+            elif at_rest:  # BRAKED, FAULT, ESTOP at rest: brakes on, settled
                 out, hold = self.output, self._held or self._settled(now_ns)
             else:  # BRAKED while still moving, FAULT, ESTOP: brake to rest, then hold
                 self._rest_since = 0

@@ -5,10 +5,14 @@ sleep mode, the same real-time settings, no work).
     python tests/benchmarks/bench_idle.py [--seconds 10] [--timing T] [-- name:=value ...]
 
 The robot is BRAKED and nothing talks to it (the AI server, the bridge and the planner run, as
-in the default bringup). Arguments after ``--`` go to plem-launch. Each stack runs twice,
-with the fork server (the default) and with fork_server:=false; beside the CPU, each
-process's proportional set size (PSS: shared pages split among the processes sharing them),
-summed, is the stack's memory.
+in the default bringup). Arguments after ``--`` go to plem-launch. Each stack runs twice:
+unwatched (nobody subscribes: what is published only for a subscriber is not built), and
+watched (a subscriber to every key of the robot, as `plem monitor` or a dashboard's would
+be, takes joint_states and tf); ``--fork`` adds fork_server:=false beside the default.
+Beside the CPU, each process's proportional set size (PSS: shared pages split among the
+processes sharing them), summed, is the stack's memory. Targets (issue 31): the whole stack
+at most 12 % of one core; each 1 kHz process (rt_driver, controller_manager) at most 5 %,
+plem-launch at most 1 %, robot_state_publisher at most 1 %.
 """
 
 from __future__ import annotations
@@ -50,8 +54,8 @@ BARE = textwrap.dedent("""
 """)
 
 
-def run_stack(seconds: float, timing: str, fork: str,
-              launch_args: list[str]) -> tuple[dict, list, dict]:
+def run_stack(seconds: float, timing: str, fork: str, launch_args: list[str],
+              watched: bool = False) -> tuple[dict, list, dict]:
     """One default stack with the RT driver's ``timing``: CPU and PSS per component, loop
     stats."""
     root = tempfile.mkdtemp()
@@ -78,6 +82,8 @@ def run_stack(seconds: float, timing: str, fork: str,
         session = open_session("client", connect=[endpoint])
         session.declare_subscriber(keys.RT_DIAGNOSTICS.format(robot=ROBOT), lambda s: stats.append(
             m.decode(s.payload.to_bytes(), m.LoopStats)))
+        if watched:
+            session.declare_subscriber(f"plem/{ROBOT}/**", lambda s: None)
         c0 = {c: cpu_seconds(p) for c, p in found.items()}
         t0 = time.monotonic()
         time.sleep(seconds)
@@ -93,7 +99,7 @@ def run_stack(seconds: float, timing: str, fork: str,
 
 def report(label: str, cpu: dict, windows: list, pss: dict) -> None:
     total = sum(cpu.values())
-    print(f"{label}: the idle stack {total * 100:.1f}% of one core (target at most 10%), "
+    print(f"{label}: the idle stack {total * 100:.1f}% of one core (target at most 12%), "
           f"{sum(pss.values()):.0f} MB PSS")
     for c, v in sorted(cpu.items(), key=lambda kv: -kv[1]):
         print(f"  {c.split('.')[-1]:<22} {v * 100:5.1f}%  {pss.get(c, 0):5.1f} MB")
@@ -111,12 +117,16 @@ def main() -> int:
                     help="RT driver timings to compare (default: auto)")
     ap.add_argument("--rounds", type=int, default=1,
                     help="how many times to run each, alternating")
+    ap.add_argument("--fork", action="store_true",
+                    help="also fork_server:=false beside the default")
     ap.add_argument("launch_args", nargs="*")
     args = ap.parse_args()
+    rows = [("true", False), ("true", True)] + ([("false", False)] if args.fork else [])
     for timing in args.timing or ["auto"]:
-        for fork in ("true", "false") * args.rounds:
-            report(f"timing {timing}, fork_server:={fork}",
-                   *run_stack(args.seconds, timing, fork, args.launch_args))
+        for fork, watched in rows * args.rounds:
+            report(f"timing {timing}, fork_server:={fork}, "
+                   f"{'watched (a subscriber to every key)' if watched else 'unwatched'}",
+                   *run_stack(args.seconds, timing, fork, args.launch_args, watched))
     bare = subprocess.run([sys.executable, "-c", BARE, str(args.seconds)],
                           capture_output=True, text=True, timeout=args.seconds + 30)
     bare_p50, bare_p99, bare_max, bare_cpu = map(float, bare.stdout.split())

@@ -154,6 +154,9 @@ class SimulatedArm:
     def write_command(self, position: Sequence[float], hold: bool) -> None:
         if self.comm_lost:
             raise BackendError("simulated communication loss")
+        if hold and self.hold and position == self.cmd:  # held where it stands, again
+            self.cmd_v = [0.0] * len(self.cmd)
+            return
         dt = self.period
         self.cmd_v = [(p - c) / dt for p, c in zip(position, self.cmd)]
         self.cmd = list(position)
