@@ -58,14 +58,14 @@ class KeySpec:
 
 
 JOINT_STATES = KeySpec(
-    "plem/{robot}/joint_states", "pub", m.JointState, rate="100 Hz (joint_states_hz)",
+    "plem/{robot}/joint_states", "pub", m.JointState, rate="100 Hz (joint_states_hz), while subscribed",
     doc="names, position, velocity and effort, with a stamp")
 ROBOT_STATE = KeySpec(
     "plem/{robot}/robot_state", "pub", m.RobotState, congestion="block",
-    rate="on change and 10 Hz", doc="mode, fault, accepting commands")
+    rate="on change and 10 Hz, while subscribed", doc="mode, fault, accepting commands")
 RT_DIAGNOSTICS = KeySpec(
-    "plem/{robot}/diagnostics/rt_driver", "pub", m.LoopStats, rate="1 Hz",
-    doc="RT loop period statistics, overruns, safety counters")
+    "plem/{robot}/diagnostics/rt_driver", "pub", m.LoopStats,
+    rate="1 Hz, while subscribed", doc="RT loop period statistics, overruns, safety counters")
 SET_MODE = KeySpec(
     "plem/{robot}/rt_driver/set_mode", "query", m.SetModeRequest, m.SetModeReply,
     role="command", congestion="block",
@@ -79,7 +79,7 @@ SIM_RESET = KeySpec(
     role="command", congestion="block", max_bytes=MAX_COMMAND_BYTES,
     doc="simulated backend only: put the arm and the scene back at the start (in BRAKED)")
 SIM_STATE = KeySpec(
-    "plem/{robot}/rt_driver/sim/state", "pub", m.SimState, rate="sim_state_hz (30 Hz)",
+    "plem/{robot}/rt_driver/sim/state", "pub", m.SimState, rate="sim_state_hz (30 Hz), while subscribed",
     doc="simulator:=mujoco: the whole simulated state (the arm and the scene's objects)")
 ALIVE = KeySpec(
     "plem/{robot}/alive/{component}/{instance}", "token", None,
@@ -179,7 +179,7 @@ ROBOT_DESCRIPTION_QUERY = KeySpec(
     "plem/{robot}/robot_description", "query", m.EmptyRequest, m.RobotDescription,
     doc="the latched robot_description, for a late subscriber")
 TF = KeySpec("plem/{robot}/tf", "pub", m.TfMessage,
-             rate="publish_frequency (20 Hz) at most, from joint_states",
+             rate="publish_frequency (20 Hz) at most, from joint_states, while subscribed",
              doc="robot_state_publisher: the moving joints' transforms (tf2_msgs/TFMessage)")
 TF_STATIC = KeySpec(
     "plem/{robot}/tf_static", "pub", m.TfMessage, congestion="block",
