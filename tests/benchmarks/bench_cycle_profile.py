@@ -113,13 +113,17 @@ def loop(step, seconds: float, beat=None) -> tuple[float, float, int]:
     return cpu, busy / max(1, timer.cycles) / 1000, timer.cycles
 
 
-def hot(step, n: int = 5000) -> float:
-    """us per step, run back to back."""
+def hot(step, n: int = 500, batches: int = 20) -> float:
+    """us per step, run back to back: the fastest of ``batches`` batches of ``n`` (the least
+    disturbed by the rest of the machine)."""
     t = time.monotonic_ns()
-    t0 = time.perf_counter_ns()
-    for i in range(n):
-        step(t + i * 1_000_000)
-    return (time.perf_counter_ns() - t0) / n / 1000
+    best = float("inf")
+    for b in range(batches):
+        t0 = time.perf_counter_ns()
+        for i in range(n):
+            step(t + (b * n + i) * 1_000_000)
+        best = min(best, (time.perf_counter_ns() - t0) / n / 1000)
+    return best
 
 
 def print_phases(label: str, ph: Phases, cycles: int, total_us: float) -> None:
