@@ -29,6 +29,7 @@ import math
 import time
 import zlib
 from dataclasses import dataclass
+from operator import mul
 
 import numpy as np
 
@@ -541,8 +542,8 @@ class NumericalIK:
                 pinned = [i for i in range(dof) if not wrap[i] and (
                     (qs[i] <= lower[i] and dq[i] < 0) or (qs[i] >= upper[i] and dq[i] > 0))]
                 if pinned:  # at a limit and pushed past it: the other joints do the work
-                    jrows = [tuple(0.0 if k in pinned else v for k, v in enumerate(r))
-                             for r in jrows]
+                    mask = [0.0 if k in pinned else 1.0 for k in range(dof)]
+                    jrows = [tuple(map(mul, r, mask)) for r in jrows]  # (columns zeroed)
                     dq = damped(jrows, e, lam * lam)
                 edge = bool(pinned)  # a pinned joint stays at its limit
             step = max(map(abs, dq))
