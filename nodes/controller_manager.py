@@ -31,7 +31,7 @@ from plem_runtime.plugins import BUILTIN_HARDWARE
 from plem_runtime.launch.node_runtime import NodeContext, run_node
 from plem_runtime.launch.node_scope import NodeScope
 from plem_runtime.percentiles import percentiles
-from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime
+from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime, small_thread_stacks
 
 NAME = "controller_manager"
 JOINT_STATES_HZ = 100.0  # Hz, joint_states from the hardware's state (the RT driver's rate)
@@ -207,6 +207,8 @@ def run_loop(ctx: NodeContext, cm: ControllerManager, config, scope: NodeScope,
 def work(ctx: NodeContext) -> int:
     plan, log = ctx.plan, ctx.log
     config = load_controllers_config(plan)
+    if config.lock_memory:
+        small_thread_stacks()  # before any thread: each stack is locked whole
     cm = start_manager(ctx, config)
     # on the way out: the token, the lanes, the queryables, then the outbox (the stop's
     # results are in it by then) and the session

@@ -39,7 +39,7 @@ from plem_runtime.rt.collector import Collector
 from plem_runtime.rt.driver import RtDriver
 from plem_runtime.rt.modes import RobotMode
 from plem_runtime.rt.loop_timer import (LoopTimer, apply_realtime, choose_timing,
-                                        keep_other_threads_off)
+                                        keep_other_threads_off, small_thread_stacks)
 from plem_runtime.supported_dofs import SUPPORTED_DOFS
 from plem_runtime.rt.shm import MODE_CODES, Segment, StateSample, dof_error
 
@@ -372,6 +372,8 @@ def report(config: RtDriverConfig, timer: LoopTimer, collector: Collector | None
 def work(ctx: NodeContext) -> int:
     plan, log = ctx.plan, ctx.log
     config = load_driver_config(ctx)
+    if config.lock_memory:
+        small_thread_stacks()  # before any thread: each stack is locked whole
     sys.setswitchinterval(config.switch_interval_us / 1e6)
     with contextlib.ExitStack() as stack:
         segment, backend, driver = open_robot(stack, ctx, config)

@@ -198,6 +198,21 @@ def keep_other_threads_off(cpu: int | Iterable[int] | None) -> list[int]:
     return moved
 
 
+#: bytes of stack for each thread a real-time process starts (Python's default is the
+#: ulimit's, 8 MiB): mlockall locks every page of every stack, so the RT driver's 11 threads
+#: held 150 MB resident and its lock took 26 ms more at start-up; 1 MiB is twice the stack
+#: macOS gives a secondary thread, and no thread here recurses deeply in C.
+THREAD_STACK = 1 << 20
+
+
+def small_thread_stacks() -> None:
+    """Threads started from now on get THREAD_STACK bytes of stack: call it before a
+    process that locks its memory starts any (Zenoh's own threads are Rust's, 2 MiB)."""
+    import threading
+
+    threading.stack_size(THREAD_STACK)
+
+
 def apply_realtime(priority: int, lock_memory: bool,
                    cpu: int | Iterable[int] | None) -> dict[str, str]:
     """Ask for SCHED_FIFO, mlockall, a 1 ns timer slack and a CPU (an int, several, or None
