@@ -115,28 +115,22 @@ def follow_while_listened(ctx: NodeContext, bus: Bus, on_sample) -> None:
     while a subscriber matches tf: with nobody listening, this process receives nothing
     (it cost 2 % of a core at rest, and kept joint_states heard, so built, in the RT
     driver). A tf subscriber that appears gets its first transform within a joint_states
-    period or two. Until the stop."""
-    wanted = threading.Event()
+    period or two. Until the stop, seen at once."""
     wake = threading.Event()
-
-    def on_listened(listened: bool) -> None:  # (a Zenoh thread: no declaration here)
-        if listened:
-            wanted.set()
-        else:
-            wanted.clear()
-        wake.set()
-
-    bus.on_listened(keys.TF, on_listened)
+    bus.on_listened(keys.TF, wake.set)  # (a wake-up: the state is read below)
+    threading.Thread(target=lambda: (ctx.stop.wait(), wake.set()), name="rsp-stop",
+                     daemon=True).start()
     sub = None
     try:
         while not ctx.stop.is_set():
-            if wanted.is_set() and sub is None:
+            wake.clear()  # (before the read: a change after it wakes the wait)
+            listened = bus.listened(keys.TF)
+            if listened and sub is None:
                 sub = bus.session.declare_subscriber(bus.key(keys.JOINT_STATES), on_sample)
-            elif not wanted.is_set() and sub is not None:
+            elif not listened and sub is not None:
                 sub.undeclare()
                 sub = None
-            wake.wait(0.2)  # (the stop is seen within 0.2 s)
-            wake.clear()
+            wake.wait()
     finally:
         if sub is not None:
             sub.undeclare()

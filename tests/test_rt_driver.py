@@ -13,7 +13,7 @@ from plem_runtime.bus.messages import FaultCode, RobotMode
 from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.launch.description_to_plan import joints_from
 from plem_runtime.rt.driver import RtDriver
-from plem_runtime.rt.shm import IF_POSITION, Segment, StateSample
+from plem_runtime.rt.shm import IF_POSITION, MODE_CODES, Segment, StateSample
 from conftest import robot_name
 
 JOINTS = joints_from(load("indy7_v2_description")[0])
@@ -914,3 +914,43 @@ def test_a_slow_controllers_stream_is_followed_not_braked(rig, period_ms, watchd
         r.driver.cycle(r.t, r.t / 1e9)
     assert r.driver.safety_counts()["stale_brakes"] <= 1  # (before its second command)
     assert abs(r.backend.p[0] - (h[0] + 0.3e-3 * 1500)) < 0.03, r.backend.p[0] - h[0]
+
+
+def test_a_backend_reading_numpy_arrays_runs_as_one_reading_lists(rig):
+    """Review of issue 31's idle cycle: the unchanged-reading shortcut compared the last
+    reading (a list) with a backend's ndarray, which raised every cycle: FAULT from the
+    second cycle, and the state block frozen at the first, BRAKED without a fault."""
+    import numpy as np
+
+    from plem_runtime.rt.backends import BackendState
+
+    r = rig()
+    read = r.backend.read_state
+
+    def as_arrays(now):
+        s = read(now)
+        return BackendState(np.array(s.position), np.array(s.velocity), np.array(s.effort))
+    r.backend.read_state = as_arrays
+    r.cycle(200)
+    assert r.driver.modes.mode is RobotMode.BRAKED, r.driver.modes.fault_text
+    state = StateSample(6)
+    assert r.client.state.read(state) and state.cycle == r.driver.cycle_count
+    r.backend.offset[2] += 0.5  # an encoder jump is still seen through arrays
+    r.cycle(2)
+    assert r.driver.modes.fault is FaultCode.ENCODER_JUMP
+
+
+def test_a_cycle_that_raises_before_the_state_is_written_still_says_fault(rig):
+    """The state block said BRAKED without a fault, frozen at the last good cycle, while the
+    driver was in FAULT: a read that raises something other than a BackendError."""
+    r = rig()
+    r.cycle(5)
+
+    def broken(now):
+        raise RuntimeError("a vendor's defect")
+    r.backend.read_state = broken
+    r.cycle(3)
+    state = StateSample(6)
+    assert r.client.state.read(state)
+    assert state.cycle == r.driver.cycle_count
+    assert (MODE_CODES[state.mode], state.fault) == ("FAULT", int(FaultCode.INTERNAL_ERROR))

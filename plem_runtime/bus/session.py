@@ -274,7 +274,7 @@ class _Matching:
     def __init__(self, pub) -> None:
         self._lock = threading.Lock()
         self._version = 0
-        self._callbacks: list[Callable[[bool], None]] = []
+        self._callbacks: list[Callable[[], None]] = []
         self.now = False
         self.listener = pub.declare_matching_listener(self._changed)
         status = pub.matching_status.matching  # after the listener: no change is lost
@@ -287,14 +287,13 @@ class _Matching:
             self._version += 1
             self.now = status.matching
             callbacks = list(self._callbacks)
-        for cb in callbacks:
-            cb(status.matching)
+        for wake in callbacks:
+            wake()
 
-    def subscribe(self, callback: Callable[[bool], None]) -> None:
+    def subscribe(self, wake: Callable[[], None]) -> None:
         with self._lock:
-            self._callbacks.append(callback)
-            now = self.now
-        callback(now)
+            self._callbacks.append(wake)
+        wake()
 
 
 class Bus:
@@ -366,11 +365,11 @@ class Bus:
             matching = self._matching(spec, fields)
         return matching.now
 
-    def on_listened(self, spec: KeySpec, callback: Callable[[bool], None],
-                    **fields: str) -> None:
-        """``callback(listened)`` now and on every change of :meth:`listened` (from a Zenoh
-        thread)."""
-        self._matching(spec, fields).subscribe(callback)
+    def on_listened(self, spec: KeySpec, wake: Callable[[], None], **fields: str) -> None:
+        """``wake()`` on every change of :meth:`listened` (from a Zenoh thread), and once
+        now. A wake-up only: read :meth:`listened` for the state (two reports on two Zenoh
+        threads may arrive in either order)."""
+        self._matching(spec, fields).subscribe(wake)
 
     def _matching(self, spec: KeySpec, fields: dict) -> "_Matching":
         cache_key = (spec, *sorted(fields.items())) if fields else spec

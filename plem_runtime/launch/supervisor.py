@@ -729,8 +729,10 @@ class Supervisor:
         (starting, stopping, backing off), STEADY_POLL once every one has settled. A token
         that appears or vanishes (a process that exits loses its session, so its token, at
         once) and an operator's request wake it at once either way; a process that exits
-        while its token stays is seen within STEADY_POLL. (At 50 passes a second the idle
-        supervisor cost 1.5 % of a core: issue 31.)"""
+        while its token stays is seen within STEADY_POLL, and so is a stop signal (the arm's
+        stop runs in the signal handler itself; an Event set there could deadlock the loop
+        waiting on it). (At 50 passes a second the idle supervisor cost 1.5 % of a core:
+        issue 31.)"""
         if any(c.enabled and (c.pending is not None or c.state in _MOVING_STATES)
                for c in self.components):
             return POLL

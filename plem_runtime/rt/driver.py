@@ -212,7 +212,9 @@ class RtDriver:
 
     def _detect(self, now_ns: int) -> None:
         prev = self._prev_measured
-        if prev is not None and prev != self.measured:  # (an arm at rest reads the same)
+        measured = self.measured
+        if prev is not None and not (type(measured) is list and prev == measured):
+            # (an arm at rest reads the same list; a backend's array is compared per joint)
             # what a joint can move between two reads: a stall (the loop skips the missed
             # cycles) lets the arm move for longer than one cycle, and that is no jump
             elapsed = max(self.dt, (now_ns - self._prev_read_ns) / 1e9)
@@ -436,6 +438,11 @@ class RtDriver:
             if self.modes.mode is not RobotMode.FAULT:
                 log.error("the RT cycle raised; faulting and braking", exc_info=exc)
             self._fault(FaultCode.INTERNAL_ERROR, f"the RT cycle raised {describe(exc)}")
+            try:  # the state block says FAULT (it stood frozen at the last good cycle,
+                # BRAKED without a fault, when the cycle raised before writing it)
+                self._write_state(self._now_ns, time.time(), 0)
+            except Exception:
+                pass
             if not self._compliance(False):
                 pass  # the arm may be limp: the brakes
             else:
