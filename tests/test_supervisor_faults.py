@@ -134,18 +134,18 @@ def test_an_operator_restart_never_blocks_supervision(tmp_path, request):
     assert len(shutdown) >= 2 and shutdown == sorted(set(shutdown)), shutdown
 
 
-def test_a_component_without_its_process_never_aborts_the_shutdown(tmp_path, request):
-    """A component left STARTING without a process (its spawn failed midway) made the
-    shutdown raise AttributeError at its first signal: the components after it were never
-    signalled, and the shutdown ended with them running. Each is now stopped on its own."""
-    import subprocess
-    import sys
+def quiet(*args) -> None:
+    """A supervisor log that says nothing."""
 
+
+def arm_and_bridge(tmp_path, request):
+    """A supervisor of two components, rt_driver and bridge, never started, with no bus:
+    (supervisor, its rt_driver, its bridge)."""
     import msgspec
 
     from conftest import robot_name
     from plem_runtime.launch.standalone import plan_for
-    from plem_runtime.launch.supervisor import State, Supervisor
+    from plem_runtime.launch.supervisor import Supervisor
     from plem_runtime.plan import ComponentPlan
 
     plan = plan_for("wim_description", robot_name=robot_name(request), connect=None,
@@ -154,8 +154,19 @@ def test_a_component_without_its_process_never_aborts_the_shutdown(tmp_path, req
         name: ComponentPlan(name=name, enabled=True, reason="a test", node=f"nodes.{name}")
         for name in ("rt_driver", "bridge")})
     sup = Supervisor(plan, tmp_path / "plan.json", bus=None, publish_status=False)
-    arm, bridge = sup.find("rt_driver"), sup.find("bridge")
-    quiet = lambda *a: None  # noqa: E731
+    return sup, sup.find("rt_driver"), sup.find("bridge")
+
+
+def test_a_component_without_its_process_never_aborts_the_shutdown(tmp_path, request):
+    """A component left STARTING without a process (its spawn failed midway) made the
+    shutdown raise AttributeError at its first signal: the components after it were never
+    signalled, and the shutdown ended with them running. Each is now stopped on its own."""
+    import subprocess
+    import sys
+
+    from plem_runtime.launch.supervisor import State
+
+    sup, arm, bridge = arm_and_bridge(tmp_path, request)
     arm.transition(State.STARTING, "a test", quiet)  # no process: its spawn failed midway
     bridge.transition(State.STARTING, "a test", quiet)
     bridge.proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"],
@@ -428,21 +439,9 @@ def test_the_supervisor_polls_slowly_only_once_every_component_has_settled(tmp_p
     """Issue 31: 50 passes a second cost the idle supervisor 1.5 % of a core. It polls at
     POLL while any component is on its way, at STEADY_POLL once all run (tokens and requests
     wake it at once either way)."""
-    import msgspec
+    from plem_runtime.launch.supervisor import POLL, STEADY_POLL, State
 
-    from conftest import robot_name
-    from plem_runtime.launch.standalone import plan_for
-    from plem_runtime.launch.supervisor import POLL, STEADY_POLL, State, Supervisor
-    from plem_runtime.plan import ComponentPlan
-
-    plan = plan_for("wim_description", robot_name=robot_name(request), connect=None,
-                    component="rt_driver", params={})
-    plan = msgspec.structs.replace(plan, components={
-        name: ComponentPlan(name=name, enabled=True, reason="a test", node=f"nodes.{name}")
-        for name in ("rt_driver", "bridge")})
-    sup = Supervisor(plan, tmp_path / "plan.json", bus=None, publish_status=False)
-    arm, bridge = sup.find("rt_driver"), sup.find("bridge")
-    quiet = lambda *a: None  # noqa: E731
+    sup, arm, bridge = arm_and_bridge(tmp_path, request)
     assert sup._poll_interval() == POLL  # both still to start
     for comp in (arm, bridge):
         comp.transition(State.STARTING, "a test", quiet)
