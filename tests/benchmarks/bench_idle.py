@@ -2,7 +2,8 @@
 the same run, and a baseline: a bare 1 kHz loop that sleeps to its deadlines (LoopTimer in
 sleep mode, the same real-time settings, no work).
 
-    python tests/benchmarks/bench_idle.py [--seconds 10] [--timing T] [-- name:=value ...]
+    python tests/benchmarks/bench_idle.py [--seconds 10] [--timing T] [--rt NAME=VALUE]
+                                          [--watched-only] [-- name:=value ...]
 
 The robot is BRAKED and nothing talks to it (the AI server, the bridge and the planner run, as
 in the default bringup). Arguments after ``--`` go to plem-launch. Each stack runs twice:
@@ -18,6 +19,7 @@ plem-launch at most 1 %, robot_state_publisher at most 1 %.
 from __future__ import annotations
 
 import argparse
+import ast
 import signal
 import subprocess
 import sys
@@ -55,7 +57,7 @@ BARE = textwrap.dedent("""
 
 
 def run_stack(seconds: float, timing: str, fork: str, launch_args: list[str],
-              watched: bool = False) -> tuple[dict, list, dict]:
+              watched: bool = False, rt: dict | None = None) -> tuple[dict, list, dict]:
     """One default stack with the RT driver's ``timing``: CPU and PSS per component, loop
     stats."""
     root = tempfile.mkdtemp()
@@ -63,7 +65,7 @@ def run_stack(seconds: float, timing: str, fork: str, launch_args: list[str],
     proc = launch(root, f"robot_name:={ROBOT}", f"zenoh_listen:={endpoint}",
                   f"bridge_port:={free_port()}", f"ai_port:={free_port()}",
                   f"fork_server:={fork}", *launch_args,
-                  bringup=f"parameters={{'rt_driver': {{'timing': {timing!r}}}}}")
+                  bringup=f"parameters={{'rt_driver': {{'timing': {timing!r}, **{rt or {}!r}}}}}")
     try:
         from plem_runtime.bus import keys
         from plem_runtime.bus import messages as m
@@ -119,14 +121,19 @@ def main() -> int:
                     help="how many times to run each, alternating")
     ap.add_argument("--fork", action="store_true",
                     help="also fork_server:=false beside the default")
+    ap.add_argument("--rt", action="append", default=[], metavar="NAME=VALUE",
+                    help="an RT driver parameter (a Python literal), e.g. switch_interval_us=50")
+    ap.add_argument("--watched-only", action="store_true", help="only the watched rows")
     ap.add_argument("launch_args", nargs="*")
     args = ap.parse_args()
+    rt = {k: ast.literal_eval(v) for k, v in (a.split("=", 1) for a in args.rt)}
     rows = [("true", False), ("true", True)] + ([("false", False)] if args.fork else [])
+    rows = [r for r in rows if r[1]] if args.watched_only else rows
     for timing in args.timing or ["auto"]:
         for fork, watched in rows * args.rounds:
-            report(f"timing {timing}, fork_server:={fork}, "
+            report(f"timing {timing}{''.join(f', {a}' for a in args.rt)}, fork_server:={fork}, "
                    f"{'watched (a subscriber to every key)' if watched else 'unwatched'}",
-                   *run_stack(args.seconds, timing, fork, args.launch_args, watched))
+                   *run_stack(args.seconds, timing, fork, args.launch_args, watched, rt))
     bare = subprocess.run([sys.executable, "-c", BARE, str(args.seconds)],
                           capture_output=True, text=True, timeout=args.seconds + 30)
     bare_p50, bare_p99, bare_max, bare_cpu = map(float, bare.stdout.split())
