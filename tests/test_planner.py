@@ -176,6 +176,34 @@ def test_disabled_pairs_are_not_checked(setup):
     assert pair is not None and free.in_collision(bad) is None
 
 
+@pytest.mark.parametrize("package", ["indy7_v2_description", "indyrp2_v2_description"])
+def test_the_broad_phase_finds_every_pair_the_full_check_finds(package):
+    """Issue 31: capsules whose centres lie further apart than their reaches are not
+    measured. On random states, near misses included (scaled towards a colliding one), the
+    pairs found are every pair the segment distance alone finds."""
+    from plem_runtime.motion.collision import CONTACT_SLACK
+
+    d, _ = load(package)
+    joints = joints_from(d)
+    check = SelfCollision(d.model, set())
+    world_of = check._world
+
+    def brute(values):
+        world = world_of(check.fk.frames_floats(values))
+        return [(a, b) for a, b in check.pairs
+                if any(segment_distance(pa, qa, pb, qb) < ra + rb - CONTACT_SLACK
+                       for pa, qa, ra in world[a] for pb, qb, rb in world[b])]
+    rng = np.random.default_rng(7)
+    hits = 0
+    for k in range(1500):
+        values = {j.name: float(rng.uniform(j.min_position, j.max_position)) * (k % 5 + 1) / 5
+                  for j in joints}
+        want = brute(values)
+        assert check.colliding_pairs(values) == want, values
+        hits += bool(want)
+    assert hits > 10  # the states reached collisions, not only free space
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.floats(-2.9, 2.9), min_size=6, max_size=6), st.floats(0.1, 1.0),
        st.floats(0.1, 1.0))

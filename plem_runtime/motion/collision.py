@@ -215,6 +215,10 @@ class SelfCollision:
         links = sorted(self.caps)
         self.pairs = [(a, b) for i, a in enumerate(links) for b in links[i + 1:]
                       if frozenset((a, b)) not in disabled and frozenset((a, b)) not in adjacent]
+        #: each capsule's reach from its centre: half its segment's length plus its radius
+        #: (a rigid motion keeps it): the broad phase of colliding_pairs
+        self._reach = {link: [0.5 * math.dist(c.a, c.b) + c.radius for c in caps]
+                       for link, caps in self.caps.items()}
 
     def _world(self, frames: dict[str, tuple]) -> dict[str, list[tuple]]:
         """Each link's capsules in the root frame (``frames`` from frames_floats)."""
@@ -231,11 +235,21 @@ class SelfCollision:
     def colliding_pairs(self, values: dict[str, float], first_only: bool = False
                         ) -> list[tuple[str, str]]:
         world = self._world(self.fk.frames_floats(values))
+        reach = self._reach
         hits = []
         for a, b in self.pairs:
-            for pa, qa, ra in world[a]:
+            for (pa, qa, ra), ka in zip(world[a], reach[a]):
                 hit = False
-                for pb, qb, rb in world[b]:
+                for (pb, qb, rb), kb in zip(world[b], reach[b]):
+                    # broad phase: the segments are at least |centre a - centre b| minus
+                    # both half-lengths apart, so centres further apart than both reaches
+                    # (less the slack) cannot be within ra + rb - CONTACT_SLACK
+                    bound = ka + kb - CONTACT_SLACK
+                    dx = pa[0] + qa[0] - pb[0] - qb[0]  # (twice the centres' offset)
+                    dy = pa[1] + qa[1] - pb[1] - qb[1]
+                    dz = pa[2] + qa[2] - pb[2] - qb[2]
+                    if bound <= 0.0 or dx * dx + dy * dy + dz * dz >= 4.0 * bound * bound:
+                        continue
                     if segment_distance(pa, qa, pb, qb) < ra + rb - CONTACT_SLACK:
                         hit = True
                         break

@@ -196,9 +196,13 @@ def main() -> int:
           f"by this solver and the previous one (ik_baseline.py) in turn")
     print("  TRAC-IK (C++, published, 5 ms timeout, mean): "
           + "; ".join(f"{k} {r:.1f}%, {t:.2f} ms" for k, (r, t) in TRAC_IK.items()))
+    warm = True
     for name, planner, group, home in robots():
         g = planner.groups[group]
         builtin = name.endswith("_description")
+        if warm:  # not counted: the first robot measured ran 1.5x slower than the same later
+            ik_and_plan(planner, group, 200, home, plans=0)
+            warm = False
         (new, old), plan_times = ik_and_plan(
             planner, group, poses, home, plans=100 if builtin else 0,
             solvers=(None, OldNumericalIK(g.chain, g.params)))
