@@ -38,7 +38,6 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass, field
-from itertools import repeat
 
 from plem_runtime.bus import messages as m
 from plem_runtime.rt.modes import STOPPED_VELOCITY as MOVING_VELOCITY
@@ -408,8 +407,8 @@ class JointTrajectoryController:
         return list(self.actual), [0.0] * n, [0.0] * n, time.time() - self.dt, clock
 
     def _read(self, state: dict[str, float]) -> None:
-        self.actual = list(map(state.__getitem__, self._pos_keys))  # (C-level lookups)
-        self.actual_v = list(map(state.get, self._vel_keys, repeat(0.0)))
+        self.actual = [state[k] for k in self._pos_keys]
+        self.actual_v = [state.get(k, 0.0) for k in self._vel_keys]
 
     def _finish(self, status: m.GoalStatus, code: int, text: str) -> Event:
         goal = self.goal
@@ -620,11 +619,9 @@ class JointTrajectoryController:
         # the desired velocity and acceleration go along as feedforward when the hardware
         # offers those interfaces: the RT driver uses them to bring the command to its own
         # cycle time without the timing noise of differencing
-        command.update(zip(self._pos_keys, self.desired))
+        for k, x in zip(self._pos_keys, self.desired):
+            command[k] = x
         for keys_, values in ((self._vel_keys, self.desired_v), (self._acc_keys, self.desired_a)):
-            if all(map(command.__contains__, keys_)):  # (the usual case, at C level)
-                command.update(zip(keys_, values))
-                continue
             for k, x in zip(keys_, values):
                 if k in command:
                     command[k] = x

@@ -20,8 +20,6 @@ import logging
 import math
 import queue
 from dataclasses import dataclass, field
-from itertools import repeat
-from operator import ge
 
 from plem_runtime.bus import messages as m
 from plem_runtime.control.joint_trajectory_controller import Event, JointTrajectoryController
@@ -314,9 +312,8 @@ class ControllerManager:
     def _moving(self, ctrl: JointTrajectoryController) -> bool:
         """Whether an active controller commands or sees motion (its command's velocity, or
         the velocity it last read): no key lookups, it runs each cycle while BRAKED."""
-        stopped = repeat(STOPPED_VELOCITY)  # (C-level: abs(v) >= STOPPED_VELOCITY each)
-        return any(map(ge, map(abs, ctrl.desired_v), stopped)) or \
-            any(map(ge, map(abs, ctrl.actual_v), stopped))
+        return any(abs(v) >= STOPPED_VELOCITY for v in ctrl.desired_v) or \
+            any(abs(v) >= STOPPED_VELOCITY for v in ctrl.actual_v)
 
     def _at_rest(self, ctrl: JointTrajectoryController) -> bool:
         """Its joints' measured velocities under the RT driver's stopped velocity: where a
@@ -422,8 +419,8 @@ class ControllerManager:
                 self._hold_where_it_is(hw, now, period, events)
                 continue
             plugin_cmd = hw.plugin.command
-            names = tuple(plugin_cmd)
-            plugin_cmd.update(zip(names, map(self.command.__getitem__, names)))
+            for key in plugin_cmd:
+                plugin_cmd[key] = self.command[key]
             self._write(hw, now, period, events)
         return events
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 import time
-from itertools import repeat
 
 from plem_runtime.errors import IpcError
 from plem_runtime.bus.messages import FaultCode
@@ -75,7 +74,6 @@ class ShmHardwareInterface(SystemInterface):
         self.last_error = ""
         self._owner = (0, 0)
         self._keys: list[tuple[str, str, str, str]] = []
-        self._columns: tuple = ((), (), (), ())
         self._accepting_key: tuple | None = None
         self._accepting: tuple[bool, str] = (False, "")
 
@@ -85,9 +83,6 @@ class ShmHardwareInterface(SystemInterface):
         # the interface keys per joint, built once: read and write only look them up
         self._keys = [(f"{n}/position", f"{n}/velocity", f"{n}/acceleration", f"{n}/effort")
                       for n in self.names]
-        #: the same keys by interface: (positions, velocities, accelerations, efforts)
-        self._columns = tuple(tuple(c) for c in zip(*self._keys)) if self._keys else \
-            ((), (), (), ())
         return result
 
     def on_configure(self, previous_state: HardwareState) -> CallbackReturn:
@@ -139,10 +134,10 @@ class ShmHardwareInterface(SystemInterface):
         if not seg.state.read(s):
             return Return.OK  # the writer was busy: keep the last state this cycle
         st = self.state
-        pk, vk, _, ek = self._columns
-        st.update(zip(pk, s.position))  # (C-level: no bytecode per joint)
-        st.update(zip(vk, s.velocity))
-        st.update(zip(ek, s.effort))
+        for (kp, kv, _, ke), p, v, e in zip(self._keys, s.position, s.velocity, s.effort):
+            st[kp] = p
+            st[kv] = v
+            st[ke] = e
         self.mode = MODE_CODES[s.mode]
         self.fault = s.fault
         self.flags = s.flags
@@ -153,31 +148,27 @@ class ShmHardwareInterface(SystemInterface):
         if seg is None:
             raise HardwareError("not attached to the RT driver")
         cmd, st = self.command, self.state
-        get, finite, nans = cmd.get, math.isfinite, repeat(math.nan)
-        pk, vk, ak, ek = self._columns
-        # each column looked up at C level; the per-joint fallbacks only where one is not
-        # finite: a position not commanded holds where the joint is, the others are 0
-        pos = list(map(get, pk, nans))
-        if all(map(finite, pos)):
-            bits = IF_POSITION
-        else:
-            bits = IF_POSITION if any(map(finite, pos)) else 0
-            pos = [p if finite(p) else st[k] for p, k in zip(pos, pk)]
-        given = 0
-        vel = list(map(get, vk, nans))
-        if all(map(finite, vel)):
-            given |= IF_VELOCITY
-        else:
-            vel = [x if finite(x) else 0.0 for x in vel]
-        acc = list(map(get, ak, nans))
-        if all(map(finite, acc)):
-            given |= IF_ACCELERATION
-        else:
-            acc = [x if finite(x) else 0.0 for x in acc]
-        eff = list(map(get, ek, nans))
-        if not all(map(finite, eff)):  # (no effort commanded, the usual: all NaN)
-            eff = [x if finite(x) else 0.0 for x in eff] if any(map(finite, eff)) else \
-                [0.0] * len(eff)
+        pos, vel, acc, eff = [], [], [], []
+        bits = 0
+        given = IF_VELOCITY | IF_ACCELERATION
+        nan, finite = math.nan, math.isfinite
+        for kp, kv, ka, ke in self._keys:
+            p = cmd.get(kp, nan)
+            if finite(p):
+                bits |= IF_POSITION
+            else:
+                p = st[kp]  # nothing commanded yet: hold where it is
+            pos.append(p)
+            x = cmd.get(kv, nan)
+            if not finite(x):
+                x, given = 0.0, given & ~IF_VELOCITY
+            vel.append(x)
+            x = cmd.get(ka, nan)
+            if not finite(x):
+                x, given = 0.0, given & ~IF_ACCELERATION
+            acc.append(x)
+            x = cmd.get(ke, nan)
+            eff.append(x if finite(x) else 0.0)
         if bits & IF_POSITION:
             bits |= given  # velocity/acceleration given for every joint: feedforward
         self.sequence += 1
