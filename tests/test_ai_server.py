@@ -59,8 +59,11 @@ class Robot:
                                  f"{self.statuses[-1] if self.statuses else None}") from None
 
     def wait_at_rest(self, timeout: float = 10.0) -> None:
-        self.wait(lambda: all(abs(v) < 1e-4 for v in self.states[-1].velocity), timeout,
-                  what="the arm at rest")
+        # ten joint states in a row (0.1 s) standing: one alone can be a stop's overshoot
+        # turning back through zero
+        self.wait(lambda: len(self.states) >= 10 and all(
+            abs(v) < 1e-4 for s in self.states[-10:] for v in s.velocity), timeout,
+            what="the arm at rest")
 
     def position(self) -> list[float]:
         return list(self.states[-1].position)
