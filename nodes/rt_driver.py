@@ -6,7 +6,8 @@ fixed-rate loop, and is the arm's last line of safety.
     plem-rt-driver --package indyrp2_v2_description --param rate=500
 
 Threads: the loop runs in the main thread (SCHED_FIFO when permitted). One publisher thread
-(the node's Timer, started before the loop asks for SCHED_FIFO) reads the state block, like
+(:class:`Pace`: started before the loop asks for SCHED_FIFO, woken by the loop right after
+every n-th cycle, at joint_states_hz) reads the state block, like
 any other reader would, and puts joint_states, robot_state and diagnostics on Zenoh; Zenoh's own threads serve the mode queryable, which hands requests to
 the loop through a queue. The loop itself never calls Zenoh after start-up. The GIL switch
 interval is lowered (``switch_interval_us``) so the publisher cannot hold the loop up for the
@@ -47,9 +48,9 @@ NAME = "rt_driver"
 
 
 class Publisher:
-    """Publishes what the state block says, off the loop's critical path: the callback of
-    the node's publication timer (at joint_states_hz; robot_state and diagnostics every
-    n-th tick for their rates, robot_state also on every change)."""
+    """Publishes what the state block says, off the loop's critical path: each tick of
+    :class:`Pace` (at joint_states_hz; robot_state and diagnostics every n-th tick for
+    their rates, robot_state also on every change)."""
 
     def __init__(self, bus: Bus, driver: RtDriver, timer: LoopTimer, config: RtDriverConfig,
                  realtime: dict) -> None:
@@ -111,6 +112,59 @@ class Publisher:
                           **simulation_stats(self.driver.backend)},
                 safety=self.driver.safety_counts(),
                 watchdog_trips=self.driver.watchdog_trips))
+
+
+class Pace:
+    """The publisher's clock is the loop: :meth:`step` after each cycle wakes the publishing
+    thread every ``every`` cycles, so that it runs while the loop sleeps. On a timer of its
+    own it woke at a fixed phase of the loop's grid, and its GIL at the loop's wake-up made a
+    period error over 100 us every 10th cycle (at 100 Hz); a stalled loop publishes nothing
+    new, as the state block holds nothing new."""
+
+    def __init__(self, every: int, publisher: "Publisher", log) -> None:
+        self.every, self.k = max(1, every), 0
+        #: the wake-up: an eventfd, whose write takes no lock the publisher's thread could
+        #: hold (an Event's would: a preempted publisher inside clear() blocked the loop)
+        self._fd: int | None = os.eventfd(0, os.EFD_CLOEXEC)
+        self.publisher, self.log = publisher, log
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name="rt-publisher", daemon=False)
+
+    def start(self) -> "Pace":
+        self._thread.start()
+        return self
+
+    def step(self) -> None:
+        self.k += 1
+        if self.k >= self.every:
+            self.k = 0
+            os.eventfd_write(self._fd, 1)  # (never blocks: a counter, the wake-ups merge)
+
+    def stop(self) -> None:
+        """The thread ends after the tick it runs; idempotent."""
+        if self._fd is None:
+            return
+        self._stopping = True
+        os.eventfd_write(self._fd, 1)
+        if self._thread.is_alive():
+            self._thread.join()
+        os.close(self._fd)
+        self._fd = None
+
+    def _run(self) -> None:
+        tick, failing = 0, ""
+        while True:
+            os.eventfd_read(self._fd)  # blocks (without the GIL) until a step or the stop
+            if self._stopping:
+                return
+            tick += 1
+            try:
+                self.publisher.tick(tick)
+                failing = ""
+            except Exception as exc:  # noqa: BLE001 - the next tick runs; said once a cause
+                if repr(exc) != failing:
+                    self.log.exception("the RT driver's publication raised")
+                failing = repr(exc)
 
 
 def simulation_stats(backend) -> dict[str, str]:
@@ -305,18 +359,20 @@ def start_collector(config: RtDriverConfig, scope: NodeScope) -> Collector | Non
 
 
 def run_loop(stop: threading.Event, driver: RtDriver, timer: LoopTimer,
-             collector: Collector | None, log) -> bool:
-    """The fixed-rate loop, until stop: a cycle per period, and the collector's passes
-    between cycles, on the loop's clock. False when it raised (the driver then exits 1: a
-    crash, never a clean exit its policy leaves down)."""
+             collector: Collector | None, pace: Pace, log) -> bool:
+    """The fixed-rate loop, until stop: a cycle per period, the publisher's pace, and the
+    collector's passes between cycles, on the loop's clock. False when it raised (the
+    driver then exits 1: a crash, never a clean exit its policy leaves down)."""
     cycle = driver.cycle
     wait = timer.wait
+    step = pace.step
     every = collector.every if collector is not None else 0
     k = 0
     try:
         while not stop.is_set():
             now = wait()
             cycle(now, time.time())  # never raises: a FAULT instead
+            step()
             k += 1
             if k == every:
                 k = 0
@@ -329,7 +385,7 @@ def run_loop(stop: threading.Event, driver: RtDriver, timer: LoopTimer,
 
 
 def category_1_stop(ctx: NodeContext, driver: RtDriver, backend, timer: LoopTimer,
-                    log) -> None:
+                    pace: Pace, log) -> None:
     """A requested stop is a category-1 stop: brake to rest within the limits, bounded in
     time, and only then put the brakes on (before letting go of the robot)."""
     wait = timer.wait
@@ -345,7 +401,7 @@ def category_1_stop(ctx: NodeContext, driver: RtDriver, backend, timer: LoopTime
     try:
         while time.monotonic() < deadline and \
                 not driver.stop_cycle(next_cycle(), time.time()):
-            pass
+            pace.step()  # (the stop is published too)
     finally:
         # the brakes, before anything that can hang or raise (the last state's
         # publication, the token, the segment)
@@ -384,16 +440,18 @@ def work(ctx: NodeContext) -> int:
             serve(scope, driver, backend, plan, log, config.sim_state_hz)
             # the publisher outlives the loop: the arm's category-1 stop is published too
             publisher = Publisher(bus, driver, timer, config, realtime={})
-            publishing = scope.timer(publisher.period, publisher.tick, name="rt-publisher")
+            # started before SCHED_FIFO is asked for (a thread inherits it)
+            pace = Pace(round(config.rate / config.joint_states_hz), publisher, log).start()
+            scope.callback(pace.stop)  # (also when the start fails after this)
             go_realtime(config, timer, publisher.realtime, log)
             collector = start_collector(config, scope)
             driver.cycle(timer.start(), time.time())
             scope.token(keys.ALIVE, component=NAME)
             log.info("RT driver running for robot '%s' (%d DOF, segment %s); mode BRAKED",
                      plan.robot_name, plan.dof, segment.path)
-            ran = run_loop(ctx.stop, driver, timer, collector, log)
-            category_1_stop(ctx, driver, backend, timer, log)
-            publishing.stop()  # then the last state, braked, from this thread
+            ran = run_loop(ctx.stop, driver, timer, collector, pace, log)
+            category_1_stop(ctx, driver, backend, timer, pace, log)
+            pace.stop()  # then the last state, braked, from this thread
             publisher.publish(joint_states=True, robot_state=True, diagnostics=False,
                               always=True)
         driver.limiter.release()

@@ -485,3 +485,36 @@ def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
         pub.publish(joint_states=True, robot_state=True, diagnostics=False, always=True)
         assert bus.sent == [keys.JOINT_STATES, keys.ROBOT_STATE]
         driver.limiter.release()
+
+
+def test_the_publisher_is_paced_by_the_loop_and_stops_with_it():
+    """Issue 31: the publisher's thread wakes right after every n-th cycle of the loop (on
+    a timer of its own it woke at the loop's wake-up, and its GIL delayed the loop by over
+    100 us every 10th cycle); a publication that raises is logged and the next runs."""
+    import logging
+    import threading
+
+    from nodes.rt_driver import Pace
+
+    ticks, done = [], threading.Event()
+
+    class FakePublisher:
+        def tick(self, k):
+            ticks.append(k)
+            done.set()
+            if k == 1:
+                raise RuntimeError("a publication that fails once")
+
+    pace = Pace(10, FakePublisher(), logging.getLogger("test")).start()
+    try:
+        for n in range(1, 31):
+            pace.step()
+            if n % 10 == 0:  # each wake-up is taken before the next (the loop's 9 ms)
+                assert done.wait(10), "the publisher was never woken"
+                done.clear()
+            else:
+                assert not done.is_set()
+    finally:
+        pace.stop()
+    assert ticks == [1, 2, 3]
+    assert not pace._thread.is_alive()
