@@ -30,7 +30,7 @@ from plem_runtime.bus import messages as m
 from plem_runtime.bus.session import Bus
 from plem_runtime.errors import ExitCode
 from plem_runtime.launch.node_runtime import SHUTDOWN_GRACE, NodeContext, run_node
-from plem_runtime.launch.node_scope import NodeScope
+from plem_runtime.launch.node_scope import NodeScope, TickLog
 from plem_runtime.launch.restart_policy import ARM_FORCED_EXIT
 from plem_runtime.plan import load_config
 from plem_runtime.rt.driver_config import RtDriverConfig
@@ -114,19 +114,25 @@ class Publisher:
                 watchdog_trips=self.driver.watchdog_trips))
 
 
-class Pace:
+class Pace(TickLog):
     """The publisher's clock is the loop: :meth:`step` after each cycle wakes the publishing
-    thread every ``every`` cycles, so that it runs while the loop sleeps. On a timer of its
-    own it woke at a fixed phase of the loop's grid, and its GIL at the loop's wake-up made a
-    period error over 100 us every 10th cycle (at 100 Hz); a stalled loop publishes nothing
-    new, as the state block holds nothing new."""
+    thread every rate/joint_states_hz cycles (a fraction carried over: 250 Hz over 100 Hz is
+    every 2.5 cycles), so that it runs while the loop sleeps. On a timer of its own it woke
+    at a fixed phase of the loop's grid, and its GIL at the loop's wake-up made a period
+    error over 100 us every 10th cycle (at 100 Hz). A stalled loop publishes nothing new, as
+    the state block holds nothing new; a tick slower than the pace takes the wake-ups that
+    came meanwhile as one."""
 
-    def __init__(self, every: int, publisher: "Publisher", log) -> None:
-        self.every, self.k = max(1, every), 0
+    def __init__(self, cycles: float, publisher: "Publisher", log) -> None:
+        super().__init__("the RT driver's publication", log)
+        self.cycles, self._due = max(1.0, cycles), 0.0
         #: the wake-up: an eventfd, whose write takes no lock the publisher's thread could
         #: hold (an Event's would: a preempted publisher inside clear() blocked the loop)
         self._fd: int | None = os.eventfd(0, os.EFD_CLOEXEC)
-        self.publisher, self.log = publisher, log
+        #: the thread waits for a wake-up: only then does the loop write one (a write while
+        #: a tick runs handed the GIL to it, in the loop's thread: up to 390 us)
+        self._idle = False
+        self.publisher = publisher
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name="rt-publisher", daemon=False)
 
@@ -135,10 +141,12 @@ class Pace:
         return self
 
     def step(self) -> None:
-        self.k += 1
-        if self.k >= self.every:
-            self.k = 0
-            os.eventfd_write(self._fd, 1)  # (never blocks: a counter, the wake-ups merge)
+        self._due += 1.0
+        if self._due >= self.cycles:
+            self._due -= self.cycles
+            if self._idle:
+                self._idle = False
+                os.eventfd_write(self._fd, 1)  # (never blocks: a counter)
 
     def stop(self) -> None:
         """The thread ends after the tick it runs; idempotent."""
@@ -152,19 +160,14 @@ class Pace:
         self._fd = None
 
     def _run(self) -> None:
-        tick, failing = 0, ""
+        tick = 0
         while True:
+            self._idle = True
             os.eventfd_read(self._fd)  # blocks (without the GIL) until a step or the stop
             if self._stopping:
                 return
             tick += 1
-            try:
-                self.publisher.tick(tick)
-                failing = ""
-            except Exception as exc:  # noqa: BLE001 - the next tick runs; said once a cause
-                if repr(exc) != failing:
-                    self.log.exception("the RT driver's publication raised")
-                failing = repr(exc)
+            self.run_tick(self.publisher.tick, tick)
 
 
 def simulation_stats(backend) -> dict[str, str]:
@@ -441,7 +444,7 @@ def work(ctx: NodeContext) -> int:
             # the publisher outlives the loop: the arm's category-1 stop is published too
             publisher = Publisher(bus, driver, timer, config, realtime={})
             # started before SCHED_FIFO is asked for (a thread inherits it)
-            pace = Pace(round(config.rate / config.joint_states_hz), publisher, log).start()
+            pace = Pace(config.rate / config.joint_states_hz, publisher, log).start()
             scope.callback(pace.stop)  # (also when the start fails after this)
             go_realtime(config, timer, publisher.realtime, log)
             collector = start_collector(config, scope)

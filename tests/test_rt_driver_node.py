@@ -487,34 +487,39 @@ def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
         driver.limiter.release()
 
 
-def test_the_publisher_is_paced_by_the_loop_and_stops_with_it():
-    """Issue 31: the publisher's thread wakes right after every n-th cycle of the loop (on
-    a timer of its own it woke at the loop's wake-up, and its GIL delayed the loop by over
-    100 us every 10th cycle); a publication that raises is logged and the next runs."""
+def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
+    """Issue 31: the publisher's thread wakes after every rate/joint_states_hz-th cycle of
+    the loop (on a timer of its own it woke at the loop's wake-up, and its GIL delayed the
+    loop by over 100 us every 10th cycle), a fraction carried over (250 Hz over 100 Hz);
+    a publication that raises is logged, throttled, and the next runs."""
     import logging
-    import threading
 
     from nodes.rt_driver import Pace
 
-    ticks, done = [], threading.Event()
+    def run(cycles, steps, fail=lambda k: False):
+        ticks = []
 
-    class FakePublisher:
-        def tick(self, k):
-            ticks.append(k)
-            done.set()
-            if k == 1:
-                raise RuntimeError("a publication that fails once")
+        class FakePublisher:
+            def tick(self, k):
+                ticks.append(k)
+                if fail(k):
+                    raise RuntimeError(f"a publication that fails (tick {k})")
+        pace = Pace(cycles, FakePublisher(), logging.getLogger("test.pace")).start()
+        try:
+            for _ in range(steps):  # each wake-up taken before the next, as in the loop
+                wait_for(lambda: pace._idle, what="the publisher waiting")
+                pace.step()
+            wait_for(lambda: pace._idle, what="the last tick done")
+        finally:
+            pace.stop()
+        assert not pace._thread.is_alive() and pace._fd is None
+        pace.stop()  # (idempotent)
+        return ticks, pace
 
-    pace = Pace(10, FakePublisher(), logging.getLogger("test")).start()
-    try:
-        for n in range(1, 31):
-            pace.step()
-            if n % 10 == 0:  # each wake-up is taken before the next (the loop's 9 ms)
-                assert done.wait(10), "the publisher was never woken"
-                done.clear()
-            else:
-                assert not done.is_set()
-    finally:
-        pace.stop()
-    assert ticks == [1, 2, 3]
-    assert not pace._thread.is_alive()
+    assert run(10, 30)[0] == [1, 2, 3]
+    assert len(run(2.5, 100)[0]) == 40  # 100 Hz of a 250 Hz loop
+    with caplog.at_level(logging.INFO, logger="test.pace"):
+        ticks, pace = run(1, 50, fail=lambda k: k <= 40)  # a text that changes every tick
+    assert len(ticks) == 50 and pace.failures == 40
+    said = [r.getMessage() for r in caplog.records if r.name == "test.pace"]
+    assert len(said) == 2 and "works again after 40 failed ticks" in said[-1], said

@@ -34,7 +34,42 @@ log = logging.getLogger("plem.node")
 REPEAT_LOG_S = 10.0
 
 
-class Timer:
+class TickLog:
+    """What a periodic callback's failures say: the first at once, then, while it keeps
+    failing, at most every :data:`REPEAT_LOG_S` with the count, and once when it works again,
+    so that a 100 Hz failure never floods the node's bounded log queue (which drops lines:
+    the node's own faults among them). For :class:`Timer` and any other ticking thread."""
+
+    def __init__(self, name: str, logger: logging.Logger | None = None) -> None:
+        self.name = name
+        self.log = logger or log
+        #: ticks whose callback raised, since the start
+        self.failures = 0
+        self._failing, self._logged_at = False, 0.0
+
+    def run_tick(self, callback: Callable[[int], Any], tick: int) -> None:
+        """``callback(tick)``; never raises."""
+        try:
+            callback(tick)
+        except Exception as exc:  # noqa: BLE001 - the next tick runs
+            self._failed(exc)
+        else:
+            if self._failing:
+                self._failing = False
+                self.log.info("%s works again after %d failed ticks", self.name,
+                              self.failures)
+
+    def _failed(self, exc: Exception) -> None:
+        self.failures += 1
+        now = time.monotonic()
+        if not self._failing or now - self._logged_at >= REPEAT_LOG_S:
+            again = f" ({self.failures} failed ticks so far)" if self._failing else ""
+            self.log.warning("%s failed: %s%s", self.name, exc, again)
+            self._logged_at = now
+        self._failing = True
+
+
+class Timer(TickLog):
     """``callback(tick)`` every ``period`` s on a thread of its own, ``tick`` counting the
     calls from 1 (so that "every n-th tick" schedules a slower publication beside a faster
     one). Deadlines are absolute, so the rate does not drift with the callback's cost; a
@@ -51,13 +86,10 @@ class Timer:
                  logger: logging.Logger | None = None) -> None:
         if not period > 0:
             raise ValueError(f"a timer's period is positive, not {period!r}")
-        self.period, self.callback, self.name = period, callback, name
-        self.log = logger or log
+        super().__init__(name, logger)
+        self.period, self.callback = period, callback
         self._cancelled = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=False)
-        #: ticks whose callback raised, since the start
-        self.failures = 0
-        self._failing, self._logged_at = False, 0.0
 
     def start(self) -> "Timer":
         self._thread.start()
@@ -90,27 +122,7 @@ class Timer:
             else:  # late: one tick now, and the grid from here
                 deadline = time.monotonic()
             tick += 1
-            try:
-                self.callback(tick)
-            except Exception as exc:  # noqa: BLE001 - the next tick runs
-                self._failed(exc)
-            else:
-                if self._failing:
-                    self._failing = False
-                    self.log.info("%s works again after %d failed ticks", self.name,
-                                  self.failures)
-
-    def _failed(self, exc: Exception) -> None:
-        """The first failure is logged at once; a timer failing every tick says so again at
-        most every :data:`REPEAT_LOG_S` with the count, so that a 100 Hz failure never floods
-        the node's bounded log queue (which drops lines: the node's own faults among them)."""
-        self.failures += 1
-        now = time.monotonic()
-        if not self._failing or now - self._logged_at >= REPEAT_LOG_S:
-            again = f" ({self.failures} failed ticks so far)" if self._failing else ""
-            self.log.warning("%s failed: %s%s", self.name, exc, again)
-            self._logged_at = now
-        self._failing = True
+            self.run_tick(self.callback, tick)
 
     def __enter__(self) -> "Timer":
         return self.start()
