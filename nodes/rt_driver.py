@@ -59,13 +59,18 @@ class Publisher:
         self.names = [j.name for j in driver.joints]
         self.sample = StateSample(len(self.names))
         self._last_state: tuple | None = None
+        self._last_tick = 0
         self.period = 1.0 / config.joint_states_hz
         self.state_every = max(1, round(config.joint_states_hz / config.robot_state_hz))
         self.diag_every = max(1, round(config.joint_states_hz / config.diagnostics_hz))
 
     def tick(self, k: int) -> None:
-        self.publish(joint_states=True, robot_state=(k % self.state_every == 0),
-                     diagnostics=(k % self.diag_every == 0))
+        """The ``k``-th publication period since the start: robot_state and the diagnostics
+        when it crossed a multiple of theirs (periods merged on a busy machine skip none)."""
+        last, self._last_tick = self._last_tick, k
+        self.publish(joint_states=True,
+                     robot_state=k // self.state_every != last // self.state_every,
+                     diagnostics=k // self.diag_every != last // self.diag_every)
 
     def publish(self, *, joint_states: bool, robot_state: bool, diagnostics: bool,
                 always: bool = False) -> None:
@@ -126,6 +131,9 @@ class Pace(TickLog):
     def __init__(self, cycles: float, publisher: "Publisher", log) -> None:
         super().__init__("the RT driver's publication", log)
         self.cycles, self._due = max(1.0, cycles), 0.0
+        #: publication periods the loop has counted (the tick's number: periods merged
+        #: while a slow tick ran are counted, so that the slower rates keep theirs)
+        self.periods = 0
         #: the wake-up: an eventfd, whose write takes no lock the publisher's thread could
         #: hold (an Event's would: a preempted publisher inside clear() blocked the loop)
         self._fd: int | None = os.eventfd(0, os.EFD_CLOEXEC)
@@ -144,6 +152,7 @@ class Pace(TickLog):
         self._due += 1.0
         if self._due >= self.cycles:
             self._due -= self.cycles
+            self.periods += 1
             if self._idle:
                 self._idle = False
                 os.eventfd_write(self._fd, 1)  # (never blocks: a counter)
@@ -160,14 +169,12 @@ class Pace(TickLog):
         self._fd = None
 
     def _run(self) -> None:
-        tick = 0
         while True:
             self._idle = True
             os.eventfd_read(self._fd)  # blocks (without the GIL) until a step or the stop
             if self._stopping:
                 return
-            tick += 1
-            self.run_tick(self.publisher.tick, tick)
+            self.run_tick(self.publisher.tick, self.periods)
 
 
 def simulation_stats(backend) -> dict[str, str]:

@@ -479,8 +479,14 @@ def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
         pub.tick(1)
         assert bus.sent == [keys.JOINT_STATES]
         bus.heard, bus.sent = {keys.ROBOT_STATE, keys.RT_DIAGNOSTICS}, []
-        pub.tick(0)
+        pub.tick(100)
         assert bus.sent == [keys.ROBOT_STATE, keys.RT_DIAGNOSTICS]
+        bus.sent = []
+        pub.tick(215)  # periods merged on a busy machine: the 200th's diagnostics are due
+        assert bus.sent == [keys.ROBOT_STATE, keys.RT_DIAGNOSTICS]
+        bus.sent = []
+        pub.tick(216)
+        assert bus.sent == []  # (robot_state unchanged, neither due)
         bus.heard, bus.sent = set(), []
         pub.publish(joint_states=True, robot_state=True, diagnostics=False, always=True)
         assert bus.sent == [keys.JOINT_STATES, keys.ROBOT_STATE]
