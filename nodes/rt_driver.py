@@ -60,6 +60,8 @@ class Publisher:
         self.sample = StateSample(len(self.names))
         self._last_state: tuple | None = None
         self._last_tick = 0
+        #: whether robot_state and the diagnostics had a subscriber at the last tick
+        self._heard = (False, False)
         self.period = 1.0 / config.joint_states_hz
         self.state_every = max(1, round(config.joint_states_hz / config.robot_state_hz))
         self.diag_every = max(1, round(config.joint_states_hz / config.diagnostics_hz))
@@ -79,15 +81,21 @@ class Publisher:
         bus = self.bus
         if not always:
             joint_states = joint_states and bus.listened(keys.JOINT_STATES)
-            heard_state = bus.listened(keys.ROBOT_STATE)
-            diagnostics = diagnostics and bus.listened(keys.RT_DIAGNOSTICS)
+            heard = bus.listened(keys.ROBOT_STATE), bus.listened(keys.RT_DIAGNOSTICS)
+            # a subscriber that appears gets both at its first tick, not at their next
+            # multiple (the diagnostics' is up to 1 s away: a short recording held none)
+            robot_state = robot_state or (heard[0] and not self._heard[0])
+            diagnostics = heard[1] and (diagnostics or not self._heard[1])
+            heard_state = heard[0]
             if not (joint_states or heard_state or diagnostics):
+                self._heard = heard
                 return  # (a change of state is published at the next tick someone hears)
         else:
-            heard_state = True
+            heard, heard_state = self._heard, True
         s = self.sample
         if not self.driver.segment.state.read(s) or s.cycle == 0:
-            return
+            return  # (what a new subscriber is due stays due)
+        self._heard = heard
         if joint_states:
             self.bus.publish(keys.JOINT_STATES, m.JointState(
                 stamp=s.wall_time, name=self.names, position=list(s.position),

@@ -49,8 +49,9 @@ def test_keys_arrive_with_their_encoding(robot, router):
         node.wait_line("RT driver running")
         js_key = keys.key(keys.JOINT_STATES, robot)
         wait_for(lambda: len(col.of(js_key)) > 20, what="joint_states")
-        wait_for(lambda: col.of(keys.key(keys.RT_DIAGNOSTICS, robot)), timeout=5,
-                 what="diagnostics")
+        diag_key = keys.key(keys.RT_DIAGNOSTICS, robot)
+        # the first at once (a new subscriber's), the next a second on
+        wait_for(lambda: len(col.of(diag_key)) >= 2, timeout=5, what="diagnostics")
         for key_spec in (keys.JOINT_STATES, keys.ROBOT_STATE, keys.RT_DIAGNOSTICS):
             items = col.of(keys.key(key_spec, robot))
             assert items and all(enc == "application/json" for _, enc, _ in items)
@@ -59,7 +60,7 @@ def test_keys_arrive_with_their_encoding(robot, router):
         assert js.position == pytest.approx([0, 0, -1.57, 0, -1.57, 0])
         rs = col.latest(keys.key(keys.ROBOT_STATE, robot), m.RobotState)
         assert rs.mode is m.RobotMode.BRAKED and not rs.accepting_commands
-        diag = col.latest(keys.key(keys.RT_DIAGNOSTICS, robot), m.LoopStats)
+        diag = col.latest(diag_key, m.LoopStats)
         assert diag.rate_hz == 1000 and diag.cycles > 500
         base = {"sched", "mlock", "timer_slack", "cpu", "timing"}
         assert base <= set(diag.realtime) <= base | {"spin"}  # spin: when it spins
@@ -479,6 +480,11 @@ def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
         pub.tick(1)
         assert bus.sent == [keys.JOINT_STATES]
         bus.heard, bus.sent = {keys.ROBOT_STATE, keys.RT_DIAGNOSTICS}, []
+        pub.tick(2)  # a new subscriber: both at once, neither due (1 s to the diagnostics')
+        assert bus.sent == [keys.ROBOT_STATE, keys.RT_DIAGNOSTICS]
+        bus.sent = []
+        pub.tick(3)
+        assert bus.sent == []
         pub.tick(100)
         assert bus.sent == [keys.ROBOT_STATE, keys.RT_DIAGNOSTICS]
         bus.sent = []
