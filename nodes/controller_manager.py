@@ -16,7 +16,9 @@ Feedback, results and diagnostics are put on Zenoh by a publisher thread, off th
 from __future__ import annotations
 
 import math
+import queue
 import sys
+import threading
 import time
 from array import array
 
@@ -31,6 +33,7 @@ from plem_runtime.plugins import BUILTIN_HARDWARE
 from plem_runtime.launch.node_runtime import NodeContext, run_node
 from plem_runtime.launch.node_scope import NodeScope
 from plem_runtime.percentiles import percentiles
+from plem_runtime.rt.driver_config import RtDriverConfig
 from plem_runtime.rt.loop_timer import LoopTimer, apply_realtime, small_thread_stacks
 
 NAME = "controller_manager"
@@ -40,6 +43,12 @@ SWITCH_INTERVAL = 0.0005  # s, sys.setswitchinterval for the loop's sake
 #: below the supervisor's ready timeout (20 s), so that a driver that never comes is reported
 DRIVER_WAIT = 15.0
 COST_WINDOW = 1000  # cycles whose cost the diagnostics' cycle_cost percentiles cover
+#: s between cycles while there is nothing to command (ControllerManager.idle: the RT
+#: driver takes no commands, nothing moves), at most a fifth of the driver's watchdog: its
+#: first command after TRAJECTORY is that much later at most, within the watchdog's time
+IDLE_PERIOD = 0.01
+#: s a request (a goal, a move, a switch) waits for an idle loop's fresh cycle at most
+FRESH_WAIT = 0.1
 
 
 
@@ -62,13 +71,69 @@ def start_manager(ctx: NodeContext, config) -> ControllerManager:
     return cm
 
 
+class IdleGate:
+    """The loop's longer wait while idle, and the requests that cut it short. A request
+    that depends on the loop's view of the hardware (whether the robot accepts commands, where
+    the arm is) first calls :meth:`fresh`: when the loop is idle, it wakes it and waits for
+    its next cycle, so that a goal sent right after TRAJECTORY sees it as the loop running
+    at its rate would."""
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self.idle = False
+        self._wake = threading.Event()
+        self._waiting: queue.SimpleQueue[threading.Event] = queue.SimpleQueue()
+
+    def wake(self) -> None:
+        """Cut an idle wait short (the loop then runs a cycle)."""
+        self._wake.set()
+
+    def fresh(self, timeout: float = FRESH_WAIT) -> None:
+        if not self.idle:
+            return
+        done = threading.Event()
+        self._waiting.put(done)
+        self._wake.set()
+        done.wait(timeout)
+
+    def after_cycle(self, idle: bool) -> bool:
+        """The loop, after each cycle: the requests that waited for it are answered; when
+        ``idle``, it waits up to the idle period (a request ends the wait). True when it
+        waited: the loop's timer then starts its grid again (the wait is no overrun)."""
+        waiting = self._waiting
+        while not waiting.empty():
+            waiting.get_nowait().set()
+        if not idle:
+            return False
+        self.idle = True
+        self._wake.wait(self.period)
+        self._wake.clear()
+        self.idle = False
+        return True
+
+
+def idle_period(plan) -> float:
+    """IDLE_PERIOD, or a fifth of the RT driver's watchdog when that is shorter; 0 (never
+    idle) when a component is not the RT driver's (a plugin expects every cycle)."""
+    if not plan.hardware or not rt_driver_measures(plan) or \
+            any(hw.plugin != BUILTIN_HARDWARE for hw in plan.hardware):
+        return 0.0
+    watchdog_ms = plan.component("rt_driver").params.get("watchdog_ms",
+                                                         RtDriverConfig().watchdog_ms)
+    try:
+        return min(IDLE_PERIOD, float(watchdog_ms) / 5000.0)
+    except (TypeError, ValueError):  # (the RT driver reports its own parameter's error)
+        return 0.0
+
+
 class ControllerService:
     """One controller's queryables: goals (whole and in parts), move_to, cancel, results."""
 
-    def __init__(self, ctrl, log) -> None:
-        self.ctrl, self.log = ctrl, log
+    def __init__(self, ctrl, log, gate: IdleGate) -> None:
+        self.ctrl, self.log, self.gate = ctrl, log, gate
 
     def goal(self, req):
+        self.gate.fresh()
         reply = self.ctrl.submit(req)
         if reply.accepted:
             self.log.info("%s: goal %s accepted (%d points)", self.ctrl.name, reply.goal_id,
@@ -81,6 +146,7 @@ class ControllerService:
         return self.ctrl.submit_part(req)
 
     def move_to(self, req):
+        self.gate.fresh()
         reply = self.ctrl.submit_move_to(req)
         self.log.info("%s: move_to %s", self.ctrl.name,
                       f"accepted as {reply.goal_id}" if reply.accepted
@@ -94,14 +160,17 @@ class ControllerService:
         return self.ctrl.result_of(key.rsplit("/", 1)[-1])
 
 
-def serve(scope: NodeScope, cm: ControllerManager, log) -> None:
+def serve(scope: NodeScope, cm: ControllerManager, gate: IdleGate, log) -> None:
     """The manager's queryables, then each controller's under its name."""
+    def switch(req):  # (its reply waits for the loop, which the queued switch wakes)
+        return cm.request_switch(req.activate, req.deactivate, req.strictness != "best_effort",
+                                 wake=gate.wake)
+
     scope.serve(keys.LIST_CONTROLLERS, lambda req: cm.list_controllers())
     scope.serve(keys.LIST_HARDWARE, lambda req: cm.list_hardware())
-    scope.serve(keys.SWITCH_CONTROLLER, lambda req: cm.request_switch(
-        req.activate, req.deactivate, req.strictness != "best_effort"))
+    scope.serve(keys.SWITCH_CONTROLLER, switch)
     for name, ctrl in cm.controllers.items():
-        service = ControllerService(ctrl, log)
+        service = ControllerService(ctrl, log, gate)
         scope.serve(keys.FJT_GOAL, service.goal, controller=name)
         scope.serve(keys.FJT_GOAL_PART, service.goal_part, controller=name)
         scope.serve(keys.MOVE_TO, service.move_to, controller=name)
@@ -138,7 +207,7 @@ def go_realtime(config, cm: ControllerManager, log) -> None:
 
 
 def manager_stats(cm: ControllerManager, timer: LoopTimer, costs: array,
-                  k: int) -> m.ManagerStats:
+                  k: int, idle: bool) -> m.ManagerStats:
     """The diagnostics of the last second: period errors, the last COST_WINDOW cycles'
     costs, the hardware's states and the goal running."""
     p50, p99, _ = timer.percentiles()
@@ -150,12 +219,13 @@ def manager_stats(cm: ControllerManager, timer: LoopTimer, costs: array,
         cycle_cost_p99_us=cost_p99, overruns=timer.overruns,
         hardware={hw.name: hw.state.value + (f": {hw.last_error}" if hw.last_error else "")
                   for hw in cm.hardware},
-        active_goal=active)
+        active_goal=active, idle=idle)
 
 
 def run_loop(ctx: NodeContext, cm: ControllerManager, config, scope: NodeScope,
-             outbox: Outbox, publish_event) -> None:
-    """The update loop at ``update_rate``, until stop: it declares the token once every
+             outbox: Outbox, publish_event, gate: IdleGate) -> None:
+    """The update loop at ``update_rate``, until stop (a cycle per idle period while
+    there is nothing to command: ``gate``): it declares the token once every
     controller is active, and puts its events, joint_states (when it owns the measured
     state) and its diagnostics (1 Hz) into the outbox, never on Zenoh itself."""
     plan, log = ctx.plan, ctx.log
@@ -175,6 +245,8 @@ def run_loop(ctx: NodeContext, cm: ControllerManager, config, scope: NodeScope,
     k = 0
     timer.start()
     raised = ""  # what the loop's publications raised last: logged once
+    idles = gate.period > 0
+    idle = False
     while not ctx.stop.is_set():
         timer.wait()
         t0 = time.perf_counter_ns()
@@ -197,11 +269,14 @@ def run_loop(ctx: NodeContext, cm: ControllerManager, config, scope: NodeScope,
                 log.info("controllers active: %s", ", ".join(cm.controllers))
             if now >= next_diag:
                 next_diag = now + 1.0
-                outbox.put(keys.CM_DIAGNOSTICS, manager_stats(cm, timer, costs, k))
+                outbox.put(keys.CM_DIAGNOSTICS, manager_stats(cm, timer, costs, k, idle))
         except Exception as exc:  # never out of the loop: the next cycle runs
             if repr(exc) != raised:
                 log.exception("the controller manager's publications raised")
             raised = repr(exc)
+        idle = idles and cm.idle()
+        if gate.after_cycle(idle):
+            timer.start()  # the grid again from the idle wait's end
 
 
 def work(ctx: NodeContext) -> int:
@@ -216,9 +291,10 @@ def work(ctx: NodeContext) -> int:
         outbox = Outbox(bus, name="cm-outbox")
         outbox.start()
         scope.callback(outbox.stop)
-        serve(scope, cm, log)
+        gate = IdleGate(idle_period(plan))
+        serve(scope, cm, gate, log)
         publish_event = event_publisher(outbox, log)
-        run_loop(ctx, cm, config, scope, outbox, publish_event)
+        run_loop(ctx, cm, config, scope, outbox, publish_event, gate)
         for ev in cm.stop():  # also releases the controllers' ruckig objects
             publish_event(ev)
     log.info("controller manager stopped")

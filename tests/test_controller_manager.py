@@ -622,3 +622,59 @@ def test_a_goal_whose_point_0_at_time_0_is_away_from_the_arm_is_refused(make_pkg
     assert not reply.accepted and "point 0 is at time 0 but joint" in reply.reason, reply
     at_home = r.jtc.submit(goal(r.names, [(home, 0.0), (away, 5.0)]))  # where the arm is
     assert at_home.accepted, at_home.reason
+
+
+def test_the_loop_idles_only_with_nothing_to_command(make_pkg):
+    """Issue 31: the loop may wait longer between cycles only while every component is the
+    RT driver's and takes no commands, and nothing moves or waits: never while the robot
+    takes commands, a joint moves (or reads NaN), a goal, a brake, an inbox item or a switch
+    is pending, or a component is a plugin that expects every cycle (hazard row 83)."""
+    class Driver(GenericSystem):  # the RT driver's interface, as far as idle() asks
+        accepting = (False, "the robot is in BRAKED mode")
+
+        def accepting_commands(self):
+            return Driver.accepting
+
+    pkg = make_pkg()
+    plan = plan_for(str(pkg), robot_name="t", connect=None, component="controller_manager",
+                    params={})
+    cm = ControllerManager(plan, config_for(plan), plugin_loader=lambda name: Driver)
+    cm.start()
+    t = [100.0]
+
+    def cycle():
+        t[0] += DT
+        cm.update(t[0])
+        return cm.idle()
+
+    assert not cm.idle()  # its controller is not active yet
+    assert [cycle() for _ in range(3)][-1]
+    Driver.accepting = (True, "")
+    assert not cycle()  # TRAJECTORY: commanded every cycle, at rest or not
+    Driver.accepting = (False, "the robot is in BRAKED mode")
+    assert cycle()
+    for v in (0.5, math.nan):
+        cm.state["joint2/velocity"] = v
+        assert not cm.idle()
+        assert cycle()  # (the next read: at rest again)
+    jtc = cm.controllers["arm_controller"]
+    jtc.inbox.put(("cancel", "x"))
+    assert not cm.idle()
+    assert cycle()
+    jtc.braking = True
+    assert not cm.idle()
+    jtc.braking = False
+    cm.switches.put(object())
+    assert not cm.idle()
+    cm.switches.get()
+    assert cm.idle()
+    # a vendor's plugin (or the mock) expects every cycle, whatever it says of commands
+    plugin_plan = plan_for(str(with_plugin(make_pkg())), robot_name="t2", connect=None,
+                           component="controller_manager", params={})
+    other = ControllerManager(plugin_plan, config_for(plugin_plan),
+                              plugin_loader=lambda name: Driver)
+    other.start()
+    for _ in range(3):
+        t[0] += DT
+        other.update(t[0])
+    assert other.controllers["arm_controller"].active and not other.idle()

@@ -227,3 +227,31 @@ def test_a_tiny_scaling_is_refused_and_the_controller_manager_runs_on(robot):
         assert h.accepted, h.reason
         assert h.result(timeout=20).status is m.GoalStatus.SUCCEEDED
     assert cm.proc.poll() is None and "Traceback" not in cm.text
+
+
+def test_an_idle_loop_takes_a_goal_sent_the_moment_trajectory_is_granted(robot):
+    """Issue 31: while the RT driver takes no commands and nothing moves, the loop runs a
+    cycle every idle period (10 ms), and its diagnostics say idle. A goal sent the moment
+    TRAJECTORY is granted, before any robot_state, is still taken: the request wakes the
+    loop and waits for its fresh cycle (without that, it sees BRAKED for up to 10 ms). The
+    driver's watchdog never trips at an entry: the idle loop's first command is well within
+    its 50 ms."""
+    from conftest import brake
+
+    drv, cm, client = bring_up(robot, trajectory=False)
+    with client:
+        for k in range(5):
+            since = time.time()
+            wait_for(lambda: (s := client._latest_of(keys.CM_DIAGNOSTICS, m.ManagerStats, 5,
+                                                     since)).idle, what="the idle loop")
+            assert client.set_mode("TRAJECTORY").accepted
+            target = dict(zip(NAMES, HOME))
+            target["joint0"] = 0.05 * (k % 2 + 1)
+            h = client.move_to(target)
+            assert h.accepted, (k, h.reason)
+            assert h.result(timeout=20).error_code == 0
+            s = client._latest_of(keys.CM_DIAGNOSTICS, m.ManagerStats, 5, time.time())
+            assert not s.idle  # (TRAJECTORY: commanded every cycle, at rest or not)
+            brake(client, "the arm braked after the move")
+        stats = client._latest_of(keys.RT_DIAGNOSTICS, m.LoopStats, 5, time.time())
+        assert stats.watchdog_trips == 0, stats

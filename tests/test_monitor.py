@@ -48,6 +48,7 @@ def test_monitor_once_json_has_every_part(robot):
     assert snap["rt"]["rate_hz"] == 1000.0 and snap["rt"]["period_error_p99_us"] >= 0
     assert "overruns" in snap["rt"]
     assert snap["controller"]["update_rate"] > 0 and snap["controller"]["active_goal"] is None
+    assert snap["controller"]["idle"]  # BRAKED, at rest: nothing to command
 
 
 def test_monitor_once_text_and_list(robot):

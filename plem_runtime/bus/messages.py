@@ -297,6 +297,9 @@ class ManagerStats(msgspec.Struct, frozen=True, kw_only=True):
     overruns: int
     hardware: dict[str, str] = {}
     active_goal: str = ""
+    #: the loop idles: nothing to command (the RT driver takes none, nothing moves), a
+    #: cycle every idle period (10 ms) instead of every update period
+    idle: bool = False
 
 
 # --- planner ------------------------------------------------------------------------------

@@ -176,6 +176,7 @@ class Watch:
                     "max_error": max((abs(e) for e in f.error), default=0.0)}
         out["controller"] = None if cm is None and goal is None else {
             "update_rate": cm[1].update_rate if cm else None,
+            "idle": cm[1].idle if cm else False,
             "active_goal": (cm[1].active_goal or None) if cm else (goal or {}).get("goal_id"),
             "goal": goal, "age": now - cm[0] if cm else None}
         ai = latest.get("ai")
@@ -246,7 +247,8 @@ def render_text(snap: dict) -> str:
             lines.append(f"controller: goal {g['goal_id']} {prog} ({g['time_from_start']:.2f} /"
                          f" {g['duration']:.2f} s), max error {g['max_error'] * 1e3:.2f} mrad")
         else:
-            lines.append(f"controller: {ctl['update_rate'] or 0:.0f} Hz, no active goal")
+            idle = " (idle: nothing to command)" if ctl.get("idle") else ""
+            lines.append(f"controller: {ctl['update_rate'] or 0:.0f} Hz{idle}, no active goal")
     ai = snap.get("ai")
     if ai:
         rej = ", ".join(f"{k} {v}" for k, v in sorted(ai["rejected"].items())) or "none"

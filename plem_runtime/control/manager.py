@@ -173,6 +173,9 @@ class ControllerManager:
         self._reported: dict[str, str] = {}  # component -> the bring-up error logged last
         self._rest: dict[HardwareComponent, int] = {}  # cycles on end its joints at rest
         self._prev_pos: dict[str, float] = {}  # (a joint without a velocity state)
+        #: every joint's velocity state (start); None when one has none: never idle, as
+        #: its motion would not be seen
+        self._velocity_keys: list[str] | None = None
 
     # start / stop ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -186,6 +189,8 @@ class ControllerManager:
             self.command.update(hw.plugin.command)
             for key in list(hw.plugin.state) + list(hw.plugin.command):
                 self.owner[key] = hw
+        velocities = [f"{j.name}/velocity" for j in self.plan.joints]
+        self._velocity_keys = velocities if all(k in self.state for k in velocities) else None
         for name, ctrl in self.controllers.items():
             missing = [k for k in ctrl.command_interfaces + ctrl.state_interfaces
                        if k not in self.owner]
@@ -211,6 +216,28 @@ class ControllerManager:
     def all_active(self) -> bool:
         return all(hw.state is HardwareState.ACTIVE for hw in self.hardware) and \
             all(self.controllers[n].active for n in self.want_active)
+
+    def idle(self) -> bool:
+        """Whether there is nothing to command, after a cycle: every component is the RT
+        driver's, active and taking no commands (BRAKED, ESTOP, a fault); every controller
+        wanted active is, with no goal, no braking, nothing in its inbox; no switch waits,
+        nothing was let go of, and no joint moves. The loop may then wait longer between
+        cycles (nodes/controller_manager's idle period): what it writes the driver ignores,
+        and the driver itself watches the arm at its own rate."""
+        if not self.switches.empty() or self._silenced:
+            return False
+        for hw in self.hardware:
+            if hw.state is not HardwareState.ACTIVE or hw.info.plugin != BUILTIN_HARDWARE \
+                    or hw.plugin.accepting_commands()[0]:
+                return False
+        for name, ctrl in self.controllers.items():
+            if ctrl.active is not (name in self.want_active) or ctrl.goal is not None or \
+                    ctrl.braking or not ctrl.inbox.empty():
+                return False
+        state = self.state
+        velocities = self._velocity_keys
+        return velocities is not None and \
+            all(abs(state[k]) < STOPPED_VELOCITY for k in velocities)  # (NaN: moving)
 
     # the loop --------------------------------------------------------------------------------
     def _hardware_of(self, ctrl: JointTrajectoryController) -> list[HardwareComponent]:
@@ -470,9 +497,13 @@ class ControllerManager:
 
     # switching (other threads ask, the loop applies) --------------------------------------
     def request_switch(self, activate: list[str], deactivate: list[str], strict: bool,
-                       timeout: float = 2.0) -> m.Ack:
+                       timeout: float = 2.0, wake=None) -> m.Ack:
+        """Queue a switch for the loop and wait for its answer (``wake()``, once queued:
+        an idle loop's wait is cut short)."""
         sw = Switch(activate, deactivate, strict)
         self.switches.put(sw)
+        if wake is not None:
+            wake()
         try:
             return sw.reply.get(timeout=timeout)
         except queue.Empty:
