@@ -47,8 +47,9 @@ COST_WINDOW = 1000  # cycles whose cost the diagnostics' cycle_cost percentiles 
 #: driver takes no commands, nothing moves), at most a fifth of the driver's watchdog: its
 #: first command after TRAJECTORY is that much later at most, within the watchdog's time
 IDLE_PERIOD = 0.01
-#: s a request (a goal, a move, a switch) waits for an idle loop's fresh cycle at most
-FRESH_WAIT = 0.1
+#: s a request (a goal, a move) waits for an idle loop's fresh cycle at most (it returns as soon
+#: as the cycle ran; a machine too busy to run it meanwhile answers from the loop's last view)
+FRESH_WAIT = 1.0
 
 
 
