@@ -148,6 +148,9 @@ class Pace(TickLog):
         #: the thread waits for a wake-up: only then does the loop write one (a write while
         #: a tick runs handed the GIL to it, in the loop's thread: up to 390 us)
         self._idle = False
+        #: whether anyone subscribes to what the publisher puts out (:meth:`follow`):
+        #: while nobody does, the loop wakes no thread (0.6 % of a core at 100 Hz)
+        self.needed = True
         self.publisher = publisher
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name="rt-publisher", daemon=False)
@@ -161,9 +164,17 @@ class Pace(TickLog):
         if self._due >= self.cycles:
             self._due -= self.cycles
             self.periods += 1
-            if self._idle:
+            if self._idle and self.needed:
                 self._idle = False
                 os.eventfd_write(self._fd, 1)  # (never blocks: a counter)
+
+    def follow(self, bus: Bus, specs) -> None:
+        """:attr:`needed` while any of ``specs`` has a subscriber (each report recomputes
+        it from every key's status, so the last one to run leaves it right)."""
+        def heard() -> None:
+            self.needed = any(bus.listened(spec) for spec in specs)
+        for spec in specs:
+            bus.on_listened(spec, heard)
 
     def stop(self) -> None:
         """The thread ends after the tick it runs; idempotent."""
@@ -461,6 +472,7 @@ def work(ctx: NodeContext) -> int:
             # started before SCHED_FIFO is asked for (a thread inherits it)
             pace = Pace(config.rate / config.joint_states_hz, publisher, log).start()
             scope.callback(pace.stop)  # (also when the start fails after this)
+            pace.follow(bus, (keys.JOINT_STATES, keys.ROBOT_STATE, keys.RT_DIAGNOSTICS))
             go_realtime(config, timer, publisher.realtime, log)
             collector = start_collector(config, scope)
             driver.cycle(timer.start(), time.time())

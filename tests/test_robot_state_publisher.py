@@ -289,3 +289,33 @@ def test_the_publisher_keeps_tf_going_when_one_joint_fails(tmp_path, router, req
     assert "Traceback" not in text and "math domain error" not in text, text
     # said once, with why, not 20 times a second
     assert text.count("'huge'") == 1, text
+
+
+def test_a_late_matching_report_leaves_the_status_as_it_is_now():
+    """Two matching reports on two Zenoh threads may run in either order: a subscriber gone
+    (False), then a new one (True), reported True first and False last, left Bus.listened
+    False with a subscriber there, and it would get nothing. Each report reads the status
+    as it is when it runs."""
+    from types import SimpleNamespace
+
+    from plem_runtime.bus.session import _Matching
+
+    class Publisher:
+        matching = False
+
+        @property
+        def matching_status(self):
+            return SimpleNamespace(matching=Publisher.matching)
+
+        def declare_matching_listener(self, callback):
+            self.report = callback
+            return object()
+
+    pub = Publisher()
+    status = _Matching(pub)
+    woken = []
+    status.subscribe(lambda: woken.append(status.now))
+    Publisher.matching = True  # the new subscriber: both changes happened
+    pub.report(SimpleNamespace(matching=True))
+    pub.report(SimpleNamespace(matching=False))  # the older report, run last
+    assert status.now is True and woken == [False, True, True]

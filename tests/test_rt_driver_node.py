@@ -529,6 +529,40 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
         return ticks, pace
 
     assert run(10, 30)[0] == [1, 2, 3]
+    # nobody subscribes: no wake-up at all; a subscriber: the next period's
+    ticks = []
+
+    class Counting:
+        def tick(self, k):
+            ticks.append(k)
+    class Heard:  # a bus as far as follow() asks: the matching status of each key
+        def __init__(self):
+            self.heard, self.wakes = set(), []
+
+        def listened(self, spec):
+            return spec in self.heard
+
+        def on_listened(self, spec, wake):
+            self.wakes.append(wake)
+            wake()
+
+    pace = Pace(10, Counting(), logging.getLogger("test.pace")).start()
+    try:
+        bus = Heard()
+        pace.follow(bus, (keys.JOINT_STATES, keys.ROBOT_STATE))
+        assert not pace.needed
+        for _ in range(30):
+            wait_for(lambda: pace._idle, what="the publisher waiting")
+            pace.step()
+        assert ticks == [] and pace.periods == 3
+        bus.heard.add(keys.ROBOT_STATE)
+        bus.wakes[1]()  # (its report)
+        assert pace.needed
+        for _ in range(10):
+            pace.step()
+        wait_for(lambda: ticks == [4], what="the tick once someone listens")
+    finally:
+        pace.stop()
     assert len(run(2.5, 100)[0]) == 40  # 100 Hz of a 250 Hz loop
     with caplog.at_level(logging.INFO, logger="test.pace"):
         ticks, pace = run(1, 50, fail=lambda k: k <= 40)  # a text that changes every tick

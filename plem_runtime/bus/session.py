@@ -276,6 +276,7 @@ class _Matching:
         self._version = 0
         self._callbacks: list[Callable[[], None]] = []
         self.now = False
+        self._pub = pub
         self.listener = pub.declare_matching_listener(self._changed)
         status = pub.matching_status.matching  # after the listener: no change is lost
         with self._lock:
@@ -283,9 +284,14 @@ class _Matching:
                 self.now = status
 
     def _changed(self, status) -> None:
+        # the status as it is now, not as reported: two reports on two Zenoh threads may
+        # run in either order, and the last to run must not leave the older state behind
         with self._lock:
             self._version += 1
-            self.now = status.matching
+            try:
+                self.now = self._pub.matching_status.matching
+            except Exception:  # noqa: BLE001 - (a publisher undeclared meanwhile)
+                self.now = status.matching
             callbacks = list(self._callbacks)
         for wake in callbacks:
             wake()
