@@ -75,15 +75,17 @@ def start_manager(ctx: NodeContext, config) -> ControllerManager:
 class IdleGate:
     """The loop's longer wait while idle, and the requests that cut it short. A request
     that depends on the loop's view of the hardware (whether the robot accepts commands, where
-    the arm is) first calls :meth:`fresh`: when the loop is idle, it wakes it and waits for
-    its next cycle, so that a goal sent right after TRAJECTORY sees it as the loop running
-    at its rate would."""
+    the arm is) first calls :meth:`fresh`: while the loop idles, it wakes it and waits for a
+    cycle that began after it asked, so that a goal sent right after TRAJECTORY sees it as
+    the loop running at its rate would. ``idle`` stays set through the cycle that follows a
+    wait: a request arriving then waits for the next one."""
 
     def __init__(self, period: float) -> None:
         self.period = period
         self.idle = False
         self._wake = threading.Event()
         self._waiting: queue.SimpleQueue[threading.Event] = queue.SimpleQueue()
+        self._due: list[threading.Event] = []  # answered after the cycle running
 
     def wake(self) -> None:
         """Cut an idle wait short (the loop then runs a cycle)."""
@@ -97,19 +99,27 @@ class IdleGate:
         self._wake.set()
         done.wait(timeout)
 
-    def after_cycle(self, idle: bool) -> bool:
-        """The loop, after each cycle: the requests that waited for it are answered; when
-        ``idle``, it waits up to the idle period (a request ends the wait). True when it
-        waited: the loop's timer then starts its grid again (the wait is no overrun)."""
+    def before_cycle(self) -> None:
+        """The loop, before each cycle's read: the requests waiting now are answered after
+        it (a request queued during the cycle waits for the next)."""
         waiting = self._waiting
         while not waiting.empty():
-            waiting.get_nowait().set()
+            self._due.append(waiting.get_nowait())
+
+    def after_cycle(self, idle: bool) -> bool:
+        """The loop, after each cycle: the requests it was due to answer are; when
+        ``idle``, it waits up to the idle period (a request ends the wait). True when it
+        waited: the loop's timer then resumes its grid, the next cycle at once."""
+        if self._due:
+            for done in self._due:
+                done.set()
+            self._due.clear()
         if not idle:
+            self.idle = False
             return False
         self.idle = True
         self._wake.wait(self.period)
         self._wake.clear()
-        self.idle = False
         return True
 
 
@@ -250,9 +260,10 @@ def run_loop(ctx: NodeContext, cm: ControllerManager, config, scope: NodeScope,
     idle = False
     while not ctx.stop.is_set():
         timer.wait()
+        gate.before_cycle()
         t0 = time.perf_counter_ns()
         now = time.monotonic()
-        events = cm.update(now)  # never raises
+        events = cm.update(now, idle=idle)  # never raises
         costs[k % window] = (time.perf_counter_ns() - t0) / 1000.0
         k += 1
         try:
@@ -277,7 +288,7 @@ def run_loop(ctx: NodeContext, cm: ControllerManager, config, scope: NodeScope,
             raised = repr(exc)
         idle = idles and cm.idle()
         if gate.after_cycle(idle):
-            timer.start()  # the grid again from the idle wait's end
+            timer.resume()  # the grid again from the idle wait's end, its cycle at once
 
 
 def work(ctx: NodeContext) -> int:

@@ -626,14 +626,22 @@ def test_a_goal_whose_point_0_at_time_0_is_away_from_the_arm_is_refused(make_pkg
 
 def test_the_loop_idles_only_with_nothing_to_command(make_pkg):
     """Issue 31: the loop may wait longer between cycles only while every component is the
-    RT driver's and takes no commands, and nothing moves or waits: never while the robot
-    takes commands, a joint moves (or reads NaN), a goal, a brake, an inbox item or a switch
-    is pending, or a component is a plugin that expects every cycle (hazard row 83)."""
+    RT driver's, active, and takes no commands outside TRAJECTORY, and nothing moves or
+    waits: never while the robot takes commands or its watchdog holds in TRAJECTORY, a joint
+    moves (or reads NaN), a goal, a brake, an inbox item or a switch is pending, a component
+    was let go of or is down, or a component is a plugin that expects every cycle. An idle
+    cycle writes nothing to a component that still takes no commands (hazard row 83)."""
     class Driver(GenericSystem):  # the RT driver's interface, as far as idle() asks
         accepting = (False, "the robot is in BRAKED mode")
+        mode = "BRAKED"
+        writes = 0
 
         def accepting_commands(self):
             return Driver.accepting
+
+        def write(self, time_, period):
+            Driver.writes += 1
+            return super().write(time_, period)
 
     pkg = make_pkg()
     plan = plan_for(str(pkg), robot_name="t", connect=None, component="controller_manager",
@@ -642,32 +650,40 @@ def test_the_loop_idles_only_with_nothing_to_command(make_pkg):
     cm.start()
     t = [100.0]
 
-    def cycle():
+    def cycle(idle=False):
         t[0] += DT
-        cm.update(t[0])
+        cm.update(t[0], idle=idle)
         return cm.idle()
 
     assert not cm.idle()  # its controller is not active yet
     assert [cycle() for _ in range(3)][-1]
-    Driver.accepting = (True, "")
-    assert not cycle()  # TRAJECTORY: commanded every cycle, at rest or not
-    Driver.accepting = (False, "the robot is in BRAKED mode")
+    writes = Driver.writes
+    assert cycle(idle=True) and Driver.writes == writes  # (idle: nothing written)
+    Driver.accepting, Driver.mode = (True, ""), "TRAJECTORY"
+    assert not cycle(idle=True)  # TRAJECTORY: commanded every cycle, at rest or not
+    assert Driver.writes == writes + 1  # (the cycle that read it writes)
+    Driver.accepting = (False, "the RT driver's watchdog is holding")
+    assert not cycle()  # (TRAJECTORY, the watchdog holding: it waits for fresh commands)
+    Driver.accepting, Driver.mode = (False, "the robot is in BRAKED mode"), "BRAKED"
     assert cycle()
     for v in (0.5, math.nan):
         cm.state["joint2/velocity"] = v
         assert not cm.idle()
         assert cycle()  # (the next read: at rest again)
     jtc = cm.controllers["arm_controller"]
-    jtc.inbox.put(("cancel", "x"))
-    assert not cm.idle()
-    assert cycle()
-    jtc.braking = True
-    assert not cm.idle()
-    jtc.braking = False
-    cm.switches.put(object())
-    assert not cm.idle()
-    cm.switches.get()
-    assert cm.idle()
+    hw = cm.hardware[0]
+    for make, undo in (
+            (lambda: jtc.inbox.put(("cancel", "x")), lambda: cycle()),
+            (lambda: setattr(jtc, "braking", True), lambda: setattr(jtc, "braking", False)),
+            (lambda: setattr(jtc, "goal", object()), lambda: setattr(jtc, "goal", None)),
+            (lambda: cm.switches.put(object()), lambda: cm.switches.get()),
+            (lambda: cm._silenced.add(hw), lambda: cm._silenced.discard(hw)),
+            (lambda: setattr(hw, "state", HardwareState.UNCONFIGURED),
+             lambda: setattr(hw, "state", HardwareState.ACTIVE))):
+        make()
+        assert not cm.idle()
+        undo()
+        assert cm.idle()
     # a vendor's plugin (or the mock) expects every cycle, whatever it says of commands
     plugin_plan = plan_for(str(with_plugin(make_pkg())), robot_name="t2", connect=None,
                            component="controller_manager", params={})
@@ -678,3 +694,28 @@ def test_the_loop_idles_only_with_nothing_to_command(make_pkg):
         t[0] += DT
         other.update(t[0])
     assert other.controllers["arm_controller"].active and not other.idle()
+
+
+def test_the_idle_period_is_a_fifth_of_the_watchdog_at_most(make_pkg):
+    """10 ms, or a fifth of the RT driver's watchdog_ms when shorter; never idle (0) with a
+    component that is not the RT driver's, or a watchdog that is not a number."""
+    import msgspec
+
+    from nodes.controller_manager import idle_period
+
+    plan = plan_for(str(make_pkg()), robot_name="t", connect=None,
+                    component="controller_manager", params={})
+
+    def with_watchdog(value):
+        driver = msgspec.structs.replace(plan.component("rt_driver"), name="rt_driver",
+                                         params={"watchdog_ms": value})
+        return msgspec.structs.replace(plan, components={**plan.components,
+                                                         "rt_driver": driver})
+
+    assert idle_period(plan) == 0.01
+    assert idle_period(with_watchdog(20.0)) == pytest.approx(0.004)
+    assert idle_period(with_watchdog(500)) == 0.01
+    assert idle_period(with_watchdog("fast")) == 0.0
+    mock = plan_for(str(with_plugin(make_pkg())), robot_name="t2", connect=None,
+                    component="controller_manager", params={})
+    assert idle_period(mock) == 0.0

@@ -233,9 +233,10 @@ def test_an_idle_loop_takes_a_goal_sent_the_moment_trajectory_is_granted(robot):
     """Issue 31: while the RT driver takes no commands and nothing moves, the loop runs a
     cycle every idle period (10 ms), and its diagnostics say idle. A goal sent the moment
     TRAJECTORY is granted, before any robot_state, is still taken: the request wakes the
-    loop and waits for its fresh cycle (without that, it sees BRAKED for up to 10 ms). The
-    driver's watchdog never trips at an entry: the idle loop's first command is well within
-    its 50 ms."""
+    loop and waits for a cycle begun after it (without that, it sees BRAKED for up to
+    10 ms), and the driver answers TRAJECTORY once its state block says so. Neither the
+    driver's watchdog nor its stale-command brake acts at an entry: the first command comes
+    from the cycle that read TRAJECTORY, the next a period later."""
     from conftest import brake
 
     drv, cm, client = bring_up(robot, trajectory=False)
@@ -254,4 +255,5 @@ def test_an_idle_loop_takes_a_goal_sent_the_moment_trajectory_is_granted(robot):
             assert not s.idle  # (TRAJECTORY: commanded every cycle, at rest or not)
             brake(client, "the arm braked after the move")
         stats = client._latest_of(keys.RT_DIAGNOSTICS, m.LoopStats, 5, time.time())
-        assert stats.watchdog_trips == 0, stats
+        # (no command stood 10 ms before the next: an idle cycle writes none)
+        assert stats.watchdog_trips == 0 and stats.safety["stale_brakes"] == 0, stats

@@ -63,3 +63,24 @@ def test_set_mode_before_start():
     t.start()
     t.wait()
     assert t.cycles == 1
+
+
+def test_a_pause_the_loop_chose_is_no_overrun_once_resumed():
+    """The controller manager's idle wait (issue 31): after resume() the next wait returns
+    at once (no sleep: its deadline is now), and the pause counts as no overrun or skipped
+    cycle; without resume() it counts as both."""
+    import time
+
+    for resumed in (True, False):
+        t = LoopTimer(1000, mode="sleep")
+        t.start()
+        t.wait()
+        time.sleep(0.02)  # the pause (its accounting is asserted, not its length)
+        if resumed:
+            t.resume()
+            assert t.next_deadline <= time.monotonic_ns()  # due: the cycle runs at once
+        t.wait()
+        if resumed:
+            assert (t.overruns, t.skipped, t.stalls) == (0, 0, 0)
+        else:
+            assert t.overruns == 1 and t.skipped >= 1

@@ -954,3 +954,34 @@ def test_a_cycle_that_raises_before_the_state_is_written_still_says_fault(rig):
     assert r.client.state.read(state)
     assert state.cycle == r.driver.cycle_count
     assert (MODE_CODES[state.mode], state.fault) == ("FAULT", int(FaultCode.INTERNAL_ERROR))
+
+
+def test_a_mode_change_is_answered_once_the_state_block_says_so(rig):
+    """The loop granted a mode after writing that cycle's state block, and answered at once:
+    a controller manager that read the block right after the reply still saw BRAKED, and a
+    goal sent the moment TRAJECTORY was granted was refused (about 1 in 15 on a busy
+    machine). A mode change's reply now waits for the next block written; a refusal, which
+    changes nothing, is answered at once."""
+    from plem_runtime.rt.driver import ModeRequest
+
+    r = rig()
+    r.cycle(3)
+    sample = StateSample(6)
+
+    def says(mode):
+        assert r.client.state.read(sample)
+        return MODE_CODES[sample.mode] == mode.value
+
+    for mode in (RobotMode.TRAJECTORY, RobotMode.BRAKED, RobotMode.ESTOP):
+        req = ModeRequest(mode, False)
+        r.driver.requests.put(req)
+        for _ in range(3):
+            r.cycle()
+            assert not req.done.is_set() or says(mode), mode  # (the reply's guarantee)
+        assert req.done.is_set() and req.accepted and says(mode)
+        if mode is RobotMode.TRAJECTORY:
+            assert sample.flags & 1  # accepting commands, as the reply implies
+    refused = ModeRequest(RobotMode.TRAJECTORY, False)  # ESTOP: a reset is needed first
+    r.driver.requests.put(refused)
+    r.cycle()
+    assert refused.done.is_set() and not refused.accepted

@@ -227,8 +227,7 @@ class ControllerManager:
         if not self.switches.empty() or self._silenced:
             return False
         for hw in self.hardware:
-            if hw.state is not HardwareState.ACTIVE or hw.info.plugin != BUILTIN_HARDWARE \
-                    or hw.plugin.accepting_commands()[0]:
+            if not self._ignores_commands(hw):
                 return False
         for name, ctrl in self.controllers.items():
             if ctrl.active is not (name in self.want_active) or ctrl.goal is not None or \
@@ -238,6 +237,13 @@ class ControllerManager:
         velocities = self._velocity_keys
         return velocities is not None and \
             all(abs(state[k]) < STOPPED_VELOCITY for k in velocities)  # (NaN: moving)
+
+    @staticmethod
+    def _ignores_commands(hw: HardwareComponent) -> bool:
+        """The RT driver's component, active, taking no commands in a mode other than
+        TRAJECTORY (in TRAJECTORY, its watchdog holding waits for fresh commands)."""
+        return hw.state is HardwareState.ACTIVE and hw.info.plugin == BUILTIN_HARDWARE and \
+            hw.plugin.mode != "TRAJECTORY" and not hw.plugin.accepting_commands()[0]
 
     # the loop --------------------------------------------------------------------------------
     def _hardware_of(self, ctrl: JointTrajectoryController) -> list[HardwareComponent]:
@@ -283,13 +289,17 @@ class ControllerManager:
         hw.fail(reason)
         hw.next_attempt = now + RECOVERY_PERIOD
 
-    def update(self, now: float) -> list[Event]:
+    def update(self, now: float, idle: bool = False) -> list[Event]:
         """One cycle: read, update the controllers, write. Never raises: a defect outside
         the per-controller and per-component guards (a recovery, a switch) aborts every
         active goal with its reason, and nothing is written this cycle (the RT driver's
-        watchdog brakes the arm if it lasts)."""
+        watchdog brakes the arm if it lasts). ``idle`` (the loop waited before this cycle,
+        :meth:`idle`): nothing is written to a component that still takes no commands, so
+        that the first command after TRAJECTORY comes from a cycle that read it, with the
+        next one a period later (written from an older view, it stood 10 ms before the
+        next: the driver braked it as stale and learned a 10 ms interval)."""
         try:
-            return self._update(now)
+            return self._update(now, idle)
         except Exception as exc:
             return self._update_raised(exc)
 
@@ -390,7 +400,7 @@ class ControllerManager:
                 elif key.endswith(("/velocity", "/acceleration")) and key in self.command:
                     self.command[key] = 0.0
 
-    def _update(self, now: float) -> list[Event]:
+    def _update(self, now: float, idle: bool = False) -> list[Event]:
         events: list[Event] = []
         period = 1.0 / self.update_rate
         self._recover(now, events)
@@ -444,6 +454,8 @@ class ControllerManager:
                 if hw.info.plugin == BUILTIN_HARDWARE:
                     continue  # the RT driver brakes from its own stream (no new command)
                 self._hold_where_it_is(hw, now, period, events)
+                continue
+            if idle and self._ignores_commands(hw):
                 continue
             plugin_cmd = hw.plugin.command
             for key in plugin_cmd:

@@ -149,6 +149,8 @@ class RtDriver:
             v=j.max_velocity, a=j.max_acceleration, j=j.max_jerk) for j in joints], self.dt)
         self.modes = ModeMachine()
         self.requests: queue.SimpleQueue[ModeRequest] = queue.SimpleQueue()
+        #: the replies of mode changes, given once the state block says the new mode
+        self._answers: list[threading.Event] = []
         n = len(joints)
         self.cmd = CommandSample(n)
         self.measured = [j.initial for j in joints]
@@ -351,6 +353,10 @@ class RtDriver:
                                                           stopped=stopped)
             after = self.modes.mode
             if after is not before:
+                # answered once the state block says so (the next one written): a reader
+                # told "accepted" reads the new mode (a goal sent the moment TRAJECTORY was
+                # granted was refused: this cycle's block, written before, said BRAKED)
+                self._answers.append(req.done)
                 log.info("mode %s -> %s", before.value, after.value)
                 if after is RobotMode.TRAJECTORY:
                     # older commands are stale, and the watchdog gives the controller
@@ -367,7 +373,8 @@ class RtDriver:
                     self._ff_mismatch = 0
                     self.watchdog_holding = False
                 self.changed.set()
-            req.done.set()
+            else:
+                req.done.set()
 
     # the cycle ------------------------------------------------------------------------------
     def _read_backend(self, now_ns: int) -> bool:
@@ -418,6 +425,10 @@ class RtDriver:
         seg.state.write(now_ns, wall, self.cycle_count, _MODE_INDEX[modes.mode],
                         int(modes.fault), flags, self.measured, self.velocity, self.effort)
         seg.beat_driver(self.cycle_count, now_ns)
+        if self._answers:  # mode changes the block now says
+            for done in self._answers:
+                done.set()
+            self._answers.clear()
 
     def cycle(self, now_ns: int, wall: float) -> None:
         """One cycle. Nothing raises out of it: an exception anywhere in it is a FAULT

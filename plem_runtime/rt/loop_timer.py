@@ -90,6 +90,14 @@ class LoopTimer:
         self.last_wake = now
         return now
 
+    def resume(self) -> None:
+        """The grid again from now, after a pause the loop chose (the controller manager's
+        idle wait): the next :meth:`wait` returns at once, and the pause is no overrun,
+        skip or period error."""
+        now = time.monotonic_ns()
+        self.next_deadline = now
+        self.last_wake = now - self.period_ns
+
     def wait(self) -> int:
         """Wait for the next deadline; returns the wake-up time (monotonic ns)."""
         if self._relearn:  # here, in the slack before the sleep, never inside the spin
