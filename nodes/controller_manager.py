@@ -47,7 +47,7 @@ COST_WINDOW = 1000  # cycles whose cost the diagnostics' cycle_cost percentiles 
 #: driver takes no commands, nothing moves), at most a fifth of the driver's watchdog: its
 #: first command after TRAJECTORY is that much later at most, within the watchdog's time
 IDLE_PERIOD = 0.01
-#: s a request (a goal, a move) waits for an idle loop's fresh cycle at most (it returns as soon
+#: s a request (a goal, a move) waits for a cycle begun after it at most (it returns as soon
 #: as the cycle ran; a machine too busy to run it meanwhile answers from the loop's last view)
 FRESH_WAIT = 1.0
 
@@ -73,16 +73,16 @@ def start_manager(ctx: NodeContext, config) -> ControllerManager:
 
 
 class IdleGate:
-    """The loop's longer wait while idle, and the requests that cut it short. A request
-    that depends on the loop's view of the hardware (whether the robot accepts commands, where
-    the arm is) first calls :meth:`fresh`: while the loop idles, it wakes it and waits for a
-    cycle that began after it asked, so that a goal sent right after TRAJECTORY sees it as
-    the loop running at its rate would. ``idle`` stays set through the cycle that follows a
-    wait: a request arriving then waits for the next one."""
+    """The loop's longer wait while idle, and the requests that depend on its view of the
+    hardware (whether the robot accepts commands, where the arm is): a goal or a move first
+    calls :meth:`fresh`, which wakes an idle loop and waits for a cycle begun after it, so
+    that a goal sent the moment TRAJECTORY is granted sees it (the driver answers once its
+    state block says so). It waits at any rate: at 1 kHz, a loop that read the block just
+    before the driver wrote it refused 8 in 150 such goals."""
 
     def __init__(self, period: float) -> None:
         self.period = period
-        self.idle = False
+        self.closed = False
         self._wake = threading.Event()
         self._waiting: queue.SimpleQueue[threading.Event] = queue.SimpleQueue()
         self._due: list[threading.Event] = []  # answered after the cycle running
@@ -92,7 +92,7 @@ class IdleGate:
         self._wake.set()
 
     def fresh(self, timeout: float = FRESH_WAIT) -> None:
-        if not self.idle:
+        if self.closed:  # (the loop has stopped: no cycle is coming)
             return
         done = threading.Event()
         self._waiting.put(done)
@@ -115,12 +115,16 @@ class IdleGate:
                 done.set()
             self._due.clear()
         if not idle:
-            self.idle = False
             return False
-        self.idle = True
         self._wake.wait(self.period)
         self._wake.clear()
         return True
+
+    def close(self) -> None:
+        """The loop has stopped: every request waiting is let go (and later ones at once)."""
+        self.closed = True
+        self.before_cycle()
+        self.after_cycle(False)
 
 
 def idle_period(plan) -> float:
@@ -258,13 +262,16 @@ def run_loop(ctx: NodeContext, cm: ControllerManager, config, scope: NodeScope,
     raised = ""  # what the loop's publications raised last: logged once
     idles = gate.period > 0
     idle = False
+    overrun_us = 1.5e6 / cm.update_rate  # an idle cycle longer than this is an overrun
     while not ctx.stop.is_set():
         timer.wait()
         gate.before_cycle()
         t0 = time.perf_counter_ns()
         now = time.monotonic()
         events = cm.update(now, idle=idle)  # never raises
-        costs[k % window] = (time.perf_counter_ns() - t0) / 1000.0
+        cost = costs[k % window] = (time.perf_counter_ns() - t0) / 1000.0
+        if idle and cost > overrun_us:  # (the timer resumed after the wait: its own count
+            timer.overruns += 1        # sees no idle cycle's lateness, only its cost)
         k += 1
         try:
             for ev in events:
@@ -306,7 +313,10 @@ def work(ctx: NodeContext) -> int:
         gate = IdleGate(idle_period(plan))
         serve(scope, cm, gate, log)
         publish_event = event_publisher(outbox, log)
-        run_loop(ctx, cm, config, scope, outbox, publish_event, gate)
+        try:
+            run_loop(ctx, cm, config, scope, outbox, publish_event, gate)
+        finally:
+            gate.close()
         for ev in cm.stop():  # also releases the controllers' ruckig objects
             publish_event(ev)
     log.info("controller manager stopped")

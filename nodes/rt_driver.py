@@ -66,6 +66,11 @@ class Publisher:
         self.state_every = max(1, round(config.joint_states_hz / config.robot_state_hz))
         self.diag_every = max(1, round(config.joint_states_hz / config.diagnostics_hz))
 
+    def unheard(self) -> None:
+        """Nobody listened for a while (the pace woke no tick meanwhile): a subscriber at
+        the next tick is a new one, and gets robot_state and the diagnostics at once."""
+        self._heard = (False, False)
+
     def tick(self, k: int) -> None:
         """The ``k``-th publication period since the start: robot_state and the diagnostics
         when it crossed a multiple of theirs (periods merged on a busy machine skip none)."""
@@ -151,6 +156,9 @@ class Pace(TickLog):
         #: whether anyone subscribes to what the publisher puts out (:meth:`follow`):
         #: while nobody does, the loop wakes no thread (0.6 % of a core at 100 Hz)
         self.needed = True
+        #: nobody listened since the last tick: the next one tells the publisher, whose
+        #: view of who listens is that old (a subscriber then is a new one)
+        self._unheard = False
         self.publisher = publisher
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name="rt-publisher", daemon=False)
@@ -169,10 +177,18 @@ class Pace(TickLog):
                 os.eventfd_write(self._fd, 1)  # (never blocks: a counter)
 
     def follow(self, bus: Bus, specs) -> None:
-        """:attr:`needed` while any of ``specs`` has a subscriber (each report recomputes
-        it from every key's status, so the last one to run leaves it right)."""
+        """:attr:`needed` while any of ``specs`` has a subscriber. Each report recomputes it
+        from every key's status under one lock, so the last one to run leaves it right (two
+        reports interleaved, one for a subscriber come, one for another gone, left it
+        False with the first there)."""
+        lock = threading.Lock()
+
         def heard() -> None:
-            self.needed = any(bus.listened(spec) for spec in specs)
+            with lock:
+                needed = any(bus.listened(spec) for spec in specs)
+                if not needed:
+                    self._unheard = True  # the next tick's subscribers are all new
+                self.needed = needed
         for spec in specs:
             bus.on_listened(spec, heard)
 
@@ -193,6 +209,9 @@ class Pace(TickLog):
             os.eventfd_read(self._fd)  # blocks (without the GIL) until a step or the stop
             if self._stopping:
                 return
+            if self._unheard:
+                self._unheard = False
+                self.publisher.unheard()
             self.run_tick(self.publisher.tick, self.periods)
 
 

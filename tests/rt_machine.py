@@ -199,11 +199,7 @@ class RtDriverMachine(RuleBasedStateMachine):
         req = ModeRequest(mode, reset)
         self.driver.requests.put(req)
         stream, self.stream = self.stream, "silent"
-        before = self.driver.modes.mode
         self.cycles(1)
-        if not req.done.is_set():  # a mode change: answered with the next state block
-            assert self.driver.modes.mode is not before
-            self.cycles(1)
         assert req.done.is_set()
         seen(f"mode {mode.value} " + ("accepted" if req.accepted else "refused"))
         if req.accepted and at_rest and not self.arm.comm_lost and not self.torn:

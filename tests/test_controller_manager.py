@@ -15,7 +15,7 @@ from plem_runtime.control.hardware import HardwareError, HardwareState
 from plem_runtime.control.hardware.mock import GenericSystem
 from plem_runtime.launch.standalone import plan_for
 from plem_runtime.description.yamlio import loads
-from conftest import make_continuous, with_plugin
+from conftest import make_continuous, wait_for, with_plugin
 
 DT = 0.001
 
@@ -719,3 +719,45 @@ def test_the_idle_period_is_a_fifth_of_the_watchdog_at_most(make_pkg):
     mock = plan_for(str(with_plugin(make_pkg())), robot_name="t2", connect=None,
                     component="controller_manager", params={})
     assert idle_period(mock) == 0.0
+
+
+def test_a_request_waits_for_a_cycle_begun_after_it():
+    """IdleGate (issue 31): fresh() returns only after a cycle that began after it asked,
+    idle or not (a request queued during a cycle waits for the next: that cycle's read was
+    older), it cuts an idle wait short, and once the loop stopped it waits for nothing."""
+    import threading
+
+    from nodes.controller_manager import IdleGate
+
+    gate = IdleGate(period=60.0)  # (an idle wait that only a request ends)
+    answered = threading.Event()
+
+    def ask():
+        gate.fresh(timeout=30.0)
+        answered.set()
+
+    gate.before_cycle()  # a cycle has begun (its read done) ...
+    t = threading.Thread(target=ask)
+    t.start()
+    wait_for(lambda: not gate._waiting.empty(), what="the request queued")
+    gate.after_cycle(False)  # ... and ends: not the request's cycle
+    assert not gate._waiting.empty() and not answered.is_set()  # (still waiting)
+    gate.before_cycle()
+    gate.after_cycle(False)  # the next one is
+    assert answered.wait(10)
+    t.join(10)
+
+    woke = threading.Event()  # an idle wait, cut short by a request
+    loop = threading.Thread(target=lambda: (gate.after_cycle(True), woke.set()))
+    loop.start()
+    answered.clear()
+    t = threading.Thread(target=ask)
+    t.start()
+    assert woke.wait(10)  # (60 s otherwise)
+    loop.join(10)
+    gate.before_cycle()
+    gate.after_cycle(False)
+    assert answered.wait(10)
+    t.join(10)
+    gate.close()
+    gate.fresh(timeout=30.0)  # returns at once: no cycle is coming

@@ -960,28 +960,39 @@ def test_a_mode_change_is_answered_once_the_state_block_says_so(rig):
     """The loop granted a mode after writing that cycle's state block, and answered at once:
     a controller manager that read the block right after the reply still saw BRAKED, and a
     goal sent the moment TRAJECTORY was granted was refused (about 1 in 15 on a busy
-    machine). A mode change's reply now waits for the next block written; a refusal, which
-    changes nothing, is answered at once."""
+    machine). The cycle now writes the block again after a change, and only then answers,
+    in the same cycle; a later request of the same batch (another client's TRAJECTORY,
+    which changes nothing) is answered after it, not before."""
+    import threading
+
     from plem_runtime.rt.driver import ModeRequest
 
     r = rig()
     r.cycle(3)
     sample = StateSample(6)
 
-    def says(mode):
+    def block():
         assert r.client.state.read(sample)
-        return MODE_CODES[sample.mode] == mode.value
+        return MODE_CODES[sample.mode], sample.flags & 1
 
-    for mode in (RobotMode.TRAJECTORY, RobotMode.BRAKED, RobotMode.ESTOP):
+    class Seen(threading.Event):  # what the block said when the reply was given
+        def set(self):
+            self.block = block()
+            super().set()
+
+    def request(mode):
         req = ModeRequest(mode, False)
+        req.done = Seen()
         r.driver.requests.put(req)
-        for _ in range(3):
-            r.cycle()
-            assert not req.done.is_set() or says(mode), mode  # (the reply's guarantee)
-        assert req.done.is_set() and req.accepted and says(mode)
-        if mode is RobotMode.TRAJECTORY:
-            assert sample.flags & 1  # accepting commands, as the reply implies
-    refused = ModeRequest(RobotMode.TRAJECTORY, False)  # ESTOP: a reset is needed first
-    r.driver.requests.put(refused)
+        return req
+
+    for modes in ([RobotMode.TRAJECTORY, RobotMode.TRAJECTORY], [RobotMode.BRAKED],
+                  [RobotMode.ESTOP]):
+        reqs = [request(mode) for mode in modes]  # one batch
+        r.cycle()
+        for req in reqs:
+            assert req.done.is_set() and req.accepted, req.reason
+            assert req.done.block == (modes[0].value, modes[0] is RobotMode.TRAJECTORY)
+    refused = request(RobotMode.TRAJECTORY)  # ESTOP: a reset is needed first
     r.cycle()
     assert refused.done.is_set() and not refused.accepted

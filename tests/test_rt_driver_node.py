@@ -533,8 +533,13 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
     ticks = []
 
     class Counting:
+        unheard_at: list = []
+
         def tick(self, k):
             ticks.append(k)
+
+        def unheard(self):
+            self.unheard_at.append(len(ticks))
     class Heard:  # a bus as far as follow() asks: the matching status of each key
         def __init__(self):
             self.heard, self.wakes = set(), []
@@ -561,6 +566,8 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
         for _ in range(10):
             pace.step()
         wait_for(lambda: ticks == [4], what="the tick once someone listens")
+        # (the publisher is told that nobody listened meanwhile: a subscriber is new)
+        assert pace.publisher.unheard_at == [0]
     finally:
         pace.stop()
     assert len(run(2.5, 100)[0]) == 40  # 100 Hz of a 250 Hz loop
@@ -569,3 +576,59 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
     assert len(ticks) == 50 and pace.failures == 40
     said = [r.getMessage() for r in caplog.records if r.name == "test.pace"]
     assert len(said) == 2 and "works again after 40 failed ticks" in said[-1], said
+
+
+def test_two_matching_reports_interleaved_leave_the_publisher_needed():
+    """One report for a joint_states subscriber that came, one for the last robot_state
+    subscriber gone, on two Zenoh threads: the second read joint_states before the first's
+    status changed and wrote False after the first wrote True, and the publisher woke no
+    more with a subscriber there. Each report now recomputes under one lock."""
+    import logging
+    import threading
+
+    from nodes.rt_driver import Pace
+
+    class Publisher:
+        def tick(self, k):
+            pass
+
+        def unheard(self):
+            pass
+
+    now = {keys.JOINT_STATES: False, keys.ROBOT_STATE: True}
+    y_read, x_done = threading.Event(), threading.Event()
+
+    class Bus:
+        def __init__(self):
+            self.wakes = {}
+
+        def listened(self, spec):
+            value = now[spec]
+            if threading.current_thread().name == "Y" and spec == keys.ROBOT_STATE:
+                y_read.set()  # Y has read joint_states (False): X's report runs now
+                x_done.wait(1.0)  # (with the lock, X cannot finish before Y)
+            return value
+
+        def on_listened(self, spec, wake):
+            self.wakes[spec] = wake
+            wake()
+
+    pace = Pace(10, Publisher(), logging.getLogger("test.pace"))
+    bus = Bus()
+    pace.follow(bus, (keys.JOINT_STATES, keys.ROBOT_STATE))
+    assert pace.needed
+
+    def report(spec, value):
+        now[spec] = value  # (a status is current before its callbacks run)
+        bus.wakes[spec]()
+
+    now[keys.ROBOT_STATE] = False
+    y = threading.Thread(target=bus.wakes[keys.ROBOT_STATE], name="Y")
+    y.start()
+    assert y_read.wait(5)
+    x = threading.Thread(target=lambda: (report(keys.JOINT_STATES, True), x_done.set()),
+                         name="X")
+    x.start()
+    y.join(5)
+    x.join(5)
+    assert pace.needed  # joint_states has its subscriber

@@ -149,7 +149,8 @@ class RtDriver:
             v=j.max_velocity, a=j.max_acceleration, j=j.max_jerk) for j in joints], self.dt)
         self.modes = ModeMachine()
         self.requests: queue.SimpleQueue[ModeRequest] = queue.SimpleQueue()
-        #: the replies of mode changes, given once the state block says the new mode
+        #: the replies of mode changes (and of the requests after one in its batch), given
+        #: once the state block says the new mode: the cycle writes it again at once
         self._answers: list[threading.Event] = []
         n = len(joints)
         self.cmd = CommandSample(n)
@@ -352,11 +353,13 @@ class RtDriver:
             req.accepted, req.reason = self.modes.request(req.mode, reset=req.reset,
                                                           stopped=stopped)
             after = self.modes.mode
-            if after is not before:
-                # answered once the state block says so (the next one written): a reader
-                # told "accepted" reads the new mode (a goal sent the moment TRAJECTORY was
-                # granted was refused: this cycle's block, written before, said BRAKED)
+            if after is not before or self._answers:
+                # answered once the state block says so (the cycle writes it again at once):
+                # a reader told "accepted" reads the new mode (a goal sent the moment
+                # TRAJECTORY was granted was refused: the block, written before, said
+                # BRAKED); a later reply of the same batch after it, in order
                 self._answers.append(req.done)
+            if after is not before:
                 log.info("mode %s -> %s", before.value, after.value)
                 if after is RobotMode.TRAJECTORY:
                     # older commands are stale, and the watchdog gives the controller
@@ -419,6 +422,13 @@ class RtDriver:
         self._held = False
         if self._set_compliant is not None:
             self._compliant = None
+
+    def _flags(self) -> int:
+        """The state block's flags: accepting commands (TRAJECTORY, the watchdog not
+        holding), the watchdog holding."""
+        if self.watchdog_holding:
+            return FLAG_WATCHDOG
+        return FLAG_ACCEPTING if self.modes.mode is RobotMode.TRAJECTORY else 0
 
     def _write_state(self, now_ns: int, wall: float, flags: int) -> None:
         seg, modes = self.segment, self.modes
@@ -494,12 +504,10 @@ class RtDriver:
                 self.limiter.resume_from(self.measured, self.velocity)
                 self.output = list(self.measured)
                 self.stall_resumes += 1
-        mode = self.modes.mode
-        accepting = mode is RobotMode.TRAJECTORY
-        flags = (FLAG_ACCEPTING if accepting and not self.watchdog_holding else 0) | \
-            (FLAG_WATCHDOG if self.watchdog_holding else 0)
-        self._write_state(now_ns, wall, flags)
+        self._write_state(now_ns, wall, self._flags())
         self._apply_requests()
+        if self._answers:  # a mode changed: the block says so, then the replies go
+            self._write_state(now_ns, wall, self._flags())
         mode = self.modes.mode
         freedrive = mode is RobotMode.FREEDRIVE
         if not self._compliance(freedrive):
