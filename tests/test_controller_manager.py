@@ -620,7 +620,13 @@ def test_a_goal_whose_point_0_at_time_0_is_away_from_the_arm_is_refused(make_pkg
     away = [home[0] + 0.3] + home[1:]
     reply = r.jtc.submit(goal(r.names, [(away, 0.0), (home, 5.0)]))
     assert not reply.accepted and "point 0 is at time 0 but joint" in reply.reason, reply
-    at_home = r.jtc.submit(goal(r.names, [(home, 0.0), (away, 5.0)]))  # where the arm is
+    import warnings
+
+    # numpy said "invalid value encountered in divide" in the controller manager's log for
+    # this goal (the start row before its point 0 makes a segment of zero length)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        at_home = r.jtc.submit(goal(r.names, [(home, 0.0), (away, 5.0)]))  # where the arm is
     assert at_home.accepted, at_home.reason
 
 

@@ -147,8 +147,9 @@ class Trajectory:
         """The estimated velocities of rows lo..hi-1 from their neighbours."""
         dt0 = (times[lo:hi] - times[lo - 1:hi - 1])[:, None]
         dt1 = (times[lo + 1:hi + 1] - times[lo:hi])[:, None]
-        return _slope_mean((pos[lo:hi] - pos[lo - 1:hi - 1]) / dt0,
-                           (pos[lo + 1:hi + 1] - pos[lo:hi]) / dt1)
+        with np.errstate(divide="ignore", invalid="ignore"):  # (see _segments)
+            return _slope_mean((pos[lo:hi] - pos[lo - 1:hi - 1]) / dt0,
+                               (pos[lo + 1:hi + 1] - pos[lo:hi]) / dt1)
 
     def _segments(self, lo: int, hi: int, p0=None, v0=None, a0=None, t0=None, v1=None):
         """The coefficients of segments lo..hi-1 (row k to k+1); the p0, v0, a0 and t0 given
@@ -158,11 +159,14 @@ class Trajectory:
         v0 = V[lo:hi] if v0 is None else v0
         T = (t[lo + 1:hi + 1] - (t[lo:hi] if t0 is None else t0))[:, None]
         v1 = V[lo + 1:hi + 1] if v1 is None else v1
-        if self.kind == "quintic":
-            A = self.accelerations
-            a0 = A[lo:hi] if a0 is None else a0
-            return _quintic(p0, v0, a0, P[lo + 1:hi + 1], v1, A[lo + 1:hi + 1], T)
-        return _cubic(p0, v0, P[lo + 1:hi + 1], v1, T)
+        # a segment of zero length (the start row before a point 0 at time 0) has no
+        # finite coefficients, and join() passes over it: no warning in the log for it
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.kind == "quintic":
+                A = self.accelerations
+                a0 = A[lo:hi] if a0 is None else a0
+                return _quintic(p0, v0, a0, P[lo + 1:hi + 1], v1, A[lo + 1:hi + 1], T)
+            return _cubic(p0, v0, P[lo + 1:hi + 1], v1, T)
 
     def join(self, start: Point, offset: float, shift: Sequence[float] | None = None,
              skip: float = 0.0, join_min: float = 0.0) -> None:
