@@ -130,8 +130,7 @@ class IdleGate:
 def idle_period(plan) -> float:
     """IDLE_PERIOD, or a fifth of the RT driver's watchdog when that is shorter; 0 (never
     idle) when a component is not the RT driver's (a plugin expects every cycle)."""
-    if not plan.hardware or not rt_driver_measures(plan) or \
-            any(hw.plugin != BUILTIN_HARDWARE for hw in plan.hardware):
+    if not plan.hardware or any(hw.plugin != BUILTIN_HARDWARE for hw in plan.hardware):
         return 0.0
     watchdog_ms = plan.component("rt_driver").params.get("watchdog_ms",
                                                          RtDriverConfig().watchdog_ms)

@@ -690,6 +690,11 @@ def test_the_loop_idles_only_with_nothing_to_command(make_pkg):
         assert not cm.idle()
         undo()
         assert cm.idle()
+    accepting = Driver.accepting_commands
+    Driver.accepting_commands = lambda self: 1 / 0  # a defect: never out of the loop
+    assert not cm.idle()
+    Driver.accepting_commands = accepting
+    assert cm.idle()
     # a vendor's plugin (or the mock) expects every cycle, whatever it says of commands
     plugin_plan = plan_for(str(with_plugin(make_pkg())), robot_name="t2", connect=None,
                            component="controller_manager", params={})

@@ -223,7 +223,14 @@ class ControllerManager:
         wanted active is, with no goal, no braking, nothing in its inbox; no switch waits,
         nothing was let go of, and no joint moves. The loop may then wait longer between
         cycles (nodes/controller_manager's idle period): what it writes the driver ignores,
-        and the driver itself watches the arm at its own rate."""
+        and the driver itself watches the arm at its own rate. Never raises (it runs in the
+        loop, outside update's guard): a defect says not idle, the loop keeps its rate."""
+        try:
+            return self._idle()
+        except Exception:  # noqa: BLE001 - (a plugin's accepting_commands, say)
+            return False
+
+    def _idle(self) -> bool:
         if not self.switches.empty() or self._silenced:
             return False
         for hw in self.hardware:
