@@ -139,7 +139,9 @@ class Pace(TickLog):
     at a fixed phase of the loop's grid, and its GIL at the loop's wake-up made a period
     error over 100 us every 10th cycle (at 100 Hz). A stalled loop publishes nothing new, as
     the state block holds nothing new; a tick slower than the pace takes the wake-ups that
-    came meanwhile as one."""
+    came meanwhile as one. It wakes the thread only for what someone hears (:meth:`follow`):
+    every period for joint_states, every robot_state or diagnostics period for those alone,
+    and at once for a change of state while robot_state is heard."""
 
     def __init__(self, cycles: float, publisher: "Publisher", log) -> None:
         super().__init__("the RT driver's publication", log)
@@ -156,6 +158,15 @@ class Pace(TickLog):
         #: whether anyone subscribes to what the publisher puts out (:meth:`follow`):
         #: while nobody does, the loop wakes no thread (0.6 % of a core at 100 Hz)
         self.needed = True
+        #: the periods between wake-ups that what is heard needs: 1 for joint_states, the
+        #: slower rates' alone (a diagnostics subscriber alone woke it 100 times a second
+        #: for one publication: 1.4 % of a core)
+        self.every = 1
+        #: wake at the next period whatever its number: a subscriber came (it gets
+        #: robot_state and the diagnostics at its first tick), or the state changed
+        self._prompt = False
+        #: the driver's change of state (mode, fault, acceptance), while its key is heard
+        self._changes: threading.Event | None = None
         #: nobody listened since the last tick: the next one tells the publisher, whose
         #: view of who listens is that old (a subscriber then is a new one)
         self._unheard = False
@@ -172,24 +183,33 @@ class Pace(TickLog):
         if self._due >= self.cycles:
             self._due -= self.cycles
             self.periods += 1
-            if self._idle and self.needed:
-                self._idle = False
+            if self._idle and self.needed and (
+                    self.periods % self.every == 0 or self._prompt
+                    or (self._changes is not None and self._changes.is_set())):
+                self._idle = self._prompt = False
                 os.eventfd_write(self._fd, 1)  # (never blocks: a counter)
 
-    def follow(self, bus: Bus, specs) -> None:
-        """:attr:`needed` while any of ``specs`` has a subscriber. Each report recomputes it
-        from every key's status under one lock, so the last one to run leaves it right (two
+    def follow(self, bus: Bus, every: dict, changes: tuple | None = None) -> None:
+        """:attr:`needed` while any key of ``every`` (key -> the periods between its
+        publications) has a subscriber, and a wake-up every that many periods, the least of
+        the heard keys'. ``changes`` (key, event): while that key is heard, the event set
+        wakes the next period (the publisher clears it). Each report recomputes all from
+        every key's status under one lock, so the last one to run leaves it right (two
         reports interleaved, one for a subscriber come, one for another gone, left it
         False with the first there)."""
         lock = threading.Lock()
 
         def heard() -> None:
             with lock:
-                needed = any(bus.listened(spec) for spec in specs)
-                if not needed:
+                periods = [n for spec, n in every.items() if bus.listened(spec)]
+                self.every = max(1, min(periods, default=1))
+                self._changes = changes[1] if changes and bus.listened(changes[0]) else None
+                if periods:
+                    self._prompt = True  # (a subscriber may be new)
+                else:
                     self._unheard = True  # the next tick's subscribers are all new
-                self.needed = needed
-        for spec in specs:
+                self.needed = bool(periods)
+        for spec in every:
             bus.on_listened(spec, heard)
 
     def stop(self) -> None:
@@ -491,7 +511,9 @@ def work(ctx: NodeContext) -> int:
             # started before SCHED_FIFO is asked for (a thread inherits it)
             pace = Pace(config.rate / config.joint_states_hz, publisher, log).start()
             scope.callback(pace.stop)  # (also when the start fails after this)
-            pace.follow(bus, (keys.JOINT_STATES, keys.ROBOT_STATE, keys.RT_DIAGNOSTICS))
+            pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: publisher.state_every,
+                              keys.RT_DIAGNOSTICS: publisher.diag_every},
+                        changes=(keys.ROBOT_STATE, driver.changed))
             go_realtime(config, timer, publisher.realtime, log)
             collector = start_collector(config, scope)
             driver.cycle(timer.start(), time.time())

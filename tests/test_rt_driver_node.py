@@ -554,7 +554,7 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
     pace = Pace(10, Counting(), logging.getLogger("test.pace")).start()
     try:
         bus = Heard()
-        pace.follow(bus, (keys.JOINT_STATES, keys.ROBOT_STATE))
+        pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: 1})
         assert not pace.needed
         for _ in range(30):
             wait_for(lambda: pace._idle, what="the publisher waiting")
@@ -576,6 +576,72 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
     assert len(ticks) == 50 and pace.failures == 40
     said = [r.getMessage() for r in caplog.records if r.name == "test.pace"]
     assert len(said) == 2 and "works again after 40 failed ticks" in said[-1], said
+
+
+def test_the_publisher_wakes_only_as_often_as_what_is_heard_needs():
+    """Issue 31: a diagnostics subscriber alone (as a health check's) woke the publisher's
+    thread every joint_states period for one publication a second (1.4 % of a core). The
+    pace now wakes it every period of the fastest key heard; a subscriber that comes gets
+    the next period, and so does a change of state while robot_state is heard."""
+    import logging
+    import threading
+
+    from nodes.rt_driver import Pace
+
+    ticks: list = []
+    changed = threading.Event()
+
+    class Publisher:
+        def tick(self, k):
+            ticks.append(k)
+            changed.clear()  # (as the real one does once it read the block)
+
+        def unheard(self):
+            pass
+
+    class Bus:
+        def __init__(self):
+            self.heard, self.wakes = set(), []
+
+        def listened(self, spec):
+            return spec in self.heard
+
+        def on_listened(self, spec, wake):
+            self.wakes.append(wake)
+
+        def hear(self, *specs):
+            self.heard = set(specs)
+            for wake in self.wakes:
+                wake()
+
+    def steps(n):
+        for _ in range(n):  # each wake-up taken before the next, as in the loop
+            wait_for(lambda: pace._idle, what="the publisher waiting")
+            pace.step()
+        wait_for(lambda: pace._idle, what="the last tick done")
+        done = list(ticks)
+        ticks.clear()
+        return done
+
+    pace = Pace(1, Publisher(), logging.getLogger("test.pace")).start()
+    try:
+        bus = Bus()
+        pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: 10, keys.RT_DIAGNOSTICS: 100},
+                    changes=(keys.ROBOT_STATE, changed))
+        bus.hear(keys.RT_DIAGNOSTICS)
+        assert steps(300) == [1, 100, 200, 300]  # the new subscriber's, then 1 Hz
+        changed.set()  # nobody hears robot_state: a change wakes nothing
+        assert steps(50) == []
+        bus.hear(keys.RT_DIAGNOSTICS, keys.ROBOT_STATE)
+        assert steps(30) == [351, 360, 370, 380]
+        changed.set()
+        assert steps(5) == [381]  # at once, not at 390
+        bus.hear(keys.JOINT_STATES)
+        assert steps(5) == [386, 387, 388, 389, 390]
+        bus.hear()
+        assert steps(20) == []
+    finally:
+        pace.stop()
 
 
 def test_two_matching_reports_interleaved_leave_the_publisher_needed():
@@ -615,7 +681,7 @@ def test_two_matching_reports_interleaved_leave_the_publisher_needed():
 
     pace = Pace(10, Publisher(), logging.getLogger("test.pace"))
     bus = Bus()
-    pace.follow(bus, (keys.JOINT_STATES, keys.ROBOT_STATE))
+    pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: 1})
     assert pace.needed
 
     def report(spec, value):
