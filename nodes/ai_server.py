@@ -46,6 +46,10 @@ from plem_runtime.launch.node_runtime import NodeContext, run_node
 from plem_runtime.launch.node_scope import NodeScope
 
 NAME = "ai_server"
+#: Imported inside functions at every start, which the fork server imports once for all
+#: its children (fork_server.top_level_imports): the policy
+#: server's WebSocket (ai.openpi imports it where it serves).
+STARTUP_IMPORTS = ("websockets.asyncio.server",)
 
 
 class PolicySpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

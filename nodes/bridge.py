@@ -35,6 +35,10 @@ from plem_runtime.errors import ComponentError, ConfigError
 from plem_runtime.launch.node_runtime import NodeContext, run_node
 
 NAME = "bridge"
+#: Imported inside functions at every start, which the fork server imports once for all
+#: its children (fork_server.top_level_imports): the WebSocket
+#: server (bridge.server imports it in serve).
+STARTUP_IMPORTS = ("websockets.asyncio.server",)
 
 
 AtLeastOne = Annotated[int, msgspec.Meta(ge=1)]

@@ -38,6 +38,10 @@ from plem_runtime.description.srdf import SrdfError, parse_srdf
 from plem_runtime.description.urdf_model import UrdfError, parse_urdf
 
 NAME = "planner"
+#: Imported inside functions at every start, which the fork server imports once for all
+#: its children (fork_server.top_level_imports): the sampling
+#: planner's and the IK restarts' random generators.
+STARTUP_IMPORTS = ("numpy.random",)
 #: IK and plan calls waiting for the one worker of their lane; more are refused as busy.
 #: Four capped IK calls wait at most 4 s, inside the client's 10 s; four plans of a
 #: median 10 ms wait a fraction of a second.

@@ -40,8 +40,26 @@ BUILTIN_HARDWARE = "hardware/HardwareInterface"
 DEPRECATED_ALIASES = {"fake_components/GenericSystem": "mock_components/GenericSystem"}
 
 
+#: Every installed entry point, read once by :func:`scan` (a fork server's, before it forks:
+#: its children look plugins up in it). None: each lookup reads the installed packages.
+_SCANNED: "importlib.metadata.EntryPoints | None" = None
+
+
+def scan() -> None:
+    """Read every installed package's entry points now, for this process and the processes
+    forked from it. A package installed later is seen by a process that did not fork from
+    this one (as a module installed later is: a fork server's children run what it
+    imported when it started)."""
+    import importlib.metadata
+
+    global _SCANNED
+    _SCANNED = importlib.metadata.entry_points()
+
+
 def installed(group: str) -> dict[str, importlib.metadata.EntryPoint]:
     """Every entry point registered in ``group``, by name."""
+    if _SCANNED is not None:
+        return {ep.name: ep for ep in _SCANNED.select(group=group)}
     import importlib.metadata  # 15-30 ms: only when a plugin is looked up
 
     return {ep.name: ep for ep in importlib.metadata.entry_points(group=group)}

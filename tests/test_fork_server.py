@@ -75,6 +75,10 @@ def test_components_are_forks_that_look_like_fresh_processes(tmp_path):
         # the RT driver locks all its memory: it holds none of the others' modules
         assert "numpy" not in maps(component_pid(launch, "rt_driver"))
         assert "numpy" in maps(component_pid(launch, "controller_manager"))
+        # the bridge's and the AI server's lazy import, once in their server (each child
+        # imported it again: issue 31)
+        full = [p for p in servers if "numpy" in maps(p)]
+        assert len(full) == 1 and "websockets/speedups" in maps(full[0])
         assert launch.stop(signal.SIGINT) == 0, launch.text
     wait_for(lambda: not servers_of(supervisor) and not node_pids(str(launch.root)),
              timeout=15, what="the components and both fork servers to exit")
@@ -246,9 +250,12 @@ def test_top_level_imports_reads_the_source_and_leaves_nodes_out(tmp_path, monke
     (tmp_path / "my_probe.py").write_text(
         "from __future__ import annotations\nimport json, os.path\n"
         "from plem_runtime.bus import keys\nfrom . import sibling\nimport nodes.bridge\n"
-        "def f():\n    import numpy\n")
+        "def f():\n    import numpy\n"
+        "STARTUP_IMPORTS = ('email.message', 'nodes.planner')\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    assert top_level_imports("my_probe") == ["json", "os.path", "plem_runtime.bus"]
+    # (with what it imports inside functions at every start, as it says)
+    assert top_level_imports("my_probe") == ["json", "os.path", "plem_runtime.bus",
+                                             "email.message"]
     assert "my_probe" not in sys.modules  # read, never imported
     assert top_level_imports("no_such_module_at_all") == []
 
@@ -370,3 +377,24 @@ def test_a_request_cancelled_after_its_answer_gives_the_process_to_stop(tmp_path
     finally:
         server.close()
         server.stdout.close()
+
+
+def test_a_scan_of_the_plugins_is_read_by_every_later_lookup(monkeypatch):
+    """Issue 31: each component read every installed package's entry points at its start
+    (10-20 ms each, after importlib.metadata's own 15-30 ms). A fork server scans once,
+    before it forks, and its children look plugins up in that scan."""
+    import importlib.metadata
+
+    from plem_runtime import plugins
+
+    monkeypatch.setattr(plugins, "_SCANNED", None)
+    before = plugins.installed(plugins.BACKENDS_GROUP)
+    assert "sim" in before, before  # (the runtime's own are registered too)
+    plugins.scan()
+
+    def no_more_reads(**kwargs):
+        raise AssertionError("read the installed packages again")
+    monkeypatch.setattr(importlib.metadata, "entry_points", no_more_reads)
+    assert plugins.installed(plugins.BACKENDS_GROUP).keys() == before.keys()
+    assert plugins.load(plugins.BACKENDS_GROUP, "sim", "backend").__name__ == "SimulatedArm"
+

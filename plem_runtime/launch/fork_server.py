@@ -11,9 +11,11 @@ per component (and per restart).
   OpenBLAS gets one thread, so the components run BLAS single-threaded), so a fork copies
   no lock another thread holds; a server that has threads anyway (a module it preloaded
   started one) refuses to fork, and the supervisor starts that component fresh.
-- It preloads :data:`BASE` and what the node modules import at their top level, read from
-  their source with ``ast``: it never imports a node (the library never does), and it
-  imports nothing a fresh ``python -m`` would not. A module that fails to import is left for
+- It preloads :data:`BASE` and what the node modules import at their top level or name in
+  ``STARTUP_IMPORTS`` (imported inside functions at every start), read from their source
+  with ``ast``: it never imports a node (the library never does), and it imports nothing a
+  fresh ``python -m`` would not. It reads the installed plugins once
+  (:func:`plem_runtime.plugins.scan`), and its children look them up there. A module that fails to import is left for
   the child, which then fails as it would have.
 - The component is made a child of plem-launch: the server forks twice, and the supervisor
   is a child subreaper while it asks (PR_SET_CHILD_SUBREAPER), so the kernel reparents the
@@ -62,6 +64,7 @@ import sys
 import time
 from dataclasses import dataclass
 
+from plem_runtime import plugins
 from plem_runtime.secrets import looks_secret
 from plem_runtime.errors import RuntimeFault
 
@@ -72,7 +75,7 @@ _PR_SET_CHILD_SUBREAPER = 36
 #: imports (zenoh's import is fork-safe; a session is not, and only children open one).
 #: Not numpy: the RT driver does without it.
 BASE = ("zenoh", "msgspec", "yaml", "plem_runtime.launch.node_runtime",
-        "plem_runtime.bus.session")
+        "plem_runtime.bus.session", "importlib.metadata")
 #: Imported at once too by the other components' server: what all of them but the RT
 #: driver import (the trajectories, the planner's model, the AI server's observations).
 SHARED = ("numpy",)
@@ -85,8 +88,10 @@ def _libc():
 
 
 def top_level_imports(module: str) -> list[str]:
-    """The absolute imports at the top level of ``module``'s source, without importing it
-    (nor a node: ``nodes.*`` are left out)."""
+    """The absolute imports at the top level of ``module``'s source, and the modules its
+    ``STARTUP_IMPORTS`` tuple names (what it imports inside functions at every start: a
+    node's lazy imports, which each child imported again), without importing it (nor a
+    node: ``nodes.*`` are left out)."""
     spec = importlib.util.find_spec(module)
     if spec is None or not spec.origin or not spec.origin.endswith(".py"):
         return []
@@ -98,6 +103,9 @@ def top_level_imports(module: str) -> list[str]:
             found += [a.name for a in stmt.names]
         elif isinstance(stmt, ast.ImportFrom) and stmt.level == 0 and stmt.module:
             found.append(stmt.module)
+        elif isinstance(stmt, ast.Assign) and any(
+                isinstance(t, ast.Name) and t.id == "STARTUP_IMPORTS" for t in stmt.targets):
+            found += ast.literal_eval(stmt.value)
     return [m for m in found if m != "__future__" and m.split(".")[0] != "nodes"]
 
 
@@ -316,6 +324,7 @@ def main() -> int:
         pass
     for what in preload(tuple(sys.argv[1:]) or BASE):
         print(f"WARNING: fork server: cannot preload {what}", file=sys.stderr, flush=True)
+    plugins.scan()  # every child's plugin lookups read it (each scanned for 10-20 ms)
     job = serve(sock)  # freezes what it imported before each fork (see _fork_twice)
     if job is None:
         return 0
