@@ -398,3 +398,22 @@ def test_a_scan_of_the_plugins_is_read_by_every_later_lookup(monkeypatch):
     assert plugins.installed(plugins.BACKENDS_GROUP).keys() == before.keys()
     assert plugins.load(plugins.BACKENDS_GROUP, "sim", "backend").__name__ == "SimulatedArm"
 
+
+
+def test_the_fork_server_starts_without_the_launch_files_names():
+    """Issue 31: importing plem_runtime.launch.fork_server ran the part's __init__, which
+    imported the launch-file names (launch_file, bringups, arguments: 30 ms), before
+    plem-launch could start the servers, and in each server. They are imported at their
+    first use now; a launch file's ``from plem_runtime.launch import Bringup`` still works."""
+    import subprocess
+
+    probe = ("import sys, plem_runtime.launch.fork_server as fs\n"
+             "for m in fs.BASE: __import__(m)\n"
+             "print(sorted(m for m in sys.modules if m in ('plem_runtime.launch.launch_file',"
+             " 'plem_runtime.launch.bringups', 'plem_runtime.launch.arguments')))\n"
+             "from plem_runtime.launch import Bringup, Component, profile, load_launch_file\n"
+             "print(Bringup.__name__, Component.__name__, callable(profile))\n")
+    out = subprocess.run([sys.executable, "-P", "-c", probe], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:2] == ["[]", "Bringup Component True"], out.stdout

@@ -17,7 +17,26 @@ A launch file imports its names from here::
     from plem_runtime.launch import Bringup, profile
 """
 
-from plem_runtime.launch.bringups import profile
-from plem_runtime.launch.launch_file import Bringup, Component, load_launch_file
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 __all__ = ["Bringup", "Component", "load_launch_file", "profile"]
+
+if TYPE_CHECKING:
+    from plem_runtime.launch.bringups import profile
+    from plem_runtime.launch.launch_file import Bringup, Component, load_launch_file
+
+
+def __getattr__(name: str):
+    """The launch file names, imported at their first use (PEP 562): a process that imports
+    only a module of this part (a fork server, a node's runtime) does not import them. They
+    were 30 ms of plem-launch's start before the fork servers could start, and of each
+    server's."""
+    if name == "profile":
+        from plem_runtime.launch.bringups import profile
+        return profile
+    if name in ("Bringup", "Component", "load_launch_file"):
+        from plem_runtime.launch import launch_file
+        return getattr(launch_file, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
