@@ -25,8 +25,11 @@ def stat(pid: int) -> list[str]:
 
 
 def servers_of(supervisor: int) -> list[int]:
-    return [p for p in node_pids("plem_runtime.launch.fork_server")
-            if stat(p)[1] == str(supervisor)]
+    """The supervisor's fork servers: its child, and the one that child forked."""
+    servers = node_pids("plem_runtime.launch.fork_server")
+    first = [p for p in servers if stat(p)[1] == str(supervisor)]
+    return first + [p for p in servers if stat(p)[1] in {str(f) for f in first}
+                    and "nodes." not in Path(f"/proc/{p}/cmdline").read_text()]
 
 
 def component_pid(launch: Launch, name: str) -> int:
@@ -357,6 +360,61 @@ def test_a_cancelled_request_to_a_hung_server_leaves_nothing(tmp_path, monkeypat
     finally:
         server.close()
         server.stdout.close()
+    assert len(os.listdir("/proc/self/fd")) == fds
+
+
+def test_the_second_server_is_forked_from_the_first_and_stands_alone(tmp_path,
+                                                                    monkeypatch):
+    """Issue 31: the components' server is forked from the RT loop's once BASE is imported
+    (they shared 30 ms of interpreter start and 90 ms of imports, each on its own). It is
+    a server of its own: its own group, socket and output, numpy for itself only; and a
+    first server that hangs before it could fork it is killed by a cancel on the second,
+    which never comes, and nothing is left open or running."""
+    import ctypes
+    import select
+
+    from plem_runtime.launch.fork_server import BASE, ForkServer
+
+    fds = len(os.listdir("/proc/self/fd"))
+    first = ForkServer(BASE, then=("numpy",))
+    second = first.next
+    try:
+        pending = second.request("this", [], {}, str(tmp_path), timeout=60)
+        assert select.select([second.sock], [], [], 60)[0], "no answer"
+        proc = second.poll(pending)
+        assert proc.wait(30) == 0  # (the module "this" prints the Zen of Python and ends)
+        proc.stdout.close()
+        pid = second.proc.pid
+        assert stat(pid)[1] == str(first.proc.pid)  # forked by the first
+        assert int(stat(pid)[2]) == pid != first.proc.pid  # its own process group
+        assert "numpy" in maps(pid) and "numpy" not in maps(first.proc.pid)
+        assert second.alive and first.alive
+    finally:
+        second.close()
+        first.close()
+        for server in (first, second):
+            server.stdout.close()
+    wait_for(lambda: not Path(f"/proc/{pid}").exists() or stat(pid)[0] == "Z",
+             timeout=15, what="the second server to exit")
+    assert len(os.listdir("/proc/self/fd")) == fds
+
+    (tmp_path / "my_hanging_lib.py").write_text(HANGING_LIB)
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    first = ForkServer(("my_hanging_lib",), then=("json",))
+    second = first.next
+    try:
+        pending = second.request("this", [], {}, str(tmp_path), timeout=60)
+        assert second.poll(pending) is None and second.proc.pid is None  # not forked yet
+        assert second.cancel(pending) is None
+        assert first.proc.poll() is not None and not second.alive  # the first was killed
+        flag = ctypes.c_int(-1)
+        ctypes.CDLL(None).prctl(37, ctypes.byref(flag), 0, 0, 0)  # PR_GET_CHILD_SUBREAPER
+        assert flag.value == 0
+    finally:
+        second.close()
+        first.close()
+        for server in (first, second):
+            server.stdout.close()
     assert len(os.listdir("/proc/self/fd")) == fds
 
 

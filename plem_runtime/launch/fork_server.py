@@ -324,12 +324,54 @@ def main() -> int:
         pass
     for what in preload(tuple(sys.argv[1:]) or BASE):
         print(f"WARNING: fork server: cannot preload {what}", file=sys.stderr, flush=True)
+    chain = os.environ.pop("PLEM_FORK_SERVER_NEXT", None)
+    next_pid = 0
+    if chain:
+        sock, next_pid = _start_next(sock, json.loads(chain))
     plugins.scan()  # every child's plugin lookups read it (each scanned for 10-20 ms)
     job = serve(sock)  # freezes what it imported before each fork (see _fork_twice)
     if job is None:
+        if next_pid:  # (reaped if it is gone already; else init reaps it)
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(next_pid, os.WNOHANG)
         return 0
     run_child(job, sock)
     return 0
+
+
+def _start_next(sock: socket.socket, spec: dict) -> tuple[socket.socket, int]:
+    """Fork the next server (ForkServer ``then``) from this one, once :data:`BASE` is
+    imported: it serves ``spec["fd"]``, writes to ``spec["stdout"]`` and imports
+    ``spec["preload"]`` next. Its pid goes to plem-launch through ``spec["pid"]`` (nothing:
+    it could not be forked, and its components start fresh). Returns, in each process, the
+    socket it serves and, in this one, the next server's pid."""
+    fd, out, pid_w = spec["fd"], spec["stdout"], spec["pid"]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = -1
+    if len(os.listdir("/proc/self/task")) == 1:  # (a fork with threads could copy a lock)
+        with contextlib.suppress(OSError):
+            pid = os.fork()
+    if pid == 0:  # the next server
+        sock.close()
+        os.close(pid_w)
+        os.setsid()  # its own group: a kill of this server's spares it, and its own kills
+        os.dup2(out, 1)  # its middle processes only
+        os.dup2(out, 2)
+        os.close(out)
+        if "setproctitle" in sys.modules:
+            title = sys.modules["setproctitle"].getproctitle()
+            sys.modules["setproctitle"].setproctitle(" ".join([title, *spec["preload"]]))
+        for what in preload(tuple(spec["preload"])):
+            print(f"WARNING: fork server: cannot preload {what}", file=sys.stderr, flush=True)
+        return socket.socket(fileno=fd), 0
+    pid = max(pid, 0)
+    os.close(fd)
+    os.close(out)
+    with contextlib.suppress(OSError):
+        os.write(pid_w, str(pid).encode() if pid else b"")
+    os.close(pid_w)
+    return sock, pid
 
 
 # the supervisor side -----------------------------------------------------------------------
@@ -419,14 +461,88 @@ class ForkedProcess:
             os.kill(self.pid, sig)
 
 
+class ChainedServer:
+    """The part of ``subprocess.Popen`` a ForkServer uses, for a server forked by another
+    (ForkServer ``then``): not this process's child, it is known by the pid its parent
+    sends once it has forked it (nothing: it could not) and watched through a pidfd (which
+    a reused pid cannot fool). Its exit status is its parent's to reap: an exit is 0 here,
+    and a server that never came is 255."""
+
+    def __init__(self, pid_r: int, parent: subprocess.Popen) -> None:
+        self._pid_r: int | None = pid_r
+        self._pidfd: int | None = None
+        self.parent = parent
+        self._pid: int | None = None
+        self.returncode: int | None = None
+
+    @property
+    def pid(self) -> int | None:
+        """Its pid, once its parent sent it (None before, and if it never came)."""
+        self._learn()
+        return self._pid
+
+    def _learn(self, timeout: float = 0.0) -> None:
+        """Read the pid once its parent sent it (waits up to ``timeout``)."""
+        if self._pid_r is None or not select.select([self._pid_r], [], [], timeout)[0]:
+            return
+        data = os.read(self._pid_r, 32)
+        os.close(self._pid_r)
+        self._pid_r = None
+        try:
+            self._pid = int(data)
+            self._pidfd = os.pidfd_open(self._pid)
+        except (ValueError, OSError):  # not forked, or gone already
+            self.returncode = 255
+
+    def poll(self) -> int | None:
+        self._learn()
+        if self.returncode is None and self._pidfd is not None and \
+                select.select([self._pidfd], [], [], 0)[0]:
+            self.returncode = 0
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+
+        def left() -> float | None:
+            return None if deadline is None else max(0.0, deadline - time.monotonic())
+        if self._pid is None:
+            self._learn(left())  # (its parent's end closed: the pipe says so)
+        if self.returncode is None and self._pidfd is not None:
+            select.select([self._pidfd], [], [], left())
+        if self.poll() is None:
+            raise subprocess.TimeoutExpired("fork server", timeout)
+        return self.returncode
+
+    def kill(self) -> None:
+        """SIGKILL it; before its parent forked it, the parent (which hangs in its imports,
+        or it would have forked it by now), so that it never comes."""
+        if self.poll() is not None:
+            return
+        if self._pidfd is None:
+            self.parent.kill()
+        else:
+            with contextlib.suppress(ProcessLookupError):
+                signal.pidfd_send_signal(self._pidfd, signal.SIGKILL)
+
+    def release(self) -> None:
+        """Close its pipe and pidfd (it has exited, or is let go)."""
+        for fd in (self._pid_r, self._pidfd):
+            if fd is not None:
+                os.close(fd)
+        self._pid_r = self._pidfd = None
+
+
 class ForkServers:
     """The two servers plem-launch starts. The RT loop's component (``realtime="loop"``)
     locks all its memory, so its server preloads only its own imports: forked from the one
     server of every component's imports, it locked 190 MB against 110 MB as a fresh
-    process, and took 120 ms to do it. The other components share the second server."""
+    process, and took 120 ms to do it. The other components share the second server, which
+    the first forks once it has imported :data:`BASE` (ForkServer ``then``)."""
 
     def __init__(self) -> None:
-        self.lean, self.full = ForkServer(BASE), ForkServer(BASE + SHARED)
+        self.lean = ForkServer(BASE, then=SHARED)
+        self.full = self.lean.next
         self._route: dict[str, ForkServer] = {}
 
     def preload(self, components) -> None:
@@ -464,15 +580,19 @@ class ForkServers:
         return pending.server.cancel(pending)
 
     def close(self, wait: float | None = None) -> None:
-        self.lean.close(wait)
         self.full.close(wait)
+        self.lean.close(wait)
 
 
 class ForkServer:
-    """plem-launch's handle on one server process, which imports ``base`` at once."""
+    """plem-launch's handle on one server process, which imports ``base`` at once. With
+    ``then``, a second server is forked from it once ``base`` is imported, and imports
+    ``then`` next (:attr:`next`, a ForkServer too): the two share the interpreter's start
+    and ``base``'s imports (30 and 90 ms of CPU when each did its own, beside plem-launch's
+    own imports on 2 cores)."""
 
-    def __init__(self, base: tuple[str, ...] = BASE) -> None:
-        self._libc = _libc()
+    def __init__(self, base: tuple[str, ...] = BASE, then: tuple[str, ...] | None = None,
+                 ) -> None:
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         # no secret: the children's environments come with each request (see the docstring)
         env = {k: v for k, v in os.environ.items() if not looks_secret(k)}
@@ -481,18 +601,45 @@ class ForkServer:
         # threads refuses to fork (serve); the components then run BLAS single-threaded
         env["OPENBLAS_NUM_THREADS"] = "1"
         env.pop("NOTIFY_SOCKET", None)
+        theirs_next: list[int] = []
+        if then is not None:  # the next server's socket, output and pid pipe
+            next_ours, next_theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            out_r, out_w = os.pipe()
+            pid_r, pid_w = os.pipe()
+            theirs_next = [next_theirs.detach(), out_w, pid_w]
+            env["PLEM_FORK_SERVER_NEXT"] = json.dumps(
+                {"fd": theirs_next[0], "stdout": out_w, "pid": pid_w, "preload": list(then)})
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:  # SIGINT stays blocked in the server and so in every child (see _spawn)
-            self.proc = subprocess.Popen(
+            proc = subprocess.Popen(
                 [sys.executable, "-P", "-m", "plem_runtime.launch.fork_server", *base],
-                pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL,
+                pass_fds=(theirs.fileno(), *theirs_next), env=env, stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+        except BaseException:
+            if then is not None:
+                next_ours.close()
+                for fd in (out_r, pid_r):
+                    os.close(fd)
+            raise
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             theirs.close()
-        self.sock = ours
+            for fd in theirs_next:
+                os.close(fd)
+        self._serve(ours, proc, proc.stdout)
+        #: the server forked from this one (``then``), or None
+        self.next: ForkServer | None = None
+        if then is not None:
+            self.next = ForkServer.__new__(ForkServer)
+            self.next._serve(next_ours, ChainedServer(pid_r, proc), os.fdopen(out_r, "rb"))
+            self.next.next = None
+
+    def _serve(self, sock: socket.socket, proc, stdout) -> None:
+        self._libc = _libc()
+        self.proc = proc
+        self.sock = sock
         self.sock.setblocking(False)  # a request never waits (a full socket: the fallback)
-        self.stdout = self.proc.stdout
+        self.stdout = stdout
         self.used = False  # it has forked a component
         #: the requests sent and not yet answered or given up, oldest first
         self._queue: collections.deque[PendingSpawn] = collections.deque()
@@ -580,8 +727,11 @@ class ForkServer:
         with contextlib.suppress(OSError, ValueError):
             self._read_replies()
         if pending.reply is None and self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(self.proc.pid, signal.SIGKILL)
+            if self.proc.pid is None:  # a next server not forked yet: its parent hangs
+                self.proc.kill()
+            else:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(self.proc.pid, signal.SIGKILL)
             self.proc.wait()
             with contextlib.suppress(OSError, ValueError):
                 self._read_replies()  # what it answered before it died
@@ -647,6 +797,8 @@ class ForkServer:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+        if isinstance(self.proc, ChainedServer):
+            self.proc.release()
 
 
 if __name__ == "__main__":

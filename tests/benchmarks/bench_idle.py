@@ -75,9 +75,12 @@ def run_stack(seconds: float, timing: str, fork: str, launch_args: list[str],
         found = {c: pids(c, root) for c in COMPONENTS}
         found = {c: p[0] for c, p in found.items() if p}
         found["plem_runtime.cli.launch"] = proc.pid
+        def parent(p: int) -> str:
+            return open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[1]
         servers = [p for p in pids("plem_runtime.launch.fork_server")
-                   if open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[1]
-                   == str(proc.pid)]
+                   if parent(p) == str(proc.pid)]
+        servers += [p for p in pids("plem_runtime.launch.fork_server")  # (forked by it)
+                    if parent(p) in {str(s) for s in servers}]
         for i, p in enumerate(servers):  # the RT loop's own, and the others'
             found[f"plem_runtime.launch.fork_server_{i + 1}"] = p
         stats = []
