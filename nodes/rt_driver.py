@@ -98,16 +98,20 @@ class Publisher:
         else:
             heard, heard_state = self._heard, True
         s = self.sample
+        # cleared before the block is read: a change set after the read stays set (and
+        # wakes the next period), not cleared unseen
+        changed = self.driver.changed.is_set()
+        if changed:
+            self.driver.changed.clear()
         if not self.driver.segment.state.read(s) or s.cycle == 0:
+            if changed:
+                self.driver.changed.set()  # (still to be published)
             return  # (what a new subscriber is due stays due)
         self._heard = heard
         if joint_states:
             self.bus.publish(keys.JOINT_STATES, m.JointState(
                 stamp=s.wall_time, name=self.names, position=list(s.position),
                 velocity=list(s.velocity), effort=list(s.effort), cycle=s.cycle))
-        changed = self.driver.changed.is_set()
-        if changed:
-            self.driver.changed.clear()
         state = (s.mode, s.fault, s.flags)
         if heard_state and (robot_state or changed or state != self._last_state):
             self._last_state = state
@@ -180,14 +184,22 @@ class Pace(TickLog):
 
     def step(self) -> None:
         self._due += 1.0
-        if self._due >= self.cycles:
-            self._due -= self.cycles
-            self.periods += 1
-            if self._idle and self.needed and (
-                    self.periods % self.every == 0 or self._prompt
-                    or (self._changes is not None and self._changes.is_set())):
-                self._idle = self._prompt = False
-                os.eventfd_write(self._fd, 1)  # (never blocks: a counter)
+        if self._due < self.cycles:
+            return
+        self._due -= self.cycles
+        self.periods += 1
+        changes = self._changes  # (a Zenoh thread may set it meanwhile)
+        changed = changes is not None and changes.is_set()
+        if not self.needed or not (self.periods % self.every == 0 or self._prompt or changed):
+            return
+        if not self._idle:  # a tick runs: the next period's wakes it (merged, not lost)
+            self._prompt = True
+            return
+        self._idle = False
+        # a change set after this cycle wrote the block (a watchdog trip, a fault in the
+        # command's send) is read at the next period, not at robot_state's next multiple
+        self._prompt = changed
+        os.eventfd_write(self._fd, 1)  # (never blocks: a counter)
 
     def follow(self, bus: Bus, every: dict, changes: tuple | None = None) -> None:
         """:attr:`needed` while any key of ``every`` (key -> the periods between its

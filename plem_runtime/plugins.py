@@ -19,6 +19,9 @@ The runtime's own plugins are registered the same way, so "installed" lists them
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 from typing import TYPE_CHECKING
 
 from plem_runtime.errors import ComponentError
@@ -41,23 +44,37 @@ DEPRECATED_ALIASES = {"fake_components/GenericSystem": "mock_components/GenericS
 
 
 #: Every installed entry point, read once by :func:`scan` (a fork server's, before it forks:
-#: its children look plugins up in it). None: each lookup reads the installed packages.
+#: its children look plugins up in it), and the import path's folders as they were then.
+#: None: each lookup reads the installed packages.
 _SCANNED: "importlib.metadata.EntryPoints | None" = None
+_SCANNED_FOLDERS: tuple = ()
+
+
+def _folders() -> tuple:
+    """Each folder of the import path with its modification time: installing, removing or
+    upgrading a package adds or removes its .dist-info folder there."""
+    found = []
+    for path in sys.path:
+        with contextlib.suppress(OSError):
+            found.append((path, os.stat(path or ".").st_mtime_ns))
+    return tuple(found)
 
 
 def scan() -> None:
     """Read every installed package's entry points now, for this process and the processes
-    forked from it. A package installed later is seen by a process that did not fork from
-    this one (as a module installed later is: a fork server's children run what it
-    imported when it started)."""
+    forked from it; a lookup reads them again once a folder of the import path has changed
+    (a package installed, removed or upgraded since)."""
     import importlib.metadata
 
-    global _SCANNED
+    global _SCANNED, _SCANNED_FOLDERS
+    _SCANNED_FOLDERS = _folders()
     _SCANNED = importlib.metadata.entry_points()
 
 
 def installed(group: str) -> dict[str, importlib.metadata.EntryPoint]:
     """Every entry point registered in ``group``, by name."""
+    if _SCANNED is not None and _folders() != _SCANNED_FOLDERS:
+        scan()  # (changed since: read again)
     if _SCANNED is not None:
         return {ep.name: ep for ep in _SCANNED.select(group=group)}
     import importlib.metadata  # 15-30 ms: only when a plugin is looked up

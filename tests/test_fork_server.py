@@ -126,6 +126,31 @@ def test_a_restart_forks_again_and_without_a_server_starts_fresh(tmp_path):
         assert launch.stop(signal.SIGINT) == 0, launch.text
 
 
+def test_the_second_server_ends_with_the_first_and_restarts_start_fresh(tmp_path):
+    """Review of the chained servers: the RT driver's server gone (a crash, the OOM
+    killer), the second server it forked was init's child and went on forking. Each
+    component it forked was then init's too: the supervisor's waitpid said 255 while it
+    ran, and its restarts ran out ("giving up"). The second server now ends with the first
+    (its parent-death signal), and a restart starts fresh and runs."""
+    with Launch(tmp_path, "planner:=false", "bridge:=false", "ai_server:=false") as launch:
+        launch.ready()
+        supervisor = launch.proc.pid
+        lean, full = servers_of(supervisor)
+        os.kill(lean, signal.SIGKILL)
+        wait_for(lambda: not Path(f"/proc/{full}").exists() or stat(full)[0] == "Z",
+                 timeout=10, what="the second server gone with the first")
+        first = component_pid(launch, "controller_manager")
+        os.kill(first, signal.SIGKILL)
+        launch.wait_line("controller_manager starts as a fresh process from now on",
+                         timeout=30)
+        wait_for(lambda: launch.text.count("controller_manager: starting -> running") >= 2,
+                 timeout=30, what=lambda: f"the controller manager back:\n{launch.text}")
+        second = component_pid(launch, "controller_manager")
+        assert int(stat(second)[1]) == supervisor
+        assert "giving up" not in launch.text and "exit code 255" not in launch.text
+        assert launch.stop(signal.SIGINT) == 0, launch.text
+
+
 #: A component of a user's own whose module cannot import: the server says it could not
 #: preload it, and the component fails as a fresh process would, with the traceback.
 BROKEN_NODE = "import no_such_module_here\n" + component_node("broken")
@@ -255,11 +280,13 @@ def test_top_level_imports_reads_the_source_and_leaves_nodes_out(tmp_path, monke
         "from plem_runtime.bus import keys\nfrom . import sibling\nimport nodes.bridge\n"
         "def f():\n    import numpy\n"
         "STARTUP_IMPORTS = ('email.message', 'nodes.planner')\n")
+    (tmp_path / "my_probe2.py").write_text("STARTUP_IMPORTS: str = 'email.message'\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     # (with what it imports inside functions at every start, as it says)
     assert top_level_imports("my_probe") == ["json", "os.path", "plem_runtime.bus",
                                              "email.message"]
     assert "my_probe" not in sys.modules  # read, never imported
+    assert top_level_imports("my_probe2") == ["email.message"]  # (annotated, one name)
     assert top_level_imports("no_such_module_at_all") == []
 
 
@@ -437,7 +464,7 @@ def test_a_request_cancelled_after_its_answer_gives_the_process_to_stop(tmp_path
         server.stdout.close()
 
 
-def test_a_scan_of_the_plugins_is_read_by_every_later_lookup(monkeypatch):
+def test_a_scan_of_the_plugins_is_read_by_every_later_lookup(monkeypatch, tmp_path):
     """Issue 31: each component read every installed package's entry points at its start
     (10-20 ms each, after importlib.metadata's own 15-30 ms). A fork server scans once,
     before it forks, and its children look plugins up in that scan."""
@@ -455,6 +482,19 @@ def test_a_scan_of_the_plugins_is_read_by_every_later_lookup(monkeypatch):
     monkeypatch.setattr(importlib.metadata, "entry_points", no_more_reads)
     assert plugins.installed(plugins.BACKENDS_GROUP).keys() == before.keys()
     assert plugins.load(plugins.BACKENDS_GROUP, "sim", "backend").__name__ == "SimulatedArm"
+    # a package installed since (a folder of the import path changed): read again
+    monkeypatch.undo()
+    monkeypatch.setattr(plugins, "_SCANNED", None)
+    site = tmp_path / "site"
+    site.mkdir()
+    monkeypatch.syspath_prepend(str(site))
+    plugins.scan()
+    dist = site / "late_plugin-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: late-plugin\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[plem.backends]\nlate = late_plugin:Arm\n")
+    os.utime(site, ns=(0, 1))  # (a modification time of its own, however coarse the clock)
+    assert "late" in plugins.installed(plugins.BACKENDS_GROUP)
 
 
 
@@ -475,3 +515,11 @@ def test_the_fork_server_starts_without_the_launch_files_names():
                          timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split("\n")[:2] == ["[]", "Bringup Component True"], out.stdout
+    # and a module of the part is an attribute of it, as when __init__ imported them all
+    probe = ("import plem_runtime.launch as part\n"
+             "print(part.launch_file.__name__, part.arguments.__name__, part.rosargs.__name__)")
+    out = subprocess.run([sys.executable, "-P", "-c", probe], capture_output=True, text=True,
+                         timeout=60)
+    assert out.stdout.split() == ["plem_runtime.launch.launch_file",
+                                  "plem_runtime.launch.arguments",
+                                  "plem_runtime.launch.rosargs"], out.stderr

@@ -499,6 +499,48 @@ def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
         driver.limiter.release()
 
 
+def test_a_change_set_while_the_publisher_reads_the_block_stays_to_be_published(tmp_path):
+    """A change of state (the driver's ``changed``) set while the publisher read the state
+    block was cleared after the read, unseen: the new state waited for robot_state's next
+    multiple (100 ms), not the next period. It is cleared before the read now."""
+    from nodes.rt_driver import Publisher
+    from plem_runtime.rt.backends.sim import SimulatedArm
+    from plem_runtime.rt.driver import RtDriver
+    from plem_runtime.rt.driver_config import RtDriverConfig
+    from plem_runtime.rt.loop_timer import LoopTimer
+    from rt_machine import JOINTS
+
+    class FakeBus:
+        sent: list = []
+
+        def listened(self, spec, **fields):
+            return spec == keys.ROBOT_STATE
+
+        def publish(self, spec, msg, **fields):
+            self.sent.append(spec)
+
+    name = f"tchg{tmp_path.name[-8:]}".replace("-", "")
+    with Segment.create(name, len(JOINTS), 1000.0) as seg:
+        arm = SimulatedArm(JOINTS, {"period": 0.001})
+        arm.connect()
+        driver = RtDriver(RtDriverConfig(), JOINTS, seg, arm)
+        driver.cycle(time.monotonic_ns(), time.time())
+        pub = Publisher(FakeBus(), driver, LoopTimer(1000), RtDriverConfig(), realtime={})
+        pub.tick(1)  # (the first subscriber's)
+        read = seg.state.read
+
+        def read_then_change(sample):  # the loop sets it while the block is read
+            ok = read(sample)
+            driver.changed.set()
+            return ok
+        seg.state.read = read_then_change
+        driver.changed.set()
+        pub.tick(2)
+        assert driver.changed.is_set()  # the change after the read is still to publish
+        seg.state.read = read
+        driver.limiter.release()
+
+
 def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
     """Issue 31: the publisher's thread wakes after every rate/joint_states_hz-th cycle of
     the loop (on a timer of its own it woke at the loop's wake-up, and its GIL delayed the
@@ -633,11 +675,29 @@ def test_the_publisher_wakes_only_as_often_as_what_is_heard_needs():
         changed.set()  # nobody hears robot_state: a change wakes nothing
         assert steps(50) == []
         bus.hear(keys.RT_DIAGNOSTICS, keys.ROBOT_STATE)
-        assert steps(30) == [351, 360, 370, 380]
+        # the new subscriber's, and the next period's for the change still set; then 10 Hz
+        assert steps(30) == [351, 352, 360, 370, 380]
         changed.set()
-        assert steps(5) == [381]  # at once, not at 390
+        # at once, not at 390, and again at the next period: the driver sets it after the
+        # cycle's block was written (a watchdog trip), so the first tick may read the old
+        assert steps(5) == [381, 382]
         bus.hear(keys.JOINT_STATES)
         assert steps(5) == [386, 387, 388, 389, 390]
+        bus.hear(keys.RT_DIAGNOSTICS)
+        steps(8)  # (the new subscriber's tick at 391)
+        # a wake-up due while a tick runs is taken at the next period, not lost (a slow
+        # tick across the 400th period gave no diagnostics for 2 s)
+        slow = threading.Event()
+        Publisher.tick = lambda self, k: (ticks.append(k), slow.wait(10))
+        bus.hear(keys.RT_DIAGNOSTICS)  # (a new subscriber: 399 wakes it, and it hangs)
+        wait_for(lambda: pace._idle, what="the publisher waiting")
+        for _ in range(3):
+            pace.step()  # 399, then 400 and 401 while its tick runs
+        slow.set()
+        Publisher.tick = lambda self, k: ticks.append(k)
+        wait_for(lambda: pace._idle, what="the slow tick done")
+        done = steps(3)
+        assert len(done) == 2 and done[0] in (399, 400, 401) and done[1] == 402, done
         bus.hear()
         assert steps(20) == []
     finally:

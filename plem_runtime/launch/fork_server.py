@@ -14,9 +14,11 @@ per component (and per restart).
 - It preloads :data:`BASE` and what the node modules import at their top level or name in
   ``STARTUP_IMPORTS`` (imported inside functions at every start), read from their source
   with ``ast``: it never imports a node (the library never does), and it imports nothing a
-  fresh ``python -m`` would not. It reads the installed plugins once
-  (:func:`plem_runtime.plugins.scan`), and its children look them up there. A module that fails to import is left for
-  the child, which then fails as it would have.
+  fresh ``python -m`` would not. A module that fails to import is left for the child,
+  which then fails as it would have. It reads the installed plugins once
+  (:func:`plem_runtime.plugins.scan`), and its children look them up there.
+- The components' server is forked from the RT driver's once :data:`BASE` is imported
+  (:class:`ChainedServer`), and ends with it.
 - The component is made a child of plem-launch: the server forks twice, and the supervisor
   is a child subreaper while it asks (PR_SET_CHILD_SUBREAPER), so the kernel reparents the
   component to it when the middle process exits. Its pid, process group (its own, as with
@@ -41,7 +43,7 @@ read end, when the component has secret variables); the server answers ``{"pid":
 ``{"error": "..."}``, in the order of the requests: several may be outstanding, and the
 supervisor sends one (:meth:`ForkServer.request`) and looks for its answer without waiting
 (:meth:`ForkServer.poll`). The server exits when the supervisor closes its end, or with it
-(PR_SET_PDEATHSIG).
+(PR_SET_PDEATHSIG; the components' server, with the RT driver's, which forked it).
 """
 
 from __future__ import annotations
@@ -103,9 +105,11 @@ def top_level_imports(module: str) -> list[str]:
             found += [a.name for a in stmt.names]
         elif isinstance(stmt, ast.ImportFrom) and stmt.level == 0 and stmt.module:
             found.append(stmt.module)
-        elif isinstance(stmt, ast.Assign) and any(
-                isinstance(t, ast.Name) and t.id == "STARTUP_IMPORTS" for t in stmt.targets):
-            found += ast.literal_eval(stmt.value)
+        elif isinstance(stmt, (ast.Assign, ast.AnnAssign)) and stmt.value is not None and any(
+                isinstance(t, ast.Name) and t.id == "STARTUP_IMPORTS"
+                for t in (stmt.targets if isinstance(stmt, ast.Assign) else [stmt.target])):
+            named = ast.literal_eval(stmt.value)
+            found += [named] if isinstance(named, str) else [str(m) for m in named]
     return [m for m in found if m != "__future__" and m.split(".")[0] != "nodes"]
 
 
@@ -331,7 +335,7 @@ def main() -> int:
     plugins.scan()  # every child's plugin lookups read it (each scanned for 10-20 ms)
     job = serve(sock)  # freezes what it imported before each fork (see _fork_twice)
     if job is None:
-        if next_pid:  # (reaped if it is gone already; else init reaps it)
+        if next_pid:  # (reaped if it is gone already; else it ends with this one)
             with contextlib.suppress(ChildProcessError):
                 os.waitpid(next_pid, os.WNOHANG)
         return 0
@@ -349,10 +353,17 @@ def _start_next(sock: socket.socket, spec: dict) -> tuple[socket.socket, int]:
     sys.stdout.flush()
     sys.stderr.flush()
     pid = -1
+    parent = os.getpid()
     if len(os.listdir("/proc/self/task")) == 1:  # (a fork with threads could copy a lock)
         with contextlib.suppress(OSError):
             pid = os.fork()
     if pid == 0:  # the next server
+        # it ends with this one (whose own parent-death signal is plem-launch's): its
+        # children would be nobody's (init's, not plem-launch's), and a plem-launch killed
+        # while it imports would leave it running
+        _libc().prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent:  # (gone before the signal was asked for)
+            os._exit(0)
         sock.close()
         os.close(pid_w)
         os.setsid()  # its own group: a kill of this server's spares it, and its own kills
@@ -464,9 +475,13 @@ class ForkedProcess:
 class ChainedServer:
     """The part of ``subprocess.Popen`` a ForkServer uses, for a server forked by another
     (ForkServer ``then``): not this process's child, it is known by the pid its parent
-    sends once it has forked it (nothing: it could not) and watched through a pidfd (which
-    a reused pid cannot fool). Its exit status is its parent's to reap: an exit is 0 here,
-    and a server that never came is 255."""
+    sends once it has forked it (nothing: it could not) and watched through a pidfd. It
+    ends with its parent (its parent-death signal): a parent that is gone counts as its
+    end too, and the components start fresh, as with any server gone. While its parent
+    lives its pid cannot be reused (the parent reaps it only as it exits itself), so a
+    pidfd opened then, or a process-group kill sent while the pidfd says it runs, reaches
+    it and nothing else. Its exit status is its parent's to reap: an exit is 0 here, and a
+    server that never came is 255."""
 
     def __init__(self, pid_r: int, parent: subprocess.Popen) -> None:
         self._pid_r: int | None = pid_r
@@ -493,12 +508,29 @@ class ChainedServer:
             self._pidfd = os.pidfd_open(self._pid)
         except (ValueError, OSError):  # not forked, or gone already
             self.returncode = 255
+            return
+        if self.parent.poll() is not None:  # the pid may have been reaped and reused
+            self._gone()
+
+    def _gone(self) -> None:
+        """It has exited, or its parent has (and it ends with it): reaped here when it was
+        reparented to this process (a subreaper while a spawn is outstanding)."""
+        if self.returncode is None:
+            self.returncode = 255 if self.parent.poll() is not None else 0
+        if self._pidfd is not None:
+            if select.select([self._pidfd], [], [], 0)[0]:
+                with contextlib.suppress(OSError):
+                    os.waitid(os.P_PIDFD, self._pidfd, os.WEXITED | os.WNOHANG)
+            else:  # its parent is gone and it runs on: it ends now
+                with contextlib.suppress(OSError):
+                    signal.pidfd_send_signal(self._pidfd, signal.SIGKILL)
 
     def poll(self) -> int | None:
         self._learn()
-        if self.returncode is None and self._pidfd is not None and \
-                select.select([self._pidfd], [], [], 0)[0]:
-            self.returncode = 0
+        if self.returncode is None and (
+                self.parent.poll() is not None or
+                (self._pidfd is not None and select.select([self._pidfd], [], [], 0)[0])):
+            self._gone()
         return self.returncode
 
     def wait(self, timeout: float | None = None) -> int:
