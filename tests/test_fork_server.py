@@ -99,6 +99,16 @@ def test_fork_server_false_starts_fresh_interpreters(tmp_path):
         assert launch.stop(signal.SIGINT) == 0, launch.text
 
 
+def killed_and_started_fresh(launch: Launch, pid: int, times: int) -> int:
+    """SIGKILL the controller manager (``pid``) with its server gone: the supervisor says it
+    starts fresh, and it runs (the ``times``-th time); its new pid."""
+    os.kill(pid, signal.SIGKILL)
+    launch.wait_line("controller_manager starts as a fresh process from now on", timeout=30)
+    wait_for(lambda: launch.text.count("controller_manager: starting -> running") >= times,
+             timeout=30, what=lambda: f"the controller manager back:\n{launch.text}")
+    return component_pid(launch, "controller_manager")
+
+
 def test_a_restart_forks_again_and_without_a_server_starts_fresh(tmp_path):
     with Launch(tmp_path, "planner:=false", "bridge:=false", "ai_server:=false") as launch:
         launch.ready()
@@ -115,12 +125,7 @@ def test_a_restart_forks_again_and_without_a_server_starts_fresh(tmp_path):
         for server in servers_of(supervisor):
             os.kill(server, signal.SIGKILL)
         wait_for(lambda: not servers_of(supervisor), timeout=10, what="the servers gone")
-        os.kill(second, signal.SIGKILL)
-        launch.wait_line("controller_manager starts as a fresh process from now on",
-                         timeout=30)
-        wait_for(lambda: launch.text.count("controller_manager: starting -> running") >= 3,
-                 timeout=30, what=lambda: f"the controller manager back:\n{launch.text}")
-        third = component_pid(launch, "controller_manager")
+        third = killed_and_started_fresh(launch, second, 3)
         argv = Path(f"/proc/{third}/cmdline").read_bytes().split(b"\0")
         assert argv[1:4] == [b"-P", b"-m", b"nodes.controller_manager"]
         assert launch.stop(signal.SIGINT) == 0, launch.text
@@ -139,13 +144,8 @@ def test_the_second_server_ends_with_the_first_and_restarts_start_fresh(tmp_path
         os.kill(lean, signal.SIGKILL)
         wait_for(lambda: not Path(f"/proc/{full}").exists() or stat(full)[0] == "Z",
                  timeout=10, what="the second server gone with the first")
-        first = component_pid(launch, "controller_manager")
-        os.kill(first, signal.SIGKILL)
-        launch.wait_line("controller_manager starts as a fresh process from now on",
-                         timeout=30)
-        wait_for(lambda: launch.text.count("controller_manager: starting -> running") >= 2,
-                 timeout=30, what=lambda: f"the controller manager back:\n{launch.text}")
-        second = component_pid(launch, "controller_manager")
+        second = killed_and_started_fresh(launch, component_pid(launch, "controller_manager"),
+                                          2)
         assert int(stat(second)[1]) == supervisor
         assert "giving up" not in launch.text and "exit code 255" not in launch.text
         assert launch.stop(signal.SIGINT) == 0, launch.text

@@ -1,5 +1,6 @@
 """The RT driver as a real process on a loopback Zenoh router."""
 
+import contextlib
 import math
 import signal
 import time
@@ -444,10 +445,24 @@ def test_a_link_planted_as_the_segment_is_never_followed(robot, router, tmp_path
         path.unlink(missing_ok=True)
 
 
-def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
-    """Issue 31: joint_states, robot_state and the diagnostics are built only while someone
-    subscribes to them (the idle stack's publisher thread and its Zenoh traffic); the last
-    state at the stop is published whoever listens."""
+class PublisherBus:
+    """A bus as far as the RT driver's Publisher asks: who listens (``heard``), what was
+    sent."""
+
+    def __init__(self, heard=()):
+        self.heard, self.sent = set(heard), []
+
+    def listened(self, spec, **fields):
+        return spec in self.heard
+
+    def publish(self, spec, msg, **fields):
+        self.sent.append(spec)
+
+
+@contextlib.contextmanager
+def publisher_over_sim(tmp_path, bus: PublisherBus):
+    """The RT driver's Publisher over a driver of the simulated arm, one cycle run:
+    (publisher, segment, driver)."""
     from nodes.rt_driver import Publisher
     from plem_runtime.rt.backends.sim import SimulatedArm
     from plem_runtime.rt.driver import RtDriver
@@ -455,24 +470,25 @@ def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
     from plem_runtime.rt.loop_timer import LoopTimer
     from rt_machine import JOINTS
 
-    class FakeBus:
-        def __init__(self):
-            self.heard, self.sent = set(), []
-
-        def listened(self, spec, **fields):
-            return spec in self.heard
-
-        def publish(self, spec, msg, **fields):
-            self.sent.append(spec)
-
     name = f"tpub{tmp_path.name[-8:]}".replace("-", "")
     with Segment.create(name, len(JOINTS), 1000.0) as seg:
         arm = SimulatedArm(JOINTS, {"period": 0.001})
         arm.connect()
         driver = RtDriver(RtDriverConfig(), JOINTS, seg, arm)
         driver.cycle(time.monotonic_ns(), time.time())
-        bus = FakeBus()
-        pub = Publisher(bus, driver, LoopTimer(1000), RtDriverConfig(), realtime={})
+        try:
+            yield Publisher(bus, driver, LoopTimer(1000), RtDriverConfig(), realtime={}), \
+                seg, driver
+        finally:
+            driver.limiter.release()
+
+
+def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
+    """Issue 31: joint_states, robot_state and the diagnostics are built only while someone
+    subscribes to them (the idle stack's publisher thread and its Zenoh traffic); the last
+    state at the stop is published whoever listens."""
+    bus = PublisherBus()
+    with publisher_over_sim(tmp_path, bus) as (pub, seg, driver):
         for k in range(200):
             pub.tick(k)
         assert bus.sent == []
@@ -496,36 +512,13 @@ def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
         bus.heard, bus.sent = set(), []
         pub.publish(joint_states=True, robot_state=True, diagnostics=False, always=True)
         assert bus.sent == [keys.JOINT_STATES, keys.ROBOT_STATE]
-        driver.limiter.release()
 
 
 def test_a_change_set_while_the_publisher_reads_the_block_stays_to_be_published(tmp_path):
     """A change of state (the driver's ``changed``) set while the publisher read the state
     block was cleared after the read, unseen: the new state waited for robot_state's next
     multiple (100 ms), not the next period. It is cleared before the read now."""
-    from nodes.rt_driver import Publisher
-    from plem_runtime.rt.backends.sim import SimulatedArm
-    from plem_runtime.rt.driver import RtDriver
-    from plem_runtime.rt.driver_config import RtDriverConfig
-    from plem_runtime.rt.loop_timer import LoopTimer
-    from rt_machine import JOINTS
-
-    class FakeBus:
-        sent: list = []
-
-        def listened(self, spec, **fields):
-            return spec == keys.ROBOT_STATE
-
-        def publish(self, spec, msg, **fields):
-            self.sent.append(spec)
-
-    name = f"tchg{tmp_path.name[-8:]}".replace("-", "")
-    with Segment.create(name, len(JOINTS), 1000.0) as seg:
-        arm = SimulatedArm(JOINTS, {"period": 0.001})
-        arm.connect()
-        driver = RtDriver(RtDriverConfig(), JOINTS, seg, arm)
-        driver.cycle(time.monotonic_ns(), time.time())
-        pub = Publisher(FakeBus(), driver, LoopTimer(1000), RtDriverConfig(), realtime={})
+    with publisher_over_sim(tmp_path, PublisherBus({keys.ROBOT_STATE})) as (pub, seg, driver):
         pub.tick(1)  # (the first subscriber's)
         read = seg.state.read
 
@@ -538,7 +531,6 @@ def test_a_change_set_while_the_publisher_reads_the_block_stays_to_be_published(
         pub.tick(2)
         assert driver.changed.is_set()  # the change after the read is still to publish
         seg.state.read = read
-        driver.limiter.release()
 
 
 def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
