@@ -533,6 +533,27 @@ def test_a_change_set_while_the_publisher_reads_the_block_stays_to_be_published(
         seg.state.read = read
 
 
+class MatchingBus:
+    """A bus as far as Pace.follow asks: the matching status of each key (``heard``), and
+    the reports it registered (each run once as it registers, as Bus.on_listened does)."""
+
+    def __init__(self):
+        self.heard, self.wakes = set(), []
+
+    def listened(self, spec):
+        return spec in self.heard
+
+    def on_listened(self, spec, wake):
+        self.wakes.append(wake)
+        wake()
+
+    def hear(self, *specs):
+        """These keys have a subscriber now, and no other: every report runs."""
+        self.heard = set(specs)
+        for wake in self.wakes:
+            wake()
+
+
 def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
     """Issue 31: the publisher's thread wakes after every rate/joint_states_hz-th cycle of
     the loop (on a timer of its own it woke at the loop's wake-up, and its GIL delayed the
@@ -574,20 +595,10 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
 
         def unheard(self):
             self.unheard_at.append(len(ticks))
-    class Heard:  # a bus as far as follow() asks: the matching status of each key
-        def __init__(self):
-            self.heard, self.wakes = set(), []
-
-        def listened(self, spec):
-            return spec in self.heard
-
-        def on_listened(self, spec, wake):
-            self.wakes.append(wake)
-            wake()
 
     pace = Pace(10, Counting(), logging.getLogger("test.pace")).start()
     try:
-        bus = Heard()
+        bus = MatchingBus()
         pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: 1})
         assert not pace.needed
         for _ in range(30):
@@ -633,21 +644,6 @@ def test_the_publisher_wakes_only_as_often_as_what_is_heard_needs():
         def unheard(self):
             pass
 
-    class Bus:
-        def __init__(self):
-            self.heard, self.wakes = set(), []
-
-        def listened(self, spec):
-            return spec in self.heard
-
-        def on_listened(self, spec, wake):
-            self.wakes.append(wake)
-
-        def hear(self, *specs):
-            self.heard = set(specs)
-            for wake in self.wakes:
-                wake()
-
     def steps(n):
         for _ in range(n):  # each wake-up taken before the next, as in the loop
             wait_for(lambda: pace._idle, what="the publisher waiting")
@@ -659,7 +655,7 @@ def test_the_publisher_wakes_only_as_often_as_what_is_heard_needs():
 
     pace = Pace(1, Publisher(), logging.getLogger("test.pace")).start()
     try:
-        bus = Bus()
+        bus = MatchingBus()
         pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: 10, keys.RT_DIAGNOSTICS: 100},
                     changes=(keys.ROBOT_STATE, changed))
         bus.hear(keys.RT_DIAGNOSTICS)
