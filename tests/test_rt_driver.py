@@ -975,9 +975,10 @@ def test_a_mode_change_is_answered_once_the_state_block_says_so(rig):
         assert r.client.state.read(sample)
         return MODE_CODES[sample.mode], sample.flags & 1
 
-    class Seen(threading.Event):  # what the block said when the reply was given
+    class Seen(threading.Event):  # what the block said when the reply was first given
         def set(self):
-            self.block = block()
+            if not self.is_set():
+                self.block = block()
             super().set()
 
     def request(mode):

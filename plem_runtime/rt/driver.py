@@ -330,7 +330,7 @@ class RtDriver:
                 req.state = "claimed"
             if req.simulator_reset:
                 req.accepted, req.reason = self._simulator_reset()
-                req.done.set()
+                self._reply(req)
                 if req.accepted:
                     # the backend resets at the next read: a mode request queued behind it
                     # waits for that read (taken now, TRAJECTORY released the brakes before
@@ -348,17 +348,15 @@ class RtDriver:
                 req.accepted, req.reason = False, (
                     f"the backend {type(self.backend).__name__} has no compliant mode "
                     "(set_compliant): FREEDRIVE needs an arm that can be moved by hand")
-                req.done.set()
+                self._reply(req)
                 continue
             req.accepted, req.reason = self.modes.request(req.mode, reset=req.reset,
                                                           stopped=stopped)
             after = self.modes.mode
-            if after is not before or self._answers:
-                # answered once the state block says so (the cycle writes it again at once):
-                # a reader told "accepted" reads the new mode (a goal sent the moment
-                # TRAJECTORY was granted was refused: the block, written before, said
-                # BRAKED); a later reply of the same batch after it, in order
-                self._answers.append(req.done)
+            if after is not before:
+                self._answers.append(req.done)  # once the state block says so
+            else:
+                self._reply(req)
             if after is not before:
                 log.info("mode %s -> %s", before.value, after.value)
                 if after is RobotMode.TRAJECTORY:
@@ -376,8 +374,17 @@ class RtDriver:
                     self._ff_mismatch = 0
                     self.watchdog_holding = False
                 self.changed.set()
-            else:
-                req.done.set()
+
+    def _reply(self, req: ModeRequest) -> None:
+        """Answer a request that changed no mode: at once, or, after a change earlier in
+        the same batch, with it once the state block says so (the cycle writes it again at
+        once). A reader told "accepted" reads the new mode: a goal sent the moment
+        TRAJECTORY was granted was refused while the block, written before, said BRAKED;
+        and no reply of a batch goes before an earlier one."""
+        if self._answers:
+            self._answers.append(req.done)
+        else:
+            req.done.set()
 
     # the cycle ------------------------------------------------------------------------------
     def _read_backend(self, now_ns: int) -> bool:
