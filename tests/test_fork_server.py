@@ -144,8 +144,11 @@ def test_the_second_server_ends_with_the_first_and_restarts_start_fresh(tmp_path
         os.kill(lean, signal.SIGKILL)
         wait_for(lambda: not Path(f"/proc/{full}").exists() or stat(full)[0] == "Z",
                  timeout=10, what="the second server gone with the first")
-        second = killed_and_started_fresh(launch, component_pid(launch, "controller_manager"),
-                                          2)
+        # what they had forked runs on: a component's parent is plem-launch, not a server
+        first = component_pid(launch, "controller_manager")
+        assert stat(first)[0] not in "ZX" and "controller_manager: running ->" not in \
+            launch.text, launch.text
+        second = killed_and_started_fresh(launch, first, 2)
         assert int(stat(second)[1]) == supervisor
         assert "giving up" not in launch.text and "exit code 255" not in launch.text
         assert launch.stop(signal.SIGINT) == 0, launch.text

@@ -629,6 +629,7 @@ class ForkServer:
         # no secret: the children's environments come with each request (see the docstring)
         env = {k: v for k, v in os.environ.items() if not looks_secret(k)}
         env["PLEM_FORK_SERVER_FD"] = str(theirs.fileno())
+        env.pop("PLEM_FORK_SERVER_NEXT", None)  # (only ever ours, below)
         # numpy's OpenBLAS with one thread, whatever the environment says: a server with
         # threads refuses to fork (serve); the components then run BLAS single-threaded
         env["OPENBLAS_NUM_THREADS"] = "1"
