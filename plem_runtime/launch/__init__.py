@@ -19,7 +19,7 @@ A launch file imports its names from here::
 
 from __future__ import annotations
 
-import importlib
+import importlib.util
 from typing import TYPE_CHECKING
 
 __all__ = ["Bringup", "Component", "load_launch_file", "profile"]
@@ -40,8 +40,6 @@ def __getattr__(name: str):
     if name in ("Bringup", "Component", "load_launch_file"):
         from plem_runtime.launch import launch_file
         return getattr(launch_file, name)
-    import importlib.util
-
     if not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}"):
         return importlib.import_module(f"{__name__}.{name}")  # a module of the part
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -332,7 +332,10 @@ def main() -> int:
     next_pid = 0
     if chain:
         sock, next_pid = _start_next(sock, json.loads(chain))
-    plugins.scan()  # every child's plugin lookups read it (each scanned for 10-20 ms)
+    try:  # every child's plugin lookups read it (each scanned for 10-20 ms)
+        plugins.scan()
+    except Exception:  # noqa: BLE001 - (a broken package's metadata: each child reads it
+        pass           # itself, and says what is wrong as a fresh process would)
     job = serve(sock)  # freezes what it imported before each fork (see _fork_twice)
     if job is None:
         if next_pid:  # (reaped if it is gone already; else it ends with this one)
