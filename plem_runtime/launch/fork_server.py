@@ -556,6 +556,7 @@ class ChainedServer:
             return
         if self._pidfd is None:
             self.parent.kill()
+            self.parent.wait()  # (reaped: its pipe's end closes a moment before it is gone)
         else:
             with contextlib.suppress(ProcessLookupError):
                 signal.pidfd_send_signal(self._pidfd, signal.SIGKILL)
