@@ -60,16 +60,13 @@ class Publisher:
         self.sample = StateSample(len(self.names))
         self._last_state: tuple | None = None
         self._last_tick = 0
+        #: the keys someone subscribes to, at the pace's last look (:meth:`Pace.look`)
+        self.listening: set = set()
         #: whether robot_state and the diagnostics had a subscriber at the last tick
         self._heard = (False, False)
         self.period = 1.0 / config.joint_states_hz
         self.state_every = max(1, round(config.joint_states_hz / config.robot_state_hz))
         self.diag_every = max(1, round(config.joint_states_hz / config.diagnostics_hz))
-
-    def unheard(self) -> None:
-        """Nobody listened for a while (the pace woke no tick meanwhile): a subscriber at
-        the next tick is a new one, and gets robot_state and the diagnostics at once."""
-        self._heard = (False, False)
 
     def tick(self, k: int) -> None:
         """The ``k``-th publication period since the start: robot_state and the diagnostics
@@ -83,12 +80,13 @@ class Publisher:
                 always: bool = False) -> None:
         """What is due; what no subscriber listens to is not built (``always``: the last
         state at the stop, whoever listens)."""
-        bus = self.bus
         if not always:
-            joint_states = joint_states and bus.listened(keys.JOINT_STATES)
-            heard = bus.listened(keys.ROBOT_STATE), bus.listened(keys.RT_DIAGNOSTICS)
-            # a subscriber that appears gets both at its first tick, not at their next
-            # multiple (the diagnostics' is up to 1 s away: a short recording held none)
+            listening = self.listening
+            joint_states = joint_states and keys.JOINT_STATES in listening
+            heard = keys.ROBOT_STATE in listening, keys.RT_DIAGNOSTICS in listening
+            # a subscriber that appears gets both at the tick of the look that sees it,
+            # not at their next multiple (the diagnostics' is up to 1 s away: a short
+            # recording held none)
             robot_state = robot_state or (heard[0] and not self._heard[0])
             diagnostics = heard[1] and (diagnostics or not self._heard[1])
             heard_state = heard[0]
@@ -143,9 +141,15 @@ class Pace(TickLog):
     at a fixed phase of the loop's grid, and its GIL at the loop's wake-up made a period
     error over 100 us every 10th cycle (at 100 Hz). A stalled loop publishes nothing new, as
     the state block holds nothing new; a tick slower than the pace takes the wake-ups that
-    came meanwhile as one. It wakes the thread only for what someone hears (:meth:`follow`):
-    every period for joint_states, every robot_state or diagnostics period for those alone,
-    and at once for a change of state while robot_state is heard."""
+    came meanwhile as one. It wakes the thread only as often as what someone hears needs:
+    every period for joint_states, every robot_state or diagnostics period for those
+    alone, at once for a change of state while robot_state is heard, and every
+    :data:`LOOK_PERIODS` to look who listens (:meth:`follow`)."""
+
+    #: publication periods between two looks at who listens (100 ms at 100 Hz): a new
+    #: subscriber is served within this; a stranger's subscribers coming and going as fast
+    #: as they can cost the loop's process this many looks and no more (no report runs)
+    LOOK_PERIODS = 10
 
     def __init__(self, cycles: float, publisher: "Publisher", log) -> None:
         super().__init__("the RT driver's publication", log)
@@ -159,21 +163,18 @@ class Pace(TickLog):
         #: the thread waits for a wake-up: only then does the loop write one (a write while
         #: a tick runs handed the GIL to it, in the loop's thread: up to 390 us)
         self._idle = False
-        #: whether anyone subscribes to what the publisher puts out (:meth:`follow`):
-        #: while nobody does, the loop wakes no thread (0.6 % of a core at 100 Hz)
-        self.needed = True
-        #: the periods between wake-ups that what is heard needs: 1 for joint_states, the
-        #: slower rates' alone (a diagnostics subscriber alone woke it 100 times a second
-        #: for one publication: 1.4 % of a core)
+        #: the periods between wake-ups: those of the fastest key heard at the last look
+        #: (1 for joint_states; a diagnostics subscriber alone woke it 100 times a second
+        #: for one publication: 1.4 % of a core), at most LOOK_PERIODS
         self.every = 1
-        #: wake at the next period whatever its number: a subscriber came (it gets
-        #: robot_state and the diagnostics at its first tick), or the state changed
+        #: wake at the next period whatever its number: a wake-up came while a tick ran,
+        #: or the state changed (written by the loop's thread only)
         self._prompt = False
         #: the driver's change of state (mode, fault, acceptance), while its key is heard
         self._changes: threading.Event | None = None
-        #: nobody listened since the last tick: the next one tells the publisher, whose
-        #: view of who listens is that old (a subscriber then is a new one)
-        self._unheard = False
+        #: what :meth:`look` asks of: the bus, each key's periods, the change's (key, event)
+        self._watch: tuple = (None, {}, None)
+        self._next_look = 0
         self.publisher = publisher
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name="rt-publisher", daemon=False)
@@ -188,9 +189,9 @@ class Pace(TickLog):
             return
         self._due -= self.cycles
         self.periods += 1
-        changes = self._changes  # (a Zenoh thread may set it meanwhile)
+        changes = self._changes  # (the publisher's thread may set it meanwhile)
         changed = changes is not None and changes.is_set()
-        if not self.needed or not (self.periods % self.every == 0 or self._prompt or changed):
+        if not (self.periods % self.every == 0 or self._prompt or changed):
             return
         if not self._idle:  # a tick runs: the next period's wakes it (merged, not lost)
             self._prompt = True
@@ -202,27 +203,33 @@ class Pace(TickLog):
         os.eventfd_write(self._fd, 1)  # (never blocks: a counter)
 
     def follow(self, bus: Bus, every: dict, changes: tuple | None = None) -> None:
-        """:attr:`needed` while any key of ``every`` (key -> the periods between its
-        publications) has a subscriber, and a wake-up every that many periods, the least of
-        the heard keys'. ``changes`` (key, event): while that key is heard, the event set
-        wakes the next period (the publisher clears it). Each report recomputes all from
-        every key's status under one lock, so the last one to run leaves it right (two
-        reports interleaved, one for a subscriber come, one for another gone, left it
-        False with the first there)."""
-        lock = threading.Lock()
+        """Wake-ups for what is heard of ``every`` (key -> the periods between its
+        publications): every that many periods, the least of the heard keys'. ``changes``
+        (key, event): while that key is heard, the event set wakes the next period (the
+        publisher clears it). Who listens is looked at now and then by the publisher's
+        thread every LOOK_PERIODS (:meth:`Bus.look`), never reported: a matching listener
+        ran Python on a Zenoh thread for every subscriber that came or went, and a
+        stranger's churn took the GIL from the loop (its p99 18 -> 255 us)."""
+        self._watch = (bus, dict(every), changes)
+        self.look()
 
-        def heard() -> None:
-            with lock:
-                periods = [n for spec, n in every.items() if bus.listened(spec)]
-                self.every = max(1, min(periods, default=1))
-                self._changes = changes[1] if changes and bus.listened(changes[0]) else None
-                if periods:
-                    self._prompt = True  # (a subscriber may be new)
-                else:
-                    self._unheard = True  # the next tick's subscribers are all new
-                self.needed = bool(periods)
-        for spec in every:
-            bus.on_listened(spec, heard)
+    def look(self) -> None:
+        """Who listens now, for the pace and the publisher (from the publisher's thread;
+        before the loop starts, from the caller's)."""
+        bus, every, changes = self._watch
+        if bus is None:
+            return
+        heard = {spec for spec in every if bus.look(spec)}
+        self.publisher.listening = heard
+        periods = [every[spec] for spec in heard]
+        self._changes = changes[1] if changes and changes[0] in heard else None
+        self.every = max(1, min(periods + [self.LOOK_PERIODS]))
+
+    def _tick(self, k: int) -> None:
+        if k >= self._next_look:  # (at its multiples: a merged tick does not shift them)
+            self._next_look = (k // self.LOOK_PERIODS + 1) * self.LOOK_PERIODS
+            self.look()
+        self.publisher.tick(k)
 
     def stop(self) -> None:
         """The thread ends after the tick it runs; idempotent."""
@@ -241,10 +248,7 @@ class Pace(TickLog):
             os.eventfd_read(self._fd)  # blocks (without the GIL) until a step or the stop
             if self._stopping:
                 return
-            if self._unheard:
-                self._unheard = False
-                self.publisher.unheard()
-            self.run_tick(self.publisher.tick, self.periods)
+            self.run_tick(self._tick, self.periods)
 
 
 def simulation_stats(backend) -> dict[str, str]:
@@ -404,7 +408,7 @@ def serve_simulator(scope: NodeScope, driver: RtDriver, backend, plan, log,
     success = {b: list(box) for b, box in getattr(backend, "success", {}).items()}
 
     def tick(_n: int) -> None:
-        if not scope.bus.listened(keys.SIM_STATE):
+        if not scope.bus.look(keys.SIM_STATE):  # (no listener: Bus.look)
             return  # (no camera, no plem eval: nothing built)
         stamp, sim_time, qpos = backend.snapshot
         scope.bus.publish(keys.SIM_STATE, m.SimState(stamp=stamp, sim_time=sim_time, nq=len(qpos), qpos=qpos,

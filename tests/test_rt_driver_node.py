@@ -446,21 +446,17 @@ def test_a_link_planted_as_the_segment_is_never_followed(robot, router, tmp_path
 
 
 class PublisherBus:
-    """A bus as far as the RT driver's Publisher asks: who listens (``heard``), what was
-    sent."""
+    """A bus as far as the RT driver's Publisher uses one: what was sent."""
 
-    def __init__(self, heard=()):
-        self.heard, self.sent = set(heard), []
-
-    def listened(self, spec, **fields):
-        return spec in self.heard
+    def __init__(self):
+        self.sent = []
 
     def publish(self, spec, msg, **fields):
         self.sent.append(spec)
 
 
 @contextlib.contextmanager
-def publisher_over_sim(tmp_path, bus: PublisherBus):
+def publisher_over_sim(tmp_path, bus):
     """The RT driver's Publisher over a driver of the simulated arm, one cycle run:
     (publisher, segment, driver)."""
     from nodes.rt_driver import Publisher
@@ -492,10 +488,10 @@ def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
         for k in range(200):
             pub.tick(k)
         assert bus.sent == []
-        bus.heard = {keys.JOINT_STATES}
+        pub.listening = {keys.JOINT_STATES}  # (as the pace's look found)
         pub.tick(1)
         assert bus.sent == [keys.JOINT_STATES]
-        bus.heard, bus.sent = {keys.ROBOT_STATE, keys.RT_DIAGNOSTICS}, []
+        pub.listening, bus.sent = {keys.ROBOT_STATE, keys.RT_DIAGNOSTICS}, []
         pub.tick(2)  # a new subscriber: both at once, neither due (1 s to the diagnostics')
         assert bus.sent == [keys.ROBOT_STATE, keys.RT_DIAGNOSTICS]
         bus.sent = []
@@ -509,7 +505,7 @@ def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
         bus.sent = []
         pub.tick(216)
         assert bus.sent == []  # (robot_state unchanged, neither due)
-        bus.heard, bus.sent = set(), []
+        pub.listening, bus.sent = set(), []
         pub.publish(joint_states=True, robot_state=True, diagnostics=False, always=True)
         assert bus.sent == [keys.JOINT_STATES, keys.ROBOT_STATE]
 
@@ -518,7 +514,8 @@ def test_a_change_set_while_the_publisher_reads_the_block_stays_to_be_published(
     """A change of state (the driver's ``changed``) set while the publisher read the state
     block was cleared after the read, unseen: the new state waited for robot_state's next
     multiple (100 ms), not the next period. It is cleared before the read now."""
-    with publisher_over_sim(tmp_path, PublisherBus({keys.ROBOT_STATE})) as (pub, seg, driver):
+    with publisher_over_sim(tmp_path, PublisherBus()) as (pub, seg, driver):
+        pub.listening = {keys.ROBOT_STATE}
         pub.tick(1)  # (the first subscriber's)
         read = seg.state.read
 
@@ -533,25 +530,21 @@ def test_a_change_set_while_the_publisher_reads_the_block_stays_to_be_published(
         seg.state.read = read
 
 
-class MatchingBus:
-    """A bus as far as Pace.follow asks: the matching status of each key (``heard``), and
-    the reports it registered (each run once as it registers, as Bus.on_listened does)."""
+class LookingBus:
+    """A bus as far as Pace.follow asks: the matching status of each key (``heard``), as
+    :meth:`Bus.look` answers it, and how many times it was asked."""
 
     def __init__(self):
-        self.heard, self.wakes = set(), []
+        self.heard, self.looks = set(), 0
 
-    def listened(self, spec):
+    def look(self, spec):
+        self.looks += 1
         return spec in self.heard
 
-    def on_listened(self, spec, wake):
-        self.wakes.append(wake)
-        wake()
-
     def hear(self, *specs):
-        """These keys have a subscriber now, and no other: every report runs."""
+        """These keys have a subscriber now, and no other (the pace sees it at its next
+        look)."""
         self.heard = set(specs)
-        for wake in self.wakes:
-            wake()
 
 
 def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
@@ -584,35 +577,32 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
         return ticks, pace
 
     assert run(10, 30)[0] == [1, 2, 3]
-    # nobody subscribes: no wake-up at all; a subscriber: the next period's
+    # nobody subscribes: a wake-up only to look, every LOOK_PERIODS; a subscriber: from
+    # the look that sees it on, every period
     ticks = []
 
     class Counting:
-        unheard_at: list = []
-
         def tick(self, k):
             ticks.append(k)
 
-        def unheard(self):
-            self.unheard_at.append(len(ticks))
+    def steps(n):
+        for _ in range(n):
+            wait_for(lambda: pace._idle, what="the publisher waiting")
+            pace.step()
+        wait_for(lambda: pace._idle, what="the last tick done")
 
     pace = Pace(10, Counting(), logging.getLogger("test.pace")).start()
     try:
-        bus = MatchingBus()
+        bus = LookingBus()
         pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: 1})
-        assert not pace.needed
-        for _ in range(30):
-            wait_for(lambda: pace._idle, what="the publisher waiting")
-            pace.step()
+        assert pace.every == Pace.LOOK_PERIODS == 10
+        steps(30)
         assert ticks == [] and pace.periods == 3
-        bus.heard.add(keys.ROBOT_STATE)
-        bus.wakes[1]()  # (its report)
-        assert pace.needed
-        for _ in range(10):
-            pace.step()
-        wait_for(lambda: ticks == [4], what="the tick once someone listens")
-        # (the publisher is told that nobody listened meanwhile: a subscriber is new)
-        assert pace.publisher.unheard_at == [0]
+        bus.hear(keys.ROBOT_STATE)
+        steps(70)
+        assert ticks == [10] and pace.publisher.listening == {keys.ROBOT_STATE}
+        steps(20)
+        assert ticks == [10, 11, 12]
     finally:
         pace.stop()
     assert len(run(2.5, 100)[0]) == 40  # 100 Hz of a 250 Hz loop
@@ -626,8 +616,9 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
 def test_the_publisher_wakes_only_as_often_as_what_is_heard_needs():
     """Issue 31: a diagnostics subscriber alone (as a health check's) woke the publisher's
     thread every joint_states period for one publication a second (1.4 % of a core). The
-    pace now wakes it every period of the fastest key heard; a subscriber that comes gets
-    the next period, and so does a change of state while robot_state is heard."""
+    pace now wakes it every period of the fastest key heard, and every LOOK_PERIODS at
+    least, to look who listens; a change of state while robot_state is heard wakes it at
+    the next period, and the one after."""
     import logging
     import threading
 
@@ -635,14 +626,14 @@ def test_the_publisher_wakes_only_as_often_as_what_is_heard_needs():
 
     ticks: list = []
     changed = threading.Event()
+    slow = threading.Event()
+    slow.set()
 
     class Publisher:
         def tick(self, k):
             ticks.append(k)
             changed.clear()  # (as the real one does once it read the block)
-
-        def unheard(self):
-            pass
+            slow.wait(10)
 
     def steps(n):
         for _ in range(n):  # each wake-up taken before the next, as in the loop
@@ -655,94 +646,114 @@ def test_the_publisher_wakes_only_as_often_as_what_is_heard_needs():
 
     pace = Pace(1, Publisher(), logging.getLogger("test.pace")).start()
     try:
-        bus = MatchingBus()
+        bus = LookingBus()
         pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: 10, keys.RT_DIAGNOSTICS: 100},
                     changes=(keys.ROBOT_STATE, changed))
         bus.hear(keys.RT_DIAGNOSTICS)
-        assert steps(300) == [1, 100, 200, 300]  # the new subscriber's, then 1 Hz
+        # the diagnostics' 1 Hz, but a look every 10 periods (a subscriber that comes
+        # waits no longer)
+        assert steps(300) == list(range(10, 301, 10))
         changed.set()  # nobody hears robot_state: a change wakes nothing
-        assert steps(50) == []
+        assert steps(50) == [310, 320, 330, 340, 350]
         bus.hear(keys.RT_DIAGNOSTICS, keys.ROBOT_STATE)
-        # the new subscriber's, and the next period's for the change still set; then 10 Hz
-        assert steps(30) == [351, 352, 360, 370, 380]
+        assert steps(30) == [360, 370, 380]  # (seen at the look at 360)
         changed.set()
         # at once, not at 390, and again at the next period: the driver sets it after the
         # cycle's block was written (a watchdog trip), so the first tick may read the old
         assert steps(5) == [381, 382]
         bus.hear(keys.JOINT_STATES)
-        assert steps(5) == [386, 387, 388, 389, 390]
+        assert steps(10) == [390, 391, 392, 393, 394, 395]  # every period from the look
         bus.hear(keys.RT_DIAGNOSTICS)
-        steps(8)  # (the new subscriber's tick at 391)
+        assert steps(14) == [396, 397, 398, 399, 400]  # (the look at 400 sees it)
         # a wake-up due while a tick runs is taken at the next period, not lost (a slow
-        # tick across the 400th period gave no diagnostics for 2 s)
-        slow = threading.Event()
-        Publisher.tick = lambda self, k: (ticks.append(k), slow.wait(10))
-        bus.hear(keys.RT_DIAGNOSTICS)  # (a new subscriber: 399 wakes it, and it hangs)
+        # tick across the diagnostics' period gave none for 2 s)
+        slow.clear()
         wait_for(lambda: pace._idle, what="the publisher waiting")
-        for _ in range(3):
-            pace.step()  # 399, then 400 and 401 while its tick runs
+        pace.step()  # 410: its tick hangs
+        wait_for(lambda: ticks == [410], what="the slow tick")
+        for _ in range(10):
+            pace.step()  # 411 to 420 while it runs: 420's wake-up is due meanwhile
         slow.set()
-        Publisher.tick = lambda self, k: ticks.append(k)
-        wait_for(lambda: pace._idle, what="the slow tick done")
-        done = steps(3)
-        assert len(done) == 2 and done[0] in (399, 400, 401) and done[1] == 402, done
+        assert steps(3) == [410, 421]
         bus.hear()
-        assert steps(20) == []
+        assert steps(20) == [430, 440]  # nobody: the looks go on
+        assert bus.looks == 3 * (1 + 44)  # follow's, and one in each LOOK_PERIODS
     finally:
         pace.stop()
 
 
-def test_two_matching_reports_interleaved_leave_the_publisher_needed():
-    """One report for a joint_states subscriber that came, one for the last robot_state
-    subscriber gone, on two Zenoh threads: the second read joint_states before the first's
-    status changed and wrote False after the first wrote True, and the publisher woke no
-    more with a subscriber there. Each report now recomputes under one lock."""
+def test_a_strangers_subscribers_coming_and_going_run_no_python_in_the_rt_process(
+        tmp_path, router):
+    """Hazard: a stranger's subscribers to the robot's keys, declared and undeclared as fast
+    as they can, each ran a matching listener's report (Python, on a Zenoh thread) in the
+    RT driver's process, and took the GIL from the loop: its period-error p99 rose from 18
+    to 255 us (12,700 in 10 s). Mitigation: the RT process declares no matching listener;
+    the publisher's thread looks who listens every LOOK_PERIODS, whatever a stranger does.
+    A subscriber is still served within a look, and nobody's is built for once it is
+    gone."""
     import logging
     import threading
 
     from nodes.rt_driver import Pace
+    from plem_runtime.bus.session import open_session
 
-    class Publisher:
-        def tick(self, k):
-            pass
+    name = f"tstr{tmp_path.name[-8:]}".replace("-", "")
+    bus = Bus.open(name, connect=[router])
+    reported: list = []  # what a matching listener would run: none may be declared
+    bus.on_listened = lambda *a, **f: reported.append(a)
+    bus.listened = lambda *a, **f: reported.append(a) or False
+    looks, sent, look, publish = [], [], bus.look, bus.publish
+    bus.look = lambda spec, **f: looks.append(spec) or look(spec, **f)
+    bus.publish = lambda spec, msg, **f: (sent.append(spec), publish(spec, msg, **f))
+    stranger = open_session("client", connect=[router])
+    specs = [keys.ROBOT_STATE, keys.JOINT_STATES, keys.RT_DIAGNOSTICS]
+    stop, churned = threading.Event(), [0]
 
-        def unheard(self):
-            pass
+    def churn():
+        while not stop.is_set():
+            for spec in specs:
+                stranger.declare_subscriber(spec.format(robot=name), lambda s: None).undeclare()
+                churned[0] += 1
+    try:
+        with publisher_over_sim(tmp_path, bus) as (pub, seg, driver):
+            pace = Pace(1, pub, logging.getLogger("test.pace")).start()
 
-    now = {keys.JOINT_STATES: False, keys.ROBOT_STATE: True}
-    y_read, x_done = threading.Event(), threading.Event()
-
-    class Bus:
-        def __init__(self):
-            self.wakes = {}
-
-        def listened(self, spec):
-            value = now[spec]
-            if threading.current_thread().name == "Y" and spec == keys.ROBOT_STATE:
-                y_read.set()  # Y has read joint_states (False): X's report runs now
-                x_done.wait(1.0)  # (with the lock, X cannot finish before Y)
-            return value
-
-        def on_listened(self, spec, wake):
-            self.wakes[spec] = wake
-            wake()
-
-    pace = Pace(10, Publisher(), logging.getLogger("test.pace"))
-    bus = Bus()
-    pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: 1})
-    assert pace.needed
-
-    def report(spec, value):
-        now[spec] = value  # (a status is current before its callbacks run)
-        bus.wakes[spec]()
-
-    now[keys.ROBOT_STATE] = False
-    y = threading.Thread(target=bus.wakes[keys.ROBOT_STATE], name="Y")
-    y.start()
-    assert y_read.wait(5)
-    x = threading.Thread(target=lambda: (report(keys.JOINT_STATES, True), x_done.set()),
-                         name="X")
-    x.start()
-    y.join(5)
-    x.join(5)
-    assert pace.needed  # joint_states has its subscriber
+            def steps(n):
+                for _ in range(n):
+                    wait_for(lambda: pace._idle, what="the publisher waiting")
+                    pace.step()
+                wait_for(lambda: pace._idle, what="the last tick done")
+            try:
+                pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: pub.state_every,
+                                  keys.RT_DIAGNOSTICS: pub.diag_every},
+                            changes=(keys.ROBOT_STATE, driver.changed))
+                thread = threading.Thread(target=churn)
+                thread.start()
+                try:
+                    wait_for(lambda: churned[0] >= 300, what="the stranger's churn")
+                    steps(100)
+                finally:
+                    stop.set()
+                    thread.join(10)
+                assert reported == []
+                assert len(looks) == 3 * (1 + 10)  # (follow's, then one a LOOK_PERIODS)
+                got = Collector(stranger, f"plem/{name}/**")
+                try:  # a subscriber that stays: served from the next look on
+                    wait_for(lambda: (steps(Pace.LOOK_PERIODS), got.latest(
+                        keys.ROBOT_STATE.format(robot=name), m.RobotState))[1],
+                        what="robot_state for a subscriber that came")
+                    assert got.latest(keys.RT_DIAGNOSTICS.format(robot=name), m.LoopStats)
+                    wait_for(lambda: (steps(1), got.of(keys.JOINT_STATES.format(
+                        robot=name)))[1], what="joint_states")
+                finally:
+                    got.close()
+                wait_for(lambda: (steps(Pace.LOOK_PERIODS), not pub.listening)[1],
+                         what="the look that sees it gone")
+                sent.clear()
+                steps(3 * Pace.LOOK_PERIODS)
+                assert sent == [] and reported == []
+            finally:
+                pace.stop()
+    finally:
+        stranger.close()
+        bus.close()

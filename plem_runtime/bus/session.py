@@ -371,6 +371,15 @@ class Bus:
             matching = self._matching(spec, fields)
         return matching.now
 
+    def look(self, spec: KeySpec, **fields: str) -> bool:
+        """Whether any subscriber matches ``spec``'s key now, asked of Zenoh at this call
+        (about 2 us), with no matching listener. A listener's reports run Python on a Zenoh
+        thread for every subscriber that comes or goes, anyone's: in the RT driver's
+        process they took the GIL from the loop (a stranger's subscribers coming and going
+        12,700 times in 10 s: the loop's period-error p99 18 -> 255 us). A process that
+        must not run Python at a stranger's rate looks at a rate of its own instead."""
+        return self.publisher(spec, **fields).matching_status.matching
+
     def on_listened(self, spec: KeySpec, wake: Callable[[], None], **fields: str) -> None:
         """``wake()`` on every change of :meth:`listened` (from a Zenoh thread), and once
         now. A wake-up only: read :meth:`listened` for the state (two reports on two Zenoh
