@@ -144,15 +144,18 @@ class Pace(TickLog):
     came meanwhile as one. It wakes the thread only as often as what someone hears needs:
     every period for joint_states, every robot_state or diagnostics period for those
     alone, at once for a change of state while robot_state is heard, and every
-    :data:`LOOK_PERIODS` to look who listens (:meth:`follow`)."""
+    :attr:`look_periods` to look who listens (:meth:`follow`)."""
 
-    #: publication periods between two looks at who listens (100 ms at 100 Hz): a new
+    #: seconds between two looks at who listens, at least a publication period: a new
     #: subscriber is served within this; a stranger's subscribers coming and going as fast
     #: as they can cost the loop's process this many looks and no more (no report runs)
-    LOOK_PERIODS = 10
+    LOOK_S = 0.1
 
-    def __init__(self, cycles: float, publisher: "Publisher", log) -> None:
+    def __init__(self, cycles: float, publisher: "Publisher", log,
+                 look_periods: int = 10) -> None:
         super().__init__("the RT driver's publication", log)
+        #: publication periods between two looks (LOOK_S at joint_states_hz)
+        self.look_periods = max(1, int(look_periods))
         self.cycles, self._due = max(1.0, cycles), 0.0
         #: publication periods the loop has counted (the tick's number: periods merged
         #: while a slow tick ran are counted, so that the slower rates keep theirs)
@@ -165,7 +168,7 @@ class Pace(TickLog):
         self._idle = False
         #: the periods between wake-ups: those of the fastest key heard at the last look
         #: (1 for joint_states; a diagnostics subscriber alone woke it 100 times a second
-        #: for one publication: 1.4 % of a core), at most LOOK_PERIODS
+        #: for one publication: 1.4 % of a core), at most look_periods
         self.every = 1
         #: wake at the next period whatever its number: a wake-up came while a tick ran,
         #: or the state changed (written by the loop's thread only)
@@ -175,6 +178,7 @@ class Pace(TickLog):
         #: what :meth:`look` asks of: the bus, each key's periods, the change's (key, event)
         self._watch: tuple = (None, {}, None)
         self._next_look = 0
+        self._look_log = TickLog("the RT driver's look at who listens", log)
         self.publisher = publisher
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name="rt-publisher", daemon=False)
@@ -207,9 +211,9 @@ class Pace(TickLog):
         publications): every that many periods, the least of the heard keys'. ``changes``
         (key, event): while that key is heard, the event set wakes the next period (the
         publisher clears it). Who listens is looked at now and then by the publisher's
-        thread every LOOK_PERIODS (:meth:`Bus.look`), never reported: a matching listener
+        thread every look_periods (:meth:`Bus.look`), never reported: a matching listener
         ran Python on a Zenoh thread for every subscriber that came or went, and a
-        stranger's churn took the GIL from the loop (its p99 18 -> 255 us)."""
+        stranger's churn took the GIL from the loop (its p99 48-52 -> 137-389 us)."""
         self._watch = (bus, dict(every), changes)
         self.look()
 
@@ -223,12 +227,13 @@ class Pace(TickLog):
         self.publisher.listening = heard
         periods = [every[spec] for spec in heard]
         self._changes = changes[1] if changes and changes[0] in heard else None
-        self.every = max(1, min(periods + [self.LOOK_PERIODS]))
+        self.every = max(1, min(periods + [self.look_periods]))
 
     def _tick(self, k: int) -> None:
         if k >= self._next_look:  # (at its multiples: a merged tick does not shift them)
-            self._next_look = (k // self.LOOK_PERIODS + 1) * self.LOOK_PERIODS
-            self.look()
+            self._next_look = (k // self.look_periods + 1) * self.look_periods
+            # a look that fails leaves the last one's answer, and this tick's publication
+            self._look_log.run_tick(lambda _k: self.look(), k)
         self.publisher.tick(k)
 
     def stop(self) -> None:
@@ -517,7 +522,9 @@ def work(ctx: NodeContext) -> int:
     sys.setswitchinterval(config.switch_interval_us / 1e6)
     with contextlib.ExitStack() as stack:
         segment, backend, driver = open_robot(stack, ctx, config)
-        bus = stack.enter_context(Bus.for_plan(plan, NAME))
+        # no matching report runs here: a stranger's subscribers would run Python in the
+        # loop's process at their rate (Pace.follow, hazard 84)
+        bus = stack.enter_context(Bus.for_plan(plan, NAME, reports=False))
         timer = LoopTimer(config.rate, mode=config.timing, spin_us=config.spin_us,
                           keep_all=config.period_log is not None)
         with NodeScope(bus, log) as scope:
@@ -525,7 +532,8 @@ def work(ctx: NodeContext) -> int:
             # the publisher outlives the loop: the arm's category-1 stop is published too
             publisher = Publisher(bus, driver, timer, config, realtime={})
             # started before SCHED_FIFO is asked for (a thread inherits it)
-            pace = Pace(config.rate / config.joint_states_hz, publisher, log).start()
+            pace = Pace(config.rate / config.joint_states_hz, publisher, log,
+                        look_periods=round(config.joint_states_hz * Pace.LOOK_S)).start()
             scope.callback(pace.stop)  # (also when the start fails after this)
             pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: publisher.state_every,
                               keys.RT_DIAGNOSTICS: publisher.diag_every},

@@ -505,6 +505,12 @@ def test_the_publisher_builds_nothing_nobody_listens_to(tmp_path):
         bus.sent = []
         pub.tick(216)
         assert bus.sent == []  # (robot_state unchanged, neither due)
+        pub.listening = set()
+        pub.tick(217)  # (the look saw them gone)
+        pub.listening = {keys.ROBOT_STATE}
+        pub.tick(218)  # one that comes again: robot_state at once, unchanged, off its 10
+        assert bus.sent == [keys.ROBOT_STATE]
+        bus.sent = []
         pub.listening, bus.sent = set(), []
         pub.publish(joint_states=True, robot_state=True, diagnostics=False, always=True)
         assert bus.sent == [keys.JOINT_STATES, keys.ROBOT_STATE]
@@ -577,13 +583,14 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
         return ticks, pace
 
     assert run(10, 30)[0] == [1, 2, 3]
-    # nobody subscribes: a wake-up only to look, every LOOK_PERIODS; a subscriber: from
+    # nobody subscribes: a wake-up only to look, every look_periods; a subscriber: from
     # the look that sees it on, every period
-    ticks = []
+    ticks, seen = [], []
 
     class Counting:
         def tick(self, k):
             ticks.append(k)
+            seen.append(set(self.listening))  # (the look runs before the tick it is at)
 
     def steps(n):
         for _ in range(n):
@@ -595,12 +602,12 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
     try:
         bus = LookingBus()
         pace.follow(bus, {keys.JOINT_STATES: 1, keys.ROBOT_STATE: 1})
-        assert pace.every == Pace.LOOK_PERIODS == 10
+        assert pace.every == pace.look_periods == 10
         steps(30)
         assert ticks == [] and pace.periods == 3
         bus.hear(keys.ROBOT_STATE)
         steps(70)
-        assert ticks == [10] and pace.publisher.listening == {keys.ROBOT_STATE}
+        assert ticks == [10] and seen == [{keys.ROBOT_STATE}]
         steps(20)
         assert ticks == [10, 11, 12]
     finally:
@@ -616,7 +623,7 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
 def test_the_publisher_wakes_only_as_often_as_what_is_heard_needs():
     """Issue 31: a diagnostics subscriber alone (as a health check's) woke the publisher's
     thread every joint_states period for one publication a second (1.4 % of a core). The
-    pace now wakes it every period of the fastest key heard, and every LOOK_PERIODS at
+    pace now wakes it every period of the fastest key heard, and every look_periods at
     least, to look who listens; a change of state while robot_state is heard wakes it at
     the next period, and the one after."""
     import logging
@@ -677,7 +684,7 @@ def test_the_publisher_wakes_only_as_often_as_what_is_heard_needs():
         assert steps(3) == [410, 421]
         bus.hear()
         assert steps(20) == [430, 440]  # nobody: the looks go on
-        assert bus.looks == 3 * (1 + 44)  # follow's, and one in each LOOK_PERIODS
+        assert bus.looks == 3 * (1 + 44)  # follow's, and one in each look_periods
     finally:
         pace.stop()
 
@@ -688,7 +695,7 @@ def test_a_strangers_subscribers_coming_and_going_run_no_python_in_the_rt_proces
     as they can, each ran a matching listener's report (Python, on a Zenoh thread) in the
     RT driver's process, and took the GIL from the loop: its period-error p99 rose from 18
     to 255 us (12,700 in 10 s). Mitigation: the RT process declares no matching listener;
-    the publisher's thread looks who listens every LOOK_PERIODS, whatever a stranger does.
+    the publisher's thread looks who listens every look_periods, whatever a stranger does.
     A subscriber is still served within a look, and nobody's is built for once it is
     gone."""
     import logging
@@ -699,6 +706,10 @@ def test_a_strangers_subscribers_coming_and_going_run_no_python_in_the_rt_proces
 
     name = f"tstr{tmp_path.name[-8:]}".replace("-", "")
     bus = Bus.open(name, connect=[router])
+    bus.reports = False  # (as the RT driver's: Bus.for_plan(..., reports=False))
+    for ask in (bus.listened, lambda spec: bus.on_listened(spec, lambda: None)):
+        with pytest.raises(RuntimeError, match="takes no reports"):
+            ask(keys.JOINT_STATES)
     reported: list = []  # what a matching listener would run: none may be declared
     bus.on_listened = lambda *a, **f: reported.append(a)
     bus.listened = lambda *a, **f: reported.append(a) or False
@@ -736,10 +747,10 @@ def test_a_strangers_subscribers_coming_and_going_run_no_python_in_the_rt_proces
                     stop.set()
                     thread.join(10)
                 assert reported == []
-                assert len(looks) == 3 * (1 + 10)  # (follow's, then one a LOOK_PERIODS)
+                assert len(looks) == 3 * (1 + 10)  # (follow's, then one a look_periods)
                 got = Collector(stranger, f"plem/{name}/**")
                 try:  # a subscriber that stays: served from the next look on
-                    wait_for(lambda: (steps(Pace.LOOK_PERIODS), got.latest(
+                    wait_for(lambda: (steps(pace.look_periods), got.latest(
                         keys.ROBOT_STATE.format(robot=name), m.RobotState))[1],
                         what="robot_state for a subscriber that came")
                     assert got.latest(keys.RT_DIAGNOSTICS.format(robot=name), m.LoopStats)
@@ -747,10 +758,10 @@ def test_a_strangers_subscribers_coming_and_going_run_no_python_in_the_rt_proces
                         robot=name)))[1], what="joint_states")
                 finally:
                     got.close()
-                wait_for(lambda: (steps(Pace.LOOK_PERIODS), not pub.listening)[1],
+                wait_for(lambda: (steps(pace.look_periods), not pub.listening)[1],
                          what="the look that sees it gone")
                 sent.clear()
-                steps(3 * Pace.LOOK_PERIODS)
+                steps(3 * pace.look_periods)
                 assert sent == [] and reported == []
             finally:
                 pace.stop()

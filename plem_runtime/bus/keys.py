@@ -62,10 +62,10 @@ JOINT_STATES = KeySpec(
     doc="names, position, velocity and effort, with a stamp")
 ROBOT_STATE = KeySpec(
     "plem/{robot}/robot_state", "pub", m.RobotState, congestion="block",
-    rate="on change and 10 Hz, while subscribed (at once to a new one)", doc="mode, fault, accepting commands")
+    rate="on change and 10 Hz, while subscribed (a new one within 100 ms)", doc="mode, fault, accepting commands")
 RT_DIAGNOSTICS = KeySpec(
     "plem/{robot}/diagnostics/rt_driver", "pub", m.LoopStats,
-    rate="1 Hz, while subscribed (at once to a new one)", doc="RT loop period statistics, overruns, safety counters")
+    rate="1 Hz, while subscribed (a new one within 100 ms)", doc="RT loop period statistics, overruns, safety counters")
 SET_MODE = KeySpec(
     "plem/{robot}/rt_driver/set_mode", "query", m.SetModeRequest, m.SetModeReply,
     role="command", congestion="block",

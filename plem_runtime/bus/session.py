@@ -306,14 +306,19 @@ class Bus:
     """A session plus typed publish/query helpers for one robot (a name that is one key
     chunk: :func:`check_robot`)."""
 
-    def __init__(self, session, robot: str) -> None:
+    def __init__(self, session, robot: str, reports: bool = True) -> None:
         self.session = session
         self.robot = check_robot(robot)
+        #: whether Zenoh's matching reports may run here (:meth:`listened`,
+        #: :meth:`on_listened`); False in a process that must not run Python at a
+        #: stranger's rate (the RT driver's: :meth:`look` only)
+        self.reports = reports
         self._publishers: dict[str, Any] = {}
         self._declared: list[Any] = []
         self._lock = threading.Lock()
         self._lanes: list[Lane] = []
         self._heard: dict[Any, _Matching] = {}
+        self._looked: dict[KeySpec, Any] = {}
 
     @classmethod
     def open(cls, robot: str, *, connect: Iterable[str] = (), listen: Iterable[str] = (),
@@ -323,12 +328,13 @@ class Bus:
                    robot)
 
     @classmethod
-    def for_plan(cls, plan, component: str | None = None) -> "Bus":
+    def for_plan(cls, plan, component: str | None = None, reports: bool = True) -> "Bus":
         """The session a component of ``plan`` uses (its client config under the security
         profile); with ``component``, its log records (INFO and up) are published on
         ``plem/<robot>/log/<component>`` too, rate-limited."""
         bus = cls.open(plan.robot_name, connect=plan.zenoh.connect,
                        user_config=plan.zenoh.client_config)
+        bus.reports = reports
         if component:
             bus._log_handler = ZenohLogHandler(bus, component)
             logging.getLogger().addHandler(bus._log_handler)
@@ -373,12 +379,18 @@ class Bus:
 
     def look(self, spec: KeySpec, **fields: str) -> bool:
         """Whether any subscriber matches ``spec``'s key now, asked of Zenoh at this call
-        (about 2 us), with no matching listener. A listener's reports run Python on a Zenoh
-        thread for every subscriber that comes or goes, anyone's: in the RT driver's
-        process they took the GIL from the loop (a stranger's subscribers coming and going
-        12,700 times in 10 s: the loop's period-error p99 18 -> 255 us). A process that
-        must not run Python at a stranger's rate looks at a rate of its own instead."""
-        return self.publisher(spec, **fields).matching_status.matching
+        (2-6 us; about 30 us on a cold cache), with no matching listener. A listener's
+        reports run Python on a Zenoh thread for every subscriber that comes or goes,
+        anyone's: in the RT driver's process they took the GIL from the loop (a stranger's
+        subscribers coming and going 10,000-12,500 times in 10 s: the loop's period-error
+        p99 48-52 -> 137-389 us). A process that must not run Python at a stranger's rate
+        looks at a rate of its own instead (``reports=False`` holds it to that)."""
+        pub = None if fields else self._looked.get(spec)  # (no key built, no lock taken)
+        if pub is None:
+            pub = self.publisher(spec, **fields)
+            if not fields:
+                self._looked[spec] = pub
+        return pub.matching_status.matching
 
     def on_listened(self, spec: KeySpec, wake: Callable[[], None], **fields: str) -> None:
         """``wake()`` on every change of :meth:`listened` (from a Zenoh thread), and once
@@ -387,6 +399,11 @@ class Bus:
         self._matching(spec, fields).subscribe(wake)
 
     def _matching(self, spec: KeySpec, fields: dict) -> "_Matching":
+        if not self.reports:
+            raise RuntimeError(
+                f"a matching listener for {spec.template} on a bus that takes no reports: "
+                "each would run Python for every subscriber that comes or goes, anyone's; "
+                "use Bus.look at a rate of the caller's own")
         cache_key = (spec, *sorted(fields.items())) if fields else spec
         pub = self.publisher(spec, **fields)
         with self._lock:
