@@ -610,13 +610,22 @@ def test_the_publisher_is_paced_by_the_loop_and_stops_with_it(caplog):
         assert ticks == [10] and seen == [{keys.ROBOT_STATE}]
         steps(20)
         assert ticks == [10, 11, 12]
+
+        def gone(spec):
+            raise OSError("the session is gone")
+        bus.look = gone
+        steps(80)  # periods 13 to 20: the look at 20 fails
+        # its tick publishes still, with the last look's answer; the failure is the look's
+        assert ticks[-1] == 20 and seen[-1] == {keys.ROBOT_STATE} and pace.every == 1
+        assert pace._look_log.failures == 1 and pace.failures == 0
     finally:
         pace.stop()
     assert len(run(2.5, 100)[0]) == 40  # 100 Hz of a 250 Hz loop
     with caplog.at_level(logging.INFO, logger="test.pace"):
         ticks, pace = run(1, 50, fail=lambda k: k <= 40)  # a text that changes every tick
     assert len(ticks) == 50 and pace.failures == 40
-    said = [r.getMessage() for r in caplog.records if r.name == "test.pace"]
+    said = [r.getMessage() for r in caplog.records
+            if r.name == "test.pace" and "publication" in r.getMessage()]
     assert len(said) == 2 and "works again after 40 failed ticks" in said[-1], said
 
 

@@ -353,11 +353,10 @@ class RtDriver:
             req.accepted, req.reason = self.modes.request(req.mode, reset=req.reset,
                                                           stopped=stopped)
             after = self.modes.mode
-            if after is not before:
-                self._answers.append(req.done)  # once the state block says so
-            else:
+            if after is before:
                 self._reply(req)
-            if after is not before:
+            else:
+                self._answers.append(req.done)  # once the state block says so
                 log.info("mode %s -> %s", before.value, after.value)
                 if after is RobotMode.TRAJECTORY:
                     # older commands are stale, and the watchdog gives the controller
