@@ -194,6 +194,9 @@ class RtDriver:
         self._cmd_jerk = [0.0] * n
         self._follow_since = [0] * n
         self._prev_measured: list[float] | None = None
+        #: the command list that every joint was last found within its following error of
+        #: (None: not every joint, or the arm has moved since)
+        self._within: list[float] | None = None
         self._comm_ok = True
         self._vmax = [j.max_velocity for j in joints]
         self._jump_margin = config.encoder_jump
@@ -216,7 +219,14 @@ class RtDriver:
     def _detect(self, now_ns: int) -> None:
         prev = self._prev_measured
         measured = self.measured
-        if prev is not None and not (type(measured) is list and prev == measured):
+        same = prev is not None and type(measured) is list and prev == measured
+        if same and self.output is self._within:
+            # the arm reads what it read last cycle, and the command is the same list: this
+            # cycle's checks are last cycle's, which found every joint within (the stream
+            # never changes a list it has sent)
+            self._prev_read_ns = now_ns
+            return
+        if prev is not None and not same:
             # (an arm at rest reads the same list; a backend's array is compared per joint)
             # what a joint can move between two reads: a stall (the loop skips the missed
             # cycles) lets the arm move for longer than one cycle, and that is no jump
@@ -227,8 +237,10 @@ class RtDriver:
                     self._fault(FaultCode.ENCODER_JUMP,
                                 f"{self.joints[i].name} jumped {p - q:+.4f} rad in "
                                 f"{elapsed * 1e3:.1f} ms (at most {vmax:g} rad/s)")
-        self._prev_measured = list(self.measured)
+        if not same:
+            self._prev_measured = list(measured)
         self._prev_read_ns = now_ns
+        self._within = None
         # in every mode: a joint that leaves its command (a stuck joint, a brake that slips)
         # is a fault; in FREEDRIVE the command is the arm itself
         limit = self.config.following_error
@@ -236,6 +248,7 @@ class RtDriver:
         if not any(map(gt, map(abs, map(sub, self.measured, self.output)), repeat(limit))):
             if any(follow):  # (every joint within: the per-joint loop only resets them)
                 follow[:] = [0] * len(follow)
+            self._within = self.output
             return
         for i, (p, c) in enumerate(zip(self.measured, self.output)):
             if abs(p - c) > limit:
@@ -511,12 +524,13 @@ class RtDriver:
                 self.output = list(self.measured)
                 self.stall_resumes += 1
         self._write_state(now_ns, wall, self._flags())
-        self._apply_requests()
-        if self._answers:  # a mode changed: the block says so, then the replies go
-            self._write_state(now_ns, wall, self._flags())
+        if not self.requests.empty():
+            self._apply_requests()
+            if self._answers:  # a mode changed: the block says so, then the replies go
+                self._write_state(now_ns, wall, self._flags())
         mode = self.modes.mode
         freedrive = mode is RobotMode.FREEDRIVE
-        if not self._compliance(freedrive):
+        if self._compliant is not freedrive and not self._compliance(freedrive):
             # not known to be as wanted: limp when it should servo, or stiff (or neither)
             # when it should let go (a failed set_compliant(True) faults: FREEDRIVE ends);
             # only the brakes hold it

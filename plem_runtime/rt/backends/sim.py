@@ -52,6 +52,10 @@ class SimulatedArm:
         self.hold = True
         self.compliant = False
         self._read_p = list(self.p)  # positions at the last read (compliant velocity)
+        #: under the brakes: (positions, offsets, the state read from them), read again
+        #: while they are the same; None: moving, compliant, or not read yet
+        self._held_state: tuple | None = None
+        self._standing = False  # held, with v and acc zeroed
         self.t = None
         self.inertia = [max(0.2, 1.5 - 0.2 * i) for i in range(n)]
         self.damping = 2.0
@@ -110,14 +114,18 @@ class SimulatedArm:
         elapsed = min(now - self.t, 0.1)
         self.t = now
         if self.compliant:
+            self._standing = False
             for i, (p, q) in enumerate(zip(self.p, self._read_p)):
                 self.v[i] = (p - q) / elapsed if elapsed > 0 else 0.0
                 self.acc[i] = 0.0
             return
         if self.hold:  # the brakes: every joint stands
-            n = len(self.p)
-            self.v, self.acc = [0.0] * n, [0.0] * n
+            if not self._standing:
+                n = len(self.p)
+                self.v, self.acc = [0.0] * n, [0.0] * n
+                self._standing = True
             return
+        self._standing = False
         steps = max(1, int(math.ceil(elapsed / SUBSTEP)))
         h = elapsed / steps
         kd = 2 * OMEGA
@@ -143,19 +151,31 @@ class SimulatedArm:
         if self.comm_lost:
             raise BackendError("simulated communication loss")
         self._advance(now)
+        held = self._held_state
+        if self.hold and not self.compliant:
+            # at rest under the brakes: what it read last, while its positions and offsets
+            # are (the driver never changes a state's lists; a test may move ``p`` or
+            # ``offset`` in place, so they are compared, not trusted)
+            if held is not None and held[0] == self.p and held[1] == self.offset:
+                return held[2]
+        self._held_state = None
         self._read_p = list(self.p)
         if self.hold:  # at rest under the brakes: no effort (v and acc are 0)
             effort = [0.0] * len(self.p)
         else:
             effort = [max(-e, min(e, self.inertia[i] * self.acc[i] + self.damping * self.v[i]))
                       for i, e in enumerate(self.effort_max)]
-        return BackendState(list(map(add, self.p, self.offset)), list(self.v), effort)
+        state = BackendState(list(map(add, self.p, self.offset)), list(self.v), effort)
+        if self.hold and not self.compliant:
+            self._held_state = (list(self.p), list(self.offset), state)
+        return state
 
     def write_command(self, position: Sequence[float], hold: bool) -> None:
         if self.comm_lost:
             raise BackendError("simulated communication loss")
         if hold and self.hold and position == self.cmd:  # held where it stands, again
-            self.cmd_v = [0.0] * len(self.cmd)
+            if any(self.cmd_v):
+                self.cmd_v = [0.0] * len(self.cmd)
             return
         dt = self.period
         self.cmd_v = [(p - c) / dt for p, c in zip(position, self.cmd)]
