@@ -47,12 +47,12 @@ def test_the_reported_period_errors_are_nearest_rank_percentiles():
     assert t.percentiles() == (0.0, 0.0, 0.0)  # nothing measured yet
     for k, err in enumerate([7, 3, 10, 1, 5, 9, 2, 8, 4, 6]):  # 1..10 us, as wait() keeps them
         t.errors[k] = err
-    t._filled = 10
+    t.cycles = 10
     # p50 is 5 us (5 of the 10 do not exceed it; n // 2 said 6), p99 and max are 10 us
     assert t.percentiles() == (5.0, 10.0, 10.0)
     for k in range(WINDOW):  # a full window of 1..2000 us
         t.errors[k] = k + 1
-    t._filled = WINDOW
+    t.cycles = WINDOW
     assert t.percentiles() == (1000.0, 1980.0, 2000.0)
 
 
