@@ -55,7 +55,6 @@ class SimulatedArm:
         #: under the brakes: (positions, offsets, the state read from them), read again
         #: while they are the same; None: moving, compliant, or not read yet
         self._held_state: tuple | None = None
-        self._standing = False  # held, with v and acc zeroed
         self.t = None
         self.inertia = [max(0.2, 1.5 - 0.2 * i) for i in range(n)]
         self.damping = 2.0
@@ -114,18 +113,14 @@ class SimulatedArm:
         elapsed = min(now - self.t, 0.1)
         self.t = now
         if self.compliant:
-            self._standing = False
             for i, (p, q) in enumerate(zip(self.p, self._read_p)):
                 self.v[i] = (p - q) / elapsed if elapsed > 0 else 0.0
                 self.acc[i] = 0.0
             return
         if self.hold:  # the brakes: every joint stands
-            if not self._standing:
-                n = len(self.p)
-                self.v, self.acc = [0.0] * n, [0.0] * n
-                self._standing = True
+            n = len(self.p)
+            self.v, self.acc = [0.0] * n, [0.0] * n
             return
-        self._standing = False
         steps = max(1, int(math.ceil(elapsed / SUBSTEP)))
         h = elapsed / steps
         kd = 2 * OMEGA
@@ -150,14 +145,16 @@ class SimulatedArm:
     def read_state(self, now: float) -> BackendState:
         if self.comm_lost:
             raise BackendError("simulated communication loss")
-        self._advance(now)
         held = self._held_state
-        if self.hold and not self.compliant:
-            # at rest under the brakes: what it read last, while its positions and offsets
-            # are (the driver never changes a state's lists; a test may move ``p`` or
-            # ``offset`` in place, so they are compared, not trusted)
-            if held is not None and held[0] == self.p and held[1] == self.offset:
-                return held[2]
+        if held is not None and self.hold and not self.compliant and \
+                held[0] == self.p and held[1] == self.offset:
+            # at rest under the brakes, as it was read last (its velocity and acceleration
+            # zeroed then): that state again, while its positions and offsets are the same
+            # (the driver never changes a state's lists; a test may move ``p`` or ``offset``
+            # in place, so they are compared, not trusted)
+            self.t = now
+            return held[2]
+        self._advance(now)
         self._held_state = None
         self._read_p = list(self.p)
         if self.hold:  # at rest under the brakes: no effort (v and acc are 0)
