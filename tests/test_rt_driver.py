@@ -7,6 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from plem_runtime.rt.backends import BackendState
 from plem_runtime.rt.backends.sim import SimulatedArm
 from plem_runtime.description.loader import load
 from plem_runtime.bus.messages import FaultCode, RobotMode
@@ -331,6 +332,46 @@ def test_simulated_servo_settles_on_a_jumped_command_without_a_limit_cycle():
         arm.write_command([0.3], hold=False)
     assert peak < 0.3 + 0.05, peak
     assert abs(state.position[0] - 0.3) < 1e-4 and abs(state.velocity[0]) < 1e-3, state
+
+
+def test_a_fault_injected_during_a_held_read_is_in_the_next_one(monkeypatch):
+    """A fault is injected from a Zenoh thread (sim/inject_fault), so at any point of a
+    read: the held arm's next read has it. (The read cached the offsets again after its
+    state was built from them: an encoder jump injected in between was never read, as the
+    held arm read its cached state for ever.)"""
+    import plem_runtime.rt.backends.sim as sim
+
+    arm = SimulatedArm(JOINTS)
+    arm.connect()
+    arm.read_state(0.0)
+    arm.p[3] += 1e-7  # (changed: the next held read is a whole one)
+    add, fired = sim.add, []
+
+    def injecting(a, b):  # as the read adds the offsets to the positions
+        if not fired:
+            fired.append(arm.inject("encoder_jump", 0, 0.3))  # "the other thread"
+        return add(a, b)
+    monkeypatch.setattr(sim, "add", injecting)
+    arm.read_state(0.001)
+    monkeypatch.setattr(sim, "add", add)
+    assert fired
+    for t in (0.002, 0.003):
+        assert arm.read_state(t).position[0] == arm.p[0] + 0.3
+
+
+def test_what_a_caller_does_to_a_held_read_stays_in_that_read():
+    """The held arm reads its last state again while nothing changed, in new lists: a
+    subclass's or a caller's change to one read (a NaN the test doubles put in) is not in
+    the next (one shared state kept the driver in "communication lost", reading NaN)."""
+    arm = SimulatedArm(JOINTS)
+    arm.connect()
+    first = arm.read_state(0.0)
+    arm.read_state(0.001)
+    held = arm.read_state(0.002)
+    held.position[0], held.velocity[0], held.effort[0] = math.nan, 5.0, 5.0
+    again = arm.read_state(0.003)
+    assert again.position == first.position == arm.positions()
+    assert again.velocity == again.effort == [0.0] * 6
 
 
 def test_a_torn_command_read_holds_the_last_good_command(rig):
@@ -922,8 +963,6 @@ def test_a_backend_reading_numpy_arrays_runs_as_one_reading_lists(rig):
     second cycle, and the state block frozen at the first, BRAKED without a fault."""
     import numpy as np
 
-    from plem_runtime.rt.backends import BackendState
-
     r = rig()
     read = r.backend.read_state
 
@@ -938,6 +977,52 @@ def test_a_backend_reading_numpy_arrays_runs_as_one_reading_lists(rig):
     r.backend.offset[2] += 0.5  # an encoder jump is still seen through arrays
     r.cycle(2)
     assert r.driver.modes.fault is FaultCode.ENCODER_JUMP
+
+
+def ramp_on_joint0(rig_):
+    out = list(home())
+    out[0] += min(0.6, 0.0003 * rig_.seq)  # 0.3 rad/s
+    return out
+
+
+@pytest.mark.parametrize("how", ["frozen encoder", "every joint stuck"])
+def test_a_reading_that_stops_while_the_command_moves_is_a_following_error(rig, how):
+    """The idle cycle takes the last check's result for a reading equal to the last one, but
+    only against the command that check found within: an encoder that freezes (the same
+    reading every cycle) or an arm whose joints all stick, while TRAJECTORY moves the
+    command on, is a following error. (Keyed on the reading alone, it never faulted.)"""
+    r = rig(following_error=0.05, following_error_ms=30)
+    assert r.mode(T) == (True, "")
+    r.cycle(300, command=ramp_on_joint0)
+    assert r.driver.modes.fault is FaultCode.NONE
+    if how == "frozen encoder":
+        last = r.backend.read_state(r.t / 1e9)
+        r.backend.read_state = lambda now: BackendState(
+            list(last.position), list(last.velocity), list(last.effort))
+    else:
+        for i in range(6):
+            r.backend.inject("stuck_joint", i)
+    r.cycle(400, command=ramp_on_joint0)  # 0.05 rad at 0.3 rad/s is 167 ms, then 30 ms
+    assert r.driver.modes.fault is FaultCode.FOLLOWING_ERROR, r.driver.modes.fault_text
+
+
+def test_a_backend_that_changes_the_command_it_holds_is_checked_against_it(rig):
+    """A backend that keeps the command list it was sent and changes it in place (a
+    vendor's wrapper applying a calibration to the target it holds): the idle cycle sees a
+    new command, not the one its last check found within, and faults on the 0.2 rad."""
+    kept = {}
+    r = rig(following_error=0.05, following_error_ms=30)
+    write = r.backend.write_command
+
+    def keeping(position, hold):
+        kept["position"] = position  # kept, not copied
+        write(position, hold)
+    r.backend.write_command = keeping
+    r.cycle(300)
+    assert r.driver.modes.mode is B and r.driver.modes.fault is FaultCode.NONE
+    kept["position"][0] += 0.2
+    r.cycle(300)
+    assert r.driver.modes.fault is FaultCode.FOLLOWING_ERROR, r.driver.modes.fault_text
 
 
 def test_a_cycle_that_raises_before_the_state_is_written_still_says_fault(rig):

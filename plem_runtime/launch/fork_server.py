@@ -17,7 +17,10 @@ per component (and per restart).
   fresh ``python -m`` would not. A module that fails to import is left for the child,
   which then fails as it would have. It imports one node's imports at a time (while no
   request waits, or before that node's spawn), so that a component is forked once its own
-  are in: one whose imports hang holds back only those after it. It reads the installed
+  are in. One whose imports hang (a vendor SDK waiting for its hardware) holds back the
+  components after it, and any spawn asked for once the server is in it (a restart): those
+  start fresh after the spawn's timeout. A child has what its own node imports, and those
+  of the nodes before it: the set grows with the server's. It reads the installed
   plugins once (:func:`plem_runtime.plugins.scan`), and its children look them up there.
 - The components' server is forked from the RT driver's once :data:`BASE` is imported
   (:class:`ChainedServer`), and ends with it.
@@ -145,9 +148,10 @@ def preload(modules: tuple[str, ...] = (), nodes: list[str] = ()) -> list[str]:
 class _Preloads:
     """The nodes whose imports the server is to preload, in the order given: one node's at
     a time, while no request waits, or before its own spawn is answered. A component is
-    forked once its own imports are in, while the server goes on with the next one's on
-    the other core: importing all five before the first fork left a core idle for 140 ms
-    of the launch, then forked five components at once onto two cores."""
+    forked once its own imports are in, while the server goes on with the next one's: the
+    controller manager was up 176 ms after its spawn, against 273 ms when every node's
+    imports came before the first fork. All ready is not sooner: the imports are one
+    sequence, on a launch that keeps both cores busy."""
 
     def __init__(self) -> None:
         self.todo: dict[str, None] = {}
@@ -155,9 +159,11 @@ class _Preloads:
         self.t0 = 0.0
 
     def add(self, nodes: list[str]) -> None:
-        self.t0 = time.monotonic()
-        self.nodes += nodes
-        self.todo.update(dict.fromkeys(n for n in nodes if n not in self.todo))
+        new = [n for n in dict.fromkeys(nodes) if n not in self.nodes]
+        if new and not self.todo:
+            self.t0 = time.monotonic()
+        self.nodes += new
+        self.todo.update(dict.fromkeys(new))
 
     def run(self, node: str | None = None) -> None:
         """Import ``node``'s imports (the next one's when None), if still to do."""

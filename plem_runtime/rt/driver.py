@@ -194,8 +194,8 @@ class RtDriver:
         self._cmd_jerk = [0.0] * n
         self._follow_since = [0] * n
         self._prev_measured: list[float] | None = None
-        #: the command list that every joint was last found within its following error of
-        #: (None: not every joint, or the arm has moved since)
+        #: the command that every joint was last found within its following error of (a
+        #: copy; None: not every joint, or the arm has moved since)
         self._within: list[float] | None = None
         self._comm_ok = True
         self._vmax = [j.max_velocity for j in joints]
@@ -220,10 +220,10 @@ class RtDriver:
         prev = self._prev_measured
         measured = self.measured
         same = prev is not None and type(measured) is list and prev == measured
-        if same and self.output is self._within:
-            # the arm reads what it read last cycle, and the command is the same list: this
-            # cycle's checks are last cycle's, which found every joint within (the stream
-            # never changes a list it has sent)
+        if same and self.output == self._within:
+            # the arm reads what it read last cycle, against the command last cycle's checks
+            # found every joint within: this cycle's are those (both compared by value: a
+            # backend may change the list it was sent in place)
             self._prev_read_ns = now_ns
             return
         if prev is not None and not same:
@@ -248,7 +248,7 @@ class RtDriver:
         if not any(map(gt, map(abs, map(sub, self.measured, self.output)), repeat(limit))):
             if any(follow):  # (every joint within: the per-joint loop only resets them)
                 follow[:] = [0] * len(follow)
-            self._within = self.output
+            self._within = list(self.output)
             return
         for i, (p, c) in enumerate(zip(self.measured, self.output)):
             if abs(p - c) > limit:

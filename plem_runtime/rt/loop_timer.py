@@ -86,7 +86,7 @@ class LoopTimer:
         self.spin_ns = self.spin_ceiling_ns
 
     def start(self) -> int:
-        now = time.monotonic_ns()
+        now = _monotonic_ns()
         self.next_deadline = now + self.period_ns
         self.last_wake = now
         return now
@@ -95,7 +95,7 @@ class LoopTimer:
         """The grid again from now, after a pause the loop chose (the controller manager's
         idle wait): the next :meth:`wait` returns at once, and the pause is no overrun,
         skip or period error."""
-        now = time.monotonic_ns()
+        now = _monotonic_ns()
         self.next_deadline = now
         self.last_wake = now - self.period_ns
 

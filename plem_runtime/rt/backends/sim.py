@@ -52,9 +52,11 @@ class SimulatedArm:
         self.hold = True
         self.compliant = False
         self._read_p = list(self.p)  # positions at the last read (compliant velocity)
-        #: under the brakes: (positions, offsets, the state read from them), read again
+        #: under the brakes: (positions, offsets, the position read from them), read again
         #: while they are the same; None: moving, compliant, or not read yet
         self._held_state: tuple | None = None
+        #: a subclass that advances its own way (a brake that slips) is advanced every read
+        self._rests = type(self)._advance is SimulatedArm._advance
         self.t = None
         self.inertia = [max(0.2, 1.5 - 0.2 * i) for i in range(n)]
         self.damping = 2.0
@@ -149,23 +151,27 @@ class SimulatedArm:
         if held is not None and self.hold and not self.compliant and \
                 held[0] == self.p and held[1] == self.offset:
             # at rest under the brakes, as it was read last (its velocity and acceleration
-            # zeroed then): that state again, while its positions and offsets are the same
-            # (the driver never changes a state's lists; a test may move ``p`` or ``offset``
-            # in place, so they are compared, not trusted)
+            # zeroed then): nothing to integrate while its positions and offsets are the
+            # same (compared, not trusted: a test moves ``p``, a fault ``offset``, in place).
+            # Fresh lists: what a caller or a subclass does to a state stays in that one
+            n = len(held[2])
             self.t = now
-            return held[2]
+            return BackendState(list(held[2]), [0.0] * n, [0.0] * n)
         self._advance(now)
         self._held_state = None
-        self._read_p = list(self.p)
+        # one snapshot of each: a fault injected meanwhile (a Zenoh thread's) is in the
+        # next read, never cached beside a state computed without it
+        p, offset = list(self.p), list(self.offset)
+        self._read_p = p
         if self.hold:  # at rest under the brakes: no effort (v and acc are 0)
-            effort = [0.0] * len(self.p)
+            effort = [0.0] * len(p)
         else:
             effort = [max(-e, min(e, self.inertia[i] * self.acc[i] + self.damping * self.v[i]))
                       for i, e in enumerate(self.effort_max)]
-        state = BackendState(list(map(add, self.p, self.offset)), list(self.v), effort)
-        if self.hold and not self.compliant:
-            self._held_state = (list(self.p), list(self.offset), state)
-        return state
+        position = list(map(add, p, offset))
+        if self.hold and not self.compliant and self._rests:
+            self._held_state = (p, offset, tuple(position))
+        return BackendState(position, list(self.v), effort)
 
     def write_command(self, position: Sequence[float], hold: bool) -> None:
         if self.comm_lost:
