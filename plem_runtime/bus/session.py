@@ -318,7 +318,9 @@ class Bus:
         self._lock = threading.Lock()
         self._lanes: list[Lane] = []
         self._heard: dict[Any, _Matching] = {}
-        self._looked: dict[KeySpec, Any] = {}
+        #: the publisher of each key spec without fields, looked up with no key built and
+        #: no lock taken (a 100 Hz publication's, a look's: 6 us against 1.7 us)
+        self._by_spec: dict[KeySpec, Any] = {}
 
     @classmethod
     def open(cls, robot: str, *, connect: Iterable[str] = (), listen: Iterable[str] = (),
@@ -385,12 +387,15 @@ class Bus:
         subscribers coming and going 10,000-12,500 times in 10 s: the loop's period-error
         p99 48-52 -> 137-389 us). A process that must not run Python at a stranger's rate
         looks at a rate of its own instead (``reports=False`` holds it to that)."""
-        pub = None if fields else self._looked.get(spec)  # (no key built, no lock taken)
+        return self._publisher_of(spec, fields).matching_status.matching
+
+    def _publisher_of(self, spec: KeySpec, fields: dict):
+        pub = None if fields else self._by_spec.get(spec)
         if pub is None:
             pub = self.publisher(spec, **fields)
             if not fields:
-                self._looked[spec] = pub
-        return pub.matching_status.matching
+                self._by_spec[spec] = pub
+        return pub
 
     def on_listened(self, spec: KeySpec, wake: Callable[[], None], **fields: str) -> None:
         """``wake()`` on every change of :meth:`listened` (from a Zenoh thread), and once
@@ -425,7 +430,7 @@ class Bus:
         if "{goal_id}" in spec.template:
             self.put_once(spec, msg, **fields)
             return
-        self.publisher(spec, **fields).put(m.encode(msg, spec.encoding))
+        self._publisher_of(spec, fields).put(m.encode(msg, spec.encoding))
 
     def put_once(self, spec: KeySpec, msg: Any, **fields: str) -> None:
         """``msg`` on ``spec``'s key with no publisher declared (nor kept)."""
@@ -593,6 +598,7 @@ class Bus:
             except Exception:
                 pass
         self._publishers.clear()
+        self._by_spec.clear()
         self._declared.clear()
         self._heard.clear()
         try:
