@@ -45,3 +45,19 @@ def test_goal_keys_declare_no_publisher_per_goal(router, request):
                  what=lambda: f"every goal's feedback and result: {got}")
         # and no publisher kept per goal: 40 goals, 80 keys, only joint_states' publisher
         assert len(cm._publishers) == 1, sorted(cm._publishers)
+
+
+def test_a_key_spec_is_hashed_by_its_template_and_told_apart_by_equality():
+    """A spec keys the bus's maps of publishers on every publication: its hash is its
+    template's (the generated one hashed every field, 0.5 us a lookup). Equal specs are one
+    key; a pub and a query on one template are two."""
+    import dataclasses
+
+    from plem_runtime.bus import keys
+
+    same = dataclasses.replace(keys.JOINT_STATES)
+    assert same is not keys.JOINT_STATES and {keys.JOINT_STATES: 1}[same] == 1
+    assert keys.TF_STATIC.template == keys.TF_STATIC_QUERY.template
+    assert len({keys.TF_STATIC: 1, keys.TF_STATIC_QUERY: 2}) == 2
+    assert len({spec for spec in vars(keys).values() if isinstance(spec, keys.KeySpec)}) == \
+        len([spec for spec in vars(keys).values() if isinstance(spec, keys.KeySpec)])

@@ -56,6 +56,13 @@ class KeySpec:
     def format(self, **fields: str) -> str:
         return self.template.format(**fields)
 
+    def __hash__(self) -> int:
+        # the template's (a str caches its hash): the generated hash built and hashed a
+        # tuple of every field at each lookup (0.5 us), and a spec is a key of the
+        # publishers' and listeners' maps on every 100 Hz publication; equal specs have
+        # equal templates (a pub and a query on one template differ by equality)
+        return hash(self.template)
+
 
 JOINT_STATES = KeySpec(
     "plem/{robot}/joint_states", "pub", m.JointState, rate="100 Hz (joint_states_hz), while subscribed",
