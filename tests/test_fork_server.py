@@ -230,28 +230,6 @@ def test_a_stop_while_a_server_hangs_in_an_import_is_prompt(tmp_path):
              timeout=15, what="the components and both fork servers to exit")
 
 
-def test_a_component_whose_imports_hang_holds_back_none_before_it(tmp_path):
-    """The server imports one component's imports at a time and forks each once its own
-    are in: a user's component whose library hangs as it is imported (after the built-in
-    ones) holds none of them back. (Every spawn waited for all the preloads, and the
-    controller manager never started.)"""
-    launch_file, env = user_component(tmp_path, "my_hanging", HANGING_NODE, HANGING_LAUNCH)
-    (tmp_path / "site" / "my_hanging_lib.py").write_text(HANGING_LIB)
-    launch = Launch(tmp_path, str(launch_file), env=env)
-    supervisor = launch.proc.pid
-    try:
-        launch.wait_line("controller_manager: starting -> running", timeout=60)
-        launch.wait_line("robot_state_publisher: starting -> running")
-        assert "starts as a fresh process" not in launch.text, launch.text  # (forked)
-        assert "hanging: started" not in launch.text, launch.text
-    finally:
-        code = launch.stop(signal.SIGINT)
-    assert code == 0, launch.text
-    assert "Traceback" not in launch.text
-    wait_for(lambda: not servers_of(supervisor) and not node_pids(str(launch.root)),
-             timeout=15, what="the components and both fork servers to exit")
-
-
 def test_a_hung_spawn_delays_neither_the_status_nor_another_components_restart(
         tmp_path, request):
     """The supervision loop never waits on a fork server: while the server of every

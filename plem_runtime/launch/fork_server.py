@@ -15,13 +15,8 @@ per component (and per restart).
   ``STARTUP_IMPORTS`` (imported inside functions at every start), read from their source
   with ``ast``: it never imports a node (the library never does), and it imports nothing a
   fresh ``python -m`` would not. A module that fails to import is left for the child,
-  which then fails as it would have. It imports one node's imports at a time (while no
-  request waits, or before that node's spawn), so that a component is forked once its own
-  are in. One whose imports hang (a vendor SDK waiting for its hardware) holds back the
-  components after it, and any spawn asked for once the server is in it (a restart): those
-  start fresh after the spawn's timeout. A child has what its own node imports, and those
-  of the nodes before it: the set grows with the server's. It reads the installed
-  plugins once (:func:`plem_runtime.plugins.scan`), and its children look them up there.
+  which then fails as it would have. It reads the installed plugins once
+  (:func:`plem_runtime.plugins.scan`), and its children look them up there.
 - The components' server is forked from the RT driver's once :data:`BASE` is imported
   (:class:`ChainedServer`), and ends with it.
 - The component is made a child of plem-launch: the server forks twice, and the supervisor
@@ -145,48 +140,10 @@ def preload(modules: tuple[str, ...] = (), nodes: list[str] = ()) -> list[str]:
 
 
 # the server side ---------------------------------------------------------------------------
-class _Preloads:
-    """The nodes whose imports the server is to preload, in the order given: one node's at
-    a time, while no request waits, or before its own spawn is answered. A component is
-    forked once its own imports are in, while the server goes on with the next one's: the
-    controller manager was up 176 ms after its spawn, against 273 ms when every node's
-    imports came before the first fork. All ready is not sooner: the imports are one
-    sequence, on a launch that keeps both cores busy."""
-
-    def __init__(self) -> None:
-        self.todo: dict[str, None] = {}
-        self.nodes: list[str] = []
-        self.t0 = 0.0
-
-    def add(self, nodes: list[str]) -> None:
-        new = [n for n in dict.fromkeys(nodes) if n not in self.nodes]
-        if new and not self.todo:
-            self.t0 = time.monotonic()
-        self.nodes += new
-        self.todo.update(dict.fromkeys(new))
-
-    def run(self, node: str | None = None) -> None:
-        """Import ``node``'s imports (the next one's when None), if still to do."""
-        node = node if node is not None else next(iter(self.todo), None)
-        if node is None or self.todo.pop(node, "done") == "done":
-            return
-        _warn(preload(nodes=[node]))
-        if not self.todo:
-            _report(self.nodes, self.t0)
-
-
-def _waiting(sock: socket.socket) -> bool:
-    return bool(select.select([sock], [], [], 0)[0])
-
-
 def serve(sock: socket.socket) -> dict | None:
     """Answer spawn requests until the supervisor closes the socket (returns None). Returns
     the request in a forked child, which then runs it (:func:`run_child`)."""
-    preloads = _Preloads()
     while True:
-        if preloads.todo and not _waiting(sock):
-            preloads.run()
-            continue
         try:
             data, fds, _flags, _addr = socket.recv_fds(sock, MAX_MESSAGE, 2)
         except (ConnectionError, OSError):
@@ -198,7 +155,9 @@ def serve(sock: socket.socket) -> dict | None:
         try:
             job = json.loads(data)
             if "preload" in job and not fds:
-                preloads.add([str(n) for n in job["preload"]])
+                t0 = time.monotonic()
+                failed = preload(nodes=job["preload"])
+                _report(job["preload"], failed, t0)
                 continue
             if len(fds) not in (1, 2):
                 raise ValueError(f"{len(fds)} file descriptors with the request, not 1 or 2")
@@ -209,7 +168,6 @@ def serve(sock: socket.socket) -> dict | None:
                 os.close(fd)
             sock.send(json.dumps({"error": f"bad request: {exc}"}).encode())
             continue
-        preloads.run(str(job.get("node")))
         threads = len(os.listdir("/proc/self/task"))
         if threads > 1:  # a preloaded module started one: a fork could inherit a held lock
             for fd in fds:
@@ -349,13 +307,10 @@ def _exit(code: int) -> None:
     os._exit(code)
 
 
-def _warn(failed: list[str]) -> None:
+def _report(nodes: list[str], failed: list[str], t0: float) -> None:
     for what in failed:
         print(f"WARNING: fork server: cannot preload {what}; the component imports it "
               "itself", file=sys.stderr, flush=True)
-
-
-def _report(nodes: list[str], t0: float) -> None:
     names = ", ".join(n.rsplit(".", 1)[-1] for n in nodes) or "nothing"
     print(f"INFO: fork server for {names}: {len(sys.modules)} modules imported (the last "
           f"in {time.monotonic() - t0:.2f} s)", file=sys.stderr, flush=True)
@@ -727,8 +682,8 @@ class ForkServer:
         self._queue: collections.deque[PendingSpawn] = collections.deque()
 
     def preload(self, nodes: list[str]) -> None:
-        """Have the server import what these node modules import, one node's at a time,
-        in this order (each before that node's spawn is answered)."""
+        """Have the server import what these node modules import (it does so before it
+        answers the first spawn)."""
         if self.sock is None:
             return
         try:
